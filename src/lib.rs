@@ -1,0 +1,3 @@
+//! gazexr: move a humanoid robot's eyes by looking, inside a VR headset.
+//!
+//! See `DESIGN.md` (shared with the project) for frames, signs and equations.
