@@ -1,3 +1,4 @@
 //! gazexr: move a humanoid robot's eyes by looking, inside a VR headset.
 //!
 //! See `DESIGN.md` (shared with the project) for frames, signs and equations.
+pub mod xr;

@@ -1,0 +1,261 @@
+//! The headset edge: an OpenXR session on Vulkan through wgpu, which shows
+//! two head-locked quad layers (one per eye) filled from wgpu, reads the eye
+//! gaze where the runtime has it, and survives the runtime going away.
+//!
+//! The runtime's loader is opened at run time (`Entry::load`), so gazexr
+//! builds and runs without OpenXR installed; only `gazexr headset` needs it.
+//! The Vulkan instance and device are created by the runtime
+//! (`XR_KHR_vulkan_enable2`) and wgpu is built on them (see [`gpu`]).
+//!
+//! This module knows views, layers, swapchains and gaze rays in the headset
+//! frame; it must not know about robots, controllers or configs: what to show
+//! comes from a [`HeadsetApp`] each frame.
+
+pub mod gaze;
+pub mod gpu;
+mod session;
+mod swapchain;
+
+use glam::{DQuat, DVec3};
+
+pub use session::{run, RunOptions, RunSummary, StopFlag};
+
+/// What can go wrong talking to the runtime or building the GPU on it.
+#[derive(Debug, thiserror::Error)]
+pub enum XrError {
+    /// The OpenXR loader library could not be opened.
+    #[error("cannot open the OpenXR loader (libopenxr_loader.so.1): {0}")]
+    Loader(String),
+    /// An OpenXR call failed.
+    #[error("OpenXR call failed: {0}")]
+    Xr(#[from] openxr::sys::Result),
+    /// The runtime lacks something gazexr cannot do without.
+    #[error("the OpenXR runtime cannot be used: {0}")]
+    Unsupported(String),
+    /// Building wgpu on the runtime's Vulkan objects failed.
+    #[error("GPU set-up on the runtime's Vulkan device failed: {0}")]
+    Gpu(String),
+    /// The app asked to stop with an error.
+    #[error("{0}")]
+    App(String),
+}
+
+impl XrError {
+    /// Errors after which waiting and trying again may help: the runtime is
+    /// not there (yet), was lost, or lost the session.
+    pub fn is_transient(&self) -> bool {
+        use openxr::sys::Result as R;
+        match self {
+            XrError::Xr(r) => matches!(
+                *r,
+                R::ERROR_RUNTIME_UNAVAILABLE
+                    | R::ERROR_RUNTIME_FAILURE
+                    | R::ERROR_INSTANCE_LOST
+                    | R::ERROR_SESSION_LOST
+                    | R::ERROR_FORM_FACTOR_UNAVAILABLE
+                    | R::ERROR_SESSION_NOT_RUNNING
+                    | R::ERROR_SESSION_NOT_READY
+            ),
+            // A runtime that died mid-creation can fail the Vulkan calls it forwards.
+            XrError::Gpu(_) => true,
+            _ => false,
+        }
+    }
+}
+
+/// Which eye sees a layer.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Eye {
+    Left,
+    Right,
+}
+
+impl Eye {
+    pub const BOTH: [Eye; 2] = [Eye::Left, Eye::Right];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Eye::Left => "left",
+            Eye::Right => "right",
+        }
+    }
+
+    pub fn index(self) -> usize {
+        match self {
+            Eye::Left => 0,
+            Eye::Right => 1,
+        }
+    }
+}
+
+/// A rigid pose: `parent_from_child`, as OpenXR's `XrPosef`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    pub rotation: DQuat,
+    pub translation_m: DVec3,
+}
+
+impl Pose {
+    pub const IDENTITY: Pose = Pose {
+        rotation: DQuat::IDENTITY,
+        translation_m: DVec3::ZERO,
+    };
+
+    pub(crate) fn to_xr(self) -> openxr::Posef {
+        let q = self.rotation.normalize();
+        let p = self.translation_m;
+        openxr::Posef {
+            orientation: openxr::Quaternionf {
+                x: q.x as f32,
+                y: q.y as f32,
+                z: q.z as f32,
+                w: q.w as f32,
+            },
+            position: openxr::Vector3f {
+                x: p.x as f32,
+                y: p.y as f32,
+                z: p.z as f32,
+            },
+        }
+    }
+
+    pub(crate) fn from_xr(p: &openxr::Posef) -> Pose {
+        let o = p.orientation;
+        Pose {
+            rotation: DQuat::from_xyzw(o.x.into(), o.y.into(), o.z.into(), o.w.into()),
+            translation_m: DVec3::new(p.position.x.into(), p.position.y.into(), p.position.z.into()),
+        }
+    }
+}
+
+/// A gaze ray in the headset (VIEW) frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GazeRay {
+    pub origin_m: DVec3,
+    /// Unit direction (the gaze pose's −z axis).
+    pub direction: DVec3,
+}
+
+/// A camera image for one quad, tightly packed RGBA8 rows, sRGB.
+#[derive(Debug, Clone, Copy)]
+pub struct ImageRef<'a> {
+    pub width_px: u32,
+    pub height_px: u32,
+    pub rgba: &'a [u8],
+}
+
+/// What one eye's quad shows this frame.
+#[derive(Debug, Clone, Copy)]
+pub enum QuadImage<'a> {
+    /// Keep the swapchain content of the last frame (nothing new arrived);
+    /// the first frames are cleared to black.
+    Keep,
+    /// Fill with one colour (linear RGBA).
+    Clear([f64; 4]),
+    /// Upload this image (its size must be the swapchain's).
+    Image(ImageRef<'a>),
+}
+
+/// One quad layer: `headset_from_layer` as OpenXR poses a quad (its centre,
+/// facing +z), its size, and its content.
+#[derive(Debug, Clone, Copy)]
+pub struct QuadLayer<'a> {
+    pub eye: Eye,
+    pub headset_from_layer: Pose,
+    pub size_m: [f64; 2],
+    pub image: QuadImage<'a>,
+}
+
+/// Session states as OpenXR names them, for logs and traces.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SessionState {
+    Idle,
+    Ready,
+    Synchronized,
+    Visible,
+    Focused,
+    Stopping,
+    LossPending,
+    Exiting,
+    Unknown,
+}
+
+impl SessionState {
+    pub fn name(self) -> &'static str {
+        match self {
+            SessionState::Idle => "IDLE",
+            SessionState::Ready => "READY",
+            SessionState::Synchronized => "SYNCHRONIZED",
+            SessionState::Visible => "VISIBLE",
+            SessionState::Focused => "FOCUSED",
+            SessionState::Stopping => "STOPPING",
+            SessionState::LossPending => "LOSS_PENDING",
+            SessionState::Exiting => "EXITING",
+            SessionState::Unknown => "UNKNOWN",
+        }
+    }
+
+    pub(crate) fn from_xr(s: openxr::SessionState) -> SessionState {
+        use openxr::SessionState as S;
+        match s {
+            S::IDLE => SessionState::Idle,
+            S::READY => SessionState::Ready,
+            S::SYNCHRONIZED => SessionState::Synchronized,
+            S::VISIBLE => SessionState::Visible,
+            S::FOCUSED => SessionState::Focused,
+            S::STOPPING => SessionState::Stopping,
+            S::LOSS_PENDING => SessionState::LossPending,
+            S::EXITING => SessionState::Exiting,
+            _ => SessionState::Unknown,
+        }
+    }
+}
+
+/// One eye's view as the runtime located it in the headset frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ViewInfo {
+    pub headset_from_view: Pose,
+    /// OpenXR's signed half-angles in radians: left, right, up, down.
+    pub fov_rad: [f64; 4],
+    pub width_px: u32,
+    pub height_px: u32,
+}
+
+/// What a frame knows before the app chooses its layers.
+#[derive(Debug, Clone)]
+pub struct FrameInfo {
+    /// Frames submitted so far over the whole run (all sessions).
+    pub frame_index: u64,
+    /// The runtime's predicted display time, in seconds on its clock.
+    pub predicted_display_time_s: f64,
+    /// The predicted display period.
+    pub display_period_s: f64,
+    pub state: SessionState,
+    /// Both views, where the runtime located them.
+    pub views: Option<[ViewInfo; 2]>,
+    /// The OpenXR gaze at the predicted display time: `None` when there is
+    /// no gaze device or no valid sample now.
+    pub gaze: Option<GazeRay>,
+    /// Whether the OpenXR gaze is available at all in this session.
+    pub gaze_available: bool,
+    /// How many sessions were started so far (1 for the first).
+    pub session_index: u32,
+}
+
+/// The application side of the headset: it chooses the two quads each frame.
+pub trait HeadsetApp {
+    /// The camera image size of each eye (left, right): each eye's swapchain
+    /// gets that size.
+    fn image_size_px(&self, eye: Eye) -> (u32, u32);
+
+    /// Called once per frame the runtime wants rendered; returns the two quads.
+    fn frame(&mut self, info: &FrameInfo) -> Result<[QuadLayer<'_>; 2], XrError>;
+
+    /// Called after xrEndFrame accepted the layers returned by `frame`.
+    fn submitted(&mut self, _info: &FrameInfo, _layers_submitted: usize) {}
+
+    /// A line for the log (the session's events); the default writes stderr.
+    fn log(&mut self, line: &str) {
+        eprintln!("gazexr headset: {line}");
+    }
+}

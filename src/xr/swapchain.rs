@@ -1,0 +1,179 @@
+//! One quad's OpenXR swapchain, its images wrapped as wgpu textures, and the
+//! fill of one image per frame (a clear colour or an uploaded camera image).
+//!
+//! Must not know what the image shows or where the quad sits.
+
+use openxr as xr;
+
+use super::gpu::{XrGpu, SWAPCHAIN_FORMATS};
+use super::{QuadImage, XrError};
+
+pub(crate) struct QuadSwapchain {
+    // Field order is drop order: the wgpu textures go before the swapchain that owns the images.
+    textures: Vec<wgpu::Texture>,
+    pub swapchain: xr::Swapchain<xr::Vulkan>,
+    pub width_px: u32,
+    pub height_px: u32,
+    format: wgpu::TextureFormat,
+    /// Whether any image was released yet (a layer may only name a swapchain that has one).
+    pub has_image: bool,
+}
+
+impl QuadSwapchain {
+    pub fn new(
+        session: &xr::Session<xr::Vulkan>,
+        gpu: &XrGpu,
+        label: &str,
+        width_px: u32,
+        height_px: u32,
+    ) -> Result<Self, XrError> {
+        let offered = session.enumerate_swapchain_formats()?;
+        let (vk_format, format) = SWAPCHAIN_FORMATS
+            .iter()
+            .copied()
+            .find(|(code, _)| offered.iter().any(|o| i64::from(*o) == *code))
+            .ok_or_else(|| {
+                XrError::Unsupported(format!(
+                    "no 8-bit RGBA/BGRA swapchain format among the runtime's {offered:?}"
+                ))
+            })?;
+        let swapchain = session.create_swapchain(&xr::SwapchainCreateInfo {
+            create_flags: xr::SwapchainCreateFlags::EMPTY,
+            usage_flags: xr::SwapchainUsageFlags::COLOR_ATTACHMENT
+                | xr::SwapchainUsageFlags::TRANSFER_DST
+                | xr::SwapchainUsageFlags::SAMPLED,
+            format: vk_format as u32,
+            sample_count: 1,
+            width: width_px,
+            height: height_px,
+            face_count: 1,
+            array_size: 1,
+            mip_count: 1,
+        })?;
+        let desc = wgpu::TextureDescriptor {
+            label: Some(label),
+            size: wgpu::Extent3d {
+                width: width_px,
+                height: height_px,
+                depth_or_array_layers: 1,
+            },
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D2,
+            format,
+            usage: wgpu::TextureUsages::RENDER_ATTACHMENT
+                | wgpu::TextureUsages::COPY_DST
+                | wgpu::TextureUsages::TEXTURE_BINDING,
+            view_formats: &[],
+        };
+        let mut textures = Vec::new();
+        for image in swapchain.enumerate_images()? {
+            // SAFETY: the runtime created `image` on gpu's device with `desc`'s size, format
+            // and usages; `textures` drops before `swapchain` (field order).
+            textures.push(unsafe { gpu.wrap_swapchain_image(image, &desc) }?);
+        }
+        Ok(Self {
+            textures,
+            swapchain,
+            width_px,
+            height_px,
+            format,
+            has_image: false,
+        })
+    }
+
+    /// Fill the next image with `image` and release it to the runtime.
+    /// `Keep` touches nothing: the layer shows the last released image.
+    pub fn fill(&mut self, gpu: &XrGpu, image: &QuadImage<'_>) -> Result<(), XrError> {
+        let clear = match image {
+            QuadImage::Keep if self.has_image => return Ok(()),
+            QuadImage::Keep => Some([0.0, 0.0, 0.0, 1.0]),
+            QuadImage::Clear(c) => Some(*c),
+            QuadImage::Image(img) => {
+                if img.width_px != self.width_px || img.height_px != self.height_px {
+                    return Err(XrError::App(format!(
+                        "camera image is {}x{} px, its quad's swapchain {}x{} px",
+                        img.width_px, img.height_px, self.width_px, self.height_px
+                    )));
+                }
+                let expected = 4 * img.width_px as usize * img.height_px as usize;
+                if img.rgba.len() != expected {
+                    return Err(XrError::App(format!(
+                        "camera image has {} bytes, {}x{} RGBA needs {expected}",
+                        img.rgba.len(),
+                        img.width_px,
+                        img.height_px
+                    )));
+                }
+                None
+            }
+        };
+        let index = self.swapchain.acquire_image()? as usize;
+        self.swapchain.wait_image(xr::Duration::INFINITE)?;
+        let texture = self.textures.get(index).ok_or_else(|| {
+            XrError::Gpu(format!("the runtime acquired image {index} of {}", self.textures.len()))
+        })?;
+        if let QuadImage::Image(img) = image {
+            let rgba_owned;
+            let rgba: &[u8] = if matches!(
+                self.format,
+                wgpu::TextureFormat::Bgra8Unorm | wgpu::TextureFormat::Bgra8UnormSrgb
+            ) {
+                rgba_owned = swap_red_blue(img.rgba);
+                &rgba_owned
+            } else {
+                img.rgba
+            };
+            gpu.queue.write_texture(
+                texture.as_image_copy(),
+                rgba,
+                wgpu::TexelCopyBufferLayout {
+                    offset: 0,
+                    bytes_per_row: Some(4 * img.width_px),
+                    rows_per_image: Some(img.height_px),
+                },
+                texture.size(),
+            );
+        }
+        let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
+        let mut encoder = gpu
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("quad-fill") });
+        {
+            // Either the clear itself, or an empty pass that loads the uploaded image: both
+            // leave the image in COLOR_ATTACHMENT_OPTIMAL, as OpenXR wants it at release.
+            let load = match clear {
+                Some([r, g, b, a]) => wgpu::LoadOp::Clear(wgpu::Color { r, g, b, a }),
+                None => wgpu::LoadOp::Load,
+            };
+            let _pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+                label: Some("quad-fill"),
+                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                    view: &view,
+                    depth_slice: None,
+                    resolve_target: None,
+                    ops: wgpu::Operations {
+                        load,
+                        store: wgpu::StoreOp::Store,
+                    },
+                })],
+                depth_stencil_attachment: None,
+                timestamp_writes: None,
+                occlusion_query_set: None,
+                multiview_mask: None,
+            });
+        }
+        gpu.queue.submit([encoder.finish()]);
+        self.swapchain.release_image()?;
+        self.has_image = true;
+        Ok(())
+    }
+}
+
+fn swap_red_blue(rgba: &[u8]) -> Vec<u8> {
+    let mut out = rgba.to_vec();
+    for px in out.chunks_exact_mut(4) {
+        px.swap(0, 2);
+    }
+    out
+}
