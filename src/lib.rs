@@ -1,3 +1,7 @@
 //! gazexr: move a humanoid robot's eyes by looking, inside a VR headset.
 //!
 //! See `DESIGN.md` (shared with the project) for frames, signs and equations.
+
+pub mod core;
+pub mod config;
+pub mod robot;

@@ -1,0 +1,395 @@
+//! The configuration file (DESIGN §4, §7): the iCub3 defaults in
+//! `assets/icub3.json`, overridden by any subset of the same names.
+//!
+//! Loading merges the user's JSON over the defaults, deserialises with
+//! unknown fields refused, then checks every range; each error names the
+//! field (`cameras.left.fx_px: must be > 0, got -3`). Nothing here touches
+//! the robot or the GPU; it only turns text into checked parameters.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+use crate::core::{
+    CameraIntrinsics, ControlParams, DeadZoneParams, JointLimits, Stereo, StereoRig,
+};
+
+/// The defaults, from the published iCub3 set-up (see DESIGN §4).
+pub const DEFAULTS_JSON: &str = include_str!("../assets/icub3.json");
+
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("cannot read config {path}: {source}")]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("config is not valid JSON: {0}")]
+    Syntax(serde_json::Error),
+    /// A field of the wrong type, an unknown field or a value out of range.
+    #[error("{field}: {message}")]
+    Field { field: String, message: String },
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    pub control: ControlConfig,
+    pub limits: LimitsConfig,
+    pub display: DisplayConfig,
+    pub cameras: Stereo<CameraConfig>,
+    pub headset: HeadsetConfig,
+    pub sim: SimConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControlConfig {
+    pub period_s: f64,
+    pub gain: f64,
+    pub deadzone_m: f64,
+    pub deadzone_release_offset_m: f64,
+    pub deadzone_release_s: f64,
+    pub gaze_timeout_s: f64,
+    pub max_velocity_deg_s: f64,
+    pub saturation_gain_per_deg: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LimitsConfig {
+    pub tilt_deg: [f64; 2],
+    pub version_deg: [f64; 2],
+    pub vergence_deg: [f64; 2],
+}
+
+/// Which encoder reading poses a frame's quad (DESIGN §5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum PoseFrom {
+    /// The angles interpolated at the frame's capture time: world-locked.
+    Capture,
+    /// The newest reading, as many systems do: the image swims by `velocity × lag`.
+    Latest,
+}
+
+/// Where the quads live: head-locked (OpenXR VIEW) or world-locked (LOCAL).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LayerSpace {
+    View,
+    Local,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DisplayConfig {
+    pub quad_depth_m: f64,
+    pub inter_camera_distance_m: f64,
+    pub pose_from: PoseFrom,
+    pub space: LayerSpace,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    pub width_px: u32,
+    pub height_px: u32,
+    pub fx_px: f64,
+    pub fy_px: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cx_px: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cy_px: Option<f64>,
+}
+
+/// OpenXR-style signed half-angles of a view (left and down negative).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FovDeg {
+    pub left: f64,
+    pub right: f64,
+    pub up: f64,
+    pub down: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HeadsetConfig {
+    pub width_px: u32,
+    pub height_px: u32,
+    pub fov_deg: FovDeg,
+    /// The operator's inter-pupillary distance; the views sit at ±ipd/2.
+    pub ipd_m: f64,
+    pub refresh_hz: f64,
+}
+
+/// The simulated head and its link.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimConfig {
+    /// First-order response of each joint's velocity to its command.
+    pub joint_time_constant_s: f64,
+    /// The firmware stops a joint that got no command for this long.
+    pub watchdog_s: f64,
+    pub encoder_delay_s: f64,
+    pub command_delay_s: f64,
+    pub camera_rate_hz: f64,
+    /// From capture to arrival of a camera frame.
+    pub video_delay_s: f64,
+    /// Extra arrival delay, uniform in `[0, jitter]`, deterministic per frame.
+    pub video_jitter_s: f64,
+    /// The robot's own mechanical limits, beyond the controller's.
+    pub hard_limits: LimitsConfig,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        // The embedded defaults are checked by a test; failing here is a bug.
+        Self::from_json_str("{}").expect("embedded defaults are valid")
+    }
+}
+
+impl Config {
+    /// The defaults, overridden by the file at `path` when given.
+    pub fn load(path: Option<&Path>) -> Result<Self, ConfigError> {
+        match path {
+            None => Ok(Self::default()),
+            Some(path) => {
+                let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+                    path: path.to_owned(),
+                    source,
+                })?;
+                Self::from_json_str(&text)
+            }
+        }
+    }
+
+    /// The defaults, overridden by the fields of `user_json`.
+    pub fn from_json_str(user_json: &str) -> Result<Self, ConfigError> {
+        let user: Value = serde_json::from_str(user_json).map_err(ConfigError::Syntax)?;
+        Self::from_value(user)
+    }
+
+    pub fn from_value(user: Value) -> Result<Self, ConfigError> {
+        if !user.is_object() {
+            return Err(field_error("(top level)", "must be a JSON object"));
+        }
+        let mut merged: Value =
+            serde_json::from_str(DEFAULTS_JSON).map_err(ConfigError::Syntax)?;
+        merge(&mut merged, user);
+        let config: Config = serde_path_to_error::deserialize(merged).map_err(|e| {
+            let field = e.path().to_string();
+            ConfigError::Field {
+                field,
+                message: e.into_inner().to_string(),
+            }
+        })?;
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// Range checks that types cannot express.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let c = &self.control;
+        positive("control.period_s", c.period_s)?;
+        non_negative("control.gain", c.gain)?;
+        non_negative("control.deadzone_m", c.deadzone_m)?;
+        non_negative("control.deadzone_release_offset_m", c.deadzone_release_offset_m)?;
+        non_negative("control.deadzone_release_s", c.deadzone_release_s)?;
+        non_negative("control.gaze_timeout_s", c.gaze_timeout_s)?;
+        positive("control.max_velocity_deg_s", c.max_velocity_deg_s)?;
+        positive("control.saturation_gain_per_deg", c.saturation_gain_per_deg)?;
+        check_limits("limits", &self.limits)?;
+
+        let d = &self.display;
+        if !(d.quad_depth_m < 0.0 && d.quad_depth_m.is_finite()) {
+            return Err(out_of_range(
+                "display.quad_depth_m",
+                "must be < 0 (in front of the viewer)",
+                d.quad_depth_m,
+            ));
+        }
+        non_negative("display.inter_camera_distance_m", d.inter_camera_distance_m)?;
+
+        for (name, cam) in [("left", &self.cameras.left), ("right", &self.cameras.right)] {
+            let f = |n: &str| format!("cameras.{name}.{n}");
+            positive_int(&f("width_px"), cam.width_px)?;
+            positive_int(&f("height_px"), cam.height_px)?;
+            positive(&f("fx_px"), cam.fx_px)?;
+            positive(&f("fy_px"), cam.fy_px)?;
+            if let Some(cx) = cam.cx_px {
+                within(&f("cx_px"), cx, 0.0, cam.width_px as f64)?;
+            }
+            if let Some(cy) = cam.cy_px {
+                within(&f("cy_px"), cy, 0.0, cam.height_px as f64)?;
+            }
+        }
+
+        let h = &self.headset;
+        positive_int("headset.width_px", h.width_px)?;
+        positive_int("headset.height_px", h.height_px)?;
+        within("headset.fov_deg.left", h.fov_deg.left, -89.0, 89.0)?;
+        within("headset.fov_deg.right", h.fov_deg.right, -89.0, 89.0)?;
+        within("headset.fov_deg.up", h.fov_deg.up, -89.0, 89.0)?;
+        within("headset.fov_deg.down", h.fov_deg.down, -89.0, 89.0)?;
+        if h.fov_deg.left >= h.fov_deg.right {
+            return Err(out_of_range(
+                "headset.fov_deg.left",
+                &format!("must be < fov_deg.right ({})", h.fov_deg.right),
+                h.fov_deg.left,
+            ));
+        }
+        if h.fov_deg.down >= h.fov_deg.up {
+            return Err(out_of_range(
+                "headset.fov_deg.down",
+                &format!("must be < fov_deg.up ({})", h.fov_deg.up),
+                h.fov_deg.down,
+            ));
+        }
+        within("headset.ipd_m", h.ipd_m, 0.0, 0.2)?;
+        positive("headset.refresh_hz", h.refresh_hz)?;
+
+        let s = &self.sim;
+        non_negative("sim.joint_time_constant_s", s.joint_time_constant_s)?;
+        positive("sim.watchdog_s", s.watchdog_s)?;
+        non_negative("sim.encoder_delay_s", s.encoder_delay_s)?;
+        non_negative("sim.command_delay_s", s.command_delay_s)?;
+        positive("sim.camera_rate_hz", s.camera_rate_hz)?;
+        non_negative("sim.video_delay_s", s.video_delay_s)?;
+        non_negative("sim.video_jitter_s", s.video_jitter_s)?;
+        check_limits("sim.hard_limits", &s.hard_limits)?;
+        Ok(())
+    }
+
+    pub fn limits(&self) -> JointLimits {
+        self.limits.to_joint_limits()
+    }
+
+    pub fn control_params(&self) -> ControlParams {
+        let c = &self.control;
+        ControlParams {
+            gain: c.gain,
+            deadzone: DeadZoneParams {
+                radius_m: c.deadzone_m,
+                release_offset_m: c.deadzone_release_offset_m,
+                release_s: c.deadzone_release_s,
+            },
+            gaze_timeout_s: c.gaze_timeout_s,
+            max_velocity_deg_s: c.max_velocity_deg_s,
+            saturation_gain_per_deg: c.saturation_gain_per_deg,
+            limits: self.limits(),
+        }
+    }
+
+    pub fn rig(&self) -> StereoRig {
+        StereoRig {
+            depth_m: self.display.quad_depth_m,
+            inter_camera_distance_m: self.display.inter_camera_distance_m,
+            cameras: self.cameras.map(|_, c| c.intrinsics()),
+        }
+    }
+
+    /// The config as JSON, every field spelled out (for `--print-config`).
+    pub fn to_json_pretty(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+}
+
+impl LimitsConfig {
+    pub fn to_joint_limits(&self) -> JointLimits {
+        JointLimits {
+            tilt_deg: self.tilt_deg,
+            version_deg: self.version_deg,
+            vergence_deg: self.vergence_deg,
+        }
+    }
+}
+
+impl CameraConfig {
+    pub fn intrinsics(&self) -> CameraIntrinsics {
+        let centred = CameraIntrinsics::centred(self.width_px, self.height_px, self.fx_px, self.fy_px);
+        CameraIntrinsics {
+            cx_px: self.cx_px.unwrap_or(centred.cx_px),
+            cy_px: self.cy_px.unwrap_or(centred.cy_px),
+            ..centred
+        }
+    }
+}
+
+/// Objects merge field by field; anything else in `over` replaces `base`.
+fn merge(base: &mut Value, over: Value) {
+    match (base, over) {
+        (Value::Object(base), Value::Object(over)) => {
+            for (key, value) in over {
+                match base.get_mut(&key) {
+                    Some(slot) if slot.is_object() && value.is_object() => merge(slot, value),
+                    _ => {
+                        base.insert(key, value);
+                    }
+                }
+            }
+        }
+        (base, over) => *base = over,
+    }
+}
+
+fn field_error(field: &str, message: &str) -> ConfigError {
+    ConfigError::Field {
+        field: field.to_owned(),
+        message: message.to_owned(),
+    }
+}
+
+fn out_of_range(field: &str, must: &str, got: f64) -> ConfigError {
+    field_error(field, &format!("{must}, got {got}"))
+}
+
+fn positive(field: &str, v: f64) -> Result<(), ConfigError> {
+    if v > 0.0 && v.is_finite() {
+        Ok(())
+    } else {
+        Err(out_of_range(field, "must be > 0", v))
+    }
+}
+
+fn positive_int(field: &str, v: u32) -> Result<(), ConfigError> {
+    positive(field, v as f64)
+}
+
+fn non_negative(field: &str, v: f64) -> Result<(), ConfigError> {
+    if v >= 0.0 && v.is_finite() {
+        Ok(())
+    } else {
+        Err(out_of_range(field, "must be >= 0", v))
+    }
+}
+
+fn within(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(out_of_range(field, &format!("must be in [{lo}, {hi}]"), v))
+    }
+}
+
+fn check_limits(section: &str, limits: &LimitsConfig) -> Result<(), ConfigError> {
+    for (name, [lo, hi]) in [
+        ("tilt_deg", limits.tilt_deg),
+        ("version_deg", limits.version_deg),
+        ("vergence_deg", limits.vergence_deg),
+    ] {
+        let field = format!("{section}.{name}");
+        if !lo.is_finite() || !hi.is_finite() {
+            return Err(field_error(&field, "limits must be finite"));
+        }
+        if lo > hi {
+            return Err(field_error(
+                &field,
+                &format!("lower limit must not be above the upper one, got [{lo}, {hi}]"),
+            ));
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,147 @@
+//! The gaze controller (DESIGN §3): gaze rays in, saturated eye-joint
+//! velocities out, one tick at a time.
+//!
+//! It holds only the per-eye dead-zone state and the last valid ray of each
+//! eye (for hold-over through blinks). Time enters as `t_s`; the controller
+//! has no clock and does no I/O, so a recorded trace replays exactly.
+
+use glam::DVec2;
+
+use super::deadzone::{DeadZone, DeadZoneParams, DeadZoneState};
+use super::geometry::{Ray, StereoRig};
+use super::joints::{JointAngles, JointLimits, JointVelocities};
+use super::saturation::saturate_deg_s;
+use super::stereo::{Eye, Stereo};
+
+/// The controller's parameters (the config's `control` and `limits`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlParams {
+    /// `k`, 1/s.
+    pub gain: f64,
+    pub deadzone: DeadZoneParams,
+    /// How long a last valid ray stands in for missing samples.
+    pub gaze_timeout_s: f64,
+    pub max_velocity_deg_s: f64,
+    pub saturation_gain_per_deg: f64,
+    pub limits: JointLimits,
+}
+
+/// One tick's gaze: a ray per eye in the headset frame, `None` where the
+/// tracker had no valid sample. A tracker with one combined ray gives it to both.
+pub type GazeSample = Stereo<Option<Ray>>;
+
+/// What one tick computed, as the trace records it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickOutput {
+    /// Hit point in each eye's image frame (quads posed from `measured`).
+    pub hit_m: Stereo<Option<DVec2>>,
+    /// The same as a camera pixel.
+    pub hit_px: Stereo<Option<DVec2>>,
+    /// Dead-zone state after the tick.
+    pub deadzone: Stereo<DeadZoneState>,
+    /// The saturated velocities to command.
+    pub command: JointVelocities,
+    /// Before saturation (eqs. 5-8).
+    pub unsaturated: JointVelocities,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct EyeState {
+    deadzone: DeadZone,
+    /// The last valid ray and when it was sampled.
+    last_valid: Option<(f64, Ray)>,
+}
+
+#[derive(Debug, Clone)]
+pub struct Controller {
+    params: ControlParams,
+    rig: StereoRig,
+    eyes: Stereo<EyeState>,
+}
+
+impl Controller {
+    pub fn new(params: ControlParams, rig: StereoRig) -> Self {
+        let eye = EyeState {
+            deadzone: DeadZone::new(params.deadzone),
+            last_valid: None,
+        };
+        Self {
+            params,
+            rig,
+            eyes: Stereo::new(eye, eye),
+        }
+    }
+
+    pub fn params(&self) -> &ControlParams {
+        &self.params
+    }
+
+    pub fn rig(&self) -> &StereoRig {
+        &self.rig
+    }
+
+    pub fn deadzone(&self, eye: Eye) -> &DeadZone {
+        &self.eyes[eye].deadzone
+    }
+
+    /// Back to the start: both eyes in HOLD, no remembered rays.
+    pub fn reset(&mut self) {
+        *self = Self::new(self.params, self.rig);
+    }
+
+    /// One control tick at time `t_s`, with this tick's gaze and the newest
+    /// encoder reading (`measured`, degrees).
+    pub fn tick(&mut self, t_s: f64, gaze: &GazeSample, measured: &JointAngles) -> TickOutput {
+        let angles = measured.to_eye_angles();
+        let mut hit_m = Stereo::new(None, None);
+        let mut image_rate_rad_s = Stereo::new(DVec2::ZERO, DVec2::ZERO);
+        for eye in Eye::BOTH {
+            let state = &mut self.eyes[eye];
+            if let Some(ray) = gaze[eye].filter(Ray::is_valid) {
+                state.last_valid = Some((t_s, ray));
+            }
+            let ray = state
+                .last_valid
+                .filter(|(sampled_s, _)| t_s - sampled_s <= self.params.gaze_timeout_s)
+                .map(|(_, ray)| ray);
+            let hit = if measured.is_finite() {
+                ray.and_then(|ray| self.rig.hit(eye, &angles, &ray))
+            } else {
+                None
+            };
+            hit_m[eye] = hit;
+            let p_bar = state.deadzone.update(t_s, hit);
+            // Eq. 5: φ̇t,e = k·p̄.y/|pz|, φ̇a,e = −k·p̄.x/|pz|.
+            let scale = self.params.gain / self.rig.depth_m.abs();
+            image_rate_rad_s[eye] = DVec2::new(-p_bar.x * scale, p_bar.y * scale);
+        }
+        let unsaturated = JointVelocities::from_eye_rates(
+            image_rate_rad_s.map(|_, r| r.y),
+            image_rate_rad_s.map(|_, r| r.x),
+        );
+        let command = self.saturate(&unsaturated, measured);
+        TickOutput {
+            hit_m,
+            hit_px: hit_m.map(|eye, hit| hit.map(|p| self.rig.hit_to_pixel(eye, p))),
+            deadzone: self.eyes.map(|_, s| s.deadzone.state()),
+            command,
+            unsaturated,
+        }
+    }
+
+    /// Eq. 6 saturation, each joint on its own against its limits.
+    pub fn saturate(&self, v: &JointVelocities, measured: &JointAngles) -> JointVelocities {
+        let v = v.as_array();
+        let q = measured.as_array();
+        let limits = self.params.limits.as_array();
+        JointVelocities::from_array([0, 1, 2].map(|i| {
+            saturate_deg_s(
+                v[i],
+                q[i],
+                limits[i],
+                self.params.max_velocity_deg_s,
+                self.params.saturation_gain_per_deg,
+            )
+        }))
+    }
+}

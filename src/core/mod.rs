@@ -1,0 +1,20 @@
+//! The pure core of gazexr: eye kinematics, quad geometry, the dead zone,
+//! saturation and the controller (DESIGN.md §1-3).
+//!
+//! Nothing here does I/O, touches a GPU or reads a clock: time comes in as
+//! `t_s` arguments. Everything else in the crate depends on this module,
+//! never the reverse. Angles are radians inside; the robot's degrees are
+//! converted at the edge, in [`joints`].
+
+pub mod controller;
+pub mod deadzone;
+pub mod geometry;
+pub mod joints;
+pub mod saturation;
+pub mod stereo;
+
+pub use controller::{ControlParams, Controller, GazeSample, TickOutput};
+pub use deadzone::{DeadZone, DeadZoneParams, DeadZoneState};
+pub use geometry::{CameraIntrinsics, Ray, StereoRig};
+pub use joints::{EyeAngles, JointAngles, JointLimits, JointVelocities};
+pub use stereo::{Eye, Stereo};

@@ -1,0 +1,53 @@
+//! The robot behind one small trait: the simulated head here, the real
+//! robot over YARP beside it. The control loop sees only [`Robot`].
+//!
+//! Times are seconds on the caller's clock (simulated time in `sim`, the
+//! program's monotonic clock elsewhere); angles are the robot's degrees.
+
+use std::sync::Arc;
+
+pub use crate::core::{Eye, JointAngles, JointVelocities};
+
+pub mod sim;
+
+/// An encoder reading and the time it was taken (not when it arrived).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EncoderReading {
+    pub t_s: f64,
+    pub angles: JointAngles,
+}
+
+/// One camera image as it arrived from the robot.
+#[derive(Debug, Clone)]
+pub struct CameraFrame {
+    pub eye: Eye,
+    /// When the camera took it.
+    pub capture_t_s: f64,
+    /// When it reached us.
+    pub arrival_t_s: f64,
+    /// The joint angles at capture where the robot knows them exactly (the
+    /// simulator); a real robot's come from the encoder history instead.
+    pub angles_at_capture: Option<JointAngles>,
+    /// The pixels; `None` from a simulator that leaves rendering to the
+    /// display (which draws the simulated world from `angles_at_capture`).
+    pub image: Option<Arc<image::RgbaImage>>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RobotError {
+    #[error("robot link lost: {0}")]
+    LinkLost(String),
+    #[error("robot: {0}")]
+    Other(String),
+}
+
+pub trait Robot: Send {
+    /// The newest encoder reading that has arrived by `now_s`.
+    fn read_encoders(&mut self, now_s: f64) -> Result<Option<EncoderReading>, RobotError>;
+    /// Commands the eye joints' velocities (already saturated).
+    fn send_velocities(&mut self, now_s: f64, command: JointVelocities) -> Result<(), RobotError>;
+    /// Camera frames that arrived since the last call.
+    fn poll_frames(&mut self, now_s: f64) -> Result<Vec<CameraFrame>, RobotError>;
+    /// Zero velocities and leave the robot as it was found.
+    fn stop(&mut self, now_s: f64) -> Result<(), RobotError>;
+}
