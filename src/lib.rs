@@ -5,3 +5,10 @@
 pub mod core;
 pub mod config;
 pub mod robot;
+pub mod trace;
+pub mod gaze;
+pub mod scenario;
+pub mod control_loop;
+pub mod sim;
+pub mod plot;
+pub mod replay;

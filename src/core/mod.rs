@@ -9,6 +9,7 @@
 pub mod controller;
 pub mod deadzone;
 pub mod geometry;
+pub mod history;
 pub mod joints;
 pub mod saturation;
 pub mod stereo;
@@ -16,5 +17,6 @@ pub mod stereo;
 pub use controller::{ControlParams, Controller, GazeSample, TickOutput};
 pub use deadzone::{DeadZone, DeadZoneParams, DeadZoneState};
 pub use geometry::{CameraIntrinsics, Ray, StereoRig};
+pub use history::{EncoderHistory, Lookup};
 pub use joints::{EyeAngles, JointAngles, JointLimits, JointVelocities};
 pub use stereo::{Eye, Stereo};

@@ -1,0 +1,57 @@
+//! `gazexr replay`: a recorded trace through the controller, open-loop.
+
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Write};
+use std::path::PathBuf;
+
+use anyhow::Context;
+
+/// Re-run a recorded trace through the controller, open-loop.
+///
+/// Reads JSON-lines trace records (DESIGN §7; only `t_s`, `gaze` and
+/// `measured` are read, the rest is recomputed), feeds them to the
+/// controller as they come (the encoders are the records' `measured`), and
+/// writes one completed line per input line. Use it to try new parameters
+/// (--config) on a recorded session. A malformed line stops with its line
+/// number and field, exit code 2.
+#[derive(clap::Args)]
+pub struct ReplayArgs {
+    /// Config file overriding the iCub3 defaults.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// The trace to replay (JSON lines); `-` reads standard input.
+    #[arg(value_name = "INPUT.jsonl")]
+    input: PathBuf,
+    /// Where to write the completed trace (default: standard output).
+    #[arg(long, value_name = "FILE")]
+    out: Option<PathBuf>,
+}
+
+pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
+    let config = super::load_config(args.config.as_deref())?;
+    let records = if args.input.as_os_str() == "-" {
+        gazexr::trace::read_trace(std::io::stdin().lock())
+    } else {
+        let file = File::open(&args.input)
+            .with_context(|| format!("cannot open trace {}", args.input.display()))?;
+        gazexr::trace::read_trace(BufReader::new(file))
+    }
+    .with_context(|| format!("bad trace {}", args.input.display()))?;
+    let completed = gazexr::replay::replay(&config, &records);
+    match &args.out {
+        Some(path) => {
+            super::prepare_output(path)?;
+            let file = File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
+            gazexr::trace::write_trace(BufWriter::new(file), &completed)
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            eprintln!("replayed {} lines into {}", completed.len(), path.display());
+        }
+        None => {
+            let stdout = std::io::stdout().lock();
+            let mut out = BufWriter::new(stdout);
+            gazexr::trace::write_trace(&mut out, &completed).context("cannot write to standard output")?;
+            out.flush().ok();
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,136 @@
+//! The one loop that every use shares (DESIGN §6): robot frames and
+//! encoders in, the frame poser decides what each eye is shown, the gaze
+//! source looks at it, the controller commands the robot, the trace keeps
+//! the tick. Only its ends (robot, gaze source) change between uses.
+
+use crate::config::{Config, PoseFrom};
+use crate::core::{Controller, EncoderHistory, JointAngles, Lookup, Stereo, TickOutput};
+use crate::gaze::{GazeSource, ShownFrame};
+use crate::robot::{CameraFrame, EncoderReading, Robot, RobotError};
+use crate::trace::TraceRecord;
+
+/// How much encoder history the poser keeps.
+pub const POSE_HISTORY_S: f64 = 1.0;
+
+/// Keeps the newest frame of each eye and poses it from the encoder history
+/// at its capture time (or from the newest reading, for comparison).
+#[derive(Debug, Clone)]
+pub struct FramePoser {
+    history: EncoderHistory,
+    pose_from: PoseFrom,
+    frames: Stereo<Option<CameraFrame>>,
+}
+
+impl FramePoser {
+    pub fn new(pose_from: PoseFrom) -> Self {
+        Self {
+            history: EncoderHistory::new(POSE_HISTORY_S),
+            pose_from,
+            frames: Stereo::new(None, None),
+        }
+    }
+
+    pub fn pose_from(&self) -> PoseFrom {
+        self.pose_from
+    }
+
+    pub fn history(&self) -> &EncoderHistory {
+        &self.history
+    }
+
+    pub fn push_encoders(&mut self, reading: &EncoderReading) {
+        self.history.push(reading.t_s, reading.angles);
+    }
+
+    /// Takes a frame unless that eye already shows a newer capture.
+    pub fn push_frame(&mut self, frame: CameraFrame) {
+        let slot = &mut self.frames[frame.eye];
+        if slot
+            .as_ref()
+            .is_none_or(|shown| shown.capture_t_s <= frame.capture_t_s)
+        {
+            *slot = Some(frame);
+        }
+    }
+
+    pub fn frame(&self, eye: crate::core::Eye) -> Option<&CameraFrame> {
+        self.frames[eye].as_ref()
+    }
+
+    /// The joint angles a frame captured at `capture_t_s` is posed from.
+    pub fn pose_angles(&mut self, capture_t_s: f64) -> Option<(JointAngles, Lookup)> {
+        match self.pose_from {
+            PoseFrom::Capture => self.history.at(capture_t_s),
+            PoseFrom::Latest => self
+                .history
+                .newest()
+                .map(|(_, angles)| (angles, Lookup::Interpolated)),
+        }
+    }
+
+    /// What each eye shows now.
+    pub fn shown(&mut self) -> Stereo<Option<ShownFrame>> {
+        let frames = self.frames.clone();
+        frames.map(|_, frame| {
+            let frame = frame.as_ref()?;
+            let (pose, _) = self.pose_angles(frame.capture_t_s)?;
+            Some(ShownFrame {
+                capture_t_s: frame.capture_t_s,
+                content: frame.angles_at_capture.unwrap_or(pose),
+                pose,
+            })
+        })
+    }
+}
+
+/// The controller and the robot, ticked together.
+pub struct ControlLoop<R: Robot> {
+    pub controller: Controller,
+    pub robot: R,
+    pub poser: FramePoser,
+    last_measured: Option<JointAngles>,
+}
+
+impl<R: Robot> ControlLoop<R> {
+    pub fn new(config: &Config, robot: R) -> Self {
+        Self {
+            controller: Controller::new(config.control_params(), config.rig()),
+            robot,
+            poser: FramePoser::new(config.display.pose_from),
+            last_measured: None,
+        }
+    }
+
+    /// Takes in what the robot delivered by `t_s` (frames, encoders).
+    pub fn receive(&mut self, t_s: f64) -> Result<(), RobotError> {
+        for frame in self.robot.poll_frames(t_s)? {
+            self.poser.push_frame(frame);
+        }
+        if let Some(reading) = self.robot.read_encoders(t_s)? {
+            self.poser.push_encoders(&reading);
+            self.last_measured = Some(reading.angles);
+        }
+        Ok(())
+    }
+
+    /// One control tick: gaze on what is shown, command, trace record.
+    /// Without any encoder reading yet the robot is told to stay still.
+    pub fn tick(
+        &mut self,
+        t_s: f64,
+        gaze_source: &mut dyn GazeSource,
+    ) -> Result<(TraceRecord, TickOutput), RobotError> {
+        self.receive(t_s)?;
+        let shown = self.poser.shown();
+        let gaze = gaze_source.sample(t_s, &shown);
+        let measured = self.last_measured.unwrap_or_default();
+        let mut out = self.controller.tick(t_s, &gaze, &measured);
+        if self.last_measured.is_none() {
+            out.command = crate::core::JointVelocities::ZERO;
+        }
+        self.robot.send_velocities(t_s, out.command)?;
+        let mut record = TraceRecord::input(t_s, &gaze, measured);
+        record.complete(&out);
+        Ok((record, out))
+    }
+}

@@ -1,0 +1,174 @@
+//! The trace: JSON lines, one object per control tick (DESIGN §7).
+//!
+//! `t_s`, `gaze` and `measured` are the inputs; the rest is what the
+//! controller made of them, so a trace is also a replay input. Floats are
+//! written and read back bit-exactly (serde_json's `float_roundtrip`).
+
+use std::io::{BufRead, Write};
+
+use glam::{DVec2, DVec3};
+use serde::{Deserialize, Serialize};
+
+use crate::core::{
+    DeadZoneState, GazeSample, JointAngles, JointVelocities, Ray, Stereo, TickOutput,
+};
+
+/// A gaze ray as the trace writes it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RayRecord {
+    pub origin_m: [f64; 3],
+    pub direction: [f64; 3],
+}
+
+/// One line of a trace.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TraceRecord {
+    pub t_s: f64,
+    pub gaze: Stereo<Option<RayRecord>>,
+    pub measured: JointAngles,
+    #[serde(default)]
+    pub hit_m: Stereo<Option<[f64; 2]>>,
+    #[serde(default)]
+    pub hit_px: Stereo<Option<[f64; 2]>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub deadzone: Option<Stereo<DeadZoneState>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command: Option<JointVelocities>,
+    /// Extra per-tick facts from the program that wrote the trace
+    /// (display and world-lock figures, frame statistics); not read back.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub extra: Option<serde_json::Value>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum TraceError {
+    #[error("line {line}: {field}: {message}")]
+    Field {
+        line: usize,
+        field: String,
+        message: String,
+    },
+    #[error("line {line}: not valid JSON: {message}")]
+    Syntax { line: usize, message: String },
+    #[error("line {line}: cannot read: {source}")]
+    Read {
+        line: usize,
+        source: std::io::Error,
+    },
+}
+
+impl RayRecord {
+    pub fn from_ray(ray: &Ray) -> Self {
+        Self {
+            origin_m: ray.origin.to_array(),
+            direction: ray.direction.to_array(),
+        }
+    }
+
+    pub fn to_ray(&self) -> Ray {
+        Ray::new(
+            DVec3::from_array(self.origin_m),
+            DVec3::from_array(self.direction),
+        )
+    }
+}
+
+fn to_pair(p: Option<DVec2>) -> Option<[f64; 2]> {
+    p.map(|p| p.to_array())
+}
+
+impl TraceRecord {
+    /// A record of the inputs only.
+    pub fn input(t_s: f64, gaze: &GazeSample, measured: JointAngles) -> Self {
+        Self {
+            t_s,
+            gaze: gaze.map(|_, ray| ray.as_ref().map(RayRecord::from_ray)),
+            measured,
+            hit_m: Stereo::default(),
+            hit_px: Stereo::default(),
+            deadzone: None,
+            command: None,
+            extra: None,
+        }
+    }
+
+    pub fn gaze_sample(&self) -> GazeSample {
+        self.gaze.map(|_, r| r.as_ref().map(RayRecord::to_ray))
+    }
+
+    /// Fills in what the controller computed.
+    pub fn complete(&mut self, out: &TickOutput) {
+        self.hit_m = out.hit_m.map(|_, p| to_pair(*p));
+        self.hit_px = out.hit_px.map(|_, p| to_pair(*p));
+        self.deadzone = Some(out.deadzone);
+        self.command = Some(out.command);
+    }
+
+    /// Parses one line; `line` (1-based) names it in errors.
+    pub fn parse_line(text: &str, line: usize) -> Result<Self, TraceError> {
+        let mut de = serde_json::Deserializer::from_str(text);
+        let record: Self =
+            serde_path_to_error::deserialize(&mut de).map_err(|e| {
+                let field = e.path().to_string();
+                let inner = e.into_inner();
+                if inner.is_syntax() || inner.is_eof() {
+                    TraceError::Syntax {
+                        line,
+                        message: inner.to_string(),
+                    }
+                } else {
+                    TraceError::Field {
+                        line,
+                        field: if field == "." { "(line)".into() } else { field },
+                        message: inner.to_string(),
+                    }
+                }
+            })?;
+        de.end().map_err(|e| TraceError::Syntax {
+            line,
+            message: e.to_string(),
+        })?;
+        if !record.t_s.is_finite() {
+            return Err(TraceError::Field {
+                line,
+                field: "t_s".into(),
+                message: format!("must be finite, got {}", record.t_s),
+            });
+        }
+        Ok(record)
+    }
+
+    pub fn to_line(&self) -> String {
+        // Plain data of finite numbers; serialising cannot fail.
+        serde_json::to_string(self).unwrap_or_default()
+    }
+}
+
+/// Reads every non-empty line of a trace.
+pub fn read_trace(reader: impl BufRead) -> Result<Vec<TraceRecord>, TraceError> {
+    let mut records = Vec::new();
+    for (index, line) in reader.lines().enumerate() {
+        let line_no = index + 1;
+        let text = line.map_err(|source| TraceError::Read {
+            line: line_no,
+            source,
+        })?;
+        if text.trim().is_empty() {
+            continue;
+        }
+        records.push(TraceRecord::parse_line(&text, line_no)?);
+    }
+    Ok(records)
+}
+
+/// Writes records as JSON lines.
+pub fn write_trace<'a>(
+    mut writer: impl Write,
+    records: impl IntoIterator<Item = &'a TraceRecord>,
+) -> std::io::Result<()> {
+    for record in records {
+        writeln!(writer, "{}", record.to_line())?;
+    }
+    writer.flush()
+}
