@@ -13,3 +13,4 @@ pub mod sim;
 pub mod plot;
 pub mod replay;
 pub mod xr;
+pub mod headset;

@@ -30,6 +30,7 @@ enum Command {
     Sim(cli::sim::SimArgs),
     Replay(cli::replay::ReplayArgs),
     Config(cli::config::ConfigArgs),
+    Headset(cli::headset::HeadsetArgs),
 }
 
 fn main() {
@@ -38,6 +39,7 @@ fn main() {
         Command::Sim(args) => cli::sim::run(args),
         Command::Replay(args) => cli::replay::run(args),
         Command::Config(args) => cli::config::run(args),
+        Command::Headset(args) => cli::headset::run(args),
     };
     if let Err(error) = result {
         eprintln!("gazexr: error: {error:#}");

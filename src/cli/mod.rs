@@ -1,6 +1,7 @@
 //! The subcommands' edges: argument parsing, files, messages.
 
 pub mod config;
+pub mod headset;
 pub mod replay;
 pub mod sim;
 

@@ -18,7 +18,7 @@ mod swapchain;
 
 use glam::{DQuat, DVec3};
 
-pub use session::{run, RunOptions, RunSummary, StopFlag};
+pub use session::{run, LayerSpace, RunOptions, RunSummary, StopFlag};
 
 /// What can go wrong talking to the runtime or building the GPU on it.
 #[derive(Debug, thiserror::Error)]
@@ -63,28 +63,13 @@ impl XrError {
     }
 }
 
-/// Which eye sees a layer.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Eye {
-    Left,
-    Right,
-}
+/// Which eye sees a layer (the project's one `Eye`).
+pub use crate::core::Eye;
 
-impl Eye {
-    pub const BOTH: [Eye; 2] = [Eye::Left, Eye::Right];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Eye::Left => "left",
-            Eye::Right => "right",
-        }
-    }
-
-    pub fn index(self) -> usize {
-        match self {
-            Eye::Left => 0,
-            Eye::Right => 1,
-        }
+pub(crate) fn eye_index(eye: Eye) -> usize {
+    match eye {
+        Eye::Left => 0,
+        Eye::Right => 1,
     }
 }
 
@@ -154,6 +139,9 @@ pub enum QuadImage<'a> {
     Clear([f64; 4]),
     /// Upload this image (its size must be the swapchain's).
     Image(ImageRef<'a>),
+    /// Copy this texture of the same device (same size, an 8-bit RGBA or
+    /// BGRA format that copies into the swapchain's, `COPY_SRC` usage).
+    Texture(&'a wgpu::Texture),
 }
 
 /// One quad layer: `headset_from_layer` as OpenXR poses a quad (its centre,
@@ -253,6 +241,17 @@ pub trait HeadsetApp {
 
     /// Called after xrEndFrame accepted the layers returned by `frame`.
     fn submitted(&mut self, _info: &FrameInfo, _layers_submitted: usize) {}
+
+    /// The runtime was lost (or the session is not running): no frames for a
+    /// while. A robot should stop here.
+    fn paused(&mut self) {}
+
+    /// Called once with the device that the frames are drawn on, after each
+    /// (re)connection, before the first `frame` of that session: GPU work
+    /// for `QuadImage::Texture` must be made on this device.
+    fn gpu_ready(&mut self, _gpu: &gpu::XrGpu) -> Result<(), XrError> {
+        Ok(())
+    }
 
     /// A line for the log (the session's events); the default writes stderr.
     fn log(&mut self, line: &str) {

@@ -29,6 +29,17 @@ pub struct RunOptions {
     pub retry_max_s: f64,
     /// Use `XR_EXT_eye_gaze_interaction` where the system has an eye tracker.
     pub use_eye_gaze: bool,
+    /// The space the quads are posed in: VIEW (head-locked, the default) or
+    /// LOCAL (world-locked where the head was when the session started).
+    pub layer_space: LayerSpace,
+}
+
+/// Where the quad layers live.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LayerSpace {
+    #[default]
+    View,
+    Local,
 }
 
 impl Default for RunOptions {
@@ -38,6 +49,7 @@ impl Default for RunOptions {
             retry_initial_s: 0.25,
             retry_max_s: 2.0,
             use_eye_gaze: true,
+            layer_space: LayerSpace::View,
         }
     }
 }
@@ -119,7 +131,11 @@ pub fn run(
                 summary.gaze_available = conn.gaze.is_some();
                 backoff_s = opts.retry_initial_s;
                 last_error.clear();
-                let result = conn.run(app, opts, stop, &mut summary);
+                let result = match app.gpu_ready(&conn.gpu) {
+                    Ok(()) => conn.run(app, opts, stop, &mut summary),
+                    Err(e) => Err(e),
+                };
+                app.paused();
                 conn.teardown();
                 match result {
                     Ok(Ended::Exit) => return Ok(summary),
@@ -158,6 +174,7 @@ struct Connection {
     swapchains: Vec<QuadSwapchain>,
     gaze: Option<EyeGaze>,
     view_space: xr::Space,
+    layer_space: xr::Space,
     frame_stream: xr::FrameStream<xr::Vulkan>,
     frame_waiter: xr::FrameWaiter,
     session: xr::Session<xr::Vulkan>,
@@ -245,6 +262,11 @@ impl Connection {
             unsafe { instance.create_session::<xr::Vulkan>(system, &gpu.session_info) }?;
         let view_space =
             session.create_reference_space(xr::ReferenceSpaceType::VIEW, xr::Posef::IDENTITY)?;
+        let layer_space = match opts.layer_space {
+            LayerSpace::View => xr::ReferenceSpaceType::VIEW,
+            LayerSpace::Local => xr::ReferenceSpaceType::LOCAL,
+        };
+        let layer_space = session.create_reference_space(layer_space, xr::Posef::IDENTITY)?;
         let gaze = if gaze_device {
             app.log("OpenXR eye gaze in use");
             Some(EyeGaze::new(&instance, &session)?)
@@ -269,6 +291,7 @@ impl Connection {
             swapchains,
             gaze,
             view_space,
+            layer_space,
             frame_stream,
             frame_waiter,
             session,
@@ -309,6 +332,7 @@ impl Connection {
                             xr::SessionState::STOPPING => {
                                 self.session.end()?;
                                 running = false;
+                                app.paused();
                             }
                             xr::SessionState::EXITING => return Ok(Ended::Exit),
                             xr::SessionState::LOSS_PENDING => {
@@ -379,16 +403,16 @@ impl Connection {
         }
         let mut placed = Vec::with_capacity(2);
         for quad in &quads {
-            let chain = &mut self.swapchains[quad.eye.index()];
+            let chain = &mut self.swapchains[super::eye_index(quad.eye)];
             chain.fill(&self.gpu, &quad.image)?;
             placed.push((quad.eye, quad.headset_from_layer, quad.size_m));
         }
         let layers: Vec<xr::CompositionLayerQuad<'_, xr::Vulkan>> = placed
             .iter()
             .map(|(eye, pose, size_m)| {
-                let chain = &self.swapchains[eye.index()];
+                let chain = &self.swapchains[super::eye_index(*eye)];
                 xr::CompositionLayerQuad::new()
-                    .space(&self.view_space)
+                    .space(&self.layer_space)
                     .eye_visibility(match eye {
                         Eye::Left => xr::EyeVisibility::LEFT,
                         Eye::Right => xr::EyeVisibility::RIGHT,

@@ -107,6 +107,23 @@ impl QuadSwapchain {
                 }
                 None
             }
+            QuadImage::Texture(t) => {
+                let size = t.size();
+                if (size.width, size.height) != (self.width_px, self.height_px) {
+                    return Err(XrError::App(format!(
+                        "camera texture is {}x{} px, its quad's swapchain {}x{} px",
+                        size.width, size.height, self.width_px, self.height_px
+                    )));
+                }
+                if t.format().remove_srgb_suffix() != self.format.remove_srgb_suffix() {
+                    return Err(XrError::App(format!(
+                        "camera texture format {:?} does not copy into the swapchain's {:?}",
+                        t.format(),
+                        self.format
+                    )));
+                }
+                None
+            }
         };
         let index = self.swapchain.acquire_image()? as usize;
         self.swapchain.wait_image(xr::Duration::INFINITE)?;
@@ -139,8 +156,15 @@ impl QuadSwapchain {
         let mut encoder = gpu
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("quad-fill") });
+        if let QuadImage::Texture(source) = image {
+            encoder.copy_texture_to_texture(
+                source.as_image_copy(),
+                texture.as_image_copy(),
+                texture.size(),
+            );
+        }
         {
-            // Either the clear itself, or an empty pass that loads the uploaded image: both
+            // Either the clear itself, or an empty pass that loads the uploaded or copied image: both
             // leave the image in COLOR_ATTACHMENT_OPTIMAL, as OpenXR wants it at release.
             let load = match clear {
                 Some([r, g, b, a]) => wgpu::LoadOp::Clear(wgpu::Color { r, g, b, a }),

@@ -1,0 +1,91 @@
+//! `gazexr headset`: the headset viewer on OpenXR (the edge: arguments, files).
+
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Write};
+use std::path::PathBuf;
+
+use anyhow::{bail, Context};
+use gazexr::core::JointAngles;
+use gazexr::headset::{FallbackGaze, HeadsetOptions};
+use gazexr::robot::sim::{SimHead, SimParams};
+use gazexr::scenario::Scenario;
+
+/// Show the robot's two camera images in an OpenXR headset and move its eyes by looking.
+///
+/// Runs on any OpenXR runtime with XR_KHR_vulkan_enable2 (SteamVR, Monado, ...).
+/// Each camera image is a quad layer seen by its own eye, head-locked, posed from the
+/// joint angles at the frame's capture time (DESIGN §2, §5). The gaze comes from
+/// the headset's eye tracker (XR_EXT_eye_gaze_interaction) where the system has one;
+/// otherwise from the --gaze fallback. A lost runtime is retried until it is back;
+/// Ctrl-C ends the session cleanly with the eyes stopped. The robot is the simulated head.
+#[derive(clap::Args)]
+pub struct HeadsetArgs {
+    /// Config file overriding the iCub3 defaults.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Gaze source without an eye tracker: `openxr` (none then: the eyes stay still),
+    /// `scenario:FILE` (a `sim` scenario) or `replay:FILE` (a trace).
+    #[arg(long, value_name = "SOURCE", default_value = "openxr")]
+    gaze: String,
+    /// End the session after this many submitted frames.
+    #[arg(long, value_name = "N")]
+    exit_after_frames: Option<u64>,
+    /// Write the JSON-lines trace (one line per control tick; frame statistics in `extra`).
+    #[arg(long, value_name = "FILE")]
+    trace: Option<PathBuf>,
+    /// Write one JSON line per submitted frame: each quad's joint angles, pose and size.
+    #[arg(long, value_name = "FILE")]
+    frame_log: Option<PathBuf>,
+    /// Layer type: `quad` (two quad layers, one per eye).
+    #[arg(long, value_name = "quad", default_value = "quad")]
+    layers: String,
+}
+
+fn open_output(path: &Option<PathBuf>) -> anyhow::Result<Option<Box<dyn Write>>> {
+    let Some(path) = path else { return Ok(None) };
+    super::prepare_output(path)?;
+    let file = File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(Some(Box::new(BufWriter::new(file))))
+}
+
+fn parse_gaze(spec: &str) -> anyhow::Result<FallbackGaze> {
+    if spec == "openxr" {
+        return Ok(FallbackGaze::None);
+    }
+    if let Some(path) = spec.strip_prefix("scenario:") {
+        let path = PathBuf::from(path);
+        let scenario =
+            Scenario::load(&path).with_context(|| format!("bad scenario {}", path.display()))?;
+        return Ok(FallbackGaze::Scenario(scenario));
+    }
+    if let Some(path) = spec.strip_prefix("replay:") {
+        let file = File::open(path).with_context(|| format!("cannot open trace {path}"))?;
+        let records = gazexr::trace::read_trace(BufReader::new(file))
+            .with_context(|| format!("bad trace {path}"))?;
+        return Ok(FallbackGaze::Replay(records));
+    }
+    bail!("--gaze {spec:?}: expected openxr, scenario:FILE or replay:FILE")
+}
+
+pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
+    let config = super::load_config(args.config.as_deref())?;
+    if args.layers != "quad" {
+        bail!("--layers {:?}: only `quad` is available", args.layers);
+    }
+    let fallback = parse_gaze(&args.gaze)?;
+    let trace = open_output(&args.trace)?;
+    let frame_log = open_output(&args.frame_log)?;
+    let robot = SimHead::new(SimParams::from(&config.sim), JointAngles::default());
+    let stop = gazexr::xr::StopFlag::new();
+    stop.install_signal_handler()?;
+    let opts = HeadsetOptions {
+        exit_after_frames: args.exit_after_frames,
+        fallback,
+    };
+    let summary = gazexr::headset::run_headset(&config, robot, opts, trace, frame_log, &stop)?;
+    eprintln!(
+        "gazexr headset: {} frames submitted over {} session(s), {} recovery(ies)",
+        summary.frames_submitted, summary.sessions, summary.recoveries
+    );
+    Ok(())
+}

@@ -1,0 +1,380 @@
+//! `gazexr headset`: the one control loop (DESIGN §6) with the OpenXR
+//! headset at its display end. Each frame the runtime asks for, the control
+//! ticks due by then run (gaze → controller → robot), and the two quads are
+//! posed and sized by eq. 2 from the joint angles of the frame each eye shows
+//! (capture-time angles, DESIGN §5).
+//!
+//! Gaze: the runtime's eye tracker where the system has one; otherwise the
+//! fallback source (`scenario` or `replay`), or none (the eyes stay still).
+//! The robot survives runtime losses: it is stopped while no frame comes and
+//! the loop carries on when the runtime is back.
+//!
+//! This file joins the pieces; it holds no maths of its own (eq. 2 is the
+//! core's `StereoRig`) and no OpenXR calls (those are in `xr`).
+
+use std::io::Write;
+use std::time::Instant;
+
+use glam::{DAffine3, DMat4, DQuat};
+use serde::Serialize;
+
+use crate::config::Config;
+use crate::control_loop::ControlLoop;
+use crate::core::{Eye, GazeSample, JointAngles, JointVelocities, Ray, Stereo, StereoRig};
+use crate::gaze::{GazeSource, ReplayGaze, ShownFrame};
+use crate::robot::Robot;
+use crate::scenario::{Scenario, SimulatedOperator};
+use crate::trace::TraceRecord;
+use crate::xr::{self, FrameInfo, HeadsetApp, Pose, QuadImage, QuadLayer, XrError};
+
+/// After a pause longer than this (a lost runtime), the control clock jumps
+/// to now instead of catching up tick by tick.
+pub const MAX_CATCH_UP_S: f64 = 0.25;
+/// A frame whose interval exceeds this many display periods counts as late.
+pub const LATE_FRAME_PERIODS: f64 = 1.5;
+
+/// Where the gaze comes from when the headset has no eye tracker.
+#[derive(Debug, Clone)]
+pub enum FallbackGaze {
+    /// None: without an eye tracker the eyes stay still.
+    None,
+    /// The simulated operator follows a `sim` scenario.
+    Scenario(Scenario),
+    /// The gaze of a recorded trace.
+    Replay(Vec<TraceRecord>),
+}
+
+impl FallbackGaze {
+    fn name(&self) -> &'static str {
+        match self {
+            FallbackGaze::None => "none",
+            FallbackGaze::Scenario(_) => "scenario",
+            FallbackGaze::Replay(_) => "replay",
+        }
+    }
+}
+
+/// One layer as the frame log records it.
+#[derive(Debug, Clone, Serialize)]
+pub struct LayerRecord {
+    pub eye: Eye,
+    /// The joint angles the quad is posed from (the shown frame's capture time).
+    pub pose_deg: JointAngles,
+    /// Capture time of the shown camera frame; `None` before the first frame.
+    pub capture_t_s: Option<f64>,
+    /// 4×4 row-major, metres: the quad's centre in the headset frame.
+    pub headset_from_layer: [[f64; 4]; 4],
+    pub size_m: [f64; 2],
+}
+
+/// One line of the frame log: one submitted frame.
+#[derive(Debug, Clone, Serialize)]
+pub struct FrameRecord {
+    pub frame: u64,
+    pub session: u32,
+    /// The control clock (seconds since the run started) when the frame was made.
+    pub t_s: f64,
+    pub display_time_s: f64,
+    pub state: &'static str,
+    /// `openxr`, `scenario`, `replay` or `none`.
+    pub gaze_source: &'static str,
+    pub layers: Vec<LayerRecord>,
+    /// Between this frame's predicted display time and the previous one's.
+    pub frame_interval_s: Option<f64>,
+    pub late_frames: u64,
+    /// Age of each eye's shown camera frame at the control clock.
+    pub camera_age_s: Stereo<Option<f64>>,
+    /// Control ticks run for this frame.
+    pub ticks: u32,
+}
+
+/// The runtime's gaze as a gaze source: the combined ray for both eyes.
+#[derive(Debug, Default)]
+struct OpenXrGaze {
+    ray: Option<Ray>,
+}
+
+impl GazeSource for OpenXrGaze {
+    fn sample(&mut self, _t_s: f64, _shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
+        Stereo::new(self.ray, self.ray)
+    }
+}
+
+/// The quad pose of DESIGN §2 as OpenXR takes it.
+pub fn layer_pose(rig: &StereoRig, eye: Eye, angles: &JointAngles) -> (Pose, DAffine3) {
+    let headset_from_quad = rig.headset_from_quad(eye, &angles.to_eye_angles());
+    let pose = Pose {
+        rotation: DQuat::from_mat3(&headset_from_quad.matrix3),
+        translation_m: headset_from_quad.translation,
+    };
+    (pose, headset_from_quad)
+}
+
+fn row_major(m: &DAffine3) -> [[f64; 4]; 4] {
+    let cols = DMat4::from(*m).to_cols_array_2d();
+    let mut rows = [[0.0; 4]; 4];
+    for (c, col) in cols.iter().enumerate() {
+        for (r, v) in col.iter().enumerate() {
+            rows[r][c] = *v;
+        }
+    }
+    rows
+}
+
+/// The headset's side of the loop, as the `xr` frame loop drives it.
+pub struct HeadsetLoop<R: Robot> {
+    config: Config,
+    rig: StereoRig,
+    pub control: ControlLoop<R>,
+    fallback: Option<Box<dyn GazeSource>>,
+    fallback_name: &'static str,
+    openxr_gaze: OpenXrGaze,
+    clock: Instant,
+    next_tick_s: f64,
+    trace: Option<Box<dyn Write>>,
+    frame_log: Option<Box<dyn Write>>,
+    last_display_time_s: Option<f64>,
+    late_frames: u64,
+    pending: Option<FrameRecord>,
+    gaze_note_logged: bool,
+    /// The first write error of the trace or frame log (reported at the end).
+    pub write_error: Option<std::io::Error>,
+}
+
+impl<R: Robot> HeadsetLoop<R> {
+    pub fn new(
+        config: &Config,
+        robot: R,
+        fallback: FallbackGaze,
+        trace: Option<Box<dyn Write>>,
+        frame_log: Option<Box<dyn Write>>,
+    ) -> Self {
+        let rig = config.rig();
+        let fallback_name = fallback.name();
+        let fallback: Option<Box<dyn GazeSource>> = match fallback {
+            FallbackGaze::None => None,
+            FallbackGaze::Scenario(s) => {
+                Some(Box::new(SimulatedOperator::new(s, rig, config.headset.ipd_m)))
+            }
+            FallbackGaze::Replay(records) => Some(Box::new(ReplayGaze::new(records))),
+        };
+        Self {
+            config: config.clone(),
+            rig,
+            control: ControlLoop::new(config, robot),
+            fallback,
+            fallback_name,
+            openxr_gaze: OpenXrGaze::default(),
+            clock: Instant::now(),
+            next_tick_s: 0.0,
+            trace,
+            frame_log,
+            last_display_time_s: None,
+            late_frames: 0,
+            pending: None,
+            gaze_note_logged: false,
+            write_error: None,
+        }
+    }
+
+    /// Seconds on the control clock.
+    pub fn now_s(&self) -> f64 {
+        self.clock.elapsed().as_secs_f64()
+    }
+
+    /// Stop the robot (the end of the run).
+    pub fn stop_robot(&mut self) -> Result<(), crate::robot::RobotError> {
+        let now = self.now_s();
+        self.control.robot.stop(now)
+    }
+
+    fn write_line(out: &mut Option<Box<dyn Write>>, error: &mut Option<std::io::Error>, line: &str) {
+        if let Some(w) = out {
+            if let Err(e) = writeln!(w, "{line}") {
+                error.get_or_insert(e);
+            }
+        }
+    }
+
+    /// Flush the trace and frame log.
+    pub fn flush(&mut self) {
+        for w in [&mut self.trace, &mut self.frame_log].into_iter().flatten() {
+            if let Err(e) = w.flush() {
+                self.write_error.get_or_insert(e);
+            }
+        }
+    }
+
+    fn run_ticks(&mut self, use_openxr: bool, stats: &serde_json::Value) -> Result<u32, XrError> {
+        let now = self.now_s();
+        if now - self.next_tick_s > MAX_CATCH_UP_S {
+            self.next_tick_s = now;
+        }
+        let period_s = self.config.control.period_s;
+        let mut ticks = 0;
+        while self.next_tick_s <= now {
+            let t_s = self.next_tick_s;
+            let source: &mut dyn GazeSource = match (&mut self.fallback, use_openxr) {
+                (_, true) => &mut self.openxr_gaze,
+                (Some(f), false) => f.as_mut(),
+                (None, false) => &mut self.openxr_gaze,
+            };
+            let (mut record, _) = self
+                .control
+                .tick(t_s, source)
+                .map_err(|e| XrError::App(format!("robot: {e}")))?;
+            record.extra = Some(serde_json::json!({ "headset": stats }));
+            Self::write_line(&mut self.trace, &mut self.write_error, &record.to_line());
+            ticks += 1;
+            self.next_tick_s += period_s;
+        }
+        Ok(ticks)
+    }
+}
+
+impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
+    fn image_size_px(&self, eye: Eye) -> (u32, u32) {
+        let c = &self.config.cameras[eye];
+        (c.width_px, c.height_px)
+    }
+
+    fn frame(&mut self, info: &FrameInfo) -> Result<[QuadLayer<'_>; 2], XrError> {
+        let use_openxr = info.gaze_available;
+        if !self.gaze_note_logged {
+            let note = match (use_openxr, self.fallback.is_some()) {
+                (true, true) => format!(
+                    "gaze from the OpenXR eye tracker (the {} fallback is not needed)",
+                    self.fallback_name
+                ),
+                (true, false) => "gaze from the OpenXR eye tracker".to_owned(),
+                (false, true) => format!("gaze from the fallback source: {}", self.fallback_name),
+                (false, false) => {
+                    "no gaze source (no eye tracker, no --gaze fallback): the eyes stay still"
+                        .to_owned()
+                }
+            };
+            self.log(&note);
+            self.gaze_note_logged = true;
+        }
+        self.openxr_gaze.ray = info
+            .gaze
+            .map(|g| Ray::new(g.origin_m, g.direction));
+
+        let interval_s = self
+            .last_display_time_s
+            .map(|last| info.predicted_display_time_s - last)
+            .filter(|dt| *dt > 0.0);
+        if interval_s.is_some_and(|dt| dt > LATE_FRAME_PERIODS * info.display_period_s) {
+            self.late_frames += 1;
+        }
+        self.last_display_time_s = Some(info.predicted_display_time_s);
+        let stats = serde_json::json!({
+            "frame": info.frame_index,
+            "session": info.session_index,
+            "frame_interval_s": interval_s,
+            "late_frames": self.late_frames,
+        });
+        let ticks = self.run_ticks(use_openxr, &stats)?;
+
+        let t_s = self.now_s();
+        let shown = self.control.poser.shown();
+        let measured = self
+            .control
+            .poser
+            .history()
+            .newest()
+            .map_or(JointAngles::default(), |(_, a)| a);
+        let mut records = Vec::with_capacity(2);
+        let mut poses = Vec::with_capacity(2);
+        for eye in Eye::BOTH {
+            let angles = shown[eye].as_ref().map_or(measured, |s| s.pose);
+            let (pose, matrix) = layer_pose(&self.rig, eye, &angles);
+            let size = self.rig.quad_size_m(eye);
+            records.push(LayerRecord {
+                eye,
+                pose_deg: angles,
+                capture_t_s: shown[eye].as_ref().map(|s| s.capture_t_s),
+                headset_from_layer: row_major(&matrix),
+                size_m: size.to_array(),
+            });
+            poses.push((eye, pose, size.to_array()));
+        }
+        self.pending = Some(FrameRecord {
+            frame: info.frame_index,
+            session: info.session_index,
+            t_s,
+            display_time_s: info.predicted_display_time_s,
+            state: info.state.name(),
+            gaze_source: if use_openxr { "openxr" } else { self.fallback_name },
+            layers: records,
+            frame_interval_s: interval_s,
+            late_frames: self.late_frames,
+            camera_age_s: shown.map(|_, s| s.as_ref().map(|s| t_s - s.capture_t_s)),
+            ticks,
+        });
+        let quad = |(eye, pose, size_m): (Eye, Pose, [f64; 2])| QuadLayer {
+            eye,
+            headset_from_layer: pose,
+            size_m,
+            // The simulated head sends no pixels; each eye gets its own colour until
+            // camera images are drawn into the quads.
+            image: QuadImage::Clear(match eye {
+                Eye::Left => [0.35, 0.05, 0.05, 1.0],
+                Eye::Right => [0.05, 0.05, 0.35, 1.0],
+            }),
+        };
+        Ok([quad(poses[0]), quad(poses[1])])
+    }
+
+    fn submitted(&mut self, _info: &FrameInfo, _layers_submitted: usize) {
+        if let Some(record) = self.pending.take() {
+            let line = serde_json::to_string(&record).unwrap_or_default();
+            Self::write_line(&mut self.frame_log, &mut self.write_error, &line);
+        }
+    }
+
+    fn paused(&mut self) {
+        self.pending = None;
+        let now = self.now_s();
+        // Best effort: a robot that cannot take the stop says so on the next tick.
+        let _ = self.control.robot.send_velocities(now, JointVelocities::ZERO);
+        self.flush();
+    }
+}
+
+/// How `run_headset` goes.
+#[derive(Debug, Clone)]
+pub struct HeadsetOptions {
+    pub exit_after_frames: Option<u64>,
+    pub fallback: FallbackGaze,
+}
+
+/// Runs the headset loop on `robot` until the session exits, the frame count
+/// is reached or `stop` is requested; the robot is stopped at the end.
+pub fn run_headset<R: Robot>(
+    config: &Config,
+    robot: R,
+    opts: HeadsetOptions,
+    trace: Option<Box<dyn Write>>,
+    frame_log: Option<Box<dyn Write>>,
+    stop: &xr::StopFlag,
+) -> Result<xr::RunSummary, XrError> {
+    let mut app = HeadsetLoop::new(config, robot, opts.fallback, trace, frame_log);
+    let run_opts = xr::RunOptions {
+        exit_after_frames: opts.exit_after_frames,
+        layer_space: match config.display.space {
+            crate::config::LayerSpace::View => xr::LayerSpace::View,
+            crate::config::LayerSpace::Local => xr::LayerSpace::Local,
+        },
+        ..Default::default()
+    };
+    let result = xr::run(&mut app, &run_opts, stop);
+    let stopped = app.stop_robot();
+    app.flush();
+    let summary = result?;
+    stopped.map_err(|e| XrError::App(format!("cannot stop the robot: {e}")))?;
+    if let Some(e) = app.write_error.take() {
+        return Err(XrError::App(format!("cannot write the trace or frame log: {e}")));
+    }
+    Ok(summary)
+}
