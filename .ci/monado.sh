@@ -195,14 +195,24 @@ cmd_exec() {
     shift
     [ -x "$prog" ] || die "exec: $prog is not executable"
     binds+=("$(dirname "$prog")")
-    local d
+    local d made=()
     for d in "${binds[@]}"; do
         [ -d "$d" ] || die "exec: --bind $d is not a folder"
         mkdir -p "$ROOT$d"
-        is_mounted "$ROOT$d" || mount --bind "$d" "$ROOT$d"
+        if ! is_mounted "$ROOT$d"; then
+            mount --bind "$d" "$ROOT$d"
+            made+=("$ROOT$d")
+        fi
     done
+    local rc=0
     in_root XDG_RUNTIME_DIR="$RUNTIME_DIR" RUST_BACKTRACE="${RUST_BACKTRACE:-1}" \
-        ${RUST_LOG:+RUST_LOG="$RUST_LOG"} "${envs[@]}" "$prog" "$@"
+        ${RUST_LOG:+RUST_LOG="$RUST_LOG"} "${envs[@]}" "$prog" "$@" || rc=$?
+    # Undo this call's binds (deepest first), so the cached root holds no stale mounts.
+    local i
+    for ((i = ${#made[@]} - 1; i >= 0; i--)); do
+        umount "${made[$i]}" 2>/dev/null || umount -l "${made[$i]}" 2>/dev/null || true
+    done
+    return "$rc"
 }
 
 case "${1:-}" in

@@ -50,6 +50,8 @@ impl XrError {
                 *r,
                 R::ERROR_RUNTIME_UNAVAILABLE
                     | R::ERROR_RUNTIME_FAILURE
+                    // What a layer in between says when the runtime below it failed.
+                    | R::ERROR_INITIALIZATION_FAILED
                     | R::ERROR_INSTANCE_LOST
                     | R::ERROR_SESSION_LOST
                     | R::ERROR_FORM_FACTOR_UNAVAILABLE
