@@ -198,6 +198,10 @@ cmd_exec() {
     local d made=()
     for d in "${binds[@]}"; do
         [ -d "$d" ] || die "exec: --bind $d is not a folder"
+        if [ -d "$ROOT$d" ] && ! is_mounted "$ROOT$d" &&
+            [ -n "$(find "$ROOT$d" -xdev -not -type d -print -quit)" ]; then
+            die "exec: binding $d would hide the root's own $d (use a folder outside the system's)"
+        fi
         mkdir -p "$ROOT$d"
         if ! is_mounted "$ROOT$d"; then
             mount --bind "$d" "$ROOT$d"

@@ -1,0 +1,488 @@
+//! `gazexr headset` against a real OpenXR runtime: Monado 25 (Debian trixie,
+//! null compositor, simulated HMD) in the root that `.ci/monado.sh setup`
+//! builds. The host-built binary runs inside that root with the OpenXR core
+//! validation and API dump layers; the runtime's side of every `xrEndFrame`
+//! is read back from the dump and checked against DESIGN §2, computed here
+//! independently from the joint angles that gazexr's frame log says each
+//! quad was posed from.
+//!
+//! Needs root (chroot, mounts). Without the root: fails under CI (env `CI`),
+//! else prints why it skips.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+const FRAMES: u64 = 260;
+
+fn script() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(".ci/monado.sh")
+}
+
+fn monado(args: &[&str]) -> std::process::Output {
+    Command::new("bash")
+        .arg(script())
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run .ci/monado.sh {args:?}: {e}"))
+}
+
+/// The root's path when it is set up and usable here; else why not.
+fn root_ready() -> Result<PathBuf, String> {
+    let out = monado(&["root"]);
+    let root = PathBuf::from(String::from_utf8_lossy(&out.stdout).trim());
+    if !root.join(".gazexr-root-ready").is_file() {
+        return Err(format!(
+            "no Monado root at {} (run `sudo bash .ci/monado.sh setup`)",
+            root.display()
+        ));
+    }
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc_geteuid() } != 0 {
+        return Err("the Monado test needs root (chroot and mounts)".into());
+    }
+    Ok(root)
+}
+
+extern "C" {
+    #[link_name = "geteuid"]
+    fn libc_geteuid() -> u32;
+}
+
+// ---------------------------------------------------------------------------
+// DESIGN §2, written out here on its own (no gazexr code).
+
+type M3 = [[f64; 3]; 3];
+
+fn mul(a: &M3, b: &M3) -> M3 {
+    let mut m = [[0.0; 3]; 3];
+    for (r, row) in m.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = (0..3).map(|k| a[r][k] * b[k][c]).sum();
+        }
+    }
+    m
+}
+
+fn apply(a: &M3, v: [f64; 3]) -> [f64; 3] {
+    [0, 1, 2].map(|r| a[r][0] * v[0] + a[r][1] * v[1] + a[r][2] * v[2])
+}
+
+fn rot_x(a: f64) -> M3 {
+    let (s, c) = a.sin_cos();
+    [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]
+}
+
+fn rot_y(a: f64) -> M3 {
+    let (s, c) = a.sin_cos();
+    [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
+}
+
+/// A unit quaternion (x, y, z, w) as a rotation matrix.
+fn quat_matrix([x, y, z, w]: [f64; 4]) -> M3 {
+    [
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+        [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+        [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
+    ]
+}
+
+struct Camera {
+    w: f64,
+    h: f64,
+    fx: f64,
+    fy: f64,
+    cx: f64,
+    cy: f64,
+}
+
+struct Rig {
+    depth_m: f64,
+    icd_m: f64,
+    cameras: [Camera; 2],
+}
+
+fn rig_from_defaults() -> Rig {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/icub3.json");
+    let text = std::fs::read_to_string(&path).expect("assets/icub3.json");
+    let v: Value = serde_json::from_str(&text).expect("icub3.json is JSON");
+    let cam = |eye: &str| {
+        let c = &v["cameras"][eye];
+        let w = c["width_px"].as_f64().expect("width_px");
+        let h = c["height_px"].as_f64().expect("height_px");
+        Camera {
+            w,
+            h,
+            fx: c["fx_px"].as_f64().expect("fx_px"),
+            fy: c["fy_px"].as_f64().expect("fy_px"),
+            cx: c["cx_px"].as_f64().unwrap_or(w / 2.0),
+            cy: c["cy_px"].as_f64().unwrap_or(h / 2.0),
+        }
+    };
+    Rig {
+        depth_m: v["display"]["quad_depth_m"].as_f64().expect("quad_depth_m"),
+        icd_m: v["display"]["inter_camera_distance_m"]
+            .as_f64()
+            .expect("inter_camera_distance_m"),
+        cameras: [cam("left"), cam("right")],
+    }
+}
+
+/// Eq. 1 inverse, eq. 2 and the centre offset: the quad layer's rotation,
+/// centre and size for eye `e` (0 left, 1 right).
+fn expected_quad(rig: &Rig, e: usize, tilt_deg: f64, version_deg: f64, vergence_deg: f64) -> (M3, [f64; 3], [f64; 2]) {
+    let axial_deg = if e == 0 {
+        -version_deg - vergence_deg / 2.0
+    } else {
+        -version_deg + vergence_deg / 2.0
+    };
+    let r = mul(&rot_x(tilt_deg.to_radians()), &rot_y(axial_deg.to_radians()));
+    let c = &rig.cameras[e];
+    let pz = rig.depth_m;
+    let side = if e == 0 { -1.0 } else { 1.0 };
+    let p = [side * rig.icd_m / 2.0, 0.0, 0.0];
+    let centre_in_eye = [(c.w / 2.0 - c.cx) * pz.abs() / c.fx, (c.cy - c.h / 2.0) * pz.abs() / c.fy, pz];
+    let offset = apply(&r, centre_in_eye);
+    let t = [p[0] + offset[0], p[1] + offset[1], p[2] + offset[2]];
+    (r, t, [c.w * pz.abs() / c.fx, c.h * pz.abs() / c.fy])
+}
+
+// ---------------------------------------------------------------------------
+// The API dump: every xrEndFrame's parameters.
+
+#[derive(Debug, Default, Clone)]
+struct DumpFrame {
+    display_time_ns: i64,
+    layer_count: u64,
+    /// `layers[i]` → field path (after `->`) → value.
+    layers: BTreeMap<usize, BTreeMap<String, String>>,
+}
+
+impl DumpFrame {
+    fn field(&self, layer: usize, name: &str) -> &str {
+        self.layers
+            .get(&layer)
+            .and_then(|l| l.get(name))
+            .map(String::as_str)
+            .unwrap_or_else(|| panic!("dump: layers[{layer}] has no {name}: {self:?}"))
+    }
+
+    fn float(&self, layer: usize, name: &str) -> f64 {
+        let v = self.field(layer, name);
+        v.parse().unwrap_or_else(|_| panic!("dump: layers[{layer}]->{name} = {v:?} is no number"))
+    }
+}
+
+/// The dump's calls, as (function, lines) in order.
+fn dump_calls(text: &str) -> Vec<(String, Vec<&str>)> {
+    let mut calls: Vec<(String, Vec<&str>)> = Vec::new();
+    for line in text.lines() {
+        if let Some(name) = line.strip_prefix("XrResult ") {
+            calls.push((name.trim().to_owned(), Vec::new()));
+        } else if let Some((_, lines)) = calls.last_mut() {
+            lines.push(line.trim());
+        }
+    }
+    calls
+}
+
+fn value_of(line: &str) -> Option<(&str, &str)> {
+    // "<type> <name> = <value>"
+    let (left, value) = line.split_once(" = ")?;
+    let name = left.rsplit(' ').next()?;
+    Some((name, value.trim()))
+}
+
+fn parse_end_frame(lines: &[&str]) -> DumpFrame {
+    let mut f = DumpFrame::default();
+    for line in lines {
+        let Some((name, value)) = value_of(line) else { continue };
+        if name == "frameEndInfo->displayTime" {
+            f.display_time_ns = value.parse().expect("displayTime");
+        } else if name == "frameEndInfo->layerCount" {
+            f.layer_count = u64::from_str_radix(value.trim_start_matches("0x"), 16).expect("layerCount");
+        } else if let Some(rest) = name.strip_prefix("frameEndInfo->layers[") {
+            let Some((index, field)) = rest.split_once("]->") else { continue };
+            let index: usize = index.parse().expect("layer index");
+            f.layers.entry(index).or_default().insert(field.to_owned(), value.to_owned());
+        }
+    }
+    f
+}
+
+// ---------------------------------------------------------------------------
+
+struct Run {
+    stderr: String,
+    status: std::process::ExitStatus,
+    frames: Vec<Value>,
+    trace: Vec<Value>,
+    dump: String,
+    validation: String,
+}
+
+/// Runs `gazexr headset` in the root with both layers; when `restart_after_frames`
+/// is given, kills monado-service once that many frames are logged and starts it again.
+fn run_headset(dir: &Path, scenario: &Path, restart_after_frames: Option<usize>) -> Run {
+    let start = monado(&["start"]);
+    assert!(start.status.success(), "monado.sh start: {}", String::from_utf8_lossy(&start.stderr));
+    let p = |name: &str| dir.join(name).display().to_string();
+    let (frames, trace, dump, validation) = (p("frames.jsonl"), p("trace.jsonl"), p("dump.txt"), p("validation.txt"));
+    let exe = env!("CARGO_BIN_EXE_gazexr");
+    let mut child = Command::new("bash")
+        .arg(script())
+        .args(["exec", "--bind", &dir.display().to_string()])
+        .args(["--env", "XR_ENABLE_API_LAYERS=XR_APILAYER_LUNARG_core_validation:XR_APILAYER_LUNARG_api_dump"])
+        .args(["--env", "XR_API_DUMP_EXPORT_TYPE=text"])
+        .args(["--env", &format!("XR_API_DUMP_FILE_NAME={dump}")])
+        .args(["--env", "XR_CORE_VALIDATION_EXPORT_TYPE=text"])
+        .args(["--env", &format!("XR_CORE_VALIDATION_FILE_NAME={validation}")])
+        .args(["--", exe, "headset"])
+        .args(["--gaze", &format!("scenario:{}", scenario.display())])
+        .args(["--exit-after-frames", &FRAMES.to_string()])
+        .args(["--trace", &trace, "--frame-log", &frames])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn monado.sh exec gazexr");
+    let stderr_pipe = child.stderr.take().expect("stderr");
+    let reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        std::io::Read::read_to_string(&mut { stderr_pipe }, &mut s).ok();
+        s
+    });
+    if let Some(n) = restart_after_frames {
+        let deadline = Instant::now() + Duration::from_secs(120);
+        loop {
+            let count = std::fs::read_to_string(&frames).map_or(0, |t| t.lines().count());
+            if count >= n {
+                break;
+            }
+            if Instant::now() > deadline || child.try_wait().ok().flatten().is_some() {
+                child.kill().ok();
+                let _ = child.wait();
+                let log = reader.join().unwrap_or_default();
+                monado(&["stop"]);
+                panic!("gazexr logged only {count} frames (wanted {n} before the restart); log:\n{log}");
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert!(monado(&["stop"]).status.success(), "monado.sh stop");
+        std::thread::sleep(Duration::from_millis(1500));
+        let again = monado(&["start"]);
+        assert!(again.status.success(), "monado.sh start again: {}", String::from_utf8_lossy(&again.stderr));
+    }
+    let deadline = Instant::now() + Duration::from_secs(240);
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("wait for gazexr") {
+            break status;
+        }
+        if Instant::now() > deadline {
+            child.kill().ok();
+            panic!("gazexr headset did not end within 240 s");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let stderr = reader.join().unwrap_or_default();
+    monado(&["stop"]);
+    let lines = |path: &str| -> Vec<Value> {
+        std::fs::read_to_string(path)
+            .unwrap_or_default()
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{path}: bad line {l:?}: {e}")))
+            .collect()
+    };
+    Run {
+        status,
+        frames: lines(&frames),
+        trace: lines(&trace),
+        dump: std::fs::read_to_string(&dump).unwrap_or_default(),
+        validation: std::fs::read_to_string(&validation).unwrap_or_default(),
+        stderr,
+    }
+}
+
+/// Each logged frame with the xrEndFrame the runtime got for it (same display time).
+fn pair_frames<'a>(run: &'a Run, dumped: &'a [DumpFrame]) -> Vec<(&'a Value, &'a DumpFrame)> {
+    let mut pairs = Vec::new();
+    let mut cursor = 0;
+    for record in &run.frames {
+        let t_s = record["display_time_s"].as_f64().expect("display_time_s");
+        let found = dumped[cursor..]
+            .iter()
+            .position(|d| d.layer_count > 0 && (d.display_time_ns as f64 * 1e-9 - t_s).abs() < 1e-6);
+        let Some(offset) = found else {
+            panic!("frame {} (display time {t_s} s) is not in the API dump", record["frame"]);
+        };
+        pairs.push((record, &dumped[cursor + offset]));
+        cursor += offset + 1;
+    }
+    pairs
+}
+
+/// The type of every reference space created (the dump prints handles of
+/// outputs only as pointers, so the layers' space is checked by elimination:
+/// with only VIEW spaces and no action space created, a layer is in VIEW).
+fn reference_space_types(calls: &[(String, Vec<&str>)]) -> Vec<String> {
+    calls
+        .iter()
+        .filter(|(name, _)| name == "xrCreateReferenceSpace")
+        .filter_map(|(_, lines)| {
+            lines
+                .iter()
+                .filter_map(|l| value_of(l))
+                .find(|(n, _)| *n == "createInfo->referenceSpaceType")
+                .map(|(_, v)| v.to_owned())
+        })
+        .collect()
+}
+
+fn check_quads(rig: &Rig, record: &Value, dumped: &DumpFrame) {
+    let frame = &record["frame"];
+    assert_eq!(dumped.layer_count, 2, "frame {frame}: {dumped:?}");
+    for (i, layer) in record["layers"].as_array().expect("layers").iter().enumerate() {
+        let e = match layer["eye"].as_str() {
+            Some("left") => 0,
+            Some("right") => 1,
+            other => panic!("frame {frame}: layer eye {other:?}"),
+        };
+        assert_eq!(dumped.field(i, "type"), "XR_TYPE_COMPOSITION_LAYER_QUAD", "frame {frame}");
+        // XR_EYE_VISIBILITY_LEFT = 1, RIGHT = 2.
+        assert_eq!(dumped.field(i, "eyeVisibility"), ["1", "2"][e], "frame {frame} layer {i}");
+        let a = &layer["pose_deg"];
+        let (r, t, size) = expected_quad(
+            rig,
+            e,
+            a["tilt_deg"].as_f64().expect("tilt_deg"),
+            a["version_deg"].as_f64().expect("version_deg"),
+            a["vergence_deg"].as_f64().expect("vergence_deg"),
+        );
+        let q = ["x", "y", "z", "w"].map(|c| dumped.float(i, &format!("pose.orientation.{c}")));
+        let got_r = quat_matrix(q);
+        for row in 0..3 {
+            for col in 0..3 {
+                assert!(
+                    (got_r[row][col] - r[row][col]).abs() < 2e-5,
+                    "frame {frame} eye {e}: rotation [{row}][{col}] {} vs eq. 2 {}",
+                    got_r[row][col],
+                    r[row][col]
+                );
+            }
+        }
+        let p = ["x", "y", "z"].map(|c| dumped.float(i, &format!("pose.position.{c}")));
+        for k in 0..3 {
+            assert!((p[k] - t[k]).abs() < 2e-5, "frame {frame} eye {e}: position {p:?} vs eq. 2 {t:?}");
+        }
+        let s = [dumped.float(i, "size.width"), dumped.float(i, "size.height")];
+        assert!(
+            (s[0] - size[0]).abs() < 2e-5 && (s[1] - size[1]).abs() < 2e-5,
+            "frame {frame} eye {e}: size {s:?} vs {size:?}"
+        );
+    }
+}
+
+#[test]
+fn headset_on_monado() {
+    let _root = match root_ready() {
+        Ok(root) => root,
+        Err(why) if std::env::var_os("CI").is_some() => panic!("CI: {why}"),
+        Err(why) => {
+            eprintln!("skipping headset_on_monado: {why}");
+            return;
+        }
+    };
+    let dir = std::env::temp_dir().join(format!("gazexr-headset-monado-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    // Two targets far apart: the eyes must turn one way, then the other.
+    let scenario = dir.join("scenario.json");
+    std::fs::write(
+        &scenario,
+        r#"{"duration_s": 60.0, "fixations": [
+            {"t_s": 0.0, "azimuth_deg": 12.0, "elevation_deg": 6.0},
+            {"t_s": 4.0, "azimuth_deg": -10.0, "elevation_deg": -5.0}]}"#,
+    )
+    .expect("scenario");
+    let rig = rig_from_defaults();
+
+    let run = run_headset(&dir, &scenario, Some(140));
+    let log = &run.stderr;
+    assert!(run.status.success(), "gazexr headset exit {:?}; log:\n{log}", run.status);
+
+    // Session lifecycle as gazexr saw it.
+    assert!(log.contains("session state FOCUSED"), "never FOCUSED:\n{log}");
+    assert!(log.contains("session state EXITING"), "no clean exit:\n{log}");
+    // The simulated HMD has no gaze device: said once, and the fallback drives the eyes.
+    assert_eq!(log.matches("no OpenXR eye gaze").count(), 1, "{log}");
+    assert!(log.contains("supportsEyeGazeInteraction false"), "{log}");
+    assert!(log.contains("gaze from the fallback source: scenario"), "{log}");
+    assert!(run.frames.iter().all(|f| f["gaze_source"] == "scenario"));
+
+    // The validation layer ran and found nothing wrong.
+    assert!(run.validation.contains("Core Validation Layer is initialized"), "validation layer did not run");
+    let errors: Vec<&str> = run.validation.lines().filter(|l| l.contains("VALID_ERROR")).collect();
+    assert!(errors.is_empty(), "core validation errors:\n{}", errors.join("\n"));
+
+    // Every xrEndFrame the runtime got, and the VIEW spaces the quads must be in.
+    let calls = dump_calls(&run.dump);
+    let dumped: Vec<DumpFrame> = calls
+        .iter()
+        .filter(|(name, _)| name == "xrEndFrame")
+        .map(|(_, lines)| parse_end_frame(lines))
+        .collect();
+    let space_types = reference_space_types(&calls);
+    assert!(!space_types.is_empty(), "the dump shows no reference space");
+    // XR_REFERENCE_SPACE_TYPE_VIEW = 1.
+    assert!(space_types.iter().all(|t| t == "1"), "non-VIEW reference spaces: {space_types:?}");
+    assert!(!calls.iter().any(|(n, _)| n == "xrCreateActionSpace"), "an action space was created");
+    for d in dumped.iter().filter(|d| d.layer_count > 0) {
+        assert_eq!(d.layer_count, 2, "an xrEndFrame with other than two layers: {d:?}");
+        assert_eq!(d.field(0, "space"), d.field(1, "space"), "the two quads in different spaces");
+    }
+
+    // >= 100 frames, each paired with its xrEndFrame and posed by eq. 2.
+    let pairs = pair_frames(&run, &dumped);
+    assert!(pairs.len() as u64 >= FRAMES, "{} frames logged", pairs.len());
+    let focused = pairs.iter().filter(|(r, _)| r["state"] == "FOCUSED").count();
+    assert!(focused >= 100, "only {focused} frames submitted while FOCUSED");
+    for (record, d) in &pairs {
+        check_quads(&rig, record, d);
+    }
+
+    // The eyes moved with the scenario, and the quads with them.
+    let version: Vec<f64> = pairs
+        .iter()
+        .map(|(r, _)| r["layers"][0]["pose_deg"]["version_deg"].as_f64().expect("version"))
+        .collect();
+    let (lo, hi) = version.iter().fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+    assert!(hi - lo > 10.0, "version only spanned {lo:.2}..{hi:.2} deg");
+    let x: Vec<f64> = pairs.iter().map(|(_, d)| d.float(0, "pose.position.x")).collect();
+    let (xlo, xhi) = x.iter().fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+    assert!(xhi - xlo > 0.1, "the left quad's centre only moved {:.3} m", xhi - xlo);
+    let commanded = run.trace.iter().any(|r| {
+        r["gaze"]["left"].is_object()
+            && r["command"]["version_deg_s"].as_f64().is_some_and(|v| v.abs() > 1.0)
+    });
+    assert!(commanded, "the fallback gaze never drove a version command");
+
+    // Killed and restarted mid-run: a second session submitted frames again.
+    assert!(log.contains("runtime back"), "no recovery:\n{log}");
+    let second: Vec<_> = pairs.iter().filter(|(r, _)| r["session"] == 2).collect();
+    assert!(second.len() >= 50, "only {} frames after the restart", second.len());
+    assert!(
+        second.iter().any(|(r, _)| r["state"] == "FOCUSED"),
+        "the second session never reached FOCUSED"
+    );
+
+    eprintln!(
+        "headset_on_monado: {} frames checked against their xrEndFrame ({} FOCUSED, {} after the restart), \
+         version {lo:.1}..{hi:.1} deg, left quad x {xlo:.3}..{xhi:.3} m",
+        pairs.len(),
+        focused,
+        second.len()
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
