@@ -3,8 +3,8 @@
 //!
 //! `cargo run --example xr_quads -- 50` (inside `.ci/monado.sh exec`).
 
-use glam::{DQuat, DVec3};
 use gazexr::xr::{self, Eye, FrameInfo, HeadsetApp, Pose, QuadImage, QuadLayer, XrError};
+use glam::{DQuat, DVec3};
 
 struct Colours;
 
@@ -32,7 +32,11 @@ impl HeadsetApp for Colours {
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let frames: u64 = std::env::args().nth(1).map(|s| s.parse()).transpose()?.unwrap_or(50);
+    let frames: u64 = std::env::args()
+        .nth(1)
+        .map(|s| s.parse())
+        .transpose()?
+        .unwrap_or(50);
     let stop = xr::StopFlag::new();
     stop.install_signal_handler()?;
     let opts = xr::RunOptions {

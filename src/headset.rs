@@ -153,9 +153,11 @@ impl<R: Robot> HeadsetLoop<R> {
         let fallback_name = fallback.name();
         let fallback: Option<Box<dyn GazeSource>> = match fallback {
             FallbackGaze::None => None,
-            FallbackGaze::Scenario(s) => {
-                Some(Box::new(SimulatedOperator::new(s, rig, config.headset.ipd_m)))
-            }
+            FallbackGaze::Scenario(s) => Some(Box::new(SimulatedOperator::new(
+                s,
+                rig,
+                config.headset.ipd_m,
+            ))),
             FallbackGaze::Replay(records) => Some(Box::new(ReplayGaze::new(records))),
         };
         Self {
@@ -188,7 +190,11 @@ impl<R: Robot> HeadsetLoop<R> {
         self.control.robot.stop(now)
     }
 
-    fn write_line(out: &mut Option<Box<dyn Write>>, error: &mut Option<std::io::Error>, line: &str) {
+    fn write_line(
+        out: &mut Option<Box<dyn Write>>,
+        error: &mut Option<std::io::Error>,
+        line: &str,
+    ) {
         if let Some(w) = out {
             if let Err(e) = writeln!(w, "{line}") {
                 error.get_or_insert(e);
@@ -256,9 +262,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
             self.log(&note);
             self.gaze_note_logged = true;
         }
-        self.openxr_gaze.ray = info
-            .gaze
-            .map(|g| Ray::new(g.origin_m, g.direction));
+        self.openxr_gaze.ray = info.gaze.map(|g| Ray::new(g.origin_m, g.direction));
 
         let interval_s = self
             .last_display_time_s
@@ -305,7 +309,11 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
             t_s,
             display_time_s: info.predicted_display_time_s,
             state: info.state.name(),
-            gaze_source: if use_openxr { "openxr" } else { self.fallback_name },
+            gaze_source: if use_openxr {
+                "openxr"
+            } else {
+                self.fallback_name
+            },
             layers: records,
             frame_interval_s: interval_s,
             late_frames: self.late_frames,
@@ -337,7 +345,10 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         self.pending = None;
         let now = self.now_s();
         // Best effort: a robot that cannot take the stop says so on the next tick.
-        let _ = self.control.robot.send_velocities(now, JointVelocities::ZERO);
+        let _ = self
+            .control
+            .robot
+            .send_velocities(now, JointVelocities::ZERO);
         self.flush();
     }
 }
@@ -374,7 +385,9 @@ pub fn run_headset<R: Robot>(
     let summary = result?;
     stopped.map_err(|e| XrError::App(format!("cannot stop the robot: {e}")))?;
     if let Some(e) = app.write_error.take() {
-        return Err(XrError::App(format!("cannot write the trace or frame log: {e}")));
+        return Err(XrError::App(format!(
+            "cannot write the trace or frame log: {e}"
+        )));
     }
     Ok(summary)
 }

@@ -84,9 +84,21 @@ fn rot_y(a: f64) -> M3 {
 /// A unit quaternion (x, y, z, w) as a rotation matrix.
 fn quat_matrix([x, y, z, w]: [f64; 4]) -> M3 {
     [
-        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
-        [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
-        [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - z * w),
+            2.0 * (x * z + y * w),
+        ],
+        [
+            2.0 * (x * y + z * w),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - x * w),
+        ],
+        [
+            2.0 * (x * z - y * w),
+            2.0 * (y * z + x * w),
+            1.0 - 2.0 * (x * x + y * y),
+        ],
     ]
 }
 
@@ -133,18 +145,31 @@ fn rig_from_defaults() -> Rig {
 
 /// Eq. 1 inverse, eq. 2 and the centre offset: the quad layer's rotation,
 /// centre and size for eye `e` (0 left, 1 right).
-fn expected_quad(rig: &Rig, e: usize, tilt_deg: f64, version_deg: f64, vergence_deg: f64) -> (M3, [f64; 3], [f64; 2]) {
+fn expected_quad(
+    rig: &Rig,
+    e: usize,
+    tilt_deg: f64,
+    version_deg: f64,
+    vergence_deg: f64,
+) -> (M3, [f64; 3], [f64; 2]) {
     let axial_deg = if e == 0 {
         -version_deg - vergence_deg / 2.0
     } else {
         -version_deg + vergence_deg / 2.0
     };
-    let r = mul(&rot_x(tilt_deg.to_radians()), &rot_y(axial_deg.to_radians()));
+    let r = mul(
+        &rot_x(tilt_deg.to_radians()),
+        &rot_y(axial_deg.to_radians()),
+    );
     let c = &rig.cameras[e];
     let pz = rig.depth_m;
     let side = if e == 0 { -1.0 } else { 1.0 };
     let p = [side * rig.icd_m / 2.0, 0.0, 0.0];
-    let centre_in_eye = [(c.w / 2.0 - c.cx) * pz.abs() / c.fx, (c.cy - c.h / 2.0) * pz.abs() / c.fy, pz];
+    let centre_in_eye = [
+        (c.w / 2.0 - c.cx) * pz.abs() / c.fx,
+        (c.cy - c.h / 2.0) * pz.abs() / c.fy,
+        pz,
+    ];
     let offset = apply(&r, centre_in_eye);
     let t = [p[0] + offset[0], p[1] + offset[1], p[2] + offset[2]];
     (r, t, [c.w * pz.abs() / c.fx, c.h * pz.abs() / c.fy])
@@ -172,7 +197,8 @@ impl DumpFrame {
 
     fn float(&self, layer: usize, name: &str) -> f64 {
         let v = self.field(layer, name);
-        v.parse().unwrap_or_else(|_| panic!("dump: layers[{layer}]->{name} = {v:?} is no number"))
+        v.parse()
+            .unwrap_or_else(|_| panic!("dump: layers[{layer}]->{name} = {v:?} is no number"))
     }
 }
 
@@ -199,15 +225,23 @@ fn value_of(line: &str) -> Option<(&str, &str)> {
 fn parse_end_frame(lines: &[&str]) -> DumpFrame {
     let mut f = DumpFrame::default();
     for line in lines {
-        let Some((name, value)) = value_of(line) else { continue };
+        let Some((name, value)) = value_of(line) else {
+            continue;
+        };
         if name == "frameEndInfo->displayTime" {
             f.display_time_ns = value.parse().expect("displayTime");
         } else if name == "frameEndInfo->layerCount" {
-            f.layer_count = u64::from_str_radix(value.trim_start_matches("0x"), 16).expect("layerCount");
+            f.layer_count =
+                u64::from_str_radix(value.trim_start_matches("0x"), 16).expect("layerCount");
         } else if let Some(rest) = name.strip_prefix("frameEndInfo->layers[") {
-            let Some((index, field)) = rest.split_once("]->") else { continue };
+            let Some((index, field)) = rest.split_once("]->") else {
+                continue;
+            };
             let index: usize = index.parse().expect("layer index");
-            f.layers.entry(index).or_default().insert(field.to_owned(), value.to_owned());
+            f.layers
+                .entry(index)
+                .or_default()
+                .insert(field.to_owned(), value.to_owned());
         }
     }
     f
@@ -228,18 +262,33 @@ struct Run {
 /// is given, kills monado-service once that many frames are logged and starts it again.
 fn run_headset(dir: &Path, scenario: &Path, restart_after_frames: Option<usize>) -> Run {
     let start = monado(&["start"]);
-    assert!(start.status.success(), "monado.sh start: {}", String::from_utf8_lossy(&start.stderr));
+    assert!(
+        start.status.success(),
+        "monado.sh start: {}",
+        String::from_utf8_lossy(&start.stderr)
+    );
     let p = |name: &str| dir.join(name).display().to_string();
-    let (frames, trace, dump, validation) = (p("frames.jsonl"), p("trace.jsonl"), p("dump.txt"), p("validation.txt"));
+    let (frames, trace, dump, validation) = (
+        p("frames.jsonl"),
+        p("trace.jsonl"),
+        p("dump.txt"),
+        p("validation.txt"),
+    );
     let exe = env!("CARGO_BIN_EXE_gazexr");
     let mut child = Command::new("bash")
         .arg(script())
         .args(["exec", "--bind", &dir.display().to_string()])
-        .args(["--env", "XR_ENABLE_API_LAYERS=XR_APILAYER_LUNARG_core_validation:XR_APILAYER_LUNARG_api_dump"])
+        .args([
+            "--env",
+            "XR_ENABLE_API_LAYERS=XR_APILAYER_LUNARG_core_validation:XR_APILAYER_LUNARG_api_dump",
+        ])
         .args(["--env", "XR_API_DUMP_EXPORT_TYPE=text"])
         .args(["--env", &format!("XR_API_DUMP_FILE_NAME={dump}")])
         .args(["--env", "XR_CORE_VALIDATION_EXPORT_TYPE=text"])
-        .args(["--env", &format!("XR_CORE_VALIDATION_FILE_NAME={validation}")])
+        .args([
+            "--env",
+            &format!("XR_CORE_VALIDATION_FILE_NAME={validation}"),
+        ])
         .args(["--", exe, "headset"])
         .args(["--gaze", &format!("scenario:{}", scenario.display())])
         .args(["--exit-after-frames", &FRAMES.to_string()])
@@ -274,7 +323,11 @@ fn run_headset(dir: &Path, scenario: &Path, restart_after_frames: Option<usize>)
         assert!(monado(&["stop"]).status.success(), "monado.sh stop");
         std::thread::sleep(Duration::from_millis(1500));
         let again = monado(&["start"]);
-        assert!(again.status.success(), "monado.sh start again: {}", String::from_utf8_lossy(&again.stderr));
+        assert!(
+            again.status.success(),
+            "monado.sh start again: {}",
+            String::from_utf8_lossy(&again.stderr)
+        );
     }
     let deadline = Instant::now() + Duration::from_secs(240);
     let status = loop {
@@ -293,7 +346,9 @@ fn run_headset(dir: &Path, scenario: &Path, restart_after_frames: Option<usize>)
         std::fs::read_to_string(path)
             .unwrap_or_default()
             .lines()
-            .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{path}: bad line {l:?}: {e}")))
+            .map(|l| {
+                serde_json::from_str(l).unwrap_or_else(|e| panic!("{path}: bad line {l:?}: {e}"))
+            })
             .collect()
     };
     Run {
@@ -312,11 +367,14 @@ fn pair_frames<'a>(run: &'a Run, dumped: &'a [DumpFrame]) -> Vec<(&'a Value, &'a
     let mut cursor = 0;
     for record in &run.frames {
         let t_s = record["display_time_s"].as_f64().expect("display_time_s");
-        let found = dumped[cursor..]
-            .iter()
-            .position(|d| d.layer_count > 0 && (d.display_time_ns as f64 * 1e-9 - t_s).abs() < 1e-6);
+        let found = dumped[cursor..].iter().position(|d| {
+            d.layer_count > 0 && (d.display_time_ns as f64 * 1e-9 - t_s).abs() < 1e-6
+        });
         let Some(offset) = found else {
-            panic!("frame {} (display time {t_s} s) is not in the API dump", record["frame"]);
+            panic!(
+                "frame {} (display time {t_s} s) is not in the API dump",
+                record["frame"]
+            );
         };
         pairs.push((record, &dumped[cursor + offset]));
         cursor += offset + 1;
@@ -344,15 +402,28 @@ fn reference_space_types(calls: &[(String, Vec<&str>)]) -> Vec<String> {
 fn check_quads(rig: &Rig, record: &Value, dumped: &DumpFrame) {
     let frame = &record["frame"];
     assert_eq!(dumped.layer_count, 2, "frame {frame}: {dumped:?}");
-    for (i, layer) in record["layers"].as_array().expect("layers").iter().enumerate() {
+    for (i, layer) in record["layers"]
+        .as_array()
+        .expect("layers")
+        .iter()
+        .enumerate()
+    {
         let e = match layer["eye"].as_str() {
             Some("left") => 0,
             Some("right") => 1,
             other => panic!("frame {frame}: layer eye {other:?}"),
         };
-        assert_eq!(dumped.field(i, "type"), "XR_TYPE_COMPOSITION_LAYER_QUAD", "frame {frame}");
+        assert_eq!(
+            dumped.field(i, "type"),
+            "XR_TYPE_COMPOSITION_LAYER_QUAD",
+            "frame {frame}"
+        );
         // XR_EYE_VISIBILITY_LEFT = 1, RIGHT = 2.
-        assert_eq!(dumped.field(i, "eyeVisibility"), ["1", "2"][e], "frame {frame} layer {i}");
+        assert_eq!(
+            dumped.field(i, "eyeVisibility"),
+            ["1", "2"][e],
+            "frame {frame} layer {i}"
+        );
         let a = &layer["pose_deg"];
         let (r, t, size) = expected_quad(
             rig,
@@ -375,9 +446,15 @@ fn check_quads(rig: &Rig, record: &Value, dumped: &DumpFrame) {
         }
         let p = ["x", "y", "z"].map(|c| dumped.float(i, &format!("pose.position.{c}")));
         for k in 0..3 {
-            assert!((p[k] - t[k]).abs() < 2e-5, "frame {frame} eye {e}: position {p:?} vs eq. 2 {t:?}");
+            assert!(
+                (p[k] - t[k]).abs() < 2e-5,
+                "frame {frame} eye {e}: position {p:?} vs eq. 2 {t:?}"
+            );
         }
-        let s = [dumped.float(i, "size.width"), dumped.float(i, "size.height")];
+        let s = [
+            dumped.float(i, "size.width"),
+            dumped.float(i, "size.height"),
+        ];
         assert!(
             (s[0] - size[0]).abs() < 2e-5 && (s[1] - size[1]).abs() < 2e-5,
             "frame {frame} eye {e}: size {s:?} vs {size:?}"
@@ -410,21 +487,46 @@ fn headset_on_monado() {
 
     let run = run_headset(&dir, &scenario, Some(140));
     let log = &run.stderr;
-    assert!(run.status.success(), "gazexr headset exit {:?}; log:\n{log}", run.status);
+    assert!(
+        run.status.success(),
+        "gazexr headset exit {:?}; log:\n{log}",
+        run.status
+    );
 
     // Session lifecycle as gazexr saw it.
-    assert!(log.contains("session state FOCUSED"), "never FOCUSED:\n{log}");
-    assert!(log.contains("session state EXITING"), "no clean exit:\n{log}");
+    assert!(
+        log.contains("session state FOCUSED"),
+        "never FOCUSED:\n{log}"
+    );
+    assert!(
+        log.contains("session state EXITING"),
+        "no clean exit:\n{log}"
+    );
     // The simulated HMD has no gaze device: said once, and the fallback drives the eyes.
     assert_eq!(log.matches("no OpenXR eye gaze").count(), 1, "{log}");
     assert!(log.contains("supportsEyeGazeInteraction false"), "{log}");
-    assert!(log.contains("gaze from the fallback source: scenario"), "{log}");
+    assert!(
+        log.contains("gaze from the fallback source: scenario"),
+        "{log}"
+    );
     assert!(run.frames.iter().all(|f| f["gaze_source"] == "scenario"));
 
     // The validation layer ran and found nothing wrong.
-    assert!(run.validation.contains("Core Validation Layer is initialized"), "validation layer did not run");
-    let errors: Vec<&str> = run.validation.lines().filter(|l| l.contains("VALID_ERROR")).collect();
-    assert!(errors.is_empty(), "core validation errors:\n{}", errors.join("\n"));
+    assert!(
+        run.validation
+            .contains("Core Validation Layer is initialized"),
+        "validation layer did not run"
+    );
+    let errors: Vec<&str> = run
+        .validation
+        .lines()
+        .filter(|l| l.contains("VALID_ERROR"))
+        .collect();
+    assert!(
+        errors.is_empty(),
+        "core validation errors:\n{}",
+        errors.join("\n")
+    );
 
     // Every xrEndFrame the runtime got, and the VIEW spaces the quads must be in.
     let calls = dump_calls(&run.dump);
@@ -436,18 +538,41 @@ fn headset_on_monado() {
     let space_types = reference_space_types(&calls);
     assert!(!space_types.is_empty(), "the dump shows no reference space");
     // XR_REFERENCE_SPACE_TYPE_VIEW = 1.
-    assert!(space_types.iter().all(|t| t == "1"), "non-VIEW reference spaces: {space_types:?}");
-    assert!(!calls.iter().any(|(n, _)| n == "xrCreateActionSpace"), "an action space was created");
+    assert!(
+        space_types.iter().all(|t| t == "1"),
+        "non-VIEW reference spaces: {space_types:?}"
+    );
+    assert!(
+        !calls.iter().any(|(n, _)| n == "xrCreateActionSpace"),
+        "an action space was created"
+    );
     for d in dumped.iter().filter(|d| d.layer_count > 0) {
-        assert_eq!(d.layer_count, 2, "an xrEndFrame with other than two layers: {d:?}");
-        assert_eq!(d.field(0, "space"), d.field(1, "space"), "the two quads in different spaces");
+        assert_eq!(
+            d.layer_count, 2,
+            "an xrEndFrame with other than two layers: {d:?}"
+        );
+        assert_eq!(
+            d.field(0, "space"),
+            d.field(1, "space"),
+            "the two quads in different spaces"
+        );
     }
 
     // >= 100 frames, each paired with its xrEndFrame and posed by eq. 2.
     let pairs = pair_frames(&run, &dumped);
-    assert!(pairs.len() as u64 >= FRAMES, "{} frames logged", pairs.len());
-    let focused = pairs.iter().filter(|(r, _)| r["state"] == "FOCUSED").count();
-    assert!(focused >= 100, "only {focused} frames submitted while FOCUSED");
+    assert!(
+        pairs.len() as u64 >= FRAMES,
+        "{} frames logged",
+        pairs.len()
+    );
+    let focused = pairs
+        .iter()
+        .filter(|(r, _)| r["state"] == "FOCUSED")
+        .count();
+    assert!(
+        focused >= 100,
+        "only {focused} frames submitted while FOCUSED"
+    );
     for (record, d) in &pairs {
         check_quads(&rig, record, d);
     }
@@ -455,23 +580,44 @@ fn headset_on_monado() {
     // The eyes moved with the scenario, and the quads with them.
     let version: Vec<f64> = pairs
         .iter()
-        .map(|(r, _)| r["layers"][0]["pose_deg"]["version_deg"].as_f64().expect("version"))
+        .map(|(r, _)| {
+            r["layers"][0]["pose_deg"]["version_deg"]
+                .as_f64()
+                .expect("version")
+        })
         .collect();
-    let (lo, hi) = version.iter().fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+    let (lo, hi) = version
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
     assert!(hi - lo > 10.0, "version only spanned {lo:.2}..{hi:.2} deg");
-    let x: Vec<f64> = pairs.iter().map(|(_, d)| d.float(0, "pose.position.x")).collect();
-    let (xlo, xhi) = x.iter().fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
-    assert!(xhi - xlo > 0.1, "the left quad's centre only moved {:.3} m", xhi - xlo);
+    let x: Vec<f64> = pairs
+        .iter()
+        .map(|(_, d)| d.float(0, "pose.position.x"))
+        .collect();
+    let (xlo, xhi) = x
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+    assert!(
+        xhi - xlo > 0.1,
+        "the left quad's centre only moved {:.3} m",
+        xhi - xlo
+    );
     let commanded = run.trace.iter().any(|r| {
         r["gaze"]["left"].is_object()
-            && r["command"]["version_deg_s"].as_f64().is_some_and(|v| v.abs() > 1.0)
+            && r["command"]["version_deg_s"]
+                .as_f64()
+                .is_some_and(|v| v.abs() > 1.0)
     });
     assert!(commanded, "the fallback gaze never drove a version command");
 
     // Killed and restarted mid-run: a second session submitted frames again.
     assert!(log.contains("runtime back"), "no recovery:\n{log}");
     let second: Vec<_> = pairs.iter().filter(|(r, _)| r["session"] == 2).collect();
-    assert!(second.len() >= 50, "only {} frames after the restart", second.len());
+    assert!(
+        second.len() >= 50,
+        "only {} frames after the restart",
+        second.len()
+    );
     assert!(
         second.iter().any(|(r, _)| r["state"] == "FOCUSED"),
         "the second session never reached FOCUSED"

@@ -65,7 +65,10 @@ impl EyeGaze {
         let action = action_set.create_action::<xr::Posef>("eye_gaze", "Eye gaze", &[])?;
         instance.suggest_interaction_profile_bindings(
             instance.string_to_path(PROFILE)?,
-            &[xr::Binding::new(&action, instance.string_to_path(GAZE_POSE)?)],
+            &[xr::Binding::new(
+                &action,
+                instance.string_to_path(GAZE_POSE)?,
+            )],
         )?;
         session.attach_action_sets(&[&action_set])?;
         let space = action.create_space(session, xr::Path::NULL, xr::Posef::IDENTITY)?;

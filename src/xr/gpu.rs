@@ -4,7 +4,7 @@
 //! This is the only place that touches raw Vulkan handles. It must not know
 //! about quads, gaze or the robot.
 
-use std::ffi::{c_char, CStr};
+use std::ffi::c_char;
 
 use ash::vk::{self, Handle as _};
 use openxr as xr;
@@ -77,8 +77,9 @@ impl XrGpu {
             .map_err(|e| XrError::Gpu(format!("cannot load the Vulkan loader: {e}")))?;
 
         let flags = wgpu::InstanceFlags::empty();
-        let instance_exts = hal::vulkan::Instance::desired_extensions(&vk_entry, api_version, flags)
-            .map_err(|e| XrError::Gpu(format!("Vulkan instance extensions: {e}")))?;
+        let instance_exts =
+            hal::vulkan::Instance::desired_extensions(&vk_entry, api_version, flags)
+                .map_err(|e| XrError::Gpu(format!("Vulkan instance extensions: {e}")))?;
         let instance_ext_ptrs: Vec<*const c_char> =
             instance_exts.iter().map(|e| e.as_ptr()).collect();
         let app_name = c"gazexr";
@@ -98,13 +99,19 @@ impl XrGpu {
         let raw_instance = unsafe {
             instance.create_vulkan_instance(
                 system,
-                std::mem::transmute::<vk::PFN_vkGetInstanceProcAddr, xr::sys::platform::VkGetInstanceProcAddr>(
-                    get_instance_proc_addr,
-                ),
+                std::mem::transmute::<
+                    vk::PFN_vkGetInstanceProcAddr,
+                    xr::sys::platform::VkGetInstanceProcAddr,
+                >(get_instance_proc_addr),
                 &create_info as *const vk::InstanceCreateInfo as *const _,
             )
         }?
-        .map_err(|r| vk_err("xrCreateVulkanInstanceKHR: vkCreateInstance failed", vk::Result::from_raw(r)))?;
+        .map_err(|r| {
+            vk_err(
+                "xrCreateVulkanInstanceKHR: vkCreateInstance failed",
+                vk::Result::from_raw(r),
+            )
+        })?;
         let vk_instance_handle = vk::Instance::from_raw(raw_instance as u64);
         // SAFETY: the handle was just created from this entry.
         let ash_instance = unsafe { ash::Instance::load(vk_entry.static_fn(), vk_instance_handle) };
@@ -148,7 +155,9 @@ impl XrGpu {
         let features = wgpu::Features::empty();
         let device_exts = exposed.adapter.required_device_extensions(features);
         let device_ext_ptrs: Vec<*const c_char> = device_exts.iter().map(|e| e.as_ptr()).collect();
-        let mut phd_features = exposed.adapter.physical_device_features(&device_exts, features);
+        let mut phd_features = exposed
+            .adapter
+            .physical_device_features(&device_exts, features);
         let priorities = [1.0f32];
         let queue_infos = [vk::DeviceQueueCreateInfo::default()
             .queue_family_index(family_index)
@@ -162,14 +171,20 @@ impl XrGpu {
         let raw_device = unsafe {
             instance.create_vulkan_device(
                 system,
-                std::mem::transmute::<vk::PFN_vkGetInstanceProcAddr, xr::sys::platform::VkGetInstanceProcAddr>(
-                    get_instance_proc_addr,
-                ),
+                std::mem::transmute::<
+                    vk::PFN_vkGetInstanceProcAddr,
+                    xr::sys::platform::VkGetInstanceProcAddr,
+                >(get_instance_proc_addr),
                 raw_phd,
                 &device_create as *const vk::DeviceCreateInfo as *const _,
             )
         }?
-        .map_err(|r| vk_err("xrCreateVulkanDeviceKHR: vkCreateDevice failed", vk::Result::from_raw(r)))?;
+        .map_err(|r| {
+            vk_err(
+                "xrCreateVulkanDeviceKHR: vkCreateDevice failed",
+                vk::Result::from_raw(r),
+            )
+        })?;
         let vk_device_handle = vk::Device::from_raw(raw_device as u64);
         // SAFETY: the device was just created on this instance.
         let ash_device = unsafe { ash::Device::load(ash_instance.fp_v1_0(), vk_device_handle) };
@@ -292,16 +307,20 @@ fn texture_uses(usage: wgpu::TextureUsages) -> wgpu::TextureUses {
 
 /// Vulkan format codes used for swapchains, paired with their wgpu format, best first.
 pub const SWAPCHAIN_FORMATS: [(i64, wgpu::TextureFormat); 4] = [
-    (vk::Format::R8G8B8A8_SRGB.as_raw() as i64, wgpu::TextureFormat::Rgba8UnormSrgb),
-    (vk::Format::B8G8R8A8_SRGB.as_raw() as i64, wgpu::TextureFormat::Bgra8UnormSrgb),
-    (vk::Format::R8G8B8A8_UNORM.as_raw() as i64, wgpu::TextureFormat::Rgba8Unorm),
-    (vk::Format::B8G8R8A8_UNORM.as_raw() as i64, wgpu::TextureFormat::Bgra8Unorm),
+    (
+        vk::Format::R8G8B8A8_SRGB.as_raw() as i64,
+        wgpu::TextureFormat::Rgba8UnormSrgb,
+    ),
+    (
+        vk::Format::B8G8R8A8_SRGB.as_raw() as i64,
+        wgpu::TextureFormat::Bgra8UnormSrgb,
+    ),
+    (
+        vk::Format::R8G8B8A8_UNORM.as_raw() as i64,
+        wgpu::TextureFormat::Rgba8Unorm,
+    ),
+    (
+        vk::Format::B8G8R8A8_UNORM.as_raw() as i64,
+        wgpu::TextureFormat::Bgra8Unorm,
+    ),
 ];
-
-/// Name of a Vulkan extension list, for logs.
-pub fn names(exts: &[&CStr]) -> String {
-    exts.iter()
-        .map(|e| e.to_string_lossy())
-        .collect::<Vec<_>>()
-        .join(" ")
-}

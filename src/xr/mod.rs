@@ -110,7 +110,11 @@ impl Pose {
         let o = p.orientation;
         Pose {
             rotation: DQuat::from_xyzw(o.x.into(), o.y.into(), o.z.into(), o.w.into()),
-            translation_m: DVec3::new(p.position.x.into(), p.position.y.into(), p.position.z.into()),
+            translation_m: DVec3::new(
+                p.position.x.into(),
+                p.position.y.into(),
+                p.position.z.into(),
+            ),
         }
     }
 }

@@ -13,9 +13,7 @@ use openxr as xr;
 use super::gaze::{system_supports_eye_gaze, EyeGaze};
 use super::gpu::XrGpu;
 use super::swapchain::QuadSwapchain;
-use super::{
-    Eye, FrameInfo, HeadsetApp, Pose, SessionState, ViewInfo, XrError,
-};
+use super::{Eye, FrameInfo, HeadsetApp, Pose, SessionState, ViewInfo, XrError};
 
 const VIEW_TYPE: xr::ViewConfigurationType = xr::ViewConfigurationType::PRIMARY_STEREO;
 
@@ -220,8 +218,8 @@ impl Connection {
             props.runtime_name, props.runtime_version, system_props.system_name
         ));
 
-        let gaze_device = wanted.ext_eye_gaze_interaction
-            && system_supports_eye_gaze(&instance, system)?;
+        let gaze_device =
+            wanted.ext_eye_gaze_interaction && system_supports_eye_gaze(&instance, system)?;
         if !gaze_device && !*gaze_missing_logged {
             let why = if !opts.use_eye_gaze {
                 "not requested"
@@ -230,7 +228,9 @@ impl Connection {
             } else {
                 "the system reports no eye gaze device (supportsEyeGazeInteraction false)"
             };
-            app.log(&format!("no OpenXR eye gaze: {why}; using the fallback gaze source"));
+            app.log(&format!(
+                "no OpenXR eye gaze: {why}; using the fallback gaze source"
+            ));
             *gaze_missing_logged = true;
         }
 
@@ -242,8 +242,14 @@ impl Connection {
             )));
         }
         let view_sizes_px = [
-            (views[0].recommended_image_rect_width, views[0].recommended_image_rect_height),
-            (views[1].recommended_image_rect_width, views[1].recommended_image_rect_height),
+            (
+                views[0].recommended_image_rect_width,
+                views[0].recommended_image_rect_height,
+            ),
+            (
+                views[1].recommended_image_rect_width,
+                views[1].recommended_image_rect_height,
+            ),
         ];
         let blend_modes = instance.enumerate_environment_blend_modes(system, VIEW_TYPE)?;
         let blend_mode = if blend_modes.contains(&xr::EnvironmentBlendMode::OPAQUE) {
@@ -255,7 +261,10 @@ impl Connection {
         };
 
         let gpu = XrGpu::new(&instance, system)?;
-        app.log(&format!("Vulkan device from the runtime: {}", gpu.adapter_name));
+        app.log(&format!(
+            "Vulkan device from the runtime: {}",
+            gpu.adapter_name
+        ));
         // SAFETY: the session info holds the runtime's own Vulkan handles for this system,
         // and `gpu` outlives the session (Connection's field order).
         let (session, frame_waiter, frame_stream) =
@@ -277,7 +286,10 @@ impl Connection {
         for eye in Eye::BOTH {
             let (w, h) = app.image_size_px(eye);
             if w == 0 || h == 0 {
-                return Err(XrError::App(format!("the {} camera image is {w}x{h} px", eye.name())));
+                return Err(XrError::App(format!(
+                    "the {} camera image is {w}x{h} px",
+                    eye.name()
+                )));
             }
             swapchains.push(QuadSwapchain::new(
                 &session,
@@ -344,9 +356,10 @@ impl Connection {
                     xr::Event::InstanceLossPending(_) => {
                         return Ok(Ended::Lost("instance loss pending".into()))
                     }
-                    xr::Event::EventsLost(e) => {
-                        app.log(&format!("the runtime dropped {} events", e.lost_event_count()))
-                    }
+                    xr::Event::EventsLost(e) => app.log(&format!(
+                        "the runtime dropped {} events",
+                        e.lost_event_count()
+                    )),
                     _ => {}
                 }
             }
@@ -384,7 +397,9 @@ impl Connection {
         }
         let views = self.locate_views(time)?;
         let gaze = match &self.gaze {
-            Some(g) if state == SessionState::Focused => g.locate(&self.session, &self.view_space, time)?,
+            Some(g) if state == SessionState::Focused => {
+                g.locate(&self.session, &self.view_space, time)?
+            }
             _ => None,
         };
         let info = FrameInfo {
@@ -445,7 +460,9 @@ impl Connection {
     }
 
     fn locate_views(&self, time: xr::Time) -> Result<Option<[ViewInfo; 2]>, XrError> {
-        let (flags, views) = self.session.locate_views(VIEW_TYPE, time, &self.view_space)?;
+        let (flags, views) = self
+            .session
+            .locate_views(VIEW_TYPE, time, &self.view_space)?;
         let valid = xr::ViewStateFlags::ORIENTATION_VALID | xr::ViewStateFlags::POSITION_VALID;
         if !flags.contains(valid) || views.len() != 2 {
             return Ok(None);

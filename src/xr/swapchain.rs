@@ -128,7 +128,10 @@ impl QuadSwapchain {
         let index = self.swapchain.acquire_image()? as usize;
         self.swapchain.wait_image(xr::Duration::INFINITE)?;
         let texture = self.textures.get(index).ok_or_else(|| {
-            XrError::Gpu(format!("the runtime acquired image {index} of {}", self.textures.len()))
+            XrError::Gpu(format!(
+                "the runtime acquired image {index} of {}",
+                self.textures.len()
+            ))
         })?;
         if let QuadImage::Image(img) = image {
             let rgba_owned;
@@ -155,7 +158,9 @@ impl QuadSwapchain {
         let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
         let mut encoder = gpu
             .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("quad-fill") });
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("quad-fill"),
+            });
         if let QuadImage::Texture(source) = image {
             encoder.copy_texture_to_texture(
                 source.as_image_copy(),
