@@ -119,7 +119,13 @@ impl Controller {
             image_rate_rad_s.map(|_, r| r.y),
             image_rate_rad_s.map(|_, r| r.x),
         );
-        let command = self.saturate(&unsaturated, measured);
+        // A reading that cannot be trusted moves nothing, not even back
+        // from beyond a limit.
+        let command = if measured.is_finite() {
+            self.saturate(&unsaturated, measured)
+        } else {
+            JointVelocities::ZERO
+        };
         TickOutput {
             hit_m,
             hit_px: hit_m.map(|eye, hit| hit.map(|p| self.rig.hit_to_pixel(eye, p))),

@@ -1,0 +1,124 @@
+//! The `gazexr` binary as a user runs it: sim, replay, config, help.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn gazexr(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_gazexr"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("gazexr-cli-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+#[test]
+fn sim_trace_replays_to_the_same_commands_through_the_binary() {
+    let dir = temp_dir("replay");
+    let trace = dir.join("sim.jsonl");
+    let replayed = dir.join("replayed.jsonl");
+    let out = gazexr(&["sim", "--trace", trace.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let summary = text(&out.stdout);
+    assert!(summary.contains("world-lock"), "{summary}");
+    let out = gazexr(&["replay", trace.to_str().unwrap(), "--out", replayed.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let a = std::fs::read_to_string(&trace).unwrap();
+    let b = std::fs::read_to_string(&replayed).unwrap();
+    assert_eq!(a.lines().count(), b.lines().count());
+    for (x, y) in a.lines().zip(b.lines()) {
+        let x: serde_json::Value = serde_json::from_str(x).unwrap();
+        let y: serde_json::Value = serde_json::from_str(y).unwrap();
+        assert_eq!(x["command"], y["command"]);
+        assert_eq!(x["deadzone"], y["deadzone"]);
+        assert_eq!(x["hit_px"], y["hit_px"]);
+    }
+}
+
+#[test]
+fn a_malformed_replay_line_names_its_line_and_field() {
+    let dir = temp_dir("malformed");
+    let input = dir.join("bad.jsonl");
+    let good = r#"{"t_s": 0.0, "gaze": {"left": null, "right": null}, "measured": {"tilt_deg": 0, "version_deg": 0, "vergence_deg": 0}}"#;
+    let bad = r#"{"t_s": 0.01, "gaze": {"left": {"origin_m": [0, 0, 0], "direction": [0, "x", -1]}, "right": null}, "measured": {"tilt_deg": 0, "version_deg": 0, "vergence_deg": 0}}"#;
+    std::fs::write(&input, format!("{good}\n{good}\n{bad}\n")).unwrap();
+    let out = gazexr(&["replay", input.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = text(&out.stderr);
+    assert!(err.contains("line 3: gaze.left.direction[1]: invalid type"), "{err}");
+    assert!(out.stdout.is_empty(), "nothing is written from a bad input");
+
+    std::fs::write(&input, format!("{good}\n{{\"t_s\": 0.02, \"gaze\": {{}}}}\n")).unwrap();
+    let err = text(&gazexr(&["replay", input.to_str().unwrap()]).stderr);
+    assert!(err.contains("line 2: (line): missing field `measured`"), "{err}");
+
+    std::fs::write(&input, "{\"t_s\": 0.0,\n").unwrap();
+    let out = gazexr(&["replay", input.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("line 1: not valid JSON"), "{}", text(&out.stderr));
+}
+
+#[test]
+fn a_bad_config_stops_everything_with_exit_code_2() {
+    let dir = temp_dir("config");
+    let config = dir.join("bad.json");
+    std::fs::write(&config, r#"{"cameras": {"left": {"fx_px": -3}}}"#).unwrap();
+    let plot = dir.join("never.png");
+    let out = gazexr(&["sim", "--config", config.to_str().unwrap(), "--plot", plot.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = text(&out.stderr);
+    assert!(err.contains("cameras.left.fx_px: must be > 0, got -3"), "{err}");
+    assert!(!plot.exists(), "nothing runs on a bad config");
+}
+
+#[test]
+fn sim_plot_is_a_picture_of_the_run() {
+    let dir = temp_dir("plot");
+    let plot = dir.join("sim.png");
+    let out = gazexr(&["sim", "--plot", plot.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let img = image::open(&plot).unwrap().to_rgb8();
+    assert_eq!(img.dimensions(), (1200, 1400));
+    // The series colours are drawn (blue, red), and text (dark pixels).
+    let count = |rgb: [u8; 3]| img.pixels().filter(|p| p.0 == rgb).count();
+    assert!(count([31, 119, 180]) > 2000, "blue series");
+    assert!(count([214, 39, 40]) > 2000, "red series");
+    assert!(img.pixels().filter(|p| p.0.iter().all(|c| *c < 60)).count() > 2000, "labels");
+}
+
+#[test]
+fn help_explains_the_commands() {
+    let out = gazexr(&["--help"]);
+    let help = text(&out.stdout);
+    for word in ["sim", "replay", "--config"] {
+        assert!(help.contains(word), "{help}");
+    }
+    let help = text(&gazexr(&["sim", "--help"]).stdout);
+    assert!(help.contains("--scenario") && help.contains("azimuth"), "{help}");
+}
+
+#[test]
+fn a_custom_scenario_runs_and_a_bad_one_is_named() {
+    let dir = temp_dir("scenario");
+    let good = dir.join("good.json");
+    std::fs::write(
+        &good,
+        r#"{"duration_s": 4.0, "fixations": [{"t_s": 0.0, "azimuth_deg": -10.0, "elevation_deg": 5.0, "distance_m": 0.6}], "blinks": [{"t_s": 1.0, "duration_s": 0.1}]}"#,
+    )
+    .unwrap();
+    let out = gazexr(&["sim", "--scenario", good.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let bad = dir.join("bad.json");
+    std::fs::write(&bad, r#"{"duration_s": 4.0, "fixations": [{"t_s": 0.0, "azimuth_deg": 100.0, "elevation_deg": 5.0}]}"#).unwrap();
+    let out = gazexr(&["sim", "--scenario", bad.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(text(&out.stderr).contains("fixations[0].azimuth_deg: must be within ±90, got 100"), "{}", text(&out.stderr));
+}

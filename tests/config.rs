@@ -1,0 +1,89 @@
+//! Config loading: defaults, overrides, and one clear message per kind of error.
+
+use gazexr::config::{Config, ConfigError};
+
+fn error_of(json: &str) -> String {
+    match Config::from_json_str(json) {
+        Ok(_) => panic!("{json} must be refused"),
+        Err(e) => e.to_string(),
+    }
+}
+
+#[test]
+fn defaults_are_the_icub3_values() {
+    let c = Config::default();
+    assert_eq!(c.control.period_s, 0.01);
+    assert_eq!(c.control.gain, 2.0);
+    assert_eq!(c.control.deadzone_m, 0.02);
+    assert_eq!(c.limits.version_deg, [-25.0, 25.0]);
+    assert_eq!(c.display.quad_depth_m, -0.8);
+    assert_eq!(c.cameras.right.fy_px, 751.3);
+    let cam = c.cameras.left.intrinsics();
+    assert_eq!((cam.cx_px, cam.cy_px), (512.0, 384.0));
+}
+
+#[test]
+fn a_subset_overrides_only_itself() {
+    let c = Config::from_json_str(r#"{"control": {"gain": 3.5}, "cameras": {"left": {"cx_px": 500}}}"#).unwrap();
+    assert_eq!(c.control.gain, 3.5);
+    assert_eq!(c.control.deadzone_m, 0.02, "siblings keep their defaults");
+    assert_eq!(c.cameras.left.cx_px, Some(500.0));
+    assert_eq!(c.cameras.left.fx_px, 726.4);
+}
+
+#[test]
+fn out_of_range_names_field_rule_and_value() {
+    assert_eq!(
+        error_of(r#"{"cameras": {"left": {"fx_px": -3}}}"#),
+        "cameras.left.fx_px: must be > 0, got -3"
+    );
+    assert_eq!(
+        error_of(r#"{"display": {"quad_depth_m": 0.5}}"#),
+        "display.quad_depth_m: must be < 0 (in front of the viewer), got 0.5"
+    );
+    assert_eq!(
+        error_of(r#"{"control": {"deadzone_m": -0.01}}"#),
+        "control.deadzone_m: must be >= 0, got -0.01"
+    );
+}
+
+#[test]
+fn a_lower_limit_above_the_upper_one_is_refused() {
+    assert_eq!(
+        error_of(r#"{"limits": {"tilt_deg": [10, -10]}}"#),
+        "limits.tilt_deg: lower limit must not be above the upper one, got [10, -10]"
+    );
+}
+
+#[test]
+fn unknown_fields_are_named() {
+    let e = error_of(r#"{"control": {"gian": 2.0}}"#);
+    assert!(e.starts_with("control.gian: unknown field `gian`"), "{e}");
+    let e = error_of(r#"{"camera": {}}"#);
+    assert!(e.starts_with("camera: unknown field `camera`"), "{e}");
+}
+
+#[test]
+fn wrong_types_are_named() {
+    let e = error_of(r#"{"control": {"gain": "fast"}}"#);
+    assert!(e.starts_with("control.gain: invalid type: string \"fast\""), "{e}");
+    let e = error_of(r#"{"cameras": {"right": {"width_px": -640}}}"#);
+    assert!(e.starts_with("cameras.right.width_px: invalid value: integer `-640`"), "{e}");
+    let e = error_of(r#"{"limits": {"vergence_deg": [0]}}"#);
+    assert!(e.starts_with("limits.vergence_deg: invalid length 1"), "{e}");
+}
+
+#[test]
+fn bad_json_is_a_syntax_error_with_its_position() {
+    match Config::from_json_str("{\"control\": {\"gain\": 2.0,}}") {
+        Err(ConfigError::Syntax(e)) => assert_eq!(e.line(), 1),
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(error_of("[1, 2]"), "(top level): must be a JSON object");
+}
+
+#[test]
+fn a_missing_file_is_named() {
+    let e = Config::load(Some(std::path::Path::new("/nonexistent/gazexr.json"))).unwrap_err();
+    assert!(e.to_string().starts_with("cannot read config /nonexistent/gazexr.json"), "{e}");
+}

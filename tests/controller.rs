@@ -1,0 +1,142 @@
+//! The velocity law (eqs. 5-8) and saturation, by hand and under hostile input.
+
+mod common;
+use common::assert_close;
+use gazexr::config::Config;
+use gazexr::core::saturation::saturate_deg_s;
+use gazexr::core::{Controller, DeadZoneState, JointAngles, JointVelocities, Ray, Stereo};
+use glam::DVec3;
+use proptest::prelude::*;
+
+/// A controller with the dead zone released at once (T = 0).
+fn released_controller() -> (Config, Controller) {
+    let mut config = Config::default();
+    config.control.deadzone_release_s = 0.0;
+    let controller = Controller::new(config.control_params(), config.rig());
+    (config, controller)
+}
+
+/// A ray from the fictitious camera's centre that hits the straight-ahead
+/// quad of that eye at (x, y) on it.
+fn ray_to(config: &Config, eye: gazexr::core::Eye, x: f64, y: f64) -> Ray {
+    let rig = config.rig();
+    let origin = rig.eye_position(eye);
+    Ray::new(origin, DVec3::new(x, y, config.display.quad_depth_m))
+}
+
+#[test]
+fn velocity_law_by_hand() {
+    let (config, mut controller) = released_controller();
+    use gazexr::core::Eye::{Left, Right};
+    // Left hit (0.30, 0.40): ‖p‖ = 0.5, p̄ = (1 − 0.02/0.5)·p = 0.96·p = (0.288, 0.384).
+    // Right hit (0.0, −0.25): p̄ = (1 − 0.08)·p = (0, −0.23).
+    let gaze = Stereo::new(
+        Some(ray_to(&config, Left, 0.30, 0.40)),
+        Some(ray_to(&config, Right, 0.0, -0.25)),
+    );
+    let out = controller.tick(0.0, &gaze, &JointAngles::default());
+    assert_eq!(out.deadzone, Stereo::new(DeadZoneState::Move, DeadZoneState::Move));
+    // Eq. 5 with k = 2, |pz| = 0.8 (rad/s):
+    let (k, z): (f64, f64) = (2.0, 0.8);
+    let tilt_l = k * 0.384 / z;
+    let tilt_r = k * -0.23 / z;
+    let axial_l = -k * 0.288 / z;
+    let axial_r = -k * 0.0 / z;
+    // Eqs. 6-8.
+    let tilt = (tilt_r + tilt_l) / 2.0;
+    let version = -(axial_r + axial_l) / 2.0;
+    let vergence = axial_r - axial_l;
+    let u = out.unsaturated;
+    assert_close(u.tilt_deg_s, tilt.to_degrees(), 1e-9, "tilt");
+    assert_close(u.version_deg_s, version.to_degrees(), 1e-9, "version");
+    assert_close(u.vergence_deg_s, vergence.to_degrees(), 1e-9, "vergence");
+    // Hits as the trace reports them.
+    let hit = out.hit_m.left.unwrap();
+    assert_close(hit.x, 0.30, 1e-12, "hit x");
+    assert_close(hit.y, 0.40, 1e-12, "hit y");
+}
+
+#[test]
+fn looking_up_right_moves_the_eyes_up_right() {
+    let (config, mut controller) = released_controller();
+    let gaze = Stereo::from_fn(|eye| Some(ray_to(&config, eye, 0.2, 0.15)));
+    let out = controller.tick(0.0, &gaze, &JointAngles::default());
+    assert!(out.command.tilt_deg_s > 0.0, "up: + tilt");
+    assert!(out.command.version_deg_s > 0.0, "right: + version");
+    assert_close(out.command.vergence_deg_s, 0.0, 1e-9, "same on both eyes: no vergence");
+}
+
+#[test]
+fn saturation_by_hand() {
+    // Far from the limits the command passes (vmax 20, K 10/deg).
+    assert_close(saturate_deg_s(12.0, 0.0, [-20.0, 20.0], 20.0, 10.0), 12.0, 1e-12, "free");
+    assert_close(saturate_deg_s(50.0, 0.0, [-20.0, 20.0], 20.0, 10.0), 20.0, 1e-9, "vmax");
+    // 0.05° below the upper limit: hi = 20·tanh(0.5).
+    let hi = 20.0 * 0.5f64.tanh();
+    assert_close(saturate_deg_s(15.0, 19.95, [-20.0, 20.0], 20.0, 10.0), hi, 1e-12, "near the limit");
+    // Away from the limit stays allowed near it.
+    assert_close(saturate_deg_s(-15.0, 19.95, [-20.0, 20.0], 20.0, 10.0), -15.0, 1e-12, "away");
+    // Beyond the limit pushes back: hi = 20·tanh(−10) < 0.
+    let v = saturate_deg_s(5.0, 21.0, [-20.0, 20.0], 20.0, 10.0);
+    assert_close(v, 20.0 * (-10.0f64).tanh(), 1e-12, "beyond");
+    assert!(v < 0.0);
+    assert_eq!(saturate_deg_s(f64::NAN, 0.0, [-20.0, 20.0], 20.0, 10.0), 0.0);
+    assert_eq!(saturate_deg_s(5.0, f64::INFINITY, [-20.0, 20.0], 20.0, 10.0), 0.0);
+}
+
+fn hostile_f64() -> impl Strategy<Value = f64> {
+    prop_oneof![
+        4 => -2.0..2.0f64,
+        1 => Just(f64::NAN),
+        1 => Just(f64::INFINITY),
+        1 => Just(f64::NEG_INFINITY),
+        1 => Just(0.0),
+        1 => Just(1e12),
+        1 => Just(-1e12),
+        1 => Just(1e300),
+    ]
+}
+
+fn hostile_ray() -> impl Strategy<Value = Option<Ray>> {
+    prop_oneof![
+        1 => Just(None),
+        6 => (hostile_f64(), hostile_f64(), hostile_f64(), hostile_f64(), hostile_f64(), hostile_f64())
+            .prop_map(|(a, b, c, d, e, f)| Some(Ray::new(DVec3::new(a * 0.05, b * 0.05, c * 0.05), DVec3::new(d, e, f)))),
+    ]
+}
+
+fn encoder() -> impl Strategy<Value = f64> {
+    prop_oneof![8 => -60.0..60.0f64, 1 => Just(f64::NAN), 1 => Just(f64::INFINITY), 1 => Just(1e12)]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(2000))]
+    /// Whatever comes in: finite commands within ±vmax, and never further past a limit.
+    #[test]
+    fn commands_are_finite_bounded_and_respect_limits(
+        rays in proptest::collection::vec((hostile_ray(), hostile_ray()), 1..40),
+        q in (encoder(), encoder(), encoder()),
+        release_s in prop_oneof![Just(0.0), Just(0.5)],
+    ) {
+        let mut config = Config::default();
+        config.control.deadzone_release_s = release_s;
+        let mut controller = Controller::new(config.control_params(), config.rig());
+        let measured = JointAngles::new(q.0, q.1, q.2);
+        let limits = config.limits().as_array();
+        let vmax = config.control.max_velocity_deg_s;
+        for (i, (l, r)) in rays.into_iter().enumerate() {
+            let out = controller.tick(i as f64 * 0.01, &Stereo::new(l, r), &measured);
+            let v = out.command.as_array();
+            let q = measured.as_array();
+            for j in 0..3 {
+                prop_assert!(v[j].is_finite(), "joint {j}: {}", v[j]);
+                prop_assert!(v[j].abs() <= vmax, "joint {j}: {} beyond vmax", v[j]);
+                if q[j] >= limits[j][1] { prop_assert!(v[j] <= 0.0, "pushes past the upper limit: q {} v {}", q[j], v[j]); }
+                if q[j] <= limits[j][0] { prop_assert!(v[j] >= 0.0, "pushes past the lower limit: q {} v {}", q[j], v[j]); }
+            }
+            if !measured.is_finite() {
+                prop_assert_eq!(out.command, JointVelocities::ZERO);
+            }
+        }
+    }
+}
