@@ -81,8 +81,9 @@ fn deterministic_and_delayed_frames() {
     };
     let (a, b) = (run(), run());
     assert_eq!(a.len(), b.len());
-    // 30 Hz with 100 ms delay: captures at 0, 1/30, ..., 0.4 have arrived by 0.5 s.
-    assert_eq!(a.len(), 2 * 13);
+    // 30 Hz from half a frame in, 100 ms delay: captures at 1/60, 3/60, ...,
+    // 23/60 s have arrived by 0.5 s: 12 per eye.
+    assert_eq!(a.len(), 2 * 12);
     for (x, y) in a.iter().zip(&b) {
         assert_eq!(x.capture_t_s, y.capture_t_s);
         assert_eq!(x.angles_at_capture, y.angles_at_capture);

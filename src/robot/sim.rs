@@ -183,7 +183,9 @@ impl SimHead {
             return;
         }
         loop {
-            let capture_s = self.next_capture as f64 / self.params.camera_rate_hz;
+            // Half a frame in: the cameras free-run, not in step with the
+            // control or display ticks (which would hide interpolation error).
+            let capture_s = (self.next_capture as f64 + 0.5) / self.params.camera_rate_hz;
             if capture_s > self.t_s + 1e-12 {
                 break;
             }
