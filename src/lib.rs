@@ -5,3 +5,5 @@
 pub mod core;
 pub mod config;
 pub mod robot;
+pub mod compositor;
+pub mod gpu;

@@ -1,0 +1,140 @@
+//! Choosing a GPU adapter and opening a device on it.
+//!
+//! Honours `WGPU_BACKEND` (e.g. `vulkan`, `gl`), prefers a hardware
+//! adapter, falls back to a software one (Mesa's lavapipe in CI) and, when
+//! there is none at all, says what to install. Knows nothing of what is
+//! drawn; the compositor and the simulated cameras share one [`Gpu`].
+
+use wgpu::{Backends, DeviceType};
+
+#[derive(Debug, thiserror::Error)]
+pub enum GpuError {
+    #[error(
+        "no GPU adapter found (backends tried: {backends}). Install a Vulkan driver; \
+         for a software renderer on Debian/Ubuntu: `apt-get install mesa-vulkan-drivers libvulkan1` \
+         (or choose another backend with WGPU_BACKEND=vulkan|gl)"
+    )]
+    NoAdapter { backends: String },
+    #[error("cannot open a device on adapter {adapter}: {source}")]
+    Device {
+        adapter: String,
+        source: wgpu::RequestDeviceError,
+    },
+    #[error("GPU wait failed: {0}")]
+    Poll(#[from] wgpu::PollError),
+    #[error("GPU buffer mapping failed: {0}")]
+    Map(#[from] wgpu::BufferAsyncError),
+    #[error("GPU buffer view failed: {0}")]
+    MapRange(#[from] wgpu::MapRangeError),
+}
+
+/// An open device and its queue, with what was chosen.
+#[derive(Debug, Clone)]
+pub struct Gpu {
+    pub instance: wgpu::Instance,
+    pub adapter: wgpu::Adapter,
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub info: wgpu::AdapterInfo,
+}
+
+impl Gpu {
+    /// Opens the best adapter for headless work.
+    pub fn new() -> Result<Self, GpuError> {
+        pollster::block_on(Self::new_async(None))
+    }
+
+    /// Opens the best adapter that can also present to `surface` when given.
+    pub async fn new_async(surface: Option<&wgpu::Surface<'_>>) -> Result<Self, GpuError> {
+        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
+        Self::with_instance(instance, surface).await
+    }
+
+    /// Picks an adapter on `instance` (see the module doc) and opens it.
+    pub async fn with_instance(
+        instance: wgpu::Instance,
+        surface: Option<&wgpu::Surface<'_>>,
+    ) -> Result<Self, GpuError> {
+        let backends = Backends::from_env().unwrap_or(Backends::all());
+        let mut adapters = instance.enumerate_adapters(backends).await;
+        if let Some(surface) = surface {
+            adapters.retain(|a| a.is_surface_supported(surface));
+        }
+        adapters.sort_by_key(|a| rank(&a.get_info()));
+        let adapter = match adapters.into_iter().next() {
+            Some(adapter) => adapter,
+            None => instance
+                .request_adapter(&wgpu::RequestAdapterOptions {
+                    power_preference: wgpu::PowerPreference::HighPerformance,
+                    force_fallback_adapter: true,
+                    compatible_surface: surface,
+                    apply_limit_buckets: false,
+                })
+                .await
+                .map_err(|_| GpuError::NoAdapter {
+                    backends: format!("{backends:?}"),
+                })?,
+        };
+        let info = adapter.get_info();
+        let (device, queue) = adapter
+            .request_device(&wgpu::DeviceDescriptor {
+                label: Some("gazexr"),
+                required_features: wgpu::Features::empty(),
+                required_limits: adapter.limits(),
+                experimental_features: wgpu::ExperimentalFeatures::disabled(),
+                memory_hints: wgpu::MemoryHints::Performance,
+                trace: wgpu::Trace::Off,
+            })
+            .await
+            .map_err(|source| GpuError::Device {
+                adapter: info.name.clone(),
+                source,
+            })?;
+        Ok(Self {
+            instance,
+            adapter,
+            device,
+            queue,
+            info,
+        })
+    }
+
+    /// A software rasteriser (lavapipe, llvmpipe, WARP...).
+    pub fn is_software(&self) -> bool {
+        self.info.device_type == DeviceType::Cpu
+    }
+
+    /// One line naming the adapter, for logs.
+    pub fn describe(&self) -> String {
+        format!(
+            "{} ({:?}, {:?}{})",
+            self.info.name,
+            self.info.backend,
+            self.info.device_type,
+            if self.is_software() { ", software" } else { "" }
+        )
+    }
+
+    /// Blocks until all submitted GPU work has finished.
+    pub fn wait_idle(&self) -> Result<(), GpuError> {
+        self.device.poll(wgpu::PollType::wait_indefinitely())?;
+        Ok(())
+    }
+}
+
+/// Lower is better: hardware first, then virtual, then software; Vulkan
+/// before GL within a kind.
+fn rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
+    let kind = match info.device_type {
+        DeviceType::DiscreteGpu => 0,
+        DeviceType::IntegratedGpu => 1,
+        DeviceType::VirtualGpu => 2,
+        DeviceType::Other => 3,
+        DeviceType::Cpu => 4,
+    };
+    let backend = match info.backend {
+        wgpu::Backend::Vulkan | wgpu::Backend::Metal | wgpu::Backend::Dx12 => 0,
+        _ => 1,
+    };
+    (kind, backend)
+}
