@@ -44,18 +44,39 @@ impl Gpu {
         pollster::block_on(Self::new_async(None))
     }
 
-    /// Opens the best adapter that can also present to `surface` when given.
+    /// Opens the best adapter for headless work (see the module doc).
+    /// Without `WGPU_BACKEND` the native APIs are tried first and GL only
+    /// when they offer nothing (creating a GL instance probes EGL, which
+    /// is slow and noisy on a machine without a display).
     pub async fn new_async(surface: Option<&wgpu::Surface<'_>>) -> Result<Self, GpuError> {
-        let instance = wgpu::Instance::new(wgpu::InstanceDescriptor::new_without_display_handle_from_env());
-        Self::with_instance(instance, surface).await
+        let tiers = match Backends::from_env() {
+            Some(chosen) => vec![chosen],
+            None => vec![Backends::PRIMARY, Backends::all() - Backends::PRIMARY],
+        };
+        let mut last = None;
+        for backends in tiers {
+            let mut desc = wgpu::InstanceDescriptor::new_without_display_handle_from_env();
+            desc.backends = backends;
+            match Self::with_instance(wgpu::Instance::new(desc), backends, surface).await {
+                Ok(gpu) => return Ok(gpu),
+                Err(e @ GpuError::NoAdapter { .. }) => last = Some(e),
+                Err(e) => return Err(e),
+            }
+        }
+        Err(last.unwrap_or(GpuError::NoAdapter {
+            backends: "none".into(),
+        }))
     }
 
-    /// Picks an adapter on `instance` (see the module doc) and opens it.
+    /// Picks the best adapter of `backends` on `instance` (hardware first,
+    /// then a software fallback) that can present to `surface` when given,
+    /// and opens it. A window target creates its instance and surface
+    /// first, then calls this.
     pub async fn with_instance(
         instance: wgpu::Instance,
+        backends: Backends,
         surface: Option<&wgpu::Surface<'_>>,
     ) -> Result<Self, GpuError> {
-        let backends = Backends::from_env().unwrap_or(Backends::all());
         let mut adapters = instance.enumerate_adapters(backends).await;
         if let Some(surface) = surface {
             adapters.retain(|a| a.is_surface_supported(surface));

@@ -7,3 +7,5 @@ pub mod config;
 pub mod robot;
 pub mod compositor;
 pub mod gpu;
+pub mod simcam;
+pub mod snapshot;
