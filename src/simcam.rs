@@ -116,7 +116,8 @@ pub fn build_panorama(width_px: u32) -> RgbaImage {
             let u = 0.5 - lon as f64 / 360.0;
             let text = format!("{lon:+}");
             let x = u * width_px as f64 + 0.4 * px_per_deg;
-            let y = 0.5 * height_px as f64 - 2.0 * px_per_deg;
+            // Between the horizon and the 10° line, clear of every marker.
+            let y = 0.5 * height_px as f64 - 6.0 * px_per_deg;
             draw_text(&mut img, &font, &text, x as f32, y as f32, size_px * 0.6, [230, 230, 230]);
         }
     }
