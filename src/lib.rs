@@ -12,3 +12,7 @@ pub mod control_loop;
 pub mod sim;
 pub mod plot;
 pub mod replay;
+pub mod compositor;
+pub mod gpu;
+pub mod simcam;
+pub mod snapshot;

@@ -3,6 +3,7 @@
 //! input (config, scenario, trace), 1 for anything else.
 
 mod cli;
+mod cli_snapshot;
 
 use clap::{Parser, Subcommand};
 
@@ -30,6 +31,8 @@ enum Command {
     Sim(cli::sim::SimArgs),
     Replay(cli::replay::ReplayArgs),
     Config(cli::config::ConfigArgs),
+    Snapshot(cli_snapshot::SnapshotArgs),
+    Bench(cli_snapshot::BenchArgs),
 }
 
 fn main() {
@@ -38,6 +41,8 @@ fn main() {
         Command::Sim(args) => cli::sim::run(args),
         Command::Replay(args) => cli::replay::run(args),
         Command::Config(args) => cli::config::run(args),
+        Command::Snapshot(args) => cli_snapshot::run_snapshot(args),
+        Command::Bench(args) => cli_snapshot::run_bench(args),
     };
     if let Err(error) = result {
         eprintln!("gazexr: error: {error:#}");
