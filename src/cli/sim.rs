@@ -35,6 +35,13 @@ pub struct SimArgs {
     /// Draw joint angles, commands, hit distance and world-lock error into this PNG.
     #[arg(long, value_name = "FILE.png")]
     plot: Option<PathBuf>,
+    /// Also render what the operator sees (both eye views side by side, on
+    /// the GPU) into DIR/frame-NNNNN.png.
+    #[arg(long, value_name = "DIR")]
+    frames: Option<PathBuf>,
+    /// With --frames: one image every N control ticks.
+    #[arg(long, value_name = "N", default_value_t = 10, value_parser = clap::value_parser!(u32).range(1..))]
+    every: u32,
 }
 
 pub fn run(args: SimArgs) -> anyhow::Result<()> {
@@ -43,7 +50,10 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         Some(path) => Scenario::load(path).with_context(|| format!("bad scenario {}", path.display()))?,
         None => Scenario::builtin_saccades(),
     };
-    let outcome = gazexr::sim::run(&config, &scenario, &mut |_| {})?;
+    let outcome = match &args.frames {
+        None => gazexr::sim::run(&config, &scenario, &mut |_| {})?,
+        Some(dir) => run_with_frames(&config, &scenario, dir, args.every)?,
+    };
     print_summary(&config, &outcome);
 
     if let Some(path) = &args.trace {
@@ -66,6 +76,54 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         println!("plot: {}", path.display());
     }
     Ok(())
+}
+
+/// Runs the loop and renders the shown frames of every Nth control tick.
+fn run_with_frames(
+    config: &Config,
+    scenario: &Scenario,
+    dir: &std::path::Path,
+    every: u32,
+) -> anyhow::Result<SimOutcome> {
+    use gazexr::compositor::target::Layout;
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
+    let mut viewer = gazexr::snapshot::SimViewer::new(config, Layout::SideBySide)?;
+    let period_s = config.control.period_s;
+    let mut next_tick = 0u64;
+    let mut written = 0usize;
+    let mut failure: Option<anyhow::Error> = None;
+    let outcome = gazexr::sim::run(config, scenario, &mut |event| {
+        if failure.is_some() || event.t_s + 1e-9 < next_tick as f64 * period_s {
+            return;
+        }
+        let (Some(left), Some(right)) = (event.shown.left, event.shown.right) else {
+            return;
+        };
+        next_tick = (event.t_s / period_s).floor() as u64 + u64::from(every);
+        let content = gazexr::core::Stereo::new(left.content.to_eye_angles(), right.content.to_eye_angles());
+        let pose = gazexr::core::Stereo::new(left.pose.to_eye_angles(), right.pose.to_eye_angles());
+        let path = dir.join(format!("frame-{written:05}.png"));
+        let result = viewer
+            .capture(&content)
+            .and_then(|_| viewer.composite(&pose, &[]))
+            .and_then(|_| viewer.read_side_by_side())
+            .map_err(anyhow::Error::from)
+            .and_then(|img| img.save(&path).with_context(|| format!("cannot write {}", path.display())));
+        match result {
+            Ok(()) => {
+                written += 1;
+                if written % 20 == 0 {
+                    eprintln!("frames: {written} written (t = {:.2} s)", event.t_s);
+                }
+            }
+            Err(e) => failure = Some(e),
+        }
+    })?;
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    println!("frames: {written} images in {}", dir.display());
+    Ok(outcome)
 }
 
 fn fmt_opt(v: Option<f64>) -> String {
