@@ -11,8 +11,14 @@ fn tick(c: &mut Criterion) {
     let config = Config::default();
     let mut controller = Controller::new(config.control_params(), config.rig());
     let gaze = Stereo::new(
-        Some(Ray::new(DVec3::new(-0.032, 0.0, 0.0), DVec3::new(0.2, 0.1, -1.0))),
-        Some(Ray::new(DVec3::new(0.032, 0.0, 0.0), DVec3::new(0.18, 0.1, -1.0))),
+        Some(Ray::new(
+            DVec3::new(-0.032, 0.0, 0.0),
+            DVec3::new(0.2, 0.1, -1.0),
+        )),
+        Some(Ray::new(
+            DVec3::new(0.032, 0.0, 0.0),
+            DVec3::new(0.18, 0.1, -1.0),
+        )),
     );
     let measured = JointAngles::new(3.0, -5.0, 2.0);
     let mut t_s = 0.0;

@@ -1,15 +1,12 @@
-//! `gazexr snapshot` and `gazexr bench compositor`: thin command-line
-//! edges over [`gazexr::snapshot`] and [`gazexr::compositor::bench`].
+//! `gazexr snapshot`: a thin command-line edge over [`gazexr::snapshot`].
 
 use std::path::PathBuf;
 
 use anyhow::Context;
-use clap::{Args, Subcommand};
+use clap::Args;
 
-use gazexr::compositor::bench::{bench_compositor, BenchParams};
 use gazexr::config::Config;
 use gazexr::core::JointAngles;
-use gazexr::gpu::Gpu;
 
 /// Render the simulated cameras at given joint angles and composite both
 /// eye views headless: writes left.png, right.png (eye views),
@@ -38,47 +35,12 @@ pub fn run_snapshot(args: SnapshotArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Benchmarks.
-#[derive(Debug, Args)]
-pub struct BenchArgs {
-    #[command(subcommand)]
-    pub what: BenchWhat,
-}
-
-#[derive(Debug, Subcommand)]
-pub enum BenchWhat {
-    /// Per stereo frame at the headset's size: full composite against a
-    /// bare full-screen blit, camera upload against memcpy.
-    Compositor(BenchCompositorArgs),
-}
-
-#[derive(Debug, Args)]
-pub struct BenchCompositorArgs {
-    /// Config file over the iCub3 defaults (headset and camera sizes).
-    #[arg(long)]
-    pub config: Option<PathBuf>,
-    /// Timed frames per measurement.
-    #[arg(long, default_value_t = 30)]
-    pub frames: u32,
-}
-
-pub fn run_bench(args: BenchArgs) -> anyhow::Result<()> {
-    match args.what {
-        BenchWhat::Compositor(args) => {
-            let config = Config::load(args.config.as_deref())?;
-            let gpu = Gpu::new()?;
-            let params = BenchParams::from_config(&config, args.frames);
-            let report = bench_compositor(&gpu, &params)?;
-            println!("{report}");
-            Ok(())
-        }
-    }
-}
-
 fn parse_joints(text: &str) -> Result<JointAngles, String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
     if parts.len() != 3 {
-        return Err(format!("expected TILT,VERSION,VERGENCE in degrees, got {text:?}"));
+        return Err(format!(
+            "expected TILT,VERSION,VERGENCE in degrees, got {text:?}"
+        ));
     }
     let mut values = [0.0; 3];
     for (value, part) in values.iter_mut().zip(&parts) {

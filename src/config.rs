@@ -176,8 +176,7 @@ impl Config {
         if !user.is_object() {
             return Err(field_error("(top level)", "must be a JSON object"));
         }
-        let mut merged: Value =
-            serde_json::from_str(DEFAULTS_JSON).map_err(ConfigError::Syntax)?;
+        let mut merged: Value = serde_json::from_str(DEFAULTS_JSON).map_err(ConfigError::Syntax)?;
         merge(&mut merged, user);
         let config: Config = serde_path_to_error::deserialize(merged).map_err(|e| {
             let field = e.path().to_string();
@@ -196,7 +195,10 @@ impl Config {
         positive("control.period_s", c.period_s)?;
         non_negative("control.gain", c.gain)?;
         non_negative("control.deadzone_m", c.deadzone_m)?;
-        non_negative("control.deadzone_release_offset_m", c.deadzone_release_offset_m)?;
+        non_negative(
+            "control.deadzone_release_offset_m",
+            c.deadzone_release_offset_m,
+        )?;
         non_negative("control.deadzone_release_s", c.deadzone_release_s)?;
         non_negative("control.gaze_timeout_s", c.gaze_timeout_s)?;
         positive("control.max_velocity_deg_s", c.max_velocity_deg_s)?;
@@ -309,7 +311,8 @@ impl LimitsConfig {
 
 impl CameraConfig {
     pub fn intrinsics(&self) -> CameraIntrinsics {
-        let centred = CameraIntrinsics::centred(self.width_px, self.height_px, self.fx_px, self.fy_px);
+        let centred =
+            CameraIntrinsics::centred(self.width_px, self.height_px, self.fx_px, self.fy_px);
         CameraIntrinsics {
             cx_px: self.cx_px.unwrap_or(centred.cx_px),
             cy_px: self.cy_px.unwrap_or(centred.cy_px),

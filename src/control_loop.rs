@@ -76,6 +76,7 @@ impl FramePoser {
             let (pose, _) = self.pose_angles(frame.capture_t_s)?;
             Some(ShownFrame {
                 capture_t_s: frame.capture_t_s,
+                arrival_t_s: frame.arrival_t_s,
                 content: frame.angles_at_capture.unwrap_or(pose),
                 pose,
             })

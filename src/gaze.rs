@@ -9,6 +9,8 @@ use crate::trace::TraceRecord;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ShownFrame {
     pub capture_t_s: f64,
+    /// When the frame reached the display side.
+    pub arrival_t_s: f64,
     pub content: JointAngles,
     pub pose: JointAngles,
 }

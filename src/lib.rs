@@ -2,17 +2,18 @@
 //!
 //! See `DESIGN.md` (shared with the project) for frames, signs and equations.
 
-pub mod core;
+pub mod bench;
+pub mod compositor;
 pub mod config;
-pub mod robot;
-pub mod trace;
-pub mod gaze;
-pub mod scenario;
 pub mod control_loop;
-pub mod sim;
+pub mod core;
+pub mod gaze;
+pub mod gpu;
 pub mod plot;
 pub mod replay;
-pub mod compositor;
-pub mod gpu;
+pub mod robot;
+pub mod scenario;
+pub mod sim;
 pub mod simcam;
 pub mod snapshot;
+pub mod trace;

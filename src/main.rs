@@ -32,7 +32,7 @@ enum Command {
     Replay(cli::replay::ReplayArgs),
     Config(cli::config::ConfigArgs),
     Snapshot(cli_snapshot::SnapshotArgs),
-    Bench(cli_snapshot::BenchArgs),
+    Bench(cli::bench::BenchArgs),
 }
 
 fn main() {
@@ -42,7 +42,7 @@ fn main() {
         Command::Replay(args) => cli::replay::run(args),
         Command::Config(args) => cli::config::run(args),
         Command::Snapshot(args) => cli_snapshot::run_snapshot(args),
-        Command::Bench(args) => cli_snapshot::run_bench(args),
+        Command::Bench(args) => cli::bench::run(args),
     };
     if let Err(error) = result {
         eprintln!("gazexr: error: {error:#}");

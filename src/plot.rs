@@ -31,7 +31,11 @@ fn register_fonts() {
     });
 }
 
-const COLOURS: [RGBColor; 3] = [RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44)];
+const COLOURS: [RGBColor; 3] = [
+    RGBColor(31, 119, 180),
+    RGBColor(214, 39, 40),
+    RGBColor(44, 160, 44),
+];
 
 /// Draws `outcome` (and, when given, the same scenario under the other
 /// posing, for the world-lock panel) into a PNG at `path`.
@@ -56,9 +60,30 @@ pub fn plot_sim(
     // 1. Joint angles (encoders) with the targets' ideal angles.
     {
         let series: [(&str, Vec<f64>); 3] = [
-            ("tilt", outcome.records.iter().map(|r| r.measured.tilt_deg).collect()),
-            ("version", outcome.records.iter().map(|r| r.measured.version_deg).collect()),
-            ("vergence", outcome.records.iter().map(|r| r.measured.vergence_deg).collect()),
+            (
+                "tilt",
+                outcome
+                    .records
+                    .iter()
+                    .map(|r| r.measured.tilt_deg)
+                    .collect(),
+            ),
+            (
+                "version",
+                outcome
+                    .records
+                    .iter()
+                    .map(|r| r.measured.version_deg)
+                    .collect(),
+            ),
+            (
+                "vergence",
+                outcome
+                    .records
+                    .iter()
+                    .map(|r| r.measured.vergence_deg)
+                    .collect(),
+            ),
         ];
         let target = |f: fn(&crate::scenario::Fixation) -> f64| -> Vec<f64> {
             t.iter()
@@ -69,8 +94,17 @@ pub fn plot_sim(
             ("tilt target", target(|f| f.elevation_deg)),
             ("version target", target(|f| -f.azimuth_deg)),
         ];
-        draw_lines(&panels[0], "Joint angles (encoders); dashed: the target's", "deg", t_end, &t, &series, &targets, &[])
-            .map_err(|e| err(&e))?;
+        draw_lines(
+            &panels[0],
+            "Joint angles (encoders); dashed: the target's",
+            "deg",
+            t_end,
+            &t,
+            &series,
+            &targets,
+            &[],
+        )
+        .map_err(|e| err(&e))?;
     }
     // 2. Commands.
     {
@@ -86,8 +120,17 @@ pub fn plot_sim(
             ("version", cmd(|c| c.version_deg_s)),
             ("vergence", cmd(|c| c.vergence_deg_s)),
         ];
-        draw_lines(&panels[1], "Commanded velocities, deg/s", "deg/s", t_end, &t, &series, &[], &[])
-            .map_err(|e| err(&e))?;
+        draw_lines(
+            &panels[1],
+            "Commanded velocities, deg/s",
+            "deg/s",
+            t_end,
+            &t,
+            &series,
+            &[],
+            &[],
+        )
+        .map_err(|e| err(&e))?;
     }
     // 3. Hit distance with the dead-zone and release circles.
     {
@@ -105,10 +148,22 @@ pub fn plot_sim(
         let series = [("left eye", dist(true)), ("right eye", dist(false))];
         let levels = [
             ("dead zone", d),
-            ("release circle", d + config.control.deadzone_release_offset_m),
+            (
+                "release circle",
+                d + config.control.deadzone_release_offset_m,
+            ),
         ];
-        draw_lines(&panels[2], "Gaze hit distance from image centre, m", "m", t_end, &t, &series, &[], &levels)
-            .map_err(|e| err(&e))?;
+        draw_lines(
+            &panels[2],
+            "Gaze hit distance from image centre, m",
+            "m",
+            t_end,
+            &t,
+            &series,
+            &[],
+            &levels,
+        )
+        .map_err(|e| err(&e))?;
     }
     // 4. World-lock error per display frame.
     {
@@ -189,7 +244,9 @@ fn draw_lines(
                 colour.stroke_width(2),
             ))?
             .label(*name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
     }
     for (i, (name, values)) in dashed.iter().enumerate() {
         let colour = COLOURS[i % COLOURS.len()].mix(0.6);
@@ -233,9 +290,15 @@ fn draw_world_lock(
     times: &[Vec<f64>],
     series: &[(&str, Vec<f64>)],
 ) -> Result<(), Box<dyn std::error::Error>> {
-    let (_, hi) = range_of(series.iter().flat_map(|(_, v)| v.iter()), &[WORLD_LOCK_THRESHOLD_DEG]);
+    let (_, hi) = range_of(
+        series.iter().flat_map(|(_, v)| v.iter()),
+        &[WORLD_LOCK_THRESHOLD_DEG],
+    );
     let mut chart = ChartBuilder::on(area)
-        .caption("World-lock error (worst far marker per display frame), deg", ("sans-serif", 20))
+        .caption(
+            "World-lock error (worst far marker per display frame), deg",
+            ("sans-serif", 20),
+        )
         .margin(10)
         .x_label_area_size(30)
         .y_label_area_size(60)
@@ -257,12 +320,17 @@ fn draw_world_lock(
                 colour.stroke_width(2),
             ))?
             .label(*name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
+            });
     }
     let grey = RGBColor(120, 120, 120);
     chart
         .draw_series(DashedLineSeries::new(
-            [(0.0, WORLD_LOCK_THRESHOLD_DEG), (t_end, WORLD_LOCK_THRESHOLD_DEG)],
+            [
+                (0.0, WORLD_LOCK_THRESHOLD_DEG),
+                (t_end, WORLD_LOCK_THRESHOLD_DEG),
+            ],
             8,
             5,
             grey.stroke_width(1),

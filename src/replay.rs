@@ -13,7 +13,8 @@ pub fn replay(config: &Config, records: &[TraceRecord]) -> Vec<TraceRecord> {
         .iter()
         .map(|record| {
             let out = controller.tick(record.t_s, &record.gaze_sample(), &record.measured);
-            let mut completed = TraceRecord::input(record.t_s, &record.gaze_sample(), record.measured);
+            let mut completed =
+                TraceRecord::input(record.t_s, &record.gaze_sample(), record.measured);
             completed.gaze = record.gaze;
             completed.complete(&out);
             completed

@@ -104,12 +104,11 @@ impl Scenario {
 
     pub fn from_json_str(text: &str) -> Result<Self, ScenarioError> {
         let mut de = serde_json::Deserializer::from_str(text);
-        let scenario: Self = serde_path_to_error::deserialize(&mut de).map_err(|e| {
-            ScenarioError::Field {
+        let scenario: Self =
+            serde_path_to_error::deserialize(&mut de).map_err(|e| ScenarioError::Field {
                 field: e.path().to_string(),
                 message: e.into_inner().to_string(),
-            }
-        })?;
+            })?;
         scenario.validate()?;
         Ok(scenario)
     }
@@ -117,7 +116,10 @@ impl Scenario {
     fn validate(&self) -> Result<(), ScenarioError> {
         let err = |field: String, message: String| Err(ScenarioError::Field { field, message });
         if !(self.duration_s > 0.0 && self.duration_s.is_finite()) {
-            return err("duration_s".into(), format!("must be > 0, got {}", self.duration_s));
+            return err(
+                "duration_s".into(),
+                format!("must be > 0, got {}", self.duration_s),
+            );
         }
         if self.fixations.is_empty() {
             return err("fixations".into(), "needs at least one fixation".into());
@@ -127,26 +129,41 @@ impl Scenario {
             if !f.t_s.is_finite() || f.t_s < previous_s {
                 return err(
                     format!("fixations[{i}].t_s"),
-                    format!("must be finite and not before the previous fixation, got {}", f.t_s),
+                    format!(
+                        "must be finite and not before the previous fixation, got {}",
+                        f.t_s
+                    ),
                 );
             }
             previous_s = f.t_s;
-            for (name, v) in [("azimuth_deg", f.azimuth_deg), ("elevation_deg", f.elevation_deg)] {
-                if !(v.abs() < 90.0) {
-                    return err(format!("fixations[{i}].{name}"), format!("must be within ±90, got {v}"));
+            for (name, v) in [
+                ("azimuth_deg", f.azimuth_deg),
+                ("elevation_deg", f.elevation_deg),
+            ] {
+                if !v.is_finite() || v.abs() >= 90.0 {
+                    return err(
+                        format!("fixations[{i}].{name}"),
+                        format!("must be within ±90, got {v}"),
+                    );
                 }
             }
             if let Some(d) = f.distance_m {
                 if !(d > 0.0 && d.is_finite()) {
-                    return err(format!("fixations[{i}].distance_m"), format!("must be > 0, got {d}"));
+                    return err(
+                        format!("fixations[{i}].distance_m"),
+                        format!("must be > 0, got {d}"),
+                    );
                 }
             }
         }
         for (i, b) in self.blinks.iter().enumerate() {
-            if !b.t_s.is_finite() || !(b.duration_s >= 0.0 && b.duration_s.is_finite()) {
+            if !(b.t_s.is_finite() && b.duration_s >= 0.0 && b.duration_s.is_finite()) {
                 return err(
                     format!("blinks[{i}]"),
-                    format!("needs a finite t_s and duration_s >= 0, got t_s {} duration_s {}", b.t_s, b.duration_s),
+                    format!(
+                        "needs a finite t_s and duration_s >= 0, got t_s {} duration_s {}",
+                        b.t_s, b.duration_s
+                    ),
                 );
             }
         }

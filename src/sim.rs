@@ -83,7 +83,10 @@ pub struct WorldLockStats {
 
 impl WorldLockStats {
     pub fn from_samples(samples: &[DisplaySample]) -> Self {
-        let measured: Vec<_> = samples.iter().filter(|s| s.max_error_deg.is_some()).collect();
+        let measured: Vec<_> = samples
+            .iter()
+            .filter(|s| s.max_error_deg.is_some())
+            .collect();
         let markers: usize = measured.iter().map(|s| s.marker_count).sum();
         let sum_sq: f64 = measured.iter().map(|s| s.sum_sq_error_deg2).sum();
         let max_deg = measured
@@ -92,10 +95,17 @@ impl WorldLockStats {
             .fold(0.0, f64::max);
         let above = measured
             .iter()
-            .filter(|s| s.max_error_deg.is_some_and(|e| e > WORLD_LOCK_THRESHOLD_DEG))
+            .filter(|s| {
+                s.max_error_deg
+                    .is_some_and(|e| e > WORLD_LOCK_THRESHOLD_DEG)
+            })
             .count();
         Self {
-            rms_deg: if markers > 0 { (sum_sq / markers as f64).sqrt() } else { 0.0 },
+            rms_deg: if markers > 0 {
+                (sum_sq / markers as f64).sqrt()
+            } else {
+                0.0
+            },
             max_deg,
             share_above_threshold: if measured.is_empty() {
                 0.0
@@ -140,6 +150,9 @@ pub struct SimOutcome {
     pub fixations: Vec<FixationSummary>,
     /// True joint angles at each control tick.
     pub true_angles: Vec<JointAngles>,
+    /// For each camera frame shown, display frames from its arrival to the
+    /// display frame that first showed it.
+    pub added_latency_frames: Vec<f64>,
     /// Capture times the poser had to clamp to its history's ends.
     pub clamped_lookups: u64,
     pub pose_from: PoseFrom,
@@ -163,6 +176,8 @@ pub fn run(
     let mut records = Vec::new();
     let mut true_angles = Vec::new();
     let mut display = Vec::new();
+    let mut added_latency_frames = Vec::new();
+    let mut last_shown_capture_s = Stereo::new(f64::NEG_INFINITY, f64::NEG_INFINITY);
     loop {
         let control_t_s = tick as f64 * period_s;
         let display_t_s = frame as f64 * display_period_s;
@@ -185,6 +200,10 @@ pub fn run(
             };
             for eye in Eye::BOTH {
                 let Some(s) = &shown[eye] else { continue };
+                if s.capture_t_s > last_shown_capture_s[eye] {
+                    last_shown_capture_s[eye] = s.capture_t_s;
+                    added_latency_frames.push((display_t_s - s.arrival_t_s) / display_period_s);
+                }
                 for e in world_lock_errors_deg(&rig, eye, s, &markers) {
                     sample.max_error_deg = Some(sample.max_error_deg.unwrap_or(0.0).max(e));
                     sample.sum_sq_error_deg2 += e * e;
@@ -210,6 +229,7 @@ pub fn run(
         fixations,
         true_angles,
         clamped_lookups: control.poser.history().clamped_count(),
+        added_latency_frames,
         pose_from: config.display.pose_from,
     })
 }
@@ -235,9 +255,9 @@ fn summarise(
                 .filter(|&i| records[i].t_s >= fixation.t_s && records[i].t_s < end_s)
                 .collect();
             let moved = |i: &&usize| {
-                records[**i]
-                    .deadzone
-                    .is_some_and(|d| d.left == DeadZoneState::Move || d.right == DeadZoneState::Move)
+                records[**i].deadzone.is_some_and(|d| {
+                    d.left == DeadZoneState::Move || d.right == DeadZoneState::Move
+                })
             };
             let release = span.iter().find(moved).copied();
             let beyond = |i: usize| excess_beyond_dead_zone_m(&records[i], radius_m);

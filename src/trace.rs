@@ -52,10 +52,7 @@ pub enum TraceError {
     #[error("line {line}: not valid JSON: {message}")]
     Syntax { line: usize, message: String },
     #[error("line {line}: cannot read: {source}")]
-    Read {
-        line: usize,
-        source: std::io::Error,
-    },
+    Read { line: usize, source: std::io::Error },
 }
 
 impl RayRecord {
@@ -108,23 +105,22 @@ impl TraceRecord {
     /// Parses one line; `line` (1-based) names it in errors.
     pub fn parse_line(text: &str, line: usize) -> Result<Self, TraceError> {
         let mut de = serde_json::Deserializer::from_str(text);
-        let record: Self =
-            serde_path_to_error::deserialize(&mut de).map_err(|e| {
-                let field = e.path().to_string();
-                let inner = e.into_inner();
-                if inner.is_syntax() || inner.is_eof() {
-                    TraceError::Syntax {
-                        line,
-                        message: inner.to_string(),
-                    }
-                } else {
-                    TraceError::Field {
-                        line,
-                        field: if field == "." { "(line)".into() } else { field },
-                        message: inner.to_string(),
-                    }
+        let record: Self = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+            let field = e.path().to_string();
+            let inner = e.into_inner();
+            if inner.is_syntax() || inner.is_eof() {
+                TraceError::Syntax {
+                    line,
+                    message: inner.to_string(),
                 }
-            })?;
+            } else {
+                TraceError::Field {
+                    line,
+                    field: if field == "." { "(line)".into() } else { field },
+                    message: inner.to_string(),
+                }
+            }
+        })?;
         de.end().map_err(|e| TraceError::Syntax {
             line,
             message: e.to_string(),

@@ -29,7 +29,12 @@ fn sim_trace_replays_to_the_same_commands_through_the_binary() {
     assert!(out.status.success(), "{}", text(&out.stderr));
     let summary = text(&out.stdout);
     assert!(summary.contains("world-lock"), "{summary}");
-    let out = gazexr(&["replay", trace.to_str().unwrap(), "--out", replayed.to_str().unwrap()]);
+    let out = gazexr(&[
+        "replay",
+        trace.to_str().unwrap(),
+        "--out",
+        replayed.to_str().unwrap(),
+    ]);
     assert!(out.status.success(), "{}", text(&out.stderr));
     let a = std::fs::read_to_string(&trace).unwrap();
     let b = std::fs::read_to_string(&replayed).unwrap();
@@ -53,17 +58,31 @@ fn a_malformed_replay_line_names_its_line_and_field() {
     let out = gazexr(&["replay", input.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2));
     let err = text(&out.stderr);
-    assert!(err.contains("line 3: gaze.left.direction[1]: invalid type"), "{err}");
+    assert!(
+        err.contains("line 3: gaze.left.direction[1]: invalid type"),
+        "{err}"
+    );
     assert!(out.stdout.is_empty(), "nothing is written from a bad input");
 
-    std::fs::write(&input, format!("{good}\n{{\"t_s\": 0.02, \"gaze\": {{}}}}\n")).unwrap();
+    std::fs::write(
+        &input,
+        format!("{good}\n{{\"t_s\": 0.02, \"gaze\": {{}}}}\n"),
+    )
+    .unwrap();
     let err = text(&gazexr(&["replay", input.to_str().unwrap()]).stderr);
-    assert!(err.contains("line 2: (line): missing field `measured`"), "{err}");
+    assert!(
+        err.contains("line 2: (line): missing field `measured`"),
+        "{err}"
+    );
 
     std::fs::write(&input, "{\"t_s\": 0.0,\n").unwrap();
     let out = gazexr(&["replay", input.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2));
-    assert!(text(&out.stderr).contains("line 1: not valid JSON"), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stderr).contains("line 1: not valid JSON"),
+        "{}",
+        text(&out.stderr)
+    );
 }
 
 #[test]
@@ -72,10 +91,19 @@ fn a_bad_config_stops_everything_with_exit_code_2() {
     let config = dir.join("bad.json");
     std::fs::write(&config, r#"{"cameras": {"left": {"fx_px": -3}}}"#).unwrap();
     let plot = dir.join("never.png");
-    let out = gazexr(&["sim", "--config", config.to_str().unwrap(), "--plot", plot.to_str().unwrap()]);
+    let out = gazexr(&[
+        "sim",
+        "--config",
+        config.to_str().unwrap(),
+        "--plot",
+        plot.to_str().unwrap(),
+    ]);
     assert_eq!(out.status.code(), Some(2));
     let err = text(&out.stderr);
-    assert!(err.contains("cameras.left.fx_px: must be > 0, got -3"), "{err}");
+    assert!(
+        err.contains("cameras.left.fx_px: must be > 0, got -3"),
+        "{err}"
+    );
     assert!(!plot.exists(), "nothing runs on a bad config");
 }
 
@@ -91,7 +119,10 @@ fn sim_plot_is_a_picture_of_the_run() {
     let count = |rgb: [u8; 3]| img.pixels().filter(|p| p.0 == rgb).count();
     assert!(count([31, 119, 180]) > 2000, "blue series");
     assert!(count([214, 39, 40]) > 2000, "red series");
-    assert!(img.pixels().filter(|p| p.0.iter().all(|c| *c < 60)).count() > 2000, "labels");
+    assert!(
+        img.pixels().filter(|p| p.0.iter().all(|c| *c < 60)).count() > 2000,
+        "labels"
+    );
 }
 
 #[test]
@@ -102,7 +133,10 @@ fn help_explains_the_commands() {
         assert!(help.contains(word), "{help}");
     }
     let help = text(&gazexr(&["sim", "--help"]).stdout);
-    assert!(help.contains("--scenario") && help.contains("azimuth"), "{help}");
+    assert!(
+        help.contains("--scenario") && help.contains("azimuth"),
+        "{help}"
+    );
 }
 
 #[test]
@@ -120,5 +154,9 @@ fn a_custom_scenario_runs_and_a_bad_one_is_named() {
     std::fs::write(&bad, r#"{"duration_s": 4.0, "fixations": [{"t_s": 0.0, "azimuth_deg": 100.0, "elevation_deg": 5.0}]}"#).unwrap();
     let out = gazexr(&["sim", "--scenario", bad.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2));
-    assert!(text(&out.stderr).contains("fixations[0].azimuth_deg: must be within ±90, got 100"), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stderr).contains("fixations[0].azimuth_deg: must be within ±90, got 100"),
+        "{}",
+        text(&out.stderr)
+    );
 }

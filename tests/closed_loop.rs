@@ -69,7 +69,10 @@ fn settling(config: &Config, outcome: &SimOutcome) -> Settling {
         .map(|r| r.command.unwrap().version_deg_s)
         .filter(|v| v.abs() > 1e-6)
         .collect();
-    let version_sign_changes = versions.windows(2).filter(|w| w[0].signum() != w[1].signum()).count();
+    let version_sign_changes = versions
+        .windows(2)
+        .filter(|w| w[0].signum() != w[1].signum())
+        .count();
     Settling {
         remaining_share: e / e0,
         late_command_deg_s,
@@ -108,8 +111,15 @@ fn settles_without_oscillating_with_100_ms_encoder_delay() {
     config.sim.encoder_delay_s = 0.1;
     let outcome = run(&config, &one_fixation(15.0, 0.0, 6.0));
     let s = settling(&config, &outcome);
-    assert_eq!(s.version_sign_changes, 0, "the version command changes sign: oscillation");
-    assert!(s.late_command_deg_s < 0.25, "still moving at {} deg/s", s.late_command_deg_s);
+    assert_eq!(
+        s.version_sign_changes, 0,
+        "the version command changes sign: oscillation"
+    );
+    assert!(
+        s.late_command_deg_s < 0.25,
+        "still moving at {} deg/s",
+        s.late_command_deg_s
+    );
     // The true version angle approaches the target from one side, no overshoot.
     let target_version = -15.0;
     let worst_overshoot = outcome
@@ -117,10 +127,16 @@ fn settles_without_oscillating_with_100_ms_encoder_delay() {
         .iter()
         .map(|a| target_version - a.version_deg)
         .fold(f64::NEG_INFINITY, f64::max);
-    assert!(worst_overshoot < 0.0, "overshoots the target by {worst_overshoot} deg");
+    assert!(
+        worst_overshoot < 0.0,
+        "overshoots the target by {worst_overshoot} deg"
+    );
     // And it does end near the dead-zone circle (about 1.4° short of the target).
     let last = outcome.true_angles.last().unwrap();
-    assert!((last.version_deg - target_version).abs() < 2.0, "ends at {last:?}");
+    assert!(
+        (last.version_deg - target_version).abs() < 2.0,
+        "ends at {last:?}"
+    );
 }
 
 #[test]
@@ -139,5 +155,8 @@ fn replay_of_a_sim_trace_reproduces_its_commands_exactly() {
         assert_eq!(a.deadzone, b.deadzone, "at t = {}", a.t_s);
         moving += usize::from(a.command.unwrap().max_abs() > 0.1);
     }
-    assert!(moving > 100, "the trace must actually move the eyes ({moving} ticks)");
+    assert!(
+        moving > 100,
+        "the trace must actually move the eyes ({moving} ticks)"
+    );
 }

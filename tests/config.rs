@@ -24,7 +24,9 @@ fn defaults_are_the_icub3_values() {
 
 #[test]
 fn a_subset_overrides_only_itself() {
-    let c = Config::from_json_str(r#"{"control": {"gain": 3.5}, "cameras": {"left": {"cx_px": 500}}}"#).unwrap();
+    let c =
+        Config::from_json_str(r#"{"control": {"gain": 3.5}, "cameras": {"left": {"cx_px": 500}}}"#)
+            .unwrap();
     assert_eq!(c.control.gain, 3.5);
     assert_eq!(c.control.deadzone_m, 0.02, "siblings keep their defaults");
     assert_eq!(c.cameras.left.cx_px, Some(500.0));
@@ -66,11 +68,20 @@ fn unknown_fields_are_named() {
 #[test]
 fn wrong_types_are_named() {
     let e = error_of(r#"{"control": {"gain": "fast"}}"#);
-    assert!(e.starts_with("control.gain: invalid type: string \"fast\""), "{e}");
+    assert!(
+        e.starts_with("control.gain: invalid type: string \"fast\""),
+        "{e}"
+    );
     let e = error_of(r#"{"cameras": {"right": {"width_px": -640}}}"#);
-    assert!(e.starts_with("cameras.right.width_px: invalid value: integer `-640`"), "{e}");
+    assert!(
+        e.starts_with("cameras.right.width_px: invalid value: integer `-640`"),
+        "{e}"
+    );
     let e = error_of(r#"{"limits": {"vergence_deg": [0]}}"#);
-    assert!(e.starts_with("limits.vergence_deg: invalid length 1"), "{e}");
+    assert!(
+        e.starts_with("limits.vergence_deg: invalid length 1"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -85,5 +96,9 @@ fn bad_json_is_a_syntax_error_with_its_position() {
 #[test]
 fn a_missing_file_is_named() {
     let e = Config::load(Some(std::path::Path::new("/nonexistent/gazexr.json"))).unwrap_err();
-    assert!(e.to_string().starts_with("cannot read config /nonexistent/gazexr.json"), "{e}");
+    assert!(
+        e.to_string()
+            .starts_with("cannot read config /nonexistent/gazexr.json"),
+        "{e}"
+    );
 }

@@ -35,7 +35,10 @@ fn velocity_law_by_hand() {
         Some(ray_to(&config, Right, 0.0, -0.25)),
     );
     let out = controller.tick(0.0, &gaze, &JointAngles::default());
-    assert_eq!(out.deadzone, Stereo::new(DeadZoneState::Move, DeadZoneState::Move));
+    assert_eq!(
+        out.deadzone,
+        Stereo::new(DeadZoneState::Move, DeadZoneState::Move)
+    );
     // Eq. 5 with k = 2, |pz| = 0.8 (rad/s):
     let (k, z): (f64, f64) = (2.0, 0.8);
     let tilt_l = k * 0.384 / z;
@@ -63,25 +66,56 @@ fn looking_up_right_moves_the_eyes_up_right() {
     let out = controller.tick(0.0, &gaze, &JointAngles::default());
     assert!(out.command.tilt_deg_s > 0.0, "up: + tilt");
     assert!(out.command.version_deg_s > 0.0, "right: + version");
-    assert_close(out.command.vergence_deg_s, 0.0, 1e-9, "same on both eyes: no vergence");
+    assert_close(
+        out.command.vergence_deg_s,
+        0.0,
+        1e-9,
+        "same on both eyes: no vergence",
+    );
 }
 
 #[test]
 fn saturation_by_hand() {
     // Far from the limits the command passes (vmax 20, K 10/deg).
-    assert_close(saturate_deg_s(12.0, 0.0, [-20.0, 20.0], 20.0, 10.0), 12.0, 1e-12, "free");
-    assert_close(saturate_deg_s(50.0, 0.0, [-20.0, 20.0], 20.0, 10.0), 20.0, 1e-9, "vmax");
+    assert_close(
+        saturate_deg_s(12.0, 0.0, [-20.0, 20.0], 20.0, 10.0),
+        12.0,
+        1e-12,
+        "free",
+    );
+    assert_close(
+        saturate_deg_s(50.0, 0.0, [-20.0, 20.0], 20.0, 10.0),
+        20.0,
+        1e-9,
+        "vmax",
+    );
     // 0.05° below the upper limit: hi = 20·tanh(0.5).
     let hi = 20.0 * 0.5f64.tanh();
-    assert_close(saturate_deg_s(15.0, 19.95, [-20.0, 20.0], 20.0, 10.0), hi, 1e-12, "near the limit");
+    assert_close(
+        saturate_deg_s(15.0, 19.95, [-20.0, 20.0], 20.0, 10.0),
+        hi,
+        1e-12,
+        "near the limit",
+    );
     // Away from the limit stays allowed near it.
-    assert_close(saturate_deg_s(-15.0, 19.95, [-20.0, 20.0], 20.0, 10.0), -15.0, 1e-12, "away");
+    assert_close(
+        saturate_deg_s(-15.0, 19.95, [-20.0, 20.0], 20.0, 10.0),
+        -15.0,
+        1e-12,
+        "away",
+    );
     // Beyond the limit pushes back: hi = 20·tanh(−10) < 0.
     let v = saturate_deg_s(5.0, 21.0, [-20.0, 20.0], 20.0, 10.0);
     assert_close(v, 20.0 * (-10.0f64).tanh(), 1e-12, "beyond");
     assert!(v < 0.0);
-    assert_eq!(saturate_deg_s(f64::NAN, 0.0, [-20.0, 20.0], 20.0, 10.0), 0.0);
-    assert_eq!(saturate_deg_s(5.0, f64::INFINITY, [-20.0, 20.0], 20.0, 10.0), 0.0);
+    assert_eq!(
+        saturate_deg_s(f64::NAN, 0.0, [-20.0, 20.0], 20.0, 10.0),
+        0.0
+    );
+    assert_eq!(
+        saturate_deg_s(5.0, f64::INFINITY, [-20.0, 20.0], 20.0, 10.0),
+        0.0
+    );
 }
 
 fn hostile_f64() -> impl Strategy<Value = f64> {

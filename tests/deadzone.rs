@@ -61,7 +61,11 @@ fn a_dip_back_inside_the_release_circle_restarts_the_timer() {
     let next = feed(&mut dz, 0, 40, Some(OUTSIDE)); // 0.39 s outside
     let next = feed(&mut dz, next, 1, Some(BETWEEN)); // dip
     let next = feed(&mut dz, next, 50, Some(OUTSIDE)); // 0.49 s outside again
-    assert_eq!(dz.state(), DeadZoneState::Hold, "the timer must restart at the dip");
+    assert_eq!(
+        dz.state(),
+        DeadZoneState::Hold,
+        "the timer must restart at the dip"
+    );
     feed(&mut dz, next, 1, Some(OUTSIDE)); // 0.5 s
     assert_eq!(dz.state(), DeadZoneState::Move);
 }
@@ -79,11 +83,18 @@ fn losing_the_hit_resets_the_timer() {
 
 #[test]
 fn back_to_hold_inside_the_dead_zone_only() {
-    let mut dz = DeadZone::new(DeadZoneParams { release_s: 0.0, ..params() });
+    let mut dz = DeadZone::new(DeadZoneParams {
+        release_s: 0.0,
+        ..params()
+    });
     dz.update(0.0, Some(OUTSIDE));
     assert_eq!(dz.state(), DeadZoneState::Move, "T = 0 releases at once");
     dz.update(0.01, Some(BETWEEN));
-    assert_eq!(dz.state(), DeadZoneState::Move, "between the circles keeps moving");
+    assert_eq!(
+        dz.state(),
+        DeadZoneState::Move,
+        "between the circles keeps moving"
+    );
     let out = dz.update(0.02, Some(INSIDE));
     assert_eq!(dz.state(), DeadZoneState::Hold);
     assert_eq!(out, DVec2::ZERO);
@@ -105,7 +116,10 @@ fn moving_controller() -> (Controller, Stereo<Option<Ray>>) {
     for i in 0..=60 {
         controller.tick(i as f64 * PERIOD_S, &gaze, &measured);
     }
-    assert_eq!(controller.deadzone(gazexr::core::Eye::Left).state(), DeadZoneState::Move);
+    assert_eq!(
+        controller.deadzone(gazexr::core::Eye::Left).state(),
+        DeadZoneState::Move
+    );
     (controller, gaze)
 }
 
@@ -116,7 +130,11 @@ fn a_blink_shorter_than_the_gaze_timeout_does_not_stop_the_eyes() {
     // 0.15 s blink < 0.25 s timeout: every tick keeps commanding.
     for i in 61..=75 {
         let out = controller.tick(i as f64 * PERIOD_S, &none, &JointAngles::default());
-        assert!(out.command.version_deg_s > 1.0, "tick {i}: {:?}", out.command);
+        assert!(
+            out.command.version_deg_s > 1.0,
+            "tick {i}: {:?}",
+            out.command
+        );
     }
 }
 
@@ -139,5 +157,8 @@ fn a_blink_longer_than_the_gaze_timeout_stops_the_eyes() {
     let stopped_at = stopped_at.expect("stops");
     assert!((stopped_at - 0.86).abs() < 1e-9, "stopped at {stopped_at}");
     // State kept: still MOVE, so a returning gaze moves at once.
-    assert_eq!(controller.deadzone(gazexr::core::Eye::Right).state(), DeadZoneState::Move);
+    assert_eq!(
+        controller.deadzone(gazexr::core::Eye::Right).state(),
+        DeadZoneState::Move
+    );
 }

@@ -42,7 +42,11 @@ fn eye_rotation_is_rx_times_ry() {
     for (a, b) in [(0.3, -0.2), (-0.5, 0.7), (0.0, 1.0)] {
         let m = eye_rotation(a, b);
         let h = rotation_by_hand(a, b);
-        for (c1, c2) in [(m.x_axis, h.x_axis), (m.y_axis, h.y_axis), (m.z_axis, h.z_axis)] {
+        for (c1, c2) in [
+            (m.x_axis, h.x_axis),
+            (m.y_axis, h.y_axis),
+            (m.z_axis, h.z_axis),
+        ] {
             assert!((c1 - c2).length() < 1e-12, "{m} vs {h}");
         }
     }
@@ -67,7 +71,11 @@ fn quad_pose_is_eq_2() {
         let r = rotation_by_hand(12f64.to_radians(), axial_deg.to_radians());
         let p = DVec3::new(if eye == Eye::Left { -0.034 } else { 0.034 }, 0.0, 0.0);
         let t = p + r * DVec3::new(0.0, 0.0, -0.8);
-        assert!((pose.translation - t).length() < 1e-12, "{eye:?}: {} vs {t}", pose.translation);
+        assert!(
+            (pose.translation - t).length() < 1e-12,
+            "{eye:?}: {} vs {t}",
+            pose.translation
+        );
         assert!((pose.matrix3.z_axis - r.z_axis).length() < 1e-12);
     }
 }
@@ -110,7 +118,9 @@ fn straight_ahead_gaze_hits_the_principal_point() {
     let angles = JointAngles::default().to_eye_angles();
     for eye in Eye::BOTH {
         let origin = rig.eye_position(eye);
-        let hit = rig.hit(eye, &angles, &Ray::new(origin, DVec3::NEG_Z)).unwrap();
+        let hit = rig
+            .hit(eye, &angles, &Ray::new(origin, DVec3::NEG_Z))
+            .unwrap();
         assert!(hit.length() < 1e-12, "{hit}");
     }
 }
@@ -119,12 +129,30 @@ fn straight_ahead_gaze_hits_the_principal_point() {
 fn rejects_parallel_backward_zero_and_non_finite_rays() {
     let pose = DAffine3::from_translation(DVec3::new(0.0, 0.0, -0.8));
     let o = DVec3::ZERO;
-    assert!(intersect(&pose, &Ray::new(o, DVec3::X)).is_none(), "parallel");
-    assert!(intersect(&pose, &Ray::new(o, DVec3::new(1.0, 0.0, 1e-12))).is_none(), "nearly parallel");
-    assert!(intersect(&pose, &Ray::new(o, DVec3::Z)).is_none(), "backward");
-    assert!(intersect(&pose, &Ray::new(o, DVec3::ZERO)).is_none(), "zero");
-    assert!(intersect(&pose, &Ray::new(o, DVec3::new(f64::NAN, 0.0, -1.0))).is_none(), "NaN");
-    assert!(intersect(&pose, &Ray::new(DVec3::INFINITY, DVec3::NEG_Z)).is_none(), "inf origin");
+    assert!(
+        intersect(&pose, &Ray::new(o, DVec3::X)).is_none(),
+        "parallel"
+    );
+    assert!(
+        intersect(&pose, &Ray::new(o, DVec3::new(1.0, 0.0, 1e-12))).is_none(),
+        "nearly parallel"
+    );
+    assert!(
+        intersect(&pose, &Ray::new(o, DVec3::Z)).is_none(),
+        "backward"
+    );
+    assert!(
+        intersect(&pose, &Ray::new(o, DVec3::ZERO)).is_none(),
+        "zero"
+    );
+    assert!(
+        intersect(&pose, &Ray::new(o, DVec3::new(f64::NAN, 0.0, -1.0))).is_none(),
+        "NaN"
+    );
+    assert!(
+        intersect(&pose, &Ray::new(DVec3::INFINITY, DVec3::NEG_Z)).is_none(),
+        "inf origin"
+    );
     // A 1e12-long direction is the same ray.
     let long = intersect(&pose, &Ray::new(o, DVec3::new(0.1, 0.05, -1.0) * 1e12)).unwrap();
     assert_close(long.x, 0.08, 1e-12, "x");

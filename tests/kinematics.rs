@@ -24,7 +24,12 @@ fn axial_angles_from_version_and_vergence_by_hand() {
     let eyes = JointAngles::new(-5.0, 12.0, 6.0).to_eye_angles();
     assert_close(eyes.tilt_rad.to_degrees(), -5.0, 1e-12, "tilt");
     assert_close(eyes.axial_rad.left.to_degrees(), -15.0, 1e-12, "left axial");
-    assert_close(eyes.axial_rad.right.to_degrees(), -9.0, 1e-12, "right axial");
+    assert_close(
+        eyes.axial_rad.right.to_degrees(),
+        -9.0,
+        1e-12,
+        "right axial",
+    );
 }
 
 #[test]

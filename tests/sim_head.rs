@@ -46,7 +46,8 @@ fn stops_at_hard_limits() {
 fn watchdog_stops_the_joints_without_commands() {
     let config = Config::default();
     let mut h = head(&config);
-    h.send_velocities(0.0, JointVelocities::new(10.0, 0.0, 0.0)).unwrap();
+    h.send_velocities(0.0, JointVelocities::new(10.0, 0.0, 0.0))
+        .unwrap();
     h.advance_to(2.0);
     // One command, then silence: it runs ~0.1 s at most, about 1°, then stops.
     let q = h.true_angles().tilt_deg;
@@ -64,7 +65,10 @@ fn encoder_and_command_delays() {
     let mut h = head(&config);
     drive(&mut h, JointVelocities::new(0.0, 10.0, 0.0), 1.0);
     let reading = h.read_encoders(1.0).unwrap().unwrap();
-    assert!((reading.t_s - 0.9).abs() < 1e-12, "stamp is the reading's own time");
+    assert!(
+        (reading.t_s - 0.9).abs() < 1e-12,
+        "stamp is the reading's own time"
+    );
     assert_eq!(reading.angles, h.true_angles_at(0.9));
     // Nothing moved before the first command arrived at 0.05 s.
     assert_eq!(h.true_angles_at(0.049).version_deg, 0.0);

@@ -18,14 +18,18 @@ fn sweep(pose_from: PoseFrom, encoder_delay_s: f64) -> Vec<(f64, f64, f64)> {
     config.sim.encoder_delay_s = encoder_delay_s;
     let vmax = config.control.max_velocity_deg_s;
     let rig = config.rig();
-    let mut head = SimHead::new(SimParams::from(&config.sim), JointAngles::new(5.0, -25.0, 4.0));
+    let mut head = SimHead::new(
+        SimParams::from(&config.sim),
+        JointAngles::new(5.0, -25.0, 4.0),
+    );
     let mut poser = FramePoser::new(pose_from);
     let markers = world_lock_markers();
     let mut out = Vec::new();
     for frame in 0..180 {
         let t_s = frame as f64 / 90.0;
         // Commands at the control rate in between display frames.
-        head.send_velocities(t_s, JointVelocities::new(0.0, vmax, 0.0)).unwrap();
+        head.send_velocities(t_s, JointVelocities::new(0.0, vmax, 0.0))
+            .unwrap();
         for f in head.poll_frames(t_s).unwrap() {
             poser.push_frame(f);
         }
@@ -53,7 +57,10 @@ fn capture_posing_keeps_far_markers_within_a_tenth_of_a_degree() {
             .iter()
             .map(|(_, _, e)| *e)
             .fold(0.0, f64::max);
-        assert!(worst < 0.1, "encoder delay {encoder_delay_s}: worst {worst} deg");
+        assert!(
+            worst < 0.1,
+            "encoder delay {encoder_delay_s}: worst {worst} deg"
+        );
     }
 }
 
@@ -68,11 +75,24 @@ fn latest_posing_swims_by_velocity_times_lag() {
         let expected = 20.0 * (age_s - encoder_delay_s);
         worst_relative = worst_relative.max((e - expected).abs() / expected);
         // Off-axis markers move by a little less than the rotation angle.
-        assert!((e - expected).abs() < 0.15 * expected, "t {t_s}: {e} deg vs {expected} deg");
+        assert!(
+            (e - expected).abs() < 0.15 * expected,
+            "t {t_s}: {e} deg vs {expected} deg"
+        );
     }
     let n = samples.len() as f64;
     let mean = samples.iter().map(|s| s.2).sum::<f64>() / n;
-    let mean_expected = samples.iter().map(|s| 20.0 * (s.1 - encoder_delay_s)).sum::<f64>() / n;
-    assert!((mean - mean_expected).abs() < 0.05 * mean_expected, "{mean} vs {mean_expected}");
-    eprintln!("latest posing: mean error {mean:.3} deg, worst deviation from v·lag {:.1} %", 100.0 * worst_relative);
+    let mean_expected = samples
+        .iter()
+        .map(|s| 20.0 * (s.1 - encoder_delay_s))
+        .sum::<f64>()
+        / n;
+    assert!(
+        (mean - mean_expected).abs() < 0.05 * mean_expected,
+        "{mean} vs {mean_expected}"
+    );
+    eprintln!(
+        "latest posing: mean error {mean:.3} deg, worst deviation from v·lag {:.1} %",
+        100.0 * worst_relative
+    );
 }

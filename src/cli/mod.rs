@@ -1,5 +1,6 @@
 //! The subcommands' edges: argument parsing, files, messages.
 
+pub mod bench;
 pub mod config;
 pub mod replay;
 pub mod sim;
@@ -13,9 +14,9 @@ use gazexr::trace::TraceError;
 
 /// 2 for bad input a user can fix, 1 otherwise.
 pub fn exit_code(error: &anyhow::Error) -> i32 {
-    let bad_input = error.chain().any(|e| {
-        e.is::<ConfigError>() || e.is::<TraceError>() || e.is::<ScenarioError>()
-    });
+    let bad_input = error
+        .chain()
+        .any(|e| e.is::<ConfigError>() || e.is::<TraceError>() || e.is::<ScenarioError>());
     if bad_input {
         2
     } else {

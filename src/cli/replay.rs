@@ -41,7 +41,8 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     match &args.out {
         Some(path) => {
             super::prepare_output(path)?;
-            let file = File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
+            let file =
+                File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
             gazexr::trace::write_trace(BufWriter::new(file), &completed)
                 .with_context(|| format!("cannot write {}", path.display()))?;
             eprintln!("replayed {} lines into {}", completed.len(), path.display());
@@ -49,7 +50,8 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         None => {
             let stdout = std::io::stdout().lock();
             let mut out = BufWriter::new(stdout);
-            gazexr::trace::write_trace(&mut out, &completed).context("cannot write to standard output")?;
+            gazexr::trace::write_trace(&mut out, &completed)
+                .context("cannot write to standard output")?;
             out.flush().ok();
         }
     }

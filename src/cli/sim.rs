@@ -47,7 +47,9 @@ pub struct SimArgs {
 pub fn run(args: SimArgs) -> anyhow::Result<()> {
     let config = super::load_config(args.config.as_deref())?;
     let scenario = match &args.scenario {
-        Some(path) => Scenario::load(path).with_context(|| format!("bad scenario {}", path.display()))?,
+        Some(path) => {
+            Scenario::load(path).with_context(|| format!("bad scenario {}", path.display()))?
+        }
         None => Scenario::builtin_saccades(),
     };
     let outcome = match &args.frames {
@@ -58,10 +60,15 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
 
     if let Some(path) = &args.trace {
         super::prepare_output(path)?;
-        let file = File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
+        let file =
+            File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
         gazexr::trace::write_trace(BufWriter::new(file), &outcome.records)
             .with_context(|| format!("cannot write {}", path.display()))?;
-        println!("trace: {} ({} lines)", path.display(), outcome.records.len());
+        println!(
+            "trace: {} ({} lines)",
+            path.display(),
+            outcome.records.len()
+        );
     }
     if let Some(path) = &args.plot {
         super::prepare_output(path)?;
@@ -86,7 +93,8 @@ fn run_with_frames(
     every: u32,
 ) -> anyhow::Result<SimOutcome> {
     use gazexr::compositor::target::Layout;
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("cannot create folder {}", dir.display()))?;
     let mut viewer = gazexr::snapshot::SimViewer::new(config, Layout::SideBySide)?;
     let period_s = config.control.period_s;
     let mut next_tick = 0u64;
@@ -100,7 +108,8 @@ fn run_with_frames(
             return;
         };
         next_tick = (event.t_s / period_s).floor() as u64 + u64::from(every);
-        let content = gazexr::core::Stereo::new(left.content.to_eye_angles(), right.content.to_eye_angles());
+        let content =
+            gazexr::core::Stereo::new(left.content.to_eye_angles(), right.content.to_eye_angles());
         let pose = gazexr::core::Stereo::new(left.pose.to_eye_angles(), right.pose.to_eye_angles());
         let path = dir.join(format!("frame-{written:05}.png"));
         let result = viewer
@@ -108,11 +117,14 @@ fn run_with_frames(
             .and_then(|_| viewer.composite(&pose, &[]))
             .and_then(|_| viewer.read_side_by_side())
             .map_err(anyhow::Error::from)
-            .and_then(|img| img.save(&path).with_context(|| format!("cannot write {}", path.display())));
+            .and_then(|img| {
+                img.save(&path)
+                    .with_context(|| format!("cannot write {}", path.display()))
+            });
         match result {
             Ok(()) => {
                 written += 1;
-                if written % 20 == 0 {
+                if written.is_multiple_of(20) {
                     eprintln!("frames: {written} written (t = {:.2} s)", event.t_s);
                 }
             }
@@ -141,7 +153,14 @@ fn print_summary(config: &Config, outcome: &SimOutcome) {
     );
     println!(
         "{:>3} {:>6} {:>7} {:>7} {:>10} {:>12} {:>14} {:>14}",
-        "#", "t_s", "az_deg", "el_deg", "release_s", "settled_s", "error_left_deg", "error_right_deg"
+        "#",
+        "t_s",
+        "az_deg",
+        "el_deg",
+        "release_s",
+        "settled_s",
+        "error_left_deg",
+        "error_right_deg"
     );
     for f in &outcome.fixations {
         println!(

@@ -94,7 +94,7 @@ impl CameraIntrinsics {
     /// looking along −z). `None` for directions not in front of the camera.
     pub fn project(&self, direction_in_camera: DVec3) -> Option<DVec2> {
         let forward = -direction_in_camera.z;
-        if !(forward > PARALLEL_EPSILON) || !direction_in_camera.is_finite() {
+        if !direction_in_camera.is_finite() || forward <= PARALLEL_EPSILON {
             return None;
         }
         Some(DVec2::new(
@@ -140,7 +140,7 @@ pub fn intersect(headset_from_eye: &DAffine3, ray: &Ray) -> Option<DVec2> {
         return None;
     }
     let gamma = -origin_e.z / direction_e.z;
-    if !(gamma > 0.0) || !gamma.is_finite() {
+    if !gamma.is_finite() || gamma <= 0.0 {
         return None;
     }
     let p = origin_e + gamma * direction_e;
@@ -161,7 +161,11 @@ pub struct StereoRig {
 impl StereoRig {
     /// `p_e = [∓px/2, 0, 0]`.
     pub fn eye_position(&self, eye: Eye) -> DVec3 {
-        DVec3::new(eye.side_sign() * self.inter_camera_distance_m / 2.0, 0.0, 0.0)
+        DVec3::new(
+            eye.side_sign() * self.inter_camera_distance_m / 2.0,
+            0.0,
+            0.0,
+        )
     }
 
     /// Eq. 2: `H_e = [R_e | p_e + R_e·[0,0,pz]]`, the pose of eye e's image frame.
@@ -202,7 +206,8 @@ impl StereoRig {
         direction_in_robot: DVec3,
     ) -> Option<DVec2> {
         let robot_from_camera = eye_rotation(content.tilt_rad, content.axial(eye));
-        let pixel = self.cameras[eye].project(robot_from_camera.transpose() * direction_in_robot)?;
+        let pixel =
+            self.cameras[eye].project(robot_from_camera.transpose() * direction_in_robot)?;
         Some(self.cameras[eye].pixel_to_hit(pixel, self.depth_m))
     }
 

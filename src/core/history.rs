@@ -104,7 +104,7 @@ impl EncoderHistory {
     pub fn peek(&self, t_s: f64) -> Option<(JointAngles, Lookup)> {
         let (first_s, first) = *self.samples.front()?;
         let (last_s, last) = *self.samples.back()?;
-        if !(t_s >= first_s) {
+        if t_s.is_nan() || t_s < first_s {
             return Some((first, Lookup::ClampedOld));
         }
         if t_s > last_s {

@@ -155,7 +155,7 @@ impl SimHead {
     fn integrate(&mut self, h: f64) {
         let tau = self.params.time_constant_s;
         let limits = self.params.hard_limits.as_array();
-        for i in 0..3 {
+        for (i, [lo, hi]) in limits.into_iter().enumerate() {
             let (v0, target) = (self.velocity_deg_s[i], self.target_deg_s[i]);
             let (v1, moved) = if tau > 0.0 {
                 let decay = (-h / tau).exp();
@@ -167,7 +167,6 @@ impl SimHead {
                 (target, target * h)
             };
             let q = self.angles[i] + moved;
-            let [lo, hi] = limits[i];
             if q < lo || q > hi {
                 self.angles[i] = q.clamp(lo, hi);
                 self.velocity_deg_s[i] = 0.0;
