@@ -13,19 +13,23 @@
 //! core's `StereoRig`) and no OpenXR calls (those are in `xr`).
 
 use std::io::Write;
+use std::sync::Arc;
 use std::time::Instant;
 
 use glam::{DAffine3, DMat4, DQuat};
 use serde::Serialize;
 
+use crate::compositor::Compositor;
 use crate::config::Config;
 use crate::control_loop::ControlLoop;
 use crate::core::{Eye, GazeSample, JointAngles, JointVelocities, Ray, Stereo, StereoRig};
 use crate::gaze::{GazeSource, ReplayGaze, ShownFrame};
 use crate::robot::Robot;
 use crate::scenario::{Scenario, SimulatedOperator};
+use crate::simcam::{build_panorama, SimCameras};
+use crate::snapshot::PANORAMA_WIDTH_PX;
 use crate::trace::TraceRecord;
-use crate::xr::{self, FrameInfo, HeadsetApp, Pose, QuadImage, QuadLayer, XrError};
+use crate::xr::{self, FrameInfo, HeadsetApp, ImageRef, Pose, QuadImage, QuadLayer, XrError};
 
 /// After a pause longer than this (a lost runtime), the control clock jumps
 /// to now instead of catching up tick by tick.
@@ -121,6 +125,15 @@ fn row_major(m: &DAffine3) -> [[f64; 4]; 4] {
     rows
 }
 
+/// The camera images on the runtime's device: the simulated cameras render
+/// each shown frame's view of the simulated world into their textures.
+struct Video {
+    compositor: Compositor,
+    cameras: SimCameras,
+    /// Capture time of what each eye's swapchain holds now.
+    in_swapchain: Stereo<Option<f64>>,
+}
+
 /// The headset's side of the loop, as the `xr` frame loop drives it.
 pub struct HeadsetLoop<R: Robot> {
     config: Config,
@@ -137,6 +150,8 @@ pub struct HeadsetLoop<R: Robot> {
     late_frames: u64,
     pending: Option<FrameRecord>,
     gaze_note_logged: bool,
+    panorama: Option<Arc<image::RgbaImage>>,
+    video: Option<Video>,
     /// The first write error of the trace or frame log (reported at the end).
     pub write_error: Option<std::io::Error>,
 }
@@ -175,6 +190,8 @@ impl<R: Robot> HeadsetLoop<R> {
             late_frames: 0,
             pending: None,
             gaze_note_logged: false,
+            panorama: None,
+            video: None,
             write_error: None,
         }
     }
@@ -235,6 +252,75 @@ impl<R: Robot> HeadsetLoop<R> {
             self.next_tick_s += period_s;
         }
         Ok(ticks)
+    }
+
+    /// What each quad shows this frame: the shown frame's pixels when the robot
+    /// sent them, else the simulated cameras' view at the frame's capture
+    /// angles; nothing new (`Keep`) when the swapchain already holds that capture.
+    fn images(
+        &mut self,
+        shown: &Stereo<Option<ShownFrame>>,
+    ) -> Result<[QuadImage<'_>; 2], XrError> {
+        let Some(video) = &mut self.video else {
+            return Ok([QuadImage::Clear([0.0, 0.0, 0.0, 1.0]); 2]);
+        };
+        let fresh = Stereo::from_fn(|eye| {
+            shown[eye]
+                .as_ref()
+                .is_some_and(|s| video.in_swapchain[eye] != Some(s.capture_t_s))
+        });
+        let simulated = Eye::BOTH.iter().any(|&eye| {
+            fresh[eye]
+                && self
+                    .control
+                    .poser
+                    .frame(eye)
+                    .is_some_and(|f| f.image.is_none())
+        });
+        if simulated {
+            let capture = shown.map(|_, s| {
+                s.as_ref()
+                    .map(|s| s.content)
+                    .unwrap_or_default()
+                    .to_eye_angles()
+            });
+            video
+                .cameras
+                .render(&video.compositor, &capture)
+                .map_err(|e| XrError::Gpu(format!("simulated cameras: {e}")))?;
+        }
+        for eye in Eye::BOTH {
+            if fresh[eye] {
+                video.in_swapchain[eye] = shown[eye].as_ref().map(|s| s.capture_t_s);
+            }
+        }
+        let video = &*video;
+        let poser = &self.control.poser;
+        let image = |eye: Eye| -> Result<QuadImage<'_>, XrError> {
+            if !fresh[eye] {
+                return Ok(if shown[eye].is_some() {
+                    QuadImage::Keep
+                } else {
+                    QuadImage::Clear([0.0, 0.0, 0.0, 1.0])
+                });
+            }
+            match poser.frame(eye).and_then(|f| f.image.as_deref()) {
+                Some(img) => Ok(QuadImage::Image(ImageRef {
+                    width_px: img.width(),
+                    height_px: img.height(),
+                    rgba: img.as_raw(),
+                })),
+                None => {
+                    let id = video.cameras.textures()[eye];
+                    let texture = video
+                        .compositor
+                        .texture(id)
+                        .map_err(|e| XrError::Gpu(format!("simulated cameras: {e}")))?;
+                    Ok(QuadImage::Texture(texture))
+                }
+            }
+        };
+        Ok([image(Eye::Left)?, image(Eye::Right)?])
     }
 }
 
@@ -320,18 +406,42 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
             camera_age_s: shown.map(|_, s| s.as_ref().map(|s| t_s - s.capture_t_s)),
             ticks,
         });
-        let quad = |(eye, pose, size_m): (Eye, Pose, [f64; 2])| QuadLayer {
-            eye,
-            headset_from_layer: pose,
-            size_m,
-            // The simulated head sends no pixels; each eye gets its own colour until
-            // camera images are drawn into the quads.
-            image: QuadImage::Clear(match eye {
-                Eye::Left => [0.35, 0.05, 0.05, 1.0],
-                Eye::Right => [0.05, 0.05, 0.35, 1.0],
-            }),
+        let images = self.images(&shown)?;
+        let [left, right] = [0, 1].map(|i| {
+            let (eye, pose, size_m) = poses[i];
+            QuadLayer {
+                eye,
+                headset_from_layer: pose,
+                size_m,
+                image: images[i],
+            }
+        });
+        Ok([left, right])
+    }
+
+    fn gpu_ready(&mut self, gpu: &xr::gpu::XrGpu) -> Result<(), XrError> {
+        // A new device after each (re)connection: the cameras are made anew on it.
+        self.video = None;
+        let panorama = self
+            .panorama
+            .get_or_insert_with(|| Arc::new(build_panorama(PANORAMA_WIDTH_PX)))
+            .clone();
+        let gpu = crate::gpu::Gpu {
+            instance: gpu.instance.clone(),
+            adapter: gpu.adapter.clone(),
+            device: gpu.device.clone(),
+            queue: gpu.queue.clone(),
+            info: gpu.adapter.get_info(),
         };
-        Ok([quad(poses[0]), quad(poses[1])])
+        let mut compositor = Compositor::new(&gpu);
+        let cameras = SimCameras::new(&mut compositor, self.rig.cameras, &panorama)
+            .map_err(|e| XrError::Gpu(format!("simulated cameras: {e}")))?;
+        self.video = Some(Video {
+            compositor,
+            cameras,
+            in_swapchain: Stereo::new(None, None),
+        });
+        Ok(())
     }
 
     fn submitted(&mut self, _info: &FrameInfo, _layers_submitted: usize) {
