@@ -16,10 +16,10 @@ use std::io::Write;
 use std::sync::Arc;
 use std::time::Instant;
 
-use glam::{DAffine3, DMat4, DQuat};
+use glam::{DAffine3, DMat4, DQuat, DVec2};
 use serde::Serialize;
 
-use crate::compositor::Compositor;
+use crate::compositor::{self, Compositor, RenderTarget};
 use crate::config::Config;
 use crate::control_loop::ControlLoop;
 use crate::core::{Eye, GazeSample, JointAngles, JointVelocities, Ray, Stereo, StereoRig};
@@ -152,6 +152,8 @@ pub struct HeadsetLoop<R: Robot> {
     gaze_note_logged: bool,
     panorama: Option<Arc<image::RgbaImage>>,
     video: Option<Video>,
+    /// This frame's quads (eye, headset_from_layer, size), for the projection path.
+    quads: Vec<(Eye, DAffine3, DVec2)>,
     /// The first write error of the trace or frame log (reported at the end).
     pub write_error: Option<std::io::Error>,
 }
@@ -192,6 +194,7 @@ impl<R: Robot> HeadsetLoop<R> {
             gaze_note_logged: false,
             panorama: None,
             video: None,
+            quads: Vec::new(),
             write_error: None,
         }
     }
@@ -376,6 +379,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
             .map_or(JointAngles::default(), |(_, a)| a);
         let mut records = Vec::with_capacity(2);
         let mut poses = Vec::with_capacity(2);
+        self.quads.clear();
         for eye in Eye::BOTH {
             let angles = shown[eye].as_ref().map_or(measured, |s| s.pose);
             let (pose, matrix) = layer_pose(&self.rig, eye, &angles);
@@ -388,6 +392,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
                 size_m: size.to_array(),
             });
             poses.push((eye, pose, size.to_array()));
+            self.quads.push((eye, matrix, size));
         }
         self.pending = Some(FrameRecord {
             frame: info.frame_index,
@@ -444,6 +449,76 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         Ok(())
     }
 
+    fn render_projection(
+        &mut self,
+        info: &FrameInfo,
+        target: &mut dyn RenderTarget,
+    ) -> Result<(), XrError> {
+        let Some(located) = &info.views else {
+            return Err(XrError::App("no located views to draw".into()));
+        };
+        let Some(video) = &mut self.video else {
+            return Err(XrError::App("the cameras are not ready".into()));
+        };
+        let textures = video.cameras.textures();
+        // A robot that sends pixels: they go into the layer textures here.
+        for eye in Eye::BOTH {
+            if let Some(img) = self
+                .control
+                .poser
+                .frame(eye)
+                .and_then(|f| f.image.as_deref())
+            {
+                video
+                    .compositor
+                    .update_texture(textures[eye], img.as_raw())
+                    .map_err(|e| XrError::App(format!("camera image: {e}")))?;
+            }
+        }
+        let views = Stereo::from_fn(|eye| {
+            let v = &located[xr::eye_index(eye)];
+            compositor::View {
+                eye,
+                headset_from_view: DAffine3::from_rotation_translation(
+                    v.headset_from_view.rotation,
+                    v.headset_from_view.translation_m,
+                ),
+                fov: compositor::Fov {
+                    left_rad: v.fov_rad[0],
+                    right_rad: v.fov_rad[1],
+                    up_rad: v.fov_rad[2],
+                    down_rad: v.fov_rad[3],
+                },
+                width_px: v.width_px,
+                height_px: v.height_px,
+            }
+        });
+        let layers: Vec<compositor::QuadLayer> = self
+            .quads
+            .iter()
+            .map(|&(eye, headset_from_layer, size_m)| compositor::QuadLayer {
+                name: format!("camera-{}", eye.name()),
+                space: compositor::Space::View,
+                headset_from_layer,
+                size_m,
+                eye_visibility: compositor::EyeVisibility::only(eye),
+                texture: textures[eye],
+            })
+            .collect();
+        video
+            .compositor
+            .render(
+                target,
+                &compositor::Frame {
+                    views: &views,
+                    layers: &layers,
+                    headset_from_local: DAffine3::IDENTITY,
+                },
+            )
+            .map_err(|e| XrError::App(format!("compositor: {e}")))?;
+        Ok(())
+    }
+
     fn submitted(&mut self, _info: &FrameInfo, _layers_submitted: usize) {
         if let Some(record) = self.pending.take() {
             let line = serde_json::to_string(&record).unwrap_or_default();
@@ -468,6 +543,8 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
 pub struct HeadsetOptions {
     pub exit_after_frames: Option<u64>,
     pub fallback: FallbackGaze,
+    /// Two quad layers, or one projection layer drawn by the compositor.
+    pub layers: xr::LayerKind,
 }
 
 /// Runs the headset loop on `robot` until the session exits, the frame count
@@ -483,6 +560,7 @@ pub fn run_headset<R: Robot>(
     let mut app = HeadsetLoop::new(config, robot, opts.fallback, trace, frame_log);
     let run_opts = xr::RunOptions {
         exit_after_frames: opts.exit_after_frames,
+        layers: opts.layers,
         layer_space: match config.display.space {
             crate::config::LayerSpace::View => xr::LayerSpace::View,
             crate::config::LayerSpace::Local => xr::LayerSpace::Local,

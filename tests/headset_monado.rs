@@ -260,7 +260,13 @@ struct Run {
 
 /// Runs `gazexr headset` in the root with both layers; when `restart_after_frames`
 /// is given, kills monado-service once that many frames are logged and starts it again.
-fn run_headset(dir: &Path, scenario: &Path, restart_after_frames: Option<usize>) -> Run {
+fn run_headset(
+    dir: &Path,
+    scenario: &Path,
+    frames_wanted: u64,
+    extra_args: &[&str],
+    restart_after_frames: Option<usize>,
+) -> Run {
     let start = monado(&["start"]);
     assert!(
         start.status.success(),
@@ -291,8 +297,9 @@ fn run_headset(dir: &Path, scenario: &Path, restart_after_frames: Option<usize>)
         ])
         .args(["--", exe, "headset"])
         .args(["--gaze", &format!("scenario:{}", scenario.display())])
-        .args(["--exit-after-frames", &FRAMES.to_string()])
+        .args(["--exit-after-frames", &frames_wanted.to_string()])
         .args(["--trace", &trace, "--frame-log", &frames])
+        .args(extra_args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -462,19 +469,21 @@ fn check_quads(rig: &Rig, record: &Value, dumped: &DumpFrame) {
     }
 }
 
-#[test]
-fn headset_on_monado() {
-    let _root = match root_ready() {
-        Ok(root) => root,
-        Err(why) if std::env::var_os("CI").is_some() => panic!("CI: {why}"),
-        Err(why) => {
-            eprintln!("skipping headset_on_monado: {why}");
-            return;
+/// One Monado at a time: the tests of this file take turns.
+static MONADO: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// The root is there (else skip, or fail under CI); a fresh folder with a
+/// scenario of two targets far apart (the eyes turn one way, then the other).
+fn prepare(name: &str) -> Option<(PathBuf, PathBuf)> {
+    if let Err(why) = root_ready() {
+        if std::env::var_os("CI").is_some() {
+            panic!("CI: {why}");
         }
-    };
-    let dir = std::env::temp_dir().join(format!("gazexr-headset-monado-{}", std::process::id()));
+        eprintln!("skipping {name}: {why}");
+        return None;
+    }
+    let dir = std::env::temp_dir().join(format!("gazexr-{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("temp dir");
-    // Two targets far apart: the eyes must turn one way, then the other.
     let scenario = dir.join("scenario.json");
     std::fs::write(
         &scenario,
@@ -483,9 +492,82 @@ fn headset_on_monado() {
             {"t_s": 4.0, "azimuth_deg": -10.0, "elevation_deg": -5.0}]}"#,
     )
     .expect("scenario");
+    Some((dir, scenario))
+}
+
+fn no_validation_errors(run: &Run) {
+    assert!(
+        run.validation
+            .contains("Core Validation Layer is initialized"),
+        "validation layer did not run"
+    );
+    let errors: Vec<&str> = run
+        .validation
+        .lines()
+        .filter(|l| l.contains("VALID_ERROR"))
+        .collect();
+    assert!(
+        errors.is_empty(),
+        "core validation errors:\n{}",
+        errors.join("\n")
+    );
+}
+
+#[test]
+fn projection_layer_on_monado() {
+    let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
+    let Some((dir, scenario)) = prepare("projection-monado") else {
+        return;
+    };
+    let run = run_headset(&dir, &scenario, 40, &["--layers", "projection"], None);
+    assert!(
+        run.status.success(),
+        "exit {:?}; log:\n{}",
+        run.status,
+        run.stderr
+    );
+    no_validation_errors(&run);
+    let calls = dump_calls(&run.dump);
+    let dumped: Vec<DumpFrame> = calls
+        .iter()
+        .filter(|(name, _)| name == "xrEndFrame")
+        .map(|(_, lines)| parse_end_frame(lines))
+        .collect();
+    let pairs = pair_frames(&run, &dumped);
+    assert!(pairs.len() >= 40, "{} frames logged", pairs.len());
+    for (record, d) in &pairs {
+        let frame = &record["frame"];
+        assert_eq!(d.layer_count, 1, "frame {frame}: {d:?}");
+        assert_eq!(
+            d.field(0, "type"),
+            "XR_TYPE_COMPOSITION_LAYER_PROJECTION",
+            "frame {frame}"
+        );
+        assert_eq!(d.field(0, "viewCount"), "0x2", "frame {frame}");
+        for v in 0..2 {
+            let f = |n: &str| d.float(0, &format!("views[{v}].fov.{n}"));
+            assert!(
+                f("angleLeft") < 0.0
+                    && f("angleRight") > 0.0
+                    && f("angleDown") < 0.0
+                    && f("angleUp") > 0.0,
+                "frame {frame} view {v}: fov {:?}",
+                ["angleLeft", "angleRight", "angleUp", "angleDown"].map(f)
+            );
+        }
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn headset_on_monado() {
+    let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
+    let Some((dir, scenario)) = prepare("headset-monado") else {
+        return;
+    };
     let rig = rig_from_defaults();
 
-    let run = run_headset(&dir, &scenario, Some(140));
+    let run = run_headset(&dir, &scenario, FRAMES, &[], Some(140));
     let log = &run.stderr;
     assert!(
         run.status.success(),

@@ -36,8 +36,9 @@ pub struct HeadsetArgs {
     /// Write one JSON line per submitted frame: each quad's joint angles, pose and size.
     #[arg(long, value_name = "FILE")]
     frame_log: Option<PathBuf>,
-    /// Layer type: `quad` (two quad layers, one per eye).
-    #[arg(long, value_name = "quad", default_value = "quad")]
+    /// `quad`: two quad layers, one per eye, composited by the runtime; `projection`:
+    /// both eyes drawn by gazexr's compositor into one projection layer.
+    #[arg(long, value_name = "quad|projection", default_value = "quad")]
     layers: String,
 }
 
@@ -69,9 +70,11 @@ fn parse_gaze(spec: &str) -> anyhow::Result<FallbackGaze> {
 
 pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
     let config = super::load_config(args.config.as_deref())?;
-    if args.layers != "quad" {
-        bail!("--layers {:?}: only `quad` is available", args.layers);
-    }
+    let layers = match args.layers.as_str() {
+        "quad" => gazexr::xr::LayerKind::Quads,
+        "projection" => gazexr::xr::LayerKind::Projection,
+        other => bail!("--layers {other:?}: expected quad or projection"),
+    };
     let fallback = parse_gaze(&args.gaze)?;
     let trace = open_output(&args.trace)?;
     let frame_log = open_output(&args.frame_log)?;
@@ -81,6 +84,7 @@ pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
     let opts = HeadsetOptions {
         exit_after_frames: args.exit_after_frames,
         fallback,
+        layers,
     };
     let summary = gazexr::headset::run_headset(&config, robot, opts, trace, frame_log, &stop)?;
     eprintln!(

@@ -13,12 +13,13 @@
 
 pub mod gaze;
 pub mod gpu;
+mod projection;
 mod session;
 mod swapchain;
 
 use glam::{DQuat, DVec3};
 
-pub use session::{run, LayerSpace, RunOptions, RunSummary, StopFlag};
+pub use session::{run, LayerKind, LayerSpace, RunOptions, RunSummary, StopFlag};
 
 /// What can go wrong talking to the runtime or building the GPU on it.
 #[derive(Debug, thiserror::Error)]
@@ -68,7 +69,7 @@ impl XrError {
 /// Which eye sees a layer (the project's one `Eye`).
 pub use crate::core::Eye;
 
-pub(crate) fn eye_index(eye: Eye) -> usize {
+pub fn eye_index(eye: Eye) -> usize {
     match eye {
         Eye::Left => 0,
         Eye::Right => 1,
@@ -257,6 +258,18 @@ pub trait HeadsetApp {
     /// for `QuadImage::Texture` must be made on this device.
     fn gpu_ready(&mut self, _gpu: &gpu::XrGpu) -> Result<(), XrError> {
         Ok(())
+    }
+
+    /// With `LayerKind::Projection`: draw both views into `target` (after
+    /// `frame` of the same frame, whose quads are then not submitted).
+    fn render_projection(
+        &mut self,
+        _info: &FrameInfo,
+        _target: &mut dyn crate::compositor::RenderTarget,
+    ) -> Result<(), XrError> {
+        Err(XrError::Unsupported(
+            "this app draws no projection layer".into(),
+        ))
     }
 
     /// A line for the log (the session's events); the default writes stderr.

@@ -12,6 +12,7 @@ use openxr as xr;
 
 use super::gaze::{system_supports_eye_gaze, EyeGaze};
 use super::gpu::XrGpu;
+use super::projection::ProjectionTarget;
 use super::swapchain::QuadSwapchain;
 use super::{Eye, FrameInfo, HeadsetApp, Pose, SessionState, ViewInfo, XrError};
 
@@ -30,6 +31,18 @@ pub struct RunOptions {
     /// The space the quads are posed in: VIEW (head-locked, the default) or
     /// LOCAL (world-locked where the head was when the session started).
     pub layer_space: LayerSpace,
+    /// Two quad layers, or one projection layer drawn by the app.
+    pub layers: LayerKind,
+}
+
+/// What is submitted each frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LayerKind {
+    /// Two quad layers, eye visibility LEFT and RIGHT.
+    #[default]
+    Quads,
+    /// One projection layer (VIEW space) that the app renders both views into.
+    Projection,
 }
 
 /// Where the quad layers live.
@@ -48,6 +61,7 @@ impl Default for RunOptions {
             retry_max_s: 2.0,
             use_eye_gaze: true,
             layer_space: LayerSpace::View,
+            layers: LayerKind::Quads,
         }
     }
 }
@@ -170,6 +184,9 @@ fn sleep_unless_stopped(seconds: f64, stop: &StopFlag) {
 /// Vulkan device (in `gpu`), all of it before the instance.
 struct Connection {
     swapchains: Vec<QuadSwapchain>,
+    /// One per view, for `LayerKind::Projection`.
+    projection_chains: Vec<QuadSwapchain>,
+    layers: LayerKind,
     gaze: Option<EyeGaze>,
     view_space: xr::Space,
     layer_space: xr::Space,
@@ -299,8 +316,22 @@ impl Connection {
                 h,
             )?);
         }
+        let mut projection_chains = Vec::new();
+        if opts.layers == LayerKind::Projection {
+            for (eye, (w, h)) in Eye::BOTH.into_iter().zip(view_sizes_px) {
+                projection_chains.push(QuadSwapchain::new(
+                    &session,
+                    &gpu,
+                    &format!("view-{}", eye.name()),
+                    w,
+                    h,
+                )?);
+            }
+        }
         Ok(Self {
             swapchains,
+            projection_chains,
+            layers: opts.layers,
             gaze,
             view_space,
             layer_space,
@@ -395,7 +426,7 @@ impl Connection {
             self.frame_stream.end(time, self.blend_mode, &[])?;
             return Ok(());
         }
-        let views = self.locate_views(time)?;
+        let (views, raw_views) = self.locate_views(time)?;
         let gaze = match &self.gaze {
             Some(g) if state == SessionState::Focused => {
                 g.locate(&self.session, &self.view_space, time)?
@@ -413,6 +444,9 @@ impl Connection {
             session_index: summary.sessions,
         };
         let quads = app.frame(&info)?;
+        if self.layers == LayerKind::Projection {
+            return self.end_projection(app, &info, time, raw_views, summary);
+        }
         if quads[0].eye == quads[1].eye {
             return Err(XrError::App("both quads are for the same eye".into()));
         }
@@ -459,13 +493,66 @@ impl Connection {
         Ok(())
     }
 
-    fn locate_views(&self, time: xr::Time) -> Result<Option<[ViewInfo; 2]>, XrError> {
+    /// Both views drawn by the app into one projection layer in VIEW space.
+    fn end_projection(
+        &mut self,
+        app: &mut dyn HeadsetApp,
+        info: &FrameInfo,
+        time: xr::Time,
+        raw_views: Option<[xr::View; 2]>,
+        summary: &mut RunSummary,
+    ) -> Result<(), XrError> {
+        let Some(raw_views) = raw_views else {
+            // Views not located: nothing can be drawn for this frame.
+            self.frame_stream.end(time, self.blend_mode, &[])?;
+            return Ok(());
+        };
+        let mut target = ProjectionTarget {
+            chains: &mut self.projection_chains,
+            acquired: 0,
+        };
+        app.render_projection(info, &mut target)?;
+        let views: Vec<xr::CompositionLayerProjectionView<'_, xr::Vulkan>> = raw_views
+            .iter()
+            .zip(&self.projection_chains)
+            .map(|(view, chain)| {
+                xr::CompositionLayerProjectionView::new()
+                    .pose(view.pose)
+                    .fov(view.fov)
+                    .sub_image(
+                        xr::SwapchainSubImage::new()
+                            .swapchain(&chain.swapchain)
+                            .image_array_index(0)
+                            .image_rect(xr::Rect2Di {
+                                offset: xr::Offset2Di { x: 0, y: 0 },
+                                extent: xr::Extent2Di {
+                                    width: chain.width_px as i32,
+                                    height: chain.height_px as i32,
+                                },
+                            }),
+                    )
+            })
+            .collect();
+        let layer = xr::CompositionLayerProjection::new()
+            .space(&self.view_space)
+            .views(&views);
+        self.frame_stream.end(time, self.blend_mode, &[&layer])?;
+        summary.frames_submitted += 1;
+        app.submitted(info, 1);
+        Ok(())
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn locate_views(
+        &self,
+        time: xr::Time,
+    ) -> Result<(Option<[ViewInfo; 2]>, Option<[xr::View; 2]>), XrError> {
         let (flags, views) = self
             .session
             .locate_views(VIEW_TYPE, time, &self.view_space)?;
         let valid = xr::ViewStateFlags::ORIENTATION_VALID | xr::ViewStateFlags::POSITION_VALID;
         if !flags.contains(valid) || views.len() != 2 {
-            return Ok(None);
+            return Ok((None, None));
         }
         let info = |i: usize| ViewInfo {
             headset_from_view: Pose::from_xr(&views[i].pose),
@@ -478,6 +565,6 @@ impl Connection {
             width_px: self.view_sizes_px[i].0,
             height_px: self.view_sizes_px[i].1,
         };
-        Ok(Some([info(0), info(1)]))
+        Ok((Some([info(0), info(1)]), Some([views[0], views[1]])))
     }
 }

@@ -199,6 +199,32 @@ impl QuadSwapchain {
     }
 }
 
+impl QuadSwapchain {
+    /// The texture's format (sRGB or not, RGBA or BGRA).
+    pub fn format(&self) -> wgpu::TextureFormat {
+        self.format
+    }
+
+    /// Acquire and wait for the next image, for a caller that renders into it
+    /// itself; `release` gives it back.
+    pub fn acquire(&mut self) -> Result<&wgpu::Texture, XrError> {
+        let index = self.swapchain.acquire_image()? as usize;
+        self.swapchain.wait_image(xr::Duration::INFINITE)?;
+        self.textures.get(index).ok_or_else(|| {
+            XrError::Gpu(format!(
+                "the runtime acquired image {index} of {}",
+                self.textures.len()
+            ))
+        })
+    }
+
+    pub fn release(&mut self) -> Result<(), XrError> {
+        self.swapchain.release_image()?;
+        self.has_image = true;
+        Ok(())
+    }
+}
+
 fn swap_red_blue(rgba: &[u8]) -> Vec<u8> {
     let mut out = rgba.to_vec();
     for px in out.chunks_exact_mut(4) {
