@@ -34,6 +34,8 @@ use crate::xr::{self, FrameInfo, HeadsetApp, ImageRef, Pose, QuadImage, QuadLaye
 /// After a pause longer than this (a lost runtime), the control clock jumps
 /// to now instead of catching up tick by tick.
 pub const MAX_CATCH_UP_S: f64 = 0.25;
+/// The log gets a frame-statistics line every this many frames.
+pub const STATS_EVERY_FRAMES: u64 = 100;
 /// A frame whose interval exceeds this many display periods counts as late.
 pub const LATE_FRAME_PERIODS: f64 = 1.5;
 
@@ -521,6 +523,20 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
 
     fn submitted(&mut self, _info: &FrameInfo, _layers_submitted: usize) {
         if let Some(record) = self.pending.take() {
+            if record.frame % STATS_EVERY_FRAMES == 0 {
+                let age =
+                    |a: Option<f64>| a.map_or("-".to_owned(), |a| format!("{:.0} ms", a * 1e3));
+                self.log(&format!(
+                    "frame {}: interval {}, {} late so far, shown camera frames {} / {} old",
+                    record.frame,
+                    record
+                        .frame_interval_s
+                        .map_or("-".to_owned(), |dt| format!("{:.1} ms", dt * 1e3)),
+                    record.late_frames,
+                    age(record.camera_age_s.left),
+                    age(record.camera_age_s.right),
+                ));
+            }
             let line = serde_json::to_string(&record).unwrap_or_default();
             Self::write_line(&mut self.frame_log, &mut self.write_error, &line);
         }
