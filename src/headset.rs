@@ -595,3 +595,36 @@ pub fn run_headset<R: Robot>(
     }
     Ok(summary)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::{DMat3, DVec3};
+
+    #[test]
+    fn row_major_puts_the_translation_in_the_last_column() {
+        let m =
+            DAffine3::from_mat3_translation(DMat3::from_rotation_y(0.3), DVec3::new(1.0, 2.0, 3.0));
+        let rows = row_major(&m);
+        assert_eq!(
+            [rows[0][3], rows[1][3], rows[2][3], rows[3][3]],
+            [1.0, 2.0, 3.0, 1.0]
+        );
+        // R^y(a) has +sin(a) in row 0, column 2.
+        assert!((rows[0][2] - 0.3f64.sin()).abs() < 1e-15);
+        assert!((rows[2][0] + 0.3f64.sin()).abs() < 1e-15);
+    }
+
+    #[test]
+    fn layer_pose_rotation_is_the_quad_matrix() {
+        let config = Config::default();
+        let rig = config.rig();
+        let angles = JointAngles::new(5.0, -10.0, 3.0);
+        for eye in Eye::BOTH {
+            let (pose, m) = layer_pose(&rig, eye, &angles);
+            let from_quat = DMat3::from_quat(pose.rotation);
+            assert!((from_quat - m.matrix3).abs_diff_eq(DMat3::ZERO, 1e-12));
+            assert_eq!(pose.translation_m, m.translation);
+        }
+    }
+}

@@ -277,3 +277,44 @@ pub trait HeadsetApp {
         eprintln!("gazexr headset: {line}");
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::DVec4;
+
+    #[test]
+    fn lost_runtime_is_retried_and_our_mistakes_are_not() {
+        use openxr::sys::Result as R;
+        for r in [
+            R::ERROR_INSTANCE_LOST,
+            R::ERROR_SESSION_LOST,
+            R::ERROR_RUNTIME_FAILURE,
+            R::ERROR_RUNTIME_UNAVAILABLE,
+            R::ERROR_FORM_FACTOR_UNAVAILABLE,
+        ] {
+            assert!(XrError::Xr(r).is_transient(), "{r:?}");
+        }
+        for r in [
+            R::ERROR_VALIDATION_FAILURE,
+            R::ERROR_CALL_ORDER_INVALID,
+            R::ERROR_HANDLE_INVALID,
+        ] {
+            assert!(!XrError::Xr(r).is_transient(), "{r:?}");
+        }
+        assert!(!XrError::Unsupported("no vulkan_enable2".into()).is_transient());
+        assert!(!XrError::Loader("missing".into()).is_transient());
+    }
+
+    #[test]
+    fn pose_survives_the_trip_through_openxr() {
+        let pose = Pose {
+            rotation: DQuat::from_euler(glam::EulerRot::XYZ, 0.1, -0.3, 0.05),
+            translation_m: DVec3::new(-0.034, 0.01, -0.8),
+        };
+        let back = Pose::from_xr(&pose.to_xr());
+        // f32 inside OpenXR: compare components, not an acos-amplified angle.
+        assert!((DVec4::from(back.rotation) - DVec4::from(pose.rotation)).length() < 1e-6);
+        assert!((back.translation_m - pose.translation_m).length() < 1e-6);
+    }
+}
