@@ -78,7 +78,9 @@ pub fn run_bench(args: BenchArgs) -> anyhow::Result<()> {
 fn parse_joints(text: &str) -> Result<JointAngles, String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
     if parts.len() != 3 {
-        return Err(format!("expected TILT,VERSION,VERGENCE in degrees, got {text:?}"));
+        return Err(format!(
+            "expected TILT,VERSION,VERGENCE in degrees, got {text:?}"
+        ));
     }
     let mut values = [0.0; 3];
     for (value, part) in values.iter_mut().zip(&parts) {

@@ -6,7 +6,11 @@ mod cli_snapshot;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "gazexr", version, about = "Move a humanoid robot's eyes by looking, inside a VR headset")]
+#[command(
+    name = "gazexr",
+    version,
+    about = "Move a humanoid robot's eyes by looking, inside a VR headset"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

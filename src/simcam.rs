@@ -36,13 +36,55 @@ pub struct WorldMarker {
 
 /// The world's markers: saturated colours not used anywhere else in it.
 pub const MARKERS: [WorldMarker; 7] = [
-    WorldMarker { label: "O", az_deg: 0.0, el_deg: 0.0, radius_deg: 1.5, color: [255, 140, 0] },
-    WorldMarker { label: "A", az_deg: 20.0, el_deg: 10.0, radius_deg: 2.0, color: [235, 30, 30] },
-    WorldMarker { label: "B", az_deg: -25.0, el_deg: 5.0, radius_deg: 2.0, color: [30, 210, 60] },
-    WorldMarker { label: "C", az_deg: 0.0, el_deg: -14.0, radius_deg: 2.0, color: [40, 80, 255] },
-    WorldMarker { label: "D", az_deg: 9.0, el_deg: -5.0, radius_deg: 1.5, color: [250, 230, 20] },
-    WorldMarker { label: "E", az_deg: -12.0, el_deg: 16.0, radius_deg: 2.0, color: [230, 40, 220] },
-    WorldMarker { label: "F", az_deg: 38.0, el_deg: -2.0, radius_deg: 2.5, color: [20, 230, 230] },
+    WorldMarker {
+        label: "O",
+        az_deg: 0.0,
+        el_deg: 0.0,
+        radius_deg: 1.5,
+        color: [255, 140, 0],
+    },
+    WorldMarker {
+        label: "A",
+        az_deg: 20.0,
+        el_deg: 10.0,
+        radius_deg: 2.0,
+        color: [235, 30, 30],
+    },
+    WorldMarker {
+        label: "B",
+        az_deg: -25.0,
+        el_deg: 5.0,
+        radius_deg: 2.0,
+        color: [30, 210, 60],
+    },
+    WorldMarker {
+        label: "C",
+        az_deg: 0.0,
+        el_deg: -14.0,
+        radius_deg: 2.0,
+        color: [40, 80, 255],
+    },
+    WorldMarker {
+        label: "D",
+        az_deg: 9.0,
+        el_deg: -5.0,
+        radius_deg: 1.5,
+        color: [250, 230, 20],
+    },
+    WorldMarker {
+        label: "E",
+        az_deg: -12.0,
+        el_deg: 16.0,
+        radius_deg: 2.0,
+        color: [230, 40, 220],
+    },
+    WorldMarker {
+        label: "F",
+        az_deg: 38.0,
+        el_deg: -2.0,
+        radius_deg: 2.5,
+        color: [20, 230, 230],
+    },
 ];
 
 impl WorldMarker {
@@ -69,7 +111,10 @@ pub fn panorama_uv(direction: DVec3) -> (f64, f64) {
     let d = direction.normalize();
     let lon = (-d.x).atan2(-d.z);
     let lat = d.y.clamp(-1.0, 1.0).asin();
-    (0.5 - lon / std::f64::consts::TAU, 0.5 - lat / std::f64::consts::PI)
+    (
+        0.5 - lon / std::f64::consts::TAU,
+        0.5 - lat / std::f64::consts::PI,
+    )
 }
 
 /// Builds the world panorama, `width_px × width_px/2` (a few seconds at 4096).
@@ -110,7 +155,15 @@ pub fn build_panorama(width_px: u32) -> RgbaImage {
             let (u, v) = panorama_uv(m.direction());
             let x = u * width_px as f64 + (m.radius_deg + 0.8) * px_per_deg;
             let y = v * height_px as f64 - 1.3 * px_per_deg;
-            draw_text(&mut img, &font, m.label, x as f32, y as f32, size_px, [255, 255, 255]);
+            draw_text(
+                &mut img,
+                &font,
+                m.label,
+                x as f32,
+                y as f32,
+                size_px,
+                [255, 255, 255],
+            );
         }
         for lon in (-180..180).step_by(30) {
             let u = 0.5 - lon as f64 / 360.0;
@@ -118,7 +171,15 @@ pub fn build_panorama(width_px: u32) -> RgbaImage {
             let x = u * width_px as f64 + 0.4 * px_per_deg;
             // Between the horizon and the 10° line, clear of every marker.
             let y = 0.5 * height_px as f64 - 6.0 * px_per_deg;
-            draw_text(&mut img, &font, &text, x as f32, y as f32, size_px * 0.6, [230, 230, 230]);
+            draw_text(
+                &mut img,
+                &font,
+                &text,
+                x as f32,
+                y as f32,
+                size_px * 0.6,
+                [230, 230, 230],
+            );
         }
     }
     img
@@ -159,7 +220,15 @@ fn background(lon_deg: f64, lat_deg: f64, line_deg: f64) -> Rgba<u8> {
 }
 
 /// Draws `text` with its top-left near `(x, y)`, dark-outlined.
-fn draw_text(img: &mut RgbaImage, font: &FontRef<'_>, text: &str, x: f32, y: f32, size_px: f32, color: [u8; 3]) {
+fn draw_text(
+    img: &mut RgbaImage,
+    font: &FontRef<'_>,
+    text: &str,
+    x: f32,
+    y: f32,
+    size_px: f32,
+    color: [u8; 3],
+) {
     let scaled = font.as_scaled(PxScale::from(size_px));
     let outline = (size_px / 14.0).max(1.0);
     let passes: [(f32, f32, [u8; 3]); 5] = [
@@ -189,9 +258,9 @@ fn draw_text(img: &mut RgbaImage, font: &FontRef<'_>, text: &str, x: f32, y: f32
                     return;
                 }
                 let p = img.get_pixel_mut(px as u32, py as u32);
-                for k in 0..3 {
-                    let a = coverage.clamp(0.0, 1.0);
-                    p.0[k] = (p.0[k] as f32 * (1.0 - a) + c[k] as f32 * a) as u8;
+                let a = coverage.clamp(0.0, 1.0);
+                for (channel, &target) in p.0.iter_mut().zip(&c) {
+                    *channel = (*channel as f32 * (1.0 - a) + target as f32 * a) as u8;
                 }
             });
         }
@@ -349,11 +418,17 @@ impl SimCameras {
 
     /// Renders both cameras as they see the world at `capture[e]` (eye e
     /// uses its own axial angle) and submits the work.
-    pub fn render(&self, compositor: &Compositor, capture: &Stereo<EyeAngles>) -> Result<(), CompositorError> {
+    pub fn render(
+        &self,
+        compositor: &Compositor,
+        capture: &Stereo<EyeAngles>,
+    ) -> Result<(), CompositorError> {
         let mut encoder = self
             .gpu
             .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("simcam") });
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("simcam"),
+            });
         for eye in Eye::BOTH {
             self.encode(compositor, &mut encoder, eye, &capture[eye])?;
         }
@@ -373,7 +448,12 @@ impl SimCameras {
         let k = &self.intrinsics[eye];
         let uniform = CameraUniform {
             robot_from_camera: glam::Mat4::from_mat3(r).to_cols_array_2d(),
-            intrinsics_px: [k.fx_px as f32, k.fy_px as f32, k.cx_px as f32, k.cy_px as f32],
+            intrinsics_px: [
+                k.fx_px as f32,
+                k.fy_px as f32,
+                k.cx_px as f32,
+                k.cy_px as f32,
+            ],
         };
         self.gpu
             .queue

@@ -66,9 +66,18 @@ impl SimViewer {
     ) -> Result<Self, SnapshotError> {
         let mut compositor = Compositor::new(gpu);
         let rig = config.rig();
-        let cameras = SimCameras::new(&mut compositor, rig.cameras, &build_panorama(panorama_width_px))?;
+        let cameras = SimCameras::new(
+            &mut compositor,
+            rig.cameras,
+            &build_panorama(panorama_width_px),
+        )?;
         let views = headset_views(&config.headset);
-        let target = OffscreenTarget::new(gpu, config.headset.width_px, config.headset.height_px, layout);
+        let target = OffscreenTarget::new(
+            gpu,
+            config.headset.width_px,
+            config.headset.height_px,
+            layout,
+        );
         Ok(Self {
             gpu: gpu.clone(),
             compositor,
@@ -112,7 +121,11 @@ impl SimViewer {
     /// Composites the current camera images on quads posed from `pose[e]`
     /// (the capture angles of the frame shown, DESIGN §5), followed by
     /// `extra` layers (a HUD, say) drawn on top in order.
-    pub fn composite(&mut self, pose: &Stereo<EyeAngles>, extra: &[QuadLayer]) -> Result<(), SnapshotError> {
+    pub fn composite(
+        &mut self,
+        pose: &Stereo<EyeAngles>,
+        extra: &[QuadLayer],
+    ) -> Result<(), SnapshotError> {
         let quads = camera_quads(&self.rig, pose, &self.cameras.textures(), self.space);
         self.layers.clear();
         self.layers.extend([quads.left, quads.right]);
@@ -148,7 +161,16 @@ impl SimViewer {
         let id = self.cameras.textures()[eye];
         let (width, height) = self.compositor.texture_size(id)?;
         let texture = self.compositor.texture(id)?.clone();
-        Ok(self.readback.read(&self.gpu, &texture, ViewportPx { x: 0, y: 0, width, height })?)
+        Ok(self.readback.read(
+            &self.gpu,
+            &texture,
+            ViewportPx {
+                x: 0,
+                y: 0,
+                width,
+                height,
+            },
+        )?)
     }
 }
 
@@ -192,7 +214,12 @@ impl LayersFile {
                     width_px: v.width_px,
                     height_px: v.height_px,
                     headset_from_view: rows_of(&v.headset_from_view),
-                    fov_deg: FovDeg { left, right, up, down },
+                    fov_deg: FovDeg {
+                        left,
+                        right,
+                        up,
+                        down,
+                    },
                 }
             })
             .collect();
@@ -267,7 +294,11 @@ pub struct SnapshotFiles {
 /// Renders the simulated cameras at `joints`, composites both eye views and
 /// writes `left.png`, `right.png`, `camera-left.png`, `camera-right.png` and
 /// `layers.json` into `out_dir` (created if missing).
-pub fn write_snapshot(config: &Config, joints: &JointAngles, out_dir: &Path) -> Result<SnapshotFiles, SnapshotError> {
+pub fn write_snapshot(
+    config: &Config,
+    joints: &JointAngles,
+    out_dir: &Path,
+) -> Result<SnapshotFiles, SnapshotError> {
     let mut viewer = SimViewer::new(config, Layout::PerEye)?;
     viewer.render_still(joints)?;
     std::fs::create_dir_all(out_dir).map_err(|e| SnapshotError::Write {
@@ -286,7 +317,10 @@ pub fn write_snapshot(config: &Config, joints: &JointAngles, out_dir: &Path) -> 
     };
     for eye in Eye::BOTH {
         save(&format!("{}.png", eye.name()), &viewer.read_eye(eye)?)?;
-        save(&format!("camera-{}.png", eye.name()), &viewer.read_camera(eye)?)?;
+        save(
+            &format!("camera-{}.png", eye.name()),
+            &viewer.read_camera(eye)?,
+        )?;
     }
     let path = out_dir.join("layers.json");
     let text = LayersFile::new(joints, viewer.views(), viewer.layers()).to_json();

@@ -8,7 +8,9 @@ mod common;
 use common::*;
 use glam::{DAffine3, DVec2};
 
-use gazexr::compositor::{camera_quads, headset_views, Compositor, Frame, Layout, OffscreenTarget, Space};
+use gazexr::compositor::{
+    camera_quads, headset_views, Compositor, Frame, Layout, OffscreenTarget, Space,
+};
 use gazexr::core::{Eye, JointAngles, Ray, Stereo};
 use gazexr::simcam::coordinate_pattern;
 
@@ -33,13 +35,20 @@ fn gaze_ray_pixel_shows_the_camera_pixel_hit_px_names() {
     let mut compositor = Compositor::new(&gpu);
     let textures = Stereo::from_fn(|eye| {
         let cam = rig.cameras[eye];
-        let id = compositor.create_texture(cam.width_px, cam.height_px, "pattern").unwrap();
+        let id = compositor
+            .create_texture(cam.width_px, cam.height_px, "pattern")
+            .unwrap();
         compositor
             .update_texture(id, coordinate_pattern(cam.width_px, cam.height_px).as_raw())
             .unwrap();
         id
     });
-    let mut target = OffscreenTarget::new(&gpu, config.headset.width_px, config.headset.height_px, Layout::PerEye);
+    let mut target = OffscreenTarget::new(
+        &gpu,
+        config.headset.width_px,
+        config.headset.height_px,
+        Layout::PerEye,
+    );
     let mut rng = Lcg(0x5eed);
     let mut checked = 0;
     for joints in [
@@ -51,7 +60,14 @@ fn gaze_ray_pixel_shows_the_camera_pixel_hit_px_names() {
         let quads = camera_quads(&rig, &Stereo::new(angles, angles), &textures, Space::View);
         let layers = [quads.left, quads.right];
         compositor
-            .render(&mut target, &Frame { views: &views, layers: &layers, headset_from_local: DAffine3::IDENTITY })
+            .render(
+                &mut target,
+                &Frame {
+                    views: &views,
+                    layers: &layers,
+                    headset_from_local: DAffine3::IDENTITY,
+                },
+            )
             .unwrap();
         for eye in Eye::BOTH {
             let img = target.read_eye(eye).unwrap();
@@ -68,10 +84,16 @@ fn gaze_ray_pixel_shows_the_camera_pixel_hit_px_names() {
                 );
                 let pixel = DVec2::new(x as f64 + 0.5, y as f64 + 0.5);
                 let ray = Ray::new(view.headset_from_view.translation, view_ray(view, pixel));
-                let Some(hit) = rig.hit(eye, &angles, &ray) else { continue };
+                let Some(hit) = rig.hit(eye, &angles, &ray) else {
+                    continue;
+                };
                 let px = rig.hit_to_pixel(eye, hit);
                 // Stay a pixel clear of the image border (bilinear edge clamping).
-                if px.x < 1.0 || px.y < 1.0 || px.x > cam.width_px as f64 - 1.0 || px.y > cam.height_px as f64 - 1.0 {
+                if px.x < 1.0
+                    || px.y < 1.0
+                    || px.x > cam.width_px as f64 - 1.0
+                    || px.y > cam.height_px as f64 - 1.0
+                {
                     continue;
                 }
                 hits += 1;
@@ -84,7 +106,10 @@ fn gaze_ray_pixel_shows_the_camera_pixel_hit_px_names() {
                     "{joints:?} {eye:?}: view pixel ({x},{y}) shows camera pixel {shown}, hit_px names {px}"
                 );
             }
-            assert!(hits >= 60, "{joints:?} {eye:?}: only {hits} rays hit the quad");
+            assert!(
+                hits >= 60,
+                "{joints:?} {eye:?}: only {hits} rays hit the quad"
+            );
             checked += hits;
         }
     }

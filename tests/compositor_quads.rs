@@ -9,7 +9,8 @@ use common::*;
 use glam::{DAffine3, DVec2};
 
 use gazexr::compositor::{
-    camera_quads, headset_views, Compositor, Frame, Layout, OffscreenTarget, Space, DEFAULT_BACKGROUND,
+    camera_quads, headset_views, Compositor, Frame, Layout, OffscreenTarget, Space,
+    DEFAULT_BACKGROUND,
 };
 use gazexr::config::Config;
 use gazexr::core::{Eye, JointAngles, Stereo};
@@ -35,7 +36,11 @@ fn configs() -> Vec<(&'static str, Config)> {
     other.headset.fov_deg.up = 50.0;
     other.headset.fov_deg.down = -45.0;
     other.cameras.right.fx_px = 150.0;
-    vec![("iCub3 small", base), ("off-centre principal point", off_centre), ("depth 1.5 m, asymmetric FOV", other)]
+    vec![
+        ("iCub3 small", base),
+        ("off-centre principal point", off_centre),
+        ("depth 1.5 m, asymmetric FOV", other),
+    ]
 }
 
 /// Signed distance (pixels) of `p` inside the convex polygon `poly`.
@@ -55,7 +60,12 @@ fn camera_quads_land_where_eq2_predicts() {
     let Some(gpu) = gpu_or_skip("camera_quads_land_where_eq2_predicts") else {
         return;
     };
-    let background = [DEFAULT_BACKGROUND.r, DEFAULT_BACKGROUND.g, DEFAULT_BACKGROUND.b].map(srgb_byte);
+    let background = [
+        DEFAULT_BACKGROUND.r,
+        DEFAULT_BACKGROUND.g,
+        DEFAULT_BACKGROUND.b,
+    ]
+    .map(srgb_byte);
     let joint_sets = [
         JointAngles::new(0.0, 0.0, 0.0),
         JointAngles::new(12.0, -18.0, 6.0),
@@ -68,22 +78,36 @@ fn camera_quads_land_where_eq2_predicts() {
         let mut compositor = Compositor::new(&gpu);
         let textures = Stereo::from_fn(|eye| {
             let cam = rig.cameras[eye];
-            let color = if eye == Eye::Left { LEFT_COLOR } else { RIGHT_COLOR };
-            let id = compositor.create_texture(cam.width_px, cam.height_px, "solid").unwrap();
+            let color = if eye == Eye::Left {
+                LEFT_COLOR
+            } else {
+                RIGHT_COLOR
+            };
+            let id = compositor
+                .create_texture(cam.width_px, cam.height_px, "solid")
+                .unwrap();
             let pixels: Vec<u8> = (0..cam.width_px * cam.height_px)
                 .flat_map(|_| [color[0], color[1], color[2], 255])
                 .collect();
             compositor.update_texture(id, &pixels).unwrap();
             id
         });
-        let mut target =
-            OffscreenTarget::new(&gpu, config.headset.width_px, config.headset.height_px, Layout::PerEye);
+        let mut target = OffscreenTarget::new(
+            &gpu,
+            config.headset.width_px,
+            config.headset.height_px,
+            Layout::PerEye,
+        );
         for joints in &joint_sets {
             let angles = joints.to_eye_angles();
             let shown = Stereo::new(angles, angles);
             let quads = camera_quads(&rig, &shown, &textures, Space::View);
             let layers = [quads.left, quads.right];
-            let frame = Frame { views: &views, layers: &layers, headset_from_local: DAffine3::IDENTITY };
+            let frame = Frame {
+                views: &views,
+                layers: &layers,
+                headset_from_local: DAffine3::IDENTITY,
+            };
             compositor.render(&mut target, &frame).unwrap();
             for eye in Eye::BOTH {
                 let img = target.read_eye(eye).unwrap();
@@ -113,7 +137,10 @@ fn camera_quads_land_where_eq2_predicts() {
                         wrong.push((x, y, c, "background"));
                     }
                 }
-                assert!(covered > 2000, "{name} {joints:?} {eye:?}: quad barely visible ({covered} px)");
+                assert!(
+                    covered > 2000,
+                    "{name} {joints:?} {eye:?}: quad barely visible ({covered} px)"
+                );
                 if !wrong.is_empty() {
                     let path = output_dir().join(format!("quads-{eye:?}-actual.png"));
                     img.save(&path).unwrap();
@@ -141,7 +168,9 @@ fn side_by_side_layout_matches_per_eye() {
     let mut compositor = Compositor::new(&gpu);
     let textures = Stereo::from_fn(|eye| {
         let cam = rig.cameras[eye];
-        let id = compositor.create_texture(cam.width_px, cam.height_px, "pattern").unwrap();
+        let id = compositor
+            .create_texture(cam.width_px, cam.height_px, "pattern")
+            .unwrap();
         let img = gazexr::simcam::coordinate_pattern(cam.width_px, cam.height_px);
         compositor.update_texture(id, img.as_raw()).unwrap();
         id
@@ -149,7 +178,11 @@ fn side_by_side_layout_matches_per_eye() {
     let angles = JointAngles::new(5.0, 8.0, 4.0).to_eye_angles();
     let quads = camera_quads(&rig, &Stereo::new(angles, angles), &textures, Space::View);
     let layers = [quads.left, quads.right];
-    let frame = Frame { views: &views, layers: &layers, headset_from_local: DAffine3::IDENTITY };
+    let frame = Frame {
+        views: &views,
+        layers: &layers,
+        headset_from_local: DAffine3::IDENTITY,
+    };
     let (w, h) = (config.headset.width_px, config.headset.height_px);
     let mut per_eye = OffscreenTarget::new(&gpu, w, h, Layout::PerEye);
     let mut sbs = OffscreenTarget::new(&gpu, w, h, Layout::SideBySide);
@@ -165,9 +198,18 @@ fn side_by_side_layout_matches_per_eye() {
         .zip(b.pixels())
         .filter(|(p, q)| (0..3).any(|k| p[k].abs_diff(q[k]) > 8))
         .count();
-    assert!(differing <= 20, "side-by-side differs from per-eye in {differing} pixels");
+    assert!(
+        differing <= 20,
+        "side-by-side differs from per-eye in {differing} pixels"
+    );
     let right = sbs.read_eye(Eye::Right).unwrap();
     assert_eq!(right.dimensions(), (w, h));
-    let (l_sbs, r_per) = (sbs.read_eye(Eye::Left).unwrap(), per_eye.read_eye(Eye::Right).unwrap());
-    assert_ne!(l_sbs, r_per, "the two eyes of the side-by-side target are the same image");
+    let (l_sbs, r_per) = (
+        sbs.read_eye(Eye::Left).unwrap(),
+        per_eye.read_eye(Eye::Right).unwrap(),
+    );
+    assert_ne!(
+        l_sbs, r_per,
+        "the two eyes of the side-by-side target are the same image"
+    );
 }

@@ -25,7 +25,11 @@ const MAX_BAD_FRACTION: f64 = 0.002;
 /// The share of pixels that differ, or an error for different sizes.
 fn bad_fraction(actual: &RgbaImage, reference: &RgbaImage) -> Result<f64, String> {
     if actual.dimensions() != reference.dimensions() {
-        return Err(format!("size {:?}, reference {:?}", actual.dimensions(), reference.dimensions()));
+        return Err(format!(
+            "size {:?}, reference {:?}",
+            actual.dimensions(),
+            reference.dimensions()
+        ));
     }
     let bad = actual
         .pixels()
@@ -49,7 +53,9 @@ fn diff_image(actual: &RgbaImage, reference: &RgbaImage) -> RgbaImage {
 }
 
 fn reference_path(name: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/reference").join(format!("{name}.png"))
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/reference")
+        .join(format!("{name}.png"))
 }
 
 fn check_against_reference(name: &str, actual: &RgbaImage) {
@@ -107,13 +113,14 @@ fn snapshot_up_left_converged_matches_reference() {
 /// flipped, or 3% too large does not.
 #[test]
 fn tolerance_catches_shift_flip_and_size() {
-    let Ok(reference) = image::open(reference_path("snapshot-12_-18_6")).map(|i| i.to_rgba8()) else {
+    let Ok(reference) = image::open(reference_path("snapshot-12_-18_6")).map(|i| i.to_rgba8())
+    else {
         panic!("reference snapshot-12_-18_6.png missing");
     };
     let (w, h) = reference.dimensions();
     let mut noisy = reference.clone();
     for (i, p) in noisy.pixels_mut().enumerate() {
-        let n = (i * 2654435761usize >> 7) % 7;
+        let n = ((i * 2654435761usize) >> 7) % 7;
         for k in 0..3 {
             p[k] = p[k].saturating_add(n as u8).saturating_sub(3);
         }
@@ -123,10 +130,16 @@ fn tolerance_catches_shift_flip_and_size() {
     let flipped = image::imageops::flip_vertical(&reference);
     // The content scaled 3% about the image centre.
     let scaled = RgbaImage::from_fn(w, h, |x, y| {
-        let s = |v: u32, n: u32| ((v as f64 - n as f64 / 2.0) / 1.03 + n as f64 / 2.0).clamp(0.0, n as f64 - 1.0) as u32;
+        let s = |v: u32, n: u32| {
+            ((v as f64 - n as f64 / 2.0) / 1.03 + n as f64 / 2.0).clamp(0.0, n as f64 - 1.0) as u32
+        };
         *reference.get_pixel(s(x, w), s(y, h))
     });
-    for (what, img) in [("shifted 2 px", &shifted), ("flipped", &flipped), ("scaled 3%", &scaled)] {
+    for (what, img) in [
+        ("shifted 2 px", &shifted),
+        ("flipped", &flipped),
+        ("scaled 3%", &scaled),
+    ] {
         let f = bad_fraction(img, &reference).unwrap();
         eprintln!("{what}: {f:.4} of pixels differ");
         assert!(f > MAX_BAD_FRACTION, "{what}: only {f} of pixels differ");

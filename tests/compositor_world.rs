@@ -21,7 +21,9 @@ fn marker(label: &str) -> WorldMarker {
 
 /// Marker pixels: colour within 40 per channel (the disk, not its blended rim).
 fn find(img: &image::RgbaImage, m: &WorldMarker) -> Option<DVec2> {
-    centroid_of(img, m.color, 40).filter(|&(_, n)| n >= 12).map(|(c, _)| c)
+    centroid_of(img, m.color, 40)
+        .filter(|&(_, n)| n >= 12)
+        .map(|(c, _)| c)
 }
 
 fn viewer(gpu: &gazexr::gpu::Gpu, config: &Config) -> SimViewer {
@@ -41,8 +43,10 @@ fn left_up_stays_left_up() {
     for eye in Eye::BOTH {
         let cam = v.read_camera(eye).unwrap();
         let view = v.read_eye(eye).unwrap();
-        let [ca, cb, cc] = [a, b, c].map(|m| find(&cam, &m).unwrap_or_else(|| panic!("{} not in camera {eye:?}", m.label)));
-        let [va, vb, vc] = [a, b, c].map(|m| find(&view, &m).unwrap_or_else(|| panic!("{} not in view {eye:?}", m.label)));
+        let [ca, cb, cc] = [a, b, c]
+            .map(|m| find(&cam, &m).unwrap_or_else(|| panic!("{} not in camera {eye:?}", m.label)));
+        let [va, vb, vc] = [a, b, c]
+            .map(|m| find(&view, &m).unwrap_or_else(|| panic!("{} not in view {eye:?}", m.label)));
         // A (left, up) is left of and above B (right) and C (below), in
         // the camera image and in the eye view alike.
         for (what, pa, pb, pc) in [("camera", ca, cb, cc), ("eye view", va, vb, vc)] {
@@ -51,7 +55,10 @@ fn left_up_stays_left_up() {
             assert!(pb.x > pc.x, "{eye:?} {what}: B {pb} not right of C {pc}");
         }
         // In the camera image A lies left-up of the image centre.
-        assert!(ca.x < cam.width() as f64 / 2.0 && ca.y < cam.height() as f64 / 2.0, "{eye:?}: A at {ca}");
+        assert!(
+            ca.x < cam.width() as f64 / 2.0 && ca.y < cam.height() as f64 / 2.0,
+            "{eye:?}: A at {ca}"
+        );
     }
 }
 
@@ -75,8 +82,14 @@ fn far_marker_stays_put_when_posed_from_capture_angles() {
     ];
     for eye in Eye::BOTH {
         let view = &views[eye];
-        let expected = view_pixel(view, view.headset_from_view.translation + 10.0 * o.direction());
-        let expected_d = view_pixel(view, view.headset_from_view.translation + 10.0 * d.direction());
+        let expected = view_pixel(
+            view,
+            view.headset_from_view.translation + 10.0 * o.direction(),
+        );
+        let expected_d = view_pixel(
+            view,
+            view.headset_from_view.translation + 10.0 * d.direction(),
+        );
         for capture in &capture_sets {
             let angles = capture.to_eye_angles();
             let both = Stereo::new(angles, angles);
@@ -85,7 +98,11 @@ fn far_marker_stays_put_when_posed_from_capture_angles() {
             let img = v.read_eye(eye).unwrap();
             for (m, want) in [(&o, expected), (&d, expected_d)] {
                 let seen = find(&img, m).unwrap_or_else(|| panic!("marker {} visible", m.label));
-                eprintln!("{eye:?} {capture:?}: {} {:.3} px from the world's direction", m.label, (seen - want).length());
+                eprintln!(
+                    "{eye:?} {capture:?}: {} {:.3} px from the world's direction",
+                    m.label,
+                    (seen - want).length()
+                );
                 assert!(
                     (seen - want).length() <= 1.0,
                     "{eye:?} captured and posed at {capture:?}: {} at {seen}, the world has it at {want}",
@@ -99,7 +116,10 @@ fn far_marker_stays_put_when_posed_from_capture_angles() {
         v.capture(&Stereo::new(capture, capture)).unwrap();
         v.composite(&Stereo::new(wrong, wrong), &[]).unwrap();
         let seen = find(&v.read_eye(eye).unwrap(), &o).expect("marker O visible");
-        eprintln!("{eye:?} posed from wrong angles: O {:.3} px off", (seen - expected).length());
+        eprintln!(
+            "{eye:?} posed from wrong angles: O {:.3} px off",
+            (seen - expected).length()
+        );
         assert!(
             (seen - expected).length() > 10.0,
             "{eye:?}: posing from wrong angles left O at {seen}, near {expected}"

@@ -12,7 +12,10 @@ use std::time::{Duration, Instant};
 
 use glam::DAffine3;
 
-use super::{camera_quads, headset_views, Compositor, CompositorError, Frame, Layout, OffscreenTarget, RenderTarget, Space};
+use super::{
+    camera_quads, headset_views, Compositor, CompositorError, Frame, Layout, OffscreenTarget,
+    RenderTarget, Space,
+};
 use crate::config::Config;
 use crate::core::{CameraIntrinsics, JointAngles, Stereo};
 use crate::gpu::{Gpu, GpuError};
@@ -63,7 +66,9 @@ pub enum BenchError {
 
 fn median_s(mut samples: Vec<Duration>) -> f64 {
     samples.sort();
-    samples.get(samples.len() / 2).map_or(0.0, Duration::as_secs_f64)
+    samples
+        .get(samples.len() / 2)
+        .map_or(0.0, Duration::as_secs_f64)
 }
 
 /// Times `step` `frames` times after two warm-up runs.
@@ -94,7 +99,11 @@ pub fn bench_compositor(gpu: &Gpu, params: &BenchParams) -> Result<BenchReport, 
     for (w, h) in [camera_sizes_px.left, camera_sizes_px.right] {
         ids.push(compositor.create_texture(w, h, "bench-camera")?);
         // A non-trivial image so nothing can be compressed away.
-        images.push((0..4 * w as usize * h as usize).map(|i| (i * 7 % 251) as u8).collect::<Vec<u8>>());
+        images.push(
+            (0..4 * w as usize * h as usize)
+                .map(|i| (i * 7 % 251) as u8)
+                .collect::<Vec<u8>>(),
+        );
     }
     let textures = Stereo::new(ids[0], ids[1]);
     let blit_source = compositor.create_texture(eye_w, eye_h, "bench-blit-source")?;
@@ -128,7 +137,9 @@ pub fn bench_compositor(gpu: &Gpu, params: &BenchParams) -> Result<BenchReport, 
         let surfaces = target.begin_frame().map_err(CompositorError::from)?;
         let mut encoder = gpu
             .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("bench-blit") });
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("bench-blit"),
+            });
         compositor.encode_blit(&mut encoder, target.format(), &surfaces, blit_source)?;
         gpu.queue.submit([encoder.finish()]);
         gpu.wait_idle()?;
@@ -179,11 +190,28 @@ impl fmt::Display for BenchReport {
             self.frames
         )?;
         writeln!(f, "  upload + composite      {:9.3} ms", ms(self.frame_s))?;
-        writeln!(f, "  composite (2 quads/eye) {:9.3} ms", ms(self.composite_s))?;
+        writeln!(
+            f,
+            "  composite (2 quads/eye) {:9.3} ms",
+            ms(self.composite_s)
+        )?;
         writeln!(f, "  bare full-screen blit   {:9.3} ms", ms(self.blit_s))?;
-        writeln!(f, "  camera upload           {:9.3} ms  ({:.1} MiB)", ms(self.upload_s), self.upload_bytes as f64 / 1048576.0)?;
+        writeln!(
+            f,
+            "  camera upload           {:9.3} ms  ({:.1} MiB)",
+            ms(self.upload_s),
+            self.upload_bytes as f64 / 1048576.0
+        )?;
         writeln!(f, "  memcpy of same bytes    {:9.3} ms", ms(self.memcpy_s))?;
-        writeln!(f, "  composite / blit        {:9.2}", ratio(self.composite_s, self.blit_s))?;
-        write!(f, "  upload / memcpy         {:9.2}", ratio(self.upload_s, self.memcpy_s))
+        writeln!(
+            f,
+            "  composite / blit        {:9.2}",
+            ratio(self.composite_s, self.blit_s)
+        )?;
+        write!(
+            f,
+            "  upload / memcpy         {:9.2}",
+            ratio(self.upload_s, self.memcpy_s)
+        )
     }
 }

@@ -14,8 +14,8 @@ use glam::{DAffine3, DMat3, DMat4, DVec2, DVec3, DVec4};
 use serde::{Deserialize, Serialize};
 
 use crate::config::HeadsetConfig;
-use crate::core::{EyeAngles, StereoRig};
 pub use crate::core::{Eye, Stereo};
+use crate::core::{EyeAngles, StereoRig};
 
 /// Distance of the near clip plane from the view origin, metres.
 pub const NEAR_PLANE_M: f64 = 0.01;
@@ -82,7 +82,7 @@ impl View {
     /// is drawn; `None` when it is not in front of the view.
     pub fn project_point(&self, point_in_headset: DVec3) -> Option<DVec2> {
         let clip = self.clip_from_headset() * point_in_headset.extend(1.0);
-        if !(clip.w > NEAR_PLANE_M) || !clip.is_finite() {
+        if !clip.is_finite() || clip.w <= NEAR_PLANE_M {
             return None;
         }
         let ndc = DVec2::new(clip.x / clip.w, clip.y / clip.w);
@@ -229,7 +229,7 @@ pub fn camera_quads(
 
 /// A 4×4 row-major matrix of an affine pose, as layers.json writes it.
 pub fn rows_of(pose: &DAffine3) -> [[f64; 4]; 4] {
-    let m: DMat3 = pose.matrix3.into();
+    let m: DMat3 = pose.matrix3;
     let t = pose.translation;
     let r = |i: usize| m.row(i);
     [
@@ -287,7 +287,10 @@ mod tests {
             assert!((corner_eq2 - corner_layer).length() < 1e-12, "{eye:?}");
             let expected = pixel_by_tangents(view, corner_eq2);
             let got = view.project_point(corner_layer).unwrap();
-            assert!((expected - got).length() < 1e-9, "{eye:?}: {expected} vs {got}");
+            assert!(
+                (expected - got).length() < 1e-9,
+                "{eye:?}: {expected} vs {got}"
+            );
         }
     }
 
@@ -318,10 +321,8 @@ mod tests {
 
     #[test]
     fn rows_are_row_major() {
-        let pose = DAffine3::from_mat3_translation(
-            DMat3::from_rotation_y(0.3),
-            DVec3::new(1.0, 2.0, 3.0),
-        );
+        let pose =
+            DAffine3::from_mat3_translation(DMat3::from_rotation_y(0.3), DVec3::new(1.0, 2.0, 3.0));
         let rows = rows_of(&pose);
         assert_eq!(rows[0][3], 1.0);
         assert_eq!(rows[2][3], 3.0);

@@ -125,7 +125,9 @@ impl Compositor {
                 ty: wgpu::BindingType::Buffer {
                     ty: wgpu::BufferBindingType::Uniform,
                     has_dynamic_offset: true,
-                    min_binding_size: wgpu::BufferSize::new(std::mem::size_of::<QuadUniform>() as u64),
+                    min_binding_size: wgpu::BufferSize::new(
+                        std::mem::size_of::<QuadUniform>() as u64
+                    ),
                 },
                 count: None,
             }],
@@ -208,20 +210,23 @@ impl Compositor {
             view_formats: &[],
         });
         let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
-        let bind_group = self.gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some(label),
-            layout: &self.texture_layout,
-            entries: &[
-                wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: wgpu::BindingResource::TextureView(&view),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 1,
-                    resource: wgpu::BindingResource::Sampler(&self.sampler),
-                },
-            ],
-        });
+        let bind_group = self
+            .gpu
+            .device
+            .create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(label),
+                layout: &self.texture_layout,
+                entries: &[
+                    wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: wgpu::BindingResource::TextureView(&view),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: wgpu::BindingResource::Sampler(&self.sampler),
+                    },
+                ],
+            });
         self.textures.push(LayerTexture {
             texture,
             view,
@@ -233,7 +238,9 @@ impl Compositor {
     }
 
     fn slot(&self, id: TextureId) -> Result<&LayerTexture, CompositorError> {
-        self.textures.get(id.0).ok_or(CompositorError::UnknownTexture(id))
+        self.textures
+            .get(id.0)
+            .ok_or(CompositorError::UnknownTexture(id))
     }
 
     /// Replaces a texture's pixels: tightly packed sRGB RGBA8 rows, top row
@@ -297,7 +304,9 @@ impl Compositor {
         let mut encoder = self
             .gpu
             .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("composite") });
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("composite"),
+            });
         self.encode(&mut encoder, target.format(), &surfaces, frame)?;
         let index = self.gpu.queue.submit([encoder.finish()]);
         target.end_frame()?;
@@ -338,7 +347,8 @@ impl Compositor {
                 }
             }
         }
-        self.uniforms.write(&self.gpu, &self.uniform_layout, &uniforms);
+        self.uniforms
+            .write(&self.gpu, &self.uniform_layout, &uniforms);
         let pipeline = self.quad_pipeline(format).clone();
         let mut draw_iter = draws.iter();
         for pass in &surfaces.passes {
@@ -346,12 +356,21 @@ impl Compositor {
             rpass.set_pipeline(&pipeline);
             for &(eye, vp) in &pass.eyes {
                 set_viewport(&mut rpass, vp);
-                let visible = frame.layers.iter().filter(|l| l.eye_visibility.includes(eye));
+                let visible = frame
+                    .layers
+                    .iter()
+                    .filter(|l| l.eye_visibility.includes(eye));
                 for _ in visible {
-                    let Some(&(slot, i)) = draw_iter.next() else { break };
+                    let Some(&(slot, i)) = draw_iter.next() else {
+                        break;
+                    };
                     let offset = (slot as u64 * self.uniforms.stride) as u32;
                     rpass.set_bind_group(0, &self.uniforms.bind_group, &[offset]);
-                    rpass.set_bind_group(1, &self.textures[frame.layers[i].texture.0].bind_group, &[]);
+                    rpass.set_bind_group(
+                        1,
+                        &self.textures[frame.layers[i].texture.0].bind_group,
+                        &[],
+                    );
                     rpass.draw(0..4, 0..1);
                 }
             }
@@ -383,16 +402,38 @@ impl Compositor {
     }
 
     fn quad_pipeline(&mut self, format: wgpu::TextureFormat) -> &wgpu::RenderPipeline {
-        let (device, layout, shader) = (&self.gpu.device, &self.quad_pipeline_layout, &self.quad_shader);
+        let (device, layout, shader) = (
+            &self.gpu.device,
+            &self.quad_pipeline_layout,
+            &self.quad_shader,
+        );
         self.quad_pipelines.entry(format).or_insert_with(|| {
-            make_pipeline(device, layout, shader, format, wgpu::PrimitiveTopology::TriangleStrip, "quad")
+            make_pipeline(
+                device,
+                layout,
+                shader,
+                format,
+                wgpu::PrimitiveTopology::TriangleStrip,
+                "quad",
+            )
         })
     }
 
     fn blit_pipeline(&mut self, format: wgpu::TextureFormat) -> &wgpu::RenderPipeline {
-        let (device, layout, shader) = (&self.gpu.device, &self.blit_pipeline_layout, &self.blit_shader);
+        let (device, layout, shader) = (
+            &self.gpu.device,
+            &self.blit_pipeline_layout,
+            &self.blit_shader,
+        );
         self.blit_pipelines.entry(format).or_insert_with(|| {
-            make_pipeline(device, layout, shader, format, wgpu::PrimitiveTopology::TriangleList, "blit")
+            make_pipeline(
+                device,
+                layout,
+                shader,
+                format,
+                wgpu::PrimitiveTopology::TriangleList,
+                "blit",
+            )
         })
     }
 }
@@ -437,7 +478,12 @@ impl UniformSlots {
             return;
         }
         if slots.len() > self.capacity {
-            *self = Self::new(&gpu.device, layout, self.stride, slots.len().next_power_of_two());
+            *self = Self::new(
+                &gpu.device,
+                layout,
+                self.stride,
+                slots.len().next_power_of_two(),
+            );
         }
         self.staging.clear();
         self.staging.resize(self.stride as usize * slots.len(), 0);
@@ -474,12 +520,22 @@ fn begin_clear_pass<'e>(
 }
 
 fn set_viewport(rpass: &mut wgpu::RenderPass<'_>, vp: ViewportPx) {
-    rpass.set_viewport(vp.x as f32, vp.y as f32, vp.width as f32, vp.height as f32, 0.0, 1.0);
+    rpass.set_viewport(
+        vp.x as f32,
+        vp.y as f32,
+        vp.width as f32,
+        vp.height as f32,
+        0.0,
+        1.0,
+    );
     rpass.set_scissor_rect(vp.x, vp.y, vp.width, vp.height);
 }
 
 /// A layout with one sampled 2-D float texture (binding 0) and its filtering sampler (binding 1).
-pub(crate) fn texture_bind_group_layout(device: &wgpu::Device, label: &str) -> wgpu::BindGroupLayout {
+pub(crate) fn texture_bind_group_layout(
+    device: &wgpu::Device,
+    label: &str,
+) -> wgpu::BindGroupLayout {
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some(label),
         entries: &[

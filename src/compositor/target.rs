@@ -157,7 +157,10 @@ impl OffscreenTarget {
 
     /// Both views, each eye's image.
     pub fn read_eyes(&mut self) -> Result<Stereo<RgbaImage>, TargetError> {
-        Ok(Stereo::new(self.read_eye(Eye::Left)?, self.read_eye(Eye::Right)?))
+        Ok(Stereo::new(
+            self.read_eye(Eye::Left)?,
+            self.read_eye(Eye::Right)?,
+        ))
     }
 
     /// Both views side by side in one image (left view on the left).
@@ -204,7 +207,10 @@ impl RenderTarget for OffscreenTarget {
                 .collect(),
             Layout::SideBySide => vec![TargetPass {
                 view: view(&self.textures[0]),
-                eyes: Eye::BOTH.iter().map(|&e| (e, self.eye_place(e).1)).collect(),
+                eyes: Eye::BOTH
+                    .iter()
+                    .map(|&e| (e, self.eye_place(e).1))
+                    .collect(),
             }],
         };
         Ok(TargetFrame { passes })
@@ -250,7 +256,9 @@ impl Readback {
         };
         let mut encoder = gpu
             .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("readback"),
+            });
         encoder.copy_texture_to_buffer(
             wgpu::TexelCopyTextureInfo {
                 texture,
@@ -290,7 +298,10 @@ impl Readback {
         let mut pixels = Vec::with_capacity((row_bytes * region.height) as usize);
         {
             let mapped = slice.get_mapped_range()?;
-            for row in mapped.chunks(padded_row_bytes as usize).take(region.height as usize) {
+            for row in mapped
+                .chunks(padded_row_bytes as usize)
+                .take(region.height as usize)
+            {
                 pixels.extend_from_slice(&row[..row_bytes as usize]);
             }
         }
