@@ -92,3 +92,19 @@ fn parse_joints(text: &str) -> Result<JointAngles, String> {
     }
     Ok(JointAngles::from_array(values))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::parse_joints;
+
+    #[test]
+    fn joints_parse_in_order_and_refuse_junk() {
+        let j = parse_joints("12,-18, 6").unwrap();
+        assert_eq!(j.as_array(), [12.0, -18.0, 6.0]);
+        assert!(parse_joints("1,2")
+            .unwrap_err()
+            .contains("TILT,VERSION,VERGENCE"));
+        assert!(parse_joints("1,x,3").unwrap_err().contains("\"x\""));
+        assert!(parse_joints("1,NaN,3").is_err());
+    }
+}

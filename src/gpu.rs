@@ -81,7 +81,10 @@ impl Gpu {
         if let Some(surface) = surface {
             adapters.retain(|a| a.is_surface_supported(surface));
         }
-        adapters.sort_by_key(|a| rank(&a.get_info()));
+        adapters.sort_by_key(|a| {
+            let info = a.get_info();
+            rank(info.device_type, info.backend)
+        });
         let adapter = match adapters.into_iter().next() {
             Some(adapter) => adapter,
             None => instance
@@ -145,17 +148,43 @@ impl Gpu {
 
 /// Lower is better: hardware first, then virtual, then software; Vulkan
 /// before GL within a kind.
-fn rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
-    let kind = match info.device_type {
+fn rank(device_type: DeviceType, backend: wgpu::Backend) -> (u8, u8) {
+    let kind = match device_type {
         DeviceType::DiscreteGpu => 0,
         DeviceType::IntegratedGpu => 1,
         DeviceType::VirtualGpu => 2,
         DeviceType::Other => 3,
         DeviceType::Cpu => 4,
     };
-    let backend = match info.backend {
+    let backend = match backend {
         wgpu::Backend::Vulkan | wgpu::Backend::Metal | wgpu::Backend::Dx12 => 0,
         _ => 1,
     };
     (kind, backend)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn no_adapter_error_says_what_to_install() {
+        let e = GpuError::NoAdapter {
+            backends: "VULKAN".into(),
+        };
+        let text = e.to_string();
+        assert!(
+            text.contains("mesa-vulkan-drivers") && text.contains("libvulkan1"),
+            "{text}"
+        );
+        assert!(text.contains("WGPU_BACKEND"), "{text}");
+    }
+
+    #[test]
+    fn hardware_ranks_before_software() {
+        let gpu = rank(DeviceType::IntegratedGpu, wgpu::Backend::Gl);
+        let cpu = rank(DeviceType::Cpu, wgpu::Backend::Vulkan);
+        let cpu_gl = rank(DeviceType::Cpu, wgpu::Backend::Gl);
+        assert!(gpu < cpu && cpu < cpu_gl);
+    }
 }

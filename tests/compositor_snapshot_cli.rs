@@ -1,0 +1,87 @@
+//! `gazexr snapshot` end to end: the five files, and a layers.json that
+//! says what DESIGN §7 says it must (both views, eq. 2 poses, sizes).
+
+mod common;
+
+use common::*;
+use serde_json::Value;
+
+use gazexr::core::{Eye, JointAngles};
+
+#[test]
+fn snapshot_writes_pngs_and_layers_json() {
+    if gpu_or_skip("snapshot_writes_pngs_and_layers_json").is_none() {
+        return;
+    }
+    let dir = output_dir().join("snapshot-cli");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let config = small_config();
+    let config_path = dir.join("config.json");
+    std::fs::write(
+        &config_path,
+        r#"{"headset": {"width_px": 320, "height_px": 360},
+            "cameras": {"left": {"width_px": 256, "height_px": 192, "fx_px": 181.6, "fy_px": 182.175},
+                        "right": {"width_px": 256, "height_px": 192, "fx_px": 186.625, "fy_px": 187.825, "cx_px": 120}}}"#,
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_gazexr"))
+        .args(["snapshot", "--joints", "12,-18,6", "--config"])
+        .arg(&config_path)
+        .arg("--out")
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success(), "gazexr snapshot failed: {status}");
+    for (name, size) in [
+        ("left.png", (320, 360)),
+        ("right.png", (320, 360)),
+        ("camera-left.png", (256, 192)),
+        ("camera-right.png", (256, 192)),
+    ] {
+        let img = image::open(out.join(name)).unwrap();
+        assert_eq!((img.width(), img.height()), size, "{name}");
+    }
+    let json: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("layers.json")).unwrap()).unwrap();
+    assert_eq!(json["joints"]["tilt_deg"], 12.0);
+    assert_eq!(json["joints"]["version_deg"], -18.0);
+    assert_eq!(json["joints"]["vergence_deg"], 6.0);
+    let views = json["views"].as_array().unwrap();
+    assert_eq!(views.len(), 2);
+    assert_eq!(views[0]["eye"], "left");
+    assert_eq!(views[1]["headset_from_view"][0][3], 0.032);
+    assert_eq!(views[0]["fov_deg"]["left"], -50.0);
+    assert_eq!(views[0]["width_px"], 320);
+
+    let mut rig = config.rig();
+    rig.cameras.right.cx_px = 120.0;
+    let angles = JointAngles::new(12.0, -18.0, 6.0).to_eye_angles();
+    let layers = json["layers"].as_array().unwrap();
+    assert_eq!(layers.len(), 2);
+    for (layer, eye) in layers.iter().zip(Eye::BOTH) {
+        assert_eq!(layer["name"], format!("camera-{}", eye.name()));
+        assert_eq!(layer["space"], "view");
+        assert_eq!(layer["eye_visibility"], eye.name());
+        let pose = rig.headset_from_quad(eye, &angles);
+        let m = &layer["headset_from_layer"];
+        for i in 0..3 {
+            let row = pose.matrix3.row(i);
+            for (j, want) in [row.x, row.y, row.z, pose.translation[i]]
+                .into_iter()
+                .enumerate()
+            {
+                let got = m[i][j].as_f64().unwrap();
+                assert!(
+                    (got - want).abs() < 1e-12,
+                    "{eye:?} [{i}][{j}]: {got} vs {want}"
+                );
+            }
+        }
+        assert_eq!(m[3], serde_json::json!([0.0, 0.0, 0.0, 1.0]));
+        let size = rig.quad_size_m(eye);
+        assert!((layer["size_m"][0].as_f64().unwrap() - size.x).abs() < 1e-12);
+        assert!((layer["size_m"][1].as_f64().unwrap() - size.y).abs() < 1e-12);
+    }
+}
