@@ -5,6 +5,13 @@
 pub mod core;
 pub mod config;
 pub mod robot;
+pub mod trace;
+pub mod gaze;
+pub mod scenario;
+pub mod control_loop;
+pub mod sim;
+pub mod plot;
+pub mod replay;
 pub mod compositor;
 pub mod gpu;
 pub mod simcam;
