@@ -112,6 +112,8 @@ pub struct Compositor {
     sampler: wgpu::Sampler,
     textures: Vec<LayerTexture>,
     uniforms: UniformSlots,
+    /// Reused CPU-side uniform values of a frame.
+    uniform_scratch: Vec<QuadUniform>,
     /// Clear colour of every view (linear RGB).
     pub background: wgpu::Color,
 }
@@ -174,6 +176,7 @@ impl Compositor {
             sampler,
             textures: Vec::new(),
             uniforms,
+            uniform_scratch: Vec::new(),
             background: DEFAULT_BACKGROUND,
         }
     }
@@ -316,7 +319,9 @@ impl Compositor {
     }
 
     /// Records the composite of `frame` into `surfaces` (format `format`)
-    /// without submitting: for callers that add their own passes.
+    /// without submitting: for callers that add their own passes. The
+    /// layer uniforms are written to the queue now, so submit this encoder
+    /// before the next `encode` or `render`.
     pub fn encode(
         &mut self,
         encoder: &mut wgpu::CommandEncoder,
@@ -328,18 +333,19 @@ impl Compositor {
         for layer in frame.layers {
             self.slot(layer.texture)?;
         }
-        let mut draws: Vec<(usize, usize)> = Vec::new(); // (slot, layer index)
-        let mut uniforms: Vec<QuadUniform> = Vec::new();
+        // Slot n is the n-th (eye, visible layer) draw, in the order drawn below.
+        let mut uniforms = std::mem::take(&mut self.uniform_scratch);
+        uniforms.clear();
         for pass in &surfaces.passes {
             for &(eye, _) in &pass.eyes {
                 let clip_from_headset = frame.views[eye].clip_from_headset();
-                for (i, layer) in frame.layers.iter().enumerate() {
-                    if !layer.eye_visibility.includes(eye) {
-                        continue;
-                    }
+                for layer in frame
+                    .layers
+                    .iter()
+                    .filter(|l| l.eye_visibility.includes(eye))
+                {
                     let pose = layer.pose_in_headset(&frame.headset_from_local);
                     let m = clip_from_headset * DMat4::from(pose);
-                    draws.push((uniforms.len(), i));
                     uniforms.push(QuadUniform {
                         clip_from_layer: m.as_mat4().to_cols_array_2d(),
                         half_size_m: (layer.size_m / 2.0).as_vec2().to_array(),
@@ -351,28 +357,23 @@ impl Compositor {
         }
         self.uniforms
             .write(&self.gpu, &self.uniform_layout, &uniforms);
+        self.uniform_scratch = uniforms;
         let pipeline = self.quad_pipeline(format).clone();
-        let mut draw_iter = draws.iter();
+        let mut slot = 0u64;
         for pass in &surfaces.passes {
             let mut rpass = begin_clear_pass(encoder, &pass.view, self.background);
             rpass.set_pipeline(&pipeline);
             for &(eye, vp) in &pass.eyes {
                 set_viewport(&mut rpass, vp);
-                let visible = frame
+                for layer in frame
                     .layers
                     .iter()
-                    .filter(|l| l.eye_visibility.includes(eye));
-                for _ in visible {
-                    let Some(&(slot, i)) = draw_iter.next() else {
-                        break;
-                    };
-                    let offset = (slot as u64 * self.uniforms.stride) as u32;
+                    .filter(|l| l.eye_visibility.includes(eye))
+                {
+                    let offset = (slot * self.uniforms.stride) as u32;
+                    slot += 1;
                     rpass.set_bind_group(0, &self.uniforms.bind_group, &[offset]);
-                    rpass.set_bind_group(
-                        1,
-                        &self.textures[frame.layers[i].texture.0].bind_group,
-                        &[],
-                    );
+                    rpass.set_bind_group(1, &self.textures[layer.texture.0].bind_group, &[]);
                     rpass.draw(0..4, 0..1);
                 }
             }

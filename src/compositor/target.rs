@@ -78,6 +78,8 @@ pub struct OffscreenTarget {
     eye_height_px: u32,
     /// One per eye (PerEye) or one for both (SideBySide).
     textures: Vec<wgpu::Texture>,
+    /// One view per texture, made once.
+    views: Vec<wgpu::TextureView>,
     readback: Readback,
 }
 
@@ -108,12 +110,17 @@ impl OffscreenTarget {
             ],
             Layout::SideBySide => vec![make(2 * eye_width_px, "offscreen-side-by-side")],
         };
+        let views = textures
+            .iter()
+            .map(|t| t.create_view(&wgpu::TextureViewDescriptor::default()))
+            .collect();
         Self {
             gpu: gpu.clone(),
             layout,
             eye_width_px,
             eye_height_px,
             textures,
+            views,
             readback: Readback::default(),
         }
     }
@@ -193,20 +200,17 @@ impl RenderTarget for OffscreenTarget {
     }
 
     fn begin_frame(&mut self) -> Result<TargetFrame, TargetError> {
-        let view = |t: &wgpu::Texture| t.create_view(&wgpu::TextureViewDescriptor::default());
         let passes = match self.layout {
             Layout::PerEye => Eye::BOTH
                 .iter()
-                .map(|&eye| {
-                    let (texture, vp) = self.eye_place(eye);
-                    TargetPass {
-                        view: view(texture),
-                        eyes: vec![(eye, vp)],
-                    }
+                .zip(&self.views)
+                .map(|(&eye, view)| TargetPass {
+                    view: view.clone(),
+                    eyes: vec![(eye, self.eye_place(eye).1)],
                 })
                 .collect(),
             Layout::SideBySide => vec![TargetPass {
-                view: view(&self.textures[0]),
+                view: self.views[0].clone(),
                 eyes: Eye::BOTH
                     .iter()
                     .map(|&e| (e, self.eye_place(e).1))
