@@ -4,6 +4,13 @@
 //! The window itself (winit, events, HiDPI) belongs to the preview; this
 //! only configures the surface it created, acquires a texture per frame
 //! and presents it. Not exercised by the headless tests (no display there).
+//!
+//! Setting up: create the instance and the surface first (e.g.
+//! `instance.create_surface(Arc<winit::window::Window>)`), then open the
+//! device with `Gpu::with_instance(instance, backends, Some(&surface))` so
+//! the adapter can present to it, then `SurfaceTarget::new`. A
+//! `TargetError::Skip` from `begin_frame` means "draw the next frame
+//! instead"; `TargetError::Lost` means the surface must be recreated.
 
 use super::layers::Eye;
 use super::target::{RenderTarget, TargetError, TargetFrame, TargetPass, ViewportPx};
@@ -133,14 +140,10 @@ impl RenderTarget for SurfaceTarget {
             | wgpu::CurrentSurfaceTexture::Suboptimal(t) => t,
             wgpu::CurrentSurfaceTexture::Outdated => {
                 self.surface.configure(&self.gpu.device, &self.config);
-                return Err(TargetError::Other(
-                    "surface outdated; reconfigured, skip this frame".into(),
-                ));
+                return Err(TargetError::Skip("surface outdated; reconfigured".into()));
             }
             wgpu::CurrentSurfaceTexture::Timeout | wgpu::CurrentSurfaceTexture::Occluded => {
-                return Err(TargetError::Other(
-                    "window not ready; skip this frame".into(),
-                ));
+                return Err(TargetError::Skip("window occluded or timed out".into()));
             }
             wgpu::CurrentSurfaceTexture::Lost => {
                 return Err(TargetError::Lost("window surface lost".into()))
