@@ -45,7 +45,7 @@ pub struct BenchReport {
     pub frames: u32,
     /// Both camera textures uploaded, then both views composited.
     pub frame_s: f64,
-    /// Both views composited (two camera quads each).
+    /// Both views composited (each shows its own camera quad).
     pub composite_s: f64,
     /// A bare full-screen textured blit into both views.
     pub blit_s: f64,
@@ -192,7 +192,7 @@ impl fmt::Display for BenchReport {
         writeln!(f, "  upload + composite      {:9.3} ms", ms(self.frame_s))?;
         writeln!(
             f,
-            "  composite (2 quads/eye) {:9.3} ms",
+            "  composite (1 quad/eye)  {:9.3} ms",
             ms(self.composite_s)
         )?;
         writeln!(f, "  bare full-screen blit   {:9.3} ms", ms(self.blit_s))?;
