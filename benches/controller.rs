@@ -3,24 +3,13 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use gazexr::config::Config;
-use gazexr::core::{Controller, JointAngles, Ray, Stereo};
-use glam::DVec3;
+use gazexr::core::Controller;
 use std::hint::black_box;
 
 fn tick(c: &mut Criterion) {
     let config = Config::default();
     let mut controller = Controller::new(config.control_params(), config.rig());
-    let gaze = Stereo::new(
-        Some(Ray::new(
-            DVec3::new(-0.032, 0.0, 0.0),
-            DVec3::new(0.2, 0.1, -1.0),
-        )),
-        Some(Ray::new(
-            DVec3::new(0.032, 0.0, 0.0),
-            DVec3::new(0.18, 0.1, -1.0),
-        )),
-    );
-    let measured = JointAngles::new(3.0, -5.0, 2.0);
+    let (gaze, measured) = gazexr::bench::tick_inputs();
     let mut t_s = 0.0;
     c.bench_function("controller tick", |b| {
         b.iter(|| {

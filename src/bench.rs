@@ -14,7 +14,7 @@ use serde::Serialize;
 
 use crate::compositor::bench::{bench_compositor, BenchParams, BenchReport};
 use crate::config::{Config, PoseFrom};
-use crate::core::{Controller, JointAngles, Ray, Stereo};
+use crate::core::{Controller, GazeSample, JointAngles, Ray, Stereo};
 use crate::gpu::Gpu;
 use crate::robot::RobotError;
 use crate::scenario::Scenario;
@@ -132,6 +132,22 @@ fn compositor_row(r: &BenchReport) -> CompositorRow {
         memcpy_ms: r.memcpy_s * 1e3,
         upload_over_memcpy: r.upload_s / r.memcpy_s,
     }
+}
+
+/// A gaze off to the upper right of both quads and encoders off-centre: a
+/// tick that computes everything (hits, released dead zones, saturation).
+pub fn tick_inputs() -> (GazeSample, JointAngles) {
+    let gaze = Stereo::new(
+        Some(Ray::new(
+            DVec3::new(-0.032, 0.0, 0.0),
+            DVec3::new(0.2, 0.1, -1.0),
+        )),
+        Some(Ray::new(
+            DVec3::new(0.032, 0.0, 0.0),
+            DVec3::new(0.18, 0.1, -1.0),
+        )),
+    );
+    (gaze, JointAngles::new(3.0, -5.0, 2.0))
 }
 
 /// Median of 21 batches of 20 000 ticks, in ns per tick.

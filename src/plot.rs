@@ -146,13 +146,12 @@ pub fn plot_sim(
         };
         let d = config.control.deadzone_m;
         let series = [("left eye", dist(true)), ("right eye", dist(false))];
-        let levels = [
-            ("dead zone", d),
-            (
-                "release circle",
-                d + config.control.deadzone_release_offset_m,
-            ),
+        let release_m = d + config.control.deadzone_release_offset_m;
+        let names = [
+            format!("dead zone ({d:.3} m)"),
+            format!("release circle ({release_m:.3} m)"),
         ];
+        let levels = [(names[0].as_str(), d), (names[1].as_str(), release_m)];
         draw_lines(
             &panels[2],
             "Gaze hit distance from image centre, m",
@@ -165,26 +164,38 @@ pub fn plot_sim(
         )
         .map_err(|e| err(&e))?;
     }
-    // 4. World-lock error per display frame.
+    // 4. World-lock error per display frame (both runs share the display clock).
     {
         let mut runs = vec![outcome];
         runs.extend(other_posing);
-        let mut series = Vec::new();
-        let mut times = Vec::new();
-        for run in runs {
-            times.push(run.display.iter().map(|s| s.t_s).collect::<Vec<_>>());
-            series.push((
-                match run.pose_from {
+        let display_t: Vec<f64> = outcome.display.iter().map(|s| s.t_s).collect();
+        let series: Vec<(&str, Vec<f64>)> = runs
+            .iter()
+            .map(|run| {
+                let name = match run.pose_from {
                     crate::config::PoseFrom::Capture => "posed at capture",
                     crate::config::PoseFrom::Latest => "posed from latest encoders",
-                },
-                run.display
+                };
+                let errors = run
+                    .display
                     .iter()
                     .map(|s| s.max_error_deg.unwrap_or(f64::NAN))
-                    .collect::<Vec<_>>(),
-            ));
-        }
-        draw_world_lock(&panels[3], t_end, &times, &series).map_err(|e| err(&e))?;
+                    .collect();
+                (name, errors)
+            })
+            .collect();
+        let threshold = [("0.1 deg", WORLD_LOCK_THRESHOLD_DEG)];
+        draw_lines(
+            &panels[3],
+            "World-lock error (worst far marker per display frame)",
+            "deg",
+            t_end,
+            &display_t,
+            &series,
+            &[],
+            &threshold,
+        )
+        .map_err(|e| err(&e))?;
     }
     root.present().map_err(|e| err(&e))?;
     Ok(())
@@ -272,71 +283,9 @@ fn draw_lines(
                 5,
                 colour.stroke_width(1),
             ))?
-            .label(format!("{name} ({value:.3} m)"))
+            .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()?;
-    Ok(())
-}
-
-fn draw_world_lock(
-    area: &Area,
-    t_end: f64,
-    times: &[Vec<f64>],
-    series: &[(&str, Vec<f64>)],
-) -> Result<(), Box<dyn std::error::Error>> {
-    let (_, hi) = range_of(
-        series.iter().flat_map(|(_, v)| v.iter()),
-        &[WORLD_LOCK_THRESHOLD_DEG],
-    );
-    let mut chart = ChartBuilder::on(area)
-        .caption(
-            "World-lock error (worst far marker per display frame), deg",
-            ("sans-serif", 20),
-        )
-        .margin(10)
-        .x_label_area_size(30)
-        .y_label_area_size(60)
-        .build_cartesian_2d(0.0..t_end, 0.0..hi)?;
-    chart
-        .configure_mesh()
-        .x_desc("time, s")
-        .y_desc("deg")
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()?;
-    for (i, ((name, values), t)) in series.iter().zip(times).enumerate() {
-        let colour = COLOURS[i % COLOURS.len()];
-        chart
-            .draw_series(LineSeries::new(
-                t.iter()
-                    .zip(values)
-                    .filter(|(_, v)| v.is_finite())
-                    .map(|(t, v)| (*t, *v)),
-                colour.stroke_width(2),
-            ))?
-            .label(*name)
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
-            });
-    }
-    let grey = RGBColor(120, 120, 120);
-    chart
-        .draw_series(DashedLineSeries::new(
-            [
-                (0.0, WORLD_LOCK_THRESHOLD_DEG),
-                (t_end, WORLD_LOCK_THRESHOLD_DEG),
-            ],
-            8,
-            5,
-            grey.stroke_width(1),
-        ))?
-        .label("0.1 deg")
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], grey));
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))

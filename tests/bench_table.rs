@@ -11,10 +11,18 @@ fn capture_posing_beats_latest_posing_by_far() {
     assert_eq!(capture.pose_from, PoseFrom::Capture);
     assert_eq!(latest.pose_from, PoseFrom::Latest);
     assert!(capture.rms_deg <= 0.1, "capture rms {}", capture.rms_deg);
-    assert!(capture.share_above_0_1_deg == 0.0, "{}", capture.share_above_0_1_deg);
+    assert!(
+        capture.share_above_0_1_deg == 0.0,
+        "{}",
+        capture.share_above_0_1_deg
+    );
     // 20 deg/s at 100 ms swims by up to ~2 deg.
     assert!(latest.max_deg > 1.5, "latest max {}", latest.max_deg);
-    assert!(table.world_lock_rms_ratio >= 10.0, "ratio {}", table.world_lock_rms_ratio);
+    assert!(
+        table.world_lock_rms_ratio >= 10.0,
+        "ratio {}",
+        table.world_lock_rms_ratio
+    );
     assert!(table.compositor.is_none() && table.compositor_skipped.is_some());
     // A frame waits for the next display frame: under one frame.
     assert!(table.added_latency_frames_max < 1.0);
