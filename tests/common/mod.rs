@@ -115,8 +115,5 @@ pub fn output_dir() -> std::path::PathBuf {
 }
 
 pub fn assert_close(a: f64, b: f64, tol: f64, what: &str) {
-    assert!(
-        (a - b).abs() <= tol,
-        "{what}: {a} vs {b} (tolerance {tol})"
-    );
+    assert!((a - b).abs() <= tol, "{what}: {a} vs {b} (tolerance {tol})");
 }
