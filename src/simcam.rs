@@ -258,9 +258,9 @@ fn draw_text(
                     return;
                 }
                 let p = img.get_pixel_mut(px as u32, py as u32);
-                for k in 0..3 {
-                    let a = coverage.clamp(0.0, 1.0);
-                    p.0[k] = (p.0[k] as f32 * (1.0 - a) + c[k] as f32 * a) as u8;
+                let a = coverage.clamp(0.0, 1.0);
+                for (channel, &target) in p.0.iter_mut().zip(&c) {
+                    *channel = (*channel as f32 * (1.0 - a) + target as f32 * a) as u8;
                 }
             });
         }

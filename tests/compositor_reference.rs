@@ -120,7 +120,7 @@ fn tolerance_catches_shift_flip_and_size() {
     let (w, h) = reference.dimensions();
     let mut noisy = reference.clone();
     for (i, p) in noisy.pixels_mut().enumerate() {
-        let n = (i * 2654435761usize >> 7) % 7;
+        let n = ((i * 2654435761usize) >> 7) % 7;
         for k in 0..3 {
             p[k] = p[k].saturating_add(n as u8).saturating_sub(3);
         }

@@ -82,7 +82,7 @@ impl View {
     /// is drawn; `None` when it is not in front of the view.
     pub fn project_point(&self, point_in_headset: DVec3) -> Option<DVec2> {
         let clip = self.clip_from_headset() * point_in_headset.extend(1.0);
-        if !(clip.w > NEAR_PLANE_M) || !clip.is_finite() {
+        if !clip.is_finite() || clip.w <= NEAR_PLANE_M {
             return None;
         }
         let ndc = DVec2::new(clip.x / clip.w, clip.y / clip.w);
@@ -229,7 +229,7 @@ pub fn camera_quads(
 
 /// A 4×4 row-major matrix of an affine pose, as layers.json writes it.
 pub fn rows_of(pose: &DAffine3) -> [[f64; 4]; 4] {
-    let m: DMat3 = pose.matrix3.into();
+    let m: DMat3 = pose.matrix3;
     let t = pose.translation;
     let r = |i: usize| m.row(i);
     [
