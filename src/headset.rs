@@ -542,6 +542,10 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         }
     }
 
+    fn gpu_released(&mut self) {
+        self.video = None;
+    }
+
     fn paused(&mut self) {
         self.pending = None;
         let now = self.now_s();

@@ -301,7 +301,7 @@ fn run_headset(
         .args(["--trace", &trace, "--frame-log", &frames])
         .args(extra_args)
         .stdin(Stdio::null())
-        .stdout(Stdio::piped())
+        .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .expect("spawn monado.sh exec gazexr");

@@ -260,6 +260,11 @@ pub trait HeadsetApp {
         Ok(())
     }
 
+    /// The connection's device is about to go (runtime lost, or the end):
+    /// drop everything made on it, so the Vulkan device and instance go
+    /// before the OpenXR instance that made them.
+    fn gpu_released(&mut self) {}
+
     /// With `LayerKind::Projection`: draw both views into `target` (after
     /// `frame` of the same frame, whose quads are then not submitted).
     fn render_projection(

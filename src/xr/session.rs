@@ -148,6 +148,7 @@ pub fn run(
                     Err(e) => Err(e),
                 };
                 app.paused();
+                app.gpu_released();
                 conn.teardown();
                 match result {
                     Ok(Ended::Exit) => return Ok(summary),
