@@ -50,6 +50,37 @@ fn root_ready() -> Result<PathBuf, String> {
 extern "C" {
     #[link_name = "geteuid"]
     fn libc_geteuid() -> u32;
+    #[link_name = "kill"]
+    fn libc_kill(pid: i32, signal: i32) -> i32;
+}
+
+const SIGINT: i32 = 2;
+
+/// What happens to a run once it has logged some frames.
+#[derive(Debug, Clone, Copy)]
+enum Interrupt {
+    /// monado-service is killed and started again.
+    RestartRuntime,
+    /// gazexr gets Ctrl-C (SIGINT).
+    CtrlC,
+}
+
+/// The first process below `pid` whose name is `name` (from /proc).
+fn descendant_named(pid: u32, name: &str) -> Option<u32> {
+    let children = std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children")).ok()?;
+    for child in children
+        .split_whitespace()
+        .filter_map(|c| c.parse::<u32>().ok())
+    {
+        let comm = std::fs::read_to_string(format!("/proc/{child}/comm")).unwrap_or_default();
+        if comm.trim() == name {
+            return Some(child);
+        }
+        if let Some(found) = descendant_named(child, name) {
+            return Some(found);
+        }
+    }
+    None
 }
 
 // ---------------------------------------------------------------------------
@@ -265,7 +296,7 @@ fn run_headset(
     scenario: &Path,
     frames_wanted: u64,
     extra_args: &[&str],
-    restart_after_frames: Option<usize>,
+    interrupt: Option<(usize, Interrupt)>,
 ) -> Run {
     let start = monado(&["start"]);
     assert!(
@@ -311,7 +342,7 @@ fn run_headset(
         std::io::Read::read_to_string(&mut { stderr_pipe }, &mut s).ok();
         s
     });
-    if let Some(n) = restart_after_frames {
+    if let Some((n, what)) = interrupt {
         let deadline = Instant::now() + Duration::from_secs(120);
         loop {
             let count = std::fs::read_to_string(&frames).map_or(0, |t| t.lines().count());
@@ -327,14 +358,27 @@ fn run_headset(
             }
             std::thread::sleep(Duration::from_millis(50));
         }
-        assert!(monado(&["stop"]).status.success(), "monado.sh stop");
-        std::thread::sleep(Duration::from_millis(1500));
-        let again = monado(&["start"]);
-        assert!(
-            again.status.success(),
-            "monado.sh start again: {}",
-            String::from_utf8_lossy(&again.stderr)
-        );
+        match what {
+            Interrupt::RestartRuntime => {
+                assert!(monado(&["stop"]).status.success(), "monado.sh stop");
+                std::thread::sleep(Duration::from_millis(1500));
+                let again = monado(&["start"]);
+                assert!(
+                    again.status.success(),
+                    "monado.sh start again: {}",
+                    String::from_utf8_lossy(&again.stderr)
+                );
+            }
+            Interrupt::CtrlC => {
+                let pid = descendant_named(child.id(), "gazexr").expect("the gazexr process");
+                // SAFETY: kill has no memory preconditions; `pid` is our own child's child.
+                assert_eq!(
+                    unsafe { libc_kill(pid as i32, SIGINT) },
+                    0,
+                    "kill -INT {pid}"
+                );
+            }
+        }
     }
     let deadline = Instant::now() + Duration::from_secs(240);
     let status = loop {
@@ -567,7 +611,13 @@ fn headset_on_monado() {
     };
     let rig = rig_from_defaults();
 
-    let run = run_headset(&dir, &scenario, FRAMES, &[], Some(140));
+    let run = run_headset(
+        &dir,
+        &scenario,
+        FRAMES,
+        &[],
+        Some((140, Interrupt::RestartRuntime)),
+    );
     let log = &run.stderr;
     assert!(
         run.status.success(),
