@@ -563,11 +563,28 @@ fn projection_layer_on_monado() {
     let Some((dir, scenario)) = prepare("projection-monado") else {
         return;
     };
-    let run = run_headset(&dir, &scenario, 40, &["--layers", "projection"], None);
+    // No frame limit: Ctrl-C after 40 frames must end the session cleanly, exit code 0.
+    let run = run_headset(
+        &dir,
+        &scenario,
+        1_000_000,
+        &["--layers", "projection"],
+        Some((40, Interrupt::CtrlC)),
+    );
     assert!(
         run.status.success(),
         "exit {:?}; log:\n{}",
         run.status,
+        run.stderr
+    );
+    assert!(
+        run.stderr.contains("session state STOPPING"),
+        "{}",
+        run.stderr
+    );
+    assert!(
+        run.stderr.contains("session state EXITING"),
+        "{}",
         run.stderr
     );
     no_validation_errors(&run);
