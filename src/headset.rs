@@ -144,7 +144,9 @@ pub struct HeadsetLoop<R: Robot> {
     fallback: Option<Box<dyn GazeSource>>,
     fallback_name: &'static str,
     openxr_gaze: OpenXrGaze,
+    /// Starts at the first frame, so a scenario's time 0 is the first thing shown.
     clock: Instant,
+    started: bool,
     next_tick_s: f64,
     trace: Option<Box<dyn Write>>,
     frame_log: Option<Box<dyn Write>>,
@@ -154,6 +156,8 @@ pub struct HeadsetLoop<R: Robot> {
     gaze_note_logged: bool,
     panorama: Option<Arc<image::RgbaImage>>,
     video: Option<Video>,
+    /// Where `captured` writes the quads' images.
+    pub save_quads: Option<std::path::PathBuf>,
     /// This frame's quads (eye, headset_from_layer, size), for the projection path.
     quads: Vec<(Eye, DAffine3, DVec2)>,
     /// The first write error of the trace or frame log (reported at the end).
@@ -187,6 +191,7 @@ impl<R: Robot> HeadsetLoop<R> {
             fallback_name,
             openxr_gaze: OpenXrGaze::default(),
             clock: Instant::now(),
+            started: false,
             next_tick_s: 0.0,
             trace,
             frame_log,
@@ -196,6 +201,7 @@ impl<R: Robot> HeadsetLoop<R> {
             gaze_note_logged: false,
             panorama: None,
             video: None,
+            save_quads: None,
             quads: Vec::new(),
             write_error: None,
         }
@@ -336,6 +342,10 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
     }
 
     fn frame(&mut self, info: &FrameInfo) -> Result<[QuadLayer<'_>; 2], XrError> {
+        if !self.started {
+            self.clock = Instant::now();
+            self.started = true;
+        }
         let use_openxr = info.gaze_available;
         if !self.gaze_note_logged {
             let note = match (use_openxr, self.fallback.is_some()) {
@@ -433,13 +443,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
             .panorama
             .get_or_insert_with(|| Arc::new(build_panorama(PANORAMA_WIDTH_PX)))
             .clone();
-        let gpu = crate::gpu::Gpu {
-            instance: gpu.instance.clone(),
-            adapter: gpu.adapter.clone(),
-            device: gpu.device.clone(),
-            queue: gpu.queue.clone(),
-            info: gpu.adapter.get_info(),
-        };
+        let gpu = gpu.as_gpu();
         let mut compositor = Compositor::new(&gpu);
         let cameras = SimCameras::new(&mut compositor, self.rig.cameras, &panorama)
             .map_err(|e| XrError::Gpu(format!("simulated cameras: {e}")))?;
@@ -542,6 +546,19 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         }
     }
 
+    fn captured(&mut self, eye: Eye, image: image::RgbaImage) {
+        let Some(dir) = &self.save_quads else { return };
+        let path = dir.join(format!("quad-{}.png", eye.name()));
+        match image.save(&path) {
+            Ok(()) => self.log(&format!(
+                "saved what the {} quad shows: {}",
+                eye.name(),
+                path.display()
+            )),
+            Err(e) => self.log(&format!("cannot write {}: {e}", path.display())),
+        }
+    }
+
     fn gpu_released(&mut self) {
         self.video = None;
     }
@@ -565,6 +582,9 @@ pub struct HeadsetOptions {
     pub fallback: FallbackGaze,
     /// Two quad layers, or one projection layer drawn by the compositor.
     pub layers: xr::LayerKind,
+    /// Save each quad's swapchain image, read back from frame `.0` on, as
+    /// `quad-left.png` / `quad-right.png` in folder `.1`.
+    pub save_quads: Option<(u64, std::path::PathBuf)>,
 }
 
 /// Runs the headset loop on `robot` until the session exits, the frame count
@@ -578,9 +598,11 @@ pub fn run_headset<R: Robot>(
     stop: &xr::StopFlag,
 ) -> Result<xr::RunSummary, XrError> {
     let mut app = HeadsetLoop::new(config, robot, opts.fallback, trace, frame_log);
+    app.save_quads = opts.save_quads.as_ref().map(|(_, dir)| dir.clone());
     let run_opts = xr::RunOptions {
         exit_after_frames: opts.exit_after_frames,
         layers: opts.layers,
+        capture_from_frame: opts.save_quads.as_ref().map(|(frame, _)| *frame),
         layer_space: match config.display.space {
             crate::config::LayerSpace::View => xr::LayerSpace::View,
             crate::config::LayerSpace::Local => xr::LayerSpace::Local,

@@ -40,6 +40,10 @@ pub struct HeadsetArgs {
     /// both eyes drawn by gazexr's compositor into one projection layer.
     #[arg(long, value_name = "quad|projection", default_value = "quad")]
     layers: String,
+    /// Read both quads' images back from their swapchains at frame N (or the first
+    /// new image after it) and save them as DIR/quad-left.png and DIR/quad-right.png.
+    #[arg(long, value_name = "N:DIR")]
+    save_quads: Option<String>,
 }
 
 fn open_output(path: &Option<PathBuf>) -> anyhow::Result<Option<Box<dyn Write>>> {
@@ -81,7 +85,20 @@ pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
     let robot = SimHead::new(SimParams::from(&config.sim), JointAngles::default());
     let stop = gazexr::xr::StopFlag::new();
     stop.install_signal_handler()?;
+    let save_quads = match &args.save_quads {
+        None => None,
+        Some(spec) => {
+            let (frame, dir) = spec
+                .split_once(':')
+                .and_then(|(n, dir)| Some((n.parse::<u64>().ok()?, PathBuf::from(dir))))
+                .with_context(|| format!("--save-quads {spec:?}: expected N:DIR"))?;
+            std::fs::create_dir_all(&dir)
+                .with_context(|| format!("cannot create folder {}", dir.display()))?;
+            Some((frame, dir))
+        }
+    };
     let opts = HeadsetOptions {
+        save_quads,
         exit_after_frames: args.exit_after_frames,
         fallback,
         layers,

@@ -240,6 +240,17 @@ impl XrGpu {
         })
     }
 
+    /// The same device as the project's [`crate::gpu::Gpu`] (shared handles).
+    pub fn as_gpu(&self) -> crate::gpu::Gpu {
+        crate::gpu::Gpu {
+            instance: self.instance.clone(),
+            adapter: self.adapter.clone(),
+            device: self.device.clone(),
+            queue: self.queue.clone(),
+            info: self.adapter.get_info(),
+        }
+    }
+
     /// Wrap one runtime-owned swapchain image as a wgpu texture. The runtime
     /// keeps owning the image and its memory.
     ///

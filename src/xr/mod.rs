@@ -260,6 +260,9 @@ pub trait HeadsetApp {
         Ok(())
     }
 
+    /// A quad's image as read back from its swapchain (`capture_from_frame`).
+    fn captured(&mut self, _eye: Eye, _image: image::RgbaImage) {}
+
     /// The connection's device is about to go (runtime lost, or the end):
     /// drop everything made on it, so the Vulkan device and instance go
     /// before the OpenXR instance that made them.

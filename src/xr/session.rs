@@ -33,6 +33,9 @@ pub struct RunOptions {
     pub layer_space: LayerSpace,
     /// Two quad layers, or one projection layer drawn by the app.
     pub layers: LayerKind,
+    /// Read each quad's image back from its swapchain once, at the first fill
+    /// from this frame on, and hand it to `HeadsetApp::captured`.
+    pub capture_from_frame: Option<u64>,
 }
 
 /// What is submitted each frame.
@@ -62,6 +65,7 @@ impl Default for RunOptions {
             use_eye_gaze: true,
             layer_space: LayerSpace::View,
             layers: LayerKind::Quads,
+            capture_from_frame: None,
         }
     }
 }
@@ -188,6 +192,8 @@ struct Connection {
     /// One per view, for `LayerKind::Projection`.
     projection_chains: Vec<QuadSwapchain>,
     layers: LayerKind,
+    capture_from_frame: Option<u64>,
+    captured: [bool; 2],
     gaze: Option<EyeGaze>,
     view_space: xr::Space,
     layer_space: xr::Space,
@@ -333,6 +339,8 @@ impl Connection {
             swapchains,
             projection_chains,
             layers: opts.layers,
+            capture_from_frame: opts.capture_from_frame,
+            captured: [false; 2],
             gaze,
             view_space,
             layer_space,
@@ -452,9 +460,18 @@ impl Connection {
             return Err(XrError::App("both quads are for the same eye".into()));
         }
         let mut placed = Vec::with_capacity(2);
+        let mut captured = Vec::new();
         for quad in &quads {
             let chain = &mut self.swapchains[super::eye_index(quad.eye)];
-            chain.fill(&self.gpu, &quad.image)?;
+            let i = super::eye_index(quad.eye);
+            let capture = !self.captured[i]
+                && self
+                    .capture_from_frame
+                    .is_some_and(|n| info.frame_index >= n);
+            if let Some(img) = chain.fill(&self.gpu, &quad.image, capture)? {
+                self.captured[i] = true;
+                captured.push((quad.eye, img));
+            }
             placed.push((quad.eye, quad.headset_from_layer, quad.size_m));
         }
         let layers: Vec<xr::CompositionLayerQuad<'_, xr::Vulkan>> = placed
@@ -491,6 +508,9 @@ impl Connection {
         self.frame_stream.end(time, self.blend_mode, &refs)?;
         summary.frames_submitted += 1;
         app.submitted(&info, refs.len());
+        for (eye, img) in captured {
+            app.captured(eye, img);
+        }
         Ok(())
     }
 

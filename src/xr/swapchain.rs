@@ -41,6 +41,7 @@ impl QuadSwapchain {
             create_flags: xr::SwapchainCreateFlags::EMPTY,
             usage_flags: xr::SwapchainUsageFlags::COLOR_ATTACHMENT
                 | xr::SwapchainUsageFlags::TRANSFER_DST
+                | xr::SwapchainUsageFlags::TRANSFER_SRC
                 | xr::SwapchainUsageFlags::SAMPLED,
             format: vk_format as u32,
             sample_count: 1,
@@ -63,6 +64,7 @@ impl QuadSwapchain {
             format,
             usage: wgpu::TextureUsages::RENDER_ATTACHMENT
                 | wgpu::TextureUsages::COPY_DST
+                | wgpu::TextureUsages::COPY_SRC
                 | wgpu::TextureUsages::TEXTURE_BINDING,
             view_formats: &[],
         };
@@ -84,9 +86,16 @@ impl QuadSwapchain {
 
     /// Fill the next image with `image` and release it to the runtime.
     /// `Keep` touches nothing: the layer shows the last released image.
-    pub fn fill(&mut self, gpu: &XrGpu, image: &QuadImage<'_>) -> Result<(), XrError> {
+    /// With `capture`, also reads the filled image back (waits for the GPU);
+    /// `None` when nothing was filled (`Keep`).
+    pub fn fill(
+        &mut self,
+        gpu: &XrGpu,
+        image: &QuadImage<'_>,
+        capture: bool,
+    ) -> Result<Option<image::RgbaImage>, XrError> {
         let clear = match image {
-            QuadImage::Keep if self.has_image => return Ok(()),
+            QuadImage::Keep if self.has_image => return Ok(None),
             QuadImage::Keep => Some([0.0, 0.0, 0.0, 1.0]),
             QuadImage::Clear(c) => Some(*c),
             QuadImage::Image(img) => {
@@ -193,9 +202,64 @@ impl QuadSwapchain {
             });
         }
         gpu.queue.submit([encoder.finish()]);
+        let captured = if capture {
+            Some(self.read_back(gpu, texture, &view)?)
+        } else {
+            None
+        };
         self.swapchain.release_image()?;
         self.has_image = true;
-        Ok(())
+        Ok(captured)
+    }
+
+    /// Reads an acquired image back as RGBA, then returns it to
+    /// COLOR_ATTACHMENT_OPTIMAL (an empty load pass) for the release.
+    fn read_back(
+        &self,
+        gpu: &XrGpu,
+        texture: &wgpu::Texture,
+        view: &wgpu::TextureView,
+    ) -> Result<image::RgbaImage, XrError> {
+        let region = crate::compositor::ViewportPx {
+            x: 0,
+            y: 0,
+            width: self.width_px,
+            height: self.height_px,
+        };
+        let mut img = crate::compositor::Readback::default()
+            .read(&gpu.as_gpu(), texture, region)
+            .map_err(|e| XrError::Gpu(format!("swapchain read-back: {e}")))?;
+        if matches!(
+            self.format,
+            wgpu::TextureFormat::Bgra8Unorm | wgpu::TextureFormat::Bgra8UnormSrgb
+        ) {
+            for px in img.pixels_mut() {
+                px.0.swap(0, 2);
+            }
+        }
+        let mut encoder = gpu
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("quad-after-readback"),
+            });
+        drop(encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("quad-after-readback"),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view,
+                depth_slice: None,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Load,
+                    store: wgpu::StoreOp::Store,
+                },
+            })],
+            depth_stencil_attachment: None,
+            timestamp_writes: None,
+            occlusion_query_set: None,
+            multiview_mask: None,
+        }));
+        gpu.queue.submit([encoder.finish()]);
+        Ok(img)
     }
 }
 
