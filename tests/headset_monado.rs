@@ -628,11 +628,14 @@ fn headset_on_monado() {
     };
     let rig = rig_from_defaults();
 
+    let quads_dir = dir.join("quads");
+    std::fs::create_dir_all(&quads_dir).expect("quads dir");
+    let save_quads = format!("100:{}", quads_dir.display());
     let run = run_headset(
         &dir,
         &scenario,
         FRAMES,
-        &[],
+        &["--save-quads", &save_quads],
         Some((140, Interrupt::RestartRuntime)),
     );
     let log = &run.stderr;
@@ -758,6 +761,31 @@ fn headset_on_monado() {
                 .is_some_and(|v| v.abs() > 1.0)
     });
     assert!(commanded, "the fallback gaze never drove a version command");
+
+    // The camera images reached the swapchains: read back from them, they show the
+    // simulated world (many colours), not a clear colour, and each eye its own camera.
+    let read = |eye: &str| {
+        let path = quads_dir.join(format!("quad-{eye}.png"));
+        image::open(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .to_rgba8()
+    };
+    let (left, right) = (read("left"), read("right"));
+    assert_eq!(
+        left.dimensions(),
+        (rig.cameras[0].w as u32, rig.cameras[0].h as u32)
+    );
+    let colours: std::collections::HashSet<[u8; 4]> = left.pixels().map(|p| p.0).collect();
+    assert!(
+        colours.len() > 100,
+        "the left quad shows only {} colours",
+        colours.len()
+    );
+    assert_ne!(
+        left.as_raw(),
+        right.as_raw(),
+        "both quads show the same image"
+    );
 
     // Killed and restarted mid-run: a second session submitted frames again.
     assert!(log.contains("runtime back"), "no recovery:\n{log}");
