@@ -16,7 +16,7 @@
 # Environment:
 #   GAZEXR_TRIXIE_ROOT  the root (default /var/cache/gazexr/trixie-root)
 #   GAZEXR_MONADO_LOG   the service's log (default /tmp/gazexr-monado/monado-service.log)
-#   DEBIAN_MIRROR       the trixie mirror (default http://deb.debian.org/debian)
+#   DEBIAN_MIRROR       the trixie mirror (default: the Debian mirror the host's apt uses)
 #
 # The service runs with the null compositor (20 Hz, 320x240 views, renders nothing) and the
 # simulated HMD, with stdin on /dev/null; IPC_EXIT_ON_DISCONNECT=1 makes it exit when its
@@ -27,7 +27,14 @@ ROOT="${GAZEXR_TRIXIE_ROOT:-/var/cache/gazexr/trixie-root}"
 STATE_DIR="/tmp/gazexr-monado"
 LOG="${GAZEXR_MONADO_LOG:-$STATE_DIR/monado-service.log}"
 PIDFILE="$STATE_DIR/monado-service.pid"
-MIRROR="${DEBIAN_MIRROR:-http://deb.debian.org/debian}"
+# The host's own Debian mirror (deb822 sources first, then the one-line format).
+host_mirror() {
+    local uri
+    uri=$(grep -hs '^URIs:' /etc/apt/sources.list.d/*.sources | awk '{print $2}' | grep -v security | head -n 1)
+    [ -n "$uri" ] || uri=$(grep -hs '^deb ' /etc/apt/sources.list | awk '{print $2}' | grep -v security | head -n 1)
+    echo "$uri"
+}
+MIRROR="${DEBIAN_MIRROR:-$(host_mirror)}"
 PACKAGES=(monado-service libopenxr1-monado libopenxr-loader1 mesa-vulkan-drivers
     openxr-layer-apidump openxr-layer-corevalidation)
 # The stamp records what the cached root holds; a different package list rebuilds it.
