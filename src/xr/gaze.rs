@@ -79,19 +79,19 @@ impl EyeGaze {
         })
     }
 
-    /// The gaze in `view_space` at `time`; `None` when the action is not
+    /// The gaze in `space` (the quads' space) at `time`; `None` when the action is not
     /// active (no device) or the pose is not valid and tracked now.
     pub fn locate<G>(
         &self,
         session: &xr::Session<G>,
-        view_space: &xr::Space,
+        space: &xr::Space,
         time: xr::Time,
     ) -> Result<Option<GazeRay>, XrError> {
         session.sync_actions(&[xr::ActiveActionSet::new(&self.action_set)])?;
         if !self.action.is_active(session, xr::Path::NULL)? {
             return Ok(None);
         }
-        let location = self.space.locate(view_space, time)?;
+        let location = self.space.locate(space, time)?;
         let needed = xr::SpaceLocationFlags::ORIENTATION_VALID
             | xr::SpaceLocationFlags::POSITION_VALID
             | xr::SpaceLocationFlags::ORIENTATION_TRACKED;

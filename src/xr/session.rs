@@ -437,8 +437,10 @@ impl Connection {
         }
         let (views, raw_views) = self.locate_views(time)?;
         let gaze = match &self.gaze {
+            // In the quads' own space, so that the controller intersects gaze
+            // and quads in one frame: VIEW when head-locked, LOCAL when world-locked.
             Some(g) if state == SessionState::Focused => {
-                g.locate(&self.session, &self.view_space, time)?
+                g.locate(&self.session, &self.layer_space, time)?
             }
             _ => None,
         };
