@@ -54,8 +54,8 @@ build_wheel() {
     trap "rm -rf '$work' '$WHEELS.tmp'" EXIT
     log "building YARP $YARP_VERSION in $work (about 6 minutes on 2 cores)"
     echo 'cmake<4' >"$work/constraints.txt"
-    export PIP_CONSTRAINT=$work/constraints.txt
-    (cd "$work" && python3 -m pip download --no-deps --no-binary yarp-middleware \
+    local constraint=$work/constraints.txt
+    (cd "$work" && PIP_CONSTRAINT=$constraint python3 -m pip download --no-deps --no-binary yarp-middleware \
         "yarp-middleware==$YARP_VERSION" -d .)
     tar -xzf "$work/yarp_middleware-$YARP_VERSION.tar.gz" -C "$work"
     local src=$work/yarp_middleware-$YARP_VERSION
@@ -74,7 +74,7 @@ build_wheel() {
         inc="$inc -include $h"
     done
     mkdir -p "$WHEELS.tmp"
-    CXXFLAGS="$inc" CMAKE_BUILD_PARALLEL_LEVEL=$(nproc) \
+    PIP_CONSTRAINT=$constraint CXXFLAGS="$inc" CMAKE_BUILD_PARALLEL_LEVEL=$(nproc) \
         python3 -m pip wheel --no-deps -w "$WHEELS.tmp" "$src"
     rm -rf "$WHEELS"
     mv "$WHEELS.tmp" "$WHEELS"
@@ -164,10 +164,8 @@ cmd_start() {
         sleep 0.2
     done
     start_head
-    spawn cam-left yarpdev --device frameGrabber_nws_yarp --subdevice fakeFrameGrabber \
-        --name /icub/cam/left --width 320 --height 240 --period 0.033 --mode '[line]'
-    spawn cam-right yarpdev --device frameGrabber_nws_yarp --subdevice fakeFrameGrabber \
-        --name /icub/cam/right --width 320 --height 240 --period 0.033 --mode '[line]'
+    start_camera cam-left /icub/cam/left 320 240
+    start_camera cam-right /icub/cam/right 160 120
     wait_port /icub/head/rpc:i
     wait_port /icub/head/state:o
     wait_port /icub/cam/left
@@ -182,14 +180,30 @@ cmd_start() {
     log "YARP network up; source $RUN_DIR/env"
 }
 
-# The fake iCub head: 6 axes named as on iCub, served as /icub/head.
+# The fake iCub head: 6 axes named as on iCub's head, served as /icub/head.
 start_head() {
     load_env
     export YARP_CONFIG_HOME=$RUN_DIR/config YARP_IP=127.0.0.1
-    spawn head yarpdev --device controlBoard_nws_yarp --subdevice fakeMotionControl \
-        --name /icub/head --period 0.01 \
-        --GENERAL::Joints 6 \
-        --GENERAL::AxisName '(neck_pitch neck_roll neck_yaw eyes_tilt eyes_vers eyes_verg)'
+    cat >"$RUN_DIR/head.ini" <<'INI'
+device controlBoard_nws_yarp
+subdevice fakeMotionControl
+name /icub/head
+period 0.01
+
+[GENERAL]
+Joints 6
+AxisName "neck_pitch" "neck_roll" "neck_yaw" "eyes_tilt" "eyes_vers" "eyes_verg"
+INI
+    spawn head yarpdev --from "$RUN_DIR/head.ini"
+}
+
+# A fake camera: fakeFrameGrabber's `grid` pattern (red grows with x,
+# green with y, one blue row), stamped, served as $1 at $2 x $3 pixels.
+start_camera() {
+    local tag=$1 name=$2 w=$3 h=$4
+    spawn "$tag" yarpdev --device frameGrabber_nws_yarp --subdevice fakeFrameGrabber \
+        --name "$name" --width "$w" --height "$h" --period 0.05 --mode grid \
+        --fakeFrameGrabber_rpc_port "$name/fake_rpc"
 }
 
 cmd_stop() {
