@@ -16,3 +16,4 @@ pub mod compositor;
 pub mod gpu;
 pub mod simcam;
 pub mod snapshot;
+pub mod yarp;

@@ -1,0 +1,288 @@
+//! `yarp::sig::Image` on the wire: a fixed 60-byte header shaped like a
+//! Bottle (`(mat PIXELCODE (depth size quantum|topIsLow width height)
+//! {blob})`), then the pixel rows, each padded to a multiple of `quantum`
+//! bytes. We read rgb, rgba, bgr, bgra and mono images into tightly packed
+//! RGB8 or mono rows, and write them (for tests and our own ports).
+
+use super::bottle::{vocab, TAG_BLOB, TAG_INT32, TAG_LIST, TAG_VOCAB32};
+use super::{Limits, Result, YarpError};
+
+/// Size of the image header on the wire.
+pub const HEADER_BYTES: usize = 60;
+
+/// Pixel layouts gazexr accepts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PixelFormat {
+    Rgb,
+    Rgba,
+    Bgr,
+    Bgra,
+    Mono,
+}
+
+impl PixelFormat {
+    pub fn code(self) -> u32 {
+        match self {
+            PixelFormat::Rgb => vocab("rgb"),
+            PixelFormat::Rgba => vocab("rgba"),
+            PixelFormat::Bgr => vocab("bgr"),
+            PixelFormat::Bgra => vocab("bgra"),
+            PixelFormat::Mono => vocab("mono"),
+        }
+    }
+
+    pub fn from_code(code: u32) -> Option<Self> {
+        [
+            PixelFormat::Rgb,
+            PixelFormat::Rgba,
+            PixelFormat::Bgr,
+            PixelFormat::Bgra,
+            PixelFormat::Mono,
+        ]
+        .into_iter()
+        .find(|f| f.code() == code)
+    }
+
+    pub fn bytes_per_pixel(self) -> usize {
+        match self {
+            PixelFormat::Rgb | PixelFormat::Bgr => 3,
+            PixelFormat::Rgba | PixelFormat::Bgra => 4,
+            PixelFormat::Mono => 1,
+        }
+    }
+}
+
+/// A decoded camera image: RGB8 rows, top row first, no padding.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RgbImage {
+    pub width_px: u32,
+    pub height_px: u32,
+    /// What the sender sent (we convert to RGB).
+    pub source_format: PixelFormat,
+    /// `width * height * 3` bytes.
+    pub rgb: Vec<u8>,
+}
+
+impl RgbImage {
+    /// The RGB value at column `x`, row `y` (row 0 at the top).
+    pub fn pixel(&self, x: u32, y: u32) -> Option<[u8; 3]> {
+        if x >= self.width_px || y >= self.height_px {
+            return None;
+        }
+        let i = (y as usize * self.width_px as usize + x as usize) * 3;
+        Some([self.rgb[i], self.rgb[i + 1], self.rgb[i + 2]])
+    }
+}
+
+fn le_i32(b: &[u8], at: usize) -> i32 {
+    i32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
+}
+
+fn le_i16(b: &[u8], at: usize) -> i16 {
+    i16::from_le_bytes([b[at], b[at + 1]])
+}
+
+/// Decode an image message's payload.
+pub fn decode(payload: &[u8], limits: &Limits) -> Result<RgbImage> {
+    if payload.len() < HEADER_BYTES {
+        return Err(YarpError::malformed(format!(
+            "image message of {} bytes is shorter than its {HEADER_BYTES}-byte header",
+            payload.len()
+        )));
+    }
+    let h = &payload[..HEADER_BYTES];
+    let expect = |at: usize, want: i32, what: &str| -> Result<()> {
+        let got = le_i32(h, at);
+        if got != want {
+            Err(YarpError::malformed(format!(
+                "image header: {what} is {got}, expected {want}"
+            )))
+        } else {
+            Ok(())
+        }
+    };
+    expect(0, TAG_LIST, "list tag")?;
+    expect(4, 4, "list length")?;
+    expect(8, TAG_VOCAB32, "name tag")?;
+    expect(12, vocab("mat") as i32, "name")?;
+    expect(16, TAG_VOCAB32, "pixel code tag")?;
+    expect(24, TAG_LIST | TAG_INT32, "parameter list tag")?;
+    expect(28, 5, "parameter count")?;
+    expect(52, TAG_BLOB, "blob tag")?;
+    let code = le_i32(h, 20) as u32;
+    let format = PixelFormat::from_code(code).ok_or_else(|| {
+        YarpError::malformed(format!(
+            "unsupported pixel code [{}]",
+            super::bottle::vocab_to_string(code)
+        ))
+    })?;
+    let depth = le_i32(h, 32);
+    let img_size = le_i32(h, 36);
+    let quantum = le_i16(h, 40);
+    let top_is_low = le_i16(h, 42) == 0;
+    let width = le_i32(h, 44);
+    let height = le_i32(h, 48);
+    let blob_len = le_i32(h, 56);
+    let max_side = limits.max_image_side_px as i32;
+    if width <= 0 || height <= 0 || width > max_side || height > max_side {
+        return Err(YarpError::malformed(format!(
+            "image size {width}x{height} outside 1..={max_side}"
+        )));
+    }
+    let bpp = format.bytes_per_pixel();
+    if depth != bpp as i32 {
+        return Err(YarpError::malformed(format!(
+            "pixel depth {depth} does not match [{}]",
+            super::bottle::vocab_to_string(code)
+        )));
+    }
+    if !(1..=1024).contains(&quantum) {
+        return Err(YarpError::malformed(format!("row quantum {quantum}")));
+    }
+    let (w, hgt, q) = (width as usize, height as usize, quantum as usize);
+    let row_bytes = w * bpp;
+    let stride = row_bytes.div_ceil(q) * q;
+    let needed = stride * hgt;
+    if img_size < 0 || blob_len < 0 || (img_size as usize) < needed || blob_len != img_size {
+        return Err(YarpError::malformed(format!(
+            "image {w}x{hgt} [{}] quantum {q} needs {needed} bytes, header says {img_size} (blob {blob_len})",
+            super::bottle::vocab_to_string(code)
+        )));
+    }
+    if needed > limits.max_message_bytes {
+        return Err(YarpError::TooLarge {
+            what: "image",
+            got: needed as u64,
+            limit: limits.max_message_bytes as u64,
+        });
+    }
+    let data = &payload[HEADER_BYTES..];
+    if data.len() < needed {
+        return Err(YarpError::malformed(format!(
+            "image data is {} bytes, {needed} needed",
+            data.len()
+        )));
+    }
+    let mut rgb = Vec::with_capacity(w * hgt * 3);
+    for y in 0..hgt {
+        let src_row = if top_is_low { y } else { hgt - 1 - y };
+        let row = &data[src_row * stride..src_row * stride + row_bytes];
+        match format {
+            PixelFormat::Rgb => rgb.extend_from_slice(row),
+            PixelFormat::Rgba => row.chunks_exact(4).for_each(|p| rgb.extend_from_slice(&p[..3])),
+            PixelFormat::Bgr => row
+                .chunks_exact(3)
+                .for_each(|p| rgb.extend_from_slice(&[p[2], p[1], p[0]])),
+            PixelFormat::Bgra => row
+                .chunks_exact(4)
+                .for_each(|p| rgb.extend_from_slice(&[p[2], p[1], p[0]])),
+            PixelFormat::Mono => row.iter().for_each(|&v| rgb.extend_from_slice(&[v, v, v])),
+        }
+    }
+    Ok(RgbImage {
+        width_px: width as u32,
+        height_px: height as u32,
+        source_format: format,
+        rgb,
+    })
+}
+
+/// Encode packed pixel rows (`width * bpp` bytes each, top row first) as a
+/// YARP image with rows padded to `quantum` bytes.
+pub fn encode(format: PixelFormat, width: u32, height: u32, quantum: u16, pixels: &[u8]) -> Vec<u8> {
+    let bpp = format.bytes_per_pixel();
+    let row_bytes = width as usize * bpp;
+    let q = quantum.max(1) as usize;
+    let stride = row_bytes.div_ceil(q) * q;
+    let size = (stride * height as usize) as i32;
+    let mut out = Vec::with_capacity(HEADER_BYTES + size as usize);
+    for x in [
+        TAG_LIST,
+        4,
+        TAG_VOCAB32,
+        vocab("mat") as i32,
+        TAG_VOCAB32,
+        format.code() as i32,
+        TAG_LIST | TAG_INT32,
+        5,
+        bpp as i32,
+        size,
+    ] {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+    out.extend_from_slice(&(quantum as i16).to_le_bytes());
+    out.extend_from_slice(&0i16.to_le_bytes()); // top row first
+    for x in [width as i32, height as i32, TAG_BLOB, size] {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+    for y in 0..height as usize {
+        let row = &pixels[y * row_bytes..(y + 1) * row_bytes];
+        out.extend_from_slice(row);
+        out.resize(out.len() + (stride - row_bytes), 0);
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pattern(w: u32, h: u32, bpp: usize) -> Vec<u8> {
+        (0..w as usize * h as usize * bpp).map(|i| (i * 7 % 251) as u8).collect()
+    }
+
+    #[test]
+    fn rgb_with_row_padding_round_trips() {
+        // 5 px * 3 B = 15 B rows, padded to 16 with quantum 8.
+        let px = pattern(5, 3, 3);
+        let bytes = encode(PixelFormat::Rgb, 5, 3, 8, &px);
+        assert_eq!(bytes.len(), HEADER_BYTES + 16 * 3);
+        let img = decode(&bytes, &Limits::default()).unwrap();
+        assert_eq!((img.width_px, img.height_px), (5, 3));
+        assert_eq!(img.rgb, px);
+    }
+
+    #[test]
+    fn bgr_rgba_and_mono_convert_to_rgb() {
+        let bgr = [30u8, 20, 10, 60, 50, 40];
+        let img = decode(&encode(PixelFormat::Bgr, 2, 1, 8, &bgr), &Limits::default()).unwrap();
+        assert_eq!(img.rgb, [10, 20, 30, 40, 50, 60]);
+        let rgba = [1u8, 2, 3, 255, 4, 5, 6, 0];
+        let img = decode(&encode(PixelFormat::Rgba, 2, 1, 1, &rgba), &Limits::default()).unwrap();
+        assert_eq!(img.rgb, [1, 2, 3, 4, 5, 6]);
+        let mono = [9u8, 200, 3];
+        let img = decode(&encode(PixelFormat::Mono, 3, 1, 4, &mono), &Limits::default()).unwrap();
+        assert_eq!(img.rgb, [9, 9, 9, 200, 200, 200, 3, 3, 3]);
+        assert_eq!(img.pixel(1, 0), Some([200, 200, 200]));
+        assert_eq!(img.pixel(3, 0), None);
+    }
+
+    #[test]
+    fn bottom_up_images_are_flipped() {
+        let mut bytes = encode(PixelFormat::Mono, 1, 2, 1, &[1, 2]);
+        bytes[42] = 1; // topIsLow = false: first row in memory is the bottom
+        let img = decode(&bytes, &Limits::default()).unwrap();
+        assert_eq!(img.rgb, [2, 2, 2, 1, 1, 1]);
+    }
+
+    #[test]
+    fn inconsistent_headers_are_rejected() {
+        let good = encode(PixelFormat::Rgb, 4, 4, 8, &pattern(4, 4, 3));
+        let limits = Limits::default();
+        let mut huge = good.clone();
+        huge[44..48].copy_from_slice(&100_000i32.to_le_bytes());
+        assert!(decode(&huge, &limits).is_err());
+        let mut short = good.clone();
+        short.truncate(good.len() - 1);
+        assert!(decode(&short, &limits).is_err());
+        let mut bad_depth = good.clone();
+        bad_depth[32] = 4;
+        assert!(decode(&bad_depth, &limits).is_err());
+        let mut bad_code = good.clone();
+        bad_code[20..24].copy_from_slice(&vocab("xyz").to_le_bytes());
+        assert!(decode(&bad_code, &limits).is_err());
+        let mut zero_q = good;
+        zero_q[40] = 0;
+        assert!(decode(&zero_q, &limits).is_err());
+    }
+}

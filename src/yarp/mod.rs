@@ -1,0 +1,98 @@
+//! A YARP peer in plain Rust: the parts of the YARP network protocol that
+//! gazexr needs to talk to an iCub (name server, `tcp` and `mjpeg`
+//! carriers, Bottles, images, envelopes, the controlboard's messages).
+//!
+//! Written from YARP's protocol documentation and observed behaviour of
+//! YARP 3.5; no C++ is linked. Every length read off the wire is checked
+//! against a bound (see [`Limits`]) before anything is allocated, and a
+//! malformed message ends that one connection with an error that says why,
+//! never the process.
+//!
+//! This module knows nothing of gazexr's controller, config or robot trait:
+//! it has its own types, and `crate::robot::yarp` adapts them.
+
+pub mod bottle;
+pub mod camera;
+pub mod controlboard;
+pub mod envelope;
+pub mod image;
+pub mod mjpeg;
+pub mod name;
+pub mod port;
+pub mod wire;
+
+use std::io;
+
+/// Errors of the YARP layer.
+#[derive(Debug, thiserror::Error)]
+pub enum YarpError {
+    /// The socket failed or the peer went away.
+    #[error("i/o error talking to {peer}: {source}")]
+    Io {
+        peer: String,
+        #[source]
+        source: io::Error,
+    },
+    /// The peer sent bytes that break the protocol; the connection is dropped.
+    #[error("malformed message: {0}")]
+    Malformed(String),
+    /// A length off the wire is larger than we accept.
+    #[error("{what} of {got} exceeds the limit of {limit}")]
+    TooLarge {
+        what: &'static str,
+        got: u64,
+        limit: u64,
+    },
+    /// The name server does not know a port.
+    #[error("port {0} is not registered with the name server")]
+    NotRegistered(String),
+    /// The name server could not be found or configured.
+    #[error("name server: {0}")]
+    NameServer(String),
+    /// A remote device answered with a failure or something unexpected.
+    #[error("{0}")]
+    Remote(String),
+}
+
+impl YarpError {
+    pub(crate) fn io(peer: impl Into<String>, source: io::Error) -> Self {
+        YarpError::Io {
+            peer: peer.into(),
+            source,
+        }
+    }
+
+    pub(crate) fn malformed(msg: impl Into<String>) -> Self {
+        YarpError::Malformed(msg.into())
+    }
+}
+
+pub type Result<T> = std::result::Result<T, YarpError>;
+
+/// Bounds on what a peer may make us allocate or parse.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// Largest message (all blocks of one YARP message together), bytes.
+    pub max_message_bytes: usize,
+    /// Most items in one Bottle list (at any depth).
+    pub max_list_items: usize,
+    /// Deepest nesting of Bottle lists.
+    pub max_depth: usize,
+    /// Largest image side, pixels.
+    pub max_image_side_px: usize,
+    /// Most blocks announced in one message index.
+    pub max_blocks: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            // A 4096x4096 RGBA frame is 64 MiB; iCub's cameras are far smaller.
+            max_message_bytes: 64 << 20,
+            max_list_items: 1 << 20,
+            max_depth: 32,
+            max_image_side_px: 8192,
+            max_blocks: 64,
+        }
+    }
+}

@@ -1,0 +1,595 @@
+//! The `tcp` carrier: connection handshake, message index, port commands,
+//! acknowledgements and replies, on a plain TCP socket.
+//!
+//! Layout (all integers 32-bit little-endian):
+//! - header: `'Y' 'A' n 'R' 'P'` with `n = 7777 + 3 (+128 when the sender
+//!   wants acknowledgements)`, then the sender's port name (length with its
+//!   NUL, bytes, NUL); the receiver answers `'Y' 'A' port 'R' 'P'`.
+//! - each message: `'Y' 'A' 10 'R' 'P'`, ten bytes `[blocks, 1, 0xFF * 8]`,
+//!   one length per block, a reply length (0), then the blocks. The first
+//!   block is the port command: `[len] '~' ch 0 1`, followed for `ch = 0`
+//!   by a NUL-terminated text (`"d <envelope>"` for data with an envelope).
+//! - the receiver acknowledges with `'Y' 'A' len 'R' 'P'` plus `len` bytes;
+//!   a reply (RPC) is a Bottle sent before that acknowledgement.
+
+use std::io::{Read, Write};
+use std::net::{SocketAddr, TcpStream};
+use std::time::Duration;
+
+use super::bottle::{self, Source, Value};
+use super::{Limits, Result, YarpError};
+
+const TCP_SPECIFIER: i32 = 3;
+const ACK_FLAG: i32 = 128;
+const MAGIC_BASE: i32 = 7777;
+const INDEX_LEN: i32 = 10;
+/// YARP caps sender names at 1000 bytes.
+const MAX_NAME_BYTES: usize = 1000;
+
+/// `'Y' 'A' n 'R' 'P'`.
+pub fn yarp_number(n: i32) -> [u8; 8] {
+    let b = n.to_le_bytes();
+    [b'Y', b'A', b[0], b[1], b[2], b[3], b'R', b'P']
+}
+
+/// The number inside `'Y' 'A' n 'R' 'P'`, if the bytes have that shape.
+pub fn parse_yarp_number(h: &[u8; 8]) -> Option<i32> {
+    if &h[0..2] == b"YA" && &h[6..8] == b"RP" {
+        Some(i32::from_le_bytes([h[2], h[3], h[4], h[5]]))
+    } else {
+        None
+    }
+}
+
+/// What the first block of a message asks for.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Command {
+    /// User data follows (`d`); `D` is data whose sender wants no reply.
+    Data { reply_wanted: bool },
+    /// An administrative Bottle follows (`a`).
+    Admin,
+    /// Another port command (`q`, `*`, `/port`, `!/port`, ...).
+    Other(String),
+}
+
+/// One message off the wire, its command parsed and its payload kept.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Message {
+    pub command: Command,
+    /// The envelope text (e.g. a Stamp `"seq time"`), when sent.
+    pub envelope: Option<String>,
+    /// What follows the command: the data's bytes.
+    pub payload: Vec<u8>,
+}
+
+/// The 8-byte command header and optional text of a data message.
+pub fn data_command(envelope: Option<&str>, reply_wanted: bool) -> Vec<u8> {
+    let ch = if reply_wanted { b'd' } else { b'D' };
+    match envelope {
+        None => command_header(0, ch).to_vec(),
+        Some(env) => {
+            let text = format!("{} {env}", ch as char);
+            let mut out = command_header((text.len() + 1) as i32, 0).to_vec();
+            out.extend_from_slice(text.as_bytes());
+            out.push(0);
+            out
+        }
+    }
+}
+
+/// The command block for a text port command such as `q` or `/port`.
+pub fn text_command(text: &str) -> Vec<u8> {
+    let mut out = command_header((text.len() + 1) as i32, 0).to_vec();
+    out.extend_from_slice(text.as_bytes());
+    out.push(0);
+    out
+}
+
+fn command_header(len: i32, ch: u8) -> [u8; 8] {
+    let l = len.to_le_bytes();
+    [l[0], l[1], l[2], l[3], b'~', ch, 0, 1]
+}
+
+/// Parse the command at the start of a message's bytes.
+pub fn parse_message(bytes: &[u8]) -> Result<Message> {
+    if bytes.len() < 8 {
+        return Err(YarpError::malformed(format!(
+            "message of {} bytes is shorter than a port command",
+            bytes.len()
+        )));
+    }
+    let head = &bytes[..8];
+    if head[4] != b'~' {
+        return Err(YarpError::malformed("port command lacks its '~' marker"));
+    }
+    let ch = head[5];
+    let rest = &bytes[8..];
+    if ch != 0 {
+        let command = match ch {
+            b'd' => Command::Data { reply_wanted: true },
+            b'D' => Command::Data {
+                reply_wanted: false,
+            },
+            b'a' => Command::Admin,
+            c => Command::Other((c as char).to_string()),
+        };
+        return Ok(Message {
+            command,
+            envelope: None,
+            payload: rest.to_vec(),
+        });
+    }
+    let len = i32::from_le_bytes([head[0], head[1], head[2], head[3]]);
+    if len < 0 || len as usize > rest.len() {
+        return Err(YarpError::malformed(format!(
+            "port command text of {len} bytes in a message with {} left",
+            rest.len()
+        )));
+    }
+    let text_bytes = &rest[..len as usize];
+    let end = text_bytes
+        .iter()
+        .position(|&b| b == 0)
+        .unwrap_or(text_bytes.len());
+    let text = String::from_utf8_lossy(&text_bytes[..end]).into_owned();
+    let payload = rest[len as usize..].to_vec();
+    let first = text.as_bytes().first().copied();
+    let (command, envelope) = match first {
+        Some(b'd') | Some(b'D') => {
+            let env = text.get(2..).map(str::trim).filter(|e| !e.is_empty());
+            (
+                Command::Data {
+                    reply_wanted: first == Some(b'd'),
+                },
+                env.map(str::to_string),
+            )
+        }
+        Some(b'a') if text.len() == 1 => (Command::Admin, None),
+        _ => (Command::Other(text), None),
+    };
+    Ok(Message {
+        command,
+        envelope,
+        payload,
+    })
+}
+
+/// One `tcp` carrier connection, either end.
+pub struct Connection {
+    stream: TcpStream,
+    peer: String,
+    /// Whether the receiver acknowledges each message.
+    acks: bool,
+    /// The name the other side gave in its header (receiving side).
+    pub sender_name: String,
+    limits: Limits,
+}
+
+impl std::fmt::Debug for Connection {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Connection")
+            .field("peer", &self.peer)
+            .field("acks", &self.acks)
+            .finish()
+    }
+}
+
+impl Connection {
+    /// Connect to a port at `addr` as `from_name` (our port, or any name
+    /// without a leading slash for an anonymous peer), with acknowledgements.
+    pub fn connect(
+        addr: SocketAddr,
+        from_name: &str,
+        timeout: Duration,
+        limits: Limits,
+    ) -> Result<Connection> {
+        let peer = addr.to_string();
+        let stream =
+            TcpStream::connect_timeout(&addr, timeout).map_err(|e| YarpError::io(&peer, e))?;
+        stream.set_nodelay(true).ok();
+        stream
+            .set_read_timeout(Some(timeout))
+            .map_err(|e| YarpError::io(&peer, e))?;
+        let mut c = Connection {
+            stream,
+            peer,
+            acks: true,
+            sender_name: String::new(),
+            limits,
+        };
+        let mut hello = yarp_number(MAGIC_BASE + TCP_SPECIFIER + ACK_FLAG).to_vec();
+        hello.extend_from_slice(&((from_name.len() + 1) as i32).to_le_bytes());
+        hello.extend_from_slice(from_name.as_bytes());
+        hello.push(0);
+        c.write_all(&hello)?;
+        let mut reply = [0u8; 8];
+        c.read_exact(&mut reply)?;
+        if parse_yarp_number(&reply).is_none() {
+            return Err(YarpError::malformed(format!(
+                "{} answered the tcp header with {:?}",
+                c.peer, reply
+            )));
+        }
+        Ok(c)
+    }
+
+    /// Take over an accepted socket whose peer starts a `tcp` connection:
+    /// read its header and answer it.
+    pub fn accept(stream: TcpStream, limits: Limits) -> Result<Connection> {
+        let peer = stream
+            .peer_addr()
+            .map(|a| a.to_string())
+            .unwrap_or_else(|_| "unknown peer".into());
+        stream.set_nodelay(true).ok();
+        let local_port = stream.local_addr().map(|a| a.port()).unwrap_or(0);
+        let mut c = Connection {
+            stream,
+            peer,
+            acks: false,
+            sender_name: String::new(),
+            limits,
+        };
+        let mut h = [0u8; 8];
+        c.read_exact(&mut h)?;
+        let spec = match parse_yarp_number(&h) {
+            Some(n) if n >= MAGIC_BASE => n - MAGIC_BASE,
+            _ => {
+                return Err(YarpError::malformed(format!(
+                    "unsupported carrier header {:?} ({:?}); only tcp is accepted",
+                    h,
+                    String::from_utf8_lossy(&h)
+                )))
+            }
+        };
+        if spec % 16 != TCP_SPECIFIER {
+            return Err(YarpError::malformed(format!(
+                "carrier specifier {spec} is not tcp"
+            )));
+        }
+        c.acks = spec & ACK_FLAG != 0;
+        let mut n = [0u8; 4];
+        c.read_exact(&mut n)?;
+        let len = i32::from_le_bytes(n);
+        if len < 1 || len as usize > MAX_NAME_BYTES {
+            return Err(YarpError::malformed(format!(
+                "sender name length {len} outside 1..={MAX_NAME_BYTES}"
+            )));
+        }
+        let mut name = vec![0u8; len as usize];
+        c.read_exact(&mut name)?;
+        let end = name.iter().position(|&b| b == 0).unwrap_or(name.len());
+        c.sender_name = String::from_utf8_lossy(&name[..end]).into_owned();
+        c.write_all(&yarp_number(local_port as i32))?;
+        Ok(c)
+    }
+
+    pub fn peer(&self) -> &str {
+        &self.peer
+    }
+
+    pub fn set_read_timeout(&self, t: Option<Duration>) -> Result<()> {
+        self.stream
+            .set_read_timeout(t)
+            .map_err(|e| YarpError::io(&self.peer, e))
+    }
+
+    /// A handle to shut the socket down from another thread.
+    pub fn try_clone_stream(&self) -> Result<TcpStream> {
+        self.stream
+            .try_clone()
+            .map_err(|e| YarpError::io(&self.peer, e))
+    }
+
+    fn write_all(&mut self, b: &[u8]) -> Result<()> {
+        self.stream
+            .write_all(b)
+            .map_err(|e| YarpError::io(&self.peer, e))
+    }
+
+    fn read_exact(&mut self, b: &mut [u8]) -> Result<()> {
+        self.stream
+            .read_exact(b)
+            .map_err(|e| YarpError::io(&self.peer, e))
+    }
+
+    /// Send one message made of `blocks` (command block first).
+    pub fn send_blocks(&mut self, blocks: &[&[u8]]) -> Result<()> {
+        let mut out = Vec::with_capacity(64 + blocks.iter().map(|b| b.len()).sum::<usize>());
+        out.extend_from_slice(&yarp_number(INDEX_LEN));
+        out.push(blocks.len() as u8);
+        out.push(1);
+        out.extend_from_slice(&[0xFF; 8]);
+        for b in blocks {
+            out.extend_from_slice(&(b.len() as i32).to_le_bytes());
+        }
+        out.extend_from_slice(&0i32.to_le_bytes());
+        for b in blocks {
+            out.extend_from_slice(b);
+        }
+        self.write_all(&out)
+    }
+
+    /// Read the receiver's acknowledgement of the last message.
+    pub fn expect_ack(&mut self) -> Result<()> {
+        if !self.acks {
+            return Ok(());
+        }
+        let mut h = [0u8; 8];
+        self.read_exact(&mut h)?;
+        let n = parse_yarp_number(&h)
+            .ok_or_else(|| YarpError::malformed(format!("bad acknowledgement {h:?}")))?;
+        if n < 0 || n as usize > self.limits.max_message_bytes {
+            return Err(YarpError::malformed(format!(
+                "acknowledgement announces {n} bytes"
+            )));
+        }
+        // Discard what the acknowledgement carries, in small pieces.
+        let mut left = n as usize;
+        let mut buf = [0u8; 256];
+        while left > 0 {
+            let k = left.min(buf.len());
+            self.read_exact(&mut buf[..k])?;
+            left -= k;
+        }
+        Ok(())
+    }
+
+    /// Send data (a Bottle or other payload) that expects no reply.
+    pub fn send_data(&mut self, envelope: Option<&str>, payload: &[u8]) -> Result<()> {
+        let cmd = data_command(envelope, false);
+        self.send_blocks(&[&cmd, payload])?;
+        self.expect_ack()
+    }
+
+    /// Send a text port command such as `/gazexr/state:i` (connect the
+    /// remote port's output to that input) and wait for the acknowledgement.
+    pub fn send_port_command(&mut self, text: &str) -> Result<()> {
+        let cmd = text_command(text);
+        self.send_blocks(&[&cmd])?;
+        self.expect_ack()
+    }
+
+    /// A remote procedure call: send a Bottle, read the reply Bottle.
+    pub fn rpc(&mut self, command: &[Value]) -> Result<Vec<Value>> {
+        let cmd = data_command(None, true);
+        let body = bottle::encode(command);
+        self.send_blocks(&[&cmd, &body])?;
+        let limits = self.limits;
+        let reply = {
+            let mut src = Source::from_reader(&mut self.stream, limits.max_message_bytes);
+            bottle::decode_from(&mut src, &limits)?
+        };
+        self.expect_ack()?;
+        Ok(reply)
+    }
+
+    /// A call whose answer is text lines ending in `*** end of message`,
+    /// as the name server answers Bottles.
+    pub fn rpc_text(&mut self, command: &[Value]) -> Result<String> {
+        const END: &[u8] = b"*** end of message";
+        const MAX_TEXT: usize = 1 << 20;
+        let cmd = data_command(None, true);
+        let body = bottle::encode(command);
+        self.send_blocks(&[&cmd, &body])?;
+        let mut text = Vec::new();
+        let mut byte = [0u8; 1];
+        loop {
+            self.read_exact(&mut byte)?;
+            text.push(byte[0]);
+            if byte[0] == b'\n' {
+                let line_start = text[..text.len() - 1]
+                    .iter()
+                    .rposition(|&b| b == b'\n')
+                    .map_or(0, |i| i + 1);
+                if text[line_start..].starts_with(END) {
+                    text.truncate(line_start);
+                    break;
+                }
+            }
+            if text.len() > MAX_TEXT {
+                return Err(YarpError::TooLarge {
+                    what: "text reply",
+                    got: text.len() as u64,
+                    limit: MAX_TEXT as u64,
+                });
+            }
+        }
+        self.expect_ack()?;
+        Ok(String::from_utf8_lossy(&text).into_owned())
+    }
+
+    /// Administrative Bottle (`a` command) with its reply, e.g. `(add /x)`.
+    pub fn admin(&mut self, command: &[Value]) -> Result<Vec<Value>> {
+        let cmd = command_header(0, b'a');
+        let body = bottle::encode(command);
+        self.send_blocks(&[&cmd, &body])?;
+        let limits = self.limits;
+        let reply = {
+            let mut src = Source::from_reader(&mut self.stream, limits.max_message_bytes);
+            bottle::decode_from(&mut src, &limits)?
+        };
+        self.expect_ack()?;
+        Ok(reply)
+    }
+
+    /// Receive one message (receiving side); acknowledges it when the
+    /// sender asked for acknowledgements.
+    pub fn recv(&mut self) -> Result<Message> {
+        let bytes = self.recv_raw()?;
+        parse_message(&bytes)
+    }
+
+    /// Receive one message's bytes, all blocks concatenated.
+    pub fn recv_raw(&mut self) -> Result<Vec<u8>> {
+        let mut h = [0u8; 8];
+        self.read_exact(&mut h)?;
+        match parse_yarp_number(&h) {
+            Some(INDEX_LEN) => {}
+            Some(n) => {
+                return Err(YarpError::malformed(format!(
+                    "message index of length {n}, expected {INDEX_LEN}"
+                )))
+            }
+            None => return Err(YarpError::malformed(format!("bad message index {h:?}"))),
+        }
+        let mut idx = [0u8; 10];
+        self.read_exact(&mut idx)?;
+        let blocks = idx[0] as usize + idx[1] as usize;
+        if blocks > self.limits.max_blocks {
+            return Err(YarpError::TooLarge {
+                what: "blocks in a message",
+                got: blocks as u64,
+                limit: self.limits.max_blocks as u64,
+            });
+        }
+        let mut total: usize = 0;
+        for _ in 0..blocks {
+            let mut n = [0u8; 4];
+            self.read_exact(&mut n)?;
+            let len = i32::from_le_bytes(n);
+            if len < 0 {
+                return Err(YarpError::malformed(format!("negative block length {len}")));
+            }
+            total = total.saturating_add(len as usize);
+        }
+        if total > self.limits.max_message_bytes {
+            return Err(YarpError::TooLarge {
+                what: "message",
+                got: total as u64,
+                limit: self.limits.max_message_bytes as u64,
+            });
+        }
+        // Grow with what arrives: a lying index costs only what is sent.
+        let mut bytes = Vec::new();
+        let got = (&mut self.stream)
+            .take(total as u64)
+            .read_to_end(&mut bytes)
+            .map_err(|e| YarpError::io(&self.peer, e))?;
+        if got != total {
+            return Err(YarpError::io(
+                &self.peer,
+                std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "message cut short"),
+            ));
+        }
+        if self.acks {
+            self.write_all(&yarp_number(0))?;
+        }
+        Ok(bytes)
+    }
+
+    /// Say goodbye (`q`) so the other side closes its end cleanly.
+    pub fn close(mut self) {
+        let cmd = text_command("q");
+        if self.send_blocks(&[&cmd]).is_ok() {
+            let _ = self.expect_ack();
+        }
+        let _ = self.stream.shutdown(std::net::Shutdown::Both);
+    }
+}
+
+/// Parse a received message against a test peer's bytes (used by the fuzz
+/// tests too): index, blocks, command, without a socket.
+pub fn parse_stream(bytes: &[u8], limits: &Limits) -> Result<Message> {
+    let mut src = Source::from_slice(bytes);
+    let h: [u8; 8] = src.bytes()?;
+    if parse_yarp_number(&h) != Some(INDEX_LEN) {
+        return Err(YarpError::malformed("bad message index"));
+    }
+    let idx: [u8; 10] = src.bytes()?;
+    let blocks = idx[0] as usize + idx[1] as usize;
+    if blocks > limits.max_blocks {
+        return Err(YarpError::malformed("too many blocks"));
+    }
+    let mut total = 0usize;
+    for _ in 0..blocks {
+        total = total.saturating_add(src.length("block length")?);
+    }
+    if total > limits.max_message_bytes {
+        return Err(YarpError::malformed("message too large"));
+    }
+    let body = src.vec(total)?;
+    parse_message(&body)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::net::TcpListener;
+
+    #[test]
+    fn tcp_header_matches_documented_bytes() {
+        // YARP's protocol doc: tcp with acks is Y A 0xE4 0x1E 0 0 R P.
+        assert_eq!(
+            yarp_number(MAGIC_BASE + TCP_SPECIFIER + ACK_FLAG),
+            [b'Y', b'A', 0xE4, 0x1E, 0, 0, b'R', b'P']
+        );
+        assert_eq!(
+            yarp_number(MAGIC_BASE + TCP_SPECIFIER),
+            [b'Y', b'A', 0x64, 0x1E, 0, 0, b'R', b'P']
+        );
+    }
+
+    #[test]
+    fn data_command_with_envelope_parses_back() {
+        let mut bytes = data_command(Some("7 1700000000.25"), false);
+        bytes.extend_from_slice(b"payload");
+        let m = parse_message(&bytes).unwrap();
+        assert_eq!(
+            m.command,
+            Command::Data {
+                reply_wanted: false
+            }
+        );
+        assert_eq!(m.envelope.as_deref(), Some("7 1700000000.25"));
+        assert_eq!(m.payload, b"payload");
+        let plain = data_command(None, true);
+        assert_eq!(plain, [0, 0, 0, 0, b'~', b'd', 0, 1]);
+    }
+
+    #[test]
+    fn connect_and_accept_exchange_a_message_over_loopback() {
+        let l = TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = l.local_addr().unwrap();
+        let server = std::thread::spawn(move || {
+            let (s, _) = l.accept().unwrap();
+            let mut c = Connection::accept(s, Limits::default()).unwrap();
+            let name = c.sender_name.clone();
+            let m = c.recv().unwrap();
+            (name, m)
+        });
+        let mut c = Connection::connect(
+            addr,
+            "/test/out",
+            Duration::from_secs(5),
+            Limits::default(),
+        )
+        .unwrap();
+        let body = bottle::encode(&[Value::Float64(1.5)]);
+        c.send_data(Some("3 12.5"), &body).unwrap();
+        let (name, m) = server.join().unwrap();
+        assert_eq!(name, "/test/out");
+        assert_eq!(m.envelope.as_deref(), Some("3 12.5"));
+        assert_eq!(
+            bottle::decode(&m.payload, &Limits::default()).unwrap().0,
+            vec![Value::Float64(1.5)]
+        );
+    }
+
+    #[test]
+    fn oversized_and_bogus_indexes_are_rejected() {
+        let limits = Limits {
+            max_message_bytes: 1000,
+            ..Limits::default()
+        };
+        let mut b = yarp_number(10).to_vec();
+        b.extend_from_slice(&[1, 1, 255, 255, 255, 255, 255, 255, 255, 255]);
+        b.extend_from_slice(&100_000i32.to_le_bytes());
+        b.extend_from_slice(&0i32.to_le_bytes());
+        assert!(parse_stream(&b, &limits).is_err());
+        let mut b = yarp_number(11).to_vec();
+        b.extend_from_slice(&[0; 20]);
+        assert!(parse_stream(&b, &limits).is_err());
+        assert!(parse_message(&[0, 0, 0, 0, b'x', b'd', 0, 1]).is_err());
+        assert!(parse_message(&[50, 0, 0, 0, b'~', 0, 0, 1, b'd']).is_err());
+    }
+}

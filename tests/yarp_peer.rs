@@ -1,0 +1,322 @@
+//! gazexr's YARP layer against real YARP 3.5: the network that
+//! `.ci/yarp.sh start` runs on loopback (yarpserver, a fakeMotionControl
+//! head as `/icub/head`, fakeFrameGrabber cameras as `/icub/cam/left`
+//! and `/icub/cam/right`). What the robot does is read back with YARP's own
+//! `yarp rpc` tool, not with our code.
+//!
+//! The tests find that network through the environment the script writes
+//! (`source $GAZEXR_YARP_RUN/env`). Without it they skip, except under CI
+//! (env `CI` set), where they fail.
+
+use std::io::Write;
+use std::process::{Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use gazexr::yarp::camera::{CameraClient, Transport};
+use gazexr::yarp::controlboard::{ControlBoardClient, ControlBoardConfig, EyeLink, LinkState};
+use gazexr::yarp::name::NameServer;
+
+/// The tests share one YARP network; one of them restarts the head.
+static NETWORK: Mutex<()> = Mutex::new(());
+
+const AXES: [&str; 6] = [
+    "neck_pitch",
+    "neck_roll",
+    "neck_yaw",
+    "eyes_tilt",
+    "eyes_vers",
+    "eyes_verg",
+];
+
+/// The name server, or `None` (after saying why) when no YARP network was
+/// started for the tests.
+fn network() -> Option<NameServer> {
+    let ready = std::env::var_os("GAZEXR_YARP_RUN").is_some()
+        && std::env::var_os("YARP_CONFIG_HOME").is_some();
+    if !ready {
+        let msg = "no YARP network: run `.ci/yarp.sh install && .ci/yarp.sh start` \
+                   and `source /tmp/gazexr-yarp/env` first";
+        if std::env::var_os("CI").is_some() {
+            panic!("{msg} (CI is set, so this is a failure)");
+        }
+        eprintln!("skipping: {msg}");
+        return None;
+    }
+    Some(NameServer::from_yarp_config().expect("name server from YARP_CONFIG_HOME/yarp.conf"))
+}
+
+/// Run `yarp rpc PORT` with one command; return its reply text.
+fn yarp_rpc(port: &str, command: &str) -> String {
+    let mut child = Command::new("yarp")
+        .args(["rpc", port])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("the `yarp` tool on PATH (from the env file)");
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(format!("{command}\n").as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    text.lines()
+        .find_map(|l| l.strip_prefix("Response: "))
+        .unwrap_or_else(|| panic!("no response from yarp rpc {port} {command:?}: {text:?}"))
+        .to_string()
+}
+
+/// All six encoder positions, as `yarp rpc` reports them.
+fn yarp_encoders() -> Vec<f64> {
+    let reply = yarp_rpc("/icub/head/rpc:i", "get encs");
+    // [is] [encs] (a b c d e f) [tstamp] ...
+    let inner = reply
+        .split_once('(')
+        .and_then(|(_, r)| r.split_once(')'))
+        .map(|(l, _)| l)
+        .unwrap_or_else(|| panic!("no encoder list in {reply:?}"));
+    inner
+        .split_whitespace()
+        .map(|x| x.parse().unwrap_or_else(|_| panic!("bad number {x:?} in {reply:?}")))
+        .collect()
+}
+
+/// The control mode of axis `j`, as `yarp rpc` reports it (e.g. "vel").
+fn yarp_mode(j: usize) -> String {
+    let reply = yarp_rpc("/icub/head/rpc:i", &format!("get icmd cmod {j}"));
+    // [is] J [mode] ...
+    let words: Vec<&str> = reply.split_whitespace().collect();
+    words
+        .get(2)
+        .copied()
+        .unwrap_or_default()
+        .trim_matches(['[', ']'])
+        .to_string()
+}
+
+fn script(arg: &str) {
+    let script = std::env::var("GAZEXR_YARP_SCRIPT").expect("GAZEXR_YARP_SCRIPT");
+    let st = Command::new("bash").args([&script, arg]).status().unwrap();
+    assert!(st.success(), "{script} {arg} failed");
+}
+
+fn link(ns: &NameServer, local: &str) -> EyeLink {
+    let cfg = ControlBoardConfig {
+        local: local.into(),
+        ..ControlBoardConfig::default()
+    };
+    EyeLink::new(ns.clone(), cfg)
+}
+
+/// Command `v` (tilt, version, vergence deg/s) for about `secs` at 100 Hz,
+/// then zero; returns how long the command really ran.
+fn drive(link: &mut EyeLink, v: [f64; 3], secs: f64) -> f64 {
+    let t0 = Instant::now();
+    while t0.elapsed().as_secs_f64() < secs {
+        assert!(link.command(v), "link went down: {:?}", link.state());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(link.command([0.0; 3]));
+    t0.elapsed().as_secs_f64()
+}
+
+#[test]
+fn finds_the_head_and_its_axes_by_name() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network() else { return };
+    let rpc = ns.query("/icub/head/rpc:i").unwrap();
+    assert_eq!(rpc.host, "127.0.0.1");
+    assert!(ns.query("/no/such/port").is_err());
+    let cfg = ControlBoardConfig {
+        local: "/gazexr/test_names".into(),
+        ..ControlBoardConfig::default()
+    };
+    let cb = ControlBoardClient::connect(&ns, &cfg).unwrap();
+    assert_eq!(cb.axis_names(), AXES);
+    assert_eq!(cb.find_axis("eyes_tilt").unwrap(), Some(3));
+    assert_eq!(cb.find_axis("eyes_verg").unwrap(), Some(5));
+    assert_eq!(cb.find_axis("none").unwrap(), None);
+    let err = cb.find_axis("eyes_roll").unwrap_err().to_string();
+    assert!(err.contains("eyes_roll"), "{err}");
+}
+
+#[test]
+fn velocity_commands_move_the_fake_heads_encoders() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network() else { return };
+    let mut eyes = link(&ns, "/gazexr/test_vel");
+    assert!(eyes.ensure_up(), "{:?}", eyes.state());
+    assert_eq!(eyes.joints(), Some([Some(3), Some(4), Some(5)]));
+    for j in 3..6 {
+        assert_eq!(yarp_mode(j), "vel", "axis {j} after switching");
+    }
+    assert_eq!(yarp_mode(0), "pos", "the neck is left alone");
+    // fakeMotionControl does not report limits: none, so the config's alone apply.
+    assert_eq!(eyes.device_limits, [None, None, None]);
+
+    let before = yarp_encoders();
+    let v = [5.0, -4.0, 3.0];
+    let ran_s = drive(&mut eyes, v, 1.0);
+    std::thread::sleep(Duration::from_millis(200));
+    let after = yarp_encoders();
+    for (k, &vk) in v.iter().enumerate() {
+        let moved = after[3 + k] - before[3 + k];
+        let want = vk * ran_s;
+        assert!(
+            moved * want > 0.0 && (moved / want - 1.0).abs() < 0.3,
+            "axis {}: moved {moved:.3} deg, commanded {want:.3} deg",
+            3 + k
+        );
+    }
+    for j in 0..3 {
+        assert_eq!(after[j], before[j], "neck axis {j} must not move");
+    }
+    // Our own encoder stream agrees with yarp rpc, and carries stamps.
+    std::thread::sleep(Duration::from_millis(100));
+    let r = eyes.read().expect("encoders");
+    for k in 0..3 {
+        assert!(
+            (r.angles_deg[k] - after[3 + k]).abs() < 1e-3,
+            "stream {:?} vs rpc {:?}",
+            r.angles_deg,
+            &after[3..]
+        );
+    }
+    // state:o stamps every reading; fakeMotionControl has no clock, so its
+    // stamp time is 0 and only the sequence number counts.
+    let stamp = r.stamp.expect("state:o sends a stamp");
+    std::thread::sleep(Duration::from_millis(50));
+    let later = eyes.read().expect("encoders").stamp.expect("stamp");
+    assert!(later.seq > stamp.seq, "stamps count up: {stamp:?} then {later:?}");
+
+    eyes.shutdown().unwrap();
+    for j in 3..6 {
+        assert_eq!(yarp_mode(j), "pos", "axis {j} mode restored");
+    }
+}
+
+/// fakeFrameGrabber's `grid` pattern: red grows with x, green with y, blue
+/// marks one moving row.
+fn grid_rg(x: u32, y: u32, w: u32, h: u32) -> (u8, u8) {
+    let r = (0.5 + 255.0 * x as f64 / (w - 1) as f64) as u8;
+    let g = (0.5 + 255.0 * y as f64 / (h - 1) as f64) as u8;
+    (r, g)
+}
+
+#[test]
+fn raw_images_arrive_with_true_size_content_and_stamps() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network() else { return };
+    let localhost = "127.0.0.1".parse().unwrap();
+    let mut cam = CameraClient::open(&ns, "/icub/cam/left", "/gazexr/test_cam/left:i", Transport::Tcp, localhost)
+        .unwrap();
+    let mut frames = Vec::new();
+    let t0 = Instant::now();
+    while frames.len() < 3 && t0.elapsed() < Duration::from_secs(10) {
+        frames.extend(cam.wait(Duration::from_secs(1)));
+    }
+    assert!(frames.len() >= 3, "got {} frames: {:?}", frames.len(), cam.last_error);
+    let now = SystemTime::now().duration_since(UNIX_EPOCH).unwrap().as_secs_f64();
+    let mut last_seq = None;
+    for f in &frames {
+        let (w, h) = (f.image.width_px, f.image.height_px);
+        assert_eq!((w, h), (320, 240));
+        let mut blue_rows = 0;
+        for y in 0..h {
+            let b = f.image.pixel(0, y).unwrap()[2];
+            blue_rows += (b == 255) as u32;
+            for x in (0..w).step_by(7) {
+                let [r, g, bb] = f.image.pixel(x, y).unwrap();
+                assert_eq!((r, g), grid_rg(x, y, w, h), "pixel ({x},{y})");
+                assert_eq!(bb, b, "the blue mark fills whole rows");
+            }
+        }
+        assert!(blue_rows <= 1, "{blue_rows} marked rows");
+        let s = f.stamp.expect("frames carry a stamp");
+        assert!((s.time_s - now).abs() < 10.0);
+        // fakeFrameGrabber's stamps end in .xxx42 ms, on purpose.
+        let frac_ms = (s.time_s * 1000.0).fract();
+        assert!((frac_ms - 0.42).abs() < 0.02, "stamp {} frac {frac_ms}", s.time_s);
+        if let Some(prev) = last_seq {
+            assert!(s.seq > prev, "sequence grows");
+        }
+        last_seq = Some(s.seq);
+    }
+}
+
+#[test]
+fn mjpeg_images_arrive_decoded_with_stamps() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network() else { return };
+    let localhost = "127.0.0.1".parse().unwrap();
+    let mut cam = CameraClient::open(&ns, "/icub/cam/right", "/gazexr/test_cam/right:i", Transport::Mjpeg, localhost)
+        .unwrap();
+    let mut frames = Vec::new();
+    let t0 = Instant::now();
+    while frames.len() < 2 && t0.elapsed() < Duration::from_secs(10) {
+        frames.extend(cam.wait(Duration::from_secs(1)));
+    }
+    assert!(frames.len() >= 2, "got {} frames: {:?}", frames.len(), cam.last_error);
+    let now = SystemTime::now().duration_since(UNIX_EPOCH).unwrap().as_secs_f64();
+    for f in &frames {
+        // The stamp travels in the JPEG's comment segment.
+        let t = f.stamp.and_then(|s| s.time()).expect("mjpeg frames carry a stamp");
+        assert!((t - now).abs() < 10.0, "stamp {t} vs now {now}");
+        assert!(((t * 1000.0).fract() - 0.42).abs() < 0.02, "fakeFrameGrabber's .xxx42 ms stamp: {t}");
+        let (w, h) = (f.image.width_px, f.image.height_px);
+        assert_eq!((w, h), (160, 120));
+        // JPEG is lossy: compare the smooth gradient loosely, away from edges.
+        for y in (8..h - 8).step_by(9) {
+            for x in (8..w - 8).step_by(9) {
+                let [r, g, _] = f.image.pixel(x, y).unwrap();
+                let (er, eg) = grid_rg(x, y, w, h);
+                assert!(
+                    (r as i32 - er as i32).abs() <= 24 && (g as i32 - eg as i32).abs() <= 24,
+                    "pixel ({x},{y}) = ({r},{g}), expected about ({er},{eg})"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn a_restarted_head_is_noticed_and_rejoined() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network() else { return };
+    let mut eyes = link(&ns, "/gazexr/test_restart");
+    eyes.stale_after = Duration::from_millis(300);
+    assert!(eyes.ensure_up(), "{:?}", eyes.state());
+    drive(&mut eyes, [2.0, 0.0, 0.0], 0.2);
+
+    script("stop-head");
+    // The link must notice and stop commanding.
+    let t0 = Instant::now();
+    while eyes.command([2.0, 0.0, 0.0]) {
+        assert!(t0.elapsed() < Duration::from_secs(5), "still commanding a dead head");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(matches!(eyes.state(), LinkState::Down { .. }), "{:?}", eyes.state());
+    // While down, commands are refused (nothing is sent).
+    assert!(!eyes.command([2.0, 0.0, 0.0]));
+
+    script("start-head");
+    let t1 = Instant::now();
+    while !eyes.command([0.0; 3]) {
+        assert!(t1.elapsed() < Duration::from_secs(30), "no reconnection: {:?}", eyes.state());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert_eq!(eyes.connections, 2);
+    assert_eq!(yarp_mode(3), "vel", "velocity mode set again on the new server");
+    let before = yarp_encoders();
+    let ran_s = drive(&mut eyes, [0.0, 6.0, 0.0], 0.6);
+    std::thread::sleep(Duration::from_millis(200));
+    let moved = yarp_encoders()[4] - before[4];
+    assert!(
+        (moved / (6.0 * ran_s) - 1.0).abs() < 0.3,
+        "moved {moved} after the restart"
+    );
+    eyes.shutdown().unwrap();
+}
