@@ -41,6 +41,7 @@ pub struct Config {
     pub cameras: Stereo<CameraConfig>,
     pub headset: HeadsetConfig,
     pub sim: SimConfig,
+    pub robot: RobotConfig,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -260,6 +261,7 @@ impl Config {
         non_negative("sim.video_delay_s", s.video_delay_s)?;
         non_negative("sim.video_jitter_s", s.video_jitter_s)?;
         check_limits("sim.hard_limits", &s.hard_limits)?;
+        self.robot.validate()?;
         Ok(())
     }
 
@@ -392,4 +394,114 @@ fn check_limits(section: &str, limits: &LimitsConfig) -> Result<(), ConfigError>
         }
     }
     Ok(())
+}
+
+/// Which robot the loop drives, and how to reach a real one over YARP.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    pub kind: RobotKind,
+    /// The YARP name server; `null`: as YARP's tools find it (`yarp.conf`).
+    pub name_server: Option<NameServerConfig>,
+    /// The head's controlboard prefix (`<head>/rpc:i`, `/state:o`, ...).
+    pub head: String,
+    pub joints: EyeJointNames,
+    pub cameras: CameraPortsConfig,
+    /// How images travel: raw over `tcp`, or JPEG over `mjpeg`.
+    pub transport: ImageTransport,
+    /// Prefix of the ports gazexr opens.
+    pub local_prefix: String,
+    /// Address gazexr's ports listen on.
+    pub listen_host: String,
+    /// Encoders older than this mean a lost link: stop commanding, reconnect.
+    pub stale_after_s: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RobotKind {
+    Sim,
+    Yarp,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ImageTransport {
+    Tcp,
+    Mjpeg,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NameServerConfig {
+    pub host: String,
+    pub port: u16,
+}
+
+/// Axis names of the eye joints on the head; `"none"`: the robot lacks it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EyeJointNames {
+    pub tilt: String,
+    pub version: String,
+    pub vergence: String,
+}
+
+/// One port per eye, or one side-by-side `stereo` port (then `left` and
+/// `right` are ignored).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraPortsConfig {
+    pub left: String,
+    pub right: String,
+    pub stereo: Option<String>,
+}
+
+impl RobotConfig {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let port = |field: &str, name: &str| -> Result<(), ConfigError> {
+            if name.starts_with('/') && name.len() > 1 && !name.contains(char::is_whitespace) {
+                Ok(())
+            } else {
+                Err(field_error(
+                    field,
+                    &format!("must be a YARP port name like /icub/head, got {name:?}"),
+                ))
+            }
+        };
+        port("robot.head", &self.head)?;
+        port("robot.cameras.left", &self.cameras.left)?;
+        port("robot.cameras.right", &self.cameras.right)?;
+        if let Some(s) = &self.cameras.stereo {
+            port("robot.cameras.stereo", s)?;
+        }
+        port("robot.local_prefix", &self.local_prefix)?;
+        for (field, name) in [
+            ("robot.joints.tilt", &self.joints.tilt),
+            ("robot.joints.version", &self.joints.version),
+            ("robot.joints.vergence", &self.joints.vergence),
+        ] {
+            if name.is_empty() || name.contains(char::is_whitespace) {
+                return Err(field_error(
+                    field,
+                    &format!("must be an axis name or \"none\", got {name:?}"),
+                ));
+            }
+        }
+        if self.listen_host.parse::<std::net::IpAddr>().is_err() {
+            return Err(field_error(
+                "robot.listen_host",
+                &format!("must be an IP address, got {:?}", self.listen_host),
+            ));
+        }
+        if let Some(ns) = &self.name_server {
+            if ns.host.is_empty() {
+                return Err(field_error("robot.name_server.host", "must not be empty"));
+            }
+            if ns.port == 0 {
+                return Err(field_error("robot.name_server.port", "must be > 0"));
+            }
+        }
+        positive("robot.stale_after_s", self.stale_after_s)
+    }
 }

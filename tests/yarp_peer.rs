@@ -97,6 +97,15 @@ fn yarp_mode(j: usize) -> String {
         .to_string()
 }
 
+/// Put the eye joints back in position mode, as the head starts: a test
+/// that failed half-way may have left them in velocity mode.
+fn reset_head_modes() {
+    for j in 3..6 {
+        yarp_rpc("/icub/head/rpc:i", &format!("set icmd cmod {j} pos"));
+        assert_eq!(yarp_mode(j), "pos");
+    }
+}
+
 fn script(arg: &str) {
     let script = std::env::var("GAZEXR_YARP_SCRIPT").expect("GAZEXR_YARP_SCRIPT");
     let st = Command::new("bash").args([&script, arg]).status().unwrap();
@@ -147,6 +156,7 @@ fn finds_the_head_and_its_axes_by_name() {
 fn velocity_commands_move_the_fake_heads_encoders() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
     let Some(ns) = network() else { return };
+    reset_head_modes();
     let mut eyes = link(&ns, "/gazexr/test_vel");
     assert!(eyes.ensure_up(), "{:?}", eyes.state());
     assert_eq!(eyes.joints(), Some([Some(3), Some(4), Some(5)]));
@@ -286,6 +296,7 @@ fn mjpeg_images_arrive_decoded_with_stamps() {
 fn a_restarted_head_is_noticed_and_rejoined() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
     let Some(ns) = network() else { return };
+    reset_head_modes();
     let mut eyes = link(&ns, "/gazexr/test_restart");
     eyes.stale_after = Duration::from_millis(300);
     assert!(eyes.ensure_up(), "{:?}", eyes.state());
@@ -319,4 +330,65 @@ fn a_restarted_head_is_noticed_and_rejoined() {
         "moved {moved} after the restart"
     );
     eyes.shutdown().unwrap();
+}
+
+#[test]
+fn the_robot_trait_drives_the_fake_head_and_delivers_frames() {
+    use gazexr::config::Config;
+    use gazexr::core::{Eye, JointVelocities};
+    use gazexr::robot::yarp::{YarpRobot, YarpRobotParams};
+    use gazexr::robot::Robot;
+
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(_ns) = network() else { return };
+    reset_head_modes();
+    let config = Config::from_json_str(
+        r#"{"robot": {"kind": "yarp", "local_prefix": "/gazexr/test_robot"}}"#,
+    )
+    .unwrap();
+    let params = YarpRobotParams::from_config(&config.robot).unwrap();
+    let mut robot = YarpRobot::connect(&params).unwrap();
+    let clock = Instant::now();
+    let now = || clock.elapsed().as_secs_f64();
+    let first = (0..100)
+        .find_map(|_| {
+            std::thread::sleep(Duration::from_millis(10));
+            robot.read_encoders(now()).unwrap()
+        })
+        .expect("encoders through the Robot trait");
+    let before = yarp_encoders();
+    assert!((first.angles.version_deg - before[4]).abs() < 0.05);
+    let t0 = Instant::now();
+    let v = JointVelocities {
+        tilt_deg_s: -3.0,
+        version_deg_s: 0.0,
+        vergence_deg_s: 2.0,
+    };
+    let mut frames = Vec::new();
+    while t0.elapsed() < Duration::from_millis(800) {
+        robot.send_velocities(now(), v).unwrap();
+        frames.extend(robot.poll_frames(now()).unwrap());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    robot.stop(now()).unwrap();
+    let ran_s = t0.elapsed().as_secs_f64();
+    std::thread::sleep(Duration::from_millis(200));
+    let after = yarp_encoders();
+    let moved_tilt = after[3] - before[3];
+    let moved_verg = after[5] - before[5];
+    assert!((moved_tilt / (-3.0 * ran_s) - 1.0).abs() < 0.3, "tilt moved {moved_tilt}");
+    assert!((moved_verg / (2.0 * ran_s) - 1.0).abs() < 0.3, "vergence moved {moved_verg}");
+    assert_eq!(yarp_mode(3), "pos", "stop() restores the control modes");
+    // Both eyes' frames, at their true sizes, stamped no later than arrival.
+    for (eye, size) in [(Eye::Left, (320, 240)), (Eye::Right, (160, 120))] {
+        let f = frames
+            .iter()
+            .find(|f| f.eye == eye)
+            .unwrap_or_else(|| panic!("no {eye:?} frame in {}", frames.len()));
+        let img = f.image.as_ref().expect("pixels");
+        assert_eq!(img.dimensions(), size);
+        assert!(f.capture_t_s <= f.arrival_t_s);
+        let (r, g) = grid_rg(size.0 - 1, 0, size.0, size.1);
+        assert_eq!((img.get_pixel(size.0 - 1, 0)[0], img.get_pixel(size.0 - 1, 0)[1]), (r, g));
+    }
 }

@@ -9,6 +9,7 @@ use std::sync::Arc;
 pub use crate::core::{Eye, JointAngles, JointVelocities};
 
 pub mod sim;
+pub mod yarp;
 
 /// An encoder reading and the time it was taken (not when it arrived).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -486,17 +486,19 @@ impl EyeLink {
         self.backoff = (self.backoff * 2).min(BACKOFF_MAX);
     }
 
-    /// The newest eye reading, or `None` while the link is down. A link
-    /// whose encoders went stale is taken down (and zeroed if it can be).
-    pub fn read(&mut self) -> Option<EyeReading> {
+    /// Bring the link up if it is down (back-off allowing), take it down if
+    /// its encoders went stale (zeroing the eyes if it still can); `true`
+    /// when it is up and fresh.
+    fn check_fresh(&mut self) -> bool {
         if !self.ensure_up() {
-            return None;
+            return false;
         }
         let stale_after = self.stale_after;
-        let link = self.client.as_mut()?;
-        let newest = link.cb.poll_encoders();
-        let fresh_since = match &newest {
-            Some((_, at)) => *at,
+        let Some(link) = self.client.as_mut() else {
+            return false;
+        };
+        let fresh_since = match link.cb.poll_encoders() {
+            Some((_, at)) => at.max(link.up_since),
             None => link.up_since,
         };
         if fresh_since.elapsed() > stale_after {
@@ -504,9 +506,19 @@ impl EyeLink {
             let zeros = vec![0.0; joints.len()];
             let _ = link.cb.velocity_move(&joints, &zeros);
             self.mark_down(format!("encoders stale for {:?}", fresh_since.elapsed()));
+            return false;
+        }
+        true
+    }
+
+    /// The newest eye reading, or `None` while the link is down (or before
+    /// the first reading). A link whose encoders went stale is taken down.
+    pub fn read(&mut self) -> Option<EyeReading> {
+        if !self.check_fresh() {
             return None;
         }
-        let (enc, at) = newest?;
+        let link = self.client.as_mut()?;
+        let (enc, at) = link.cb.poll_encoders()?;
         let joints = link.joints;
         let mut angles_deg = [0.0; EYE_JOINTS];
         for (k, j) in joints.iter().enumerate() {
@@ -531,7 +543,7 @@ impl EyeLink {
     /// Send eye velocities (deg/s; absent joints are skipped). Returns
     /// `false`, sending nothing, while the link is down or stale.
     pub fn command(&mut self, velocities_deg_s: EyeTriple) -> bool {
-        if self.read().is_none() {
+        if !self.check_fresh() {
             return false;
         }
         let Some(link) = self.client.as_mut() else {

@@ -1,0 +1,351 @@
+//! The real robot over YARP: [`Robot`] on top of `crate::yarp`'s eye link
+//! (controlboard) and camera clients.
+//!
+//! Clocks: the robot stamps encoders and frames on its own clock; the
+//! caller works on its own. We map one onto the other with the smallest
+//! observed `arrival − stamp` (the link's fastest delivery), so capture
+//! times keep their true spacing and a late frame keeps its lateness.
+//!
+//! A lost link is not an error for the caller: reads give no reading and
+//! commands are dropped (the link zeroes what it still can) while it
+//! reconnects with back-off; the state is in [`YarpRobot::link_state`].
+
+use std::collections::VecDeque;
+use std::net::IpAddr;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use crate::config::{ImageTransport, RobotConfig};
+use crate::core::{Eye, JointAngles, JointLimits, JointVelocities};
+use crate::yarp::camera::{split_side_by_side, CameraClient, Frame, Transport};
+use crate::yarp::controlboard::{ControlBoardConfig, EyeLink, LinkState};
+use crate::yarp::name::NameServer;
+use crate::yarp::YarpError;
+
+use super::{CameraFrame, EncoderReading, Robot, RobotError};
+
+/// Which camera ports to read.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CameraPorts {
+    /// One port per eye.
+    Separate { left: String, right: String },
+    /// One side-by-side stereo port (left half, right half).
+    SideBySide(String),
+    /// No cameras (a controller next to the robot needs none).
+    None,
+}
+
+/// Everything needed to join a robot's YARP network.
+#[derive(Debug, Clone)]
+pub struct YarpRobotParams {
+    /// `None`: as YARP's tools find it (`yarp.conf`).
+    pub name_server: Option<(String, u16)>,
+    pub head: ControlBoardConfig,
+    pub cameras: CameraPorts,
+    pub transport: Transport,
+    /// Prefix of the ports gazexr opens, e.g. `/gazexr`.
+    pub local_prefix: String,
+    pub listen_host: IpAddr,
+    /// Encoders older than this mean a lost link.
+    pub stale_after: Duration,
+}
+
+impl YarpRobotParams {
+    /// From the config's `robot` section (already validated).
+    pub fn from_config(r: &RobotConfig) -> Result<Self, RobotError> {
+        let listen_host: IpAddr = r
+            .listen_host
+            .parse()
+            .map_err(|_| RobotError::Other(format!("robot.listen_host {:?}", r.listen_host)))?;
+        let cameras = match &r.cameras.stereo {
+            Some(s) => CameraPorts::SideBySide(s.clone()),
+            None => CameraPorts::Separate {
+                left: r.cameras.left.clone(),
+                right: r.cameras.right.clone(),
+            },
+        };
+        Ok(YarpRobotParams {
+            name_server: r.name_server.as_ref().map(|n| (n.host.clone(), n.port)),
+            head: ControlBoardConfig {
+                remote: r.head.clone(),
+                local: format!("{}/head", r.local_prefix),
+                joint_names: [
+                    r.joints.tilt.clone(),
+                    r.joints.version.clone(),
+                    r.joints.vergence.clone(),
+                ],
+                listen_host,
+                timeout: HEAD_TIMEOUT,
+            },
+            cameras,
+            transport: match r.transport {
+                ImageTransport::Tcp => Transport::Tcp,
+                ImageTransport::Mjpeg => Transport::Mjpeg,
+            },
+            local_prefix: r.local_prefix.clone(),
+            listen_host,
+            stale_after: Duration::from_secs_f64(r.stale_after_s),
+        })
+    }
+}
+
+fn yarp_err(e: YarpError) -> RobotError {
+    match e {
+        YarpError::Io { .. } | YarpError::NotRegistered(_) | YarpError::NameServer(_) => {
+            RobotError::LinkLost(e.to_string())
+        }
+        _ => RobotError::Other(e.to_string()),
+    }
+}
+
+/// Maps robot-clock stamps onto the caller's clock.
+#[derive(Debug, Default, Clone)]
+pub struct ClockMap {
+    /// Recent `arrival − stamp` values; their minimum is the offset.
+    samples: VecDeque<f64>,
+}
+
+const CLOCK_SAMPLES: usize = 500;
+
+impl ClockMap {
+    /// Record a stamp and its arrival; returns the stamp on our clock.
+    pub fn observe(&mut self, stamp_s: f64, arrival_s: f64) -> f64 {
+        if self.samples.len() == CLOCK_SAMPLES {
+            self.samples.pop_front();
+        }
+        self.samples.push_back(arrival_s - stamp_s);
+        self.to_local(stamp_s).unwrap_or(arrival_s)
+    }
+
+    /// A robot stamp on our clock, once anything was observed.
+    pub fn to_local(&self, stamp_s: f64) -> Option<f64> {
+        self.samples
+            .iter()
+            .copied()
+            .reduce(f64::min)
+            .map(|offset| stamp_s + offset)
+    }
+}
+
+/// The robot's eyes and cameras over YARP.
+pub struct YarpRobot {
+    eyes: EyeLink,
+    cameras: Vec<(Option<Eye>, CameraClient)>,
+    clock: ClockMap,
+    last_encoder_seq: Option<(i64, f64)>,
+}
+
+impl YarpRobot {
+    /// Find the name server and the cameras; the head connects on first use
+    /// (and again whenever its link is lost).
+    pub fn connect(p: &YarpRobotParams) -> Result<Self, RobotError> {
+        let ns = match &p.name_server {
+            Some((host, port)) => NameServer::new(host.clone(), *port),
+            None => NameServer::from_yarp_config().map_err(yarp_err)?,
+        };
+        let mut cameras = Vec::new();
+        let local = |side: &str| format!("{}/cam/{side}:i", p.local_prefix);
+        match &p.cameras {
+            CameraPorts::Separate { left, right } => {
+                for (eye, remote, side) in [(Eye::Left, left, "left"), (Eye::Right, right, "right")] {
+                    let c = CameraClient::open(&ns, remote, &local(side), p.transport, p.listen_host)
+                        .map_err(yarp_err)?;
+                    cameras.push((Some(eye), c));
+                }
+            }
+            CameraPorts::SideBySide(remote) => {
+                let c = CameraClient::open(&ns, remote, &local("stereo"), p.transport, p.listen_host)
+                    .map_err(yarp_err)?;
+                cameras.push((None, c));
+            }
+            CameraPorts::None => {}
+        }
+        let mut eyes = EyeLink::new(ns, p.head.clone());
+        eyes.stale_after = p.stale_after;
+        eyes.ensure_up();
+        Ok(YarpRobot {
+            eyes,
+            cameras,
+            clock: ClockMap::default(),
+            last_encoder_seq: None,
+        })
+    }
+
+    pub fn link_state(&self) -> LinkState {
+        self.eyes.state()
+    }
+
+    /// The config's limits intersected with what the robot reports (the
+    /// robot's own bounds win where they are tighter).
+    pub fn effective_limits(&self, config: JointLimits) -> JointLimits {
+        let cut = |c: [f64; 2], d: Option<(f64, f64)>| match d {
+            Some((lo, hi)) => {
+                let (lo, hi) = (c[0].max(lo), c[1].min(hi));
+                if lo <= hi {
+                    [lo, hi]
+                } else {
+                    [lo, lo] // disjoint: hold still at the nearest bound
+                }
+            }
+            None => c,
+        };
+        let d = self.eyes.device_limits;
+        JointLimits {
+            tilt_deg: cut(config.tilt_deg, d[0]),
+            version_deg: cut(config.version_deg, d[1]),
+            vergence_deg: cut(config.vergence_deg, d[2]),
+        }
+    }
+
+    fn frame_to_camera(&mut self, eye: Eye, f: Frame, now_s: f64, now: Instant) -> CameraFrame {
+        let arrival_t_s = now_s - now.saturating_duration_since(f.received).as_secs_f64();
+        let capture_t_s = match f.stamp.and_then(|s| s.time()) {
+            Some(t) => self.clock.to_local(t).unwrap_or(arrival_t_s).min(arrival_t_s),
+            None => arrival_t_s,
+        };
+        let img = &f.image;
+        let rgba = image::RgbaImage::from_fn(img.width_px, img.height_px, |x, y| {
+            let p = img.pixel(x, y).unwrap_or([0, 0, 0]);
+            image::Rgba([p[0], p[1], p[2], 255])
+        });
+        CameraFrame {
+            eye,
+            capture_t_s,
+            arrival_t_s,
+            angles_at_capture: None,
+            image: Some(Arc::new(rgba)),
+        }
+    }
+}
+
+impl Robot for YarpRobot {
+    fn read_encoders(&mut self, now_s: f64) -> Result<Option<EncoderReading>, RobotError> {
+        let Some(r) = self.eyes.read() else {
+            return Ok(None);
+        };
+        let arrival_s = now_s - Instant::now().saturating_duration_since(r.received).as_secs_f64();
+        let t_s = match r.stamp.and_then(|s| s.time().map(|t| (s.seq, t))) {
+            Some((seq, t)) => {
+                // Feed the clock map once per distinct reading.
+                if self.last_encoder_seq.map(|(s, _)| s) != Some(seq) {
+                    self.last_encoder_seq = Some((seq, t));
+                    self.clock.observe(t, arrival_s)
+                } else {
+                    self.clock.to_local(t).unwrap_or(arrival_s)
+                }
+            }
+            // No stamp time: the arrival is the best we know.
+            None => arrival_s,
+        };
+        let [tilt_deg, version_deg, vergence_deg] = r.angles_deg;
+        Ok(Some(EncoderReading {
+            t_s: t_s.min(now_s),
+            angles: JointAngles::new(tilt_deg, version_deg, vergence_deg),
+        }))
+    }
+
+    fn send_velocities(&mut self, _now_s: f64, c: JointVelocities) -> Result<(), RobotError> {
+        let v = [c.tilt_deg_s, c.version_deg_s, c.vergence_deg_s];
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(RobotError::Other(format!("refusing a non-finite command {v:?}")));
+        }
+        // While the link is down nothing is sent; the link says why.
+        self.eyes.command(v);
+        Ok(())
+    }
+
+    fn poll_frames(&mut self, now_s: f64) -> Result<Vec<CameraFrame>, RobotError> {
+        let now = Instant::now();
+        let mut out = Vec::new();
+        let mut cams = std::mem::take(&mut self.cameras);
+        for (eye, cam) in cams.iter_mut() {
+            for f in cam.poll() {
+                match eye {
+                    Some(eye) => out.push(self.frame_to_camera(*eye, f, now_s, now)),
+                    None => match split_side_by_side(&f.image) {
+                        Ok((l, r)) => {
+                            for (eye, image) in [(Eye::Left, l), (Eye::Right, r)] {
+                                let half = Frame {
+                                    image,
+                                    stamp: f.stamp,
+                                    received: f.received,
+                                };
+                                out.push(self.frame_to_camera(eye, half, now_s, now));
+                            }
+                        }
+                        Err(e) => log::warn!("dropping a stereo frame: {e}"),
+                    },
+                }
+            }
+        }
+        self.cameras = cams;
+        Ok(out)
+    }
+
+    fn stop(&mut self, _now_s: f64) -> Result<(), RobotError> {
+        self.eyes.shutdown().map_err(yarp_err)
+    }
+}
+
+impl Drop for YarpRobot {
+    fn drop(&mut self) {
+        if let Err(e) = self.eyes.shutdown() {
+            log::warn!("leaving the robot: {e}");
+        }
+    }
+}
+
+/// How long [`YarpRobot`] waits for each RPC of the head.
+pub const HEAD_TIMEOUT: Duration = Duration::from_secs(2);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{Config, ConfigError};
+
+    #[test]
+    fn params_come_from_the_config_robot_section() {
+        let c = Config::from_json_str(
+            r#"{"robot": {"kind": "yarp", "head": "/icub3/head",
+                "joints": {"tilt": "eyes_tilt", "version": "eyes_vers", "vergence": "none"},
+                "cameras": {"left": "/a", "right": "/b", "stereo": "/icub3/cam/stereo"},
+                "transport": "mjpeg", "name_server": {"host": "10.0.0.2", "port": 10000}}}"#,
+        )
+        .unwrap();
+        let p = YarpRobotParams::from_config(&c.robot).unwrap();
+        assert_eq!(p.head.remote, "/icub3/head");
+        assert_eq!(p.head.local, "/gazexr/head");
+        assert_eq!(p.head.joint_names[2], "none");
+        assert_eq!(p.cameras, CameraPorts::SideBySide("/icub3/cam/stereo".into()));
+        assert_eq!(p.transport, Transport::Mjpeg);
+        assert_eq!(p.name_server, Some(("10.0.0.2".into(), 10000)));
+        assert_eq!(p.stale_after, Duration::from_millis(500));
+    }
+
+    #[test]
+    fn bad_robot_fields_are_named() {
+        for (json, field) in [
+            (r#"{"robot": {"head": "icub/head"}}"#, "robot.head"),
+            (r#"{"robot": {"listen_host": "localhost"}}"#, "robot.listen_host"),
+            (r#"{"robot": {"joints": {"tilt": ""}}}"#, "robot.joints.tilt"),
+            (r#"{"robot": {"stale_after_s": 0}}"#, "robot.stale_after_s"),
+            (r#"{"robot": {"kind": "real"}}"#, "robot.kind"),
+        ] {
+            match Config::from_json_str(json) {
+                Err(ConfigError::Field { field: f, .. }) => assert_eq!(f, field, "{json}"),
+                other => panic!("{json}: {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn clock_map_uses_the_fastest_delivery() {
+        let mut c = ClockMap::default();
+        // Robot clock 1000 s ahead; deliveries take 30, 10, 50 ms.
+        c.observe(1000.0, 0.03);
+        c.observe(1000.1, 0.11);
+        c.observe(1000.2, 0.25);
+        let local = c.to_local(1000.3).unwrap();
+        assert!((local - 0.31).abs() < 1e-9, "{local}");
+    }
+}
