@@ -119,7 +119,8 @@ fn seeds() -> Vec<Vec<u8>> {
     msg.extend_from_slice(&0i32.to_le_bytes());
     msg.extend_from_slice(&cmd);
     msg.extend_from_slice(&bottle_bytes);
-    let part = b"Content-Type: image/jpeg\r\nContent-Length: 4\r\n\r\n\xFF\xD8\xFF\xD9\r\n".to_vec();
+    let part =
+        b"Content-Type: image/jpeg\r\nContent-Length: 4\r\n\r\n\xFF\xD8\xFF\xD9\r\n".to_vec();
     let state = controlboard::encode_velocity_group(&[3, 4, 5], &[1.0, 2.0, 3.0]);
     vec![bottle_bytes, img, msg, part, state]
 }

@@ -80,7 +80,10 @@ fn yarp_encoders() -> Vec<f64> {
         .unwrap_or_else(|| panic!("no encoder list in {reply:?}"));
     inner
         .split_whitespace()
-        .map(|x| x.parse().unwrap_or_else(|_| panic!("bad number {x:?} in {reply:?}")))
+        .map(|x| {
+            x.parse()
+                .unwrap_or_else(|_| panic!("bad number {x:?} in {reply:?}"))
+        })
         .collect()
 }
 
@@ -200,7 +203,10 @@ fn velocity_commands_move_the_fake_heads_encoders() {
     let stamp = r.stamp.expect("state:o sends a stamp");
     std::thread::sleep(Duration::from_millis(50));
     let later = eyes.read().expect("encoders").stamp.expect("stamp");
-    assert!(later.seq > stamp.seq, "stamps count up: {stamp:?} then {later:?}");
+    assert!(
+        later.seq > stamp.seq,
+        "stamps count up: {stamp:?} then {later:?}"
+    );
 
     eyes.shutdown().unwrap();
     for j in 3..6 {
@@ -221,15 +227,29 @@ fn raw_images_arrive_with_true_size_content_and_stamps() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
     let Some(ns) = network() else { return };
     let localhost = "127.0.0.1".parse().unwrap();
-    let mut cam = CameraClient::open(&ns, "/icub/cam/left", "/gazexr/test_cam/left:i", Transport::Tcp, localhost)
-        .unwrap();
+    let mut cam = CameraClient::open(
+        &ns,
+        "/icub/cam/left",
+        "/gazexr/test_cam/left:i",
+        Transport::Tcp,
+        localhost,
+    )
+    .unwrap();
     let mut frames = Vec::new();
     let t0 = Instant::now();
     while frames.len() < 3 && t0.elapsed() < Duration::from_secs(10) {
         frames.extend(cam.wait(Duration::from_secs(1)));
     }
-    assert!(frames.len() >= 3, "got {} frames: {:?}", frames.len(), cam.last_error);
-    let now = SystemTime::now().duration_since(UNIX_EPOCH).unwrap().as_secs_f64();
+    assert!(
+        frames.len() >= 3,
+        "got {} frames: {:?}",
+        frames.len(),
+        cam.last_error
+    );
+    let now = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64();
     let mut last_seq = None;
     for f in &frames {
         let (w, h) = (f.image.width_px, f.image.height_px);
@@ -249,7 +269,11 @@ fn raw_images_arrive_with_true_size_content_and_stamps() {
         assert!((s.time_s - now).abs() < 10.0);
         // fakeFrameGrabber's stamps end in .xxx42 ms, on purpose.
         let frac_ms = (s.time_s * 1000.0).fract();
-        assert!((frac_ms - 0.42).abs() < 0.02, "stamp {} frac {frac_ms}", s.time_s);
+        assert!(
+            (frac_ms - 0.42).abs() < 0.02,
+            "stamp {} frac {frac_ms}",
+            s.time_s
+        );
         if let Some(prev) = last_seq {
             assert!(s.seq > prev, "sequence grows");
         }
@@ -262,20 +286,40 @@ fn mjpeg_images_arrive_decoded_with_stamps() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
     let Some(ns) = network() else { return };
     let localhost = "127.0.0.1".parse().unwrap();
-    let mut cam = CameraClient::open(&ns, "/icub/cam/right", "/gazexr/test_cam/right:i", Transport::Mjpeg, localhost)
-        .unwrap();
+    let mut cam = CameraClient::open(
+        &ns,
+        "/icub/cam/right",
+        "/gazexr/test_cam/right:i",
+        Transport::Mjpeg,
+        localhost,
+    )
+    .unwrap();
     let mut frames = Vec::new();
     let t0 = Instant::now();
     while frames.len() < 2 && t0.elapsed() < Duration::from_secs(10) {
         frames.extend(cam.wait(Duration::from_secs(1)));
     }
-    assert!(frames.len() >= 2, "got {} frames: {:?}", frames.len(), cam.last_error);
-    let now = SystemTime::now().duration_since(UNIX_EPOCH).unwrap().as_secs_f64();
+    assert!(
+        frames.len() >= 2,
+        "got {} frames: {:?}",
+        frames.len(),
+        cam.last_error
+    );
+    let now = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .unwrap()
+        .as_secs_f64();
     for f in &frames {
         // The stamp travels in the JPEG's comment segment.
-        let t = f.stamp.and_then(|s| s.time()).expect("mjpeg frames carry a stamp");
+        let t = f
+            .stamp
+            .and_then(|s| s.time())
+            .expect("mjpeg frames carry a stamp");
         assert!((t - now).abs() < 10.0, "stamp {t} vs now {now}");
-        assert!(((t * 1000.0).fract() - 0.42).abs() < 0.02, "fakeFrameGrabber's .xxx42 ms stamp: {t}");
+        assert!(
+            ((t * 1000.0).fract() - 0.42).abs() < 0.02,
+            "fakeFrameGrabber's .xxx42 ms stamp: {t}"
+        );
         let (w, h) = (f.image.width_px, f.image.height_px);
         assert_eq!((w, h), (160, 120));
         // JPEG is lossy: compare the smooth gradient loosely, away from edges.
@@ -306,21 +350,36 @@ fn a_restarted_head_is_noticed_and_rejoined() {
     // The link must notice and stop commanding.
     let t0 = Instant::now();
     while eyes.command([2.0, 0.0, 0.0]) {
-        assert!(t0.elapsed() < Duration::from_secs(5), "still commanding a dead head");
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "still commanding a dead head"
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
-    assert!(matches!(eyes.state(), LinkState::Down { .. }), "{:?}", eyes.state());
+    assert!(
+        matches!(eyes.state(), LinkState::Down { .. }),
+        "{:?}",
+        eyes.state()
+    );
     // While down, commands are refused (nothing is sent).
     assert!(!eyes.command([2.0, 0.0, 0.0]));
 
     script("start-head");
     let t1 = Instant::now();
     while !eyes.command([0.0; 3]) {
-        assert!(t1.elapsed() < Duration::from_secs(30), "no reconnection: {:?}", eyes.state());
+        assert!(
+            t1.elapsed() < Duration::from_secs(30),
+            "no reconnection: {:?}",
+            eyes.state()
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
     assert_eq!(eyes.connections, 2);
-    assert_eq!(yarp_mode(3), "vel", "velocity mode set again on the new server");
+    assert_eq!(
+        yarp_mode(3),
+        "vel",
+        "velocity mode set again on the new server"
+    );
     let before = yarp_encoders();
     let ran_s = drive(&mut eyes, [0.0, 6.0, 0.0], 0.6);
     std::thread::sleep(Duration::from_millis(200));
@@ -376,8 +435,14 @@ fn the_robot_trait_drives_the_fake_head_and_delivers_frames() {
     let after = yarp_encoders();
     let moved_tilt = after[3] - before[3];
     let moved_verg = after[5] - before[5];
-    assert!((moved_tilt / (-3.0 * ran_s) - 1.0).abs() < 0.3, "tilt moved {moved_tilt}");
-    assert!((moved_verg / (2.0 * ran_s) - 1.0).abs() < 0.3, "vergence moved {moved_verg}");
+    assert!(
+        (moved_tilt / (-3.0 * ran_s) - 1.0).abs() < 0.3,
+        "tilt moved {moved_tilt}"
+    );
+    assert!(
+        (moved_verg / (2.0 * ran_s) - 1.0).abs() < 0.3,
+        "vergence moved {moved_verg}"
+    );
     assert_eq!(yarp_mode(3), "pos", "stop() restores the control modes");
     // Both eyes' frames, at their true sizes, stamped no later than arrival.
     for (eye, size) in [(Eye::Left, (320, 240)), (Eye::Right, (160, 120))] {
@@ -389,6 +454,12 @@ fn the_robot_trait_drives_the_fake_head_and_delivers_frames() {
         assert_eq!(img.dimensions(), size);
         assert!(f.capture_t_s <= f.arrival_t_s);
         let (r, g) = grid_rg(size.0 - 1, 0, size.0, size.1);
-        assert_eq!((img.get_pixel(size.0 - 1, 0)[0], img.get_pixel(size.0 - 1, 0)[1]), (r, g));
+        assert_eq!(
+            (
+                img.get_pixel(size.0 - 1, 0)[0],
+                img.get_pixel(size.0 - 1, 0)[1]
+            ),
+            (r, g)
+        );
     }
 }

@@ -147,15 +147,18 @@ impl YarpRobot {
         let local = |side: &str| format!("{}/cam/{side}:i", p.local_prefix);
         match &p.cameras {
             CameraPorts::Separate { left, right } => {
-                for (eye, remote, side) in [(Eye::Left, left, "left"), (Eye::Right, right, "right")] {
-                    let c = CameraClient::open(&ns, remote, &local(side), p.transport, p.listen_host)
-                        .map_err(yarp_err)?;
+                for (eye, remote, side) in [(Eye::Left, left, "left"), (Eye::Right, right, "right")]
+                {
+                    let c =
+                        CameraClient::open(&ns, remote, &local(side), p.transport, p.listen_host)
+                            .map_err(yarp_err)?;
                     cameras.push((Some(eye), c));
                 }
             }
             CameraPorts::SideBySide(remote) => {
-                let c = CameraClient::open(&ns, remote, &local("stereo"), p.transport, p.listen_host)
-                    .map_err(yarp_err)?;
+                let c =
+                    CameraClient::open(&ns, remote, &local("stereo"), p.transport, p.listen_host)
+                        .map_err(yarp_err)?;
                 cameras.push((None, c));
             }
             CameraPorts::None => {}
@@ -200,7 +203,11 @@ impl YarpRobot {
     fn frame_to_camera(&mut self, eye: Eye, f: Frame, now_s: f64, now: Instant) -> CameraFrame {
         let arrival_t_s = now_s - now.saturating_duration_since(f.received).as_secs_f64();
         let capture_t_s = match f.stamp.and_then(|s| s.time()) {
-            Some(t) => self.clock.to_local(t).unwrap_or(arrival_t_s).min(arrival_t_s),
+            Some(t) => self
+                .clock
+                .to_local(t)
+                .unwrap_or(arrival_t_s)
+                .min(arrival_t_s),
             None => arrival_t_s,
         };
         let img = &f.image;
@@ -223,7 +230,10 @@ impl Robot for YarpRobot {
         let Some(r) = self.eyes.read() else {
             return Ok(None);
         };
-        let arrival_s = now_s - Instant::now().saturating_duration_since(r.received).as_secs_f64();
+        let arrival_s = now_s
+            - Instant::now()
+                .saturating_duration_since(r.received)
+                .as_secs_f64();
         let t_s = match r.stamp.and_then(|s| s.time().map(|t| (s.seq, t))) {
             Some((seq, t)) => {
                 // Feed the clock map once per distinct reading.
@@ -247,7 +257,9 @@ impl Robot for YarpRobot {
     fn send_velocities(&mut self, _now_s: f64, c: JointVelocities) -> Result<(), RobotError> {
         let v = [c.tilt_deg_s, c.version_deg_s, c.vergence_deg_s];
         if v.iter().any(|x| !x.is_finite()) {
-            return Err(RobotError::Other(format!("refusing a non-finite command {v:?}")));
+            return Err(RobotError::Other(format!(
+                "refusing a non-finite command {v:?}"
+            )));
         }
         // While the link is down nothing is sent; the link says why.
         self.eyes.command(v);
@@ -316,7 +328,10 @@ mod tests {
         assert_eq!(p.head.remote, "/icub3/head");
         assert_eq!(p.head.local, "/gazexr/head");
         assert_eq!(p.head.joint_names[2], "none");
-        assert_eq!(p.cameras, CameraPorts::SideBySide("/icub3/cam/stereo".into()));
+        assert_eq!(
+            p.cameras,
+            CameraPorts::SideBySide("/icub3/cam/stereo".into())
+        );
         assert_eq!(p.transport, Transport::Mjpeg);
         assert_eq!(p.name_server, Some(("10.0.0.2".into(), 10000)));
         assert_eq!(p.stale_after, Duration::from_millis(500));
@@ -326,8 +341,14 @@ mod tests {
     fn bad_robot_fields_are_named() {
         for (json, field) in [
             (r#"{"robot": {"head": "icub/head"}}"#, "robot.head"),
-            (r#"{"robot": {"listen_host": "localhost"}}"#, "robot.listen_host"),
-            (r#"{"robot": {"joints": {"tilt": ""}}}"#, "robot.joints.tilt"),
+            (
+                r#"{"robot": {"listen_host": "localhost"}}"#,
+                "robot.listen_host",
+            ),
+            (
+                r#"{"robot": {"joints": {"tilt": ""}}}"#,
+                "robot.joints.tilt",
+            ),
             (r#"{"robot": {"stale_after_s": 0}}"#, "robot.stale_after_s"),
             (r#"{"robot": {"kind": "real"}}"#, "robot.kind"),
         ] {

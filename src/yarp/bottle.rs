@@ -70,13 +70,7 @@ pub fn vocab_to_string(v: u32) -> String {
     v.to_le_bytes()
         .iter()
         .take_while(|&&c| c != 0)
-        .map(|&c| {
-            if c.is_ascii_graphic() {
-                c as char
-            } else {
-                '?'
-            }
-        })
+        .map(|&c| if c.is_ascii_graphic() { c as char } else { '?' })
         .collect()
 }
 
@@ -528,7 +522,14 @@ mod tests {
         // `get axes` answered by controlBoard_nws_yarp (captured on loopback).
         let mut b = le(&[256, 7, TAG_VOCAB32, vocab("is") as i32, TAG_STRING, 4]);
         b.extend_from_slice(b"axes");
-        b.extend(le(&[TAG_INT32, 6, TAG_VOCAB32, vocab("tsta") as i32, TAG_INT32, 5]));
+        b.extend(le(&[
+            TAG_INT32,
+            6,
+            TAG_VOCAB32,
+            vocab("tsta") as i32,
+            TAG_INT32,
+            5,
+        ]));
         b.extend(le(&[TAG_FLOAT64]));
         b.extend_from_slice(&1797111431.5f64.to_le_bytes());
         b.extend(le(&[TAG_VOCAB32, vocab("ok") as i32]));
@@ -539,12 +540,18 @@ mod tests {
         assert_eq!(items[6], Value::vocab("ok"));
         // Older peers end strings with a NUL: it is not part of the string.
         let old = [le(&[256, 1, TAG_STRING, 3]), b"ab\0".to_vec()].concat();
-        assert_eq!(decode(&old, &Limits::default()).unwrap().0, vec![Value::str("ab")]);
+        assert_eq!(
+            decode(&old, &Limits::default()).unwrap().0,
+            vec![Value::str("ab")]
+        );
     }
 
     #[test]
     fn vocab_packs_first_char_lowest() {
-        assert_eq!(vocab("get"), b'g' as u32 | (b'e' as u32) << 8 | (b't' as u32) << 16);
+        assert_eq!(
+            vocab("get"),
+            b'g' as u32 | (b'e' as u32) << 8 | (b't' as u32) << 16
+        );
         assert_eq!(vocab_to_string(vocab("icmd")), "icmd");
     }
 
@@ -578,7 +585,10 @@ mod tests {
         assert!(decode(&le(&[256, 1, 3, 0]), &Limits::default()).is_err());
         let bytes = encode(&[Value::Float64(1.0), Value::str("x")]);
         for cut in 0..bytes.len() {
-            assert!(decode(&bytes[..cut], &Limits::default()).is_err(), "cut {cut}");
+            assert!(
+                decode(&bytes[..cut], &Limits::default()).is_err(),
+                "cut {cut}"
+            );
         }
     }
 }

@@ -85,7 +85,8 @@ impl CameraClient {
     fn connect(&self) -> Result<Inner> {
         match self.transport {
             Transport::Tcp => {
-                let port = InputPort::open(&self.ns, &self.local, self.listen_host, self.ns.limits)?;
+                let port =
+                    InputPort::open(&self.ns, &self.local, self.listen_host, self.ns.limits)?;
                 port.connect_from(&self.remote)?;
                 Ok(Inner::Tcp(port))
             }
@@ -184,7 +185,7 @@ impl CameraClient {
 
 /// Split a side-by-side stereo image into its left and right halves.
 pub fn split_side_by_side(img: &RgbImage) -> Result<(RgbImage, RgbImage)> {
-    if img.width_px < 2 || img.width_px % 2 != 0 {
+    if img.width_px < 2 || !img.width_px.is_multiple_of(2) {
         return Err(YarpError::malformed(format!(
             "a side-by-side image needs an even width, got {}",
             img.width_px

@@ -195,7 +195,10 @@ impl ControlBoardClient {
 
     /// Number of axes.
     pub fn axes(&mut self) -> Result<usize> {
-        let r = self.get(&[Value::Vocab(VOCAB_GET), Value::Vocab(VOCAB_AXES)], "get axes")?;
+        let r = self.get(
+            &[Value::Vocab(VOCAB_GET), Value::Vocab(VOCAB_AXES)],
+            "get axes",
+        )?;
         match r.get(2).and_then(Value::as_i64) {
             Some(n) if (0..=MAX_AXES).contains(&n) => Ok(n as usize),
             _ => Err(YarpError::malformed(format!(
@@ -254,10 +257,18 @@ impl ControlBoardClient {
         if reply_failed(&r) {
             return Ok(None);
         }
-        match (r.get(2).and_then(Value::as_f64), r.get(3).and_then(Value::as_f64)) {
-            (Some(lo), Some(hi)) if lo.is_finite() && hi.is_finite() && lo <= hi => Ok(Some((lo, hi))),
+        match (
+            r.get(2).and_then(Value::as_f64),
+            r.get(3).and_then(Value::as_f64),
+        ) {
+            (Some(lo), Some(hi)) if lo.is_finite() && hi.is_finite() && lo <= hi => {
+                Ok(Some((lo, hi)))
+            }
             (Some(_), Some(_)) => Ok(None),
-            _ => Err(YarpError::malformed(format!("limits reply {}", bottle::to_text(&r)))),
+            _ => Err(YarpError::malformed(format!(
+                "limits reply {}",
+                bottle::to_text(&r)
+            ))),
         }
     }
 
@@ -273,9 +284,9 @@ impl ControlBoardClient {
             "get control mode",
         )?;
         // [is] j [mode] ...
-        r.get(2)
-            .and_then(Value::as_vocab)
-            .ok_or_else(|| YarpError::malformed(format!("control mode reply {}", bottle::to_text(&r))))
+        r.get(2).and_then(Value::as_vocab).ok_or_else(|| {
+            YarpError::malformed(format!("control mode reply {}", bottle::to_text(&r)))
+        })
     }
 
     /// Set the control mode of axis `j`.
@@ -296,7 +307,9 @@ impl ControlBoardClient {
     /// Stream velocities (deg/s) for the given axes.
     pub fn velocity_move(&mut self, joints: &[usize], velocities_deg_s: &[f64]) -> Result<()> {
         if joints.len() != velocities_deg_s.len() {
-            return Err(YarpError::Remote("joints and velocities differ in length".into()));
+            return Err(YarpError::Remote(
+                "joints and velocities differ in length".into(),
+            ));
         }
         if joints.is_empty() {
             return Ok(());
@@ -355,7 +368,10 @@ pub struct EyeReading {
 pub enum LinkState {
     Up,
     /// Down since the given reason; next attempt after `retry_in`.
-    Down { reason: String, retry_in: Duration },
+    Down {
+        reason: String,
+        retry_in: Duration,
+    },
 }
 
 /// A self-healing link to the eye joints of a controlboard.
@@ -615,11 +631,16 @@ mod tests {
 
     #[test]
     fn state_vectors_decode_and_bad_ones_do_not() {
-        let mut b = (bottle::TAG_LIST | bottle::TAG_FLOAT64).to_le_bytes().to_vec();
+        let mut b = (bottle::TAG_LIST | bottle::TAG_FLOAT64)
+            .to_le_bytes()
+            .to_vec();
         b.extend_from_slice(&2i32.to_le_bytes());
         b.extend_from_slice(&1.25f64.to_le_bytes());
         b.extend_from_slice(&(-3.0f64).to_le_bytes());
-        assert_eq!(decode_state(&b, &Limits::default()).unwrap(), vec![1.25, -3.0]);
+        assert_eq!(
+            decode_state(&b, &Limits::default()).unwrap(),
+            vec![1.25, -3.0]
+        );
         let strings = bottle::encode(&[Value::str("x")]);
         assert!(decode_state(&strings, &Limits::default()).is_err());
         assert!(decode_state(&b[..b.len() - 1], &Limits::default()).is_err());
@@ -627,8 +648,15 @@ mod tests {
 
     #[test]
     fn failure_vocab_anywhere_means_failure() {
-        assert!(reply_failed(&[Value::Vocab(VOCAB_IS), Value::Vocab(VOCAB_FAILED)]));
+        assert!(reply_failed(&[
+            Value::Vocab(VOCAB_IS),
+            Value::Vocab(VOCAB_FAILED)
+        ]));
         assert!(reply_failed(&[]));
-        assert!(!reply_failed(&[Value::Vocab(VOCAB_IS), Value::Int32(6), Value::Vocab(VOCAB_OK)]));
+        assert!(!reply_failed(&[
+            Value::Vocab(VOCAB_IS),
+            Value::Int32(6),
+            Value::Vocab(VOCAB_OK)
+        ]));
     }
 }

@@ -169,7 +169,9 @@ pub fn decode(payload: &[u8], limits: &Limits) -> Result<RgbImage> {
         let row = &data[src_row * stride..src_row * stride + row_bytes];
         match format {
             PixelFormat::Rgb => rgb.extend_from_slice(row),
-            PixelFormat::Rgba => row.chunks_exact(4).for_each(|p| rgb.extend_from_slice(&p[..3])),
+            PixelFormat::Rgba => row
+                .chunks_exact(4)
+                .for_each(|p| rgb.extend_from_slice(&p[..3])),
             PixelFormat::Bgr => row
                 .chunks_exact(3)
                 .for_each(|p| rgb.extend_from_slice(&[p[2], p[1], p[0]])),
@@ -189,7 +191,13 @@ pub fn decode(payload: &[u8], limits: &Limits) -> Result<RgbImage> {
 
 /// Encode packed pixel rows (`width * bpp` bytes each, top row first) as a
 /// YARP image with rows padded to `quantum` bytes.
-pub fn encode(format: PixelFormat, width: u32, height: u32, quantum: u16, pixels: &[u8]) -> Vec<u8> {
+pub fn encode(
+    format: PixelFormat,
+    width: u32,
+    height: u32,
+    quantum: u16,
+    pixels: &[u8],
+) -> Vec<u8> {
     let bpp = format.bytes_per_pixel();
     let row_bytes = width as usize * bpp;
     let q = quantum.max(1) as usize;
@@ -228,7 +236,9 @@ mod tests {
     use super::*;
 
     fn pattern(w: u32, h: u32, bpp: usize) -> Vec<u8> {
-        (0..w as usize * h as usize * bpp).map(|i| (i * 7 % 251) as u8).collect()
+        (0..w as usize * h as usize * bpp)
+            .map(|i| (i * 7 % 251) as u8)
+            .collect()
     }
 
     #[test]
@@ -248,10 +258,18 @@ mod tests {
         let img = decode(&encode(PixelFormat::Bgr, 2, 1, 8, &bgr), &Limits::default()).unwrap();
         assert_eq!(img.rgb, [10, 20, 30, 40, 50, 60]);
         let rgba = [1u8, 2, 3, 255, 4, 5, 6, 0];
-        let img = decode(&encode(PixelFormat::Rgba, 2, 1, 1, &rgba), &Limits::default()).unwrap();
+        let img = decode(
+            &encode(PixelFormat::Rgba, 2, 1, 1, &rgba),
+            &Limits::default(),
+        )
+        .unwrap();
         assert_eq!(img.rgb, [1, 2, 3, 4, 5, 6]);
         let mono = [9u8, 200, 3];
-        let img = decode(&encode(PixelFormat::Mono, 3, 1, 4, &mono), &Limits::default()).unwrap();
+        let img = decode(
+            &encode(PixelFormat::Mono, 3, 1, 4, &mono),
+            &Limits::default(),
+        )
+        .unwrap();
         assert_eq!(img.rgb, [9, 9, 9, 200, 200, 200, 3, 3, 3]);
         assert_eq!(img.pixel(1, 0), Some([200, 200, 200]));
         assert_eq!(img.pixel(3, 0), None);

@@ -74,7 +74,9 @@ fn read_part_header<R: BufRead>(r: &mut R, peer: &str, limits: &Limits) -> Resul
         let line = read_line(r, peer)?;
         lines += 1;
         if lines > MAX_HEADER_LINES {
-            return Err(YarpError::malformed("too many header lines in an MJPEG part"));
+            return Err(YarpError::malformed(
+                "too many header lines in an MJPEG part",
+            ));
         }
         if !started && (line.is_empty() || line.starts_with("--")) {
             continue;
@@ -240,7 +242,9 @@ mod tests {
     use super::*;
 
     fn test_jpeg(comment: Option<&str>) -> Vec<u8> {
-        let img = image::RgbImage::from_fn(16, 8, |x, y| image::Rgb([(x * 16) as u8, (y * 32) as u8, 128]));
+        let img = image::RgbImage::from_fn(16, 8, |x, y| {
+            image::Rgb([(x * 16) as u8, (y * 32) as u8, 128])
+        });
         let mut out = Vec::new();
         image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, 95)
             .encode_image(&img)
@@ -277,7 +281,10 @@ mod tests {
         assert_eq!((f.image.width_px, f.image.height_px), (16, 8));
         assert_eq!(f.stamp.map(|s| s.seq), Some(5));
         let px = f.image.pixel(8, 4).unwrap();
-        assert!((px[0] as i32 - 128).abs() < 12 && (px[1] as i32 - 128).abs() < 12, "{px:?}");
+        assert!(
+            (px[0] as i32 - 128).abs() < 12 && (px[1] as i32 - 128).abs() < 12,
+            "{px:?}"
+        );
         let g = read_frame(&mut r, "test", &Limits::default()).unwrap();
         assert!(g.stamp.is_none());
         assert!(read_frame(&mut r, "test", &Limits::default()).is_err());

@@ -70,7 +70,9 @@ pub fn parse_yarp_conf(text: &str) -> Option<(String, u16)> {
         }
         return Some((host?, port?));
     }
-    let mut it = text.split(|c: char| c.is_whitespace() || c == '"').filter(|s| !s.is_empty());
+    let mut it = text
+        .split(|c: char| c.is_whitespace() || c == '"')
+        .filter(|s| !s.is_empty());
     let host = it.next()?.to_string();
     let port = it.next()?.parse().ok()?;
     Some((host, port))
@@ -144,7 +146,13 @@ impl NameServer {
     }
 
     /// Register `port_name` at `host:port` with `carrier`.
-    pub fn register(&self, port_name: &str, host: &str, port: u16, carrier: &str) -> Result<Contact> {
+    pub fn register(
+        &self,
+        port_name: &str,
+        host: &str,
+        port: u16,
+        carrier: &str,
+    ) -> Result<Contact> {
         let reply = self.command(&[
             Value::str("register"),
             Value::str(port_name),
@@ -153,7 +161,9 @@ impl NameServer {
             Value::Int32(port as i32),
         ])?;
         let c = parse_registration(&reply).ok_or_else(|| {
-            YarpError::NameServer(format!("unexpected reply to register {port_name}: {reply:?}"))
+            YarpError::NameServer(format!(
+                "unexpected reply to register {port_name}: {reply:?}"
+            ))
         })?;
         if c.port != port {
             return Err(YarpError::NameServer(format!(
@@ -177,7 +187,10 @@ pub fn parse_registration(reply: &str) -> Option<Contact> {
         .lines()
         .map(str::trim)
         .find(|l| l.starts_with("registration "))?;
-    let words: Vec<&str> = line.split_whitespace().map(|w| w.trim_matches('"')).collect();
+    let words: Vec<&str> = line
+        .split_whitespace()
+        .map(|w| w.trim_matches('"'))
+        .collect();
     let value = |key: &str| {
         words
             .iter()

@@ -224,17 +224,29 @@ fn serve_connection(
             }
             Command::Other(ref t) if t == "q" => return Ok(()),
             Command::Admin | Command::Other(_) => {
-                log::debug!("ignoring port command {:?} from {}", m.command, c.sender_name);
+                log::debug!(
+                    "ignoring port command {:?} from {}",
+                    m.command,
+                    c.sender_name
+                );
             }
         }
     }
 }
 
 /// Connect to the port `name` for our own messages (RPC or streaming).
-pub fn open_connection(ns: &NameServer, name: &str, from: &str, timeout: Duration) -> Result<Connection> {
+pub fn open_connection(
+    ns: &NameServer,
+    name: &str,
+    from: &str,
+    timeout: Duration,
+) -> Result<Connection> {
     let contact = ns.query(name)?;
     if contact.carrier != "tcp" && contact.carrier != "fast_tcp" {
-        log::debug!("{name} registered with carrier {}; talking tcp to it", contact.carrier);
+        log::debug!(
+            "{name} registered with carrier {}; talking tcp to it",
+            contact.carrier
+        );
     }
     Connection::connect(contact.socket_addr()?, from, timeout, ns.limits)
 }

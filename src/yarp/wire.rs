@@ -557,13 +557,9 @@ mod tests {
             let m = c.recv().unwrap();
             (name, m)
         });
-        let mut c = Connection::connect(
-            addr,
-            "/test/out",
-            Duration::from_secs(5),
-            Limits::default(),
-        )
-        .unwrap();
+        let mut c =
+            Connection::connect(addr, "/test/out", Duration::from_secs(5), Limits::default())
+                .unwrap();
         let body = bottle::encode(&[Value::Float64(1.5)]);
         c.send_data(Some("3 12.5"), &body).unwrap();
         let (name, m) = server.join().unwrap();
