@@ -463,3 +463,84 @@ fn the_robot_trait_drives_the_fake_head_and_delivers_frames() {
         );
     }
 }
+
+#[test]
+fn an_input_port_takes_yarp_write_and_drops_a_malformed_sender() {
+    use gazexr::yarp::bottle::{self, Value};
+    use gazexr::yarp::port::InputPort;
+    use gazexr::yarp::{wire, Limits};
+    use std::io::Read;
+    use std::net::TcpStream;
+
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network() else { return };
+    let port = InputPort::open(
+        &ns,
+        "/gazexr/test_in:i",
+        "127.0.0.1".parse().unwrap(),
+        Limits::default(),
+    )
+    .unwrap();
+    assert_eq!(
+        ns.query("/gazexr/test_in:i").unwrap().port,
+        port.local_addr().port()
+    );
+
+    // A peer that handshakes, then announces a 2 GB block.
+    let mut bad = TcpStream::connect(port.local_addr()).unwrap();
+    let mut hello = wire::yarp_number(7777 + 3 + 128).to_vec();
+    hello.extend_from_slice(&5i32.to_le_bytes());
+    hello.extend_from_slice(b"/bad\0");
+    bad.write_all(&hello).unwrap();
+    let mut reply = [0u8; 8];
+    bad.read_exact(&mut reply).unwrap();
+    let mut index = wire::yarp_number(10).to_vec();
+    index.extend_from_slice(&[1, 1, 255, 255, 255, 255, 255, 255, 255, 255]);
+    index.extend_from_slice(&2_000_000_000i32.to_le_bytes());
+    index.extend_from_slice(&0i32.to_le_bytes());
+    bad.write_all(&index).unwrap();
+    let t0 = Instant::now();
+    while port.drop_reasons().is_empty() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "the bad sender was not dropped"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let reason = port.drop_reasons().join("; ");
+    assert!(reason.contains("exceeds the limit"), "{reason}");
+    // Dropped: reading from it ends.
+    let mut buf = [0u8; 1];
+    bad.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+    assert!(matches!(bad.read(&mut buf), Ok(0) | Err(_)));
+
+    // YARP's own writer still gets through, and what it sent is what we read.
+    let mut writer = Command::new("yarp")
+        .args(["write", "/gazexr/test_writer", "/gazexr/test_in:i"])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut stdin = writer.stdin.take().unwrap();
+    let mut got = None;
+    let t1 = Instant::now();
+    while got.is_none() && t1.elapsed() < Duration::from_secs(10) {
+        stdin.write_all(b"hello 42 2.5 [vel]\n").unwrap();
+        got = port.recv_timeout(Duration::from_millis(300));
+    }
+    drop(stdin);
+    let _ = writer.wait();
+    let m = got.expect("a message from yarp write");
+    assert_eq!(m.from, "/gazexr/test_writer");
+    let (items, _) = bottle::decode(&m.payload, &Limits::default()).unwrap();
+    assert_eq!(
+        items,
+        vec![
+            Value::str("hello"),
+            Value::Int32(42),
+            Value::Float64(2.5),
+            Value::vocab("vel")
+        ]
+    );
+}
