@@ -10,6 +10,7 @@
 
 pub mod bench;
 pub mod layers;
+pub mod surface;
 pub mod target;
 
 use std::collections::HashMap;
@@ -21,6 +22,7 @@ use crate::gpu::Gpu;
 pub use layers::{
     camera_quads, headset_views, EyeVisibility, Fov, QuadLayer, Space, TextureId, View,
 };
+pub use surface::{SurfaceTarget, WindowLayout};
 pub use target::{
     Layout, OffscreenTarget, Readback, RenderTarget, TargetError, TargetFrame, TargetPass,
     ViewportPx, TARGET_FORMAT,
@@ -110,6 +112,8 @@ pub struct Compositor {
     sampler: wgpu::Sampler,
     textures: Vec<LayerTexture>,
     uniforms: UniformSlots,
+    /// Reused CPU-side uniform values of a frame.
+    uniform_scratch: Vec<QuadUniform>,
     /// Clear colour of every view (linear RGB).
     pub background: wgpu::Color,
 }
@@ -125,7 +129,9 @@ impl Compositor {
                 ty: wgpu::BindingType::Buffer {
                     ty: wgpu::BufferBindingType::Uniform,
                     has_dynamic_offset: true,
-                    min_binding_size: wgpu::BufferSize::new(std::mem::size_of::<QuadUniform>() as u64),
+                    min_binding_size: wgpu::BufferSize::new(
+                        std::mem::size_of::<QuadUniform>() as u64
+                    ),
                 },
                 count: None,
             }],
@@ -170,6 +176,7 @@ impl Compositor {
             sampler,
             textures: Vec::new(),
             uniforms,
+            uniform_scratch: Vec::new(),
             background: DEFAULT_BACKGROUND,
         }
     }
@@ -208,20 +215,23 @@ impl Compositor {
             view_formats: &[],
         });
         let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
-        let bind_group = self.gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
-            label: Some(label),
-            layout: &self.texture_layout,
-            entries: &[
-                wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: wgpu::BindingResource::TextureView(&view),
-                },
-                wgpu::BindGroupEntry {
-                    binding: 1,
-                    resource: wgpu::BindingResource::Sampler(&self.sampler),
-                },
-            ],
-        });
+        let bind_group = self
+            .gpu
+            .device
+            .create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(label),
+                layout: &self.texture_layout,
+                entries: &[
+                    wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: wgpu::BindingResource::TextureView(&view),
+                    },
+                    wgpu::BindGroupEntry {
+                        binding: 1,
+                        resource: wgpu::BindingResource::Sampler(&self.sampler),
+                    },
+                ],
+            });
         self.textures.push(LayerTexture {
             texture,
             view,
@@ -233,7 +243,9 @@ impl Compositor {
     }
 
     fn slot(&self, id: TextureId) -> Result<&LayerTexture, CompositorError> {
-        self.textures.get(id.0).ok_or(CompositorError::UnknownTexture(id))
+        self.textures
+            .get(id.0)
+            .ok_or(CompositorError::UnknownTexture(id))
     }
 
     /// Replaces a texture's pixels: tightly packed sRGB RGBA8 rows, top row
@@ -297,7 +309,9 @@ impl Compositor {
         let mut encoder = self
             .gpu
             .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("composite") });
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("composite"),
+            });
         self.encode(&mut encoder, target.format(), &surfaces, frame)?;
         let index = self.gpu.queue.submit([encoder.finish()]);
         target.end_frame()?;
@@ -305,7 +319,9 @@ impl Compositor {
     }
 
     /// Records the composite of `frame` into `surfaces` (format `format`)
-    /// without submitting: for callers that add their own passes.
+    /// without submitting: for callers that add their own passes. The
+    /// layer uniforms are written to the queue now, so submit this encoder
+    /// before the next `encode` or `render`.
     pub fn encode(
         &mut self,
         encoder: &mut wgpu::CommandEncoder,
@@ -317,18 +333,19 @@ impl Compositor {
         for layer in frame.layers {
             self.slot(layer.texture)?;
         }
-        let mut draws: Vec<(usize, usize)> = Vec::new(); // (slot, layer index)
-        let mut uniforms: Vec<QuadUniform> = Vec::new();
+        // Slot n is the n-th (eye, visible layer) draw, in the order drawn below.
+        let mut uniforms = std::mem::take(&mut self.uniform_scratch);
+        uniforms.clear();
         for pass in &surfaces.passes {
             for &(eye, _) in &pass.eyes {
                 let clip_from_headset = frame.views[eye].clip_from_headset();
-                for (i, layer) in frame.layers.iter().enumerate() {
-                    if !layer.eye_visibility.includes(eye) {
-                        continue;
-                    }
+                for layer in frame
+                    .layers
+                    .iter()
+                    .filter(|l| l.eye_visibility.includes(eye))
+                {
                     let pose = layer.pose_in_headset(&frame.headset_from_local);
                     let m = clip_from_headset * DMat4::from(pose);
-                    draws.push((uniforms.len(), i));
                     uniforms.push(QuadUniform {
                         clip_from_layer: m.as_mat4().to_cols_array_2d(),
                         half_size_m: (layer.size_m / 2.0).as_vec2().to_array(),
@@ -338,20 +355,25 @@ impl Compositor {
                 }
             }
         }
-        self.uniforms.write(&self.gpu, &self.uniform_layout, &uniforms);
+        self.uniforms
+            .write(&self.gpu, &self.uniform_layout, &uniforms);
+        self.uniform_scratch = uniforms;
         let pipeline = self.quad_pipeline(format).clone();
-        let mut draw_iter = draws.iter();
+        let mut slot = 0u64;
         for pass in &surfaces.passes {
             let mut rpass = begin_clear_pass(encoder, &pass.view, self.background);
             rpass.set_pipeline(&pipeline);
             for &(eye, vp) in &pass.eyes {
                 set_viewport(&mut rpass, vp);
-                let visible = frame.layers.iter().filter(|l| l.eye_visibility.includes(eye));
-                for _ in visible {
-                    let Some(&(slot, i)) = draw_iter.next() else { break };
-                    let offset = (slot as u64 * self.uniforms.stride) as u32;
+                for layer in frame
+                    .layers
+                    .iter()
+                    .filter(|l| l.eye_visibility.includes(eye))
+                {
+                    let offset = (slot * self.uniforms.stride) as u32;
+                    slot += 1;
                     rpass.set_bind_group(0, &self.uniforms.bind_group, &[offset]);
-                    rpass.set_bind_group(1, &self.textures[frame.layers[i].texture.0].bind_group, &[]);
+                    rpass.set_bind_group(1, &self.textures[layer.texture.0].bind_group, &[]);
                     rpass.draw(0..4, 0..1);
                 }
             }
@@ -383,16 +405,38 @@ impl Compositor {
     }
 
     fn quad_pipeline(&mut self, format: wgpu::TextureFormat) -> &wgpu::RenderPipeline {
-        let (device, layout, shader) = (&self.gpu.device, &self.quad_pipeline_layout, &self.quad_shader);
+        let (device, layout, shader) = (
+            &self.gpu.device,
+            &self.quad_pipeline_layout,
+            &self.quad_shader,
+        );
         self.quad_pipelines.entry(format).or_insert_with(|| {
-            make_pipeline(device, layout, shader, format, wgpu::PrimitiveTopology::TriangleStrip, "quad")
+            make_pipeline(
+                device,
+                layout,
+                shader,
+                format,
+                wgpu::PrimitiveTopology::TriangleStrip,
+                "quad",
+            )
         })
     }
 
     fn blit_pipeline(&mut self, format: wgpu::TextureFormat) -> &wgpu::RenderPipeline {
-        let (device, layout, shader) = (&self.gpu.device, &self.blit_pipeline_layout, &self.blit_shader);
+        let (device, layout, shader) = (
+            &self.gpu.device,
+            &self.blit_pipeline_layout,
+            &self.blit_shader,
+        );
         self.blit_pipelines.entry(format).or_insert_with(|| {
-            make_pipeline(device, layout, shader, format, wgpu::PrimitiveTopology::TriangleList, "blit")
+            make_pipeline(
+                device,
+                layout,
+                shader,
+                format,
+                wgpu::PrimitiveTopology::TriangleList,
+                "blit",
+            )
         })
     }
 }
@@ -437,7 +481,12 @@ impl UniformSlots {
             return;
         }
         if slots.len() > self.capacity {
-            *self = Self::new(&gpu.device, layout, self.stride, slots.len().next_power_of_two());
+            *self = Self::new(
+                &gpu.device,
+                layout,
+                self.stride,
+                slots.len().next_power_of_two(),
+            );
         }
         self.staging.clear();
         self.staging.resize(self.stride as usize * slots.len(), 0);
@@ -474,12 +523,22 @@ fn begin_clear_pass<'e>(
 }
 
 fn set_viewport(rpass: &mut wgpu::RenderPass<'_>, vp: ViewportPx) {
-    rpass.set_viewport(vp.x as f32, vp.y as f32, vp.width as f32, vp.height as f32, 0.0, 1.0);
+    rpass.set_viewport(
+        vp.x as f32,
+        vp.y as f32,
+        vp.width as f32,
+        vp.height as f32,
+        0.0,
+        1.0,
+    );
     rpass.set_scissor_rect(vp.x, vp.y, vp.width, vp.height);
 }
 
 /// A layout with one sampled 2-D float texture (binding 0) and its filtering sampler (binding 1).
-pub(crate) fn texture_bind_group_layout(device: &wgpu::Device, label: &str) -> wgpu::BindGroupLayout {
+pub(crate) fn texture_bind_group_layout(
+    device: &wgpu::Device,
+    label: &str,
+) -> wgpu::BindGroupLayout {
     device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
         label: Some(label),
         entries: &[

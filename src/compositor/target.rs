@@ -20,6 +20,10 @@ pub const TARGET_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8UnormSr
 pub enum TargetError {
     #[error("render target lost: {0}")]
     Lost(String),
+    /// Not ready this time (window occluded, swapchain timeout, surface
+    /// just reconfigured): skip the frame and try the next one.
+    #[error("render target not ready: {0}")]
+    Skip(String),
     #[error("render target: {0}")]
     Other(String),
     #[error(transparent)]
@@ -78,6 +82,8 @@ pub struct OffscreenTarget {
     eye_height_px: u32,
     /// One per eye (PerEye) or one for both (SideBySide).
     textures: Vec<wgpu::Texture>,
+    /// One view per texture, made once.
+    views: Vec<wgpu::TextureView>,
     readback: Readback,
 }
 
@@ -108,12 +114,17 @@ impl OffscreenTarget {
             ],
             Layout::SideBySide => vec![make(2 * eye_width_px, "offscreen-side-by-side")],
         };
+        let views = textures
+            .iter()
+            .map(|t| t.create_view(&wgpu::TextureViewDescriptor::default()))
+            .collect();
         Self {
             gpu: gpu.clone(),
             layout,
             eye_width_px,
             eye_height_px,
             textures,
+            views,
             readback: Readback::default(),
         }
     }
@@ -157,7 +168,10 @@ impl OffscreenTarget {
 
     /// Both views, each eye's image.
     pub fn read_eyes(&mut self) -> Result<Stereo<RgbaImage>, TargetError> {
-        Ok(Stereo::new(self.read_eye(Eye::Left)?, self.read_eye(Eye::Right)?))
+        Ok(Stereo::new(
+            self.read_eye(Eye::Left)?,
+            self.read_eye(Eye::Right)?,
+        ))
     }
 
     /// Both views side by side in one image (left view on the left).
@@ -190,21 +204,21 @@ impl RenderTarget for OffscreenTarget {
     }
 
     fn begin_frame(&mut self) -> Result<TargetFrame, TargetError> {
-        let view = |t: &wgpu::Texture| t.create_view(&wgpu::TextureViewDescriptor::default());
         let passes = match self.layout {
             Layout::PerEye => Eye::BOTH
                 .iter()
-                .map(|&eye| {
-                    let (texture, vp) = self.eye_place(eye);
-                    TargetPass {
-                        view: view(texture),
-                        eyes: vec![(eye, vp)],
-                    }
+                .zip(&self.views)
+                .map(|(&eye, view)| TargetPass {
+                    view: view.clone(),
+                    eyes: vec![(eye, self.eye_place(eye).1)],
                 })
                 .collect(),
             Layout::SideBySide => vec![TargetPass {
-                view: view(&self.textures[0]),
-                eyes: Eye::BOTH.iter().map(|&e| (e, self.eye_place(e).1)).collect(),
+                view: self.views[0].clone(),
+                eyes: Eye::BOTH
+                    .iter()
+                    .map(|&e| (e, self.eye_place(e).1))
+                    .collect(),
             }],
         };
         Ok(TargetFrame { passes })
@@ -250,7 +264,9 @@ impl Readback {
         };
         let mut encoder = gpu
             .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some("readback") });
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("readback"),
+            });
         encoder.copy_texture_to_buffer(
             wgpu::TexelCopyTextureInfo {
                 texture,
@@ -290,7 +306,10 @@ impl Readback {
         let mut pixels = Vec::with_capacity((row_bytes * region.height) as usize);
         {
             let mapped = slice.get_mapped_range()?;
-            for row in mapped.chunks(padded_row_bytes as usize).take(region.height as usize) {
+            for row in mapped
+                .chunks(padded_row_bytes as usize)
+                .take(region.height as usize)
+            {
                 pixels.extend_from_slice(&row[..row_bytes as usize]);
             }
         }
