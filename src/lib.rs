@@ -19,3 +19,4 @@ pub mod simcam;
 pub mod snapshot;
 pub mod trace;
 pub mod xr;
+pub mod yarp;
