@@ -3,7 +3,6 @@
 //! input (config, scenario, trace), 1 for anything else.
 
 mod cli;
-mod cli_snapshot;
 
 use clap::{Parser, Subcommand};
 
@@ -31,7 +30,7 @@ enum Command {
     Sim(cli::sim::SimArgs),
     Replay(cli::replay::ReplayArgs),
     Config(cli::config::ConfigArgs),
-    Snapshot(cli_snapshot::SnapshotArgs),
+    Snapshot(cli::snapshot::SnapshotArgs),
     Bench(cli::bench::BenchArgs),
     Headset(cli::headset::HeadsetArgs),
 }
@@ -42,7 +41,7 @@ fn main() {
         Command::Sim(args) => cli::sim::run(args),
         Command::Replay(args) => cli::replay::run(args),
         Command::Config(args) => cli::config::run(args),
-        Command::Snapshot(args) => cli_snapshot::run_snapshot(args),
+        Command::Snapshot(args) => cli::snapshot::run_snapshot(args),
         Command::Bench(args) => cli::bench::run(args),
         Command::Headset(args) => cli::headset::run(args),
     };

@@ -5,6 +5,7 @@ pub mod config;
 pub mod headset;
 pub mod replay;
 pub mod sim;
+pub mod snapshot;
 
 use std::path::Path;
 
