@@ -10,6 +10,7 @@ pub mod core;
 pub mod gaze;
 pub mod gpu;
 pub mod plot;
+pub mod preview;
 pub mod replay;
 pub mod robot;
 pub mod scenario;

@@ -33,6 +33,7 @@ enum Command {
     Config(cli::config::ConfigArgs),
     Snapshot(cli_snapshot::SnapshotArgs),
     Bench(cli::bench::BenchArgs),
+    Preview(cli::preview::PreviewArgs),
 }
 
 fn main() {
@@ -43,6 +44,7 @@ fn main() {
         Command::Config(args) => cli::config::run(args),
         Command::Snapshot(args) => cli_snapshot::run_snapshot(args),
         Command::Bench(args) => cli::bench::run(args),
+        Command::Preview(args) => cli::preview::run(args),
     };
     if let Err(error) = result {
         eprintln!("gazexr: error: {error:#}");

@@ -2,6 +2,7 @@
 
 pub mod bench;
 pub mod config;
+pub mod preview;
 pub mod replay;
 pub mod sim;
 

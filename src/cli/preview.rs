@@ -1,0 +1,57 @@
+//! `gazexr preview`: arguments and messages; the window is the library's
+//! (`gazexr::preview`).
+
+use std::path::PathBuf;
+
+use gazexr::preview::PreviewOptions;
+
+/// Open a desktop window in which the mouse is the operator's gaze.
+///
+/// Both eye views of the simulated head are shown side by side, composited
+/// as in the headset; the control loop runs on the simulated head at
+/// control.period_s (wall clock). The cursor over either view is the
+/// gaze: both eyes fixate the point on that line of sight at the fixation
+/// depth (default |display.quad_depth_m|; the scroll wheel changes it).
+/// Pointer outside the window: tracker lost (hold-over, then the eyes
+/// stop); a mouse button held: a blink.
+///
+/// Keys: Space pause/resume the robot, R re-centre the eyes, T start/stop
+/// recording a trace (gazexr-trace-<time>.jsonl), P save a PNG screenshot
+/// (gazexr-preview-N.png), D side by side / left eye / right eye, H HUD
+/// on/off, Esc quit. The window size follows headset.width_px and
+/// height_px (a config with small views keeps a software renderer fast).
+#[derive(clap::Args)]
+pub struct PreviewArgs {
+    /// Config file overriding the iCub3 defaults.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Record the trace (JSON lines, one per control tick) from the start.
+    #[arg(long, value_name = "FILE")]
+    trace: Option<PathBuf>,
+    /// Quit by itself after N seconds.
+    #[arg(long, value_name = "N")]
+    exit_after_s: Option<f64>,
+    /// Save the last frame as PNG before quitting.
+    #[arg(long, value_name = "FILE.png")]
+    screenshot: Option<PathBuf>,
+}
+
+pub fn run(args: PreviewArgs) -> anyhow::Result<()> {
+    let config = super::load_config(args.config.as_deref())?;
+    if let Some(s) = args.exit_after_s {
+        anyhow::ensure!(
+            s.is_finite() && s > 0.0,
+            "--exit-after-s must be a positive number of seconds, got {s}"
+        );
+    }
+    let options = PreviewOptions {
+        trace: args.trace.clone(),
+        exit_after_s: args.exit_after_s,
+        screenshot: args.screenshot.clone(),
+    };
+    gazexr::preview::run(&config, options)?;
+    if let Some(path) = &args.trace {
+        println!("trace: {}", path.display());
+    }
+    Ok(())
+}

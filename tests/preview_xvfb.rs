@@ -1,0 +1,377 @@
+//! `gazexr preview` in a real window under Xvfb, driven by the real X
+//! pointer (xdotool): the eyes follow the mouse, the HUD is drawn, and a
+//! pointer that leaves the window is a lost tracker (hold-over, then stop).
+//!
+//! Needs `Xvfb` and `xdotool` (Debian `xvfb`, `xdotool`; `.ci/run`
+//! installs them) and a Vulkan driver (Mesa lavapipe renders the window).
+//! Without Xvfb the tests skip, except in CI (env `CI` set) where they fail.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::thread::sleep;
+use std::time::{Duration, Instant};
+
+use gazexr::preview::hud::{DEADZONE_RGB, RELEASE_RGB};
+use gazexr::trace::{read_trace, TraceRecord};
+
+const BIN: &str = env!("CARGO_BIN_EXE_gazexr");
+/// Views of the test config (the window is 2·W × H).
+const VIEW_W: f64 = 320.0;
+const VIEW_H: f64 = 360.0;
+const FOV_LR_DEG: f64 = 50.0;
+const FOV_UD_DEG: f64 = 55.0;
+
+/// An Xvfb server on a free display, killed on drop.
+struct Xvfb {
+    child: Child,
+    display: String,
+}
+
+impl Drop for Xvfb {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn have(tool: &str) -> bool {
+    Command::new("sh")
+        .arg("-c")
+        .arg(format!("command -v {tool}"))
+        .stdout(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// Starts Xvfb, or `None` with a printed skip (a failure in CI).
+fn xvfb_or_skip(test: &str, slot: u32) -> Option<Xvfb> {
+    if !have("Xvfb") || !have("xdotool") {
+        let msg = format!("{test}: Xvfb or xdotool missing (apt-get install -y xvfb xdotool)");
+        if std::env::var_os("CI").is_some() {
+            panic!("{msg}");
+        }
+        eprintln!("SKIP {msg}");
+        return None;
+    }
+    // A display number unused by any server (lock file and socket absent),
+    // spread by process id; each test of this file has its own `slot`
+    // (odd or even numbers) so that the tests running in parallel never
+    // race for one number.
+    let base = 100 + 2 * (std::process::id() % 200);
+    for n in (0..150).map(|i| base + 2 * i + slot) {
+        let lock = PathBuf::from(format!("/tmp/.X{n}-lock"));
+        let socket = PathBuf::from(format!("/tmp/.X11-unix/X{n}"));
+        if lock.exists() || socket.exists() {
+            continue;
+        }
+        let Ok(child) = Command::new("Xvfb")
+            .args([&format!(":{n}"), "-screen", "0", "1280x720x24", "-nolisten", "tcp"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+        else {
+            continue;
+        };
+        let mut server = Xvfb {
+            child,
+            display: format!(":{n}"),
+        };
+        let deadline = Instant::now() + Duration::from_secs(20);
+        while Instant::now() < deadline {
+            if socket.exists() {
+                // Ours only if our server is still running (it quits when
+                // another one already holds the number).
+                sleep(Duration::from_millis(300));
+                if let Ok(None) = server.child.try_wait() {
+                    return Some(server);
+                }
+                break;
+            }
+            if let Ok(Some(_)) = server.child.try_wait() {
+                break; // lost the race for this number
+            }
+            sleep(Duration::from_millis(50));
+        }
+        drop(server);
+    }
+    panic!("{test}: could not start Xvfb on any display number");
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("gazexr-preview-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Small views and cameras, so that a software renderer keeps up.
+fn write_config(dir: &Path, extra_control: &str) -> PathBuf {
+    let path = dir.join("config.json");
+    let s = 256.0 / 1024.0;
+    let text = format!(
+        r#"{{
+  "control": {{ {extra_control} }},
+  "headset": {{"width_px": 320, "height_px": 360}},
+  "cameras": {{
+    "left": {{"width_px": 256, "height_px": 192, "fx_px": {}, "fy_px": {}}},
+    "right": {{"width_px": 256, "height_px": 192, "fx_px": {}, "fy_px": {}}}
+  }}
+}}"#,
+        726.4 * s,
+        728.7 * s,
+        746.5 * s,
+        751.3 * s
+    );
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+fn xdotool(display: &str, args: &[&str]) -> Option<String> {
+    let out = Command::new("xdotool")
+        .args(args)
+        .env("DISPLAY", display)
+        .output()
+        .ok()?;
+    out.status
+        .success()
+        .then(|| String::from_utf8_lossy(&out.stdout).trim().to_owned())
+}
+
+/// Runs the preview and waits for its window; returns the child and the window id.
+fn start_preview(display: &str, args: &[&str], stderr_path: &Path) -> (Child, String) {
+    let stderr = std::fs::File::create(stderr_path).unwrap();
+    let mut child = Command::new(BIN)
+        .arg("preview")
+        .args(args)
+        .env("DISPLAY", display)
+        .env_remove("WAYLAND_DISPLAY")
+        .stdout(Stdio::null())
+        .stderr(stderr)
+        .spawn()
+        .unwrap();
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        if let Some(id) = xdotool(display, &["search", "--name", "gazexr preview"]) {
+            if let Some(first) = id.lines().next() {
+                return (child, first.to_owned());
+            }
+        }
+        if let Ok(Some(status)) = child.try_wait() {
+            panic!(
+                "preview exited ({status}) before its window appeared:\n{}",
+                std::fs::read_to_string(stderr_path).unwrap_or_default()
+            );
+        }
+        assert!(Instant::now() < deadline, "no preview window after 120 s");
+        sleep(Duration::from_millis(100));
+    }
+}
+
+fn wait_exit(mut child: Child, stderr_path: &Path) {
+    let deadline = Instant::now() + Duration::from_secs(180);
+    loop {
+        if let Ok(Some(status)) = child.try_wait() {
+            let log = std::fs::read_to_string(stderr_path).unwrap_or_default();
+            eprintln!("preview stderr:\n{log}");
+            assert!(status.success(), "preview failed ({status}):\n{log}");
+            return;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("preview did not quit by itself");
+        }
+        sleep(Duration::from_millis(100));
+    }
+}
+
+/// The window pixel of the left view at `az_deg` (+ left) and `el_deg` (+ up)
+/// from the left eye: pinhole tangents over the view's FOV.
+fn left_view_pixel(az_deg: f64, el_deg: f64) -> (i32, i32) {
+    let (tl, tu) = (FOV_LR_DEG.to_radians().tan(), FOV_UD_DEG.to_radians().tan());
+    let tx = -az_deg.to_radians().tan();
+    let ty = el_deg.to_radians().tan();
+    let x = (tx + tl) / (2.0 * tl) * VIEW_W;
+    let y = (tu - ty) / (2.0 * tu) * VIEW_H;
+    (x.round() as i32, y.round() as i32)
+}
+
+fn move_pointer(display: &str, window: &str, x: i32, y: i32) {
+    // Twice, a pixel apart, so that the window sees motion inside it.
+    for (dx, pause_ms) in [(1, 300), (0, 100)] {
+        let (xs, ys) = ((x + dx).to_string(), y.to_string());
+        xdotool(display, &["mousemove", "--window", window, &xs, &ys])
+            .expect("xdotool mousemove failed");
+        sleep(Duration::from_millis(pause_ms));
+    }
+}
+
+fn load_trace(path: &Path) -> Vec<TraceRecord> {
+    let file = std::fs::File::open(path).expect("no trace written");
+    let records = read_trace(std::io::BufReader::new(file)).unwrap();
+    assert!(records.len() > 50, "only {} trace records", records.len());
+    records
+}
+
+fn command_abs(r: &TraceRecord) -> f64 {
+    r.command.map_or(0.0, |c| c.max_abs())
+}
+
+fn near(px: &image::Rgba<u8>, rgb: [u8; 3], tol: i32) -> bool {
+    (0..3).all(|k| (px.0[k] as i32 - rgb[k] as i32).abs() <= tol)
+}
+
+#[test]
+fn eyes_follow_the_real_pointer_and_the_hud_is_drawn() {
+    let Some(x) = xvfb_or_skip("eyes_follow_the_real_pointer", 0) else {
+        return;
+    };
+    let dir = temp_dir("follow");
+    let config = write_config(&dir, "");
+    let (trace, shot, log) = (
+        dir.join("trace.jsonl"),
+        dir.join("shot.png"),
+        dir.join("stderr.txt"),
+    );
+    let (child, window) = start_preview(
+        &x.display,
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--trace",
+            trace.to_str().unwrap(),
+            "--exit-after-s",
+            "9",
+            "--screenshot",
+            shot.to_str().unwrap(),
+        ],
+        &log,
+    );
+    // 12° left and 9° up of the left eye's straight-ahead line.
+    let (az_deg, el_deg) = (12.0, 9.0);
+    let (px, py) = left_view_pixel(az_deg, el_deg);
+    sleep(Duration::from_millis(500));
+    move_pointer(&x.display, &window, px, py);
+    wait_exit(child, &log);
+
+    let records = load_trace(&trace);
+    let with_gaze = records.iter().filter(|r| r.gaze.left.is_some()).count();
+    assert!(with_gaze > 50, "only {with_gaze} ticks saw the pointer");
+    let last = records.last().unwrap();
+    let q = last.measured;
+    eprintln!(
+        "final t {:.2} s: tilt {:.2} version {:.2} vergence {:.2} deg, hit {:?}, command {:?}",
+        last.t_s, q.tilt_deg, q.version_deg, q.vergence_deg, last.hit_m, last.command
+    );
+    // Up is +tilt, left is −version; the dead zone (1.4°) stops them short.
+    assert!(q.tilt_deg > 0.0 && (q.tilt_deg - el_deg).abs() < 3.0, "tilt {}", q.tilt_deg);
+    assert!(
+        q.version_deg < 0.0 && (q.version_deg + az_deg).abs() < 3.5,
+        "version {}",
+        q.version_deg
+    );
+    // At rest with the hit inside the release circle.
+    let release_m = 0.02 + 0.10;
+    for hit in [last.hit_m.left, last.hit_m.right] {
+        let [hx, hy] = hit.expect("no hit at the end");
+        assert!(hx.hypot(hy) < release_m, "hit {hx}, {hy} outside the release circle");
+    }
+    // In MOVE the hit glides onto the dead-zone circle (eq. 4), so the
+    // command fades towards zero rather than dropping to it.
+    assert!(command_abs(last) < 0.01, "still moving: {:?}", last.command);
+    let moved = records.iter().map(command_abs).fold(0.0, f64::max);
+    assert!(moved > 1.0, "the eyes were never commanded ({moved} deg/s)");
+
+    // The screenshot: both views present, the HUD circles drawn around the
+    // left view's quad centre, which now sits near the pointer.
+    let img = image::open(&shot).expect("no screenshot").to_rgba8();
+    assert_eq!(img.dimensions(), (640, 360));
+    for (half, x0) in [("left", 0u32), ("right", 320u32)] {
+        let mut bright = 0;
+        let mut release = Vec::new();
+        let mut deadzone = 0;
+        for y in 0..360 {
+            for x in x0..x0 + 320 {
+                let p = img.get_pixel(x, y);
+                if p.0[..3].iter().any(|&c| c > 60) {
+                    bright += 1;
+                }
+                if near(p, RELEASE_RGB, 24) {
+                    release.push((x as f64, y as f64));
+                }
+                if near(p, DEADZONE_RGB, 24) {
+                    deadzone += 1;
+                }
+            }
+        }
+        let share = bright as f64 / (320.0 * 360.0);
+        eprintln!("{half} view: {:.0} % lit, release-circle pixels {}, dead-zone pixels {deadzone}", 100.0 * share, release.len());
+        assert!(share > 0.2, "{half} view is mostly empty ({share})");
+        assert!(release.len() > 40, "{half}: release circle not drawn");
+        assert!(deadzone > 3, "{half}: dead-zone circle not drawn");
+        if half == "left" {
+            let n = release.len() as f64;
+            let cx = release.iter().map(|p| p.0).sum::<f64>() / n;
+            let cy = release.iter().map(|p| p.1).sum::<f64>() / n;
+            let d = (cx - px as f64).hypot(cy - py as f64);
+            assert!(d < 8.0, "release circle centred at ({cx:.1}, {cy:.1}), pointer at ({px}, {py})");
+        }
+    }
+}
+
+#[test]
+fn pointer_leaving_the_window_is_a_lost_tracker() {
+    let Some(x) = xvfb_or_skip("pointer_leaving", 1) else {
+        return;
+    };
+    let dir = temp_dir("leave");
+    // A low gain keeps the eyes moving while the pointer leaves.
+    let config = write_config(&dir, r#""gain": 0.5"#);
+    let (trace, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
+    let (child, window) = start_preview(
+        &x.display,
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--trace",
+            trace.to_str().unwrap(),
+            "--exit-after-s",
+            "6",
+        ],
+        &log,
+    );
+    let (px, py) = left_view_pixel(18.0, 0.0);
+    sleep(Duration::from_millis(500));
+    move_pointer(&x.display, &window, px, py);
+    sleep(Duration::from_millis(1500));
+    // Out of the 640×360 window, onto the bare root window.
+    xdotool(&x.display, &["mousemove", "1200", "700"]).expect("xdotool mousemove failed");
+    wait_exit(child, &log);
+
+    let records = load_trace(&trace);
+    let timeout_s = 0.25;
+    let i_last = records
+        .iter()
+        .rposition(|r| r.gaze.left.is_some())
+        .expect("the pointer was never seen");
+    let t_last = records[i_last].t_s;
+    assert!(
+        command_abs(&records[i_last]) > 0.1,
+        "the eyes were not moving when the pointer left: {:?}",
+        records[i_last].command
+    );
+    let after = &records[i_last + 1..];
+    assert!(after.iter().all(|r| r.gaze.left.is_none() && r.gaze.right.is_none()));
+    let holdover: Vec<&TraceRecord> = after.iter().filter(|r| command_abs(r) > 0.0).collect();
+    let last_cmd_age_s = holdover.last().map_or(0.0, |r| r.t_s - t_last);
+    eprintln!(
+        "pointer left after t {t_last:.3} s; commands went on for {last_cmd_age_s:.3} s ({} ticks), then zero for {} ticks",
+        holdover.len(),
+        after.iter().filter(|r| r.t_s - t_last > timeout_s).count()
+    );
+    assert!(!holdover.is_empty(), "no hold-over: commands stopped at once");
+    assert!(last_cmd_age_s <= timeout_s + 1e-9, "commands {last_cmd_age_s} s after the last sample");
+    assert!(last_cmd_age_s >= 0.5 * timeout_s, "hold-over only {last_cmd_age_s} s");
+    let stopped: Vec<&TraceRecord> = after.iter().filter(|r| r.t_s - t_last > timeout_s).collect();
+    assert!(stopped.len() > 20, "too few ticks after the timeout");
+    assert!(stopped.iter().all(|r| command_abs(r) == 0.0), "commands after the timeout");
+}
