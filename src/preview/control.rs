@@ -111,6 +111,7 @@ pub fn run(config: Config, shared: Arc<Mutex<Shared>>, start: Instant, trace: Op
     let mut gaze = MouseGaze(None);
     let mut last_tick_s: Option<f64> = None;
     let mut rate_hz = 0.0;
+    let mut mean_dt_s = 0.0;
     let mut tick_index: u64 = 0;
     loop {
         let t_s = start.elapsed().as_secs_f64();
@@ -165,13 +166,14 @@ pub fn run(config: Config, shared: Arc<Mutex<Shared>>, start: Instant, trace: Op
         }
         if let Some(prev) = last_tick_s {
             let dt = t_s - prev;
+            // Smooth the period, not its inverse (which jitter biases up).
             if dt > 0.0 {
-                let hz = 1.0 / dt;
-                rate_hz = if rate_hz == 0.0 {
-                    hz
+                mean_dt_s = if mean_dt_s == 0.0 {
+                    dt
                 } else {
-                    0.95 * rate_hz + 0.05 * hz
+                    0.95 * mean_dt_s + 0.05 * dt
                 };
+                rate_hz = 1.0 / mean_dt_s;
             }
         }
         last_tick_s = Some(t_s);

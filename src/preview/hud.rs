@@ -183,8 +183,14 @@ impl TextPanel {
         let n = lines.len().max(1) as f32;
         let line_px = (self.height_px as f32 - 8.0) / n;
         // DejaVu Sans Mono advances 0.602 em per character.
-        let max_chars = lines.iter().map(|(t, _)| t.chars().count()).max().unwrap_or(1).max(1);
-        let size_px = (line_px * 0.85).min((self.width_px as f32 - 12.0) / (0.61 * max_chars as f32));
+        let max_chars = lines
+            .iter()
+            .map(|(t, _)| t.chars().count())
+            .max()
+            .unwrap_or(1)
+            .max(1);
+        let size_px =
+            (line_px * 0.85).min((self.width_px as f32 - 12.0) / (0.61 * max_chars as f32));
         let scaled = font.as_scaled(PxScale::from(size_px));
         for (i, (text, rgb)) in lines.iter().enumerate() {
             let mut caret = 6.0f32;
@@ -208,8 +214,8 @@ impl TextPanel {
                     }
                     let px = img.get_pixel_mut(x as u32, y as u32);
                     let c = coverage.clamp(0.0, 1.0);
-                    for k in 0..3 {
-                        px.0[k] = (px.0[k] as f32 * (1.0 - c) + rgb[k] as f32 * c) as u8;
+                    for (channel, &value) in px.0.iter_mut().zip(rgb.iter()) {
+                        *channel = (*channel as f32 * (1.0 - c) + value as f32 * c) as u8;
                     }
                     px.0[3] = (px.0[3] as f32 * (1.0 - c) + 255.0 * c) as u8;
                 });

@@ -120,7 +120,7 @@ pub fn gaze_rays(
 ) -> Option<Stereo<Ray>> {
     let view = &views[eye];
     let direction = view.pixel_direction(view_px);
-    if !(fixation_m > 0.0) || !(direction.z < 0.0) {
+    if fixation_m.is_nan() || fixation_m <= 0.0 || direction.z.is_nan() || direction.z >= 0.0 {
         return None;
     }
     let point = view.origin() + direction * (fixation_m / -direction.z);
@@ -238,8 +238,9 @@ mod tests {
         };
         assert!((along(&rays.left) - point).length() < 1e-12);
         assert!((along(&rays.right) - point).length() < 1e-12);
-        // Up-left of centre in a view: up (+y) and left (−x).
-        assert!(dir.x < 0.0 && dir.y > 0.0);
+        // With 35° up and 55° down, row 120 of 300 is below the line of
+        // sight (tan 35° − 0.4·(tan 35° + tan 55°) < 0); column 60 is left.
+        assert!(dir.x < 0.0 && dir.y < 0.0);
     }
 
     #[test]

@@ -25,8 +25,8 @@ use winit::keyboard::{Key, NamedKey};
 use winit::window::{Window, WindowId};
 
 use crate::compositor::{
-    camera_quads, headset_views, Compositor, EyeVisibility, Frame, QuadLayer, Space,
-    TextureId, View,
+    camera_quads, headset_views, Compositor, EyeVisibility, Frame, QuadLayer, Space, TextureId,
+    View,
 };
 use crate::config::Config;
 use crate::core::{Eye, EyeAngles, Stereo, StereoRig};
@@ -47,8 +47,11 @@ const OVERLAY_WIDTH_PX: u32 = 384;
 /// How often the HUD text is redrawn.
 const TEXT_PERIOD_S: f64 = 0.1;
 
-/// The key legend, shown on screen and in `--help`.
-pub const KEYS: &str = "Space pause/resume  R re-centre  T trace  P screenshot  D layout  H HUD  wheel fixation  button blink  Esc quit";
+/// The key legend, shown on screen (two lines).
+pub const KEYS_LINES: [&str; 2] = [
+    "Space pause  R re-centre  T trace  P screenshot",
+    "D layout  H HUD  wheel fixation  button blink  Esc quit",
+];
 
 #[derive(Debug, Clone, Default)]
 pub struct PreviewOptions {
@@ -136,6 +139,7 @@ struct Running {
     frames: u64,
     last_frame: Option<Instant>,
     display_hz: f64,
+    mean_frame_s: f64,
     screenshots: u32,
 }
 
@@ -209,7 +213,7 @@ impl App {
             make(lw, lh, "hud-left").map_err(|e| gerr(&e))?,
             make(rw, rh, "hud-right").map_err(|e| gerr(&e))?,
         );
-        let text = TextPanel::new(1536, 256);
+        let text = TextPanel::new(1280, 640);
         let (tw, th) = text.size_px();
         let text_texture = make(tw, th, "hud-text").map_err(|e| gerr(&e))?;
         let mode = LayoutMode::SideBySide;
@@ -245,6 +249,7 @@ impl App {
             frames: 0,
             last_frame: None,
             display_hz: 0.0,
+            mean_frame_s: 0.0,
             screenshots: 0,
         })
     }
@@ -290,8 +295,8 @@ fn open_gpu(
     };
     let mut last = String::from("no backend tried");
     for backends in tiers {
-        let mut desc = wgpu::InstanceDescriptor::new_with_display_handle(Box::new(display.clone()))
-            .with_env();
+        let mut desc =
+            wgpu::InstanceDescriptor::new_with_display_handle(Box::new(display.clone())).with_env();
         desc.backends = backends;
         let instance = wgpu::Instance::new(desc);
         let surface = match instance.create_surface(window.clone()) {
@@ -356,13 +361,14 @@ impl Running {
         let now = Instant::now();
         if let Some(prev) = self.last_frame {
             let dt = (now - prev).as_secs_f64();
+            // Smooth the period, not its inverse (which jitter biases up).
             if dt > 0.0 {
-                let hz = 1.0 / dt;
-                self.display_hz = if self.display_hz == 0.0 {
-                    hz
+                self.mean_frame_s = if self.mean_frame_s == 0.0 {
+                    dt
                 } else {
-                    0.9 * self.display_hz + 0.1 * hz
+                    0.9 * self.mean_frame_s + 0.1 * dt
                 };
+                self.display_hz = 1.0 / self.mean_frame_s;
             }
         }
         self.last_frame = Some(now);
@@ -415,7 +421,7 @@ impl Running {
         let depth_m = self.rig.depth_m;
         let quad_half_h = self.rig.quad_size_m(Eye::Left).y / 2.0;
         let (tw, th) = self.text.size_px();
-        let width_m = 1.2;
+        let width_m = 0.9;
         let height_m = width_m * th as f64 / tw as f64;
         self.layers.push(QuadLayer {
             name: "hud-text".into(),
@@ -458,43 +464,52 @@ impl Running {
         if let Some(e) = &status.error {
             flags.push_str(&format!("error: {e}"));
         }
-        vec![
+        let eye_line = |eye: Eye| {
             (
                 format!(
-                    "left {:<14} hit {} m   right {:<14} hit {} m",
-                    states.left.label(),
-                    hit(Eye::Left),
-                    states.right.label(),
-                    hit(Eye::Right)
+                    "{:<5} {:<14} hit {} m",
+                    eye.name(),
+                    states[eye].label(),
+                    hit(eye)
                 ),
                 white,
-            ),
+            )
+        };
+        vec![
+            eye_line(Eye::Left),
+            eye_line(Eye::Right),
             (
                 format!(
-                    "joints  tilt {:+6.2}  version {:+6.2}  vergence {:+6.2} deg",
+                    "joints  t {:+6.2} vs {:+6.2} vg {:+6.2} deg",
                     q.tilt_deg, q.version_deg, q.vergence_deg
                 ),
                 white,
             ),
             (
                 format!(
-                    "command tilt {:+6.2}  version {:+6.2}  vergence {:+6.2} deg/s",
+                    "command t {:+6.2} vs {:+6.2} vg {:+6.2} deg/s",
                     v.tilt_deg_s, v.version_deg_s, v.vergence_deg_s
                 ),
                 white,
             ),
             (
                 format!(
-                    "control {:5.1} Hz  display {:5.1} Hz  frame age {:4.0} ms  fixation {:.2} m",
-                    status.control_hz,
-                    self.display_hz,
+                    "control {:5.1} Hz  display {:5.1} Hz",
+                    status.control_hz, self.display_hz
+                ),
+                white,
+            ),
+            (
+                format!(
+                    "frame age {:4.0} ms  fixation {:.2} m",
                     1000.0 * frame_age_s,
                     self.fixation_m
                 ),
                 white,
             ),
             (flags, [255, 200, 80]),
-            (KEYS.to_owned(), [160, 200, 255]),
+            (KEYS_LINES[0].to_owned(), [160, 200, 255]),
+            (KEYS_LINES[1].to_owned(), [160, 200, 255]),
         ]
     }
 
@@ -602,10 +617,8 @@ impl ApplicationHandler for App {
                         }
                         "p" => {
                             run.screenshots += 1;
-                            let path = PathBuf::from(format!(
-                                "gazexr-preview-{}.png",
-                                run.screenshots
-                            ));
+                            let path =
+                                PathBuf::from(format!("gazexr-preview-{}.png", run.screenshots));
                             if let Err(e) = run.screenshot(&path) {
                                 eprintln!("preview: {e}");
                             }
@@ -616,7 +629,10 @@ impl ApplicationHandler for App {
                 }
             }
             WindowEvent::RedrawRequested => {
-                let (w, h) = (run.window.inner_size().width, run.window.inner_size().height);
+                let (w, h) = (
+                    run.window.inner_size().width,
+                    run.window.inner_size().height,
+                );
                 if w == 0 || h == 0 {
                     return; // minimised: skip frames
                 }

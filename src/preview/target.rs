@@ -42,7 +42,9 @@ impl WindowTarget {
             .ok_or_else(|| TargetError::Other("the window surface offers no format".into()))?;
         let mut config = surface
             .get_default_config(&gpu.adapter, width.max(1), height.max(1))
-            .ok_or_else(|| TargetError::Other("the adapter cannot present to this window".into()))?;
+            .ok_or_else(|| {
+                TargetError::Other("the adapter cannot present to this window".into())
+            })?;
         config.format = format;
         config.present_mode = wgpu::PresentMode::Fifo;
         config.desired_maximum_frame_latency = 2;
