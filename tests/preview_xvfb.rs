@@ -29,7 +29,14 @@ struct Xvfb {
 
 impl Drop for Xvfb {
     fn drop(&mut self) {
-        let _ = self.child.kill();
+        // SIGTERM lets Xvfb remove its lock file and socket.
+        let terminated = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .is_ok_and(|s| s.success());
+        if !terminated {
+            let _ = self.child.kill();
+        }
         let _ = self.child.wait();
     }
 }
@@ -356,14 +363,21 @@ fn pointer_leaving_the_window_is_a_lost_tracker() {
             "--trace",
             trace.to_str().unwrap(),
             "--exit-after-s",
-            "6",
+            "5",
         ],
         &log,
     );
     let (px, py) = left_view_pixel(18.0, 0.0);
     sleep(Duration::from_millis(500));
     move_pointer(&x.display, &window, px, py);
-    sleep(Duration::from_millis(1500));
+    // Leave once the trace shows the eyes moving (the trace is written as
+    // the loop runs), and a little later, well before they arrive.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !std::fs::read_to_string(&trace).is_ok_and(|t| t.contains(r#""left":"move""#)) {
+        assert!(Instant::now() < deadline, "the eyes never started to move");
+        sleep(Duration::from_millis(50));
+    }
+    sleep(Duration::from_millis(400));
     // Out of the 640×360 window, onto the bare root window.
     xdotool(&x.display, &["mousemove", "1200", "700"]).expect("xdotool mousemove failed");
     wait_exit(child, &log);

@@ -548,6 +548,9 @@ impl ApplicationHandler for App {
             Ok(running) => {
                 running.window.request_redraw();
                 self.state = Some(running);
+                // The clock's zero (trace times, --exit-after-s): the
+                // control loop's start, once the window and GPU are ready.
+                self.start = Instant::now();
                 if let Err(e) = self.start_control() {
                     self.fail(event_loop, e);
                 }
