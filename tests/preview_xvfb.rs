@@ -90,19 +90,20 @@ fn xvfb_or_skip(test: &str, slot: u32) -> Option<Xvfb> {
             child,
             display: format!(":{n}"),
         };
-        let deadline = Instant::now() + Duration::from_secs(20);
+        // Ready once a client gets an answer from it (a socket file alone
+        // does not mean it accepts connections yet).
+        let deadline = Instant::now() + Duration::from_secs(30);
         while Instant::now() < deadline {
-            if socket.exists() {
+            if let Ok(Some(_)) = server.child.try_wait() {
+                break; // lost the race for this number
+            }
+            if socket.exists() && xdotool(&server.display, &["getmouselocation"]).is_some() {
                 // Ours only if our server is still running (it quits when
                 // another one already holds the number).
-                sleep(Duration::from_millis(300));
                 if let Ok(None) = server.child.try_wait() {
                     return Some(server);
                 }
                 break;
-            }
-            if let Ok(Some(_)) = server.child.try_wait() {
-                break; // lost the race for this number
             }
             sleep(Duration::from_millis(50));
         }
