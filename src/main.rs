@@ -34,6 +34,7 @@ enum Command {
     Snapshot(cli_snapshot::SnapshotArgs),
     Bench(cli::bench::BenchArgs),
     Preview(cli::preview::PreviewArgs),
+    Headset(cli::headset::HeadsetArgs),
 }
 
 fn main() {
@@ -45,6 +46,7 @@ fn main() {
         Command::Snapshot(args) => cli_snapshot::run_snapshot(args),
         Command::Bench(args) => cli::bench::run(args),
         Command::Preview(args) => cli::preview::run(args),
+        Command::Headset(args) => cli::headset::run(args),
     };
     if let Err(error) = result {
         eprintln!("gazexr: error: {error:#}");

@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod config;
 pub mod preview;
+pub mod headset;
 pub mod replay;
 pub mod sim;
 
