@@ -2,8 +2,8 @@
 
 pub mod bench;
 pub mod config;
-pub mod preview;
 pub mod headset;
+pub mod preview;
 pub mod replay;
 pub mod sim;
 
