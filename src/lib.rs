@@ -11,6 +11,7 @@ pub mod gaze;
 pub mod gpu;
 pub mod headset;
 pub mod plot;
+pub mod preview;
 pub mod replay;
 pub mod robot;
 pub mod scenario;

@@ -32,6 +32,7 @@ enum Command {
     Config(cli::config::ConfigArgs),
     Snapshot(cli::snapshot::SnapshotArgs),
     Bench(cli::bench::BenchArgs),
+    Preview(cli::preview::PreviewArgs),
     Headset(cli::headset::HeadsetArgs),
 }
 
@@ -43,6 +44,7 @@ fn main() {
         Command::Config(args) => cli::config::run(args),
         Command::Snapshot(args) => cli::snapshot::run_snapshot(args),
         Command::Bench(args) => cli::bench::run(args),
+        Command::Preview(args) => cli::preview::run(args),
         Command::Headset(args) => cli::headset::run(args),
     };
     if let Err(error) = result {

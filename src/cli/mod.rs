@@ -3,6 +3,7 @@
 pub mod bench;
 pub mod config;
 pub mod headset;
+pub mod preview;
 pub mod replay;
 pub mod sim;
 pub mod snapshot;
