@@ -10,7 +10,6 @@
 
 pub mod bench;
 pub mod layers;
-pub mod surface;
 pub mod target;
 
 use std::collections::HashMap;
@@ -22,7 +21,6 @@ use crate::gpu::Gpu;
 pub use layers::{
     camera_quads, headset_views, EyeVisibility, Fov, QuadLayer, Space, TextureId, View,
 };
-pub use surface::{SurfaceTarget, WindowLayout};
 pub use target::{
     Layout, OffscreenTarget, Readback, RenderTarget, TargetError, TargetFrame, TargetPass,
     ViewportPx, TARGET_FORMAT,
