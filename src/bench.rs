@@ -153,17 +153,7 @@ pub fn tick_inputs() -> (GazeSample, JointAngles) {
 /// Median of 21 batches of 20 000 ticks, in ns per tick.
 fn time_controller_tick(config: &Config) -> f64 {
     let mut controller = Controller::new(config.control_params(), config.rig());
-    let gaze = Stereo::new(
-        Some(Ray::new(
-            DVec3::new(-0.032, 0.0, 0.0),
-            DVec3::new(0.2, 0.1, -1.0),
-        )),
-        Some(Ray::new(
-            DVec3::new(0.032, 0.0, 0.0),
-            DVec3::new(0.18, 0.1, -1.0),
-        )),
-    );
-    let measured = JointAngles::new(3.0, -5.0, 2.0);
+    let (gaze, measured) = tick_inputs();
     let batch = 20_000;
     let mut t_s = 0.0;
     let mut samples: Vec<f64> = (0..21)

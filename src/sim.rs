@@ -12,7 +12,7 @@ use crate::config::{Config, PoseFrom};
 use crate::control_loop::ControlLoop;
 use crate::core::{DeadZoneState, Eye, JointAngles, Stereo, StereoRig};
 use crate::gaze::ShownFrame;
-use crate::robot::sim::{SimHead, SimParams};
+use crate::robot::sim::SimHead;
 use crate::robot::{Robot, RobotError};
 use crate::scenario::{target_direction, Scenario, SimulatedOperator};
 use crate::trace::TraceRecord;
@@ -165,7 +165,7 @@ pub fn run(
     observer: &mut dyn FnMut(&DisplayEvent),
 ) -> Result<SimOutcome, RobotError> {
     let rig = config.rig();
-    let head = SimHead::new(SimParams::from(&config.sim), JointAngles::default());
+    let head = SimHead::new(&config.sim, JointAngles::default());
     let mut control = ControlLoop::new(config, head);
     let mut operator = SimulatedOperator::new(scenario.clone(), rig, config.headset.ipd_m);
     let markers = world_lock_markers();

@@ -664,21 +664,7 @@ fn headset_on_monado() {
     assert!(run.frames.iter().all(|f| f["gaze_source"] == "scenario"));
 
     // The validation layer ran and found nothing wrong.
-    assert!(
-        run.validation
-            .contains("Core Validation Layer is initialized"),
-        "validation layer did not run"
-    );
-    let errors: Vec<&str> = run
-        .validation
-        .lines()
-        .filter(|l| l.contains("VALID_ERROR"))
-        .collect();
-    assert!(
-        errors.is_empty(),
-        "core validation errors:\n{}",
-        errors.join("\n")
-    );
+    no_validation_errors(&run);
 
     // Every xrEndFrame the runtime got, and the VIEW spaces the quads must be in.
     let calls = dump_calls(&run.dump);

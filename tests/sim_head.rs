@@ -1,11 +1,11 @@
 //! The simulated head: first-order response, limits, watchdog, delays.
 
 use gazexr::config::Config;
-use gazexr::robot::sim::{SimHead, SimParams};
+use gazexr::robot::sim::SimHead;
 use gazexr::robot::{JointAngles, JointVelocities, Robot};
 
 fn head(config: &Config) -> SimHead {
-    SimHead::new(SimParams::from(&config.sim), JointAngles::default())
+    SimHead::new(&config.sim, JointAngles::default())
 }
 
 /// Commands `v` every 10 ms from 0 to `until_s`.

@@ -5,7 +5,7 @@
 use gazexr::config::{Config, PoseFrom};
 use gazexr::control_loop::FramePoser;
 use gazexr::core::{Eye, JointAngles, JointVelocities};
-use gazexr::robot::sim::{SimHead, SimParams};
+use gazexr::robot::sim::SimHead;
 use gazexr::robot::Robot;
 use gazexr::sim::{world_lock_errors_deg, world_lock_markers};
 
@@ -18,10 +18,7 @@ fn sweep(pose_from: PoseFrom, encoder_delay_s: f64) -> Vec<(f64, f64, f64)> {
     config.sim.encoder_delay_s = encoder_delay_s;
     let vmax = config.control.max_velocity_deg_s;
     let rig = config.rig();
-    let mut head = SimHead::new(
-        SimParams::from(&config.sim),
-        JointAngles::new(5.0, -25.0, 4.0),
-    );
+    let mut head = SimHead::new(&config.sim, JointAngles::new(5.0, -25.0, 4.0));
     let mut poser = FramePoser::new(pose_from);
     let markers = world_lock_markers();
     let mut out = Vec::new();

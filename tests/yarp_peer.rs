@@ -13,7 +13,7 @@ use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use gazexr::yarp::camera::{CameraClient, Transport};
+use gazexr::yarp::camera::{CameraClient, Frame, Transport};
 use gazexr::yarp::controlboard::{ControlBoardClient, ControlBoardConfig, EyeLink, LinkState};
 use gazexr::yarp::name::NameServer;
 
@@ -222,29 +222,40 @@ fn grid_rg(x: u32, y: u32, w: u32, h: u32) -> (u8, u8) {
     (r, g)
 }
 
+/// Connects to a camera port and collects at least `n` frames (10 s at most).
+fn camera_frames(
+    ns: &NameServer,
+    port: &str,
+    local: &str,
+    transport: Transport,
+    n: usize,
+) -> Vec<Frame> {
+    let localhost = "127.0.0.1".parse().unwrap();
+    let mut cam = CameraClient::open(ns, port, local, transport, localhost).unwrap();
+    let mut frames = Vec::new();
+    let t0 = Instant::now();
+    while frames.len() < n && t0.elapsed() < Duration::from_secs(10) {
+        frames.extend(cam.wait(Duration::from_secs(1)));
+    }
+    assert!(
+        frames.len() >= n,
+        "got {} frames: {:?}",
+        frames.len(),
+        cam.last_error
+    );
+    frames
+}
+
 #[test]
 fn raw_images_arrive_with_true_size_content_and_stamps() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
     let Some(ns) = network() else { return };
-    let localhost = "127.0.0.1".parse().unwrap();
-    let mut cam = CameraClient::open(
+    let frames = camera_frames(
         &ns,
         "/icub/cam/left",
         "/gazexr/test_cam/left:i",
         Transport::Tcp,
-        localhost,
-    )
-    .unwrap();
-    let mut frames = Vec::new();
-    let t0 = Instant::now();
-    while frames.len() < 3 && t0.elapsed() < Duration::from_secs(10) {
-        frames.extend(cam.wait(Duration::from_secs(1)));
-    }
-    assert!(
-        frames.len() >= 3,
-        "got {} frames: {:?}",
-        frames.len(),
-        cam.last_error
+        3,
     );
     let now = SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -285,25 +296,12 @@ fn raw_images_arrive_with_true_size_content_and_stamps() {
 fn mjpeg_images_arrive_decoded_with_stamps() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
     let Some(ns) = network() else { return };
-    let localhost = "127.0.0.1".parse().unwrap();
-    let mut cam = CameraClient::open(
+    let frames = camera_frames(
         &ns,
         "/icub/cam/right",
         "/gazexr/test_cam/right:i",
         Transport::Mjpeg,
-        localhost,
-    )
-    .unwrap();
-    let mut frames = Vec::new();
-    let t0 = Instant::now();
-    while frames.len() < 2 && t0.elapsed() < Duration::from_secs(10) {
-        frames.extend(cam.wait(Duration::from_secs(1)));
-    }
-    assert!(
-        frames.len() >= 2,
-        "got {} frames: {:?}",
-        frames.len(),
-        cam.last_error
+        2,
     );
     let now = SystemTime::now()
         .duration_since(UNIX_EPOCH)

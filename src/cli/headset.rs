@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use anyhow::{bail, Context};
 use gazexr::core::JointAngles;
 use gazexr::headset::{FallbackGaze, HeadsetOptions};
-use gazexr::robot::sim::{SimHead, SimParams};
+use gazexr::robot::sim::SimHead;
 use gazexr::scenario::Scenario;
 
 /// Show the robot's two camera images in an OpenXR headset and move its eyes by looking.
@@ -82,7 +82,7 @@ pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
     let fallback = parse_gaze(&args.gaze)?;
     let trace = open_output(&args.trace)?;
     let frame_log = open_output(&args.frame_log)?;
-    let robot = SimHead::new(SimParams::from(&config.sim), JointAngles::default());
+    let robot = SimHead::new(&config.sim, JointAngles::default());
     let stop = gazexr::xr::StopFlag::new();
     stop.install_signal_handler()?;
     let save_quads = match &args.save_quads {

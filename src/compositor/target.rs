@@ -20,10 +20,6 @@ pub const TARGET_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8UnormSr
 pub enum TargetError {
     #[error("render target lost: {0}")]
     Lost(String),
-    /// Not ready this time (window occluded, swapchain timeout, surface
-    /// just reconfigured): skip the frame and try the next one.
-    #[error("render target not ready: {0}")]
-    Skip(String),
     #[error("render target: {0}")]
     Other(String),
     #[error(transparent)]

@@ -15,7 +15,7 @@ use crate::config::Config;
 use crate::control_loop::ControlLoop;
 use crate::core::{GazeSample, JointAngles, Ray, Stereo, TickOutput};
 use crate::gaze::{GazeSource, ShownFrame};
-use crate::robot::sim::{SimHead, SimParams};
+use crate::robot::sim::SimHead;
 use crate::robot::Robot;
 
 /// What the display thread asks of the control thread.
@@ -98,7 +98,7 @@ fn new_trace_path() -> PathBuf {
 /// trace. `start` is the clock's zero (shared with the display thread).
 pub fn run(config: Config, shared: Arc<Mutex<Shared>>, start: Instant, trace: Option<PathBuf>) {
     let period_s = config.control.period_s;
-    let head = SimHead::new(SimParams::from(&config.sim), JointAngles::default());
+    let head = SimHead::new(&config.sim, JointAngles::default());
     let mut lp = ControlLoop::new(&config, head);
     let mut recorder = None;
     let mut error = None;

@@ -20,35 +20,10 @@ const STEP_S: f64 = 0.001;
 const HISTORY_S: f64 = 2.0;
 
 #[derive(Debug, Clone)]
-pub struct SimParams {
-    pub time_constant_s: f64,
-    pub watchdog_s: f64,
-    pub encoder_delay_s: f64,
-    pub command_delay_s: f64,
-    pub camera_rate_hz: f64,
-    pub video_delay_s: f64,
-    pub video_jitter_s: f64,
-    pub hard_limits: JointLimits,
-}
-
-impl From<&SimConfig> for SimParams {
-    fn from(c: &SimConfig) -> Self {
-        Self {
-            time_constant_s: c.joint_time_constant_s,
-            watchdog_s: c.watchdog_s,
-            encoder_delay_s: c.encoder_delay_s,
-            command_delay_s: c.command_delay_s,
-            camera_rate_hz: c.camera_rate_hz,
-            video_delay_s: c.video_delay_s,
-            video_jitter_s: c.video_jitter_s,
-            hard_limits: c.hard_limits.to_joint_limits(),
-        }
-    }
-}
-
-#[derive(Debug, Clone)]
 pub struct SimHead {
-    params: SimParams,
+    params: SimConfig,
+    /// `params.hard_limits`, as the joints use them.
+    hard_limits: JointLimits,
     t_s: f64,
     angles: [f64; 3],
     velocity_deg_s: [f64; 3],
@@ -66,13 +41,15 @@ pub struct SimHead {
 
 impl SimHead {
     /// A head at rest at `initial`, as if it had been there for a while.
-    pub fn new(params: SimParams, initial: JointAngles) -> Self {
-        let initial = params.hard_limits.clamp(initial);
+    pub fn new(params: &SimConfig, initial: JointAngles) -> Self {
+        let hard_limits = params.hard_limits.to_joint_limits();
+        let initial = hard_limits.clamp(initial);
         let mut truth = EncoderHistory::new(HISTORY_S);
         truth.push(-HISTORY_S, initial);
         truth.push(0.0, initial);
         Self {
-            params,
+            params: params.clone(),
+            hard_limits,
             t_s: 0.0,
             angles: initial.as_array(),
             velocity_deg_s: [0.0; 3],
@@ -101,13 +78,13 @@ impl SimHead {
             .map_or(self.true_angles(), |(angles, _)| angles)
     }
 
-    pub fn params(&self) -> &SimParams {
+    pub fn params(&self) -> &SimConfig {
         &self.params
     }
 
     /// Moves the head instantly (the operator's "re-centre"), at rest.
     pub fn reset_to(&mut self, angles: JointAngles) {
-        let angles = self.params.hard_limits.clamp(angles);
+        let angles = self.hard_limits.clamp(angles);
         self.angles = angles.as_array();
         self.velocity_deg_s = [0.0; 3];
         self.target_deg_s = [0.0; 3];
@@ -153,8 +130,8 @@ impl SimHead {
     /// Exact first-order step toward the target velocity over `h`, then
     /// the hard stops.
     fn integrate(&mut self, h: f64) {
-        let tau = self.params.time_constant_s;
-        let limits = self.params.hard_limits.as_array();
+        let tau = self.params.joint_time_constant_s;
+        let limits = self.hard_limits.as_array();
         for (i, [lo, hi]) in limits.into_iter().enumerate() {
             let (v0, target) = (self.velocity_deg_s[i], self.target_deg_s[i]);
             let (v1, moved) = if tau > 0.0 {
