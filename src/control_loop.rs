@@ -57,23 +57,12 @@ impl FramePoser {
         self.frames[eye].as_ref()
     }
 
-    /// The joint angles a frame captured at `capture_t_s` is posed from.
-    pub fn pose_angles(&mut self, capture_t_s: f64) -> Option<(JointAngles, Lookup)> {
-        match self.pose_from {
-            PoseFrom::Capture => self.history.at(capture_t_s),
-            PoseFrom::Latest => self
-                .history
-                .newest()
-                .map(|(_, angles)| (angles, Lookup::Interpolated)),
-        }
-    }
-
     /// What each eye shows now.
     pub fn shown(&mut self) -> Stereo<Option<ShownFrame>> {
-        let frames = self.frames.clone();
-        frames.map(|_, frame| {
-            let frame = frame.as_ref()?;
-            let (pose, _) = self.pose_angles(frame.capture_t_s)?;
+        let (frames, history, pose_from) = (&self.frames, &mut self.history, self.pose_from);
+        Stereo::from_fn(|eye| {
+            let frame = frames[eye].as_ref()?;
+            let (pose, _) = pose_angles(history, pose_from, frame.capture_t_s)?;
             Some(ShownFrame {
                 capture_t_s: frame.capture_t_s,
                 arrival_t_s: frame.arrival_t_s,
@@ -81,6 +70,20 @@ impl FramePoser {
                 pose,
             })
         })
+    }
+}
+
+/// The joint angles a frame captured at `capture_t_s` is posed from.
+fn pose_angles(
+    history: &mut EncoderHistory,
+    pose_from: PoseFrom,
+    capture_t_s: f64,
+) -> Option<(JointAngles, Lookup)> {
+    match pose_from {
+        PoseFrom::Capture => history.at(capture_t_s),
+        PoseFrom::Latest => history
+            .newest()
+            .map(|(_, angles)| (angles, Lookup::Interpolated)),
     }
 }
 
