@@ -320,8 +320,22 @@ fn mjpeg_images_arrive_decoded_with_stamps() {
         );
         let (w, h) = (f.image.width_px, f.image.height_px);
         assert_eq!((w, h), (160, 120));
+        // The grabber marks one row bright blue; JPEG's chroma subsampling and
+        // 8x8 blocks smear it into red and green nearby, so skip its block rows.
+        let blue_of_row = |y: u32| {
+            (0..w)
+                .map(|x| f.image.pixel(x, y).unwrap()[2] as u32)
+                .sum::<u32>()
+                / w
+        };
+        let mark_y = (0..h)
+            .max_by_key(|&y| blue_of_row(y))
+            .filter(|&y| blue_of_row(y) > 128);
         // JPEG is lossy: compare the smooth gradient loosely, away from edges.
         for y in (8..h - 8).step_by(9) {
+            if mark_y.is_some_and(|m| m.abs_diff(y) <= 8) {
+                continue;
+            }
             for x in (8..w - 8).step_by(9) {
                 let [r, g, _] = f.image.pixel(x, y).unwrap();
                 let (er, eg) = grid_rg(x, y, w, h);
