@@ -418,6 +418,12 @@ pub struct RobotConfig {
     pub listen_host: String,
     /// Encoders older than this mean a lost link: stop commanding, reconnect.
     pub stale_after_s: f64,
+    /// The port `gazexr robot` takes the operator's gaze on, and that a
+    /// viewer with `--controller remote` sends it to.
+    pub gaze_port: String,
+    /// A gaze message whose stamp is older than this (after the link's
+    /// fastest delivery) counts as no gaze.
+    pub gaze_stale_after_s: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -479,6 +485,7 @@ impl RobotConfig {
             port("robot.cameras.stereo", s)?;
         }
         port("robot.local_prefix", &self.local_prefix)?;
+        port("robot.gaze_port", &self.gaze_port)?;
         for (field, name) in [
             ("robot.joints.tilt", &self.joints.tilt),
             ("robot.joints.version", &self.joints.version),
@@ -505,6 +512,7 @@ impl RobotConfig {
                 return Err(field_error("robot.name_server.port", "must be > 0"));
             }
         }
-        positive("robot.stale_after_s", self.stale_after_s)
+        positive("robot.stale_after_s", self.stale_after_s)?;
+        positive("robot.gaze_stale_after_s", self.gaze_stale_after_s)
     }
 }

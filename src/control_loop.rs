@@ -4,7 +4,9 @@
 //! the tick. Only its ends (robot, gaze source) change between uses.
 
 use crate::config::{Config, PoseFrom};
-use crate::core::{Controller, EncoderHistory, JointAngles, Lookup, Stereo, TickOutput};
+use crate::core::{
+    Controller, EncoderHistory, JointAngles, JointLimits, Lookup, Stereo, TickOutput,
+};
 use crate::gaze::{GazeSource, ShownFrame};
 use crate::robot::{CameraFrame, EncoderReading, Robot, RobotError};
 use crate::trace::TraceRecord;
@@ -73,6 +75,26 @@ impl FramePoser {
     }
 }
 
+impl FramePoser {
+    /// What each eye shows, where an eye without any frame is taken to show
+    /// one captured at the newest encoder reading: for a controller without
+    /// cameras (`gazexr robot`) driven by a scripted operator.
+    pub fn shown_or_newest(&mut self) -> Stereo<Option<ShownFrame>> {
+        let mut shown = self.shown();
+        if let Some((t_s, angles)) = self.history.newest() {
+            for eye in crate::core::Eye::BOTH {
+                shown[eye].get_or_insert(ShownFrame {
+                    capture_t_s: t_s,
+                    arrival_t_s: t_s,
+                    content: angles,
+                    pose: angles,
+                });
+            }
+        }
+        shown
+    }
+}
+
 /// The joint angles a frame captured at `capture_t_s` is posed from.
 fn pose_angles(
     history: &mut EncoderHistory,
@@ -92,7 +114,11 @@ pub struct ControlLoop<R: Robot> {
     pub controller: Controller,
     pub robot: R,
     pub poser: FramePoser,
+    /// Eyes without camera frames see the newest encoders' view
+    /// ([`FramePoser::shown_or_newest`]).
+    pub frames_from_encoders: bool,
     last_measured: Option<JointAngles>,
+    configured_limits: JointLimits,
 }
 
 impl<R: Robot> ControlLoop<R> {
@@ -101,7 +127,9 @@ impl<R: Robot> ControlLoop<R> {
             controller: Controller::new(config.control_params(), config.rig()),
             robot,
             poser: FramePoser::new(config.display.pose_from),
+            frames_from_encoders: false,
             last_measured: None,
+            configured_limits: config.limits(),
         }
     }
 
@@ -114,6 +142,11 @@ impl<R: Robot> ControlLoop<R> {
             self.poser.push_encoders(&reading);
             self.last_measured = Some(reading.angles);
         }
+        // The robot may report tighter bounds once (re)connected.
+        let limits = self.robot.limits_within(self.configured_limits);
+        if limits != self.controller.params().limits {
+            self.controller.set_limits(limits);
+        }
         Ok(())
     }
 
@@ -125,7 +158,11 @@ impl<R: Robot> ControlLoop<R> {
         gaze_source: &mut dyn GazeSource,
     ) -> Result<(TraceRecord, TickOutput), RobotError> {
         self.receive(t_s)?;
-        let shown = self.poser.shown();
+        let shown = if self.frames_from_encoders {
+            self.poser.shown_or_newest()
+        } else {
+            self.poser.shown()
+        };
         let gaze = gaze_source.sample(t_s, &shown);
         let measured = self.last_measured.unwrap_or_default();
         let mut out = self.controller.tick(t_s, &gaze, &measured);

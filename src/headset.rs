@@ -24,6 +24,7 @@ use crate::config::Config;
 use crate::control_loop::ControlLoop;
 use crate::core::{Eye, GazeSample, JointAngles, JointVelocities, Ray, Stereo, StereoRig};
 use crate::gaze::{GazeSource, ReplayGaze, ShownFrame};
+use crate::gaze_link::{unix_now_s, GazeSender};
 use crate::robot::Robot;
 use crate::scenario::{Scenario, SimulatedOperator};
 use crate::simcam::{build_panorama, SimCameras};
@@ -162,6 +163,9 @@ pub struct HeadsetLoop<R: Robot> {
     quads: Vec<(Eye, DAffine3, DVec2)>,
     /// The first write error of the trace or frame log (reported at the end).
     pub write_error: Option<std::io::Error>,
+    /// With the controller elsewhere (`gazexr robot`): where each tick's
+    /// gaze goes. The local controller then only fills the trace.
+    pub gaze_sender: Option<GazeSender>,
 }
 
 impl<R: Robot> HeadsetLoop<R> {
@@ -204,6 +208,7 @@ impl<R: Robot> HeadsetLoop<R> {
             save_quads: None,
             quads: Vec::new(),
             write_error: None,
+            gaze_sender: None,
         }
     }
 
@@ -257,6 +262,9 @@ impl<R: Robot> HeadsetLoop<R> {
                 .control
                 .tick(t_s, source)
                 .map_err(|e| XrError::App(format!("robot: {e}")))?;
+            if let Some(sender) = self.gaze_sender.as_mut() {
+                sender.send(&record.gaze_sample(), unix_now_s());
+            }
             record.extra = Some(serde_json::json!({ "headset": stats }));
             Self::write_line(&mut self.trace, &mut self.write_error, &record.to_line());
             ticks += 1;
@@ -565,6 +573,10 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
 
     fn paused(&mut self) {
         self.pending = None;
+        if let Some(sender) = self.gaze_sender.as_mut() {
+            // No gaze: the remote controller holds the eyes.
+            sender.send(&Stereo::new(None, None), unix_now_s());
+        }
         let now = self.now_s();
         // Best effort: a robot that cannot take the stop says so on the next tick.
         let _ = self
@@ -588,16 +600,19 @@ pub struct HeadsetOptions {
 }
 
 /// Runs the headset loop on `robot` until the session exits, the frame count
-/// is reached or `stop` is requested; the robot is stopped at the end.
+/// is reached or `stop` is requested; the robot is stopped at the end. With
+/// a `gaze_sender` the controller runs elsewhere and gets each tick's gaze.
 pub fn run_headset<R: Robot>(
     config: &Config,
     robot: R,
     opts: HeadsetOptions,
     trace: Option<Box<dyn Write>>,
     frame_log: Option<Box<dyn Write>>,
+    gaze_sender: Option<GazeSender>,
     stop: &xr::StopFlag,
 ) -> Result<xr::RunSummary, XrError> {
     let mut app = HeadsetLoop::new(config, robot, opts.fallback, trace, frame_log);
+    app.gaze_sender = gaze_sender;
     app.save_quads = opts.save_quads.as_ref().map(|(_, dir)| dir.clone());
     let run_opts = xr::RunOptions {
         exit_after_frames: opts.exit_after_frames,

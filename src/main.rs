@@ -34,9 +34,11 @@ enum Command {
     Bench(cli::bench::BenchArgs),
     Preview(cli::preview::PreviewArgs),
     Headset(cli::headset::HeadsetArgs),
+    Robot(cli::robot::RobotArgs),
 }
 
 fn main() {
+    init_logging();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Sim(args) => cli::sim::run(args),
@@ -46,9 +48,26 @@ fn main() {
         Command::Bench(args) => cli::bench::run(args),
         Command::Preview(args) => cli::preview::run(args),
         Command::Headset(args) => cli::headset::run(args),
+        Command::Robot(args) => cli::robot::run(args),
     };
     if let Err(error) = result {
         eprintln!("gazexr: error: {error:#}");
         std::process::exit(cli::exit_code(&error));
     }
+}
+
+/// Library warnings (a dropped YARP connection, a lost link) go to stderr;
+/// `RUST_LOG` picks other levels.
+fn init_logging() {
+    use std::io::Write;
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("warn,gazexr=info"))
+        .format(|buf, record| {
+            writeln!(
+                buf,
+                "gazexr: {}: {}",
+                record.level().as_str().to_lowercase(),
+                record.args()
+            )
+        })
+        .init();
 }

@@ -795,3 +795,223 @@ fn headset_on_monado() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+// ---------------------------------------------------------------------------
+// The real robot's two ends: `gazexr robot` next to the (fake, YARP 3.5) head,
+// `gazexr headset --robot yarp --controller remote` in the Monado root as the
+// operator's viewer, talking over the gaze port.
+
+#[path = "yarp_common/mod.rs"]
+mod yarp_common;
+
+/// The YARP network of `.ci/yarp.sh start` is up (else skip, or fail under CI).
+fn yarp_ready(name: &str) -> bool {
+    let up = std::env::var_os("GAZEXR_YARP_RUN").is_some()
+        && std::env::var_os("YARP_CONFIG_HOME").is_some();
+    if !up {
+        let why = "no YARP network (`.ci/yarp.sh start`, then source its env file)";
+        if std::env::var_os("CI").is_some() {
+            panic!("CI: {why}");
+        }
+        eprintln!("skipping {name}: {why}");
+    }
+    up
+}
+
+#[test]
+fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_robot() {
+    use yarp_common::{grid_rg, name_server_address, reset_head_modes, yarp_encoders, yarp_mode};
+    let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
+    let name = "headset-yarp";
+    if !yarp_ready(name) {
+        return;
+    }
+    let Some((dir, _)) = prepare(name) else {
+        return;
+    };
+    reset_head_modes();
+    // The fake cameras: 320x240 and 160x120, the same field of view.
+    let (host, port) = name_server_address();
+    let config = dir.join("robot.json");
+    std::fs::write(
+        &config,
+        format!(
+            r#"{{"robot": {{"kind": "yarp", "name_server": {{"host": "{host}", "port": {port}}}}},
+                "cameras": {{"left": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}},
+                            "right": {{"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}}}}}}"#
+        ),
+    )
+    .expect("config");
+    let scenario = dir.join("up-left.json");
+    std::fs::write(
+        &scenario,
+        r#"{"duration_s": 60.0, "fixations": [{"t_s": 0.0, "azimuth_deg": 10.0, "elevation_deg": 6.0}]}"#,
+    )
+    .expect("scenario");
+    let robot_trace = dir.join("robot.jsonl");
+    let robot_log = dir.join("robot.txt");
+    let mut robot = Command::new(env!("CARGO_BIN_EXE_gazexr"))
+        .args(["robot", "--quiet", "--exit-after-s", "200", "--config"])
+        .arg(&config)
+        .arg("--trace")
+        .arg(&robot_trace)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&robot_log).expect("robot log"))
+        .spawn()
+        .expect("gazexr robot");
+
+    let quads_dir = dir.join("quads");
+    std::fs::create_dir_all(&quads_dir).expect("quads dir");
+    let save_quads = format!("150:{}", quads_dir.display());
+    let config_arg = config.display().to_string();
+    let run = run_headset(
+        &dir,
+        &scenario,
+        FRAMES,
+        &[
+            "--config",
+            &config_arg,
+            "--robot",
+            "yarp",
+            "--controller",
+            "remote",
+            "--save-quads",
+            &save_quads,
+        ],
+        None,
+    );
+    // Ctrl-C ends the controller: zero velocities, modes put back.
+    // SAFETY: kill has no memory preconditions; the pid is our own child.
+    assert_eq!(unsafe { libc_kill(robot.id() as i32, SIGINT) }, 0);
+    let robot_status = robot.wait().expect("wait for gazexr robot");
+    let robot_stderr = std::fs::read_to_string(&robot_log).unwrap_or_default();
+    assert!(
+        run.status.success(),
+        "gazexr headset exit {:?}; log:\n{}",
+        run.status,
+        run.stderr
+    );
+    assert!(
+        robot_status.success(),
+        "gazexr robot: {robot_status}\n{robot_stderr}"
+    );
+    for j in 3..6 {
+        assert_eq!(
+            yarp_mode(j),
+            "pos",
+            "axis {j}: the controller put its mode back"
+        );
+    }
+    let encoders = yarp_encoders();
+
+    // The viewer showed the robot's images: read back from the swapchains, at
+    // the cameras' own sizes, with the grabber's pattern.
+    for (eye, (w, h)) in [("left", (320, 240)), ("right", (160, 120))] {
+        let path = quads_dir.join(format!("quad-{eye}.png"));
+        let img = image::open(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .to_rgba8();
+        assert_eq!(img.dimensions(), (w, h), "{eye}");
+        let mut checked = 0;
+        for y in (0..h).step_by(7) {
+            let row_blue = (0..w).filter(|&x| img.get_pixel(x, y)[2] > 128).count();
+            if row_blue > 0 {
+                continue; // the grabber's moving blue row
+            }
+            for x in (0..w).step_by(11) {
+                let p = img.get_pixel(x, y);
+                let (r, g) = grid_rg(x, y, w, h);
+                assert!(
+                    (p[0] as i32 - r as i32).abs() <= 2 && (p[1] as i32 - g as i32).abs() <= 2,
+                    "{eye} quad pixel ({x},{y}) = {p:?}, the grabber sent ({r},{g})"
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 100, "{eye}: only {checked} pixels checked");
+    }
+
+    // Every quad was posed by eq. 2 from the angles the frame log names; the
+    // shown frames came from the robot (a capture time, an age).
+    let rig = Rig {
+        depth_m: -0.8,
+        icd_m: 0.068,
+        cameras: [
+            Camera {
+                w: 320.0,
+                h: 240.0,
+                fx: 227.0,
+                fy: 227.0,
+                cx: 160.0,
+                cy: 120.0,
+            },
+            Camera {
+                w: 160.0,
+                h: 120.0,
+                fx: 113.5,
+                fy: 113.5,
+                cx: 80.0,
+                cy: 60.0,
+            },
+        ],
+    };
+    let calls = dump_calls(&run.dump);
+    let dumped: Vec<DumpFrame> = calls
+        .iter()
+        .filter(|(name, _)| name == "xrEndFrame")
+        .map(|(_, lines)| parse_end_frame(lines))
+        .collect();
+    let pairs = pair_frames(&run, &dumped);
+    assert!(
+        pairs.len() as u64 >= FRAMES,
+        "{} frames logged",
+        pairs.len()
+    );
+    for (record, d) in &pairs {
+        check_quads(&rig, record, d);
+    }
+    let with_frames = run
+        .frames
+        .iter()
+        .filter(|f| f["camera_age_s"]["left"].is_number() && f["camera_age_s"]["right"].is_number())
+        .count();
+    assert!(
+        with_frames > 200,
+        "only {with_frames} frames showed both cameras"
+    );
+
+    // The controller next to the robot took the viewer's gaze and moved the
+    // eyes up and to the left, where the scenario's target is.
+    let records: Vec<Value> = std::fs::read_to_string(&robot_trace)
+        .expect("robot trace")
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("trace line"))
+        .collect();
+    let fresh = records
+        .iter()
+        .filter(|r| r["extra"]["robot"]["gaze"] == "fresh")
+        .count();
+    assert!(
+        fresh > 200,
+        "only {fresh} ticks with fresh gaze:\n{robot_stderr}"
+    );
+    assert!(
+        encoders[3] > 2.0 && encoders[4] < -2.0,
+        "the eyes did not turn up-left: {encoders:?}\n{robot_stderr}"
+    );
+    let last_pose = &run.frames.last().expect("frames")["layers"][0]["pose_deg"];
+    assert!(
+        (last_pose["tilt_deg"].as_f64().unwrap() - encoders[3]).abs() < 1.0,
+        "the viewer's quads follow the robot's encoders: {last_pose} vs {encoders:?}"
+    );
+    eprintln!(
+        "headset_on_yarp: {} frames checked, {with_frames} showing both cameras; \
+         gazexr robot had fresh gaze on {fresh} of {} ticks; eyes ended at tilt {:.2}, version {:.2} deg",
+        pairs.len(),
+        records.len(),
+        encoders[3],
+        encoders[4]
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -8,6 +8,8 @@
 //! (`source $GAZEXR_YARP_RUN/env`). Without it they skip, except under CI
 //! (env `CI` set), where they fail.
 
+mod yarp_common;
+
 use std::io::Write;
 use std::process::{Command, Stdio};
 use std::sync::Mutex;
@@ -16,6 +18,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use gazexr::yarp::camera::{CameraClient, Frame, Transport};
 use gazexr::yarp::controlboard::{ControlBoardClient, ControlBoardConfig, EyeLink, LinkState};
 use gazexr::yarp::name::NameServer;
+use yarp_common::*;
 
 /// The tests share one YARP network; one of them restarts the head.
 static NETWORK: Mutex<()> = Mutex::new(());
@@ -28,92 +31,6 @@ const AXES: [&str; 6] = [
     "eyes_vers",
     "eyes_verg",
 ];
-
-/// The name server, or `None` (after saying why) when no YARP network was
-/// started for the tests.
-fn network() -> Option<NameServer> {
-    let ready = std::env::var_os("GAZEXR_YARP_RUN").is_some()
-        && std::env::var_os("YARP_CONFIG_HOME").is_some();
-    if !ready {
-        let msg = "no YARP network: run `.ci/yarp.sh install && .ci/yarp.sh start` \
-                   and `source /tmp/gazexr-yarp/env` first";
-        if std::env::var_os("CI").is_some() {
-            panic!("{msg} (CI is set, so this is a failure)");
-        }
-        eprintln!("skipping: {msg}");
-        return None;
-    }
-    Some(NameServer::from_yarp_config().expect("name server from YARP_CONFIG_HOME/yarp.conf"))
-}
-
-/// Run `yarp rpc PORT` with one command; return its reply text.
-fn yarp_rpc(port: &str, command: &str) -> String {
-    let mut child = Command::new("yarp")
-        .args(["rpc", port])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("the `yarp` tool on PATH (from the env file)");
-    child
-        .stdin
-        .take()
-        .unwrap()
-        .write_all(format!("{command}\n").as_bytes())
-        .unwrap();
-    let out = child.wait_with_output().unwrap();
-    let text = String::from_utf8_lossy(&out.stdout).into_owned();
-    text.lines()
-        .find_map(|l| l.strip_prefix("Response: "))
-        .unwrap_or_else(|| panic!("no response from yarp rpc {port} {command:?}: {text:?}"))
-        .to_string()
-}
-
-/// All six encoder positions, as `yarp rpc` reports them.
-fn yarp_encoders() -> Vec<f64> {
-    let reply = yarp_rpc("/icub/head/rpc:i", "get encs");
-    // [is] [encs] (a b c d e f) [tstamp] ...
-    let inner = reply
-        .split_once('(')
-        .and_then(|(_, r)| r.split_once(')'))
-        .map(|(l, _)| l)
-        .unwrap_or_else(|| panic!("no encoder list in {reply:?}"));
-    inner
-        .split_whitespace()
-        .map(|x| {
-            x.parse()
-                .unwrap_or_else(|_| panic!("bad number {x:?} in {reply:?}"))
-        })
-        .collect()
-}
-
-/// The control mode of axis `j`, as `yarp rpc` reports it (e.g. "vel").
-fn yarp_mode(j: usize) -> String {
-    let reply = yarp_rpc("/icub/head/rpc:i", &format!("get icmd cmod {j}"));
-    // [is] J [mode] ...
-    let words: Vec<&str> = reply.split_whitespace().collect();
-    words
-        .get(2)
-        .copied()
-        .unwrap_or_default()
-        .trim_matches(['[', ']'])
-        .to_string()
-}
-
-/// Put the eye joints back in position mode, as the head starts: a test
-/// that failed half-way may have left them in velocity mode.
-fn reset_head_modes() {
-    for j in 3..6 {
-        yarp_rpc("/icub/head/rpc:i", &format!("set icmd cmod {j} pos"));
-        assert_eq!(yarp_mode(j), "pos");
-    }
-}
-
-fn script(arg: &str) {
-    let script = std::env::var("GAZEXR_YARP_SCRIPT").expect("GAZEXR_YARP_SCRIPT");
-    let st = Command::new("bash").args([&script, arg]).status().unwrap();
-    assert!(st.success(), "{script} {arg} failed");
-}
 
 fn link(ns: &NameServer, local: &str) -> EyeLink {
     let cfg = ControlBoardConfig {
@@ -216,12 +133,6 @@ fn velocity_commands_move_the_fake_heads_encoders() {
 
 /// fakeFrameGrabber's `grid` pattern: red grows with x, green with y, blue
 /// marks one moving row.
-fn grid_rg(x: u32, y: u32, w: u32, h: u32) -> (u8, u8) {
-    let r = (0.5 + 255.0 * x as f64 / (w - 1) as f64) as u8;
-    let g = (0.5 + 255.0 * y as f64 / (h - 1) as f64) as u8;
-    (r, g)
-}
-
 /// Connects to a camera port and collects at least `n` frames (10 s at most).
 fn camera_frames(
     ns: &NameServer,

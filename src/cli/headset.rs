@@ -1,14 +1,9 @@
 //! `gazexr headset`: the headset viewer on OpenXR (the edge: arguments, files).
 
-use std::fs::File;
-use std::io::{BufReader, BufWriter, Write};
 use std::path::PathBuf;
 
 use anyhow::{bail, Context};
-use gazexr::core::JointAngles;
 use gazexr::headset::{FallbackGaze, HeadsetOptions};
-use gazexr::robot::sim::SimHead;
-use gazexr::scenario::Scenario;
 
 /// Show the robot's two camera images in an OpenXR headset and move its eyes by looking.
 ///
@@ -17,7 +12,9 @@ use gazexr::scenario::Scenario;
 /// joint angles at the frame's capture time (DESIGN §2, §5). The gaze comes from
 /// the headset's eye tracker (XR_EXT_eye_gaze_interaction) where the system has one;
 /// otherwise from the --gaze fallback. A lost runtime is retried until it is back;
-/// Ctrl-C ends the session cleanly with the eyes stopped. The robot is the simulated head.
+/// Ctrl-C ends the session cleanly with the eyes stopped. The robot is the simulated
+/// head, or with --robot yarp the real one (--controller remote: `gazexr robot` next
+/// to the robot commands the eyes, and the headset sends it the gaze).
 #[derive(clap::Args)]
 pub struct HeadsetArgs {
     /// Config file overriding the iCub3 defaults.
@@ -44,32 +41,22 @@ pub struct HeadsetArgs {
     /// new image after it) and save them as DIR/quad-left.png and DIR/quad-right.png.
     #[arg(long, value_name = "N:DIR")]
     save_quads: Option<String>,
-}
-
-fn open_output(path: &Option<PathBuf>) -> anyhow::Result<Option<Box<dyn Write>>> {
-    let Some(path) = path else { return Ok(None) };
-    super::prepare_output(path)?;
-    let file = File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(Some(Box::new(BufWriter::new(file))))
+    /// The robot: `sim` (simulated head and cameras) or `yarp` (the config's
+    /// `robot` section); default `robot.kind`.
+    #[arg(long, value_enum)]
+    robot: Option<super::RobotArg>,
+    /// With --robot yarp: `here` (this process commands the eyes) or `remote`
+    /// (`gazexr robot` does; the gaze goes to its `robot.gaze_port`).
+    #[arg(long, value_enum, default_value = "here")]
+    controller: super::ControllerArg,
 }
 
 fn parse_gaze(spec: &str) -> anyhow::Result<FallbackGaze> {
-    if spec == "openxr" {
-        return Ok(FallbackGaze::None);
-    }
-    if let Some(path) = spec.strip_prefix("scenario:") {
-        let path = PathBuf::from(path);
-        let scenario =
-            Scenario::load(&path).with_context(|| format!("bad scenario {}", path.display()))?;
-        return Ok(FallbackGaze::Scenario(scenario));
-    }
-    if let Some(path) = spec.strip_prefix("replay:") {
-        let file = File::open(path).with_context(|| format!("cannot open trace {path}"))?;
-        let records = gazexr::trace::read_trace(BufReader::new(file))
-            .with_context(|| format!("bad trace {path}"))?;
-        return Ok(FallbackGaze::Replay(records));
-    }
-    bail!("--gaze {spec:?}: expected openxr, scenario:FILE or replay:FILE")
+    Ok(match super::parse_gaze(spec, "openxr")? {
+        super::GazeSpec::Default => FallbackGaze::None,
+        super::GazeSpec::Scenario(s) => FallbackGaze::Scenario(s),
+        super::GazeSpec::Replay(r) => FallbackGaze::Replay(r),
+    })
 }
 
 pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
@@ -80,9 +67,9 @@ pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
         other => bail!("--layers {other:?}: expected quad or projection"),
     };
     let fallback = parse_gaze(&args.gaze)?;
-    let trace = open_output(&args.trace)?;
-    let frame_log = open_output(&args.frame_log)?;
-    let robot = SimHead::new(&config.sim, JointAngles::default());
+    let trace = super::open_output(&args.trace)?;
+    let frame_log = super::open_output(&args.frame_log)?;
+    let ends = super::open_robot(&config, args.robot, args.controller)?;
     let stop = gazexr::xr::StopFlag::new();
     stop.install_signal_handler()?;
     let save_quads = match &args.save_quads {
@@ -103,7 +90,15 @@ pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
         fallback,
         layers,
     };
-    let summary = gazexr::headset::run_headset(&config, robot, opts, trace, frame_log, &stop)?;
+    let summary = gazexr::headset::run_headset(
+        &config,
+        ends.robot,
+        opts,
+        trace,
+        frame_log,
+        ends.gaze_sender,
+        &stop,
+    )?;
     eprintln!(
         "gazexr headset: {} frames submitted over {} session(s), {} recovery(ies)",
         summary.frames_submitted, summary.sessions, summary.recoveries

@@ -5,15 +5,18 @@ pub mod config;
 pub mod headset;
 pub mod preview;
 pub mod replay;
+pub mod robot;
 pub mod sim;
 pub mod snapshot;
 
-use std::path::Path;
+use std::fs::File;
+use std::io::BufReader;
+use std::path::{Path, PathBuf};
 
-use anyhow::Context;
+use anyhow::{bail, Context};
 use gazexr::config::{Config, ConfigError};
-use gazexr::scenario::ScenarioError;
-use gazexr::trace::TraceError;
+use gazexr::scenario::{Scenario, ScenarioError};
+use gazexr::trace::{TraceError, TraceRecord};
 
 /// 2 for bad input a user can fix, 1 otherwise.
 pub fn exit_code(error: &anyhow::Error) -> i32 {
@@ -42,4 +45,143 @@ pub fn prepare_output(path: &Path) -> anyhow::Result<()> {
             .with_context(|| format!("cannot create folder {}", parent.display()))?;
     }
     Ok(())
+}
+
+/// A `--gaze` argument: the command's own source (`default_word`), a
+/// scenario or a recorded trace.
+pub enum GazeSpec {
+    Default,
+    Scenario(Scenario),
+    Replay(Vec<TraceRecord>),
+}
+
+pub fn parse_gaze(spec: &str, default_word: &str) -> anyhow::Result<GazeSpec> {
+    if spec == default_word {
+        return Ok(GazeSpec::Default);
+    }
+    if let Some(path) = spec.strip_prefix("scenario:") {
+        let path = PathBuf::from(path);
+        let scenario =
+            Scenario::load(&path).with_context(|| format!("bad scenario {}", path.display()))?;
+        return Ok(GazeSpec::Scenario(scenario));
+    }
+    if let Some(path) = spec.strip_prefix("replay:") {
+        let file = File::open(path).with_context(|| format!("cannot open trace {path}"))?;
+        let records = gazexr::trace::read_trace(BufReader::new(file))
+            .with_context(|| format!("bad trace {path}"))?;
+        return Ok(GazeSpec::Replay(records));
+    }
+    bail!("--gaze {spec:?}: expected {default_word}, scenario:FILE or replay:FILE")
+}
+
+/// Opens an output file (creating its folder), buffered.
+pub fn open_output(path: &Option<PathBuf>) -> anyhow::Result<Option<Box<dyn std::io::Write>>> {
+    let Some(path) = path else { return Ok(None) };
+    prepare_output(path)?;
+    let file = File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(Some(Box::new(std::io::BufWriter::new(file))))
+}
+
+/// `--robot`: which robot the viewer shows and moves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RobotArg {
+    /// The simulated head (and simulated cameras).
+    Sim,
+    /// The real robot over YARP (the config's `robot` section).
+    Yarp,
+}
+
+/// `--controller`: where the controller runs for `--robot yarp`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum ControllerArg {
+    /// In this process: it commands the robot's eyes.
+    #[default]
+    Here,
+    /// In `gazexr robot` next to the robot: this process shows the robot's
+    /// images and sends the gaze to `robot.gaze_port`.
+    Remote,
+}
+
+/// The robot a viewer drives, and where its gaze goes when the controller
+/// is elsewhere.
+pub struct RobotEnds {
+    pub robot: Box<dyn gazexr::robot::Robot>,
+    pub gaze_sender: Option<gazexr::gaze_link::GazeSender>,
+}
+
+/// Opens the robot for a viewer (`--robot`, default `robot.kind`).
+pub fn open_robot(
+    config: &Config,
+    robot: Option<RobotArg>,
+    controller: ControllerArg,
+) -> anyhow::Result<RobotEnds> {
+    use gazexr::config::RobotKind;
+    use gazexr::robot::yarp::{
+        controller_running, name_server, YarpRobot, YarpRobotParams, YarpRole,
+    };
+    let kind = robot.unwrap_or(match config.robot.kind {
+        RobotKind::Sim => RobotArg::Sim,
+        RobotKind::Yarp => RobotArg::Yarp,
+    });
+    match (kind, controller) {
+        (RobotArg::Sim, ControllerArg::Here) => Ok(RobotEnds {
+            robot: Box::new(gazexr::robot::sim::SimHead::new(
+                &config.sim,
+                gazexr::core::JointAngles::default(),
+            )),
+            gaze_sender: None,
+        }),
+        (RobotArg::Sim, ControllerArg::Remote) => {
+            bail!("--controller remote needs --robot yarp (the simulated head has no remote controller)")
+        }
+        (RobotArg::Yarp, controller) => {
+            let role = match controller {
+                ControllerArg::Here => YarpRole::Alone,
+                ControllerArg::Remote => YarpRole::Viewer,
+            };
+            let params = YarpRobotParams::for_role(config, role)?;
+            let ns = name_server(&params.name_server).context("finding the YARP name server")?;
+            let gaze_port = &config.robot.gaze_port;
+            let running = controller_running(&ns, gaze_port);
+            let gaze_sender = match controller {
+                ControllerArg::Here => {
+                    if running {
+                        bail!(
+                            "a `gazexr robot` controller already drives this robot (its gaze port \
+                             {gaze_port} takes connections): run the viewer with --controller remote"
+                        );
+                    }
+                    None
+                }
+                ControllerArg::Remote => {
+                    if !running {
+                        log::warn!(
+                            "no `gazexr robot` serves {gaze_port} yet; the gaze is sent once one does"
+                        );
+                    }
+                    let from = format!("{}/gaze:o", params.local_prefix);
+                    Some(gazexr::gaze_link::GazeSender::new(
+                        ns.clone(),
+                        gaze_port,
+                        &from,
+                    ))
+                }
+            };
+            let robot = YarpRobot::connect(&params).context("joining the robot's YARP network")?;
+            log::info!(
+                "robot: YARP head {} via name server {}:{}, controller {}",
+                config.robot.head,
+                ns.host,
+                ns.port,
+                match controller {
+                    ControllerArg::Here => "here",
+                    ControllerArg::Remote => "remote (gazexr robot)",
+                }
+            );
+            Ok(RobotEnds {
+                robot: Box::new(robot),
+                gaze_sender,
+            })
+        }
+    }
 }

@@ -7,9 +7,11 @@ use gazexr::preview::PreviewOptions;
 
 /// Open a desktop window in which the mouse is the operator's gaze.
 ///
-/// Both eye views of the simulated head are shown side by side, composited
-/// as in the headset; the control loop runs on the simulated head at
-/// control.period_s (wall clock). The cursor over either view is the
+/// Both eye views of the robot are shown side by side, composited as in the
+/// headset; the control loop runs at control.period_s (wall clock) on the
+/// simulated head, or with --robot yarp on the real robot's cameras and eyes
+/// (--controller remote: `gazexr robot` next to the robot commands the eyes,
+/// and this window sends it the gaze). The cursor over either view is the
 /// gaze: both eyes fixate the point on that line of sight at the fixation
 /// depth (default |display.quad_depth_m|; the scroll wheel changes it).
 /// Pointer outside the window: tracker lost (hold-over, then the eyes
@@ -34,6 +36,14 @@ pub struct PreviewArgs {
     /// Save the last frame as PNG before quitting.
     #[arg(long, value_name = "FILE.png")]
     screenshot: Option<PathBuf>,
+    /// The robot: `sim` (simulated head and cameras) or `yarp` (the config's
+    /// `robot` section); default `robot.kind`.
+    #[arg(long, value_enum)]
+    robot: Option<super::RobotArg>,
+    /// With --robot yarp: `here` (this process commands the eyes) or `remote`
+    /// (`gazexr robot` does; the gaze goes to its `robot.gaze_port`).
+    #[arg(long, value_enum, default_value = "here")]
+    controller: super::ControllerArg,
 }
 
 pub fn run(args: PreviewArgs) -> anyhow::Result<()> {
@@ -49,7 +59,12 @@ pub fn run(args: PreviewArgs) -> anyhow::Result<()> {
         exit_after_s: args.exit_after_s,
         screenshot: args.screenshot.clone(),
     };
-    gazexr::preview::run(&config, options)?;
+    let ends = super::open_robot(&config, args.robot, args.controller)?;
+    let end = gazexr::preview::RobotEnd {
+        robot: ends.robot,
+        gaze_sender: ends.gaze_sender,
+    };
+    gazexr::preview::run(&config, options, end)?;
     if let Some(path) = &args.trace {
         println!("trace: {}", path.display());
     }

@@ -76,6 +76,12 @@ impl Controller {
         &self.params
     }
 
+    /// New joint limits for the saturation (a robot that reports tighter
+    /// bounds than the config's).
+    pub fn set_limits(&mut self, limits: JointLimits) {
+        self.params.limits = limits;
+    }
+
     pub fn rig(&self) -> &StereoRig {
         &self.rig
     }

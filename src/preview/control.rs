@@ -1,7 +1,11 @@
-//! The preview's control thread: the shared control loop on the simulated
-//! head at `control.period_s` of wall-clock time, fed with the mouse gaze
-//! that the display thread leaves in [`Shared`], and what it did left
-//! there for the HUD. Writes the trace when recording.
+//! The preview's control thread: the shared control loop on the robot (the
+//! simulated head, or the real one over YARP) at `control.period_s` of
+//! wall-clock time, fed with the mouse gaze that the display thread leaves
+//! in [`Shared`], and what it did left there for the HUD. Writes the trace
+//! when recording. With the controller elsewhere (`gazexr robot`), each
+//! tick's gaze also goes to it over the gaze link; the local controller
+//! then only feeds the HUD (its commands go nowhere: the robot link only
+//! watches).
 //!
 //! It knows no window and no GPU.
 
@@ -9,13 +13,14 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use crate::config::Config;
 use crate::control_loop::ControlLoop;
 use crate::core::{GazeSample, JointAngles, Ray, Stereo, TickOutput};
 use crate::gaze::{GazeSource, ShownFrame};
-use crate::robot::sim::SimHead;
+use crate::gaze_link::{unix_now_s, GazeSender};
+use crate::realtime::Ticker;
 use crate::robot::Robot;
 
 /// What the display thread asks of the control thread.
@@ -44,6 +49,10 @@ pub struct Status {
     pub recording: Option<PathBuf>,
     pub ticks: u64,
     pub error: Option<String>,
+    /// The pixels of the shown frames, where the robot sends pixels.
+    pub images: Stereo<Option<Arc<image::RgbaImage>>>,
+    /// The robot link (and gaze link) in a few words.
+    pub link: String,
 }
 
 #[derive(Debug, Default)]
@@ -94,12 +103,27 @@ fn new_trace_path() -> PathBuf {
     PathBuf::from(format!("gazexr-trace-{stamp}.jsonl"))
 }
 
+/// The robot the preview drives, and where the gaze goes when the
+/// controller runs elsewhere.
+pub struct RobotEnd {
+    pub robot: Box<dyn Robot>,
+    pub gaze_sender: Option<GazeSender>,
+}
+
 /// Runs the loop until `input.quit`; then stops the robot and closes the
 /// trace. `start` is the clock's zero (shared with the display thread).
-pub fn run(config: Config, shared: Arc<Mutex<Shared>>, start: Instant, trace: Option<PathBuf>) {
-    let period_s = config.control.period_s;
-    let head = SimHead::new(&config.sim, JointAngles::default());
-    let mut lp = ControlLoop::new(&config, head);
+pub fn run(
+    config: Config,
+    shared: Arc<Mutex<Shared>>,
+    start: Instant,
+    trace: Option<PathBuf>,
+    end: RobotEnd,
+) {
+    let RobotEnd {
+        robot,
+        mut gaze_sender,
+    } = end;
+    let mut lp = ControlLoop::new(&config, robot);
     let mut recorder = None;
     let mut error = None;
     if let Some(path) = trace {
@@ -112,9 +136,9 @@ pub fn run(config: Config, shared: Arc<Mutex<Shared>>, start: Instant, trace: Op
     let mut last_tick_s: Option<f64> = None;
     let mut rate_hz = 0.0;
     let mut mean_dt_s = 0.0;
-    let mut tick_index: u64 = 0;
+    let mut ticker = Ticker::new(start, config.control.period_s);
     loop {
-        let t_s = start.elapsed().as_secs_f64();
+        let t_s = ticker.now_s();
         let input = {
             let mut s = lock(&shared);
             let input = s.input.clone();
@@ -123,12 +147,17 @@ pub fn run(config: Config, shared: Arc<Mutex<Shared>>, start: Instant, trace: Op
             input
         };
         if input.quit {
-            let _ = lp.robot.stop(t_s);
+            if let Err(e) = lp.robot.stop(t_s) {
+                log::warn!("stopping the robot: {e}");
+            }
             break;
         }
         if input.recentre {
-            lp.robot.reset_to(JointAngles::default());
-            lp.controller.reset();
+            if lp.robot.recentre() {
+                lp.controller.reset();
+            } else {
+                log::warn!("re-centring needs the simulated head; the real eyes move by gaze only");
+            }
         }
         if input.toggle_trace {
             match recorder.take() {
@@ -146,6 +175,10 @@ pub fn run(config: Config, shared: Arc<Mutex<Shared>>, start: Instant, trace: Op
         gaze.0 = input.gaze;
         let mut out = None;
         let result = if input.paused {
+            if let Some(sender) = gaze_sender.as_mut() {
+                // No gaze: the remote controller holds the eyes.
+                sender.send(&Stereo::new(None, None), unix_now_s());
+            }
             lp.receive(t_s).and_then(|_| {
                 lp.robot
                     .send_velocities(t_s, crate::core::JointVelocities::ZERO)
@@ -153,6 +186,9 @@ pub fn run(config: Config, shared: Arc<Mutex<Shared>>, start: Instant, trace: Op
         } else {
             lp.tick(t_s, &mut gaze).map(|(record, tick)| {
                 out = Some(tick);
+                if let Some(sender) = gaze_sender.as_mut() {
+                    sender.send(&record.gaze_sample(), unix_now_s());
+                }
                 if let Some(r) = recorder.as_mut() {
                     if let Err(e) = writeln!(r.writer, "{}", record.to_line()) {
                         error = Some(format!("cannot write {}: {e}", r.path.display()));
@@ -194,19 +230,20 @@ pub fn run(config: Config, shared: Arc<Mutex<Shared>>, start: Instant, trace: Op
             st.control_hz = rate_hz;
             st.recording = recorder.as_ref().map(|r| r.path.clone());
             st.ticks += 1;
+            st.images = Stereo::from_fn(|eye| lp.poser.frame(eye).and_then(|f| f.image.clone()));
+            st.link = match &gaze_sender {
+                None => lp.robot.link_status(),
+                Some(g) => format!(
+                    "{}; controller remote, gaze link {}",
+                    lp.robot.link_status(),
+                    if g.is_connected() { "up" } else { "down" }
+                ),
+            };
             if error.is_some() {
                 st.error = error.clone();
             }
         }
-        // Absolute schedule: tick n at n·period, skipping ticks missed.
-        tick_index += 1;
-        let now_s = start.elapsed().as_secs_f64();
-        let mut next_s = tick_index as f64 * period_s;
-        if next_s < now_s {
-            tick_index = (now_s / period_s).floor() as u64 + 1;
-            next_s = tick_index as f64 * period_s;
-        }
-        std::thread::sleep(Duration::from_secs_f64((next_s - now_s).max(0.0)));
+        ticker.wait();
     }
     if let Some(mut r) = recorder {
         if let Err(e) = r.writer.flush() {

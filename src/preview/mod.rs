@@ -33,6 +33,7 @@ use crate::core::{Eye, EyeAngles, Stereo, StereoRig};
 use crate::gpu::Gpu;
 use crate::simcam::{build_panorama, SimCameras};
 
+pub use control::RobotEnd;
 use control::{lock, Shared};
 use hud::{EyeHudState, QuadOverlay, TextPanel};
 use mapping::{eye_viewports, gaze_from_cursor, LayoutMode};
@@ -76,12 +77,14 @@ pub enum PreviewError {
     Run(String),
 }
 
-/// Opens the window and runs until it is closed, Esc, or `exit_after_s`.
-pub fn run(config: &Config, options: PreviewOptions) -> Result<(), PreviewError> {
+/// Opens the window and runs until it is closed, Esc, or `exit_after_s`,
+/// driving `end`'s robot.
+pub fn run(config: &Config, options: PreviewOptions, end: RobotEnd) -> Result<(), PreviewError> {
     let event_loop = EventLoop::new().map_err(|e| PreviewError::NoDisplay(e.to_string()))?;
     let mut app = App {
         config: config.clone(),
         options,
+        robot_end: Some(end),
         shared: Arc::new(Mutex::new(Shared::default())),
         start: Instant::now(),
         state: None,
@@ -105,6 +108,8 @@ pub fn run(config: &Config, options: PreviewOptions) -> Result<(), PreviewError>
 struct App {
     config: Config,
     options: PreviewOptions,
+    /// Moves into the control thread when it starts.
+    robot_end: Option<RobotEnd>,
     shared: Arc<Mutex<Shared>>,
     start: Instant,
     state: Option<Running>,
@@ -261,9 +266,13 @@ impl App {
             self.start,
             self.options.trace.clone(),
         );
+        let end = self
+            .robot_end
+            .take()
+            .ok_or_else(|| PreviewError::Run("the control thread was started twice".into()))?;
         let handle = std::thread::Builder::new()
             .name("control".into())
-            .spawn(move || control::run(config, shared, start, trace))
+            .spawn(move || control::run(config, shared, start, trace, end))
             .map_err(|e| PreviewError::Run(format!("cannot start the control thread: {e}")))?;
         self.control = Some(handle);
         Ok(())
@@ -333,13 +342,25 @@ impl Running {
         let (Some(left), Some(right)) = (status.shown.left, status.shown.right) else {
             return Ok(false);
         };
-        // Render the simulated cameras only when a newer frame is shown.
+        // New camera textures only when a newer frame is shown: the robot's
+        // pixels where it sends them, else the simulated cameras' view.
         let captures = Stereo::new(Some(left.capture_t_s), Some(right.capture_t_s));
         if captures != self.rendered_capture_s {
-            let content = Stereo::new(left.content.to_eye_angles(), right.content.to_eye_angles());
-            self.cameras
-                .render(&self.compositor, &content)
-                .map_err(|e| gerr(&e))?;
+            if status.images.left.is_none() || status.images.right.is_none() {
+                let content =
+                    Stereo::new(left.content.to_eye_angles(), right.content.to_eye_angles());
+                self.cameras
+                    .render(&self.compositor, &content)
+                    .map_err(|e| gerr(&e))?;
+            }
+            let textures = self.cameras.textures();
+            for eye in Eye::BOTH {
+                if let Some(img) = &status.images[eye] {
+                    self.compositor
+                        .update_texture(textures[eye], img.as_raw())
+                        .map_err(|e| gerr(&e))?;
+                }
+            }
             self.rendered_capture_s = captures;
         }
         let now_s = start.elapsed().as_secs_f64();
@@ -507,6 +528,7 @@ impl Running {
                 ),
                 white,
             ),
+            (status.link.chars().take(56).collect(), white),
             (flags, [255, 200, 80]),
             (KEYS_LINES[0].to_owned(), [160, 200, 255]),
             (KEYS_LINES[1].to_owned(), [160, 200, 255]),

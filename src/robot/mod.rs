@@ -6,7 +6,7 @@
 
 use std::sync::Arc;
 
-pub use crate::core::{Eye, JointAngles, JointVelocities};
+pub use crate::core::{Eye, JointAngles, JointLimits, JointVelocities};
 
 pub mod sim;
 pub mod yarp;
@@ -51,4 +51,41 @@ pub trait Robot: Send {
     fn poll_frames(&mut self, now_s: f64) -> Result<Vec<CameraFrame>, RobotError>;
     /// Zero velocities and leave the robot as it was found.
     fn stop(&mut self, now_s: f64) -> Result<(), RobotError>;
+    /// The `configured` limits, cut to what the robot itself reports.
+    fn limits_within(&self, configured: JointLimits) -> JointLimits {
+        configured
+    }
+    /// Put the eyes back at zero at once, where the robot can (the
+    /// simulator); `false` where it cannot.
+    fn recentre(&mut self) -> bool {
+        false
+    }
+    /// The link's state in a few words, for status lines.
+    fn link_status(&self) -> String {
+        "simulated head".into()
+    }
+}
+
+impl<R: Robot + ?Sized> Robot for Box<R> {
+    fn read_encoders(&mut self, now_s: f64) -> Result<Option<EncoderReading>, RobotError> {
+        (**self).read_encoders(now_s)
+    }
+    fn send_velocities(&mut self, now_s: f64, command: JointVelocities) -> Result<(), RobotError> {
+        (**self).send_velocities(now_s, command)
+    }
+    fn poll_frames(&mut self, now_s: f64) -> Result<Vec<CameraFrame>, RobotError> {
+        (**self).poll_frames(now_s)
+    }
+    fn stop(&mut self, now_s: f64) -> Result<(), RobotError> {
+        (**self).stop(now_s)
+    }
+    fn limits_within(&self, configured: JointLimits) -> JointLimits {
+        (**self).limits_within(configured)
+    }
+    fn recentre(&mut self) -> bool {
+        (**self).recentre()
+    }
+    fn link_status(&self) -> String {
+        (**self).link_status()
+    }
 }

@@ -225,4 +225,9 @@ impl Robot for SimHead {
     fn stop(&mut self, now_s: f64) -> Result<(), RobotError> {
         self.send_velocities(now_s, JointVelocities::ZERO)
     }
+
+    fn recentre(&mut self) -> bool {
+        self.reset_to(JointAngles::default());
+        true
+    }
 }

@@ -15,7 +15,7 @@ use std::net::IpAddr;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use crate::config::{ImageTransport, RobotConfig};
+use crate::config::{Config, ImageTransport, RobotConfig};
 use crate::core::{Eye, JointAngles, JointLimits, JointVelocities};
 use crate::yarp::camera::{split_side_by_side, CameraClient, Frame, Transport};
 use crate::yarp::controlboard::{ControlBoardConfig, EyeLink, LinkState};
@@ -48,6 +48,33 @@ pub struct YarpRobotParams {
     pub listen_host: IpAddr,
     /// Encoders older than this mean a lost link.
     pub stale_after: Duration,
+    /// The image size the config's camera models have, per eye; frames of
+    /// another size are dropped (eq. 2 would size their quads wrongly).
+    pub camera_sizes_px: Option<[(u32, u32); 2]>,
+}
+
+/// What this process is on the robot's YARP network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum YarpRole {
+    /// Viewer and controller in one process: cameras, encoders, commands.
+    Alone,
+    /// `gazexr robot`, next to the robot: encoders and commands, no cameras.
+    Controller,
+    /// A viewer whose controller runs elsewhere: cameras and encoders;
+    /// it never changes a control mode nor commands.
+    Viewer,
+}
+
+impl YarpRole {
+    /// Appended to `robot.local_prefix`, so that a controller and a viewer
+    /// on one network open differently named ports.
+    pub fn prefix_suffix(self) -> &'static str {
+        match self {
+            YarpRole::Alone => "",
+            YarpRole::Controller => "/robot",
+            YarpRole::Viewer => "/viewer",
+        }
+    }
 }
 
 impl YarpRobotParams {
@@ -76,6 +103,7 @@ impl YarpRobotParams {
                 ],
                 listen_host,
                 timeout: HEAD_TIMEOUT,
+                observe_only: false,
             },
             cameras,
             transport: match r.transport {
@@ -85,7 +113,31 @@ impl YarpRobotParams {
             local_prefix: r.local_prefix.clone(),
             listen_host,
             stale_after: Duration::from_secs_f64(r.stale_after_s),
+            camera_sizes_px: None,
         })
+    }
+
+    /// For `role`, from the whole config (the robot section, and the camera
+    /// models that the images must match).
+    pub fn for_role(config: &Config, role: YarpRole) -> Result<Self, RobotError> {
+        let mut p = Self::from_config(&config.robot)?;
+        p.local_prefix = format!("{}{}", p.local_prefix, role.prefix_suffix());
+        p.head.local = format!("{}/head", p.local_prefix);
+        p.head.observe_only = role == YarpRole::Viewer;
+        if role == YarpRole::Controller {
+            p.cameras = CameraPorts::None;
+        }
+        let size = |c: &crate::config::CameraConfig| (c.width_px, c.height_px);
+        p.camera_sizes_px = Some([size(&config.cameras.left), size(&config.cameras.right)]);
+        Ok(p)
+    }
+}
+
+/// The name server the config names, or as YARP's own tools find it.
+pub fn name_server(configured: &Option<(String, u16)>) -> Result<NameServer, YarpError> {
+    match configured {
+        Some((host, port)) => Ok(NameServer::new(host.clone(), *port)),
+        None => NameServer::from_yarp_config(),
     }
 }
 
@@ -133,16 +185,18 @@ pub struct YarpRobot {
     cameras: Vec<(Option<Eye>, CameraClient)>,
     clock: ClockMap,
     last_encoder_seq: Option<(i64, f64)>,
+    camera_sizes_px: Option<[(u32, u32); 2]>,
+    last_command_sent: bool,
+    observe_only: bool,
+    /// Eyes whose wrong image size was already logged.
+    size_warned: [bool; 2],
 }
 
 impl YarpRobot {
     /// Find the name server and the cameras; the head connects on first use
     /// (and again whenever its link is lost).
     pub fn connect(p: &YarpRobotParams) -> Result<Self, RobotError> {
-        let ns = match &p.name_server {
-            Some((host, port)) => NameServer::new(host.clone(), *port),
-            None => NameServer::from_yarp_config().map_err(yarp_err)?,
-        };
+        let ns = name_server(&p.name_server).map_err(yarp_err)?;
         let mut cameras = Vec::new();
         let local = |side: &str| format!("{}/cam/{side}:i", p.local_prefix);
         match &p.cameras {
@@ -171,11 +225,25 @@ impl YarpRobot {
             cameras,
             clock: ClockMap::default(),
             last_encoder_seq: None,
+            camera_sizes_px: p.camera_sizes_px,
+            last_command_sent: false,
+            observe_only: p.head.observe_only,
+            size_warned: [false; 2],
         })
     }
 
     pub fn link_state(&self) -> LinkState {
         self.eyes.state()
+    }
+
+    /// Whether the last command reached the robot.
+    pub fn last_command_sent(&self) -> bool {
+        self.last_command_sent
+    }
+
+    /// How many times the head's link came up.
+    pub fn connections(&self) -> u32 {
+        self.eyes.connections
     }
 
     /// The config's limits intersected with what the robot reports (the
@@ -262,7 +330,7 @@ impl Robot for YarpRobot {
             )));
         }
         // While the link is down nothing is sent; the link says why.
-        self.eyes.command(v);
+        self.last_command_sent = self.eyes.command(v);
         Ok(())
     }
 
@@ -291,11 +359,46 @@ impl Robot for YarpRobot {
             }
         }
         self.cameras = cams;
+        if let Some(sizes) = self.camera_sizes_px {
+            let warned = &mut self.size_warned;
+            out.retain(|f| {
+                let k = f.eye as usize;
+                let got = f.image.as_ref().map(|i| i.dimensions());
+                if got.is_none_or(|got| got == sizes[k]) {
+                    return true;
+                }
+                if !warned[k] {
+                    warned[k] = true;
+                    let (w, h) = got.unwrap_or_default();
+                    log::error!(
+                        "the {} camera sends {w}x{h} images but cameras.{}.width_px/height_px \
+                         say {}x{}: its frames are dropped; set the camera model in the config",
+                        f.eye.name(),
+                        f.eye.name(),
+                        sizes[k].0,
+                        sizes[k].1
+                    );
+                }
+                false
+            });
+        }
         Ok(out)
     }
 
     fn stop(&mut self, _now_s: f64) -> Result<(), RobotError> {
         self.eyes.shutdown().map_err(yarp_err)
+    }
+
+    fn limits_within(&self, configured: JointLimits) -> JointLimits {
+        self.effective_limits(configured)
+    }
+
+    fn link_status(&self) -> String {
+        let role = if self.observe_only { " (watching)" } else { "" };
+        match self.eyes.state() {
+            LinkState::Up => format!("YARP head up{role}"),
+            LinkState::Down { reason, .. } => format!("YARP head down{role}: {reason}"),
+        }
     }
 }
 
@@ -305,6 +408,18 @@ impl Drop for YarpRobot {
             log::warn!("leaving the robot: {e}");
         }
     }
+}
+
+/// Whether a `gazexr robot` controller serves `gaze_port` now: the name
+/// server knows the port and it takes connections (a registration left by
+/// a crashed process does not count).
+pub fn controller_running(ns: &NameServer, gaze_port: &str) -> bool {
+    ns.query(gaze_port)
+        .ok()
+        .and_then(|c| c.socket_addr().ok())
+        .is_some_and(|addr| {
+            std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(500)).is_ok()
+        })
 }
 
 /// How long [`YarpRobot`] waits for each RPC of the head.

@@ -4,8 +4,6 @@
 //!
 //! Must not know what the quads show: that comes from the [`HeadsetApp`].
 
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::Duration;
 
 use openxr as xr;
@@ -14,6 +12,8 @@ use super::gaze::{system_supports_eye_gaze, EyeGaze};
 use super::gpu::XrGpu;
 use super::projection::ProjectionTarget;
 use super::swapchain::QuadSwapchain;
+pub use crate::realtime::StopFlag;
+
 use super::{Eye, FrameInfo, HeadsetApp, Pose, SessionState, ViewInfo, XrError};
 
 const VIEW_TYPE: xr::ViewConfigurationType = xr::ViewConfigurationType::PRIMARY_STEREO;
@@ -81,31 +81,6 @@ pub struct RunSummary {
     pub recoveries: u32,
     /// Whether the runtime's eye gaze was used in the last session.
     pub gaze_available: bool,
-}
-
-/// Asks the loop to end cleanly (the session is asked to exit first).
-#[derive(Debug, Clone, Default)]
-pub struct StopFlag(Arc<AtomicBool>);
-
-impl StopFlag {
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    pub fn request(&self) {
-        self.0.store(true, Ordering::SeqCst);
-    }
-
-    pub fn is_requested(&self) -> bool {
-        self.0.load(Ordering::SeqCst)
-    }
-
-    /// Make Ctrl-C (SIGINT) and SIGTERM request a stop.
-    pub fn install_signal_handler(&self) -> Result<(), XrError> {
-        let flag = self.clone();
-        ctrlc::set_handler(move || flag.request())
-            .map_err(|e| XrError::App(format!("cannot install the Ctrl-C handler: {e}")))
-    }
 }
 
 enum Ended {

@@ -57,6 +57,9 @@ pub struct ControlBoardConfig {
     pub listen_host: IpAddr,
     /// Timeout for connecting and for each RPC.
     pub timeout: Duration,
+    /// Read the encoders only: never change a control mode, never command
+    /// (a viewer beside a controller that runs elsewhere).
+    pub observe_only: bool,
 }
 
 impl Default for ControlBoardConfig {
@@ -67,6 +70,7 @@ impl Default for ControlBoardConfig {
             joint_names: ["eyes_tilt".into(), "eyes_vers".into(), "eyes_verg".into()],
             listen_host: IpAddr::from([127, 0, 0, 1]),
             timeout: Duration::from_secs(2),
+            observe_only: false,
         }
     }
 }
@@ -465,6 +469,18 @@ impl EyeLink {
         for (k, name) in self.cfg.joint_names.iter().enumerate() {
             joints[k] = cb.find_axis(name)?;
         }
+        if self.cfg.observe_only {
+            for (k, j) in joints.iter().enumerate() {
+                if let Some(j) = *j {
+                    self.device_limits[k] = cb.joint_limits(j)?;
+                }
+            }
+            return Ok(Link {
+                cb,
+                joints,
+                up_since: Instant::now(),
+            });
+        }
         let record = self.saved_modes.is_empty();
         for (k, j) in joints.iter().enumerate() {
             let Some(j) = *j else { continue };
@@ -518,9 +534,11 @@ impl EyeLink {
             None => link.up_since,
         };
         if fresh_since.elapsed() > stale_after {
-            let joints: Vec<usize> = link.joints.iter().flatten().copied().collect();
-            let zeros = vec![0.0; joints.len()];
-            let _ = link.cb.velocity_move(&joints, &zeros);
+            if !self.cfg.observe_only {
+                let joints: Vec<usize> = link.joints.iter().flatten().copied().collect();
+                let zeros = vec![0.0; joints.len()];
+                let _ = link.cb.velocity_move(&joints, &zeros);
+            }
             self.mark_down(format!("encoders stale for {:?}", fresh_since.elapsed()));
             return false;
         }
@@ -557,9 +575,10 @@ impl EyeLink {
     }
 
     /// Send eye velocities (deg/s; absent joints are skipped). Returns
-    /// `false`, sending nothing, while the link is down or stale.
+    /// `false`, sending nothing, while the link is down or stale, and
+    /// always on an observe-only link.
     pub fn command(&mut self, velocities_deg_s: EyeTriple) -> bool {
-        if !self.check_fresh() {
+        if self.cfg.observe_only || !self.check_fresh() {
             return false;
         }
         let Some(link) = self.client.as_mut() else {
@@ -585,6 +604,10 @@ impl EyeLink {
     /// Zero the eye velocities and put back the control modes found at the
     /// first connection.
     pub fn shutdown(&mut self) -> Result<()> {
+        if self.cfg.observe_only {
+            self.client = None;
+            return Ok(());
+        }
         let Some(link) = self.client.as_mut() else {
             return Ok(());
         };

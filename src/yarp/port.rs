@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use super::bottle::{self, Value};
 use super::name::NameServer;
@@ -26,6 +26,8 @@ pub struct Received {
     pub from: String,
     pub envelope: Option<String>,
     pub payload: Vec<u8>,
+    /// When it was read off the socket.
+    pub received: Instant,
 }
 
 const MAX_DROP_REASONS: usize = 32;
@@ -217,6 +219,7 @@ fn serve_connection(
                     from: c.sender_name.clone(),
                     envelope: m.envelope,
                     payload: m.payload,
+                    received: Instant::now(),
                 };
                 if tx.send(r).is_err() {
                     return Ok(()); // the port was closed

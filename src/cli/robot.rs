@@ -1,0 +1,77 @@
+//! `gazexr robot`: the controller next to the robot (the edge: arguments, files).
+
+use std::path::PathBuf;
+
+use gazexr::robot_end::{RobotEndOptions, RobotGaze};
+
+/// Run the gaze controller next to the robot, over YARP, for long links.
+///
+/// Reads the eye encoders from the robot's head controlboard (`robot.head`) every
+/// control tick (`control.period_s`), commands the eye velocities, and takes the
+/// operator's gaze from the gaze port (`robot.gaze_port`, default /gazexr/gaze:i),
+/// to which a viewer next to the operator sends it: `gazexr preview|headset
+/// --robot yarp --controller remote`. Gaze older than `robot.gaze_stale_after_s` is
+/// no gaze. On a lost link or stale encoders it stops commanding and reconnects;
+/// at the end (Ctrl-C, --exit-after-s) the eyes get a zero velocity and their
+/// previous control modes back. The name server is `robot.name_server`, or as
+/// YARP's tools find it (yarp.conf under YARP_CONFIG_HOME or ~/.config/yarp).
+#[derive(clap::Args)]
+pub struct RobotArgs {
+    /// Config file overriding the iCub3 defaults (the `robot` section says where
+    /// the robot is; `cameras`, `display` and `headset` must match the viewer's).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Gaze source: `port` (the gaze port), `scenario:FILE` (a simulated operator
+    /// following a `sim` scenario, looking where the eyes point now) or
+    /// `replay:FILE` (the gaze of a trace).
+    #[arg(long, value_name = "SOURCE", default_value = "port")]
+    gaze: String,
+    /// Stop after this many seconds.
+    #[arg(long, value_name = "S")]
+    exit_after_s: Option<f64>,
+    /// Write the JSON-lines trace (one line per control tick; the link's state,
+    /// whether the command was sent and the gaze's freshness in `extra.robot`).
+    #[arg(long, value_name = "FILE")]
+    trace: Option<PathBuf>,
+    /// No status line every second.
+    #[arg(long)]
+    quiet: bool,
+}
+
+pub fn run(args: RobotArgs) -> anyhow::Result<()> {
+    let config = super::load_config(args.config.as_deref())?;
+    if let Some(s) = args.exit_after_s {
+        anyhow::ensure!(
+            s > 0.0 && s.is_finite(),
+            "--exit-after-s must be > 0, got {s}"
+        );
+    }
+    let gaze = match super::parse_gaze(&args.gaze, "port")? {
+        super::GazeSpec::Default => RobotGaze::Port,
+        super::GazeSpec::Scenario(s) => RobotGaze::Scenario(s),
+        super::GazeSpec::Replay(r) => RobotGaze::Replay(r),
+    };
+    let trace = super::open_output(&args.trace)?;
+    let stop = gazexr::realtime::StopFlag::new();
+    stop.install_signal_handler()?;
+    let opts = RobotEndOptions {
+        exit_after_s: args.exit_after_s,
+        status_every_s: (!args.quiet).then_some(1.0),
+    };
+    let summary = gazexr::robot_end::run(&config, gaze, &opts, trace, &stop)?;
+    eprintln!(
+        "gazexr robot: {:.1} s, {} ticks ({} skipped), {} commanded, head link up {} time(s)",
+        summary.duration_s,
+        summary.ticks,
+        summary.skipped_ticks,
+        summary.commanded_ticks,
+        summary.connections
+    );
+    if let Some(g) = summary.gaze {
+        eprintln!(
+            "gazexr robot: gaze port: {} messages ({} malformed, {} out of order), {} ticks fresh, {} stale",
+            g.messages, g.malformed, g.out_of_order, g.fresh_ticks, g.stale_ticks
+        );
+    }
+    Ok(())
+}

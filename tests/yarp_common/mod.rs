@@ -1,0 +1,117 @@
+//! What the YARP tests share: finding the network that `.ci/yarp.sh start`
+//! runs, and reading the fake head back with YARP's own `yarp rpc` tool.
+#![allow(dead_code)]
+
+use std::io::Write;
+use std::process::{Command, Stdio};
+
+use gazexr::yarp::name::NameServer;
+
+/// The name server, or `None` (after saying why) when no YARP network was
+/// started for the tests.
+pub fn network() -> Option<NameServer> {
+    let ready = std::env::var_os("GAZEXR_YARP_RUN").is_some()
+        && std::env::var_os("YARP_CONFIG_HOME").is_some();
+    if !ready {
+        let msg = "no YARP network: run `.ci/yarp.sh install && .ci/yarp.sh start` \
+                   and `source /tmp/gazexr-yarp/env` first";
+        if std::env::var_os("CI").is_some() {
+            panic!("{msg} (CI is set, so this is a failure)");
+        }
+        eprintln!("skipping: {msg}");
+        return None;
+    }
+    Some(NameServer::from_yarp_config().expect("name server from YARP_CONFIG_HOME/yarp.conf"))
+}
+
+/// Run `yarp rpc PORT` with one command; return its reply text.
+pub fn yarp_rpc(port: &str, command: &str) -> String {
+    let mut child = Command::new("yarp")
+        .args(["rpc", port])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("the `yarp` tool on PATH (from the env file)");
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(format!("{command}\n").as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    text.lines()
+        .find_map(|l| l.strip_prefix("Response: "))
+        .unwrap_or_else(|| panic!("no response from yarp rpc {port} {command:?}: {text:?}"))
+        .to_string()
+}
+
+/// All six encoder positions, as `yarp rpc` reports them.
+pub fn yarp_encoders() -> Vec<f64> {
+    let reply = yarp_rpc("/icub/head/rpc:i", "get encs");
+    // [is] [encs] (a b c d e f) [tstamp] ...
+    let inner = reply
+        .split_once('(')
+        .and_then(|(_, r)| r.split_once(')'))
+        .map(|(l, _)| l)
+        .unwrap_or_else(|| panic!("no encoder list in {reply:?}"));
+    inner
+        .split_whitespace()
+        .map(|x| {
+            x.parse()
+                .unwrap_or_else(|_| panic!("bad number {x:?} in {reply:?}"))
+        })
+        .collect()
+}
+
+/// The control mode of axis `j`, as `yarp rpc` reports it (e.g. "vel").
+pub fn yarp_mode(j: usize) -> String {
+    let reply = yarp_rpc("/icub/head/rpc:i", &format!("get icmd cmod {j}"));
+    // [is] J [mode] ...
+    let words: Vec<&str> = reply.split_whitespace().collect();
+    words
+        .get(2)
+        .copied()
+        .unwrap_or_default()
+        .trim_matches(['[', ']'])
+        .to_string()
+}
+
+/// Put the eye joints back in position mode at zero, as the head starts:
+/// an earlier test may have left them elsewhere, or in velocity mode.
+pub fn reset_head_modes() {
+    for j in 3..6 {
+        yarp_rpc("/icub/head/rpc:i", &format!("set icmd cmod {j} pos"));
+        assert_eq!(yarp_mode(j), "pos");
+        // fakeMotionControl moves there at once.
+        yarp_rpc("/icub/head/rpc:i", &format!("set pos {j} 0.0"));
+    }
+}
+
+pub fn script(arg: &str) {
+    let script = std::env::var("GAZEXR_YARP_SCRIPT").expect("GAZEXR_YARP_SCRIPT");
+    let st = Command::new("bash").args([&script, arg]).status().unwrap();
+    assert!(st.success(), "{script} {arg} failed");
+}
+
+/// The colour fakeFrameGrabber's `grid` pattern has at (x, y) of a w x h
+/// image: red grows with x, green with y (blue marks one moving row).
+pub fn grid_rg(x: u32, y: u32, w: u32, h: u32) -> (u8, u8) {
+    let r = (0.5 + 255.0 * x as f64 / (w - 1) as f64) as u8;
+    let g = (0.5 + 255.0 * y as f64 / (h - 1) as f64) as u8;
+    (r, g)
+}
+
+/// The name server's address, as `yarp.conf` under `YARP_CONFIG_HOME` has it.
+pub fn name_server_address() -> (String, u16) {
+    let dir = std::env::var("YARP_CONFIG_HOME").expect("YARP_CONFIG_HOME");
+    let text = std::fs::read_to_string(format!("{dir}/yarp.conf")).expect("yarp.conf");
+    let mut words = text.split_whitespace();
+    let host = words.next().expect("host in yarp.conf").to_owned();
+    let port = words
+        .next()
+        .and_then(|p| p.parse().ok())
+        .expect("port in yarp.conf");
+    (host, port)
+}

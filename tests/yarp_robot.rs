@@ -1,0 +1,348 @@
+//! `gazexr robot`, the controller next to the robot, run as a user runs it
+//! against real YARP 3.5 (the loopback network of `.ci/yarp.sh start`): a
+//! scripted fixation moves the fake head as commanded, the gaze port takes
+//! fresh gaze and ignores stale and malformed messages, and a killed and
+//! restarted head is let go of and rejoined. What the head did is read
+//! back with YARP's own `yarp rpc`; what gazexr did, from its trace.
+//!
+//! Without the network these tests skip, except under CI (env `CI`).
+
+mod yarp_common;
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use gazexr::core::{Ray, Stereo};
+use gazexr::gaze_link::{unix_now_s, GazeSender};
+use glam::DVec3;
+use serde_json::Value;
+use yarp_common::*;
+
+/// One test at a time on the shared network (one restarts the head).
+static NETWORK: Mutex<()> = Mutex::new(());
+
+const GAZE_PORT: &str = "/gazexr/gaze:i";
+
+fn test_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("gazexr-yarp-robot-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A scenario that fixates one target up and to the left from the start.
+fn scenario(dir: &Path, duration_s: f64) -> PathBuf {
+    let path = dir.join("scenario.json");
+    std::fs::write(
+        &path,
+        format!(
+            r#"{{"duration_s": {duration_s}, "fixations": [{{"t_s": 0.0, "azimuth_deg": 10.0, "elevation_deg": 6.0}}]}}"#
+        ),
+    )
+    .unwrap();
+    path
+}
+
+fn gazexr_robot(args: &[&str], stderr_to: &Path) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_gazexr"))
+        .arg("robot")
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(stderr_to).unwrap())
+        .spawn()
+        .expect("spawn gazexr robot")
+}
+
+fn wait_exit(child: &mut Child, limit: Duration, log: &Path) {
+    let t0 = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            assert!(
+                status.success(),
+                "gazexr robot failed ({status}):\n{}",
+                std::fs::read_to_string(log).unwrap_or_default()
+            );
+            return;
+        }
+        if t0.elapsed() > limit {
+            child.kill().ok();
+            panic!(
+                "gazexr robot did not end within {limit:?}:\n{}",
+                std::fs::read_to_string(log).unwrap_or_default()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn trace(path: &Path) -> Vec<Value> {
+    std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
+}
+
+/// What the trace's sent commands add up to, per joint (tilt, version,
+/// vergence): each command holds until the next tick's.
+fn commanded_motion(records: &[Value]) -> [f64; 3] {
+    let mut moved = [0.0; 3];
+    for pair in records.windows(2) {
+        if pair[0]["extra"]["robot"]["sent"] != Value::Bool(true) {
+            continue;
+        }
+        let dt = f(&pair[1]["t_s"]) - f(&pair[0]["t_s"]);
+        let c = &pair[0]["command"];
+        for (k, name) in ["tilt_deg_s", "version_deg_s", "vergence_deg_s"]
+            .iter()
+            .enumerate()
+        {
+            moved[k] += f(&c[name]) * dt;
+        }
+    }
+    moved
+}
+
+#[test]
+fn a_scripted_fixation_moves_the_head_as_commanded_and_leaves_it_as_found() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(_ns) = network() else { return };
+    reset_head_modes();
+    let dir = test_dir("scripted");
+    let (scenario, trace_path, log) = (
+        scenario(&dir, 10.0),
+        dir.join("trace.jsonl"),
+        dir.join("stderr.txt"),
+    );
+    let before = yarp_encoders();
+    let mut child = gazexr_robot(
+        &[
+            "--gaze",
+            &format!("scenario:{}", scenario.display()),
+            "--exit-after-s",
+            "3",
+            "--trace",
+            trace_path.to_str().unwrap(),
+        ],
+        &log,
+    );
+    wait_exit(&mut child, Duration::from_secs(30), &log);
+    let after = yarp_encoders();
+    let records = trace(&trace_path);
+    assert!(records.len() > 200, "{} ticks in 3 s", records.len());
+    let commanded = commanded_motion(&records);
+    for (k, axis) in [(0, 3), (1, 4)] {
+        let moved = after[axis] - before[axis];
+        assert!(
+            (moved - commanded[k]).abs() < 0.15 * commanded[k].abs() + 0.2,
+            "axis {axis}: moved {moved:.3} deg, commanded {:.3} deg",
+            commanded[k]
+        );
+    }
+    // Up and to the left (DESIGN §1: tilt + up, version − left).
+    assert!(commanded[0] > 2.0 && commanded[1] < -2.0, "{commanded:?}");
+    // The trace's last reading is what YARP reports (the head is still now).
+    let last = &records.last().unwrap()["measured"];
+    assert!(
+        (f(&last["tilt_deg"]) - after[3]).abs() < 0.3,
+        "{last} vs {after:?}"
+    );
+    for j in 3..6 {
+        assert_eq!(yarp_mode(j), "pos", "axis {j}: control mode put back");
+    }
+    let stderr = std::fs::read_to_string(&log).unwrap();
+    assert!(stderr.contains("head link up 1 time(s)"), "{stderr}");
+}
+
+/// Gaze rays from both operator eyes towards a point up and to the left on the quads.
+fn up_left_gaze() -> Stereo<Option<Ray>> {
+    let target = DVec3::new(-0.3, 0.2, -0.8);
+    Stereo::from_fn(|eye| {
+        let origin = DVec3::new(eye.side_sign() * 0.032, 0.0, 0.0);
+        Some(Ray::new(origin, target - origin))
+    })
+}
+
+#[test]
+fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network() else { return };
+    reset_head_modes();
+    let dir = test_dir("port");
+    let (trace_path, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
+    let mut child = gazexr_robot(
+        &[
+            "--exit-after-s",
+            "5",
+            "--quiet",
+            "--trace",
+            trace_path.to_str().unwrap(),
+        ],
+        &log,
+    );
+    let mut sender = GazeSender::new(ns.clone(), GAZE_PORT, "/gazexr/test/gaze:o");
+    let gaze = up_left_gaze();
+    // Fresh gaze for 1.5 s (the port may take a moment to appear)...
+    let t0 = Instant::now();
+    let mut fresh_sent = 0;
+    while t0.elapsed() < Duration::from_millis(2000) {
+        if sender.send(&gaze, unix_now_s()) {
+            fresh_sent += 1;
+        }
+        if fresh_sent >= 150 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(
+        fresh_sent >= 100,
+        "only {fresh_sent} gaze messages went out: {:?}",
+        sender.down_reason
+    );
+    // ... then gaze stamped half a second before it is sent: stale.
+    for _ in 0..100 {
+        assert!(
+            sender.send(&gaze, unix_now_s() - 0.5),
+            "{:?}",
+            sender.down_reason
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // A peer that writes something else: YARP's own `yarp write`.
+    let mut writer = Command::new("yarp")
+        .args(["write", "/gazexr/test/writer", GAZE_PORT])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("yarp write");
+    std::thread::sleep(Duration::from_millis(1000));
+    writeln!(writer.stdin.as_mut().unwrap(), "hello 1 2").unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    drop(writer.stdin.take());
+    let _ = writer.wait();
+    wait_exit(&mut child, Duration::from_secs(30), &log);
+
+    let records = trace(&trace_path);
+    let label = |r: &Value| {
+        r["extra"]["robot"]["gaze"]
+            .as_str()
+            .unwrap_or("")
+            .to_owned()
+    };
+    let fresh: Vec<&Value> = records.iter().filter(|r| label(r) == "fresh").collect();
+    let stale: Vec<&Value> = records.iter().filter(|r| label(r) == "stale").collect();
+    assert!(fresh.len() > 80, "{} fresh ticks", fresh.len());
+    assert!(stale.len() > 80, "{} stale ticks", stale.len());
+    // Fresh ticks carry exactly the rays sent, and they move the eyes.
+    let d = &fresh[0]["gaze"]["left"]["direction"];
+    let want = gaze.left.unwrap().direction;
+    assert!(
+        (f(&d[0]) - want.x).abs() < 1e-12 && (f(&d[1]) - want.y).abs() < 1e-12,
+        "{d}"
+    );
+    assert!(
+        fresh
+            .iter()
+            .any(|r| f(&r["command"]["version_deg_s"]) < -1.0),
+        "fresh gaze up-left must turn the eyes left"
+    );
+    // Stale ticks have no gaze; once the hold-over (0.25 s) is spent, no motion.
+    for r in &stale {
+        assert_eq!(r["gaze"]["left"], Value::Null, "{r}");
+    }
+    let first_stale_s = f(&stale[0]["t_s"]);
+    for r in stale.iter().filter(|r| f(&r["t_s"]) > first_stale_s + 0.3) {
+        let c = &r["command"];
+        for name in ["tilt_deg_s", "version_deg_s", "vergence_deg_s"] {
+            assert_eq!(f(&c[name]), 0.0, "stale gaze still moves the eyes: {r}");
+        }
+    }
+    let stderr = std::fs::read_to_string(&log).unwrap();
+    assert!(stderr.contains("(1 malformed"), "{stderr}");
+    assert!(
+        stderr.contains("ignoring a message from /gazexr/test/writer"),
+        "{stderr}"
+    );
+    for j in 3..6 {
+        assert_eq!(yarp_mode(j), "pos");
+    }
+}
+
+#[test]
+fn a_killed_and_restarted_head_is_let_go_and_rejoined() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(_ns) = network() else { return };
+    reset_head_modes();
+    let dir = test_dir("restart");
+    let (scenario, trace_path, log) = (
+        scenario(&dir, 60.0),
+        dir.join("trace.jsonl"),
+        dir.join("stderr.txt"),
+    );
+    let mut child = gazexr_robot(
+        &[
+            "--gaze",
+            &format!("scenario:{}", scenario.display()),
+            "--exit-after-s",
+            "14",
+            "--trace",
+            trace_path.to_str().unwrap(),
+        ],
+        &log,
+    );
+    std::thread::sleep(Duration::from_secs(3));
+    script("stop-head");
+    std::thread::sleep(Duration::from_secs(3));
+    script("start-head");
+    wait_exit(&mut child, Duration::from_secs(40), &log);
+    let after = yarp_encoders();
+
+    let records = trace(&trace_path);
+    let link = |r: &Value| {
+        r["extra"]["robot"]["link"]
+            .as_str()
+            .unwrap_or("")
+            .to_owned()
+    };
+    let sent = |r: &Value| r["extra"]["robot"]["sent"] == Value::Bool(true);
+    let first_down = records
+        .iter()
+        .position(|r| link(r) == "down")
+        .expect("the link went down");
+    let last_down = records.iter().rposition(|r| link(r) == "down").unwrap();
+    assert!(records[..first_down].iter().filter(|r| sent(r)).count() > 100);
+    assert!(
+        records[first_down..=last_down]
+            .iter()
+            .filter(|r| link(r) == "down")
+            .all(|r| !sent(r)),
+        "nothing is sent while the link is down"
+    );
+    let rejoined = records[last_down + 1..].iter().filter(|r| sent(r)).count();
+    assert!(
+        rejoined > 100,
+        "{rejoined} ticks commanded after the restart"
+    );
+    // The new head starts at zero, and the eyes moved again on it.
+    let tilt = |r: &Value| f(&r["measured"]["tilt_deg"]);
+    assert!(tilt(&records[first_down]) > 1.0);
+    assert!(
+        records[last_down + 1..].iter().any(|r| tilt(r).abs() < 0.5),
+        "no reading of the new head at zero"
+    );
+    assert!(after[3] > 1.0 && after[4] < -1.0, "{after:?}");
+    let stderr = std::fs::read_to_string(&log).unwrap();
+    assert!(stderr.contains("head link up 2 time(s)"), "{stderr}");
+    for j in 3..6 {
+        assert_eq!(yarp_mode(j), "pos");
+    }
+}
