@@ -818,20 +818,10 @@ fn yarp_ready(name: &str) -> bool {
     up
 }
 
-#[test]
-fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_robot() {
-    use yarp_common::{grid_rg, name_server_address, reset_head_modes, yarp_encoders, yarp_mode};
-    let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
-    let name = "headset-yarp";
-    if !yarp_ready(name) {
-        return;
-    }
-    let Some((dir, _)) = prepare(name) else {
-        return;
-    };
-    reset_head_modes();
-    // The fake cameras: 320x240 and 160x120, the same field of view.
-    let (host, port) = name_server_address();
+/// A config for the fake YARP robot (its cameras are 320x240 and 160x120,
+/// with the same field of view) and a scenario looking up and to the left.
+fn yarp_files(dir: &Path) -> (PathBuf, PathBuf) {
+    let (host, port) = yarp_common::name_server_address();
     let config = dir.join("robot.json");
     std::fs::write(
         &config,
@@ -848,6 +838,73 @@ fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_rob
         r#"{"duration_s": 60.0, "fixations": [{"t_s": 0.0, "azimuth_deg": 10.0, "elevation_deg": 6.0}]}"#,
     )
     .expect("scenario");
+    (config, scenario)
+}
+
+#[test]
+fn headset_alone_on_yarp_moves_the_eyes_itself_and_leaves_them_as_found() {
+    use yarp_common::{reset_head_modes, yarp_encoders, yarp_mode};
+    let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
+    let name = "headset-yarp-alone";
+    if !yarp_ready(name) {
+        return;
+    }
+    let Some((dir, _)) = prepare(name) else {
+        return;
+    };
+    reset_head_modes();
+    let (config, scenario) = yarp_files(&dir);
+    let config_arg = config.display().to_string();
+    let run = run_headset(
+        &dir,
+        &scenario,
+        FRAMES,
+        &["--config", &config_arg, "--robot", "yarp"],
+        None,
+    );
+    assert!(
+        run.status.success(),
+        "gazexr headset exit {:?}; log:\n{}",
+        run.status,
+        run.stderr
+    );
+    let encoders = yarp_encoders();
+    for j in 3..6 {
+        assert_eq!(yarp_mode(j), "pos", "axis {j}: mode put back at the end");
+    }
+    assert!(
+        encoders[3] > 2.0 && encoders[4] < -2.0,
+        "the eyes did not turn up-left: {encoders:?}\n{}",
+        run.stderr
+    );
+    let moving = run
+        .trace
+        .iter()
+        .filter(|r| r["command"]["tilt_deg_s"].as_f64().is_some_and(|v| v > 0.5))
+        .count();
+    assert!(moving > 20, "only {moving} ticks commanded the tilt up");
+    eprintln!(
+        "headset_alone_on_yarp: eyes ended at tilt {:.2}, version {:.2} deg after {} frames",
+        encoders[3],
+        encoders[4],
+        run.frames.len()
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_robot() {
+    use yarp_common::{grid_rg, reset_head_modes, yarp_encoders, yarp_mode};
+    let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
+    let name = "headset-yarp";
+    if !yarp_ready(name) {
+        return;
+    }
+    let Some((dir, _)) = prepare(name) else {
+        return;
+    };
+    reset_head_modes();
+    let (config, scenario) = yarp_files(&dir);
     let robot_trace = dir.join("robot.jsonl");
     let robot_log = dir.join("robot.txt");
     let mut robot = Command::new(env!("CARGO_BIN_EXE_gazexr"))

@@ -9,9 +9,12 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::io::Cursor;
 
+use gazexr::core::{Ray, Stereo};
+use gazexr::gaze_link::GazeMessage;
 use gazexr::yarp::bottle::{self, Value};
 use gazexr::yarp::image::{self, PixelFormat};
 use gazexr::yarp::{controlboard, envelope::Stamp, mjpeg, name, wire, Limits};
+use glam::DVec3;
 use proptest::prelude::*;
 
 struct Counting;
@@ -75,6 +78,7 @@ fn run_all_parsers(bytes: &[u8]) {
     if let Ok((items, _)) = bottle::decode(bytes, &l) {
         let _ = bottle::to_text(&items);
     }
+    let _ = GazeMessage::decode(bytes, &l);
 }
 
 fn check(bytes: &[u8]) -> Result<(), TestCaseError> {
@@ -122,7 +126,20 @@ fn seeds() -> Vec<Vec<u8>> {
     let part =
         b"Content-Type: image/jpeg\r\nContent-Length: 4\r\n\r\n\xFF\xD8\xFF\xD9\r\n".to_vec();
     let state = controlboard::encode_velocity_group(&[3, 4, 5], &[1.0, 2.0, 3.0]);
-    vec![bottle_bytes, img, msg, part, state]
+    let gaze = GazeMessage {
+        seq: 3,
+        stamp_s: 1.5e9,
+        gaze: Stereo::new(
+            Some(Ray::new(
+                DVec3::new(-0.03, 0.0, 0.0),
+                DVec3::new(0.1, 0.0, -1.0),
+            )),
+            None,
+        ),
+    }
+    .encode()
+    .1;
+    vec![bottle_bytes, img, msg, part, state, gaze]
 }
 
 proptest! {
@@ -172,6 +189,28 @@ proptest! {
         check(&bytes)?;
         let k = cut.index(bytes.len());
         check(&bytes[..k])?;
+    }
+
+    #[test]
+    fn gaze_messages_round_trip_and_truncations_fail(
+        seq in any::<i64>(),
+        stamp_s in 0.0f64..4e9,
+        o in proptest::array::uniform3(-1.0f64..1.0),
+        d in proptest::array::uniform3(-1.0f64..1.0),
+        left in any::<bool>(),
+    ) {
+        prop_assume!(d.iter().any(|x| *x != 0.0));
+        let ray = Ray::new(DVec3::from_array(o), DVec3::from_array(d));
+        let m = GazeMessage {
+            seq,
+            stamp_s,
+            gaze: if left { Stereo::new(Some(ray), None) } else { Stereo::new(None, Some(ray)) },
+        };
+        let (_, payload) = m.encode();
+        prop_assert_eq!(GazeMessage::decode(&payload, &limits()).unwrap(), m);
+        for cut in 0..payload.len() {
+            prop_assert!(GazeMessage::decode(&payload[..cut], &limits()).is_err());
+        }
     }
 
     #[test]

@@ -26,6 +26,11 @@ static NETWORK: Mutex<()> = Mutex::new(());
 
 const GAZE_PORT: &str = "/gazexr/gaze:i";
 
+extern "C" {
+    fn kill(pid: i32, signal: i32) -> i32;
+}
+const SIGINT: i32 = 2;
+
 fn test_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("gazexr-yarp-robot-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -259,8 +264,17 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
     for r in &stale {
         assert_eq!(r["gaze"]["left"], Value::Null, "{r}");
     }
-    let first_stale_s = f(&stale[0]["t_s"]);
-    for r in stale.iter().filter(|r| f(&r["t_s"]) > first_stale_s + 0.3) {
+    let last_fresh_s = f(&fresh.last().unwrap()["t_s"]);
+    let after_hold_over: Vec<&&Value> = stale
+        .iter()
+        .filter(|r| f(&r["t_s"]) > last_fresh_s + 0.3)
+        .collect();
+    assert!(
+        after_hold_over.len() > 50,
+        "{} stale ticks after the hold-over",
+        after_hold_over.len()
+    );
+    for r in after_hold_over {
         let c = &r["command"];
         for name in ["tilt_deg_s", "version_deg_s", "vergence_deg_s"] {
             assert_eq!(f(&c[name]), 0.0, "stale gaze still moves the eyes: {r}");
@@ -345,4 +359,36 @@ fn a_killed_and_restarted_head_is_let_go_and_rejoined() {
     for j in 3..6 {
         assert_eq!(yarp_mode(j), "pos");
     }
+}
+
+#[test]
+fn a_viewer_that_would_command_too_is_refused_while_gazexr_robot_runs() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network() else { return };
+    reset_head_modes();
+    let dir = test_dir("refuse");
+    let log = dir.join("stderr.txt");
+    let mut child = gazexr_robot(&["--exit-after-s", "20", "--quiet"], &log);
+    let t0 = Instant::now();
+    while !gazexr::robot::yarp::controller_running(&ns, GAZE_PORT) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "the gaze port never appeared"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // The headset refuses before it looks for an OpenXR runtime.
+    let out = Command::new(env!("CARGO_BIN_EXE_gazexr"))
+        .args(["headset", "--robot", "yarp"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    // Ctrl-C: the controller ends cleanly (modes back, port unregistered).
+    // SAFETY: kill has no memory preconditions; the pid is our own child.
+    assert_eq!(unsafe { kill(child.id() as i32, SIGINT) }, 0);
+    wait_exit(&mut child, Duration::from_secs(10), &log);
+    assert!(!gazexr::robot::yarp::controller_running(&ns, GAZE_PORT));
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("already drives this robot"), "{stderr}");
+    assert!(stderr.contains("--controller remote"), "{stderr}");
 }
