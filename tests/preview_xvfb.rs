@@ -447,3 +447,123 @@ fn without_a_display_it_points_to_sim_and_snapshot() {
         "{stderr}"
     );
 }
+
+#[path = "yarp_common/mod.rs"]
+mod yarp_common;
+
+/// The share of `img`'s pixels in columns `x0..x0 + w` that look like the
+/// fake grabber's grid (red and green, no blue), not like the simulated world.
+fn grid_like_share(img: &image::RgbaImage, x0: u32, w: u32) -> f64 {
+    let (_, h) = img.dimensions();
+    let n = (0..h)
+        .flat_map(|y| (x0..x0 + w).map(move |x| (x, y)))
+        .filter(|&(x, y)| {
+            let p = img.get_pixel(x, y).0;
+            p[2] < 40 && p[0] as u32 + p[1] as u32 > 60
+        })
+        .count();
+    n as f64 / (w * h) as f64
+}
+
+#[test]
+fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
+    use yarp_common::{name_server_address, network, reset_head_modes, yarp_encoders, yarp_mode};
+    let Some(_ns) = network() else { return };
+    let Some(x) = xvfb_or_skip("preview_on_yarp", 0) else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp");
+    let (host, port) = name_server_address();
+    let config = dir.join("config.json");
+    std::fs::write(
+        &config,
+        format!(
+            r#"{{"robot": {{"kind": "yarp", "name_server": {{"host": "{host}", "port": {port}}}}},
+                "headset": {{"width_px": 320, "height_px": 360}},
+                "cameras": {{"left": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}},
+                            "right": {{"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}}}}}}"#
+        ),
+    )
+    .unwrap();
+    let (robot_trace, robot_log) = (dir.join("robot.jsonl"), dir.join("robot.txt"));
+    let mut robot = Command::new(BIN)
+        .args(["robot", "--quiet", "--exit-after-s", "40", "--config"])
+        .arg(&config)
+        .arg("--trace")
+        .arg(&robot_trace)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&robot_log).unwrap())
+        .spawn()
+        .unwrap();
+    let (trace, shot, log) = (
+        dir.join("trace.jsonl"),
+        dir.join("shot.png"),
+        dir.join("stderr.txt"),
+    );
+    let (child, window) = start_preview(
+        &x.display,
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--controller",
+            "remote",
+            "--trace",
+            trace.to_str().unwrap(),
+            "--exit-after-s",
+            "9",
+            "--screenshot",
+            shot.to_str().unwrap(),
+        ],
+        &log,
+    );
+    let (az_deg, el_deg) = (12.0, 9.0);
+    let (px, py) = left_view_pixel(az_deg, el_deg);
+    sleep(Duration::from_millis(500));
+    move_pointer(&x.display, &window, px, py);
+    wait_exit(child, &log);
+    // Ctrl-C for the controller: zero velocities, modes back, port closed.
+    let interrupted = Command::new("kill")
+        .args(["-INT", &robot.id().to_string()])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(interrupted, "kill -INT gazexr robot");
+    assert!(
+        robot.wait().unwrap().success(),
+        "{}",
+        std::fs::read_to_string(&robot_log).unwrap_or_default()
+    );
+    let q = yarp_encoders();
+
+    // The robot's own encoders, read by YARP's tool: the eyes turned to the
+    // pointer's line of sight (up +tilt, left −version), short by the dead zone.
+    eprintln!(
+        "preview on yarp: robot at tilt {:.2}, version {:.2} deg",
+        q[3], q[4]
+    );
+    assert!(q[3] > 0.0 && (q[3] - el_deg).abs() < 3.0, "tilt {}", q[3]);
+    assert!(
+        q[4] < 0.0 && (q[4] + az_deg).abs() < 3.5,
+        "version {}",
+        q[4]
+    );
+    // The controller next to the robot took the preview's gaze.
+    let robot_lines = std::fs::read_to_string(&robot_trace).unwrap();
+    let fresh = robot_lines
+        .lines()
+        .filter(|l| l.contains(r#""gaze":"fresh""#))
+        .count();
+    assert!(fresh > 100, "only {fresh} ticks of fresh gaze at the robot");
+    // The window showed the robot's pictures, not the simulated world (whose
+    // left view, in the test above, is under 1 % grid-coloured).
+    let img = image::open(&shot).expect("no screenshot").to_rgba8();
+    let share = grid_like_share(&img, 0, 320);
+    eprintln!("left view: {:.0} % grid-coloured", 100.0 * share);
+    assert!(
+        share > 0.15,
+        "the left view shows no camera image ({share})"
+    );
+    for j in 3..6 {
+        assert_eq!(yarp_mode(j), "pos");
+    }
+}
