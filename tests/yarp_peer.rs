@@ -467,3 +467,104 @@ fn an_input_port_takes_yarp_write_and_drops_a_malformed_sender() {
         ]
     );
 }
+
+/// A grabber started by a test, stopped on drop.
+struct Grabber(std::process::Child);
+
+impl Drop for Grabber {
+    fn drop(&mut self) {
+        let _ = Command::new("kill")
+            .args(["-INT", &self.0.id().to_string()])
+            .status();
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(5) {
+            if let Ok(Some(_)) = self.0.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+#[test]
+fn a_side_by_side_stereo_port_is_split_into_the_two_eyes() {
+    use gazexr::config::Config;
+    use gazexr::core::Eye;
+    use gazexr::robot::yarp::{YarpRobot, YarpRobotParams, YarpRole};
+    use gazexr::robot::Robot;
+
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network() else { return };
+    // One 640x240 grabber: its left half is the left eye, its right half the right.
+    let port = "/gazexr/test_stereo/cam";
+    let _grabber = Grabber(
+        Command::new("yarpdev")
+            .args([
+                "--device",
+                "frameGrabber_nws_yarp",
+                "--subdevice",
+                "fakeFrameGrabber",
+            ])
+            .args(["--name", port, "--width", "640", "--height", "240"])
+            .args(["--period", "0.05", "--mode", "grid"])
+            .args(["--fakeFrameGrabber_rpc_port", &format!("{port}/fake_rpc")])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("yarpdev on PATH"),
+    );
+    let t0 = Instant::now();
+    while ns.query(port).is_err() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "{port} never appeared"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let config = Config::from_json_str(&format!(
+        r#"{{"robot": {{"kind": "yarp", "local_prefix": "/gazexr/test_stereo",
+              "cameras": {{"stereo": "{port}"}}}},
+            "cameras": {{"left": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}},
+                        "right": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}}}}}}"#
+    ))
+    .unwrap();
+    let params = YarpRobotParams::for_role(&config, YarpRole::Viewer).unwrap();
+    let mut robot = YarpRobot::connect(&params).unwrap();
+    let mut frames = Vec::new();
+    let t0 = Instant::now();
+    while frames.len() < 4 && t0.elapsed() < Duration::from_secs(10) {
+        frames.extend(robot.poll_frames(t0.elapsed().as_secs_f64()).unwrap());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(frames.len() >= 4, "{} eye frames", frames.len());
+    for f in &frames {
+        let img = f.image.as_ref().expect("pixels");
+        assert_eq!(img.dimensions(), (320, 240));
+        let x_offset = match f.eye {
+            Eye::Left => 0,
+            Eye::Right => 320,
+        };
+        for y in (0..240).step_by(5) {
+            if img.get_pixel(0, y)[2] == 255 {
+                continue; // the grabber's moving blue row
+            }
+            for x in (0..320).step_by(9) {
+                let p = img.get_pixel(x, y);
+                assert_eq!(
+                    (p[0], p[1]),
+                    grid_rg(x + x_offset, y, 640, 240),
+                    "{:?} eye pixel ({x},{y})",
+                    f.eye
+                );
+            }
+        }
+    }
+    // Both halves of one capture carry the same capture time.
+    let left = frames.iter().find(|f| f.eye == Eye::Left).unwrap();
+    assert!(frames
+        .iter()
+        .any(|f| f.eye == Eye::Right && f.capture_t_s == left.capture_t_s));
+}
