@@ -129,9 +129,18 @@ fn sim_plot_is_a_picture_of_the_run() {
 fn help_explains_the_commands() {
     let out = gazexr(&["--help"]);
     let help = text(&out.stdout);
-    for word in ["sim", "replay", "--config"] {
+    for word in ["sim", "replay", "robot", "headset", "preview", "--config"] {
         assert!(help.contains(word), "{help}");
     }
+    let help = text(&gazexr(&["robot", "--help"]).stdout);
+    for word in ["gaze port", "scenario:FILE", "--exit-after-s", "yarp.conf"] {
+        assert!(help.contains(word), "{help}");
+    }
+    let help = text(&gazexr(&["headset", "--help"]).stdout);
+    assert!(
+        help.contains("--robot") && help.contains("--controller"),
+        "{help}"
+    );
     let help = text(&gazexr(&["sim", "--help"]).stdout);
     assert!(
         help.contains("--scenario") && help.contains("azimuth"),
@@ -159,4 +168,21 @@ fn a_custom_scenario_runs_and_a_bad_one_is_named() {
         "{}",
         text(&out.stderr)
     );
+}
+
+#[test]
+fn a_remote_controller_needs_the_real_robot_and_bad_robot_flags_are_named() {
+    let out = gazexr(&["preview", "--controller", "remote"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(text(&out.stderr).contains("--controller remote needs --robot yarp"));
+    let out = gazexr(&["headset", "--robot", "real"]);
+    assert_eq!(out.status.code(), Some(2), "clap's usage error");
+    assert!(
+        text(&out.stderr).contains("'real'"),
+        "{}",
+        text(&out.stderr)
+    );
+    let out = gazexr(&["robot", "--exit-after-s=-1"]);
+    assert!(!out.status.success());
+    assert!(text(&out.stderr).contains("--exit-after-s"));
 }
