@@ -433,80 +433,56 @@ mod tests {
     #[test]
     fn bad_messages_say_what_is_wrong() {
         let l = Limits::default();
-        let enc = |items: &[Value]| bottle::encode(items);
-        let ok_eye = |name: &str| Value::List(vec![Value::str(name)]);
+        let eye = |name: &str, numbers: &[f64]| {
+            Value::List(
+                std::iter::once(Value::str(name))
+                    .chain(numbers.iter().map(|&x| Value::Float64(x)))
+                    .collect(),
+            )
+        };
+        let gaze = |tag: &str, t: f64, left: Value, right: Value| {
+            vec![
+                Value::str(tag),
+                Value::Int32(1),
+                Value::Float64(t),
+                left,
+                right,
+            ]
+        };
+        let ray = [0.0, 0.0, 0.0, 0.1, 0.0, -1.0];
         for (items, want) in [
             (vec![Value::str("hello")], "1 items"),
             (
-                vec![
-                    Value::str("look"),
-                    Value::Int32(1),
-                    Value::Float64(1.0),
-                    ok_eye("left"),
-                    ok_eye("right"),
-                ],
+                gaze("look", 1.0, eye("left", &[]), eye("right", &[])),
                 "not \"gaze\"",
             ),
             (
-                vec![
-                    Value::str("gaze"),
-                    Value::Int32(1),
-                    Value::Float64(f64::NAN),
-                    ok_eye("left"),
-                    ok_eye("right"),
-                ],
+                gaze("gaze", f64::NAN, eye("left", &[]), eye("right", &[])),
                 "time",
             ),
             (
-                vec![
-                    Value::str("gaze"),
-                    Value::Int32(1),
-                    Value::Float64(1.0),
-                    ok_eye("right"),
-                    ok_eye("left"),
-                ],
+                gaze("gaze", 1.0, eye("right", &[]), eye("left", &[])),
                 "left eye's list",
             ),
             (
-                vec![
-                    Value::str("gaze"),
-                    Value::Int32(1),
-                    Value::Float64(1.0),
-                    Value::List(vec![Value::str("left"), Value::Float64(1.0)]),
-                    ok_eye("right"),
-                ],
+                gaze("gaze", 1.0, eye("left", &[1.0]), eye("right", &[])),
                 "1 numbers",
             ),
             (
-                vec![
-                    Value::str("gaze"),
-                    Value::Int32(1),
-                    Value::Float64(1.0),
-                    ok_eye("left"),
-                    Value::List(
-                        std::iter::once(Value::str("right"))
-                            .chain([0.0, 0.0, 0.0, f64::INFINITY, 0.0, -1.0].map(Value::Float64))
-                            .collect(),
-                    ),
-                ],
+                gaze(
+                    "gaze",
+                    1.0,
+                    eye("left", &ray),
+                    eye("right", &[0.0, 0.0, 0.0, f64::INFINITY, 0.0, -1.0]),
+                ),
                 "not finite",
             ),
             (
-                vec![
-                    Value::str("gaze"),
-                    Value::Int32(1),
-                    Value::Float64(1.0),
-                    ok_eye("left"),
-                    Value::List(
-                        std::iter::once(Value::str("right"))
-                            .chain([0.0; 6].map(Value::Float64))
-                            .collect(),
-                    ),
-                ],
+                gaze("gaze", 1.0, eye("left", &[]), eye("right", &[0.0; 6])),
                 "direction is zero",
             ),
         ] {
-            let err = GazeMessage::decode(&enc(&items), &l)
+            let err = GazeMessage::decode(&bottle::encode(&items), &l)
                 .unwrap_err()
                 .to_string();
             assert!(err.contains(want), "{err:?} should say {want:?}");

@@ -841,19 +841,25 @@ fn yarp_files(dir: &Path) -> (PathBuf, PathBuf) {
     (config, scenario)
 }
 
+/// Monado and the YARP network are up (else skip, or fail under CI): a
+/// fresh folder, the config and scenario of [`yarp_files`], the head at rest.
+fn prepare_yarp(name: &str) -> Option<(PathBuf, PathBuf, PathBuf)> {
+    if !yarp_ready(name) {
+        return None;
+    }
+    let (dir, _) = prepare(name)?;
+    yarp_common::reset_head_modes();
+    let (config, scenario) = yarp_files(&dir);
+    Some((dir, config, scenario))
+}
+
 #[test]
 fn headset_alone_on_yarp_moves_the_eyes_itself_and_leaves_them_as_found() {
-    use yarp_common::{reset_head_modes, yarp_encoders, yarp_mode};
+    use yarp_common::{yarp_encoders, yarp_mode};
     let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
-    let name = "headset-yarp-alone";
-    if !yarp_ready(name) {
-        return;
-    }
-    let Some((dir, _)) = prepare(name) else {
+    let Some((dir, config, scenario)) = prepare_yarp("headset-yarp-alone") else {
         return;
     };
-    reset_head_modes();
-    let (config, scenario) = yarp_files(&dir);
     let config_arg = config.display().to_string();
     let run = run_headset(
         &dir,
@@ -894,17 +900,11 @@ fn headset_alone_on_yarp_moves_the_eyes_itself_and_leaves_them_as_found() {
 
 #[test]
 fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_robot() {
-    use yarp_common::{grid_rg, reset_head_modes, yarp_encoders, yarp_mode};
+    use yarp_common::{grid_rg, yarp_encoders, yarp_mode};
     let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
-    let name = "headset-yarp";
-    if !yarp_ready(name) {
-        return;
-    }
-    let Some((dir, _)) = prepare(name) else {
+    let Some((dir, config, scenario)) = prepare_yarp("headset-yarp") else {
         return;
     };
-    reset_head_modes();
-    let (config, scenario) = yarp_files(&dir);
     let robot_trace = dir.join("robot.jsonl");
     let robot_log = dir.join("robot.txt");
     let mut robot = Command::new(env!("CARGO_BIN_EXE_gazexr"))
