@@ -141,22 +141,37 @@ pub fn unix_now_s() -> f64 {
         .map_or(0.0, |d| d.as_secs_f64())
 }
 
+/// A stamp this far behind the newest one means the sender's clock stepped
+/// back (or a new sender), not a reordered message.
+const CLOCK_STEP_S: f64 = 1.0;
+
 const CONNECT_TIMEOUT: Duration = Duration::from_millis(500);
 const BACKOFF_MIN: Duration = Duration::from_millis(200);
 const BACKOFF_MAX: Duration = Duration::from_secs(2);
 
 /// The viewer's end: sends gaze messages to the controller's gaze port,
 /// connecting by name and reconnecting with back-off when the link drops.
+///
+/// The network work runs in a thread of its own, so that a slow or dead
+/// link never holds up the caller (a headset's frame loop): [`send`]
+/// only hands the sample over, and a sample that finds the thread still
+/// busy with an older one is dropped (a newer one follows within a tick).
+///
+/// [`send`]: GazeSender::send
 pub struct GazeSender {
-    ns: NameServer,
-    target: String,
-    from: String,
-    conn: Option<Connection>,
-    seq: i64,
-    backoff: Duration,
-    next_try: Instant,
+    tx: Option<std::sync::mpsc::SyncSender<(GazeSample, f64)>>,
+    state: std::sync::Arc<std::sync::Mutex<SenderState>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+/// What the sending thread reports.
+#[derive(Debug, Clone, Default)]
+pub struct SenderState {
+    pub connected: bool,
     /// Messages sent so far.
     pub sent: u64,
+    /// Samples dropped because the thread was still busy.
+    pub dropped: u64,
     /// Why the link is down (`None` while it is up or never tried).
     pub down_reason: Option<String>,
 }
@@ -164,7 +179,9 @@ pub struct GazeSender {
 impl GazeSender {
     /// A sender to port `target`, calling itself `from`.
     pub fn new(ns: NameServer, target: &str, from: &str) -> Self {
-        Self {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(GazeSample, f64)>(1);
+        let state = std::sync::Arc::new(std::sync::Mutex::new(SenderState::default()));
+        let mut link = SenderLink {
             ns,
             target: target.to_owned(),
             from: from.to_owned(),
@@ -172,13 +189,76 @@ impl GazeSender {
             seq: 0,
             backoff: BACKOFF_MIN,
             next_try: Instant::now(),
-            sent: 0,
-            down_reason: None,
+            state: state.clone(),
+        };
+        let thread = std::thread::Builder::new()
+            .name(format!("gaze-out {target}"))
+            .spawn(move || {
+                for (gaze, stamp_s) in rx {
+                    link.send(&gaze, stamp_s);
+                }
+            })
+            .map_err(|e| log::error!("cannot start the gaze sender thread: {e}"))
+            .ok();
+        Self {
+            tx: Some(tx),
+            state,
+            thread,
         }
     }
 
+    /// What the sending thread reports now.
+    pub fn state(&self) -> SenderState {
+        self.state.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+
     pub fn is_connected(&self) -> bool {
-        self.conn.is_some()
+        self.state().connected
+    }
+
+    /// Hands over the gaze sampled at `stamp_s` (sender's clock, seconds);
+    /// `false` when it was dropped (the thread still busy, or gone).
+    pub fn send(&self, gaze: &GazeSample, stamp_s: f64) -> bool {
+        let taken = self
+            .tx
+            .as_ref()
+            .is_some_and(|tx| tx.try_send((*gaze, stamp_s)).is_ok());
+        if !taken {
+            if let Ok(mut s) = self.state.lock() {
+                s.dropped += 1;
+            }
+        }
+        taken
+    }
+}
+
+impl Drop for GazeSender {
+    fn drop(&mut self) {
+        // Closing the channel ends the thread after what it is sending.
+        self.tx = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The connection, owned by the sending thread.
+struct SenderLink {
+    ns: NameServer,
+    target: String,
+    from: String,
+    conn: Option<Connection>,
+    seq: i64,
+    backoff: Duration,
+    next_try: Instant,
+    state: std::sync::Arc<std::sync::Mutex<SenderState>>,
+}
+
+impl SenderLink {
+    fn update(&self, f: impl FnOnce(&mut SenderState)) {
+        if let Ok(mut s) = self.state.lock() {
+            f(&mut s);
+        }
     }
 
     fn connect(&mut self) -> Result<Connection, YarpError> {
@@ -192,25 +272,22 @@ impl GazeSender {
         Ok(c)
     }
 
-    /// Sends the gaze sampled at `stamp_s` (sender's clock, seconds);
-    /// `false` when it could not be sent (the link is down: it is retried
-    /// with back-off, so this never blocks for long).
-    pub fn send(&mut self, gaze: &GazeSample, stamp_s: f64) -> bool {
+    fn send(&mut self, gaze: &GazeSample, stamp_s: f64) {
         if self.conn.is_none() {
             if Instant::now() < self.next_try {
-                return false;
+                return;
             }
             match self.connect() {
                 Ok(c) => {
                     log::info!("gaze link to {} up", self.target);
                     self.conn = Some(c);
                     self.backoff = BACKOFF_MIN;
-                    self.down_reason = None;
+                    self.update(|s| {
+                        s.connected = true;
+                        s.down_reason = None;
+                    });
                 }
-                Err(e) => {
-                    self.mark_down(format!("connecting: {e}"));
-                    return false;
-                }
+                Err(e) => return self.mark_down(format!("connecting: {e}")),
             }
         }
         self.seq += 1;
@@ -221,25 +298,24 @@ impl GazeSender {
         };
         let (envelope, payload) = message.encode();
         let Some(conn) = self.conn.as_mut() else {
-            return false;
+            return;
         };
         match conn.send_data(Some(&envelope), &payload) {
-            Ok(()) => {
-                self.sent += 1;
-                true
-            }
-            Err(e) => {
-                self.mark_down(format!("sending: {e}"));
-                false
-            }
+            Ok(()) => self.update(|s| s.sent += 1),
+            Err(e) => self.mark_down(format!("sending: {e}")),
         }
     }
 
     fn mark_down(&mut self, reason: String) {
-        if self.conn.take().is_some() || self.down_reason.is_none() {
+        let was_up = self.conn.take().is_some();
+        let first = self.state.lock().map_or(true, |s| s.down_reason.is_none());
+        if was_up || first {
             log::warn!("gaze link to {}: {reason}", self.target);
         }
-        self.down_reason = Some(reason);
+        self.update(|s| {
+            s.connected = false;
+            s.down_reason = Some(reason);
+        });
         self.next_try = Instant::now() + self.backoff;
         self.backoff = (self.backoff * 2).min(BACKOFF_MAX);
     }
@@ -287,6 +363,8 @@ struct Newest {
 pub struct PortGaze {
     port: InputPort,
     epoch: Instant,
+    /// The port name of the viewer sending now; a new one brings its own clock.
+    sender: Option<String>,
     clock: ClockMap,
     newest: Option<Newest>,
     stale_after_s: f64,
@@ -315,6 +393,7 @@ impl PortGaze {
         Ok(Self {
             port: InputPort::open(ns, name, host, limits)?,
             epoch,
+            sender: None,
             clock: ClockMap::default(),
             newest: None,
             stale_after_s,
@@ -348,6 +427,19 @@ impl PortGaze {
                     continue;
                 }
             };
+            // A new viewer, or the same one's clock stepped back by more
+            // than any reordering: its stamps are on a clock of their own.
+            let new_sender = self.sender.as_deref() != Some(r.from.as_str());
+            let clock_stepped_back = self
+                .newest
+                .as_ref()
+                .is_some_and(|n| m.stamp_s < n.stamp_s - CLOCK_STEP_S);
+            if new_sender || clock_stepped_back {
+                log::info!("{}: gaze from {}", self.port.name(), r.from);
+                self.sender = Some(r.from.clone());
+                self.clock = ClockMap::default();
+                self.newest = None;
+            }
             let arrival_s = r
                 .received
                 .saturating_duration_since(self.epoch)

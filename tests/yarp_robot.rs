@@ -193,34 +193,27 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
         ],
         &log,
     );
-    let mut sender = GazeSender::new(ns.clone(), GAZE_PORT, "/gazexr/test/gaze:o");
+    let sender = GazeSender::new(ns.clone(), GAZE_PORT, "/gazexr/test/gaze:o");
     let gaze = up_left_gaze();
-    // Fresh gaze for 1.5 s (the port may take a moment to appear)...
+    // Fresh gaze, 150 messages (the port may take a moment to appear)...
     let t0 = Instant::now();
-    let mut fresh_sent = 0;
-    while t0.elapsed() < Duration::from_millis(2000) {
-        if sender.send(&gaze, unix_now_s()) {
-            fresh_sent += 1;
-        }
-        if fresh_sent >= 150 {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    assert!(
-        fresh_sent >= 100,
-        "only {fresh_sent} gaze messages went out: {:?}",
-        sender.down_reason
-    );
-    // ... then gaze stamped half a second before it is sent: stale.
-    for _ in 0..100 {
+    while sender.state().sent < 150 {
         assert!(
-            sender.send(&gaze, unix_now_s() - 0.5),
-            "{:?}",
-            sender.down_reason
+            t0.elapsed() < Duration::from_secs(10),
+            "the gaze does not go out: {:?}",
+            sender.state()
         );
+        sender.send(&gaze, unix_now_s());
         std::thread::sleep(Duration::from_millis(10));
     }
+    // ... a pause, then gaze stamped half a second before it is sent (as if
+    // it had waited in a queue): newer than the last fresh one, but stale.
+    std::thread::sleep(Duration::from_millis(700));
+    for _ in 0..100 {
+        sender.send(&gaze, unix_now_s() - 0.5);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!(sender.state().connected, "{:?}", sender.state());
     // A peer that writes something else: YARP's own `yarp write`.
     let mut writer = Command::new("yarp")
         .args(["write", "/gazexr/test/writer", GAZE_PORT])
@@ -260,6 +253,19 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
             .any(|r| f(&r["command"]["version_deg_s"]) < -1.0),
         "fresh gaze up-left must turn the eyes left"
     );
+    // The delayed messages were taken and judged half a second old.
+    let delayed = stale
+        .iter()
+        .filter(|r| {
+            r["extra"]["robot"]["gaze_age_s"]
+                .as_f64()
+                .is_some_and(|a| (0.45..0.6).contains(&a))
+        })
+        .count();
+    assert!(
+        delayed > 50,
+        "only {delayed} ticks saw the delayed gaze as 0.5 s old"
+    );
     // Stale ticks have no gaze; once the hold-over (0.25 s) is spent, no motion.
     for r in &stale {
         assert_eq!(r["gaze"]["left"], Value::Null, "{r}");
@@ -281,7 +287,7 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
         }
     }
     let stderr = std::fs::read_to_string(&log).unwrap();
-    assert!(stderr.contains("(1 malformed"), "{stderr}");
+    assert!(stderr.contains("(1 malformed, 0 out of order)"), "{stderr}");
     assert!(
         stderr.contains("ignoring a message from /gazexr/test/writer"),
         "{stderr}"

@@ -107,6 +107,8 @@ pub enum ControllerArg {
 pub struct RobotEnds {
     pub robot: Box<dyn gazexr::robot::Robot>,
     pub gaze_sender: Option<gazexr::gaze_link::GazeSender>,
+    /// The real robot (its calls may wait on the network).
+    pub is_yarp: bool,
 }
 
 /// Opens the robot for a viewer (`--robot`, default `robot.kind`).
@@ -130,6 +132,7 @@ pub fn open_robot(
                 gazexr::core::JointAngles::default(),
             )),
             gaze_sender: None,
+            is_yarp: false,
         }),
         (RobotArg::Sim, ControllerArg::Remote) => {
             bail!("--controller remote needs --robot yarp (the simulated head has no remote controller)")
@@ -181,6 +184,7 @@ pub fn open_robot(
             Ok(RobotEnds {
                 robot: Box::new(robot),
                 gaze_sender,
+                is_yarp: true,
             })
         }
     }

@@ -9,6 +9,7 @@ use std::sync::Arc;
 pub use crate::core::{Eye, JointAngles, JointLimits, JointVelocities};
 
 pub mod sim;
+pub mod threaded;
 pub mod yarp;
 
 /// An encoder reading and the time it was taken (not when it arrived).

@@ -141,6 +141,19 @@ pub fn name_server(configured: &Option<(String, u16)>) -> Result<NameServer, Yar
     }
 }
 
+/// The name server's address when it is on another machine while our ports
+/// listen on loopback only (peers there could not reach them).
+fn unreachable_from(ns_host: &str, listen_host: IpAddr) -> Option<String> {
+    use std::net::ToSocketAddrs;
+    if !listen_host.is_loopback() {
+        return None;
+    }
+    let ip = (ns_host, 0).to_socket_addrs().ok()?.next()?.ip();
+    // An address this machine can bind is one of its own.
+    let local = ip.is_loopback() || std::net::UdpSocket::bind((ip, 0)).is_ok();
+    (!local).then(|| ip.to_string())
+}
+
 fn yarp_err(e: YarpError) -> RobotError {
     match e {
         YarpError::Io { .. } | YarpError::NotRegistered(_) | YarpError::NameServer(_) => {
@@ -197,6 +210,14 @@ impl YarpRobot {
     /// (and again whenever its link is lost).
     pub fn connect(p: &YarpRobotParams) -> Result<Self, RobotError> {
         let ns = name_server(&p.name_server).map_err(yarp_err)?;
+        if let Some(remote) = unreachable_from(&ns.host, p.listen_host) {
+            log::warn!(
+                "the name server is on another machine ({remote}) but gazexr's ports listen on \
+                 {}: the robot's ports cannot connect to them; set robot.listen_host to this \
+                 machine's address on that network",
+                p.listen_host
+            );
+        }
         let mut cameras = Vec::new();
         let local = |side: &str| format!("{}/cam/{side}:i", p.local_prefix);
         match &p.cameras {
@@ -472,6 +493,20 @@ mod tests {
                 other => panic!("{json}: {other:?}"),
             }
         }
+    }
+
+    #[test]
+    fn a_loopback_listener_is_flagged_only_for_a_name_server_elsewhere() {
+        let lo: IpAddr = "127.0.0.1".parse().unwrap();
+        assert_eq!(unreachable_from("127.0.0.1", lo), None);
+        assert_eq!(unreachable_from("localhost", lo), None);
+        // TEST-NET-3 is nobody's own address.
+        assert_eq!(
+            unreachable_from("203.0.113.7", lo).as_deref(),
+            Some("203.0.113.7")
+        );
+        let any: IpAddr = "0.0.0.0".parse().unwrap();
+        assert_eq!(unreachable_from("203.0.113.7", any), None);
     }
 
     #[test]
