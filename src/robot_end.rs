@@ -19,11 +19,16 @@ use crate::control_loop::ControlLoop;
 use crate::gaze::{GazeSource, ReplayGaze};
 use crate::gaze_link::{GazeLinkStats, PortGaze};
 use crate::realtime::{StopFlag, Ticker};
-use crate::robot::yarp::{name_server, YarpRobot, YarpRobotParams, YarpRole};
+use crate::robot::yarp::{
+    commanding_viewer_port, name_server, port_alive, YarpRobot, YarpRobotParams, YarpRole,
+};
 use crate::robot::{Robot, RobotError};
 use crate::scenario::{Scenario, SimulatedOperator};
 use crate::trace::TraceRecord;
 use crate::yarp::controlboard::LinkState;
+
+/// How often `gazexr robot` looks for a viewer that commands the eyes itself.
+const BUSY_CHECK_EVERY_S: f64 = 1.0;
 
 /// Where `gazexr robot` takes the gaze from.
 #[derive(Debug, Clone)]
@@ -66,6 +71,8 @@ pub enum RobotEndError {
     GazePort(crate::yarp::YarpError),
     #[error("cannot write the trace: {0}")]
     Trace(std::io::Error),
+    #[error("{0}")]
+    Busy(String),
 }
 
 enum Source {
@@ -91,9 +98,24 @@ pub fn run(
 ) -> Result<RobotEndSummary, RobotEndError> {
     let params = YarpRobotParams::for_role(config, YarpRole::Controller)?;
     let start = Instant::now();
+    let ns = name_server(&params.name_server).map_err(RobotEndError::GazePort)?;
+    // One controller per robot: not beside another `gazexr robot`, nor
+    // beside a viewer that commands the eyes itself.
+    if port_alive(&ns, &config.robot.gaze_port) {
+        return Err(RobotEndError::Busy(format!(
+            "another `gazexr robot` already serves {}",
+            config.robot.gaze_port
+        )));
+    }
+    let viewer_port = commanding_viewer_port(config);
+    if port_alive(&ns, &viewer_port) {
+        return Err(RobotEndError::Busy(format!(
+            "a viewer already drives this robot's eyes ({viewer_port} is open): stop it, or \
+             run it with --controller remote"
+        )));
+    }
     let mut source = match gaze {
         RobotGaze::Port => {
-            let ns = name_server(&params.name_server).map_err(RobotEndError::GazePort)?;
             let port = PortGaze::open(
                 &ns,
                 &config.robot.gaze_port,
@@ -118,12 +140,25 @@ pub fn run(
     let mut ticker = Ticker::new(start, config.control.period_s);
     let mut summary = RobotEndSummary::default();
     let mut next_status_s = 0.0;
+    let mut next_busy_check_s = BUSY_CHECK_EVERY_S;
     let mut result = Ok(());
     loop {
         ticker.wait();
         let t_s = ticker.now_s();
         if stop.is_requested() || opts.exit_after_s.is_some_and(|limit| t_s >= limit) {
             break;
+        }
+        // A viewer that started driving the eyes itself meanwhile (both
+        // started at once): this controller gives way.
+        if t_s >= next_busy_check_s {
+            next_busy_check_s = t_s + BUSY_CHECK_EVERY_S;
+            if port_alive(&ns, &viewer_port) {
+                result = Err(RobotEndError::Busy(format!(
+                    "a viewer started driving this robot's eyes ({viewer_port} is open); \
+                     stopping so that one controller remains"
+                )));
+                break;
+            }
         }
         let gaze_source: &mut dyn GazeSource = match &mut source {
             Source::Port(p) => p.as_mut(),

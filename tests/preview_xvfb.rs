@@ -468,7 +468,7 @@ fn grid_like_share(img: &image::RgbaImage, x0: u32, w: u32) -> f64 {
 #[test]
 fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
     use yarp_common::{name_server_address, network, reset_head_modes, yarp_encoders, yarp_mode};
-    let Some(_ns) = network() else { return };
+    let Some(ns) = network() else { return };
     let Some(x) = xvfb_or_skip("preview_on_yarp", 0) else {
         return;
     };
@@ -496,6 +496,24 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
         .stderr(std::fs::File::create(&robot_log).unwrap())
         .spawn()
         .unwrap();
+    // `--controller auto` decides at start: wait for the controller's port.
+    let t0 = Instant::now();
+    while !gazexr::robot::yarp::port_alive(&ns, "/gazexr/gaze:i") {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "gazexr robot never served its port"
+        );
+        sleep(Duration::from_millis(50));
+    }
+    // `--controller auto` decides at start: wait for the controller's port.
+    let t0 = Instant::now();
+    while !gazexr::robot::yarp::port_alive(&ns, "/gazexr/gaze:i") {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "gazexr robot never served its port"
+        );
+        sleep(Duration::from_millis(50));
+    }
     let (trace, shot, log) = (
         dir.join("trace.jsonl"),
         dir.join("shot.png"),
@@ -506,8 +524,6 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
         &[
             "--config",
             config.to_str().unwrap(),
-            "--controller",
-            "remote",
             "--trace",
             trace.to_str().unwrap(),
             "--exit-after-s",
@@ -534,6 +550,11 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
         std::fs::read_to_string(&robot_log).unwrap_or_default()
     );
     let q = yarp_encoders();
+    let preview_log = std::fs::read_to_string(&log).unwrap();
+    assert!(
+        preview_log.contains("controller remote"),
+        "--controller auto found gazexr robot:\n{preview_log}"
+    );
 
     // The robot's own encoders, read by YARP's tool: the eyes turned to the
     // pointer's line of sight (up +tilt, left −version), short by the dead zone.
@@ -565,5 +586,31 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
     );
     for j in 3..6 {
         assert_eq!(yarp_mode(j), "pos");
+    }
+
+    // Without gazexr robot the preview drives the eyes itself, and a
+    // gazexr robot started beside it refuses to.
+    let alone_log = dir.join("alone.txt");
+    let (child, _) = start_preview(
+        &x.display,
+        &["--config", config.to_str().unwrap(), "--exit-after-s", "4"],
+        &alone_log,
+    );
+    let refused = Command::new(BIN)
+        .args(["robot", "--exit-after-s", "3", "--config"])
+        .arg(&config)
+        .output()
+        .unwrap();
+    wait_exit(child, &alone_log);
+    let refusal = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(1), "{refusal}");
+    assert!(
+        refusal.contains("a viewer already drives this robot's eyes"),
+        "{refusal}"
+    );
+    let alone = std::fs::read_to_string(&alone_log).unwrap();
+    assert!(alone.contains("controller here"), "{alone}");
+    for j in 3..6 {
+        assert_eq!(yarp_mode(j), "pos", "the preview put the modes back");
     }
 }

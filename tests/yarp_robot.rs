@@ -146,6 +146,10 @@ fn a_scripted_fixation_moves_the_head_as_commanded_and_leaves_it_as_found() {
     let commanded = commanded_motion(&records);
     for (k, axis) in [(0, 3), (1, 4)] {
         let moved = after[axis] - before[axis];
+        eprintln!(
+            "axis {axis}: moved {moved:.3} deg, the trace's sent commands add up to {:.3} deg",
+            commanded[k]
+        );
         assert!(
             (moved - commanded[k]).abs() < 0.15 * commanded[k].abs() + 0.2,
             "axis {axis}: moved {moved:.3} deg, commanded {:.3} deg",
@@ -348,6 +352,17 @@ fn a_killed_and_restarted_head_is_let_go_and_rejoined() {
         "nothing is sent while the link is down"
     );
     let rejoined = records[last_down + 1..].iter().filter(|r| sent(r)).count();
+    let down_s = f(&records[last_down]["t_s"]) - f(&records[first_down]["t_s"]);
+    let unsent_before_down = records[..first_down]
+        .iter()
+        .rev()
+        .take_while(|r| !sent(r))
+        .count();
+    eprintln!(
+        "link down for {down_s:.2} s (head stopped for 3 s, then restarted), \
+         {unsent_before_down} unsent ticks before it was declared down, \
+         {rejoined} ticks commanded after"
+    );
     assert!(
         rejoined > 100,
         "{rejoined} ticks commanded after the restart"
@@ -368,7 +383,7 @@ fn a_killed_and_restarted_head_is_let_go_and_rejoined() {
 }
 
 #[test]
-fn a_viewer_that_would_command_too_is_refused_while_gazexr_robot_runs() {
+fn a_second_controller_is_refused_while_gazexr_robot_runs() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
     let Some(ns) = network() else { return };
     reset_head_modes();
@@ -376,7 +391,7 @@ fn a_viewer_that_would_command_too_is_refused_while_gazexr_robot_runs() {
     let log = dir.join("stderr.txt");
     let mut child = gazexr_robot(&["--exit-after-s", "20", "--quiet"], &log);
     let t0 = Instant::now();
-    while !gazexr::robot::yarp::controller_running(&ns, GAZE_PORT) {
+    while !gazexr::robot::yarp::port_alive(&ns, GAZE_PORT) {
         assert!(
             t0.elapsed() < Duration::from_secs(10),
             "the gaze port never appeared"
@@ -385,15 +400,26 @@ fn a_viewer_that_would_command_too_is_refused_while_gazexr_robot_runs() {
     }
     // The headset refuses before it looks for an OpenXR runtime.
     let out = Command::new(env!("CARGO_BIN_EXE_gazexr"))
-        .args(["headset", "--robot", "yarp"])
+        .args(["headset", "--robot", "yarp", "--controller", "here"])
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
+    // So does a second controller.
+    let second = Command::new(env!("CARGO_BIN_EXE_gazexr"))
+        .args(["robot", "--exit-after-s", "5"])
+        .output()
+        .unwrap();
+    let second_stderr = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(second.status.code(), Some(1), "{second_stderr}");
+    assert!(
+        second_stderr.contains("another `gazexr robot` already serves /gazexr/gaze:i"),
+        "{second_stderr}"
+    );
     // Ctrl-C: the controller ends cleanly (modes back, port unregistered).
     // SAFETY: kill has no memory preconditions; the pid is our own child.
     assert_eq!(unsafe { kill(child.id() as i32, SIGINT) }, 0);
     wait_exit(&mut child, Duration::from_secs(10), &log);
-    assert!(!gazexr::robot::yarp::controller_running(&ns, GAZE_PORT));
+    assert!(!gazexr::robot::yarp::port_alive(&ns, GAZE_PORT));
     assert_eq!(out.status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("already drives this robot"), "{stderr}");
     assert!(stderr.contains("--controller remote"), "{stderr}");

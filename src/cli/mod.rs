@@ -94,8 +94,11 @@ pub enum RobotArg {
 /// `--controller`: where the controller runs for `--robot yarp`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
 pub enum ControllerArg {
-    /// In this process: it commands the robot's eyes.
+    /// `remote` when a `gazexr robot` serves `robot.gaze_port` at start,
+    /// else `here`.
     #[default]
+    Auto,
+    /// In this process: it commands the robot's eyes.
     Here,
     /// In `gazexr robot` next to the robot: this process shows the robot's
     /// images and sends the gaze to `robot.gaze_port`.
@@ -118,15 +121,13 @@ pub fn open_robot(
     controller: ControllerArg,
 ) -> anyhow::Result<RobotEnds> {
     use gazexr::config::RobotKind;
-    use gazexr::robot::yarp::{
-        controller_running, name_server, YarpRobot, YarpRobotParams, YarpRole,
-    };
+    use gazexr::robot::yarp::{name_server, port_alive, YarpRobot, YarpRobotParams, YarpRole};
     let kind = robot.unwrap_or(match config.robot.kind {
         RobotKind::Sim => RobotArg::Sim,
         RobotKind::Yarp => RobotArg::Yarp,
     });
     match (kind, controller) {
-        (RobotArg::Sim, ControllerArg::Here) => Ok(RobotEnds {
+        (RobotArg::Sim, ControllerArg::Here | ControllerArg::Auto) => Ok(RobotEnds {
             robot: Box::new(gazexr::robot::sim::SimHead::new(
                 &config.sim,
                 gazexr::core::JointAngles::default(),
@@ -137,48 +138,45 @@ pub fn open_robot(
         (RobotArg::Sim, ControllerArg::Remote) => {
             bail!("--controller remote needs --robot yarp (the simulated head has no remote controller)")
         }
-        (RobotArg::Yarp, controller) => {
+        (RobotArg::Yarp, asked) => {
+            let configured = YarpRobotParams::for_role(config, YarpRole::Alone)?;
+            let ns =
+                name_server(&configured.name_server).context("finding the YARP name server")?;
+            let gaze_port = &config.robot.gaze_port;
+            let running = port_alive(&ns, gaze_port);
+            let controller = match (asked, running) {
+                (ControllerArg::Auto, true) => ControllerArg::Remote,
+                (ControllerArg::Auto, false) => ControllerArg::Here,
+                (ControllerArg::Here, true) => bail!(
+                    "a `gazexr robot` controller already drives this robot (its gaze port \
+                     {gaze_port} takes connections): run the viewer with --controller remote"
+                ),
+                (ControllerArg::Remote, false) => {
+                    log::warn!(
+                        "no `gazexr robot` serves {gaze_port} yet; the gaze is sent once one does"
+                    );
+                    ControllerArg::Remote
+                }
+                (other, _) => other,
+            };
             let role = match controller {
-                ControllerArg::Here => YarpRole::Alone,
                 ControllerArg::Remote => YarpRole::Viewer,
+                _ => YarpRole::Alone,
             };
             let params = YarpRobotParams::for_role(config, role)?;
-            let ns = name_server(&params.name_server).context("finding the YARP name server")?;
-            let gaze_port = &config.robot.gaze_port;
-            let running = controller_running(&ns, gaze_port);
-            let gaze_sender = match controller {
-                ControllerArg::Here => {
-                    if running {
-                        bail!(
-                            "a `gazexr robot` controller already drives this robot (its gaze port \
-                             {gaze_port} takes connections): run the viewer with --controller remote"
-                        );
-                    }
-                    None
-                }
-                ControllerArg::Remote => {
-                    if !running {
-                        log::warn!(
-                            "no `gazexr robot` serves {gaze_port} yet; the gaze is sent once one does"
-                        );
-                    }
-                    let from = format!("{}/gaze:o", params.local_prefix);
-                    Some(gazexr::gaze_link::GazeSender::new(
-                        ns.clone(),
-                        gaze_port,
-                        &from,
-                    ))
-                }
-            };
+            let gaze_sender = (role == YarpRole::Viewer).then(|| {
+                let from = format!("{}/gaze:o", params.local_prefix);
+                gazexr::gaze_link::GazeSender::new(ns.clone(), gaze_port, &from)
+            });
             let robot = YarpRobot::connect(&params).context("joining the robot's YARP network")?;
             log::info!(
                 "robot: YARP head {} via name server {}:{}, controller {}",
                 config.robot.head,
                 ns.host,
                 ns.port,
-                match controller {
-                    ControllerArg::Here => "here",
-                    ControllerArg::Remote => "remote (gazexr robot)",
+                match role {
+                    YarpRole::Viewer => format!("remote (gazexr robot, gaze to {gaze_port})"),
+                    _ => "here".to_owned(),
                 }
             );
             Ok(RobotEnds {

@@ -40,9 +40,10 @@ pub struct PreviewArgs {
     /// `robot` section); default `robot.kind`.
     #[arg(long, value_enum)]
     robot: Option<super::RobotArg>,
-    /// With --robot yarp: `here` (this process commands the eyes) or `remote`
-    /// (`gazexr robot` does; the gaze goes to its `robot.gaze_port`).
-    #[arg(long, value_enum, default_value = "here")]
+    /// With --robot yarp: `here` (this process commands the eyes), `remote`
+    /// (`gazexr robot` does; the gaze goes to its `robot.gaze_port`), or `auto`:
+    /// remote when a `gazexr robot` serves that port at start, else here.
+    #[arg(long, value_enum, default_value = "auto")]
     controller: super::ControllerArg,
 }
 

@@ -431,16 +431,26 @@ impl Drop for YarpRobot {
     }
 }
 
-/// Whether a `gazexr robot` controller serves `gaze_port` now: the name
-/// server knows the port and it takes connections (a registration left by
-/// a crashed process does not count).
-pub fn controller_running(ns: &NameServer, gaze_port: &str) -> bool {
-    ns.query(gaze_port)
+/// Whether port `name` is served now: the name server knows it and it
+/// takes connections (a registration left by a crashed process does not
+/// count). With `robot.gaze_port`: whether a `gazexr robot` runs.
+pub fn port_alive(ns: &NameServer, name: &str) -> bool {
+    ns.query(name)
         .ok()
         .and_then(|c| c.socket_addr().ok())
         .is_some_and(|addr| {
             std::net::TcpStream::connect_timeout(&addr, Duration::from_millis(500)).is_ok()
         })
+}
+
+/// The encoder port that a viewer driving the robot itself (controller
+/// here) opens: while it is alive, a `gazexr robot` must not start.
+pub fn commanding_viewer_port(config: &Config) -> String {
+    format!(
+        "{}{}/head/state:i",
+        config.robot.local_prefix,
+        YarpRole::Alone.prefix_suffix()
+    )
 }
 
 /// How long [`YarpRobot`] waits for each RPC of the head.
