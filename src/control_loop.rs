@@ -175,3 +175,82 @@ impl<R: Robot> ControlLoop<R> {
         Ok((record, out))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::{JointVelocities, Ray};
+    use crate::robot::EncoderReading;
+    use glam::DVec3;
+
+    /// A head at a fixed pose whose own tilt bounds are ±5°.
+    struct Narrow {
+        at: JointAngles,
+        sent: Vec<JointVelocities>,
+    }
+
+    impl Robot for Narrow {
+        fn read_encoders(&mut self, t_s: f64) -> Result<Option<EncoderReading>, RobotError> {
+            Ok(Some(EncoderReading {
+                t_s,
+                angles: self.at,
+            }))
+        }
+        fn send_velocities(&mut self, _: f64, c: JointVelocities) -> Result<(), RobotError> {
+            self.sent.push(c);
+            Ok(())
+        }
+        fn poll_frames(&mut self, _: f64) -> Result<Vec<CameraFrame>, RobotError> {
+            Ok(Vec::new())
+        }
+        fn stop(&mut self, _: f64) -> Result<(), RobotError> {
+            Ok(())
+        }
+        fn limits_within(&self, configured: JointLimits) -> JointLimits {
+            JointLimits {
+                tilt_deg: [
+                    configured.tilt_deg[0].max(-5.0),
+                    configured.tilt_deg[1].min(5.0),
+                ],
+                ..configured
+            }
+        }
+    }
+
+    struct LookUp;
+
+    impl GazeSource for LookUp {
+        fn sample(&mut self, _: f64, _: &Stereo<Option<ShownFrame>>) -> crate::core::GazeSample {
+            let ray = |x: f64| {
+                Some(Ray::new(
+                    DVec3::new(x, 0.0, 0.0),
+                    DVec3::new(0.0, 0.4, -0.8),
+                ))
+            };
+            Stereo::new(ray(-0.032), ray(0.032))
+        }
+    }
+
+    #[test]
+    fn the_robots_own_tighter_limits_bound_the_commands() {
+        let config = Config::default();
+        // At the robot's tilt bound (inside the config's ±20°), looking up.
+        let mut lp = ControlLoop::new(
+            &config,
+            Narrow {
+                at: JointAngles::new(5.0, 0.0, 0.0),
+                sent: Vec::new(),
+            },
+        );
+        let period_s = config.control.period_s;
+        for k in 0..100 {
+            lp.tick(k as f64 * period_s, &mut LookUp).unwrap();
+        }
+        assert_eq!(lp.controller.params().limits.tilt_deg, [-5.0, 5.0]);
+        assert!(lp.robot.sent.iter().all(|c| c.tilt_deg_s <= 0.0));
+        // The same gaze below the bound moves the eyes up.
+        lp.robot.at = JointAngles::new(0.0, 0.0, 0.0);
+        let (_, out) = lp.tick(1.0, &mut LookUp).unwrap();
+        assert!(out.command.tilt_deg_s > 1.0, "{:?}", out.command);
+    }
+}
