@@ -22,9 +22,12 @@ use serde::Serialize;
 use crate::compositor::{self, Compositor, RenderTarget};
 use crate::config::Config;
 use crate::control_loop::ControlLoop;
-use crate::core::{Eye, GazeSample, JointAngles, JointVelocities, Ray, Stereo, StereoRig};
+use crate::core::{
+    Eye, GazeSample, JointAngles, JointVelocities, Ray, Stereo, StereoRig, TickOutput,
+};
 use crate::gaze::{GazeSource, ReplayGaze, ShownFrame};
 use crate::gaze_link::{unix_now_s, GazeSender};
+use crate::hud::{HudInput, HudLayers};
 use crate::robot::Robot;
 use crate::scenario::{Scenario, SimulatedOperator};
 use crate::simcam::{build_panorama, SimCameras};
@@ -166,6 +169,10 @@ pub struct HeadsetLoop<R: Robot> {
     /// With the controller elsewhere (`gazexr robot`): where each tick's
     /// gaze goes. The local controller then only fills the trace.
     pub gaze_sender: Option<GazeSender>,
+    /// Draw the HUD (projection layer only: there gazexr composites).
+    pub hud_enabled: bool,
+    hud: Option<HudLayers>,
+    last_out: Option<TickOutput>,
 }
 
 impl<R: Robot> HeadsetLoop<R> {
@@ -209,6 +216,9 @@ impl<R: Robot> HeadsetLoop<R> {
             quads: Vec::new(),
             write_error: None,
             gaze_sender: None,
+            hud_enabled: false,
+            hud: None,
+            last_out: None,
         }
     }
 
@@ -258,10 +268,11 @@ impl<R: Robot> HeadsetLoop<R> {
                 (Some(f), false) => f.as_mut(),
                 (None, false) => &mut self.openxr_gaze,
             };
-            let (mut record, _) = self
+            let (mut record, out) = self
                 .control
                 .tick(t_s, source)
                 .map_err(|e| XrError::App(format!("robot: {e}")))?;
+            self.last_out = Some(out);
             if let Some(sender) = self.gaze_sender.as_mut() {
                 sender.send(&record.gaze_sample(), unix_now_s());
             }
@@ -455,6 +466,13 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         let mut compositor = Compositor::new(&gpu);
         let cameras = SimCameras::new(&mut compositor, self.rig.cameras, &panorama)
             .map_err(|e| XrError::Gpu(format!("simulated cameras: {e}")))?;
+        self.hud = None;
+        if self.hud_enabled {
+            self.hud = Some(
+                HudLayers::new(&mut compositor, self.rig, &self.config.control)
+                    .map_err(|e| XrError::Gpu(format!("HUD: {e}")))?,
+            );
+        }
         self.video = Some(Video {
             compositor,
             cameras,
@@ -507,7 +525,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
                 height_px: v.height_px,
             }
         });
-        let layers: Vec<compositor::QuadLayer> = self
+        let mut layers: Vec<compositor::QuadLayer> = self
             .quads
             .iter()
             .map(|&(eye, headset_from_layer, size_m)| compositor::QuadLayer {
@@ -519,6 +537,49 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
                 texture: textures[eye],
             })
             .collect();
+        if let Some(hud) = &mut self.hud {
+            let now_s = self.clock.elapsed().as_secs_f64();
+            let control = &self.control;
+            let measured = control
+                .poser
+                .history()
+                .newest()
+                .map_or(JointAngles::default(), |(_, a)| a);
+            let input = HudInput {
+                measured,
+                out: self.last_out.as_ref(),
+                release_remaining_s: Stereo::from_fn(|e| {
+                    control.controller.deadzone(e).release_remaining_s(now_s)
+                }),
+            };
+            let shown = self.control.poser.frame(Eye::Left).map(|f| f.capture_t_s);
+            let link = self.control.robot.link_status();
+            let remote = self.gaze_sender.as_ref().map(|g| g.is_connected());
+            hud.push_layers(
+                &video.compositor,
+                compositor::Space::View,
+                &input,
+                now_s,
+                |states| {
+                    let white = [235, 235, 235];
+                    let mut lines = crate::hud::common_lines(states, &input);
+                    lines.push((
+                        shown.map_or("no camera frame yet".into(), |c| {
+                            format!("frame age {:4.0} ms", 1000.0 * (now_s - c))
+                        }),
+                        white,
+                    ));
+                    lines.push((link.chars().take(56).collect(), white));
+                    if let Some(up) = remote {
+                        let state = if up { "up" } else { "down" };
+                        lines.push((format!("controller remote, gaze link {state}"), white));
+                    }
+                    lines
+                },
+                &mut layers,
+            )
+            .map_err(|e| XrError::App(format!("HUD: {e}")))?;
+        }
         video
             .compositor
             .render(
@@ -568,6 +629,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
     }
 
     fn gpu_released(&mut self) {
+        self.hud = None;
         self.video = None;
     }
 
@@ -597,6 +659,8 @@ pub struct HeadsetOptions {
     /// Save each quad's swapchain image, read back from frame `.0` on, as
     /// `quad-left.png` / `quad-right.png` in folder `.1`.
     pub save_quads: Option<(u64, std::path::PathBuf)>,
+    /// Draw the HUD (with `LayerKind::Projection`).
+    pub hud: bool,
 }
 
 /// Runs the headset loop on `robot` until the session exits, the frame count
@@ -613,6 +677,7 @@ pub fn run_headset<R: Robot>(
 ) -> Result<xr::RunSummary, XrError> {
     let mut app = HeadsetLoop::new(config, robot, opts.fallback, trace, frame_log);
     app.gaze_sender = gaze_sender;
+    app.hud_enabled = opts.hud;
     app.save_quads = opts.save_quads.as_ref().map(|(_, dir)| dir.clone());
     let run_opts = xr::RunOptions {
         exit_after_frames: opts.exit_after_frames,

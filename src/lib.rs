@@ -11,6 +11,7 @@ pub mod gaze;
 pub mod gaze_link;
 pub mod gpu;
 pub mod headset;
+pub mod hud;
 pub mod plot;
 pub mod preview;
 pub mod realtime;

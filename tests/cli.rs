@@ -182,6 +182,9 @@ fn a_remote_controller_needs_the_real_robot_and_bad_robot_flags_are_named() {
         "{}",
         text(&out.stderr)
     );
+    let out = gazexr(&["headset", "--hud"]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(text(&out.stderr).contains("--hud needs --layers projection"));
     let out = gazexr(&["robot", "--exit-after-s=-1"]);
     assert!(!out.status.success());
     assert!(text(&out.stderr).contains("--exit-after-s"));

@@ -564,11 +564,13 @@ fn projection_layer_on_monado() {
         return;
     };
     // No frame limit: Ctrl-C after 40 frames must end the session cleanly, exit code 0.
+    // The HUD's layers are drawn into the projection too (their pixels are
+    // checked in the preview's test, which draws them with the same code).
     let run = run_headset(
         &dir,
         &scenario,
         1_000_000,
-        &["--layers", "projection"],
+        &["--layers", "projection", "--hud"],
         Some((40, Interrupt::CtrlC)),
     );
     assert!(

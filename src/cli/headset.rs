@@ -41,6 +41,10 @@ pub struct HeadsetArgs {
     /// new image after it) and save them as DIR/quad-left.png and DIR/quad-right.png.
     #[arg(long, value_name = "N:DIR")]
     save_quads: Option<String>,
+    /// With --layers projection: draw the HUD (dead-zone and release circles, the
+    /// hit, each eye's state, joints, command, frame age, link) over the quads.
+    #[arg(long)]
+    hud: bool,
     /// The robot: `sim` (simulated head and cameras) or `yarp` (the config's
     /// `robot` section); default `robot.kind`.
     #[arg(long, value_enum)]
@@ -67,6 +71,9 @@ pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
         "projection" => gazexr::xr::LayerKind::Projection,
         other => bail!("--layers {other:?}: expected quad or projection"),
     };
+    if args.hud && layers != gazexr::xr::LayerKind::Projection {
+        bail!("--hud needs --layers projection (quad layers are composited by the runtime)");
+    }
     let fallback = parse_gaze(&args.gaze)?;
     let trace = super::open_output(&args.trace)?;
     let frame_log = super::open_output(&args.frame_log)?;
@@ -97,6 +104,7 @@ pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
         exit_after_frames: args.exit_after_frames,
         fallback,
         layers,
+        hud: args.hud,
     };
     let summary = gazexr::headset::run_headset(
         &config,

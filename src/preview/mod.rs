@@ -8,7 +8,8 @@
 //! math it needs is in [`mapping`] (cursor → gaze rays) and the core.
 
 pub mod control;
-pub mod hud;
+/// The HUD's pixels (kept here under their old name for callers).
+pub use crate::hud::pixels as hud;
 pub mod mapping;
 pub mod target;
 
@@ -16,7 +17,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use glam::{DAffine3, DVec2, DVec3};
+use glam::{DAffine3, DVec2};
 use winit::application::ApplicationHandler;
 use winit::dpi::{LogicalSize, PhysicalPosition};
 use winit::event::{ElementState, MouseScrollDelta, WindowEvent};
@@ -24,18 +25,15 @@ use winit::event_loop::{ActiveEventLoop, ControlFlow, EventLoop};
 use winit::keyboard::{Key, NamedKey};
 use winit::window::{Window, WindowId};
 
-use crate::compositor::{
-    camera_quads, headset_views, Compositor, EyeVisibility, Frame, QuadLayer, Space, TextureId,
-    View,
-};
+use crate::compositor::{camera_quads, headset_views, Compositor, Frame, QuadLayer, Space, View};
 use crate::config::Config;
-use crate::core::{Eye, EyeAngles, Stereo, StereoRig};
+use crate::core::{Eye, Stereo, StereoRig};
 use crate::gpu::Gpu;
 use crate::simcam::{build_panorama, SimCameras};
 
+use crate::hud::{HudInput, HudLayers};
 pub use control::RobotEnd;
 use control::{lock, Shared};
-use hud::{EyeHudState, QuadOverlay, TextPanel};
 use mapping::{eye_viewports, gaze_from_cursor, LayoutMode};
 use target::{ScreenshotTarget, WindowTarget};
 
@@ -43,10 +41,6 @@ use target::{ScreenshotTarget, WindowTarget};
 pub const WINDOW_TITLE: &str = "gazexr preview";
 /// Panorama width of the simulated world in the preview.
 const PANORAMA_WIDTH_PX: u32 = 2048;
-/// Width of each eye's HUD overlay texture.
-const OVERLAY_WIDTH_PX: u32 = 384;
-/// How often the HUD text is redrawn.
-const TEXT_PERIOD_S: f64 = 0.1;
 
 /// The key legend, shown on screen (two lines).
 pub const KEYS_LINES: [&str; 2] = [
@@ -128,11 +122,7 @@ struct Running {
     views: Stereo<View>,
     rig: StereoRig,
     space: Space,
-    overlays: Stereo<QuadOverlay>,
-    overlay_textures: Stereo<TextureId>,
-    text: TextPanel,
-    text_texture: TextureId,
-    text_drawn_s: f64,
+    hud: HudLayers,
     layers: Vec<QuadLayer>,
     mode: LayoutMode,
     cursor: Option<DVec2>,
@@ -201,26 +191,8 @@ impl App {
         )
         .map_err(|e| gerr(&e))?;
         let views = headset_views(&self.config.headset);
-        let c = &self.config.control;
-        let overlays = Stereo::from_fn(|eye| {
-            QuadOverlay::new(
-                rig.cameras[eye],
-                rig.depth_m,
-                OVERLAY_WIDTH_PX,
-                c.deadzone_m,
-                c.deadzone_m + c.deadzone_release_offset_m,
-            )
-        });
-        let mut make = |w, h, label: &str| compositor.create_texture(w, h, label);
-        let (lw, lh) = overlays.left.size_px();
-        let (rw, rh) = overlays.right.size_px();
-        let overlay_textures = Stereo::new(
-            make(lw, lh, "hud-left").map_err(|e| gerr(&e))?,
-            make(rw, rh, "hud-right").map_err(|e| gerr(&e))?,
-        );
-        let text = TextPanel::new(1280, 640);
-        let (tw, th) = text.size_px();
-        let text_texture = make(tw, th, "hud-text").map_err(|e| gerr(&e))?;
+        let hud =
+            HudLayers::new(&mut compositor, rig, &self.config.control).map_err(|e| gerr(&e))?;
         let mode = LayoutMode::SideBySide;
         target.set_eyes(eye_viewports(
             size.width,
@@ -238,11 +210,7 @@ impl App {
             views,
             rig,
             space: self.config.display.space.into(),
-            overlays,
-            overlay_textures,
-            text,
-            text_texture,
-            text_drawn_s: f64::NEG_INFINITY,
+            hud,
             layers: Vec::new(),
             mode,
             cursor: None,
@@ -397,84 +365,39 @@ impl Running {
         Ok(true)
     }
 
-    /// The HUD: per eye the circles and hit on an overlay posed like the
-    /// controller's quad (newest encoders, where the hit is computed), and
-    /// the text panel below the quads, seen by both eyes.
+    /// The HUD (`crate::hud`): circles and hit over each quad, the text
+    /// panel below them.
     fn hud_layers(
         &mut self,
         status: &control::Status,
         now_s: f64,
         capture_t_s: f64,
     ) -> Result<(), PreviewError> {
-        let gerr = |e: &dyn std::fmt::Display| PreviewError::Gpu(e.to_string());
-        let measured: EyeAngles = status.measured.to_eye_angles();
-        let states = Stereo::from_fn(|eye| match &status.out {
-            Some(out) => EyeHudState::new(
-                out.deadzone[eye],
-                status.release_remaining_s[eye],
-                out.hit_m[eye].is_some(),
-            ),
-            None => EyeHudState::NoHit,
-        });
-        for eye in Eye::BOTH {
-            let hit = status.out.as_ref().and_then(|o| o.hit_m[eye]);
-            let img = self.overlays[eye].draw(hit, states[eye]);
-            self.compositor
-                .update_texture(self.overlay_textures[eye], img.as_raw())
-                .map_err(|e| gerr(&e))?;
-            self.layers.push(QuadLayer {
-                name: format!("hud-{}", eye.name()),
-                space: self.space,
-                headset_from_layer: self.rig.headset_from_quad(eye, &measured),
-                size_m: self.rig.quad_size_m(eye),
-                eye_visibility: EyeVisibility::only(eye),
-                texture: self.overlay_textures[eye],
-            });
-        }
-        if now_s - self.text_drawn_s >= TEXT_PERIOD_S {
-            self.text_drawn_s = now_s;
-            let lines = self.text_lines(status, &states, now_s - capture_t_s);
-            let img = self.text.draw(&lines);
-            self.compositor
-                .update_texture(self.text_texture, img.as_raw())
-                .map_err(|e| gerr(&e))?;
-        }
-        let depth_m = self.rig.depth_m;
-        let quad_half_h = self.rig.quad_size_m(Eye::Left).y / 2.0;
-        let (tw, th) = self.text.size_px();
-        let width_m = 0.9;
-        let height_m = width_m * th as f64 / tw as f64;
-        self.layers.push(QuadLayer {
-            name: "hud-text".into(),
-            space: Space::View,
-            headset_from_layer: DAffine3::from_translation(DVec3::new(
-                0.0,
-                -quad_half_h - 0.03 - height_m / 2.0,
-                depth_m,
-            )),
-            size_m: DVec2::new(width_m, height_m),
-            eye_visibility: EyeVisibility::Both,
-            texture: self.text_texture,
-        });
-        Ok(())
+        let input = HudInput {
+            measured: status.measured,
+            out: status.out.as_ref(),
+            release_remaining_s: status.release_remaining_s,
+        };
+        let extra = self.text_lines(status, now_s - capture_t_s);
+        self.hud
+            .push_layers(
+                &self.compositor,
+                self.space,
+                &input,
+                now_s,
+                |states| {
+                    let mut lines = crate::hud::common_lines(states, &input);
+                    lines.extend(extra);
+                    lines
+                },
+                &mut self.layers,
+            )
+            .map_err(|e| PreviewError::Gpu(e.to_string()))
     }
 
-    fn text_lines(
-        &self,
-        status: &control::Status,
-        states: &Stereo<EyeHudState>,
-        frame_age_s: f64,
-    ) -> Vec<(String, [u8; 3])> {
+    /// The preview's own HUD lines, below the common ones.
+    fn text_lines(&self, status: &control::Status, frame_age_s: f64) -> Vec<(String, [u8; 3])> {
         let white = [235, 235, 235];
-        let hit = |eye: Eye| {
-            status
-                .out
-                .as_ref()
-                .and_then(|o| o.hit_m[eye])
-                .map_or_else(|| "  -  ".to_owned(), |h| format!("{:5.3}", h.length()))
-        };
-        let q = status.measured;
-        let v = status.out.map(|o| o.command).unwrap_or_default();
         let mut flags = String::new();
         if self.paused {
             flags.push_str("PAUSED  ");
@@ -485,34 +408,7 @@ impl Running {
         if let Some(e) = &status.error {
             flags.push_str(&format!("error: {e}"));
         }
-        let eye_line = |eye: Eye| {
-            (
-                format!(
-                    "{:<5} {:<14} hit {} m",
-                    eye.name(),
-                    states[eye].label(),
-                    hit(eye)
-                ),
-                white,
-            )
-        };
         vec![
-            eye_line(Eye::Left),
-            eye_line(Eye::Right),
-            (
-                format!(
-                    "joints  t {:+6.2} vs {:+6.2} vg {:+6.2} deg",
-                    q.tilt_deg, q.version_deg, q.vergence_deg
-                ),
-                white,
-            ),
-            (
-                format!(
-                    "command t {:+6.2} vs {:+6.2} vg {:+6.2} deg/s",
-                    v.tilt_deg_s, v.version_deg_s, v.vergence_deg_s
-                ),
-                white,
-            ),
             (
                 format!(
                     "control {:5.1} Hz  display {:5.1} Hz",

@@ -1,4 +1,4 @@
-//! The preview's heads-up display, drawn on the CPU into RGBA images:
+//! The heads-up display's pixels, drawn on the CPU into RGBA images:
 //! per eye an overlay the size of that eye's camera quad (dead-zone
 //! circle, release circle, the current hit point), and a text panel
 //! (states, joints, commands, rates, frame age, key legend).
