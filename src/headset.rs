@@ -171,6 +171,8 @@ pub struct HeadsetLoop<R: Robot> {
     pub gaze_sender: Option<GazeSender>,
     /// Draw the HUD (projection layer only: there gazexr composites).
     pub hud_enabled: bool,
+    /// One projection layer instead of two quads.
+    pub projection: bool,
     hud: Option<HudLayers>,
     last_out: Option<TickOutput>,
 }
@@ -217,6 +219,7 @@ impl<R: Robot> HeadsetLoop<R> {
             write_error: None,
             gaze_sender: None,
             hud_enabled: false,
+            projection: false,
             hud: None,
             last_out: None,
         }
@@ -617,7 +620,8 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
 
     fn captured(&mut self, eye: Eye, image: image::RgbaImage) {
         let Some(dir) = &self.save_quads else { return };
-        let path = dir.join(format!("quad-{}.png", eye.name()));
+        let what = if self.projection { "view" } else { "quad" };
+        let path = dir.join(format!("{what}-{}.png", eye.name()));
         match image.save(&path) {
             Ok(()) => self.log(&format!(
                 "saved what the {} quad shows: {}",
@@ -678,6 +682,7 @@ pub fn run_headset<R: Robot>(
     let mut app = HeadsetLoop::new(config, robot, opts.fallback, trace, frame_log);
     app.gaze_sender = gaze_sender;
     app.hud_enabled = opts.hud;
+    app.projection = opts.layers == xr::LayerKind::Projection;
     app.save_quads = opts.save_quads.as_ref().map(|(_, dir)| dir.clone());
     let run_opts = xr::RunOptions {
         exit_after_frames: opts.exit_after_frames,

@@ -566,11 +566,14 @@ fn projection_layer_on_monado() {
     // No frame limit: Ctrl-C after 40 frames must end the session cleanly, exit code 0.
     // The HUD's layers are drawn into the projection too (their pixels are
     // checked in the preview's test, which draws them with the same code).
+    let views_dir = dir.join("views");
+    std::fs::create_dir_all(&views_dir).expect("views dir");
+    let save = format!("30:{}", views_dir.display());
     let run = run_headset(
         &dir,
         &scenario,
         1_000_000,
-        &["--layers", "projection", "--hud"],
+        &["--layers", "projection", "--hud", "--save-quads", &save],
         Some((40, Interrupt::CtrlC)),
     );
     assert!(
@@ -598,6 +601,38 @@ fn projection_layer_on_monado() {
         .collect();
     let pairs = pair_frames(&run, &dumped);
     assert!(pairs.len() >= 40, "{} frames logged", pairs.len());
+    // What each eye saw, read back from the projection's swapchains: the
+    // camera's picture and, over it, the HUD's circles.
+    for eye in ["left", "right"] {
+        let path = views_dir.join(format!("view-{eye}.png"));
+        let img = image::open(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .to_rgba8();
+        let near = |p: &image::Rgba<u8>, rgb: [u8; 3]| {
+            (0..3).all(|k| (p.0[k] as i32 - rgb[k] as i32).abs() <= 24)
+        };
+        let release = img
+            .pixels()
+            .filter(|p| near(p, gazexr::preview::hud::RELEASE_RGB))
+            .count();
+        let deadzone = img
+            .pixels()
+            .filter(|p| near(p, gazexr::preview::hud::DEADZONE_RGB))
+            .count();
+        let colours: std::collections::HashSet<[u8; 4]> = img.pixels().map(|p| p.0).collect();
+        eprintln!(
+            "projection view {eye}: {}x{}, {} colours, release-circle pixels {release}, dead-zone pixels {deadzone}",
+            img.width(),
+            img.height(),
+            colours.len()
+        );
+        assert!(colours.len() > 100, "{eye}: the camera picture is missing");
+        assert!(release > 40, "{eye}: no release circle ({release} pixels)");
+        assert!(
+            deadzone > 3,
+            "{eye}: no dead-zone circle ({deadzone} pixels)"
+        );
+    }
     for (record, d) in &pairs {
         let frame = &record["frame"];
         assert_eq!(d.layer_count, 1, "frame {frame}: {d:?}");

@@ -38,7 +38,8 @@ pub struct HeadsetArgs {
     #[arg(long, value_name = "quad|projection", default_value = "quad")]
     layers: String,
     /// Read both quads' images back from their swapchains at frame N (or the first
-    /// new image after it) and save them as DIR/quad-left.png and DIR/quad-right.png.
+    /// new image after it) and save them as DIR/quad-left.png and DIR/quad-right.png;
+    /// with --layers projection, the two drawn views as DIR/view-left.png and view-right.png.
     #[arg(long, value_name = "N:DIR")]
     save_quads: Option<String>,
     /// With --layers projection: draw the HUD (dead-zone and release circles, the

@@ -260,7 +260,8 @@ pub trait HeadsetApp {
         Ok(())
     }
 
-    /// A quad's image as read back from its swapchain (`capture_from_frame`).
+    /// A quad's image, or with a projection layer a view's, as read back
+    /// from its swapchain (`capture_from_frame`).
     fn captured(&mut self, _eye: Eye, _image: image::RgbaImage) {}
 
     /// The connection's device is about to go (runtime lost, or the end):

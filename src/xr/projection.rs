@@ -7,12 +7,16 @@
 use crate::compositor::{RenderTarget, TargetError, TargetFrame, TargetPass, ViewportPx};
 use crate::core::Eye;
 
+use super::gpu::XrGpu;
 use super::swapchain::QuadSwapchain;
 
 pub struct ProjectionTarget<'a> {
     /// Left view's swapchain, then the right's.
     pub(crate) chains: &'a mut [QuadSwapchain],
     pub(crate) acquired: usize,
+    /// Read the drawn views back before they go to the runtime.
+    pub(crate) capture: Option<&'a XrGpu>,
+    pub(crate) captured: Vec<(Eye, image::RgbaImage)>,
 }
 
 impl RenderTarget for ProjectionTarget<'_> {
@@ -48,6 +52,14 @@ impl RenderTarget for ProjectionTarget<'_> {
     }
 
     fn end_frame(&mut self) -> Result<(), TargetError> {
+        if let Some(gpu) = self.capture.take() {
+            for (chain, eye) in self.chains.iter().take(self.acquired).zip(Eye::BOTH) {
+                let img = chain
+                    .read_acquired(gpu)
+                    .map_err(|e| TargetError::Lost(e.to_string()))?;
+                self.captured.push((eye, img));
+            }
+        }
         for chain in self.chains.iter_mut().take(self.acquired) {
             chain
                 .release()

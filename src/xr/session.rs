@@ -505,11 +505,18 @@ impl Connection {
             self.frame_stream.end(time, self.blend_mode, &[])?;
             return Ok(());
         };
+        let capture = !self.captured[0]
+            && self
+                .capture_from_frame
+                .is_some_and(|n| info.frame_index >= n);
         let mut target = ProjectionTarget {
             chains: &mut self.projection_chains,
             acquired: 0,
+            capture: capture.then_some(&self.gpu),
+            captured: Vec::new(),
         };
         app.render_projection(info, &mut target)?;
+        let captured = std::mem::take(&mut target.captured);
         let views: Vec<xr::CompositionLayerProjectionView<'_, xr::Vulkan>> = raw_views
             .iter()
             .zip(&self.projection_chains)
@@ -537,6 +544,12 @@ impl Connection {
         self.frame_stream.end(time, self.blend_mode, &[&layer])?;
         summary.frames_submitted += 1;
         app.submitted(info, 1);
+        if !captured.is_empty() {
+            self.captured = [true; 2];
+        }
+        for (eye, img) in captured {
+            app.captured(eye, img);
+        }
         Ok(())
     }
 

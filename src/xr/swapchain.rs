@@ -17,6 +17,8 @@ pub(crate) struct QuadSwapchain {
     format: wgpu::TextureFormat,
     /// Whether any image was released yet (a layer may only name a swapchain that has one).
     pub has_image: bool,
+    /// The image acquired by [`QuadSwapchain::acquire`] and not yet released.
+    acquired: Option<usize>,
 }
 
 impl QuadSwapchain {
@@ -81,6 +83,7 @@ impl QuadSwapchain {
             height_px,
             format,
             has_image: false,
+            acquired: None,
         })
     }
 
@@ -274,6 +277,7 @@ impl QuadSwapchain {
     pub fn acquire(&mut self) -> Result<&wgpu::Texture, XrError> {
         let index = self.swapchain.acquire_image()? as usize;
         self.swapchain.wait_image(xr::Duration::INFINITE)?;
+        self.acquired = Some(index);
         self.textures.get(index).ok_or_else(|| {
             XrError::Gpu(format!(
                 "the runtime acquired image {index} of {}",
@@ -283,9 +287,20 @@ impl QuadSwapchain {
     }
 
     pub fn release(&mut self) -> Result<(), XrError> {
+        self.acquired = None;
         self.swapchain.release_image()?;
         self.has_image = true;
         Ok(())
+    }
+
+    /// Reads the acquired image (drawn by the caller) back as RGBA.
+    pub fn read_acquired(&self, gpu: &XrGpu) -> Result<image::RgbaImage, XrError> {
+        let texture = self
+            .acquired
+            .and_then(|i| self.textures.get(i))
+            .ok_or_else(|| XrError::Gpu("no acquired swapchain image to read back".into()))?;
+        let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
+        self.read_back(gpu, texture, &view)
     }
 }
 
