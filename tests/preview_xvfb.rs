@@ -158,6 +158,8 @@ fn start_preview(display: &str, args: &[&str], stderr_path: &Path) -> (Child, St
     let mut child = Command::new(BIN)
         .arg("preview")
         .args(args)
+        // Files the keys write (P, T) land beside the log.
+        .current_dir(stderr_path.parent().unwrap_or(Path::new(".")))
         .env("DISPLAY", display)
         .env_remove("WAYLAND_DISPLAY")
         .stdout(Stdio::null())
@@ -426,6 +428,173 @@ fn pointer_leaving_the_window_is_a_lost_tracker() {
     assert!(
         stopped.iter().all(|r| command_abs(r) == 0.0),
         "commands after the timeout"
+    );
+}
+
+/// Presses `key` (an X keysym name) in the focused preview window.
+fn press(display: &str, window: &str, key: &str) {
+    xdotool(display, &["windowfocus", "--sync", window]);
+    xdotool(display, &["key", key]).expect("xdotool key failed");
+    sleep(Duration::from_millis(400));
+}
+
+/// The share of lit pixels in columns `x0..x1` of a screenshot.
+fn lit_share(img: &image::RgbaImage, x0: u32, x1: u32) -> f64 {
+    let h = img.height();
+    let lit = (0..h)
+        .flat_map(|y| (x0..x1).map(move |x| (x, y)))
+        .filter(|&(x, y)| img.get_pixel(x, y).0[..3].iter().any(|&c| c > 60))
+        .count();
+    lit as f64 / ((x1 - x0) * h) as f64
+}
+
+fn release_pixels(img: &image::RgbaImage) -> usize {
+    img.pixels().filter(|p| near(p, RELEASE_RGB, 24)).count()
+}
+
+#[test]
+fn the_keys_wheel_and_button_do_what_the_legend_says() {
+    let Some(x) = xvfb_or_skip("keys", 1) else {
+        return;
+    };
+    let dir = temp_dir("keys");
+    let config = write_config(&dir, "");
+    let (trace, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
+    let (child, window) = start_preview(
+        &x.display,
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--trace",
+            trace.to_str().unwrap(),
+            "--exit-after-s",
+            "60",
+        ],
+        &log,
+    );
+    let (px, py) = left_view_pixel(12.0, 9.0);
+    sleep(Duration::from_millis(500));
+    move_pointer(&x.display, &window, px, py);
+    // Let the eyes get there.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !std::fs::read_to_string(&trace).is_ok_and(|t| t.lines().count() > 300) {
+        assert!(Instant::now() < deadline, "the trace does not grow");
+        sleep(Duration::from_millis(100));
+    }
+
+    // P: a screenshot of the window, HUD on.
+    press(&x.display, &window, "p");
+    // H: HUD off, P again; D: the left eye alone, P again; D twice: back.
+    press(&x.display, &window, "h");
+    press(&x.display, &window, "p");
+    press(&x.display, &window, "d");
+    press(&x.display, &window, "p");
+    press(&x.display, &window, "d");
+    press(&x.display, &window, "d");
+    press(&x.display, &window, "h");
+    // Space: paused (no ticks), then running again.
+    press(&x.display, &window, "space");
+    sleep(Duration::from_millis(1000));
+    press(&x.display, &window, "space");
+    // A button held is a blink.
+    xdotool(&x.display, &["mousedown", "1"]).expect("mousedown");
+    sleep(Duration::from_millis(600));
+    xdotool(&x.display, &["mouseup", "1"]).expect("mouseup");
+    sleep(Duration::from_millis(300));
+    // The wheel pulls the fixation point in: more vergence.
+    for _ in 0..8 {
+        xdotool(&x.display, &["click", "5"]).expect("wheel");
+        sleep(Duration::from_millis(50));
+    }
+    sleep(Duration::from_millis(2500));
+    // R: the simulated head back at zero.
+    press(&x.display, &window, "r");
+    // T: stops the --trace recording, T again starts one of its own.
+    press(&x.display, &window, "t");
+    press(&x.display, &window, "t");
+    sleep(Duration::from_millis(600));
+    // Esc: quit long before --exit-after-s.
+    let esc = Instant::now();
+    press(&x.display, &window, "Escape");
+    wait_exit(child, &log);
+    assert!(esc.elapsed() < Duration::from_secs(20), "Esc did not quit");
+
+    let shot = |n: u32| {
+        let path = dir.join(format!("gazexr-preview-{n}.png"));
+        image::open(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .to_rgba8()
+    };
+    let (with_hud, without_hud, left_only) = (shot(1), shot(2), shot(3));
+    assert_eq!(with_hud.dimensions(), (640, 360));
+    assert!(
+        release_pixels(&with_hud) > 40,
+        "P: the HUD is in the screenshot"
+    );
+    assert_eq!(release_pixels(&without_hud), 0, "H: the HUD is gone");
+    // Side by side the left view fills the left half; the left eye alone is
+    // centred, with empty bars at the sides.
+    let (sbs, single) = (
+        lit_share(&without_hud, 0, 120),
+        lit_share(&left_only, 0, 120),
+    );
+    eprintln!("lit share of columns 0-120: side by side {sbs:.2}, left eye alone {single:.2}");
+    assert!(
+        sbs > 0.15 && single < 0.02,
+        "D: side by side {sbs}, single {single}"
+    );
+
+    let records = load_trace(&trace);
+    // The pause: the largest gap between ticks.
+    let (pause_end, gap) = records
+        .windows(2)
+        .enumerate()
+        .map(|(i, w)| (i + 1, w[1].t_s - w[0].t_s))
+        .fold((0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+    assert!(
+        gap > 0.8,
+        "Space: no pause in the ticks (largest gap {gap:.3} s)"
+    );
+    // The blink, after the pause: the longest run of ticks without gaze.
+    // (Before it, the left-eye-only layout also left the pointer off any view.)
+    let (mut run, mut longest, mut blink_end) = (0, 0, pause_end);
+    for (i, r) in records.iter().enumerate().skip(pause_end) {
+        run = if r.gaze.left.is_none() { run + 1 } else { 0 };
+        if run > longest {
+            (longest, blink_end) = (run, i);
+        }
+    }
+    assert!(
+        (40..200).contains(&longest),
+        "button held 0.6 s: {longest} ticks in a row without gaze"
+    );
+    // The wheel: vergence before the blink, and its largest value after.
+    let v_before = records[blink_end - longest].measured.vergence_deg;
+    let v_after = records[blink_end..]
+        .iter()
+        .map(|r| r.measured.vergence_deg)
+        .fold(f64::MIN, f64::max);
+    eprintln!("blink {longest} ticks; wheel: vergence {v_before:.2} -> {v_after:.2} deg");
+    assert!(
+        v_after > v_before + 1.0,
+        "wheel: vergence {v_before:.2} -> {v_after:.2}"
+    );
+    // R, then T: the --trace file ends re-centred; the second T's file has ticks.
+    let last = records.last().unwrap();
+    assert!(
+        last.measured.tilt_deg.abs() < 2.0 && last.measured.version_deg.abs() < 2.0,
+        "R: not re-centred: {:?}",
+        last.measured
+    );
+    let own_trace = std::fs::read_dir(&dir)
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .find(|e| e.file_name().to_string_lossy().starts_with("gazexr-trace-"))
+        .expect("T: no gazexr-trace-*.jsonl written");
+    let own = load_trace(&own_trace.path());
+    assert!(
+        own[0].t_s > last.t_s,
+        "T: the new trace starts after the old one ends"
     );
 }
 

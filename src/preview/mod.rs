@@ -136,6 +136,8 @@ struct Running {
     display_hz: f64,
     mean_frame_s: f64,
     screenshots: u32,
+    /// A screenshot asked for (P), taken after the next frame.
+    pending_screenshot: Option<PathBuf>,
 }
 
 impl App {
@@ -224,6 +226,7 @@ impl App {
             display_hz: 0.0,
             mean_frame_s: 0.0,
             screenshots: 0,
+            pending_screenshot: None,
         })
     }
 
@@ -537,12 +540,13 @@ impl ApplicationHandler for App {
                             self.update_gaze();
                         }
                         "p" => {
+                            // Taken after the next frame, so that it shows the
+                            // keys pressed before it (H, D).
                             run.screenshots += 1;
-                            let path =
-                                PathBuf::from(format!("gazexr-preview-{}.png", run.screenshots));
-                            if let Err(e) = run.screenshot(&path) {
-                                eprintln!("preview: {e}");
-                            }
+                            run.pending_screenshot = Some(PathBuf::from(format!(
+                                "gazexr-preview-{}.png",
+                                run.screenshots
+                            )));
                         }
                         _ => {}
                     },
@@ -558,7 +562,16 @@ impl ApplicationHandler for App {
                     return; // minimised: skip frames
                 }
                 match run.frame(&self.shared, self.start) {
-                    Ok(_) => run.window.request_redraw(),
+                    Ok(drawn) => {
+                        if drawn {
+                            if let Some(path) = run.pending_screenshot.take() {
+                                if let Err(e) = run.screenshot(&path) {
+                                    eprintln!("preview: {e}");
+                                }
+                            }
+                        }
+                        run.window.request_redraw()
+                    }
                     Err(e) => self.fail(event_loop, e),
                 }
             }
