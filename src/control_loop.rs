@@ -118,6 +118,8 @@ pub struct ControlLoop<R: Robot> {
     /// ([`FramePoser::shown_or_newest`]).
     pub frames_from_encoders: bool,
     last_measured: Option<JointAngles>,
+    /// Whether the robot gave a reading at this tick.
+    reading_now: bool,
     configured_limits: JointLimits,
 }
 
@@ -129,6 +131,7 @@ impl<R: Robot> ControlLoop<R> {
             poser: FramePoser::new(config.display.pose_from),
             frames_from_encoders: false,
             last_measured: None,
+            reading_now: false,
             configured_limits: config.limits(),
         }
     }
@@ -138,9 +141,11 @@ impl<R: Robot> ControlLoop<R> {
         for frame in self.robot.poll_frames(t_s)? {
             self.poser.push_frame(frame);
         }
+        self.reading_now = false;
         if let Some(reading) = self.robot.read_encoders(t_s)? {
             self.poser.push_encoders(&reading);
             self.last_measured = Some(reading.angles);
+            self.reading_now = true;
         }
         // The robot may report tighter bounds once (re)connected.
         let limits = self.robot.limits_within(self.configured_limits);
@@ -151,7 +156,7 @@ impl<R: Robot> ControlLoop<R> {
     }
 
     /// One control tick: gaze on what is shown, command, trace record.
-    /// Without any encoder reading yet the robot is told to stay still.
+    /// Without an encoder reading at this tick the robot is told to stay still.
     pub fn tick(
         &mut self,
         t_s: f64,
@@ -166,7 +171,9 @@ impl<R: Robot> ControlLoop<R> {
         let gaze = gaze_source.sample(t_s, &shown);
         let measured = self.last_measured.unwrap_or_default();
         let mut out = self.controller.tick(t_s, &gaze, &measured);
-        if self.last_measured.is_none() {
+        // No reading this tick (none yet, or a lost link): the saturation
+        // would work from old angles, so the eyes are told to stay still.
+        if !self.reading_now {
             out.command = crate::core::JointVelocities::ZERO;
         }
         self.robot.send_velocities(t_s, out.command)?;

@@ -154,14 +154,20 @@ const BACKOFF_MAX: Duration = Duration::from_secs(2);
 ///
 /// The network work runs in a thread of its own, so that a slow or dead
 /// link never holds up the caller (a headset's frame loop): [`send`]
-/// only hands the sample over, and a sample that finds the thread still
-/// busy with an older one is dropped (a newer one follows within a tick).
+/// only leaves the sample in a one-sample slot, where a newer sample
+/// replaces one the thread has not taken yet (latest wins).
 ///
 /// [`send`]: GazeSender::send
 pub struct GazeSender {
-    tx: Option<std::sync::mpsc::SyncSender<(GazeSample, f64)>>,
+    slot: std::sync::Arc<Slot>,
     state: std::sync::Arc<std::sync::Mutex<SenderState>>,
-    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+/// The sample waiting for the thread, and whether the sender is gone.
+#[derive(Default)]
+struct Slot {
+    next: std::sync::Mutex<(Option<(GazeSample, f64)>, bool)>,
+    ready: std::sync::Condvar,
 }
 
 /// What the sending thread reports.
@@ -170,8 +176,8 @@ pub struct SenderState {
     pub connected: bool,
     /// Messages sent so far.
     pub sent: u64,
-    /// Samples dropped because the thread was still busy.
-    pub dropped: u64,
+    /// Samples replaced by a newer one before the thread took them.
+    pub replaced: u64,
     /// Why the link is down (`None` while it is up or never tried).
     pub down_reason: Option<String>,
 }
@@ -179,7 +185,7 @@ pub struct SenderState {
 impl GazeSender {
     /// A sender to port `target`, calling itself `from`.
     pub fn new(ns: NameServer, target: &str, from: &str) -> Self {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<(GazeSample, f64)>(1);
+        let slot = std::sync::Arc::new(Slot::default());
         let state = std::sync::Arc::new(std::sync::Mutex::new(SenderState::default()));
         let mut link = SenderLink {
             ns,
@@ -191,20 +197,18 @@ impl GazeSender {
             next_try: Instant::now(),
             state: state.clone(),
         };
-        let thread = std::thread::Builder::new()
+        let thread_slot = slot.clone();
+        let spawned = std::thread::Builder::new()
             .name(format!("gaze-out {target}"))
             .spawn(move || {
-                for (gaze, stamp_s) in rx {
+                while let Some((gaze, stamp_s)) = thread_slot.take() {
                     link.send(&gaze, stamp_s);
                 }
-            })
-            .map_err(|e| log::error!("cannot start the gaze sender thread: {e}"))
-            .ok();
-        Self {
-            tx: Some(tx),
-            state,
-            thread,
+            });
+        if let Err(e) = spawned {
+            log::error!("cannot start the gaze sender thread: {e}");
         }
+        Self { slot, state }
     }
 
     /// What the sending thread reports now.
@@ -216,29 +220,43 @@ impl GazeSender {
         self.state().connected
     }
 
-    /// Hands over the gaze sampled at `stamp_s` (sender's clock, seconds);
-    /// `false` when it was dropped (the thread still busy, or gone).
-    pub fn send(&self, gaze: &GazeSample, stamp_s: f64) -> bool {
-        let taken = self
-            .tx
-            .as_ref()
-            .is_some_and(|tx| tx.try_send((*gaze, stamp_s)).is_ok());
-        if !taken {
+    /// Hands over the gaze sampled at `stamp_s` (sender's clock, seconds).
+    pub fn send(&self, gaze: &GazeSample, stamp_s: f64) {
+        let replaced = {
+            let mut next = self.slot.next.lock().unwrap_or_else(|p| p.into_inner());
+            next.0.replace((*gaze, stamp_s)).is_some()
+        };
+        self.slot.ready.notify_one();
+        if replaced {
             if let Ok(mut s) = self.state.lock() {
-                s.dropped += 1;
+                s.replaced += 1;
             }
         }
-        taken
+    }
+}
+
+impl Slot {
+    /// The next sample, waiting for one; `None` once the sender is gone.
+    fn take(&self) -> Option<(GazeSample, f64)> {
+        let mut next = self.next.lock().unwrap_or_else(|p| p.into_inner());
+        loop {
+            if let Some(sample) = next.0.take() {
+                return Some(sample);
+            }
+            if next.1 {
+                return None;
+            }
+            next = self.ready.wait(next).unwrap_or_else(|p| p.into_inner());
+        }
     }
 }
 
 impl Drop for GazeSender {
     fn drop(&mut self) {
-        // Closing the channel ends the thread after what it is sending.
-        self.tx = None;
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
+        // The thread ends after what it is sending now; nobody waits for it
+        // (a connection attempt to a dead host may take a while).
+        self.slot.next.lock().unwrap_or_else(|p| p.into_inner()).1 = true;
+        self.slot.ready.notify_all();
     }
 }
 
@@ -329,6 +347,8 @@ pub struct GazeLinkStats {
     pub malformed: u64,
     /// Messages older than the newest one taken (ignored).
     pub out_of_order: u64,
+    /// Messages from a second viewer while the first one sends (ignored).
+    pub other_senders: u64,
     /// Ticks whose newest message was too old: no gaze.
     pub stale_ticks: u64,
     pub fresh_ticks: u64,
@@ -365,6 +385,8 @@ pub struct PortGaze {
     epoch: Instant,
     /// The port name of the viewer sending now; a new one brings its own clock.
     sender: Option<String>,
+    /// When that viewer was last heard (seconds since `epoch`).
+    sender_heard_s: Option<f64>,
     clock: ClockMap,
     newest: Option<Newest>,
     stale_after_s: f64,
@@ -394,6 +416,7 @@ impl PortGaze {
             port: InputPort::open(ns, name, host, limits)?,
             epoch,
             sender: None,
+            sender_heard_s: None,
             clock: ClockMap::default(),
             newest: None,
             stale_after_s,
@@ -427,9 +450,30 @@ impl PortGaze {
                     continue;
                 }
             };
+            let arrival_s = r
+                .received
+                .saturating_duration_since(self.epoch)
+                .as_secs_f64();
+            // One viewer at a time: another is heard only once the current
+            // one has been silent for the staleness bound.
+            let new_sender = self.sender.as_deref() != Some(r.from.as_str());
+            let current_active = self
+                .sender_heard_s
+                .is_some_and(|t| arrival_s - t <= self.stale_after_s);
+            if new_sender && current_active {
+                self.stats.other_senders += 1;
+                if self.stats.other_senders == 1 {
+                    log::warn!(
+                        "{}: ignoring gaze from {} while {} sends",
+                        self.port.name(),
+                        r.from,
+                        self.sender.as_deref().unwrap_or("?")
+                    );
+                }
+                continue;
+            }
             // A new viewer, or the same one's clock stepped back by more
             // than any reordering: its stamps are on a clock of their own.
-            let new_sender = self.sender.as_deref() != Some(r.from.as_str());
             let clock_stepped_back = self
                 .newest
                 .as_ref()
@@ -440,10 +484,7 @@ impl PortGaze {
                 self.clock = ClockMap::default();
                 self.newest = None;
             }
-            let arrival_s = r
-                .received
-                .saturating_duration_since(self.epoch)
-                .as_secs_f64();
+            self.sender_heard_s = Some(arrival_s);
             let local_t_s = self.clock.observe(m.stamp_s, arrival_s);
             if self.newest.as_ref().is_some_and(|n| m.stamp_s <= n.stamp_s) {
                 self.stats.out_of_order += 1;

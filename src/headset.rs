@@ -366,6 +366,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
     fn frame(&mut self, info: &FrameInfo) -> Result<[QuadLayer<'_>; 2], XrError> {
         if !self.started {
             self.clock = Instant::now();
+            self.control.robot.use_clock(self.clock);
             self.started = true;
         }
         let use_openxr = info.gaze_available;

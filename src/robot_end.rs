@@ -10,7 +10,9 @@
 //! and their previous control modes back.
 
 use std::io::Write;
-use std::time::Instant;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use serde_json::json;
 
@@ -134,13 +136,36 @@ pub fn run(
         ))),
         RobotGaze::Replay(records) => Source::Scripted(Box::new(ReplayGaze::new(records))),
     };
-    let robot = YarpRobot::connect(&params)?;
+    let mut robot = YarpRobot::connect(&params)?;
+    robot.use_clock(start);
     let mut lp = ControlLoop::new(config, robot);
     lp.frames_from_encoders = true;
     let mut ticker = Ticker::new(start, config.control.period_s);
     let mut summary = RobotEndSummary::default();
     let mut next_status_s = 0.0;
-    let mut next_busy_check_s = BUSY_CHECK_EVERY_S;
+    let mut gave_way = false;
+    // Looked for on a thread of its own: a slow name server must not hold
+    // up the control ticks.
+    let viewer_appeared = Arc::new(AtomicBool::new(false));
+    let watching = Arc::new(AtomicBool::new(true));
+    {
+        let (ns, port) = (ns.clone(), viewer_port.clone());
+        let (appeared, watching) = (viewer_appeared.clone(), watching.clone());
+        let spawned = std::thread::Builder::new()
+            .name("viewer-watch".into())
+            .spawn(move || {
+                while watching.load(Ordering::SeqCst) {
+                    std::thread::sleep(Duration::from_secs_f64(BUSY_CHECK_EVERY_S));
+                    if port_alive(&ns, &port) {
+                        appeared.store(true, Ordering::SeqCst);
+                        return;
+                    }
+                }
+            });
+        if let Err(e) = spawned {
+            log::warn!("cannot watch for a commanding viewer: {e}");
+        }
+    }
     let mut result = Ok(());
     loop {
         ticker.wait();
@@ -149,16 +174,14 @@ pub fn run(
             break;
         }
         // A viewer that started driving the eyes itself meanwhile (both
-        // started at once): this controller gives way.
-        if t_s >= next_busy_check_s {
-            next_busy_check_s = t_s + BUSY_CHECK_EVERY_S;
-            if port_alive(&ns, &viewer_port) {
-                result = Err(RobotEndError::Busy(format!(
-                    "a viewer started driving this robot's eyes ({viewer_port} is open); \
-                     stopping so that one controller remains"
-                )));
-                break;
-            }
+        // started at once): this controller gives way, leaving the modes to it.
+        if viewer_appeared.load(Ordering::SeqCst) {
+            gave_way = true;
+            result = Err(RobotEndError::Busy(format!(
+                "a viewer started driving this robot's eyes ({viewer_port} is open); \
+                 stopping so that one controller remains"
+            )));
+            break;
         }
         let gaze_source: &mut dyn GazeSource = match &mut source {
             Source::Port(p) => p.as_mut(),
@@ -205,7 +228,12 @@ pub fn run(
             }
         }
     }
-    let stopped = lp.robot.stop(ticker.now_s());
+    watching.store(false, Ordering::SeqCst);
+    let stopped = if gave_way {
+        lp.robot.give_way()
+    } else {
+        lp.robot.stop(ticker.now_s())
+    };
     summary.duration_s = ticker.now_s();
     summary.skipped_ticks = ticker.skipped;
     summary.connections = lp.robot.connections();

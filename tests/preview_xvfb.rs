@@ -765,6 +765,15 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
         &["--config", config.to_str().unwrap(), "--exit-after-s", "4"],
         &alone_log,
     );
+    // Once its head link is up (its encoder port open).
+    let t0 = Instant::now();
+    while !gazexr::robot::yarp::port_alive(&ns, "/gazexr/head/state:i") {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the preview never opened its head link"
+        );
+        sleep(Duration::from_millis(50));
+    }
     let refused = Command::new(BIN)
         .args(["robot", "--exit-after-s", "3", "--config"])
         .arg(&config)

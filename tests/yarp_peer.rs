@@ -43,6 +43,16 @@ fn link(ns: &NameServer, local: &str) -> EyeLink {
 /// Command `v` (tilt, version, vergence deg/s) for about `secs` at 100 Hz,
 /// then zero; returns how long the command really ran.
 fn drive(link: &mut EyeLink, v: [f64; 3], secs: f64) -> f64 {
+    // Commands go out only once the connection has a reading.
+    let t_read = Instant::now();
+    while link.read().is_none() {
+        assert!(
+            t_read.elapsed() < Duration::from_secs(5),
+            "no reading: {:?}",
+            link.state()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
     let t0 = Instant::now();
     while t0.elapsed().as_secs_f64() < secs {
         assert!(link.command(v), "link went down: {:?}", link.state());
@@ -239,12 +249,12 @@ fn mjpeg_images_arrive_decoded_with_stamps() {
                 .sum::<u32>()
                 / w
         };
-        let mark_y = (0..h)
-            .max_by_key(|&y| blue_of_row(y))
-            .filter(|&y| blue_of_row(y) > 128);
+        // The bluest row is the mark (the grid itself has no blue); JPEG's
+        // 4:2:0 chroma covers 16x16 pixels, so its smear reaches 16 rows.
+        let mark_y = (0..h).max_by_key(|&y| blue_of_row(y));
         // JPEG is lossy: compare the smooth gradient loosely, away from edges.
         for y in (8..h - 8).step_by(9) {
-            if mark_y.is_some_and(|m| m.abs_diff(y) <= 8) {
+            if mark_y.is_some_and(|m| m.abs_diff(y) <= 16) {
                 continue;
             }
             for x in (8..w - 8).step_by(9) {

@@ -190,7 +190,7 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
     let mut child = gazexr_robot(
         &[
             "--exit-after-s",
-            "5",
+            "60",
             "--quiet",
             "--trace",
             trace_path.to_str().unwrap(),
@@ -231,6 +231,9 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
     std::thread::sleep(Duration::from_millis(300));
     drop(writer.stdin.take());
     let _ = writer.wait();
+    // Ctrl-C once everything was sent.
+    // SAFETY: kill has no memory preconditions; the pid is our own child.
+    assert_eq!(unsafe { kill(child.id() as i32, SIGINT) }, 0);
     wait_exit(&mut child, Duration::from_secs(30), &log);
 
     let records = trace(&trace_path);
@@ -291,7 +294,10 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
         }
     }
     let stderr = std::fs::read_to_string(&log).unwrap();
-    assert!(stderr.contains("(1 malformed, 0 out of order)"), "{stderr}");
+    assert!(
+        stderr.contains("(1 malformed, 0 out of order, 0 from a second viewer)"),
+        "{stderr}"
+    );
     assert!(
         stderr.contains("ignoring a message from /gazexr/test/writer"),
         "{stderr}"

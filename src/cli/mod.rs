@@ -121,7 +121,9 @@ pub fn open_robot(
     controller: ControllerArg,
 ) -> anyhow::Result<RobotEnds> {
     use gazexr::config::RobotKind;
-    use gazexr::robot::yarp::{name_server, port_alive, YarpRobot, YarpRobotParams, YarpRole};
+    use gazexr::robot::yarp::{
+        commanding_viewer_port, name_server, port_alive, YarpRobot, YarpRobotParams, YarpRole,
+    };
     let kind = robot.unwrap_or(match config.robot.kind {
         RobotKind::Sim => RobotArg::Sim,
         RobotKind::Yarp => RobotArg::Yarp,
@@ -144,6 +146,13 @@ pub fn open_robot(
                 name_server(&configured.name_server).context("finding the YARP name server")?;
             let gaze_port = &config.robot.gaze_port;
             let running = port_alive(&ns, gaze_port);
+            let viewer_port = commanding_viewer_port(config);
+            if asked != ControllerArg::Remote && !running && port_alive(&ns, &viewer_port) {
+                bail!(
+                    "another viewer already drives this robot's eyes ({viewer_port} is open): \
+                     stop it first"
+                );
+            }
             let controller = match (asked, running) {
                 (ControllerArg::Auto, true) => ControllerArg::Remote,
                 (ControllerArg::Auto, false) => ControllerArg::Here,

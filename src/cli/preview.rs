@@ -59,7 +59,9 @@ pub fn run(args: PreviewArgs) -> anyhow::Result<()> {
         trace: args.trace.clone(),
         exit_after_s: args.exit_after_s,
         screenshot: args.screenshot.clone(),
+        stop: gazexr::realtime::StopFlag::new(),
     };
+    options.stop.install_signal_handler()?;
     let ends = super::open_robot(&config, args.robot, args.controller)?;
     let end = gazexr::preview::RobotEnd {
         robot: ends.robot,

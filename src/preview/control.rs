@@ -124,6 +124,7 @@ pub fn run(
         mut gaze_sender,
     } = end;
     let mut lp = ControlLoop::new(&config, robot);
+    lp.robot.use_clock(start);
     let mut recorder = None;
     let mut error = None;
     if let Some(path) = trace {

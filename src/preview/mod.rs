@@ -56,6 +56,8 @@ pub struct PreviewOptions {
     pub exit_after_s: Option<f64>,
     /// Save the last frame here before quitting.
     pub screenshot: Option<PathBuf>,
+    /// Set by Ctrl-C: quit as Esc does (the robot stopped, its modes back).
+    pub stop: crate::realtime::StopFlag,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -138,6 +140,13 @@ struct Running {
     screenshots: u32,
     /// A screenshot asked for (P), taken after the next frame.
     pending_screenshot: Option<PathBuf>,
+}
+
+impl Drop for App {
+    // Also on a panic of the display thread: the control thread stops the robot.
+    fn drop(&mut self) {
+        self.shutdown();
+    }
 }
 
 impl App {
@@ -580,6 +589,10 @@ impl ApplicationHandler for App {
     }
 
     fn about_to_wait(&mut self, event_loop: &ActiveEventLoop) {
+        if self.options.stop.is_requested() {
+            event_loop.exit();
+            return;
+        }
         let elapsed_s = self.start.elapsed().as_secs_f64();
         if let Some(limit) = self.options.exit_after_s {
             if elapsed_s >= limit {

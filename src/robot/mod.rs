@@ -5,6 +5,7 @@
 //! program's monotonic clock elsewhere); angles are the robot's degrees.
 
 use std::sync::Arc;
+use std::time::Instant;
 
 pub use crate::core::{Eye, JointAngles, JointLimits, JointVelocities};
 
@@ -65,6 +66,10 @@ pub trait Robot: Send {
     fn link_status(&self) -> String {
         "simulated head".into()
     }
+    /// The caller's times are seconds since `epoch`: a robot that stamps
+    /// arrivals with `Instant`s maps them exactly, whatever `now_s` a call
+    /// is given (a tick's scheduled time lags the true now).
+    fn use_clock(&mut self, _epoch: Instant) {}
 }
 
 impl<R: Robot + ?Sized> Robot for Box<R> {
@@ -88,5 +93,8 @@ impl<R: Robot + ?Sized> Robot for Box<R> {
     }
     fn link_status(&self) -> String {
         (**self).link_status()
+    }
+    fn use_clock(&mut self, epoch: Instant) {
+        (**self).use_clock(epoch)
     }
 }

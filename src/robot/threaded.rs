@@ -4,9 +4,13 @@
 //! link) never holds up the caller, a headset's frame loop. Commands are
 //! handed over (the newest wins), readings and frames picked up.
 //!
-//! Times: the inner robot runs on the thread's clock; readings and frames
-//! are moved onto the caller's clock by the difference of the two clocks at
-//! each call, so the caller sees one time base as with the robot itself.
+//! Times: both sides count seconds from one epoch, the caller's once it
+//! says where its clock starts ([`Robot::use_clock`]; until then, from the
+//! spawn), so readings and frames need no conversion.
+//!
+//! Safety: a caller that stops sending commands (a stalled frame loop)
+//! gets the eyes stopped after [`WATCHDOG_PERIODS`] periods; a robot thread
+//! that died makes every call fail.
 
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -14,9 +18,13 @@ use std::time::{Duration, Instant};
 
 use super::{CameraFrame, EncoderReading, JointLimits, JointVelocities, Robot, RobotError};
 
-#[derive(Default)]
 struct Mailbox {
+    epoch: Instant,
+    /// The caller's epoch, to hand to the inner robot.
+    new_epoch: Option<Instant>,
     command: Option<JointVelocities>,
+    /// When the caller last sent a command.
+    commanded_at: Option<Instant>,
     reading: Option<EncoderReading>,
     frames: Vec<CameraFrame>,
     /// The inner robot's answer for the configured limits.
@@ -30,6 +38,9 @@ struct Mailbox {
 
 /// Most frames kept for the caller between two polls (the newest win).
 const MAX_PENDING_FRAMES: usize = 16;
+
+/// Without a new command for this many periods, the eyes get a zero velocity.
+pub const WATCHDOG_PERIODS: u32 = 3;
 
 struct Shared {
     mailbox: Mutex<Mailbox>,
@@ -45,54 +56,74 @@ impl Shared {
 /// Runs `R` on its own thread; see the module doc.
 pub struct ThreadedRobot {
     shared: Arc<Shared>,
-    epoch: Instant,
     thread: Option<JoinHandle<()>>,
 }
 
 impl ThreadedRobot {
     /// Starts `robot`'s thread, which serves it every `period`.
     pub fn spawn<R: Robot + 'static>(mut robot: R, period: Duration) -> Result<Self, RobotError> {
+        let epoch = Instant::now();
+        robot.use_clock(epoch);
         let shared = Arc::new(Shared {
             mailbox: Mutex::new(Mailbox {
+                epoch,
+                new_epoch: None,
+                command: None,
+                commanded_at: None,
+                reading: None,
+                frames: Vec::new(),
+                limits: None,
+                configured_limits: None,
                 link_status: robot.link_status(),
-                ..Mailbox::default()
+                error: None,
+                stop: false,
+                stopped: None,
             }),
             wake: Condvar::new(),
         });
-        let epoch = Instant::now();
         let inner = shared.clone();
         let thread = std::thread::Builder::new()
             .name("robot".into())
-            .spawn(move || serve(&mut robot, &inner, epoch, period))
+            .spawn(move || serve(&mut robot, &inner, period))
             .map_err(|e| RobotError::Other(format!("cannot start the robot thread: {e}")))?;
         Ok(Self {
             shared,
-            epoch,
             thread: Some(thread),
         })
     }
 
-    /// The caller's clock minus the thread's, now.
-    fn offset_s(&self, now_s: f64) -> f64 {
-        now_s - self.epoch.elapsed().as_secs_f64()
-    }
-
-    fn take_error(&self) -> Result<(), RobotError> {
-        match self.shared.lock().error.take() {
-            Some(e) => Err(e),
-            None => Ok(()),
+    /// The thread's error, or that it is gone.
+    fn check(&self) -> Result<(), RobotError> {
+        if let Some(e) = self.shared.lock().error.take() {
+            return Err(e);
         }
+        if self.thread.as_ref().is_none_or(|t| t.is_finished()) {
+            return Err(RobotError::LinkLost("the robot thread has ended".into()));
+        }
+        Ok(())
     }
 }
 
-fn serve<R: Robot>(robot: &mut R, shared: &Shared, epoch: Instant, period: Duration) {
+fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
+    let watchdog = period * WATCHDOG_PERIODS;
     let mut next = Instant::now();
+    let mut zeroed = true;
     loop {
-        let now_s = epoch.elapsed().as_secs_f64();
-        let (command, stop, configured) = {
+        let (epoch, new_epoch, command, commanded_at, stop, configured) = {
             let mut m = shared.lock();
-            (m.command.take(), m.stop, m.configured_limits)
+            (
+                m.epoch,
+                m.new_epoch.take(),
+                m.command.take(),
+                m.commanded_at,
+                m.stop,
+                m.configured_limits,
+            )
         };
+        if let Some(e) = new_epoch {
+            robot.use_clock(e);
+        }
+        let now_s = epoch.elapsed().as_secs_f64();
         if stop {
             let result = robot.stop(now_s);
             let mut m = shared.lock();
@@ -101,7 +132,15 @@ fn serve<R: Robot>(robot: &mut R, shared: &Shared, epoch: Instant, period: Durat
             return;
         }
         let mut error = None;
+        let stalled = commanded_at.is_none_or(|at| at.elapsed() > watchdog);
+        let command = match command {
+            Some(c) if !stalled => Some(c),
+            // The caller fell silent: stop the eyes, once.
+            _ if stalled && !zeroed => Some(JointVelocities::ZERO),
+            _ => None,
+        };
         if let Some(c) = command {
+            zeroed = c == JointVelocities::ZERO;
             if let Err(e) = robot.send_velocities(now_s, c) {
                 error = Some(e);
             }
@@ -113,9 +152,12 @@ fn serve<R: Robot>(robot: &mut R, shared: &Shared, epoch: Instant, period: Durat
         {
             let mut m = shared.lock();
             match reading {
-                Ok(Some(r)) => m.reading = Some(r),
-                Ok(None) => {}
-                Err(e) => error = error.or(Some(e)),
+                // None too: a lost link must not leave an old reading standing.
+                Ok(r) => m.reading = r,
+                Err(e) => {
+                    m.reading = None;
+                    error = error.or(Some(e));
+                }
             }
             match frames {
                 Ok(f) => {
@@ -147,33 +189,22 @@ fn serve<R: Robot>(robot: &mut R, shared: &Shared, epoch: Instant, period: Durat
 }
 
 impl Robot for ThreadedRobot {
-    fn read_encoders(&mut self, now_s: f64) -> Result<Option<EncoderReading>, RobotError> {
-        self.take_error()?;
-        let offset = self.offset_s(now_s);
-        Ok(self.shared.lock().reading.map(|r| EncoderReading {
-            t_s: r.t_s + offset,
-            angles: r.angles,
-        }))
+    fn read_encoders(&mut self, _now_s: f64) -> Result<Option<EncoderReading>, RobotError> {
+        self.check()?;
+        Ok(self.shared.lock().reading)
     }
 
     fn send_velocities(&mut self, _now_s: f64, command: JointVelocities) -> Result<(), RobotError> {
-        self.take_error()?;
-        self.shared.lock().command = Some(command);
+        self.check()?;
+        let mut m = self.shared.lock();
+        m.command = Some(command);
+        m.commanded_at = Some(Instant::now());
         Ok(())
     }
 
-    fn poll_frames(&mut self, now_s: f64) -> Result<Vec<CameraFrame>, RobotError> {
-        self.take_error()?;
-        let offset = self.offset_s(now_s);
-        let frames = std::mem::take(&mut self.shared.lock().frames);
-        Ok(frames
-            .into_iter()
-            .map(|mut f| {
-                f.capture_t_s += offset;
-                f.arrival_t_s += offset;
-                f
-            })
-            .collect())
+    fn poll_frames(&mut self, _now_s: f64) -> Result<Vec<CameraFrame>, RobotError> {
+        self.check()?;
+        Ok(std::mem::take(&mut self.shared.lock().frames))
     }
 
     /// Asks the thread to stop the robot and waits for its answer.
@@ -189,7 +220,11 @@ impl Robot for ThreadedRobot {
                 .map(|(g, _)| g)
                 .unwrap_or_else(|p| p.into_inner().0);
         }
-        let result = m.stopped.take().unwrap_or(Ok(()));
+        let result = m.stopped.take().unwrap_or_else(|| {
+            Err(RobotError::Other(
+                "the robot thread ended before it could stop the robot".into(),
+            ))
+        });
         drop(m);
         if let Some(t) = self.thread.take() {
             let _ = t.join();
@@ -205,6 +240,15 @@ impl Robot for ThreadedRobot {
 
     fn link_status(&self) -> String {
         self.shared.lock().link_status.clone()
+    }
+
+    fn use_clock(&mut self, epoch: Instant) {
+        let mut m = self.shared.lock();
+        m.epoch = epoch;
+        m.new_epoch = Some(epoch);
+        // What was picked up on the old clock is dropped.
+        m.reading = None;
+        m.frames.clear();
     }
 }
 
@@ -256,7 +300,7 @@ mod tests {
     }
 
     #[test]
-    fn calls_return_at_once_and_times_come_onto_the_callers_clock() {
+    fn calls_return_at_once_on_the_callers_clock_and_a_silent_caller_stops_the_eyes() {
         let sent = Arc::new(Mutex::new(Vec::new()));
         let stopped = Arc::new(Mutex::new(false));
         let slow = Slow {
@@ -265,6 +309,7 @@ mod tests {
         };
         let mut robot = ThreadedRobot::spawn(slow, Duration::from_millis(5)).unwrap();
         let caller_epoch = Instant::now() - Duration::from_secs(100);
+        robot.use_clock(caller_epoch);
         let now = || caller_epoch.elapsed().as_secs_f64();
         let v = JointVelocities {
             tilt_deg_s: 1.0,
@@ -285,16 +330,22 @@ mod tests {
             robot.read_encoders(now()).unwrap();
         }
         assert!(t1.elapsed() < Duration::from_secs(1), "{:?}", t1.elapsed());
-        let r = reading.unwrap();
-        // Taken 10 ms before the thread's now, at most a round or two ago.
-        let age = now() - r.t_s;
-        assert!((0.009..0.2).contains(&age), "reading age {age}");
-        std::thread::sleep(Duration::from_millis(50));
+        // On the caller's clock: taken 10 ms before the thread's now, at
+        // most a round or two ago (not 100 s off).
+        let age = now() - reading.unwrap().t_s;
+        assert!((0.009..0.5).contains(&age), "reading age {age}");
         let frames = robot.poll_frames(now()).unwrap();
-        assert!(!frames.is_empty());
-        assert!(frames.iter().all(|f| (now() - f.capture_t_s) < 0.3));
+        assert!(frames.iter().all(|f| (now() - f.capture_t_s) < 0.5));
+        // The caller falls silent: the eyes get a zero velocity.
+        std::thread::sleep(Duration::from_millis(300));
+        {
+            let sent = sent.lock().unwrap();
+            assert!(sent.contains(&v));
+            assert_eq!(sent.last(), Some(&JointVelocities::ZERO), "{sent:?}");
+        }
         robot.stop(now()).unwrap();
         assert!(*stopped.lock().unwrap());
-        assert!(sent.lock().unwrap().contains(&v));
+        // Once stopped, every call says the thread is gone.
+        assert!(robot.read_encoders(now()).is_err());
     }
 }

@@ -201,6 +201,8 @@ pub struct YarpRobot {
     camera_sizes_px: Option<[(u32, u32); 2]>,
     last_command_sent: bool,
     observe_only: bool,
+    /// Where the caller's clock starts ([`Robot::use_clock`]).
+    epoch: Option<Instant>,
     /// Eyes whose wrong image size was already logged.
     size_warned: [bool; 2],
 }
@@ -249,6 +251,7 @@ impl YarpRobot {
             camera_sizes_px: p.camera_sizes_px,
             last_command_sent: false,
             observe_only: p.head.observe_only,
+            epoch: None,
             size_warned: [false; 2],
         })
     }
@@ -257,9 +260,29 @@ impl YarpRobot {
         self.eyes.state()
     }
 
+    /// `at` on the caller's clock: exactly, once the caller said where its
+    /// clock starts ([`Robot::use_clock`]); else counted back from `now_s`,
+    /// which the caller takes to be `now`.
+    fn seconds_at(&self, at: Instant, now_s: f64, now: Instant) -> f64 {
+        match self.epoch {
+            Some(epoch) => {
+                let since = at.saturating_duration_since(epoch).as_secs_f64();
+                let before = epoch.saturating_duration_since(at).as_secs_f64();
+                since - before
+            }
+            None => now_s - now.saturating_duration_since(at).as_secs_f64(),
+        }
+    }
+
     /// Whether the last command reached the robot.
     pub fn last_command_sent(&self) -> bool {
         self.last_command_sent
+    }
+
+    /// Zero velocities and let go, leaving the control modes as they are
+    /// (another controller takes the eyes over).
+    pub fn give_way(&mut self) -> Result<(), RobotError> {
+        self.eyes.release().map_err(yarp_err)
     }
 
     /// How many times the head's link came up.
@@ -290,7 +313,7 @@ impl YarpRobot {
     }
 
     fn frame_to_camera(&mut self, eye: Eye, f: Frame, now_s: f64, now: Instant) -> CameraFrame {
-        let arrival_t_s = now_s - now.saturating_duration_since(f.received).as_secs_f64();
+        let arrival_t_s = self.seconds_at(f.received, now_s, now);
         let capture_t_s = match f.stamp.and_then(|s| s.time()) {
             Some(t) => self
                 .clock
@@ -319,10 +342,7 @@ impl Robot for YarpRobot {
         let Some(r) = self.eyes.read() else {
             return Ok(None);
         };
-        let arrival_s = now_s
-            - Instant::now()
-                .saturating_duration_since(r.received)
-                .as_secs_f64();
+        let arrival_s = self.seconds_at(r.received, now_s, Instant::now());
         let t_s = match r.stamp.and_then(|s| s.time().map(|t| (s.seq, t))) {
             Some((seq, t)) => {
                 // Feed the clock map once per distinct reading.
@@ -412,6 +432,10 @@ impl Robot for YarpRobot {
 
     fn limits_within(&self, configured: JointLimits) -> JointLimits {
         self.effective_limits(configured)
+    }
+
+    fn use_clock(&mut self, epoch: Instant) {
+        self.epoch = Some(epoch);
     }
 
     fn link_status(&self) -> String {

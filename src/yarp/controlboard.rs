@@ -584,6 +584,11 @@ impl EyeLink {
         let Some(link) = self.client.as_mut() else {
             return false;
         };
+        // Not before this connection's first reading: the caller's
+        // saturation was computed from angles the robot has not confirmed.
+        if link.cb.poll_encoders().is_none() {
+            return false;
+        }
         let mut joints = Vec::with_capacity(EYE_JOINTS);
         let mut vels = Vec::with_capacity(EYE_JOINTS);
         for (k, j) in link.joints.iter().enumerate() {
@@ -621,6 +626,25 @@ impl EyeLink {
         }
         self.client = None;
         first_err.map_or(Ok(()), Err)
+    }
+
+    /// Zero the eye velocities and let go of the link without putting the
+    /// control modes back: for handing the eyes over to another controller
+    /// that uses them as they are now.
+    pub fn release(&mut self) -> Result<()> {
+        self.saved_modes.clear();
+        let Some(link) = self.client.as_mut() else {
+            return Ok(());
+        };
+        let joints: Vec<usize> = link.joints.iter().flatten().copied().collect();
+        let zeros = vec![0.0; joints.len()];
+        let result = if self.cfg.observe_only {
+            Ok(())
+        } else {
+            link.cb.velocity_move(&joints, &zeros)
+        };
+        self.client = None;
+        result
     }
 
     /// Direct access to the controlboard while the link is up.

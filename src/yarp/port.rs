@@ -8,8 +8,8 @@
 //! [`InputPort::drop_reasons`], and the port goes on serving the others.
 
 use std::net::{IpAddr, SocketAddr, TcpListener, TcpStream};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -31,9 +31,18 @@ pub struct Received {
 }
 
 const MAX_DROP_REASONS: usize = 32;
+/// Most messages waiting for the reader; more are dropped (a reader that
+/// stalls must not let a peer grow our memory: 32 camera images of
+/// 1024x768 are 75 MB).
+const MAX_QUEUED: usize = 32;
+/// Most connections served at once; more are refused.
+const MAX_CONNECTIONS: usize = 32;
 
 struct Shared {
     stop: AtomicBool,
+    connections: AtomicUsize,
+    /// Messages dropped because the reader was behind.
+    dropped: AtomicUsize,
     drop_reasons: Mutex<Vec<String>>,
     streams: Mutex<Vec<TcpStream>>,
 }
@@ -69,9 +78,11 @@ impl InputPort {
             .local_addr()
             .map_err(|e| YarpError::io(format!("{host}:0"), e))?;
         ns.register(name, &host.to_string(), addr.port(), "tcp")?;
-        let (tx, rx) = mpsc::channel();
+        let (tx, rx) = mpsc::sync_channel(MAX_QUEUED);
         let shared = Arc::new(Shared {
             stop: AtomicBool::new(false),
+            connections: AtomicUsize::new(0),
+            dropped: AtomicUsize::new(0),
             drop_reasons: Mutex::new(Vec::new()),
             streams: Mutex::new(Vec::new()),
         });
@@ -150,7 +161,7 @@ impl Drop for InputPort {
 fn accept_loop(
     listener: TcpListener,
     port: String,
-    tx: Sender<Received>,
+    tx: SyncSender<Received>,
     shared: Arc<Shared>,
     limits: Limits,
 ) {
@@ -165,23 +176,33 @@ fn accept_loop(
                 continue;
             }
         };
+        if shared.connections.load(Ordering::SeqCst) >= MAX_CONNECTIONS {
+            shared.note_drop(
+                &port,
+                format!("refused a connection: {MAX_CONNECTIONS} are open already"),
+            );
+            continue;
+        }
         if let Ok(clone) = stream.try_clone() {
             if let Ok(mut v) = shared.streams.lock() {
                 v.retain(|s| s.peer_addr().is_ok());
                 v.push(clone);
             }
         }
-        let (tx, shared, port2) = (tx.clone(), shared.clone(), port.clone());
+        shared.connections.fetch_add(1, Ordering::SeqCst);
+        let (tx, conn_shared, port2) = (tx.clone(), shared.clone(), port.clone());
         let spawned = std::thread::Builder::new()
             .name(format!("yarp-in {port}"))
             .spawn(move || {
-                if let Err(e) = serve_connection(stream, &tx, &shared, limits) {
-                    if !shared.stop.load(Ordering::SeqCst) {
-                        shared.note_drop(&port2, e.to_string());
+                if let Err(e) = serve_connection(stream, &tx, &conn_shared, limits) {
+                    if !conn_shared.stop.load(Ordering::SeqCst) {
+                        conn_shared.note_drop(&port2, e.to_string());
                     }
                 }
+                conn_shared.connections.fetch_sub(1, Ordering::SeqCst);
             });
         if let Err(e) = spawned {
+            shared.connections.fetch_sub(1, Ordering::SeqCst);
             log::warn!("{port}: cannot start a connection thread: {e}");
         }
     }
@@ -190,7 +211,7 @@ fn accept_loop(
 /// Serve one incoming connection until it closes or misbehaves.
 fn serve_connection(
     stream: TcpStream,
-    tx: &Sender<Received>,
+    tx: &SyncSender<Received>,
     shared: &Shared,
     limits: Limits,
 ) -> Result<()> {
@@ -221,8 +242,17 @@ fn serve_connection(
                     payload: m.payload,
                     received: Instant::now(),
                 };
-                if tx.send(r).is_err() {
-                    return Ok(()); // the port was closed
+                match tx.try_send(r) {
+                    Ok(()) => {}
+                    Err(TrySendError::Full(_)) => {
+                        if shared.dropped.fetch_add(1, Ordering::SeqCst) == 0 {
+                            log::warn!(
+                                "{}: the reader is behind; dropping messages",
+                                c.sender_name
+                            );
+                        }
+                    }
+                    Err(TrySendError::Disconnected(_)) => return Ok(()), // the port was closed
                 }
             }
             Command::Other(ref t) if t == "q" => return Ok(()),
