@@ -461,18 +461,7 @@ impl Connection {
                         Eye::Left => xr::EyeVisibility::LEFT,
                         Eye::Right => xr::EyeVisibility::RIGHT,
                     })
-                    .sub_image(
-                        xr::SwapchainSubImage::new()
-                            .swapchain(&chain.swapchain)
-                            .image_array_index(0)
-                            .image_rect(xr::Rect2Di {
-                                offset: xr::Offset2Di { x: 0, y: 0 },
-                                extent: xr::Extent2Di {
-                                    width: chain.width_px as i32,
-                                    height: chain.height_px as i32,
-                                },
-                            }),
-                    )
+                    .sub_image(chain.whole_image())
                     .pose(pose.to_xr())
                     .size(xr::Extent2Df {
                         width: size_m[0] as f32,
@@ -524,18 +513,7 @@ impl Connection {
                 xr::CompositionLayerProjectionView::new()
                     .pose(view.pose)
                     .fov(view.fov)
-                    .sub_image(
-                        xr::SwapchainSubImage::new()
-                            .swapchain(&chain.swapchain)
-                            .image_array_index(0)
-                            .image_rect(xr::Rect2Di {
-                                offset: xr::Offset2Di { x: 0, y: 0 },
-                                extent: xr::Extent2Di {
-                                    width: chain.width_px as i32,
-                                    height: chain.height_px as i32,
-                                },
-                            }),
-                    )
+                    .sub_image(chain.whole_image())
             })
             .collect();
         let layer = xr::CompositionLayerProjection::new()

@@ -293,6 +293,20 @@ impl QuadSwapchain {
         Ok(())
     }
 
+    /// The whole image, as a layer names it.
+    pub fn whole_image(&self) -> xr::SwapchainSubImage<'_, xr::Vulkan> {
+        xr::SwapchainSubImage::new()
+            .swapchain(&self.swapchain)
+            .image_array_index(0)
+            .image_rect(xr::Rect2Di {
+                offset: xr::Offset2Di { x: 0, y: 0 },
+                extent: xr::Extent2Di {
+                    width: self.width_px as i32,
+                    height: self.height_px as i32,
+                },
+            })
+    }
+
     /// Reads the acquired image (drawn by the caller) back as RGBA.
     pub fn read_acquired(&self, gpu: &XrGpu) -> Result<image::RgbaImage, XrError> {
         let texture = self
