@@ -412,6 +412,15 @@ fn run_headset(
     }
 }
 
+/// Every xrEndFrame in the dump, parsed.
+fn end_frames(calls: &[(String, Vec<&str>)]) -> Vec<DumpFrame> {
+    calls
+        .iter()
+        .filter(|(name, _)| name == "xrEndFrame")
+        .map(|(_, lines)| parse_end_frame(lines))
+        .collect()
+}
+
 /// Each logged frame with the xrEndFrame the runtime got for it (same display time).
 fn pair_frames<'a>(run: &'a Run, dumped: &'a [DumpFrame]) -> Vec<(&'a Value, &'a DumpFrame)> {
     let mut pairs = Vec::new();
@@ -594,11 +603,7 @@ fn projection_layer_on_monado() {
     );
     no_validation_errors(&run);
     let calls = dump_calls(&run.dump);
-    let dumped: Vec<DumpFrame> = calls
-        .iter()
-        .filter(|(name, _)| name == "xrEndFrame")
-        .map(|(_, lines)| parse_end_frame(lines))
-        .collect();
+    let dumped = end_frames(&calls);
     let pairs = pair_frames(&run, &dumped);
     assert!(pairs.len() >= 40, "{} frames logged", pairs.len());
     // What each eye saw, read back from the projection's swapchains: the
@@ -613,11 +618,11 @@ fn projection_layer_on_monado() {
         };
         let release = img
             .pixels()
-            .filter(|p| near(p, gazexr::preview::hud::RELEASE_RGB))
+            .filter(|p| near(p, gazexr::hud::pixels::RELEASE_RGB))
             .count();
         let deadzone = img
             .pixels()
-            .filter(|p| near(p, gazexr::preview::hud::DEADZONE_RGB))
+            .filter(|p| near(p, gazexr::hud::pixels::DEADZONE_RGB))
             .count();
         let colours: std::collections::HashSet<[u8; 4]> = img.pixels().map(|p| p.0).collect();
         eprintln!(
@@ -705,11 +710,7 @@ fn headset_on_monado() {
 
     // Every xrEndFrame the runtime got, and the VIEW spaces the quads must be in.
     let calls = dump_calls(&run.dump);
-    let dumped: Vec<DumpFrame> = calls
-        .iter()
-        .filter(|(name, _)| name == "xrEndFrame")
-        .map(|(_, lines)| parse_end_frame(lines))
-        .collect();
+    let dumped = end_frames(&calls);
     let space_types = reference_space_types(&calls);
     assert!(!space_types.is_empty(), "the dump shows no reference space");
     // XR_REFERENCE_SPACE_TYPE_VIEW = 1.
@@ -892,7 +893,7 @@ fn prepare_yarp(name: &str) -> Option<(PathBuf, PathBuf, PathBuf)> {
 
 #[test]
 fn headset_alone_on_yarp_moves_the_eyes_itself_and_leaves_them_as_found() {
-    use yarp_common::{yarp_encoders, yarp_mode};
+    use yarp_common::{assert_eye_modes, yarp_encoders};
     let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
     let Some((dir, config, scenario)) = prepare_yarp("headset-yarp-alone") else {
         return;
@@ -912,9 +913,7 @@ fn headset_alone_on_yarp_moves_the_eyes_itself_and_leaves_them_as_found() {
         run.stderr
     );
     let encoders = yarp_encoders();
-    for j in 3..6 {
-        assert_eq!(yarp_mode(j), "pos", "axis {j}: mode put back at the end");
-    }
+    assert_eye_modes("pos", "mode put back at the end");
     assert!(
         encoders[3] > 2.0 && encoders[4] < -2.0,
         "the eyes did not turn up-left: {encoders:?}\n{}",
@@ -937,7 +936,7 @@ fn headset_alone_on_yarp_moves_the_eyes_itself_and_leaves_them_as_found() {
 
 #[test]
 fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_robot() {
-    use yarp_common::{grid_rg, yarp_encoders, yarp_mode};
+    use yarp_common::{assert_eye_modes, grid_rg, yarp_encoders};
     let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
     let Some((dir, config, scenario)) = prepare_yarp("headset-yarp") else {
         return;
@@ -976,8 +975,7 @@ fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_rob
         None,
     );
     // Ctrl-C ends the controller: zero velocities, modes put back.
-    // SAFETY: kill has no memory preconditions; the pid is our own child.
-    assert_eq!(unsafe { libc_kill(robot.id() as i32, SIGINT) }, 0);
+    yarp_common::interrupt(&robot);
     let robot_status = robot.wait().expect("wait for gazexr robot");
     let robot_stderr = std::fs::read_to_string(&robot_log).unwrap_or_default();
     assert!(
@@ -990,13 +988,7 @@ fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_rob
         robot_status.success(),
         "gazexr robot: {robot_status}\n{robot_stderr}"
     );
-    for j in 3..6 {
-        assert_eq!(
-            yarp_mode(j),
-            "pos",
-            "axis {j}: the controller put its mode back"
-        );
-    }
+    assert_eye_modes("pos", "the controller put its mode back");
     let encoders = yarp_encoders();
 
     // The viewer showed the robot's images: read back from the swapchains, at
@@ -1051,11 +1043,7 @@ fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_rob
         ],
     };
     let calls = dump_calls(&run.dump);
-    let dumped: Vec<DumpFrame> = calls
-        .iter()
-        .filter(|(name, _)| name == "xrEndFrame")
-        .map(|(_, lines)| parse_end_frame(lines))
-        .collect();
+    let dumped = end_frames(&calls);
     let pairs = pair_frames(&run, &dumped);
     assert!(
         pairs.len() as u64 >= FRAMES,

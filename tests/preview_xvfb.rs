@@ -11,7 +11,7 @@ use std::process::{Child, Command, Stdio};
 use std::thread::sleep;
 use std::time::{Duration, Instant};
 
-use gazexr::preview::hud::{DEADZONE_RGB, RELEASE_RGB};
+use gazexr::hud::pixels::{DEADZONE_RGB, RELEASE_RGB};
 use gazexr::trace::{read_trace, TraceRecord};
 
 const BIN: &str = env!("CARGO_BIN_EXE_gazexr");
@@ -237,20 +237,21 @@ fn near(px: &image::Rgba<u8>, rgb: [u8; 3], tol: i32) -> bool {
     (0..3).all(|k| (px.0[k] as i32 - rgb[k] as i32).abs() <= tol)
 }
 
-#[test]
-fn eyes_follow_the_real_pointer_and_the_hud_is_drawn() {
-    let Some(x) = xvfb_or_skip("eyes_follow_the_real_pointer", 0) else {
-        return;
-    };
-    let dir = temp_dir("follow");
-    let config = write_config(&dir, "");
+/// Where the pointer looks in [`run_looking_up_left`]: 12° left and 9° up
+/// of the left eye's straight-ahead line.
+const UP_LEFT_DEG: (f64, f64) = (12.0, 9.0);
+
+/// A 9 s preview with the pointer held at [`UP_LEFT_DEG`], recording the
+/// trace from the start and a screenshot at the end; returns the trace,
+/// the screenshot and the log.
+fn run_looking_up_left(display: &str, dir: &Path, config: &Path) -> (PathBuf, PathBuf, PathBuf) {
     let (trace, shot, log) = (
         dir.join("trace.jsonl"),
         dir.join("shot.png"),
         dir.join("stderr.txt"),
     );
     let (child, window) = start_preview(
-        &x.display,
+        display,
         &[
             "--config",
             config.to_str().unwrap(),
@@ -263,12 +264,23 @@ fn eyes_follow_the_real_pointer_and_the_hud_is_drawn() {
         ],
         &log,
     );
-    // 12° left and 9° up of the left eye's straight-ahead line.
-    let (az_deg, el_deg) = (12.0, 9.0);
-    let (px, py) = left_view_pixel(az_deg, el_deg);
+    let (px, py) = left_view_pixel(UP_LEFT_DEG.0, UP_LEFT_DEG.1);
     sleep(Duration::from_millis(500));
-    move_pointer(&x.display, &window, px, py);
+    move_pointer(display, &window, px, py);
     wait_exit(child, &log);
+    (trace, shot, log)
+}
+
+#[test]
+fn eyes_follow_the_real_pointer_and_the_hud_is_drawn() {
+    let Some(x) = xvfb_or_skip("eyes_follow_the_real_pointer", 0) else {
+        return;
+    };
+    let dir = temp_dir("follow");
+    let config = write_config(&dir, "");
+    let (trace, shot, _log) = run_looking_up_left(&x.display, &dir, &config);
+    let (az_deg, el_deg) = UP_LEFT_DEG;
+    let (px, py) = left_view_pixel(az_deg, el_deg);
 
     let records = load_trace(&trace);
     let with_gaze = records.iter().filter(|r| r.gaze.left.is_some()).count();
@@ -636,7 +648,10 @@ fn grid_like_share(img: &image::RgbaImage, x0: u32, w: u32) -> f64 {
 
 #[test]
 fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
-    use yarp_common::{name_server_address, network, reset_head_modes, yarp_encoders, yarp_mode};
+    use yarp_common::{
+        assert_eye_modes, interrupt, name_server_address, network, reset_head_modes, wait_for_port,
+        yarp_encoders,
+    };
     let Some(ns) = network() else { return };
     let Some(x) = xvfb_or_skip("preview_on_yarp", 0) else {
         return;
@@ -666,53 +681,11 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
         .spawn()
         .unwrap();
     // `--controller auto` decides at start: wait for the controller's port.
-    let t0 = Instant::now();
-    while !gazexr::robot::yarp::port_alive(&ns, "/gazexr/gaze:i") {
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "gazexr robot never served its port"
-        );
-        sleep(Duration::from_millis(50));
-    }
-    // `--controller auto` decides at start: wait for the controller's port.
-    let t0 = Instant::now();
-    while !gazexr::robot::yarp::port_alive(&ns, "/gazexr/gaze:i") {
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "gazexr robot never served its port"
-        );
-        sleep(Duration::from_millis(50));
-    }
-    let (trace, shot, log) = (
-        dir.join("trace.jsonl"),
-        dir.join("shot.png"),
-        dir.join("stderr.txt"),
-    );
-    let (child, window) = start_preview(
-        &x.display,
-        &[
-            "--config",
-            config.to_str().unwrap(),
-            "--trace",
-            trace.to_str().unwrap(),
-            "--exit-after-s",
-            "9",
-            "--screenshot",
-            shot.to_str().unwrap(),
-        ],
-        &log,
-    );
-    let (az_deg, el_deg) = (12.0, 9.0);
-    let (px, py) = left_view_pixel(az_deg, el_deg);
-    sleep(Duration::from_millis(500));
-    move_pointer(&x.display, &window, px, py);
-    wait_exit(child, &log);
+    wait_for_port(&ns, "/gazexr/gaze:i", Duration::from_secs(20));
+    let (_trace, shot, log) = run_looking_up_left(&x.display, &dir, &config);
+    let (az_deg, el_deg) = UP_LEFT_DEG;
     // Ctrl-C for the controller: zero velocities, modes back, port closed.
-    let interrupted = Command::new("kill")
-        .args(["-INT", &robot.id().to_string()])
-        .status()
-        .is_ok_and(|s| s.success());
-    assert!(interrupted, "kill -INT gazexr robot");
+    interrupt(&robot);
     assert!(
         robot.wait().unwrap().success(),
         "{}",
@@ -753,9 +726,7 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
         share > 0.15,
         "the left view shows no camera image ({share})"
     );
-    for j in 3..6 {
-        assert_eq!(yarp_mode(j), "pos");
-    }
+    assert_eye_modes("pos", "control mode put back");
 
     // Without gazexr robot the preview drives the eyes itself, and a
     // gazexr robot started beside it refuses to.
@@ -766,14 +737,7 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
         &alone_log,
     );
     // Once its head link is up (its encoder port open).
-    let t0 = Instant::now();
-    while !gazexr::robot::yarp::port_alive(&ns, "/gazexr/head/state:i") {
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "the preview never opened its head link"
-        );
-        sleep(Duration::from_millis(50));
-    }
+    wait_for_port(&ns, "/gazexr/head/state:i", Duration::from_secs(30));
     let refused = Command::new(BIN)
         .args(["robot", "--exit-after-s", "3", "--config"])
         .arg(&config)
@@ -788,7 +752,5 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
     );
     let alone = std::fs::read_to_string(&alone_log).unwrap();
     assert!(alone.contains("controller here"), "{alone}");
-    for j in 3..6 {
-        assert_eq!(yarp_mode(j), "pos", "the preview put the modes back");
-    }
+    assert_eye_modes("pos", "the preview put the modes back");
 }

@@ -13,7 +13,7 @@ mod yarp_common;
 use std::io::Write;
 use std::process::{Command, Stdio};
 use std::sync::Mutex;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use gazexr::yarp::camera::{CameraClient, Frame, Transport};
 use gazexr::yarp::controlboard::{ControlBoardClient, ControlBoardConfig, EyeLink, LinkState};
@@ -90,9 +90,7 @@ fn velocity_commands_move_the_fake_heads_encoders() {
     let mut eyes = link(&ns, "/gazexr/test_vel");
     assert!(eyes.ensure_up(), "{:?}", eyes.state());
     assert_eq!(eyes.joints(), Some([Some(3), Some(4), Some(5)]));
-    for j in 3..6 {
-        assert_eq!(yarp_mode(j), "vel", "axis {j} after switching");
-    }
+    assert_eye_modes("vel", "after switching");
     assert_eq!(yarp_mode(0), "pos", "the neck is left alone");
     // fakeMotionControl does not report limits: none, so the config's alone apply.
     assert_eq!(eyes.device_limits, [None, None, None]);
@@ -136,9 +134,7 @@ fn velocity_commands_move_the_fake_heads_encoders() {
     );
 
     eyes.shutdown().unwrap();
-    for j in 3..6 {
-        assert_eq!(yarp_mode(j), "pos", "axis {j} mode restored");
-    }
+    assert_eye_modes("pos", "mode restored");
 }
 
 /// fakeFrameGrabber's `grid` pattern: red grows with x, green with y, blue
@@ -178,10 +174,7 @@ fn raw_images_arrive_with_true_size_content_and_stamps() {
         Transport::Tcp,
         3,
     );
-    let now = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .unwrap()
-        .as_secs_f64();
+    let now = gazexr::gaze_link::unix_now_s();
     let mut last_seq = None;
     for f in &frames {
         let (w, h) = (f.image.width_px, f.image.height_px);
@@ -224,10 +217,7 @@ fn mjpeg_images_arrive_decoded_with_stamps() {
         Transport::Mjpeg,
         2,
     );
-    let now = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .unwrap()
-        .as_secs_f64();
+    let now = gazexr::gaze_link::unix_now_s();
     for f in &frames {
         // The stamp travels in the JPEG's comment segment.
         let t = f

@@ -26,11 +26,6 @@ static NETWORK: Mutex<()> = Mutex::new(());
 
 const GAZE_PORT: &str = "/gazexr/gaze:i";
 
-extern "C" {
-    fn kill(pid: i32, signal: i32) -> i32;
-}
-const SIGINT: i32 = 2;
-
 fn test_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("gazexr-yarp-robot-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -164,9 +159,7 @@ fn a_scripted_fixation_moves_the_head_as_commanded_and_leaves_it_as_found() {
         (f(&last["tilt_deg"]) - after[3]).abs() < 0.3,
         "{last} vs {after:?}"
     );
-    for j in 3..6 {
-        assert_eq!(yarp_mode(j), "pos", "axis {j}: control mode put back");
-    }
+    assert_eye_modes("pos", "control mode put back");
     let stderr = std::fs::read_to_string(&log).unwrap();
     assert!(stderr.contains("head link up 1 time(s)"), "{stderr}");
 }
@@ -232,8 +225,7 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
     drop(writer.stdin.take());
     let _ = writer.wait();
     // Ctrl-C once everything was sent.
-    // SAFETY: kill has no memory preconditions; the pid is our own child.
-    assert_eq!(unsafe { kill(child.id() as i32, SIGINT) }, 0);
+    interrupt(&child);
     wait_exit(&mut child, Duration::from_secs(30), &log);
 
     let records = trace(&trace_path);
@@ -302,9 +294,7 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
         stderr.contains("ignoring a message from /gazexr/test/writer"),
         "{stderr}"
     );
-    for j in 3..6 {
-        assert_eq!(yarp_mode(j), "pos");
-    }
+    assert_eye_modes("pos", "control mode put back");
 }
 
 #[test]
@@ -383,9 +373,7 @@ fn a_killed_and_restarted_head_is_let_go_and_rejoined() {
     assert!(after[3] > 1.0 && after[4] < -1.0, "{after:?}");
     let stderr = std::fs::read_to_string(&log).unwrap();
     assert!(stderr.contains("head link up 2 time(s)"), "{stderr}");
-    for j in 3..6 {
-        assert_eq!(yarp_mode(j), "pos");
-    }
+    assert_eye_modes("pos", "control mode put back");
 }
 
 #[test]
@@ -396,14 +384,7 @@ fn a_second_controller_is_refused_while_gazexr_robot_runs() {
     let dir = test_dir("refuse");
     let log = dir.join("stderr.txt");
     let mut child = gazexr_robot(&["--exit-after-s", "20", "--quiet"], &log);
-    let t0 = Instant::now();
-    while !gazexr::robot::yarp::port_alive(&ns, GAZE_PORT) {
-        assert!(
-            t0.elapsed() < Duration::from_secs(10),
-            "the gaze port never appeared"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    wait_for_port(&ns, GAZE_PORT, Duration::from_secs(10));
     // The headset refuses before it looks for an OpenXR runtime.
     let out = Command::new(env!("CARGO_BIN_EXE_gazexr"))
         .args(["headset", "--robot", "yarp", "--controller", "here"])
@@ -422,8 +403,7 @@ fn a_second_controller_is_refused_while_gazexr_robot_runs() {
         "{second_stderr}"
     );
     // Ctrl-C: the controller ends cleanly (modes back, port unregistered).
-    // SAFETY: kill has no memory preconditions; the pid is our own child.
-    assert_eq!(unsafe { kill(child.id() as i32, SIGINT) }, 0);
+    interrupt(&child);
     wait_exit(&mut child, Duration::from_secs(10), &log);
     assert!(!gazexr::robot::yarp::port_alive(&ns, GAZE_PORT));
     assert_eq!(out.status.code(), Some(1), "{stderr}");

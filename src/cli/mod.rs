@@ -141,9 +141,12 @@ pub fn open_robot(
             bail!("--controller remote needs --robot yarp (the simulated head has no remote controller)")
         }
         (RobotArg::Yarp, asked) => {
-            let configured = YarpRobotParams::for_role(config, YarpRole::Alone)?;
-            let ns =
-                name_server(&configured.name_server).context("finding the YARP name server")?;
+            let configured = config
+                .robot
+                .name_server
+                .as_ref()
+                .map(|n| (n.host.clone(), n.port));
+            let ns = name_server(&configured).context("finding the YARP name server")?;
             let gaze_port = &config.robot.gaze_port;
             let running = port_alive(&ns, gaze_port);
             let viewer_port = commanding_viewer_port(config);

@@ -8,8 +8,6 @@
 //! math it needs is in [`mapping`] (cursor → gaze rays) and the core.
 
 pub mod control;
-/// The HUD's pixels (kept here under their old name for callers).
-pub use crate::hud::pixels as hud;
 pub mod mapping;
 pub mod target;
 

@@ -200,7 +200,6 @@ pub struct YarpRobot {
     last_encoder_seq: Option<(i64, f64)>,
     camera_sizes_px: Option<[(u32, u32); 2]>,
     last_command_sent: bool,
-    observe_only: bool,
     /// Where the caller's clock starts ([`Robot::use_clock`]).
     epoch: Option<Instant>,
     /// Eyes whose wrong image size was already logged.
@@ -250,7 +249,6 @@ impl YarpRobot {
             last_encoder_seq: None,
             camera_sizes_px: p.camera_sizes_px,
             last_command_sent: false,
-            observe_only: p.head.observe_only,
             epoch: None,
             size_warned: [false; 2],
         })
@@ -439,7 +437,11 @@ impl Robot for YarpRobot {
     }
 
     fn link_status(&self) -> String {
-        let role = if self.observe_only { " (watching)" } else { "" };
+        let role = if self.eyes.observe_only() {
+            " (watching)"
+        } else {
+            ""
+        };
         match self.eyes.state() {
             LinkState::Up => format!("YARP head up{role}"),
             LinkState::Down { reason, .. } => format!("YARP head down{role}: {reason}"),

@@ -187,22 +187,7 @@ impl QuadSwapchain {
                 Some([r, g, b, a]) => wgpu::LoadOp::Clear(wgpu::Color { r, g, b, a }),
                 None => wgpu::LoadOp::Load,
             };
-            let _pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("quad-fill"),
-                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                    view: &view,
-                    depth_slice: None,
-                    resolve_target: None,
-                    ops: wgpu::Operations {
-                        load,
-                        store: wgpu::StoreOp::Store,
-                    },
-                })],
-                depth_stencil_attachment: None,
-                timestamp_writes: None,
-                occlusion_query_set: None,
-                multiview_mask: None,
-            });
+            attachment_pass(&mut encoder, &view, load, "quad-fill");
         }
         gpu.queue.submit([encoder.finish()]);
         let captured = if capture {
@@ -245,22 +230,12 @@ impl QuadSwapchain {
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("quad-after-readback"),
             });
-        drop(encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-            label: Some("quad-after-readback"),
-            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                view,
-                depth_slice: None,
-                resolve_target: None,
-                ops: wgpu::Operations {
-                    load: wgpu::LoadOp::Load,
-                    store: wgpu::StoreOp::Store,
-                },
-            })],
-            depth_stencil_attachment: None,
-            timestamp_writes: None,
-            occlusion_query_set: None,
-            multiview_mask: None,
-        }));
+        attachment_pass(
+            &mut encoder,
+            view,
+            wgpu::LoadOp::Load,
+            "quad-after-readback",
+        );
         gpu.queue.submit([encoder.finish()]);
         Ok(img)
     }
@@ -316,6 +291,32 @@ impl QuadSwapchain {
         let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
         self.read_back(gpu, texture, &view)
     }
+}
+
+/// A pass that draws nothing: it clears the image or loads it, and leaves it
+/// in COLOR_ATTACHMENT_OPTIMAL, as OpenXR wants it at release.
+fn attachment_pass(
+    encoder: &mut wgpu::CommandEncoder,
+    view: &wgpu::TextureView,
+    load: wgpu::LoadOp<wgpu::Color>,
+    label: &str,
+) {
+    drop(encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+        label: Some(label),
+        color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+            view,
+            depth_slice: None,
+            resolve_target: None,
+            ops: wgpu::Operations {
+                load,
+                store: wgpu::StoreOp::Store,
+            },
+        })],
+        depth_stencil_attachment: None,
+        timestamp_writes: None,
+        occlusion_query_set: None,
+        multiview_mask: None,
+    }));
 }
 
 fn swap_red_blue(rgba: &[u8]) -> Vec<u8> {

@@ -434,6 +434,11 @@ impl EyeLink {
         }
     }
 
+    /// Whether this link only reads the encoders.
+    pub fn observe_only(&self) -> bool {
+        self.cfg.observe_only
+    }
+
     /// Which axes of the controlboard the eye joints are (when up).
     pub fn joints(&self) -> Option<[Option<usize>; EYE_JOINTS]> {
         self.client.as_ref().map(|l| l.joints)

@@ -351,9 +351,13 @@ impl Connection {
 
     /// A remote procedure call: send a Bottle, read the reply Bottle.
     pub fn rpc(&mut self, command: &[Value]) -> Result<Vec<Value>> {
-        let cmd = data_command(None, true);
+        self.call(&data_command(None, true), command)
+    }
+
+    /// Send `command` behind the command block `cmd`, read the reply Bottle.
+    fn call(&mut self, cmd: &[u8], command: &[Value]) -> Result<Vec<Value>> {
         let body = bottle::encode(command);
-        self.send_blocks(&[&cmd, &body])?;
+        self.send_blocks(&[cmd, &body])?;
         let limits = self.limits;
         let reply = {
             let mut src = Source::from_reader(&mut self.stream, limits.max_message_bytes);
@@ -400,16 +404,7 @@ impl Connection {
 
     /// Administrative Bottle (`a` command) with its reply, e.g. `(add /x)`.
     pub fn admin(&mut self, command: &[Value]) -> Result<Vec<Value>> {
-        let cmd = command_header(0, b'a');
-        let body = bottle::encode(command);
-        self.send_blocks(&[&cmd, &body])?;
-        let limits = self.limits;
-        let reply = {
-            let mut src = Source::from_reader(&mut self.stream, limits.max_message_bytes);
-            bottle::decode_from(&mut src, &limits)?
-        };
-        self.expect_ack()?;
-        Ok(reply)
+        self.call(&command_header(0, b'a'), command)
     }
 
     /// Receive one message (receiving side); acknowledges it when the

@@ -115,3 +115,28 @@ pub fn name_server_address() -> (String, u16) {
         .expect("port in yarp.conf");
     (host, port)
 }
+
+/// Waits until port `name` takes connections (`limit` at most).
+pub fn wait_for_port(ns: &NameServer, name: &str, limit: std::time::Duration) {
+    let t0 = std::time::Instant::now();
+    while !gazexr::robot::yarp::port_alive(ns, name) {
+        assert!(t0.elapsed() < limit, "{name} never took connections");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+}
+
+/// The eye joints' (axes 3-5) control mode is `mode`, read by `yarp rpc`.
+pub fn assert_eye_modes(mode: &str, why: &str) {
+    for j in 3..6 {
+        assert_eq!(yarp_mode(j), mode, "axis {j}: {why}");
+    }
+}
+
+/// Ctrl-C for a child process (SIGINT, as `kill -INT` sends it).
+pub fn interrupt(child: &std::process::Child) {
+    let sent = Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(sent, "kill -INT {}", child.id());
+}
