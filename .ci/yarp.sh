@@ -12,6 +12,11 @@
 #                         $GAZEXR_YARP_RUN/env (default /tmp/gazexr-yarp/env),
 #                         to be sourced by whoever runs the tests.
 #   .ci/yarp.sh stop      stop what `start` started.
+#   .ci/yarp.sh stop-head|start-head|freeze-head|thaw-head
+#                         for the tests: kill, restart, SIGSTOP or SIGCONT
+#                         the fake head alone.
+#   .ci/yarp.sh stop-camera|start-camera left|right
+#                         for the tests: kill or restart one camera alone.
 #
 # Everything listens on 127.0.0.1 only (YARP_IP and the name server's
 # address), so nothing leaves the machine.
@@ -212,6 +217,8 @@ cmd_stop() {
         if [ -f "$RUN_DIR/$tag.pid" ]; then
             local pid
             pid=$(cat "$RUN_DIR/$tag.pid")
+            # A frozen head (freeze-head) must wake to hear the TERM.
+            kill -CONT "$pid" 2>/dev/null || true
             if kill "$pid" 2>/dev/null; then
                 for _ in $(seq 1 50); do
                     kill -0 "$pid" 2>/dev/null || break
@@ -241,8 +248,30 @@ start-head)
     start_head
     wait_port /icub/head/rpc:i
     ;;
+# Stop / start one camera (left or right) alone.
+stop-camera)
+    tag=cam-${2:?left or right}
+    if [ -f "$RUN_DIR/$tag.pid" ]; then
+        kill "$(cat "$RUN_DIR/$tag.pid")" 2>/dev/null || true
+        rm -f "$RUN_DIR/$tag.pid"
+    fi
+    ;;
+start-camera)
+    load_env
+    export YARP_CONFIG_HOME=$RUN_DIR/config YARP_IP=127.0.0.1
+    case ${2:-} in
+    left) start_camera cam-left /icub/cam/left 320 240 ;;
+    right) start_camera cam-right /icub/cam/right 160 120 ;;
+    *) log "start-camera left|right"; exit 2 ;;
+    esac
+    wait_port "/icub/cam/$2"
+    ;;
+# Freeze / thaw the head (SIGSTOP / SIGCONT): its ports stay registered and
+# take connections, but it streams nothing and answers nothing.
+freeze-head) kill -STOP "$(cat "$RUN_DIR/head.pid")" ;;
+thaw-head) kill -CONT "$(cat "$RUN_DIR/head.pid")" ;;
 *)
-    echo "usage: $0 install|env|start|stop|stop-head|start-head" >&2
+    echo "usage: $0 install|env|start|stop|stop-head|start-head|freeze-head|thaw-head|stop-camera S|start-camera S" >&2
     exit 2
     ;;
 esac

@@ -63,6 +63,8 @@ enum Interrupt {
     RestartRuntime,
     /// gazexr gets Ctrl-C (SIGINT).
     CtrlC,
+    /// A check that runs while gazexr goes on.
+    Probe(fn()),
 }
 
 /// The first process below `pid` whose name is `name` (from /proc).
@@ -369,6 +371,7 @@ fn run_headset(
                     String::from_utf8_lossy(&again.stderr)
                 );
             }
+            Interrupt::Probe(check) => check(),
             Interrupt::CtrlC => {
                 let pid = descendant_named(child.id(), "gazexr").expect("the gazexr process");
                 // SAFETY: kill has no memory preconditions; `pid` is our own child's child.
@@ -904,7 +907,10 @@ fn headset_alone_on_yarp_moves_the_eyes_itself_and_leaves_them_as_found() {
         &scenario,
         FRAMES,
         &["--config", &config_arg, "--robot", "yarp"],
-        None,
+        Some((
+            60,
+            Interrupt::Probe(no_second_controller_beside_a_commanding_viewer),
+        )),
     );
     assert!(
         run.status.success(),
@@ -931,6 +937,42 @@ fn headset_alone_on_yarp_moves_the_eyes_itself_and_leaves_them_as_found() {
         encoders[4],
         run.frames.len()
     );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// While a viewer drives the eyes itself, neither a `gazexr robot` nor a
+/// second such viewer starts. (Outside the Monado root: both refuse before
+/// they look for a runtime. The test's config names the name server.)
+fn no_second_controller_beside_a_commanding_viewer() {
+    let dir = std::env::temp_dir().join(format!("gazexr-second-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let (config, _) = yarp_files(&dir);
+    let run = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_gazexr"))
+            .args(args)
+            .arg("--config")
+            .arg(&config)
+            .stdin(Stdio::null())
+            .output()
+            .expect("spawn gazexr");
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (code, stderr) = run(&["robot", "--exit-after-s", "5"]);
+    assert_eq!(code, Some(1), "gazexr robot beside the viewer: {stderr}");
+    assert!(
+        stderr.contains("a viewer already drives this robot's eyes"),
+        "{stderr}"
+    );
+    let (code, stderr) = run(&["headset", "--robot", "yarp", "--controller", "here"]);
+    assert_eq!(code, Some(1), "a second commanding headset: {stderr}");
+    assert!(
+        stderr.contains("another viewer already drives this robot's eyes"),
+        "{stderr}"
+    );
+    eprintln!("beside the commanding headset: gazexr robot and a second headset both refused");
     std::fs::remove_dir_all(&dir).ok();
 }
 

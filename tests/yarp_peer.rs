@@ -158,7 +158,7 @@ fn camera_frames(
         frames.len() >= n,
         "got {} frames: {:?}",
         frames.len(),
-        cam.last_error
+        cam.last_error()
     );
     frames
 }
@@ -257,6 +257,62 @@ fn mjpeg_images_arrive_decoded_with_stamps() {
             }
         }
     }
+}
+
+#[test]
+fn a_camera_that_goes_away_never_holds_up_polling_and_is_rejoined() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network() else { return };
+    let localhost = "127.0.0.1".parse().unwrap();
+    let mut cam = CameraClient::open(
+        &ns,
+        "/icub/cam/right",
+        "/gazexr/test_cam/restart:i",
+        Transport::Tcp,
+        localhost,
+    )
+    .unwrap();
+    assert!(
+        !cam.wait(Duration::from_secs(5)).is_empty(),
+        "no first frame"
+    );
+    script("stop-camera right");
+    // While the camera is gone (and its stream is being reopened), every
+    // poll returns at once.
+    let t0 = Instant::now();
+    let mut slowest = Duration::ZERO;
+    let mut stray = 0;
+    while t0.elapsed() < Duration::from_secs(3) {
+        let t = Instant::now();
+        stray += cam.poll().len();
+        slowest = slowest.max(t.elapsed());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    script("start-camera right");
+    let t1 = Instant::now();
+    let mut back = Vec::new();
+    while back.is_empty() && t1.elapsed() < Duration::from_secs(15) {
+        back = cam.wait(Duration::from_millis(200));
+    }
+    let rejoin_s = t1.elapsed().as_secs_f64();
+    eprintln!(
+        "camera stopped for 3 s: slowest poll {slowest:?}, {stray} frames while it shut down; \
+         frames again {rejoin_s:.2} s after its restart ({:?})",
+        cam.last_error()
+    );
+    assert!(
+        slowest < Duration::from_millis(20),
+        "a poll took {slowest:?}"
+    );
+    assert!(
+        !back.is_empty(),
+        "no frame within 15 s of the camera's restart"
+    );
+    assert_eq!(
+        (back[0].image.width_px, back[0].image.height_px),
+        (160, 120)
+    );
+    assert!(cam.reopened() >= 1, "the stream was never reopened");
 }
 
 #[test]
@@ -385,6 +441,50 @@ fn the_robot_trait_drives_the_fake_head_and_delivers_frames() {
             (r, g)
         );
     }
+}
+
+#[test]
+fn encoders_come_only_from_the_heads_own_state_port() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network() else { return };
+    let mut eyes = link(&ns, "/gazexr/test_intruder/head");
+    let t0 = Instant::now();
+    while eyes.read().is_none() {
+        assert!(t0.elapsed() < Duration::from_secs(5), "{:?}", eyes.state());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // Another port writes state vectors of the head's shape into ours.
+    let mut intruder = Command::new("yarp")
+        .args([
+            "write",
+            "/gazexr/test_intruder/writer",
+            "/gazexr/test_intruder/head/state:i",
+        ])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("yarp write");
+    let mut input = intruder.stdin.take().unwrap();
+    let t1 = Instant::now();
+    let mut readings = 0;
+    while t1.elapsed() < Duration::from_secs(3) {
+        let _ = writeln!(input, "50.0 50.0 50.0 50.0 50.0 50.0");
+        let r = eyes
+            .read()
+            .expect("the head's own stream keeps the link up");
+        assert!(
+            r.angles_deg.iter().all(|a| (a - 50.0).abs() > 1e-9),
+            "the intruder's state was taken for encoders: {:?}",
+            r.angles_deg
+        );
+        readings += 1;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(input);
+    let _ = intruder.kill();
+    let _ = intruder.wait();
+    eprintln!("{readings} readings while another port wrote 50s: none taken from it");
 }
 
 #[test]

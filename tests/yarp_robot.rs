@@ -1,9 +1,11 @@
 //! `gazexr robot`, the controller next to the robot, run as a user runs it
 //! against real YARP 3.5 (the loopback network of `.ci/yarp.sh start`): a
 //! scripted fixation moves the fake head as commanded, the gaze port takes
-//! fresh gaze and ignores stale and malformed messages, and a killed and
-//! restarted head is let go of and rejoined. What the head did is read
-//! back with YARP's own `yarp rpc`; what gazexr did, from its trace.
+//! fresh gaze and ignores stale and malformed messages, a killed and
+//! restarted head is let go of and rejoined, so is a frozen one whose
+//! encoders go stale, and the controller gives way to a viewer that starts
+//! driving the eyes itself. What the head did is read back with YARP's own
+//! `yarp rpc`; what gazexr did, from its trace.
 //!
 //! Without the network these tests skip, except under CI (env `CI`).
 
@@ -297,12 +299,11 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
     assert_eye_modes("pos", "control mode put back");
 }
 
-#[test]
-fn a_killed_and_restarted_head_is_let_go_and_rejoined() {
-    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(_ns) = network() else { return };
-    reset_head_modes();
-    let dir = test_dir("restart");
+/// `gazexr robot` on a scripted fixation for 14 s, its head taken away
+/// by `.ci/yarp.sh OUTAGE` at about 3 s and given back by `.ci/yarp.sh
+/// BACK` 3 s later: its trace and its stderr.
+fn through_an_outage(name: &str, outage: &str, back: &str) -> (Vec<Value>, String) {
+    let dir = test_dir(name);
     let (scenario, trace_path, log) = (
         scenario(&dir, 60.0),
         dir.join("trace.jsonl"),
@@ -320,20 +321,32 @@ fn a_killed_and_restarted_head_is_let_go_and_rejoined() {
         &log,
     );
     std::thread::sleep(Duration::from_secs(3));
-    script("stop-head");
+    script(outage);
     std::thread::sleep(Duration::from_secs(3));
-    script("start-head");
+    script(back);
     wait_exit(&mut child, Duration::from_secs(40), &log);
+    let stderr = std::fs::read_to_string(&log).unwrap();
+    (trace(&trace_path), stderr)
+}
+
+/// The trace's head link state (`up`/`down`) of one tick.
+fn link(r: &Value) -> &str {
+    r["extra"]["robot"]["link"].as_str().unwrap_or("")
+}
+
+/// Whether the tick's command reached the head.
+fn sent(r: &Value) -> bool {
+    r["extra"]["robot"]["sent"] == Value::Bool(true)
+}
+
+#[test]
+fn a_killed_and_restarted_head_is_let_go_and_rejoined() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(_ns) = network() else { return };
+    reset_head_modes();
+    let (records, stderr) = through_an_outage("restart", "stop-head", "start-head");
     let after = yarp_encoders();
 
-    let records = trace(&trace_path);
-    let link = |r: &Value| {
-        r["extra"]["robot"]["link"]
-            .as_str()
-            .unwrap_or("")
-            .to_owned()
-    };
-    let sent = |r: &Value| r["extra"]["robot"]["sent"] == Value::Bool(true);
     let first_down = records
         .iter()
         .position(|r| link(r) == "down")
@@ -371,9 +384,140 @@ fn a_killed_and_restarted_head_is_let_go_and_rejoined() {
         "no reading of the new head at zero"
     );
     assert!(after[3] > 1.0 && after[4] < -1.0, "{after:?}");
-    let stderr = std::fs::read_to_string(&log).unwrap();
     assert!(stderr.contains("head link up 2 time(s)"), "{stderr}");
     assert_eye_modes("pos", "control mode put back");
+}
+
+#[test]
+fn a_frozen_head_goes_stale_is_let_go_and_rejoined_when_it_thaws() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(_ns) = network() else { return };
+    reset_head_modes();
+    // The head stops streaming and answering, but its ports stay open:
+    // only the encoders' age tells gazexr that something is wrong.
+    let (records, stderr) = through_an_outage("freeze", "freeze-head", "thaw-head");
+    let t = |r: &Value| f(&r["t_s"]);
+    let first_down = records
+        .iter()
+        .position(|r| link(r) == "down")
+        .expect("the link went down");
+    let last_down = records.iter().rposition(|r| link(r) == "down").unwrap();
+    let last_sent_before = records[..first_down]
+        .iter()
+        .rposition(&sent)
+        .expect("commands before the freeze");
+    // The freeze began at about 3 s; the last command went out before the
+    // staleness bound (robot.stale_after_s, 0.5 s) ran out after it.
+    let last_sent_s = t(&records[last_sent_before]);
+    assert!(
+        (2.5..3.9).contains(&last_sent_s),
+        "last command before the freeze at {last_sent_s:.2} s"
+    );
+    assert!(
+        t(&records[first_down]) - last_sent_s < 1.0,
+        "declared down {:.2} s after the last command",
+        t(&records[first_down]) - last_sent_s
+    );
+    assert!(
+        records[last_sent_before + 1..=last_down]
+            .iter()
+            .all(|r| !sent(r)),
+        "nothing is sent between the freeze and the rejoin"
+    );
+    let rejoined = records[last_down + 1..].iter().filter(|r| sent(r)).count();
+    eprintln!(
+        "last command at {last_sent_s:.2} s (head frozen at ~3 s), link down from {:.2} s \
+         to {:.2} s (thawed at ~6 s), {rejoined} ticks commanded after",
+        t(&records[first_down]),
+        t(&records[last_down])
+    );
+    assert!(rejoined > 100, "{rejoined} ticks commanded after the thaw");
+    assert!(stderr.contains("encoders stale for"), "{stderr}");
+    assert!(stderr.contains("head link up 2 time(s)"), "{stderr}");
+    assert_eye_modes("pos", "control mode put back");
+}
+
+#[test]
+fn gazexr_robot_gives_way_to_a_viewer_that_starts_driving_the_eyes() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network() else { return };
+    reset_head_modes();
+    let dir = test_dir("give-way");
+    let (scenario, log) = (scenario(&dir, 60.0), dir.join("stderr.txt"));
+    let mut child = gazexr_robot(
+        &[
+            "--gaze",
+            &format!("scenario:{}", scenario.display()),
+            "--exit-after-s",
+            "30",
+        ],
+        &log,
+    );
+    // With scripted gaze there is no gaze port: its encoder port says it runs.
+    let started = std::panic::catch_unwind(|| {
+        wait_for_port(&ns, "/gazexr/robot/head/state:i", Duration::from_secs(10))
+    });
+    if started.is_err() {
+        child.kill().ok();
+        panic!(
+            "gazexr robot did not start:\n{}",
+            std::fs::read_to_string(&log).unwrap_or_default()
+        );
+    }
+    std::thread::sleep(Duration::from_secs(2));
+    // A viewer that drives the eyes itself opens the head's encoder port
+    // under the plain prefix: here YARP's own `yarp read` stands in for one
+    // that won the start-up race.
+    let viewer_port = "/gazexr/head/state:i";
+    let mut viewer = Command::new("yarp")
+        .args(["read", viewer_port])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("yarp read");
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break st;
+        }
+        if t0.elapsed() > Duration::from_secs(15) {
+            child.kill().ok();
+            viewer.kill().ok();
+            panic!(
+                "gazexr robot did not give way:\n{}",
+                std::fs::read_to_string(&log).unwrap_or_default()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let gave_way_s = t0.elapsed().as_secs_f64();
+    let stderr = std::fs::read_to_string(&log).unwrap();
+    // The eyes were left still and in velocity mode, for the viewer.
+    let a = yarp_encoders();
+    std::thread::sleep(Duration::from_millis(500));
+    let b = yarp_encoders();
+    viewer.kill().ok();
+    let _ = viewer.wait();
+    eprintln!("gave way {gave_way_s:.2} s after the viewer's port opened; eyes at {b:?}");
+    assert_eq!(status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("a viewer started driving this robot's eyes"),
+        "{stderr}"
+    );
+    assert!(a[3] > 0.5 && a[4] < -0.5, "the eyes had moved: {a:?}");
+    for axis in 3..6 {
+        assert!(
+            (a[axis] - b[axis]).abs() < 1e-6,
+            "axis {axis} still moves after giving way: {a:?} then {b:?}"
+        );
+    }
+    assert_eye_modes("vel", "the modes are left to the viewer");
+    assert!(!gazexr::robot::yarp::port_alive(
+        &ns,
+        "/gazexr/robot/head/state:i"
+    ));
+    reset_head_modes();
 }
 
 #[test]

@@ -107,7 +107,6 @@ impl ThreadedRobot {
 fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
     let watchdog = period * WATCHDOG_PERIODS;
     let mut next = Instant::now();
-    let mut zeroed = true;
     loop {
         let (epoch, new_epoch, command, commanded_at, stop, configured) = {
             let mut m = shared.lock();
@@ -135,12 +134,12 @@ fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
         let stalled = commanded_at.is_none_or(|at| at.elapsed() > watchdog);
         let command = match command {
             Some(c) if !stalled => Some(c),
-            // The caller fell silent: stop the eyes, once.
-            _ if stalled && !zeroed => Some(JointVelocities::ZERO),
+            // The caller fell silent: stop the eyes, every round, so that a
+            // zero dropped by a link that was down goes out once it is up.
+            _ if stalled => Some(JointVelocities::ZERO),
             _ => None,
         };
         if let Some(c) = command {
-            zeroed = c == JointVelocities::ZERO;
             if let Err(e) = robot.send_velocities(now_s, c) {
                 error = Some(e);
             }
@@ -336,12 +335,21 @@ mod tests {
         assert!((0.009..0.5).contains(&age), "reading age {age}");
         let frames = robot.poll_frames(now()).unwrap();
         assert!(frames.iter().all(|f| (now() - f.capture_t_s) < 0.5));
-        // The caller falls silent: the eyes get a zero velocity.
+        // The caller falls silent: the eyes get a zero velocity, every
+        // round (one zero could be lost on a link that is down).
         std::thread::sleep(Duration::from_millis(300));
         {
             let sent = sent.lock().unwrap();
             assert!(sent.contains(&v));
-            assert_eq!(sent.last(), Some(&JointVelocities::ZERO), "{sent:?}");
+            let zeros = sent
+                .iter()
+                .rev()
+                .take_while(|c| **c == JointVelocities::ZERO)
+                .count();
+            assert!(
+                zeros >= 3,
+                "{zeros} zeros since the caller fell silent: {sent:?}"
+            );
         }
         robot.stop(now()).unwrap();
         assert!(*stopped.lock().unwrap());

@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 use crate::config::{Config, ImageTransport, RobotConfig};
 use crate::core::{Eye, JointAngles, JointLimits, JointVelocities};
 use crate::yarp::camera::{split_side_by_side, CameraClient, Frame, Transport};
-use crate::yarp::controlboard::{ControlBoardConfig, EyeLink, LinkState};
+use crate::yarp::controlboard::{ControlBoardConfig, EyeLink, LinkState, EYE_JOINTS};
 use crate::yarp::name::NameServer;
 use crate::yarp::YarpError;
 
@@ -291,23 +291,35 @@ impl YarpRobot {
     /// The config's limits intersected with what the robot reports (the
     /// robot's own bounds win where they are tighter).
     pub fn effective_limits(&self, config: JointLimits) -> JointLimits {
-        let cut = |c: [f64; 2], d: Option<(f64, f64)>| match d {
-            Some((lo, hi)) => {
-                let (lo, hi) = (c[0].max(lo), c[1].min(hi));
-                if lo <= hi {
-                    [lo, hi]
-                } else {
-                    [lo, lo] // disjoint: hold still at the nearest bound
-                }
-            }
-            None => c,
+        intersect_limits(config, self.eyes.device_limits)
+    }
+
+    /// Whether a frame has the size of the config's camera model (checked
+    /// before it is converted: a peer's oversized frames cost nothing more).
+    /// The first misfit per eye is logged.
+    fn size_fits(&mut self, eye: Eye, f: &Frame) -> bool {
+        let Some(sizes) = self.camera_sizes_px else {
+            return true;
         };
-        let d = self.eyes.device_limits;
-        JointLimits {
-            tilt_deg: cut(config.tilt_deg, d[0]),
-            version_deg: cut(config.version_deg, d[1]),
-            vergence_deg: cut(config.vergence_deg, d[2]),
+        let k = eye as usize;
+        let got = (f.image.width_px, f.image.height_px);
+        if got == sizes[k] {
+            return true;
         }
+        if !self.size_warned[k] {
+            self.size_warned[k] = true;
+            log::error!(
+                "the {} camera sends {}x{} images but cameras.{}.width_px/height_px say \
+                 {}x{}: its frames are dropped; set the camera model in the config",
+                eye.name(),
+                got.0,
+                got.1,
+                eye.name(),
+                sizes[k].0,
+                sizes[k].1
+            );
+        }
+        false
     }
 
     fn frame_to_camera(&mut self, eye: Eye, f: Frame, now_s: f64, now: Instant) -> CameraFrame {
@@ -380,7 +392,11 @@ impl Robot for YarpRobot {
         for (eye, cam) in cams.iter_mut() {
             for f in cam.poll() {
                 match eye {
-                    Some(eye) => out.push(self.frame_to_camera(*eye, f, now_s, now)),
+                    Some(eye) => {
+                        if self.size_fits(*eye, &f) {
+                            out.push(self.frame_to_camera(*eye, f, now_s, now));
+                        }
+                    }
                     None => match split_side_by_side(&f.image) {
                         Ok((l, r)) => {
                             for (eye, image) in [(Eye::Left, l), (Eye::Right, r)] {
@@ -389,7 +405,9 @@ impl Robot for YarpRobot {
                                     stamp: f.stamp,
                                     received: f.received,
                                 };
-                                out.push(self.frame_to_camera(eye, half, now_s, now));
+                                if self.size_fits(eye, &half) {
+                                    out.push(self.frame_to_camera(eye, half, now_s, now));
+                                }
                             }
                         }
                         Err(e) => log::warn!("dropping a stereo frame: {e}"),
@@ -398,29 +416,6 @@ impl Robot for YarpRobot {
             }
         }
         self.cameras = cams;
-        if let Some(sizes) = self.camera_sizes_px {
-            let warned = &mut self.size_warned;
-            out.retain(|f| {
-                let k = f.eye as usize;
-                let got = f.image.as_ref().map(|i| i.dimensions());
-                if got.is_none_or(|got| got == sizes[k]) {
-                    return true;
-                }
-                if !warned[k] {
-                    warned[k] = true;
-                    let (w, h) = got.unwrap_or_default();
-                    log::error!(
-                        "the {} camera sends {w}x{h} images but cameras.{}.width_px/height_px \
-                         say {}x{}: its frames are dropped; set the camera model in the config",
-                        f.eye.name(),
-                        f.eye.name(),
-                        sizes[k].0,
-                        sizes[k].1
-                    );
-                }
-                false
-            });
-        }
         Ok(out)
     }
 
@@ -454,6 +449,32 @@ impl Drop for YarpRobot {
         if let Err(e) = self.eyes.shutdown() {
             log::warn!("leaving the robot: {e}");
         }
+    }
+}
+
+/// `config` cut to the device's limits (degrees, per eye joint; `None`
+/// where the device reports none). A configured range that misses the
+/// device's entirely holds the joint still at the device's nearest bound.
+pub fn intersect_limits(
+    config: JointLimits,
+    device: [Option<(f64, f64)>; EYE_JOINTS],
+) -> JointLimits {
+    let cut = |c: [f64; 2], d: Option<(f64, f64)>| match d {
+        Some((dlo, dhi)) => {
+            let (lo, hi) = (c[0].max(dlo), c[1].min(dhi));
+            if lo <= hi {
+                [lo, hi]
+            } else {
+                let p = lo.min(dhi).max(dlo);
+                [p, p]
+            }
+        }
+        None => c,
+    };
+    JointLimits {
+        tilt_deg: cut(config.tilt_deg, device[0]),
+        version_deg: cut(config.version_deg, device[1]),
+        vergence_deg: cut(config.vergence_deg, device[2]),
     }
 }
 
@@ -543,6 +564,24 @@ mod tests {
         );
         let any: IpAddr = "0.0.0.0".parse().unwrap();
         assert_eq!(unreachable_from("203.0.113.7", any), None);
+    }
+
+    #[test]
+    fn device_limits_cut_the_configured_ones_and_never_widen_them() {
+        let config = JointLimits {
+            tilt_deg: [-20.0, 20.0],
+            version_deg: [30.0, 40.0],
+            vergence_deg: [-5.0, -1.0],
+        };
+        let cut = intersect_limits(
+            config,
+            [Some((-10.0, 25.0)), Some((-25.0, 25.0)), Some((0.0, 10.0))],
+        );
+        assert_eq!(cut.tilt_deg, [-10.0, 20.0]);
+        // Disjoint ranges: still at the device's bound nearest the config.
+        assert_eq!(cut.version_deg, [25.0, 25.0]);
+        assert_eq!(cut.vergence_deg, [0.0, 0.0]);
+        assert_eq!(intersect_limits(config, [None; EYE_JOINTS]), config);
     }
 
     #[test]

@@ -3,8 +3,11 @@
 //! into) or compressed over `mjpeg` (pulled from the camera port). One
 //! side-by-side stereo port can be split into a left and a right half.
 
+use std::collections::VecDeque;
 use std::net::IpAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver};
+use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -42,46 +45,43 @@ enum Inner {
     },
 }
 
-/// Frames from one remote image port.
+/// Frames waiting for [`CameraClient::poll`]; older ones give way to newer.
+const MAX_WAITING_FRAMES: usize = 4;
+/// How long a silent stream is given before it is reopened.
+const SILENCE_BEFORE_RECONNECT: Duration = Duration::from_secs(2);
+/// The pause after a failed reconnection.
+const RETRY_AFTER: Duration = Duration::from_millis(500);
+
+#[derive(Default)]
+struct Mailbox {
+    frames: VecDeque<Frame>,
+    last_error: Option<String>,
+    /// Frames that gave way to newer ones because nobody polled.
+    overwritten: u64,
+    /// Streams reopened after the first.
+    reopened: u64,
+}
+
+/// Frames from one remote image port. A thread of its own receives and
+/// decodes them and reopens a silent or broken stream, so that a camera
+/// that hangs never holds up the caller (the head's control tick).
 pub struct CameraClient {
+    remote: String,
+    mailbox: Arc<Mutex<Mailbox>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+/// Where a stream comes from and how: all the worker needs to reopen it.
+struct Source {
     ns: NameServer,
     remote: String,
     local: String,
     transport: Transport,
     listen_host: IpAddr,
-    inner: Option<Inner>,
-    last_frame_at: Instant,
-    /// Reconnect when no frame came for this long.
-    pub silence_before_reconnect: Duration,
-    /// Why the last frame or connection was dropped.
-    pub last_error: Option<String>,
 }
 
-impl CameraClient {
-    /// Subscribe to `remote` (e.g. `/icub/cam/left`); `local` names our
-    /// input port for the tcp transport (e.g. `/gazexr/cam/left:i`).
-    pub fn open(
-        ns: &NameServer,
-        remote: &str,
-        local: &str,
-        transport: Transport,
-        listen_host: IpAddr,
-    ) -> Result<Self> {
-        let mut c = CameraClient {
-            ns: ns.clone(),
-            remote: remote.to_string(),
-            local: local.to_string(),
-            transport,
-            listen_host,
-            inner: None,
-            last_frame_at: Instant::now(),
-            silence_before_reconnect: Duration::from_secs(2),
-            last_error: None,
-        };
-        c.inner = Some(c.connect()?);
-        Ok(c)
-    }
-
+impl Source {
     fn connect(&self) -> Result<Inner> {
         match self.transport {
             Transport::Tcp => {
@@ -117,57 +117,110 @@ impl CameraClient {
         }
     }
 
-    /// Every frame received since the last call (oldest first). Bad frames
-    /// are dropped with their reason in `last_error`; a silent or broken
-    /// stream is reopened.
-    pub fn poll(&mut self) -> Vec<Frame> {
-        let mut frames = Vec::new();
-        let mut broken = false;
-        match &self.inner {
-            Some(Inner::Tcp(port)) => {
-                for m in port.drain() {
-                    match image::decode(&m.payload, &self.ns.limits) {
-                        Ok(img) => frames.push(Frame {
-                            image: img,
-                            stamp: m.envelope.as_deref().and_then(Stamp::parse),
-                            received: Instant::now(),
-                        }),
-                        Err(e) => {
-                            log::warn!("{}: dropped a frame: {e}", self.remote);
-                            self.last_error = Some(e.to_string());
-                        }
+    /// What the stream gives within `timeout`.
+    fn next(&self, inner: &Inner, timeout: Duration) -> Event {
+        match inner {
+            Inner::Tcp(port) => {
+                let Some(m) = port.recv_timeout(timeout) else {
+                    return Event::Nothing;
+                };
+                match image::decode(&m.payload, &self.ns.limits) {
+                    Ok(img) => Event::Frame(Frame {
+                        image: img,
+                        stamp: m.envelope.as_deref().and_then(Stamp::parse),
+                        received: m.received,
+                    }),
+                    Err(e) => {
+                        log::warn!("{}: dropped a frame: {e}", self.remote);
+                        Event::Bad(format!("dropped a frame: {e}"))
                     }
                 }
             }
-            Some(Inner::Mjpeg { rx, .. }) => loop {
-                match rx.try_recv() {
-                    Ok(Ok(f)) => frames.push(f),
-                    Ok(Err(e)) => {
-                        log::warn!("{}: mjpeg stream dropped: {e}", self.remote);
-                        self.last_error = Some(e.to_string());
-                        broken = true;
-                        break;
-                    }
-                    Err(mpsc::TryRecvError::Empty) => break,
-                    Err(mpsc::TryRecvError::Disconnected) => {
-                        broken = true;
-                        break;
-                    }
+            Inner::Mjpeg { rx, .. } => match rx.recv_timeout(timeout) {
+                Ok(Ok(f)) => Event::Frame(f),
+                Ok(Err(e)) => {
+                    log::warn!("{}: mjpeg stream dropped: {e}", self.remote);
+                    Event::Broken(e.to_string())
+                }
+                Err(mpsc::RecvTimeoutError::Timeout) => Event::Nothing,
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    Event::Broken("mjpeg stream ended".into())
                 }
             },
-            None => broken = true,
         }
-        if !frames.is_empty() {
-            self.last_frame_at = Instant::now();
-        } else if broken || self.last_frame_at.elapsed() > self.silence_before_reconnect {
-            self.inner = None; // unregisters a tcp port before reopening it
-            match self.connect() {
-                Ok(i) => self.inner = Some(i),
-                Err(e) => self.last_error = Some(format!("reconnecting: {e}")),
-            }
-            self.last_frame_at = Instant::now();
-        }
-        frames
+    }
+}
+
+/// What one wait on a stream gave.
+enum Event {
+    Frame(Frame),
+    Nothing,
+    /// A bad frame, dropped; the stream goes on.
+    Bad(String),
+    /// The stream broke and must be reopened.
+    Broken(String),
+}
+
+impl CameraClient {
+    /// Subscribe to `remote` (e.g. `/icub/cam/left`); `local` names our
+    /// input port for the tcp transport (e.g. `/gazexr/cam/left:i`). The
+    /// first connection is made here, so that a missing camera is an error
+    /// at start; later ones on the client's thread.
+    pub fn open(
+        ns: &NameServer,
+        remote: &str,
+        local: &str,
+        transport: Transport,
+        listen_host: IpAddr,
+    ) -> Result<Self> {
+        let source = Source {
+            ns: ns.clone(),
+            remote: remote.to_string(),
+            local: local.to_string(),
+            transport,
+            listen_host,
+        };
+        let inner = source.connect()?;
+        let mailbox = Arc::new(Mutex::new(Mailbox::default()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let (mailbox, stop) = (mailbox.clone(), stop.clone());
+            std::thread::Builder::new()
+                .name(format!("yarp-camera {remote}"))
+                .spawn(move || receive(source, inner, &mailbox, &stop))
+                .map_err(|e| YarpError::io(remote, e))?
+        };
+        Ok(CameraClient {
+            remote: remote.to_string(),
+            mailbox,
+            stop,
+            thread: Some(thread),
+        })
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Mailbox> {
+        self.mailbox.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Every frame received since the last call (oldest first, at most a
+    /// few: older ones give way to newer). Never blocks.
+    pub fn poll(&mut self) -> Vec<Frame> {
+        self.lock().frames.drain(..).collect()
+    }
+
+    /// Why the last frame or connection was dropped, if one was.
+    pub fn last_error(&self) -> Option<String> {
+        self.lock().last_error.clone()
+    }
+
+    /// Frames that were replaced by newer ones before anyone polled.
+    pub fn overwritten(&self) -> u64 {
+        self.lock().overwritten
+    }
+
+    /// How many times the stream was reopened after the first connection.
+    pub fn reopened(&self) -> u64 {
+        self.lock().reopened
     }
 
     /// Wait up to `timeout` for at least one frame.
@@ -179,6 +232,66 @@ impl CameraClient {
                 return f;
             }
             std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
+
+impl Drop for CameraClient {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(t) = self.thread.take() {
+            if t.join().is_err() {
+                log::warn!("{}: the camera thread panicked", self.remote);
+            }
+        }
+    }
+}
+
+/// The client's thread: receive, decode, hand over; reopen a stream that
+/// broke or fell silent, pausing after a failed attempt.
+fn receive(source: Source, first: Inner, mailbox: &Mutex<Mailbox>, stop: &AtomicBool) {
+    let note = |e: String| mailbox.lock().unwrap_or_else(|p| p.into_inner()).last_error = Some(e);
+    let mut inner = Some(first);
+    let mut last_frame_at = Instant::now();
+    while !stop.load(Ordering::SeqCst) {
+        let Some(current) = inner.as_ref() else {
+            match source.connect() {
+                Ok(i) => {
+                    inner = Some(i);
+                    mailbox.lock().unwrap_or_else(|p| p.into_inner()).reopened += 1;
+                }
+                Err(e) => {
+                    note(format!("reconnecting: {e}"));
+                    std::thread::sleep(RETRY_AFTER);
+                }
+            }
+            last_frame_at = Instant::now();
+            continue;
+        };
+        match source.next(current, Duration::from_millis(50)) {
+            Event::Frame(f) => {
+                last_frame_at = Instant::now();
+                let mut m = mailbox.lock().unwrap_or_else(|p| p.into_inner());
+                if m.frames.len() >= MAX_WAITING_FRAMES {
+                    m.frames.pop_front();
+                    m.overwritten += 1;
+                }
+                m.frames.push_back(f);
+            }
+            Event::Nothing => {
+                if last_frame_at.elapsed() > SILENCE_BEFORE_RECONNECT {
+                    note(format!(
+                        "no frame for {:?}: reopening the stream",
+                        SILENCE_BEFORE_RECONNECT
+                    ));
+                    inner = None; // unregisters a tcp port before reopening it
+                }
+            }
+            Event::Bad(e) => note(e),
+            Event::Broken(e) => {
+                note(e);
+                inner = None;
+            }
         }
     }
 }

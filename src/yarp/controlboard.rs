@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 use super::bottle::{self, vocab, vocab_to_string, Value};
 use super::envelope::Stamp;
 use super::name::NameServer;
-use super::port::{open_connection, InputPort};
+use super::port::{open_connection, open_streaming, InputPort};
 use super::wire::Connection;
 use super::{Result, YarpError};
 
@@ -134,7 +134,13 @@ pub struct ControlBoardClient {
     axis_names: Vec<String>,
     last: Option<(Encoders, Instant)>,
     limits: super::Limits,
+    /// The last port other than the head's that sent to our state port.
+    foreign_sender: Option<String>,
 }
+
+/// Largest state message accepted (a state vector of 6 axes is ~60 bytes;
+/// this leaves room for a board of hundreds).
+const MAX_STATE_BYTES: usize = 64 << 10;
 
 impl ControlBoardClient {
     /// Find the server's ports by name and connect to them.
@@ -145,17 +151,26 @@ impl ControlBoardClient {
             &format!("{}/rpc:o", cfg.local),
             cfg.timeout,
         )?;
-        let command = open_connection(
+        // Velocities stream without acknowledgements: a head that hangs
+        // must not hold up the control tick, whose staleness check stops
+        // the commands.
+        let command = open_streaming(
             ns,
             &format!("{}/command:i", cfg.remote),
             &format!("{}/command:o", cfg.local),
             cfg.timeout,
         )?;
+        // A state vector is a few hundred bytes: no peer gets to queue
+        // camera-sized messages here.
+        let state_limits = super::Limits {
+            max_message_bytes: MAX_STATE_BYTES,
+            ..ns.limits
+        };
         let state = InputPort::open(
             ns,
             &format!("{}/state:i", cfg.local),
             cfg.listen_host,
-            ns.limits,
+            state_limits,
         )?;
         state.connect_from(&format!("{}/state:o", cfg.remote))?;
         let mut c = ControlBoardClient {
@@ -166,6 +181,7 @@ impl ControlBoardClient {
             axis_names: Vec::new(),
             last: None,
             limits: ns.limits,
+            foreign_sender: None,
         };
         let n = c.axes()?;
         let mut names = Vec::with_capacity(n);
@@ -340,6 +356,21 @@ impl ControlBoardClient {
     }
 
     fn take_state(&mut self, m: super::port::Received) {
+        // Only the head's own state stream counts: anything else connected
+        // to our port (a stray `yarp connect`) must not pass for fresh
+        // encoders.
+        let expected = format!("{}/state:o", self.cfg.remote);
+        if m.from != expected {
+            if self.foreign_sender.as_deref() != Some(m.from.as_str()) {
+                log::warn!(
+                    "{}: ignoring state from {:?} (only {expected} is read)",
+                    self.state.name(),
+                    m.from
+                );
+                self.foreign_sender = Some(m.from);
+            }
+            return;
+        }
         match decode_state(&m.payload, &self.limits) {
             Ok(positions_deg) => {
                 let stamp = m.envelope.as_deref().and_then(Stamp::parse);
@@ -486,14 +517,22 @@ impl EyeLink {
                 up_since: Instant::now(),
             });
         }
-        let record = self.saved_modes.is_empty();
+        // The modes as found, kept only once every joint's mode was read: a
+        // connection that fails half-way must not leave a partial record
+        // that later connections would trust.
+        let mut found = Vec::with_capacity(EYE_JOINTS);
+        for j in joints.iter().flatten() {
+            found.push((*j, cb.control_mode(*j)?));
+        }
+        if self.saved_modes.is_empty() {
+            self.saved_modes = found.clone();
+        }
         for (k, j) in joints.iter().enumerate() {
-            let Some(j) = *j else { continue };
-            let mode = cb.control_mode(j)?;
-            if record {
-                self.saved_modes.push((j, mode));
+            if let Some(j) = *j {
+                self.device_limits[k] = cb.joint_limits(j)?;
             }
-            self.device_limits[k] = cb.joint_limits(j)?;
+        }
+        for &(j, mode) in &found {
             if mode != VOCAB_CM_VELOCITY {
                 cb.set_control_mode(j, VOCAB_CM_VELOCITY)?;
             }
@@ -507,6 +546,10 @@ impl EyeLink {
                 )));
             }
         }
+        // Whatever the head still carries out from before (a command queued
+        // when the link was lost) ends here.
+        let eye_axes: Vec<usize> = joints.iter().flatten().copied().collect();
+        cb.velocity_move(&eye_axes, &vec![0.0; eye_axes.len()])?;
         Ok(Link {
             cb,
             joints,
@@ -617,6 +660,18 @@ impl EyeLink {
         if self.cfg.observe_only {
             self.client = None;
             return Ok(());
+        }
+        if self.client.is_none() && self.connections > 0 {
+            // Down at the end: one more try, back-off or not, so that the
+            // modes found at the start are put back if the head is there.
+            self.next_try = Instant::now();
+            if !self.ensure_up() {
+                return Err(YarpError::Remote(format!(
+                    "{} is unreachable at exit ({}): its eye joints may be left in \
+                     velocity mode",
+                    self.cfg.remote, self.last_reason
+                )));
+            }
         }
         let Some(link) = self.client.as_mut() else {
             return Ok(());

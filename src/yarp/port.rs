@@ -267,13 +267,31 @@ fn serve_connection(
     }
 }
 
-/// Connect to the port `name` for our own messages (RPC or streaming).
+/// Connect to the port `name` for our own messages, with acknowledgements
+/// (RPC, port commands).
 pub fn open_connection(
     ns: &NameServer,
     name: &str,
     from: &str,
     timeout: Duration,
 ) -> Result<Connection> {
+    let addr = lookup(ns, name)?;
+    Connection::connect(addr, from, timeout, ns.limits)
+}
+
+/// Connect to the port `name` to stream into it without acknowledgements
+/// (`fast_tcp`): a peer that stops reading cannot stall our sends.
+pub fn open_streaming(
+    ns: &NameServer,
+    name: &str,
+    from: &str,
+    timeout: Duration,
+) -> Result<Connection> {
+    let addr = lookup(ns, name)?;
+    Connection::connect_streaming(addr, from, timeout, ns.limits)
+}
+
+fn lookup(ns: &NameServer, name: &str) -> Result<std::net::SocketAddr> {
     let contact = ns.query(name)?;
     if contact.carrier != "tcp" && contact.carrier != "fast_tcp" {
         log::debug!(
@@ -281,7 +299,7 @@ pub fn open_connection(
             contact.carrier
         );
     }
-    Connection::connect(contact.socket_addr()?, from, timeout, ns.limits)
+    contact.socket_addr()
 }
 
 /// Ask port `source` to connect its output to `target` (both by name), as

@@ -183,6 +183,28 @@ impl Connection {
         timeout: Duration,
         limits: Limits,
     ) -> Result<Connection> {
+        Self::open(addr, from_name, timeout, limits, true)
+    }
+
+    /// Connect for streaming: without acknowledgements (YARP's `fast_tcp`),
+    /// so that a peer that hangs cannot hold up the sender; a write that the
+    /// socket cannot take within `timeout` fails instead of blocking.
+    pub fn connect_streaming(
+        addr: SocketAddr,
+        from_name: &str,
+        timeout: Duration,
+        limits: Limits,
+    ) -> Result<Connection> {
+        Self::open(addr, from_name, timeout, limits, false)
+    }
+
+    fn open(
+        addr: SocketAddr,
+        from_name: &str,
+        timeout: Duration,
+        limits: Limits,
+        acks: bool,
+    ) -> Result<Connection> {
         let peer = addr.to_string();
         let stream =
             TcpStream::connect_timeout(&addr, timeout).map_err(|e| YarpError::io(&peer, e))?;
@@ -190,14 +212,18 @@ impl Connection {
         stream
             .set_read_timeout(Some(timeout))
             .map_err(|e| YarpError::io(&peer, e))?;
+        stream
+            .set_write_timeout(Some(timeout))
+            .map_err(|e| YarpError::io(&peer, e))?;
         let mut c = Connection {
             stream,
             peer,
-            acks: true,
+            acks,
             sender_name: String::new(),
             limits,
         };
-        let mut hello = yarp_number(MAGIC_BASE + TCP_SPECIFIER + ACK_FLAG).to_vec();
+        let flag = if acks { ACK_FLAG } else { 0 };
+        let mut hello = yarp_number(MAGIC_BASE + TCP_SPECIFIER + flag).to_vec();
         hello.extend_from_slice(&((from_name.len() + 1) as i32).to_le_bytes());
         hello.extend_from_slice(from_name.as_bytes());
         hello.push(0);
@@ -564,6 +590,45 @@ mod tests {
             bottle::decode(&m.payload, &Limits::default()).unwrap().0,
             vec![Value::Float64(1.5)]
         );
+    }
+
+    #[test]
+    fn a_streaming_sender_never_waits_for_a_receiver_that_stops_reading() {
+        let l = TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = l.local_addr().unwrap();
+        let (hung_tx, hung_rx) = std::sync::mpsc::channel();
+        let server = std::thread::spawn(move || {
+            let (s, _) = l.accept().unwrap();
+            let mut c = Connection::accept(s, Limits::default()).unwrap();
+            let first = c.recv().unwrap();
+            // Hang: read nothing more, acknowledge nothing, keep the socket.
+            hung_rx.recv().unwrap();
+            (c.acks, first)
+        });
+        let mut c = Connection::connect_streaming(
+            addr,
+            "/test/command:o",
+            Duration::from_secs(2),
+            Limits::default(),
+        )
+        .unwrap();
+        let body = bottle::encode(&[Value::Float64(0.5)]);
+        let t0 = std::time::Instant::now();
+        for _ in 0..100 {
+            c.send_data(None, &body).unwrap();
+        }
+        let took = t0.elapsed();
+        hung_tx.send(()).unwrap();
+        let (acks, first) = server.join().unwrap();
+        assert!(!acks, "the receiver was asked for acknowledgements");
+        assert_eq!(
+            bottle::decode(&first.payload, &Limits::default())
+                .unwrap()
+                .0,
+            vec![Value::Float64(0.5)]
+        );
+        // With acknowledgements each send would wait its 2 s read timeout.
+        assert!(took < Duration::from_millis(500), "100 sends took {took:?}");
     }
 
     #[test]

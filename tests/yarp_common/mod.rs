@@ -89,10 +89,15 @@ pub fn reset_head_modes() {
     }
 }
 
-pub fn script(arg: &str) {
+/// Run `.ci/yarp.sh` with `args` (words, e.g. `"stop-camera right"`).
+pub fn script(args: &str) {
     let script = std::env::var("GAZEXR_YARP_SCRIPT").expect("GAZEXR_YARP_SCRIPT");
-    let st = Command::new("bash").args([&script, arg]).status().unwrap();
-    assert!(st.success(), "{script} {arg} failed");
+    let st = Command::new("bash")
+        .arg(&script)
+        .args(args.split_whitespace())
+        .status()
+        .unwrap();
+    assert!(st.success(), "{script} {args} failed");
 }
 
 /// The colour fakeFrameGrabber's `grid` pattern has at (x, y) of a w x h
