@@ -211,23 +211,27 @@ start_camera() {
         --fakeFrameGrabber_rpc_port "$name/fake_rpc"
 }
 
+# Stop one process started by `spawn` (by its tag) and wait until it is gone.
+stop_tag() {
+    local tag=$1 pid
+    [ -f "$RUN_DIR/$tag.pid" ] || return 0
+    pid=$(cat "$RUN_DIR/$tag.pid")
+    # A frozen head (freeze-head) must wake to hear the TERM.
+    kill -CONT "$pid" 2>/dev/null || true
+    if kill "$pid" 2>/dev/null; then
+        for _ in $(seq 1 50); do
+            kill -0 "$pid" 2>/dev/null || break
+            sleep 0.1
+        done
+        kill -9 "$pid" 2>/dev/null || true
+    fi
+    rm -f "$RUN_DIR/$tag.pid"
+}
+
 cmd_stop() {
     local quiet=${1:-} tag
     for tag in head cam-left cam-right yarpserver; do
-        if [ -f "$RUN_DIR/$tag.pid" ]; then
-            local pid
-            pid=$(cat "$RUN_DIR/$tag.pid")
-            # A frozen head (freeze-head) must wake to hear the TERM.
-            kill -CONT "$pid" 2>/dev/null || true
-            if kill "$pid" 2>/dev/null; then
-                for _ in $(seq 1 50); do
-                    kill -0 "$pid" 2>/dev/null || break
-                    sleep 0.1
-                done
-                kill -9 "$pid" 2>/dev/null || true
-            fi
-            rm -f "$RUN_DIR/$tag.pid"
-        fi
+        stop_tag "$tag"
     done
     [ -n "$quiet" ] || log "stopped"
 }
@@ -238,23 +242,17 @@ env) load_env && cat "$CACHE/env" ;;
 start) cmd_start ;;
 stop) cmd_stop ;;
 # Used by the tests: stop / start the head alone (the others keep running).
-stop-head)
-    if [ -f "$RUN_DIR/head.pid" ]; then
-        kill "$(cat "$RUN_DIR/head.pid")" 2>/dev/null || true
-        rm -f "$RUN_DIR/head.pid"
-    fi
-    ;;
+stop-head) stop_tag head ;;
 start-head)
     start_head
     wait_port /icub/head/rpc:i
     ;;
 # Stop / start one camera (left or right) alone.
 stop-camera)
-    tag=cam-${2:?left or right}
-    if [ -f "$RUN_DIR/$tag.pid" ]; then
-        kill "$(cat "$RUN_DIR/$tag.pid")" 2>/dev/null || true
-        rm -f "$RUN_DIR/$tag.pid"
-    fi
+    case ${2:-} in
+    left | right) stop_tag "cam-$2" ;;
+    *) log "stop-camera left|right"; exit 2 ;;
+    esac
     ;;
 start-camera)
     load_env

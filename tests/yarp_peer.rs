@@ -135,6 +135,12 @@ fn velocity_commands_move_the_fake_heads_encoders() {
 
     eyes.shutdown().unwrap();
     assert_eye_modes("pos", "mode restored");
+    // A second shutdown (as on drop) has nothing left to do: it does not
+    // connect again (which would switch the modes to velocity once more).
+    let connections = eyes.connections;
+    eyes.shutdown().unwrap();
+    assert_eq!(eyes.connections, connections);
+    assert_eye_modes("pos", "left as restored");
 }
 
 /// fakeFrameGrabber's `grid` pattern: red grows with x, green with y, blue
@@ -469,7 +475,7 @@ fn encoders_come_only_from_the_heads_own_state_port() {
     let t1 = Instant::now();
     let mut readings = 0;
     while t1.elapsed() < Duration::from_secs(3) {
-        let _ = writeln!(input, "50.0 50.0 50.0 50.0 50.0 50.0");
+        writeln!(input, "50.0 50.0 50.0 50.0 50.0 50.0").expect("write to yarp write");
         let r = eyes
             .read()
             .expect("the head's own stream keeps the link up");
@@ -484,6 +490,11 @@ fn encoders_come_only_from_the_heads_own_state_port() {
     drop(input);
     let _ = intruder.kill();
     let _ = intruder.wait();
+    // The intruder did get through to the port, and was seen and ignored.
+    let seen = eyes
+        .client()
+        .and_then(|c| c.foreign_sender().map(str::to_owned));
+    assert_eq!(seen.as_deref(), Some("/gazexr/test_intruder/writer"));
     eprintln!("{readings} readings while another port wrote 50s: none taken from it");
 }
 

@@ -406,11 +406,12 @@ fn a_frozen_head_goes_stale_is_let_go_and_rejoined_when_it_thaws() {
         .iter()
         .rposition(&sent)
         .expect("commands before the freeze");
-    // The freeze began at about 3 s; the last command went out before the
-    // staleness bound (robot.stale_after_s, 0.5 s) ran out after it.
+    // The freeze began about 3 s after the start (a little less on the
+    // child's clock, which starts once it is up); the last command went out
+    // before the staleness bound (robot.stale_after_s, 0.5 s) ran out.
     let last_sent_s = t(&records[last_sent_before]);
     assert!(
-        (2.5..3.9).contains(&last_sent_s),
+        (1.5..3.9).contains(&last_sent_s),
         "last command before the freeze at {last_sent_s:.2} s"
     );
     assert!(

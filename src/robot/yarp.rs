@@ -298,11 +298,23 @@ impl YarpRobot {
     /// before it is converted: a peer's oversized frames cost nothing more).
     /// The first misfit per eye is logged.
     fn size_fits(&mut self, eye: Eye, f: &Frame) -> bool {
+        self.size_is(eye, (f.image.width_px, f.image.height_px))
+    }
+
+    /// Whether both halves of a side-by-side frame fit (before splitting).
+    fn stereo_fits(&mut self, f: &Frame) -> bool {
+        let half = (f.image.width_px / 2, f.image.height_px);
+        // Both checked, so that each eye's misfit is reported.
+        let left = self.size_is(Eye::Left, half);
+        let right = self.size_is(Eye::Right, half);
+        left && right
+    }
+
+    fn size_is(&mut self, eye: Eye, got: (u32, u32)) -> bool {
         let Some(sizes) = self.camera_sizes_px else {
             return true;
         };
         let k = eye as usize;
-        let got = (f.image.width_px, f.image.height_px);
         if got == sizes[k] {
             return true;
         }
@@ -397,6 +409,7 @@ impl Robot for YarpRobot {
                             out.push(self.frame_to_camera(*eye, f, now_s, now));
                         }
                     }
+                    None if !self.stereo_fits(&f) => {}
                     None => match split_side_by_side(&f.image) {
                         Ok((l, r)) => {
                             for (eye, image) in [(Eye::Left, l), (Eye::Right, r)] {
@@ -405,9 +418,7 @@ impl Robot for YarpRobot {
                                     stamp: f.stamp,
                                     received: f.received,
                                 };
-                                if self.size_fits(eye, &half) {
-                                    out.push(self.frame_to_camera(eye, half, now_s, now));
-                                }
+                                out.push(self.frame_to_camera(eye, half, now_s, now));
                             }
                         }
                         Err(e) => log::warn!("dropping a stereo frame: {e}"),
@@ -446,6 +457,9 @@ impl Robot for YarpRobot {
 
 impl Drop for YarpRobot {
     fn drop(&mut self) {
+        for (_, cam) in &self.cameras {
+            cam.request_stop();
+        }
         if let Err(e) = self.eyes.shutdown() {
             log::warn!("leaving the robot: {e}");
         }

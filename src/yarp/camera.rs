@@ -236,13 +236,34 @@ impl CameraClient {
     }
 }
 
+impl CameraClient {
+    /// Ask the client's thread to end (it does between steps); dropping
+    /// the client asks too. Asking every camera first lets them wind down
+    /// together.
+    pub fn request_stop(&self) {
+        self.stop.store(true, Ordering::SeqCst);
+    }
+}
+
+/// How long dropping a client waits for its thread (which may be inside a
+/// connection attempt to a camera that hangs) before leaving it behind.
+const JOIN_WITHIN: Duration = Duration::from_secs(1);
+
 impl Drop for CameraClient {
     fn drop(&mut self) {
-        self.stop.store(true, Ordering::SeqCst);
-        if let Some(t) = self.thread.take() {
-            if t.join().is_err() {
-                log::warn!("{}: the camera thread panicked", self.remote);
-            }
+        self.request_stop();
+        let Some(t) = self.thread.take() else { return };
+        let asked = Instant::now();
+        while !t.is_finished() && asked.elapsed() < JOIN_WITHIN {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        if !t.is_finished() {
+            log::warn!(
+                "{}: the camera thread is still connecting; leaving it behind",
+                self.remote
+            );
+        } else if t.join().is_err() {
+            log::warn!("{}: the camera thread panicked", self.remote);
         }
     }
 }
@@ -262,7 +283,10 @@ fn receive(source: Source, first: Inner, mailbox: &Mutex<Mailbox>, stop: &Atomic
                 }
                 Err(e) => {
                     note(format!("reconnecting: {e}"));
-                    std::thread::sleep(RETRY_AFTER);
+                    let paused = Instant::now();
+                    while paused.elapsed() < RETRY_AFTER && !stop.load(Ordering::SeqCst) {
+                        std::thread::sleep(Duration::from_millis(20));
+                    }
                 }
             }
             last_frame_at = Instant::now();

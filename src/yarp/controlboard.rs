@@ -338,6 +338,15 @@ impl ControlBoardClient {
         self.command.send_data(None, &payload)
     }
 
+    /// The last port other than the head's own `state:o` that wrote to
+    /// our state port (its messages were ignored).
+    pub fn foreign_sender(&mut self) -> Option<&str> {
+        for m in self.state.drain() {
+            self.take_state(m);
+        }
+        self.foreign_sender.as_deref()
+    }
+
     /// The newest encoder reading received so far (non-blocking), and when
     /// it arrived on our clock.
     pub fn poll_encoders(&mut self) -> Option<(Encoders, Instant)> {
@@ -661,9 +670,9 @@ impl EyeLink {
             self.client = None;
             return Ok(());
         }
-        if self.client.is_none() && self.connections > 0 {
-            // Down at the end: one more try, back-off or not, so that the
-            // modes found at the start are put back if the head is there.
+        if self.client.is_none() && !self.saved_modes.is_empty() {
+            // Down at the end with modes to put back (after a shutdown or a
+            // release there are none): one more try, back-off or not.
             self.next_try = Instant::now();
             if !self.ensure_up() {
                 return Err(YarpError::Remote(format!(
@@ -685,7 +694,14 @@ impl EyeLink {
             }
         }
         self.client = None;
-        first_err.map_or(Ok(()), Err)
+        match first_err {
+            Some(e) => Err(e),
+            None => {
+                // Done: a second shutdown (on drop) has nothing to put back.
+                self.saved_modes.clear();
+                Ok(())
+            }
+        }
     }
 
     /// Zero the eye velocities and let go of the link without putting the
