@@ -50,6 +50,14 @@ fn have(tool: &str) -> bool {
         .is_ok_and(|s| s.success())
 }
 
+/// Where the Xvfb of `display` logs.
+fn xvfb_log_path(display: &str) -> PathBuf {
+    std::env::temp_dir().join(format!("gazexr-xvfb{}.log", display.replace(':', "-")))
+}
+
+/// How many tests of this file may run an Xvfb at once (one slot each).
+const SLOTS: u32 = 4;
+
 /// Starts Xvfb, or `None` with a printed skip (a failure in CI).
 fn xvfb_or_skip(test: &str, slot: u32) -> Option<Xvfb> {
     if !have("Xvfb") || !have("xdotool") {
@@ -62,10 +70,11 @@ fn xvfb_or_skip(test: &str, slot: u32) -> Option<Xvfb> {
     }
     // A display number unused by any server (lock file and socket absent),
     // spread by process id; each test of this file has its own `slot`
-    // (odd or even numbers) so that the tests running in parallel never
-    // race for one number.
-    let base = 100 + 2 * (std::process::id() % 200);
-    for n in (0..150).map(|i| base + 2 * i + slot) {
+    // (0..SLOTS: its own residue of the number) so that the tests running
+    // in parallel never race for one number.
+    assert!(slot < SLOTS, "slot {slot} of {SLOTS}");
+    let base = 100 + SLOTS * (std::process::id() % 100);
+    for n in (0..100).map(|i| base + SLOTS * i + slot) {
         let lock = PathBuf::from(format!("/tmp/.X{n}-lock"));
         let socket = PathBuf::from(format!("/tmp/.X11-unix/X{n}"));
         if lock.exists() || socket.exists() {
@@ -79,9 +88,17 @@ fn xvfb_or_skip(test: &str, slot: u32) -> Option<Xvfb> {
                 "1280x720x24",
                 "-nolisten",
                 "tcp",
+                // Without it the server resets when its last client leaves
+                // (the readiness probe below), and a client connecting
+                // during the reset is refused.
+                "-noreset",
             ])
             .stdout(Stdio::null())
-            .stderr(Stdio::null())
+            .stderr(
+                std::fs::File::create(xvfb_log_path(&format!(":{n}")))
+                    .map(Stdio::from)
+                    .unwrap_or_else(|_| Stdio::null()),
+            )
             .spawn()
         else {
             continue;
@@ -175,8 +192,11 @@ fn start_preview(display: &str, args: &[&str], stderr_path: &Path) -> (Child, St
         }
         if let Ok(Some(status)) = child.try_wait() {
             panic!(
-                "preview exited ({status}) before its window appeared:\n{}",
-                std::fs::read_to_string(stderr_path).unwrap_or_default()
+                "preview exited ({status}) before its window appeared:\n{}\nXvfb {display} \
+                 (answering: {}):\n{}",
+                std::fs::read_to_string(stderr_path).unwrap_or_default(),
+                xdotool(display, &["getmouselocation"]).is_some(),
+                std::fs::read_to_string(xvfb_log_path(display)).unwrap_or_default()
             );
         }
         assert!(Instant::now() < deadline, "no preview window after 120 s");
@@ -466,7 +486,7 @@ fn release_pixels(img: &image::RgbaImage) -> usize {
 
 #[test]
 fn the_keys_wheel_and_button_do_what_the_legend_says() {
-    let Some(x) = xvfb_or_skip("keys", 1) else {
+    let Some(x) = xvfb_or_skip("keys", 2) else {
         return;
     };
     let dir = temp_dir("keys");
@@ -653,7 +673,7 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
         yarp_encoders,
     };
     let Some(ns) = network() else { return };
-    let Some(x) = xvfb_or_skip("preview_on_yarp", 0) else {
+    let Some(x) = xvfb_or_skip("preview_on_yarp", 3) else {
         return;
     };
     reset_head_modes();

@@ -11,8 +11,10 @@ use gazexr::robot_end::{RobotEndOptions, RobotGaze};
 /// operator's gaze from the gaze port (`robot.gaze_port`, default /gazexr/gaze:i),
 /// to which a viewer next to the operator sends it: `gazexr preview|headset
 /// --robot yarp` (its --controller auto finds this one). It refuses to start beside
-/// another `gazexr robot` or a viewer that commands the eyes itself. Gaze older than `robot.gaze_stale_after_s` is
-/// no gaze. On a lost link or stale encoders it stops commanding and reconnects;
+/// another `gazexr robot` or a viewer that commands the eyes itself, and gives way
+/// (zero velocity, exit code 1) to such a viewer that starts while it runs. Gaze
+/// older than `robot.gaze_stale_after_s` is no gaze. On a lost link or stale
+/// encoders it stops commanding and reconnects;
 /// at the end (Ctrl-C, --exit-after-s) the eyes get a zero velocity and their
 /// previous control modes back. The name server is `robot.name_server`, or as
 /// YARP's tools find it (yarp.conf under YARP_CONFIG_HOME or ~/.config/yarp).

@@ -313,6 +313,26 @@ impl Running {
         self.target.set_eyes(eyes);
     }
 
+    /// Takes a screenshot still waiting for its frame (P pressed, no frame
+    /// drawn since) before a key changes what is shown: one frame is drawn
+    /// now, so the shot shows the keys pressed before P and none after it.
+    fn flush_screenshot(&mut self, shared: &Mutex<Shared>, start: Instant) {
+        let Some(path) = self.pending_screenshot.take() else {
+            return;
+        };
+        let result = match self.frame(shared, start) {
+            Ok(true) => self.screenshot(&path),
+            Ok(false) => Err(PreviewError::Run(format!(
+                "{}: nothing shown yet to take",
+                path.display()
+            ))),
+            Err(e) => Err(e),
+        };
+        if let Err(e) = result {
+            eprintln!("preview: {e}");
+        }
+    }
+
     /// Renders one frame into the window; `false` when nothing was drawn.
     fn frame(&mut self, shared: &Mutex<Shared>, start: Instant) -> Result<bool, PreviewError> {
         let gerr = |e: &dyn std::fmt::Display| PreviewError::Gpu(e.to_string());
@@ -527,8 +547,20 @@ impl ApplicationHandler for App {
                 run.fixation_m = (run.fixation_m * 1.1f64.powf(lines)).clamp(0.2, 20.0);
                 self.update_gaze();
             }
-            WindowEvent::KeyboardInput { event, .. } if event.state == ElementState::Pressed => {
-                if event.repeat {
+            WindowEvent::KeyboardInput {
+                event,
+                is_synthetic,
+                ..
+            } if event.state == ElementState::Pressed => {
+                log::debug!(
+                    "key {:?} (repeat {}, synthetic {is_synthetic})",
+                    event.logical_key,
+                    event.repeat
+                );
+                // Synthetic presses are keys found held when the window
+                // gains focus, not pressed for it: they must not act (a P
+                // held while clicking into the window is no screenshot).
+                if event.repeat || is_synthetic {
                     return;
                 }
                 match event.logical_key.as_ref() {
@@ -540,15 +572,21 @@ impl ApplicationHandler for App {
                     Key::Character(c) => match c.to_ascii_lowercase().as_str() {
                         "r" => lock(&self.shared).input.recentre = true,
                         "t" => lock(&self.shared).input.toggle_trace = true,
-                        "h" => run.show_hud = !run.show_hud,
+                        "h" => {
+                            run.flush_screenshot(&self.shared, self.start);
+                            run.show_hud = !run.show_hud;
+                        }
                         "d" => {
+                            run.flush_screenshot(&self.shared, self.start);
                             run.mode = run.mode.next();
                             run.relayout();
                             self.update_gaze();
                         }
                         "p" => {
                             // Taken after the next frame, so that it shows the
-                            // keys pressed before it (H, D).
+                            // keys pressed before it (H, D); an earlier P still
+                            // waiting for its frame is taken first.
+                            run.flush_screenshot(&self.shared, self.start);
                             run.screenshots += 1;
                             run.pending_screenshot = Some(PathBuf::from(format!(
                                 "gazexr-preview-{}.png",
