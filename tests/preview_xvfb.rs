@@ -750,10 +750,17 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
 
     // Without gazexr robot the preview drives the eyes itself, and a
     // gazexr robot started beside it refuses to.
-    let alone_log = dir.join("alone.txt");
+    let (alone_log, alone_trace) = (dir.join("alone.txt"), dir.join("alone.jsonl"));
     let (child, _) = start_preview(
         &x.display,
-        &["--config", config.to_str().unwrap(), "--exit-after-s", "4"],
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--exit-after-s",
+            "8",
+            "--trace",
+            alone_trace.to_str().unwrap(),
+        ],
         &alone_log,
     );
     // Once its head link is up (its encoder port open).
@@ -763,7 +770,32 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
         .arg(&config)
         .output()
         .unwrap();
+    // The head hangs for 2 s: the control loop goes on ticking, as its
+    // robot link (which goes stale and tries to reconnect) waits on a
+    // thread of its own.
+    yarp_common::script("freeze-head");
+    let frozen_at = Instant::now();
+    sleep(Duration::from_secs(2));
+    yarp_common::script("thaw-head");
+    let frozen_s = frozen_at.elapsed().as_secs_f64();
     wait_exit(child, &alone_log);
+    let ticks: Vec<f64> = load_trace(&alone_trace).iter().map(|r| r.t_s).collect();
+    let worst_gap_s = ticks.windows(2).map(|w| w[1] - w[0]).fold(0.0, f64::max);
+    eprintln!(
+        "preview alone: {} ticks over {:.1} s with the head frozen for {frozen_s:.1} s; \
+         longest gap between ticks {:.0} ms",
+        ticks.len(),
+        ticks.last().unwrap_or(&0.0) - ticks[0],
+        1e3 * worst_gap_s
+    );
+    assert!(
+        ticks.last().unwrap_or(&0.0) - ticks[0] > 5.0,
+        "the trace does not span the freeze"
+    );
+    assert!(
+        worst_gap_s < 0.1,
+        "the control loop stalled for {worst_gap_s:.2} s"
+    );
     let refusal = String::from_utf8_lossy(&refused.stderr);
     assert_eq!(refused.status.code(), Some(1), "{refusal}");
     assert!(

@@ -78,14 +78,7 @@ pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
     let fallback = parse_gaze(&args.gaze)?;
     let trace = super::open_output(&args.trace)?;
     let frame_log = super::open_output(&args.frame_log)?;
-    let mut ends = super::open_robot(&config, args.robot, args.controller)?;
-    if ends.is_yarp {
-        // Its network work (reconnections) must never hold up a frame.
-        ends.robot = Box::new(gazexr::robot::threaded::ThreadedRobot::spawn(
-            ends.robot,
-            std::time::Duration::from_secs_f64(config.control.period_s),
-        )?);
-    }
+    let ends = super::open_robot(&config, args.robot, args.controller)?;
     let stop = gazexr::xr::StopFlag::new();
     stop.install_signal_handler()?;
     let save_quads = match &args.save_quads {

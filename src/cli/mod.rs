@@ -110,11 +110,12 @@ pub enum ControllerArg {
 pub struct RobotEnds {
     pub robot: Box<dyn gazexr::robot::Robot>,
     pub gaze_sender: Option<gazexr::gaze_link::GazeSender>,
-    /// The real robot (its calls may wait on the network).
-    pub is_yarp: bool,
 }
 
-/// Opens the robot for a viewer (`--robot`, default `robot.kind`).
+/// Opens the robot for a viewer (`--robot`, default `robot.kind`); the real
+/// one runs on a thread of its own ([`ThreadedRobot`]).
+///
+/// [`ThreadedRobot`]: gazexr::robot::threaded::ThreadedRobot
 pub fn open_robot(
     config: &Config,
     robot: Option<RobotArg>,
@@ -135,7 +136,6 @@ pub fn open_robot(
                 gazexr::core::JointAngles::default(),
             )),
             gaze_sender: None,
-            is_yarp: false,
         }),
         (RobotArg::Sim, ControllerArg::Remote) => {
             bail!("--controller remote needs --robot yarp (the simulated head has no remote controller)")
@@ -191,10 +191,14 @@ pub fn open_robot(
                     _ => "here".to_owned(),
                 }
             );
+            // On a thread of its own: its network work (a reconnection to a
+            // head that hangs) must never hold up a viewer's loop.
+            let period = std::time::Duration::from_secs_f64(config.control.period_s);
             Ok(RobotEnds {
-                robot: Box::new(robot),
+                robot: Box::new(gazexr::robot::threaded::ThreadedRobot::spawn(
+                    robot, period,
+                )?),
                 gaze_sender,
-                is_yarp: true,
             })
         }
     }
