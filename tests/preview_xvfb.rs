@@ -204,6 +204,29 @@ fn start_preview(display: &str, args: &[&str], stderr_path: &Path) -> (Child, St
     }
 }
 
+/// [`start_preview`] with `config`, a trace to `trace`, an end after
+/// `exit_after_s` and `extra` arguments.
+fn start_traced_preview(
+    display: &str,
+    config: &Path,
+    trace: &Path,
+    exit_after_s: u32,
+    extra: &[&str],
+    stderr_path: &Path,
+) -> (Child, String) {
+    let exit_after = exit_after_s.to_string();
+    let mut args = vec![
+        "--config",
+        config.to_str().unwrap(),
+        "--trace",
+        trace.to_str().unwrap(),
+        "--exit-after-s",
+        &exit_after,
+    ];
+    args.extend_from_slice(extra);
+    start_preview(display, &args, stderr_path)
+}
+
 fn wait_exit(mut child: Child, stderr_path: &Path) {
     let deadline = Instant::now() + Duration::from_secs(180);
     loop {
@@ -270,18 +293,12 @@ fn run_looking_up_left(display: &str, dir: &Path, config: &Path) -> (PathBuf, Pa
         dir.join("shot.png"),
         dir.join("stderr.txt"),
     );
-    let (child, window) = start_preview(
+    let (child, window) = start_traced_preview(
         display,
-        &[
-            "--config",
-            config.to_str().unwrap(),
-            "--trace",
-            trace.to_str().unwrap(),
-            "--exit-after-s",
-            "9",
-            "--screenshot",
-            shot.to_str().unwrap(),
-        ],
+        config,
+        &trace,
+        9,
+        &["--screenshot", shot.to_str().unwrap()],
         &log,
     );
     let (px, py) = left_view_pixel(UP_LEFT_DEG.0, UP_LEFT_DEG.1);
@@ -390,18 +407,7 @@ fn pointer_leaving_the_window_is_a_lost_tracker() {
     // A low gain keeps the eyes moving while the pointer leaves.
     let config = write_config(&dir, r#""gain": 0.5"#);
     let (trace, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
-    let (child, window) = start_preview(
-        &x.display,
-        &[
-            "--config",
-            config.to_str().unwrap(),
-            "--trace",
-            trace.to_str().unwrap(),
-            "--exit-after-s",
-            "5",
-        ],
-        &log,
-    );
+    let (child, window) = start_traced_preview(&x.display, &config, &trace, 5, &[], &log);
     let (px, py) = left_view_pixel(18.0, 0.0);
     sleep(Duration::from_millis(500));
     move_pointer(&x.display, &window, px, py);
@@ -492,18 +498,7 @@ fn the_keys_wheel_and_button_do_what_the_legend_says() {
     let dir = temp_dir("keys");
     let config = write_config(&dir, "");
     let (trace, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
-    let (child, window) = start_preview(
-        &x.display,
-        &[
-            "--config",
-            config.to_str().unwrap(),
-            "--trace",
-            trace.to_str().unwrap(),
-            "--exit-after-s",
-            "60",
-        ],
-        &log,
-    );
+    let (child, window) = start_traced_preview(&x.display, &config, &trace, 60, &[], &log);
     let (px, py) = left_view_pixel(12.0, 9.0);
     sleep(Duration::from_millis(500));
     move_pointer(&x.display, &window, px, py);
@@ -751,18 +746,7 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
     // Without gazexr robot the preview drives the eyes itself, and a
     // gazexr robot started beside it refuses to.
     let (alone_log, alone_trace) = (dir.join("alone.txt"), dir.join("alone.jsonl"));
-    let (child, _) = start_preview(
-        &x.display,
-        &[
-            "--config",
-            config.to_str().unwrap(),
-            "--exit-after-s",
-            "8",
-            "--trace",
-            alone_trace.to_str().unwrap(),
-        ],
-        &alone_log,
-    );
+    let (child, _) = start_traced_preview(&x.display, &config, &alone_trace, 8, &[], &alone_log);
     // Once its head link is up (its encoder port open).
     wait_for_port(&ns, "/gazexr/head/state:i", Duration::from_secs(30));
     let refused = Command::new(BIN)

@@ -294,23 +294,19 @@ impl YarpRobot {
         intersect_limits(config, self.eyes.device_limits)
     }
 
-    /// Whether a frame has the size of the config's camera model (checked
-    /// before it is converted: a peer's oversized frames cost nothing more).
-    /// The first misfit per eye is logged.
-    fn size_fits(&mut self, eye: Eye, f: &Frame) -> bool {
-        self.size_is(eye, (f.image.width_px, f.image.height_px))
-    }
-
     /// Whether both halves of a side-by-side frame fit (before splitting).
     fn stereo_fits(&mut self, f: &Frame) -> bool {
         let half = (f.image.width_px / 2, f.image.height_px);
         // Both checked, so that each eye's misfit is reported.
-        let left = self.size_is(Eye::Left, half);
-        let right = self.size_is(Eye::Right, half);
+        let left = self.size_fits(Eye::Left, half);
+        let right = self.size_fits(Eye::Right, half);
         left && right
     }
 
-    fn size_is(&mut self, eye: Eye, got: (u32, u32)) -> bool {
+    /// Whether a frame of size `got` fits the config's camera model of
+    /// `eye` (checked before it is converted: a peer's oversized frames
+    /// cost nothing more). The first misfit per eye is logged.
+    fn size_fits(&mut self, eye: Eye, got: (u32, u32)) -> bool {
         let Some(sizes) = self.camera_sizes_px else {
             return true;
         };
@@ -405,7 +401,7 @@ impl Robot for YarpRobot {
             for f in cam.poll() {
                 match eye {
                     Some(eye) => {
-                        if self.size_fits(*eye, &f) {
+                        if self.size_fits(*eye, (f.image.width_px, f.image.height_px)) {
                             out.push(self.frame_to_camera(*eye, f, now_s, now));
                         }
                     }

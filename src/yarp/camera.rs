@@ -56,8 +56,6 @@ const RETRY_AFTER: Duration = Duration::from_millis(500);
 struct Mailbox {
     frames: VecDeque<Frame>,
     last_error: Option<String>,
-    /// Frames that gave way to newer ones because nobody polled.
-    overwritten: u64,
     /// Streams reopened after the first.
     reopened: u64,
 }
@@ -199,7 +197,7 @@ impl CameraClient {
     }
 
     fn lock(&self) -> MutexGuard<'_, Mailbox> {
-        self.mailbox.lock().unwrap_or_else(|e| e.into_inner())
+        lock(&self.mailbox)
     }
 
     /// Every frame received since the last call (oldest first, at most a
@@ -213,14 +211,16 @@ impl CameraClient {
         self.lock().last_error.clone()
     }
 
-    /// Frames that were replaced by newer ones before anyone polled.
-    pub fn overwritten(&self) -> u64 {
-        self.lock().overwritten
-    }
-
     /// How many times the stream was reopened after the first connection.
     pub fn reopened(&self) -> u64 {
         self.lock().reopened
+    }
+
+    /// Ask the client's thread to end (it does between steps); dropping
+    /// the client asks too. Asking every camera first lets them wind down
+    /// together.
+    pub fn request_stop(&self) {
+        self.stop.store(true, Ordering::SeqCst);
     }
 
     /// Wait up to `timeout` for at least one frame.
@@ -233,15 +233,6 @@ impl CameraClient {
             }
             std::thread::sleep(Duration::from_millis(5));
         }
-    }
-}
-
-impl CameraClient {
-    /// Ask the client's thread to end (it does between steps); dropping
-    /// the client asks too. Asking every camera first lets them wind down
-    /// together.
-    pub fn request_stop(&self) {
-        self.stop.store(true, Ordering::SeqCst);
     }
 }
 
@@ -268,10 +259,15 @@ impl Drop for CameraClient {
     }
 }
 
+/// The mailbox, also after a panic elsewhere (it holds plain data).
+fn lock(mailbox: &Mutex<Mailbox>) -> MutexGuard<'_, Mailbox> {
+    mailbox.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 /// The client's thread: receive, decode, hand over; reopen a stream that
 /// broke or fell silent, pausing after a failed attempt.
 fn receive(source: Source, first: Inner, mailbox: &Mutex<Mailbox>, stop: &AtomicBool) {
-    let note = |e: String| mailbox.lock().unwrap_or_else(|p| p.into_inner()).last_error = Some(e);
+    let note = |e: String| lock(mailbox).last_error = Some(e);
     let mut inner = Some(first);
     let mut last_frame_at = Instant::now();
     while !stop.load(Ordering::SeqCst) {
@@ -279,7 +275,7 @@ fn receive(source: Source, first: Inner, mailbox: &Mutex<Mailbox>, stop: &Atomic
             match source.connect() {
                 Ok(i) => {
                     inner = Some(i);
-                    mailbox.lock().unwrap_or_else(|p| p.into_inner()).reopened += 1;
+                    lock(mailbox).reopened += 1;
                 }
                 Err(e) => {
                     note(format!("reconnecting: {e}"));
@@ -295,10 +291,9 @@ fn receive(source: Source, first: Inner, mailbox: &Mutex<Mailbox>, stop: &Atomic
         match source.next(current, Duration::from_millis(50)) {
             Event::Frame(f) => {
                 last_frame_at = Instant::now();
-                let mut m = mailbox.lock().unwrap_or_else(|p| p.into_inner());
+                let mut m = lock(mailbox);
                 if m.frames.len() >= MAX_WAITING_FRAMES {
                     m.frames.pop_front();
-                    m.overwritten += 1;
                 }
                 m.frames.push_back(f);
             }

@@ -341,19 +341,22 @@ impl ControlBoardClient {
     /// The last port other than the head's own `state:o` that wrote to
     /// our state port (its messages were ignored).
     pub fn foreign_sender(&mut self) -> Option<&str> {
-        for m in self.state.drain() {
-            self.take_state(m);
-        }
+        self.drain_state();
         self.foreign_sender.as_deref()
     }
 
     /// The newest encoder reading received so far (non-blocking), and when
     /// it arrived on our clock.
     pub fn poll_encoders(&mut self) -> Option<(Encoders, Instant)> {
+        self.drain_state();
+        self.last.clone()
+    }
+
+    /// Take in every state message waiting on our port.
+    fn drain_state(&mut self) {
         for m in self.state.drain() {
             self.take_state(m);
         }
-        self.last.clone()
     }
 
     /// Wait up to `timeout` for a reading newer than the last one.
