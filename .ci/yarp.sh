@@ -15,8 +15,9 @@
 #   .ci/yarp.sh stop-head|start-head|freeze-head|thaw-head
 #                         for the tests: kill, restart, SIGSTOP or SIGCONT
 #                         the fake head alone.
-#   .ci/yarp.sh stop-camera|start-camera left|right
-#                         for the tests: kill or restart one camera alone.
+#   .ci/yarp.sh stop-camera|start-camera|freeze-camera|thaw-camera left|right
+#                         for the tests: kill, restart, SIGSTOP or SIGCONT one
+#                         camera alone.
 #
 # Everything listens on 127.0.0.1 only (YARP_IP and the name server's
 # address), so nothing leaves the machine.
@@ -268,8 +269,17 @@ start-camera)
 # take connections, but it streams nothing and answers nothing.
 freeze-head) kill -STOP "$(cat "$RUN_DIR/head.pid")" ;;
 thaw-head) kill -CONT "$(cat "$RUN_DIR/head.pid")" ;;
+freeze-camera | thaw-camera)
+    case ${2:-} in
+    left | right) ;;
+    *) log "$1 left|right"; exit 2 ;;
+    esac
+    signal=STOP
+    [ "$1" = thaw-camera ] && signal=CONT
+    kill -"$signal" "$(cat "$RUN_DIR/cam-$2.pid")"
+    ;;
 *)
-    echo "usage: $0 install|env|start|stop|stop-head|start-head|freeze-head|thaw-head|stop-camera S|start-camera S" >&2
+    echo "usage: $0 install|env|start|stop|stop-head|start-head|freeze-head|thaw-head|stop-camera S|start-camera S|freeze-camera S|thaw-camera S" >&2
     exit 2
     ;;
 esac

@@ -265,8 +265,40 @@ fn mjpeg_images_arrive_decoded_with_stamps() {
     }
 }
 
+/// Polls `cam` every 10 ms for `secs`: the slowest poll and the frames seen.
+fn poll_for(cam: &mut CameraClient, secs: u64) -> (Duration, usize) {
+    let t0 = Instant::now();
+    let (mut slowest, mut frames) = (Duration::ZERO, 0);
+    while t0.elapsed() < Duration::from_secs(secs) {
+        let t = Instant::now();
+        frames += cam.poll().len();
+        slowest = slowest.max(t.elapsed());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    (slowest, frames)
+}
+
+/// Waits (15 s at most) for a frame of the right camera's size; how long it took.
+fn frames_again(cam: &mut CameraClient, what: &str) -> f64 {
+    let t0 = Instant::now();
+    let mut back = Vec::new();
+    while back.is_empty() && t0.elapsed() < Duration::from_secs(15) {
+        back = cam.wait(Duration::from_millis(200));
+    }
+    assert!(
+        !back.is_empty(),
+        "no frame within 15 s of the camera's {what}: {:?}",
+        cam.last_error()
+    );
+    assert_eq!(
+        (back[0].image.width_px, back[0].image.height_px),
+        (160, 120)
+    );
+    t0.elapsed().as_secs_f64()
+}
+
 #[test]
-fn a_camera_that_goes_away_never_holds_up_polling_and_is_rejoined() {
+fn a_camera_that_hangs_or_goes_away_never_holds_up_polling_and_is_rejoined() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
     let Some(ns) = network() else { return };
     let localhost = "127.0.0.1".parse().unwrap();
@@ -282,43 +314,32 @@ fn a_camera_that_goes_away_never_holds_up_polling_and_is_rejoined() {
         !cam.wait(Duration::from_secs(5)).is_empty(),
         "no first frame"
     );
+    // Hung (SIGSTOP) for 4 s: its port still takes connections but answers
+    // nothing, so the attempt to reopen the silent stream hangs too, on the
+    // client's thread, not in `poll`.
+    script("freeze-camera right");
+    let (slowest_hung, _) = poll_for(&mut cam, 4);
+    script("thaw-camera right");
+    let thawed_s = frames_again(&mut cam, "thaw");
+    // Gone (killed) for 3 s, then started again.
     script("stop-camera right");
-    // While the camera is gone (and its stream is being reopened), every
-    // poll returns at once.
-    let t0 = Instant::now();
-    let mut slowest = Duration::ZERO;
-    let mut stray = 0;
-    while t0.elapsed() < Duration::from_secs(3) {
-        let t = Instant::now();
-        stray += cam.poll().len();
-        slowest = slowest.max(t.elapsed());
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    let (slowest_gone, stray) = poll_for(&mut cam, 3);
     script("start-camera right");
-    let t1 = Instant::now();
-    let mut back = Vec::new();
-    while back.is_empty() && t1.elapsed() < Duration::from_secs(15) {
-        back = cam.wait(Duration::from_millis(200));
-    }
-    let rejoin_s = t1.elapsed().as_secs_f64();
+    let restarted_s = frames_again(&mut cam, "restart");
     eprintln!(
-        "camera stopped for 3 s: slowest poll {slowest:?}, {stray} frames while it shut down; \
-         frames again {rejoin_s:.2} s after its restart ({:?})",
+        "camera hung for 4 s: slowest poll {slowest_hung:?}, frames again {thawed_s:.2} s after \
+         the thaw; stopped for 3 s: slowest poll {slowest_gone:?} ({stray} frames while it shut \
+         down), frames again {restarted_s:.2} s after its restart; {} reopenings ({:?})",
+        cam.reopened(),
         cam.last_error()
     );
-    assert!(
-        slowest < Duration::from_millis(20),
-        "a poll took {slowest:?}"
-    );
-    assert!(
-        !back.is_empty(),
-        "no frame within 15 s of the camera's restart"
-    );
-    assert_eq!(
-        (back[0].image.width_px, back[0].image.height_px),
-        (160, 120)
-    );
-    assert!(cam.reopened() >= 1, "the stream was never reopened");
+    for slowest in [slowest_hung, slowest_gone] {
+        assert!(
+            slowest < Duration::from_millis(20),
+            "a poll took {slowest:?}"
+        );
+    }
+    assert!(cam.reopened() >= 2, "reopened {} times", cam.reopened());
 }
 
 #[test]
