@@ -274,7 +274,7 @@ impl<R: Robot> HeadsetLoop<R> {
             let (mut record, out) = self
                 .control
                 .tick(t_s, source)
-                .map_err(|e| XrError::App(format!("robot: {e}")))?;
+                .map_err(|e| XrError::app("robot", e))?;
             self.last_out = Some(out);
             if let Some(sender) = self.gaze_sender.as_mut() {
                 sender.send(&record.gaze_sample(), unix_now_s());
@@ -320,7 +320,7 @@ impl<R: Robot> HeadsetLoop<R> {
             video
                 .cameras
                 .render(&video.compositor, &capture)
-                .map_err(|e| XrError::Gpu(format!("simulated cameras: {e}")))?;
+                .map_err(|e| XrError::app("simulated cameras", e))?;
         }
         for eye in Eye::BOTH {
             if fresh[eye] {
@@ -348,7 +348,7 @@ impl<R: Robot> HeadsetLoop<R> {
                     let texture = video
                         .compositor
                         .texture(id)
-                        .map_err(|e| XrError::Gpu(format!("simulated cameras: {e}")))?;
+                        .map_err(|e| XrError::app("simulated cameras", e))?;
                     Ok(QuadImage::Texture(texture))
                 }
             }
@@ -469,12 +469,12 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         let gpu = gpu.as_gpu();
         let mut compositor = Compositor::new(&gpu);
         let cameras = SimCameras::new(&mut compositor, self.rig.cameras, &panorama)
-            .map_err(|e| XrError::Gpu(format!("simulated cameras: {e}")))?;
+            .map_err(|e| XrError::app("simulated cameras", e))?;
         self.hud = None;
         if self.hud_enabled {
             self.hud = Some(
                 HudLayers::new(&mut compositor, self.rig, &self.config.control)
-                    .map_err(|e| XrError::Gpu(format!("HUD: {e}")))?,
+                    .map_err(|e| XrError::app("HUD", e))?,
             );
         }
         self.video = Some(Video {
@@ -491,10 +491,10 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         target: &mut dyn RenderTarget,
     ) -> Result<(), XrError> {
         let Some(located) = &info.views else {
-            return Err(XrError::App("no located views to draw".into()));
+            return Err(XrError::app_msg("no located views to draw"));
         };
         let Some(video) = &mut self.video else {
-            return Err(XrError::App("the cameras are not ready".into()));
+            return Err(XrError::app_msg("the cameras are not ready"));
         };
         let textures = video.cameras.textures();
         // A robot that sends pixels: they go into the layer textures here.
@@ -508,7 +508,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
                 video
                     .compositor
                     .update_texture(textures[eye], img.as_raw())
-                    .map_err(|e| XrError::App(format!("camera image: {e}")))?;
+                    .map_err(|e| XrError::app("camera image", e))?;
             }
         }
         let views = Stereo::from_fn(|eye| {
@@ -582,7 +582,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
                 },
                 &mut layers,
             )
-            .map_err(|e| XrError::App(format!("HUD: {e}")))?;
+            .map_err(|e| XrError::app("HUD", e))?;
         }
         video
             .compositor
@@ -594,7 +594,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
                     headset_from_local: DAffine3::IDENTITY,
                 },
             )
-            .map_err(|e| XrError::App(format!("compositor: {e}")))?;
+            .map_err(|e| XrError::app("compositor", e))?;
         Ok(())
     }
 
@@ -699,9 +699,9 @@ pub fn run_headset<R: Robot>(
     let stopped = app.stop_robot();
     app.flush();
     let summary = result?;
-    stopped.map_err(|e| XrError::App(format!("cannot stop the robot: {e}")))?;
+    stopped.map_err(|e| XrError::app("cannot stop the robot", e))?;
     if let Some(e) = app.write_error.take() {
-        return Err(XrError::App(format!(
+        return Err(XrError::app_msg(format!(
             "cannot write the trace or frame log: {e}"
         )));
     }

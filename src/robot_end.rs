@@ -69,10 +69,12 @@ pub struct RobotEndSummary {
 pub enum RobotEndError {
     #[error("{0}")]
     Robot(#[from] RobotError),
-    #[error("gaze port: {0}")]
-    GazePort(crate::yarp::YarpError),
-    #[error("cannot write the trace: {0}")]
-    Trace(std::io::Error),
+    #[error("the YARP name server")]
+    NameServer(#[source] crate::yarp::YarpError),
+    #[error("gaze port")]
+    GazePort(#[source] crate::yarp::YarpError),
+    #[error("cannot write the trace")]
+    Trace(#[source] std::io::Error),
     #[error("{0}")]
     Busy(String),
 }
@@ -100,7 +102,7 @@ pub fn run(
 ) -> Result<RobotEndSummary, RobotEndError> {
     let params = YarpRobotParams::for_role(config, YarpRole::Controller)?;
     let start = Instant::now();
-    let ns = name_server(&params.name_server).map_err(RobotEndError::GazePort)?;
+    let ns = name_server(&params.name_server).map_err(RobotEndError::NameServer)?;
     // One controller per robot: not beside another `gazexr robot`, nor
     // beside a viewer that commands the eyes itself.
     if port_alive(&ns, &config.robot.gaze_port) {

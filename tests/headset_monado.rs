@@ -569,6 +569,53 @@ fn no_validation_errors(run: &Run) {
     );
 }
 
+/// A HUD that cannot be built fails the same way on every try: the headset
+/// ends with its message and exit 1 instead of retrying it as a lost runtime.
+#[test]
+fn a_hud_that_cannot_be_built_ends_the_headset_with_its_message() {
+    let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
+    let Some((dir, scenario)) = prepare("hud-fails-monado") else {
+        return;
+    };
+    // A 40x2000 px camera gives a 384x19200 px HUD overlay, over the
+    // software device's 16384 px texture limit; the cameras themselves fit.
+    let config = dir.join("tall-cameras.json");
+    std::fs::write(
+        &config,
+        r#"{"cameras": {"left": {"width_px": 40, "height_px": 2000},
+                        "right": {"width_px": 40, "height_px": 2000}}}"#,
+    )
+    .expect("config");
+    let started = Instant::now();
+    let run = run_headset(
+        &dir,
+        &scenario,
+        200,
+        &[
+            "--layers",
+            "projection",
+            "--hud",
+            "--config",
+            &config.display().to_string(),
+        ],
+        None,
+    );
+    let took_s = started.elapsed().as_secs_f64();
+    eprintln!("exit {:?} after {took_s:.1} s", run.status.code());
+    assert_eq!(run.status.code(), Some(1), "log:\n{}", run.stderr);
+    assert!(
+        run.stderr.contains("HUD") && run.stderr.contains("is not allowed"),
+        "the message names the HUD and why:\n{}",
+        run.stderr
+    );
+    assert!(
+        !run.stderr.contains("retrying"),
+        "a deterministic failure was retried:\n{}",
+        run.stderr
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 #[test]
 fn projection_layer_on_monado() {
     let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());

@@ -29,8 +29,8 @@ pub struct XrGpu {
     _vk_entry: ash::Entry,
 }
 
-fn vk_err(what: &str, result: impl std::fmt::Debug) -> XrError {
-    XrError::Gpu(format!("{what}: {result:?}"))
+fn vk_err(call: &'static str, result: vk::Result) -> XrError {
+    XrError::Vulkan { call, result }
 }
 
 /// Pick the Vulkan API version: ours, limited to what the runtime accepts.
@@ -74,12 +74,12 @@ impl XrGpu {
 
         // SAFETY: loads the system's Vulkan loader; its entry points follow the Vulkan spec.
         let vk_entry = unsafe { ash::Entry::load() }
-            .map_err(|e| XrError::Gpu(format!("cannot load the Vulkan loader: {e}")))?;
+            .map_err(|e| XrError::gpu("cannot load the Vulkan loader", e))?;
 
         let flags = wgpu::InstanceFlags::empty();
         let instance_exts =
             hal::vulkan::Instance::desired_extensions(&vk_entry, api_version, flags)
-                .map_err(|e| XrError::Gpu(format!("Vulkan instance extensions: {e}")))?;
+                .map_err(|e| XrError::gpu("Vulkan instance extensions", e))?;
         let instance_ext_ptrs: Vec<*const c_char> =
             instance_exts.iter().map(|e| e.as_ptr()).collect();
         let app_name = c"gazexr";
@@ -137,10 +137,10 @@ impl XrGpu {
                 None,
             )
         }
-        .map_err(|e| XrError::Gpu(format!("wgpu-hal instance: {e}")))?;
+        .map_err(|e| XrError::gpu("wgpu-hal instance", e))?;
 
         let exposed = hal_instance.expose_adapter(phd).ok_or_else(|| {
-            XrError::Gpu("wgpu cannot use the runtime's Vulkan physical device".into())
+            XrError::gpu_msg("wgpu cannot use the runtime's Vulkan physical device")
         })?;
         let adapter_name = exposed.info.name.clone();
 
@@ -149,7 +149,7 @@ impl XrGpu {
         let family_index = families
             .iter()
             .position(|f| f.queue_flags.contains(vk::QueueFlags::GRAPHICS))
-            .ok_or_else(|| XrError::Gpu("the Vulkan device has no graphics queue".into()))?
+            .ok_or_else(|| XrError::gpu_msg("the Vulkan device has no graphics queue"))?
             as u32;
 
         let features = wgpu::Features::empty();
@@ -204,7 +204,7 @@ impl XrGpu {
                 0,
             )
         }
-        .map_err(|e| XrError::Gpu(format!("wgpu-hal device: {e}")))?;
+        .map_err(|e| XrError::gpu("wgpu-hal device", e))?;
 
         // SAFETY: the adapter and device were created from this hal instance.
         let wgpu_instance = unsafe { wgpu::Instance::from_hal::<HalVulkan>(hal_instance) };
@@ -221,7 +221,7 @@ impl XrGpu {
                 },
             )
         }
-        .map_err(|e| XrError::Gpu(format!("wgpu device: {e}")))?;
+        .map_err(|e| XrError::gpu("wgpu device", e))?;
 
         Ok(Self {
             device,
@@ -275,7 +275,7 @@ impl XrGpu {
         };
         // SAFETY: wgpu is built on the Vulkan backend here, so as_hal finds it.
         let hal_device = unsafe { self.device.as_hal::<HalVulkan>() }
-            .ok_or_else(|| XrError::Gpu("the wgpu device is not a Vulkan device".into()))?;
+            .ok_or_else(|| XrError::gpu_msg("the wgpu device is not a Vulkan device"))?;
         // SAFETY: per this function's contract; a no-op drop callback leaves the image to
         // the runtime, and External memory leaves its memory to the runtime.
         let hal_texture = unsafe {

@@ -21,30 +21,85 @@ use glam::{DQuat, DVec3};
 
 pub use session::{run, LayerKind, LayerSpace, RunOptions, RunSummary, StopFlag};
 
+/// A boxed cause, kept as the `source()` of an [`XrError`].
+pub type BoxError = Box<dyn std::error::Error + Send + Sync + 'static>;
+
 /// What can go wrong talking to the runtime or building the GPU on it.
+///
+/// Only the runtime's own results can be transient ([`XrError::is_transient`]):
+/// whatever the app or the GPU set-up does wrong fails the same way again and
+/// ends the run with its message.
 #[derive(Debug, thiserror::Error)]
 pub enum XrError {
     /// The OpenXR loader library could not be opened.
-    #[error("cannot open the OpenXR loader (libopenxr_loader.so.1): {0}")]
-    Loader(String),
+    #[error("cannot open the OpenXR loader (libopenxr_loader.so.1)")]
+    Loader(#[source] openxr::EntryError),
     /// An OpenXR call failed.
     #[error("OpenXR call failed: {0}")]
     Xr(#[from] openxr::sys::Result),
     /// The runtime lacks something gazexr cannot do without.
     #[error("the OpenXR runtime cannot be used: {0}")]
     Unsupported(String),
-    /// Building wgpu on the runtime's Vulkan objects failed.
-    #[error("GPU set-up on the runtime's Vulkan device failed: {0}")]
-    Gpu(String),
-    /// The app asked to stop with an error.
-    #[error("{0}")]
-    App(String),
+    /// A Vulkan call that the runtime makes for us (instance, device) failed.
+    #[error("{call} failed: {result:?}")]
+    Vulkan {
+        call: &'static str,
+        result: ash::vk::Result,
+    },
+    /// Building wgpu on the runtime's Vulkan objects, or using them, failed.
+    #[error("GPU set-up on the runtime's Vulkan device failed: {what}")]
+    Gpu {
+        what: String,
+        #[source]
+        source: Option<BoxError>,
+    },
+    /// The app failed (its cameras, HUD, robot or output): never retried.
+    #[error("{what}")]
+    App {
+        what: String,
+        #[source]
+        source: Option<BoxError>,
+    },
 }
 
 impl XrError {
+    /// A GPU failure with its cause.
+    pub fn gpu(what: impl Into<String>, source: impl Into<BoxError>) -> Self {
+        XrError::Gpu {
+            what: what.into(),
+            source: Some(source.into()),
+        }
+    }
+
+    /// A GPU failure that has no underlying error.
+    pub fn gpu_msg(what: impl Into<String>) -> Self {
+        XrError::Gpu {
+            what: what.into(),
+            source: None,
+        }
+    }
+
+    /// An app failure with its cause.
+    pub fn app(what: impl Into<String>, source: impl Into<BoxError>) -> Self {
+        XrError::App {
+            what: what.into(),
+            source: Some(source.into()),
+        }
+    }
+
+    /// An app failure that has no underlying error.
+    pub fn app_msg(what: impl Into<String>) -> Self {
+        XrError::App {
+            what: what.into(),
+            source: None,
+        }
+    }
+
     /// Errors after which waiting and trying again may help: the runtime is
-    /// not there (yet), was lost, or lost the session.
+    /// not there (yet), was lost, or lost the session. Decided on the
+    /// runtime's result codes alone, never on a message.
     pub fn is_transient(&self) -> bool {
+        use ash::vk::Result as Vk;
         use openxr::sys::Result as R;
         match self {
             XrError::Xr(r) => matches!(
@@ -59,9 +114,17 @@ impl XrError {
                     | R::ERROR_SESSION_NOT_RUNNING
                     | R::ERROR_SESSION_NOT_READY
             ),
-            // A runtime that died mid-creation can fail the Vulkan calls it forwards.
-            XrError::Gpu(_) => true,
-            _ => false,
+            // A runtime that died mid-creation fails the Vulkan calls it forwards so.
+            XrError::Vulkan { result, .. } => {
+                matches!(
+                    *result,
+                    Vk::ERROR_INITIALIZATION_FAILED | Vk::ERROR_DEVICE_LOST
+                )
+            }
+            XrError::Loader(_)
+            | XrError::Unsupported(_)
+            | XrError::Gpu { .. }
+            | XrError::App { .. } => false,
         }
     }
 }
@@ -312,7 +375,33 @@ mod tests {
             assert!(!XrError::Xr(r).is_transient(), "{r:?}");
         }
         assert!(!XrError::Unsupported("no vulkan_enable2".into()).is_transient());
-        assert!(!XrError::Loader("missing".into()).is_transient());
+        let forwarded = |result| XrError::Vulkan {
+            call: "xrCreateVulkanDeviceKHR",
+            result,
+        };
+        assert!(forwarded(ash::vk::Result::ERROR_DEVICE_LOST).is_transient());
+        assert!(!forwarded(ash::vk::Result::ERROR_EXTENSION_NOT_PRESENT).is_transient());
+    }
+
+    #[test]
+    fn app_and_gpu_failures_end_the_run_with_their_cause() {
+        // A simulated camera or HUD that cannot be built fails the same way on
+        // every retry: it must not be retried (it once was, as a GPU error).
+        let cause = std::io::Error::other("texture of 100000 px exceeds the limit of 8192");
+        for error in [
+            XrError::app(
+                "simulated cameras",
+                std::io::Error::other(cause.to_string()),
+            ),
+            XrError::gpu("wgpu device", std::io::Error::other(cause.to_string())),
+            XrError::app_msg("the cameras are not ready"),
+            XrError::gpu_msg("the wgpu device is not a Vulkan device"),
+        ] {
+            assert!(!error.is_transient(), "{error}");
+        }
+        let error = XrError::app("simulated cameras", cause);
+        let source = std::error::Error::source(&error).expect("the cause is kept");
+        assert!(source.to_string().contains("exceeds the limit"), "{source}");
     }
 
     #[test]

@@ -98,7 +98,7 @@ pub fn run(
     stop: &StopFlag,
 ) -> Result<RunSummary, XrError> {
     // SAFETY: loads the system's OpenXR loader, which follows the OpenXR spec.
-    let entry = unsafe { xr::Entry::load(&()) }.map_err(|e| XrError::Loader(e.to_string()))?;
+    let entry = unsafe { xr::Entry::load(&()) }.map_err(XrError::Loader)?;
     let mut summary = RunSummary::default();
     let mut backoff_s = opts.retry_initial_s;
     let mut gaze_missing_logged = false;
@@ -285,7 +285,7 @@ impl Connection {
         for eye in Eye::BOTH {
             let (w, h) = app.image_size_px(eye);
             if w == 0 || h == 0 {
-                return Err(XrError::App(format!(
+                return Err(XrError::app_msg(format!(
                     "the {} camera image is {w}x{h} px",
                     eye.name()
                 )));
@@ -434,7 +434,7 @@ impl Connection {
             return self.end_projection(app, &info, time, raw_views, summary);
         }
         if quads[0].eye == quads[1].eye {
-            return Err(XrError::App("both quads are for the same eye".into()));
+            return Err(XrError::app_msg("both quads are for the same eye"));
         }
         let mut placed = Vec::with_capacity(2);
         let mut captured = Vec::new();

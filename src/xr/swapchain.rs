@@ -103,14 +103,14 @@ impl QuadSwapchain {
             QuadImage::Clear(c) => Some(*c),
             QuadImage::Image(img) => {
                 if img.width_px != self.width_px || img.height_px != self.height_px {
-                    return Err(XrError::App(format!(
+                    return Err(XrError::app_msg(format!(
                         "camera image is {}x{} px, its quad's swapchain {}x{} px",
                         img.width_px, img.height_px, self.width_px, self.height_px
                     )));
                 }
                 let expected = 4 * img.width_px as usize * img.height_px as usize;
                 if img.rgba.len() != expected {
-                    return Err(XrError::App(format!(
+                    return Err(XrError::app_msg(format!(
                         "camera image has {} bytes, {}x{} RGBA needs {expected}",
                         img.rgba.len(),
                         img.width_px,
@@ -122,13 +122,13 @@ impl QuadSwapchain {
             QuadImage::Texture(t) => {
                 let size = t.size();
                 if (size.width, size.height) != (self.width_px, self.height_px) {
-                    return Err(XrError::App(format!(
+                    return Err(XrError::app_msg(format!(
                         "camera texture is {}x{} px, its quad's swapchain {}x{} px",
                         size.width, size.height, self.width_px, self.height_px
                     )));
                 }
                 if t.format().remove_srgb_suffix() != self.format.remove_srgb_suffix() {
-                    return Err(XrError::App(format!(
+                    return Err(XrError::app_msg(format!(
                         "camera texture format {:?} does not copy into the swapchain's {:?}",
                         t.format(),
                         self.format
@@ -140,7 +140,7 @@ impl QuadSwapchain {
         let index = self.swapchain.acquire_image()? as usize;
         self.swapchain.wait_image(xr::Duration::INFINITE)?;
         let texture = self.textures.get(index).ok_or_else(|| {
-            XrError::Gpu(format!(
+            XrError::gpu_msg(format!(
                 "the runtime acquired image {index} of {}",
                 self.textures.len()
             ))
@@ -216,7 +216,7 @@ impl QuadSwapchain {
         };
         let mut img = crate::compositor::Readback::default()
             .read(&gpu.as_gpu(), texture, region)
-            .map_err(|e| XrError::Gpu(format!("swapchain read-back: {e}")))?;
+            .map_err(|e| XrError::gpu_msg(format!("swapchain read-back: {e}")))?;
         if matches!(
             self.format,
             wgpu::TextureFormat::Bgra8Unorm | wgpu::TextureFormat::Bgra8UnormSrgb
@@ -254,7 +254,7 @@ impl QuadSwapchain {
         self.swapchain.wait_image(xr::Duration::INFINITE)?;
         self.acquired = Some(index);
         self.textures.get(index).ok_or_else(|| {
-            XrError::Gpu(format!(
+            XrError::gpu_msg(format!(
                 "the runtime acquired image {index} of {}",
                 self.textures.len()
             ))
@@ -287,7 +287,7 @@ impl QuadSwapchain {
         let texture = self
             .acquired
             .and_then(|i| self.textures.get(i))
-            .ok_or_else(|| XrError::Gpu("no acquired swapchain image to read back".into()))?;
+            .ok_or_else(|| XrError::gpu_msg("no acquired swapchain image to read back"))?;
         let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
         self.read_back(gpu, texture, &view)
     }
