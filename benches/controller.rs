@@ -3,13 +3,13 @@
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use gazexr::config::Config;
-use gazexr::core::Controller;
+use gazexr_core::Controller;
 use std::hint::black_box;
 
 fn tick(c: &mut Criterion) {
     let config = Config::default();
     let mut controller = Controller::new(config.control_params(), config.rig());
-    let (gaze, measured) = gazexr::bench::tick_inputs();
+    let (gaze, measured) = gazexr::frontends::bench::tick_inputs();
     let mut t_s = 0.0;
     c.bench_function("controller tick", |b| {
         b.iter(|| {

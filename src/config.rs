@@ -11,7 +11,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use crate::core::{
+use gazexr_core::{
     CameraIntrinsics, ControlParams, DeadZoneParams, JointLimits, Stereo, StereoRig,
 };
 
@@ -514,5 +514,27 @@ impl RobotConfig {
         }
         positive("robot.stale_after_s", self.stale_after_s)?;
         positive("robot.gaze_stale_after_s", self.gaze_stale_after_s)
+    }
+}
+
+impl HeadsetConfig {
+    /// What the compositor needs of the headset to place its two views.
+    pub fn optics(&self) -> gazexr_render::compositor::HeadsetOptics {
+        let f = self.fov_deg;
+        gazexr_render::compositor::HeadsetOptics {
+            width_px: self.width_px,
+            height_px: self.height_px,
+            fov: gazexr_render::compositor::Fov::from_deg(f.left, f.right, f.up, f.down),
+            ipd_m: self.ipd_m,
+        }
+    }
+}
+
+impl From<LayerSpace> for gazexr_render::compositor::Space {
+    fn from(space: LayerSpace) -> Self {
+        match space {
+            LayerSpace::View => Self::View,
+            LayerSpace::Local => Self::Local,
+        }
     }
 }

@@ -1,27 +1,14 @@
-//! gazexr: move a humanoid robot's eyes by looking, inside a VR headset.
-//!
-//! See `DESIGN.md` (shared with the project) for frames, signs and equations.
+//! gazexr, the application: move a humanoid robot's eyes by looking, inside
+//! a VR headset. The layers below it are crates of their own:
+//! `gazexr-core` (the math), `gazexr-yarp` (the robot's middleware),
+//! `gazexr-render` (the GPU side), `gazexr-xr` (OpenXR), `gazexr-sync`
+//! (hand-offs between threads). This crate is the glue and the ends: the
+//! config, the robots, the gaze sources, the one control loop, the trace and
+//! the front-ends the `gazexr` binary runs. See `docs/design.md`.
 
-pub mod bench;
-pub mod compositor;
 pub mod config;
-pub mod control_loop;
-pub mod core;
+pub mod control;
+pub mod frontends;
 pub mod gaze;
-pub mod gaze_link;
-pub mod gpu;
-pub mod headset;
-pub mod hud;
-pub mod plot;
-pub mod preview;
-pub mod realtime;
-pub mod replay;
 pub mod robot;
-pub mod robot_end;
-pub mod scenario;
-pub mod sim;
-pub mod simcam;
-pub mod snapshot;
 pub mod trace;
-pub mod xr;
-pub mod yarp;

@@ -9,7 +9,7 @@ use std::io::{BufRead, Write};
 use glam::{DVec2, DVec3};
 use serde::{Deserialize, Serialize};
 
-use crate::core::{
+use gazexr_core::{
     DeadZoneState, GazeSample, JointAngles, JointVelocities, Ray, Stereo, TickOutput,
 };
 

@@ -5,7 +5,7 @@ use gazexr::config::{Config, PoseFrom};
 
 #[test]
 fn capture_posing_beats_latest_posing_by_far() {
-    let table = gazexr::bench::run(&Config::default(), 0).unwrap();
+    let table = gazexr::frontends::bench::run(&Config::default(), 0).unwrap();
     let capture = &table.world_lock[0];
     let latest = &table.world_lock[1];
     assert_eq!(capture.pose_from, PoseFrom::Capture);

@@ -2,9 +2,9 @@
 //! without a long encoder delay, and replay of a sim trace.
 
 use gazexr::config::Config;
-use gazexr::replay::replay;
-use gazexr::scenario::{Fixation, Scenario};
-use gazexr::sim::{self, excess_beyond_dead_zone_m, SimOutcome};
+use gazexr::frontends::replay::replay;
+use gazexr::frontends::sim::{self, excess_beyond_dead_zone_m, SimOutcome};
+use gazexr::gaze::scenario::{Fixation, Scenario};
 
 fn one_fixation(azimuth_deg: f64, elevation_deg: f64, duration_s: f64) -> Scenario {
     Scenario {
@@ -30,7 +30,7 @@ fn release_index(outcome: &SimOutcome) -> usize {
         .iter()
         .position(|r| {
             r.deadzone
-                .is_some_and(|d| d.left == gazexr::core::DeadZoneState::Move)
+                .is_some_and(|d| d.left == gazexr_core::DeadZoneState::Move)
         })
         .expect("the dead zone releases on a 15° fixation")
 }

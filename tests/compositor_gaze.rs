@@ -8,11 +8,11 @@ mod common;
 use common::*;
 use glam::{DAffine3, DVec2};
 
-use gazexr::compositor::{
+use gazexr_core::{Eye, JointAngles, Ray, Stereo};
+use gazexr_render::compositor::{
     camera_quads, headset_views, Compositor, Frame, Layout, OffscreenTarget, Space,
 };
-use gazexr::core::{Eye, JointAngles, Ray, Stereo};
-use gazexr::simcam::coordinate_pattern;
+use gazexr_render::sim_cameras::coordinate_pattern;
 
 /// The camera pixel coordinate a pattern colour encodes (see `coordinate_pattern`).
 fn decode(c: [u8; 3]) -> DVec2 {
@@ -31,7 +31,7 @@ fn gaze_ray_pixel_shows_the_camera_pixel_hit_px_names() {
     config.cameras.left.cx_px = Some(120.0);
     config.cameras.right.cy_px = Some(100.0);
     let rig = config.rig();
-    let views = headset_views(&config.headset);
+    let views = headset_views(&config.headset.optics());
     let mut compositor = Compositor::new(&gpu);
     let textures = Stereo::from_fn(|eye| {
         let cam = rig.cameras[eye];

@@ -8,12 +8,12 @@ mod common;
 use common::*;
 use glam::{DAffine3, DVec2};
 
-use gazexr::compositor::{
+use gazexr::config::Config;
+use gazexr_core::{Eye, JointAngles, Stereo};
+use gazexr_render::compositor::{
     camera_quads, headset_views, Compositor, Frame, Layout, OffscreenTarget, Space,
     DEFAULT_BACKGROUND,
 };
-use gazexr::config::Config;
-use gazexr::core::{Eye, JointAngles, Stereo};
 
 const LEFT_COLOR: [u8; 3] = [255, 0, 0];
 const RIGHT_COLOR: [u8; 3] = [0, 255, 0];
@@ -74,7 +74,7 @@ fn camera_quads_land_where_eq2_predicts() {
     ];
     for (name, config) in configs() {
         let rig = config.rig();
-        let views = headset_views(&config.headset);
+        let views = headset_views(&config.headset.optics());
         let mut compositor = Compositor::new(&gpu);
         let textures = Stereo::from_fn(|eye| {
             let cam = rig.cameras[eye];
@@ -164,14 +164,14 @@ fn side_by_side_layout_matches_per_eye() {
     };
     let config = small_config();
     let rig = config.rig();
-    let views = headset_views(&config.headset);
+    let views = headset_views(&config.headset.optics());
     let mut compositor = Compositor::new(&gpu);
     let textures = Stereo::from_fn(|eye| {
         let cam = rig.cameras[eye];
         let id = compositor
             .create_texture(cam.width_px, cam.height_px, "pattern")
             .unwrap();
-        let img = gazexr::simcam::coordinate_pattern(cam.width_px, cam.height_px);
+        let img = gazexr_render::sim_cameras::coordinate_pattern(cam.width_px, cam.height_px);
         compositor.update_texture(id, img.as_raw()).unwrap();
         id
     });

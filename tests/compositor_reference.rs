@@ -13,9 +13,9 @@ use std::path::PathBuf;
 use common::*;
 use image::{Rgba, RgbaImage};
 
-use gazexr::compositor::Layout;
-use gazexr::core::JointAngles;
-use gazexr::snapshot::SimViewer;
+use gazexr::frontends::snapshot::SimViewer;
+use gazexr_core::JointAngles;
+use gazexr_render::compositor::Layout;
 
 /// A pixel differs when a channel is off by more than this...
 const PIXEL_TOLERANCE: u8 = 40;

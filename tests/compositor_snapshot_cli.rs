@@ -6,7 +6,7 @@ mod common;
 use common::*;
 use serde_json::Value;
 
-use gazexr::core::{Eye, JointAngles};
+use gazexr_core::{Eye, JointAngles};
 
 #[test]
 fn snapshot_writes_pngs_and_layers_json() {

@@ -9,11 +9,11 @@ mod common;
 use common::*;
 use glam::DVec2;
 
-use gazexr::compositor::Layout;
 use gazexr::config::Config;
-use gazexr::core::{Eye, JointAngles, Stereo};
-use gazexr::simcam::{WorldMarker, MARKERS};
-use gazexr::snapshot::SimViewer;
+use gazexr::frontends::snapshot::SimViewer;
+use gazexr_core::{Eye, JointAngles, Stereo};
+use gazexr_render::compositor::Layout;
+use gazexr_render::sim_cameras::{WorldMarker, MARKERS};
 
 fn marker(label: &str) -> WorldMarker {
     *MARKERS.iter().find(|m| m.label == label).unwrap()
@@ -26,7 +26,7 @@ fn find(img: &image::RgbaImage, m: &WorldMarker) -> Option<DVec2> {
         .map(|(c, _)| c)
 }
 
-fn viewer(gpu: &gazexr::gpu::Gpu, config: &Config) -> SimViewer {
+fn viewer(gpu: &gazexr_render::gpu::Gpu, config: &Config) -> SimViewer {
     SimViewer::with_gpu(gpu, config, Layout::PerEye, 2048).unwrap()
 }
 

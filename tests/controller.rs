@@ -3,8 +3,8 @@
 mod common;
 use common::assert_close;
 use gazexr::config::Config;
-use gazexr::core::saturation::saturate_deg_s;
-use gazexr::core::{Controller, DeadZoneState, JointAngles, JointVelocities, Ray, Stereo};
+use gazexr_core::saturation::saturate_deg_s;
+use gazexr_core::{Controller, DeadZoneState, JointAngles, JointVelocities, Ray, Stereo};
 use glam::DVec3;
 use proptest::prelude::*;
 
@@ -18,7 +18,7 @@ fn released_controller() -> (Config, Controller) {
 
 /// A ray from the fictitious camera's centre that hits the straight-ahead
 /// quad of that eye at (x, y) on it.
-fn ray_to(config: &Config, eye: gazexr::core::Eye, x: f64, y: f64) -> Ray {
+fn ray_to(config: &Config, eye: gazexr_core::Eye, x: f64, y: f64) -> Ray {
     let rig = config.rig();
     let origin = rig.eye_position(eye);
     Ray::new(origin, DVec3::new(x, y, config.display.quad_depth_m))
@@ -27,7 +27,7 @@ fn ray_to(config: &Config, eye: gazexr::core::Eye, x: f64, y: f64) -> Ray {
 #[test]
 fn velocity_law_by_hand() {
     let (config, mut controller) = released_controller();
-    use gazexr::core::Eye::{Left, Right};
+    use gazexr_core::Eye::{Left, Right};
     // Left hit (0.30, 0.40): ‖p‖ = 0.5, p̄ = (1 − 0.02/0.5)·p = 0.96·p = (0.288, 0.384).
     // Right hit (0.0, −0.25): p̄ = (1 − 0.08)·p = (0, −0.23).
     let gaze = Stereo::new(

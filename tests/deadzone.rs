@@ -1,8 +1,8 @@
 //! The dead zone's hysteresis, release time and hold-over through blinks.
 
 use gazexr::config::Config;
-use gazexr::core::deadzone::apply;
-use gazexr::core::{Controller, DeadZone, DeadZoneParams, DeadZoneState, JointAngles, Ray, Stereo};
+use gazexr_core::deadzone::apply;
+use gazexr_core::{Controller, DeadZone, DeadZoneParams, DeadZoneState, JointAngles, Ray, Stereo};
 use glam::{DVec2, DVec3};
 
 const PERIOD_S: f64 = 0.01;
@@ -117,7 +117,7 @@ fn moving_controller() -> (Controller, Stereo<Option<Ray>>) {
         controller.tick(i as f64 * PERIOD_S, &gaze, &measured);
     }
     assert_eq!(
-        controller.deadzone(gazexr::core::Eye::Left).state(),
+        controller.deadzone(gazexr_core::Eye::Left).state(),
         DeadZoneState::Move
     );
     (controller, gaze)
@@ -158,7 +158,7 @@ fn a_blink_longer_than_the_gaze_timeout_stops_the_eyes() {
     assert!((stopped_at - 0.86).abs() < 1e-9, "stopped at {stopped_at}");
     // State kept: still MOVE, so a returning gaze moves at once.
     assert_eq!(
-        controller.deadzone(gazexr::core::Eye::Right).state(),
+        controller.deadzone(gazexr_core::Eye::Right).state(),
         DeadZoneState::Move
     );
 }

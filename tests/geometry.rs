@@ -3,8 +3,8 @@
 mod common;
 use common::assert_close;
 use gazexr::config::Config;
-use gazexr::core::geometry::{eye_rotation, intersect};
-use gazexr::core::{CameraIntrinsics, Eye, JointAngles, Ray};
+use gazexr_core::geometry::{eye_rotation, intersect};
+use gazexr_core::{CameraIntrinsics, Eye, JointAngles, Ray};
 use glam::{DAffine3, DMat3, DVec2, DVec3};
 use proptest::prelude::*;
 

@@ -668,11 +668,11 @@ fn projection_layer_on_monado() {
         };
         let release = img
             .pixels()
-            .filter(|p| near(p, gazexr::hud::pixels::RELEASE_RGB))
+            .filter(|p| near(p, gazexr_render::hud::pixels::RELEASE_RGB))
             .count();
         let deadzone = img
             .pixels()
-            .filter(|p| near(p, gazexr::hud::pixels::DEADZONE_RGB))
+            .filter(|p| near(p, gazexr_render::hud::pixels::DEADZONE_RGB))
             .count();
         let colours: std::collections::HashSet<[u8; 4]> = img.pixels().map(|p| p.0).collect();
         eprintln!(

@@ -1,7 +1,7 @@
 //! The encoder history: interpolation, clamping at its ends, and stamps
 //! that come out of order or twice.
 
-use gazexr::core::{EncoderHistory, JointAngles, Lookup};
+use gazexr_core::{EncoderHistory, JointAngles, Lookup};
 
 fn a(v: f64) -> JointAngles {
     JointAngles::new(v, -2.0 * v, 0.5 * v)

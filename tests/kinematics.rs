@@ -2,7 +2,7 @@
 
 mod common;
 use common::assert_close;
-use gazexr::core::{EyeAngles, JointAngles, Stereo};
+use gazexr_core::{EyeAngles, JointAngles, Stereo};
 use proptest::prelude::*;
 
 #[test]

@@ -11,8 +11,8 @@ use std::process::{Child, Command, Stdio};
 use std::thread::sleep;
 use std::time::{Duration, Instant};
 
-use gazexr::hud::pixels::{DEADZONE_RGB, RELEASE_RGB};
 use gazexr::trace::{read_trace, TraceRecord};
+use gazexr_render::hud::pixels::{DEADZONE_RGB, RELEASE_RGB};
 
 const BIN: &str = env!("CARGO_BIN_EXE_gazexr");
 /// Views of the test config (the window is 2·W × H).

@@ -3,11 +3,11 @@
 //! encoders they swim by velocity × age of the frame.
 
 use gazexr::config::{Config, PoseFrom};
-use gazexr::control_loop::FramePoser;
-use gazexr::core::{Eye, JointAngles, JointVelocities};
+use gazexr::control::FramePoser;
+use gazexr::frontends::sim::{world_lock_errors_deg, world_lock_markers};
 use gazexr::robot::sim::SimHead;
 use gazexr::robot::Robot;
-use gazexr::sim::{world_lock_errors_deg, world_lock_markers};
+use gazexr_core::{Eye, JointAngles, JointVelocities};
 
 /// Sweeps version at full speed (from −25° for 2 s) and measures, on every
 /// 90 Hz display frame after the sweep is under way, each visible marker's error and the

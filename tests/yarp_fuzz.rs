@@ -9,11 +9,11 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::io::Cursor;
 
-use gazexr::core::{Ray, Stereo};
-use gazexr::gaze_link::GazeMessage;
-use gazexr::yarp::bottle::{self, Value};
-use gazexr::yarp::image::{self, PixelFormat};
-use gazexr::yarp::{controlboard, envelope::Stamp, mjpeg, name, wire, Limits};
+use gazexr::gaze::link::GazeMessage;
+use gazexr_core::{Ray, Stereo};
+use gazexr_yarp::bottle::{self, Value};
+use gazexr_yarp::image::{self, PixelFormat};
+use gazexr_yarp::{controlboard, envelope::Stamp, mjpeg, name, wire, Limits};
 use glam::DVec3;
 use proptest::prelude::*;
 

@@ -15,9 +15,9 @@ use std::process::{Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use gazexr::yarp::camera::{CameraClient, Frame, Transport};
-use gazexr::yarp::controlboard::{ControlBoardClient, ControlBoardConfig, EyeLink, LinkState};
-use gazexr::yarp::name::NameServer;
+use gazexr_yarp::camera::{CameraClient, Frame, Transport};
+use gazexr_yarp::controlboard::{ControlBoardClient, ControlBoardConfig, EyeLink, LinkState};
+use gazexr_yarp::name::NameServer;
 use yarp_common::*;
 
 /// The tests share one YARP network; one of them restarts the head.
@@ -180,7 +180,7 @@ fn raw_images_arrive_with_true_size_content_and_stamps() {
         Transport::Tcp,
         3,
     );
-    let now = gazexr::gaze_link::unix_now_s();
+    let now = gazexr::gaze::link::unix_now_s();
     let mut last_seq = None;
     for f in &frames {
         let (w, h) = (f.image.width_px, f.image.height_px);
@@ -223,7 +223,7 @@ fn mjpeg_images_arrive_decoded_with_stamps() {
         Transport::Mjpeg,
         2,
     );
-    let now = gazexr::gaze_link::unix_now_s();
+    let now = gazexr::gaze::link::unix_now_s();
     for f in &frames {
         // The stamp travels in the JPEG's comment segment.
         let t = f
@@ -400,9 +400,9 @@ fn a_restarted_head_is_noticed_and_rejoined() {
 #[test]
 fn the_robot_trait_drives_the_fake_head_and_delivers_frames() {
     use gazexr::config::Config;
-    use gazexr::core::{Eye, JointVelocities};
     use gazexr::robot::yarp::{YarpRobot, YarpRobotParams};
     use gazexr::robot::Robot;
+    use gazexr_core::{Eye, JointVelocities};
 
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
     let Some(_ns) = network() else { return };
@@ -521,9 +521,9 @@ fn encoders_come_only_from_the_heads_own_state_port() {
 
 #[test]
 fn an_input_port_takes_yarp_write_and_drops_a_malformed_sender() {
-    use gazexr::yarp::bottle::{self, Value};
-    use gazexr::yarp::port::InputPort;
-    use gazexr::yarp::{wire, Limits};
+    use gazexr_yarp::bottle::{self, Value};
+    use gazexr_yarp::port::InputPort;
+    use gazexr_yarp::{wire, Limits};
     use std::io::Read;
     use std::net::TcpStream;
 
@@ -623,9 +623,9 @@ impl Drop for Grabber {
 #[test]
 fn a_side_by_side_stereo_port_is_split_into_the_two_eyes() {
     use gazexr::config::Config;
-    use gazexr::core::Eye;
     use gazexr::robot::yarp::{YarpRobot, YarpRobotParams, YarpRole};
     use gazexr::robot::Robot;
+    use gazexr_core::Eye;
 
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
     let Some(ns) = network() else { return };

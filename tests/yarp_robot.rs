@@ -17,8 +17,8 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use gazexr::core::{Ray, Stereo};
-use gazexr::gaze_link::{unix_now_s, GazeSender};
+use gazexr::gaze::link::{unix_now_s, GazeSender};
+use gazexr_core::{Ray, Stereo};
 use glam::DVec3;
 use serde_json::Value;
 use yarp_common::*;

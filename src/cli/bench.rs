@@ -4,8 +4,8 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Args, Subcommand};
-use gazexr::compositor::bench::{bench_compositor, BenchParams};
-use gazexr::gpu::Gpu;
+use gazexr::frontends::bench::compositor::{bench_compositor, BenchParams};
+use gazexr_render::gpu::Gpu;
 
 /// Measure gazexr in one process: world-lock under capture vs latest posing
 /// (100 ms video delay), the controller tick, the compositor frame vs a bare
@@ -42,7 +42,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
         }
         None => {
             eprintln!("running the saccade scenario twice, the controller and the compositor...");
-            let table = gazexr::bench::run(&config, args.frames)?;
+            let table = gazexr::frontends::bench::run(&config, args.frames)?;
             println!("{table}");
             if let Some(path) = &args.json {
                 super::prepare_output(path)?;

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context};
-use gazexr::headset::{FallbackGaze, HeadsetOptions};
+use gazexr::frontends::headset::{FallbackGaze, HeadsetOptions};
 
 /// Show the robot's two camera images in an OpenXR headset and move its eyes by looking.
 ///
@@ -68,18 +68,18 @@ fn parse_gaze(spec: &str) -> anyhow::Result<FallbackGaze> {
 pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
     let config = super::load_config(args.config.as_deref())?;
     let layers = match args.layers.as_str() {
-        "quad" => gazexr::xr::LayerKind::Quads,
-        "projection" => gazexr::xr::LayerKind::Projection,
+        "quad" => gazexr_xr::LayerKind::Quads,
+        "projection" => gazexr_xr::LayerKind::Projection,
         other => bail!("--layers {other:?}: expected quad or projection"),
     };
-    if args.hud && layers != gazexr::xr::LayerKind::Projection {
+    if args.hud && layers != gazexr_xr::LayerKind::Projection {
         bail!("--hud needs --layers projection (quad layers are composited by the runtime)");
     }
     let fallback = parse_gaze(&args.gaze)?;
     let trace = super::open_output(&args.trace)?;
     let frame_log = super::open_output(&args.frame_log)?;
     let ends = super::open_robot(&config, args.robot, args.controller)?;
-    let stop = gazexr::xr::StopFlag::new();
+    let stop = gazexr_xr::StopFlag::new();
     stop.install_signal_handler()?;
     let save_quads = match &args.save_quads {
         None => None,
@@ -100,7 +100,7 @@ pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
         layers,
         hud: args.hud,
     };
-    let summary = gazexr::headset::run_headset(
+    let summary = gazexr::frontends::headset::run_headset(
         &config,
         ends.robot,
         opts,

@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use gazexr::config::{Config, ConfigError};
-use gazexr::scenario::{Scenario, ScenarioError};
+use gazexr::gaze::scenario::{Scenario, ScenarioError};
 use gazexr::trace::{TraceError, TraceRecord};
 
 /// 2 for bad input a user can fix, 1 otherwise.
@@ -109,7 +109,7 @@ pub enum ControllerArg {
 /// is elsewhere.
 pub struct RobotEnds {
     pub robot: Box<dyn gazexr::robot::Robot>,
-    pub gaze_sender: Option<gazexr::gaze_link::GazeSender>,
+    pub gaze_sender: Option<gazexr::gaze::link::GazeSender>,
 }
 
 /// Opens the robot for a viewer (`--robot`, default `robot.kind`); the real
@@ -133,7 +133,7 @@ pub fn open_robot(
         (RobotArg::Sim, ControllerArg::Here | ControllerArg::Auto) => Ok(RobotEnds {
             robot: Box::new(gazexr::robot::sim::SimHead::new(
                 &config.sim,
-                gazexr::core::JointAngles::default(),
+                gazexr_core::JointAngles::default(),
             )),
             gaze_sender: None,
         }),
@@ -178,7 +178,7 @@ pub fn open_robot(
             let params = YarpRobotParams::for_role(config, role)?;
             let gaze_sender = (role == YarpRole::Viewer).then(|| {
                 let from = format!("{}/gaze:o", params.local_prefix);
-                gazexr::gaze_link::GazeSender::new(ns.clone(), gaze_port, &from)
+                gazexr::gaze::link::GazeSender::new(ns.clone(), gaze_port, &from)
             });
             let robot = YarpRobot::connect(&params).context("joining the robot's YARP network")?;
             log::info!(

@@ -1,9 +1,9 @@
 //! `gazexr preview`: arguments and messages; the window is the library's
-//! (`gazexr::preview`).
+//! (`gazexr::frontends::preview`).
 
 use std::path::PathBuf;
 
-use gazexr::preview::PreviewOptions;
+use gazexr::frontends::preview::PreviewOptions;
 
 /// Open a desktop window in which the mouse is the operator's gaze.
 ///
@@ -59,15 +59,15 @@ pub fn run(args: PreviewArgs) -> anyhow::Result<()> {
         trace: args.trace.clone(),
         exit_after_s: args.exit_after_s,
         screenshot: args.screenshot.clone(),
-        stop: gazexr::realtime::StopFlag::new(),
+        stop: gazexr::control::realtime::StopFlag::new(),
     };
     options.stop.install_signal_handler()?;
     let ends = super::open_robot(&config, args.robot, args.controller)?;
-    let end = gazexr::preview::RobotEnd {
+    let end = gazexr::frontends::preview::RobotEnd {
         robot: ends.robot,
         gaze_sender: ends.gaze_sender,
     };
-    gazexr::preview::run(&config, options, end)?;
+    gazexr::frontends::preview::run(&config, options, end)?;
     if let Some(path) = &args.trace {
         println!("trace: {}", path.display());
     }

@@ -37,7 +37,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
         gazexr::trace::read_trace(BufReader::new(file))
     }
     .with_context(|| format!("bad trace {}", args.input.display()))?;
-    let completed = gazexr::replay::replay(&config, &records);
+    let completed = gazexr::frontends::replay::replay(&config, &records);
     match &args.out {
         Some(path) => {
             super::prepare_output(path)?;

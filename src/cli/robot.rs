@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use gazexr::robot_end::{RobotEndOptions, RobotGaze};
+use gazexr::frontends::robot_end::{RobotEndOptions, RobotGaze};
 
 /// Run the gaze controller next to the robot, over YARP, for long links.
 ///
@@ -55,13 +55,13 @@ pub fn run(args: RobotArgs) -> anyhow::Result<()> {
         super::GazeSpec::Replay(r) => RobotGaze::Replay(r),
     };
     let trace = super::open_output(&args.trace)?;
-    let stop = gazexr::realtime::StopFlag::new();
+    let stop = gazexr::control::realtime::StopFlag::new();
     stop.install_signal_handler()?;
     let opts = RobotEndOptions {
         exit_after_s: args.exit_after_s,
         status_every_s: (!args.quiet).then_some(1.0),
     };
-    let summary = gazexr::robot_end::run(&config, gaze, &opts, trace, &stop)?;
+    let summary = gazexr::frontends::robot_end::run(&config, gaze, &opts, trace, &stop)?;
     eprintln!(
         "gazexr robot: {:.1} s, {} ticks ({} skipped), {} commanded, head link up {} time(s)",
         summary.duration_s,

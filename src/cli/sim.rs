@@ -6,8 +6,8 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use gazexr::config::{Config, PoseFrom};
-use gazexr::scenario::Scenario;
-use gazexr::sim::SimOutcome;
+use gazexr::frontends::sim::SimOutcome;
+use gazexr::gaze::scenario::Scenario;
 
 /// Run the closed loop on the simulated robot head with a simulated operator.
 ///
@@ -53,7 +53,7 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         None => Scenario::builtin_saccades(),
     };
     let outcome = match &args.frames {
-        None => gazexr::sim::run(&config, &scenario, &mut |_| {})?,
+        None => gazexr::frontends::sim::run(&config, &scenario, &mut |_| {})?,
         Some(dir) => run_with_frames(&config, &scenario, dir, args.every)?,
     };
     print_summary(&config, &outcome);
@@ -78,8 +78,14 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
             PoseFrom::Capture => PoseFrom::Latest,
             PoseFrom::Latest => PoseFrom::Capture,
         };
-        let other_outcome = gazexr::sim::run(&other, &scenario, &mut |_| {})?;
-        gazexr::plot::plot_sim(path, &config, &scenario, &outcome, Some(&other_outcome))?;
+        let other_outcome = gazexr::frontends::sim::run(&other, &scenario, &mut |_| {})?;
+        gazexr::frontends::plot::plot_sim(
+            path,
+            &config,
+            &scenario,
+            &outcome,
+            Some(&other_outcome),
+        )?;
         println!("plot: {}", path.display());
     }
     Ok(())
@@ -92,15 +98,15 @@ fn run_with_frames(
     dir: &std::path::Path,
     every: u32,
 ) -> anyhow::Result<SimOutcome> {
-    use gazexr::compositor::target::Layout;
+    use gazexr_render::compositor::target::Layout;
     std::fs::create_dir_all(dir)
         .with_context(|| format!("cannot create folder {}", dir.display()))?;
-    let mut viewer = gazexr::snapshot::SimViewer::new(config, Layout::SideBySide)?;
+    let mut viewer = gazexr::frontends::snapshot::SimViewer::new(config, Layout::SideBySide)?;
     let period_s = config.control.period_s;
     let mut next_tick = 0u64;
     let mut written = 0usize;
     let mut failure: Option<anyhow::Error> = None;
-    let outcome = gazexr::sim::run(config, scenario, &mut |event| {
+    let outcome = gazexr::frontends::sim::run(config, scenario, &mut |event| {
         if failure.is_some() || event.t_s + 1e-9 < next_tick as f64 * period_s {
             return;
         }
@@ -109,8 +115,8 @@ fn run_with_frames(
         };
         next_tick = (event.t_s / period_s).floor() as u64 + u64::from(every);
         let content =
-            gazexr::core::Stereo::new(left.content.to_eye_angles(), right.content.to_eye_angles());
-        let pose = gazexr::core::Stereo::new(left.pose.to_eye_angles(), right.pose.to_eye_angles());
+            gazexr_core::Stereo::new(left.content.to_eye_angles(), right.content.to_eye_angles());
+        let pose = gazexr_core::Stereo::new(left.pose.to_eye_angles(), right.pose.to_eye_angles());
         let path = dir.join(format!("frame-{written:05}.png"));
         let result = viewer
             .capture(&content)
@@ -182,7 +188,7 @@ fn print_summary(config: &Config, outcome: &SimOutcome) {
         w.rms_deg,
         w.max_deg,
         100.0 * w.share_above_threshold,
-        gazexr::sim::WORLD_LOCK_THRESHOLD_DEG
+        gazexr::frontends::sim::WORLD_LOCK_THRESHOLD_DEG
     );
     println!("(release_s: from the fixation's start to the dead zone's release; settled_s: until the gaze hit's distance beyond the dead-zone circle has shrunk by 95 %; error: camera axis to target at the fixation's end)");
 }

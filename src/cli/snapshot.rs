@@ -1,4 +1,4 @@
-//! `gazexr snapshot`: a thin command-line edge over [`gazexr::snapshot`].
+//! `gazexr snapshot`: a thin command-line edge over [`gazexr::frontends::snapshot`].
 
 use std::path::PathBuf;
 
@@ -6,7 +6,7 @@ use anyhow::Context;
 use clap::Args;
 
 use gazexr::config::Config;
-use gazexr::core::JointAngles;
+use gazexr_core::JointAngles;
 
 /// Render the simulated cameras at given joint angles and composite both
 /// eye views headless: writes left.png, right.png (eye views),
@@ -26,7 +26,7 @@ pub struct SnapshotArgs {
 
 pub fn run_snapshot(args: SnapshotArgs) -> anyhow::Result<()> {
     let config = Config::load(args.config.as_deref())?;
-    let files = gazexr::snapshot::write_snapshot(&config, &args.joints, &args.out)
+    let files = gazexr::frontends::snapshot::write_snapshot(&config, &args.joints, &args.out)
         .with_context(|| format!("snapshot into {}", args.out.display()))?;
     eprintln!("gazexr snapshot: rendered on {}", files.adapter);
     for path in files.paths {

@@ -7,7 +7,7 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-pub use crate::core::{Eye, JointAngles, JointLimits, JointVelocities};
+pub use gazexr_core::{Eye, JointAngles, JointLimits, JointVelocities};
 
 pub mod sim;
 pub mod threaded;

@@ -10,7 +10,7 @@
 use std::collections::VecDeque;
 
 use crate::config::SimConfig;
-use crate::core::{EncoderHistory, Eye, JointAngles, JointLimits, JointVelocities};
+use gazexr_core::{EncoderHistory, Eye, JointAngles, JointLimits, JointVelocities};
 
 use super::{CameraFrame, EncoderReading, Robot, RobotError};
 

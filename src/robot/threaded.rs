@@ -262,8 +262,8 @@ impl Drop for ThreadedRobot {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::core::JointAngles;
     use crate::robot::Eye;
+    use gazexr_core::JointAngles;
 
     /// A robot whose every call is slow, like a reconnection over a long link.
     struct Slow {

@@ -1,4 +1,4 @@
-//! The real robot over YARP: [`Robot`] on top of `crate::yarp`'s eye link
+//! The real robot over YARP: [`Robot`] on top of `gazexr_yarp`'s eye link
 //! (controlboard) and camera clients.
 //!
 //! Clocks: the robot stamps encoders and frames on its own clock; the
@@ -16,11 +16,11 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::config::{Config, ImageTransport, RobotConfig};
-use crate::core::{Eye, JointAngles, JointLimits, JointVelocities};
-use crate::yarp::camera::{split_side_by_side, CameraClient, Frame, Transport};
-use crate::yarp::controlboard::{ControlBoardConfig, EyeLink, LinkState, EYE_JOINTS};
-use crate::yarp::name::NameServer;
-use crate::yarp::YarpError;
+use gazexr_core::{Eye, JointAngles, JointLimits, JointVelocities};
+use gazexr_yarp::camera::{split_side_by_side, CameraClient, Frame, Transport};
+use gazexr_yarp::controlboard::{ControlBoardConfig, EyeLink, LinkState, EYE_JOINTS};
+use gazexr_yarp::name::NameServer;
+use gazexr_yarp::YarpError;
 
 use super::{CameraFrame, EncoderReading, Robot, RobotError};
 

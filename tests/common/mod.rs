@@ -5,9 +5,9 @@
 use glam::{DVec2, DVec3};
 use image::RgbaImage;
 
-use gazexr::compositor::View;
 use gazexr::config::Config;
-use gazexr::gpu::Gpu;
+use gazexr_render::compositor::View;
+use gazexr_render::gpu::Gpu;
 
 /// The GPU, or `None` with a printed skip. In CI (env `CI` set) a missing
 /// adapter fails the test instead: a skipped GPU test is a failed one there.

@@ -5,7 +5,7 @@
 use std::io::Write;
 use std::process::{Command, Stdio};
 
-use gazexr::yarp::name::NameServer;
+use gazexr_yarp::name::NameServer;
 
 /// The name server, or `None` (after saying why) when no YARP network was
 /// started for the tests.

@@ -1,0 +1,278 @@
+//! The heads-up display's pixels, drawn on the CPU into RGBA images:
+//! per eye an overlay the size of that eye's camera quad (dead-zone
+//! circle, release circle, the current hit point), and a text panel
+//! (states, joints, commands, rates, frame age, key legend).
+//!
+//! Pure pixels: no GPU, no window; the caller uploads the images.
+
+use ab_glyph::{Font, FontRef, PxScale, ScaleFont};
+use glam::DVec2;
+use image::{Rgba, RgbaImage};
+
+use gazexr_core::{CameraIntrinsics, DeadZoneState};
+
+/// Colour of the dead-zone circle (not used by the simulated world).
+pub const DEADZONE_RGB: [u8; 3] = [96, 255, 160];
+/// Colour of the release circle.
+pub const RELEASE_RGB: [u8; 3] = [255, 96, 192];
+/// Line width of the circles on the quad.
+pub const RING_WIDTH_M: f64 = 0.008;
+/// Radius of the hit-point disc.
+pub const HIT_RADIUS_M: f64 = 0.012;
+
+/// One eye's dead-zone state as the HUD shows it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum EyeHudState {
+    Hold,
+    /// In HOLD with the release timer running: seconds left.
+    Arming(f64),
+    Move,
+    /// No valid hit this tick.
+    NoHit,
+}
+
+impl EyeHudState {
+    pub fn new(state: DeadZoneState, remaining_s: Option<f64>, has_hit: bool) -> Self {
+        match (state, remaining_s, has_hit) {
+            (_, _, false) => Self::NoHit,
+            (DeadZoneState::Move, _, _) => Self::Move,
+            (DeadZoneState::Hold, Some(r), _) => Self::Arming(r),
+            (DeadZoneState::Hold, None, _) => Self::Hold,
+        }
+    }
+
+    pub fn label(&self) -> String {
+        match self {
+            Self::Hold => "HOLD".into(),
+            Self::Arming(r) => format!("ARMING {r:.2} s"),
+            Self::Move => "MOVE".into(),
+            Self::NoHit => "no hit".into(),
+        }
+    }
+
+    fn hit_rgb(&self) -> [u8; 3] {
+        match self {
+            Self::Hold | Self::NoHit => [255, 255, 255],
+            Self::Arming(_) => [255, 220, 0],
+            Self::Move => [0, 200, 255],
+        }
+    }
+}
+
+/// The circles of one eye's quad, drawn once; the hit point is added per frame.
+#[derive(Debug, Clone)]
+pub struct QuadOverlay {
+    base: RgbaImage,
+    intrinsics: CameraIntrinsics,
+    depth_m: f64,
+}
+
+impl QuadOverlay {
+    /// An overlay `width_px` wide (height from the camera's aspect) for a
+    /// quad of `intrinsics` at `depth_m`, with circles of `deadzone_m` and
+    /// `release_m` radius around the principal point.
+    pub fn new(
+        intrinsics: CameraIntrinsics,
+        depth_m: f64,
+        width_px: u32,
+        deadzone_m: f64,
+        release_m: f64,
+    ) -> Self {
+        let width_px = width_px.max(8);
+        let height_px = ((width_px as f64 * intrinsics.height_px as f64
+            / intrinsics.width_px.max(1) as f64)
+            .round() as u32)
+            .max(8);
+        let mut base = RgbaImage::new(width_px, height_px);
+        for (x, y, px) in base.enumerate_pixels_mut() {
+            let p = texel_hit(&intrinsics, depth_m, width_px, height_px, x, y);
+            let r = p.length();
+            for (radius, rgb) in [(deadzone_m, DEADZONE_RGB), (release_m, RELEASE_RGB)] {
+                if (r - radius).abs() <= RING_WIDTH_M / 2.0 {
+                    *px = Rgba([rgb[0], rgb[1], rgb[2], 255]);
+                }
+            }
+        }
+        Self {
+            base,
+            intrinsics,
+            depth_m,
+        }
+    }
+
+    pub fn size_px(&self) -> (u32, u32) {
+        self.base.dimensions()
+    }
+
+    /// The circles and, when given, the hit point `hit_m` (image frame of
+    /// the quad) coloured by `state`.
+    pub fn draw(&self, hit_m: Option<DVec2>, state: EyeHudState) -> RgbaImage {
+        let mut img = self.base.clone();
+        let Some(hit) = hit_m.filter(|h| h.is_finite()) else {
+            return img;
+        };
+        let (w, h) = img.dimensions();
+        let rgb = state.hit_rgb();
+        // Only the texels near the hit.
+        let centre = self.intrinsics.hit_to_pixel(hit, self.depth_m);
+        let sx = w as f64 / self.intrinsics.width_px as f64;
+        let sy = h as f64 / self.intrinsics.height_px as f64;
+        let reach = (HIT_RADIUS_M * 1.5 * self.intrinsics.fx_px / self.depth_m.abs() * sx).ceil();
+        let (cx, cy) = (centre.x * sx, centre.y * sy);
+        let x0 = (cx - reach).max(0.0) as u32;
+        let y0 = (cy - reach).max(0.0) as u32;
+        let x1 = ((cx + reach).max(0.0) as u32).min(w);
+        let y1 = ((cy + reach).max(0.0) as u32).min(h);
+        for y in y0..y1 {
+            for x in x0..x1 {
+                let p = texel_hit(&self.intrinsics, self.depth_m, w, h, x, y);
+                let d = (p - hit).length();
+                if d <= HIT_RADIUS_M {
+                    let edge = d > HIT_RADIUS_M - RING_WIDTH_M / 2.0;
+                    let c = if edge { [0, 0, 0] } else { rgb };
+                    img.put_pixel(x, y, Rgba([c[0], c[1], c[2], 255]));
+                }
+            }
+        }
+        img
+    }
+}
+
+/// The quad point (image frame, metres) at the centre of overlay texel (x, y).
+fn texel_hit(
+    intrinsics: &CameraIntrinsics,
+    depth_m: f64,
+    width_px: u32,
+    height_px: u32,
+    x: u32,
+    y: u32,
+) -> DVec2 {
+    let pixel = DVec2::new(
+        (x as f64 + 0.5) / width_px as f64 * intrinsics.width_px as f64,
+        (y as f64 + 0.5) / height_px as f64 * intrinsics.height_px as f64,
+    );
+    intrinsics.pixel_to_hit(pixel, depth_m)
+}
+
+/// Lines of text on a dark, half-transparent panel.
+pub struct TextPanel {
+    font: Option<FontRef<'static>>,
+    width_px: u32,
+    height_px: u32,
+}
+
+impl TextPanel {
+    pub fn new(width_px: u32, height_px: u32) -> Self {
+        Self {
+            font: FontRef::try_from_slice(dejavu::sans_mono::regular()).ok(),
+            width_px,
+            height_px,
+        }
+    }
+
+    pub fn size_px(&self) -> (u32, u32) {
+        (self.width_px, self.height_px)
+    }
+
+    /// `lines` top to bottom, each `(text, rgb)`, sized to fit.
+    pub fn draw(&self, lines: &[(String, [u8; 3])]) -> RgbaImage {
+        let mut img = RgbaImage::from_pixel(self.width_px, self.height_px, Rgba([0, 0, 0, 170]));
+        let Some(font) = &self.font else {
+            return img;
+        };
+        let n = lines.len().max(1) as f32;
+        let line_px = (self.height_px as f32 - 8.0) / n;
+        // DejaVu Sans Mono advances 0.602 em per character.
+        let max_chars = lines
+            .iter()
+            .map(|(t, _)| t.chars().count())
+            .max()
+            .unwrap_or(1)
+            .max(1);
+        let size_px =
+            (line_px * 0.85).min((self.width_px as f32 - 12.0) / (0.61 * max_chars as f32));
+        let scaled = font.as_scaled(PxScale::from(size_px));
+        for (i, (text, rgb)) in lines.iter().enumerate() {
+            let mut caret = 6.0f32;
+            let baseline = 4.0 + i as f32 * line_px + scaled.ascent();
+            for ch in text.chars() {
+                let id = scaled.glyph_id(ch);
+                let glyph = id.with_scale_and_position(
+                    PxScale::from(size_px),
+                    ab_glyph::point(caret, baseline),
+                );
+                caret += scaled.h_advance(id);
+                let Some(outline) = font.outline_glyph(glyph) else {
+                    continue;
+                };
+                let bounds = outline.px_bounds();
+                outline.draw(|gx, gy, coverage| {
+                    let x = bounds.min.x as i64 + gx as i64;
+                    let y = bounds.min.y as i64 + gy as i64;
+                    if x < 0 || y < 0 || x >= self.width_px as i64 || y >= self.height_px as i64 {
+                        return;
+                    }
+                    let px = img.get_pixel_mut(x as u32, y as u32);
+                    let c = coverage.clamp(0.0, 1.0);
+                    for (channel, &value) in px.0.iter_mut().zip(rgb.iter()) {
+                        *channel = (*channel as f32 * (1.0 - c) + value as f32 * c) as u8;
+                    }
+                    px.0[3] = (px.0[3] as f32 * (1.0 - c) + 255.0 * c) as u8;
+                });
+            }
+        }
+        img
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rings_sit_at_their_radii() {
+        let cam = CameraIntrinsics::centred(1024, 768, 726.4, 728.7);
+        let overlay = QuadOverlay::new(cam, -0.8, 512, 0.02, 0.12);
+        let img = overlay.draw(None, EyeHudState::Hold);
+        let (w, h) = img.dimensions();
+        let mut on_ring = 0;
+        for (x, y, px) in img.enumerate_pixels() {
+            if px.0[3] == 0 {
+                continue;
+            }
+            let r = texel_hit(&cam, -0.8, w, h, x, y).length();
+            assert!(
+                (r - 0.02).abs() <= RING_WIDTH_M / 2.0 || (r - 0.12).abs() <= RING_WIDTH_M / 2.0,
+                "texel ({x}, {y}) at {r} m is drawn"
+            );
+            on_ring += 1;
+        }
+        // The release ring's area: 2π r w over the texel area.
+        let texel_m = cam.quad_size_m(-0.8).x / w as f64;
+        let expected = 2.0 * std::f64::consts::PI * 0.12 * RING_WIDTH_M / (texel_m * texel_m);
+        assert!(on_ring as f64 > 0.8 * expected, "{on_ring} vs {expected}");
+    }
+
+    #[test]
+    fn hit_disc_is_drawn_where_the_hit_is() {
+        let cam = CameraIntrinsics::centred(1024, 768, 726.4, 728.7);
+        let overlay = QuadOverlay::new(cam, -0.8, 512, 0.02, 0.12);
+        let hit = DVec2::new(-0.2, 0.15);
+        let img = overlay.draw(Some(hit), EyeHudState::Move);
+        let px = cam.hit_to_pixel(hit, -0.8) * 0.5;
+        let centre = img.get_pixel(px.x as u32, px.y as u32);
+        assert_eq!(centre.0, [0, 200, 255, 255]);
+    }
+
+    #[test]
+    fn states() {
+        assert_eq!(
+            EyeHudState::new(DeadZoneState::Hold, Some(0.3), true),
+            EyeHudState::Arming(0.3)
+        );
+        assert_eq!(
+            EyeHudState::new(DeadZoneState::Move, None, false),
+            EyeHudState::NoHit
+        );
+    }
+}

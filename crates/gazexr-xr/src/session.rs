@@ -1,0 +1,559 @@
+//! The OpenXR connection and its frame loop: instance, system, GPU, session,
+//! spaces, swapchains and gaze, created together and torn down together;
+//! every session state handled; a lost runtime retried with back-off.
+//!
+//! Must not know what the quads show: that comes from the [`HeadsetApp`].
+
+use std::time::Duration;
+
+use openxr as xr;
+
+use super::gaze::{system_supports_eye_gaze, EyeGaze};
+use super::gpu::XrGpu;
+use super::projection::ProjectionTarget;
+use super::swapchain::QuadSwapchain;
+pub use gazexr_sync::StopFlag;
+
+use super::{Eye, FrameInfo, HeadsetApp, Pose, SessionState, ViewInfo, XrError};
+
+const VIEW_TYPE: xr::ViewConfigurationType = xr::ViewConfigurationType::PRIMARY_STEREO;
+
+/// How the run goes.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// Ask the runtime to end the session after this many frames with layers.
+    pub exit_after_frames: Option<u64>,
+    /// First wait before retrying a lost or missing runtime; doubles up to `retry_max_s`.
+    pub retry_initial_s: f64,
+    pub retry_max_s: f64,
+    /// Use `XR_EXT_eye_gaze_interaction` where the system has an eye tracker.
+    pub use_eye_gaze: bool,
+    /// The space the quads are posed in: VIEW (head-locked, the default) or
+    /// LOCAL (world-locked where the head was when the session started).
+    pub layer_space: LayerSpace,
+    /// Two quad layers, or one projection layer drawn by the app.
+    pub layers: LayerKind,
+    /// Read each quad's image back from its swapchain once, at the first fill
+    /// from this frame on, and hand it to `HeadsetApp::captured`.
+    pub capture_from_frame: Option<u64>,
+}
+
+/// What is submitted each frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LayerKind {
+    /// Two quad layers, eye visibility LEFT and RIGHT.
+    #[default]
+    Quads,
+    /// One projection layer (VIEW space) that the app renders both views into.
+    Projection,
+}
+
+/// Where the quad layers live.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LayerSpace {
+    #[default]
+    View,
+    Local,
+}
+
+impl Default for RunOptions {
+    fn default() -> Self {
+        Self {
+            exit_after_frames: None,
+            retry_initial_s: 0.25,
+            retry_max_s: 2.0,
+            use_eye_gaze: true,
+            layer_space: LayerSpace::View,
+            layers: LayerKind::Quads,
+            capture_from_frame: None,
+        }
+    }
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RunSummary {
+    /// Frames submitted with both quads.
+    pub frames_submitted: u64,
+    /// Sessions created (a reconnect makes a new one).
+    pub sessions: u32,
+    /// Times the runtime was lost and a new connection was made afterwards.
+    pub recoveries: u32,
+    /// Whether the runtime's eye gaze was used in the last session.
+    pub gaze_available: bool,
+}
+
+enum Ended {
+    /// The session exited (asked by us or by the runtime): the run is over.
+    Exit,
+    /// The runtime or session went away: tear down and try again.
+    Lost(String),
+}
+
+/// Run the headset until the session exits, `opts.exit_after_frames` is
+/// reached or `stop` is requested. A lost runtime is retried with back-off.
+pub fn run(
+    app: &mut dyn HeadsetApp,
+    opts: &RunOptions,
+    stop: &StopFlag,
+) -> Result<RunSummary, XrError> {
+    // SAFETY: loads the system's OpenXR loader, which follows the OpenXR spec.
+    let entry = unsafe { xr::Entry::load(&()) }.map_err(XrError::Loader)?;
+    let mut summary = RunSummary::default();
+    let mut backoff_s = opts.retry_initial_s;
+    let mut gaze_missing_logged = false;
+    let mut lost_before = false;
+    let mut last_error = String::new();
+    loop {
+        if stop.is_requested() {
+            return Ok(summary);
+        }
+        let attempt = Connection::open(&entry, app, opts, &mut gaze_missing_logged);
+        let ended = match attempt {
+            Ok(mut conn) => {
+                summary.sessions += 1;
+                if lost_before {
+                    summary.recoveries += 1;
+                    app.log(&format!(
+                        "runtime back: session {} started after a loss",
+                        summary.sessions
+                    ));
+                }
+                summary.gaze_available = conn.gaze.is_some();
+                backoff_s = opts.retry_initial_s;
+                last_error.clear();
+                let result = match app.gpu_ready(&conn.gpu) {
+                    Ok(()) => conn.run(app, opts, stop, &mut summary),
+                    Err(e) => Err(e),
+                };
+                app.paused();
+                app.gpu_released();
+                conn.teardown();
+                match result {
+                    Ok(Ended::Exit) => return Ok(summary),
+                    Ok(Ended::Lost(why)) => why,
+                    Err(e) if e.is_transient() => e.to_string(),
+                    Err(e) => return Err(e),
+                }
+            }
+            Err(e) if e.is_transient() => e.to_string(),
+            Err(e) => return Err(e),
+        };
+        lost_before = lost_before || summary.sessions > 0;
+        if ended != last_error {
+            app.log(&format!(
+                "runtime unavailable ({ended}); retrying with back-off up to {:.1} s",
+                opts.retry_max_s
+            ));
+            last_error = ended;
+        }
+        sleep_unless_stopped(backoff_s, stop);
+        backoff_s = (backoff_s * 2.0).min(opts.retry_max_s);
+    }
+}
+
+fn sleep_unless_stopped(seconds: f64, stop: &StopFlag) {
+    let until = std::time::Instant::now() + Duration::from_secs_f64(seconds.max(0.0));
+    while std::time::Instant::now() < until && !stop.is_requested() {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Everything that lives as long as one OpenXR instance. Field order is drop
+/// order: swapchains and spaces before the session, the session before the
+/// Vulkan device (in `gpu`), all of it before the instance.
+struct Connection {
+    swapchains: Vec<QuadSwapchain>,
+    /// One per view, for `LayerKind::Projection`.
+    projection_chains: Vec<QuadSwapchain>,
+    layers: LayerKind,
+    capture_from_frame: Option<u64>,
+    captured: [bool; 2],
+    gaze: Option<EyeGaze>,
+    view_space: xr::Space,
+    layer_space: xr::Space,
+    frame_stream: xr::FrameStream<xr::Vulkan>,
+    frame_waiter: xr::FrameWaiter,
+    session: xr::Session<xr::Vulkan>,
+    gpu: XrGpu,
+    blend_mode: xr::EnvironmentBlendMode,
+    view_sizes_px: [(u32, u32); 2],
+    instance: xr::Instance,
+}
+
+impl Connection {
+    fn open(
+        entry: &xr::Entry,
+        app: &mut dyn HeadsetApp,
+        opts: &RunOptions,
+        gaze_missing_logged: &mut bool,
+    ) -> Result<Self, XrError> {
+        let available = entry.enumerate_extensions()?;
+        if !available.khr_vulkan_enable2 {
+            return Err(XrError::Unsupported(
+                "the runtime lacks XR_KHR_vulkan_enable2".into(),
+            ));
+        }
+        let mut wanted = xr::ExtensionSet::default();
+        wanted.khr_vulkan_enable2 = true;
+        wanted.ext_eye_gaze_interaction = opts.use_eye_gaze && available.ext_eye_gaze_interaction;
+        let instance = entry.create_instance(
+            &xr::ApplicationInfo {
+                application_name: "gazexr",
+                application_version: 1,
+                engine_name: "gazexr",
+                engine_version: 1,
+                api_version: xr::Version::new(1, 0, 0),
+            },
+            &wanted,
+            &[],
+            &(),
+        )?;
+        let props = instance.properties()?;
+        let system = instance.system(xr::FormFactor::HEAD_MOUNTED_DISPLAY)?;
+        let system_props = instance.system_properties(system)?;
+        app.log(&format!(
+            "runtime {} {}, system {:?}",
+            props.runtime_name, props.runtime_version, system_props.system_name
+        ));
+
+        let gaze_device =
+            wanted.ext_eye_gaze_interaction && system_supports_eye_gaze(&instance, system)?;
+        if !gaze_device && !*gaze_missing_logged {
+            let why = if !opts.use_eye_gaze {
+                "not requested"
+            } else if !available.ext_eye_gaze_interaction {
+                "the runtime lacks XR_EXT_eye_gaze_interaction"
+            } else {
+                "the system reports no eye gaze device (supportsEyeGazeInteraction false)"
+            };
+            app.log(&format!(
+                "no OpenXR eye gaze: {why}; using the fallback gaze source"
+            ));
+            *gaze_missing_logged = true;
+        }
+
+        let views = instance.enumerate_view_configuration_views(system, VIEW_TYPE)?;
+        if views.len() != 2 {
+            return Err(XrError::Unsupported(format!(
+                "the stereo view configuration has {} views",
+                views.len()
+            )));
+        }
+        let view_sizes_px = [
+            (
+                views[0].recommended_image_rect_width,
+                views[0].recommended_image_rect_height,
+            ),
+            (
+                views[1].recommended_image_rect_width,
+                views[1].recommended_image_rect_height,
+            ),
+        ];
+        let blend_modes = instance.enumerate_environment_blend_modes(system, VIEW_TYPE)?;
+        let blend_mode = if blend_modes.contains(&xr::EnvironmentBlendMode::OPAQUE) {
+            xr::EnvironmentBlendMode::OPAQUE
+        } else {
+            *blend_modes.first().ok_or_else(|| {
+                XrError::Unsupported("the runtime offers no environment blend mode".into())
+            })?
+        };
+
+        let gpu = XrGpu::new(&instance, system)?;
+        app.log(&format!(
+            "Vulkan device from the runtime: {}",
+            gpu.adapter_name
+        ));
+        // SAFETY: the session info holds the runtime's own Vulkan handles for this system,
+        // and `gpu` outlives the session (Connection's field order).
+        let (session, frame_waiter, frame_stream) =
+            unsafe { instance.create_session::<xr::Vulkan>(system, &gpu.session_info) }?;
+        let view_space =
+            session.create_reference_space(xr::ReferenceSpaceType::VIEW, xr::Posef::IDENTITY)?;
+        let layer_space = match opts.layer_space {
+            LayerSpace::View => xr::ReferenceSpaceType::VIEW,
+            LayerSpace::Local => xr::ReferenceSpaceType::LOCAL,
+        };
+        let layer_space = session.create_reference_space(layer_space, xr::Posef::IDENTITY)?;
+        let gaze = if gaze_device {
+            app.log("OpenXR eye gaze in use");
+            Some(EyeGaze::new(&instance, &session)?)
+        } else {
+            None
+        };
+        let mut swapchains = Vec::new();
+        for eye in Eye::BOTH {
+            let (w, h) = app.image_size_px(eye);
+            if w == 0 || h == 0 {
+                return Err(XrError::app_msg(format!(
+                    "the {} camera image is {w}x{h} px",
+                    eye.name()
+                )));
+            }
+            swapchains.push(QuadSwapchain::new(
+                &session,
+                &gpu,
+                &format!("quad-{}", eye.name()),
+                w,
+                h,
+            )?);
+        }
+        let mut projection_chains = Vec::new();
+        if opts.layers == LayerKind::Projection {
+            for (eye, (w, h)) in Eye::BOTH.into_iter().zip(view_sizes_px) {
+                projection_chains.push(QuadSwapchain::new(
+                    &session,
+                    &gpu,
+                    &format!("view-{}", eye.name()),
+                    w,
+                    h,
+                )?);
+            }
+        }
+        Ok(Self {
+            swapchains,
+            projection_chains,
+            layers: opts.layers,
+            capture_from_frame: opts.capture_from_frame,
+            captured: [false; 2],
+            gaze,
+            view_space,
+            layer_space,
+            frame_stream,
+            frame_waiter,
+            session,
+            gpu,
+            blend_mode,
+            view_sizes_px,
+            instance,
+        })
+    }
+
+    /// Let the GPU finish with the swapchain images before they go.
+    fn teardown(&mut self) {
+        let _ = self.gpu.device.poll(wgpu::PollType::wait_indefinitely());
+    }
+
+    fn run(
+        &mut self,
+        app: &mut dyn HeadsetApp,
+        opts: &RunOptions,
+        stop: &StopFlag,
+        summary: &mut RunSummary,
+    ) -> Result<Ended, XrError> {
+        let mut state = SessionState::Idle;
+        let mut running = false;
+        let mut exit_requested = false;
+        let mut events = xr::EventDataBuffer::new();
+        loop {
+            while let Some(event) = self.instance.poll_event(&mut events)? {
+                match event {
+                    xr::Event::SessionStateChanged(e) => {
+                        state = SessionState::from_xr(e.state());
+                        app.log(&format!("session state {}", state.name()));
+                        match e.state() {
+                            xr::SessionState::READY => {
+                                self.session.begin(VIEW_TYPE)?;
+                                running = true;
+                            }
+                            xr::SessionState::STOPPING => {
+                                self.session.end()?;
+                                running = false;
+                                app.paused();
+                            }
+                            xr::SessionState::EXITING => return Ok(Ended::Exit),
+                            xr::SessionState::LOSS_PENDING => {
+                                return Ok(Ended::Lost("session loss pending".into()))
+                            }
+                            _ => {}
+                        }
+                    }
+                    xr::Event::InstanceLossPending(_) => {
+                        return Ok(Ended::Lost("instance loss pending".into()))
+                    }
+                    xr::Event::EventsLost(e) => app.log(&format!(
+                        "the runtime dropped {} events",
+                        e.lost_event_count()
+                    )),
+                    _ => {}
+                }
+            }
+            let done = opts
+                .exit_after_frames
+                .is_some_and(|n| summary.frames_submitted >= n);
+            if (stop.is_requested() || done) && !exit_requested {
+                if running {
+                    self.session.request_exit()?;
+                    exit_requested = true;
+                } else {
+                    return Ok(Ended::Exit);
+                }
+            }
+            if !running {
+                std::thread::sleep(Duration::from_millis(10));
+                continue;
+            }
+            self.frame(app, state, summary)?;
+        }
+    }
+
+    fn frame(
+        &mut self,
+        app: &mut dyn HeadsetApp,
+        state: SessionState,
+        summary: &mut RunSummary,
+    ) -> Result<(), XrError> {
+        let frame_state = self.frame_waiter.wait()?;
+        self.frame_stream.begin()?;
+        let time = frame_state.predicted_display_time;
+        if !frame_state.should_render {
+            self.frame_stream.end(time, self.blend_mode, &[])?;
+            return Ok(());
+        }
+        let (views, raw_views) = self.locate_views(time)?;
+        let gaze = match &self.gaze {
+            // In the quads' own space, so that the controller intersects gaze
+            // and quads in one frame: VIEW when head-locked, LOCAL when world-locked.
+            Some(g) if state == SessionState::Focused => {
+                g.locate(&self.session, &self.layer_space, time)?
+            }
+            _ => None,
+        };
+        let info = FrameInfo {
+            frame_index: summary.frames_submitted,
+            predicted_display_time_s: time.as_nanos() as f64 * 1e-9,
+            display_period_s: frame_state.predicted_display_period.as_nanos() as f64 * 1e-9,
+            state,
+            views,
+            gaze,
+            gaze_available: self.gaze.is_some(),
+            session_index: summary.sessions,
+        };
+        let quads = app.frame(&info)?;
+        if self.layers == LayerKind::Projection {
+            return self.end_projection(app, &info, time, raw_views, summary);
+        }
+        if quads[0].eye == quads[1].eye {
+            return Err(XrError::app_msg("both quads are for the same eye"));
+        }
+        let mut placed = Vec::with_capacity(2);
+        let mut captured = Vec::new();
+        for quad in &quads {
+            let chain = &mut self.swapchains[super::eye_index(quad.eye)];
+            let i = super::eye_index(quad.eye);
+            let capture = !self.captured[i]
+                && self
+                    .capture_from_frame
+                    .is_some_and(|n| info.frame_index >= n);
+            if let Some(img) = chain.fill(&self.gpu, &quad.image, capture)? {
+                self.captured[i] = true;
+                captured.push((quad.eye, img));
+            }
+            placed.push((quad.eye, quad.headset_from_layer, quad.size_m));
+        }
+        let layers: Vec<xr::CompositionLayerQuad<'_, xr::Vulkan>> = placed
+            .iter()
+            .map(|(eye, pose, size_m)| {
+                let chain = &self.swapchains[super::eye_index(*eye)];
+                xr::CompositionLayerQuad::new()
+                    .space(&self.layer_space)
+                    .eye_visibility(match eye {
+                        Eye::Left => xr::EyeVisibility::LEFT,
+                        Eye::Right => xr::EyeVisibility::RIGHT,
+                    })
+                    .sub_image(chain.whole_image())
+                    .pose(pose.to_xr())
+                    .size(xr::Extent2Df {
+                        width: size_m[0] as f32,
+                        height: size_m[1] as f32,
+                    })
+            })
+            .collect();
+        let refs: Vec<&xr::CompositionLayerBase<'_, xr::Vulkan>> =
+            layers.iter().map(|l| &**l).collect();
+        self.frame_stream.end(time, self.blend_mode, &refs)?;
+        summary.frames_submitted += 1;
+        app.submitted(&info, refs.len());
+        for (eye, img) in captured {
+            app.captured(eye, img);
+        }
+        Ok(())
+    }
+
+    /// Both views drawn by the app into one projection layer in VIEW space.
+    fn end_projection(
+        &mut self,
+        app: &mut dyn HeadsetApp,
+        info: &FrameInfo,
+        time: xr::Time,
+        raw_views: Option<[xr::View; 2]>,
+        summary: &mut RunSummary,
+    ) -> Result<(), XrError> {
+        let Some(raw_views) = raw_views else {
+            // Views not located: nothing can be drawn for this frame.
+            self.frame_stream.end(time, self.blend_mode, &[])?;
+            return Ok(());
+        };
+        let capture = !self.captured[0]
+            && self
+                .capture_from_frame
+                .is_some_and(|n| info.frame_index >= n);
+        let mut target = ProjectionTarget {
+            chains: &mut self.projection_chains,
+            acquired: 0,
+            capture: capture.then_some(&self.gpu),
+            captured: Vec::new(),
+        };
+        app.render_projection(info, &mut target)?;
+        let captured = std::mem::take(&mut target.captured);
+        let views: Vec<xr::CompositionLayerProjectionView<'_, xr::Vulkan>> = raw_views
+            .iter()
+            .zip(&self.projection_chains)
+            .map(|(view, chain)| {
+                xr::CompositionLayerProjectionView::new()
+                    .pose(view.pose)
+                    .fov(view.fov)
+                    .sub_image(chain.whole_image())
+            })
+            .collect();
+        let layer = xr::CompositionLayerProjection::new()
+            .space(&self.view_space)
+            .views(&views);
+        self.frame_stream.end(time, self.blend_mode, &[&layer])?;
+        summary.frames_submitted += 1;
+        app.submitted(info, 1);
+        if !captured.is_empty() {
+            self.captured = [true; 2];
+        }
+        for (eye, img) in captured {
+            app.captured(eye, img);
+        }
+        Ok(())
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn locate_views(
+        &self,
+        time: xr::Time,
+    ) -> Result<(Option<[ViewInfo; 2]>, Option<[xr::View; 2]>), XrError> {
+        let (flags, views) = self
+            .session
+            .locate_views(VIEW_TYPE, time, &self.view_space)?;
+        let valid = xr::ViewStateFlags::ORIENTATION_VALID | xr::ViewStateFlags::POSITION_VALID;
+        if !flags.contains(valid) || views.len() != 2 {
+            return Ok((None, None));
+        }
+        let info = |i: usize| ViewInfo {
+            headset_from_view: Pose::from_xr(&views[i].pose),
+            fov_rad: [
+                views[i].fov.angle_left.into(),
+                views[i].fov.angle_right.into(),
+                views[i].fov.angle_up.into(),
+                views[i].fov.angle_down.into(),
+            ],
+            width_px: self.view_sizes_px[i].0,
+            height_px: self.view_sizes_px[i].1,
+        };
+        Ok((Some([info(0), info(1)]), Some([views[0], views[1]])))
+    }
+}

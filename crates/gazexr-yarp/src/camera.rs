@@ -1,0 +1,366 @@
+//! Camera image ports: frames with their capture stamps, received either
+//! raw over `tcp` (an input port of ours that the camera port streams
+//! into) or compressed over `mjpeg` (pulled from the camera port). One
+//! side-by-side stereo port can be split into a left and a right half.
+
+use std::collections::VecDeque;
+use std::net::IpAddr;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, Receiver};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use super::envelope::Stamp;
+use super::image::{self, RgbImage};
+use super::mjpeg::MjpegReader;
+use super::name::NameServer;
+use super::port::InputPort;
+use super::{Result, YarpError};
+
+/// How images travel from the camera port.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Transport {
+    /// Raw `yarp::sig::Image` messages over `tcp`.
+    Tcp,
+    /// JPEG frames over the `mjpeg` carrier.
+    Mjpeg,
+}
+
+/// One received frame.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    pub image: RgbImage,
+    /// The camera's stamp (capture time on the robot's clock), if sent.
+    pub stamp: Option<Stamp>,
+    /// When it arrived, on our clock.
+    pub received: Instant,
+}
+
+enum Inner {
+    Tcp(InputPort),
+    Mjpeg {
+        rx: Receiver<Result<Frame>>,
+        _thread: JoinHandle<()>,
+    },
+}
+
+/// Frames waiting for [`CameraClient::poll`]; older ones give way to newer.
+const MAX_WAITING_FRAMES: usize = 4;
+/// How long a silent stream is given before it is reopened.
+const SILENCE_BEFORE_RECONNECT: Duration = Duration::from_secs(2);
+/// The pause after a failed reconnection.
+const RETRY_AFTER: Duration = Duration::from_millis(500);
+
+#[derive(Default)]
+struct Mailbox {
+    frames: VecDeque<Frame>,
+    last_error: Option<String>,
+    /// Streams reopened after the first.
+    reopened: u64,
+}
+
+/// Frames from one remote image port. A thread of its own receives and
+/// decodes them and reopens a silent or broken stream, so that a camera
+/// that hangs never holds up the caller (the head's control tick).
+pub struct CameraClient {
+    remote: String,
+    mailbox: Arc<Mutex<Mailbox>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+/// Where a stream comes from and how: all the worker needs to reopen it.
+struct Source {
+    ns: NameServer,
+    remote: String,
+    local: String,
+    transport: Transport,
+    listen_host: IpAddr,
+}
+
+impl Source {
+    fn connect(&self) -> Result<Inner> {
+        match self.transport {
+            Transport::Tcp => {
+                let port =
+                    InputPort::open(&self.ns, &self.local, self.listen_host, self.ns.limits)?;
+                port.connect_from(&self.remote)?;
+                Ok(Inner::Tcp(port))
+            }
+            Transport::Mjpeg => {
+                let addr = self.ns.query(&self.remote)?.socket_addr()?;
+                let mut reader = MjpegReader::connect(addr, self.ns.timeout, self.ns.limits)?;
+                reader.set_read_timeout(Some(Duration::from_secs(5)))?;
+                let (tx, rx) = mpsc::sync_channel(4);
+                let thread = std::thread::Builder::new()
+                    .name(format!("yarp-mjpeg {}", self.remote))
+                    .spawn(move || loop {
+                        let f = reader.next_frame().map(|f| Frame {
+                            image: f.image,
+                            stamp: f.stamp,
+                            received: Instant::now(),
+                        });
+                        let failed = f.is_err();
+                        if tx.send(f).is_err() || failed {
+                            break;
+                        }
+                    })
+                    .map_err(|e| YarpError::io(&self.remote, e))?;
+                Ok(Inner::Mjpeg {
+                    rx,
+                    _thread: thread,
+                })
+            }
+        }
+    }
+
+    /// What the stream gives within `timeout`.
+    fn next(&self, inner: &Inner, timeout: Duration) -> Event {
+        match inner {
+            Inner::Tcp(port) => {
+                let Some(m) = port.recv_timeout(timeout) else {
+                    return Event::Nothing;
+                };
+                match image::decode(&m.payload, &self.ns.limits) {
+                    Ok(img) => Event::Frame(Frame {
+                        image: img,
+                        stamp: m.envelope.as_deref().and_then(Stamp::parse),
+                        received: m.received,
+                    }),
+                    Err(e) => {
+                        log::warn!("{}: dropped a frame: {e}", self.remote);
+                        Event::Bad(format!("dropped a frame: {e}"))
+                    }
+                }
+            }
+            Inner::Mjpeg { rx, .. } => match rx.recv_timeout(timeout) {
+                Ok(Ok(f)) => Event::Frame(f),
+                Ok(Err(e)) => {
+                    log::warn!("{}: mjpeg stream dropped: {e}", self.remote);
+                    Event::Broken(e.to_string())
+                }
+                Err(mpsc::RecvTimeoutError::Timeout) => Event::Nothing,
+                Err(mpsc::RecvTimeoutError::Disconnected) => {
+                    Event::Broken("mjpeg stream ended".into())
+                }
+            },
+        }
+    }
+}
+
+/// What one wait on a stream gave.
+enum Event {
+    Frame(Frame),
+    Nothing,
+    /// A bad frame, dropped; the stream goes on.
+    Bad(String),
+    /// The stream broke and must be reopened.
+    Broken(String),
+}
+
+impl CameraClient {
+    /// Subscribe to `remote` (e.g. `/icub/cam/left`); `local` names our
+    /// input port for the tcp transport (e.g. `/gazexr/cam/left:i`). The
+    /// first connection is made here, so that a missing camera is an error
+    /// at start; later ones on the client's thread.
+    pub fn open(
+        ns: &NameServer,
+        remote: &str,
+        local: &str,
+        transport: Transport,
+        listen_host: IpAddr,
+    ) -> Result<Self> {
+        let source = Source {
+            ns: ns.clone(),
+            remote: remote.to_string(),
+            local: local.to_string(),
+            transport,
+            listen_host,
+        };
+        let inner = source.connect()?;
+        let mailbox = Arc::new(Mutex::new(Mailbox::default()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let (mailbox, stop) = (mailbox.clone(), stop.clone());
+            std::thread::Builder::new()
+                .name(format!("yarp-camera {remote}"))
+                .spawn(move || receive(source, inner, &mailbox, &stop))
+                .map_err(|e| YarpError::io(remote, e))?
+        };
+        Ok(CameraClient {
+            remote: remote.to_string(),
+            mailbox,
+            stop,
+            thread: Some(thread),
+        })
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Mailbox> {
+        lock(&self.mailbox)
+    }
+
+    /// Every frame received since the last call (oldest first, at most a
+    /// few: older ones give way to newer). Never blocks.
+    pub fn poll(&mut self) -> Vec<Frame> {
+        self.lock().frames.drain(..).collect()
+    }
+
+    /// Why the last frame or connection was dropped, if one was.
+    pub fn last_error(&self) -> Option<String> {
+        self.lock().last_error.clone()
+    }
+
+    /// How many times the stream was reopened after the first connection.
+    pub fn reopened(&self) -> u64 {
+        self.lock().reopened
+    }
+
+    /// Ask the client's thread to end (it does between steps); dropping
+    /// the client asks too. Asking every camera first lets them wind down
+    /// together.
+    pub fn request_stop(&self) {
+        self.stop.store(true, Ordering::SeqCst);
+    }
+
+    /// Wait up to `timeout` for at least one frame.
+    pub fn wait(&mut self, timeout: Duration) -> Vec<Frame> {
+        let end = Instant::now() + timeout;
+        loop {
+            let f = self.poll();
+            if !f.is_empty() || Instant::now() >= end {
+                return f;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
+
+/// How long dropping a client waits for its thread (which may be inside a
+/// connection attempt to a camera that hangs) before leaving it behind.
+const JOIN_WITHIN: Duration = Duration::from_secs(1);
+
+impl Drop for CameraClient {
+    fn drop(&mut self) {
+        self.request_stop();
+        let Some(t) = self.thread.take() else { return };
+        let asked = Instant::now();
+        while !t.is_finished() && asked.elapsed() < JOIN_WITHIN {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        if !t.is_finished() {
+            log::warn!(
+                "{}: the camera thread is still connecting; leaving it behind",
+                self.remote
+            );
+        } else if t.join().is_err() {
+            log::warn!("{}: the camera thread panicked", self.remote);
+        }
+    }
+}
+
+/// The mailbox, also after a panic elsewhere (it holds plain data).
+fn lock(mailbox: &Mutex<Mailbox>) -> MutexGuard<'_, Mailbox> {
+    mailbox.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The client's thread: receive, decode, hand over; reopen a stream that
+/// broke or fell silent, pausing after a failed attempt.
+fn receive(source: Source, first: Inner, mailbox: &Mutex<Mailbox>, stop: &AtomicBool) {
+    let note = |e: String| lock(mailbox).last_error = Some(e);
+    let mut inner = Some(first);
+    let mut last_frame_at = Instant::now();
+    while !stop.load(Ordering::SeqCst) {
+        let Some(current) = inner.as_ref() else {
+            match source.connect() {
+                Ok(i) => {
+                    inner = Some(i);
+                    lock(mailbox).reopened += 1;
+                }
+                Err(e) => {
+                    note(format!("reconnecting: {e}"));
+                    let paused = Instant::now();
+                    while paused.elapsed() < RETRY_AFTER && !stop.load(Ordering::SeqCst) {
+                        std::thread::sleep(Duration::from_millis(20));
+                    }
+                }
+            }
+            last_frame_at = Instant::now();
+            continue;
+        };
+        match source.next(current, Duration::from_millis(50)) {
+            Event::Frame(f) => {
+                last_frame_at = Instant::now();
+                let mut m = lock(mailbox);
+                if m.frames.len() >= MAX_WAITING_FRAMES {
+                    m.frames.pop_front();
+                }
+                m.frames.push_back(f);
+            }
+            Event::Nothing => {
+                if last_frame_at.elapsed() > SILENCE_BEFORE_RECONNECT {
+                    note(format!(
+                        "no frame for {:?}: reopening the stream",
+                        SILENCE_BEFORE_RECONNECT
+                    ));
+                    inner = None; // unregisters a tcp port before reopening it
+                }
+            }
+            Event::Bad(e) => note(e),
+            Event::Broken(e) => {
+                note(e);
+                inner = None;
+            }
+        }
+    }
+}
+
+/// Split a side-by-side stereo image into its left and right halves.
+pub fn split_side_by_side(img: &RgbImage) -> Result<(RgbImage, RgbImage)> {
+    if img.width_px < 2 || !img.width_px.is_multiple_of(2) {
+        return Err(YarpError::malformed(format!(
+            "a side-by-side image needs an even width, got {}",
+            img.width_px
+        )));
+    }
+    let half = img.width_px as usize / 2;
+    let mut left = Vec::with_capacity(half * img.height_px as usize * 3);
+    let mut right = Vec::with_capacity(left.capacity());
+    for row in img.rgb.chunks_exact(img.width_px as usize * 3) {
+        left.extend_from_slice(&row[..half * 3]);
+        right.extend_from_slice(&row[half * 3..]);
+    }
+    let mk = |rgb| RgbImage {
+        width_px: half as u32,
+        height_px: img.height_px,
+        source_format: img.source_format,
+        rgb,
+    };
+    Ok((mk(left), mk(right)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::image::PixelFormat;
+
+    #[test]
+    fn side_by_side_splits_columns() {
+        // 4x1: pixels 0 1 | 2 3
+        let img = RgbImage {
+            width_px: 4,
+            height_px: 1,
+            source_format: PixelFormat::Rgb,
+            rgb: (0..12).collect(),
+        };
+        let (l, r) = split_side_by_side(&img).unwrap();
+        assert_eq!(l.rgb, (0..6).collect::<Vec<u8>>());
+        assert_eq!(r.rgb, (6..12).collect::<Vec<u8>>());
+        let odd = RgbImage {
+            width_px: 3,
+            rgb: vec![0; 9],
+            ..img
+        };
+        assert!(split_side_by_side(&odd).is_err());
+    }
+}

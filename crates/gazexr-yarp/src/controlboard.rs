@@ -1,0 +1,788 @@
+//! A controlboard client, talking to a `controlBoard_nws_yarp` server as
+//! YARP's `remote_controlboard` does: RPC on `<remote>/rpc:i` (axes, axis
+//! names, limits, control modes), streamed commands on
+//! `<remote>/command:i` (velocity moves of a joint group), encoders from
+//! `<remote>/state:o` (a vector of positions, stamped).
+//!
+//! [`EyeLink`] adds what a robot link needs on top: find the eye joints by
+//! name, switch them to velocity mode and back, notice a lost or stale link,
+//! stop commanding, and reconnect with back-off.
+//!
+//! Angles in degrees and velocities in degrees per second, as YARP's.
+
+use std::net::IpAddr;
+use std::time::{Duration, Instant};
+
+use super::bottle::{self, vocab, vocab_to_string, Value};
+use super::envelope::Stamp;
+use super::name::NameServer;
+use super::port::{open_connection, open_streaming, InputPort};
+use super::wire::Connection;
+use super::{Result, YarpError};
+
+pub const VOCAB_GET: u32 = vocab("get");
+pub const VOCAB_SET: u32 = vocab("set");
+pub const VOCAB_IS: u32 = vocab("is");
+pub const VOCAB_OK: u32 = vocab("ok");
+pub const VOCAB_FAILED: u32 = vocab("fail");
+pub const VOCAB_AXES: u32 = vocab("axes");
+pub const VOCAB_INFO_NAME: u32 = vocab("name");
+pub const VOCAB_LIMITS: u32 = vocab("llim");
+pub const VOCAB_ICONTROLMODE: u32 = vocab("icmd");
+pub const VOCAB_CM_CONTROL_MODE: u32 = vocab("cmod");
+pub const VOCAB_CM_CONTROL_MODES: u32 = vocab("cmds");
+pub const VOCAB_CM_VELOCITY: u32 = vocab("vel");
+pub const VOCAB_CM_POSITION: u32 = vocab("pos");
+pub const VOCAB_VELOCITY_MOVE_GROUP: u32 = vocab("vmog");
+
+/// A joint name that means "this robot has no such joint".
+pub const ABSENT_JOINT: &str = "none";
+
+/// Most axes we accept from a controlboard.
+const MAX_AXES: i64 = 256;
+
+/// The eye joints, in this order everywhere: tilt, version, vergence.
+pub const EYE_JOINTS: usize = 3;
+
+/// Where the controlboard is and what we call ourselves.
+#[derive(Debug, Clone)]
+pub struct ControlBoardConfig {
+    /// The server's prefix, e.g. `/icub/head`.
+    pub remote: String,
+    /// Our ports' prefix, e.g. `/gazexr/head`.
+    pub local: String,
+    /// Axis names of tilt, version and vergence (`none`: absent).
+    pub joint_names: [String; EYE_JOINTS],
+    /// Address our input ports listen on.
+    pub listen_host: IpAddr,
+    /// Timeout for connecting and for each RPC.
+    pub timeout: Duration,
+    /// Read the encoders only: never change a control mode, never command
+    /// (a viewer beside a controller that runs elsewhere).
+    pub observe_only: bool,
+}
+
+impl Default for ControlBoardConfig {
+    fn default() -> Self {
+        ControlBoardConfig {
+            remote: "/icub/head".into(),
+            local: "/gazexr/head".into(),
+            joint_names: ["eyes_tilt".into(), "eyes_vers".into(), "eyes_verg".into()],
+            listen_host: IpAddr::from([127, 0, 0, 1]),
+            timeout: Duration::from_secs(2),
+            observe_only: false,
+        }
+    }
+}
+
+/// One encoder reading off `state:o`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Encoders {
+    /// The server's stamp (its clock), when it sent one.
+    pub stamp: Option<Stamp>,
+    /// All axes, degrees.
+    pub positions_deg: Vec<f64>,
+}
+
+/// Decode a `state:o` message payload: a vector of doubles.
+pub fn decode_state(payload: &[u8], limits: &super::Limits) -> Result<Vec<f64>> {
+    let (items, _) = bottle::decode(payload, limits)?;
+    items
+        .iter()
+        .map(|v| {
+            v.as_f64()
+                .ok_or_else(|| YarpError::malformed(format!("encoder value {v:?} is not a number")))
+        })
+        .collect()
+}
+
+/// The streamed velocity command for a group of joints, as
+/// `remote_controlboard` writes it: a pair of a Bottle head
+/// `[vmog] N (j...)` and a vector of N velocities.
+pub fn encode_velocity_group(joints: &[usize], velocities_deg_s: &[f64]) -> Vec<u8> {
+    let head = vec![
+        Value::Vocab(VOCAB_VELOCITY_MOVE_GROUP),
+        Value::Int32(joints.len() as i32),
+        Value::List(joints.iter().map(|&j| Value::Int32(j as i32)).collect()),
+    ];
+    let mut out = Vec::new();
+    out.extend_from_slice(&bottle::TAG_LIST.to_le_bytes());
+    out.extend_from_slice(&2i32.to_le_bytes());
+    bottle::encode_into(&head, &mut out);
+    // A yarp::sig::Vector: a list of float64 without per-item tags.
+    out.extend_from_slice(&(bottle::TAG_LIST | bottle::TAG_FLOAT64).to_le_bytes());
+    out.extend_from_slice(&(velocities_deg_s.len() as i32).to_le_bytes());
+    for v in velocities_deg_s {
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+    out
+}
+
+fn reply_failed(reply: &[Value]) -> bool {
+    reply.is_empty()
+        || reply
+            .iter()
+            .any(|v| matches!(v, Value::Vocab(x) if *x == VOCAB_FAILED))
+}
+
+/// A connection to one controlboard server.
+pub struct ControlBoardClient {
+    cfg: ControlBoardConfig,
+    rpc: Connection,
+    command: Connection,
+    state: InputPort,
+    axis_names: Vec<String>,
+    last: Option<(Encoders, Instant)>,
+    limits: super::Limits,
+    /// The last port other than the head's that sent to our state port.
+    foreign_sender: Option<String>,
+}
+
+/// Largest state message accepted (a state vector of 6 axes is ~60 bytes;
+/// this leaves room for a board of hundreds).
+const MAX_STATE_BYTES: usize = 64 << 10;
+
+impl ControlBoardClient {
+    /// Find the server's ports by name and connect to them.
+    pub fn connect(ns: &NameServer, cfg: &ControlBoardConfig) -> Result<Self> {
+        let rpc = open_connection(
+            ns,
+            &format!("{}/rpc:i", cfg.remote),
+            &format!("{}/rpc:o", cfg.local),
+            cfg.timeout,
+        )?;
+        // Velocities stream without acknowledgements: a head that hangs
+        // must not hold up the control tick, whose staleness check stops
+        // the commands.
+        let command = open_streaming(
+            ns,
+            &format!("{}/command:i", cfg.remote),
+            &format!("{}/command:o", cfg.local),
+            cfg.timeout,
+        )?;
+        // A state vector is a few hundred bytes: no peer gets to queue
+        // camera-sized messages here.
+        let state_limits = super::Limits {
+            max_message_bytes: MAX_STATE_BYTES,
+            ..ns.limits
+        };
+        let state = InputPort::open(
+            ns,
+            &format!("{}/state:i", cfg.local),
+            cfg.listen_host,
+            state_limits,
+        )?;
+        state.connect_from(&format!("{}/state:o", cfg.remote))?;
+        let mut c = ControlBoardClient {
+            cfg: cfg.clone(),
+            rpc,
+            command,
+            state,
+            axis_names: Vec::new(),
+            last: None,
+            limits: ns.limits,
+            foreign_sender: None,
+        };
+        let n = c.axes()?;
+        let mut names = Vec::with_capacity(n);
+        for j in 0..n {
+            names.push(c.axis_name(j)?);
+        }
+        c.axis_names = names;
+        Ok(c)
+    }
+
+    pub fn config(&self) -> &ControlBoardConfig {
+        &self.cfg
+    }
+
+    /// One RPC to `rpc:i`.
+    pub fn call(&mut self, cmd: &[Value]) -> Result<Vec<Value>> {
+        self.rpc.rpc(cmd)
+    }
+
+    fn get(&mut self, cmd: &[Value], what: &str) -> Result<Vec<Value>> {
+        let reply = self.call(cmd)?;
+        if reply_failed(&reply) {
+            return Err(YarpError::Remote(format!(
+                "{} refused {what}: {}",
+                self.cfg.remote,
+                bottle::to_text(&reply)
+            )));
+        }
+        Ok(reply)
+    }
+
+    /// Number of axes.
+    pub fn axes(&mut self) -> Result<usize> {
+        let r = self.get(
+            &[Value::Vocab(VOCAB_GET), Value::Vocab(VOCAB_AXES)],
+            "get axes",
+        )?;
+        match r.get(2).and_then(Value::as_i64) {
+            Some(n) if (0..=MAX_AXES).contains(&n) => Ok(n as usize),
+            _ => Err(YarpError::malformed(format!(
+                "axes reply {}",
+                bottle::to_text(&r)
+            ))),
+        }
+    }
+
+    /// The name of axis `j`.
+    pub fn axis_name(&mut self, j: usize) -> Result<String> {
+        let r = self.get(
+            &[
+                Value::Vocab(VOCAB_GET),
+                Value::Vocab(VOCAB_INFO_NAME),
+                Value::Int32(j as i32),
+            ],
+            "get axis name",
+        )?;
+        r.get(2)
+            .and_then(Value::as_str)
+            .map(str::to_string)
+            .ok_or_else(|| YarpError::malformed(format!("axis name reply {}", bottle::to_text(&r))))
+    }
+
+    /// The names of all axes, as read at connection.
+    pub fn axis_names(&self) -> &[String] {
+        &self.axis_names
+    }
+
+    /// The axis index of `name`; `Ok(None)` for the name `none`.
+    pub fn find_axis(&self, name: &str) -> Result<Option<usize>> {
+        if name == ABSENT_JOINT {
+            return Ok(None);
+        }
+        self.axis_names
+            .iter()
+            .position(|n| n == name)
+            .map(Some)
+            .ok_or_else(|| {
+                YarpError::Remote(format!(
+                    "{} has no axis named {name:?} (it has {:?})",
+                    self.cfg.remote, self.axis_names
+                ))
+            })
+    }
+
+    /// Joint limits of axis `j` in degrees; `None` when the device does not
+    /// report them.
+    pub fn joint_limits(&mut self, j: usize) -> Result<Option<(f64, f64)>> {
+        let r = self.call(&[
+            Value::Vocab(VOCAB_GET),
+            Value::Vocab(VOCAB_LIMITS),
+            Value::Int32(j as i32),
+        ])?;
+        if reply_failed(&r) {
+            return Ok(None);
+        }
+        match (
+            r.get(2).and_then(Value::as_f64),
+            r.get(3).and_then(Value::as_f64),
+        ) {
+            (Some(lo), Some(hi)) if lo.is_finite() && hi.is_finite() && lo <= hi => {
+                Ok(Some((lo, hi)))
+            }
+            (Some(_), Some(_)) => Ok(None),
+            _ => Err(YarpError::malformed(format!(
+                "limits reply {}",
+                bottle::to_text(&r)
+            ))),
+        }
+    }
+
+    /// The control mode of axis `j` (a vocab such as `vel` or `pos`).
+    pub fn control_mode(&mut self, j: usize) -> Result<u32> {
+        let r = self.get(
+            &[
+                Value::Vocab(VOCAB_GET),
+                Value::Vocab(VOCAB_ICONTROLMODE),
+                Value::Vocab(VOCAB_CM_CONTROL_MODE),
+                Value::Int32(j as i32),
+            ],
+            "get control mode",
+        )?;
+        // [is] j [mode] ...
+        r.get(2).and_then(Value::as_vocab).ok_or_else(|| {
+            YarpError::malformed(format!("control mode reply {}", bottle::to_text(&r)))
+        })
+    }
+
+    /// Set the control mode of axis `j`.
+    pub fn set_control_mode(&mut self, j: usize, mode: u32) -> Result<()> {
+        self.get(
+            &[
+                Value::Vocab(VOCAB_SET),
+                Value::Vocab(VOCAB_ICONTROLMODE),
+                Value::Vocab(VOCAB_CM_CONTROL_MODE),
+                Value::Int32(j as i32),
+                Value::Vocab(mode),
+            ],
+            &format!("control mode [{}] on axis {j}", vocab_to_string(mode)),
+        )?;
+        Ok(())
+    }
+
+    /// Stream velocities (deg/s) for the given axes.
+    pub fn velocity_move(&mut self, joints: &[usize], velocities_deg_s: &[f64]) -> Result<()> {
+        if joints.len() != velocities_deg_s.len() {
+            return Err(YarpError::Remote(
+                "joints and velocities differ in length".into(),
+            ));
+        }
+        if joints.is_empty() {
+            return Ok(());
+        }
+        let payload = encode_velocity_group(joints, velocities_deg_s);
+        self.command.send_data(None, &payload)
+    }
+
+    /// The last port other than the head's own `state:o` that wrote to
+    /// our state port (its messages were ignored).
+    pub fn foreign_sender(&mut self) -> Option<&str> {
+        self.drain_state();
+        self.foreign_sender.as_deref()
+    }
+
+    /// The newest encoder reading received so far (non-blocking), and when
+    /// it arrived on our clock.
+    pub fn poll_encoders(&mut self) -> Option<(Encoders, Instant)> {
+        self.drain_state();
+        self.last.clone()
+    }
+
+    /// Take in every state message waiting on our port.
+    fn drain_state(&mut self) {
+        for m in self.state.drain() {
+            self.take_state(m);
+        }
+    }
+
+    /// Wait up to `timeout` for a reading newer than the last one.
+    pub fn wait_encoders(&mut self, timeout: Duration) -> Option<(Encoders, Instant)> {
+        if let Some(m) = self.state.recv_timeout(timeout) {
+            self.take_state(m);
+        }
+        self.poll_encoders()
+    }
+
+    fn take_state(&mut self, m: super::port::Received) {
+        // Only the head's own state stream counts: anything else connected
+        // to our port (a stray `yarp connect`) must not pass for fresh
+        // encoders.
+        let expected = format!("{}/state:o", self.cfg.remote);
+        if m.from != expected {
+            if self.foreign_sender.as_deref() != Some(m.from.as_str()) {
+                log::warn!(
+                    "{}: ignoring state from {:?} (only {expected} is read)",
+                    self.state.name(),
+                    m.from
+                );
+                self.foreign_sender = Some(m.from);
+            }
+            return;
+        }
+        match decode_state(&m.payload, &self.limits) {
+            Ok(positions_deg) => {
+                let stamp = m.envelope.as_deref().and_then(Stamp::parse);
+                self.last = Some((
+                    Encoders {
+                        stamp,
+                        positions_deg,
+                    },
+                    Instant::now(),
+                ));
+            }
+            Err(e) => log::warn!("{}: ignoring a bad state message: {e}", self.state.name()),
+        }
+    }
+}
+
+/// The three eye angles or velocities, in [`EYE_JOINTS`] order.
+pub type EyeTriple = [f64; EYE_JOINTS];
+
+/// Encoder angles of the eye joints (absent joints read 0).
+#[derive(Debug, Clone, PartialEq)]
+pub struct EyeReading {
+    pub stamp: Option<Stamp>,
+    pub angles_deg: EyeTriple,
+    pub received: Instant,
+}
+
+/// The state of the link, for callers and logs.
+#[derive(Debug, Clone, PartialEq)]
+pub enum LinkState {
+    Up,
+    /// Down since the given reason; next attempt after `retry_in`.
+    Down {
+        reason: String,
+        retry_in: Duration,
+    },
+}
+
+/// A self-healing link to the eye joints of a controlboard.
+pub struct EyeLink {
+    ns: NameServer,
+    cfg: ControlBoardConfig,
+    client: Option<Link>,
+    /// Modes found on the eye joints at the first connection, restored on
+    /// [`EyeLink::shutdown`].
+    saved_modes: Vec<(usize, u32)>,
+    /// Encoders older than this mean the link is stale.
+    pub stale_after: Duration,
+    backoff: Duration,
+    next_try: Instant,
+    last_reason: String,
+    /// How many times the link came up (1 after the first connection).
+    pub connections: u32,
+    /// The joint limits the device reported (degrees), per eye joint.
+    pub device_limits: [Option<(f64, f64)>; EYE_JOINTS],
+}
+
+struct Link {
+    cb: ControlBoardClient,
+    joints: [Option<usize>; EYE_JOINTS],
+    up_since: Instant,
+}
+
+const BACKOFF_MIN: Duration = Duration::from_millis(100);
+const BACKOFF_MAX: Duration = Duration::from_secs(2);
+
+impl EyeLink {
+    /// A link that connects on first use (and whenever it is down).
+    pub fn new(ns: NameServer, cfg: ControlBoardConfig) -> Self {
+        EyeLink {
+            ns,
+            cfg,
+            client: None,
+            saved_modes: Vec::new(),
+            stale_after: Duration::from_millis(500),
+            backoff: BACKOFF_MIN,
+            next_try: Instant::now(),
+            last_reason: "not connected yet".into(),
+            connections: 0,
+            device_limits: [None; EYE_JOINTS],
+        }
+    }
+
+    pub fn state(&self) -> LinkState {
+        if self.client.is_some() {
+            LinkState::Up
+        } else {
+            LinkState::Down {
+                reason: self.last_reason.clone(),
+                retry_in: self.next_try.saturating_duration_since(Instant::now()),
+            }
+        }
+    }
+
+    /// Whether this link only reads the encoders.
+    pub fn observe_only(&self) -> bool {
+        self.cfg.observe_only
+    }
+
+    /// Which axes of the controlboard the eye joints are (when up).
+    pub fn joints(&self) -> Option<[Option<usize>; EYE_JOINTS]> {
+        self.client.as_ref().map(|l| l.joints)
+    }
+
+    /// Connect now if down and the back-off allows it; `true` when up.
+    pub fn ensure_up(&mut self) -> bool {
+        if self.client.is_some() {
+            return true;
+        }
+        let now = Instant::now();
+        if now < self.next_try {
+            return false;
+        }
+        match self.open() {
+            Ok(link) => {
+                log::info!("{}: link up", self.cfg.remote);
+                self.client = Some(link);
+                self.backoff = BACKOFF_MIN;
+                self.connections += 1;
+                true
+            }
+            Err(e) => {
+                self.mark_down(format!("connecting: {e}"));
+                false
+            }
+        }
+    }
+
+    fn open(&mut self) -> Result<Link> {
+        let mut cb = ControlBoardClient::connect(&self.ns, &self.cfg)?;
+        let mut joints = [None; EYE_JOINTS];
+        for (k, name) in self.cfg.joint_names.iter().enumerate() {
+            joints[k] = cb.find_axis(name)?;
+        }
+        if self.cfg.observe_only {
+            for (k, j) in joints.iter().enumerate() {
+                if let Some(j) = *j {
+                    self.device_limits[k] = cb.joint_limits(j)?;
+                }
+            }
+            return Ok(Link {
+                cb,
+                joints,
+                up_since: Instant::now(),
+            });
+        }
+        // The modes as found, kept only once every joint's mode was read: a
+        // connection that fails half-way must not leave a partial record
+        // that later connections would trust.
+        let mut found = Vec::with_capacity(EYE_JOINTS);
+        for j in joints.iter().flatten() {
+            found.push((*j, cb.control_mode(*j)?));
+        }
+        if self.saved_modes.is_empty() {
+            self.saved_modes = found.clone();
+        }
+        for (k, j) in joints.iter().enumerate() {
+            if let Some(j) = *j {
+                self.device_limits[k] = cb.joint_limits(j)?;
+            }
+        }
+        for &(j, mode) in &found {
+            if mode != VOCAB_CM_VELOCITY {
+                cb.set_control_mode(j, VOCAB_CM_VELOCITY)?;
+            }
+        }
+        for j in joints.iter().flatten() {
+            let mode = cb.control_mode(*j)?;
+            if mode != VOCAB_CM_VELOCITY {
+                return Err(YarpError::Remote(format!(
+                    "axis {j} stays in mode [{}] after asking for velocity",
+                    vocab_to_string(mode)
+                )));
+            }
+        }
+        // Whatever the head still carries out from before (a command queued
+        // when the link was lost) ends here.
+        let eye_axes: Vec<usize> = joints.iter().flatten().copied().collect();
+        cb.velocity_move(&eye_axes, &vec![0.0; eye_axes.len()])?;
+        Ok(Link {
+            cb,
+            joints,
+            up_since: Instant::now(),
+        })
+    }
+
+    fn mark_down(&mut self, reason: String) {
+        if self.client.take().is_some() {
+            log::warn!("{}: link down: {reason}", self.cfg.remote);
+        }
+        self.last_reason = reason;
+        self.next_try = Instant::now() + self.backoff;
+        self.backoff = (self.backoff * 2).min(BACKOFF_MAX);
+    }
+
+    /// Bring the link up if it is down (back-off allowing), take it down if
+    /// its encoders went stale (zeroing the eyes if it still can); `true`
+    /// when it is up and fresh.
+    fn check_fresh(&mut self) -> bool {
+        if !self.ensure_up() {
+            return false;
+        }
+        let stale_after = self.stale_after;
+        let Some(link) = self.client.as_mut() else {
+            return false;
+        };
+        let fresh_since = match link.cb.poll_encoders() {
+            Some((_, at)) => at.max(link.up_since),
+            None => link.up_since,
+        };
+        if fresh_since.elapsed() > stale_after {
+            if !self.cfg.observe_only {
+                let joints: Vec<usize> = link.joints.iter().flatten().copied().collect();
+                let zeros = vec![0.0; joints.len()];
+                let _ = link.cb.velocity_move(&joints, &zeros);
+            }
+            self.mark_down(format!("encoders stale for {:?}", fresh_since.elapsed()));
+            return false;
+        }
+        true
+    }
+
+    /// The newest eye reading, or `None` while the link is down (or before
+    /// the first reading). A link whose encoders went stale is taken down.
+    pub fn read(&mut self) -> Option<EyeReading> {
+        if !self.check_fresh() {
+            return None;
+        }
+        let link = self.client.as_mut()?;
+        let (enc, at) = link.cb.poll_encoders()?;
+        let joints = link.joints;
+        let mut angles_deg = [0.0; EYE_JOINTS];
+        for (k, j) in joints.iter().enumerate() {
+            if let Some(j) = j {
+                match enc.positions_deg.get(*j) {
+                    Some(v) => angles_deg[k] = *v,
+                    None => {
+                        let n = enc.positions_deg.len();
+                        self.mark_down(format!("state has {n} axes, axis {j} missing"));
+                        return None;
+                    }
+                }
+            }
+        }
+        Some(EyeReading {
+            stamp: enc.stamp,
+            angles_deg,
+            received: at,
+        })
+    }
+
+    /// Send eye velocities (deg/s; absent joints are skipped). Returns
+    /// `false`, sending nothing, while the link is down or stale, and
+    /// always on an observe-only link.
+    pub fn command(&mut self, velocities_deg_s: EyeTriple) -> bool {
+        if self.cfg.observe_only || !self.check_fresh() {
+            return false;
+        }
+        let Some(link) = self.client.as_mut() else {
+            return false;
+        };
+        // Not before this connection's first reading: the caller's
+        // saturation was computed from angles the robot has not confirmed.
+        if link.cb.poll_encoders().is_none() {
+            return false;
+        }
+        let mut joints = Vec::with_capacity(EYE_JOINTS);
+        let mut vels = Vec::with_capacity(EYE_JOINTS);
+        for (k, j) in link.joints.iter().enumerate() {
+            if let Some(j) = j {
+                joints.push(*j);
+                vels.push(velocities_deg_s[k]);
+            }
+        }
+        match link.cb.velocity_move(&joints, &vels) {
+            Ok(()) => true,
+            Err(e) => {
+                self.mark_down(format!("sending velocities: {e}"));
+                false
+            }
+        }
+    }
+
+    /// Zero the eye velocities and put back the control modes found at the
+    /// first connection.
+    pub fn shutdown(&mut self) -> Result<()> {
+        if self.cfg.observe_only {
+            self.client = None;
+            return Ok(());
+        }
+        if self.client.is_none() && !self.saved_modes.is_empty() {
+            // Down at the end with modes to put back (after a shutdown or a
+            // release there are none): one more try, back-off or not.
+            self.next_try = Instant::now();
+            if !self.ensure_up() {
+                return Err(YarpError::Remote(format!(
+                    "{} is unreachable at exit ({}): its eye joints may be left in \
+                     velocity mode",
+                    self.cfg.remote, self.last_reason
+                )));
+            }
+        }
+        let Some(link) = self.client.as_mut() else {
+            return Ok(());
+        };
+        let joints: Vec<usize> = link.joints.iter().flatten().copied().collect();
+        let zeros = vec![0.0; joints.len()];
+        let mut first_err = link.cb.velocity_move(&joints, &zeros).err();
+        for &(j, mode) in &self.saved_modes {
+            if let Err(e) = link.cb.set_control_mode(j, mode) {
+                first_err.get_or_insert(e);
+            }
+        }
+        self.client = None;
+        match first_err {
+            Some(e) => Err(e),
+            None => {
+                // Done: a second shutdown (on drop) has nothing to put back.
+                self.saved_modes.clear();
+                Ok(())
+            }
+        }
+    }
+
+    /// Zero the eye velocities and let go of the link without putting the
+    /// control modes back: for handing the eyes over to another controller
+    /// that uses them as they are now.
+    pub fn release(&mut self) -> Result<()> {
+        self.saved_modes.clear();
+        let Some(link) = self.client.as_mut() else {
+            return Ok(());
+        };
+        let joints: Vec<usize> = link.joints.iter().flatten().copied().collect();
+        let zeros = vec![0.0; joints.len()];
+        let result = if self.cfg.observe_only {
+            Ok(())
+        } else {
+            link.cb.velocity_move(&joints, &zeros)
+        };
+        self.client = None;
+        result
+    }
+
+    /// Direct access to the controlboard while the link is up.
+    pub fn client(&mut self) -> Option<&mut ControlBoardClient> {
+        self.client.as_mut().map(|l| &mut l.cb)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Limits;
+
+    #[test]
+    fn velocity_group_has_remote_controlboards_layout() {
+        let b = encode_velocity_group(&[3, 4], &[1.5, -2.0]);
+        let (items, used) = bottle::decode(&b, &Limits::default()).unwrap();
+        assert_eq!(used, b.len());
+        assert_eq!(
+            items,
+            vec![
+                Value::List(vec![
+                    Value::Vocab(VOCAB_VELOCITY_MOVE_GROUP),
+                    Value::Int32(2),
+                    Value::List(vec![Value::Int32(3), Value::Int32(4)]),
+                ]),
+                Value::List(vec![Value::Float64(1.5), Value::Float64(-2.0)]),
+            ]
+        );
+    }
+
+    #[test]
+    fn state_vectors_decode_and_bad_ones_do_not() {
+        let mut b = (bottle::TAG_LIST | bottle::TAG_FLOAT64)
+            .to_le_bytes()
+            .to_vec();
+        b.extend_from_slice(&2i32.to_le_bytes());
+        b.extend_from_slice(&1.25f64.to_le_bytes());
+        b.extend_from_slice(&(-3.0f64).to_le_bytes());
+        assert_eq!(
+            decode_state(&b, &Limits::default()).unwrap(),
+            vec![1.25, -3.0]
+        );
+        let strings = bottle::encode(&[Value::str("x")]);
+        assert!(decode_state(&strings, &Limits::default()).is_err());
+        assert!(decode_state(&b[..b.len() - 1], &Limits::default()).is_err());
+    }
+
+    #[test]
+    fn failure_vocab_anywhere_means_failure() {
+        assert!(reply_failed(&[
+            Value::Vocab(VOCAB_IS),
+            Value::Vocab(VOCAB_FAILED)
+        ]));
+        assert!(reply_failed(&[]));
+        assert!(!reply_failed(&[
+            Value::Vocab(VOCAB_IS),
+            Value::Int32(6),
+            Value::Vocab(VOCAB_OK)
+        ]));
+    }
+}

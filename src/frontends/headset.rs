@@ -1,0 +1,746 @@
+//! `gazexr headset`: the one control loop (DESIGN §6) with the OpenXR
+//! headset at its display end. Each frame the runtime asks for, the control
+//! ticks due by then run (gaze → controller → robot), and the two quads are
+//! posed and sized by eq. 2 from the joint angles of the frame each eye shows
+//! (capture-time angles, DESIGN §5).
+//!
+//! Gaze: the runtime's eye tracker where the system has one; otherwise the
+//! fallback source (`scenario` or `replay`), or none (the eyes stay still).
+//! The robot survives runtime losses: it is stopped while no frame comes and
+//! the loop carries on when the runtime is back.
+//!
+//! This file joins the pieces; it holds no maths of its own (eq. 2 is the
+//! core's `StereoRig`) and no OpenXR calls (those are in `xr`).
+
+use std::io::Write;
+use std::sync::Arc;
+use std::time::Instant;
+
+use glam::{DAffine3, DMat4, DQuat, DVec2};
+use serde::Serialize;
+
+use crate::config::Config;
+use crate::control::ControlLoop;
+use crate::frontends::snapshot::PANORAMA_WIDTH_PX;
+use crate::gaze::link::{unix_now_s, GazeSender};
+use crate::gaze::scenario::{Scenario, SimulatedOperator};
+use crate::gaze::{GazeSource, ReplayGaze, ShownFrame};
+use crate::robot::Robot;
+use crate::trace::TraceRecord;
+use gazexr_core::{
+    Eye, GazeSample, JointAngles, JointVelocities, Ray, Stereo, StereoRig, TickOutput,
+};
+use gazexr_render::compositor::{self, Compositor, RenderTarget};
+use gazexr_render::hud::{HudInput, HudLayers};
+use gazexr_render::sim_cameras::{build_panorama, SimCameras};
+use gazexr_xr::{self as xr, FrameInfo, HeadsetApp, ImageRef, Pose, QuadImage, QuadLayer, XrError};
+
+/// After a pause longer than this (a lost runtime), the control clock jumps
+/// to now instead of catching up tick by tick.
+pub const MAX_CATCH_UP_S: f64 = 0.25;
+/// The log gets a frame-statistics line every this many frames.
+pub const STATS_EVERY_FRAMES: u64 = 100;
+/// A frame whose interval exceeds this many display periods counts as late.
+pub const LATE_FRAME_PERIODS: f64 = 1.5;
+
+/// Where the gaze comes from when the headset has no eye tracker.
+#[derive(Debug, Clone)]
+pub enum FallbackGaze {
+    /// None: without an eye tracker the eyes stay still.
+    None,
+    /// The simulated operator follows a `sim` scenario.
+    Scenario(Scenario),
+    /// The gaze of a recorded trace.
+    Replay(Vec<TraceRecord>),
+}
+
+impl FallbackGaze {
+    fn name(&self) -> &'static str {
+        match self {
+            FallbackGaze::None => "none",
+            FallbackGaze::Scenario(_) => "scenario",
+            FallbackGaze::Replay(_) => "replay",
+        }
+    }
+}
+
+/// One layer as the frame log records it.
+#[derive(Debug, Clone, Serialize)]
+pub struct LayerRecord {
+    pub eye: Eye,
+    /// The joint angles the quad is posed from (the shown frame's capture time).
+    pub pose_deg: JointAngles,
+    /// Capture time of the shown camera frame; `None` before the first frame.
+    pub capture_t_s: Option<f64>,
+    /// 4×4 row-major, metres: the quad's centre in the headset frame.
+    pub headset_from_layer: [[f64; 4]; 4],
+    pub size_m: [f64; 2],
+}
+
+/// One line of the frame log: one submitted frame.
+#[derive(Debug, Clone, Serialize)]
+pub struct FrameRecord {
+    pub frame: u64,
+    pub session: u32,
+    /// The control clock (seconds since the run started) when the frame was made.
+    pub t_s: f64,
+    pub display_time_s: f64,
+    pub state: &'static str,
+    /// `openxr`, `scenario`, `replay` or `none`.
+    pub gaze_source: &'static str,
+    pub layers: Vec<LayerRecord>,
+    /// Between this frame's predicted display time and the previous one's.
+    pub frame_interval_s: Option<f64>,
+    pub late_frames: u64,
+    /// Age of each eye's shown camera frame at the control clock.
+    pub camera_age_s: Stereo<Option<f64>>,
+    /// Control ticks run for this frame.
+    pub ticks: u32,
+}
+
+/// The runtime's gaze as a gaze source: the combined ray for both eyes.
+#[derive(Debug, Default)]
+struct OpenXrGaze {
+    ray: Option<Ray>,
+}
+
+impl GazeSource for OpenXrGaze {
+    fn sample(&mut self, _t_s: f64, _shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
+        Stereo::new(self.ray, self.ray)
+    }
+}
+
+/// The quad pose of DESIGN §2 as OpenXR takes it.
+pub fn layer_pose(rig: &StereoRig, eye: Eye, angles: &JointAngles) -> (Pose, DAffine3) {
+    let headset_from_quad = rig.headset_from_quad(eye, &angles.to_eye_angles());
+    let pose = Pose {
+        rotation: DQuat::from_mat3(&headset_from_quad.matrix3),
+        translation_m: headset_from_quad.translation,
+    };
+    (pose, headset_from_quad)
+}
+
+fn row_major(m: &DAffine3) -> [[f64; 4]; 4] {
+    let cols = DMat4::from(*m).to_cols_array_2d();
+    let mut rows = [[0.0; 4]; 4];
+    for (c, col) in cols.iter().enumerate() {
+        for (r, v) in col.iter().enumerate() {
+            rows[r][c] = *v;
+        }
+    }
+    rows
+}
+
+/// The camera images on the runtime's device: the simulated cameras render
+/// each shown frame's view of the simulated world into their textures.
+struct Video {
+    compositor: Compositor,
+    cameras: SimCameras,
+    /// Capture time of what each eye's swapchain holds now.
+    in_swapchain: Stereo<Option<f64>>,
+}
+
+/// The headset's side of the loop, as the `xr` frame loop drives it.
+pub struct HeadsetLoop<R: Robot> {
+    config: Config,
+    rig: StereoRig,
+    pub control: ControlLoop<R>,
+    fallback: Option<Box<dyn GazeSource>>,
+    fallback_name: &'static str,
+    openxr_gaze: OpenXrGaze,
+    /// Starts at the first frame, so a scenario's time 0 is the first thing shown.
+    clock: Instant,
+    started: bool,
+    next_tick_s: f64,
+    trace: Option<Box<dyn Write>>,
+    frame_log: Option<Box<dyn Write>>,
+    last_display_time_s: Option<f64>,
+    late_frames: u64,
+    pending: Option<FrameRecord>,
+    gaze_note_logged: bool,
+    panorama: Option<Arc<image::RgbaImage>>,
+    video: Option<Video>,
+    /// Where `captured` writes the quads' images.
+    pub save_quads: Option<std::path::PathBuf>,
+    /// This frame's quads (eye, headset_from_layer, size), for the projection path.
+    quads: Vec<(Eye, DAffine3, DVec2)>,
+    /// The first write error of the trace or frame log (reported at the end).
+    pub write_error: Option<std::io::Error>,
+    /// With the controller elsewhere (`gazexr robot`): where each tick's
+    /// gaze goes. The local controller then only fills the trace.
+    pub gaze_sender: Option<GazeSender>,
+    /// Draw the HUD (projection layer only: there gazexr composites).
+    pub hud_enabled: bool,
+    /// One projection layer instead of two quads.
+    pub projection: bool,
+    hud: Option<HudLayers>,
+    last_out: Option<TickOutput>,
+}
+
+impl<R: Robot> HeadsetLoop<R> {
+    pub fn new(
+        config: &Config,
+        robot: R,
+        fallback: FallbackGaze,
+        trace: Option<Box<dyn Write>>,
+        frame_log: Option<Box<dyn Write>>,
+    ) -> Self {
+        let rig = config.rig();
+        let fallback_name = fallback.name();
+        let fallback: Option<Box<dyn GazeSource>> = match fallback {
+            FallbackGaze::None => None,
+            FallbackGaze::Scenario(s) => Some(Box::new(SimulatedOperator::new(
+                s,
+                rig,
+                config.headset.ipd_m,
+            ))),
+            FallbackGaze::Replay(records) => Some(Box::new(ReplayGaze::new(records))),
+        };
+        Self {
+            config: config.clone(),
+            rig,
+            control: ControlLoop::new(config, robot),
+            fallback,
+            fallback_name,
+            openxr_gaze: OpenXrGaze::default(),
+            clock: Instant::now(),
+            started: false,
+            next_tick_s: 0.0,
+            trace,
+            frame_log,
+            last_display_time_s: None,
+            late_frames: 0,
+            pending: None,
+            gaze_note_logged: false,
+            panorama: None,
+            video: None,
+            save_quads: None,
+            quads: Vec::new(),
+            write_error: None,
+            gaze_sender: None,
+            hud_enabled: false,
+            projection: false,
+            hud: None,
+            last_out: None,
+        }
+    }
+
+    /// Seconds on the control clock.
+    pub fn now_s(&self) -> f64 {
+        self.clock.elapsed().as_secs_f64()
+    }
+
+    /// Stop the robot (the end of the run).
+    pub fn stop_robot(&mut self) -> Result<(), crate::robot::RobotError> {
+        let now = self.now_s();
+        self.control.robot.stop(now)
+    }
+
+    fn write_line(
+        out: &mut Option<Box<dyn Write>>,
+        error: &mut Option<std::io::Error>,
+        line: &str,
+    ) {
+        if let Some(w) = out {
+            if let Err(e) = writeln!(w, "{line}") {
+                error.get_or_insert(e);
+            }
+        }
+    }
+
+    /// Flush the trace and frame log.
+    pub fn flush(&mut self) {
+        for w in [&mut self.trace, &mut self.frame_log].into_iter().flatten() {
+            if let Err(e) = w.flush() {
+                self.write_error.get_or_insert(e);
+            }
+        }
+    }
+
+    fn run_ticks(&mut self, use_openxr: bool, stats: &serde_json::Value) -> Result<u32, XrError> {
+        let now = self.now_s();
+        if now - self.next_tick_s > MAX_CATCH_UP_S {
+            self.next_tick_s = now;
+        }
+        let period_s = self.config.control.period_s;
+        let mut ticks = 0;
+        while self.next_tick_s <= now {
+            let t_s = self.next_tick_s;
+            let source: &mut dyn GazeSource = match (&mut self.fallback, use_openxr) {
+                (_, true) => &mut self.openxr_gaze,
+                (Some(f), false) => f.as_mut(),
+                (None, false) => &mut self.openxr_gaze,
+            };
+            let (mut record, out) = self
+                .control
+                .tick(t_s, source)
+                .map_err(|e| XrError::app("robot", e))?;
+            self.last_out = Some(out);
+            if let Some(sender) = self.gaze_sender.as_mut() {
+                sender.send(&record.gaze_sample(), unix_now_s());
+            }
+            record.extra = Some(serde_json::json!({ "headset": stats }));
+            Self::write_line(&mut self.trace, &mut self.write_error, &record.to_line());
+            ticks += 1;
+            self.next_tick_s += period_s;
+        }
+        Ok(ticks)
+    }
+
+    /// What each quad shows this frame: the shown frame's pixels when the robot
+    /// sent them, else the simulated cameras' view at the frame's capture
+    /// angles; nothing new (`Keep`) when the swapchain already holds that capture.
+    fn images(
+        &mut self,
+        shown: &Stereo<Option<ShownFrame>>,
+    ) -> Result<[QuadImage<'_>; 2], XrError> {
+        let Some(video) = &mut self.video else {
+            return Ok([QuadImage::Clear([0.0, 0.0, 0.0, 1.0]); 2]);
+        };
+        let fresh = Stereo::from_fn(|eye| {
+            shown[eye]
+                .as_ref()
+                .is_some_and(|s| video.in_swapchain[eye] != Some(s.capture_t_s))
+        });
+        let simulated = Eye::BOTH.iter().any(|&eye| {
+            fresh[eye]
+                && self
+                    .control
+                    .poser
+                    .frame(eye)
+                    .is_some_and(|f| f.image.is_none())
+        });
+        if simulated {
+            let capture = shown.map(|_, s| {
+                s.as_ref()
+                    .map(|s| s.content)
+                    .unwrap_or_default()
+                    .to_eye_angles()
+            });
+            video
+                .cameras
+                .render(&video.compositor, &capture)
+                .map_err(|e| XrError::app("simulated cameras", e))?;
+        }
+        for eye in Eye::BOTH {
+            if fresh[eye] {
+                video.in_swapchain[eye] = shown[eye].as_ref().map(|s| s.capture_t_s);
+            }
+        }
+        let video = &*video;
+        let poser = &self.control.poser;
+        let image = |eye: Eye| -> Result<QuadImage<'_>, XrError> {
+            if !fresh[eye] {
+                return Ok(if shown[eye].is_some() {
+                    QuadImage::Keep
+                } else {
+                    QuadImage::Clear([0.0, 0.0, 0.0, 1.0])
+                });
+            }
+            match poser.frame(eye).and_then(|f| f.image.as_deref()) {
+                Some(img) => Ok(QuadImage::Image(ImageRef {
+                    width_px: img.width(),
+                    height_px: img.height(),
+                    rgba: img.as_raw(),
+                })),
+                None => {
+                    let id = video.cameras.textures()[eye];
+                    let texture = video
+                        .compositor
+                        .texture(id)
+                        .map_err(|e| XrError::app("simulated cameras", e))?;
+                    Ok(QuadImage::Texture(texture))
+                }
+            }
+        };
+        Ok([image(Eye::Left)?, image(Eye::Right)?])
+    }
+}
+
+impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
+    fn image_size_px(&self, eye: Eye) -> (u32, u32) {
+        let c = &self.config.cameras[eye];
+        (c.width_px, c.height_px)
+    }
+
+    fn frame(&mut self, info: &FrameInfo) -> Result<[QuadLayer<'_>; 2], XrError> {
+        if !self.started {
+            self.clock = Instant::now();
+            self.control.robot.use_clock(self.clock);
+            self.started = true;
+        }
+        let use_openxr = info.gaze_available;
+        if !self.gaze_note_logged {
+            let note = match (use_openxr, self.fallback.is_some()) {
+                (true, true) => format!(
+                    "gaze from the OpenXR eye tracker (the {} fallback is not needed)",
+                    self.fallback_name
+                ),
+                (true, false) => "gaze from the OpenXR eye tracker".to_owned(),
+                (false, true) => format!("gaze from the fallback source: {}", self.fallback_name),
+                (false, false) => {
+                    "no gaze source (no eye tracker, no --gaze fallback): the eyes stay still"
+                        .to_owned()
+                }
+            };
+            self.log(&note);
+            self.gaze_note_logged = true;
+        }
+        self.openxr_gaze.ray = info.gaze.map(|g| Ray::new(g.origin_m, g.direction));
+
+        let interval_s = self
+            .last_display_time_s
+            .map(|last| info.predicted_display_time_s - last)
+            .filter(|dt| *dt > 0.0);
+        if interval_s.is_some_and(|dt| dt > LATE_FRAME_PERIODS * info.display_period_s) {
+            self.late_frames += 1;
+        }
+        self.last_display_time_s = Some(info.predicted_display_time_s);
+        let stats = serde_json::json!({
+            "frame": info.frame_index,
+            "session": info.session_index,
+            "frame_interval_s": interval_s,
+            "late_frames": self.late_frames,
+        });
+        let ticks = self.run_ticks(use_openxr, &stats)?;
+
+        let t_s = self.now_s();
+        let shown = self.control.poser.shown();
+        let measured = self
+            .control
+            .poser
+            .history()
+            .newest()
+            .map_or(JointAngles::default(), |(_, a)| a);
+        let mut records = Vec::with_capacity(2);
+        let mut poses = Vec::with_capacity(2);
+        self.quads.clear();
+        for eye in Eye::BOTH {
+            let angles = shown[eye].as_ref().map_or(measured, |s| s.pose);
+            let (pose, matrix) = layer_pose(&self.rig, eye, &angles);
+            let size = self.rig.quad_size_m(eye);
+            records.push(LayerRecord {
+                eye,
+                pose_deg: angles,
+                capture_t_s: shown[eye].as_ref().map(|s| s.capture_t_s),
+                headset_from_layer: row_major(&matrix),
+                size_m: size.to_array(),
+            });
+            poses.push((eye, pose, size.to_array()));
+            self.quads.push((eye, matrix, size));
+        }
+        self.pending = Some(FrameRecord {
+            frame: info.frame_index,
+            session: info.session_index,
+            t_s,
+            display_time_s: info.predicted_display_time_s,
+            state: info.state.name(),
+            gaze_source: if use_openxr {
+                "openxr"
+            } else {
+                self.fallback_name
+            },
+            layers: records,
+            frame_interval_s: interval_s,
+            late_frames: self.late_frames,
+            camera_age_s: shown.map(|_, s| s.as_ref().map(|s| t_s - s.capture_t_s)),
+            ticks,
+        });
+        let images = self.images(&shown)?;
+        let [left, right] = [0, 1].map(|i| {
+            let (eye, pose, size_m) = poses[i];
+            QuadLayer {
+                eye,
+                headset_from_layer: pose,
+                size_m,
+                image: images[i],
+            }
+        });
+        Ok([left, right])
+    }
+
+    fn gpu_ready(&mut self, gpu: &xr::gpu::XrGpu) -> Result<(), XrError> {
+        // A new device after each (re)connection: the cameras are made anew on it.
+        self.video = None;
+        let panorama = self
+            .panorama
+            .get_or_insert_with(|| Arc::new(build_panorama(PANORAMA_WIDTH_PX)))
+            .clone();
+        let gpu = gpu.as_gpu();
+        let mut compositor = Compositor::new(&gpu);
+        let cameras = SimCameras::new(&mut compositor, self.rig.cameras, &panorama)
+            .map_err(|e| XrError::app("simulated cameras", e))?;
+        self.hud = None;
+        if self.hud_enabled {
+            self.hud = Some(
+                HudLayers::new(
+                    &mut compositor,
+                    self.rig,
+                    &self.config.control_params().deadzone,
+                )
+                .map_err(|e| XrError::app("HUD", e))?,
+            );
+        }
+        self.video = Some(Video {
+            compositor,
+            cameras,
+            in_swapchain: Stereo::new(None, None),
+        });
+        Ok(())
+    }
+
+    fn render_projection(
+        &mut self,
+        info: &FrameInfo,
+        target: &mut dyn RenderTarget,
+    ) -> Result<(), XrError> {
+        let Some(located) = &info.views else {
+            return Err(XrError::app_msg("no located views to draw"));
+        };
+        let Some(video) = &mut self.video else {
+            return Err(XrError::app_msg("the cameras are not ready"));
+        };
+        let textures = video.cameras.textures();
+        // A robot that sends pixels: they go into the layer textures here.
+        for eye in Eye::BOTH {
+            if let Some(img) = self
+                .control
+                .poser
+                .frame(eye)
+                .and_then(|f| f.image.as_deref())
+            {
+                video
+                    .compositor
+                    .update_texture(textures[eye], img.as_raw())
+                    .map_err(|e| XrError::app("camera image", e))?;
+            }
+        }
+        let views = Stereo::from_fn(|eye| {
+            let v = &located[xr::eye_index(eye)];
+            compositor::View {
+                eye,
+                headset_from_view: DAffine3::from_rotation_translation(
+                    v.headset_from_view.rotation,
+                    v.headset_from_view.translation_m,
+                ),
+                fov: compositor::Fov {
+                    left_rad: v.fov_rad[0],
+                    right_rad: v.fov_rad[1],
+                    up_rad: v.fov_rad[2],
+                    down_rad: v.fov_rad[3],
+                },
+                width_px: v.width_px,
+                height_px: v.height_px,
+            }
+        });
+        let mut layers: Vec<compositor::QuadLayer> = self
+            .quads
+            .iter()
+            .map(|&(eye, headset_from_layer, size_m)| compositor::QuadLayer {
+                name: format!("camera-{}", eye.name()),
+                space: compositor::Space::View,
+                headset_from_layer,
+                size_m,
+                eye_visibility: compositor::EyeVisibility::only(eye),
+                texture: textures[eye],
+            })
+            .collect();
+        if let Some(hud) = &mut self.hud {
+            let now_s = self.clock.elapsed().as_secs_f64();
+            let control = &self.control;
+            let measured = control
+                .poser
+                .history()
+                .newest()
+                .map_or(JointAngles::default(), |(_, a)| a);
+            let input = HudInput {
+                measured,
+                out: self.last_out.as_ref(),
+                release_remaining_s: Stereo::from_fn(|e| {
+                    control.controller.deadzone(e).release_remaining_s(now_s)
+                }),
+            };
+            let shown = self.control.poser.frame(Eye::Left).map(|f| f.capture_t_s);
+            let link = self.control.robot.link_status();
+            let remote = self.gaze_sender.as_ref().map(|g| g.is_connected());
+            hud.push_layers(
+                &video.compositor,
+                compositor::Space::View,
+                &input,
+                now_s,
+                |states| {
+                    let white = [235, 235, 235];
+                    let mut lines = gazexr_render::hud::common_lines(states, &input);
+                    lines.push((
+                        shown.map_or("no camera frame yet".into(), |c| {
+                            format!("frame age {:4.0} ms", 1000.0 * (now_s - c))
+                        }),
+                        white,
+                    ));
+                    lines.push((link.chars().take(56).collect(), white));
+                    if let Some(up) = remote {
+                        let state = if up { "up" } else { "down" };
+                        lines.push((format!("controller remote, gaze link {state}"), white));
+                    }
+                    lines
+                },
+                &mut layers,
+            )
+            .map_err(|e| XrError::app("HUD", e))?;
+        }
+        video
+            .compositor
+            .render(
+                target,
+                &compositor::Frame {
+                    views: &views,
+                    layers: &layers,
+                    headset_from_local: DAffine3::IDENTITY,
+                },
+            )
+            .map_err(|e| XrError::app("compositor", e))?;
+        Ok(())
+    }
+
+    fn submitted(&mut self, _info: &FrameInfo, _layers_submitted: usize) {
+        if let Some(record) = self.pending.take() {
+            if record.frame % STATS_EVERY_FRAMES == 0 {
+                let age =
+                    |a: Option<f64>| a.map_or("-".to_owned(), |a| format!("{:.0} ms", a * 1e3));
+                self.log(&format!(
+                    "frame {}: interval {}, {} late so far, shown camera frames {} / {} old",
+                    record.frame,
+                    record
+                        .frame_interval_s
+                        .map_or("-".to_owned(), |dt| format!("{:.1} ms", dt * 1e3)),
+                    record.late_frames,
+                    age(record.camera_age_s.left),
+                    age(record.camera_age_s.right),
+                ));
+            }
+            let line = serde_json::to_string(&record).unwrap_or_default();
+            Self::write_line(&mut self.frame_log, &mut self.write_error, &line);
+        }
+    }
+
+    fn captured(&mut self, eye: Eye, image: image::RgbaImage) {
+        let Some(dir) = &self.save_quads else { return };
+        let what = if self.projection { "view" } else { "quad" };
+        let path = dir.join(format!("{what}-{}.png", eye.name()));
+        match image.save(&path) {
+            Ok(()) => self.log(&format!(
+                "saved what the {} quad shows: {}",
+                eye.name(),
+                path.display()
+            )),
+            Err(e) => self.log(&format!("cannot write {}: {e}", path.display())),
+        }
+    }
+
+    fn gpu_released(&mut self) {
+        self.hud = None;
+        self.video = None;
+    }
+
+    fn paused(&mut self) {
+        self.pending = None;
+        if let Some(sender) = self.gaze_sender.as_mut() {
+            // No gaze: the remote controller holds the eyes.
+            sender.send(&Stereo::new(None, None), unix_now_s());
+        }
+        let now = self.now_s();
+        // Best effort: a robot that cannot take the stop says so on the next tick.
+        let _ = self
+            .control
+            .robot
+            .send_velocities(now, JointVelocities::ZERO);
+        self.flush();
+    }
+}
+
+/// How `run_headset` goes.
+#[derive(Debug, Clone)]
+pub struct HeadsetOptions {
+    pub exit_after_frames: Option<u64>,
+    pub fallback: FallbackGaze,
+    /// Two quad layers, or one projection layer drawn by the compositor.
+    pub layers: xr::LayerKind,
+    /// Save each quad's swapchain image, read back from frame `.0` on, as
+    /// `quad-left.png` / `quad-right.png` in folder `.1`.
+    pub save_quads: Option<(u64, std::path::PathBuf)>,
+    /// Draw the HUD (with `LayerKind::Projection`).
+    pub hud: bool,
+}
+
+/// Runs the headset loop on `robot` until the session exits, the frame count
+/// is reached or `stop` is requested; the robot is stopped at the end. With
+/// a `gaze_sender` the controller runs elsewhere and gets each tick's gaze.
+pub fn run_headset<R: Robot>(
+    config: &Config,
+    robot: R,
+    opts: HeadsetOptions,
+    trace: Option<Box<dyn Write>>,
+    frame_log: Option<Box<dyn Write>>,
+    gaze_sender: Option<GazeSender>,
+    stop: &xr::StopFlag,
+) -> Result<xr::RunSummary, XrError> {
+    let mut app = HeadsetLoop::new(config, robot, opts.fallback, trace, frame_log);
+    app.gaze_sender = gaze_sender;
+    app.hud_enabled = opts.hud;
+    app.projection = opts.layers == xr::LayerKind::Projection;
+    app.save_quads = opts.save_quads.as_ref().map(|(_, dir)| dir.clone());
+    let run_opts = xr::RunOptions {
+        exit_after_frames: opts.exit_after_frames,
+        layers: opts.layers,
+        capture_from_frame: opts.save_quads.as_ref().map(|(frame, _)| *frame),
+        layer_space: match config.display.space {
+            crate::config::LayerSpace::View => xr::LayerSpace::View,
+            crate::config::LayerSpace::Local => xr::LayerSpace::Local,
+        },
+        ..Default::default()
+    };
+    let result = xr::run(&mut app, &run_opts, stop);
+    let stopped = app.stop_robot();
+    app.flush();
+    let summary = result?;
+    stopped.map_err(|e| XrError::app("cannot stop the robot", e))?;
+    if let Some(e) = app.write_error.take() {
+        return Err(XrError::app_msg(format!(
+            "cannot write the trace or frame log: {e}"
+        )));
+    }
+    Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::{DMat3, DVec3};
+
+    #[test]
+    fn row_major_puts_the_translation_in_the_last_column() {
+        let m =
+            DAffine3::from_mat3_translation(DMat3::from_rotation_y(0.3), DVec3::new(1.0, 2.0, 3.0));
+        let rows = row_major(&m);
+        assert_eq!(
+            [rows[0][3], rows[1][3], rows[2][3], rows[3][3]],
+            [1.0, 2.0, 3.0, 1.0]
+        );
+        // R^y(a) has +sin(a) in row 0, column 2.
+        assert!((rows[0][2] - 0.3f64.sin()).abs() < 1e-15);
+        assert!((rows[2][0] + 0.3f64.sin()).abs() < 1e-15);
+    }
+
+    #[test]
+    fn layer_pose_rotation_is_the_quad_matrix() {
+        let config = Config::default();
+        let rig = config.rig();
+        let angles = JointAngles::new(5.0, -10.0, 3.0);
+        for eye in Eye::BOTH {
+            let (pose, m) = layer_pose(&rig, eye, &angles);
+            let from_quat = DMat3::from_quat(pose.rotation);
+            assert!((from_quat - m.matrix3).abs_diff_eq(DMat3::ZERO, 1e-12));
+            assert_eq!(pose.translation_m, m.translation);
+        }
+    }
+}

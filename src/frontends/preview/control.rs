@@ -1,0 +1,254 @@
+//! The preview's control thread: the shared control loop on the robot (the
+//! simulated head, or the real one over YARP) at `control.period_s` of
+//! wall-clock time, fed with the mouse gaze that the display thread leaves
+//! in [`Shared`], and what it did left there for the HUD. Writes the trace
+//! when recording. With the controller elsewhere (`gazexr robot`), each
+//! tick's gaze also goes to it over the gaze link; the local controller
+//! then only feeds the HUD (its commands go nowhere: the robot link only
+//! watches).
+//!
+//! It knows no window and no GPU.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::Instant;
+
+use crate::config::Config;
+use crate::control::realtime::Ticker;
+use crate::control::ControlLoop;
+use crate::gaze::link::{unix_now_s, GazeSender};
+use crate::gaze::{GazeSource, ShownFrame};
+use crate::robot::Robot;
+use gazexr_core::{GazeSample, JointAngles, Ray, Stereo, TickOutput};
+
+/// What the display thread asks of the control thread.
+#[derive(Debug, Clone, Default)]
+pub struct Input {
+    /// The mouse gaze now; `None`: no samples (pointer away, or a blink).
+    pub gaze: Option<Stereo<Ray>>,
+    pub paused: bool,
+    /// Set to re-centre the eyes; the control thread clears it.
+    pub recentre: bool,
+    /// Set to start or stop recording; the control thread clears it.
+    pub toggle_trace: bool,
+    pub quit: bool,
+}
+
+/// What the control thread did last, for the HUD.
+#[derive(Debug, Clone, Default)]
+pub struct Status {
+    pub t_s: f64,
+    pub shown: Stereo<Option<ShownFrame>>,
+    pub measured: JointAngles,
+    pub out: Option<TickOutput>,
+    pub release_remaining_s: Stereo<Option<f64>>,
+    /// Ticks per second, smoothed.
+    pub control_hz: f64,
+    pub recording: Option<PathBuf>,
+    pub ticks: u64,
+    pub error: Option<String>,
+    /// The pixels of the shown frames, where the robot sends pixels.
+    pub images: Stereo<Option<Arc<image::RgbaImage>>>,
+    /// The robot link (and gaze link) in a few words.
+    pub link: String,
+}
+
+#[derive(Debug, Default)]
+pub struct Shared {
+    pub input: Input,
+    pub status: Status,
+}
+
+/// Locks `shared` even if the other thread panicked while holding it.
+pub fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    shared.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The mouse as a gaze source: the same rays for every tick until changed.
+struct MouseGaze(Option<Stereo<Ray>>);
+
+impl GazeSource for MouseGaze {
+    fn sample(&mut self, _t_s: f64, _shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
+        match &self.0 {
+            Some(rays) => rays.map(|_, r| Some(*r)),
+            None => Stereo::new(None, None),
+        }
+    }
+}
+
+struct Recorder {
+    path: PathBuf,
+    writer: BufWriter<File>,
+}
+
+fn start_recording(path: PathBuf) -> Result<Recorder, String> {
+    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent)
+            .map_err(|e| format!("cannot create folder {}: {e}", parent.display()))?;
+    }
+    let file = File::create(&path).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    Ok(Recorder {
+        path,
+        writer: BufWriter::new(file),
+    })
+}
+
+/// A fresh trace file name in the working folder.
+fn new_trace_path() -> PathBuf {
+    let stamp = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    PathBuf::from(format!("gazexr-trace-{stamp}.jsonl"))
+}
+
+/// The robot the preview drives, and where the gaze goes when the
+/// controller runs elsewhere.
+pub struct RobotEnd {
+    pub robot: Box<dyn Robot>,
+    pub gaze_sender: Option<GazeSender>,
+}
+
+/// Runs the loop until `input.quit`; then stops the robot and closes the
+/// trace. `start` is the clock's zero (shared with the display thread).
+pub fn run(
+    config: Config,
+    shared: Arc<Mutex<Shared>>,
+    start: Instant,
+    trace: Option<PathBuf>,
+    end: RobotEnd,
+) {
+    let RobotEnd {
+        robot,
+        mut gaze_sender,
+    } = end;
+    let mut lp = ControlLoop::new(&config, robot);
+    lp.robot.use_clock(start);
+    let mut recorder = None;
+    let mut error = None;
+    if let Some(path) = trace {
+        match start_recording(path) {
+            Ok(r) => recorder = Some(r),
+            Err(e) => error = Some(e),
+        }
+    }
+    let mut gaze = MouseGaze(None);
+    let mut last_tick_s: Option<f64> = None;
+    let mut rate_hz = 0.0;
+    let mut mean_dt_s = 0.0;
+    let mut ticker = Ticker::new(start, config.control.period_s);
+    loop {
+        let t_s = ticker.now_s();
+        let input = {
+            let mut s = lock(&shared);
+            let input = s.input.clone();
+            s.input.recentre = false;
+            s.input.toggle_trace = false;
+            input
+        };
+        if input.quit {
+            if let Err(e) = lp.robot.stop(t_s) {
+                log::warn!("stopping the robot: {e}");
+            }
+            break;
+        }
+        if input.recentre {
+            if lp.robot.recentre() {
+                lp.controller.reset();
+            } else {
+                log::warn!("re-centring needs the simulated head; the real eyes move by gaze only");
+            }
+        }
+        if input.toggle_trace {
+            match recorder.take() {
+                Some(mut r) => {
+                    if let Err(e) = r.writer.flush() {
+                        error = Some(format!("cannot write {}: {e}", r.path.display()));
+                    }
+                }
+                None => match start_recording(new_trace_path()) {
+                    Ok(r) => recorder = Some(r),
+                    Err(e) => error = Some(e),
+                },
+            }
+        }
+        gaze.0 = input.gaze;
+        let mut out = None;
+        let result = if input.paused {
+            if let Some(sender) = gaze_sender.as_mut() {
+                // No gaze: the remote controller holds the eyes.
+                sender.send(&Stereo::new(None, None), unix_now_s());
+            }
+            lp.receive(t_s).and_then(|_| {
+                lp.robot
+                    .send_velocities(t_s, gazexr_core::JointVelocities::ZERO)
+            })
+        } else {
+            lp.tick(t_s, &mut gaze).map(|(record, tick)| {
+                out = Some(tick);
+                if let Some(sender) = gaze_sender.as_mut() {
+                    sender.send(&record.gaze_sample(), unix_now_s());
+                }
+                if let Some(r) = recorder.as_mut() {
+                    if let Err(e) = writeln!(r.writer, "{}", record.to_line()) {
+                        error = Some(format!("cannot write {}: {e}", r.path.display()));
+                        recorder = None;
+                    }
+                }
+            })
+        };
+        if let Err(e) = result {
+            error = Some(e.to_string());
+        }
+        if let Some(prev) = last_tick_s {
+            let dt = t_s - prev;
+            // Smooth the period, not its inverse (which jitter biases up).
+            if dt > 0.0 {
+                mean_dt_s = if mean_dt_s == 0.0 {
+                    dt
+                } else {
+                    0.95 * mean_dt_s + 0.05 * dt
+                };
+                rate_hz = 1.0 / mean_dt_s;
+            }
+        }
+        last_tick_s = Some(t_s);
+        {
+            let shown = lp.poser.shown();
+            let mut s = lock(&shared);
+            let st = &mut s.status;
+            st.t_s = t_s;
+            st.shown = shown;
+            if let Some((_, angles)) = lp.poser.history().newest() {
+                st.measured = angles;
+            }
+            if out.is_some() {
+                st.out = out;
+            }
+            st.release_remaining_s =
+                Stereo::from_fn(|e| lp.controller.deadzone(e).release_remaining_s(t_s));
+            st.control_hz = rate_hz;
+            st.recording = recorder.as_ref().map(|r| r.path.clone());
+            st.ticks += 1;
+            st.images = Stereo::from_fn(|eye| lp.poser.frame(eye).and_then(|f| f.image.clone()));
+            st.link = match &gaze_sender {
+                None => lp.robot.link_status(),
+                Some(g) => format!(
+                    "{}; controller remote, gaze link {}",
+                    lp.robot.link_status(),
+                    if g.is_connected() { "up" } else { "down" }
+                ),
+            };
+            if error.is_some() {
+                st.error = error.clone();
+            }
+        }
+        ticker.wait();
+    }
+    if let Some(mut r) = recorder {
+        if let Err(e) = r.writer.flush() {
+            lock(&shared).status.error = Some(format!("cannot write {}: {e}", r.path.display()));
+        }
+    }
+}

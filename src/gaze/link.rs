@@ -1,0 +1,627 @@
+//! The operator's gaze between two gazexr processes over YARP, for long
+//! links: a viewer next to the operator sends each control tick's gaze
+//! rays, stamped on its clock ([`GazeSender`]); `gazexr robot`, next to the
+//! robot, takes them on its gaze port as its gaze source ([`PortGaze`]).
+//!
+//! A message is the Bottle `"gaze" SEQ TIME (left OX OY OZ DX DY DZ) (right)`
+//! with the YARP Stamp envelope `SEQ TIME`: rays in the headset frame h
+//! (DESIGN §1), as in traces; an eye list with its name alone has no
+//! sample. `TIME` is the sender's clock in seconds (Unix time, as YARP's).
+//! `yarp read /any /gazexr/gaze:i`-style tools can show and write it.
+//!
+//! Staleness: the receiver maps each stamp onto its own clock with the
+//! link's fastest delivery seen so far (the clocks need not agree), so a
+//! message that waited in a queue, or that was stamped long before it was
+//! sent, is older than `robot.gaze_stale_after_s` and counts as no gaze;
+//! so does silence. The controller's own hold-over (`gaze_timeout_s`)
+//! then stops the eyes.
+
+use std::net::IpAddr;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use glam::DVec3;
+
+use crate::gaze::{GazeSource, ShownFrame};
+use crate::robot::yarp::ClockMap;
+use gazexr_core::{Eye, GazeSample, Ray, Stereo};
+use gazexr_yarp::bottle::{self, Value};
+use gazexr_yarp::envelope::Stamp;
+use gazexr_yarp::name::NameServer;
+use gazexr_yarp::port::{open_connection, InputPort};
+use gazexr_yarp::wire::Connection;
+use gazexr_yarp::{Limits, YarpError};
+
+/// The first word of every gaze message.
+pub const MESSAGE_TAG: &str = "gaze";
+
+/// One gaze message.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GazeMessage {
+    pub seq: i64,
+    /// When the gaze was sampled, on the sender's clock (seconds).
+    pub stamp_s: f64,
+    pub gaze: GazeSample,
+}
+
+impl GazeMessage {
+    /// The envelope text and the Bottle payload.
+    pub fn encode(&self) -> (String, Vec<u8>) {
+        let eye = |e: Eye| {
+            let mut items = vec![Value::str(e.name())];
+            if let Some(r) = self.gaze[e] {
+                items.extend(
+                    r.origin
+                        .to_array()
+                        .into_iter()
+                        .chain(r.direction.to_array())
+                        .map(Value::Float64),
+                );
+            }
+            Value::List(items)
+        };
+        let body = [
+            Value::str(MESSAGE_TAG),
+            Value::Int64(self.seq),
+            Value::Float64(self.stamp_s),
+            eye(Eye::Left),
+            eye(Eye::Right),
+        ];
+        let stamp = Stamp {
+            seq: self.seq,
+            time_s: self.stamp_s,
+        };
+        (stamp.to_text(), bottle::encode(&body))
+    }
+
+    /// Reads a payload; anything but exactly the shape above is an error
+    /// that says what is wrong.
+    pub fn decode(payload: &[u8], limits: &Limits) -> Result<GazeMessage, YarpError> {
+        let bad = |what: String| YarpError::Malformed(format!("gaze message: {what}"));
+        let (items, used) = bottle::decode(payload, limits)?;
+        if used != payload.len() {
+            return Err(bad(format!(
+                "{} bytes after the Bottle",
+                payload.len() - used
+            )));
+        }
+        let [tag, seq, stamp, left, right] = items.as_slice() else {
+            return Err(bad(format!("{} items, expected 5", items.len())));
+        };
+        if tag.as_str() != Some(MESSAGE_TAG) {
+            return Err(bad(format!("starts with {tag:?}, not \"{MESSAGE_TAG}\"")));
+        }
+        let seq = seq
+            .as_i64()
+            .ok_or_else(|| bad(format!("sequence {seq:?} is not an integer")))?;
+        let stamp_s = stamp
+            .as_f64()
+            .filter(|t| t.is_finite())
+            .ok_or_else(|| bad(format!("time {stamp:?} is not a finite number")))?;
+        let eye = |e: Eye, v: &Value| -> Result<Option<Ray>, YarpError> {
+            let list = v
+                .as_list()
+                .ok_or_else(|| bad(format!("{} is not a list", e.name())))?;
+            if list.first().and_then(Value::as_str) != Some(e.name()) {
+                return Err(bad(format!("expected the {} eye's list", e.name())));
+            }
+            match list.len() {
+                1 => Ok(None),
+                7 => {
+                    let mut x = [0.0; 6];
+                    for (k, item) in list[1..].iter().enumerate() {
+                        x[k] = item.as_f64().filter(|v| v.is_finite()).ok_or_else(|| {
+                            bad(format!("{} value {k} {item:?} is not finite", e.name()))
+                        })?;
+                    }
+                    let direction = DVec3::new(x[3], x[4], x[5]);
+                    if direction.length_squared() == 0.0 {
+                        return Err(bad(format!("{} direction is zero", e.name())));
+                    }
+                    Ok(Some(Ray::new(DVec3::new(x[0], x[1], x[2]), direction)))
+                }
+                n => Err(bad(format!(
+                    "{} has {} numbers, expected 0 or 6",
+                    e.name(),
+                    n - 1
+                ))),
+            }
+        };
+        Ok(GazeMessage {
+            seq,
+            stamp_s,
+            gaze: Stereo::new(eye(Eye::Left, left)?, eye(Eye::Right, right)?),
+        })
+    }
+}
+
+/// Seconds since the Unix epoch (what YARP stamps with).
+pub fn unix_now_s() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// A stamp this far behind the newest one means the sender's clock stepped
+/// back (or a new sender), not a reordered message.
+const CLOCK_STEP_S: f64 = 1.0;
+
+const CONNECT_TIMEOUT: Duration = Duration::from_millis(500);
+const BACKOFF_MIN: Duration = Duration::from_millis(200);
+const BACKOFF_MAX: Duration = Duration::from_secs(2);
+
+/// The viewer's end: sends gaze messages to the controller's gaze port,
+/// connecting by name and reconnecting with back-off when the link drops.
+///
+/// The network work runs in a thread of its own, so that a slow or dead
+/// link never holds up the caller (a headset's frame loop): [`send`]
+/// only leaves the sample in a one-sample slot, where a newer sample
+/// replaces one the thread has not taken yet (latest wins).
+///
+/// [`send`]: GazeSender::send
+pub struct GazeSender {
+    slot: std::sync::Arc<Slot>,
+    state: std::sync::Arc<std::sync::Mutex<SenderState>>,
+}
+
+/// The sample waiting for the thread, and whether the sender is gone.
+#[derive(Default)]
+struct Slot {
+    next: std::sync::Mutex<(Option<(GazeSample, f64)>, bool)>,
+    ready: std::sync::Condvar,
+}
+
+/// What the sending thread reports.
+#[derive(Debug, Clone, Default)]
+pub struct SenderState {
+    pub connected: bool,
+    /// Messages sent so far.
+    pub sent: u64,
+    /// Samples replaced by a newer one before the thread took them.
+    pub replaced: u64,
+    /// Why the link is down (`None` while it is up or never tried).
+    pub down_reason: Option<String>,
+}
+
+impl GazeSender {
+    /// A sender to port `target`, calling itself `from`.
+    pub fn new(ns: NameServer, target: &str, from: &str) -> Self {
+        let slot = std::sync::Arc::new(Slot::default());
+        let state = std::sync::Arc::new(std::sync::Mutex::new(SenderState::default()));
+        let mut link = SenderLink {
+            ns,
+            target: target.to_owned(),
+            from: from.to_owned(),
+            conn: None,
+            seq: 0,
+            backoff: BACKOFF_MIN,
+            next_try: Instant::now(),
+            state: state.clone(),
+        };
+        let thread_slot = slot.clone();
+        let spawned = std::thread::Builder::new()
+            .name(format!("gaze-out {target}"))
+            .spawn(move || {
+                while let Some((gaze, stamp_s)) = thread_slot.take() {
+                    link.send(&gaze, stamp_s);
+                }
+            });
+        if let Err(e) = spawned {
+            log::error!("cannot start the gaze sender thread: {e}");
+        }
+        Self { slot, state }
+    }
+
+    /// What the sending thread reports now.
+    pub fn state(&self) -> SenderState {
+        self.state.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+
+    pub fn is_connected(&self) -> bool {
+        self.state().connected
+    }
+
+    /// Hands over the gaze sampled at `stamp_s` (sender's clock, seconds).
+    pub fn send(&self, gaze: &GazeSample, stamp_s: f64) {
+        let replaced = {
+            let mut next = self.slot.next.lock().unwrap_or_else(|p| p.into_inner());
+            next.0.replace((*gaze, stamp_s)).is_some()
+        };
+        self.slot.ready.notify_one();
+        if replaced {
+            if let Ok(mut s) = self.state.lock() {
+                s.replaced += 1;
+            }
+        }
+    }
+}
+
+impl Slot {
+    /// The next sample, waiting for one; `None` once the sender is gone.
+    fn take(&self) -> Option<(GazeSample, f64)> {
+        let mut next = self.next.lock().unwrap_or_else(|p| p.into_inner());
+        loop {
+            if let Some(sample) = next.0.take() {
+                return Some(sample);
+            }
+            if next.1 {
+                return None;
+            }
+            next = self.ready.wait(next).unwrap_or_else(|p| p.into_inner());
+        }
+    }
+}
+
+impl Drop for GazeSender {
+    fn drop(&mut self) {
+        // The thread ends after what it is sending now; nobody waits for it
+        // (a connection attempt to a dead host may take a while).
+        self.slot.next.lock().unwrap_or_else(|p| p.into_inner()).1 = true;
+        self.slot.ready.notify_all();
+    }
+}
+
+/// The connection, owned by the sending thread.
+struct SenderLink {
+    ns: NameServer,
+    target: String,
+    from: String,
+    conn: Option<Connection>,
+    seq: i64,
+    backoff: Duration,
+    next_try: Instant,
+    state: std::sync::Arc<std::sync::Mutex<SenderState>>,
+}
+
+impl SenderLink {
+    fn update(&self, f: impl FnOnce(&mut SenderState)) {
+        if let Ok(mut s) = self.state.lock() {
+            f(&mut s);
+        }
+    }
+
+    fn connect(&mut self) -> Result<Connection, YarpError> {
+        let c = open_connection(&self.ns, &self.target, &self.from, CONNECT_TIMEOUT)?;
+        c.try_clone_stream()?
+            .set_write_timeout(Some(CONNECT_TIMEOUT))
+            .map_err(|e| YarpError::Io {
+                peer: self.target.clone(),
+                source: e,
+            })?;
+        Ok(c)
+    }
+
+    fn send(&mut self, gaze: &GazeSample, stamp_s: f64) {
+        if self.conn.is_none() {
+            if Instant::now() < self.next_try {
+                return;
+            }
+            match self.connect() {
+                Ok(c) => {
+                    log::info!("gaze link to {} up", self.target);
+                    self.conn = Some(c);
+                    self.backoff = BACKOFF_MIN;
+                    self.update(|s| {
+                        s.connected = true;
+                        s.down_reason = None;
+                    });
+                }
+                Err(e) => return self.mark_down(format!("connecting: {e}")),
+            }
+        }
+        self.seq += 1;
+        let message = GazeMessage {
+            seq: self.seq,
+            stamp_s,
+            gaze: *gaze,
+        };
+        let (envelope, payload) = message.encode();
+        let Some(conn) = self.conn.as_mut() else {
+            return;
+        };
+        match conn.send_data(Some(&envelope), &payload) {
+            Ok(()) => self.update(|s| s.sent += 1),
+            Err(e) => self.mark_down(format!("sending: {e}")),
+        }
+    }
+
+    fn mark_down(&mut self, reason: String) {
+        let was_up = self.conn.take().is_some();
+        let first = self.state.lock().map_or(true, |s| s.down_reason.is_none());
+        if was_up || first {
+            log::warn!("gaze link to {}: {reason}", self.target);
+        }
+        self.update(|s| {
+            s.connected = false;
+            s.down_reason = Some(reason);
+        });
+        self.next_try = Instant::now() + self.backoff;
+        self.backoff = (self.backoff * 2).min(BACKOFF_MAX);
+    }
+}
+
+/// What [`PortGaze`] has seen.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct GazeLinkStats {
+    pub messages: u64,
+    /// Messages that were not gaze messages (logged, then ignored).
+    pub malformed: u64,
+    /// Messages older than the newest one taken (ignored).
+    pub out_of_order: u64,
+    /// Messages from a second viewer while the first one sends (ignored).
+    pub other_senders: u64,
+    /// Ticks whose newest message was too old: no gaze.
+    pub stale_ticks: u64,
+    pub fresh_ticks: u64,
+}
+
+/// How fresh the gaze was at the last tick.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Freshness {
+    /// No message yet.
+    None,
+    Fresh,
+    Stale,
+}
+
+impl Freshness {
+    pub fn name(self) -> &'static str {
+        match self {
+            Freshness::None => "none",
+            Freshness::Fresh => "fresh",
+            Freshness::Stale => "stale",
+        }
+    }
+}
+
+struct Newest {
+    stamp_s: f64,
+    local_t_s: f64,
+    gaze: GazeSample,
+}
+
+/// The controller's end: the gaze port as a [`GazeSource`].
+pub struct PortGaze {
+    port: InputPort,
+    epoch: Instant,
+    /// The port name of the viewer sending now; a new one brings its own clock.
+    sender: Option<String>,
+    /// When that viewer was last heard (seconds since `epoch`).
+    sender_heard_s: Option<f64>,
+    clock: ClockMap,
+    newest: Option<Newest>,
+    stale_after_s: f64,
+    limits: Limits,
+    pub stats: GazeLinkStats,
+    pub freshness: Freshness,
+    /// Age of the newest message at the last tick (after the fastest delivery).
+    pub age_s: Option<f64>,
+}
+
+impl PortGaze {
+    /// Opens and registers port `name`; times are seconds since `epoch`
+    /// (the control loop's clock).
+    pub fn open(
+        ns: &NameServer,
+        name: &str,
+        host: IpAddr,
+        stale_after_s: f64,
+        epoch: Instant,
+    ) -> Result<Self, YarpError> {
+        let limits = Limits {
+            // A gaze message is about a hundred bytes.
+            max_message_bytes: 64 << 10,
+            ..Limits::default()
+        };
+        Ok(Self {
+            port: InputPort::open(ns, name, host, limits)?,
+            epoch,
+            sender: None,
+            sender_heard_s: None,
+            clock: ClockMap::default(),
+            newest: None,
+            stale_after_s,
+            limits,
+            stats: GazeLinkStats::default(),
+            freshness: Freshness::None,
+            age_s: None,
+        })
+    }
+
+    pub fn port_name(&self) -> &str {
+        self.port.name()
+    }
+
+    fn take_messages(&mut self) {
+        for r in self.port.drain() {
+            self.stats.messages += 1;
+            let m = match GazeMessage::decode(&r.payload, &self.limits) {
+                Ok(m) => m,
+                Err(e) => {
+                    self.stats.malformed += 1;
+                    // The first few, then one in a hundred: a noisy peer must not flood the log.
+                    if self.stats.malformed <= 3 || self.stats.malformed.is_multiple_of(100) {
+                        log::warn!(
+                            "{}: ignoring a message from {} ({} so far): {e}",
+                            self.port.name(),
+                            r.from,
+                            self.stats.malformed
+                        );
+                    }
+                    continue;
+                }
+            };
+            let arrival_s = r
+                .received
+                .saturating_duration_since(self.epoch)
+                .as_secs_f64();
+            // One viewer at a time: another is heard only once the current
+            // one has been silent for the staleness bound.
+            let new_sender = self.sender.as_deref() != Some(r.from.as_str());
+            let current_active = self
+                .sender_heard_s
+                .is_some_and(|t| arrival_s - t <= self.stale_after_s);
+            if new_sender && current_active {
+                self.stats.other_senders += 1;
+                if self.stats.other_senders == 1 {
+                    log::warn!(
+                        "{}: ignoring gaze from {} while {} sends",
+                        self.port.name(),
+                        r.from,
+                        self.sender.as_deref().unwrap_or("?")
+                    );
+                }
+                continue;
+            }
+            // A new viewer, or the same one's clock stepped back by more
+            // than any reordering: its stamps are on a clock of their own.
+            let clock_stepped_back = self
+                .newest
+                .as_ref()
+                .is_some_and(|n| m.stamp_s < n.stamp_s - CLOCK_STEP_S);
+            if new_sender || clock_stepped_back {
+                log::info!("{}: gaze from {}", self.port.name(), r.from);
+                self.sender = Some(r.from.clone());
+                self.clock = ClockMap::default();
+                self.newest = None;
+            }
+            self.sender_heard_s = Some(arrival_s);
+            let local_t_s = self.clock.observe(m.stamp_s, arrival_s);
+            if self.newest.as_ref().is_some_and(|n| m.stamp_s <= n.stamp_s) {
+                self.stats.out_of_order += 1;
+                continue;
+            }
+            self.newest = Some(Newest {
+                stamp_s: m.stamp_s,
+                local_t_s,
+                gaze: m.gaze,
+            });
+        }
+    }
+}
+
+impl GazeSource for PortGaze {
+    fn sample(&mut self, t_s: f64, _shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
+        self.take_messages();
+        let none = Stereo::new(None, None);
+        let Some(newest) = &self.newest else {
+            self.freshness = Freshness::None;
+            self.age_s = None;
+            return none;
+        };
+        let age_s = t_s - newest.local_t_s;
+        self.age_s = Some(age_s);
+        if age_s <= self.stale_after_s {
+            self.freshness = Freshness::Fresh;
+            self.stats.fresh_ticks += 1;
+            newest.gaze
+        } else {
+            self.freshness = Freshness::Stale;
+            self.stats.stale_ticks += 1;
+            none
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn message() -> GazeMessage {
+        GazeMessage {
+            seq: 7,
+            stamp_s: 1_765_000_000.25,
+            gaze: Stereo::new(
+                Some(Ray::new(
+                    DVec3::new(-0.032, 0.0, 0.0),
+                    DVec3::new(0.1, 0.05, -1.0),
+                )),
+                None,
+            ),
+        }
+    }
+
+    #[test]
+    fn messages_round_trip_and_carry_a_yarp_stamp() {
+        let m = message();
+        let (envelope, payload) = m.encode();
+        assert_eq!(
+            Stamp::parse(&envelope),
+            Some(Stamp {
+                seq: 7,
+                time_s: 1_765_000_000.25
+            })
+        );
+        assert_eq!(
+            GazeMessage::decode(&payload, &Limits::default()).unwrap(),
+            m
+        );
+        // Its text form: the left eye's ray, no sample for the right.
+        let (items, _) = bottle::decode(&payload, &Limits::default()).unwrap();
+        assert_eq!(
+            bottle::to_text(&items),
+            r#""gaze" 7 1765000000.25 ("left" -0.032 0.0 0.0 0.1 0.05 -1.0) ("right")"#
+        );
+    }
+
+    #[test]
+    fn bad_messages_say_what_is_wrong() {
+        let l = Limits::default();
+        let eye = |name: &str, numbers: &[f64]| {
+            Value::List(
+                std::iter::once(Value::str(name))
+                    .chain(numbers.iter().map(|&x| Value::Float64(x)))
+                    .collect(),
+            )
+        };
+        let gaze = |tag: &str, t: f64, left: Value, right: Value| {
+            vec![
+                Value::str(tag),
+                Value::Int32(1),
+                Value::Float64(t),
+                left,
+                right,
+            ]
+        };
+        let ray = [0.0, 0.0, 0.0, 0.1, 0.0, -1.0];
+        for (items, want) in [
+            (vec![Value::str("hello")], "1 items"),
+            (
+                gaze("look", 1.0, eye("left", &[]), eye("right", &[])),
+                "not \"gaze\"",
+            ),
+            (
+                gaze("gaze", f64::NAN, eye("left", &[]), eye("right", &[])),
+                "time",
+            ),
+            (
+                gaze("gaze", 1.0, eye("right", &[]), eye("left", &[])),
+                "left eye's list",
+            ),
+            (
+                gaze("gaze", 1.0, eye("left", &[1.0]), eye("right", &[])),
+                "1 numbers",
+            ),
+            (
+                gaze(
+                    "gaze",
+                    1.0,
+                    eye("left", &ray),
+                    eye("right", &[0.0, 0.0, 0.0, f64::INFINITY, 0.0, -1.0]),
+                ),
+                "not finite",
+            ),
+            (
+                gaze("gaze", 1.0, eye("left", &[]), eye("right", &[0.0; 6])),
+                "direction is zero",
+            ),
+        ] {
+            let err = GazeMessage::decode(&bottle::encode(&items), &l)
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains(want), "{err:?} should say {want:?}");
+        }
+        let (_, mut payload) = message().encode();
+        payload.push(0);
+        assert!(GazeMessage::decode(&payload, &l).is_err());
+    }
+}
