@@ -20,7 +20,7 @@ pub const DEFAULTS_JSON: &str = include_str!("../assets/icub3.json");
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("cannot read config {path}: {source}")]
+    #[error("cannot read config {path}")]
     Read {
         path: PathBuf,
         source: std::io::Error,

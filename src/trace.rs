@@ -4,7 +4,8 @@
 //! controller made of them, so a trace is also a replay input. Floats are
 //! written and read back bit-exactly (serde_json's `float_roundtrip`).
 
-use std::io::{BufRead, Write};
+use std::io::{BufRead, BufWriter, Write};
+use std::path::Path;
 
 use glam::{DVec2, DVec3};
 use serde::{Deserialize, Serialize};
@@ -51,7 +52,7 @@ pub enum TraceError {
     },
     #[error("line {line}: not valid JSON: {message}")]
     Syntax { line: usize, message: String },
-    #[error("line {line}: cannot read: {source}")]
+    #[error("line {line}: cannot read")]
     Read { line: usize, source: std::io::Error },
 }
 
@@ -158,13 +159,104 @@ pub fn read_trace(reader: impl BufRead) -> Result<Vec<TraceRecord>, TraceError> 
     Ok(records)
 }
 
-/// Writes records as JSON lines.
-pub fn write_trace<'a>(
-    mut writer: impl Write,
-    records: impl IntoIterator<Item = &'a TraceRecord>,
-) -> std::io::Result<()> {
-    for record in records {
-        writeln!(writer, "{}", record.to_line())?;
+/// A file of JSON lines could not be written.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot write {name}")]
+pub struct TraceWriteError {
+    /// The file's path, or what the writer is ("standard output").
+    pub name: String,
+    #[source]
+    pub source: std::io::Error,
+}
+
+/// Where a run writes its JSON lines (a trace, a frame log), written once
+/// for every front-end. The first write error is kept and nothing more is
+/// written after it, so a full disk never stops the control loop; the caller
+/// looks at [`TraceSink::failed`] when it wants to stop, and gets the error
+/// from [`TraceSink::finish`].
+pub struct TraceSink {
+    name: String,
+    writer: Box<dyn Write + Send>,
+    lines: u64,
+    error: Option<std::io::Error>,
+}
+
+impl TraceSink {
+    /// Creates `path`, and its folder, buffered.
+    pub fn create(path: &Path) -> Result<Self, TraceWriteError> {
+        let name = path.display().to_string();
+        let created = path
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .map_or(Ok(()), std::fs::create_dir_all)
+            .and_then(|()| std::fs::File::create(path));
+        match created {
+            Ok(file) => Ok(Self::to_writer(name, BufWriter::new(file))),
+            Err(source) => Err(TraceWriteError { name, source }),
+        }
     }
-    writer.flush()
+
+    /// Lines into `writer`, called `name` in messages.
+    pub fn to_writer(name: impl Into<String>, writer: impl Write + Send + 'static) -> Self {
+        Self {
+            name: name.into(),
+            writer: Box::new(writer),
+            lines: 0,
+            error: None,
+        }
+    }
+
+    /// The path or name given at creation.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// One record as a line.
+    pub fn write(&mut self, record: &TraceRecord) {
+        self.write_line(&record.to_line());
+    }
+
+    /// One line as it is (it holds no newline).
+    pub fn write_line(&mut self, line: &str) {
+        if self.error.is_some() {
+            return;
+        }
+        match writeln!(self.writer, "{line}") {
+            Ok(()) => self.lines += 1,
+            Err(e) => self.error = Some(e),
+        }
+    }
+
+    /// Pushes buffered lines out; a failure is kept as a write's is.
+    pub fn flush(&mut self) {
+        if self.error.is_none() {
+            if let Err(e) = self.writer.flush() {
+                self.error = Some(e);
+            }
+        }
+    }
+
+    /// Whether a write has failed (later lines are dropped).
+    pub fn failed(&self) -> bool {
+        self.error.is_some()
+    }
+
+    /// Lines written so far.
+    pub fn lines(&self) -> u64 {
+        self.lines
+    }
+
+    /// Flushes; the lines written, or the first error.
+    pub fn finish(mut self) -> Result<u64, TraceWriteError> {
+        let flushed = match self.error.take() {
+            Some(e) => Err(e),
+            None => self.writer.flush(),
+        };
+        flushed
+            .map(|()| self.lines)
+            .map_err(|source| TraceWriteError {
+                name: std::mem::take(&mut self.name),
+                source,
+            })
+    }
 }

@@ -3,7 +3,8 @@
 use std::path::PathBuf;
 
 use anyhow::{bail, Context};
-use gazexr::frontends::headset::{FallbackGaze, HeadsetOptions};
+use gazexr::frontends::headset::HeadsetOptions;
+use gazexr::gaze::choice::GazeChoice;
 
 /// Show the robot's two camera images in an OpenXR headset and move its eyes by looking.
 ///
@@ -57,14 +58,6 @@ pub struct HeadsetArgs {
     controller: super::ControllerArg,
 }
 
-fn parse_gaze(spec: &str) -> anyhow::Result<FallbackGaze> {
-    Ok(match super::parse_gaze(spec, "openxr")? {
-        super::GazeSpec::Default => FallbackGaze::None,
-        super::GazeSpec::Scenario(s) => FallbackGaze::Scenario(s),
-        super::GazeSpec::Replay(r) => FallbackGaze::Replay(r),
-    })
-}
-
 pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
     let config = super::load_config(args.config.as_deref())?;
     let layers = match args.layers.as_str() {
@@ -75,7 +68,7 @@ pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
     if args.hud && layers != gazexr_xr::LayerKind::Projection {
         bail!("--hud needs --layers projection (quad layers are composited by the runtime)");
     }
-    let fallback = parse_gaze(&args.gaze)?;
+    let fallback = GazeChoice::parse(&args.gaze, "openxr")?;
     let trace = super::open_output(&args.trace)?;
     let frame_log = super::open_output(&args.frame_log)?;
     let ends = super::open_robot(&config, args.robot, args.controller)?;

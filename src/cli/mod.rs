@@ -9,14 +9,12 @@ pub mod robot;
 pub mod sim;
 pub mod snapshot;
 
-use std::fs::File;
-use std::io::BufReader;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context};
 use gazexr::config::{Config, ConfigError};
-use gazexr::gaze::scenario::{Scenario, ScenarioError};
-use gazexr::trace::{TraceError, TraceRecord};
+use gazexr::gaze::scenario::ScenarioError;
+use gazexr::trace::{TraceError, TraceSink};
 
 /// 2 for bad input a user can fix, 1 otherwise.
 pub fn exit_code(error: &anyhow::Error) -> i32 {
@@ -47,39 +45,12 @@ pub fn prepare_output(path: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// A `--gaze` argument: the command's own source (`default_word`), a
-/// scenario or a recorded trace.
-pub enum GazeSpec {
-    Default,
-    Scenario(Scenario),
-    Replay(Vec<TraceRecord>),
-}
-
-pub fn parse_gaze(spec: &str, default_word: &str) -> anyhow::Result<GazeSpec> {
-    if spec == default_word {
-        return Ok(GazeSpec::Default);
-    }
-    if let Some(path) = spec.strip_prefix("scenario:") {
-        let path = PathBuf::from(path);
-        let scenario =
-            Scenario::load(&path).with_context(|| format!("bad scenario {}", path.display()))?;
-        return Ok(GazeSpec::Scenario(scenario));
-    }
-    if let Some(path) = spec.strip_prefix("replay:") {
-        let file = File::open(path).with_context(|| format!("cannot open trace {path}"))?;
-        let records = gazexr::trace::read_trace(BufReader::new(file))
-            .with_context(|| format!("bad trace {path}"))?;
-        return Ok(GazeSpec::Replay(records));
-    }
-    bail!("--gaze {spec:?}: expected {default_word}, scenario:FILE or replay:FILE")
-}
-
-/// Opens an output file (creating its folder), buffered.
-pub fn open_output(path: &Option<PathBuf>) -> anyhow::Result<Option<Box<dyn std::io::Write>>> {
-    let Some(path) = path else { return Ok(None) };
-    prepare_output(path)?;
-    let file = File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
-    Ok(Some(Box::new(std::io::BufWriter::new(file))))
+/// Opens an output file of JSON lines (creating its folder), buffered.
+pub fn open_output(path: &Option<PathBuf>) -> anyhow::Result<Option<TraceSink>> {
+    path.as_deref()
+        .map(TraceSink::create)
+        .transpose()
+        .map_err(Into::into)
 }
 
 /// `--robot`: which robot the viewer shows and moves.

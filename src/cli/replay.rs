@@ -1,10 +1,11 @@
 //! `gazexr replay`: a recorded trace through the controller, open-loop.
 
 use std::fs::File;
-use std::io::{BufReader, BufWriter, Write};
+use std::io::{BufReader, BufWriter};
 use std::path::PathBuf;
 
 use anyhow::Context;
+use gazexr::trace::TraceSink;
 
 /// Re-run a recorded trace through the controller, open-loop.
 ///
@@ -38,22 +39,14 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     }
     .with_context(|| format!("bad trace {}", args.input.display()))?;
     let completed = gazexr::frontends::replay::replay(&config, &records);
-    match &args.out {
-        Some(path) => {
-            super::prepare_output(path)?;
-            let file =
-                File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
-            gazexr::trace::write_trace(BufWriter::new(file), &completed)
-                .with_context(|| format!("cannot write {}", path.display()))?;
-            eprintln!("replayed {} lines into {}", completed.len(), path.display());
-        }
-        None => {
-            let stdout = std::io::stdout().lock();
-            let mut out = BufWriter::new(stdout);
-            gazexr::trace::write_trace(&mut out, &completed)
-                .context("cannot write to standard output")?;
-            out.flush().ok();
-        }
+    let mut sink = match &args.out {
+        Some(path) => TraceSink::create(path)?,
+        None => TraceSink::to_writer("standard output", BufWriter::new(std::io::stdout())),
+    };
+    completed.iter().for_each(|r| sink.write(r));
+    sink.finish()?;
+    if let Some(path) = &args.out {
+        eprintln!("replayed {} lines into {}", completed.len(), path.display());
     }
     Ok(())
 }

@@ -2,7 +2,8 @@
 
 use std::path::PathBuf;
 
-use gazexr::frontends::robot_end::{RobotEndOptions, RobotGaze};
+use gazexr::frontends::robot_end::RobotEndOptions;
+use gazexr::gaze::choice::GazeChoice;
 
 /// Run the gaze controller next to the robot, over YARP, for long links.
 ///
@@ -49,11 +50,7 @@ pub fn run(args: RobotArgs) -> anyhow::Result<()> {
             "--exit-after-s must be > 0, got {s}"
         );
     }
-    let gaze = match super::parse_gaze(&args.gaze, "port")? {
-        super::GazeSpec::Default => RobotGaze::Port,
-        super::GazeSpec::Scenario(s) => RobotGaze::Scenario(s),
-        super::GazeSpec::Replay(r) => RobotGaze::Replay(r),
-    };
+    let gaze = GazeChoice::parse(&args.gaze, "port")?;
     let trace = super::open_output(&args.trace)?;
     let stop = gazexr::control::realtime::StopFlag::new();
     stop.install_signal_handler()?;

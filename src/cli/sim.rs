@@ -1,13 +1,12 @@
 //! `gazexr sim`: the closed loop on the simulated head.
 
-use std::fs::File;
-use std::io::BufWriter;
 use std::path::PathBuf;
 
 use anyhow::Context;
 use gazexr::config::{Config, PoseFrom};
 use gazexr::frontends::sim::SimOutcome;
 use gazexr::gaze::scenario::Scenario;
+use gazexr::trace::TraceSink;
 
 /// Run the closed loop on the simulated robot head with a simulated operator.
 ///
@@ -59,11 +58,9 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
     print_summary(&config, &outcome);
 
     if let Some(path) = &args.trace {
-        super::prepare_output(path)?;
-        let file =
-            File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
-        gazexr::trace::write_trace(BufWriter::new(file), &outcome.records)
-            .with_context(|| format!("cannot write {}", path.display()))?;
+        let mut sink = TraceSink::create(path)?;
+        outcome.records.iter().for_each(|r| sink.write(r));
+        sink.finish()?;
         println!(
             "trace: {} ({} lines)",
             path.display(),

@@ -12,7 +12,6 @@
 //! This file joins the pieces; it holds no maths of its own (eq. 2 is the
 //! core's `StereoRig`) and no OpenXR calls (those are in `xr`).
 
-use std::io::Write;
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -22,11 +21,11 @@ use serde::Serialize;
 use crate::config::Config;
 use crate::control::ControlLoop;
 use crate::frontends::snapshot::PANORAMA_WIDTH_PX;
+use crate::gaze::choice::GazeChoice;
 use crate::gaze::link::{unix_now_s, GazeSender};
-use crate::gaze::scenario::{Scenario, SimulatedOperator};
-use crate::gaze::{GazeSource, ReplayGaze, ShownFrame};
+use crate::gaze::{GazeSource, ShownFrame};
 use crate::robot::Robot;
-use crate::trace::TraceRecord;
+use crate::trace::{TraceSink, TraceWriteError};
 use gazexr_core::{
     Eye, GazeSample, JointAngles, JointVelocities, Ray, Stereo, StereoRig, TickOutput,
 };
@@ -42,27 +41,6 @@ pub const MAX_CATCH_UP_S: f64 = 0.25;
 pub const STATS_EVERY_FRAMES: u64 = 100;
 /// A frame whose interval exceeds this many display periods counts as late.
 pub const LATE_FRAME_PERIODS: f64 = 1.5;
-
-/// Where the gaze comes from when the headset has no eye tracker.
-#[derive(Debug, Clone)]
-pub enum FallbackGaze {
-    /// None: without an eye tracker the eyes stay still.
-    None,
-    /// The simulated operator follows a `sim` scenario.
-    Scenario(Scenario),
-    /// The gaze of a recorded trace.
-    Replay(Vec<TraceRecord>),
-}
-
-impl FallbackGaze {
-    fn name(&self) -> &'static str {
-        match self {
-            FallbackGaze::None => "none",
-            FallbackGaze::Scenario(_) => "scenario",
-            FallbackGaze::Replay(_) => "replay",
-        }
-    }
-}
 
 /// One layer as the frame log records it.
 #[derive(Debug, Clone, Serialize)]
@@ -145,15 +123,15 @@ pub struct HeadsetLoop<R: Robot> {
     config: Config,
     rig: StereoRig,
     pub control: ControlLoop<R>,
-    fallback: Option<Box<dyn GazeSource>>,
+    fallback: Option<Box<dyn GazeSource + Send>>,
     fallback_name: &'static str,
     openxr_gaze: OpenXrGaze,
     /// Starts at the first frame, so a scenario's time 0 is the first thing shown.
     clock: Instant,
     started: bool,
     next_tick_s: f64,
-    trace: Option<Box<dyn Write>>,
-    frame_log: Option<Box<dyn Write>>,
+    trace: Option<TraceSink>,
+    frame_log: Option<TraceSink>,
     last_display_time_s: Option<f64>,
     late_frames: u64,
     pending: Option<FrameRecord>,
@@ -164,8 +142,6 @@ pub struct HeadsetLoop<R: Robot> {
     pub save_quads: Option<std::path::PathBuf>,
     /// This frame's quads (eye, headset_from_layer, size), for the projection path.
     quads: Vec<(Eye, DAffine3, DVec2)>,
-    /// The first write error of the trace or frame log (reported at the end).
-    pub write_error: Option<std::io::Error>,
     /// With the controller elsewhere (`gazexr robot`): where each tick's
     /// gaze goes. The local controller then only fills the trace.
     pub gaze_sender: Option<GazeSender>,
@@ -181,21 +157,17 @@ impl<R: Robot> HeadsetLoop<R> {
     pub fn new(
         config: &Config,
         robot: R,
-        fallback: FallbackGaze,
-        trace: Option<Box<dyn Write>>,
-        frame_log: Option<Box<dyn Write>>,
+        fallback: GazeChoice,
+        trace: Option<TraceSink>,
+        frame_log: Option<TraceSink>,
     ) -> Self {
         let rig = config.rig();
-        let fallback_name = fallback.name();
-        let fallback: Option<Box<dyn GazeSource>> = match fallback {
-            FallbackGaze::None => None,
-            FallbackGaze::Scenario(s) => Some(Box::new(SimulatedOperator::new(
-                s,
-                rig,
-                config.headset.ipd_m,
-            ))),
-            FallbackGaze::Replay(records) => Some(Box::new(ReplayGaze::new(records))),
+        // Without an eye tracker and without a --gaze fallback, the eyes stay still.
+        let fallback_name = match fallback {
+            GazeChoice::Own => "none",
+            ref scripted => scripted.name(),
         };
+        let fallback = fallback.into_source(config);
         Self {
             config: config.clone(),
             rig,
@@ -216,7 +188,6 @@ impl<R: Robot> HeadsetLoop<R> {
             video: None,
             save_quads: None,
             quads: Vec::new(),
-            write_error: None,
             gaze_sender: None,
             hud_enabled: false,
             projection: false,
@@ -236,25 +207,11 @@ impl<R: Robot> HeadsetLoop<R> {
         self.control.robot.stop(now)
     }
 
-    fn write_line(
-        out: &mut Option<Box<dyn Write>>,
-        error: &mut Option<std::io::Error>,
-        line: &str,
-    ) {
-        if let Some(w) = out {
-            if let Err(e) = writeln!(w, "{line}") {
-                error.get_or_insert(e);
-            }
-        }
-    }
-
-    /// Flush the trace and frame log.
-    pub fn flush(&mut self) {
-        for w in [&mut self.trace, &mut self.frame_log].into_iter().flatten() {
-            if let Err(e) = w.flush() {
-                self.write_error.get_or_insert(e);
-            }
-        }
+    /// Flush the trace and frame log; the first write error of either.
+    pub fn finish_outputs(&mut self) -> Result<(), TraceWriteError> {
+        let trace = self.trace.take().map(TraceSink::finish).transpose();
+        let frame_log = self.frame_log.take().map(TraceSink::finish).transpose();
+        trace.and(frame_log).map(|_| ())
     }
 
     fn run_ticks(&mut self, use_openxr: bool, stats: &serde_json::Value) -> Result<u32, XrError> {
@@ -280,7 +237,9 @@ impl<R: Robot> HeadsetLoop<R> {
                 sender.send(&record.gaze_sample(), unix_now_s());
             }
             record.extra = Some(serde_json::json!({ "headset": stats }));
-            Self::write_line(&mut self.trace, &mut self.write_error, &record.to_line());
+            if let Some(trace) = &mut self.trace {
+                trace.write(&record);
+            }
             ticks += 1;
             self.next_tick_s += period_s;
         }
@@ -619,7 +578,9 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
                 ));
             }
             let line = serde_json::to_string(&record).unwrap_or_default();
-            Self::write_line(&mut self.frame_log, &mut self.write_error, &line);
+            if let Some(frame_log) = &mut self.frame_log {
+                frame_log.write_line(&line);
+            }
         }
     }
 
@@ -654,7 +615,9 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
             .control
             .robot
             .send_velocities(now, JointVelocities::ZERO);
-        self.flush();
+        for sink in [&mut self.trace, &mut self.frame_log].into_iter().flatten() {
+            sink.flush();
+        }
     }
 }
 
@@ -662,7 +625,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
 #[derive(Debug, Clone)]
 pub struct HeadsetOptions {
     pub exit_after_frames: Option<u64>,
-    pub fallback: FallbackGaze,
+    pub fallback: GazeChoice,
     /// Two quad layers, or one projection layer drawn by the compositor.
     pub layers: xr::LayerKind,
     /// Save each quad's swapchain image, read back from frame `.0` on, as
@@ -679,8 +642,8 @@ pub fn run_headset<R: Robot>(
     config: &Config,
     robot: R,
     opts: HeadsetOptions,
-    trace: Option<Box<dyn Write>>,
-    frame_log: Option<Box<dyn Write>>,
+    trace: Option<TraceSink>,
+    frame_log: Option<TraceSink>,
     gaze_sender: Option<GazeSender>,
     stop: &xr::StopFlag,
 ) -> Result<xr::RunSummary, XrError> {
@@ -701,14 +664,10 @@ pub fn run_headset<R: Robot>(
     };
     let result = xr::run(&mut app, &run_opts, stop);
     let stopped = app.stop_robot();
-    app.flush();
+    let written = app.finish_outputs();
     let summary = result?;
     stopped.map_err(|e| XrError::app("cannot stop the robot", e))?;
-    if let Some(e) = app.write_error.take() {
-        return Err(XrError::app_msg(format!(
-            "cannot write the trace or frame log: {e}"
-        )));
-    }
+    written.map_err(|e| XrError::app("cannot write the trace or frame log", e))?;
     Ok(summary)
 }
 

@@ -9,7 +9,6 @@
 //! back-off; stale gaze is no gaze; at the end the eyes get a zero velocity
 //! and their previous control modes back.
 
-use std::io::Write;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -19,30 +18,18 @@ use serde_json::json;
 use crate::config::Config;
 use crate::control::realtime::{StopFlag, Ticker};
 use crate::control::ControlLoop;
+use crate::gaze::choice::GazeChoice;
 use crate::gaze::link::{GazeLinkStats, PortGaze};
-use crate::gaze::scenario::{Scenario, SimulatedOperator};
-use crate::gaze::{GazeSource, ReplayGaze};
+use crate::gaze::GazeSource;
 use crate::robot::yarp::{
     commanding_viewer_port, name_server, port_alive, YarpRobot, YarpRobotParams, YarpRole,
 };
 use crate::robot::{Robot, RobotError};
-use crate::trace::TraceRecord;
+use crate::trace::{TraceSink, TraceWriteError};
 use gazexr_yarp::controlboard::LinkState;
 
 /// How often `gazexr robot` looks for a viewer that commands the eyes itself.
 const BUSY_CHECK_EVERY_S: f64 = 1.0;
-
-/// Where `gazexr robot` takes the gaze from.
-#[derive(Debug, Clone)]
-pub enum RobotGaze {
-    /// The gaze port (`robot.gaze_port`), fed by a viewer.
-    Port,
-    /// A simulated operator following a scenario, who sees what the eyes
-    /// point at now (there are no camera frames here).
-    Scenario(Scenario),
-    /// The gaze of a recorded trace.
-    Replay(Vec<TraceRecord>),
-}
 
 #[derive(Debug, Clone, Default)]
 pub struct RobotEndOptions {
@@ -73,15 +60,15 @@ pub enum RobotEndError {
     NameServer(#[source] gazexr_yarp::YarpError),
     #[error("gaze port")]
     GazePort(#[source] gazexr_yarp::YarpError),
-    #[error("cannot write the trace")]
-    Trace(#[source] std::io::Error),
+    #[error(transparent)]
+    Trace(#[from] TraceWriteError),
     #[error("{0}")]
     Busy(String),
 }
 
 enum Source {
     Port(Box<PortGaze>),
-    Scripted(Box<dyn GazeSource>),
+    Scripted(Box<dyn GazeSource + Send>),
 }
 
 fn link_name(state: &LinkState) -> String {
@@ -95,9 +82,9 @@ fn link_name(state: &LinkState) -> String {
 /// also after an error.
 pub fn run(
     config: &Config,
-    gaze: RobotGaze,
+    gaze: GazeChoice,
     opts: &RobotEndOptions,
-    mut trace: Option<Box<dyn Write>>,
+    mut trace: Option<TraceSink>,
     stop: &StopFlag,
 ) -> Result<RobotEndSummary, RobotEndError> {
     let params = YarpRobotParams::for_role(config, YarpRole::Controller)?;
@@ -118,8 +105,11 @@ pub fn run(
              run it with --controller remote"
         )));
     }
-    let mut source = match gaze {
-        RobotGaze::Port => {
+    // A simulated operator sees what the eyes point at now: there are no
+    // camera frames here.
+    let mut source = match gaze.into_source(config) {
+        Some(scripted) => Source::Scripted(scripted),
+        None => {
             let port = PortGaze::open(
                 &ns,
                 &config.robot.gaze_port,
@@ -131,12 +121,6 @@ pub fn run(
             log::info!("taking the operator's gaze on {}", port.port_name());
             Source::Port(Box::new(port))
         }
-        RobotGaze::Scenario(s) => Source::Scripted(Box::new(SimulatedOperator::new(
-            s,
-            config.rig(),
-            config.headset.ipd_m,
-        ))),
-        RobotGaze::Replay(records) => Source::Scripted(Box::new(ReplayGaze::new(records))),
     };
     let mut robot = YarpRobot::connect(&params)?;
     robot.use_clock(start);
@@ -210,9 +194,9 @@ pub fn run(
             "gaze": freshness,
             "gaze_age_s": age_s,
         }}));
-        if let Some(w) = trace.as_mut() {
-            if let Err(e) = writeln!(w, "{}", record.to_line()) {
-                result = Err(RobotEndError::Trace(e));
+        if let Some(sink) = trace.as_mut() {
+            sink.write(&record);
+            if sink.failed() {
                 break;
             }
         }
@@ -242,8 +226,8 @@ pub fn run(
     if let Source::Port(p) = &source {
         summary.gaze = Some(p.stats);
     }
-    if let Some(w) = trace.as_mut() {
-        if let Err(e) = w.flush() {
+    if let Some(sink) = trace {
+        if let Err(e) = sink.finish() {
             result = result.and(Err(RobotEndError::Trace(e)));
         }
     }

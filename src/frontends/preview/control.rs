@@ -9,8 +9,6 @@
 //!
 //! It knows no window and no GPU.
 
-use std::fs::File;
-use std::io::{BufWriter, Write};
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Instant;
@@ -21,6 +19,7 @@ use crate::control::ControlLoop;
 use crate::gaze::link::{unix_now_s, GazeSender};
 use crate::gaze::{GazeSource, ShownFrame};
 use crate::robot::Robot;
+use crate::trace::{TraceSink, TraceWriteError};
 use gazexr_core::{GazeSample, JointAngles, Ray, Stereo, TickOutput};
 
 /// What the display thread asks of the control thread.
@@ -78,23 +77,6 @@ impl GazeSource for MouseGaze {
     }
 }
 
-struct Recorder {
-    path: PathBuf,
-    writer: BufWriter<File>,
-}
-
-fn start_recording(path: PathBuf) -> Result<Recorder, String> {
-    if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(parent)
-            .map_err(|e| format!("cannot create folder {}: {e}", parent.display()))?;
-    }
-    let file = File::create(&path).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
-    Ok(Recorder {
-        path,
-        writer: BufWriter::new(file),
-    })
-}
-
 /// A fresh trace file name in the working folder.
 fn new_trace_path() -> PathBuf {
     let stamp = std::time::SystemTime::now()
@@ -125,12 +107,12 @@ pub fn run(
     } = end;
     let mut lp = ControlLoop::new(&config, robot);
     lp.robot.use_clock(start);
-    let mut recorder = None;
+    let mut recorder: Option<TraceSink> = None;
     let mut error = None;
     if let Some(path) = trace {
-        match start_recording(path) {
+        match TraceSink::create(&path) {
             Ok(r) => recorder = Some(r),
-            Err(e) => error = Some(e),
+            Err(e) => error = Some(with_cause(&e)),
         }
     }
     let mut gaze = MouseGaze(None);
@@ -162,14 +144,14 @@ pub fn run(
         }
         if input.toggle_trace {
             match recorder.take() {
-                Some(mut r) => {
-                    if let Err(e) = r.writer.flush() {
-                        error = Some(format!("cannot write {}: {e}", r.path.display()));
+                Some(r) => {
+                    if let Err(e) = r.finish() {
+                        error = Some(with_cause(&e));
                     }
                 }
-                None => match start_recording(new_trace_path()) {
+                None => match TraceSink::create(&new_trace_path()) {
                     Ok(r) => recorder = Some(r),
-                    Err(e) => error = Some(e),
+                    Err(e) => error = Some(with_cause(&e)),
                 },
             }
         }
@@ -191,9 +173,11 @@ pub fn run(
                     sender.send(&record.gaze_sample(), unix_now_s());
                 }
                 if let Some(r) = recorder.as_mut() {
-                    if let Err(e) = writeln!(r.writer, "{}", record.to_line()) {
-                        error = Some(format!("cannot write {}: {e}", r.path.display()));
-                        recorder = None;
+                    r.write(&record);
+                    if r.failed() {
+                        if let Some(Err(e)) = recorder.take().map(TraceSink::finish) {
+                            error = Some(with_cause(&e));
+                        }
                     }
                 }
             })
@@ -229,7 +213,7 @@ pub fn run(
             st.release_remaining_s =
                 Stereo::from_fn(|e| lp.controller.deadzone(e).release_remaining_s(t_s));
             st.control_hz = rate_hz;
-            st.recording = recorder.as_ref().map(|r| r.path.clone());
+            st.recording = recorder.as_ref().map(|r| PathBuf::from(r.name()));
             st.ticks += 1;
             st.images = Stereo::from_fn(|eye| lp.poser.frame(eye).and_then(|f| f.image.clone()));
             st.link = match &gaze_sender {
@@ -246,9 +230,13 @@ pub fn run(
         }
         ticker.wait();
     }
-    if let Some(mut r) = recorder {
-        if let Err(e) = r.writer.flush() {
-            lock(&shared).status.error = Some(format!("cannot write {}: {e}", r.path.display()));
-        }
+    if let Some(Err(e)) = recorder.map(TraceSink::finish) {
+        lock(&shared).status.error = Some(with_cause(&e));
     }
+}
+
+/// A write error as the status line shows it: the message and its cause
+/// ("cannot write F: No space left on device").
+fn with_cause(error: &TraceWriteError) -> String {
+    format!("{error}: {}", error.source)
 }
