@@ -63,18 +63,7 @@ pub enum RobotArg {
 }
 
 /// `--controller`: where the controller runs for `--robot yarp`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
-pub enum ControllerArg {
-    /// `remote` when a `gazexr robot` serves `robot.gaze_port` at start,
-    /// else `here`.
-    #[default]
-    Auto,
-    /// In this process: it commands the robot's eyes.
-    Here,
-    /// In `gazexr robot` next to the robot: this process shows the robot's
-    /// images and sends the gaze to `robot.gaze_port`.
-    Remote,
-}
+pub use gazexr::robot::arbitration::ControllerChoice as ControllerArg;
 
 /// The robot a viewer drives, and where its gaze goes when the controller
 /// is elsewhere.
@@ -93,9 +82,8 @@ pub fn open_robot(
     controller: ControllerArg,
 ) -> anyhow::Result<RobotEnds> {
     use gazexr::config::RobotKind;
-    use gazexr::robot::yarp::{
-        commanding_viewer_port, name_server, port_alive, YarpRobot, YarpRobotParams, YarpRole,
-    };
+    use gazexr::robot::arbitration::{viewer_placement, Peers, Placement, Ports};
+    use gazexr::robot::yarp::{name_server, YarpRobot, YarpRobotParams, YarpRole};
     let kind = robot.unwrap_or(match config.robot.kind {
         RobotKind::Sim => RobotArg::Sim,
         RobotKind::Yarp => RobotArg::Yarp,
@@ -111,40 +99,26 @@ pub fn open_robot(
         (RobotArg::Sim, ControllerArg::Remote) => {
             bail!("--controller remote needs --robot yarp (the simulated head has no remote controller)")
         }
-        (RobotArg::Yarp, asked) => {
+        (RobotArg::Yarp, controller) => {
             let configured = config
                 .robot
                 .name_server
                 .as_ref()
                 .map(|n| (n.host.clone(), n.port));
             let ns = name_server(&configured).context("finding the YARP name server")?;
-            let gaze_port = &config.robot.gaze_port;
-            let running = port_alive(&ns, gaze_port);
-            let viewer_port = commanding_viewer_port(config);
-            if asked != ControllerArg::Remote && !running && port_alive(&ns, &viewer_port) {
-                bail!(
-                    "another viewer already drives this robot's eyes ({viewer_port} is open): \
-                     stop it first"
-                );
-            }
-            let controller = match (asked, running) {
-                (ControllerArg::Auto, true) => ControllerArg::Remote,
-                (ControllerArg::Auto, false) => ControllerArg::Here,
-                (ControllerArg::Here, true) => bail!(
-                    "a `gazexr robot` controller already drives this robot (its gaze port \
-                     {gaze_port} takes connections): run the viewer with --controller remote"
-                ),
-                (ControllerArg::Remote, false) => {
-                    log::warn!(
-                        "no `gazexr robot` serves {gaze_port} yet; the gaze is sent once one does"
-                    );
-                    ControllerArg::Remote
+            let ports = Ports::from_config(config);
+            let gaze_port = &ports.gaze_port;
+            let placement = viewer_placement(controller, Peers::look(&ns, &ports), &ports)?;
+            let role = match placement {
+                Placement::Here => YarpRole::Alone,
+                Placement::Remote { controller_seen } => {
+                    if !controller_seen {
+                        log::warn!(
+                            "no `gazexr robot` serves {gaze_port} yet; the gaze is sent once one does"
+                        );
+                    }
+                    YarpRole::Viewer
                 }
-                (other, _) => other,
-            };
-            let role = match controller {
-                ControllerArg::Remote => YarpRole::Viewer,
-                _ => YarpRole::Alone,
             };
             let params = YarpRobotParams::for_role(config, role)?;
             let gaze_sender = (role == YarpRole::Viewer).then(|| {

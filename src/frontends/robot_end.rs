@@ -9,8 +9,6 @@
 //! back-off; stale gaze is no gaze; at the end the eyes get a zero velocity
 //! and their previous control modes back.
 
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use serde_json::json;
@@ -21,9 +19,8 @@ use crate::control::ControlLoop;
 use crate::gaze::choice::GazeChoice;
 use crate::gaze::link::{GazeLinkStats, PortGaze};
 use crate::gaze::GazeSource;
-use crate::robot::yarp::{
-    commanding_viewer_port, name_server, port_alive, YarpRobot, YarpRobotParams, YarpRole,
-};
+use crate::robot::arbitration::{controller_may_start, Peers, Ports, Refusal, ViewerWatch};
+use crate::robot::yarp::{name_server, YarpRobot, YarpRobotParams, YarpRole};
 use crate::robot::{Robot, RobotError};
 use crate::trace::{TraceSink, TraceWriteError};
 use gazexr_yarp::controlboard::LinkState;
@@ -62,8 +59,8 @@ pub enum RobotEndError {
     GazePort(#[source] gazexr_yarp::YarpError),
     #[error(transparent)]
     Trace(#[from] TraceWriteError),
-    #[error("{0}")]
-    Busy(String),
+    #[error(transparent)]
+    Busy(#[from] Refusal),
 }
 
 enum Source {
@@ -90,21 +87,8 @@ pub fn run(
     let params = YarpRobotParams::for_role(config, YarpRole::Controller)?;
     let start = Instant::now();
     let ns = name_server(&params.name_server).map_err(RobotEndError::NameServer)?;
-    // One controller per robot: not beside another `gazexr robot`, nor
-    // beside a viewer that commands the eyes itself.
-    if port_alive(&ns, &config.robot.gaze_port) {
-        return Err(RobotEndError::Busy(format!(
-            "another `gazexr robot` already serves {}",
-            config.robot.gaze_port
-        )));
-    }
-    let viewer_port = commanding_viewer_port(config);
-    if port_alive(&ns, &viewer_port) {
-        return Err(RobotEndError::Busy(format!(
-            "a viewer already drives this robot's eyes ({viewer_port} is open): stop it, or \
-             run it with --controller remote"
-        )));
-    }
+    let ports = Ports::from_config(config);
+    controller_may_start(Peers::look(&ns, &ports), &ports)?;
     // A simulated operator sees what the eyes point at now: there are no
     // camera frames here.
     let mut source = match gaze.into_source(config) {
@@ -130,28 +114,7 @@ pub fn run(
     let mut summary = RobotEndSummary::default();
     let mut next_status_s = 0.0;
     let mut gave_way = false;
-    // Looked for on a thread of its own: a slow name server must not hold
-    // up the control ticks.
-    let viewer_appeared = Arc::new(AtomicBool::new(false));
-    let watching = Arc::new(AtomicBool::new(true));
-    {
-        let (ns, port) = (ns.clone(), viewer_port.clone());
-        let (appeared, watching) = (viewer_appeared.clone(), watching.clone());
-        let spawned = std::thread::Builder::new()
-            .name("viewer-watch".into())
-            .spawn(move || {
-                while watching.load(Ordering::SeqCst) {
-                    std::thread::sleep(Duration::from_secs_f64(BUSY_CHECK_EVERY_S));
-                    if port_alive(&ns, &port) {
-                        appeared.store(true, Ordering::SeqCst);
-                        return;
-                    }
-                }
-            });
-        if let Err(e) = spawned {
-            log::warn!("cannot watch for a commanding viewer: {e}");
-        }
-    }
+    let watch = ViewerWatch::spawn(ns, ports, Duration::from_secs_f64(BUSY_CHECK_EVERY_S));
     let mut result = Ok(());
     loop {
         ticker.wait();
@@ -161,12 +124,9 @@ pub fn run(
         }
         // A viewer that started driving the eyes itself meanwhile (both
         // started at once): this controller gives way, leaving the modes to it.
-        if viewer_appeared.load(Ordering::SeqCst) {
+        if let Some(refusal) = watch.give_way() {
             gave_way = true;
-            result = Err(RobotEndError::Busy(format!(
-                "a viewer started driving this robot's eyes ({viewer_port} is open); \
-                 stopping so that one controller remains"
-            )));
+            result = Err(refusal.into());
             break;
         }
         let gaze_source: &mut dyn GazeSource = match &mut source {
@@ -214,7 +174,7 @@ pub fn run(
             }
         }
     }
-    watching.store(false, Ordering::SeqCst);
+    drop(watch);
     let stopped = if gave_way {
         lp.robot.give_way()
     } else {

@@ -9,6 +9,7 @@ use std::time::Instant;
 
 pub use gazexr_core::{Eye, JointAngles, JointLimits, JointVelocities};
 
+pub mod arbitration;
 pub mod sim;
 pub mod threaded;
 pub mod yarp;

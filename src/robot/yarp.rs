@@ -500,16 +500,6 @@ pub fn port_alive(ns: &NameServer, name: &str) -> bool {
         })
 }
 
-/// The encoder port that a viewer driving the robot itself (controller
-/// here) opens: while it is alive, a `gazexr robot` must not start.
-pub fn commanding_viewer_port(config: &Config) -> String {
-    format!(
-        "{}{}/head/state:i",
-        config.robot.local_prefix,
-        YarpRole::Alone.prefix_suffix()
-    )
-}
-
 /// How long [`YarpRobot`] waits for each RPC of the head.
 pub const HEAD_TIMEOUT: Duration = Duration::from_secs(2);
 
