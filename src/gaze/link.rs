@@ -24,6 +24,7 @@ use glam::DVec3;
 use crate::gaze::{GazeSource, ShownFrame};
 use crate::robot::yarp::ClockMap;
 use gazexr_core::{Eye, GazeSample, Ray, Stereo};
+use gazexr_sync::Latest;
 use gazexr_yarp::bottle::{self, Value};
 use gazexr_yarp::envelope::Stamp;
 use gazexr_yarp::name::NameServer;
@@ -159,15 +160,8 @@ const BACKOFF_MAX: Duration = Duration::from_secs(2);
 ///
 /// [`send`]: GazeSender::send
 pub struct GazeSender {
-    slot: std::sync::Arc<Slot>,
+    slot: std::sync::Arc<Latest<(GazeSample, f64)>>,
     state: std::sync::Arc<std::sync::Mutex<SenderState>>,
-}
-
-/// The sample waiting for the thread, and whether the sender is gone.
-#[derive(Default)]
-struct Slot {
-    next: std::sync::Mutex<(Option<(GazeSample, f64)>, bool)>,
-    ready: std::sync::Condvar,
 }
 
 /// What the sending thread reports.
@@ -185,7 +179,7 @@ pub struct SenderState {
 impl GazeSender {
     /// A sender to port `target`, calling itself `from`.
     pub fn new(ns: NameServer, target: &str, from: &str) -> Self {
-        let slot = std::sync::Arc::new(Slot::default());
+        let slot = Latest::shared(1);
         let state = std::sync::Arc::new(std::sync::Mutex::new(SenderState::default()));
         let mut link = SenderLink {
             ns,
@@ -201,7 +195,7 @@ impl GazeSender {
         let spawned = std::thread::Builder::new()
             .name(format!("gaze-out {target}"))
             .spawn(move || {
-                while let Some((gaze, stamp_s)) = thread_slot.take() {
+                while let Some((gaze, stamp_s)) = thread_slot.take_wait() {
                     link.send(&gaze, stamp_s);
                 }
             });
@@ -222,31 +216,10 @@ impl GazeSender {
 
     /// Hands over the gaze sampled at `stamp_s` (sender's clock, seconds).
     pub fn send(&self, gaze: &GazeSample, stamp_s: f64) {
-        let replaced = {
-            let mut next = self.slot.next.lock().unwrap_or_else(|p| p.into_inner());
-            next.0.replace((*gaze, stamp_s)).is_some()
-        };
-        self.slot.ready.notify_one();
-        if replaced {
+        if self.slot.put((*gaze, stamp_s)) {
             if let Ok(mut s) = self.state.lock() {
                 s.replaced += 1;
             }
-        }
-    }
-}
-
-impl Slot {
-    /// The next sample, waiting for one; `None` once the sender is gone.
-    fn take(&self) -> Option<(GazeSample, f64)> {
-        let mut next = self.next.lock().unwrap_or_else(|p| p.into_inner());
-        loop {
-            if let Some(sample) = next.0.take() {
-                return Some(sample);
-            }
-            if next.1 {
-                return None;
-            }
-            next = self.ready.wait(next).unwrap_or_else(|p| p.into_inner());
         }
     }
 }
@@ -255,8 +228,7 @@ impl Drop for GazeSender {
     fn drop(&mut self) {
         // The thread ends after what it is sending now; nobody waits for it
         // (a connection attempt to a dead host may take a while).
-        self.slot.next.lock().unwrap_or_else(|p| p.into_inner()).1 = true;
-        self.slot.ready.notify_all();
+        self.slot.close();
     }
 }
 

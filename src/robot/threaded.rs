@@ -16,17 +16,15 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use gazexr_sync::Latest;
+
 use super::{CameraFrame, EncoderReading, JointLimits, JointVelocities, Robot, RobotError};
 
 struct Mailbox {
     epoch: Instant,
     /// The caller's epoch, to hand to the inner robot.
     new_epoch: Option<Instant>,
-    command: Option<JointVelocities>,
-    /// When the caller last sent a command.
-    commanded_at: Option<Instant>,
     reading: Option<EncoderReading>,
-    frames: Vec<CameraFrame>,
     /// The inner robot's answer for the configured limits.
     limits: Option<JointLimits>,
     configured_limits: Option<JointLimits>,
@@ -45,6 +43,10 @@ pub const WATCHDOG_PERIODS: u32 = 3;
 struct Shared {
     mailbox: Mutex<Mailbox>,
     wake: Condvar,
+    /// The caller's newest command and when it was sent (the newest wins).
+    command: Latest<(JointVelocities, Instant)>,
+    /// Frames for the caller between two polls (the newest win).
+    frames: Latest<CameraFrame>,
 }
 
 impl Shared {
@@ -68,10 +70,7 @@ impl ThreadedRobot {
             mailbox: Mutex::new(Mailbox {
                 epoch,
                 new_epoch: None,
-                command: None,
-                commanded_at: None,
                 reading: None,
-                frames: Vec::new(),
                 limits: None,
                 configured_limits: None,
                 link_status: robot.link_status(),
@@ -80,6 +79,8 @@ impl ThreadedRobot {
                 stopped: None,
             }),
             wake: Condvar::new(),
+            command: Latest::new(),
+            frames: Latest::with_capacity(MAX_PENDING_FRAMES),
         });
         let inner = shared.clone();
         let thread = std::thread::Builder::new()
@@ -107,18 +108,16 @@ impl ThreadedRobot {
 fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
     let watchdog = period * WATCHDOG_PERIODS;
     let mut next = Instant::now();
+    let mut commanded_at: Option<Instant> = None;
     loop {
-        let (epoch, new_epoch, command, commanded_at, stop, configured) = {
+        let (epoch, new_epoch, stop, configured) = {
             let mut m = shared.lock();
-            (
-                m.epoch,
-                m.new_epoch.take(),
-                m.command.take(),
-                m.commanded_at,
-                m.stop,
-                m.configured_limits,
-            )
+            (m.epoch, m.new_epoch.take(), m.stop, m.configured_limits)
         };
+        let command = shared.command.take().map(|(c, at)| {
+            commanded_at = Some(at);
+            c
+        });
         if let Some(e) = new_epoch {
             robot.use_clock(e);
         }
@@ -159,11 +158,9 @@ fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
                 }
             }
             match frames {
-                Ok(f) => {
-                    m.frames.extend(f);
-                    let excess = m.frames.len().saturating_sub(MAX_PENDING_FRAMES);
-                    m.frames.drain(..excess);
-                }
+                Ok(f) => f.into_iter().for_each(|frame| {
+                    shared.frames.put(frame);
+                }),
                 Err(e) => error = error.or(Some(e)),
             }
             if limits.is_some() {
@@ -195,15 +192,13 @@ impl Robot for ThreadedRobot {
 
     fn send_velocities(&mut self, _now_s: f64, command: JointVelocities) -> Result<(), RobotError> {
         self.check()?;
-        let mut m = self.shared.lock();
-        m.command = Some(command);
-        m.commanded_at = Some(Instant::now());
+        self.shared.command.put((command, Instant::now()));
         Ok(())
     }
 
     fn poll_frames(&mut self, _now_s: f64) -> Result<Vec<CameraFrame>, RobotError> {
         self.check()?;
-        Ok(std::mem::take(&mut self.shared.lock().frames))
+        Ok(self.shared.frames.drain())
     }
 
     /// Asks the thread to stop the robot and waits for its answer.
@@ -247,7 +242,7 @@ impl Robot for ThreadedRobot {
         m.new_epoch = Some(epoch);
         // What was picked up on the old clock is dropped.
         m.reading = None;
-        m.frames.clear();
+        self.shared.frames.drain();
     }
 }
 
