@@ -3,9 +3,7 @@
 //! (within 1 px), each camera shows only in its own eye's view, and
 //! outside the quads is background.
 
-mod common;
-
-use common::*;
+use crate::support::*;
 use glam::{DAffine3, DVec2};
 
 use gazexr::config::Config;

@@ -1,7 +1,9 @@
 //! The `gazexr` binary as a user runs it: sim, replay, config, help.
 
-use std::path::PathBuf;
 use std::process::{Command, Output};
+
+use gazexr::trace::TraceRecord;
+use gazexr_test_support::temp_dir;
 
 fn gazexr(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_gazexr"))
@@ -10,19 +12,14 @@ fn gazexr(args: &[&str]) -> Output {
         .expect("the binary runs")
 }
 
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("gazexr-cli-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
 fn text(bytes: &[u8]) -> String {
     String::from_utf8_lossy(bytes).into_owned()
 }
 
 #[test]
 fn sim_trace_replays_to_the_same_commands_through_the_binary() {
-    let dir = temp_dir("replay");
+    let dir = temp_dir("cli-replay");
+    let dir = dir.path();
     let trace = dir.join("sim.jsonl");
     let replayed = dir.join("replayed.jsonl");
     let out = gazexr(&["sim", "--trace", trace.to_str().unwrap()]);
@@ -39,18 +36,19 @@ fn sim_trace_replays_to_the_same_commands_through_the_binary() {
     let a = std::fs::read_to_string(&trace).unwrap();
     let b = std::fs::read_to_string(&replayed).unwrap();
     assert_eq!(a.lines().count(), b.lines().count());
-    for (x, y) in a.lines().zip(b.lines()) {
-        let x: serde_json::Value = serde_json::from_str(x).unwrap();
-        let y: serde_json::Value = serde_json::from_str(y).unwrap();
-        assert_eq!(x["command"], y["command"]);
-        assert_eq!(x["deadzone"], y["deadzone"]);
-        assert_eq!(x["hit_px"], y["hit_px"]);
+    for (n, (x, y)) in a.lines().zip(b.lines()).enumerate() {
+        let x = TraceRecord::parse_line(x, n + 1).unwrap();
+        let y = TraceRecord::parse_line(y, n + 1).unwrap();
+        assert_eq!(x.command, y.command);
+        assert_eq!(x.deadzone, y.deadzone);
+        assert_eq!(x.hit_px, y.hit_px);
     }
 }
 
 #[test]
 fn a_malformed_replay_line_names_its_line_and_field() {
-    let dir = temp_dir("malformed");
+    let dir = temp_dir("cli-malformed");
+    let dir = dir.path();
     let input = dir.join("bad.jsonl");
     let good = r#"{"t_s": 0.0, "gaze": {"left": null, "right": null}, "measured": {"tilt_deg": 0, "version_deg": 0, "vergence_deg": 0}}"#;
     let bad = r#"{"t_s": 0.01, "gaze": {"left": {"origin_m": [0, 0, 0], "direction": [0, "x", -1]}, "right": null}, "measured": {"tilt_deg": 0, "version_deg": 0, "vergence_deg": 0}}"#;
@@ -87,7 +85,8 @@ fn a_malformed_replay_line_names_its_line_and_field() {
 
 #[test]
 fn a_bad_config_stops_everything_with_exit_code_2() {
-    let dir = temp_dir("config");
+    let dir = temp_dir("cli-config");
+    let dir = dir.path();
     let config = dir.join("bad.json");
     std::fs::write(&config, r#"{"cameras": {"left": {"fx_px": -3}}}"#).unwrap();
     let plot = dir.join("never.png");
@@ -109,7 +108,8 @@ fn a_bad_config_stops_everything_with_exit_code_2() {
 
 #[test]
 fn sim_plot_is_a_picture_of_the_run() {
-    let dir = temp_dir("plot");
+    let dir = temp_dir("cli-plot");
+    let dir = dir.path();
     let plot = dir.join("sim.png");
     let out = gazexr(&["sim", "--plot", plot.to_str().unwrap()]);
     assert!(out.status.success(), "{}", text(&out.stderr));
@@ -150,7 +150,8 @@ fn help_explains_the_commands() {
 
 #[test]
 fn a_custom_scenario_runs_and_a_bad_one_is_named() {
-    let dir = temp_dir("scenario");
+    let dir = temp_dir("cli-scenario");
+    let dir = dir.path();
     let good = dir.join("good.json");
     std::fs::write(
         &good,

@@ -1,8 +1,6 @@
 //! Eqs. 2-3 and the focal relation, against independent formulas.
 
-mod common;
-use common::assert_close;
-use gazexr::config::Config;
+use crate::support::{assert_close, icub3_rig};
 use gazexr_core::geometry::{eye_rotation, intersect};
 use gazexr_core::{CameraIntrinsics, Eye, JointAngles, Ray};
 use glam::{DAffine3, DMat3, DVec2, DVec3};
@@ -27,7 +25,7 @@ fn rotation_by_hand(a: f64, b: f64) -> DMat3 {
 
 #[test]
 fn quad_size_follows_the_focal_relation() {
-    let rig = Config::default().rig();
+    let rig = icub3_rig();
     // w = W·|pz|/fx = 1024·0.8/726.4, h = 768·0.8/728.7.
     let size = rig.quad_size_m(Eye::Left);
     assert_close(size.x, 1.127753, 1e-6, "left width");
@@ -58,7 +56,7 @@ fn eye_rotation_is_rx_times_ry() {
 
 #[test]
 fn quad_pose_is_eq_2() {
-    let rig = Config::default().rig();
+    let rig = icub3_rig();
     let joints = JointAngles::new(12.0, -18.0, 6.0);
     let angles = joints.to_eye_angles();
     for eye in Eye::BOTH {
@@ -114,7 +112,7 @@ fn hit_to_pixel_by_hand() {
 
 #[test]
 fn straight_ahead_gaze_hits_the_principal_point() {
-    let rig = Config::default().rig();
+    let rig = icub3_rig();
     let angles = JointAngles::default().to_eye_angles();
     for eye in Eye::BOTH {
         let origin = rig.eye_position(eye);
@@ -167,7 +165,7 @@ proptest! {
         tilt in -20.0..20.0f64, version in -25.0..25.0f64, vergence in 0.0..10.0f64,
         dx in -0.6..0.6f64, dy in -0.6..0.6f64, ox in -0.05..0.05f64,
     ) {
-        let rig = Config::default().rig();
+        let rig = icub3_rig();
         let angles = JointAngles::new(tilt, version, vergence).to_eye_angles();
         let ray = Ray::new(DVec3::new(ox, 0.01, 0.0), DVec3::new(dx, dy, -1.0));
         for eye in Eye::BOTH {

@@ -1,38 +1,37 @@
 //! The velocity law (eqs. 5-8) and saturation, by hand and under hostile input.
 
-mod common;
-use common::assert_close;
-use gazexr::config::Config;
+use crate::support::{assert_close, icub3_control_params, icub3_rig};
 use gazexr_core::saturation::saturate_deg_s;
-use gazexr_core::{Controller, DeadZoneState, JointAngles, JointVelocities, Ray, Stereo};
+use gazexr_core::{
+    Controller, DeadZoneState, JointAngles, JointVelocities, Ray, Stereo, StereoRig,
+};
 use glam::DVec3;
 use proptest::prelude::*;
 
 /// A controller with the dead zone released at once (T = 0).
-fn released_controller() -> (Config, Controller) {
-    let mut config = Config::default();
-    config.control.deadzone_release_s = 0.0;
-    let controller = Controller::new(config.control_params(), config.rig());
-    (config, controller)
+fn released_controller() -> (StereoRig, Controller) {
+    let mut params = icub3_control_params();
+    params.deadzone.release_s = 0.0;
+    let controller = Controller::new(params, icub3_rig());
+    (icub3_rig(), controller)
 }
 
 /// A ray from the fictitious camera's centre that hits the straight-ahead
 /// quad of that eye at (x, y) on it.
-fn ray_to(config: &Config, eye: gazexr_core::Eye, x: f64, y: f64) -> Ray {
-    let rig = config.rig();
+fn ray_to(rig: &StereoRig, eye: gazexr_core::Eye, x: f64, y: f64) -> Ray {
     let origin = rig.eye_position(eye);
-    Ray::new(origin, DVec3::new(x, y, config.display.quad_depth_m))
+    Ray::new(origin, DVec3::new(x, y, rig.depth_m))
 }
 
 #[test]
 fn velocity_law_by_hand() {
-    let (config, mut controller) = released_controller();
+    let (rig, mut controller) = released_controller();
     use gazexr_core::Eye::{Left, Right};
     // Left hit (0.30, 0.40): ‖p‖ = 0.5, p̄ = (1 − 0.02/0.5)·p = 0.96·p = (0.288, 0.384).
     // Right hit (0.0, −0.25): p̄ = (1 − 0.08)·p = (0, −0.23).
     let gaze = Stereo::new(
-        Some(ray_to(&config, Left, 0.30, 0.40)),
-        Some(ray_to(&config, Right, 0.0, -0.25)),
+        Some(ray_to(&rig, Left, 0.30, 0.40)),
+        Some(ray_to(&rig, Right, 0.0, -0.25)),
     );
     let out = controller.tick(0.0, &gaze, &JointAngles::default());
     assert_eq!(
@@ -61,8 +60,8 @@ fn velocity_law_by_hand() {
 
 #[test]
 fn looking_up_right_moves_the_eyes_up_right() {
-    let (config, mut controller) = released_controller();
-    let gaze = Stereo::from_fn(|eye| Some(ray_to(&config, eye, 0.2, 0.15)));
+    let (rig, mut controller) = released_controller();
+    let gaze = Stereo::from_fn(|eye| Some(ray_to(&rig, eye, 0.2, 0.15)));
     let out = controller.tick(0.0, &gaze, &JointAngles::default());
     assert!(out.command.tilt_deg_s > 0.0, "up: + tilt");
     assert!(out.command.version_deg_s > 0.0, "right: + version");
@@ -152,12 +151,12 @@ proptest! {
         q in (encoder(), encoder(), encoder()),
         release_s in prop_oneof![Just(0.0), Just(0.5)],
     ) {
-        let mut config = Config::default();
-        config.control.deadzone_release_s = release_s;
-        let mut controller = Controller::new(config.control_params(), config.rig());
+        let mut params = icub3_control_params();
+        params.deadzone.release_s = release_s;
+        let mut controller = Controller::new(params, icub3_rig());
         let measured = JointAngles::new(q.0, q.1, q.2);
-        let limits = config.limits().as_array();
-        let vmax = config.control.max_velocity_deg_s;
+        let limits = params.limits.as_array();
+        let vmax = params.max_velocity_deg_s;
         for (i, (l, r)) in rays.into_iter().enumerate() {
             let out = controller.tick(i as f64 * 0.01, &Stereo::new(l, r), &measured);
             let v = out.command.as_array();

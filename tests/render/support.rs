@@ -1,6 +1,5 @@
 //! Shared helpers of the compositor tests: the GPU (or an honest skip),
 //! small test configs, independent projection math and image probes.
-#![allow(dead_code)]
 
 use glam::{DVec2, DVec3};
 use image::RgbaImage;
@@ -8,18 +7,12 @@ use image::RgbaImage;
 use gazexr::config::Config;
 use gazexr_render::compositor::View;
 use gazexr_render::gpu::Gpu;
+use gazexr_test_support::require;
 
 /// The GPU, or `None` with a printed skip. In CI (env `CI` set) a missing
 /// adapter fails the test instead: a skipped GPU test is a failed one there.
 pub fn gpu_or_skip(test: &str) -> Option<Gpu> {
-    match Gpu::new() {
-        Ok(gpu) => Some(gpu),
-        Err(e) if std::env::var_os("CI").is_some() => panic!("{test}: no GPU adapter in CI: {e}"),
-        Err(e) => {
-            eprintln!("SKIP {test}: {e}");
-            None
-        }
-    }
+    require(test, Gpu::new().map_err(|e| format!("no GPU adapter: {e}")))
 }
 
 /// The iCub3 defaults scaled down for fast software rendering: 320×360
@@ -112,8 +105,4 @@ pub fn output_dir() -> std::path::PathBuf {
     let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("compositor-tests");
     let _ = std::fs::create_dir_all(&dir);
     dir
-}
-
-pub fn assert_close(a: f64, b: f64, tol: f64, what: &str) {
-    assert!((a - b).abs() <= tol, "{what}: {a} vs {b} (tolerance {tol})");
 }

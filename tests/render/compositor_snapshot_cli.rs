@@ -1,9 +1,7 @@
 //! `gazexr snapshot` end to end: the five files, and a layers.json that
 //! says what DESIGN §7 says it must (both views, eq. 2 poses, sizes).
 
-mod common;
-
-use common::*;
+use crate::support::*;
 use serde_json::Value;
 
 use gazexr_core::{Eye, JointAngles};
@@ -13,9 +11,8 @@ fn snapshot_writes_pngs_and_layers_json() {
     if gpu_or_skip("snapshot_writes_pngs_and_layers_json").is_none() {
         return;
     }
-    let dir = output_dir().join("snapshot-cli");
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = gazexr_test_support::temp_dir("snapshot-cli");
+    let dir = dir.path();
     let config = small_config();
     let config_path = dir.join("config.json");
     std::fs::write(

@@ -1,26 +1,35 @@
 //! What the YARP tests share: finding the network that `.ci/yarp.sh start`
 //! runs, and reading the fake head back with YARP's own `yarp rpc` tool.
-#![allow(dead_code)]
 
 use std::io::Write;
 use std::process::{Command, Stdio};
+use std::sync::Mutex;
 
 use gazexr_yarp::name::NameServer;
 
-/// The name server, or `None` (after saying why) when no YARP network was
-/// started for the tests.
-pub fn network() -> Option<NameServer> {
-    let ready = std::env::var_os("GAZEXR_YARP_RUN").is_some()
+/// One test at a time on the shared network (one restarts the head):
+/// every test of a binary that drives the head holds it.
+pub static NETWORK: Mutex<()> = Mutex::new(());
+
+/// The YARP network of `.ci/yarp.sh start` is up, or why not.
+pub fn ready() -> Result<(), String> {
+    let up = std::env::var_os("GAZEXR_YARP_RUN").is_some()
         && std::env::var_os("YARP_CONFIG_HOME").is_some();
-    if !ready {
-        let msg = "no YARP network: run `.ci/yarp.sh install && .ci/yarp.sh start` \
-                   and `source /tmp/gazexr-yarp/env` first";
-        if std::env::var_os("CI").is_some() {
-            panic!("{msg} (CI is set, so this is a failure)");
-        }
-        eprintln!("skipping: {msg}");
-        return None;
+    if up {
+        Ok(())
+    } else {
+        Err(
+            "no YARP network: run `.ci/yarp.sh install && .ci/yarp.sh start` \
+             and `source /tmp/gazexr-yarp/env` first"
+                .to_owned(),
+        )
     }
+}
+
+/// The name server, or `None` (after saying why, see [`crate::require`])
+/// when no YARP network was started for the tests.
+pub fn network(test: &str) -> Option<NameServer> {
+    crate::require(test, ready())?;
     Some(NameServer::from_yarp_config().expect("name server from YARP_CONFIG_HOME/yarp.conf"))
 }
 

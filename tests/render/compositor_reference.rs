@@ -3,14 +3,12 @@
 //! survives driver differences (rounding of filtering and edge pixels) but
 //! catches a shifted, flipped or mis-sized quad. On failure the actual and
 //! the difference images are written beside the test output and named in
-//! the message. `GAZEXR_BLESS=1 cargo test --test compositor_reference`
+//! the message. `GAZEXR_BLESS=1 cargo test --test render compositor_reference`
 //! rewrites the references (look at them before committing).
-
-mod common;
 
 use std::path::PathBuf;
 
-use common::*;
+use crate::support::*;
 use image::{Rgba, RgbaImage};
 
 use gazexr::frontends::snapshot::SimViewer;

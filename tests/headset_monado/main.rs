@@ -14,7 +14,9 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use gazexr_test_support::{require, temp_dir, yarp};
 use serde_json::Value;
+use tempfile::TempDir;
 
 const FRAMES: u64 = 260;
 
@@ -530,17 +532,12 @@ static MONADO: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// The root is there (else skip, or fail under CI); a fresh folder with a
 /// scenario of two targets far apart (the eyes turn one way, then the other).
-fn prepare(name: &str) -> Option<(PathBuf, PathBuf)> {
-    if let Err(why) = root_ready() {
-        if std::env::var_os("CI").is_some() {
-            panic!("CI: {why}");
-        }
-        eprintln!("skipping {name}: {why}");
-        return None;
-    }
-    let dir = std::env::temp_dir().join(format!("gazexr-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let scenario = dir.join("scenario.json");
+/// The folder is bind-mounted into the root (`monado.sh exec --bind`): it
+/// stays, with its absolute path, for as long as the returned guard lives.
+fn prepare(name: &str) -> Option<(TempDir, PathBuf)> {
+    require(name, root_ready())?;
+    let dir = temp_dir(name);
+    let scenario = dir.path().join("scenario.json");
     std::fs::write(
         &scenario,
         r#"{"duration_s": 60.0, "fixations": [
@@ -577,6 +574,7 @@ fn a_hud_that_cannot_be_built_ends_the_headset_with_its_message() {
     let Some((dir, scenario)) = prepare("hud-fails-monado") else {
         return;
     };
+    let dir = dir.path();
     // A 40x2000 px camera gives a 384x19200 px HUD overlay, over the
     // software device's 16384 px texture limit; the cameras themselves fit.
     let config = dir.join("tall-cameras.json");
@@ -588,7 +586,7 @@ fn a_hud_that_cannot_be_built_ends_the_headset_with_its_message() {
     .expect("config");
     let started = Instant::now();
     let run = run_headset(
-        &dir,
+        dir,
         &scenario,
         200,
         &[
@@ -613,7 +611,6 @@ fn a_hud_that_cannot_be_built_ends_the_headset_with_its_message() {
         "a deterministic failure was retried:\n{}",
         run.stderr
     );
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -622,6 +619,7 @@ fn projection_layer_on_monado() {
     let Some((dir, scenario)) = prepare("projection-monado") else {
         return;
     };
+    let dir = dir.path();
     // No frame limit: Ctrl-C after 40 frames must end the session cleanly, exit code 0.
     // The HUD's layers are drawn into the projection too (their pixels are
     // checked in the preview's test, which draws them with the same code).
@@ -629,7 +627,7 @@ fn projection_layer_on_monado() {
     std::fs::create_dir_all(&views_dir).expect("views dir");
     let save = format!("30:{}", views_dir.display());
     let run = run_headset(
-        &dir,
+        dir,
         &scenario,
         1_000_000,
         &["--layers", "projection", "--hud", "--save-quads", &save],
@@ -709,7 +707,6 @@ fn projection_layer_on_monado() {
             );
         }
     }
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -718,13 +715,14 @@ fn headset_on_monado() {
     let Some((dir, scenario)) = prepare("headset-monado") else {
         return;
     };
+    let dir = dir.path();
     let rig = rig_from_defaults();
 
     let quads_dir = dir.join("quads");
     std::fs::create_dir_all(&quads_dir).expect("quads dir");
     let save_quads = format!("100:{}", quads_dir.display());
     let run = run_headset(
-        &dir,
+        dir,
         &scenario,
         FRAMES,
         &["--save-quads", &save_quads],
@@ -881,7 +879,6 @@ fn headset_on_monado() {
         focused,
         second.len()
     );
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 // ---------------------------------------------------------------------------
@@ -889,27 +886,10 @@ fn headset_on_monado() {
 // `gazexr headset --robot yarp --controller remote` in the Monado root as the
 // operator's viewer, talking over the gaze port.
 
-#[path = "yarp_common/mod.rs"]
-mod yarp_common;
-
-/// The YARP network of `.ci/yarp.sh start` is up (else skip, or fail under CI).
-fn yarp_ready(name: &str) -> bool {
-    let up = std::env::var_os("GAZEXR_YARP_RUN").is_some()
-        && std::env::var_os("YARP_CONFIG_HOME").is_some();
-    if !up {
-        let why = "no YARP network (`.ci/yarp.sh start`, then source its env file)";
-        if std::env::var_os("CI").is_some() {
-            panic!("CI: {why}");
-        }
-        eprintln!("skipping {name}: {why}");
-    }
-    up
-}
-
 /// A config for the fake YARP robot (its cameras are 320x240 and 160x120,
 /// with the same field of view) and a scenario looking up and to the left.
 fn yarp_files(dir: &Path) -> (PathBuf, PathBuf) {
-    let (host, port) = yarp_common::name_server_address();
+    let (host, port) = yarp::name_server_address();
     let config = dir.join("robot.json");
     std::fs::write(
         &config,
@@ -931,26 +911,25 @@ fn yarp_files(dir: &Path) -> (PathBuf, PathBuf) {
 
 /// Monado and the YARP network are up (else skip, or fail under CI): a
 /// fresh folder, the config and scenario of [`yarp_files`], the head at rest.
-fn prepare_yarp(name: &str) -> Option<(PathBuf, PathBuf, PathBuf)> {
-    if !yarp_ready(name) {
-        return None;
-    }
+fn prepare_yarp(name: &str) -> Option<(TempDir, PathBuf, PathBuf)> {
+    require(name, yarp::ready())?;
     let (dir, _) = prepare(name)?;
-    yarp_common::reset_head_modes();
-    let (config, scenario) = yarp_files(&dir);
+    yarp::reset_head_modes();
+    let (config, scenario) = yarp_files(dir.path());
     Some((dir, config, scenario))
 }
 
 #[test]
 fn headset_alone_on_yarp_moves_the_eyes_itself_and_leaves_them_as_found() {
-    use yarp_common::{assert_eye_modes, yarp_encoders};
+    use yarp::{assert_eye_modes, yarp_encoders};
     let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
     let Some((dir, config, scenario)) = prepare_yarp("headset-yarp-alone") else {
         return;
     };
+    let dir = dir.path();
     let config_arg = config.display().to_string();
     let run = run_headset(
-        &dir,
+        dir,
         &scenario,
         FRAMES,
         &["--config", &config_arg, "--robot", "yarp"],
@@ -984,16 +963,14 @@ fn headset_alone_on_yarp_moves_the_eyes_itself_and_leaves_them_as_found() {
         encoders[4],
         run.frames.len()
     );
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 /// While a viewer drives the eyes itself, neither a `gazexr robot` nor a
 /// second such viewer starts. (Outside the Monado root: both refuse before
 /// they look for a runtime. The test's config names the name server.)
 fn no_second_controller_beside_a_commanding_viewer() {
-    let dir = std::env::temp_dir().join(format!("gazexr-second-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    let (config, _) = yarp_files(&dir);
+    let dir = temp_dir("second");
+    let (config, _) = yarp_files(dir.path());
     let run = |args: &[&str]| {
         let out = Command::new(env!("CARGO_BIN_EXE_gazexr"))
             .args(args)
@@ -1020,16 +997,16 @@ fn no_second_controller_beside_a_commanding_viewer() {
         "{stderr}"
     );
     eprintln!("beside the commanding headset: gazexr robot and a second headset both refused");
-    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
 fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_robot() {
-    use yarp_common::{assert_eye_modes, grid_rg, yarp_encoders};
+    use yarp::{assert_eye_modes, grid_rg, yarp_encoders};
     let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
     let Some((dir, config, scenario)) = prepare_yarp("headset-yarp") else {
         return;
     };
+    let dir = dir.path();
     let robot_trace = dir.join("robot.jsonl");
     let robot_log = dir.join("robot.txt");
     let mut robot = Command::new(env!("CARGO_BIN_EXE_gazexr"))
@@ -1048,7 +1025,7 @@ fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_rob
     let save_quads = format!("150:{}", quads_dir.display());
     let config_arg = config.display().to_string();
     let run = run_headset(
-        &dir,
+        dir,
         &scenario,
         FRAMES,
         &[
@@ -1064,7 +1041,7 @@ fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_rob
         None,
     );
     // Ctrl-C ends the controller: zero velocities, modes put back.
-    yarp_common::interrupt(&robot);
+    yarp::interrupt(&robot);
     let robot_status = robot.wait().expect("wait for gazexr robot");
     let robot_stderr = std::fs::read_to_string(&robot_log).unwrap_or_default();
     assert!(
@@ -1184,5 +1161,4 @@ fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_rob
         encoders[3],
         encoders[4]
     );
-    std::fs::remove_dir_all(&dir).ok();
 }

@@ -1,6 +1,6 @@
 //! The dead zone's hysteresis, release time and hold-over through blinks.
 
-use gazexr::config::Config;
+use crate::support::{icub3_control_params, icub3_rig};
 use gazexr_core::deadzone::apply;
 use gazexr_core::{Controller, DeadZone, DeadZoneParams, DeadZoneState, JointAngles, Ray, Stereo};
 use glam::{DVec2, DVec3};
@@ -105,9 +105,8 @@ fn back_to_hold_inside_the_dead_zone_only() {
 
 /// A controller already moving on a gaze 10° right of both cameras' axes.
 fn moving_controller() -> (Controller, Stereo<Option<Ray>>) {
-    let config = Config::default();
-    let mut controller = Controller::new(config.control_params(), config.rig());
-    let rig = config.rig();
+    let mut controller = Controller::new(icub3_control_params(), icub3_rig());
+    let rig = icub3_rig();
     let gaze = Stereo::from_fn(|eye| {
         let origin = rig.eye_position(eye);
         Some(Ray::new(origin, DVec3::new(0.18, 0.0, -1.0)))

@@ -22,6 +22,49 @@ fn defaults_are_the_icub3_values() {
     assert_eq!((cam.cx_px, cam.cy_px), (512.0, 384.0));
 }
 
+/// The core's tests (`crates/gazexr-core/tests/math/support.rs`) build the
+/// iCub3 parameters from these same literals without the app: this keeps
+/// the two from drifting apart.
+#[test]
+fn defaults_give_the_core_tests_icub3_parameters() {
+    use gazexr_core::{
+        CameraIntrinsics, ControlParams, DeadZoneParams, JointLimits, Stereo, StereoRig,
+    };
+    let limits = JointLimits {
+        tilt_deg: [-20.0, 20.0],
+        version_deg: [-25.0, 25.0],
+        vergence_deg: [0.0, 10.0],
+    };
+    let c = Config::default();
+    assert_eq!(c.limits(), limits);
+    assert_eq!(
+        c.control_params(),
+        ControlParams {
+            gain: 2.0,
+            deadzone: DeadZoneParams {
+                radius_m: 0.02,
+                release_offset_m: 0.10,
+                release_s: 0.5,
+            },
+            gaze_timeout_s: 0.25,
+            max_velocity_deg_s: 20.0,
+            saturation_gain_per_deg: 10.0,
+            limits,
+        }
+    );
+    assert_eq!(
+        c.rig(),
+        StereoRig {
+            depth_m: -0.8,
+            inter_camera_distance_m: 0.068,
+            cameras: Stereo::new(
+                CameraIntrinsics::centred(1024, 768, 726.4, 728.7),
+                CameraIntrinsics::centred(1024, 768, 746.5, 751.3),
+            ),
+        }
+    );
+}
+
 #[test]
 fn a_subset_overrides_only_itself() {
     let c =

@@ -9,31 +9,19 @@
 //!
 //! Without the network these tests skip, except under CI (env `CI`).
 
-mod yarp_common;
-
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use gazexr::gaze::link::{unix_now_s, GazeSender};
 use gazexr_core::{Ray, Stereo};
+use gazexr_test_support::temp_dir;
+use gazexr_test_support::yarp::*;
 use glam::DVec3;
 use serde_json::Value;
-use yarp_common::*;
-
-/// One test at a time on the shared network (one restarts the head).
-static NETWORK: Mutex<()> = Mutex::new(());
 
 const GAZE_PORT: &str = "/gazexr/gaze:i";
-
-fn test_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("gazexr-yarp-robot-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
 
 /// A scenario that fixates one target up and to the left from the start.
 fn scenario(dir: &Path, duration_s: f64) -> PathBuf {
@@ -116,11 +104,16 @@ fn commanded_motion(records: &[Value]) -> [f64; 3] {
 #[test]
 fn a_scripted_fixation_moves_the_head_as_commanded_and_leaves_it_as_found() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(_ns) = network() else { return };
+    let Some(_ns) =
+        network("a_scripted_fixation_moves_the_head_as_commanded_and_leaves_it_as_found")
+    else {
+        return;
+    };
     reset_head_modes();
-    let dir = test_dir("scripted");
+    let dir = temp_dir("yarp-robot-scripted");
+    let dir = dir.path();
     let (scenario, trace_path, log) = (
-        scenario(&dir, 10.0),
+        scenario(dir, 10.0),
         dir.join("trace.jsonl"),
         dir.join("stderr.txt"),
     );
@@ -178,9 +171,14 @@ fn up_left_gaze() -> Stereo<Option<Ray>> {
 #[test]
 fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(ns) = network() else { return };
+    let Some(ns) =
+        network("the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages")
+    else {
+        return;
+    };
     reset_head_modes();
-    let dir = test_dir("port");
+    let dir = temp_dir("yarp-robot-port");
+    let dir = dir.path();
     let (trace_path, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
     let mut child = gazexr_robot(
         &[
@@ -303,9 +301,10 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
 /// by `.ci/yarp.sh OUTAGE` at about 3 s and given back by `.ci/yarp.sh
 /// BACK` 3 s later: its trace and its stderr.
 fn through_an_outage(name: &str, outage: &str, back: &str) -> (Vec<Value>, String) {
-    let dir = test_dir(name);
+    let dir = temp_dir(&format!("yarp-robot-{name}"));
+    let dir = dir.path();
     let (scenario, trace_path, log) = (
-        scenario(&dir, 60.0),
+        scenario(dir, 60.0),
         dir.join("trace.jsonl"),
         dir.join("stderr.txt"),
     );
@@ -342,7 +341,9 @@ fn sent(r: &Value) -> bool {
 #[test]
 fn a_killed_and_restarted_head_is_let_go_and_rejoined() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(_ns) = network() else { return };
+    let Some(_ns) = network("a_killed_and_restarted_head_is_let_go_and_rejoined") else {
+        return;
+    };
     reset_head_modes();
     let (records, stderr) = through_an_outage("restart", "stop-head", "start-head");
     let after = yarp_encoders();
@@ -391,7 +392,9 @@ fn a_killed_and_restarted_head_is_let_go_and_rejoined() {
 #[test]
 fn a_frozen_head_goes_stale_is_let_go_and_rejoined_when_it_thaws() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(_ns) = network() else { return };
+    let Some(_ns) = network("a_frozen_head_goes_stale_is_let_go_and_rejoined_when_it_thaws") else {
+        return;
+    };
     reset_head_modes();
     // The head stops streaming and answering, but its ports stay open:
     // only the encoders' age tells gazexr that something is wrong.
@@ -441,10 +444,14 @@ fn a_frozen_head_goes_stale_is_let_go_and_rejoined_when_it_thaws() {
 #[test]
 fn gazexr_robot_gives_way_to_a_viewer_that_starts_driving_the_eyes() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(ns) = network() else { return };
+    let Some(ns) = network("gazexr_robot_gives_way_to_a_viewer_that_starts_driving_the_eyes")
+    else {
+        return;
+    };
     reset_head_modes();
-    let dir = test_dir("give-way");
-    let (scenario, log) = (scenario(&dir, 60.0), dir.join("stderr.txt"));
+    let dir = temp_dir("yarp-robot-give-way");
+    let dir = dir.path();
+    let (scenario, log) = (scenario(dir, 60.0), dir.join("stderr.txt"));
     let mut child = gazexr_robot(
         &[
             "--gaze",
@@ -524,9 +531,12 @@ fn gazexr_robot_gives_way_to_a_viewer_that_starts_driving_the_eyes() {
 #[test]
 fn a_second_controller_is_refused_while_gazexr_robot_runs() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(ns) = network() else { return };
+    let Some(ns) = network("a_second_controller_is_refused_while_gazexr_robot_runs") else {
+        return;
+    };
     reset_head_modes();
-    let dir = test_dir("refuse");
+    let dir = temp_dir("yarp-robot-refuse");
+    let dir = dir.path();
     let log = dir.join("stderr.txt");
     let mut child = gazexr_robot(&["--exit-after-s", "20", "--quiet"], &log);
     wait_for_port(&ns, GAZE_PORT, Duration::from_secs(10));

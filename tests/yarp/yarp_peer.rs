@@ -8,20 +8,14 @@
 //! (`source $GAZEXR_YARP_RUN/env`). Without it they skip, except under CI
 //! (env `CI` set), where they fail.
 
-mod yarp_common;
-
 use std::io::Write;
 use std::process::{Command, Stdio};
-use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
+use gazexr_test_support::yarp::*;
 use gazexr_yarp::camera::{CameraClient, Frame, Transport};
 use gazexr_yarp::controlboard::{ControlBoardClient, ControlBoardConfig, EyeLink, LinkState};
 use gazexr_yarp::name::NameServer;
-use yarp_common::*;
-
-/// The tests share one YARP network; one of them restarts the head.
-static NETWORK: Mutex<()> = Mutex::new(());
 
 const AXES: [&str; 6] = [
     "neck_pitch",
@@ -65,7 +59,9 @@ fn drive(link: &mut EyeLink, v: [f64; 3], secs: f64) -> f64 {
 #[test]
 fn finds_the_head_and_its_axes_by_name() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(ns) = network() else { return };
+    let Some(ns) = network("finds_the_head_and_its_axes_by_name") else {
+        return;
+    };
     let rpc = ns.query("/icub/head/rpc:i").unwrap();
     assert_eq!(rpc.host, "127.0.0.1");
     assert!(ns.query("/no/such/port").is_err());
@@ -85,7 +81,9 @@ fn finds_the_head_and_its_axes_by_name() {
 #[test]
 fn velocity_commands_move_the_fake_heads_encoders() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(ns) = network() else { return };
+    let Some(ns) = network("velocity_commands_move_the_fake_heads_encoders") else {
+        return;
+    };
     reset_head_modes();
     let mut eyes = link(&ns, "/gazexr/test_vel");
     assert!(eyes.ensure_up(), "{:?}", eyes.state());
@@ -172,7 +170,9 @@ fn camera_frames(
 #[test]
 fn raw_images_arrive_with_true_size_content_and_stamps() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(ns) = network() else { return };
+    let Some(ns) = network("raw_images_arrive_with_true_size_content_and_stamps") else {
+        return;
+    };
     let frames = camera_frames(
         &ns,
         "/icub/cam/left",
@@ -215,7 +215,9 @@ fn raw_images_arrive_with_true_size_content_and_stamps() {
 #[test]
 fn mjpeg_images_arrive_decoded_with_stamps() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(ns) = network() else { return };
+    let Some(ns) = network("mjpeg_images_arrive_decoded_with_stamps") else {
+        return;
+    };
     let frames = camera_frames(
         &ns,
         "/icub/cam/right",
@@ -300,7 +302,11 @@ fn frames_again(cam: &mut CameraClient, what: &str) -> f64 {
 #[test]
 fn a_camera_that_hangs_or_goes_away_never_holds_up_polling_and_is_rejoined() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(ns) = network() else { return };
+    let Some(ns) =
+        network("a_camera_that_hangs_or_goes_away_never_holds_up_polling_and_is_rejoined")
+    else {
+        return;
+    };
     let localhost = "127.0.0.1".parse().unwrap();
     let mut cam = CameraClient::open(
         &ns,
@@ -345,7 +351,9 @@ fn a_camera_that_hangs_or_goes_away_never_holds_up_polling_and_is_rejoined() {
 #[test]
 fn a_restarted_head_is_noticed_and_rejoined() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(ns) = network() else { return };
+    let Some(ns) = network("a_restarted_head_is_noticed_and_rejoined") else {
+        return;
+    };
     reset_head_modes();
     let mut eyes = link(&ns, "/gazexr/test_restart");
     eyes.stale_after = Duration::from_millis(300);
@@ -405,7 +413,9 @@ fn the_robot_trait_drives_the_fake_head_and_delivers_frames() {
     use gazexr_core::{Eye, JointVelocities};
 
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(_ns) = network() else { return };
+    let Some(_ns) = network("the_robot_trait_drives_the_fake_head_and_delivers_frames") else {
+        return;
+    };
     reset_head_modes();
     let config = Config::from_json_str(
         r#"{"robot": {"kind": "yarp", "local_prefix": "/gazexr/test_robot"}}"#,
@@ -473,7 +483,9 @@ fn the_robot_trait_drives_the_fake_head_and_delivers_frames() {
 #[test]
 fn encoders_come_only_from_the_heads_own_state_port() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(ns) = network() else { return };
+    let Some(ns) = network("encoders_come_only_from_the_heads_own_state_port") else {
+        return;
+    };
     let mut eyes = link(&ns, "/gazexr/test_intruder/head");
     let t0 = Instant::now();
     while eyes.read().is_none() {
@@ -528,7 +540,9 @@ fn an_input_port_takes_yarp_write_and_drops_a_malformed_sender() {
     use std::net::TcpStream;
 
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(ns) = network() else { return };
+    let Some(ns) = network("an_input_port_takes_yarp_write_and_drops_a_malformed_sender") else {
+        return;
+    };
     let port = InputPort::open(
         &ns,
         "/gazexr/test_in:i",
@@ -628,7 +642,9 @@ fn a_side_by_side_stereo_port_is_split_into_the_two_eyes() {
     use gazexr_core::Eye;
 
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
-    let Some(ns) = network() else { return };
+    let Some(ns) = network("a_side_by_side_stereo_port_is_split_into_the_two_eyes") else {
+        return;
+    };
     // One 640x240 grabber: its left half is the left eye, its right half the right.
     let port = "/gazexr/test_stereo/cam";
     let _grabber = Grabber(

@@ -1,7 +1,6 @@
 //! Eq. 1 both ways, against values worked out by hand.
 
-mod common;
-use common::assert_close;
+use crate::support::assert_close;
 use gazexr_core::{EyeAngles, JointAngles, Stereo};
 use proptest::prelude::*;
 

@@ -3,9 +3,7 @@
 //! eq. 3 hit and `hit_to_pixel` name, within one camera pixel. The camera
 //! images encode their own pixel coordinates in colour.
 
-mod common;
-
-use common::*;
+use crate::support::*;
 use glam::{DAffine3, DVec2};
 
 use gazexr_core::{Eye, JointAngles, Ray, Stereo};

@@ -4,9 +4,7 @@
 //! each quad is posed from its frame's capture angles, and moves when
 //! posed from other angles).
 
-mod common;
-
-use common::*;
+use crate::support::*;
 use glam::DVec2;
 
 use gazexr::config::Config;

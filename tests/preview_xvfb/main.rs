@@ -13,6 +13,7 @@ use std::time::{Duration, Instant};
 
 use gazexr::trace::{read_trace, TraceRecord};
 use gazexr_render::hud::pixels::{DEADZONE_RGB, RELEASE_RGB};
+use gazexr_test_support::{require, temp_dir};
 
 const BIN: &str = env!("CARGO_BIN_EXE_gazexr");
 /// Views of the test config (the window is 2·W × H).
@@ -60,14 +61,12 @@ const SLOTS: u32 = 4;
 
 /// Starts Xvfb, or `None` with a printed skip (a failure in CI).
 fn xvfb_or_skip(test: &str, slot: u32) -> Option<Xvfb> {
-    if !have("Xvfb") || !have("xdotool") {
-        let msg = format!("{test}: Xvfb or xdotool missing (apt-get install -y xvfb xdotool)");
-        if std::env::var_os("CI").is_some() {
-            panic!("{msg}");
-        }
-        eprintln!("SKIP {msg}");
-        return None;
-    }
+    let tools = if have("Xvfb") && have("xdotool") {
+        Ok(())
+    } else {
+        Err("Xvfb or xdotool missing (apt-get install -y xvfb xdotool)".to_owned())
+    };
+    require(test, tools)?;
     // A display number unused by any server (lock file and socket absent),
     // spread by process id; each test of this file has its own `slot`
     // (0..SLOTS: its own residue of the number) so that the tests running
@@ -127,13 +126,6 @@ fn xvfb_or_skip(test: &str, slot: u32) -> Option<Xvfb> {
         drop(server);
     }
     panic!("{test}: could not start Xvfb on any display number");
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("gazexr-preview-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
 }
 
 /// Small views and cameras, so that a software renderer keeps up.
@@ -313,9 +305,10 @@ fn eyes_follow_the_real_pointer_and_the_hud_is_drawn() {
     let Some(x) = xvfb_or_skip("eyes_follow_the_real_pointer", 0) else {
         return;
     };
-    let dir = temp_dir("follow");
-    let config = write_config(&dir, "");
-    let (trace, shot, _log) = run_looking_up_left(&x.display, &dir, &config);
+    let dir = temp_dir("preview-follow");
+    let dir = dir.path();
+    let config = write_config(dir, "");
+    let (trace, shot, _log) = run_looking_up_left(&x.display, dir, &config);
     let (az_deg, el_deg) = UP_LEFT_DEG;
     let (px, py) = left_view_pixel(az_deg, el_deg);
 
@@ -403,9 +396,10 @@ fn pointer_leaving_the_window_is_a_lost_tracker() {
     let Some(x) = xvfb_or_skip("pointer_leaving", 1) else {
         return;
     };
-    let dir = temp_dir("leave");
+    let dir = temp_dir("preview-leave");
+    let dir = dir.path();
     // A low gain keeps the eyes moving while the pointer leaves.
-    let config = write_config(&dir, r#""gain": 0.5"#);
+    let config = write_config(dir, r#""gain": 0.5"#);
     let (trace, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
     let (child, window) = start_traced_preview(&x.display, &config, &trace, 5, &[], &log);
     let (px, py) = left_view_pixel(18.0, 0.0);
@@ -495,8 +489,9 @@ fn the_keys_wheel_and_button_do_what_the_legend_says() {
     let Some(x) = xvfb_or_skip("keys", 2) else {
         return;
     };
-    let dir = temp_dir("keys");
-    let config = write_config(&dir, "");
+    let dir = temp_dir("preview-keys");
+    let dir = dir.path();
+    let config = write_config(dir, "");
     let (trace, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
     let (child, window) = start_traced_preview(&x.display, &config, &trace, 60, &[], &log);
     let (px, py) = left_view_pixel(12.0, 9.0);
@@ -613,7 +608,7 @@ fn the_keys_wheel_and_button_do_what_the_legend_says() {
         "R: not re-centred: {:?}",
         last.measured
     );
-    let own_trace = std::fs::read_dir(&dir)
+    let own_trace = std::fs::read_dir(dir)
         .unwrap()
         .filter_map(|e| e.ok())
         .find(|e| e.file_name().to_string_lossy().starts_with("gazexr-trace-"))
@@ -644,9 +639,6 @@ fn without_a_display_it_points_to_sim_and_snapshot() {
     );
 }
 
-#[path = "yarp_common/mod.rs"]
-mod yarp_common;
-
 /// The share of `img`'s pixels in columns `x0..x0 + w` that look like the
 /// fake grabber's grid (red and green, no blue), not like the simulated world.
 fn grid_like_share(img: &image::RgbaImage, x0: u32, w: u32) -> f64 {
@@ -663,16 +655,19 @@ fn grid_like_share(img: &image::RgbaImage, x0: u32, w: u32) -> f64 {
 
 #[test]
 fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
-    use yarp_common::{
+    use gazexr_test_support::yarp::{
         assert_eye_modes, interrupt, name_server_address, network, reset_head_modes, wait_for_port,
         yarp_encoders,
     };
-    let Some(ns) = network() else { return };
+    let Some(ns) = network("the_mouse_moves_the_real_robots_eyes_through_gazexr_robot") else {
+        return;
+    };
     let Some(x) = xvfb_or_skip("preview_on_yarp", 3) else {
         return;
     };
     reset_head_modes();
-    let dir = temp_dir("yarp");
+    let dir = temp_dir("preview-yarp");
+    let dir = dir.path();
     let (host, port) = name_server_address();
     let config = dir.join("config.json");
     std::fs::write(
@@ -697,7 +692,7 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
         .unwrap();
     // `--controller auto` decides at start: wait for the controller's port.
     wait_for_port(&ns, "/gazexr/gaze:i", Duration::from_secs(20));
-    let (_trace, shot, log) = run_looking_up_left(&x.display, &dir, &config);
+    let (_trace, shot, log) = run_looking_up_left(&x.display, dir, &config);
     let (az_deg, el_deg) = UP_LEFT_DEG;
     // Ctrl-C for the controller: zero velocities, modes back, port closed.
     interrupt(&robot);
@@ -757,10 +752,10 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
     // The head hangs for 2 s: the control loop goes on ticking, as its
     // robot link (which goes stale and tries to reconnect) waits on a
     // thread of its own.
-    yarp_common::script("freeze-head");
+    gazexr_test_support::yarp::script("freeze-head");
     let frozen_at = Instant::now();
     sleep(Duration::from_secs(2));
-    yarp_common::script("thaw-head");
+    gazexr_test_support::yarp::script("thaw-head");
     let frozen_s = frozen_at.elapsed().as_secs_f64();
     wait_exit(child, &alone_log);
     let ticks: Vec<f64> = load_trace(&alone_trace).iter().map(|r| r.t_s).collect();
