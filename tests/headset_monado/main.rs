@@ -14,6 +14,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use gazexr::trace::{read_trace, TraceRecord};
 use gazexr_test_support::{require, temp_dir, yarp};
 use serde_json::Value;
 use tempfile::TempDir;
@@ -288,7 +289,7 @@ struct Run {
     stderr: String,
     status: std::process::ExitStatus,
     frames: Vec<Value>,
-    trace: Vec<Value>,
+    trace: Vec<TraceRecord>,
     dump: String,
     validation: String,
 }
@@ -410,10 +411,19 @@ fn run_headset(
     Run {
         status,
         frames: lines(&frames),
-        trace: lines(&trace),
+        trace: trace_records(Path::new(&trace)),
         dump: std::fs::read_to_string(&dump).unwrap_or_default(),
         validation: std::fs::read_to_string(&validation).unwrap_or_default(),
         stderr,
+    }
+}
+
+/// The trace at `path`, typed; none when gazexr never wrote one.
+fn trace_records(path: &Path) -> Vec<TraceRecord> {
+    match std::fs::File::open(path) {
+        Ok(file) => read_trace(std::io::BufReader::new(file))
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display())),
+        Err(_) => Vec::new(),
     }
 }
 
@@ -826,12 +836,10 @@ fn headset_on_monado() {
         "the left quad's centre only moved {:.3} m",
         xhi - xlo
     );
-    let commanded = run.trace.iter().any(|r| {
-        r["gaze"]["left"].is_object()
-            && r["command"]["version_deg_s"]
-                .as_f64()
-                .is_some_and(|v| v.abs() > 1.0)
-    });
+    let commanded = run
+        .trace
+        .iter()
+        .any(|r| r.gaze.left.is_some() && r.command.is_some_and(|c| c.version_deg_s.abs() > 1.0));
     assert!(commanded, "the fallback gaze never drove a version command");
 
     // The camera images reached the swapchains: read back from them, they show the
@@ -954,7 +962,7 @@ fn headset_alone_on_yarp_moves_the_eyes_itself_and_leaves_them_as_found() {
     let moving = run
         .trace
         .iter()
-        .filter(|r| r["command"]["tilt_deg_s"].as_f64().is_some_and(|v| v > 0.5))
+        .filter(|r| r.command.is_some_and(|c| c.tilt_deg_s > 0.5))
         .count();
     assert!(moving > 20, "only {moving} ticks commanded the tilt up");
     eprintln!(
@@ -1131,14 +1139,15 @@ fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_rob
 
     // The controller next to the robot took the viewer's gaze and moved the
     // eyes up and to the left, where the scenario's target is.
-    let records: Vec<Value> = std::fs::read_to_string(&robot_trace)
-        .expect("robot trace")
-        .lines()
-        .map(|l| serde_json::from_str(l).expect("trace line"))
-        .collect();
+    let file = std::fs::File::open(&robot_trace).expect("robot trace");
+    let records = read_trace(std::io::BufReader::new(file)).expect("robot trace lines");
     let fresh = records
         .iter()
-        .filter(|r| r["extra"]["robot"]["gaze"] == "fresh")
+        .filter(|r| {
+            r.extra
+                .as_ref()
+                .is_some_and(|extra| extra["robot"]["gaze"] == "fresh")
+        })
         .count();
     assert!(
         fresh > 200,

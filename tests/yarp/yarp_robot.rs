@@ -15,6 +15,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use gazexr::gaze::link::{unix_now_s, GazeSender};
+use gazexr::trace::{read_trace, TraceRecord};
 use gazexr_core::{Ray, Stereo};
 use gazexr_test_support::temp_dir;
 use gazexr_test_support::yarp::*;
@@ -69,33 +70,36 @@ fn wait_exit(child: &mut Child, limit: Duration, log: &Path) {
     }
 }
 
-fn trace(path: &Path) -> Vec<Value> {
-    std::fs::read_to_string(path)
-        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-        .lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
+fn trace(path: &Path) -> Vec<TraceRecord> {
+    let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    read_trace(std::io::BufReader::new(file)).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
-fn f(v: &Value) -> f64 {
-    v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
+/// What `gazexr robot` adds to a tick (`extra.robot`: link, sent, gaze, gaze_age_s).
+fn robot_extra(r: &TraceRecord) -> &Value {
+    r.extra
+        .as_ref()
+        .map_or(&Value::Null, |extra| &extra["robot"])
+}
+
+/// The tick's command (every tick of `gazexr robot` has one).
+fn command(r: &TraceRecord) -> gazexr_core::JointVelocities {
+    r.command
+        .unwrap_or_else(|| panic!("no command: {}", r.to_line()))
 }
 
 /// What the trace's sent commands add up to, per joint (tilt, version,
 /// vergence): each command holds until the next tick's.
-fn commanded_motion(records: &[Value]) -> [f64; 3] {
+fn commanded_motion(records: &[TraceRecord]) -> [f64; 3] {
     let mut moved = [0.0; 3];
     for pair in records.windows(2) {
-        if pair[0]["extra"]["robot"]["sent"] != Value::Bool(true) {
+        if !sent(&pair[0]) {
             continue;
         }
-        let dt = f(&pair[1]["t_s"]) - f(&pair[0]["t_s"]);
-        let c = &pair[0]["command"];
-        for (k, name) in ["tilt_deg_s", "version_deg_s", "vergence_deg_s"]
-            .iter()
-            .enumerate()
-        {
-            moved[k] += f(&c[name]) * dt;
+        let dt = pair[1].t_s - pair[0].t_s;
+        let c = command(&pair[0]).as_array();
+        for k in 0..3 {
+            moved[k] += c[k] * dt;
         }
     }
     moved
@@ -149,10 +153,10 @@ fn a_scripted_fixation_moves_the_head_as_commanded_and_leaves_it_as_found() {
     // Up and to the left (DESIGN §1: tilt + up, version − left).
     assert!(commanded[0] > 2.0 && commanded[1] < -2.0, "{commanded:?}");
     // The trace's last reading is what YARP reports (the head is still now).
-    let last = &records.last().unwrap()["measured"];
+    let last = &records.last().unwrap().measured;
     assert!(
-        (f(&last["tilt_deg"]) - after[3]).abs() < 0.3,
-        "{last} vs {after:?}"
+        (last.tilt_deg - after[3]).abs() < 0.3,
+        "{last:?} vs {after:?}"
     );
     assert_eye_modes("pos", "control mode put back");
     let stderr = std::fs::read_to_string(&log).unwrap();
@@ -229,34 +233,31 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
     wait_exit(&mut child, Duration::from_secs(30), &log);
 
     let records = trace(&trace_path);
-    let label = |r: &Value| {
-        r["extra"]["robot"]["gaze"]
-            .as_str()
-            .unwrap_or("")
-            .to_owned()
-    };
-    let fresh: Vec<&Value> = records.iter().filter(|r| label(r) == "fresh").collect();
-    let stale: Vec<&Value> = records.iter().filter(|r| label(r) == "stale").collect();
+    let label = |r: &TraceRecord| robot_extra(r)["gaze"].as_str().unwrap_or("").to_owned();
+    let fresh: Vec<&TraceRecord> = records.iter().filter(|r| label(r) == "fresh").collect();
+    let stale: Vec<&TraceRecord> = records.iter().filter(|r| label(r) == "stale").collect();
     assert!(fresh.len() > 80, "{} fresh ticks", fresh.len());
     assert!(stale.len() > 80, "{} stale ticks", stale.len());
     // Fresh ticks carry exactly the rays sent, and they move the eyes.
-    let d = &fresh[0]["gaze"]["left"]["direction"];
+    let d = fresh[0]
+        .gaze
+        .left
+        .unwrap_or_else(|| panic!("a fresh tick without a left ray: {}", fresh[0].to_line()))
+        .direction;
     let want = gaze.left.unwrap().direction;
     assert!(
-        (f(&d[0]) - want.x).abs() < 1e-12 && (f(&d[1]) - want.y).abs() < 1e-12,
-        "{d}"
+        (d[0] - want.x).abs() < 1e-12 && (d[1] - want.y).abs() < 1e-12,
+        "{d:?}"
     );
     assert!(
-        fresh
-            .iter()
-            .any(|r| f(&r["command"]["version_deg_s"]) < -1.0),
+        fresh.iter().any(|r| command(r).version_deg_s < -1.0),
         "fresh gaze up-left must turn the eyes left"
     );
     // The delayed messages were taken and judged half a second old.
     let delayed = stale
         .iter()
         .filter(|r| {
-            r["extra"]["robot"]["gaze_age_s"]
+            robot_extra(r)["gaze_age_s"]
                 .as_f64()
                 .is_some_and(|a| (0.45..0.6).contains(&a))
         })
@@ -267,12 +268,12 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
     );
     // Stale ticks have no gaze; once the hold-over (0.25 s) is spent, no motion.
     for r in &stale {
-        assert_eq!(r["gaze"]["left"], Value::Null, "{r}");
+        assert_eq!(r.gaze.left, None, "{}", r.to_line());
     }
-    let last_fresh_s = f(&fresh.last().unwrap()["t_s"]);
-    let after_hold_over: Vec<&&Value> = stale
+    let last_fresh_s = fresh.last().unwrap().t_s;
+    let after_hold_over: Vec<&&TraceRecord> = stale
         .iter()
-        .filter(|r| f(&r["t_s"]) > last_fresh_s + 0.3)
+        .filter(|r| r.t_s > last_fresh_s + 0.3)
         .collect();
     assert!(
         after_hold_over.len() > 50,
@@ -280,9 +281,8 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
         after_hold_over.len()
     );
     for r in after_hold_over {
-        let c = &r["command"];
-        for name in ["tilt_deg_s", "version_deg_s", "vergence_deg_s"] {
-            assert_eq!(f(&c[name]), 0.0, "stale gaze still moves the eyes: {r}");
+        for v in command(r).as_array() {
+            assert_eq!(v, 0.0, "stale gaze still moves the eyes: {}", r.to_line());
         }
     }
     let stderr = std::fs::read_to_string(&log).unwrap();
@@ -300,7 +300,7 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
 /// `gazexr robot` on a scripted fixation for 14 s, its head taken away
 /// by `.ci/yarp.sh OUTAGE` at about 3 s and given back by `.ci/yarp.sh
 /// BACK` 3 s later: its trace and its stderr.
-fn through_an_outage(name: &str, outage: &str, back: &str) -> (Vec<Value>, String) {
+fn through_an_outage(name: &str, outage: &str, back: &str) -> (Vec<TraceRecord>, String) {
     let dir = temp_dir(&format!("yarp-robot-{name}"));
     let dir = dir.path();
     let (scenario, trace_path, log) = (
@@ -329,13 +329,13 @@ fn through_an_outage(name: &str, outage: &str, back: &str) -> (Vec<Value>, Strin
 }
 
 /// The trace's head link state (`up`/`down`) of one tick.
-fn link(r: &Value) -> &str {
-    r["extra"]["robot"]["link"].as_str().unwrap_or("")
+fn link(r: &TraceRecord) -> &str {
+    robot_extra(r)["link"].as_str().unwrap_or("")
 }
 
 /// Whether the tick's command reached the head.
-fn sent(r: &Value) -> bool {
-    r["extra"]["robot"]["sent"] == Value::Bool(true)
+fn sent(r: &TraceRecord) -> bool {
+    robot_extra(r)["sent"] == Value::Bool(true)
 }
 
 #[test]
@@ -362,7 +362,7 @@ fn a_killed_and_restarted_head_is_let_go_and_rejoined() {
         "nothing is sent while the link is down"
     );
     let rejoined = records[last_down + 1..].iter().filter(|r| sent(r)).count();
-    let down_s = f(&records[last_down]["t_s"]) - f(&records[first_down]["t_s"]);
+    let down_s = records[last_down].t_s - records[first_down].t_s;
     let unsent_before_down = records[..first_down]
         .iter()
         .rev()
@@ -378,7 +378,7 @@ fn a_killed_and_restarted_head_is_let_go_and_rejoined() {
         "{rejoined} ticks commanded after the restart"
     );
     // The new head starts at zero, and the eyes moved again on it.
-    let tilt = |r: &Value| f(&r["measured"]["tilt_deg"]);
+    let tilt = |r: &TraceRecord| r.measured.tilt_deg;
     assert!(tilt(&records[first_down]) > 1.0);
     assert!(
         records[last_down + 1..].iter().any(|r| tilt(r).abs() < 0.5),
@@ -399,7 +399,7 @@ fn a_frozen_head_goes_stale_is_let_go_and_rejoined_when_it_thaws() {
     // The head stops streaming and answering, but its ports stay open:
     // only the encoders' age tells gazexr that something is wrong.
     let (records, stderr) = through_an_outage("freeze", "freeze-head", "thaw-head");
-    let t = |r: &Value| f(&r["t_s"]);
+    let t = |r: &TraceRecord| r.t_s;
     let first_down = records
         .iter()
         .position(|r| link(r) == "down")
