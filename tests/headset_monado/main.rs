@@ -2,7 +2,7 @@
 //! null compositor, simulated HMD) in the root that `.ci/monado.sh setup`
 //! builds. The host-built binary runs inside that root with the OpenXR core
 //! validation and API dump layers; the runtime's side of every `xrEndFrame`
-//! is read back from the dump and checked against DESIGN §2, computed here
+//! is read back from the dump and checked against docs/design.md §2, computed here
 //! independently from the joint angles that gazexr's frame log says each
 //! quad was posed from.
 //!
@@ -89,7 +89,7 @@ fn descendant_named(pid: u32, name: &str) -> Option<u32> {
 }
 
 // ---------------------------------------------------------------------------
-// DESIGN §2, written out here on its own (no gazexr code).
+// docs/design.md §2, written out here on its own (no gazexr code).
 
 type M3 = [[f64; 3]; 3];
 

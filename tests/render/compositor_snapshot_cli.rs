@@ -1,5 +1,5 @@
 //! `gazexr snapshot` end to end: the five files, and a layers.json that
-//! says what DESIGN §7 says it must (both views, eq. 2 poses, sizes).
+//! says what docs/design.md §7 says it must (both views, eq. 2 poses, sizes).
 
 use crate::support::*;
 use serde_json::Value;

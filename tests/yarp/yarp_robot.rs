@@ -150,7 +150,7 @@ fn a_scripted_fixation_moves_the_head_as_commanded_and_leaves_it_as_found() {
             commanded[k]
         );
     }
-    // Up and to the left (DESIGN §1: tilt + up, version − left).
+    // Up and to the left (docs/design.md §1: tilt + up, version − left).
     assert!(commanded[0] > 2.0 && commanded[1] < -2.0, "{commanded:?}");
     // The trace's last reading is what YARP reports (the head is still now).
     let last = &records.last().unwrap().measured;
