@@ -82,8 +82,6 @@ pub fn open_robot(
     controller: ControllerArg,
 ) -> anyhow::Result<RobotEnds> {
     use gazexr::config::RobotKind;
-    use gazexr::robot::arbitration::{viewer_placement, Peers, Placement, Ports};
-    use gazexr::robot::yarp::{name_server, YarpRobot, YarpRobotParams, YarpRole};
     let kind = robot.unwrap_or(match config.robot.kind {
         RobotKind::Sim => RobotArg::Sim,
         RobotKind::Yarp => RobotArg::Yarp,
@@ -99,52 +97,58 @@ pub fn open_robot(
         (RobotArg::Sim, ControllerArg::Remote) => {
             bail!("--controller remote needs --robot yarp (the simulated head has no remote controller)")
         }
-        (RobotArg::Yarp, controller) => {
-            let configured = config
-                .robot
-                .name_server
-                .as_ref()
-                .map(|n| (n.host.clone(), n.port));
-            let ns = name_server(&configured).context("finding the YARP name server")?;
-            let ports = Ports::from_config(config);
-            let gaze_port = &ports.gaze_port;
-            let placement = viewer_placement(controller, Peers::look(&ns, &ports), &ports)?;
-            let role = match placement {
-                Placement::Here => YarpRole::Alone,
-                Placement::Remote { controller_seen } => {
-                    if !controller_seen {
-                        log::warn!(
-                            "no `gazexr robot` serves {gaze_port} yet; the gaze is sent once one does"
-                        );
-                    }
-                    YarpRole::Viewer
-                }
-            };
-            let params = YarpRobotParams::for_role(config, role)?;
-            let gaze_sender = (role == YarpRole::Viewer).then(|| {
-                let from = format!("{}/gaze:o", params.local_prefix);
-                gazexr::gaze::link::GazeSender::new(ns.clone(), gaze_port, &from)
-            });
-            let robot = YarpRobot::connect(&params).context("joining the robot's YARP network")?;
-            log::info!(
-                "robot: YARP head {} via name server {}:{}, controller {}",
-                config.robot.head,
-                ns.host,
-                ns.port,
-                match role {
-                    YarpRole::Viewer => format!("remote (gazexr robot, gaze to {gaze_port})"),
-                    _ => "here".to_owned(),
-                }
-            );
-            // On a thread of its own: its network work (a reconnection to a
-            // head that hangs) must never hold up a viewer's loop.
-            let period = std::time::Duration::from_secs_f64(config.control.period_s);
-            Ok(RobotEnds {
-                robot: Box::new(gazexr::robot::threaded::ThreadedRobot::spawn(
-                    robot, period,
-                )?),
-                gaze_sender,
-            })
-        }
+        (RobotArg::Yarp, controller) => open_yarp_robot(config, controller),
     }
+}
+
+/// The real robot for a viewer: its controller here or in `gazexr robot`
+/// ([`viewer_placement`]), its link on a thread of its own.
+fn open_yarp_robot(config: &Config, controller: ControllerArg) -> anyhow::Result<RobotEnds> {
+    use gazexr::robot::arbitration::{viewer_placement, Peers, Placement, Ports};
+    use gazexr::robot::yarp::{name_server, YarpRobot, YarpRobotParams, YarpRole};
+    let configured = config
+        .robot
+        .name_server
+        .as_ref()
+        .map(|n| (n.host.clone(), n.port));
+    let ns = name_server(&configured).context("finding the YARP name server")?;
+    let ports = Ports::from_config(config);
+    let gaze_port = &ports.gaze_port;
+    let placement = viewer_placement(controller, Peers::look(&ns, &ports), &ports)?;
+    let role = match placement {
+        Placement::Here => YarpRole::Alone,
+        Placement::Remote { controller_seen } => {
+            if !controller_seen {
+                log::warn!(
+                    "no `gazexr robot` serves {gaze_port} yet; the gaze is sent once one does"
+                );
+            }
+            YarpRole::Viewer
+        }
+    };
+    let params = YarpRobotParams::for_role(config, role)?;
+    let gaze_sender = (role == YarpRole::Viewer).then(|| {
+        let from = format!("{}/gaze:o", params.local_prefix);
+        gazexr::gaze::link::GazeSender::new(ns.clone(), gaze_port, &from)
+    });
+    let robot = YarpRobot::connect(&params).context("joining the robot's YARP network")?;
+    log::info!(
+        "robot: YARP head {} via name server {}:{}, controller {}",
+        config.robot.head,
+        ns.host,
+        ns.port,
+        match role {
+            YarpRole::Viewer => format!("remote (gazexr robot, gaze to {gaze_port})"),
+            _ => "here".to_owned(),
+        }
+    );
+    // On a thread of its own: its network work (a reconnection to a
+    // head that hangs) must never hold up a viewer's loop.
+    let period = std::time::Duration::from_secs_f64(config.control.period_s);
+    Ok(RobotEnds {
+        robot: Box::new(gazexr::robot::threaded::ThreadedRobot::spawn(
+            robot, period,
+        )?),
+        gaze_sender,
+    })
 }

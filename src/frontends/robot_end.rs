@@ -24,6 +24,7 @@ use crate::robot::yarp::{name_server, YarpRobot, YarpRobotParams, YarpRole};
 use crate::robot::{Robot, RobotError};
 use crate::trace::{TraceSink, TraceWriteError};
 use gazexr_yarp::controlboard::LinkState;
+use gazexr_yarp::name::NameServer;
 
 /// How often `gazexr robot` looks for a viewer that commands the eyes itself.
 const BUSY_CHECK_EVERY_S: f64 = 1.0;
@@ -81,7 +82,7 @@ pub fn run(
     config: &Config,
     gaze: GazeChoice,
     opts: &RobotEndOptions,
-    mut trace: Option<TraceSink>,
+    trace: Option<TraceSink>,
     stop: &StopFlag,
 ) -> Result<RobotEndSummary, RobotEndError> {
     let params = YarpRobotParams::for_role(config, YarpRole::Controller)?;
@@ -89,109 +90,156 @@ pub fn run(
     let ns = name_server(&params.name_server).map_err(RobotEndError::NameServer)?;
     let ports = Ports::from_config(config);
     controller_may_start(Peers::look(&ns, &ports), &ports)?;
-    // A simulated operator sees what the eyes point at now: there are no
-    // camera frames here.
-    let mut source = match gaze.into_source(config) {
-        Some(scripted) => Source::Scripted(scripted),
-        None => {
-            let port = PortGaze::open(
-                &ns,
-                &config.robot.gaze_port,
-                params.listen_host,
-                config.robot.gaze_stale_after_s,
-                start,
-            )
-            .map_err(RobotEndError::GazePort)?;
-            log::info!("taking the operator's gaze on {}", port.port_name());
-            Source::Port(Box::new(port))
-        }
-    };
+    let source = open_source(config, gaze, &ns, &params, start)?;
     let mut robot = YarpRobot::connect(&params)?;
     robot.use_clock(start);
     let mut lp = ControlLoop::new(config, robot);
     lp.frames_from_encoders = true;
-    let mut ticker = Ticker::new(start, config.control.period_s);
-    let mut summary = RobotEndSummary::default();
-    let mut next_status_s = 0.0;
-    let mut gave_way = false;
     let watch = ViewerWatch::spawn(ns, ports, Duration::from_secs_f64(BUSY_CHECK_EVERY_S));
-    let mut result = Ok(());
-    loop {
-        ticker.wait();
-        let t_s = ticker.now_s();
-        if stop.is_requested() || opts.exit_after_s.is_some_and(|limit| t_s >= limit) {
-            break;
+    let mut end = RobotSide {
+        lp,
+        source,
+        trace,
+        ticker: Ticker::new(start, config.control.period_s),
+        summary: RobotEndSummary::default(),
+        next_status_s: 0.0,
+    };
+    let ended = end.run_until(stop, opts, &watch);
+    drop(watch);
+    end.finish(ended)
+}
+
+/// The gaze port, or the scripted source: a simulated operator sees what
+/// the eyes point at now (there are no camera frames here).
+fn open_source(
+    config: &Config,
+    gaze: GazeChoice,
+    ns: &NameServer,
+    params: &YarpRobotParams,
+    start: Instant,
+) -> Result<Source, RobotEndError> {
+    if let Some(scripted) = gaze.into_source(config) {
+        return Ok(Source::Scripted(scripted));
+    }
+    let port = PortGaze::open(
+        ns,
+        &config.robot.gaze_port,
+        params.listen_host,
+        config.robot.gaze_stale_after_s,
+        start,
+    )
+    .map_err(RobotEndError::GazePort)?;
+    log::info!("taking the operator's gaze on {}", port.port_name());
+    Ok(Source::Port(Box::new(port)))
+}
+
+/// Why the control loop ended.
+enum Ended {
+    /// Asked to, its time was up, or the trace could not be written (its
+    /// error comes with the summary).
+    Stopped,
+    /// A viewer started commanding the eyes.
+    GaveWay(Refusal),
+    Failed(RobotEndError),
+}
+
+/// `gazexr robot` while it runs.
+struct RobotSide {
+    lp: ControlLoop<YarpRobot>,
+    source: Source,
+    trace: Option<TraceSink>,
+    ticker: Ticker,
+    summary: RobotEndSummary,
+    next_status_s: f64,
+}
+
+impl RobotSide {
+    fn run_until(&mut self, stop: &StopFlag, opts: &RobotEndOptions, watch: &ViewerWatch) -> Ended {
+        loop {
+            self.ticker.wait();
+            let t_s = self.ticker.now_s();
+            if stop.is_requested() || opts.exit_after_s.is_some_and(|limit| t_s >= limit) {
+                return Ended::Stopped;
+            }
+            // A viewer that started driving the eyes itself meanwhile (both
+            // started at once): this controller gives way, leaving the modes to it.
+            if let Some(refusal) = watch.give_way() {
+                return Ended::GaveWay(refusal);
+            }
+            if let Err(e) = self.step(t_s, opts.status_every_s) {
+                return Ended::Failed(e);
+            }
+            if self.trace.as_ref().is_some_and(TraceSink::failed) {
+                return Ended::Stopped;
+            }
         }
-        // A viewer that started driving the eyes itself meanwhile (both
-        // started at once): this controller gives way, leaving the modes to it.
-        if let Some(refusal) = watch.give_way() {
-            gave_way = true;
-            result = Err(refusal.into());
-            break;
-        }
-        let gaze_source: &mut dyn GazeSource = match &mut source {
+    }
+
+    /// One control tick, its trace line and, when due, its status line.
+    fn step(&mut self, t_s: f64, status_every_s: Option<f64>) -> Result<(), RobotEndError> {
+        let gaze_source: &mut dyn GazeSource = match &mut self.source {
             Source::Port(p) => p.as_mut(),
             Source::Scripted(s) => s.as_mut(),
         };
-        let (mut record, out) = match lp.tick(t_s, gaze_source) {
-            Ok(r) => r,
-            Err(e) => {
-                result = Err(e.into());
-                break;
-            }
-        };
-        summary.ticks += 1;
-        let sent = lp.robot.last_command_sent();
-        summary.commanded_ticks += u64::from(sent);
-        let link = link_name(&lp.robot.link_state());
-        let (freshness, age_s) = match &source {
+        let (mut record, out) = self.lp.tick(t_s, gaze_source)?;
+        self.summary.ticks += 1;
+        let sent = self.lp.robot.last_command_sent();
+        self.summary.commanded_ticks += u64::from(sent);
+        let (freshness, age_s) = match &self.source {
             Source::Port(p) => (p.freshness.name(), p.age_s),
             Source::Scripted(_) => ("scripted", None),
         };
+        let up = self.lp.robot.link_state() == LinkState::Up;
         record.extra = Some(json!({"robot": {
-            "link": if lp.robot.link_state() == LinkState::Up { "up" } else { "down" },
+            "link": if up { "up" } else { "down" },
             "sent": sent,
             "gaze": freshness,
             "gaze_age_s": age_s,
         }}));
-        if let Some(sink) = trace.as_mut() {
+        if let Some(sink) = self.trace.as_mut() {
             sink.write(&record);
-            if sink.failed() {
-                break;
-            }
         }
-        if let Some(every) = opts.status_every_s {
-            if t_s >= next_status_s {
-                next_status_s = t_s + every;
-                let q = record.measured;
-                let v = out.command;
-                eprintln!(
-                    "gazexr robot: {t_s:6.1} s  head {link}  gaze {freshness}{}  joints {:+.2} {:+.2} {:+.2} deg  command {:+.2} {:+.2} {:+.2} deg/s",
-                    age_s.map_or(String::new(), |a| format!(" ({:.0} ms)", a * 1e3)),
-                    q.tilt_deg, q.version_deg, q.vergence_deg,
-                    v.tilt_deg_s, v.version_deg_s, v.vergence_deg_s,
-                );
-            }
+        let Some(every) = status_every_s else {
+            return Ok(());
+        };
+        if t_s >= self.next_status_s {
+            self.next_status_s = t_s + every;
+            let (q, v) = (record.measured, out.command);
+            eprintln!(
+                "gazexr robot: {t_s:6.1} s  head {}  gaze {freshness}{}  joints {:+.2} {:+.2} {:+.2} deg  command {:+.2} {:+.2} {:+.2} deg/s",
+                link_name(&self.lp.robot.link_state()),
+                age_s.map_or(String::new(), |a| format!(" ({:.0} ms)", a * 1e3)),
+                q.tilt_deg, q.version_deg, q.vergence_deg,
+                v.tilt_deg_s, v.version_deg_s, v.vergence_deg_s,
+            );
         }
+        Ok(())
     }
-    drop(watch);
-    let stopped = if gave_way {
-        lp.robot.give_way()
-    } else {
-        lp.robot.stop(ticker.now_s())
-    };
-    summary.duration_s = ticker.now_s();
-    summary.skipped_ticks = ticker.skipped;
-    summary.connections = lp.robot.connections();
-    if let Source::Port(p) = &source {
-        summary.gaze = Some(p.stats);
-    }
-    if let Some(sink) = trace {
-        if let Err(e) = sink.finish() {
-            result = result.and(Err(RobotEndError::Trace(e)));
+
+    /// Stops the eyes (or leaves them to the viewer that took over), closes
+    /// the trace and sums up.
+    fn finish(mut self, ended: Ended) -> Result<RobotEndSummary, RobotEndError> {
+        let stopped = match ended {
+            Ended::GaveWay(_) => self.lp.robot.give_way(),
+            _ => self.lp.robot.stop(self.ticker.now_s()),
+        };
+        let mut summary = self.summary;
+        summary.duration_s = self.ticker.now_s();
+        summary.skipped_ticks = self.ticker.skipped;
+        summary.connections = self.lp.robot.connections();
+        if let Source::Port(p) = &self.source {
+            summary.gaze = Some(p.stats);
         }
+        let mut result = match ended {
+            Ended::Stopped => Ok(()),
+            Ended::GaveWay(refusal) => Err(refusal.into()),
+            Ended::Failed(e) => Err(e),
+        };
+        if let Some(Err(e)) = self.trace.take().map(TraceSink::finish) {
+            result = result.and(Err(e.into()));
+        }
+        result?;
+        stopped?;
+        Ok(summary)
     }
-    result?;
-    stopped?;
-    Ok(summary)
 }

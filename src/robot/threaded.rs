@@ -114,63 +114,23 @@ fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
             let mut m = shared.lock();
             (m.epoch, m.new_epoch.take(), m.stop, m.configured_limits)
         };
-        let command = shared.command.take().map(|(c, at)| {
-            commanded_at = Some(at);
-            c
-        });
         if let Some(e) = new_epoch {
             robot.use_clock(e);
         }
         let now_s = epoch.elapsed().as_secs_f64();
         if stop {
             let result = robot.stop(now_s);
-            let mut m = shared.lock();
-            m.stopped = Some(result);
+            shared.lock().stopped = Some(result);
             shared.wake.notify_all();
             return;
         }
-        let mut error = None;
+        let command = shared.command.take().map(|(c, at)| {
+            commanded_at = Some(at);
+            c
+        });
         let stalled = commanded_at.is_none_or(|at| at.elapsed() > watchdog);
-        let command = match command {
-            Some(c) if !stalled => Some(c),
-            // The caller fell silent: stop the eyes, every round, so that a
-            // zero dropped by a link that was down goes out once it is up.
-            _ if stalled => Some(JointVelocities::ZERO),
-            _ => None,
-        };
-        if let Some(c) = command {
-            if let Err(e) = robot.send_velocities(now_s, c) {
-                error = Some(e);
-            }
-        }
-        let reading = robot.read_encoders(now_s);
-        let frames = robot.poll_frames(now_s);
-        let limits = configured.map(|c| robot.limits_within(c));
-        let status = robot.link_status();
-        {
-            let mut m = shared.lock();
-            match reading {
-                // None too: a lost link must not leave an old reading standing.
-                Ok(r) => m.reading = r,
-                Err(e) => {
-                    m.reading = None;
-                    error = error.or(Some(e));
-                }
-            }
-            match frames {
-                Ok(f) => f.into_iter().for_each(|frame| {
-                    shared.frames.put(frame);
-                }),
-                Err(e) => error = error.or(Some(e)),
-            }
-            if limits.is_some() {
-                m.limits = limits;
-            }
-            m.link_status = status;
-            if error.is_some() {
-                m.error = error;
-            }
-        }
+        let sent = command_round(robot, now_s, command, stalled);
+        publish(robot, shared, now_s, configured, sent);
         next += period;
         let now = Instant::now();
         if next < now {
@@ -181,6 +141,64 @@ fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
         if !m.stop {
             let _ = shared.wake.wait_timeout(m, next - now);
         }
+    }
+}
+
+/// Sends this round's command: the caller's newest, or a zero once the
+/// caller fell silent, every round, so that a zero dropped by a link that
+/// was down goes out once it is up.
+fn command_round<R: Robot>(
+    robot: &mut R,
+    now_s: f64,
+    command: Option<JointVelocities>,
+    stalled: bool,
+) -> Result<(), RobotError> {
+    let command = if stalled {
+        Some(JointVelocities::ZERO)
+    } else {
+        command
+    };
+    match command {
+        Some(c) => robot.send_velocities(now_s, c),
+        None => Ok(()),
+    }
+}
+
+/// Reads the robot and leaves what it said for the caller; the first error
+/// of the round (the command's, else a read's) is kept for the caller too.
+fn publish<R: Robot>(
+    robot: &mut R,
+    shared: &Shared,
+    now_s: f64,
+    configured: Option<JointLimits>,
+    sent: Result<(), RobotError>,
+) {
+    let mut error = sent.err();
+    let reading = robot.read_encoders(now_s);
+    let frames = robot.poll_frames(now_s);
+    let limits = configured.map(|c| robot.limits_within(c));
+    let status = robot.link_status();
+    let mut m = shared.lock();
+    match reading {
+        // None too: a lost link must not leave an old reading standing.
+        Ok(r) => m.reading = r,
+        Err(e) => {
+            m.reading = None;
+            error = error.or(Some(e));
+        }
+    }
+    match frames {
+        Ok(f) => f.into_iter().for_each(|frame| {
+            shared.frames.put(frame);
+        }),
+        Err(e) => error = error.or(Some(e)),
+    }
+    if limits.is_some() {
+        m.limits = limits;
+    }
+    m.link_status = status;
+    if error.is_some() {
+        m.error = error;
     }
 }
 
