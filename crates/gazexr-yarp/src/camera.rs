@@ -3,13 +3,13 @@
 //! into) or compressed over `mjpeg` (pulled from the camera port). One
 //! side-by-side stereo port can be split into a left and a right half.
 
-use std::collections::VecDeque;
 use std::net::IpAddr;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+
+use gazexr_sync::Latest;
 
 use super::envelope::Stamp;
 use super::image::{self, RgbImage};
@@ -52,9 +52,9 @@ const SILENCE_BEFORE_RECONNECT: Duration = Duration::from_secs(2);
 /// The pause after a failed reconnection.
 const RETRY_AFTER: Duration = Duration::from_millis(500);
 
+/// What the client's thread reports besides frames.
 #[derive(Default)]
-struct Mailbox {
-    frames: VecDeque<Frame>,
+struct Health {
     last_error: Option<String>,
     /// Streams reopened after the first.
     reopened: u64,
@@ -65,8 +65,9 @@ struct Mailbox {
 /// that hangs never holds up the caller (the head's control tick).
 pub struct CameraClient {
     remote: String,
-    mailbox: Arc<Mutex<Mailbox>>,
-    stop: Arc<AtomicBool>,
+    /// The newest frames; closing it asks the client's thread to end.
+    frames: Arc<Latest<Frame>>,
+    health: Arc<Mutex<Health>>,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -179,60 +180,53 @@ impl CameraClient {
             listen_host,
         };
         let inner = source.connect()?;
-        let mailbox = Arc::new(Mutex::new(Mailbox::default()));
-        let stop = Arc::new(AtomicBool::new(false));
+        let frames = Latest::shared(MAX_WAITING_FRAMES);
+        let health = Arc::new(Mutex::new(Health::default()));
         let thread = {
-            let (mailbox, stop) = (mailbox.clone(), stop.clone());
+            let (frames, health) = (frames.clone(), health.clone());
             std::thread::Builder::new()
                 .name(format!("yarp-camera {remote}"))
-                .spawn(move || receive(source, inner, &mailbox, &stop))
+                .spawn(move || receive(source, inner, &frames, &health))
                 .map_err(|e| YarpError::io(remote, e))?
         };
         Ok(CameraClient {
             remote: remote.to_string(),
-            mailbox,
-            stop,
+            frames,
+            health,
             thread: Some(thread),
         })
     }
 
-    fn lock(&self) -> MutexGuard<'_, Mailbox> {
-        lock(&self.mailbox)
+    fn health(&self) -> MutexGuard<'_, Health> {
+        lock(&self.health)
     }
 
     /// Every frame received since the last call (oldest first, at most a
     /// few: older ones give way to newer). Never blocks.
     pub fn poll(&mut self) -> Vec<Frame> {
-        self.lock().frames.drain(..).collect()
+        self.frames.drain()
     }
 
     /// Why the last frame or connection was dropped, if one was.
     pub fn last_error(&self) -> Option<String> {
-        self.lock().last_error.clone()
+        self.health().last_error.clone()
     }
 
     /// How many times the stream was reopened after the first connection.
     pub fn reopened(&self) -> u64 {
-        self.lock().reopened
+        self.health().reopened
     }
 
     /// Ask the client's thread to end (it does between steps); dropping
     /// the client asks too. Asking every camera first lets them wind down
     /// together.
     pub fn request_stop(&self) {
-        self.stop.store(true, Ordering::SeqCst);
+        self.frames.close();
     }
 
     /// Wait up to `timeout` for at least one frame.
     pub fn wait(&mut self, timeout: Duration) -> Vec<Frame> {
-        let end = Instant::now() + timeout;
-        loop {
-            let f = self.poll();
-            if !f.is_empty() || Instant::now() >= end {
-                return f;
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
+        self.frames.drain_wait(timeout)
     }
 }
 
@@ -259,28 +253,29 @@ impl Drop for CameraClient {
     }
 }
 
-/// The mailbox, also after a panic elsewhere (it holds plain data).
-fn lock(mailbox: &Mutex<Mailbox>) -> MutexGuard<'_, Mailbox> {
-    mailbox.lock().unwrap_or_else(|e| e.into_inner())
+/// The health, also after a panic elsewhere (it holds plain data).
+fn lock(health: &Mutex<Health>) -> MutexGuard<'_, Health> {
+    health.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// The client's thread: receive, decode, hand over; reopen a stream that
-/// broke or fell silent, pausing after a failed attempt.
-fn receive(source: Source, first: Inner, mailbox: &Mutex<Mailbox>, stop: &AtomicBool) {
-    let note = |e: String| lock(mailbox).last_error = Some(e);
+/// broke or fell silent, pausing after a failed attempt. Ends once the
+/// frames' box is closed.
+fn receive(source: Source, first: Inner, frames: &Latest<Frame>, health: &Mutex<Health>) {
+    let note = |e: String| lock(health).last_error = Some(e);
     let mut inner = Some(first);
     let mut last_frame_at = Instant::now();
-    while !stop.load(Ordering::SeqCst) {
+    while !frames.is_closed() {
         let Some(current) = inner.as_ref() else {
             match source.connect() {
                 Ok(i) => {
                     inner = Some(i);
-                    lock(mailbox).reopened += 1;
+                    lock(health).reopened += 1;
                 }
                 Err(e) => {
                     note(format!("reconnecting: {e}"));
                     let paused = Instant::now();
-                    while paused.elapsed() < RETRY_AFTER && !stop.load(Ordering::SeqCst) {
+                    while paused.elapsed() < RETRY_AFTER && !frames.is_closed() {
                         std::thread::sleep(Duration::from_millis(20));
                     }
                 }
@@ -291,11 +286,7 @@ fn receive(source: Source, first: Inner, mailbox: &Mutex<Mailbox>, stop: &Atomic
         match source.next(current, Duration::from_millis(50)) {
             Event::Frame(f) => {
                 last_frame_at = Instant::now();
-                let mut m = lock(mailbox);
-                if m.frames.len() >= MAX_WAITING_FRAMES {
-                    m.frames.pop_front();
-                }
-                m.frames.push_back(f);
+                frames.put(f);
             }
             Event::Nothing => {
                 if last_frame_at.elapsed() > SILENCE_BEFORE_RECONNECT {
