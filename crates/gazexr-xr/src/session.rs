@@ -83,6 +83,11 @@ pub struct RunSummary {
     pub gaze_available: bool,
 }
 
+/// Where one filled quad goes: its eye, pose and size in metres.
+type PlacedQuad = (Eye, Pose, [f64; 2]);
+/// One quad's image, read back from its swapchain.
+type CapturedQuad = (Eye, image::RgbaImage);
+
 enum Ended {
     /// The session exited (asked by us or by the runtime): the run is over.
     Exit,
@@ -188,27 +193,7 @@ impl Connection {
         opts: &RunOptions,
         gaze_missing_logged: &mut bool,
     ) -> Result<Self, XrError> {
-        let available = entry.enumerate_extensions()?;
-        if !available.khr_vulkan_enable2 {
-            return Err(XrError::Unsupported(
-                "the runtime lacks XR_KHR_vulkan_enable2".into(),
-            ));
-        }
-        let mut wanted = xr::ExtensionSet::default();
-        wanted.khr_vulkan_enable2 = true;
-        wanted.ext_eye_gaze_interaction = opts.use_eye_gaze && available.ext_eye_gaze_interaction;
-        let instance = entry.create_instance(
-            &xr::ApplicationInfo {
-                application_name: "gazexr",
-                application_version: 1,
-                engine_name: "gazexr",
-                engine_version: 1,
-                api_version: xr::Version::new(1, 0, 0),
-            },
-            &wanted,
-            &[],
-            &(),
-        )?;
+        let (instance, extensions) = create_instance(entry, opts)?;
         let props = instance.properties()?;
         let system = instance.system(xr::FormFactor::HEAD_MOUNTED_DISPLAY)?;
         let system_props = instance.system_properties(system)?;
@@ -216,48 +201,14 @@ impl Connection {
             "runtime {} {}, system {:?}",
             props.runtime_name, props.runtime_version, system_props.system_name
         ));
-
-        let gaze_device =
-            wanted.ext_eye_gaze_interaction && system_supports_eye_gaze(&instance, system)?;
+        let gaze_device = extensions.wanted.ext_eye_gaze_interaction
+            && system_supports_eye_gaze(&instance, system)?;
         if !gaze_device && !*gaze_missing_logged {
-            let why = if !opts.use_eye_gaze {
-                "not requested"
-            } else if !available.ext_eye_gaze_interaction {
-                "the runtime lacks XR_EXT_eye_gaze_interaction"
-            } else {
-                "the system reports no eye gaze device (supportsEyeGazeInteraction false)"
-            };
-            app.log(&format!(
-                "no OpenXR eye gaze: {why}; using the fallback gaze source"
-            ));
+            log_gaze_missing(app, opts, &extensions.available);
             *gaze_missing_logged = true;
         }
-
-        let views = instance.enumerate_view_configuration_views(system, VIEW_TYPE)?;
-        if views.len() != 2 {
-            return Err(XrError::Unsupported(format!(
-                "the stereo view configuration has {} views",
-                views.len()
-            )));
-        }
-        let view_sizes_px = [
-            (
-                views[0].recommended_image_rect_width,
-                views[0].recommended_image_rect_height,
-            ),
-            (
-                views[1].recommended_image_rect_width,
-                views[1].recommended_image_rect_height,
-            ),
-        ];
-        let blend_modes = instance.enumerate_environment_blend_modes(system, VIEW_TYPE)?;
-        let blend_mode = if blend_modes.contains(&xr::EnvironmentBlendMode::OPAQUE) {
-            xr::EnvironmentBlendMode::OPAQUE
-        } else {
-            *blend_modes.first().ok_or_else(|| {
-                XrError::Unsupported("the runtime offers no environment blend mode".into())
-            })?
-        };
+        let view_sizes_px = view_sizes_px(&instance, system)?;
+        let blend_mode = blend_mode(&instance, system)?;
 
         let gpu = XrGpu::new(&instance, system)?;
         app.log(&format!(
@@ -268,48 +219,18 @@ impl Connection {
         // and `gpu` outlives the session (Connection's field order).
         let (session, frame_waiter, frame_stream) =
             unsafe { instance.create_session::<xr::Vulkan>(system, &gpu.session_info) }?;
-        let view_space =
-            session.create_reference_space(xr::ReferenceSpaceType::VIEW, xr::Posef::IDENTITY)?;
-        let layer_space = match opts.layer_space {
-            LayerSpace::View => xr::ReferenceSpaceType::VIEW,
-            LayerSpace::Local => xr::ReferenceSpaceType::LOCAL,
-        };
-        let layer_space = session.create_reference_space(layer_space, xr::Posef::IDENTITY)?;
+        let (view_space, layer_space) = reference_spaces(&session, opts.layer_space)?;
         let gaze = if gaze_device {
             app.log("OpenXR eye gaze in use");
             Some(EyeGaze::new(&instance, &session)?)
         } else {
             None
         };
-        let mut swapchains = Vec::new();
-        for eye in Eye::BOTH {
-            let (w, h) = app.image_size_px(eye);
-            if w == 0 || h == 0 {
-                return Err(XrError::app_msg(format!(
-                    "the {} camera image is {w}x{h} px",
-                    eye.name()
-                )));
-            }
-            swapchains.push(QuadSwapchain::new(
-                &session,
-                &gpu,
-                &format!("quad-{}", eye.name()),
-                w,
-                h,
-            )?);
-        }
-        let mut projection_chains = Vec::new();
-        if opts.layers == LayerKind::Projection {
-            for (eye, (w, h)) in Eye::BOTH.into_iter().zip(view_sizes_px) {
-                projection_chains.push(QuadSwapchain::new(
-                    &session,
-                    &gpu,
-                    &format!("view-{}", eye.name()),
-                    w,
-                    h,
-                )?);
-            }
-        }
+        let swapchains = quad_swapchains(&session, &gpu, app)?;
+        let projection_chains = match opts.layers {
+            LayerKind::Projection => projection_swapchains(&session, &gpu, view_sizes_px)?,
+            LayerKind::Quads => Vec::new(),
+        };
         Ok(Self {
             swapchains,
             projection_chains,
@@ -346,37 +267,8 @@ impl Connection {
         let mut exit_requested = false;
         let mut events = xr::EventDataBuffer::new();
         loop {
-            while let Some(event) = self.instance.poll_event(&mut events)? {
-                match event {
-                    xr::Event::SessionStateChanged(e) => {
-                        state = SessionState::from_xr(e.state());
-                        app.log(&format!("session state {}", state.name()));
-                        match e.state() {
-                            xr::SessionState::READY => {
-                                self.session.begin(VIEW_TYPE)?;
-                                running = true;
-                            }
-                            xr::SessionState::STOPPING => {
-                                self.session.end()?;
-                                running = false;
-                                app.paused();
-                            }
-                            xr::SessionState::EXITING => return Ok(Ended::Exit),
-                            xr::SessionState::LOSS_PENDING => {
-                                return Ok(Ended::Lost("session loss pending".into()))
-                            }
-                            _ => {}
-                        }
-                    }
-                    xr::Event::InstanceLossPending(_) => {
-                        return Ok(Ended::Lost("instance loss pending".into()))
-                    }
-                    xr::Event::EventsLost(e) => app.log(&format!(
-                        "the runtime dropped {} events",
-                        e.lost_event_count()
-                    )),
-                    _ => {}
-                }
+            if let Some(ended) = self.handle_events(app, &mut events, &mut state, &mut running)? {
+                return Ok(ended);
             }
             let done = opts
                 .exit_after_frames
@@ -395,6 +287,50 @@ impl Connection {
             }
             self.frame(app, state, summary)?;
         }
+    }
+
+    /// Every event the runtime has queued: session states begin and end the
+    /// session; a coming loss ends this connection.
+    fn handle_events(
+        &mut self,
+        app: &mut dyn HeadsetApp,
+        events: &mut xr::EventDataBuffer,
+        state: &mut SessionState,
+        running: &mut bool,
+    ) -> Result<Option<Ended>, XrError> {
+        while let Some(event) = self.instance.poll_event(events)? {
+            match event {
+                xr::Event::SessionStateChanged(e) => {
+                    *state = SessionState::from_xr(e.state());
+                    app.log(&format!("session state {}", state.name()));
+                    match e.state() {
+                        xr::SessionState::READY => {
+                            self.session.begin(VIEW_TYPE)?;
+                            *running = true;
+                        }
+                        xr::SessionState::STOPPING => {
+                            self.session.end()?;
+                            *running = false;
+                            app.paused();
+                        }
+                        xr::SessionState::EXITING => return Ok(Some(Ended::Exit)),
+                        xr::SessionState::LOSS_PENDING => {
+                            return Ok(Some(Ended::Lost("session loss pending".into())))
+                        }
+                        _ => {}
+                    }
+                }
+                xr::Event::InstanceLossPending(_) => {
+                    return Ok(Some(Ended::Lost("instance loss pending".into())))
+                }
+                xr::Event::EventsLost(e) => app.log(&format!(
+                    "the runtime dropped {} events",
+                    e.lost_event_count()
+                )),
+                _ => {}
+            }
+        }
+        Ok(None)
     }
 
     fn frame(
@@ -433,12 +369,27 @@ impl Connection {
         if self.layers == LayerKind::Projection {
             return self.end_projection(app, &info, time, raw_views, summary);
         }
+        let (placed, captured) = self.fill_quads(&info, &quads)?;
+        self.end_quads(app, &info, time, &placed, summary)?;
+        for (eye, img) in captured {
+            app.captured(eye, img);
+        }
+        Ok(())
+    }
+
+    /// Both quads' swapchains filled from the app's images (read back where
+    /// a capture is due): where each quad goes, and the captured images.
+    fn fill_quads(
+        &mut self,
+        info: &FrameInfo,
+        quads: &[super::QuadLayer<'_>; 2],
+    ) -> Result<(Vec<PlacedQuad>, Vec<CapturedQuad>), XrError> {
         if quads[0].eye == quads[1].eye {
             return Err(XrError::app_msg("both quads are for the same eye"));
         }
         let mut placed = Vec::with_capacity(2);
         let mut captured = Vec::new();
-        for quad in &quads {
+        for quad in quads {
             let chain = &mut self.swapchains[super::eye_index(quad.eye)];
             let i = super::eye_index(quad.eye);
             let capture = !self.captured[i]
@@ -451,6 +402,18 @@ impl Connection {
             }
             placed.push((quad.eye, quad.headset_from_layer, quad.size_m));
         }
+        Ok((placed, captured))
+    }
+
+    /// The filled quads submitted as two layers, one per eye.
+    fn end_quads(
+        &mut self,
+        app: &mut dyn HeadsetApp,
+        info: &FrameInfo,
+        time: xr::Time,
+        placed: &[PlacedQuad],
+        summary: &mut RunSummary,
+    ) -> Result<(), XrError> {
         let layers: Vec<xr::CompositionLayerQuad<'_, xr::Vulkan>> = placed
             .iter()
             .map(|(eye, pose, size_m)| {
@@ -473,10 +436,7 @@ impl Connection {
             layers.iter().map(|l| &**l).collect();
         self.frame_stream.end(time, self.blend_mode, &refs)?;
         summary.frames_submitted += 1;
-        app.submitted(&info, refs.len());
-        for (eye, img) in captured {
-            app.captured(eye, img);
-        }
+        app.submitted(info, refs.len());
         Ok(())
     }
 
@@ -556,4 +516,146 @@ impl Connection {
         };
         Ok((Some([info(0), info(1)]), Some([views[0], views[1]])))
     }
+}
+
+/// The extensions the runtime offers and those we enable.
+struct Extensions {
+    available: xr::ExtensionSet,
+    wanted: xr::ExtensionSet,
+}
+
+/// The OpenXR instance, with Vulkan (required) and eye gaze (if asked for
+/// and offered).
+fn create_instance(
+    entry: &xr::Entry,
+    opts: &RunOptions,
+) -> Result<(xr::Instance, Extensions), XrError> {
+    let available = entry.enumerate_extensions()?;
+    if !available.khr_vulkan_enable2 {
+        return Err(XrError::Unsupported(
+            "the runtime lacks XR_KHR_vulkan_enable2".into(),
+        ));
+    }
+    let mut wanted = xr::ExtensionSet::default();
+    wanted.khr_vulkan_enable2 = true;
+    wanted.ext_eye_gaze_interaction = opts.use_eye_gaze && available.ext_eye_gaze_interaction;
+    let instance = entry.create_instance(
+        &xr::ApplicationInfo {
+            application_name: "gazexr",
+            application_version: 1,
+            engine_name: "gazexr",
+            engine_version: 1,
+            api_version: xr::Version::new(1, 0, 0),
+        },
+        &wanted,
+        &[],
+        &(),
+    )?;
+    Ok((instance, Extensions { available, wanted }))
+}
+
+/// Says once why the runtime's eye gaze is not used.
+fn log_gaze_missing(app: &mut dyn HeadsetApp, opts: &RunOptions, available: &xr::ExtensionSet) {
+    let why = if !opts.use_eye_gaze {
+        "not requested"
+    } else if !available.ext_eye_gaze_interaction {
+        "the runtime lacks XR_EXT_eye_gaze_interaction"
+    } else {
+        "the system reports no eye gaze device (supportsEyeGazeInteraction false)"
+    };
+    app.log(&format!(
+        "no OpenXR eye gaze: {why}; using the fallback gaze source"
+    ));
+}
+
+/// The recommended image size of each stereo view.
+fn view_sizes_px(
+    instance: &xr::Instance,
+    system: xr::SystemId,
+) -> Result<[(u32, u32); 2], XrError> {
+    let views = instance.enumerate_view_configuration_views(system, VIEW_TYPE)?;
+    if views.len() != 2 {
+        return Err(XrError::Unsupported(format!(
+            "the stereo view configuration has {} views",
+            views.len()
+        )));
+    }
+    let size = |v: &xr::ViewConfigurationView| {
+        (
+            v.recommended_image_rect_width,
+            v.recommended_image_rect_height,
+        )
+    };
+    Ok([size(&views[0]), size(&views[1])])
+}
+
+/// OPAQUE where offered, else the runtime's first blend mode.
+fn blend_mode(
+    instance: &xr::Instance,
+    system: xr::SystemId,
+) -> Result<xr::EnvironmentBlendMode, XrError> {
+    let blend_modes = instance.enumerate_environment_blend_modes(system, VIEW_TYPE)?;
+    if blend_modes.contains(&xr::EnvironmentBlendMode::OPAQUE) {
+        return Ok(xr::EnvironmentBlendMode::OPAQUE);
+    }
+    blend_modes
+        .first()
+        .copied()
+        .ok_or_else(|| XrError::Unsupported("the runtime offers no environment blend mode".into()))
+}
+
+/// The VIEW space (for views and the projection layer) and the quads' space.
+fn reference_spaces(
+    session: &xr::Session<xr::Vulkan>,
+    layer_space: LayerSpace,
+) -> Result<(xr::Space, xr::Space), XrError> {
+    let view_space =
+        session.create_reference_space(xr::ReferenceSpaceType::VIEW, xr::Posef::IDENTITY)?;
+    let layer_space = match layer_space {
+        LayerSpace::View => xr::ReferenceSpaceType::VIEW,
+        LayerSpace::Local => xr::ReferenceSpaceType::LOCAL,
+    };
+    let layer_space = session.create_reference_space(layer_space, xr::Posef::IDENTITY)?;
+    Ok((view_space, layer_space))
+}
+
+/// One swapchain per eye, the size of the app's camera image.
+fn quad_swapchains(
+    session: &xr::Session<xr::Vulkan>,
+    gpu: &XrGpu,
+    app: &mut dyn HeadsetApp,
+) -> Result<Vec<QuadSwapchain>, XrError> {
+    let mut swapchains = Vec::new();
+    for eye in Eye::BOTH {
+        let (w, h) = app.image_size_px(eye);
+        if w == 0 || h == 0 {
+            return Err(XrError::app_msg(format!(
+                "the {} camera image is {w}x{h} px",
+                eye.name()
+            )));
+        }
+        swapchains.push(QuadSwapchain::new(
+            session,
+            gpu,
+            &format!("quad-{}", eye.name()),
+            w,
+            h,
+        )?);
+    }
+    Ok(swapchains)
+}
+
+/// One swapchain per view, the size the runtime recommends.
+fn projection_swapchains(
+    session: &xr::Session<xr::Vulkan>,
+    gpu: &XrGpu,
+    view_sizes_px: [(u32, u32); 2],
+) -> Result<Vec<QuadSwapchain>, XrError> {
+    Eye::BOTH
+        .into_iter()
+        .zip(view_sizes_px)
+        .map(|(eye, (w, h))| {
+            QuadSwapchain::new(session, gpu, &format!("view-{}", eye.name()), w, h)
+        })
+        .collect()
 }

@@ -6,7 +6,7 @@
 use openxr as xr;
 
 use super::gpu::{XrGpu, SWAPCHAIN_FORMATS};
-use super::{QuadImage, XrError};
+use super::{ImageRef, QuadImage, XrError};
 
 pub(crate) struct QuadSwapchain {
     // Field order is drop order: the wgpu textures go before the swapchain that owns the images.
@@ -29,16 +29,7 @@ impl QuadSwapchain {
         width_px: u32,
         height_px: u32,
     ) -> Result<Self, XrError> {
-        let offered = session.enumerate_swapchain_formats()?;
-        let (vk_format, format) = SWAPCHAIN_FORMATS
-            .iter()
-            .copied()
-            .find(|(code, _)| offered.iter().any(|o| i64::from(*o) == *code))
-            .ok_or_else(|| {
-                XrError::Unsupported(format!(
-                    "no 8-bit RGBA/BGRA swapchain format among the runtime's {offered:?}"
-                ))
-            })?;
+        let (vk_format, format) = swapchain_format(session)?;
         let swapchain = session.create_swapchain(&xr::SwapchainCreateInfo {
             create_flags: xr::SwapchainCreateFlags::EMPTY,
             usage_flags: xr::SwapchainUsageFlags::COLOR_ATTACHMENT
@@ -53,23 +44,7 @@ impl QuadSwapchain {
             array_size: 1,
             mip_count: 1,
         })?;
-        let desc = wgpu::TextureDescriptor {
-            label: Some(label),
-            size: wgpu::Extent3d {
-                width: width_px,
-                height: height_px,
-                depth_or_array_layers: 1,
-            },
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format,
-            usage: wgpu::TextureUsages::RENDER_ATTACHMENT
-                | wgpu::TextureUsages::COPY_DST
-                | wgpu::TextureUsages::COPY_SRC
-                | wgpu::TextureUsages::TEXTURE_BINDING,
-            view_formats: &[],
-        };
+        let desc = image_desc(label, width_px, height_px, format);
         let mut textures = Vec::new();
         for image in swapchain.enumerate_images()? {
             // SAFETY: the runtime created `image` on gpu's device with `desc`'s size, format
@@ -97,75 +72,14 @@ impl QuadSwapchain {
         image: &QuadImage<'_>,
         capture: bool,
     ) -> Result<Option<image::RgbaImage>, XrError> {
-        let clear = match image {
-            QuadImage::Keep if self.has_image => return Ok(None),
-            QuadImage::Keep => Some([0.0, 0.0, 0.0, 1.0]),
-            QuadImage::Clear(c) => Some(*c),
-            QuadImage::Image(img) => {
-                if img.width_px != self.width_px || img.height_px != self.height_px {
-                    return Err(XrError::app_msg(format!(
-                        "camera image is {}x{} px, its quad's swapchain {}x{} px",
-                        img.width_px, img.height_px, self.width_px, self.height_px
-                    )));
-                }
-                let expected = 4 * img.width_px as usize * img.height_px as usize;
-                if img.rgba.len() != expected {
-                    return Err(XrError::app_msg(format!(
-                        "camera image has {} bytes, {}x{} RGBA needs {expected}",
-                        img.rgba.len(),
-                        img.width_px,
-                        img.height_px
-                    )));
-                }
-                None
-            }
-            QuadImage::Texture(t) => {
-                let size = t.size();
-                if (size.width, size.height) != (self.width_px, self.height_px) {
-                    return Err(XrError::app_msg(format!(
-                        "camera texture is {}x{} px, its quad's swapchain {}x{} px",
-                        size.width, size.height, self.width_px, self.height_px
-                    )));
-                }
-                if t.format().remove_srgb_suffix() != self.format.remove_srgb_suffix() {
-                    return Err(XrError::app_msg(format!(
-                        "camera texture format {:?} does not copy into the swapchain's {:?}",
-                        t.format(),
-                        self.format
-                    )));
-                }
-                None
-            }
-        };
-        let index = self.swapchain.acquire_image()? as usize;
-        self.swapchain.wait_image(xr::Duration::INFINITE)?;
-        let texture = self.textures.get(index).ok_or_else(|| {
-            XrError::gpu_msg(format!(
-                "the runtime acquired image {index} of {}",
-                self.textures.len()
-            ))
-        })?;
+        if matches!(image, QuadImage::Keep) && self.has_image {
+            return Ok(None);
+        }
+        let clear = self.check(image)?;
+        let index = self.acquire_index()?;
+        let texture = &self.textures[index];
         if let QuadImage::Image(img) = image {
-            let rgba_owned;
-            let rgba: &[u8] = if matches!(
-                self.format,
-                wgpu::TextureFormat::Bgra8Unorm | wgpu::TextureFormat::Bgra8UnormSrgb
-            ) {
-                rgba_owned = swap_red_blue(img.rgba);
-                &rgba_owned
-            } else {
-                img.rgba
-            };
-            gpu.queue.write_texture(
-                texture.as_image_copy(),
-                rgba,
-                wgpu::TexelCopyBufferLayout {
-                    offset: 0,
-                    bytes_per_row: Some(4 * img.width_px),
-                    rows_per_image: Some(img.height_px),
-                },
-                texture.size(),
-            );
+            self.upload(gpu, texture, img);
         }
         let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
         let mut encoder = gpu
@@ -195,9 +109,77 @@ impl QuadSwapchain {
         } else {
             None
         };
-        self.swapchain.release_image()?;
-        self.has_image = true;
+        self.release()?;
         Ok(captured)
+    }
+
+    /// Whether `image` fits this swapchain; the colour to clear to, if any
+    /// (`Keep` before the first image clears to black).
+    fn check(&self, image: &QuadImage<'_>) -> Result<Option<[f64; 4]>, XrError> {
+        match image {
+            QuadImage::Keep => Ok(Some([0.0, 0.0, 0.0, 1.0])),
+            QuadImage::Clear(c) => Ok(Some(*c)),
+            QuadImage::Image(img) => {
+                if img.width_px != self.width_px || img.height_px != self.height_px {
+                    return Err(XrError::app_msg(format!(
+                        "camera image is {}x{} px, its quad's swapchain {}x{} px",
+                        img.width_px, img.height_px, self.width_px, self.height_px
+                    )));
+                }
+                let expected = 4 * img.width_px as usize * img.height_px as usize;
+                if img.rgba.len() != expected {
+                    return Err(XrError::app_msg(format!(
+                        "camera image has {} bytes, {}x{} RGBA needs {expected}",
+                        img.rgba.len(),
+                        img.width_px,
+                        img.height_px
+                    )));
+                }
+                Ok(None)
+            }
+            QuadImage::Texture(t) => {
+                let size = t.size();
+                if (size.width, size.height) != (self.width_px, self.height_px) {
+                    return Err(XrError::app_msg(format!(
+                        "camera texture is {}x{} px, its quad's swapchain {}x{} px",
+                        size.width, size.height, self.width_px, self.height_px
+                    )));
+                }
+                if t.format().remove_srgb_suffix() != self.format.remove_srgb_suffix() {
+                    return Err(XrError::app_msg(format!(
+                        "camera texture format {:?} does not copy into the swapchain's {:?}",
+                        t.format(),
+                        self.format
+                    )));
+                }
+                Ok(None)
+            }
+        }
+    }
+
+    /// Writes an RGBA image into `texture`, swapping red and blue for a
+    /// BGRA swapchain.
+    fn upload(&self, gpu: &XrGpu, texture: &wgpu::Texture, img: &ImageRef<'_>) {
+        let rgba_owned;
+        let rgba: &[u8] = if matches!(
+            self.format,
+            wgpu::TextureFormat::Bgra8Unorm | wgpu::TextureFormat::Bgra8UnormSrgb
+        ) {
+            rgba_owned = swap_red_blue(img.rgba);
+            &rgba_owned
+        } else {
+            img.rgba
+        };
+        gpu.queue.write_texture(
+            texture.as_image_copy(),
+            rgba,
+            wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some(4 * img.width_px),
+                rows_per_image: Some(img.height_px),
+            },
+            texture.size(),
+        );
     }
 
     /// Reads an acquired image back as RGBA, then returns it to
@@ -250,15 +232,23 @@ impl QuadSwapchain {
     /// Acquire and wait for the next image, for a caller that renders into it
     /// itself; `release` gives it back.
     pub fn acquire(&mut self) -> Result<&wgpu::Texture, XrError> {
+        let index = self.acquire_index()?;
+        self.acquired = Some(index);
+        Ok(&self.textures[index])
+    }
+
+    /// Acquire and wait for the next image: its index, checked against the
+    /// images we wrapped.
+    fn acquire_index(&mut self) -> Result<usize, XrError> {
         let index = self.swapchain.acquire_image()? as usize;
         self.swapchain.wait_image(xr::Duration::INFINITE)?;
-        self.acquired = Some(index);
-        self.textures.get(index).ok_or_else(|| {
-            XrError::gpu_msg(format!(
+        if index >= self.textures.len() {
+            return Err(XrError::gpu_msg(format!(
                 "the runtime acquired image {index} of {}",
                 self.textures.len()
-            ))
-        })
+            )));
+        }
+        Ok(index)
     }
 
     pub fn release(&mut self) -> Result<(), XrError> {
@@ -325,4 +315,48 @@ fn swap_red_blue(rgba: &[u8]) -> Vec<u8> {
         px.swap(0, 2);
     }
     out
+}
+
+/// The best 8-bit RGBA/BGRA swapchain format the runtime offers: its
+/// Vulkan code and wgpu format.
+fn swapchain_format(
+    session: &xr::Session<xr::Vulkan>,
+) -> Result<(i64, wgpu::TextureFormat), XrError> {
+    let offered = session.enumerate_swapchain_formats()?;
+    SWAPCHAIN_FORMATS
+        .iter()
+        .copied()
+        .find(|(code, _)| offered.iter().any(|o| i64::from(*o) == *code))
+        .ok_or_else(|| {
+            XrError::Unsupported(format!(
+                "no 8-bit RGBA/BGRA swapchain format among the runtime's {offered:?}"
+            ))
+        })
+}
+
+/// How a swapchain image is seen by wgpu: drawn into, copied to and from,
+/// sampled.
+fn image_desc(
+    label: &str,
+    width_px: u32,
+    height_px: u32,
+    format: wgpu::TextureFormat,
+) -> wgpu::TextureDescriptor<'_> {
+    wgpu::TextureDescriptor {
+        label: Some(label),
+        size: wgpu::Extent3d {
+            width: width_px,
+            height: height_px,
+            depth_or_array_layers: 1,
+        },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format,
+        usage: wgpu::TextureUsages::RENDER_ATTACHMENT
+            | wgpu::TextureUsages::COPY_DST
+            | wgpu::TextureUsages::COPY_SRC
+            | wgpu::TextureUsages::TEXTURE_BINDING,
+        view_formats: &[],
+    }
 }
