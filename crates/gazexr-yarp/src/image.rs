@@ -90,7 +90,26 @@ pub fn decode(payload: &[u8], limits: &Limits) -> Result<RgbImage> {
             payload.len()
         )));
     }
-    let h = &payload[..HEADER_BYTES];
+    let layout = Layout::parse(&payload[..HEADER_BYTES], limits)?;
+    let data = &payload[HEADER_BYTES..];
+    if data.len() < layout.needed {
+        return Err(YarpError::malformed(format!(
+            "image data is {} bytes, {} needed",
+            data.len(),
+            layout.needed
+        )));
+    }
+    Ok(RgbImage {
+        width_px: layout.width as u32,
+        height_px: layout.height as u32,
+        source_format: layout.format,
+        rgb: layout.to_rgb(data),
+    })
+}
+
+/// Checks the fixed tags of an image header: a `mat` list of five int
+/// parameters and a blob.
+fn check_tags(h: &[u8]) -> Result<()> {
     let expect = |at: usize, want: i32, what: &str| -> Result<()> {
         let got = le_i32(h, at);
         if got != want {
@@ -108,85 +127,108 @@ pub fn decode(payload: &[u8], limits: &Limits) -> Result<RgbImage> {
     expect(16, TAG_VOCAB32, "pixel code tag")?;
     expect(24, TAG_LIST | TAG_INT32, "parameter list tag")?;
     expect(28, 5, "parameter count")?;
-    expect(52, TAG_BLOB, "blob tag")?;
-    let code = le_i32(h, 20) as u32;
-    let format = PixelFormat::from_code(code).ok_or_else(|| {
-        YarpError::malformed(format!(
-            "unsupported pixel code [{}]",
-            super::bottle::vocab_to_string(code)
-        ))
-    })?;
-    let depth = le_i32(h, 32);
-    let img_size = le_i32(h, 36);
-    let quantum = le_i16(h, 40);
-    let top_is_low = le_i16(h, 42) == 0;
-    let width = le_i32(h, 44);
-    let height = le_i32(h, 48);
-    let blob_len = le_i32(h, 56);
-    let max_side = limits.max_image_side_px as i32;
-    if width <= 0 || height <= 0 || width > max_side || height > max_side {
-        return Err(YarpError::malformed(format!(
-            "image size {width}x{height} outside 1..={max_side}"
-        )));
-    }
-    let bpp = format.bytes_per_pixel();
-    if depth != bpp as i32 {
-        return Err(YarpError::malformed(format!(
-            "pixel depth {depth} does not match [{}]",
-            super::bottle::vocab_to_string(code)
-        )));
-    }
-    if !(1..=1024).contains(&quantum) {
-        return Err(YarpError::malformed(format!("row quantum {quantum}")));
-    }
-    let (w, hgt, q) = (width as usize, height as usize, quantum as usize);
-    let row_bytes = w * bpp;
-    let stride = row_bytes.div_ceil(q) * q;
-    let needed = stride * hgt;
-    if img_size < 0 || blob_len < 0 || (img_size as usize) < needed || blob_len != img_size {
-        return Err(YarpError::malformed(format!(
-            "image {w}x{hgt} [{}] quantum {q} needs {needed} bytes, header says {img_size} (blob {blob_len})",
-            super::bottle::vocab_to_string(code)
-        )));
-    }
-    if needed > limits.max_message_bytes {
-        return Err(YarpError::TooLarge {
-            what: "image",
-            got: needed as u64,
-            limit: limits.max_message_bytes as u64,
-        });
-    }
-    let data = &payload[HEADER_BYTES..];
-    if data.len() < needed {
-        return Err(YarpError::malformed(format!(
-            "image data is {} bytes, {needed} needed",
-            data.len()
-        )));
-    }
-    let mut rgb = Vec::with_capacity(w * hgt * 3);
-    for y in 0..hgt {
-        let src_row = if top_is_low { y } else { hgt - 1 - y };
-        let row = &data[src_row * stride..src_row * stride + row_bytes];
-        match format {
-            PixelFormat::Rgb => rgb.extend_from_slice(row),
-            PixelFormat::Rgba => row
-                .chunks_exact(4)
-                .for_each(|p| rgb.extend_from_slice(&p[..3])),
-            PixelFormat::Bgr => row
-                .chunks_exact(3)
-                .for_each(|p| rgb.extend_from_slice(&[p[2], p[1], p[0]])),
-            PixelFormat::Bgra => row
-                .chunks_exact(4)
-                .for_each(|p| rgb.extend_from_slice(&[p[2], p[1], p[0]])),
-            PixelFormat::Mono => row.iter().for_each(|&v| rgb.extend_from_slice(&[v, v, v])),
+    expect(52, TAG_BLOB, "blob tag")
+}
+
+/// How an image's pixels lie in its blob, from a checked header.
+struct Layout {
+    format: PixelFormat,
+    width: usize,
+    height: usize,
+    /// Bytes of pixels in a row, and from one row to the next (padded).
+    row_bytes: usize,
+    stride: usize,
+    /// Bytes the blob must hold.
+    needed: usize,
+    /// Row 0 first in memory (else the image is stored bottom-up).
+    top_is_low: bool,
+}
+
+impl Layout {
+    fn parse(h: &[u8], limits: &Limits) -> Result<Self> {
+        check_tags(h)?;
+        let code = le_i32(h, 20) as u32;
+        let format = PixelFormat::from_code(code).ok_or_else(|| {
+            YarpError::malformed(format!(
+                "unsupported pixel code [{}]",
+                super::bottle::vocab_to_string(code)
+            ))
+        })?;
+        let depth = le_i32(h, 32);
+        let img_size = le_i32(h, 36);
+        let quantum = le_i16(h, 40);
+        let top_is_low = le_i16(h, 42) == 0;
+        let width = le_i32(h, 44);
+        let height = le_i32(h, 48);
+        let blob_len = le_i32(h, 56);
+        let max_side = limits.max_image_side_px as i32;
+        if width <= 0 || height <= 0 || width > max_side || height > max_side {
+            return Err(YarpError::malformed(format!(
+                "image size {width}x{height} outside 1..={max_side}"
+            )));
         }
+        let bpp = format.bytes_per_pixel();
+        if depth != bpp as i32 {
+            return Err(YarpError::malformed(format!(
+                "pixel depth {depth} does not match [{}]",
+                super::bottle::vocab_to_string(code)
+            )));
+        }
+        if !(1..=1024).contains(&quantum) {
+            return Err(YarpError::malformed(format!("row quantum {quantum}")));
+        }
+        let (w, hgt, q) = (width as usize, height as usize, quantum as usize);
+        let row_bytes = w * bpp;
+        let stride = row_bytes.div_ceil(q) * q;
+        let needed = stride * hgt;
+        if img_size < 0 || blob_len < 0 || (img_size as usize) < needed || blob_len != img_size {
+            return Err(YarpError::malformed(format!(
+                "image {w}x{hgt} [{}] quantum {q} needs {needed} bytes, header says {img_size} (blob {blob_len})",
+                super::bottle::vocab_to_string(code)
+            )));
+        }
+        if needed > limits.max_message_bytes {
+            return Err(YarpError::TooLarge {
+                what: "image",
+                got: needed as u64,
+                limit: limits.max_message_bytes as u64,
+            });
+        }
+        Ok(Self {
+            format,
+            width: w,
+            height: hgt,
+            row_bytes,
+            stride,
+            needed,
+            top_is_low,
+        })
     }
-    Ok(RgbImage {
-        width_px: width as u32,
-        height_px: height as u32,
-        source_format: format,
-        rgb,
-    })
+
+    /// The pixels as packed RGB rows, top row first. `data` holds at least
+    /// `needed` bytes.
+    fn to_rgb(&self, data: &[u8]) -> Vec<u8> {
+        let (hgt, stride, row_bytes) = (self.height, self.stride, self.row_bytes);
+        let mut rgb = Vec::with_capacity(self.width * hgt * 3);
+        for y in 0..hgt {
+            let src_row = if self.top_is_low { y } else { hgt - 1 - y };
+            let row = &data[src_row * stride..src_row * stride + row_bytes];
+            match self.format {
+                PixelFormat::Rgb => rgb.extend_from_slice(row),
+                PixelFormat::Rgba => row
+                    .chunks_exact(4)
+                    .for_each(|p| rgb.extend_from_slice(&p[..3])),
+                PixelFormat::Bgr => row
+                    .chunks_exact(3)
+                    .for_each(|p| rgb.extend_from_slice(&[p[2], p[1], p[0]])),
+                PixelFormat::Bgra => row
+                    .chunks_exact(4)
+                    .for_each(|p| rgb.extend_from_slice(&[p[2], p[1], p[0]])),
+                PixelFormat::Mono => row.iter().for_each(|&v| rgb.extend_from_slice(&[v, v, v])),
+            }
+        }
+        rgb
+    }
 }
 
 /// Encode packed pixel rows (`width * bpp` bytes each, top row first) as a

@@ -105,16 +105,8 @@ pub fn parse_message(bytes: &[u8]) -> Result<Message> {
     let ch = head[5];
     let rest = &bytes[8..];
     if ch != 0 {
-        let command = match ch {
-            b'd' => Command::Data { reply_wanted: true },
-            b'D' => Command::Data {
-                reply_wanted: false,
-            },
-            b'a' => Command::Admin,
-            c => Command::Other((c as char).to_string()),
-        };
         return Ok(Message {
-            command,
+            command: one_letter_command(ch),
             envelope: None,
             payload: rest.to_vec(),
         });
@@ -133,8 +125,30 @@ pub fn parse_message(bytes: &[u8]) -> Result<Message> {
         .unwrap_or(text_bytes.len());
     let text = String::from_utf8_lossy(&text_bytes[..end]).into_owned();
     let payload = rest[len as usize..].to_vec();
+    let (command, envelope) = text_command_of(text);
+    Ok(Message {
+        command,
+        envelope,
+        payload,
+    })
+}
+
+/// The command a header's own letter names (`d`, `D`, `a`, ...).
+fn one_letter_command(ch: u8) -> Command {
+    match ch {
+        b'd' => Command::Data { reply_wanted: true },
+        b'D' => Command::Data {
+            reply_wanted: false,
+        },
+        b'a' => Command::Admin,
+        c => Command::Other((c as char).to_string()),
+    }
+}
+
+/// The command a text block names, with the envelope a `d`/`D` carries.
+fn text_command_of(text: String) -> (Command, Option<String>) {
     let first = text.as_bytes().first().copied();
-    let (command, envelope) = match first {
+    match first {
         Some(b'd') | Some(b'D') => {
             let env = text.get(2..).map(str::trim).filter(|e| !e.is_empty());
             (
@@ -146,12 +160,7 @@ pub fn parse_message(bytes: &[u8]) -> Result<Message> {
         }
         Some(b'a') if text.len() == 1 => (Command::Admin, None),
         _ => (Command::Other(text), None),
-    };
-    Ok(Message {
-        command,
-        envelope,
-        payload,
-    })
+    }
 }
 
 /// One `tcp` carrier connection, either end.
