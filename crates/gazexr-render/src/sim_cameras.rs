@@ -148,16 +148,25 @@ pub fn build_panorama(width_px: u32) -> RgbaImage {
         let lat_deg = (0.5 - v) * 180.0;
         background(lon_deg, lat_deg, line_deg)
     });
-    let font = FontRef::try_from_slice(dejavu::sans::bold());
-    if let Ok(font) = font {
-        let size_px = (2.6 * px_per_deg) as f32;
+    if let Ok(font) = FontRef::try_from_slice(dejavu::sans::bold()) {
+        label_panorama(&mut img, &font, px_per_deg);
+    }
+    img
+}
+
+/// Each marker's name beside it, and the longitude every 30° along the
+/// horizon.
+fn label_panorama(img: &mut RgbaImage, font: &FontRef<'_>, px_per_deg: f64) {
+    let (width_px, height_px) = img.dimensions();
+    let size_px = (2.6 * px_per_deg) as f32;
+    {
         for m in &MARKERS {
             let (u, v) = panorama_uv(m.direction());
             let x = u * width_px as f64 + (m.radius_deg + 0.8) * px_per_deg;
             let y = v * height_px as f64 - 1.3 * px_per_deg;
             draw_text(
-                &mut img,
-                &font,
+                img,
+                font,
                 m.label,
                 x as f32,
                 y as f32,
@@ -172,8 +181,8 @@ pub fn build_panorama(width_px: u32) -> RgbaImage {
             // Between the horizon and the 10° line, clear of every marker.
             let y = 0.5 * height_px as f64 - 6.0 * px_per_deg;
             draw_text(
-                &mut img,
-                &font,
+                img,
+                font,
                 &text,
                 x as f32,
                 y as f32,
@@ -182,7 +191,6 @@ pub fn build_panorama(width_px: u32) -> RgbaImage {
             );
         }
     }
-    img
 }
 
 /// Sky above, ground below, a 10° checker of two shades, grid lines every
@@ -280,6 +288,30 @@ pub fn coordinate_pattern(width_px: u32, height_px: u32) -> RgbaImage {
     })
 }
 
+/// The cameras' bind-group layout (camera uniform, panorama, sampler) and
+/// their pipeline into the compositor's texture format.
+fn simcam_pipeline(device: &wgpu::Device) -> (wgpu::BindGroupLayout, wgpu::RenderPipeline) {
+    let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some("simcam"),
+        entries: &[
+            compositor::uniform_entry(0, wgpu::ShaderStages::FRAGMENT, false, None),
+            compositor::texture_entry(1),
+            compositor::sampler_entry(2),
+        ],
+    });
+    let pipeline_layout = compositor::pipeline_layout(device, "simcam", &[&layout]);
+    let shader = compositor::wgsl_shader(device, "simcam.wgsl", SIMCAM_SHADER);
+    let pipeline = compositor::make_pipeline(
+        device,
+        &pipeline_layout,
+        &shader,
+        TEXTURE_FORMAT,
+        wgpu::PrimitiveTopology::TriangleList,
+        "simcam",
+    );
+    (layout, pipeline)
+}
+
 /// Per-eye camera uniform, matching `Camera` in `shaders/simcam.wgsl`.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
@@ -311,54 +343,7 @@ impl SimCameras {
         compositor.update_texture(pano_id, panorama.as_raw())?;
         let pano_view = compositor.texture_view(pano_id)?.clone();
         let sampler = compositor::bilinear_sampler(device, wgpu::AddressMode::Repeat);
-        let layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("simcam"),
-            entries: &[
-                wgpu::BindGroupLayoutEntry {
-                    binding: 0,
-                    visibility: wgpu::ShaderStages::FRAGMENT,
-                    ty: wgpu::BindingType::Buffer {
-                        ty: wgpu::BufferBindingType::Uniform,
-                        has_dynamic_offset: false,
-                        min_binding_size: None,
-                    },
-                    count: None,
-                },
-                wgpu::BindGroupLayoutEntry {
-                    binding: 1,
-                    visibility: wgpu::ShaderStages::FRAGMENT,
-                    ty: wgpu::BindingType::Texture {
-                        sample_type: wgpu::TextureSampleType::Float { filterable: true },
-                        view_dimension: wgpu::TextureViewDimension::D2,
-                        multisampled: false,
-                    },
-                    count: None,
-                },
-                wgpu::BindGroupLayoutEntry {
-                    binding: 2,
-                    visibility: wgpu::ShaderStages::FRAGMENT,
-                    ty: wgpu::BindingType::Sampler(wgpu::SamplerBindingType::Filtering),
-                    count: None,
-                },
-            ],
-        });
-        let pipeline_layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-            label: Some("simcam"),
-            bind_group_layouts: &[Some(&layout)],
-            immediate_size: 0,
-        });
-        let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-            label: Some("simcam.wgsl"),
-            source: wgpu::ShaderSource::Wgsl(SIMCAM_SHADER.into()),
-        });
-        let pipeline = compositor::make_pipeline(
-            device,
-            &pipeline_layout,
-            &shader,
-            TEXTURE_FORMAT,
-            wgpu::PrimitiveTopology::TriangleList,
-            "simcam",
-        );
+        let (layout, pipeline) = simcam_pipeline(device);
         let uniforms = Stereo::from_fn(|eye| {
             device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some(&format!("simcam-{}", eye.name())),

@@ -245,50 +245,8 @@ impl Readback {
         let align = wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
         let padded_row_bytes = row_bytes.div_ceil(align) * align;
         let size = padded_row_bytes as u64 * region.height as u64;
-        let buffer = match &self.buffer {
-            Some(b) if b.size() >= size => b.clone(),
-            _ => {
-                let b = gpu.device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("readback"),
-                    size,
-                    usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
-                    mapped_at_creation: false,
-                });
-                self.buffer = Some(b.clone());
-                b
-            }
-        };
-        let mut encoder = gpu
-            .device
-            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                label: Some("readback"),
-            });
-        encoder.copy_texture_to_buffer(
-            wgpu::TexelCopyTextureInfo {
-                texture,
-                mip_level: 0,
-                origin: wgpu::Origin3d {
-                    x: region.x,
-                    y: region.y,
-                    z: 0,
-                },
-                aspect: wgpu::TextureAspect::All,
-            },
-            wgpu::TexelCopyBufferInfo {
-                buffer: &buffer,
-                layout: wgpu::TexelCopyBufferLayout {
-                    offset: 0,
-                    bytes_per_row: Some(padded_row_bytes),
-                    rows_per_image: Some(region.height),
-                },
-            },
-            wgpu::Extent3d {
-                width: region.width,
-                height: region.height,
-                depth_or_array_layers: 1,
-            },
-        );
-        gpu.queue.submit([encoder.finish()]);
+        let buffer = self.buffer_of(gpu, size);
+        copy_to_buffer(gpu, texture, region, &buffer, padded_row_bytes);
         let slice = buffer.slice(..size);
         let (tx, rx) = std::sync::mpsc::channel();
         slice.map_async(wgpu::MapMode::Read, move |result| {
@@ -314,4 +272,63 @@ impl Readback {
         Ok(RgbaImage::from_raw(region.width, region.height, pixels)
             .unwrap_or_else(|| RgbaImage::new(region.width, region.height)))
     }
+
+    /// The kept buffer if it holds `size` bytes, else a new one (kept).
+    fn buffer_of(&mut self, gpu: &Gpu, size: u64) -> wgpu::Buffer {
+        match &self.buffer {
+            Some(b) if b.size() >= size => b.clone(),
+            _ => {
+                let b = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("readback"),
+                    size,
+                    usage: wgpu::BufferUsages::COPY_DST | wgpu::BufferUsages::MAP_READ,
+                    mapped_at_creation: false,
+                });
+                self.buffer = Some(b.clone());
+                b
+            }
+        }
+    }
+}
+
+/// Submits the copy of `region` of `texture` into `buffer`, rows
+/// `padded_row_bytes` apart.
+fn copy_to_buffer(
+    gpu: &Gpu,
+    texture: &wgpu::Texture,
+    region: ViewportPx,
+    buffer: &wgpu::Buffer,
+    padded_row_bytes: u32,
+) {
+    let mut encoder = gpu
+        .device
+        .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("readback"),
+        });
+    encoder.copy_texture_to_buffer(
+        wgpu::TexelCopyTextureInfo {
+            texture,
+            mip_level: 0,
+            origin: wgpu::Origin3d {
+                x: region.x,
+                y: region.y,
+                z: 0,
+            },
+            aspect: wgpu::TextureAspect::All,
+        },
+        wgpu::TexelCopyBufferInfo {
+            buffer,
+            layout: wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some(padded_row_bytes),
+                rows_per_image: Some(region.height),
+            },
+        },
+        wgpu::Extent3d {
+            width: region.width,
+            height: region.height,
+            depth_or_array_layers: 1,
+        },
+    );
+    gpu.queue.submit([encoder.finish()]);
 }
