@@ -15,16 +15,16 @@ pub enum GpuError {
          (or choose another backend with WGPU_BACKEND=vulkan|gl)"
     )]
     NoAdapter { backends: String },
-    #[error("cannot open a device on adapter {adapter}: {source}")]
+    #[error("cannot open a device on adapter {adapter}")]
     Device {
         adapter: String,
         source: wgpu::RequestDeviceError,
     },
-    #[error("GPU wait failed: {0}")]
+    #[error("GPU wait failed")]
     Poll(#[from] wgpu::PollError),
-    #[error("GPU buffer mapping failed: {0}")]
+    #[error("GPU buffer mapping failed")]
     Map(#[from] wgpu::BufferAsyncError),
-    #[error("GPU buffer view failed: {0}")]
+    #[error("GPU buffer view failed")]
     MapRange(#[from] wgpu::MapRangeError),
 }
 

@@ -35,7 +35,7 @@ pub enum XrError {
     #[error("cannot open the OpenXR loader (libopenxr_loader.so.1)")]
     Loader(#[source] openxr::EntryError),
     /// An OpenXR call failed.
-    #[error("OpenXR call failed: {0}")]
+    #[error("OpenXR call failed")]
     Xr(#[from] openxr::sys::Result),
     /// The runtime lacks something gazexr cannot do without.
     #[error("the OpenXR runtime cannot be used: {0}")]

@@ -32,7 +32,7 @@ impl RenderTarget for ProjectionTarget<'_> {
             let (width, height) = (chain.width_px, chain.height_px);
             let texture = chain
                 .acquire()
-                .map_err(|e| TargetError::Lost(e.to_string()))?;
+                .map_err(|e| TargetError::LostBy(Box::new(e)))?;
             let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
             self.acquired += 1;
             passes.push(TargetPass {
@@ -56,14 +56,14 @@ impl RenderTarget for ProjectionTarget<'_> {
             for (chain, eye) in self.chains.iter().take(self.acquired).zip(Eye::BOTH) {
                 let img = chain
                     .read_acquired(gpu)
-                    .map_err(|e| TargetError::Lost(e.to_string()))?;
+                    .map_err(|e| TargetError::LostBy(Box::new(e)))?;
                 self.captured.push((eye, img));
             }
         }
         for chain in self.chains.iter_mut().take(self.acquired) {
             chain
                 .release()
-                .map_err(|e| TargetError::Lost(e.to_string()))?;
+                .map_err(|e| TargetError::LostBy(Box::new(e)))?;
         }
         self.acquired = 0;
         Ok(())

@@ -198,7 +198,7 @@ impl QuadSwapchain {
         };
         let mut img = gazexr_render::compositor::Readback::default()
             .read(&gpu.as_gpu(), texture, region)
-            .map_err(|e| XrError::gpu_msg(format!("swapchain read-back: {e}")))?;
+            .map_err(|e| XrError::gpu("swapchain read-back", e))?;
         if matches!(
             self.format,
             wgpu::TextureFormat::Bgra8Unorm | wgpu::TextureFormat::Bgra8UnormSrgb

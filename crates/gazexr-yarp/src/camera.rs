@@ -16,7 +16,7 @@ use super::image::{self, RgbImage};
 use super::mjpeg::MjpegReader;
 use super::name::NameServer;
 use super::port::InputPort;
-use super::{Result, YarpError};
+use super::{error_chain, Result, YarpError};
 
 /// How images travel from the camera port.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -130,6 +130,7 @@ impl Source {
                         received: m.received,
                     }),
                     Err(e) => {
+                        let e = error_chain(&e);
                         log::warn!("{}: dropped a frame: {e}", self.remote);
                         Event::Bad(format!("dropped a frame: {e}"))
                     }
@@ -138,8 +139,9 @@ impl Source {
             Inner::Mjpeg { rx, .. } => match rx.recv_timeout(timeout) {
                 Ok(Ok(f)) => Event::Frame(f),
                 Ok(Err(e)) => {
+                    let e = error_chain(&e);
                     log::warn!("{}: mjpeg stream dropped: {e}", self.remote);
-                    Event::Broken(e.to_string())
+                    Event::Broken(e)
                 }
                 Err(mpsc::RecvTimeoutError::Timeout) => Event::Nothing,
                 Err(mpsc::RecvTimeoutError::Disconnected) => {
@@ -273,7 +275,7 @@ fn receive(source: Source, first: Inner, frames: &Latest<Frame>, health: &Mutex<
                     lock(health).reopened += 1;
                 }
                 Err(e) => {
-                    note(format!("reconnecting: {e}"));
+                    note(format!("reconnecting: {}", error_chain(&e)));
                     let paused = Instant::now();
                     while paused.elapsed() < RETRY_AFTER && !frames.is_closed() {
                         std::thread::sleep(Duration::from_millis(20));

@@ -18,7 +18,7 @@ use super::envelope::Stamp;
 use super::name::NameServer;
 use super::port::{open_connection, open_streaming, InputPort};
 use super::wire::Connection;
-use super::{Result, YarpError};
+use super::{error_chain, Result, YarpError};
 
 pub const VOCAB_GET: u32 = vocab("get");
 pub const VOCAB_SET: u32 = vocab("set");
@@ -394,7 +394,11 @@ impl ControlBoardClient {
                     Instant::now(),
                 ));
             }
-            Err(e) => log::warn!("{}: ignoring a bad state message: {e}", self.state.name()),
+            Err(e) => log::warn!(
+                "{}: ignoring a bad state message: {}",
+                self.state.name(),
+                error_chain(&e)
+            ),
         }
     }
 }
@@ -505,7 +509,7 @@ impl EyeLink {
                 true
             }
             Err(e) => {
-                self.mark_down(format!("connecting: {e}"));
+                self.mark_down(format!("connecting: {}", error_chain(&e)));
                 false
             }
         }
@@ -660,7 +664,7 @@ impl EyeLink {
         match link.cb.velocity_move(&joints, &vels) {
             Ok(()) => true,
             Err(e) => {
-                self.mark_down(format!("sending velocities: {e}"));
+                self.mark_down(format!("sending velocities: {}", error_chain(&e)));
                 false
             }
         }

@@ -27,7 +27,7 @@ use std::io;
 #[derive(Debug, thiserror::Error)]
 pub enum YarpError {
     /// The socket failed or the peer went away.
-    #[error("i/o error talking to {peer}: {source}")]
+    #[error("i/o error talking to {peer}")]
     Io {
         peer: String,
         #[source]
@@ -43,6 +43,9 @@ pub enum YarpError {
         got: u64,
         limit: u64,
     },
+    /// A JPEG frame that does not decode; the frame is dropped.
+    #[error("malformed message: JPEG does not decode")]
+    Jpeg(#[source] ::image::ImageError),
     /// The name server does not know a port.
     #[error("port {0} is not registered with the name server")]
     NotRegistered(String),
@@ -69,6 +72,19 @@ impl YarpError {
 
 pub type Result<T> = std::result::Result<T, YarpError>;
 
+/// `error` and each of its sources, joined by ": " (as the binary prints
+/// errors), for logs and the reasons a port or camera keeps.
+pub(crate) fn error_chain(error: &dyn std::error::Error) -> String {
+    let mut text = error.to_string();
+    let mut source = error.source();
+    while let Some(e) = source {
+        text.push_str(": ");
+        text.push_str(&e.to_string());
+        source = e.source();
+    }
+    text
+}
+
 /// Bounds on what a peer may make us allocate or parse.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Limits {
@@ -94,5 +110,20 @@ impl Default for Limits {
             max_image_side_px: 8192,
             max_blocks: 64,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_io_error_keeps_its_cause_as_source_and_prints_it_once() {
+        let e = YarpError::io("/icub/head", io::Error::other("connection reset"));
+        assert_eq!(e.to_string(), "i/o error talking to /icub/head");
+        assert_eq!(
+            error_chain(&e),
+            "i/o error talking to /icub/head: connection reset"
+        );
     }
 }

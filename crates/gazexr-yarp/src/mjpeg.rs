@@ -137,9 +137,7 @@ pub fn decode_jpeg(jpeg: &[u8], limits: &Limits) -> Result<RgbImage> {
     l.max_image_height = Some(limits.max_image_side_px as u32);
     l.max_alloc = Some(limits.max_message_bytes as u64);
     reader.limits(l);
-    let img = reader
-        .decode()
-        .map_err(|e| YarpError::malformed(format!("JPEG does not decode: {e}")))?;
+    let img = reader.decode().map_err(YarpError::Jpeg)?;
     let gray = img.color().channel_count() == 1;
     let rgb = img.to_rgb8();
     Ok(RgbImage {

@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use super::bottle::Value;
 use super::wire::Connection;
-use super::{Limits, Result, YarpError};
+use super::{error_chain, Limits, Result, YarpError};
 
 /// Where a port listens, as the name server reports it.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -131,7 +131,9 @@ impl NameServer {
     /// Send one command to the name server and return its text reply.
     pub fn command(&self, cmd: &[Value]) -> Result<String> {
         let mut c = Connection::connect(self.addr()?, "anon_rpc", self.timeout, self.limits)
-            .map_err(|e| YarpError::NameServer(format!("{}:{}: {e}", self.host, self.port)))?;
+            .map_err(|e| {
+                YarpError::NameServer(format!("{}:{}: {}", self.host, self.port, error_chain(&e)))
+            })?;
         let reply = c.rpc_text(cmd)?;
         c.close();
         Ok(reply)

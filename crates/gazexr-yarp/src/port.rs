@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 use super::bottle::{self, Value};
 use super::name::NameServer;
 use super::wire::{Command, Connection};
-use super::{Limits, Result, YarpError};
+use super::{error_chain, Limits, Result, YarpError};
 
 /// One message received on an input port.
 #[derive(Debug, Clone)]
@@ -153,7 +153,7 @@ impl Drop for InputPort {
             let _ = t.join();
         }
         if let Err(e) = self.ns.unregister(&self.name) {
-            log::warn!("{}: could not unregister: {e}", self.name);
+            log::warn!("{}: could not unregister: {}", self.name, error_chain(&e));
         }
     }
 }
@@ -196,7 +196,7 @@ fn accept_loop(
             .spawn(move || {
                 if let Err(e) = serve_connection(stream, &tx, &conn_shared, limits) {
                     if !conn_shared.stop.load(Ordering::SeqCst) {
-                        conn_shared.note_drop(&port2, e.to_string());
+                        conn_shared.note_drop(&port2, error_chain(&e));
                     }
                 }
                 conn_shared.connections.fetch_sub(1, Ordering::SeqCst);

@@ -20,6 +20,9 @@ pub const TARGET_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8UnormSr
 pub enum TargetError {
     #[error("render target lost: {0}")]
     Lost(String),
+    /// Lost through an error of the target's own (e.g. its swapchain).
+    #[error("render target lost")]
+    LostBy(#[source] Box<dyn std::error::Error + Send + Sync + 'static>),
     #[error("render target: {0}")]
     Other(String),
     #[error(transparent)]
