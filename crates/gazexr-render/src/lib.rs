@@ -7,6 +7,7 @@
 //! types (`HeadsetOptics`, `QuadLayer`, `Space`) and the core's geometry.
 
 pub mod compositor;
+mod glyphs;
 pub mod gpu;
 pub mod hud;
 pub mod sim_cameras;

@@ -247,31 +247,8 @@ fn draw_text(
         (0.0, 0.0, color),
     ];
     for (dx, dy, c) in passes {
-        let mut caret = x + dx;
-        for ch in text.chars() {
-            let id = scaled.glyph_id(ch);
-            let glyph = id.with_scale_and_position(
-                PxScale::from(size_px),
-                ab_glyph::point(caret, y + dy + scaled.ascent()),
-            );
-            caret += scaled.h_advance(id);
-            let Some(outlined) = font.outline_glyph(glyph) else {
-                continue;
-            };
-            let bounds = outlined.px_bounds();
-            outlined.draw(|gx, gy, coverage| {
-                let px = bounds.min.x as i64 + gx as i64;
-                let py = bounds.min.y as i64 + gy as i64;
-                if px < 0 || py < 0 || px >= img.width() as i64 || py >= img.height() as i64 {
-                    return;
-                }
-                let p = img.get_pixel_mut(px as u32, py as u32);
-                let a = coverage.clamp(0.0, 1.0);
-                for (channel, &target) in p.0.iter_mut().zip(&c) {
-                    *channel = (*channel as f32 * (1.0 - a) + target as f32 * a) as u8;
-                }
-            });
-        }
+        let baseline = y + dy + scaled.ascent();
+        crate::glyphs::draw_line(img, font, text, x + dx, baseline, size_px, c, false);
     }
 }
 

@@ -35,8 +35,10 @@ pub enum XrError {
     #[error("cannot open the OpenXR loader (libopenxr_loader.so.1)")]
     Loader(#[source] openxr::EntryError),
     /// An OpenXR call failed.
-    #[error("OpenXR call failed")]
-    Xr(#[from] openxr::sys::Result),
+    /// (The result code is a value, not a cause: it is named in the message
+    /// and is no `source()`, so it prints once.)
+    #[error("OpenXR call failed: {0}")]
+    Xr(openxr::sys::Result),
     /// The runtime lacks something gazexr cannot do without.
     #[error("the OpenXR runtime cannot be used: {0}")]
     Unsupported(String),
@@ -60,6 +62,12 @@ pub enum XrError {
         #[source]
         source: Option<BoxError>,
     },
+}
+
+impl From<openxr::sys::Result> for XrError {
+    fn from(result: openxr::sys::Result) -> Self {
+        XrError::Xr(result)
+    }
 }
 
 impl XrError {

@@ -137,11 +137,11 @@ pub fn run(
                 match result {
                     Ok(Ended::Exit) => return Ok(summary),
                     Ok(Ended::Lost(why)) => why,
-                    Err(e) if e.is_transient() => error_chain(&e),
+                    Err(e) if e.is_transient() => e.to_string(),
                     Err(e) => return Err(e),
                 }
             }
-            Err(e) if e.is_transient() => error_chain(&e),
+            Err(e) if e.is_transient() => e.to_string(),
             Err(e) => return Err(e),
         };
         lost_before = lost_before || summary.sessions > 0;
@@ -658,17 +658,4 @@ fn projection_swapchains(
             QuadSwapchain::new(session, gpu, &format!("view-{}", eye.name()), w, h)
         })
         .collect()
-}
-
-/// `error` and each of its sources, joined by ": " (as the binary prints
-/// errors), for the retry log.
-fn error_chain(error: &dyn std::error::Error) -> String {
-    let mut text = error.to_string();
-    let mut source = error.source();
-    while let Some(e) = source {
-        text.push_str(": ");
-        text.push_str(&e.to_string());
-        source = e.source();
-    }
-    text
 }

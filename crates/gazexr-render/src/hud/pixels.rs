@@ -193,33 +193,8 @@ impl TextPanel {
             (line_px * 0.85).min((self.width_px as f32 - 12.0) / (0.61 * max_chars as f32));
         let scaled = font.as_scaled(PxScale::from(size_px));
         for (i, (text, rgb)) in lines.iter().enumerate() {
-            let mut caret = 6.0f32;
             let baseline = 4.0 + i as f32 * line_px + scaled.ascent();
-            for ch in text.chars() {
-                let id = scaled.glyph_id(ch);
-                let glyph = id.with_scale_and_position(
-                    PxScale::from(size_px),
-                    ab_glyph::point(caret, baseline),
-                );
-                caret += scaled.h_advance(id);
-                let Some(outline) = font.outline_glyph(glyph) else {
-                    continue;
-                };
-                let bounds = outline.px_bounds();
-                outline.draw(|gx, gy, coverage| {
-                    let x = bounds.min.x as i64 + gx as i64;
-                    let y = bounds.min.y as i64 + gy as i64;
-                    if x < 0 || y < 0 || x >= self.width_px as i64 || y >= self.height_px as i64 {
-                        return;
-                    }
-                    let px = img.get_pixel_mut(x as u32, y as u32);
-                    let c = coverage.clamp(0.0, 1.0);
-                    for (channel, &value) in px.0.iter_mut().zip(rgb.iter()) {
-                        *channel = (*channel as f32 * (1.0 - c) + value as f32 * c) as u8;
-                    }
-                    px.0[3] = (px.0[3] as f32 * (1.0 - c) + 255.0 * c) as u8;
-                });
-            }
+            crate::glyphs::draw_line(&mut img, font, text, 6.0, baseline, size_px, *rgb, true);
         }
         img
     }
