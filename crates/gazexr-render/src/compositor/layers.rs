@@ -4,7 +4,7 @@
 //!
 //! Conventions follow OpenXR: a view's FOV is four signed half-angles (left
 //! and down negative), a quad layer lies in its own x-y plane centred on its
-//! pose and faces +z. Poses are `headset_from_*` (DESIGN §1: x right, y up,
+//! pose and faces +z. Poses are `headset_from_*` (docs/design.md §1: x right, y up,
 //! z back). Depth is reversed and infinite: 1 at the near plane, 0 at
 //! infinity, so nothing in front of the viewer is ever clipped by a far plane.
 //! This module must not touch wgpu, robots or gaze: the camera quads are
@@ -209,8 +209,8 @@ impl QuadLayer {
 }
 
 /// The two camera quads of eq. 2: eye e's quad posed from `shown[e]`, the
-/// angles at which the frame now shown for that eye was captured (DESIGN
-/// §5), sized by the focal relation and visible to that eye only.
+/// angles at which the frame now shown for that eye was captured
+/// (docs/design.md §5), sized by the focal relation and visible to that eye only.
 pub fn camera_quads(
     rig: &StereoRig,
     shown: &Stereo<EyeAngles>,

@@ -1,6 +1,6 @@
 //! The stereo compositor on wgpu: for each view, clear, then draw the quad
 //! layers visible to that eye in order, bilinearly filtered, in linear
-//! light between sRGB textures and an sRGB target (DESIGN §2, §6).
+//! light between sRGB textures and an sRGB target (docs/design.md §2, §6).
 //!
 //! It knows views, layers and textures — never robots or gaze. Textures
 //! are created once and updated in place (`queue.write_texture`, or

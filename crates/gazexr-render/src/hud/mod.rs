@@ -2,7 +2,7 @@
 //! projection layer: per eye a layer over the camera quad with the
 //! dead-zone and release circles and the hit point ([`pixels::QuadOverlay`]),
 //! posed like the controller's quad (newest encoders, where the hit is
-//! computed, DESIGN §5), and a text panel below the quads seen by both eyes.
+//! computed, docs/design.md §5), and a text panel below the quads seen by both eyes.
 //!
 //! [`HudLayers`] owns the textures and turns what the controller did into
 //! compositor layers; the pixels are drawn by [`pixels`].
