@@ -100,14 +100,14 @@ pub fn target_direction(az_rad: f64, el_rad: f64) -> DVec3 {
 
 /// The unit direction of panorama texture coordinate `(u, v)` (both 0..1):
 /// `lon = (0.5 − u)·2π` (+ left), `lat = (0.5 − v)·π` (+ up).
-pub fn panorama_direction(u: f64, v: f64) -> DVec3 {
+pub(crate) fn panorama_direction(u: f64, v: f64) -> DVec3 {
     let lon = (0.5 - u) * std::f64::consts::TAU;
     let lat = (0.5 - v) * std::f64::consts::PI;
     DVec3::new(-lat.cos() * lon.sin(), lat.sin(), -lat.cos() * lon.cos())
 }
 
 /// The panorama texture coordinate of a direction (inverse of [`panorama_direction`]).
-pub fn panorama_uv(direction: DVec3) -> (f64, f64) {
+pub(crate) fn panorama_uv(direction: DVec3) -> (f64, f64) {
     let d = direction.normalize();
     let lon = (-d.x).atan2(-d.z);
     let lat = d.y.clamp(-1.0, 1.0).asin();

@@ -17,7 +17,7 @@ const GAZE_POSE: &str = "/user/eyes_ext/input/gaze_ext/pose";
 
 /// Whether the system has an eye tracker behind the extension
 /// (`XrSystemEyeGazeInteractionPropertiesEXT::supportsEyeGazeInteraction`).
-pub fn system_supports_eye_gaze(
+pub(crate) fn system_supports_eye_gaze(
     instance: &xr::Instance,
     system: xr::SystemId,
 ) -> Result<bool, XrError> {
@@ -42,7 +42,7 @@ pub fn system_supports_eye_gaze(
 
 /// The gaze ray of a gaze pose in the headset frame: origin at the pose,
 /// direction along the pose's −z axis.
-pub fn ray_from_pose(headset_from_gaze: &Pose) -> GazeRay {
+pub(crate) fn ray_from_pose(headset_from_gaze: &Pose) -> GazeRay {
     GazeRay {
         origin_m: headset_from_gaze.translation_m,
         direction: (headset_from_gaze.rotation * DVec3::NEG_Z).normalize(),
@@ -50,7 +50,7 @@ pub fn ray_from_pose(headset_from_gaze: &Pose) -> GazeRay {
 }
 
 /// The gaze action and its space, for one session.
-pub struct EyeGaze {
+pub(crate) struct EyeGaze {
     // Drop order: the space before the action, the action before its set.
     space: xr::Space,
     action: xr::Action<xr::Posef>,
@@ -81,7 +81,7 @@ impl EyeGaze {
 
     /// The gaze in `space` (the quads' space) at `time`; `None` when the action is not
     /// active (no device) or the pose is not valid and tracked now.
-    pub fn locate<G>(
+    pub(crate) fn locate<G>(
         &self,
         session: &xr::Session<G>,
         space: &xr::Space,

@@ -116,7 +116,7 @@ impl XrGpu {
     /// # Safety
     /// `image` must be a `VkImage` of this device, created with `desc`'s size,
     /// format and usages, and must outlive the returned texture.
-    pub unsafe fn wrap_swapchain_image(
+    pub(crate) unsafe fn wrap_swapchain_image(
         &self,
         image: u64,
         desc: &wgpu::TextureDescriptor<'_>,
@@ -404,7 +404,7 @@ fn texture_uses(usage: wgpu::TextureUsages) -> wgpu::TextureUses {
 }
 
 /// Vulkan format codes used for swapchains, paired with their wgpu format, best first.
-pub const SWAPCHAIN_FORMATS: [(i64, wgpu::TextureFormat); 4] = [
+pub(crate) const SWAPCHAIN_FORMATS: [(i64, wgpu::TextureFormat); 4] = [
     (
         vk::Format::R8G8B8A8_SRGB.as_raw() as i64,
         wgpu::TextureFormat::Rgba8UnormSrgb,

@@ -22,7 +22,7 @@ use glam::{DQuat, DVec3};
 pub use session::{run, LayerKind, LayerSpace, RunOptions, RunSummary, StopFlag};
 
 /// A boxed cause, kept as the `source()` of an [`XrError`].
-pub type BoxError = Box<dyn std::error::Error + Send + Sync + 'static>;
+pub(crate) type BoxError = Box<dyn std::error::Error + Send + Sync + 'static>;
 
 /// What can go wrong talking to the runtime or building the GPU on it.
 ///
@@ -80,7 +80,7 @@ impl XrError {
     }
 
     /// A GPU failure that has no underlying error.
-    pub fn gpu_msg(what: impl Into<String>) -> Self {
+    pub(crate) fn gpu_msg(what: impl Into<String>) -> Self {
         XrError::Gpu {
             what: what.into(),
             source: None,
@@ -106,7 +106,7 @@ impl XrError {
     /// Errors after which waiting and trying again may help: the runtime is
     /// not there (yet), was lost, or lost the session. Decided on the
     /// runtime's result codes alone, never on a message.
-    pub fn is_transient(&self) -> bool {
+    pub(crate) fn is_transient(&self) -> bool {
         use ash::vk::Result as Vk;
         use openxr::sys::Result as R;
         match self {

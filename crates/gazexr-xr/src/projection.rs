@@ -10,7 +10,7 @@ use gazexr_render::compositor::{RenderTarget, TargetError, TargetFrame, TargetPa
 use super::gpu::XrGpu;
 use super::swapchain::QuadSwapchain;
 
-pub struct ProjectionTarget<'a> {
+pub(crate) struct ProjectionTarget<'a> {
     /// Left view's swapchain, then the right's.
     pub(crate) chains: &'a mut [QuadSwapchain],
     pub(crate) acquired: usize,

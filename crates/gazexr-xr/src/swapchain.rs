@@ -259,7 +259,7 @@ impl QuadSwapchain {
     }
 
     /// The whole image, as a layer names it.
-    pub fn whole_image(&self) -> xr::SwapchainSubImage<'_, xr::Vulkan> {
+    pub(crate) fn whole_image(&self) -> xr::SwapchainSubImage<'_, xr::Vulkan> {
         xr::SwapchainSubImage::new()
             .swapchain(&self.swapchain)
             .image_array_index(0)
@@ -273,7 +273,7 @@ impl QuadSwapchain {
     }
 
     /// Reads the acquired image (drawn by the caller) back as RGBA.
-    pub fn read_acquired(&self, gpu: &XrGpu) -> Result<image::RgbaImage, XrError> {
+    pub(crate) fn read_acquired(&self, gpu: &XrGpu) -> Result<image::RgbaImage, XrError> {
         let texture = self
             .acquired
             .and_then(|i| self.textures.get(i))

@@ -15,17 +15,17 @@ use std::io::Read;
 
 use super::{Limits, Result, YarpError};
 
-pub const TAG_INT8: i32 = 32;
-pub const TAG_INT16: i32 = 64;
-pub const TAG_INT32: i32 = 1;
-pub const TAG_INT64: i32 = 1 + 16;
-pub const TAG_VOCAB32: i32 = 1 + 8;
-pub const TAG_FLOAT32: i32 = 128;
-pub const TAG_FLOAT64: i32 = 2 + 8;
-pub const TAG_STRING: i32 = 4;
-pub const TAG_BLOB: i32 = 4 + 8;
-pub const TAG_LIST: i32 = 256;
-pub const TAG_DICT: i32 = 512;
+pub(crate) const TAG_INT8: i32 = 32;
+pub(crate) const TAG_INT16: i32 = 64;
+pub(crate) const TAG_INT32: i32 = 1;
+pub(crate) const TAG_INT64: i32 = 1 + 16;
+pub(crate) const TAG_VOCAB32: i32 = 1 + 8;
+pub(crate) const TAG_FLOAT32: i32 = 128;
+pub(crate) const TAG_FLOAT64: i32 = 2 + 8;
+pub(crate) const TAG_STRING: i32 = 4;
+pub(crate) const TAG_BLOB: i32 = 4 + 8;
+pub(crate) const TAG_LIST: i32 = 256;
+pub(crate) const TAG_DICT: i32 = 512;
 
 const UNIT_MASK: i32 = TAG_INT8
     | TAG_INT16
@@ -66,7 +66,7 @@ pub const fn vocab(s: &str) -> u32 {
 }
 
 /// The characters of a vocab, for messages and logs.
-pub fn vocab_to_string(v: u32) -> String {
+pub(crate) fn vocab_to_string(v: u32) -> String {
     v.to_le_bytes()
         .iter()
         .take_while(|&&c| c != 0)
@@ -108,7 +108,7 @@ impl Value {
     }
 
     /// The value as a vocab; YARP also accepts a 32-bit int there.
-    pub fn as_vocab(&self) -> Option<u32> {
+    pub(crate) fn as_vocab(&self) -> Option<u32> {
         match *self {
             Value::Vocab(v) => Some(v),
             Value::Int32(v) => Some(v as u32),
@@ -204,7 +204,7 @@ pub fn encode(items: &[Value]) -> Vec<u8> {
 }
 
 /// Append a top-level Bottle to `out`.
-pub fn encode_into(items: &[Value], out: &mut Vec<u8>) {
+pub(crate) fn encode_into(items: &[Value], out: &mut Vec<u8>) {
     let spec = list_speciality(items);
     out.extend_from_slice(&(TAG_LIST | spec).to_le_bytes());
     encode_list_body(items, spec, out);
@@ -252,7 +252,7 @@ pub struct Source<R> {
 
 impl<'a> Source<&'a [u8]> {
     /// Decode from a complete message held in memory.
-    pub fn from_slice(bytes: &'a [u8]) -> Self {
+    pub(crate) fn from_slice(bytes: &'a [u8]) -> Self {
         Source {
             budget: bytes.len(),
             inner: bytes,
@@ -267,11 +267,11 @@ impl<'a> Source<&'a [u8]> {
 
 impl<R: Read> Source<R> {
     /// Decode from a stream, reading at most `budget` bytes.
-    pub fn from_reader(inner: R, budget: usize) -> Self {
+    pub(crate) fn from_reader(inner: R, budget: usize) -> Self {
         Source { inner, budget }
     }
 
-    pub fn budget(&self) -> usize {
+    pub(crate) fn budget(&self) -> usize {
         self.budget
     }
 
@@ -353,7 +353,7 @@ pub fn decode(bytes: &[u8], limits: &Limits) -> Result<(Vec<Value>, usize)> {
 }
 
 /// Decode a top-level Bottle from a source.
-pub fn decode_from<R: Read>(src: &mut Source<R>, limits: &Limits) -> Result<Vec<Value>> {
+pub(crate) fn decode_from<R: Read>(src: &mut Source<R>, limits: &Limits) -> Result<Vec<Value>> {
     let code = src.i32()?;
     if code & TAG_LIST == 0 {
         return Err(YarpError::malformed(format!(

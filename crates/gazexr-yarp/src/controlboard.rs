@@ -20,23 +20,23 @@ use super::port::{open_connection, open_streaming, InputPort};
 use super::wire::Connection;
 use super::{error_chain, Result, YarpError};
 
-pub const VOCAB_GET: u32 = vocab("get");
-pub const VOCAB_SET: u32 = vocab("set");
+pub(crate) const VOCAB_GET: u32 = vocab("get");
+pub(crate) const VOCAB_SET: u32 = vocab("set");
 pub const VOCAB_IS: u32 = vocab("is");
 pub const VOCAB_OK: u32 = vocab("ok");
-pub const VOCAB_FAILED: u32 = vocab("fail");
-pub const VOCAB_AXES: u32 = vocab("axes");
-pub const VOCAB_INFO_NAME: u32 = vocab("name");
-pub const VOCAB_LIMITS: u32 = vocab("llim");
-pub const VOCAB_ICONTROLMODE: u32 = vocab("icmd");
-pub const VOCAB_CM_CONTROL_MODE: u32 = vocab("cmod");
+pub(crate) const VOCAB_FAILED: u32 = vocab("fail");
+pub(crate) const VOCAB_AXES: u32 = vocab("axes");
+pub(crate) const VOCAB_INFO_NAME: u32 = vocab("name");
+pub(crate) const VOCAB_LIMITS: u32 = vocab("llim");
+pub(crate) const VOCAB_ICONTROLMODE: u32 = vocab("icmd");
+pub(crate) const VOCAB_CM_CONTROL_MODE: u32 = vocab("cmod");
 pub const VOCAB_CM_CONTROL_MODES: u32 = vocab("cmds");
-pub const VOCAB_CM_VELOCITY: u32 = vocab("vel");
+pub(crate) const VOCAB_CM_VELOCITY: u32 = vocab("vel");
 pub const VOCAB_CM_POSITION: u32 = vocab("pos");
-pub const VOCAB_VELOCITY_MOVE_GROUP: u32 = vocab("vmog");
+pub(crate) const VOCAB_VELOCITY_MOVE_GROUP: u32 = vocab("vmog");
 
 /// A joint name that means "this robot has no such joint".
-pub const ABSENT_JOINT: &str = "none";
+pub(crate) const ABSENT_JOINT: &str = "none";
 
 /// Most axes we accept from a controlboard.
 const MAX_AXES: i64 = 256;
@@ -229,7 +229,7 @@ impl ControlBoardClient {
     }
 
     /// The name of axis `j`.
-    pub fn axis_name(&mut self, j: usize) -> Result<String> {
+    pub(crate) fn axis_name(&mut self, j: usize) -> Result<String> {
         let r = self.get(
             &[
                 Value::Vocab(VOCAB_GET),
@@ -268,7 +268,7 @@ impl ControlBoardClient {
 
     /// Joint limits of axis `j` in degrees; `None` when the device does not
     /// report them.
-    pub fn joint_limits(&mut self, j: usize) -> Result<Option<(f64, f64)>> {
+    pub(crate) fn joint_limits(&mut self, j: usize) -> Result<Option<(f64, f64)>> {
         let r = self.call(&[
             Value::Vocab(VOCAB_GET),
             Value::Vocab(VOCAB_LIMITS),
@@ -293,7 +293,7 @@ impl ControlBoardClient {
     }
 
     /// The control mode of axis `j` (a vocab such as `vel` or `pos`).
-    pub fn control_mode(&mut self, j: usize) -> Result<u32> {
+    pub(crate) fn control_mode(&mut self, j: usize) -> Result<u32> {
         let r = self.get(
             &[
                 Value::Vocab(VOCAB_GET),
@@ -310,7 +310,7 @@ impl ControlBoardClient {
     }
 
     /// Set the control mode of axis `j`.
-    pub fn set_control_mode(&mut self, j: usize, mode: u32) -> Result<()> {
+    pub(crate) fn set_control_mode(&mut self, j: usize, mode: u32) -> Result<()> {
         self.get(
             &[
                 Value::Vocab(VOCAB_SET),
@@ -325,7 +325,11 @@ impl ControlBoardClient {
     }
 
     /// Stream velocities (deg/s) for the given axes.
-    pub fn velocity_move(&mut self, joints: &[usize], velocities_deg_s: &[f64]) -> Result<()> {
+    pub(crate) fn velocity_move(
+        &mut self,
+        joints: &[usize],
+        velocities_deg_s: &[f64],
+    ) -> Result<()> {
         if joints.len() != velocities_deg_s.len() {
             return Err(YarpError::Remote(
                 "joints and velocities differ in length".into(),
@@ -347,7 +351,7 @@ impl ControlBoardClient {
 
     /// The newest encoder reading received so far (non-blocking), and when
     /// it arrived on our clock.
-    pub fn poll_encoders(&mut self) -> Option<(Encoders, Instant)> {
+    pub(crate) fn poll_encoders(&mut self) -> Option<(Encoders, Instant)> {
         self.drain_state();
         self.last.clone()
     }
@@ -404,7 +408,7 @@ impl ControlBoardClient {
 }
 
 /// The three eye angles or velocities, in [`EYE_JOINTS`] order.
-pub type EyeTriple = [f64; EYE_JOINTS];
+pub(crate) type EyeTriple = [f64; EYE_JOINTS];
 
 /// Encoder angles of the eye joints (absent joints read 0).
 #[derive(Debug, Clone, PartialEq)]

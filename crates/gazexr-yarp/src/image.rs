@@ -8,7 +8,7 @@ use super::bottle::{vocab, TAG_BLOB, TAG_INT32, TAG_LIST, TAG_VOCAB32};
 use super::{Limits, Result, YarpError};
 
 /// Size of the image header on the wire.
-pub const HEADER_BYTES: usize = 60;
+pub(crate) const HEADER_BYTES: usize = 60;
 
 /// Pixel layouts gazexr accepts.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -31,7 +31,7 @@ impl PixelFormat {
         }
     }
 
-    pub fn from_code(code: u32) -> Option<Self> {
+    pub(crate) fn from_code(code: u32) -> Option<Self> {
         [
             PixelFormat::Rgb,
             PixelFormat::Rgba,
@@ -43,7 +43,7 @@ impl PixelFormat {
         .find(|f| f.code() == code)
     }
 
-    pub fn bytes_per_pixel(self) -> usize {
+    pub(crate) fn bytes_per_pixel(self) -> usize {
         match self {
             PixelFormat::Rgb | PixelFormat::Bgr => 3,
             PixelFormat::Rgba | PixelFormat::Bgra => 4,

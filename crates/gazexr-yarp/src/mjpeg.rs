@@ -27,7 +27,7 @@ pub struct JpegFrame {
 }
 
 /// A pull connection to an image port over the `mjpeg` carrier.
-pub struct MjpegReader {
+pub(crate) struct MjpegReader {
     reader: BufReader<TcpStream>,
     peer: String,
     limits: Limits,
@@ -129,7 +129,7 @@ pub fn read_frame<R: BufRead>(r: &mut R, peer: &str, limits: &Limits) -> Result<
 }
 
 /// Decode a JPEG into RGB, refusing images beyond the limits.
-pub fn decode_jpeg(jpeg: &[u8], limits: &Limits) -> Result<RgbImage> {
+pub(crate) fn decode_jpeg(jpeg: &[u8], limits: &Limits) -> Result<RgbImage> {
     let mut reader =
         image::ImageReader::with_format(std::io::Cursor::new(jpeg), image::ImageFormat::Jpeg);
     let mut l = image::Limits::default();
@@ -230,7 +230,7 @@ impl MjpegReader {
     }
 
     /// Wait for and decode the next frame.
-    pub fn next_frame(&mut self) -> Result<JpegFrame> {
+    pub(crate) fn next_frame(&mut self) -> Result<JpegFrame> {
         read_frame(&mut self.reader, &self.peer, &self.limits)
     }
 }

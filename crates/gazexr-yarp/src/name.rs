@@ -35,7 +35,7 @@ impl Contact {
 }
 
 /// The directory holding YARP's configuration, as YARP computes it.
-pub fn yarp_config_home() -> Option<PathBuf> {
+pub(crate) fn yarp_config_home() -> Option<PathBuf> {
     if let Some(d) = std::env::var_os("YARP_CONFIG_HOME").filter(|d| !d.is_empty()) {
         return Some(PathBuf::from(d));
     }
@@ -79,7 +79,7 @@ pub fn parse_yarp_conf(text: &str) -> Option<(String, u16)> {
 }
 
 /// The name server's address from the `yarp.conf` under `dir`.
-pub fn from_config_dir(dir: &Path) -> Result<(String, u16)> {
+pub(crate) fn from_config_dir(dir: &Path) -> Result<(String, u16)> {
     let file = dir.join("yarp.conf");
     let text = std::fs::read_to_string(&file).map_err(|e| {
         YarpError::NameServer(format!(
@@ -148,7 +148,7 @@ impl NameServer {
     }
 
     /// Register `port_name` at `host:port` with `carrier`.
-    pub fn register(
+    pub(crate) fn register(
         &self,
         port_name: &str,
         host: &str,
@@ -177,7 +177,7 @@ impl NameServer {
     }
 
     /// Remove `port_name`'s registration.
-    pub fn unregister(&self, port_name: &str) -> Result<()> {
+    pub(crate) fn unregister(&self, port_name: &str) -> Result<()> {
         self.command(&[Value::str("unregister"), Value::str(port_name)])?;
         Ok(())
     }

@@ -112,7 +112,7 @@ impl InputPort {
 
     /// Ask the output port `source` to connect to this port (what
     /// `yarp connect SOURCE THIS` does).
-    pub fn connect_from(&self, source: &str) -> Result<()> {
+    pub(crate) fn connect_from(&self, source: &str) -> Result<()> {
         connect_ports(&self.ns, source, &self.name)
     }
 
@@ -281,7 +281,7 @@ pub fn open_connection(
 
 /// Connect to the port `name` to stream into it without acknowledgements
 /// (`fast_tcp`): a peer that stops reading cannot stall our sends.
-pub fn open_streaming(
+pub(crate) fn open_streaming(
     ns: &NameServer,
     name: &str,
     from: &str,
@@ -305,7 +305,7 @@ fn lookup(ns: &NameServer, name: &str) -> Result<std::net::SocketAddr> {
 /// Ask port `source` to connect its output to `target` (both by name), as
 /// `yarp connect` does: an administrative `[add] TARGET` to the source,
 /// answered with `0 "message"` on success.
-pub fn connect_ports(ns: &NameServer, source: &str, target: &str) -> Result<()> {
+pub(crate) fn connect_ports(ns: &NameServer, source: &str, target: &str) -> Result<()> {
     admin_call(ns, source, "add", target)
 }
 

@@ -33,7 +33,7 @@ pub fn yarp_number(n: i32) -> [u8; 8] {
 }
 
 /// The number inside `'Y' 'A' n 'R' 'P'`, if the bytes have that shape.
-pub fn parse_yarp_number(h: &[u8; 8]) -> Option<i32> {
+pub(crate) fn parse_yarp_number(h: &[u8; 8]) -> Option<i32> {
     if &h[0..2] == b"YA" && &h[6..8] == b"RP" {
         Some(i32::from_le_bytes([h[2], h[3], h[4], h[5]]))
     } else {
@@ -78,7 +78,7 @@ pub fn data_command(envelope: Option<&str>, reply_wanted: bool) -> Vec<u8> {
 }
 
 /// The command block for a text port command such as `q` or `/port`.
-pub fn text_command(text: &str) -> Vec<u8> {
+pub(crate) fn text_command(text: &str) -> Vec<u8> {
     let mut out = command_header((text.len() + 1) as i32, 0).to_vec();
     out.extend_from_slice(text.as_bytes());
     out.push(0);
@@ -198,7 +198,7 @@ impl Connection {
     /// Connect for streaming: without acknowledgements (YARP's `fast_tcp`),
     /// so that a peer that hangs cannot hold up the sender; a write that the
     /// socket cannot take within `timeout` fails instead of blocking.
-    pub fn connect_streaming(
+    pub(crate) fn connect_streaming(
         addr: SocketAddr,
         from_name: &str,
         timeout: Duration,
@@ -250,7 +250,7 @@ impl Connection {
 
     /// Take over an accepted socket whose peer starts a `tcp` connection:
     /// read its header and answer it.
-    pub fn accept(stream: TcpStream, limits: Limits) -> Result<Connection> {
+    pub(crate) fn accept(stream: TcpStream, limits: Limits) -> Result<Connection> {
         let peer = stream
             .peer_addr()
             .map(|a| a.to_string())
@@ -328,7 +328,7 @@ impl Connection {
     }
 
     /// Send one message made of `blocks` (command block first).
-    pub fn send_blocks(&mut self, blocks: &[&[u8]]) -> Result<()> {
+    pub(crate) fn send_blocks(&mut self, blocks: &[&[u8]]) -> Result<()> {
         let mut out = Vec::with_capacity(64 + blocks.iter().map(|b| b.len()).sum::<usize>());
         out.extend_from_slice(&yarp_number(INDEX_LEN));
         out.push(blocks.len() as u8);
@@ -345,7 +345,7 @@ impl Connection {
     }
 
     /// Read the receiver's acknowledgement of the last message.
-    pub fn expect_ack(&mut self) -> Result<()> {
+    pub(crate) fn expect_ack(&mut self) -> Result<()> {
         if !self.acks {
             return Ok(());
         }
@@ -404,7 +404,7 @@ impl Connection {
 
     /// A call whose answer is text lines ending in `*** end of message`,
     /// as the name server answers Bottles.
-    pub fn rpc_text(&mut self, command: &[Value]) -> Result<String> {
+    pub(crate) fn rpc_text(&mut self, command: &[Value]) -> Result<String> {
         const END: &[u8] = b"*** end of message";
         const MAX_TEXT: usize = 1 << 20;
         let cmd = data_command(None, true);
@@ -438,7 +438,7 @@ impl Connection {
     }
 
     /// Administrative Bottle (`a` command) with its reply, e.g. `(add /x)`.
-    pub fn admin(&mut self, command: &[Value]) -> Result<Vec<Value>> {
+    pub(crate) fn admin(&mut self, command: &[Value]) -> Result<Vec<Value>> {
         self.call(&command_header(0, b'a'), command)
     }
 
@@ -450,7 +450,7 @@ impl Connection {
     }
 
     /// Receive one message's bytes, all blocks concatenated.
-    pub fn recv_raw(&mut self) -> Result<Vec<u8>> {
+    pub(crate) fn recv_raw(&mut self) -> Result<Vec<u8>> {
         let mut h = [0u8; 8];
         self.read_exact(&mut h)?;
         match parse_yarp_number(&h) {

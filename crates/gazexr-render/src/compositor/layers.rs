@@ -17,7 +17,7 @@ pub use gazexr_core::{Eye, Stereo};
 use gazexr_core::{EyeAngles, StereoRig};
 
 /// Distance of the near clip plane from the view origin, metres.
-pub const NEAR_PLANE_M: f64 = 0.01;
+pub(crate) const NEAR_PLANE_M: f64 = 0.01;
 
 /// A view's field of view as OpenXR gives it: signed half-angles in radians
 /// (left and down negative for a symmetric view).
@@ -73,7 +73,7 @@ pub struct View {
 
 impl View {
     /// `clip_from_headset = projection · view_from_headset`.
-    pub fn clip_from_headset(&self) -> DMat4 {
+    pub(crate) fn clip_from_headset(&self) -> DMat4 {
         self.fov.projection() * DMat4::from(self.headset_from_view.inverse())
     }
 
@@ -162,7 +162,7 @@ impl EyeVisibility {
         }
     }
 
-    pub fn includes(self, eye: Eye) -> bool {
+    pub(crate) fn includes(self, eye: Eye) -> bool {
         matches!(
             (self, eye),
             (Self::Both, _) | (Self::Left, Eye::Left) | (Self::Right, Eye::Right)
@@ -191,7 +191,7 @@ pub struct QuadLayer {
 
 impl QuadLayer {
     /// The pose in the headset frame, given where the local frame is.
-    pub fn pose_in_headset(&self, headset_from_local: &DAffine3) -> DAffine3 {
+    pub(crate) fn pose_in_headset(&self, headset_from_local: &DAffine3) -> DAffine3 {
         match self.space {
             Space::View => self.headset_from_layer,
             Space::Local => *headset_from_local * self.headset_from_layer,

@@ -27,7 +27,7 @@ pub use target::{
 };
 
 /// The colour format of every layer texture: sRGB-encoded RGBA8.
-pub const TEXTURE_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8UnormSrgb;
+pub(crate) const TEXTURE_FORMAT: wgpu::TextureFormat = wgpu::TextureFormat::Rgba8UnormSrgb;
 
 /// Background outside all layers (linear RGB): a dark blue-grey.
 pub const DEFAULT_BACKGROUND: wgpu::Color = wgpu::Color {
@@ -270,7 +270,10 @@ impl Compositor {
     }
 
     /// A view of the texture behind `id` (a render attachment for the simulated camera).
-    pub fn texture_view(&self, id: TextureId) -> Result<&wgpu::TextureView, CompositorError> {
+    pub(crate) fn texture_view(
+        &self,
+        id: TextureId,
+    ) -> Result<&wgpu::TextureView, CompositorError> {
         Ok(&self.slot(id)?.view)
     }
 

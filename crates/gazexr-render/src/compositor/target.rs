@@ -166,7 +166,7 @@ impl OffscreenTarget {
     }
 
     /// Both views, each eye's image.
-    pub fn read_eyes(&mut self) -> Result<Stereo<RgbaImage>, TargetError> {
+    pub(crate) fn read_eyes(&mut self) -> Result<Stereo<RgbaImage>, TargetError> {
         Ok(Stereo::new(
             self.read_eye(Eye::Left)?,
             self.read_eye(Eye::Right)?,

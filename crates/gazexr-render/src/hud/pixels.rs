@@ -16,9 +16,9 @@ pub const DEADZONE_RGB: [u8; 3] = [96, 255, 160];
 /// Colour of the release circle.
 pub const RELEASE_RGB: [u8; 3] = [255, 96, 192];
 /// Line width of the circles on the quad.
-pub const RING_WIDTH_M: f64 = 0.008;
+pub(crate) const RING_WIDTH_M: f64 = 0.008;
 /// Radius of the hit-point disc.
-pub const HIT_RADIUS_M: f64 = 0.012;
+pub(crate) const HIT_RADIUS_M: f64 = 0.012;
 
 /// One eye's dead-zone state as the HUD shows it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -61,7 +61,7 @@ impl EyeHudState {
 
 /// The circles of one eye's quad, drawn once; the hit point is added per frame.
 #[derive(Debug, Clone)]
-pub struct QuadOverlay {
+pub(crate) struct QuadOverlay {
     base: RgbaImage,
     intrinsics: CameraIntrinsics,
     depth_m: f64,
@@ -100,7 +100,7 @@ impl QuadOverlay {
         }
     }
 
-    pub fn size_px(&self) -> (u32, u32) {
+    pub(crate) fn size_px(&self) -> (u32, u32) {
         self.base.dimensions()
     }
 
@@ -155,7 +155,7 @@ fn texel_hit(
 }
 
 /// Lines of text on a dark, half-transparent panel.
-pub struct TextPanel {
+pub(crate) struct TextPanel {
     font: Option<FontRef<'static>>,
     width_px: u32,
     height_px: u32,
@@ -170,7 +170,7 @@ impl TextPanel {
         }
     }
 
-    pub fn size_px(&self) -> (u32, u32) {
+    pub(crate) fn size_px(&self) -> (u32, u32) {
         (self.width_px, self.height_px)
     }
 
