@@ -177,23 +177,16 @@ impl Compositor {
         if width == 0 || height == 0 || width > max || height > max {
             return Err(CompositorError::BadTextureSize { width, height, max });
         }
-        let texture = self.gpu.device.create_texture(&wgpu::TextureDescriptor {
-            label: Some(label),
-            size: wgpu::Extent3d {
-                width,
-                height,
-                depth_or_array_layers: 1,
-            },
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format: TEXTURE_FORMAT,
-            usage: wgpu::TextureUsages::TEXTURE_BINDING
+        let texture = self.gpu.device.create_texture(&texture_2d(
+            label,
+            width,
+            height,
+            TEXTURE_FORMAT,
+            wgpu::TextureUsages::TEXTURE_BINDING
                 | wgpu::TextureUsages::COPY_DST
                 | wgpu::TextureUsages::COPY_SRC
                 | wgpu::TextureUsages::RENDER_ATTACHMENT,
-            view_formats: &[],
-        });
+        ));
         let view = texture.create_view(&wgpu::TextureViewDescriptor::default());
         let bind_group = self
             .gpu
@@ -526,6 +519,30 @@ pub(crate) fn texture_bind_group_layout(
         label: Some(label),
         entries: &[texture_entry(0), sampler_entry(1)],
     })
+}
+
+/// A plain 2-D texture: one mip level, one sample, one layer.
+pub fn texture_2d(
+    label: &str,
+    width: u32,
+    height: u32,
+    format: wgpu::TextureFormat,
+    usage: wgpu::TextureUsages,
+) -> wgpu::TextureDescriptor<'_> {
+    wgpu::TextureDescriptor {
+        label: Some(label),
+        size: wgpu::Extent3d {
+            width,
+            height,
+            depth_or_array_layers: 1,
+        },
+        mip_level_count: 1,
+        sample_count: 1,
+        dimension: wgpu::TextureDimension::D2,
+        format,
+        usage,
+        view_formats: &[],
+    }
 }
 
 /// A uniform buffer at `binding`, seen by `visibility`.

@@ -89,22 +89,15 @@ pub struct OffscreenTarget {
 impl OffscreenTarget {
     pub fn new(gpu: &Gpu, eye_width_px: u32, eye_height_px: u32, layout: Layout) -> Self {
         let make = |width, label| {
-            gpu.device.create_texture(&wgpu::TextureDescriptor {
-                label: Some(label),
-                size: wgpu::Extent3d {
-                    width,
-                    height: eye_height_px,
-                    depth_or_array_layers: 1,
-                },
-                mip_level_count: 1,
-                sample_count: 1,
-                dimension: wgpu::TextureDimension::D2,
-                format: TARGET_FORMAT,
-                usage: wgpu::TextureUsages::RENDER_ATTACHMENT
+            gpu.device.create_texture(&super::texture_2d(
+                label,
+                width,
+                eye_height_px,
+                TARGET_FORMAT,
+                wgpu::TextureUsages::RENDER_ATTACHMENT
                     | wgpu::TextureUsages::COPY_SRC
                     | wgpu::TextureUsages::TEXTURE_BINDING,
-                view_formats: &[],
-            })
+            ))
         };
         let textures = match layout {
             Layout::PerEye => vec![
