@@ -194,13 +194,7 @@ impl Connection {
         gaze_missing_logged: &mut bool,
     ) -> Result<Self, XrError> {
         let (instance, extensions) = create_instance(entry, opts)?;
-        let props = instance.properties()?;
-        let system = instance.system(xr::FormFactor::HEAD_MOUNTED_DISPLAY)?;
-        let system_props = instance.system_properties(system)?;
-        app.log(&format!(
-            "runtime {} {}, system {:?}",
-            props.runtime_name, props.runtime_version, system_props.system_name
-        ));
+        let system = head_mounted_system(&instance, app)?;
         let gaze_device = extensions.wanted.ext_eye_gaze_interaction
             && system_supports_eye_gaze(&instance, system)?;
         if !gaze_device && !*gaze_missing_logged {
@@ -552,6 +546,21 @@ fn create_instance(
         &(),
     )?;
     Ok((instance, Extensions { available, wanted }))
+}
+
+/// The head-mounted system, with the runtime and system named in the log.
+fn head_mounted_system(
+    instance: &xr::Instance,
+    app: &mut dyn HeadsetApp,
+) -> Result<xr::SystemId, XrError> {
+    let props = instance.properties()?;
+    let system = instance.system(xr::FormFactor::HEAD_MOUNTED_DISPLAY)?;
+    let system_props = instance.system_properties(system)?;
+    app.log(&format!(
+        "runtime {} {}, system {:?}",
+        props.runtime_name, props.runtime_version, system_props.system_name
+    ));
+    Ok(system)
 }
 
 /// Says once why the runtime's eye gaze is not used.
