@@ -22,7 +22,7 @@ use glam::{DQuat, DVec3};
 pub use session::{run, LayerKind, LayerSpace, RunOptions, RunSummary, StopFlag};
 
 /// A boxed cause, kept as the `source()` of an [`XrError`].
-pub type BoxError = Box<dyn std::error::Error + Send + Sync + 'static>;
+pub(crate) type BoxError = Box<dyn std::error::Error + Send + Sync + 'static>;
 
 /// What can go wrong talking to the runtime or building the GPU on it.
 ///
@@ -35,8 +35,10 @@ pub enum XrError {
     #[error("cannot open the OpenXR loader (libopenxr_loader.so.1)")]
     Loader(#[source] openxr::EntryError),
     /// An OpenXR call failed.
+    /// (The result code is a value, not a cause: it is named in the message
+    /// and is no `source()`, so it prints once.)
     #[error("OpenXR call failed: {0}")]
-    Xr(#[from] openxr::sys::Result),
+    Xr(openxr::sys::Result),
     /// The runtime lacks something gazexr cannot do without.
     #[error("the OpenXR runtime cannot be used: {0}")]
     Unsupported(String),
@@ -62,6 +64,12 @@ pub enum XrError {
     },
 }
 
+impl From<openxr::sys::Result> for XrError {
+    fn from(result: openxr::sys::Result) -> Self {
+        XrError::Xr(result)
+    }
+}
+
 impl XrError {
     /// A GPU failure with its cause.
     pub fn gpu(what: impl Into<String>, source: impl Into<BoxError>) -> Self {
@@ -72,7 +80,7 @@ impl XrError {
     }
 
     /// A GPU failure that has no underlying error.
-    pub fn gpu_msg(what: impl Into<String>) -> Self {
+    pub(crate) fn gpu_msg(what: impl Into<String>) -> Self {
         XrError::Gpu {
             what: what.into(),
             source: None,
@@ -98,7 +106,7 @@ impl XrError {
     /// Errors after which waiting and trying again may help: the runtime is
     /// not there (yet), was lost, or lost the session. Decided on the
     /// runtime's result codes alone, never on a message.
-    pub fn is_transient(&self) -> bool {
+    pub(crate) fn is_transient(&self) -> bool {
         use ash::vk::Result as Vk;
         use openxr::sys::Result as R;
         match self {

@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use super::bottle::Value;
 use super::wire::Connection;
-use super::{Limits, Result, YarpError};
+use super::{error_chain, Limits, Result, YarpError};
 
 /// Where a port listens, as the name server reports it.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -35,7 +35,7 @@ impl Contact {
 }
 
 /// The directory holding YARP's configuration, as YARP computes it.
-pub fn yarp_config_home() -> Option<PathBuf> {
+pub(crate) fn yarp_config_home() -> Option<PathBuf> {
     if let Some(d) = std::env::var_os("YARP_CONFIG_HOME").filter(|d| !d.is_empty()) {
         return Some(PathBuf::from(d));
     }
@@ -79,7 +79,7 @@ pub fn parse_yarp_conf(text: &str) -> Option<(String, u16)> {
 }
 
 /// The name server's address from the `yarp.conf` under `dir`.
-pub fn from_config_dir(dir: &Path) -> Result<(String, u16)> {
+pub(crate) fn from_config_dir(dir: &Path) -> Result<(String, u16)> {
     let file = dir.join("yarp.conf");
     let text = std::fs::read_to_string(&file).map_err(|e| {
         YarpError::NameServer(format!(
@@ -131,7 +131,9 @@ impl NameServer {
     /// Send one command to the name server and return its text reply.
     pub fn command(&self, cmd: &[Value]) -> Result<String> {
         let mut c = Connection::connect(self.addr()?, "anon_rpc", self.timeout, self.limits)
-            .map_err(|e| YarpError::NameServer(format!("{}:{}: {e}", self.host, self.port)))?;
+            .map_err(|e| {
+                YarpError::NameServer(format!("{}:{}: {}", self.host, self.port, error_chain(&e)))
+            })?;
         let reply = c.rpc_text(cmd)?;
         c.close();
         Ok(reply)
@@ -146,7 +148,7 @@ impl NameServer {
     }
 
     /// Register `port_name` at `host:port` with `carrier`.
-    pub fn register(
+    pub(crate) fn register(
         &self,
         port_name: &str,
         host: &str,
@@ -175,7 +177,7 @@ impl NameServer {
     }
 
     /// Remove `port_name`'s registration.
-    pub fn unregister(&self, port_name: &str) -> Result<()> {
+    pub(crate) fn unregister(&self, port_name: &str) -> Result<()> {
         self.command(&[Value::str("unregister"), Value::str(port_name)])?;
         Ok(())
     }
