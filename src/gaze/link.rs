@@ -27,6 +27,7 @@ use gazexr_core::{Eye, GazeSample, Ray, Stereo};
 use gazexr_sync::Latest;
 use gazexr_yarp::bottle::{self, Value};
 use gazexr_yarp::envelope::Stamp;
+use gazexr_yarp::error_chain;
 use gazexr_yarp::name::NameServer;
 use gazexr_yarp::port::{open_connection, InputPort};
 use gazexr_yarp::wire::Connection;
@@ -277,7 +278,7 @@ impl SenderLink {
                         s.down_reason = None;
                     });
                 }
-                Err(e) => return self.mark_down(format!("connecting: {e}")),
+                Err(e) => return self.mark_down(format!("connecting: {}", error_chain(&e))),
             }
         }
         self.seq += 1;
@@ -292,7 +293,7 @@ impl SenderLink {
         };
         match conn.send_data(Some(&envelope), &payload) {
             Ok(()) => self.update(|s| s.sent += 1),
-            Err(e) => self.mark_down(format!("sending: {e}")),
+            Err(e) => self.mark_down(format!("sending: {}", error_chain(&e))),
         }
     }
 

@@ -17,6 +17,7 @@ use std::time::{Duration, Instant};
 
 use crate::config::{Config, ImageTransport, RobotConfig};
 use gazexr_core::{Eye, JointAngles, JointLimits, JointVelocities};
+use gazexr_yarp::error_chain;
 use gazexr_yarp::camera::{split_side_by_side, CameraClient, Frame, Transport};
 use gazexr_yarp::controlboard::{ControlBoardConfig, EyeLink, LinkState, EYE_JOINTS};
 use gazexr_yarp::name::NameServer;
@@ -157,9 +158,9 @@ fn unreachable_from(ns_host: &str, listen_host: IpAddr) -> Option<String> {
 fn yarp_err(e: YarpError) -> RobotError {
     match e {
         YarpError::Io { .. } | YarpError::NotRegistered(_) | YarpError::NameServer(_) => {
-            RobotError::LinkLost(e.to_string())
+            RobotError::LinkLost(error_chain(&e))
         }
-        _ => RobotError::Other(e.to_string()),
+        _ => RobotError::Other(error_chain(&e)),
     }
 }
 

@@ -74,7 +74,7 @@ pub type Result<T> = std::result::Result<T, YarpError>;
 
 /// `error` and each of its sources, joined by ": " (as the binary prints
 /// errors), for logs and the reasons a port or camera keeps.
-pub(crate) fn error_chain(error: &dyn std::error::Error) -> String {
+pub fn error_chain(error: &dyn std::error::Error) -> String {
     let mut text = error.to_string();
     let mut source = error.source();
     while let Some(e) = source {
