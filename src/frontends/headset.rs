@@ -1,8 +1,8 @@
-//! `gazexr headset`: the one control loop (DESIGN §6) with the OpenXR
+//! `gazexr headset`: the one control loop (docs/design.md §6) with the OpenXR
 //! headset at its display end. Each frame the runtime asks for, the control
 //! ticks due by then run (gaze → controller → robot), and the two quads are
 //! posed and sized by eq. 2 from the joint angles of the frame each eye shows
-//! (capture-time angles, DESIGN §5).
+//! (capture-time angles, docs/design.md §5).
 //!
 //! Gaze: the runtime's eye tracker where the system has one; otherwise the
 //! fallback source (`scenario` or `replay`), or none (the eyes stay still).
@@ -15,12 +15,13 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use glam::{DAffine3, DMat4, DQuat, DVec2};
+use glam::{DAffine3, DQuat, DVec2};
 use serde::Serialize;
 
 use crate::config::Config;
 use crate::control::ControlLoop;
 use crate::frontends::snapshot::PANORAMA_WIDTH_PX;
+use crate::frontends::viewer::{EyeFrame, EyeImage, EyeImageError, EyeImages, HudLines};
 use crate::gaze::choice::GazeChoice;
 use crate::gaze::link::{unix_now_s, GazeSender};
 use crate::gaze::{GazeSource, ShownFrame};
@@ -29,7 +30,8 @@ use crate::trace::{TraceSink, TraceWriteError};
 use gazexr_core::{
     Eye, GazeSample, JointAngles, JointVelocities, Ray, Stereo, StereoRig, TickOutput,
 };
-use gazexr_render::compositor::{self, Compositor, RenderTarget};
+use gazexr_render::compositor::layers::rows_of;
+use gazexr_render::compositor::{self, Compositor, RenderTarget, TextureId};
 use gazexr_render::hud::{HudInput, HudLayers};
 use gazexr_render::sim_cameras::{build_panorama, SimCameras};
 use gazexr_xr::{self as xr, FrameInfo, HeadsetApp, ImageRef, Pose, QuadImage, QuadLayer, XrError};
@@ -88,7 +90,7 @@ impl GazeSource for OpenXrGaze {
     }
 }
 
-/// The quad pose of DESIGN §2 as OpenXR takes it.
+/// The quad pose of docs/design.md §2 as OpenXR takes it.
 pub fn layer_pose(rig: &StereoRig, eye: Eye, angles: &JointAngles) -> (Pose, DAffine3) {
     let headset_from_quad = rig.headset_from_quad(eye, &angles.to_eye_angles());
     let pose = Pose {
@@ -98,24 +100,58 @@ pub fn layer_pose(rig: &StereoRig, eye: Eye, angles: &JointAngles) -> (Pose, DAf
     (pose, headset_from_quad)
 }
 
-fn row_major(m: &DAffine3) -> [[f64; 4]; 4] {
-    let cols = DMat4::from(*m).to_cols_array_2d();
-    let mut rows = [[0.0; 4]; 4];
-    for (c, col) in cols.iter().enumerate() {
-        for (r, v) in col.iter().enumerate() {
-            rows[r][c] = *v;
-        }
-    }
-    rows
-}
-
 /// The camera images on the runtime's device: the simulated cameras render
 /// each shown frame's view of the simulated world into their textures.
 struct Video {
     compositor: Compositor,
-    cameras: SimCameras,
-    /// Capture time of what each eye's swapchain holds now.
-    in_swapchain: Stereo<Option<f64>>,
+    images: EyeImages,
+}
+
+/// Where each tick's gaze comes from, and where it goes.
+struct GazeEnds {
+    fallback: Option<Box<dyn GazeSource + Send>>,
+    fallback_name: &'static str,
+    openxr: OpenXrGaze,
+    /// With the controller elsewhere (`gazexr robot`): where each tick's
+    /// gaze goes. The local controller then only fills the trace.
+    sender: Option<GazeSender>,
+    note_logged: bool,
+}
+
+/// The control clock and the display's frame timing.
+struct FrameTiming {
+    /// Starts at the first frame, so a scenario's time 0 is the first thing shown.
+    clock: Instant,
+    started: bool,
+    next_tick_s: f64,
+    last_display_time_s: Option<f64>,
+    late_frames: u64,
+}
+
+/// What the run writes: the trace, the frame log, the saved quad images.
+struct Outputs {
+    trace: Option<TraceSink>,
+    frame_log: Option<TraceSink>,
+    /// This frame's log line, written once the frame is submitted.
+    pending: Option<FrameRecord>,
+    /// Where `captured` writes the quads' images.
+    save_quads: Option<std::path::PathBuf>,
+}
+
+/// How a [`HeadsetLoop`] is set up, beside its config and robot.
+pub struct HeadsetLoopOptions {
+    /// The gaze without an eye tracker (`Own`: none, the eyes stay still).
+    pub fallback: GazeChoice,
+    pub trace: Option<TraceSink>,
+    pub frame_log: Option<TraceSink>,
+    /// With the controller elsewhere: where each tick's gaze goes.
+    pub gaze_sender: Option<GazeSender>,
+    /// Draw the HUD (projection layer only: there gazexr composites).
+    pub hud: bool,
+    /// One projection layer instead of two quads.
+    pub projection: bool,
+    /// Where `captured` writes the quads' images.
+    pub save_quads: Option<std::path::PathBuf>,
 }
 
 /// The headset's side of the loop, as the `xr` frame loop drives it.
@@ -123,82 +159,63 @@ pub struct HeadsetLoop<R: Robot> {
     config: Config,
     rig: StereoRig,
     pub control: ControlLoop<R>,
-    fallback: Option<Box<dyn GazeSource + Send>>,
-    fallback_name: &'static str,
-    openxr_gaze: OpenXrGaze,
-    /// Starts at the first frame, so a scenario's time 0 is the first thing shown.
-    clock: Instant,
-    started: bool,
-    next_tick_s: f64,
-    trace: Option<TraceSink>,
-    frame_log: Option<TraceSink>,
-    last_display_time_s: Option<f64>,
-    late_frames: u64,
-    pending: Option<FrameRecord>,
-    gaze_note_logged: bool,
+    gaze: GazeEnds,
+    timing: FrameTiming,
+    outputs: Outputs,
+    hud_enabled: bool,
+    projection: bool,
     panorama: Option<Arc<image::RgbaImage>>,
     video: Option<Video>,
-    /// Where `captured` writes the quads' images.
-    pub save_quads: Option<std::path::PathBuf>,
+    hud: Option<HudLayers>,
     /// This frame's quads (eye, headset_from_layer, size), for the projection path.
     quads: Vec<(Eye, DAffine3, DVec2)>,
-    /// With the controller elsewhere (`gazexr robot`): where each tick's
-    /// gaze goes. The local controller then only fills the trace.
-    pub gaze_sender: Option<GazeSender>,
-    /// Draw the HUD (projection layer only: there gazexr composites).
-    pub hud_enabled: bool,
-    /// One projection layer instead of two quads.
-    pub projection: bool,
-    hud: Option<HudLayers>,
     last_out: Option<TickOutput>,
 }
 
 impl<R: Robot> HeadsetLoop<R> {
-    pub fn new(
-        config: &Config,
-        robot: R,
-        fallback: GazeChoice,
-        trace: Option<TraceSink>,
-        frame_log: Option<TraceSink>,
-    ) -> Self {
-        let rig = config.rig();
+    pub fn new(config: &Config, robot: R, options: HeadsetLoopOptions) -> Self {
         // Without an eye tracker and without a --gaze fallback, the eyes stay still.
-        let fallback_name = match fallback {
+        let fallback_name = match options.fallback {
             GazeChoice::Own => "none",
             ref scripted => scripted.name(),
         };
-        let fallback = fallback.into_source(config);
         Self {
             config: config.clone(),
-            rig,
+            rig: config.rig(),
             control: ControlLoop::new(config, robot),
-            fallback,
-            fallback_name,
-            openxr_gaze: OpenXrGaze::default(),
-            clock: Instant::now(),
-            started: false,
-            next_tick_s: 0.0,
-            trace,
-            frame_log,
-            last_display_time_s: None,
-            late_frames: 0,
-            pending: None,
-            gaze_note_logged: false,
+            gaze: GazeEnds {
+                fallback: options.fallback.into_source(config),
+                fallback_name,
+                openxr: OpenXrGaze::default(),
+                sender: options.gaze_sender,
+                note_logged: false,
+            },
+            timing: FrameTiming {
+                clock: Instant::now(),
+                started: false,
+                next_tick_s: 0.0,
+                last_display_time_s: None,
+                late_frames: 0,
+            },
+            outputs: Outputs {
+                trace: options.trace,
+                frame_log: options.frame_log,
+                pending: None,
+                save_quads: options.save_quads,
+            },
+            hud_enabled: options.hud,
+            projection: options.projection,
             panorama: None,
             video: None,
-            save_quads: None,
-            quads: Vec::new(),
-            gaze_sender: None,
-            hud_enabled: false,
-            projection: false,
             hud: None,
+            quads: Vec::new(),
             last_out: None,
         }
     }
 
     /// Seconds on the control clock.
     pub fn now_s(&self) -> f64 {
-        self.clock.elapsed().as_secs_f64()
+        self.timing.clock.elapsed().as_secs_f64()
     }
 
     /// Stop the robot (the end of the run).
@@ -209,39 +226,45 @@ impl<R: Robot> HeadsetLoop<R> {
 
     /// Flush the trace and frame log; the first write error of either.
     pub fn finish_outputs(&mut self) -> Result<(), TraceWriteError> {
-        let trace = self.trace.take().map(TraceSink::finish).transpose();
-        let frame_log = self.frame_log.take().map(TraceSink::finish).transpose();
+        let trace = self.outputs.trace.take().map(TraceSink::finish).transpose();
+        let frame_log = self
+            .outputs
+            .frame_log
+            .take()
+            .map(TraceSink::finish)
+            .transpose();
         trace.and(frame_log).map(|_| ())
     }
 
     fn run_ticks(&mut self, use_openxr: bool, stats: &serde_json::Value) -> Result<u32, XrError> {
         let now = self.now_s();
-        if now - self.next_tick_s > MAX_CATCH_UP_S {
-            self.next_tick_s = now;
+        if now - self.timing.next_tick_s > MAX_CATCH_UP_S {
+            self.timing.next_tick_s = now;
         }
         let period_s = self.config.control.period_s;
         let mut ticks = 0;
-        while self.next_tick_s <= now {
-            let t_s = self.next_tick_s;
-            let source: &mut dyn GazeSource = match (&mut self.fallback, use_openxr) {
-                (_, true) => &mut self.openxr_gaze,
+        while self.timing.next_tick_s <= now {
+            let t_s = self.timing.next_tick_s;
+            let gaze = &mut self.gaze;
+            let source: &mut dyn GazeSource = match (&mut gaze.fallback, use_openxr) {
+                (_, true) => &mut gaze.openxr,
                 (Some(f), false) => f.as_mut(),
-                (None, false) => &mut self.openxr_gaze,
+                (None, false) => &mut gaze.openxr,
             };
             let (mut record, out) = self
                 .control
                 .tick(t_s, source)
                 .map_err(|e| XrError::app("robot", e))?;
             self.last_out = Some(out);
-            if let Some(sender) = self.gaze_sender.as_mut() {
+            if let Some(sender) = gaze.sender.as_mut() {
                 sender.send(&record.gaze_sample(), unix_now_s());
             }
             record.extra = Some(serde_json::json!({ "headset": stats }));
-            if let Some(trace) = &mut self.trace {
+            if let Some(trace) = &mut self.outputs.trace {
                 trace.write(&record);
             }
             ticks += 1;
-            self.next_tick_s += period_s;
+            self.timing.next_tick_s += period_s;
         }
         Ok(ticks)
     }
@@ -249,71 +272,223 @@ impl<R: Robot> HeadsetLoop<R> {
     /// What each quad shows this frame: the shown frame's pixels when the robot
     /// sent them, else the simulated cameras' view at the frame's capture
     /// angles; nothing new (`Keep`) when the swapchain already holds that capture.
+    /// With the projection layer the pixels go into the layer textures.
     fn images(
         &mut self,
         shown: &Stereo<Option<ShownFrame>>,
     ) -> Result<[QuadImage<'_>; 2], XrError> {
+        const BLACK: QuadImage<'static> = QuadImage::Clear([0.0, 0.0, 0.0, 1.0]);
         let Some(video) = &mut self.video else {
-            return Ok([QuadImage::Clear([0.0, 0.0, 0.0, 1.0]); 2]);
+            return Ok([BLACK; 2]);
         };
-        let fresh = Stereo::from_fn(|eye| {
-            shown[eye]
-                .as_ref()
-                .is_some_and(|s| video.in_swapchain[eye] != Some(s.capture_t_s))
-        });
-        let simulated = Eye::BOTH.iter().any(|&eye| {
-            fresh[eye]
-                && self
-                    .control
-                    .poser
-                    .frame(eye)
-                    .is_some_and(|f| f.image.is_none())
-        });
-        if simulated {
-            let capture = shown.map(|_, s| {
-                s.as_ref()
-                    .map(|s| s.content)
-                    .unwrap_or_default()
-                    .to_eye_angles()
-            });
-            video
-                .cameras
-                .render(&video.compositor, &capture)
-                .map_err(|e| XrError::app("simulated cameras", e))?;
-        }
-        for eye in Eye::BOTH {
-            if fresh[eye] {
-                video.in_swapchain[eye] = shown[eye].as_ref().map(|s| s.capture_t_s);
-            }
-        }
-        let video = &*video;
         let poser = &self.control.poser;
+        let frames = Stereo::from_fn(|eye| {
+            shown[eye].as_ref().map(|s| EyeFrame {
+                capture_t_s: s.capture_t_s,
+                content: s.content,
+                pixels: poser.frame(eye).and_then(|f| f.image.as_deref()),
+            })
+        });
+        let eyes = video
+            .images
+            .update(&video.compositor, &frames, self.projection)
+            .map_err(|e| match e {
+                EyeImageError::SimulatedCameras(e) => XrError::app("simulated cameras", e),
+                EyeImageError::Upload(e) => XrError::app("camera image", e),
+            })?;
+        let video = &*video;
         let image = |eye: Eye| -> Result<QuadImage<'_>, XrError> {
-            if !fresh[eye] {
-                return Ok(if shown[eye].is_some() {
-                    QuadImage::Keep
-                } else {
-                    QuadImage::Clear([0.0, 0.0, 0.0, 1.0])
-                });
-            }
-            match poser.frame(eye).and_then(|f| f.image.as_deref()) {
-                Some(img) => Ok(QuadImage::Image(ImageRef {
+            Ok(match eyes[eye] {
+                EyeImage::Nothing => BLACK,
+                EyeImage::Unchanged => QuadImage::Keep,
+                EyeImage::Pixels(img) => QuadImage::Image(ImageRef {
                     width_px: img.width(),
                     height_px: img.height(),
                     rgba: img.as_raw(),
-                })),
-                None => {
-                    let id = video.cameras.textures()[eye];
-                    let texture = video
+                }),
+                EyeImage::Texture(id) => QuadImage::Texture(
+                    video
                         .compositor
                         .texture(id)
-                        .map_err(|e| XrError::app("simulated cameras", e))?;
-                    Ok(QuadImage::Texture(texture))
-                }
-            }
+                        .map_err(|e| XrError::app("simulated cameras", e))?,
+                ),
+            })
         };
         Ok([image(Eye::Left)?, image(Eye::Right)?])
     }
+
+    /// Starts the control clock at the first frame.
+    fn start_clock(&mut self) {
+        if !self.timing.started {
+            self.timing.clock = Instant::now();
+            self.control.robot.use_clock(self.timing.clock);
+            self.timing.started = true;
+        }
+    }
+
+    /// Says once where the gaze comes from.
+    fn log_gaze_note(&mut self, use_openxr: bool) {
+        if self.gaze.note_logged {
+            return;
+        }
+        let name = self.gaze.fallback_name;
+        let note = match (use_openxr, self.gaze.fallback.is_some()) {
+            (true, true) => {
+                format!("gaze from the OpenXR eye tracker (the {name} fallback is not needed)")
+            }
+            (true, false) => "gaze from the OpenXR eye tracker".to_owned(),
+            (false, true) => format!("gaze from the fallback source: {name}"),
+            (false, false) => {
+                "no gaze source (no eye tracker, no --gaze fallback): the eyes stay still"
+                    .to_owned()
+            }
+        };
+        self.log(&note);
+        self.gaze.note_logged = true;
+    }
+
+    /// The interval since the last frame (counting late ones), and the
+    /// frame statistics each tick's trace record carries.
+    fn frame_interval(&mut self, info: &FrameInfo) -> (Option<f64>, serde_json::Value) {
+        let timing = &mut self.timing;
+        let interval_s = timing
+            .last_display_time_s
+            .map(|last| info.predicted_display_time_s - last)
+            .filter(|dt| *dt > 0.0);
+        if interval_s.is_some_and(|dt| dt > LATE_FRAME_PERIODS * info.display_period_s) {
+            timing.late_frames += 1;
+        }
+        timing.last_display_time_s = Some(info.predicted_display_time_s);
+        let stats = serde_json::json!({
+            "frame": info.frame_index,
+            "session": info.session_index,
+            "frame_interval_s": interval_s,
+            "late_frames": timing.late_frames,
+        });
+        (interval_s, stats)
+    }
+
+    /// Poses each quad from its shown frame's capture angles (the newest
+    /// reading before the first frame); keeps them for the projection path.
+    fn place_quads(
+        &mut self,
+        shown: &Stereo<Option<ShownFrame>>,
+    ) -> (Vec<LayerRecord>, [PlacedQuad; 2]) {
+        let measured = self
+            .control
+            .poser
+            .history()
+            .newest()
+            .map_or(JointAngles::default(), |(_, a)| a);
+        let mut records = Vec::with_capacity(2);
+        self.quads.clear();
+        let poses = Eye::BOTH.map(|eye| {
+            let angles = shown[eye].as_ref().map_or(measured, |s| s.pose);
+            let (pose, matrix) = layer_pose(&self.rig, eye, &angles);
+            let size = self.rig.quad_size_m(eye);
+            records.push(LayerRecord {
+                eye,
+                pose_deg: angles,
+                capture_t_s: shown[eye].as_ref().map(|s| s.capture_t_s),
+                headset_from_layer: rows_of(&matrix),
+                size_m: size.to_array(),
+            });
+            self.quads.push((eye, matrix, size));
+            (eye, pose, size.to_array())
+        });
+        (records, poses)
+    }
+
+    /// Adds the HUD's layers (projection path).
+    fn push_hud(
+        hud: &mut HudLayers,
+        compositor: &Compositor,
+        control: &ControlLoop<R>,
+        view: HudView<'_>,
+        layers: &mut Vec<compositor::QuadLayer>,
+    ) -> Result<(), XrError> {
+        let now_s = view.now_s;
+        let measured = control
+            .poser
+            .history()
+            .newest()
+            .map_or(JointAngles::default(), |(_, a)| a);
+        let input = HudInput {
+            measured,
+            out: view.last_out,
+            release_remaining_s: Stereo::from_fn(|e| {
+                control.controller.deadzone(e).release_remaining_s(now_s)
+            }),
+        };
+        let shown = control.poser.frame(Eye::Left).map(|f| f.capture_t_s);
+        let link = control.robot.link_status();
+        hud.push_layers(
+            compositor,
+            compositor::Space::View,
+            &input,
+            now_s,
+            |states| {
+                HudLines::new(states, &input)
+                    .frame_age(shown.map(|c| now_s - c), None)
+                    .link(&link)
+                    .remote_controller(view.gaze_link_up)
+                    .into_lines()
+            },
+            layers,
+        )
+        .map_err(|e| XrError::app("HUD", e))
+    }
+}
+
+/// A quad as OpenXR takes it: its eye, pose and size (metres).
+type PlacedQuad = (Eye, Pose, [f64; 2]);
+
+/// What the HUD shows beside the control loop's state.
+struct HudView<'a> {
+    now_s: f64,
+    last_out: Option<&'a TickOutput>,
+    /// With the controller elsewhere: whether the gaze link is up.
+    gaze_link_up: Option<bool>,
+}
+
+/// The camera quads as compositor layers (projection path).
+fn camera_layers(
+    quads: &[(Eye, DAffine3, DVec2)],
+    textures: Stereo<TextureId>,
+) -> Vec<compositor::QuadLayer> {
+    quads
+        .iter()
+        .map(|&(eye, headset_from_layer, size_m)| compositor::QuadLayer {
+            name: format!("camera-{}", eye.name()),
+            space: compositor::Space::View,
+            headset_from_layer,
+            size_m,
+            eye_visibility: compositor::EyeVisibility::only(eye),
+            texture: textures[eye],
+        })
+        .collect()
+}
+
+/// The runtime's located views as the compositor takes them.
+fn compositor_views(located: &[xr::ViewInfo; 2]) -> Stereo<compositor::View> {
+    Stereo::from_fn(|eye| {
+        let v = &located[xr::eye_index(eye)];
+        compositor::View {
+            eye,
+            headset_from_view: DAffine3::from_rotation_translation(
+                v.headset_from_view.rotation,
+                v.headset_from_view.translation_m,
+            ),
+            fov: compositor::Fov {
+                left_rad: v.fov_rad[0],
+                right_rad: v.fov_rad[1],
+                up_rad: v.fov_rad[2],
+                down_rad: v.fov_rad[3],
+            },
+            width_px: v.width_px,
+            height_px: v.height_px,
+        }
+    })
 }
 
 impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
@@ -323,72 +498,17 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
     }
 
     fn frame(&mut self, info: &FrameInfo) -> Result<[QuadLayer<'_>; 2], XrError> {
-        if !self.started {
-            self.clock = Instant::now();
-            self.control.robot.use_clock(self.clock);
-            self.started = true;
-        }
+        self.start_clock();
         let use_openxr = info.gaze_available;
-        if !self.gaze_note_logged {
-            let note = match (use_openxr, self.fallback.is_some()) {
-                (true, true) => format!(
-                    "gaze from the OpenXR eye tracker (the {} fallback is not needed)",
-                    self.fallback_name
-                ),
-                (true, false) => "gaze from the OpenXR eye tracker".to_owned(),
-                (false, true) => format!("gaze from the fallback source: {}", self.fallback_name),
-                (false, false) => {
-                    "no gaze source (no eye tracker, no --gaze fallback): the eyes stay still"
-                        .to_owned()
-                }
-            };
-            self.log(&note);
-            self.gaze_note_logged = true;
-        }
-        self.openxr_gaze.ray = info.gaze.map(|g| Ray::new(g.origin_m, g.direction));
-
-        let interval_s = self
-            .last_display_time_s
-            .map(|last| info.predicted_display_time_s - last)
-            .filter(|dt| *dt > 0.0);
-        if interval_s.is_some_and(|dt| dt > LATE_FRAME_PERIODS * info.display_period_s) {
-            self.late_frames += 1;
-        }
-        self.last_display_time_s = Some(info.predicted_display_time_s);
-        let stats = serde_json::json!({
-            "frame": info.frame_index,
-            "session": info.session_index,
-            "frame_interval_s": interval_s,
-            "late_frames": self.late_frames,
-        });
+        self.log_gaze_note(use_openxr);
+        self.gaze.openxr.ray = info.gaze.map(|g| Ray::new(g.origin_m, g.direction));
+        let (interval_s, stats) = self.frame_interval(info);
         let ticks = self.run_ticks(use_openxr, &stats)?;
 
         let t_s = self.now_s();
         let shown = self.control.poser.shown();
-        let measured = self
-            .control
-            .poser
-            .history()
-            .newest()
-            .map_or(JointAngles::default(), |(_, a)| a);
-        let mut records = Vec::with_capacity(2);
-        let mut poses = Vec::with_capacity(2);
-        self.quads.clear();
-        for eye in Eye::BOTH {
-            let angles = shown[eye].as_ref().map_or(measured, |s| s.pose);
-            let (pose, matrix) = layer_pose(&self.rig, eye, &angles);
-            let size = self.rig.quad_size_m(eye);
-            records.push(LayerRecord {
-                eye,
-                pose_deg: angles,
-                capture_t_s: shown[eye].as_ref().map(|s| s.capture_t_s),
-                headset_from_layer: row_major(&matrix),
-                size_m: size.to_array(),
-            });
-            poses.push((eye, pose, size.to_array()));
-            self.quads.push((eye, matrix, size));
-        }
-        self.pending = Some(FrameRecord {
+        let (records, poses) = self.place_quads(&shown);
+        self.outputs.pending = Some(FrameRecord {
             frame: info.frame_index,
             session: info.session_index,
             t_s,
@@ -397,11 +517,11 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
             gaze_source: if use_openxr {
                 "openxr"
             } else {
-                self.fallback_name
+                self.gaze.fallback_name
             },
             layers: records,
             frame_interval_s: interval_s,
-            late_frames: self.late_frames,
+            late_frames: self.timing.late_frames,
             camera_age_s: shown.map(|_, s| s.as_ref().map(|s| t_s - s.capture_t_s)),
             ticks,
         });
@@ -442,12 +562,13 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         }
         self.video = Some(Video {
             compositor,
-            cameras,
-            in_swapchain: Stereo::new(None, None),
+            images: EyeImages::new(cameras),
         });
         Ok(())
     }
 
+    /// Draws both views: the camera quads (their images made in `frame`)
+    /// and the HUD.
     fn render_projection(
         &mut self,
         info: &FrameInfo,
@@ -459,93 +580,15 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         let Some(video) = &mut self.video else {
             return Err(XrError::app_msg("the cameras are not ready"));
         };
-        let textures = video.cameras.textures();
-        // A robot that sends pixels: they go into the layer textures here.
-        for eye in Eye::BOTH {
-            if let Some(img) = self
-                .control
-                .poser
-                .frame(eye)
-                .and_then(|f| f.image.as_deref())
-            {
-                video
-                    .compositor
-                    .update_texture(textures[eye], img.as_raw())
-                    .map_err(|e| XrError::app("camera image", e))?;
-            }
-        }
-        let views = Stereo::from_fn(|eye| {
-            let v = &located[xr::eye_index(eye)];
-            compositor::View {
-                eye,
-                headset_from_view: DAffine3::from_rotation_translation(
-                    v.headset_from_view.rotation,
-                    v.headset_from_view.translation_m,
-                ),
-                fov: compositor::Fov {
-                    left_rad: v.fov_rad[0],
-                    right_rad: v.fov_rad[1],
-                    up_rad: v.fov_rad[2],
-                    down_rad: v.fov_rad[3],
-                },
-                width_px: v.width_px,
-                height_px: v.height_px,
-            }
-        });
-        let mut layers: Vec<compositor::QuadLayer> = self
-            .quads
-            .iter()
-            .map(|&(eye, headset_from_layer, size_m)| compositor::QuadLayer {
-                name: format!("camera-{}", eye.name()),
-                space: compositor::Space::View,
-                headset_from_layer,
-                size_m,
-                eye_visibility: compositor::EyeVisibility::only(eye),
-                texture: textures[eye],
-            })
-            .collect();
+        let views = compositor_views(located);
+        let mut layers = camera_layers(&self.quads, video.images.textures());
         if let Some(hud) = &mut self.hud {
-            let now_s = self.clock.elapsed().as_secs_f64();
-            let control = &self.control;
-            let measured = control
-                .poser
-                .history()
-                .newest()
-                .map_or(JointAngles::default(), |(_, a)| a);
-            let input = HudInput {
-                measured,
-                out: self.last_out.as_ref(),
-                release_remaining_s: Stereo::from_fn(|e| {
-                    control.controller.deadzone(e).release_remaining_s(now_s)
-                }),
+            let view = HudView {
+                now_s: self.timing.clock.elapsed().as_secs_f64(),
+                last_out: self.last_out.as_ref(),
+                gaze_link_up: self.gaze.sender.as_ref().map(|g| g.is_connected()),
             };
-            let shown = self.control.poser.frame(Eye::Left).map(|f| f.capture_t_s);
-            let link = self.control.robot.link_status();
-            let remote = self.gaze_sender.as_ref().map(|g| g.is_connected());
-            hud.push_layers(
-                &video.compositor,
-                compositor::Space::View,
-                &input,
-                now_s,
-                |states| {
-                    let white = [235, 235, 235];
-                    let mut lines = gazexr_render::hud::common_lines(states, &input);
-                    lines.push((
-                        shown.map_or("no camera frame yet".into(), |c| {
-                            format!("frame age {:4.0} ms", 1000.0 * (now_s - c))
-                        }),
-                        white,
-                    ));
-                    lines.push((link.chars().take(56).collect(), white));
-                    if let Some(up) = remote {
-                        let state = if up { "up" } else { "down" };
-                        lines.push((format!("controller remote, gaze link {state}"), white));
-                    }
-                    lines
-                },
-                &mut layers,
-            )
-            .map_err(|e| XrError::app("HUD", e))?;
+            Self::push_hud(hud, &video.compositor, &self.control, view, &mut layers)?;
         }
         video
             .compositor
@@ -562,7 +605,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
     }
 
     fn submitted(&mut self, _info: &FrameInfo, _layers_submitted: usize) {
-        if let Some(record) = self.pending.take() {
+        if let Some(record) = self.outputs.pending.take() {
             if record.frame % STATS_EVERY_FRAMES == 0 {
                 let age =
                     |a: Option<f64>| a.map_or("-".to_owned(), |a| format!("{:.0} ms", a * 1e3));
@@ -578,14 +621,16 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
                 ));
             }
             let line = serde_json::to_string(&record).unwrap_or_default();
-            if let Some(frame_log) = &mut self.frame_log {
+            if let Some(frame_log) = &mut self.outputs.frame_log {
                 frame_log.write_line(&line);
             }
         }
     }
 
     fn captured(&mut self, eye: Eye, image: image::RgbaImage) {
-        let Some(dir) = &self.save_quads else { return };
+        let Some(dir) = &self.outputs.save_quads else {
+            return;
+        };
         let what = if self.projection { "view" } else { "quad" };
         let path = dir.join(format!("{what}-{}.png", eye.name()));
         match image.save(&path) {
@@ -604,8 +649,8 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
     }
 
     fn paused(&mut self) {
-        self.pending = None;
-        if let Some(sender) = self.gaze_sender.as_mut() {
+        self.outputs.pending = None;
+        if let Some(sender) = self.gaze.sender.as_mut() {
             // No gaze: the remote controller holds the eyes.
             sender.send(&Stereo::new(None, None), unix_now_s());
         }
@@ -615,7 +660,11 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
             .control
             .robot
             .send_velocities(now, JointVelocities::ZERO);
-        for sink in [&mut self.trace, &mut self.frame_log].into_iter().flatten() {
+        let outputs = &mut self.outputs;
+        for sink in [&mut outputs.trace, &mut outputs.frame_log]
+            .into_iter()
+            .flatten()
+        {
             sink.flush();
         }
     }
@@ -647,11 +696,16 @@ pub fn run_headset<R: Robot>(
     gaze_sender: Option<GazeSender>,
     stop: &xr::StopFlag,
 ) -> Result<xr::RunSummary, XrError> {
-    let mut app = HeadsetLoop::new(config, robot, opts.fallback, trace, frame_log);
-    app.gaze_sender = gaze_sender;
-    app.hud_enabled = opts.hud;
-    app.projection = opts.layers == xr::LayerKind::Projection;
-    app.save_quads = opts.save_quads.as_ref().map(|(_, dir)| dir.clone());
+    let loop_options = HeadsetLoopOptions {
+        fallback: opts.fallback,
+        trace,
+        frame_log,
+        gaze_sender,
+        hud: opts.hud,
+        projection: opts.layers == xr::LayerKind::Projection,
+        save_quads: opts.save_quads.as_ref().map(|(_, dir)| dir.clone()),
+    };
+    let mut app = HeadsetLoop::new(config, robot, loop_options);
     let run_opts = xr::RunOptions {
         exit_after_frames: opts.exit_after_frames,
         layers: opts.layers,
@@ -677,10 +731,10 @@ mod tests {
     use glam::{DMat3, DVec3};
 
     #[test]
-    fn row_major_puts_the_translation_in_the_last_column() {
+    fn frame_log_rows_put_the_translation_in_the_last_column() {
         let m =
             DAffine3::from_mat3_translation(DMat3::from_rotation_y(0.3), DVec3::new(1.0, 2.0, 3.0));
-        let rows = row_major(&m);
+        let rows = rows_of(&m);
         assert_eq!(
             [rows[0][3], rows[1][3], rows[2][3], rows[3][3]],
             [1.0, 2.0, 3.0, 1.0]

@@ -16,11 +16,12 @@ use std::time::Instant;
 use crate::config::Config;
 use crate::control::realtime::Ticker;
 use crate::control::ControlLoop;
+use crate::frontends::viewer::RateMeter;
 use crate::gaze::link::{unix_now_s, GazeSender};
 use crate::gaze::{GazeSource, ShownFrame};
 use crate::robot::Robot;
 use crate::trace::{TraceSink, TraceWriteError};
-use gazexr_core::{GazeSample, JointAngles, Ray, Stereo, TickOutput};
+use gazexr_core::{GazeSample, JointAngles, JointVelocities, Ray, Stereo, TickOutput};
 
 /// What the display thread asks of the control thread.
 #[derive(Debug, Clone, Default)]
@@ -92,6 +93,9 @@ pub struct RobotEnd {
     pub gaze_sender: Option<GazeSender>,
 }
 
+/// How much each new tick period moves the control rate's mean.
+const CONTROL_RATE_WEIGHT: f64 = 0.05;
+
 /// Runs the loop until `input.quit`; then stops the robot and closes the
 /// trace. `start` is the clock's zero (shared with the display thread).
 pub fn run(
@@ -101,40 +105,77 @@ pub fn run(
     trace: Option<PathBuf>,
     end: RobotEnd,
 ) {
-    let RobotEnd {
-        robot,
-        mut gaze_sender,
-    } = end;
-    let mut lp = ControlLoop::new(&config, robot);
-    lp.robot.use_clock(start);
-    let mut recorder: Option<TraceSink> = None;
-    let mut error = None;
-    if let Some(path) = trace {
-        match TraceSink::create(&path) {
-            Ok(r) => recorder = Some(r),
-            Err(e) => error = Some(with_cause(&e)),
-        }
-    }
-    let mut gaze = MouseGaze(None);
-    let mut last_tick_s: Option<f64> = None;
-    let mut rate_hz = 0.0;
-    let mut mean_dt_s = 0.0;
+    let mut thread = ControlThread::new(&config, start, trace, end);
     let mut ticker = Ticker::new(start, config.control.period_s);
     loop {
         let t_s = ticker.now_s();
-        let input = {
-            let mut s = lock(&shared);
-            let input = s.input.clone();
-            s.input.recentre = false;
-            s.input.toggle_trace = false;
-            input
-        };
+        let input = take_input(&shared);
         if input.quit {
-            if let Err(e) = lp.robot.stop(t_s) {
+            if let Err(e) = thread.lp.robot.stop(t_s) {
                 log::warn!("stopping the robot: {e}");
             }
             break;
         }
+        let out = thread.step(t_s, &input);
+        thread.publish(&shared, t_s, out);
+        ticker.wait();
+    }
+    if let Some(Err(e)) = thread.recorder.map(TraceSink::finish) {
+        lock(&shared).status.error = Some(with_cause(&e));
+    }
+}
+
+/// The display thread's input, its one-shot requests cleared.
+fn take_input(shared: &Mutex<Shared>) -> Input {
+    let mut s = lock(shared);
+    let input = s.input.clone();
+    s.input.recentre = false;
+    s.input.toggle_trace = false;
+    input
+}
+
+/// What the control thread owns.
+struct ControlThread {
+    lp: ControlLoop<Box<dyn Robot>>,
+    gaze_sender: Option<GazeSender>,
+    recorder: Option<TraceSink>,
+    /// The newest error, for the status line.
+    error: Option<String>,
+    gaze: MouseGaze,
+    tick_rate: RateMeter,
+}
+
+impl ControlThread {
+    /// The loop on `end`'s robot, recording into `trace` from the start.
+    fn new(config: &Config, start: Instant, trace: Option<PathBuf>, end: RobotEnd) -> Self {
+        let RobotEnd { robot, gaze_sender } = end;
+        let mut lp = ControlLoop::new(config, robot);
+        lp.robot.use_clock(start);
+        let mut thread = Self {
+            lp,
+            gaze_sender,
+            recorder: None,
+            error: None,
+            gaze: MouseGaze(None),
+            tick_rate: RateMeter::new(CONTROL_RATE_WEIGHT),
+        };
+        if let Some(path) = trace {
+            thread.start_recording(&path);
+        }
+        thread
+    }
+
+    fn start_recording(&mut self, path: &std::path::Path) {
+        match TraceSink::create(path) {
+            Ok(r) => self.recorder = Some(r),
+            Err(e) => self.error = Some(with_cause(&e)),
+        }
+    }
+
+    /// One tick at `t_s` as `input` asks: re-centre, start or stop the
+    /// trace, then the control tick (or, paused, a stop). The tick's output.
+    fn step(&mut self, t_s: f64, input: &Input) -> Option<TickOutput> {
+        let lp = &mut self.lp;
         if input.recentre {
             if lp.robot.recentre() {
                 lp.controller.reset();
@@ -143,95 +184,88 @@ pub fn run(
             }
         }
         if input.toggle_trace {
-            match recorder.take() {
+            match self.recorder.take() {
                 Some(r) => {
                     if let Err(e) = r.finish() {
-                        error = Some(with_cause(&e));
+                        self.error = Some(with_cause(&e));
                     }
                 }
-                None => match TraceSink::create(&new_trace_path()) {
-                    Ok(r) => recorder = Some(r),
-                    Err(e) => error = Some(with_cause(&e)),
-                },
+                None => self.start_recording(&new_trace_path()),
             }
         }
-        gaze.0 = input.gaze;
-        let mut out = None;
+        self.gaze.0 = input.gaze;
         let result = if input.paused {
-            if let Some(sender) = gaze_sender.as_mut() {
-                // No gaze: the remote controller holds the eyes.
-                sender.send(&Stereo::new(None, None), unix_now_s());
-            }
-            lp.receive(t_s).and_then(|_| {
-                lp.robot
-                    .send_velocities(t_s, gazexr_core::JointVelocities::ZERO)
-            })
+            self.hold(t_s).map(|()| None)
         } else {
-            lp.tick(t_s, &mut gaze).map(|(record, tick)| {
-                out = Some(tick);
-                if let Some(sender) = gaze_sender.as_mut() {
-                    sender.send(&record.gaze_sample(), unix_now_s());
-                }
-                if let Some(r) = recorder.as_mut() {
-                    r.write(&record);
-                    if r.failed() {
-                        if let Some(Err(e)) = recorder.take().map(TraceSink::finish) {
-                            error = Some(with_cause(&e));
-                        }
-                    }
-                }
-            })
+            self.tick(t_s).map(Some)
         };
-        if let Err(e) = result {
-            error = Some(e.to_string());
-        }
-        if let Some(prev) = last_tick_s {
-            let dt = t_s - prev;
-            // Smooth the period, not its inverse (which jitter biases up).
-            if dt > 0.0 {
-                mean_dt_s = if mean_dt_s == 0.0 {
-                    dt
-                } else {
-                    0.95 * mean_dt_s + 0.05 * dt
-                };
-                rate_hz = 1.0 / mean_dt_s;
-            }
-        }
-        last_tick_s = Some(t_s);
-        {
-            let shown = lp.poser.shown();
-            let mut s = lock(&shared);
-            let st = &mut s.status;
-            st.t_s = t_s;
-            st.shown = shown;
-            if let Some((_, angles)) = lp.poser.history().newest() {
-                st.measured = angles;
-            }
-            if out.is_some() {
-                st.out = out;
-            }
-            st.release_remaining_s =
-                Stereo::from_fn(|e| lp.controller.deadzone(e).release_remaining_s(t_s));
-            st.control_hz = rate_hz;
-            st.recording = recorder.as_ref().map(|r| PathBuf::from(r.name()));
-            st.ticks += 1;
-            st.images = Stereo::from_fn(|eye| lp.poser.frame(eye).and_then(|f| f.image.clone()));
-            st.link = match &gaze_sender {
-                None => lp.robot.link_status(),
-                Some(g) => format!(
-                    "{}; controller remote, gaze link {}",
-                    lp.robot.link_status(),
-                    if g.is_connected() { "up" } else { "down" }
-                ),
-            };
-            if error.is_some() {
-                st.error = error.clone();
-            }
-        }
-        ticker.wait();
+        self.tick_rate.tick(t_s);
+        result.unwrap_or_else(|e| {
+            self.error = Some(e.to_string());
+            None
+        })
     }
-    if let Some(Err(e)) = recorder.map(TraceSink::finish) {
-        lock(&shared).status.error = Some(with_cause(&e));
+
+    /// Paused: no gaze to a remote controller, the eyes still.
+    fn hold(&mut self, t_s: f64) -> Result<(), crate::robot::RobotError> {
+        if let Some(sender) = self.gaze_sender.as_mut() {
+            // No gaze: the remote controller holds the eyes.
+            sender.send(&Stereo::new(None, None), unix_now_s());
+        }
+        let lp = &mut self.lp;
+        lp.receive(t_s)
+            .and_then(|_| lp.robot.send_velocities(t_s, JointVelocities::ZERO))
+    }
+
+    /// A control tick on the mouse gaze; its gaze sent on, its record traced.
+    fn tick(&mut self, t_s: f64) -> Result<TickOutput, crate::robot::RobotError> {
+        let (record, out) = self.lp.tick(t_s, &mut self.gaze)?;
+        if let Some(sender) = self.gaze_sender.as_mut() {
+            sender.send(&record.gaze_sample(), unix_now_s());
+        }
+        if let Some(r) = self.recorder.as_mut() {
+            r.write(&record);
+            if r.failed() {
+                if let Some(Err(e)) = self.recorder.take().map(TraceSink::finish) {
+                    self.error = Some(with_cause(&e));
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// Leaves what the tick did in `shared` for the HUD.
+    fn publish(&mut self, shared: &Mutex<Shared>, t_s: f64, out: Option<TickOutput>) {
+        let shown = self.lp.poser.shown();
+        let lp = &self.lp;
+        let link = match &self.gaze_sender {
+            None => lp.robot.link_status(),
+            Some(g) => format!(
+                "{}; controller remote, gaze link {}",
+                lp.robot.link_status(),
+                if g.is_connected() { "up" } else { "down" }
+            ),
+        };
+        let mut s = lock(shared);
+        let st = &mut s.status;
+        st.t_s = t_s;
+        st.shown = shown;
+        if let Some((_, angles)) = lp.poser.history().newest() {
+            st.measured = angles;
+        }
+        if out.is_some() {
+            st.out = out;
+        }
+        st.release_remaining_s =
+            Stereo::from_fn(|e| lp.controller.deadzone(e).release_remaining_s(t_s));
+        st.control_hz = self.tick_rate.hz();
+        st.recording = self.recorder.as_ref().map(|r| PathBuf::from(r.name()));
+        st.ticks += 1;
+        st.images = Stereo::from_fn(|eye| lp.poser.frame(eye).and_then(|f| f.image.clone()));
+        st.link = link;
+        if self.error.is_some() {
+            st.error = self.error.clone();
+        }
     }
 }
 

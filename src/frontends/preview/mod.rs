@@ -24,11 +24,13 @@ use winit::keyboard::{Key, NamedKey};
 use winit::window::{Window, WindowId};
 
 use crate::config::Config;
+use crate::frontends::viewer::{EyeFrame, EyeImageError, EyeImages, HudLines, RateMeter};
 use gazexr_core::{Eye, Stereo, StereoRig};
 use gazexr_render::compositor::{
-    camera_quads, headset_views, Compositor, Frame, QuadLayer, Space, View,
+    camera_quads, headset_views, Compositor, CompositorError, Frame, QuadLayer, Space, TargetError,
+    View,
 };
-use gazexr_render::gpu::Gpu;
+use gazexr_render::gpu::{Gpu, GpuError};
 use gazexr_render::sim_cameras::{build_panorama, SimCameras};
 
 pub use control::RobotEnd;
@@ -62,21 +64,85 @@ pub struct PreviewOptions {
 
 #[derive(Debug, thiserror::Error)]
 pub enum PreviewError {
+    /// Its cause is in the message (in brackets), so it is not also a
+    /// `source()`: the message would say it twice.
     #[error(
         "no display to open a window on ({0}); without a display use `gazexr sim` \
          (closed loop, trace, plot, --frames) or `gazexr snapshot` (eye views as PNG)"
     )]
-    NoDisplay(String),
+    NoDisplay(WindowError),
+    #[error(transparent)]
+    OpenGpu(#[from] OpenGpuError),
+    #[error(transparent)]
+    Compositor(#[from] CompositorError),
+    #[error(transparent)]
+    Target(#[from] TargetError),
+    #[error(transparent)]
+    EyeImage(#[from] EyeImageError),
+    #[error("{}: nothing shown yet to take", .0.display())]
+    NothingShown(PathBuf),
+    #[error("cannot create folder {}", .path.display())]
+    CreateFolder {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot write {}", .path.display())]
+    WriteScreenshot {
+        path: PathBuf,
+        #[source]
+        source: image::ImageError,
+    },
+    #[error("the control thread was started twice")]
+    StartedTwice,
+    #[error("cannot start the control thread")]
+    StartControl(#[source] std::io::Error),
+    #[error(transparent)]
+    EventLoop(winit::error::EventLoopError),
+    /// The control thread's last error, as its status line said it.
     #[error("{0}")]
-    Gpu(String),
-    #[error("{0}")]
-    Run(String),
+    Control(String),
+}
+
+/// Why no window could be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum WindowError {
+    #[error(transparent)]
+    EventLoop(#[from] winit::error::EventLoopError),
+    #[error(transparent)]
+    Window(#[from] winit::error::OsError),
+}
+
+/// Why no GPU could draw into the window (the last backend tried).
+#[derive(Debug, thiserror::Error)]
+pub enum OpenGpuError {
+    #[error("cannot create a window surface ({backends:?})")]
+    Surface {
+        backends: wgpu::Backends,
+        #[source]
+        source: wgpu::CreateSurfaceError,
+    },
+    #[error(transparent)]
+    Gpu(#[from] GpuError),
+    #[error("no backend tried")]
+    NoBackend,
+}
+
+/// An error and its causes on one line, as the command line prints them.
+fn with_causes(error: &dyn std::error::Error) -> String {
+    let mut line = error.to_string();
+    let mut cause = error.source();
+    while let Some(e) = cause {
+        line.push_str(&format!(": {e}"));
+        cause = e.source();
+    }
+    line
 }
 
 /// Opens the window and runs until it is closed, Esc, or `exit_after_s`,
 /// driving `end`'s robot.
 pub fn run(config: &Config, options: PreviewOptions, end: RobotEnd) -> Result<(), PreviewError> {
-    let event_loop = EventLoop::new().map_err(|e| PreviewError::NoDisplay(e.to_string()))?;
+    let event_loop = EventLoop::new().map_err(|e| PreviewError::NoDisplay(e.into()))?;
     let mut app = App {
         config: config.clone(),
         options,
@@ -93,10 +159,10 @@ pub fn run(config: &Config, options: PreviewOptions, end: RobotEnd) -> Result<()
     if let Some(e) = app.error.take() {
         return Err(e);
     }
-    result.map_err(|e| PreviewError::Run(e.to_string()))?;
+    result.map_err(PreviewError::EventLoop)?;
     let error = lock(&app.shared).status.error.clone();
     match error {
-        Some(e) => Err(PreviewError::Run(e)),
+        Some(e) => Err(PreviewError::Control(e)),
         None => Ok(()),
     }
 }
@@ -114,33 +180,45 @@ struct App {
     display: winit::event_loop::OwnedDisplayHandle,
 }
 
-/// Everything the display thread owns once the window is open.
-struct Running {
-    window: Arc<Window>,
-    gpu: Gpu,
-    target: WindowTarget,
-    compositor: Compositor,
-    cameras: SimCameras,
-    views: Stereo<View>,
-    rig: StereoRig,
-    space: Space,
-    hud: HudLayers,
-    layers: Vec<QuadLayer>,
+/// What the operator set with the mouse and keys.
+struct Operator {
     mode: LayoutMode,
     cursor: Option<DVec2>,
     buttons_down: u32,
     fixation_m: f64,
     show_hud: bool,
     paused: bool,
-    rendered_capture_s: Stereo<Option<f64>>,
-    frames: u64,
-    last_frame: Option<Instant>,
-    display_hz: f64,
-    mean_frame_s: f64,
-    screenshots: u32,
-    /// A screenshot asked for (P), taken after the next frame.
-    pending_screenshot: Option<PathBuf>,
 }
+
+/// Screenshots asked for with P.
+#[derive(Default)]
+struct Screenshots {
+    taken: u32,
+    /// A screenshot asked for, taken after the next frame.
+    pending: Option<PathBuf>,
+}
+
+/// Everything the display thread owns once the window is open.
+struct Running {
+    window: Arc<Window>,
+    gpu: Gpu,
+    target: WindowTarget,
+    compositor: Compositor,
+    images: EyeImages,
+    views: Stereo<View>,
+    rig: StereoRig,
+    space: Space,
+    hud: HudLayers,
+    layers: Vec<QuadLayer>,
+    operator: Operator,
+    frames: u64,
+    /// Frames per second, smoothed over about the last ten frames.
+    display_rate: RateMeter,
+    shots: Screenshots,
+}
+
+/// How much each new frame period moves the display rate's mean.
+const DISPLAY_RATE_WEIGHT: f64 = 0.1;
 
 impl Drop for App {
     // Also on a panic of the display thread: the control thread stops the robot.
@@ -164,6 +242,8 @@ impl App {
         event_loop.exit();
     }
 
+    /// The window (sized to the headset's views, at most 1600 × 900), its
+    /// GPU, and what draws into it.
     fn open(&mut self, event_loop: &ActiveEventLoop) -> Result<Running, PreviewError> {
         let h = &self.config.headset;
         let scale = (1600.0 / (2.0 * h.width_px as f64))
@@ -178,7 +258,7 @@ impl App {
         let window = Arc::new(
             event_loop
                 .create_window(attrs)
-                .map_err(|e| PreviewError::NoDisplay(e.to_string()))?,
+                .map_err(|e| PreviewError::NoDisplay(e.into()))?,
         );
         let (gpu, surface) = open_gpu(&window, &self.display)?;
         if gpu.is_software() {
@@ -189,22 +269,90 @@ impl App {
         } else {
             eprintln!("preview: GPU {}", gpu.describe());
         }
+        Running::new(window, gpu, surface, &self.config)
+    }
+
+    fn start_control(&mut self) -> Result<(), PreviewError> {
+        let (config, shared, start, trace) = (
+            self.config.clone(),
+            self.shared.clone(),
+            self.start,
+            self.options.trace.clone(),
+        );
+        let end = self.robot_end.take().ok_or(PreviewError::StartedTwice)?;
+        let handle = std::thread::Builder::new()
+            .name("control".into())
+            .spawn(move || control::run(config, shared, start, trace, end))
+            .map_err(PreviewError::StartControl)?;
+        self.control = Some(handle);
+        Ok(())
+    }
+
+    /// Hands the cursor's gaze (or none) to the control thread.
+    fn update_gaze(&mut self) {
+        let Some(run) = &self.state else { return };
+        let op = &run.operator;
+        let gaze = match (op.cursor, op.buttons_down) {
+            (Some(c), 0) => gaze_from_cursor(c, &run.target_eyes(), &run.views, op.fixation_m),
+            _ => None,
+        };
+        let mut s = lock(&self.shared);
+        s.input.gaze = gaze;
+        s.input.paused = op.paused;
+    }
+}
+
+/// Tries the native APIs first, then GL, as `Gpu::new_async` does, with a
+/// surface on `window` that the adapter must be able to present to.
+fn open_gpu(
+    window: &Arc<Window>,
+    display: &winit::event_loop::OwnedDisplayHandle,
+) -> Result<(Gpu, wgpu::Surface<'static>), OpenGpuError> {
+    use wgpu::Backends;
+    let tiers = match Backends::from_env() {
+        Some(chosen) => vec![chosen],
+        None => vec![Backends::PRIMARY, Backends::all() - Backends::PRIMARY],
+    };
+    let mut last = OpenGpuError::NoBackend;
+    for backends in tiers {
+        let mut desc =
+            wgpu::InstanceDescriptor::new_with_display_handle(Box::new(display.clone())).with_env();
+        desc.backends = backends;
+        let instance = wgpu::Instance::new(desc);
+        let surface = match instance.create_surface(window.clone()) {
+            Ok(s) => s,
+            Err(source) => {
+                last = OpenGpuError::Surface { backends, source };
+                continue;
+            }
+        };
+        match pollster::block_on(Gpu::with_instance(instance, backends, Some(&surface))) {
+            Ok(gpu) => return Ok((gpu, surface)),
+            Err(e) => last = e.into(),
+        }
+    }
+    Err(last)
+}
+
+impl Running {
+    /// What draws into the window: its surface, the compositor, the
+    /// simulated cameras and the HUD; side by side, the HUD on.
+    fn new(
+        window: Arc<Window>,
+        gpu: Gpu,
+        surface: wgpu::Surface<'static>,
+        config: &Config,
+    ) -> Result<Self, PreviewError> {
         let size = window.inner_size();
-        let gerr = |e: &dyn std::fmt::Display| PreviewError::Gpu(e.to_string());
-        let mut target =
-            WindowTarget::new(&gpu, surface, size.width, size.height).map_err(|e| gerr(&e))?;
+        let mut target = WindowTarget::new(&gpu, surface, size.width, size.height)?;
         let mut compositor = Compositor::new(&gpu);
-        let rig = self.config.rig();
-        let cameras = SimCameras::new(
-            &mut compositor,
-            rig.cameras,
-            &build_panorama(PANORAMA_WIDTH_PX),
-        )
-        .map_err(|e| gerr(&e))?;
-        let views = headset_views(&self.config.headset.optics());
-        let hud = HudLayers::new(&mut compositor, rig, &self.config.control_params().deadzone)
-            .map_err(|e| gerr(&e))?;
+        let rig = config.rig();
+        let panorama = build_panorama(PANORAMA_WIDTH_PX);
+        let cameras = SimCameras::new(&mut compositor, rig.cameras, &panorama)?;
+        let views = headset_views(&config.headset.optics());
+        let hud = HudLayers::new(&mut compositor, rig, &config.control_params().deadzone)?;
         let mode = LayoutMode::SideBySide;
+        let h = &config.headset;
         target.set_eyes(eye_viewports(
             size.width,
             size.height,
@@ -217,97 +365,30 @@ impl App {
             gpu,
             target,
             compositor,
-            cameras,
+            images: EyeImages::new(cameras),
             views,
             rig,
-            space: self.config.display.space.into(),
+            space: config.display.space.into(),
             hud,
             layers: Vec::new(),
-            mode,
-            cursor: None,
-            buttons_down: 0,
-            fixation_m: self.config.display.quad_depth_m.abs(),
-            show_hud: true,
-            paused: false,
-            rendered_capture_s: Stereo::new(None, None),
+            operator: Operator {
+                mode,
+                cursor: None,
+                buttons_down: 0,
+                fixation_m: config.display.quad_depth_m.abs(),
+                show_hud: true,
+                paused: false,
+            },
             frames: 0,
-            last_frame: None,
-            display_hz: 0.0,
-            mean_frame_s: 0.0,
-            screenshots: 0,
-            pending_screenshot: None,
+            display_rate: RateMeter::new(DISPLAY_RATE_WEIGHT),
+            shots: Screenshots::default(),
         })
     }
 
-    fn start_control(&mut self) -> Result<(), PreviewError> {
-        let (config, shared, start, trace) = (
-            self.config.clone(),
-            self.shared.clone(),
-            self.start,
-            self.options.trace.clone(),
-        );
-        let end = self
-            .robot_end
-            .take()
-            .ok_or_else(|| PreviewError::Run("the control thread was started twice".into()))?;
-        let handle = std::thread::Builder::new()
-            .name("control".into())
-            .spawn(move || control::run(config, shared, start, trace, end))
-            .map_err(|e| PreviewError::Run(format!("cannot start the control thread: {e}")))?;
-        self.control = Some(handle);
-        Ok(())
-    }
-
-    /// Hands the cursor's gaze (or none) to the control thread.
-    fn update_gaze(&mut self) {
-        let Some(run) = &self.state else { return };
-        let gaze = match (run.cursor, run.buttons_down) {
-            (Some(c), 0) => gaze_from_cursor(c, &run.target_eyes(), &run.views, run.fixation_m),
-            _ => None,
-        };
-        let mut s = lock(&self.shared);
-        s.input.gaze = gaze;
-        s.input.paused = run.paused;
-    }
-}
-
-/// Tries the native APIs first, then GL, as `Gpu::new_async` does, with a
-/// surface on `window` that the adapter must be able to present to.
-fn open_gpu(
-    window: &Arc<Window>,
-    display: &winit::event_loop::OwnedDisplayHandle,
-) -> Result<(Gpu, wgpu::Surface<'static>), PreviewError> {
-    use wgpu::Backends;
-    let tiers = match Backends::from_env() {
-        Some(chosen) => vec![chosen],
-        None => vec![Backends::PRIMARY, Backends::all() - Backends::PRIMARY],
-    };
-    let mut last = String::from("no backend tried");
-    for backends in tiers {
-        let mut desc =
-            wgpu::InstanceDescriptor::new_with_display_handle(Box::new(display.clone())).with_env();
-        desc.backends = backends;
-        let instance = wgpu::Instance::new(desc);
-        let surface = match instance.create_surface(window.clone()) {
-            Ok(s) => s,
-            Err(e) => {
-                last = format!("cannot create a window surface ({backends:?}): {e}");
-                continue;
-            }
-        };
-        match pollster::block_on(Gpu::with_instance(instance, backends, Some(&surface))) {
-            Ok(gpu) => return Ok((gpu, surface)),
-            Err(e) => last = e.to_string(),
-        }
-    }
-    Err(PreviewError::Gpu(last))
-}
-
-impl Running {
     fn target_eyes(&self) -> Vec<(Eye, gazexr_render::compositor::ViewportPx)> {
         let (w, h) = self.target.size();
         let hs = (self.views.left.width_px, self.views.left.height_px);
-        eye_viewports(w, h, self.mode, hs.0, hs.1)
+        eye_viewports(w, h, self.operator.mode, hs.0, hs.1)
     }
 
     fn relayout(&mut self) {
@@ -319,56 +400,32 @@ impl Running {
     /// drawn since) before a key changes what is shown: one frame is drawn
     /// now, so the shot shows the keys pressed before P and none after it.
     fn flush_screenshot(&mut self, shared: &Mutex<Shared>, start: Instant) {
-        let Some(path) = self.pending_screenshot.take() else {
+        let Some(path) = self.shots.pending.take() else {
             return;
         };
         let result = match self.frame(shared, start) {
             Ok(true) => self.screenshot(&path),
-            Ok(false) => Err(PreviewError::Run(format!(
-                "{}: nothing shown yet to take",
-                path.display()
-            ))),
+            Ok(false) => Err(PreviewError::NothingShown(path)),
             Err(e) => Err(e),
         };
         if let Err(e) = result {
-            eprintln!("preview: {e}");
+            eprintln!("preview: {}", with_causes(&e));
         }
     }
 
     /// Renders one frame into the window; `false` when nothing was drawn.
     fn frame(&mut self, shared: &Mutex<Shared>, start: Instant) -> Result<bool, PreviewError> {
-        let gerr = |e: &dyn std::fmt::Display| PreviewError::Gpu(e.to_string());
         let status = lock(shared).status.clone();
         let (Some(left), Some(right)) = (status.shown.left, status.shown.right) else {
             return Ok(false);
         };
-        // New camera textures only when a newer frame is shown: the robot's
-        // pixels where it sends them, else the simulated cameras' view.
-        let captures = Stereo::new(Some(left.capture_t_s), Some(right.capture_t_s));
-        if captures != self.rendered_capture_s {
-            if status.images.left.is_none() || status.images.right.is_none() {
-                let content =
-                    Stereo::new(left.content.to_eye_angles(), right.content.to_eye_angles());
-                self.cameras
-                    .render(&self.compositor, &content)
-                    .map_err(|e| gerr(&e))?;
-            }
-            let textures = self.cameras.textures();
-            for eye in Eye::BOTH {
-                if let Some(img) = &status.images[eye] {
-                    self.compositor
-                        .update_texture(textures[eye], img.as_raw())
-                        .map_err(|e| gerr(&e))?;
-                }
-            }
-            self.rendered_capture_s = captures;
-        }
+        self.update_images(&status)?;
         let now_s = start.elapsed().as_secs_f64();
         let pose = Stereo::new(left.pose.to_eye_angles(), right.pose.to_eye_angles());
-        let quads = camera_quads(&self.rig, &pose, &self.cameras.textures(), self.space);
+        let quads = camera_quads(&self.rig, &pose, &self.images.textures(), self.space);
         self.layers.clear();
         self.layers.extend([quads.left, quads.right]);
-        if self.show_hud {
+        if self.operator.show_hud {
             self.hud_layers(&status, now_s, left.capture_t_s)?;
         }
         let frame = Frame {
@@ -376,25 +433,24 @@ impl Running {
             layers: &self.layers,
             headset_from_local: DAffine3::IDENTITY,
         };
-        self.compositor
-            .render(&mut self.target, &frame)
-            .map_err(|e| gerr(&e))?;
-        let now = Instant::now();
-        if let Some(prev) = self.last_frame {
-            let dt = (now - prev).as_secs_f64();
-            // Smooth the period, not its inverse (which jitter biases up).
-            if dt > 0.0 {
-                self.mean_frame_s = if self.mean_frame_s == 0.0 {
-                    dt
-                } else {
-                    0.9 * self.mean_frame_s + 0.1 * dt
-                };
-                self.display_hz = 1.0 / self.mean_frame_s;
-            }
-        }
-        self.last_frame = Some(now);
+        self.compositor.render(&mut self.target, &frame)?;
+        self.display_rate.tick(start.elapsed().as_secs_f64());
         self.frames += 1;
         Ok(true)
+    }
+
+    /// New camera textures only when a newer frame is shown: the robot's
+    /// pixels where it sends them, else the simulated cameras' view.
+    fn update_images(&mut self, status: &control::Status) -> Result<(), PreviewError> {
+        let frames = Stereo::from_fn(|eye| {
+            status.shown[eye].map(|s| EyeFrame {
+                capture_t_s: s.capture_t_s,
+                content: s.content,
+                pixels: status.images[eye].as_deref(),
+            })
+        });
+        self.images.update(&self.compositor, &frames, true)?;
+        Ok(())
     }
 
     /// The HUD (`gazexr_render::hud`): circles and hit over each quad, the text
@@ -410,28 +466,31 @@ impl Running {
             out: status.out.as_ref(),
             release_remaining_s: status.release_remaining_s,
         };
-        let extra = self.text_lines(status, now_s - capture_t_s);
-        self.hud
-            .push_layers(
-                &self.compositor,
-                self.space,
-                &input,
-                now_s,
-                |states| {
-                    let mut lines = gazexr_render::hud::common_lines(states, &input);
-                    lines.extend(extra);
-                    lines
-                },
-                &mut self.layers,
-            )
-            .map_err(|e| PreviewError::Gpu(e.to_string()))
+        let (display_hz, fixation_m) = (self.display_rate.hz(), self.operator.fixation_m);
+        let flags = self.flags(status);
+        self.hud.push_layers(
+            &self.compositor,
+            self.space,
+            &input,
+            now_s,
+            |states| {
+                HudLines::new(states, &input)
+                    .rates(status.control_hz, display_hz)
+                    .frame_age(Some(now_s - capture_t_s), Some(fixation_m))
+                    .link(&status.link)
+                    .flags(flags)
+                    .keys(&KEYS_LINES)
+                    .into_lines()
+            },
+            &mut self.layers,
+        )?;
+        Ok(())
     }
 
-    /// The preview's own HUD lines, below the common ones.
-    fn text_lines(&self, status: &control::Status, frame_age_s: f64) -> Vec<(String, [u8; 3])> {
-        let white = [235, 235, 235];
+    /// The HUD's warning line: paused, recording, the control thread's error.
+    fn flags(&self, status: &control::Status) -> String {
         let mut flags = String::new();
-        if self.paused {
+        if self.operator.paused {
             flags.push_str("PAUSED  ");
         }
         if let Some(path) = &status.recording {
@@ -440,27 +499,7 @@ impl Running {
         if let Some(e) = &status.error {
             flags.push_str(&format!("error: {e}"));
         }
-        vec![
-            (
-                format!(
-                    "control {:5.1} Hz  display {:5.1} Hz",
-                    status.control_hz, self.display_hz
-                ),
-                white,
-            ),
-            (
-                format!(
-                    "frame age {:4.0} ms  fixation {:.2} m",
-                    1000.0 * frame_age_s,
-                    self.fixation_m
-                ),
-                white,
-            ),
-            (status.link.chars().take(56).collect(), white),
-            (flags, [255, 200, 80]),
-            (KEYS_LINES[0].to_owned(), [160, 200, 255]),
-            (KEYS_LINES[1].to_owned(), [160, 200, 255]),
-        ]
+        flags
     }
 
     /// Renders the last frame's layers again into a window-sized texture
@@ -473,19 +512,134 @@ impl Running {
             layers: &self.layers,
             headset_from_local: DAffine3::IDENTITY,
         };
-        self.compositor
-            .render(&mut shot, &frame)
-            .map_err(|e| PreviewError::Gpu(e.to_string()))?;
-        let img = shot.read().map_err(|e| PreviewError::Gpu(e.to_string()))?;
+        self.compositor.render(&mut shot, &frame)?;
+        let img = shot.read()?;
         if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-            std::fs::create_dir_all(parent).map_err(|e| {
-                PreviewError::Run(format!("cannot create folder {}: {e}", parent.display()))
+            std::fs::create_dir_all(parent).map_err(|source| PreviewError::CreateFolder {
+                path: parent.to_owned(),
+                source,
             })?;
         }
         img.save(path)
-            .map_err(|e| PreviewError::Run(format!("cannot write {}: {e}", path.display())))?;
+            .map_err(|source| PreviewError::WriteScreenshot {
+                path: path.to_owned(),
+                source,
+            })?;
         eprintln!("preview: screenshot {}", path.display());
         Ok(())
+    }
+}
+
+impl App {
+    /// The window's size and the pointer: layout, cursor gaze, blinks, fixation.
+    fn window_changed(&mut self, event: &WindowEvent) {
+        let Some(run) = self.state.as_mut() else {
+            return;
+        };
+        match event {
+            WindowEvent::Resized(size) => {
+                run.target.resize(size.width, size.height);
+                run.relayout();
+                run.window.request_redraw();
+            }
+            WindowEvent::ScaleFactorChanged { .. } => {
+                let size = run.window.inner_size();
+                run.target.resize(size.width, size.height);
+                run.relayout();
+            }
+            WindowEvent::CursorMoved { position, .. } => {
+                let PhysicalPosition { x, y } = *position;
+                run.operator.cursor = Some(DVec2::new(x, y));
+                self.update_gaze();
+            }
+            WindowEvent::CursorLeft { .. } => {
+                run.operator.cursor = None;
+                self.update_gaze();
+            }
+            WindowEvent::MouseInput { state, .. } => {
+                let op = &mut run.operator;
+                match state {
+                    ElementState::Pressed => op.buttons_down += 1,
+                    ElementState::Released => op.buttons_down = op.buttons_down.saturating_sub(1),
+                }
+                self.update_gaze();
+            }
+            WindowEvent::MouseWheel { delta, .. } => {
+                let lines = match delta {
+                    MouseScrollDelta::LineDelta(_, y) => *y as f64,
+                    MouseScrollDelta::PixelDelta(p) => p.y / 40.0,
+                };
+                let op = &mut run.operator;
+                op.fixation_m = (op.fixation_m * 1.1f64.powf(lines)).clamp(0.2, 20.0);
+                self.update_gaze();
+            }
+            _ => {}
+        }
+    }
+
+    /// A key pressed (not a repeat, not synthetic).
+    fn key_pressed(&mut self, event_loop: &ActiveEventLoop, key: Key<&str>) {
+        let Some(run) = self.state.as_mut() else {
+            return;
+        };
+        match key {
+            Key::Named(NamedKey::Escape) => event_loop.exit(),
+            Key::Named(NamedKey::Space) => {
+                run.operator.paused = !run.operator.paused;
+                self.update_gaze();
+            }
+            Key::Character(c) => match c.to_ascii_lowercase().as_str() {
+                "r" => lock(&self.shared).input.recentre = true,
+                "t" => lock(&self.shared).input.toggle_trace = true,
+                "h" => {
+                    run.flush_screenshot(&self.shared, self.start);
+                    run.operator.show_hud = !run.operator.show_hud;
+                }
+                "d" => {
+                    run.flush_screenshot(&self.shared, self.start);
+                    run.operator.mode = run.operator.mode.next();
+                    run.relayout();
+                    self.update_gaze();
+                }
+                "p" => {
+                    // Taken after the next frame, so that it shows the
+                    // keys pressed before it (H, D); an earlier P still
+                    // waiting for its frame is taken first.
+                    run.flush_screenshot(&self.shared, self.start);
+                    run.shots.taken += 1;
+                    run.shots.pending = Some(PathBuf::from(format!(
+                        "gazexr-preview-{}.png",
+                        run.shots.taken
+                    )));
+                }
+                _ => {}
+            },
+            _ => {}
+        }
+    }
+
+    /// Draws a frame (none while minimised), then a screenshot asked for.
+    fn redraw(&mut self, event_loop: &ActiveEventLoop) {
+        let Some(run) = self.state.as_mut() else {
+            return;
+        };
+        let size = run.window.inner_size();
+        if size.width == 0 || size.height == 0 {
+            return; // minimised: skip frames
+        }
+        match run.frame(&self.shared, self.start) {
+            Ok(drawn) => {
+                if drawn {
+                    if let Some(path) = run.shots.pending.take() {
+                        if let Err(e) = run.screenshot(&path) {
+                            eprintln!("preview: {}", with_causes(&e));
+                        }
+                    }
+                }
+                run.window.request_redraw()
+            }
+            Err(e) => self.fail(event_loop, e),
+        }
     }
 }
 
@@ -510,45 +664,11 @@ impl ApplicationHandler for App {
     }
 
     fn window_event(&mut self, event_loop: &ActiveEventLoop, _id: WindowId, event: WindowEvent) {
-        let Some(run) = self.state.as_mut() else {
+        if self.state.is_none() {
             return;
-        };
+        }
         match event {
             WindowEvent::CloseRequested => event_loop.exit(),
-            WindowEvent::Resized(size) => {
-                run.target.resize(size.width, size.height);
-                run.relayout();
-                run.window.request_redraw();
-            }
-            WindowEvent::ScaleFactorChanged { .. } => {
-                let size = run.window.inner_size();
-                run.target.resize(size.width, size.height);
-                run.relayout();
-            }
-            WindowEvent::CursorMoved { position, .. } => {
-                let PhysicalPosition { x, y } = position;
-                run.cursor = Some(DVec2::new(x, y));
-                self.update_gaze();
-            }
-            WindowEvent::CursorLeft { .. } => {
-                run.cursor = None;
-                self.update_gaze();
-            }
-            WindowEvent::MouseInput { state, .. } => {
-                match state {
-                    ElementState::Pressed => run.buttons_down += 1,
-                    ElementState::Released => run.buttons_down = run.buttons_down.saturating_sub(1),
-                }
-                self.update_gaze();
-            }
-            WindowEvent::MouseWheel { delta, .. } => {
-                let lines = match delta {
-                    MouseScrollDelta::LineDelta(_, y) => y as f64,
-                    MouseScrollDelta::PixelDelta(p) => p.y / 40.0,
-                };
-                run.fixation_m = (run.fixation_m * 1.1f64.powf(lines)).clamp(0.2, 20.0);
-                self.update_gaze();
-            }
             WindowEvent::KeyboardInput {
                 event,
                 is_synthetic,
@@ -562,67 +682,12 @@ impl ApplicationHandler for App {
                 // Synthetic presses are keys found held when the window
                 // gains focus, not pressed for it: they must not act (a P
                 // held while clicking into the window is no screenshot).
-                if event.repeat || is_synthetic {
-                    return;
-                }
-                match event.logical_key.as_ref() {
-                    Key::Named(NamedKey::Escape) => event_loop.exit(),
-                    Key::Named(NamedKey::Space) => {
-                        run.paused = !run.paused;
-                        self.update_gaze();
-                    }
-                    Key::Character(c) => match c.to_ascii_lowercase().as_str() {
-                        "r" => lock(&self.shared).input.recentre = true,
-                        "t" => lock(&self.shared).input.toggle_trace = true,
-                        "h" => {
-                            run.flush_screenshot(&self.shared, self.start);
-                            run.show_hud = !run.show_hud;
-                        }
-                        "d" => {
-                            run.flush_screenshot(&self.shared, self.start);
-                            run.mode = run.mode.next();
-                            run.relayout();
-                            self.update_gaze();
-                        }
-                        "p" => {
-                            // Taken after the next frame, so that it shows the
-                            // keys pressed before it (H, D); an earlier P still
-                            // waiting for its frame is taken first.
-                            run.flush_screenshot(&self.shared, self.start);
-                            run.screenshots += 1;
-                            run.pending_screenshot = Some(PathBuf::from(format!(
-                                "gazexr-preview-{}.png",
-                                run.screenshots
-                            )));
-                        }
-                        _ => {}
-                    },
-                    _ => {}
+                if !(event.repeat || is_synthetic) {
+                    self.key_pressed(event_loop, event.logical_key.as_ref());
                 }
             }
-            WindowEvent::RedrawRequested => {
-                let (w, h) = (
-                    run.window.inner_size().width,
-                    run.window.inner_size().height,
-                );
-                if w == 0 || h == 0 {
-                    return; // minimised: skip frames
-                }
-                match run.frame(&self.shared, self.start) {
-                    Ok(drawn) => {
-                        if drawn {
-                            if let Some(path) = run.pending_screenshot.take() {
-                                if let Err(e) = run.screenshot(&path) {
-                                    eprintln!("preview: {e}");
-                                }
-                            }
-                        }
-                        run.window.request_redraw()
-                    }
-                    Err(e) => self.fail(event_loop, e),
-                }
-            }
-            _ => {}
+            WindowEvent::RedrawRequested => self.redraw(event_loop),
+            other => self.window_changed(&other),
         }
     }
 

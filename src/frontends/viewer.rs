@@ -1,0 +1,340 @@
+//! What the two viewers (the desktop `preview` and the `headset`) share:
+//! each eye's camera image ([`EyeImages`]), the HUD's text lines
+//! ([`HudLines`]) and a smoothed rate ([`RateMeter`]).
+//!
+//! It knows the compositor and the simulated cameras, not windows, OpenXR,
+//! robots or the control loop: each viewer hands in what its frame shows.
+
+use gazexr_core::{Eye, JointAngles, Stereo};
+use gazexr_render::compositor::{Compositor, CompositorError, TextureId};
+use gazexr_render::hud::pixels::EyeHudState;
+use gazexr_render::hud::{common_lines, HudInput};
+use gazexr_render::sim_cameras::SimCameras;
+use image::RgbaImage;
+
+/// One eye's shown camera frame, as the image source needs it.
+#[derive(Debug, Clone, Copy)]
+pub struct EyeFrame<'a> {
+    pub capture_t_s: f64,
+    /// The joint angles the frame's content was captured at (what the
+    /// simulated camera renders).
+    pub content: JointAngles,
+    /// The robot's pixels, where it sends them.
+    pub pixels: Option<&'a RgbaImage>,
+}
+
+/// What one eye shows this frame.
+#[derive(Debug, Clone, Copy)]
+pub enum EyeImage<'a> {
+    /// No frame shown yet.
+    Nothing,
+    /// The same capture as last time: what the eye holds stays.
+    Unchanged,
+    /// A new capture, with the robot's pixels.
+    Pixels(&'a RgbaImage),
+    /// A new capture, in the eye's texture (simulated, or the pixels uploaded).
+    Texture(TextureId),
+}
+
+/// Why an eye's image could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum EyeImageError {
+    /// The simulated cameras' render.
+    #[error(transparent)]
+    SimulatedCameras(CompositorError),
+    /// The robot's pixels into the eye's texture.
+    #[error(transparent)]
+    Upload(CompositorError),
+}
+
+/// Each eye's camera image: the robot's pixels when the shown frame has
+/// them, else the simulated camera's view at the frame's capture angles.
+/// Work is done only for a capture the eye does not hold yet.
+pub struct EyeImages {
+    cameras: SimCameras,
+    /// Capture time of what each eye holds now.
+    held: Stereo<Option<f64>>,
+}
+
+impl EyeImages {
+    pub fn new(cameras: SimCameras) -> Self {
+        Self {
+            cameras,
+            held: Stereo::new(None, None),
+        }
+    }
+
+    /// The textures each eye's image is in (the simulated cameras' targets).
+    pub fn textures(&self) -> Stereo<TextureId> {
+        self.cameras.textures()
+    }
+
+    /// Brings each eye up to `frames`. With `upload`, the robot's pixels go
+    /// into the eye's texture too (for a viewer that composites the texture);
+    /// without, they are handed back as [`EyeImage::Pixels`].
+    pub fn update<'a>(
+        &mut self,
+        compositor: &Compositor,
+        frames: &Stereo<Option<EyeFrame<'a>>>,
+        upload: bool,
+    ) -> Result<Stereo<EyeImage<'a>>, EyeImageError> {
+        let held = self.held;
+        let fresh =
+            Stereo::from_fn(|eye| frames[eye].is_some_and(|f| held[eye] != Some(f.capture_t_s)));
+        let simulate = Eye::BOTH
+            .iter()
+            .any(|&eye| fresh[eye] && frames[eye].is_some_and(|f| f.pixels.is_none()));
+        if simulate {
+            let content =
+                frames.map(|_, f| f.map(|f| f.content).unwrap_or_default().to_eye_angles());
+            self.cameras
+                .render(compositor, &content)
+                .map_err(EyeImageError::SimulatedCameras)?;
+        }
+        let textures = self.cameras.textures();
+        for eye in Eye::BOTH {
+            let Some(frame) = frames[eye] else { continue };
+            // The simulated render drew over every eye's texture: pixels
+            // held there go in again.
+            if let (true, true, Some(img)) = (upload, fresh[eye] || simulate, frame.pixels) {
+                compositor
+                    .update_texture(textures[eye], img.as_raw())
+                    .map_err(EyeImageError::Upload)?;
+            }
+            if fresh[eye] {
+                self.held[eye] = Some(frame.capture_t_s);
+            }
+        }
+        Ok(Stereo::from_fn(|eye| match frames[eye] {
+            None => EyeImage::Nothing,
+            Some(_) if !fresh[eye] => EyeImage::Unchanged,
+            Some(EyeFrame {
+                pixels: Some(img), ..
+            }) if !upload => EyeImage::Pixels(img),
+            Some(_) => EyeImage::Texture(textures[eye]),
+        }))
+    }
+}
+
+/// A HUD text line and its colour.
+pub type HudLine = (String, [u8; 3]);
+
+const WHITE: [u8; 3] = [235, 235, 235];
+const AMBER: [u8; 3] = [255, 200, 80];
+const BLUE: [u8; 3] = [160, 200, 255];
+/// A link line longer than this is cut (the panel's width).
+const LINK_CHARS: usize = 56;
+
+/// The HUD's text lines: the common ones (each eye's state) first, then
+/// what the viewer adds, in the order it adds them.
+pub struct HudLines(Vec<HudLine>);
+
+impl HudLines {
+    pub fn new(states: &Stereo<EyeHudState>, input: &HudInput<'_>) -> Self {
+        Self(common_lines(states, input))
+    }
+
+    /// The control loop's and the display's rates.
+    pub fn rates(mut self, control_hz: f64, display_hz: f64) -> Self {
+        self.0.push((
+            format!("control {control_hz:5.1} Hz  display {display_hz:5.1} Hz"),
+            WHITE,
+        ));
+        self
+    }
+
+    /// The shown frame's age (`None` before the first), and the mouse's
+    /// fixation distance where there is one.
+    pub fn frame_age(mut self, frame_age_s: Option<f64>, fixation_m: Option<f64>) -> Self {
+        let line = match (frame_age_s, fixation_m) {
+            (None, _) => "no camera frame yet".to_owned(),
+            (Some(age_s), None) => format!("frame age {:4.0} ms", 1000.0 * age_s),
+            (Some(age_s), Some(fixation_m)) => format!(
+                "frame age {:4.0} ms  fixation {fixation_m:.2} m",
+                1000.0 * age_s
+            ),
+        };
+        self.0.push((line, WHITE));
+        self
+    }
+
+    /// The robot link in a few words.
+    pub fn link(mut self, link: &str) -> Self {
+        self.0
+            .push((link.chars().take(LINK_CHARS).collect(), WHITE));
+        self
+    }
+
+    /// With the controller elsewhere: whether the gaze link is up.
+    pub fn remote_controller(mut self, gaze_link_up: Option<bool>) -> Self {
+        if let Some(up) = gaze_link_up {
+            let state = if up { "up" } else { "down" };
+            self.0
+                .push((format!("controller remote, gaze link {state}"), WHITE));
+        }
+        self
+    }
+
+    /// A warning line (pause, recording, errors), empty when there is none.
+    pub fn flags(mut self, flags: String) -> Self {
+        self.0.push((flags, AMBER));
+        self
+    }
+
+    /// The key legend.
+    pub fn keys(mut self, keys: &[&str]) -> Self {
+        self.0.extend(keys.iter().map(|k| ((*k).to_owned(), BLUE)));
+        self
+    }
+
+    pub fn into_lines(self) -> Vec<HudLine> {
+        self.0
+    }
+}
+
+/// A rate from the times of its events (frames, ticks), smoothed: the
+/// period is averaged exponentially, not its inverse (which jitter biases
+/// up). It has no clock: each event's time comes in as `t_s`.
+#[derive(Debug, Clone)]
+pub struct RateMeter {
+    /// Weight of each new period in the mean, in (0, 1].
+    new_weight: f64,
+    last_t_s: Option<f64>,
+    mean_period_s: f64,
+}
+
+impl RateMeter {
+    /// `new_weight`: how much each new period moves the mean (0.1: about
+    /// the last ten periods count).
+    pub fn new(new_weight: f64) -> Self {
+        Self {
+            new_weight,
+            last_t_s: None,
+            mean_period_s: 0.0,
+        }
+    }
+
+    /// An event at `t_s`; periods that are not positive are ignored.
+    pub fn tick(&mut self, t_s: f64) {
+        if let Some(last) = self.last_t_s {
+            let dt = t_s - last;
+            if dt > 0.0 {
+                self.mean_period_s = if self.mean_period_s == 0.0 {
+                    dt
+                } else {
+                    (1.0 - self.new_weight) * self.mean_period_s + self.new_weight * dt
+                };
+            }
+        }
+        self.last_t_s = Some(t_s);
+    }
+
+    /// Events per second; 0 before the second event.
+    pub fn hz(&self) -> f64 {
+        if self.mean_period_s > 0.0 {
+            1.0 / self.mean_period_s
+        } else {
+            0.0
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rate_meter_is_zero_before_two_events() {
+        let mut meter = RateMeter::new(0.1);
+        assert_eq!(meter.hz(), 0.0);
+        meter.tick(1.0);
+        assert_eq!(meter.hz(), 0.0);
+        meter.tick(1.0); // no time passed: ignored
+        assert_eq!(meter.hz(), 0.0);
+    }
+
+    #[test]
+    fn rate_meter_matches_the_mean_period_written_out() {
+        // Periods 10, 20, 10, 40 ms; weight 0.25.
+        let times = [0.0, 0.01, 0.03, 0.04, 0.08];
+        let mut meter = RateMeter::new(0.25);
+        for t in times {
+            meter.tick(t);
+        }
+        let (d1, d2, d3, d4) = (0.01, 0.03 - 0.01, 0.04 - 0.03, 0.08 - 0.04);
+        let m = d1;
+        let m = 0.75 * m + 0.25 * d2;
+        let m = 0.75 * m + 0.25 * d3;
+        let m = 0.75 * m + 0.25 * d4;
+        assert!(
+            (meter.hz() - 1.0 / m).abs() < 1e-9,
+            "{} vs {}",
+            meter.hz(),
+            1.0 / m
+        );
+        // A steady 90 Hz reads 90 Hz whatever the weight.
+        let mut steady = RateMeter::new(0.05);
+        for i in 0..50 {
+            steady.tick(f64::from(i) / 90.0);
+        }
+        assert!((steady.hz() - 90.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn rate_meter_ignores_time_going_back() {
+        let mut meter = RateMeter::new(0.5);
+        meter.tick(0.0);
+        meter.tick(0.5);
+        meter.tick(0.4);
+        assert!((meter.hz() - 2.0).abs() < 1e-12);
+    }
+
+    fn lines(build: impl FnOnce(HudLines) -> HudLines) -> Vec<HudLine> {
+        let input = HudInput {
+            measured: JointAngles::default(),
+            out: None,
+            release_remaining_s: Stereo::new(None, None),
+        };
+        let common = common_lines(&input.states(), &input).len();
+        let all = build(HudLines::new(&input.states(), &input)).into_lines();
+        all[common..].to_vec()
+    }
+
+    #[test]
+    fn hud_lines_read_as_each_viewer_showed_them() {
+        let preview = lines(|l| {
+            l.rates(99.04, 60.0)
+                .frame_age(Some(0.0421), Some(1.5))
+                .link("simulated head")
+                .flags("PAUSED  ".into())
+                .keys(&["a", "b"])
+        });
+        let text: Vec<&str> = preview.iter().map(|(s, _)| s.as_str()).collect();
+        assert_eq!(
+            text,
+            [
+                "control  99.0 Hz  display  60.0 Hz",
+                "frame age   42 ms  fixation 1.50 m",
+                "simulated head",
+                "PAUSED  ",
+                "a",
+                "b"
+            ]
+        );
+        assert_eq!(preview[3].1, [255, 200, 80]);
+        assert_eq!(preview[4].1, [160, 200, 255]);
+        let headset = lines(|l| {
+            l.frame_age(None, None)
+                .link(&"x".repeat(80))
+                .remote_controller(Some(false))
+        });
+        assert_eq!(headset[0].0, "no camera frame yet");
+        assert_eq!(headset[1].0, "x".repeat(56));
+        assert_eq!(headset[2].0, "controller remote, gaze link down");
+        assert_eq!(
+            lines(|l| l.frame_age(Some(0.0071), None))[0].0,
+            "frame age    7 ms"
+        );
+        assert!(lines(|l| l.remote_controller(None)).is_empty());
+    }
+}
