@@ -5,6 +5,7 @@
 use std::path::Path;
 use std::sync::Once;
 
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 
@@ -54,154 +55,174 @@ pub fn plot_sim(
     let root = BitMapBackend::new(path, (1200, 1400)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
     let panels = root.split_evenly((4, 1));
-    let t_end = outcome.records.last().map_or(1.0, |r| r.t_s).max(0.01);
-    let t: Vec<f64> = outcome.records.iter().map(|r| r.t_s).collect();
-
-    // 1. Joint angles (encoders) with the targets' ideal angles.
-    {
-        let series: [(&str, Vec<f64>); 3] = [
-            (
-                "tilt",
-                outcome
-                    .records
-                    .iter()
-                    .map(|r| r.measured.tilt_deg)
-                    .collect(),
-            ),
-            (
-                "version",
-                outcome
-                    .records
-                    .iter()
-                    .map(|r| r.measured.version_deg)
-                    .collect(),
-            ),
-            (
-                "vergence",
-                outcome
-                    .records
-                    .iter()
-                    .map(|r| r.measured.vergence_deg)
-                    .collect(),
-            ),
-        ];
-        let target = |f: fn(&crate::gaze::scenario::Fixation) -> f64| -> Vec<f64> {
-            t.iter()
-                .map(|t| scenario.fixation_at(*t).map_or(f64::NAN, |(_, fx)| f(fx)))
-                .collect()
-        };
-        let targets = [
-            ("tilt target", target(|f| f.elevation_deg)),
-            ("version target", target(|f| -f.azimuth_deg)),
-        ];
-        draw_lines(
-            &panels[0],
-            "Joint angles (encoders); dashed: the target's",
-            "deg",
-            t_end,
-            &t,
-            &series,
-            &targets,
-            &[],
-        )
-        .map_err(|e| err(&e))?;
-    }
-    // 2. Commands.
-    {
-        let cmd = |f: fn(&gazexr_core::JointVelocities) -> f64| -> Vec<f64> {
-            outcome
-                .records
-                .iter()
-                .map(|r| r.command.as_ref().map_or(0.0, f))
-                .collect()
-        };
-        let series = [
-            ("tilt", cmd(|c| c.tilt_deg_s)),
-            ("version", cmd(|c| c.version_deg_s)),
-            ("vergence", cmd(|c| c.vergence_deg_s)),
-        ];
-        draw_lines(
-            &panels[1],
-            "Commanded velocities, deg/s",
-            "deg/s",
-            t_end,
-            &t,
-            &series,
-            &[],
-            &[],
-        )
-        .map_err(|e| err(&e))?;
-    }
-    // 3. Hit distance with the dead-zone and release circles.
-    {
-        let dist = |left: bool| -> Vec<f64> {
-            outcome
-                .records
-                .iter()
-                .map(|r| {
-                    let h = if left { r.hit_m.left } else { r.hit_m.right };
-                    h.map_or(f64::NAN, |[x, y]| x.hypot(y))
-                })
-                .collect()
-        };
-        let d = config.control.deadzone_m;
-        let series = [("left eye", dist(true)), ("right eye", dist(false))];
-        let release_m = d + config.control.deadzone_release_offset_m;
-        let names = [
-            format!("dead zone ({d:.3} m)"),
-            format!("release circle ({release_m:.3} m)"),
-        ];
-        let levels = [(names[0].as_str(), d), (names[1].as_str(), release_m)];
-        draw_lines(
-            &panels[2],
-            "Gaze hit distance from image centre, m",
-            "m",
-            t_end,
-            &t,
-            &series,
-            &[],
-            &levels,
-        )
-        .map_err(|e| err(&e))?;
-    }
-    // 4. World-lock error per display frame (both runs share the display clock).
-    {
-        let mut runs = vec![outcome];
-        runs.extend(other_posing);
-        let display_t: Vec<f64> = outcome.display.iter().map(|s| s.t_s).collect();
-        let series: Vec<(&str, Vec<f64>)> = runs
-            .iter()
-            .map(|run| {
-                let name = match run.pose_from {
-                    crate::config::PoseFrom::Capture => "posed at capture",
-                    crate::config::PoseFrom::Latest => "posed from latest encoders",
-                };
-                let errors = run
-                    .display
-                    .iter()
-                    .map(|s| s.max_error_deg.unwrap_or(f64::NAN))
-                    .collect();
-                (name, errors)
-            })
-            .collect();
-        let threshold = [("0.1 deg", WORLD_LOCK_THRESHOLD_DEG)];
-        draw_lines(
-            &panels[3],
-            "World-lock error (worst far marker per display frame)",
-            "deg",
-            t_end,
-            &display_t,
-            &series,
-            &[],
-            &threshold,
-        )
-        .map_err(|e| err(&e))?;
-    }
+    let run = Run {
+        t_end: outcome.records.last().map_or(1.0, |r| r.t_s).max(0.01),
+        t: outcome.records.iter().map(|r| r.t_s).collect(),
+        outcome,
+    };
+    joint_angles(&panels[0], &run, scenario).map_err(|e| err(&e))?;
+    commands(&panels[1], &run).map_err(|e| err(&e))?;
+    hit_distance(&panels[2], &run, config).map_err(|e| err(&e))?;
+    world_lock(&panels[3], &run, other_posing).map_err(|e| err(&e))?;
     root.present().map_err(|e| err(&e))?;
     Ok(())
 }
 
+/// The run the panels show, with its tick times.
+struct Run<'a> {
+    outcome: &'a SimOutcome,
+    /// The time axis ends here.
+    t_end: f64,
+    /// Each tick record's time.
+    t: Vec<f64>,
+}
+
+impl Run<'_> {
+    /// One value per tick record.
+    fn per_tick(&self, f: impl Fn(&crate::trace::TraceRecord) -> f64) -> Vec<f64> {
+        self.outcome.records.iter().map(f).collect()
+    }
+}
+
+type PanelResult = Result<(), Box<dyn std::error::Error>>;
+
+/// Panel 1: joint angles (encoders) with the targets' ideal angles.
+fn joint_angles(area: &Area, run: &Run, scenario: &Scenario) -> PanelResult {
+    let series: [(&str, Vec<f64>); 3] = [
+        ("tilt", run.per_tick(|r| r.measured.tilt_deg)),
+        ("version", run.per_tick(|r| r.measured.version_deg)),
+        ("vergence", run.per_tick(|r| r.measured.vergence_deg)),
+    ];
+    let target = |f: fn(&crate::gaze::scenario::Fixation) -> f64| -> Vec<f64> {
+        run.t
+            .iter()
+            .map(|t| scenario.fixation_at(*t).map_or(f64::NAN, |(_, fx)| f(fx)))
+            .collect()
+    };
+    let targets = [
+        ("tilt target", target(|f| f.elevation_deg)),
+        ("version target", target(|f| -f.azimuth_deg)),
+    ];
+    draw_lines(
+        area,
+        &Panel {
+            caption: "Joint angles (encoders); dashed: the target's",
+            y_label: "deg",
+            t_end: run.t_end,
+            t: &run.t,
+            series: &series,
+            dashed: &targets,
+            levels: &[],
+        },
+    )
+}
+
+/// Panel 2: the commanded velocities.
+fn commands(area: &Area, run: &Run) -> PanelResult {
+    let cmd = |f: fn(&gazexr_core::JointVelocities) -> f64| -> Vec<f64> {
+        run.per_tick(|r| r.command.as_ref().map_or(0.0, f))
+    };
+    let series = [
+        ("tilt", cmd(|c| c.tilt_deg_s)),
+        ("version", cmd(|c| c.version_deg_s)),
+        ("vergence", cmd(|c| c.vergence_deg_s)),
+    ];
+    draw_lines(
+        area,
+        &Panel {
+            caption: "Commanded velocities, deg/s",
+            y_label: "deg/s",
+            t_end: run.t_end,
+            t: &run.t,
+            series: &series,
+            dashed: &[],
+            levels: &[],
+        },
+    )
+}
+
+/// Panel 3: hit distance with the dead-zone and release circles.
+fn hit_distance(area: &Area, run: &Run, config: &Config) -> PanelResult {
+    let dist = |left: bool| -> Vec<f64> {
+        run.per_tick(|r| {
+            let h = if left { r.hit_m.left } else { r.hit_m.right };
+            h.map_or(f64::NAN, |[x, y]| x.hypot(y))
+        })
+    };
+    let d = config.control.deadzone_m;
+    let series = [("left eye", dist(true)), ("right eye", dist(false))];
+    let release_m = d + config.control.deadzone_release_offset_m;
+    let names = [
+        format!("dead zone ({d:.3} m)"),
+        format!("release circle ({release_m:.3} m)"),
+    ];
+    let levels = [(names[0].as_str(), d), (names[1].as_str(), release_m)];
+    draw_lines(
+        area,
+        &Panel {
+            caption: "Gaze hit distance from image centre, m",
+            y_label: "m",
+            t_end: run.t_end,
+            t: &run.t,
+            series: &series,
+            dashed: &[],
+            levels: &levels,
+        },
+    )
+}
+
+/// Panel 4: world-lock error per display frame (both runs share the display clock).
+fn world_lock(area: &Area, run: &Run, other_posing: Option<&SimOutcome>) -> PanelResult {
+    let mut runs = vec![run.outcome];
+    runs.extend(other_posing);
+    let display_t: Vec<f64> = run.outcome.display.iter().map(|s| s.t_s).collect();
+    let series: Vec<(&str, Vec<f64>)> = runs
+        .iter()
+        .map(|run| {
+            let name = match run.pose_from {
+                crate::config::PoseFrom::Capture => "posed at capture",
+                crate::config::PoseFrom::Latest => "posed from latest encoders",
+            };
+            let errors = run
+                .display
+                .iter()
+                .map(|s| s.max_error_deg.unwrap_or(f64::NAN))
+                .collect();
+            (name, errors)
+        })
+        .collect();
+    let threshold = [("0.1 deg", WORLD_LOCK_THRESHOLD_DEG)];
+    draw_lines(
+        area,
+        &Panel {
+            caption: "World-lock error (worst far marker per display frame)",
+            y_label: "deg",
+            t_end: run.t_end,
+            t: &display_t,
+            series: &series,
+            dashed: &[],
+            levels: &threshold,
+        },
+    )
+}
+
 type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
+type Chart<'a, 'b> =
+    ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// One panel's lines against time.
+struct Panel<'a> {
+    caption: &'a str,
+    y_label: &'a str,
+    t_end: f64,
+    t: &'a [f64],
+    /// Solid lines, one colour each.
+    series: &'a [(&'a str, Vec<f64>)],
+    /// Dashed lines (targets), in the series' colours, paler.
+    dashed: &'a [(&'a str, Vec<f64>)],
+    /// Grey dashed horizontal levels (thresholds).
+    levels: &'a [(&'a str, f64)],
+}
 
 fn range_of<'a>(values: impl Iterator<Item = &'a f64>, extra: &'a [f64]) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
@@ -216,57 +237,67 @@ fn range_of<'a>(values: impl Iterator<Item = &'a f64>, extra: &'a [f64]) -> (f64
     (lo - pad, hi + pad)
 }
 
-#[allow(clippy::too_many_arguments)]
-fn draw_lines(
-    area: &Area,
-    caption: &str,
-    y_label: &str,
-    t_end: f64,
-    t: &[f64],
-    series: &[(&str, Vec<f64>)],
-    dashed: &[(&str, Vec<f64>)],
-    levels: &[(&str, f64)],
-) -> Result<(), Box<dyn std::error::Error>> {
-    let level_values: Vec<f64> = levels.iter().map(|(_, v)| *v).collect();
+fn draw_lines(area: &Area, panel: &Panel) -> PanelResult {
+    let level_values: Vec<f64> = panel.levels.iter().map(|(_, v)| *v).collect();
     let (lo, hi) = range_of(
-        series.iter().chain(dashed).flat_map(|(_, v)| v.iter()),
+        panel
+            .series
+            .iter()
+            .chain(panel.dashed)
+            .flat_map(|(_, v)| v.iter()),
         &level_values,
     );
     let mut chart = ChartBuilder::on(area)
-        .caption(caption, ("sans-serif", 20))
+        .caption(panel.caption, ("sans-serif", 20))
         .margin(10)
         .x_label_area_size(30)
         .y_label_area_size(60)
-        .build_cartesian_2d(0.0..t_end, lo..hi)?;
+        .build_cartesian_2d(0.0..panel.t_end, lo..hi)?;
     chart
         .configure_mesh()
         .x_desc("time, s")
-        .y_desc(y_label)
+        .y_desc(panel.y_label)
         .light_line_style(RGBColor(235, 235, 235))
         .draw()?;
+    draw_solid(&mut chart, panel.t, panel.series)?;
+    draw_dashed(&mut chart, panel.t, panel.dashed)?;
+    draw_levels(&mut chart, panel.t_end, panel.levels)?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()?;
+    Ok(())
+}
+
+/// The finite points of `values` against `t`.
+fn points<'a>(t: &'a [f64], values: &'a [f64]) -> impl Iterator<Item = (f64, f64)> + Clone + 'a {
+    t.iter()
+        .zip(values)
+        .filter(|(_, v)| v.is_finite())
+        .map(|(t, v)| (*t, *v))
+}
+
+fn draw_solid(chart: &mut Chart, t: &[f64], series: &[(&str, Vec<f64>)]) -> PanelResult {
     for (i, (name, values)) in series.iter().enumerate() {
         let colour = COLOURS[i % COLOURS.len()];
         chart
-            .draw_series(LineSeries::new(
-                t.iter()
-                    .zip(values)
-                    .filter(|(_, v)| v.is_finite())
-                    .map(|(t, v)| (*t, *v)),
-                colour.stroke_width(2),
-            ))?
+            .draw_series(LineSeries::new(points(t, values), colour.stroke_width(2)))?
             .label(*name)
             .legend(move |(x, y)| {
                 PathElement::new(vec![(x, y), (x + 20, y)], colour.stroke_width(2))
             });
     }
+    Ok(())
+}
+
+fn draw_dashed(chart: &mut Chart, t: &[f64], dashed: &[(&str, Vec<f64>)]) -> PanelResult {
     for (i, (name, values)) in dashed.iter().enumerate() {
         let colour = COLOURS[i % COLOURS.len()].mix(0.6);
         chart
             .draw_series(DashedLineSeries::new(
-                t.iter()
-                    .zip(values)
-                    .filter(|(_, v)| v.is_finite())
-                    .map(|(t, v)| (*t, *v)),
+                points(t, values),
                 6,
                 4,
                 colour.stroke_width(1),
@@ -274,6 +305,10 @@ fn draw_lines(
             .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
     }
+    Ok(())
+}
+
+fn draw_levels(chart: &mut Chart, t_end: f64, levels: &[(&str, f64)]) -> PanelResult {
     for (name, value) in levels {
         let colour = RGBColor(120, 120, 120);
         chart
@@ -286,11 +321,5 @@ fn draw_lines(
             .label(*name)
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], colour));
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
-        .draw()?;
     Ok(())
 }
