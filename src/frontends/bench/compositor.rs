@@ -16,7 +16,7 @@ use crate::config::Config;
 use gazexr_core::{CameraIntrinsics, JointAngles, Stereo};
 use gazexr_render::compositor::{
     camera_quads, headset_views, Compositor, CompositorError, Frame, Layout, OffscreenTarget,
-    RenderTarget, Space,
+    QuadLayer, RenderTarget, Space, TextureId, View,
 };
 use gazexr_render::gpu::{Gpu, GpuError};
 
@@ -85,76 +85,125 @@ fn time<E>(frames: u32, mut step: impl FnMut() -> Result<(), E>) -> Result<f64, 
     Ok(median_s(samples))
 }
 
-pub fn bench_compositor(gpu: &Gpu, params: &BenchParams) -> Result<BenchReport, BenchError> {
-    let config = &params.config;
-    let rig = config.rig();
-    let views = headset_views(&config.headset.optics());
-    let (eye_w, eye_h) = (config.headset.width_px, config.headset.height_px);
-    let mut compositor = Compositor::new(gpu);
-    let mut target = OffscreenTarget::new(gpu, eye_w, eye_h, Layout::PerEye);
-    let size = |c: &CameraIntrinsics| (c.width_px, c.height_px);
-    let camera_sizes_px = rig.cameras.map(|_, c| size(c));
-    let mut ids = Vec::new();
-    let mut images = Vec::new();
-    for (w, h) in [camera_sizes_px.left, camera_sizes_px.right] {
-        ids.push(compositor.create_texture(w, h, "bench-camera")?);
+/// What the compositor benchmark draws: two camera-sized textures with
+/// their images, the quads posed at fixed angles, and the targets.
+struct BenchScene {
+    compositor: Compositor,
+    target: OffscreenTarget,
+    views: Stereo<View>,
+    layers: [QuadLayer; 2],
+    textures: Stereo<TextureId>,
+    /// One image per camera texture (left, right).
+    images: [Vec<u8>; 2],
+    blit_source: TextureId,
+    eye_size_px: (u32, u32),
+    camera_sizes_px: Stereo<(u32, u32)>,
+}
+
+impl BenchScene {
+    fn new(gpu: &Gpu, config: &Config) -> Result<Self, BenchError> {
+        let rig = config.rig();
+        let views = headset_views(&config.headset.optics());
+        let (eye_w, eye_h) = (config.headset.width_px, config.headset.height_px);
+        let mut compositor = Compositor::new(gpu);
+        let target = OffscreenTarget::new(gpu, eye_w, eye_h, Layout::PerEye);
+        let size = |c: &CameraIntrinsics| (c.width_px, c.height_px);
+        let camera_sizes_px = rig.cameras.map(|_, c| size(c));
+        let sizes = [camera_sizes_px.left, camera_sizes_px.right];
+        let [left, right] = sizes;
+        let textures = Stereo::new(
+            compositor.create_texture(left.0, left.1, "bench-camera")?,
+            compositor.create_texture(right.0, right.1, "bench-camera")?,
+        );
         // A non-trivial image so nothing can be compressed away.
-        images.push(
+        let images = sizes.map(|(w, h)| {
             (0..4 * w as usize * h as usize)
                 .map(|i| (i * 7 % 251) as u8)
-                .collect::<Vec<u8>>(),
-        );
+                .collect::<Vec<u8>>()
+        });
+        let blit_source = compositor.create_texture(eye_w, eye_h, "bench-blit-source")?;
+        let angles = JointAngles::new(5.0, -10.0, 3.0).to_eye_angles();
+        let quads = camera_quads(&rig, &Stereo::new(angles, angles), &textures, Space::View);
+        Ok(Self {
+            compositor,
+            target,
+            views,
+            layers: [quads.left, quads.right],
+            textures,
+            images,
+            blit_source,
+            eye_size_px: (eye_w, eye_h),
+            camera_sizes_px,
+        })
     }
-    let textures = Stereo::new(ids[0], ids[1]);
-    let blit_source = compositor.create_texture(eye_w, eye_h, "bench-blit-source")?;
-    let angles = JointAngles::new(5.0, -10.0, 3.0).to_eye_angles();
-    let quads = camera_quads(&rig, &Stereo::new(angles, angles), &textures, Space::View);
-    let layers = [quads.left, quads.right];
-    let frame = Frame {
-        views: &views,
-        layers: &layers,
-        headset_from_local: DAffine3::IDENTITY,
-    };
-    let frames = params.frames;
 
-    let upload = |compositor: &Compositor| -> Result<(), CompositorError> {
-        compositor.update_texture(textures.left, &images[0])?;
-        compositor.update_texture(textures.right, &images[1])?;
+    fn upload(&self) -> Result<(), CompositorError> {
+        self.compositor
+            .update_texture(self.textures.left, &self.images[0])?;
+        self.compositor
+            .update_texture(self.textures.right, &self.images[1])?;
         Ok(())
-    };
-    let frame_s = time(frames, || -> Result<(), BenchError> {
-        upload(&compositor)?;
-        compositor.render(&mut target, &frame)?;
-        gpu.wait_idle()?;
+    }
+
+    fn render(&mut self) -> Result<(), CompositorError> {
+        let frame = Frame {
+            views: &self.views,
+            layers: &self.layers,
+            headset_from_local: DAffine3::IDENTITY,
+        };
+        self.compositor.render(&mut self.target, &frame)?;
         Ok(())
-    })?;
-    let composite_s = time(frames, || -> Result<(), BenchError> {
-        compositor.render(&mut target, &frame)?;
-        gpu.wait_idle()?;
-        Ok(())
-    })?;
-    let blit_s = time(frames, || -> Result<(), BenchError> {
-        let surfaces = target.begin_frame().map_err(CompositorError::from)?;
+    }
+
+    /// A bare blit of one texture into the target, for comparison.
+    fn blit(&mut self, gpu: &Gpu) -> Result<(), BenchError> {
+        let surfaces = self.target.begin_frame().map_err(CompositorError::from)?;
         let mut encoder = gpu
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
                 label: Some("bench-blit"),
             });
-        compositor.encode_blit(&mut encoder, target.format(), &surfaces, blit_source)?;
+        self.compositor.encode_blit(
+            &mut encoder,
+            self.target.format(),
+            &surfaces,
+            self.blit_source,
+        )?;
         gpu.queue.submit([encoder.finish()]);
+        Ok(())
+    }
+}
+
+pub fn bench_compositor(gpu: &Gpu, params: &BenchParams) -> Result<BenchReport, BenchError> {
+    let mut scene = BenchScene::new(gpu, &params.config)?;
+    let frames = params.frames;
+    let frame_s = time(frames, || -> Result<(), BenchError> {
+        scene.upload()?;
+        scene.render()?;
+        gpu.wait_idle()?;
+        Ok(())
+    })?;
+    let composite_s = time(frames, || -> Result<(), BenchError> {
+        scene.render()?;
+        gpu.wait_idle()?;
+        Ok(())
+    })?;
+    let blit_s = time(frames, || -> Result<(), BenchError> {
+        scene.blit(gpu)?;
         gpu.wait_idle()?;
         Ok(())
     })?;
     let upload_s = time(frames, || -> Result<(), BenchError> {
-        upload(&compositor)?;
+        scene.upload()?;
         gpu.queue.submit([]);
         gpu.wait_idle()?;
         Ok(())
     })?;
+    let images = &scene.images;
     let upload_bytes = images.iter().map(Vec::len).sum();
     let mut sinks: Vec<Vec<u8>> = images.iter().map(|i| vec![0u8; i.len()]).collect();
     let memcpy_s = time(frames, || -> Result<(), BenchError> {
-        for (sink, image) in sinks.iter_mut().zip(&images) {
+        for (sink, image) in sinks.iter_mut().zip(images) {
             sink.copy_from_slice(black_box(image));
             black_box(&sink);
         }
@@ -162,8 +211,8 @@ pub fn bench_compositor(gpu: &Gpu, params: &BenchParams) -> Result<BenchReport, 
     })?;
     Ok(BenchReport {
         adapter: gpu.describe(),
-        eye_size_px: (eye_w, eye_h),
-        camera_sizes_px,
+        eye_size_px: scene.eye_size_px,
+        camera_sizes_px: scene.camera_sizes_px,
         frames,
         frame_s,
         composite_s,

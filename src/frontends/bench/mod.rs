@@ -172,9 +172,9 @@ fn time_controller_tick(config: &Config) -> f64 {
     samples[samples.len() / 2]
 }
 
-impl std::fmt::Display for BenchTable {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        writeln!(f, "gazexr bench (one process)")?;
+impl BenchTable {
+    /// Part (a): the world-lock error under each posing.
+    fn fmt_world_lock(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         writeln!(
             f,
             "(a) world-lock, built-in saccade scenario, video delay {} s:",
@@ -200,13 +200,11 @@ impl std::fmt::Display for BenchTable {
             f,
             "    latest/capture rms ratio: {:.0}x",
             self.world_lock_rms_ratio
-        )?;
-        writeln!(
-            f,
-            "(b) controller tick: {:.0} ns ({:.4} % of the control period)",
-            self.controller_tick_ns,
-            100.0 * self.controller_tick_share_of_period
-        )?;
+        )
+    }
+
+    /// Part (c): the compositor's timings, or why they were skipped.
+    fn fmt_compositor(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match (&self.compositor, &self.compositor_skipped) {
             (Some(c), _) => {
                 writeln!(
@@ -223,14 +221,28 @@ impl std::fmt::Display for BenchTable {
                     f,
                     "    camera upload {:.3} ms vs memcpy {:.3} ms: {:.2}x",
                     c.upload_ms, c.memcpy_ms, c.upload_over_memcpy
-                )?;
+                )
             }
             (None, reason) => writeln!(
                 f,
                 "(c) compositor: skipped: {}",
                 reason.as_deref().unwrap_or("?")
-            )?,
+            ),
         }
+    }
+}
+
+impl std::fmt::Display for BenchTable {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(f, "gazexr bench (one process)")?;
+        self.fmt_world_lock(f)?;
+        writeln!(
+            f,
+            "(b) controller tick: {:.0} ns ({:.4} % of the control period)",
+            self.controller_tick_ns,
+            100.0 * self.controller_tick_share_of_period
+        )?;
+        self.fmt_compositor(f)?;
         write!(
             f,
             "(d) added latency, camera frame arrival to the display frame that shows it: mean {:.2}, max {:.2} frames at {} Hz",
