@@ -168,19 +168,14 @@ pub fn run(
     let head = SimHead::new(&config.sim, JointAngles::default());
     let mut control = ControlLoop::new(config, head);
     let mut operator = SimulatedOperator::new(scenario.clone(), rig, config.headset.ipd_m);
-    let markers = world_lock_markers();
-
     let period_s = config.control.period_s;
-    let display_period_s = 1.0 / config.headset.refresh_hz;
+    let mut viewer = SimViewer::new(rig, 1.0 / config.headset.refresh_hz);
     let (mut tick, mut frame) = (0u64, 0u64);
     let mut records = Vec::new();
     let mut true_angles = Vec::new();
-    let mut display = Vec::new();
-    let mut added_latency_frames = Vec::new();
-    let mut last_shown_capture_s = Stereo::new(f64::NEG_INFINITY, f64::NEG_INFINITY);
     loop {
         let control_t_s = tick as f64 * period_s;
-        let display_t_s = frame as f64 * display_period_s;
+        let display_t_s = frame as f64 * viewer.period_s;
         if control_t_s.min(display_t_s) > scenario.duration_s + 1e-9 {
             break;
         }
@@ -192,25 +187,7 @@ pub fn run(
         } else {
             control.receive(display_t_s)?;
             let shown = control.poser.shown();
-            let mut sample = DisplaySample {
-                t_s: display_t_s,
-                max_error_deg: None,
-                sum_sq_error_deg2: 0.0,
-                marker_count: 0,
-            };
-            for eye in Eye::BOTH {
-                let Some(s) = &shown[eye] else { continue };
-                if s.capture_t_s > last_shown_capture_s[eye] {
-                    last_shown_capture_s[eye] = s.capture_t_s;
-                    added_latency_frames.push((display_t_s - s.arrival_t_s) / display_period_s);
-                }
-                for e in world_lock_errors_deg(&rig, eye, s, &markers) {
-                    sample.max_error_deg = Some(sample.max_error_deg.unwrap_or(0.0).max(e));
-                    sample.sum_sq_error_deg2 += e * e;
-                    sample.marker_count += 1;
-                }
-            }
-            display.push(sample);
+            viewer.show(display_t_s, &shown);
             observer(&DisplayEvent {
                 t_s: display_t_s,
                 shown: &shown,
@@ -223,15 +200,64 @@ pub fn run(
     control.robot.stop(end_s)?;
     let fixations = summarise(config, scenario, &records, &true_angles);
     Ok(SimOutcome {
-        world_lock: WorldLockStats::from_samples(&display),
+        world_lock: WorldLockStats::from_samples(&viewer.samples),
         records,
-        display,
+        display: viewer.samples,
         fixations,
         true_angles,
         clamped_lookups: control.poser.history().clamped_count(),
-        added_latency_frames,
+        added_latency_frames: viewer.added_latency_frames,
         pose_from: config.display.pose_from,
     })
+}
+
+/// The simulated display: what each display frame shows, measured.
+struct SimViewer {
+    rig: StereoRig,
+    markers: Vec<DVec3>,
+    period_s: f64,
+    /// The newest capture each eye has shown.
+    last_shown_capture_s: Stereo<f64>,
+    samples: Vec<DisplaySample>,
+    added_latency_frames: Vec<f64>,
+}
+
+impl SimViewer {
+    fn new(rig: StereoRig, period_s: f64) -> Self {
+        Self {
+            rig,
+            markers: world_lock_markers(),
+            period_s,
+            last_shown_capture_s: Stereo::new(f64::NEG_INFINITY, f64::NEG_INFINITY),
+            samples: Vec::new(),
+            added_latency_frames: Vec::new(),
+        }
+    }
+
+    /// A display frame at `t_s` showing `shown`: its world-lock errors, and
+    /// the added latency of each camera frame shown for the first time.
+    fn show(&mut self, t_s: f64, shown: &Stereo<Option<ShownFrame>>) {
+        let mut sample = DisplaySample {
+            t_s,
+            max_error_deg: None,
+            sum_sq_error_deg2: 0.0,
+            marker_count: 0,
+        };
+        for eye in Eye::BOTH {
+            let Some(s) = &shown[eye] else { continue };
+            if s.capture_t_s > self.last_shown_capture_s[eye] {
+                self.last_shown_capture_s[eye] = s.capture_t_s;
+                self.added_latency_frames
+                    .push((t_s - s.arrival_t_s) / self.period_s);
+            }
+            for e in world_lock_errors_deg(&self.rig, eye, s, &self.markers) {
+                sample.max_error_deg = Some(sample.max_error_deg.unwrap_or(0.0).max(e));
+                sample.sum_sq_error_deg2 += e * e;
+                sample.marker_count += 1;
+            }
+        }
+        self.samples.push(sample);
+    }
 }
 
 fn summarise(
