@@ -10,7 +10,7 @@ use gazexr::gaze::choice::GazeChoice;
 ///
 /// Runs on any OpenXR runtime with XR_KHR_vulkan_enable2 (SteamVR, Monado, ...).
 /// Each camera image is a quad layer seen by its own eye, head-locked, posed from the
-/// joint angles at the frame's capture time (DESIGN §2, §5). The gaze comes from
+/// joint angles at the frame's capture time (docs/design.md §2, §5). The gaze comes from
 /// the headset's eye tracker (XR_EXT_eye_gaze_interaction) where the system has one;
 /// otherwise from the --gaze fallback. A lost runtime is retried until it is back;
 /// Ctrl-C ends the session cleanly with the eyes stopped. The robot is the simulated

@@ -9,7 +9,7 @@ use gazexr::trace::TraceSink;
 
 /// Re-run a recorded trace through the controller, open-loop.
 ///
-/// Reads JSON-lines trace records (DESIGN §7; only `t_s`, `gaze` and
+/// Reads JSON-lines trace records (docs/design.md §7; only `t_s`, `gaze` and
 /// `measured` are read, the rest is recomputed), feeds them to the
 /// controller as they come (the encoders are the records' `measured`), and
 /// writes one completed line per input line. Use it to try new parameters

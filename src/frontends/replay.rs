@@ -1,5 +1,5 @@
 //! `gazexr replay`: recorded gaze and encoders, run open-loop through the
-//! controller, written back completed (DESIGN §7).
+//! controller, written back completed (docs/design.md §7).
 
 use crate::config::Config;
 use crate::trace::TraceRecord;

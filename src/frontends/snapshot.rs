@@ -1,6 +1,6 @@
 //! Headless eye views of the simulated head: the simulated cameras, the
 //! compositor and an off-screen target wired together, plus
-//! `gazexr snapshot`'s files (PNGs and `layers.json`, DESIGN §7).
+//! `gazexr snapshot`'s files (PNGs and `layers.json`, docs/design.md §7).
 //!
 //! This is glue: it owns no math (eq. 2 is the core's, projection the
 //! layer model's) and no control loop; callers say which angles each
@@ -119,7 +119,7 @@ impl SimViewer {
     }
 
     /// Composites the current camera images on quads posed from `pose[e]`
-    /// (the capture angles of the frame shown, DESIGN §5), followed by
+    /// (the capture angles of the frame shown, docs/design.md §5), followed by
     /// `extra` layers (a HUD, say) drawn on top in order.
     pub fn composite(
         &mut self,
@@ -174,7 +174,7 @@ impl SimViewer {
     }
 }
 
-/// `layers.json` (DESIGN §7), fields in the documented order.
+/// `layers.json` (docs/design.md §7), fields in the documented order.
 #[derive(Debug, Clone, Serialize)]
 pub struct LayersFile {
     pub joints: JointAngles,
