@@ -14,11 +14,15 @@ use crate::frontends::sim::{SimOutcome, WORLD_LOCK_THRESHOLD_DEG};
 use crate::gaze::scenario::Scenario;
 
 #[derive(Debug, thiserror::Error)]
-#[error("cannot draw plot {path}: {message}")]
+#[error("cannot draw plot {path}")]
 pub struct PlotError {
     path: String,
-    message: String,
+    #[source]
+    source: BoxError,
 }
+
+/// What plotters fails with, whichever backend step it was.
+type BoxError = Box<dyn std::error::Error + Send + Sync>;
 
 fn register_fonts() {
     static FONTS: Once = Once::new();
@@ -47,24 +51,24 @@ pub fn plot_sim(
     outcome: &SimOutcome,
     other_posing: Option<&SimOutcome>,
 ) -> Result<(), PlotError> {
-    let err = |e: &dyn std::fmt::Display| PlotError {
+    let err = |source: BoxError| PlotError {
         path: path.display().to_string(),
-        message: e.to_string(),
+        source,
     };
     register_fonts();
     let root = BitMapBackend::new(path, (1200, 1400)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(&e))?;
+    root.fill(&WHITE).map_err(|e| err(e.into()))?;
     let panels = root.split_evenly((4, 1));
     let run = Run {
         t_end: outcome.records.last().map_or(1.0, |r| r.t_s).max(0.01),
         t: outcome.records.iter().map(|r| r.t_s).collect(),
         outcome,
     };
-    joint_angles(&panels[0], &run, scenario).map_err(|e| err(&e))?;
-    commands(&panels[1], &run).map_err(|e| err(&e))?;
-    hit_distance(&panels[2], &run, config).map_err(|e| err(&e))?;
-    world_lock(&panels[3], &run, other_posing).map_err(|e| err(&e))?;
-    root.present().map_err(|e| err(&e))?;
+    joint_angles(&panels[0], &run, scenario).map_err(err)?;
+    commands(&panels[1], &run).map_err(err)?;
+    hit_distance(&panels[2], &run, config).map_err(err)?;
+    world_lock(&panels[3], &run, other_posing).map_err(err)?;
+    root.present().map_err(|e| err(e.into()))?;
     Ok(())
 }
 
@@ -84,7 +88,7 @@ impl Run<'_> {
     }
 }
 
-type PanelResult = Result<(), Box<dyn std::error::Error>>;
+type PanelResult = Result<(), BoxError>;
 
 /// Panel 1: joint angles (encoders) with the targets' ideal angles.
 fn joint_angles(area: &Area, run: &Run, scenario: &Scenario) -> PanelResult {

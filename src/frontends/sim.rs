@@ -169,7 +169,7 @@ pub fn run(
     let mut control = ControlLoop::new(config, head);
     let mut operator = SimulatedOperator::new(scenario.clone(), rig, config.headset.ipd_m);
     let period_s = config.control.period_s;
-    let mut viewer = SimViewer::new(rig, 1.0 / config.headset.refresh_hz);
+    let mut viewer = SimDisplay::new(rig, 1.0 / config.headset.refresh_hz);
     let (mut tick, mut frame) = (0u64, 0u64);
     let mut records = Vec::new();
     let mut true_angles = Vec::new();
@@ -212,7 +212,7 @@ pub fn run(
 }
 
 /// The simulated display: what each display frame shows, measured.
-struct SimViewer {
+struct SimDisplay {
     rig: StereoRig,
     markers: Vec<DVec3>,
     period_s: f64,
@@ -222,7 +222,7 @@ struct SimViewer {
     added_latency_frames: Vec<f64>,
 }
 
-impl SimViewer {
+impl SimDisplay {
     fn new(rig: StereoRig, period_s: f64) -> Self {
         Self {
             rig,

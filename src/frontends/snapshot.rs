@@ -32,8 +32,21 @@ pub enum SnapshotError {
     Compositor(#[from] CompositorError),
     #[error(transparent)]
     Target(#[from] TargetError),
-    #[error("cannot write {path}: {message}")]
-    Write { path: PathBuf, message: String },
+    #[error("cannot write {path}")]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: WriteError,
+    },
+}
+
+/// Why a snapshot file could not be written.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    #[error(transparent)]
+    Io(#[from] std::io::Error),
+    #[error(transparent)]
+    Image(#[from] image::ImageError),
 }
 
 /// The simulated cameras composited into the operator's two eye views.
@@ -303,14 +316,14 @@ pub fn write_snapshot(
     viewer.render_still(joints)?;
     std::fs::create_dir_all(out_dir).map_err(|e| SnapshotError::Write {
         path: out_dir.to_owned(),
-        message: e.to_string(),
+        source: e.into(),
     })?;
     let mut paths = Vec::new();
     let mut save = |name: &str, img: &RgbaImage| -> Result<(), SnapshotError> {
         let path = out_dir.join(name);
         img.save(&path).map_err(|e| SnapshotError::Write {
             path: path.clone(),
-            message: e.to_string(),
+            source: e.into(),
         })?;
         paths.push(path);
         Ok(())
@@ -326,7 +339,7 @@ pub fn write_snapshot(
     let text = LayersFile::new(joints, viewer.views(), viewer.layers()).to_json();
     std::fs::write(&path, text).map_err(|e| SnapshotError::Write {
         path: path.clone(),
-        message: e.to_string(),
+        source: e.into(),
     })?;
     paths.push(path);
     Ok(SnapshotFiles {
