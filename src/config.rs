@@ -1,4 +1,4 @@
-//! The configuration file (DESIGN §4, §7): the iCub3 defaults in
+//! The configuration file (docs/design.md §4, §7): the iCub3 defaults in
 //! `assets/icub3.json`, overridden by any subset of the same names.
 //!
 //! Loading merges the user's JSON over the defaults, deserialises with
@@ -15,7 +15,7 @@ use gazexr_core::{
     CameraIntrinsics, ControlParams, DeadZoneParams, JointLimits, Stereo, StereoRig,
 };
 
-/// The defaults, from the published iCub3 set-up (see DESIGN §4).
+/// The defaults, from the published iCub3 set-up (see docs/design.md §4).
 pub const DEFAULTS_JSON: &str = include_str!("../assets/icub3.json");
 
 #[derive(Debug, thiserror::Error)]
@@ -65,7 +65,7 @@ pub struct LimitsConfig {
     pub vergence_deg: [f64; 2],
 }
 
-/// Which encoder reading poses a frame's quad (DESIGN §5).
+/// Which encoder reading poses a frame's quad (docs/design.md §5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum PoseFrom {

@@ -1,4 +1,4 @@
-//! The trace: JSON lines, one object per control tick (DESIGN §7).
+//! The trace: JSON lines, one object per control tick (docs/design.md §7).
 //!
 //! `t_s`, `gaze` and `measured` are the inputs; the rest is what the
 //! controller made of them, so a trace is also a replay input. Floats are

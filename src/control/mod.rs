@@ -1,4 +1,4 @@
-//! The one loop that every use shares (DESIGN §6): robot frames and
+//! The one loop that every use shares (docs/design.md §6): robot frames and
 //! encoders in, the frame poser decides what each eye is shown, the gaze
 //! source looks at it, the controller commands the robot, the trace keeps
 //! the tick. Only its ends (robot, gaze source) change between uses.

@@ -91,7 +91,7 @@ impl Run<'_> {
 type PanelResult = Result<(), BoxError>;
 
 /// Panel 1: joint angles (encoders) with the targets' ideal angles.
-fn joint_angles(area: &Area, run: &Run, scenario: &Scenario) -> PanelResult {
+fn joint_angles(area: &Area<'_>, run: &Run<'_>, scenario: &Scenario) -> PanelResult {
     let series: [(&str, Vec<f64>); 3] = [
         ("tilt", run.per_tick(|r| r.measured.tilt_deg)),
         ("version", run.per_tick(|r| r.measured.version_deg)),
@@ -122,7 +122,7 @@ fn joint_angles(area: &Area, run: &Run, scenario: &Scenario) -> PanelResult {
 }
 
 /// Panel 2: the commanded velocities.
-fn commands(area: &Area, run: &Run) -> PanelResult {
+fn commands(area: &Area<'_>, run: &Run<'_>) -> PanelResult {
     let cmd = |f: fn(&gazexr_core::JointVelocities) -> f64| -> Vec<f64> {
         run.per_tick(|r| r.command.as_ref().map_or(0.0, f))
     };
@@ -146,7 +146,7 @@ fn commands(area: &Area, run: &Run) -> PanelResult {
 }
 
 /// Panel 3: hit distance with the dead-zone and release circles.
-fn hit_distance(area: &Area, run: &Run, config: &Config) -> PanelResult {
+fn hit_distance(area: &Area<'_>, run: &Run<'_>, config: &Config) -> PanelResult {
     let dist = |left: bool| -> Vec<f64> {
         run.per_tick(|r| {
             let h = if left { r.hit_m.left } else { r.hit_m.right };
@@ -176,7 +176,7 @@ fn hit_distance(area: &Area, run: &Run, config: &Config) -> PanelResult {
 }
 
 /// Panel 4: world-lock error per display frame (both runs share the display clock).
-fn world_lock(area: &Area, run: &Run, other_posing: Option<&SimOutcome>) -> PanelResult {
+fn world_lock(area: &Area<'_>, run: &Run<'_>, other_posing: Option<&SimOutcome>) -> PanelResult {
     let mut runs = vec![run.outcome];
     runs.extend(other_posing);
     let display_t: Vec<f64> = run.outcome.display.iter().map(|s| s.t_s).collect();
@@ -241,7 +241,7 @@ fn range_of<'a>(values: impl Iterator<Item = &'a f64>, extra: &'a [f64]) -> (f64
     (lo - pad, hi + pad)
 }
 
-fn draw_lines(area: &Area, panel: &Panel) -> PanelResult {
+fn draw_lines(area: &Area<'_>, panel: &Panel<'_>) -> PanelResult {
     let level_values: Vec<f64> = panel.levels.iter().map(|(_, v)| *v).collect();
     let (lo, hi) = range_of(
         panel
@@ -283,7 +283,7 @@ fn points<'a>(t: &'a [f64], values: &'a [f64]) -> impl Iterator<Item = (f64, f64
         .map(|(t, v)| (*t, *v))
 }
 
-fn draw_solid(chart: &mut Chart, t: &[f64], series: &[(&str, Vec<f64>)]) -> PanelResult {
+fn draw_solid(chart: &mut Chart<'_, '_>, t: &[f64], series: &[(&str, Vec<f64>)]) -> PanelResult {
     for (i, (name, values)) in series.iter().enumerate() {
         let colour = COLOURS[i % COLOURS.len()];
         chart
@@ -296,7 +296,7 @@ fn draw_solid(chart: &mut Chart, t: &[f64], series: &[(&str, Vec<f64>)]) -> Pane
     Ok(())
 }
 
-fn draw_dashed(chart: &mut Chart, t: &[f64], dashed: &[(&str, Vec<f64>)]) -> PanelResult {
+fn draw_dashed(chart: &mut Chart<'_, '_>, t: &[f64], dashed: &[(&str, Vec<f64>)]) -> PanelResult {
     for (i, (name, values)) in dashed.iter().enumerate() {
         let colour = COLOURS[i % COLOURS.len()].mix(0.6);
         chart
@@ -312,7 +312,7 @@ fn draw_dashed(chart: &mut Chart, t: &[f64], dashed: &[(&str, Vec<f64>)]) -> Pan
     Ok(())
 }
 
-fn draw_levels(chart: &mut Chart, t_end: f64, levels: &[(&str, f64)]) -> PanelResult {
+fn draw_levels(chart: &mut Chart<'_, '_>, t_end: f64, levels: &[(&str, f64)]) -> PanelResult {
     for (name, value) in levels {
         let colour = RGBColor(120, 120, 120);
         chart

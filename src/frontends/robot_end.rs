@@ -1,5 +1,5 @@
 //! `gazexr robot`: the controller next to the robot, for long links. The
-//! one control loop (DESIGN §6) at `control.period_s` of wall-clock time,
+//! one control loop (docs/design.md §6) at `control.period_s` of wall-clock time,
 //! with the robot's YARP head at one end (encoders read every tick, no
 //! cameras: the viewer shows those) and, at the other, the operator's gaze
 //! from the gaze port ([`crate::gaze::link`]) or a scripted source.

@@ -162,7 +162,7 @@ pub struct SimOutcome {
 pub fn run(
     config: &Config,
     scenario: &Scenario,
-    observer: &mut dyn FnMut(&DisplayEvent),
+    observer: &mut dyn FnMut(&DisplayEvent<'_>),
 ) -> Result<SimOutcome, RobotError> {
     let rig = config.rig();
     let head = SimHead::new(&config.sim, JointAngles::default());

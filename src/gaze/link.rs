@@ -5,7 +5,7 @@
 //!
 //! A message is the Bottle `"gaze" SEQ TIME (left OX OY OZ DX DY DZ) (right)`
 //! with the YARP Stamp envelope `SEQ TIME`: rays in the headset frame h
-//! (DESIGN §1), as in traces; an eye list with its name alone has no
+//! (docs/design.md §1), as in traces; an eye list with its name alone has no
 //! sample. `TIME` is the sender's clock in seconds (Unix time, as YARP's).
 //! `yarp read /any /gazexr/gaze:i`-style tools can show and write it.
 //!

@@ -378,11 +378,8 @@ fn run_headset(
             Interrupt::CtrlC => {
                 let pid = descendant_named(child.id(), "gazexr").expect("the gazexr process");
                 // SAFETY: kill has no memory preconditions; `pid` is our own child's child.
-                assert_eq!(
-                    unsafe { libc_kill(pid as i32, SIGINT) },
-                    0,
-                    "kill -INT {pid}"
-                );
+                let sent = unsafe { libc_kill(pid as i32, SIGINT) };
+                assert_eq!(sent, 0, "kill -INT {pid}");
             }
         }
     }

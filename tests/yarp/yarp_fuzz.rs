@@ -24,6 +24,8 @@ thread_local! {
     static PEAK: Cell<usize> = const { Cell::new(0) };
 }
 
+// SAFETY: every call goes on to the system allocator with the same arguments;
+// the counting beside it allocates nothing.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         let _ = LIVE.try_with(|l| {
@@ -31,10 +33,12 @@ unsafe impl GlobalAlloc for Counting {
             l.set(now);
             let _ = PEAK.try_with(|p| p.set(p.get().max(now)));
         });
+        // SAFETY: the caller keeps GlobalAlloc::alloc's contract, passed on as is.
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         let _ = LIVE.try_with(|l| l.set(l.get().saturating_sub(layout.size())));
+        // SAFETY: `ptr` came from System.alloc with this `layout` (alloc above).
         unsafe { System.dealloc(ptr, layout) }
     }
 }

@@ -1,4 +1,4 @@
-//! The gaze controller (DESIGN §3): gaze rays in, saturated eye-joint
+//! The gaze controller (docs/design.md §3): gaze rays in, saturated eye-joint
 //! velocities out, one tick at a time.
 //!
 //! It holds only the per-eye dead-zone state and the last valid ray of each

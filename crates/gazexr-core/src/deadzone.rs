@@ -1,4 +1,4 @@
-//! The per-eye dead zone with hysteresis (DESIGN §3.3, eq. 4).
+//! The per-eye dead zone with hysteresis (docs/design.md §3.3, eq. 4).
 //!
 //! HOLD outputs zero and keeps the image still; it releases to MOVE only
 //! after the hit has stayed outside the release circle for the release time,

@@ -1,4 +1,4 @@
-//! Placing the two quads and intersecting gaze with them (DESIGN §2, eqs. 2-3).
+//! Placing the two quads and intersecting gaze with them (docs/design.md §2, eqs. 2-3).
 //!
 //! Frames: the headset frame h (x right, y up, z back, OpenXR VIEW space) and
 //! each eye's image frame e (origin at the principal point on the quad, x

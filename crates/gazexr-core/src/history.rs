@@ -1,5 +1,5 @@
 //! A short time-stamped history of encoder readings, and the joint angles
-//! at any moment inside it (DESIGN §5: a frame's quad is posed from the
+//! at any moment inside it (docs/design.md §5: a frame's quad is posed from the
 //! angles at its capture time).
 //!
 //! Readings may arrive out of order or twice; they are kept sorted by

@@ -1,4 +1,4 @@
-//! Eye kinematics (DESIGN §1, eq. 1): the robot's version/vergence joints
+//! Eye kinematics (docs/design.md §1, eq. 1): the robot's version/vergence joints
 //! and the per-eye axial angles, both ways.
 //!
 //! The robot speaks degrees ([`JointAngles`], [`JointVelocities`]); the

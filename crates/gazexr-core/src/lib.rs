@@ -1,5 +1,5 @@
 //! The pure core of gazexr: eye kinematics, quad geometry, the dead zone,
-//! saturation and the controller (DESIGN.md §1-3).
+//! saturation and the controller (docs/design.md §1-3).
 //!
 //! Nothing here does I/O, touches a GPU or reads a clock: time comes in as
 //! `t_s` arguments. Everything else in the crate depends on this module,

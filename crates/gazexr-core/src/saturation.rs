@@ -1,4 +1,4 @@
-//! Smooth velocity saturation against joint limits (DESIGN §3.6), in degrees.
+//! Smooth velocity saturation against joint limits (docs/design.md §3.6), in degrees.
 //!
 //! `lo = −vmax·tanh(K·(q − qmin))`, `hi = vmax·tanh(K·(qmax − q))`,
 //! `v = min(max(v, lo), hi)`: full speed away from a limit, fading to zero

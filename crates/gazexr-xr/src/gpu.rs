@@ -257,7 +257,7 @@ fn create_vk_instance(
                 vk::PFN_vkGetInstanceProcAddr,
                 xr::sys::platform::VkGetInstanceProcAddr,
             >(get_instance_proc_addr),
-            &create_info as *const vk::InstanceCreateInfo as *const _,
+            &create_info as *const vk::InstanceCreateInfo<'_> as *const _,
         )
     }?
     .map_err(|r| {
@@ -349,7 +349,7 @@ fn create_vk_device(
                 xr::sys::platform::VkGetInstanceProcAddr,
             >(get_instance_proc_addr),
             vk_instance.physical_device,
-            device_create as *const vk::DeviceCreateInfo as *const _,
+            device_create as *const vk::DeviceCreateInfo<'_> as *const _,
         )
     }?
     .map_err(|r| {
@@ -369,7 +369,10 @@ fn build_wgpu(
 ) -> Result<(wgpu::Instance, wgpu::Adapter, wgpu::Device, wgpu::Queue), XrError> {
     // SAFETY: the adapter and device were created from this hal instance.
     let wgpu_instance = unsafe { wgpu::Instance::from_hal::<HalVulkan>(hal_instance) };
+    // SAFETY: `exposed` came from the same hal instance that `wgpu_instance` wraps.
     let adapter = unsafe { wgpu_instance.create_adapter_from_hal(exposed) };
+    // SAFETY: the open device belongs to that adapter, and the descriptor asks for no
+    // more features or limits than it was opened with.
     let (device, queue) = unsafe {
         adapter.create_device_from_hal(
             vk_device.open,
