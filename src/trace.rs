@@ -161,12 +161,20 @@ pub fn read_trace(reader: impl BufRead) -> Result<Vec<TraceRecord>, TraceError> 
 
 /// A file of JSON lines could not be written.
 #[derive(Debug, thiserror::Error)]
-#[error("cannot write {name}")]
-pub struct TraceWriteError {
-    /// The file's path, or what the writer is ("standard output").
-    pub name: String,
-    #[source]
-    pub source: std::io::Error,
+pub enum TraceWriteError {
+    #[error("cannot create folder {folder}")]
+    Folder {
+        folder: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot write {name}")]
+    Write {
+        /// The file's path, or what the writer is ("to standard output").
+        name: String,
+        #[source]
+        source: std::io::Error,
+    },
 }
 
 /// Where a run writes its JSON lines (a trace, a frame log), written once
@@ -184,15 +192,16 @@ pub struct TraceSink {
 impl TraceSink {
     /// Creates `path`, and its folder, buffered.
     pub fn create(path: &Path) -> Result<Self, TraceWriteError> {
+        if let Some(folder) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
+            std::fs::create_dir_all(folder).map_err(|source| TraceWriteError::Folder {
+                folder: folder.display().to_string(),
+                source,
+            })?;
+        }
         let name = path.display().to_string();
-        let created = path
-            .parent()
-            .filter(|p| !p.as_os_str().is_empty())
-            .map_or(Ok(()), std::fs::create_dir_all)
-            .and_then(|()| std::fs::File::create(path));
-        match created {
+        match std::fs::File::create(path) {
             Ok(file) => Ok(Self::to_writer(name, BufWriter::new(file))),
-            Err(source) => Err(TraceWriteError { name, source }),
+            Err(source) => Err(TraceWriteError::Write { name, source }),
         }
     }
 
@@ -254,7 +263,7 @@ impl TraceSink {
         };
         flushed
             .map(|()| self.lines)
-            .map_err(|source| TraceWriteError {
+            .map_err(|source| TraceWriteError::Write {
                 name: std::mem::take(&mut self.name),
                 source,
             })

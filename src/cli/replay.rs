@@ -41,7 +41,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<()> {
     let completed = gazexr::frontends::replay::replay(&config, &records);
     let mut sink = match &args.out {
         Some(path) => TraceSink::create(path)?,
-        None => TraceSink::to_writer("standard output", BufWriter::new(std::io::stdout())),
+        None => TraceSink::to_writer("to standard output", BufWriter::new(std::io::stdout())),
     };
     completed.iter().for_each(|r| sink.write(r));
     sink.finish()?;

@@ -111,6 +111,15 @@ fn pose_angles(
     }
 }
 
+/// What each eye shows the operator (and so the gaze source).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Shown {
+    /// The robot's camera frames, posed at their capture times.
+    CameraFrames,
+    /// No cameras: a capture at the newest encoder reading.
+    NewestEncoders,
+}
+
 /// The controller and the robot, ticked together.
 pub struct ControlLoop<R: Robot> {
     pub controller: Controller,
@@ -118,7 +127,7 @@ pub struct ControlLoop<R: Robot> {
     pub poser: FramePoser,
     /// Eyes without camera frames see the newest encoders' view
     /// ([`FramePoser::shown_or_newest`]).
-    pub frames_from_encoders: bool,
+    frames_from_encoders: bool,
     last_measured: Option<JointAngles>,
     /// Whether the robot gave a reading at this tick.
     reading_now: bool,
@@ -127,11 +136,17 @@ pub struct ControlLoop<R: Robot> {
 
 impl<R: Robot> ControlLoop<R> {
     pub fn new(config: &Config, robot: R) -> Self {
+        Self::with_shown(config, robot, Shown::CameraFrames)
+    }
+
+    /// A loop whose eyes see `shown`: `gazexr robot` has no cameras, so each
+    /// eye "shows" a capture at the newest encoder reading.
+    pub fn with_shown(config: &Config, robot: R, shown: Shown) -> Self {
         Self {
             controller: Controller::new(config.control_params(), config.rig()),
             robot,
             poser: FramePoser::new(config.display.pose_from),
-            frames_from_encoders: false,
+            frames_from_encoders: shown == Shown::NewestEncoders,
             last_measured: None,
             reading_now: false,
             configured_limits: config.limits(),

@@ -721,7 +721,8 @@ pub fn run_headset<R: Robot>(
     let written = app.finish_outputs();
     let summary = result?;
     stopped.map_err(|e| XrError::app("cannot stop the robot", e))?;
-    written.map_err(|e| XrError::app("cannot write the trace or frame log", e))?;
+    // The sink's error names the file and why: "cannot write F: why".
+    written.map_err(|e| XrError::app_msg(gazexr_sync::error_chain(&e)))?;
     Ok(summary)
 }
 

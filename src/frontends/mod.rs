@@ -12,4 +12,4 @@ pub mod replay;
 pub mod robot_end;
 pub mod sim;
 pub mod snapshot;
-pub mod viewer;
+pub(crate) mod viewer;

@@ -15,7 +15,7 @@ use serde_json::json;
 
 use crate::config::Config;
 use crate::control::realtime::{StopFlag, Ticker};
-use crate::control::ControlLoop;
+use crate::control::{ControlLoop, Shown};
 use crate::gaze::choice::GazeChoice;
 use crate::gaze::link::{GazeLinkStats, PortGaze};
 use crate::gaze::GazeSource;
@@ -52,9 +52,9 @@ pub struct RobotEndSummary {
 
 #[derive(Debug, thiserror::Error)]
 pub enum RobotEndError {
-    #[error("{0}")]
+    #[error(transparent)]
     Robot(#[from] RobotError),
-    #[error("the YARP name server")]
+    #[error("finding the YARP name server")]
     NameServer(#[source] gazexr_yarp::YarpError),
     #[error("gaze port")]
     GazePort(#[source] gazexr_yarp::YarpError),
@@ -93,8 +93,7 @@ pub fn run(
     let source = open_source(config, gaze, &ns, &params, start)?;
     let mut robot = YarpRobot::connect(&params)?;
     robot.use_clock(start);
-    let mut lp = ControlLoop::new(config, robot);
-    lp.frames_from_encoders = true;
+    let lp = ControlLoop::with_shown(config, robot, Shown::NewestEncoders);
     let watch = ViewerWatch::spawn(ns, ports, Duration::from_secs_f64(BUSY_CHECK_EVERY_S));
     let mut end = RobotSide {
         lp,

@@ -17,9 +17,9 @@ use std::time::{Duration, Instant};
 
 use crate::config::{Config, ImageTransport, RobotConfig};
 use gazexr_core::{Eye, JointAngles, JointLimits, JointVelocities};
+use gazexr_sync::error_chain;
 use gazexr_yarp::camera::{split_side_by_side, CameraClient, Frame, Transport};
 use gazexr_yarp::controlboard::{ControlBoardConfig, EyeLink, LinkState, EYE_JOINTS};
-use gazexr_yarp::error_chain;
 use gazexr_yarp::name::NameServer;
 use gazexr_yarp::YarpError;
 
@@ -458,7 +458,7 @@ impl Drop for YarpRobot {
             cam.request_stop();
         }
         if let Err(e) = self.eyes.shutdown() {
-            log::warn!("leaving the robot: {e}");
+            log::warn!("leaving the robot: {}", error_chain(&e));
         }
     }
 }

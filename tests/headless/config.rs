@@ -23,8 +23,9 @@ fn defaults_are_the_icub3_values() {
 }
 
 /// The core's tests (`crates/gazexr-core/tests/math/support.rs`) build the
-/// iCub3 parameters from these same literals without the app: this keeps
-/// the two from drifting apart.
+/// iCub3 parameters from literals without the app. The same literals stand
+/// here: a change to `assets/icub3.json` fails this test, which says to
+/// change the core's support too (a change there alone is not caught).
 #[test]
 fn defaults_give_the_core_tests_icub3_parameters() {
     use gazexr_core::{

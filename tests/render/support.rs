@@ -12,7 +12,10 @@ use gazexr_test_support::require;
 /// The GPU, or `None` with a printed skip. In CI (env `CI` set) a missing
 /// adapter fails the test instead: a skipped GPU test is a failed one there.
 pub fn gpu_or_skip(test: &str) -> Option<Gpu> {
-    require(test, Gpu::new().map_err(|e| format!("no GPU adapter: {e}")))
+    require(
+        test,
+        Gpu::new().map_err(|e| format!("no GPU adapter: {}", gazexr_sync::error_chain(&e))),
+    )
 }
 
 /// The iCub3 defaults scaled down for fast software rendering: 320×360

@@ -1,5 +1,7 @@
-//! Hand-offs between gazexr's threads: a latest-wins mailbox ([`Latest`])
-//! and a stop flag that Ctrl-C sets ([`StopFlag`]).
+//! Hand-offs between gazexr's threads: a latest-wins mailbox ([`Latest`]),
+//! a stop flag that Ctrl-C sets ([`StopFlag`]), and an error's whole chain
+//! as one line ([`error_chain`]) for the reasons one thread keeps for
+//! another (a link's down reason, a recorder's failure on the HUD).
 //!
 //! Written once here for every thread that waits on another: the robot's
 //! link thread, the gaze sender, the camera receivers, the headset's frame
@@ -163,6 +165,19 @@ impl StopFlag {
         let flag = self.clone();
         ctrlc::set_handler(move || flag.request())
     }
+}
+
+/// `error` and each of its sources, joined by ": " (as the binary prints
+/// errors), for logs and the reasons a port or camera keeps.
+pub fn error_chain(error: &dyn std::error::Error) -> String {
+    let mut text = error.to_string();
+    let mut source = error.source();
+    while let Some(e) = source {
+        text.push_str(": ");
+        text.push_str(&e.to_string());
+        source = e.source();
+    }
+    text
 }
 
 #[cfg(test)]

@@ -43,7 +43,7 @@ pub enum XrError {
     #[error("the OpenXR runtime cannot be used: {0}")]
     Unsupported(String),
     /// A Vulkan call that the runtime makes for us (instance, device) failed.
-    #[error("{call} failed: {result:?}")]
+    #[error("GPU set-up on the runtime's Vulkan device failed: {call}: {result:?}")]
     Vulkan {
         call: &'static str,
         result: ash::vk::Result,

@@ -72,18 +72,7 @@ impl YarpError {
 
 pub type Result<T> = std::result::Result<T, YarpError>;
 
-/// `error` and each of its sources, joined by ": " (as the binary prints
-/// errors), for logs and the reasons a port or camera keeps.
-pub fn error_chain(error: &dyn std::error::Error) -> String {
-    let mut text = error.to_string();
-    let mut source = error.source();
-    while let Some(e) = source {
-        text.push_str(": ");
-        text.push_str(&e.to_string());
-        source = e.source();
-    }
-    text
-}
+pub use gazexr_sync::error_chain;
 
 /// Bounds on what a peer may make us allocate or parse.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -8,6 +8,7 @@
 
 pub mod compositor;
 
+use gazexr_sync::error_chain;
 use std::hint::black_box;
 use std::time::Instant;
 
@@ -87,12 +88,12 @@ pub fn run(config: &Config, compositor_frames: u32) -> Result<BenchTable, RobotE
         (None, Some("not asked for (--frames 0)".to_owned()))
     } else {
         match Gpu::new() {
-            Err(e) => (None, Some(e.to_string())),
+            Err(e) => (None, Some(error_chain(&e))),
             Ok(gpu) => {
                 match bench_compositor(&gpu, &BenchParams::from_config(&config, compositor_frames))
                 {
                     Ok(report) => (Some(compositor_row(&report)), None),
-                    Err(e) => (None, Some(e.to_string())),
+                    Err(e) => (None, Some(error_chain(&e))),
                 }
             }
         }

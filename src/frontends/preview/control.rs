@@ -13,6 +13,8 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Instant;
 
+use gazexr_sync::error_chain;
+
 use crate::config::Config;
 use crate::control::realtime::Ticker;
 use crate::control::ControlLoop;
@@ -20,7 +22,7 @@ use crate::frontends::viewer::RateMeter;
 use crate::gaze::link::{unix_now_s, GazeSender};
 use crate::gaze::{GazeSource, ShownFrame};
 use crate::robot::Robot;
-use crate::trace::{TraceSink, TraceWriteError};
+use crate::trace::TraceSink;
 use gazexr_core::{GazeSample, JointAngles, JointVelocities, Ray, Stereo, TickOutput};
 
 /// What the display thread asks of the control thread.
@@ -121,7 +123,7 @@ pub fn run(
         ticker.wait();
     }
     if let Some(Err(e)) = thread.recorder.map(TraceSink::finish) {
-        lock(&shared).status.error = Some(with_cause(&e));
+        lock(&shared).status.error = Some(error_chain(&e));
     }
 }
 
@@ -168,7 +170,7 @@ impl ControlThread {
     fn start_recording(&mut self, path: &std::path::Path) {
         match TraceSink::create(path) {
             Ok(r) => self.recorder = Some(r),
-            Err(e) => self.error = Some(with_cause(&e)),
+            Err(e) => self.error = Some(error_chain(&e)),
         }
     }
 
@@ -187,7 +189,7 @@ impl ControlThread {
             match self.recorder.take() {
                 Some(r) => {
                     if let Err(e) = r.finish() {
-                        self.error = Some(with_cause(&e));
+                        self.error = Some(error_chain(&e));
                     }
                 }
                 None => self.start_recording(&new_trace_path()),
@@ -227,7 +229,7 @@ impl ControlThread {
             r.write(&record);
             if r.failed() {
                 if let Some(Err(e)) = self.recorder.take().map(TraceSink::finish) {
-                    self.error = Some(with_cause(&e));
+                    self.error = Some(error_chain(&e));
                 }
             }
         }
@@ -267,10 +269,4 @@ impl ControlThread {
             st.error = self.error.clone();
         }
     }
-}
-
-/// A write error as the status line shows it: the message and its cause
-/// ("cannot write F: No space left on device").
-fn with_cause(error: &TraceWriteError) -> String {
-    format!("{error}: {}", error.source)
 }

@@ -23,6 +23,8 @@ use winit::event_loop::{ActiveEventLoop, ControlFlow, EventLoop};
 use winit::keyboard::{Key, NamedKey};
 use winit::window::{Window, WindowId};
 
+use gazexr_sync::error_chain;
+
 use crate::config::Config;
 use crate::frontends::viewer::{EyeFrame, EyeImageError, EyeImages, HudLines, RateMeter};
 use gazexr_core::{Eye, Stereo, StereoRig};
@@ -126,17 +128,6 @@ pub enum OpenGpuError {
     Gpu(#[from] GpuError),
     #[error("no backend tried")]
     NoBackend,
-}
-
-/// An error and its causes on one line, as the command line prints them.
-fn with_causes(error: &dyn std::error::Error) -> String {
-    let mut line = error.to_string();
-    let mut cause = error.source();
-    while let Some(e) = cause {
-        line.push_str(&format!(": {e}"));
-        cause = e.source();
-    }
-    line
 }
 
 /// Opens the window and runs until it is closed, Esc, or `exit_after_s`,
@@ -409,7 +400,7 @@ impl Running {
             Err(e) => Err(e),
         };
         if let Err(e) = result {
-            eprintln!("preview: {}", with_causes(&e));
+            eprintln!("preview: {}", error_chain(&e));
         }
     }
 
@@ -632,7 +623,7 @@ impl App {
                 if drawn {
                     if let Some(path) = run.shots.pending.take() {
                         if let Err(e) = run.screenshot(&path) {
-                            eprintln!("preview: {}", with_causes(&e));
+                            eprintln!("preview: {}", error_chain(&e));
                         }
                     }
                 }
