@@ -190,79 +190,17 @@ impl Config {
         Ok(config)
     }
 
-    /// Range checks that types cannot express.
+    /// Range checks that types cannot express, section by section; the
+    /// first failing field is the error.
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let c = &self.control;
-        positive("control.period_s", c.period_s)?;
-        non_negative("control.gain", c.gain)?;
-        non_negative("control.deadzone_m", c.deadzone_m)?;
-        non_negative(
-            "control.deadzone_release_offset_m",
-            c.deadzone_release_offset_m,
-        )?;
-        non_negative("control.deadzone_release_s", c.deadzone_release_s)?;
-        non_negative("control.gaze_timeout_s", c.gaze_timeout_s)?;
-        positive("control.max_velocity_deg_s", c.max_velocity_deg_s)?;
-        positive("control.saturation_gain_per_deg", c.saturation_gain_per_deg)?;
+        self.control.validate()?;
         check_limits("limits", &self.limits)?;
-
-        let d = &self.display;
-        if !(d.quad_depth_m < 0.0 && d.quad_depth_m.is_finite()) {
-            return Err(out_of_range(
-                "display.quad_depth_m",
-                "must be < 0 (in front of the viewer)",
-                d.quad_depth_m,
-            ));
-        }
-        non_negative("display.inter_camera_distance_m", d.inter_camera_distance_m)?;
-
+        self.display.validate()?;
         for (name, cam) in [("left", &self.cameras.left), ("right", &self.cameras.right)] {
-            let f = |n: &str| format!("cameras.{name}.{n}");
-            positive_int(&f("width_px"), cam.width_px)?;
-            positive_int(&f("height_px"), cam.height_px)?;
-            positive(&f("fx_px"), cam.fx_px)?;
-            positive(&f("fy_px"), cam.fy_px)?;
-            if let Some(cx) = cam.cx_px {
-                within(&f("cx_px"), cx, 0.0, cam.width_px as f64)?;
-            }
-            if let Some(cy) = cam.cy_px {
-                within(&f("cy_px"), cy, 0.0, cam.height_px as f64)?;
-            }
+            cam.validate(name)?;
         }
-
-        let h = &self.headset;
-        positive_int("headset.width_px", h.width_px)?;
-        positive_int("headset.height_px", h.height_px)?;
-        within("headset.fov_deg.left", h.fov_deg.left, -89.0, 89.0)?;
-        within("headset.fov_deg.right", h.fov_deg.right, -89.0, 89.0)?;
-        within("headset.fov_deg.up", h.fov_deg.up, -89.0, 89.0)?;
-        within("headset.fov_deg.down", h.fov_deg.down, -89.0, 89.0)?;
-        if h.fov_deg.left >= h.fov_deg.right {
-            return Err(out_of_range(
-                "headset.fov_deg.left",
-                &format!("must be < fov_deg.right ({})", h.fov_deg.right),
-                h.fov_deg.left,
-            ));
-        }
-        if h.fov_deg.down >= h.fov_deg.up {
-            return Err(out_of_range(
-                "headset.fov_deg.down",
-                &format!("must be < fov_deg.up ({})", h.fov_deg.up),
-                h.fov_deg.down,
-            ));
-        }
-        within("headset.ipd_m", h.ipd_m, 0.0, 0.2)?;
-        positive("headset.refresh_hz", h.refresh_hz)?;
-
-        let s = &self.sim;
-        non_negative("sim.joint_time_constant_s", s.joint_time_constant_s)?;
-        positive("sim.watchdog_s", s.watchdog_s)?;
-        non_negative("sim.encoder_delay_s", s.encoder_delay_s)?;
-        non_negative("sim.command_delay_s", s.command_delay_s)?;
-        positive("sim.camera_rate_hz", s.camera_rate_hz)?;
-        non_negative("sim.video_delay_s", s.video_delay_s)?;
-        non_negative("sim.video_jitter_s", s.video_jitter_s)?;
-        check_limits("sim.hard_limits", &s.hard_limits)?;
+        self.headset.validate()?;
+        self.sim.validate()?;
         self.robot.validate()?;
         Ok(())
     }
@@ -301,6 +239,83 @@ impl Config {
     }
 }
 
+impl ControlConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let c = self;
+        positive("control.period_s", c.period_s)?;
+        non_negative("control.gain", c.gain)?;
+        non_negative("control.deadzone_m", c.deadzone_m)?;
+        non_negative(
+            "control.deadzone_release_offset_m",
+            c.deadzone_release_offset_m,
+        )?;
+        non_negative("control.deadzone_release_s", c.deadzone_release_s)?;
+        non_negative("control.gaze_timeout_s", c.gaze_timeout_s)?;
+        positive("control.max_velocity_deg_s", c.max_velocity_deg_s)?;
+        positive("control.saturation_gain_per_deg", c.saturation_gain_per_deg)?;
+        Ok(())
+    }
+}
+
+impl DisplayConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let d = self;
+        if !(d.quad_depth_m < 0.0 && d.quad_depth_m.is_finite()) {
+            return Err(out_of_range(
+                "display.quad_depth_m",
+                "must be < 0 (in front of the viewer)",
+                d.quad_depth_m,
+            ));
+        }
+        non_negative("display.inter_camera_distance_m", d.inter_camera_distance_m)?;
+        Ok(())
+    }
+}
+
+impl HeadsetConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let h = self;
+        positive_int("headset.width_px", h.width_px)?;
+        positive_int("headset.height_px", h.height_px)?;
+        within("headset.fov_deg.left", h.fov_deg.left, -89.0, 89.0)?;
+        within("headset.fov_deg.right", h.fov_deg.right, -89.0, 89.0)?;
+        within("headset.fov_deg.up", h.fov_deg.up, -89.0, 89.0)?;
+        within("headset.fov_deg.down", h.fov_deg.down, -89.0, 89.0)?;
+        if h.fov_deg.left >= h.fov_deg.right {
+            return Err(out_of_range(
+                "headset.fov_deg.left",
+                &format!("must be < fov_deg.right ({})", h.fov_deg.right),
+                h.fov_deg.left,
+            ));
+        }
+        if h.fov_deg.down >= h.fov_deg.up {
+            return Err(out_of_range(
+                "headset.fov_deg.down",
+                &format!("must be < fov_deg.up ({})", h.fov_deg.up),
+                h.fov_deg.down,
+            ));
+        }
+        within("headset.ipd_m", h.ipd_m, 0.0, 0.2)?;
+        positive("headset.refresh_hz", h.refresh_hz)?;
+        Ok(())
+    }
+}
+
+impl SimConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        let s = self;
+        non_negative("sim.joint_time_constant_s", s.joint_time_constant_s)?;
+        positive("sim.watchdog_s", s.watchdog_s)?;
+        non_negative("sim.encoder_delay_s", s.encoder_delay_s)?;
+        non_negative("sim.command_delay_s", s.command_delay_s)?;
+        positive("sim.camera_rate_hz", s.camera_rate_hz)?;
+        non_negative("sim.video_delay_s", s.video_delay_s)?;
+        non_negative("sim.video_jitter_s", s.video_jitter_s)?;
+        check_limits("sim.hard_limits", &s.hard_limits)?;
+        Ok(())
+    }
+}
+
 impl LimitsConfig {
     pub fn to_joint_limits(&self) -> JointLimits {
         JointLimits {
@@ -312,6 +327,22 @@ impl LimitsConfig {
 }
 
 impl CameraConfig {
+    /// `name`: `left` or `right`, for the field names in messages.
+    fn validate(&self, name: &str) -> Result<(), ConfigError> {
+        let f = |n: &str| format!("cameras.{name}.{n}");
+        positive_int(&f("width_px"), self.width_px)?;
+        positive_int(&f("height_px"), self.height_px)?;
+        positive(&f("fx_px"), self.fx_px)?;
+        positive(&f("fy_px"), self.fy_px)?;
+        if let Some(cx) = self.cx_px {
+            within(&f("cx_px"), cx, 0.0, self.width_px as f64)?;
+        }
+        if let Some(cy) = self.cy_px {
+            within(&f("cy_px"), cy, 0.0, self.height_px as f64)?;
+        }
+        Ok(())
+    }
+
     pub fn intrinsics(&self) -> CameraIntrinsics {
         let centred =
             CameraIntrinsics::centred(self.width_px, self.height_px, self.fx_px, self.fy_px);
