@@ -363,14 +363,6 @@ impl ControlBoardClient {
         }
     }
 
-    /// Wait up to `timeout` for a reading newer than the last one.
-    pub fn wait_encoders(&mut self, timeout: Duration) -> Option<(Encoders, Instant)> {
-        if let Some(m) = self.state.recv_timeout(timeout) {
-            self.take_state(m);
-        }
-        self.poll_encoders()
-    }
-
     fn take_state(&mut self, m: super::port::Received) {
         // Only the head's own state stream counts: anything else connected
         // to our port (a stray `yarp connect`) must not pass for fresh

@@ -309,11 +309,6 @@ pub(crate) fn connect_ports(ns: &NameServer, source: &str, target: &str) -> Resu
     admin_call(ns, source, "add", target)
 }
 
-/// Ask port `source` to stop sending to `target` (`[del] TARGET`).
-pub fn disconnect_ports(ns: &NameServer, source: &str, target: &str) -> Result<()> {
-    admin_call(ns, source, "del", target)
-}
-
 fn admin_call(ns: &NameServer, source: &str, verb: &str, target: &str) -> Result<()> {
     let mut c = open_connection(ns, source, "external", ns.timeout)?;
     let reply = c.admin(&[Value::vocab(verb), Value::str(target)])?;

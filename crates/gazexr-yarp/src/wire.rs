@@ -376,14 +376,6 @@ impl Connection {
         self.expect_ack()
     }
 
-    /// Send a text port command such as `/gazexr/state:i` (connect the
-    /// remote port's output to that input) and wait for the acknowledgement.
-    pub fn send_port_command(&mut self, text: &str) -> Result<()> {
-        let cmd = text_command(text);
-        self.send_blocks(&[&cmd])?;
-        self.expect_ack()
-    }
-
     /// A remote procedure call: send a Bottle, read the reply Bottle.
     pub fn rpc(&mut self, command: &[Value]) -> Result<Vec<Value>> {
         self.call(&data_command(None, true), command)
