@@ -29,7 +29,7 @@ use gazexr_sync::Latest;
 use gazexr_yarp::bottle::{self, Value};
 use gazexr_yarp::envelope::Stamp;
 use gazexr_yarp::name::NameServer;
-use gazexr_yarp::port::{open_connection, InputPort};
+use gazexr_yarp::port::{open_connection, InputPort, Received};
 use gazexr_yarp::wire::Connection;
 use gazexr_yarp::{Limits, YarpError};
 
@@ -407,57 +407,16 @@ impl PortGaze {
     fn take_messages(&mut self) {
         for r in self.port.drain() {
             self.stats.messages += 1;
-            let m = match GazeMessage::decode(&r.payload, &self.limits) {
-                Ok(m) => m,
-                Err(e) => {
-                    self.stats.malformed += 1;
-                    // The first few, then one in a hundred: a noisy peer must not flood the log.
-                    if self.stats.malformed <= 3 || self.stats.malformed.is_multiple_of(100) {
-                        log::warn!(
-                            "{}: ignoring a message from {} ({} so far): {e}",
-                            self.port.name(),
-                            r.from,
-                            self.stats.malformed
-                        );
-                    }
-                    continue;
-                }
+            let Some(m) = self.decode(&r) else {
+                continue;
             };
             let arrival_s = r
                 .received
                 .saturating_duration_since(self.epoch)
                 .as_secs_f64();
-            // One viewer at a time: another is heard only once the current
-            // one has been silent for the staleness bound.
-            let new_sender = self.sender.as_deref() != Some(r.from.as_str());
-            let current_active = self
-                .sender_heard_s
-                .is_some_and(|t| arrival_s - t <= self.stale_after_s);
-            if new_sender && current_active {
-                self.stats.other_senders += 1;
-                if self.stats.other_senders == 1 {
-                    log::warn!(
-                        "{}: ignoring gaze from {} while {} sends",
-                        self.port.name(),
-                        r.from,
-                        self.sender.as_deref().unwrap_or("?")
-                    );
-                }
+            if !self.hears(&r.from, arrival_s, m.stamp_s) {
                 continue;
             }
-            // A new viewer, or the same one's clock stepped back by more
-            // than any reordering: its stamps are on a clock of their own.
-            let clock_stepped_back = self
-                .newest
-                .as_ref()
-                .is_some_and(|n| m.stamp_s < n.stamp_s - CLOCK_STEP_S);
-            if new_sender || clock_stepped_back {
-                log::info!("{}: gaze from {}", self.port.name(), r.from);
-                self.sender = Some(r.from.clone());
-                self.clock = ClockMap::default();
-                self.newest = None;
-            }
-            self.sender_heard_s = Some(arrival_s);
             let local_t_s = self.clock.observe(m.stamp_s, arrival_s);
             if self.newest.as_ref().is_some_and(|n| m.stamp_s <= n.stamp_s) {
                 self.stats.out_of_order += 1;
@@ -469,6 +428,60 @@ impl PortGaze {
                 gaze: m.gaze,
             });
         }
+    }
+
+    /// The message, or `None` for a malformed one (counted, and logged: the
+    /// first few, then one in a hundred, so a noisy peer cannot flood the log).
+    fn decode(&mut self, r: &Received) -> Option<GazeMessage> {
+        match GazeMessage::decode(&r.payload, &self.limits) {
+            Ok(m) => Some(m),
+            Err(e) => {
+                self.stats.malformed += 1;
+                if self.stats.malformed <= 3 || self.stats.malformed.is_multiple_of(100) {
+                    log::warn!(
+                        "{}: ignoring a message from {} ({} so far): {e}",
+                        self.port.name(),
+                        r.from,
+                        self.stats.malformed
+                    );
+                }
+                None
+            }
+        }
+    }
+
+    /// Whether a message from `from` is heard: one viewer at a time, another
+    /// only once the current one has been silent for the staleness bound. A
+    /// new viewer, or the same one's clock stepped back by more than any
+    /// reordering, starts a clock map of its own.
+    fn hears(&mut self, from: &str, arrival_s: f64, stamp_s: f64) -> bool {
+        let new_sender = self.sender.as_deref() != Some(from);
+        let current_active = self
+            .sender_heard_s
+            .is_some_and(|t| arrival_s - t <= self.stale_after_s);
+        if new_sender && current_active {
+            self.stats.other_senders += 1;
+            if self.stats.other_senders == 1 {
+                log::warn!(
+                    "{}: ignoring gaze from {from} while {} sends",
+                    self.port.name(),
+                    self.sender.as_deref().unwrap_or("?")
+                );
+            }
+            return false;
+        }
+        let clock_stepped_back = self
+            .newest
+            .as_ref()
+            .is_some_and(|n| stamp_s < n.stamp_s - CLOCK_STEP_S);
+        if new_sender || clock_stepped_back {
+            log::info!("{}: gaze from {from}", self.port.name());
+            self.sender = Some(from.to_owned());
+            self.clock = ClockMap::default();
+            self.newest = None;
+        }
+        self.sender_heard_s = Some(arrival_s);
+        true
     }
 }
 
