@@ -27,7 +27,8 @@ pub struct ControlParams {
 }
 
 /// One tick's gaze: a ray per eye in the headset frame, `None` where the
-/// tracker had no valid sample. A tracker with one combined ray gives it to both.
+/// tracker had no valid sample. A tracker with one combined ray gives a ray
+/// per eye built by [`crate::CombinedGaze`].
 pub type GazeSample = Stereo<Option<Ray>>;
 
 /// What one tick computed, as the trace records it.
@@ -98,13 +99,32 @@ impl Controller {
     /// One control tick at time `t_s`, with this tick's gaze and the newest
     /// encoder reading (`measured`, degrees).
     pub fn tick(&mut self, t_s: f64, gaze: &GazeSample, measured: &JointAngles) -> TickOutput {
+        self.tick_sampled(t_s, gaze, Stereo::new(t_s, t_s), measured)
+    }
+
+    /// [`Self::tick`] for a tracker that says when each eye's sample was
+    /// taken (`sampled_s`, on the same clock as `t_s`, not after it): the
+    /// hold-over of docs/design.md §3.3 counts from the sample's own time.
+    pub fn tick_sampled(
+        &mut self,
+        t_s: f64,
+        gaze: &GazeSample,
+        sampled_s: Stereo<f64>,
+        measured: &JointAngles,
+    ) -> TickOutput {
         let angles = measured.to_eye_angles();
         let mut hit_m = Stereo::new(None, None);
         let mut image_rate_rad_s = Stereo::new(DVec2::ZERO, DVec2::ZERO);
         for eye in Eye::BOTH {
             let state = &mut self.eyes[eye];
             if let Some(ray) = gaze[eye].filter(Ray::is_valid) {
-                state.last_valid = Some((t_s, ray));
+                let sampled = sampled_s[eye];
+                let sampled = if sampled.is_finite() {
+                    sampled.min(t_s)
+                } else {
+                    t_s
+                };
+                state.last_valid = Some((sampled, ray));
             }
             let ray = state
                 .last_valid

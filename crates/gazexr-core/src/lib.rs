@@ -6,6 +6,7 @@
 //! never the reverse. Angles are radians inside; the robot's degrees are
 //! converted at the edge, in [`joints`].
 
+pub mod combined;
 pub mod controller;
 pub mod deadzone;
 pub mod geometry;
@@ -14,6 +15,7 @@ pub mod joints;
 pub mod saturation;
 pub mod stereo;
 
+pub use combined::CombinedGaze;
 pub use controller::{ControlParams, Controller, GazeSample, TickOutput};
 pub use deadzone::{DeadZone, DeadZoneParams, DeadZoneState};
 pub use geometry::{CameraIntrinsics, Ray, StereoRig};

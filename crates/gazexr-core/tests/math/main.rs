@@ -7,6 +7,7 @@
 
 mod support;
 
+mod combined;
 mod controller;
 mod deadzone;
 mod geometry;
