@@ -1,66 +1,275 @@
-//! The operator's gaze from `XR_EXT_eye_gaze_interaction`: one pose action
-//! bound to `/user/eyes_ext/input/gaze_ext/pose`, located in VIEW space at
-//! the predicted display time; its −z axis is the gaze ray.
+//! The operator's gaze from the runtime's eye tracker, through whichever of
+//! three extensions the runtime offers (docs/design.md §3.1):
 //!
-//! Must not decide what to do without gaze; it only says whether there is a
-//! sample now. The ray maths ([`ray_from_pose`]) is pure.
+//! - `XR_HTC_eye_tracker`: a gaze pose per eye with its validity, and each
+//!   eye's openness (geometric data);
+//! - `XR_FB_eye_tracking_social`: a gaze pose per eye with its validity and
+//!   confidence; openness from `XR_FB_face_tracking2`'s eyes-closed weights
+//!   where the runtime has it;
+//! - `XR_EXT_eye_gaze_interaction`: one combined gaze pose (an action bound
+//!   to `/user/eyes_ext/input/gaze_ext/pose`) and the sample's own time.
+//!
+//! Each gaze pose's −z axis is the gaze ray ([`ray_from_pose`], pure). This
+//! module only reports what the tracker says now; what to do without a
+//! sample, and how a combined ray becomes two, is the app's.
 
+use std::ffi::c_void;
 use std::ptr;
 
+use gazexr_core::Stereo;
+use gazexr_xr_htc as htc;
 use glam::DVec3;
 use openxr as xr;
+use xr::sys;
+use xr::sys::Handle as _;
 
 use super::{GazeRay, Pose, XrError};
 
 const PROFILE: &str = "/interaction_profiles/ext/eye_gaze_interaction";
 const GAZE_POSE: &str = "/user/eyes_ext/input/gaze_ext/pose";
 
-/// Whether the system has an eye tracker behind the extension
-/// (`XrSystemEyeGazeInteractionPropertiesEXT::supportsEyeGazeInteraction`).
-pub(crate) fn system_supports_eye_gaze(
+/// An eye-tracking extension.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrackerKind {
+    Htc,
+    Fb,
+    Ext,
+}
+
+impl TrackerKind {
+    /// Per-eye trackers first: they give vergence from the operator's own eyes.
+    pub const PREFERENCE: [TrackerKind; 3] = [TrackerKind::Htc, TrackerKind::Fb, TrackerKind::Ext];
+
+    /// As traces and configs name it.
+    pub fn name(self) -> &'static str {
+        match self {
+            TrackerKind::Htc => "htc",
+            TrackerKind::Fb => "fb",
+            TrackerKind::Ext => "ext",
+        }
+    }
+
+    pub fn extension(self) -> &'static str {
+        match self {
+            TrackerKind::Htc => htc::EXTENSION_NAME,
+            TrackerKind::Fb => "XR_FB_eye_tracking_social",
+            TrackerKind::Ext => "XR_EXT_eye_gaze_interaction",
+        }
+    }
+}
+
+/// What a tracker gives: a ray per eye, or one combined ray.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum GazeRays {
+    /// `None` for an eye without a valid sample now.
+    PerEye(Stereo<Option<GazeRay>>),
+    /// `None` without a valid sample now.
+    Combined(Option<GazeRay>),
+}
+
+/// One frame's reading of the eye tracker, in the quads' space.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GazeReading {
+    pub tracker: TrackerKind,
+    pub rays: GazeRays,
+    /// The operator's eyes (the views' positions) in the same space, where
+    /// the runtime located them.
+    pub eye_origins_m: Option<Stereo<DVec3>>,
+    /// Each eye's openness, 0 (closed) to 1 (open), where the tracker reports it.
+    pub openness: Stereo<Option<f64>>,
+    /// When the tracker took the sample, seconds on the runtime's clock,
+    /// where it says.
+    pub sample_time_s: Option<f64>,
+}
+
+/// The gaze ray of a gaze pose: origin at the pose, direction along its −z axis.
+pub(crate) fn ray_from_pose(space_from_gaze: &Pose) -> GazeRay {
+    GazeRay {
+        origin_m: space_from_gaze.translation_m,
+        direction: (space_from_gaze.rotation * DVec3::NEG_Z).normalize(),
+    }
+}
+
+fn time_s(time: xr::Time) -> Option<f64> {
+    (time.as_nanos() > 0).then(|| time.as_nanos() as f64 * 1e-9)
+}
+
+fn check(result: sys::Result) -> Result<(), XrError> {
+    if result.into_raw() < 0 {
+        Err(XrError::Xr(result))
+    } else {
+        Ok(())
+    }
+}
+
+/// Which trackers the system has behind the enabled extensions (the
+/// system properties each extension chains), and whether FB face tracking
+/// can see the eyes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct SystemTrackers {
+    pub htc: bool,
+    pub fb: bool,
+    pub fb_face: bool,
+    pub ext: bool,
+}
+
+impl SystemTrackers {
+    pub fn has(&self, kind: TrackerKind) -> bool {
+        match kind {
+            TrackerKind::Htc => self.htc,
+            TrackerKind::Fb => self.fb,
+            TrackerKind::Ext => self.ext,
+        }
+    }
+}
+
+/// The enabled extensions whose system properties say whether a tracker is there.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct EnabledTrackers {
+    pub htc: bool,
+    pub fb: bool,
+    pub fb_face: bool,
+    pub ext: bool,
+}
+
+/// One `xrGetSystemProperties` call with the properties of each enabled
+/// tracker extension chained (a struct of an extension not enabled must not be).
+pub(crate) fn system_trackers(
     instance: &xr::Instance,
     system: xr::SystemId,
-) -> Result<bool, XrError> {
-    let mut gaze_props = xr::sys::SystemEyeGazeInteractionPropertiesEXT {
-        ty: xr::sys::SystemEyeGazeInteractionPropertiesEXT::TYPE,
+    enabled: EnabledTrackers,
+) -> Result<SystemTrackers, XrError> {
+    let mut ext = sys::SystemEyeGazeInteractionPropertiesEXT {
+        ty: sys::SystemEyeGazeInteractionPropertiesEXT::TYPE,
         next: ptr::null_mut(),
-        supports_eye_gaze_interaction: xr::sys::FALSE,
+        supports_eye_gaze_interaction: sys::FALSE,
     };
+    let mut fb = sys::SystemEyeTrackingPropertiesFB {
+        ty: sys::SystemEyeTrackingPropertiesFB::TYPE,
+        next: ptr::null_mut(),
+        supports_eye_tracking: sys::FALSE,
+    };
+    let mut face = sys::SystemFaceTrackingProperties2FB {
+        ty: sys::SystemFaceTrackingProperties2FB::TYPE,
+        next: ptr::null_mut(),
+        supports_visual_face_tracking: sys::FALSE,
+        supports_audio_face_tracking: sys::FALSE,
+    };
+    let mut htc_props = htc::SystemEyeTrackingProperties {
+        ty: htc::structure_type(htc::TYPE_SYSTEM_EYE_TRACKING_PROPERTIES),
+        next: ptr::null_mut(),
+        supports_eye_tracking: sys::FALSE,
+    };
+    let mut chain: *mut c_void = ptr::null_mut();
+    if enabled.ext {
+        ext.next = chain;
+        chain = &mut ext as *mut _ as *mut c_void;
+    }
+    if enabled.fb {
+        fb.next = chain;
+        chain = &mut fb as *mut _ as *mut c_void;
+    }
+    if enabled.fb_face {
+        face.next = chain;
+        chain = &mut face as *mut _ as *mut c_void;
+    }
+    if enabled.htc {
+        htc_props.next = chain;
+        chain = &mut htc_props as *mut _ as *mut c_void;
+    }
     // SAFETY: a zeroed XrSystemProperties is a valid output struct once `ty` and `next` are
-    // set; `gaze_props` lives through the call.
-    let mut props: xr::sys::SystemProperties = unsafe { std::mem::zeroed() };
-    props.ty = xr::sys::SystemProperties::TYPE;
-    props.next = &mut gaze_props as *mut _ as *mut _;
+    // set; every struct in the chain lives through the call.
+    let mut props: sys::SystemProperties = unsafe { std::mem::zeroed() };
+    props.ty = sys::SystemProperties::TYPE;
+    props.next = chain;
     // SAFETY: valid instance and system handles; the chain is well formed.
-    let result =
-        unsafe { (instance.fp().get_system_properties)(instance.as_raw(), system, &mut props) };
-    if result.into_raw() < 0 {
-        return Err(XrError::Xr(result));
-    }
-    Ok(gaze_props.supports_eye_gaze_interaction == xr::sys::TRUE)
+    check(unsafe { (instance.fp().get_system_properties)(instance.as_raw(), system, &mut props) })?;
+    Ok(SystemTrackers {
+        htc: enabled.htc && htc_props.supports_eye_tracking == sys::TRUE,
+        fb: enabled.fb && fb.supports_eye_tracking == sys::TRUE,
+        fb_face: enabled.fb_face && face.supports_visual_face_tracking == sys::TRUE,
+        ext: enabled.ext && ext.supports_eye_gaze_interaction == sys::TRUE,
+    })
 }
 
-/// The gaze ray of a gaze pose in the headset frame: origin at the pose,
-/// direction along the pose's −z axis.
-pub(crate) fn ray_from_pose(headset_from_gaze: &Pose) -> GazeRay {
-    GazeRay {
-        origin_m: headset_from_gaze.translation_m,
-        direction: (headset_from_gaze.rotation * DVec3::NEG_Z).normalize(),
+/// The eye tracker of one session.
+pub(crate) enum EyeTracker {
+    Ext(ExtGaze),
+    Fb(FbGaze),
+    Htc(HtcGaze),
+}
+
+impl EyeTracker {
+    /// The first tracker of `preference` that the system has.
+    pub fn new<G>(
+        entry: &xr::Entry,
+        instance: &xr::Instance,
+        session: &xr::Session<G>,
+        system: SystemTrackers,
+        preference: &[TrackerKind],
+    ) -> Result<Option<Self>, XrError> {
+        let Some(kind) = preference.iter().copied().find(|k| system.has(*k)) else {
+            return Ok(None);
+        };
+        Ok(Some(match kind {
+            TrackerKind::Ext => EyeTracker::Ext(ExtGaze::new(instance, session)?),
+            TrackerKind::Fb => EyeTracker::Fb(FbGaze::new(instance, session, system.fb_face)?),
+            TrackerKind::Htc => EyeTracker::Htc(HtcGaze::new(entry, instance, session)?),
+        }))
+    }
+
+    pub fn kind(&self) -> TrackerKind {
+        match self {
+            EyeTracker::Ext(_) => TrackerKind::Ext,
+            EyeTracker::Fb(_) => TrackerKind::Fb,
+            EyeTracker::Htc(_) => TrackerKind::Htc,
+        }
+    }
+
+    /// The tracker's reading in `space` at `time`.
+    pub fn read<G>(
+        &self,
+        session: &xr::Session<G>,
+        space: &xr::Space,
+        time: xr::Time,
+    ) -> Result<GazeReading, XrError> {
+        let none = Stereo::new(None, None);
+        let (rays, openness, sample_time_s) = match self {
+            EyeTracker::Ext(g) => {
+                let (ray, sampled) = g.locate(session, space, time)?;
+                (GazeRays::Combined(ray), none, sampled)
+            }
+            EyeTracker::Fb(g) => {
+                let (rays, sampled) = g.gazes(space, time)?;
+                (GazeRays::PerEye(rays), g.openness(time)?, sampled)
+            }
+            EyeTracker::Htc(g) => {
+                let (rays, sampled) = g.gazes(space, time)?;
+                (GazeRays::PerEye(rays), g.openness()?, sampled)
+            }
+        };
+        Ok(GazeReading {
+            tracker: self.kind(),
+            rays,
+            eye_origins_m: None,
+            openness,
+            sample_time_s,
+        })
     }
 }
 
-/// The gaze action and its space, for one session.
-pub(crate) struct EyeGaze {
+/// `XR_EXT_eye_gaze_interaction`: the gaze action and its space.
+pub(crate) struct ExtGaze {
     // Drop order: the space before the action, the action before its set.
     space: xr::Space,
     action: xr::Action<xr::Posef>,
     action_set: xr::ActionSet,
 }
 
-impl EyeGaze {
+impl ExtGaze {
     /// Create the action, suggest its binding and attach it to `session`
     /// (actions can be attached once per session, so this is the only set).
-    pub fn new<G>(instance: &xr::Instance, session: &xr::Session<G>) -> Result<Self, XrError> {
+    fn new<G>(instance: &xr::Instance, session: &xr::Session<G>) -> Result<Self, XrError> {
         let action_set = instance.create_action_set("gazexr", "gazexr", 0)?;
         let action = action_set.create_action::<xr::Posef>("eye_gaze", "Eye gaze", &[])?;
         instance.suggest_interaction_profile_bindings(
@@ -79,26 +288,268 @@ impl EyeGaze {
         })
     }
 
-    /// The gaze in `space` (the quads' space) at `time`; `None` when the action is not
-    /// active (no device) or the pose is not valid and tracked now.
-    pub(crate) fn locate<G>(
+    /// The combined gaze in `space` at `time` and the sample's own time
+    /// (`XrEyeGazeSampleTimeEXT`); no ray when the action is not active (no
+    /// device) or the pose is not valid and tracked now.
+    fn locate<G>(
         &self,
         session: &xr::Session<G>,
         space: &xr::Space,
         time: xr::Time,
-    ) -> Result<Option<GazeRay>, XrError> {
+    ) -> Result<(Option<GazeRay>, Option<f64>), XrError> {
         session.sync_actions(&[xr::ActiveActionSet::new(&self.action_set)])?;
         if !self.action.is_active(session, xr::Path::NULL)? {
-            return Ok(None);
+            return Ok((None, None));
         }
-        let location = self.space.locate(space, time)?;
+        let mut sample_time = sys::EyeGazeSampleTimeEXT {
+            ty: sys::EyeGazeSampleTimeEXT::TYPE,
+            next: ptr::null_mut(),
+            time: xr::Time::from_nanos(0),
+        };
+        // SAFETY: a zeroed XrSpaceLocation is a valid output struct once `ty` and `next` are set.
+        let mut location: sys::SpaceLocation = unsafe { std::mem::zeroed() };
+        location.ty = sys::SpaceLocation::TYPE;
+        location.next = &mut sample_time as *mut _ as *mut c_void;
+        // SAFETY: valid space handles of this session; the output chain lives through the call.
+        check(unsafe {
+            (session.instance().fp().locate_space)(
+                self.space.as_raw(),
+                space.as_raw(),
+                time,
+                &mut location,
+            )
+        })?;
         let needed = xr::SpaceLocationFlags::ORIENTATION_VALID
             | xr::SpaceLocationFlags::POSITION_VALID
             | xr::SpaceLocationFlags::ORIENTATION_TRACKED;
         if !location.location_flags.contains(needed) {
-            return Ok(None);
+            return Ok((None, None));
         }
-        Ok(Some(ray_from_pose(&Pose::from_xr(&location.pose))))
+        let ray = ray_from_pose(&Pose::from_xr(&location.pose));
+        Ok((Some(ray), time_s(sample_time.time)))
+    }
+}
+
+/// `XR_FB_eye_tracking_social`, with `XR_FB_face_tracking2` for openness.
+pub(crate) struct FbGaze {
+    tracker: sys::EyeTrackerFB,
+    fns: xr::raw::EyeTrackingSocialFB,
+    face: Option<(sys::FaceTracker2FB, xr::raw::FaceTracking2FB)>,
+}
+
+impl FbGaze {
+    fn new<G>(
+        instance: &xr::Instance,
+        session: &xr::Session<G>,
+        with_face: bool,
+    ) -> Result<Self, XrError> {
+        let fns = instance
+            .exts()
+            .fb_eye_tracking_social
+            .ok_or_else(|| XrError::Unsupported("XR_FB_eye_tracking_social not loaded".into()))?;
+        let info = sys::EyeTrackerCreateInfoFB {
+            ty: sys::EyeTrackerCreateInfoFB::TYPE,
+            next: ptr::null(),
+        };
+        let mut tracker = sys::EyeTrackerFB::NULL;
+        // SAFETY: a valid session; `info` and `tracker` live through the call.
+        check(unsafe { (fns.create_eye_tracker)(session.as_raw(), &info, &mut tracker) })?;
+        let face = match (with_face, instance.exts().fb_face_tracking2) {
+            (true, Some(face_fns)) => Some((Self::face_tracker(session, &face_fns)?, face_fns)),
+            _ => None,
+        };
+        Ok(Self { tracker, fns, face })
+    }
+
+    fn face_tracker<G>(
+        session: &xr::Session<G>,
+        fns: &xr::raw::FaceTracking2FB,
+    ) -> Result<sys::FaceTracker2FB, XrError> {
+        let mut sources = [sys::FaceTrackingDataSource2FB::VISUAL];
+        let info = sys::FaceTrackerCreateInfo2FB {
+            ty: sys::FaceTrackerCreateInfo2FB::TYPE,
+            next: ptr::null(),
+            face_expression_set: sys::FaceExpressionSet2FB::DEFAULT,
+            requested_data_source_count: 1,
+            requested_data_sources: sources.as_mut_ptr(),
+        };
+        let mut tracker = sys::FaceTracker2FB::NULL;
+        // SAFETY: a valid session; `info`, `sources` and `tracker` live through the call.
+        check(unsafe { (fns.create_face_tracker2)(session.as_raw(), &info, &mut tracker) })?;
+        Ok(tracker)
+    }
+
+    fn gazes(
+        &self,
+        space: &xr::Space,
+        time: xr::Time,
+    ) -> Result<(Stereo<Option<GazeRay>>, Option<f64>), XrError> {
+        let info = sys::EyeGazesInfoFB {
+            ty: sys::EyeGazesInfoFB::TYPE,
+            next: ptr::null(),
+            base_space: space.as_raw(),
+            time,
+        };
+        // SAFETY: all-zero is a valid XrEyeGazesFB output struct once `ty` is set.
+        let mut gazes: sys::EyeGazesFB = unsafe { std::mem::zeroed() };
+        gazes.ty = sys::EyeGazesFB::TYPE;
+        // SAFETY: a valid tracker and space; `info` and `gazes` live through the call.
+        check(unsafe { (self.fns.get_eye_gazes)(self.tracker, &info, &mut gazes) })?;
+        let rays = Stereo::new(gazes.gaze[0], gazes.gaze[1]).map(|_, g| {
+            (g.is_valid == sys::TRUE).then(|| ray_from_pose(&Pose::from_xr(&g.gaze_pose)))
+        });
+        Ok((rays, time_s(gazes.time)))
+    }
+
+    /// Openness as `1 − eyes-closed weight`, where face tracking says.
+    fn openness(&self, time: xr::Time) -> Result<Stereo<Option<f64>>, XrError> {
+        let Some((tracker, fns)) = &self.face else {
+            return Ok(Stereo::new(None, None));
+        };
+        let count = sys::FaceExpression2FB::COUNT.into_raw() as usize;
+        let mut weights = vec![0f32; count];
+        let mut confidences = vec![0f32; 2];
+        let info = sys::FaceExpressionInfo2FB {
+            ty: sys::FaceExpressionInfo2FB::TYPE,
+            next: ptr::null(),
+            time,
+        };
+        // SAFETY: all-zero is a valid output struct once `ty` and the arrays are set.
+        let mut out: sys::FaceExpressionWeights2FB = unsafe { std::mem::zeroed() };
+        out.ty = sys::FaceExpressionWeights2FB::TYPE;
+        out.weight_count = count as u32;
+        out.weights = weights.as_mut_ptr();
+        out.confidence_count = confidences.len() as u32;
+        out.confidences = confidences.as_mut_ptr();
+        // SAFETY: a valid face tracker; the arrays hold the counts given.
+        check(unsafe { (fns.get_face_expression_weights2)(*tracker, &info, &mut out) })?;
+        if out.is_valid != sys::TRUE {
+            return Ok(Stereo::new(None, None));
+        }
+        let closed = |e: sys::FaceExpression2FB| 1.0 - f64::from(weights[e.into_raw() as usize]);
+        Ok(Stereo::new(
+            Some(closed(sys::FaceExpression2FB::EYES_CLOSED_L)),
+            Some(closed(sys::FaceExpression2FB::EYES_CLOSED_R)),
+        ))
+    }
+}
+
+impl Drop for FbGaze {
+    fn drop(&mut self) {
+        // SAFETY: the handles were created by this value and are destroyed once.
+        unsafe {
+            if let Some((tracker, fns)) = &self.face {
+                (fns.destroy_face_tracker2)(*tracker);
+            }
+            (self.fns.destroy_eye_tracker)(self.tracker);
+        }
+    }
+}
+
+/// `XR_HTC_eye_tracker`, loaded by name (it is not in the Khronos registry).
+pub(crate) struct HtcGaze {
+    tracker: htc::EyeTracker,
+    destroy: htc::DestroyEyeTracker,
+    get_gaze: htc::GetEyeGazeData,
+    get_geometric: htc::GetEyeGeometricData,
+}
+
+impl HtcGaze {
+    fn new<G>(
+        entry: &xr::Entry,
+        instance: &xr::Instance,
+        session: &xr::Session<G>,
+    ) -> Result<Self, XrError> {
+        let load = |name: &std::ffi::CStr| -> Result<unsafe extern "system" fn(), XrError> {
+            let mut f: Option<sys::pfn::VoidFunction> = None;
+            // SAFETY: a valid instance and a NUL-terminated name; `f` lives through the call.
+            check(unsafe {
+                (entry.fp().get_instance_proc_addr)(instance.as_raw(), name.as_ptr(), &mut f)
+            })?;
+            f.ok_or(XrError::Xr(sys::Result::ERROR_FUNCTION_UNSUPPORTED))
+        };
+        // SAFETY: each name's function has the signature its type declares (HTC's SDK).
+        let (create, destroy, get_gaze, get_geometric) = unsafe {
+            (
+                std::mem::transmute::<sys::pfn::VoidFunction, htc::CreateEyeTracker>(load(
+                    htc::CREATE_EYE_TRACKER,
+                )?),
+                std::mem::transmute::<sys::pfn::VoidFunction, htc::DestroyEyeTracker>(load(
+                    htc::DESTROY_EYE_TRACKER,
+                )?),
+                std::mem::transmute::<sys::pfn::VoidFunction, htc::GetEyeGazeData>(load(
+                    htc::GET_EYE_GAZE_DATA,
+                )?),
+                std::mem::transmute::<sys::pfn::VoidFunction, htc::GetEyeGeometricData>(load(
+                    htc::GET_EYE_GEOMETRIC_DATA,
+                )?),
+            )
+        };
+        let info = htc::EyeTrackerCreateInfo {
+            ty: htc::structure_type(htc::TYPE_EYE_TRACKER_CREATE_INFO),
+            next: ptr::null(),
+        };
+        let mut tracker: htc::EyeTracker = 0;
+        // SAFETY: a valid session; `info` and `tracker` live through the call.
+        check(unsafe { create(session.as_raw(), &info, &mut tracker) })?;
+        Ok(Self {
+            tracker,
+            destroy,
+            get_gaze,
+            get_geometric,
+        })
+    }
+
+    fn gazes(
+        &self,
+        space: &xr::Space,
+        time: xr::Time,
+    ) -> Result<(Stereo<Option<GazeRay>>, Option<f64>), XrError> {
+        let info = htc::EyeGazeDataInfo {
+            ty: htc::structure_type(htc::TYPE_EYE_GAZE_DATA_INFO),
+            next: ptr::null(),
+            base_space: space.as_raw(),
+            time,
+        };
+        // SAFETY: all-zero is a valid output struct once `ty` is set.
+        let mut data: htc::EyeGazeData = unsafe { std::mem::zeroed() };
+        data.ty = htc::structure_type(htc::TYPE_EYE_GAZE_DATA);
+        // SAFETY: a valid tracker and space; `info` and `data` live through the call.
+        check(unsafe { (self.get_gaze)(self.tracker, &info, &mut data) })?;
+        let eye = |i: usize| {
+            let g = data.gaze[i];
+            (g.is_valid == sys::TRUE).then(|| ray_from_pose(&Pose::from_xr(&g.gaze_pose)))
+        };
+        Ok((
+            Stereo::new(eye(htc::EYE_LEFT), eye(htc::EYE_RIGHT)),
+            time_s(data.time),
+        ))
+    }
+
+    fn openness(&self) -> Result<Stereo<Option<f64>>, XrError> {
+        let info = htc::EyeGeometricDataInfo {
+            ty: htc::structure_type(htc::TYPE_EYE_GEOMETRIC_DATA_INFO),
+            next: ptr::null(),
+        };
+        // SAFETY: all-zero is a valid output struct once `ty` is set.
+        let mut data: htc::EyeGeometricData = unsafe { std::mem::zeroed() };
+        data.ty = htc::structure_type(htc::TYPE_EYE_GEOMETRIC_DATA);
+        // SAFETY: a valid tracker; `info` and `data` live through the call.
+        check(unsafe { (self.get_geometric)(self.tracker, &info, &mut data) })?;
+        let eye = |i: usize| {
+            let g = data.eye_geometric_data[i];
+            (g.is_valid == sys::TRUE).then_some(f64::from(g.eye_openness))
+        };
+        Ok(Stereo::new(eye(htc::EYE_LEFT), eye(htc::EYE_RIGHT)))
+    }
+}
+
+impl Drop for HtcGaze {
+    fn drop(&mut self) {
+        // SAFETY: the tracker was created by this value and is destroyed once.
+        unsafe {
+            (self.destroy)(self.tracker);
+        }
     }
 }
 
@@ -125,5 +576,17 @@ mod tests {
         let (s, c) = 30f64.to_radians().sin_cos();
         assert!((ray.direction - DVec3::new(-s, 0.0, -c)).length() < 1e-12);
         assert_eq!(ray.origin_m, DVec3::new(0.01, 0.0, 0.0));
+    }
+
+    #[test]
+    fn per_eye_trackers_come_first() {
+        let system = SystemTrackers {
+            htc: false,
+            fb: true,
+            fb_face: false,
+            ext: true,
+        };
+        let first = TrackerKind::PREFERENCE.iter().find(|k| system.has(**k));
+        assert_eq!(first, Some(&TrackerKind::Fb));
     }
 }

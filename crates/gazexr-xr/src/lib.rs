@@ -19,6 +19,7 @@ mod swapchain;
 
 use glam::{DQuat, DVec3};
 
+pub use gaze::{GazeRays, GazeReading, TrackerKind};
 pub use session::{run, LayerKind, LayerSpace, RunOptions, RunSummary, StopFlag};
 
 /// A boxed cause, kept as the `source()` of an [`XrError`].
@@ -299,11 +300,13 @@ pub struct FrameInfo {
     pub state: SessionState,
     /// Both views, where the runtime located them.
     pub views: Option<[ViewInfo; 2]>,
-    /// The OpenXR gaze at the predicted display time: `None` when there is
-    /// no gaze device or no valid sample now.
-    pub gaze: Option<GazeRay>,
+    /// The eye tracker's reading at the predicted display time, in the
+    /// quads' space: `None` when there is no tracker or the session is not focused.
+    pub gaze: Option<GazeReading>,
     /// Whether the OpenXR gaze is available at all in this session.
     pub gaze_available: bool,
+    /// Which extension the gaze comes from.
+    pub gaze_tracker: Option<TrackerKind>,
     /// How many sessions were started so far (1 for the first).
     pub session_index: u32,
 }

@@ -8,11 +8,13 @@ use std::time::Duration;
 
 use openxr as xr;
 
-use super::gaze::{system_supports_eye_gaze, EyeGaze};
+use super::gaze::{system_trackers, EnabledTrackers, EyeTracker, GazeReading, TrackerKind};
 use super::gpu::XrGpu;
 use super::projection::ProjectionTarget;
 use super::swapchain::QuadSwapchain;
 pub use gazexr_sync::StopFlag;
+
+use gazexr_core::Stereo;
 
 use super::{Eye, FrameInfo, HeadsetApp, Pose, SessionState, ViewInfo, XrError};
 
@@ -26,8 +28,9 @@ pub struct RunOptions {
     /// First wait before retrying a lost or missing runtime; doubles up to `retry_max_s`.
     pub retry_initial_s: f64,
     pub retry_max_s: f64,
-    /// Use `XR_EXT_eye_gaze_interaction` where the system has an eye tracker.
-    pub use_eye_gaze: bool,
+    /// The eye-tracking extensions to use, first the preferred; the first
+    /// the system has a tracker behind is used. Empty: no eye tracker.
+    pub eye_trackers: Vec<TrackerKind>,
     /// The space the quads are posed in: VIEW (head-locked, the default) or
     /// LOCAL (world-locked where the head was when the session started).
     pub layer_space: LayerSpace,
@@ -62,7 +65,7 @@ impl Default for RunOptions {
             exit_after_frames: None,
             retry_initial_s: 0.25,
             retry_max_s: 2.0,
-            use_eye_gaze: true,
+            eye_trackers: TrackerKind::PREFERENCE.to_vec(),
             layer_space: LayerSpace::View,
             layers: LayerKind::Quads,
             capture_from_frame: None,
@@ -174,9 +177,10 @@ struct Connection {
     layers: LayerKind,
     capture_from_frame: Option<u64>,
     captured: [bool; 2],
-    gaze: Option<EyeGaze>,
+    gaze: Option<EyeTracker>,
     view_space: xr::Space,
     layer_space: xr::Space,
+    layer_space_kind: LayerSpace,
     frame_stream: xr::FrameStream<xr::Vulkan>,
     frame_waiter: xr::FrameWaiter,
     session: xr::Session<xr::Vulkan>,
@@ -195,10 +199,10 @@ impl Connection {
     ) -> Result<Self, XrError> {
         let (instance, extensions) = create_instance(entry, opts)?;
         let system = head_mounted_system(&instance, app)?;
-        let gaze_device = extensions.wanted.ext_eye_gaze_interaction
-            && system_supports_eye_gaze(&instance, system)?;
-        if !gaze_device && !*gaze_missing_logged {
-            log_gaze_missing(app, opts, &extensions.available);
+        let trackers = system_trackers(&instance, system, extensions.trackers)?;
+        let tracker_kind = opts.eye_trackers.iter().find(|k| trackers.has(**k));
+        if tracker_kind.is_none() && !*gaze_missing_logged {
+            log_gaze_missing(app, opts, &extensions);
             *gaze_missing_logged = true;
         }
         let view_sizes_px = view_sizes_px(&instance, system)?;
@@ -214,12 +218,13 @@ impl Connection {
         let (session, frame_waiter, frame_stream) =
             unsafe { instance.create_session::<xr::Vulkan>(system, &gpu.session_info) }?;
         let (view_space, layer_space) = reference_spaces(&session, opts.layer_space)?;
-        let gaze = if gaze_device {
-            app.log("OpenXR eye gaze in use");
-            Some(EyeGaze::new(&instance, &session)?)
-        } else {
-            None
-        };
+        let gaze = EyeTracker::new(entry, &instance, &session, trackers, &opts.eye_trackers)?;
+        if let Some(tracker) = &gaze {
+            app.log(&format!(
+                "OpenXR eye gaze in use: {}",
+                tracker.kind().extension()
+            ));
+        }
         let swapchains = quad_swapchains(&session, &gpu, app)?;
         let projection_chains = match opts.layers {
             LayerKind::Projection => projection_swapchains(&session, &gpu, view_sizes_px)?,
@@ -234,6 +239,7 @@ impl Connection {
             gaze,
             view_space,
             layer_space,
+            layer_space_kind: opts.layer_space,
             frame_stream,
             frame_waiter,
             session,
@@ -344,9 +350,7 @@ impl Connection {
         let gaze = match &self.gaze {
             // In the quads' own space, so that the controller intersects gaze
             // and quads in one frame: VIEW when head-locked, LOCAL when world-locked.
-            Some(g) if state == SessionState::Focused => {
-                g.locate(&self.session, &self.layer_space, time)?
-            }
+            Some(g) if state == SessionState::Focused => Some(self.read_gaze(g, time, &views)?),
             _ => None,
         };
         let info = FrameInfo {
@@ -357,6 +361,7 @@ impl Connection {
             views,
             gaze,
             gaze_available: self.gaze.is_some(),
+            gaze_tracker: self.gaze.as_ref().map(EyeTracker::kind),
             session_index: summary.sessions,
         };
         let quads = app.frame(&info)?;
@@ -485,6 +490,37 @@ impl Connection {
         Ok(())
     }
 
+    /// The tracker's reading in the layer space, with the operator's eyes
+    /// (the views' positions) moved into that space.
+    fn read_gaze(
+        &self,
+        tracker: &EyeTracker,
+        time: xr::Time,
+        views: &Option<[ViewInfo; 2]>,
+    ) -> Result<GazeReading, XrError> {
+        let mut reading = tracker.read(&self.session, &self.layer_space, time)?;
+        let Some(views) = views else {
+            return Ok(reading);
+        };
+        let layer_from_view = match self.layer_space_kind {
+            LayerSpace::View => Some(Pose::IDENTITY),
+            LayerSpace::Local => {
+                let located = self.view_space.locate(&self.layer_space, time)?;
+                let valid = xr::SpaceLocationFlags::ORIENTATION_VALID
+                    | xr::SpaceLocationFlags::POSITION_VALID;
+                located
+                    .location_flags
+                    .contains(valid)
+                    .then(|| Pose::from_xr(&located.pose))
+            }
+        };
+        reading.eye_origins_m = layer_from_view.map(|pose| {
+            Stereo::new(views[0], views[1])
+                .map(|_, v| pose.rotation * v.headset_from_view.translation_m + pose.translation_m)
+        });
+        Ok(reading)
+    }
+
     #[allow(clippy::type_complexity)]
     fn locate_views(
         &self,
@@ -514,8 +550,8 @@ impl Connection {
 
 /// The extensions the runtime offers and those we enable.
 struct Extensions {
-    available: xr::ExtensionSet,
-    wanted: xr::ExtensionSet,
+    /// The tracker extensions enabled.
+    trackers: EnabledTrackers,
 }
 
 /// The OpenXR instance, with Vulkan (required) and eye gaze (if asked for
@@ -532,7 +568,21 @@ fn create_instance(
     }
     let mut wanted = xr::ExtensionSet::default();
     wanted.khr_vulkan_enable2 = true;
-    wanted.ext_eye_gaze_interaction = opts.use_eye_gaze && available.ext_eye_gaze_interaction;
+    let asked = |k: TrackerKind| opts.eye_trackers.contains(&k);
+    // The bindings keep other extensions' names with their NUL.
+    let htc_name = [gazexr_xr_htc::EXTENSION_NAME.as_bytes(), b"\0"].concat();
+    let trackers = EnabledTrackers {
+        htc: asked(TrackerKind::Htc) && available.other.contains(&htc_name),
+        fb: asked(TrackerKind::Fb) && available.fb_eye_tracking_social,
+        fb_face: asked(TrackerKind::Fb) && available.fb_face_tracking2,
+        ext: asked(TrackerKind::Ext) && available.ext_eye_gaze_interaction,
+    };
+    wanted.ext_eye_gaze_interaction = trackers.ext;
+    wanted.fb_eye_tracking_social = trackers.fb;
+    wanted.fb_face_tracking2 = trackers.fb_face;
+    if trackers.htc {
+        wanted.other.push(htc_name);
+    }
     let instance = entry.create_instance(
         &xr::ApplicationInfo {
             application_name: "gazexr",
@@ -545,7 +595,7 @@ fn create_instance(
         &[],
         &(),
     )?;
-    Ok((instance, Extensions { available, wanted }))
+    Ok((instance, Extensions { trackers }))
 }
 
 /// The head-mounted system, with the runtime and system named in the log.
@@ -564,13 +614,15 @@ fn head_mounted_system(
 }
 
 /// Says once why the runtime's eye gaze is not used.
-fn log_gaze_missing(app: &mut dyn HeadsetApp, opts: &RunOptions, available: &xr::ExtensionSet) {
-    let why = if !opts.use_eye_gaze {
-        "not requested"
-    } else if !available.ext_eye_gaze_interaction {
-        "the runtime lacks XR_EXT_eye_gaze_interaction"
+fn log_gaze_missing(app: &mut dyn HeadsetApp, opts: &RunOptions, extensions: &Extensions) {
+    let t = extensions.trackers;
+    let why = if opts.eye_trackers.is_empty() {
+        "not requested".to_owned()
+    } else if !(t.htc || t.fb || t.ext) {
+        let names: Vec<&str> = opts.eye_trackers.iter().map(|k| k.extension()).collect();
+        format!("the runtime lacks {}", names.join(", "))
     } else {
-        "the system reports no eye gaze device (supportsEyeGazeInteraction false)"
+        "the system reports no eye tracker behind the extensions it lists".to_owned()
     };
     app.log(&format!(
         "no OpenXR eye gaze: {why}; using the fallback gaze source"
