@@ -40,6 +40,7 @@ pub struct Config {
     pub display: DisplayConfig,
     pub cameras: Stereo<CameraConfig>,
     pub headset: HeadsetConfig,
+    pub gaze: GazeConfig,
     pub sim: SimConfig,
     pub robot: RobotConfig,
 }
@@ -126,6 +127,50 @@ pub struct HeadsetConfig {
     pub refresh_hz: f64,
 }
 
+/// Which eye tracker the headset reads (docs/design.md §3.1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EyeTrackerChoice {
+    /// The first the runtime has: `htc`, then `fb`, then `ext`.
+    Auto,
+    /// `XR_HTC_eye_tracker` only.
+    Htc,
+    /// `XR_FB_eye_tracking_social` only.
+    Fb,
+    /// `XR_EXT_eye_gaze_interaction` only (one combined ray).
+    Ext,
+    /// No eye tracker: the `--gaze` fallback, if any.
+    None,
+}
+
+/// The operator's gaze: the tracker, and how a combined ray and eye
+/// openness are read.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GazeConfig {
+    pub tracker: EyeTrackerChoice,
+    /// Where a combined gaze ray is assumed to fixate, along the ray from
+    /// between the eyes; `null`: far (parallel rays, vergence toward 0).
+    pub combined_fixation_m: Option<f64>,
+    /// An eye reported less open than this is closed: a blink, not a sample.
+    pub closed_openness: f64,
+}
+
+impl GazeConfig {
+    /// How a combined ray becomes two, with the eyes at `±ipd/2`.
+    pub fn combined(&self, ipd_m: f64) -> gazexr_core::CombinedGaze {
+        gazexr_core::CombinedGaze::from_ipd(ipd_m, self.combined_fixation_m)
+    }
+
+    fn validate(&self) -> Result<(), ConfigError> {
+        if let Some(d) = self.combined_fixation_m {
+            within("gaze.combined_fixation_m", d, 0.1, 1000.0)?;
+        }
+        within("gaze.closed_openness", self.closed_openness, 0.0, 1.0)?;
+        Ok(())
+    }
+}
+
 /// The simulated head and its link.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -200,6 +245,7 @@ impl Config {
             cam.validate(name)?;
         }
         self.headset.validate()?;
+        self.gaze.validate()?;
         self.sim.validate()?;
         self.robot.validate()?;
         Ok(())

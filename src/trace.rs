@@ -22,6 +22,28 @@ pub struct RayRecord {
     pub direction: [f64; 3],
 }
 
+/// What the eye tracker said beyond the rays, per tick.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrackerRecord {
+    /// `htc`, `fb` or `ext` (the OpenXR extension), or the fallback source's name.
+    pub source: String,
+    /// Each eye's openness, 0 (closed) to 1, where the tracker reports it.
+    #[serde(default)]
+    pub openness: Stereo<Option<f64>>,
+    /// How long before `t_s` each eye's sample was taken, where the tracker says.
+    #[serde(default)]
+    pub age_s: Stereo<Option<f64>>,
+}
+
+impl TrackerRecord {
+    /// The ages with "not said" as 0 (sampled at the tick).
+    pub fn ages_s(&self) -> Stereo<f64> {
+        self.age_s
+            .map(|_, a| a.filter(|a| a.is_finite() && *a >= 0.0).unwrap_or(0.0))
+    }
+}
+
 /// One line of a trace.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TraceRecord {
@@ -36,6 +58,9 @@ pub struct TraceRecord {
     pub deadzone: Option<Stereo<DeadZoneState>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub command: Option<JointVelocities>,
+    /// The eye tracker's own facts (an *in* field: replay uses the ages).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tracker: Option<TrackerRecord>,
     /// Extra per-tick facts from the program that wrote the trace
     /// (display and world-lock figures, frame statistics); not read back.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -87,6 +112,7 @@ impl TraceRecord {
             hit_px: Stereo::default(),
             deadzone: None,
             command: None,
+            tracker: None,
             extra: None,
         }
     }

@@ -186,8 +186,11 @@ impl<R: Robot> ControlLoop<R> {
             self.poser.shown()
         };
         let gaze = gaze_source.sample(t_s, &shown);
+        let sampled_s = gaze_source.sample_age_s().map(|_, age| t_s - age);
         let measured = self.last_measured.unwrap_or_default();
-        let mut out = self.controller.tick(t_s, &gaze, &measured);
+        let mut out = self
+            .controller
+            .tick_sampled(t_s, &gaze, sampled_s, &measured);
         // No reading this tick (none yet, or a lost link): the saturation
         // would work from old angles, so the eyes are told to stay still.
         if !self.reading_now {
@@ -195,6 +198,7 @@ impl<R: Robot> ControlLoop<R> {
         }
         self.robot.send_velocities(t_s, out.command)?;
         let mut record = TraceRecord::input(t_s, &gaze, measured);
+        record.tracker = gaze_source.tracker_record();
         record.complete(&out);
         Ok((record, out))
     }

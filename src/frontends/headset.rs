@@ -18,18 +18,17 @@ use std::time::Instant;
 use glam::{DAffine3, DQuat, DVec2};
 use serde::Serialize;
 
-use crate::config::Config;
+use crate::config::{Config, EyeTrackerChoice};
 use crate::control::ControlLoop;
 use crate::frontends::snapshot::PANORAMA_WIDTH_PX;
 use crate::frontends::viewer::{EyeFrame, EyeImage, EyeImageError, EyeImages, HudLines};
 use crate::gaze::choice::GazeChoice;
 use crate::gaze::link::{unix_now_s, GazeSender};
+use crate::gaze::tracker::TrackerGaze;
 use crate::gaze::{GazeSource, ShownFrame};
 use crate::robot::Robot;
 use crate::trace::{TraceSink, TraceWriteError};
-use gazexr_core::{
-    Eye, GazeSample, JointAngles, JointVelocities, Ray, Stereo, StereoRig, TickOutput,
-};
+use gazexr_core::{Eye, JointAngles, JointVelocities, Stereo, StereoRig, TickOutput};
 use gazexr_render::compositor::layers::rows_of;
 use gazexr_render::compositor::{self, Compositor, RenderTarget, TextureId};
 use gazexr_render::hud::{HudInput, HudLayers};
@@ -78,18 +77,6 @@ pub struct FrameRecord {
     pub ticks: u32,
 }
 
-/// The runtime's gaze as a gaze source: the combined ray for both eyes.
-#[derive(Debug, Default)]
-struct OpenXrGaze {
-    ray: Option<Ray>,
-}
-
-impl GazeSource for OpenXrGaze {
-    fn sample(&mut self, _t_s: f64, _shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
-        Stereo::new(self.ray, self.ray)
-    }
-}
-
 /// The quad pose of docs/design.md §2 as OpenXR takes it.
 pub fn layer_pose(rig: &StereoRig, eye: Eye, angles: &JointAngles) -> (Pose, DAffine3) {
     let headset_from_quad = rig.headset_from_quad(eye, &angles.to_eye_angles());
@@ -111,7 +98,7 @@ struct Video {
 struct GazeEnds {
     fallback: Option<Box<dyn GazeSource + Send>>,
     fallback_name: &'static str,
-    openxr: OpenXrGaze,
+    openxr: TrackerGaze,
     /// With the controller elsewhere (`gazexr robot`): where each tick's
     /// gaze goes. The local controller then only fills the trace.
     sender: Option<GazeSender>,
@@ -186,7 +173,7 @@ impl<R: Robot> HeadsetLoop<R> {
             gaze: GazeEnds {
                 fallback: options.fallback.into_source(config),
                 fallback_name,
-                openxr: OpenXrGaze::default(),
+                openxr: TrackerGaze::new(&config.gaze, config.headset.ipd_m),
                 sender: options.gaze_sender,
                 note_logged: false,
             },
@@ -501,7 +488,10 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         self.start_clock();
         let use_openxr = info.gaze_available;
         self.log_gaze_note(use_openxr);
-        self.gaze.openxr.ray = info.gaze.map(|g| Ray::new(g.origin_m, g.direction));
+        let now_s = self.now_s();
+        self.gaze
+            .openxr
+            .set_reading(info.gaze, now_s, info.predicted_display_time_s);
         let (interval_s, stats) = self.frame_interval(info);
         let ticks = self.run_ticks(use_openxr, &stats)?;
 
@@ -714,6 +704,7 @@ pub fn run_headset<R: Robot>(
             crate::config::LayerSpace::View => xr::LayerSpace::View,
             crate::config::LayerSpace::Local => xr::LayerSpace::Local,
         },
+        eye_trackers: eye_trackers(config.gaze.tracker),
         ..Default::default()
     };
     let result = xr::run(&mut app, &run_opts, stop);
@@ -724,6 +715,17 @@ pub fn run_headset<R: Robot>(
     // The sink's error names the file and why: "cannot write F: why".
     written.map_err(|e| XrError::app_msg(gazexr_sync::error_chain(&e)))?;
     Ok(summary)
+}
+
+/// The tracker extensions to try, first the preferred (docs/design.md §3.1).
+fn eye_trackers(choice: EyeTrackerChoice) -> Vec<xr::TrackerKind> {
+    match choice {
+        EyeTrackerChoice::Auto => xr::TrackerKind::PREFERENCE.to_vec(),
+        EyeTrackerChoice::Htc => vec![xr::TrackerKind::Htc],
+        EyeTrackerChoice::Fb => vec![xr::TrackerKind::Fb],
+        EyeTrackerChoice::Ext => vec![xr::TrackerKind::Ext],
+        EyeTrackerChoice::None => Vec::new(),
+    }
 }
 
 #[cfg(test)]

@@ -2,20 +2,29 @@
 //! controller, written back completed (docs/design.md §7).
 
 use crate::config::Config;
-use crate::trace::TraceRecord;
-use gazexr_core::Controller;
+use crate::trace::{TraceRecord, TrackerRecord};
+use gazexr_core::{Controller, Stereo};
 
 /// Re-runs every record's inputs through a fresh controller and fills in
 /// its outputs; the inputs are kept as they were.
 pub fn replay(config: &Config, records: &[TraceRecord]) -> Vec<TraceRecord> {
     let mut controller = Controller::new(config.control_params(), config.rig());
+    let combined = config.gaze.combined(config.headset.ipd_m);
     records
         .iter()
         .map(|record| {
-            let out = controller.tick(record.t_s, &record.gaze_sample(), &record.measured);
-            let mut completed =
-                TraceRecord::input(record.t_s, &record.gaze_sample(), record.measured);
+            // A combined tracker's ray, recorded for both eyes, split as the
+            // headset now does (docs/design.md §3.1); the record keeps its rays.
+            let gaze = combined.split_if_combined(&record.gaze_sample());
+            let sampled_s = record
+                .tracker
+                .as_ref()
+                .map_or(Stereo::new(0.0, 0.0), TrackerRecord::ages_s)
+                .map(|_, age| record.t_s - age);
+            let out = controller.tick_sampled(record.t_s, &gaze, sampled_s, &record.measured);
+            let mut completed = TraceRecord::input(record.t_s, &gaze, record.measured);
             completed.gaze = record.gaze;
+            completed.tracker = record.tracker.clone();
             completed.complete(&out);
             completed
         })

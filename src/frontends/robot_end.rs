@@ -127,7 +127,8 @@ fn open_source(
         config.robot.gaze_stale_after_s,
         start,
     )
-    .map_err(RobotEndError::GazePort)?;
+    .map_err(RobotEndError::GazePort)?
+    .with_combined(config.gaze.combined(config.headset.ipd_m));
     log::info!("taking the operator's gaze on {}", port.port_name());
     Ok(Source::Port(Box::new(port)))
 }

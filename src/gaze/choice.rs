@@ -99,7 +99,10 @@ impl GazeChoice {
                 config.rig(),
                 config.headset.ipd_m,
             ))),
-            GazeChoice::Replay(records) => Some(Box::new(ReplayGaze::new(records))),
+            GazeChoice::Replay(records) => Some(Box::new(ReplayGaze::new(
+                records,
+                config.gaze.combined(config.headset.ipd_m),
+            ))),
         }
     }
 }

@@ -23,7 +23,7 @@ use glam::DVec3;
 
 use crate::gaze::{GazeSource, ShownFrame};
 use crate::robot::yarp::ClockMap;
-use gazexr_core::{Eye, GazeSample, Ray, Stereo};
+use gazexr_core::{CombinedGaze, Eye, GazeSample, Ray, Stereo};
 use gazexr_sync::error_chain;
 use gazexr_sync::Latest;
 use gazexr_yarp::bottle::{self, Value};
@@ -368,6 +368,9 @@ pub struct PortGaze {
     pub freshness: Freshness,
     /// Age of the newest message at the last tick (after the fastest delivery).
     pub age_s: Option<f64>,
+    /// How a message with one ray for both eyes (an older viewer's combined
+    /// tracker) is split.
+    combined: Option<CombinedGaze>,
 }
 
 impl PortGaze {
@@ -397,6 +400,7 @@ impl PortGaze {
             stats: GazeLinkStats::default(),
             freshness: Freshness::None,
             age_s: None,
+            combined: None,
         })
     }
 
@@ -485,6 +489,15 @@ impl PortGaze {
     }
 }
 
+impl PortGaze {
+    /// Splits a message's one ray for both eyes (a combined tracker's, from a
+    /// viewer older than docs/design.md §3.1's rule) as the viewer now would.
+    pub fn with_combined(mut self, combined: CombinedGaze) -> Self {
+        self.combined = Some(combined);
+        self
+    }
+}
+
 impl GazeSource for PortGaze {
     fn sample(&mut self, t_s: f64, _shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
         self.take_messages();
@@ -499,7 +512,10 @@ impl GazeSource for PortGaze {
         if age_s <= self.stale_after_s {
             self.freshness = Freshness::Fresh;
             self.stats.fresh_ticks += 1;
-            newest.gaze
+            match &self.combined {
+                Some(c) => c.split_if_combined(&newest.gaze),
+                None => newest.gaze,
+            }
         } else {
             self.freshness = Freshness::Stale;
             self.stats.stale_ticks += 1;

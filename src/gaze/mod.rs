@@ -4,9 +4,10 @@
 pub mod choice;
 pub mod link;
 pub mod scenario;
+pub mod tracker;
 
-use crate::trace::TraceRecord;
-use gazexr_core::{GazeSample, JointAngles, Stereo};
+use crate::trace::{TraceRecord, TrackerRecord};
+use gazexr_core::{CombinedGaze, GazeSample, JointAngles, Stereo};
 
 /// What one eye is shown now: the frame's content (the joint angles when it
 /// was captured) on a quad posed from `pose` angles.
@@ -23,19 +24,36 @@ pub trait GazeSource {
     /// The gaze at `t_s`, for an operator who sees `shown` (`None`: that
     /// eye shows nothing yet).
     fn sample(&mut self, t_s: f64, shown: &Stereo<Option<ShownFrame>>) -> GazeSample;
+
+    /// How long before `t_s` each eye's last sample was taken, where the
+    /// source knows (a tracker that stamps its samples): hold-over counts
+    /// from then. 0 by default: sampled now.
+    fn sample_age_s(&self) -> Stereo<f64> {
+        Stereo::new(0.0, 0.0)
+    }
+
+    /// What the tracker said beyond the rays (its name, openness, sample
+    /// ages), for the trace; `None` for sources with nothing to add.
+    fn tracker_record(&self) -> Option<TrackerRecord> {
+        None
+    }
 }
 
 /// Plays back the gaze of a recorded trace: at `t_s`, the newest record
-/// not after it (times taken relative to the first record).
+/// not after it (times taken relative to the first record). A record with
+/// the same ray for both eyes (a combined tracker's, from before gazexr
+/// split them) is split as the live tracker's would be.
 #[derive(Debug, Clone)]
 pub struct ReplayGaze {
     records: Vec<TraceRecord>,
     next: usize,
     current: GazeSample,
+    current_tracker: Option<TrackerRecord>,
+    combined: CombinedGaze,
 }
 
 impl ReplayGaze {
-    pub fn new(mut records: Vec<TraceRecord>) -> Self {
+    pub fn new(mut records: Vec<TraceRecord>, combined: CombinedGaze) -> Self {
         let t0 = records.first().map_or(0.0, |r| r.t_s);
         for r in &mut records {
             r.t_s -= t0;
@@ -44,6 +62,8 @@ impl ReplayGaze {
             records,
             next: 0,
             current: Stereo::new(None, None),
+            current_tracker: None,
+            combined,
         }
     }
 
@@ -58,9 +78,20 @@ impl GazeSource for ReplayGaze {
             if record.t_s > t_s {
                 break;
             }
-            self.current = record.gaze_sample();
+            self.current = self.combined.split_if_combined(&record.gaze_sample());
+            self.current_tracker = record.tracker.clone();
             self.next += 1;
         }
         self.current
+    }
+
+    fn sample_age_s(&self) -> Stereo<f64> {
+        self.current_tracker
+            .as_ref()
+            .map_or(Stereo::new(0.0, 0.0), TrackerRecord::ages_s)
+    }
+
+    fn tracker_record(&self) -> Option<TrackerRecord> {
+        self.current_tracker.clone()
     }
 }

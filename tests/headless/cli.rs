@@ -190,3 +190,39 @@ fn a_remote_controller_needs_the_real_robot_and_bad_robot_flags_are_named() {
     assert!(!out.status.success());
     assert!(text(&out.stderr).contains("--exit-after-s"));
 }
+
+/// A trace from a combined tracker recorded before gazexr split its ray (the
+/// same ray for both eyes, from between them) replays with a ray from each
+/// eye: the hits agree, and vergence is not driven toward the quad depth.
+#[test]
+fn a_recorded_combined_ray_replays_split_into_per_eye_rays() {
+    let dir = temp_dir("cli-combined");
+    let input = dir.path().join("combined.jsonl");
+    // 10° left, far, with the eyes at zero, for 1.5 s (past the 0.5 s release).
+    let (s, c) = 10f64.to_radians().sin_cos();
+    let lines: Vec<String> = (0..150)
+        .map(|i| {
+            let ray = format!(r#"{{"origin_m": [0, 0, 0], "direction": [{}, 0, {}]}}"#, -s, -c);
+            format!(
+                r#"{{"t_s": {}, "gaze": {{"left": {ray}, "right": {ray}}}, "measured": {{"tilt_deg": 0, "version_deg": 0, "vergence_deg": 0}}}}"#,
+                i as f64 * 0.01
+            )
+        })
+        .collect();
+    std::fs::write(&input, lines.join("\n") + "\n").unwrap();
+    let out = gazexr(&["replay", input.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let last = text(&out.stdout).lines().last().map(str::to_owned).unwrap();
+    let last = TraceRecord::parse_line(&last, 150).unwrap();
+    let (l, r) = (last.hit_m.left.unwrap(), last.hit_m.right.unwrap());
+    let command = last.command.unwrap();
+    eprintln!("combined ray replayed: hits {l:?} {r:?}, command {command:?}");
+    assert!((l[0] - r[0]).abs() < 0.01, "hits disagree: {l:?} {r:?}");
+    assert!(command.vergence_deg_s.abs() < 1.0, "{command:?}");
+    assert!(
+        command.version_deg_s < -5.0,
+        "the eyes turn left: {command:?}"
+    );
+    // The record keeps the rays it was given.
+    assert_eq!(last.gaze.left, last.gaze.right);
+}

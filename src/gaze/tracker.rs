@@ -1,0 +1,202 @@
+//! The headset's eye tracker as a gaze source (docs/design.md §3.1): each
+//! frame's reading from the runtime turned into one ray per eye.
+//!
+//! - A per-eye tracker's rays are used as they are, each eye with its own
+//!   validity.
+//! - A combined ray becomes a ray from each of the operator's eyes (the
+//!   runtime's view positions, else `±ipd/2`) toward the fixation point at
+//!   `gaze.combined_fixation_m`, so both quads see the same hit and vergence
+//!   follows that assumption, never the quad depth.
+//! - An eye reported closed (openness below `gaze.closed_openness`) has no
+//!   sample: a blink, held over for `gaze_timeout_s`, then stopped.
+//! - The sample's own time, where the tracker gives it, dates the sample.
+
+use gazexr_core::{CombinedGaze, GazeSample, Ray, Stereo};
+use gazexr_xr::{GazeRays, GazeReading};
+
+use super::{GazeSource, ShownFrame};
+use crate::config::GazeConfig;
+use crate::trace::TrackerRecord;
+
+/// The newest reading and when (on the control clock) its sample was taken.
+#[derive(Debug, Clone, Copy)]
+struct Newest {
+    reading: GazeReading,
+    sampled_s: f64,
+}
+
+#[derive(Debug, Clone)]
+pub struct TrackerGaze {
+    combined: CombinedGaze,
+    closed_openness: f64,
+    newest: Option<Newest>,
+    /// The time of the last `sample` call.
+    last_t_s: f64,
+}
+
+impl TrackerGaze {
+    pub fn new(config: &GazeConfig, ipd_m: f64) -> Self {
+        Self {
+            combined: config.combined(ipd_m),
+            closed_openness: config.closed_openness,
+            newest: None,
+            last_t_s: 0.0,
+        }
+    }
+
+    /// This frame's reading (`None`: no tracker, or the session not
+    /// focused), read at control time `now_s` for display at
+    /// `display_time_s` (runtime clock, like the reading's sample time).
+    pub fn set_reading(&mut self, reading: Option<GazeReading>, now_s: f64, display_time_s: f64) {
+        self.newest = reading.map(|reading| {
+            // How much older than the display time the sample is; a sample
+            // dated after it (a predicting runtime) counts as taken now.
+            let age_s = reading
+                .sample_time_s
+                .map_or(0.0, |t| display_time_s - t)
+                .clamp(0.0, f64::MAX);
+            Newest {
+                reading,
+                sampled_s: now_s - if age_s.is_finite() { age_s } else { 0.0 },
+            }
+        });
+    }
+
+    /// Both eyes' rays from the reading, before the openness rule.
+    fn rays(&self, reading: &GazeReading) -> GazeSample {
+        match reading.rays {
+            GazeRays::PerEye(rays) => rays.map(|_, r| r.map(|r| Ray::new(r.origin_m, r.direction))),
+            GazeRays::Combined(None) => Stereo::new(None, None),
+            GazeRays::Combined(Some(r)) => {
+                let split = CombinedGaze {
+                    eye_origins_m: reading.eye_origins_m.unwrap_or(self.combined.eye_origins_m),
+                    fixation_m: self.combined.fixation_m,
+                };
+                split
+                    .per_eye(&Ray::new(r.origin_m, r.direction))
+                    .map(|_, r| Some(*r))
+            }
+        }
+    }
+
+    fn is_closed(&self, openness: Option<f64>) -> bool {
+        // A NaN openness is not "open".
+        openness.is_some_and(|o| o.is_nan() || o < self.closed_openness)
+    }
+}
+
+impl GazeSource for TrackerGaze {
+    fn sample(&mut self, t_s: f64, _shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
+        self.last_t_s = t_s;
+        let Some(newest) = &self.newest else {
+            return Stereo::new(None, None);
+        };
+        let rays = self.rays(&newest.reading);
+        rays.map(|eye, ray| ray.filter(|_| !self.is_closed(newest.reading.openness[eye])))
+    }
+
+    fn sample_age_s(&self) -> Stereo<f64> {
+        let age = self
+            .newest
+            .map_or(0.0, |n| (self.last_t_s - n.sampled_s).max(0.0));
+        Stereo::new(age, age)
+    }
+
+    fn tracker_record(&self) -> Option<TrackerRecord> {
+        let newest = self.newest.as_ref()?;
+        let age = (self.last_t_s - newest.sampled_s).max(0.0);
+        Some(TrackerRecord {
+            source: newest.reading.tracker.name().to_owned(),
+            openness: newest.reading.openness,
+            age_s: Stereo::new(Some(age), Some(age)),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+    use gazexr_xr::{GazeRay, TrackerKind};
+    use glam::DVec3;
+
+    fn reading(rays: GazeRays, openness: Stereo<Option<f64>>) -> GazeReading {
+        GazeReading {
+            tracker: TrackerKind::Fb,
+            rays,
+            eye_origins_m: None,
+            openness,
+            sample_time_s: Some(10.0),
+        }
+    }
+
+    fn ray(x: f64) -> GazeRay {
+        GazeRay {
+            origin_m: DVec3::new(x, 0.0, 0.0),
+            direction: DVec3::NEG_Z,
+        }
+    }
+
+    fn source() -> TrackerGaze {
+        let config = Config::default();
+        TrackerGaze::new(&config.gaze, config.headset.ipd_m)
+    }
+
+    const NOTHING_SHOWN: Stereo<Option<ShownFrame>> = Stereo {
+        left: None,
+        right: None,
+    };
+
+    #[test]
+    fn a_closed_eye_has_no_sample_and_the_other_keeps_its_own() {
+        let mut gaze = source();
+        let rays = GazeRays::PerEye(Stereo::new(Some(ray(-0.03)), Some(ray(0.03))));
+        gaze.set_reading(
+            Some(reading(rays, Stereo::new(Some(0.0), Some(1.0)))),
+            5.0,
+            10.0,
+        );
+        let sample = gaze.sample(5.0, &NOTHING_SHOWN);
+        assert_eq!(sample.left, None);
+        assert_eq!(sample.right.unwrap().origin, DVec3::new(0.03, 0.0, 0.0));
+        // A NaN openness is not "open".
+        gaze.set_reading(
+            Some(reading(rays, Stereo::new(Some(f64::NAN), None))),
+            5.0,
+            10.0,
+        );
+        let sample = gaze.sample(5.0, &NOTHING_SHOWN);
+        assert!(sample.left.is_none() && sample.right.is_some());
+    }
+
+    #[test]
+    fn a_combined_ray_is_split_from_the_views_eye_positions() {
+        let mut gaze = source();
+        let mut r = reading(GazeRays::Combined(Some(ray(0.0))), Stereo::new(None, None));
+        r.eye_origins_m = Some(Stereo::new(
+            DVec3::new(-0.031, 0.0, 0.0),
+            DVec3::new(0.031, 0.0, 0.0),
+        ));
+        gaze.set_reading(Some(r), 5.0, 10.0);
+        let sample = gaze.sample(5.0, &NOTHING_SHOWN);
+        assert_eq!(sample.left.unwrap().origin.x, -0.031);
+        assert_eq!(sample.right.unwrap().origin.x, 0.031);
+        // Far by default: both parallel to the combined ray.
+        assert_eq!(sample.left.unwrap().direction, DVec3::NEG_Z);
+    }
+
+    #[test]
+    fn the_sample_s_own_time_dates_it() {
+        let mut gaze = source();
+        let mut r = reading(GazeRays::Combined(Some(ray(0.0))), Stereo::new(None, None));
+        // Sampled 0.1 s before the display time.
+        r.sample_time_s = Some(9.9);
+        gaze.set_reading(Some(r), 5.0, 10.0);
+        gaze.sample(5.02, &NOTHING_SHOWN);
+        let age = gaze.sample_age_s();
+        assert!((age.left - 0.12).abs() < 1e-9, "{age:?}");
+        let record = gaze.tracker_record().unwrap();
+        assert_eq!(record.source, "fb");
+        assert!((record.age_s.left.unwrap() - 0.12).abs() < 1e-9);
+    }
+}
