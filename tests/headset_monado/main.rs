@@ -19,6 +19,8 @@ use gazexr_test_support::{require, temp_dir, yarp};
 use serde_json::Value;
 use tempfile::TempDir;
 
+mod eye_tracker;
+
 const FRAMES: u64 = 260;
 
 fn script() -> PathBuf {

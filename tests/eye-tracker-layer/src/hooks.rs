@@ -1,0 +1,453 @@
+//! The functions the layer answers itself; everything else goes down.
+
+use std::ffi::c_void;
+use std::ptr;
+
+use gazexr_xr_htc as htc;
+use openxr_sys as sys;
+use openxr_sys::pfn;
+use openxr_sys::Handle as _;
+
+use crate::state::{compose, with_state, Mode, Next};
+
+/// This layer's own function for `name` in `mode`, if it has one.
+pub fn find(name: &[u8], mode: Mode) -> Option<pfn::VoidFunction> {
+    macro_rules! own {
+        ($f:expr, $t:ty) => {
+            // SAFETY: a function pointer cast to the loader's generic function
+            // type; the caller casts it back to the type `name` has.
+            Some(unsafe { std::mem::transmute::<$t, pfn::VoidFunction>($f) })
+        };
+    }
+    match (name, mode) {
+        (b"xrGetInstanceProcAddr", _) => {
+            own!(crate::get_instance_proc_addr, pfn::GetInstanceProcAddr)
+        }
+        (b"xrGetSystemProperties", _) => own!(get_system_properties, pfn::GetSystemProperties),
+        (b"xrSuggestInteractionProfileBindings", _) => {
+            own!(suggest_bindings, pfn::SuggestInteractionProfileBindings)
+        }
+        (b"xrCreateActionSpace", _) => own!(create_action_space, pfn::CreateActionSpace),
+        (b"xrGetActionStatePose", _) => own!(get_action_state_pose, pfn::GetActionStatePose),
+        (b"xrLocateSpace", _) => own!(locate_space, pfn::LocateSpace),
+        (b"xrCreateEyeTrackerFB", Mode::Fb) => own!(create_eye_tracker_fb, pfn::CreateEyeTrackerFB),
+        (b"xrDestroyEyeTrackerFB", Mode::Fb) => {
+            own!(destroy_eye_tracker_fb, pfn::DestroyEyeTrackerFB)
+        }
+        (b"xrGetEyeGazesFB", Mode::Fb) => own!(get_eye_gazes_fb, pfn::GetEyeGazesFB),
+        (b"xrCreateFaceTracker2FB", Mode::Fb) => {
+            own!(create_face_tracker2, pfn::CreateFaceTracker2FB)
+        }
+        (b"xrDestroyFaceTracker2FB", Mode::Fb) => {
+            own!(destroy_face_tracker2, pfn::DestroyFaceTracker2FB)
+        }
+        (b"xrGetFaceExpressionWeights2FB", Mode::Fb) => {
+            own!(get_face_weights2, pfn::GetFaceExpressionWeights2FB)
+        }
+        (b"xrCreateEyeTrackerHTC", Mode::Htc) => {
+            own!(create_eye_tracker_htc, htc::CreateEyeTracker)
+        }
+        (b"xrDestroyEyeTrackerHTC", Mode::Htc) => {
+            own!(destroy_eye_tracker_htc, htc::DestroyEyeTracker)
+        }
+        (b"xrGetEyeGazeDataHTC", Mode::Htc) => own!(get_eye_gaze_htc, htc::GetEyeGazeData),
+        (b"xrGetEyeGeometricDataHTC", Mode::Htc) => {
+            own!(get_eye_geometric_htc, htc::GetEyeGeometricData)
+        }
+        _ => None,
+    }
+}
+
+fn next() -> Result<Next, sys::Result> {
+    with_state(|s| s.next).ok_or(sys::Result::ERROR_INSTANCE_LOST)
+}
+
+/// The next chain of an output struct, walked as `XrBaseOutStructure`s.
+///
+/// # Safety
+/// `first` is null or a well-formed OpenXR output chain.
+unsafe fn each_in_chain(first: *mut c_void, mut f: impl FnMut(*mut sys::BaseOutStructure)) {
+    let mut at = first as *mut sys::BaseOutStructure;
+    while !at.is_null() {
+        f(at);
+        // SAFETY: a member of a well-formed chain.
+        at = unsafe { (*at).next };
+    }
+}
+
+unsafe extern "system" fn get_system_properties(
+    instance: sys::Instance,
+    system: sys::SystemId,
+    props: *mut sys::SystemProperties,
+) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    // SAFETY: the app's arguments, passed on unchanged.
+    let r = unsafe { (next.get_system_properties)(instance, system, props) };
+    if r.into_raw() < 0 || props.is_null() {
+        return r;
+    }
+    let mode = with_state(|s| s.mode);
+    // SAFETY: the app's output chain, well formed (it just went through the runtime).
+    unsafe {
+        each_in_chain((*props).next, |s| match (*s).ty {
+            sys::StructureType::SYSTEM_EYE_GAZE_INTERACTION_PROPERTIES_EXT => {
+                (*(s as *mut sys::SystemEyeGazeInteractionPropertiesEXT))
+                    .supports_eye_gaze_interaction = sys::TRUE;
+            }
+            sys::StructureType::SYSTEM_EYE_TRACKING_PROPERTIES_FB if mode == Mode::Fb => {
+                (*(s as *mut sys::SystemEyeTrackingPropertiesFB)).supports_eye_tracking = sys::TRUE;
+            }
+            sys::StructureType::SYSTEM_FACE_TRACKING_PROPERTIES2_FB if mode == Mode::Fb => {
+                (*(s as *mut sys::SystemFaceTrackingProperties2FB)).supports_visual_face_tracking =
+                    sys::TRUE;
+            }
+            t if mode == Mode::Htc
+                && t == htc::structure_type(htc::TYPE_SYSTEM_EYE_TRACKING_PROPERTIES) =>
+            {
+                (*(s as *mut htc::SystemEyeTrackingProperties)).supports_eye_tracking = sys::TRUE;
+            }
+            _ => {}
+        });
+    }
+    r
+}
+
+unsafe extern "system" fn suggest_bindings(
+    instance: sys::Instance,
+    suggested: *const sys::InteractionProfileSuggestedBinding,
+) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    if !suggested.is_null() {
+        // SAFETY: the app's suggestion, `count_suggested_bindings` long.
+        let bindings = unsafe {
+            let s = &*suggested;
+            std::slice::from_raw_parts(s.suggested_bindings, s.count_suggested_bindings as usize)
+        };
+        with_state(|s| {
+            for b in bindings {
+                if Some(b.binding) == s.gaze_pose_path && !s.gaze_actions.contains(&b.action) {
+                    s.gaze_actions.push(b.action);
+                }
+            }
+        });
+    }
+    // SAFETY: the app's arguments, passed on: the runtime keeps the bindings too.
+    unsafe { (next.suggest_bindings)(instance, suggested) }
+}
+
+/// A VIEW reference space of `session`, made through the next layer.
+fn view_space(next: &Next, session: sys::Session, space: *mut sys::Space) -> sys::Result {
+    let info = sys::ReferenceSpaceCreateInfo {
+        ty: sys::ReferenceSpaceCreateInfo::TYPE,
+        next: ptr::null(),
+        reference_space_type: sys::ReferenceSpaceType::VIEW,
+        pose_in_reference_space: sys::Posef::IDENTITY,
+    };
+    // SAFETY: a valid session; `info` lives through the call, `space` is the caller's slot.
+    unsafe { (next.create_reference_space)(session, &info, space) }
+}
+
+unsafe extern "system" fn create_action_space(
+    session: sys::Session,
+    info: *const sys::ActionSpaceCreateInfo,
+    space: *mut sys::Space,
+) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    // SAFETY: the app's create info.
+    let action = unsafe { info.as_ref() }.map(|i| i.action);
+    let is_gaze = with_state(|s| action.is_some_and(|a| s.gaze_actions.contains(&a)));
+    if !is_gaze {
+        // SAFETY: the app's arguments, passed on unchanged.
+        return unsafe { (next.create_action_space)(session, info, space) };
+    }
+    let r = view_space(&next, session, space);
+    if r.into_raw() >= 0 {
+        // SAFETY: the runtime wrote the new space.
+        let made = unsafe { *space };
+        with_state(|s| s.gaze_spaces.push(made));
+    }
+    r
+}
+
+unsafe extern "system" fn get_action_state_pose(
+    session: sys::Session,
+    info: *const sys::ActionStateGetInfo,
+    state: *mut sys::ActionStatePose,
+) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    // SAFETY: the app's get info.
+    let action = unsafe { info.as_ref() }.map(|i| i.action);
+    let (is_gaze, scripted) = with_state(|s| {
+        (
+            action.is_some_and(|a| s.gaze_actions.contains(&a)),
+            s.script.is_some(),
+        )
+    });
+    if is_gaze && !state.is_null() {
+        // SAFETY: the app's output struct.
+        unsafe { (*state).is_active = if scripted { sys::TRUE } else { sys::FALSE } };
+        return sys::Result::SUCCESS;
+    }
+    // SAFETY: the app's arguments, passed on unchanged.
+    unsafe { (next.get_action_state_pose)(session, info, state) }
+}
+
+unsafe extern "system" fn locate_space(
+    space: sys::Space,
+    base: sys::Space,
+    time: sys::Time,
+    location: *mut sys::SpaceLocation,
+) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    // SAFETY: the app's arguments: for a gaze space, the layer's own VIEW space.
+    let r = unsafe { (next.locate_space)(space, base, time, location) };
+    let is_gaze = with_state(|s| s.gaze_spaces.contains(&space));
+    if !is_gaze || r.into_raw() < 0 || location.is_null() {
+        return r;
+    }
+    let keyed = with_state(|s| s.key_at(time).map(|(k, t)| (s.script.clone(), k, t)));
+    // SAFETY: the app's output struct, just filled by the runtime.
+    let location = unsafe { &mut *location };
+    let gaze = keyed
+        .as_ref()
+        .and_then(|(script, key, _)| script.as_ref()?.combined(key));
+    match gaze {
+        Some(g) => location.pose = compose(&location.pose, &g),
+        None => location.location_flags = sys::SpaceLocationFlags::EMPTY,
+    }
+    if let Some((_, _, sampled)) = keyed {
+        // SAFETY: the app's output chain.
+        unsafe {
+            each_in_chain(location.next, |s| {
+                if (*s).ty == sys::StructureType::EYE_GAZE_SAMPLE_TIME_EXT {
+                    (*(s as *mut sys::EyeGazeSampleTimeEXT)).time = sampled;
+                }
+            });
+        }
+    }
+    r
+}
+
+/// A new per-eye tracker handle with a VIEW space of `session` to locate from.
+fn new_tracker(session: sys::Session) -> Result<u64, sys::Result> {
+    let next = next()?;
+    let mut space = sys::Space::NULL;
+    let r = view_space(&next, session, &mut space);
+    if r.into_raw() < 0 {
+        return Err(r);
+    }
+    Ok(with_state(|s| {
+        let handle = s.new_handle();
+        s.trackers.push((handle, space));
+        handle
+    }))
+}
+
+fn drop_tracker(handle: u64) -> sys::Result {
+    with_state(|s| s.trackers.retain(|(h, _)| *h != handle));
+    sys::Result::SUCCESS
+}
+
+/// Both eyes' gaze poses in `base` at `time`, validity, openness and the
+/// sample time; `None` without a script or a located head.
+struct EyesNow {
+    poses: [sys::Posef; 2],
+    sampled: sys::Time,
+}
+
+fn eyes_now(handle: u64, base: sys::Space, time: sys::Time) -> Option<EyesNow> {
+    let next = next().ok()?;
+    let view = with_state(|s| {
+        s.trackers
+            .iter()
+            .find(|(h, _)| *h == handle)
+            .map(|(_, v)| *v)
+    })?;
+    let (script, key, sampled) =
+        with_state(|s| s.key_at(time).map(|(k, t)| (s.script.clone(), k, t)))?;
+    let script = script?;
+    // SAFETY: all-zero is a valid XrSpaceLocation once `ty` is set.
+    let mut head: sys::SpaceLocation = unsafe { std::mem::zeroed() };
+    head.ty = sys::SpaceLocation::TYPE;
+    // SAFETY: the layer's VIEW space and the app's base space, of one session.
+    let r = unsafe { (next.locate_space)(view, base, time, &mut head) };
+    if r.into_raw() < 0
+        || !head
+            .location_flags
+            .contains(sys::SpaceLocationFlags::ORIENTATION_VALID)
+    {
+        return None;
+    }
+    Some(EyesNow {
+        poses: [0, 1].map(|eye| compose(&head.pose, &script.eye(&key, eye))),
+        sampled,
+    })
+}
+
+unsafe extern "system" fn create_eye_tracker_fb(
+    session: sys::Session,
+    _info: *const sys::EyeTrackerCreateInfoFB,
+    tracker: *mut sys::EyeTrackerFB,
+) -> sys::Result {
+    match new_tracker(session) {
+        Ok(h) => {
+            // SAFETY: the app's output slot.
+            unsafe { *tracker = sys::EyeTrackerFB::from_raw(h) };
+            sys::Result::SUCCESS
+        }
+        Err(r) => r,
+    }
+}
+
+unsafe extern "system" fn destroy_eye_tracker_fb(tracker: sys::EyeTrackerFB) -> sys::Result {
+    drop_tracker(tracker.into_raw())
+}
+
+unsafe extern "system" fn get_eye_gazes_fb(
+    tracker: sys::EyeTrackerFB,
+    info: *const sys::EyeGazesInfoFB,
+    gazes: *mut sys::EyeGazesFB,
+) -> sys::Result {
+    // SAFETY: the app's info and output structs.
+    let (info, gazes) = unsafe { (&*info, &mut *gazes) };
+    match eyes_now(tracker.into_raw(), info.base_space, info.time) {
+        Some(now) => {
+            for eye in 0..2 {
+                gazes.gaze[eye] = sys::EyeGazeFB {
+                    is_valid: sys::TRUE,
+                    gaze_pose: now.poses[eye],
+                    gaze_confidence: 1.0,
+                };
+            }
+            gazes.time = now.sampled;
+        }
+        None => {
+            for g in &mut gazes.gaze {
+                g.is_valid = sys::FALSE;
+            }
+        }
+    }
+    sys::Result::SUCCESS
+}
+
+unsafe extern "system" fn create_face_tracker2(
+    session: sys::Session,
+    _info: *const sys::FaceTrackerCreateInfo2FB,
+    tracker: *mut sys::FaceTracker2FB,
+) -> sys::Result {
+    match new_tracker(session) {
+        Ok(h) => {
+            // SAFETY: the app's output slot.
+            unsafe { *tracker = sys::FaceTracker2FB::from_raw(h) };
+            sys::Result::SUCCESS
+        }
+        Err(r) => r,
+    }
+}
+
+unsafe extern "system" fn destroy_face_tracker2(tracker: sys::FaceTracker2FB) -> sys::Result {
+    drop_tracker(tracker.into_raw())
+}
+
+unsafe extern "system" fn get_face_weights2(
+    _tracker: sys::FaceTracker2FB,
+    info: *const sys::FaceExpressionInfo2FB,
+    out: *mut sys::FaceExpressionWeights2FB,
+) -> sys::Result {
+    // SAFETY: the app's info and output structs.
+    let (info, out) = unsafe { (&*info, &mut *out) };
+    let count = sys::FaceExpression2FB::COUNT.into_raw() as u32;
+    if out.weight_count < count || out.weights.is_null() {
+        return sys::Result::ERROR_SIZE_INSUFFICIENT;
+    }
+    let key = with_state(|s| s.key_at(info.time));
+    let Some((key, sampled)) = key else {
+        out.is_valid = sys::FALSE;
+        return sys::Result::SUCCESS;
+    };
+    // SAFETY: the app's weight array holds `weight_count` entries.
+    let weights = unsafe { std::slice::from_raw_parts_mut(out.weights, out.weight_count as usize) };
+    weights.fill(0.0);
+    weights[sys::FaceExpression2FB::EYES_CLOSED_L.into_raw() as usize] = 1.0 - key.open[0];
+    weights[sys::FaceExpression2FB::EYES_CLOSED_R.into_raw() as usize] = 1.0 - key.open[1];
+    out.is_valid = sys::TRUE;
+    out.is_eye_following_blendshapes_valid = sys::TRUE;
+    out.data_source = sys::FaceTrackingDataSource2FB::VISUAL;
+    out.time = sampled;
+    sys::Result::SUCCESS
+}
+
+unsafe extern "system" fn create_eye_tracker_htc(
+    session: sys::Session,
+    _info: *const htc::EyeTrackerCreateInfo,
+    tracker: *mut htc::EyeTracker,
+) -> sys::Result {
+    match new_tracker(session) {
+        Ok(h) => {
+            // SAFETY: the app's output slot.
+            unsafe { *tracker = h };
+            sys::Result::SUCCESS
+        }
+        Err(r) => r,
+    }
+}
+
+unsafe extern "system" fn destroy_eye_tracker_htc(tracker: htc::EyeTracker) -> sys::Result {
+    drop_tracker(tracker)
+}
+
+unsafe extern "system" fn get_eye_gaze_htc(
+    tracker: htc::EyeTracker,
+    info: *const htc::EyeGazeDataInfo,
+    data: *mut htc::EyeGazeData,
+) -> sys::Result {
+    // SAFETY: the app's info and output structs.
+    let (info, data) = unsafe { (&*info, &mut *data) };
+    let now = eyes_now(tracker, info.base_space, info.time);
+    for eye in 0..2 {
+        data.gaze[eye] = htc::SingleEyeGazeData {
+            is_valid: if now.is_some() { sys::TRUE } else { sys::FALSE },
+            gaze_pose: now.as_ref().map_or(sys::Posef::IDENTITY, |n| n.poses[eye]),
+        };
+    }
+    data.time = now.map_or(info.time, |n| n.sampled);
+    sys::Result::SUCCESS
+}
+
+unsafe extern "system" fn get_eye_geometric_htc(
+    tracker: htc::EyeTracker,
+    _info: *const htc::EyeGeometricDataInfo,
+    data: *mut htc::EyeGeometricData,
+) -> sys::Result {
+    // SAFETY: the app's output struct.
+    let data = unsafe { &mut *data };
+    // Openness is the script's at the last gaze query (HTC's call has no time).
+    let open = with_state(|s| {
+        let known = s.trackers.iter().any(|(h, _)| *h == tracker);
+        let last = s.last_key.map(|k| k.open);
+        known.then_some(last).flatten()
+    });
+    for eye in 0..2 {
+        data.eye_geometric_data[eye] = htc::SingleEyeGeometricData {
+            is_valid: if open.is_some() {
+                sys::TRUE
+            } else {
+                sys::FALSE
+            },
+            eye_openness: open.map_or(0.0, |o| o[eye]),
+            eye_wide: 0.0,
+            eye_squeeze: 0.0,
+        };
+    }
+    sys::Result::SUCCESS
+}

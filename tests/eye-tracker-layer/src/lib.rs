@@ -1,0 +1,144 @@
+//! A test-only OpenXR API layer that plays an eye tracker over a runtime
+//! without one (Monado's simulated HMD in CI), so `gazexr headset` runs its
+//! real OpenXR gaze code against scripted eyes.
+//!
+//! What it plays depends on the name it is loaded under (one manifest per name):
+//! - `..._ext`: `XR_EXT_eye_gaze_interaction` (the runtime's own extension):
+//!   the system property says there is a tracker, the gaze action is active,
+//!   and its space locates at the scripted combined gaze, with the sample time;
+//! - `..._fb`: also `XR_FB_eye_tracking_social` (per-eye gaze) and
+//!   `XR_FB_face_tracking2` (eyes-closed weights), which the layer provides itself;
+//! - `..._htc`: also `XR_HTC_eye_tracker` (per-eye gaze and openness).
+//!
+//! The script (`GAZEXR_EYE_SCRIPT`, a text file) holds `ipd M`, `lag S` and
+//! keyframe lines `T AZ_DEG EL_DEG DIST_M OPEN_L OPEN_R`: from `T` seconds
+//! after the first gaze query, the operator fixates the point at azimuth
+//! `AZ` (+ = left), elevation `EL` (+ = up) and distance `DIST` (`inf`:
+//! far) from between the eyes, each eye open by `OPEN`. A closed eye
+//! (openness < 0.5) looks 40° down, still reported valid by the per-eye
+//! extensions (as trackers do mid-blink); the combined pose is then not tracked.
+
+mod script;
+mod state;
+
+use std::ffi::{c_char, CStr};
+
+use gazexr_xr_htc as htc;
+use openxr_sys as sys;
+use openxr_sys::pfn;
+
+use state::{with_state, Mode, State};
+
+/// The loader's entry point: this layer's two functions.
+///
+/// # Safety
+/// Called by the OpenXR loader with valid pointers.
+#[no_mangle]
+pub unsafe extern "system" fn xrNegotiateLoaderApiLayerInterface(
+    loader_info: *const sys::NegotiateLoaderInfo,
+    layer_name: *const c_char,
+    request: *mut sys::NegotiateApiLayerRequest,
+) -> sys::Result {
+    if loader_info.is_null() || request.is_null() || layer_name.is_null() {
+        return sys::Result::ERROR_INITIALIZATION_FAILED;
+    }
+    // SAFETY: the loader passes a NUL-terminated name.
+    let name = unsafe { CStr::from_ptr(layer_name) }.to_string_lossy();
+    let mode = Mode::from_layer_name(&name);
+    with_state(|s| s.mode = mode);
+    // SAFETY: the loader's request struct, valid for writing.
+    let request = unsafe { &mut *request };
+    request.layer_interface_version = 1;
+    // SAFETY: the loader's info struct, valid for reading.
+    request.layer_api_version = unsafe { (*loader_info).max_api_version };
+    request.get_instance_proc_addr = Some(get_instance_proc_addr);
+    request.create_api_layer_instance = Some(create_api_layer_instance);
+    sys::Result::SUCCESS
+}
+
+/// The extensions this layer provides itself in `mode` (not passed down).
+fn own_extensions(mode: Mode) -> &'static [&'static str] {
+    match mode {
+        Mode::Ext => &[],
+        Mode::Fb => &["XR_FB_eye_tracking_social", "XR_FB_face_tracking2"],
+        Mode::Htc => &[htc::EXTENSION_NAME],
+    }
+}
+
+unsafe extern "system" fn create_api_layer_instance(
+    info: *const sys::InstanceCreateInfo,
+    layer_info: *const sys::ApiLayerCreateInfo,
+    instance: *mut sys::Instance,
+) -> sys::Result {
+    // SAFETY: the loader passes valid create infos; the next-info chain is its own.
+    let (info, layer_info) = unsafe { (&*info, &*layer_info) };
+    // SAFETY: as above: the loader's chain, valid while the call lasts.
+    let next = unsafe { &*layer_info.next_info };
+    let (Some(next_gipa), Some(next_create)) = (
+        next.next_get_instance_proc_addr,
+        next.next_create_api_layer_instance,
+    ) else {
+        return sys::Result::ERROR_INITIALIZATION_FAILED;
+    };
+    let mode = with_state(|s| s.mode);
+    let own = own_extensions(mode);
+    // SAFETY: `enabled_extension_names` holds `enabled_extension_count` C strings.
+    let names = unsafe {
+        std::slice::from_raw_parts(
+            info.enabled_extension_names,
+            info.enabled_extension_count as usize,
+        )
+    };
+    let passed: Vec<*const c_char> = names
+        .iter()
+        .copied()
+        // SAFETY: each entry is a NUL-terminated extension name.
+        .filter(|n| !own.contains(&unsafe { CStr::from_ptr(*n) }.to_string_lossy().as_ref()))
+        .collect();
+    let mut down = *info;
+    down.enabled_extension_count = passed.len() as u32;
+    down.enabled_extension_names = passed.as_ptr();
+    let mut down_layer = *layer_info;
+    down_layer.next_info = next.next;
+    // SAFETY: the next layer's own create function, with infos that outlive the call.
+    let result = unsafe { next_create(&down, &down_layer, instance) };
+    if result.into_raw() < 0 {
+        return result;
+    }
+    // SAFETY: the runtime wrote the new instance.
+    let instance = unsafe { *instance };
+    match State::connect(instance, next_gipa) {
+        Ok(()) => {
+            eprintln!("gazexr eye-tracker layer: playing {mode:?} over the runtime");
+            sys::Result::SUCCESS
+        }
+        Err(r) => r,
+    }
+}
+
+unsafe extern "system" fn get_instance_proc_addr(
+    instance: sys::Instance,
+    name: *const c_char,
+    function: *mut Option<pfn::VoidFunction>,
+) -> sys::Result {
+    if name.is_null() || function.is_null() {
+        return sys::Result::ERROR_VALIDATION_FAILURE;
+    }
+    // SAFETY: the caller's NUL-terminated function name.
+    let wanted = unsafe { CStr::from_ptr(name) }.to_bytes();
+    let mode = with_state(|s| s.mode);
+    if let Some(own) = hooks::find(wanted, mode) {
+        // SAFETY: `function` is the caller's output slot.
+        unsafe { *function = Some(own) };
+        return sys::Result::SUCCESS;
+    }
+    let Some(next) = with_state(|s| s.next_gipa) else {
+        // SAFETY: as above.
+        unsafe { *function = None };
+        return sys::Result::ERROR_HANDLE_INVALID;
+    };
+    // SAFETY: the next layer's own lookup, with the caller's arguments.
+    unsafe { next(instance, name, function) }
+}
+
+mod hooks;

@@ -1,0 +1,155 @@
+//! The scripted operator: what the eyes look at, and how open they are, at
+//! a time after the first gaze query. Poses are in the headset's VIEW frame
+//! (x right, y up, −z forward).
+
+use glam::{Quat, Vec3};
+
+/// One keyframe: from `t_s` on, fixate `target` with this openness.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Keyframe {
+    pub t_s: f64,
+    /// Unit direction from between the eyes toward the target.
+    pub direction: Vec3,
+    /// `None`: far (at infinity).
+    pub distance_m: Option<f32>,
+    pub open: [f32; 2],
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Script {
+    pub ipd_m: f32,
+    /// How much older than the queried time each sample is.
+    pub lag_s: f64,
+    pub keys: Vec<Keyframe>,
+}
+
+/// A gaze pose in VIEW: position and orientation (−z along the gaze).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GazePose {
+    pub position: Vec3,
+    pub orientation: Quat,
+}
+
+/// An eye below this openness is closed.
+pub const CLOSED_BELOW: f32 = 0.5;
+
+fn direction(az_deg: f32, el_deg: f32) -> Vec3 {
+    let (az, el) = (az_deg.to_radians(), el_deg.to_radians());
+    Vec3::new(-az.sin() * el.cos(), el.sin(), -az.cos() * el.cos())
+}
+
+/// The rotation that turns −z onto `d` (yaw about y, then pitch about x).
+fn looking_along(d: Vec3) -> Quat {
+    let d = d.normalize();
+    let yaw = (-d.x).atan2(-d.z);
+    let pitch = d.y.clamp(-1.0, 1.0).asin();
+    Quat::from_rotation_y(yaw) * Quat::from_rotation_x(pitch)
+}
+
+impl Script {
+    /// Parses the script text; a line it cannot read is an error naming it.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let mut script = Script {
+            ipd_m: 0.064,
+            lag_s: 0.0,
+            keys: Vec::new(),
+        };
+        for (n, line) in text.lines().enumerate() {
+            let words: Vec<&str> = line
+                .split('#')
+                .next()
+                .unwrap_or("")
+                .split_whitespace()
+                .collect();
+            let bad = || format!("script line {}: {line:?}", n + 1);
+            let num = |w: &str| w.parse::<f64>().map_err(|_| bad());
+            match words.as_slice() {
+                [] => {}
+                ["ipd", v] => script.ipd_m = num(v)? as f32,
+                ["lag", v] => script.lag_s = num(v)?,
+                [t, az, el, dist, l, r] => script.keys.push(Keyframe {
+                    t_s: num(t)?,
+                    direction: direction(num(az)? as f32, num(el)? as f32),
+                    distance_m: (*dist != "inf")
+                        .then(|| num(dist))
+                        .transpose()?
+                        .map(|d| d as f32),
+                    open: [num(l)? as f32, num(r)? as f32],
+                }),
+                _ => return Err(bad()),
+            }
+        }
+        Ok(script)
+    }
+
+    /// The keyframe in force `t_s` after the start (the first one before it starts).
+    pub fn at(&self, t_s: f64) -> Keyframe {
+        let fallback = Keyframe {
+            t_s: 0.0,
+            direction: Vec3::NEG_Z,
+            distance_m: None,
+            open: [1.0, 1.0],
+        };
+        self.keys
+            .iter()
+            .rev()
+            .find(|k| k.t_s <= t_s)
+            .or(self.keys.first())
+            .copied()
+            .unwrap_or(fallback)
+    }
+
+    /// Each eye's gaze pose (0 left, 1 right): from `±ipd/2` toward the
+    /// target, or 40° down while that eye is closed.
+    pub fn eye(&self, key: &Keyframe, eye: usize) -> GazePose {
+        let side = if eye == 0 { -1.0 } else { 1.0 };
+        let position = Vec3::new(side * self.ipd_m / 2.0, 0.0, 0.0);
+        let toward = match key.distance_m {
+            Some(d) => key.direction * d - position,
+            None => key.direction,
+        };
+        let toward = if key.open[eye] < CLOSED_BELOW {
+            direction(0.0, -40.0)
+        } else {
+            toward
+        };
+        GazePose {
+            position,
+            orientation: looking_along(toward),
+        }
+    }
+
+    /// The combined gaze pose from between the eyes; `None` while both are closed.
+    pub fn combined(&self, key: &Keyframe) -> Option<GazePose> {
+        if key.open[0] < CLOSED_BELOW && key.open[1] < CLOSED_BELOW {
+            return None;
+        }
+        Some(GazePose {
+            position: Vec3::ZERO,
+            orientation: looking_along(key.direction),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn poses_look_at_the_target() {
+        let script = Script::parse("ipd 0.064\n0 12 6 0.6 1 1\n2 0 0 inf 0 1\n").unwrap();
+        let key = script.at(1.0);
+        let target = key.direction * 0.6;
+        for eye in 0..2 {
+            let pose = script.eye(&key, eye);
+            let gaze = pose.orientation * Vec3::NEG_Z;
+            let want = (target - pose.position).normalize();
+            assert!((gaze - want).length() < 1e-5, "{gaze} vs {want}");
+        }
+        // Left eye closed at 2 s: it looks down, the combined pose is still there.
+        let closed = script.at(2.5);
+        assert!((script.eye(&closed, 0).orientation * Vec3::NEG_Z).y < -0.6);
+        assert!(script.combined(&closed).is_some());
+        assert!(Script::parse("1 2 3\n").is_err());
+    }
+}

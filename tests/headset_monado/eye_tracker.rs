@@ -1,0 +1,306 @@
+//! `gazexr headset`'s real OpenXR gaze code against scripted eyes: the
+//! repository's test API layer (`tests/eye-tracker-layer`, built here) plays
+//! an eye tracker over Monado through `XR_EXT_eye_gaze_interaction` (one
+//! combined ray), `XR_FB_eye_tracking_social` with `XR_FB_face_tracking2`,
+//! or `XR_HTC_eye_tracker`, and the simulated head follows the gaze.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use gazexr::trace::TraceRecord;
+use gazexr_test_support::{require, temp_dir};
+
+use super::{monado, root_ready, script, trace_records, MONADO};
+
+/// Frames of Monado's 20 Hz null compositor: 16 s.
+const FRAMES: u64 = 320;
+const IPD_M: f64 = 0.064;
+
+/// The layer, built into a target folder of its own (so the build does not
+/// wait on the lock of the `cargo test` that runs this).
+fn build_layer() -> PathBuf {
+    let workspace = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let target = workspace.join("target").join("eye-tracker-layer");
+    let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
+    let status = Command::new(cargo)
+        .current_dir(workspace)
+        .args([
+            "build",
+            "--quiet",
+            "-p",
+            "gazexr-eye-tracker-layer",
+            "--target-dir",
+        ])
+        .arg(&target)
+        .status()
+        .expect("run cargo build for the eye-tracker layer");
+    assert!(status.success(), "building the eye-tracker layer failed");
+    target.join("debug").join("libgazexr_eye_tracker_layer.so")
+}
+
+/// Copies the layer into `dir` (bind-mounted into the root) with one
+/// manifest per name it plays under.
+fn install_layer(dir: &Path) {
+    let library = dir.join("libgazexr_eye_tracker_layer.so");
+    std::fs::copy(build_layer(), &library).expect("copy the layer");
+    let extensions = |names: &[&str]| {
+        names
+            .iter()
+            .map(|n| format!(r#"{{"name": "{n}", "extension_version": "1"}}"#))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    for (mode, own) in [
+        ("ext", extensions(&[])),
+        (
+            "fb",
+            extensions(&["XR_FB_eye_tracking_social", "XR_FB_face_tracking2"]),
+        ),
+        ("htc", extensions(&["XR_HTC_eye_tracker"])),
+    ] {
+        let manifest = format!(
+            r#"{{"file_format_version": "1.0.0", "api_layer": {{
+                "name": "XR_APILAYER_GAZEXR_eye_{mode}",
+                "library_path": "{}",
+                "api_version": "1.0", "implementation_version": "1",
+                "description": "gazexr test eye tracker ({mode})",
+                "instance_extensions": [{own}]}}}}"#,
+            library.display()
+        );
+        std::fs::write(dir.join(format!("eye_{mode}.json")), manifest).expect("manifest");
+    }
+}
+
+/// The gazexr under test; `GAZEXR_EYE_TEST_EXE` names another build (to
+/// measure an older one against the same scripted eyes).
+fn exe() -> String {
+    std::env::var("GAZEXR_EYE_TEST_EXE").unwrap_or_else(|_| env!("CARGO_BIN_EXE_gazexr").into())
+}
+
+struct EyeRun {
+    trace: Vec<TraceRecord>,
+    stderr: String,
+}
+
+/// `gazexr headset` in the root with the layer playing `mode` and `script`.
+fn run_with_tracker(dir: &Path, mode: &str, script_text: &str) -> EyeRun {
+    let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
+    install_layer(dir);
+    let script_file = dir.join("eyes.txt");
+    std::fs::write(&script_file, script_text).expect("script");
+    let trace = dir.join("trace.jsonl");
+    let start = monado(&["start"]);
+    assert!(start.status.success(), "monado.sh start");
+    let d = dir.display().to_string();
+    let mut child = Command::new("bash")
+        .arg(script())
+        .args(["exec", "--bind", &d])
+        .args(["--env", &format!("XR_API_LAYER_PATH={d}")])
+        .args([
+            "--env",
+            &format!("XR_ENABLE_API_LAYERS=XR_APILAYER_GAZEXR_eye_{mode}"),
+        ])
+        .args([
+            "--env",
+            &format!("GAZEXR_EYE_SCRIPT={}", script_file.display()),
+        ])
+        .args(["--", &exe(), "headset"])
+        .args(["--exit-after-frames", &FRAMES.to_string()])
+        .arg("--trace")
+        .arg(&trace)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn monado.sh exec gazexr");
+    let mut pipe = child.stderr.take().expect("stderr");
+    let reader = std::thread::spawn(move || {
+        let mut s = String::new();
+        std::io::Read::read_to_string(&mut pipe, &mut s).ok();
+        s
+    });
+    let deadline = Instant::now() + Duration::from_secs(180);
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("wait") {
+            break status;
+        }
+        if Instant::now() > deadline {
+            child.kill().ok();
+            break child.wait().expect("wait after kill");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let stderr = reader.join().unwrap_or_default();
+    monado(&["stop"]);
+    assert!(
+        status.success(),
+        "gazexr headset ({mode}) failed: {status}\n{stderr}"
+    );
+    EyeRun {
+        trace: trace_records(&trace),
+        stderr,
+    }
+}
+
+fn prepare(name: &str) -> Option<tempfile::TempDir> {
+    require(name, root_ready())?;
+    Some(temp_dir(name))
+}
+
+fn last(run: &EyeRun) -> &TraceRecord {
+    run.trace.last().expect("a trace")
+}
+
+/// Records from `from_s` up to (not including) `to_s`.
+fn during(run: &EyeRun, from_s: f64, to_s: f64) -> impl Iterator<Item = &TraceRecord> {
+    run.trace
+        .iter()
+        .filter(move |r| r.t_s >= from_s && r.t_s < to_s)
+}
+
+/// The first stretch (control clock) after `from_s` in which the trace
+/// records the left eye closed (openness 0).
+fn blink(run: &EyeRun, from_s: f64) -> (f64, f64) {
+    let closed = |r: &TraceRecord| r.tracker.as_ref().and_then(|t| t.openness.left) == Some(0.0);
+    let mut ticks = run.trace.iter().filter(|r| r.t_s >= from_s);
+    let start = ticks.find(|r| closed(r)).expect("a blink in the trace").t_s;
+    let end = ticks.find(|r| !closed(r)).expect("the blink's end").t_s;
+    (start, end)
+}
+
+/// The vergence (degrees) of two eyes `±ipd/2` apart fixating `target`.
+fn vergence_of(target: [f64; 3]) -> f64 {
+    let to = |x: f64| {
+        let v = [target[0] - x, target[1], target[2]];
+        let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        v.map(|c| c / n)
+    };
+    let (l, r) = (to(-IPD_M / 2.0), to(IPD_M / 2.0));
+    (l[0] * r[0] + l[1] * r[1] + l[2] * r[2])
+        .acos()
+        .to_degrees()
+}
+
+fn at(az_deg: f64, el_deg: f64, distance_m: f64) -> [f64; 3] {
+    let (az, el) = (az_deg.to_radians(), el_deg.to_radians());
+    [-az.sin() * el.cos(), el.sin(), -az.cos() * el.cos()].map(|c| c * distance_m)
+}
+
+/// One combined ray, a far target at azimuth 12°, elevation 6° from 0.5 s:
+/// the eyes end on it, uncrossed.
+#[test]
+fn a_combined_tracker_s_far_fixation_ends_on_the_target_without_crossed_eyes() {
+    let Some(dir) = prepare("eye-ext") else {
+        return;
+    };
+    let run = run_with_tracker(
+        dir.path(),
+        "ext",
+        "ipd 0.064\nlag 0.005\n0 0 0 inf 1 1\n0.5 12 6 inf 1 1\n",
+    );
+    let end = last(&run);
+    let m = end.measured;
+    eprintln!("ext, far target (12°, 6°): end at {m:?}");
+    assert!(
+        run.stderr.contains("XR_EXT_eye_gaze_interaction"),
+        "{}",
+        run.stderr
+    );
+    assert!(m.vergence_deg <= 1.0, "crossed eyes: {m:?}");
+    assert!((m.tilt_deg - 6.0).abs() < 2.0, "{m:?}");
+    assert!((m.version_deg + 12.0).abs() < 2.0, "{m:?}");
+    let tracker = end.tracker.as_ref().expect("the tracker in the trace");
+    assert_eq!(tracker.source, "ext");
+    // The sample's own time (5 ms before the display time) dates it: the
+    // oldest a tick sees it is 5 ms plus at most a frame (50 ms).
+    let oldest = run
+        .trace
+        .iter()
+        .filter_map(|r| r.tracker.as_ref()?.age_s.left)
+        .fold(0.0, f64::max);
+    assert!(
+        (0.005 - 1e-6..0.06).contains(&oldest),
+        "oldest sample {oldest} s"
+    );
+    // The trace carries per-eye rays, from each eye, not the combined one twice.
+    let gaze = end.gaze_sample();
+    let (l, r) = (gaze.left.unwrap(), gaze.right.unwrap());
+    assert!(r.origin.x - l.origin.x > 0.05, "{l:?} {r:?}");
+}
+
+/// Per-eye rays (FB) toward a near target: vergence from the operator's eyes.
+#[test]
+fn a_per_eye_tracker_s_near_target_gives_the_target_s_vergence() {
+    let Some(dir) = prepare("eye-fb") else { return };
+    let run = run_with_tracker(
+        dir.path(),
+        "fb",
+        "ipd 0.064\n0 0 0 inf 1 1\n0.5 12 6 0.6 1 1\n",
+    );
+    let m = last(&run).measured;
+    let want = vergence_of(at(12.0, 6.0, 0.6));
+    eprintln!("fb, target at 0.6 m: end at {m:?}, target vergence {want:.2}°");
+    assert!(
+        run.stderr.contains("XR_FB_eye_tracking_social"),
+        "{}",
+        run.stderr
+    );
+    assert!((m.vergence_deg - want).abs() <= 1.0, "{m:?} vs {want}");
+    assert_eq!(last(&run).tracker.as_ref().unwrap().source, "fb");
+}
+
+/// HTC's per-eye gaze and openness: a 150 ms blink is held over (the eyes
+/// go on as before, not toward where closed eyes "look"), a 1.5 s one stops them.
+#[test]
+fn a_short_blink_holds_and_a_long_one_stops() {
+    let Some(dir) = prepare("eye-htc") else {
+        return;
+    };
+    // Each blink while the eyes move (the dead zone released 0.5 s after each target).
+    let script = "ipd 0.064\n0 0 0 inf 1 1\n0.5 12 6 inf 1 1\n\
+                  1.5 12 6 inf 0 0\n1.65 12 6 inf 1 1\n\
+                  4.0 -12 0 inf 1 1\n5.0 -12 0 inf 0 0\n6.5 -12 0 inf 1 1\n";
+    let run = run_with_tracker(dir.path(), "htc", script);
+    assert!(run.stderr.contains("XR_HTC_eye_tracker"), "{}", run.stderr);
+    // The script's clock starts at the first gaze query, the control clock
+    // at the first frame: each blink is found in the trace by its openness.
+    let (short, long) = (blink(&run, 1.2), blink(&run, 4.5));
+    eprintln!("htc: blinks at {short:?} and {long:?} (control clock)");
+    assert!((short.1 - short.0 - 0.15).abs() < 0.11, "{short:?}");
+    assert!((long.1 - long.0 - 1.5).abs() < 0.11, "{long:?}");
+    // The short blink: no samples, and the eyes keep turning up (held
+    // over), never down toward where the closed eyes "look".
+    for r in during(&run, short.0, short.1) {
+        assert!(
+            r.gaze.left.is_none() && r.gaze.right.is_none(),
+            "a closed eye's ray at {}",
+            r.t_s
+        );
+        let c = r.command.expect("command");
+        assert!(
+            c.tilt_deg_s > 0.0,
+            "the blink moved the eyes down or stopped them: {c:?} at {}",
+            r.t_s
+        );
+    }
+    // The long blink: commands zero from gaze_timeout_s (0.25 s) after it began.
+    let stopped: Vec<&TraceRecord> = during(&run, long.0 + 0.25 + 0.06, long.1).collect();
+    assert!(stopped.len() > 80, "{} ticks", stopped.len());
+    for r in &stopped {
+        let c = r.command.expect("command");
+        assert_eq!(
+            (c.tilt_deg_s, c.version_deg_s, c.vergence_deg_s),
+            (0.0, 0.0, 0.0),
+            "moving at {} in a long blink",
+            r.t_s
+        );
+    }
+    // And before it the eyes were moving toward the second target.
+    assert!(during(&run, long.0 - 0.2, long.0).all(|r| r.command.unwrap().version_deg_s > 1.0));
+    let m = last(&run).measured;
+    assert!(
+        (m.version_deg - 12.0).abs() < 2.0,
+        "after the blink, the eyes reach the target: {m:?}"
+    );
+}
