@@ -213,16 +213,14 @@ fn a_combined_tracker_s_far_fixation_ends_on_the_target_without_crossed_eyes() {
     let tracker = end.tracker.as_ref().expect("the tracker in the trace");
     assert_eq!(tracker.source, "ext");
     // The sample's own time (5 ms before the display time) dates it: the
-    // oldest a tick sees it is 5 ms plus at most a frame (50 ms).
+    // oldest a tick sees it is about 5 ms (ticks run up to the frame's
+    // time, not past it) plus at most a frame (50 ms).
     let oldest = run
         .trace
         .iter()
         .filter_map(|r| r.tracker.as_ref()?.age_s.left)
         .fold(0.0, f64::max);
-    assert!(
-        (0.005 - 1e-6..0.06).contains(&oldest),
-        "oldest sample {oldest} s"
-    );
+    assert!((0.004..0.06).contains(&oldest), "oldest sample {oldest} s");
     // The trace carries per-eye rays, from each eye, not the combined one twice.
     let gaze = end.gaze_sample();
     let (l, r) = (gaze.left.unwrap(), gaze.right.unwrap());

@@ -622,7 +622,17 @@ fn log_gaze_missing(app: &mut dyn HeadsetApp, opts: &RunOptions, extensions: &Ex
         let names: Vec<&str> = opts.eye_trackers.iter().map(|k| k.extension()).collect();
         format!("the runtime lacks {}", names.join(", "))
     } else {
-        "the system reports no eye tracker behind the extensions it lists".to_owned()
+        let mut said = Vec::new();
+        if t.htc {
+            said.push("XR_HTC_eye_tracker: supportsEyeTracking false");
+        }
+        if t.fb {
+            said.push("XR_FB_eye_tracking_social: supportsEyeTracking false");
+        }
+        if t.ext {
+            said.push("XR_EXT_eye_gaze_interaction: supportsEyeGazeInteraction false");
+        }
+        format!("the system reports no eye tracker ({})", said.join("; "))
     };
     app.log(&format!(
         "no OpenXR eye gaze: {why}; using the fallback gaze source"
