@@ -6,5 +6,6 @@
 //! (`gazexr_test_support::yarp::NETWORK`): they share one head.
 
 mod yarp_fuzz;
+mod yarp_hostile;
 mod yarp_peer;
 mod yarp_robot;

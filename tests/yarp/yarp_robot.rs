@@ -37,8 +37,12 @@ fn scenario(dir: &Path, duration_s: f64) -> PathBuf {
     path
 }
 
-fn gazexr_robot(args: &[&str], stderr_to: &Path) -> Child {
-    Command::new(env!("CARGO_BIN_EXE_gazexr"))
+/// `gazexr robot`; `GAZEXR_ROBOT_TEST_EXE` names another build (to measure
+/// an older one against the same peers).
+pub(crate) fn gazexr_robot(args: &[&str], stderr_to: &Path) -> Child {
+    let exe = std::env::var("GAZEXR_ROBOT_TEST_EXE")
+        .unwrap_or_else(|_| env!("CARGO_BIN_EXE_gazexr").into());
+    Command::new(exe)
         .arg("robot")
         .args(args)
         .stdin(Stdio::null())
@@ -48,7 +52,7 @@ fn gazexr_robot(args: &[&str], stderr_to: &Path) -> Child {
         .expect("spawn gazexr robot")
 }
 
-fn wait_exit(child: &mut Child, limit: Duration, log: &Path) {
+pub(crate) fn wait_exit(child: &mut Child, limit: Duration, log: &Path) {
     let t0 = Instant::now();
     loop {
         if let Some(status) = child.try_wait().unwrap() {
@@ -70,13 +74,13 @@ fn wait_exit(child: &mut Child, limit: Duration, log: &Path) {
     }
 }
 
-fn trace(path: &Path) -> Vec<TraceRecord> {
+pub(crate) fn trace(path: &Path) -> Vec<TraceRecord> {
     let file = std::fs::File::open(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     read_trace(std::io::BufReader::new(file)).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
 /// What `gazexr robot` adds to a tick (`extra.robot`: link, sent, gaze, gaze_age_s).
-fn robot_extra(r: &TraceRecord) -> &Value {
+pub(crate) fn robot_extra(r: &TraceRecord) -> &Value {
     r.extra
         .as_ref()
         .map_or(&Value::Null, |extra| &extra["robot"])
@@ -164,7 +168,7 @@ fn a_scripted_fixation_moves_the_head_as_commanded_and_leaves_it_as_found() {
 }
 
 /// Gaze rays from both operator eyes towards a point up and to the left on the quads.
-fn up_left_gaze() -> Stereo<Option<Ray>> {
+pub(crate) fn up_left_gaze() -> Stereo<Option<Ray>> {
     let target = DVec3::new(-0.3, 0.2, -0.8);
     Stereo::from_fn(|eye| {
         let origin = DVec3::new(eye.side_sign() * 0.032, 0.0, 0.0);

@@ -382,12 +382,14 @@ impl ControlBoardClient {
         match decode_state(&m.payload, &self.limits) {
             Ok(positions_deg) => {
                 let stamp = m.envelope.as_deref().and_then(Stamp::parse);
+                // Dated by when it came off the socket, not when it is read
+                // here: after a stall, a queued reading is as old as it is.
                 self.last = Some((
                     Encoders {
                         stamp,
                         positions_deg,
                     },
-                    Instant::now(),
+                    m.received,
                 ));
             }
             Err(e) => log::warn!(

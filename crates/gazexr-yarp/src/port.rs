@@ -3,14 +3,21 @@
 //!
 //! An [`InputPort`] listens on a TCP socket, registers itself with the name
 //! server, and runs one thread per incoming connection (named for the
-//! port). Each received message goes to a channel; a connection that sends
-//! something malformed is dropped, its reason logged and kept in
-//! [`InputPort::drop_reasons`], and the port goes on serving the others.
+//! port). Each received message goes to a bounded queue that keeps the
+//! newest; a connection that sends something malformed is dropped, its
+//! reason logged and kept in [`InputPort::drop_reasons`], and the port goes
+//! on serving the others.
+//!
+//! Against peers that do not play by the rules: a connection that ends
+//! gives back its slot and descriptors at once; one that has not sent a
+//! whole message within 2 s of connecting is cut off; with every slot
+//! taken, the connection silent longest (at least 1 s) makes way for a new
+//! one; a failing `accept` backs off (up to 1 s) instead of spinning.
 
+use std::collections::VecDeque;
 use std::net::{IpAddr, SocketAddr, TcpListener, TcpStream};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::mpsc::{self, Receiver, RecvTimeoutError, SyncSender, TrySendError};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -31,20 +38,41 @@ pub struct Received {
 }
 
 const MAX_DROP_REASONS: usize = 32;
-/// Most messages waiting for the reader; more are dropped (a reader that
-/// stalls must not let a peer grow our memory: 32 camera images of
-/// 1024x768 are 75 MB).
+/// Most messages waiting for the reader; when full, the oldest goes (a
+/// reader that stalls must not let a peer grow our memory: 32 camera
+/// images of 1024x768 are 75 MB, and the newest message is the one wanted).
 const MAX_QUEUED: usize = 32;
-/// Most connections served at once; more are refused.
+/// Most connections served at once.
 const MAX_CONNECTIONS: usize = 32;
+/// A new connection must send its header and one whole message within this
+/// (a deadline, not a per-read timeout: a peer that drips bytes is cut off too).
+const FIRST_MESSAGE_DEADLINE: Duration = Duration::from_secs(2);
+/// With every slot taken, a connection silent for this long makes way for a new one.
+const IDLE_EVICT_AFTER: Duration = Duration::from_secs(1);
+/// How often the accept loop looks for new connections and expired deadlines.
+const POLL: Duration = Duration::from_millis(20);
+/// Longest wait after a failed `accept` (out of descriptors, ...); it doubles up to this.
+const MAX_ACCEPT_BACKOFF: Duration = Duration::from_secs(1);
+
+/// One served connection, as the accept loop sees it.
+struct Slot {
+    id: u64,
+    /// A handle on its socket, to cut it off; dropped with the slot.
+    stream: TcpStream,
+    /// Until its first whole message; `None` after it.
+    deadline: Option<Instant>,
+    last_message: Instant,
+}
 
 struct Shared {
     stop: AtomicBool,
-    connections: AtomicUsize,
     /// Messages dropped because the reader was behind.
     dropped: AtomicUsize,
     drop_reasons: Mutex<Vec<String>>,
-    streams: Mutex<Vec<TcpStream>>,
+    slots: Mutex<Vec<Slot>>,
+    /// The reader's queue (newest last; the oldest goes when full).
+    queue: Mutex<VecDeque<Received>>,
+    arrived: Condvar,
 }
 
 impl Shared {
@@ -57,6 +85,29 @@ impl Shared {
             v.push(reason);
         }
     }
+
+    fn slots(&self) -> std::sync::MutexGuard<'_, Vec<Slot>> {
+        self.slots.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// A message for the reader; with the queue full the oldest is dropped.
+    fn push(&self, message: Received) -> bool {
+        let mut queue = self.queue.lock().unwrap_or_else(|p| p.into_inner());
+        let dropped = queue.len() >= MAX_QUEUED;
+        if dropped {
+            queue.pop_front();
+        }
+        queue.push_back(message);
+        self.arrived.notify_one();
+        dropped
+    }
+
+    fn heard(&self, id: u64) {
+        if let Some(slot) = self.slots().iter_mut().find(|s| s.id == id) {
+            slot.deadline = None;
+            slot.last_message = Instant::now();
+        }
+    }
 }
 
 /// A named input port.
@@ -64,7 +115,6 @@ pub struct InputPort {
     name: String,
     addr: SocketAddr,
     ns: NameServer,
-    rx: Receiver<Received>,
     shared: Arc<Shared>,
     accept_thread: Option<JoinHandle<()>>,
 }
@@ -77,26 +127,29 @@ impl InputPort {
         let addr = listener
             .local_addr()
             .map_err(|e| YarpError::io(format!("{host}:0"), e))?;
+        // Non-blocking, so the loop also runs the deadlines and sees `stop`.
+        listener
+            .set_nonblocking(true)
+            .map_err(|e| YarpError::io(format!("{host}:0"), e))?;
         ns.register(name, &host.to_string(), addr.port(), "tcp")?;
-        let (tx, rx) = mpsc::sync_channel(MAX_QUEUED);
         let shared = Arc::new(Shared {
             stop: AtomicBool::new(false),
-            connections: AtomicUsize::new(0),
             dropped: AtomicUsize::new(0),
             drop_reasons: Mutex::new(Vec::new()),
-            streams: Mutex::new(Vec::new()),
+            slots: Mutex::new(Vec::new()),
+            queue: Mutex::new(VecDeque::with_capacity(MAX_QUEUED)),
+            arrived: Condvar::new(),
         });
         let thread_shared = shared.clone();
         let port_name = name.to_string();
         let accept_thread = std::thread::Builder::new()
             .name(format!("yarp-accept {name}"))
-            .spawn(move || accept_loop(listener, port_name, tx, thread_shared, limits))
+            .spawn(move || accept_loop(listener, port_name, thread_shared, limits))
             .map_err(|e| YarpError::io(name, e))?;
         Ok(InputPort {
             name: name.to_string(),
             addr,
             ns: ns.clone(),
-            rx,
             shared,
             accept_thread: Some(accept_thread),
         })
@@ -118,15 +171,29 @@ impl InputPort {
 
     /// The next message, waiting at most `timeout`.
     pub fn recv_timeout(&self, timeout: Duration) -> Option<Received> {
-        match self.rx.recv_timeout(timeout) {
-            Ok(m) => Some(m),
-            Err(RecvTimeoutError::Timeout) | Err(RecvTimeoutError::Disconnected) => None,
-        }
+        let queue = self.shared.queue.lock().unwrap_or_else(|p| p.into_inner());
+        let (mut queue, _) = self
+            .shared
+            .arrived
+            .wait_timeout_while(queue, timeout, |q| q.is_empty())
+            .unwrap_or_else(|p| p.into_inner());
+        queue.pop_front()
     }
 
-    /// Every message already waiting.
+    /// Every message already waiting, oldest first.
     pub fn drain(&self) -> Vec<Received> {
-        self.rx.try_iter().collect()
+        let mut queue = self.shared.queue.lock().unwrap_or_else(|p| p.into_inner());
+        queue.drain(..).collect()
+    }
+
+    /// Connections served now.
+    pub fn connections(&self) -> usize {
+        self.shared.slots().len()
+    }
+
+    /// Messages dropped so far because the reader was behind (the oldest go first).
+    pub fn dropped(&self) -> usize {
+        self.shared.dropped.load(Ordering::SeqCst)
     }
 
     /// Why recent connections were dropped (newest last).
@@ -142,13 +209,9 @@ impl InputPort {
 impl Drop for InputPort {
     fn drop(&mut self) {
         self.shared.stop.store(true, Ordering::SeqCst);
-        if let Ok(streams) = self.shared.streams.lock() {
-            for s in streams.iter() {
-                let _ = s.shutdown(std::net::Shutdown::Both);
-            }
+        for slot in self.shared.slots().iter() {
+            let _ = slot.stream.shutdown(std::net::Shutdown::Both);
         }
-        // Wake the accept loop.
-        let _ = TcpStream::connect_timeout(&self.addr, Duration::from_millis(200));
         if let Some(t) = self.accept_thread.take() {
             let _ = t.join();
         }
@@ -158,69 +221,115 @@ impl Drop for InputPort {
     }
 }
 
-fn accept_loop(
-    listener: TcpListener,
-    port: String,
-    tx: SyncSender<Received>,
-    shared: Arc<Shared>,
-    limits: Limits,
-) {
-    for stream in listener.incoming() {
-        if shared.stop.load(Ordering::SeqCst) {
-            break;
-        }
-        let stream = match stream {
-            Ok(s) => s,
+/// Accepts connections until the port closes: each gets a slot and a
+/// thread; deadlines and idle evictions are enforced here; a failing
+/// `accept` backs off instead of spinning.
+fn accept_loop(listener: TcpListener, port: String, shared: Arc<Shared>, limits: Limits) {
+    let mut next_id = 0u64;
+    let mut backoff = POLL;
+    while !shared.stop.load(Ordering::SeqCst) {
+        enforce_deadlines(&shared, &port);
+        match listener.accept() {
+            Ok((stream, _)) => {
+                backoff = POLL;
+                next_id += 1;
+                admit(stream, next_id, &port, &shared, limits);
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => std::thread::sleep(POLL),
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
             Err(e) => {
-                log::warn!("{port}: accept failed: {e}");
-                continue;
+                log::warn!(
+                    "{port}: accept failed ({e}); retrying in {} ms",
+                    backoff.as_millis()
+                );
+                std::thread::sleep(backoff);
+                backoff = (backoff * 2).min(MAX_ACCEPT_BACKOFF);
             }
-        };
-        if shared.connections.load(Ordering::SeqCst) >= MAX_CONNECTIONS {
-            shared.note_drop(
-                &port,
-                format!("refused a connection: {MAX_CONNECTIONS} are open already"),
-            );
-            continue;
-        }
-        if let Ok(clone) = stream.try_clone() {
-            if let Ok(mut v) = shared.streams.lock() {
-                v.retain(|s| s.peer_addr().is_ok());
-                v.push(clone);
-            }
-        }
-        shared.connections.fetch_add(1, Ordering::SeqCst);
-        let (tx, conn_shared, port2) = (tx.clone(), shared.clone(), port.clone());
-        let spawned = std::thread::Builder::new()
-            .name(format!("yarp-in {port}"))
-            .spawn(move || {
-                if let Err(e) = serve_connection(stream, &tx, &conn_shared, limits) {
-                    if !conn_shared.stop.load(Ordering::SeqCst) {
-                        conn_shared.note_drop(&port2, error_chain(&e));
-                    }
-                }
-                conn_shared.connections.fetch_sub(1, Ordering::SeqCst);
-            });
-        if let Err(e) = spawned {
-            shared.connections.fetch_sub(1, Ordering::SeqCst);
-            log::warn!("{port}: cannot start a connection thread: {e}");
         }
     }
 }
 
-/// Serve one incoming connection until it closes or misbehaves.
-fn serve_connection(
-    stream: TcpStream,
-    tx: &SyncSender<Received>,
-    shared: &Shared,
-    limits: Limits,
-) -> Result<()> {
+/// Cuts off connections past their first-message deadline.
+fn enforce_deadlines(shared: &Shared, port: &str) {
+    let now = Instant::now();
+    let mut late = 0;
+    for slot in shared.slots().iter() {
+        if slot.deadline.is_some_and(|d| now > d) {
+            // Its thread sees the socket end, frees the slot and says why.
+            let _ = slot.stream.shutdown(std::net::Shutdown::Both);
+            late += 1;
+        }
+    }
+    if late > 0 {
+        log::debug!("{port}: cut off {late} connection(s) with no message in time");
+    }
+}
+
+/// Gives a new connection a slot (making room by cutting off the idlest
+/// if every slot is taken and it has been silent long enough) and a thread.
+fn admit(stream: TcpStream, id: u64, port: &str, shared: &Arc<Shared>, limits: Limits) {
+    let _ = stream.set_nonblocking(false);
+    let now = Instant::now();
+    {
+        let mut slots = shared.slots();
+        if slots.len() >= MAX_CONNECTIONS {
+            let idlest = slots
+                .iter()
+                .enumerate()
+                .filter(|(_, s)| now.duration_since(s.last_message) >= IDLE_EVICT_AFTER)
+                .min_by_key(|(_, s)| s.last_message)
+                .map(|(i, _)| i);
+            match idlest {
+                Some(i) => {
+                    let evicted = slots.swap_remove(i);
+                    let _ = evicted.stream.shutdown(std::net::Shutdown::Both);
+                }
+                None => {
+                    drop(slots);
+                    shared.note_drop(
+                        port,
+                        format!("refused a connection: {MAX_CONNECTIONS} are open and busy"),
+                    );
+                    return;
+                }
+            }
+        }
+        let Ok(handle) = stream.try_clone() else {
+            return;
+        };
+        slots.push(Slot {
+            id,
+            stream: handle,
+            deadline: Some(now + FIRST_MESSAGE_DEADLINE),
+            last_message: now,
+        });
+    }
+    let (conn_shared, port2) = (shared.clone(), port.to_owned());
+    let spawned = std::thread::Builder::new()
+        .name(format!("yarp-in {port}"))
+        .spawn(move || {
+            if let Err(e) = serve_connection(stream, id, &conn_shared, limits) {
+                if !conn_shared.stop.load(Ordering::SeqCst) {
+                    conn_shared.note_drop(&port2, error_chain(&e));
+                }
+            }
+            // Its descriptor (and the slot's handle) go now.
+            conn_shared.slots().retain(|s| s.id != id);
+        });
+    if let Err(e) = spawned {
+        shared.slots().retain(|s| s.id != id);
+        log::warn!("{port}: cannot start a connection thread: {e}");
+    }
+}
+
+/// Serve one incoming connection until it closes, misbehaves or is cut off.
+fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits) -> Result<()> {
+    // The accept loop enforces the first-message deadline; this only bounds
+    // a single stalled read before it.
     stream
-        .set_read_timeout(Some(Duration::from_secs(10)))
+        .set_read_timeout(Some(FIRST_MESSAGE_DEADLINE))
         .map_err(|e| YarpError::io("incoming", e))?;
     let mut c = Connection::accept(stream, limits)?;
-    // Streams may pause for long; only the header had to be prompt.
-    c.set_read_timeout(None)?;
     loop {
         if shared.stop.load(Ordering::SeqCst) {
             return Ok(());
@@ -236,23 +345,26 @@ fn serve_connection(
         };
         match m.command {
             Command::Data { .. } => {
+                let first = shared
+                    .slots()
+                    .iter()
+                    .any(|s| s.id == id && s.deadline.is_some());
+                shared.heard(id);
+                if first {
+                    // Streams may pause for long; only the first message had to be prompt.
+                    c.set_read_timeout(None)?;
+                }
                 let r = Received {
                     from: c.sender_name.clone(),
                     envelope: m.envelope,
                     payload: m.payload,
                     received: Instant::now(),
                 };
-                match tx.try_send(r) {
-                    Ok(()) => {}
-                    Err(TrySendError::Full(_)) => {
-                        if shared.dropped.fetch_add(1, Ordering::SeqCst) == 0 {
-                            log::warn!(
-                                "{}: the reader is behind; dropping messages",
-                                c.sender_name
-                            );
-                        }
-                    }
-                    Err(TrySendError::Disconnected(_)) => return Ok(()), // the port was closed
+                if shared.push(r) && shared.dropped.fetch_add(1, Ordering::SeqCst) == 0 {
+                    log::warn!(
+                        "{}: the reader is behind; dropping the oldest messages",
+                        c.sender_name
+                    );
                 }
             }
             Command::Other(ref t) if t == "q" => return Ok(()),

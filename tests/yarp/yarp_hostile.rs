@@ -1,0 +1,193 @@
+//! `gazexr robot`'s gaze port against peers that do not play by the rules,
+//! on real YARP 3.5: connections that open and close by the thousand, that
+//! say hello and then nothing, or drip bytes. What is measured is the
+//! process's own: its descriptors (`/proc/PID/fd`) and CPU time
+//! (`/proc/PID/stat`), and when a real viewer gets through.
+
+use std::net::{SocketAddr, TcpStream};
+use std::time::{Duration, Instant};
+
+use gazexr::gaze::link::{unix_now_s, GazeSender};
+use gazexr_test_support::temp_dir;
+use gazexr_test_support::yarp::*;
+use gazexr_yarp::wire::Connection;
+use gazexr_yarp::Limits;
+
+use super::yarp_robot::{gazexr_robot, robot_extra, trace, up_left_gaze, wait_exit};
+
+const GAZE_PORT: &str = "/gazexr/gaze:i";
+
+fn descriptors(pid: u32) -> usize {
+    std::fs::read_dir(format!("/proc/{pid}/fd")).map_or(0, |d| d.count())
+}
+
+/// User plus system CPU time of `pid`, seconds.
+fn cpu_s(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    // Fields after the command's closing parenthesis; utime and stime are 14 and 15.
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|f| f.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+/// The share of one core `pid` used over `span`.
+fn cpu_share(pid: u32, span: Duration) -> f64 {
+    let before = cpu_s(pid);
+    std::thread::sleep(span);
+    (cpu_s(pid) - before) / span.as_secs_f64()
+}
+
+/// `gazexr robot` up with its gaze port registered; the port's address.
+fn robot_with_gaze_port(
+    ns: &gazexr_yarp::name::NameServer,
+    dir: &std::path::Path,
+) -> (std::process::Child, SocketAddr) {
+    let (trace_path, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
+    let child = gazexr_robot(
+        &[
+            "--exit-after-s",
+            "90",
+            "--quiet",
+            "--trace",
+            trace_path.to_str().unwrap(),
+        ],
+        &log,
+    );
+    wait_for_port(ns, GAZE_PORT, Duration::from_secs(15));
+    let addr = ns.query(GAZE_PORT).unwrap().socket_addr().unwrap();
+    // Let start-up settle (threads, the head link) before counting.
+    std::thread::sleep(Duration::from_millis(1500));
+    (child, addr)
+}
+
+#[test]
+fn ten_thousand_connect_and_close_leave_no_descriptor_and_no_spin() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network("ten_thousand_connect_and_close_leave_no_descriptor_and_no_spin") else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp-hostile-churn");
+    let (mut child, addr) = robot_with_gaze_port(&ns, dir.path());
+    let pid = child.id();
+    let before = descriptors(pid);
+    let refused = (0..10_000)
+        .filter(|_| TcpStream::connect_timeout(&addr, Duration::from_secs(2)).is_err())
+        .count();
+    // Closed connections are released at once: a moment for the threads to see EOF.
+    std::thread::sleep(Duration::from_millis(500));
+    let after = descriptors(pid);
+    let idle = cpu_share(pid, Duration::from_secs(2));
+    eprintln!(
+        "descriptors {before} before, {after} after 10000 connect/close; CPU {:.1} % of a core",
+        idle * 100.0
+    );
+    let alive = child.try_wait().ok().flatten().is_none();
+    eprintln!("{refused} of 10000 connections refused; gazexr robot still running: {alive}");
+    assert_eq!(refused, 0, "connections refused");
+    assert!(after <= before + 2, "descriptors {before} → {after}");
+    assert!(
+        idle < 0.15,
+        "busy after the churn: {:.0} % of a core",
+        idle * 100.0
+    );
+    interrupt(&child);
+    wait_exit(
+        &mut child,
+        Duration::from_secs(30),
+        &dir.path().join("stderr.txt"),
+    );
+}
+
+#[test]
+fn a_viewer_gets_through_while_a_hundred_silent_connections_are_held() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network("a_viewer_gets_through_while_a_hundred_silent_connections_are_held")
+    else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp-hostile-silent");
+    let (mut child, addr) = robot_with_gaze_port(&ns, dir.path());
+    // A peer that drips one byte every 300 ms: per-read timeouts never fire.
+    let mut drip = TcpStream::connect(addr).expect("connect");
+    let dripped = std::thread::spawn(move || {
+        let t0 = Instant::now();
+        // A valid tcp hello (carrier number 7777 + 3, name length, name),
+        // then zeros: too slow to finish within the 2 s deadline.
+        let mut bytes = gazexr_yarp::wire::yarp_number(7777 + 3).to_vec();
+        bytes.extend_from_slice(&6i32.to_le_bytes());
+        bytes.extend_from_slice(b"/drip\0");
+        bytes.resize(200, 0);
+        for b in bytes {
+            if std::io::Write::write_all(&mut drip, &[b]).is_err() {
+                return Some(t0.elapsed());
+            }
+            std::thread::sleep(Duration::from_millis(300));
+        }
+        None
+    });
+    // 100 peers that send a valid tcp hello and then nothing, kept open;
+    // the later ones may be refused or cut off, which is what should happen.
+    let silent: Vec<Connection> = (0..100)
+        .filter_map(|i| {
+            Connection::connect(
+                addr,
+                &format!("/hostile/{i}"),
+                Duration::from_secs(2),
+                Limits::default(),
+            )
+            .ok()
+        })
+        .collect();
+    eprintln!("{} silent connections said hello", silent.len());
+    // The real viewer.
+    let sender = GazeSender::new(ns.clone(), GAZE_PORT, "/gazexr/test/gaze:o");
+    let t0 = Instant::now();
+    let gaze = up_left_gaze();
+    let admitted = loop {
+        sender.send(&gaze, unix_now_s());
+        if sender.state().connected {
+            break t0.elapsed();
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "the viewer was never admitted: {:?}",
+            sender.state()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    for _ in 0..200 {
+        sender.send(&gaze, unix_now_s());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let cut_off = dripped.join().unwrap();
+    eprintln!(
+        "viewer admitted after {} ms; the drip cut off after {cut_off:?}",
+        admitted.as_millis()
+    );
+    assert!(
+        admitted < Duration::from_secs(3),
+        "admitted after {admitted:?}"
+    );
+    let cut_off = cut_off.expect("the drip-fed connection was never cut off");
+    assert!(
+        cut_off < Duration::from_secs(5),
+        "drip cut off after {cut_off:?}"
+    );
+    drop(silent);
+    interrupt(&child);
+    let log = dir.path().join("stderr.txt");
+    wait_exit(&mut child, Duration::from_secs(30), &log);
+    let fresh = trace(&dir.path().join("trace.jsonl"))
+        .iter()
+        .filter(|r| robot_extra(r)["gaze"] == "fresh")
+        .count();
+    assert!(fresh > 100, "{fresh} ticks with the viewer's gaze");
+}
