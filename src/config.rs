@@ -288,17 +288,35 @@ impl Config {
 impl ControlConfig {
     fn validate(&self) -> Result<(), ConfigError> {
         let c = self;
-        positive("control.period_s", c.period_s)?;
-        non_negative("control.gain", c.gain)?;
-        non_negative("control.deadzone_m", c.deadzone_m)?;
-        non_negative(
+        // Every bound keeps the loop finite and the robot within reach of a
+        // stop: no period so short the loop never ends, no timeout so long a
+        // lost gaze or link keeps the eyes moving.
+        at_least_and_at_most("control.period_s", c.period_s, 1e-4, 1.0)?;
+        within("control.gain", c.gain, 0.0, 100.0)?;
+        within("control.deadzone_m", c.deadzone_m, 0.0, 1.0)?;
+        within(
             "control.deadzone_release_offset_m",
             c.deadzone_release_offset_m,
+            0.0,
+            1.0,
         )?;
-        non_negative("control.deadzone_release_s", c.deadzone_release_s)?;
-        non_negative("control.gaze_timeout_s", c.gaze_timeout_s)?;
-        positive("control.max_velocity_deg_s", c.max_velocity_deg_s)?;
-        positive("control.saturation_gain_per_deg", c.saturation_gain_per_deg)?;
+        within(
+            "control.deadzone_release_s",
+            c.deadzone_release_s,
+            0.0,
+            10.0,
+        )?;
+        within("control.gaze_timeout_s", c.gaze_timeout_s, 0.0, 1.0)?;
+        positive_at_most(
+            "control.max_velocity_deg_s",
+            c.max_velocity_deg_s,
+            MAX_VELOCITY_CEILING_DEG_S,
+        )?;
+        positive_at_most(
+            "control.saturation_gain_per_deg",
+            c.saturation_gain_per_deg,
+            1000.0,
+        )?;
         Ok(())
     }
 }
@@ -313,7 +331,13 @@ impl DisplayConfig {
                 d.quad_depth_m,
             ));
         }
-        non_negative("display.inter_camera_distance_m", d.inter_camera_distance_m)?;
+        within("display.quad_depth_m", d.quad_depth_m, -100.0, 0.0)?;
+        within(
+            "display.inter_camera_distance_m",
+            d.inter_camera_distance_m,
+            0.0,
+            1.0,
+        )?;
         Ok(())
     }
 }
@@ -342,7 +366,7 @@ impl HeadsetConfig {
             ));
         }
         within("headset.ipd_m", h.ipd_m, 0.0, 0.2)?;
-        positive("headset.refresh_hz", h.refresh_hz)?;
+        at_least_and_at_most("headset.refresh_hz", h.refresh_hz, 1.0, 1000.0)?;
         Ok(())
     }
 }
@@ -350,13 +374,18 @@ impl HeadsetConfig {
 impl SimConfig {
     fn validate(&self) -> Result<(), ConfigError> {
         let s = self;
-        non_negative("sim.joint_time_constant_s", s.joint_time_constant_s)?;
-        positive("sim.watchdog_s", s.watchdog_s)?;
-        non_negative("sim.encoder_delay_s", s.encoder_delay_s)?;
-        non_negative("sim.command_delay_s", s.command_delay_s)?;
-        positive("sim.camera_rate_hz", s.camera_rate_hz)?;
-        non_negative("sim.video_delay_s", s.video_delay_s)?;
-        non_negative("sim.video_jitter_s", s.video_jitter_s)?;
+        within(
+            "sim.joint_time_constant_s",
+            s.joint_time_constant_s,
+            0.0,
+            10.0,
+        )?;
+        positive_at_most("sim.watchdog_s", s.watchdog_s, 10.0)?;
+        within("sim.encoder_delay_s", s.encoder_delay_s, 0.0, 10.0)?;
+        within("sim.command_delay_s", s.command_delay_s, 0.0, 10.0)?;
+        at_least_and_at_most("sim.camera_rate_hz", s.camera_rate_hz, 0.1, 1000.0)?;
+        within("sim.video_delay_s", s.video_delay_s, 0.0, 10.0)?;
+        within("sim.video_jitter_s", s.video_jitter_s, 0.0, 10.0)?;
         check_limits("sim.hard_limits", &s.hard_limits)?;
         Ok(())
     }
@@ -428,6 +457,31 @@ fn out_of_range(field: &str, must: &str, got: f64) -> ConfigError {
     field_error(field, &format!("{must}, got {got}"))
 }
 
+/// The ceiling on `control.max_velocity_deg_s`, whatever the robot reports.
+pub const MAX_VELOCITY_CEILING_DEG_S: f64 = 200.0;
+
+/// `0 < v ≤ hi`.
+fn positive_at_most(field: &str, v: f64, hi: f64) -> Result<(), ConfigError> {
+    if v > 0.0 && v <= hi {
+        Ok(())
+    } else {
+        Err(out_of_range(field, &format!("must be > 0 and <= {hi}"), v))
+    }
+}
+
+/// `lo ≤ v ≤ hi`, for rates and periods that must not be near 0.
+fn at_least_and_at_most(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
+    if v >= lo && v <= hi {
+        Ok(())
+    } else {
+        Err(out_of_range(
+            field,
+            &format!("must be > 0, in [{lo}, {hi}]"),
+            v,
+        ))
+    }
+}
+
 fn positive(field: &str, v: f64) -> Result<(), ConfigError> {
     if v > 0.0 && v.is_finite() {
         Ok(())
@@ -438,14 +492,6 @@ fn positive(field: &str, v: f64) -> Result<(), ConfigError> {
 
 fn positive_int(field: &str, v: u32) -> Result<(), ConfigError> {
     positive(field, v as f64)
-}
-
-fn non_negative(field: &str, v: f64) -> Result<(), ConfigError> {
-    if v >= 0.0 && v.is_finite() {
-        Ok(())
-    } else {
-        Err(out_of_range(field, "must be >= 0", v))
-    }
 }
 
 fn within(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ConfigError> {
@@ -589,8 +635,32 @@ impl RobotConfig {
                 return Err(field_error("robot.name_server.port", "must be > 0"));
             }
         }
-        positive("robot.stale_after_s", self.stale_after_s)?;
-        positive("robot.gaze_stale_after_s", self.gaze_stale_after_s)
+        self.validate_joint_names()?;
+        // A reading or gaze message older than 2 s is no reading: beyond
+        // that the eyes would go on moving on what the robot no longer is.
+        positive_at_most("robot.stale_after_s", self.stale_after_s, 2.0)?;
+        positive_at_most("robot.gaze_stale_after_s", self.gaze_stale_after_s, 2.0)
+    }
+
+    /// Each present axis named once: two joints on one axis would command it twice.
+    fn validate_joint_names(&self) -> Result<(), ConfigError> {
+        let named = [
+            ("robot.joints.version", &self.joints.version),
+            ("robot.joints.vergence", &self.joints.vergence),
+        ];
+        let mut seen = vec![("robot.joints.tilt", &self.joints.tilt)];
+        for (field, name) in named {
+            if name.as_str() != "none" {
+                if let Some((other, _)) = seen.iter().find(|(_, n)| *n == name) {
+                    return Err(field_error(
+                        field,
+                        &format!("names axis {name:?}, as {other} does; each axis once"),
+                    ));
+                }
+            }
+            seen.push((field, name));
+        }
+        Ok(())
     }
 }
 

@@ -89,7 +89,7 @@ fn out_of_range_names_field_rule_and_value() {
     );
     assert_eq!(
         error_of(r#"{"control": {"deadzone_m": -0.01}}"#),
-        "control.deadzone_m: must be >= 0, got -0.01"
+        "control.deadzone_m: must be in [0, 1], got -0.01"
     );
 }
 
@@ -145,4 +145,65 @@ fn a_missing_file_is_named() {
             .starts_with("cannot read config /nonexistent/gazexr.json"),
         "{e}"
     );
+}
+
+/// Safety values have ceilings, periods and rates a sane range: no number
+/// makes the loop endless, a timeout unbounded, or a duration panic.
+#[test]
+fn safety_values_periods_and_rates_are_bounded() {
+    for (json, field) in [
+        (
+            r#"{"robot": {"stale_after_s": 1e300}}"#,
+            "robot.stale_after_s",
+        ),
+        (
+            r#"{"robot": {"stale_after_s": 2.5}}"#,
+            "robot.stale_after_s",
+        ),
+        (
+            r#"{"robot": {"gaze_stale_after_s": 1e9}}"#,
+            "robot.gaze_stale_after_s",
+        ),
+        (
+            r#"{"control": {"gaze_timeout_s": 1.5}}"#,
+            "control.gaze_timeout_s",
+        ),
+        (
+            r#"{"control": {"max_velocity_deg_s": 1e12}}"#,
+            "control.max_velocity_deg_s",
+        ),
+        (r#"{"control": {"period_s": 1e-300}}"#, "control.period_s"),
+        (r#"{"control": {"period_s": 5}}"#, "control.period_s"),
+        (r#"{"headset": {"refresh_hz": 1e-9}}"#, "headset.refresh_hz"),
+        (
+            r#"{"sim": {"camera_rate_hz": 1e-300}}"#,
+            "sim.camera_rate_hz",
+        ),
+        (r#"{"sim": {"watchdog_s": 1e300}}"#, "sim.watchdog_s"),
+        (r#"{"sim": {"video_delay_s": 1e300}}"#, "sim.video_delay_s"),
+        (
+            r#"{"display": {"quad_depth_m": -1e300}}"#,
+            "display.quad_depth_m",
+        ),
+    ] {
+        let error = error_of(json);
+        assert!(error.starts_with(field), "{json}: {error}");
+    }
+    // The ceilings themselves are allowed.
+    Config::from_json_str(r#"{"robot": {"stale_after_s": 2}, "control": {"gaze_timeout_s": 1}}"#)
+        .expect("at the ceilings");
+}
+
+#[test]
+fn two_joints_on_one_axis_are_refused() {
+    let error = error_of(
+        r#"{"robot": {"joints": {"tilt": "eyes_tilt", "version": "eyes_tilt", "vergence": "eyes_verg"}}}"#,
+    );
+    assert!(error.starts_with("robot.joints.version"), "{error}");
+    assert!(error.contains("robot.joints.tilt"), "{error}");
+    // Absent joints may all be "none".
+    Config::from_json_str(
+        r#"{"robot": {"joints": {"tilt": "none", "version": "none", "vergence": "eyes_verg"}}}"#,
+    )
+    .expect("none twice");
 }
