@@ -162,11 +162,24 @@ impl GazeConfig {
         gazexr_core::CombinedGaze::from_ipd(ipd_m, self.combined_fixation_m)
     }
 
+    /// How a recorded or received sample with one ray for both eyes is
+    /// split: only when rays are in the headset frame (`display.space = "view"`).
+    pub fn legacy_split(&self, config: &Config) -> Option<gazexr_core::CombinedGaze> {
+        (config.display.space == LayerSpace::View).then(|| self.combined(config.headset.ipd_m))
+    }
+
     fn validate(&self) -> Result<(), ConfigError> {
         if let Some(d) = self.combined_fixation_m {
             within("gaze.combined_fixation_m", d, 0.1, 1000.0)?;
         }
-        within("gaze.closed_openness", self.closed_openness, 0.0, 1.0)?;
+        // 1 would call almost every sample closed (trackers rarely report fully open).
+        if !(0.0..1.0).contains(&self.closed_openness) {
+            return Err(out_of_range(
+                "gaze.closed_openness",
+                "must be in [0, 1)",
+                self.closed_openness,
+            ));
+        }
         Ok(())
     }
 }

@@ -9,13 +9,16 @@ use gazexr_core::{Controller, Stereo};
 /// its outputs; the inputs are kept as they were.
 pub fn replay(config: &Config, records: &[TraceRecord]) -> Vec<TraceRecord> {
     let mut controller = Controller::new(config.control_params(), config.rig());
-    let combined = config.gaze.combined(config.headset.ipd_m);
+    let combined = config.gaze.legacy_split(config);
     records
         .iter()
         .map(|record| {
             // A combined tracker's ray, recorded for both eyes, split as the
             // headset now does (docs/design.md §3.1); the record keeps its rays.
-            let gaze = combined.split_if_combined(&record.gaze_sample());
+            let gaze = match &combined {
+                Some(c) => c.split_if_combined(&record.gaze_sample()),
+                None => record.gaze_sample(),
+            };
             let sampled_s = record
                 .tracker
                 .as_ref()

@@ -128,7 +128,7 @@ fn open_source(
         start,
     )
     .map_err(RobotEndError::GazePort)?
-    .with_combined(config.gaze.combined(config.headset.ipd_m));
+    .with_combined(config.gaze.legacy_split(config));
     log::info!("taking the operator's gaze on {}", port.port_name());
     Ok(Source::Port(Box::new(port)))
 }

@@ -101,7 +101,7 @@ impl GazeChoice {
             ))),
             GazeChoice::Replay(records) => Some(Box::new(ReplayGaze::new(
                 records,
-                config.gaze.combined(config.headset.ipd_m),
+                config.gaze.legacy_split(config),
             ))),
         }
     }

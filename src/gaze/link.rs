@@ -492,8 +492,8 @@ impl PortGaze {
 impl PortGaze {
     /// Splits a message's one ray for both eyes (a combined tracker's, from a
     /// viewer older than docs/design.md §3.1's rule) as the viewer now would.
-    pub fn with_combined(mut self, combined: CombinedGaze) -> Self {
-        self.combined = Some(combined);
+    pub fn with_combined(mut self, combined: Option<CombinedGaze>) -> Self {
+        self.combined = combined;
         self
     }
 }

@@ -49,11 +49,15 @@ pub struct ReplayGaze {
     next: usize,
     current: GazeSample,
     current_tracker: Option<TrackerRecord>,
-    combined: CombinedGaze,
+    /// The current record's time and the last `sample` call's.
+    current_t_s: f64,
+    last_t_s: f64,
+    /// `None`: rays not in the headset frame (`display.space = "local"`), never split.
+    combined: Option<CombinedGaze>,
 }
 
 impl ReplayGaze {
-    pub fn new(mut records: Vec<TraceRecord>, combined: CombinedGaze) -> Self {
+    pub fn new(mut records: Vec<TraceRecord>, combined: Option<CombinedGaze>) -> Self {
         let t0 = records.first().map_or(0.0, |r| r.t_s);
         for r in &mut records {
             r.t_s -= t0;
@@ -63,6 +67,8 @@ impl ReplayGaze {
             next: 0,
             current: Stereo::new(None, None),
             current_tracker: None,
+            current_t_s: 0.0,
+            last_t_s: 0.0,
             combined,
         }
     }
@@ -74,21 +80,29 @@ impl ReplayGaze {
 
 impl GazeSource for ReplayGaze {
     fn sample(&mut self, t_s: f64, _shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
+        self.last_t_s = t_s;
         while let Some(record) = self.records.get(self.next) {
             if record.t_s > t_s {
                 break;
             }
-            self.current = self.combined.split_if_combined(&record.gaze_sample());
+            self.current = match &self.combined {
+                Some(c) => c.split_if_combined(&record.gaze_sample()),
+                None => record.gaze_sample(),
+            };
             self.current_tracker = record.tracker.clone();
+            self.current_t_s = record.t_s;
             self.next += 1;
         }
         self.current
     }
 
+    /// The record's own ages, plus the time since the record.
     fn sample_age_s(&self) -> Stereo<f64> {
+        let since = (self.last_t_s - self.current_t_s).max(0.0);
         self.current_tracker
             .as_ref()
             .map_or(Stereo::new(0.0, 0.0), TrackerRecord::ages_s)
+            .map(|_, age| age + since)
     }
 
     fn tracker_record(&self) -> Option<TrackerRecord> {

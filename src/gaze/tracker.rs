@@ -48,17 +48,9 @@ impl TrackerGaze {
     /// focused), read at control time `now_s` for display at
     /// `display_time_s` (runtime clock, like the reading's sample time).
     pub fn set_reading(&mut self, reading: Option<GazeReading>, now_s: f64, display_time_s: f64) {
-        self.newest = reading.map(|reading| {
-            // How much older than the display time the sample is; a sample
-            // dated after it (a predicting runtime) counts as taken now.
-            let age_s = reading
-                .sample_time_s
-                .map_or(0.0, |t| display_time_s - t)
-                .clamp(0.0, f64::MAX);
-            Newest {
-                reading,
-                sampled_s: now_s - if age_s.is_finite() { age_s } else { 0.0 },
-            }
+        self.newest = reading.map(|reading| Newest {
+            reading,
+            sampled_s: now_s - sample_age_s(&reading, display_time_s),
         });
     }
 
@@ -68,8 +60,15 @@ impl TrackerGaze {
             GazeRays::PerEye(rays) => rays.map(|_, r| r.map(|r| Ray::new(r.origin_m, r.direction))),
             GazeRays::Combined(None) => Stereo::new(None, None),
             GazeRays::Combined(Some(r)) => {
+                // `±ipd/2` are the eyes in the headset frame only: a LOCAL ray
+                // without the head's pose cannot be split.
+                let eye_origins_m = match (reading.eye_origins_m, reading.head_locked) {
+                    (Some(origins), _) => origins,
+                    (None, true) => self.combined.eye_origins_m,
+                    (None, false) => return Stereo::new(None, None),
+                };
                 let split = CombinedGaze {
-                    eye_origins_m: reading.eye_origins_m.unwrap_or(self.combined.eye_origins_m),
+                    eye_origins_m,
                     fixation_m: self.combined.fixation_m,
                 };
                 split
@@ -82,6 +81,23 @@ impl TrackerGaze {
     fn is_closed(&self, openness: Option<f64>) -> bool {
         // A NaN openness is not "open".
         openness.is_some_and(|o| o.is_nan() || o < self.closed_openness)
+    }
+}
+
+/// How old the sample is now (seconds, ≥ 0): against the runtime's clock
+/// now where the runtime can say, else against the display time (which runs
+/// a frame or more ahead, so the age is then over-estimated, never under);
+/// 0 when the tracker gives no time. A sample dated later (a predicting
+/// runtime) counts as taken now.
+fn sample_age_s(reading: &GazeReading, display_time_s: f64) -> f64 {
+    let Some(sampled) = reading.sample_time_s else {
+        return 0.0;
+    };
+    let age = reading.runtime_now_s.unwrap_or(display_time_s) - sampled;
+    if age.is_finite() {
+        age.max(0.0)
+    } else {
+        0.0
     }
 }
 
@@ -127,6 +143,8 @@ mod tests {
             eye_origins_m: None,
             openness,
             sample_time_s: Some(10.0),
+            runtime_now_s: None,
+            head_locked: true,
         }
     }
 
@@ -183,6 +201,28 @@ mod tests {
         assert_eq!(sample.right.unwrap().origin.x, 0.031);
         // Far by default: both parallel to the combined ray.
         assert_eq!(sample.left.unwrap().direction, DVec3::NEG_Z);
+    }
+
+    #[test]
+    fn a_local_combined_ray_without_the_head_s_pose_is_no_sample() {
+        let mut gaze = source();
+        let mut r = reading(GazeRays::Combined(Some(ray(0.0))), Stereo::new(None, None));
+        r.head_locked = false;
+        gaze.set_reading(Some(r), 5.0, 10.0);
+        assert_eq!(gaze.sample(5.0, &NOTHING_SHOWN), Stereo::new(None, None));
+    }
+
+    #[test]
+    fn the_runtime_s_clock_now_dates_the_sample_when_known() {
+        let mut gaze = source();
+        let mut r = reading(GazeRays::Combined(Some(ray(0.0))), Stereo::new(None, None));
+        // Display time 10.0 is a frame ahead; the runtime's now is 9.95 and
+        // the sample was taken at 9.93: 20 ms old, not 70.
+        r.sample_time_s = Some(9.93);
+        r.runtime_now_s = Some(9.95);
+        gaze.set_reading(Some(r), 5.0, 10.0);
+        gaze.sample(5.0, &NOTHING_SHOWN);
+        assert!((gaze.sample_age_s().left - 0.02).abs() < 1e-9);
     }
 
     #[test]

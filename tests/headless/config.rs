@@ -207,3 +207,34 @@ fn two_joints_on_one_axis_are_refused() {
     )
     .expect("none twice");
 }
+
+#[test]
+fn the_gaze_section_is_checked() {
+    for (json, field) in [
+        (
+            r#"{"gaze": {"combined_fixation_m": 0.01}}"#,
+            "gaze.combined_fixation_m",
+        ),
+        (
+            r#"{"gaze": {"combined_fixation_m": 1e9}}"#,
+            "gaze.combined_fixation_m",
+        ),
+        (
+            r#"{"gaze": {"closed_openness": 1.0}}"#,
+            "gaze.closed_openness",
+        ),
+        (
+            r#"{"gaze": {"closed_openness": -0.1}}"#,
+            "gaze.closed_openness",
+        ),
+        (r#"{"gaze": {"tracker": "tobii"}}"#, "gaze.tracker"),
+    ] {
+        let error = error_of(json);
+        assert!(error.starts_with(field), "{json}: {error}");
+    }
+    let config = Config::from_json_str(
+        r#"{"gaze": {"tracker": "fb", "combined_fixation_m": 2.0, "closed_openness": 0.5}}"#,
+    )
+    .expect("a valid gaze section");
+    assert_eq!(config.gaze.combined_fixation_m, Some(2.0));
+}

@@ -80,6 +80,11 @@ pub struct GazeReading {
     /// When the tracker took the sample, seconds on the runtime's clock,
     /// where it says.
     pub sample_time_s: Option<f64>,
+    /// The runtime's clock when the reading was taken (`XR_KHR_convert_timespec_time`),
+    /// where the runtime can say; else the sample is dated against the display time.
+    pub runtime_now_s: Option<f64>,
+    /// Whether the rays are in the headset's own frame (VIEW); else LOCAL.
+    pub head_locked: bool,
 }
 
 /// The gaze ray of a gaze pose: origin at the pose, direction along its −z axis.
@@ -100,6 +105,37 @@ fn check(result: sys::Result) -> Result<(), XrError> {
     } else {
         Ok(())
     }
+}
+
+/// A lost session or instance stays an error; any other failure is kept in
+/// `failed` (the first) and the reading goes on without that part.
+fn keep_lost(e: XrError, failed: &mut Option<XrError>) -> Result<(), XrError> {
+    let lost = matches!(
+        &e,
+        XrError::Xr(r) if *r == sys::Result::ERROR_SESSION_LOST || *r == sys::Result::ERROR_INSTANCE_LOST
+    );
+    if lost {
+        return Err(e);
+    }
+    failed.get_or_insert(e);
+    Ok(())
+}
+
+/// The runtime's clock now, seconds, through `XR_KHR_convert_timespec_time`.
+pub(crate) fn runtime_now_s(instance: &xr::Instance) -> Option<f64> {
+    let convert = instance.exts().khr_convert_timespec_time?;
+    let mut now = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `now` is a valid timespec to write; CLOCK_MONOTONIC always exists on Linux.
+    if unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut now) } != 0 {
+        return None;
+    }
+    let mut time = xr::Time::from_nanos(0);
+    // SAFETY: a valid instance with the extension enabled; both pointers live through the call.
+    let r = unsafe { (convert.convert_timespec_time_to_time)(instance.as_raw(), &now, &mut time) };
+    (r.into_raw() >= 0).then(|| time.as_nanos() as f64 * 1e-9)
 }
 
 /// Which trackers the system has behind the enabled extensions (the
@@ -200,22 +236,36 @@ pub(crate) enum EyeTracker {
 }
 
 impl EyeTracker {
-    /// The first tracker of `preference` that the system has.
+    /// The first tracker of `preference` that the system has and that can
+    /// be made; a runtime that lists one and then refuses it (permissions,
+    /// a missing device) falls through to the next, then to none. Each
+    /// refusal goes to `log`.
     pub fn new<G>(
         entry: &xr::Entry,
         instance: &xr::Instance,
         session: &xr::Session<G>,
         system: SystemTrackers,
         preference: &[TrackerKind],
-    ) -> Result<Option<Self>, XrError> {
-        let Some(kind) = preference.iter().copied().find(|k| system.has(*k)) else {
-            return Ok(None);
-        };
-        Ok(Some(match kind {
-            TrackerKind::Ext => EyeTracker::Ext(ExtGaze::new(instance, session)?),
-            TrackerKind::Fb => EyeTracker::Fb(FbGaze::new(instance, session, system.fb_face)?),
-            TrackerKind::Htc => EyeTracker::Htc(HtcGaze::new(entry, instance, session)?),
-        }))
+        log: &mut dyn FnMut(String),
+    ) -> Option<Self> {
+        for kind in preference.iter().copied().filter(|k| system.has(*k)) {
+            let made = match kind {
+                TrackerKind::Ext => ExtGaze::new(instance, session).map(EyeTracker::Ext),
+                TrackerKind::Fb => {
+                    FbGaze::new(instance, session, system.fb_face, log).map(EyeTracker::Fb)
+                }
+                TrackerKind::Htc => HtcGaze::new(entry, instance, session).map(EyeTracker::Htc),
+            };
+            match made {
+                Ok(tracker) => return Some(tracker),
+                Err(e) => log(format!(
+                    "{} listed but not usable ({}); trying the next eye tracker",
+                    kind.extension(),
+                    gazexr_sync::error_chain(&e)
+                )),
+            }
+        }
+        None
     }
 
     pub fn kind(&self) -> TrackerKind {
@@ -226,35 +276,51 @@ impl EyeTracker {
         }
     }
 
-    /// The tracker's reading in `space` at `time`.
+    /// The tracker's reading in `space` at `time`. A failing call is no
+    /// sample this frame, not the end of the session (the error is returned
+    /// beside the reading for the caller to count and log); only a lost
+    /// session or instance is an error.
     pub fn read<G>(
         &self,
         session: &xr::Session<G>,
         space: &xr::Space,
         time: xr::Time,
-    ) -> Result<GazeReading, XrError> {
+    ) -> Result<(GazeReading, Option<XrError>), XrError> {
         let none = Stereo::new(None, None);
-        let (rays, openness, sample_time_s) = match self {
-            EyeTracker::Ext(g) => {
-                let (ray, sampled) = g.locate(session, space, time)?;
-                (GazeRays::Combined(ray), none, sampled)
-            }
-            EyeTracker::Fb(g) => {
-                let (rays, sampled) = g.gazes(space, time)?;
-                (GazeRays::PerEye(rays), g.openness(time)?, sampled)
-            }
-            EyeTracker::Htc(g) => {
-                let (rays, sampled) = g.gazes(space, time)?;
-                (GazeRays::PerEye(rays), g.openness()?, sampled)
-            }
+        let (gaze, openness) = match self {
+            EyeTracker::Ext(g) => (
+                g.locate(session, space, time)
+                    .map(|(r, t)| (GazeRays::Combined(r), t)),
+                Ok(none),
+            ),
+            EyeTracker::Fb(g) => (
+                g.gazes(space, time).map(|(r, t)| (GazeRays::PerEye(r), t)),
+                g.openness(time),
+            ),
+            EyeTracker::Htc(g) => (
+                g.gazes(space, time).map(|(r, t)| (GazeRays::PerEye(r), t)),
+                g.openness(),
+            ),
         };
-        Ok(GazeReading {
+        let no_rays = match self {
+            EyeTracker::Ext(_) => GazeRays::Combined(None),
+            _ => GazeRays::PerEye(Stereo::new(None, None)),
+        };
+        let mut failed = None;
+        let ((rays, sample_time_s), openness) = (
+            gaze.or_else(|e| keep_lost(e, &mut failed).map(|()| (no_rays, None)))?,
+            openness.or_else(|e| keep_lost(e, &mut failed).map(|()| none))?,
+        );
+        let reading = GazeReading {
             tracker: self.kind(),
             rays,
             eye_origins_m: None,
             openness,
             sample_time_s,
-        })
+            runtime_now_s: None,
+            head_locked: true,
+        };
+        Ok((reading, failed))
     }
 }
 
@@ -342,6 +408,7 @@ impl FbGaze {
         instance: &xr::Instance,
         session: &xr::Session<G>,
         with_face: bool,
+        log: &mut dyn FnMut(String),
     ) -> Result<Self, XrError> {
         let fns = instance
             .exts()
@@ -354,8 +421,18 @@ impl FbGaze {
         let mut tracker = sys::EyeTrackerFB::NULL;
         // SAFETY: a valid session; `info` and `tracker` live through the call.
         check(unsafe { (fns.create_eye_tracker)(session.as_raw(), &info, &mut tracker) })?;
+        // Without face tracking the gaze still works, only openness is not known.
         let face = match (with_face, instance.exts().fb_face_tracking2) {
-            (true, Some(face_fns)) => Some((Self::face_tracker(session, &face_fns)?, face_fns)),
+            (true, Some(face_fns)) => match Self::face_tracker(session, &face_fns) {
+                Ok(face) => Some((face, face_fns)),
+                Err(e) => {
+                    log(format!(
+                        "XR_FB_face_tracking2 not usable ({}); no eye openness",
+                        gazexr_sync::error_chain(&e)
+                    ));
+                    None
+                }
+            },
             _ => None,
         };
         Ok(Self { tracker, fns, face })
@@ -426,10 +503,10 @@ impl FbGaze {
         if out.is_valid != sys::TRUE {
             return Ok(Stereo::new(None, None));
         }
-        let closed = |e: sys::FaceExpression2FB| 1.0 - f64::from(weights[e.into_raw() as usize]);
+        let openness = |e: sys::FaceExpression2FB| 1.0 - f64::from(weights[e.into_raw() as usize]);
         Ok(Stereo::new(
-            Some(closed(sys::FaceExpression2FB::EYES_CLOSED_L)),
-            Some(closed(sys::FaceExpression2FB::EYES_CLOSED_R)),
+            Some(openness(sys::FaceExpression2FB::EYES_CLOSED_L)),
+            Some(openness(sys::FaceExpression2FB::EYES_CLOSED_R)),
         ))
     }
 }

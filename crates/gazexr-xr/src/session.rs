@@ -181,6 +181,8 @@ struct Connection {
     view_space: xr::Space,
     layer_space: xr::Space,
     layer_space_kind: LayerSpace,
+    /// Frames on which the eye tracker's calls failed.
+    gaze_failures: u64,
     frame_stream: xr::FrameStream<xr::Vulkan>,
     frame_waiter: xr::FrameWaiter,
     session: xr::Session<xr::Vulkan>,
@@ -218,7 +220,15 @@ impl Connection {
         let (session, frame_waiter, frame_stream) =
             unsafe { instance.create_session::<xr::Vulkan>(system, &gpu.session_info) }?;
         let (view_space, layer_space) = reference_spaces(&session, opts.layer_space)?;
-        let gaze = EyeTracker::new(entry, &instance, &session, trackers, &opts.eye_trackers)?;
+        let mut log = |line: String| app.log(&line);
+        let gaze = EyeTracker::new(
+            entry,
+            &instance,
+            &session,
+            trackers,
+            &opts.eye_trackers,
+            &mut log,
+        );
         if let Some(tracker) = &gaze {
             app.log(&format!(
                 "OpenXR eye gaze in use: {}",
@@ -240,6 +250,7 @@ impl Connection {
             view_space,
             layer_space,
             layer_space_kind: opts.layer_space,
+            gaze_failures: 0,
             frame_stream,
             frame_waiter,
             session,
@@ -350,7 +361,7 @@ impl Connection {
         let gaze = match &self.gaze {
             // In the quads' own space, so that the controller intersects gaze
             // and quads in one frame: VIEW when head-locked, LOCAL when world-locked.
-            Some(g) if state == SessionState::Focused => Some(self.read_gaze(g, time, &views)?),
+            Some(_) if state == SessionState::Focused => self.read_gaze(app, time, &views)?,
             _ => None,
         };
         let info = FrameInfo {
@@ -493,19 +504,36 @@ impl Connection {
     /// The tracker's reading in the layer space, with the operator's eyes
     /// (the views' positions) moved into that space.
     fn read_gaze(
-        &self,
-        tracker: &EyeTracker,
+        &mut self,
+        app: &mut dyn HeadsetApp,
         time: xr::Time,
         views: &Option<[ViewInfo; 2]>,
-    ) -> Result<GazeReading, XrError> {
-        let mut reading = tracker.read(&self.session, &self.layer_space, time)?;
+    ) -> Result<Option<GazeReading>, XrError> {
+        let Some(tracker) = &self.gaze else {
+            return Ok(None);
+        };
+        let (mut reading, failed) = tracker.read(&self.session, &self.layer_space, time)?;
+        if let Some(e) = failed {
+            self.gaze_failures += 1;
+            if self.gaze_failures.is_power_of_two() {
+                app.log(&format!(
+                    "the eye tracker failed {} time(s), the last: {}; no sample those frames",
+                    self.gaze_failures,
+                    gazexr_sync::error_chain(&e)
+                ));
+            }
+        }
+        reading.runtime_now_s = super::gaze::runtime_now_s(&self.instance);
+        reading.head_locked = self.layer_space_kind == LayerSpace::View;
         let Some(views) = views else {
-            return Ok(reading);
+            return Ok(Some(reading));
         };
         let layer_from_view = match self.layer_space_kind {
             LayerSpace::View => Some(Pose::IDENTITY),
             LayerSpace::Local => {
-                let located = self.view_space.locate(&self.layer_space, time)?;
+                let Ok(located) = self.view_space.locate(&self.layer_space, time) else {
+                    return Ok(Some(reading));
+                };
                 let valid = xr::SpaceLocationFlags::ORIENTATION_VALID
                     | xr::SpaceLocationFlags::POSITION_VALID;
                 located
@@ -518,7 +546,7 @@ impl Connection {
             Stereo::new(views[0], views[1])
                 .map(|_, v| pose.rotation * v.headset_from_view.translation_m + pose.translation_m)
         });
-        Ok(reading)
+        Ok(Some(reading))
     }
 
     #[allow(clippy::type_complexity)]
@@ -578,6 +606,8 @@ fn create_instance(
         ext: asked(TrackerKind::Ext) && available.ext_eye_gaze_interaction,
     };
     wanted.ext_eye_gaze_interaction = trackers.ext;
+    // To date each gaze sample on the runtime's clock against now.
+    wanted.khr_convert_timespec_time = available.khr_convert_timespec_time;
     wanted.fb_eye_tracking_social = trackers.fb;
     wanted.fb_face_tracking2 = trackers.fb_face;
     if trackers.htc {

@@ -30,6 +30,7 @@ pub fn find(name: &[u8], mode: Mode) -> Option<pfn::VoidFunction> {
         (b"xrCreateActionSpace", _) => own!(create_action_space, pfn::CreateActionSpace),
         (b"xrGetActionStatePose", _) => own!(get_action_state_pose, pfn::GetActionStatePose),
         (b"xrLocateSpace", _) => own!(locate_space, pfn::LocateSpace),
+        (b"xrDestroySpace", _) => own!(destroy_space, pfn::DestroySpace),
         (b"xrCreateEyeTrackerFB", Mode::Fb) => own!(create_eye_tracker_fb, pfn::CreateEyeTrackerFB),
         (b"xrDestroyEyeTrackerFB", Mode::Fb) => {
             own!(destroy_eye_tracker_fb, pfn::DestroyEyeTrackerFB)
@@ -121,12 +122,20 @@ unsafe extern "system" fn suggest_bindings(
     let Ok(next) = next() else {
         return sys::Result::ERROR_INSTANCE_LOST;
     };
-    if !suggested.is_null() {
-        // SAFETY: the app's suggestion, `count_suggested_bindings` long.
-        let bindings = unsafe {
-            let s = &*suggested;
-            std::slice::from_raw_parts(s.suggested_bindings, s.count_suggested_bindings as usize)
-        };
+    // SAFETY: the app's suggestion, or null.
+    if let Some(s) = unsafe { suggested.as_ref() } {
+        let bindings: &[sys::ActionSuggestedBinding] =
+            if s.count_suggested_bindings == 0 || s.suggested_bindings.is_null() {
+                &[]
+            } else {
+                // SAFETY: the app's bindings, `count_suggested_bindings` long.
+                unsafe {
+                    std::slice::from_raw_parts(
+                        s.suggested_bindings,
+                        s.count_suggested_bindings as usize,
+                    )
+                }
+            };
         with_state(|s| {
             for b in bindings {
                 if Some(b.binding) == s.gaze_pose_path && !s.gaze_actions.contains(&b.action) {
@@ -253,9 +262,28 @@ fn new_tracker(session: sys::Session) -> Result<u64, sys::Result> {
     }))
 }
 
+/// Forgets a tracker and destroys its VIEW space.
 fn drop_tracker(handle: u64) -> sys::Result {
-    with_state(|s| s.trackers.retain(|(h, _)| *h != handle));
-    sys::Result::SUCCESS
+    let space = with_state(|s| {
+        let at = s.trackers.iter().position(|(h, _)| *h == handle)?;
+        Some(s.trackers.remove(at).1)
+    });
+    match (space, next()) {
+        // SAFETY: the layer's own space, made through the next layer, destroyed once.
+        (Some(space), Ok(next)) => unsafe { (next.destroy_space)(space) },
+        (None, _) => sys::Result::ERROR_HANDLE_INVALID,
+        (_, Err(r)) => r,
+    }
+}
+
+unsafe extern "system" fn destroy_space(space: sys::Space) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    // A gaze space is forgotten, so a handle the runtime hands out again is not taken for one.
+    with_state(|s| s.gaze_spaces.retain(|g| *g != space));
+    // SAFETY: the app's space (for a gaze space, the layer's VIEW space), passed on.
+    unsafe { (next.destroy_space)(space) }
 }
 
 /// Both eyes' gaze poses in `base` at `time`, validity, openness and the
@@ -318,8 +346,10 @@ unsafe extern "system" fn get_eye_gazes_fb(
     info: *const sys::EyeGazesInfoFB,
     gazes: *mut sys::EyeGazesFB,
 ) -> sys::Result {
-    // SAFETY: the app's info and output structs.
-    let (info, gazes) = unsafe { (&*info, &mut *gazes) };
+    // SAFETY: the app's info and output structs, or null.
+    let (Some(info), Some(gazes)) = (unsafe { info.as_ref() }, unsafe { gazes.as_mut() }) else {
+        return sys::Result::ERROR_VALIDATION_FAILURE;
+    };
     match eyes_now(tracker.into_raw(), info.base_space, info.time) {
         Some(now) => {
             for eye in 0..2 {
@@ -364,8 +394,10 @@ unsafe extern "system" fn get_face_weights2(
     info: *const sys::FaceExpressionInfo2FB,
     out: *mut sys::FaceExpressionWeights2FB,
 ) -> sys::Result {
-    // SAFETY: the app's info and output structs.
-    let (info, out) = unsafe { (&*info, &mut *out) };
+    // SAFETY: the app's info and output structs, or null.
+    let (Some(info), Some(out)) = (unsafe { info.as_ref() }, unsafe { out.as_mut() }) else {
+        return sys::Result::ERROR_VALIDATION_FAILURE;
+    };
     let count = sys::FaceExpression2FB::COUNT.into_raw() as u32;
     if out.weight_count < count || out.weights.is_null() {
         return sys::Result::ERROR_SIZE_INSUFFICIENT;
@@ -411,8 +443,10 @@ unsafe extern "system" fn get_eye_gaze_htc(
     info: *const htc::EyeGazeDataInfo,
     data: *mut htc::EyeGazeData,
 ) -> sys::Result {
-    // SAFETY: the app's info and output structs.
-    let (info, data) = unsafe { (&*info, &mut *data) };
+    // SAFETY: the app's info and output structs, or null.
+    let (Some(info), Some(data)) = (unsafe { info.as_ref() }, unsafe { data.as_mut() }) else {
+        return sys::Result::ERROR_VALIDATION_FAILURE;
+    };
     let now = eyes_now(tracker, info.base_space, info.time);
     for eye in 0..2 {
         data.gaze[eye] = htc::SingleEyeGazeData {
@@ -429,8 +463,10 @@ unsafe extern "system" fn get_eye_geometric_htc(
     _info: *const htc::EyeGeometricDataInfo,
     data: *mut htc::EyeGeometricData,
 ) -> sys::Result {
-    // SAFETY: the app's output struct.
-    let data = unsafe { &mut *data };
+    // SAFETY: the app's output struct, or null.
+    let Some(data) = (unsafe { data.as_mut() }) else {
+        return sys::Result::ERROR_VALIDATION_FAILURE;
+    };
     // Openness is the script's at the last gaze query (HTC's call has no time).
     let open = with_state(|s| {
         let known = s.trackers.iter().any(|(h, _)| *h == tracker);

@@ -42,6 +42,12 @@ pub unsafe extern "system" fn xrNegotiateLoaderApiLayerInterface(
     if loader_info.is_null() || request.is_null() || layer_name.is_null() {
         return sys::Result::ERROR_INITIALIZATION_FAILED;
     }
+    // SAFETY: checked non-null; the loader's info struct, valid for reading.
+    let info = unsafe { &*loader_info };
+    let speaks_v1 = info.min_interface_version <= 1 && info.max_interface_version >= 1;
+    if info.struct_type != sys::NegotiateLoaderInfo::TYPE || !speaks_v1 {
+        return sys::Result::ERROR_INITIALIZATION_FAILED;
+    }
     // SAFETY: the loader passes a NUL-terminated name.
     let name = unsafe { CStr::from_ptr(layer_name) }.to_string_lossy();
     let mode = Mode::from_layer_name(&name);
@@ -49,8 +55,7 @@ pub unsafe extern "system" fn xrNegotiateLoaderApiLayerInterface(
     // SAFETY: the loader's request struct, valid for writing.
     let request = unsafe { &mut *request };
     request.layer_interface_version = 1;
-    // SAFETY: the loader's info struct, valid for reading.
-    request.layer_api_version = unsafe { (*loader_info).max_api_version };
+    request.layer_api_version = info.max_api_version;
     request.get_instance_proc_addr = Some(get_instance_proc_addr);
     request.create_api_layer_instance = Some(create_api_layer_instance);
     sys::Result::SUCCESS
@@ -70,10 +75,15 @@ unsafe extern "system" fn create_api_layer_instance(
     layer_info: *const sys::ApiLayerCreateInfo,
     instance: *mut sys::Instance,
 ) -> sys::Result {
-    // SAFETY: the loader passes valid create infos; the next-info chain is its own.
-    let (info, layer_info) = unsafe { (&*info, &*layer_info) };
-    // SAFETY: as above: the loader's chain, valid while the call lasts.
-    let next = unsafe { &*layer_info.next_info };
+    // SAFETY: the loader passes valid create infos or null; the next-info chain is its own.
+    let (Some(info), Some(layer_info)) = (unsafe { info.as_ref() }, unsafe { layer_info.as_ref() })
+    else {
+        return sys::Result::ERROR_INITIALIZATION_FAILED;
+    };
+    // SAFETY: as above: the loader's chain, valid while the call lasts, or null.
+    let Some(next) = (unsafe { layer_info.next_info.as_ref() }) else {
+        return sys::Result::ERROR_INITIALIZATION_FAILED;
+    };
     let (Some(next_gipa), Some(next_create)) = (
         next.next_get_instance_proc_addr,
         next.next_create_api_layer_instance,
@@ -82,12 +92,16 @@ unsafe extern "system" fn create_api_layer_instance(
     };
     let mode = with_state(|s| s.mode);
     let own = own_extensions(mode);
-    // SAFETY: `enabled_extension_names` holds `enabled_extension_count` C strings.
-    let names = unsafe {
-        std::slice::from_raw_parts(
-            info.enabled_extension_names,
-            info.enabled_extension_count as usize,
-        )
+    let names: &[*const c_char] = if info.enabled_extension_count == 0 {
+        &[]
+    } else {
+        // SAFETY: `enabled_extension_names` holds `enabled_extension_count` C strings.
+        unsafe {
+            std::slice::from_raw_parts(
+                info.enabled_extension_names,
+                info.enabled_extension_count as usize,
+            )
+        }
     };
     let passed: Vec<*const c_char> = names
         .iter()

@@ -40,6 +40,7 @@ pub struct Next {
     pub get_action_state_pose: pfn::GetActionStatePose,
     pub locate_space: pfn::LocateSpace,
     pub string_to_path: pfn::StringToPath,
+    pub destroy_space: pfn::DestroySpace,
 }
 
 #[derive(Default)]
@@ -103,6 +104,7 @@ impl State {
             get_action_state_pose: load(gipa, instance, b"xrGetActionStatePose\0")?,
             locate_space: load(gipa, instance, b"xrLocateSpace\0")?,
             string_to_path: load(gipa, instance, b"xrStringToPath\0")?,
+            destroy_space: load(gipa, instance, b"xrDestroySpace\0")?,
         };
         let mut path = sys::Path::NULL;
         // SAFETY: a valid instance; the path string is NUL-terminated.

@@ -143,3 +143,34 @@ fn in_closed_loop_vergence_stays_at_the_assumed_distance_s() {
     });
     assert!(*vergence.last().unwrap() > 3.0, "{:?}", vergence.last());
 }
+
+/// Hold-over counts from the sample's own time: a sample 0.2 s old at its
+/// tick stands in for 0.05 s more (timeout 0.25 s), one taken at its tick for 0.25 s.
+#[test]
+fn hold_over_counts_from_when_the_sample_was_taken() {
+    let ray = Ray::new(DVec3::new(-IPD_M / 2.0, 0.0, 0.0), direction(10.0, 0.0));
+    let gaze: GazeSample = Stereo::new(Some(ray), Some(ray));
+    let none: GazeSample = Stereo::new(None, None);
+    let q = JointAngles::default();
+    let hit_after = |sample_age_s: f64, later_s: f64| {
+        let mut c = Controller::new(icub3_control_params(), icub3_rig());
+        c.tick_sampled(
+            1.0,
+            &gaze,
+            Stereo::new(1.0 - sample_age_s, 1.0 - sample_age_s),
+            &q,
+        );
+        c.tick(1.0 + later_s, &none, &q).hit_m.left.is_some()
+    };
+    assert!(hit_after(0.0, 0.2), "a fresh sample holds over for 0.25 s");
+    assert!(hit_after(0.2, 0.04));
+    assert!(
+        !hit_after(0.2, 0.1),
+        "an old sample's hold-over ends 0.25 s after it was taken"
+    );
+    // A sample dated after its tick counts as taken at the tick.
+    let mut c = Controller::new(icub3_control_params(), icub3_rig());
+    c.tick_sampled(1.0, &gaze, Stereo::new(5.0, 5.0), &q);
+    assert!(c.tick(1.2, &none, &q).hit_m.left.is_some());
+    assert!(c.tick(1.3, &none, &q).hit_m.left.is_none());
+}
