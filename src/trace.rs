@@ -49,6 +49,9 @@ impl TrackerRecord {
 pub struct TraceRecord {
     pub t_s: f64,
     pub gaze: Stereo<Option<RayRecord>>,
+    /// A non-finite reading is written as `null` (JSON has no NaN) and read
+    /// back as NaN, so a trace with one replays (to a zero command).
+    #[serde(deserialize_with = "angles_or_null")]
     pub measured: JointAngles,
     #[serde(default)]
     pub hit_m: Stereo<Option<[f64; 2]>>,
@@ -168,19 +171,53 @@ impl TraceRecord {
     }
 }
 
-/// Reads every non-empty line of a trace.
-pub fn read_trace(reader: impl BufRead) -> Result<Vec<TraceRecord>, TraceError> {
+/// `measured` with `null` for a non-finite angle (how serde_json writes NaN).
+fn angles_or_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<JointAngles, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(deny_unknown_fields)]
+    struct Nullable {
+        tilt_deg: Option<f64>,
+        version_deg: Option<f64>,
+        vergence_deg: Option<f64>,
+    }
+    let n = Nullable::deserialize(d)?;
+    let angle = |v: Option<f64>| v.unwrap_or(f64::NAN);
+    Ok(JointAngles {
+        tilt_deg: angle(n.tilt_deg),
+        version_deg: angle(n.version_deg),
+        vergence_deg: angle(n.vergence_deg),
+    })
+}
+
+/// Reads every non-empty line of a trace. A last line without its newline
+/// that does not parse was cut by a kill mid-write: it is skipped with a
+/// warning; a bad line anywhere else is an error.
+pub fn read_trace(mut reader: impl BufRead) -> Result<Vec<TraceRecord>, TraceError> {
     let mut records = Vec::new();
-    for (index, line) in reader.lines().enumerate() {
-        let line_no = index + 1;
-        let text = line.map_err(|source| TraceError::Read {
-            line: line_no,
-            source,
-        })?;
+    let mut text = String::new();
+    for line_no in 1.. {
+        text.clear();
+        let read = reader
+            .read_line(&mut text)
+            .map_err(|source| TraceError::Read {
+                line: line_no,
+                source,
+            })?;
+        if read == 0 {
+            break;
+        }
         if text.trim().is_empty() {
             continue;
         }
-        records.push(TraceRecord::parse_line(&text, line_no)?);
+        let whole = text.ends_with('\n');
+        match TraceRecord::parse_line(text.trim_end_matches(['\n', '\r']), line_no) {
+            Ok(record) => records.push(record),
+            Err(e) if !whole => {
+                log::warn!("skipping line {line_no}, cut short at the end of the trace ({e})");
+                break;
+            }
+            Err(e) => return Err(e),
+        }
     }
     Ok(records)
 }
@@ -251,12 +288,14 @@ impl TraceSink {
         self.write_line(&record.to_line());
     }
 
-    /// One line as it is (it holds no newline).
+    /// One line as it is (it holds no newline), flushed whole: a run killed
+    /// at any moment leaves every line written before, and at most the one
+    /// being written cut (which `read_trace` then skips).
     pub fn write_line(&mut self, line: &str) {
         if self.error.is_some() {
             return;
         }
-        match writeln!(self.writer, "{line}") {
+        match writeln!(self.writer, "{line}").and_then(|()| self.writer.flush()) {
             Ok(()) => self.lines += 1,
             Err(e) => self.error = Some(e),
         }

@@ -226,3 +226,68 @@ fn a_recorded_combined_ray_replays_split_into_per_eye_rays() {
     // The record keeps the rays it was given.
     assert_eq!(last.gaze.left, last.gaze.right);
 }
+
+/// A trace cut by a kill mid-write ends in a partial line without its
+/// newline: replay warns, skips it and keeps the rest (exit 0). A bad
+/// line in the middle is still refused.
+#[test]
+fn a_trace_cut_mid_line_replays_all_but_that_line() {
+    let dir = temp_dir("cli-cut");
+    let input = dir.path().join("cut.jsonl");
+    let good = r#"{"t_s": 0.0, "gaze": {"left": null, "right": null}, "measured": {"tilt_deg": 0, "version_deg": 0, "vergence_deg": 0}}"#;
+    let cut = &good[..good.len() / 2];
+    std::fs::write(&input, format!("{good}\n{good}\n{cut}")).unwrap();
+    let out = gazexr(&["replay", input.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out.stderr));
+    assert_eq!(text(&out.stdout).lines().count(), 2);
+    assert!(
+        text(&out.stderr).contains("skipping line 3, cut short"),
+        "{}",
+        text(&out.stderr)
+    );
+    // The same partial line in the middle: refused, naming it.
+    std::fs::write(&input, format!("{good}\n{cut}\n{good}\n")).unwrap();
+    let out = gazexr(&["replay", input.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out.stderr).contains("line 2"),
+        "{}",
+        text(&out.stderr)
+    );
+}
+
+/// A non-finite reading is written as null and replays as one: the eyes
+/// are told to stay still, as the live loop did.
+#[test]
+fn a_non_finite_reading_replays_to_a_zero_command() {
+    let dir = temp_dir("cli-nan");
+    let input = dir.path().join("nan.jsonl");
+    let ray = r#"{"origin_m": [-0.032, 0, 0], "direction": [-0.4, 0.2, -1]}"#;
+    let lines: Vec<String> = (0..100)
+        .map(|i| {
+            let tilt = if i == 99 { "null".to_owned() } else { "0".to_owned() };
+            format!(
+                r#"{{"t_s": {}, "gaze": {{"left": {ray}, "right": null}}, "measured": {{"tilt_deg": {tilt}, "version_deg": 0, "vergence_deg": 0}}}}"#,
+                i as f64 * 0.01
+            )
+        })
+        .collect();
+    std::fs::write(&input, lines.join("\n") + "\n").unwrap();
+    let out = gazexr(&["replay", input.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let replayed: Vec<TraceRecord> = text(&out.stdout)
+        .lines()
+        .enumerate()
+        .map(|(n, l)| TraceRecord::parse_line(l, n + 1).unwrap())
+        .collect();
+    assert_eq!(replayed.len(), 100);
+    let last = replayed.last().unwrap();
+    assert!(last.measured.tilt_deg.is_nan());
+    let c = last.command.unwrap();
+    assert_eq!(
+        (c.tilt_deg_s, c.version_deg_s, c.vergence_deg_s),
+        (0.0, 0.0, 0.0)
+    );
+    // The tick before, with a finite reading, moved the eyes.
+    assert_ne!(replayed[98].command.unwrap().version_deg_s, 0.0);
+}

@@ -191,3 +191,78 @@ fn a_viewer_gets_through_while_a_hundred_silent_connections_are_held() {
         .count();
     assert!(fresh > 100, "{fresh} ticks with the viewer's gaze");
 }
+
+/// SIGKILL mid-motion: the trace holds every line written before the kill
+/// (at most the last one cut), and `replay` takes it; the next start takes
+/// the eyes again.
+#[test]
+fn a_sigkill_mid_motion_loses_no_trace_line_and_the_next_start_drives_the_eyes() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(_ns) = network("a_sigkill_mid_motion_loses_no_trace_line") else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp-hostile-kill");
+    let dir = dir.path();
+    let scenario = super::yarp_robot::scenario(dir, 30.0);
+    let gaze = format!("scenario:{}", scenario.display());
+    let (trace_path, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
+    let mut child = gazexr_robot(
+        &[
+            "--gaze",
+            &gaze,
+            "--exit-after-s",
+            "30",
+            "--quiet",
+            "--trace",
+            trace_path.to_str().unwrap(),
+        ],
+        &log,
+    );
+    std::thread::sleep(Duration::from_secs(4));
+    child.kill().expect("SIGKILL gazexr robot");
+    let _ = child.wait();
+    let text = std::fs::read_to_string(&trace_path).unwrap();
+    let whole = text.matches('\n').count();
+    let moving = text
+        .lines()
+        .take(whole)
+        .filter_map(|l| gazexr::trace::TraceRecord::parse_line(l, 0).ok())
+        .filter(|r| r.command.is_some_and(|c| c.version_deg_s != 0.0))
+        .count();
+    eprintln!("killed after 4 s: {whole} whole lines, {moving} with the eyes moving");
+    assert!(whole > 300, "{whole} lines in 4 s");
+    assert!(moving > 50, "the eyes were not moving when killed");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_gazexr"))
+        .args(["replay", trace_path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "replay: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let replayed = String::from_utf8_lossy(&out.stdout).lines().count();
+    assert_eq!(replayed, whole, "replay kept every whole line");
+    // The next start: the head left in velocity mode is taken again and moved.
+    let (trace2, log2) = (dir.join("trace2.jsonl"), dir.join("stderr2.txt"));
+    let mut again = gazexr_robot(
+        &[
+            "--gaze",
+            &gaze,
+            "--exit-after-s",
+            "3",
+            "--quiet",
+            "--trace",
+            trace2.to_str().unwrap(),
+        ],
+        &log2,
+    );
+    wait_exit(&mut again, Duration::from_secs(30), &log2);
+    let sent = trace(&trace2)
+        .iter()
+        .filter(|r| robot_extra(r)["sent"] == true)
+        .count();
+    assert!(sent > 100, "{sent} ticks commanded after the restart");
+    reset_head_modes();
+}

@@ -25,7 +25,7 @@ use serde_json::Value;
 const GAZE_PORT: &str = "/gazexr/gaze:i";
 
 /// A scenario that fixates one target up and to the left from the start.
-fn scenario(dir: &Path, duration_s: f64) -> PathBuf {
+pub(crate) fn scenario(dir: &Path, duration_s: f64) -> PathBuf {
     let path = dir.join("scenario.json");
     std::fs::write(
         &path,
