@@ -64,6 +64,9 @@ pub struct TraceRecord {
     /// The eye tracker's own facts (an *in* field: replay uses the ages).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tracker: Option<TrackerRecord>,
+    /// Encoder readings refused as implausible so far in the run (written once there is one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub implausible_readings: Option<u64>,
     /// Extra per-tick facts from the program that wrote the trace
     /// (display and world-lock figures, frame statistics); not read back.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -116,6 +119,7 @@ impl TraceRecord {
             deadzone: None,
             command: None,
             tracker: None,
+            implausible_readings: None,
             extra: None,
         }
     }

@@ -10,7 +10,7 @@ use crate::gaze::{GazeSource, ShownFrame};
 use crate::robot::{CameraFrame, EncoderReading, Robot, RobotError};
 use crate::trace::TraceRecord;
 use gazexr_core::{
-    Controller, EncoderHistory, JointAngles, JointLimits, Lookup, Stereo, TickOutput,
+    Controller, EncoderHistory, JointAngles, JointLimits, Lookup, Plausibility, Stereo, TickOutput,
 };
 
 /// How much encoder history the poser keeps.
@@ -129,9 +129,14 @@ pub struct ControlLoop<R: Robot> {
     /// ([`FramePoser::shown_or_newest`]).
     frames_from_encoders: bool,
     last_measured: Option<JointAngles>,
-    /// Whether the robot gave a reading at this tick.
+    /// Whether the robot gave a reading at this tick (a trusted one).
     reading_now: bool,
     configured_limits: JointLimits,
+    plausibility: Plausibility,
+    /// The last reading taken in, trusted or not, and its time.
+    previous_reading: Option<(f64, JointAngles)>,
+    /// Readings refused as implausible so far (docs/design.md §9.7).
+    pub implausible_readings: u64,
 }
 
 impl<R: Robot> ControlLoop<R> {
@@ -150,6 +155,9 @@ impl<R: Robot> ControlLoop<R> {
             last_measured: None,
             reading_now: false,
             configured_limits: config.limits(),
+            plausibility: Plausibility::default(),
+            previous_reading: None,
+            implausible_readings: 0,
         }
     }
 
@@ -160,9 +168,7 @@ impl<R: Robot> ControlLoop<R> {
         }
         self.reading_now = false;
         if let Some(reading) = self.robot.read_encoders(t_s)? {
-            self.poser.push_encoders(&reading);
-            self.last_measured = Some(reading.angles);
-            self.reading_now = true;
+            self.take_reading(&reading);
         }
         // The robot may report tighter bounds once (re)connected.
         let limits = self.robot.limits_within(self.configured_limits);
@@ -170,6 +176,33 @@ impl<R: Robot> ControlLoop<R> {
             self.controller.set_limits(limits);
         }
         Ok(())
+    }
+
+    /// A reading beyond the limits by more than a margin, or one that jumped
+    /// faster than an eye turns, is recorded but moves nothing and poses no
+    /// frame: it may not be the head's (an impostor, a glitch).
+    fn take_reading(&mut self, reading: &EncoderReading) {
+        let limits = self.controller.params().limits;
+        let checked =
+            self.plausibility
+                .check(&limits, self.previous_reading, reading.t_s, &reading.angles);
+        self.previous_reading = Some((reading.t_s, reading.angles));
+        self.last_measured = Some(reading.angles);
+        match checked {
+            Ok(()) => {
+                self.poser.push_encoders(reading);
+                self.reading_now = true;
+            }
+            Err(why) => {
+                self.implausible_readings += 1;
+                if self.implausible_readings.is_power_of_two() {
+                    log::warn!(
+                        "ignoring an implausible encoder reading ({why}); {} so far, the eyes are told to stay still",
+                        self.implausible_readings
+                    );
+                }
+            }
+        }
     }
 
     /// One control tick: gaze on what is shown, command, trace record.
@@ -199,6 +232,8 @@ impl<R: Robot> ControlLoop<R> {
         self.robot.send_velocities(t_s, out.command)?;
         let mut record = TraceRecord::input(t_s, &gaze, measured);
         record.tracker = gaze_source.tracker_record();
+        record.implausible_readings =
+            (self.implausible_readings > 0).then_some(self.implausible_readings);
         record.complete(&out);
         Ok((record, out))
     }

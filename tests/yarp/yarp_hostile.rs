@@ -266,3 +266,74 @@ fn a_sigkill_mid_motion_loses_no_trace_line_and_the_next_start_drives_the_eyes()
     assert!(sent > 100, "{sent} ticks commanded after the restart");
     reset_head_modes();
 }
+
+/// A process that connects to gazexr's state input naming itself the
+/// head's `state:o` and streams `eyes_tilt = 30°` (beyond the 20° limit)
+/// while the real head streams too: gazexr, with no gaze, must not move
+/// the real eyes (read back with `yarp rpc`), and counts the readings.
+#[test]
+fn an_encoder_impostor_moves_nothing() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network("an_encoder_impostor_moves_nothing") else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp-hostile-impostor");
+    let dir = dir.path();
+    let (trace_path, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
+    let mut child = gazexr_robot(
+        &[
+            "--exit-after-s",
+            "30",
+            "--quiet",
+            "--trace",
+            trace_path.to_str().unwrap(),
+        ],
+        &log,
+    );
+    let state_in = "/gazexr/robot/head/state:i";
+    wait_for_port(&ns, state_in, Duration::from_secs(15));
+    std::thread::sleep(Duration::from_millis(1000));
+    let before = yarp_encoders();
+    let addr = ns.query(state_in).unwrap().socket_addr().unwrap();
+    let mut impostor = Connection::connect(
+        addr,
+        "/icub/head/state:o",
+        Duration::from_secs(2),
+        Limits::default(),
+    )
+    .expect("the impostor connects");
+    let mut fake = before.clone();
+    fake[3] = 30.0;
+    let payload = gazexr_yarp::bottle::encode(
+        &fake
+            .iter()
+            .map(|v| gazexr_yarp::bottle::Value::Float64(*v))
+            .collect::<Vec<_>>(),
+    );
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(3) {
+        if impostor.send_data(None, &payload).is_err() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let after = yarp_encoders();
+    drop(impostor);
+    interrupt(&child);
+    wait_exit(&mut child, Duration::from_secs(30), &log);
+    let moved: Vec<f64> = (3..6).map(|j| (after[j] - before[j]).abs()).collect();
+    let records = trace(&trace_path);
+    let refused = records
+        .iter()
+        .filter_map(|r| r.implausible_readings)
+        .max()
+        .unwrap_or(0);
+    eprintln!("impostor for 3 s: eyes moved {moved:?} deg; {refused} readings refused");
+    assert!(
+        moved.iter().all(|m| *m < 0.5),
+        "the eyes moved: {before:?} -> {after:?}"
+    );
+    assert!(refused > 50, "{refused} readings refused");
+    reset_head_modes();
+}

@@ -12,6 +12,7 @@ pub mod deadzone;
 pub mod geometry;
 pub mod history;
 pub mod joints;
+pub mod plausible;
 pub mod saturation;
 pub mod stereo;
 
@@ -21,4 +22,5 @@ pub use deadzone::{DeadZone, DeadZoneParams, DeadZoneState};
 pub use geometry::{CameraIntrinsics, Ray, StereoRig};
 pub use history::{EncoderHistory, Lookup};
 pub use joints::{EyeAngles, JointAngles, JointLimits, JointVelocities};
+pub use plausible::{Implausible, Plausibility};
 pub use stereo::{Eye, Stereo};
