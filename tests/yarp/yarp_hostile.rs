@@ -337,3 +337,22 @@ fn an_encoder_impostor_moves_nothing() {
     assert!(refused > 50, "{refused} readings refused");
     reset_head_modes();
 }
+
+/// A port listening on all interfaces registers an address peers can use
+/// (this machine's on the way to the name server), not `0.0.0.0`.
+#[test]
+fn a_port_on_all_interfaces_registers_a_reachable_address() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network("a_port_on_all_interfaces_registers_a_reachable_address") else {
+        return;
+    };
+    let any: std::net::IpAddr = std::net::Ipv4Addr::UNSPECIFIED.into();
+    let name = "/gazexr/test/anyhost:i";
+    let port = gazexr_yarp::port::InputPort::open(&ns, name, any, Limits::default()).unwrap();
+    let contact = ns.query(name).unwrap();
+    eprintln!("registered as {}:{}", contact.host, contact.port);
+    assert_ne!(contact.host, "0.0.0.0");
+    let addr = contact.socket_addr().unwrap();
+    assert!(TcpStream::connect_timeout(&addr, Duration::from_secs(2)).is_ok());
+    drop(port);
+}

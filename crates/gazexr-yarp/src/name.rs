@@ -147,6 +147,26 @@ impl NameServer {
             .ok_or_else(|| YarpError::NotRegistered(port_name.to_string()))
     }
 
+    /// This machine's address on the way to the name server: what a port
+    /// listening on all interfaces registers, so peers get an address they
+    /// can connect to (not `0.0.0.0`). A UDP socket "connected" there sends
+    /// nothing; it only picks the route.
+    pub fn local_ip_toward(&self) -> Option<std::net::IpAddr> {
+        use std::net::ToSocketAddrs;
+        let server = (self.host.as_str(), self.port)
+            .to_socket_addrs()
+            .ok()?
+            .next()?;
+        let any: std::net::IpAddr = if server.is_ipv4() {
+            std::net::Ipv4Addr::UNSPECIFIED.into()
+        } else {
+            std::net::Ipv6Addr::UNSPECIFIED.into()
+        };
+        let socket = std::net::UdpSocket::bind((any, 0)).ok()?;
+        socket.connect(server).ok()?;
+        Some(socket.local_addr().ok()?.ip())
+    }
+
     /// Register `port_name` at `host:port` with `carrier`.
     pub(crate) fn register(
         &self,

@@ -131,7 +131,16 @@ impl InputPort {
         listener
             .set_nonblocking(true)
             .map_err(|e| YarpError::io(format!("{host}:0"), e))?;
-        ns.register(name, &host.to_string(), addr.port(), "tcp")?;
+        let advertised = if host.is_unspecified() {
+            log::warn!(
+                "{name} listens on all interfaces ({host}): anyone who can reach this machine \
+                 can connect, and YARP authenticates nothing (README, Safety)"
+            );
+            ns.local_ip_toward().unwrap_or(host)
+        } else {
+            host
+        };
+        ns.register(name, &advertised.to_string(), addr.port(), "tcp")?;
         let shared = Arc::new(Shared {
             stop: AtomicBool::new(false),
             dropped: AtomicUsize::new(0),
