@@ -441,7 +441,7 @@ impl PortGaze {
             Ok(m) => Some(m),
             Err(e) => {
                 self.stats.malformed += 1;
-                if self.stats.malformed <= 3 || self.stats.malformed.is_multiple_of(100) {
+                if self.stats.malformed.is_power_of_two() {
                     log::warn!(
                         "{}: ignoring a message from {} ({} so far): {e}",
                         self.port.name(),

@@ -237,3 +237,42 @@ mod tests {
         assert!(other.is_requested());
     }
 }
+
+/// Counts a recurring event and says when to report it: at the 1st, 2nd,
+/// 4th, 8th, ... occurrence, so a peer that sends a flood of bad messages
+/// fills the log with about 20 lines per million, each with the count.
+#[derive(Debug, Default)]
+pub struct Throttle {
+    count: std::sync::atomic::AtomicU64,
+}
+
+impl Throttle {
+    pub const fn new() -> Self {
+        Self {
+            count: std::sync::atomic::AtomicU64::new(0),
+        }
+    }
+
+    /// One more occurrence; `Some(count so far)` when this one is to be reported.
+    pub fn note(&self) -> Option<u64> {
+        let n = self.count.fetch_add(1, Ordering::Relaxed) + 1;
+        n.is_power_of_two().then_some(n)
+    }
+
+    pub fn count(&self) -> u64 {
+        self.count.load(Ordering::Relaxed)
+    }
+}
+
+#[cfg(test)]
+mod throttle_tests {
+    use super::Throttle;
+
+    #[test]
+    fn reports_at_powers_of_two() {
+        let t = Throttle::new();
+        let reported: Vec<u64> = (0..1000).filter_map(|_| t.note()).collect();
+        assert_eq!(reported, [1, 2, 4, 8, 16, 32, 64, 128, 256, 512]);
+        assert_eq!(t.count(), 1000);
+    }
+}

@@ -78,6 +78,8 @@ struct Source {
     local: String,
     transport: Transport,
     listen_host: IpAddr,
+    /// Frames dropped, for the log's counts.
+    bad_frames: gazexr_sync::Throttle,
 }
 
 impl Source {
@@ -131,7 +133,9 @@ impl Source {
                     }),
                     Err(e) => {
                         let e = error_chain(&e);
-                        log::warn!("{}: dropped a frame: {e}", self.remote);
+                        if let Some(n) = self.bad_frames.note() {
+                            log::warn!("{}: dropped a frame ({n} so far): {e}", self.remote);
+                        }
                         Event::Bad(format!("dropped a frame: {e}"))
                     }
                 }
@@ -180,6 +184,7 @@ impl CameraClient {
             local: local.to_string(),
             transport,
             listen_host,
+            bad_frames: gazexr_sync::Throttle::new(),
         };
         let inner = source.connect()?;
         let frames = Latest::shared(MAX_WAITING_FRAMES);

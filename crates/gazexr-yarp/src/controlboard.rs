@@ -136,6 +136,8 @@ pub struct ControlBoardClient {
     limits: super::Limits,
     /// The last port other than the head's that sent to our state port.
     foreign_sender: Option<String>,
+    /// Bad state messages, for the log's counts.
+    bad_state: gazexr_sync::Throttle,
 }
 
 /// Largest state message accepted (a state vector of 6 axes is ~60 bytes;
@@ -182,6 +184,7 @@ impl ControlBoardClient {
             last: None,
             limits: ns.limits,
             foreign_sender: None,
+            bad_state: gazexr_sync::Throttle::new(),
         };
         let n = c.axes()?;
         let mut names = Vec::with_capacity(n);
@@ -392,11 +395,15 @@ impl ControlBoardClient {
                     m.received,
                 ));
             }
-            Err(e) => log::warn!(
-                "{}: ignoring a bad state message: {}",
-                self.state.name(),
-                error_chain(&e)
-            ),
+            Err(e) => {
+                if let Some(n) = self.bad_state.note() {
+                    log::warn!(
+                        "{}: ignoring a bad state message ({n} so far): {}",
+                        self.state.name(),
+                        error_chain(&e)
+                    );
+                }
+            }
         }
     }
 }

@@ -69,6 +69,8 @@ struct Shared {
     /// Messages dropped because the reader was behind.
     dropped: AtomicUsize,
     drop_reasons: Mutex<Vec<String>>,
+    /// Connections dropped, for the log's counts.
+    drops: gazexr_sync::Throttle,
     slots: Mutex<Vec<Slot>>,
     /// The reader's queue (newest last; the oldest goes when full).
     queue: Mutex<VecDeque<Received>>,
@@ -77,7 +79,9 @@ struct Shared {
 
 impl Shared {
     fn note_drop(&self, port: &str, reason: String) {
-        log::warn!("{port}: dropped a connection: {reason}");
+        if let Some(n) = self.drops.note() {
+            log::warn!("{port}: dropped a connection ({n} so far): {reason}");
+        }
         if let Ok(mut v) = self.drop_reasons.lock() {
             if v.len() >= MAX_DROP_REASONS {
                 v.remove(0);
@@ -145,6 +149,7 @@ impl InputPort {
             stop: AtomicBool::new(false),
             dropped: AtomicUsize::new(0),
             drop_reasons: Mutex::new(Vec::new()),
+            drops: gazexr_sync::Throttle::new(),
             slots: Mutex::new(Vec::new()),
             queue: Mutex::new(VecDeque::with_capacity(MAX_QUEUED)),
             arrived: Condvar::new(),
