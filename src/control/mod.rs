@@ -316,4 +316,38 @@ mod tests {
         let (_, out) = lp.tick(1.0, &mut LookUp).unwrap();
         assert!(out.command.tilt_deg_s > 1.0, "{:?}", out.command);
     }
+
+    /// A head reading 30° of tilt against a 20° limit (an impostor, a
+    /// glitch): the saturation would push back at full speed; instead the
+    /// eyes are told to stay still, and the trace counts it. Back in range,
+    /// after one more reading to judge the jump by, the eyes move again.
+    #[test]
+    fn an_implausible_reading_commands_zero_and_is_counted() {
+        let config = Config::default();
+        let mut lp = ControlLoop::new(
+            &config,
+            Narrow {
+                at: JointAngles::new(0.0, 0.0, 0.0),
+                sent: Vec::new(),
+            },
+        );
+        let period_s = config.control.period_s;
+        for k in 0..60 {
+            lp.tick(k as f64 * period_s, &mut LookUp).unwrap();
+        }
+        lp.robot.at = JointAngles::new(30.0, 0.0, 0.0);
+        let (record, out) = lp.tick(0.6, &mut LookUp).unwrap();
+        assert_eq!(out.command, JointVelocities::ZERO);
+        assert_eq!(record.implausible_readings, Some(1));
+        assert_eq!(
+            record.measured.tilt_deg, 30.0,
+            "the trace keeps what came in"
+        );
+        lp.robot.at = JointAngles::new(0.0, 0.0, 0.0);
+        // 30° → 0° in a tick is a jump too; the next reading is judged by this one.
+        let (record, _) = lp.tick(0.61, &mut LookUp).unwrap();
+        assert_eq!(record.implausible_readings, Some(2));
+        let (_, out) = lp.tick(0.62, &mut LookUp).unwrap();
+        assert!(out.command.tilt_deg_s > 1.0, "{:?}", out.command);
+    }
 }

@@ -17,6 +17,19 @@ use super::yarp_robot::{gazexr_robot, robot_extra, trace, up_left_gaze, wait_exi
 
 const GAZE_PORT: &str = "/gazexr/gaze:i";
 
+/// Kills the process when a test ends early (a failed assertion), so the
+/// next test does not meet a `gazexr robot` still serving the ports.
+struct KillOnDrop(u32);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("kill")
+            .args(["-9", &self.0.to_string()])
+            .stderr(std::process::Stdio::null())
+            .status();
+    }
+}
+
 fn descriptors(pid: u32) -> usize {
     std::fs::read_dir(format!("/proc/{pid}/fd")).map_or(0, |d| d.count())
 }
@@ -75,6 +88,7 @@ fn ten_thousand_connect_and_close_leave_no_descriptor_and_no_spin() {
     reset_head_modes();
     let dir = temp_dir("yarp-hostile-churn");
     let (mut child, addr) = robot_with_gaze_port(&ns, dir.path());
+    let _kill = KillOnDrop(child.id());
     let pid = child.id();
     let before = descriptors(pid);
     let refused = (0..10_000)
@@ -115,6 +129,7 @@ fn a_viewer_gets_through_while_a_hundred_silent_connections_are_held() {
     reset_head_modes();
     let dir = temp_dir("yarp-hostile-silent");
     let (mut child, addr) = robot_with_gaze_port(&ns, dir.path());
+    let _kill = KillOnDrop(child.id());
     // A peer that drips one byte every 300 ms: per-read timeouts never fire.
     let mut drip = TcpStream::connect(addr).expect("connect");
     let dripped = std::thread::spawn(move || {
@@ -219,6 +234,7 @@ fn a_sigkill_mid_motion_loses_no_trace_line_and_the_next_start_drives_the_eyes()
         ],
         &log,
     );
+    let _kill_child = KillOnDrop(child.id());
     std::thread::sleep(Duration::from_secs(4));
     child.kill().expect("SIGKILL gazexr robot");
     let _ = child.wait();
@@ -258,6 +274,7 @@ fn a_sigkill_mid_motion_loses_no_trace_line_and_the_next_start_drives_the_eyes()
         ],
         &log2,
     );
+    let _kill_again = KillOnDrop(again.id());
     wait_exit(&mut again, Duration::from_secs(30), &log2);
     let sent = trace(&trace2)
         .iter()
@@ -270,7 +287,8 @@ fn a_sigkill_mid_motion_loses_no_trace_line_and_the_next_start_drives_the_eyes()
 /// A process that connects to gazexr's state input naming itself the
 /// head's `state:o` and streams `eyes_tilt = 30°` (beyond the 20° limit)
 /// while the real head streams too: gazexr, with no gaze, must not move
-/// the real eyes (read back with `yarp rpc`), and counts the readings.
+/// the real eyes (read back with `yarp rpc`), and says that two
+/// connections claim the head's name.
 #[test]
 fn an_encoder_impostor_moves_nothing() {
     let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
@@ -291,6 +309,7 @@ fn an_encoder_impostor_moves_nothing() {
         ],
         &log,
     );
+    let _kill_child = KillOnDrop(child.id());
     let state_in = "/gazexr/robot/head/state:i";
     wait_for_port(&ns, state_in, Duration::from_secs(15));
     std::thread::sleep(Duration::from_millis(1000));
@@ -312,10 +331,14 @@ fn an_encoder_impostor_moves_nothing() {
             .collect::<Vec<_>>(),
     );
     let t0 = Instant::now();
+    let mut sent = 0;
     while t0.elapsed() < Duration::from_secs(3) {
+        // gazexr believes neither claimant, lets the head's link go and
+        // reconnects on a new port, which cuts the impostor off.
         if impostor.send_data(None, &payload).is_err() {
             break;
         }
+        sent += 1;
         std::thread::sleep(Duration::from_millis(10));
     }
     let after = yarp_encoders();
@@ -324,17 +347,32 @@ fn an_encoder_impostor_moves_nothing() {
     wait_exit(&mut child, Duration::from_secs(30), &log);
     let moved: Vec<f64> = (3..6).map(|j| (after[j] - before[j]).abs()).collect();
     let records = trace(&trace_path);
-    let refused = records
+    let moving = records
         .iter()
-        .filter_map(|r| r.implausible_readings)
-        .max()
-        .unwrap_or(0);
-    eprintln!("impostor for 3 s: eyes moved {moved:?} deg; {refused} readings refused");
+        .filter(|r| r.command.is_some_and(|c| c.tilt_deg_s != 0.0))
+        .count();
+    let stderr = std::fs::read_to_string(&log).unwrap_or_default();
+    let cut_after = t0.elapsed();
+    eprintln!(
+        "impostor: {sent} messages, cut off after {cut_after:?}; eyes moved {moved:?} deg; \
+         {moving} ticks commanded tilt"
+    );
     assert!(
         moved.iter().all(|m| *m < 0.5),
         "the eyes moved: {before:?} -> {after:?}"
     );
-    assert!(refused > 50, "{refused} readings refused");
+    assert_eq!(moving, 0, "ticks that commanded the tilt");
+    for line in stderr
+        .lines()
+        .filter(|l| l.contains("claim") || l.contains("link"))
+    {
+        eprintln!("  gazexr robot: {line}");
+    }
+    // Said: a second connection claimed the head's name while the head's was open.
+    assert!(
+        stderr.contains("two connections claim to be /icub/head/state:o"),
+        "{stderr}"
+    );
     reset_head_modes();
 }
 

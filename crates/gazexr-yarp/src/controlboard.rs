@@ -138,6 +138,12 @@ pub struct ControlBoardClient {
     foreign_sender: Option<String>,
     /// Bad state messages, for the log's counts.
     bad_state: gazexr_sync::Throttle,
+    /// The connection the head's `state:o` made to our port (the first to
+    /// send under its name), and a second one claiming that name while the
+    /// first is still open.
+    head_connection: Option<u64>,
+    claimant: Option<u64>,
+    claims: gazexr_sync::Throttle,
 }
 
 /// Largest state message accepted (a state vector of 6 axes is ~60 bytes;
@@ -185,6 +191,9 @@ impl ControlBoardClient {
             limits: ns.limits,
             foreign_sender: None,
             bad_state: gazexr_sync::Throttle::new(),
+            head_connection: None,
+            claimant: None,
+            claims: gazexr_sync::Throttle::new(),
         };
         let n = c.axes()?;
         let mut names = Vec::with_capacity(n);
@@ -359,6 +368,42 @@ impl ControlBoardClient {
         self.last.clone()
     }
 
+    /// Whether a message sent under the head's name came from the head: the
+    /// first connection that sent under it, while it is open. With a second
+    /// connection claiming the name while the first is open, neither is
+    /// believed (no encoders: the commands stop, and the link goes stale
+    /// and reconnects) until one of them goes; the log says so.
+    fn sent_by_the_head(&mut self, m: &super::port::Received, expected: &str) -> bool {
+        let owner = *self.head_connection.get_or_insert(m.connection);
+        if owner != m.connection {
+            if self.state.is_connected(owner) {
+                self.claimant = Some(m.connection);
+            } else {
+                // The head's connection went away; this is its new one.
+                self.head_connection = Some(m.connection);
+            }
+        }
+        if let Some(other) = self.claimant {
+            let both_open = self.state.is_connected(other)
+                && self
+                    .head_connection
+                    .is_some_and(|h| self.state.is_connected(h));
+            if both_open {
+                self.last = None;
+                if let Some(n) = self.claims.note() {
+                    log::warn!(
+                        "{}: two connections claim to be {expected}; believing neither, so the \
+                         eyes are not commanded ({n} message(s) so far)",
+                        self.state.name()
+                    );
+                }
+                return false;
+            }
+            self.claimant = None;
+        }
+        true
+    }
+
     /// Take in every state message waiting on our port.
     fn drain_state(&mut self) {
         for m in self.state.drain() {
@@ -380,6 +425,9 @@ impl ControlBoardClient {
                 );
                 self.foreign_sender = Some(m.from);
             }
+            return;
+        }
+        if !self.sent_by_the_head(&m, &expected) {
             return;
         }
         match decode_state(&m.payload, &self.limits) {

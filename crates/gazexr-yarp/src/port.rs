@@ -35,6 +35,8 @@ pub struct Received {
     pub payload: Vec<u8>,
     /// When it was read off the socket.
     pub received: Instant,
+    /// Which connection brought it (see [`InputPort::is_connected`]).
+    pub connection: u64,
 }
 
 const MAX_DROP_REASONS: usize = 32;
@@ -205,6 +207,11 @@ impl InputPort {
         self.shared.slots().len()
     }
 
+    /// Whether connection `id` (a [`Received::connection`]) is still open.
+    pub fn is_connected(&self, id: u64) -> bool {
+        self.shared.slots().iter().any(|s| s.id == id)
+    }
+
     /// Messages dropped so far because the reader was behind (the oldest go first).
     pub fn dropped(&self) -> usize {
         self.shared.dropped.load(Ordering::SeqCst)
@@ -373,6 +380,7 @@ fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits)
                     envelope: m.envelope,
                     payload: m.payload,
                     received: Instant::now(),
+                    connection: id,
                 };
                 if shared.push(r) && shared.dropped.fetch_add(1, Ordering::SeqCst) == 0 {
                     log::warn!(
