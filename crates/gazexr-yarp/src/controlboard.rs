@@ -626,8 +626,16 @@ impl EyeLink {
         })
     }
 
+    /// Takes the link down, whatever the reason, with a last zero velocity
+    /// first where the link still takes it (best effort: the send is bounded
+    /// by the connection's write timeout, and its failure changes nothing).
     fn mark_down(&mut self, reason: String) {
-        if self.client.take().is_some() {
+        if let Some(mut link) = self.client.take() {
+            if !self.cfg.observe_only {
+                let joints: Vec<usize> = link.joints.iter().flatten().copied().collect();
+                let zeros = vec![0.0; joints.len()];
+                let _ = link.cb.velocity_move(&joints, &zeros);
+            }
             log::warn!("{}: link down: {reason}", self.cfg.remote);
         }
         self.last_reason = reason;
@@ -651,11 +659,6 @@ impl EyeLink {
             None => link.up_since,
         };
         if fresh_since.elapsed() > stale_after {
-            if !self.cfg.observe_only {
-                let joints: Vec<usize> = link.joints.iter().flatten().copied().collect();
-                let zeros = vec![0.0; joints.len()];
-                let _ = link.cb.velocity_move(&joints, &zeros);
-            }
             self.mark_down(format!("encoders stale for {:?}", fresh_since.elapsed()));
             return false;
         }
