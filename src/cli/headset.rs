@@ -11,8 +11,11 @@ use gazexr::gaze::choice::GazeChoice;
 /// Runs on any OpenXR runtime with XR_KHR_vulkan_enable2 (SteamVR, Monado, ...).
 /// Each camera image is a quad layer seen by its own eye, head-locked, posed from the
 /// joint angles at the frame's capture time (docs/design.md §2, §5). The gaze comes from
-/// the headset's eye tracker (XR_EXT_eye_gaze_interaction) where the system has one;
-/// otherwise from the --gaze fallback. A lost runtime is retried until it is back;
+/// the headset's eye tracker where the system has one, tried in this order (config
+/// `gaze.tracker`): XR_HTC_eye_tracker and XR_FB_eye_tracking_social (a ray per eye,
+/// eye openness), then XR_EXT_eye_gaze_interaction (one combined ray, turned into a ray
+/// per eye toward `gaze.combined_fixation_m`); otherwise from the --gaze fallback. An eye
+/// reported closed is a blink (held over, then the eyes stop). A lost runtime is retried until it is back;
 /// Ctrl-C ends the session cleanly with the eyes stopped. The robot is the simulated
 /// head, or with --robot yarp the real one (--controller remote: `gazexr robot` next
 /// to the robot commands the eyes, and the headset sends it the gaze).
