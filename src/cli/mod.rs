@@ -112,6 +112,7 @@ fn open_yarp_robot(config: &Config, controller: ControllerArg) -> anyhow::Result
         .as_ref()
         .map(|n| (n.host.clone(), n.port));
     let ns = name_server(&configured).context("finding the YARP name server")?;
+    ns.check().context("asking the YARP name server")?;
     let ports = Ports::from_config(config);
     let gaze_port = &ports.gaze_port;
     let placement = viewer_placement(controller, Peers::look(&ns, &ports), &ports)?;

@@ -88,6 +88,9 @@ pub fn run(
     let params = YarpRobotParams::for_role(config, YarpRole::Controller)?;
     let start = Instant::now();
     let ns = name_server(&params.name_server).map_err(RobotEndError::NameServer)?;
+    // One exchange first: a name server that does not answer ends the start
+    // within its deadline, before the peers' checks would each wait for it.
+    ns.check().map_err(RobotEndError::NameServer)?;
     let ports = Ports::from_config(config);
     controller_may_start(Peers::look(&ns, &ports), &ports)?;
     let source = open_source(config, gaze, &ns, &params, start)?;

@@ -394,3 +394,72 @@ fn a_port_on_all_interfaces_registers_a_reachable_address() {
     assert!(TcpStream::connect_timeout(&addr, Duration::from_secs(2)).is_ok());
     drop(port);
 }
+
+/// A fake name server that accepts and then `answer`s on each connection.
+fn fake_name_server(answer: fn(TcpStream)) -> u16 {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    std::thread::spawn(move || {
+        for stream in listener.incoming().flatten() {
+            std::thread::spawn(move || answer(stream));
+        }
+    });
+    port
+}
+
+/// How long `gazexr robot` takes to give up on a name server at `port`,
+/// and what it says (it is killed after 20 s).
+fn robot_against_name_server(dir: &std::path::Path, port: u16) -> (Duration, String) {
+    let config = dir.join("config.json");
+    std::fs::write(
+        &config,
+        format!(r#"{{"robot": {{"name_server": {{"host": "127.0.0.1", "port": {port}}}}}}}"#),
+    )
+    .unwrap();
+    let log = dir.join("stderr.txt");
+    let t0 = Instant::now();
+    let mut child = gazexr_robot(
+        &["--config", config.to_str().unwrap(), "--exit-after-s", "30"],
+        &log,
+    );
+    let _kill = KillOnDrop(child.id());
+    while child.try_wait().unwrap().is_none() && t0.elapsed() < Duration::from_secs(20) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    (
+        t0.elapsed(),
+        std::fs::read_to_string(&log).unwrap_or_default(),
+    )
+}
+
+/// A name server that drips one byte every 300 ms, and one that never
+/// answers: `gazexr robot` gives up on each within its 2 s deadline.
+#[test]
+fn a_slow_or_silent_name_server_is_given_up_on_within_the_deadline() {
+    let dir = temp_dir("yarp-hostile-ns");
+    let drip = fake_name_server(|mut s| {
+        for b in gazexr_yarp::wire::yarp_number(10000)
+            .iter()
+            .cycle()
+            .take(1000)
+        {
+            if std::io::Write::write_all(&mut s, &[*b]).is_err() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(300));
+        }
+    });
+    let silent = fake_name_server(|s| {
+        std::thread::sleep(Duration::from_secs(60));
+        drop(s);
+    });
+    for (what, port) in [("dripping", drip), ("silent", silent)] {
+        let (took, stderr) = robot_against_name_server(dir.path(), port);
+        eprintln!(
+            "{what} name server: gazexr robot gave up after {} ms",
+            took.as_millis()
+        );
+        assert!(took < Duration::from_secs(4), "{what}: {took:?}\n{stderr}");
+        assert!(stderr.contains("name server"), "{what}: {stderr}");
+    }
+}

@@ -26,11 +26,40 @@ pub struct Contact {
 
 impl Contact {
     pub fn socket_addr(&self) -> Result<SocketAddr> {
-        (self.host.as_str(), self.port)
-            .to_socket_addrs()
-            .map_err(|e| YarpError::io(format!("{}:{}", self.host, self.port), e))?
-            .next()
-            .ok_or_else(|| YarpError::NameServer(format!("cannot resolve {}", self.host)))
+        resolve_within(&self.host, self.port, RESOLVE_TIMEOUT)
+    }
+}
+
+/// The longest a host name may take to resolve.
+const RESOLVE_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// `host:port` as an address, within `timeout`: the system's resolver has no
+/// timeout of its own, so a name is resolved on a thread of its own, which
+/// is left to finish alone if it takes longer. An address needs no resolving.
+fn resolve_within(host: &str, port: u16, timeout: Duration) -> Result<SocketAddr> {
+    if let Ok(ip) = host.parse::<std::net::IpAddr>() {
+        return Ok(SocketAddr::new(ip, port));
+    }
+    let (tx, rx) = std::sync::mpsc::channel();
+    let name = host.to_owned();
+    let spawned = std::thread::Builder::new()
+        .name("yarp-resolve".into())
+        .spawn(move || {
+            let _ = tx.send(
+                (name.as_str(), port)
+                    .to_socket_addrs()
+                    .map(|mut a| a.next()),
+            );
+        });
+    let peer = format!("{host}:{port}");
+    spawned.map_err(|e| YarpError::io(&peer, e))?;
+    match rx.recv_timeout(timeout) {
+        Ok(Ok(Some(addr))) => Ok(addr),
+        Ok(Ok(None)) => Err(YarpError::NameServer(format!("cannot resolve {host}"))),
+        Ok(Err(e)) => Err(YarpError::io(peer, e)),
+        Err(_) => Err(YarpError::NameServer(format!(
+            "resolving {host} took longer than {timeout:?}"
+        ))),
     }
 }
 
@@ -105,7 +134,9 @@ impl NameServer {
         NameServer {
             host: host.into(),
             port,
-            timeout: Duration::from_secs(5),
+            // Each exchange with the name server ends within this (a
+            // deadline), so start-up, Ctrl-C and giving way stay prompt.
+            timeout: Duration::from_secs(2),
             limits: Limits::default(),
         }
     }
@@ -137,6 +168,15 @@ impl NameServer {
         let reply = c.rpc_text(cmd)?;
         c.close();
         Ok(reply)
+    }
+
+    /// Whether the name server answers (one query, within the deadline): a
+    /// port that is not registered is an answer; no answer is the error.
+    pub fn check(&self) -> Result<()> {
+        match self.query("/gazexr/name-server-check") {
+            Ok(_) | Err(YarpError::NotRegistered(_)) => Ok(()),
+            Err(e) => Err(e),
+        }
     }
 
     /// Where `port_name` listens.

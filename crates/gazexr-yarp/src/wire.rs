@@ -14,7 +14,7 @@
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use super::bottle::{self, Source, Value};
 use super::{Limits, Result, YarpError};
@@ -172,6 +172,38 @@ pub struct Connection {
     /// The name the other side gave in its header (receiving side).
     pub sender_name: String,
     limits: Limits,
+    /// Each of our exchanges (the hello, an RPC call) must end within this
+    /// from its start: a deadline, not a per-read timeout, so a peer that
+    /// drips bytes cannot stall us. `None` for connections we receive on.
+    exchange_timeout: Option<Duration>,
+    /// The current exchange's end, while one runs.
+    deadline: Option<Instant>,
+    /// The read timeout outside exchanges.
+    read_timeout: Option<Duration>,
+}
+
+/// Reads off the socket within the connection's deadline: each read may
+/// wait only for what is left of it.
+struct Deadlined<'a> {
+    stream: &'a TcpStream,
+    deadline: Option<Instant>,
+}
+
+impl Read for Deadlined<'_> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        if let Some(deadline) = self.deadline {
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::TimedOut,
+                    "no complete answer within the deadline",
+                ));
+            }
+            self.stream.set_read_timeout(Some(left))?;
+        }
+        let mut stream = self.stream;
+        stream.read(buf)
+    }
 }
 
 impl std::fmt::Debug for Connection {
@@ -230,7 +262,11 @@ impl Connection {
             acks,
             sender_name: String::new(),
             limits,
+            exchange_timeout: Some(timeout),
+            deadline: None,
+            read_timeout: Some(timeout),
         };
+        c.begin_exchange();
         let flag = if acks { ACK_FLAG } else { 0 };
         let mut hello = yarp_number(MAGIC_BASE + TCP_SPECIFIER + flag).to_vec();
         hello.extend_from_slice(&((from_name.len() + 1) as i32).to_le_bytes());
@@ -245,6 +281,7 @@ impl Connection {
                 c.peer, reply
             )));
         }
+        c.end_exchange()?;
         Ok(c)
     }
 
@@ -263,6 +300,10 @@ impl Connection {
             acks: false,
             sender_name: String::new(),
             limits,
+            // The accepting port runs its own deadline on the connection.
+            exchange_timeout: None,
+            deadline: None,
+            read_timeout: None,
         };
         let mut h = [0u8; 8];
         c.read_exact(&mut h)?;
@@ -302,10 +343,33 @@ impl Connection {
         &self.peer
     }
 
-    pub fn set_read_timeout(&self, t: Option<Duration>) -> Result<()> {
+    pub fn set_read_timeout(&mut self, t: Option<Duration>) -> Result<()> {
+        self.read_timeout = t;
         self.stream
             .set_read_timeout(t)
             .map_err(|e| YarpError::io(&self.peer, e))
+    }
+
+    /// Starts an exchange that must end within the connection's exchange timeout.
+    fn begin_exchange(&mut self) {
+        self.deadline = self.exchange_timeout.map(|t| Instant::now() + t);
+    }
+
+    /// Ends the exchange: the socket's own read timeout again.
+    fn end_exchange(&mut self) -> Result<()> {
+        if self.deadline.take().is_some() {
+            self.stream
+                .set_read_timeout(self.read_timeout)
+                .map_err(|e| YarpError::io(&self.peer, e))?;
+        }
+        Ok(())
+    }
+
+    fn reader(&self) -> Deadlined<'_> {
+        Deadlined {
+            stream: &self.stream,
+            deadline: self.deadline,
+        }
     }
 
     /// A handle to shut the socket down from another thread.
@@ -322,7 +386,7 @@ impl Connection {
     }
 
     fn read_exact(&mut self, b: &mut [u8]) -> Result<()> {
-        self.stream
+        self.reader()
             .read_exact(b)
             .map_err(|e| YarpError::io(&self.peer, e))
     }
@@ -383,11 +447,19 @@ impl Connection {
 
     /// Send `command` behind the command block `cmd`, read the reply Bottle.
     fn call(&mut self, cmd: &[u8], command: &[Value]) -> Result<Vec<Value>> {
+        self.begin_exchange();
+        let reply = self.call_within(cmd, command);
+        self.end_exchange()?;
+        reply
+    }
+
+    fn call_within(&mut self, cmd: &[u8], command: &[Value]) -> Result<Vec<Value>> {
         let body = bottle::encode(command);
         self.send_blocks(&[cmd, &body])?;
         let limits = self.limits;
         let reply = {
-            let mut src = Source::from_reader(&mut self.stream, limits.max_message_bytes);
+            let mut reader = self.reader();
+            let mut src = Source::from_reader(&mut reader, limits.max_message_bytes);
             bottle::decode_from(&mut src, &limits)?
         };
         self.expect_ack()?;
@@ -397,6 +469,13 @@ impl Connection {
     /// A call whose answer is text lines ending in `*** end of message`,
     /// as the name server answers Bottles.
     pub(crate) fn rpc_text(&mut self, command: &[Value]) -> Result<String> {
+        self.begin_exchange();
+        let reply = self.rpc_text_within(command);
+        self.end_exchange()?;
+        reply
+    }
+
+    fn rpc_text_within(&mut self, command: &[Value]) -> Result<String> {
         const END: &[u8] = b"*** end of message";
         const MAX_TEXT: usize = 1 << 20;
         let cmd = data_command(None, true);
