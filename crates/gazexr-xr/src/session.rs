@@ -220,21 +220,7 @@ impl Connection {
         let (session, frame_waiter, frame_stream) =
             unsafe { instance.create_session::<xr::Vulkan>(system, &gpu.session_info) }?;
         let (view_space, layer_space) = reference_spaces(&session, opts.layer_space)?;
-        let mut log = |line: String| app.log(&line);
-        let gaze = EyeTracker::new(
-            entry,
-            &instance,
-            &session,
-            trackers,
-            &opts.eye_trackers,
-            &mut log,
-        );
-        if let Some(tracker) = &gaze {
-            app.log(&format!(
-                "OpenXR eye gaze in use: {}",
-                tracker.kind().extension()
-            ));
-        }
+        let gaze = open_eye_tracker(entry, &instance, &session, trackers, opts, app);
         let swapchains = quad_swapchains(&session, &gpu, app)?;
         let projection_chains = match opts.layers {
             LayerKind::Projection => projection_swapchains(&session, &gpu, view_sizes_px)?,
@@ -574,6 +560,34 @@ impl Connection {
         };
         Ok((Some([info(0), info(1)]), Some([views[0], views[1]])))
     }
+}
+
+/// The session's eye tracker, the first of `opts.eye_trackers` that the
+/// system has and that can be made; the log names it.
+fn open_eye_tracker(
+    entry: &xr::Entry,
+    instance: &xr::Instance,
+    session: &xr::Session<xr::Vulkan>,
+    trackers: super::gaze::SystemTrackers,
+    opts: &RunOptions,
+    app: &mut dyn HeadsetApp,
+) -> Option<EyeTracker> {
+    let mut log = |line: String| app.log(&line);
+    let gaze = EyeTracker::new(
+        entry,
+        instance,
+        session,
+        trackers,
+        &opts.eye_trackers,
+        &mut log,
+    );
+    if let Some(tracker) = &gaze {
+        app.log(&format!(
+            "OpenXR eye gaze in use: {}",
+            tracker.kind().extension()
+        ));
+    }
+    gaze
 }
 
 /// The extensions the runtime offers and those we enable.
