@@ -177,11 +177,18 @@ impl TraceRecord {
 
 /// `measured` with `null` for a non-finite angle (how serde_json writes NaN).
 fn angles_or_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<JointAngles, D::Error> {
+    // Each angle must be there; only its value may be null.
+    fn present<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+        Option::<f64>::deserialize(d)
+    }
     #[derive(Deserialize)]
     #[serde(deny_unknown_fields)]
     struct Nullable {
+        #[serde(deserialize_with = "present")]
         tilt_deg: Option<f64>,
+        #[serde(deserialize_with = "present")]
         version_deg: Option<f64>,
+        #[serde(deserialize_with = "present")]
         vergence_deg: Option<f64>,
     }
     let n = Nullable::deserialize(d)?;
@@ -198,11 +205,11 @@ fn angles_or_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<JointAngles,
 /// warning; a bad line anywhere else is an error.
 pub fn read_trace(mut reader: impl BufRead) -> Result<Vec<TraceRecord>, TraceError> {
     let mut records = Vec::new();
-    let mut text = String::new();
+    let mut bytes = Vec::new();
     for line_no in 1.. {
-        text.clear();
+        bytes.clear();
         let read = reader
-            .read_line(&mut text)
+            .read_until(b'\n', &mut bytes)
             .map_err(|source| TraceError::Read {
                 line: line_no,
                 source,
@@ -210,10 +217,24 @@ pub fn read_trace(mut reader: impl BufRead) -> Result<Vec<TraceRecord>, TraceErr
         if read == 0 {
             break;
         }
+        let whole = bytes.ends_with(b"\n");
+        let text = match std::str::from_utf8(&bytes) {
+            Ok(text) => text,
+            // A kill can cut a character in two, too.
+            Err(e) if !whole => {
+                log::warn!("skipping line {line_no}, cut short at the end of the trace ({e})");
+                break;
+            }
+            Err(e) => {
+                return Err(TraceError::Read {
+                    line: line_no,
+                    source: std::io::Error::new(std::io::ErrorKind::InvalidData, e),
+                })
+            }
+        };
         if text.trim().is_empty() {
             continue;
         }
-        let whole = text.ends_with('\n');
         match TraceRecord::parse_line(text.trim_end_matches(['\n', '\r']), line_no) {
             Ok(record) => records.push(record),
             Err(e) if !whole => {

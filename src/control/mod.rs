@@ -168,7 +168,7 @@ impl<R: Robot> ControlLoop<R> {
         }
         self.reading_now = false;
         if let Some(reading) = self.robot.read_encoders(t_s)? {
-            self.take_reading(&reading);
+            self.take_reading(t_s, &reading);
         }
         // The robot may report tighter bounds once (re)connected.
         let limits = self.robot.limits_within(self.configured_limits);
@@ -181,12 +181,14 @@ impl<R: Robot> ControlLoop<R> {
     /// A reading beyond the limits by more than a margin, or one that jumped
     /// faster than an eye turns, is recorded but moves nothing and poses no
     /// frame: it may not be the head's (an impostor, a glitch).
-    fn take_reading(&mut self, reading: &EncoderReading) {
+    /// Jumps are timed on our own clock (`now_s`, when the reading was taken
+    /// in), never by the reading's stamp, which a peer chooses.
+    fn take_reading(&mut self, now_s: f64, reading: &EncoderReading) {
         let limits = self.controller.params().limits;
         let checked =
             self.plausibility
-                .check(&limits, self.previous_reading, reading.t_s, &reading.angles);
-        self.previous_reading = Some((reading.t_s, reading.angles));
+                .check(&limits, self.previous_reading, now_s, &reading.angles);
+        self.previous_reading = Some((now_s, reading.angles));
         self.last_measured = Some(reading.angles);
         match checked {
             Ok(()) => {

@@ -290,4 +290,18 @@ fn a_non_finite_reading_replays_to_a_zero_command() {
     );
     // The tick before, with a finite reading, moved the eyes.
     assert_ne!(replayed[98].command.unwrap().version_deg_s, 0.0);
+    // A missing angle is still an error (only a null one reads as NaN).
+    std::fs::write(
+        &input,
+        r#"{"t_s": 0, "gaze": {"left": null, "right": null}, "measured": {"tilt_deg": 0, "version_deg": 0}}
+"#,
+    )
+    .unwrap();
+    let out = gazexr(&["replay", input.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(
+        text(&out.stderr).contains("vergence_deg"),
+        "{}",
+        text(&out.stderr)
+    );
 }

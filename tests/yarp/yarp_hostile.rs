@@ -370,7 +370,7 @@ fn an_encoder_impostor_moves_nothing() {
     }
     // Said: a second connection claimed the head's name while the head's was open.
     assert!(
-        stderr.contains("two connections claim to be /icub/head/state:o"),
+        stderr.contains("a second connection claims to be /icub/head/state:o"),
         "{stderr}"
     );
     reset_head_modes();

@@ -378,30 +378,30 @@ impl ControlBoardClient {
         if owner != m.connection {
             if self.state.is_connected(owner) {
                 self.claimant = Some(m.connection);
-            } else {
-                // The head's connection went away; this is its new one.
-                self.head_connection = Some(m.connection);
-            }
-        }
-        if let Some(other) = self.claimant {
-            let both_open = self.state.is_connected(other)
-                && self
-                    .head_connection
-                    .is_some_and(|h| self.state.is_connected(h));
-            if both_open {
-                self.last = None;
                 if let Some(n) = self.claims.note() {
                     log::warn!(
-                        "{}: two connections claim to be {expected}; believing neither, so the \
-                         eyes are not commanded ({n} message(s) so far)",
+                        "{}: a second connection claims to be {expected}; while both are open \
+                         neither is believed, so the eyes are not commanded ({n} message(s) so far)",
                         self.state.name()
                     );
                 }
+            } else if self.state.is_connected(m.connection) {
+                // The head's connection went away; this open one is its new one.
+                self.head_connection = Some(m.connection);
+                self.claimant = None;
+            }
+        }
+        if let Some(other) = self.claimant {
+            let head = self.head_connection.unwrap_or(owner);
+            if self.state.is_connected(other) && self.state.is_connected(head) {
+                self.last = None;
                 return false;
             }
             self.claimant = None;
         }
-        true
+        // Only the head's own connection: a claimant that sent and went away
+        // before this drain is not believed either.
+        self.head_connection == Some(m.connection)
     }
 
     /// Take in every state message waiting on our port.
@@ -631,7 +631,9 @@ impl EyeLink {
     /// by the connection's write timeout, and its failure changes nothing).
     fn mark_down(&mut self, reason: String) {
         if let Some(mut link) = self.client.take() {
-            if !self.cfg.observe_only {
+            // Not on a command connection that failed: the zero would be
+            // appended to a half-written message.
+            if !self.cfg.observe_only && !link.cb.command.is_broken() {
                 let joints: Vec<usize> = link.joints.iter().flatten().copied().collect();
                 let zeros = vec![0.0; joints.len()];
                 let _ = link.cb.velocity_move(&joints, &zeros);

@@ -192,11 +192,7 @@ impl NameServer {
     /// can connect to (not `0.0.0.0`). A UDP socket "connected" there sends
     /// nothing; it only picks the route.
     pub fn local_ip_toward(&self) -> Option<std::net::IpAddr> {
-        use std::net::ToSocketAddrs;
-        let server = (self.host.as_str(), self.port)
-            .to_socket_addrs()
-            .ok()?
-            .next()?;
+        let server = resolve_within(&self.host, self.port, RESOLVE_TIMEOUT).ok()?;
         let any: std::net::IpAddr = if server.is_ipv4() {
             std::net::Ipv4Addr::UNSPECIFIED.into()
         } else {

@@ -293,12 +293,18 @@ fn admit(stream: TcpStream, id: u64, port: &str, shared: &Arc<Shared>, limits: L
     let now = Instant::now();
     {
         let mut slots = shared.slots();
+        // Checked under the lock `Drop` sweeps under: no slot is added after the sweep.
+        if shared.stop.load(Ordering::SeqCst) {
+            return;
+        }
         if slots.len() >= MAX_CONNECTIONS {
+            // Connections that have not yet sent a message go first, then
+            // the one silent longest.
             let idlest = slots
                 .iter()
                 .enumerate()
                 .filter(|(_, s)| now.duration_since(s.last_message) >= IDLE_EVICT_AFTER)
-                .min_by_key(|(_, s)| s.last_message)
+                .min_by_key(|(_, s)| (s.deadline.is_none(), s.last_message))
                 .map(|(i, _)| i);
             match idlest {
                 Some(i) => {
@@ -349,6 +355,11 @@ fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits)
     // a single stalled read before it.
     stream
         .set_read_timeout(Some(FIRST_MESSAGE_DEADLINE))
+        .map_err(|e| YarpError::io("incoming", e))?;
+    // Acknowledgements and the hello's answer: a peer that stops reading
+    // cannot block this thread for good.
+    stream
+        .set_write_timeout(Some(FIRST_MESSAGE_DEADLINE))
         .map_err(|e| YarpError::io("incoming", e))?;
     let mut c = Connection::accept(stream, limits)?;
     loop {

@@ -180,6 +180,8 @@ pub struct Connection {
     deadline: Option<Instant>,
     /// The read timeout outside exchanges.
     read_timeout: Option<Duration>,
+    /// See [`Connection::is_broken`].
+    broken: bool,
 }
 
 /// Reads off the socket within the connection's deadline: each read may
@@ -265,6 +267,7 @@ impl Connection {
             exchange_timeout: Some(timeout),
             deadline: None,
             read_timeout: Some(timeout),
+            broken: false,
         };
         c.begin_exchange();
         let flag = if acks { ACK_FLAG } else { 0 };
@@ -304,6 +307,7 @@ impl Connection {
             exchange_timeout: None,
             deadline: None,
             read_timeout: None,
+            broken: false,
         };
         let mut h = [0u8; 8];
         c.read_exact(&mut h)?;
@@ -379,16 +383,50 @@ impl Connection {
             .map_err(|e| YarpError::io(&self.peer, e))
     }
 
+    /// Whether a read or write failed on this connection: a message may
+    /// have gone half-written or an answer half-read, so nothing more is
+    /// sent or read on it (the next message would be misframed).
+    pub fn is_broken(&self) -> bool {
+        self.broken
+    }
+
+    fn fail_if_broken(&self) -> Result<()> {
+        if self.broken {
+            return Err(YarpError::io(
+                &self.peer,
+                std::io::Error::new(
+                    std::io::ErrorKind::BrokenPipe,
+                    "the connection failed earlier",
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Marks the connection broken when `r` is an error.
+    fn keep<T>(&mut self, r: Result<T>) -> Result<T> {
+        if r.is_err() {
+            self.broken = true;
+        }
+        r
+    }
+
     fn write_all(&mut self, b: &[u8]) -> Result<()> {
-        self.stream
+        self.fail_if_broken()?;
+        let r = self
+            .stream
             .write_all(b)
-            .map_err(|e| YarpError::io(&self.peer, e))
+            .map_err(|e| YarpError::io(&self.peer, e));
+        self.keep(r)
     }
 
     fn read_exact(&mut self, b: &mut [u8]) -> Result<()> {
-        self.reader()
+        self.fail_if_broken()?;
+        let r = self
+            .reader()
             .read_exact(b)
-            .map_err(|e| YarpError::io(&self.peer, e))
+            .map_err(|e| YarpError::io(&self.peer, e));
+        self.keep(r)
     }
 
     /// Send one message made of `blocks` (command block first).
@@ -447,8 +485,10 @@ impl Connection {
 
     /// Send `command` behind the command block `cmd`, read the reply Bottle.
     fn call(&mut self, cmd: &[u8], command: &[Value]) -> Result<Vec<Value>> {
+        self.fail_if_broken()?;
         self.begin_exchange();
         let reply = self.call_within(cmd, command);
+        let reply = self.keep(reply);
         self.end_exchange()?;
         reply
     }
@@ -469,8 +509,10 @@ impl Connection {
     /// A call whose answer is text lines ending in `*** end of message`,
     /// as the name server answers Bottles.
     pub(crate) fn rpc_text(&mut self, command: &[Value]) -> Result<String> {
+        self.fail_if_broken()?;
         self.begin_exchange();
         let reply = self.rpc_text_within(command);
+        let reply = self.keep(reply);
         self.end_exchange()?;
         reply
     }
