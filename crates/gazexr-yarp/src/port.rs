@@ -108,11 +108,14 @@ impl Shared {
         dropped
     }
 
-    fn heard(&self, id: u64) {
-        if let Some(slot) = self.slots().iter_mut().find(|s| s.id == id) {
-            slot.deadline = None;
-            slot.last_message = Instant::now();
-        }
+    /// A whole message from connection `id`; whether it was its first.
+    fn heard(&self, id: u64) -> bool {
+        let mut slots = self.slots();
+        let Some(slot) = slots.iter_mut().find(|s| s.id == id) else {
+            return false;
+        };
+        slot.last_message = Instant::now();
+        slot.deadline.take().is_some()
     }
 }
 
@@ -376,30 +379,7 @@ fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits)
             Err(e) => return Err(e),
         };
         match m.command {
-            Command::Data { .. } => {
-                let first = shared
-                    .slots()
-                    .iter()
-                    .any(|s| s.id == id && s.deadline.is_some());
-                shared.heard(id);
-                if first {
-                    // Streams may pause for long; only the first message had to be prompt.
-                    c.set_read_timeout(None)?;
-                }
-                let r = Received {
-                    from: c.sender_name.clone(),
-                    envelope: m.envelope,
-                    payload: m.payload,
-                    received: Instant::now(),
-                    connection: id,
-                };
-                if shared.push(r) && shared.dropped.fetch_add(1, Ordering::SeqCst) == 0 {
-                    log::warn!(
-                        "{}: the reader is behind; dropping the oldest messages",
-                        c.sender_name
-                    );
-                }
-            }
+            Command::Data { .. } => take_data(&mut c, id, shared, m)?,
             Command::Other(ref t) if t == "q" => return Ok(()),
             Command::Admin | Command::Other(_) => {
                 log::debug!(
@@ -410,6 +390,28 @@ fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits)
             }
         }
     }
+}
+
+/// One data message from connection `id` into the reader's queue.
+fn take_data(c: &mut Connection, id: u64, shared: &Shared, m: super::wire::Message) -> Result<()> {
+    if shared.heard(id) {
+        // Streams may pause for long; only the first message had to be prompt.
+        c.set_read_timeout(None)?;
+    }
+    let r = Received {
+        from: c.sender_name.clone(),
+        envelope: m.envelope,
+        payload: m.payload,
+        received: Instant::now(),
+        connection: id,
+    };
+    if shared.push(r) && shared.dropped.fetch_add(1, Ordering::SeqCst) == 0 {
+        log::warn!(
+            "{}: the reader is behind; dropping the oldest messages",
+            c.sender_name
+        );
+    }
+    Ok(())
 }
 
 /// Connect to the port `name` for our own messages, with acknowledgements
