@@ -18,10 +18,12 @@ use super::{GazeSource, ShownFrame};
 use crate::config::GazeConfig;
 use crate::trace::TrackerRecord;
 
-/// The newest reading and when (on the control clock) its sample was taken.
+/// The newest reading, its rays per eye (made once per frame, not per
+/// tick), and when (on the control clock) its sample was taken.
 #[derive(Debug, Clone, Copy)]
 struct Newest {
     reading: GazeReading,
+    rays: GazeSample,
     sampled_s: f64,
 }
 
@@ -50,6 +52,9 @@ impl TrackerGaze {
     pub fn set_reading(&mut self, reading: Option<GazeReading>, now_s: f64, display_time_s: f64) {
         self.newest = reading.map(|reading| Newest {
             reading,
+            rays: self
+                .rays(&reading)
+                .map(|eye, ray| ray.filter(|_| !self.is_closed(reading.openness[eye]))),
             sampled_s: now_s - sample_age_s(&reading, display_time_s),
         });
     }
@@ -78,6 +83,11 @@ impl TrackerGaze {
         }
     }
 
+    /// How old the newest sample is at the last `sample` call's time.
+    fn newest_age_s(&self) -> Option<f64> {
+        self.newest.map(|n| (self.last_t_s - n.sampled_s).max(0.0))
+    }
+
     fn is_closed(&self, openness: Option<f64>) -> bool {
         // A NaN openness is not "open".
         openness.is_some_and(|o| o.is_nan() || o < self.closed_openness)
@@ -104,27 +114,21 @@ fn sample_age_s(reading: &GazeReading, display_time_s: f64) -> f64 {
 impl GazeSource for TrackerGaze {
     fn sample(&mut self, t_s: f64, _shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
         self.last_t_s = t_s;
-        let Some(newest) = &self.newest else {
-            return Stereo::new(None, None);
-        };
-        let rays = self.rays(&newest.reading);
-        rays.map(|eye, ray| ray.filter(|_| !self.is_closed(newest.reading.openness[eye])))
+        self.newest.map_or(Stereo::new(None, None), |n| n.rays)
     }
 
     fn sample_age_s(&self) -> Stereo<f64> {
-        let age = self
-            .newest
-            .map_or(0.0, |n| (self.last_t_s - n.sampled_s).max(0.0));
+        let age = self.newest_age_s().unwrap_or(0.0);
         Stereo::new(age, age)
     }
 
     fn tracker_record(&self) -> Option<TrackerRecord> {
         let newest = self.newest.as_ref()?;
-        let age = (self.last_t_s - newest.sampled_s).max(0.0);
+        let age = self.newest_age_s();
         Some(TrackerRecord {
             source: newest.reading.tracker.name().to_owned(),
             openness: newest.reading.openness,
-            age_s: Stereo::new(Some(age), Some(age)),
+            age_s: Stereo::new(age, age),
         })
     }
 }
