@@ -128,6 +128,22 @@ impl TraceRecord {
         self.gaze.map(|_, r| r.as_ref().map(RayRecord::to_ray))
     }
 
+    /// The gaze to run through a controller again: a combined tracker's one
+    /// ray, recorded for both eyes, split as the headset now does
+    /// (docs/design.md §3.1) when `split` is given.
+    pub fn replay_gaze(&self, split: Option<&gazexr_core::CombinedGaze>) -> GazeSample {
+        let sample = self.gaze_sample();
+        split.map_or(sample, |c| c.split_if_combined(&sample))
+    }
+
+    /// How long before `t_s` each eye's sample was taken, as the tracker
+    /// said (0 where it did not).
+    pub fn sample_ages_s(&self) -> Stereo<f64> {
+        self.tracker
+            .as_ref()
+            .map_or(Stereo::new(0.0, 0.0), TrackerRecord::ages_s)
+    }
+
     /// Fills in what the controller computed.
     pub fn complete(&mut self, out: &TickOutput) {
         self.hit_m = out.hit_m.map(|_, p| to_pair(*p));

@@ -2,8 +2,8 @@
 //! controller, written back completed (docs/design.md §7).
 
 use crate::config::Config;
-use crate::trace::{TraceRecord, TrackerRecord};
-use gazexr_core::{Controller, Stereo};
+use crate::trace::TraceRecord;
+use gazexr_core::Controller;
 
 /// Re-runs every record's inputs through a fresh controller and fills in
 /// its outputs; the inputs are kept as they were.
@@ -13,17 +13,9 @@ pub fn replay(config: &Config, records: &[TraceRecord]) -> Vec<TraceRecord> {
     records
         .iter()
         .map(|record| {
-            // A combined tracker's ray, recorded for both eyes, split as the
-            // headset now does (docs/design.md §3.1); the record keeps its rays.
-            let gaze = match &combined {
-                Some(c) => c.split_if_combined(&record.gaze_sample()),
-                None => record.gaze_sample(),
-            };
-            let sampled_s = record
-                .tracker
-                .as_ref()
-                .map_or(Stereo::new(0.0, 0.0), TrackerRecord::ages_s)
-                .map(|_, age| record.t_s - age);
+            // The record keeps its own rays; the controller gets them split.
+            let gaze = record.replay_gaze(combined.as_ref());
+            let sampled_s = record.sample_ages_s().map(|_, age| record.t_s - age);
             let out = controller.tick_sampled(record.t_s, &gaze, sampled_s, &record.measured);
             let mut completed = TraceRecord::input(record.t_s, &gaze, record.measured);
             completed.gaze = record.gaze;

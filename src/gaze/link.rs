@@ -512,10 +512,9 @@ impl GazeSource for PortGaze {
         if age_s <= self.stale_after_s {
             self.freshness = Freshness::Fresh;
             self.stats.fresh_ticks += 1;
-            match &self.combined {
-                Some(c) => c.split_if_combined(&newest.gaze),
-                None => newest.gaze,
-            }
+            self.combined
+                .as_ref()
+                .map_or(newest.gaze, |c| c.split_if_combined(&newest.gaze))
         } else {
             self.freshness = Freshness::Stale;
             self.stats.stale_ticks += 1;

@@ -48,9 +48,7 @@ pub struct ReplayGaze {
     records: Vec<TraceRecord>,
     next: usize,
     current: GazeSample,
-    current_tracker: Option<TrackerRecord>,
-    /// The current record's time and the last `sample` call's.
-    current_t_s: f64,
+    /// The last `sample` call's time.
     last_t_s: f64,
     /// `None`: rays not in the headset frame (`display.space = "local"`), never split.
     combined: Option<CombinedGaze>,
@@ -66,8 +64,6 @@ impl ReplayGaze {
             records,
             next: 0,
             current: Stereo::new(None, None),
-            current_tracker: None,
-            current_t_s: 0.0,
             last_t_s: 0.0,
             combined,
         }
@@ -75,6 +71,11 @@ impl ReplayGaze {
 
     pub fn duration_s(&self) -> f64 {
         self.records.last().map_or(0.0, |r| r.t_s)
+    }
+
+    /// The record whose gaze `sample` gave last.
+    fn current_record(&self) -> Option<&TraceRecord> {
+        self.records.get(self.next.checked_sub(1)?)
     }
 }
 
@@ -85,12 +86,7 @@ impl GazeSource for ReplayGaze {
             if record.t_s > t_s {
                 break;
             }
-            self.current = match &self.combined {
-                Some(c) => c.split_if_combined(&record.gaze_sample()),
-                None => record.gaze_sample(),
-            };
-            self.current_tracker = record.tracker.clone();
-            self.current_t_s = record.t_s;
+            self.current = record.replay_gaze(self.combined.as_ref());
             self.next += 1;
         }
         self.current
@@ -98,14 +94,14 @@ impl GazeSource for ReplayGaze {
 
     /// The record's own ages, plus the time since the record.
     fn sample_age_s(&self) -> Stereo<f64> {
-        let since = (self.last_t_s - self.current_t_s).max(0.0);
-        self.current_tracker
-            .as_ref()
-            .map_or(Stereo::new(0.0, 0.0), TrackerRecord::ages_s)
-            .map(|_, age| age + since)
+        let Some(record) = self.current_record() else {
+            return Stereo::new(0.0, 0.0);
+        };
+        let since = (self.last_t_s - record.t_s).max(0.0);
+        record.sample_ages_s().map(|_, age| age + since)
     }
 
     fn tracker_record(&self) -> Option<TrackerRecord> {
-        self.current_tracker.clone()
+        self.current_record()?.tracker.clone()
     }
 }
