@@ -262,6 +262,21 @@ fn new_tracker(session: sys::Session) -> Result<u64, sys::Result> {
     }))
 }
 
+/// A new tracker written to the app's `out` slot as `handle(raw)`.
+fn make_tracker<T>(session: sys::Session, out: *mut T, handle: fn(u64) -> T) -> sys::Result {
+    if out.is_null() {
+        return sys::Result::ERROR_VALIDATION_FAILURE;
+    }
+    match new_tracker(session) {
+        Ok(raw) => {
+            // SAFETY: the app's output slot, checked non-null.
+            unsafe { *out = handle(raw) };
+            sys::Result::SUCCESS
+        }
+        Err(r) => r,
+    }
+}
+
 /// Forgets a tracker and destroys its VIEW space.
 fn drop_tracker(handle: u64) -> sys::Result {
     let space = with_state(|s| {
@@ -327,14 +342,7 @@ unsafe extern "system" fn create_eye_tracker_fb(
     _info: *const sys::EyeTrackerCreateInfoFB,
     tracker: *mut sys::EyeTrackerFB,
 ) -> sys::Result {
-    match new_tracker(session) {
-        Ok(h) => {
-            // SAFETY: the app's output slot.
-            unsafe { *tracker = sys::EyeTrackerFB::from_raw(h) };
-            sys::Result::SUCCESS
-        }
-        Err(r) => r,
-    }
+    make_tracker(session, tracker, sys::EyeTrackerFB::from_raw)
 }
 
 unsafe extern "system" fn destroy_eye_tracker_fb(tracker: sys::EyeTrackerFB) -> sys::Result {
@@ -375,14 +383,7 @@ unsafe extern "system" fn create_face_tracker2(
     _info: *const sys::FaceTrackerCreateInfo2FB,
     tracker: *mut sys::FaceTracker2FB,
 ) -> sys::Result {
-    match new_tracker(session) {
-        Ok(h) => {
-            // SAFETY: the app's output slot.
-            unsafe { *tracker = sys::FaceTracker2FB::from_raw(h) };
-            sys::Result::SUCCESS
-        }
-        Err(r) => r,
-    }
+    make_tracker(session, tracker, sys::FaceTracker2FB::from_raw)
 }
 
 unsafe extern "system" fn destroy_face_tracker2(tracker: sys::FaceTracker2FB) -> sys::Result {
@@ -424,14 +425,7 @@ unsafe extern "system" fn create_eye_tracker_htc(
     _info: *const htc::EyeTrackerCreateInfo,
     tracker: *mut htc::EyeTracker,
 ) -> sys::Result {
-    match new_tracker(session) {
-        Ok(h) => {
-            // SAFETY: the app's output slot.
-            unsafe { *tracker = h };
-            sys::Result::SUCCESS
-        }
-        Err(r) => r,
-    }
+    make_tracker(session, tracker, |h| h)
 }
 
 unsafe extern "system" fn destroy_eye_tracker_htc(tracker: htc::EyeTracker) -> sys::Result {
