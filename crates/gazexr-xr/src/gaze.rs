@@ -396,6 +396,9 @@ impl ExtGaze {
     }
 }
 
+/// `XR_FACE_EXPRESSION2_COUNT_FB`: the weights `XR_FB_face_tracking2` fills.
+const FACE_EXPRESSIONS: usize = 70;
+
 /// `XR_FB_eye_tracking_social`, with `XR_FB_face_tracking2` for openness.
 pub(crate) struct FbGaze {
     tracker: sys::EyeTrackerFB,
@@ -483,9 +486,10 @@ impl FbGaze {
         let Some((tracker, fns)) = &self.face else {
             return Ok(Stereo::new(None, None));
         };
-        let count = sys::FaceExpression2FB::COUNT.into_raw() as usize;
-        let mut weights = vec![0f32; count];
-        let mut confidences = vec![0f32; 2];
+        // Arrays on the stack: this runs every frame.
+        let mut weights = [0f32; FACE_EXPRESSIONS];
+        let mut confidences = [0f32; 2];
+        let count = FACE_EXPRESSIONS;
         let info = sys::FaceExpressionInfo2FB {
             ty: sys::FaceExpressionInfo2FB::TYPE,
             next: ptr::null(),
@@ -653,6 +657,14 @@ mod tests {
         let (s, c) = 30f64.to_radians().sin_cos();
         assert!((ray.direction - DVec3::new(-s, 0.0, -c)).length() < 1e-12);
         assert_eq!(ray.origin_m, DVec3::new(0.01, 0.0, 0.0));
+    }
+
+    #[test]
+    fn the_face_weight_array_is_the_extension_s_count() {
+        assert_eq!(
+            FACE_EXPRESSIONS,
+            sys::FaceExpression2FB::COUNT.into_raw() as usize
+        );
     }
 
     #[test]
