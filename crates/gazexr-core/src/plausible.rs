@@ -15,8 +15,8 @@ pub struct Plausibility {
 }
 
 impl Default for Plausibility {
-    /// 5° beyond a limit; 600°/s, above a human saccade's peak (about 500°/s)
-    /// and far above what gazexr commands.
+    /// 5° beyond a limit; 600°/s, 30 times what gazexr commands by default
+    /// (`control.max_velocity_deg_s` 20) and at most its 200°/s ceiling's triple.
     fn default() -> Self {
         Self {
             margin_deg: 5.0,
