@@ -195,9 +195,9 @@ fn vergence_of(target: [f64; 3]) -> f64 {
         .to_degrees()
 }
 
+/// The point at `distance_m` in the scenario's direction (the layer's too).
 fn at(az_deg: f64, el_deg: f64, distance_m: f64) -> [f64; 3] {
-    let (az, el) = (az_deg.to_radians(), el_deg.to_radians());
-    [-az.sin() * el.cos(), el.sin(), -az.cos() * el.cos()].map(|c| c * distance_m)
+    (gazexr::gaze::scenario::target_direction(az_deg, el_deg) * distance_m).to_array()
 }
 
 /// One combined ray, a far target at azimuth 12°, elevation 6° from 0.5 s:

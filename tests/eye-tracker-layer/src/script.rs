@@ -33,9 +33,12 @@ pub struct GazePose {
 /// An eye below this openness is closed.
 pub const CLOSED_BELOW: f32 = 0.5;
 
+/// `R^x(el)·R^y(az)·[0, 0, −1]`, the scenario's convention
+/// (`gazexr::gaze::scenario::target_direction`; this crate cannot link the app).
 fn direction(az_deg: f32, el_deg: f32) -> Vec3 {
-    let (az, el) = (az_deg.to_radians(), el_deg.to_radians());
-    Vec3::new(-az.sin() * el.cos(), el.sin(), -az.cos() * el.cos())
+    glam::Mat3::from_rotation_x(el_deg.to_radians())
+        * glam::Mat3::from_rotation_y(az_deg.to_radians())
+        * Vec3::NEG_Z
 }
 
 /// The rotation that turns −z onto `d` (yaw about y, then pitch about x).

@@ -9,10 +9,12 @@ use glam::DVec3;
 
 const IPD_M: f64 = 0.064;
 
-/// A unit direction at azimuth `az_deg` (+ = left) and elevation `el_deg` (+ = up), −z forward.
+/// A unit direction at azimuth `az_deg` (+ = left) and elevation `el_deg`
+/// (+ = up): `R^x(el)·R^y(az)·[0, 0, −1]`, the scenario's convention.
 fn direction(az_deg: f64, el_deg: f64) -> DVec3 {
-    let (az, el) = (az_deg.to_radians(), el_deg.to_radians());
-    DVec3::new(-az.sin() * el.cos(), el.sin(), -az.cos() * el.cos())
+    glam::DMat3::from_rotation_x(el_deg.to_radians())
+        * glam::DMat3::from_rotation_y(az_deg.to_radians())
+        * DVec3::NEG_Z
 }
 
 fn eye_origin(eye: Eye) -> DVec3 {
