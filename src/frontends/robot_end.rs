@@ -20,10 +20,10 @@ use crate::gaze::choice::GazeChoice;
 use crate::gaze::link::{GazeLinkStats, PortGaze};
 use crate::gaze::GazeSource;
 use crate::robot::arbitration::{controller_may_start, Peers, Ports, Refusal, ViewerWatch};
+use crate::robot::threaded::ThreadedRobot;
 use crate::robot::yarp::{name_server, YarpRobot, YarpRobotParams, YarpRole};
 use crate::robot::{Robot, RobotError};
 use crate::trace::{TraceSink, TraceWriteError};
-use gazexr_yarp::controlboard::LinkState;
 use gazexr_yarp::name::NameServer;
 
 /// How often `gazexr robot` looks for a viewer that commands the eyes itself.
@@ -69,13 +69,6 @@ enum Source {
     Scripted(Box<dyn GazeSource + Send>),
 }
 
-fn link_name(state: &LinkState) -> String {
-    match state {
-        LinkState::Up => "up".into(),
-        LinkState::Down { reason, .. } => format!("down ({reason})"),
-    }
-}
-
 /// Runs until `stop` or `exit_after_s`; the eyes are stopped at the end,
 /// also after an error.
 pub fn run(
@@ -94,7 +87,12 @@ pub fn run(
     let ports = Ports::from_config(config);
     controller_may_start(Peers::look(&ns, &ports), &ports)?;
     let source = open_source(config, gaze, &ns, &params, start)?;
-    let mut robot = YarpRobot::connect(&params)?;
+    // On a thread of its own, as in the viewers: a reconnection to a head
+    // that hangs must not hold up the ticks, the gaze port or Ctrl-C.
+    let mut robot = ThreadedRobot::spawn(
+        YarpRobot::connect(&params)?,
+        Duration::from_secs_f64(config.control.period_s),
+    )?;
     robot.use_clock(start);
     let lp = ControlLoop::with_shown(config, robot, Shown::NewestEncoders);
     let watch = ViewerWatch::spawn(ns, ports, Duration::from_secs_f64(BUSY_CHECK_EVERY_S));
@@ -148,7 +146,7 @@ enum Ended {
 
 /// `gazexr robot` while it runs.
 struct RobotSide {
-    lp: ControlLoop<YarpRobot>,
+    lp: ControlLoop<ThreadedRobot>,
     source: Source,
     trace: Option<TraceSink>,
     ticker: Ticker,
@@ -186,15 +184,15 @@ impl RobotSide {
         };
         let (mut record, out) = self.lp.tick(t_s, gaze_source)?;
         self.summary.ticks += 1;
-        let sent = self.lp.robot.last_command_sent();
+        let link = self.lp.robot.link_report();
+        let sent = link.command_reached;
         self.summary.commanded_ticks += u64::from(sent);
         let (freshness, age_s) = match &self.source {
             Source::Port(p) => (p.freshness.name(), p.age_s),
             Source::Scripted(_) => ("scripted", None),
         };
-        let up = self.lp.robot.link_state() == LinkState::Up;
         record.extra = Some(json!({"robot": {
-            "link": if up { "up" } else { "down" },
+            "link": if link.up { "up" } else { "down" },
             "sent": sent,
             "gaze": freshness,
             "gaze_age_s": age_s,
@@ -209,8 +207,8 @@ impl RobotSide {
             self.next_status_s = t_s + every;
             let (q, v) = (record.measured, out.command);
             eprintln!(
-                "gazexr robot: {t_s:6.1} s  head {}  gaze {freshness}{}  joints {:+.2} {:+.2} {:+.2} deg  command {:+.2} {:+.2} {:+.2} deg/s",
-                link_name(&self.lp.robot.link_state()),
+                "gazexr robot: {t_s:6.1} s  {}  gaze {freshness}{}  joints {:+.2} {:+.2} {:+.2} deg  command {:+.2} {:+.2} {:+.2} deg/s",
+                self.lp.robot.link_status(),
                 age_s.map_or(String::new(), |a| format!(" ({:.0} ms)", a * 1e3)),
                 q.tilt_deg, q.version_deg, q.vergence_deg,
                 v.tilt_deg_s, v.version_deg_s, v.vergence_deg_s,
@@ -223,13 +221,13 @@ impl RobotSide {
     /// the trace and sums up.
     fn finish(mut self, ended: Ended) -> Result<RobotEndSummary, RobotEndError> {
         let stopped = match ended {
-            Ended::GaveWay(_) => self.lp.robot.give_way(),
+            Ended::GaveWay(_) => self.lp.robot.give_way(self.ticker.now_s()),
             _ => self.lp.robot.stop(self.ticker.now_s()),
         };
         let mut summary = self.summary;
         summary.duration_s = self.ticker.now_s();
         summary.skipped_ticks = self.ticker.skipped;
-        summary.connections = self.lp.robot.connections();
+        summary.connections = self.lp.robot.link_report().connections;
         if let Source::Port(p) = &self.source {
             summary.gaze = Some(p.stats);
         }

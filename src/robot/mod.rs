@@ -37,6 +37,17 @@ pub struct CameraFrame {
     pub image: Option<Arc<image::RgbaImage>>,
 }
 
+/// The robot link as status lines and traces report it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct LinkReport {
+    /// Whether the link to the joints is up.
+    pub up: bool,
+    /// Whether the newest command reached the joints.
+    pub command_reached: bool,
+    /// How many times the link came up.
+    pub connections: u32,
+}
+
 #[derive(Debug, thiserror::Error)]
 pub enum RobotError {
     #[error("robot link lost: {0}")]
@@ -67,6 +78,21 @@ pub trait Robot: Send {
     fn link_status(&self) -> String {
         "simulated head".into()
     }
+    /// The link's state for traces and summaries; a robot without a link
+    /// (the simulator) is always up and takes every command.
+    fn link_report(&self) -> LinkReport {
+        LinkReport {
+            up: true,
+            command_reached: true,
+            connections: 1,
+        }
+    }
+    /// Zero velocities and let go, leaving the control modes as they are:
+    /// another controller takes the eyes over. Without a shared robot,
+    /// the same as [`Robot::stop`].
+    fn give_way(&mut self, now_s: f64) -> Result<(), RobotError> {
+        self.stop(now_s)
+    }
     /// The caller's times are seconds since `epoch`: a robot that stamps
     /// arrivals with `Instant`s maps them exactly, whatever `now_s` a call
     /// is given (a tick's scheduled time lags the true now).
@@ -94,6 +120,12 @@ impl<R: Robot + ?Sized> Robot for Box<R> {
     }
     fn link_status(&self) -> String {
         (**self).link_status()
+    }
+    fn link_report(&self) -> LinkReport {
+        (**self).link_report()
+    }
+    fn give_way(&mut self, now_s: f64) -> Result<(), RobotError> {
+        (**self).give_way(now_s)
     }
     fn use_clock(&mut self, epoch: Instant) {
         (**self).use_clock(epoch)

@@ -18,7 +18,9 @@ use std::time::{Duration, Instant};
 
 use gazexr_sync::Latest;
 
-use super::{CameraFrame, EncoderReading, JointLimits, JointVelocities, Robot, RobotError};
+use super::{
+    CameraFrame, EncoderReading, JointLimits, JointVelocities, LinkReport, Robot, RobotError,
+};
 
 struct Mailbox {
     epoch: Instant,
@@ -29,9 +31,17 @@ struct Mailbox {
     limits: Option<JointLimits>,
     configured_limits: Option<JointLimits>,
     link_status: String,
+    link_report: LinkReport,
     error: Option<RobotError>,
-    stop: bool,
+    stop: Option<Ending>,
     stopped: Option<Result<(), RobotError>>,
+}
+
+/// How the thread ends the robot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Ending {
+    Stop,
+    GiveWay,
 }
 
 /// Most frames kept for the caller between two polls (the newest win).
@@ -74,8 +84,9 @@ impl ThreadedRobot {
                 limits: None,
                 configured_limits: None,
                 link_status: robot.link_status(),
+                link_report: robot.link_report(),
                 error: None,
-                stop: false,
+                stop: None,
                 stopped: None,
             }),
             wake: Condvar::new(),
@@ -103,6 +114,31 @@ impl ThreadedRobot {
         }
         Ok(())
     }
+
+    /// Asks the thread to end the robot and waits for its answer.
+    fn end(&mut self, ending: Ending) -> Result<(), RobotError> {
+        let mut m = self.shared.lock();
+        m.stop = Some(ending);
+        self.shared.wake.notify_all();
+        while m.stopped.is_none() && self.thread.as_ref().is_some_and(|t| !t.is_finished()) {
+            m = self
+                .shared
+                .wake
+                .wait_timeout(m, Duration::from_millis(50))
+                .map(|(g, _)| g)
+                .unwrap_or_else(|p| p.into_inner().0);
+        }
+        let result = m.stopped.take().unwrap_or_else(|| {
+            Err(RobotError::Other(
+                "the robot thread ended before it could stop the robot".into(),
+            ))
+        });
+        drop(m);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+        result
+    }
 }
 
 fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
@@ -118,8 +154,11 @@ fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
             robot.use_clock(e);
         }
         let now_s = epoch.elapsed().as_secs_f64();
-        if stop {
-            let result = robot.stop(now_s);
+        if let Some(ending) = stop {
+            let result = match ending {
+                Ending::Stop => robot.stop(now_s),
+                Ending::GiveWay => robot.give_way(now_s),
+            };
             shared.lock().stopped = Some(result);
             shared.wake.notify_all();
             return;
@@ -138,7 +177,7 @@ fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
         }
         // Sleep until the next round, or until a stop is asked for.
         let m = shared.lock();
-        if !m.stop {
+        if m.stop.is_none() {
             let _ = shared.wake.wait_timeout(m, next - now);
         }
     }
@@ -178,6 +217,7 @@ fn publish<R: Robot>(
     let frames = robot.poll_frames(now_s);
     let limits = configured.map(|c| robot.limits_within(c));
     let status = robot.link_status();
+    let report = robot.link_report();
     let mut m = shared.lock();
     match reading {
         // None too: a lost link must not leave an old reading standing.
@@ -197,6 +237,7 @@ fn publish<R: Robot>(
         m.limits = limits;
     }
     m.link_status = status;
+    m.link_report = report;
     if error.is_some() {
         m.error = error;
     }
@@ -219,29 +260,12 @@ impl Robot for ThreadedRobot {
         Ok(self.shared.frames.drain())
     }
 
-    /// Asks the thread to stop the robot and waits for its answer.
     fn stop(&mut self, _now_s: f64) -> Result<(), RobotError> {
-        let mut m = self.shared.lock();
-        m.stop = true;
-        self.shared.wake.notify_all();
-        while m.stopped.is_none() && self.thread.as_ref().is_some_and(|t| !t.is_finished()) {
-            m = self
-                .shared
-                .wake
-                .wait_timeout(m, Duration::from_millis(50))
-                .map(|(g, _)| g)
-                .unwrap_or_else(|p| p.into_inner().0);
-        }
-        let result = m.stopped.take().unwrap_or_else(|| {
-            Err(RobotError::Other(
-                "the robot thread ended before it could stop the robot".into(),
-            ))
-        });
-        drop(m);
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
-        result
+        self.end(Ending::Stop)
+    }
+
+    fn give_way(&mut self, _now_s: f64) -> Result<(), RobotError> {
+        self.end(Ending::GiveWay)
     }
 
     fn limits_within(&self, configured: JointLimits) -> JointLimits {
@@ -252,6 +276,10 @@ impl Robot for ThreadedRobot {
 
     fn link_status(&self) -> String {
         self.shared.lock().link_status.clone()
+    }
+
+    fn link_report(&self) -> LinkReport {
+        self.shared.lock().link_report
     }
 
     fn use_clock(&mut self, epoch: Instant) {

@@ -23,7 +23,7 @@ use gazexr_yarp::controlboard::{ControlBoardConfig, EyeLink, LinkState, EYE_JOIN
 use gazexr_yarp::name::NameServer;
 use gazexr_yarp::YarpError;
 
-use super::{CameraFrame, EncoderReading, Robot, RobotError};
+use super::{CameraFrame, EncoderReading, LinkReport, Robot, RobotError};
 
 /// Which camera ports to read.
 #[derive(Debug, Clone, PartialEq)]
@@ -273,22 +273,6 @@ impl YarpRobot {
         }
     }
 
-    /// Whether the last command reached the robot.
-    pub fn last_command_sent(&self) -> bool {
-        self.last_command_sent
-    }
-
-    /// Zero velocities and let go, leaving the control modes as they are
-    /// (another controller takes the eyes over).
-    pub fn give_way(&mut self) -> Result<(), RobotError> {
-        self.eyes.release().map_err(yarp_err)
-    }
-
-    /// How many times the head's link came up.
-    pub fn connections(&self) -> u32 {
-        self.eyes.connections
-    }
-
     /// The config's limits intersected with what the robot reports (the
     /// robot's own bounds win where they are tighter).
     pub fn effective_limits(&self, config: JointLimits) -> JointLimits {
@@ -449,6 +433,19 @@ impl Robot for YarpRobot {
             LinkState::Up => format!("YARP head up{role}"),
             LinkState::Down { reason, .. } => format!("YARP head down{role}: {reason}"),
         }
+    }
+
+    fn link_report(&self) -> LinkReport {
+        LinkReport {
+            up: self.eyes.state() == LinkState::Up,
+            command_reached: self.last_command_sent,
+            connections: self.eyes.connections,
+        }
+    }
+
+    /// Zero velocities and let go, leaving the control modes as they are.
+    fn give_way(&mut self, _now_s: f64) -> Result<(), RobotError> {
+        self.eyes.release().map_err(yarp_err)
     }
 }
 

@@ -440,6 +440,17 @@ fn a_frozen_head_goes_stale_is_let_go_and_rejoined_when_it_thaws() {
         t(&records[last_down])
     );
     assert!(rejoined > 100, "{rejoined} ticks commanded after the thaw");
+    // The head's link runs on a thread of its own: its reconnection
+    // attempts to the frozen head (each up to its deadline) hold up no tick.
+    let longest_gap_s = records
+        .windows(2)
+        .map(|w| t(&w[1]) - t(&w[0]))
+        .fold(0.0, f64::max);
+    eprintln!("longest gap between two ticks: {:.0} ms", longest_gap_s * 1e3);
+    assert!(
+        longest_gap_s < 0.1,
+        "the ticks stopped for {longest_gap_s:.2} s while the head was frozen"
+    );
     assert!(stderr.contains("encoders stale for"), "{stderr}");
     assert!(stderr.contains("head link up 2 time(s)"), "{stderr}");
     assert_eye_modes("pos", "control mode put back");
