@@ -220,7 +220,13 @@ impl Config {
                     path: path.to_owned(),
                     source,
                 })?;
-                Self::from_json_str(&text)
+                let mut config = Self::from_json_str(&text)?;
+                if let (Some(key), Some(dir)) = (&mut config.robot.gaze_key_file, path.parent()) {
+                    if key.is_relative() {
+                        *key = dir.join(&*key);
+                    }
+                }
+                Ok(config)
             }
         }
     }
@@ -560,6 +566,10 @@ pub struct RobotConfig {
     /// A gaze message whose stamp is older than this (after the link's
     /// fastest delivery) counts as no gaze.
     pub gaze_stale_after_s: f64,
+    /// A file holding the key both ends of the gaze link share; with it,
+    /// gaze messages are tagged and checked (`crate::gaze::auth`). A
+    /// relative path is taken from the config file's folder.
+    pub gaze_key_file: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -128,9 +128,10 @@ fn open_yarp_robot(config: &Config, controller: ControllerArg) -> anyhow::Result
         }
     };
     let params = YarpRobotParams::for_role(config, role)?;
+    let key = gazexr::gaze::auth::GazeKey::load_optional(config.robot.gaze_key_file.as_deref())?;
     let gaze_sender = (role == YarpRole::Viewer).then(|| {
         let from = format!("{}/gaze:o", params.local_prefix);
-        gazexr::gaze::link::GazeSender::new(ns.clone(), gaze_port, &from)
+        gazexr::gaze::link::GazeSender::new(ns.clone(), gaze_port, &from, key)
     });
     let robot = YarpRobot::connect(&params).context("joining the robot's YARP network")?;
     log::info!(

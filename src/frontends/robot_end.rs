@@ -16,6 +16,7 @@ use serde_json::json;
 use crate::config::Config;
 use crate::control::realtime::{StopFlag, Ticker};
 use crate::control::{ControlLoop, Shown};
+use crate::gaze::auth::GazeKey;
 use crate::gaze::choice::GazeChoice;
 use crate::gaze::link::{GazeLinkStats, PortGaze};
 use crate::gaze::GazeSource;
@@ -62,6 +63,8 @@ pub enum RobotEndError {
     Trace(#[from] TraceWriteError),
     #[error(transparent)]
     Busy(#[from] Refusal),
+    #[error(transparent)]
+    Key(#[from] crate::gaze::auth::KeyError),
 }
 
 enum Source {
@@ -121,6 +124,8 @@ fn open_source(
     if let Some(scripted) = gaze.into_source(config) {
         return Ok(Source::Scripted(scripted));
     }
+    let key = GazeKey::load_optional(config.robot.gaze_key_file.as_deref())?;
+    let authenticated = key.is_some();
     let port = PortGaze::open(
         ns,
         &config.robot.gaze_port,
@@ -129,8 +134,17 @@ fn open_source(
         start,
     )
     .map_err(RobotEndError::GazePort)?
-    .with_combined(config.gaze.legacy_split(config));
-    log::info!("taking the operator's gaze on {}", port.port_name());
+    .with_combined(config.gaze.legacy_split(config))
+    .with_key(key);
+    log::info!(
+        "taking the operator's gaze on {}{}",
+        port.port_name(),
+        if authenticated {
+            ", tagged messages only"
+        } else {
+            ""
+        }
+    );
     Ok(Source::Port(Box::new(port)))
 }
 

@@ -21,6 +21,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use glam::DVec3;
 
+use crate::gaze::auth::{Counter, GazeKey, ReplayGuard};
 use crate::gaze::{GazeSource, ShownFrame};
 use crate::robot::yarp::ClockMap;
 use gazexr_core::{CombinedGaze, Eye, GazeSample, Ray, Stereo};
@@ -36,6 +37,39 @@ use gazexr_yarp::{Limits, YarpError};
 /// The first word of every gaze message.
 pub const MESSAGE_TAG: &str = "gaze";
 
+/// The first word of a message's authentication item.
+pub const AUTH_TAG: &str = "hmac";
+
+/// A message's authentication item, with the bytes its tag covers.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tagged {
+    pub counter: i64,
+    pub tag: Vec<u8>,
+    /// The five items the tag covers, encoded again: the encoding is
+    /// canonical, so a sender's bytes come back; one that encodes them
+    /// otherwise fails the check (refused, never wrongly taken).
+    pub body: Vec<u8>,
+}
+
+impl Tagged {
+    fn read(auth: Value, body: &[Value]) -> Result<Self, YarpError> {
+        let bad = |what: &str| YarpError::Malformed(format!("gaze message: {what}"));
+        let Value::List(auth) = auth else {
+            return Err(bad("the sixth item is not the (hmac COUNTER TAG) list"));
+        };
+        match auth.as_slice() {
+            [name, counter, Value::Blob(tag)] if name.as_str() == Some(AUTH_TAG) => Ok(Self {
+                counter: counter
+                    .as_i64()
+                    .ok_or_else(|| bad("the hmac counter is not an integer"))?,
+                tag: tag.clone(),
+                body: bottle::encode(body),
+            }),
+            _ => Err(bad("the sixth item is not the (hmac COUNTER TAG) list")),
+        }
+    }
+}
+
 /// One gaze message.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GazeMessage {
@@ -46,8 +80,8 @@ pub struct GazeMessage {
 }
 
 impl GazeMessage {
-    /// The envelope text and the Bottle payload.
-    pub fn encode(&self) -> (String, Vec<u8>) {
+    /// The five items of every message.
+    fn body(&self) -> Vec<Value> {
         let eye = |e: Eye| {
             let mut items = vec![Value::str(e.name())];
             if let Some(r) = self.gaze[e] {
@@ -61,33 +95,79 @@ impl GazeMessage {
             }
             Value::List(items)
         };
-        let body = [
+        vec![
             Value::str(MESSAGE_TAG),
             Value::Int64(self.seq),
             Value::Float64(self.stamp_s),
             eye(Eye::Left),
             eye(Eye::Right),
-        ];
-        let stamp = Stamp {
-            seq: self.seq,
-            time_s: self.stamp_s,
-        };
-        (stamp.to_text(), bottle::encode(&body))
+        ]
     }
 
-    /// Reads a payload; anything but exactly the shape above is an error
-    /// that says what is wrong.
+    fn envelope(&self) -> String {
+        Stamp {
+            seq: self.seq,
+            time_s: self.stamp_s,
+        }
+        .to_text()
+    }
+
+    /// The envelope text and the Bottle payload.
+    pub fn encode(&self) -> (String, Vec<u8>) {
+        (self.envelope(), bottle::encode(&self.body()))
+    }
+
+    /// As [`encode`](Self::encode), with a sixth item `(AUTH_TAG COUNTER
+    /// TAG)`: the HMAC-SHA256 tag (a Blob) over the five items' bytes and
+    /// the counter.
+    pub fn encode_tagged(&self, key: &GazeKey, counter: i64) -> (String, Vec<u8>) {
+        let mut items = self.body();
+        let tag = key.tag(counter, &bottle::encode(&items));
+        items.push(Value::List(vec![
+            Value::str(AUTH_TAG),
+            Value::Int64(counter),
+            Value::Blob(tag.to_vec()),
+        ]));
+        (self.envelope(), bottle::encode(&items))
+    }
+
+    /// Reads a payload, ignoring any tag; anything but exactly the shape
+    /// above is an error that says what is wrong.
     pub fn decode(payload: &[u8], limits: &Limits) -> Result<GazeMessage, YarpError> {
+        Self::decode_tagged(payload, limits).map(|(m, _)| m)
+    }
+
+    /// Reads a payload and its tag, if it has one.
+    pub fn decode_tagged(
+        payload: &[u8],
+        limits: &Limits,
+    ) -> Result<(GazeMessage, Option<Tagged>), YarpError> {
         let bad = |what: String| YarpError::Malformed(format!("gaze message: {what}"));
-        let (items, used) = bottle::decode(payload, limits)?;
+        let (mut items, used) = bottle::decode(payload, limits)?;
         if used != payload.len() {
             return Err(bad(format!(
                 "{} bytes after the Bottle",
                 payload.len() - used
             )));
         }
-        let [tag, seq, stamp, left, right] = items.as_slice() else {
-            return Err(bad(format!("{} items, expected 5", items.len())));
+        let tagged = match items.len() {
+            6 => items
+                .pop()
+                .map(|auth| Tagged::read(auth, &items))
+                .transpose()?,
+            _ => None,
+        };
+        let message = Self::from_items(&items)?;
+        Ok((message, tagged))
+    }
+
+    fn from_items(items: &[Value]) -> Result<GazeMessage, YarpError> {
+        let bad = |what: String| YarpError::Malformed(format!("gaze message: {what}"));
+        let [tag, seq, stamp, left, right] = items else {
+            return Err(bad(format!(
+                "{} items, expected 5 (6 with a tag)",
+                items.len()
+            )));
         };
         if tag.as_str() != Some(MESSAGE_TAG) {
             return Err(bad(format!("starts with {tag:?}, not \"{MESSAGE_TAG}\"")));
@@ -178,8 +258,9 @@ pub struct SenderState {
 }
 
 impl GazeSender {
-    /// A sender to port `target`, calling itself `from`.
-    pub fn new(ns: NameServer, target: &str, from: &str) -> Self {
+    /// A sender to port `target`, calling itself `from`; with `key`, every
+    /// message is tagged ([`crate::gaze::auth`]).
+    pub fn new(ns: NameServer, target: &str, from: &str, key: Option<GazeKey>) -> Self {
         let slot = Latest::shared(1);
         let state = std::sync::Arc::new(std::sync::Mutex::new(SenderState::default()));
         let mut link = SenderLink {
@@ -188,6 +269,8 @@ impl GazeSender {
             from: from.to_owned(),
             conn: None,
             seq: 0,
+            key,
+            counter: Counter::default(),
             backoff: BACKOFF_MIN,
             next_try: Instant::now(),
             state: state.clone(),
@@ -240,6 +323,8 @@ struct SenderLink {
     from: String,
     conn: Option<Connection>,
     seq: i64,
+    key: Option<GazeKey>,
+    counter: Counter,
     backoff: Duration,
     next_try: Instant,
     state: std::sync::Arc<std::sync::Mutex<SenderState>>,
@@ -287,7 +372,10 @@ impl SenderLink {
             stamp_s,
             gaze: *gaze,
         };
-        let (envelope, payload) = message.encode();
+        let (envelope, payload) = match &self.key {
+            Some(key) => message.encode_tagged(key, self.counter.next(unix_now_s())),
+            None => message.encode(),
+        };
         let Some(conn) = self.conn.as_mut() else {
             return;
         };
@@ -322,6 +410,11 @@ pub struct GazeLinkStats {
     pub out_of_order: u64,
     /// Messages from a second viewer while the first one sends (ignored).
     pub other_senders: u64,
+    /// With a key: messages without a tag, or whose tag is wrong (ignored).
+    pub unauthenticated: u64,
+    /// With a key: messages whose counter was not above every one taken
+    /// before, a replay (ignored).
+    pub replayed: u64,
     /// Ticks whose newest message was too old: no gaze.
     pub stale_ticks: u64,
     pub fresh_ticks: u64,
@@ -371,6 +464,10 @@ pub struct PortGaze {
     /// How a message with one ray for both eyes (an older viewer's combined
     /// tracker) is split.
     combined: Option<CombinedGaze>,
+    /// With `robot.gaze_key_file`: the key and the counters taken.
+    auth: Option<(GazeKey, ReplayGuard)>,
+    /// Whether a tag without a key here was reported.
+    tag_without_key_said: bool,
 }
 
 impl PortGaze {
@@ -401,6 +498,8 @@ impl PortGaze {
             freshness: Freshness::None,
             age_s: None,
             combined: None,
+            auth: None,
+            tag_without_key_said: false,
         })
     }
 
@@ -434,23 +533,59 @@ impl PortGaze {
         }
     }
 
-    /// The message, or `None` for a malformed one (counted, and logged: the
-    /// first few, then one in a hundred, so a noisy peer cannot flood the log).
+    /// The message, or `None` for a malformed one or, with a key, one not
+    /// authenticated (counted, and logged at the 1st, 2nd, 4th, ... so a
+    /// noisy peer cannot flood the log).
     fn decode(&mut self, r: &Received) -> Option<GazeMessage> {
-        match GazeMessage::decode(&r.payload, &self.limits) {
-            Ok(m) => Some(m),
+        let (message, tagged) = match GazeMessage::decode_tagged(&r.payload, &self.limits) {
+            Ok(m) => m,
             Err(e) => {
                 self.stats.malformed += 1;
-                if self.stats.malformed.is_power_of_two() {
-                    log::warn!(
-                        "{}: ignoring a message from {} ({} so far): {e}",
-                        self.port.name(),
-                        r.from,
-                        self.stats.malformed
-                    );
-                }
+                self.say(self.stats.malformed, &r.from, &e.to_string());
+                return None;
+            }
+        };
+        let Some((key, guard)) = self.auth.as_mut() else {
+            if tagged.is_some() && !self.tag_without_key_said {
+                self.tag_without_key_said = true;
+                log::warn!(
+                    "{}: gaze messages from {} carry a tag, but robot.gaze_key_file is not set \
+                     here: taken without a check",
+                    self.port.name(),
+                    r.from
+                );
+            }
+            return Some(message);
+        };
+        let verdict = match &tagged {
+            None => Err("no tag, and a key is set"),
+            Some(t) if !key.verify(t.counter, &t.body, &t.tag) => Err("wrong tag"),
+            Some(t) if !guard.admit(t.counter) => Ok(false),
+            Some(_) => Ok(true),
+        };
+        match verdict {
+            Ok(true) => Some(message),
+            Ok(false) => {
+                self.stats.replayed += 1;
+                let what = "its counter is not above the last one taken (a replay)";
+                self.say(self.stats.replayed, &r.from, what);
                 None
             }
+            Err(what) => {
+                self.stats.unauthenticated += 1;
+                self.say(self.stats.unauthenticated, &r.from, what);
+                None
+            }
+        }
+    }
+
+    /// Logs the `count`th ignored message of a kind, at powers of two.
+    fn say(&self, count: u64, from: &str, why: &str) {
+        if count.is_power_of_two() {
+            log::warn!(
+                "{}: ignoring a message from {from} ({count} of this kind so far): {why}",
+                self.port.name(),
+            );
         }
     }
 
@@ -494,6 +629,12 @@ impl PortGaze {
     /// viewer older than docs/design.md §3.1's rule) as the viewer now would.
     pub fn with_combined(mut self, combined: Option<CombinedGaze>) -> Self {
         self.combined = combined;
+        self
+    }
+
+    /// Takes only messages tagged with `key` ([`crate::gaze::auth`]).
+    pub fn with_key(mut self, key: Option<GazeKey>) -> Self {
+        self.auth = key.map(|k| (k, ReplayGuard::default()));
         self
     }
 }
@@ -562,6 +703,36 @@ mod tests {
             bottle::to_text(&items),
             r#""gaze" 7 1765000000.25 ("left" -0.032 0.0 0.0 0.1 0.05 -1.0) ("right")"#
         );
+    }
+
+    #[test]
+    fn tagged_messages_carry_a_tag_over_their_bytes() {
+        let key = GazeKey::from_bytes(b"0123456789abcdef-key").unwrap();
+        let m = message();
+        let (envelope, payload) = m.encode_tagged(&key, 99);
+        assert_eq!(envelope, m.encode().0);
+        let l = Limits::default();
+        let (decoded, tagged) = GazeMessage::decode_tagged(&payload, &l).unwrap();
+        assert_eq!(decoded, m);
+        let tagged = tagged.unwrap();
+        assert_eq!(tagged.counter, 99);
+        // The tag covers exactly the untagged message's bytes.
+        assert_eq!(tagged.body, m.encode().1);
+        assert!(key.verify(99, &tagged.body, &tagged.tag));
+        // A reader without a key takes the message and ignores the tag.
+        assert_eq!(GazeMessage::decode(&payload, &l).unwrap(), m);
+        // Another stamp under the same tag fails.
+        let forged = GazeMessage {
+            stamp_s: m.stamp_s + 1.0,
+            ..m
+        };
+        assert!(!key.verify(99, &forged.encode().1, &tagged.tag));
+        let (_, untagged) = GazeMessage::decode_tagged(&m.encode().1, &l).unwrap();
+        assert_eq!(untagged, None);
+        let mut items = bottle::decode(&m.encode().1, &l).unwrap().0;
+        items.push(Value::List(vec![Value::str("hmac"), Value::Int32(1)]));
+        let err = GazeMessage::decode(&bottle::encode(&items), &l).unwrap_err();
+        assert!(err.to_string().contains("(hmac COUNTER TAG)"), "{err}");
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! Gaze sources behind one small trait: the simulated operator, a recorded
 //! trace, and later the mouse and the headset's eye tracker.
 
+pub mod auth;
 pub mod choice;
 pub mod link;
 pub mod scenario;

@@ -60,18 +60,18 @@ fn cpu_share(pid: u32, span: Duration) -> f64 {
 fn robot_with_gaze_port(
     ns: &gazexr_yarp::name::NameServer,
     dir: &std::path::Path,
+    extra_args: &[&str],
 ) -> (std::process::Child, SocketAddr) {
     let (trace_path, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
-    let child = gazexr_robot(
-        &[
-            "--exit-after-s",
-            "90",
-            "--quiet",
-            "--trace",
-            trace_path.to_str().unwrap(),
-        ],
-        &log,
-    );
+    let mut args = vec![
+        "--exit-after-s",
+        "90",
+        "--quiet",
+        "--trace",
+        trace_path.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra_args);
+    let child = gazexr_robot(&args, &log);
     wait_for_port(ns, GAZE_PORT, Duration::from_secs(15));
     let addr = ns.query(GAZE_PORT).unwrap().socket_addr().unwrap();
     // Let start-up settle (threads, the head link) before counting.
@@ -87,7 +87,7 @@ fn ten_thousand_connect_and_close_leave_no_descriptor_and_no_spin() {
     };
     reset_head_modes();
     let dir = temp_dir("yarp-hostile-churn");
-    let (mut child, addr) = robot_with_gaze_port(&ns, dir.path());
+    let (mut child, addr) = robot_with_gaze_port(&ns, dir.path(), &[]);
     let _kill = KillOnDrop(child.id());
     let pid = child.id();
     let before = descriptors(pid);
@@ -128,7 +128,7 @@ fn a_viewer_gets_through_while_a_hundred_silent_connections_are_held() {
     };
     reset_head_modes();
     let dir = temp_dir("yarp-hostile-silent");
-    let (mut child, addr) = robot_with_gaze_port(&ns, dir.path());
+    let (mut child, addr) = robot_with_gaze_port(&ns, dir.path(), &[]);
     let _kill = KillOnDrop(child.id());
     // A peer that drips one byte every 300 ms: per-read timeouts never fire.
     let mut drip = TcpStream::connect(addr).expect("connect");
@@ -163,7 +163,7 @@ fn a_viewer_gets_through_while_a_hundred_silent_connections_are_held() {
         .collect();
     eprintln!("{} silent connections said hello", silent.len());
     // The real viewer.
-    let sender = GazeSender::new(ns.clone(), GAZE_PORT, "/gazexr/test/gaze:o");
+    let sender = GazeSender::new(ns.clone(), GAZE_PORT, "/gazexr/test/gaze:o", None);
     let t0 = Instant::now();
     let gaze = up_left_gaze();
     let admitted = loop {
@@ -462,4 +462,115 @@ fn a_slow_or_silent_name_server_is_given_up_on_within_the_deadline() {
         assert!(took < Duration::from_secs(4), "{what}: {took:?}\n{stderr}");
         assert!(stderr.contains("name server"), "{what}: {stderr}");
     }
+}
+
+/// Sends `gaze` through `sender` every 10 ms for `span`.
+fn send_for(sender: &GazeSender, span: Duration) {
+    let t0 = Instant::now();
+    while t0.elapsed() < span {
+        sender.send(&up_left_gaze(), unix_now_s());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// The numbers `gazexr robot`'s summary line gives before `what`.
+fn summary_count(stderr: &str, what: &str) -> u64 {
+    let line = stderr
+        .lines()
+        .find(|l| l.contains("gaze port:"))
+        .unwrap_or_else(|| panic!("no gaze port summary in {stderr}"));
+    let before = line.split(&format!(" {what}")).next().unwrap_or_default();
+    before
+        .rsplit(|c: char| !c.is_ascii_digit())
+        .next()
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no count before {what:?} in {line}"))
+}
+
+#[test]
+fn with_a_key_set_untagged_and_replayed_gaze_moves_nothing() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network("with_a_key_set_untagged_and_replayed_gaze_moves_nothing") else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp-hostile-key");
+    let key_bytes = b"a test key of 32 bytes, not secret";
+    std::fs::write(dir.path().join("gaze.key"), key_bytes).unwrap();
+    // A relative path: taken from the config file's folder.
+    let config = dir.path().join("config.json");
+    std::fs::write(&config, r#"{"robot": {"gaze_key_file": "gaze.key"}}"#).unwrap();
+    let (mut child, addr) =
+        robot_with_gaze_port(&ns, dir.path(), &["--config", config.to_str().unwrap()]);
+    let _kill = KillOnDrop(child.id());
+    let tilt_version = || {
+        let q = yarp_encoders();
+        (q[3], q[4])
+    };
+    let at_start = tilt_version();
+
+    // 1. A viewer without the key, 3 s at 100 Hz.
+    let untagged = GazeSender::new(ns.clone(), GAZE_PORT, "/gazexr/test/gaze:o", None);
+    send_for(&untagged, Duration::from_secs(3));
+    let untagged_sent = untagged.state().sent;
+    drop(untagged);
+    let after_untagged = tilt_version();
+
+    // 2. One tagged message, recorded and sent again 150 times.
+    let key = gazexr::gaze::auth::GazeKey::from_bytes(key_bytes).unwrap();
+    let message = gazexr::gaze::link::GazeMessage {
+        seq: 1,
+        stamp_s: unix_now_s(),
+        gaze: up_left_gaze(),
+    };
+    let (envelope, payload) = message.encode_tagged(&key, 1);
+    let mut replayer = Connection::connect(
+        addr,
+        "/hostile/replay",
+        Duration::from_secs(2),
+        Limits::default(),
+    )
+    .expect("connect");
+    for _ in 0..151 {
+        replayer.send_data(Some(&envelope), &payload).expect("send");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    drop(replayer);
+    let after_replay = tilt_version();
+
+    // 3. The viewer with the key.
+    std::thread::sleep(Duration::from_millis(300));
+    let tagged = GazeSender::new(ns.clone(), GAZE_PORT, "/gazexr/test/gaze:o", Some(key));
+    send_for(&tagged, Duration::from_secs(3));
+    let after_tagged = tilt_version();
+    drop(tagged);
+
+    interrupt(&child);
+    let log = dir.path().join("stderr.txt");
+    wait_exit(&mut child, Duration::from_secs(30), &log);
+    let stderr = std::fs::read_to_string(&log).unwrap();
+    let unauthenticated = summary_count(&stderr, "unauthenticated");
+    let replayed = summary_count(&stderr, "replayed");
+    let moved = |a: (f64, f64), b: (f64, f64)| (b.0 - a.0).abs().max((b.1 - a.1).abs());
+    eprintln!(
+        "untagged: {untagged_sent} sent, {unauthenticated} refused, eyes moved {:.3} deg; \
+         replay: 151 sent, {replayed} refused, eyes moved {:.3} deg; \
+         tagged viewer: eyes moved {:.2} deg",
+        moved(at_start, after_untagged),
+        moved(after_untagged, after_replay),
+        moved(after_replay, after_tagged),
+    );
+    assert!(
+        untagged_sent > 100,
+        "{untagged_sent} untagged messages sent"
+    );
+    assert!(
+        unauthenticated >= untagged_sent,
+        "{unauthenticated} of {untagged_sent} untagged messages refused"
+    );
+    assert!(moved(at_start, after_untagged) < 0.05, "{stderr}");
+    assert_eq!(replayed, 150, "{stderr}");
+    // The one original message may move the eyes for its 0.1 s of freshness.
+    assert!(moved(after_untagged, after_replay) < 1.0, "{stderr}");
+    assert!(moved(after_replay, after_tagged) > 1.0, "{stderr}");
 }

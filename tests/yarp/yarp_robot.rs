@@ -198,7 +198,7 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
         ],
         &log,
     );
-    let sender = GazeSender::new(ns.clone(), GAZE_PORT, "/gazexr/test/gaze:o");
+    let sender = GazeSender::new(ns.clone(), GAZE_PORT, "/gazexr/test/gaze:o", None);
     let gaze = up_left_gaze();
     // Fresh gaze, 150 messages (the port may take a moment to appear)...
     let t0 = Instant::now();
@@ -446,7 +446,10 @@ fn a_frozen_head_goes_stale_is_let_go_and_rejoined_when_it_thaws() {
         .windows(2)
         .map(|w| t(&w[1]) - t(&w[0]))
         .fold(0.0, f64::max);
-    eprintln!("longest gap between two ticks: {:.0} ms", longest_gap_s * 1e3);
+    eprintln!(
+        "longest gap between two ticks: {:.0} ms",
+        longest_gap_s * 1e3
+    );
     assert!(
         longest_gap_s < 0.1,
         "the ticks stopped for {longest_gap_s:.2} s while the head was frozen"
