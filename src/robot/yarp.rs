@@ -226,16 +226,34 @@ impl YarpRobot {
             CameraPorts::Separate { left, right } => {
                 for (eye, remote, side) in [(Eye::Left, left, "left"), (Eye::Right, right, "right")]
                 {
-                    let c =
-                        CameraClient::open(&ns, remote, &local(side), p.transport, p.listen_host)
-                            .map_err(yarp_err)?;
+                    let px = p.camera_sizes_px.map(|s| s[eye as usize]);
+                    let c = CameraClient::open(
+                        &ns,
+                        remote,
+                        &local(side),
+                        p.transport,
+                        p.listen_host,
+                        px,
+                    )
+                    .map_err(yarp_err)?;
                     cameras.push((Some(eye), c));
                 }
             }
             CameraPorts::SideBySide(remote) => {
-                let c =
-                    CameraClient::open(&ns, remote, &local("stereo"), p.transport, p.listen_host)
-                        .map_err(yarp_err)?;
+                // Both halves side by side (two camera models of different
+                // sizes never fit one frame: `stereo_fits` says so).
+                let px = p
+                    .camera_sizes_px
+                    .map(|[l, r]| (l.0.max(r.0) * 2, l.1.max(r.1)));
+                let c = CameraClient::open(
+                    &ns,
+                    remote,
+                    &local("stereo"),
+                    p.transport,
+                    p.listen_host,
+                    px,
+                )
+                .map_err(yarp_err)?;
                 cameras.push((None, c));
             }
             CameraPorts::None => {}

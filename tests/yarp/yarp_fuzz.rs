@@ -258,3 +258,48 @@ fn an_oversized_mjpeg_part_is_refused_cheaply() {
     assert!(r.is_err());
     assert!(peak < 64 << 10, "allocated {peak} bytes");
 }
+
+#[test]
+fn a_jpeg_of_another_size_than_the_camera_is_refused_before_decoding() {
+    // 2048x2048 of one colour: a small JPEG that decodes to 12.6 MB.
+    let img = ::image::RgbImage::from_pixel(2048, 2048, ::image::Rgb([90, 120, 30]));
+    let mut jpeg = Vec::new();
+    ::image::codecs::jpeg::JpegEncoder::new(&mut jpeg)
+        .encode_image(&img)
+        .unwrap();
+    let mut part = format!(
+        "Content-Type: image/jpeg\r\nContent-Length: {}\r\n\r\n",
+        jpeg.len()
+    )
+    .into_bytes();
+    part.extend_from_slice(&jpeg);
+    part.extend_from_slice(b"\r\n");
+    let camera = Limits::default().for_camera((320, 240), 4);
+    let (result, peak) =
+        peak_alloc(|| mjpeg::read_frame(&mut Cursor::new(&part), "fuzz", &camera).map(|_| ()));
+    let err = result.unwrap_err().to_string();
+    eprintln!("{} byte JPEG of 2048x2048 refused, peak {peak} bytes: {err}", jpeg.len());
+    assert!(err.contains("2048x2048 where the camera model says 320x240"), "{err}");
+    assert!(peak < 4 * jpeg.len() + (256 << 10), "{peak} bytes allocated");
+    // Without a camera model it decodes (12.6 MB of pixels).
+    let (decoded, peak) = peak_alloc(|| {
+        mjpeg::read_frame(&mut Cursor::new(&part), "fuzz", &Limits::default()).map(|_| ())
+    });
+    eprintln!("without a camera model: decoded, peak {peak} bytes");
+    assert!(decoded.is_ok() && peak > 2048 * 2048 * 3, "{peak}");
+}
+
+#[test]
+fn a_raw_image_of_another_size_than_the_camera_is_refused_from_its_header() {
+    let frame = image::encode(PixelFormat::Rgb, 200, 100, 8, &[1u8; 200 * 100 * 3]);
+    let camera = Limits::default().for_camera((320, 240), 4);
+    let (result, peak) = peak_alloc(|| image::decode(&frame, &camera).map(|_| ()));
+    let err = result.unwrap_err().to_string();
+    assert!(err.contains("200x100 where the camera model says 320x240"), "{err}");
+    assert!(peak < 4096, "{peak} bytes allocated");
+    assert!(image::decode(&frame, &Limits::default()).is_ok());
+    // The camera's message bound: a 320x240 RGBA frame fits, with padding.
+    assert!(camera.max_message_bytes >= 320 * 240 * 4 + 240 * 1023);
+    assert!(camera.max_message_bytes < 1 << 20);
+    assert_eq!(camera.max_queued_bytes, 4 * camera.max_message_bytes);
+}

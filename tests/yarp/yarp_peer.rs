@@ -152,7 +152,7 @@ fn camera_frames(
     n: usize,
 ) -> Vec<Frame> {
     let localhost = "127.0.0.1".parse().unwrap();
-    let mut cam = CameraClient::open(ns, port, local, transport, localhost).unwrap();
+    let mut cam = CameraClient::open(ns, port, local, transport, localhost, None).unwrap();
     let mut frames = Vec::new();
     let t0 = Instant::now();
     while frames.len() < n && t0.elapsed() < Duration::from_secs(10) {
@@ -314,6 +314,7 @@ fn a_camera_that_hangs_or_goes_away_never_holds_up_polling_and_is_rejoined() {
         "/gazexr/test_cam/restart:i",
         Transport::Tcp,
         localhost,
+        Some((160, 120)),
     )
     .unwrap();
     assert!(
@@ -715,4 +716,138 @@ fn a_side_by_side_stereo_port_is_split_into_the_two_eyes() {
     assert!(frames
         .iter()
         .any(|f| f.eye == Eye::Right && f.capture_t_s == left.capture_t_s));
+}
+
+/// A peer that connects to a camera's input port beside the camera and
+/// sends frames of the wrong size, too many bytes, or bytes that are no
+/// image: none of them is delivered, the oversized one is refused before
+/// it is read, and the camera's own frames keep coming.
+#[test]
+fn a_camera_port_refuses_oversized_and_undecodable_frames_and_keeps_the_camera() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) =
+        network("a_camera_port_refuses_oversized_and_undecodable_frames_and_keeps_the_camera")
+    else {
+        return;
+    };
+    let local = "/gazexr/test_cam/hostile:i";
+    let mut cam = CameraClient::open(
+        &ns,
+        "/icub/cam/left",
+        local,
+        Transport::Tcp,
+        "127.0.0.1".parse().unwrap(),
+        Some((320, 240)),
+    )
+    .unwrap();
+    assert!(!cam.wait(Duration::from_secs(5)).is_empty(), "no first frame");
+    let addr = ns.query(local).unwrap().socket_addr().unwrap();
+    let hostile = |name: &str| {
+        gazexr_yarp::wire::Connection::connect(
+            addr,
+            name,
+            Duration::from_secs(2),
+            gazexr_yarp::Limits::default(),
+        )
+        .expect("connect")
+    };
+    let rgb = |w: u32, h: u32| {
+        gazexr_yarp::image::encode(
+            gazexr_yarp::image::PixelFormat::Rgb,
+            w,
+            h,
+            8,
+            &vec![200u8; (w * h * 3) as usize],
+        )
+    };
+    // A frame of another size that fits the byte budget: refused from its
+    // header. Bytes that are no image: refused. The connection goes on.
+    let mut small = hostile("/hostile/small");
+    for _ in 0..5 {
+        small.send_data(None, &rgb(200, 100)).expect("send");
+        small.send_data(None, b"\x00\x01 not an image").expect("send");
+    }
+    // 1280x960 RGB, 3.7 MB, against a 320x240 camera: refused from the
+    // message's length, before its bytes are read; the connection is cut.
+    let mut big = hostile("/hostile/big");
+    let big_frame = rgb(1280, 960);
+    let t0 = Instant::now();
+    let mut cut_after = None;
+    for _ in 0..20 {
+        if big.send_data(None, &big_frame).is_err() {
+            cut_after = Some(t0.elapsed());
+            break;
+        }
+    }
+    let mut frames = Vec::new();
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(2) {
+        frames.extend(cam.wait(Duration::from_millis(200)));
+    }
+    let sizes: std::collections::BTreeSet<(u32, u32)> = frames
+        .iter()
+        .map(|f| (f.image.width_px, f.image.height_px))
+        .collect();
+    let last_error = cam.last_error().unwrap_or_default();
+    eprintln!(
+        "{} camera frames in 2 s, sizes {sizes:?}; oversized sender cut off after {cut_after:?}; \
+         last error: {last_error}",
+        frames.len()
+    );
+    assert_eq!(sizes.into_iter().collect::<Vec<_>>(), vec![(320, 240)]);
+    assert!(frames.len() >= 20, "{} camera frames in 2 s", frames.len());
+    assert!(cut_after.is_some(), "the 3.7 MB frames were all taken");
+    assert!(
+        last_error.contains("where the camera model says 320x240")
+            || last_error.contains("malformed"),
+        "{last_error}"
+    );
+}
+
+/// An input port keeps at most `max_queued_bytes` of messages for a reader
+/// that does not read: the oldest go, the newest stays.
+#[test]
+fn an_input_ports_queue_keeps_to_its_byte_budget() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network("an_input_ports_queue_keeps_to_its_byte_budget") else {
+        return;
+    };
+    let limits = gazexr_yarp::Limits {
+        max_queued_bytes: 10_000,
+        ..gazexr_yarp::Limits::default()
+    };
+    let port = gazexr_yarp::port::InputPort::open(
+        &ns,
+        "/gazexr/test/budget:i",
+        "127.0.0.1".parse().unwrap(),
+        limits,
+    )
+    .unwrap();
+    let mut sender = gazexr_yarp::wire::Connection::connect(
+        port.local_addr(),
+        "/gazexr/test/budget:o",
+        Duration::from_secs(2),
+        gazexr_yarp::Limits::default(),
+    )
+    .unwrap();
+    use gazexr_yarp::bottle::{self, Value};
+    for i in 0..20 {
+        let payload = bottle::encode(&[Value::Int32(i), Value::Blob(vec![0; 4000])]);
+        sender.send_data(None, &payload).unwrap();
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    let queued = port.drain();
+    let bytes: usize = queued.iter().map(|m| m.payload.len()).sum();
+    let newest = queued.last().and_then(|m| {
+        bottle::decode(&m.payload, &gazexr_yarp::Limits::default())
+            .ok()
+            .and_then(|(items, _)| items.first().and_then(Value::as_i64))
+    });
+    eprintln!(
+        "20 messages of 4 kB sent, {} queued ({bytes} bytes), newest {newest:?}",
+        queued.len()
+    );
+    assert!(bytes <= 10_000, "{bytes} bytes queued");
+    assert_eq!(newest, Some(19));
+    assert!(port.dropped() >= 17, "{} dropped", port.dropped());
 }

@@ -16,7 +16,7 @@ use super::image::{self, RgbImage};
 use super::mjpeg::MjpegReader;
 use super::name::NameServer;
 use super::port::InputPort;
-use super::{error_chain, Result, YarpError};
+use super::{error_chain, Limits, Result, YarpError};
 
 /// How images travel from the camera port.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -46,7 +46,7 @@ enum Inner {
 }
 
 /// Frames waiting for [`CameraClient::poll`]; older ones give way to newer.
-const MAX_WAITING_FRAMES: usize = 4;
+pub const MAX_WAITING_FRAMES: usize = 4;
 /// How long a silent stream is given before it is reopened.
 const SILENCE_BEFORE_RECONNECT: Duration = Duration::from_secs(2);
 /// The pause after a failed reconnection.
@@ -78,6 +78,8 @@ struct Source {
     local: String,
     transport: Transport,
     listen_host: IpAddr,
+    /// The name server's limits, cut to the camera model's frames.
+    limits: Limits,
     /// Frames dropped, for the log's counts.
     bad_frames: gazexr_sync::Throttle,
 }
@@ -86,14 +88,13 @@ impl Source {
     fn connect(&self) -> Result<Inner> {
         match self.transport {
             Transport::Tcp => {
-                let port =
-                    InputPort::open(&self.ns, &self.local, self.listen_host, self.ns.limits)?;
+                let port = InputPort::open(&self.ns, &self.local, self.listen_host, self.limits)?;
                 port.connect_from(&self.remote)?;
                 Ok(Inner::Tcp(port))
             }
             Transport::Mjpeg => {
                 let addr = self.ns.query(&self.remote)?.socket_addr()?;
-                let mut reader = MjpegReader::connect(addr, self.ns.timeout, self.ns.limits)?;
+                let mut reader = MjpegReader::connect(addr, self.ns.timeout, self.limits)?;
                 reader.set_read_timeout(Some(Duration::from_secs(5)))?;
                 let (tx, rx) = mpsc::sync_channel(4);
                 let thread = std::thread::Builder::new()
@@ -125,7 +126,7 @@ impl Source {
                 let Some(m) = port.recv_timeout(timeout) else {
                     return Event::Nothing;
                 };
-                match image::decode(&m.payload, &self.ns.limits) {
+                match image::decode(&m.payload, &self.limits) {
                     Ok(img) => Event::Frame(Frame {
                         image: img,
                         stamp: m.envelope.as_deref().and_then(Stamp::parse),
@@ -171,19 +172,31 @@ impl CameraClient {
     /// input port for the tcp transport (e.g. `/gazexr/cam/left:i`). The
     /// first connection is made here, so that a missing camera is an error
     /// at start; later ones on the client's thread.
+    ///
+    /// With `image_px` (the camera model's width and height), memory is
+    /// bounded by the frames: a message larger than such a frame is
+    /// refused before it is read, at most [`MAX_WAITING_FRAMES`] of them
+    /// wait in the port, and an image of another size is refused from its
+    /// header, before its pixels are decoded.
     pub fn open(
         ns: &NameServer,
         remote: &str,
         local: &str,
         transport: Transport,
         listen_host: IpAddr,
+        image_px: Option<(u32, u32)>,
     ) -> Result<Self> {
+        let limits = match image_px {
+            Some(px) => ns.limits.for_camera(px, MAX_WAITING_FRAMES),
+            None => ns.limits,
+        };
         let source = Source {
             ns: ns.clone(),
             remote: remote.to_string(),
             local: local.to_string(),
             transport,
             listen_host,
+            limits,
             bad_frames: gazexr_sync::Throttle::new(),
         };
         let inner = source.connect()?;

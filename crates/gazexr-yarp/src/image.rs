@@ -167,6 +167,7 @@ impl Layout {
                 "image size {width}x{height} outside 1..={max_side}"
             )));
         }
+        limits.check_image_size((width as u32, height as u32))?;
         let bpp = format.bytes_per_pixel();
         if depth != bpp as i32 {
             return Err(YarpError::malformed(format!(

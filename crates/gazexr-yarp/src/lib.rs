@@ -43,6 +43,17 @@ pub enum YarpError {
         got: u64,
         limit: u64,
     },
+    /// An image whose header gives another size than the one expected (the
+    /// camera model); refused before its pixels are decoded.
+    #[error(
+        "image {}x{} where the camera model says {}x{} (cameras.*.width_px/height_px \
+         must describe the robot's cameras)",
+        got.0, got.1, expected.0, expected.1
+    )]
+    WrongImageSize {
+        got: (u32, u32),
+        expected: (u32, u32),
+    },
     /// A JPEG frame that does not decode; the frame is dropped.
     #[error("malformed message: JPEG does not decode")]
     Jpeg(#[source] ::image::ImageError),
@@ -87,6 +98,46 @@ pub struct Limits {
     pub max_image_side_px: usize,
     /// Most blocks announced in one message index.
     pub max_blocks: usize,
+    /// Most bytes of messages waiting in an input port's queue; the oldest
+    /// go first (the newest message is always kept).
+    pub max_queued_bytes: usize,
+    /// The only image size taken (width, height), where it is known (a
+    /// camera model): other sizes are refused from the image's header.
+    pub image_px: Option<(u32, u32)>,
+}
+
+impl Limits {
+    /// The limits for one camera's port whose images are `width` x
+    /// `height`: a message no larger than such an image in the widest
+    /// pixel format (with row padding and headers), `frames` of them
+    /// waiting at most.
+    pub fn for_camera(self, (width, height): (u32, u32), frames: usize) -> Limits {
+        let (w, h) = (width as usize, height as usize);
+        // 4 bytes a pixel (RGBA), up to 1023 bytes of row padding, and
+        // room for the image header, the envelope and the wire's framing.
+        let frame_bytes = (w * 4 + 1023) * h + (16 << 10);
+        Limits {
+            max_message_bytes: frame_bytes.min(self.max_message_bytes),
+            max_queued_bytes: frame_bytes.saturating_mul(frames),
+            image_px: Some((width, height)),
+            ..self
+        }
+    }
+
+    /// An image of `got` pixels, if it is the size these limits take.
+    pub fn check_image_size(&self, got: (u32, u32)) -> Result<()> {
+        let max = self.max_image_side_px as u32;
+        if got.0 == 0 || got.1 == 0 || got.0 > max || got.1 > max {
+            return Err(YarpError::malformed(format!(
+                "image size {}x{} outside 1..={max}",
+                got.0, got.1
+            )));
+        }
+        match self.image_px {
+            Some(expected) if expected != got => Err(YarpError::WrongImageSize { got, expected }),
+            _ => Ok(()),
+        }
+    }
 }
 
 impl Default for Limits {
@@ -98,6 +149,8 @@ impl Default for Limits {
             max_depth: 32,
             max_image_side_px: 8192,
             max_blocks: 64,
+            max_queued_bytes: 256 << 20,
+            image_px: None,
         }
     }
 }

@@ -128,10 +128,16 @@ pub fn read_frame<R: BufRead>(r: &mut R, peer: &str, limits: &Limits) -> Result<
     })
 }
 
-/// Decode a JPEG into RGB, refusing images beyond the limits.
+/// Decode a JPEG into RGB, refusing images beyond the limits, or of
+/// another size than the one expected, from their header: before a pixel
+/// is decoded.
 pub(crate) fn decode_jpeg(jpeg: &[u8], limits: &Limits) -> Result<RgbImage> {
-    let mut reader =
-        image::ImageReader::with_format(std::io::Cursor::new(jpeg), image::ImageFormat::Jpeg);
+    let reader = || {
+        image::ImageReader::with_format(std::io::Cursor::new(jpeg), image::ImageFormat::Jpeg)
+    };
+    let size = reader().into_dimensions().map_err(YarpError::Jpeg)?;
+    limits.check_image_size(size)?;
+    let mut reader = reader();
     let mut l = image::Limits::default();
     l.max_image_width = Some(limits.max_image_side_px as u32);
     l.max_image_height = Some(limits.max_image_side_px as u32);

@@ -76,6 +76,8 @@ struct Shared {
     slots: Mutex<Vec<Slot>>,
     /// The reader's queue (newest last; the oldest goes when full).
     queue: Mutex<VecDeque<Received>>,
+    /// The most bytes of payload the queue holds (`Limits::max_queued_bytes`).
+    max_queued_bytes: usize,
     arrived: Condvar,
 }
 
@@ -96,12 +98,19 @@ impl Shared {
         self.slots.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    /// A message for the reader; with the queue full the oldest is dropped.
+    /// A message for the reader; with the queue full (in messages or in
+    /// bytes) the oldest are dropped, never the new one.
     fn push(&self, message: Received) -> bool {
         let mut queue = self.queue.lock().unwrap_or_else(|p| p.into_inner());
-        let dropped = queue.len() >= MAX_QUEUED;
-        if dropped {
-            queue.pop_front();
+        let mut bytes =
+            message.payload.len() + queue.iter().map(|m| m.payload.len()).sum::<usize>();
+        let mut dropped = false;
+        while queue.len() >= MAX_QUEUED || (bytes > self.max_queued_bytes && !queue.is_empty()) {
+            let Some(oldest) = queue.pop_front() else {
+                break;
+            };
+            bytes -= oldest.payload.len();
+            dropped = true;
         }
         queue.push_back(message);
         self.arrived.notify_one();
@@ -157,6 +166,7 @@ impl InputPort {
             drops: gazexr_sync::Throttle::new(),
             slots: Mutex::new(Vec::new()),
             queue: Mutex::new(VecDeque::with_capacity(MAX_QUEUED)),
+            max_queued_bytes: limits.max_queued_bytes,
             arrived: Condvar::new(),
         });
         let thread_shared = shared.clone();
