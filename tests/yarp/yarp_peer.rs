@@ -851,3 +851,41 @@ fn an_input_ports_queue_keeps_to_its_byte_budget() {
     assert_eq!(newest, Some(19));
     assert!(port.dropped() >= 17, "{} dropped", port.dropped());
 }
+
+/// A connection that says hello and then nothing is cut off at its
+/// first-message deadline, and the port says so in its drop reasons.
+#[test]
+fn a_silent_connection_is_cut_off_and_the_reason_kept() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network("a_silent_connection_is_cut_off_and_the_reason_kept") else {
+        return;
+    };
+    let port = gazexr_yarp::port::InputPort::open(
+        &ns,
+        "/gazexr/test/silent:i",
+        "127.0.0.1".parse().unwrap(),
+        gazexr_yarp::Limits::default(),
+    )
+    .unwrap();
+    let _silent = gazexr_yarp::wire::Connection::connect(
+        port.local_addr(),
+        "/hostile/silent",
+        Duration::from_secs(2),
+        gazexr_yarp::Limits::default(),
+    )
+    .unwrap();
+    let t0 = Instant::now();
+    while port.connections() > 0 && t0.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let cut_s = t0.elapsed().as_secs_f64();
+    let reasons = port.drop_reasons();
+    eprintln!("cut off after {cut_s:.2} s: {reasons:?}");
+    assert_eq!(port.connections(), 0, "still connected after 5 s");
+    assert!(
+        reasons
+            .iter()
+            .any(|r| r.contains("no whole message within 2 s")),
+        "{reasons:?}"
+    );
+}

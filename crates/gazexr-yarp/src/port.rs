@@ -64,6 +64,8 @@ struct Slot {
     /// Until its first whole message; `None` after it.
     deadline: Option<Instant>,
     last_message: Instant,
+    /// Cut off by the accept loop (its thread has yet to end).
+    cut_off: bool,
 }
 
 struct Shared {
@@ -287,14 +289,16 @@ fn accept_loop(listener: TcpListener, port: String, shared: Arc<Shared>, limits:
 fn enforce_deadlines(shared: &Shared, port: &str) {
     let now = Instant::now();
     let mut late = 0;
-    for slot in shared.slots().iter() {
-        if slot.deadline.is_some_and(|d| now > d) {
-            // Its thread sees the socket end, frees the slot and says why.
+    for slot in shared.slots().iter_mut() {
+        if !slot.cut_off && slot.deadline.is_some_and(|d| now > d) {
+            // Its thread sees the socket end and frees the slot.
             let _ = slot.stream.shutdown(std::net::Shutdown::Both);
+            slot.cut_off = true;
             late += 1;
         }
     }
     if late > 0 {
+        // Each connection's thread says why as it ends.
         log::debug!("{port}: cut off {late} connection(s) with no message in time");
     }
 }
@@ -323,6 +327,15 @@ fn admit(stream: TcpStream, id: u64, port: &str, shared: &Arc<Shared>, limits: L
                 Some(i) => {
                     let evicted = slots.swap_remove(i);
                     let _ = evicted.stream.shutdown(std::net::Shutdown::Both);
+                    let silent_s = now.duration_since(evicted.last_message).as_secs_f64();
+                    // (Lock order: slots, then drop reasons; never the other way.)
+                    shared.note_drop(
+                        port,
+                        format!(
+                            "cut off the connection silent longest ({silent_s:.1} s) to make \
+                             way: {MAX_CONNECTIONS} are open"
+                        ),
+                    );
                 }
                 None => {
                     drop(slots);
@@ -342,23 +355,47 @@ fn admit(stream: TcpStream, id: u64, port: &str, shared: &Arc<Shared>, limits: L
             stream: handle,
             deadline: Some(now + FIRST_MESSAGE_DEADLINE),
             last_message: now,
+            cut_off: false,
         });
     }
     let (conn_shared, port2) = (shared.clone(), port.to_owned());
     let spawned = std::thread::Builder::new()
         .name(format!("yarp-in {port}"))
-        .spawn(move || {
-            if let Err(e) = serve_connection(stream, id, &conn_shared, limits) {
-                if !conn_shared.stop.load(Ordering::SeqCst) {
-                    conn_shared.note_drop(&port2, error_chain(&e));
-                }
-            }
-            // Its descriptor (and the slot's handle) go now.
-            conn_shared.slots().retain(|s| s.id != id);
-        });
+        .spawn(move || serve_and_release(stream, id, &conn_shared, &port2, limits));
     if let Err(e) = spawned {
         shared.slots().retain(|s| s.id != id);
         log::warn!("{port}: cannot start a connection thread: {e}");
+    }
+}
+
+/// Serves connection `id`, then gives back its slot and says why it ended
+/// where it did not end well.
+fn serve_and_release(stream: TcpStream, id: u64, shared: &Shared, port: &str, limits: Limits) {
+    let result = serve_connection(stream, id, shared, limits);
+    // Its descriptor (and the slot's handle) go now.
+    let late = {
+        let mut slots = shared.slots();
+        let late = slots.iter().any(|s| {
+            s.id == id && (s.cut_off || s.deadline.is_some_and(|d| Instant::now() >= d))
+        });
+        slots.retain(|s| s.id != id);
+        late
+    };
+    if shared.stop.load(Ordering::SeqCst) {
+        return;
+    }
+    // Cut off by the accept loop or by its own read timeout, at the same
+    // deadline: one reason either way.
+    if late {
+        shared.note_drop(
+            port,
+            format!(
+                "cut off a connection: no whole message within {} s of connecting",
+                FIRST_MESSAGE_DEADLINE.as_secs()
+            ),
+        );
+    } else if let Err(e) = result {
+        shared.note_drop(port, error_chain(&e));
     }
 }
 
