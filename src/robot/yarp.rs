@@ -105,6 +105,7 @@ impl YarpRobotParams {
                 listen_host,
                 timeout: HEAD_TIMEOUT,
                 observe_only: false,
+                modes_file: gazexr_yarp::modes_record::default_path(&r.head),
             },
             cameras,
             transport: match r.transport {

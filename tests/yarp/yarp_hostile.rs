@@ -238,6 +238,7 @@ fn a_sigkill_mid_motion_loses_no_trace_line_and_the_next_start_drives_the_eyes()
     std::thread::sleep(Duration::from_secs(4));
     child.kill().expect("SIGKILL gazexr robot");
     let _ = child.wait();
+    assert_eye_modes("vel", "the eye axes after the kill");
     let text = std::fs::read_to_string(&trace_path).unwrap();
     let whole = text.matches('\n').count();
     let moving = text
@@ -281,6 +282,14 @@ fn a_sigkill_mid_motion_loses_no_trace_line_and_the_next_start_drives_the_eyes()
         .filter(|r| robot_extra(r)["sent"] == true)
         .count();
     assert!(sent > 100, "{sent} ticks commanded after the restart");
+    // ... and at its exit the modes from before the kill (position) go back,
+    // taken from the record the killed run left.
+    let said = std::fs::read_to_string(&log2).unwrap();
+    assert!(
+        said.contains("did not put the eye axes' modes back"),
+        "{said}"
+    );
+    assert_eye_modes("pos", "the modes found before the kill put back");
     reset_head_modes();
 }
 

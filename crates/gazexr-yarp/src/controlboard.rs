@@ -60,6 +60,9 @@ pub struct ControlBoardConfig {
     /// Read the encoders only: never change a control mode, never command
     /// (a viewer beside a controller that runs elsewhere).
     pub observe_only: bool,
+    /// Where the eye axes' modes found are kept while they are driven
+    /// ([`crate::modes_record`]); `None`: not kept (lost on a kill).
+    pub modes_file: Option<std::path::PathBuf>,
 }
 
 impl Default for ControlBoardConfig {
@@ -71,6 +74,7 @@ impl Default for ControlBoardConfig {
             listen_host: IpAddr::from([127, 0, 0, 1]),
             timeout: Duration::from_secs(2),
             observe_only: false,
+            modes_file: None,
         }
     }
 }
@@ -594,7 +598,7 @@ impl EyeLink {
             found.push((*j, cb.control_mode(*j)?));
         }
         if self.saved_modes.is_empty() {
-            self.saved_modes = found.clone();
+            self.saved_modes = self.modes_to_put_back(&found);
         }
         for (k, j) in joints.iter().enumerate() {
             if let Some(j) = *j {
@@ -728,6 +732,39 @@ impl EyeLink {
         }
     }
 
+    /// The modes to put back at exit: those `found`, or, where a run before
+    /// this one was killed while it drove the eyes (its record is there and
+    /// the axes are still in velocity mode), those it had found. Recorded
+    /// until they are put back.
+    fn modes_to_put_back(&self, found: &[(usize, u32)]) -> Vec<(usize, u32)> {
+        let Some(path) = &self.cfg.modes_file else {
+            return found.to_vec();
+        };
+        let remote = &self.cfg.remote;
+        let all_velocity = found.iter().all(|&(_, m)| m == VOCAB_CM_VELOCITY);
+        if let Some(left) = crate::modes_record::read(path, remote) {
+            let same_axes = left.iter().map(|m| m.0).eq(found.iter().map(|m| m.0));
+            if all_velocity && same_axes {
+                let names: Vec<String> = left.iter().map(|&(_, m)| vocab_to_string(m)).collect();
+                log::warn!(
+                    "{remote}: a gazexr run before this one did not put the eye axes' modes \
+                     back ({}); the modes it found, [{}], go back at exit",
+                    path.display(),
+                    names.join(" ")
+                );
+                return left;
+            }
+        }
+        if let Err(e) = crate::modes_record::write(path, remote, found) {
+            log::warn!(
+                "{remote}: cannot keep the eye axes' modes in {} ({e}): after a kill, the \
+                 next run cannot put them back",
+                path.display()
+            );
+        }
+        found.to_vec()
+    }
+
     /// Zero the eye velocities and put back the control modes found at the
     /// first connection.
     pub fn shutdown(&mut self) -> Result<()> {
@@ -764,6 +801,9 @@ impl EyeLink {
             None => {
                 // Done: a second shutdown (on drop) has nothing to put back.
                 self.saved_modes.clear();
+                if let Some(path) = &self.cfg.modes_file {
+                    crate::modes_record::remove(path);
+                }
                 Ok(())
             }
         }
@@ -773,6 +813,8 @@ impl EyeLink {
     /// control modes back: for handing the eyes over to another controller
     /// that uses them as they are now.
     pub fn release(&mut self) -> Result<()> {
+        // The record stays: the controller taking over finds the axes in
+        // velocity mode and the modes from before in it.
         self.saved_modes.clear();
         let Some(link) = self.client.as_mut() else {
             return Ok(());

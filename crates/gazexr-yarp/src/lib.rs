@@ -17,6 +17,7 @@ pub mod controlboard;
 pub mod envelope;
 pub mod image;
 pub mod mjpeg;
+pub mod modes_record;
 pub mod name;
 pub mod port;
 pub mod wire;
