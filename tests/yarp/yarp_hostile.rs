@@ -583,3 +583,73 @@ fn with_a_key_set_untagged_and_replayed_gaze_moves_nothing() {
     assert!(moved(after_untagged, after_replay) < 1.0, "{stderr}");
     assert!(moved(after_replay, after_tagged) > 1.0, "{stderr}");
 }
+
+/// `gazexr robot` allowed 48 descriptors, and more connections held open
+/// than it has descriptors for: every further `accept` fails (EMFILE). The
+/// accept loop backs off instead of retrying at once: the process stays
+/// near idle, and a viewer gets through once the connections are gone.
+#[test]
+fn out_of_descriptors_the_accept_loop_backs_off_instead_of_spinning() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network("out_of_descriptors_the_accept_loop_backs_off_instead_of_spinning")
+    else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp-hostile-emfile");
+    let log = dir.path().join("stderr.txt");
+    let exe = std::env::var("GAZEXR_ROBOT_TEST_EXE")
+        .unwrap_or_else(|_| env!("CARGO_BIN_EXE_gazexr").into());
+    let mut child = std::process::Command::new("bash")
+        .args([
+            "-c",
+            r#"ulimit -n 48 && exec "$0" robot --exit-after-s 60 --quiet"#,
+            &exe,
+        ])
+        .stdin(std::process::Stdio::null())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::fs::File::create(&log).unwrap())
+        .spawn()
+        .expect("spawn gazexr robot");
+    let _kill = KillOnDrop(child.id());
+    let pid = child.id();
+    wait_for_port(&ns, GAZE_PORT, Duration::from_secs(15));
+    let addr = ns.query(GAZE_PORT).unwrap().socket_addr().unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    let idle = cpu_share(pid, Duration::from_secs(1));
+    let base = descriptors(pid);
+    // The first take the free descriptors; the rest wait in the listen
+    // backlog, where each accept fails until the first are cut off (2 s).
+    let held: Vec<TcpStream> = (0..80).filter_map(|_| TcpStream::connect(addr).ok()).collect();
+    std::thread::sleep(Duration::from_millis(300));
+    let at_limit = descriptors(pid);
+    let starved = cpu_share(pid, Duration::from_millis(1500));
+    drop(held);
+    std::thread::sleep(Duration::from_secs(3));
+    let sender = GazeSender::new(ns.clone(), GAZE_PORT, "/gazexr/test/gaze:o", None);
+    let t0 = Instant::now();
+    while !sender.state().connected && t0.elapsed() < Duration::from_secs(10) {
+        sender.send(&up_left_gaze(), unix_now_s());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let admitted = sender.state().connected;
+    drop(sender);
+    interrupt(&child);
+    wait_exit(&mut child, Duration::from_secs(30), &log);
+    let stderr = std::fs::read_to_string(&log).unwrap();
+    eprintln!(
+        "descriptors {base} -> {at_limit} of 48 with 80 connections held; CPU {:.1} % of a core \
+         idle, {:.1} % while every accept failed; viewer admitted after: {admitted}",
+        idle * 100.0,
+        starved * 100.0
+    );
+    assert!(at_limit >= 46, "{at_limit} descriptors: the limit was not reached");
+    assert!(stderr.contains("accept failed"), "{stderr}");
+    assert!(
+        starved < idle + 0.15,
+        "{:.0} % of a core while accept failed ({:.0} % idle)",
+        starved * 100.0,
+        idle * 100.0
+    );
+    assert!(admitted, "no viewer got through after the connections went");
+}
