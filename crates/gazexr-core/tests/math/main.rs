@@ -13,3 +13,4 @@ mod deadzone;
 mod geometry;
 mod history;
 mod kinematics;
+mod neck;
