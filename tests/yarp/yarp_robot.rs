@@ -291,7 +291,7 @@ fn the_gaze_port_takes_fresh_gaze_and_ignores_stale_and_malformed_messages() {
     }
     let stderr = std::fs::read_to_string(&log).unwrap();
     assert!(
-        stderr.contains("(1 malformed, 0 out of order, 0 from a second viewer)"),
+        stderr.contains("(1 malformed, 0 out of order, 0 from a second viewer, 0 unauthenticated"),
         "{stderr}"
     );
     assert!(
