@@ -166,14 +166,15 @@ impl<R: Robot> ControlLoop<R> {
         for frame in self.robot.poll_frames(t_s)? {
             self.poser.push_frame(frame);
         }
-        self.reading_now = false;
-        if let Some(reading) = self.robot.read_encoders(t_s)? {
-            self.take_reading(t_s, &reading);
-        }
-        // The robot may report tighter bounds once (re)connected.
+        // The robot may report tighter bounds once (re)connected: asked
+        // first, so that a reading is judged and acted on within them.
         let limits = self.robot.limits_within(self.configured_limits);
         if limits != self.controller.params().limits {
             self.controller.set_limits(limits);
+        }
+        self.reading_now = false;
+        if let Some(reading) = self.robot.read_encoders(t_s)? {
+            self.take_reading(t_s, &reading);
         }
         Ok(())
     }

@@ -33,6 +33,8 @@ struct Mailbox {
     link_status: String,
     link_report: LinkReport,
     error: Option<RobotError>,
+    /// A command was put since the thread last looked.
+    command_waiting: bool,
     stop: Option<Ending>,
     stopped: Option<Result<(), RobotError>>,
 }
@@ -86,6 +88,7 @@ impl ThreadedRobot {
                 link_status: robot.link_status(),
                 link_report: robot.link_report(),
                 error: None,
+                command_waiting: false,
                 stop: None,
                 stopped: None,
             }),
@@ -143,7 +146,6 @@ impl ThreadedRobot {
 
 fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
     let watchdog = period * WATCHDOG_PERIODS;
-    let mut next = Instant::now();
     let mut commanded_at: Option<Instant> = None;
     loop {
         let (epoch, new_epoch, stop, configured) = {
@@ -170,16 +172,12 @@ fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
         let stalled = commanded_at.is_none_or(|at| at.elapsed() > watchdog);
         let sent = command_round(robot, now_s, command, stalled);
         publish(robot, shared, now_s, configured, sent);
-        next += period;
-        let now = Instant::now();
-        if next < now {
-            next = now; // fell behind: no burst of catch-up rounds
-        }
-        // Sleep until the next round, or until a stop is asked for.
+        // Sleep a period, or until a command or a stop comes.
         let m = shared.lock();
-        if m.stop.is_none() {
-            let _ = shared.wake.wait_timeout(m, next - now);
-        }
+        let _ = shared
+            .wake
+            .wait_timeout_while(m, period, |m| m.stop.is_none() && !m.command_waiting)
+            .map(|(mut m, _)| m.command_waiting = false);
     }
 }
 
@@ -244,14 +242,23 @@ fn publish<R: Robot>(
 }
 
 impl Robot for ThreadedRobot {
+    /// No reading while the caller has asked for limits that the robot's
+    /// thread has not cut to the robot's own yet: nothing is commanded
+    /// within bounds wider than the robot's.
     fn read_encoders(&mut self, _now_s: f64) -> Result<Option<EncoderReading>, RobotError> {
         self.check()?;
-        Ok(self.shared.lock().reading)
+        let m = self.shared.lock();
+        let limits_pending = m.configured_limits.is_some() && m.limits.is_none();
+        Ok(if limits_pending { None } else { m.reading })
     }
 
+    /// Hands the command over and wakes the thread, which sends it at once
+    /// (not at its next round: the saturation's loop has no delay to spare).
     fn send_velocities(&mut self, _now_s: f64, command: JointVelocities) -> Result<(), RobotError> {
         self.check()?;
         self.shared.command.put((command, Instant::now()));
+        self.shared.lock().command_waiting = true;
+        self.shared.wake.notify_all();
         Ok(())
     }
 
