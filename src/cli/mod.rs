@@ -128,11 +128,19 @@ fn open_yarp_robot(config: &Config, controller: ControllerArg) -> anyhow::Result
         }
     };
     let params = YarpRobotParams::for_role(config, role)?;
-    let key = gazexr::gaze::auth::GazeKey::load_optional(config.robot.gaze_key_file.as_deref())?;
-    let gaze_sender = (role == YarpRole::Viewer).then(|| {
+    let gaze_sender = if role == YarpRole::Viewer {
+        let key_file = config.robot.gaze_key_file.as_deref();
+        let key = gazexr::gaze::auth::GazeKey::load_optional(key_file)?;
         let from = format!("{}/gaze:o", params.local_prefix);
-        gazexr::gaze::link::GazeSender::new(ns.clone(), gaze_port, &from, key)
-    });
+        Some(gazexr::gaze::link::GazeSender::new(
+            ns.clone(),
+            gaze_port,
+            &from,
+            key,
+        ))
+    } else {
+        None
+    };
     let robot = YarpRobot::connect(&params).context("joining the robot's YARP network")?;
     log::info!(
         "robot: YARP head {} via name server {}:{}, controller {}",

@@ -135,7 +135,10 @@ fn open_source(
     )
     .map_err(RobotEndError::GazePort)?
     .with_combined(config.gaze.legacy_split(config))
-    .with_key(key);
+    .with_key(
+        key,
+        gazexr_sync::state_file("gaze-counters", &[&config.robot.gaze_port], "txt"),
+    );
     log::info!(
         "taking the operator's gaze on {}{}",
         port.port_name(),

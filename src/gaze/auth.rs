@@ -7,7 +7,9 @@
 //! YARP itself authenticates nothing: without a key, anyone who can reach
 //! the gaze port can steer the eyes (within their limits).
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
 use hmac::{Hmac, Mac};
 use sha2::Sha256;
@@ -16,6 +18,9 @@ type HmacSha256 = Hmac<Sha256>;
 
 /// Fewer bytes than this is a password, not a key.
 pub const MIN_KEY_BYTES: usize = 16;
+
+/// A key file larger than this is not a key file.
+pub const MAX_KEY_FILE_BYTES: u64 = 4096;
 
 /// Bytes of a tag (SHA-256's output).
 pub const TAG_BYTES: usize = 32;
@@ -38,6 +43,11 @@ pub enum KeyError {
         path.display()
     )]
     TooShort { path: PathBuf, bytes: usize },
+    #[error(
+        "the gaze key file {} holds {bytes} bytes: not a key (at most {MAX_KEY_FILE_BYTES})",
+        path.display()
+    )]
+    TooLong { path: PathBuf, bytes: u64 },
 }
 
 /// The shared key; [`std::fmt::Debug`] never shows it.
@@ -56,10 +66,18 @@ impl GazeKey {
     /// The key is the file's bytes, less white space at either end (a
     /// trailing newline from `base64` or an editor is not part of it).
     pub fn load(path: &Path) -> Result<Self, KeyError> {
-        let bytes = std::fs::read(path).map_err(|source| KeyError::Read {
+        let read = |source| KeyError::Read {
             path: path.to_owned(),
             source,
-        })?;
+        };
+        let size = std::fs::metadata(path).map_err(read)?.len();
+        if size > MAX_KEY_FILE_BYTES {
+            return Err(KeyError::TooLong {
+                path: path.to_owned(),
+                bytes: size,
+            });
+        }
+        let bytes = std::fs::read(path).map_err(read)?;
         warn_if_readable_by_others(path);
         Self::from_bytes(bytes.trim_ascii()).map_err(|bytes| KeyError::TooShort {
             path: path.to_owned(),
@@ -80,24 +98,32 @@ impl GazeKey {
         Ok(Self { key: key.to_vec() })
     }
 
-    fn mac(&self, counter: i64, body: &[u8]) -> HmacSha256 {
+    /// HMAC over the context, the counter, the sender's port name (so that
+    /// one viewer's messages cannot be passed off as another's) and the body.
+    fn mac(&self, counter: i64, sender: &str, body: &[u8]) -> HmacSha256 {
         // Any key length is valid for HMAC; this cannot fail.
         let mut mac = <HmacSha256 as Mac>::new_from_slice(&self.key)
             .unwrap_or_else(|_| unreachable!("HMAC takes keys of any length"));
         mac.update(CONTEXT);
         mac.update(&counter.to_le_bytes());
+        mac.update(&(sender.len() as u64).to_le_bytes());
+        mac.update(sender.as_bytes());
         mac.update(body);
         mac
     }
 
-    /// The tag of `body` sent with `counter`.
-    pub fn tag(&self, counter: i64, body: &[u8]) -> [u8; TAG_BYTES] {
-        self.mac(counter, body).finalize().into_bytes().into()
+    /// The tag of `body` sent by port `sender` with `counter`.
+    pub fn tag(&self, counter: i64, sender: &str, body: &[u8]) -> [u8; TAG_BYTES] {
+        self.mac(counter, sender, body)
+            .finalize()
+            .into_bytes()
+            .into()
     }
 
-    /// Whether `tag` is `body`'s with `counter` (in constant time).
-    pub fn verify(&self, counter: i64, body: &[u8], tag: &[u8]) -> bool {
-        self.mac(counter, body).verify_slice(tag).is_ok()
+    /// Whether `tag` is that of `body` sent by `sender` with `counter`
+    /// (compared in constant time).
+    pub fn verify(&self, counter: i64, sender: &str, body: &[u8], tag: &[u8]) -> bool {
+        self.mac(counter, sender, body).verify_slice(tag).is_ok()
     }
 }
 
@@ -117,21 +143,110 @@ fn warn_if_readable_by_others(path: &Path) {
 #[cfg(not(unix))]
 fn warn_if_readable_by_others(_path: &Path) {}
 
-/// Takes each counter once, rising: a message whose counter is not above
-/// every one taken before is a replay (or older than one taken).
-#[derive(Debug, Default, Clone, Copy)]
+/// The highest counter taken from each sender: a message whose counter is
+/// not above its sender's is a replay (or older than one taken). Kept in a
+/// file across restarts (saved at most once a second, and at the end), so
+/// that a recorded session cannot be replayed to a restarted receiver;
+/// what arrived after the last save can be, once each.
+#[derive(Debug, Default)]
 pub struct ReplayGuard {
-    highest: Option<i64>,
+    highest: HashMap<String, i64>,
+    file: Option<PathBuf>,
+    unsaved: bool,
+    saved_at: Option<Instant>,
 }
 
+/// Most senders remembered (the oldest counter goes first); senders need
+/// the key, so only real viewers' names come here.
+const MAX_SENDERS: usize = 64;
+
 impl ReplayGuard {
-    /// Whether `counter` is new; a new one becomes the bar.
-    pub fn admit(&mut self, counter: i64) -> bool {
-        if self.highest.is_some_and(|h| counter <= h) {
+    /// Counters from `file` (if given and readable: a missing file is a
+    /// first run), saved back there.
+    pub fn with_file(file: Option<PathBuf>) -> Self {
+        let highest = file
+            .as_deref()
+            .and_then(|f| std::fs::read_to_string(f).ok())
+            .map(|text| {
+                text.lines()
+                    .filter_map(|l| {
+                        let (counter, sender) = l.split_once(' ')?;
+                        Some((sender.to_owned(), counter.parse().ok()?))
+                    })
+                    .take(MAX_SENDERS)
+                    .collect()
+            })
+            .unwrap_or_default();
+        Self {
+            highest,
+            file,
+            unsaved: false,
+            saved_at: None,
+        }
+    }
+
+    /// Whether `counter` is new for `sender`; a new one becomes its bar.
+    pub fn admit(&mut self, sender: &str, counter: i64) -> bool {
+        if self.highest.get(sender).is_some_and(|&h| counter <= h) {
             return false;
         }
-        self.highest = Some(counter);
+        if self.highest.len() >= MAX_SENDERS && !self.highest.contains_key(sender) {
+            if let Some(oldest) = self
+                .highest
+                .iter()
+                .min_by_key(|(_, &c)| c)
+                .map(|(s, _)| s.clone())
+            {
+                self.highest.remove(&oldest);
+            }
+        }
+        self.highest.insert(sender.to_owned(), counter);
+        self.unsaved = true;
         true
+    }
+
+    /// Saves the counters if any changed and the last save is a second old.
+    pub fn save_if_due(&mut self, now: Instant) {
+        if self.unsaved
+            && self
+                .saved_at
+                .is_none_or(|t| now - t >= Duration::from_secs(1))
+        {
+            self.save();
+            self.saved_at = Some(now);
+        }
+    }
+
+    /// Saves the counters now (a failure is logged once a run).
+    pub fn save(&mut self) {
+        let Some(file) = &self.file else {
+            return;
+        };
+        if !self.unsaved {
+            return;
+        }
+        let text: String = self
+            .highest
+            .iter()
+            .map(|(sender, counter)| format!("{counter} {sender}\n"))
+            .collect();
+        match gazexr_sync::write_whole(file, &text) {
+            Ok(()) => self.unsaved = false,
+            Err(e) => {
+                log::warn!(
+                    "cannot keep the gaze counters in {} ({e}): after a restart, messages \
+                     recorded before it can be replayed",
+                    file.display()
+                );
+                self.file = None;
+            }
+        }
+    }
+}
+
+impl Drop for ReplayGuard {
+    fn drop(&mut self) {
+        self.save();
     }
 }
 
@@ -169,11 +284,13 @@ mod tests {
         let k = key("Jefe-and-a-longer-key");
         let mut data = CONTEXT.to_vec();
         data.extend_from_slice(&7i64.to_le_bytes());
+        data.extend_from_slice(&6u64.to_le_bytes());
+        data.extend_from_slice(b"/v/g:o");
         data.extend_from_slice(b"what do ya want for nothing?");
         let mut reference = <HmacSha256 as Mac>::new_from_slice(b"Jefe-and-a-longer-key").unwrap();
         reference.update(&data);
         let want: [u8; 32] = reference.finalize().into_bytes().into();
-        assert_eq!(k.tag(7, b"what do ya want for nothing?"), want);
+        assert_eq!(k.tag(7, "/v/g:o", b"what do ya want for nothing?"), want);
         // And the primitive itself, against RFC 4231's published tag.
         let mut rfc = <HmacSha256 as Mac>::new_from_slice(b"Jefe").unwrap();
         rfc.update(b"what do ya want for nothing?");
@@ -192,12 +309,13 @@ mod tests {
     #[test]
     fn a_changed_byte_counter_or_key_fails() {
         let k = key("0123456789abcdef0123");
-        let tag = k.tag(41, b"gaze body");
-        assert!(k.verify(41, b"gaze body", &tag));
-        assert!(!k.verify(42, b"gaze body", &tag));
-        assert!(!k.verify(41, b"gaze bodY", &tag));
-        assert!(!k.verify(41, b"gaze body", &tag[..31]));
-        assert!(!key("0123456789abcdef0124").verify(41, b"gaze body", &tag));
+        let tag = k.tag(41, "/a", b"gaze body");
+        assert!(k.verify(41, "/a", b"gaze body", &tag));
+        assert!(!k.verify(42, "/a", b"gaze body", &tag));
+        assert!(!k.verify(41, "/b", b"gaze body", &tag));
+        assert!(!k.verify(41, "/a", b"gaze bodY", &tag));
+        assert!(!k.verify(41, "/a", b"gaze body", &tag[..31]));
+        assert!(!key("0123456789abcdef0124").verify(41, "/a", b"gaze body", &tag));
     }
 
     #[test]
@@ -209,7 +327,10 @@ mod tests {
             .write_all(b"  0123456789abcdef\n")
             .unwrap();
         let loaded = GazeKey::load(&path).unwrap();
-        assert_eq!(loaded.tag(1, b"x"), key("0123456789abcdef").tag(1, b"x"));
+        assert_eq!(
+            loaded.tag(1, "/a", b"x"),
+            key("0123456789abcdef").tag(1, "/a", b"x")
+        );
         assert_eq!(format!("{loaded:?}"), "GazeKey(16 bytes)");
         std::fs::write(&path, "short\n").unwrap();
         let err = GazeKey::load(&path).unwrap_err().to_string();
@@ -219,10 +340,13 @@ mod tests {
         );
         let err = GazeKey::load(&dir.path().join("missing")).unwrap_err();
         assert!(err.to_string().contains("cannot read"), "{err}");
+        std::fs::write(&path, vec![b'k'; 5000]).unwrap();
+        let err = GazeKey::load(&path).unwrap_err().to_string();
+        assert!(err.contains("5000 bytes: not a key"), "{err}");
     }
 
     #[test]
-    fn counters_rise_across_restarts_and_replays_are_refused() {
+    fn counters_rise_across_restarts_and_replays_are_refused_per_sender() {
         let mut first = Counter::default();
         let a = first.next(1000.0);
         let b = first.next(1000.0); // the same microsecond: still above
@@ -230,8 +354,28 @@ mod tests {
         let mut restarted = Counter::default();
         let c = restarted.next(1000.5);
         let mut guard = ReplayGuard::default();
-        assert!(guard.admit(a) && guard.admit(b) && guard.admit(c));
-        assert!(!guard.admit(c) && !guard.admit(a));
+        assert!(guard.admit("/v", a) && guard.admit("/v", b) && guard.admit("/v", c));
+        assert!(!guard.admit("/v", c) && !guard.admit("/v", a));
+        // Another sender's counters are its own (a clock ahead or behind).
+        assert!(guard.admit("/w", a));
         assert!(Counter::default().next(-5.0) > 0);
+    }
+
+    #[test]
+    fn the_guard_remembers_across_restarts() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("state/gaze-counters.txt");
+        let mut guard = ReplayGuard::with_file(Some(file.clone()));
+        assert!(guard.admit("/viewer/gaze:o", 500));
+        drop(guard); // saved at the end
+        let mut again = ReplayGuard::with_file(Some(file.clone()));
+        assert!(
+            !again.admit("/viewer/gaze:o", 499),
+            "a recorded message replayed"
+        );
+        assert!(again.admit("/viewer/gaze:o", 501));
+        // A file that is not ours is no counters, not a failure.
+        std::fs::write(&file, "garbage\n\n12x /a\n").unwrap();
+        assert!(ReplayGuard::with_file(Some(file)).admit("/a", 1));
     }
 }

@@ -17,6 +17,7 @@
 //! then stops the eyes.
 
 use std::net::IpAddr;
+use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use glam::DVec3;
@@ -118,11 +119,11 @@ impl GazeMessage {
     }
 
     /// As [`encode`](Self::encode), with a sixth item `(AUTH_TAG COUNTER
-    /// TAG)`: the HMAC-SHA256 tag (a Blob) over the five items' bytes and
-    /// the counter.
-    pub fn encode_tagged(&self, key: &GazeKey, counter: i64) -> (String, Vec<u8>) {
+    /// TAG)`: the HMAC-SHA256 tag (a Blob) over the counter, the sending
+    /// port's name `sender` and the five items' bytes.
+    pub fn encode_tagged(&self, key: &GazeKey, counter: i64, sender: &str) -> (String, Vec<u8>) {
         let mut items = self.body();
-        let tag = key.tag(counter, &bottle::encode(&items));
+        let tag = key.tag(counter, sender, &bottle::encode(&items));
         items.push(Value::List(vec![
             Value::str(AUTH_TAG),
             Value::Int64(counter),
@@ -373,7 +374,7 @@ impl SenderLink {
             gaze: *gaze,
         };
         let (envelope, payload) = match &self.key {
-            Some(key) => message.encode_tagged(key, self.counter.next(unix_now_s())),
+            Some(key) => message.encode_tagged(key, self.counter.next(unix_now_s()), &self.from),
             None => message.encode(),
         };
         let Some(conn) = self.conn.as_mut() else {
@@ -510,7 +511,7 @@ impl PortGaze {
     fn take_messages(&mut self) {
         for r in self.port.drain() {
             self.stats.messages += 1;
-            let Some(m) = self.decode(&r) else {
+            let Some((m, tagged)) = self.decode(&r) else {
                 continue;
             };
             let arrival_s = r
@@ -519,6 +520,15 @@ impl PortGaze {
                 .as_secs_f64();
             if !self.hears(&r.from, arrival_s, m.stamp_s) {
                 continue;
+            }
+            // Only a message taken from the viewer heard raises its bar.
+            if let (Some((_, guard)), Some(counter)) = (self.auth.as_mut(), tagged) {
+                if !guard.admit(&r.from, counter) {
+                    self.stats.replayed += 1;
+                    let what = "its counter is not above the last one taken (a replay)";
+                    self.say(self.stats.replayed, &r.from, what);
+                    continue;
+                }
             }
             let local_t_s = self.clock.observe(m.stamp_s, arrival_s);
             if self.newest.as_ref().is_some_and(|n| m.stamp_s <= n.stamp_s) {
@@ -531,12 +541,15 @@ impl PortGaze {
                 gaze: m.gaze,
             });
         }
+        if let Some((_, guard)) = self.auth.as_mut() {
+            guard.save_if_due(Instant::now());
+        }
     }
 
-    /// The message, or `None` for a malformed one or, with a key, one not
-    /// authenticated (counted, and logged at the 1st, 2nd, 4th, ... so a
-    /// noisy peer cannot flood the log).
-    fn decode(&mut self, r: &Received) -> Option<GazeMessage> {
+    /// The message and, with a key, its checked counter; `None` for a
+    /// malformed one or, with a key, one not authenticated (counted, and
+    /// logged at the 1st, 2nd, 4th, ... so a noisy peer cannot flood the log).
+    fn decode(&mut self, r: &Received) -> Option<(GazeMessage, Option<i64>)> {
         let (message, tagged) = match GazeMessage::decode_tagged(&r.payload, &self.limits) {
             Ok(m) => m,
             Err(e) => {
@@ -545,7 +558,7 @@ impl PortGaze {
                 return None;
             }
         };
-        let Some((key, guard)) = self.auth.as_mut() else {
+        let Some((key, _)) = self.auth.as_ref() else {
             if tagged.is_some() && !self.tag_without_key_said {
                 self.tag_without_key_said = true;
                 log::warn!(
@@ -555,28 +568,18 @@ impl PortGaze {
                     r.from
                 );
             }
-            return Some(message);
+            return Some((message, None));
         };
-        let verdict = match &tagged {
-            None => Err("no tag, and a key is set"),
-            Some(t) if !key.verify(t.counter, &t.body, &t.tag) => Err("wrong tag"),
-            Some(t) if !guard.admit(t.counter) => Ok(false),
-            Some(_) => Ok(true),
+        let why = match &tagged {
+            None => "no tag, and a key is set",
+            Some(t) if !key.verify(t.counter, &r.from, &t.body, &t.tag) => {
+                "wrong tag (another key, or another sender's message)"
+            }
+            Some(t) => return Some((message, Some(t.counter))),
         };
-        match verdict {
-            Ok(true) => Some(message),
-            Ok(false) => {
-                self.stats.replayed += 1;
-                let what = "its counter is not above the last one taken (a replay)";
-                self.say(self.stats.replayed, &r.from, what);
-                None
-            }
-            Err(what) => {
-                self.stats.unauthenticated += 1;
-                self.say(self.stats.unauthenticated, &r.from, what);
-                None
-            }
-        }
+        self.stats.unauthenticated += 1;
+        self.say(self.stats.unauthenticated, &r.from, why);
+        None
     }
 
     /// Logs the `count`th ignored message of a kind, at powers of two.
@@ -632,9 +635,10 @@ impl PortGaze {
         self
     }
 
-    /// Takes only messages tagged with `key` ([`crate::gaze::auth`]).
-    pub fn with_key(mut self, key: Option<GazeKey>) -> Self {
-        self.auth = key.map(|k| (k, ReplayGuard::default()));
+    /// Takes only messages tagged with `key` ([`crate::gaze::auth`]); the
+    /// counters taken are kept across restarts in `counters_file`.
+    pub fn with_key(mut self, key: Option<GazeKey>, counters_file: Option<PathBuf>) -> Self {
+        self.auth = key.map(|k| (k, ReplayGuard::with_file(counters_file)));
         self
     }
 }
@@ -709,7 +713,7 @@ mod tests {
     fn tagged_messages_carry_a_tag_over_their_bytes() {
         let key = GazeKey::from_bytes(b"0123456789abcdef-key").unwrap();
         let m = message();
-        let (envelope, payload) = m.encode_tagged(&key, 99);
+        let (envelope, payload) = m.encode_tagged(&key, 99, "/viewer/gaze:o");
         assert_eq!(envelope, m.encode().0);
         let l = Limits::default();
         let (decoded, tagged) = GazeMessage::decode_tagged(&payload, &l).unwrap();
@@ -718,7 +722,8 @@ mod tests {
         assert_eq!(tagged.counter, 99);
         // The tag covers exactly the untagged message's bytes.
         assert_eq!(tagged.body, m.encode().1);
-        assert!(key.verify(99, &tagged.body, &tagged.tag));
+        assert!(key.verify(99, "/viewer/gaze:o", &tagged.body, &tagged.tag));
+        assert!(!key.verify(99, "/other/gaze:o", &tagged.body, &tagged.tag));
         // A reader without a key takes the message and ignores the tag.
         assert_eq!(GazeMessage::decode(&payload, &l).unwrap(), m);
         // Another stamp under the same tag fails.
@@ -726,7 +731,7 @@ mod tests {
             stamp_s: m.stamp_s + 1.0,
             ..m
         };
-        assert!(!key.verify(99, &forged.encode().1, &tagged.tag));
+        assert!(!key.verify(99, "/viewer/gaze:o", &forged.encode().1, &tagged.tag));
         let (_, untagged) = GazeMessage::decode_tagged(&m.encode().1, &l).unwrap();
         assert_eq!(untagged, None);
         let mut items = bottle::decode(&m.encode().1, &l).unwrap().0;

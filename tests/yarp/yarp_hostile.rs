@@ -525,31 +525,43 @@ fn with_a_key_set_untagged_and_replayed_gaze_moves_nothing() {
     drop(untagged);
     let after_untagged = tilt_version();
 
-    // 2. One tagged message, recorded and sent again 150 times.
+    // 2. One message tagged for the viewer's name, recorded and sent again
+    //    150 times under that name.
     let key = gazexr::gaze::auth::GazeKey::from_bytes(key_bytes).unwrap();
+    let viewer = "/gazexr/test/gaze:o";
     let message = gazexr::gaze::link::GazeMessage {
         seq: 1,
         stamp_s: unix_now_s(),
         gaze: up_left_gaze(),
     };
-    let (envelope, payload) = message.encode_tagged(&key, 1);
-    let mut replayer = Connection::connect(
-        addr,
-        "/hostile/replay",
-        Duration::from_secs(2),
-        Limits::default(),
-    )
-    .expect("connect");
-    for _ in 0..151 {
-        replayer.send_data(Some(&envelope), &payload).expect("send");
-        std::thread::sleep(Duration::from_millis(10));
+    let recorded = message.encode_tagged(&key, (unix_now_s() * 1e6) as i64, viewer);
+    let replay = |times: usize| {
+        let mut replayer =
+            Connection::connect(addr, viewer, Duration::from_secs(2), Limits::default())
+                .expect("connect");
+        for _ in 0..times {
+            replayer
+                .send_data(Some(&recorded.0), &recorded.1)
+                .expect("send");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    };
+    replay(151);
+    // A message under another key.
+    let other_key =
+        gazexr::gaze::auth::GazeKey::from_bytes(b"another key, also 32 bytes long").unwrap();
+    let forged = message.encode_tagged(&other_key, i64::MAX - 1, viewer);
+    let mut forger = Connection::connect(addr, viewer, Duration::from_secs(2), Limits::default())
+        .expect("connect");
+    for _ in 0..10 {
+        forger.send_data(Some(&forged.0), &forged.1).expect("send");
     }
-    drop(replayer);
+    drop(forger);
     let after_replay = tilt_version();
 
     // 3. The viewer with the key.
     std::thread::sleep(Duration::from_millis(300));
-    let tagged = GazeSender::new(ns.clone(), GAZE_PORT, "/gazexr/test/gaze:o", Some(key));
+    let tagged = GazeSender::new(ns.clone(), GAZE_PORT, viewer, Some(key));
     send_for(&tagged, Duration::from_secs(3));
     let after_tagged = tilt_version();
     drop(tagged);
@@ -560,28 +572,63 @@ fn with_a_key_set_untagged_and_replayed_gaze_moves_nothing() {
     let stderr = std::fs::read_to_string(&log).unwrap();
     let unauthenticated = summary_count(&stderr, "unauthenticated");
     let replayed = summary_count(&stderr, "replayed");
+
+    // 4. `gazexr robot` restarted: the recording is still a replay.
+    std::thread::sleep(Duration::from_millis(1500));
+    let again_dir = dir.path().join("again");
+    std::fs::create_dir_all(&again_dir).unwrap();
+    std::fs::rename(dir.path().join("state"), again_dir.join("state")).unwrap();
+    let (mut again, addr_again) =
+        robot_with_gaze_port(&ns, &again_dir, &["--config", config.to_str().unwrap()]);
+    let _kill_again = KillOnDrop(again.id());
+    assert_eq!(addr_again.ip(), addr.ip());
+    let before_restart_replay = tilt_version();
+    let mut replayer = Connection::connect(
+        addr_again,
+        viewer,
+        Duration::from_secs(2),
+        Limits::default(),
+    )
+    .expect("connect");
+    for _ in 0..50 {
+        replayer
+            .send_data(Some(&recorded.0), &recorded.1)
+            .expect("send");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    drop(replayer);
+    let after_restart_replay = tilt_version();
+    interrupt(&again);
+    let log_again = again_dir.join("stderr.txt");
+    wait_exit(&mut again, Duration::from_secs(30), &log_again);
+    let stderr_again = std::fs::read_to_string(&log_again).unwrap();
+    let replayed_after_restart = summary_count(&stderr_again, "replayed");
     let moved = |a: (f64, f64), b: (f64, f64)| (b.0 - a.0).abs().max((b.1 - a.1).abs());
     eprintln!(
-        "untagged: {untagged_sent} sent, {unauthenticated} refused, eyes moved {:.3} deg; \
-         replay: 151 sent, {replayed} refused, eyes moved {:.3} deg; \
-         tagged viewer: eyes moved {:.2} deg",
+        "untagged: {untagged_sent} sent, eyes moved {:.3} deg; recorded message sent 151 times, \
+         another key's 10 times: {unauthenticated} unauthenticated, {replayed} replayed, eyes \
+         moved {:.3} deg; tagged viewer: eyes moved {:.2} deg; after a restart, the recording \
+         50 times: {replayed_after_restart} replayed, eyes moved {:.3} deg",
         moved(at_start, after_untagged),
         moved(after_untagged, after_replay),
         moved(after_replay, after_tagged),
+        moved(before_restart_replay, after_restart_replay),
     );
     assert!(
         untagged_sent > 100,
         "{untagged_sent} untagged messages sent"
     );
-    assert!(
-        unauthenticated >= untagged_sent,
-        "{unauthenticated} of {untagged_sent} untagged messages refused"
-    );
+    assert_eq!(unauthenticated, untagged_sent + 10, "{stderr}");
     assert!(moved(at_start, after_untagged) < 0.05, "{stderr}");
     assert_eq!(replayed, 150, "{stderr}");
     // The one original message may move the eyes for its 0.1 s of freshness.
     assert!(moved(after_untagged, after_replay) < 1.0, "{stderr}");
     assert!(moved(after_replay, after_tagged) > 1.0, "{stderr}");
+    assert_eq!(replayed_after_restart, 50, "{stderr_again}");
+    assert!(
+        moved(before_restart_replay, after_restart_replay) < 0.05,
+        "{stderr_again}"
+    );
 }
 
 /// `gazexr robot` allowed 48 descriptors, and more connections held open
@@ -606,6 +653,7 @@ fn out_of_descriptors_the_accept_loop_backs_off_instead_of_spinning() {
             r#"ulimit -n 48 && exec "$0" robot --exit-after-s 60 --quiet"#,
             &exe,
         ])
+        .env("XDG_STATE_HOME", dir.path().join("state"))
         .stdin(std::process::Stdio::null())
         .stdout(std::process::Stdio::null())
         .stderr(std::fs::File::create(&log).unwrap())
@@ -620,7 +668,9 @@ fn out_of_descriptors_the_accept_loop_backs_off_instead_of_spinning() {
     let base = descriptors(pid);
     // The first take the free descriptors; the rest wait in the listen
     // backlog, where each accept fails until the first are cut off (2 s).
-    let held: Vec<TcpStream> = (0..80).filter_map(|_| TcpStream::connect(addr).ok()).collect();
+    let held: Vec<TcpStream> = (0..80)
+        .filter_map(|_| TcpStream::connect(addr).ok())
+        .collect();
     std::thread::sleep(Duration::from_millis(300));
     let at_limit = descriptors(pid);
     let starved = cpu_share(pid, Duration::from_millis(1500));
@@ -643,7 +693,10 @@ fn out_of_descriptors_the_accept_loop_backs_off_instead_of_spinning() {
         idle * 100.0,
         starved * 100.0
     );
-    assert!(at_limit >= 46, "{at_limit} descriptors: the limit was not reached");
+    assert!(
+        at_limit >= 46,
+        "{at_limit} descriptors: the limit was not reached"
+    );
     assert!(stderr.contains("accept failed"), "{stderr}");
     assert!(
         starved < idle + 0.15,

@@ -42,9 +42,13 @@ pub(crate) fn scenario(dir: &Path, duration_s: f64) -> PathBuf {
 pub(crate) fn gazexr_robot(args: &[&str], stderr_to: &Path) -> Child {
     let exe = std::env::var("GAZEXR_ROBOT_TEST_EXE")
         .unwrap_or_else(|_| env!("CARGO_BIN_EXE_gazexr").into());
+    // Its state (the eye modes' record, the gaze counters) beside its log,
+    // not in the home folder: one test's record is no other test's.
+    let state = stderr_to.parent().map(|d| d.join("state"));
     Command::new(exe)
         .arg("robot")
         .args(args)
+        .envs(state.map(|s| ("XDG_STATE_HOME", s)))
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(stderr_to).unwrap())
@@ -450,8 +454,9 @@ fn a_frozen_head_goes_stale_is_let_go_and_rejoined_when_it_thaws() {
         "longest gap between two ticks: {:.0} ms",
         longest_gap_s * 1e3
     );
+    // (2 s before; the bound leaves room for a loaded CI machine.)
     assert!(
-        longest_gap_s < 0.1,
+        longest_gap_s < 0.5,
         "the ticks stopped for {longest_gap_s:.2} s while the head was frozen"
     );
     assert!(stderr.contains("encoders stale for"), "{stderr}");

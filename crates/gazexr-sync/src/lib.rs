@@ -276,3 +276,41 @@ mod throttle_tests {
         assert_eq!(t.count(), 1000);
     }
 }
+
+/// Where gazexr keeps what must outlive a run (the eye axes' modes while
+/// driven, the gaze link's counters): `$XDG_STATE_HOME/gazexr/NAME`, else
+/// `~/.local/state/gazexr/NAME`; `None` without either variable. `NAME` is
+/// made of `parts`, each reduced to ASCII letters and digits (a port name
+/// such as `/icub/head` becomes `icub-head`).
+pub fn state_file(kind: &str, parts: &[&str], extension: &str) -> Option<std::path::PathBuf> {
+    let state = std::env::var_os("XDG_STATE_HOME")
+        .filter(|s| !s.is_empty())
+        .map(std::path::PathBuf::from)
+        .or_else(|| {
+            std::env::var_os("HOME").map(|h| std::path::Path::new(&h).join(".local/state"))
+        })?;
+    let mut name = kind.to_owned();
+    for part in parts {
+        name.push('-');
+        name.extend(part.trim_matches('/').chars().map(|c| {
+            if c.is_ascii_alphanumeric() {
+                c
+            } else {
+                '-'
+            }
+        }));
+    }
+    Some(state.join("gazexr").join(format!("{name}.{extension}")))
+}
+
+/// Writes `text` to `path` whole or not at all: aside, then renamed over
+/// the old file (a kill mid-write leaves the old one).
+pub fn write_whole(path: &std::path::Path, text: &str) -> std::io::Result<()> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let mut aside = path.as_os_str().to_owned();
+    aside.push(".new");
+    std::fs::write(&aside, text)?;
+    std::fs::rename(&aside, path)
+}

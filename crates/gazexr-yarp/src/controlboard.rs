@@ -741,8 +741,9 @@ impl EyeLink {
             return found.to_vec();
         };
         let remote = &self.cfg.remote;
+        let name_server = format!("{}:{}", self.ns.host, self.ns.port);
         let all_velocity = found.iter().all(|&(_, m)| m == VOCAB_CM_VELOCITY);
-        if let Some(left) = crate::modes_record::read(path, remote) {
+        if let Some(left) = crate::modes_record::read(path, remote, &name_server) {
             let same_axes = left.iter().map(|m| m.0).eq(found.iter().map(|m| m.0));
             if all_velocity && same_axes {
                 let names: Vec<String> = left.iter().map(|&(_, m)| vocab_to_string(m)).collect();
@@ -755,7 +756,7 @@ impl EyeLink {
                 return left;
             }
         }
-        if let Err(e) = crate::modes_record::write(path, remote, found) {
+        if let Err(e) = crate::modes_record::write(path, remote, &name_server, found) {
             log::warn!(
                 "{remote}: cannot keep the eye axes' modes in {} ({e}): after a kill, the \
                  next run cannot put them back",

@@ -10,6 +10,7 @@
 //! ```text
 //! gazexr eye modes v1
 //! head /icub/head
+//! name_server 10.0.0.2:10000
 //! axis 3 pos
 //! axis 4 pos
 //! ```
@@ -20,26 +21,22 @@ use super::bottle::{vocab, vocab_to_string};
 
 const FIRST_LINE: &str = "gazexr eye modes v1";
 
-/// Where `head`'s record goes by default: `$XDG_STATE_HOME/gazexr/`, else
-/// `~/.local/state/gazexr/`; the file is named for the head's port.
+/// Where the record of `head` goes by default (see
+/// [`gazexr_sync::state_file`]).
 pub fn default_path(head: &str) -> Option<PathBuf> {
-    let state = std::env::var_os("XDG_STATE_HOME")
-        .filter(|s| !s.is_empty())
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| Path::new(&h).join(".local/state")))?;
-    let name: String = head
-        .trim_matches('/')
-        .chars()
-        .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' })
-        .collect();
-    Some(state.join("gazexr").join(format!("eye-modes-{name}.txt")))
+    gazexr_sync::state_file("eye-modes", &[head], "txt")
 }
 
-/// The modes recorded for `head`, if the file is there, whole and for it.
-pub fn read(path: &Path, head: &str) -> Option<Vec<(usize, u32)>> {
+/// The modes recorded for `head` as reached through `name_server`
+/// (`host:port`), if the file is there, whole and for them: a head of the
+/// same name on another YARP network (a simulator's) is another head.
+pub fn read(path: &Path, head: &str, name_server: &str) -> Option<Vec<(usize, u32)>> {
     let text = std::fs::read_to_string(path).ok()?;
     let mut lines = text.lines();
-    if lines.next() != Some(FIRST_LINE) || lines.next() != Some(&format!("head {head}")) {
+    if lines.next() != Some(FIRST_LINE)
+        || lines.next() != Some(&format!("head {head}"))
+        || lines.next() != Some(&format!("name_server {name_server}"))
+    {
         return None;
     }
     let modes: Option<Vec<(usize, u32)>> = lines
@@ -57,19 +54,19 @@ pub fn read(path: &Path, head: &str) -> Option<Vec<(usize, u32)>> {
     modes.filter(|m| !m.is_empty())
 }
 
-/// Records `modes` for `head` (a whole file, or none: written aside, then
-/// renamed over the old one).
-pub fn write(path: &Path, head: &str, modes: &[(usize, u32)]) -> std::io::Result<()> {
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir)?;
-    }
-    let mut text = format!("{FIRST_LINE}\nhead {head}\n");
+/// Records `modes` for `head` as reached through `name_server`, whole or
+/// not at all.
+pub fn write(
+    path: &Path,
+    head: &str,
+    name_server: &str,
+    modes: &[(usize, u32)],
+) -> std::io::Result<()> {
+    let mut text = format!("{FIRST_LINE}\nhead {head}\nname_server {name_server}\n");
     for &(axis, mode) in modes {
         text.push_str(&format!("axis {axis} {}\n", vocab_to_string(mode)));
     }
-    let aside = path.with_extension("txt.new");
-    std::fs::write(&aside, text)?;
-    std::fs::rename(&aside, path)
+    gazexr_sync::write_whole(path, &text)
 }
 
 /// Removes the record (the modes are back).
@@ -90,21 +87,25 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("state/gazexr/eye-modes-icub-head.txt");
         let modes = [(3, vocab("pos")), (4, vocab("pos")), (5, vocab("idl"))];
-        write(&path, "/icub/head", &modes).unwrap();
+        let ns = "10.0.0.2:10000";
+        write(&path, "/icub/head", ns, &modes).unwrap();
         assert_eq!(
             std::fs::read_to_string(&path).unwrap(),
-            "gazexr eye modes v1\nhead /icub/head\naxis 3 pos\naxis 4 pos\naxis 5 idl\n"
+            "gazexr eye modes v1\nhead /icub/head\nname_server 10.0.0.2:10000\n\
+             axis 3 pos\naxis 4 pos\naxis 5 idl\n"
         );
-        assert_eq!(read(&path, "/icub/head").unwrap(), modes);
-        assert_eq!(read(&path, "/other/head"), None);
+        assert_eq!(read(&path, "/icub/head", ns).unwrap(), modes);
+        assert_eq!(read(&path, "/other/head", ns), None);
+        assert_eq!(read(&path, "/icub/head", "127.0.0.1:10000"), None);
+        let head = "gazexr eye modes v1\nhead /icub/head\nname_server 10.0.0.2:10000\n";
         for broken in [
-            "gazexr eye modes v1\nhead /icub/head\n",
-            "gazexr eye modes v1\nhead /icub/head\naxis three pos\n",
-            "gazexr eye modes v1\nhead /icub/head\naxis 3 position\n",
-            "something else\nhead /icub/head\naxis 3 pos\n",
+            head.to_owned(),
+            format!("{head}axis three pos\n"),
+            format!("{head}axis 3 position\n"),
+            "gazexr eye modes v1\nhead /icub/head\naxis 3 pos\n".to_owned(),
         ] {
-            std::fs::write(&path, broken).unwrap();
-            assert_eq!(read(&path, "/icub/head"), None, "{broken:?}");
+            std::fs::write(&path, &broken).unwrap();
+            assert_eq!(read(&path, "/icub/head", ns), None, "{broken:?}");
         }
         remove(&path);
         assert!(!path.exists());
