@@ -424,8 +424,12 @@ impl CameraConfig {
     /// `name`: `left` or `right`, for the field names in messages.
     fn validate(&self, name: &str) -> Result<(), ConfigError> {
         let f = |n: &str| format!("cameras.{name}.{n}");
-        positive_int(&f("width_px"), self.width_px)?;
-        positive_int(&f("height_px"), self.height_px)?;
+        // At most YARP's image side (gazexr_yarp::Limits): larger frames
+        // would be refused anyway, and the byte budgets are sized from these.
+        for (n, v) in [("width_px", self.width_px), ("height_px", self.height_px)] {
+            positive_int(&f(n), v)?;
+            within(&f(n), v as f64, 1.0, MAX_CAMERA_SIDE_PX)?;
+        }
         positive(&f("fx_px"), self.fx_px)?;
         positive(&f("fy_px"), self.fy_px)?;
         if let Some(cx) = self.cx_px {
@@ -508,6 +512,9 @@ fn positive(field: &str, v: f64) -> Result<(), ConfigError> {
         Err(out_of_range(field, "must be > 0", v))
     }
 }
+
+/// The largest camera image side, pixels.
+const MAX_CAMERA_SIDE_PX: f64 = 8192.0;
 
 fn positive_int(field: &str, v: u32) -> Result<(), ConfigError> {
     positive(field, v as f64)

@@ -245,7 +245,7 @@ impl YarpRobot {
                 // sizes never fit one frame: `stereo_fits` says so).
                 let px = p
                     .camera_sizes_px
-                    .map(|[l, r]| (l.0.max(r.0) * 2, l.1.max(r.1)));
+                    .map(|[l, r]| (l.0.max(r.0).saturating_mul(2), l.1.max(r.1)));
                 let c = CameraClient::open(
                     &ns,
                     remote,

@@ -278,9 +278,18 @@ fn a_jpeg_of_another_size_than_the_camera_is_refused_before_decoding() {
     let (result, peak) =
         peak_alloc(|| mjpeg::read_frame(&mut Cursor::new(&part), "fuzz", &camera).map(|_| ()));
     let err = result.unwrap_err().to_string();
-    eprintln!("{} byte JPEG of 2048x2048 refused, peak {peak} bytes: {err}", jpeg.len());
-    assert!(err.contains("2048x2048 where the camera model says 320x240"), "{err}");
-    assert!(peak < 4 * jpeg.len() + (256 << 10), "{peak} bytes allocated");
+    eprintln!(
+        "{} byte JPEG of 2048x2048 refused, peak {peak} bytes: {err}",
+        jpeg.len()
+    );
+    assert!(
+        err.contains("2048x2048 where the camera model says 320x240"),
+        "{err}"
+    );
+    assert!(
+        peak < 4 * jpeg.len() + (256 << 10),
+        "{peak} bytes allocated"
+    );
     // Without a camera model it decodes (12.6 MB of pixels).
     let (decoded, peak) = peak_alloc(|| {
         mjpeg::read_frame(&mut Cursor::new(&part), "fuzz", &Limits::default()).map(|_| ())
@@ -295,7 +304,10 @@ fn a_raw_image_of_another_size_than_the_camera_is_refused_from_its_header() {
     let camera = Limits::default().for_camera((320, 240), 4);
     let (result, peak) = peak_alloc(|| image::decode(&frame, &camera).map(|_| ()));
     let err = result.unwrap_err().to_string();
-    assert!(err.contains("200x100 where the camera model says 320x240"), "{err}");
+    assert!(
+        err.contains("200x100 where the camera model says 320x240"),
+        "{err}"
+    );
     assert!(peak < 4096, "{peak} bytes allocated");
     assert!(image::decode(&frame, &Limits::default()).is_ok());
     // The camera's message bound: a 320x240 RGBA frame fits, with padding.

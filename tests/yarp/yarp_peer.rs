@@ -740,7 +740,10 @@ fn a_camera_port_refuses_oversized_and_undecodable_frames_and_keeps_the_camera()
         Some((320, 240)),
     )
     .unwrap();
-    assert!(!cam.wait(Duration::from_secs(5)).is_empty(), "no first frame");
+    assert!(
+        !cam.wait(Duration::from_secs(5)).is_empty(),
+        "no first frame"
+    );
     let addr = ns.query(local).unwrap().socket_addr().unwrap();
     let hostile = |name: &str| {
         gazexr_yarp::wire::Connection::connect(
@@ -763,10 +766,23 @@ fn a_camera_port_refuses_oversized_and_undecodable_frames_and_keeps_the_camera()
     // A frame of another size that fits the byte budget: refused from its
     // header. Bytes that are no image: refused. The connection goes on.
     let mut small = hostile("/hostile/small");
+    let mut frames = Vec::new();
+    let mut error_after = |what: &str, frames: &mut Vec<Frame>| {
+        frames.extend(cam.wait(Duration::from_millis(300)));
+        let e = cam.last_error().unwrap_or_default();
+        assert!(e.contains(what), "after {what:?}: {e}");
+        e
+    };
     for _ in 0..5 {
         small.send_data(None, &rgb(200, 100)).expect("send");
-        small.send_data(None, b"\x00\x01 not an image").expect("send");
     }
+    let wrong_size = error_after("200x100 where the camera model says 320x240", &mut frames);
+    for _ in 0..5 {
+        small
+            .send_data(None, b"\x00\x01 not an image")
+            .expect("send");
+    }
+    let not_an_image = error_after("malformed", &mut frames);
     // 1280x960 RGB, 3.7 MB, against a 320x240 camera: refused from the
     // message's length, before its bytes are read; the connection is cut.
     let mut big = hostile("/hostile/big");
@@ -779,7 +795,6 @@ fn a_camera_port_refuses_oversized_and_undecodable_frames_and_keeps_the_camera()
             break;
         }
     }
-    let mut frames = Vec::new();
     let t0 = Instant::now();
     while t0.elapsed() < Duration::from_secs(2) {
         frames.extend(cam.wait(Duration::from_millis(200)));
@@ -788,20 +803,14 @@ fn a_camera_port_refuses_oversized_and_undecodable_frames_and_keeps_the_camera()
         .iter()
         .map(|f| (f.image.width_px, f.image.height_px))
         .collect();
-    let last_error = cam.last_error().unwrap_or_default();
     eprintln!(
-        "{} camera frames in 2 s, sizes {sizes:?}; oversized sender cut off after {cut_after:?}; \
-         last error: {last_error}",
+        "{} camera frames in 2.6 s, sizes {sizes:?}; oversized sender cut off after \
+         {cut_after:?}; errors: {wrong_size:?}, {not_an_image:?}",
         frames.len()
     );
     assert_eq!(sizes.into_iter().collect::<Vec<_>>(), vec![(320, 240)]);
-    assert!(frames.len() >= 20, "{} camera frames in 2 s", frames.len());
+    assert!(frames.len() >= 20, "{} camera frames", frames.len());
     assert!(cut_after.is_some(), "the 3.7 MB frames were all taken");
-    assert!(
-        last_error.contains("where the camera model says 320x240")
-            || last_error.contains("malformed"),
-        "{last_error}"
-    );
 }
 
 /// An input port keeps at most `max_queued_bytes` of messages for a reader

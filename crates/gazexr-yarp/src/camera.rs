@@ -278,6 +278,18 @@ fn lock(health: &Mutex<Health>) -> MutexGuard<'_, Health> {
     health.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// Why a tcp stream's connection was cut, if for a message too large for
+/// the port's limits (a camera sending bigger frames than its model).
+fn too_large(inner: &Inner) -> Option<String> {
+    let Inner::Tcp(port) = inner else {
+        return None;
+    };
+    port.drop_reasons()
+        .into_iter()
+        .rev()
+        .find(|r| r.contains("exceeds the limit"))
+}
+
 /// The client's thread: receive, decode, hand over; reopen a stream that
 /// broke or fell silent, pausing after a failed attempt. Ends once the
 /// frames' box is closed.
@@ -310,8 +322,19 @@ fn receive(source: Source, first: Inner, frames: &Latest<Frame>, health: &Mutex<
             }
             Event::Nothing => {
                 if last_frame_at.elapsed() > SILENCE_BEFORE_RECONNECT {
+                    let why = too_large(current).map_or(String::new(), |r| {
+                        let hint = format!(
+                            "{}: its frames are larger than the camera model allows ({r}); \
+                             cameras.*.width_px/height_px must describe the robot's cameras",
+                            source.remote
+                        );
+                        if let Some(n) = source.bad_frames.note() {
+                            log::error!("{hint} ({n} so far)");
+                        }
+                        format!(" ({hint})")
+                    });
                     note(format!(
-                        "no frame for {:?}: reopening the stream",
+                        "no frame for {:?}: reopening the stream{why}",
                         SILENCE_BEFORE_RECONNECT
                     ));
                     inner = None; // unregisters a tcp port before reopening it

@@ -116,7 +116,11 @@ impl Limits {
         let (w, h) = (width as usize, height as usize);
         // 4 bytes a pixel (RGBA), up to 1023 bytes of row padding, and
         // room for the image header, the envelope and the wire's framing.
-        let frame_bytes = (w * 4 + 1023) * h + (16 << 10);
+        let frame_bytes = w
+            .saturating_mul(4)
+            .saturating_add(1023)
+            .saturating_mul(h)
+            .saturating_add(16 << 10);
         Limits {
             max_message_bytes: frame_bytes.min(self.max_message_bytes),
             max_queued_bytes: frame_bytes.saturating_mul(frames),

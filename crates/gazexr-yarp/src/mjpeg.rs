@@ -132,9 +132,8 @@ pub fn read_frame<R: BufRead>(r: &mut R, peer: &str, limits: &Limits) -> Result<
 /// another size than the one expected, from their header: before a pixel
 /// is decoded.
 pub(crate) fn decode_jpeg(jpeg: &[u8], limits: &Limits) -> Result<RgbImage> {
-    let reader = || {
-        image::ImageReader::with_format(std::io::Cursor::new(jpeg), image::ImageFormat::Jpeg)
-    };
+    let reader =
+        || image::ImageReader::with_format(std::io::Cursor::new(jpeg), image::ImageFormat::Jpeg);
     let size = reader().into_dimensions().map_err(YarpError::Jpeg)?;
     limits.check_image_size(size)?;
     let mut reader = reader();

@@ -101,18 +101,18 @@ impl Shared {
     }
 
     /// A message for the reader; with the queue full (in messages or in
-    /// bytes) the oldest are dropped, never the new one.
-    fn push(&self, message: Received) -> bool {
+    /// bytes) the oldest are dropped, never the new one. How many went.
+    fn push(&self, message: Received) -> usize {
         let mut queue = self.queue.lock().unwrap_or_else(|p| p.into_inner());
         let mut bytes =
             message.payload.len() + queue.iter().map(|m| m.payload.len()).sum::<usize>();
-        let mut dropped = false;
+        let mut dropped = 0;
         while queue.len() >= MAX_QUEUED || (bytes > self.max_queued_bytes && !queue.is_empty()) {
             let Some(oldest) = queue.pop_front() else {
                 break;
             };
             bytes -= oldest.payload.len();
-            dropped = true;
+            dropped += 1;
         }
         queue.push_back(message);
         self.arrived.notify_one();
@@ -375,8 +375,12 @@ fn serve_and_release(stream: TcpStream, id: u64, shared: &Shared, port: &str, li
     // Its descriptor (and the slot's handle) go now.
     let late = {
         let mut slots = shared.slots();
+        // Cut off, or failed (its read timed out) past the deadline without
+        // a message; one that simply closed after a while is no drop.
         let late = slots.iter().any(|s| {
-            s.id == id && (s.cut_off || s.deadline.is_some_and(|d| Instant::now() >= d))
+            s.id == id
+                && (s.cut_off
+                    || (result.is_err() && s.deadline.is_some_and(|d| Instant::now() >= d)))
         });
         slots.retain(|s| s.id != id);
         late
@@ -452,7 +456,8 @@ fn take_data(c: &mut Connection, id: u64, shared: &Shared, m: super::wire::Messa
         received: Instant::now(),
         connection: id,
     };
-    if shared.push(r) && shared.dropped.fetch_add(1, Ordering::SeqCst) == 0 {
+    let dropped = shared.push(r);
+    if dropped > 0 && shared.dropped.fetch_add(dropped, Ordering::SeqCst) == 0 {
         log::warn!(
             "{}: the reader is behind; dropping the oldest messages",
             c.sender_name
