@@ -117,7 +117,8 @@ impl NeckAngles {
 
     /// Each joint within its limits.
     pub fn clamped(self, limits: &NeckLimits) -> Self {
-        let clamp = |x: f64, [lo, hi]: [f64; 2]| x.clamp(lo, hi);
+        // max/min, not clamp: bounds from a config never panic (NaN, lo > hi).
+        let clamp = |x: f64, [lo, hi]: [f64; 2]| x.max(lo).min(hi);
         Self {
             pitch_deg: clamp(self.pitch_deg, limits.pitch_deg),
             roll_deg: clamp(self.roll_deg, limits.roll_deg),
@@ -178,7 +179,9 @@ pub fn neck_command(
         return NeckVelocities::ZERO;
     }
     let v: [f64; 3] = std::array::from_fn(|k| {
-        let wanted = (gain_per_s * (t[k] - q[k])).clamp(-max_velocity_deg_s, max_velocity_deg_s);
+        let wanted = (gain_per_s * (t[k] - q[k]))
+            .max(-max_velocity_deg_s)
+            .min(max_velocity_deg_s);
         saturate_deg_s(
             wanted,
             q[k],
