@@ -706,3 +706,120 @@ fn out_of_descriptors_the_accept_loop_backs_off_instead_of_spinning() {
     );
     assert!(admitted, "no viewer got through after the connections went");
 }
+
+/// Resident memory of `pid`, bytes.
+fn rss_bytes(pid: u32) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .unwrap_or_default()
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+        .map_or(0, |kb| kb * 1024)
+}
+
+/// A data message's index as YARP's tcp carrier frames it, announcing
+/// blocks of `lengths` bytes (the bytes themselves not sent).
+fn index_announcing(lengths: &[i32]) -> Vec<u8> {
+    let mut msg = gazexr_yarp::wire::yarp_number(10).to_vec();
+    msg.extend_from_slice(&[
+        lengths.len() as u8,
+        1,
+        255,
+        255,
+        255,
+        255,
+        255,
+        255,
+        255,
+        255,
+    ]);
+    for n in lengths {
+        msg.extend_from_slice(&n.to_le_bytes());
+    }
+    msg
+}
+
+/// 300 connections that send garbage, a hello naming a 2 GB name, or a
+/// message index announcing blocks of up to 2 GB (then some bytes, then
+/// nothing): `gazexr robot` allocates none of it, keeps its descriptors,
+/// and a viewer still gets through.
+#[test]
+fn garbage_and_huge_announced_lengths_cost_no_memory() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network("garbage_and_huge_announced_lengths_cost_no_memory") else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp-hostile-garbage");
+    let (mut child, addr) = robot_with_gaze_port(&ns, dir.path(), &[]);
+    let _kill = KillOnDrop(child.id());
+    let pid = child.id();
+    let (rss_before, fds_before) = (rss_bytes(pid), descriptors(pid));
+    let hello = |name_len: i32| {
+        let mut b = gazexr_yarp::wire::yarp_number(7777 + 3).to_vec();
+        b.extend_from_slice(&name_len.to_le_bytes());
+        b
+    };
+    let mut garbage = 0x9e37_79b9_u32;
+    let mut sent_bytes = 0usize;
+    for i in 0..300 {
+        let bytes: Vec<u8> = match i % 4 {
+            0 => (0..1024)
+                .map(|_| {
+                    garbage ^= garbage << 13;
+                    garbage ^= garbage >> 17;
+                    garbage ^= garbage << 5;
+                    garbage as u8
+                })
+                .collect(),
+            1 => hello(i32::MAX),
+            2 => {
+                let mut b = hello(6);
+                b.extend_from_slice(b"/huge\0");
+                b.extend(index_announcing(&[8, i32::MAX]));
+                b
+            }
+            _ => {
+                let mut b = hello(6);
+                b.extend_from_slice(b"/huge\0");
+                b.extend(index_announcing(&[8, 60 << 20]));
+                b.extend(std::iter::repeat_n(0u8, 64 << 10));
+                b
+            }
+        };
+        if let Ok(mut c) = TcpStream::connect(addr) {
+            sent_bytes += bytes.len();
+            let _ = std::io::Write::write_all(&mut c, &bytes);
+        }
+    }
+    std::thread::sleep(Duration::from_millis(2500));
+    let (rss_after, fds_after) = (rss_bytes(pid), descriptors(pid));
+    let sender = GazeSender::new(ns.clone(), GAZE_PORT, "/gazexr/test/gaze:o", None);
+    let t0 = Instant::now();
+    while sender.state().sent < 50 && t0.elapsed() < Duration::from_secs(10) {
+        sender.send(&up_left_gaze(), unix_now_s());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let sent = sender.state().sent;
+    drop(sender);
+    interrupt(&child);
+    wait_exit(
+        &mut child,
+        Duration::from_secs(30),
+        &dir.path().join("stderr.txt"),
+    );
+    let grew_mb = (rss_after as f64 - rss_before as f64) / 1e6;
+    eprintln!(
+        "300 hostile connections ({sent_bytes} bytes sent, up to 2 GB announced): RSS {:.1} -> \
+         {:.1} MB ({grew_mb:+.1}), descriptors {fds_before} -> {fds_after}; the viewer then sent \
+         {sent} messages",
+        rss_before as f64 / 1e6,
+        rss_after as f64 / 1e6
+    );
+    assert!(grew_mb < 16.0, "RSS grew {grew_mb:.1} MB");
+    assert!(
+        fds_after <= fds_before + 2,
+        "descriptors {fds_before} -> {fds_after}"
+    );
+    assert!(sent >= 50, "the viewer sent {sent} messages");
+}
