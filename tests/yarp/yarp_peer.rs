@@ -898,3 +898,104 @@ fn a_silent_connection_is_cut_off_and_the_reason_kept() {
         "{reasons:?}"
     );
 }
+
+/// The head's state stream replaced by one of two numbers instead of six
+/// (the head's own connection dropped with `yarp disconnect`, a peer under
+/// its name in its place): the link goes down with a last zero velocity,
+/// so eyes moving at 10°/s stop at once, as a second, read-only link to
+/// the head sees (the fake head would stop on its own only later).
+#[test]
+fn a_short_state_vector_drops_the_link_with_a_last_zero() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network("a_short_state_vector_drops_the_link_with_a_last_zero") else {
+        return;
+    };
+    reset_head_modes();
+    let mut eyes = link(&ns, "/gazexr/test_short");
+    let mut observer = EyeLink::new(
+        ns.clone(),
+        ControlBoardConfig {
+            local: "/gazexr/test_short_observer".into(),
+            observe_only: true,
+            ..ControlBoardConfig::default()
+        },
+    );
+    let t0 = Instant::now();
+    while eyes.read().is_none() || observer.read().is_none() {
+        assert!(t0.elapsed() < Duration::from_secs(5), "{:?}", eyes.state());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let moving = [0.0, 10.0, 0.0];
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_millis(300) {
+        eyes.read();
+        assert!(eyes.command(moving), "{:?}", eyes.state());
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let state_in = "/gazexr/test_short/state:i";
+    let out = Command::new("yarp")
+        .args(["disconnect", "/icub/head/state:o", state_in])
+        .output()
+        .expect("yarp disconnect");
+    assert!(out.status.success(), "{out:?}");
+    let addr = ns.query(state_in).unwrap().socket_addr().unwrap();
+    let mut impostor = gazexr_yarp::wire::Connection::connect(
+        addr,
+        "/icub/head/state:o",
+        Duration::from_secs(2),
+        gazexr_yarp::Limits::default(),
+    )
+    .expect("connect");
+    use gazexr_yarp::bottle::{self, Value};
+    let short = bottle::encode(&[Value::Float64(1.0), Value::Float64(2.0)]);
+    let t0 = Instant::now();
+    while eyes.state() == LinkState::Up {
+        assert!(t0.elapsed() < Duration::from_secs(2), "the link stayed up");
+        let _ = impostor.send_data(None, &short);
+        eyes.read();
+        eyes.command(moving);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let reason = match eyes.state() {
+        LinkState::Down { reason, .. } => reason,
+        LinkState::Up => unreachable!(),
+    };
+    // The head's version, as the observer reads it, over the next 300 ms.
+    let version = |o: &mut EyeLink| o.read().map(|r| r.angles_deg[1]);
+    let mut seen = Vec::new();
+    let down = Instant::now();
+    while down.elapsed() < Duration::from_millis(300) {
+        if let Some(v) = version(&mut observer) {
+            seen.push((down.elapsed().as_secs_f64(), v));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let moved_after = |t_s: f64| {
+        let later: Vec<f64> = seen
+            .iter()
+            .filter(|(t, _)| *t >= t_s)
+            .map(|(_, v)| *v)
+            .collect();
+        later
+            .last()
+            .zip(later.first())
+            .map_or(f64::NAN, |(b, a)| b - a)
+    };
+    // Without the zero the fake head goes on for about 60 ms (0.6° at
+    // 10°/s) before its own timeout stops it; one state period of travel
+    // (0.1°) may still show after the zero.
+    let moved = moved_after(0.0);
+    eprintln!(
+        "down after {:?}: {reason}; version moved {moved:.3} deg in the 300 ms after ({} \
+         readings)",
+        t0.elapsed(),
+        seen.len()
+    );
+    assert!(reason.contains("state has 2 axes"), "{reason}");
+    assert!(seen.len() > 10, "{} readings", seen.len());
+    assert!(moved.abs() < 0.3, "the eyes kept moving: {seen:?}");
+    drop(impostor);
+    let _ = eyes.shutdown();
+    let _ = observer.shutdown();
+    reset_head_modes();
+}
