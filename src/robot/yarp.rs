@@ -221,44 +221,7 @@ impl YarpRobot {
                 p.listen_host
             );
         }
-        let mut cameras = Vec::new();
-        let local = |side: &str| format!("{}/cam/{side}:i", p.local_prefix);
-        match &p.cameras {
-            CameraPorts::Separate { left, right } => {
-                for (eye, remote, side) in [(Eye::Left, left, "left"), (Eye::Right, right, "right")]
-                {
-                    let px = p.camera_sizes_px.map(|s| s[eye as usize]);
-                    let c = CameraClient::open(
-                        &ns,
-                        remote,
-                        &local(side),
-                        p.transport,
-                        p.listen_host,
-                        px,
-                    )
-                    .map_err(yarp_err)?;
-                    cameras.push((Some(eye), c));
-                }
-            }
-            CameraPorts::SideBySide(remote) => {
-                // Both halves side by side (two camera models of different
-                // sizes never fit one frame: `stereo_fits` says so).
-                let px = p
-                    .camera_sizes_px
-                    .map(|[l, r]| (l.0.max(r.0).saturating_mul(2), l.1.max(r.1)));
-                let c = CameraClient::open(
-                    &ns,
-                    remote,
-                    &local("stereo"),
-                    p.transport,
-                    p.listen_host,
-                    px,
-                )
-                .map_err(yarp_err)?;
-                cameras.push((None, c));
-            }
-            CameraPorts::None => {}
-        }
+        let cameras = open_cameras(&ns, p)?;
         let mut eyes = EyeLink::new(ns, p.head.clone());
         eyes.stale_after = p.stale_after;
         eyes.ensure_up();
@@ -356,6 +319,38 @@ impl YarpRobot {
             angles_at_capture: None,
             image: Some(Arc::new(rgba)),
         }
+    }
+}
+
+/// The camera clients `p` asks for, each bounded by its camera model.
+fn open_cameras(
+    ns: &NameServer,
+    p: &YarpRobotParams,
+) -> Result<Vec<(Option<Eye>, CameraClient)>, RobotError> {
+    let local = |side: &str| format!("{}/cam/{side}:i", p.local_prefix);
+    let open = |remote: &str, side: &str, px: Option<(u32, u32)>| {
+        CameraClient::open(ns, remote, &local(side), p.transport, p.listen_host, px)
+            .map_err(yarp_err)
+    };
+    match &p.cameras {
+        CameraPorts::Separate { left, right } => {
+            [(Eye::Left, left, "left"), (Eye::Right, right, "right")]
+                .into_iter()
+                .map(|(eye, remote, side)| {
+                    let px = p.camera_sizes_px.map(|s| s[eye as usize]);
+                    Ok((Some(eye), open(remote, side, px)?))
+                })
+                .collect()
+        }
+        CameraPorts::SideBySide(remote) => {
+            // Both halves side by side (two camera models of different
+            // sizes never fit one frame: `stereo_fits` says so).
+            let px = p
+                .camera_sizes_px
+                .map(|[l, r]| (l.0.max(r.0).saturating_mul(2), l.1.max(r.1)));
+            Ok(vec![(None, open(remote, "stereo", px)?)])
+        }
+        CameraPorts::None => Ok(Vec::new()),
     }
 }
 

@@ -303,6 +303,32 @@ fn enforce_deadlines(shared: &Shared, port: &str) {
     }
 }
 
+/// With every slot taken, cuts off the connection that has not yet sent a
+/// message, else the one silent longest, if silent long enough; whether
+/// it made room. (Lock order: slots, then drop reasons; never the other way.)
+fn make_room(slots: &mut Vec<Slot>, now: Instant, port: &str, shared: &Shared) -> bool {
+    let idlest = slots
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| now.duration_since(s.last_message) >= IDLE_EVICT_AFTER)
+        .min_by_key(|(_, s)| (s.deadline.is_none(), s.last_message))
+        .map(|(i, _)| i);
+    let Some(i) = idlest else {
+        return false;
+    };
+    let evicted = slots.swap_remove(i);
+    let _ = evicted.stream.shutdown(std::net::Shutdown::Both);
+    let silent_s = now.duration_since(evicted.last_message).as_secs_f64();
+    shared.note_drop(
+        port,
+        format!(
+            "cut off the connection silent longest ({silent_s:.1} s) to make way: \
+             {MAX_CONNECTIONS} are open"
+        ),
+    );
+    true
+}
+
 /// Gives a new connection a slot (making room by cutting off the idlest
 /// if every slot is taken and it has been silent long enough) and a thread.
 fn admit(stream: TcpStream, id: u64, port: &str, shared: &Arc<Shared>, limits: Limits) {
@@ -314,38 +340,13 @@ fn admit(stream: TcpStream, id: u64, port: &str, shared: &Arc<Shared>, limits: L
         if shared.stop.load(Ordering::SeqCst) {
             return;
         }
-        if slots.len() >= MAX_CONNECTIONS {
-            // Connections that have not yet sent a message go first, then
-            // the one silent longest.
-            let idlest = slots
-                .iter()
-                .enumerate()
-                .filter(|(_, s)| now.duration_since(s.last_message) >= IDLE_EVICT_AFTER)
-                .min_by_key(|(_, s)| (s.deadline.is_none(), s.last_message))
-                .map(|(i, _)| i);
-            match idlest {
-                Some(i) => {
-                    let evicted = slots.swap_remove(i);
-                    let _ = evicted.stream.shutdown(std::net::Shutdown::Both);
-                    let silent_s = now.duration_since(evicted.last_message).as_secs_f64();
-                    // (Lock order: slots, then drop reasons; never the other way.)
-                    shared.note_drop(
-                        port,
-                        format!(
-                            "cut off the connection silent longest ({silent_s:.1} s) to make \
-                             way: {MAX_CONNECTIONS} are open"
-                        ),
-                    );
-                }
-                None => {
-                    drop(slots);
-                    shared.note_drop(
-                        port,
-                        format!("refused a connection: {MAX_CONNECTIONS} are open and busy"),
-                    );
-                    return;
-                }
-            }
+        if slots.len() >= MAX_CONNECTIONS && !make_room(&mut slots, now, port, shared) {
+            drop(slots);
+            shared.note_drop(
+                port,
+                format!("refused a connection: {MAX_CONNECTIONS} are open and busy"),
+            );
+            return;
         }
         let Ok(handle) = stream.try_clone() else {
             return;
