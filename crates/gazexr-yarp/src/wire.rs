@@ -270,12 +270,7 @@ impl Connection {
             broken: false,
         };
         c.begin_exchange();
-        let flag = if acks { ACK_FLAG } else { 0 };
-        let mut hello = yarp_number(MAGIC_BASE + TCP_SPECIFIER + flag).to_vec();
-        hello.extend_from_slice(&((from_name.len() + 1) as i32).to_le_bytes());
-        hello.extend_from_slice(from_name.as_bytes());
-        hello.push(0);
-        c.write_all(&hello)?;
+        c.write_all(&hello_bytes(acks, from_name))?;
         let mut reply = [0u8; 8];
         c.read_exact(&mut reply)?;
         if parse_yarp_number(&reply).is_none() {
@@ -309,36 +304,10 @@ impl Connection {
             read_timeout: None,
             broken: false,
         };
-        let mut h = [0u8; 8];
-        c.read_exact(&mut h)?;
-        let spec = match parse_yarp_number(&h) {
-            Some(n) if n >= MAGIC_BASE => n - MAGIC_BASE,
-            _ => {
-                return Err(YarpError::malformed(format!(
-                    "unsupported carrier header {:?} ({:?}); only tcp is accepted",
-                    h,
-                    String::from_utf8_lossy(&h)
-                )))
-            }
-        };
-        if spec % 16 != TCP_SPECIFIER {
-            return Err(YarpError::malformed(format!(
-                "carrier specifier {spec} is not tcp"
-            )));
-        }
-        c.acks = spec & ACK_FLAG != 0;
-        let mut n = [0u8; 4];
-        c.read_exact(&mut n)?;
-        let len = i32::from_le_bytes(n);
-        if len < 1 || len as usize > MAX_NAME_BYTES {
-            return Err(YarpError::malformed(format!(
-                "sender name length {len} outside 1..={MAX_NAME_BYTES}"
-            )));
-        }
-        let mut name = vec![0u8; len as usize];
-        c.read_exact(&mut name)?;
-        let end = name.iter().position(|&b| b == 0).unwrap_or(name.len());
-        c.sender_name = String::from_utf8_lossy(&name[..end]).into_owned();
+        let hello = read_hello(&mut c.reader(), &c.peer);
+        let hello = c.keep(hello)?;
+        c.acks = hello.acks;
+        c.sender_name = hello.sender_name;
         c.write_all(&yarp_number(local_port as i32))?;
         Ok(c)
     }
@@ -518,36 +487,12 @@ impl Connection {
     }
 
     fn rpc_text_within(&mut self, command: &[Value]) -> Result<String> {
-        const END: &[u8] = b"*** end of message";
-        const MAX_TEXT: usize = 1 << 20;
         let cmd = data_command(None, true);
         let body = bottle::encode(command);
         self.send_blocks(&[&cmd, &body])?;
-        let mut text = Vec::new();
-        let mut byte = [0u8; 1];
-        loop {
-            self.read_exact(&mut byte)?;
-            text.push(byte[0]);
-            if byte[0] == b'\n' {
-                let line_start = text[..text.len() - 1]
-                    .iter()
-                    .rposition(|&b| b == b'\n')
-                    .map_or(0, |i| i + 1);
-                if text[line_start..].starts_with(END) {
-                    text.truncate(line_start);
-                    break;
-                }
-            }
-            if text.len() > MAX_TEXT {
-                return Err(YarpError::TooLarge {
-                    what: "text reply",
-                    got: text.len() as u64,
-                    limit: MAX_TEXT as u64,
-                });
-            }
-        }
+        let text = read_text_reply(&mut self.reader(), &self.peer)?;
         self.expect_ack()?;
-        Ok(String::from_utf8_lossy(&text).into_owned())
+        Ok(text)
     }
 
     /// Administrative Bottle (`a` command) with its reply, e.g. `(add /x)`.
@@ -628,6 +573,97 @@ impl Connection {
         }
         let _ = self.stream.shutdown(std::net::Shutdown::Both);
     }
+}
+
+/// What a connecting peer says first: the `tcp` carrier header.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Hello {
+    /// Whether the sender wants each message acknowledged.
+    pub acks: bool,
+    /// The port name the sender gave (up to its first NUL).
+    pub sender_name: String,
+}
+
+/// The header a connecting side sends (module doc).
+pub fn hello_bytes(acks: bool, from_name: &str) -> Vec<u8> {
+    let flag = if acks { ACK_FLAG } else { 0 };
+    let mut hello = yarp_number(MAGIC_BASE + TCP_SPECIFIER + flag).to_vec();
+    hello.extend_from_slice(&((from_name.len() + 1) as i32).to_le_bytes());
+    hello.extend_from_slice(from_name.as_bytes());
+    hello.push(0);
+    hello
+}
+
+/// Read a connecting peer's header off `r` (any reader, so the fuzz
+/// targets run the same code as `Connection::accept`); `peer` names it
+/// in errors.
+pub fn read_hello(r: &mut impl Read, peer: &str) -> Result<Hello> {
+    let mut h = [0u8; 8];
+    r.read_exact(&mut h).map_err(|e| YarpError::io(peer, e))?;
+    let spec = match parse_yarp_number(&h) {
+        Some(n) if n >= MAGIC_BASE => n - MAGIC_BASE,
+        _ => {
+            return Err(YarpError::malformed(format!(
+                "unsupported carrier header {:?} ({:?}); only tcp is accepted",
+                h,
+                String::from_utf8_lossy(&h)
+            )))
+        }
+    };
+    if spec % 16 != TCP_SPECIFIER {
+        return Err(YarpError::malformed(format!(
+            "carrier specifier {spec} is not tcp"
+        )));
+    }
+    let mut n = [0u8; 4];
+    r.read_exact(&mut n).map_err(|e| YarpError::io(peer, e))?;
+    let len = i32::from_le_bytes(n);
+    if len < 1 || len as usize > MAX_NAME_BYTES {
+        return Err(YarpError::malformed(format!(
+            "sender name length {len} outside 1..={MAX_NAME_BYTES}"
+        )));
+    }
+    let mut name = vec![0u8; len as usize];
+    r.read_exact(&mut name)
+        .map_err(|e| YarpError::io(peer, e))?;
+    let end = name.iter().position(|&b| b == 0).unwrap_or(name.len());
+    Ok(Hello {
+        acks: spec & ACK_FLAG != 0,
+        sender_name: String::from_utf8_lossy(&name[..end]).into_owned(),
+    })
+}
+
+/// Read a text reply up to its `*** end of message` line, as the name
+/// server answers, off `r` (any reader: the fuzz targets run it too);
+/// `peer` names it in errors. The end line is not part of the text.
+pub fn read_text_reply(r: &mut impl Read, peer: &str) -> Result<String> {
+    const END: &[u8] = b"*** end of message";
+    const MAX_TEXT: usize = 1 << 20;
+    let mut text = Vec::new();
+    let mut byte = [0u8; 1];
+    loop {
+        r.read_exact(&mut byte)
+            .map_err(|e| YarpError::io(peer, e))?;
+        text.push(byte[0]);
+        if byte[0] == b'\n' {
+            let line_start = text[..text.len() - 1]
+                .iter()
+                .rposition(|&b| b == b'\n')
+                .map_or(0, |i| i + 1);
+            if text[line_start..].starts_with(END) {
+                text.truncate(line_start);
+                break;
+            }
+        }
+        if text.len() > MAX_TEXT {
+            return Err(YarpError::TooLarge {
+                what: "text reply",
+                got: text.len() as u64,
+                limit: MAX_TEXT as u64,
+            });
+        }
+    }
+    Ok(String::from_utf8_lossy(&text).into_owned())
 }
 
 /// Parse a received message against a test peer's bytes (used by the fuzz
@@ -751,6 +787,42 @@ mod tests {
         );
         // With acknowledgements each send would wait its 2 s read timeout.
         assert!(took < Duration::from_millis(500), "100 sends took {took:?}");
+    }
+
+    #[test]
+    fn a_hello_reads_back_and_a_foreign_or_lying_one_is_refused() {
+        let mut bytes = hello_bytes(true, "/test/out");
+        let h = read_hello(&mut bytes.as_slice(), "peer").unwrap();
+        assert_eq!(
+            h,
+            Hello {
+                acks: true,
+                sender_name: "/test/out".into()
+            }
+        );
+        assert!(
+            !read_hello(&mut hello_bytes(false, "x").as_slice(), "peer")
+                .unwrap()
+                .acks
+        );
+        // An HTTP request is not a tcp header.
+        assert!(read_hello(&mut &b"GET / HTTP/1.1\r\n"[..], "peer").is_err());
+        // A name length beyond YARP's cap, and a name cut short.
+        bytes[8..12].copy_from_slice(&100_000i32.to_le_bytes());
+        assert!(read_hello(&mut bytes.as_slice(), "peer").is_err());
+        let cut = hello_bytes(true, "/test/out");
+        assert!(read_hello(&mut &cut[..cut.len() - 1], "peer").is_err());
+    }
+
+    #[test]
+    fn a_text_reply_ends_at_its_end_line() {
+        let reply =
+            b"registration name /x ip 127.0.0.1 port 10002 type tcp\n*** end of message\nrest";
+        assert_eq!(
+            read_text_reply(&mut &reply[..], "peer").unwrap(),
+            "registration name /x ip 127.0.0.1 port 10002 type tcp\n"
+        );
+        assert!(read_text_reply(&mut &b"no end line\n"[..], "peer").is_err());
     }
 
     #[test]
