@@ -9,6 +9,8 @@
 pub mod config;
 pub mod control;
 pub mod frontends;
+#[doc(hidden)]
+pub mod fuzz_targets;
 pub mod gaze;
 pub mod robot;
 pub mod trace;
