@@ -315,3 +315,35 @@ fn a_raw_image_of_another_size_than_the_camera_is_refused_from_its_header() {
     assert!(camera.max_message_bytes < 1 << 20);
     assert_eq!(camera.max_queued_bytes, 4 * camera.max_message_bytes);
 }
+
+/// fuzz/run.sh's finding: a JPEG on which zune-jpeg 0.5.15 panics (its AVX2
+/// IDCT, zune-image issue 361). It is one bad frame: an error, and the
+/// next part of the same stream is read.
+#[test]
+fn a_jpeg_that_panics_the_decoder_is_one_bad_frame() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/fuzz/corpus/mjpeg_stream/regression-zune-jpeg-avx2-idct-panic"
+    );
+    let mut stream = std::fs::read(path).unwrap();
+    let img = ::image::RgbImage::from_pixel(16, 8, ::image::Rgb([10, 200, 30]));
+    let mut jpeg = Vec::new();
+    ::image::codecs::jpeg::JpegEncoder::new(&mut jpeg)
+        .encode_image(&img)
+        .unwrap();
+    stream.extend_from_slice(
+        format!(
+            "\r\n--boundary\r\nContent-Type: image/jpeg\r\nContent-Length: {}\r\n\r\n",
+            jpeg.len()
+        )
+        .as_bytes(),
+    );
+    stream.extend_from_slice(&jpeg);
+    stream.extend_from_slice(b"\r\n");
+    let mut cursor = Cursor::new(&stream);
+    let first = mjpeg::read_frame(&mut cursor, "fuzz", &Limits::default());
+    let err = first.map(|_| ()).unwrap_err();
+    assert!(err.is_bad_frame(), "{err}");
+    let second = mjpeg::read_frame(&mut cursor, "fuzz", &Limits::default()).unwrap();
+    assert_eq!((second.image.width_px, second.image.height_px), (16, 8));
+}

@@ -105,8 +105,10 @@ impl Source {
                             stamp: f.stamp,
                             received: Instant::now(),
                         });
-                        let failed = f.is_err();
-                        if tx.send(f).is_err() || failed {
+                        // A part that does not decode is one bad frame;
+                        // the multipart framing around it is intact.
+                        let broken = f.as_ref().is_err_and(|e| !e.is_bad_frame());
+                        if tx.send(f).is_err() || broken {
                             break;
                         }
                     })
@@ -143,6 +145,13 @@ impl Source {
             }
             Inner::Mjpeg { rx, .. } => match rx.recv_timeout(timeout) {
                 Ok(Ok(f)) => Event::Frame(f),
+                Ok(Err(e)) if e.is_bad_frame() => {
+                    let e = error_chain(&e);
+                    if let Some(n) = self.bad_frames.note() {
+                        log::warn!("{}: dropped a frame ({n} so far): {e}", self.remote);
+                    }
+                    Event::Bad(format!("dropped a frame: {e}"))
+                }
                 Ok(Err(e)) => {
                     let e = error_chain(&e);
                     log::warn!("{}: mjpeg stream dropped: {e}", self.remote);

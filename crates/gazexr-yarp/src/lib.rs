@@ -70,6 +70,13 @@ pub enum YarpError {
 }
 
 impl YarpError {
+    /// Whether this is one frame that is wrong (it does not decode, or is
+    /// of another size), as opposed to a stream that is broken: the frame
+    /// is dropped and the stream goes on.
+    pub fn is_bad_frame(&self) -> bool {
+        matches!(self, YarpError::Jpeg(_) | YarpError::WrongImageSize { .. })
+    }
+
     pub(crate) fn io(peer: impl Into<String>, source: io::Error) -> Self {
         YarpError::Io {
             peer: peer.into(),

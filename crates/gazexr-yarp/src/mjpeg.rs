@@ -142,7 +142,21 @@ pub(crate) fn decode_jpeg(jpeg: &[u8], limits: &Limits) -> Result<RgbImage> {
     l.max_image_height = Some(limits.max_image_side_px as u32);
     l.max_alloc = Some(limits.max_message_bytes as u64);
     reader.limits(l);
-    let img = reader.decode().map_err(YarpError::Jpeg)?;
+    // The decoder (zune-jpeg 0.5.15) panics on some malformed JPEGs (an
+    // unwrap in its AVX2 IDCT, found by fuzz/run.sh: zune-image issue 361):
+    // a panic is a frame that does not decode, not the end of the camera's
+    // thread. Nothing shared is left half-changed: the decoder owns all it
+    // touches.
+    let decoded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| reader.decode()))
+        .unwrap_or_else(|_| {
+            Err(image::ImageError::Decoding(
+                image::error::DecodingError::new(
+                    image::error::ImageFormatHint::Exact(image::ImageFormat::Jpeg),
+                    "the JPEG decoder panicked on this frame",
+                ),
+            ))
+        });
+    let img = decoded.map_err(YarpError::Jpeg)?;
     let gray = img.color().channel_count() == 1;
     let rgb = img.to_rgb8();
     Ok(RgbImage {
