@@ -999,3 +999,94 @@ fn a_short_state_vector_drops_the_link_with_a_last_zero() {
     let _ = observer.shutdown();
     reset_head_modes();
 }
+
+/// A reader that stalls for 1 s while the head streams at 100 Hz (more
+/// than the 32 messages its queue keeps) and the eyes move takes the
+/// newest reading: the angle a second link reads now. Then, stalled again
+/// while the head freezes, the reading it takes is dated when it came off
+/// the socket, before the freeze, so its age shows: not when it was read,
+/// which would make it look fresh.
+#[test]
+fn after_a_stall_the_reading_is_the_newest_and_dated_at_arrival() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network("after_a_stall_the_reading_is_the_newest_and_dated_at_arrival") else {
+        return;
+    };
+    reset_head_modes();
+    let observer = |local: &str| {
+        let mut l = EyeLink::new(
+            ns.clone(),
+            ControlBoardConfig {
+                local: local.into(),
+                observe_only: true,
+                ..ControlBoardConfig::default()
+            },
+        );
+        // Generous staleness: the stalls themselves must not take it down.
+        l.stale_after = Duration::from_secs(5);
+        l
+    };
+    let mut stalled = observer("/gazexr/test_stall");
+    let mut driver = link(&ns, "/gazexr/test_stall_driver");
+    let t0 = Instant::now();
+    while stalled.read().is_none() || driver.read().is_none() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "{:?}",
+            stalled.state()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // 1 s of version at 5°/s, the stalled link not read meanwhile.
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(1) {
+        driver.read();
+        driver.command([0.0, 5.0, 0.0]);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let taken = stalled
+        .read()
+        .expect("a reading after the stall")
+        .angles_deg[1];
+    let now = driver.read().expect("the driver's reading").angles_deg[1];
+    driver.command([0.0; 3]);
+    let _ = driver.shutdown();
+    // The head froze 0.3 s into a second stall of 1 s.
+    std::thread::sleep(Duration::from_millis(300));
+    script("freeze-head");
+    std::thread::sleep(Duration::from_millis(700));
+    let read_at = Instant::now();
+    let frozen = stalled.read().expect("a reading after the freeze");
+    let dated_age_s = read_at
+        .saturating_duration_since(frozen.received)
+        .as_secs_f64();
+    script("thaw-head");
+    eprintln!(
+        "after a 1 s stall with the eyes at 5°/s: version {taken:.2}° taken, {now:.2}° now; \
+         stalled 1 s with the head frozen after 0.3 s: the reading dated {:.0} ms before it \
+         was read",
+        dated_age_s * 1e3
+    );
+    // 5°/s: the 32nd-newest message would be 1.6° behind.
+    assert!(
+        (taken - now).abs() < 0.3,
+        "took {taken}°, the head is at {now}°"
+    );
+    assert!(
+        dated_age_s > 0.5,
+        "dated {dated_age_s:.3} s before the read"
+    );
+    let _ = stalled.shutdown();
+    // The head answers again before the next test.
+    let mut again = observer("/gazexr/test_stall_after");
+    let t0 = Instant::now();
+    while again.read().is_none() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "the head did not thaw"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let _ = again.shutdown();
+    reset_head_modes();
+}
