@@ -214,31 +214,18 @@ mod seeds {
         ]
     }
 
-    /// A whole message as `Connection::send_blocks` writes it.
-    fn stream(blocks: &[&[u8]]) -> Vec<u8> {
-        let mut out = wire::yarp_number(10).to_vec();
-        out.push(blocks.len() as u8);
-        out.push(1);
-        out.extend_from_slice(&[0xFF; 8]);
-        for b in blocks {
-            out.extend_from_slice(&(b.len() as i32).to_le_bytes());
-        }
-        out.extend_from_slice(&0i32.to_le_bytes());
-        for b in blocks {
-            out.extend_from_slice(b);
-        }
-        out
-    }
-
     fn wire_streams() -> Seeds {
         let body = bottle::encode(&[Value::str("query"), Value::str("/icub/head/rpc:i")]);
         vec![
             (
                 "data",
-                stream(&[&wire::data_command(Some("1 2.5"), false), &body]),
+                wire::frame_message(&[&wire::data_command(Some("1 2.5"), false), &body]),
             ),
-            ("rpc", stream(&[&wire::data_command(None, true), &body])),
-            ("quit", stream(&[&text_block("q")])),
+            (
+                "rpc",
+                wire::frame_message(&[&wire::data_command(None, true), &body]),
+            ),
+            ("quit", wire::frame_message(&[&text_block("q")])),
         ]
     }
 

@@ -119,14 +119,8 @@ fn seeds() -> Vec<Vec<u8>> {
         Value::List(vec![Value::Float64(1.0), Value::Float64(2.0)]),
     ]);
     let img = image::encode(PixelFormat::Rgb, 5, 4, 8, &[7u8; 5 * 4 * 3]);
-    let mut msg = wire::yarp_number(10).to_vec();
     let cmd = wire::data_command(Some("1 2.5"), false);
-    msg.extend_from_slice(&[2, 1, 255, 255, 255, 255, 255, 255, 255, 255]);
-    msg.extend_from_slice(&(cmd.len() as i32).to_le_bytes());
-    msg.extend_from_slice(&(bottle_bytes.len() as i32).to_le_bytes());
-    msg.extend_from_slice(&0i32.to_le_bytes());
-    msg.extend_from_slice(&cmd);
-    msg.extend_from_slice(&bottle_bytes);
+    let msg = wire::frame_message(&[&cmd, &bottle_bytes]);
     let part =
         b"Content-Type: image/jpeg\r\nContent-Length: 4\r\n\r\n\xFF\xD8\xFF\xD9\r\n".to_vec();
     let state = controlboard::encode_velocity_group(&[3, 4, 5], &[1.0, 2.0, 3.0]);

@@ -717,28 +717,6 @@ fn rss_bytes(pid: u32) -> u64 {
         .map_or(0, |kb| kb * 1024)
 }
 
-/// A data message's index as YARP's tcp carrier frames it, announcing
-/// blocks of `lengths` bytes (the bytes themselves not sent).
-fn index_announcing(lengths: &[i32]) -> Vec<u8> {
-    let mut msg = gazexr_yarp::wire::yarp_number(10).to_vec();
-    msg.extend_from_slice(&[
-        lengths.len() as u8,
-        1,
-        255,
-        255,
-        255,
-        255,
-        255,
-        255,
-        255,
-        255,
-    ]);
-    for n in lengths {
-        msg.extend_from_slice(&n.to_le_bytes());
-    }
-    msg
-}
-
 /// 300 connections that send garbage, a hello naming a 2 GB name, or a
 /// message index announcing blocks of up to 2 GB (then some bytes, then
 /// nothing): `gazexr robot` allocates none of it, keeps its descriptors,
@@ -776,13 +754,13 @@ fn garbage_and_huge_announced_lengths_cost_no_memory() {
             2 => {
                 let mut b = hello(6);
                 b.extend_from_slice(b"/huge\0");
-                b.extend(index_announcing(&[8, i32::MAX]));
+                b.extend(gazexr_yarp::wire::message_index(&[8, i32::MAX]));
                 b
             }
             _ => {
                 let mut b = hello(6);
                 b.extend_from_slice(b"/huge\0");
-                b.extend(index_announcing(&[8, 60 << 20]));
+                b.extend(gazexr_yarp::wire::message_index(&[8, 60 << 20]));
                 b.extend(std::iter::repeat_n(0u8, 64 << 10));
                 b
             }

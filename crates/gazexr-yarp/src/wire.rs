@@ -63,6 +63,32 @@ pub struct Message {
 }
 
 /// The 8-byte command header and optional text of a data message.
+/// The index that starts a message on the tcp carrier, announcing blocks
+/// of `lengths` bytes (and no reply block). Public so that tests and fuzz
+/// seeds can announce lengths that were never sent.
+pub fn message_index(lengths: &[i32]) -> Vec<u8> {
+    let mut out = yarp_number(INDEX_LEN).to_vec();
+    out.push(lengths.len() as u8);
+    out.push(1);
+    out.extend_from_slice(&[0xFF; 8]);
+    for n in lengths {
+        out.extend_from_slice(&n.to_le_bytes());
+    }
+    out.extend_from_slice(&0i32.to_le_bytes());
+    out
+}
+
+/// One message made of `blocks` (command block first), as sent.
+pub fn frame_message(blocks: &[&[u8]]) -> Vec<u8> {
+    let lengths: Vec<i32> = blocks.iter().map(|b| b.len() as i32).collect();
+    let mut out = message_index(&lengths);
+    out.reserve(blocks.iter().map(|b| b.len()).sum());
+    for b in blocks {
+        out.extend_from_slice(b);
+    }
+    out
+}
+
 pub fn data_command(envelope: Option<&str>, reply_wanted: bool) -> Vec<u8> {
     let ch = if reply_wanted { b'd' } else { b'D' };
     match envelope {
@@ -400,19 +426,7 @@ impl Connection {
 
     /// Send one message made of `blocks` (command block first).
     pub(crate) fn send_blocks(&mut self, blocks: &[&[u8]]) -> Result<()> {
-        let mut out = Vec::with_capacity(64 + blocks.iter().map(|b| b.len()).sum::<usize>());
-        out.extend_from_slice(&yarp_number(INDEX_LEN));
-        out.push(blocks.len() as u8);
-        out.push(1);
-        out.extend_from_slice(&[0xFF; 8]);
-        for b in blocks {
-            out.extend_from_slice(&(b.len() as i32).to_le_bytes());
-        }
-        out.extend_from_slice(&0i32.to_le_bytes());
-        for b in blocks {
-            out.extend_from_slice(b);
-        }
-        self.write_all(&out)
+        self.write_all(&frame_message(blocks))
     }
 
     /// Read the receiver's acknowledgement of the last message.
