@@ -404,4 +404,87 @@ mod tests {
         // Once stopped, every call says the thread is gone.
         assert!(robot.read_encoders(now()).is_err());
     }
+
+    /// A quick robot whose own bounds are tighter than the configured ones
+    /// and that notes when each command reaches it.
+    struct Tight {
+        sent_at: Arc<Mutex<Vec<(Instant, JointVelocities)>>>,
+    }
+
+    impl Robot for Tight {
+        fn read_encoders(&mut self, now_s: f64) -> Result<Option<EncoderReading>, RobotError> {
+            Ok(Some(EncoderReading {
+                t_s: now_s,
+                angles: JointAngles::new(0.0, 0.0, 0.0),
+            }))
+        }
+        fn send_velocities(&mut self, _: f64, v: JointVelocities) -> Result<(), RobotError> {
+            self.sent_at.lock().unwrap().push((Instant::now(), v));
+            Ok(())
+        }
+        fn poll_frames(&mut self, _: f64) -> Result<Vec<CameraFrame>, RobotError> {
+            Ok(Vec::new())
+        }
+        fn stop(&mut self, _: f64) -> Result<(), RobotError> {
+            Ok(())
+        }
+        fn limits_within(&self, configured: JointLimits) -> JointLimits {
+            JointLimits {
+                tilt_deg: [-5.0, 5.0],
+                ..configured
+            }
+        }
+    }
+
+    #[test]
+    fn no_reading_before_the_robots_limits_and_commands_go_out_at_once() {
+        let sent_at = Arc::new(Mutex::new(Vec::new()));
+        // A period of 1 s: anything done sooner was not the periodic round.
+        let mut robot = ThreadedRobot::spawn(
+            Tight {
+                sent_at: sent_at.clone(),
+            },
+            Duration::from_secs(1),
+        )
+        .unwrap();
+        std::thread::sleep(Duration::from_millis(50)); // the first round: a reading
+        let configured = JointLimits {
+            tilt_deg: [-20.0, 20.0],
+            version_deg: [-25.0, 25.0],
+            vergence_deg: [0.0, 10.0],
+        };
+        // Asked for limits the thread has not cut yet: the configured ones,
+        // and no reading to act on within them.
+        assert_eq!(robot.limits_within(configured), configured);
+        assert!(robot.read_encoders(0.0).unwrap().is_none());
+        // A command wakes the thread: it is sent, and the limits cut, long
+        // before the next periodic round.
+        // (The first round sent a zero: nobody had commanded yet.)
+        let v = JointVelocities::new(1.0, 0.0, 0.0);
+        let handed = Instant::now();
+        robot.send_velocities(0.0, v).unwrap();
+        let sent = || {
+            sent_at
+                .lock()
+                .unwrap()
+                .iter()
+                .find(|(_, c)| *c == v)
+                .map(|(at, _)| *at)
+        };
+        let t0 = Instant::now();
+        while sent().is_none() {
+            assert!(
+                t0.elapsed() < Duration::from_millis(500),
+                "not sent at once"
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let delay = sent().unwrap().duration_since(handed);
+        std::thread::sleep(Duration::from_millis(20));
+        assert_eq!(robot.limits_within(configured).tilt_deg, [-5.0, 5.0]);
+        assert!(robot.read_encoders(0.0).unwrap().is_some());
+        eprintln!("command sent {delay:?} after it was handed over (period 1 s)");
+        assert!(delay < Duration::from_millis(100), "sent after {delay:?}");
+        robot.stop(0.0).unwrap();
+    }
 }
