@@ -267,9 +267,21 @@ fn accept_loop(listener: TcpListener, port: String, shared: Arc<Shared>, limits:
         enforce_deadlines(&shared, &port);
         match listener.accept() {
             Ok((stream, _)) => {
-                backoff = POLL;
                 next_id += 1;
-                admit(stream, next_id, &port, &shared, limits);
+                match admit(stream, next_id, &port, &shared, limits) {
+                    Ok(()) => backoff = POLL,
+                    // Out of descriptors for the slot's handle: as good as a
+                    // failed accept, and backed off the same way.
+                    Err(e) => {
+                        log::warn!(
+                            "{port}: accept failed: cannot keep the connection ({e}); \
+                             retrying in {} ms",
+                            backoff.as_millis()
+                        );
+                        std::thread::sleep(backoff);
+                        backoff = (backoff * 2).min(MAX_ACCEPT_BACKOFF);
+                    }
+                }
             }
             Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => std::thread::sleep(POLL),
             Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
@@ -330,15 +342,22 @@ fn make_room(slots: &mut Vec<Slot>, now: Instant, port: &str, shared: &Shared) -
 }
 
 /// Gives a new connection a slot (making room by cutting off the idlest
-/// if every slot is taken and it has been silent long enough) and a thread.
-fn admit(stream: TcpStream, id: u64, port: &str, shared: &Arc<Shared>, limits: Limits) {
+/// if every slot is taken and it has been silent long enough) and a thread;
+/// an error where no descriptor is left for the slot's handle.
+fn admit(
+    stream: TcpStream,
+    id: u64,
+    port: &str,
+    shared: &Arc<Shared>,
+    limits: Limits,
+) -> std::io::Result<()> {
     let _ = stream.set_nonblocking(false);
     let now = Instant::now();
     {
         let mut slots = shared.slots();
         // Checked under the lock `Drop` sweeps under: no slot is added after the sweep.
         if shared.stop.load(Ordering::SeqCst) {
-            return;
+            return Ok(());
         }
         if slots.len() >= MAX_CONNECTIONS && !make_room(&mut slots, now, port, shared) {
             drop(slots);
@@ -346,11 +365,9 @@ fn admit(stream: TcpStream, id: u64, port: &str, shared: &Arc<Shared>, limits: L
                 port,
                 format!("refused a connection: {MAX_CONNECTIONS} are open and busy"),
             );
-            return;
+            return Ok(());
         }
-        let Ok(handle) = stream.try_clone() else {
-            return;
-        };
+        let handle = stream.try_clone()?;
         slots.push(Slot {
             id,
             stream: handle,
@@ -367,6 +384,7 @@ fn admit(stream: TcpStream, id: u64, port: &str, shared: &Arc<Shared>, limits: L
         shared.slots().retain(|s| s.id != id);
         log::warn!("{port}: cannot start a connection thread: {e}");
     }
+    Ok(())
 }
 
 /// Serves connection `id`, then gives back its slot and says why it ended
