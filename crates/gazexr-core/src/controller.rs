@@ -5,7 +5,7 @@
 //! eye (for hold-over through blinks). Time enters as `t_s`; the controller
 //! has no clock and does no I/O, so a recorded trace replays exactly.
 
-use glam::DVec2;
+use glam::{DQuat, DVec2};
 
 use super::deadzone::{DeadZone, DeadZoneParams, DeadZoneState};
 use super::geometry::{Ray, StereoRig};
@@ -30,6 +30,25 @@ pub struct ControlParams {
 /// tracker had no valid sample. A tracker with one combined ray gives a ray
 /// per eye built by [`crate::CombinedGaze`].
 pub type GazeSample = Stereo<Option<Ray>>;
+
+/// Where the eyes' quads sit for a robot with a neck (DESIGN §8), for one tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NeckFrame {
+    /// The neck's frame seen from the operator's head, `hRb·bRn` from the
+    /// newest neck reading; the identity for head-locked quads (or no neck).
+    pub head_from_neck: DQuat,
+    /// The eye rates that hold each camera's direction under this tick's
+    /// neck command (the vestibulo-ocular reflex), added before the saturation.
+    pub counter_rate: JointVelocities,
+}
+
+impl NeckFrame {
+    /// No neck: head-locked quads, nothing to counter.
+    pub const NONE: Self = Self {
+        head_from_neck: DQuat::IDENTITY,
+        counter_rate: JointVelocities::ZERO,
+    };
+}
 
 /// What one tick computed, as the trace records it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -112,6 +131,20 @@ impl Controller {
         sampled_s: Stereo<f64>,
         measured: &JointAngles,
     ) -> TickOutput {
+        self.tick_on(t_s, gaze, sampled_s, measured, &NeckFrame::NONE)
+    }
+
+    /// [`Self::tick_sampled`] with the quads on a neck: the gaze meets them
+    /// posed from `neck.head_from_neck`, and `neck.counter_rate` joins the
+    /// gaze's rates before the saturation.
+    pub fn tick_on(
+        &mut self,
+        t_s: f64,
+        gaze: &GazeSample,
+        sampled_s: Stereo<f64>,
+        measured: &JointAngles,
+        neck: &NeckFrame,
+    ) -> TickOutput {
         let angles = measured.to_eye_angles();
         let mut hit_m = Stereo::new(None, None);
         let mut image_rate_rad_s = Stereo::new(DVec2::ZERO, DVec2::ZERO);
@@ -131,7 +164,7 @@ impl Controller {
                 .filter(|(sampled_s, _)| t_s - sampled_s <= self.params.gaze_timeout_s)
                 .map(|(_, ray)| ray);
             let hit = if measured.is_finite() {
-                ray.and_then(|ray| self.rig.hit(eye, &angles, &ray))
+                ray.and_then(|ray| self.rig.hit_on(eye, neck.head_from_neck, &angles, &ray))
             } else {
                 None
             };
@@ -141,14 +174,18 @@ impl Controller {
             let scale = self.params.gain / self.rig.depth_m.abs();
             image_rate_rad_s[eye] = DVec2::new(-p_bar.x * scale, p_bar.y * scale);
         }
-        let unsaturated = JointVelocities::from_eye_rates(
+        let gaze_rate = JointVelocities::from_eye_rates(
             image_rate_rad_s.map(|_, r| r.y),
             image_rate_rad_s.map(|_, r| r.x),
         );
+        let counter = neck.counter_rate.as_array();
+        let unsaturated = JointVelocities::from_array(std::array::from_fn(|k| {
+            gaze_rate.as_array()[k] + counter[k]
+        }));
         // A reading that cannot be trusted moves nothing, not even back
         // from beyond a limit.
         let command = if measured.is_finite() {
-            self.saturate(&unsaturated, measured)
+            self.saturate_with(&unsaturated, measured, counter.map(f64::abs))
         } else {
             JointVelocities::ZERO
         };
@@ -163,17 +200,38 @@ impl Controller {
 
     /// Eq. 6 saturation, each joint on its own against its limits.
     pub fn saturate(&self, v: &JointVelocities, measured: &JointAngles) -> JointVelocities {
+        self.saturate_with(v, measured, [0.0; 3])
+    }
+
+    /// [`Self::saturate`] with each joint's speed bound raised by
+    /// `extra_deg_s` (the counter-rotation's own speed, so that the gaze's
+    /// smoothness bound never cuts the reflex; at most
+    /// [`Self::MAX_COUNTER_DEG_S`]). The bound still fades to zero at each limit.
+    pub fn saturate_with(
+        &self,
+        v: &JointVelocities,
+        measured: &JointAngles,
+        extra_deg_s: [f64; 3],
+    ) -> JointVelocities {
         let v = v.as_array();
         let q = measured.as_array();
         let limits = self.params.limits.as_array();
         JointVelocities::from_array([0, 1, 2].map(|i| {
+            let extra = if extra_deg_s[i].is_finite() {
+                extra_deg_s[i].clamp(0.0, Self::MAX_COUNTER_DEG_S)
+            } else {
+                0.0
+            };
             saturate_deg_s(
                 v[i],
                 q[i],
                 limits[i],
-                self.params.max_velocity_deg_s,
+                self.params.max_velocity_deg_s + extra,
                 self.params.saturation_gain_per_deg,
             )
         }))
     }
+
+    /// The most the counter-rotation may add to an eye joint's speed bound.
+    pub const MAX_COUNTER_DEG_S: f64 = 200.0;
 }

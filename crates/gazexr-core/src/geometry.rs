@@ -6,7 +6,7 @@
 //! the image spans `[0, W] × [0, H]`, pixel `i` has its centre at `i + 0.5`,
 //! rows grow downward.
 
-use glam::{DAffine3, DMat3, DVec2, DVec3};
+use glam::{DAffine3, DMat3, DQuat, DVec2, DVec3};
 
 use super::joints::EyeAngles;
 use super::stereo::{Eye, Stereo};
@@ -170,14 +170,39 @@ impl StereoRig {
 
     /// Eq. 2: `H_e = [R_e | p_e + R_e·[0,0,pz]]`, the pose of eye e's image frame.
     pub fn headset_from_eye(&self, eye: Eye, angles: &EyeAngles) -> DAffine3 {
-        let rotation = eye_rotation(angles.tilt_rad, angles.axial(eye));
+        self.headset_from_eye_on(eye, DQuat::IDENTITY, angles)
+    }
+
+    /// Eq. 2 for a camera on a neck (DESIGN §8): `R_e` turned by
+    /// `head_from_neck`, the neck's frame seen from the operator's head
+    /// (`hRb·bRn`; the identity for head-locked quads), the quad at `pz`
+    /// along the turned axis from the operator's own eye position `p_e`.
+    pub fn headset_from_eye_on(
+        &self,
+        eye: Eye,
+        head_from_neck: DQuat,
+        angles: &EyeAngles,
+    ) -> DAffine3 {
+        let rotation =
+            DMat3::from_quat(head_from_neck) * eye_rotation(angles.tilt_rad, angles.axial(eye));
         let translation = self.eye_position(eye) + rotation * DVec3::new(0.0, 0.0, self.depth_m);
         DAffine3::from_mat3_translation(rotation, translation)
     }
 
     /// The pose of the quad's centre, as an OpenXR quad layer is posed.
     pub fn headset_from_quad(&self, eye: Eye, angles: &EyeAngles) -> DAffine3 {
-        let headset_from_eye = self.headset_from_eye(eye, angles);
+        self.headset_from_quad_on(eye, DQuat::IDENTITY, angles)
+    }
+
+    /// [`Self::headset_from_quad`] for a camera on a neck seen from the head
+    /// at `head_from_neck` ([`Self::headset_from_eye_on`]).
+    pub fn headset_from_quad_on(
+        &self,
+        eye: Eye,
+        head_from_neck: DQuat,
+        angles: &EyeAngles,
+    ) -> DAffine3 {
+        let headset_from_eye = self.headset_from_eye_on(eye, head_from_neck, angles);
         let centre = self.cameras[eye].quad_centre_in_eye(self.depth_m);
         headset_from_eye * DAffine3::from_translation(centre)
     }
@@ -188,7 +213,18 @@ impl StereoRig {
 
     /// Eq. 3 for eye e's quad posed from `angles`.
     pub fn hit(&self, eye: Eye, angles: &EyeAngles, ray: &Ray) -> Option<DVec2> {
-        intersect(&self.headset_from_eye(eye, angles), ray)
+        self.hit_on(eye, DQuat::IDENTITY, angles, ray)
+    }
+
+    /// Eq. 3 for the quad of a camera on a neck ([`Self::headset_from_eye_on`]).
+    pub fn hit_on(
+        &self,
+        eye: Eye,
+        head_from_neck: DQuat,
+        angles: &EyeAngles,
+        ray: &Ray,
+    ) -> Option<DVec2> {
+        intersect(&self.headset_from_eye_on(eye, head_from_neck, angles), ray)
     }
 
     pub fn hit_to_pixel(&self, eye: Eye, hit_m: DVec2) -> DVec2 {
@@ -205,7 +241,20 @@ impl StereoRig {
         content: &EyeAngles,
         direction_in_robot: DVec3,
     ) -> Option<DVec2> {
-        let robot_from_camera = eye_rotation(content.tilt_rad, content.axial(eye));
+        self.shown_on_quad_on(eye, DQuat::IDENTITY, content, direction_in_robot)
+    }
+
+    /// [`Self::shown_on_quad`] for a camera on a neck: `base_from_neck`
+    /// is the neck at capture, `direction_in_robot` in the robot's base.
+    pub fn shown_on_quad_on(
+        &self,
+        eye: Eye,
+        base_from_neck: DQuat,
+        content: &EyeAngles,
+        direction_in_robot: DVec3,
+    ) -> Option<DVec2> {
+        let robot_from_camera =
+            DMat3::from_quat(base_from_neck) * eye_rotation(content.tilt_rad, content.axial(eye));
         let pixel =
             self.cameras[eye].project(robot_from_camera.transpose() * direction_in_robot)?;
         Some(self.cameras[eye].pixel_to_hit(pixel, self.depth_m))
@@ -213,7 +262,18 @@ impl StereoRig {
 
     /// The headset-frame point of a point on eye e's quad (image frame).
     pub fn quad_point_in_headset(&self, eye: Eye, pose: &EyeAngles, hit_m: DVec2) -> DVec3 {
-        self.headset_from_eye(eye, pose)
+        self.quad_point_in_headset_on(eye, DQuat::IDENTITY, pose, hit_m)
+    }
+
+    /// [`Self::quad_point_in_headset`] for a quad posed on a neck.
+    pub fn quad_point_in_headset_on(
+        &self,
+        eye: Eye,
+        head_from_neck: DQuat,
+        pose: &EyeAngles,
+        hit_m: DVec2,
+    ) -> DVec3 {
+        self.headset_from_eye_on(eye, head_from_neck, pose)
             .transform_point3(DVec3::new(hit_m.x, hit_m.y, 0.0))
     }
 }

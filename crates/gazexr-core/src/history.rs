@@ -10,6 +10,32 @@
 use std::collections::VecDeque;
 
 use super::joints::JointAngles;
+use super::neck::NeckAngles;
+
+/// A set of joint angles a history can keep: checked for finiteness and
+/// interpolated linearly between two readings.
+pub trait JointReading: Copy {
+    fn is_finite(&self) -> bool;
+    fn lerp(&self, other: &Self, s: f64) -> Self;
+}
+
+impl JointReading for JointAngles {
+    fn is_finite(&self) -> bool {
+        JointAngles::is_finite(self)
+    }
+    fn lerp(&self, other: &Self, s: f64) -> Self {
+        JointAngles::lerp(self, other, s)
+    }
+}
+
+impl JointReading for NeckAngles {
+    fn is_finite(&self) -> bool {
+        NeckAngles::is_finite(self)
+    }
+    fn lerp(&self, other: &Self, s: f64) -> Self {
+        NeckAngles::lerp(self, other, s)
+    }
+}
 
 /// How a lookup was answered.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -22,16 +48,17 @@ pub enum Lookup {
     ClampedNew,
 }
 
+/// The eyes' history by default; the neck's is an `EncoderHistory<NeckAngles>`.
 #[derive(Debug, Clone)]
-pub struct EncoderHistory {
+pub struct EncoderHistory<A: JointReading = JointAngles> {
     /// (stamp, angles), sorted by stamp, no two stamps equal.
-    samples: VecDeque<(f64, JointAngles)>,
+    samples: VecDeque<(f64, A)>,
     span_s: f64,
     clamped_count: u64,
     rejected_count: u64,
 }
 
-impl EncoderHistory {
+impl<A: JointReading> EncoderHistory<A> {
     /// Keeps readings up to `span_s` older than the newest one.
     pub fn new(span_s: f64) -> Self {
         Self {
@@ -60,11 +87,11 @@ impl EncoderHistory {
         self.rejected_count
     }
 
-    pub fn newest(&self) -> Option<(f64, JointAngles)> {
+    pub fn newest(&self) -> Option<(f64, A)> {
         self.samples.back().copied()
     }
 
-    pub fn push(&mut self, t_s: f64, angles: JointAngles) {
+    pub fn push(&mut self, t_s: f64, angles: A) {
         if !t_s.is_finite() || !angles.is_finite() {
             self.rejected_count += 1;
             return;
@@ -92,7 +119,7 @@ impl EncoderHistory {
     }
 
     /// The angles at `t_s`, linearly interpolated; `None` only when empty.
-    pub fn at(&mut self, t_s: f64) -> Option<(JointAngles, Lookup)> {
+    pub fn at(&mut self, t_s: f64) -> Option<(A, Lookup)> {
         let answer = self.peek(t_s)?;
         if answer.1 != Lookup::Interpolated {
             self.clamped_count += 1;
@@ -101,7 +128,7 @@ impl EncoderHistory {
     }
 
     /// Like [`Self::at`] without counting.
-    pub fn peek(&self, t_s: f64) -> Option<(JointAngles, Lookup)> {
+    pub fn peek(&self, t_s: f64) -> Option<(A, Lookup)> {
         let (first_s, first) = *self.samples.front()?;
         let (last_s, last) = *self.samples.back()?;
         if t_s.is_nan() || t_s < first_s {

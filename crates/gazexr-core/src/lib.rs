@@ -18,10 +18,10 @@ pub mod saturation;
 pub mod stereo;
 
 pub use combined::CombinedGaze;
-pub use controller::{ControlParams, Controller, GazeSample, TickOutput};
+pub use controller::{ControlParams, Controller, GazeSample, NeckFrame, TickOutput};
 pub use deadzone::{DeadZone, DeadZoneParams, DeadZoneState};
 pub use geometry::{CameraIntrinsics, Ray, StereoRig};
-pub use history::{EncoderHistory, Lookup};
+pub use history::{EncoderHistory, JointReading, Lookup};
 pub use joints::{EyeAngles, JointAngles, JointLimits, JointVelocities};
 pub use neck::{HeadAngles, HeadGate, NeckAngles, NeckLimits, NeckVelocities};
 pub use plausible::{Implausible, Plausibility};

@@ -135,8 +135,33 @@ impl NeckAngles {
         }
     }
 
-    fn as_array(&self) -> [f64; 3] {
+    pub fn as_array(&self) -> [f64; 3] {
         [self.pitch_deg, self.roll_deg, self.yaw_deg]
+    }
+
+    pub fn is_finite(&self) -> bool {
+        self.as_array().iter().all(|x| x.is_finite())
+    }
+
+    /// `self + s·(other − self)`, joint by joint.
+    pub fn lerp(&self, other: &Self, s: f64) -> Self {
+        let (a, b) = (self.as_array(), other.as_array());
+        let [pitch_deg, roll_deg, yaw_deg] = std::array::from_fn(|k| a[k] + s * (b[k] - a[k]));
+        Self {
+            pitch_deg,
+            roll_deg,
+            yaw_deg,
+        }
+    }
+}
+
+impl NeckVelocities {
+    pub fn as_array(&self) -> [f64; 3] {
+        [self.pitch_deg_s, self.roll_deg_s, self.yaw_deg_s]
+    }
+
+    pub fn max_abs(&self) -> f64 {
+        self.as_array().iter().fold(0.0, |m, v| m.max(v.abs()))
     }
 }
 

@@ -173,3 +173,71 @@ proptest! {
         }
     }
 }
+
+/// DESIGN §8: with the gaze held inside the dead zone, the command is the
+/// counter-rotation alone, even beyond the gaze's 20°/s bound (the reflex is
+/// not cut by the smoothness bound); it still fades to zero at a limit.
+#[test]
+fn the_counter_rotation_passes_through_the_hold_beyond_the_gaze_speed_bound() {
+    use gazexr_core::{Eye, NeckFrame};
+    let rig = icub3_rig();
+    let mut controller = Controller::new(icub3_control_params(), rig);
+    let gaze = Stereo::from_fn(|eye: Eye| Some(ray_to(&rig, eye, 0.0, 0.0)));
+    let frame = NeckFrame {
+        head_from_neck: glam::DQuat::IDENTITY,
+        counter_rate: JointVelocities::new(-30.0, 80.0, 0.0),
+    };
+    let out = controller.tick_on(
+        0.0,
+        &gaze,
+        Stereo::new(0.0, 0.0),
+        &JointAngles::default(),
+        &frame,
+    );
+    assert_eq!(out.deadzone.left, DeadZoneState::Hold);
+    // tanh(10·20) = 1 and tanh(10·25) = 1: full speed, the gaze adds nothing.
+    assert_close(out.command.tilt_deg_s, -30.0, 1e-9, "tilt");
+    assert_close(out.command.version_deg_s, 80.0, 1e-9, "version");
+    assert_eq!(out.command.vergence_deg_s, 0.0);
+    // At the version limit (25°) nothing pushes further.
+    let at_limit = JointAngles::new(0.0, 25.0, 0.0);
+    let out = controller.tick_on(0.01, &gaze, Stereo::new(0.01, 0.01), &at_limit, &frame);
+    assert_close(out.command.version_deg_s, 0.0, 1e-9, "version at the limit");
+}
+
+/// The quads turned by the neck: a ray along the turned camera's axis hits
+/// the quad's centre; the same ray against head-locked quads does not.
+#[test]
+fn the_gaze_meets_quads_posed_on_the_neck() {
+    use gazexr_core::{Eye, NeckAngles, NeckFrame};
+    let rig = icub3_rig();
+    let neck = NeckAngles {
+        pitch_deg: 0.0,
+        roll_deg: 0.0,
+        yaw_deg: 20.0,
+    };
+    let frame = NeckFrame {
+        head_from_neck: neck.rotation(),
+        counter_rate: JointVelocities::ZERO,
+    };
+    let axis = neck.rotation() * DVec3::NEG_Z;
+    let gaze = Stereo::from_fn(|eye: Eye| Some(Ray::new(rig.eye_position(eye), axis)));
+    let mut controller = Controller::new(icub3_control_params(), rig);
+    let on = controller.tick_on(
+        0.0,
+        &gaze,
+        Stereo::new(0.0, 0.0),
+        &JointAngles::default(),
+        &frame,
+    );
+    let [x, y] = on.hit_m.left.unwrap().to_array();
+    assert!(x.abs() < 1e-12 && y.abs() < 1e-12, "({x}, {y})");
+    let off = controller.tick(0.01, &gaze, &JointAngles::default());
+    // 20° left on a quad at 0.8 m: x = −0.8·tan 20° = −0.291 m.
+    assert_close(
+        off.hit_m.left.unwrap().x,
+        -0.8 * 20f64.to_radians().tan(),
+        1e-9,
+        "head-locked hit",
+    );
+}
