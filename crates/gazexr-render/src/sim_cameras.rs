@@ -11,7 +11,7 @@
 //! the camera geometry of the core, not the control loop or gaze.
 
 use ab_glyph::{Font, FontRef, PxScale, ScaleFont};
-use glam::{DMat3, DVec3};
+use glam::{DMat3, DQuat, DVec3};
 use image::{Rgba, RgbaImage};
 
 use crate::compositor::{self, Compositor, CompositorError, TextureId, TEXTURE_FORMAT};
@@ -385,6 +385,21 @@ impl SimCameras {
         compositor: &Compositor,
         capture: &Stereo<EyeAngles>,
     ) -> Result<(), CompositorError> {
+        self.render_on(
+            compositor,
+            &Stereo::new(DQuat::IDENTITY, DQuat::IDENTITY),
+            capture,
+        )
+    }
+
+    /// [`Self::render`] for eyes on a neck: eye e's camera looks out of
+    /// `base_from_neck[e] · R_e` (DESIGN §8), the neck at its capture.
+    pub fn render_on(
+        &self,
+        compositor: &Compositor,
+        base_from_neck: &Stereo<DQuat>,
+        capture: &Stereo<EyeAngles>,
+    ) -> Result<(), CompositorError> {
         let mut encoder = self
             .gpu
             .device
@@ -392,7 +407,13 @@ impl SimCameras {
                 label: Some("simcam"),
             });
         for eye in Eye::BOTH {
-            self.encode(compositor, &mut encoder, eye, &capture[eye])?;
+            self.encode_on(
+                compositor,
+                &mut encoder,
+                eye,
+                base_from_neck[eye],
+                &capture[eye],
+            )?;
         }
         self.gpu.queue.submit([encoder.finish()]);
         Ok(())
@@ -406,7 +427,21 @@ impl SimCameras {
         eye: Eye,
         angles: &EyeAngles,
     ) -> Result<(), CompositorError> {
-        let r = eye_rotation(angles.tilt_rad, angles.axial(eye)).as_mat3();
+        self.encode_on(compositor, encoder, eye, DQuat::IDENTITY, angles)
+    }
+
+    /// [`Self::encode`] for a camera on a neck at `base_from_neck`.
+    pub fn encode_on(
+        &self,
+        compositor: &Compositor,
+        encoder: &mut wgpu::CommandEncoder,
+        eye: Eye,
+        base_from_neck: DQuat,
+        angles: &EyeAngles,
+    ) -> Result<(), CompositorError> {
+        let r = (DMat3::from_quat(base_from_neck)
+            * eye_rotation(angles.tilt_rad, angles.axial(eye)))
+        .as_mat3();
         let k = &self.intrinsics[eye];
         let uniform = CameraUniform {
             robot_from_camera: glam::Mat4::from_mat3(r).to_cols_array_2d(),

@@ -10,7 +10,7 @@
 //! This module must not touch wgpu, robots or gaze: the camera quads are
 //! built from the core's pure eq. 2 geometry.
 
-use glam::{DAffine3, DMat3, DMat4, DVec2, DVec3, DVec4};
+use glam::{DAffine3, DMat3, DMat4, DQuat, DVec2, DVec3, DVec4};
 use serde::{Deserialize, Serialize};
 
 pub use gazexr_core::{Eye, Stereo};
@@ -217,10 +217,31 @@ pub fn camera_quads(
     textures: &Stereo<TextureId>,
     space: Space,
 ) -> Stereo<QuadLayer> {
+    let head_locked = Stereo::new(DQuat::IDENTITY, DQuat::IDENTITY);
+    camera_quads_on(rig, shown, &head_locked, DQuat::IDENTITY, textures, space)
+}
+
+/// [`camera_quads`] for cameras on a neck (DESIGN §8): eye e's quad posed
+/// on `head_from_neck[e]` from the operator's head; a [`Space::Local`]
+/// quad is then given in the local frame, the head being at
+/// `local_from_head` (its position is the views' concern).
+pub fn camera_quads_on(
+    rig: &StereoRig,
+    shown: &Stereo<EyeAngles>,
+    head_from_neck: &Stereo<DQuat>,
+    local_from_head: DQuat,
+    textures: &Stereo<TextureId>,
+    space: Space,
+) -> Stereo<QuadLayer> {
+    let into_space = match space {
+        Space::View => DAffine3::IDENTITY,
+        Space::Local => DAffine3::from_quat(local_from_head),
+    };
     Stereo::from_fn(|eye| QuadLayer {
         name: format!("camera-{}", eye.name()),
         space,
-        headset_from_layer: rig.headset_from_quad(eye, &shown[eye]),
+        headset_from_layer: into_space
+            * rig.headset_from_quad_on(eye, head_from_neck[eye], &shown[eye]),
         size_m: rig.quad_size_m(eye),
         eye_visibility: EyeVisibility::only(eye),
         texture: textures[eye],

@@ -18,8 +18,8 @@ use glam::{DAffine3, DMat4};
 use crate::gpu::Gpu;
 use gazexr_core::Stereo;
 pub use layers::{
-    camera_quads, headset_views, EyeVisibility, Fov, HeadsetOptics, QuadLayer, Space, TextureId,
-    View,
+    camera_quads, camera_quads_on, headset_views, EyeVisibility, Fov, HeadsetOptics, QuadLayer,
+    Space, TextureId, View,
 };
 pub use target::{
     Layout, OffscreenTarget, Readback, RenderTarget, TargetError, TargetFrame, TargetPass,
