@@ -43,6 +43,22 @@ pub struct Config {
     pub gaze: GazeConfig,
     pub sim: SimConfig,
     pub robot: RobotConfig,
+    pub neck: NeckConfig,
+}
+
+/// The robot's neck following the operator's head (DESIGN §8).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NeckConfig {
+    /// `null`: on when the robot has neck joints (the simulated head does;
+    /// the YARP link does not drive a neck yet).
+    pub enabled: Option<bool>,
+    /// `k_n` of `v = k_n·(q* − q)`, 1/s.
+    pub gain: f64,
+    pub max_velocity_deg_s: f64,
+    /// A head pose that turned faster than this since the last one taken
+    /// is refused as a tracker glitch (no neck motion that tick).
+    pub max_head_speed_deg_s: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -64,6 +80,9 @@ pub struct LimitsConfig {
     pub tilt_deg: [f64; 2],
     pub version_deg: [f64; 2],
     pub vergence_deg: [f64; 2],
+    pub neck_pitch_deg: [f64; 2],
+    pub neck_roll_deg: [f64; 2],
+    pub neck_yaw_deg: [f64; 2],
 }
 
 /// Which encoder reading poses a frame's quad (docs/design.md §5).
@@ -90,7 +109,9 @@ pub struct DisplayConfig {
     pub quad_depth_m: f64,
     pub inter_camera_distance_m: f64,
     pub pose_from: PoseFrom,
-    pub space: LayerSpace,
+    /// `null`: `local` when the neck follows the head, else `view`; the
+    /// resolved value is [`Config::display_space`].
+    pub space: Option<LayerSpace>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -163,9 +184,10 @@ impl GazeConfig {
     }
 
     /// How a recorded or received sample with one ray for both eyes is
-    /// split: only when rays are in the headset frame (`display.space = "view"`).
+    /// split: rays are in the headset frame in every layer space (DESIGN
+    /// §8: the head's pose travels beside them), so always.
     pub fn legacy_split(&self, config: &Config) -> Option<gazexr_core::CombinedGaze> {
-        (config.display.space == LayerSpace::View).then(|| self.combined(config.headset.ipd_m))
+        Some(self.combined(config.headset.ipd_m))
     }
 
     fn validate(&self) -> Result<(), ConfigError> {
@@ -250,8 +272,36 @@ impl Config {
                 message: e.into_inner().to_string(),
             }
         })?;
+        let mut config = config;
+        config.resolve();
         config.validate()?;
         Ok(config)
+    }
+
+    /// Fills in the defaults that depend on other fields: the neck is on
+    /// where the robot has one, and quads are world-locked when it is.
+    fn resolve(&mut self) {
+        let has_neck = self.robot.kind == RobotKind::Sim;
+        let enabled = *self.neck.enabled.get_or_insert(has_neck);
+        self.display.space.get_or_insert(if enabled {
+            LayerSpace::Local
+        } else {
+            LayerSpace::View
+        });
+    }
+
+    /// Whether the robot's neck follows the operator's head.
+    pub fn neck_enabled(&self) -> bool {
+        self.neck.enabled.unwrap_or(false)
+    }
+
+    /// Where the quads live (`display.space`, resolved).
+    pub fn display_space(&self) -> LayerSpace {
+        self.display.space.unwrap_or(LayerSpace::View)
+    }
+
+    pub fn neck_limits(&self) -> gazexr_core::NeckLimits {
+        self.limits.to_neck_limits()
     }
 
     /// Range checks that types cannot express, section by section; the
@@ -267,6 +317,7 @@ impl Config {
         self.gaze.validate()?;
         self.sim.validate()?;
         self.robot.validate()?;
+        self.neck.validate()?;
         Ok(())
     }
 
@@ -410,7 +461,32 @@ impl SimConfig {
     }
 }
 
+impl NeckConfig {
+    fn validate(&self) -> Result<(), ConfigError> {
+        within("neck.gain", self.gain, 0.0, 100.0)?;
+        positive_at_most(
+            "neck.max_velocity_deg_s",
+            self.max_velocity_deg_s,
+            MAX_VELOCITY_CEILING_DEG_S,
+        )?;
+        positive_at_most(
+            "neck.max_head_speed_deg_s",
+            self.max_head_speed_deg_s,
+            10_000.0,
+        )?;
+        Ok(())
+    }
+}
+
 impl LimitsConfig {
+    pub fn to_neck_limits(&self) -> gazexr_core::NeckLimits {
+        gazexr_core::NeckLimits {
+            pitch_deg: self.neck_pitch_deg,
+            roll_deg: self.neck_roll_deg,
+            yaw_deg: self.neck_yaw_deg,
+        }
+    }
+
     pub fn to_joint_limits(&self) -> JointLimits {
         JointLimits {
             tilt_deg: self.tilt_deg,
@@ -533,6 +609,9 @@ fn check_limits(section: &str, limits: &LimitsConfig) -> Result<(), ConfigError>
         ("tilt_deg", limits.tilt_deg),
         ("version_deg", limits.version_deg),
         ("vergence_deg", limits.vergence_deg),
+        ("neck_pitch_deg", limits.neck_pitch_deg),
+        ("neck_roll_deg", limits.neck_roll_deg),
+        ("neck_yaw_deg", limits.neck_yaw_deg),
     ] {
         let field = format!("{section}.{name}");
         if !lo.is_finite() || !hi.is_finite() {

@@ -11,7 +11,8 @@ use glam::{DVec2, DVec3};
 use serde::{Deserialize, Serialize};
 
 use gazexr_core::{
-    DeadZoneState, GazeSample, JointAngles, JointVelocities, Ray, Stereo, TickOutput,
+    DeadZoneState, GazeSample, HeadAngles, JointAngles, JointVelocities, NeckAngles,
+    NeckVelocities, Ray, Stereo, TickOutput,
 };
 
 /// A gaze ray as the trace writes it.
@@ -46,31 +47,208 @@ impl TrackerRecord {
 
 /// One line of a trace.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(from = "TraceLine", into = "TraceLine")]
 pub struct TraceRecord {
     pub t_s: f64,
     pub gaze: Stereo<Option<RayRecord>>,
+    /// The operator's head relative to the reference (DESIGN §8), an *in*
+    /// field; `None`: at the reference (a trace from before head motion).
+    pub head: Option<HeadAngles>,
     /// A non-finite reading is written as `null` (JSON has no NaN) and read
     /// back as NaN, so a trace with one replays (to a zero command).
-    #[serde(deserialize_with = "angles_or_null")]
     pub measured: JointAngles,
-    #[serde(default)]
+    /// The neck's reading at that tick, from a robot with a neck (*in*).
+    pub measured_neck: Option<NeckAngles>,
     pub hit_m: Stereo<Option<[f64; 2]>>,
-    #[serde(default)]
     pub hit_px: Stereo<Option<[f64; 2]>>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub deadzone: Option<Stereo<DeadZoneState>>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub command: Option<JointVelocities>,
+    /// The neck's command, from a robot with a neck.
+    pub neck_command: Option<NeckVelocities>,
     /// The eye tracker's own facts (an *in* field: replay uses the ages).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tracker: Option<TrackerRecord>,
     /// Encoder readings refused as implausible so far in the run (written once there is one).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub implausible_readings: Option<u64>,
     /// Extra per-tick facts from the program that wrote the trace
     /// (display and world-lock figures, frame statistics); not read back.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub extra: Option<serde_json::Value>,
+}
+
+/// A trace line as JSON spells it: the neck's fields sit inside
+/// `measured` and `command` (DESIGN §8, `neck_pitch_deg`, ...).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct TraceLine {
+    t_s: f64,
+    gaze: Stereo<Option<RayRecord>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    head: Option<HeadRecord>,
+    measured: MeasuredRecord,
+    #[serde(default)]
+    hit_m: Stereo<Option<[f64; 2]>>,
+    #[serde(default)]
+    hit_px: Stereo<Option<[f64; 2]>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    deadzone: Option<Stereo<DeadZoneState>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    command: Option<CommandRecord>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    tracker: Option<TrackerRecord>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    implausible_readings: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    extra: Option<serde_json::Value>,
+}
+
+/// The head's angles; a missing one is 0 (as in a scenario's keyframes).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct HeadRecord {
+    #[serde(default)]
+    yaw_deg: f64,
+    #[serde(default)]
+    pitch_deg: f64,
+    #[serde(default)]
+    roll_deg: f64,
+}
+
+/// `measured`: each eye angle must be there, `null` for a non-finite one;
+/// the neck's three come together or not at all.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MeasuredRecord {
+    #[serde(deserialize_with = "present")]
+    tilt_deg: Option<f64>,
+    #[serde(deserialize_with = "present")]
+    version_deg: Option<f64>,
+    #[serde(deserialize_with = "present")]
+    vergence_deg: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    neck_pitch_deg: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    neck_roll_deg: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    neck_yaw_deg: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct CommandRecord {
+    tilt_deg_s: f64,
+    version_deg_s: f64,
+    vergence_deg_s: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    neck_pitch_deg_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    neck_roll_deg_s: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    neck_yaw_deg_s: Option<f64>,
+}
+
+/// A field that must be there, though its value may be `null`.
+fn present<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
+    Option::<f64>::deserialize(d)
+}
+
+/// Three optional joints as one: absent when none is there, a missing
+/// one NaN (unknown) when the others are.
+fn three(values: [Option<f64>; 3]) -> Option<[f64; 3]> {
+    values
+        .iter()
+        .any(Option::is_some)
+        .then(|| values.map(|v| v.unwrap_or(f64::NAN)))
+}
+
+/// A non-finite number as JSON's `null` (what serde_json writes for NaN anyway).
+fn finite_or_none(v: f64) -> Option<f64> {
+    v.is_finite().then_some(v)
+}
+
+impl From<TraceLine> for TraceRecord {
+    fn from(l: TraceLine) -> Self {
+        let m = l.measured;
+        let angle = |v: Option<f64>| v.unwrap_or(f64::NAN);
+        let measured_neck = three([m.neck_pitch_deg, m.neck_roll_deg, m.neck_yaw_deg]).map(
+            |[pitch_deg, roll_deg, yaw_deg]| NeckAngles {
+                pitch_deg,
+                roll_deg,
+                yaw_deg,
+            },
+        );
+        let neck_command = l.command.and_then(|c| {
+            three([c.neck_pitch_deg_s, c.neck_roll_deg_s, c.neck_yaw_deg_s]).map(
+                |[pitch_deg_s, roll_deg_s, yaw_deg_s]| NeckVelocities {
+                    pitch_deg_s,
+                    roll_deg_s,
+                    yaw_deg_s,
+                },
+            )
+        });
+        Self {
+            t_s: l.t_s,
+            gaze: l.gaze,
+            head: l.head.map(|h| HeadAngles {
+                yaw_deg: h.yaw_deg,
+                pitch_deg: h.pitch_deg,
+                roll_deg: h.roll_deg,
+            }),
+            measured: JointAngles {
+                tilt_deg: angle(m.tilt_deg),
+                version_deg: angle(m.version_deg),
+                vergence_deg: angle(m.vergence_deg),
+            },
+            measured_neck,
+            hit_m: l.hit_m,
+            hit_px: l.hit_px,
+            deadzone: l.deadzone,
+            command: l.command.map(|c| JointVelocities {
+                tilt_deg_s: c.tilt_deg_s,
+                version_deg_s: c.version_deg_s,
+                vergence_deg_s: c.vergence_deg_s,
+            }),
+            neck_command,
+            tracker: l.tracker,
+            implausible_readings: l.implausible_readings,
+            extra: l.extra,
+        }
+    }
+}
+
+impl From<TraceRecord> for TraceLine {
+    fn from(r: TraceRecord) -> Self {
+        let (m, n) = (r.measured, r.measured_neck);
+        let nc = r.neck_command;
+        Self {
+            t_s: r.t_s,
+            gaze: r.gaze,
+            head: r.head.map(|h| HeadRecord {
+                yaw_deg: h.yaw_deg,
+                pitch_deg: h.pitch_deg,
+                roll_deg: h.roll_deg,
+            }),
+            measured: MeasuredRecord {
+                tilt_deg: finite_or_none(m.tilt_deg),
+                version_deg: finite_or_none(m.version_deg),
+                vergence_deg: finite_or_none(m.vergence_deg),
+                neck_pitch_deg: n.map(|n| n.pitch_deg),
+                neck_roll_deg: n.map(|n| n.roll_deg),
+                neck_yaw_deg: n.map(|n| n.yaw_deg),
+            },
+            hit_m: r.hit_m,
+            hit_px: r.hit_px,
+            deadzone: r.deadzone,
+            command: r.command.map(|c| CommandRecord {
+                tilt_deg_s: c.tilt_deg_s,
+                version_deg_s: c.version_deg_s,
+                vergence_deg_s: c.vergence_deg_s,
+                neck_pitch_deg_s: nc.map(|v| v.pitch_deg_s),
+                neck_roll_deg_s: nc.map(|v| v.roll_deg_s),
+                neck_yaw_deg_s: nc.map(|v| v.yaw_deg_s),
+            }),
+            tracker: r.tracker,
+            implausible_readings: r.implausible_readings,
+            extra: r.extra,
+        }
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -113,11 +291,14 @@ impl TraceRecord {
         Self {
             t_s,
             gaze: gaze.map(|_, ray| ray.as_ref().map(RayRecord::from_ray)),
+            head: None,
             measured,
+            measured_neck: None,
             hit_m: Stereo::default(),
             hit_px: Stereo::default(),
             deadzone: None,
             command: None,
+            neck_command: None,
             tracker: None,
             implausible_readings: None,
             extra: None,
@@ -189,31 +370,6 @@ impl TraceRecord {
         // Plain data of finite numbers; serialising cannot fail.
         serde_json::to_string(self).unwrap_or_default()
     }
-}
-
-/// `measured` with `null` for a non-finite angle (how serde_json writes NaN).
-fn angles_or_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<JointAngles, D::Error> {
-    // Each angle must be there; only its value may be null.
-    fn present<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<f64>, D::Error> {
-        Option::<f64>::deserialize(d)
-    }
-    #[derive(Deserialize)]
-    #[serde(deny_unknown_fields)]
-    struct Nullable {
-        #[serde(deserialize_with = "present")]
-        tilt_deg: Option<f64>,
-        #[serde(deserialize_with = "present")]
-        version_deg: Option<f64>,
-        #[serde(deserialize_with = "present")]
-        vergence_deg: Option<f64>,
-    }
-    let n = Nullable::deserialize(d)?;
-    let angle = |v: Option<f64>| v.unwrap_or(f64::NAN);
-    Ok(JointAngles {
-        tilt_deg: angle(n.tilt_deg),
-        version_deg: angle(n.version_deg),
-        vergence_deg: angle(n.vergence_deg),
-    })
 }
 
 /// Reads every non-empty line of a trace. A last line without its newline

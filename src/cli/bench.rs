@@ -8,7 +8,9 @@ use gazexr::frontends::bench::compositor::{bench_compositor, BenchParams};
 use gazexr_render::gpu::Gpu;
 
 /// Measure gazexr in one process: world-lock under capture vs latest posing
-/// (100 ms video delay), the controller tick, the compositor frame vs a bare
+/// (100 ms video delay), the head world-lock under local vs view quads while
+/// the head turns ±30° at 120°/s and the neck follows (`head_world_lock` in
+/// the JSON), the controller tick, the compositor frame vs a bare
 /// blit and camera upload vs memcpy, and the display latency added to a
 /// camera frame. Prints a table; --json writes it as JSON.
 #[derive(Debug, Args)]

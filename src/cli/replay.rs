@@ -9,9 +9,11 @@ use gazexr::trace::TraceSink;
 
 /// Re-run a recorded trace through the controller, open-loop.
 ///
-/// Reads JSON-lines trace records (docs/design.md §7; only `t_s`, `gaze` and
-/// `measured` are read, the rest is recomputed), feeds them to the
-/// controller as they come (the encoders are the records' `measured`), and
+/// Reads JSON-lines trace records (docs/design.md §7; only `t_s`, `gaze`,
+/// `head`, `measured` and `tracker` are read, the rest is recomputed),
+/// feeds them to the controller as they come (the encoders are the
+/// records' `measured`; a trace with the neck's `neck_*_deg` also gets the
+/// neck's commands recomputed from its `head`), and
 /// writes one completed line per input line. Use it to try new parameters
 /// (--config) on a recorded session. A malformed line stops with its line
 /// number and field, exit code 2.

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use gazexr::config::{Config, PoseFrom};
+use gazexr::config::{Config, LayerSpace, PoseFrom};
 use gazexr::frontends::sim::SimOutcome;
 use gazexr::gaze::scenario::Scenario;
 use gazexr::trace::TraceSink;
@@ -19,19 +19,25 @@ use gazexr::trace::TraceSink;
 /// Scenario file (JSON): {"duration_s": 9.0, "fixations": [{"t_s": 0.0,
 /// "azimuth_deg": 12.0, "elevation_deg": 8.0}, ...], "blinks": [{"t_s":
 /// 4.2, "duration_s": 0.15}]}; azimuth + = left, elevation + = up; a
-/// fixation may add "distance_m" (default: at infinity).
+/// fixation may add "distance_m" (default: at infinity). "head": [{"t_s":
+/// 1.0, "yaw_deg": 25.0, "pitch_deg": 0.0, "roll_deg": 0.0}, ...] moves the
+/// operator's head (linear between keyframes; yaw + = left, pitch + = up,
+/// roll + = left ear down); the robot's neck follows it.
 #[derive(clap::Args)]
 pub struct SimArgs {
     /// Config file overriding the iCub3 defaults.
     #[arg(long, value_name = "FILE")]
     config: Option<PathBuf>,
-    /// Scenario file (default: the built-in saccade scenario, 12 s, 4 targets).
+    /// Scenario file, or a built-in one by name: `saccades` (the default,
+    /// 12 s, 4 targets) or `head-turn` (one target held while the head
+    /// turns 25° at 100°/s and looks up 15°; DESIGN §8).
     #[arg(long, value_name = "FILE")]
     scenario: Option<PathBuf>,
     /// Write the JSON-lines trace (one line per control tick) here.
     #[arg(long, value_name = "FILE")]
     trace: Option<PathBuf>,
-    /// Draw joint angles, commands, hit distance and world-lock error into this PNG.
+    /// Draw joint angles, commands, hit distance, world-lock error, head and
+    /// neck, and the head world-lock error under local and view quads into this PNG.
     #[arg(long, value_name = "FILE.png")]
     plot: Option<PathBuf>,
     /// Also render what the operator sees (both eye views side by side, on
@@ -46,9 +52,8 @@ pub struct SimArgs {
 pub fn run(args: SimArgs) -> anyhow::Result<()> {
     let config = super::load_config(args.config.as_deref())?;
     let scenario = match &args.scenario {
-        Some(path) => {
-            Scenario::load(path).with_context(|| format!("bad scenario {}", path.display()))?
-        }
+        Some(path) => Scenario::load_or_builtin(path)
+            .with_context(|| format!("bad scenario {}", path.display()))?,
         None => Scenario::builtin_saccades(),
     };
     let outcome = match &args.frames {
@@ -76,12 +81,20 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
             PoseFrom::Latest => PoseFrom::Capture,
         };
         let other_outcome = gazexr::frontends::sim::run(&other, &scenario, &mut |_| {})?;
+        // And under the other layer space, for the head world-lock panel.
+        let mut other_space = config.clone();
+        other_space.display.space = Some(match config.display_space() {
+            LayerSpace::Local => LayerSpace::View,
+            LayerSpace::View => LayerSpace::Local,
+        });
+        let space_outcome = gazexr::frontends::sim::run(&other_space, &scenario, &mut |_| {})?;
         gazexr::frontends::plot::plot_sim(
             path,
             &config,
             &scenario,
             &outcome,
             Some(&other_outcome),
+            Some(&space_outcome),
         )?;
         println!("plot: {}", path.display());
     }
@@ -114,10 +127,13 @@ fn run_with_frames(
         let content =
             gazexr_core::Stereo::new(left.content.to_eye_angles(), right.content.to_eye_angles());
         let pose = gazexr_core::Stereo::new(left.pose.to_eye_angles(), right.pose.to_eye_angles());
+        let neck =
+            gazexr_core::Stereo::new(left.neck_content.rotation(), right.neck_content.rotation());
+        let head_from_neck = gazexr_core::Stereo::new(left.head_from_neck, right.head_from_neck);
         let path = dir.join(format!("frame-{written:05}.png"));
         let result = viewer
-            .capture(&content)
-            .and_then(|_| viewer.composite(&pose, &[]))
+            .capture_on(&neck, &content)
+            .and_then(|_| viewer.composite_on(&pose, &head_from_neck, event.head_relative, &[]))
             .and_then(|_| viewer.read_side_by_side())
             .map_err(anyhow::Error::from)
             .and_then(|img| {

@@ -6,11 +6,17 @@ use anyhow::Context;
 use clap::Args;
 
 use gazexr::config::Config;
-use gazexr_core::JointAngles;
+use gazexr_core::{HeadAngles, JointAngles, NeckAngles};
 
 /// Render the simulated cameras at given joint angles and composite both
 /// eye views headless: writes left.png, right.png (eye views),
 /// camera-left.png, camera-right.png and layers.json.
+///
+/// With --neck and --head the robot's neck and the operator's head are
+/// turned too (DESIGN §8): the cameras look out from the neck, and with
+/// world-locked quads (`display.space` "local", the default with a neck)
+/// each quad stays where its camera points in the room while the views
+/// turn with the head; with "view" the quads stay head-locked.
 #[derive(Debug, Args)]
 pub struct SnapshotArgs {
     /// Config file over the iCub3 defaults.
@@ -19,6 +25,13 @@ pub struct SnapshotArgs {
     /// Eye joints TILT,VERSION,VERGENCE in degrees.
     #[arg(long, default_value = "0,0,0", value_parser = parse_joints, allow_hyphen_values = true)]
     pub joints: JointAngles,
+    /// Neck joints PITCH,ROLL,YAW in degrees (+ = up, left ear down, left).
+    #[arg(long, default_value = "0,0,0", value_parser = parse_neck, allow_hyphen_values = true)]
+    pub neck: NeckAngles,
+    /// The operator's head YAW,PITCH,ROLL in degrees from the reference
+    /// (+ = left, up, left ear down).
+    #[arg(long, default_value = "0,0,0", value_parser = parse_head, allow_hyphen_values = true)]
+    pub head: HeadAngles,
     /// Output directory (created if missing).
     #[arg(long, default_value = "snapshot")]
     pub out: PathBuf,
@@ -26,7 +39,12 @@ pub struct SnapshotArgs {
 
 pub fn run_snapshot(args: SnapshotArgs) -> anyhow::Result<()> {
     let config = Config::load(args.config.as_deref())?;
-    let files = gazexr::frontends::snapshot::write_snapshot(&config, &args.joints, &args.out)
+    let posed = gazexr::frontends::snapshot::Posed {
+        joints: args.joints,
+        neck: args.neck,
+        head: args.head,
+    };
+    let files = gazexr::frontends::snapshot::write_snapshot(&config, &posed, &args.out)
         .with_context(|| format!("snapshot into {}", args.out.display()))?;
     eprintln!("gazexr snapshot: rendered on {}", files.adapter);
     for path in files.paths {
@@ -36,11 +54,41 @@ pub fn run_snapshot(args: SnapshotArgs) -> anyhow::Result<()> {
 }
 
 fn parse_joints(text: &str) -> Result<JointAngles, String> {
+    Ok(JointAngles::from_array(three_degrees(
+        text,
+        "TILT,VERSION,VERGENCE",
+    )?))
+}
+
+fn parse_neck(text: &str) -> Result<NeckAngles, String> {
+    let [pitch_deg, roll_deg, yaw_deg] = three_degrees(text, "PITCH,ROLL,YAW")?;
+    if !(pitch_deg.abs() <= 90.0 && roll_deg.abs() <= 90.0 && yaw_deg.abs() <= 180.0) {
+        return Err(format!("neck angles out of range in {text:?}"));
+    }
+    Ok(NeckAngles {
+        pitch_deg,
+        roll_deg,
+        yaw_deg,
+    })
+}
+
+fn parse_head(text: &str) -> Result<HeadAngles, String> {
+    let [yaw_deg, pitch_deg, roll_deg] = three_degrees(text, "YAW,PITCH,ROLL")?;
+    if !(yaw_deg.abs() <= 180.0 && pitch_deg.abs() <= 90.0 && roll_deg.abs() <= 90.0) {
+        return Err(format!("head angles out of range in {text:?}"));
+    }
+    Ok(HeadAngles {
+        yaw_deg,
+        pitch_deg,
+        roll_deg,
+    })
+}
+
+/// Three comma-separated finite numbers of degrees, named `names` in errors.
+fn three_degrees(text: &str, names: &str) -> Result<[f64; 3], String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
     if parts.len() != 3 {
-        return Err(format!(
-            "expected TILT,VERSION,VERGENCE in degrees, got {text:?}"
-        ));
+        return Err(format!("expected {names} in degrees, got {text:?}"));
     }
     let mut values = [0.0; 3];
     for (value, part) in values.iter_mut().zip(&parts) {
@@ -50,7 +98,7 @@ fn parse_joints(text: &str) -> Result<JointAngles, String> {
             .filter(|v| v.is_finite())
             .ok_or_else(|| format!("{part:?} is not a finite number of degrees (in {text:?})"))?;
     }
-    Ok(JointAngles::from_array(values))
+    Ok(values)
 }
 
 #[cfg(test)]

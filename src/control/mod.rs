@@ -5,13 +5,16 @@
 
 pub mod realtime;
 
-use crate::config::{Config, PoseFrom};
+use crate::config::{Config, LayerSpace, PoseFrom};
 use crate::gaze::{GazeSource, ShownFrame};
 use crate::robot::{CameraFrame, EncoderReading, Robot, RobotError};
 use crate::trace::TraceRecord;
+use gazexr_core::neck::{counter_rotation, neck_command, retarget};
 use gazexr_core::{
-    Controller, EncoderHistory, JointAngles, JointLimits, Lookup, Plausibility, Stereo, TickOutput,
+    Controller, EncoderHistory, HeadAngles, HeadGate, JointAngles, JointLimits, Lookup, NeckAngles,
+    NeckFrame, NeckLimits, NeckVelocities, Plausibility, Stereo, TickOutput,
 };
+use glam::DQuat;
 
 /// How much encoder history the poser keeps.
 pub const POSE_HISTORY_S: f64 = 1.0;
@@ -21,17 +24,60 @@ pub const POSE_HISTORY_S: f64 = 1.0;
 #[derive(Debug, Clone)]
 pub struct FramePoser {
     history: EncoderHistory,
+    neck_history: EncoderHistory<NeckAngles>,
     pose_from: PoseFrom,
     frames: Stereo<Option<CameraFrame>>,
+    /// Where the quads live: world-locked quads are posed on the neck and
+    /// against the operator's head (DESIGN §8).
+    space: LayerSpace,
+    /// The operator's head relative to the reference, as last set.
+    head_relative: DQuat,
 }
 
 impl FramePoser {
     pub fn new(pose_from: PoseFrom) -> Self {
+        Self::in_space(pose_from, LayerSpace::View)
+    }
+
+    pub fn in_space(pose_from: PoseFrom, space: LayerSpace) -> Self {
         Self {
             history: EncoderHistory::new(POSE_HISTORY_S),
+            neck_history: EncoderHistory::new(POSE_HISTORY_S),
             pose_from,
             frames: Stereo::new(None, None),
+            space,
+            head_relative: DQuat::IDENTITY,
         }
+    }
+
+    pub fn space(&self) -> LayerSpace {
+        self.space
+    }
+
+    /// The operator's head now, relative to the reference: what the
+    /// world-locked quads are posed against.
+    pub fn set_head(&mut self, head_relative: DQuat) {
+        self.head_relative = head_relative;
+    }
+
+    pub fn head_relative(&self) -> DQuat {
+        self.head_relative
+    }
+
+    /// The neck's frame as the operator's head sees it, `hRb·bRn`, for a
+    /// quad posed on `neck`; the identity for head-locked quads.
+    pub fn head_from_neck(&self, neck: NeckAngles) -> DQuat {
+        match self.space {
+            LayerSpace::View => DQuat::IDENTITY,
+            LayerSpace::Local => self.head_relative.inverse() * neck.rotation(),
+        }
+    }
+
+    /// The newest neck reading (zero without a neck).
+    pub fn newest_neck(&self) -> NeckAngles {
+        self.neck_history
+            .newest()
+            .map_or_else(NeckAngles::default, |(_, n)| n)
     }
 
     pub fn pose_from(&self) -> PoseFrom {
@@ -44,6 +90,9 @@ impl FramePoser {
 
     pub fn push_encoders(&mut self, reading: &EncoderReading) {
         self.history.push(reading.t_s, reading.angles);
+        if let Some(neck) = reading.neck {
+            self.neck_history.push(reading.t_s, neck);
+        }
     }
 
     /// Takes a frame unless that eye already shows a newer capture.
@@ -63,17 +112,30 @@ impl FramePoser {
 
     /// What each eye shows now.
     pub fn shown(&mut self) -> Stereo<Option<ShownFrame>> {
-        let (frames, history, pose_from) = (&self.frames, &mut self.history, self.pose_from);
-        Stereo::from_fn(|eye| {
-            let frame = frames[eye].as_ref()?;
-            let (pose, _) = pose_angles(history, pose_from, frame.capture_t_s)?;
-            Some(ShownFrame {
-                capture_t_s: frame.capture_t_s,
-                arrival_t_s: frame.arrival_t_s,
-                content: frame.angles_at_capture.unwrap_or(pose),
+        let mut shown = Stereo::new(None, None);
+        for eye in gazexr_core::Eye::BOTH {
+            let Some(frame) = self.frames[eye].as_ref() else {
+                continue;
+            };
+            let capture_t_s = frame.capture_t_s;
+            let (arrival_t_s, angles_at_capture) = (frame.arrival_t_s, frame.angles_at_capture);
+            let neck_at_capture = frame.neck_at_capture;
+            let Some((pose, _)) = pose_angles(&mut self.history, self.pose_from, capture_t_s)
+            else {
+                continue;
+            };
+            let neck_pose = pose_angles(&mut self.neck_history, self.pose_from, capture_t_s)
+                .map_or_else(NeckAngles::default, |(n, _)| n);
+            shown[eye] = Some(ShownFrame {
+                capture_t_s,
+                arrival_t_s,
+                content: angles_at_capture.unwrap_or(pose),
+                neck_content: neck_at_capture.unwrap_or(neck_pose),
                 pose,
-            })
-        })
+                head_from_neck: self.head_from_neck(neck_pose),
+            });
+        }
+        shown
     }
 }
 
@@ -84,12 +146,16 @@ impl FramePoser {
     pub fn shown_or_newest(&mut self) -> Stereo<Option<ShownFrame>> {
         let mut shown = self.shown();
         if let Some((t_s, angles)) = self.history.newest() {
+            let neck = self.newest_neck();
+            let head_from_neck = self.head_from_neck(neck);
             for eye in gazexr_core::Eye::BOTH {
                 shown[eye].get_or_insert(ShownFrame {
                     capture_t_s: t_s,
                     arrival_t_s: t_s,
                     content: angles,
+                    neck_content: neck,
                     pose: angles,
+                    head_from_neck,
                 });
             }
         }
@@ -98,11 +164,11 @@ impl FramePoser {
 }
 
 /// The joint angles a frame captured at `capture_t_s` is posed from.
-fn pose_angles(
-    history: &mut EncoderHistory,
+fn pose_angles<A: gazexr_core::JointReading>(
+    history: &mut EncoderHistory<A>,
     pose_from: PoseFrom,
     capture_t_s: f64,
-) -> Option<(JointAngles, Lookup)> {
+) -> Option<(A, Lookup)> {
     match pose_from {
         PoseFrom::Capture => history.at(capture_t_s),
         PoseFrom::Latest => history
@@ -137,6 +203,95 @@ pub struct ControlLoop<R: Robot> {
     previous_reading: Option<(f64, JointAngles)>,
     /// Readings refused as implausible so far (docs/design.md §9.7).
     pub implausible_readings: u64,
+    pub neck: NeckControl,
+}
+
+/// The neck following the operator's head (DESIGN §8): its parameters and
+/// what the loop last knew of head and neck.
+#[derive(Debug, Clone)]
+pub struct NeckControl {
+    /// The config has it on and the robot has a neck.
+    pub enabled: bool,
+    pub limits: NeckLimits,
+    pub gain_per_s: f64,
+    pub max_velocity_deg_s: f64,
+    saturation_gain_per_deg: f64,
+    /// The control period, the tick over which the eyes counter-rotate.
+    period_s: f64,
+    pub gate: HeadGate,
+    /// The neck's newest trusted reading.
+    pub measured: Option<NeckAngles>,
+}
+
+impl NeckControl {
+    pub fn new(config: &Config, robot_has_neck: bool) -> Self {
+        Self {
+            enabled: config.neck_enabled() && robot_has_neck,
+            limits: config.neck_limits(),
+            gain_per_s: config.neck.gain,
+            max_velocity_deg_s: config.neck.max_velocity_deg_s,
+            saturation_gain_per_deg: config.control.saturation_gain_per_deg,
+            period_s: config.control.period_s,
+            gate: HeadGate::new(config.neck.max_head_speed_deg_s),
+            measured: None,
+        }
+    }
+
+    /// This tick's neck command: toward the retargeted head, zero without
+    /// a trusted head pose or neck reading now.
+    fn command(&self, head: Option<DQuat>, neck_now: Option<NeckAngles>) -> NeckVelocities {
+        match (self.enabled, head, neck_now) {
+            (true, Some(head), Some(neck)) => neck_command(
+                retarget(head, &self.limits),
+                neck,
+                &self.limits,
+                self.gain_per_s,
+                self.max_velocity_deg_s,
+                self.saturation_gain_per_deg,
+            ),
+            _ => NeckVelocities::ZERO,
+        }
+    }
+
+    /// The head pose `head_raw` (relative to the reference) at `t_s`
+    /// through the gate: `None` for one that is no rotation or turned
+    /// faster than a head can.
+    pub fn admit_head(&mut self, t_s: f64, head_raw: Option<DQuat>) -> Option<DQuat> {
+        head_raw.and_then(|q| self.gate.admit(t_s, q))
+    }
+
+    /// One tick of DESIGN §8 for the eyes measured at `eyes`, with the head
+    /// taken this tick (`head`, from [`Self::admit_head`]) and the neck's
+    /// reading now (`neck_now`, `None`: none trusted this tick): the neck's
+    /// command, and the frame the eyes' controller works in.
+    pub fn tick(
+        &mut self,
+        head: Option<DQuat>,
+        neck_now: Option<NeckAngles>,
+        eyes: &JointAngles,
+        poser: &FramePoser,
+    ) -> NeckTick {
+        let command = self.command(head, neck_now);
+        let neck = self.measured.unwrap_or_default();
+        let frame = NeckFrame {
+            head_from_neck: poser.head_from_neck(neck),
+            counter_rate: counter_rotation(neck, command, &eyes.to_eye_angles(), self.period_s),
+        };
+        NeckTick {
+            head,
+            command,
+            frame,
+        }
+    }
+}
+
+/// What one tick made of the head and the neck.
+#[derive(Debug, Clone, Copy)]
+pub struct NeckTick {
+    /// The head pose taken, relative to the reference; `None`: refused.
+    pub head: Option<DQuat>,
+    pub command: NeckVelocities,
+    pub frame: NeckFrame,
 }
 
 impl<R: Robot> ControlLoop<R> {
@@ -147,10 +302,12 @@ impl<R: Robot> ControlLoop<R> {
     /// A loop whose eyes see `shown`: `gazexr robot` has no cameras, so each
     /// eye "shows" a capture at the newest encoder reading.
     pub fn with_shown(config: &Config, robot: R, shown: Shown) -> Self {
+        let neck = NeckControl::new(config, robot.has_neck());
         Self {
             controller: Controller::new(config.control_params(), config.rig()),
             robot,
-            poser: FramePoser::new(config.display.pose_from),
+            neck,
+            poser: FramePoser::in_space(config.display.pose_from, config.display_space()),
             frames_from_encoders: shown == Shown::NewestEncoders,
             last_measured: None,
             reading_now: false,
@@ -195,6 +352,7 @@ impl<R: Robot> ControlLoop<R> {
             Ok(()) => {
                 self.poser.push_encoders(reading);
                 self.reading_now = true;
+                self.neck.measured = reading.neck.filter(NeckAngles::is_finite);
             }
             Err(why) => {
                 self.implausible_readings += 1;
@@ -216,6 +374,12 @@ impl<R: Robot> ControlLoop<R> {
         gaze_source: &mut dyn GazeSource,
     ) -> Result<(TraceRecord, TickOutput), RobotError> {
         self.receive(t_s)?;
+        // The head first: the quads the operator sees are posed against it.
+        let head_raw = gaze_source.head_relative(t_s);
+        let head = self.neck.admit_head(t_s, head_raw);
+        if let Some(head) = head {
+            self.poser.set_head(head);
+        }
         let shown = if self.frames_from_encoders {
             self.poser.shown_or_newest()
         } else {
@@ -224,16 +388,30 @@ impl<R: Robot> ControlLoop<R> {
         let gaze = gaze_source.sample(t_s, &shown);
         let sampled_s = gaze_source.sample_age_s().map(|_, age| t_s - age);
         let measured = self.last_measured.unwrap_or_default();
+        let neck_now = self.neck.measured.filter(|_| self.reading_now);
+        let NeckTick {
+            command: neck_command,
+            frame,
+            ..
+        } = self.neck.tick(head, neck_now, &measured, &self.poser);
         let mut out = self
             .controller
-            .tick_sampled(t_s, &gaze, sampled_s, &measured);
+            .tick_on(t_s, &gaze, sampled_s, &measured, &frame);
         // No reading this tick (none yet, or a lost link): the saturation
         // would work from old angles, so the eyes are told to stay still.
         if !self.reading_now {
             out.command = gazexr_core::JointVelocities::ZERO;
         }
         self.robot.send_velocities(t_s, out.command)?;
+        if self.robot.has_neck() {
+            self.robot.send_neck_velocities(t_s, neck_command)?;
+        }
         let mut record = TraceRecord::input(t_s, &gaze, measured);
+        record.head = head_raw
+            .and_then(gazexr_core::neck::as_rotation)
+            .map(HeadAngles::from_rotation);
+        record.measured_neck = self.neck.measured.filter(|_| self.robot.has_neck());
+        record.neck_command = self.robot.has_neck().then_some(neck_command);
         record.tracker = gaze_source.tracker_record();
         record.implausible_readings =
             (self.implausible_readings > 0).then_some(self.implausible_readings);
@@ -260,6 +438,7 @@ mod tests {
             Ok(Some(EncoderReading {
                 t_s,
                 angles: self.at,
+                neck: None,
             }))
         }
         fn send_velocities(&mut self, _: f64, c: JointVelocities) -> Result<(), RobotError> {

@@ -700,7 +700,7 @@ pub fn run_headset<R: Robot>(
         exit_after_frames: opts.exit_after_frames,
         layers: opts.layers,
         capture_from_frame: opts.save_quads.as_ref().map(|(frame, _)| *frame),
-        layer_space: match config.display.space {
+        layer_space: match config.display_space() {
             crate::config::LayerSpace::View => xr::LayerSpace::View,
             crate::config::LayerSpace::Local => xr::LayerSpace::Local,
         },

@@ -50,15 +50,16 @@ pub fn plot_sim(
     scenario: &Scenario,
     outcome: &SimOutcome,
     other_posing: Option<&SimOutcome>,
+    other_space: Option<&SimOutcome>,
 ) -> Result<(), PlotError> {
     let err = |source: BoxError| PlotError {
         path: path.display().to_string(),
         source,
     };
     register_fonts();
-    let root = BitMapBackend::new(path, (1200, 1400)).into_drawing_area();
+    let root = BitMapBackend::new(path, (1200, 2100)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(e.into()))?;
-    let panels = root.split_evenly((4, 1));
+    let panels = root.split_evenly((6, 1));
     let run = Run {
         t_end: outcome.records.last().map_or(1.0, |r| r.t_s).max(0.01),
         t: outcome.records.iter().map(|r| r.t_s).collect(),
@@ -68,6 +69,8 @@ pub fn plot_sim(
     commands(&panels[1], &run).map_err(err)?;
     hit_distance(&panels[2], &run, config).map_err(err)?;
     world_lock(&panels[3], &run, other_posing).map_err(err)?;
+    head_and_neck(&panels[4], &run).map_err(err)?;
+    head_world_lock(&panels[5], &run, other_space).map_err(err)?;
     root.present().map_err(|e| err(e.into()))?;
     Ok(())
 }
@@ -177,35 +180,103 @@ fn hit_distance(area: &Area<'_>, run: &Run<'_>, config: &Config) -> PanelResult 
 
 /// Panel 4: world-lock error per display frame (both runs share the display clock).
 fn world_lock(area: &Area<'_>, run: &Run<'_>, other_posing: Option<&SimOutcome>) -> PanelResult {
+    display_errors(
+        area,
+        run,
+        other_posing,
+        "World-lock error (worst far marker per display frame)",
+        |o| match o.pose_from {
+            crate::config::PoseFrom::Capture => "posed at capture",
+            crate::config::PoseFrom::Latest => "posed from latest encoders",
+        },
+    )
+}
+
+/// The worst marker's error per display frame of `run` and `other`, each
+/// line named by `name`.
+fn display_errors(
+    area: &Area<'_>,
+    run: &Run<'_>,
+    other: Option<&SimOutcome>,
+    caption: &str,
+    name: fn(&SimOutcome) -> &'static str,
+) -> PanelResult {
     let mut runs = vec![run.outcome];
-    runs.extend(other_posing);
+    runs.extend(other);
     let display_t: Vec<f64> = run.outcome.display.iter().map(|s| s.t_s).collect();
     let series: Vec<(&str, Vec<f64>)> = runs
         .iter()
-        .map(|run| {
-            let name = match run.pose_from {
-                crate::config::PoseFrom::Capture => "posed at capture",
-                crate::config::PoseFrom::Latest => "posed from latest encoders",
-            };
-            let errors = run
+        .map(|o| {
+            let errors = o
                 .display
                 .iter()
                 .map(|s| s.max_error_deg.unwrap_or(f64::NAN))
                 .collect();
-            (name, errors)
+            (name(o), errors)
         })
         .collect();
     let threshold = [("0.1 deg", WORLD_LOCK_THRESHOLD_DEG)];
     draw_lines(
         area,
         &Panel {
-            caption: "World-lock error (worst far marker per display frame)",
+            caption,
             y_label: "deg",
             t_end: run.t_end,
             t: &display_t,
             series: &series,
             dashed: &[],
             levels: &threshold,
+        },
+    )
+}
+
+/// Panel 5: the operator's head (solid) and the robot's neck (dashed).
+fn head_and_neck(area: &Area<'_>, run: &Run<'_>) -> PanelResult {
+    let head = |f: fn(&gazexr_core::HeadAngles) -> f64| -> Vec<f64> {
+        run.per_tick(|r| f(&r.head.unwrap_or_default()))
+    };
+    let neck = |f: fn(&gazexr_core::NeckAngles) -> f64| -> Vec<f64> {
+        run.per_tick(|r| r.measured_neck.as_ref().map_or(f64::NAN, f))
+    };
+    let series = [
+        ("head yaw", head(|h| h.yaw_deg)),
+        ("head pitch", head(|h| h.pitch_deg)),
+        ("head roll", head(|h| h.roll_deg)),
+    ];
+    let dashed = [
+        ("neck yaw", neck(|n| n.yaw_deg)),
+        ("neck pitch", neck(|n| n.pitch_deg)),
+        ("neck roll", neck(|n| n.roll_deg)),
+    ];
+    draw_lines(
+        area,
+        &Panel {
+            caption: "Operator head (solid) and robot neck encoders (dashed)",
+            y_label: "deg",
+            t_end: run.t_end,
+            t: &run.t,
+            series: &series,
+            dashed: &dashed,
+            levels: &[],
+        },
+    )
+}
+
+/// Panel 6: the head world-lock error (DESIGN §8) with world-locked and
+/// head-locked quads.
+fn head_world_lock(
+    area: &Area<'_>,
+    run: &Run<'_>,
+    other_space: Option<&SimOutcome>,
+) -> PanelResult {
+    display_errors(
+        area,
+        run,
+        other_space,
+        "Head world-lock error (worst far marker per display frame), by layer space",
+        |o| match o.space {
+            crate::config::LayerSpace::Local => "local: world-locked quads",
+            crate::config::LayerSpace::View => "view: head-locked quads",
         },
     )
 }

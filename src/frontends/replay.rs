@@ -1,14 +1,20 @@
-//! `gazexr replay`: recorded gaze and encoders, run open-loop through the
-//! controller, written back completed (docs/design.md §7).
+//! `gazexr replay`: recorded gaze, head and encoders, run open-loop through
+//! the controller and the neck's law, written back completed (docs/design.md §7).
 
 use crate::config::Config;
+use crate::control::{FramePoser, NeckControl, NeckTick};
 use crate::trace::TraceRecord;
 use gazexr_core::Controller;
 
-/// Re-runs every record's inputs through a fresh controller and fills in
-/// its outputs; the inputs are kept as they were.
+/// Re-runs every record's inputs through a fresh controller (and, for a
+/// trace with neck readings, the neck's law) and fills in its outputs; the
+/// inputs are kept as they were. A trace without `head` or neck fields
+/// replays as before: head at the reference, no neck.
 pub fn replay(config: &Config, records: &[TraceRecord]) -> Vec<TraceRecord> {
     let mut controller = Controller::new(config.control_params(), config.rig());
+    let has_neck = records.iter().any(|r| r.measured_neck.is_some());
+    let mut neck = NeckControl::new(config, has_neck);
+    let mut poser = FramePoser::in_space(config.display.pose_from, config.display_space());
     let combined = config.gaze.legacy_split(config);
     records
         .iter()
@@ -16,10 +22,21 @@ pub fn replay(config: &Config, records: &[TraceRecord]) -> Vec<TraceRecord> {
             // The record keeps its own rays; the controller gets them split.
             let gaze = record.replay_gaze(combined.as_ref());
             let sampled_s = record.sample_ages_s().map(|_, age| record.t_s - age);
-            let out = controller.tick_sampled(record.t_s, &gaze, sampled_s, &record.measured);
+            let head_raw = Some(record.head.unwrap_or_default().rotation());
+            let head = neck.admit_head(record.t_s, head_raw);
+            if let Some(head) = head {
+                poser.set_head(head);
+            }
+            neck.measured = record.measured_neck.filter(|n| n.is_finite());
+            let NeckTick { command, frame, .. } =
+                neck.tick(head, neck.measured, &record.measured, &poser);
+            let out = controller.tick_on(record.t_s, &gaze, sampled_s, &record.measured, &frame);
             let mut completed = TraceRecord::input(record.t_s, &gaze, record.measured);
             completed.gaze = record.gaze;
             completed.tracker = record.tracker.clone();
+            completed.head = record.head;
+            completed.measured_neck = record.measured_neck;
+            completed.neck_command = record.measured_neck.map(|_| command);
             completed.complete(&out);
             completed
         })

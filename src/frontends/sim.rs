@@ -6,16 +6,17 @@
 //! observer of the display events (`sim --frames`), so the loop itself
 //! needs no GPU.
 
-use glam::DVec3;
+use glam::{DQuat, DVec3};
 
-use crate::config::{Config, PoseFrom};
+use crate::config::{Config, LayerSpace, PoseFrom};
 use crate::control::ControlLoop;
 use crate::gaze::scenario::{target_direction, Scenario, SimulatedOperator};
+use crate::gaze::GazeSource;
 use crate::gaze::ShownFrame;
 use crate::robot::sim::SimHead;
 use crate::robot::{Robot, RobotError};
 use crate::trace::TraceRecord;
-use gazexr_core::{DeadZoneState, Eye, JointAngles, Stereo, StereoRig};
+use gazexr_core::{DeadZoneState, Eye, JointAngles, NeckAngles, Stereo, StereoRig};
 
 /// World-lock error above which a display frame counts as swimming.
 pub const WORLD_LOCK_THRESHOLD_DEG: f64 = 0.1;
@@ -35,29 +36,35 @@ pub fn world_lock_markers() -> Vec<DVec3> {
     markers
 }
 
-/// Angles (degrees) between where each visible marker appears in VR space
-/// and where it truly is, for one eye's shown frame.
+/// Angles (degrees) between where each visible marker appears in the
+/// operator's world and where it truly is (`wRb·u`, with `wRb` the
+/// identity here), for one eye's shown frame, the head turned by
+/// `world_from_head` from the reference (DESIGN §8: the head world-lock
+/// error; with the head still, §5's world-lock error).
 pub fn world_lock_errors_deg(
     rig: &StereoRig,
     eye: Eye,
     shown: &ShownFrame,
     markers: &[DVec3],
+    world_from_head: DQuat,
 ) -> Vec<f64> {
     let content = shown.content.to_eye_angles();
+    let base_from_neck = shown.neck_content.rotation();
     let pose = shown.pose.to_eye_angles();
     let camera = rig.cameras[eye];
     markers
         .iter()
         .filter_map(|&truth| {
-            let on_quad = rig.shown_on_quad(eye, &content, truth)?;
+            let on_quad = rig.shown_on_quad_on(eye, base_from_neck, &content, truth)?;
             let pixel = camera.hit_to_pixel(on_quad, rig.depth_m);
             let inside = (0.0..=camera.width_px as f64).contains(&pixel.x)
                 && (0.0..=camera.height_px as f64).contains(&pixel.y);
             if !inside {
                 return None;
             }
-            let seen = rig.quad_point_in_headset(eye, &pose, on_quad) - rig.eye_position(eye);
-            Some(seen.angle_between(truth).to_degrees())
+            let seen = rig.quad_point_in_headset_on(eye, shown.head_from_neck, &pose, on_quad)
+                - rig.eye_position(eye);
+            Some((world_from_head * seen).angle_between(truth).to_degrees())
         })
         .collect()
 }
@@ -140,6 +147,8 @@ pub struct DisplayEvent<'a> {
     pub shown: &'a Stereo<Option<ShownFrame>>,
     /// The head's true angles now.
     pub true_angles: JointAngles,
+    /// The operator's head relative to the reference now.
+    pub head_relative: DQuat,
 }
 
 #[derive(Debug, Clone)]
@@ -150,12 +159,15 @@ pub struct SimOutcome {
     pub fixations: Vec<FixationSummary>,
     /// True joint angles at each control tick.
     pub true_angles: Vec<JointAngles>,
+    /// True neck angles at each control tick.
+    pub true_neck: Vec<NeckAngles>,
     /// For each camera frame shown, display frames from its arrival to the
     /// display frame that first showed it.
     pub added_latency_frames: Vec<f64>,
     /// Capture times the poser had to clamp to its history's ends.
     pub clamped_lookups: u64,
     pub pose_from: PoseFrom,
+    pub space: LayerSpace,
 }
 
 /// Runs `scenario` on the simulated head; `observer` sees every display frame.
@@ -173,6 +185,7 @@ pub fn run(
     let (mut tick, mut frame) = (0u64, 0u64);
     let mut records = Vec::new();
     let mut true_angles = Vec::new();
+    let mut true_neck = Vec::new();
     loop {
         let control_t_s = tick as f64 * period_s;
         let display_t_s = frame as f64 * viewer.period_s;
@@ -183,32 +196,57 @@ pub fn run(
             let (record, _) = control.tick(control_t_s, &mut operator)?;
             records.push(record);
             true_angles.push(control.robot.true_angles());
+            true_neck.push(control.robot.true_neck());
             tick += 1;
         } else {
-            control.receive(display_t_s)?;
-            let shown = control.poser.shown();
-            viewer.show(display_t_s, &shown);
-            observer(&DisplayEvent {
-                t_s: display_t_s,
-                shown: &shown,
-                true_angles: control.robot.true_angles(),
-            });
+            show_frame(
+                &mut control,
+                &mut operator,
+                &mut viewer,
+                display_t_s,
+                observer,
+            )?;
             frame += 1;
         }
     }
     let end_s = records.last().map_or(0.0, |r| r.t_s);
     control.robot.stop(end_s)?;
-    let fixations = summarise(config, scenario, &records, &true_angles);
+    let fixations = summarise(config, scenario, &records, &true_angles, &true_neck);
     Ok(SimOutcome {
         world_lock: WorldLockStats::from_samples(&viewer.samples),
         records,
         display: viewer.samples,
         fixations,
         true_angles,
+        true_neck,
         clamped_lookups: control.poser.history().clamped_count(),
         added_latency_frames: viewer.added_latency_frames,
         pose_from: config.display.pose_from,
+        space: config.display_space(),
     })
+}
+
+/// One display frame at `t_s`: what the robot delivered by then, posed
+/// against the operator's head at that time, measured and observed.
+fn show_frame(
+    control: &mut ControlLoop<SimHead>,
+    operator: &mut SimulatedOperator,
+    viewer: &mut SimDisplay,
+    t_s: f64,
+    observer: &mut dyn FnMut(&DisplayEvent<'_>),
+) -> Result<(), RobotError> {
+    control.receive(t_s)?;
+    let head_relative = operator.head_relative(t_s).unwrap_or(DQuat::IDENTITY);
+    control.poser.set_head(head_relative);
+    let shown = control.poser.shown();
+    viewer.show(t_s, &shown, head_relative);
+    observer(&DisplayEvent {
+        t_s,
+        shown: &shown,
+        true_angles: control.robot.true_angles(),
+        head_relative,
+    });
+    Ok(())
 }
 
 /// The simulated display: what each display frame shows, measured.
@@ -236,7 +274,7 @@ impl SimDisplay {
 
     /// A display frame at `t_s` showing `shown`: its world-lock errors, and
     /// the added latency of each camera frame shown for the first time.
-    fn show(&mut self, t_s: f64, shown: &Stereo<Option<ShownFrame>>) {
+    fn show(&mut self, t_s: f64, shown: &Stereo<Option<ShownFrame>>, head_relative: DQuat) {
         let mut sample = DisplaySample {
             t_s,
             max_error_deg: None,
@@ -250,7 +288,7 @@ impl SimDisplay {
                 self.added_latency_frames
                     .push((t_s - s.arrival_t_s) / self.period_s);
             }
-            for e in world_lock_errors_deg(&self.rig, eye, s, &self.markers) {
+            for e in world_lock_errors_deg(&self.rig, eye, s, &self.markers, head_relative) {
                 sample.max_error_deg = Some(sample.max_error_deg.unwrap_or(0.0).max(e));
                 sample.sum_sq_error_deg2 += e * e;
                 sample.marker_count += 1;
@@ -265,6 +303,7 @@ fn summarise(
     scenario: &Scenario,
     records: &[TraceRecord],
     true_angles: &[JointAngles],
+    true_neck: &[NeckAngles],
 ) -> Vec<FixationSummary> {
     let rig = config.rig();
     let radius_m = config.control.deadzone_m;
@@ -298,9 +337,11 @@ fn summarise(
             let final_error_deg = Stereo::from_fn(|eye| {
                 let Some(i) = last else { return f64::NAN };
                 let angles = true_angles[i].to_eye_angles();
-                let axis = gazexr_core::geometry::eye_rotation(angles.tilt_rad, angles.axial(eye))
-                    * DVec3::NEG_Z;
-                axis.angle_between(fixation.direction_from(rig.eye_position(eye)))
+                let base_from_neck = true_neck[i].rotation();
+                let axis = base_from_neck
+                    * (gazexr_core::geometry::eye_rotation(angles.tilt_rad, angles.axial(eye))
+                        * DVec3::NEG_Z);
+                axis.angle_between(fixation.direction_from(base_from_neck * rig.eye_position(eye)))
                     .to_degrees()
             });
             FixationSummary {

@@ -12,10 +12,10 @@ use image::RgbaImage;
 use serde::Serialize;
 
 use crate::config::{Config, FovDeg};
-use gazexr_core::{Eye, EyeAngles, JointAngles, Stereo, StereoRig};
+use gazexr_core::{Eye, EyeAngles, HeadAngles, JointAngles, NeckAngles, Stereo, StereoRig};
 use gazexr_render::compositor::layers::rows_of;
 use gazexr_render::compositor::{
-    camera_quads, headset_views, Compositor, CompositorError, EyeVisibility, Frame, Layout,
+    camera_quads_on, headset_views, Compositor, CompositorError, EyeVisibility, Frame, Layout,
     OffscreenTarget, QuadLayer, Readback, Space, TargetError, View, ViewportPx,
 };
 use gazexr_render::gpu::{Gpu, GpuError};
@@ -98,7 +98,7 @@ impl SimViewer {
             target,
             views,
             rig,
-            space: config.display.space.into(),
+            space: config.display_space().into(),
             readback: Readback::default(),
             layers: Vec::new(),
         })
@@ -131,6 +131,17 @@ impl SimViewer {
         Ok(())
     }
 
+    /// [`Self::capture`] with the eyes on a neck at `base_from_neck[e]`.
+    pub fn capture_on(
+        &mut self,
+        base_from_neck: &Stereo<glam::DQuat>,
+        capture: &Stereo<EyeAngles>,
+    ) -> Result<(), SnapshotError> {
+        self.cameras
+            .render_on(&self.compositor, base_from_neck, capture)?;
+        Ok(())
+    }
+
     /// Composites the current camera images on quads posed from `pose[e]`
     /// (the capture angles of the frame shown, docs/design.md §5), followed by
     /// `extra` layers (a HUD, say) drawn on top in order.
@@ -139,14 +150,35 @@ impl SimViewer {
         pose: &Stereo<EyeAngles>,
         extra: &[QuadLayer],
     ) -> Result<(), SnapshotError> {
-        let quads = camera_quads(&self.rig, pose, &self.cameras.textures(), self.space);
+        let head_locked = Stereo::new(glam::DQuat::IDENTITY, glam::DQuat::IDENTITY);
+        self.composite_on(pose, &head_locked, glam::DQuat::IDENTITY, extra)
+    }
+
+    /// [`Self::composite`] with the quads on a neck seen from the head at
+    /// `head_from_neck[e]` (DESIGN §8), the head turned by `local_from_head`
+    /// from the reference: world-locked quads go in the local frame.
+    pub fn composite_on(
+        &mut self,
+        pose: &Stereo<EyeAngles>,
+        head_from_neck: &Stereo<glam::DQuat>,
+        local_from_head: glam::DQuat,
+        extra: &[QuadLayer],
+    ) -> Result<(), SnapshotError> {
+        let quads = camera_quads_on(
+            &self.rig,
+            pose,
+            head_from_neck,
+            local_from_head,
+            &self.cameras.textures(),
+            self.space,
+        );
         self.layers.clear();
         self.layers.extend([quads.left, quads.right]);
         self.layers.extend_from_slice(extra);
         let frame = Frame {
             views: &self.views,
             layers: &self.layers,
-            headset_from_local: glam::DAffine3::IDENTITY,
+            headset_from_local: glam::DAffine3::from_quat(local_from_head.inverse()),
         };
         self.compositor.render(&mut self.target, &frame)?;
         Ok(())
@@ -154,10 +186,28 @@ impl SimViewer {
 
     /// Captures and composites at the same joint angles (a still head).
     pub fn render_still(&mut self, joints: &JointAngles) -> Result<(), SnapshotError> {
-        let angles = joints.to_eye_angles();
+        self.render_posed(&Posed::eyes(*joints))
+    }
+
+    /// Captures at `posed`'s eyes and neck and composites for an operator
+    /// whose head is at `posed.head` (DESIGN §8; the neck and the head only
+    /// matter to world-locked quads, and the neck to what the cameras see).
+    pub fn render_posed(&mut self, posed: &Posed) -> Result<(), SnapshotError> {
+        let angles = posed.joints.to_eye_angles();
         let both = Stereo::new(angles, angles);
-        self.capture(&both)?;
-        self.composite(&both, &[])
+        let base_from_neck = posed.neck.rotation();
+        self.capture_on(&Stereo::new(base_from_neck, base_from_neck), &both)?;
+        let local_from_head = posed.head.rotation();
+        let head_from_neck = match self.space {
+            Space::View => glam::DQuat::IDENTITY,
+            Space::Local => local_from_head.inverse() * base_from_neck,
+        };
+        self.composite_on(
+            &both,
+            &Stereo::new(head_from_neck, head_from_neck),
+            local_from_head,
+            &[],
+        )
     }
 
     pub fn read_eye(&mut self, eye: Eye) -> Result<RgbaImage, SnapshotError> {
@@ -187,12 +237,51 @@ impl SimViewer {
     }
 }
 
-/// `layers.json` (docs/design.md §7), fields in the documented order.
+/// A still robot and operator: eye joints, neck joints, and the
+/// operator's head relative to the reference.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Posed {
+    pub joints: JointAngles,
+    pub neck: NeckAngles,
+    pub head: HeadAngles,
+}
+
+impl Posed {
+    /// The eyes at `joints`, neck and head straight.
+    pub fn eyes(joints: JointAngles) -> Self {
+        Self {
+            joints,
+            ..Self::default()
+        }
+    }
+}
+
+/// `layers.json` (docs/design.md §7), fields in the documented order, and
+/// after them the neck, the head and the head's pose in the local frame
+/// (DESIGN §8: a `local` layer's pose is in that frame).
 #[derive(Debug, Clone, Serialize)]
 pub struct LayersFile {
     pub joints: JointAngles,
     pub views: Vec<ViewEntry>,
     pub layers: Vec<LayerEntry>,
+    pub neck: NeckRecord,
+    pub head: HeadRecord,
+    /// 4×4, row-major: the headset frame in the local frame.
+    pub local_from_headset: [[f64; 4]; 4],
+}
+
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct NeckRecord {
+    pub pitch_deg: f64,
+    pub roll_deg: f64,
+    pub yaw_deg: f64,
+}
+
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct HeadRecord {
+    pub yaw_deg: f64,
+    pub pitch_deg: f64,
+    pub roll_deg: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -216,7 +305,7 @@ pub struct LayerEntry {
 }
 
 impl LayersFile {
-    pub fn new(joints: &JointAngles, views: &Stereo<View>, layers: &[QuadLayer]) -> Self {
+    pub fn new(posed: &Posed, views: &Stereo<View>, layers: &[QuadLayer]) -> Self {
         let views = Eye::BOTH
             .iter()
             .map(|&eye| {
@@ -246,10 +335,22 @@ impl LayersFile {
                 size_m: [l.size_m.x, l.size_m.y],
             })
             .collect();
+        let (n, h) = (posed.neck, posed.head);
         Self {
-            joints: *joints,
+            joints: posed.joints,
             views,
             layers,
+            neck: NeckRecord {
+                pitch_deg: n.pitch_deg,
+                roll_deg: n.roll_deg,
+                yaw_deg: n.yaw_deg,
+            },
+            head: HeadRecord {
+                yaw_deg: h.yaw_deg,
+                pitch_deg: h.pitch_deg,
+                roll_deg: h.roll_deg,
+            },
+            local_from_headset: rows_of(&glam::DAffine3::from_quat(h.rotation())),
         }
     }
 
@@ -304,16 +405,16 @@ pub struct SnapshotFiles {
     pub adapter: String,
 }
 
-/// Renders the simulated cameras at `joints`, composites both eye views and
+/// Renders the simulated cameras at `posed`, composites both eye views and
 /// writes `left.png`, `right.png`, `camera-left.png`, `camera-right.png` and
 /// `layers.json` into `out_dir` (created if missing).
 pub fn write_snapshot(
     config: &Config,
-    joints: &JointAngles,
+    posed: &Posed,
     out_dir: &Path,
 ) -> Result<SnapshotFiles, SnapshotError> {
     let mut viewer = SimViewer::new(config, Layout::PerEye)?;
-    viewer.render_still(joints)?;
+    viewer.render_posed(posed)?;
     std::fs::create_dir_all(out_dir).map_err(|e| SnapshotError::Write {
         path: out_dir.to_owned(),
         source: e.into(),
@@ -336,7 +437,7 @@ pub fn write_snapshot(
         )?;
     }
     let path = out_dir.join("layers.json");
-    let text = LayersFile::new(joints, viewer.views(), viewer.layers()).to_json();
+    let text = LayersFile::new(posed, viewer.views(), viewer.layers()).to_json();
     std::fs::write(&path, text).map_err(|e| SnapshotError::Write {
         path: path.clone(),
         source: e.into(),

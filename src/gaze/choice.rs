@@ -57,7 +57,7 @@ impl GazeChoice {
         }
         if let Some(path) = spec.strip_prefix("scenario:") {
             let path = PathBuf::from(path);
-            return match Scenario::load(&path) {
+            return match Scenario::load_or_builtin(&path) {
                 Ok(scenario) => Ok(GazeChoice::Scenario(scenario)),
                 Err(source) => Err(GazeChoiceError::Scenario { path, source }),
             };

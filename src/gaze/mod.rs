@@ -8,23 +8,38 @@ pub mod scenario;
 pub mod tracker;
 
 use crate::trace::{TraceRecord, TrackerRecord};
-use gazexr_core::{CombinedGaze, GazeSample, JointAngles, Stereo};
+use gazexr_core::{CombinedGaze, GazeSample, JointAngles, NeckAngles, Stereo};
+use glam::DQuat;
 
 /// What one eye is shown now: the frame's content (the joint angles when it
-/// was captured) on a quad posed from `pose` angles.
+/// was captured) on a quad posed from `pose` angles, on a neck seen from
+/// the operator's head at `head_from_neck` (DESIGN §8).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ShownFrame {
     pub capture_t_s: f64,
     /// When the frame reached the display side.
     pub arrival_t_s: f64,
     pub content: JointAngles,
+    /// The neck when the frame was captured (zero without a neck).
+    pub neck_content: NeckAngles,
     pub pose: JointAngles,
+    /// `hRb·bRn` of the pose's neck for world-locked quads (`local`); the
+    /// identity for head-locked ones (`view`).
+    pub head_from_neck: DQuat,
 }
 
 pub trait GazeSource {
     /// The gaze at `t_s`, for an operator who sees `shown` (`None`: that
     /// eye shows nothing yet).
     fn sample(&mut self, t_s: f64, shown: &Stereo<Option<ShownFrame>>) -> GazeSample;
+
+    /// The operator's head at `t_s`, relative to the reference orientation
+    /// (`wRb⁻¹·wRh`, DESIGN §8); `None` where the source has no valid pose
+    /// now (the neck is then told to stay still). Asked before [`Self::sample`].
+    /// A source that knows no head says the head is at the reference.
+    fn head_relative(&mut self, _t_s: f64) -> Option<DQuat> {
+        Some(DQuat::IDENTITY)
+    }
 
     /// How long before `t_s` each eye's last sample was taken, where the
     /// source knows (a tracker that stamps its samples): hold-over counts
@@ -104,5 +119,15 @@ impl GazeSource for ReplayGaze {
 
     fn tracker_record(&self) -> Option<TrackerRecord> {
         self.current_record()?.tracker.clone()
+    }
+
+    /// The recorded head (at the reference where the trace has none).
+    fn head_relative(&mut self, t_s: f64) -> Option<DQuat> {
+        let upto = self.records.partition_point(|r| r.t_s <= t_s);
+        let record = upto
+            .checked_sub(1)
+            .and_then(|i| self.records.get(i))
+            .or(self.records.first());
+        Some(record.and_then(|r| r.head).unwrap_or_default().rotation())
     }
 }

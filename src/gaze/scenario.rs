@@ -1,9 +1,11 @@
 //! Scenarios and the simulated operator who follows them.
 //!
-//! The operator fixates far targets given in the robot head frame
+//! The operator fixates far targets given in the robot's base frame
 //! (azimuth + = left, elevation + = up, direction `R^x(el)·R^y(az)·[0,0,−1]`)
 //! and looks at each exactly where it shows on each eye's quad, as a person
 //! would: each eye's ray runs from that eye (±ipd/2) to the target's image.
+//! The head follows the scenario's `head` keyframes (DESIGN §8), linear in
+//! between; without any it stays at the reference.
 
 use std::path::Path;
 
@@ -11,7 +13,8 @@ use glam::{DMat3, DVec3};
 use serde::{Deserialize, Serialize};
 
 use crate::gaze::{GazeSource, ShownFrame};
-use gazexr_core::{Eye, GazeSample, Ray, Stereo, StereoRig};
+use gazexr_core::{Eye, GazeSample, HeadAngles, Ray, Stereo, StereoRig};
+use glam::DQuat;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -31,6 +34,30 @@ pub struct Blink {
     pub duration_s: f64,
 }
 
+/// Where the operator's head is at `t_s`, relative to the reference
+/// (missing angles 0).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HeadKeyframe {
+    pub t_s: f64,
+    #[serde(default)]
+    pub yaw_deg: f64,
+    #[serde(default)]
+    pub pitch_deg: f64,
+    #[serde(default)]
+    pub roll_deg: f64,
+}
+
+impl HeadKeyframe {
+    fn angles(&self) -> HeadAngles {
+        HeadAngles {
+            yaw_deg: self.yaw_deg,
+            pitch_deg: self.pitch_deg,
+            roll_deg: self.roll_deg,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Scenario {
@@ -38,6 +65,8 @@ pub struct Scenario {
     pub fixations: Vec<Fixation>,
     #[serde(default)]
     pub blinks: Vec<Blink>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub head: Vec<HeadKeyframe>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -91,6 +120,80 @@ impl Scenario {
                 t_s: 4.2,
                 duration_s: 0.15,
             }],
+            head: Vec::new(),
+        }
+    }
+
+    /// The head-turn scenario (DESIGN §8): one target, 10° left, fixated
+    /// first, then held while the head turns 25° left at 100°/s (from 3 s),
+    /// back, then 15° up; the eyes must turn against the neck to hold it
+    /// (version +15°, then tilt −15°).
+    pub fn builtin_head_turn() -> Self {
+        let key = |t_s, yaw_deg, pitch_deg| HeadKeyframe {
+            t_s,
+            yaw_deg,
+            pitch_deg,
+            roll_deg: 0.0,
+        };
+        Self {
+            duration_s: 8.0,
+            fixations: vec![Fixation {
+                t_s: 0.0,
+                azimuth_deg: 10.0,
+                elevation_deg: 0.0,
+                distance_m: None,
+            }],
+            blinks: Vec::new(),
+            head: vec![
+                key(0.0, 0.0, 0.0),
+                key(3.0, 0.0, 0.0),
+                key(3.25, 25.0, 0.0),
+                key(4.5, 25.0, 0.0),
+                key(4.75, 0.0, 0.0),
+                key(5.5, 0.0, 0.0),
+                key(5.65, 0.0, 15.0),
+                key(8.0, 0.0, 15.0),
+            ],
+        }
+    }
+
+    /// The head at `t_s`: linear between keyframes, held before the first
+    /// and after the last; at the reference without any.
+    pub fn head_at(&self, t_s: f64) -> HeadAngles {
+        let next = self.head.partition_point(|k| k.t_s <= t_s);
+        match (
+            next.checked_sub(1).map(|i| &self.head[i]),
+            self.head.get(next),
+        ) {
+            (None, None) => HeadAngles::default(),
+            (Some(k), None) | (None, Some(k)) => k.angles(),
+            (Some(a), Some(b)) => {
+                let s = (t_s - a.t_s) / (b.t_s - a.t_s);
+                let (a, b) = (a.angles(), b.angles());
+                HeadAngles {
+                    yaw_deg: a.yaw_deg + s * (b.yaw_deg - a.yaw_deg),
+                    pitch_deg: a.pitch_deg + s * (b.pitch_deg - a.pitch_deg),
+                    roll_deg: a.roll_deg + s * (b.roll_deg - a.roll_deg),
+                }
+            }
+        }
+    }
+
+    /// A built-in scenario by name: `saccades` or `head-turn`.
+    pub fn builtin(name: &str) -> Option<Self> {
+        match name {
+            "saccades" => Some(Self::builtin_saccades()),
+            "head-turn" => Some(Self::builtin_head_turn()),
+            _ => None,
+        }
+    }
+
+    /// The scenario file at `path`, or the built-in one of that name
+    /// where no such file exists.
+    pub fn load_or_builtin(path: &Path) -> Result<Self, ScenarioError> {
+        match path.to_str().and_then(Self::builtin) {
+            Some(scenario) if !path.exists() => Ok(scenario),
+            _ => Self::load(path),
         }
     }
 
@@ -156,6 +259,7 @@ impl Scenario {
                 }
             }
         }
+        self.validate_head()?;
         for (i, b) in self.blinks.iter().enumerate() {
             if !(b.t_s.is_finite() && b.duration_s >= 0.0 && b.duration_s.is_finite()) {
                 return err(
@@ -165,6 +269,37 @@ impl Scenario {
                         b.t_s, b.duration_s
                     ),
                 );
+            }
+        }
+        Ok(())
+    }
+
+    /// The head keyframes: in time order, angles finite and in range.
+    fn validate_head(&self) -> Result<(), ScenarioError> {
+        let err = |field: String, message: String| Err(ScenarioError::Field { field, message });
+        let mut previous_s = f64::NEG_INFINITY;
+        for (i, k) in self.head.iter().enumerate() {
+            if !k.t_s.is_finite() || k.t_s <= previous_s {
+                return err(
+                    format!("head[{i}].t_s"),
+                    format!(
+                        "must be finite and after the previous keyframe, got {}",
+                        k.t_s
+                    ),
+                );
+            }
+            previous_s = k.t_s;
+            for (name, v, bound) in [
+                ("yaw_deg", k.yaw_deg, 180.0),
+                ("pitch_deg", k.pitch_deg, 90.0),
+                ("roll_deg", k.roll_deg, 90.0),
+            ] {
+                if !v.is_finite() || v.abs() > bound {
+                    return err(
+                        format!("head[{i}].{name}"),
+                        format!("must be within ±{bound}, got {v}"),
+                    );
+                }
             }
         }
         Ok(())
@@ -215,18 +350,28 @@ impl SimulatedOperator {
     /// The ray from the operator's eye to where `fixation` shows on that
     /// eye's quad; `None` when the camera cannot see it.
     pub fn ray_to(&self, eye: Eye, fixation: &Fixation, shown: &ShownFrame) -> Option<Ray> {
-        let direction = fixation.direction_from(self.rig.eye_position(eye));
+        let base_from_neck = shown.neck_content.rotation();
+        let direction = fixation.direction_from(base_from_neck * self.rig.eye_position(eye));
         let content = shown.content.to_eye_angles();
-        let on_quad = self.rig.shown_on_quad(eye, &content, direction)?;
-        let point = self
+        let on_quad = self
             .rig
-            .quad_point_in_headset(eye, &shown.pose.to_eye_angles(), on_quad);
+            .shown_on_quad_on(eye, base_from_neck, &content, direction)?;
+        let point = self.rig.quad_point_in_headset_on(
+            eye,
+            shown.head_from_neck,
+            &shown.pose.to_eye_angles(),
+            on_quad,
+        );
         let origin = self.eye_origin(eye);
         Some(Ray::new(origin, point - origin))
     }
 }
 
 impl GazeSource for SimulatedOperator {
+    fn head_relative(&mut self, t_s: f64) -> Option<DQuat> {
+        Some(self.scenario.head_at(t_s).rotation())
+    }
+
     fn sample(&mut self, t_s: f64, shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
         if self.scenario.blinking_at(t_s) {
             return Stereo::new(None, None);

@@ -7,7 +7,7 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-pub use gazexr_core::{Eye, JointAngles, JointLimits, JointVelocities};
+pub use gazexr_core::{Eye, JointAngles, JointLimits, JointVelocities, NeckAngles, NeckVelocities};
 
 pub mod arbitration;
 pub mod sim;
@@ -19,6 +19,8 @@ pub mod yarp;
 pub struct EncoderReading {
     pub t_s: f64,
     pub angles: JointAngles,
+    /// The neck's joints at the same time, from a robot that drives a neck.
+    pub neck: Option<NeckAngles>,
 }
 
 /// One camera image as it arrived from the robot.
@@ -32,6 +34,8 @@ pub struct CameraFrame {
     /// The joint angles at capture where the robot knows them exactly (the
     /// simulator); a real robot's come from the encoder history instead.
     pub angles_at_capture: Option<JointAngles>,
+    /// The neck's joints at capture, where the robot knows them exactly.
+    pub neck_at_capture: Option<NeckAngles>,
     /// The pixels; `None` from a simulator that leaves rendering to the
     /// display (which draws the simulated world from `angles_at_capture`).
     pub image: Option<Arc<image::RgbaImage>>,
@@ -61,6 +65,19 @@ pub trait Robot: Send {
     fn read_encoders(&mut self, now_s: f64) -> Result<Option<EncoderReading>, RobotError>;
     /// Commands the eye joints' velocities (already saturated).
     fn send_velocities(&mut self, now_s: f64, command: JointVelocities) -> Result<(), RobotError>;
+    /// Whether the robot has neck joints that [`Robot::send_neck_velocities`] drives.
+    fn has_neck(&self) -> bool {
+        false
+    }
+    /// Commands the neck joints' velocities (already saturated); nothing
+    /// where the robot has no neck.
+    fn send_neck_velocities(
+        &mut self,
+        _now_s: f64,
+        _command: NeckVelocities,
+    ) -> Result<(), RobotError> {
+        Ok(())
+    }
     /// Camera frames that arrived since the last call.
     fn poll_frames(&mut self, now_s: f64) -> Result<Vec<CameraFrame>, RobotError>;
     /// Zero velocities and leave the robot as it was found.
@@ -105,6 +122,16 @@ impl<R: Robot + ?Sized> Robot for Box<R> {
     }
     fn send_velocities(&mut self, now_s: f64, command: JointVelocities) -> Result<(), RobotError> {
         (**self).send_velocities(now_s, command)
+    }
+    fn has_neck(&self) -> bool {
+        (**self).has_neck()
+    }
+    fn send_neck_velocities(
+        &mut self,
+        now_s: f64,
+        command: NeckVelocities,
+    ) -> Result<(), RobotError> {
+        (**self).send_neck_velocities(now_s, command)
     }
     fn poll_frames(&mut self, now_s: f64) -> Result<Vec<CameraFrame>, RobotError> {
         (**self).poll_frames(now_s)

@@ -1,5 +1,5 @@
-//! The simulated robot head: three velocity-controlled eye joints with
-//! hard limits, a first-order velocity response, the firmware's velocity
+//! The simulated robot head: three velocity-controlled eye joints on a
+//! three-joint neck (DESIGN §8), each with hard limits, a first-order velocity response, the firmware's velocity
 //! watchdog, delayed commands and encoders, and two cameras that capture
 //! at a fixed rate and deliver late (a long network link, in simulated
 //! time). Deterministic: the same calls give the same answers.
@@ -10,7 +10,10 @@
 use std::collections::VecDeque;
 
 use crate::config::SimConfig;
-use gazexr_core::{EncoderHistory, Eye, JointAngles, JointLimits, JointVelocities};
+use gazexr_core::{
+    EncoderHistory, Eye, JointAngles, JointLimits, JointReading, JointVelocities, NeckAngles,
+    NeckVelocities,
+};
 
 use super::{CameraFrame, EncoderReading, Robot, RobotError};
 
@@ -19,42 +22,118 @@ const STEP_S: f64 = 0.001;
 /// How much state history the head keeps for delayed encoders and captures.
 const HISTORY_S: f64 = 2.0;
 
+/// Joints 0-2 are the eyes (tilt, version, vergence), 3-5 the neck
+/// (pitch, roll, yaw).
+const JOINTS: usize = 6;
+
+/// Every joint's angle at one moment.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+struct Posture {
+    eyes: JointAngles,
+    neck: NeckAngles,
+}
+
+impl Posture {
+    fn from_array(q: [f64; JOINTS]) -> Self {
+        Self {
+            eyes: JointAngles::from_array([q[0], q[1], q[2]]),
+            neck: NeckAngles {
+                pitch_deg: q[3],
+                roll_deg: q[4],
+                yaw_deg: q[5],
+            },
+        }
+    }
+
+    fn as_array(&self) -> [f64; JOINTS] {
+        let (e, n) = (self.eyes.as_array(), self.neck.as_array());
+        [e[0], e[1], e[2], n[0], n[1], n[2]]
+    }
+}
+
+impl JointReading for Posture {
+    fn is_finite(&self) -> bool {
+        self.eyes.is_finite() && self.neck.is_finite()
+    }
+    fn lerp(&self, other: &Self, s: f64) -> Self {
+        Self {
+            eyes: self.eyes.lerp(&other.eyes, s),
+            neck: self.neck.lerp(&other.neck, s),
+        }
+    }
+}
+
+/// A command on its way: to the eyes' joints or to the neck's.
+#[derive(Debug, Clone, Copy)]
+enum Command {
+    Eyes(JointVelocities),
+    Neck(NeckVelocities),
+}
+
+impl Command {
+    /// The first joint it drives, and its three velocities.
+    fn joints(&self) -> (usize, [f64; 3]) {
+        match self {
+            Command::Eyes(v) => (0, v.as_array()),
+            Command::Neck(v) => (3, v.as_array()),
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct SimHead {
     params: SimConfig,
     /// `params.hard_limits`, as the joints use them.
     hard_limits: JointLimits,
+    /// Each joint's [lower, upper] hard stop.
+    stops_deg: [[f64; 2]; JOINTS],
     t_s: f64,
-    angles: [f64; 3],
-    velocity_deg_s: [f64; 3],
+    angles: [f64; JOINTS],
+    velocity_deg_s: [f64; JOINTS],
     /// The command the joints follow, once it has arrived.
-    target_deg_s: [f64; 3],
-    last_arrival_s: Option<f64>,
-    /// Commands on their way: (arrival time, velocities).
-    in_flight: VecDeque<(f64, JointVelocities)>,
+    target_deg_s: [f64; JOINTS],
+    /// When the last command reached the eyes, and the neck: each has
+    /// the firmware's watchdog.
+    last_arrival_s: [Option<f64>; 2],
+    /// Commands on their way: (arrival time, command).
+    in_flight: VecDeque<(f64, Command)>,
     /// True joint angles over the last seconds.
-    truth: EncoderHistory,
+    truth: EncoderHistory<Posture>,
     next_capture: u64,
-    /// Captured frames on their way: (arrival, capture, angles at capture).
-    frames_in_flight: Vec<(f64, f64, JointAngles)>,
+    /// Captured frames on their way: (arrival, capture, posture at capture).
+    frames_in_flight: Vec<(f64, f64, Posture)>,
 }
 
 impl SimHead {
     /// A head at rest at `initial`, as if it had been there for a while.
     pub fn new(params: &SimConfig, initial: JointAngles) -> Self {
         let hard_limits = params.hard_limits.to_joint_limits();
-        let initial = hard_limits.clamp(initial);
+        let neck = params.hard_limits.to_neck_limits();
+        let eyes = hard_limits.as_array();
+        let stops_deg = [
+            eyes[0],
+            eyes[1],
+            eyes[2],
+            neck.pitch_deg,
+            neck.roll_deg,
+            neck.yaw_deg,
+        ];
+        let initial = Posture {
+            eyes: hard_limits.clamp(initial),
+            neck: NeckAngles::default(),
+        };
         let mut truth = EncoderHistory::new(HISTORY_S);
         truth.push(-HISTORY_S, initial);
         truth.push(0.0, initial);
         Self {
             params: params.clone(),
             hard_limits,
+            stops_deg,
             t_s: 0.0,
             angles: initial.as_array(),
-            velocity_deg_s: [0.0; 3],
-            target_deg_s: [0.0; 3],
-            last_arrival_s: None,
+            velocity_deg_s: [0.0; JOINTS],
+            target_deg_s: [0.0; JOINTS],
+            last_arrival_s: [None; 2],
             in_flight: VecDeque::new(),
             truth,
             next_capture: 0,
@@ -66,30 +145,48 @@ impl SimHead {
         self.t_s
     }
 
-    /// The true joint angles now (what the encoders will say later).
+    /// The true eye joint angles now (what the encoders will say later).
     pub fn true_angles(&self) -> JointAngles {
-        JointAngles::from_array(self.angles)
+        Posture::from_array(self.angles).eyes
     }
 
-    /// The true joint angles at a past time within the history.
+    /// The true neck joint angles now.
+    pub fn true_neck(&self) -> NeckAngles {
+        Posture::from_array(self.angles).neck
+    }
+
+    /// The true eye joint angles at a past time within the history.
     pub fn true_angles_at(&self, t_s: f64) -> JointAngles {
+        self.posture_at(t_s).eyes
+    }
+
+    /// The true neck joint angles at a past time within the history.
+    pub fn true_neck_at(&self, t_s: f64) -> NeckAngles {
+        self.posture_at(t_s).neck
+    }
+
+    fn posture_at(&self, t_s: f64) -> Posture {
         self.truth
             .peek(t_s)
-            .map_or(self.true_angles(), |(angles, _)| angles)
+            .map_or(Posture::from_array(self.angles), |(posture, _)| posture)
     }
 
     pub fn params(&self) -> &SimConfig {
         &self.params
     }
 
-    /// Moves the head instantly (the operator's "re-centre"), at rest.
+    /// Moves the eyes instantly (the operator's "re-centre"), the neck
+    /// straight, at rest.
     pub fn reset_to(&mut self, angles: JointAngles) {
-        let angles = self.hard_limits.clamp(angles);
-        self.angles = angles.as_array();
-        self.velocity_deg_s = [0.0; 3];
-        self.target_deg_s = [0.0; 3];
+        let posture = Posture {
+            eyes: self.hard_limits.clamp(angles),
+            neck: NeckAngles::default(),
+        };
+        self.angles = posture.as_array();
+        self.velocity_deg_s = [0.0; JOINTS];
+        self.target_deg_s = [0.0; JOINTS];
         self.in_flight.clear();
-        self.truth.push(self.t_s, angles);
+        self.truth.push(self.t_s, posture);
     }
 
     /// Runs the physics up to `t_s` (never backwards).
@@ -100,7 +197,7 @@ impl SimHead {
             self.apply_watchdog();
             self.integrate(h);
             self.t_s += h;
-            self.truth.push(self.t_s, self.true_angles());
+            self.truth.push(self.t_s, Posture::from_array(self.angles));
             self.capture_frames();
         }
     }
@@ -111,19 +208,21 @@ impl SimHead {
                 break;
             }
             self.in_flight.pop_front();
-            let v = command.as_array();
+            let (first, v) = command.joints();
             // The firmware refuses what it cannot trust.
-            self.target_deg_s = v.map(|x| if x.is_finite() { x } else { 0.0 });
-            self.last_arrival_s = Some(arrival_s);
+            for (k, x) in v.into_iter().enumerate() {
+                self.target_deg_s[first + k] = if x.is_finite() { x } else { 0.0 };
+            }
+            self.last_arrival_s[first / 3] = Some(arrival_s);
         }
     }
 
     fn apply_watchdog(&mut self) {
-        let fresh = self
-            .last_arrival_s
-            .is_some_and(|s| self.t_s - s < self.params.watchdog_s - 1e-12);
-        if !fresh {
-            self.target_deg_s = [0.0; 3];
+        for (group, last) in self.last_arrival_s.into_iter().enumerate() {
+            let fresh = last.is_some_and(|s| self.t_s - s < self.params.watchdog_s - 1e-12);
+            if !fresh {
+                self.target_deg_s[group * 3..group * 3 + 3].fill(0.0);
+            }
         }
     }
 
@@ -131,8 +230,7 @@ impl SimHead {
     /// the hard stops.
     fn integrate(&mut self, h: f64) {
         let tau = self.params.joint_time_constant_s;
-        let limits = self.hard_limits.as_array();
-        for (i, [lo, hi]) in limits.into_iter().enumerate() {
+        for (i, [lo, hi]) in self.stops_deg.into_iter().enumerate() {
             let (v0, target) = (self.velocity_deg_s[i], self.target_deg_s[i]);
             let (v1, moved) = if tau > 0.0 {
                 let decay = (-h / tau).exp();
@@ -167,8 +265,8 @@ impl SimHead {
             }
             let jitter_s = self.params.video_jitter_s * unit_hash(self.next_capture);
             let arrival_s = capture_s + self.params.video_delay_s + jitter_s;
-            let angles = self.true_angles_at(capture_s);
-            self.frames_in_flight.push((arrival_s, capture_s, angles));
+            let posture = self.posture_at(capture_s);
+            self.frames_in_flight.push((arrival_s, capture_s, posture));
             self.next_capture += 1;
         }
     }
@@ -187,16 +285,33 @@ impl Robot for SimHead {
     fn read_encoders(&mut self, now_s: f64) -> Result<Option<EncoderReading>, RobotError> {
         self.advance_to(now_s);
         let t_s = now_s - self.params.encoder_delay_s;
+        let posture = self.posture_at(t_s);
         Ok(Some(EncoderReading {
             t_s,
-            angles: self.true_angles_at(t_s),
+            angles: posture.eyes,
+            neck: Some(posture.neck),
         }))
     }
 
     fn send_velocities(&mut self, now_s: f64, command: JointVelocities) -> Result<(), RobotError> {
         self.advance_to(now_s);
         self.in_flight
-            .push_back((now_s + self.params.command_delay_s, command));
+            .push_back((now_s + self.params.command_delay_s, Command::Eyes(command)));
+        Ok(())
+    }
+
+    fn has_neck(&self) -> bool {
+        true
+    }
+
+    fn send_neck_velocities(
+        &mut self,
+        now_s: f64,
+        command: NeckVelocities,
+    ) -> Result<(), RobotError> {
+        self.advance_to(now_s);
+        self.in_flight
+            .push_back((now_s + self.params.command_delay_s, Command::Neck(command)));
         Ok(())
     }
 
@@ -210,12 +325,13 @@ impl Robot for SimHead {
         arrived.sort_by(|a, b| a.0.total_cmp(&b.0));
         Ok(arrived
             .into_iter()
-            .flat_map(|(arrival_t_s, capture_t_s, angles)| {
+            .flat_map(|(arrival_t_s, capture_t_s, posture)| {
                 Eye::BOTH.map(|eye| CameraFrame {
                     eye,
                     capture_t_s,
                     arrival_t_s,
-                    angles_at_capture: Some(angles),
+                    angles_at_capture: Some(posture.eyes),
+                    neck_at_capture: Some(posture.neck),
                     image: None,
                 })
             })
@@ -223,6 +339,7 @@ impl Robot for SimHead {
     }
 
     fn stop(&mut self, now_s: f64) -> Result<(), RobotError> {
+        self.send_neck_velocities(now_s, NeckVelocities::ZERO)?;
         self.send_velocities(now_s, JointVelocities::ZERO)
     }
 

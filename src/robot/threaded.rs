@@ -325,6 +325,7 @@ mod tests {
             Ok(Some(EncoderReading {
                 t_s: now_s - 0.01,
                 angles: JointAngles::new(1.0, 2.0, 3.0),
+                neck: None,
             }))
         }
         fn send_velocities(&mut self, _: f64, c: JointVelocities) -> Result<(), RobotError> {
@@ -337,6 +338,7 @@ mod tests {
                 capture_t_s: now_s - 0.05,
                 arrival_t_s: now_s,
                 angles_at_capture: None,
+                neck_at_capture: None,
                 image: None,
             }])
         }
@@ -416,6 +418,7 @@ mod tests {
             Ok(Some(EncoderReading {
                 t_s: now_s,
                 angles: JointAngles::new(0.0, 0.0, 0.0),
+                neck: None,
             }))
         }
         fn send_velocities(&mut self, _: f64, v: JointVelocities) -> Result<(), RobotError> {

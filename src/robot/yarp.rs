@@ -317,6 +317,7 @@ impl YarpRobot {
             capture_t_s,
             arrival_t_s,
             angles_at_capture: None,
+            neck_at_capture: None,
             image: Some(Arc::new(rgba)),
         }
     }
@@ -377,6 +378,7 @@ impl Robot for YarpRobot {
         Ok(Some(EncoderReading {
             t_s: t_s.min(now_s),
             angles: JointAngles::new(tilt_deg, version_deg, vergence_deg),
+            neck: None,
         }))
     }
 

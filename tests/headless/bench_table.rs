@@ -27,3 +27,31 @@ fn capture_posing_beats_latest_posing_by_far() {
     // A frame waits for the next display frame: under one frame.
     assert!(table.added_latency_frames_max < 1.0);
 }
+
+/// The head world-lock rows (DESIGN §8), as `--json` writes them.
+#[test]
+fn the_head_world_lock_rows_compare_local_with_view_in_one_run() {
+    let table = gazexr::frontends::bench::run(&Config::default(), 0).unwrap();
+    let json = serde_json::to_value(&table).unwrap();
+    let rows = json["head_world_lock"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[0]["space"], "local");
+    assert_eq!(rows[1]["space"], "view");
+    for row in rows {
+        for key in [
+            "rms_deg",
+            "max_deg",
+            "share_above_0_1_deg",
+            "display_frames",
+        ] {
+            assert!(row[key].is_number(), "{key} in {row}");
+        }
+    }
+    let (local, view) = (&table.head_world_lock[0], &table.head_world_lock[1]);
+    assert!(
+        local.rms_deg < 0.01 && local.share_above_0_1_deg == 0.0,
+        "{local:?}"
+    );
+    assert!(view.rms_deg > 3.0, "{view:?}");
+    assert!(table.head_world_lock_rms_ratio > 100.0);
+}

@@ -114,7 +114,7 @@ fn sim_plot_is_a_picture_of_the_run() {
     let out = gazexr(&["sim", "--plot", plot.to_str().unwrap()]);
     assert!(out.status.success(), "{}", text(&out.stderr));
     let img = image::open(&plot).unwrap().to_rgb8();
-    assert_eq!(img.dimensions(), (1200, 1400));
+    assert_eq!(img.dimensions(), (1200, 2100));
     // The series colours are drawn (blue, red), and text (dark pixels).
     let count = |rgb: [u8; 3]| img.pixels().filter(|p| p.0 == rgb).count();
     assert!(count([31, 119, 180]) > 2000, "blue series");

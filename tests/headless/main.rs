@@ -6,5 +6,6 @@ mod bench_table;
 mod cli;
 mod closed_loop;
 mod config;
+mod head_motion;
 mod sim_head;
 mod world_lock;

@@ -38,7 +38,7 @@ fn sweep(pose_from: PoseFrom, encoder_delay_s: f64) -> Vec<(f64, f64, f64)> {
         for eye in Eye::BOTH {
             let s = shown[eye].expect("frames are flowing");
             let age_s = t_s - s.capture_t_s;
-            for e in world_lock_errors_deg(&rig, eye, &s, &markers) {
+            for e in world_lock_errors_deg(&rig, eye, &s, &markers, glam::DQuat::IDENTITY) {
                 out.push((t_s, age_s, e));
             }
         }

@@ -59,7 +59,10 @@ fn snapshot_writes_pngs_and_layers_json() {
     assert_eq!(layers.len(), 2);
     for (layer, eye) in layers.iter().zip(Eye::BOTH) {
         assert_eq!(layer["name"], format!("camera-{}", eye.name()));
-        assert_eq!(layer["space"], "view");
+        assert_eq!(
+            layer["space"], "local",
+            "world-locked: the simulated head has a neck"
+        );
         assert_eq!(layer["eye_visibility"], eye.name());
         let pose = rig.headset_from_quad(eye, &angles);
         let m = &layer["headset_from_layer"];

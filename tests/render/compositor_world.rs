@@ -124,3 +124,74 @@ fn far_marker_stays_put_when_posed_from_capture_angles() {
         );
     }
 }
+
+/// DESIGN §8 on the GPU: with `local` quads a far marker is drawn where it
+/// is in the room whatever the neck and the head do (the view turns with
+/// the head, the quad stays where its camera pointed); with `view` quads a
+/// head turn the neck has not followed drags the marker with the head.
+#[test]
+fn far_marker_stays_in_the_room_while_neck_and_head_turn() {
+    use gazexr::config::LayerSpace;
+    use gazexr::frontends::snapshot::Posed;
+    use gazexr_core::{HeadAngles, NeckAngles};
+    let Some(gpu) = gpu_or_skip("far_marker_stays_in_the_room_while_neck_and_head_turn") else {
+        return;
+    };
+    let mut config = small_config();
+    config.headset.ipd_m = config.display.inter_camera_distance_m;
+    let o = marker("O");
+    let neck = |pitch_deg, yaw_deg| NeckAngles {
+        pitch_deg,
+        roll_deg: 0.0,
+        yaw_deg,
+    };
+    let head = |yaw_deg, pitch_deg| HeadAngles {
+        yaw_deg,
+        pitch_deg,
+        roll_deg: 0.0,
+    };
+    let poses = [
+        (neck(0.0, 0.0), head(0.0, 0.0)),
+        (neck(0.0, 12.0), head(12.0, 0.0)),
+        (neck(0.0, 0.0), head(10.0, 0.0)),
+        (neck(8.0, -10.0), head(0.0, 0.0)),
+        (neck(6.0, 5.0), head(-8.0, 5.0)),
+    ];
+    for space in [LayerSpace::Local, LayerSpace::View] {
+        config.display.space = Some(space);
+        let mut v = viewer(&gpu, &config);
+        let views = *v.views();
+        for (neck, head) in poses {
+            v.render_posed(&Posed {
+                joints: JointAngles::default(),
+                neck,
+                head,
+            })
+            .unwrap();
+            for eye in Eye::BOTH {
+                let view = &views[eye];
+                // Where the room has O, seen from the turned head.
+                let in_head = head.rotation().inverse() * o.direction();
+                let want = view_pixel(view, view.headset_from_view.translation + 10.0 * in_head);
+                let seen = find(&v.read_eye(eye).unwrap(), &o)
+                    .unwrap_or_else(|| panic!("{space:?} {neck:?} {head:?}: O visible"));
+                let off_px = (seen - want).length();
+                eprintln!("{space:?} neck {neck:?} head {head:?} {eye:?}: O {off_px:.3} px from the room's");
+                // Head-locked quads are right only where the neck follows the head.
+                let followed = (neck.yaw_deg - head.yaw_deg).abs() < 1e-9
+                    && (neck.pitch_deg - head.pitch_deg).abs() < 1e-9;
+                if space == LayerSpace::Local || followed {
+                    assert!(
+                        off_px <= 1.0,
+                        "{space:?} {neck:?} {head:?} {eye:?}: {off_px} px"
+                    );
+                } else {
+                    assert!(
+                        off_px > 10.0,
+                        "{space:?} {neck:?} {head:?} {eye:?}: {off_px} px"
+                    );
+                }
+            }
+        }
+    }
+}

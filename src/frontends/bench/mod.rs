@@ -15,10 +15,10 @@ use std::time::Instant;
 use glam::DVec3;
 use serde::Serialize;
 
-use crate::config::{Config, PoseFrom};
+use crate::config::{Config, LayerSpace, PoseFrom};
 use crate::frontends::bench::compositor::{bench_compositor, BenchParams, BenchReport};
 use crate::frontends::sim::{self, WorldLockStats};
-use crate::gaze::scenario::Scenario;
+use crate::gaze::scenario::{Fixation, HeadKeyframe, Scenario};
 use crate::robot::RobotError;
 use gazexr_core::{Controller, GazeSample, JointAngles, Ray, Stereo};
 use gazexr_render::gpu::Gpu;
@@ -29,6 +29,16 @@ pub const BENCH_VIDEO_DELAY_S: f64 = 0.1;
 #[derive(Debug, Clone, Serialize)]
 pub struct WorldLockRow {
     pub pose_from: PoseFrom,
+    pub rms_deg: f64,
+    pub max_deg: f64,
+    pub share_above_0_1_deg: f64,
+    pub display_frames: usize,
+}
+
+/// The head world-lock error (DESIGN §8) under one layer space.
+#[derive(Debug, Clone, Serialize)]
+pub struct HeadWorldLockRow {
+    pub space: LayerSpace,
     pub rms_deg: f64,
     pub max_deg: f64,
     pub share_above_0_1_deg: f64,
@@ -54,6 +64,11 @@ pub struct BenchTable {
     pub world_lock: Vec<WorldLockRow>,
     /// `latest` RMS over `capture` RMS.
     pub world_lock_rms_ratio: f64,
+    /// The head-turn scenario ([`head_turn_scenario`]) under `local` and
+    /// `view` quads, frames posed at capture.
+    pub head_world_lock: Vec<HeadWorldLockRow>,
+    /// `view` RMS over `local` RMS.
+    pub head_world_lock_rms_ratio: f64,
     pub controller_tick_ns: f64,
     pub controller_tick_share_of_period: f64,
     /// `None` where no GPU adapter could be opened (the reason is kept).
@@ -83,6 +98,9 @@ pub fn run(config: &Config, compositor_frames: u32) -> Result<BenchTable, RobotE
     }
     let ratio = world_lock[1].rms_deg / world_lock[0].rms_deg.max(1e-12);
 
+    let head_world_lock = head_world_lock_rows(&config)?;
+    let head_ratio = head_world_lock[1].rms_deg / head_world_lock[0].rms_deg.max(1e-12);
+
     let tick_ns = time_controller_tick(&config);
     let (compositor, compositor_skipped) = if compositor_frames == 0 {
         (None, Some("not asked for (--frames 0)".to_owned()))
@@ -103,6 +121,8 @@ pub fn run(config: &Config, compositor_frames: u32) -> Result<BenchTable, RobotE
         video_delay_s: BENCH_VIDEO_DELAY_S,
         world_lock,
         world_lock_rms_ratio: ratio,
+        head_world_lock,
+        head_world_lock_rms_ratio: head_ratio,
         controller_tick_ns: tick_ns,
         controller_tick_share_of_period: tick_ns * 1e-9 / config.control.period_s,
         compositor,
@@ -111,6 +131,58 @@ pub fn run(config: &Config, compositor_frames: u32) -> Result<BenchTable, RobotE
         added_latency_frames_max: latency.iter().copied().fold(0.0, f64::max),
         display_hz: config.headset.refresh_hz,
     })
+}
+
+/// The head-turn scenario under `local` and then `view` quads, frames
+/// posed at capture.
+fn head_world_lock_rows(config: &Config) -> Result<Vec<HeadWorldLockRow>, RobotError> {
+    let mut turning = config.clone();
+    turning.display.pose_from = PoseFrom::Capture;
+    [LayerSpace::Local, LayerSpace::View]
+        .into_iter()
+        .map(|space| {
+            turning.display.space = Some(space);
+            let outcome = sim::run(&turning, &head_turn_scenario(), &mut |_| {})?;
+            let s = &outcome.world_lock;
+            Ok(HeadWorldLockRow {
+                space,
+                rms_deg: s.rms_deg,
+                max_deg: s.max_deg,
+                share_above_0_1_deg: s.share_above_threshold,
+                display_frames: s.frames,
+            })
+        })
+        .collect()
+}
+
+/// The bench's head turn: a target straight ahead while the head turns
+/// to 30° left at 120°/s, holds, to 30° right, holds, and back.
+pub fn head_turn_scenario() -> Scenario {
+    let key = |t_s, yaw_deg| HeadKeyframe {
+        t_s,
+        yaw_deg,
+        pitch_deg: 0.0,
+        roll_deg: 0.0,
+    };
+    Scenario {
+        duration_s: 5.0,
+        fixations: vec![Fixation {
+            t_s: 0.0,
+            azimuth_deg: 0.0,
+            elevation_deg: 0.0,
+            distance_m: None,
+        }],
+        blinks: Vec::new(),
+        head: vec![
+            key(0.0, 0.0),
+            key(1.0, 0.0),
+            key(1.25, 30.0),
+            key(2.25, 30.0),
+            key(2.75, -30.0),
+            key(3.75, -30.0),
+            key(4.0, 0.0),
+        ],
+    }
 }
 
 fn row(pose_from: PoseFrom, s: &WorldLockStats) -> WorldLockRow {
@@ -173,6 +245,31 @@ fn time_controller_tick(config: &Config) -> f64 {
     samples[samples.len() / 2]
 }
 
+/// A table of world-lock rows: (name, rms, max, share above 0.1°, frames).
+fn fmt_error_rows(
+    f: &mut std::fmt::Formatter<'_>,
+    first_column: &str,
+    rows: &[(String, f64, f64, f64, usize)],
+) -> std::fmt::Result {
+    writeln!(
+        f,
+        "    {:<10} {:>10} {:>10} {:>12} {:>8}",
+        first_column, "rms_deg", "max_deg", "> 0.1 deg", "frames"
+    )?;
+    for (name, rms, max, share, frames) in rows {
+        writeln!(
+            f,
+            "    {:<10} {:>10.4} {:>10.4} {:>11.1}% {:>8}",
+            name,
+            rms,
+            max,
+            100.0 * share,
+            frames
+        )?;
+    }
+    Ok(())
+}
+
 impl BenchTable {
     /// Part (a): the world-lock error under each posing.
     fn fmt_world_lock(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -181,26 +278,50 @@ impl BenchTable {
             "(a) world-lock, built-in saccade scenario, video delay {} s:",
             self.video_delay_s
         )?;
-        writeln!(
-            f,
-            "    {:<10} {:>10} {:>10} {:>12} {:>8}",
-            "posing", "rms_deg", "max_deg", "> 0.1 deg", "frames"
-        )?;
-        for r in &self.world_lock {
-            writeln!(
-                f,
-                "    {:<10} {:>10.4} {:>10.4} {:>11.1}% {:>8}",
-                format!("{:?}", r.pose_from).to_lowercase(),
-                r.rms_deg,
-                r.max_deg,
-                100.0 * r.share_above_0_1_deg,
-                r.display_frames
-            )?;
-        }
+        let rows: Vec<_> = self
+            .world_lock
+            .iter()
+            .map(|r| {
+                let name = format!("{:?}", r.pose_from).to_lowercase();
+                (
+                    name,
+                    r.rms_deg,
+                    r.max_deg,
+                    r.share_above_0_1_deg,
+                    r.display_frames,
+                )
+            })
+            .collect();
+        fmt_error_rows(f, "posing", &rows)?;
         writeln!(
             f,
             "    latest/capture rms ratio: {:.0}x",
             self.world_lock_rms_ratio
+        )?;
+        writeln!(
+            f,
+            "(a') head world-lock, head turns ±30° yaw at 120°/s, the neck following, video delay {} s:",
+            self.video_delay_s
+        )?;
+        let rows: Vec<_> = self
+            .head_world_lock
+            .iter()
+            .map(|r| {
+                let name = format!("{:?}", r.space).to_lowercase();
+                (
+                    name,
+                    r.rms_deg,
+                    r.max_deg,
+                    r.share_above_0_1_deg,
+                    r.display_frames,
+                )
+            })
+            .collect();
+        fmt_error_rows(f, "space", &rows)?;
+        writeln!(
+            f,
+            "    view/local rms ratio: {:.0}x",
+            self.head_world_lock_rms_ratio
         )
     }
 

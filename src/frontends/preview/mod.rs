@@ -359,7 +359,7 @@ impl Running {
             images: EyeImages::new(cameras),
             views,
             rig,
-            space: config.display.space.into(),
+            space: config.display_space().into(),
             hud,
             layers: Vec::new(),
             operator: Operator {
