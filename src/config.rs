@@ -281,7 +281,10 @@ impl Config {
     /// Fills in the defaults that depend on other fields: the neck is on
     /// where the robot has one, and quads are world-locked when it is.
     fn resolve(&mut self) {
-        let has_neck = self.robot.kind == RobotKind::Sim;
+        let has_neck = match self.robot.kind {
+            RobotKind::Sim => true,
+            RobotKind::Yarp => self.robot.neck_joints.any(),
+        };
         let enabled = *self.neck.enabled.get_or_insert(has_neck);
         self.display.space.get_or_insert(if enabled {
             LayerSpace::Local
@@ -637,6 +640,10 @@ pub struct RobotConfig {
     /// The head's controlboard prefix (`<head>/rpc:i`, `/state:o`, ...).
     pub head: String,
     pub joints: EyeJointNames,
+    /// The neck's axes on the same controlboard (DESIGN §8), each an axis
+    /// name, `-name` where the robot's sign is the opposite of gazexr's, or
+    /// `none`.
+    pub neck_joints: NeckJointNames,
     pub cameras: CameraPortsConfig,
     /// How images travel: raw over `tcp`, or JPEG over `mjpeg`.
     pub transport: ImageTransport,
@@ -686,6 +693,30 @@ pub struct EyeJointNames {
     pub tilt: String,
     pub version: String,
     pub vergence: String,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NeckJointNames {
+    pub pitch: String,
+    pub roll: String,
+    pub yaw: String,
+}
+
+impl NeckJointNames {
+    /// Each joint's axis name (`none` where absent) and the sign that turns
+    /// the robot's angle into gazexr's: pitch, roll, yaw.
+    pub fn axes(&self) -> [(String, f64); 3] {
+        [&self.pitch, &self.roll, &self.yaw].map(|n| match n.strip_prefix('-') {
+            Some(name) => (name.to_owned(), -1.0),
+            None => (n.clone(), 1.0),
+        })
+    }
+
+    /// Whether any neck joint is named.
+    pub fn any(&self) -> bool {
+        self.axes().iter().any(|(n, _)| n != "none")
+    }
 }
 
 /// One port per eye, or one side-by-side `stereo` port (then `left` and
@@ -753,10 +784,22 @@ impl RobotConfig {
 
     /// Each present axis named once: two joints on one axis would command it twice.
     fn validate_joint_names(&self) -> Result<(), ConfigError> {
+        let neck = self.neck_joints.axes();
         let named = [
             ("robot.joints.version", &self.joints.version),
             ("robot.joints.vergence", &self.joints.vergence),
+            ("robot.neck_joints.pitch", &neck[0].0),
+            ("robot.neck_joints.roll", &neck[1].0),
+            ("robot.neck_joints.yaw", &neck[2].0),
         ];
+        for (field, (name, _)) in ["pitch", "roll", "yaw"].iter().zip(&neck) {
+            if name.is_empty() || name.contains(char::is_whitespace) || name.starts_with('-') {
+                return Err(field_error(
+                    &format!("robot.neck_joints.{field}"),
+                    &format!("must be an axis name, -name or none, got {name:?}"),
+                ));
+            }
+        }
         let mut seen = vec![("robot.joints.tilt", &self.joints.tilt)];
         for (field, name) in named {
             if name.as_str() != "none" {

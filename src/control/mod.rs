@@ -132,6 +132,7 @@ impl FramePoser {
                 content: angles_at_capture.unwrap_or(pose),
                 neck_content: neck_at_capture.unwrap_or(neck_pose),
                 pose,
+                neck_pose,
                 head_from_neck: self.head_from_neck(neck_pose),
             });
         }
@@ -155,6 +156,7 @@ impl FramePoser {
                     content: angles,
                     neck_content: neck,
                     pose: angles,
+                    neck_pose: neck,
                     head_from_neck,
                 });
             }
@@ -402,10 +404,12 @@ impl<R: Robot> ControlLoop<R> {
         if !self.reading_now {
             out.command = gazexr_core::JointVelocities::ZERO;
         }
-        self.robot.send_velocities(t_s, out.command)?;
+        // The neck's first: a robot on its own thread sends both when the
+        // eyes' command wakes it.
         if self.robot.has_neck() {
             self.robot.send_neck_velocities(t_s, neck_command)?;
         }
+        self.robot.send_velocities(t_s, out.command)?;
         let mut record = TraceRecord::input(t_s, &gaze, measured);
         record.head = head_raw
             .and_then(gazexr_core::neck::as_rotation)

@@ -20,7 +20,7 @@ use std::net::IpAddr;
 use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use glam::DVec3;
+use glam::{DQuat, DVec3};
 
 use crate::gaze::auth::{Counter, GazeKey, ReplayGuard};
 use crate::gaze::{GazeSource, ShownFrame};
@@ -78,10 +78,16 @@ pub struct GazeMessage {
     /// When the gaze was sampled, on the sender's clock (seconds).
     pub stamp_s: f64,
     pub gaze: GazeSample,
+    /// The operator's head relative to the reference at the same time
+    /// (DESIGN §8), a quaternion; `None`: the head at the reference.
+    pub head: Option<DQuat>,
 }
 
+/// The first word of a message's head item.
+pub const HEAD_TAG: &str = "head";
+
 impl GazeMessage {
-    /// The five items of every message.
+    /// The five items of every message, and the head's where it has one.
     fn body(&self) -> Vec<Value> {
         let eye = |e: Eye| {
             let mut items = vec![Value::str(e.name())];
@@ -96,13 +102,19 @@ impl GazeMessage {
             }
             Value::List(items)
         };
-        vec![
+        let mut items = vec![
             Value::str(MESSAGE_TAG),
             Value::Int64(self.seq),
             Value::Float64(self.stamp_s),
             eye(Eye::Left),
             eye(Eye::Right),
-        ]
+        ];
+        if let Some(q) = self.head {
+            let mut head = vec![Value::str(HEAD_TAG)];
+            head.extend(q.to_array().into_iter().map(Value::Float64));
+            items.push(Value::List(head));
+        }
+        items
     }
 
     fn envelope(&self) -> String {
@@ -151,8 +163,12 @@ impl GazeMessage {
                 payload.len() - used
             )));
         }
+        // A tag is the last item, after the body's five or six.
+        let is_auth = |v: &Value| {
+            v.as_list().and_then(|l| l.first()).and_then(Value::as_str) == Some(AUTH_TAG)
+        };
         let tagged = match items.len() {
-            6 => items
+            6 | 7 if items.last().is_some_and(is_auth) => items
                 .pop()
                 .map(|auth| Tagged::read(auth, &items))
                 .transpose()?,
@@ -164,12 +180,17 @@ impl GazeMessage {
 
     fn from_items(items: &[Value]) -> Result<GazeMessage, YarpError> {
         let bad = |what: String| YarpError::Malformed(format!("gaze message: {what}"));
-        let [tag, seq, stamp, left, right] = items else {
+        let (body, head) = match items {
+            [body @ .., head] if items.len() == 6 => (body, Some(head)),
+            body => (body, None),
+        };
+        let [tag, seq, stamp, left, right] = body else {
             return Err(bad(format!(
-                "{} items, expected 5 (6 with a tag)",
+                "{} items, expected 5, 6 with the head, one more with a tag",
                 items.len()
             )));
         };
+        let head = head.map(|h| read_head(h).map_err(bad)).transpose()?;
         if tag.as_str() != Some(MESSAGE_TAG) {
             return Err(bad(format!("starts with {tag:?}, not \"{MESSAGE_TAG}\"")));
         }
@@ -213,8 +234,32 @@ impl GazeMessage {
             seq,
             stamp_s,
             gaze: Stereo::new(eye(Eye::Left, left)?, eye(Eye::Right, right)?),
+            head,
         })
     }
+}
+
+/// `(head X Y Z W)`, four finite numbers (whether they make a rotation is
+/// the head gate's to judge: a non-unit one moves no neck).
+fn read_head(item: &Value) -> Result<DQuat, String> {
+    let list = item
+        .as_list()
+        .filter(|l| l.first().and_then(Value::as_str) == Some(HEAD_TAG))
+        .ok_or_else(|| format!("the sixth item is not the ({HEAD_TAG} X Y Z W) list"))?;
+    let [_, x, y, z, w] = list else {
+        return Err(format!(
+            "the head has {} numbers, expected 4",
+            list.len() - 1
+        ));
+    };
+    let mut q = [0.0; 4];
+    for (k, v) in [x, y, z, w].into_iter().enumerate() {
+        q[k] = v
+            .as_f64()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("head value {k} {v:?} is not finite"))?;
+    }
+    Ok(DQuat::from_array(q))
 }
 
 /// Seconds since the Unix epoch (what YARP stamps with).
@@ -242,7 +287,7 @@ const BACKOFF_MAX: Duration = Duration::from_secs(2);
 ///
 /// [`send`]: GazeSender::send
 pub struct GazeSender {
-    slot: std::sync::Arc<Latest<(GazeSample, f64)>>,
+    slot: std::sync::Arc<Latest<(GazeSample, Option<DQuat>, f64)>>,
     state: std::sync::Arc<std::sync::Mutex<SenderState>>,
 }
 
@@ -280,8 +325,8 @@ impl GazeSender {
         let spawned = std::thread::Builder::new()
             .name(format!("gaze-out {target}"))
             .spawn(move || {
-                while let Some((gaze, stamp_s)) = thread_slot.take_wait() {
-                    link.send(&gaze, stamp_s);
+                while let Some((gaze, head, stamp_s)) = thread_slot.take_wait() {
+                    link.send(&gaze, head, stamp_s);
                 }
             });
         if let Err(e) = spawned {
@@ -299,9 +344,16 @@ impl GazeSender {
         self.state().connected
     }
 
-    /// Hands over the gaze sampled at `stamp_s` (sender's clock, seconds).
+    /// Hands over the gaze sampled at `stamp_s` (sender's clock, seconds),
+    /// with the head at the reference.
     pub fn send(&self, gaze: &GazeSample, stamp_s: f64) {
-        if self.slot.put((*gaze, stamp_s)) {
+        self.send_with_head(gaze, None, stamp_s);
+    }
+
+    /// Hands over the gaze and the head (relative to the reference; `None`:
+    /// at it) sampled at `stamp_s`.
+    pub fn send_with_head(&self, gaze: &GazeSample, head: Option<DQuat>, stamp_s: f64) {
+        if self.slot.put((*gaze, head, stamp_s)) {
             if let Ok(mut s) = self.state.lock() {
                 s.replaced += 1;
             }
@@ -349,7 +401,7 @@ impl SenderLink {
         Ok(c)
     }
 
-    fn send(&mut self, gaze: &GazeSample, stamp_s: f64) {
+    fn send(&mut self, gaze: &GazeSample, head: Option<DQuat>, stamp_s: f64) {
         if self.conn.is_none() {
             if Instant::now() < self.next_try {
                 return;
@@ -372,6 +424,7 @@ impl SenderLink {
             seq: self.seq,
             stamp_s,
             gaze: *gaze,
+            head,
         };
         let (envelope, payload) = match &self.key {
             Some(key) => message.encode_tagged(key, self.counter.next(unix_now_s()), &self.from),
@@ -444,6 +497,7 @@ struct Newest {
     stamp_s: f64,
     local_t_s: f64,
     gaze: GazeSample,
+    head: Option<DQuat>,
 }
 
 /// The controller's end: the gaze port as a [`GazeSource`].
@@ -539,6 +593,7 @@ impl PortGaze {
                 stamp_s: m.stamp_s,
                 local_t_s,
                 gaze: m.gaze,
+                head: m.head,
             });
         }
         if let Some((_, guard)) = self.auth.as_mut() {
@@ -644,6 +699,15 @@ impl PortGaze {
 }
 
 impl GazeSource for PortGaze {
+    /// The fresh message's head (at the reference where it carries none);
+    /// `None` without fresh gaze: the neck stays still.
+    fn head_relative(&mut self, t_s: f64) -> Option<DQuat> {
+        self.take_messages();
+        let newest = self.newest.as_ref()?;
+        (t_s - newest.local_t_s <= self.stale_after_s)
+            .then(|| newest.head.unwrap_or(DQuat::IDENTITY))
+    }
+
     fn sample(&mut self, t_s: f64, _shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
         self.take_messages();
         let none = Stereo::new(None, None);
@@ -683,7 +747,63 @@ mod tests {
                 )),
                 None,
             ),
+            head: None,
         }
+    }
+
+    /// The head travels as a sixth item, before a tag, and is covered by it.
+    #[test]
+    fn a_message_with_the_head_round_trips_tagged_and_untagged() {
+        let l = Limits::default();
+        let head = gazexr_core::HeadAngles {
+            yaw_deg: 20.0,
+            pitch_deg: -5.0,
+            roll_deg: 2.0,
+        }
+        .rotation();
+        let m = GazeMessage {
+            head: Some(head),
+            ..message()
+        };
+        let (_, payload) = m.encode();
+        let (items, _) = bottle::decode(&payload, &l).unwrap();
+        assert_eq!(items.len(), 6);
+        assert_eq!(GazeMessage::decode(&payload, &l).unwrap(), m);
+        let key = GazeKey::from_bytes(b"0123456789abcdef0123").unwrap();
+        let (_, tagged) = m.encode_tagged(&key, 42, "/viewer/gaze:o");
+        let (back, tag) = GazeMessage::decode_tagged(&tagged, &l).unwrap();
+        assert_eq!(back, m);
+        let tag = tag.expect("a tag");
+        assert!(key.verify(42, "/viewer/gaze:o", &tag.body, &tag.tag));
+        // Another head under the same tag fails.
+        let turned = GazeMessage {
+            head: Some(DQuat::IDENTITY),
+            ..m
+        };
+        assert!(!key.verify(42, "/viewer/gaze:o", &turned.encode().1, &tag.tag));
+        // A head of three numbers, or NaN, is refused, naming it.
+        let mut bad = items.clone();
+        bad[5] = Value::List(vec![
+            Value::str("head"),
+            Value::Float64(1.0),
+            Value::Float64(0.0),
+            Value::Float64(0.0),
+        ]);
+        let err = GazeMessage::decode(&bottle::encode(&bad), &l)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("head has 3 numbers"), "{err}");
+        bad[5] = Value::List(vec![
+            Value::str("head"),
+            Value::Float64(f64::NAN),
+            Value::Float64(0.0),
+            Value::Float64(0.0),
+            Value::Float64(1.0),
+        ]);
+        let err = GazeMessage::decode(&bottle::encode(&bad), &l)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("not finite"), "{err}");
     }
 
     #[test]

@@ -23,6 +23,8 @@ pub struct ShownFrame {
     /// The neck when the frame was captured (zero without a neck).
     pub neck_content: NeckAngles,
     pub pose: JointAngles,
+    /// The neck the quad is posed on (zero without a neck).
+    pub neck_pose: NeckAngles,
     /// `hRb·bRn` of the pose's neck for world-locked quads (`local`); the
     /// identity for head-locked ones (`view`).
     pub head_from_neck: DQuat,
@@ -41,6 +43,13 @@ pub trait GazeSource {
         Some(DQuat::IDENTITY)
     }
 
+    /// Whether this source knows the operator's head (a tracked headset,
+    /// a scenario with `head` keyframes, a trace with `head` fields); where
+    /// it does not, a front-end that does (the headset) gives its own.
+    fn knows_head(&self) -> bool {
+        false
+    }
+
     /// How long before `t_s` each eye's last sample was taken, where the
     /// source knows (a tracker that stamps its samples): hold-over counts
     /// from then. 0 by default: sampled now.
@@ -52,6 +61,30 @@ pub trait GazeSource {
     /// ages), for the trace; `None` for sources with nothing to add.
     fn tracker_record(&self) -> Option<TrackerRecord> {
         None
+    }
+}
+
+/// A gaze source with the head taken from elsewhere: `head` for every tick.
+pub struct WithHead<'a> {
+    pub gaze: &'a mut dyn GazeSource,
+    pub head: Option<DQuat>,
+}
+
+impl GazeSource for WithHead<'_> {
+    fn sample(&mut self, t_s: f64, shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
+        self.gaze.sample(t_s, shown)
+    }
+    fn sample_age_s(&self) -> Stereo<f64> {
+        self.gaze.sample_age_s()
+    }
+    fn tracker_record(&self) -> Option<TrackerRecord> {
+        self.gaze.tracker_record()
+    }
+    fn head_relative(&mut self, _t_s: f64) -> Option<DQuat> {
+        self.head
+    }
+    fn knows_head(&self) -> bool {
+        true
     }
 }
 
@@ -119,6 +152,10 @@ impl GazeSource for ReplayGaze {
 
     fn tracker_record(&self) -> Option<TrackerRecord> {
         self.current_record()?.tracker.clone()
+    }
+
+    fn knows_head(&self) -> bool {
+        self.records.iter().any(|r| r.head.is_some())
     }
 
     /// The recorded head (at the reference where the trace has none).

@@ -19,7 +19,8 @@ use std::time::{Duration, Instant};
 use gazexr_sync::Latest;
 
 use super::{
-    CameraFrame, EncoderReading, JointLimits, JointVelocities, LinkReport, Robot, RobotError,
+    CameraFrame, EncoderReading, JointLimits, JointVelocities, LinkReport, NeckVelocities, Robot,
+    RobotError,
 };
 
 struct Mailbox {
@@ -57,6 +58,9 @@ struct Shared {
     wake: Condvar,
     /// The caller's newest command and when it was sent (the newest wins).
     command: Latest<(JointVelocities, Instant)>,
+    /// The caller's newest neck command; it goes out with the eyes' next
+    /// (the caller hands it over first).
+    neck_command: Latest<NeckVelocities>,
     /// Frames for the caller between two polls (the newest win).
     frames: Latest<CameraFrame>,
 }
@@ -71,6 +75,8 @@ impl Shared {
 pub struct ThreadedRobot {
     shared: Arc<Shared>,
     thread: Option<JoinHandle<()>>,
+    /// The inner robot's, as it said at the spawn.
+    has_neck: bool,
 }
 
 impl ThreadedRobot {
@@ -78,6 +84,7 @@ impl ThreadedRobot {
     pub fn spawn<R: Robot + 'static>(mut robot: R, period: Duration) -> Result<Self, RobotError> {
         let epoch = Instant::now();
         robot.use_clock(epoch);
+        let has_neck = robot.has_neck();
         let shared = Arc::new(Shared {
             mailbox: Mutex::new(Mailbox {
                 epoch,
@@ -94,6 +101,7 @@ impl ThreadedRobot {
             }),
             wake: Condvar::new(),
             command: Latest::new(),
+            neck_command: Latest::new(),
             frames: Latest::with_capacity(MAX_PENDING_FRAMES),
         });
         let inner = shared.clone();
@@ -104,6 +112,7 @@ impl ThreadedRobot {
         Ok(Self {
             shared,
             thread: Some(thread),
+            has_neck,
         })
     }
 
@@ -170,7 +179,8 @@ fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
             c
         });
         let stalled = commanded_at.is_none_or(|at| at.elapsed() > watchdog);
-        let sent = command_round(robot, now_s, command, stalled);
+        let neck = shared.neck_command.take();
+        let sent = command_round(robot, now_s, command, neck, stalled);
         publish(robot, shared, now_s, configured, sent);
         // Sleep a period, or until a command or a stop comes.
         let m = shared.lock();
@@ -188,13 +198,17 @@ fn command_round<R: Robot>(
     robot: &mut R,
     now_s: f64,
     command: Option<JointVelocities>,
+    neck: Option<NeckVelocities>,
     stalled: bool,
 ) -> Result<(), RobotError> {
-    let command = if stalled {
-        Some(JointVelocities::ZERO)
+    let (command, neck) = if stalled {
+        (Some(JointVelocities::ZERO), Some(NeckVelocities::ZERO))
     } else {
-        command
+        (command, neck)
     };
+    if let (Some(v), true) = (neck, robot.has_neck()) {
+        robot.send_neck_velocities(now_s, v)?;
+    }
     match command {
         Some(c) => robot.send_velocities(now_s, c),
         None => Ok(()),
@@ -259,6 +273,21 @@ impl Robot for ThreadedRobot {
         self.shared.command.put((command, Instant::now()));
         self.shared.lock().command_waiting = true;
         self.shared.wake.notify_all();
+        Ok(())
+    }
+
+    fn has_neck(&self) -> bool {
+        self.has_neck
+    }
+
+    /// Kept for the thread's next round, which the eyes' command starts.
+    fn send_neck_velocities(
+        &mut self,
+        _now_s: f64,
+        command: NeckVelocities,
+    ) -> Result<(), RobotError> {
+        self.check()?;
+        self.shared.neck_command.put(command);
         Ok(())
     }
 

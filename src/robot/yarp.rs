@@ -23,7 +23,9 @@ use gazexr_yarp::controlboard::{ControlBoardConfig, EyeLink, LinkState, EYE_JOIN
 use gazexr_yarp::name::NameServer;
 use gazexr_yarp::YarpError;
 
-use super::{CameraFrame, EncoderReading, LinkReport, Robot, RobotError};
+use super::{
+    CameraFrame, EncoderReading, LinkReport, NeckAngles, NeckVelocities, Robot, RobotError,
+};
 
 /// Which camera ports to read.
 #[derive(Debug, Clone, PartialEq)]
@@ -52,6 +54,9 @@ pub struct YarpRobotParams {
     /// The image size the config's camera models have, per eye; frames of
     /// another size are dropped (eq. 2 would size their quads wrongly).
     pub camera_sizes_px: Option<[(u32, u32); 2]>,
+    /// Per neck joint (pitch, roll, yaw), the sign that turns the robot's
+    /// angle into gazexr's (DESIGN §8).
+    pub neck_signs: [f64; 3],
 }
 
 /// What this process is on the robot's YARP network.
@@ -102,6 +107,7 @@ impl YarpRobotParams {
                     r.joints.version.clone(),
                     r.joints.vergence.clone(),
                 ],
+                neck_names: None,
                 listen_host,
                 timeout: HEAD_TIMEOUT,
                 observe_only: false,
@@ -116,6 +122,7 @@ impl YarpRobotParams {
             listen_host,
             stale_after: Duration::from_secs_f64(r.stale_after_s),
             camera_sizes_px: None,
+            neck_signs: r.neck_joints.axes().map(|(_, sign)| sign),
         })
     }
 
@@ -131,6 +138,10 @@ impl YarpRobotParams {
         }
         let size = |c: &crate::config::CameraConfig| (c.width_px, c.height_px);
         p.camera_sizes_px = Some([size(&config.cameras.left), size(&config.cameras.right)]);
+        // The neck is driven (and read) where it follows the head.
+        if config.neck_enabled() {
+            p.head.neck_names = Some(config.robot.neck_joints.axes().map(|(name, _)| name));
+        }
         Ok(p)
     }
 }
@@ -206,6 +217,7 @@ pub struct YarpRobot {
     epoch: Option<Instant>,
     /// Eyes whose wrong image size was already logged.
     size_warned: [bool; 2],
+    neck_signs: [f64; 3],
 }
 
 impl YarpRobot {
@@ -234,6 +246,7 @@ impl YarpRobot {
             last_command_sent: false,
             epoch: None,
             size_warned: [false; 2],
+            neck_signs: p.neck_signs,
         })
     }
 
@@ -375,11 +388,34 @@ impl Robot for YarpRobot {
             None => arrival_s,
         };
         let [tilt_deg, version_deg, vergence_deg] = r.angles_deg;
+        let sign = self.neck_signs;
         Ok(Some(EncoderReading {
             t_s: t_s.min(now_s),
             angles: JointAngles::new(tilt_deg, version_deg, vergence_deg),
-            neck: None,
+            neck: r.neck_deg.map(|[p, r, y]| NeckAngles {
+                pitch_deg: sign[0] * p,
+                roll_deg: sign[1] * r,
+                yaw_deg: sign[2] * y,
+            }),
         }))
+    }
+
+    fn has_neck(&self) -> bool {
+        self.eyes.drives_neck()
+    }
+
+    fn send_neck_velocities(&mut self, _now_s: f64, c: NeckVelocities) -> Result<(), RobotError> {
+        let v = c.as_array();
+        if v.iter().any(|x| !x.is_finite()) {
+            return Err(RobotError::Other(format!(
+                "refusing a non-finite neck command {v:?}"
+            )));
+        }
+        let sign = self.neck_signs;
+        // While the link is down nothing is sent, as for the eyes.
+        self.eyes
+            .command_neck([sign[0] * v[0], sign[1] * v[1], sign[2] * v[2]]);
+        Ok(())
     }
 
     fn send_velocities(&mut self, _now_s: f64, c: JointVelocities) -> Result<(), RobotError> {

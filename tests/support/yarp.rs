@@ -87,10 +87,11 @@ pub fn yarp_mode(j: usize) -> String {
         .to_string()
 }
 
-/// Put the eye joints back in position mode at zero, as the head starts:
-/// an earlier test may have left them elsewhere, or in velocity mode.
+/// Put every joint (the neck's 0-2, the eyes' 3-5) back in position mode at
+/// zero, as the head starts: an earlier test may have left them elsewhere,
+/// or in velocity mode.
 pub fn reset_head_modes() {
-    for j in 3..6 {
+    for j in 0..6 {
         yarp_rpc("/icub/head/rpc:i", &format!("set icmd cmod {j} pos"));
         assert_eq!(yarp_mode(j), "pos");
         // fakeMotionControl moves there at once.

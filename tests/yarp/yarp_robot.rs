@@ -588,3 +588,89 @@ fn a_second_controller_is_refused_while_gazexr_robot_runs() {
     assert!(stderr.contains("already drives this robot"), "{stderr}");
     assert!(stderr.contains("--controller remote"), "{stderr}");
 }
+
+/// DESIGN §8 over YARP: a viewer's gaze messages carry the head turned 15°
+/// left and 5° up; `gazexr robot` drives the fake head's neck axes there in
+/// velocity mode, reads them back from the head's state vector, and at exit
+/// puts every axis it drove back in position mode.
+#[test]
+fn the_neck_follows_the_head_the_gaze_messages_carry_and_is_left_as_found() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) =
+        network("the_neck_follows_the_head_the_gaze_messages_carry_and_is_left_as_found")
+    else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp-robot-neck");
+    let dir = dir.path();
+    let (trace_path, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
+    let mut child = gazexr_robot(
+        &[
+            "--exit-after-s",
+            "60",
+            "--quiet",
+            "--trace",
+            trace_path.to_str().unwrap(),
+        ],
+        &log,
+    );
+    let sender = GazeSender::new(ns.clone(), GAZE_PORT, "/gazexr/test/gaze:o", None);
+    let head = gazexr_core::HeadAngles {
+        yaw_deg: 15.0,
+        pitch_deg: 5.0,
+        roll_deg: 0.0,
+    };
+    let t0 = Instant::now();
+    let mut modes_while_driven = Vec::new();
+    while t0.elapsed() < Duration::from_millis(2500) {
+        sender.send_with_head(&up_left_gaze(), Some(head.rotation()), unix_now_s());
+        std::thread::sleep(Duration::from_millis(10));
+        if modes_while_driven.is_empty() && t0.elapsed() > Duration::from_millis(2000) {
+            modes_while_driven = (0..3).map(yarp_mode).collect();
+        }
+    }
+    let encoders = yarp_encoders();
+    interrupt(&child);
+    wait_exit(&mut child, Duration::from_secs(30), &log);
+    let records = trace(&trace_path);
+    let with_head = records
+        .iter()
+        .filter(|r| r.head.is_some_and(|h| (h.yaw_deg - 15.0).abs() < 1e-6))
+        .count();
+    let last_neck = records
+        .iter()
+        .rev()
+        .find_map(|r| r.measured_neck)
+        .expect("the neck in the trace");
+    eprintln!(
+        "neck axes {:?} while driven; encoders pitch {:.3} roll {:.3} yaw {:.3} deg after 2.5 s \
+         (the trace's last neck reading {last_neck:?}); {with_head} ticks with the head",
+        modes_while_driven, encoders[0], encoders[1], encoders[2]
+    );
+    assert_eq!(modes_while_driven, ["vel", "vel", "vel"]);
+    // The head's yaw-pitch in the neck's pitch-roll-yaw chain (DESIGN §8;
+    // the decomposition is checked by hand in gazexr-core's tests): a
+    // little roll comes with it.
+    let want = gazexr_core::NeckAngles::from_rotation(head.rotation());
+    for (axis, got, want) in [
+        ("pitch", encoders[0], want.pitch_deg),
+        ("roll", encoders[1], want.roll_deg),
+        ("yaw", encoders[2], want.yaw_deg),
+    ] {
+        assert!((got - want).abs() < 0.5, "neck {axis} {got} vs {want}");
+    }
+    assert!(
+        (last_neck.yaw_deg - encoders[2]).abs() < 0.5,
+        "{last_neck:?}"
+    );
+    assert!(with_head > 100, "{with_head} ticks");
+    // The eyes are commanded as before: toward the gaze up and to the left.
+    assert!(
+        records.iter().any(|r| command(r).version_deg_s < -1.0),
+        "the eyes were not turned left"
+    );
+    for j in 0..6 {
+        assert_eq!(yarp_mode(j), "pos", "axis {j}: control mode put back");
+    }
+}

@@ -43,6 +43,8 @@ const MAX_AXES: i64 = 256;
 
 /// The eye joints, in this order everywhere: tilt, version, vergence.
 pub const EYE_JOINTS: usize = 3;
+/// The neck joints, in this order everywhere: pitch, roll, yaw.
+pub const NECK_JOINTS: usize = 3;
 
 /// Where the controlboard is and what we call ourselves.
 #[derive(Debug, Clone)]
@@ -53,6 +55,9 @@ pub struct ControlBoardConfig {
     pub local: String,
     /// Axis names of tilt, version and vergence (`none`: absent).
     pub joint_names: [String; EYE_JOINTS],
+    /// Axis names of the neck's pitch, roll and yaw (`none`: absent), driven
+    /// with the eyes; `None`: the neck is not driven.
+    pub neck_names: Option<[String; NECK_JOINTS]>,
     /// Address our input ports listen on.
     pub listen_host: IpAddr,
     /// Timeout for connecting and for each RPC.
@@ -71,6 +76,7 @@ impl Default for ControlBoardConfig {
             remote: "/icub/head".into(),
             local: "/gazexr/head".into(),
             joint_names: ["eyes_tilt".into(), "eyes_vers".into(), "eyes_verg".into()],
+            neck_names: None,
             listen_host: IpAddr::from([127, 0, 0, 1]),
             timeout: Duration::from_secs(2),
             observe_only: false,
@@ -468,6 +474,9 @@ pub(crate) type EyeTriple = [f64; EYE_JOINTS];
 pub struct EyeReading {
     pub stamp: Option<Stamp>,
     pub angles_deg: EyeTriple,
+    /// The neck's pitch, roll and yaw where the neck is driven (absent
+    /// joints read 0), from the same state vector.
+    pub neck_deg: Option<[f64; NECK_JOINTS]>,
     pub received: Instant,
 }
 
@@ -499,12 +508,28 @@ pub struct EyeLink {
     pub connections: u32,
     /// The joint limits the device reported (degrees), per eye joint.
     pub device_limits: [Option<(f64, f64)>; EYE_JOINTS],
+    /// The same per neck joint, where the neck is driven.
+    pub neck_device_limits: [Option<(f64, f64)>; NECK_JOINTS],
 }
 
 struct Link {
     cb: ControlBoardClient,
     joints: [Option<usize>; EYE_JOINTS],
+    /// The neck's axes, where the neck is driven.
+    neck: [Option<usize>; NECK_JOINTS],
     up_since: Instant,
+}
+
+impl Link {
+    /// Every axis driven: the eyes', then the neck's.
+    fn axes(&self) -> Vec<usize> {
+        self.joints
+            .iter()
+            .chain(&self.neck)
+            .flatten()
+            .copied()
+            .collect()
+    }
 }
 
 const BACKOFF_MIN: Duration = Duration::from_millis(100);
@@ -524,7 +549,13 @@ impl EyeLink {
             last_reason: "not connected yet".into(),
             connections: 0,
             device_limits: [None; EYE_JOINTS],
+            neck_device_limits: [None; NECK_JOINTS],
         }
+    }
+
+    /// Whether the neck is driven with the eyes (its names configured).
+    pub fn drives_neck(&self) -> bool {
+        self.cfg.neck_names.is_some()
     }
 
     pub fn state(&self) -> LinkState {
@@ -573,45 +604,67 @@ impl EyeLink {
     }
 
     fn open(&mut self) -> Result<Link> {
-        let mut cb = ControlBoardClient::connect(&self.ns, &self.cfg)?;
+        let cb = ControlBoardClient::connect(&self.ns, &self.cfg)?;
         let mut joints = [None; EYE_JOINTS];
         for (k, name) in self.cfg.joint_names.iter().enumerate() {
             joints[k] = cb.find_axis(name)?;
         }
-        if self.cfg.observe_only {
-            for (k, j) in joints.iter().enumerate() {
-                if let Some(j) = *j {
-                    self.device_limits[k] = cb.joint_limits(j)?;
-                }
+        let mut neck = [None; NECK_JOINTS];
+        if let Some(names) = &self.cfg.neck_names {
+            for (k, name) in names.iter().enumerate() {
+                neck[k] = cb.find_axis(name)?;
             }
-            return Ok(Link {
-                cb,
-                joints,
-                up_since: Instant::now(),
-            });
         }
+        let mut link = Link {
+            cb,
+            joints,
+            neck,
+            up_since: Instant::now(),
+        };
+        self.read_device_limits(&mut link)?;
+        if self.cfg.observe_only {
+            return Ok(link);
+        }
+        self.take_over(link)
+    }
+
+    /// Reads each driven joint's limits off the device.
+    fn read_device_limits(&mut self, link: &mut Link) -> Result<()> {
+        for (k, j) in link.joints.iter().enumerate() {
+            if let Some(j) = *j {
+                self.device_limits[k] = link.cb.joint_limits(j)?;
+            }
+        }
+        for (k, j) in link.neck.iter().enumerate() {
+            if let Some(j) = *j {
+                self.neck_device_limits[k] = link.cb.joint_limits(j)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Every driven axis into velocity mode (the modes found kept to put
+    /// back), checked, and still.
+    fn take_over(&mut self, mut link: Link) -> Result<Link> {
+        let axes = link.axes();
+        let cb = &mut link.cb;
         // The modes as found, kept only once every joint's mode was read: a
         // connection that fails half-way must not leave a partial record
         // that later connections would trust.
-        let mut found = Vec::with_capacity(EYE_JOINTS);
-        for j in joints.iter().flatten() {
-            found.push((*j, cb.control_mode(*j)?));
+        let mut found = Vec::with_capacity(axes.len());
+        for &j in &axes {
+            found.push((j, cb.control_mode(j)?));
         }
         if self.saved_modes.is_empty() {
             self.saved_modes = self.modes_to_put_back(&found);
-        }
-        for (k, j) in joints.iter().enumerate() {
-            if let Some(j) = *j {
-                self.device_limits[k] = cb.joint_limits(j)?;
-            }
         }
         for &(j, mode) in &found {
             if mode != VOCAB_CM_VELOCITY {
                 cb.set_control_mode(j, VOCAB_CM_VELOCITY)?;
             }
         }
-        for j in joints.iter().flatten() {
-            let mode = cb.control_mode(*j)?;
+        for &j in &axes {
+            let mode = cb.control_mode(j)?;
             if mode != VOCAB_CM_VELOCITY {
                 return Err(YarpError::Remote(format!(
                     "axis {j} stays in mode [{}] after asking for velocity",
@@ -621,13 +674,8 @@ impl EyeLink {
         }
         // Whatever the head still carries out from before (a command queued
         // when the link was lost) ends here.
-        let eye_axes: Vec<usize> = joints.iter().flatten().copied().collect();
-        cb.velocity_move(&eye_axes, &vec![0.0; eye_axes.len()])?;
-        Ok(Link {
-            cb,
-            joints,
-            up_since: Instant::now(),
-        })
+        cb.velocity_move(&axes, &vec![0.0; axes.len()])?;
+        Ok(link)
     }
 
     /// Takes the link down, whatever the reason, with a last zero velocity
@@ -638,9 +686,8 @@ impl EyeLink {
             // Not on a command connection that failed: the zero would be
             // appended to a half-written message.
             if !self.cfg.observe_only && !link.cb.command.is_broken() {
-                let joints: Vec<usize> = link.joints.iter().flatten().copied().collect();
-                let zeros = vec![0.0; joints.len()];
-                let _ = link.cb.velocity_move(&joints, &zeros);
+                let axes = link.axes();
+                let _ = link.cb.velocity_move(&axes, &vec![0.0; axes.len()]);
             }
             log::warn!("{}: link down: {reason}", self.cfg.remote);
         }
@@ -679,12 +726,17 @@ impl EyeLink {
         }
         let link = self.client.as_mut()?;
         let (enc, at) = link.cb.poll_encoders()?;
-        let joints = link.joints;
+        let (joints, neck) = (link.joints, link.neck);
         let mut angles_deg = [0.0; EYE_JOINTS];
-        for (k, j) in joints.iter().enumerate() {
+        let mut neck_deg = [0.0; NECK_JOINTS];
+        let wanted = joints
+            .iter()
+            .zip(angles_deg.iter_mut())
+            .chain(neck.iter().zip(neck_deg.iter_mut()));
+        for (j, slot) in wanted {
             if let Some(j) = j {
                 match enc.positions_deg.get(*j) {
-                    Some(v) => angles_deg[k] = *v,
+                    Some(v) => *slot = *v,
                     None => {
                         let n = enc.positions_deg.len();
                         self.mark_down(format!("state has {n} axes, axis {j} missing"));
@@ -696,6 +748,7 @@ impl EyeLink {
         Some(EyeReading {
             stamp: enc.stamp,
             angles_deg,
+            neck_deg: self.drives_neck().then_some(neck_deg),
             received: at,
         })
     }
@@ -704,6 +757,22 @@ impl EyeLink {
     /// `false`, sending nothing, while the link is down or stale, and
     /// always on an observe-only link.
     pub fn command(&mut self, velocities_deg_s: EyeTriple) -> bool {
+        self.command_axes(|l| l.joints, velocities_deg_s, "eye")
+    }
+
+    /// Send the neck's velocities (deg/s; pitch, roll, yaw; absent joints
+    /// are skipped), as [`Self::command`] does; `false` where the neck is
+    /// not driven.
+    pub fn command_neck(&mut self, velocities_deg_s: [f64; NECK_JOINTS]) -> bool {
+        self.drives_neck() && self.command_axes(|l| l.neck, velocities_deg_s, "neck")
+    }
+
+    fn command_axes(
+        &mut self,
+        axes: fn(&Link) -> [Option<usize>; 3],
+        velocities_deg_s: [f64; 3],
+        what: &str,
+    ) -> bool {
         if self.cfg.observe_only || !self.check_fresh() {
             return false;
         }
@@ -715,18 +784,21 @@ impl EyeLink {
         if link.cb.poll_encoders().is_none() {
             return false;
         }
-        let mut joints = Vec::with_capacity(EYE_JOINTS);
-        let mut vels = Vec::with_capacity(EYE_JOINTS);
-        for (k, j) in link.joints.iter().enumerate() {
+        let mut joints = Vec::with_capacity(3);
+        let mut vels = Vec::with_capacity(3);
+        for (k, j) in axes(link).iter().enumerate() {
             if let Some(j) = j {
                 joints.push(*j);
                 vels.push(velocities_deg_s[k]);
             }
         }
+        if joints.is_empty() {
+            return true;
+        }
         match link.cb.velocity_move(&joints, &vels) {
             Ok(()) => true,
             Err(e) => {
-                self.mark_down(format!("sending velocities: {}", error_chain(&e)));
+                self.mark_down(format!("sending {what} velocities: {}", error_chain(&e)));
                 false
             }
         }
@@ -766,8 +838,8 @@ impl EyeLink {
         found.to_vec()
     }
 
-    /// Zero the eye velocities and put back the control modes found at the
-    /// first connection.
+    /// Zero the eye (and neck) velocities and put back the control modes
+    /// found at the first connection.
     pub fn shutdown(&mut self) -> Result<()> {
         if self.cfg.observe_only {
             self.client = None;
@@ -788,9 +860,8 @@ impl EyeLink {
         let Some(link) = self.client.as_mut() else {
             return Ok(());
         };
-        let joints: Vec<usize> = link.joints.iter().flatten().copied().collect();
-        let zeros = vec![0.0; joints.len()];
-        let mut first_err = link.cb.velocity_move(&joints, &zeros).err();
+        let axes = link.axes();
+        let mut first_err = link.cb.velocity_move(&axes, &vec![0.0; axes.len()]).err();
         for &(j, mode) in &self.saved_modes {
             if let Err(e) = link.cb.set_control_mode(j, mode) {
                 first_err.get_or_insert(e);
@@ -820,12 +891,11 @@ impl EyeLink {
         let Some(link) = self.client.as_mut() else {
             return Ok(());
         };
-        let joints: Vec<usize> = link.joints.iter().flatten().copied().collect();
-        let zeros = vec![0.0; joints.len()];
+        let axes = link.axes();
         let result = if self.cfg.observe_only {
             Ok(())
         } else {
-            link.cb.velocity_move(&joints, &zeros)
+            link.cb.velocity_move(&axes, &vec![0.0; axes.len()])
         };
         self.client = None;
         result
