@@ -25,7 +25,7 @@ use crate::frontends::viewer::{EyeFrame, EyeImage, EyeImageError, EyeImages, Hud
 use crate::gaze::choice::GazeChoice;
 use crate::gaze::link::{unix_now_s, GazeSender};
 use crate::gaze::tracker::TrackerGaze;
-use crate::gaze::{GazeSource, ShownFrame};
+use crate::gaze::{GazeSource, ShownFrame, WithHead};
 use crate::robot::Robot;
 use crate::trace::{TraceSink, TraceWriteError};
 use gazexr_core::{Eye, JointAngles, JointVelocities, Stereo, StereoRig, TickOutput};
@@ -49,9 +49,12 @@ pub struct LayerRecord {
     pub eye: Eye,
     /// The joint angles the quad is posed from (the shown frame's capture time).
     pub pose_deg: JointAngles,
+    /// The neck the quad is posed on (pitch, roll, yaw; zero without a neck).
+    pub neck_pose_deg: [f64; 3],
     /// Capture time of the shown camera frame; `None` before the first frame.
     pub capture_t_s: Option<f64>,
-    /// 4×4 row-major, metres: the quad's centre in the headset frame.
+    /// 4×4 row-major, metres: the quad's centre in the layer's space (the
+    /// headset frame for `view`, LOCAL for `local`, as submitted).
     pub headset_from_layer: [[f64; 4]; 4],
     pub size_m: [f64; 2],
 }
@@ -75,11 +78,26 @@ pub struct FrameRecord {
     pub camera_age_s: Stereo<Option<f64>>,
     /// Control ticks run for this frame.
     pub ticks: u32,
+    /// The operator's head relative to the reference (DESIGN §8), where the
+    /// runtime located it.
+    pub head: Option<HeadRecord>,
+}
+
+/// The head's angles in the frame log.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct HeadRecord {
+    pub yaw_deg: f64,
+    pub pitch_deg: f64,
+    pub roll_deg: f64,
 }
 
 /// The quad pose of docs/design.md §2 as OpenXR takes it.
 pub fn layer_pose(rig: &StereoRig, eye: Eye, angles: &JointAngles) -> (Pose, DAffine3) {
-    let headset_from_quad = rig.headset_from_quad(eye, &angles.to_eye_angles());
+    pose_of(rig.headset_from_quad(eye, &angles.to_eye_angles()))
+}
+
+/// An affine pose as OpenXR takes it, and the matrix.
+fn pose_of(headset_from_quad: DAffine3) -> (Pose, DAffine3) {
     let pose = Pose {
         rotation: DQuat::from_mat3(&headset_from_quad.matrix3),
         translation_m: headset_from_quad.translation,
@@ -157,6 +175,36 @@ pub struct HeadsetLoop<R: Robot> {
     /// This frame's quads (eye, headset_from_layer, size), for the projection path.
     quads: Vec<(Eye, DAffine3, DVec2)>,
     last_out: Option<TickOutput>,
+    /// The operator's head this frame, and the reference it is measured from.
+    head: HeadPose,
+}
+
+/// The operator's head from the runtime (DESIGN §8): the VIEW pose in LOCAL
+/// at the predicted display time, relative to the reference orientation
+/// (the first located, and again after the runtime re-centres LOCAL).
+#[derive(Debug, Clone, Copy, Default)]
+struct HeadPose {
+    reference: Option<DQuat>,
+    /// The headset in LOCAL this frame.
+    local_from_view: Option<xr::Pose>,
+}
+
+impl HeadPose {
+    fn update(&mut self, info: &FrameInfo) {
+        if info.recentred {
+            self.reference = None;
+        }
+        self.local_from_view = info.local_from_view;
+        if let Some(pose) = info.local_from_view {
+            self.reference.get_or_insert(pose.rotation);
+        }
+    }
+
+    /// The head relative to the reference, `wRb⁻¹·wRh`.
+    fn relative(&self) -> Option<DQuat> {
+        let (reference, pose) = (self.reference?, self.local_from_view?);
+        gazexr_core::neck::head_relative(reference, pose.rotation)
+    }
 }
 
 impl<R: Robot> HeadsetLoop<R> {
@@ -197,6 +245,7 @@ impl<R: Robot> HeadsetLoop<R> {
             hud: None,
             quads: Vec::new(),
             last_out: None,
+            head: HeadPose::default(),
         }
     }
 
@@ -233,10 +282,23 @@ impl<R: Robot> HeadsetLoop<R> {
         while self.timing.next_tick_s <= now {
             let t_s = self.timing.next_tick_s;
             let gaze = &mut self.gaze;
+            let runtime_head = gaze.openxr.head();
             let source: &mut dyn GazeSource = match (&mut gaze.fallback, use_openxr) {
                 (_, true) => &mut gaze.openxr,
                 (Some(f), false) => f.as_mut(),
                 (None, false) => &mut gaze.openxr,
+            };
+            // A fallback that knows no head (a scenario without keyframes)
+            // gets the runtime's: the operator's real head drives the neck.
+            let mut with_head;
+            let source: &mut dyn GazeSource = if source.knows_head() {
+                source
+            } else {
+                with_head = WithHead {
+                    gaze: source,
+                    head: runtime_head,
+                };
+                &mut with_head
             };
             let (mut record, out) = self
                 .control
@@ -244,7 +306,11 @@ impl<R: Robot> HeadsetLoop<R> {
                 .map_err(|e| XrError::app("robot", e))?;
             self.last_out = Some(out);
             if let Some(sender) = gaze.sender.as_mut() {
-                sender.send(&record.gaze_sample(), unix_now_s());
+                sender.send_with_head(
+                    &record.gaze_sample(),
+                    record.head.map(|h| h.rotation()),
+                    unix_now_s(),
+                );
             }
             record.extra = Some(serde_json::json!({ "headset": stats }));
             if let Some(trace) = &mut self.outputs.trace {
@@ -367,20 +433,43 @@ impl<R: Robot> HeadsetLoop<R> {
             .history()
             .newest()
             .map_or(JointAngles::default(), |(_, a)| a);
+        let newest_neck = self.control.poser.newest_neck();
+        let local = self.config.display_space() == crate::config::LayerSpace::Local;
+        // World-locked quads are posed against this frame's head, and go to
+        // the runtime in LOCAL; the projection path draws them in VIEW.
+        let local_from_view = self.head.local_from_view.map_or(DAffine3::IDENTITY, |p| {
+            DAffine3::from_rotation_translation(p.rotation, p.translation_m)
+        });
+        let head_relative = self.head.relative().unwrap_or(DQuat::IDENTITY);
         let mut records = Vec::with_capacity(2);
         self.quads.clear();
         let poses = Eye::BOTH.map(|eye| {
             let angles = shown[eye].as_ref().map_or(measured, |s| s.pose);
-            let (pose, matrix) = layer_pose(&self.rig, eye, &angles);
+            let neck = shown[eye].as_ref().map_or(newest_neck, |s| s.neck_pose);
+            let head_from_neck = if local {
+                head_relative.inverse() * neck.rotation()
+            } else {
+                DQuat::IDENTITY
+            };
+            let in_head =
+                self.rig
+                    .headset_from_quad_on(eye, head_from_neck, &angles.to_eye_angles());
+            let submitted = if local {
+                local_from_view * in_head
+            } else {
+                in_head
+            };
+            let (pose, matrix) = pose_of(submitted);
             let size = self.rig.quad_size_m(eye);
             records.push(LayerRecord {
                 eye,
                 pose_deg: angles,
+                neck_pose_deg: neck.as_array(),
                 capture_t_s: shown[eye].as_ref().map(|s| s.capture_t_s),
                 headset_from_layer: rows_of(&matrix),
                 size_m: size.to_array(),
             });
-            self.quads.push((eye, matrix, size));
+            self.quads.push((eye, in_head, size));
             (eye, pose, size.to_array())
         });
         (records, poses)
@@ -406,6 +495,9 @@ impl<R: Robot> HeadsetLoop<R> {
             release_remaining_s: Stereo::from_fn(|e| {
                 control.controller.deadzone(e).release_remaining_s(now_s)
             }),
+            // Drawn in VIEW: the controller's quads as the head sees them now.
+            head_from_neck: control.poser.head_from_neck(control.poser.newest_neck()),
+            local_from_head: DQuat::IDENTITY,
         };
         let shown = control.poser.frame(Eye::Left).map(|f| f.capture_t_s);
         let link = control.robot.link_status();
@@ -489,9 +581,11 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         let use_openxr = info.gaze_available;
         self.log_gaze_note(use_openxr);
         let now_s = self.now_s();
+        self.head.update(info);
         self.gaze
             .openxr
             .set_reading(info.gaze, now_s, info.predicted_display_time_s);
+        self.gaze.openxr.set_head(self.head.relative());
         let (interval_s, stats) = self.frame_interval(info);
         let ticks = self.run_ticks(use_openxr, &stats)?;
 
@@ -514,6 +608,14 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
             late_frames: self.timing.late_frames,
             camera_age_s: shown.map(|_, s| s.as_ref().map(|s| t_s - s.capture_t_s)),
             ticks,
+            head: self.head.relative().map(|q| {
+                let h = gazexr_core::HeadAngles::from_rotation(q);
+                HeadRecord {
+                    yaw_deg: h.yaw_deg,
+                    pitch_deg: h.pitch_deg,
+                    roll_deg: h.roll_deg,
+                }
+            }),
         });
         let images = self.images(&shown)?;
         let [left, right] = [0, 1].map(|i| {

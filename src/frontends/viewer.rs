@@ -5,7 +5,7 @@
 //! It knows the compositor and the simulated cameras, not windows, OpenXR,
 //! robots or the control loop: each viewer hands in what its frame shows.
 
-use gazexr_core::{Eye, JointAngles, Stereo};
+use gazexr_core::{Eye, HeadAngles, JointAngles, NeckAngles, Stereo};
 use gazexr_render::compositor::{Compositor, CompositorError, TextureId};
 use gazexr_render::hud::pixels::EyeHudState;
 use gazexr_render::hud::{common_lines, HudInput};
@@ -158,6 +158,22 @@ impl HudLines {
         self
     }
 
+    /// The operator's head and, from a robot with one, the neck (DESIGN §8).
+    pub fn head(mut self, head: HeadAngles, neck: Option<NeckAngles>) -> Self {
+        let mut line = format!(
+            "head yaw {:+5.1} pitch {:+5.1} roll {:+5.1}",
+            head.yaw_deg, head.pitch_deg, head.roll_deg
+        );
+        if let Some(n) = neck {
+            line.push_str(&format!(
+                "  neck yaw {:+5.1} pitch {:+5.1} roll {:+5.1}",
+                n.yaw_deg, n.pitch_deg, n.roll_deg
+            ));
+        }
+        self.0.push((line, WHITE));
+        self
+    }
+
     /// The robot link in a few words.
     pub fn link(mut self, link: &str) -> Self {
         self.0
@@ -294,6 +310,8 @@ mod tests {
             measured: JointAngles::default(),
             out: None,
             release_remaining_s: Stereo::new(None, None),
+            head_from_neck: glam::DQuat::IDENTITY,
+            local_from_head: glam::DQuat::IDENTITY,
         };
         let common = common_lines(&input.states(), &input).len();
         let all = build(HudLines::new(&input.states(), &input)).into_lines();

@@ -372,6 +372,10 @@ impl GazeSource for SimulatedOperator {
         Some(self.scenario.head_at(t_s).rotation())
     }
 
+    fn knows_head(&self) -> bool {
+        !self.scenario.head.is_empty()
+    }
+
     fn sample(&mut self, t_s: f64, shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
         if self.scenario.blinking_at(t_s) {
             return Stereo::new(None, None);

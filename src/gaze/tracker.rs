@@ -34,6 +34,9 @@ pub struct TrackerGaze {
     newest: Option<Newest>,
     /// The time of the last `sample` call.
     last_t_s: f64,
+    /// The operator's head relative to the reference, from the runtime this
+    /// frame (DESIGN §8); `None` where it was not located.
+    head: Option<glam::DQuat>,
 }
 
 impl TrackerGaze {
@@ -43,7 +46,19 @@ impl TrackerGaze {
             closed_openness: config.closed_openness,
             newest: None,
             last_t_s: 0.0,
+            head: Some(glam::DQuat::IDENTITY),
         }
+    }
+
+    /// This frame's head relative to the reference (`None`: not located:
+    /// the neck stays still).
+    pub fn set_head(&mut self, head: Option<glam::DQuat>) {
+        self.head = head;
+    }
+
+    /// The head as last set.
+    pub fn head(&self) -> Option<glam::DQuat> {
+        self.head
     }
 
     /// This frame's reading (`None`: no tracker, or the session not
@@ -112,6 +127,14 @@ fn sample_age_s(reading: &GazeReading, display_time_s: f64) -> f64 {
 }
 
 impl GazeSource for TrackerGaze {
+    fn head_relative(&mut self, _t_s: f64) -> Option<glam::DQuat> {
+        self.head
+    }
+
+    fn knows_head(&self) -> bool {
+        true
+    }
+
     fn sample(&mut self, t_s: f64, _shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
         self.last_t_s = t_s;
         self.newest.map_or(Stereo::new(None, None), |n| n.rays)

@@ -306,3 +306,64 @@ fn a_trace_from_before_head_motion_replays_as_head_still_no_neck() {
         "{err}"
     );
 }
+
+/// With head-locked (`view`) quads the room swims by the head's speed times
+/// how far behind the picture is: the neck's lag plus the frame's age (video
+/// delay, and on average half a camera period waiting for the next frame).
+/// Checked on a steady 40°/s turn against the lag the trace shows.
+#[test]
+fn head_locked_quads_swim_by_head_speed_times_neck_lag_and_video_delay() {
+    let mut config = Config::default();
+    config.sim.video_delay_s = 0.1;
+    config.display.space = Some(LayerSpace::View);
+    let omega_deg_s = 40.0;
+    let key = |t_s, yaw_deg| HeadKeyframe {
+        t_s,
+        yaw_deg,
+        pitch_deg: 0.0,
+        roll_deg: 0.0,
+    };
+    let scenario = Scenario {
+        duration_s: 2.6,
+        fixations: vec![Fixation {
+            t_s: 0.0,
+            azimuth_deg: 0.0,
+            elevation_deg: 0.0,
+            distance_m: None,
+        }],
+        blinks: vec![],
+        head: vec![key(0.0, 0.0), key(1.0, 0.0), key(2.0, omega_deg_s)],
+    };
+    let outcome = run(&config, &scenario);
+    // The steady part of the turn: its second half.
+    let window = |t: f64| (1.5..2.0).contains(&t);
+    let lags_s: Vec<f64> = outcome
+        .records
+        .iter()
+        .zip(&outcome.true_neck)
+        .filter(|(r, _)| window(r.t_s))
+        .map(|(r, n)| (r.head.unwrap().yaw_deg - n.yaw_deg) / omega_deg_s)
+        .collect();
+    let lag_s = lags_s.iter().sum::<f64>() / lags_s.len() as f64;
+    let errors: Vec<f64> = outcome
+        .display
+        .iter()
+        .filter(|d| window(d.t_s))
+        .filter_map(|d| d.max_error_deg)
+        .collect();
+    let mean_error_deg = errors.iter().sum::<f64>() / errors.len() as f64;
+    let behind_s = lag_s + config.sim.video_delay_s + 0.5 / config.sim.camera_rate_hz;
+    let expected_deg = omega_deg_s * behind_s;
+    eprintln!(
+        "view: mean head world-lock error {mean_error_deg:.3}° over {} frames; neck lag \
+         {:.1} ms; {omega_deg_s}°/s × {:.1} ms = {expected_deg:.3}°",
+        errors.len(),
+        1e3 * lag_s,
+        1e3 * behind_s
+    );
+    assert!(errors.len() > 30);
+    assert!(
+        (mean_error_deg - expected_deg).abs() <= 0.15 * expected_deg,
+        "{mean_error_deg}° vs {expected_deg}°"
+    );
+}

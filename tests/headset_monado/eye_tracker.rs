@@ -80,8 +80,15 @@ fn exe() -> String {
 
 struct EyeRun {
     trace: Vec<TraceRecord>,
+    /// The frame log, one value per submitted frame.
+    frames: Vec<serde_json::Value>,
     stderr: String,
 }
+
+/// Monado's simulated HMD wobbles (about ±7° of yaw over 16 s) and the
+/// layer's gaze turns with it: these tests are about the tracker, so the
+/// neck stays off and the quads head-locked, as in the paper.
+const HEAD_LOCKED: &str = r#"{"neck": {"enabled": false}}"#;
 
 /// `gazexr headset` in the root with the layer playing `mode` and `script`.
 fn run_with_tracker(dir: &Path, mode: &str, script_text: &str, config_json: &str) -> EyeRun {
@@ -92,6 +99,7 @@ fn run_with_tracker(dir: &Path, mode: &str, script_text: &str, config_json: &str
     let config = dir.join("config.json");
     std::fs::write(&config, config_json).expect("config");
     let trace = dir.join("trace.jsonl");
+    let frames = dir.join("frames.jsonl");
     let start = monado(&["start"]);
     assert!(start.status.success(), "monado.sh start");
     let d = dir.display().to_string();
@@ -113,6 +121,8 @@ fn run_with_tracker(dir: &Path, mode: &str, script_text: &str, config_json: &str
         .arg(&config)
         .arg("--trace")
         .arg(&trace)
+        .arg("--frame-log")
+        .arg(&frames)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -141,8 +151,14 @@ fn run_with_tracker(dir: &Path, mode: &str, script_text: &str, config_json: &str
         status.success(),
         "gazexr headset ({mode}) failed: {status}\n{stderr}"
     );
+    let frames = std::fs::read_to_string(&frames)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
     EyeRun {
         trace: trace_records(&trace),
+        frames,
         stderr,
     }
 }
@@ -211,7 +227,7 @@ fn a_combined_tracker_s_far_fixation_ends_on_the_target_without_crossed_eyes() {
         dir.path(),
         "ext",
         "ipd 0.064\nlag 0.2\n0 0 0 inf 1 1\n0.5 12 6 inf 1 1\n",
-        "{}",
+        HEAD_LOCKED,
     );
     let end = last(&run);
     let m = end.measured;
@@ -250,7 +266,7 @@ fn a_per_eye_tracker_s_near_target_gives_the_target_s_vergence() {
         dir.path(),
         "fb",
         "ipd 0.064\n0 0 0 inf 1 1\n0.5 12 6 0.6 1 1\n",
-        "{}",
+        HEAD_LOCKED,
     );
     let m = last(&run).measured;
     let want = vergence_of(at(12.0, 6.0, 0.6));
@@ -278,7 +294,7 @@ fn a_short_blink_holds_and_a_long_one_stops() {
     // A hold-over of 0.5 s (the default is 0.25 s) so that a late frame of
     // Monado's on a loaded machine (0.27 s gaps were seen) does not end the
     // short blink's hold-over early; the long blink still outlasts it.
-    let config = r#"{"control": {"gaze_timeout_s": 0.5}}"#;
+    let config = r#"{"control": {"gaze_timeout_s": 0.5}, "neck": {"enabled": false}}"#;
     let run = run_with_tracker(dir.path(), "htc", script, config);
     assert!(run.stderr.contains("XR_HTC_eye_tracker"), "{}", run.stderr);
     // The script's clock starts at the first gaze query, the control clock
@@ -324,5 +340,77 @@ fn a_short_blink_holds_and_a_long_one_stops() {
     assert!(
         (m.version_deg - 12.0).abs() < 2.0,
         "after the blink, the eyes reach the target: {m:?}"
+    );
+}
+
+/// DESIGN §8 on a real runtime: Monado's simulated HMD wobbles (about ±7°
+/// of yaw); gazexr locates it in LOCAL, the simulated neck follows it, and
+/// the world-locked quads go to the runtime in LOCAL turned only as the
+/// robot's neck and eyes turn: `R_quad · (bRn · R_e)⁻¹` is the same
+/// reference orientation in every frame, however the head moved.
+#[test]
+fn the_neck_follows_the_runtime_s_head_and_the_quads_stay_in_the_room() {
+    use glam::{DMat3, DQuat};
+    let Some(dir) = prepare("eye-head") else {
+        return;
+    };
+    let run = run_with_tracker(dir.path(), "ext", "ipd 0.064\n0 0 0 inf 1 1\n", "{}");
+    let yaw: Vec<(f64, f64, f64)> = run
+        .trace
+        .iter()
+        .filter_map(|r| Some((r.t_s, r.head?.yaw_deg, r.measured_neck?.yaw_deg)))
+        .collect();
+    let (lo, hi) = yaw.iter().fold((f64::MAX, f64::MIN), |(a, b), (_, h, _)| {
+        (a.min(*h), b.max(*h))
+    });
+    let worst_follow = yaw
+        .iter()
+        .filter(|(t, _, _)| *t > 1.0)
+        .map(|(_, h, n)| (h - n).abs())
+        .fold(0.0, f64::max);
+    let mut references: Vec<DQuat> = Vec::new();
+    for frame in &run.frames {
+        let layer = &frame["layers"][0];
+        let m = &layer["headset_from_layer"];
+        let at = |i: usize, j: usize| m[i][j].as_f64().expect("matrix");
+        let quad = DMat3::from_cols(
+            [at(0, 0), at(1, 0), at(2, 0)].into(),
+            [at(0, 1), at(1, 1), at(2, 1)].into(),
+            [at(0, 2), at(1, 2), at(2, 2)].into(),
+        );
+        let deg = |v: &serde_json::Value| v.as_f64().expect("angle").to_radians();
+        let (p, n) = (&layer["pose_deg"], &layer["neck_pose_deg"]);
+        let (tilt, version, vergence) = (
+            deg(&p["tilt_deg"]),
+            deg(&p["version_deg"]),
+            deg(&p["vergence_deg"]),
+        );
+        let axial_left = -version - vergence / 2.0;
+        let neck = DQuat::from_rotation_x(deg(&n[0]))
+            * DQuat::from_rotation_z(deg(&n[1]))
+            * DQuat::from_rotation_y(deg(&n[2]));
+        let camera = neck * DQuat::from_rotation_x(tilt) * DQuat::from_rotation_y(axial_left);
+        references.push(DQuat::from_mat3(&quad) * camera.inverse());
+    }
+    let first = references[0];
+    let drift_deg = references
+        .iter()
+        .map(|r| r.angle_between(first).to_degrees())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "head yaw {lo:.2}..{hi:.2} deg; neck within {worst_follow:.3} deg of the head after 1 s; \
+         {} frames, the quads' reference orientation within {drift_deg:.5} deg",
+        references.len()
+    );
+    assert!(
+        hi - lo > 2.0,
+        "the simulated HMD's head hardly moved: {lo}..{hi}"
+    );
+    assert!(worst_follow < 1.0, "{worst_follow} deg behind the head");
+    assert!(references.len() > 100, "{} frames", references.len());
+    assert!(drift_deg < 0.01, "{drift_deg} deg");
+    assert!(
+        run.frames.iter().all(|f| f["head"].is_object()),
+        "the head in every frame"
     );
 }

@@ -319,6 +319,15 @@ fn run_headset(
         p("validation.txt"),
     );
     let exe = env!("CARGO_BIN_EXE_gazexr");
+    // Head-locked quads, the neck off, unless the test brings its config:
+    // the quads are then checked against eq. 2 in VIEW, whatever Monado's
+    // simulated HMD does (it wobbles).
+    let head_locked = p("head-locked.json");
+    let mut config_args: Vec<&str> = Vec::new();
+    if !extra_args.contains(&"--config") {
+        std::fs::write(&head_locked, r#"{"neck": {"enabled": false}}"#).expect("config");
+        config_args.extend(["--config", head_locked.as_str()]);
+    }
     let mut child = Command::new("bash")
         .arg(script())
         .args(["exec", "--bind", &dir.display().to_string()])
@@ -337,6 +346,7 @@ fn run_headset(
         .args(["--gaze", &format!("scenario:{}", scenario.display())])
         .args(["--exit-after-frames", &frames_wanted.to_string()])
         .args(["--trace", &trace, "--frame-log", &frames])
+        .args(&config_args)
         .args(extra_args)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
@@ -770,10 +780,11 @@ fn headset_on_monado() {
     let dumped = end_frames(&calls);
     let space_types = reference_space_types(&calls);
     assert!(!space_types.is_empty(), "the dump shows no reference space");
-    // XR_REFERENCE_SPACE_TYPE_VIEW = 1.
+    // XR_REFERENCE_SPACE_TYPE_VIEW = 1 for the views and the head-locked
+    // quads, LOCAL = 2 where the head is located (DESIGN §8); nothing else.
     assert!(
-        space_types.iter().all(|t| t == "1"),
-        "non-VIEW reference spaces: {space_types:?}"
+        space_types.iter().all(|t| t == "1" || t == "2") && space_types.iter().any(|t| t == "1"),
+        "reference spaces: {space_types:?}"
     );
     assert!(
         !calls.iter().any(|(n, _)| n == "xrCreateActionSpace"),
@@ -902,6 +913,7 @@ fn yarp_files(dir: &Path) -> (PathBuf, PathBuf) {
         &config,
         format!(
             r#"{{"robot": {{"kind": "yarp", "name_server": {{"host": "{host}", "port": {port}}}}},
+                "neck": {{"enabled": false}},
                 "cameras": {{"left": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}},
                             "right": {{"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}}}}}}"#
         ),

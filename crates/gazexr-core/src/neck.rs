@@ -310,7 +310,8 @@ pub fn counter_rotation(
     eyes: &EyeAngles,
     dt_s: f64,
 ) -> JointVelocities {
-    if !(dt_s > 0.0 && dt_s.is_finite()) {
+    // A still neck needs nothing (exactly: no rounding residue moves the eyes).
+    if !(dt_s > 0.0 && dt_s.is_finite()) || neck_v == NeckVelocities::ZERO {
         return JointVelocities::default();
     }
     let (now, next) = (neck.rotation(), neck.advanced(neck_v, dt_s).rotation());

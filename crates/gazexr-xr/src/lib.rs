@@ -301,7 +301,7 @@ pub struct FrameInfo {
     /// Both views, where the runtime located them.
     pub views: Option<[ViewInfo; 2]>,
     /// The eye tracker's reading at the predicted display time, in the
-    /// quads' space: `None` when there is no tracker or the session is not focused.
+    /// headset frame (VIEW): `None` when there is no tracker or the session is not focused.
     pub gaze: Option<GazeReading>,
     /// Whether the OpenXR gaze is available at all in this session.
     pub gaze_available: bool,
@@ -309,6 +309,12 @@ pub struct FrameInfo {
     pub gaze_tracker: Option<TrackerKind>,
     /// How many sessions were started so far (1 for the first).
     pub session_index: u32,
+    /// The headset (VIEW) in LOCAL at the predicted display time: the
+    /// operator's head (DESIGN §8), where the runtime located it.
+    pub local_from_view: Option<Pose>,
+    /// The runtime re-centred LOCAL (`XrEventDataReferenceSpaceChangePending`)
+    /// since the last frame: the head's reference is to be taken anew.
+    pub recentred: bool,
 }
 
 /// The application side of the headset: it chooses the two quads each frame.

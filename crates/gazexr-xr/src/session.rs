@@ -180,7 +180,11 @@ struct Connection {
     gaze: Option<EyeTracker>,
     view_space: xr::Space,
     layer_space: xr::Space,
-    layer_space_kind: LayerSpace,
+    /// LOCAL, where the operator's head is located (DESIGN §8), when the
+    /// quads' space is VIEW; with LOCAL quads their space serves ([`Self::local`]).
+    local_space: Option<xr::Space>,
+    /// The runtime re-centred LOCAL since the last frame.
+    recentred: bool,
     /// Frames on which the eye tracker's calls failed.
     gaze_failures: u64,
     frame_stream: xr::FrameStream<xr::Vulkan>,
@@ -219,7 +223,7 @@ impl Connection {
         // and `gpu` outlives the session (Connection's field order).
         let (session, frame_waiter, frame_stream) =
             unsafe { instance.create_session::<xr::Vulkan>(system, &gpu.session_info) }?;
-        let (view_space, layer_space) = reference_spaces(&session, opts.layer_space)?;
+        let (view_space, layer_space, local_space) = reference_spaces(&session, opts.layer_space)?;
         let gaze = open_eye_tracker(entry, &instance, &session, trackers, opts, app);
         let swapchains = quad_swapchains(&session, &gpu, app)?;
         let projection_chains = match opts.layers {
@@ -235,7 +239,8 @@ impl Connection {
             gaze,
             view_space,
             layer_space,
-            layer_space_kind: opts.layer_space,
+            local_space,
+            recentred: false,
             gaze_failures: 0,
             frame_stream,
             frame_waiter,
@@ -320,6 +325,12 @@ impl Connection {
                 xr::Event::InstanceLossPending(_) => {
                     return Ok(Some(Ended::Lost("instance loss pending".into())))
                 }
+                xr::Event::ReferenceSpaceChangePending(e)
+                    if e.reference_space_type() == xr::ReferenceSpaceType::LOCAL =>
+                {
+                    app.log("the runtime re-centred LOCAL space");
+                    self.recentred = true;
+                }
                 xr::Event::EventsLost(e) => app.log(&format!(
                     "the runtime dropped {} events",
                     e.lost_event_count()
@@ -345,11 +356,12 @@ impl Connection {
         }
         let (views, raw_views) = self.locate_views(time)?;
         let gaze = match &self.gaze {
-            // In the quads' own space, so that the controller intersects gaze
-            // and quads in one frame: VIEW when head-locked, LOCAL when world-locked.
+            // In the headset's own frame (VIEW) in every layer space: the
+            // head's pose comes beside it (DESIGN §8).
             Some(_) if state == SessionState::Focused => self.read_gaze(app, time, &views)?,
             _ => None,
         };
+        let local_from_view = self.locate_head(time);
         let info = FrameInfo {
             frame_index: summary.frames_submitted,
             predicted_display_time_s: time.as_nanos() as f64 * 1e-9,
@@ -360,6 +372,8 @@ impl Connection {
             gaze_available: self.gaze.is_some(),
             gaze_tracker: self.gaze.as_ref().map(EyeTracker::kind),
             session_index: summary.sessions,
+            local_from_view,
+            recentred: std::mem::take(&mut self.recentred),
         };
         let quads = app.frame(&info)?;
         if self.layers == LayerKind::Projection {
@@ -487,8 +501,8 @@ impl Connection {
         Ok(())
     }
 
-    /// The tracker's reading in the layer space, with the operator's eyes
-    /// (the views' positions) moved into that space.
+    /// The tracker's reading in the headset frame (VIEW), with the
+    /// operator's eyes (the views' positions) in it.
     fn read_gaze(
         &mut self,
         app: &mut dyn HeadsetApp,
@@ -498,7 +512,7 @@ impl Connection {
         let Some(tracker) = &self.gaze else {
             return Ok(None);
         };
-        let (mut reading, failed) = tracker.read(&self.session, &self.layer_space, time)?;
+        let (mut reading, failed) = tracker.read(&self.session, &self.view_space, time)?;
         if let Some(e) = failed {
             self.gaze_failures += 1;
             if self.gaze_failures.is_power_of_two() {
@@ -510,29 +524,31 @@ impl Connection {
             }
         }
         reading.runtime_now_s = super::gaze::runtime_now_s(&self.instance);
-        reading.head_locked = self.layer_space_kind == LayerSpace::View;
-        let Some(views) = views else {
-            return Ok(Some(reading));
-        };
-        let layer_from_view = match self.layer_space_kind {
-            LayerSpace::View => Some(Pose::IDENTITY),
-            LayerSpace::Local => {
-                let Ok(located) = self.view_space.locate(&self.layer_space, time) else {
-                    return Ok(Some(reading));
-                };
-                let valid = xr::SpaceLocationFlags::ORIENTATION_VALID
-                    | xr::SpaceLocationFlags::POSITION_VALID;
-                located
-                    .location_flags
-                    .contains(valid)
-                    .then(|| Pose::from_xr(&located.pose))
-            }
-        };
-        reading.eye_origins_m = layer_from_view.map(|pose| {
-            Stereo::new(views[0], views[1])
-                .map(|_, v| pose.rotation * v.headset_from_view.translation_m + pose.translation_m)
-        });
+        reading.head_locked = true;
+        reading.eye_origins_m = views
+            .as_ref()
+            .map(|v| Stereo::new(v[0], v[1]).map(|_, v| v.headset_from_view.translation_m));
         Ok(Some(reading))
+    }
+
+    /// LOCAL space: the quads' own when they are world-locked.
+    fn local(&self) -> &xr::Space {
+        self.local_space.as_ref().unwrap_or(&self.layer_space)
+    }
+
+    /// The headset (VIEW) in LOCAL at `time`, where the runtime knows its
+    /// orientation (its position is zero where unknown).
+    fn locate_head(&self, time: xr::Time) -> Option<Pose> {
+        let located = self.view_space.locate(self.local(), time).ok()?;
+        let flags = located.location_flags;
+        if !flags.contains(xr::SpaceLocationFlags::ORIENTATION_VALID) {
+            return None;
+        }
+        let mut pose = Pose::from_xr(&located.pose);
+        if !flags.contains(xr::SpaceLocationFlags::POSITION_VALID) {
+            pose.translation_m = glam::DVec3::ZERO;
+        }
+        Some(pose)
     }
 
     #[allow(clippy::type_complexity)]
@@ -719,19 +735,22 @@ fn blend_mode(
         .ok_or_else(|| XrError::Unsupported("the runtime offers no environment blend mode".into()))
 }
 
-/// The VIEW space (for views and the projection layer) and the quads' space.
+/// The VIEW space (for views and the projection layer), the quads' space,
+/// and a LOCAL space to locate the head in where the quads' is not LOCAL.
 fn reference_spaces(
     session: &xr::Session<xr::Vulkan>,
     layer_space: LayerSpace,
-) -> Result<(xr::Space, xr::Space), XrError> {
-    let view_space =
-        session.create_reference_space(xr::ReferenceSpaceType::VIEW, xr::Posef::IDENTITY)?;
-    let layer_space = match layer_space {
-        LayerSpace::View => xr::ReferenceSpaceType::VIEW,
-        LayerSpace::Local => xr::ReferenceSpaceType::LOCAL,
+) -> Result<(xr::Space, xr::Space, Option<xr::Space>), XrError> {
+    let create = |kind| session.create_reference_space(kind, xr::Posef::IDENTITY);
+    let view_space = create(xr::ReferenceSpaceType::VIEW)?;
+    let (layer_space, local_space) = match layer_space {
+        LayerSpace::View => (
+            create(xr::ReferenceSpaceType::VIEW)?,
+            Some(create(xr::ReferenceSpaceType::LOCAL)?),
+        ),
+        LayerSpace::Local => (create(xr::ReferenceSpaceType::LOCAL)?, None),
     };
-    let layer_space = session.create_reference_space(layer_space, xr::Posef::IDENTITY)?;
-    Ok((view_space, layer_space))
+    Ok((view_space, layer_space, local_space))
 }
 
 /// One swapchain per eye, the size of the app's camera image.

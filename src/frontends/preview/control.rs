@@ -23,7 +23,9 @@ use crate::gaze::link::{unix_now_s, GazeSender};
 use crate::gaze::{GazeSource, ShownFrame};
 use crate::robot::Robot;
 use crate::trace::TraceSink;
-use gazexr_core::{GazeSample, JointAngles, JointVelocities, Ray, Stereo, TickOutput};
+use gazexr_core::{
+    GazeSample, HeadAngles, JointAngles, JointVelocities, NeckAngles, Ray, Stereo, TickOutput,
+};
 
 /// What the display thread asks of the control thread.
 #[derive(Debug, Clone, Default)]
@@ -31,6 +33,8 @@ pub struct Input {
     /// The mouse gaze now; `None`: no samples (pointer away, or a blink).
     pub gaze: Option<Stereo<Ray>>,
     pub paused: bool,
+    /// The simulated operator head, relative to the reference (DESIGN §8).
+    pub head: HeadAngles,
     /// Set to re-centre the eyes; the control thread clears it.
     pub recentre: bool,
     /// Set to start or stop recording; the control thread clears it.
@@ -44,6 +48,8 @@ pub struct Status {
     pub t_s: f64,
     pub shown: Stereo<Option<ShownFrame>>,
     pub measured: JointAngles,
+    /// The newest neck reading, from a robot with a neck.
+    pub neck: Option<NeckAngles>,
     pub out: Option<TickOutput>,
     pub release_remaining_s: Stereo<Option<f64>>,
     /// Ticks per second, smoothed.
@@ -68,8 +74,9 @@ pub fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
     shared.lock().unwrap_or_else(|p| p.into_inner())
 }
 
-/// The mouse as a gaze source: the same rays for every tick until changed.
-struct MouseGaze(Option<Stereo<Ray>>);
+/// The mouse as a gaze source, and the arrow keys as the head: the same
+/// rays and head for every tick until changed.
+struct MouseGaze(Option<Stereo<Ray>>, HeadAngles);
 
 impl GazeSource for MouseGaze {
     fn sample(&mut self, _t_s: f64, _shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
@@ -77,6 +84,10 @@ impl GazeSource for MouseGaze {
             Some(rays) => rays.map(|_, r| Some(*r)),
             None => Stereo::new(None, None),
         }
+    }
+
+    fn head_relative(&mut self, _t_s: f64) -> Option<glam::DQuat> {
+        Some(self.1.rotation())
     }
 }
 
@@ -158,7 +169,7 @@ impl ControlThread {
             gaze_sender,
             recorder: None,
             error: None,
-            gaze: MouseGaze(None),
+            gaze: MouseGaze(None, HeadAngles::default()),
             tick_rate: RateMeter::new(CONTROL_RATE_WEIGHT),
         };
         if let Some(path) = trace {
@@ -196,6 +207,7 @@ impl ControlThread {
             }
         }
         self.gaze.0 = input.gaze;
+        self.gaze.1 = input.head;
         let result = if input.paused {
             self.hold(t_s).map(|()| None)
         } else {
@@ -223,7 +235,11 @@ impl ControlThread {
     fn tick(&mut self, t_s: f64) -> Result<TickOutput, crate::robot::RobotError> {
         let (record, out) = self.lp.tick(t_s, &mut self.gaze)?;
         if let Some(sender) = self.gaze_sender.as_mut() {
-            sender.send(&record.gaze_sample(), unix_now_s());
+            sender.send_with_head(
+                &record.gaze_sample(),
+                record.head.map(|h| h.rotation()),
+                unix_now_s(),
+            );
         }
         if let Some(r) = self.recorder.as_mut() {
             r.write(&record);
@@ -255,6 +271,7 @@ impl ControlThread {
         if let Some((_, angles)) = lp.poser.history().newest() {
             st.measured = angles;
         }
+        st.neck = lp.neck.measured;
         if out.is_some() {
             st.out = out;
         }

@@ -15,10 +15,10 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use glam::{DAffine3, DVec2};
+use glam::{DAffine3, DQuat, DVec2};
 use winit::application::ApplicationHandler;
 use winit::dpi::{LogicalSize, PhysicalPosition};
-use winit::event::{ElementState, MouseScrollDelta, WindowEvent};
+use winit::event::{ElementState, MouseButton, MouseScrollDelta, WindowEvent};
 use winit::event_loop::{ActiveEventLoop, ControlFlow, EventLoop};
 use winit::keyboard::{Key, NamedKey};
 use winit::window::{Window, WindowId};
@@ -27,10 +27,10 @@ use gazexr_sync::error_chain;
 
 use crate::config::Config;
 use crate::frontends::viewer::{EyeFrame, EyeImageError, EyeImages, HudLines, RateMeter};
-use gazexr_core::{Eye, Stereo, StereoRig};
+use gazexr_core::{Eye, HeadAngles, NeckAngles, Stereo, StereoRig};
 use gazexr_render::compositor::{
-    camera_quads, headset_views, Compositor, CompositorError, Frame, QuadLayer, Space, TargetError,
-    View,
+    camera_quads_on, headset_views, Compositor, CompositorError, Frame, QuadLayer, Space,
+    TargetError, View,
 };
 use gazexr_render::gpu::{Gpu, GpuError};
 use gazexr_render::sim_cameras::{build_panorama, SimCameras};
@@ -47,9 +47,10 @@ pub const WINDOW_TITLE: &str = "gazexr preview";
 const PANORAMA_WIDTH_PX: u32 = 2048;
 
 /// The key legend, shown on screen (two lines).
-pub const KEYS_LINES: [&str; 2] = [
+pub const KEYS_LINES: [&str; 3] = [
     "Space pause  R re-centre  T trace  P screenshot",
-    "D layout  H HUD  wheel fixation  button blink  Esc quit",
+    "D layout  H HUD  wheel fixation  left button blink  Esc quit",
+    "arrows or right-drag turn the head",
 ];
 
 #[derive(Debug, Clone, Default)]
@@ -175,10 +176,46 @@ struct App {
 struct Operator {
     mode: LayoutMode,
     cursor: Option<DVec2>,
+    /// Buttons other than the right one held: a blink.
     buttons_down: u32,
+    /// The right button held: the cursor where the drag began and the head then.
+    dragging: Option<(DVec2, HeadAngles)>,
+    /// The simulated operator head, relative to the reference (DESIGN §8).
+    head: HeadAngles,
     fixation_m: f64,
     show_hud: bool,
     paused: bool,
+}
+
+/// How far one arrow key press turns the simulated head.
+const HEAD_STEP_DEG: f64 = 5.0;
+/// How far a right-button drag turns it per window pixel.
+const HEAD_DRAG_DEG_PER_PX: f64 = 0.1;
+
+impl Operator {
+    /// A mouse button: the right one drags the head, any other held is a blink.
+    fn button(&mut self, state: ElementState, button: MouseButton) {
+        match (button, state) {
+            (MouseButton::Right, ElementState::Pressed) => {
+                self.dragging = self.cursor.map(|c| (c, self.head));
+            }
+            (MouseButton::Right, ElementState::Released) => self.dragging = None,
+            (_, ElementState::Pressed) => self.buttons_down += 1,
+            (_, ElementState::Released) => {
+                self.buttons_down = self.buttons_down.saturating_sub(1);
+            }
+        }
+    }
+
+    /// The head turned by `yaw_deg` (+ = left) and `pitch_deg` (+ = up)
+    /// from `from`, within what a neck is asked to follow (±90°, ±60°).
+    fn turned(from: HeadAngles, yaw_deg: f64, pitch_deg: f64) -> HeadAngles {
+        HeadAngles {
+            yaw_deg: (from.yaw_deg + yaw_deg).clamp(-90.0, 90.0),
+            pitch_deg: (from.pitch_deg + pitch_deg).clamp(-60.0, 60.0),
+            roll_deg: from.roll_deg,
+        }
+    }
 }
 
 /// Screenshots asked for with P.
@@ -290,6 +327,7 @@ impl App {
         let mut s = lock(&self.shared);
         s.input.gaze = gaze;
         s.input.paused = op.paused;
+        s.input.head = op.head;
     }
 }
 
@@ -366,6 +404,8 @@ impl Running {
                 mode,
                 cursor: None,
                 buttons_down: 0,
+                dragging: None,
+                head: HeadAngles::default(),
                 fixation_m: config.display.quad_depth_m.abs(),
                 show_hud: true,
                 paused: false,
@@ -413,7 +453,18 @@ impl Running {
         self.update_images(&status)?;
         let now_s = start.elapsed().as_secs_f64();
         let pose = Stereo::new(left.pose.to_eye_angles(), right.pose.to_eye_angles());
-        let quads = camera_quads(&self.rig, &pose, &self.images.textures(), self.space);
+        // Posed against the head as the display has it now (DESIGN §8).
+        let local_from_head = self.operator.head.rotation();
+        let head_from_neck = Stereo::new(left.neck_pose, right.neck_pose)
+            .map(|_, neck| self.head_from_neck(local_from_head, *neck));
+        let quads = camera_quads_on(
+            &self.rig,
+            &pose,
+            &head_from_neck,
+            local_from_head,
+            &self.images.textures(),
+            self.space,
+        );
         self.layers.clear();
         self.layers.extend([quads.left, quads.right]);
         if self.operator.show_hud {
@@ -422,12 +473,21 @@ impl Running {
         let frame = Frame {
             views: &self.views,
             layers: &self.layers,
-            headset_from_local: DAffine3::IDENTITY,
+            headset_from_local: DAffine3::from_quat(local_from_head.inverse()),
         };
         self.compositor.render(&mut self.target, &frame)?;
         self.display_rate.tick(start.elapsed().as_secs_f64());
         self.frames += 1;
         Ok(true)
+    }
+
+    /// The neck's frame seen from the head at `local_from_head`, for quads
+    /// in this preview's space.
+    fn head_from_neck(&self, local_from_head: DQuat, neck: NeckAngles) -> DQuat {
+        match self.space {
+            Space::View => DQuat::IDENTITY,
+            Space::Local => local_from_head.inverse() * neck.rotation(),
+        }
     }
 
     /// New camera textures only when a newer frame is shown: the robot's
@@ -452,11 +512,15 @@ impl Running {
         now_s: f64,
         capture_t_s: f64,
     ) -> Result<(), PreviewError> {
+        let local_from_head = self.operator.head.rotation();
         let input = HudInput {
             measured: status.measured,
             out: status.out.as_ref(),
             release_remaining_s: status.release_remaining_s,
+            head_from_neck: self.head_from_neck(local_from_head, status.neck.unwrap_or_default()),
+            local_from_head,
         };
+        let (head, neck) = (self.operator.head, status.neck);
         let (display_hz, fixation_m) = (self.display_rate.hz(), self.operator.fixation_m);
         let flags = self.flags(status);
         self.hud.push_layers(
@@ -468,6 +532,7 @@ impl Running {
                 HudLines::new(states, &input)
                     .rates(status.control_hz, display_hz)
                     .frame_age(Some(now_s - capture_t_s), Some(fixation_m))
+                    .head(head, neck)
                     .link(&status.link)
                     .flags(flags)
                     .keys(&KEYS_LINES)
@@ -540,19 +605,22 @@ impl App {
             }
             WindowEvent::CursorMoved { position, .. } => {
                 let PhysicalPosition { x, y } = *position;
-                run.operator.cursor = Some(DVec2::new(x, y));
+                let cursor = DVec2::new(x, y);
+                let op = &mut run.operator;
+                op.cursor = Some(cursor);
+                if let Some((from, head)) = op.dragging {
+                    // Drag right: the head turns right (yaw −); drag down: it looks down.
+                    let moved = (cursor - from) * HEAD_DRAG_DEG_PER_PX;
+                    op.head = Operator::turned(head, -moved.x, -moved.y);
+                }
                 self.update_gaze();
             }
             WindowEvent::CursorLeft { .. } => {
                 run.operator.cursor = None;
                 self.update_gaze();
             }
-            WindowEvent::MouseInput { state, .. } => {
-                let op = &mut run.operator;
-                match state {
-                    ElementState::Pressed => op.buttons_down += 1,
-                    ElementState::Released => op.buttons_down = op.buttons_down.saturating_sub(1),
-                }
+            WindowEvent::MouseInput { state, button, .. } => {
+                run.operator.button(*state, *button);
                 self.update_gaze();
             }
             WindowEvent::MouseWheel { delta, .. } => {
@@ -579,8 +647,29 @@ impl App {
                 run.operator.paused = !run.operator.paused;
                 self.update_gaze();
             }
+            Key::Named(
+                arrow @ (NamedKey::ArrowLeft
+                | NamedKey::ArrowRight
+                | NamedKey::ArrowUp
+                | NamedKey::ArrowDown),
+            ) => {
+                let (yaw, pitch) = match arrow {
+                    NamedKey::ArrowLeft => (HEAD_STEP_DEG, 0.0),
+                    NamedKey::ArrowRight => (-HEAD_STEP_DEG, 0.0),
+                    NamedKey::ArrowUp => (0.0, HEAD_STEP_DEG),
+                    _ => (0.0, -HEAD_STEP_DEG),
+                };
+                run.operator.head = Operator::turned(run.operator.head, yaw, pitch);
+                self.update_gaze();
+            }
             Key::Character(c) => match c.to_ascii_lowercase().as_str() {
-                "r" => lock(&self.shared).input.recentre = true,
+                "r" => {
+                    // The reference is where the head is: straight ahead again.
+                    run.operator.head = HeadAngles::default();
+                    run.operator.dragging = None;
+                    self.update_gaze();
+                    lock(&self.shared).input.recentre = true;
+                }
                 "t" => lock(&self.shared).input.toggle_trace = true,
                 "h" => {
                     run.flush_screenshot(&self.shared, self.start);

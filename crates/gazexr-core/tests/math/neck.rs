@@ -242,3 +242,18 @@ fn a_yaw_of_the_neck_is_undone_by_version_alone() {
         Default::default()
     );
 }
+
+/// A still neck asks nothing of the eyes, exactly: no rounding residue.
+#[test]
+fn a_still_neck_needs_no_counter_rotation_at_all() {
+    use gazexr_core::neck::counter_rotation;
+    use gazexr_core::{JointAngles, JointVelocities, NeckAngles, NeckVelocities};
+    let neck = NeckAngles {
+        pitch_deg: 7.0,
+        roll_deg: -3.0,
+        yaw_deg: 21.0,
+    };
+    let eyes = JointAngles::new(6.4, -12.1, 0.35).to_eye_angles();
+    let v = counter_rotation(neck, NeckVelocities::ZERO, &eyes, 0.01);
+    assert_eq!(v, JointVelocities::default());
+}

@@ -9,7 +9,7 @@
 
 pub mod pixels;
 
-use glam::{DAffine3, DVec2, DVec3};
+use glam::{DAffine3, DQuat, DVec2, DVec3};
 
 use crate::compositor::{Compositor, CompositorError, EyeVisibility, QuadLayer, Space, TextureId};
 use gazexr_core::{DeadZoneParams, Eye, JointAngles, Stereo, StereoRig, TickOutput};
@@ -31,6 +31,11 @@ pub struct HudInput<'a> {
     pub out: Option<&'a TickOutput>,
     /// Per eye, the dead zone's release time left while it arms.
     pub release_remaining_s: Stereo<Option<f64>>,
+    /// The controller's quads on the neck, seen from the head (`hRb·bRn`;
+    /// the identity for head-locked quads), and for world-locked layers the
+    /// head in the local frame (DESIGN §8).
+    pub head_from_neck: DQuat,
+    pub local_from_head: DQuat,
 }
 
 impl HudInput<'_> {
@@ -105,6 +110,10 @@ impl HudLayers {
     ) -> Result<(), CompositorError> {
         let states = input.states();
         let measured = input.measured.to_eye_angles();
+        let into_space = match space {
+            Space::View => DAffine3::IDENTITY,
+            Space::Local => DAffine3::from_quat(input.local_from_head),
+        };
         for eye in Eye::BOTH {
             let hit = input.out.and_then(|o| o.hit_m[eye]);
             let img = self.overlays[eye].draw(hit, states[eye]);
@@ -112,7 +121,10 @@ impl HudLayers {
             layers.push(QuadLayer {
                 name: format!("hud-{}", eye.name()),
                 space,
-                headset_from_layer: self.rig.headset_from_quad(eye, &measured),
+                headset_from_layer: into_space
+                    * self
+                        .rig
+                        .headset_from_quad_on(eye, input.head_from_neck, &measured),
                 size_m: self.rig.quad_size_m(eye),
                 eye_visibility: EyeVisibility::only(eye),
                 texture: self.overlay_textures[eye],
