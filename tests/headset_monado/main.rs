@@ -1182,3 +1182,128 @@ fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_rob
         encoders[4]
     );
 }
+
+/// The (space, baseSpace) handles of every `xrLocateSpace` (the dump shows
+/// the answer only as a pointer): without an eye tracker, gazexr's only
+/// such call locates VIEW in LOCAL, the operator's head.
+fn located_spaces(calls: &[(String, Vec<&str>)]) -> Vec<(String, String)> {
+    calls
+        .iter()
+        .filter(|(name, _)| name == "xrLocateSpace")
+        .filter_map(|(_, lines)| {
+            let get = |n: &str| {
+                lines
+                    .iter()
+                    .filter_map(|l| value_of(l))
+                    .find(|(k, _)| *k == n)
+                    .map(|(_, v)| v.to_owned())
+            };
+            Some((get("space")?, get("baseSpace")?))
+        })
+        .collect()
+}
+
+/// DESIGN §8 on a real runtime, seen from the runtime's side (the API dump
+/// layer): Monado's simulated HMD wobbles by itself; with the defaults (the
+/// neck follows, quads world-locked) the runtime's head pose drives the
+/// simulated neck, and every quad goes out in the LOCAL space the head is
+/// located in, turned as §8 says: `R_quad = wRb · bRn · R_e`, one `wRb` for
+/// the whole run however the head moved.
+#[test]
+fn headset_world_locked_quads_follow_design_8_in_the_runtime_s_local_space() {
+    use glam::DQuat;
+    let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
+    let Some((dir, scenario)) = prepare("headset-local") else {
+        return;
+    };
+    let dir = dir.path();
+    let defaults = dir.join("defaults.json");
+    std::fs::write(&defaults, "{}").expect("config");
+    let run = run_headset(
+        dir,
+        &scenario,
+        FRAMES,
+        &["--config", defaults.to_str().unwrap()],
+        None,
+    );
+    assert!(run.status.success(), "{}", run.stderr);
+    no_validation_errors(&run);
+    let calls = dump_calls(&run.dump);
+    // One VIEW and one LOCAL space (XR_REFERENCE_SPACE_TYPE_LOCAL = 2):
+    // the head is located in the LOCAL one, and the quads go out in it.
+    let mut types = reference_space_types(&calls);
+    types.sort();
+    assert_eq!(types, ["1", "2"], "reference spaces");
+    let located = located_spaces(&calls);
+    let local = located
+        .first()
+        .map(|l| l.1.clone())
+        .expect("the head located");
+    assert!(located.iter().all(|l| l.1 == local), "{located:?}");
+    let dumped = end_frames(&calls);
+    let pairs = pair_frames(&run, &dumped);
+    assert!(pairs.len() > 100, "{} frames", pairs.len());
+    let mut references = Vec::new();
+    for (record, d) in &pairs {
+        for (i, layer) in record["layers"]
+            .as_array()
+            .expect("layers")
+            .iter()
+            .enumerate()
+        {
+            assert_eq!(
+                d.field(i, "space"),
+                local,
+                "frame {}: a quad not in LOCAL",
+                record["frame"]
+            );
+            let q = ["x", "y", "z", "w"].map(|c| d.float(i, &format!("pose.orientation.{c}")));
+            let quad = DQuat::from_array(q).normalize();
+            let deg = |v: &Value| v.as_f64().expect("angle").to_radians();
+            let (p, n) = (&layer["pose_deg"], &layer["neck_pose_deg"]);
+            let (vs, vg) = (deg(&p["version_deg"]), deg(&p["vergence_deg"]));
+            let axial = if layer["eye"] == "left" {
+                -vs - vg / 2.0
+            } else {
+                -vs + vg / 2.0
+            };
+            let camera = DQuat::from_rotation_x(deg(&n[0]))
+                * DQuat::from_rotation_z(deg(&n[1]))
+                * DQuat::from_rotation_y(deg(&n[2]))
+                * DQuat::from_rotation_x(deg(&p["tilt_deg"]))
+                * DQuat::from_rotation_y(axial);
+            references.push(quad * camera.inverse());
+        }
+    }
+    let drift_deg = references
+        .iter()
+        .map(|r| r.angle_between(references[0]).to_degrees())
+        .fold(0.0, f64::max);
+    // The head moved (as gazexr located it each frame), and the neck followed.
+    let turned_deg = run
+        .frames
+        .iter()
+        .filter_map(|f| f["head"]["yaw_deg"].as_f64())
+        .fold(0.0, |m: f64, y| m.max(y.abs()));
+    let necks: Vec<f64> = run
+        .trace
+        .iter()
+        .filter_map(|r| {
+            r.measured_neck
+                .map(|n| n.yaw_deg.abs().max(n.pitch_deg.abs()))
+        })
+        .collect();
+    let most_neck = necks.iter().copied().fold(0.0, f64::max);
+    eprintln!(
+        "{} frames, {} quads in LOCAL {local}; the head turned up to {turned_deg:.2} deg of yaw, \
+         the neck up to {most_neck:.2} deg; wRb constant within {drift_deg:.5} deg",
+        pairs.len(),
+        references.len()
+    );
+    assert!(turned_deg > 1.0, "the head hardly moved: {turned_deg}");
+    assert!(
+        most_neck > 0.5 * turned_deg,
+        "the neck did not follow: {most_neck}"
+    );
+    assert!(drift_deg < 0.01, "{drift_deg} deg");
+}
