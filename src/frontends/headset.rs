@@ -339,6 +339,7 @@ impl<R: Robot> HeadsetLoop<R> {
             shown[eye].as_ref().map(|s| EyeFrame {
                 capture_t_s: s.capture_t_s,
                 content: s.content,
+                neck_content: s.neck_content,
                 pixels: poser.frame(eye).and_then(|f| f.image.as_deref()),
             })
         });

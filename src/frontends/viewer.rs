@@ -19,6 +19,8 @@ pub struct EyeFrame<'a> {
     /// The joint angles the frame's content was captured at (what the
     /// simulated camera renders).
     pub content: JointAngles,
+    /// The neck at that capture (the simulated camera looks out from it).
+    pub neck_content: NeckAngles,
     /// The robot's pixels, where it sends them.
     pub pixels: Option<&'a RgbaImage>,
 }
@@ -87,8 +89,9 @@ impl EyeImages {
         if simulate {
             let content =
                 frames.map(|_, f| f.map(|f| f.content).unwrap_or_default().to_eye_angles());
+            let neck = frames.map(|_, f| f.map(|f| f.neck_content).unwrap_or_default().rotation());
             self.cameras
-                .render(compositor, &content)
+                .render_on(compositor, &neck, &content)
                 .map_err(EyeImageError::SimulatedCameras)?;
         }
         let textures = self.cameras.textures();

@@ -785,3 +785,105 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
     assert!(alone.contains("controller here"), "{alone}");
     assert_eye_modes("pos", "the preview put the modes back");
 }
+
+/// Where marker `m`'s disk is in the window's left half (colour within 40
+/// per channel, at least 12 pixels).
+fn marker_in_left_view(
+    img: &image::RgbaImage,
+    m: &gazexr_render::sim_cameras::WorldMarker,
+) -> Option<(f64, f64)> {
+    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+    for (x, y, p) in img.enumerate_pixels() {
+        if (x as f64) < VIEW_W && (0..3).all(|c| (p[c] as i32 - m.color[c] as i32).abs() <= 40) {
+            sx += x as f64;
+            sy += y as f64;
+            n += 1;
+        }
+    }
+    (n >= 12).then(|| (sx / n as f64, sy / n as f64))
+}
+
+/// DESIGN §8 in the preview: the arrow keys and a right-button drag turn
+/// the simulated operator head, the robot's neck follows it, and the
+/// world-locked picture stays in the room: the marker straight ahead of
+/// the robot is drawn where the room has it for the turned head.
+#[test]
+fn turning_the_head_turns_the_neck_and_the_picture_stays_in_the_room() {
+    let Some(x) = xvfb_or_skip("head", 3) else {
+        return;
+    };
+    let o = *gazexr_render::sim_cameras::MARKERS
+        .iter()
+        .find(|m| m.label == "O")
+        .unwrap();
+    let dir = temp_dir("preview-head");
+    let dir = dir.path();
+    let config = write_config(dir, "");
+    let (trace, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
+    let (child, window) = start_traced_preview(&x.display, &config, &trace, 60, &[], &log);
+    // The pointer outside the window: no gaze, the eyes stay straight.
+    xdotool(&x.display, &["mousemove", "1200", "700"]).expect("mousemove");
+    sleep(Duration::from_millis(1500));
+    press(&x.display, &window, "h");
+    press(&x.display, &window, "p");
+    // Three presses of Left: the head 15° to the left.
+    for _ in 0..3 {
+        press(&x.display, &window, "Left");
+    }
+    xdotool(&x.display, &["mousemove", "1200", "700"]).expect("mousemove");
+    sleep(Duration::from_millis(2000));
+    press(&x.display, &window, "p");
+    // A right-button drag 100 px to the right: 10° back to the right.
+    move_pointer(&x.display, &window, 100, 200);
+    xdotool(&x.display, &["mousedown", "3"]).expect("mousedown");
+    for dx in (0..=100).step_by(10) {
+        let xs = (100 + dx).to_string();
+        xdotool(&x.display, &["mousemove", "--window", &window, &xs, "200"]).expect("mousemove");
+        sleep(Duration::from_millis(30));
+    }
+    xdotool(&x.display, &["mouseup", "3"]).expect("mouseup");
+    sleep(Duration::from_millis(2000));
+    press(&x.display, &window, "Escape");
+    wait_exit(child, &log);
+
+    let records = load_trace(&trace);
+    let yaw_at = |pick: &dyn Fn(&&TraceRecord) -> bool| {
+        records
+            .iter()
+            .filter(pick)
+            .map(|r| (r.head.unwrap().yaw_deg, r.measured_neck.unwrap().yaw_deg))
+            .last()
+    };
+    let turned = yaw_at(&|r| (r.head.unwrap().yaw_deg - 15.0).abs() < 1e-6).expect("head at 15°");
+    let (head_end, neck_end) = yaw_at(&|_| true).unwrap();
+    eprintln!(
+        "after Left x3: head {:.2}, neck {:.2} deg; after the drag: head {head_end:.2}, neck {neck_end:.2} deg",
+        turned.0, turned.1
+    );
+    assert!(
+        (turned.1 - 15.0).abs() < 1.0,
+        "the neck did not follow: {turned:?}"
+    );
+    assert!((head_end - 5.0).abs() < 0.5, "the drag: head at {head_end}");
+    assert!(
+        (neck_end - head_end).abs() < 1.0,
+        "neck {neck_end} vs head {head_end}"
+    );
+
+    let shot = |n: u32| {
+        let path = dir.join(format!("gazexr-preview-{n}.png"));
+        image::open(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .to_rgba8()
+    };
+    for (n, head_yaw) in [(1, 0.0), (2, 15.0)] {
+        let want = left_view_pixel(-head_yaw, 0.0);
+        let seen = marker_in_left_view(&shot(n), &o)
+            .unwrap_or_else(|| panic!("shot {n}: marker O not found"));
+        let off = ((seen.0 - want.0 as f64).powi(2) + (seen.1 - want.1 as f64).powi(2)).sqrt();
+        eprintln!(
+            "shot {n} (head {head_yaw}°): O at {seen:?}, the room has it at {want:?}: {off:.2} px"
+        );
+        assert!(off < 3.0, "shot {n}: O {off} px from where the room has it");
+    }
+}

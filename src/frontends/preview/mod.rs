@@ -238,6 +238,8 @@ struct Running {
     space: Space,
     hud: HudLayers,
     layers: Vec<QuadLayer>,
+    /// Where the local frame was for the last frame's layers (the head).
+    headset_from_local: DAffine3,
     operator: Operator,
     frames: u64,
     /// Frames per second, smoothed over about the last ten frames.
@@ -400,6 +402,7 @@ impl Running {
             space: config.display_space().into(),
             hud,
             layers: Vec::new(),
+            headset_from_local: DAffine3::IDENTITY,
             operator: Operator {
                 mode,
                 cursor: None,
@@ -470,10 +473,11 @@ impl Running {
         if self.operator.show_hud {
             self.hud_layers(&status, now_s, left.capture_t_s)?;
         }
+        self.headset_from_local = DAffine3::from_quat(local_from_head.inverse());
         let frame = Frame {
             views: &self.views,
             layers: &self.layers,
-            headset_from_local: DAffine3::from_quat(local_from_head.inverse()),
+            headset_from_local: self.headset_from_local,
         };
         self.compositor.render(&mut self.target, &frame)?;
         self.display_rate.tick(start.elapsed().as_secs_f64());
@@ -497,6 +501,7 @@ impl Running {
             status.shown[eye].map(|s| EyeFrame {
                 capture_t_s: s.capture_t_s,
                 content: s.content,
+                neck_content: s.neck_content,
                 pixels: status.images[eye].as_deref(),
             })
         });
@@ -566,7 +571,7 @@ impl Running {
         let frame = Frame {
             views: &self.views,
             layers: &self.layers,
-            headset_from_local: DAffine3::IDENTITY,
+            headset_from_local: self.headset_from_local,
         };
         self.compositor.render(&mut shot, &frame)?;
         let img = shot.read()?;
