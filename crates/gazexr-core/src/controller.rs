@@ -40,6 +40,10 @@ pub struct NeckFrame {
     /// The eye rates that hold each camera's direction under this tick's
     /// neck command (the vestibulo-ocular reflex), added before the saturation.
     pub counter_rate: JointVelocities,
+    /// The head in the frame the quads are fixed in (`wRb⁻¹·wRh` for
+    /// world-locked quads, the identity for head-locked ones): a ray held
+    /// over a blink stays put there, not in the turning head.
+    pub world_from_head: DQuat,
 }
 
 impl NeckFrame {
@@ -47,7 +51,14 @@ impl NeckFrame {
     pub const NONE: Self = Self {
         head_from_neck: DQuat::IDENTITY,
         counter_rate: JointVelocities::ZERO,
+        world_from_head: DQuat::IDENTITY,
     };
+}
+
+/// `ray`'s direction turned by `q`; its origin, the operator's eye in the
+/// head, stays (the eye is where the head is now).
+fn turned(q: DQuat, ray: &Ray) -> Ray {
+    Ray::new(ray.origin, q * ray.direction)
 }
 
 /// What one tick computed, as the trace records it.
@@ -68,7 +79,8 @@ pub struct TickOutput {
 #[derive(Debug, Clone, Copy)]
 struct EyeState {
     deadzone: DeadZone,
-    /// The last valid ray and when it was sampled.
+    /// The last valid ray, in the frame the quads are fixed in, and when it
+    /// was sampled.
     last_valid: Option<(f64, Ray)>,
 }
 
@@ -149,20 +161,8 @@ impl Controller {
         let mut hit_m = Stereo::new(None, None);
         let mut image_rate_rad_s = Stereo::new(DVec2::ZERO, DVec2::ZERO);
         for eye in Eye::BOTH {
+            let ray = self.ray_now(eye, t_s, gaze[eye], sampled_s[eye], neck.world_from_head);
             let state = &mut self.eyes[eye];
-            if let Some(ray) = gaze[eye].filter(Ray::is_valid) {
-                let sampled = sampled_s[eye];
-                let sampled = if sampled.is_finite() {
-                    sampled.min(t_s)
-                } else {
-                    t_s
-                };
-                state.last_valid = Some((sampled, ray));
-            }
-            let ray = state
-                .last_valid
-                .filter(|(sampled_s, _)| t_s - sampled_s <= self.params.gaze_timeout_s)
-                .map(|(_, ray)| ray);
             let hit = if measured.is_finite() {
                 ray.and_then(|ray| self.rig.hit_on(eye, neck.head_from_neck, &angles, &ray))
             } else {
@@ -182,10 +182,16 @@ impl Controller {
         let unsaturated = JointVelocities::from_array(std::array::from_fn(|k| {
             gaze_rate.as_array()[k] + counter[k]
         }));
+        // The gaze's part within its own bound, the reflex's on top: the
+        // command never exceeds vmax + |counter-rate| (and fades at the limits).
+        let vmax = self.params.max_velocity_deg_s;
+        let bounded = JointVelocities::from_array(std::array::from_fn(|k| {
+            gaze_rate.as_array()[k].max(-vmax).min(vmax) + counter[k]
+        }));
         // A reading that cannot be trusted moves nothing, not even back
         // from beyond a limit.
         let command = if measured.is_finite() {
-            self.saturate_with(&unsaturated, measured, counter.map(f64::abs))
+            self.saturate_with(&bounded, measured, counter.map(f64::abs))
         } else {
             JointVelocities::ZERO
         };
@@ -196,6 +202,33 @@ impl Controller {
             command,
             unsaturated,
         }
+    }
+
+    /// Eye `eye`'s ray this tick: this tick's valid sample (kept, with its
+    /// time), else the last one while it is within the hold-over (§3.3).
+    /// Kept in the frame the quads are fixed in, so a held ray does not
+    /// turn with the head.
+    fn ray_now(
+        &mut self,
+        eye: Eye,
+        t_s: f64,
+        sample: Option<Ray>,
+        sampled_s: f64,
+        world_from_head: DQuat,
+    ) -> Option<Ray> {
+        let state = &mut self.eyes[eye];
+        if let Some(ray) = sample.filter(Ray::is_valid) {
+            let sampled = if sampled_s.is_finite() {
+                sampled_s.min(t_s)
+            } else {
+                t_s
+            };
+            state.last_valid = Some((sampled, turned(world_from_head, &ray)));
+        }
+        state
+            .last_valid
+            .filter(|(sampled_s, _)| t_s - sampled_s <= self.params.gaze_timeout_s)
+            .map(|(_, ray)| turned(world_from_head.inverse(), &ray))
     }
 
     /// Eq. 6 saturation, each joint on its own against its limits.

@@ -186,6 +186,7 @@ fn the_counter_rotation_passes_through_the_hold_beyond_the_gaze_speed_bound() {
     let frame = NeckFrame {
         head_from_neck: glam::DQuat::IDENTITY,
         counter_rate: JointVelocities::new(-30.0, 80.0, 0.0),
+        world_from_head: glam::DQuat::IDENTITY,
     };
     let out = controller.tick_on(
         0.0,
@@ -219,6 +220,7 @@ fn the_gaze_meets_quads_posed_on_the_neck() {
     let frame = NeckFrame {
         head_from_neck: neck.rotation(),
         counter_rate: JointVelocities::ZERO,
+        world_from_head: glam::DQuat::IDENTITY,
     };
     let axis = neck.rotation() * DVec3::NEG_Z;
     let gaze = Stereo::from_fn(|eye: Eye| Some(Ray::new(rig.eye_position(eye), axis)));
@@ -240,4 +242,80 @@ fn the_gaze_meets_quads_posed_on_the_neck() {
         1e-9,
         "head-locked hit",
     );
+}
+
+/// With the gaze's rate against the reflex, the gaze keeps its own bound:
+/// the command never exceeds vmax + |counter-rate|.
+#[test]
+fn the_gaze_keeps_its_own_bound_against_the_counter_rotation() {
+    use gazexr_core::{Eye, NeckFrame};
+    let (rig, mut controller) = released_controller();
+    // Far right on both quads: the gaze asks for a fast turn right (version +).
+    let gaze = Stereo::from_fn(|eye: Eye| Some(ray_to(&rig, eye, 0.6, 0.0)));
+    let frame = NeckFrame {
+        head_from_neck: glam::DQuat::IDENTITY,
+        counter_rate: JointVelocities::new(0.0, -100.0, 0.0),
+        world_from_head: glam::DQuat::IDENTITY,
+    };
+    let out = controller.tick_on(
+        0.0,
+        &gaze,
+        Stereo::new(0.0, 0.0),
+        &JointAngles::default(),
+        &frame,
+    );
+    // Gaze +20 (its bound) plus the reflex's −100: −80, not −100 + 2·100.
+    assert_close(out.command.version_deg_s, 20.0 - 100.0, 1e-9, "version");
+    let frame = NeckFrame {
+        counter_rate: JointVelocities::new(0.0, 100.0, 0.0),
+        ..frame
+    };
+    let out = controller.tick_on(
+        0.01,
+        &gaze,
+        Stereo::new(0.01, 0.01),
+        &JointAngles::default(),
+        &frame,
+    );
+    assert!(
+        out.command.version_deg_s <= 20.0 + 100.0 + 1e-9,
+        "{:?}",
+        out.command
+    );
+}
+
+/// A ray held over a blink stays where it was in the room while the head
+/// turns (world-locked quads): it is not dragged with the head.
+#[test]
+fn a_held_ray_stays_in_the_room_while_the_head_turns() {
+    use gazexr_core::{Eye, NeckFrame};
+    let rig = icub3_rig();
+    let mut controller = Controller::new(icub3_control_params(), rig);
+    let ahead = Stereo::from_fn(|eye: Eye| Some(ray_to(&rig, eye, 0.0, 0.0)));
+    let still = NeckFrame::NONE;
+    controller.tick_on(
+        0.0,
+        &ahead,
+        Stereo::new(0.0, 0.0),
+        &JointAngles::default(),
+        &still,
+    );
+    // A blink while the head has turned 10° left, the neck still at 0.
+    let head = glam::DQuat::from_rotation_y(10f64.to_radians());
+    let turned = NeckFrame {
+        head_from_neck: head.inverse(),
+        counter_rate: JointVelocities::ZERO,
+        world_from_head: head,
+    };
+    let blink = Stereo::new(None, None);
+    let out = controller.tick_on(
+        0.1,
+        &blink,
+        Stereo::new(0.0, 0.0),
+        &JointAngles::default(),
+        &turned,
+    );
+    // The held ray still points at the room's straight ahead: the centre.
+    let [x, y] = out.hit_m.left.expect("held over").to_array();
+    assert!(x.abs() < 1e-9 && y.abs() < 1e-9, "({x}, {y})");
 }
