@@ -50,8 +50,8 @@ pub struct Config {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NeckConfig {
-    /// `null`: on when the robot has neck joints (the simulated head does;
-    /// the YARP link does not drive a neck yet).
+    /// `null`: on when the robot has neck joints (the simulated head; a
+    /// YARP head with any of `robot.neck_joints` named).
     pub enabled: Option<bool>,
     /// `k_n` of `v = k_n·(q* − q)`, 1/s.
     pub gain: f64,

@@ -73,6 +73,15 @@ impl FramePoser {
         }
     }
 
+    /// The head in the frame the quads are fixed in: relative to the
+    /// reference for world-locked quads, the identity for head-locked ones.
+    pub fn world_from_head(&self) -> DQuat {
+        match self.space {
+            LayerSpace::View => DQuat::IDENTITY,
+            LayerSpace::Local => self.head_relative,
+        }
+    }
+
     /// The newest neck reading (zero without a neck).
     pub fn newest_neck(&self) -> NeckAngles {
         self.neck_history
@@ -223,6 +232,8 @@ pub struct NeckControl {
     pub gate: HeadGate,
     /// The neck's newest trusted reading.
     pub measured: Option<NeckAngles>,
+    /// Which neck joints the robot has (pitch, roll, yaw), as it said last.
+    pub present: [bool; 3],
 }
 
 impl NeckControl {
@@ -236,13 +247,14 @@ impl NeckControl {
             period_s: config.control.period_s,
             gate: HeadGate::new(config.neck.max_head_speed_deg_s),
             measured: None,
+            present: [robot_has_neck; 3],
         }
     }
 
     /// This tick's neck command: toward the retargeted head, zero without
     /// a trusted head pose or neck reading now.
     fn command(&self, head: Option<DQuat>, neck_now: Option<NeckAngles>) -> NeckVelocities {
-        match (self.enabled, head, neck_now) {
+        let v = match (self.enabled, head, neck_now) {
             (true, Some(head), Some(neck)) => neck_command(
                 retarget(head, &self.limits),
                 neck,
@@ -252,6 +264,14 @@ impl NeckControl {
                 self.saturation_gain_per_deg,
             ),
             _ => NeckVelocities::ZERO,
+        };
+        // A joint the robot lacks gets nothing, so the eyes counter nothing.
+        let [p, r, y] = self.present;
+        let only = |present: bool, x: f64| if present { x } else { 0.0 };
+        NeckVelocities {
+            pitch_deg_s: only(p, v.pitch_deg_s),
+            roll_deg_s: only(r, v.roll_deg_s),
+            yaw_deg_s: only(y, v.yaw_deg_s),
         }
     }
 
@@ -276,6 +296,7 @@ impl NeckControl {
         let command = self.command(head, neck_now);
         let neck = self.measured.unwrap_or_default();
         let frame = NeckFrame {
+            world_from_head: poser.world_from_head(),
             head_from_neck: poser.head_from_neck(neck),
             counter_rate: counter_rotation(neck, command, &eyes.to_eye_angles(), self.period_s),
         };
@@ -391,6 +412,7 @@ impl<R: Robot> ControlLoop<R> {
         let sampled_s = gaze_source.sample_age_s().map(|_, age| t_s - age);
         let measured = self.last_measured.unwrap_or_default();
         let neck_now = self.neck.measured.filter(|_| self.reading_now);
+        self.neck.present = self.robot.neck_present();
         let NeckTick {
             command: neck_command,
             frame,
@@ -429,6 +451,7 @@ mod tests {
     use super::*;
     use crate::robot::EncoderReading;
     use gazexr_core::{JointVelocities, Ray};
+    use glam::DQuat;
     use glam::DVec3;
 
     /// A head at a fixed pose whose own tilt bounds are ±5°.
@@ -535,5 +558,88 @@ mod tests {
         assert_eq!(record.implausible_readings, Some(2));
         let (_, out) = lp.tick(0.62, &mut LookUp).unwrap();
         assert!(out.command.tilt_deg_s > 1.0, "{:?}", out.command);
+    }
+
+    /// A head with a neck that has no yaw joint (`robot.neck_joints.yaw =
+    /// "none"`, or not on the board).
+    struct NoNeckYaw;
+
+    impl Robot for NoNeckYaw {
+        fn read_encoders(&mut self, t_s: f64) -> Result<Option<EncoderReading>, RobotError> {
+            Ok(Some(EncoderReading {
+                t_s,
+                angles: JointAngles::default(),
+                neck: Some(NeckAngles::default()),
+            }))
+        }
+        fn send_velocities(&mut self, _: f64, _: JointVelocities) -> Result<(), RobotError> {
+            Ok(())
+        }
+        fn poll_frames(&mut self, _: f64) -> Result<Vec<CameraFrame>, RobotError> {
+            Ok(Vec::new())
+        }
+        fn stop(&mut self, _: f64) -> Result<(), RobotError> {
+            Ok(())
+        }
+        fn has_neck(&self) -> bool {
+            true
+        }
+        fn neck_present(&self) -> [bool; 3] {
+            [true, true, false]
+        }
+    }
+
+    /// The operator's head turned 20° left and 10° up.
+    struct TurnedHead;
+
+    impl GazeSource for TurnedHead {
+        fn sample(&mut self, _: f64, _: &Stereo<Option<ShownFrame>>) -> gazexr_core::GazeSample {
+            Stereo::new(None, None)
+        }
+        fn head_relative(&mut self, _: f64) -> Option<DQuat> {
+            Some(
+                HeadAngles {
+                    yaw_deg: 20.0,
+                    pitch_deg: 10.0,
+                    roll_deg: 0.0,
+                }
+                .rotation(),
+            )
+        }
+    }
+
+    /// A neck joint the robot lacks is never commanded, and the eyes do not
+    /// counter its motion that will never come (they would be driven to a
+    /// limit and held there).
+    #[test]
+    fn a_missing_neck_joint_gets_no_command_and_the_eyes_no_counter_rotation() {
+        let config = Config::default();
+        let mut lp = ControlLoop::new(&config, NoNeckYaw);
+        let (record, out) = lp.tick(0.0, &mut TurnedHead).unwrap();
+        let neck = record.neck_command.unwrap();
+        assert_eq!(neck.yaw_deg_s, 0.0, "{neck:?}");
+        assert!(neck.pitch_deg_s > 10.0, "the pitch joint follows: {neck:?}");
+        // Only the pitch and the chain's bit of roll are countered: a little
+        // version, not the ~100 deg/s a yaw joint's command would bring.
+        assert!(out.command.version_deg_s.abs() < 2.0, "{:?}", out.command);
+        assert!(
+            out.command.tilt_deg_s < -10.0,
+            "tilt counters the pitch: {:?}",
+            out.command
+        );
+        // With the yaw joint there, the same head turns the eyes fast.
+        lp.neck.present = [true; 3];
+        let full = lp.neck.tick(
+            TurnedHead.head_relative(0.0),
+            Some(NeckAngles::default()),
+            &JointAngles::default(),
+            &lp.poser,
+        );
+        assert!(full.command.yaw_deg_s > 100.0, "{:?}", full.command);
+        assert!(
+            full.frame.counter_rate.version_deg_s > 50.0,
+            "{:?}",
+            full.frame
+        );
     }
 }

@@ -185,19 +185,38 @@ pub struct HeadsetLoop<R: Robot> {
 #[derive(Debug, Clone, Copy, Default)]
 struct HeadPose {
     reference: Option<DQuat>,
-    /// The headset in LOCAL this frame.
+    /// The headset in LOCAL, as last located (the quads keep to it while
+    /// the runtime loses the head).
     local_from_view: Option<xr::Pose>,
+    /// Whether it was located this frame.
+    located_now: bool,
+    /// A re-centring announced for this runtime time, not yet reached.
+    recentre_at_s: Option<f64>,
 }
 
 impl HeadPose {
     fn update(&mut self, info: &FrameInfo) {
-        if info.recentred {
+        if let Some(t) = info.recentre_at_s {
+            self.recentre_at_s = Some(t);
+        }
+        if self
+            .recentre_at_s
+            .is_some_and(|t| info.predicted_display_time_s >= t)
+        {
+            self.recentre_at_s = None;
             self.reference = None;
         }
-        self.local_from_view = info.local_from_view;
+        self.located_now = info.local_from_view.is_some();
         if let Some(pose) = info.local_from_view {
+            self.local_from_view = Some(pose);
             self.reference.get_or_insert(pose.rotation);
         }
+    }
+
+    /// The head relative to the reference this frame; `None` where the
+    /// runtime did not locate it (the neck then stays still).
+    fn relative_now(&self) -> Option<DQuat> {
+        self.located_now.then(|| self.relative()).flatten()
     }
 
     /// The head relative to the reference, `wRb⁻¹·wRh`.
@@ -308,7 +327,7 @@ impl<R: Robot> HeadsetLoop<R> {
             if let Some(sender) = gaze.sender.as_mut() {
                 sender.send_with_head(
                     &record.gaze_sample(),
-                    record.head.map(|h| h.rotation()),
+                    crate::gaze::link::HeadItem::from_pose(record.head.map(|h| h.rotation())),
                     unix_now_s(),
                 );
             }
@@ -586,7 +605,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         self.gaze
             .openxr
             .set_reading(info.gaze, now_s, info.predicted_display_time_s);
-        self.gaze.openxr.set_head(self.head.relative());
+        self.gaze.openxr.set_head(self.head.relative_now());
         let (interval_s, stats) = self.frame_interval(info);
         let ticks = self.run_ticks(use_openxr, &stats)?;
 
@@ -609,7 +628,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
             late_frames: self.timing.late_frames,
             camera_age_s: shown.map(|_, s| s.as_ref().map(|s| t_s - s.capture_t_s)),
             ticks,
-            head: self.head.relative().map(|q| {
+            head: self.head.relative_now().map(|q| {
                 let h = gazexr_core::HeadAngles::from_rotation(q);
                 HeadRecord {
                     yaw_deg: h.yaw_deg,
@@ -744,15 +763,21 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
     fn paused(&mut self) {
         self.outputs.pending = None;
         if let Some(sender) = self.gaze.sender.as_mut() {
-            // No gaze: the remote controller holds the eyes.
-            sender.send(&Stereo::new(None, None), unix_now_s());
+            // No gaze and no head: the remote controller holds eyes and neck.
+            sender.send_with_head(
+                &Stereo::new(None, None),
+                crate::gaze::link::HeadItem::Unknown,
+                unix_now_s(),
+            );
         }
         let now = self.now_s();
-        // Best effort: a robot that cannot take the stop says so on the next tick.
-        let _ = self
-            .control
-            .robot
-            .send_velocities(now, JointVelocities::ZERO);
+        // Best effort: a robot that cannot take the stop says so on the next
+        // tick. The neck's first, as the loop sends them.
+        let robot = &mut self.control.robot;
+        if robot.has_neck() {
+            let _ = robot.send_neck_velocities(now, gazexr_core::NeckVelocities::ZERO);
+        }
+        let _ = robot.send_velocities(now, JointVelocities::ZERO);
         let outputs = &mut self.outputs;
         for sink in [&mut outputs.trace, &mut outputs.frame_log]
             .into_iter()

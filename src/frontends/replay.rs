@@ -13,6 +13,7 @@ use gazexr_core::Controller;
 pub fn replay(config: &Config, records: &[TraceRecord]) -> Vec<TraceRecord> {
     let mut controller = Controller::new(config.control_params(), config.rig());
     let has_neck = records.iter().any(|r| r.measured_neck.is_some());
+    let has_head = records.iter().any(|r| r.head.is_some());
     let mut neck = NeckControl::new(config, has_neck);
     let mut poser = FramePoser::in_space(config.display.pose_from, config.display_space());
     let combined = config.gaze.legacy_split(config);
@@ -22,7 +23,13 @@ pub fn replay(config: &Config, records: &[TraceRecord]) -> Vec<TraceRecord> {
             // The record keeps its own rays; the controller gets them split.
             let gaze = record.replay_gaze(combined.as_ref());
             let sampled_s = record.sample_ages_s().map(|_, age| record.t_s - age);
-            let head_raw = Some(record.head.unwrap_or_default().rotation());
+            // A tick recorded without a head (in a trace with heads) had
+            // no valid pose: its neck was told to stay still.
+            let head_raw = match record.head {
+                Some(h) => Some(h.rotation()),
+                None if has_head => None,
+                None => Some(glam::DQuat::IDENTITY),
+            };
             let head = neck.admit_head(record.t_s, head_raw);
             if let Some(head) = head {
                 poser.set_head(head);

@@ -79,8 +79,36 @@ pub struct GazeMessage {
     pub stamp_s: f64,
     pub gaze: GazeSample,
     /// The operator's head relative to the reference at the same time
-    /// (DESIGN §8), a quaternion; `None`: the head at the reference.
-    pub head: Option<DQuat>,
+    /// (DESIGN §8).
+    pub head: HeadItem,
+}
+
+/// What a gaze message says of the head.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum HeadItem {
+    /// No head item: the head at the reference (a sender that knows no head).
+    #[default]
+    AtReference,
+    /// `(head)`: the sender has no valid pose now; the neck stays still.
+    Unknown,
+    /// `(head X Y Z W)`: the head's rotation relative to the reference.
+    Pose(DQuat),
+}
+
+impl HeadItem {
+    /// From a viewer's head: `None` is unknown.
+    pub fn from_pose(head: Option<DQuat>) -> Self {
+        head.map_or(Self::Unknown, Self::Pose)
+    }
+
+    /// The head relative to the reference; `None` when unknown.
+    pub fn relative(&self) -> Option<DQuat> {
+        match self {
+            Self::AtReference => Some(DQuat::IDENTITY),
+            Self::Unknown => None,
+            Self::Pose(q) => Some(*q),
+        }
+    }
 }
 
 /// The first word of a message's head item.
@@ -109,11 +137,13 @@ impl GazeMessage {
             eye(Eye::Left),
             eye(Eye::Right),
         ];
-        if let Some(q) = self.head {
-            let mut head = vec![Value::str(HEAD_TAG)];
-            head.extend(q.to_array().into_iter().map(Value::Float64));
-            items.push(Value::List(head));
+        let mut head = vec![Value::str(HEAD_TAG)];
+        match self.head {
+            HeadItem::AtReference => return items,
+            HeadItem::Unknown => {}
+            HeadItem::Pose(q) => head.extend(q.to_array().into_iter().map(Value::Float64)),
         }
+        items.push(Value::List(head));
         items
     }
 
@@ -190,7 +220,10 @@ impl GazeMessage {
                 items.len()
             )));
         };
-        let head = head.map(|h| read_head(h).map_err(bad)).transpose()?;
+        let head = match head {
+            None => HeadItem::AtReference,
+            Some(h) => read_head(h).map_err(bad)?,
+        };
         if tag.as_str() != Some(MESSAGE_TAG) {
             return Err(bad(format!("starts with {tag:?}, not \"{MESSAGE_TAG}\"")));
         }
@@ -201,56 +234,63 @@ impl GazeMessage {
             .as_f64()
             .filter(|t| t.is_finite())
             .ok_or_else(|| bad(format!("time {stamp:?} is not a finite number")))?;
-        let eye = |e: Eye, v: &Value| -> Result<Option<Ray>, YarpError> {
-            let list = v
-                .as_list()
-                .ok_or_else(|| bad(format!("{} is not a list", e.name())))?;
-            if list.first().and_then(Value::as_str) != Some(e.name()) {
-                return Err(bad(format!("expected the {} eye's list", e.name())));
-            }
-            match list.len() {
-                1 => Ok(None),
-                7 => {
-                    let mut x = [0.0; 6];
-                    for (k, item) in list[1..].iter().enumerate() {
-                        x[k] = item.as_f64().filter(|v| v.is_finite()).ok_or_else(|| {
-                            bad(format!("{} value {k} {item:?} is not finite", e.name()))
-                        })?;
-                    }
-                    let direction = DVec3::new(x[3], x[4], x[5]);
-                    if direction.length_squared() == 0.0 {
-                        return Err(bad(format!("{} direction is zero", e.name())));
-                    }
-                    Ok(Some(Ray::new(DVec3::new(x[0], x[1], x[2]), direction)))
-                }
-                n => Err(bad(format!(
-                    "{} has {} numbers, expected 0 or 6",
-                    e.name(),
-                    n - 1
-                ))),
-            }
-        };
         Ok(GazeMessage {
             seq,
             stamp_s,
-            gaze: Stereo::new(eye(Eye::Left, left)?, eye(Eye::Right, right)?),
+            gaze: Stereo::new(
+                read_eye(Eye::Left, left).map_err(bad)?,
+                read_eye(Eye::Right, right).map_err(bad)?,
+            ),
             head,
         })
     }
 }
 
-/// `(head X Y Z W)`, four finite numbers (whether they make a rotation is
-/// the head gate's to judge: a non-unit one moves no neck).
-fn read_head(item: &Value) -> Result<DQuat, String> {
+/// `(EYE)`, or `(EYE OX OY OZ DX DY DZ)` with six finite numbers and a
+/// non-zero direction.
+fn read_eye(e: Eye, v: &Value) -> Result<Option<Ray>, String> {
+    let list = v
+        .as_list()
+        .ok_or_else(|| format!("{} is not a list", e.name()))?;
+    if list.first().and_then(Value::as_str) != Some(e.name()) {
+        return Err(format!("expected the {} eye's list", e.name()));
+    }
+    match list.len() {
+        1 => Ok(None),
+        7 => {
+            let mut x = [0.0; 6];
+            for (k, item) in list[1..].iter().enumerate() {
+                x[k] = item
+                    .as_f64()
+                    .filter(|v| v.is_finite())
+                    .ok_or_else(|| format!("{} value {k} {item:?} is not finite", e.name()))?;
+            }
+            let direction = DVec3::new(x[3], x[4], x[5]);
+            if direction.length_squared() == 0.0 {
+                return Err(format!("{} direction is zero", e.name()));
+            }
+            Ok(Some(Ray::new(DVec3::new(x[0], x[1], x[2]), direction)))
+        }
+        n => Err(format!(
+            "{} has {} numbers, expected 0 or 6",
+            e.name(),
+            n - 1
+        )),
+    }
+}
+
+/// `(head)`, or `(head X Y Z W)` with four finite numbers (whether they
+/// make a rotation is the head gate's to judge: a non-unit one moves no neck).
+fn read_head(item: &Value) -> Result<HeadItem, String> {
     let list = item
         .as_list()
         .filter(|l| l.first().and_then(Value::as_str) == Some(HEAD_TAG))
         .ok_or_else(|| format!("the sixth item is not the ({HEAD_TAG} X Y Z W) list"))?;
     let [_, x, y, z, w] = list else {
-        return Err(format!(
-            "the head has {} numbers, expected 4",
-            list.len() - 1
-        ));
+        return match list.len() {
+            1 => Ok(HeadItem::Unknown),
+            n => Err(format!("the head has {} numbers, expected 0 or 4", n - 1)),
+        };
     };
     let mut q = [0.0; 4];
     for (k, v) in [x, y, z, w].into_iter().enumerate() {
@@ -259,7 +299,7 @@ fn read_head(item: &Value) -> Result<DQuat, String> {
             .filter(|v| v.is_finite())
             .ok_or_else(|| format!("head value {k} {v:?} is not finite"))?;
     }
-    Ok(DQuat::from_array(q))
+    Ok(HeadItem::Pose(DQuat::from_array(q)))
 }
 
 /// Seconds since the Unix epoch (what YARP stamps with).
@@ -287,7 +327,7 @@ const BACKOFF_MAX: Duration = Duration::from_secs(2);
 ///
 /// [`send`]: GazeSender::send
 pub struct GazeSender {
-    slot: std::sync::Arc<Latest<(GazeSample, Option<DQuat>, f64)>>,
+    slot: std::sync::Arc<Latest<(GazeSample, HeadItem, f64)>>,
     state: std::sync::Arc<std::sync::Mutex<SenderState>>,
 }
 
@@ -345,14 +385,13 @@ impl GazeSender {
     }
 
     /// Hands over the gaze sampled at `stamp_s` (sender's clock, seconds),
-    /// with the head at the reference.
+    /// saying nothing of the head (the receiver takes it at the reference).
     pub fn send(&self, gaze: &GazeSample, stamp_s: f64) {
-        self.send_with_head(gaze, None, stamp_s);
+        self.send_with_head(gaze, HeadItem::AtReference, stamp_s);
     }
 
-    /// Hands over the gaze and the head (relative to the reference; `None`:
-    /// at it) sampled at `stamp_s`.
-    pub fn send_with_head(&self, gaze: &GazeSample, head: Option<DQuat>, stamp_s: f64) {
+    /// Hands over the gaze and what is known of the head at `stamp_s`.
+    pub fn send_with_head(&self, gaze: &GazeSample, head: HeadItem, stamp_s: f64) {
         if self.slot.put((*gaze, head, stamp_s)) {
             if let Ok(mut s) = self.state.lock() {
                 s.replaced += 1;
@@ -401,7 +440,7 @@ impl SenderLink {
         Ok(c)
     }
 
-    fn send(&mut self, gaze: &GazeSample, head: Option<DQuat>, stamp_s: f64) {
+    fn send(&mut self, gaze: &GazeSample, head: HeadItem, stamp_s: f64) {
         if self.conn.is_none() {
             if Instant::now() < self.next_try {
                 return;
@@ -497,7 +536,7 @@ struct Newest {
     stamp_s: f64,
     local_t_s: f64,
     gaze: GazeSample,
-    head: Option<DQuat>,
+    head: HeadItem,
 }
 
 /// The controller's end: the gaze port as a [`GazeSource`].
@@ -700,12 +739,14 @@ impl PortGaze {
 
 impl GazeSource for PortGaze {
     /// The fresh message's head (at the reference where it carries none);
-    /// `None` without fresh gaze: the neck stays still.
+    /// `None` without fresh gaze, or where the viewer said it has no pose:
+    /// the neck stays still.
     fn head_relative(&mut self, t_s: f64) -> Option<DQuat> {
         self.take_messages();
         let newest = self.newest.as_ref()?;
         (t_s - newest.local_t_s <= self.stale_after_s)
-            .then(|| newest.head.unwrap_or(DQuat::IDENTITY))
+            .then(|| newest.head.relative())
+            .flatten()
     }
 
     fn sample(&mut self, t_s: f64, _shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
@@ -747,7 +788,7 @@ mod tests {
                 )),
                 None,
             ),
-            head: None,
+            head: HeadItem::AtReference,
         }
     }
 
@@ -762,7 +803,7 @@ mod tests {
         }
         .rotation();
         let m = GazeMessage {
-            head: Some(head),
+            head: HeadItem::Pose(head),
             ..message()
         };
         let (_, payload) = m.encode();
@@ -777,7 +818,7 @@ mod tests {
         assert!(key.verify(42, "/viewer/gaze:o", &tag.body, &tag.tag));
         // Another head under the same tag fails.
         let turned = GazeMessage {
-            head: Some(DQuat::IDENTITY),
+            head: HeadItem::Pose(DQuat::IDENTITY),
             ..m
         };
         assert!(!key.verify(42, "/viewer/gaze:o", &turned.encode().1, &tag.tag));
@@ -793,6 +834,14 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("head has 3 numbers"), "{err}");
+        // `(head)` alone: no pose now.
+        let unknown = GazeMessage {
+            head: HeadItem::Unknown,
+            ..m
+        };
+        let back = GazeMessage::decode(&unknown.encode().1, &l).unwrap();
+        assert_eq!(back.head, HeadItem::Unknown);
+        assert_eq!(back.head.relative(), None);
         bad[5] = Value::List(vec![
             Value::str("head"),
             Value::Float64(f64::NAN),

@@ -165,6 +165,12 @@ impl GazeSource for ReplayGaze {
             .checked_sub(1)
             .and_then(|i| self.records.get(i))
             .or(self.records.first());
-        Some(record.and_then(|r| r.head).unwrap_or_default().rotation())
+        match record.and_then(|r| r.head) {
+            Some(head) => Some(head.rotation()),
+            // A trace with heads recorded none here: the live run had no
+            // valid pose this tick, and its neck stayed still.
+            None if self.knows_head() => None,
+            None => Some(DQuat::IDENTITY),
+        }
     }
 }

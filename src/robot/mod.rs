@@ -69,6 +69,11 @@ pub trait Robot: Send {
     fn has_neck(&self) -> bool {
         false
     }
+    /// Which of the neck's joints (pitch, roll, yaw) exist and are driven:
+    /// the others get no command, and the eyes counter nothing for them.
+    fn neck_present(&self) -> [bool; 3] {
+        [self.has_neck(); 3]
+    }
     /// Commands the neck joints' velocities (already saturated); nothing
     /// where the robot has no neck.
     fn send_neck_velocities(
@@ -125,6 +130,9 @@ impl<R: Robot + ?Sized> Robot for Box<R> {
     }
     fn has_neck(&self) -> bool {
         (**self).has_neck()
+    }
+    fn neck_present(&self) -> [bool; 3] {
+        (**self).neck_present()
     }
     fn send_neck_velocities(
         &mut self,

@@ -33,6 +33,7 @@ struct Mailbox {
     configured_limits: Option<JointLimits>,
     link_status: String,
     link_report: LinkReport,
+    neck_present: [bool; 3],
     error: Option<RobotError>,
     /// A command was put since the thread last looked.
     command_waiting: bool,
@@ -94,6 +95,7 @@ impl ThreadedRobot {
                 configured_limits: None,
                 link_status: robot.link_status(),
                 link_report: robot.link_report(),
+                neck_present: robot.neck_present(),
                 error: None,
                 command_waiting: false,
                 stop: None,
@@ -230,7 +232,9 @@ fn publish<R: Robot>(
     let limits = configured.map(|c| robot.limits_within(c));
     let status = robot.link_status();
     let report = robot.link_report();
+    let neck_present = robot.neck_present();
     let mut m = shared.lock();
+    m.neck_present = neck_present;
     match reading {
         // None too: a lost link must not leave an old reading standing.
         Ok(r) => m.reading = r,
@@ -278,6 +282,10 @@ impl Robot for ThreadedRobot {
 
     fn has_neck(&self) -> bool {
         self.has_neck
+    }
+
+    fn neck_present(&self) -> [bool; 3] {
+        self.shared.lock().neck_present
     }
 
     /// Kept for the thread's next round, which the eyes' command starts.

@@ -404,6 +404,10 @@ impl Robot for YarpRobot {
         self.eyes.drives_neck()
     }
 
+    fn neck_present(&self) -> [bool; 3] {
+        self.eyes.neck_present()
+    }
+
     fn send_neck_velocities(&mut self, _now_s: f64, c: NeckVelocities) -> Result<(), RobotError> {
         let v = c.as_array();
         if v.iter().any(|x| !x.is_finite()) {

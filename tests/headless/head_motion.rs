@@ -12,7 +12,7 @@ use gazexr::gaze::scenario::{Fixation, HeadKeyframe, Scenario};
 use gazexr::gaze::{GazeSource, ShownFrame};
 use gazexr::robot::sim::SimHead;
 use gazexr::trace::TraceRecord;
-use gazexr_core::{DeadZoneState, GazeSample, HeadAngles, JointAngles, Stereo};
+use gazexr_core::{GazeSample, HeadAngles, JointAngles, Stereo};
 use glam::DQuat;
 
 fn run(config: &Config, scenario: &Scenario) -> SimOutcome {
@@ -84,13 +84,18 @@ fn the_neck_follows_a_25_deg_head_turn_while_the_eyes_hold_the_target() {
     assert!(settled_s < 0.3, "{settled_s} s to settle");
     assert!(overshoot_deg < 0.05, "overshoots by {overshoot_deg}°");
     assert!(worst_hit_m < release_m, "{worst_hit_m} m");
+    // The target stays at the image centre in both eyes: within 5 mm of the
+    // dead-zone circle (0.02 m) where the fixation had settled, the whole
+    // turn (without the counter-rotation it crossed the quad: 0.35 m).
+    let worst_either_m = during
+        .iter()
+        .flat_map(|r| [r.hit_m.left, r.hit_m.right])
+        .flatten()
+        .map(|[x, y]| x.hypot(y))
+        .fold(0.0, f64::max);
     assert!(
-        during
-            .iter()
-            .all(|r| r.deadzone.unwrap().left != DeadZoneState::Move
-                || r.t_s < 3.0 + 1e-9
-                || excess(r) < 0.01),
-        "the dead zone released during the turn"
+        worst_either_m < config.control.deadzone_m + 0.005,
+        "{worst_either_m} m from the centre"
     );
     assert!(
         final_error_deg <= deadzone_deg + 0.1,
@@ -99,13 +104,6 @@ fn the_neck_follows_a_25_deg_head_turn_while_the_eyes_hold_the_target() {
     // The eyes turned against the neck: the target is 15° right of it.
     assert!((version_at_end - 15.0).abs() < deadzone_deg + 0.1);
     assert!(outcome.world_lock.rms_deg < 0.01);
-}
-
-/// The hit's distance beyond the dead-zone circle (0 inside).
-fn excess(r: &TraceRecord) -> f64 {
-    r.hit_m
-        .left
-        .map_or(0.0, |[x, y]| (x.hypot(y) - 0.02).max(0.0))
 }
 
 #[test]

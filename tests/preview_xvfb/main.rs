@@ -805,8 +805,10 @@ fn marker_in_left_view(
 
 /// DESIGN §8 in the preview: the arrow keys and a right-button drag turn
 /// the simulated operator head, the robot's neck follows it, and the
-/// world-locked picture stays in the room: the marker straight ahead of
-/// the robot is drawn where the room has it for the turned head.
+/// world-locked picture stays in the room while the neck catches up: with
+/// the neck slowed to 3°/s, still well behind the head, the marker
+/// straight ahead of the robot is drawn where the room has it for the
+/// turned head (head-locked quads would draw it where the neck points).
 #[test]
 fn turning_the_head_turns_the_neck_and_the_picture_stays_in_the_room() {
     let Some(x) = xvfb_or_skip("head", 3) else {
@@ -819,6 +821,10 @@ fn turning_the_head_turns_the_neck_and_the_picture_stays_in_the_room() {
     let dir = temp_dir("preview-head");
     let dir = dir.path();
     let config = write_config(dir, "");
+    let mut slow: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&config).unwrap()).unwrap();
+    slow["neck"] = serde_json::json!({"max_velocity_deg_s": 3.0});
+    std::fs::write(&config, slow.to_string()).unwrap();
     let (trace, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
     let (child, window) = start_traced_preview(&x.display, &config, &trace, 60, &[], &log);
     // The pointer outside the window: no gaze, the eyes stay straight.
@@ -860,15 +866,17 @@ fn turning_the_head_turns_the_neck_and_the_picture_stays_in_the_room() {
         "after Left x3: head {:.2}, neck {:.2} deg; after the drag: head {head_end:.2}, neck {neck_end:.2} deg",
         turned.0, turned.1
     );
-    assert!(
-        (turned.1 - 15.0).abs() < 1.0,
-        "the neck did not follow: {turned:?}"
-    );
+    // Following at its 3°/s: on its way (4 s after the presses), and still
+    // well behind the head when shot 2 was taken (2 s after them).
+    assert!(turned.1 > 8.0 && turned.1 < 14.5, "the neck at {turned:?}");
+    let behind = records
+        .iter()
+        .filter(|r| (r.head.unwrap().yaw_deg - 15.0).abs() < 1e-6)
+        .map(|r| 15.0 - r.measured_neck.unwrap().yaw_deg)
+        .fold(0.0, f64::max);
+    assert!(behind > 10.0, "the neck was never far behind: {behind}");
     assert!((head_end - 5.0).abs() < 0.5, "the drag: head at {head_end}");
-    assert!(
-        (neck_end - head_end).abs() < 1.0,
-        "neck {neck_end} vs head {head_end}"
-    );
+    assert!(neck_end > 2.0, "the neck at {neck_end} after the drag");
 
     let shot = |n: u32| {
         let path = dir.join(format!("gazexr-preview-{n}.png"));

@@ -384,7 +384,7 @@ mod seeds {
             seq: 3,
             stamp_s: 1.5e9,
             gaze: Stereo::new(left.map(ray), right.map(ray)),
-            head: None,
+            head: gazexr::gaze::link::HeadItem::AtReference,
         }
         .encode()
         .1

@@ -134,7 +134,7 @@ fn seeds() -> Vec<Vec<u8>> {
             )),
             None,
         ),
-        head: None,
+        head: gazexr::gaze::link::HeadItem::AtReference,
     }
     .encode()
     .1;
@@ -204,7 +204,7 @@ proptest! {
             seq,
             stamp_s,
             gaze: if left { Stereo::new(Some(ray), None) } else { Stereo::new(None, Some(ray)) },
-            head: None,
+            head: gazexr::gaze::link::HeadItem::AtReference,
         };
         let (_, payload) = m.encode();
         prop_assert_eq!(GazeMessage::decode(&payload, &limits()).unwrap(), m);

@@ -624,7 +624,11 @@ fn the_neck_follows_the_head_the_gaze_messages_carry_and_is_left_as_found() {
     let t0 = Instant::now();
     let mut modes_while_driven = Vec::new();
     while t0.elapsed() < Duration::from_millis(2500) {
-        sender.send_with_head(&up_left_gaze(), Some(head.rotation()), unix_now_s());
+        sender.send_with_head(
+            &up_left_gaze(),
+            gazexr::gaze::link::HeadItem::Pose(head.rotation()),
+            unix_now_s(),
+        );
         std::thread::sleep(Duration::from_millis(10));
         if modes_while_driven.is_empty() && t0.elapsed() > Duration::from_millis(2000) {
             modes_while_driven = (0..3).map(yarp_mode).collect();

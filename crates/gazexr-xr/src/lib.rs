@@ -312,9 +312,11 @@ pub struct FrameInfo {
     /// The headset (VIEW) in LOCAL at the predicted display time: the
     /// operator's head (DESIGN §8), where the runtime located it.
     pub local_from_view: Option<Pose>,
-    /// The runtime re-centred LOCAL (`XrEventDataReferenceSpaceChangePending`)
-    /// since the last frame: the head's reference is to be taken anew.
-    pub recentred: bool,
+    /// The runtime announced a re-centring of LOCAL
+    /// (`XrEventDataReferenceSpaceChangePending`) since the last frame, to
+    /// take effect at this time (runtime seconds): from then the head's
+    /// reference is to be taken anew.
+    pub recentre_at_s: Option<f64>,
 }
 
 /// The application side of the headset: it chooses the two quads each frame.

@@ -183,8 +183,9 @@ struct Connection {
     /// LOCAL, where the operator's head is located (DESIGN §8), when the
     /// quads' space is VIEW; with LOCAL quads their space serves ([`Self::local`]).
     local_space: Option<xr::Space>,
-    /// The runtime re-centred LOCAL since the last frame.
-    recentred: bool,
+    /// When the runtime's re-centring of LOCAL takes effect (runtime
+    /// seconds), announced since the last frame.
+    recentre_at_s: Option<f64>,
     /// Frames on which the eye tracker's calls failed.
     gaze_failures: u64,
     frame_stream: xr::FrameStream<xr::Vulkan>,
@@ -240,7 +241,7 @@ impl Connection {
             view_space,
             layer_space,
             local_space,
-            recentred: false,
+            recentre_at_s: None,
             gaze_failures: 0,
             frame_stream,
             frame_waiter,
@@ -328,8 +329,8 @@ impl Connection {
                 xr::Event::ReferenceSpaceChangePending(e)
                     if e.reference_space_type() == xr::ReferenceSpaceType::LOCAL =>
                 {
-                    app.log("the runtime re-centred LOCAL space");
-                    self.recentred = true;
+                    app.log("the runtime re-centres LOCAL space");
+                    self.recentre_at_s = Some(e.change_time().as_nanos() as f64 * 1e-9);
                 }
                 xr::Event::EventsLost(e) => app.log(&format!(
                     "the runtime dropped {} events",
@@ -373,7 +374,7 @@ impl Connection {
             gaze_tracker: self.gaze.as_ref().map(EyeTracker::kind),
             session_index: summary.sessions,
             local_from_view,
-            recentred: std::mem::take(&mut self.recentred),
+            recentre_at_s: self.recentre_at_s.take(),
         };
         let quads = app.frame(&info)?;
         if self.layers == LayerKind::Projection {

@@ -510,6 +510,8 @@ pub struct EyeLink {
     pub device_limits: [Option<(f64, f64)>; EYE_JOINTS],
     /// The same per neck joint, where the neck is driven.
     pub neck_device_limits: [Option<(f64, f64)>; NECK_JOINTS],
+    /// Whether a neck axis missing on the board was reported.
+    neck_missing_said: bool,
 }
 
 struct Link {
@@ -550,6 +552,18 @@ impl EyeLink {
             connections: 0,
             device_limits: [None; EYE_JOINTS],
             neck_device_limits: [None; NECK_JOINTS],
+            neck_missing_said: false,
+        }
+    }
+
+    /// Which neck joints (pitch, roll, yaw) the link drives: those found on
+    /// the board while it is up, else those named (none where the neck is
+    /// not driven).
+    pub fn neck_present(&self) -> [bool; NECK_JOINTS] {
+        match (&self.client, &self.cfg.neck_names) {
+            (Some(link), _) => link.neck.map(|j| j.is_some()),
+            (None, Some(names)) => std::array::from_fn(|k| names[k] != ABSENT_JOINT),
+            (None, None) => [false; NECK_JOINTS],
         }
     }
 
@@ -609,10 +623,21 @@ impl EyeLink {
         for (k, name) in self.cfg.joint_names.iter().enumerate() {
             joints[k] = cb.find_axis(name)?;
         }
+        // The neck is optional: a board without an axis of that name has
+        // no such joint (said once), and the eyes still come up.
         let mut neck = [None; NECK_JOINTS];
         if let Some(names) = &self.cfg.neck_names {
             for (k, name) in names.iter().enumerate() {
-                neck[k] = cb.find_axis(name)?;
+                neck[k] = match cb.find_axis(name) {
+                    Ok(j) => j,
+                    Err(e) => {
+                        if !self.neck_missing_said {
+                            self.neck_missing_said = true;
+                            log::warn!("{e}: that neck joint is left out");
+                        }
+                        None
+                    }
+                };
             }
         }
         let mut link = Link {

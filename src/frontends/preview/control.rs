@@ -223,12 +223,21 @@ impl ControlThread {
     /// Paused: no gaze to a remote controller, the eyes still.
     fn hold(&mut self, t_s: f64) -> Result<(), crate::robot::RobotError> {
         if let Some(sender) = self.gaze_sender.as_mut() {
-            // No gaze: the remote controller holds the eyes.
-            sender.send(&Stereo::new(None, None), unix_now_s());
+            // No gaze and no head: the remote controller holds eyes and neck.
+            sender.send_with_head(
+                &Stereo::new(None, None),
+                crate::gaze::link::HeadItem::Unknown,
+                unix_now_s(),
+            );
         }
         let lp = &mut self.lp;
-        lp.receive(t_s)
-            .and_then(|_| lp.robot.send_velocities(t_s, JointVelocities::ZERO))
+        lp.receive(t_s)?;
+        // The neck's first, as the loop sends them: both still.
+        if lp.robot.has_neck() {
+            lp.robot
+                .send_neck_velocities(t_s, gazexr_core::NeckVelocities::ZERO)?;
+        }
+        lp.robot.send_velocities(t_s, JointVelocities::ZERO)
     }
 
     /// A control tick on the mouse gaze; its gaze sent on, its record traced.
@@ -237,7 +246,7 @@ impl ControlThread {
         if let Some(sender) = self.gaze_sender.as_mut() {
             sender.send_with_head(
                 &record.gaze_sample(),
-                record.head.map(|h| h.rotation()),
+                crate::gaze::link::HeadItem::from_pose(record.head.map(|h| h.rotation())),
                 unix_now_s(),
             );
         }
