@@ -86,7 +86,8 @@ fn the_neck_follows_a_25_deg_head_turn_while_the_eyes_hold_the_target() {
     assert!(worst_hit_m < release_m, "{worst_hit_m} m");
     // The target stays at the image centre in both eyes: within 5 mm of the
     // dead-zone circle (0.02 m) where the fixation had settled, the whole
-    // turn (without the counter-rotation it crossed the quad: 0.35 m).
+    // turn (with the reflex held to the gaze's 20°/s, a first try's hit went
+    // out to 0.46 m).
     let worst_either_m = during
         .iter()
         .flat_map(|r| [r.hit_m.left, r.hit_m.right])
