@@ -223,7 +223,9 @@ pub struct ControlLoop<R: Robot> {
 pub struct NeckControl {
     /// The config has it on and the robot has a neck.
     pub enabled: bool,
+    /// The config's, cut to the robot's own where it reports them.
     pub limits: NeckLimits,
+    configured_limits: NeckLimits,
     pub gain_per_s: f64,
     pub max_velocity_deg_s: f64,
     saturation_gain_per_deg: f64,
@@ -241,6 +243,7 @@ impl NeckControl {
         Self {
             enabled: config.neck_enabled() && robot_has_neck,
             limits: config.neck_limits(),
+            configured_limits: config.neck_limits(),
             gain_per_s: config.neck.gain,
             max_velocity_deg_s: config.neck.max_velocity_deg_s,
             saturation_gain_per_deg: config.control.saturation_gain_per_deg,
@@ -352,6 +355,7 @@ impl<R: Robot> ControlLoop<R> {
         if limits != self.controller.params().limits {
             self.controller.set_limits(limits);
         }
+        self.neck.limits = self.robot.neck_limits_within(self.neck.configured_limits);
         self.reading_now = false;
         if let Some(reading) = self.robot.read_encoders(t_s)? {
             self.take_reading(t_s, &reading);
@@ -641,5 +645,53 @@ mod tests {
             "{:?}",
             full.frame
         );
+    }
+
+    /// A neck whose yaw the device stops at ±10°, held at 10° already.
+    struct ShortNeck;
+
+    impl Robot for ShortNeck {
+        fn read_encoders(&mut self, t_s: f64) -> Result<Option<EncoderReading>, RobotError> {
+            Ok(Some(EncoderReading {
+                t_s,
+                angles: JointAngles::default(),
+                neck: Some(NeckAngles {
+                    pitch_deg: 0.0,
+                    roll_deg: 0.0,
+                    yaw_deg: 10.0,
+                }),
+            }))
+        }
+        fn send_velocities(&mut self, _: f64, _: JointVelocities) -> Result<(), RobotError> {
+            Ok(())
+        }
+        fn poll_frames(&mut self, _: f64) -> Result<Vec<CameraFrame>, RobotError> {
+            Ok(Vec::new())
+        }
+        fn stop(&mut self, _: f64) -> Result<(), RobotError> {
+            Ok(())
+        }
+        fn has_neck(&self) -> bool {
+            true
+        }
+        fn neck_limits_within(&self, configured: NeckLimits) -> NeckLimits {
+            NeckLimits {
+                yaw_deg: [-10.0, 10.0],
+                ..configured
+            }
+        }
+    }
+
+    /// The robot's own tighter neck bound holds: at it, a head turned
+    /// further asks the neck nothing more, and the eyes counter nothing.
+    #[test]
+    fn the_robots_own_neck_limits_bound_the_neck() {
+        let config = Config::default();
+        let mut lp = ControlLoop::new(&config, ShortNeck);
+        let (record, out) = lp.tick(0.0, &mut TurnedHead).unwrap();
+        assert_eq!(lp.neck.limits.yaw_deg, [-10.0, 10.0]);
+        let neck = record.neck_command.unwrap();
+        assert!(neck.yaw_deg_s.abs() < 1e-9, "{neck:?}");
+        assert!(out.command.version_deg_s.abs() < 2.0, "{:?}", out.command);
     }
 }

@@ -7,7 +7,9 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-pub use gazexr_core::{Eye, JointAngles, JointLimits, JointVelocities, NeckAngles, NeckVelocities};
+pub use gazexr_core::{
+    Eye, JointAngles, JointLimits, JointVelocities, NeckAngles, NeckLimits, NeckVelocities,
+};
 
 pub mod arbitration;
 pub mod sim;
@@ -91,6 +93,10 @@ pub trait Robot: Send {
     fn limits_within(&self, configured: JointLimits) -> JointLimits {
         configured
     }
+    /// The neck's `configured` limits, cut to what the robot reports.
+    fn neck_limits_within(&self, configured: NeckLimits) -> NeckLimits {
+        configured
+    }
     /// Put the eyes back at zero at once, where the robot can (the
     /// simulator); `false` where it cannot.
     fn recentre(&mut self) -> bool {
@@ -149,6 +155,9 @@ impl<R: Robot + ?Sized> Robot for Box<R> {
     }
     fn limits_within(&self, configured: JointLimits) -> JointLimits {
         (**self).limits_within(configured)
+    }
+    fn neck_limits_within(&self, configured: NeckLimits) -> NeckLimits {
+        (**self).neck_limits_within(configured)
     }
     fn recentre(&mut self) -> bool {
         (**self).recentre()

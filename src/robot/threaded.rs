@@ -19,8 +19,8 @@ use std::time::{Duration, Instant};
 use gazexr_sync::Latest;
 
 use super::{
-    CameraFrame, EncoderReading, JointLimits, JointVelocities, LinkReport, NeckVelocities, Robot,
-    RobotError,
+    CameraFrame, EncoderReading, JointLimits, JointVelocities, LinkReport, NeckLimits,
+    NeckVelocities, Robot, RobotError,
 };
 
 struct Mailbox {
@@ -31,6 +31,9 @@ struct Mailbox {
     /// The inner robot's answer for the configured limits.
     limits: Option<JointLimits>,
     configured_limits: Option<JointLimits>,
+    /// The same for the neck's.
+    neck_limits: Option<NeckLimits>,
+    configured_neck_limits: Option<NeckLimits>,
     link_status: String,
     link_report: LinkReport,
     neck_present: [bool; 3],
@@ -93,6 +96,8 @@ impl ThreadedRobot {
                 reading: None,
                 limits: None,
                 configured_limits: None,
+                neck_limits: None,
+                configured_neck_limits: None,
                 link_status: robot.link_status(),
                 link_report: robot.link_report(),
                 neck_present: robot.neck_present(),
@@ -159,9 +164,10 @@ fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
     let watchdog = period * WATCHDOG_PERIODS;
     let mut commanded_at: Option<Instant> = None;
     loop {
-        let (epoch, new_epoch, stop, configured) = {
+        let (epoch, new_epoch, stop, configured, configured_neck) = {
             let mut m = shared.lock();
-            (m.epoch, m.new_epoch.take(), m.stop, m.configured_limits)
+            let c = (m.configured_limits, m.configured_neck_limits);
+            (m.epoch, m.new_epoch.take(), m.stop, c.0, c.1)
         };
         if let Some(e) = new_epoch {
             robot.use_clock(e);
@@ -183,7 +189,7 @@ fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
         let stalled = commanded_at.is_none_or(|at| at.elapsed() > watchdog);
         let neck = shared.neck_command.take();
         let sent = command_round(robot, now_s, command, neck, stalled);
-        publish(robot, shared, now_s, configured, sent);
+        publish(robot, shared, now_s, (configured, configured_neck), sent);
         // Sleep a period, or until a command or a stop comes.
         let m = shared.lock();
         let _ = shared
@@ -223,13 +229,14 @@ fn publish<R: Robot>(
     robot: &mut R,
     shared: &Shared,
     now_s: f64,
-    configured: Option<JointLimits>,
+    (configured, configured_neck): (Option<JointLimits>, Option<NeckLimits>),
     sent: Result<(), RobotError>,
 ) {
     let mut error = sent.err();
     let reading = robot.read_encoders(now_s);
     let frames = robot.poll_frames(now_s);
     let limits = configured.map(|c| robot.limits_within(c));
+    let neck_limits = configured_neck.map(|c| robot.neck_limits_within(c));
     let status = robot.link_status();
     let report = robot.link_report();
     let neck_present = robot.neck_present();
@@ -251,6 +258,9 @@ fn publish<R: Robot>(
     }
     if limits.is_some() {
         m.limits = limits;
+    }
+    if neck_limits.is_some() {
+        m.neck_limits = neck_limits;
     }
     m.link_status = status;
     m.link_report = report;
@@ -316,6 +326,12 @@ impl Robot for ThreadedRobot {
         let mut m = self.shared.lock();
         m.configured_limits = Some(configured);
         m.limits.unwrap_or(configured)
+    }
+
+    fn neck_limits_within(&self, configured: NeckLimits) -> NeckLimits {
+        let mut m = self.shared.lock();
+        m.configured_neck_limits = Some(configured);
+        m.neck_limits.unwrap_or(configured)
     }
 
     fn link_status(&self) -> String {

@@ -24,7 +24,8 @@ use gazexr_yarp::name::NameServer;
 use gazexr_yarp::YarpError;
 
 use super::{
-    CameraFrame, EncoderReading, LinkReport, NeckAngles, NeckVelocities, Robot, RobotError,
+    CameraFrame, EncoderReading, LinkReport, NeckAngles, NeckLimits, NeckVelocities, Robot,
+    RobotError,
 };
 
 /// Which camera ports to read.
@@ -475,6 +476,10 @@ impl Robot for YarpRobot {
         self.effective_limits(configured)
     }
 
+    fn neck_limits_within(&self, configured: NeckLimits) -> NeckLimits {
+        intersect_neck_limits(configured, self.eyes.neck_device_limits, self.neck_signs)
+    }
+
     fn use_clock(&mut self, epoch: Instant) {
         self.epoch = Some(epoch);
     }
@@ -523,7 +528,17 @@ pub fn intersect_limits(
     config: JointLimits,
     device: [Option<(f64, f64)>; EYE_JOINTS],
 ) -> JointLimits {
-    let cut = |c: [f64; 2], d: Option<(f64, f64)>| match d {
+    JointLimits {
+        tilt_deg: cut(config.tilt_deg, device[0]),
+        version_deg: cut(config.version_deg, device[1]),
+        vergence_deg: cut(config.vergence_deg, device[2]),
+    }
+}
+
+/// One joint's configured range `c` cut to the device's `d`; a range that
+/// misses the device's entirely becomes the device's nearest point.
+fn cut(c: [f64; 2], d: Option<(f64, f64)>) -> [f64; 2] {
+    match d {
         Some((dlo, dhi)) => {
             let (lo, hi) = (c[0].max(dlo), c[1].min(dhi));
             if lo <= hi {
@@ -534,11 +549,32 @@ pub fn intersect_limits(
             }
         }
         None => c,
+    }
+}
+
+/// The neck's configured limits cut to the device's, which are in the
+/// robot's signs (`signs`: +1, or −1 where gazexr's angle is the robot's
+/// negated, so the device's range is mirrored).
+pub fn intersect_neck_limits(
+    config: NeckLimits,
+    device: [Option<(f64, f64)>; 3],
+    signs: [f64; 3],
+) -> NeckLimits {
+    let ours = |k: usize| {
+        device[k].map(
+            |(lo, hi)| {
+                if signs[k] < 0.0 {
+                    (-hi, -lo)
+                } else {
+                    (lo, hi)
+                }
+            },
+        )
     };
-    JointLimits {
-        tilt_deg: cut(config.tilt_deg, device[0]),
-        version_deg: cut(config.version_deg, device[1]),
-        vergence_deg: cut(config.vergence_deg, device[2]),
+    NeckLimits {
+        pitch_deg: cut(config.pitch_deg, ours(0)),
+        roll_deg: cut(config.roll_deg, ours(1)),
+        yaw_deg: cut(config.yaw_deg, ours(2)),
     }
 }
 
@@ -618,6 +654,17 @@ mod tests {
         );
         let any: IpAddr = "0.0.0.0".parse().unwrap();
         assert_eq!(unreachable_from("203.0.113.7", any), None);
+    }
+
+    #[test]
+    fn the_neck_s_device_limits_cut_in_gazexr_s_signs() {
+        let config = gazexr_core::NeckLimits::default(); // pitch ±30, roll ±20, yaw ±45
+        let device = [Some((-10.0, 40.0)), None, Some((-50.0, 30.0))];
+        // Yaw's sign is flipped: the device's [−50, 30] is gazexr's [−30, 50].
+        let cut = intersect_neck_limits(config, device, [1.0, 1.0, -1.0]);
+        assert_eq!(cut.pitch_deg, [-10.0, 30.0]);
+        assert_eq!(cut.roll_deg, [-20.0, 20.0]);
+        assert_eq!(cut.yaw_deg, [-30.0, 45.0]);
     }
 
     #[test]
