@@ -564,16 +564,20 @@ mod tests {
         assert!(out.command.tilt_deg_s > 1.0, "{:?}", out.command);
     }
 
-    /// A head with a neck that has no yaw joint (`robot.neck_joints.yaw =
-    /// "none"`, or not on the board).
-    struct NoNeckYaw;
+    /// A head with a neck: at `neck`, with the joints `present`, and the
+    /// device's own yaw range `yaw_stop_deg` where it has one.
+    struct NeckHead {
+        neck: NeckAngles,
+        present: [bool; 3],
+        yaw_stop_deg: Option<[f64; 2]>,
+    }
 
-    impl Robot for NoNeckYaw {
+    impl Robot for NeckHead {
         fn read_encoders(&mut self, t_s: f64) -> Result<Option<EncoderReading>, RobotError> {
             Ok(Some(EncoderReading {
                 t_s,
                 angles: JointAngles::default(),
-                neck: Some(NeckAngles::default()),
+                neck: Some(self.neck),
             }))
         }
         fn send_velocities(&mut self, _: f64, _: JointVelocities) -> Result<(), RobotError> {
@@ -589,9 +593,26 @@ mod tests {
             true
         }
         fn neck_present(&self) -> [bool; 3] {
-            [true, true, false]
+            self.present
+        }
+        fn neck_limits_within(&self, configured: NeckLimits) -> NeckLimits {
+            NeckLimits {
+                yaw_deg: self.yaw_stop_deg.unwrap_or(configured.yaw_deg),
+                ..configured
+            }
         }
     }
+
+    /// No yaw joint (`robot.neck_joints.yaw = "none"`, or not on the board).
+    const NO_NECK_YAW: NeckHead = NeckHead {
+        neck: NeckAngles {
+            pitch_deg: 0.0,
+            roll_deg: 0.0,
+            yaw_deg: 0.0,
+        },
+        present: [true, true, false],
+        yaw_stop_deg: None,
+    };
 
     /// The operator's head turned 20° left and 10° up.
     struct TurnedHead;
@@ -618,7 +639,7 @@ mod tests {
     #[test]
     fn a_missing_neck_joint_gets_no_command_and_the_eyes_no_counter_rotation() {
         let config = Config::default();
-        let mut lp = ControlLoop::new(&config, NoNeckYaw);
+        let mut lp = ControlLoop::new(&config, NO_NECK_YAW);
         let (record, out) = lp.tick(0.0, &mut TurnedHead).unwrap();
         let neck = record.neck_command.unwrap();
         assert_eq!(neck.yaw_deg_s, 0.0, "{neck:?}");
@@ -647,47 +668,21 @@ mod tests {
         );
     }
 
-    /// A neck whose yaw the device stops at ±10°, held at 10° already.
-    struct ShortNeck;
-
-    impl Robot for ShortNeck {
-        fn read_encoders(&mut self, t_s: f64) -> Result<Option<EncoderReading>, RobotError> {
-            Ok(Some(EncoderReading {
-                t_s,
-                angles: JointAngles::default(),
-                neck: Some(NeckAngles {
-                    pitch_deg: 0.0,
-                    roll_deg: 0.0,
-                    yaw_deg: 10.0,
-                }),
-            }))
-        }
-        fn send_velocities(&mut self, _: f64, _: JointVelocities) -> Result<(), RobotError> {
-            Ok(())
-        }
-        fn poll_frames(&mut self, _: f64) -> Result<Vec<CameraFrame>, RobotError> {
-            Ok(Vec::new())
-        }
-        fn stop(&mut self, _: f64) -> Result<(), RobotError> {
-            Ok(())
-        }
-        fn has_neck(&self) -> bool {
-            true
-        }
-        fn neck_limits_within(&self, configured: NeckLimits) -> NeckLimits {
-            NeckLimits {
-                yaw_deg: [-10.0, 10.0],
-                ..configured
-            }
-        }
-    }
-
     /// The robot's own tighter neck bound holds: at it, a head turned
     /// further asks the neck nothing more, and the eyes counter nothing.
     #[test]
     fn the_robots_own_neck_limits_bound_the_neck() {
         let config = Config::default();
-        let mut lp = ControlLoop::new(&config, ShortNeck);
+        // The device stops the yaw at ±10°, and the neck is there already.
+        let short = NeckHead {
+            neck: NeckAngles {
+                yaw_deg: 10.0,
+                ..NO_NECK_YAW.neck
+            },
+            present: [true; 3],
+            yaw_stop_deg: Some([-10.0, 10.0]),
+        };
+        let mut lp = ControlLoop::new(&config, short);
         let (record, out) = lp.tick(0.0, &mut TurnedHead).unwrap();
         assert_eq!(lp.neck.limits.yaw_deg, [-10.0, 10.0]);
         let neck = record.neck_command.unwrap();
