@@ -6,10 +6,10 @@ use gazexr::config::{Config, PoseFrom};
 #[test]
 fn capture_posing_beats_latest_posing_by_far() {
     let table = gazexr::frontends::bench::run(&Config::default(), 0).unwrap();
-    let capture = &table.world_lock[0];
-    let latest = &table.world_lock[1];
-    assert_eq!(capture.pose_from, PoseFrom::Capture);
-    assert_eq!(latest.pose_from, PoseFrom::Latest);
+    let capture = &table.world_lock[0].figures;
+    let latest = &table.world_lock[1].figures;
+    assert_eq!(table.world_lock[0].pose_from, PoseFrom::Capture);
+    assert_eq!(table.world_lock[1].pose_from, PoseFrom::Latest);
     assert!(capture.rms_deg <= 0.1, "capture rms {}", capture.rms_deg);
     assert!(
         capture.share_above_0_1_deg == 0.0,
@@ -47,7 +47,10 @@ fn the_head_world_lock_rows_compare_local_with_view_in_one_run() {
             assert!(row[key].is_number(), "{key} in {row}");
         }
     }
-    let (local, view) = (&table.head_world_lock[0], &table.head_world_lock[1]);
+    let (local, view) = (
+        &table.head_world_lock[0].figures,
+        &table.head_world_lock[1].figures,
+    );
     assert!(
         local.rms_deg < 0.01 && local.share_above_0_1_deg == 0.0,
         "{local:?}"

@@ -26,23 +26,39 @@ use gazexr_render::gpu::Gpu;
 /// The video delay of the world-lock comparison.
 pub const BENCH_VIDEO_DELAY_S: f64 = 0.1;
 
+/// One run's world-lock error figures, as the table and the JSON give them.
 #[derive(Debug, Clone, Serialize)]
-pub struct WorldLockRow {
-    pub pose_from: PoseFrom,
+pub struct ErrorFigures {
     pub rms_deg: f64,
     pub max_deg: f64,
     pub share_above_0_1_deg: f64,
     pub display_frames: usize,
 }
 
+impl From<&WorldLockStats> for ErrorFigures {
+    fn from(s: &WorldLockStats) -> Self {
+        Self {
+            rms_deg: s.rms_deg,
+            max_deg: s.max_deg,
+            share_above_0_1_deg: s.share_above_threshold,
+            display_frames: s.frames,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct WorldLockRow {
+    pub pose_from: PoseFrom,
+    #[serde(flatten)]
+    pub figures: ErrorFigures,
+}
+
 /// The head world-lock error (DESIGN §8) under one layer space.
 #[derive(Debug, Clone, Serialize)]
 pub struct HeadWorldLockRow {
     pub space: LayerSpace,
-    pub rms_deg: f64,
-    pub max_deg: f64,
-    pub share_above_0_1_deg: f64,
-    pub display_frames: usize,
+    #[serde(flatten)]
+    pub figures: ErrorFigures,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -96,10 +112,11 @@ pub fn run(config: &Config, compositor_frames: u32) -> Result<BenchTable, RobotE
             latency = outcome.added_latency_frames;
         }
     }
-    let ratio = world_lock[1].rms_deg / world_lock[0].rms_deg.max(1e-12);
+    let ratio = world_lock[1].figures.rms_deg / world_lock[0].figures.rms_deg.max(1e-12);
 
     let head_world_lock = head_world_lock_rows(&config)?;
-    let head_ratio = head_world_lock[1].rms_deg / head_world_lock[0].rms_deg.max(1e-12);
+    let head_ratio =
+        head_world_lock[1].figures.rms_deg / head_world_lock[0].figures.rms_deg.max(1e-12);
 
     let tick_ns = time_controller_tick(&config);
     let (compositor, compositor_skipped) = if compositor_frames == 0 {
@@ -143,13 +160,9 @@ fn head_world_lock_rows(config: &Config) -> Result<Vec<HeadWorldLockRow>, RobotE
         .map(|space| {
             turning.display.space = Some(space);
             let outcome = sim::run(&turning, &head_turn_scenario(), &mut |_| {})?;
-            let s = &outcome.world_lock;
             Ok(HeadWorldLockRow {
                 space,
-                rms_deg: s.rms_deg,
-                max_deg: s.max_deg,
-                share_above_0_1_deg: s.share_above_threshold,
-                display_frames: s.frames,
+                figures: (&outcome.world_lock).into(),
             })
         })
         .collect()
@@ -188,10 +201,7 @@ pub fn head_turn_scenario() -> Scenario {
 fn row(pose_from: PoseFrom, s: &WorldLockStats) -> WorldLockRow {
     WorldLockRow {
         pose_from,
-        rms_deg: s.rms_deg,
-        max_deg: s.max_deg,
-        share_above_0_1_deg: s.share_above_threshold,
-        display_frames: s.frames,
+        figures: s.into(),
     }
 }
 
@@ -245,26 +255,26 @@ fn time_controller_tick(config: &Config) -> f64 {
     samples[samples.len() / 2]
 }
 
-/// A table of world-lock rows: (name, rms, max, share above 0.1°, frames).
-fn fmt_error_rows(
+/// A table of world-lock rows, each named by its first column (lower case).
+fn fmt_error_rows<'a>(
     f: &mut std::fmt::Formatter<'_>,
     first_column: &str,
-    rows: &[(String, f64, f64, f64, usize)],
+    rows: impl Iterator<Item = (String, &'a ErrorFigures)>,
 ) -> std::fmt::Result {
     writeln!(
         f,
         "    {:<10} {:>10} {:>10} {:>12} {:>8}",
         first_column, "rms_deg", "max_deg", "> 0.1 deg", "frames"
     )?;
-    for (name, rms, max, share, frames) in rows {
+    for (name, e) in rows {
         writeln!(
             f,
             "    {:<10} {:>10.4} {:>10.4} {:>11.1}% {:>8}",
-            name,
-            rms,
-            max,
-            100.0 * share,
-            frames
+            name.to_lowercase(),
+            e.rms_deg,
+            e.max_deg,
+            100.0 * e.share_above_0_1_deg,
+            e.display_frames
         )?;
     }
     Ok(())
@@ -278,21 +288,11 @@ impl BenchTable {
             "(a) world-lock, built-in saccade scenario, video delay {} s:",
             self.video_delay_s
         )?;
-        let rows: Vec<_> = self
+        let rows = self
             .world_lock
             .iter()
-            .map(|r| {
-                let name = format!("{:?}", r.pose_from).to_lowercase();
-                (
-                    name,
-                    r.rms_deg,
-                    r.max_deg,
-                    r.share_above_0_1_deg,
-                    r.display_frames,
-                )
-            })
-            .collect();
-        fmt_error_rows(f, "posing", &rows)?;
+            .map(|r| (format!("{:?}", r.pose_from), &r.figures));
+        fmt_error_rows(f, "posing", rows)?;
         writeln!(
             f,
             "    latest/capture rms ratio: {:.0}x",
@@ -303,21 +303,11 @@ impl BenchTable {
             "(a') head world-lock, head turns ±30° yaw at 120°/s, the neck following, video delay {} s:",
             self.video_delay_s
         )?;
-        let rows: Vec<_> = self
+        let rows = self
             .head_world_lock
             .iter()
-            .map(|r| {
-                let name = format!("{:?}", r.space).to_lowercase();
-                (
-                    name,
-                    r.rms_deg,
-                    r.max_deg,
-                    r.share_above_0_1_deg,
-                    r.display_frames,
-                )
-            })
-            .collect();
-        fmt_error_rows(f, "space", &rows)?;
+            .map(|r| (format!("{:?}", r.space), &r.figures));
+        fmt_error_rows(f, "space", rows)?;
         writeln!(
             f,
             "    view/local rms ratio: {:.0}x",
