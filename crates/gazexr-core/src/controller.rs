@@ -118,6 +118,22 @@ impl Controller {
         &self.rig
     }
 
+    /// The quads posed from a new rig (depth, baseline, image offsets
+    /// tuned while running); the dead zones and held rays are kept.
+    pub fn set_rig(&mut self, rig: StereoRig) {
+        self.rig = rig;
+    }
+
+    /// A new gain and dead zone (tuned while running); each eye keeps its
+    /// state, and the next tick judges the hit against the new circles.
+    pub fn set_gain_and_deadzone(&mut self, gain: f64, deadzone: DeadZoneParams) {
+        self.params.gain = gain;
+        self.params.deadzone = deadzone;
+        for eye in Eye::BOTH {
+            self.eyes[eye].deadzone.set_params(deadzone);
+        }
+    }
+
     pub fn deadzone(&self, eye: Eye) -> &DeadZone {
         &self.eyes[eye].deadzone
     }

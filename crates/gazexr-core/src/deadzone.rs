@@ -54,6 +54,11 @@ impl DeadZone {
         &self.params
     }
 
+    /// New circles and release time, the state kept (tuned while running).
+    pub fn set_params(&mut self, params: DeadZoneParams) {
+        self.params = params;
+    }
+
     pub fn release_radius_m(&self) -> f64 {
         self.params.radius_m + self.params.release_offset_m
     }

@@ -147,8 +147,38 @@ pub fn intersect(headset_from_eye: &DAffine3, ray: &Ray) -> Option<DVec2> {
     p.is_finite().then(|| DVec2::new(p.x, p.y))
 }
 
-/// The two fictitious cameras and their quads: depth, baseline and the two
-/// pinhole models.
+/// An operator's correction of one eye's image so that both fuse (the
+/// OpenXR headset device's image angle offsets and image rotation): where
+/// the quad is turned in the operator's head frame, and how the image is
+/// rolled on it. Display only: the camera and its pixels are untouched.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ImageOffset {
+    /// About the head's y axis, + = anticlockwise seen from above (left).
+    pub azimuth_rad: f64,
+    /// About the turned x axis, + = up.
+    pub elevation_rad: f64,
+    /// About the quad's normal, + = anticlockwise as the operator sees it.
+    pub roll_rad: f64,
+}
+
+impl ImageOffset {
+    /// `R^y(azimuth)·R^x(elevation)`: the turn in the head frame, before the eye's own.
+    pub fn turn(&self) -> DMat3 {
+        DMat3::from_rotation_y(self.azimuth_rad) * DMat3::from_rotation_x(self.elevation_rad)
+    }
+
+    /// `R^z(roll)`: the image's roll in its own frame, after the eye's rotation.
+    pub fn roll(&self) -> DMat3 {
+        DMat3::from_rotation_z(self.roll_rad)
+    }
+
+    pub fn is_finite(&self) -> bool {
+        self.azimuth_rad.is_finite() && self.elevation_rad.is_finite() && self.roll_rad.is_finite()
+    }
+}
+
+/// The two fictitious cameras and their quads: depth, baseline, the two
+/// pinhole models and the operator's per-eye image offsets.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct StereoRig {
     /// `pz`, negative: the quads lie in front of the viewer.
@@ -156,6 +186,8 @@ pub struct StereoRig {
     /// `px`, the robot's inter-camera distance.
     pub inter_camera_distance_m: f64,
     pub cameras: Stereo<CameraIntrinsics>,
+    /// Zero for the paper's eq. 2; see [`StereoRig::headset_from_eye_on`].
+    pub offsets: Stereo<ImageOffset>,
 }
 
 impl StereoRig {
@@ -177,14 +209,21 @@ impl StereoRig {
     /// `head_from_neck`, the neck's frame seen from the operator's head
     /// (`hRb·bRn`; the identity for head-locked quads), the quad at `pz`
     /// along the turned axis from the operator's own eye position `p_e`.
+    /// The eye's image offset turns all of it in the head frame and rolls
+    /// the image about its principal point:
+    /// `R = R_off · hRn · R^x(φt)·R^y(φa) · R^z(roll)`. Hits come back in
+    /// the rolled image frame, so they stay camera coordinates.
     pub fn headset_from_eye_on(
         &self,
         eye: Eye,
         head_from_neck: DQuat,
         angles: &EyeAngles,
     ) -> DAffine3 {
-        let rotation =
-            DMat3::from_quat(head_from_neck) * eye_rotation(angles.tilt_rad, angles.axial(eye));
+        let offset = self.offsets[eye];
+        let rotation = offset.turn()
+            * DMat3::from_quat(head_from_neck)
+            * eye_rotation(angles.tilt_rad, angles.axial(eye))
+            * offset.roll();
         let translation = self.eye_position(eye) + rotation * DVec3::new(0.0, 0.0, self.depth_m);
         DAffine3::from_mat3_translation(rotation, translation)
     }

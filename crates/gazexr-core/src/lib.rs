@@ -20,7 +20,7 @@ pub mod stereo;
 pub use combined::CombinedGaze;
 pub use controller::{ControlParams, Controller, GazeSample, NeckFrame, TickOutput};
 pub use deadzone::{DeadZone, DeadZoneParams, DeadZoneState};
-pub use geometry::{CameraIntrinsics, Ray, StereoRig};
+pub use geometry::{CameraIntrinsics, ImageOffset, Ray, StereoRig};
 pub use history::{EncoderHistory, JointReading, Lookup};
 pub use joints::{EyeAngles, JointAngles, JointLimits, JointVelocities};
 pub use neck::{HeadAngles, HeadGate, NeckAngles, NeckLimits, NeckVelocities};

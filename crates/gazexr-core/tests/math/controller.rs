@@ -319,3 +319,64 @@ fn a_held_ray_stays_in_the_room_while_the_head_turns() {
     let [x, y] = out.hit_m.left.expect("held over").to_array();
     assert!(x.abs() < 1e-9 && y.abs() < 1e-9, "({x}, {y})");
 }
+
+/// With each eye's image turned and rolled (the operator's fusion
+/// offsets), looking at where a far target is drawn still brings each
+/// camera's axis onto the target: offsets move the picture, not the aim.
+#[test]
+fn offsets_and_roll_still_centre_what_the_operator_looks_at() {
+    use gazexr_core::{Eye, ImageOffset};
+    let mut rig = icub3_rig();
+    rig.offsets = Stereo::new(
+        ImageOffset {
+            azimuth_rad: 0.15,
+            elevation_rad: -0.05,
+            roll_rad: 0.3,
+        },
+        ImageOffset {
+            azimuth_rad: 0.12,
+            elevation_rad: -0.03,
+            roll_rad: -0.2,
+        },
+    );
+    let mut params = icub3_control_params();
+    params.deadzone.release_s = 0.0;
+    // A small dead zone (0.14°), so that an aim off by the offsets shows.
+    params.deadzone.radius_m = 0.002;
+    let mut controller = Controller::new(params, rig);
+    // A far target 8° left, 5° up of the robot's straight ahead.
+    let target = glam::DQuat::from_rotation_y(8f64.to_radians())
+        * glam::DQuat::from_rotation_x(5f64.to_radians())
+        * DVec3::NEG_Z;
+    let mut angles = JointAngles::default();
+    let dt = 0.01;
+    for k in 0..3000 {
+        let eyes = angles.to_eye_angles();
+        // Where each camera's image shows the target, and the ray from the
+        // operator's eye to that point as the quad is drawn.
+        let gaze = Stereo::from_fn(|eye: Eye| {
+            let on_quad = rig.shown_on_quad(eye, &eyes, target)?;
+            let point = rig.quad_point_in_headset(eye, &eyes, on_quad);
+            let origin = rig.eye_position(eye);
+            Some(Ray::new(origin, point - origin))
+        });
+        let out = controller.tick(k as f64 * dt, &gaze, &angles);
+        let v = out.command;
+        angles = JointAngles::new(
+            angles.tilt_deg + v.tilt_deg_s * dt,
+            angles.version_deg + v.version_deg_s * dt,
+            angles.vergence_deg + v.vergence_deg_s * dt,
+        );
+    }
+    let eyes = angles.to_eye_angles();
+    for eye in Eye::BOTH {
+        let axis =
+            gazexr_core::geometry::eye_rotation(eyes.tilt_rad, eyes.axial(eye)) * DVec3::NEG_Z;
+        let off_deg = axis.angle_between(target).to_degrees();
+        // The offsets are 7-9°; the dead zone is 0.002 m at 0.8 m: 0.143°.
+        assert!(
+            off_deg < 0.15,
+            "{eye:?}: camera axis {off_deg:.3}° from the target"
+        );
+    }
+}

@@ -2,7 +2,7 @@
 
 use crate::support::{assert_close, icub3_rig};
 use gazexr_core::geometry::{eye_rotation, intersect};
-use gazexr_core::{CameraIntrinsics, Eye, JointAngles, Ray};
+use gazexr_core::{CameraIntrinsics, Eye, ImageOffset, JointAngles, Ray, StereoRig};
 use glam::{DAffine3, DMat3, DVec2, DVec3};
 use proptest::prelude::*;
 
@@ -179,4 +179,58 @@ proptest! {
             prop_assert!((hit - expected).length() < 1e-9, "{} vs {}", hit, expected);
         }
     }
+}
+
+/// The rig with an operator's image offset on the left eye.
+fn rig_with_left_offset(azimuth_rad: f64, elevation_rad: f64, roll_rad: f64) -> StereoRig {
+    let mut rig = icub3_rig();
+    rig.offsets.left = ImageOffset {
+        azimuth_rad,
+        elevation_rad,
+        roll_rad,
+    };
+    rig
+}
+
+#[test]
+fn an_angle_offset_turns_the_quad_about_the_operators_eye() {
+    let (az, el) = (0.1_f64, 0.05_f64);
+    let rig = rig_with_left_offset(az, el, 0.0);
+    let straight = JointAngles::default().to_eye_angles();
+    let h = rig.headset_from_eye(Eye::Left, &straight);
+    // R^y(az)·R^x(el)·[0,0,−1] by hand: (−sin az·cos el, sin el, −cos az·cos el).
+    let dir = DVec3::new(-az.sin() * el.cos(), el.sin(), -az.cos() * el.cos());
+    let expected = rig.eye_position(Eye::Left) + 0.8 * dir;
+    assert!((h.translation - expected).length() < 1e-12, "{h:?}");
+    // The right eye has no offset: eq. 2 as before.
+    let right = rig.headset_from_eye(Eye::Right, &straight);
+    let plain = icub3_rig().headset_from_eye(Eye::Right, &straight);
+    assert_eq!(right, plain);
+}
+
+#[test]
+fn a_roll_turns_the_image_about_its_normal() {
+    let roll = 0.2_f64;
+    let rig = rig_with_left_offset(0.0, 0.0, roll);
+    let straight = JointAngles::default().to_eye_angles();
+    let h = rig.headset_from_eye(Eye::Left, &straight);
+    // Anticlockwise as the operator (looking along −z) sees it.
+    let x_axis = h.matrix3.x_axis;
+    let y_axis = h.matrix3.y_axis;
+    assert!((x_axis - DVec3::new(roll.cos(), roll.sin(), 0.0)).length() < 1e-12);
+    assert!((y_axis - DVec3::new(-roll.sin(), roll.cos(), 0.0)).length() < 1e-12);
+    // Its centre stays where it was.
+    let plain = icub3_rig().headset_from_eye(Eye::Left, &straight);
+    assert!((h.translation - plain.translation).length() < 1e-12);
+    // A ray to the point drawn at image (0.1, 0) meets the quad there.
+    let point = rig.quad_point_in_headset(Eye::Left, &straight, DVec2::new(0.1, 0.0));
+    let origin = rig.eye_position(Eye::Left);
+    let hit = rig
+        .hit(Eye::Left, &straight, &Ray::new(origin, point - origin))
+        .unwrap();
+    assert!((hit - DVec2::new(0.1, 0.0)).length() < 1e-12, "{hit}");
+    // That point lies up-right of the centre in the headset frame.
+    let d = point - plain.translation;
+    assert_close(d.x, 0.1 * roll.cos(), 1e-12, "x");
+    assert_close(d.y, 0.1 * roll.sin(), 1e-12, "y");
 }

@@ -43,6 +43,7 @@ pub fn icub3_rig() -> StereoRig {
             CameraIntrinsics::centred(1024, 768, 726.4, 728.7),
             CameraIntrinsics::centred(1024, 768, 746.5, 751.3),
         ),
+        offsets: Stereo::default(),
     }
 }
 
