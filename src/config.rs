@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use gazexr_core::{
-    CameraIntrinsics, ControlParams, DeadZoneParams, JointLimits, Stereo, StereoRig,
+    CameraIntrinsics, ControlParams, DeadZoneParams, ImageOffset, JointLimits, Stereo, StereoRig,
 };
 
 /// The defaults, from the published iCub3 set-up (see docs/design.md §4).
@@ -112,6 +112,47 @@ pub struct DisplayConfig {
     /// `null`: `local` when the neck follows the head, else `view`; the
     /// resolved value is [`Config::display_space`].
     pub space: Option<LayerSpace>,
+    /// Each eye's image turned and rolled so that both fuse (tuned over
+    /// the viewer's RPC port, kept in `--view-state`).
+    pub image_offsets: Stereo<ImageOffsetConfig>,
+}
+
+/// One eye's image offset, in degrees (the RPC commands speak radians).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImageOffsetConfig {
+    /// + = left (anticlockwise seen from above).
+    pub azimuth_deg: f64,
+    /// + = up.
+    pub elevation_deg: f64,
+    /// + = anticlockwise as the operator sees the image.
+    pub roll_deg: f64,
+}
+
+/// The most an image may be turned or rolled: fusing needs a few degrees;
+/// more would put the image beside the operator's eye.
+pub const MAX_IMAGE_OFFSET_DEG: f64 = 30.0;
+
+impl ImageOffsetConfig {
+    pub fn offset(&self) -> ImageOffset {
+        ImageOffset {
+            azimuth_rad: self.azimuth_deg.to_radians(),
+            elevation_rad: self.elevation_deg.to_radians(),
+            roll_rad: self.roll_deg.to_radians(),
+        }
+    }
+
+    fn validate(&self, eye: &str) -> Result<(), ConfigError> {
+        let m = MAX_IMAGE_OFFSET_DEG;
+        for (name, v) in [
+            ("azimuth_deg", self.azimuth_deg),
+            ("elevation_deg", self.elevation_deg),
+            ("roll_deg", self.roll_deg),
+        ] {
+            within(&format!("display.image_offsets.{eye}.{name}"), v, -m, m)?;
+        }
+        Ok(())
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -263,16 +304,20 @@ impl Config {
         if !user.is_object() {
             return Err(field_error("(top level)", "must be a JSON object"));
         }
-        let mut merged: Value = serde_json::from_str(DEFAULTS_JSON).map_err(ConfigError::Syntax)?;
-        merge(&mut merged, user);
-        let config: Config = serde_path_to_error::deserialize(merged).map_err(|e| {
+        let defaults: Value = serde_json::from_str(DEFAULTS_JSON).map_err(ConfigError::Syntax)?;
+        Self::merged(defaults, user)
+    }
+
+    /// `user` merged over `base`, deserialised, resolved and checked.
+    fn merged(mut base: Value, user: Value) -> Result<Self, ConfigError> {
+        merge(&mut base, user);
+        let mut config: Config = serde_path_to_error::deserialize(base).map_err(|e| {
             let field = e.path().to_string();
             ConfigError::Field {
                 field,
                 message: e.into_inner().to_string(),
             }
         })?;
-        let mut config = config;
         config.resolve();
         config.validate()?;
         Ok(config)
@@ -349,7 +394,18 @@ impl Config {
             depth_m: self.display.quad_depth_m,
             inter_camera_distance_m: self.display.inter_camera_distance_m,
             cameras: self.cameras.map(|_, c| c.intrinsics()),
+            offsets: self.display.image_offsets.map(|_, o| o.offset()),
         }
+    }
+
+    /// This config with `overlay` (any subset of the fields) merged over
+    /// it, checked as a whole as [`Config::from_value`] checks a file.
+    pub fn overlaid(&self, overlay: Value) -> Result<Config, ConfigError> {
+        if !overlay.is_object() {
+            return Err(field_error("(top level)", "must be a JSON object"));
+        }
+        let base = serde_json::to_value(self).map_err(ConfigError::Syntax)?;
+        Self::merged(base, overlay)
     }
 
     /// The config as JSON, every field spelled out (for `--print-config`).
@@ -411,6 +467,8 @@ impl DisplayConfig {
             0.0,
             1.0,
         )?;
+        d.image_offsets.left.validate("left")?;
+        d.image_offsets.right.validate("right")?;
         Ok(())
     }
 }

@@ -300,6 +300,7 @@ mod tests {
             depth_m: -0.8,
             inter_camera_distance_m: 0.068,
             cameras: Stereo::new(left, CameraIntrinsics::centred(1024, 768, 746.5, 751.3)),
+            offsets: Stereo::default(),
         };
         let headset = HeadsetOptics {
             fov: Fov::from_deg(-45.0, 50.0, 50.0, -55.0),
