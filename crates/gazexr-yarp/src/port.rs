@@ -68,8 +68,13 @@ struct Slot {
     cut_off: bool,
 }
 
+/// Answers a remote procedure call: the command Bottle in, the reply out.
+pub type RpcHandler = Arc<dyn Fn(&[Value]) -> Vec<Value> + Send + Sync>;
+
 struct Shared {
     stop: AtomicBool,
+    /// For a port that answers calls ([`InputPort::open_rpc`]).
+    rpc: Option<RpcHandler>,
     /// Messages dropped because the reader was behind.
     dropped: AtomicUsize,
     drop_reasons: Mutex<Vec<String>>,
@@ -142,6 +147,30 @@ pub struct InputPort {
 impl InputPort {
     /// Open `name`, listening on `host` (e.g. `127.0.0.1`), and register it.
     pub fn open(ns: &NameServer, name: &str, host: IpAddr, limits: Limits) -> Result<InputPort> {
+        Self::open_with(ns, name, host, limits, None)
+    }
+
+    /// A port that answers each call (`yarp rpc NAME`, a thrift client)
+    /// with `handler`'s reply. Its connections have no first-message
+    /// deadline (an interactive `yarp rpc` waits for its user); with every
+    /// slot taken the one silent longest still makes way.
+    pub fn open_rpc(
+        ns: &NameServer,
+        name: &str,
+        host: IpAddr,
+        limits: Limits,
+        handler: RpcHandler,
+    ) -> Result<InputPort> {
+        Self::open_with(ns, name, host, limits, Some(handler))
+    }
+
+    fn open_with(
+        ns: &NameServer,
+        name: &str,
+        host: IpAddr,
+        limits: Limits,
+        rpc: Option<RpcHandler>,
+    ) -> Result<InputPort> {
         let listener =
             TcpListener::bind((host, 0)).map_err(|e| YarpError::io(format!("{host}:0"), e))?;
         let addr = listener
@@ -163,6 +192,7 @@ impl InputPort {
         ns.register(name, &advertised.to_string(), addr.port(), "tcp")?;
         let shared = Arc::new(Shared {
             stop: AtomicBool::new(false),
+            rpc,
             dropped: AtomicUsize::new(0),
             drop_reasons: Mutex::new(Vec::new()),
             drops: gazexr_sync::Throttle::new(),
@@ -371,7 +401,7 @@ fn admit(
         slots.push(Slot {
             id,
             stream: handle,
-            deadline: Some(now + FIRST_MESSAGE_DEADLINE),
+            deadline: shared.rpc.is_none().then_some(now + FIRST_MESSAGE_DEADLINE),
             last_message: now,
             cut_off: false,
         });
@@ -435,6 +465,11 @@ fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits)
         .set_write_timeout(Some(FIRST_MESSAGE_DEADLINE))
         .map_err(|e| YarpError::io("incoming", e))?;
     let mut c = Connection::accept(stream, limits)?;
+    if let Some(handler) = &shared.rpc {
+        // Callers may sit idle for long between calls.
+        c.set_read_timeout(None)?;
+        return serve_calls(&mut c, id, shared, handler, &limits);
+    }
     loop {
         if shared.stop.load(Ordering::SeqCst) {
             return Ok(());
@@ -458,6 +493,51 @@ fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits)
                     c.sender_name
                 );
             }
+        }
+    }
+}
+
+/// Answers calls on an RPC port's connection until it closes: each data
+/// message that wants a reply gets the handler's, others only their
+/// acknowledgement. A payload that is not a Bottle gets `[fail]` and a
+/// reason, and the connection goes on.
+fn serve_calls(
+    c: &mut Connection,
+    id: u64,
+    shared: &Shared,
+    handler: &RpcHandler,
+    limits: &Limits,
+) -> Result<()> {
+    loop {
+        if shared.stop.load(Ordering::SeqCst) {
+            return Ok(());
+        }
+        let m = match c.recv_for_reply() {
+            Ok(m) => m,
+            Err(YarpError::Io { source, .. })
+                if source.kind() == std::io::ErrorKind::UnexpectedEof =>
+            {
+                return Ok(());
+            }
+            Err(e) => return Err(e),
+        };
+        shared.heard(id);
+        match m.command {
+            Command::Data { reply_wanted: true } => {
+                let reply = match bottle::decode(&m.payload, limits) {
+                    Ok((command, _)) => handler(&command),
+                    Err(e) => vec![
+                        Value::vocab("fail"),
+                        Value::str(&format!("not a Bottle: {e}")),
+                    ],
+                };
+                c.reply(&reply)?;
+            }
+            Command::Other(ref t) if t == "q" => {
+                c.ack()?;
+                return Ok(());
+            }
+            _ => c.ack()?,
         }
     }
 }

@@ -521,8 +521,36 @@ impl Connection {
         parse_message(&bytes)
     }
 
+    /// Receive one message that wants a reply: acknowledged only by
+    /// [`Connection::reply`], which must follow.
+    pub(crate) fn recv_for_reply(&mut self) -> Result<Message> {
+        let bytes = self.recv_unacked()?;
+        parse_message(&bytes)
+    }
+
+    /// Answer the message just received: the reply Bottle, then the
+    /// acknowledgement where the sender asked for them (YARP's order).
+    pub(crate) fn reply(&mut self, reply: &[Value]) -> Result<()> {
+        self.write_all(&bottle::encode(reply))?;
+        self.ack()
+    }
+
+    /// Acknowledge the message just received, where the sender asked for it.
+    pub(crate) fn ack(&mut self) -> Result<()> {
+        if self.acks {
+            self.write_all(&yarp_number(0))?;
+        }
+        Ok(())
+    }
+
     /// Receive one message's bytes, all blocks concatenated.
     pub(crate) fn recv_raw(&mut self) -> Result<Vec<u8>> {
+        let bytes = self.recv_unacked()?;
+        self.ack()?;
+        Ok(bytes)
+    }
+
+    fn recv_unacked(&mut self) -> Result<Vec<u8>> {
         let mut h = [0u8; 8];
         self.read_exact(&mut h)?;
         match parse_yarp_number(&h) {
@@ -572,9 +600,6 @@ impl Connection {
                 &self.peer,
                 std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "message cut short"),
             ));
-        }
-        if self.acks {
-            self.write_all(&yarp_number(0))?;
         }
         Ok(bytes)
     }
