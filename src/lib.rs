@@ -12,5 +12,6 @@ pub mod frontends;
 #[doc(hidden)]
 pub mod fuzz_targets;
 pub mod gaze;
+pub mod lab;
 pub mod robot;
 pub mod trace;

@@ -36,6 +36,18 @@ pub fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
     Ok(config)
 }
 
+/// The config, with the view state file (`--view-state`) over it.
+pub fn load_config_with_view(
+    path: Option<&Path>,
+    view_state: Option<&Path>,
+) -> anyhow::Result<Config> {
+    let config = load_config(path)?;
+    match view_state {
+        None => Ok(config),
+        Some(state) => Ok(gazexr::lab::view_state::apply(&config, state)?),
+    }
+}
+
 /// Creates the parent folder of an output file.
 pub fn prepare_output(path: &Path) -> anyhow::Result<()> {
     if let Some(parent) = path.parent().filter(|p| !p.as_os_str().is_empty()) {

@@ -45,10 +45,15 @@ pub struct PreviewArgs {
     /// remote when a `gazexr robot` serves that port at start, else here.
     #[arg(long, value_enum, default_value = "auto")]
     controller: super::ControllerArg,
+    /// The view's tuned values (image offsets and rotations, quad depth,
+    /// inter-camera distance): read over the config at start (a missing
+    /// file is none yet) and written on every change over the RPC port.
+    #[arg(long, value_name = "FILE")]
+    view_state: Option<PathBuf>,
 }
 
 pub fn run(args: PreviewArgs) -> anyhow::Result<()> {
-    let config = super::load_config(args.config.as_deref())?;
+    let config = super::load_config_with_view(args.config.as_deref(), args.view_state.as_deref())?;
     if let Some(s) = args.exit_after_s {
         anyhow::ensure!(
             s.is_finite() && s > 0.0,
@@ -60,6 +65,7 @@ pub fn run(args: PreviewArgs) -> anyhow::Result<()> {
         exit_after_s: args.exit_after_s,
         screenshot: args.screenshot.clone(),
         stop: gazexr::control::realtime::StopFlag::new(),
+        view_state: args.view_state.clone(),
     };
     options.stop.install_signal_handler()?;
     let ends = super::open_robot(&config, args.robot, args.controller)?;

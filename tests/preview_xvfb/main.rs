@@ -895,3 +895,243 @@ fn turning_the_head_turns_the_neck_and_the_picture_stays_in_the_room() {
         assert!(off < 3.0, "shot {n}: O {off} px from where the room has it");
     }
 }
+
+/// Where a far marker at (`az_deg`, `el_deg`) from the robot is drawn in
+/// the left view when the left image is turned by (`az_off`, `el_off`)
+/// and rolled by `roll` (rad), the eyes straight: its direction on the
+/// quad, rolled about the image centre, turned about the operator's eye
+/// (the quad's distance drops out of the direction).
+fn tuned_left_pixel(az_deg: f64, el_deg: f64, az_off: f64, el_off: f64, roll: f64) -> (f64, f64) {
+    use glam::{DMat3, DVec3};
+    let seen = DMat3::from_rotation_y(az_deg.to_radians())
+        * DMat3::from_rotation_x(el_deg.to_radians())
+        * DVec3::NEG_Z;
+    // On the image plane z = −1, then rolled and turned.
+    let on_plane = seen / -seen.z;
+    let drawn = DMat3::from_rotation_y(az_off)
+        * DMat3::from_rotation_x(el_off)
+        * DMat3::from_rotation_z(roll)
+        * on_plane;
+    let (tl, tu) = (FOV_LR_DEG.to_radians().tan(), FOV_UD_DEG.to_radians().tan());
+    let (tx, ty) = (drawn.x / -drawn.z, drawn.y / -drawn.z);
+    (
+        (tx + tl) / (2.0 * tl) * VIEW_W,
+        (tu - ty) / (2.0 * tu) * VIEW_H,
+    )
+}
+
+/// The lab's RPC port (issue: lab RPC): YARP's own `yarp rpc` tunes the
+/// running preview as it would the OpenXR headset device: every command
+/// round-trips, bad values are refused by name, and what is drawn moves
+/// by the angle asked for (screenshots, markers found by colour); the
+/// values outlive the run in the view state file.
+#[test]
+fn yarp_rpc_tunes_the_view_as_the_headset_device_s_commands_do() {
+    use gazexr_test_support::yarp::{name_server_address, network, wait_for_port, yarp_rpc};
+    let Some(ns) = network("yarp_rpc_tunes_the_view") else {
+        return;
+    };
+    let Some(x) = xvfb_or_skip("lab_rpc", 1) else {
+        return;
+    };
+    let markers = gazexr_render::sim_cameras::MARKERS;
+    let marker = |label: &str| *markers.iter().find(|m| m.label == label).unwrap();
+    let dir = temp_dir("preview-lab");
+    let dir = dir.path();
+    let config = write_config(dir, "");
+    let mut c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&config).unwrap()).unwrap();
+    let (host, port) = name_server_address();
+    c["robot"] = serde_json::json!({
+        "local_prefix": "/gazexr-lab",
+        "name_server": {"host": host, "port": port}
+    });
+    std::fs::write(&config, c.to_string()).unwrap();
+    let state = dir.join("view-state.json");
+    let (trace, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
+    let state_arg = state.to_str().unwrap().to_owned();
+    let (child, window) = start_traced_preview(
+        &x.display,
+        &config,
+        &trace,
+        90,
+        &["--view-state", &state_arg],
+        &log,
+    );
+    let rpc = "/gazexr-lab/viewer/rpc:i";
+    wait_for_port(&ns, rpc, Duration::from_secs(20));
+    // No gaze: the eyes stay straight; no HUD over the markers.
+    xdotool(&x.display, &["mousemove", "1200", "700"]).expect("mousemove");
+    press(&x.display, &window, "h");
+    let call = |cmd: &str| {
+        let reply = yarp_rpc(rpc, cmd);
+        eprintln!("yarp rpc {cmd} -> {reply}");
+        reply
+    };
+    let shot = |n: u32| {
+        press(&x.display, &window, "p");
+        sleep(Duration::from_millis(700));
+        let path = dir.join(format!("gazexr-preview-{n}.png"));
+        image::open(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .to_rgba8()
+    };
+    let find = |img: &image::RgbaImage, label: &str| {
+        marker_in_left_view(img, &marker(label))
+            .unwrap_or_else(|| panic!("marker {label} not found"))
+    };
+    let off_px = |seen: (f64, f64), want: (f64, f64)| {
+        ((seen.0 - want.0).powi(2) + (seen.1 - want.1).powi(2)).sqrt()
+    };
+    // The numbers of a reply (`-0.8`, `(0.1 0.05)`; YARP prints every digit).
+    let nums = |s: &str| -> Vec<f64> {
+        s.trim_matches(|c| c == '(' || c == ')')
+            .split_whitespace()
+            .map(|v| v.parse().unwrap_or_else(|_| panic!("not numbers: {s}")))
+            .collect()
+    };
+    let close = |got: &str, want: &[f64]| {
+        let g = nums(got);
+        g.len() == want.len() && g.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12)
+    };
+    sleep(Duration::from_millis(1500));
+    let plain = shot(1);
+
+    // Getters with their units, then every setter round-tripped.
+    assert!(close(&call("getEyesZPosition"), &[-0.8]));
+    assert_eq!(call("isLeftEyeActive"), "[ok]");
+    assert_eq!(call("isRightEyeActive"), "[ok]");
+    // headset.ipd_m, the iCub3 default.
+    assert!(close(&call("getIPD"), &[0.064]));
+    let dims = call("getLeftImageDimensions");
+    let w = nums(&dims);
+    // w = W·|pz|/fx = 256·0.8/(726.4/4).
+    assert!((w[0] - 256.0 * 0.8 / (726.4 / 4.0)).abs() < 1e-9, "{dims}");
+    for (set, get, want) in [
+        (
+            "setLeftImageAnglesOffsets 0.1 0.05",
+            "getLeftImageAnglesOffsets",
+            &[0.1, 0.05][..],
+        ),
+        (
+            "setRightImageAnglesOffsets -0.02 0.01",
+            "getRightImageAnglesOffsets",
+            &[-0.02, 0.01],
+        ),
+        (
+            "setRightImageRotation -0.1",
+            "getRightImageRotation",
+            &[-0.1],
+        ),
+        (
+            "setInterCameraDistance 0.07",
+            "getInterCameraDistance",
+            &[0.07],
+        ),
+        ("set_gain 3.5", "get_gain", &[3.5]),
+        ("set deadzone_m 0.03", "get deadzone_m", &[0.03]),
+        ("set_release_offset_m 0.05", "get_release_offset_m", &[0.05]),
+        ("set_release_s 0.4", "get_release_s", &[0.4]),
+    ] {
+        assert_eq!(call(set), "[ok]", "{set}");
+        let got = call(get);
+        assert!(close(&got, want), "{get}: {got}, want {want:?}");
+    }
+    // Refused, by name, and nothing changed.
+    let refused = call("setLeftImageAnglesOffsets 0.9 0");
+    assert!(
+        refused.starts_with("[fail]") && refused.contains("display.image_offsets.left.azimuth_deg"),
+        "{refused}"
+    );
+    let refused = call("setEyesZPosition abc");
+    assert!(
+        refused.starts_with("[fail]") && refused.contains("must be a number"),
+        "{refused}"
+    );
+    assert!(
+        call("setGUIEnabled 0 true").starts_with("[fail]"),
+        "no overlays configured"
+    );
+    assert!(call("noSuchCommand").contains("unknown command"));
+    let offsets = call("getLeftImageAnglesOffsets");
+    assert!(
+        close(&offsets, &[0.1, 0.05]),
+        "a refused call changed nothing: {offsets}"
+    );
+    assert!(call("getGazeState").starts_with("running"));
+
+    // The azimuth and elevation offsets moved the left image by that angle.
+    sleep(Duration::from_millis(700));
+    let turned = shot(2);
+    for label in ["O", "D"] {
+        let m = marker(label);
+        let want = tuned_left_pixel(m.az_deg, m.el_deg, 0.1, 0.05, 0.0);
+        let seen = find(&turned, label);
+        let was = find(&plain, label);
+        eprintln!("offset: {label} was at {was:?}, now {seen:?}, expected {want:?}");
+        assert!(
+            off_px(seen, want) < 3.0,
+            "{label}: {} px off",
+            off_px(seen, want)
+        );
+        // 0.1 rad is 13.5 px at the middle of this 320 px, 100° view.
+        assert!(off_px(seen, was) > 10.0, "{label} did not move");
+    }
+    // A roll turns the image about its centre.
+    assert_eq!(call("setLeftImageAnglesOffsets 0 0"), "[ok]");
+    assert_eq!(call("setLeftImageRotation 0.3"), "[ok]");
+    assert!(close(&call("getLeftImageRotation"), &[0.3]));
+    sleep(Duration::from_millis(700));
+    let rolled = shot(3);
+    for label in ["O", "D", "C"] {
+        let m = marker(label);
+        let want = tuned_left_pixel(m.az_deg, m.el_deg, 0.0, 0.0, 0.3);
+        let seen = find(&rolled, label);
+        eprintln!("roll: {label} at {seen:?}, expected {want:?}");
+        assert!(
+            off_px(seen, want) < 3.0,
+            "{label}: {} px off",
+            off_px(seen, want)
+        );
+    }
+    // Twice as far, twice as large: the markers stay where they were.
+    assert_eq!(call("setLeftImageRotation 0"), "[ok]");
+    assert_eq!(call("setEyesZPosition -1.6"), "[ok]");
+    let far = call("getLeftImageDimensions");
+    assert!(
+        close(&far, &[w[0] * 2.0, w[1] * 2.0]),
+        "{far} against {dims}"
+    );
+    sleep(Duration::from_millis(700));
+    let deep = shot(4);
+    for label in ["O", "D", "C"] {
+        let (seen, was) = (find(&deep, label), find(&plain, label));
+        eprintln!("depth 1.6 m: {label} at {seen:?}, at 0.8 m {was:?}");
+        assert!(
+            off_px(seen, was) < 2.0,
+            "{label} moved {} px",
+            off_px(seen, was)
+        );
+    }
+    assert_eq!(call("pause"), "[ok]");
+    assert!(call("getGazeState").starts_with("paused"));
+    press(&x.display, &window, "Escape");
+    wait_exit(child, &log);
+
+    // The view's values outlived the run; `gazexr config` prints them.
+    let printed = Command::new(BIN)
+        .args(["config", "--config"])
+        .arg(&config)
+        .arg("--view-state")
+        .arg(&state)
+        .output()
+        .unwrap();
+    let printed: serde_json::Value = serde_json::from_slice(&printed.stdout).unwrap();
+    let d = &printed["display"];
+    assert_eq!(d["quad_depth_m"], -1.6);
+    assert_eq!(d["inter_camera_distance_m"], 0.07);
+    let roll_right = d["image_offsets"]["right"]["roll_deg"].as_f64().unwrap();
+    assert!((roll_right - (-0.1f64).to_degrees()).abs() < 1e-9, "{d}");
+    // Control values hold for the run only.
+    assert_eq!(printed["control"]["gain"], 2.0);
+}

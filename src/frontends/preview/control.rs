@@ -40,6 +40,32 @@ pub struct Input {
     /// Set to start or stop recording; the control thread clears it.
     pub toggle_trace: bool,
     pub quit: bool,
+    /// Paused over the RPC port (either pause holds the eyes).
+    pub lab_paused: bool,
+    /// The values tuned over the RPC port, newest generation.
+    pub tuned: Option<Tuned>,
+}
+
+/// The controller's share of what the lab tuned ([`crate::lab`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tuned {
+    pub generation: u64,
+    pub rig: gazexr_core::StereoRig,
+    pub gain: f64,
+    pub deadzone: gazexr_core::DeadZoneParams,
+}
+
+impl Tuned {
+    pub fn of(lab: &crate::lab::Lab) -> Self {
+        let config = lab.config();
+        let params = config.control_params();
+        Self {
+            generation: lab.generation,
+            rig: config.rig(),
+            gain: params.gain,
+            deadzone: params.deadzone,
+        }
+    }
 }
 
 /// What the control thread did last, for the HUD.
@@ -156,6 +182,8 @@ struct ControlThread {
     error: Option<String>,
     gaze: MouseGaze,
     tick_rate: RateMeter,
+    /// The lab's generation the controller was last tuned to.
+    tuned_generation: u64,
 }
 
 impl ControlThread {
@@ -171,6 +199,7 @@ impl ControlThread {
             error: None,
             gaze: MouseGaze(None, HeadAngles::default()),
             tick_rate: RateMeter::new(CONTROL_RATE_WEIGHT),
+            tuned_generation: 0,
         };
         if let Some(path) = trace {
             thread.start_recording(&path);
@@ -189,6 +218,14 @@ impl ControlThread {
     /// trace, then the control tick (or, paused, a stop). The tick's output.
     fn step(&mut self, t_s: f64, input: &Input) -> Option<TickOutput> {
         let lp = &mut self.lp;
+        if let Some(t) = input
+            .tuned
+            .filter(|t| t.generation != self.tuned_generation)
+        {
+            lp.controller.set_rig(t.rig);
+            lp.controller.set_gain_and_deadzone(t.gain, t.deadzone);
+            self.tuned_generation = t.generation;
+        }
         if input.recentre {
             if lp.robot.recentre() {
                 lp.controller.reset();
@@ -208,7 +245,7 @@ impl ControlThread {
         }
         self.gaze.0 = input.gaze;
         self.gaze.1 = input.head;
-        let result = if input.paused {
+        let result = if input.paused || input.lab_paused {
             self.hold(t_s).map(|()| None)
         } else {
             self.tick(t_s).map(Some)

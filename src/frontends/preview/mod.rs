@@ -27,6 +27,7 @@ use gazexr_sync::error_chain;
 
 use crate::config::Config;
 use crate::frontends::viewer::{EyeFrame, EyeImageError, EyeImages, HudLines, RateMeter};
+use crate::lab::{Lab, SharedLab};
 use gazexr_core::{Eye, HeadAngles, NeckAngles, Stereo, StereoRig};
 use gazexr_render::compositor::{
     camera_quads_on, headset_views, Compositor, CompositorError, Frame, QuadLayer, Space,
@@ -63,6 +64,8 @@ pub struct PreviewOptions {
     pub screenshot: Option<PathBuf>,
     /// Set by Ctrl-C: quit as Esc does (the robot stopped, its modes back).
     pub stop: crate::control::realtime::StopFlag,
+    /// Where the view's tuned values are kept (`--view-state`).
+    pub view_state: Option<PathBuf>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -135,7 +138,11 @@ pub enum OpenGpuError {
 /// driving `end`'s robot.
 pub fn run(config: &Config, options: PreviewOptions, end: RobotEnd) -> Result<(), PreviewError> {
     let event_loop = EventLoop::new().map_err(|e| PreviewError::NoDisplay(e.into()))?;
+    let lab = Lab::new(config, options.view_state.clone()).shared();
+    let lab_port = crate::lab::port::open(config, &lab, "viewer");
     let mut app = App {
+        lab,
+        _lab_port: lab_port,
         config: config.clone(),
         options,
         robot_end: Some(end),
@@ -160,6 +167,9 @@ pub fn run(config: &Config, options: PreviewOptions, end: RobotEnd) -> Result<()
 }
 
 struct App {
+    /// What the RPC port tunes, and the port (closed with the app).
+    lab: SharedLab,
+    _lab_port: Option<crate::lab::port::LabPort>,
     config: Config,
     options: PreviewOptions,
     /// Moves into the control thread when it starts.
@@ -245,6 +255,9 @@ struct Running {
     /// Frames per second, smoothed over about the last ten frames.
     display_rate: RateMeter,
     shots: Screenshots,
+    lab: SharedLab,
+    /// The lab's generation the rig and HUD were last tuned to.
+    lab_seen: u64,
 }
 
 /// How much each new frame period moves the display rate's mean.
@@ -299,7 +312,7 @@ impl App {
         } else {
             eprintln!("preview: GPU {}", gpu.describe());
         }
-        Running::new(window, gpu, surface, &self.config)
+        Running::new(window, gpu, surface, &self.config, self.lab.clone())
     }
 
     fn start_control(&mut self) -> Result<(), PreviewError> {
@@ -373,6 +386,7 @@ impl Running {
         gpu: Gpu,
         surface: wgpu::Surface<'static>,
         config: &Config,
+        lab: SharedLab,
     ) -> Result<Self, PreviewError> {
         let size = window.inner_size();
         let mut target = WindowTarget::new(&gpu, surface, size.width, size.height)?;
@@ -416,7 +430,34 @@ impl Running {
             frames: 0,
             display_rate: RateMeter::new(DISPLAY_RATE_WEIGHT),
             shots: Screenshots::default(),
+            lab,
+            lab_seen: 0,
         })
+    }
+
+    /// Takes in what the lab changed over RPC (the rig and HUD here, the
+    /// controller's share and the requests for the control thread) and
+    /// reports this frame's state back to it.
+    fn sync_lab(&mut self, shared: &Mutex<Shared>, status: &control::Status) {
+        let mut lab = crate::lab::lock(&self.lab);
+        lab.report.eye_active = status.shown.map(|_, s| s.is_some());
+        if let Some(out) = &status.out {
+            lab.report.deadzone = out.deadzone.map(|_, d| Some(*d));
+            lab.report.hit_px = out.hit_px;
+        }
+        if lab.generation != self.lab_seen {
+            let config = lab.config();
+            self.rig = config.rig();
+            self.hud.retune(self.rig, &config.control_params().deadzone);
+            self.lab_seen = lab.generation;
+        }
+        let recentre = std::mem::take(&mut lab.recentre);
+        let (paused, tuned) = (lab.paused, control::Tuned::of(&lab));
+        drop(lab);
+        let mut s = lock(shared);
+        s.input.lab_paused = paused;
+        s.input.tuned = Some(tuned);
+        s.input.recentre |= recentre;
     }
 
     fn target_eyes(&self) -> Vec<(Eye, gazexr_render::compositor::ViewportPx)> {
@@ -450,6 +491,7 @@ impl Running {
     /// Renders one frame into the window; `false` when nothing was drawn.
     fn frame(&mut self, shared: &Mutex<Shared>, start: Instant) -> Result<bool, PreviewError> {
         let status = lock(shared).status.clone();
+        self.sync_lab(shared, &status);
         let (Some(left), Some(right)) = (status.shown.left, status.shown.right) else {
             return Ok(false);
         };
@@ -553,6 +595,8 @@ impl Running {
         let mut flags = String::new();
         if self.operator.paused {
             flags.push_str("PAUSED  ");
+        } else if crate::lab::lock(&self.lab).paused {
+            flags.push_str("PAUSED (RPC)  ");
         }
         if let Some(path) = &status.recording {
             flags.push_str(&format!("REC {}  ", path.display()));

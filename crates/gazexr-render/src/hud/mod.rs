@@ -52,6 +52,18 @@ impl HudInput<'_> {
     }
 }
 
+fn overlays_for(rig: &StereoRig, deadzone: &DeadZoneParams) -> Stereo<QuadOverlay> {
+    Stereo::from_fn(|eye| {
+        QuadOverlay::new(
+            rig.cameras[eye],
+            rig.depth_m,
+            OVERLAY_WIDTH_PX,
+            deadzone.radius_m,
+            deadzone.radius_m + deadzone.release_offset_m,
+        )
+    })
+}
+
 /// The HUD's textures on one compositor.
 pub struct HudLayers {
     rig: StereoRig,
@@ -68,15 +80,7 @@ impl HudLayers {
         rig: StereoRig,
         deadzone: &DeadZoneParams,
     ) -> Result<Self, CompositorError> {
-        let overlays = Stereo::from_fn(|eye| {
-            QuadOverlay::new(
-                rig.cameras[eye],
-                rig.depth_m,
-                OVERLAY_WIDTH_PX,
-                deadzone.radius_m,
-                deadzone.radius_m + deadzone.release_offset_m,
-            )
-        });
+        let overlays = overlays_for(&rig, deadzone);
         let (lw, lh) = overlays.left.size_px();
         let (rw, rh) = overlays.right.size_px();
         let overlay_textures = Stereo::new(
@@ -94,6 +98,13 @@ impl HudLayers {
             text_texture,
             text_drawn_s: f64::NEG_INFINITY,
         })
+    }
+
+    /// A new rig and dead zone (tuned while running): the circles are
+    /// drawn anew on the same textures (their size follows the cameras).
+    pub fn retune(&mut self, rig: StereoRig, deadzone: &DeadZoneParams) {
+        self.overlays = overlays_for(&rig, deadzone);
+        self.rig = rig;
     }
 
     /// Draws the HUD for `input` and appends its layers to `layers`. The

@@ -1,0 +1,709 @@
+//! The viewer's RPC commands: the OpenXR headset YARP device's
+//! `OpenXrHeadsetCommands` service wherever gazexr has the concept (same
+//! names, arguments, units and replies, so a lab script written for the
+//! device runs unchanged), and gazexr's own.
+//!
+//! As a YARP thrift server does: the command's words may be split at `_`
+//! (`get gain` is `get_gain`); numbers of any type read as doubles, `true`
+//! and `false` (vocabs `[1]`, `[0]`) or integers as booleans; a `bool`
+//! reply is the vocab `[ok]` or `[fail]`, a `list<double>` a nested list.
+//! A call gazexr refuses (unknown, wrong arguments, a value out of range)
+//! gets `[fail]` and a text that names what is wrong, and changes nothing.
+
+use gazexr_core::Eye;
+use gazexr_yarp::bottle::{vocab, Value};
+
+use super::{Lab, ViewTuning};
+
+/// One command: its name, its arguments as the help shows them, and what it does.
+struct Command {
+    name: &'static str,
+    args: &'static str,
+    help: &'static str,
+    run: fn(&mut Lab, &Args<'_>) -> Result<Vec<Value>, String>,
+}
+
+/// A call's arguments after its name.
+struct Args<'a> {
+    name: &'static str,
+    values: &'a [Value],
+}
+
+impl Args<'_> {
+    fn count(&self, n: usize) -> Result<(), String> {
+        if self.values.len() == n {
+            Ok(())
+        } else {
+            Err(format!(
+                "{} takes {n} argument(s), got {}",
+                self.name,
+                self.values.len()
+            ))
+        }
+    }
+
+    fn f64(&self, i: usize, what: &str) -> Result<f64, String> {
+        let v = &self.values[i];
+        v.as_f64()
+            .filter(|_| !matches!(v, Value::Vocab(_) | Value::String(_)))
+            .ok_or_else(|| format!("{}: {what} must be a number, got {}", self.name, text(v)))
+    }
+
+    fn i32(&self, i: usize, what: &str) -> Result<i64, String> {
+        let v = &self.values[i];
+        match v {
+            Value::Int8(_) | Value::Int16(_) | Value::Int32(_) | Value::Int64(_) => v.as_i64(),
+            _ => None,
+        }
+        .ok_or_else(|| format!("{}: {what} must be an integer, got {}", self.name, text(v)))
+    }
+
+    fn bool(&self, i: usize, what: &str) -> Result<bool, String> {
+        let v = &self.values[i];
+        match v {
+            Value::Int8(_) | Value::Int16(_) | Value::Int32(_) | Value::Int64(_) => {
+                v.as_i64().map(|n| n != 0)
+            }
+            Value::Vocab(x) => Some(*x != 0 && *x != vocab("fail")),
+            Value::String(s) if s == "true" => Some(true),
+            Value::String(s) if s == "false" => Some(false),
+            _ => None,
+        }
+        .ok_or_else(|| {
+            format!(
+                "{}: {what} must be true or false, got {}",
+                self.name,
+                text(v)
+            )
+        })
+    }
+}
+
+fn text(v: &Value) -> String {
+    gazexr_yarp::bottle::to_text(std::slice::from_ref(v))
+}
+
+fn ok() -> Vec<Value> {
+    vec![Value::vocab("ok")]
+}
+
+fn flag(b: bool) -> Vec<Value> {
+    vec![Value::vocab(if b { "ok" } else { "fail" })]
+}
+
+fn double(x: f64) -> Vec<Value> {
+    vec![Value::Float64(x)]
+}
+
+fn doubles(xs: &[f64]) -> Vec<Value> {
+    vec![Value::List(xs.iter().map(|&x| Value::Float64(x)).collect())]
+}
+
+/// The reply to a refused call.
+pub fn fail(why: &str) -> Vec<Value> {
+    vec![Value::vocab("fail"), Value::str(why)]
+}
+
+/// Answers one call.
+pub fn answer(lab: &mut Lab, call: &[Value]) -> Vec<Value> {
+    let words: Vec<&str> = call
+        .iter()
+        .map_while(|v| match v {
+            Value::String(s) => Some(s.as_str()),
+            _ => None,
+        })
+        .collect();
+    if words.is_empty() {
+        return fail("a call starts with a command name; `help` lists them");
+    }
+    if words[0] == "help" {
+        return help(words.get(1).copied());
+    }
+    // The longest run of words that names a command, joined at `_`.
+    for n in (1..=words.len().min(3)).rev() {
+        let name = words[..n].join("_");
+        if let Some(c) = COMMANDS.iter().find(|c| c.name == name) {
+            let args = Args {
+                name: c.name,
+                values: &call[n..],
+            };
+            return (c.run)(lab, &args).unwrap_or_else(|why| fail(&why));
+        }
+    }
+    fail(&format!(
+        "unknown command {}; `help` lists them",
+        words.join(" ")
+    ))
+}
+
+/// `help`: every command, as a thrift server lists them; `help NAME`: its use.
+fn help(name: Option<&str>) -> Vec<Value> {
+    let lines: Vec<Value> = match name {
+        None => std::iter::once("*** Available commands:".to_owned())
+            .chain(COMMANDS.iter().map(|c| c.name.to_owned()))
+            .chain(std::iter::once("help".to_owned()))
+            .map(Value::String)
+            .collect(),
+        Some(n) => match COMMANDS.iter().find(|c| c.name == n) {
+            Some(c) => vec![
+                Value::String(format!("{} {}", c.name, c.args).trim_end().to_owned()),
+                Value::str(c.help),
+            ],
+            None => return fail(&format!("no command {n}; `help` lists them")),
+        },
+    };
+    vec![Value::vocab("many"), Value::List(lines)]
+}
+
+fn eye_dimensions(lab: &Lab, eye: Eye) -> Vec<Value> {
+    let rig = lab.config().rig();
+    let size = rig.quad_size_m(eye);
+    doubles(&[size.x, size.y])
+}
+
+fn eye_offsets(lab: &Lab, eye: Eye) -> Vec<Value> {
+    let o = lab.view.image_offsets[eye];
+    doubles(&[o.azimuth_deg.to_radians(), o.elevation_deg.to_radians()])
+}
+
+fn set_eye_offsets(lab: &mut Lab, args: &Args<'_>, eye: Eye) -> Result<Vec<Value>, String> {
+    args.count(2)?;
+    let az = args.f64(0, "azimuth (rad)")?;
+    let el = args.f64(1, "elevation (rad)")?;
+    lab.set_view(|v| {
+        v.image_offsets[eye].azimuth_deg = az.to_degrees();
+        v.image_offsets[eye].elevation_deg = el.to_degrees();
+    })
+    .map_err(|e| format!("{}: ({az}, {el}) rad refused: {e}", args.name))?;
+    Ok(ok())
+}
+
+fn set_eye_rotation(lab: &mut Lab, args: &Args<'_>, eye: Eye) -> Result<Vec<Value>, String> {
+    args.count(1)?;
+    let roll = args.f64(0, "angle (rad)")?;
+    lab.set_view(|v| v.image_offsets[eye].roll_deg = roll.to_degrees())
+        .map_err(|e| format!("{}: {roll} rad refused: {e}", args.name))?;
+    Ok(ok())
+}
+
+/// A setter of one view value, in the view's own unit.
+fn set_view_value(
+    lab: &mut Lab,
+    args: &Args<'_>,
+    what: &str,
+    set: fn(&mut ViewTuning, f64),
+) -> Result<Vec<Value>, String> {
+    args.count(1)?;
+    let x = args.f64(0, what)?;
+    lab.set_view(|v| set(v, x))
+        .map_err(|e| format!("{}: {x} refused: {e}", args.name))?;
+    Ok(ok())
+}
+
+/// A setter of one control value.
+fn set_control_value(
+    lab: &mut Lab,
+    args: &Args<'_>,
+    set: fn(&mut super::ControlTuning, f64),
+) -> Result<Vec<Value>, String> {
+    args.count(1)?;
+    let x = args.f64(0, "the value")?;
+    lab.set_control(|c| set(c, x))
+        .map_err(|e| format!("{}: {x} refused: {e}", args.name))?;
+    Ok(ok())
+}
+
+fn set_enabled(args: &Args<'_>, flags: &mut [bool], what: &str) -> Result<Vec<Value>, String> {
+    args.count(2)?;
+    let i = args.i32(0, "the index")?;
+    let on = args.bool(1, "enabled")?;
+    match usize::try_from(i).ok().and_then(|i| flags.get_mut(i)) {
+        Some(f) => {
+            *f = on;
+            Ok(ok())
+        }
+        // The device's answer: false for an index out of bounds.
+        None => Err(format!(
+            "{}: no {what} {i} ({} configured)",
+            args.name,
+            flags.len()
+        )),
+    }
+}
+
+fn gaze_state(lab: &Lab) -> Vec<Value> {
+    let r = &lab.report;
+    let eye = |e: Eye| {
+        let state = match r.deadzone[e] {
+            Some(gazexr_core::DeadZoneState::Hold) => "hold",
+            Some(gazexr_core::DeadZoneState::Move) => "move",
+            None => "none",
+        };
+        let mut v = vec![Value::str(e.name()), Value::str(state)];
+        if let Some(p) = r.hit_px[e] {
+            v.extend([Value::Float64(p.x), Value::Float64(p.y)]);
+        }
+        Value::List(v)
+    };
+    vec![
+        Value::str(if lab.paused { "paused" } else { "running" }),
+        eye(Eye::Left),
+        eye(Eye::Right),
+    ]
+}
+
+macro_rules! no_args {
+    ($args:expr) => {
+        $args.count(0)?
+    };
+}
+
+const COMMANDS: &[Command] = &[
+    Command {
+        name: "getLeftImageDimensions",
+        args: "",
+        help: "The left image's width and height on its quad, in metres.",
+        run: |lab, a| {
+            no_args!(a);
+            Ok(eye_dimensions(lab, Eye::Left))
+        },
+    },
+    Command {
+        name: "getRightImageDimensions",
+        args: "",
+        help: "The right image's width and height on its quad, in metres.",
+        run: |lab, a| {
+            no_args!(a);
+            Ok(eye_dimensions(lab, Eye::Right))
+        },
+    },
+    Command {
+        name: "getLeftImageAnglesOffsets",
+        args: "",
+        help: "The left image's azimuth (+ anticlockwise) and elevation (+ up) offsets, rad.",
+        run: |lab, a| {
+            no_args!(a);
+            Ok(eye_offsets(lab, Eye::Left))
+        },
+    },
+    Command {
+        name: "getRightImageAnglesOffsets",
+        args: "",
+        help: "The right image's azimuth (+ anticlockwise) and elevation (+ up) offsets, rad.",
+        run: |lab, a| {
+            no_args!(a);
+            Ok(eye_offsets(lab, Eye::Right))
+        },
+    },
+    Command {
+        name: "getLeftImageRotation",
+        args: "",
+        help: "The left image's rotation about its centre, rad, + anticlockwise.",
+        run: |lab, a| {
+            no_args!(a);
+            Ok(double(lab.view.image_offsets.left.roll_deg.to_radians()))
+        },
+    },
+    Command {
+        name: "getRightImageRotation",
+        args: "",
+        help: "The right image's rotation about its centre, rad, + anticlockwise.",
+        run: |lab, a| {
+            no_args!(a);
+            Ok(double(lab.view.image_offsets.right.roll_deg.to_radians()))
+        },
+    },
+    Command {
+        name: "setLeftImageAnglesOffsets",
+        args: "azimuth elevation",
+        help: "Turn the left image: azimuth (+ anticlockwise) and elevation (+ up), rad, each within ±30°.",
+        run: |lab, a| set_eye_offsets(lab, a, Eye::Left),
+    },
+    Command {
+        name: "setRightImageAnglesOffsets",
+        args: "azimuth elevation",
+        help: "Turn the right image: azimuth (+ anticlockwise) and elevation (+ up), rad, each within ±30°.",
+        run: |lab, a| set_eye_offsets(lab, a, Eye::Right),
+    },
+    Command {
+        name: "setLeftImageRotation",
+        args: "angle",
+        help: "Roll the left image about its centre, rad, + anticlockwise, within ±30°.",
+        run: |lab, a| set_eye_rotation(lab, a, Eye::Left),
+    },
+    Command {
+        name: "setRightImageRotation",
+        args: "angle",
+        help: "Roll the right image about its centre, rad, + anticlockwise, within ±30°.",
+        run: |lab, a| set_eye_rotation(lab, a, Eye::Right),
+    },
+    Command {
+        name: "isLeftEyeActive",
+        args: "",
+        help: "Whether the left eye shows a camera image.",
+        run: |lab, a| {
+            no_args!(a);
+            Ok(flag(lab.report.eye_active.left))
+        },
+    },
+    Command {
+        name: "isRightEyeActive",
+        args: "",
+        help: "Whether the right eye shows a camera image.",
+        run: |lab, a| {
+            no_args!(a);
+            Ok(flag(lab.report.eye_active.right))
+        },
+    },
+    Command {
+        name: "getEyesZPosition",
+        args: "",
+        help: "The quads' z position, m (negative: in front of the eyes).",
+        run: |lab, a| {
+            no_args!(a);
+            Ok(double(lab.view.quad_depth_m))
+        },
+    },
+    Command {
+        name: "setEyesZPosition",
+        args: "eyesZPosition",
+        help: "Move the quads to this z, m (its sign is ignored: in front), 0 < |z| <= 100; their angular size stays.",
+        run: |lab, a| set_view_value(lab, a, "eyesZPosition (m)", |v, z| v.quad_depth_m = -z.abs()),
+    },
+    Command {
+        name: "getInterCameraDistance",
+        args: "",
+        help: "The lateral distance between the two camera images, m.",
+        run: |lab, a| {
+            no_args!(a);
+            Ok(double(lab.view.inter_camera_distance_m))
+        },
+    },
+    Command {
+        name: "setInterCameraDistance",
+        args: "distance",
+        help: "Set the lateral distance between the two camera images, m, in [0, 1].",
+        run: |lab, a| {
+            set_view_value(lab, a, "distance (m)", |v, d| v.inter_camera_distance_m = d)
+        },
+    },
+    Command {
+        name: "getIPD",
+        args: "",
+        help: "The operator's inter-pupillary distance as the viewer draws it, m.",
+        run: |lab, a| {
+            no_args!(a);
+            Ok(double(lab.report.ipd_m))
+        },
+    },
+    Command {
+        name: "setGUIEnabled",
+        args: "GUIIndex enabled",
+        help: "Show or hide image overlay GUIIndex; false for an index not configured.",
+        run: |lab, a| set_enabled(a, &mut lab.guis_enabled, "image overlay"),
+    },
+    Command {
+        name: "setLabelEnabled",
+        args: "labelIndex enabled",
+        help: "Show or hide label labelIndex; false for an index not configured.",
+        run: |lab, a| set_enabled(a, &mut lab.labels_enabled, "label"),
+    },
+    Command {
+        name: "resetTransforms",
+        args: "",
+        help: "True: gazexr publishes no transforms, so there is nothing to reset (resetView resets the images).",
+        run: |_, a| {
+            no_args!(a);
+            Ok(ok())
+        },
+    },
+    Command {
+        name: "resetView",
+        args: "",
+        help: "gazexr: image offsets, rotations, z position and inter-camera distance back to the config's.",
+        run: |lab, a| {
+            no_args!(a);
+            lab.reset_view()?;
+            Ok(ok())
+        },
+    },
+    Command {
+        name: "pause",
+        args: "",
+        help: "gazexr: stop following the gaze; the eyes and neck hold still.",
+        run: |lab, a| {
+            no_args!(a);
+            lab.paused = true;
+            Ok(ok())
+        },
+    },
+    Command {
+        name: "resume",
+        args: "",
+        help: "gazexr: follow the gaze again.",
+        run: |lab, a| {
+            no_args!(a);
+            lab.paused = false;
+            Ok(ok())
+        },
+    },
+    Command {
+        name: "recentre",
+        args: "",
+        help: "gazexr: the simulated head's eyes back to straight ahead (the real head: use home).",
+        run: |lab, a| {
+            no_args!(a);
+            lab.recentre = true;
+            Ok(ok())
+        },
+    },
+    Command {
+        name: "home",
+        args: "",
+        help: "gazexr: move the real eyes to robot.home_deg in position mode, then follow the gaze again.",
+        run: |lab, a| {
+            no_args!(a);
+            if !lab.can_home {
+                return Err("home: this viewer drives no real head (the simulated one: recentre)".into());
+            }
+            lab.home = true;
+            Ok(ok())
+        },
+    },
+    Command {
+        name: "getGazeState",
+        args: "",
+        help: "gazexr: running or paused, then per eye (name, hold/move/none, hit u v in pixels).",
+        run: |lab, a| {
+            no_args!(a);
+            Ok(gaze_state(lab))
+        },
+    },
+    Command {
+        name: "get_gain",
+        args: "",
+        help: "gazexr: the controller's gain k, 1/s.",
+        run: |lab, a| {
+            no_args!(a);
+            Ok(double(lab.control.gain))
+        },
+    },
+    Command {
+        name: "set_gain",
+        args: "k",
+        help: "gazexr: set the gain k, 1/s, in [0, 100].",
+        run: |lab, a| set_control_value(lab, a, |c, x| c.gain = x),
+    },
+    Command {
+        name: "get_deadzone_m",
+        args: "",
+        help: "gazexr: the dead-zone radius d on the quad, m.",
+        run: |lab, a| {
+            no_args!(a);
+            Ok(double(lab.control.deadzone_m))
+        },
+    },
+    Command {
+        name: "set_deadzone_m",
+        args: "d",
+        help: "gazexr: set the dead-zone radius, m, in [0, 1].",
+        run: |lab, a| set_control_value(lab, a, |c, x| c.deadzone_m = x),
+    },
+    Command {
+        name: "get_release_offset_m",
+        args: "",
+        help: "gazexr: how far beyond the dead zone the release circle lies, m.",
+        run: |lab, a| {
+            no_args!(a);
+            Ok(double(lab.control.release_offset_m))
+        },
+    },
+    Command {
+        name: "set_release_offset_m",
+        args: "offset",
+        help: "gazexr: set the release circle's offset, m, in [0, 1].",
+        run: |lab, a| set_control_value(lab, a, |c, x| c.release_offset_m = x),
+    },
+    Command {
+        name: "get_release_s",
+        args: "",
+        help: "gazexr: how long the gaze must stay outside the release circle, s.",
+        run: |lab, a| {
+            no_args!(a);
+            Ok(double(lab.control.release_s))
+        },
+    },
+    Command {
+        name: "set_release_s",
+        args: "T",
+        help: "gazexr: set the release time, s, within the config's bounds.",
+        run: |lab, a| set_control_value(lab, a, |c, x| c.release_s = x),
+    },
+];
+
+/// Every command name, in the order `help` lists them (for the README test).
+pub fn names() -> impl Iterator<Item = &'static str> {
+    COMMANDS.iter().map(|c| c.name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Config;
+
+    fn call(lab: &mut Lab, text: &str) -> Vec<Value> {
+        // As `yarp rpc` parses a line: numbers, `true`/`false`, words.
+        let values = text
+            .split_whitespace()
+            .map(|w| match w {
+                "true" => Value::Vocab(u32::from(b'1')),
+                "false" => Value::Vocab(0),
+                _ => match (w.parse::<i32>(), w.parse::<f64>()) {
+                    (Ok(i), _) => Value::Int32(i),
+                    (_, Ok(x)) => Value::Float64(x),
+                    _ => Value::str(w),
+                },
+            })
+            .collect::<Vec<_>>();
+        answer(lab, &values)
+    }
+
+    fn is_ok(reply: &[Value]) -> bool {
+        reply.first() == Some(&Value::vocab("ok"))
+    }
+
+    fn reason(reply: &[Value]) -> String {
+        assert_eq!(reply.first(), Some(&Value::vocab("fail")), "{reply:?}");
+        reply[1].as_str().unwrap().to_owned()
+    }
+
+    fn list(reply: &[Value]) -> Vec<f64> {
+        reply[0]
+            .as_list()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn every_setter_round_trips_through_its_getter() {
+        let mut lab = Lab::new(&Config::default(), None);
+        assert!(is_ok(&call(
+            &mut lab,
+            "setLeftImageAnglesOffsets 0.05 -0.02"
+        )));
+        // Kept in degrees (the config's unit): back to within an ulp or two.
+        let l = list(&call(&mut lab, "getLeftImageAnglesOffsets"));
+        assert!(
+            (l[0] - 0.05).abs() < 1e-15 && (l[1] + 0.02).abs() < 1e-15,
+            "{l:?}"
+        );
+        assert!(is_ok(&call(
+            &mut lab,
+            "setRightImageAnglesOffsets -0.03 0.01"
+        )));
+        let r = list(&call(&mut lab, "getRightImageAnglesOffsets"));
+        assert!((r[0] + 0.03).abs() < 1e-15 && (r[1] - 0.01).abs() < 1e-15);
+        assert!(is_ok(&call(&mut lab, "setLeftImageRotation 0.1")));
+        let roll = call(&mut lab, "getLeftImageRotation")[0].as_f64().unwrap();
+        assert!((roll - 0.1).abs() < 1e-15, "{roll}");
+        assert!(is_ok(&call(&mut lab, "setRightImageRotation -0.2")));
+        let roll = call(&mut lab, "getRightImageRotation")[0].as_f64().unwrap();
+        assert!((roll + 0.2).abs() < 1e-15, "{roll}");
+        // The device's sign rule: the quads stay in front.
+        assert!(is_ok(&call(&mut lab, "setEyesZPosition 1.5")));
+        assert_eq!(call(&mut lab, "getEyesZPosition"), double(-1.5));
+        assert!(is_ok(&call(&mut lab, "setInterCameraDistance 0.07")));
+        assert_eq!(call(&mut lab, "getInterCameraDistance"), double(0.07));
+        assert!(is_ok(&call(&mut lab, "set_gain 3.5")));
+        assert_eq!(call(&mut lab, "get gain"), double(3.5));
+        assert!(is_ok(&call(&mut lab, "set deadzone_m 0.03")));
+        assert_eq!(call(&mut lab, "get_deadzone_m"), double(0.03));
+        assert!(is_ok(&call(&mut lab, "set_release_offset_m 0.05")));
+        assert_eq!(call(&mut lab, "get_release_offset_m"), double(0.05));
+        assert!(is_ok(&call(&mut lab, "set_release_s 0.25")));
+        assert_eq!(call(&mut lab, "get_release_s"), double(0.25));
+        // Each change moved the generation the viewer watches.
+        assert_eq!(lab.generation, 10);
+    }
+
+    #[test]
+    fn the_focal_relation_sizes_the_images() {
+        let mut lab = Lab::new(&Config::default(), None);
+        let at = |lab: &mut Lab| list(&call(lab, "getLeftImageDimensions"));
+        let near = at(&mut lab);
+        // w = W·|pz|/fx = 1024·0.8/726.4.
+        assert!((near[0] - 1024.0 * 0.8 / 726.4).abs() < 1e-12, "{near:?}");
+        call(&mut lab, "setEyesZPosition -1.6");
+        let far = at(&mut lab);
+        assert!((far[0] / near[0] - 2.0).abs() < 1e-12 && (far[1] / near[1] - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn refused_values_name_what_is_wrong_and_change_nothing() {
+        let mut lab = Lab::new(&Config::default(), None);
+        let before = (lab.view, lab.control, lab.generation);
+        let why = reason(&call(&mut lab, "setLeftImageAnglesOffsets 0.9 0"));
+        assert!(
+            why.contains("display.image_offsets.left.azimuth_deg"),
+            "{why}"
+        );
+        let why = reason(&call(&mut lab, "setEyesZPosition 0"));
+        assert!(why.contains("display.quad_depth_m"), "{why}");
+        let why = reason(&call(&mut lab, "setInterCameraDistance abc"));
+        assert!(why.contains("must be a number"), "{why}");
+        let why = reason(&call(&mut lab, "setLeftImageRotation"));
+        assert!(why.contains("takes 1 argument"), "{why}");
+        let why = reason(&call(&mut lab, "set_gain 1000"));
+        assert!(why.contains("control.gain"), "{why}");
+        let why = reason(&call(&mut lab, "setLabelEnabled 3 true"));
+        assert!(why.contains("no label 3"), "{why}");
+        let why = reason(&call(&mut lab, "flyToTheMoon"));
+        assert!(why.contains("unknown command flyToTheMoon"), "{why}");
+        let why = reason(&answer(&mut lab, &[Value::Float64(f64::NAN)]));
+        assert!(why.contains("command name"), "{why}");
+        let why = reason(&answer(
+            &mut lab,
+            &[Value::str("setEyesZPosition"), Value::Float64(f64::NAN)],
+        ));
+        assert!(why.contains("display.quad_depth_m"), "{why}");
+        assert_eq!((lab.view, lab.control, lab.generation), before);
+    }
+
+    #[test]
+    fn labels_switch_and_requests_reach_the_viewer() {
+        let mut lab = Lab::new(&Config::default(), None);
+        lab.labels_enabled = vec![true, true];
+        assert!(is_ok(&call(&mut lab, "setLabelEnabled 1 false")));
+        assert_eq!(lab.labels_enabled, [true, false]);
+        assert!(is_ok(&call(&mut lab, "pause")));
+        assert_eq!(call(&mut lab, "getGazeState")[0], Value::str("paused"));
+        assert!(is_ok(&call(&mut lab, "resume")));
+        assert!(!lab.paused);
+        assert!(is_ok(&call(&mut lab, "recentre")));
+        assert!(lab.recentre);
+        assert!(reason(&call(&mut lab, "home")).contains("no real head"));
+        lab.can_home = true;
+        assert!(is_ok(&call(&mut lab, "home")));
+        assert!(lab.home);
+    }
+
+    #[test]
+    fn help_lists_every_command_and_explains_one() {
+        let reply = call(&mut Lab::new(&Config::default(), None), "help");
+        assert_eq!(reply[0], Value::vocab("many"));
+        let lines = reply[1].as_list().unwrap();
+        for name in names() {
+            assert!(lines.contains(&Value::str(name)), "{name}");
+        }
+        let reply = call(
+            &mut Lab::new(&Config::default(), None),
+            "help setEyesZPosition",
+        );
+        assert!(reply[1].as_list().unwrap()[1]
+            .as_str()
+            .unwrap()
+            .contains("angular size"));
+    }
+}

@@ -1,0 +1,67 @@
+//! The RPC port that serves [`super::commands`] on the YARP network:
+//! `<robot.local_prefix>/viewer/rpc:i` for the preview and the headset.
+//! It is opened wherever a name server can be found (`robot.name_server`,
+//! else YARP's `yarp.conf`); without one the viewer runs as before and
+//! says so once.
+
+use std::net::IpAddr;
+use std::sync::Arc;
+
+use gazexr_sync::error_chain;
+use gazexr_yarp::port::InputPort;
+
+use super::{commands, lock, SharedLab};
+use crate::config::Config;
+
+/// The open port; dropping it unregisters the name.
+pub struct LabPort {
+    pub name: String,
+    _port: InputPort,
+}
+
+/// The port's name for a viewer (`role` = "viewer") under `config`'s prefix.
+pub fn port_name(config: &Config, role: &str) -> String {
+    format!("{}/{role}/rpc:i", config.robot.local_prefix)
+}
+
+/// Opens the RPC port answering `lab`'s commands, or `None` (logged once)
+/// where there is no name server or the port cannot be opened.
+pub fn open(config: &Config, lab: &SharedLab, role: &str) -> Option<LabPort> {
+    let name = port_name(config, role);
+    match try_open(config, lab, &name) {
+        Ok(port) => {
+            log::info!(
+                "RPC: {name} answers the headset device's commands (`yarp rpc {name}`, then help)"
+            );
+            Some(LabPort { name, _port: port })
+        }
+        Err(why) => {
+            log::info!("no RPC port ({why}); the view is tuned by its config only");
+            None
+        }
+    }
+}
+
+fn try_open(config: &Config, lab: &SharedLab, name: &str) -> Result<InputPort, String> {
+    let configured = config
+        .robot
+        .name_server
+        .as_ref()
+        .map(|n| (n.host.clone(), n.port));
+    let ns = crate::robot::yarp::name_server(&configured)
+        .map_err(|e| format!("no YARP name server: {}", error_chain(&e)))?;
+    ns.check()
+        .map_err(|e| format!("the YARP name server does not answer: {}", error_chain(&e)))?;
+    let host: IpAddr = config.robot.listen_host.parse().map_err(|_| {
+        format!(
+            "robot.listen_host {:?} is not an address",
+            config.robot.listen_host
+        )
+    })?;
+    let lab = lab.clone();
+    let handler = Arc::new(move |call: &[gazexr_yarp::bottle::Value]| {
+        commands::answer(&mut lock(&lab), call)
+    });
+    InputPort::open_rpc(&ns, name, host, ns.limits, handler)
+        .map_err(|e| format!("cannot open {name}: {}", error_chain(&e)))
+}
