@@ -59,10 +59,15 @@ pub struct HeadsetArgs {
     /// remote when a `gazexr robot` serves that port at start, else here.
     #[arg(long, value_enum, default_value = "auto")]
     controller: super::ControllerArg,
+    /// The view's tuned values (image offsets and rotations, quad depth,
+    /// inter-camera distance): read over the config at start (a missing
+    /// file is none yet) and written on every change over the RPC port.
+    #[arg(long, value_name = "FILE")]
+    view_state: Option<PathBuf>,
 }
 
 pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
-    let config = super::load_config(args.config.as_deref())?;
+    let config = super::load_config_with_view(args.config.as_deref(), args.view_state.as_deref())?;
     let layers = match args.layers.as_str() {
         "quad" => gazexr_xr::LayerKind::Quads,
         "projection" => gazexr_xr::LayerKind::Projection,
@@ -95,6 +100,7 @@ pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
         fallback,
         layers,
         hud: args.hud,
+        view_state: args.view_state.clone(),
     };
     let summary = gazexr::frontends::headset::run_headset(
         &config,

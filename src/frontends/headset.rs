@@ -26,6 +26,7 @@ use crate::gaze::choice::GazeChoice;
 use crate::gaze::link::{unix_now_s, GazeSender};
 use crate::gaze::tracker::TrackerGaze;
 use crate::gaze::{GazeSource, ShownFrame, WithHead};
+use crate::lab::SharedLab;
 use crate::robot::Robot;
 use crate::trace::{TraceSink, TraceWriteError};
 use gazexr_core::{Eye, JointAngles, JointVelocities, Stereo, StereoRig, TickOutput};
@@ -157,6 +158,8 @@ pub struct HeadsetLoopOptions {
     pub projection: bool,
     /// Where `captured` writes the quads' images.
     pub save_quads: Option<std::path::PathBuf>,
+    /// What the RPC port tunes ([`crate::lab`]).
+    pub lab: Option<SharedLab>,
 }
 
 /// The headset's side of the loop, as the `xr` frame loop drives it.
@@ -177,6 +180,11 @@ pub struct HeadsetLoop<R: Robot> {
     last_out: Option<TickOutput>,
     /// The operator's head this frame, and the reference it is measured from.
     head: HeadPose,
+    lab: Option<SharedLab>,
+    /// The lab's generation the rig and controller were last tuned to.
+    lab_seen: u64,
+    /// Paused over RPC: the eyes and neck hold still.
+    lab_paused: bool,
 }
 
 /// The operator's head from the runtime (DESIGN §8): the VIEW pose in LOCAL
@@ -265,6 +273,42 @@ impl<R: Robot> HeadsetLoop<R> {
             quads: Vec::new(),
             last_out: None,
             head: HeadPose::default(),
+            lab: options.lab,
+            lab_seen: 0,
+            lab_paused: false,
+        }
+    }
+
+    /// Takes in what the lab changed over RPC (the rig, the controller's
+    /// gain and dead zone, pause) and reports this frame's state to it.
+    fn sync_lab(&mut self, info: &FrameInfo) {
+        let Some(lab) = &self.lab else { return };
+        let mut lab = crate::lab::lock(lab);
+        lab.report.eye_active = self.control.poser.shown().map(|_, s| s.is_some());
+        if let Some(out) = &self.last_out {
+            lab.report.deadzone = out.deadzone.map(|_, d| Some(*d));
+            lab.report.hit_px = out.hit_px;
+        }
+        if let Some([l, r]) = &info.views {
+            lab.report.ipd_m =
+                (l.headset_from_view.translation_m - r.headset_from_view.translation_m).length();
+        }
+        self.lab_paused = lab.paused;
+        if lab.generation != self.lab_seen {
+            let config = lab.config();
+            self.rig = config.rig();
+            let params = config.control_params();
+            self.control.controller.set_rig(self.rig);
+            self.control
+                .controller
+                .set_gain_and_deadzone(params.gain, params.deadzone);
+            if let Some(hud) = &mut self.hud {
+                hud.retune(self.rig, &params.deadzone);
+            }
+            self.lab_seen = lab.generation;
+        }
+        if std::mem::take(&mut lab.recentre) && self.control.robot.recentre() {
+            self.control.controller.reset();
         }
     }
 
@@ -300,6 +344,15 @@ impl<R: Robot> HeadsetLoop<R> {
         let mut ticks = 0;
         while self.timing.next_tick_s <= now {
             let t_s = self.timing.next_tick_s;
+            if self.lab_paused {
+                self.control
+                    .receive(t_s)
+                    .map_err(|e| XrError::app("robot", e))?;
+                self.hold_still();
+                ticks += 1;
+                self.timing.next_tick_s += period_s;
+                continue;
+            }
             let gaze = &mut self.gaze;
             let runtime_head = gaze.openxr.head();
             let source: &mut dyn GazeSource = match (&mut gaze.fallback, use_openxr) {
@@ -602,6 +655,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         self.log_gaze_note(use_openxr);
         let now_s = self.now_s();
         self.head.update(info);
+        self.sync_lab(info);
         self.gaze
             .openxr
             .set_reading(info.gaze, now_s, info.predicted_display_time_s);
@@ -762,6 +816,21 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
 
     fn paused(&mut self) {
         self.outputs.pending = None;
+        self.hold_still();
+        let outputs = &mut self.outputs;
+        for sink in [&mut outputs.trace, &mut outputs.frame_log]
+            .into_iter()
+            .flatten()
+        {
+            sink.flush();
+        }
+    }
+}
+
+impl<R: Robot> HeadsetLoop<R> {
+    /// Eyes and neck told to stay still, and a remote controller told
+    /// there is no gaze and no head.
+    fn hold_still(&mut self) {
         if let Some(sender) = self.gaze.sender.as_mut() {
             // No gaze and no head: the remote controller holds eyes and neck.
             sender.send_with_head(
@@ -778,13 +847,6 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
             let _ = robot.send_neck_velocities(now, gazexr_core::NeckVelocities::ZERO);
         }
         let _ = robot.send_velocities(now, JointVelocities::ZERO);
-        let outputs = &mut self.outputs;
-        for sink in [&mut outputs.trace, &mut outputs.frame_log]
-            .into_iter()
-            .flatten()
-        {
-            sink.flush();
-        }
     }
 }
 
@@ -800,6 +862,8 @@ pub struct HeadsetOptions {
     pub save_quads: Option<(u64, std::path::PathBuf)>,
     /// Draw the HUD (with `LayerKind::Projection`).
     pub hud: bool,
+    /// Where the view's tuned values are kept (`--view-state`).
+    pub view_state: Option<std::path::PathBuf>,
 }
 
 /// Runs the headset loop on `robot` until the session exits, the frame count
@@ -814,7 +878,10 @@ pub fn run_headset<R: Robot>(
     gaze_sender: Option<GazeSender>,
     stop: &xr::StopFlag,
 ) -> Result<xr::RunSummary, XrError> {
+    let lab = crate::lab::Lab::new(config, opts.view_state.clone()).shared();
+    let _lab_port = crate::lab::port::open(config, &lab, "viewer");
     let loop_options = HeadsetLoopOptions {
+        lab: Some(lab),
         fallback: opts.fallback,
         trace,
         frame_log,

@@ -1307,3 +1307,111 @@ fn headset_world_locked_quads_follow_design_8_in_the_runtime_s_local_space() {
     );
     assert!(drift_deg < 0.01, "{drift_deg} deg");
 }
+
+/// The lab's RPC port on the headset: called from YARP's own `yarp rpc`
+/// while gazexr runs on Monado.
+const LAB_RPC: &str = "/gazexr-xr/viewer/rpc:i";
+
+fn tune_the_left_image() {
+    for call in [
+        "setLeftImageAnglesOffsets 0.1 0.05",
+        "setLeftImageRotation 0.2",
+    ] {
+        let reply = yarp::yarp_rpc(LAB_RPC, call);
+        assert_eq!(reply, "[ok]", "yarp rpc {LAB_RPC} {call}");
+    }
+}
+
+/// The left quad layer's rotation over eq. 2's own `R^x(θt)·R^y(θa,l)`
+/// for the angles it is posed from (the identity without offsets).
+fn left_layer_over_eq2(frame: &Value) -> Option<M3> {
+    let layer = frame["layers"]
+        .as_array()?
+        .iter()
+        .find(|l| l["eye"] == "left")?;
+    let m = &layer["headset_from_layer"];
+    let r: M3 = std::array::from_fn(|i| std::array::from_fn(|j| m[i][j].as_f64().unwrap()));
+    let q = &layer["pose_deg"];
+    let (tilt, version, vergence) = (
+        q["tilt_deg"].as_f64()?.to_radians(),
+        q["version_deg"].as_f64()?.to_radians(),
+        q["vergence_deg"].as_f64()?.to_radians(),
+    );
+    let eye = mul(&rot_x(tilt), &rot_y(-version - vergence / 2.0));
+    let eye_t: M3 = std::array::from_fn(|i| std::array::from_fn(|j| eye[j][i]));
+    Some(mul(&r, &eye_t))
+}
+
+/// Tuning over RPC reaches the runtime: after `setLeftImageAnglesOffsets
+/// 0.1 0.05` and `setLeftImageRotation 0.2`, every left quad layer gazexr
+/// submits is turned by `R^y(0.1)·R^x(0.05)` and rolled by 0.2 rad about
+/// its normal, over eq. 2's orientation for its own angles (frame log).
+#[test]
+fn rpc_offsets_turn_the_quad_layers_the_runtime_gets() {
+    let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
+    let Some((dir, scenario)) = prepare("headset-lab-rpc") else {
+        return;
+    };
+    require("headset-lab-rpc", yarp::ready()).expect("a YARP network for the RPC port");
+    let dir = dir.path();
+    let (host, port) = yarp::name_server_address();
+    let config = dir.join("lab.json");
+    std::fs::write(
+        &config,
+        format!(
+            r#"{{"neck": {{"enabled": false}},
+                "robot": {{"local_prefix": "/gazexr-xr", "name_server": {{"host": "{host}", "port": {port}}}}}}}"#
+        ),
+    )
+    .expect("config");
+    let config_arg = config.display().to_string();
+    let run = run_headset(
+        dir,
+        &scenario,
+        FRAMES,
+        &["--config", &config_arg],
+        Some((60, Interrupt::Probe(tune_the_left_image))),
+    );
+    assert!(run.status.success(), "gazexr headset: {}", run.stderr);
+    let over: Vec<M3> = run.frames.iter().filter_map(left_layer_over_eq2).collect();
+    let off = |m: &M3, want: &M3| {
+        (0..3)
+            .flat_map(|i| (0..3).map(move |j| (i, j)))
+            .map(|(i, j)| (m[i][j] - want[i][j]).abs())
+            .fold(0.0, f64::max)
+    };
+    let identity = rot_x(0.0);
+    assert!(off(&over[0], &identity) < 1e-5, "before: {:?}", over[0]);
+    let last = run.frames.last().and_then(left_layer_over_eq2).unwrap();
+    // R_off·R_eye·R^z(roll)·R_eye⁻¹, by hand from the last frame's angles.
+    let frame = run.frames.last().unwrap();
+    let layer = frame["layers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|l| l["eye"] == "left")
+        .unwrap();
+    let q = &layer["pose_deg"];
+    let (tilt, version, vergence) = (
+        q["tilt_deg"].as_f64().unwrap().to_radians(),
+        q["version_deg"].as_f64().unwrap().to_radians(),
+        q["vergence_deg"].as_f64().unwrap().to_radians(),
+    );
+    let eye = mul(&rot_x(tilt), &rot_y(-version - vergence / 2.0));
+    let eye_t: M3 = std::array::from_fn(|i| std::array::from_fn(|j| eye[j][i]));
+    let (s, c) = 0.2f64.sin_cos();
+    let rot_z: M3 = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]];
+    let want = mul(
+        &mul(&rot_y(0.1), &rot_x(0.05)),
+        &mul(&eye, &mul(&rot_z, &eye_t)),
+    );
+    eprintln!(
+        "lab rpc on Monado: {} frames; left layer over eq. 2 before {:.2e} from I, after {:.2e} from the offsets",
+        over.len(),
+        off(&over[0], &identity),
+        off(&last, &want)
+    );
+    assert!(off(&last, &want) < 1e-5, "after: {last:?}, want {want:?}");
+    let tuned = over.iter().filter(|m| off(m, &identity) > 0.05).count();
+    assert!(tuned > 100, "only {tuned} of {} frames tuned", over.len());
+}
