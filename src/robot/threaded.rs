@@ -189,7 +189,13 @@ fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
         let stalled = commanded_at.is_none_or(|at| at.elapsed() > watchdog);
         let neck = shared.neck_command.take();
         let sent = command_round(robot, now_s, command, neck, stalled);
-        publish(robot, shared, now_s, (configured, configured_neck), sent);
+        publish(
+            robot,
+            shared,
+            (epoch, now_s),
+            (configured, configured_neck),
+            sent,
+        );
         // Sleep a period, or until a command or a stop comes.
         let m = shared.lock();
         let _ = shared
@@ -228,7 +234,7 @@ fn command_round<R: Robot>(
 fn publish<R: Robot>(
     robot: &mut R,
     shared: &Shared,
-    now_s: f64,
+    (epoch, now_s): (Instant, f64),
     (configured, configured_neck): (Option<JointLimits>, Option<NeckLimits>),
     sent: Result<(), RobotError>,
 ) {
@@ -242,6 +248,13 @@ fn publish<R: Robot>(
     let neck_present = robot.neck_present();
     let mut m = shared.lock();
     m.neck_present = neck_present;
+    // The caller changed the clock during this round: what it read is
+    // timed on the old one and goes.
+    let (reading, frames) = if m.epoch == epoch {
+        (reading, frames)
+    } else {
+        (Ok(None), Ok(Vec::new()))
+    };
     match reading {
         // None too: a lost link must not leave an old reading standing.
         Ok(r) => m.reading = r,
