@@ -464,7 +464,10 @@ const COMMANDS: &[Command] = &[
         run: |lab, a| {
             no_args!(a);
             if !lab.can_home {
-                return Err("home: this viewer drives no real head (the simulated one: recentre)".into());
+                return Err(
+                    "home: homing the real eyes is not built yet (the simulated head: recentre)"
+                        .into(),
+                );
             }
             lab.home = true;
             Ok(ok())
@@ -683,7 +686,7 @@ mod tests {
         assert!(!lab.paused);
         assert!(is_ok(&call(&mut lab, "recentre")));
         assert!(lab.recentre);
-        assert!(reason(&call(&mut lab, "home")).contains("no real head"));
+        assert!(reason(&call(&mut lab, "home")).contains("not built yet"));
         lab.can_home = true;
         assert!(is_ok(&call(&mut lab, "home")));
         assert!(lab.home);
