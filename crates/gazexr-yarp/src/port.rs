@@ -37,6 +37,11 @@ pub struct Received {
     pub received: Instant,
     /// Which connection brought it (see [`InputPort::is_connected`]).
     pub connection: u64,
+    /// Where that connection came from (names are the sender's say; the
+    /// address is the one thing it cannot choose freely).
+    pub peer_ip: Option<IpAddr>,
+    /// When that connection was accepted.
+    pub connected: Instant,
 }
 
 const MAX_DROP_REASONS: usize = 32;
@@ -105,18 +110,37 @@ impl Shared {
         self.slots.lock().unwrap_or_else(|p| p.into_inner())
     }
 
+    fn new(rpc: Option<RpcHandler>, max_queued_bytes: usize) -> Shared {
+        Shared {
+            stop: AtomicBool::new(false),
+            rpc,
+            dropped: AtomicUsize::new(0),
+            drop_reasons: Mutex::new(Vec::new()),
+            drops: gazexr_sync::Throttle::new(),
+            slots: Mutex::new(Vec::new()),
+            queue: Mutex::new(VecDeque::with_capacity(MAX_QUEUED)),
+            max_queued_bytes,
+            arrived: Condvar::new(),
+        }
+    }
+
     /// A message for the reader; with the queue full (in messages or in
-    /// bytes) the oldest are dropped, never the new one. How many went.
+    /// bytes) old ones are dropped, never the new one: the oldest of the
+    /// connection that holds the most, so that a peer flooding the port
+    /// pushes out its own messages, not the expected sender's. How many went.
     fn push(&self, message: Received) -> usize {
         let mut queue = self.queue.lock().unwrap_or_else(|p| p.into_inner());
         let mut bytes =
             message.payload.len() + queue.iter().map(|m| m.payload.len()).sum::<usize>();
         let mut dropped = 0;
         while queue.len() >= MAX_QUEUED || (bytes > self.max_queued_bytes && !queue.is_empty()) {
-            let Some(oldest) = queue.pop_front() else {
+            let Some(i) = heaviest_senders_oldest(&queue, &message) else {
                 break;
             };
-            bytes -= oldest.payload.len();
+            let Some(gone) = queue.remove(i) else {
+                break;
+            };
+            bytes -= gone.payload.len();
             dropped += 1;
         }
         queue.push_back(message);
@@ -133,6 +157,29 @@ impl Shared {
         slot.last_message = Instant::now();
         slot.deadline.take().is_some()
     }
+}
+
+/// Where in `queue` the oldest message of the connection holding the most
+/// lies (bytes, and a little per message), counting `incoming` for its own.
+fn heaviest_senders_oldest(queue: &VecDeque<Received>, incoming: &Received) -> Option<usize> {
+    const PER_MESSAGE: usize = 64;
+    let weight = |id: u64| {
+        let own = if incoming.connection == id {
+            incoming.payload.len() + PER_MESSAGE
+        } else {
+            0
+        };
+        own + queue
+            .iter()
+            .filter(|m| m.connection == id)
+            .map(|m| m.payload.len() + PER_MESSAGE)
+            .sum::<usize>()
+    };
+    let heaviest = queue
+        .iter()
+        .map(|m| m.connection)
+        .max_by_key(|&id| weight(id))?;
+    queue.iter().position(|m| m.connection == heaviest)
 }
 
 /// A named input port.
@@ -190,17 +237,7 @@ impl InputPort {
             host
         };
         ns.register(name, &advertised.to_string(), addr.port(), "tcp")?;
-        let shared = Arc::new(Shared {
-            stop: AtomicBool::new(false),
-            rpc,
-            dropped: AtomicUsize::new(0),
-            drop_reasons: Mutex::new(Vec::new()),
-            drops: gazexr_sync::Throttle::new(),
-            slots: Mutex::new(Vec::new()),
-            queue: Mutex::new(VecDeque::with_capacity(MAX_QUEUED)),
-            max_queued_bytes: limits.max_queued_bytes,
-            arrived: Condvar::new(),
-        });
+        let shared = Arc::new(Shared::new(rpc, limits.max_queued_bytes));
         let thread_shared = shared.clone();
         let port_name = name.to_string();
         let accept_thread = std::thread::Builder::new()
@@ -281,9 +318,36 @@ impl Drop for InputPort {
         if let Some(t) = self.accept_thread.take() {
             let _ = t.join();
         }
-        if let Err(e) = self.ns.unregister(&self.name) {
-            log::warn!("{}: could not unregister: {}", self.name, error_chain(&e));
-        }
+        unregister_within(&self.ns, &self.name, UNREGISTER_WAIT);
+    }
+}
+
+/// How long closing a port waits for the name server to take its name
+/// back: a hung name server must not hold up an exit (Ctrl-C, giving way).
+const UNREGISTER_WAIT: Duration = Duration::from_millis(300);
+
+/// Unregisters `name` on a thread of its own, waiting at most `wait`; past
+/// that the thread is left to finish or die with the process (the name
+/// server drops a dead port's name when asked for it).
+fn unregister_within(ns: &NameServer, name: &str, wait: Duration) {
+    let (tx, rx) = std::sync::mpsc::channel();
+    let (ns, owned) = (ns.clone(), name.to_owned());
+    let spawned = std::thread::Builder::new()
+        .name(format!("yarp-unregister {name}"))
+        .spawn(move || {
+            let _ = tx.send(ns.unregister(&owned));
+        });
+    if spawned.is_err() {
+        log::warn!("{name}: could not unregister: no thread for it");
+        return;
+    }
+    match rx.recv_timeout(wait) {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => log::warn!("{name}: could not unregister: {}", error_chain(&e)),
+        Err(_) => log::warn!(
+            "{name}: the name server did not take the name back within {} ms; going on",
+            wait.as_millis()
+        ),
     }
 }
 
@@ -454,6 +518,11 @@ fn serve_and_release(stream: TcpStream, id: u64, shared: &Shared, port: &str, li
 
 /// Serve one incoming connection until it closes, misbehaves or is cut off.
 fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits) -> Result<()> {
+    let origin = Origin {
+        id,
+        peer_ip: stream.peer_addr().ok().map(|a| a.ip()),
+        connected: Instant::now(),
+    };
     // The accept loop enforces the first-message deadline; this only bounds
     // a single stalled read before it.
     stream
@@ -484,7 +553,7 @@ fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits)
             Err(e) => return Err(e),
         };
         match m.command {
-            Command::Data { .. } => take_data(&mut c, id, shared, m)?,
+            Command::Data { .. } => take_data(&mut c, &origin, shared, m)?,
             Command::Other(ref t) if t == "q" => return Ok(()),
             Command::Admin | Command::Other(_) => {
                 log::debug!(
@@ -543,8 +612,20 @@ fn serve_calls(
 }
 
 /// One data message from connection `id` into the reader's queue.
-fn take_data(c: &mut Connection, id: u64, shared: &Shared, m: super::wire::Message) -> Result<()> {
-    if shared.heard(id) {
+/// Which connection a message came by, and from where.
+struct Origin {
+    id: u64,
+    peer_ip: Option<IpAddr>,
+    connected: Instant,
+}
+
+fn take_data(
+    c: &mut Connection,
+    origin: &Origin,
+    shared: &Shared,
+    m: super::wire::Message,
+) -> Result<()> {
+    if shared.heard(origin.id) {
         // Streams may pause for long; only the first message had to be prompt.
         c.set_read_timeout(None)?;
     }
@@ -553,7 +634,9 @@ fn take_data(c: &mut Connection, id: u64, shared: &Shared, m: super::wire::Messa
         envelope: m.envelope,
         payload: m.payload,
         received: Instant::now(),
-        connection: id,
+        connection: origin.id,
+        peer_ip: origin.peer_ip,
+        connected: origin.connected,
     };
     let dropped = shared.push(r);
     if dropped > 0 && shared.dropped.fetch_add(dropped, Ordering::SeqCst) == 0 {
@@ -617,5 +700,63 @@ fn admin_call(ns: &NameServer, source: &str, verb: &str, target: &str) -> Result
             "{source} refused [{verb}] {target}: {}",
             bottle::to_text(&reply)
         ))),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn message(connection: u64, bytes: usize) -> Received {
+        Received {
+            from: format!("/peer{connection}"),
+            envelope: None,
+            payload: vec![0; bytes],
+            received: Instant::now(),
+            connection,
+            peer_ip: None,
+            connected: Instant::now(),
+        }
+    }
+
+    /// A flood from one connection pushes out its own messages: the
+    /// expected sender's newest stays queued.
+    #[test]
+    fn a_full_queue_drops_the_floods_messages_not_the_heads() {
+        let shared = Shared::new(None, usize::MAX);
+        shared.push(message(1, 100)); // the head
+        for _ in 0..1000 {
+            shared.push(message(2, 100)); // the flood
+        }
+        let queue = shared.queue.lock().unwrap();
+        assert_eq!(queue.len(), MAX_QUEUED);
+        assert_eq!(queue.iter().filter(|m| m.connection == 1).count(), 1);
+        // With the head sending again, its older message is what goes first
+        // only once it holds the most.
+        drop(queue);
+        for _ in 0..40 {
+            shared.push(message(1, 100));
+        }
+        let queue = shared.queue.lock().unwrap();
+        let head = queue.iter().filter(|m| m.connection == 1).count();
+        assert!(
+            (15..=17).contains(&head),
+            "the head holds {head} of {MAX_QUEUED}"
+        );
+    }
+
+    #[test]
+    fn the_byte_budget_takes_from_the_heaviest_sender() {
+        let shared = Shared::new(None, 1000);
+        shared.push(message(1, 100));
+        shared.push(message(2, 800));
+        // 100 + 800 + 300 > 1000: the 800-byte sender's message goes.
+        assert_eq!(shared.push(message(1, 300)), 1);
+        let queue = shared.queue.lock().unwrap();
+        let left: Vec<(u64, usize)> = queue
+            .iter()
+            .map(|m| (m.connection, m.payload.len()))
+            .collect();
+        assert_eq!(left, [(1, 100), (1, 300)]);
     }
 }
