@@ -102,6 +102,16 @@ pub trait Robot: Send {
     fn recentre(&mut self) -> bool {
         false
     }
+    /// Whether [`Robot::home`] can move the real eyes home.
+    fn can_home(&self) -> bool {
+        false
+    }
+    /// The real eyes to their home in position mode, then velocity mode
+    /// again (`robot.home_deg`); `false` where the robot cannot. It may be
+    /// carried out later (a robot on its own thread).
+    fn home(&mut self) -> bool {
+        false
+    }
     /// The link's state in a few words, for status lines.
     fn link_status(&self) -> String {
         "simulated head".into()
@@ -161,6 +171,12 @@ impl<R: Robot + ?Sized> Robot for Box<R> {
     }
     fn recentre(&mut self) -> bool {
         (**self).recentre()
+    }
+    fn can_home(&self) -> bool {
+        (**self).can_home()
+    }
+    fn home(&mut self) -> bool {
+        (**self).home()
     }
     fn link_status(&self) -> String {
         (**self).link_status()

@@ -42,6 +42,8 @@ struct Mailbox {
     command_waiting: bool,
     stop: Option<Ending>,
     stopped: Option<Result<(), RobotError>>,
+    /// Homing asked for, not yet begun.
+    home: bool,
 }
 
 /// How the thread ends the robot.
@@ -81,6 +83,7 @@ pub struct ThreadedRobot {
     thread: Option<JoinHandle<()>>,
     /// The inner robot's, as it said at the spawn.
     has_neck: bool,
+    can_home: bool,
 }
 
 impl ThreadedRobot {
@@ -89,6 +92,7 @@ impl ThreadedRobot {
         let epoch = Instant::now();
         robot.use_clock(epoch);
         let has_neck = robot.has_neck();
+        let can_home = robot.can_home();
         let shared = Arc::new(Shared {
             mailbox: Mutex::new(Mailbox {
                 epoch,
@@ -105,6 +109,7 @@ impl ThreadedRobot {
                 command_waiting: false,
                 stop: None,
                 stopped: None,
+                home: false,
             }),
             wake: Condvar::new(),
             command: Latest::new(),
@@ -120,6 +125,7 @@ impl ThreadedRobot {
             shared,
             thread: Some(thread),
             has_neck,
+            can_home,
         })
     }
 
@@ -134,12 +140,26 @@ impl ThreadedRobot {
         Ok(())
     }
 
-    /// Asks the thread to end the robot and waits for its answer.
+    /// Asks the thread to end the robot and waits for its answer, at most
+    /// [`STOP_BUDGET`]: a head or name server that hangs must not hold up
+    /// an exit (the head's own velocity watchdog then stops the eyes, and
+    /// the next start puts back the modes from its record).
     fn end(&mut self, ending: Ending) -> Result<(), RobotError> {
+        let deadline = Instant::now() + STOP_BUDGET;
         let mut m = self.shared.lock();
         m.stop = Some(ending);
         self.shared.wake.notify_all();
         while m.stopped.is_none() && self.thread.as_ref().is_some_and(|t| !t.is_finished()) {
+            if Instant::now() >= deadline {
+                drop(m);
+                // Left to finish, or to die with the process.
+                self.thread = None;
+                return Err(RobotError::LinkLost(format!(
+                    "the robot did not confirm the stop within {} s; its velocity watchdog \
+                     stops the eyes, and the next start puts back their modes",
+                    STOP_BUDGET.as_secs_f64()
+                )));
+            }
             m = self
                 .shared
                 .wake
@@ -160,17 +180,26 @@ impl ThreadedRobot {
     }
 }
 
+/// The most an exit waits for the robot thread to stop the robot.
+pub const STOP_BUDGET: Duration = Duration::from_millis(1500);
+
 fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
     let watchdog = period * WATCHDOG_PERIODS;
     let mut commanded_at: Option<Instant> = None;
     loop {
-        let (epoch, new_epoch, stop, configured, configured_neck) = {
+        let (epoch, new_epoch, stop, configured, configured_neck, home) = {
             let mut m = shared.lock();
             let c = (m.configured_limits, m.configured_neck_limits);
-            (m.epoch, m.new_epoch.take(), m.stop, c.0, c.1)
+            let home = std::mem::take(&mut m.home);
+            (m.epoch, m.new_epoch.take(), m.stop, c.0, c.1, home)
         };
         if let Some(e) = new_epoch {
             robot.use_clock(e);
+        }
+        if home && stop.is_none() {
+            // Position mode for a while: the caller's commands wait.
+            robot.home();
+            commanded_at = None;
         }
         let now_s = epoch.elapsed().as_secs_f64();
         if let Some(ending) = stop {
@@ -283,6 +312,20 @@ fn publish<R: Robot>(
 }
 
 impl Robot for ThreadedRobot {
+    fn can_home(&self) -> bool {
+        self.can_home
+    }
+
+    /// Asked of the robot's thread, which homes the eyes on its next round.
+    fn home(&mut self) -> bool {
+        if !self.can_home {
+            return false;
+        }
+        self.shared.lock().home = true;
+        self.shared.wake.notify_all();
+        true
+    }
+
     /// No reading while the caller has asked for limits that the robot's
     /// thread has not cut to the robot's own yet: nothing is commanded
     /// within bounds wider than the robot's.

@@ -84,6 +84,9 @@ impl YarpRole {
     }
 }
 
+/// How near home the eyes must get (the encoders' noise is far below it).
+const HOME_TOLERANCE_DEG: f64 = 0.5;
+
 impl YarpRobotParams {
     /// From the config's `robot` section (already validated).
     pub fn from_config(r: &RobotConfig) -> Result<Self, RobotError> {
@@ -113,6 +116,14 @@ impl YarpRobotParams {
                 timeout: HEAD_TIMEOUT,
                 observe_only: false,
                 modes_file: gazexr_yarp::modes_record::default_path(&r.head),
+                home: r
+                    .home_deg
+                    .map(|target_deg| gazexr_yarp::controlboard::Homing {
+                        target_deg,
+                        speed_deg_s: r.home_speed_deg_s,
+                        timeout: Duration::from_secs_f64(r.home_timeout_s),
+                        tolerance_deg: HOME_TOLERANCE_DEG,
+                    }),
             },
             cameras,
             transport: match r.transport {
@@ -158,11 +169,12 @@ pub fn name_server(configured: &Option<(String, u16)>) -> Result<NameServer, Yar
 /// The name server's address when it is on another machine while our ports
 /// listen on loopback only (peers there could not reach them).
 fn unreachable_from(ns_host: &str, listen_host: IpAddr) -> Option<String> {
-    use std::net::ToSocketAddrs;
+    use gazexr_yarp::name::{resolve_within, RESOLVE_TIMEOUT};
     if !listen_host.is_loopback() {
         return None;
     }
-    let ip = (ns_host, 0).to_socket_addrs().ok()?.next()?.ip();
+    // Within the resolver's deadline: a hung DNS must not stall start-up.
+    let ip = resolve_within(ns_host, 0, RESOLVE_TIMEOUT).ok()?.ip();
     // An address this machine can bind is one of its own.
     let local = ip.is_loopback() || std::net::UdpSocket::bind((ip, 0)).is_ok();
     (!local).then(|| ip.to_string())
@@ -470,6 +482,18 @@ impl Robot for YarpRobot {
 
     fn stop(&mut self, _now_s: f64) -> Result<(), RobotError> {
         self.eyes.shutdown().map_err(yarp_err)
+    }
+
+    fn can_home(&self) -> bool {
+        self.eyes.can_home()
+    }
+
+    fn home(&mut self) -> bool {
+        if !self.eyes.can_home() {
+            return false;
+        }
+        self.eyes.home_and_say("on request");
+        true
     }
 
     fn limits_within(&self, configured: JointLimits) -> JointLimits {

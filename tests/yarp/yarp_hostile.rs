@@ -802,3 +802,91 @@ fn garbage_and_huge_announced_lengths_cost_no_memory() {
     );
     assert!(sent >= 50, "the viewer sent {sent} messages");
 }
+
+/// A name server in front of the real one: it passes every connection on
+/// until `hang` is set, then takes new connections and never answers.
+fn hanging_name_server(
+    real: SocketAddr,
+    hang: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> u16 {
+    use std::sync::atomic::Ordering;
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    std::thread::spawn(move || {
+        for client in listener.incoming().flatten() {
+            if hang.load(Ordering::SeqCst) {
+                std::thread::spawn(move || {
+                    std::thread::sleep(Duration::from_secs(60));
+                    drop(client);
+                });
+                continue;
+            }
+            let Ok(server) = TcpStream::connect(real) else {
+                continue;
+            };
+            for (mut from, mut to) in [
+                (client.try_clone().unwrap(), server.try_clone().unwrap()),
+                (server, client),
+            ] {
+                std::thread::spawn(move || {
+                    let _ = std::io::copy(&mut from, &mut to);
+                    let _ = to.shutdown(std::net::Shutdown::Both);
+                });
+            }
+        }
+    });
+    port
+}
+
+/// Ctrl-C while the name server hangs: `gazexr robot` still ends within
+/// about 2 s (the stop waits at most 1.5 s for the head, each name at most
+/// 0.3 s for the name server to take it back), and the eyes are stopped.
+#[test]
+fn ctrl_c_while_the_name_server_hangs_ends_within_two_seconds() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network("ctrl_c_while_the_name_server_hangs_ends_within_two_seconds") else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp-hostile-hung-ns");
+    let hang = std::sync::Arc::new(AtomicBool::new(false));
+    let (host, port) = name_server_address();
+    let real: SocketAddr = format!("{host}:{port}").parse().unwrap();
+    let proxy = hanging_name_server(real, hang.clone());
+    let config = dir.path().join("config.json");
+    std::fs::write(
+        &config,
+        format!(r#"{{"robot": {{"name_server": {{"host": "127.0.0.1", "port": {proxy}}}}}}}"#),
+    )
+    .unwrap();
+    let (mut child, _) =
+        robot_with_gaze_port(&ns, dir.path(), &["--config", config.to_str().unwrap()]);
+    let _kill = KillOnDrop(child.id());
+    hang.store(true, Ordering::SeqCst);
+    std::thread::sleep(Duration::from_millis(200));
+    let t0 = Instant::now();
+    interrupt(&child);
+    let log = dir.path().join("stderr.txt");
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "still running 20 s after Ctrl-C:\n{}",
+            std::fs::read_to_string(&log).unwrap_or_default()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let took = t0.elapsed();
+    let stderr = std::fs::read_to_string(&log).unwrap_or_default();
+    eprintln!(
+        "Ctrl-C with the name server hung: gazexr robot ended after {} ms ({status})",
+        took.as_millis()
+    );
+    assert!(took <= Duration::from_millis(2000), "{took:?}\n{stderr}");
+    assert!(status.success(), "{stderr}");
+    // The eyes were told to stop, and their modes went back.
+    assert_eye_modes("pos", "modes back after Ctrl-C");
+}

@@ -34,6 +34,9 @@ pub const VOCAB_CM_CONTROL_MODES: u32 = vocab("cmds");
 pub(crate) const VOCAB_CM_VELOCITY: u32 = vocab("vel");
 pub const VOCAB_CM_POSITION: u32 = vocab("pos");
 pub(crate) const VOCAB_VELOCITY_MOVE_GROUP: u32 = vocab("vmog");
+/// IPositionControl's `positionMove` and `setRefSpeed` over RPC.
+pub(crate) const VOCAB_POSITION_MOVE: u32 = vocab("pos");
+pub(crate) const VOCAB_REF_SPEED: u32 = vocab("vel");
 
 /// A joint name that means "this robot has no such joint".
 pub(crate) const ABSENT_JOINT: &str = "none";
@@ -68,6 +71,34 @@ pub struct ControlBoardConfig {
     /// Where the eye axes' modes found are kept while they are driven
     /// ([`crate::modes_record`]); `None`: not kept (lost on a kill).
     pub modes_file: Option<std::path::PathBuf>,
+    /// Where the eyes go in position mode at the first connection and at
+    /// exit ([`EyeLink::home`]); `None`: left where they are.
+    pub home: Option<Homing>,
+}
+
+/// The eyes' home and how they get there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Homing {
+    /// Tilt, version, vergence (degrees), within the joints' limits.
+    pub target_deg: EyeTriple,
+    /// The position controller's reference speed.
+    pub speed_deg_s: f64,
+    /// How long the eyes may take to get there.
+    pub timeout: Duration,
+    /// How near counts as there.
+    pub tolerance_deg: f64,
+}
+
+/// How a homing went.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum HomeOutcome {
+    Arrived {
+        took: Duration,
+    },
+    /// Not there within the timeout: left where they were, the largest error.
+    NotThere {
+        off_deg: f64,
+    },
 }
 
 impl Default for ControlBoardConfig {
@@ -79,6 +110,7 @@ impl Default for ControlBoardConfig {
             neck_names: None,
             listen_host: IpAddr::from([127, 0, 0, 1]),
             timeout: Duration::from_secs(2),
+            home: None,
             observe_only: false,
             modes_file: None,
         }
@@ -154,6 +186,12 @@ pub struct ControlBoardClient {
     head_connection: Option<u64>,
     claimant: Option<u64>,
     claims: gazexr_sync::Throttle,
+    /// The head's state port as the name server registered it, and when
+    /// we asked it to connect to us: state comes only by a connection made
+    /// since, from that host ([`heads_own_connection`]).
+    head_ip: Option<IpAddr>,
+    asked_at: Instant,
+    strangers: gazexr_sync::Throttle,
 }
 
 /// Largest state message accepted (a state vector of 6 axes is ~60 bytes;
@@ -190,7 +228,10 @@ impl ControlBoardClient {
             cfg.listen_host,
             state_limits,
         )?;
-        state.connect_from(&format!("{}/state:o", cfg.remote))?;
+        let head_state = format!("{}/state:o", cfg.remote);
+        let head_ip = ns.query(&head_state)?.socket_addr()?.ip();
+        let asked_at = Instant::now();
+        state.connect_from(&head_state)?;
         let mut c = ControlBoardClient {
             cfg: cfg.clone(),
             rpc,
@@ -204,6 +245,9 @@ impl ControlBoardClient {
             head_connection: None,
             claimant: None,
             claims: gazexr_sync::Throttle::new(),
+            head_ip: Some(head_ip),
+            asked_at,
+            strangers: gazexr_sync::Throttle::new(),
         };
         let n = c.axes()?;
         let mut names = Vec::with_capacity(n);
@@ -346,6 +390,34 @@ impl ControlBoardClient {
         Ok(())
     }
 
+    /// Move axis `j` to `deg` in position mode (`positionMove`).
+    pub(crate) fn position_move(&mut self, j: usize, deg: f64) -> Result<()> {
+        self.get(
+            &[
+                Value::Vocab(VOCAB_SET),
+                Value::Vocab(VOCAB_POSITION_MOVE),
+                Value::Int32(j as i32),
+                Value::Float64(deg),
+            ],
+            &format!("a position move of axis {j} to {deg}"),
+        )?;
+        Ok(())
+    }
+
+    /// The position controller's reference speed for axis `j` (`setRefSpeed`).
+    pub(crate) fn set_ref_speed(&mut self, j: usize, deg_s: f64) -> Result<()> {
+        self.get(
+            &[
+                Value::Vocab(VOCAB_SET),
+                Value::Vocab(VOCAB_REF_SPEED),
+                Value::Int32(j as i32),
+                Value::Float64(deg_s),
+            ],
+            &format!("reference speed {deg_s} on axis {j}"),
+        )?;
+        Ok(())
+    }
+
     /// Stream velocities (deg/s) for the given axes.
     pub(crate) fn velocity_move(
         &mut self,
@@ -437,6 +509,15 @@ impl ControlBoardClient {
             }
             return;
         }
+        if let Err(why) = heads_own_connection(&m, self.head_ip, self.asked_at) {
+            if let Some(n) = self.strangers.note() {
+                log::warn!(
+                    "{}: ignoring state that names itself {expected}: {why} ({n} message(s) so far)",
+                    self.state.name()
+                );
+            }
+            return;
+        }
         if !self.sent_by_the_head(&m, &expected) {
             return;
         }
@@ -464,6 +545,71 @@ impl ControlBoardClient {
             }
         }
     }
+}
+
+/// Position mode, reference speed and a move for each of `eyes` (axis,
+/// target), then the encoders watched until all are within the tolerance
+/// or the timeout passes.
+fn home_link(link: &mut Link, eyes: &[(usize, f64)], h: &Homing) -> Result<HomeOutcome> {
+    let t0 = Instant::now();
+    for &(j, _) in eyes {
+        link.cb.set_ref_speed(j, h.speed_deg_s)?;
+        link.cb.set_control_mode(j, VOCAB_CM_POSITION)?;
+    }
+    for &(j, t) in eyes {
+        link.cb.position_move(j, t)?;
+    }
+    let mut off_deg = f64::INFINITY;
+    loop {
+        if let Some((enc, _)) = link.cb.poll_encoders() {
+            off_deg = eyes
+                .iter()
+                .map(|&(j, t)| {
+                    enc.positions_deg
+                        .get(j)
+                        .map_or(f64::INFINITY, |p| (p - t).abs())
+                })
+                .fold(0.0, f64::max);
+            if off_deg <= h.tolerance_deg {
+                return Ok(HomeOutcome::Arrived { took: t0.elapsed() });
+            }
+        }
+        if t0.elapsed() >= h.timeout {
+            return Ok(HomeOutcome::NotThere { off_deg });
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Whether a state message can have come by the connection the head's
+/// `state:o` opened when we asked it to: one accepted since we asked, from
+/// the host the name server registered for that port (loopback standing
+/// for this machine's own addresses: the head connects to our loopback
+/// address from there). Names are the sender's say; the host is not.
+pub(crate) fn heads_own_connection(
+    m: &super::port::Received,
+    head_ip: Option<IpAddr>,
+    asked_at: Instant,
+) -> std::result::Result<(), String> {
+    if m.connected < asked_at {
+        return Err("its connection was made before gazexr asked the head to connect".into());
+    }
+    let (Some(head), Some(peer)) = (head_ip, m.peer_ip) else {
+        return Ok(());
+    };
+    let same = peer == head || (peer.is_loopback() && is_this_machine(head));
+    if same {
+        Ok(())
+    } else {
+        Err(format!(
+            "it comes from {peer}, the head's port is registered at {head}"
+        ))
+    }
+}
+
+/// An address of this machine's (one it can bind).
+fn is_this_machine(ip: IpAddr) -> bool {
+    ip.is_loopback() || std::net::UdpSocket::bind((ip, 0)).is_ok()
 }
 
 /// The three eye angles or velocities, in [`EYE_JOINTS`] order.
@@ -608,6 +754,9 @@ impl EyeLink {
                 self.client = Some(link);
                 self.backoff = BACKOFF_MIN;
                 self.connections += 1;
+                if self.connections == 1 {
+                    self.home_and_say("at start");
+                }
                 true
             }
             Err(e) => {
@@ -882,6 +1031,7 @@ impl EyeLink {
                 )));
             }
         }
+        self.home_and_say("at exit");
         let Some(link) = self.client.as_mut() else {
             return Ok(());
         };
@@ -926,6 +1076,66 @@ impl EyeLink {
         result
     }
 
+    /// Whether the eyes can be homed: homing configured, and this link commands.
+    pub fn can_home(&self) -> bool {
+        self.cfg.home.is_some() && !self.cfg.observe_only
+    }
+
+    /// Homes the eyes where homing is configured, saying how it went; a
+    /// failure is logged, and the link goes on (velocity mode, still).
+    pub fn home_and_say(&mut self, when: &str) {
+        if !self.can_home() {
+            return;
+        }
+        let remote = self.cfg.remote.clone();
+        match self.home() {
+            Ok(Some(HomeOutcome::Arrived { took })) => {
+                log::info!("{remote}: eyes home {when} after {} ms", took.as_millis())
+            }
+            Ok(Some(HomeOutcome::NotThere { off_deg })) => log::warn!(
+                "{remote}: the eyes did not get home {when} within the timeout \
+                 ({off_deg:.2}° off); left where they are"
+            ),
+            Ok(None) => {}
+            Err(e) => log::warn!(
+                "{remote}: homing the eyes {when} failed: {}",
+                error_chain(&e)
+            ),
+        }
+    }
+
+    /// The eyes to `cfg.home` in position mode at its reference speed,
+    /// waiting for the encoders up to its timeout, then velocity mode again,
+    /// still, wherever they got to. `None` without homing or a link.
+    pub fn home(&mut self) -> Result<Option<HomeOutcome>> {
+        let Some(h) = self.cfg.home else {
+            return Ok(None);
+        };
+        let Some(link) = self.client.as_mut() else {
+            return Ok(None);
+        };
+        let eyes: Vec<(usize, f64)> = link
+            .joints
+            .iter()
+            .zip(h.target_deg)
+            .filter_map(|(j, t)| j.map(|j| (j, t)))
+            .collect();
+        let result = home_link(link, &eyes, &h);
+        // Velocity mode and still again, whatever happened.
+        let axes = link.axes();
+        let mut back = Ok(());
+        for &(j, _) in &eyes {
+            if let Err(e) = link.cb.set_control_mode(j, VOCAB_CM_VELOCITY) {
+                back = Err(e);
+            }
+        }
+        let still = link.cb.velocity_move(&axes, &vec![0.0; axes.len()]);
+        let outcome = result?;
+        back?;
+        still?;
+        Ok(Some(outcome))
+    }
+
     /// Direct access to the controlboard while the link is up.
     pub fn client(&mut self) -> Option<&mut ControlBoardClient> {
         self.client.as_mut().map(|l| &mut l.cb)
@@ -934,6 +1144,43 @@ impl EyeLink {
 
 #[cfg(test)]
 mod tests {
+
+    fn state_from(peer: &str, connected: Instant) -> crate::port::Received {
+        crate::port::Received {
+            from: "/icub/head/state:o".into(),
+            envelope: None,
+            payload: Vec::new(),
+            received: connected,
+            connection: 1,
+            peer_ip: Some(peer.parse().unwrap()),
+            connected,
+        }
+    }
+
+    #[test]
+    fn state_is_the_heads_only_by_a_connection_since_asked_from_its_host() {
+        let asked = Instant::now();
+        let later = asked + Duration::from_millis(5);
+        let head: Option<IpAddr> = Some("127.0.0.1".parse().unwrap());
+        assert!(heads_own_connection(&state_from("127.0.0.1", later), head, asked).is_ok());
+        // Any loopback address is this machine, as the head's is.
+        assert!(heads_own_connection(&state_from("127.0.0.2", later), head, asked).is_ok());
+        // The head on another host: a connection from here, or from a third
+        // host, is not its own, whatever name it gives.
+        let far: Option<IpAddr> = Some("192.0.2.7".parse().unwrap());
+        let why = heads_own_connection(&state_from("127.0.0.1", later), far, asked).unwrap_err();
+        assert!(
+            why.contains("127.0.0.1") && why.contains("registered at 192.0.2.7"),
+            "{why}"
+        );
+        assert!(heads_own_connection(&state_from("192.0.2.8", later), far, asked).is_err());
+        assert!(heads_own_connection(&state_from("192.0.2.7", later), far, asked).is_ok());
+        // Connected before gazexr asked: not the connection the head opened.
+        let early = asked - Duration::from_millis(5);
+        let why = heads_own_connection(&state_from("127.0.0.1", early), head, asked).unwrap_err();
+        assert!(why.contains("before gazexr asked"), "{why}");
+    }
+
     use super::*;
     use crate::Limits;
 

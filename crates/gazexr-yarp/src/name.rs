@@ -31,12 +31,12 @@ impl Contact {
 }
 
 /// The longest a host name may take to resolve.
-const RESOLVE_TIMEOUT: Duration = Duration::from_secs(2);
+pub const RESOLVE_TIMEOUT: Duration = Duration::from_secs(2);
 
 /// `host:port` as an address, within `timeout`: the system's resolver has no
 /// timeout of its own, so a name is resolved on a thread of its own, which
 /// is left to finish alone if it takes longer. An address needs no resolving.
-fn resolve_within(host: &str, port: u16, timeout: Duration) -> Result<SocketAddr> {
+pub fn resolve_within(host: &str, port: u16, timeout: Duration) -> Result<SocketAddr> {
     if let Ok(ip) = host.parse::<std::net::IpAddr>() {
         return Ok(SocketAddr::new(ip, port));
     }
