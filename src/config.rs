@@ -365,6 +365,16 @@ impl Config {
         self.gaze.validate()?;
         self.sim.validate()?;
         self.robot.validate()?;
+        if let Some(home) = self.robot.home_deg {
+            // Home is where the controller may put the eyes itself.
+            let l = &self.limits;
+            for (k, [lo, hi]) in [l.tilt_deg, l.version_deg, l.vergence_deg]
+                .into_iter()
+                .enumerate()
+            {
+                within(&format!("robot.home_deg[{k}]"), home[k], lo, hi)?;
+            }
+        }
         self.neck.validate()?;
         Ok(())
     }
@@ -721,6 +731,13 @@ pub struct RobotConfig {
     /// gaze messages are tagged and checked (`crate::gaze::auth`). A
     /// relative path is taken from the config file's folder.
     pub gaze_key_file: Option<PathBuf>,
+    /// Where the real eyes go in position mode at start and at exit
+    /// (tilt, version, vergence); `null`: they stay where they are.
+    pub home_deg: Option<[f64; 3]>,
+    /// The position controller's speed for homing.
+    pub home_speed_deg_s: f64,
+    /// How long homing may take; past it the eyes are left where they are.
+    pub home_timeout_s: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -837,6 +854,8 @@ impl RobotConfig {
         // A reading or gaze message older than 2 s is no reading: beyond
         // that the eyes would go on moving on what the robot no longer is.
         positive_at_most("robot.stale_after_s", self.stale_after_s, 2.0)?;
+        positive_at_most("robot.home_speed_deg_s", self.home_speed_deg_s, 100.0)?;
+        positive_at_most("robot.home_timeout_s", self.home_timeout_s, 30.0)?;
         positive_at_most("robot.gaze_stale_after_s", self.gaze_stale_after_s, 2.0)
     }
 

@@ -310,6 +310,9 @@ impl<R: Robot> HeadsetLoop<R> {
         if std::mem::take(&mut lab.recentre) && self.control.robot.recentre() {
             self.control.controller.reset();
         }
+        if std::mem::take(&mut lab.home) && self.control.robot.home() {
+            self.control.controller.reset();
+        }
     }
 
     /// Seconds on the control clock.
@@ -878,7 +881,9 @@ pub fn run_headset<R: Robot>(
     gaze_sender: Option<GazeSender>,
     stop: &xr::StopFlag,
 ) -> Result<xr::RunSummary, XrError> {
-    let lab = crate::lab::Lab::new(config, opts.view_state.clone()).shared();
+    let mut lab = crate::lab::Lab::new(config, opts.view_state.clone());
+    lab.can_home = robot.can_home();
+    let lab = lab.shared();
     let _lab_port = crate::lab::port::open(config, &lab, "viewer");
     let loop_options = HeadsetLoopOptions {
         lab: Some(lab),

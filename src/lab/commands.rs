@@ -465,7 +465,8 @@ const COMMANDS: &[Command] = &[
             no_args!(a);
             if !lab.can_home {
                 return Err(
-                    "home: homing the real eyes is not built yet (the simulated head: recentre)"
+                    "home: this viewer drives no real head with robot.home_deg set \
+                     (the simulated head: recentre)"
                         .into(),
                 );
             }
@@ -686,7 +687,7 @@ mod tests {
         assert!(!lab.paused);
         assert!(is_ok(&call(&mut lab, "recentre")));
         assert!(lab.recentre);
-        assert!(reason(&call(&mut lab, "home")).contains("not built yet"));
+        assert!(reason(&call(&mut lab, "home")).contains("no real head"));
         lab.can_home = true;
         assert!(is_ok(&call(&mut lab, "home")));
         assert!(lab.home);

@@ -912,7 +912,7 @@ fn yarp_files(dir: &Path) -> (PathBuf, PathBuf) {
     std::fs::write(
         &config,
         format!(
-            r#"{{"robot": {{"kind": "yarp", "name_server": {{"host": "{host}", "port": {port}}}}},
+            r#"{{"robot": {{"kind": "yarp", "home_deg": null, "name_server": {{"host": "{host}", "port": {port}}}}},
                 "neck": {{"enabled": false}},
                 "cameras": {{"left": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}},
                             "right": {{"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}}}}}}"#

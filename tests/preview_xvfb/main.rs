@@ -673,7 +673,7 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
     std::fs::write(
         &config,
         format!(
-            r#"{{"robot": {{"kind": "yarp", "name_server": {{"host": "{host}", "port": {port}}}}},
+            r#"{{"robot": {{"kind": "yarp", "home_deg": null, "name_server": {{"host": "{host}", "port": {port}}}}},
                 "headset": {{"width_px": 320, "height_px": 360}},
                 "cameras": {{"left": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}},
                             "right": {{"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}}}}}}"#

@@ -419,7 +419,7 @@ fn the_robot_trait_drives_the_fake_head_and_delivers_frames() {
     };
     reset_head_modes();
     let config = Config::from_json_str(
-        r#"{"robot": {"kind": "yarp", "local_prefix": "/gazexr/test_robot"}}"#,
+        r#"{"robot": {"kind": "yarp", "local_prefix": "/gazexr/test_robot", "home_deg": null}}"#,
     )
     .unwrap();
     let params = YarpRobotParams::from_config(&config.robot).unwrap();
@@ -674,7 +674,7 @@ fn a_side_by_side_stereo_port_is_split_into_the_two_eyes() {
         std::thread::sleep(Duration::from_millis(100));
     }
     let config = Config::from_json_str(&format!(
-        r#"{{"robot": {{"kind": "yarp", "local_prefix": "/gazexr/test_stereo",
+        r#"{{"robot": {{"kind": "yarp", "local_prefix": "/gazexr/test_stereo", "home_deg": null,
               "cameras": {{"stereo": "{port}"}}}},
             "cameras": {{"left": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}},
                         "right": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}}}}}}"#

@@ -45,9 +45,18 @@ pub(crate) fn gazexr_robot(args: &[&str], stderr_to: &Path) -> Child {
     // Its state (the eye modes' record, the gaze counters) beside its log,
     // not in the home folder: one test's record is no other test's.
     let state = stderr_to.parent().map(|d| d.join("state"));
+    // Without homing unless the test brings its config: these tests measure
+    // the motion their commands made, which homing at exit would undo.
+    let mut config_args: Vec<String> = Vec::new();
+    if !args.contains(&"--config") {
+        let no_home = stderr_to.with_extension("no-home.json");
+        std::fs::write(&no_home, r#"{"robot": {"home_deg": null}}"#).unwrap();
+        config_args = vec!["--config".into(), no_home.display().to_string()];
+    }
     Command::new(exe)
         .arg("robot")
         .args(args)
+        .args(&config_args)
         .envs(state.map(|s| ("XDG_STATE_HOME", s)))
         .stdin(Stdio::null())
         .stdout(Stdio::null())
@@ -677,4 +686,81 @@ fn the_neck_follows_the_head_the_gaze_messages_carry_and_is_left_as_found() {
     for j in 0..6 {
         assert_eq!(yarp_mode(j), "pos", "axis {j}: control mode put back");
     }
+}
+
+/// Homing (`robot.home_deg`): `gazexr robot` moves the real eyes home in
+/// position mode as it starts, then follows the gaze in velocity mode (a
+/// scripted fixation up-left), and moves them home again at exit; the
+/// fake head's own encoders, read with `yarp rpc`, show both.
+#[test]
+fn the_eyes_go_home_at_start_and_at_exit() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(_ns) = network("the_eyes_go_home_at_start_and_at_exit") else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp-robot-home");
+    let dir = dir.path();
+    // Down and to the right: the scripted fixation (up-left) is well
+    // outside the dead zone's release circle from there.
+    let home = [-6.0, 5.0, 3.0];
+    let config = dir.join("home.json");
+    std::fs::write(
+        &config,
+        r#"{"robot": {"home_deg": [-6.0, 5.0, 3.0], "home_speed_deg_s": 20.0}}"#,
+    )
+    .unwrap();
+    let (trace_path, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
+    let mut child = gazexr_robot(
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--gaze",
+            &format!("scenario:{}", scenario(dir, 10.0).display()),
+            "--exit-after-s",
+            "3",
+            "--trace",
+            trace_path.to_str().unwrap(),
+        ],
+        &log,
+    );
+    wait_exit(&mut child, Duration::from_secs(30), &log);
+    let after = yarp_encoders();
+    let stderr = std::fs::read_to_string(&log).unwrap_or_default();
+    let records = trace(&trace_path);
+    // The first ticks may come before the first reading (measured zero).
+    let first = records.iter().find(|r| r.t_s >= 0.2).expect("a tick");
+    let last = records.last().unwrap();
+    let at = |r: &TraceRecord| {
+        [
+            r.measured.tilt_deg,
+            r.measured.version_deg,
+            r.measured.vergence_deg,
+        ]
+    };
+    eprintln!(
+        "home {home:?}: first reading {:?}, last {:?}, after exit {:?}",
+        at(first),
+        at(last),
+        &after[3..6]
+    );
+    for k in 0..3 {
+        assert!(
+            (at(first)[k] - home[k]).abs() < 0.5,
+            "started from {:?}",
+            at(first)
+        );
+        assert!((after[3 + k] - home[k]).abs() < 0.5, "after exit {after:?}");
+    }
+    // In between, the gaze moved the eyes away (up-left) in velocity mode.
+    assert!(
+        last.measured.tilt_deg > home[0] + 1.0 && last.measured.version_deg < home[1] - 1.0,
+        "the eyes did not follow the gaze: {:?}",
+        at(last)
+    );
+    assert!(
+        stderr.contains("eyes home at start") && stderr.contains("eyes home at exit"),
+        "{stderr}"
+    );
+    assert_eye_modes("pos", "the modes found went back after homing");
 }

@@ -42,6 +42,8 @@ pub struct Input {
     pub quit: bool,
     /// Paused over the RPC port (either pause holds the eyes).
     pub lab_paused: bool,
+    /// Set to home the real eyes (RPC `home`); the control thread clears it.
+    pub home: bool,
     /// The values tuned over the RPC port, newest generation.
     pub tuned: Option<Tuned>,
 }
@@ -170,6 +172,7 @@ fn take_input(shared: &Mutex<Shared>) -> Input {
     let input = s.input.clone();
     s.input.recentre = false;
     s.input.toggle_trace = false;
+    s.input.home = false;
     input
 }
 
@@ -229,9 +232,14 @@ impl ControlThread {
         if input.recentre {
             if lp.robot.recentre() {
                 lp.controller.reset();
-            } else {
-                log::warn!("re-centring needs the simulated head; the real eyes move by gaze only");
+            } else if !lp.robot.home() {
+                log::warn!(
+                    "re-centring needs the simulated head or robot.home_deg; the eyes move by gaze only"
+                );
             }
+        }
+        if input.home && lp.robot.home() {
+            lp.controller.reset();
         }
         if input.toggle_trace {
             match self.recorder.take() {

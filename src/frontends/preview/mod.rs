@@ -138,7 +138,9 @@ pub enum OpenGpuError {
 /// driving `end`'s robot.
 pub fn run(config: &Config, options: PreviewOptions, end: RobotEnd) -> Result<(), PreviewError> {
     let event_loop = EventLoop::new().map_err(|e| PreviewError::NoDisplay(e.into()))?;
-    let lab = Lab::new(config, options.view_state.clone()).shared();
+    let mut lab = Lab::new(config, options.view_state.clone());
+    lab.can_home = end.robot.can_home();
+    let lab = lab.shared();
     let lab_port = crate::lab::port::open(config, &lab, "viewer");
     let mut app = App {
         lab,
@@ -452,12 +454,14 @@ impl Running {
             self.lab_seen = lab.generation;
         }
         let recentre = std::mem::take(&mut lab.recentre);
+        let home = std::mem::take(&mut lab.home);
         let (paused, tuned) = (lab.paused, control::Tuned::of(&lab));
         drop(lab);
         let mut s = lock(shared);
         s.input.lab_paused = paused;
         s.input.tuned = Some(tuned);
         s.input.recentre |= recentre;
+        s.input.home |= home;
     }
 
     fn target_eyes(&self) -> Vec<(Eye, gazexr_render::compositor::ViewportPx)> {
