@@ -12,7 +12,8 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
 use gazexr_core::{
-    CameraIntrinsics, ControlParams, DeadZoneParams, ImageOffset, JointLimits, Stereo, StereoRig,
+    CameraIntrinsics, ControlParams, DeadZoneParams, Eye, ImageOffset, JointLimits, Stereo,
+    StereoRig,
 };
 
 /// The defaults, from the published iCub3 set-up (see docs/design.md §4).
@@ -38,7 +39,7 @@ pub struct Config {
     pub control: ControlConfig,
     pub limits: LimitsConfig,
     pub display: DisplayConfig,
-    pub cameras: Stereo<CameraConfig>,
+    pub cameras: CamerasConfig,
     pub headset: HeadsetConfig,
     pub gaze: GazeConfig,
     pub sim: SimConfig,
@@ -152,6 +153,33 @@ impl ImageOffsetConfig {
             within(&format!("display.image_offsets.{eye}.{name}"), v, -m, m)?;
         }
         Ok(())
+    }
+}
+
+/// The robot's two camera models, and whether it has one camera only.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CamerasConfig {
+    pub left: CameraConfig,
+    pub right: CameraConfig,
+    /// `left` or `right`: a robot with that one (working) camera, whose
+    /// image both eyes are shown; `null`: two cameras.
+    pub mono: Option<Eye>,
+}
+
+impl CamerasConfig {
+    pub fn pair(&self) -> Stereo<&CameraConfig> {
+        Stereo::new(&self.left, &self.right)
+    }
+}
+
+impl std::ops::Index<Eye> for CamerasConfig {
+    type Output = CameraConfig;
+    fn index(&self, eye: Eye) -> &CameraConfig {
+        match eye {
+            Eye::Left => &self.left,
+            Eye::Right => &self.right,
+        }
     }
 }
 
@@ -403,8 +431,9 @@ impl Config {
         StereoRig {
             depth_m: self.display.quad_depth_m,
             inter_camera_distance_m: self.display.inter_camera_distance_m,
-            cameras: self.cameras.map(|_, c| c.intrinsics()),
+            cameras: self.cameras.pair().map(|_, c| c.intrinsics()),
             offsets: self.display.image_offsets.map(|_, o| o.offset()),
+            mono: self.cameras.mono,
         }
     }
 

@@ -32,6 +32,8 @@ pub struct FramePoser {
     space: LayerSpace,
     /// The operator's head relative to the reference, as last set.
     head_relative: DQuat,
+    /// A mono robot's one camera: its frames are both eyes'.
+    mono: Option<gazexr_core::Eye>,
 }
 
 impl FramePoser {
@@ -47,7 +49,15 @@ impl FramePoser {
             frames: Stereo::new(None, None),
             space,
             head_relative: DQuat::IDENTITY,
+            mono: None,
         }
+    }
+
+    /// Both eyes show `mono`'s frames (a robot with one working camera);
+    /// the other camera's are dropped.
+    pub fn with_mono(mut self, mono: Option<gazexr_core::Eye>) -> Self {
+        self.mono = mono;
+        self
     }
 
     pub fn space(&self) -> LayerSpace {
@@ -106,7 +116,18 @@ impl FramePoser {
 
     /// Takes a frame unless that eye already shows a newer capture.
     pub fn push_frame(&mut self, frame: CameraFrame) {
-        let slot = &mut self.frames[frame.eye];
+        match self.mono {
+            Some(m) if frame.eye != m => {}
+            Some(m) => {
+                self.keep_frame(m.other(), frame.clone());
+                self.keep_frame(m, frame);
+            }
+            None => self.keep_frame(frame.eye, frame),
+        }
+    }
+
+    fn keep_frame(&mut self, eye: gazexr_core::Eye, frame: CameraFrame) {
+        let slot = &mut self.frames[eye];
         if slot
             .as_ref()
             .is_none_or(|shown| shown.capture_t_s <= frame.capture_t_s)
@@ -333,7 +354,8 @@ impl<R: Robot> ControlLoop<R> {
             controller: Controller::new(config.control_params(), config.rig()),
             robot,
             neck,
-            poser: FramePoser::in_space(config.display.pose_from, config.display_space()),
+            poser: FramePoser::in_space(config.display.pose_from, config.display_space())
+                .with_mono(config.cameras.mono),
             frames_from_encoders: shown == Shown::NewestEncoders,
             last_measured: None,
             reading_now: false,

@@ -731,7 +731,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         }
         self.video = Some(Video {
             compositor,
-            images: EyeImages::new(cameras),
+            images: EyeImages::new(cameras).with_mono(self.config.cameras.mono),
         });
         Ok(())
     }

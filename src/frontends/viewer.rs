@@ -56,6 +56,8 @@ pub struct EyeImages {
     cameras: SimCameras,
     /// Capture time of what each eye holds now.
     held: Stereo<Option<f64>>,
+    /// A mono robot's one camera: both eyes show its simulated view.
+    mono: Option<Eye>,
 }
 
 impl EyeImages {
@@ -63,7 +65,13 @@ impl EyeImages {
         Self {
             cameras,
             held: Stereo::new(None, None),
+            mono: None,
         }
+    }
+
+    pub fn with_mono(mut self, mono: Option<Eye>) -> Self {
+        self.mono = mono;
+        self
     }
 
     /// The textures each eye's image is in (the simulated cameras' targets).
@@ -114,7 +122,7 @@ impl EyeImages {
             Some(EyeFrame {
                 pixels: Some(img), ..
             }) if !upload => EyeImage::Pixels(img),
-            Some(_) => EyeImage::Texture(textures[eye]),
+            Some(_) => EyeImage::Texture(textures[self.mono.unwrap_or(eye)]),
         }))
     }
 }

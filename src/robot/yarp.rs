@@ -35,6 +35,8 @@ pub enum CameraPorts {
     Separate { left: String, right: String },
     /// One side-by-side stereo port (left half, right half).
     SideBySide(String),
+    /// One camera only (`cameras.mono`): its eye and port.
+    Mono(Eye, String),
     /// No cameras (a controller next to the robot needs none).
     None,
 }
@@ -147,6 +149,12 @@ impl YarpRobotParams {
         p.head.observe_only = role == YarpRole::Viewer;
         if role == YarpRole::Controller {
             p.cameras = CameraPorts::None;
+        } else if let (Some(eye), CameraPorts::Separate { left, right }) =
+            (config.cameras.mono, &p.cameras)
+        {
+            // The other camera is not opened: it may not work at all.
+            let port = if eye == Eye::Left { left } else { right };
+            p.cameras = CameraPorts::Mono(eye, port.clone());
         }
         let size = |c: &crate::config::CameraConfig| (c.width_px, c.height_px);
         p.camera_sizes_px = Some([size(&config.cameras.left), size(&config.cameras.right)]);
@@ -376,6 +384,10 @@ fn open_cameras(
                 .camera_sizes_px
                 .map(|[l, r]| (l.0.max(r.0).saturating_mul(2), l.1.max(r.1)));
             Ok(vec![(None, open(remote, "stereo", px)?)])
+        }
+        CameraPorts::Mono(eye, remote) => {
+            let px = p.camera_sizes_px.map(|s| s[*eye as usize]);
+            Ok(vec![(Some(*eye), open(remote, eye.name(), px)?)])
         }
         CameraPorts::None => Ok(Vec::new()),
     }

@@ -63,6 +63,7 @@ fn defaults_give_the_core_tests_icub3_parameters() {
                 CameraIntrinsics::centred(1024, 768, 746.5, 751.3),
             ),
             offsets: Stereo::default(),
+            mono: None,
         }
     );
 }

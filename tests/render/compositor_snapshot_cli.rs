@@ -85,3 +85,73 @@ fn snapshot_writes_pngs_and_layers_json() {
         assert!((layer["size_m"][1].as_f64().unwrap() - size.y).abs() < 1e-12);
     }
 }
+
+/// `gazexr snapshot` with `config` and joints 12,-18,6: both eye views.
+fn snapshot_views(
+    dir: &std::path::Path,
+    config: &str,
+) -> (image::RgbaImage, image::RgbaImage, Value) {
+    let config_path = dir.join("config.json");
+    std::fs::write(&config_path, config).unwrap();
+    let out = dir.join("out");
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_gazexr"))
+        .args(["snapshot", "--joints", "12,-18,6", "--config"])
+        .arg(&config_path)
+        .arg("--out")
+        .arg(&out)
+        .status()
+        .unwrap();
+    assert!(status.success(), "gazexr snapshot failed: {status}");
+    let view = |name: &str| image::open(out.join(name)).unwrap().to_rgba8();
+    let json =
+        serde_json::from_str(&std::fs::read_to_string(out.join("layers.json")).unwrap()).unwrap();
+    (view("left.png"), view("right.png"), json)
+}
+
+/// Mean absolute difference of two images, per channel (0-255).
+fn mean_diff(a: &image::RgbaImage, b: &image::RgbaImage) -> f64 {
+    let sum: u64 = a
+        .as_raw()
+        .iter()
+        .zip(b.as_raw())
+        .map(|(x, y)| (*x as i64 - *y as i64).unsigned_abs())
+        .sum();
+    sum as f64 / a.as_raw().len() as f64
+}
+
+/// A one-camera robot (`cameras.mono`): both eyes are shown the right
+/// camera's image, each quad posed from that camera before its own eye;
+/// with the quads as far apart as the operator's eyes, the two views are
+/// the same picture. With two cameras (vergence 6°, other focal lengths)
+/// they differ.
+#[test]
+fn a_mono_robot_shows_its_one_camera_to_both_eyes() {
+    if gpu_or_skip("a_mono_robot_shows_its_one_camera_to_both_eyes").is_none() {
+        return;
+    }
+    let dir = gazexr_test_support::temp_dir("snapshot-mono");
+    let config = |mono: &str| {
+        format!(
+            r#"{{"headset": {{"width_px": 320, "height_px": 360}},
+                "display": {{"inter_camera_distance_m": 0.064}},
+                "cameras": {{"left": {{"width_px": 256, "height_px": 192, "fx_px": 181.6, "fy_px": 182.175}},
+                            "right": {{"width_px": 256, "height_px": 192, "fx_px": 200.0, "fy_px": 200.0}},
+                            "mono": {mono}}}}}"#
+        )
+    };
+    let (left, right, json) = snapshot_views(dir.path(), &config(r#""right""#));
+    let mono = mean_diff(&left, &right);
+    let (l2, r2, _) = snapshot_views(dir.path(), &config("null"));
+    let stereo = mean_diff(&l2, &r2);
+    eprintln!("mean |left − right| per channel: mono {mono:.3}, two cameras {stereo:.3}");
+    assert!(mono < 0.5, "mono views differ by {mono}");
+    assert!(
+        stereo > 5.0 * mono.max(0.2),
+        "two cameras' views too alike: {stereo}"
+    );
+    // Both quads are the right camera's size: W·|pz|/fx = 256·0.8/200.
+    for layer in json["layers"].as_array().unwrap() {
+        let w = layer["size_m"][0].as_f64().unwrap();
+        assert!((w - 256.0 * 0.8 / 200.0).abs() < 1e-9, "{layer}");
+    }
+}

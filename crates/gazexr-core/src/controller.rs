@@ -176,14 +176,20 @@ impl Controller {
         let angles = measured.to_eye_angles();
         let mut hit_m = Stereo::new(None, None);
         let mut image_rate_rad_s = Stereo::new(DVec2::ZERO, DVec2::ZERO);
+        let rays = Stereo::from_fn(|eye| {
+            self.ray_now(eye, t_s, gaze[eye], sampled_s[eye], neck.world_from_head)
+        });
         for eye in Eye::BOTH {
-            let ray = self.ray_now(eye, t_s, gaze[eye], sampled_s[eye], neck.world_from_head);
-            let state = &mut self.eyes[eye];
+            // A mono robot: both eyes follow the one camera's hit, of that
+            // eye's ray, so the vergence is not driven by parallax.
+            let source = self.rig.shows(eye);
             let hit = if measured.is_finite() {
-                ray.and_then(|ray| self.rig.hit_on(eye, neck.head_from_neck, &angles, &ray))
+                rays[source]
+                    .and_then(|ray| self.rig.hit_on(source, neck.head_from_neck, &angles, &ray))
             } else {
                 None
             };
+            let state = &mut self.eyes[eye];
             hit_m[eye] = hit;
             let p_bar = state.deadzone.update(t_s, hit);
             // Eq. 5: φ̇t,e = k·p̄.y/|pz|, φ̇a,e = −k·p̄.x/|pz|.

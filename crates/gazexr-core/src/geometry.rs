@@ -188,9 +188,18 @@ pub struct StereoRig {
     pub cameras: Stereo<CameraIntrinsics>,
     /// Zero for the paper's eq. 2; see [`StereoRig::headset_from_eye_on`].
     pub offsets: Stereo<ImageOffset>,
+    /// A robot with one (working) camera: its image shown to both eyes,
+    /// each quad posed from that camera before its own eye ([`StereoRig::shows`]).
+    pub mono: Option<Eye>,
 }
 
 impl StereoRig {
+    /// The camera whose image eye `eye`'s quad shows: its own, or the one
+    /// camera of a mono robot.
+    pub fn shows(&self, eye: Eye) -> Eye {
+        self.mono.unwrap_or(eye)
+    }
+
     /// `p_e = [∓px/2, 0, 0]`.
     pub fn eye_position(&self, eye: Eye) -> DVec3 {
         DVec3::new(
@@ -222,7 +231,7 @@ impl StereoRig {
         let offset = self.offsets[eye];
         let rotation = offset.turn()
             * DMat3::from_quat(head_from_neck)
-            * eye_rotation(angles.tilt_rad, angles.axial(eye))
+            * eye_rotation(angles.tilt_rad, angles.axial(self.shows(eye)))
             * offset.roll();
         let translation = self.eye_position(eye) + rotation * DVec3::new(0.0, 0.0, self.depth_m);
         DAffine3::from_mat3_translation(rotation, translation)
@@ -242,12 +251,12 @@ impl StereoRig {
         angles: &EyeAngles,
     ) -> DAffine3 {
         let headset_from_eye = self.headset_from_eye_on(eye, head_from_neck, angles);
-        let centre = self.cameras[eye].quad_centre_in_eye(self.depth_m);
+        let centre = self.cameras[self.shows(eye)].quad_centre_in_eye(self.depth_m);
         headset_from_eye * DAffine3::from_translation(centre)
     }
 
     pub fn quad_size_m(&self, eye: Eye) -> DVec2 {
-        self.cameras[eye].quad_size_m(self.depth_m)
+        self.cameras[self.shows(eye)].quad_size_m(self.depth_m)
     }
 
     /// Eq. 3 for eye e's quad posed from `angles`.
@@ -267,7 +276,7 @@ impl StereoRig {
     }
 
     pub fn hit_to_pixel(&self, eye: Eye, hit_m: DVec2) -> DVec2 {
-        self.cameras[eye].hit_to_pixel(hit_m, self.depth_m)
+        self.cameras[self.shows(eye)].hit_to_pixel(hit_m, self.depth_m)
     }
 
     /// Where on eye e's quad (image frame, metres) a direction seen by the
@@ -292,11 +301,12 @@ impl StereoRig {
         content: &EyeAngles,
         direction_in_robot: DVec3,
     ) -> Option<DVec2> {
-        let robot_from_camera =
-            DMat3::from_quat(base_from_neck) * eye_rotation(content.tilt_rad, content.axial(eye));
+        let camera = self.shows(eye);
+        let robot_from_camera = DMat3::from_quat(base_from_neck)
+            * eye_rotation(content.tilt_rad, content.axial(camera));
         let pixel =
-            self.cameras[eye].project(robot_from_camera.transpose() * direction_in_robot)?;
-        Some(self.cameras[eye].pixel_to_hit(pixel, self.depth_m))
+            self.cameras[camera].project(robot_from_camera.transpose() * direction_in_robot)?;
+        Some(self.cameras[camera].pixel_to_hit(pixel, self.depth_m))
     }
 
     /// The headset-frame point of a point on eye e's quad (image frame).

@@ -21,6 +21,13 @@ impl Eye {
         }
     }
 
+    pub fn other(self) -> Eye {
+        match self {
+            Eye::Left => Eye::Right,
+            Eye::Right => Eye::Left,
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Eye::Left => "left",

@@ -412,7 +412,7 @@ impl Running {
             gpu,
             target,
             compositor,
-            images: EyeImages::new(cameras),
+            images: EyeImages::new(cameras).with_mono(config.cameras.mono),
             views,
             rig,
             space: config.display_space().into(),

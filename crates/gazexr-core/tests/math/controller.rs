@@ -380,3 +380,38 @@ fn offsets_and_roll_still_centre_what_the_operator_looks_at() {
         );
     }
 }
+
+/// A mono robot: both eyes follow the one camera's hit (that eye's ray on
+/// that camera's quad), so the operator's two lines of sight, which meet
+/// the one image at points apart by their parallax, never drive vergence.
+#[test]
+fn a_mono_robot_turns_both_eyes_by_its_one_cameras_hit() {
+    use gazexr_core::Eye;
+    let mut rig = icub3_rig();
+    rig.mono = Some(Eye::Left);
+    let mut params = icub3_control_params();
+    params.deadzone.release_s = 0.0;
+    let mut controller = Controller::new(params, rig);
+    // Both lines of sight on a point 0.5 m away, 20° left and 5° up: with
+    // two cameras they would converge the eyes on it.
+    let point = 0.5
+        * (glam::DQuat::from_rotation_y(20f64.to_radians())
+            * glam::DQuat::from_rotation_x(5f64.to_radians())
+            * DVec3::NEG_Z);
+    let gaze = Stereo::from_fn(|eye: Eye| {
+        let origin = rig.eye_position(eye);
+        Some(Ray::new(origin, point - origin))
+    });
+    let mut two = Controller::new(params, icub3_rig());
+    let stereo = two.tick(0.0, &gaze, &JointAngles::default()).unsaturated;
+    assert!(stereo.vergence_deg_s > 1.0, "two cameras: {stereo:?}");
+    let out = controller.tick(0.0, &gaze, &JointAngles::default());
+    let (l, r) = (out.hit_m.left.unwrap(), out.hit_m.right.unwrap());
+    assert_eq!(l, r, "both eyes take the left camera's hit");
+    assert!(l.x < -0.05, "left of centre: {l}");
+    let u = out.unsaturated;
+    assert_eq!(u.vergence_deg_s, 0.0);
+    assert!(u.version_deg_s < -1.0 && u.tilt_deg_s > 0.1, "{u:?}");
+    // Both quads are the left camera's size.
+    assert_eq!(rig.quad_size_m(Eye::Right), rig.quad_size_m(Eye::Left));
+}

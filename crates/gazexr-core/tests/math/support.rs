@@ -44,6 +44,7 @@ pub fn icub3_rig() -> StereoRig {
             CameraIntrinsics::centred(1024, 768, 746.5, 751.3),
         ),
         offsets: Stereo::default(),
+        mono: None,
     }
 }
 

@@ -244,7 +244,8 @@ pub fn camera_quads_on(
             * rig.headset_from_quad_on(eye, head_from_neck[eye], &shown[eye]),
         size_m: rig.quad_size_m(eye),
         eye_visibility: EyeVisibility::only(eye),
-        texture: textures[eye],
+        // A mono robot's one camera, before both eyes.
+        texture: textures[rig.shows(eye)],
     })
 }
 
@@ -301,6 +302,7 @@ mod tests {
             inter_camera_distance_m: 0.068,
             cameras: Stereo::new(left, CameraIntrinsics::centred(1024, 768, 746.5, 751.3)),
             offsets: Stereo::default(),
+            mono: None,
         };
         let headset = HeadsetOptics {
             fov: Fov::from_deg(-45.0, 50.0, 50.0, -55.0),
