@@ -106,6 +106,11 @@ pub trait Robot: Send {
     fn can_home(&self) -> bool {
         false
     }
+    /// How much longer than the link's own exchanges a stop may take (the
+    /// eyes homed at exit).
+    fn stop_extra(&self) -> std::time::Duration {
+        std::time::Duration::ZERO
+    }
     /// The real eyes to their home in position mode, then velocity mode
     /// again (`robot.home_deg`); `false` where the robot cannot. It may be
     /// carried out later (a robot on its own thread).
@@ -174,6 +179,9 @@ impl<R: Robot + ?Sized> Robot for Box<R> {
     }
     fn can_home(&self) -> bool {
         (**self).can_home()
+    }
+    fn stop_extra(&self) -> std::time::Duration {
+        (**self).stop_extra()
     }
     fn home(&mut self) -> bool {
         (**self).home()

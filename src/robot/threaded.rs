@@ -84,6 +84,8 @@ pub struct ThreadedRobot {
     /// The inner robot's, as it said at the spawn.
     has_neck: bool,
     can_home: bool,
+    /// [`STOP_BUDGET`] plus the inner robot's [`Robot::stop_extra`].
+    stop_budget: Duration,
 }
 
 impl ThreadedRobot {
@@ -93,6 +95,7 @@ impl ThreadedRobot {
         robot.use_clock(epoch);
         let has_neck = robot.has_neck();
         let can_home = robot.can_home();
+        let stop_budget = STOP_BUDGET + robot.stop_extra();
         let shared = Arc::new(Shared {
             mailbox: Mutex::new(Mailbox {
                 epoch,
@@ -126,6 +129,7 @@ impl ThreadedRobot {
             thread: Some(thread),
             has_neck,
             can_home,
+            stop_budget,
         })
     }
 
@@ -141,11 +145,12 @@ impl ThreadedRobot {
     }
 
     /// Asks the thread to end the robot and waits for its answer, at most
-    /// [`STOP_BUDGET`]: a head or name server that hangs must not hold up
-    /// an exit (the head's own velocity watchdog then stops the eyes, and
-    /// the next start puts back the modes from its record).
+    /// [`STOP_BUDGET`] (plus the homing time where the eyes go home at
+    /// exit): a head or name server that hangs must not hold up an exit
+    /// (the head's own velocity watchdog then stops the eyes, and the next
+    /// start puts back the modes from its record).
     fn end(&mut self, ending: Ending) -> Result<(), RobotError> {
-        let deadline = Instant::now() + STOP_BUDGET;
+        let deadline = Instant::now() + self.stop_budget;
         let mut m = self.shared.lock();
         m.stop = Some(ending);
         self.shared.wake.notify_all();
@@ -157,7 +162,7 @@ impl ThreadedRobot {
                 return Err(RobotError::LinkLost(format!(
                     "the robot did not confirm the stop within {} s; its velocity watchdog \
                      stops the eyes, and the next start puts back their modes",
-                    STOP_BUDGET.as_secs_f64()
+                    self.stop_budget.as_secs_f64()
                 )));
             }
             m = self
@@ -197,9 +202,11 @@ fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
             robot.use_clock(e);
         }
         if home && stop.is_none() {
-            // Position mode for a while: the caller's commands wait.
+            // Position mode for a while: the caller's commands wait, and a
+            // stop asked for meanwhile is taken next round.
             robot.home();
             commanded_at = None;
+            continue;
         }
         let now_s = epoch.elapsed().as_secs_f64();
         if let Some(ending) = stop {

@@ -500,6 +500,10 @@ impl Robot for YarpRobot {
         self.eyes.can_home()
     }
 
+    fn stop_extra(&self) -> Duration {
+        self.eyes.homing_time()
+    }
+
     fn home(&mut self) -> bool {
         if !self.eyes.can_home() {
             return false;

@@ -597,6 +597,8 @@ pub(crate) fn heads_own_connection(
     let (Some(head), Some(peer)) = (head_ip, m.peer_ip) else {
         return Ok(());
     };
+    // An IPv4 peer on a dual-stack socket shows as ::ffff:a.b.c.d.
+    let (peer, head) = (peer.to_canonical(), head.to_canonical());
     let same = peer == head || (peer.is_loopback() && is_this_machine(head));
     if same {
         Ok(())
@@ -1081,6 +1083,14 @@ impl EyeLink {
         self.cfg.home.is_some() && !self.cfg.observe_only
     }
 
+    /// How long homing may take (its timeout; zero without homing).
+    pub fn homing_time(&self) -> Duration {
+        match self.cfg.home {
+            Some(h) if self.can_home() => h.timeout,
+            _ => Duration::ZERO,
+        }
+    }
+
     /// Homes the eyes where homing is configured, saying how it went; a
     /// failure is logged, and the link goes on (velocity mode, still).
     pub fn home_and_say(&mut self, when: &str) {
@@ -1120,9 +1130,12 @@ impl EyeLink {
             .zip(h.target_deg)
             .filter_map(|(j, t)| j.map(|j| (j, t)))
             .collect();
+        // Every axis still first: no command rounds run while homing waits,
+        // so a neck (or eye) velocity left standing would run on.
+        let axes = link.axes();
+        link.cb.velocity_move(&axes, &vec![0.0; axes.len()])?;
         let result = home_link(link, &eyes, &h);
         // Velocity mode and still again, whatever happened.
-        let axes = link.axes();
         let mut back = Ok(());
         for &(j, _) in &eyes {
             if let Err(e) = link.cb.set_control_mode(j, VOCAB_CM_VELOCITY) {
