@@ -648,7 +648,8 @@ fn compositor_views(located: &[xr::ViewInfo; 2]) -> Stereo<compositor::View> {
 
 impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
     fn image_size_px(&self, eye: Eye) -> (u32, u32) {
-        let c = &self.config.cameras[eye];
+        // The camera the eye's quad shows (a mono robot's one camera).
+        let c = &self.config.cameras[self.rig.shows(eye)];
         (c.width_px, c.height_px)
     }
 
@@ -883,6 +884,7 @@ pub fn run_headset<R: Robot>(
 ) -> Result<xr::RunSummary, XrError> {
     let mut lab = crate::lab::Lab::new(config, opts.view_state.clone());
     lab.can_home = robot.can_home();
+    lab.controller_remote = gaze_sender.is_some();
     let lab = lab.shared();
     let _lab_port = crate::lab::port::open(config, &lab, "viewer");
     let loop_options = HeadsetLoopOptions {

@@ -79,6 +79,15 @@ impl Args<'_> {
     }
 }
 
+/// A vocab's letters.
+fn vocab_text(v: u32) -> String {
+    v.to_le_bytes()
+        .iter()
+        .take_while(|&&c| c != 0)
+        .map(|&c| c as char)
+        .collect()
+}
+
 fn text(v: &Value) -> String {
     gazexr_yarp::bottle::to_text(std::slice::from_ref(v))
 }
@@ -106,13 +115,17 @@ pub fn fail(why: &str) -> Vec<Value> {
 
 /// Answers one call.
 pub fn answer(lab: &mut Lab, call: &[Value]) -> Vec<Value> {
-    let words: Vec<&str> = call
+    // Words as strings, or as vocabs (a thrift client sends the pieces of a
+    // name split at `_` that have four letters or fewer as vocabs).
+    let owned: Vec<String> = call
         .iter()
         .map_while(|v| match v {
-            Value::String(s) => Some(s.as_str()),
+            Value::String(s) => Some(s.clone()),
+            Value::Vocab(x) if *x != 0 => Some(vocab_text(*x)),
             _ => None,
         })
         .collect();
+    let words: Vec<&str> = owned.iter().map(String::as_str).collect();
     if words.is_empty() {
         return fail("a call starts with a command name; `help` lists them");
     }
@@ -420,7 +433,7 @@ const COMMANDS: &[Command] = &[
     Command {
         name: "resetView",
         args: "",
-        help: "gazexr: image offsets, rotations, z position and inter-camera distance back to the config's.",
+        help: "gazexr: image offsets, rotations, z position and inter-camera distance back to those in force at start.",
         run: |lab, a| {
             no_args!(a);
             lab.reset_view()?;
@@ -450,7 +463,7 @@ const COMMANDS: &[Command] = &[
     Command {
         name: "recentre",
         args: "",
-        help: "gazexr: the simulated head's eyes back to straight ahead (the real head: use home).",
+        help: "gazexr: the simulated head's eyes back to straight ahead (the preview homes a real head, as its R does).",
         run: |lab, a| {
             no_args!(a);
             lab.recentre = true;
@@ -691,6 +704,25 @@ mod tests {
         lab.can_home = true;
         assert!(is_ok(&call(&mut lab, "home")));
         assert!(lab.home);
+    }
+
+    #[test]
+    fn a_thrift_clients_vocab_words_name_the_command() {
+        let mut lab = Lab::new(&Config::default(), None);
+        let reply = answer(&mut lab, &[Value::vocab("get"), Value::vocab("gain")]);
+        assert_eq!(reply, double(2.0));
+        let reply = answer(&mut lab, &[Value::vocab("help")]);
+        assert_eq!(reply[0], Value::vocab("many"));
+    }
+
+    #[test]
+    fn with_the_controller_remote_control_values_are_refused() {
+        let mut lab = Lab::new(&Config::default(), None);
+        lab.controller_remote = true;
+        assert!(reason(&call(&mut lab, "set_gain 3")).contains("gazexr robot"));
+        assert_eq!(lab.control.gain, 2.0);
+        // The view is still the viewer's own.
+        assert!(is_ok(&call(&mut lab, "setLeftImageRotation 0.1")));
     }
 
     #[test]

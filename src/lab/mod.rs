@@ -99,8 +99,9 @@ pub struct ViewerReport {
 /// The live state the RPC port and the viewer share.
 #[derive(Debug, Clone)]
 pub struct Lab {
-    /// The config the viewer started with (the state file applied): what
-    /// every new value is checked against, and what `resetView` goes back to.
+    /// The config the viewer started with (the view state file applied):
+    /// what every new value is checked against, and what `resetView` goes
+    /// back to.
     started: Config,
     pub view: ViewTuning,
     pub control: ControlTuning,
@@ -118,6 +119,9 @@ pub struct Lab {
     pub state_file: Option<PathBuf>,
     /// Whether the viewer can home the robot's eyes (a real head).
     pub can_home: bool,
+    /// The controller runs in `gazexr robot`: the control values here
+    /// would change nothing that moves the eyes, so they are refused.
+    pub controller_remote: bool,
 }
 
 pub type SharedLab = Arc<Mutex<Lab>>;
@@ -145,6 +149,7 @@ impl Lab {
             generation: 0,
             state_file,
             can_home: false,
+            controller_remote: false,
         }
     }
 
@@ -189,6 +194,13 @@ impl Lab {
     /// Changes the control values as `change` does, if they stay within
     /// the config's bounds (else the field's error, nothing changed).
     pub fn set_control(&mut self, change: impl FnOnce(&mut ControlTuning)) -> Result<(), String> {
+        if self.controller_remote {
+            return Err(
+                "the controller runs in gazexr robot (--controller remote): its gain and dead \
+                 zone are its own config's"
+                    .into(),
+            );
+        }
         let mut control = self.control;
         change(&mut control);
         self.config()
@@ -199,7 +211,8 @@ impl Lab {
         Ok(())
     }
 
-    /// The view back to the started config's.
+    /// The view back to what was in force at start (the config with the
+    /// view state file over it).
     pub fn reset_view(&mut self) -> Result<(), String> {
         let started = ViewTuning::of(&self.started);
         self.set_view(|v| *v = started)

@@ -567,8 +567,8 @@ fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits)
 }
 
 /// Answers calls on an RPC port's connection until it closes: each data
-/// message that wants a reply gets the handler's, others only their
-/// acknowledgement. A payload that is not a Bottle gets `[fail]` and a
+/// message goes to the handler, and gets its reply where one is wanted;
+/// port commands get only their acknowledgement. A payload that is not a Bottle gets `[fail]` and a
 /// reason, and the connection goes on.
 fn serve_calls(
     c: &mut Connection,
@@ -592,7 +592,7 @@ fn serve_calls(
         };
         shared.heard(id);
         match m.command {
-            Command::Data { reply_wanted: true } => {
+            Command::Data { reply_wanted } => {
                 let reply = match bottle::decode(&m.payload, limits) {
                     Ok((command, _)) => handler(&command),
                     Err(e) => vec![
@@ -600,7 +600,13 @@ fn serve_calls(
                         Value::str(&format!("not a Bottle: {e}")),
                     ],
                 };
-                c.reply(&reply)?;
+                // A call sent without wanting a reply (`yarp write`) is
+                // carried out all the same; only its answer goes unsent.
+                if reply_wanted {
+                    c.reply(&reply)?;
+                } else {
+                    c.ack()?;
+                }
             }
             Command::Other(ref t) if t == "q" => {
                 c.ack()?;

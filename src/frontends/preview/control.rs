@@ -230,9 +230,9 @@ impl ControlThread {
             self.tuned_generation = t.generation;
         }
         if input.recentre {
-            if lp.robot.recentre() {
+            if lp.robot.recentre() || lp.robot.home() {
                 lp.controller.reset();
-            } else if !lp.robot.home() {
+            } else {
                 log::warn!(
                     "re-centring needs the simulated head or robot.home_deg; the eyes move by gaze only"
                 );

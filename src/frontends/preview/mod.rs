@@ -140,6 +140,7 @@ pub fn run(config: &Config, options: PreviewOptions, end: RobotEnd) -> Result<()
     let event_loop = EventLoop::new().map_err(|e| PreviewError::NoDisplay(e.into()))?;
     let mut lab = Lab::new(config, options.view_state.clone());
     lab.can_home = end.robot.can_home();
+    lab.controller_remote = end.gaze_sender.is_some();
     let lab = lab.shared();
     let lab_port = crate::lab::port::open(config, &lab, "viewer");
     let mut app = App {
