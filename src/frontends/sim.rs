@@ -51,7 +51,7 @@ pub fn world_lock_errors_deg(
     let content = shown.content.to_eye_angles();
     let base_from_neck = shown.neck_content.rotation();
     let pose = shown.pose.to_eye_angles();
-    let camera = rig.cameras[eye];
+    let camera = rig.cameras[rig.shows(eye)];
     markers
         .iter()
         .filter_map(|&truth| {

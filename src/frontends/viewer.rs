@@ -107,7 +107,12 @@ impl EyeImages {
             let Some(frame) = frames[eye] else { continue };
             // The simulated render drew over every eye's texture: pixels
             // held there go in again.
-            if let (true, true, Some(img)) = (upload, fresh[eye] || simulate, frame.pixels) {
+            // A mono robot's pixels go into its one camera's texture only
+            // (the other is that camera's size, and not drawn).
+            let own = self.mono.is_none_or(|m| m == eye);
+            if let (true, true, true, Some(img)) =
+                (upload, own, fresh[eye] || simulate, frame.pixels)
+            {
                 compositor
                     .update_texture(textures[eye], img.as_raw())
                     .map_err(EyeImageError::Upload)?;

@@ -55,7 +55,8 @@ impl HudInput<'_> {
 fn overlays_for(rig: &StereoRig, deadzone: &DeadZoneParams) -> Stereo<QuadOverlay> {
     Stereo::from_fn(|eye| {
         QuadOverlay::new(
-            rig.cameras[eye],
+            // The camera the quad shows (a mono robot's one camera).
+            rig.cameras[rig.shows(eye)],
             rig.depth_m,
             OVERLAY_WIDTH_PX,
             deadzone.radius_m,
