@@ -707,6 +707,14 @@ mod tests {
     }
 
     #[test]
+    fn the_readme_lists_every_command() {
+        let readme = include_str!("../../README.md");
+        for name in names() {
+            assert!(readme.contains(&format!("`{name}")), "README lacks {name}");
+        }
+    }
+
+    #[test]
     fn a_thrift_clients_vocab_words_name_the_command() {
         let mut lab = Lab::new(&Config::default(), None);
         let reply = answer(&mut lab, &[Value::vocab("get"), Value::vocab("gain")]);
