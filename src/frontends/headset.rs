@@ -284,28 +284,21 @@ impl<R: Robot> HeadsetLoop<R> {
     fn sync_lab(&mut self, info: &FrameInfo) {
         let Some(lab) = &self.lab else { return };
         let mut lab = crate::lab::lock(lab);
-        lab.report.eye_active = self.control.poser.shown().map(|_, s| s.is_some());
-        if let Some(out) = &self.last_out {
-            lab.report.deadzone = out.deadzone.map(|_, d| Some(*d));
-            lab.report.hit_px = out.hit_px;
-        }
+        let poser = &self.control.poser;
+        let has_frame = Stereo::from_fn(|eye| poser.frame(eye).is_some());
+        lab.report_frame(has_frame, self.last_out.as_ref());
         if let Some([l, r]) = &info.views {
             lab.report.ipd_m =
                 (l.headset_from_view.translation_m - r.headset_from_view.translation_m).length();
         }
         self.lab_paused = lab.paused;
-        if lab.generation != self.lab_seen {
-            let config = lab.config();
-            self.rig = config.rig();
-            let params = config.control_params();
-            self.control.controller.set_rig(self.rig);
-            self.control
-                .controller
-                .set_gain_and_deadzone(params.gain, params.deadzone);
+        if let Some(t) = lab.tuning_since(self.lab_seen) {
+            self.rig = t.rig;
+            t.apply_to(&mut self.control.controller);
             if let Some(hud) = &mut self.hud {
-                hud.retune(self.rig, &params.deadzone);
+                hud.retune(t.rig, &t.deadzone);
             }
-            self.lab_seen = lab.generation;
+            self.lab_seen = t.generation;
         }
         if std::mem::take(&mut lab.recentre) && self.control.robot.recentre() {
             self.control.controller.reset();

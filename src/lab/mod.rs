@@ -19,7 +19,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use glam::DVec2;
 
 use crate::config::{Config, ImageOffsetConfig};
-use gazexr_core::{DeadZoneState, Stereo};
+use gazexr_core::{Controller, DeadZoneParams, DeadZoneState, Stereo, StereoRig, TickOutput};
 
 /// The view's tunable values: what the state file keeps.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -126,6 +126,24 @@ pub struct Lab {
 
 pub type SharedLab = Arc<Mutex<Lab>>;
 
+/// What a viewer takes in when the lab changed something ([`Lab::generation`]):
+/// the rig its quads and HUD are posed from, and the controller's values.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tuning {
+    pub generation: u64,
+    pub rig: StereoRig,
+    pub gain: f64,
+    pub deadzone: DeadZoneParams,
+}
+
+impl Tuning {
+    /// The controller retuned; its dead-zone state and held rays stay.
+    pub fn apply_to(&self, controller: &mut Controller) {
+        controller.set_rig(self.rig);
+        controller.set_gain_and_deadzone(self.gain, self.deadzone);
+    }
+}
+
 /// Locks `lab` even if a thread panicked while holding it.
 pub fn lock(lab: &Mutex<Lab>) -> MutexGuard<'_, Lab> {
     lab.lock().unwrap_or_else(|p| p.into_inner())
@@ -155,6 +173,31 @@ impl Lab {
 
     pub fn shared(self) -> SharedLab {
         Arc::new(Mutex::new(self))
+    }
+
+    /// The tuning in force, when it moved past `seen` (a viewer's last).
+    pub fn tuning_since(&self, seen: u64) -> Option<Tuning> {
+        if self.generation == seen {
+            return None;
+        }
+        let config = self.config();
+        let params = config.control_params();
+        Some(Tuning {
+            generation: self.generation,
+            rig: config.rig(),
+            gain: params.gain,
+            deadzone: params.deadzone,
+        })
+    }
+
+    /// What the viewer shows after a frame, for the replies: which eyes
+    /// have a camera image, and the last tick's dead zones and hits.
+    pub fn report_frame(&mut self, eye_active: Stereo<bool>, out: Option<&TickOutput>) {
+        self.report.eye_active = eye_active;
+        if let Some(out) = out {
+            self.report.deadzone = out.deadzone.map(|_, d| Some(*d));
+            self.report.hit_px = out.hit_px;
+        }
     }
 
     /// The started config with the tuned values in force.

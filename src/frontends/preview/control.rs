@@ -45,29 +45,7 @@ pub struct Input {
     /// Set to home the real eyes (RPC `home`); the control thread clears it.
     pub home: bool,
     /// The values tuned over the RPC port, newest generation.
-    pub tuned: Option<Tuned>,
-}
-
-/// The controller's share of what the lab tuned ([`crate::lab`]).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Tuned {
-    pub generation: u64,
-    pub rig: gazexr_core::StereoRig,
-    pub gain: f64,
-    pub deadzone: gazexr_core::DeadZoneParams,
-}
-
-impl Tuned {
-    pub fn of(lab: &crate::lab::Lab) -> Self {
-        let config = lab.config();
-        let params = config.control_params();
-        Self {
-            generation: lab.generation,
-            rig: config.rig(),
-            gain: params.gain,
-            deadzone: params.deadzone,
-        }
-    }
+    pub tuned: Option<crate::lab::Tuning>,
 }
 
 /// What the control thread did last, for the HUD.
@@ -225,8 +203,7 @@ impl ControlThread {
             .tuned
             .filter(|t| t.generation != self.tuned_generation)
         {
-            lp.controller.set_rig(t.rig);
-            lp.controller.set_gain_and_deadzone(t.gain, t.deadzone);
+            t.apply_to(&mut lp.controller);
             self.tuned_generation = t.generation;
         }
         if input.recentre {

@@ -443,24 +443,22 @@ impl Running {
     /// reports this frame's state back to it.
     fn sync_lab(&mut self, shared: &Mutex<Shared>, status: &control::Status) {
         let mut lab = crate::lab::lock(&self.lab);
-        lab.report.eye_active = status.shown.map(|_, s| s.is_some());
-        if let Some(out) = &status.out {
-            lab.report.deadzone = out.deadzone.map(|_, d| Some(*d));
-            lab.report.hit_px = out.hit_px;
-        }
-        if lab.generation != self.lab_seen {
-            let config = lab.config();
-            self.rig = config.rig();
-            self.hud.retune(self.rig, &config.control_params().deadzone);
-            self.lab_seen = lab.generation;
+        lab.report_frame(status.shown.map(|_, s| s.is_some()), status.out.as_ref());
+        let tuning = lab.tuning_since(self.lab_seen);
+        if let Some(t) = tuning {
+            self.rig = t.rig;
+            self.hud.retune(t.rig, &t.deadzone);
+            self.lab_seen = t.generation;
         }
         let recentre = std::mem::take(&mut lab.recentre);
         let home = std::mem::take(&mut lab.home);
-        let (paused, tuned) = (lab.paused, control::Tuned::of(&lab));
+        let paused = lab.paused;
         drop(lab);
         let mut s = lock(shared);
         s.input.lab_paused = paused;
-        s.input.tuned = Some(tuned);
+        if tuning.is_some() {
+            s.input.tuned = tuning;
+        }
         s.input.recentre |= recentre;
         s.input.home |= home;
     }
