@@ -189,7 +189,7 @@ pub struct ControlBoardClient {
     /// The head's state port as the name server registered it, and when
     /// we asked it to connect to us: state comes only by a connection made
     /// since, from that host ([`heads_own_connection`]).
-    head_ip: Option<IpAddr>,
+    head_host: HeadHost,
     asked_at: Instant,
     strangers: gazexr_sync::Throttle,
 }
@@ -229,7 +229,7 @@ impl ControlBoardClient {
             state_limits,
         )?;
         let head_state = format!("{}/state:o", cfg.remote);
-        let head_ip = ns.query(&head_state)?.socket_addr()?.ip();
+        let head_host = HeadHost::new(ns.query(&head_state)?.socket_addr()?.ip());
         let asked_at = Instant::now();
         state.connect_from(&head_state)?;
         let mut c = ControlBoardClient {
@@ -245,7 +245,7 @@ impl ControlBoardClient {
             head_connection: None,
             claimant: None,
             claims: gazexr_sync::Throttle::new(),
-            head_ip: Some(head_ip),
+            head_host,
             asked_at,
             strangers: gazexr_sync::Throttle::new(),
         };
@@ -509,7 +509,7 @@ impl ControlBoardClient {
             }
             return;
         }
-        if let Err(why) = heads_own_connection(&m, self.head_ip, self.asked_at) {
+        if let Err(why) = heads_own_connection(&m, &self.head_host, self.asked_at) {
             if let Some(n) = self.strangers.note() {
                 log::warn!(
                     "{}: ignoring state that names itself {expected}: {why} ({n} message(s) so far)",
@@ -588,30 +588,43 @@ fn home_link(link: &mut Link, eyes: &[(usize, f64)], h: &Homing) -> Result<HomeO
 /// address from there). Names are the sender's say; the host is not.
 pub(crate) fn heads_own_connection(
     m: &super::port::Received,
-    head_ip: Option<IpAddr>,
+    head: &HeadHost,
     asked_at: Instant,
 ) -> std::result::Result<(), String> {
     if m.connected < asked_at {
         return Err("its connection was made before gazexr asked the head to connect".into());
     }
-    let (Some(head), Some(peer)) = (head_ip, m.peer_ip) else {
+    let Some(peer) = m.peer_ip else {
         return Ok(());
     };
     // An IPv4 peer on a dual-stack socket shows as ::ffff:a.b.c.d.
-    let (peer, head) = (peer.to_canonical(), head.to_canonical());
-    let same = peer == head || (peer.is_loopback() && is_this_machine(head));
-    if same {
+    let peer = peer.to_canonical();
+    if peer == head.ip || (peer.is_loopback() && head.this_machine) {
         Ok(())
     } else {
         Err(format!(
-            "it comes from {peer}, the head's port is registered at {head}"
+            "it comes from {peer}, the head's port is registered at {}",
+            head.ip
         ))
     }
 }
 
-/// An address of this machine's (one it can bind).
-fn is_this_machine(ip: IpAddr) -> bool {
-    ip.is_loopback() || std::net::UdpSocket::bind((ip, 0)).is_ok()
+/// The host the name server registered for the head's state port, and
+/// whether it is this machine (then its connection comes from loopback);
+/// found once per connection to the head, not per message.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct HeadHost {
+    ip: IpAddr,
+    this_machine: bool,
+}
+
+impl HeadHost {
+    pub(crate) fn new(ip: IpAddr) -> Self {
+        let ip = ip.to_canonical();
+        // An address this machine can bind is one of its own.
+        let this_machine = ip.is_loopback() || std::net::UdpSocket::bind((ip, 0)).is_ok();
+        HeadHost { ip, this_machine }
+    }
 }
 
 /// The three eye angles or velocities, in [`EYE_JOINTS`] order.
@@ -1174,23 +1187,23 @@ mod tests {
     fn state_is_the_heads_only_by_a_connection_since_asked_from_its_host() {
         let asked = Instant::now();
         let later = asked + Duration::from_millis(5);
-        let head: Option<IpAddr> = Some("127.0.0.1".parse().unwrap());
-        assert!(heads_own_connection(&state_from("127.0.0.1", later), head, asked).is_ok());
+        let head = HeadHost::new("127.0.0.1".parse().unwrap());
+        assert!(heads_own_connection(&state_from("127.0.0.1", later), &head, asked).is_ok());
         // Any loopback address is this machine, as the head's is.
-        assert!(heads_own_connection(&state_from("127.0.0.2", later), head, asked).is_ok());
+        assert!(heads_own_connection(&state_from("127.0.0.2", later), &head, asked).is_ok());
         // The head on another host: a connection from here, or from a third
         // host, is not its own, whatever name it gives.
-        let far: Option<IpAddr> = Some("192.0.2.7".parse().unwrap());
-        let why = heads_own_connection(&state_from("127.0.0.1", later), far, asked).unwrap_err();
+        let far = HeadHost::new("192.0.2.7".parse().unwrap());
+        let why = heads_own_connection(&state_from("127.0.0.1", later), &far, asked).unwrap_err();
         assert!(
             why.contains("127.0.0.1") && why.contains("registered at 192.0.2.7"),
             "{why}"
         );
-        assert!(heads_own_connection(&state_from("192.0.2.8", later), far, asked).is_err());
-        assert!(heads_own_connection(&state_from("192.0.2.7", later), far, asked).is_ok());
+        assert!(heads_own_connection(&state_from("192.0.2.8", later), &far, asked).is_err());
+        assert!(heads_own_connection(&state_from("192.0.2.7", later), &far, asked).is_ok());
         // Connected before gazexr asked: not the connection the head opened.
         let early = asked - Duration::from_millis(5);
-        let why = heads_own_connection(&state_from("127.0.0.1", early), head, asked).unwrap_err();
+        let why = heads_own_connection(&state_from("127.0.0.1", early), &head, asked).unwrap_err();
         assert!(why.contains("before gazexr asked"), "{why}");
     }
 
