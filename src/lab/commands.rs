@@ -265,6 +265,21 @@ fn gaze_state(lab: &Lab) -> Vec<Value> {
     ]
 }
 
+/// A command without arguments whose reply is `$reply`, made from `$lab`.
+macro_rules! getter {
+    ($name:literal, $help:literal, |$lab:tt| $reply:expr) => {
+        Command {
+            name: $name,
+            args: "",
+            help: $help,
+            run: |$lab, a| {
+                a.count(0)?;
+                Ok($reply)
+            },
+        }
+    };
+}
+
 macro_rules! no_args {
     ($args:expr) => {
         $args.count(0)?
@@ -272,60 +287,12 @@ macro_rules! no_args {
 }
 
 const COMMANDS: &[Command] = &[
-    Command {
-        name: "getLeftImageDimensions",
-        args: "",
-        help: "The left image's width and height on its quad, in metres.",
-        run: |lab, a| {
-            no_args!(a);
-            Ok(eye_dimensions(lab, Eye::Left))
-        },
-    },
-    Command {
-        name: "getRightImageDimensions",
-        args: "",
-        help: "The right image's width and height on its quad, in metres.",
-        run: |lab, a| {
-            no_args!(a);
-            Ok(eye_dimensions(lab, Eye::Right))
-        },
-    },
-    Command {
-        name: "getLeftImageAnglesOffsets",
-        args: "",
-        help: "The left image's azimuth (+ anticlockwise) and elevation (+ up) offsets, rad.",
-        run: |lab, a| {
-            no_args!(a);
-            Ok(eye_offsets(lab, Eye::Left))
-        },
-    },
-    Command {
-        name: "getRightImageAnglesOffsets",
-        args: "",
-        help: "The right image's azimuth (+ anticlockwise) and elevation (+ up) offsets, rad.",
-        run: |lab, a| {
-            no_args!(a);
-            Ok(eye_offsets(lab, Eye::Right))
-        },
-    },
-    Command {
-        name: "getLeftImageRotation",
-        args: "",
-        help: "The left image's rotation about its centre, rad, + anticlockwise.",
-        run: |lab, a| {
-            no_args!(a);
-            Ok(double(lab.view.image_offsets.left.roll_deg.to_radians()))
-        },
-    },
-    Command {
-        name: "getRightImageRotation",
-        args: "",
-        help: "The right image's rotation about its centre, rad, + anticlockwise.",
-        run: |lab, a| {
-            no_args!(a);
-            Ok(double(lab.view.image_offsets.right.roll_deg.to_radians()))
-        },
-    },
+    getter!("getLeftImageDimensions", "The left image's width and height on its quad, in metres.", |lab| eye_dimensions(lab, Eye::Left)),
+    getter!("getRightImageDimensions", "The right image's width and height on its quad, in metres.", |lab| eye_dimensions(lab, Eye::Right)),
+    getter!("getLeftImageAnglesOffsets", "The left image's azimuth (+ anticlockwise) and elevation (+ up) offsets, rad.", |lab| eye_offsets(lab, Eye::Left)),
+    getter!("getRightImageAnglesOffsets", "The right image's azimuth (+ anticlockwise) and elevation (+ up) offsets, rad.", |lab| eye_offsets(lab, Eye::Right)),
+    getter!("getLeftImageRotation", "The left image's rotation about its centre, rad, + anticlockwise.", |lab| double(lab.view.image_offsets.left.roll_deg.to_radians())),
+    getter!("getRightImageRotation", "The right image's rotation about its centre, rad, + anticlockwise.", |lab| double(lab.view.image_offsets.right.roll_deg.to_radians())),
     Command {
         name: "setLeftImageAnglesOffsets",
         args: "azimuth elevation",
@@ -350,48 +317,16 @@ const COMMANDS: &[Command] = &[
         help: "Roll the right image about its centre, rad, + anticlockwise, within ±30°.",
         run: |lab, a| set_eye_rotation(lab, a, Eye::Right),
     },
-    Command {
-        name: "isLeftEyeActive",
-        args: "",
-        help: "Whether the left eye shows a camera image.",
-        run: |lab, a| {
-            no_args!(a);
-            Ok(flag(lab.report.eye_active.left))
-        },
-    },
-    Command {
-        name: "isRightEyeActive",
-        args: "",
-        help: "Whether the right eye shows a camera image.",
-        run: |lab, a| {
-            no_args!(a);
-            Ok(flag(lab.report.eye_active.right))
-        },
-    },
-    Command {
-        name: "getEyesZPosition",
-        args: "",
-        help: "The quads' z position, m (negative: in front of the eyes).",
-        run: |lab, a| {
-            no_args!(a);
-            Ok(double(lab.view.quad_depth_m))
-        },
-    },
+    getter!("isLeftEyeActive", "Whether the left eye shows a camera image.", |lab| flag(lab.report.eye_active.left)),
+    getter!("isRightEyeActive", "Whether the right eye shows a camera image.", |lab| flag(lab.report.eye_active.right)),
+    getter!("getEyesZPosition", "The quads' z position, m (negative: in front of the eyes).", |lab| double(lab.view.quad_depth_m)),
     Command {
         name: "setEyesZPosition",
         args: "eyesZPosition",
         help: "Move the quads to this z, m (its sign is ignored: in front), 0 < |z| <= 100; their angular size stays.",
         run: |lab, a| set_view_value(lab, a, "eyesZPosition (m)", |v, z| v.quad_depth_m = -z.abs()),
     },
-    Command {
-        name: "getInterCameraDistance",
-        args: "",
-        help: "The lateral distance between the two camera images, m.",
-        run: |lab, a| {
-            no_args!(a);
-            Ok(double(lab.view.inter_camera_distance_m))
-        },
-    },
+    getter!("getInterCameraDistance", "The lateral distance between the two camera images, m.", |lab| double(lab.view.inter_camera_distance_m)),
     Command {
         name: "setInterCameraDistance",
         args: "distance",
@@ -400,15 +335,7 @@ const COMMANDS: &[Command] = &[
             set_view_value(lab, a, "distance (m)", |v, d| v.inter_camera_distance_m = d)
         },
     },
-    Command {
-        name: "getIPD",
-        args: "",
-        help: "The operator's inter-pupillary distance as the viewer draws it, m.",
-        run: |lab, a| {
-            no_args!(a);
-            Ok(double(lab.report.ipd_m))
-        },
-    },
+    getter!("getIPD", "The operator's inter-pupillary distance as the viewer draws it, m.", |lab| double(lab.report.ipd_m)),
     Command {
         name: "setGUIEnabled",
         args: "GUIIndex enabled",
@@ -421,15 +348,7 @@ const COMMANDS: &[Command] = &[
         help: "Show or hide label labelIndex; false for an index not configured.",
         run: |lab, a| set_enabled(a, &mut lab.labels_enabled, "label"),
     },
-    Command {
-        name: "resetTransforms",
-        args: "",
-        help: "True: gazexr publishes no transforms, so there is nothing to reset (resetView resets the images).",
-        run: |_, a| {
-            no_args!(a);
-            Ok(ok())
-        },
-    },
+    getter!("resetTransforms", "True: gazexr publishes no transforms, so there is nothing to reset (resetView resets the images).", |_| ok()),
     Command {
         name: "resetView",
         args: "",
@@ -487,69 +406,29 @@ const COMMANDS: &[Command] = &[
             Ok(ok())
         },
     },
-    Command {
-        name: "getGazeState",
-        args: "",
-        help: "gazexr: running or paused, then per eye (name, hold/move/none, hit u v in pixels).",
-        run: |lab, a| {
-            no_args!(a);
-            Ok(gaze_state(lab))
-        },
-    },
-    Command {
-        name: "get_gain",
-        args: "",
-        help: "gazexr: the controller's gain k, 1/s.",
-        run: |lab, a| {
-            no_args!(a);
-            Ok(double(lab.control.gain))
-        },
-    },
+    getter!("getGazeState", "gazexr: running or paused, then per eye (name, hold/move/none, hit u v in pixels).", |lab| gaze_state(lab)),
+    getter!("get_gain", "gazexr: the controller's gain k, 1/s.", |lab| double(lab.control.gain)),
     Command {
         name: "set_gain",
         args: "k",
         help: "gazexr: set the gain k, 1/s, in [0, 100].",
         run: |lab, a| set_control_value(lab, a, |c, x| c.gain = x),
     },
-    Command {
-        name: "get_deadzone_m",
-        args: "",
-        help: "gazexr: the dead-zone radius d on the quad, m.",
-        run: |lab, a| {
-            no_args!(a);
-            Ok(double(lab.control.deadzone_m))
-        },
-    },
+    getter!("get_deadzone_m", "gazexr: the dead-zone radius d on the quad, m.", |lab| double(lab.control.deadzone_m)),
     Command {
         name: "set_deadzone_m",
         args: "d",
         help: "gazexr: set the dead-zone radius, m, in [0, 1].",
         run: |lab, a| set_control_value(lab, a, |c, x| c.deadzone_m = x),
     },
-    Command {
-        name: "get_release_offset_m",
-        args: "",
-        help: "gazexr: how far beyond the dead zone the release circle lies, m.",
-        run: |lab, a| {
-            no_args!(a);
-            Ok(double(lab.control.release_offset_m))
-        },
-    },
+    getter!("get_release_offset_m", "gazexr: how far beyond the dead zone the release circle lies, m.", |lab| double(lab.control.release_offset_m)),
     Command {
         name: "set_release_offset_m",
         args: "offset",
         help: "gazexr: set the release circle's offset, m, in [0, 1].",
         run: |lab, a| set_control_value(lab, a, |c, x| c.release_offset_m = x),
     },
-    Command {
-        name: "get_release_s",
-        args: "",
-        help: "gazexr: how long the gaze must stay outside the release circle, s.",
-        run: |lab, a| {
-            no_args!(a);
-            Ok(double(lab.control.release_s))
-        },
-    },
+    getter!("get_release_s", "gazexr: how long the gaze must stay outside the release circle, s.", |lab| double(lab.control.release_s)),
     Command {
         name: "set_release_s",
         args: "T",
