@@ -899,6 +899,46 @@ fn a_silent_connection_is_cut_off_and_the_reason_kept() {
     );
 }
 
+/// A patient port (a label's) keeps a writer that connects and speaks
+/// only later, past the deadline that cuts off the silent connection above.
+#[test]
+fn a_patient_port_keeps_a_writer_silent_past_the_deadline() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network("a_patient_port_keeps_a_writer_silent_past_the_deadline") else {
+        return;
+    };
+    let port = gazexr_yarp::port::InputPort::open_patient(
+        &ns,
+        "/gazexr/test/patient:i",
+        "127.0.0.1".parse().unwrap(),
+        gazexr_yarp::Limits::default(),
+    )
+    .unwrap();
+    let mut writer = gazexr_yarp::wire::Connection::connect(
+        port.local_addr(),
+        "/gazexr/test/late-writer",
+        Duration::from_secs(2),
+        gazexr_yarp::Limits::default(),
+    )
+    .unwrap();
+    std::thread::sleep(Duration::from_millis(2600));
+    assert_eq!(port.connections(), 1, "{:?}", port.drop_reasons());
+    use gazexr_yarp::bottle::{self, Value};
+    writer
+        .send_data(None, &bottle::encode(&[Value::str("late")]))
+        .unwrap();
+    let got = port
+        .recv_timeout(Duration::from_secs(2))
+        .expect("the late message");
+    let (items, _) = bottle::decode(&got.payload, &gazexr_yarp::Limits::default()).unwrap();
+    eprintln!(
+        "silent 2.6 s, then {items:?}; drops {:?}",
+        port.drop_reasons()
+    );
+    assert_eq!(items, [Value::str("late")]);
+    assert!(port.drop_reasons().is_empty());
+}
+
 /// The head's state stream replaced by one of two numbers instead of six
 /// (the head's own connection dropped with `yarp disconnect`, a peer under
 /// its name in its place): the link goes down with a last zero velocity,

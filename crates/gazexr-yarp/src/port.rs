@@ -80,6 +80,9 @@ struct Shared {
     stop: AtomicBool,
     /// For a port that answers calls ([`InputPort::open_rpc`]).
     rpc: Option<RpcHandler>,
+    /// No first-message deadline, no read timeout: its peers may be silent
+    /// for long (an RPC caller, a label writer); idle ones still make way.
+    patient: bool,
     /// Messages dropped because the reader was behind.
     dropped: AtomicUsize,
     drop_reasons: Mutex<Vec<String>>,
@@ -110,9 +113,10 @@ impl Shared {
         self.slots.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    fn new(rpc: Option<RpcHandler>, max_queued_bytes: usize) -> Shared {
+    fn new(rpc: Option<RpcHandler>, patient: bool, max_queued_bytes: usize) -> Shared {
         Shared {
             stop: AtomicBool::new(false),
+            patient: patient || rpc.is_some(),
             rpc,
             dropped: AtomicUsize::new(0),
             drop_reasons: Mutex::new(Vec::new()),
@@ -194,7 +198,20 @@ pub struct InputPort {
 impl InputPort {
     /// Open `name`, listening on `host` (e.g. `127.0.0.1`), and register it.
     pub fn open(ns: &NameServer, name: &str, host: IpAddr, limits: Limits) -> Result<InputPort> {
-        Self::open_with(ns, name, host, limits, None)
+        Self::open_with(ns, name, host, limits, None, false)
+    }
+
+    /// A port whose writers may connect long before their first message
+    /// and stay silent between messages (labels, written when they change):
+    /// no first-message deadline; with every slot taken the connection
+    /// silent longest makes way.
+    pub fn open_patient(
+        ns: &NameServer,
+        name: &str,
+        host: IpAddr,
+        limits: Limits,
+    ) -> Result<InputPort> {
+        Self::open_with(ns, name, host, limits, None, true)
     }
 
     /// A port that answers each call (`yarp rpc NAME`, a thrift client)
@@ -208,7 +225,7 @@ impl InputPort {
         limits: Limits,
         handler: RpcHandler,
     ) -> Result<InputPort> {
-        Self::open_with(ns, name, host, limits, Some(handler))
+        Self::open_with(ns, name, host, limits, Some(handler), true)
     }
 
     fn open_with(
@@ -217,6 +234,7 @@ impl InputPort {
         host: IpAddr,
         limits: Limits,
         rpc: Option<RpcHandler>,
+        patient: bool,
     ) -> Result<InputPort> {
         let listener =
             TcpListener::bind((host, 0)).map_err(|e| YarpError::io(format!("{host}:0"), e))?;
@@ -237,7 +255,7 @@ impl InputPort {
             host
         };
         ns.register(name, &advertised.to_string(), addr.port(), "tcp")?;
-        let shared = Arc::new(Shared::new(rpc, limits.max_queued_bytes));
+        let shared = Arc::new(Shared::new(rpc, patient, limits.max_queued_bytes));
         let thread_shared = shared.clone();
         let port_name = name.to_string();
         let accept_thread = std::thread::Builder::new()
@@ -465,7 +483,7 @@ fn admit(
         slots.push(Slot {
             id,
             stream: handle,
-            deadline: shared.rpc.is_none().then_some(now + FIRST_MESSAGE_DEADLINE),
+            deadline: (!shared.patient).then_some(now + FIRST_MESSAGE_DEADLINE),
             last_message: now,
             cut_off: false,
         });
@@ -534,9 +552,11 @@ fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits)
         .set_write_timeout(Some(FIRST_MESSAGE_DEADLINE))
         .map_err(|e| YarpError::io("incoming", e))?;
     let mut c = Connection::accept(stream, limits)?;
-    if let Some(handler) = &shared.rpc {
-        // Callers may sit idle for long between calls.
+    if shared.patient {
+        // Callers and writers may sit idle for long between messages.
         c.set_read_timeout(None)?;
+    }
+    if let Some(handler) = &shared.rpc {
         return serve_calls(&mut c, id, shared, handler, &limits);
     }
     loop {
@@ -729,7 +749,7 @@ mod tests {
     /// expected sender's newest stays queued.
     #[test]
     fn a_full_queue_drops_the_floods_messages_not_the_heads() {
-        let shared = Shared::new(None, usize::MAX);
+        let shared = Shared::new(None, false, usize::MAX);
         shared.push(message(1, 100)); // the head
         for _ in 0..1000 {
             shared.push(message(2, 100)); // the flood
@@ -753,7 +773,7 @@ mod tests {
 
     #[test]
     fn the_byte_budget_takes_from_the_heaviest_sender() {
-        let shared = Shared::new(None, 1000);
+        let shared = Shared::new(None, false, 1000);
         shared.push(message(1, 100));
         shared.push(message(2, 800));
         // 100 + 800 + 300 > 1000: the 800-byte sender's message goes.
