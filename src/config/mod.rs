@@ -6,6 +6,8 @@
 //! field (`cameras.left.fx_px: must be > 0, got -3`). Nothing here touches
 //! the robot or the GPU; it only turns text into checked parameters.
 
+mod overlays;
+
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -16,8 +18,10 @@ use gazexr_core::{
     StereoRig,
 };
 
+pub use overlays::{ImageOverlayConfig, LabelConfig, OverlaysConfig};
+
 /// The defaults, from the published iCub3 set-up (see docs/design.md §4).
-pub const DEFAULTS_JSON: &str = include_str!("../assets/icub3.json");
+pub const DEFAULTS_JSON: &str = include_str!("../../assets/icub3.json");
 
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
@@ -45,6 +49,7 @@ pub struct Config {
     pub sim: SimConfig,
     pub robot: RobotConfig,
     pub neck: NeckConfig,
+    pub overlays: OverlaysConfig,
 }
 
 /// The robot's neck following the operator's head (DESIGN §8).
@@ -404,6 +409,7 @@ impl Config {
             }
         }
         self.neck.validate()?;
+        self.overlays.validate()?;
         Ok(())
     }
 
