@@ -200,6 +200,30 @@ impl TextPanel {
     }
 }
 
+/// A label's texture: `text` on `background_rgba`, as large as fits the
+/// height (and, for long text, the width), centred.
+pub fn label_image(
+    text: &str,
+    (width_px, height_px): (u32, u32),
+    text_rgb: [u8; 3],
+    background_rgba: [u8; 4],
+) -> RgbaImage {
+    let mut img = RgbaImage::from_pixel(width_px, height_px, Rgba(background_rgba));
+    let Ok(font) = FontRef::try_from_slice(dejavu::sans_mono::regular()) else {
+        return img;
+    };
+    let chars = text.chars().count().max(1) as f32;
+    let (w, h) = (width_px as f32, height_px as f32);
+    // DejaVu Sans Mono advances 0.602 em per character; a line is 1.17 em.
+    let size_px = (h * 0.8).min((w - 8.0).max(1.0) / (0.61 * chars));
+    let scaled = font.as_scaled(PxScale::from(size_px));
+    let text_w = 0.602 * size_px * chars;
+    let x = ((w - text_w) / 2.0).max(4.0);
+    let baseline = (h + scaled.ascent() + scaled.descent()) / 2.0;
+    crate::glyphs::draw_line(&mut img, &font, text, x, baseline, size_px, text_rgb, true);
+    img
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -237,6 +261,27 @@ mod tests {
         let px = cam.hit_to_pixel(hit, -0.8) * 0.5;
         let centre = img.get_pixel(px.x as u32, px.y as u32);
         assert_eq!(centre.0, [0, 200, 255, 255]);
+    }
+
+    #[test]
+    fn a_label_is_its_text_on_its_background() {
+        let yellow = [255, 255, 0];
+        let img = label_image("12.5 kg", (256, 48), yellow, [0, 0, 80, 200]);
+        let lit: Vec<(u32, u32)> = img
+            .enumerate_pixels()
+            .filter(|(_, _, p)| p.0[0] > 200 && p.0[1] > 200 && p.0[2] < 80)
+            .map(|(x, y, _)| (x, y))
+            .collect();
+        // Glyph cores in the text colour, within the middle of the texture.
+        assert!(lit.len() > 200, "{} text texels", lit.len());
+        let xs = lit.iter().map(|p| p.0);
+        let (x0, x1) = (xs.clone().min().unwrap(), xs.max().unwrap());
+        assert!(x0 > 10 && x1 < 246 && (x0 + x1) / 2 > 108 && (x0 + x1) / 2 < 148);
+        // Elsewhere the background, as given.
+        assert_eq!(img.get_pixel(2, 2).0, [0, 0, 80, 200]);
+        // No text: the background only.
+        let empty = label_image("", (256, 48), yellow, [0, 0, 80, 200]);
+        assert!(empty.pixels().all(|p| p.0 == [0, 0, 80, 200]));
     }
 
     #[test]
