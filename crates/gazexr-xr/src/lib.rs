@@ -233,6 +233,18 @@ pub struct QuadLayer<'a> {
     pub image: QuadImage<'a>,
 }
 
+/// A quad over the eyes' two (a label, an image overlay): head-locked
+/// (VIEW space), seen by both eyes, blended by its alpha.
+#[derive(Debug, Clone, Copy)]
+pub struct OverlayQuad<'a> {
+    /// Which of [`HeadsetApp::overlay_sizes_px`]'s swapchains it fills.
+    pub index: usize,
+    pub headset_from_layer: Pose,
+    pub size_m: [f64; 2],
+    /// [`QuadImage::Keep`] where the image did not change.
+    pub image: QuadImage<'a>,
+}
+
 /// Session states as OpenXR names them, for logs and traces.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SessionState {
@@ -328,7 +340,20 @@ pub trait HeadsetApp {
     /// Called once per frame the runtime wants rendered; returns the two quads.
     fn frame(&mut self, info: &FrameInfo) -> Result<[QuadLayer<'_>; 2], XrError>;
 
-    /// Called after xrEndFrame accepted the layers returned by `frame`.
+    /// The size of each overlay quad's image: one swapchain each, made with
+    /// the session (with quad layers only).
+    fn overlay_sizes_px(&self) -> Vec<(u32, u32)> {
+        Vec::new()
+    }
+
+    /// Called after `frame` (quad layers only): the overlays shown this
+    /// frame, submitted over the eyes' quads in this order.
+    fn overlays(&mut self, _info: &FrameInfo) -> Result<Vec<OverlayQuad<'_>>, XrError> {
+        Ok(Vec::new())
+    }
+
+    /// Called after xrEndFrame accepted the layers returned by `frame`
+    /// (and `overlays`).
     fn submitted(&mut self, _info: &FrameInfo, _layers_submitted: usize) {}
 
     /// The runtime was lost (or the session is not running): no frames for a

@@ -88,6 +88,8 @@ pub struct RunSummary {
 
 /// Where one filled quad goes: its eye, pose and size in metres.
 type PlacedQuad = (Eye, Pose, [f64; 2]);
+/// Where one filled overlay goes: its swapchain, pose and size in metres.
+type PlacedOverlay = (usize, Pose, [f64; 2]);
 /// One quad's image, read back from its swapchain.
 type CapturedQuad = (Eye, image::RgbaImage);
 
@@ -174,6 +176,8 @@ struct Connection {
     swapchains: Vec<QuadSwapchain>,
     /// One per view, for `LayerKind::Projection`.
     projection_chains: Vec<QuadSwapchain>,
+    /// One per overlay quad (`HeadsetApp::overlay_sizes_px`), quad layers only.
+    overlay_chains: Vec<QuadSwapchain>,
     layers: LayerKind,
     capture_from_frame: Option<u64>,
     captured: [bool; 2],
@@ -227,13 +231,17 @@ impl Connection {
         let (view_space, layer_space, local_space) = reference_spaces(&session, opts.layer_space)?;
         let gaze = open_eye_tracker(entry, &instance, &session, trackers, opts, app);
         let swapchains = quad_swapchains(&session, &gpu, app)?;
-        let projection_chains = match opts.layers {
-            LayerKind::Projection => projection_swapchains(&session, &gpu, view_sizes_px)?,
-            LayerKind::Quads => Vec::new(),
+        let (projection_chains, overlay_chains) = match opts.layers {
+            LayerKind::Projection => (
+                projection_swapchains(&session, &gpu, view_sizes_px)?,
+                Vec::new(),
+            ),
+            LayerKind::Quads => (Vec::new(), overlay_swapchains(&session, &gpu, app)?),
         };
         Ok(Self {
             swapchains,
             projection_chains,
+            overlay_chains,
             layers: opts.layers,
             capture_from_frame: opts.capture_from_frame,
             captured: [false; 2],
@@ -381,7 +389,8 @@ impl Connection {
             return self.end_projection(app, &info, time, raw_views, summary);
         }
         let (placed, captured) = self.fill_quads(&info, &quads)?;
-        self.end_quads(app, &info, time, &placed, summary)?;
+        let overlays = self.fill_overlays(app, &info)?;
+        self.end_quads(app, &info, time, &placed, &overlays, summary)?;
         for (eye, img) in captured {
             app.captured(eye, img);
         }
@@ -416,15 +425,56 @@ impl Connection {
         Ok((placed, captured))
     }
 
-    /// The filled quads submitted as two layers, one per eye.
+    /// The app's overlays' swapchains filled: which, where and how large.
+    fn fill_overlays(
+        &mut self,
+        app: &mut dyn HeadsetApp,
+        info: &FrameInfo,
+    ) -> Result<Vec<PlacedOverlay>, XrError> {
+        let overlays = app.overlays(info)?;
+        let mut placed = Vec::with_capacity(overlays.len());
+        let made = self.overlay_chains.len();
+        for o in &overlays {
+            let chain = self.overlay_chains.get_mut(o.index).ok_or_else(|| {
+                XrError::app_msg(format!(
+                    "overlay {} of {made} made at the session's start",
+                    o.index
+                ))
+            })?;
+            chain.fill(&self.gpu, &o.image, false)?;
+            placed.push((o.index, o.headset_from_layer, o.size_m));
+        }
+        Ok(placed)
+    }
+
+    /// The filled quads submitted as two layers, one per eye, and the
+    /// overlays over them.
     fn end_quads(
         &mut self,
         app: &mut dyn HeadsetApp,
         info: &FrameInfo,
         time: xr::Time,
         placed: &[PlacedQuad],
+        overlays: &[PlacedOverlay],
         summary: &mut RunSummary,
     ) -> Result<(), XrError> {
+        let size = |size_m: &[f64; 2]| xr::Extent2Df {
+            width: size_m[0] as f32,
+            height: size_m[1] as f32,
+        };
+        let overlay_layers = overlays.iter().map(|(i, pose, size_m)| {
+            xr::CompositionLayerQuad::new()
+                .space(&self.view_space)
+                // The images carry straight (not premultiplied) alpha.
+                .layer_flags(
+                    xr::CompositionLayerFlags::BLEND_TEXTURE_SOURCE_ALPHA
+                        | xr::CompositionLayerFlags::UNPREMULTIPLIED_ALPHA,
+                )
+                .eye_visibility(xr::EyeVisibility::BOTH)
+                .sub_image(self.overlay_chains[*i].whole_image())
+                .pose(pose.to_xr())
+                .size(size(size_m))
+        });
         let layers: Vec<xr::CompositionLayerQuad<'_, xr::Vulkan>> = placed
             .iter()
             .map(|(eye, pose, size_m)| {
@@ -437,11 +487,9 @@ impl Connection {
                     })
                     .sub_image(chain.whole_image())
                     .pose(pose.to_xr())
-                    .size(xr::Extent2Df {
-                        width: size_m[0] as f32,
-                        height: size_m[1] as f32,
-                    })
+                    .size(size(size_m))
             })
+            .chain(overlay_layers)
             .collect();
         let refs: Vec<&xr::CompositionLayerBase<'_, xr::Vulkan>> =
             layers.iter().map(|l| &**l).collect();
@@ -778,6 +826,24 @@ fn quad_swapchains(
         )?);
     }
     Ok(swapchains)
+}
+
+/// One swapchain per overlay quad, the size the app asks for.
+fn overlay_swapchains(
+    session: &xr::Session<xr::Vulkan>,
+    gpu: &XrGpu,
+    app: &mut dyn HeadsetApp,
+) -> Result<Vec<QuadSwapchain>, XrError> {
+    app.overlay_sizes_px()
+        .into_iter()
+        .enumerate()
+        .map(|(i, (w, h))| {
+            if w == 0 || h == 0 {
+                return Err(XrError::app_msg(format!("overlay {i} is {w}x{h} px")));
+            }
+            QuadSwapchain::new(session, gpu, &format!("overlay-{i}"), w, h)
+        })
+        .collect()
 }
 
 /// One swapchain per view, the size the runtime recommends.
