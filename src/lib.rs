@@ -13,5 +13,6 @@ pub mod frontends;
 pub mod fuzz_targets;
 pub mod gaze;
 pub mod lab;
+pub mod overlays;
 pub mod robot;
 pub mod trace;

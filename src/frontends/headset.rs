@@ -20,6 +20,7 @@ use serde::Serialize;
 
 use crate::config::{Config, EyeTrackerChoice};
 use crate::control::ControlLoop;
+use crate::frontends::overlay_layers::{shown_now, OverlayLayers};
 use crate::frontends::snapshot::PANORAMA_WIDTH_PX;
 use crate::frontends::viewer::{EyeFrame, EyeImage, EyeImageError, EyeImages, HudLines};
 use crate::gaze::choice::GazeChoice;
@@ -27,6 +28,7 @@ use crate::gaze::link::{unix_now_s, GazeSender};
 use crate::gaze::tracker::TrackerGaze;
 use crate::gaze::{GazeSource, ShownFrame, WithHead};
 use crate::lab::SharedLab;
+use crate::overlays::{OverlayFeed, Overlays, SharedFeed, Shown};
 use crate::robot::Robot;
 use crate::trace::{TraceSink, TraceWriteError};
 use gazexr_core::{Eye, JointAngles, JointVelocities, Stereo, StereoRig, TickOutput};
@@ -82,6 +84,12 @@ pub struct FrameRecord {
     /// The operator's head relative to the reference (DESIGN §8), where the
     /// runtime located it.
     pub head: Option<HeadRecord>,
+    /// The labels and image overlays shown (`label-0`, `image-0`), with
+    /// quad layers each submitted as a quad of its own.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub overlays: Vec<String>,
+    /// The layers xrEndFrame took for this frame.
+    pub layers_submitted: usize,
 }
 
 /// The head's angles in the frame log.
@@ -160,6 +168,8 @@ pub struct HeadsetLoopOptions {
     pub save_quads: Option<std::path::PathBuf>,
     /// What the RPC port tunes ([`crate::lab`]).
     pub lab: Option<SharedLab>,
+    /// The labels' and image overlays' newest messages ([`crate::overlays`]).
+    pub overlays: Option<SharedFeed>,
 }
 
 /// The headset's side of the loop, as the `xr` frame loop drives it.
@@ -175,6 +185,13 @@ pub struct HeadsetLoop<R: Robot> {
     panorama: Option<Arc<image::RgbaImage>>,
     video: Option<Video>,
     hud: Option<HudLayers>,
+    overlays: Overlays,
+    /// The overlays this frame shows, and with quad layers the message each
+    /// overlay's swapchain holds.
+    overlays_shown: Vec<Shown>,
+    overlays_sent: Vec<u64>,
+    /// With a projection layer: the overlays' textures.
+    overlay_layers: Option<OverlayLayers>,
     /// This frame's quads (eye, headset_from_layer, size), for the projection path.
     quads: Vec<(Eye, DAffine3, DVec2)>,
     last_out: Option<TickOutput>,
@@ -270,6 +287,15 @@ impl<R: Robot> HeadsetLoop<R> {
             panorama: None,
             video: None,
             hud: None,
+            overlays: Overlays::new(
+                config,
+                options
+                    .overlays
+                    .unwrap_or_else(|| OverlayFeed::new(&config.overlays).shared()),
+            ),
+            overlays_shown: Vec::new(),
+            overlays_sent: Vec::new(),
+            overlay_layers: None,
             quads: Vec::new(),
             last_out: None,
             head: HeadPose::default(),
@@ -292,6 +318,7 @@ impl<R: Robot> HeadsetLoop<R> {
                 (l.headset_from_view.translation_m - r.headset_from_view.translation_m).length();
         }
         self.lab_paused = lab.paused;
+        self.overlays_shown = shown_now(&mut self.overlays, &lab);
         if let Some(t) = lab.tuning_since(self.lab_seen) {
             self.rig = t.rig;
             t.apply_to(&mut self.control.controller);
@@ -687,6 +714,12 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
                     roll_deg: h.roll_deg,
                 }
             }),
+            overlays: self
+                .overlays_shown
+                .iter()
+                .map(|s| self.overlays.name(s.index))
+                .collect(),
+            layers_submitted: 0,
         });
         let images = self.images(&shown)?;
         let [left, right] = [0, 1].map(|i| {
@@ -723,6 +756,15 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
                 .map_err(|e| XrError::app("HUD", e))?,
             );
         }
+        // New swapchains or a new device: every overlay is sent anew.
+        self.overlays_sent = vec![0; self.overlays.len()];
+        self.overlay_layers = match self.projection {
+            true => Some(
+                OverlayLayers::new(&mut compositor, &self.overlays)
+                    .map_err(|e| XrError::app("overlays", e))?,
+            ),
+            false => None,
+        };
         self.video = Some(Video {
             compositor,
             images: EyeImages::new(cameras).with_mono(self.config.cameras.mono),
@@ -753,6 +795,16 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
             };
             Self::push_hud(hud, &video.compositor, &self.control, view, &mut layers)?;
         }
+        if let Some(overlay_layers) = &mut self.overlay_layers {
+            overlay_layers
+                .push_layers(
+                    &video.compositor,
+                    &self.overlays,
+                    &self.overlays_shown,
+                    &mut layers,
+                )
+                .map_err(|e| XrError::app("overlays", e))?;
+        }
         video
             .compositor
             .render(
@@ -767,8 +819,43 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         Ok(())
     }
 
-    fn submitted(&mut self, _info: &FrameInfo, _layers_submitted: usize) {
-        if let Some(record) = self.outputs.pending.take() {
+    fn overlay_sizes_px(&self) -> Vec<(u32, u32)> {
+        (0..self.overlays.len())
+            .map(|i| self.overlays.texture_px(i))
+            .collect()
+    }
+
+    /// The overlays shown as quads of their own; an image is sent only
+    /// when a new message changed it.
+    fn overlays(&mut self, _info: &FrameInfo) -> Result<Vec<xr::OverlayQuad<'_>>, XrError> {
+        let mut quads = Vec::with_capacity(self.overlays_shown.len());
+        for s in &self.overlays_shown {
+            let sent = &mut self.overlays_sent[s.index];
+            let image = if *sent == s.seq {
+                QuadImage::Keep
+            } else {
+                *sent = s.seq;
+                let img = self.overlays.image(s.index);
+                QuadImage::Image(xr::ImageRef {
+                    width_px: img.width(),
+                    height_px: img.height(),
+                    rgba: img.as_raw(),
+                })
+            };
+            let (headset_from_layer, size_m) = self.overlays.placement(s.index);
+            quads.push(xr::OverlayQuad {
+                index: s.index,
+                headset_from_layer: pose_of(headset_from_layer).0,
+                size_m: size_m.to_array(),
+                image,
+            });
+        }
+        Ok(quads)
+    }
+
+    fn submitted(&mut self, _info: &FrameInfo, layers_submitted: usize) {
+        if let Some(mut record) = self.outputs.pending.take() {
+            record.layers_submitted = layers_submitted;
             if record.frame % STATS_EVERY_FRAMES == 0 {
                 let age =
                     |a: Option<f64>| a.map_or("-".to_owned(), |a| format!("{:.0} ms", a * 1e3));
@@ -880,8 +967,11 @@ pub fn run_headset<R: Robot>(
     lab.controller_remote = gaze_sender.is_some();
     let lab = lab.shared();
     let _lab_port = crate::lab::port::open(config, &lab, "viewer");
+    let feed = OverlayFeed::new(&config.overlays).shared();
+    let _overlay_ports = crate::overlays::ports::open(config, &feed);
     let loop_options = HeadsetLoopOptions {
         lab: Some(lab),
+        overlays: Some(feed),
         fallback: opts.fallback,
         trace,
         frame_log,

@@ -6,6 +6,7 @@
 
 pub mod bench;
 pub mod headset;
+pub(crate) mod overlay_layers;
 pub mod plot;
 pub mod preview;
 pub mod replay;

@@ -158,8 +158,8 @@ impl Lab {
             paused: false,
             recentre: false,
             home: false,
-            labels_enabled: Vec::new(),
-            guis_enabled: Vec::new(),
+            labels_enabled: config.overlays.labels.iter().map(|l| l.enabled).collect(),
+            guis_enabled: config.overlays.images.iter().map(|g| g.enabled).collect(),
             report: ViewerReport {
                 ipd_m: config.headset.ipd_m,
                 ..ViewerReport::default()

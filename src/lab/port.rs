@@ -8,6 +8,7 @@ use std::net::IpAddr;
 use std::sync::Arc;
 
 use gazexr_sync::error_chain;
+use gazexr_yarp::name::NameServer;
 use gazexr_yarp::port::InputPort;
 
 use super::{commands, lock, SharedLab};
@@ -43,6 +44,18 @@ pub fn open(config: &Config, lab: &SharedLab, role: &str) -> Option<LabPort> {
 }
 
 fn try_open(config: &Config, lab: &SharedLab, name: &str) -> Result<InputPort, String> {
+    let (ns, host) = viewer_network(config)?;
+    let lab = lab.clone();
+    let handler = Arc::new(move |call: &[gazexr_yarp::bottle::Value]| {
+        commands::answer(&mut lock(&lab), call)
+    });
+    InputPort::open_rpc(&ns, name, host, ns.limits, handler)
+        .map_err(|e| format!("cannot open {name}: {}", error_chain(&e)))
+}
+
+/// The name server a viewer's own ports register with (`robot.name_server`,
+/// else YARP's `yarp.conf`), checked to answer, and the address they listen on.
+pub(crate) fn viewer_network(config: &Config) -> Result<(NameServer, IpAddr), String> {
     let configured = config
         .robot
         .name_server
@@ -58,10 +71,5 @@ fn try_open(config: &Config, lab: &SharedLab, name: &str) -> Result<InputPort, S
             config.robot.listen_host
         )
     })?;
-    let lab = lab.clone();
-    let handler = Arc::new(move |call: &[gazexr_yarp::bottle::Value]| {
-        commands::answer(&mut lock(&lab), call)
-    });
-    InputPort::open_rpc(&ns, name, host, ns.limits, handler)
-        .map_err(|e| format!("cannot open {name}: {}", error_chain(&e)))
+    Ok((ns, host))
 }

@@ -1415,3 +1415,82 @@ fn rpc_offsets_turn_the_quad_layers_the_runtime_gets() {
     let tuned = over.iter().filter(|m| off(m, &identity) > 0.05).count();
     assert!(tuned > 100, "only {tuned} of {} frames tuned", over.len());
 }
+
+const LABEL_PORT: &str = "/gazexr-xr/label:i";
+
+fn write_the_label() {
+    use std::io::Write;
+    let mut child = Command::new("yarp")
+        .args(["write", "/gazexr-xr-test/writer", LABEL_PORT])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("the `yarp` tool on PATH (from the env file)");
+    let mut stdin = child.stdin.take().unwrap();
+    writeln!(stdin, "12.5 kg").unwrap();
+    drop(stdin);
+    assert!(child.wait().unwrap().success(), "yarp write {LABEL_PORT}");
+}
+
+/// A label written with `yarp write` reaches the runtime as a quad layer
+/// of its own (issue: lab RPC, item 3): from the frame after it arrived,
+/// xrEndFrame takes three layers, the label's among them, and two again
+/// once it was not refreshed within its 1 s timeout.
+#[test]
+fn a_label_from_a_port_is_a_quad_layer_of_its_own_until_its_timeout() {
+    let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
+    let Some((dir, scenario)) = prepare("headset-label") else {
+        return;
+    };
+    require("headset-label", yarp::ready()).expect("a YARP network for the label port");
+    let dir = dir.path();
+    let (host, port) = yarp::name_server_address();
+    let config = dir.join("label.json");
+    std::fs::write(
+        &config,
+        format!(
+            r#"{{"neck": {{"enabled": false}},
+                "robot": {{"local_prefix": "/gazexr-xr", "name_server": {{"host": "{host}", "port": {port}}}}},
+                "overlays": {{"labels": [{{"port": "{LABEL_PORT}", "timeout_s": 1.0}}]}}}}"#
+        ),
+    )
+    .expect("config");
+    let config_arg = config.display().to_string();
+    let run = run_headset(
+        dir,
+        &scenario,
+        FRAMES,
+        &["--config", &config_arg],
+        Some((60, Interrupt::Probe(write_the_label))),
+    );
+    assert!(run.status.success(), "gazexr headset: {}", run.stderr);
+    let shows = |f: &Value| {
+        f["overlays"]
+            .as_array()
+            .is_some_and(|o| o.iter().any(|n| n == "label-0"))
+    };
+    let labelled: Vec<&Value> = run.frames.iter().filter(|f| shows(f)).collect();
+    let first = run
+        .frames
+        .iter()
+        .position(shows)
+        .expect("a frame with the label");
+    let last = run.frames.iter().rposition(shows).unwrap();
+    let t = |f: &Value| f["t_s"].as_f64().unwrap();
+    let shown_s = t(&run.frames[last]) - t(&run.frames[first]);
+    eprintln!(
+        "label on Monado: frames {first}..={last} ({} frames, {shown_s:.3} s) of {}",
+        labelled.len(),
+        run.frames.len()
+    );
+    // Shown from the frame it arrived in until its timeout, without a gap.
+    assert_eq!(labelled.len(), last - first + 1);
+    assert!(first >= 60, "shown before it was written: frame {first}");
+    assert!((0.8..=1.05).contains(&shown_s), "shown {shown_s:.3} s");
+    assert!(last + 1 < run.frames.len(), "still shown at the end");
+    for (i, f) in run.frames.iter().enumerate() {
+        let want = if shows(f) { 3 } else { 2 };
+        assert_eq!(f["layers_submitted"], want, "frame {i}: {f}");
+    }
+}

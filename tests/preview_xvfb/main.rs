@@ -57,7 +57,7 @@ fn xvfb_log_path(display: &str) -> PathBuf {
 }
 
 /// How many tests of this file may run an Xvfb at once (one slot each).
-const SLOTS: u32 = 4;
+const SLOTS: u32 = 5;
 
 /// Starts Xvfb, or `None` with a printed skip (a failure in CI).
 fn xvfb_or_skip(test: &str, slot: u32) -> Option<Xvfb> {
@@ -1134,4 +1134,204 @@ fn yarp_rpc_tunes_the_view_as_the_headset_device_s_commands_do() {
     assert!((roll_right - (-0.1f64).to_degrees()).abs() < 1e-9, "{d}");
     // Control values hold for the run only.
     assert_eq!(printed["control"]["gain"], 2.0);
+}
+
+/// The window pixel (left view) of headset-frame point `p`, as the left
+/// eye (at −ipd/2 on x; the iCub3 default ipd 0.064 m) sees it.
+fn left_view_point(p: [f64; 3]) -> (f64, f64) {
+    let eye_x = -0.032;
+    let az = (-(p[0] - eye_x) / -p[2]).atan().to_degrees();
+    let el = (p[1] / -p[2]).atan().to_degrees();
+    let (tl, tu) = (FOV_LR_DEG.to_radians().tan(), FOV_UD_DEG.to_radians().tan());
+    let (tx, ty) = (-az.to_radians().tan(), el.to_radians().tan());
+    (
+        (tx + tl) / (2.0 * tl) * VIEW_W,
+        (tu - ty) / (2.0 * tu) * VIEW_H,
+    )
+}
+
+/// Send one line to `port` as `yarp write` does (a Bottle of its words).
+fn yarp_write(port: &str, line: &str) {
+    use std::io::Write;
+    let mut child = Command::new("yarp")
+        .args(["write", "/gazexr-test/label-writer", port])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("the `yarp` tool on PATH (from the env file)");
+    let mut stdin = child.stdin.take().unwrap();
+    writeln!(stdin, "{line}").unwrap();
+    drop(stdin);
+    assert!(child.wait().unwrap().success(), "yarp write {port}");
+}
+
+/// The lab's labels and image overlays (issue: lab RPC, item 3): a label
+/// written with YARP's own `yarp write` appears where the config puts it
+/// in the screenshot, `setLabelEnabled` hides and shows it, and it goes
+/// once not refreshed within its timeout; a camera connected to an image
+/// overlay's port shows its picture there, the right way up, until its
+/// stream stops for longer than its timeout.
+#[test]
+fn a_label_written_with_yarp_write_shows_and_goes_after_its_timeout() {
+    use gazexr_test_support::yarp::{name_server_address, network, wait_for_port, yarp_rpc};
+    let Some(ns) = network("a_label_written_with_yarp_write") else {
+        return;
+    };
+    let Some(x) = xvfb_or_skip("labels", 4) else {
+        return;
+    };
+    let dir = temp_dir("preview-labels");
+    let dir = dir.path();
+    let config = write_config(dir, "");
+    let mut c: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&config).unwrap()).unwrap();
+    let (host, port) = name_server_address();
+    let (label_at, label_size) = ([0.0, 0.2, -0.8], [0.3, 0.06]);
+    let (map_at, map_size) = ([0.0, -0.2, -0.8], [0.2, 0.15]);
+    c["robot"] = serde_json::json!({
+        "local_prefix": "/gazexr-labels",
+        "name_server": {"host": host, "port": port}
+    });
+    c["overlays"] = serde_json::json!({
+        "labels": [{
+            "port": "/gazexr-labels/weight:i", "position_m": label_at, "size_m": label_size,
+            "text_rgb": [0, 255, 0], "background_rgba": [255, 0, 255, 255], "timeout_s": 3.0
+        }],
+        "images": [{
+            "port": "/gazexr-labels/map:i", "position_m": map_at, "size_m": map_size,
+            "width_px": 320, "height_px": 240, "timeout_s": 1.0
+        }]
+    });
+    std::fs::write(&config, c.to_string()).unwrap();
+    let (trace, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
+    let (child, window) = start_traced_preview(&x.display, &config, &trace, 90, &[], &log);
+    let rpc = "/gazexr-labels/viewer/rpc:i";
+    for p in [rpc, "/gazexr-labels/weight:i", "/gazexr-labels/map:i"] {
+        wait_for_port(&ns, p, Duration::from_secs(20));
+    }
+    xdotool(&x.display, &["mousemove", "1200", "700"]).expect("mousemove");
+    press(&x.display, &window, "h");
+    let shot_n = std::cell::Cell::new(0);
+    let shot = || {
+        shot_n.set(shot_n.get() + 1);
+        press(&x.display, &window, "p");
+        sleep(Duration::from_millis(700));
+        let path = dir.join(format!("gazexr-preview-{}.png", shot_n.get()));
+        image::open(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .to_rgba8()
+    };
+    // The label's magenta background in the left view: count and centre.
+    let magenta = |img: &image::RgbaImage| {
+        let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+        for (x, y, p) in img.enumerate_pixels() {
+            if (x as f64) < VIEW_W && near(p, [255, 0, 255], 30) {
+                sx += x as f64;
+                sy += y as f64;
+                n += 1;
+            }
+        }
+        (n, (sx / n.max(1) as f64, sy / n.max(1) as f64))
+    };
+    let corner = |at: [f64; 3], size: [f64; 2], sx: f64, sy: f64| {
+        left_view_point([
+            at[0] + sx * size[0] / 2.0,
+            at[1] + sy * size[1] / 2.0,
+            at[2],
+        ])
+    };
+    sleep(Duration::from_millis(1500));
+    let before = shot();
+    assert_eq!(magenta(&before).0, 0, "no label before one is written");
+
+    yarp_write("/gazexr-labels/weight:i", "12.5 kg");
+    let written = Instant::now();
+    let with_label = shot();
+    let (n, centre) = magenta(&with_label);
+    let want = left_view_point(label_at);
+    let (x0, y0) = corner(label_at, label_size, -1.0, 1.0);
+    let (x1, y1) = corner(label_at, label_size, 1.0, -1.0);
+    let area = (x1 - x0) * (y1 - y0);
+    eprintln!("label: {n} magenta px around {centre:?}, expected {area:.0} px around {want:?}");
+    assert!(n as f64 > 0.6 * area, "{n} of {area:.0} px");
+    assert!((centre.0 - want.0).abs() < 3.0 && (centre.1 - want.1).abs() < 3.0);
+    // The text, in its colour, inside the label.
+    let text_px = (x0.ceil() as u32..x1 as u32)
+        .flat_map(|x| (y0.ceil() as u32..y1 as u32).map(move |y| (x, y)))
+        .filter(|&(x, y)| near(with_label.get_pixel(x, y), [0, 255, 0], 60))
+        .count();
+    eprintln!("label: {text_px} text px");
+    assert!(text_px > 20, "{text_px} text pixels");
+
+    assert_eq!(yarp_rpc(rpc, "setLabelEnabled 0 false"), "[ok]");
+    assert_eq!(magenta(&shot()).0, 0, "switched off over RPC");
+    assert_eq!(yarp_rpc(rpc, "setLabelEnabled 0 true"), "[ok]");
+    assert!(yarp_rpc(rpc, "setLabelEnabled 1 true").starts_with("[fail]"));
+    assert!(magenta(&shot()).0 as f64 > 0.6 * area, "on again");
+
+    // Refreshed, it stays past the first message's timeout; not refreshed, it goes.
+    yarp_write("/gazexr-labels/weight:i", "13 kg");
+    let refreshed = Instant::now();
+    // Past the first message's 3 s timeout (the shot is taken at once).
+    sleep(Duration::from_millis(3300).saturating_sub(written.elapsed()));
+    assert!(
+        magenta(&shot()).0 as f64 > 0.6 * area,
+        "refreshed: shown {:.1} s after the first message",
+        written.elapsed().as_secs_f64()
+    );
+    sleep(Duration::from_millis(3800).saturating_sub(refreshed.elapsed()));
+    let gone = shot();
+    eprintln!(
+        "label: {} magenta px {:.1} s after the last message",
+        magenta(&gone).0,
+        refreshed.elapsed().as_secs_f64()
+    );
+    assert_eq!(magenta(&gone).0, 0, "gone after its 3 s timeout");
+
+    // The image overlay: the fake camera's grid, red growing to the right,
+    // green downwards, where the config puts it; gone once the stream stops.
+    let (mx0, my0) = corner(map_at, map_size, -1.0, 1.0);
+    let (mx1, my1) = corner(map_at, map_size, 1.0, -1.0);
+    let at = |img: &image::RgbaImage, u: f64, v: f64| {
+        let (x, y) = (mx0 + u * (mx1 - mx0), my0 + v * (my1 - my0));
+        img.get_pixel(x as u32, y as u32).0
+    };
+    let connect = |verb: &str| {
+        let st = Command::new("yarp")
+            .args([verb, "/icub/cam/left", "/gazexr-labels/map:i"])
+            .status()
+            .unwrap();
+        assert!(st.success(), "yarp {verb}");
+    };
+    connect("connect");
+    sleep(Duration::from_millis(500));
+    let with_map = shot();
+    connect("disconnect");
+    let stopped = Instant::now();
+    let (left, right) = (at(&with_map, 0.2, 0.5), at(&with_map, 0.8, 0.5));
+    let (top, bottom) = (at(&with_map, 0.5, 0.2), at(&with_map, 0.5, 0.8));
+    eprintln!("map: left {left:?} right {right:?} top {top:?} bottom {bottom:?}");
+    // The grid at u = 0.2 and 0.8 has red 51 and 204; at v = 0.2, 0.8 green 51, 204.
+    for (got, want) in [
+        (left[0], 51),
+        (right[0], 204),
+        (top[1], 51),
+        (bottom[1], 204),
+    ] {
+        assert!((got as i32 - want).abs() < 30, "{got} against {want}");
+    }
+    sleep(Duration::from_millis(1800).saturating_sub(stopped.elapsed()));
+    let after = shot();
+    let still = [0.2, 0.8]
+        .iter()
+        .filter(|&&u| {
+            let p = at(&after, u, 0.5);
+            let q = at(&with_map, u, 0.5);
+            (0..3).all(|c| (p[c] as i32 - q[c] as i32).abs() < 10)
+        })
+        .count();
+    assert!(still < 2, "the map is gone 1.8 s after its stream stopped");
+    press(&x.display, &window, "Escape");
+    wait_exit(child, &log);
 }

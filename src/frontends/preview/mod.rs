@@ -26,8 +26,10 @@ use winit::window::{Window, WindowId};
 use gazexr_sync::error_chain;
 
 use crate::config::Config;
+use crate::frontends::overlay_layers::{shown_now, OverlayLayers};
 use crate::frontends::viewer::{EyeFrame, EyeImageError, EyeImages, HudLines, RateMeter};
 use crate::lab::{Lab, SharedLab};
+use crate::overlays::{OverlayFeed, Overlays, SharedFeed, Shown};
 use gazexr_core::{Eye, HeadAngles, NeckAngles, Stereo, StereoRig};
 use gazexr_render::compositor::{
     camera_quads_on, headset_views, Compositor, CompositorError, Frame, QuadLayer, Space,
@@ -143,9 +145,13 @@ pub fn run(config: &Config, options: PreviewOptions, end: RobotEnd) -> Result<()
     lab.controller_remote = end.gaze_sender.is_some();
     let lab = lab.shared();
     let lab_port = crate::lab::port::open(config, &lab, "viewer");
+    let feed = OverlayFeed::new(&config.overlays).shared();
+    let overlay_ports = crate::overlays::ports::open(config, &feed);
     let mut app = App {
         lab,
         _lab_port: lab_port,
+        feed,
+        _overlay_ports: overlay_ports,
         config: config.clone(),
         options,
         robot_end: Some(end),
@@ -173,6 +179,9 @@ struct App {
     /// What the RPC port tunes, and the port (closed with the app).
     lab: SharedLab,
     _lab_port: Option<crate::lab::port::LabPort>,
+    /// The labels' and image overlays' newest messages, and their ports.
+    feed: SharedFeed,
+    _overlay_ports: Option<crate::overlays::ports::OverlayPorts>,
     config: Config,
     options: PreviewOptions,
     /// Moves into the control thread when it starts.
@@ -250,6 +259,10 @@ struct Running {
     rig: StereoRig,
     space: Space,
     hud: HudLayers,
+    overlays: Overlays,
+    overlay_layers: OverlayLayers,
+    /// The overlays this frame shows (switched on, fresh).
+    overlays_shown: Vec<Shown>,
     layers: Vec<QuadLayer>,
     /// Where the local frame was for the last frame's layers (the head).
     headset_from_local: DAffine3,
@@ -315,7 +328,14 @@ impl App {
         } else {
             eprintln!("preview: GPU {}", gpu.describe());
         }
-        Running::new(window, gpu, surface, &self.config, self.lab.clone())
+        Running::new(
+            window,
+            gpu,
+            surface,
+            &self.config,
+            self.lab.clone(),
+            self.feed.clone(),
+        )
     }
 
     fn start_control(&mut self) -> Result<(), PreviewError> {
@@ -390,6 +410,7 @@ impl Running {
         surface: wgpu::Surface<'static>,
         config: &Config,
         lab: SharedLab,
+        feed: SharedFeed,
     ) -> Result<Self, PreviewError> {
         let size = window.inner_size();
         let mut target = WindowTarget::new(&gpu, surface, size.width, size.height)?;
@@ -399,6 +420,8 @@ impl Running {
         let cameras = SimCameras::new(&mut compositor, rig.cameras, &panorama)?;
         let views = headset_views(&config.headset.optics());
         let hud = HudLayers::new(&mut compositor, rig, &config.control_params().deadzone)?;
+        let overlays = Overlays::new(config, feed);
+        let overlay_layers = OverlayLayers::new(&mut compositor, &overlays)?;
         let mode = LayoutMode::SideBySide;
         let h = &config.headset;
         target.set_eyes(eye_viewports(
@@ -418,6 +441,9 @@ impl Running {
             rig,
             space: config.display_space().into(),
             hud,
+            overlays,
+            overlay_layers,
+            overlays_shown: Vec::new(),
             layers: Vec::new(),
             headset_from_local: DAffine3::IDENTITY,
             operator: Operator {
@@ -453,6 +479,7 @@ impl Running {
         let recentre = std::mem::take(&mut lab.recentre);
         let home = std::mem::take(&mut lab.home);
         let paused = lab.paused;
+        self.overlays_shown = shown_now(&mut self.overlays, &lab);
         drop(lab);
         let mut s = lock(shared);
         s.input.lab_paused = paused;
@@ -518,6 +545,12 @@ impl Running {
         if self.operator.show_hud {
             self.hud_layers(&status, now_s, left.capture_t_s)?;
         }
+        self.overlay_layers.push_layers(
+            &self.compositor,
+            &self.overlays,
+            &self.overlays_shown,
+            &mut self.layers,
+        )?;
         self.headset_from_local = DAffine3::from_quat(local_from_head.inverse());
         let frame = Frame {
             views: &self.views,
