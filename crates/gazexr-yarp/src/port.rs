@@ -551,7 +551,15 @@ fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits)
     stream
         .set_write_timeout(Some(FIRST_MESSAGE_DEADLINE))
         .map_err(|e| YarpError::io("incoming", e))?;
-    let mut c = Connection::accept(stream, limits)?;
+    let mut c = match Connection::accept(stream, limits) {
+        Ok(c) => c,
+        // Closed before its hello was whole: YARP's tools probe a port so
+        // before they use it (`yarp rpc`, `yarp write`); no drop to report.
+        Err(YarpError::Io { source, .. }) if source.kind() == std::io::ErrorKind::UnexpectedEof => {
+            return Ok(());
+        }
+        Err(e) => return Err(e),
+    };
     if shared.patient {
         // Callers and writers may sit idle for long between messages.
         c.set_read_timeout(None)?;
