@@ -19,6 +19,11 @@ use gazexr::gaze::choice::GazeChoice;
 /// at the end (Ctrl-C, --exit-after-s) the eyes get a zero velocity and their
 /// previous control modes back. The name server is `robot.name_server`, or as
 /// YARP's tools find it (yarp.conf under YARP_CONFIG_HOME or ~/.config/yarp).
+///
+/// Its RPC port `<robot.local_prefix>/robot/rpc:i` (`yarp rpc`, then `help`) tunes
+/// what it owns: the controller's gain and dead zone, and the view geometry the
+/// gaze is mapped with (image offsets and rotations, quad depth, inter-camera
+/// distance; a viewer forwards its own changes there); `pause`, `resume`, `home`.
 #[derive(clap::Args)]
 pub struct RobotArgs {
     /// Config file overriding the iCub3 defaults (the `robot` section says where
@@ -40,10 +45,15 @@ pub struct RobotArgs {
     /// No status line every second.
     #[arg(long)]
     quiet: bool,
+    /// The view's tuned values the gaze is mapped with: read over the config at
+    /// start (a missing file is none yet) and written on every change over the
+    /// RPC port (the viewer's own file, where both run on one machine).
+    #[arg(long, value_name = "FILE")]
+    view_state: Option<PathBuf>,
 }
 
 pub fn run(args: RobotArgs) -> anyhow::Result<()> {
-    let config = super::load_config(args.config.as_deref())?;
+    let config = super::load_config_with_view(args.config.as_deref(), args.view_state.as_deref())?;
     if let Some(s) = args.exit_after_s {
         anyhow::ensure!(
             s > 0.0 && s.is_finite(),
@@ -57,6 +67,7 @@ pub fn run(args: RobotArgs) -> anyhow::Result<()> {
     let opts = RobotEndOptions {
         exit_after_s: args.exit_after_s,
         status_every_s: (!args.quiet).then_some(1.0),
+        view_state: args.view_state.clone(),
     };
     let summary = gazexr::frontends::robot_end::run(&config, gaze, &opts, trace, &stop)?;
     eprintln!(

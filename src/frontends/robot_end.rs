@@ -20,11 +20,13 @@ use crate::gaze::auth::GazeKey;
 use crate::gaze::choice::GazeChoice;
 use crate::gaze::link::{GazeLinkStats, PortGaze};
 use crate::gaze::GazeSource;
+use crate::lab::{Lab, SharedLab};
 use crate::robot::arbitration::{controller_may_start, Peers, Ports, Refusal, ViewerWatch};
 use crate::robot::threaded::ThreadedRobot;
 use crate::robot::yarp::{name_server, YarpRobot, YarpRobotParams, YarpRole};
 use crate::robot::{Robot, RobotError};
 use crate::trace::{TraceSink, TraceWriteError};
+use gazexr_core::Stereo;
 use gazexr_yarp::name::NameServer;
 
 /// How often `gazexr robot` looks for a viewer that commands the eyes itself.
@@ -35,6 +37,8 @@ pub struct RobotEndOptions {
     pub exit_after_s: Option<f64>,
     /// A status line on stderr this often (`None`: quiet).
     pub status_every_s: Option<f64>,
+    /// Where the view's values tuned over RPC are kept (`--view-state`).
+    pub view_state: Option<std::path::PathBuf>,
 }
 
 /// How a run went.
@@ -98,6 +102,10 @@ pub fn run(
     )?;
     robot.use_clock(start);
     let lp = ControlLoop::with_shown(config, robot, Shown::NewestEncoders);
+    let mut lab = Lab::new(config, opts.view_state.clone());
+    lab.can_home = lp.robot.can_home();
+    let lab = lab.shared();
+    let _lab_port = crate::lab::port::open(config, &lab, "robot");
     let watch = ViewerWatch::spawn(ns, ports, Duration::from_secs_f64(BUSY_CHECK_EVERY_S));
     let mut end = RobotSide {
         lp,
@@ -106,6 +114,9 @@ pub fn run(
         ticker: Ticker::new(start, config.control.period_s),
         summary: RobotEndSummary::default(),
         next_status_s: 0.0,
+        lab,
+        lab_seen: 0,
+        last_out: None,
     };
     let ended = end.run_until(stop, opts, &watch);
     drop(watch);
@@ -169,6 +180,10 @@ struct RobotSide {
     ticker: Ticker,
     summary: RobotEndSummary,
     next_status_s: f64,
+    /// What the RPC port tunes, and the generation last taken in.
+    lab: SharedLab,
+    lab_seen: u64,
+    last_out: Option<gazexr_core::TickOutput>,
 }
 
 impl RobotSide {
@@ -193,13 +208,46 @@ impl RobotSide {
         }
     }
 
+    /// Takes in what the lab changed over RPC (the controller's rig, gain
+    /// and dead zone; home) and reports the last tick; whether it is paused.
+    fn sync_lab(&mut self) -> bool {
+        let mut lab = crate::lab::lock(&self.lab);
+        lab.report_frame(Stereo::new(false, false), self.last_out.as_ref());
+        if let Some(t) = lab.tuning_since(self.lab_seen) {
+            t.apply_to(&mut self.lp.controller);
+            self.lab_seen = t.generation;
+        }
+        let home = std::mem::take(&mut lab.home) | std::mem::take(&mut lab.recentre);
+        if home && self.lp.robot.home() {
+            self.lp.controller.reset();
+        }
+        lab.paused
+    }
+
+    /// Paused over RPC: the eyes and neck still, the encoders still read.
+    fn hold(&mut self, t_s: f64) -> Result<(), RobotEndError> {
+        let lp = &mut self.lp;
+        lp.receive(t_s)?;
+        if lp.robot.has_neck() {
+            lp.robot
+                .send_neck_velocities(t_s, gazexr_core::NeckVelocities::ZERO)?;
+        }
+        lp.robot
+            .send_velocities(t_s, gazexr_core::JointVelocities::ZERO)?;
+        Ok(())
+    }
+
     /// One control tick, its trace line and, when due, its status line.
     fn step(&mut self, t_s: f64, status_every_s: Option<f64>) -> Result<(), RobotEndError> {
+        if self.sync_lab() {
+            return self.hold(t_s);
+        }
         let gaze_source: &mut dyn GazeSource = match &mut self.source {
             Source::Port(p) => p.as_mut(),
             Source::Scripted(s) => s.as_mut(),
         };
         let (mut record, out) = self.lp.tick(t_s, gaze_source)?;
+        self.last_out = Some(out);
         self.summary.ticks += 1;
         let link = self.lp.robot.link_report();
         let sent = link.command_reached;

@@ -764,3 +764,103 @@ fn the_eyes_go_home_at_start_and_at_exit() {
     );
     assert_eye_modes("pos", "the modes found went back after homing");
 }
+
+/// `gazexr robot`'s own RPC port (issue: lab RPC): `yarp rpc` pauses the
+/// controller (the eyes hold still while the scripted gaze asks them to
+/// move), tunes its values within their bounds, lets it follow again, and
+/// homes the real eyes; the fake head's encoders, read with `yarp rpc`,
+/// show each.
+#[test]
+fn gazexr_robot_s_rpc_port_pauses_tunes_and_homes_its_controller() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network("gazexr_robot_s_rpc_port") else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp-robot-rpc");
+    let dir = dir.path();
+    let home = [-6.0, 5.0, 3.0];
+    let config = dir.join("rpc.json");
+    std::fs::write(
+        &config,
+        r#"{"robot": {"home_deg": [-6.0, 5.0, 3.0], "home_speed_deg_s": 20.0}}"#,
+    )
+    .unwrap();
+    let log = dir.join("stderr.txt");
+    let mut child = gazexr_robot(
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--gaze",
+            &format!("scenario:{}", scenario(dir, 30.0).display()),
+            "--exit-after-s",
+            "14",
+        ],
+        &log,
+    );
+    let rpc = "/gazexr/robot/rpc:i";
+    wait_for_port(&ns, rpc, Duration::from_secs(20));
+    let call = |cmd: &str| {
+        let reply = yarp_rpc(rpc, cmd);
+        eprintln!("yarp rpc {cmd} -> {reply}");
+        reply
+    };
+    assert_eq!(call("pause"), "[ok]");
+    // Homing at start takes at most home_timeout_s; then paused, the eyes
+    // hold wherever they are, although the gaze asks for up-left.
+    std::thread::sleep(Duration::from_millis(1500));
+    let held = yarp_encoders();
+    std::thread::sleep(Duration::from_millis(1500));
+    let still = yarp_encoders();
+    let moved = |a: &[f64], b: &[f64]| (3..6).map(|k| (a[k] - b[k]).abs()).fold(0.0, f64::max);
+    eprintln!(
+        "paused: {:?} then {:?}, {:.3} deg apart",
+        &held[3..6],
+        &still[3..6],
+        moved(&held, &still)
+    );
+    assert!(moved(&held, &still) < 0.05, "the eyes moved while paused");
+    assert!(call("getGazeState").starts_with("paused"));
+
+    // Its values, within their bounds; refused ones by name.
+    assert_eq!(call("set_gain 4"), "[ok]");
+    assert_eq!(call("get_gain"), "4.0");
+    let refused = call("set_gain 500");
+    assert!(
+        refused.starts_with("[fail]") && refused.contains("control.gain"),
+        "{refused}"
+    );
+    assert_eq!(call("setLeftImageAnglesOffsets 0.05 0.01"), "[ok]");
+    let offsets: Vec<f64> = call("getLeftImageAnglesOffsets")
+        .trim_matches(|c| c == '(' || c == ')')
+        .split_whitespace()
+        .map(|v| v.parse().unwrap())
+        .collect();
+    assert!(
+        (offsets[0] - 0.05).abs() < 1e-12 && (offsets[1] - 0.01).abs() < 1e-12,
+        "{offsets:?}"
+    );
+    // No cameras here: no eye shows an image.
+    assert_eq!(call("isLeftEyeActive"), "[fail]");
+
+    assert_eq!(call("resume"), "[ok]");
+    std::thread::sleep(Duration::from_millis(1500));
+    let following = yarp_encoders();
+    eprintln!("resumed: {:?}", &following[3..6]);
+    assert!(
+        following[3] > still[3] + 1.0 && following[4] < still[4] - 1.0,
+        "the eyes did not follow the gaze up-left again"
+    );
+
+    // Home while paused: the eyes go home and stay there.
+    assert_eq!(call("pause"), "[ok]");
+    assert_eq!(call("home"), "[ok]");
+    std::thread::sleep(Duration::from_millis(2000));
+    let homed = yarp_encoders();
+    eprintln!("homed: {:?}", &homed[3..6]);
+    for k in 0..3 {
+        assert!((homed[3 + k] - home[k]).abs() < 0.5, "home: {homed:?}");
+    }
+    wait_exit(&mut child, Duration::from_secs(30), &log);
+    assert_eye_modes("pos", "the modes found went back");
+}
