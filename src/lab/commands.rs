@@ -113,8 +113,9 @@ pub fn fail(why: &str) -> Vec<Value> {
     vec![Value::vocab("fail"), Value::str(why)]
 }
 
-/// Answers one call.
-pub fn answer(lab: &mut Lab, call: &[Value]) -> Vec<Value> {
+/// The command `call` names and where its arguments start, or the reply
+/// that says why it names none.
+fn resolve(call: &[Value]) -> Result<(&'static Command, usize), Vec<Value>> {
     // Words as strings, or as vocabs (a thrift client sends the pieces of a
     // name split at `_` that have four letters or fewer as vocabs).
     let owned: Vec<String> = call
@@ -127,26 +128,102 @@ pub fn answer(lab: &mut Lab, call: &[Value]) -> Vec<Value> {
         .collect();
     let words: Vec<&str> = owned.iter().map(String::as_str).collect();
     if words.is_empty() {
-        return fail("a call starts with a command name; `help` lists them");
+        return Err(fail("a call starts with a command name; `help` lists them"));
     }
     if words[0] == "help" {
-        return help(words.get(1).copied());
+        return Err(help(words.get(1).copied()));
     }
     // The longest run of words that names a command, joined at `_`.
     for n in (1..=words.len().min(3)).rev() {
         let name = words[..n].join("_");
         if let Some(c) = COMMANDS.iter().find(|c| c.name == name) {
+            return Ok((c, n));
+        }
+    }
+    Err(fail(&format!(
+        "unknown command {}; `help` lists them",
+        words.join(" ")
+    )))
+}
+
+/// Answers one call.
+pub fn answer(lab: &mut Lab, call: &[Value]) -> Vec<Value> {
+    match resolve(call) {
+        Ok((c, n)) => {
             let args = Args {
                 name: c.name,
                 values: &call[n..],
             };
-            return (c.run)(lab, &args).unwrap_or_else(|why| fail(&why));
+            (c.run)(lab, &args).unwrap_or_else(|why| fail(&why))
         }
+        Err(reply) => reply,
     }
-    fail(&format!(
-        "unknown command {}; `help` lists them",
-        words.join(" ")
-    ))
+}
+
+/// Whose a call is where the controller runs in `gazexr robot`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Share {
+    /// The viewer's alone (what it draws, its state).
+    Viewer,
+    /// The view geometry: the viewer draws with it, the controller maps
+    /// the gaze with it.
+    Both,
+    /// The controller's values, and homing the eyes it drives.
+    Controller,
+}
+
+/// The calls that change the view geometry.
+const RIG_SETTERS: [&str; 7] = [
+    "setEyesZPosition",
+    "setInterCameraDistance",
+    "setLeftImageAnglesOffsets",
+    "setRightImageAnglesOffsets",
+    "setLeftImageRotation",
+    "setRightImageRotation",
+    "resetView",
+];
+
+/// Whose `call` is.
+pub fn share(call: &[Value]) -> Share {
+    match resolve(call) {
+        Ok((c, _)) if RIG_SETTERS.contains(&c.name) => Share::Both,
+        Ok((c, _))
+            if c.name == "home" || c.name.starts_with("get_") || c.name.starts_with("set_") =>
+        {
+            Share::Controller
+        }
+        _ => Share::Viewer,
+    }
+}
+
+/// Whether `reply` says yes.
+pub fn is_ok(reply: &[Value]) -> bool {
+    reply.first() == Some(&Value::vocab("ok"))
+}
+
+/// The calls that give a controller the view geometry in force in `lab`.
+pub fn rig_calls(lab: &Lab) -> Vec<Vec<Value>> {
+    let v = &lab.view;
+    let call = |name: &str, xs: &[f64]| {
+        std::iter::once(Value::str(name))
+            .chain(xs.iter().map(|&x| Value::Float64(x)))
+            .collect::<Vec<_>>()
+    };
+    let o = v.image_offsets.map(|_, o| {
+        (
+            o.azimuth_deg.to_radians(),
+            o.elevation_deg.to_radians(),
+            o.roll_deg.to_radians(),
+        )
+    });
+    vec![
+        call("setEyesZPosition", &[v.quad_depth_m]),
+        call("setInterCameraDistance", &[v.inter_camera_distance_m]),
+        call("setLeftImageAnglesOffsets", &[o.left.0, o.left.1]),
+        call("setRightImageAnglesOffsets", &[o.right.0, o.right.1]),
+        call("setLeftImageRotation", &[o.left.2]),
+        call("setRightImageRotation", &[o.right.2]),
+    ]
 }
 
 /// `help`: every command, as a thrift server lists them; `help NAME`: its use.
@@ -462,10 +539,6 @@ mod tests {
             })
             .collect::<Vec<_>>();
         answer(lab, &values)
-    }
-
-    fn is_ok(reply: &[Value]) -> bool {
-        reply.first() == Some(&Value::vocab("ok"))
     }
 
     fn reason(reply: &[Value]) -> String {

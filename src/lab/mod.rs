@@ -10,6 +10,7 @@
 //! [`view_state`]).
 
 pub mod commands;
+pub mod forward;
 pub mod port;
 pub mod view_state;
 

@@ -1,5 +1,6 @@
 //! The RPC port that serves [`super::commands`] on the YARP network:
-//! `<robot.local_prefix>/viewer/rpc:i` for the preview and the headset.
+//! `<robot.local_prefix>/viewer/rpc:i` for the preview and the headset,
+//! `<robot.local_prefix>/robot/rpc:i` for `gazexr robot`.
 //! It is opened wherever a name server can be found (`robot.name_server`,
 //! else YARP's `yarp.conf`); without one the viewer runs as before and
 //! says so once.
@@ -11,7 +12,8 @@ use gazexr_sync::error_chain;
 use gazexr_yarp::name::NameServer;
 use gazexr_yarp::port::InputPort;
 
-use super::{commands, lock, SharedLab};
+use super::forward::{self, ToController};
+use super::{lock, SharedLab};
 use crate::config::Config;
 
 /// The open port; dropping it unregisters the name.
@@ -46,8 +48,19 @@ pub fn open(config: &Config, lab: &SharedLab, role: &str) -> Option<LabPort> {
 fn try_open(config: &Config, lab: &SharedLab, name: &str) -> Result<InputPort, String> {
     let (ns, host) = viewer_network(config)?;
     let lab = lab.clone();
+    // A viewer whose controller runs in `gazexr robot` passes on its share.
+    let to_controller = lock(&lab).controller_remote.then(|| {
+        Arc::new(ToController::new(
+            ns.clone(),
+            port_name(config, "robot"),
+            format!("{name}/to-controller"),
+        ))
+    });
+    if let Some(to) = &to_controller {
+        forward::push_rig(&lab, to.clone());
+    }
     let handler = Arc::new(move |call: &[gazexr_yarp::bottle::Value]| {
-        commands::answer(&mut lock(&lab), call)
+        forward::answer(&lab, to_controller.as_deref(), call)
     });
     InputPort::open_rpc(&ns, name, host, ns.limits, handler)
         .map_err(|e| format!("cannot open {name}: {}", error_chain(&e)))

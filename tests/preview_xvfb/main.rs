@@ -57,7 +57,7 @@ fn xvfb_log_path(display: &str) -> PathBuf {
 }
 
 /// How many tests of this file may run an Xvfb at once (one slot each).
-const SLOTS: u32 = 5;
+const SLOTS: u32 = 6;
 
 /// Starts Xvfb, or `None` with a printed skip (a failure in CI).
 fn xvfb_or_skip(test: &str, slot: u32) -> Option<Xvfb> {
@@ -1332,6 +1332,109 @@ fn a_label_written_with_yarp_write_shows_and_goes_after_its_timeout() {
         })
         .count();
     assert!(still < 2, "the map is gone 1.8 s after its stream stopped");
+    press(&x.display, &window, "Escape");
+    wait_exit(child, &log);
+}
+
+/// With the controller in `gazexr robot`, the viewer's RPC port passes on
+/// the controller's share (issue: lab RPC): the view geometry the gaze is
+/// mapped with goes to both, at start (the viewer's config) and on each
+/// change; the control values and their getters are the controller's; a
+/// controller that is gone is named in the reply.
+#[test]
+fn a_remote_controller_gets_the_viewer_s_share_of_the_rpc() {
+    use gazexr_test_support::yarp::{
+        interrupt, name_server_address, network, reset_head_modes, wait_for_port, yarp_rpc,
+    };
+    let Some(ns) = network("a_remote_controller_gets_the_viewer_s_share") else {
+        return;
+    };
+    let Some(x) = xvfb_or_skip("remote_rpc", 5) else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("preview-remote-rpc");
+    let dir = dir.path();
+    let (host, port) = name_server_address();
+    let robot_config = dir.join("robot.json");
+    let viewer_config = dir.join("viewer.json");
+    let common = r#""headset": {"width_px": 320, "height_px": 360},
+            "cameras": {"left": {"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0},
+                        "right": {"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}}"#;
+    let robot = format!(
+        r#""robot": {{"kind": "yarp", "home_deg": null, "name_server": {{"host": "{host}", "port": {port}}}}}"#
+    );
+    std::fs::write(&robot_config, format!("{{{robot}, {common}}}")).unwrap();
+    // The viewer's own offset, which the controller must map the gaze with.
+    std::fs::write(
+        &viewer_config,
+        format!(
+            r#"{{{robot}, {common},
+                "display": {{"image_offsets": {{"left": {{"azimuth_deg": 3.0, "elevation_deg": 0.0, "roll_deg": 0.0}}}}}}}}"#
+        ),
+    )
+    .unwrap();
+    let robot_log = dir.join("robot.txt");
+    let mut robot = Command::new(BIN)
+        .args(["robot", "--quiet", "--exit-after-s", "60", "--config"])
+        .arg(&robot_config)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&robot_log).unwrap())
+        .spawn()
+        .unwrap();
+    let (viewer_rpc, robot_rpc) = ("/gazexr/viewer/rpc:i", "/gazexr/robot/rpc:i");
+    wait_for_port(&ns, robot_rpc, Duration::from_secs(20));
+    wait_for_port(&ns, "/gazexr/gaze:i", Duration::from_secs(20));
+    let (trace, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
+    let (child, window) = start_traced_preview(&x.display, &viewer_config, &trace, 60, &[], &log);
+    wait_for_port(&ns, viewer_rpc, Duration::from_secs(20));
+    let call = |port: &str, cmd: &str| {
+        let reply = yarp_rpc(port, cmd);
+        eprintln!("yarp rpc {port} {cmd} -> {reply}");
+        reply
+    };
+    let nums = |s: &str| -> Vec<f64> {
+        s.trim_matches(|c| c == '(' || c == ')')
+            .split_whitespace()
+            .map(|v| v.parse().unwrap_or_else(|_| panic!("not numbers: {s}")))
+            .collect()
+    };
+    // At start: the viewer's offset reached the controller.
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let got = nums(&call(robot_rpc, "getLeftImageAnglesOffsets"));
+        if (got[0] - 3f64.to_radians()).abs() < 1e-12 {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the controller's offset is {got:?}"
+        );
+        sleep(Duration::from_millis(200));
+    }
+    // On each change: the geometry to both, control values to the controller.
+    assert_eq!(call(viewer_rpc, "setRightImageRotation 0.1"), "[ok]");
+    for port in [viewer_rpc, robot_rpc] {
+        let roll = nums(&call(port, "getRightImageRotation"));
+        assert!((roll[0] - 0.1).abs() < 1e-12, "{port}: {roll:?}");
+    }
+    assert_eq!(call(viewer_rpc, "set_gain 3.5"), "[ok]");
+    for port in [robot_rpc, viewer_rpc] {
+        assert_eq!(nums(&call(port, "get_gain")), [3.5], "{port}");
+    }
+    let refused = call(viewer_rpc, "set_deadzone_m 5");
+    assert!(
+        refused.starts_with("[fail]") && refused.contains("control.deadzone_m"),
+        "the controller's refusal: {refused}"
+    );
+    // The controller gone: the reply says so.
+    interrupt(&robot);
+    assert!(robot.wait().unwrap().success());
+    let gone = call(viewer_rpc, "set_gain 2");
+    assert!(
+        gone.starts_with("[fail]") && gone.contains("/gazexr/robot/rpc:i did not answer"),
+        "{gone}"
+    );
     press(&x.display, &window, "Escape");
     wait_exit(child, &log);
 }
