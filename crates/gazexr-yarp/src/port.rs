@@ -69,6 +69,8 @@ struct Slot {
     /// Until its first whole message; `None` after it.
     deadline: Option<Instant>,
     last_message: Instant,
+    /// Sent a whole message (a patient port's slots have no deadline to say so).
+    spoke: bool,
     /// Cut off by the accept loop (its thread has yet to end).
     cut_off: bool,
 }
@@ -159,6 +161,7 @@ impl Shared {
             return false;
         };
         slot.last_message = Instant::now();
+        slot.spoke = true;
         slot.deadline.take().is_some()
     }
 }
@@ -435,7 +438,7 @@ fn make_room(slots: &mut Vec<Slot>, now: Instant, port: &str, shared: &Shared) -
         .iter()
         .enumerate()
         .filter(|(_, s)| now.duration_since(s.last_message) >= IDLE_EVICT_AFTER)
-        .min_by_key(|(_, s)| (s.deadline.is_none(), s.last_message))
+        .min_by_key(|(_, s)| (s.spoke, s.last_message))
         .map(|(i, _)| i);
     let Some(i) = idlest else {
         return false;
@@ -485,6 +488,7 @@ fn admit(
             stream: handle,
             deadline: (!shared.patient).then_some(now + FIRST_MESSAGE_DEADLINE),
             last_message: now,
+            spoke: false,
             cut_off: false,
         });
     }
