@@ -40,12 +40,21 @@ pub(crate) fn draw_line(
             }
             let p = img.get_pixel_mut(px as u32, py as u32);
             let c = coverage.clamp(0.0, 1.0);
+            if !cover_alpha {
+                for (channel, &value) in p.0.iter_mut().zip(&rgb) {
+                    *channel = (*channel as f32 * (1.0 - c) + value as f32 * c) as u8;
+                }
+                return;
+            }
+            // Straight alpha, text over what is there: a see-through
+            // background lends the edges none of its colour.
+            let under = p.0[3] as f32 / 255.0;
+            let alpha = c + under * (1.0 - c);
             for (channel, &value) in p.0.iter_mut().zip(&rgb) {
-                *channel = (*channel as f32 * (1.0 - c) + value as f32 * c) as u8;
+                let mixed = value as f32 * c + *channel as f32 * under * (1.0 - c);
+                *channel = (mixed / alpha.max(f32::EPSILON)).round().min(255.0) as u8;
             }
-            if cover_alpha {
-                p.0[3] = (p.0[3] as f32 * (1.0 - c) + 255.0 * c) as u8;
-            }
+            p.0[3] = (255.0 * alpha).round() as u8;
         });
     }
 }

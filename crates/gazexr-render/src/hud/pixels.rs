@@ -279,6 +279,17 @@ mod tests {
         assert!(x0 > 10 && x1 < 246 && (x0 + x1) / 2 > 108 && (x0 + x1) / 2 < 148);
         // Elsewhere the background, as given.
         assert_eq!(img.get_pixel(2, 2).0, [0, 0, 80, 200]);
+        // On a see-through background every drawn texel is the text's own
+        // colour (straight alpha: the edges are thinner, not darker).
+        let clear = label_image("12.5 kg", (256, 48), yellow, [0, 0, 0, 0]);
+        let edges = clear
+            .pixels()
+            .filter(|p| p.0[3] > 0 && p.0[3] < 255)
+            .count();
+        assert!(edges > 50, "{edges} edge texels");
+        for p in clear.pixels().filter(|p| p.0[3] > 0) {
+            assert!(p.0[0] >= 254 && p.0[1] >= 254 && p.0[2] <= 1, "{:?}", p.0);
+        }
         // No text: the background only.
         let empty = label_image("", (256, 48), yellow, [0, 0, 80, 200]);
         assert!(empty.pixels().all(|p| p.0 == [0, 0, 80, 200]));
