@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{field_error, positive, within, ConfigError, MAX_CAMERA_SIDE_PX};
+use super::{field_error, positive, within, ConfigError};
 
 /// Every label and image overlay, in the order the RPC's indices count them
 /// (`setLabelEnabled 0 false` hides the first label).
@@ -85,6 +85,10 @@ impl Default for ImageOverlayConfig {
 
 /// The largest label texture side, pixels.
 const MAX_LABEL_HEIGHT_PX: f64 = 512.0;
+/// The largest image overlay side: what every OpenXR runtime's swapchains take.
+const MAX_IMAGE_SIDE_PX: f64 = 4096.0;
+/// Labels and images together: OpenXR promises 16 layers a frame, two are the eyes'.
+pub const MAX_OVERLAYS: usize = 14;
 
 fn check_placement(at: &str, position_m: [f64; 3], size_m: [f64; 2]) -> Result<(), ConfigError> {
     {
@@ -132,6 +136,16 @@ fn check_timeout(at: &str, timeout_s: Option<f64>) -> Result<(), ConfigError> {
 
 impl OverlaysConfig {
     pub(super) fn validate(&self) -> Result<(), ConfigError> {
+        let n = self.labels.len() + self.images.len();
+        if n > MAX_OVERLAYS {
+            return Err(field_error(
+                "overlays",
+                &format!(
+                    "at most {MAX_OVERLAYS} labels and images together (a headset takes 16 layers, \
+                     two are the cameras'), got {n}"
+                ),
+            ));
+        }
         let mut ports = Vec::new();
         for (i, l) in self.labels.iter().enumerate() {
             let at = format!("overlays.labels[{i}]");
@@ -151,7 +165,7 @@ impl OverlaysConfig {
             check_placement(&at, g.position_m, g.size_m)?;
             check_timeout(&at, g.timeout_s)?;
             for (name, v) in [("width_px", g.width_px), ("height_px", g.height_px)] {
-                within(&format!("{at}.{name}"), v as f64, 1.0, MAX_CAMERA_SIDE_PX)?;
+                within(&format!("{at}.{name}"), v as f64, 1.0, MAX_IMAGE_SIDE_PX)?;
             }
         }
         Ok(())
@@ -218,9 +232,19 @@ mod tests {
                 r#"{"images": [{"port": "/m", "colour": 1}]}"#,
                 "overlays.images[0]",
             ),
+            (
+                r#"{"images": [{"port": "/m", "width_px": 8192}]}"#,
+                "overlays.images[0].width_px: must be in [1, 4096]",
+            ),
         ] {
             let why = refused(&format!(r#"{{"overlays": {json}}}"#));
             assert!(why.contains(field), "{json}: {why}");
         }
+        let fifteen: Vec<String> = (0..15).map(|i| format!(r#"{{"port": "/l{i}"}}"#)).collect();
+        let why = refused(&format!(
+            r#"{{"overlays": {{"labels": [{}]}}}}"#,
+            fifteen.join(",")
+        ));
+        assert!(why.contains("at most 14 labels and images"), "{why}");
     }
 }

@@ -717,7 +717,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
             overlays: self
                 .overlays_shown
                 .iter()
-                .map(|s| self.overlays.name(s.index))
+                .map(|s| self.overlays.name(s.index).to_owned())
                 .collect(),
             layers_submitted: 0,
         });

@@ -23,7 +23,7 @@ impl OverlayLayers {
         let textures = (0..overlays.len())
             .map(|i| {
                 let (w, h) = overlays.texture_px(i);
-                compositor.create_texture(w, h, &overlays.name(i))
+                compositor.create_texture(w, h, overlays.name(i))
             })
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Self {
@@ -49,7 +49,7 @@ impl OverlayLayers {
             }
             let (headset_from_layer, size_m) = overlays.placement(s.index);
             layers.push(QuadLayer {
-                name: overlays.name(s.index),
+                name: overlays.name(s.index).to_owned(),
                 space: Space::View,
                 headset_from_layer,
                 size_m,

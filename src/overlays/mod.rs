@@ -16,23 +16,23 @@ use std::time::{Duration, Instant};
 use glam::{DAffine3, DVec2, DVec3};
 use image::RgbaImage;
 
-use crate::config::{Config, OverlaysConfig};
+use crate::config::{Config, LabelConfig, OverlaysConfig};
 use gazexr_render::hud::pixels::label_image;
 
-/// The newest message of one overlay.
+/// The newest message of one overlay, drawn.
 #[derive(Debug, Clone)]
-struct Newest<T> {
-    value: T,
+struct Newest {
+    image: Arc<RgbaImage>,
     at: Instant,
-    /// Counts messages across the feed: an image is redrawn when it moved.
+    /// Counts messages across the feed: a drawer uploads an image when it moved.
     seq: u64,
 }
 
-/// The newest text of each label and image of each image overlay.
+/// The newest image of each overlay (labels first, then image overlays,
+/// in config order), drawn by the ports' threads.
 #[derive(Debug, Default)]
 pub struct OverlayFeed {
-    labels: Vec<Option<Newest<String>>>,
-    images: Vec<Option<Newest<Arc<RgbaImage>>>>,
+    newest: Vec<Option<Newest>>,
     seq: u64,
 }
 
@@ -46,8 +46,7 @@ pub fn lock(feed: &Mutex<OverlayFeed>) -> MutexGuard<'_, OverlayFeed> {
 impl OverlayFeed {
     pub fn new(config: &OverlaysConfig) -> Self {
         Self {
-            labels: vec![None; config.labels.len()],
-            images: vec![None; config.images.len()],
+            newest: vec![None; config.labels.len() + config.images.len()],
             seq: 0,
         }
     }
@@ -56,24 +55,13 @@ impl OverlayFeed {
         Arc::new(Mutex::new(self))
     }
 
-    /// Label `index` now reads `text` (received `at`); an index out of
+    /// Overlay `index` now shows `image` (received `at`); an index out of
     /// range is ignored.
-    pub fn set_label(&mut self, index: usize, text: String, at: Instant) {
+    pub fn set(&mut self, index: usize, image: RgbaImage, at: Instant) {
         self.seq += 1;
-        if let Some(slot) = self.labels.get_mut(index) {
+        if let Some(slot) = self.newest.get_mut(index) {
             *slot = Some(Newest {
-                value: text,
-                at,
-                seq: self.seq,
-            });
-        }
-    }
-
-    pub fn set_image(&mut self, index: usize, image: RgbaImage, at: Instant) {
-        self.seq += 1;
-        if let Some(slot) = self.images.get_mut(index) {
-            *slot = Some(Newest {
-                value: Arc::new(image),
+                image: Arc::new(image),
                 at,
                 seq: self.seq,
             });
@@ -81,11 +69,14 @@ impl OverlayFeed {
     }
 }
 
-/// One overlay as the viewer draws it: a label or an image overlay.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum OverlayKind {
-    Label,
-    Image,
+/// A label's text drawn as its config says, the size of its texture.
+pub fn draw_label(label: &LabelConfig, text: &str) -> RgbaImage {
+    label_image(
+        text,
+        label.texture_px(),
+        label.text_rgb,
+        label.background_rgba,
+    )
 }
 
 /// One overlay shown this frame.
@@ -98,98 +89,104 @@ pub struct Shown {
     pub seq: u64,
 }
 
-/// What one overlay draws: its config and its image now.
+/// Where one overlay goes and what it shows now.
 #[derive(Debug, Clone)]
-struct Drawn {
-    kind: OverlayKind,
-    /// Into the config's list of its kind.
+struct Placed {
+    name: String,
+    /// Into the lab's switches: labels', or image overlays'.
+    is_label: bool,
     config_index: usize,
     timeout: Option<Duration>,
     headset_from_layer: DAffine3,
     size_m: DVec2,
     texture_px: (u32, u32),
-    /// The message it shows (0: none yet) and its image.
-    seq: u64,
     image: Arc<RgbaImage>,
 }
 
 /// A viewer's overlays: which show, and their images.
 #[derive(Debug, Clone)]
 pub struct Overlays {
-    config: OverlaysConfig,
     feed: SharedFeed,
-    drawn: Vec<Drawn>,
+    placed: Vec<Placed>,
 }
 
 impl Overlays {
     pub fn new(config: &Config, feed: SharedFeed) -> Self {
         let o = &config.overlays;
-        let pose = |p: [f64; 3]| DAffine3::from_translation(DVec3::from_array(p));
-        let timeout = |t: Option<f64>| t.map(Duration::from_secs_f64);
-        let labels = o.labels.iter().enumerate().map(|(i, l)| Drawn {
-            kind: OverlayKind::Label,
-            config_index: i,
-            timeout: timeout(l.timeout_s),
-            headset_from_layer: pose(l.position_m),
-            size_m: DVec2::from_array(l.size_m),
-            texture_px: l.texture_px(),
-            seq: 0,
-            image: Arc::new(RgbaImage::new(1, 1)),
+        let place =
+            |name: String, is_label, config_index, timeout_s: Option<f64>, at, size, px| Placed {
+                name,
+                is_label,
+                config_index,
+                timeout: timeout_s.map(Duration::from_secs_f64),
+                headset_from_layer: DAffine3::from_translation(DVec3::from_array(at)),
+                size_m: DVec2::from_array(size),
+                texture_px: px,
+                image: Arc::new(RgbaImage::new(1, 1)),
+            };
+        let labels = o.labels.iter().enumerate().map(|(i, l)| {
+            let px = l.texture_px();
+            place(
+                format!("label-{i}"),
+                true,
+                i,
+                l.timeout_s,
+                l.position_m,
+                l.size_m,
+                px,
+            )
         });
-        let images = o.images.iter().enumerate().map(|(i, g)| Drawn {
-            kind: OverlayKind::Image,
-            config_index: i,
-            timeout: timeout(g.timeout_s),
-            headset_from_layer: pose(g.position_m),
-            size_m: DVec2::from_array(g.size_m),
-            texture_px: (g.width_px, g.height_px),
-            seq: 0,
-            image: Arc::new(RgbaImage::new(1, 1)),
+        let images = o.images.iter().enumerate().map(|(i, g)| {
+            let px = (g.width_px, g.height_px);
+            place(
+                format!("image-{i}"),
+                false,
+                i,
+                g.timeout_s,
+                g.position_m,
+                g.size_m,
+                px,
+            )
         });
         Self {
-            config: o.clone(),
             feed,
-            drawn: labels.chain(images).collect(),
+            placed: labels.chain(images).collect(),
         }
     }
 
     /// Labels and image overlays together.
     pub fn len(&self) -> usize {
-        self.drawn.len()
+        self.placed.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.drawn.is_empty()
+        self.placed.is_empty()
     }
 
     /// Overlay `index`'s texture size (the same for every message).
     pub fn texture_px(&self, index: usize) -> (u32, u32) {
-        self.drawn[index].texture_px
+        self.placed[index].texture_px
     }
 
     /// Its pose in the headset frame (head-locked) and size.
     pub fn placement(&self, index: usize) -> (DAffine3, DVec2) {
-        let d = &self.drawn[index];
-        (d.headset_from_layer, d.size_m)
+        let p = &self.placed[index];
+        (p.headset_from_layer, p.size_m)
     }
 
     /// Its image, `texture_px` large, from the newest message shown.
     pub fn image(&self, index: usize) -> &RgbaImage {
-        &self.drawn[index].image
+        &self.placed[index].image
     }
 
     /// A name for logs and layer records: `label-0`, `image-1`.
-    pub fn name(&self, index: usize) -> String {
-        let d = &self.drawn[index];
-        match d.kind {
-            OverlayKind::Label => format!("label-{}", d.config_index),
-            OverlayKind::Image => format!("image-{}", d.config_index),
-        }
+    pub fn name(&self, index: usize) -> &str {
+        &self.placed[index].name
     }
 
     /// The overlays that show at `now`: switched on (`labels_enabled`,
     /// `images_enabled`: the lab's, by config index), with a message no
-    /// older than the timeout. Their images are brought up to date.
+    /// older than the timeout. Only images are handed over, never drawn here.
     pub fn update(
         &mut self,
         now: Instant,
@@ -198,47 +195,26 @@ impl Overlays {
     ) -> Vec<Shown> {
         let feed = lock(&self.feed);
         let mut shown = Vec::new();
-        for (index, d) in self.drawn.iter_mut().enumerate() {
-            let (enabled, newest) = match d.kind {
-                OverlayKind::Label => (
-                    labels_enabled.get(d.config_index),
-                    feed.labels[d.config_index]
-                        .as_ref()
-                        .map(|n| (n.at, n.seq, None, Some(&n.value))),
-                ),
-                OverlayKind::Image => (
-                    images_enabled.get(d.config_index),
-                    feed.images[d.config_index]
-                        .as_ref()
-                        .map(|n| (n.at, n.seq, Some(n.value.clone()), None)),
-                ),
+        for (index, p) in self.placed.iter_mut().enumerate() {
+            let switches = if p.is_label {
+                labels_enabled
+            } else {
+                images_enabled
             };
-            let Some((at, seq, image, text)) = newest else {
+            let Some(newest) = feed.newest.get(index).and_then(Option::as_ref) else {
                 continue;
             };
-            let fresh = d
+            let fresh = p
                 .timeout
-                .is_none_or(|t| now.saturating_duration_since(at) <= t);
-            if enabled != Some(&true) || !fresh {
+                .is_none_or(|t| now.saturating_duration_since(newest.at) <= t);
+            if switches.get(p.config_index) != Some(&true) || !fresh {
                 continue;
             }
-            if seq != d.seq {
-                d.seq = seq;
-                d.image = match (image, text) {
-                    (Some(image), _) => image,
-                    (None, Some(text)) => {
-                        let l = &self.config.labels[d.config_index];
-                        Arc::new(label_image(
-                            text,
-                            d.texture_px,
-                            l.text_rgb,
-                            l.background_rgba,
-                        ))
-                    }
-                    (None, None) => continue,
-                };
-            }
-            shown.push(Shown { index, seq });
+            p.image = newest.image.clone();
+            shown.push(Shown {
+                index,
+                seq: newest.seq,
+            });
         }
         shown
     }
@@ -259,6 +235,10 @@ mod tests {
         .unwrap()
     }
 
+    fn indices(shown: &[Shown]) -> Vec<usize> {
+        shown.iter().map(|s| s.index).collect()
+    }
+
     #[test]
     fn a_label_shows_while_fresh_and_switched_on() {
         let config = config();
@@ -270,21 +250,29 @@ mod tests {
         let on = [true, true];
         // Nothing received: nothing shows.
         assert!(overlays.update(t0, &on, &[true]).is_empty());
-        lock(&feed).set_label(0, "12.5 kg".into(), t0);
-        lock(&feed).set_label(1, "note".into(), t0);
+        let label = |i: usize, text: &str| draw_label(&config.overlays.labels[i], text);
+        lock(&feed).set(0, label(0, "12.5 kg"), t0);
+        lock(&feed).set(1, label(1, "note"), t0);
         let shown = overlays.update(t0 + Duration::from_millis(100), &on, &[true]);
-        assert_eq!(shown.iter().map(|s| s.index).collect::<Vec<_>>(), [0, 1]);
+        assert_eq!(indices(&shown), [0, 1]);
         assert_eq!(overlays.image(0).dimensions(), overlays.texture_px(0));
-        // The same message again: the same image.
+        assert_eq!(overlays.image(0), &label(0, "12.5 kg"));
+        // The same message again: the same image, not a copy.
+        let before = Arc::clone(&overlays.placed[0].image);
         let again = overlays.update(t0 + Duration::from_millis(200), &on, &[true]);
         assert_eq!(again, shown);
+        assert!(Arc::ptr_eq(&before, &overlays.placed[0].image));
         // Past its 0.5 s timeout the first goes; the second has none.
         let late = overlays.update(t0 + Duration::from_millis(600), &on, &[true]);
-        assert_eq!(late.iter().map(|s| s.index).collect::<Vec<_>>(), [1]);
+        assert_eq!(indices(&late), [1]);
         // Switched off over RPC: gone, whatever arrives.
-        lock(&feed).set_label(0, "13 kg".into(), t0 + Duration::from_millis(700));
+        lock(&feed).set(0, label(0, "13 kg"), t0 + Duration::from_millis(700));
         let off = overlays.update(t0 + Duration::from_millis(800), &[false, true], &[true]);
-        assert_eq!(off.iter().map(|s| s.index).collect::<Vec<_>>(), [1]);
+        assert_eq!(indices(&off), [1]);
+        // The config's `enabled` is what the lab starts with.
+        let lab = crate::lab::Lab::new(&config, None);
+        assert_eq!(lab.labels_enabled, [true, false]);
+        assert_eq!(lab.guis_enabled, [true]);
     }
 
     #[test]
@@ -294,9 +282,9 @@ mod tests {
         let mut overlays = Overlays::new(&config, feed.clone());
         let t0 = Instant::now();
         let img = RgbaImage::from_pixel(4, 2, image::Rgba([1, 2, 3, 255]));
-        lock(&feed).set_image(0, img.clone(), t0);
+        lock(&feed).set(2, img.clone(), t0);
         let shown = overlays.update(t0, &[false, false], &[true]);
-        assert_eq!(shown.iter().map(|s| s.index).collect::<Vec<_>>(), [2]);
+        assert_eq!(indices(&shown), [2]);
         assert_eq!(overlays.image(2), &img);
         // Its 2 s default timeout.
         assert!(overlays

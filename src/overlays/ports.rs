@@ -15,7 +15,7 @@ use gazexr_yarp::Limits;
 use image::RgbaImage;
 
 use super::{lock, SharedFeed};
-use crate::config::Config;
+use crate::config::{Config, LabelConfig};
 
 /// The largest label message: text, not documents.
 const MAX_LABEL_BYTES: usize = 64 << 10;
@@ -37,10 +37,11 @@ impl Drop for OverlayPorts {
     }
 }
 
-/// What one port carries.
-#[derive(Clone, Copy)]
+/// What one port carries, and which overlay (labels first, then images) it feeds.
+#[derive(Clone)]
 enum Carries {
-    Label(usize),
+    /// Text, drawn here as the label's config says.
+    Label(usize, Box<LabelConfig>),
     Image(usize),
 }
 
@@ -69,10 +70,13 @@ pub fn open(config: &Config, feed: &SharedFeed) -> Option<OverlayPorts> {
         .labels
         .iter()
         .enumerate()
-        .map(|(i, l)| (&l.port, Carries::Label(i), label_limits))
+        .map(|(i, l)| {
+            let carries = Carries::Label(i, Box::new(l.clone()));
+            (&l.port, carries, label_limits)
+        })
         .chain(o.images.iter().enumerate().map(|(i, g)| {
             let limits = ns.limits.for_camera((g.width_px, g.height_px), 2);
-            (&g.port, Carries::Image(i), limits)
+            (&g.port, Carries::Image(o.labels.len() + i), limits)
         }));
     for (name, carries, limits) in ports {
         // Writers send when the value changes: no first-message deadline.
@@ -83,7 +87,7 @@ pub fn open(config: &Config, feed: &SharedFeed) -> Option<OverlayPorts> {
                 continue;
             }
         };
-        log::info!("overlay: {name} takes {}", what(carries));
+        log::info!("overlay: {name} takes {}", what(&carries));
         let (feed, stop) = (feed.clone(), stop.clone());
         let spawned = std::thread::Builder::new()
             .name(format!("overlay {name}"))
@@ -96,9 +100,9 @@ pub fn open(config: &Config, feed: &SharedFeed) -> Option<OverlayPorts> {
     Some(OverlayPorts { stop, threads })
 }
 
-fn what(carries: Carries) -> &'static str {
+fn what(carries: &Carries) -> &'static str {
     match carries {
-        Carries::Label(_) => "text (`yarp write`)",
+        Carries::Label(..) => "text (`yarp write`)",
         Carries::Image(_) => "images",
     }
 }
@@ -106,10 +110,12 @@ fn what(carries: Carries) -> &'static str {
 fn read(port: &InputPort, carries: Carries, limits: Limits, feed: &SharedFeed, stop: &AtomicBool) {
     let bad = Throttle::new();
     while !stop.load(Ordering::SeqCst) {
-        let Some(m) = port.recv_timeout(POLL) else {
+        let Some(first) = port.recv_timeout(POLL) else {
             continue;
         };
-        if let Err(why) = take(&m, carries, &limits, feed) {
+        // Only the newest counts: the rest are not decoded.
+        let m = port.drain().pop().unwrap_or(first);
+        if let Err(why) = take(&m, &carries, &limits, feed) {
             if let Some(n) = bad.note() {
                 log::warn!("{}: dropped a message ({n} so far): {why}", port.name());
             }
@@ -117,11 +123,14 @@ fn read(port: &InputPort, carries: Carries, limits: Limits, feed: &SharedFeed, s
     }
 }
 
-fn take(m: &Received, carries: Carries, limits: &Limits, feed: &SharedFeed) -> Result<(), String> {
+/// Decodes (and for a label draws) one message into the feed; the
+/// drawing happens here, not on a viewer's frame.
+fn take(m: &Received, carries: &Carries, limits: &Limits, feed: &SharedFeed) -> Result<(), String> {
     match carries {
-        Carries::Label(i) => {
+        Carries::Label(i, label) => {
             let (items, _) = bottle::decode(&m.payload, limits).map_err(|e| error_chain(&e))?;
-            lock(feed).set_label(i, label_text(&items), m.received);
+            let image = super::draw_label(label, &label_text(&items));
+            lock(feed).set(*i, image, m.received);
         }
         Carries::Image(i) => {
             let img =
@@ -130,7 +139,7 @@ fn take(m: &Received, carries: Carries, limits: &Limits, feed: &SharedFeed) -> R
                 let [r, g, b] = img.pixel(x, y).unwrap_or_default();
                 image::Rgba([r, g, b, 255])
             });
-            lock(feed).set_image(i, rgba, m.received);
+            lock(feed).set(*i, rgba, m.received);
         }
     }
     Ok(())
