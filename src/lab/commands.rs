@@ -165,31 +165,37 @@ pub fn answer(lab: &mut Lab, call: &[Value]) -> Vec<Value> {
 pub enum Share {
     /// The viewer's alone (what it draws, its state).
     Viewer,
-    /// The view geometry: the viewer draws with it, the controller maps
-    /// the gaze with it.
-    Both,
-    /// The controller's values, and homing the eyes it drives.
+    /// A change of the view geometry: the viewer draws with it, the
+    /// controller maps the gaze with it.
+    Geometry,
+    /// `resetView`: the viewer's geometry at start, for both.
+    ResetGeometry,
+    /// A control value: the controller's, shown by the viewer's HUD.
+    ControlValue,
+    /// The controller's alone: the control getters, homing, re-centring.
     Controller,
 }
 
 /// The calls that change the view geometry.
-const RIG_SETTERS: [&str; 7] = [
+const RIG_SETTERS: [&str; 6] = [
     "setEyesZPosition",
     "setInterCameraDistance",
     "setLeftImageAnglesOffsets",
     "setRightImageAnglesOffsets",
     "setLeftImageRotation",
     "setRightImageRotation",
-    "resetView",
 ];
 
 /// Whose `call` is.
 pub fn share(call: &[Value]) -> Share {
-    match resolve(call) {
-        Ok((c, _)) if RIG_SETTERS.contains(&c.name) => Share::Both,
-        Ok((c, _))
-            if c.name == "home" || c.name.starts_with("get_") || c.name.starts_with("set_") =>
-        {
+    let Ok((c, _)) = resolve(call) else {
+        return Share::Viewer;
+    };
+    match c.name {
+        name if RIG_SETTERS.contains(&name) => Share::Geometry,
+        "resetView" => Share::ResetGeometry,
+        name if name.starts_with("set_") => Share::ControlValue,
+        name if name.starts_with("get_") || name == "home" || name == "recentre" => {
             Share::Controller
         }
         _ => Share::Viewer,
@@ -664,6 +670,40 @@ mod tests {
         for name in names() {
             assert!(readme.contains(&format!("`{name}")), "README lacks {name}");
         }
+    }
+
+    #[test]
+    fn each_call_is_the_viewer_s_the_controller_s_or_both() {
+        let of = |text: &str| {
+            let call: Vec<Value> = text.split_whitespace().map(Value::str).collect();
+            share(&call)
+        };
+        assert_eq!(of("setLeftImageAnglesOffsets 0.1 0"), Share::Geometry);
+        assert_eq!(of("setEyesZPosition -1"), Share::Geometry);
+        assert_eq!(of("resetView"), Share::ResetGeometry);
+        assert_eq!(of("set gain 3"), Share::ControlValue);
+        assert_eq!(of("get_deadzone_m"), Share::Controller);
+        assert_eq!(of("home"), Share::Controller);
+        assert_eq!(of("recentre"), Share::Controller);
+        for viewer in [
+            "getLeftImageAnglesOffsets",
+            "pause",
+            "setLabelEnabled 0 1",
+            "help",
+            "nope",
+        ] {
+            assert_eq!(of(viewer), Share::Viewer, "{viewer}");
+        }
+        // The geometry a new controller is given: the six values in force.
+        let mut lab = Lab::new(&Config::default(), None);
+        assert!(is_ok(&call(&mut lab, "setRightImageRotation 0.2")));
+        let calls = rig_calls(&lab);
+        assert_eq!(calls.len(), 6);
+        let mut other = Lab::new(&Config::default(), None);
+        for c in &calls {
+            assert!(is_ok(&answer(&mut other, c)), "{c:?}");
+        }
+        assert_eq!(other.view, lab.view);
     }
 
     #[test]

@@ -4,35 +4,41 @@
 //! drawing), the controller's values and homing. A lab script that talks
 //! to the viewer alone so tunes both, as it would the one headset device.
 
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex, Weak};
 use std::time::Duration;
 
 use gazexr_sync::error_chain;
 use gazexr_yarp::bottle::{self, Value};
 use gazexr_yarp::name::NameServer;
 use gazexr_yarp::wire::Connection;
+use gazexr_yarp::YarpError;
 
 use super::commands::{self, fail, Share};
 use super::{lock, SharedLab};
 
 /// How long the controller has to answer one call.
 const CALL_TIMEOUT: Duration = Duration::from_secs(2);
+/// How often a viewer that started before its controller looks for it.
+const LOOK_EVERY: Duration = Duration::from_secs(2);
 
-/// The controller's RPC port, connected on the first call and again after
-/// a failed one.
+/// The controller's RPC port, connected when first needed and again after
+/// a failure; each new connection first gives it the view geometry in
+/// force here (a controller started or restarted since).
 pub struct ToController {
     ns: NameServer,
     pub port: String,
     from: String,
+    lab: SharedLab,
     conn: Mutex<Option<Connection>>,
 }
 
 impl ToController {
-    pub fn new(ns: NameServer, port: String, from: String) -> Self {
+    pub fn new(ns: NameServer, port: String, from: String, lab: SharedLab) -> Self {
         Self {
             ns,
             port,
             from,
+            lab,
             conn: Mutex::new(None),
         }
     }
@@ -43,30 +49,68 @@ impl ToController {
             .query(&self.port)
             .and_then(|c| c.socket_addr())
             .map_err(|e| error_chain(&e))?;
-        Connection::connect(addr, &self.from, CALL_TIMEOUT, self.ns.limits)
-            .map_err(|e| error_chain(&e))
-    }
-
-    /// The controller's reply to `call`, or why there is none (one retry
-    /// on a new connection: the controller may have restarted).
-    pub fn call(&self, call: &[Value]) -> Result<Vec<Value>, String> {
-        let mut conn = self.conn.lock().unwrap_or_else(|p| p.into_inner());
-        let mut last = String::new();
-        for _ in 0..2 {
-            let c = match conn.as_mut() {
-                Some(c) => c,
-                None => conn.insert(self.connect()?),
-            };
-            match c.rpc(call) {
-                Ok(reply) => return Ok(reply),
-                Err(e) => {
-                    last = error_chain(&e);
-                    *conn = None;
-                }
+        let mut c = Connection::connect(addr, &self.from, CALL_TIMEOUT, self.ns.limits)
+            .map_err(|e| error_chain(&e))?;
+        // Taken first: the viewer's frames must not wait on the network.
+        let calls = commands::rig_calls(&lock(&self.lab));
+        for call in calls {
+            let reply = c.rpc(&call).map_err(|e| error_chain(&e))?;
+            if !commands::is_ok(&reply) {
+                // The others still go: each value is checked on its own.
+                log::warn!(
+                    "the controller at {} refused {}: {}",
+                    self.port,
+                    bottle::to_text(&call),
+                    bottle::to_text(&reply)
+                );
             }
         }
-        Err(last)
+        log::info!(
+            "the controller at {} maps the gaze with this view",
+            self.port
+        );
+        Ok(c)
     }
+
+    /// Connected, the controller given the view geometry.
+    fn ensure_connected(&self) -> Result<(), String> {
+        let mut conn = self.conn.lock().unwrap_or_else(|p| p.into_inner());
+        if conn.is_none() {
+            *conn = Some(self.connect()?);
+        }
+        Ok(())
+    }
+
+    /// The controller's reply to `call`, or why there is none. A connection
+    /// that broke since its last use is replaced once; a call that timed
+    /// out is not repeated (it may have been carried out).
+    pub fn call(&self, call: &[Value]) -> Result<Vec<Value>, String> {
+        let mut conn = self.conn.lock().unwrap_or_else(|p| p.into_inner());
+        let reused = conn.is_some();
+        let c = match conn.as_mut() {
+            Some(c) => c,
+            None => conn.insert(self.connect()?),
+        };
+        match c.rpc(call) {
+            Ok(reply) => Ok(reply),
+            Err(e) => {
+                *conn = None;
+                if !reused || timed_out(&e) {
+                    return Err(error_chain(&e));
+                }
+                let c = conn.insert(self.connect()?);
+                c.rpc(call).map_err(|e| {
+                    *conn = None;
+                    error_chain(&e)
+                })
+            }
+        }
+    }
+}
+
+fn timed_out(e: &YarpError) -> bool {
+    use std::io::ErrorKind::{TimedOut, WouldBlock};
+    matches!(e, YarpError::Io { source, .. } if matches!(source.kind(), TimedOut | WouldBlock))
 }
 
 /// Answers `call` on a viewer whose controller is `to` (when remote).
@@ -75,57 +119,84 @@ pub fn answer(lab: &SharedLab, to: Option<&ToController>, call: &[Value]) -> Vec
         return commands::answer(&mut lock(lab), call);
     };
     let unreachable = |why: String| format!("the controller at {} did not answer: {why}", to.port);
+    let refused = |there: &[Value]| {
+        format!(
+            "the view took it; the controller at {} refused it: {}",
+            to.port,
+            bottle::to_text(there)
+        )
+    };
     match commands::share(call) {
         Share::Viewer => commands::answer(&mut lock(lab), call),
         Share::Controller => to.call(call).unwrap_or_else(|why| fail(&unreachable(why))),
-        Share::Both => {
+        Share::ControlValue => match to.call(call) {
+            Ok(there) if commands::is_ok(&there) => {
+                // The viewer's HUD draws the controller's dead zone.
+                let mut lab = lock(lab);
+                lab.controller_remote = false;
+                let _ = commands::answer(&mut lab, call);
+                lab.controller_remote = true;
+                there
+            }
+            Ok(there) => there,
+            Err(why) => fail(&unreachable(why)),
+        },
+        Share::Geometry => {
             let here = commands::answer(&mut lock(lab), call);
             if !commands::is_ok(&here) {
                 return here;
             }
             match to.call(call) {
                 Ok(there) if commands::is_ok(&there) => here,
-                Ok(there) => fail(&format!(
-                    "the view took it; the controller at {} refused it: {}",
-                    to.port,
-                    bottle::to_text(&there)
-                )),
+                Ok(there) => fail(&refused(&there)),
                 Err(why) => fail(&format!("the view took it; {}", unreachable(why))),
             }
+        }
+        Share::ResetGeometry => {
+            // The viewer's start values, not the controller's own.
+            let here = commands::answer(&mut lock(lab), call);
+            if !commands::is_ok(&here) {
+                return here;
+            }
+            // Taken first: the lab must not stay locked while the controller
+            // answers (a new connection locks it for the geometry).
+            let calls = commands::rig_calls(&lock(lab));
+            for each in calls {
+                match to.call(&each) {
+                    Ok(there) if commands::is_ok(&there) => {}
+                    Ok(there) => return fail(&refused(&there)),
+                    Err(why) => return fail(&format!("the view took it; {}", unreachable(why))),
+                }
+            }
+            here
         }
     }
 }
 
-/// Gives the controller the view geometry in force here (at start: the
-/// viewer's config and view state), in the background; says once if it
-/// did not take it.
-pub fn push_rig(lab: &SharedLab, to: std::sync::Arc<ToController>) {
-    let calls = commands::rig_calls(&lock(lab));
+/// Gives the controller the view geometry in force here as soon as it
+/// answers (it may start after the viewer), in the background; the thread
+/// ends with the viewer's port.
+pub fn push_rig(to: &Arc<ToController>) {
+    let weak: Weak<ToController> = Arc::downgrade(to);
     let spawned = std::thread::Builder::new()
         .name("rpc-push-rig".into())
         .spawn(move || {
-            for call in calls {
-                match to.call(&call) {
-                    Ok(reply) if commands::is_ok(&reply) => {}
-                    Ok(reply) => {
-                        log::warn!(
-                            "the controller at {} refused {}: {}",
-                            to.port,
-                            bottle::to_text(&call),
-                            bottle::to_text(&reply)
-                        );
-                        return;
-                    }
-                    Err(why) => {
-                        log::warn!(
-                            "the controller at {} did not take the view geometry: {why}",
+            let mut said = false;
+            while let Some(to) = weak.upgrade() {
+                match to.ensure_connected() {
+                    Ok(()) => return,
+                    Err(why) if !said => {
+                        said = true;
+                        log::info!(
+                            "no controller at {} yet ({why}); it gets this view once it answers",
                             to.port
                         );
-                        return;
                     }
+                    Err(_) => {}
                 }
+                drop(to);
+                std::thread::sleep(LOOK_EVERY);
             }
-            log::info!("the controller at {} maps the gaze with this view", to.port);
         });
     if let Err(e) = spawned {
         log::warn!("cannot give the controller the view geometry: {e}");

@@ -54,10 +54,11 @@ fn try_open(config: &Config, lab: &SharedLab, name: &str) -> Result<InputPort, S
             ns.clone(),
             port_name(config, "robot"),
             format!("{name}/to-controller"),
+            lab.clone(),
         ))
     });
     if let Some(to) = &to_controller {
-        forward::push_rig(&lab, to.clone());
+        forward::push_rig(to);
     }
     let handler = Arc::new(move |call: &[gazexr_yarp::bottle::Value]| {
         forward::answer(&lab, to_controller.as_deref(), call)

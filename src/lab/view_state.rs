@@ -103,7 +103,8 @@ pub fn save(path: &Path, view: &ViewTuning) -> Result<(), ViewStateError> {
     }
     let text = serde_json::to_string_pretty(&view.to_overlay()).unwrap_or_default() + "\n";
     let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
+    // Per process: a viewer and `gazexr robot` may keep one file.
+    tmp.push(format!(".{}.tmp", std::process::id()));
     let tmp = PathBuf::from(tmp);
     std::fs::write(&tmp, text).map_err(write_error)?;
     std::fs::rename(&tmp, path).map_err(write_error)

@@ -1187,8 +1187,9 @@ fn a_label_written_with_yarp_write_shows_and_goes_after_its_timeout() {
     let mut c: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&config).unwrap()).unwrap();
     let (host, port) = name_server_address();
-    let (label_at, label_size) = ([0.0, 0.2, -0.8], [0.3, 0.06]);
-    let (map_at, map_size) = ([0.0, -0.2, -0.8], [0.2, 0.15]);
+    // Off the middle, one to each side: a sign slip in x or y moves them.
+    let (label_at, label_size) = ([0.06, 0.2, -0.8], [0.3, 0.06]);
+    let (map_at, map_size) = ([-0.06, -0.2, -0.8], [0.2, 0.15]);
     c["robot"] = serde_json::json!({
         "local_prefix": "/gazexr-labels",
         "name_server": {"host": host, "port": port}
@@ -1331,7 +1332,7 @@ fn a_label_written_with_yarp_write_shows_and_goes_after_its_timeout() {
             (0..3).all(|c| (p[c] as i32 - q[c] as i32).abs() < 10)
         })
         .count();
-    assert!(still < 2, "the map is gone 1.8 s after its stream stopped");
+    assert_eq!(still, 0, "the map is gone 1.8 s after its stream stopped");
     press(&x.display, &window, "Escape");
     wait_exit(child, &log);
 }
@@ -1427,6 +1428,16 @@ fn a_remote_controller_gets_the_viewer_s_share_of_the_rpc() {
         refused.starts_with("[fail]") && refused.contains("control.deadzone_m"),
         "the controller's refusal: {refused}"
     );
+    // resetView: the viewer's start values, for both (not the controller's own).
+    assert_eq!(call(viewer_rpc, "setLeftImageAnglesOffsets 0.1 0"), "[ok]");
+    assert_eq!(call(viewer_rpc, "resetView"), "[ok]");
+    for port in [viewer_rpc, robot_rpc] {
+        let got = nums(&call(port, "getLeftImageAnglesOffsets"));
+        assert!(
+            (got[0] - 3f64.to_radians()).abs() < 1e-12,
+            "{port}: {got:?}"
+        );
+    }
     // The controller gone: the reply says so.
     interrupt(&robot);
     assert!(robot.wait().unwrap().success());
@@ -1435,6 +1446,22 @@ fn a_remote_controller_gets_the_viewer_s_share_of_the_rpc() {
         gone.starts_with("[fail]") && gone.contains("/gazexr/robot/rpc:i did not answer"),
         "{gone}"
     );
+    // A new controller (its own config: no offset) gets the viewer's
+    // geometry on the first call that reaches it.
+    let mut again = Command::new(BIN)
+        .args(["robot", "--quiet", "--exit-after-s", "30", "--config"])
+        .arg(&robot_config)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("robot-again.txt")).unwrap())
+        .spawn()
+        .unwrap();
+    wait_for_port(&ns, robot_rpc, Duration::from_secs(20));
+    assert_eq!(call(viewer_rpc, "set_gain 2"), "[ok]");
+    let got = nums(&call(robot_rpc, "getLeftImageAnglesOffsets"));
+    assert!((got[0] - 3f64.to_radians()).abs() < 1e-12, "{got:?}");
+    assert_eq!(nums(&call(robot_rpc, "getRightImageRotation")), [0.0]);
+    interrupt(&again);
+    assert!(again.wait().unwrap().success());
     press(&x.display, &window, "Escape");
     wait_exit(child, &log);
 }

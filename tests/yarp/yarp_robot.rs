@@ -794,7 +794,7 @@ fn gazexr_robot_s_rpc_port_pauses_tunes_and_homes_its_controller() {
             "--gaze",
             &format!("scenario:{}", scenario(dir, 30.0).display()),
             "--exit-after-s",
-            "14",
+            "16",
         ],
         &log,
     );
@@ -861,6 +861,17 @@ fn gazexr_robot_s_rpc_port_pauses_tunes_and_homes_its_controller() {
     for k in 0..3 {
         assert!((homed[3 + k] - home[k]).abs() < 0.5, "home: {homed:?}");
     }
+    // The gain reaches the controller: at 0 the gaze moves nothing.
+    assert_eq!(call("set_gain 0"), "[ok]");
+    assert_eq!(call("resume"), "[ok]");
+    std::thread::sleep(Duration::from_millis(1500));
+    let no_gain = yarp_encoders();
+    eprintln!(
+        "gain 0, following: {:?}, {:.3} deg from home",
+        &no_gain[3..6],
+        moved(&homed, &no_gain)
+    );
+    assert!(moved(&homed, &no_gain) < 0.05, "gain 0 moved the eyes");
     wait_exit(&mut child, Duration::from_secs(30), &log);
     assert_eye_modes("pos", "the modes found went back");
 }
