@@ -1150,22 +1150,6 @@ fn left_view_point(p: [f64; 3]) -> (f64, f64) {
     )
 }
 
-/// Send one line to `port` as `yarp write` does (a Bottle of its words).
-fn yarp_write(port: &str, line: &str) {
-    use std::io::Write;
-    let mut child = Command::new("yarp")
-        .args(["write", "/gazexr-test/label-writer", port])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("the `yarp` tool on PATH (from the env file)");
-    let mut stdin = child.stdin.take().unwrap();
-    writeln!(stdin, "{line}").unwrap();
-    drop(stdin);
-    assert!(child.wait().unwrap().success(), "yarp write {port}");
-}
-
 /// The lab's labels and image overlays (issue: lab RPC, item 3): a label
 /// written with YARP's own `yarp write` appears where the config puts it
 /// in the screenshot, `setLabelEnabled` hides and shows it, and it goes
@@ -1246,7 +1230,14 @@ fn a_label_written_with_yarp_write_shows_and_goes_after_its_timeout() {
     let before = shot();
     assert_eq!(magenta(&before).0, 0, "no label before one is written");
 
-    yarp_write("/gazexr-labels/weight:i", "12.5 kg");
+    let yarp_write = |line: &str| {
+        gazexr_test_support::yarp::yarp_write(
+            "/gazexr-test/writer",
+            "/gazexr-labels/weight:i",
+            line,
+        )
+    };
+    yarp_write("12.5 kg");
     let written = Instant::now();
     let with_label = shot();
     let (n, centre) = magenta(&with_label);
@@ -1272,7 +1263,7 @@ fn a_label_written_with_yarp_write_shows_and_goes_after_its_timeout() {
     assert!(magenta(&shot()).0 as f64 > 0.6 * area, "on again");
 
     // Refreshed, it stays past the first message's timeout; not refreshed, it goes.
-    yarp_write("/gazexr-labels/weight:i", "13 kg");
+    yarp_write("13 kg");
     let refreshed = Instant::now();
     // Past the first message's 3 s timeout (the shot is taken at once).
     sleep(Duration::from_millis(3300).saturating_sub(written.elapsed()));

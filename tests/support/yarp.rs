@@ -56,6 +56,22 @@ pub fn yarp_rpc(port: &str, command: &str) -> String {
         .to_string()
 }
 
+/// Send one line to `port` from an output port named `from`, as `yarp
+/// write` does (a Bottle of its words), and wait for it to finish.
+pub fn yarp_write(from: &str, port: &str, line: &str) {
+    let mut child = Command::new("yarp")
+        .args(["write", from, port])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("the `yarp` tool on PATH (from the env file)");
+    let mut stdin = child.stdin.take().unwrap();
+    writeln!(stdin, "{line}").unwrap();
+    drop(stdin);
+    assert!(child.wait().unwrap().success(), "yarp write {port}");
+}
+
 /// All six encoder positions, as `yarp rpc` reports them.
 pub fn yarp_encoders() -> Vec<f64> {
     let reply = yarp_rpc("/icub/head/rpc:i", "get encs");
