@@ -1419,18 +1419,7 @@ fn rpc_offsets_turn_the_quad_layers_the_runtime_gets() {
 const LABEL_PORT: &str = "/gazexr-xr/label:i";
 
 fn write_the_label() {
-    use std::io::Write;
-    let mut child = Command::new("yarp")
-        .args(["write", "/gazexr-xr-test/writer", LABEL_PORT])
-        .stdin(std::process::Stdio::piped())
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .expect("the `yarp` tool on PATH (from the env file)");
-    let mut stdin = child.stdin.take().unwrap();
-    writeln!(stdin, "12.5 kg").unwrap();
-    drop(stdin);
-    assert!(child.wait().unwrap().success(), "yarp write {LABEL_PORT}");
+    yarp::yarp_write("/gazexr-xr-test/writer", LABEL_PORT, "12.5 kg");
 }
 
 /// A label written with `yarp write` reaches the runtime as a quad layer
@@ -1493,4 +1482,112 @@ fn a_label_from_a_port_is_a_quad_layer_of_its_own_until_its_timeout() {
         let want = if shows(f) { 3 } else { 2 };
         assert_eq!(f["layers_submitted"], want, "frame {i}: {f}");
     }
+    // What the runtime got: a third quad where the config puts the label
+    // (the defaults: centre (0, 0.3, -0.8) m, 0.4 x 0.06 m), seen by both
+    // eyes, blended by its straight alpha; the validation layer found
+    // nothing wrong.
+    no_validation_errors(&run);
+    let dumped = end_frames(&dump_calls(&run.dump));
+    let with_label: Vec<&DumpFrame> = dumped.iter().filter(|d| d.layer_count == 3).collect();
+    assert_eq!(
+        with_label.len(),
+        labelled.len(),
+        "xrEndFrame calls with 3 layers"
+    );
+    let d = with_label[0];
+    eprintln!("label layer as dumped: {:?}", d.layers[&2]);
+    for (field, want) in [
+        ("pose.position.x", 0.0),
+        ("pose.position.y", 0.3),
+        ("pose.position.z", -0.8),
+        ("size.width", 0.4),
+        ("size.height", 0.06),
+    ] {
+        assert!((d.float(2, field) - want).abs() < 1e-6, "{field}");
+    }
+    // (Its space, VIEW, cannot be told from the eyes' VIEW in the dump: it
+    // shows no created handles.)
+    // XR_EYE_VISIBILITY_BOTH = 0; BLEND_TEXTURE_SOURCE_ALPHA | UNPREMULTIPLIED_ALPHA.
+    assert_eq!(d.field(2, "layerFlags"), "6");
+    assert_eq!(d.field(2, "eyeVisibility"), "0");
+    assert_eq!(d.field(2, "type"), "XR_TYPE_COMPOSITION_LAYER_QUAD");
+}
+
+/// A one-camera robot on the headset (issue: lab RPC, item 5): with
+/// `cameras.mono` right and cameras of two sizes, both quads the runtime
+/// gets are the right camera's size and show its one picture (the
+/// swapchains read back), each posed for its own eye.
+#[test]
+fn a_mono_robot_shows_its_one_camera_on_both_quads() {
+    let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
+    let Some((dir, scenario)) = prepare("headset-mono") else {
+        return;
+    };
+    let dir = dir.path();
+    let config = dir.join("mono.json");
+    std::fs::write(
+        &config,
+        r#"{"neck": {"enabled": false},
+            "cameras": {"left": {"width_px": 256, "height_px": 192, "fx_px": 181.6, "fy_px": 182.2},
+                        "right": {"width_px": 160, "height_px": 120, "fx_px": 116.6, "fy_px": 117.4},
+                        "mono": "right"}}"#,
+    )
+    .expect("config");
+    let quads_dir = dir.join("quads");
+    std::fs::create_dir_all(&quads_dir).expect("quads dir");
+    let save_quads = format!("60:{}", quads_dir.display());
+    let config_arg = config.display().to_string();
+    let run = run_headset(
+        dir,
+        &scenario,
+        120,
+        &["--config", &config_arg, "--save-quads", &save_quads],
+        None,
+    );
+    assert!(run.status.success(), "gazexr headset: {}", run.stderr);
+    no_validation_errors(&run);
+    let load = |eye: &str| {
+        let path = quads_dir.join(format!("quad-{eye}.png"));
+        image::open(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .to_rgba8()
+    };
+    let (left, right) = (load("left"), load("right"));
+    let differing = left
+        .pixels()
+        .zip(right.pixels())
+        .filter(|(a, b)| a != b)
+        .count();
+    eprintln!(
+        "mono on Monado: quads {:?} and {:?}, {differing} pixels differ",
+        left.dimensions(),
+        right.dimensions()
+    );
+    assert_eq!(left.dimensions(), (160, 120));
+    assert_eq!(right.dimensions(), (160, 120));
+    assert_eq!(differing, 0, "the two quads show different pictures");
+    // Not a blank picture: the simulated world has more than one colour.
+    let first = *right.get_pixel(0, 0);
+    assert!(right.pixels().any(|p| *p != first), "a blank quad");
+    // Each quad the right camera's size at 0.8 m, at its own eye's side.
+    let frame = run.frames.last().expect("a frame");
+    let want_w = 160.0 * 0.8 / 116.6;
+    for layer in frame["layers"].as_array().expect("layers") {
+        let w = layer["size_m"][0].as_f64().expect("size_m");
+        assert!((w - want_w).abs() < 1e-9, "{layer}");
+    }
+    // One camera's pose for both, each at its own eye: the centres differ
+    // by the inter-camera distance along x only (iCub3's 0.068 m).
+    let centre = |eye: &str| -> [f64; 3] {
+        let layer = frame["layers"]
+            .as_array()
+            .and_then(|l| l.iter().find(|l| l["eye"] == eye))
+            .expect("both eyes' layers");
+        let m = &layer["headset_from_layer"];
+        std::array::from_fn(|i| m[i][3].as_f64().expect("matrix"))
+    };
+    let (l, r) = (centre("left"), centre("right"));
+    eprintln!("quad centres: left {l:?}, right {r:?}");
+    assert!((r[0] - l[0] - 0.068).abs() < 1e-9, "{l:?} {r:?}");
+    assert!((r[1] - l[1]).abs() < 1e-9 && (r[2] - l[2]).abs() < 1e-9);
 }
