@@ -47,6 +47,7 @@ pub fn open(config: &Config, lab: &SharedLab, role: &str) -> Option<LabPort> {
 
 fn try_open(config: &Config, lab: &SharedLab, name: &str) -> Result<InputPort, String> {
     let (ns, host) = viewer_network(config)?;
+    refuse_if_taken(&ns, name)?;
     let lab = lab.clone();
     // A viewer whose controller runs in `gazexr robot` passes on its share.
     let to_controller = lock(&lab).controller_remote.then(|| {
@@ -65,6 +66,29 @@ fn try_open(config: &Config, lab: &SharedLab, name: &str) -> Result<InputPort, S
     });
     InputPort::open_rpc(&ns, name, host, ns.limits, handler)
         .map_err(|e| format!("cannot open {name}: {}", error_chain(&e)))
+}
+
+/// How long a port registered under a name we want has to take a connection.
+const LIVE_CHECK: std::time::Duration = std::time::Duration::from_millis(500);
+
+/// Refuses a name that a live port holds (the name server would let us
+/// take it over, and that process's callers would reach this one): two
+/// viewers on one network need their own `robot.local_prefix`.
+pub fn refuse_if_taken(ns: &NameServer, name: &str) -> Result<(), String> {
+    let Ok(contact) = ns.query(name) else {
+        return Ok(());
+    };
+    let live = contact
+        .socket_addr()
+        .is_ok_and(|addr| std::net::TcpStream::connect_timeout(&addr, LIVE_CHECK).is_ok());
+    if live {
+        return Err(format!(
+            "{name} is another running process's ({}:{}); give this one its own \
+             robot.local_prefix",
+            contact.host, contact.port
+        ));
+    }
+    Ok(())
 }
 
 /// The name server a viewer's own ports register with (`robot.name_server`,

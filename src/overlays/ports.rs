@@ -79,6 +79,10 @@ pub fn open(config: &Config, feed: &SharedFeed) -> Option<OverlayPorts> {
             (&g.port, Carries::Image(o.labels.len() + i), limits)
         }));
     for (name, carries, limits) in ports {
+        if let Err(why) = crate::lab::port::refuse_if_taken(&ns, name) {
+            log::warn!("overlay not shown: {why}");
+            continue;
+        }
         // Writers send when the value changes: no first-message deadline.
         let port = match InputPort::open_patient(&ns, name, host, limits) {
             Ok(port) => port,

@@ -939,6 +939,30 @@ fn a_patient_port_keeps_a_writer_silent_past_the_deadline() {
     assert!(port.drop_reasons().is_empty());
 }
 
+/// A name a live port holds is refused to a second viewer's RPC or label
+/// port (the name server would hand it over); a stale one is taken.
+#[test]
+fn a_name_a_live_port_holds_is_refused() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network("a_name_a_live_port_holds_is_refused") else {
+        return;
+    };
+    let name = "/gazexr/test/taken:i";
+    let port = gazexr_yarp::port::InputPort::open(
+        &ns,
+        name,
+        "127.0.0.1".parse().unwrap(),
+        gazexr_yarp::Limits::default(),
+    )
+    .unwrap();
+    let why = gazexr::lab::port::refuse_if_taken(&ns, name).unwrap_err();
+    eprintln!("{why}");
+    assert!(why.contains("another running process's") && why.contains("robot.local_prefix"));
+    assert!(port.drop_reasons().is_empty(), "the check is no drop");
+    drop(port);
+    assert!(gazexr::lab::port::refuse_if_taken(&ns, name).is_ok());
+}
+
 /// The head's state stream replaced by one of two numbers instead of six
 /// (the head's own connection dropped with `yarp disconnect`, a peer under
 /// its name in its place): the link goes down with a last zero velocity,
