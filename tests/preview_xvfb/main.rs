@@ -57,7 +57,7 @@ fn xvfb_log_path(display: &str) -> PathBuf {
 }
 
 /// How many tests of this file may run an Xvfb at once (one slot each).
-const SLOTS: u32 = 6;
+const SLOTS: u32 = 7;
 
 /// Starts Xvfb, or `None` with a printed skip (a failure in CI).
 fn xvfb_or_skip(test: &str, slot: u32) -> Option<Xvfb> {
@@ -662,6 +662,9 @@ fn the_mouse_moves_the_real_robots_eyes_through_gazexr_robot() {
     let Some(ns) = network("the_mouse_moves_the_real_robots_eyes_through_gazexr_robot") else {
         return;
     };
+    let _head = gazexr_test_support::yarp::NETWORK
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
     let Some(x) = xvfb_or_skip("preview_on_yarp", 3) else {
         return;
     };
@@ -1341,6 +1344,10 @@ fn a_remote_controller_gets_the_viewer_s_share_of_the_rpc() {
     let Some(ns) = network("a_remote_controller_gets_the_viewer_s_share") else {
         return;
     };
+    // The fake head, one test at a time.
+    let _head = gazexr_test_support::yarp::NETWORK
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
     let Some(x) = xvfb_or_skip("remote_rpc", 5) else {
         return;
     };
@@ -1353,8 +1360,11 @@ fn a_remote_controller_gets_the_viewer_s_share_of_the_rpc() {
     let common = r#""headset": {"width_px": 320, "height_px": 360},
             "cameras": {"left": {"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0},
                         "right": {"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}}"#;
+    // Its own names: the other tests' previews hold /gazexr/viewer/rpc:i.
     let robot = format!(
-        r#""robot": {{"kind": "yarp", "home_deg": null, "name_server": {{"host": "{host}", "port": {port}}}}}"#
+        r#""robot": {{"kind": "yarp", "home_deg": null, "local_prefix": "/gazexr-remote",
+                      "gaze_port": "/gazexr-remote/gaze:i",
+                      "name_server": {{"host": "{host}", "port": {port}}}}}"#
     );
     std::fs::write(&robot_config, format!("{{{robot}, {common}}}")).unwrap();
     // The viewer's own offset, which the controller must map the gaze with.
@@ -1374,9 +1384,9 @@ fn a_remote_controller_gets_the_viewer_s_share_of_the_rpc() {
         .stderr(std::fs::File::create(&robot_log).unwrap())
         .spawn()
         .unwrap();
-    let (viewer_rpc, robot_rpc) = ("/gazexr/viewer/rpc:i", "/gazexr/robot/rpc:i");
+    let (viewer_rpc, robot_rpc) = ("/gazexr-remote/viewer/rpc:i", "/gazexr-remote/robot/rpc:i");
     wait_for_port(&ns, robot_rpc, Duration::from_secs(20));
-    wait_for_port(&ns, "/gazexr/gaze:i", Duration::from_secs(20));
+    wait_for_port(&ns, "/gazexr-remote/gaze:i", Duration::from_secs(20));
     let (trace, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
     let (child, window) = start_traced_preview(&x.display, &viewer_config, &trace, 60, &[], &log);
     wait_for_port(&ns, viewer_rpc, Duration::from_secs(20));
@@ -1434,7 +1444,7 @@ fn a_remote_controller_gets_the_viewer_s_share_of_the_rpc() {
     assert!(robot.wait().unwrap().success());
     let gone = call(viewer_rpc, "set_gain 2");
     assert!(
-        gone.starts_with("[fail]") && gone.contains("/gazexr/robot/rpc:i did not answer"),
+        gone.starts_with("[fail]") && gone.contains("/gazexr-remote/robot/rpc:i did not answer"),
         "{gone}"
     );
     // A new controller (its own config: no offset) gets the viewer's
@@ -1455,4 +1465,97 @@ fn a_remote_controller_gets_the_viewer_s_share_of_the_rpc() {
     assert!(again.wait().unwrap().success());
     press(&x.display, &window, "Escape");
     wait_exit(child, &log);
+}
+
+/// Homing a real head from the preview (issue: lab RPC, item 4): the
+/// preview that commands the fake head itself moves its eyes home at
+/// start, again on R and on RPC `home` after the pointer moved them away,
+/// and at exit; YARP's `yarp rpc` reads each back.
+#[test]
+fn r_and_rpc_home_move_the_real_eyes_home() {
+    use gazexr_test_support::yarp::{
+        assert_eye_modes, name_server_address, network, reset_head_modes, wait_for_port,
+        yarp_encoders, yarp_rpc,
+    };
+    let Some(ns) = network("r_and_rpc_home_move_the_real_eyes_home") else {
+        return;
+    };
+    let _head = gazexr_test_support::yarp::NETWORK
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    let Some(x) = xvfb_or_skip("home", 6) else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("preview-home");
+    let dir = dir.path();
+    let (host, port) = name_server_address();
+    let config = dir.join("config.json");
+    let home = [-6.0, 5.0, 3.0];
+    std::fs::write(
+        &config,
+        format!(
+            r#"{{"robot": {{"kind": "yarp", "home_deg": [-6.0, 5.0, 3.0], "home_speed_deg_s": 20.0,
+                            "local_prefix": "/gazexr-home",
+                            "name_server": {{"host": "{host}", "port": {port}}}}},
+                "neck": {{"enabled": false}},
+                "headset": {{"width_px": 320, "height_px": 360}},
+                "cameras": {{"left": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}},
+                            "right": {{"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}}}}}}"#
+        ),
+    )
+    .unwrap();
+    let (trace, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
+    let (child, window) = start_traced_preview(
+        &x.display,
+        &config,
+        &trace,
+        60,
+        &["--robot", "yarp", "--controller", "here"],
+        &log,
+    );
+    wait_for_port(&ns, "/gazexr-home/viewer/rpc:i", Duration::from_secs(30));
+    wait_for_port(&ns, "/gazexr-home/head/state:i", Duration::from_secs(30));
+    let off_home = |q: &[f64]| {
+        (0..3)
+            .map(|k| (q[3 + k] - home[k]).abs())
+            .fold(0.0, f64::max)
+    };
+    let settle = |what: &str| {
+        let deadline = Instant::now() + Duration::from_secs(8);
+        loop {
+            let q = yarp_encoders();
+            if off_home(&q) < 0.5 {
+                eprintln!("{what}: home, {:?}", &q[3..6]);
+                return;
+            }
+            assert!(Instant::now() < deadline, "{what}: not home: {q:?}");
+            sleep(Duration::from_millis(200));
+        }
+    };
+    settle("at start");
+    let (px, py) = left_view_pixel(UP_LEFT_DEG.0, UP_LEFT_DEG.1);
+    let look_away = |what: &str| {
+        move_pointer(&x.display, &window, px, py);
+        sleep(Duration::from_millis(2500));
+        let q = yarp_encoders();
+        eprintln!("{what}: the pointer moved the eyes to {:?}", &q[3..6]);
+        assert!(off_home(&q) > 3.0, "{what}: the eyes did not move: {q:?}");
+        // The pointer out of the window: no gaze, the eyes hold.
+        xdotool(&x.display, &["mousemove", "1200", "700"]).expect("mousemove");
+        sleep(Duration::from_millis(800));
+    };
+    look_away("before R");
+    press(&x.display, &window, "r");
+    settle("after R");
+    look_away("before RPC home");
+    assert_eq!(yarp_rpc("/gazexr-home/viewer/rpc:i", "home"), "[ok]");
+    settle("after RPC home");
+    look_away("before exit");
+    press(&x.display, &window, "Escape");
+    wait_exit(child, &log);
+    let q = yarp_encoders();
+    eprintln!("after exit: {:?}", &q[3..6]);
+    assert!(off_home(&q) < 0.5, "not home after exit: {q:?}");
+    assert_eye_modes("pos", "the modes found went back");
 }
