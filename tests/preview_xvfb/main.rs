@@ -1470,7 +1470,8 @@ fn a_remote_controller_gets_the_viewer_s_share_of_the_rpc() {
 /// Homing a real head from the preview (issue: lab RPC, item 4): the
 /// preview that commands the fake head itself moves its eyes home at
 /// start, again on R and on RPC `home` after the pointer moved them away,
-/// and at exit; YARP's `yarp rpc` reads each back.
+/// and at exit; YARP's `yarp rpc` reads each back. Its robot is a mono
+/// one (item 5): one camera port, its picture in both views.
 #[test]
 fn r_and_rpc_home_move_the_real_eyes_home() {
     use gazexr_test_support::yarp::{
@@ -1501,7 +1502,8 @@ fn r_and_rpc_home_move_the_real_eyes_home() {
                 "neck": {{"enabled": false}},
                 "headset": {{"width_px": 320, "height_px": 360}},
                 "cameras": {{"left": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}},
-                            "right": {{"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}}}}}}"#
+                            "right": {{"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}},
+                            "mono": "left"}}}}"#
         ),
     )
     .unwrap();
@@ -1552,6 +1554,28 @@ fn r_and_rpc_home_move_the_real_eyes_home() {
     assert_eq!(yarp_rpc("/gazexr-home/viewer/rpc:i", "home"), "[ok]");
     settle("after RPC home");
     look_away("before exit");
+    // A mono robot over YARP (cameras.mono left): only the left camera's
+    // port is opened, and both eyes show its grid.
+    press(&x.display, &window, "h");
+    press(&x.display, &window, "p");
+    sleep(Duration::from_millis(800));
+    let shot = dir.join("gazexr-preview-1.png");
+    let img = image::open(&shot).expect("a screenshot").to_rgba8();
+    let (left_share, right_share) = (
+        grid_like_share(&img, 0, 320),
+        grid_like_share(&img, 320, 320),
+    );
+    eprintln!(
+        "mono left: {:.0} % and {:.0} % of the two views grid-coloured",
+        100.0 * left_share,
+        100.0 * right_share
+    );
+    assert!(left_share > 0.15 && right_share > 0.15);
+    assert!(ns.query("/gazexr-home/cam/left:i").is_ok());
+    assert!(
+        ns.query("/gazexr-home/cam/right:i").is_err(),
+        "the right camera's port was opened"
+    );
     press(&x.display, &window, "Escape");
     wait_exit(child, &log);
     let q = yarp_encoders();
