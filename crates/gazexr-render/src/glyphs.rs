@@ -40,6 +40,9 @@ pub(crate) fn draw_line(
             }
             let p = img.get_pixel_mut(px as u32, py as u32);
             let c = coverage.clamp(0.0, 1.0);
+            if c <= 0.0 {
+                return;
+            }
             if !cover_alpha {
                 for (channel, &value) in p.0.iter_mut().zip(&rgb) {
                     *channel = (*channel as f32 * (1.0 - c) + value as f32 * c) as u8;

@@ -208,7 +208,15 @@ pub fn label_image(
     text_rgb: [u8; 3],
     background_rgba: [u8; 4],
 ) -> RgbaImage {
-    let mut img = RgbaImage::from_pixel(width_px, height_px, Rgba(background_rgba));
+    // A fully see-through background takes the text's colour, so that the
+    // compositor's filtering blends no black into the glyphs' edges.
+    let [r, g, b, a] = background_rgba;
+    let fill = if a == 0 {
+        [text_rgb[0], text_rgb[1], text_rgb[2], 0]
+    } else {
+        [r, g, b, a]
+    };
+    let mut img = RgbaImage::from_pixel(width_px, height_px, Rgba(fill));
     let Ok(font) = FontRef::try_from_slice(dejavu::sans_mono::regular()) else {
         return img;
     };
