@@ -723,6 +723,10 @@ mod tests {
         assert_eq!(lab.control.gain, 2.0);
         // The view is still the viewer's own.
         assert!(is_ok(&call(&mut lab, "setLeftImageRotation 0.1")));
+        // A value the remote controller took is mirrored for the HUD.
+        assert!(is_ok(&lab.mirror(|lab| call(lab, "set_gain 3"))));
+        assert_eq!(lab.control.gain, 3.0);
+        assert!(lab.controller_remote);
     }
 
     #[test]

@@ -16,9 +16,26 @@ use gazexr_yarp::YarpError;
 use super::commands::{self, fail, Share};
 use super::{lock, SharedLab};
 
+/// The control values a viewer mirrors from its controller.
+const CONTROL_VALUES: [&str; 4] = ["gain", "deadzone_m", "release_offset_m", "release_s"];
+
+/// Takes a control value the controller took into the viewer's lab, for
+/// its HUD; says so where the viewer's own bounds refuse it.
+fn mirror(lab: &SharedLab, set: &[Value], port: &str) {
+    let here = lock(lab).mirror(|lab| commands::answer(lab, set));
+    if !commands::is_ok(&here) {
+        log::warn!(
+            "the controller at {port} took {} that this viewer's config refuses ({}): \
+             the HUD's circles may differ from its",
+            bottle::to_text(set),
+            bottle::to_text(&here)
+        );
+    }
+}
+
 /// How long the controller has to answer one call.
 const CALL_TIMEOUT: Duration = Duration::from_secs(2);
-/// How often a viewer that started before its controller looks for it.
+/// How often a viewer looks whether its controller is there, and restarted.
 const LOOK_EVERY: Duration = Duration::from_secs(2);
 
 /// The controller's RPC port, connected when first needed and again after
@@ -63,6 +80,17 @@ impl ToController {
                     bottle::to_text(&call),
                     bottle::to_text(&reply)
                 );
+            }
+        }
+        // Its control values, for the viewer's HUD (its own config's, or
+        // set before the viewer came).
+        for name in CONTROL_VALUES {
+            let value = c
+                .rpc(&[Value::str(&format!("get_{name}"))])
+                .map_err(|e| error_chain(&e))?;
+            if let Some(x) = value.first().and_then(Value::as_f64) {
+                let set = [Value::str(&format!("set_{name}")), Value::Float64(x)];
+                mirror(&self.lab, &set, &self.port);
             }
         }
         log::info!(
@@ -132,10 +160,7 @@ pub fn answer(lab: &SharedLab, to: Option<&ToController>, call: &[Value]) -> Vec
         Share::ControlValue => match to.call(call) {
             Ok(there) if commands::is_ok(&there) => {
                 // The viewer's HUD draws the controller's dead zone.
-                let mut lab = lock(lab);
-                lab.controller_remote = false;
-                let _ = commands::answer(&mut lab, call);
-                lab.controller_remote = true;
+                mirror(lab, call, &to.port);
                 there
             }
             Ok(there) => there,
@@ -173,22 +198,28 @@ pub fn answer(lab: &SharedLab, to: Option<&ToController>, call: &[Value]) -> Vec
     }
 }
 
-/// Gives the controller the view geometry in force here as soon as it
-/// answers (it may start after the viewer), in the background; the thread
-/// ends with the viewer's port.
-pub fn push_rig(to: &Arc<ToController>) {
+/// Keeps the controller given the view geometry in force here: at start
+/// as soon as it answers (it may start after the viewer), and within
+/// [`LOOK_EVERY`] of a restart (a cheap call every period finds a broken
+/// connection, and the new one carries the geometry). The thread ends with
+/// the viewer's port.
+pub fn keep_rig(to: &Arc<ToController>) {
     let weak: Weak<ToController> = Arc::downgrade(to);
+    let probe = [Value::str("getEyesZPosition")];
     let spawned = std::thread::Builder::new()
-        .name("rpc-push-rig".into())
+        .name("rpc-keep-rig".into())
         .spawn(move || {
-            let mut said = false;
+            let mut down_said = false;
             while let Some(to) = weak.upgrade() {
-                match to.ensure_connected() {
-                    Ok(()) => return,
-                    Err(why) if !said => {
-                        said = true;
+                let up = to
+                    .ensure_connected()
+                    .and_then(|()| to.call(&probe).map(drop));
+                match up {
+                    Ok(()) => down_said = false,
+                    Err(why) if !down_said => {
+                        down_said = true;
                         log::info!(
-                            "no controller at {} yet ({why}); it gets this view once it answers",
+                            "no controller at {} ({why}); it gets this view once it answers",
                             to.port
                         );
                     }

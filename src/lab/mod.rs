@@ -235,6 +235,20 @@ impl Lab {
         Ok(())
     }
 
+    /// `f` on this lab as if the controller ran here: a viewer mirrors the
+    /// control values its remote controller took, for the HUD's circles.
+    pub fn mirror<R>(&mut self, f: impl FnOnce(&mut Lab) -> R) -> R {
+        struct Restore<'a>(&'a mut Lab, bool);
+        impl Drop for Restore<'_> {
+            fn drop(&mut self) {
+                self.0.controller_remote = self.1;
+            }
+        }
+        let was = std::mem::replace(&mut self.controller_remote, false);
+        let restore = Restore(self, was);
+        f(restore.0)
+    }
+
     /// Changes the control values as `change` does, if they stay within
     /// the config's bounds (else the field's error, nothing changed).
     pub fn set_control(&mut self, change: impl FnOnce(&mut ControlTuning)) -> Result<(), String> {

@@ -39,7 +39,7 @@ pub fn open(config: &Config, lab: &SharedLab, role: &str) -> Option<LabPort> {
             Some(LabPort { name, _port: port })
         }
         Err(why) => {
-            log::info!("no RPC port ({why}); the view is tuned by its config only");
+            log::warn!("no RPC port ({why}); the view is tuned by its config only");
             None
         }
     }
@@ -59,7 +59,7 @@ fn try_open(config: &Config, lab: &SharedLab, name: &str) -> Result<InputPort, S
         ))
     });
     if let Some(to) = &to_controller {
-        forward::push_rig(to);
+        forward::keep_rig(to);
     }
     let handler = Arc::new(move |call: &[gazexr_yarp::bottle::Value]| {
         forward::answer(&lab, to_controller.as_deref(), call)
