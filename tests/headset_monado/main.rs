@@ -1476,7 +1476,16 @@ fn a_label_from_a_port_is_a_quad_layer_of_its_own_until_its_timeout() {
     // Shown from the frame it arrived in until its timeout, without a gap.
     assert_eq!(labelled.len(), last - first + 1);
     assert!(first >= 60, "shown before it was written: frame {first}");
-    assert!((0.8..=1.05).contains(&shown_s), "shown {shown_s:.3} s");
+    // 1 s, less up to a frame interval at each end.
+    let worst_gap_s = run
+        .frames
+        .windows(2)
+        .map(|w| t(&w[1]) - t(&w[0]))
+        .fold(0.0, f64::max);
+    assert!(
+        shown_s > 1.0 - 2.0 * worst_gap_s - 0.02 && shown_s <= 1.05,
+        "shown {shown_s:.3} s (frames up to {worst_gap_s:.3} s apart)"
+    );
     assert!(last + 1 < run.frames.len(), "still shown at the end");
     for (i, f) in run.frames.iter().enumerate() {
         let want = if shows(f) { 3 } else { 2 };

@@ -57,7 +57,7 @@ fn xvfb_log_path(display: &str) -> PathBuf {
 }
 
 /// How many tests of this file may run an Xvfb at once (one slot each).
-const SLOTS: u32 = 7;
+const SLOTS: u32 = 9;
 
 /// Starts Xvfb, or `None` with a printed skip (a failure in CI).
 fn xvfb_or_skip(test: &str, slot: u32) -> Option<Xvfb> {
@@ -814,7 +814,7 @@ fn marker_in_left_view(
 /// turned head (head-locked quads would draw it where the neck points).
 #[test]
 fn turning_the_head_turns_the_neck_and_the_picture_stays_in_the_room() {
-    let Some(x) = xvfb_or_skip("head", 3) else {
+    let Some(x) = xvfb_or_skip("head", 4) else {
         return;
     };
     let o = *gazexr_render::sim_cameras::MARKERS
@@ -934,7 +934,7 @@ fn yarp_rpc_tunes_the_view_as_the_headset_device_s_commands_do() {
     let Some(ns) = network("yarp_rpc_tunes_the_view") else {
         return;
     };
-    let Some(x) = xvfb_or_skip("lab_rpc", 1) else {
+    let Some(x) = xvfb_or_skip("lab_rpc", 8) else {
         return;
     };
     let markers = gazexr_render::sim_cameras::MARKERS;
@@ -1165,7 +1165,7 @@ fn a_label_written_with_yarp_write_shows_and_goes_after_its_timeout() {
     let Some(ns) = network("a_label_written_with_yarp_write") else {
         return;
     };
-    let Some(x) = xvfb_or_skip("labels", 4) else {
+    let Some(x) = xvfb_or_skip("labels", 7) else {
         return;
     };
     let dir = temp_dir("preview-labels");
@@ -1204,11 +1204,28 @@ fn a_label_written_with_yarp_write_shows_and_goes_after_its_timeout() {
     let shot = || {
         shot_n.set(shot_n.get() + 1);
         press(&x.display, &window, "p");
-        sleep(Duration::from_millis(700));
         let path = dir.join(format!("gazexr-preview-{}.png", shot_n.get()));
-        image::open(&path)
-            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-            .to_rgba8()
+        // Until the file is there whole.
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            sleep(Duration::from_millis(300));
+            match image::open(&path) {
+                Ok(img) => return img.to_rgba8(),
+                Err(e) if Instant::now() > deadline => panic!("{}: {e}", path.display()),
+                Err(_) => {}
+            }
+        }
+    };
+    // Shots until `want` holds (what was sent may take a frame or two).
+    let shot_until = |want: &dyn Fn(&image::RgbaImage) -> bool, what: &str| {
+        let deadline = Instant::now() + Duration::from_secs(6);
+        loop {
+            let img = shot();
+            if want(&img) {
+                return img;
+            }
+            assert!(Instant::now() < deadline, "{what}: not seen within 6 s");
+        }
     };
     // The label's magenta background in the left view: count and centre.
     let magenta = |img: &image::RgbaImage| {
@@ -1240,14 +1257,15 @@ fn a_label_written_with_yarp_write_shows_and_goes_after_its_timeout() {
             line,
         )
     };
-    yarp_write("12.5 kg");
-    let written = Instant::now();
-    let with_label = shot();
-    let (n, centre) = magenta(&with_label);
     let want = left_view_point(label_at);
     let (x0, y0) = corner(label_at, label_size, -1.0, 1.0);
     let (x1, y1) = corner(label_at, label_size, 1.0, -1.0);
     let area = (x1 - x0) * (y1 - y0);
+    let label_shown = |img: &image::RgbaImage| magenta(img).0 as f64 > 0.6 * area;
+    yarp_write("12.5 kg");
+    let written = Instant::now();
+    let with_label = shot_until(&label_shown, "the label");
+    let (n, centre) = magenta(&with_label);
     eprintln!("label: {n} magenta px around {centre:?}, expected {area:.0} px around {want:?}");
     assert!(n as f64 > 0.6 * area, "{n} of {area:.0} px");
     assert!((centre.0 - want.0).abs() < 3.0 && (centre.1 - want.1).abs() < 3.0);
@@ -1263,7 +1281,7 @@ fn a_label_written_with_yarp_write_shows_and_goes_after_its_timeout() {
     assert_eq!(magenta(&shot()).0, 0, "switched off over RPC");
     assert_eq!(yarp_rpc(rpc, "setLabelEnabled 0 true"), "[ok]");
     assert!(yarp_rpc(rpc, "setLabelEnabled 1 true").starts_with("[fail]"));
-    assert!(magenta(&shot()).0 as f64 > 0.6 * area, "on again");
+    shot_until(&label_shown, "the label on again");
 
     // Refreshed, it stays past the first message's timeout; not refreshed, it goes.
     yarp_write("13 kg");
@@ -1299,23 +1317,21 @@ fn a_label_written_with_yarp_write_shows_and_goes_after_its_timeout() {
             .unwrap();
         assert!(st.success(), "yarp {verb}");
     };
+    // The grid at u = 0.2 and 0.8 has red 51 and 204; at v = 0.2, 0.8 green 51, 204.
+    let grid_there = |img: &image::RgbaImage| {
+        let (l, r) = (at(img, 0.2, 0.5), at(img, 0.8, 0.5));
+        let (t, b) = (at(img, 0.5, 0.2), at(img, 0.5, 0.8));
+        [(l[0], 51), (r[0], 204), (t[1], 51), (b[1], 204)]
+            .iter()
+            .all(|&(got, want)| (got as i32 - want).abs() < 30)
+    };
     connect("connect");
-    sleep(Duration::from_millis(500));
-    let with_map = shot();
+    let with_map = shot_until(&grid_there, "the map");
     connect("disconnect");
     let stopped = Instant::now();
     let (left, right) = (at(&with_map, 0.2, 0.5), at(&with_map, 0.8, 0.5));
     let (top, bottom) = (at(&with_map, 0.5, 0.2), at(&with_map, 0.5, 0.8));
     eprintln!("map: left {left:?} right {right:?} top {top:?} bottom {bottom:?}");
-    // The grid at u = 0.2 and 0.8 has red 51 and 204; at v = 0.2, 0.8 green 51, 204.
-    for (got, want) in [
-        (left[0], 51),
-        (right[0], 204),
-        (top[1], 51),
-        (bottom[1], 204),
-    ] {
-        assert!((got as i32 - want).abs() < 30, "{got} against {want}");
-    }
     sleep(Duration::from_millis(1800).saturating_sub(stopped.elapsed()));
     let after = shot();
     let still = [0.2, 0.8]
@@ -1448,7 +1464,7 @@ fn a_remote_controller_gets_the_viewer_s_share_of_the_rpc() {
         "{gone}"
     );
     // A new controller (its own config: no offset) gets the viewer's
-    // geometry on the first call that reaches it.
+    // geometry within 2 s, with no call made.
     let mut again = Command::new(BIN)
         .args(["robot", "--quiet", "--exit-after-s", "30", "--config"])
         .arg(&robot_config)
@@ -1457,10 +1473,24 @@ fn a_remote_controller_gets_the_viewer_s_share_of_the_rpc() {
         .spawn()
         .unwrap();
     wait_for_port(&ns, robot_rpc, Duration::from_secs(20));
-    assert_eq!(call(viewer_rpc, "set_gain 2"), "[ok]");
-    let got = nums(&call(robot_rpc, "getLeftImageAnglesOffsets"));
-    assert!((got[0] - 3f64.to_radians()).abs() < 1e-12, "{got:?}");
+    let restarted = Instant::now();
+    loop {
+        let got = nums(&call(robot_rpc, "getLeftImageAnglesOffsets"));
+        if (got[0] - 3f64.to_radians()).abs() < 1e-12 {
+            break;
+        }
+        assert!(
+            restarted.elapsed() < Duration::from_secs(8),
+            "the new controller's offset is {got:?}"
+        );
+        sleep(Duration::from_millis(200));
+    }
+    eprintln!(
+        "the new controller had the viewer's offset {:.1} s after its port appeared",
+        restarted.elapsed().as_secs_f64()
+    );
     assert_eq!(nums(&call(robot_rpc, "getRightImageRotation")), [0.0]);
+    assert_eq!(call(viewer_rpc, "set_gain 2"), "[ok]");
     interrupt(&again);
     assert!(again.wait().unwrap().success());
     press(&x.display, &window, "Escape");

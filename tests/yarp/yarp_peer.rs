@@ -958,9 +958,24 @@ fn a_name_a_live_port_holds_is_refused() {
     let why = gazexr::lab::port::refuse_if_taken(&ns, name).unwrap_err();
     eprintln!("{why}");
     assert!(why.contains("another running process's") && why.contains("robot.local_prefix"));
-    assert!(port.drop_reasons().is_empty(), "the check is no drop");
+    // The check's connection, closed before its hello, was no drop.
+    let t0 = Instant::now();
+    while port.connections() > 0 && t0.elapsed() < Duration::from_secs(2) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(port.drop_reasons().is_empty(), "{:?}", port.drop_reasons());
     drop(port);
-    assert!(gazexr::lab::port::refuse_if_taken(&ns, name).is_ok());
+    // A stale registration (its process gone without unregistering) is taken.
+    let stale = "/gazexr/test/stale:i";
+    let st = std::process::Command::new("yarp")
+        .args(["name", "register", stale, "tcp", "127.0.0.1", "9"])
+        .stdout(std::process::Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success(), "yarp name register");
+    assert!(ns.query(stale).is_ok(), "registered");
+    assert!(gazexr::lab::port::refuse_if_taken(&ns, stale).is_ok());
 }
 
 /// The head's state stream replaced by one of two numbers instead of six

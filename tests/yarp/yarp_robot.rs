@@ -794,7 +794,7 @@ fn gazexr_robot_s_rpc_port_pauses_tunes_and_homes_its_controller() {
             "--gaze",
             &format!("scenario:{}", scenario(dir, 30.0).display()),
             "--exit-after-s",
-            "16",
+            "90",
         ],
         &log,
     );
@@ -872,6 +872,7 @@ fn gazexr_robot_s_rpc_port_pauses_tunes_and_homes_its_controller() {
         moved(&homed, &no_gain)
     );
     assert!(moved(&homed, &no_gain) < 0.05, "gain 0 moved the eyes");
+    interrupt(&child);
     wait_exit(&mut child, Duration::from_secs(30), &log);
     assert_eye_modes("pos", "the modes found went back");
 }
