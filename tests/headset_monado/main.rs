@@ -1016,6 +1016,19 @@ fn no_second_controller_beside_a_commanding_viewer() {
         "{stderr}"
     );
     eprintln!("beside the commanding headset: gazexr robot and a second headset both refused");
+    // The headset's RPC port on the real robot: its cameras show, its
+    // values are the config's, and without robot.home_deg it will not home.
+    let rpc = "/gazexr/viewer/rpc:i";
+    assert_eq!(yarp::yarp_rpc(rpc, "isLeftEyeActive"), "[ok]");
+    let z: f64 = yarp::yarp_rpc(rpc, "getEyesZPosition")
+        .parse()
+        .expect("a number");
+    assert!((z + 0.8).abs() < 1e-12, "{z}");
+    let home = yarp::yarp_rpc(rpc, "home");
+    assert!(
+        home.starts_with("[fail]") && home.contains("robot.home_deg"),
+        "{home}"
+    );
 }
 
 #[test]
@@ -1599,4 +1612,72 @@ fn a_mono_robot_shows_its_one_camera_on_both_quads() {
     eprintln!("quad centres: left {l:?}, right {r:?}");
     assert!((r[0] - l[0] - 0.068).abs() < 1e-9, "{l:?} {r:?}");
     assert!((r[1] - l[1]).abs() < 1e-9 && (r[2] - l[2]).abs() < 1e-9);
+}
+
+/// A label in the headset's projection layer (`--layers projection`,
+/// where gazexr composites): written with `yarp write`, its magenta
+/// background is in both views read back from the swapchains, in their
+/// upper half (the label sits 0.3 m up), on the one layer submitted.
+#[test]
+fn a_label_in_the_projection_layer_is_drawn_in_both_views() {
+    let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
+    let Some((dir, scenario)) = prepare("headset-label-projection") else {
+        return;
+    };
+    require("headset-label-projection", yarp::ready()).expect("a YARP network");
+    let dir = dir.path();
+    let (host, port) = yarp::name_server_address();
+    let config = dir.join("label.json");
+    std::fs::write(
+        &config,
+        format!(
+            r#"{{"neck": {{"enabled": false}},
+                "robot": {{"local_prefix": "/gazexr-xr", "name_server": {{"host": "{host}", "port": {port}}}}},
+                "overlays": {{"labels": [{{"port": "{LABEL_PORT}", "timeout_s": null,
+                                          "background_rgba": [255, 0, 255, 255]}}]}}}}"#
+        ),
+    )
+    .expect("config");
+    let views_dir = dir.join("views");
+    std::fs::create_dir_all(&views_dir).expect("views dir");
+    let save = format!("120:{}", views_dir.display());
+    let config_arg = config.display().to_string();
+    let run = run_headset(
+        dir,
+        &scenario,
+        160,
+        &[
+            "--config",
+            &config_arg,
+            "--layers",
+            "projection",
+            "--save-quads",
+            &save,
+        ],
+        Some((60, Interrupt::Probe(write_the_label))),
+    );
+    assert!(run.status.success(), "gazexr headset: {}", run.stderr);
+    no_validation_errors(&run);
+    assert!(run.frames.iter().all(|f| f["layers_submitted"] == 1));
+    for eye in ["left", "right"] {
+        let path = views_dir.join(format!("view-{eye}.png"));
+        let img = image::open(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .to_rgba8();
+        let (mut n, mut sy) = (0usize, 0.0);
+        for (_, y, p) in img.enumerate_pixels() {
+            if p.0[0] > 225 && p.0[1] < 30 && p.0[2] > 225 {
+                n += 1;
+                sy += y as f64;
+            }
+        }
+        let mean_y = sy / n.max(1) as f64;
+        eprintln!(
+            "projection view {eye} {}x{}: {n} magenta px, mean row {mean_y:.0}",
+            img.width(),
+            img.height()
+        );
+        assert!(n > 500, "{eye}: {n} label pixels");
+        assert!(mean_y < img.height() as f64 / 2.0, "{eye}: row {mean_y}");
+    }
 }
