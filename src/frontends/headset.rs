@@ -31,7 +31,7 @@ use crate::lab::SharedLab;
 use crate::overlays::{OverlayFeed, Overlays, SharedFeed, Shown};
 use crate::robot::Robot;
 use crate::trace::{TraceSink, TraceWriteError};
-use gazexr_core::{Eye, JointAngles, JointVelocities, Stereo, StereoRig, TickOutput};
+use gazexr_core::{Eye, JointAngles, Stereo, StereoRig, TickOutput};
 use gazexr_render::compositor::layers::rows_of;
 use gazexr_render::compositor::{self, Compositor, RenderTarget, TextureId};
 use gazexr_render::hud::{HudInput, HudLayers};
@@ -924,13 +924,8 @@ impl<R: Robot> HeadsetLoop<R> {
             );
         }
         let now = self.now_s();
-        // Best effort: a robot that cannot take the stop says so on the next
-        // tick. The neck's first, as the loop sends them.
-        let robot = &mut self.control.robot;
-        if robot.has_neck() {
-            let _ = robot.send_neck_velocities(now, gazexr_core::NeckVelocities::ZERO);
-        }
-        let _ = robot.send_velocities(now, JointVelocities::ZERO);
+        // Best effort: a robot that cannot take the stop says so on the next tick.
+        let _ = self.control.robot.hold_still(now);
     }
 }
 

@@ -226,15 +226,8 @@ impl RobotSide {
 
     /// Paused over RPC: the eyes and neck still, the encoders still read.
     fn hold(&mut self, t_s: f64) -> Result<(), RobotEndError> {
-        let lp = &mut self.lp;
-        lp.receive(t_s)?;
-        if lp.robot.has_neck() {
-            lp.robot
-                .send_neck_velocities(t_s, gazexr_core::NeckVelocities::ZERO)?;
-        }
-        lp.robot
-            .send_velocities(t_s, gazexr_core::JointVelocities::ZERO)?;
-        Ok(())
+        self.lp.receive(t_s)?;
+        Ok(self.lp.robot.hold_still(t_s)?)
     }
 
     /// One control tick, its trace line and, when due, its status line.

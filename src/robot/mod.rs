@@ -85,6 +85,17 @@ pub trait Robot: Send {
     ) -> Result<(), RobotError> {
         Ok(())
     }
+    /// Eyes and neck told to hold still (the neck's first, as the loop
+    /// sends them); the eyes get theirs even where the neck's fails.
+    fn hold_still(&mut self, now_s: f64) -> Result<(), RobotError> {
+        let neck = if self.has_neck() {
+            self.send_neck_velocities(now_s, NeckVelocities::ZERO)
+        } else {
+            Ok(())
+        };
+        let eyes = self.send_velocities(now_s, JointVelocities::ZERO);
+        neck.and(eyes)
+    }
     /// Camera frames that arrived since the last call.
     fn poll_frames(&mut self, now_s: f64) -> Result<Vec<CameraFrame>, RobotError>;
     /// Zero velocities and leave the robot as it was found.

@@ -23,9 +23,7 @@ use crate::gaze::link::{unix_now_s, GazeSender};
 use crate::gaze::{GazeSource, ShownFrame};
 use crate::robot::Robot;
 use crate::trace::TraceSink;
-use gazexr_core::{
-    GazeSample, HeadAngles, JointAngles, JointVelocities, NeckAngles, Ray, Stereo, TickOutput,
-};
+use gazexr_core::{GazeSample, HeadAngles, JointAngles, NeckAngles, Ray, Stereo, TickOutput};
 
 /// What the display thread asks of the control thread.
 #[derive(Debug, Clone, Default)]
@@ -252,14 +250,8 @@ impl ControlThread {
                 unix_now_s(),
             );
         }
-        let lp = &mut self.lp;
-        lp.receive(t_s)?;
-        // The neck's first, as the loop sends them: both still.
-        if lp.robot.has_neck() {
-            lp.robot
-                .send_neck_velocities(t_s, gazexr_core::NeckVelocities::ZERO)?;
-        }
-        lp.robot.send_velocities(t_s, JointVelocities::ZERO)
+        self.lp.receive(t_s)?;
+        self.lp.robot.hold_still(t_s)
     }
 
     /// A control tick on the mouse gaze; its gaze sent on, its record traced.
