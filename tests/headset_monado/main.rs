@@ -1325,6 +1325,23 @@ fn headset_world_locked_quads_follow_design_8_in_the_runtime_s_local_space() {
 /// while gazexr runs on Monado.
 const LAB_RPC: &str = "/gazexr-xr/viewer/rpc:i";
 
+/// A config for the tests that need the lab's ports: head-locked quads
+/// (the neck off), the name server of `.ci/yarp.sh`, prefix `/gazexr-xr`,
+/// and `extra`'s sections; its path.
+fn lab_config(dir: &Path, extra: Value) -> String {
+    let (host, port) = yarp::name_server_address();
+    let mut config = serde_json::json!({
+        "neck": {"enabled": false},
+        "robot": {"local_prefix": "/gazexr-xr", "name_server": {"host": host, "port": port}},
+    });
+    if let (Some(c), Value::Object(extra)) = (config.as_object_mut(), extra) {
+        c.extend(extra);
+    }
+    let path = dir.join("lab.json");
+    std::fs::write(&path, config.to_string()).expect("config");
+    path.display().to_string()
+}
+
 fn tune_the_left_image() {
     for call in [
         "setLeftImageAnglesOffsets 0.1 0.05",
@@ -1367,17 +1384,7 @@ fn rpc_offsets_turn_the_quad_layers_the_runtime_gets() {
     };
     require("headset-lab-rpc", yarp::ready()).expect("a YARP network for the RPC port");
     let dir = dir.path();
-    let (host, port) = yarp::name_server_address();
-    let config = dir.join("lab.json");
-    std::fs::write(
-        &config,
-        format!(
-            r#"{{"neck": {{"enabled": false}},
-                "robot": {{"local_prefix": "/gazexr-xr", "name_server": {{"host": "{host}", "port": {port}}}}}}}"#
-        ),
-    )
-    .expect("config");
-    let config_arg = config.display().to_string();
+    let config_arg = lab_config(dir, serde_json::json!({}));
     let run = run_headset(
         dir,
         &scenario,
@@ -1447,18 +1454,10 @@ fn a_label_from_a_port_is_a_quad_layer_of_its_own_until_its_timeout() {
     };
     require("headset-label", yarp::ready()).expect("a YARP network for the label port");
     let dir = dir.path();
-    let (host, port) = yarp::name_server_address();
-    let config = dir.join("label.json");
-    std::fs::write(
-        &config,
-        format!(
-            r#"{{"neck": {{"enabled": false}},
-                "robot": {{"local_prefix": "/gazexr-xr", "name_server": {{"host": "{host}", "port": {port}}}}},
-                "overlays": {{"labels": [{{"port": "{LABEL_PORT}", "timeout_s": 1.0}}]}}}}"#
-        ),
-    )
-    .expect("config");
-    let config_arg = config.display().to_string();
+    let config_arg = lab_config(
+        dir,
+        serde_json::json!({"overlays": {"labels": [{"port": LABEL_PORT, "timeout_s": 1.0}]}}),
+    );
     let run = run_headset(
         dir,
         &scenario,
@@ -1626,22 +1625,15 @@ fn a_label_in_the_projection_layer_is_drawn_in_both_views() {
     };
     require("headset-label-projection", yarp::ready()).expect("a YARP network");
     let dir = dir.path();
-    let (host, port) = yarp::name_server_address();
-    let config = dir.join("label.json");
-    std::fs::write(
-        &config,
-        format!(
-            r#"{{"neck": {{"enabled": false}},
-                "robot": {{"local_prefix": "/gazexr-xr", "name_server": {{"host": "{host}", "port": {port}}}}},
-                "overlays": {{"labels": [{{"port": "{LABEL_PORT}", "timeout_s": null,
-                                          "background_rgba": [255, 0, 255, 255]}}]}}}}"#
-        ),
-    )
-    .expect("config");
+    let config_arg = lab_config(
+        dir,
+        serde_json::json!({"overlays": {"labels": [{
+            "port": LABEL_PORT, "timeout_s": null, "background_rgba": [255, 0, 255, 255]
+        }]}}),
+    );
     let views_dir = dir.join("views");
     std::fs::create_dir_all(&views_dir).expect("views dir");
     let save = format!("120:{}", views_dir.display());
-    let config_arg = config.display().to_string();
     let run = run_headset(
         dir,
         &scenario,
