@@ -1,5 +1,6 @@
 //! Hand-offs between gazexr's threads: a latest-wins mailbox ([`Latest`]),
-//! a stop flag that Ctrl-C sets ([`StopFlag`]), and an error's whole chain
+//! a stop flag that Ctrl-C sets ([`StopFlag`]), slow writes off the hot
+//! threads ([`BackgroundWriter`]), and an error's whole chain
 //! as one line ([`error_chain`]) for the reasons one thread keeps for
 //! another (a link's down reason, a recorder's failure on the HUD).
 //!
@@ -7,6 +8,10 @@
 //! link thread, the gaze sender, the camera receivers, the headset's frame
 //! loop. A poisoned lock is taken over (the data is plain values), so a
 //! panic on one side never takes the other down with it.
+
+mod writer;
+
+pub use writer::{state_writer, BackgroundWriter, WriterReport, DEFAULT_LINE_CAPACITY};
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
