@@ -51,13 +51,8 @@ pub enum LayerKind {
     Projection,
 }
 
-/// Where the quad layers live.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum LayerSpace {
-    #[default]
-    View,
-    Local,
-}
+/// Where the quad layers live (the one `Space` of config and compositor).
+pub use gazexr_core::Space as LayerSpace;
 
 impl Default for RunOptions {
     fn default() -> Self {

@@ -14,7 +14,7 @@ use glam::{DAffine3, DMat3, DMat4, DQuat, DVec2, DVec3, DVec4};
 use serde::{Deserialize, Serialize};
 
 pub use gazexr_core::{Eye, Stereo};
-use gazexr_core::{EyeAngles, StereoRig};
+use gazexr_core::{EyeAngles, NeckAngles, PlacedQuad, QuadPlacement, StereoRig};
 
 /// Distance of the near clip plane from the view origin, metres.
 pub(crate) const NEAR_PLANE_M: f64 = 0.01;
@@ -134,16 +134,10 @@ pub fn headset_views(headset: &HeadsetOptics) -> Stereo<View> {
     })
 }
 
-/// Where a layer's pose is given (OpenXR reference spaces).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Space {
-    /// Head-locked: the pose is `headset_from_layer`.
-    View,
-    /// World-locked: the pose is `local_from_layer`; the compositor maps it
-    /// through the frame's `headset_from_local`.
-    Local,
-}
+/// Where a layer's pose is given (OpenXR reference spaces): head-locked,
+/// the pose is `headset_from_layer`; world-locked, it is `local_from_layer`,
+/// which the compositor maps through the frame's `headset_from_local`.
+pub use gazexr_core::Space;
 
 /// Which of the operator's eyes see a layer.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -210,41 +204,34 @@ impl QuadLayer {
 
 /// The two camera quads of eq. 2: eye e's quad posed from `shown[e]`, the
 /// angles at which the frame now shown for that eye was captured
-/// (docs/design.md §5), sized by the focal relation and visible to that eye only.
+/// (docs/design.md §5), sized by the focal relation and visible to that eye
+/// only; head-locked, or world-locked with the head and neck at rest.
 pub fn camera_quads(
     rig: &StereoRig,
     shown: &Stereo<EyeAngles>,
     textures: &Stereo<TextureId>,
     space: Space,
 ) -> Stereo<QuadLayer> {
-    let head_locked = Stereo::new(DQuat::IDENTITY, DQuat::IDENTITY);
-    camera_quads_on(rig, shown, &head_locked, DQuat::IDENTITY, textures, space)
+    let rest = Stereo::new(NeckAngles::default(), NeckAngles::default());
+    let placed = QuadPlacement::new(*rig, space).place_both(shown, &rest, DQuat::IDENTITY);
+    camera_layers(rig, &placed, textures, space)
 }
 
-/// [`camera_quads`] for cameras on a neck (DESIGN §8): eye e's quad posed
-/// on `head_from_neck[e]` from the operator's head; a [`Space::Local`]
-/// quad is then given in the local frame, the head being at
-/// `local_from_head` (its position is the views' concern).
-pub fn camera_quads_on(
+/// The camera quads as placed by the one rule ([`QuadPlacement`]), as
+/// layers of `space`, each showing its eye's camera texture (a mono
+/// robot's one camera, before both eyes).
+pub fn camera_layers(
     rig: &StereoRig,
-    shown: &Stereo<EyeAngles>,
-    head_from_neck: &Stereo<DQuat>,
-    local_from_head: DQuat,
+    placed: &Stereo<PlacedQuad>,
     textures: &Stereo<TextureId>,
     space: Space,
 ) -> Stereo<QuadLayer> {
-    let into_space = match space {
-        Space::View => DAffine3::IDENTITY,
-        Space::Local => DAffine3::from_quat(local_from_head),
-    };
-    Stereo::from_fn(|eye| QuadLayer {
+    placed.map(|eye, q| QuadLayer {
         name: format!("camera-{}", eye.name()),
         space,
-        headset_from_layer: into_space
-            * rig.headset_from_quad_on(eye, head_from_neck[eye], &shown[eye]),
-        size_m: rig.quad_size_m(eye),
+        headset_from_layer: q.space_from_quad,
+        size_m: q.size_m,
         eye_visibility: EyeVisibility::only(eye),
-        // A mono robot's one camera, before both eyes.
         texture: textures[rig.shows(eye)],
     })
 }

@@ -18,7 +18,7 @@ use glam::{DAffine3, DMat4};
 use crate::gpu::Gpu;
 use gazexr_core::Stereo;
 pub use layers::{
-    camera_quads, camera_quads_on, headset_views, EyeVisibility, Fov, HeadsetOptics, QuadLayer,
+    camera_layers, camera_quads, headset_views, EyeVisibility, Fov, HeadsetOptics, QuadLayer,
     Space, TextureId, View,
 };
 pub use target::{
