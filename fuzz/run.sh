@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # Coverage-guided fuzzing of every parser that sees outside bytes: one
-# cargo-fuzz target per body in src/fuzz_targets.rs (Bottles, wire messages,
-# headers and hellos, images, MJPEG, name-server replies, gaze messages,
-# trace lines and files, config files). Builds the targets, runs each for
-# exactly RUNS inputs starting from its seed corpus, and prints per target
-# the executions done, exec/s, wall time and whether it crashed.
+# cargo-fuzz target per body in fuzz/src/lib.rs (Bottles, wire messages,
+# the socket's message reader and hellos, images, MJPEG, name-server
+# replies, gaze messages, trace lines and files, config files). Builds the
+# targets, runs each for exactly RUNS inputs starting from its seed corpus,
+# and prints per target the executions done, exec/s, wall time, the
+# coverage libFuzzer last reported (cov: edges) and whether it crashed.
 #
 #   nice -n 19 fuzz/run.sh [RUNS]                      # RUNS: 1000000 by default
 #   FUZZ_TARGETS="bottle image" fuzz/run.sh 10000      # some targets only
@@ -90,6 +91,8 @@ for t in "${targets[@]}"; do
     stat() { sed -n "s/^stat::$1: *//p" "$log" | tail -n 1; }
     execs=$(stat number_of_executed_units)
     rate=$(stat average_exec_per_sec)
+    # The edges covered, as libFuzzer's last status line reports them.
+    cov=$(grep -oE 'cov: [0-9]+' "$log" | tail -n 1 | cut -d' ' -f2 || true)
     if [ ${#keep_going[@]} -gt 0 ]; then
         # The fork-mode parent's last status line: "#N: ... crash: A/B/C ...".
         last=$(grep -E '^#[0-9]+: ' "$log" | tail -n 1)
@@ -104,11 +107,11 @@ for t in "${targets[@]}"; do
     elif [ "$status" = CRASH ]; then
         status="CRASH ($(grep -m1 -o "artifacts/$t/[^ ]*" "$log" || echo "see $log"))"
     fi
-    line=$(printf '%-20s %12s %9s %7s  %s' "$t" "${execs:-?}" "${rate:-?}" "$wall" "$status")
+    line=$(printf '%-20s %12s %9s %7s %6s  %s' "$t" "${execs:-?}" "${rate:-?}" "$wall" "${cov:-?}" "$status")
     echo "$line" >&2
     results+=("$line")
 done
 
-printf '%-20s %12s %9s %7s  %s\n' target executions exec/s wall_s result
+printf '%-20s %12s %9s %7s %6s  %s\n' target executions exec/s wall_s cov result
 printf '%s\n' "${results[@]}"
 exit "$crashed"

@@ -9,8 +9,6 @@
 pub mod config;
 pub mod control;
 pub mod frontends;
-#[doc(hidden)]
-pub mod fuzz_targets;
 pub mod gaze;
 pub mod lab;
 pub mod overlays;

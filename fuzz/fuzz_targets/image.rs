@@ -1,2 +1,2 @@
 #![no_main]
-libfuzzer_sys::fuzz_target!(|data: &[u8]| gazexr::fuzz_targets::image(data));
+libfuzzer_sys::fuzz_target!(|data: &[u8]| gazexr_fuzz::image(data));

@@ -1,2 +1,2 @@
 #![no_main]
-libfuzzer_sys::fuzz_target!(|data: &[u8]| gazexr::fuzz_targets::name_registration(data));
+libfuzzer_sys::fuzz_target!(|data: &[u8]| gazexr_fuzz::name_registration(data));

@@ -1,2 +1,2 @@
 #![no_main]
-libfuzzer_sys::fuzz_target!(|data: &[u8]| gazexr::fuzz_targets::yarp_conf(data));
+libfuzzer_sys::fuzz_target!(|data: &[u8]| gazexr_fuzz::yarp_conf(data));

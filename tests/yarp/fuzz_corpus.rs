@@ -1,13 +1,20 @@
 //! The fuzz targets' committed corpora (`fuzz/corpus/NAME/`), each file run
-//! once through its target (`gazexr::fuzz_targets`): CI's regression test
-//! of what fuzzing found, as fuzzing itself (`fuzz/run.sh`, nightly) is too
-//! slow for CI. The seeds are written by `write_seed_corpus` below.
+//! once through its target: CI's regression test of what fuzzing found, as
+//! fuzzing itself (`fuzz/run.sh`, nightly) is too slow for CI. The seeds
+//! are written by `write_seed_corpus` below.
+//!
+//! The targets' bodies are the fuzz crate's library (`fuzz/src/lib.rs`),
+//! compiled here as the module `targets`: the same code `cargo fuzz` runs,
+//! kept out of the gazexr library, built once by `cargo test`.
 
 use std::collections::BTreeSet;
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::{Path, PathBuf};
 
-use gazexr::fuzz_targets::TARGETS;
+#[path = "../../fuzz/src/lib.rs"]
+mod targets;
+
+use targets::TARGETS;
 
 fn fuzz_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz")
@@ -75,15 +82,15 @@ fn every_fuzz_target_file_is_listed_built_and_has_a_corpus() {
     let files: BTreeSet<&str> = files.iter().map(String::as_str).collect();
     assert_eq!(
         files, listed,
-        "fuzz/fuzz_targets/*.rs and gazexr::fuzz_targets::TARGETS differ"
+        "fuzz/fuzz_targets/*.rs and fuzz/src/lib.rs's TARGETS differ"
     );
     let manifest = std::fs::read_to_string(fuzz_dir().join("Cargo.toml")).expect("fuzz/Cargo.toml");
     for name in listed {
         let body = std::fs::read_to_string(fuzz_dir().join(format!("fuzz_targets/{name}.rs")))
             .expect("target file");
         assert!(
-            body.contains(&format!("gazexr::fuzz_targets::{name}(data)")),
-            "fuzz_targets/{name}.rs does not call gazexr::fuzz_targets::{name}"
+            body.contains(&format!("gazexr_fuzz::{name}(data)")),
+            "fuzz_targets/{name}.rs does not call gazexr_fuzz::{name}"
         );
         assert!(
             manifest.contains(&format!("name = \"{name}\"")),
@@ -214,18 +221,20 @@ mod seeds {
         ]
     }
 
+    /// Streams as a receiving port reads them: one message, or several
+    /// back to back on one connection.
     fn wire_streams() -> Seeds {
         let body = bottle::encode(&[Value::str("query"), Value::str("/icub/head/rpc:i")]);
+        let data = wire::frame_message(&[&wire::data_command(Some("1 2.5"), false), &body]);
+        let quit = wire::frame_message(&[&text_block("q")]);
         vec![
-            (
-                "data",
-                wire::frame_message(&[&wire::data_command(Some("1 2.5"), false), &body]),
-            ),
+            ("data", data.clone()),
             (
                 "rpc",
                 wire::frame_message(&[&wire::data_command(None, true), &body]),
             ),
-            ("quit", wire::frame_message(&[&text_block("q")])),
+            ("quit", quit.clone()),
+            ("data-then-quit", [data, quit].concat()),
         ]
     }
 
@@ -470,7 +479,7 @@ mod seeds {
         ]
     }
 
-    /// Records of `gazexr::fuzz_targets::config_number`: field, kind, value.
+    /// Records of `gazexr_fuzz::config_number` (`fuzz/src/lib.rs`): field, kind, value.
     fn config_numbers() -> Seeds {
         let record = |field: u16, kind: u8, value: [u8; 8]| {
             let mut r = field.to_le_bytes().to_vec();

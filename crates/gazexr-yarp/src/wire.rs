@@ -550,58 +550,13 @@ impl Connection {
         Ok(bytes)
     }
 
+    /// One message off the socket ([`read_message_bytes`], the code the
+    /// fuzz target `wire_stream` runs), unacknowledged. Any error breaks
+    /// the connection: what follows a bad index cannot be framed.
     fn recv_unacked(&mut self) -> Result<Vec<u8>> {
-        let mut h = [0u8; 8];
-        self.read_exact(&mut h)?;
-        match parse_yarp_number(&h) {
-            Some(INDEX_LEN) => {}
-            Some(n) => {
-                return Err(YarpError::malformed(format!(
-                    "message index of length {n}, expected {INDEX_LEN}"
-                )))
-            }
-            None => return Err(YarpError::malformed(format!("bad message index {h:?}"))),
-        }
-        let mut idx = [0u8; 10];
-        self.read_exact(&mut idx)?;
-        let blocks = idx[0] as usize + idx[1] as usize;
-        if blocks > self.limits.max_blocks {
-            return Err(YarpError::TooLarge {
-                what: "blocks in a message",
-                got: blocks as u64,
-                limit: self.limits.max_blocks as u64,
-            });
-        }
-        let mut total: usize = 0;
-        for _ in 0..blocks {
-            let mut n = [0u8; 4];
-            self.read_exact(&mut n)?;
-            let len = i32::from_le_bytes(n);
-            if len < 0 {
-                return Err(YarpError::malformed(format!("negative block length {len}")));
-            }
-            total = total.saturating_add(len as usize);
-        }
-        if total > self.limits.max_message_bytes {
-            return Err(YarpError::TooLarge {
-                what: "message",
-                got: total as u64,
-                limit: self.limits.max_message_bytes as u64,
-            });
-        }
-        // Grow with what arrives: a lying index costs only what is sent.
-        let mut bytes = Vec::new();
-        let got = (&mut self.stream)
-            .take(total as u64)
-            .read_to_end(&mut bytes)
-            .map_err(|e| YarpError::io(&self.peer, e))?;
-        if got != total {
-            return Err(YarpError::io(
-                &self.peer,
-                std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "message cut short"),
-            ));
-        }
-        Ok(bytes)
+        self.fail_if_broken()?;
+        let r = read_message_bytes(&mut self.reader(), &self.peer, &self.limits);
+        self.keep(r)
     }
 
     /// Say goodbye (`q`) so the other side closes its end cleanly.
@@ -705,27 +660,80 @@ pub fn read_text_reply(r: &mut impl Read, peer: &str) -> Result<String> {
     Ok(String::from_utf8_lossy(&text).into_owned())
 }
 
-/// Parse a received message against a test peer's bytes (used by the fuzz
-/// tests too): index, blocks, command, without a socket.
-pub fn parse_stream(bytes: &[u8], limits: &Limits) -> Result<Message> {
-    let mut src = Source::from_slice(bytes);
-    let h: [u8; 8] = src.bytes()?;
-    if parse_yarp_number(&h) != Some(INDEX_LEN) {
-        return Err(YarpError::malformed("bad message index"));
+/// Read one message off `r` as a receiving port does
+/// ([`Connection::recv`]): its index, one length per block, then the
+/// blocks, returned concatenated (the port command first). Any reader, so
+/// that the fuzz target `wire_stream` runs this same code; `peer` names
+/// the source in errors. Nothing is written back: acknowledging is the
+/// connection's.
+pub fn read_message_bytes(r: &mut impl Read, peer: &str, limits: &Limits) -> Result<Vec<u8>> {
+    let total = read_index(r, peer, limits)?;
+    // Grow with what arrives: a lying index costs only what is sent.
+    let mut bytes = Vec::new();
+    let got = r
+        .by_ref()
+        .take(total as u64)
+        .read_to_end(&mut bytes)
+        .map_err(|e| YarpError::io(peer, e))?;
+    if got != total {
+        return Err(YarpError::io(
+            peer,
+            std::io::Error::new(std::io::ErrorKind::UnexpectedEof, "message cut short"),
+        ));
     }
-    let idx: [u8; 10] = src.bytes()?;
+    Ok(bytes)
+}
+
+/// The index that starts a message, read off `r`: the length of all its
+/// blocks together, within `limits`.
+fn read_index(r: &mut impl Read, peer: &str, limits: &Limits) -> Result<usize> {
+    let mut h = [0u8; 8];
+    r.read_exact(&mut h).map_err(|e| YarpError::io(peer, e))?;
+    match parse_yarp_number(&h) {
+        Some(INDEX_LEN) => {}
+        Some(n) => {
+            return Err(YarpError::malformed(format!(
+                "message index of length {n}, expected {INDEX_LEN}"
+            )))
+        }
+        None => return Err(YarpError::malformed(format!("bad message index {h:?}"))),
+    }
+    let mut idx = [0u8; 10];
+    r.read_exact(&mut idx).map_err(|e| YarpError::io(peer, e))?;
     let blocks = idx[0] as usize + idx[1] as usize;
     if blocks > limits.max_blocks {
-        return Err(YarpError::malformed("too many blocks"));
+        return Err(YarpError::TooLarge {
+            what: "blocks in a message",
+            got: blocks as u64,
+            limit: limits.max_blocks as u64,
+        });
     }
-    let mut total = 0usize;
+    let mut total: usize = 0;
     for _ in 0..blocks {
-        total = total.saturating_add(src.length("block length")?);
+        let mut n = [0u8; 4];
+        r.read_exact(&mut n).map_err(|e| YarpError::io(peer, e))?;
+        let len = i32::from_le_bytes(n);
+        if len < 0 {
+            return Err(YarpError::malformed(format!("negative block length {len}")));
+        }
+        total = total.saturating_add(len as usize);
     }
     if total > limits.max_message_bytes {
-        return Err(YarpError::malformed("message too large"));
+        return Err(YarpError::TooLarge {
+            what: "message",
+            got: total as u64,
+            limit: limits.max_message_bytes as u64,
+        });
     }
-    let body = src.vec(total)?;
+    Ok(total)
+}
+
+/// What a receiving port makes of `bytes`: [`read_message_bytes`] over
+/// them, then [`parse_message`], as [`Connection::recv`] does less the
+/// acknowledgement.
+pub fn parse_stream(bytes: &[u8], limits: &Limits) -> Result<Message> {
+    let mut r = bytes;
+    let body = read_message_bytes(&mut r, "stream", limits)?;
     parse_message(&body)
 }
 
@@ -880,5 +888,83 @@ mod tests {
         assert!(parse_stream(&b, &limits).is_err());
         assert!(parse_message(&[0, 0, 0, 0, b'x', b'd', 0, 1]).is_err());
         assert!(parse_message(&[50, 0, 0, 0, b'~', 0, 0, 1, b'd']).is_err());
+    }
+
+    /// Gives one byte a read, as a socket may.
+    struct OneByte<'a>(&'a [u8]);
+
+    impl Read for OneByte<'_> {
+        fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+            let n = buf.len().min(self.0.len()).min(1);
+            buf[..n].copy_from_slice(&self.0[..n]);
+            self.0 = &self.0[n..];
+            Ok(n)
+        }
+    }
+
+    #[test]
+    fn the_message_reader_reads_a_stream_the_same_in_pieces_or_whole() {
+        let body = bottle::encode(&[Value::Float64(2.5)]);
+        let mut stream = frame_message(&[&data_command(Some("1 2.5"), false), &body]);
+        stream.extend(frame_message(&[&text_command("q")]));
+        let limits = Limits::default();
+        let mut whole = stream.as_slice();
+        let mut pieces = OneByte(&stream);
+        for _ in 0..2 {
+            let a = read_message_bytes(&mut whole, "peer", &limits).unwrap();
+            let b = read_message_bytes(&mut pieces, "peer", &limits).unwrap();
+            assert_eq!(a, b);
+        }
+        assert!(whole.is_empty() && pieces.0.is_empty());
+        let m = parse_stream(&stream, &limits).unwrap();
+        assert_eq!(m.envelope.as_deref(), Some("1 2.5"));
+        assert_eq!(m.payload, body);
+    }
+
+    #[test]
+    fn the_message_reader_refuses_what_cannot_be_framed() {
+        let limits = Limits {
+            max_blocks: 4,
+            ..Limits::default()
+        };
+        let read = |b: &[u8]| read_message_bytes(&mut OneByte(b), "peer", &limits);
+        // A body shorter than its index says.
+        let full = frame_message(&[&text_command("q")]);
+        let cut = read(&full[..full.len() - 1]).unwrap_err();
+        assert!(
+            matches!(&cut, YarpError::Io { source, .. }
+                if source.kind() == std::io::ErrorKind::UnexpectedEof),
+            "{cut}"
+        );
+        assert!(matches!(
+            read(&message_index(&[1, 2, 3, 4])),
+            Err(YarpError::TooLarge { got: 5, .. })
+        ));
+        assert!(matches!(
+            read(&message_index(&[8, -1])),
+            Err(YarpError::Malformed(_))
+        ));
+        let mut index = message_index(&[8]);
+        index[2] = 11;
+        assert!(matches!(read(&index), Err(YarpError::Malformed(_))));
+    }
+
+    #[test]
+    fn a_message_that_cannot_be_framed_breaks_the_receiving_connection() {
+        let l = TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = l.local_addr().unwrap();
+        let server = std::thread::spawn(move || {
+            let (s, _) = l.accept().unwrap();
+            let mut c = Connection::accept(s, Limits::default()).unwrap();
+            let first = c.recv().map(|_| ());
+            (first, c.is_broken())
+        });
+        let mut c =
+            Connection::connect(addr, "/test/out", Duration::from_secs(5), Limits::default())
+                .unwrap();
+        c.write_all(&message_index(&[-1])).unwrap();
+        let (first, broken) = server.join().unwrap();
+        assert!(matches!(first, Err(YarpError::Malformed(_))), "{first:?}");
+        assert!(broken);
     }
 }
