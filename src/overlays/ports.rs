@@ -12,7 +12,6 @@ use gazexr_sync::{error_chain, Throttle};
 use gazexr_yarp::bottle::{self, Value};
 use gazexr_yarp::port::{InputPort, Received};
 use gazexr_yarp::Limits;
-use image::RgbaImage;
 
 use super::{lock, SharedFeed};
 use crate::config::{Config, LabelConfig};
@@ -139,10 +138,7 @@ fn take(m: &Received, carries: &Carries, limits: &Limits, feed: &SharedFeed) -> 
         Carries::Image(i) => {
             let img =
                 gazexr_yarp::image::decode(&m.payload, limits).map_err(|e| error_chain(&e))?;
-            let rgba = RgbaImage::from_fn(img.width_px, img.height_px, |x, y| {
-                let [r, g, b] = img.pixel(x, y).unwrap_or_default();
-                image::Rgba([r, g, b, 255])
-            });
+            let rgba = img.to_rgba().map_err(|e| error_chain(&e))?;
             lock(feed).set(*i, rgba, m.received);
         }
     }
@@ -150,7 +146,7 @@ fn take(m: &Received, carries: &Carries, limits: &Limits, feed: &SharedFeed) -> 
 }
 
 /// A label's text: its strings as written, other items in YARP's text form.
-pub fn label_text(items: &[Value]) -> String {
+pub(crate) fn label_text(items: &[Value]) -> String {
     items
         .iter()
         .map(|v| match v {

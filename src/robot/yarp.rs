@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 use crate::config::{Config, ImageTransport, RobotConfig};
 use gazexr_core::{Eye, JointAngles, JointLimits, JointVelocities};
 use gazexr_sync::error_chain;
-use gazexr_yarp::camera::{split_side_by_side, CameraClient, Frame, Transport};
+use gazexr_yarp::camera::{CameraClient, Frame, Pixels, Transport};
 use gazexr_yarp::controlboard::{ControlBoardConfig, EyeLink, LinkState, EYE_JOINTS};
 use gazexr_yarp::name::NameServer;
 use gazexr_yarp::YarpError;
@@ -45,21 +45,21 @@ pub enum CameraPorts {
 #[derive(Debug, Clone)]
 pub struct YarpRobotParams {
     /// `None`: as YARP's tools find it (`yarp.conf`).
-    pub name_server: Option<(String, u16)>,
-    pub head: ControlBoardConfig,
-    pub cameras: CameraPorts,
-    pub transport: Transport,
+    pub(crate) name_server: Option<(String, u16)>,
+    pub(crate) head: ControlBoardConfig,
+    pub(crate) cameras: CameraPorts,
+    pub(crate) transport: Transport,
     /// Prefix of the ports gazexr opens, e.g. `/gazexr`.
     pub local_prefix: String,
-    pub listen_host: IpAddr,
+    pub(crate) listen_host: IpAddr,
     /// Encoders older than this mean a lost link.
-    pub stale_after: Duration,
+    pub(crate) stale_after: Duration,
     /// The image size the config's camera models have, per eye; frames of
     /// another size are dropped (eq. 2 would size their quads wrongly).
-    pub camera_sizes_px: Option<[(u32, u32); 2]>,
+    pub(crate) camera_sizes_px: Option<[(u32, u32); 2]>,
     /// Per neck joint (pitch, roll, yaw), the sign that turns the robot's
     /// angle into gazexr's (DESIGN §8).
-    pub neck_signs: [f64; 3],
+    pub(crate) neck_signs: [f64; 3],
 }
 
 /// What this process is on the robot's YARP network.
@@ -77,7 +77,7 @@ pub enum YarpRole {
 impl YarpRole {
     /// Appended to `robot.local_prefix`, so that a controller and a viewer
     /// on one network open differently named ports.
-    pub fn prefix_suffix(self) -> &'static str {
+    pub(crate) fn prefix_suffix(self) -> &'static str {
         match self {
             YarpRole::Alone => "",
             YarpRole::Controller => "/robot",
@@ -199,7 +199,7 @@ fn yarp_err(e: YarpError) -> RobotError {
 
 /// Maps robot-clock stamps onto the caller's clock.
 #[derive(Debug, Default, Clone)]
-pub struct ClockMap {
+pub(crate) struct ClockMap {
     /// Recent `arrival − stamp` values; their minimum is the offset.
     samples: VecDeque<f64>,
 }
@@ -208,7 +208,7 @@ const CLOCK_SAMPLES: usize = 500;
 
 impl ClockMap {
     /// Record a stamp and its arrival; returns the stamp on our clock.
-    pub fn observe(&mut self, stamp_s: f64, arrival_s: f64) -> f64 {
+    pub(crate) fn observe(&mut self, stamp_s: f64, arrival_s: f64) -> f64 {
         if self.samples.len() == CLOCK_SAMPLES {
             self.samples.pop_front();
         }
@@ -217,7 +217,7 @@ impl ClockMap {
     }
 
     /// A robot stamp on our clock, once anything was observed.
-    pub fn to_local(&self, stamp_s: f64) -> Option<f64> {
+    pub(crate) fn to_local(&self, stamp_s: f64) -> Option<f64> {
         self.samples
             .iter()
             .copied()
@@ -291,7 +291,7 @@ impl YarpRobot {
 
     /// The config's limits intersected with what the robot reports (the
     /// robot's own bounds win where they are tighter).
-    pub fn effective_limits(&self, config: JointLimits) -> JointLimits {
+    pub(crate) fn effective_limits(&self, config: JointLimits) -> JointLimits {
         intersect_limits(config, self.eyes.device_limits)
     }
 
@@ -305,8 +305,8 @@ impl YarpRobot {
     }
 
     /// Whether a frame of size `got` fits the config's camera model of
-    /// `eye` (checked before it is converted: a peer's oversized frames
-    /// cost nothing more). The first misfit per eye is logged.
+    /// `eye` (the camera client refused other sizes from their headers
+    /// already, before decoding them). The first misfit per eye is logged.
     fn size_fits(&mut self, eye: Eye, got: (u32, u32)) -> bool {
         let Some(sizes) = self.camera_sizes_px else {
             return true;
@@ -331,7 +331,16 @@ impl YarpRobot {
         false
     }
 
-    fn frame_to_camera(&mut self, eye: Eye, f: Frame, now_s: f64, now: Instant) -> CameraFrame {
+    /// `image` (`f`'s pixels, or one half of them) posed at `f`'s times; its
+    /// pixels were made RGBA on the camera's thread.
+    fn frame_to_camera(
+        &mut self,
+        eye: Eye,
+        image: Arc<image::RgbaImage>,
+        f: &Frame,
+        now_s: f64,
+        now: Instant,
+    ) -> CameraFrame {
         let arrival_t_s = self.seconds_at(f.received, now_s, now);
         let capture_t_s = match f.stamp.and_then(|s| s.time()) {
             Some(t) => self
@@ -341,18 +350,13 @@ impl YarpRobot {
                 .min(arrival_t_s),
             None => arrival_t_s,
         };
-        let img = &f.image;
-        let rgba = image::RgbaImage::from_fn(img.width_px, img.height_px, |x, y| {
-            let p = img.pixel(x, y).unwrap_or([0, 0, 0]);
-            image::Rgba([p[0], p[1], p[2], 255])
-        });
         CameraFrame {
             eye,
             capture_t_s,
             arrival_t_s,
             angles_at_capture: None,
             neck_at_capture: None,
-            image: Some(Arc::new(rgba)),
+            image: Some(image),
         }
     }
 }
@@ -383,7 +387,11 @@ fn open_cameras(
             let px = p
                 .camera_sizes_px
                 .map(|[l, r]| (l.0.max(r.0).saturating_mul(2), l.1.max(r.1)));
-            Ok(vec![(None, open(remote, "stereo", px)?)])
+            // Split into its halves on the camera's thread.
+            let (local, transport, host) = (local("stereo"), p.transport, p.listen_host);
+            let cam = CameraClient::open_side_by_side(ns, remote, &local, transport, host, px)
+                .map_err(yarp_err)?;
+            Ok(vec![(None, cam)])
         }
         CameraPorts::Mono(eye, remote) => {
             let px = p.camera_sizes_px.map(|s| s[*eye as usize]);
@@ -465,26 +473,25 @@ impl Robot for YarpRobot {
         let mut cams = std::mem::take(&mut self.cameras);
         for (eye, cam) in cams.iter_mut() {
             for f in cam.poll() {
-                match eye {
-                    Some(eye) => {
-                        if self.size_fits(*eye, (f.image.width_px, f.image.height_px)) {
-                            out.push(self.frame_to_camera(*eye, f, now_s, now));
+                // The camera's thread made the pixels (and split a stereo
+                // frame): they are only passed on here.
+                match (*eye, &f.pixels) {
+                    (Some(eye), Pixels::Whole(rgba)) => {
+                        if self.size_fits(eye, (f.image.width_px, f.image.height_px)) {
+                            let rgba = rgba.clone();
+                            out.push(self.frame_to_camera(eye, rgba, &f, now_s, now));
                         }
                     }
-                    None if !self.stereo_fits(&f) => {}
-                    None => match split_side_by_side(&f.image) {
-                        Ok((l, r)) => {
-                            for (eye, image) in [(Eye::Left, l), (Eye::Right, r)] {
-                                let half = Frame {
-                                    image,
-                                    stamp: f.stamp,
-                                    received: f.received,
-                                };
-                                out.push(self.frame_to_camera(eye, half, now_s, now));
+                    (None, Pixels::SideBySide { left, right }) => {
+                        if self.stereo_fits(&f) {
+                            for (eye, half) in [(Eye::Left, left), (Eye::Right, right)] {
+                                let half = half.clone();
+                                out.push(self.frame_to_camera(eye, half, &f, now_s, now));
                             }
                         }
-                        Err(e) => log::warn!("dropping a stereo frame: {e}"),
-                    },
+                    }
+                    // Each client is opened for one kind (`open_cameras`).
+                    _ => log::warn!("dropping a camera frame split otherwise than its port"),
                 }
             }
         }
@@ -564,7 +571,7 @@ impl Drop for YarpRobot {
 /// `config` cut to the device's limits (degrees, per eye joint; `None`
 /// where the device reports none). A configured range that misses the
 /// device's entirely holds the joint still at the device's nearest bound.
-pub fn intersect_limits(
+pub(crate) fn intersect_limits(
     config: JointLimits,
     device: [Option<(f64, f64)>; EYE_JOINTS],
 ) -> JointLimits {
@@ -595,7 +602,7 @@ fn cut(c: [f64; 2], d: Option<(f64, f64)>) -> [f64; 2] {
 /// The neck's configured limits cut to the device's, which are in the
 /// robot's signs (`signs`: +1, or −1 where gazexr's angle is the robot's
 /// negated, so the device's range is mirrored).
-pub fn intersect_neck_limits(
+pub(crate) fn intersect_neck_limits(
     config: NeckLimits,
     device: [Option<(f64, f64)>; 3],
     signs: [f64; 3],
@@ -631,7 +638,7 @@ pub fn port_alive(ns: &NameServer, name: &str) -> bool {
 }
 
 /// How long [`YarpRobot`] waits for each RPC of the head.
-pub const HEAD_TIMEOUT: Duration = Duration::from_secs(2);
+pub(crate) const HEAD_TIMEOUT: Duration = Duration::from_secs(2);
 
 #[cfg(test)]
 mod tests {

@@ -2,6 +2,9 @@
 //! raw over `tcp` (an input port of ours that the camera port streams
 //! into) or compressed over `mjpeg` (pulled from the camera port). One
 //! side-by-side stereo port can be split into a left and a right half.
+//! Each frame's pixels are turned into the RGBA the compositor uploads
+//! (and a stereo frame split) on the client's own thread, so that the
+//! caller only passes them along.
 
 use std::net::IpAddr;
 use std::sync::mpsc::{self, Receiver};
@@ -9,6 +12,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use ::image::RgbaImage;
 use gazexr_sync::Latest;
 
 use super::envelope::Stamp;
@@ -31,16 +35,53 @@ pub enum Transport {
 #[derive(Debug, Clone)]
 pub struct Frame {
     pub image: RgbImage,
+    /// The same pixels as the compositor takes them, made on the client's
+    /// thread.
+    pub pixels: Pixels,
     /// The camera's stamp (capture time on the robot's clock), if sent.
     pub stamp: Option<Stamp>,
     /// When it arrived, on our clock.
     pub received: Instant,
 }
 
+/// A frame's pixels as opaque RGBA.
+#[derive(Debug, Clone)]
+pub enum Pixels {
+    /// The whole image ([`CameraClient::open`]).
+    Whole(Arc<RgbaImage>),
+    /// A side-by-side stereo image's halves ([`CameraClient::open_side_by_side`]).
+    SideBySide {
+        left: Arc<RgbaImage>,
+        right: Arc<RgbaImage>,
+    },
+}
+
+impl Pixels {
+    /// `img`'s pixels, whole or split into its halves; an odd width is an
+    /// error where they are split.
+    fn of(img: &RgbImage, side_by_side: bool) -> Result<Self> {
+        if !side_by_side {
+            return Ok(Pixels::Whole(Arc::new(img.to_rgba()?)));
+        }
+        let (left, right) = split_side_by_side(img)?;
+        Ok(Pixels::SideBySide {
+            left: Arc::new(left.to_rgba()?),
+            right: Arc::new(right.to_rgba()?),
+        })
+    }
+}
+
+/// A decoded image before its pixels are converted.
+struct Decoded {
+    image: RgbImage,
+    stamp: Option<Stamp>,
+    received: Instant,
+}
+
 enum Inner {
     Tcp(InputPort),
     Mjpeg {
-        rx: Receiver<Result<Frame>>,
+        rx: Receiver<Result<Decoded>>,
         _thread: JoinHandle<()>,
     },
 }
@@ -80,6 +121,8 @@ struct Source {
     listen_host: IpAddr,
     /// The name server's limits, cut to the camera model's frames.
     limits: Limits,
+    /// Whether each frame is split into its left and right halves.
+    side_by_side: bool,
     /// Frames dropped, for the log's counts.
     bad_frames: gazexr_sync::Throttle,
 }
@@ -100,7 +143,7 @@ impl Source {
                 let thread = std::thread::Builder::new()
                     .name(format!("yarp-mjpeg {}", self.remote))
                     .spawn(move || loop {
-                        let f = reader.next_frame().map(|f| Frame {
+                        let f = reader.next_frame().map(|f| Decoded {
                             image: f.image,
                             stamp: f.stamp,
                             received: Instant::now(),
@@ -129,29 +172,17 @@ impl Source {
                     return Event::Nothing;
                 };
                 match image::decode(&m.payload, &self.limits) {
-                    Ok(img) => Event::Frame(Frame {
-                        image: img,
+                    Ok(image) => self.frame(Decoded {
+                        image,
                         stamp: m.envelope.as_deref().and_then(Stamp::parse),
                         received: m.received,
                     }),
-                    Err(e) => {
-                        let e = error_chain(&e);
-                        if let Some(n) = self.bad_frames.note() {
-                            log::warn!("{}: dropped a frame ({n} so far): {e}", self.remote);
-                        }
-                        Event::Bad(format!("dropped a frame: {e}"))
-                    }
+                    Err(e) => self.bad(&e),
                 }
             }
             Inner::Mjpeg { rx, .. } => match rx.recv_timeout(timeout) {
-                Ok(Ok(f)) => Event::Frame(f),
-                Ok(Err(e)) if e.is_bad_frame() => {
-                    let e = error_chain(&e);
-                    if let Some(n) = self.bad_frames.note() {
-                        log::warn!("{}: dropped a frame ({n} so far): {e}", self.remote);
-                    }
-                    Event::Bad(format!("dropped a frame: {e}"))
-                }
+                Ok(Ok(d)) => self.frame(d),
+                Ok(Err(e)) if e.is_bad_frame() => self.bad(&e),
                 Ok(Err(e)) => {
                     let e = error_chain(&e);
                     log::warn!("{}: mjpeg stream dropped: {e}", self.remote);
@@ -163,6 +194,29 @@ impl Source {
                 }
             },
         }
+    }
+
+    /// A decoded image as a frame, its pixels converted here (on the
+    /// client's thread); one that does not convert is a bad frame.
+    fn frame(&self, d: Decoded) -> Event {
+        match Pixels::of(&d.image, self.side_by_side) {
+            Ok(pixels) => Event::Frame(Frame {
+                image: d.image,
+                pixels,
+                stamp: d.stamp,
+                received: d.received,
+            }),
+            Err(e) => self.bad(&e),
+        }
+    }
+
+    /// A frame dropped for `e`, logged now and then.
+    fn bad(&self, e: &YarpError) -> Event {
+        let e = error_chain(e);
+        if let Some(n) = self.bad_frames.note() {
+            log::warn!("{}: dropped a frame ({n} so far): {e}", self.remote);
+        }
+        Event::Bad(format!("dropped a frame: {e}"))
     }
 }
 
@@ -195,6 +249,33 @@ impl CameraClient {
         listen_host: IpAddr,
         image_px: Option<(u32, u32)>,
     ) -> Result<Self> {
+        Self::start(ns, remote, local, transport, listen_host, image_px, false)
+    }
+
+    /// [`CameraClient::open`] for a side-by-side stereo port: each frame's
+    /// pixels come split into their left and right halves
+    /// ([`Pixels::SideBySide`]); a frame of odd width is dropped. `image_px`
+    /// is the whole frame's size.
+    pub fn open_side_by_side(
+        ns: &NameServer,
+        remote: &str,
+        local: &str,
+        transport: Transport,
+        listen_host: IpAddr,
+        image_px: Option<(u32, u32)>,
+    ) -> Result<Self> {
+        Self::start(ns, remote, local, transport, listen_host, image_px, true)
+    }
+
+    fn start(
+        ns: &NameServer,
+        remote: &str,
+        local: &str,
+        transport: Transport,
+        listen_host: IpAddr,
+        image_px: Option<(u32, u32)>,
+        side_by_side: bool,
+    ) -> Result<Self> {
         let limits = match image_px {
             Some(px) => ns.limits.for_camera(px, MAX_WAITING_FRAMES),
             None => ns.limits,
@@ -206,6 +287,7 @@ impl CameraClient {
             transport,
             listen_host,
             limits,
+            side_by_side,
             bad_frames: gazexr_sync::Throttle::new(),
         };
         let inner = source.connect()?;
@@ -405,5 +487,38 @@ mod tests {
             ..img
         };
         assert!(split_side_by_side(&odd).is_err());
+    }
+
+    #[test]
+    fn a_side_by_side_frames_pixels_are_its_halves_in_rgba() {
+        // 6x2: halves of 3 columns, pixel (x, y) holding x + 10 y.
+        let img = RgbImage {
+            width_px: 6,
+            height_px: 2,
+            source_format: PixelFormat::Rgb,
+            rgb: (0..12)
+                .flat_map(|i| [(i % 6 + i / 6 * 10) as u8; 3])
+                .collect(),
+        };
+        let Ok(Pixels::SideBySide { left, right }) = Pixels::of(&img, true) else {
+            panic!("not split");
+        };
+        for (half, x0) in [(&left, 0), (&right, 3)] {
+            assert_eq!(half.dimensions(), (3, 2));
+            for (x, y, p) in half.enumerate_pixels() {
+                let v = (x0 + x + 10 * y) as u8;
+                assert_eq!(p.0, [v, v, v, 255], "({x}, {y}) of the half from {x0}");
+            }
+        }
+        let Ok(Pixels::Whole(whole)) = Pixels::of(&img, false) else {
+            panic!("split");
+        };
+        assert_eq!(*whole, img.to_rgba().unwrap());
+        let odd = RgbImage {
+            width_px: 3,
+            rgb: vec![0; 18],
+            ..img
+        };
+        assert!(Pixels::of(&odd, true).is_err());
     }
 }

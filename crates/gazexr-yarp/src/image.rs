@@ -2,7 +2,9 @@
 //! Bottle (`(mat PIXELCODE (depth size quantum|topIsLow width height)
 //! {blob})`), then the pixel rows, each padded to a multiple of `quantum`
 //! bytes. We read rgb, rgba, bgr, bgra and mono images into tightly packed
-//! RGB8 or mono rows, and write them (for tests and our own ports).
+//! RGB8 rows, and write them (for tests and our own ports). The RGB rows
+//! become the RGBA8 the compositor uploads in one bulk pass
+//! ([`RgbImage::to_rgba`]), on the thread that received them.
 
 use super::bottle::{vocab, TAG_BLOB, TAG_INT32, TAG_LIST, TAG_VOCAB32};
 use super::{Limits, Result, YarpError};
@@ -71,6 +73,27 @@ impl RgbImage {
         }
         let i = (y as usize * self.width_px as usize + x as usize) * 3;
         Some([self.rgb[i], self.rgb[i + 1], self.rgb[i + 2]])
+    }
+
+    /// The same pixels as opaque RGBA8 (alpha 255), converted in one pass
+    /// over the rows' pixels. An image whose buffer is not `width * height
+    /// * 3` bytes (one built by hand) is an error.
+    pub fn to_rgba(&self) -> Result<::image::RgbaImage> {
+        let (w, h) = (self.width_px, self.height_px);
+        let pixels = (w as usize).checked_mul(h as usize);
+        if pixels.and_then(|n| n.checked_mul(3)) != Some(self.rgb.len()) {
+            return Err(YarpError::malformed(format!(
+                "a {w}x{h} RGB image holds {} bytes, not {w}x{h}x3",
+                self.rgb.len()
+            )));
+        }
+        let mut rgba = vec![255u8; self.rgb.len() / 3 * 4];
+        for (to, from) in rgba.chunks_exact_mut(4).zip(self.rgb.chunks_exact(3)) {
+            to[..3].copy_from_slice(from);
+        }
+        // The buffer is exactly w * h * 4 bytes: always an image.
+        ::image::RgbaImage::from_raw(w, h, rgba)
+            .ok_or_else(|| YarpError::malformed(format!("no {w}x{h} RGBA image")))
     }
 }
 
@@ -316,6 +339,63 @@ mod tests {
         assert_eq!(img.rgb, [9, 9, 9, 200, 200, 200, 3, 3, 3]);
         assert_eq!(img.pixel(1, 0), Some([200, 200, 200]));
         assert_eq!(img.pixel(3, 0), None);
+    }
+
+    /// Pixel `i` of packed `format` pixels as RGBA, one pixel at a time.
+    fn expected_rgba(format: PixelFormat, px: &[u8], i: usize) -> [u8; 4] {
+        let p = &px[i * format.bytes_per_pixel()..];
+        match format {
+            PixelFormat::Rgb | PixelFormat::Rgba => [p[0], p[1], p[2], 255],
+            PixelFormat::Bgr | PixelFormat::Bgra => [p[2], p[1], p[0], 255],
+            PixelFormat::Mono => [p[0], p[0], p[0], 255],
+        }
+    }
+
+    #[test]
+    fn every_format_converts_to_the_same_rgba_as_pixel_by_pixel() {
+        use PixelFormat::*;
+        // Odd widths; quantum 8 pads every row of these widths and formats.
+        for format in [Rgb, Rgba, Bgr, Bgra, Mono] {
+            for (w, h) in [(5u32, 3u32), (1, 1), (7, 2)] {
+                let px = pattern(w, h, format.bytes_per_pixel());
+                let bytes = encode(format, w, h, 8, &px);
+                let img = decode(&bytes, &Limits::default()).unwrap();
+                let rgba = img.to_rgba().unwrap();
+                assert_eq!(rgba.dimensions(), (w, h));
+                for (x, y, got) in rgba.enumerate_pixels() {
+                    let i = (y * w + x) as usize;
+                    assert_eq!(
+                        got.0,
+                        expected_rgba(format, &px, i),
+                        "{format:?} {w}x{h} ({x}, {y})"
+                    );
+                    let [r, g, b] = img.pixel(x, y).unwrap();
+                    assert_eq!(got.0, [r, g, b, 255], "as `pixel` gives it");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn an_rgb_buffer_of_the_wrong_length_is_an_error() {
+        let img = RgbImage {
+            width_px: 4,
+            height_px: 3,
+            source_format: PixelFormat::Rgb,
+            rgb: vec![7; 4 * 3 * 3 - 1],
+        };
+        assert!(img.to_rgba().is_err());
+        let long = RgbImage {
+            rgb: vec![7; 4 * 3 * 3 + 3],
+            ..img.clone()
+        };
+        assert!(long.to_rgba().is_err());
+        let huge = RgbImage {
+            width_px: u32::MAX,
+            height_px: u32::MAX,
+            ..img
+        };
+        assert!(huge.to_rgba().is_err());
     }
 
     #[test]
