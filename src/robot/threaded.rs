@@ -57,7 +57,7 @@ enum Ending {
 const MAX_PENDING_FRAMES: usize = 16;
 
 /// Without a new command for this many periods, the eyes get a zero velocity.
-pub const WATCHDOG_PERIODS: u32 = 3;
+pub(crate) const WATCHDOG_PERIODS: u32 = 3;
 
 struct Shared {
     mailbox: Mutex<Mailbox>,
@@ -186,7 +186,7 @@ impl ThreadedRobot {
 }
 
 /// The most an exit waits for the robot thread to stop the robot.
-pub const STOP_BUDGET: Duration = Duration::from_millis(1500);
+pub(crate) const STOP_BUDGET: Duration = Duration::from_millis(1500);
 
 fn serve<R: Robot>(robot: &mut R, shared: &Shared, period: Duration) {
     let watchdog = period * WATCHDOG_PERIODS;
@@ -499,12 +499,15 @@ mod tests {
         // most a round or two ago (not 100 s off).
         let age = now() - reading.unwrap().t_s;
         assert!((0.009..0.5).contains(&age), "reading age {age}");
+        // The round that gave the reading left its frame too.
         let frames = robot.poll_frames(now()).unwrap();
+        assert!(!frames.is_empty(), "no frame from the rounds so far");
         assert!(frames.iter().all(|f| (now() - f.capture_t_s) < 0.5));
         // The caller falls silent: the eyes get a zero velocity, every
-        // round (one zero could be lost on a link that is down).
-        std::thread::sleep(Duration::from_millis(300));
-        {
+        // round (one zero could be lost on a link that is down). Three
+        // zeros take about 0.1 s (a watchdog of 3 × 5 ms, rounds of 30 ms).
+        let silent = Instant::now();
+        loop {
             let sent = sent.lock().unwrap();
             assert!(sent.contains(&v));
             let zeros = sent
@@ -512,10 +515,15 @@ mod tests {
                 .rev()
                 .take_while(|c| **c == JointVelocities::ZERO)
                 .count();
+            if zeros >= 3 {
+                break;
+            }
             assert!(
-                zeros >= 3,
+                silent.elapsed() < Duration::from_secs(1),
                 "{zeros} zeros since the caller fell silent: {sent:?}"
             );
+            drop(sent);
+            std::thread::sleep(Duration::from_millis(10));
         }
         robot.stop(now()).unwrap();
         assert!(*stopped.lock().unwrap());
@@ -566,14 +574,19 @@ mod tests {
             Duration::from_secs(1),
         )
         .unwrap();
-        std::thread::sleep(Duration::from_millis(50)); // the first round: a reading
+        // The first round, at once: a reading, while no limits are asked for.
+        let t0 = Instant::now();
+        while robot.read_encoders(0.0).unwrap().is_none() {
+            assert!(t0.elapsed() < Duration::from_millis(500), "no first round");
+            std::thread::sleep(Duration::from_millis(1));
+        }
         let configured = JointLimits {
             tilt_deg: [-20.0, 20.0],
             version_deg: [-25.0, 25.0],
             vergence_deg: [0.0, 10.0],
         };
         // Asked for limits the thread has not cut yet: the configured ones,
-        // and no reading to act on within them.
+        // and the reading it has is withheld, not to be acted on within them.
         assert_eq!(robot.limits_within(configured), configured);
         assert!(robot.read_encoders(0.0).unwrap().is_none());
         // A command wakes the thread: it is sent, and the limits cut, long
@@ -599,8 +612,14 @@ mod tests {
             std::thread::sleep(Duration::from_millis(1));
         }
         let delay = sent().unwrap().duration_since(handed);
-        std::thread::sleep(Duration::from_millis(20));
-        assert_eq!(robot.limits_within(configured).tilt_deg, [-5.0, 5.0]);
+        // The same round cuts the limits; the reading is given again.
+        while robot.limits_within(configured).tilt_deg != [-5.0, 5.0] {
+            assert!(
+                handed.elapsed() < Duration::from_millis(500),
+                "limits not cut in the command's round"
+            );
+            std::thread::sleep(Duration::from_millis(1));
+        }
         assert!(robot.read_encoders(0.0).unwrap().is_some());
         eprintln!("command sent {delay:?} after it was handed over (period 1 s)");
         assert!(delay < Duration::from_millis(100), "sent after {delay:?}");

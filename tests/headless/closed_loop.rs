@@ -132,11 +132,20 @@ fn settles_without_oscillating_with_100_ms_encoder_delay() {
         worst_overshoot < 0.0,
         "overshoots the target by {worst_overshoot} deg"
     );
-    // And it does end near the dead-zone circle (about 1.4° short of the target).
+    // And it ends on the dead-zone circle: the hit `d` from the centre of
+    // the image plane at `|pz|`, so `atan(d/|pz|)` short of the target
+    // (docs/design.md §10.1 (a); 1.43° with the defaults).
+    let on_circle_deg = (config.control.deadzone_m / config.display.quad_depth_m.abs())
+        .atan()
+        .to_degrees();
     let last = outcome.true_angles.last().unwrap();
+    let short_deg = last.version_deg - target_version;
+    eprintln!(
+        "ends {short_deg:.4}° short of the target; the dead-zone circle is {on_circle_deg:.4}°"
+    );
     assert!(
-        (last.version_deg - target_version).abs() < 2.0,
-        "ends at {last:?}"
+        (short_deg - on_circle_deg).abs() < 0.01,
+        "ends {short_deg}° short of the target, not {on_circle_deg}°: {last:?}"
     );
 }
 

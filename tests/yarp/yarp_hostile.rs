@@ -94,9 +94,14 @@ fn ten_thousand_connect_and_close_leave_no_descriptor_and_no_spin() {
     let refused = (0..10_000)
         .filter(|_| TcpStream::connect_timeout(&addr, Duration::from_secs(2)).is_err())
         .count();
-    // Closed connections are released at once: a moment for the threads to see EOF.
-    std::thread::sleep(Duration::from_millis(500));
-    let after = descriptors(pid);
+    // Closed connections are released as soon as the threads see EOF:
+    // polled, within 2 s.
+    let closed = Instant::now();
+    let mut after = descriptors(pid);
+    while after > before + 2 && closed.elapsed() < Duration::from_secs(2) {
+        std::thread::sleep(Duration::from_millis(10));
+        after = descriptors(pid);
+    }
     let idle = cpu_share(pid, Duration::from_secs(2));
     eprintln!(
         "descriptors {before} before, {after} after 10000 connect/close; CPU {:.1} % of a core",
