@@ -17,13 +17,13 @@ use sha2::Sha256;
 type HmacSha256 = Hmac<Sha256>;
 
 /// Fewer bytes than this is a password, not a key.
-pub const MIN_KEY_BYTES: usize = 16;
+pub(crate) const MIN_KEY_BYTES: usize = 16;
 
 /// A key file larger than this is not a key file.
-pub const MAX_KEY_FILE_BYTES: u64 = 4096;
+pub(crate) const MAX_KEY_FILE_BYTES: u64 = 4096;
 
 /// Bytes of a tag (SHA-256's output).
-pub const TAG_BYTES: usize = 32;
+pub(crate) const TAG_BYTES: usize = 32;
 
 /// Sets the tag apart from any other use of the same key.
 const CONTEXT: &[u8] = b"gazexr gaze message v1\0";
@@ -122,7 +122,7 @@ impl GazeKey {
 
     /// Whether `tag` is that of `body` sent by `sender` with `counter`
     /// (compared in constant time).
-    pub fn verify(&self, counter: i64, sender: &str, body: &[u8], tag: &[u8]) -> bool {
+    pub(crate) fn verify(&self, counter: i64, sender: &str, body: &[u8], tag: &[u8]) -> bool {
         self.mac(counter, sender, body).verify_slice(tag).is_ok()
     }
 }
@@ -147,7 +147,9 @@ fn warn_if_readable_by_others(_path: &Path) {}
 /// not above its sender's is a replay (or older than one taken). Kept in a
 /// file across restarts (saved at most once a second, and at the end), so
 /// that a recorded session cannot be replayed to a restarted receiver;
-/// what arrived after the last save can be, once each.
+/// what arrived after the last save can be, once each. A save only builds
+/// the file's text: the process's state-file writer
+/// ([`gazexr_sync::state_writer`]) writes it, off the control thread.
 #[derive(Debug, Default)]
 pub struct ReplayGuard {
     highest: HashMap<String, i64>,
@@ -163,7 +165,7 @@ const MAX_SENDERS: usize = 64;
 impl ReplayGuard {
     /// Counters from `file` (if given and readable: a missing file is a
     /// first run), saved back there.
-    pub fn with_file(file: Option<PathBuf>) -> Self {
+    pub(crate) fn with_file(file: Option<PathBuf>) -> Self {
         let highest = file
             .as_deref()
             .and_then(|f| std::fs::read_to_string(f).ok())
@@ -185,9 +187,20 @@ impl ReplayGuard {
         }
     }
 
+    /// The highest counter taken from `sender`, if any.
+    pub fn highest(&self, sender: &str) -> Option<i64> {
+        self.highest.get(sender).copied()
+    }
+
+    /// Whether `counter` is new for `sender` (above its bar); records
+    /// nothing, so that a message refused later leaves no trace.
+    pub(crate) fn is_new(&self, sender: &str, counter: i64) -> bool {
+        self.highest.get(sender).is_none_or(|&h| counter > h)
+    }
+
     /// Whether `counter` is new for `sender`; a new one becomes its bar.
-    pub fn admit(&mut self, sender: &str, counter: i64) -> bool {
-        if self.highest.get(sender).is_some_and(|&h| counter <= h) {
+    pub(crate) fn admit(&mut self, sender: &str, counter: i64) -> bool {
+        if !self.is_new(sender, counter) {
             return false;
         }
         if self.highest.len() >= MAX_SENDERS && !self.highest.contains_key(sender) {
@@ -206,7 +219,7 @@ impl ReplayGuard {
     }
 
     /// Saves the counters if any changed and the last save is a second old.
-    pub fn save_if_due(&mut self, now: Instant) {
+    pub(crate) fn save_if_due(&mut self, now: Instant) {
         if self.unsaved
             && self
                 .saved_at
@@ -217,8 +230,10 @@ impl ReplayGuard {
         }
     }
 
-    /// Saves the counters now (a failure is logged once a run).
-    pub fn save(&mut self) {
+    /// Hands the counters to the state-file writer now, without waiting
+    /// for the write (which logs a failure, once a path). Whoever reads the
+    /// file next calls `gazexr_sync::state_writer().flush()` first.
+    pub(crate) fn save(&mut self) {
         let Some(file) = &self.file else {
             return;
         };
@@ -230,23 +245,20 @@ impl ReplayGuard {
             .iter()
             .map(|(sender, counter)| format!("{counter} {sender}\n"))
             .collect();
-        match gazexr_sync::write_whole(file, &text) {
-            Ok(()) => self.unsaved = false,
-            Err(e) => {
-                log::warn!(
-                    "cannot keep the gaze counters in {} ({e}): after a restart, messages \
-                     recorded before it can be replayed",
-                    file.display()
-                );
-                self.file = None;
-            }
-        }
+        gazexr_sync::state_writer().whole_file(file.clone(), text);
+        self.unsaved = false;
     }
 }
 
 impl Drop for ReplayGuard {
+    /// Saves, and waits for the write: the writer is the process's, and
+    /// nothing waits for it at exit.
     fn drop(&mut self) {
+        let handed_over = self.file.is_some() && self.unsaved;
         self.save();
+        if handed_over {
+            gazexr_sync::state_writer().flush();
+        }
     }
 }
 
@@ -255,12 +267,12 @@ impl Drop for ReplayGuard {
 /// are above those of the run before it (a receiver that kept running
 /// still takes them).
 #[derive(Debug, Default, Clone, Copy)]
-pub struct Counter {
+pub(crate) struct Counter {
     last: i64,
 }
 
 impl Counter {
-    pub fn next(&mut self, unix_now_s: f64) -> i64 {
+    pub(crate) fn next(&mut self, unix_now_s: f64) -> i64 {
         // Saturating float-to-int: a clock before 1970 counts from 0.
         let now_us = (unix_now_s * 1e6) as i64;
         self.last = now_us.max(self.last.saturating_add(1));
@@ -354,7 +366,12 @@ mod tests {
         let mut restarted = Counter::default();
         let c = restarted.next(1000.5);
         let mut guard = ReplayGuard::default();
+        // Checking records nothing.
+        assert!(guard.is_new("/v", a) && guard.is_new("/v", a));
+        assert_eq!(guard.highest("/v"), None);
         assert!(guard.admit("/v", a) && guard.admit("/v", b) && guard.admit("/v", c));
+        assert!(!guard.is_new("/v", c) && guard.is_new("/v", c + 1));
+        assert_eq!(guard.highest("/v"), Some(c));
         assert!(!guard.admit("/v", c) && !guard.admit("/v", a));
         // Another sender's counters are its own (a clock ahead or behind).
         assert!(guard.admit("/w", a));
@@ -367,13 +384,22 @@ mod tests {
         let file = dir.path().join("state/gaze-counters.txt");
         let mut guard = ReplayGuard::with_file(Some(file.clone()));
         assert!(guard.admit("/viewer/gaze:o", 500));
+        // Handed to the writer at once (the first save is due), written by it.
+        guard.save_if_due(Instant::now());
+        gazexr_sync::state_writer().flush();
+        assert_eq!(
+            std::fs::read_to_string(&file).unwrap(),
+            "500 /viewer/gaze:o\n"
+        );
+        assert!(guard.admit("/viewer/gaze:o", 600));
         drop(guard); // saved at the end
+        gazexr_sync::state_writer().flush();
         let mut again = ReplayGuard::with_file(Some(file.clone()));
         assert!(
-            !again.admit("/viewer/gaze:o", 499),
+            !again.admit("/viewer/gaze:o", 599),
             "a recorded message replayed"
         );
-        assert!(again.admit("/viewer/gaze:o", 501));
+        assert!(again.admit("/viewer/gaze:o", 601));
         // A file that is not ours is no counters, not a failure.
         std::fs::write(&file, "garbage\n\n12x /a\n").unwrap();
         assert!(ReplayGuard::with_file(Some(file)).admit("/a", 1));

@@ -36,20 +36,20 @@ use gazexr_yarp::wire::Connection;
 use gazexr_yarp::{Limits, YarpError};
 
 /// The first word of every gaze message.
-pub const MESSAGE_TAG: &str = "gaze";
+pub(crate) const MESSAGE_TAG: &str = "gaze";
 
 /// The first word of a message's authentication item.
-pub const AUTH_TAG: &str = "hmac";
+pub(crate) const AUTH_TAG: &str = "hmac";
 
 /// A message's authentication item, with the bytes its tag covers.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Tagged {
-    pub counter: i64,
-    pub tag: Vec<u8>,
+pub(crate) struct Tagged {
+    pub(crate) counter: i64,
+    pub(crate) tag: Vec<u8>,
     /// The five items the tag covers, encoded again: the encoding is
     /// canonical, so a sender's bytes come back; one that encodes them
     /// otherwise fails the check (refused, never wrongly taken).
-    pub body: Vec<u8>,
+    pub(crate) body: Vec<u8>,
 }
 
 impl Tagged {
@@ -97,12 +97,12 @@ pub enum HeadItem {
 
 impl HeadItem {
     /// From a viewer's head: `None` is unknown.
-    pub fn from_pose(head: Option<DQuat>) -> Self {
+    pub(crate) fn from_pose(head: Option<DQuat>) -> Self {
         head.map_or(Self::Unknown, Self::Pose)
     }
 
     /// The head relative to the reference; `None` when unknown.
-    pub fn relative(&self) -> Option<DQuat> {
+    pub(crate) fn relative(&self) -> Option<DQuat> {
         match self {
             Self::AtReference => Some(DQuat::IDENTITY),
             Self::Unknown => None,
@@ -112,7 +112,7 @@ impl HeadItem {
 }
 
 /// The first word of a message's head item.
-pub const HEAD_TAG: &str = "head";
+pub(crate) const HEAD_TAG: &str = "head";
 
 impl GazeMessage {
     /// The five items of every message, and the head's where it has one.
@@ -181,7 +181,7 @@ impl GazeMessage {
     }
 
     /// Reads a payload and its tag, if it has one.
-    pub fn decode_tagged(
+    pub(crate) fn decode_tagged(
         payload: &[u8],
         limits: &Limits,
     ) -> Result<(GazeMessage, Option<Tagged>), YarpError> {
@@ -338,9 +338,9 @@ pub struct SenderState {
     /// Messages sent so far.
     pub sent: u64,
     /// Samples replaced by a newer one before the thread took them.
-    pub replaced: u64,
+    pub(crate) replaced: u64,
     /// Why the link is down (`None` while it is up or never tried).
-    pub down_reason: Option<String>,
+    pub(crate) down_reason: Option<String>,
 }
 
 impl GazeSender {
@@ -380,7 +380,7 @@ impl GazeSender {
         self.state.lock().map(|s| s.clone()).unwrap_or_default()
     }
 
-    pub fn is_connected(&self) -> bool {
+    pub(crate) fn is_connected(&self) -> bool {
         self.state().connected
     }
 
@@ -515,7 +515,7 @@ pub struct GazeLinkStats {
 
 /// How fresh the gaze was at the last tick.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Freshness {
+pub(crate) enum Freshness {
     /// No message yet.
     None,
     Fresh,
@@ -523,7 +523,7 @@ pub enum Freshness {
 }
 
 impl Freshness {
-    pub fn name(self) -> &'static str {
+    pub(crate) fn name(self) -> &'static str {
         match self {
             Freshness::None => "none",
             Freshness::Fresh => "fresh",
@@ -532,6 +532,7 @@ impl Freshness {
     }
 }
 
+#[derive(Debug)]
 struct Newest {
     stamp_s: f64,
     local_t_s: f64,
@@ -540,8 +541,25 @@ struct Newest {
 }
 
 /// The controller's end: the gaze port as a [`GazeSource`].
-pub struct PortGaze {
+pub(crate) struct PortGaze {
     port: InputPort,
+    inbox: Inbox,
+    pub(crate) stats: GazeLinkStats,
+    pub(crate) freshness: Freshness,
+    /// Age of the newest message at the last tick (after the fastest delivery).
+    pub(crate) age_s: Option<f64>,
+    /// How a message with one ray for both eyes (an older viewer's combined
+    /// tracker) is split.
+    combined: Option<CombinedGaze>,
+}
+
+/// What the gaze port has taken, one received message at a time: the
+/// viewer heard now, its clock map, the newest message and, with a key,
+/// the counters taken. It knows no socket (the port drains into it).
+#[derive(Debug)]
+struct Inbox {
+    /// The port's name, for the log.
+    name: String,
     epoch: Instant,
     /// The port name of the viewer sending now; a new one brings its own clock.
     sender: Option<String>,
@@ -551,13 +569,6 @@ pub struct PortGaze {
     newest: Option<Newest>,
     stale_after_s: f64,
     limits: Limits,
-    pub stats: GazeLinkStats,
-    pub freshness: Freshness,
-    /// Age of the newest message at the last tick (after the fastest delivery).
-    pub age_s: Option<f64>,
-    /// How a message with one ray for both eyes (an older viewer's combined
-    /// tracker) is split.
-    combined: Option<CombinedGaze>,
     /// With `robot.gaze_key_file`: the key and the counters taken.
     auth: Option<(GazeKey, ReplayGuard)>,
     /// Whether a tag without a key here was reported.
@@ -567,7 +578,7 @@ pub struct PortGaze {
 impl PortGaze {
     /// Opens and registers port `name`; times are seconds since `epoch`
     /// (the control loop's clock).
-    pub fn open(
+    pub(crate) fn open(
         ns: &NameServer,
         name: &str,
         host: IpAddr,
@@ -579,8 +590,33 @@ impl PortGaze {
             max_message_bytes: 64 << 10,
             ..Limits::default()
         };
+        let port = InputPort::open(ns, name, host, limits)?;
         Ok(Self {
-            port: InputPort::open(ns, name, host, limits)?,
+            inbox: Inbox::new(port.name(), epoch, stale_after_s, limits),
+            port,
+            stats: GazeLinkStats::default(),
+            freshness: Freshness::None,
+            age_s: None,
+            combined: None,
+        })
+    }
+
+    pub(crate) fn port_name(&self) -> &str {
+        self.port.name()
+    }
+
+    fn take_messages(&mut self) {
+        for r in self.port.drain() {
+            self.inbox.take(&r, &mut self.stats);
+        }
+        self.inbox.save_counters_if_due(Instant::now());
+    }
+}
+
+impl Inbox {
+    fn new(name: &str, epoch: Instant, stale_after_s: f64, limits: Limits) -> Self {
+        Self {
+            name: name.to_owned(),
             epoch,
             sender: None,
             sender_heard_s: None,
@@ -588,67 +624,79 @@ impl PortGaze {
             newest: None,
             stale_after_s,
             limits,
-            stats: GazeLinkStats::default(),
-            freshness: Freshness::None,
-            age_s: None,
-            combined: None,
             auth: None,
             tag_without_key_said: false,
-        })
-    }
-
-    pub fn port_name(&self) -> &str {
-        self.port.name()
-    }
-
-    fn take_messages(&mut self) {
-        for r in self.port.drain() {
-            self.stats.messages += 1;
-            let Some((m, tagged)) = self.decode(&r) else {
-                continue;
-            };
-            let arrival_s = r
-                .received
-                .saturating_duration_since(self.epoch)
-                .as_secs_f64();
-            if !self.hears(&r.from, arrival_s, m.stamp_s) {
-                continue;
-            }
-            // Only a message taken from the viewer heard raises its bar.
-            if let (Some((_, guard)), Some(counter)) = (self.auth.as_mut(), tagged) {
-                if !guard.admit(&r.from, counter) {
-                    self.stats.replayed += 1;
-                    let what = "its counter is not above the last one taken (a replay)";
-                    self.say(self.stats.replayed, &r.from, what);
-                    continue;
-                }
-            }
-            let local_t_s = self.clock.observe(m.stamp_s, arrival_s);
-            if self.newest.as_ref().is_some_and(|n| m.stamp_s <= n.stamp_s) {
-                self.stats.out_of_order += 1;
-                continue;
-            }
-            self.newest = Some(Newest {
-                stamp_s: m.stamp_s,
-                local_t_s,
-                gaze: m.gaze,
-                head: m.head,
-            });
         }
+    }
+
+    /// Takes one received message in two steps. The checks change nothing
+    /// but the stats: well formed, authentic (its tag), fresh (its counter
+    /// above its sender's bar, checked, not recorded) and from the viewer
+    /// heard. Only a message that passed them all changes state: its
+    /// counter, the sender, the clock map, the newest gaze.
+    fn take(&mut self, r: &Received, stats: &mut GazeLinkStats) {
+        stats.messages += 1;
+        let Some((m, counter)) = self.decode(r, stats) else {
+            return;
+        };
+        // The counter before the sender: both refuse without a change, so
+        // the order only says how a replay from a viewer not heard now is
+        // counted; as a replay, which is what it is.
+        if let (Some((_, guard)), Some(counter)) = (self.auth.as_ref(), counter) {
+            if !guard.is_new(&r.from, counter) {
+                stats.replayed += 1;
+                let what = "its counter is not above the last one taken (a replay)";
+                self.say(stats.replayed, &r.from, what);
+                return;
+            }
+        }
+        let arrival_s = r
+            .received
+            .saturating_duration_since(self.epoch)
+            .as_secs_f64();
+        if !self.hears(&r.from, arrival_s, stats) {
+            return;
+        }
+        // Authentic, fresh and heard. The counter is recorded only now, not
+        // at its check: a message refused because another viewer sends
+        // leaves no bar behind (nor pushes another sender's bar out of a
+        // full guard); its sender's counters rise anyway.
+        if let (Some((_, guard)), Some(counter)) = (self.auth.as_mut(), counter) {
+            guard.admit(&r.from, counter);
+        }
+        self.heard(&r.from, arrival_s, m.stamp_s);
+        let local_t_s = self.clock.observe(m.stamp_s, arrival_s);
+        if self.newest.as_ref().is_some_and(|n| m.stamp_s <= n.stamp_s) {
+            stats.out_of_order += 1;
+            return;
+        }
+        self.newest = Some(Newest {
+            stamp_s: m.stamp_s,
+            local_t_s,
+            gaze: m.gaze,
+            head: m.head,
+        });
+    }
+
+    fn save_counters_if_due(&mut self, now: Instant) {
         if let Some((_, guard)) = self.auth.as_mut() {
-            guard.save_if_due(Instant::now());
+            guard.save_if_due(now);
         }
     }
 
     /// The message and, with a key, its checked counter; `None` for a
     /// malformed one or, with a key, one not authenticated (counted, and
     /// logged at the 1st, 2nd, 4th, ... so a noisy peer cannot flood the log).
-    fn decode(&mut self, r: &Received) -> Option<(GazeMessage, Option<i64>)> {
+    fn decode(
+        &mut self,
+        r: &Received,
+        stats: &mut GazeLinkStats,
+    ) -> Option<(GazeMessage, Option<i64>)> {
         let (message, tagged) = match GazeMessage::decode_tagged(&r.payload, &self.limits) {
             Ok(m) => m,
             Err(e) => {
-                self.stats.malformed += 1;
-                self.say(self.stats.malformed, &r.from, &e.to_string());
+                stats.malformed += 1;
+                self.say(stats.malformed, &r.from, &e.to_string());
                 return None;
             }
         };
@@ -658,7 +706,7 @@ impl PortGaze {
                 log::warn!(
                     "{}: gaze messages from {} carry a tag, but robot.gaze_key_file is not set \
                      here: taken without a check",
-                    self.port.name(),
+                    self.name,
                     r.from
                 );
             }
@@ -671,8 +719,8 @@ impl PortGaze {
             }
             Some(t) => return Some((message, Some(t.counter))),
         };
-        self.stats.unauthenticated += 1;
-        self.say(self.stats.unauthenticated, &r.from, why);
+        stats.unauthenticated += 1;
+        self.say(stats.unauthenticated, &r.from, why);
         None
     }
 
@@ -681,70 +729,87 @@ impl PortGaze {
         if count.is_power_of_two() {
             log::warn!(
                 "{}: ignoring a message from {from} ({count} of this kind so far): {why}",
-                self.port.name(),
+                self.name,
             );
         }
     }
 
     /// Whether a message from `from` is heard: one viewer at a time, another
-    /// only once the current one has been silent for the staleness bound. A
-    /// new viewer, or the same one's clock stepped back by more than any
-    /// reordering, starts a clock map of its own.
-    fn hears(&mut self, from: &str, arrival_s: f64, stamp_s: f64) -> bool {
+    /// only once the current one has been silent for the staleness bound.
+    /// Changes nothing but the count of refusals.
+    fn hears(&self, from: &str, arrival_s: f64, stats: &mut GazeLinkStats) -> bool {
         let new_sender = self.sender.as_deref() != Some(from);
         let current_active = self
             .sender_heard_s
             .is_some_and(|t| arrival_s - t <= self.stale_after_s);
         if new_sender && current_active {
-            self.stats.other_senders += 1;
-            if self.stats.other_senders == 1 {
+            stats.other_senders += 1;
+            if stats.other_senders == 1 {
                 log::warn!(
                     "{}: ignoring gaze from {from} while {} sends",
-                    self.port.name(),
+                    self.name,
                     self.sender.as_deref().unwrap_or("?")
                 );
             }
             return false;
         }
+        true
+    }
+
+    /// `from` was heard at `arrival_s` (a message [`hears`](Self::hears)
+    /// took, authentic and fresh). A new viewer, or the same one's clock
+    /// stepped back by more than any reordering, starts a clock map of its
+    /// own.
+    fn heard(&mut self, from: &str, arrival_s: f64, stamp_s: f64) {
+        let new_sender = self.sender.as_deref() != Some(from);
         let clock_stepped_back = self
             .newest
             .as_ref()
             .is_some_and(|n| stamp_s < n.stamp_s - CLOCK_STEP_S);
         if new_sender || clock_stepped_back {
-            log::info!("{}: gaze from {from}", self.port.name());
+            log::info!("{}: gaze from {from}", self.name);
             self.sender = Some(from.to_owned());
             self.clock = ClockMap::default();
             self.newest = None;
         }
         self.sender_heard_s = Some(arrival_s);
-        true
     }
 }
 
 impl PortGaze {
     /// Splits a message's one ray for both eyes (a combined tracker's, from a
     /// viewer older than docs/design.md §3.1's rule) as the viewer now would.
-    pub fn with_combined(mut self, combined: Option<CombinedGaze>) -> Self {
+    pub(crate) fn with_combined(mut self, combined: Option<CombinedGaze>) -> Self {
         self.combined = combined;
         self
     }
 
     /// Takes only messages tagged with `key` ([`crate::gaze::auth`]); the
     /// counters taken are kept across restarts in `counters_file`.
-    pub fn with_key(mut self, key: Option<GazeKey>, counters_file: Option<PathBuf>) -> Self {
-        self.auth = key.map(|k| (k, ReplayGuard::with_file(counters_file)));
+    pub(crate) fn with_key(mut self, key: Option<GazeKey>, counters_file: Option<PathBuf>) -> Self {
+        self.inbox.auth = key.map(|k| (k, ReplayGuard::with_file(counters_file)));
         self
     }
 }
 
 impl GazeSource for PortGaze {
+    /// How fresh the gaze is, in `gazexr robot`'s trace (`extra.robot`).
+    fn trace_extra(&self) -> Option<serde_json::Map<String, serde_json::Value>> {
+        let robot = serde_json::json!({"gaze": self.freshness.name(), "gaze_age_s": self.age_s});
+        Some(serde_json::Map::from_iter([("robot".to_owned(), robot)]))
+    }
+
+    fn link_stats(&self) -> Option<GazeLinkStats> {
+        Some(self.stats)
+    }
+
     /// The fresh message's head (at the reference where it carries none);
     /// `None` without fresh gaze, or where the viewer said it has no pose:
     /// the neck stays still.
     fn head_relative(&mut self, t_s: f64) -> Option<DQuat> {
         self.take_messages();
-        let newest = self.newest.as_ref()?;
-        (t_s - newest.local_t_s <= self.stale_after_s)
+        let newest = self.inbox.newest.as_ref()?;
+        (t_s - newest.local_t_s <= self.inbox.stale_after_s)
             .then(|| newest.head.relative())
             .flatten()
     }
@@ -752,14 +817,14 @@ impl GazeSource for PortGaze {
     fn sample(&mut self, t_s: f64, _shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
         self.take_messages();
         let none = Stereo::new(None, None);
-        let Some(newest) = &self.newest else {
+        let Some(newest) = &self.inbox.newest else {
             self.freshness = Freshness::None;
             self.age_s = None;
             return none;
         };
         let age_s = t_s - newest.local_t_s;
         self.age_s = Some(age_s);
-        if age_s <= self.stale_after_s {
+        if age_s <= self.inbox.stale_after_s {
             self.freshness = Freshness::Fresh;
             self.stats.fresh_ticks += 1;
             self.combined
@@ -969,5 +1034,221 @@ mod tests {
         let (_, mut payload) = message().encode();
         payload.push(0);
         assert!(GazeMessage::decode(&payload, &l).is_err());
+    }
+
+    const VIEWER: &str = "/viewer/gaze:o";
+    const OTHER: &str = "/other/gaze:o";
+    const STALE_S: f64 = 0.25;
+
+    fn test_key() -> GazeKey {
+        GazeKey::from_bytes(b"0123456789abcdef0123").unwrap()
+    }
+
+    /// An inbox taking only messages tagged with [`test_key`], its clock
+    /// starting at `epoch`.
+    fn keyed_inbox(epoch: Instant) -> Inbox {
+        let mut inbox = Inbox::new("/gazexr/gaze:i", epoch, STALE_S, Limits::default());
+        inbox.auth = Some((test_key(), ReplayGuard::default()));
+        inbox
+    }
+
+    /// `payload` from port `from`, over connection `connection` (its own
+    /// address), read `at_s` after `epoch`.
+    fn received(from: &str, connection: u8, payload: &[u8], epoch: Instant, at_s: f64) -> Received {
+        let at = epoch + Duration::from_secs_f64(at_s);
+        Received {
+            from: from.to_owned(),
+            envelope: None,
+            payload: payload.to_vec(),
+            received: at,
+            connection: connection.into(),
+            peer_ip: Some(IpAddr::from([10, 0, 0, connection])),
+            connected: at,
+        }
+    }
+
+    /// The bytes of a message stamped `stamp_s`, tagged with [`test_key`]
+    /// for port `from` and `counter`.
+    fn tagged(stamp_s: f64, counter: i64, from: &str) -> Vec<u8> {
+        let m = GazeMessage {
+            stamp_s,
+            ..message()
+        };
+        m.encode_tagged(&test_key(), counter, from).1
+    }
+
+    /// All a message may change but the stats: the sender and when it was
+    /// heard, the clock map, the newest message and the replay guard's
+    /// highest counter for each viewer.
+    fn state(inbox: &Inbox) -> String {
+        let guard = inbox
+            .auth
+            .as_ref()
+            .map(|(_, g)| [VIEWER, OTHER].map(|s| g.highest(s)));
+        format!(
+            "sender {:?} heard at {:?}, {:?}, newest {:?}, guard {guard:?}",
+            inbox.sender, inbox.sender_heard_s, inbox.clock, inbox.newest
+        )
+    }
+
+    fn newest_stamp(inbox: &Inbox) -> Option<f64> {
+        inbox.newest.as_ref().map(|n| n.stamp_s)
+    }
+
+    /// The stats after one more message refused as a replay: the refusal
+    /// is counted there (the guard's counters do not move; [`state`]).
+    fn plus_one_replayed(s: GazeLinkStats) -> GazeLinkStats {
+        GazeLinkStats {
+            messages: s.messages + 1,
+            replayed: s.replayed + 1,
+            ..s
+        }
+    }
+
+    /// Issue 26.5: a recorded authentic message sent again, recorded long
+    /// ago or just now, changes nothing: not the sender or when it was
+    /// heard, not the clock map or the newest gaze, not the guard's highest
+    /// counter. Only `stats.replayed` counts it.
+    #[test]
+    fn a_replayed_authentic_message_of_any_age_changes_nothing() {
+        let epoch = Instant::now();
+        let mut inbox = keyed_inbox(epoch);
+        let mut stats = GazeLinkStats::default();
+        let s0 = message().stamp_s;
+        // The viewer's session: a message 5 s ago, then two just now.
+        let old = tagged(s0, 1_000, VIEWER);
+        let recent = tagged(s0 + 5.0, 6_000, VIEWER);
+        let newest = tagged(s0 + 5.01, 6_010, VIEWER);
+        for (payload, at_s) in [(&old, 0.002), (&recent, 5.002), (&newest, 5.012)] {
+            inbox.take(&received(VIEWER, 1, payload, epoch, at_s), &mut stats);
+        }
+        assert_eq!(newest_stamp(&inbox), Some(s0 + 5.01));
+        assert_eq!((stats.messages, stats.replayed), (3, 0));
+        let before = state(&inbox);
+        for (payload, age) in [(&old, "5 s"), (&recent, "10 ms"), (&newest, "0 s")] {
+            let stats_before = stats;
+            inbox.take(&received(VIEWER, 1, payload, epoch, 5.02), &mut stats);
+            assert_eq!(
+                state(&inbox),
+                before,
+                "a replay of the message {age} old changed the link's state"
+            );
+            assert_eq!(stats, plus_one_replayed(stats_before), "{age} old");
+        }
+        // The viewer's next message is taken as before.
+        let next = tagged(s0 + 5.03, 6_020, VIEWER);
+        inbox.take(&received(VIEWER, 1, &next, epoch, 5.032), &mut stats);
+        assert_eq!(newest_stamp(&inbox), Some(s0 + 5.03));
+        assert_eq!(inbox.auth.as_ref().unwrap().1.highest(VIEWER), Some(6_020));
+    }
+
+    /// A recorded message replayed over a new connection (another address)
+    /// switches no sender and resets nothing, while another viewer sends
+    /// or once it paused; and a second viewer's message refused while the
+    /// first sends leaves no counter behind.
+    #[test]
+    fn a_replay_from_another_connection_switches_no_sender() {
+        let epoch = Instant::now();
+        let mut inbox = keyed_inbox(epoch);
+        let mut stats = GazeLinkStats::default();
+        let s0 = message().stamp_s;
+        // VIEWER sends; then OTHER, once VIEWER has been silent past the bound.
+        let recorded = tagged(s0, 1_000, VIEWER);
+        inbox.take(&received(VIEWER, 1, &recorded, epoch, 0.0), &mut stats);
+        let other = tagged(s0 + 1.0, 2_000, OTHER);
+        inbox.take(&received(OTHER, 2, &other, epoch, 1.0), &mut stats);
+        assert_eq!(inbox.sender.as_deref(), Some(OTHER));
+        assert_eq!(newest_stamp(&inbox), Some(s0 + 1.0));
+        // VIEWER's recording from a third address: while OTHER sends, and
+        // once OTHER paused past the bound.
+        let (before, stats_before) = (state(&inbox), stats);
+        for at_s in [1.01, 1.0 + 2.0 * STALE_S] {
+            inbox.take(&received(VIEWER, 3, &recorded, epoch, at_s), &mut stats);
+            assert_eq!(state(&inbox), before, "replayed at {at_s} s");
+        }
+        assert_eq!(stats, plus_one_replayed(plus_one_replayed(stats_before)));
+        // OTHER is not locked out: its next message is taken.
+        let at_s = 1.0 + 2.0 * STALE_S + 0.01;
+        let resumed = tagged(s0 + at_s, 2_010, OTHER);
+        inbox.take(&received(OTHER, 2, &resumed, epoch, at_s), &mut stats);
+        assert_eq!(inbox.sender.as_deref(), Some(OTHER));
+        assert_eq!(newest_stamp(&inbox), Some(s0 + at_s));
+        // VIEWER's new message while OTHER sends: refused, nothing recorded...
+        let fresh = tagged(s0 + at_s, 1_100, VIEWER);
+        let (before, stats_before) = (state(&inbox), stats);
+        inbox.take(&received(VIEWER, 1, &fresh, epoch, at_s + 0.01), &mut stats);
+        assert_eq!(state(&inbox), before);
+        assert_eq!(stats.other_senders, stats_before.other_senders + 1);
+        // ... so it is still new once OTHER has been silent past the bound.
+        inbox.take(&received(VIEWER, 1, &fresh, epoch, at_s + 1.0), &mut stats);
+        assert_eq!(inbox.sender.as_deref(), Some(VIEWER));
+        assert_eq!(inbox.auth.as_ref().unwrap().1.highest(VIEWER), Some(1_100));
+    }
+
+    /// Without a tag, under another key, under another port's name or with
+    /// a byte changed, a message changes nothing (counted as
+    /// unauthenticated), whether the viewer sends or paused.
+    #[test]
+    fn an_unauthenticated_message_changes_nothing() {
+        let epoch = Instant::now();
+        let mut inbox = keyed_inbox(epoch);
+        let mut stats = GazeLinkStats::default();
+        let s0 = message().stamp_s;
+        inbox.take(
+            &received(VIEWER, 1, &tagged(s0, 1_000, VIEWER), epoch, 0.0),
+            &mut stats,
+        );
+        let l = Limits::default();
+        let authentic = tagged(s0 - 10.0, 5_000, VIEWER);
+        let with_item = |k: usize, v: Value| {
+            let mut items = bottle::decode(&authentic, &l).unwrap().0;
+            items[k] = v;
+            bottle::encode(&items)
+        };
+        let other_key = GazeKey::from_bytes(b"another key, also long enough").unwrap();
+        let old = GazeMessage {
+            stamp_s: s0 - 10.0,
+            ..message()
+        };
+        let auth = |counter| {
+            let tag = bottle::decode(&authentic, &l).unwrap().0[5].clone();
+            let Value::List(mut items) = tag else {
+                unreachable!()
+            };
+            items[1] = Value::Int64(counter);
+            Value::List(items)
+        };
+        let cases = [
+            ("untagged", VIEWER, old.encode().1),
+            (
+                "another key",
+                VIEWER,
+                old.encode_tagged(&other_key, 9_000, VIEWER).1,
+            ),
+            ("another port's tag", OTHER, authentic.clone()),
+            (
+                "a changed stamp",
+                VIEWER,
+                with_item(2, Value::Float64(s0 - 20.0)),
+            ),
+            ("a changed counter", VIEWER, with_item(5, auth(9_000))),
+        ];
+        for at_s in [0.01, 1.0] {
+            for (what, from, payload) in &cases {
+                let (before, stats_before) = (state(&inbox), stats);
+                inbox.take(&received(from, 2, payload, epoch, at_s), &mut stats);
+                assert_eq!(state(&inbox), before, "{what} at {at_s} s");
+                let want = GazeLinkStats {
+                    messages: stats_before.messages + 1,
+                    unauthenticated: stats_before.unauthenticated + 1,
+                    ..stats_before
+                };
+                assert_eq!(stats, want, "{what} at {at_s} s");
+            }
+        }
+        // The authentic message itself is taken (a new counter, the clock
+        // stepped back past a reordering: the clock map starts again).
+        inbox.take(&received(VIEWER, 1, &authentic, epoch, 1.0), &mut stats);
+        assert_eq!(newest_stamp(&inbox), Some(s0 - 10.0));
     }
 }
