@@ -50,6 +50,9 @@ fn main() {
         Command::Headset(args) => cli::headset::run(args),
         Command::Robot(args) => cli::robot::run(args),
     };
+    // The view state and counters handed to the background writer are on
+    // disk before the process ends, however it ends.
+    gazexr_sync::state_writer().flush();
     if let Err(error) = result {
         eprintln!("gazexr: error: {error:#}");
         std::process::exit(cli::exit_code(&error));

@@ -19,7 +19,7 @@ use gazexr_core::{
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RayRecord {
-    pub origin_m: [f64; 3],
+    pub(crate) origin_m: [f64; 3],
     pub direction: [f64; 3],
 }
 
@@ -39,7 +39,7 @@ pub struct TrackerRecord {
 
 impl TrackerRecord {
     /// The ages with "not said" as 0 (sampled at the tick).
-    pub fn ages_s(&self) -> Stereo<f64> {
+    pub(crate) fn ages_s(&self) -> Stereo<f64> {
         self.age_s
             .map(|_, a| a.filter(|a| a.is_finite() && *a >= 0.0).unwrap_or(0.0))
     }
@@ -442,11 +442,25 @@ pub enum TraceWriteError {
 /// written after it, so a full disk never stops the control loop; the caller
 /// looks at [`TraceSink::failed`] when it wants to stop, and gets the error
 /// from [`TraceSink::finish`].
+///
+/// Offline runs (`sim`, `replay`) write inline: every line, however slow
+/// the disk. Live loops move the sink to a background thread first
+/// ([`TraceSink::in_background`]), so that a stalled disk or pipe costs
+/// lines, counted and reported at the end, never a control tick or a frame.
 pub struct TraceSink {
     name: String,
-    writer: Box<dyn Write + Send>,
-    lines: u64,
-    error: Option<std::io::Error>,
+    out: SinkOut,
+}
+
+enum SinkOut {
+    Inline {
+        writer: Box<dyn Write + Send>,
+        lines: u64,
+        error: Option<std::io::Error>,
+    },
+    Background(gazexr_sync::BackgroundWriter),
+    /// Only while moving between the two.
+    Moving,
 }
 
 impl TraceSink {
@@ -469,14 +483,43 @@ impl TraceSink {
     pub fn to_writer(name: impl Into<String>, writer: impl Write + Send + 'static) -> Self {
         Self {
             name: name.into(),
-            writer: Box::new(writer),
-            lines: 0,
-            error: None,
+            out: SinkOut::Inline {
+                writer: Box::new(writer),
+                lines: 0,
+                error: None,
+            },
+        }
+    }
+
+    /// The same sink written by a thread of its own, holding at most
+    /// `capacity` lines not yet written (past that, new lines are dropped
+    /// and counted).
+    pub(crate) fn in_background(mut self, capacity: usize) -> Result<Self, TraceWriteError> {
+        let SinkOut::Inline { writer, error, .. } =
+            std::mem::replace(&mut self.out, SinkOut::Moving)
+        else {
+            return Ok(self);
+        };
+        if let Some(source) = error {
+            return Err(TraceWriteError::Write {
+                name: self.name,
+                source,
+            });
+        }
+        match gazexr_sync::BackgroundWriter::spawn(&self.name, Some(writer), capacity) {
+            Ok(w) => {
+                self.out = SinkOut::Background(w);
+                Ok(self)
+            }
+            Err(source) => Err(TraceWriteError::Write {
+                name: self.name,
+                source,
+            }),
         }
     }
 
     /// The path or name given at creation.
-    pub fn name(&self) -> &str {
+    pub(crate) fn name(&self) -> &str {
         &self.name
     }
 
@@ -488,46 +531,79 @@ impl TraceSink {
     /// One line as it is (it holds no newline), flushed whole: a run killed
     /// at any moment leaves every line written before, and at most the one
     /// being written cut (which `read_trace` then skips).
-    pub fn write_line(&mut self, line: &str) {
-        if self.error.is_some() {
-            return;
-        }
-        match writeln!(self.writer, "{line}").and_then(|()| self.writer.flush()) {
-            Ok(()) => self.lines += 1,
-            Err(e) => self.error = Some(e),
-        }
-    }
-
-    /// Pushes buffered lines out; a failure is kept as a write's is.
-    pub fn flush(&mut self) {
-        if self.error.is_none() {
-            if let Err(e) = self.writer.flush() {
-                self.error = Some(e);
+    pub(crate) fn write_line(&mut self, line: &str) {
+        match &mut self.out {
+            SinkOut::Inline {
+                writer,
+                lines,
+                error,
+            } => {
+                if error.is_some() {
+                    return;
+                }
+                match writeln!(writer, "{line}").and_then(|()| writer.flush()) {
+                    Ok(()) => *lines += 1,
+                    Err(e) => *error = Some(e),
+                }
             }
+            SinkOut::Background(w) => {
+                w.line(line.to_owned());
+            }
+            SinkOut::Moving => {}
         }
     }
 
     /// Whether a write has failed (later lines are dropped).
-    pub fn failed(&self) -> bool {
-        self.error.is_some()
+    pub(crate) fn failed(&self) -> bool {
+        match &self.out {
+            SinkOut::Inline { error, .. } => error.is_some(),
+            SinkOut::Background(w) => w.failed(),
+            SinkOut::Moving => false,
+        }
     }
 
     /// Lines written so far.
     pub fn lines(&self) -> u64 {
-        self.lines
+        match &self.out {
+            SinkOut::Inline { lines, .. } => *lines,
+            SinkOut::Background(w) => w.written(),
+            SinkOut::Moving => 0,
+        }
     }
 
-    /// Flushes; the lines written, or the first error.
+    /// Lines dropped so far because the background writer was full.
+    pub fn dropped(&self) -> u64 {
+        match &self.out {
+            SinkOut::Background(w) => w.dropped(),
+            _ => 0,
+        }
+    }
+
+    /// Flushes; the lines written, or the first error. Lines a slow sink
+    /// made the background writer drop are said in the log.
     pub fn finish(mut self) -> Result<u64, TraceWriteError> {
-        let flushed = match self.error.take() {
-            Some(e) => Err(e),
-            None => self.writer.flush(),
+        let name = std::mem::take(&mut self.name);
+        let (written, error) = match std::mem::replace(&mut self.out, SinkOut::Moving) {
+            SinkOut::Inline {
+                mut writer,
+                lines,
+                error,
+            } => (lines, error.map_or_else(|| writer.flush().err(), Some)),
+            SinkOut::Background(w) => {
+                let report = w.finish();
+                if report.dropped > 0 && report.error.is_none() {
+                    log::warn!(
+                        "{name}: {} lines dropped: it took them slower than they came",
+                        report.dropped
+                    );
+                }
+                (report.written, report.error)
+            }
+            SinkOut::Moving => (0, None),
         };
-        flushed
-            .map(|()| self.lines)
-            .map_err(|source| TraceWriteError::Write {
-                name: std::mem::take(&mut self.name),
-                source,
-            })
+        match error {
+            None => Ok(written),
+            Some(source) => Err(TraceWriteError::Write { name, source }),
+        }
     }
 }

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use gazexr::config::{Config, LayerSpace, PoseFrom};
+use gazexr::config::{Config, PoseFrom, Space};
 use gazexr::frontends::sim::SimOutcome;
 use gazexr::gaze::scenario::Scenario;
 use gazexr::trace::TraceSink;
@@ -84,8 +84,8 @@ pub fn run(args: SimArgs) -> anyhow::Result<()> {
         // And under the other layer space, for the head world-lock panel.
         let mut other_space = config.clone();
         other_space.display.space = Some(match config.display_space() {
-            LayerSpace::Local => LayerSpace::View,
-            LayerSpace::View => LayerSpace::Local,
+            Space::Local => Space::View,
+            Space::View => Space::Local,
         });
         let space_outcome = gazexr::frontends::sim::run(&other_space, &scenario, &mut |_| {})?;
         gazexr::frontends::plot::plot_sim(
@@ -129,11 +129,11 @@ fn run_with_frames(
         let pose = gazexr_core::Stereo::new(left.pose.to_eye_angles(), right.pose.to_eye_angles());
         let neck =
             gazexr_core::Stereo::new(left.neck_content.rotation(), right.neck_content.rotation());
-        let head_from_neck = gazexr_core::Stereo::new(left.head_from_neck, right.head_from_neck);
+        let neck_pose = gazexr_core::Stereo::new(left.neck_pose, right.neck_pose);
         let path = dir.join(format!("frame-{written:05}.png"));
         let result = viewer
             .capture_on(&neck, &content)
-            .and_then(|_| viewer.composite_on(&pose, &head_from_neck, event.head_relative, &[]))
+            .and_then(|_| viewer.composite_on(&pose, &neck_pose, event.head_relative, &[]))
             .and_then(|_| viewer.read_side_by_side())
             .map_err(anyhow::Error::from)
             .and_then(|img| {

@@ -48,23 +48,23 @@ pub struct Config {
     pub gaze: GazeConfig,
     pub sim: SimConfig,
     pub robot: RobotConfig,
-    pub neck: NeckConfig,
-    pub overlays: OverlaysConfig,
+    pub(crate) neck: NeckConfig,
+    pub(crate) overlays: OverlaysConfig,
 }
 
 /// The robot's neck following the operator's head (DESIGN §8).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct NeckConfig {
+pub(crate) struct NeckConfig {
     /// `null`: on when the robot has neck joints (the simulated head; a
     /// YARP head with any of `robot.neck_joints` named).
-    pub enabled: Option<bool>,
+    pub(crate) enabled: Option<bool>,
     /// `k_n` of `v = k_n·(q* − q)`, 1/s.
-    pub gain: f64,
-    pub max_velocity_deg_s: f64,
+    pub(crate) gain: f64,
+    pub(crate) max_velocity_deg_s: f64,
     /// A head pose that turned faster than this since the last one taken
     /// is refused as a tracker glitch (no neck motion that tick).
-    pub max_head_speed_deg_s: f64,
+    pub(crate) max_head_speed_deg_s: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -74,21 +74,21 @@ pub struct ControlConfig {
     pub gain: f64,
     pub deadzone_m: f64,
     pub deadzone_release_offset_m: f64,
-    pub deadzone_release_s: f64,
-    pub gaze_timeout_s: f64,
+    pub(crate) deadzone_release_s: f64,
+    pub(crate) gaze_timeout_s: f64,
     pub max_velocity_deg_s: f64,
-    pub saturation_gain_per_deg: f64,
+    pub(crate) saturation_gain_per_deg: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LimitsConfig {
-    pub tilt_deg: [f64; 2],
+    pub(crate) tilt_deg: [f64; 2],
     pub version_deg: [f64; 2],
-    pub vergence_deg: [f64; 2],
-    pub neck_pitch_deg: [f64; 2],
-    pub neck_roll_deg: [f64; 2],
-    pub neck_yaw_deg: [f64; 2],
+    pub(crate) vergence_deg: [f64; 2],
+    pub(crate) neck_pitch_deg: [f64; 2],
+    pub(crate) neck_roll_deg: [f64; 2],
+    pub(crate) neck_yaw_deg: [f64; 2],
 }
 
 /// Which encoder reading poses a frame's quad (docs/design.md §5).
@@ -101,13 +101,9 @@ pub enum PoseFrom {
     Latest,
 }
 
-/// Where the quads live: head-locked (OpenXR VIEW) or world-locked (LOCAL).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum LayerSpace {
-    View,
-    Local,
-}
+/// Where the quads live: head-locked (OpenXR VIEW) or world-locked (LOCAL);
+/// the one type the compositor and the OpenXR layers take too.
+pub use gazexr_core::Space;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -117,30 +113,30 @@ pub struct DisplayConfig {
     pub pose_from: PoseFrom,
     /// `null`: `local` when the neck follows the head, else `view`; the
     /// resolved value is [`Config::display_space`].
-    pub space: Option<LayerSpace>,
+    pub space: Option<Space>,
     /// Each eye's image turned and rolled so that both fuse (tuned over
     /// the viewer's RPC port, kept in `--view-state`).
-    pub image_offsets: Stereo<ImageOffsetConfig>,
+    pub(crate) image_offsets: Stereo<ImageOffsetConfig>,
 }
 
 /// One eye's image offset, in degrees (the RPC commands speak radians).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct ImageOffsetConfig {
+pub(crate) struct ImageOffsetConfig {
     /// + = left (anticlockwise seen from above).
-    pub azimuth_deg: f64,
+    pub(crate) azimuth_deg: f64,
     /// + = up.
-    pub elevation_deg: f64,
+    pub(crate) elevation_deg: f64,
     /// + = anticlockwise as the operator sees the image.
-    pub roll_deg: f64,
+    pub(crate) roll_deg: f64,
 }
 
 /// The most an image may be turned or rolled: fusing needs a few degrees;
 /// more would put the image beside the operator's eye.
-pub const MAX_IMAGE_OFFSET_DEG: f64 = 30.0;
+pub(crate) const MAX_IMAGE_OFFSET_DEG: f64 = 30.0;
 
 impl ImageOffsetConfig {
-    pub fn offset(&self) -> ImageOffset {
+    pub(crate) fn offset(&self) -> ImageOffset {
         ImageOffset {
             azimuth_rad: self.azimuth_deg.to_radians(),
             elevation_rad: self.elevation_deg.to_radians(),
@@ -169,11 +165,11 @@ pub struct CamerasConfig {
     pub right: CameraConfig,
     /// `left` or `right`: a robot with that one (working) camera, whose
     /// image both eyes are shown; `null`: two cameras.
-    pub mono: Option<Eye>,
+    pub(crate) mono: Option<Eye>,
 }
 
 impl CamerasConfig {
-    pub fn pair(&self) -> Stereo<&CameraConfig> {
+    pub(crate) fn pair(&self) -> Stereo<&CameraConfig> {
         Stereo::new(&self.left, &self.right)
     }
 }
@@ -219,13 +215,13 @@ pub struct HeadsetConfig {
     pub fov_deg: FovDeg,
     /// The operator's inter-pupillary distance; the views sit at ±ipd/2.
     pub ipd_m: f64,
-    pub refresh_hz: f64,
+    pub(crate) refresh_hz: f64,
 }
 
 /// Which eye tracker the headset reads (docs/design.md §3.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
-pub enum EyeTrackerChoice {
+pub(crate) enum EyeTrackerChoice {
     /// The first the runtime has: `htc`, then `fb`, then `ext`.
     Auto,
     /// `XR_HTC_eye_tracker` only.
@@ -243,12 +239,12 @@ pub enum EyeTrackerChoice {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct GazeConfig {
-    pub tracker: EyeTrackerChoice,
+    pub(crate) tracker: EyeTrackerChoice,
     /// Where a combined gaze ray is assumed to fixate, along the ray from
     /// between the eyes; `null`: far (parallel rays, vergence toward 0).
     pub combined_fixation_m: Option<f64>,
     /// An eye reported less open than this is closed: a blink, not a sample.
-    pub closed_openness: f64,
+    pub(crate) closed_openness: f64,
 }
 
 impl GazeConfig {
@@ -285,18 +281,18 @@ impl GazeConfig {
 #[serde(deny_unknown_fields)]
 pub struct SimConfig {
     /// First-order response of each joint's velocity to its command.
-    pub joint_time_constant_s: f64,
+    pub(crate) joint_time_constant_s: f64,
     /// The firmware stops a joint that got no command for this long.
-    pub watchdog_s: f64,
+    pub(crate) watchdog_s: f64,
     pub encoder_delay_s: f64,
     pub command_delay_s: f64,
     pub camera_rate_hz: f64,
     /// From capture to arrival of a camera frame.
     pub video_delay_s: f64,
     /// Extra arrival delay, uniform in `[0, jitter]`, deterministic per frame.
-    pub video_jitter_s: f64,
+    pub(crate) video_jitter_s: f64,
     /// The robot's own mechanical limits, beyond the controller's.
-    pub hard_limits: LimitsConfig,
+    pub(crate) hard_limits: LimitsConfig,
 }
 
 impl Default for Config {
@@ -364,11 +360,9 @@ impl Config {
             RobotKind::Yarp => self.robot.neck_joints.any(),
         };
         let enabled = *self.neck.enabled.get_or_insert(has_neck);
-        self.display.space.get_or_insert(if enabled {
-            LayerSpace::Local
-        } else {
-            LayerSpace::View
-        });
+        self.display
+            .space
+            .get_or_insert(if enabled { Space::Local } else { Space::View });
     }
 
     /// Whether the robot's neck follows the operator's head.
@@ -377,8 +371,8 @@ impl Config {
     }
 
     /// Where the quads live (`display.space`, resolved).
-    pub fn display_space(&self) -> LayerSpace {
-        self.display.space.unwrap_or(LayerSpace::View)
+    pub fn display_space(&self) -> Space {
+        self.display.space.unwrap_or(Space::View)
     }
 
     pub fn neck_limits(&self) -> gazexr_core::NeckLimits {
@@ -387,7 +381,7 @@ impl Config {
 
     /// Range checks that types cannot express, section by section; the
     /// first failing field is the error.
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         self.control.validate()?;
         check_limits("limits", &self.limits)?;
         self.display.validate()?;
@@ -445,7 +439,7 @@ impl Config {
 
     /// This config with `overlay` (any subset of the fields) merged over
     /// it, checked as a whole as [`Config::from_value`] checks a file.
-    pub fn overlaid(&self, overlay: Value) -> Result<Config, ConfigError> {
+    pub(crate) fn overlaid(&self, overlay: Value) -> Result<Config, ConfigError> {
         if !overlay.is_object() {
             return Err(field_error("(top level)", "must be a JSON object"));
         }
@@ -663,7 +657,7 @@ fn out_of_range(field: &str, must: &str, got: f64) -> ConfigError {
 }
 
 /// The ceiling on `control.max_velocity_deg_s`, whatever the robot reports.
-pub const MAX_VELOCITY_CEILING_DEG_S: f64 = 200.0;
+pub(crate) const MAX_VELOCITY_CEILING_DEG_S: f64 = 200.0;
 
 /// `0 < v ≤ hi`.
 fn positive_at_most(field: &str, v: f64, hi: f64) -> Result<(), ConfigError> {
@@ -742,37 +736,37 @@ pub struct RobotConfig {
     pub name_server: Option<NameServerConfig>,
     /// The head's controlboard prefix (`<head>/rpc:i`, `/state:o`, ...).
     pub head: String,
-    pub joints: EyeJointNames,
+    pub(crate) joints: EyeJointNames,
     /// The neck's axes on the same controlboard (DESIGN §8), each an axis
     /// name, `-name` where the robot's sign is the opposite of gazexr's, or
     /// `none`.
-    pub neck_joints: NeckJointNames,
-    pub cameras: CameraPortsConfig,
+    pub(crate) neck_joints: NeckJointNames,
+    pub(crate) cameras: CameraPortsConfig,
     /// How images travel: raw over `tcp`, or JPEG over `mjpeg`.
-    pub transport: ImageTransport,
+    pub(crate) transport: ImageTransport,
     /// Prefix of the ports gazexr opens.
-    pub local_prefix: String,
+    pub(crate) local_prefix: String,
     /// Address gazexr's ports listen on.
-    pub listen_host: String,
+    pub(crate) listen_host: String,
     /// Encoders older than this mean a lost link: stop commanding, reconnect.
-    pub stale_after_s: f64,
+    pub(crate) stale_after_s: f64,
     /// The port `gazexr robot` takes the operator's gaze on, and that a
     /// viewer with `--controller remote` sends it to.
-    pub gaze_port: String,
+    pub(crate) gaze_port: String,
     /// A gaze message whose stamp is older than this (after the link's
     /// fastest delivery) counts as no gaze.
-    pub gaze_stale_after_s: f64,
+    pub(crate) gaze_stale_after_s: f64,
     /// A file holding the key both ends of the gaze link share; with it,
     /// gaze messages are tagged and checked (`crate::gaze::auth`). A
     /// relative path is taken from the config file's folder.
     pub gaze_key_file: Option<PathBuf>,
     /// Where the real eyes go in position mode at start and at exit
     /// (tilt, version, vergence); `null`: they stay where they are.
-    pub home_deg: Option<[f64; 3]>,
+    pub(crate) home_deg: Option<[f64; 3]>,
     /// The position controller's speed for homing.
-    pub home_speed_deg_s: f64,
+    pub(crate) home_speed_deg_s: f64,
     /// How long homing may take; past it the eyes are left where they are.
-    pub home_timeout_s: f64,
+    pub(crate) home_timeout_s: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -784,7 +778,7 @@ pub enum RobotKind {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
-pub enum ImageTransport {
+pub(crate) enum ImageTransport {
     Tcp,
     Mjpeg,
 }
@@ -799,24 +793,24 @@ pub struct NameServerConfig {
 /// Axis names of the eye joints on the head; `"none"`: the robot lacks it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct EyeJointNames {
-    pub tilt: String,
-    pub version: String,
-    pub vergence: String,
+pub(crate) struct EyeJointNames {
+    pub(crate) tilt: String,
+    pub(crate) version: String,
+    pub(crate) vergence: String,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct NeckJointNames {
-    pub pitch: String,
-    pub roll: String,
-    pub yaw: String,
+pub(crate) struct NeckJointNames {
+    pub(crate) pitch: String,
+    pub(crate) roll: String,
+    pub(crate) yaw: String,
 }
 
 impl NeckJointNames {
     /// Each joint's axis name (`none` where absent) and the sign that turns
     /// the robot's angle into gazexr's: pitch, roll, yaw.
-    pub fn axes(&self) -> [(String, f64); 3] {
+    pub(crate) fn axes(&self) -> [(String, f64); 3] {
         [&self.pitch, &self.roll, &self.yaw].map(|n| match n.strip_prefix('-') {
             Some(name) => (name.to_owned(), -1.0),
             None => (n.clone(), 1.0),
@@ -824,7 +818,7 @@ impl NeckJointNames {
     }
 
     /// Whether any neck joint is named.
-    pub fn any(&self) -> bool {
+    pub(crate) fn any(&self) -> bool {
         self.axes().iter().any(|(n, _)| n != "none")
     }
 }
@@ -833,14 +827,14 @@ impl NeckJointNames {
 /// `right` are ignored).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct CameraPortsConfig {
-    pub left: String,
-    pub right: String,
-    pub stereo: Option<String>,
+pub(crate) struct CameraPortsConfig {
+    pub(crate) left: String,
+    pub(crate) right: String,
+    pub(crate) stereo: Option<String>,
 }
 
 impl RobotConfig {
-    pub fn validate(&self) -> Result<(), ConfigError> {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         let port = |field: &str, name: &str| -> Result<(), ConfigError> {
             if name.starts_with('/') && name.len() > 1 && !name.contains(char::is_whitespace) {
                 Ok(())
@@ -937,15 +931,6 @@ impl HeadsetConfig {
             height_px: self.height_px,
             fov: gazexr_render::compositor::Fov::from_deg(f.left, f.right, f.up, f.down),
             ipd_m: self.ipd_m,
-        }
-    }
-}
-
-impl From<LayerSpace> for gazexr_render::compositor::Space {
-    fn from(space: LayerSpace) -> Self {
-        match space {
-            LayerSpace::View => Self::View,
-            LayerSpace::Local => Self::Local,
         }
     }
 }

@@ -11,8 +11,8 @@ use super::{field_error, positive, within, ConfigError};
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct OverlaysConfig {
-    pub labels: Vec<LabelConfig>,
-    pub images: Vec<ImageOverlayConfig>,
+    pub(crate) labels: Vec<LabelConfig>,
+    pub(crate) images: Vec<ImageOverlayConfig>,
 }
 
 /// A line of text written to a port as a Bottle (`yarp write`): its items'
@@ -21,21 +21,21 @@ pub struct OverlaysConfig {
 #[serde(deny_unknown_fields, default)]
 pub struct LabelConfig {
     /// The input port gazexr opens, e.g. `/gazexr/label/weight:i`.
-    pub port: String,
+    pub(crate) port: String,
     /// The label's centre, head-locked like the HUD's text, in the headset
     /// frame (docs/design.md §1: x right, y up, z back; z < 0 is ahead).
-    pub position_m: [f64; 3],
+    pub(crate) position_m: [f64; 3],
     /// Width and height.
-    pub size_m: [f64; 2],
-    pub text_rgb: [u8; 3],
+    pub(crate) size_m: [f64; 2],
+    pub(crate) text_rgb: [u8; 3],
     /// Behind the text; alpha 0 for none.
-    pub background_rgba: [u8; 4],
+    pub(crate) background_rgba: [u8; 4],
     /// The texture's height; its width follows `size_m`'s aspect.
-    pub height_px: u32,
+    pub(crate) height_px: u32,
     /// Gone this long after the last message; `null`: stays.
-    pub timeout_s: Option<f64>,
+    pub(crate) timeout_s: Option<f64>,
     /// Shown at start (`setLabelEnabled` switches it).
-    pub enabled: bool,
+    pub(crate) enabled: bool,
 }
 
 impl Default for LabelConfig {
@@ -57,16 +57,16 @@ impl Default for LabelConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ImageOverlayConfig {
-    pub port: String,
+    pub(crate) port: String,
     /// As a label's.
-    pub position_m: [f64; 3],
-    pub size_m: [f64; 2],
+    pub(crate) position_m: [f64; 3],
+    pub(crate) size_m: [f64; 2],
     /// The images' size: others are refused from their header.
-    pub width_px: u32,
-    pub height_px: u32,
-    pub timeout_s: Option<f64>,
+    pub(crate) width_px: u32,
+    pub(crate) height_px: u32,
+    pub(crate) timeout_s: Option<f64>,
     /// Shown at start (`setGUIEnabled` switches it).
-    pub enabled: bool,
+    pub(crate) enabled: bool,
 }
 
 impl Default for ImageOverlayConfig {
@@ -88,7 +88,7 @@ const MAX_LABEL_HEIGHT_PX: f64 = 512.0;
 /// The largest image overlay side: what every OpenXR runtime's swapchains take.
 const MAX_IMAGE_SIDE_PX: f64 = 4096.0;
 /// Labels and images together: OpenXR promises 16 layers a frame, two are the eyes'.
-pub const MAX_OVERLAYS: usize = 14;
+pub(crate) const MAX_OVERLAYS: usize = 14;
 
 fn check_placement(at: &str, position_m: [f64; 3], size_m: [f64; 2]) -> Result<(), ConfigError> {
     {
@@ -174,7 +174,7 @@ impl OverlaysConfig {
 
 impl LabelConfig {
     /// The label's texture size: `height_px` high, `size_m`'s aspect wide.
-    pub fn texture_px(&self) -> (u32, u32) {
+    pub(crate) fn texture_px(&self) -> (u32, u32) {
         let [w_m, h_m] = self.size_m;
         let w = (self.height_px as f64 * w_m / h_m)
             .round()

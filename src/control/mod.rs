@@ -4,8 +4,9 @@
 //! the tick. Only its ends (robot, gaze source) change between uses.
 
 pub mod realtime;
+pub mod session;
 
-use crate::config::{Config, LayerSpace, PoseFrom};
+use crate::config::{Config, PoseFrom, Space};
 use crate::gaze::{GazeSource, ShownFrame};
 use crate::robot::{CameraFrame, EncoderReading, Robot, RobotError};
 use crate::trace::TraceRecord;
@@ -17,7 +18,7 @@ use gazexr_core::{
 use glam::DQuat;
 
 /// How much encoder history the poser keeps.
-pub const POSE_HISTORY_S: f64 = 1.0;
+pub(crate) const POSE_HISTORY_S: f64 = 1.0;
 
 /// Keeps the newest frame of each eye and poses it from the encoder history
 /// at its capture time (or from the newest reading, for comparison).
@@ -29,7 +30,7 @@ pub struct FramePoser {
     frames: Stereo<Option<CameraFrame>>,
     /// Where the quads live: world-locked quads are posed on the neck and
     /// against the operator's head (DESIGN §8).
-    space: LayerSpace,
+    space: Space,
     /// The operator's head relative to the reference, as last set.
     head_relative: DQuat,
     /// A mono robot's one camera: its frames are both eyes'.
@@ -38,10 +39,10 @@ pub struct FramePoser {
 
 impl FramePoser {
     pub fn new(pose_from: PoseFrom) -> Self {
-        Self::in_space(pose_from, LayerSpace::View)
+        Self::in_space(pose_from, Space::View)
     }
 
-    pub fn in_space(pose_from: PoseFrom, space: LayerSpace) -> Self {
+    pub(crate) fn in_space(pose_from: PoseFrom, space: Space) -> Self {
         Self {
             history: EncoderHistory::new(POSE_HISTORY_S),
             neck_history: EncoderHistory::new(POSE_HISTORY_S),
@@ -55,18 +56,18 @@ impl FramePoser {
 
     /// Both eyes show `mono`'s frames (a robot with one working camera);
     /// the other camera's are dropped.
-    pub fn with_mono(mut self, mono: Option<gazexr_core::Eye>) -> Self {
+    pub(crate) fn with_mono(mut self, mono: Option<gazexr_core::Eye>) -> Self {
         self.mono = mono;
         self
     }
 
-    pub fn space(&self) -> LayerSpace {
+    pub fn space(&self) -> Space {
         self.space
     }
 
     /// The operator's head now, relative to the reference: what the
     /// world-locked quads are posed against.
-    pub fn set_head(&mut self, head_relative: DQuat) {
+    pub(crate) fn set_head(&mut self, head_relative: DQuat) {
         self.head_relative = head_relative;
     }
 
@@ -76,24 +77,18 @@ impl FramePoser {
 
     /// The neck's frame as the operator's head sees it, `hRb·bRn`, for a
     /// quad posed on `neck`; the identity for head-locked quads.
-    pub fn head_from_neck(&self, neck: NeckAngles) -> DQuat {
-        match self.space {
-            LayerSpace::View => DQuat::IDENTITY,
-            LayerSpace::Local => self.head_relative.inverse() * neck.rotation(),
-        }
+    pub(crate) fn head_from_neck(&self, neck: NeckAngles) -> DQuat {
+        self.space.head_from_neck(self.head_relative, neck)
     }
 
     /// The head in the frame the quads are fixed in: relative to the
     /// reference for world-locked quads, the identity for head-locked ones.
-    pub fn world_from_head(&self) -> DQuat {
-        match self.space {
-            LayerSpace::View => DQuat::IDENTITY,
-            LayerSpace::Local => self.head_relative,
-        }
+    pub(crate) fn world_from_head(&self) -> DQuat {
+        self.space.world_from_head(self.head_relative)
     }
 
     /// The newest neck reading (zero without a neck).
-    pub fn newest_neck(&self) -> NeckAngles {
+    pub(crate) fn newest_neck(&self) -> NeckAngles {
         self.neck_history
             .newest()
             .map_or_else(NeckAngles::default, |(_, n)| n)
@@ -103,7 +98,7 @@ impl FramePoser {
         self.pose_from
     }
 
-    pub fn history(&self) -> &EncoderHistory {
+    pub(crate) fn history(&self) -> &EncoderHistory {
         &self.history
     }
 
@@ -136,7 +131,7 @@ impl FramePoser {
         }
     }
 
-    pub fn frame(&self, eye: gazexr_core::Eye) -> Option<&CameraFrame> {
+    pub(crate) fn frame(&self, eye: gazexr_core::Eye) -> Option<&CameraFrame> {
         self.frames[eye].as_ref()
     }
 
@@ -174,7 +169,7 @@ impl FramePoser {
     /// What each eye shows, where an eye without any frame is taken to show
     /// one captured at the newest encoder reading: for a controller without
     /// cameras (`gazexr robot`) driven by a scripted operator.
-    pub fn shown_or_newest(&mut self) -> Stereo<Option<ShownFrame>> {
+    pub(crate) fn shown_or_newest(&mut self) -> Stereo<Option<ShownFrame>> {
         let mut shown = self.shown();
         if let Some((t_s, angles)) = self.history.newest() {
             let neck = self.newest_neck();
@@ -220,9 +215,9 @@ pub enum Shown {
 
 /// The controller and the robot, ticked together.
 pub struct ControlLoop<R: Robot> {
-    pub controller: Controller,
-    pub robot: R,
-    pub poser: FramePoser,
+    pub(crate) controller: Controller,
+    pub(crate) robot: R,
+    pub(crate) poser: FramePoser,
     /// Eyes without camera frames see the newest encoders' view
     /// ([`FramePoser::shown_or_newest`]).
     frames_from_encoders: bool,
@@ -234,7 +229,7 @@ pub struct ControlLoop<R: Robot> {
     /// The last reading taken in, trusted or not, and its time.
     previous_reading: Option<(f64, JointAngles)>,
     /// Readings refused as implausible so far (docs/design.md §9.7).
-    pub implausible_readings: u64,
+    pub(crate) implausible_readings: u64,
     pub neck: NeckControl,
 }
 
@@ -243,24 +238,24 @@ pub struct ControlLoop<R: Robot> {
 #[derive(Debug, Clone)]
 pub struct NeckControl {
     /// The config has it on and the robot has a neck.
-    pub enabled: bool,
+    pub(crate) enabled: bool,
     /// The config's, cut to the robot's own where it reports them.
-    pub limits: NeckLimits,
+    pub(crate) limits: NeckLimits,
     configured_limits: NeckLimits,
-    pub gain_per_s: f64,
-    pub max_velocity_deg_s: f64,
+    pub(crate) gain_per_s: f64,
+    pub(crate) max_velocity_deg_s: f64,
     saturation_gain_per_deg: f64,
     /// The control period, the tick over which the eyes counter-rotate.
     period_s: f64,
     pub gate: HeadGate,
     /// The neck's newest trusted reading.
-    pub measured: Option<NeckAngles>,
+    pub(crate) measured: Option<NeckAngles>,
     /// Which neck joints the robot has (pitch, roll, yaw), as it said last.
-    pub present: [bool; 3],
+    pub(crate) present: [bool; 3],
 }
 
 impl NeckControl {
-    pub fn new(config: &Config, robot_has_neck: bool) -> Self {
+    pub(crate) fn new(config: &Config, robot_has_neck: bool) -> Self {
         Self {
             enabled: config.neck_enabled() && robot_has_neck,
             limits: config.neck_limits(),
@@ -302,7 +297,7 @@ impl NeckControl {
     /// The head pose `head_raw` (relative to the reference) at `t_s`
     /// through the gate: `None` for one that is no rotation or turned
     /// faster than a head can.
-    pub fn admit_head(&mut self, t_s: f64, head_raw: Option<DQuat>) -> Option<DQuat> {
+    pub(crate) fn admit_head(&mut self, t_s: f64, head_raw: Option<DQuat>) -> Option<DQuat> {
         head_raw.and_then(|q| self.gate.admit(t_s, q))
     }
 
@@ -310,7 +305,7 @@ impl NeckControl {
     /// taken this tick (`head`, from [`Self::admit_head`]) and the neck's
     /// reading now (`neck_now`, `None`: none trusted this tick): the neck's
     /// command, and the frame the eyes' controller works in.
-    pub fn tick(
+    pub(crate) fn tick(
         &mut self,
         head: Option<DQuat>,
         neck_now: Option<NeckAngles>,
@@ -337,8 +332,8 @@ impl NeckControl {
 pub struct NeckTick {
     /// The head pose taken, relative to the reference; `None`: refused.
     pub head: Option<DQuat>,
-    pub command: NeckVelocities,
-    pub frame: NeckFrame,
+    pub(crate) command: NeckVelocities,
+    pub(crate) frame: NeckFrame,
 }
 
 impl<R: Robot> ControlLoop<R> {
@@ -348,7 +343,7 @@ impl<R: Robot> ControlLoop<R> {
 
     /// A loop whose eyes see `shown`: `gazexr robot` has no cameras, so each
     /// eye "shows" a capture at the newest encoder reading.
-    pub fn with_shown(config: &Config, robot: R, shown: Shown) -> Self {
+    pub(crate) fn with_shown(config: &Config, robot: R, shown: Shown) -> Self {
         let neck = NeckControl::new(config, robot.has_neck());
         Self {
             controller: Controller::new(config.control_params(), config.rig()),
@@ -367,7 +362,7 @@ impl<R: Robot> ControlLoop<R> {
     }
 
     /// Takes in what the robot delivered by `t_s` (frames, encoders).
-    pub fn receive(&mut self, t_s: f64) -> Result<(), RobotError> {
+    pub(crate) fn receive(&mut self, t_s: f64) -> Result<(), RobotError> {
         for frame in self.robot.poll_frames(t_s)? {
             self.poser.push_frame(frame);
         }

@@ -10,16 +10,16 @@ pub use gazexr_sync::StopFlag;
 /// skipped rather than run in a burst: a late control tick must not be
 /// caught up with commands computed from old readings.
 #[derive(Debug, Clone)]
-pub struct Ticker {
+pub(crate) struct Ticker {
     start: Instant,
     period_s: f64,
     next_index: u64,
     /// Ticks skipped because the loop fell behind.
-    pub skipped: u64,
+    pub(crate) skipped: u64,
 }
 
 impl Ticker {
-    pub fn new(start: Instant, period_s: f64) -> Self {
+    pub(crate) fn new(start: Instant, period_s: f64) -> Self {
         Self {
             start,
             period_s,
@@ -29,12 +29,12 @@ impl Ticker {
     }
 
     /// Seconds since `start`.
-    pub fn now_s(&self) -> f64 {
+    pub(crate) fn now_s(&self) -> f64 {
         self.start.elapsed().as_secs_f64()
     }
 
     /// Sleeps until the next tick is due.
-    pub fn wait(&mut self) {
+    pub(crate) fn wait(&mut self) {
         let now_s = self.now_s();
         let mut next_s = self.next_index as f64 * self.period_s;
         if next_s + self.period_s < now_s {

@@ -1,13 +1,16 @@
-//! `gazexr headset`: the one control loop (docs/design.md §6) with the OpenXR
-//! headset at its display end. Each frame the runtime asks for, the control
-//! ticks due by then run (gaze → controller → robot), and the two quads are
-//! posed and sized by eq. 2 from the joint angles of the frame each eye shows
-//! (capture-time angles, docs/design.md §5).
+//! `gazexr headset`: the OpenXR headset as a display of the one control
+//! session (docs/design.md §6). The session's own `control` thread runs the
+//! loop (gaze → controller → robot), the trace and the gaze link; each frame
+//! the runtime asks for, this thread only hands over the newest eye-tracker
+//! reading and head pose, takes the session's newest status, and poses and
+//! fills the quads by the one placement rule ([`QuadPlacement`]) from the
+//! joint angles of the frame each eye shows (capture-time angles,
+//! docs/design.md §5) against this frame's head.
 //!
 //! Gaze: the runtime's eye tracker where the system has one; otherwise the
 //! fallback source (`scenario` or `replay`), or none (the eyes stay still).
-//! The robot survives runtime losses: it is stopped while no frame comes and
-//! the loop carries on when the runtime is back.
+//! The robot survives runtime losses: it is held still while no frame comes
+//! and the loop carries on when the runtime is back.
 //!
 //! This file joins the pieces; it holds no maths of its own (eq. 2 is the
 //! core's `StereoRig`) and no OpenXR calls (those are in `xr`).
@@ -15,89 +18,92 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use glam::{DAffine3, DQuat, DVec2};
+use glam::{DAffine3, DQuat};
 use serde::Serialize;
 
 use crate::config::{Config, EyeTrackerChoice};
-use crate::control::ControlLoop;
+use crate::control::session::{ControlSession, Request, SessionSetup, SessionStatus};
+use crate::control::Shown as ShownFrom;
 use crate::frontends::overlay_layers::{shown_now, OverlayLayers};
 use crate::frontends::snapshot::PANORAMA_WIDTH_PX;
 use crate::frontends::viewer::{EyeFrame, EyeImage, EyeImageError, EyeImages, HudLines};
 use crate::gaze::choice::GazeChoice;
-use crate::gaze::link::{unix_now_s, GazeSender};
+use crate::gaze::link::GazeSender;
 use crate::gaze::tracker::TrackerGaze;
-use crate::gaze::{GazeSource, ShownFrame, WithHead};
-use crate::lab::SharedLab;
+use crate::gaze::{GazeSource, ShownFrame};
+use crate::lab::LiveLab;
 use crate::overlays::{OverlayFeed, Overlays, SharedFeed, Shown};
 use crate::robot::Robot;
 use crate::trace::{TraceSink, TraceWriteError};
-use gazexr_core::{Eye, JointAngles, Stereo, StereoRig, TickOutput};
+use gazexr_core::{
+    Eye, GazeSample, JointAngles, PlacedQuad, QuadPlacement, Space, Stereo, StereoRig,
+};
 use gazexr_render::compositor::layers::rows_of;
-use gazexr_render::compositor::{self, Compositor, RenderTarget, TextureId};
+use gazexr_render::compositor::{self, camera_layers, Compositor, RenderTarget};
 use gazexr_render::hud::{HudInput, HudLayers};
 use gazexr_render::sim_cameras::{build_panorama, SimCameras};
-use gazexr_xr::{self as xr, FrameInfo, HeadsetApp, ImageRef, Pose, QuadImage, QuadLayer, XrError};
+use gazexr_sync::Latest;
+use gazexr_xr::{
+    self as xr, FrameInfo, GazeReading, HeadsetApp, ImageRef, Pose, QuadImage, QuadLayer, XrError,
+};
 
-/// After a pause longer than this (a lost runtime), the control clock jumps
-/// to now instead of catching up tick by tick.
-pub const MAX_CATCH_UP_S: f64 = 0.25;
 /// The log gets a frame-statistics line every this many frames.
-pub const STATS_EVERY_FRAMES: u64 = 100;
+pub(crate) const STATS_EVERY_FRAMES: u64 = 100;
 /// A frame whose interval exceeds this many display periods counts as late.
-pub const LATE_FRAME_PERIODS: f64 = 1.5;
+pub(crate) const LATE_FRAME_PERIODS: f64 = 1.5;
 
 /// One layer as the frame log records it.
 #[derive(Debug, Clone, Serialize)]
-pub struct LayerRecord {
-    pub eye: Eye,
+pub(crate) struct LayerRecord {
+    pub(crate) eye: Eye,
     /// The joint angles the quad is posed from (the shown frame's capture time).
-    pub pose_deg: JointAngles,
+    pub(crate) pose_deg: JointAngles,
     /// The neck the quad is posed on (pitch, roll, yaw; zero without a neck).
-    pub neck_pose_deg: [f64; 3],
+    pub(crate) neck_pose_deg: [f64; 3],
     /// Capture time of the shown camera frame; `None` before the first frame.
-    pub capture_t_s: Option<f64>,
+    pub(crate) capture_t_s: Option<f64>,
     /// 4×4 row-major, metres: the quad's centre in the layer's space (the
     /// headset frame for `view`, LOCAL for `local`, as submitted).
-    pub headset_from_layer: [[f64; 4]; 4],
-    pub size_m: [f64; 2],
+    pub(crate) headset_from_layer: [[f64; 4]; 4],
+    pub(crate) size_m: [f64; 2],
 }
 
 /// One line of the frame log: one submitted frame.
 #[derive(Debug, Clone, Serialize)]
-pub struct FrameRecord {
-    pub frame: u64,
-    pub session: u32,
+pub(crate) struct FrameRecord {
+    pub(crate) frame: u64,
+    pub(crate) session: u32,
     /// The control clock (seconds since the run started) when the frame was made.
-    pub t_s: f64,
-    pub display_time_s: f64,
-    pub state: &'static str,
+    pub(crate) t_s: f64,
+    pub(crate) display_time_s: f64,
+    pub(crate) state: &'static str,
     /// `openxr`, `scenario`, `replay` or `none`.
-    pub gaze_source: &'static str,
-    pub layers: Vec<LayerRecord>,
+    pub(crate) gaze_source: &'static str,
+    pub(crate) layers: Vec<LayerRecord>,
     /// Between this frame's predicted display time and the previous one's.
-    pub frame_interval_s: Option<f64>,
-    pub late_frames: u64,
+    pub(crate) frame_interval_s: Option<f64>,
+    pub(crate) late_frames: u64,
     /// Age of each eye's shown camera frame at the control clock.
-    pub camera_age_s: Stereo<Option<f64>>,
+    pub(crate) camera_age_s: Stereo<Option<f64>>,
     /// Control ticks run for this frame.
-    pub ticks: u32,
+    pub(crate) ticks: u32,
     /// The operator's head relative to the reference (DESIGN §8), where the
     /// runtime located it.
-    pub head: Option<HeadRecord>,
+    pub(crate) head: Option<HeadRecord>,
     /// The labels and image overlays shown (`label-0`, `image-0`), with
     /// quad layers each submitted as a quad of its own.
     #[serde(skip_serializing_if = "Vec::is_empty")]
-    pub overlays: Vec<String>,
+    pub(crate) overlays: Vec<String>,
     /// The layers xrEndFrame took for this frame.
-    pub layers_submitted: usize,
+    pub(crate) layers_submitted: usize,
 }
 
 /// The head's angles in the frame log.
 #[derive(Debug, Clone, Copy, Serialize)]
-pub struct HeadRecord {
-    pub yaw_deg: f64,
-    pub pitch_deg: f64,
-    pub roll_deg: f64,
+pub(crate) struct HeadRecord {
+    pub(crate) yaw_deg: f64,
+    pub(crate) pitch_deg: f64,
+    pub(crate) roll_deg: f64,
 }
 
 /// The quad pose of docs/design.md §2 as OpenXR takes it.
@@ -121,30 +127,126 @@ struct Video {
     images: EyeImages,
 }
 
-/// Where each tick's gaze comes from, and where it goes.
-struct GazeEnds {
-    fallback: Option<Box<dyn GazeSource + Send>>,
-    fallback_name: &'static str,
-    openxr: TrackerGaze,
-    /// With the controller elsewhere (`gazexr robot`): where each tick's
-    /// gaze goes. The local controller then only fills the trace.
-    sender: Option<GazeSender>,
-    note_logged: bool,
+/// What the frame thread hands over to the session each frame.
+#[derive(Debug, Clone)]
+struct FrameHandover {
+    reading: Option<GazeReading>,
+    /// Control-clock time of the frame, and its predicted display time.
+    now_s: f64,
+    display_time_s: f64,
+    gaze_available: bool,
+    /// The head relative to the reference, where the runtime located it.
+    head: Option<DQuat>,
+    /// The frame's statistics, for each tick's trace record.
+    stats: serde_json::Value,
 }
 
-/// The control clock and the display's frame timing.
+/// The session's gaze source in the headset: the runtime's eye tracker as
+/// the frame thread last handed it over, or the fallback; a fallback that
+/// knows no head (a scenario without keyframes) gets the runtime's, so the
+/// operator's real head drives the neck.
+struct HeadsetGaze {
+    slot: Arc<Latest<FrameHandover>>,
+    openxr: TrackerGaze,
+    fallback: Option<Box<dyn GazeSource + Send>>,
+    use_openxr: bool,
+    stats: Option<serde_json::Value>,
+    /// When the newest hand-over was made (control clock).
+    handed_s: Option<f64>,
+}
+
+/// A hand-over older than this is no reading: the frames stopped.
+const FRAMES_STALE_S: f64 = 0.25;
+
+impl HeadsetGaze {
+    /// Takes the newest hand-over.
+    fn refresh(&mut self) {
+        if let Some(h) = self.slot.drain().pop() {
+            self.openxr
+                .set_reading(h.reading, h.now_s, h.display_time_s);
+            self.openxr.set_head(h.head);
+            self.use_openxr = h.gaze_available;
+            self.stats = Some(h.stats);
+            self.handed_s = Some(h.now_s);
+        }
+    }
+
+    /// The source this tick's gaze comes from.
+    fn active(&mut self) -> &mut dyn GazeSource {
+        match (&mut self.fallback, self.use_openxr) {
+            (Some(f), false) => f.as_mut(),
+            _ => &mut self.openxr,
+        }
+    }
+
+    fn active_ref(&self) -> &dyn GazeSource {
+        match (&self.fallback, self.use_openxr) {
+            (Some(f), false) => f.as_ref(),
+            _ => &self.openxr,
+        }
+    }
+}
+
+impl GazeSource for HeadsetGaze {
+    fn sample(&mut self, t_s: f64, shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
+        self.refresh();
+        self.active().sample(t_s, shown)
+    }
+
+    fn head_relative(&mut self, t_s: f64) -> Option<DQuat> {
+        self.refresh();
+        let runtime_head = self.openxr.head();
+        let source = self.active();
+        match source.knows_head() {
+            true => source.head_relative(t_s),
+            false => runtime_head,
+        }
+    }
+
+    fn knows_head(&self) -> bool {
+        true
+    }
+
+    /// With no hand-over for [`FRAMES_STALE_S`] (the frame loop stalled,
+    /// or the run is ending) the robot holds still, as while the runtime
+    /// is away: no tick works from a reading the display no longer shows.
+    fn hold_now(&mut self, t_s: f64) -> bool {
+        self.refresh();
+        self.handed_s.is_none_or(|at| t_s - at > FRAMES_STALE_S)
+    }
+
+    fn sample_age_s(&self) -> Stereo<f64> {
+        self.active_ref().sample_age_s()
+    }
+
+    fn tracker_record(&self) -> Option<crate::trace::TrackerRecord> {
+        self.active_ref().tracker_record()
+    }
+
+    fn trace_extra(&self) -> Option<serde_json::Map<String, serde_json::Value>> {
+        let stats = self.stats.clone()?;
+        Some(serde_json::Map::from_iter([("headset".to_owned(), stats)]))
+    }
+}
+
+/// The session before the first frame starts it (its clock's zero).
+struct PendingSession {
+    robot: Box<dyn Robot>,
+    gaze: HeadsetGaze,
+    trace: Option<TraceSink>,
+    gaze_sender: Option<GazeSender>,
+}
+
+/// The display's frame timing.
 struct FrameTiming {
     /// Starts at the first frame, so a scenario's time 0 is the first thing shown.
     clock: Instant,
-    started: bool,
-    next_tick_s: f64,
     last_display_time_s: Option<f64>,
     late_frames: u64,
 }
 
-/// What the run writes: the trace, the frame log, the saved quad images.
+/// What the frame thread writes: the frame log, the saved quad images.
 struct Outputs {
-    trace: Option<TraceSink>,
     frame_log: Option<TraceSink>,
     /// This frame's log line, written once the frame is submitted.
     pending: Option<FrameRecord>,
@@ -153,31 +255,44 @@ struct Outputs {
 }
 
 /// How a [`HeadsetLoop`] is set up, beside its config and robot.
-pub struct HeadsetLoopOptions {
+pub(crate) struct HeadsetLoopOptions {
     /// The gaze without an eye tracker (`Own`: none, the eyes stay still).
-    pub fallback: GazeChoice,
-    pub trace: Option<TraceSink>,
-    pub frame_log: Option<TraceSink>,
+    pub(crate) fallback: GazeChoice,
+    pub(crate) trace: Option<TraceSink>,
+    pub(crate) frame_log: Option<TraceSink>,
     /// With the controller elsewhere: where each tick's gaze goes.
-    pub gaze_sender: Option<GazeSender>,
+    pub(crate) gaze_sender: Option<GazeSender>,
     /// Draw the HUD (projection layer only: there gazexr composites).
-    pub hud: bool,
+    pub(crate) hud: bool,
     /// One projection layer instead of two quads.
-    pub projection: bool,
+    pub(crate) projection: bool,
     /// Where `captured` writes the quads' images.
-    pub save_quads: Option<std::path::PathBuf>,
+    pub(crate) save_quads: Option<std::path::PathBuf>,
     /// What the RPC port tunes ([`crate::lab`]).
-    pub lab: Option<SharedLab>,
+    pub(crate) lab: Option<Arc<LiveLab>>,
     /// The labels' and image overlays' newest messages ([`crate::overlays`]).
-    pub overlays: Option<SharedFeed>,
+    pub(crate) overlays: Option<SharedFeed>,
 }
 
-/// The headset's side of the loop, as the `xr` frame loop drives it.
-pub struct HeadsetLoop<R: Robot> {
+/// The headset's display of the control session, as the `xr` frame loop
+/// drives it.
+pub(crate) struct HeadsetLoop {
     config: Config,
+    /// The rig the quads and HUD are posed from (tuned over RPC).
     rig: StereoRig,
-    pub control: ControlLoop<R>,
-    gaze: GazeEnds,
+    space: Space,
+    pending: Option<PendingSession>,
+    session: Option<ControlSession>,
+    handover: Arc<Latest<FrameHandover>>,
+    /// The session's status as this frame took it.
+    status: SessionStatus,
+    /// The session's tick count at the last frame.
+    ticks_seen: u64,
+    /// Held still while the runtime is away.
+    runtime_held: bool,
+    fallback_name: &'static str,
+    has_fallback: bool,
+    note_logged: bool,
     timing: FrameTiming,
     outputs: Outputs,
     hud_enabled: bool,
@@ -192,16 +307,13 @@ pub struct HeadsetLoop<R: Robot> {
     overlays_sent: Vec<u64>,
     /// With a projection layer: the overlays' textures.
     overlay_layers: Option<OverlayLayers>,
-    /// This frame's quads (eye, headset_from_layer, size), for the projection path.
-    quads: Vec<(Eye, DAffine3, DVec2)>,
-    last_out: Option<TickOutput>,
+    /// This frame's camera quads, for the projection path.
+    placed: Option<Stereo<PlacedQuad>>,
     /// The operator's head this frame, and the reference it is measured from.
     head: HeadPose,
-    lab: Option<SharedLab>,
-    /// The lab's generation the rig and controller were last tuned to.
+    lab: Option<Arc<LiveLab>>,
+    /// The lab's generation the rig and HUD were last tuned to.
     lab_seen: u64,
-    /// Paused over RPC: the eyes and neck hold still.
-    lab_paused: bool,
 }
 
 /// The operator's head from the runtime (DESIGN §8): the VIEW pose in LOCAL
@@ -244,6 +356,13 @@ impl HeadPose {
         self.located_now.then(|| self.relative()).flatten()
     }
 
+    /// The headset in LOCAL as last located (the identity before).
+    fn local_from_view(&self) -> DAffine3 {
+        self.local_from_view.map_or(DAffine3::IDENTITY, |p| {
+            DAffine3::from_rotation_translation(p.rotation, p.translation_m)
+        })
+    }
+
     /// The head relative to the reference, `wRb⁻¹·wRh`.
     fn relative(&self) -> Option<DQuat> {
         let (reference, pose) = (self.reference?, self.local_from_view?);
@@ -251,34 +370,55 @@ impl HeadPose {
     }
 }
 
-impl<R: Robot> HeadsetLoop<R> {
-    pub fn new(config: &Config, robot: R, options: HeadsetLoopOptions) -> Self {
+impl HeadsetLoop {
+    pub(crate) fn new(config: &Config, robot: Box<dyn Robot>, options: HeadsetLoopOptions) -> Self {
         // Without an eye tracker and without a --gaze fallback, the eyes stay still.
         let fallback_name = match options.fallback {
             GazeChoice::Own => "none",
             ref scripted => scripted.name(),
         };
+        let handover = Latest::shared(1);
+        let fallback = options.fallback.into_source(config);
+        let has_fallback = fallback.is_some();
+        let gaze = HeadsetGaze {
+            slot: handover.clone(),
+            openxr: TrackerGaze::new(&config.gaze, config.headset.ipd_m),
+            fallback,
+            use_openxr: false,
+            stats: None,
+            handed_s: None,
+        };
         Self {
             config: config.clone(),
             rig: config.rig(),
-            control: ControlLoop::new(config, robot),
-            gaze: GazeEnds {
-                fallback: options.fallback.into_source(config),
-                fallback_name,
-                openxr: TrackerGaze::new(&config.gaze, config.headset.ipd_m),
-                sender: options.gaze_sender,
-                note_logged: false,
-            },
+            space: config.display_space(),
+            pending: Some(PendingSession {
+                robot,
+                gaze,
+                trace: options.trace,
+                gaze_sender: options.gaze_sender,
+            }),
+            session: None,
+            handover,
+            status: SessionStatus::default(),
+            ticks_seen: 0,
+            runtime_held: false,
+            fallback_name,
+            has_fallback,
+            note_logged: false,
             timing: FrameTiming {
                 clock: Instant::now(),
-                started: false,
-                next_tick_s: 0.0,
                 last_display_time_s: None,
                 late_frames: 0,
             },
             outputs: Outputs {
-                trace: options.trace,
-                frame_log: options.frame_log,
+                frame_log: options.frame_log.map(|f| {
+                    f.in_background(crate::control::session::TRACE_QUEUE_LINES)
+                        .unwrap_or_else(|e| {
+                            log::warn!("{}", gazexr_sync::error_chain(&e));
+                            TraceSink::to_writer("no frame log", std::io::sink())
+                        })
+                }),
                 pending: None,
                 save_quads: options.save_quads,
             },
@@ -296,125 +436,80 @@ impl<R: Robot> HeadsetLoop<R> {
             overlays_shown: Vec::new(),
             overlays_sent: Vec::new(),
             overlay_layers: None,
-            quads: Vec::new(),
-            last_out: None,
+            placed: None,
             head: HeadPose::default(),
             lab: options.lab,
             lab_seen: 0,
-            lab_paused: false,
         }
     }
 
-    /// Takes in what the lab changed over RPC (the rig, the controller's
-    /// gain and dead zone, pause) and reports this frame's state to it.
+    /// Takes in what the lab changed over RPC for the display (the rig and
+    /// HUD, the overlays switched on) and reports the views' IPD. The
+    /// controller's share and the requests are the session's.
     fn sync_lab(&mut self, info: &FrameInfo) {
         let Some(lab) = &self.lab else { return };
-        let mut lab = crate::lab::lock(lab);
-        let poser = &self.control.poser;
-        let has_frame = Stereo::from_fn(|eye| poser.frame(eye).is_some());
-        lab.report_frame(has_frame, self.last_out.as_ref());
+        let view = lab.view();
         if let Some([l, r]) = &info.views {
-            lab.report.ipd_m =
+            let ipd_m =
                 (l.headset_from_view.translation_m - r.headset_from_view.translation_m).length();
+            lab.report(|r| r.ipd_m = ipd_m);
         }
-        self.lab_paused = lab.paused;
-        self.overlays_shown = shown_now(&mut self.overlays, &lab);
-        if let Some(t) = lab.tuning_since(self.lab_seen) {
+        self.overlays_shown = shown_now(&mut self.overlays, &view);
+        if let Some(t) = view.tuning.filter(|t| t.generation != self.lab_seen) {
             self.rig = t.rig;
-            t.apply_to(&mut self.control.controller);
             if let Some(hud) = &mut self.hud {
                 hud.retune(t.rig, &t.deadzone);
             }
             self.lab_seen = t.generation;
         }
-        if std::mem::take(&mut lab.recentre) && self.control.robot.recentre() {
-            self.control.controller.reset();
-        }
-        if std::mem::take(&mut lab.home) && self.control.robot.home() {
-            self.control.controller.reset();
-        }
+    }
+
+    /// Starts the session at the first frame: its clock's zero.
+    fn start_session(&mut self) -> Result<(), XrError> {
+        let Some(p) = self.pending.take() else {
+            return Ok(());
+        };
+        self.timing.clock = Instant::now();
+        let setup = SessionSetup {
+            robot: p.robot,
+            gaze: Box::new(p.gaze),
+            shown: ShownFrom::CameraFrames,
+            start: self.timing.clock,
+            trace: p.trace,
+            gaze_sender: p.gaze_sender,
+            lab: self.lab.clone(),
+            link_in_trace: false,
+        };
+        let session = ControlSession::start(&self.config, setup)
+            .map_err(|e| XrError::app("cannot start the control thread", e))?;
+        self.session = Some(session);
+        Ok(())
     }
 
     /// Seconds on the control clock.
-    pub fn now_s(&self) -> f64 {
+    pub(crate) fn now_s(&self) -> f64 {
         self.timing.clock.elapsed().as_secs_f64()
     }
 
-    /// Stop the robot (the end of the run).
-    pub fn stop_robot(&mut self) -> Result<(), crate::robot::RobotError> {
-        let now = self.now_s();
-        self.control.robot.stop(now)
-    }
-
-    /// Flush the trace and frame log; the first write error of either.
-    pub fn finish_outputs(&mut self) -> Result<(), TraceWriteError> {
-        let trace = self.outputs.trace.take().map(TraceSink::finish).transpose();
-        let frame_log = self
-            .outputs
-            .frame_log
-            .take()
-            .map(TraceSink::finish)
-            .transpose();
-        trace.and(frame_log).map(|_| ())
-    }
-
-    fn run_ticks(&mut self, use_openxr: bool, stats: &serde_json::Value) -> Result<u32, XrError> {
-        let now = self.now_s();
-        if now - self.timing.next_tick_s > MAX_CATCH_UP_S {
-            self.timing.next_tick_s = now;
-        }
-        let period_s = self.config.control.period_s;
-        let mut ticks = 0;
-        while self.timing.next_tick_s <= now {
-            let t_s = self.timing.next_tick_s;
-            if self.lab_paused {
-                self.control
-                    .receive(t_s)
-                    .map_err(|e| XrError::app("robot", e))?;
-                self.hold_still();
-                ticks += 1;
-                self.timing.next_tick_s += period_s;
-                continue;
+    /// Ends the session (the robot stopped, its modes back) and flushes the
+    /// trace and frame log: the first error of the robot's stop, the trace
+    /// or the frame log.
+    pub(crate) fn finish(&mut self) -> Result<(), XrError> {
+        let (stopped, trace) = match (self.session.take(), self.pending.take()) {
+            (Some(session), _) => {
+                let end = session.stop();
+                (end.stopped, end.trace)
             }
-            let gaze = &mut self.gaze;
-            let runtime_head = gaze.openxr.head();
-            let source: &mut dyn GazeSource = match (&mut gaze.fallback, use_openxr) {
-                (_, true) => &mut gaze.openxr,
-                (Some(f), false) => f.as_mut(),
-                (None, false) => &mut gaze.openxr,
-            };
-            // A fallback that knows no head (a scenario without keyframes)
-            // gets the runtime's: the operator's real head drives the neck.
-            let mut with_head;
-            let source: &mut dyn GazeSource = if source.knows_head() {
-                source
-            } else {
-                with_head = WithHead {
-                    gaze: source,
-                    head: runtime_head,
-                };
-                &mut with_head
-            };
-            let (mut record, out) = self
-                .control
-                .tick(t_s, source)
-                .map_err(|e| XrError::app("robot", e))?;
-            self.last_out = Some(out);
-            if let Some(sender) = gaze.sender.as_mut() {
-                sender.send_with_head(
-                    &record.gaze_sample(),
-                    crate::gaze::link::HeadItem::from_pose(record.head.map(|h| h.rotation())),
-                    unix_now_s(),
-                );
-            }
-            record.extra = Some(serde_json::json!({ "headset": stats }));
-            if let Some(trace) = &mut self.outputs.trace {
-                trace.write(&record);
-            }
-            ticks += 1;
-            self.timing.next_tick_s += period_s;
-        }
-        Ok(ticks)
+            // No frame ever came: the robot was never moved, but is stopped.
+            (None, Some(mut p)) => (p.robot.stop(0.0), p.trace.map(TraceSink::finish)),
+            (None, None) => (Ok(()), None),
+        };
+        let frame_log = self.outputs.frame_log.take().map(TraceSink::finish);
+        stopped.map_err(|e| XrError::app("cannot stop the robot", e))?;
+        let written: Result<(), TraceWriteError> =
+            trace.transpose().and(frame_log.transpose()).map(|_| ());
+        // The sink's error names the file and why: "cannot write F: why".
+        written.map_err(|e| XrError::app_msg(gazexr_sync::error_chain(&e)))
     }
 
     /// What each quad shows this frame: the shown frame's pixels when the robot
@@ -429,13 +524,13 @@ impl<R: Robot> HeadsetLoop<R> {
         let Some(video) = &mut self.video else {
             return Ok([BLACK; 2]);
         };
-        let poser = &self.control.poser;
+        let status = &self.status;
         let frames = Stereo::from_fn(|eye| {
             shown[eye].as_ref().map(|s| EyeFrame {
                 capture_t_s: s.capture_t_s,
                 content: s.content,
                 neck_content: s.neck_content,
-                pixels: poser.frame(eye).and_then(|f| f.image.as_deref()),
+                pixels: status.images[eye].as_deref(),
             })
         });
         let eyes = video
@@ -466,22 +561,13 @@ impl<R: Robot> HeadsetLoop<R> {
         Ok([image(Eye::Left)?, image(Eye::Right)?])
     }
 
-    /// Starts the control clock at the first frame.
-    fn start_clock(&mut self) {
-        if !self.timing.started {
-            self.timing.clock = Instant::now();
-            self.control.robot.use_clock(self.timing.clock);
-            self.timing.started = true;
-        }
-    }
-
     /// Says once where the gaze comes from.
     fn log_gaze_note(&mut self, use_openxr: bool) {
-        if self.gaze.note_logged {
+        if self.note_logged {
             return;
         }
-        let name = self.gaze.fallback_name;
-        let note = match (use_openxr, self.gaze.fallback.is_some()) {
+        let name = self.fallback_name;
+        let note = match (use_openxr, self.has_fallback) {
             (true, true) => {
                 format!("gaze from the OpenXR eye tracker (the {name} fallback is not needed)")
             }
@@ -493,7 +579,7 @@ impl<R: Robot> HeadsetLoop<R> {
             }
         };
         self.log(&note);
-        self.gaze.note_logged = true;
+        self.note_logged = true;
     }
 
     /// The interval since the last frame (counting late ones), and the
@@ -517,132 +603,116 @@ impl<R: Robot> HeadsetLoop<R> {
         (interval_s, stats)
     }
 
-    /// Poses each quad from its shown frame's capture angles (the newest
-    /// reading before the first frame); keeps them for the projection path.
+    /// Poses each quad by the one rule from its shown frame's capture
+    /// angles (the newest reading before the first frame), against this
+    /// frame's head; keeps them for the projection path.
     fn place_quads(
         &mut self,
         shown: &Stereo<Option<ShownFrame>>,
-    ) -> (Vec<LayerRecord>, [PlacedQuad; 2]) {
-        let measured = self
-            .control
-            .poser
-            .history()
-            .newest()
-            .map_or(JointAngles::default(), |(_, a)| a);
-        let newest_neck = self.control.poser.newest_neck();
-        let local = self.config.display_space() == crate::config::LayerSpace::Local;
+    ) -> (Vec<LayerRecord>, [PlacedLayer; 2]) {
+        let (measured, newest_neck) = (self.status.measured, self.status.newest_neck);
         // World-locked quads are posed against this frame's head, and go to
-        // the runtime in LOCAL; the projection path draws them in VIEW.
-        let local_from_view = self.head.local_from_view.map_or(DAffine3::IDENTITY, |p| {
-            DAffine3::from_rotation_translation(p.rotation, p.translation_m)
-        });
+        // the runtime in LOCAL.
+        let local_from_view = self.head.local_from_view();
         let head_relative = self.head.relative().unwrap_or(DQuat::IDENTITY);
-        let mut records = Vec::with_capacity(2);
-        self.quads.clear();
-        let poses = Eye::BOTH.map(|eye| {
+        let placement = QuadPlacement::new(self.rig, self.space);
+        let placed = Stereo::from_fn(|eye| {
             let angles = shown[eye].as_ref().map_or(measured, |s| s.pose);
             let neck = shown[eye].as_ref().map_or(newest_neck, |s| s.neck_pose);
-            let head_from_neck = if local {
-                head_relative.inverse() * neck.rotation()
-            } else {
-                DQuat::IDENTITY
-            };
-            let in_head =
-                self.rig
-                    .headset_from_quad_on(eye, head_from_neck, &angles.to_eye_angles());
-            let submitted = if local {
-                local_from_view * in_head
-            } else {
-                in_head
-            };
-            let (pose, matrix) = pose_of(submitted);
-            let size = self.rig.quad_size_m(eye);
+            placement.place(
+                eye,
+                &angles.to_eye_angles(),
+                neck,
+                head_relative,
+                local_from_view,
+            )
+        });
+        let mut records = Vec::with_capacity(2);
+        let layers = Eye::BOTH.map(|eye| {
+            let q = &placed[eye];
+            let (pose, matrix) = pose_of(q.space_from_quad);
             records.push(LayerRecord {
                 eye,
-                pose_deg: angles,
-                neck_pose_deg: neck.as_array(),
+                pose_deg: shown[eye].as_ref().map_or(measured, |s| s.pose),
+                neck_pose_deg: shown[eye]
+                    .as_ref()
+                    .map_or(newest_neck, |s| s.neck_pose)
+                    .as_array(),
                 capture_t_s: shown[eye].as_ref().map(|s| s.capture_t_s),
                 headset_from_layer: rows_of(&matrix),
-                size_m: size.to_array(),
+                size_m: q.size_m.to_array(),
             });
-            self.quads.push((eye, in_head, size));
-            (eye, pose, size.to_array())
+            (eye, pose, q.size_m.to_array())
         });
-        (records, poses)
+        self.placed = Some(placed);
+        (records, layers)
     }
 
-    /// Adds the HUD's layers (projection path).
+    /// The HUD's layers (projection path), from the session's status,
+    /// drawn in VIEW with the neck's frame as the head sees it this frame.
     fn push_hud(
         hud: &mut HudLayers,
         compositor: &Compositor,
-        control: &ControlLoop<R>,
-        view: HudView<'_>,
+        status: &SessionStatus,
+        head_from_neck: DQuat,
+        now_s: f64,
         layers: &mut Vec<compositor::QuadLayer>,
     ) -> Result<(), XrError> {
-        let now_s = view.now_s;
-        let measured = control
-            .poser
-            .history()
-            .newest()
-            .map_or(JointAngles::default(), |(_, a)| a);
         let input = HudInput {
-            measured,
-            out: view.last_out,
-            release_remaining_s: Stereo::from_fn(|e| {
-                control.controller.deadzone(e).release_remaining_s(now_s)
-            }),
-            // Drawn in VIEW: the controller's quads as the head sees them now.
-            head_from_neck: control.poser.head_from_neck(control.poser.newest_neck()),
+            measured: status.measured,
+            out: status.out.as_ref(),
+            release_remaining_s: status.release_remaining_s,
+            head_from_neck,
             local_from_head: DQuat::IDENTITY,
         };
-        let shown = control.poser.frame(Eye::Left).map(|f| f.capture_t_s);
-        let link = control.robot.link_status();
+        let shown = status.shown.left.map(|f| f.capture_t_s);
         hud.push_layers(
             compositor,
-            compositor::Space::View,
+            Space::View,
             &input,
             now_s,
             |states| {
                 HudLines::new(states, &input)
                     .frame_age(shown.map(|c| now_s - c), None)
-                    .link(&link)
-                    .remote_controller(view.gaze_link_up)
+                    .link(&status.link)
+                    .remote_controller(status.gaze_link_up)
                     .into_lines()
             },
             layers,
         )
         .map_err(|e| XrError::app("HUD", e))
     }
+
+    /// Hands this frame's tracker reading and head to the session and
+    /// takes its newest status; the control ticks run since the last frame.
+    fn exchange(&mut self, info: &FrameInfo, stats: serde_json::Value) -> Result<u32, XrError> {
+        let Some(session) = &self.session else {
+            return Ok(0);
+        };
+        if std::mem::take(&mut self.runtime_held) {
+            session.request(Request::Hold(false));
+        }
+        self.handover.put(FrameHandover {
+            reading: info.gaze,
+            now_s: self.timing.clock.elapsed().as_secs_f64(),
+            display_time_s: info.predicted_display_time_s,
+            gaze_available: info.gaze_available,
+            head: self.head.relative_now(),
+            stats,
+        });
+        self.status = session.status();
+        if self.status.ended {
+            let why = self.status.error.clone().unwrap_or_default();
+            return Err(XrError::app_msg(format!("robot: {why}")));
+        }
+        let ticks = self.status.ticks.saturating_sub(self.ticks_seen);
+        self.ticks_seen = self.status.ticks;
+        Ok(u32::try_from(ticks).unwrap_or(u32::MAX))
+    }
 }
 
 /// A quad as OpenXR takes it: its eye, pose and size (metres).
-type PlacedQuad = (Eye, Pose, [f64; 2]);
-
-/// What the HUD shows beside the control loop's state.
-struct HudView<'a> {
-    now_s: f64,
-    last_out: Option<&'a TickOutput>,
-    /// With the controller elsewhere: whether the gaze link is up.
-    gaze_link_up: Option<bool>,
-}
-
-/// The camera quads as compositor layers (projection path).
-fn camera_layers(
-    quads: &[(Eye, DAffine3, DVec2)],
-    textures: Stereo<TextureId>,
-) -> Vec<compositor::QuadLayer> {
-    quads
-        .iter()
-        .map(|&(eye, headset_from_layer, size_m)| compositor::QuadLayer {
-            name: format!("camera-{}", eye.name()),
-            space: compositor::Space::View,
-            headset_from_layer,
-            size_m,
-            eye_visibility: compositor::EyeVisibility::only(eye),
-            texture: textures[eye],
-        })
-        .collect()
-}
+type PlacedLayer = (Eye, Pose, [f64; 2]);
 
 /// The runtime's located views as the compositor takes them.
 fn compositor_views(located: &[xr::ViewInfo; 2]) -> Stereo<compositor::View> {
@@ -666,7 +736,7 @@ fn compositor_views(located: &[xr::ViewInfo; 2]) -> Stereo<compositor::View> {
     })
 }
 
-impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
+impl HeadsetApp for HeadsetLoop {
     fn image_size_px(&self, eye: Eye) -> (u32, u32) {
         // The camera the eye's quad shows (a mono robot's one camera).
         let c = &self.config.cameras[self.rig.shows(eye)];
@@ -674,21 +744,16 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
     }
 
     fn frame(&mut self, info: &FrameInfo) -> Result<[QuadLayer<'_>; 2], XrError> {
-        self.start_clock();
+        self.start_session()?;
         let use_openxr = info.gaze_available;
         self.log_gaze_note(use_openxr);
-        let now_s = self.now_s();
         self.head.update(info);
         self.sync_lab(info);
-        self.gaze
-            .openxr
-            .set_reading(info.gaze, now_s, info.predicted_display_time_s);
-        self.gaze.openxr.set_head(self.head.relative_now());
         let (interval_s, stats) = self.frame_interval(info);
-        let ticks = self.run_ticks(use_openxr, &stats)?;
+        let ticks = self.exchange(info, stats)?;
 
         let t_s = self.now_s();
-        let shown = self.control.poser.shown();
+        let shown = self.status.shown;
         let (records, poses) = self.place_quads(&shown);
         self.outputs.pending = Some(FrameRecord {
             frame: info.frame_index,
@@ -699,7 +764,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
             gaze_source: if use_openxr {
                 "openxr"
             } else {
-                self.gaze.fallback_name
+                self.fallback_name
             },
             layers: records,
             frame_interval_s: interval_s,
@@ -773,7 +838,7 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
     }
 
     /// Draws both views: the camera quads (their images made in `frame`)
-    /// and the HUD.
+    /// as placed in their space, and the HUD.
     fn render_projection(
         &mut self,
         info: &FrameInfo,
@@ -785,15 +850,27 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         let Some(video) = &mut self.video else {
             return Err(XrError::app_msg("the cameras are not ready"));
         };
+        let Some(placed) = &self.placed else {
+            return Err(XrError::app_msg("no quads placed to draw"));
+        };
         let views = compositor_views(located);
-        let mut layers = camera_layers(&self.quads, video.images.textures());
+        let textures = video.images.textures();
+        let quads = camera_layers(&self.rig, placed, &textures, self.space);
+        let mut layers = vec![quads.left, quads.right];
         if let Some(hud) = &mut self.hud {
-            let view = HudView {
-                now_s: self.timing.clock.elapsed().as_secs_f64(),
-                last_out: self.last_out.as_ref(),
-                gaze_link_up: self.gaze.sender.as_ref().map(|g| g.is_connected()),
-            };
-            Self::push_hud(hud, &video.compositor, &self.control, view, &mut layers)?;
+            let head_relative = self.head.relative().unwrap_or(DQuat::IDENTITY);
+            let head_from_neck = self
+                .space
+                .head_from_neck(head_relative, self.status.newest_neck);
+            let now_s = self.timing.clock.elapsed().as_secs_f64();
+            Self::push_hud(
+                hud,
+                &video.compositor,
+                &self.status,
+                head_from_neck,
+                now_s,
+                &mut layers,
+            )?;
         }
         if let Some(overlay_layers) = &mut self.overlay_layers {
             overlay_layers
@@ -812,7 +889,8 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
                 &compositor::Frame {
                     views: &views,
                     layers: &layers,
-                    headset_from_local: DAffine3::IDENTITY,
+                    // World-locked quads are in LOCAL: seen from this frame's head.
+                    headset_from_local: self.head.local_from_view().inverse(),
                 },
             )
             .map_err(|e| XrError::app("compositor", e))?;
@@ -898,34 +976,14 @@ impl<R: Robot> HeadsetApp for HeadsetLoop<R> {
         self.video = None;
     }
 
+    /// The runtime is away: the session holds the robot still (and tells a
+    /// remote controller there is no gaze) until frames come again.
     fn paused(&mut self) {
         self.outputs.pending = None;
-        self.hold_still();
-        let outputs = &mut self.outputs;
-        for sink in [&mut outputs.trace, &mut outputs.frame_log]
-            .into_iter()
-            .flatten()
-        {
-            sink.flush();
+        if let (Some(session), false) = (&self.session, self.runtime_held) {
+            session.request(Request::Hold(true));
+            self.runtime_held = true;
         }
-    }
-}
-
-impl<R: Robot> HeadsetLoop<R> {
-    /// Eyes and neck told to stay still, and a remote controller told
-    /// there is no gaze and no head.
-    fn hold_still(&mut self) {
-        if let Some(sender) = self.gaze.sender.as_mut() {
-            // No gaze and no head: the remote controller holds eyes and neck.
-            sender.send_with_head(
-                &Stereo::new(None, None),
-                crate::gaze::link::HeadItem::Unknown,
-                unix_now_s(),
-            );
-        }
-        let now = self.now_s();
-        // Best effort: a robot that cannot take the stop says so on the next tick.
-        let _ = self.control.robot.hold_still(now);
     }
 }
 
@@ -948,7 +1006,7 @@ pub struct HeadsetOptions {
 /// Runs the headset loop on `robot` until the session exits, the frame count
 /// is reached or `stop` is requested; the robot is stopped at the end. With
 /// a `gaze_sender` the controller runs elsewhere and gets each tick's gaze.
-pub fn run_headset<R: Robot>(
+pub fn run_headset<R: Robot + 'static>(
     config: &Config,
     robot: R,
     opts: HeadsetOptions,
@@ -960,12 +1018,13 @@ pub fn run_headset<R: Robot>(
     let mut lab = crate::lab::Lab::new(config, opts.view_state.clone());
     lab.can_home = robot.can_home();
     lab.controller_remote = gaze_sender.is_some();
+    let live = lab.live();
     let lab = lab.shared();
     let _lab_port = crate::lab::port::open(config, &lab, "viewer");
     let feed = OverlayFeed::new(&config.overlays).shared();
     let _overlay_ports = crate::overlays::ports::open(config, &feed);
     let loop_options = HeadsetLoopOptions {
-        lab: Some(lab),
+        lab: Some(live),
         overlays: Some(feed),
         fallback: opts.fallback,
         trace,
@@ -975,25 +1034,19 @@ pub fn run_headset<R: Robot>(
         projection: opts.layers == xr::LayerKind::Projection,
         save_quads: opts.save_quads.as_ref().map(|(_, dir)| dir.clone()),
     };
-    let mut app = HeadsetLoop::new(config, robot, loop_options);
+    let mut app = HeadsetLoop::new(config, Box::new(robot), loop_options);
     let run_opts = xr::RunOptions {
         exit_after_frames: opts.exit_after_frames,
         layers: opts.layers,
         capture_from_frame: opts.save_quads.as_ref().map(|(frame, _)| *frame),
-        layer_space: match config.display_space() {
-            crate::config::LayerSpace::View => xr::LayerSpace::View,
-            crate::config::LayerSpace::Local => xr::LayerSpace::Local,
-        },
+        layer_space: config.display_space(),
         eye_trackers: eye_trackers(config.gaze.tracker),
         ..Default::default()
     };
     let result = xr::run(&mut app, &run_opts, stop);
-    let stopped = app.stop_robot();
-    let written = app.finish_outputs();
+    let finished = app.finish();
     let summary = result?;
-    stopped.map_err(|e| XrError::app("cannot stop the robot", e))?;
-    // The sink's error names the file and why: "cannot write F: why".
-    written.map_err(|e| XrError::app_msg(gazexr_sync::error_chain(&e)))?;
+    finished?;
     Ok(summary)
 }
 

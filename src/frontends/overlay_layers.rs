@@ -13,13 +13,16 @@ use gazexr_render::compositor::{
 use crate::overlays::{Overlays, Shown};
 
 /// Each overlay's texture on one compositor, and the message it holds.
-pub struct OverlayLayers {
+pub(crate) struct OverlayLayers {
     textures: Vec<TextureId>,
     uploaded: Vec<u64>,
 }
 
 impl OverlayLayers {
-    pub fn new(compositor: &mut Compositor, overlays: &Overlays) -> Result<Self, CompositorError> {
+    pub(crate) fn new(
+        compositor: &mut Compositor,
+        overlays: &Overlays,
+    ) -> Result<Self, CompositorError> {
         let textures = (0..overlays.len())
             .map(|i| {
                 let (w, h) = overlays.texture_px(i);
@@ -34,7 +37,7 @@ impl OverlayLayers {
 
     /// Appends a layer for each overlay in `shown` (from
     /// [`Overlays::update`]), uploading the images that changed.
-    pub fn push_layers(
+    pub(crate) fn push_layers(
         &mut self,
         compositor: &Compositor,
         overlays: &Overlays,
@@ -62,6 +65,6 @@ impl OverlayLayers {
 }
 
 /// The overlays that show now, with the lab's switches.
-pub fn shown_now(overlays: &mut Overlays, lab: &crate::lab::Lab) -> Vec<Shown> {
+pub(crate) fn shown_now(overlays: &mut Overlays, lab: &crate::lab::LiveView) -> Vec<Shown> {
     overlays.update(Instant::now(), &lab.labels_enabled, &lab.guis_enabled)
 }

@@ -275,8 +275,8 @@ fn head_world_lock(
         other_space,
         "Head world-lock error (worst far marker per display frame), by layer space",
         |o| match o.space {
-            crate::config::LayerSpace::Local => "local: world-locked quads",
-            crate::config::LayerSpace::View => "view: head-locked quads",
+            crate::config::Space::Local => "local: world-locked quads",
+            crate::config::Space::View => "view: head-locked quads",
         },
     )
 }

@@ -14,13 +14,14 @@ use std::time::{Duration, Instant};
 use serde_json::json;
 
 use crate::config::Config;
-use crate::control::realtime::{StopFlag, Ticker};
-use crate::control::{ControlLoop, Shown};
+use crate::control::realtime::StopFlag;
+use crate::control::session::{ControlSession, SessionEnd, SessionSetup, SessionStatus};
+use crate::control::Shown;
 use crate::gaze::auth::GazeKey;
 use crate::gaze::choice::GazeChoice;
 use crate::gaze::link::{GazeLinkStats, PortGaze};
 use crate::gaze::GazeSource;
-use crate::lab::{Lab, SharedLab};
+use crate::lab::Lab;
 use crate::robot::arbitration::{controller_may_start, Peers, Ports, Refusal, ViewerWatch};
 use crate::robot::threaded::ThreadedRobot;
 use crate::robot::yarp::{name_server, YarpRobot, YarpRobotParams, YarpRole};
@@ -71,11 +72,6 @@ pub enum RobotEndError {
     Key(#[from] crate::gaze::auth::KeyError),
 }
 
-enum Source {
-    Port(Box<PortGaze>),
-    Scripted(Box<dyn GazeSource + Send>),
-}
-
 /// Runs until `stop` or `exit_after_s`; the eyes are stopped at the end,
 /// also after an error.
 pub fn run(
@@ -96,31 +92,41 @@ pub fn run(
     let source = open_source(config, gaze, &ns, &params, start)?;
     // On a thread of its own, as in the viewers: a reconnection to a head
     // that hangs must not hold up the ticks, the gaze port or Ctrl-C.
-    let mut robot = ThreadedRobot::spawn(
+    let robot = ThreadedRobot::spawn(
         YarpRobot::connect(&params)?,
         Duration::from_secs_f64(config.control.period_s),
     )?;
-    robot.use_clock(start);
-    let lp = ControlLoop::with_shown(config, robot, Shown::NewestEncoders);
     let mut lab = Lab::new(config, opts.view_state.clone());
-    lab.can_home = lp.robot.can_home();
+    lab.can_home = robot.can_home();
+    let live = lab.live();
     let lab = lab.shared();
     let _lab_port = crate::lab::port::open(config, &lab, "robot");
     let watch = ViewerWatch::spawn(ns, ports, Duration::from_secs_f64(BUSY_CHECK_EVERY_S));
-    let mut end = RobotSide {
-        lp,
-        source,
-        trace,
-        ticker: Ticker::new(start, config.control.period_s),
-        summary: RobotEndSummary::default(),
-        next_status_s: 0.0,
-        lab,
-        lab_seen: 0,
-        last_out: None,
-    };
-    let ended = end.run_until(stop, opts, &watch);
+    let session = ControlSession::start(
+        config,
+        SessionSetup {
+            robot: Box::new(robot),
+            gaze: source,
+            shown: Shown::NewestEncoders,
+            start,
+            trace,
+            gaze_sender: None,
+            lab: Some(live),
+            link_in_trace: true,
+        },
+    )
+    .map_err(|e| {
+        RobotEndError::Robot(RobotError::Other(format!(
+            "cannot start the control thread: {e}"
+        )))
+    })?;
+    let ended = watch_session(&session, stop, opts, &watch, start);
     drop(watch);
-    end.finish(ended)
+    let end = match ended {
+        Ended::GaveWay(_) => session.give_way(),
+        _ => session.stop(),
+    };
+    finish(end, ended)
 }
 
 /// The gaze port, or the scripted source: a simulated operator sees what
@@ -131,9 +137,9 @@ fn open_source(
     ns: &NameServer,
     params: &YarpRobotParams,
     start: Instant,
-) -> Result<Source, RobotEndError> {
+) -> Result<Box<dyn GazeSource + Send>, RobotEndError> {
     if let Some(scripted) = gaze.into_source(config) {
-        return Ok(Source::Scripted(scripted));
+        return Ok(Box::new(Scripted(scripted)));
     }
     let key = GazeKey::load_optional(config.robot.gaze_key_file.as_deref())?;
     let authenticated = key.is_some();
@@ -159,7 +165,36 @@ fn open_source(
             ""
         }
     );
-    Ok(Source::Port(Box::new(port)))
+    Ok(Box::new(port))
+}
+
+/// A scripted operator, said so in the trace as the gaze port's freshness is.
+struct Scripted(Box<dyn GazeSource + Send>);
+
+impl GazeSource for Scripted {
+    fn sample(
+        &mut self,
+        t_s: f64,
+        shown: &Stereo<Option<crate::gaze::ShownFrame>>,
+    ) -> gazexr_core::GazeSample {
+        self.0.sample(t_s, shown)
+    }
+    fn head_relative(&mut self, t_s: f64) -> Option<glam::DQuat> {
+        self.0.head_relative(t_s)
+    }
+    fn knows_head(&self) -> bool {
+        self.0.knows_head()
+    }
+    fn sample_age_s(&self) -> Stereo<f64> {
+        self.0.sample_age_s()
+    }
+    fn tracker_record(&self) -> Option<crate::trace::TrackerRecord> {
+        self.0.tracker_record()
+    }
+    fn trace_extra(&self) -> Option<serde_json::Map<String, serde_json::Value>> {
+        let robot = json!({"gaze": "scripted", "gaze_age_s": null});
+        Some(serde_json::Map::from_iter([("robot".to_owned(), robot)]))
+    }
 }
 
 /// Why the control loop ended.
@@ -169,136 +204,95 @@ enum Ended {
     Stopped,
     /// A viewer started commanding the eyes.
     GaveWay(Refusal),
-    Failed(RobotEndError),
+    /// The loop failed (its error comes with the session's end).
+    Failed,
 }
 
-/// `gazexr robot` while it runs.
-struct RobotSide {
-    lp: ControlLoop<ThreadedRobot>,
-    source: Source,
-    trace: Option<TraceSink>,
-    ticker: Ticker,
-    summary: RobotEndSummary,
-    next_status_s: f64,
-    /// What the RPC port tunes, and the generation last taken in.
-    lab: SharedLab,
-    lab_seen: u64,
-    last_out: Option<gazexr_core::TickOutput>,
+/// How often the main thread looks at the session.
+const WATCH_EVERY: Duration = Duration::from_millis(20);
+
+/// Watches the running session until it must end; prints its status line.
+fn watch_session(
+    session: &ControlSession,
+    stop: &StopFlag,
+    opts: &RobotEndOptions,
+    watch: &ViewerWatch,
+    start: Instant,
+) -> Ended {
+    let mut next_status_s = 0.0;
+    loop {
+        std::thread::sleep(WATCH_EVERY);
+        let t_s = start.elapsed().as_secs_f64();
+        if stop.is_requested() || opts.exit_after_s.is_some_and(|limit| t_s >= limit) {
+            return Ended::Stopped;
+        }
+        // A viewer that started driving the eyes itself meanwhile (both
+        // started at once): this controller gives way, leaving the modes to it.
+        if let Some(refusal) = watch.give_way() {
+            return Ended::GaveWay(refusal);
+        }
+        let status = session.status();
+        if status.ended {
+            return Ended::Failed;
+        }
+        if status.trace_failed {
+            return Ended::Stopped;
+        }
+        if let Some(every) = opts.status_every_s.filter(|_| t_s >= next_status_s) {
+            if status.ticks > 0 {
+                next_status_s = t_s + every;
+                eprintln!("{}", status_line(&status));
+            }
+        }
+    }
 }
 
-impl RobotSide {
-    fn run_until(&mut self, stop: &StopFlag, opts: &RobotEndOptions, watch: &ViewerWatch) -> Ended {
-        loop {
-            self.ticker.wait();
-            let t_s = self.ticker.now_s();
-            if stop.is_requested() || opts.exit_after_s.is_some_and(|limit| t_s >= limit) {
-                return Ended::Stopped;
-            }
-            // A viewer that started driving the eyes itself meanwhile (both
-            // started at once): this controller gives way, leaving the modes to it.
-            if let Some(refusal) = watch.give_way() {
-                return Ended::GaveWay(refusal);
-            }
-            if let Err(e) = self.step(t_s, opts.status_every_s) {
-                return Ended::Failed(e);
-            }
-            if self.trace.as_ref().is_some_and(TraceSink::failed) {
-                return Ended::Stopped;
-            }
-        }
-    }
+/// `gazexr robot`'s status line.
+fn status_line(status: &SessionStatus) -> String {
+    let robot = status
+        .gaze_state
+        .as_ref()
+        .and_then(|g| g.get("robot"))
+        .cloned()
+        .unwrap_or_default();
+    let freshness = robot["gaze"].as_str().unwrap_or("none");
+    let age_s = robot["gaze_age_s"].as_f64();
+    let q = status.measured;
+    let v = status.out.map(|o| o.command).unwrap_or_default();
+    format!(
+        "gazexr robot: {:6.1} s  {}  gaze {freshness}{}  joints {:+.2} {:+.2} {:+.2} deg  command {:+.2} {:+.2} {:+.2} deg/s",
+        status.t_s,
+        status.link,
+        age_s.map_or(String::new(), |a| format!(" ({:.0} ms)", a * 1e3)),
+        q.tilt_deg, q.version_deg, q.vergence_deg,
+        v.tilt_deg_s, v.version_deg_s, v.vergence_deg_s,
+    )
+}
 
-    /// Takes in what the lab changed over RPC (the controller's rig, gain
-    /// and dead zone; home) and reports the last tick; whether it is paused.
-    fn sync_lab(&mut self) -> bool {
-        let mut lab = crate::lab::lock(&self.lab);
-        lab.report_frame(Stereo::new(false, false), self.last_out.as_ref());
-        if let Some(t) = lab.tuning_since(self.lab_seen) {
-            t.apply_to(&mut self.lp.controller);
-            self.lab_seen = t.generation;
-        }
-        let home = std::mem::take(&mut lab.home) | std::mem::take(&mut lab.recentre);
-        if home && self.lp.robot.home() {
-            self.lp.controller.reset();
-        }
-        lab.paused
+/// The robot stopped (or left to the viewer that took over), the trace
+/// closed; the summary, or the first error.
+fn finish(end: SessionEnd, ended: Ended) -> Result<RobotEndSummary, RobotEndError> {
+    let status = &end.status;
+    let summary = RobotEndSummary {
+        duration_s: status.t_s,
+        ticks: status.ticks,
+        skipped_ticks: status.skipped_ticks,
+        commanded_ticks: status.commanded_ticks,
+        connections: status.link_report.connections,
+        gaze: end.gaze,
+    };
+    let mut result: Result<(), RobotEndError> = match ended {
+        Ended::Stopped => Ok(()),
+        Ended::GaveWay(refusal) => Err(refusal.into()),
+        Ended::Failed => Err(end
+            .failed
+            .unwrap_or_else(|| RobotError::Other("the control loop failed".into()))
+            .into()),
+    };
+    if let Some(Err(e)) = end.trace {
+        result = result.and(Err(e.into()));
     }
-
-    /// Paused over RPC: the eyes and neck still, the encoders still read.
-    fn hold(&mut self, t_s: f64) -> Result<(), RobotEndError> {
-        self.lp.receive(t_s)?;
-        Ok(self.lp.robot.hold_still(t_s)?)
-    }
-
-    /// One control tick, its trace line and, when due, its status line.
-    fn step(&mut self, t_s: f64, status_every_s: Option<f64>) -> Result<(), RobotEndError> {
-        if self.sync_lab() {
-            return self.hold(t_s);
-        }
-        let gaze_source: &mut dyn GazeSource = match &mut self.source {
-            Source::Port(p) => p.as_mut(),
-            Source::Scripted(s) => s.as_mut(),
-        };
-        let (mut record, out) = self.lp.tick(t_s, gaze_source)?;
-        self.last_out = Some(out);
-        self.summary.ticks += 1;
-        let link = self.lp.robot.link_report();
-        let sent = link.command_reached;
-        self.summary.commanded_ticks += u64::from(sent);
-        let (freshness, age_s) = match &self.source {
-            Source::Port(p) => (p.freshness.name(), p.age_s),
-            Source::Scripted(_) => ("scripted", None),
-        };
-        record.extra = Some(json!({"robot": {
-            "link": if link.up { "up" } else { "down" },
-            "sent": sent,
-            "gaze": freshness,
-            "gaze_age_s": age_s,
-        }}));
-        if let Some(sink) = self.trace.as_mut() {
-            sink.write(&record);
-        }
-        let Some(every) = status_every_s else {
-            return Ok(());
-        };
-        if t_s >= self.next_status_s {
-            self.next_status_s = t_s + every;
-            let (q, v) = (record.measured, out.command);
-            eprintln!(
-                "gazexr robot: {t_s:6.1} s  {}  gaze {freshness}{}  joints {:+.2} {:+.2} {:+.2} deg  command {:+.2} {:+.2} {:+.2} deg/s",
-                self.lp.robot.link_status(),
-                age_s.map_or(String::new(), |a| format!(" ({:.0} ms)", a * 1e3)),
-                q.tilt_deg, q.version_deg, q.vergence_deg,
-                v.tilt_deg_s, v.version_deg_s, v.vergence_deg_s,
-            );
-        }
-        Ok(())
-    }
-
-    /// Stops the eyes (or leaves them to the viewer that took over), closes
-    /// the trace and sums up.
-    fn finish(mut self, ended: Ended) -> Result<RobotEndSummary, RobotEndError> {
-        let stopped = match ended {
-            Ended::GaveWay(_) => self.lp.robot.give_way(self.ticker.now_s()),
-            _ => self.lp.robot.stop(self.ticker.now_s()),
-        };
-        let mut summary = self.summary;
-        summary.duration_s = self.ticker.now_s();
-        summary.skipped_ticks = self.ticker.skipped;
-        summary.connections = self.lp.robot.link_report().connections;
-        if let Source::Port(p) = &self.source {
-            summary.gaze = Some(p.stats);
-        }
-        let mut result = match ended {
-            Ended::Stopped => Ok(()),
-            Ended::GaveWay(refusal) => Err(refusal.into()),
-            Ended::Failed(e) => Err(e),
-        };
-        if let Some(Err(e)) = self.trace.take().map(TraceSink::finish) {
-            result = result.and(Err(e.into()));
-        }
-        result?;
-        stopped?;
-        Ok(summary)
-    }
+    result?;
+    end.stopped?;
+    Ok(summary)
 }

@@ -6,9 +6,9 @@
 //! observer of the display events (`sim --frames`), so the loop itself
 //! needs no GPU.
 
-use glam::{DQuat, DVec3};
+use glam::{DAffine3, DQuat, DVec3};
 
-use crate::config::{Config, LayerSpace, PoseFrom};
+use crate::config::{Config, PoseFrom, Space};
 use crate::control::ControlLoop;
 use crate::gaze::scenario::{target_direction, Scenario, SimulatedOperator};
 use crate::gaze::GazeSource;
@@ -16,13 +16,13 @@ use crate::gaze::ShownFrame;
 use crate::robot::sim::SimHead;
 use crate::robot::{Robot, RobotError};
 use crate::trace::TraceRecord;
-use gazexr_core::{DeadZoneState, Eye, JointAngles, NeckAngles, Stereo, StereoRig};
+use gazexr_core::{DeadZoneState, Eye, JointAngles, NeckAngles, QuadPlacement, Stereo};
 
 /// World-lock error above which a display frame counts as swimming.
 pub const WORLD_LOCK_THRESHOLD_DEG: f64 = 0.1;
 /// A fixation has settled once the hit's distance beyond the dead-zone
 /// circle has shrunk by this share of its value at release.
-pub const SETTLED_SHARE: f64 = 0.95;
+pub(crate) const SETTLED_SHARE: f64 = 0.95;
 
 /// The far markers whose VR-space direction world-lock checks: a grid in
 /// the robot head frame, every 10° of azimuth and elevation.
@@ -40,17 +40,25 @@ pub fn world_lock_markers() -> Vec<DVec3> {
 /// operator's world and where it truly is (`wRb·u`, with `wRb` the
 /// identity here), for one eye's shown frame, the head turned by
 /// `world_from_head` from the reference (DESIGN §8: the head world-lock
-/// error; with the head still, §5's world-lock error).
+/// error; with the head still, §5's world-lock error). The quad is placed
+/// by `placement`, the rule the preview and the headset place theirs by.
 pub fn world_lock_errors_deg(
-    rig: &StereoRig,
+    placement: &QuadPlacement,
     eye: Eye,
     shown: &ShownFrame,
     markers: &[DVec3],
     world_from_head: DQuat,
 ) -> Vec<f64> {
+    let rig = &placement.rig;
     let content = shown.content.to_eye_angles();
     let base_from_neck = shown.neck_content.rotation();
-    let pose = shown.pose.to_eye_angles();
+    let placed = placement.place(
+        eye,
+        &shown.pose.to_eye_angles(),
+        shown.neck_pose,
+        world_from_head,
+        DAffine3::from_quat(world_from_head),
+    );
     let camera = rig.cameras[rig.shows(eye)];
     markers
         .iter()
@@ -62,8 +70,7 @@ pub fn world_lock_errors_deg(
             if !inside {
                 return None;
             }
-            let seen = rig.quad_point_in_headset_on(eye, shown.head_from_neck, &pose, on_quad)
-                - rig.eye_position(eye);
+            let seen = placed.point_in_headset(rig, on_quad) - rig.eye_position(eye);
             Some((world_from_head * seen).angle_between(truth).to_degrees())
         })
         .collect()
@@ -75,8 +82,8 @@ pub struct DisplaySample {
     pub t_s: f64,
     /// `None` before any frame is shown or when no marker is visible.
     pub max_error_deg: Option<f64>,
-    pub sum_sq_error_deg2: f64,
-    pub marker_count: usize,
+    pub(crate) sum_sq_error_deg2: f64,
+    pub(crate) marker_count: usize,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -89,7 +96,7 @@ pub struct WorldLockStats {
 }
 
 impl WorldLockStats {
-    pub fn from_samples(samples: &[DisplaySample]) -> Self {
+    pub(crate) fn from_samples(samples: &[DisplaySample]) -> Self {
         let measured: Vec<_> = samples
             .iter()
             .filter(|s| s.max_error_deg.is_some())
@@ -163,11 +170,11 @@ pub struct SimOutcome {
     pub true_neck: Vec<NeckAngles>,
     /// For each camera frame shown, display frames from its arrival to the
     /// display frame that first showed it.
-    pub added_latency_frames: Vec<f64>,
+    pub(crate) added_latency_frames: Vec<f64>,
     /// Capture times the poser had to clamp to its history's ends.
     pub clamped_lookups: u64,
     pub pose_from: PoseFrom,
-    pub space: LayerSpace,
+    pub(crate) space: Space,
 }
 
 /// Runs `scenario` on the simulated head; `observer` sees every display frame.
@@ -181,7 +188,8 @@ pub fn run(
     let mut control = ControlLoop::new(config, head);
     let mut operator = SimulatedOperator::new(scenario.clone(), rig, config.headset.ipd_m);
     let period_s = config.control.period_s;
-    let mut viewer = SimDisplay::new(rig, 1.0 / config.headset.refresh_hz);
+    let placement = QuadPlacement::new(rig, config.display_space());
+    let mut viewer = SimDisplay::new(placement, 1.0 / config.headset.refresh_hz);
     let (mut tick, mut frame) = (0u64, 0u64);
     let mut records = Vec::new();
     let mut true_angles = Vec::new();
@@ -251,7 +259,7 @@ fn show_frame(
 
 /// The simulated display: what each display frame shows, measured.
 struct SimDisplay {
-    rig: StereoRig,
+    placement: QuadPlacement,
     markers: Vec<DVec3>,
     period_s: f64,
     /// The newest capture each eye has shown.
@@ -261,9 +269,9 @@ struct SimDisplay {
 }
 
 impl SimDisplay {
-    fn new(rig: StereoRig, period_s: f64) -> Self {
+    fn new(placement: QuadPlacement, period_s: f64) -> Self {
         Self {
-            rig,
+            placement,
             markers: world_lock_markers(),
             period_s,
             last_shown_capture_s: Stereo::new(f64::NEG_INFINITY, f64::NEG_INFINITY),
@@ -288,7 +296,7 @@ impl SimDisplay {
                 self.added_latency_frames
                     .push((t_s - s.arrival_t_s) / self.period_s);
             }
-            for e in world_lock_errors_deg(&self.rig, eye, s, &self.markers, head_relative) {
+            for e in world_lock_errors_deg(&self.placement, eye, s, &self.markers, head_relative) {
                 sample.max_error_deg = Some(sample.max_error_deg.unwrap_or(0.0).max(e));
                 sample.sum_sq_error_deg2 += e * e;
                 sample.marker_count += 1;

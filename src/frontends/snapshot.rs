@@ -12,17 +12,19 @@ use image::RgbaImage;
 use serde::Serialize;
 
 use crate::config::{Config, FovDeg};
-use gazexr_core::{Eye, EyeAngles, HeadAngles, JointAngles, NeckAngles, Stereo, StereoRig};
+use gazexr_core::{
+    Eye, EyeAngles, HeadAngles, JointAngles, NeckAngles, QuadPlacement, Stereo, StereoRig,
+};
 use gazexr_render::compositor::layers::rows_of;
 use gazexr_render::compositor::{
-    camera_quads_on, headset_views, Compositor, CompositorError, EyeVisibility, Frame, Layout,
+    camera_layers, headset_views, Compositor, CompositorError, EyeVisibility, Frame, Layout,
     OffscreenTarget, QuadLayer, Readback, Space, TargetError, View, ViewportPx,
 };
 use gazexr_render::gpu::{Gpu, GpuError};
 use gazexr_render::sim_cameras::{build_panorama, SimCameras};
 
 /// Panorama width for full-size renders (about 11 px per degree).
-pub const PANORAMA_WIDTH_PX: u32 = 4096;
+pub(crate) const PANORAMA_WIDTH_PX: u32 = 4096;
 
 #[derive(Debug, thiserror::Error)]
 pub enum SnapshotError {
@@ -98,7 +100,7 @@ impl SimViewer {
             target,
             views,
             rig,
-            space: config.display_space().into(),
+            space: config.display_space(),
             readback: Readback::default(),
             layers: Vec::new(),
         })
@@ -150,28 +152,24 @@ impl SimViewer {
         pose: &Stereo<EyeAngles>,
         extra: &[QuadLayer],
     ) -> Result<(), SnapshotError> {
-        let head_locked = Stereo::new(glam::DQuat::IDENTITY, glam::DQuat::IDENTITY);
-        self.composite_on(pose, &head_locked, glam::DQuat::IDENTITY, extra)
+        let rest = Stereo::new(NeckAngles::default(), NeckAngles::default());
+        self.composite_on(pose, &rest, glam::DQuat::IDENTITY, extra)
     }
 
-    /// [`Self::composite`] with the quads on a neck seen from the head at
-    /// `head_from_neck[e]` (DESIGN §8), the head turned by `local_from_head`
-    /// from the reference: world-locked quads go in the local frame.
+    /// [`Self::composite`] with the quads on the neck `neck[e]` (its
+    /// capture's), the operator's head turned by `local_from_head` from
+    /// the reference, placed by the one rule every display uses
+    /// ([`QuadPlacement`], DESIGN §8): world-locked quads go in the local frame.
     pub fn composite_on(
         &mut self,
         pose: &Stereo<EyeAngles>,
-        head_from_neck: &Stereo<glam::DQuat>,
+        neck: &Stereo<NeckAngles>,
         local_from_head: glam::DQuat,
         extra: &[QuadLayer],
     ) -> Result<(), SnapshotError> {
-        let quads = camera_quads_on(
-            &self.rig,
-            pose,
-            head_from_neck,
-            local_from_head,
-            &self.cameras.textures(),
-            self.space,
-        );
+        let placed =
+            QuadPlacement::new(self.rig, self.space).place_both(pose, neck, local_from_head);
+        let quads = camera_layers(&self.rig, &placed, &self.cameras.textures(), self.space);
         self.layers.clear();
         self.layers.extend([quads.left, quads.right]);
         self.layers.extend_from_slice(extra);
@@ -197,15 +195,10 @@ impl SimViewer {
         let both = Stereo::new(angles, angles);
         let base_from_neck = posed.neck.rotation();
         self.capture_on(&Stereo::new(base_from_neck, base_from_neck), &both)?;
-        let local_from_head = posed.head.rotation();
-        let head_from_neck = match self.space {
-            Space::View => glam::DQuat::IDENTITY,
-            Space::Local => local_from_head.inverse() * base_from_neck,
-        };
         self.composite_on(
             &both,
-            &Stereo::new(head_from_neck, head_from_neck),
-            local_from_head,
+            &Stereo::new(posed.neck, posed.neck),
+            posed.head.rotation(),
             &[],
         )
     }
@@ -260,52 +253,52 @@ impl Posed {
 /// after them the neck, the head and the head's pose in the local frame
 /// (DESIGN §8: a `local` layer's pose is in that frame).
 #[derive(Debug, Clone, Serialize)]
-pub struct LayersFile {
-    pub joints: JointAngles,
-    pub views: Vec<ViewEntry>,
-    pub layers: Vec<LayerEntry>,
-    pub neck: NeckRecord,
-    pub head: HeadRecord,
+pub(crate) struct LayersFile {
+    pub(crate) joints: JointAngles,
+    pub(crate) views: Vec<ViewEntry>,
+    pub(crate) layers: Vec<LayerEntry>,
+    pub(crate) neck: NeckRecord,
+    pub(crate) head: HeadRecord,
     /// 4×4, row-major: the headset frame in the local frame.
-    pub local_from_headset: [[f64; 4]; 4],
+    pub(crate) local_from_headset: [[f64; 4]; 4],
 }
 
 #[derive(Debug, Clone, Copy, Serialize)]
-pub struct NeckRecord {
-    pub pitch_deg: f64,
-    pub roll_deg: f64,
-    pub yaw_deg: f64,
+pub(crate) struct NeckRecord {
+    pub(crate) pitch_deg: f64,
+    pub(crate) roll_deg: f64,
+    pub(crate) yaw_deg: f64,
 }
 
 #[derive(Debug, Clone, Copy, Serialize)]
-pub struct HeadRecord {
-    pub yaw_deg: f64,
-    pub pitch_deg: f64,
-    pub roll_deg: f64,
+pub(crate) struct HeadRecord {
+    pub(crate) yaw_deg: f64,
+    pub(crate) pitch_deg: f64,
+    pub(crate) roll_deg: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
-pub struct ViewEntry {
-    pub eye: Eye,
-    pub width_px: u32,
-    pub height_px: u32,
+pub(crate) struct ViewEntry {
+    pub(crate) eye: Eye,
+    pub(crate) width_px: u32,
+    pub(crate) height_px: u32,
     /// 4×4, row-major, metres.
-    pub headset_from_view: [[f64; 4]; 4],
-    pub fov_deg: FovDeg,
+    pub(crate) headset_from_view: [[f64; 4]; 4],
+    pub(crate) fov_deg: FovDeg,
 }
 
 #[derive(Debug, Clone, Serialize)]
-pub struct LayerEntry {
-    pub name: String,
-    pub space: Space,
-    pub eye_visibility: EyeVisibility,
+pub(crate) struct LayerEntry {
+    pub(crate) name: String,
+    pub(crate) space: Space,
+    pub(crate) eye_visibility: EyeVisibility,
     /// 4×4, row-major, metres: the quad centre's pose.
-    pub headset_from_layer: [[f64; 4]; 4],
-    pub size_m: [f64; 2],
+    pub(crate) headset_from_layer: [[f64; 4]; 4],
+    pub(crate) size_m: [f64; 2],
 }
 
 impl LayersFile {
-    pub fn new(posed: &Posed, views: &Stereo<View>, layers: &[QuadLayer]) -> Self {
+    pub(crate) fn new(posed: &Posed, views: &Stereo<View>, layers: &[QuadLayer]) -> Self {
         let views = Eye::BOTH
             .iter()
             .map(|&eye| {
@@ -355,7 +348,7 @@ impl LayersFile {
     }
 
     /// Pretty JSON with each matrix row on one line.
-    pub fn to_json(&self) -> String {
+    pub(crate) fn to_json(&self) -> String {
         let text = serde_json::to_string_pretty(self).unwrap_or_default();
         compact_number_arrays(&text)
     }

@@ -14,15 +14,15 @@ use image::RgbaImage;
 
 /// One eye's shown camera frame, as the image source needs it.
 #[derive(Debug, Clone, Copy)]
-pub struct EyeFrame<'a> {
-    pub capture_t_s: f64,
+pub(crate) struct EyeFrame<'a> {
+    pub(crate) capture_t_s: f64,
     /// The joint angles the frame's content was captured at (what the
     /// simulated camera renders).
-    pub content: JointAngles,
+    pub(crate) content: JointAngles,
     /// The neck at that capture (the simulated camera looks out from it).
-    pub neck_content: NeckAngles,
+    pub(crate) neck_content: NeckAngles,
     /// The robot's pixels, where it sends them.
-    pub pixels: Option<&'a RgbaImage>,
+    pub(crate) pixels: Option<&'a RgbaImage>,
 }
 
 /// What one eye shows this frame.
@@ -52,7 +52,7 @@ pub enum EyeImageError {
 /// Each eye's camera image: the robot's pixels when the shown frame has
 /// them, else the simulated camera's view at the frame's capture angles.
 /// Work is done only for a capture the eye does not hold yet.
-pub struct EyeImages {
+pub(crate) struct EyeImages {
     cameras: SimCameras,
     /// Capture time of what each eye holds now.
     held: Stereo<Option<f64>>,
@@ -61,7 +61,7 @@ pub struct EyeImages {
 }
 
 impl EyeImages {
-    pub fn new(cameras: SimCameras) -> Self {
+    pub(crate) fn new(cameras: SimCameras) -> Self {
         Self {
             cameras,
             held: Stereo::new(None, None),
@@ -69,20 +69,20 @@ impl EyeImages {
         }
     }
 
-    pub fn with_mono(mut self, mono: Option<Eye>) -> Self {
+    pub(crate) fn with_mono(mut self, mono: Option<Eye>) -> Self {
         self.mono = mono;
         self
     }
 
     /// The textures each eye's image is in (the simulated cameras' targets).
-    pub fn textures(&self) -> Stereo<TextureId> {
+    pub(crate) fn textures(&self) -> Stereo<TextureId> {
         self.cameras.textures()
     }
 
     /// Brings each eye up to `frames`. With `upload`, the robot's pixels go
     /// into the eye's texture too (for a viewer that composites the texture);
     /// without, they are handed back as [`EyeImage::Pixels`].
-    pub fn update<'a>(
+    pub(crate) fn update<'a>(
         &mut self,
         compositor: &Compositor,
         frames: &Stereo<Option<EyeFrame<'a>>>,
@@ -133,7 +133,7 @@ impl EyeImages {
 }
 
 /// A HUD text line and its colour.
-pub type HudLine = (String, [u8; 3]);
+pub(crate) type HudLine = (String, [u8; 3]);
 
 const WHITE: [u8; 3] = [235, 235, 235];
 const AMBER: [u8; 3] = [255, 200, 80];
@@ -143,15 +143,15 @@ const LINK_CHARS: usize = 56;
 
 /// The HUD's text lines: the common ones (each eye's state) first, then
 /// what the viewer adds, in the order it adds them.
-pub struct HudLines(Vec<HudLine>);
+pub(crate) struct HudLines(Vec<HudLine>);
 
 impl HudLines {
-    pub fn new(states: &Stereo<EyeHudState>, input: &HudInput<'_>) -> Self {
+    pub(crate) fn new(states: &Stereo<EyeHudState>, input: &HudInput<'_>) -> Self {
         Self(common_lines(states, input))
     }
 
     /// The control loop's and the display's rates.
-    pub fn rates(mut self, control_hz: f64, display_hz: f64) -> Self {
+    pub(crate) fn rates(mut self, control_hz: f64, display_hz: f64) -> Self {
         self.0.push((
             format!("control {control_hz:5.1} Hz  display {display_hz:5.1} Hz"),
             WHITE,
@@ -161,7 +161,7 @@ impl HudLines {
 
     /// The shown frame's age (`None` before the first), and the mouse's
     /// fixation distance where there is one.
-    pub fn frame_age(mut self, frame_age_s: Option<f64>, fixation_m: Option<f64>) -> Self {
+    pub(crate) fn frame_age(mut self, frame_age_s: Option<f64>, fixation_m: Option<f64>) -> Self {
         let line = match (frame_age_s, fixation_m) {
             (None, _) => "no camera frame yet".to_owned(),
             (Some(age_s), None) => format!("frame age {:4.0} ms", 1000.0 * age_s),
@@ -175,7 +175,7 @@ impl HudLines {
     }
 
     /// The operator's head and, from a robot with one, the neck (DESIGN §8).
-    pub fn head(mut self, head: HeadAngles, neck: Option<NeckAngles>) -> Self {
+    pub(crate) fn head(mut self, head: HeadAngles, neck: Option<NeckAngles>) -> Self {
         let mut line = format!(
             "head yaw {:+5.1} pitch {:+5.1} roll {:+5.1}",
             head.yaw_deg, head.pitch_deg, head.roll_deg
@@ -191,14 +191,14 @@ impl HudLines {
     }
 
     /// The robot link in a few words.
-    pub fn link(mut self, link: &str) -> Self {
+    pub(crate) fn link(mut self, link: &str) -> Self {
         self.0
             .push((link.chars().take(LINK_CHARS).collect(), WHITE));
         self
     }
 
     /// With the controller elsewhere: whether the gaze link is up.
-    pub fn remote_controller(mut self, gaze_link_up: Option<bool>) -> Self {
+    pub(crate) fn remote_controller(mut self, gaze_link_up: Option<bool>) -> Self {
         if let Some(up) = gaze_link_up {
             let state = if up { "up" } else { "down" };
             self.0
@@ -208,18 +208,18 @@ impl HudLines {
     }
 
     /// A warning line (pause, recording, errors), empty when there is none.
-    pub fn flags(mut self, flags: String) -> Self {
+    pub(crate) fn flags(mut self, flags: String) -> Self {
         self.0.push((flags, AMBER));
         self
     }
 
     /// The key legend.
-    pub fn keys(mut self, keys: &[&str]) -> Self {
+    pub(crate) fn keys(mut self, keys: &[&str]) -> Self {
         self.0.extend(keys.iter().map(|k| ((*k).to_owned(), BLUE)));
         self
     }
 
-    pub fn into_lines(self) -> Vec<HudLine> {
+    pub(crate) fn into_lines(self) -> Vec<HudLine> {
         self.0
     }
 }
@@ -228,7 +228,7 @@ impl HudLines {
 /// period is averaged exponentially, not its inverse (which jitter biases
 /// up). It has no clock: each event's time comes in as `t_s`.
 #[derive(Debug, Clone)]
-pub struct RateMeter {
+pub(crate) struct RateMeter {
     /// Weight of each new period in the mean, in (0, 1].
     new_weight: f64,
     last_t_s: Option<f64>,
@@ -238,7 +238,7 @@ pub struct RateMeter {
 impl RateMeter {
     /// `new_weight`: how much each new period moves the mean (0.1: about
     /// the last ten periods count).
-    pub fn new(new_weight: f64) -> Self {
+    pub(crate) fn new(new_weight: f64) -> Self {
         Self {
             new_weight,
             last_t_s: None,
@@ -247,7 +247,7 @@ impl RateMeter {
     }
 
     /// An event at `t_s`; periods that are not positive are ignored.
-    pub fn tick(&mut self, t_s: f64) {
+    pub(crate) fn tick(&mut self, t_s: f64) {
         if let Some(last) = self.last_t_s {
             let dt = t_s - last;
             if dt > 0.0 {
@@ -262,7 +262,7 @@ impl RateMeter {
     }
 
     /// Events per second; 0 before the second event.
-    pub fn hz(&self) -> f64 {
+    pub(crate) fn hz(&self) -> f64 {
         if self.mean_period_s > 0.0 {
             1.0 / self.mean_period_s
         } else {

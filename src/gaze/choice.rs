@@ -91,7 +91,7 @@ impl GazeChoice {
     /// The scripted source it names; `None` for the front-end's own. A
     /// scenario's operator sits at the config's rig and inter-pupillary
     /// distance.
-    pub fn into_source(self, config: &Config) -> Option<Box<dyn GazeSource + Send>> {
+    pub(crate) fn into_source(self, config: &Config) -> Option<Box<dyn GazeSource + Send>> {
         match self {
             GazeChoice::Own => None,
             GazeChoice::Scenario(scenario) => Some(Box::new(SimulatedOperator::new(

@@ -18,7 +18,7 @@ use glam::DQuat;
 pub struct ShownFrame {
     pub capture_t_s: f64,
     /// When the frame reached the display side.
-    pub arrival_t_s: f64,
+    pub(crate) arrival_t_s: f64,
     pub content: JointAngles,
     /// The neck when the frame was captured (zero without a neck).
     pub neck_content: NeckAngles,
@@ -27,7 +27,7 @@ pub struct ShownFrame {
     pub neck_pose: NeckAngles,
     /// `hRb·bRn` of the pose's neck for world-locked quads (`local`); the
     /// identity for head-locked ones (`view`).
-    pub head_from_neck: DQuat,
+    pub(crate) head_from_neck: DQuat,
 }
 
 pub trait GazeSource {
@@ -62,29 +62,20 @@ pub trait GazeSource {
     fn tracker_record(&self) -> Option<TrackerRecord> {
         None
     }
-}
-
-/// A gaze source with the head taken from elsewhere: `head` for every tick.
-pub struct WithHead<'a> {
-    pub gaze: &'a mut dyn GazeSource,
-    pub head: Option<DQuat>,
-}
-
-impl GazeSource for WithHead<'_> {
-    fn sample(&mut self, t_s: f64, shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
-        self.gaze.sample(t_s, shown)
+    /// Fields this source adds to each tick's trace record (`extra`), such
+    /// as the gaze link's freshness; `None` for sources with nothing to add.
+    fn trace_extra(&self) -> Option<serde_json::Map<String, serde_json::Value>> {
+        None
     }
-    fn sample_age_s(&self) -> Stereo<f64> {
-        self.gaze.sample_age_s()
+    /// The gaze link's counts, for a source that is one.
+    fn link_stats(&self) -> Option<link::GazeLinkStats> {
+        None
     }
-    fn tracker_record(&self) -> Option<TrackerRecord> {
-        self.gaze.tracker_record()
-    }
-    fn head_relative(&mut self, _t_s: f64) -> Option<DQuat> {
-        self.head
-    }
-    fn knows_head(&self) -> bool {
-        true
+    /// Whether the robot is to hold still at `t_s` instead of ticking: the
+    /// front end that feeds this source has stopped (the headset's frames
+    /// stopped coming). Asked first each tick.
+    fn hold_now(&mut self, _t_s: f64) -> bool {
+        false
     }
 }
 
@@ -104,7 +95,7 @@ pub struct ReplayGaze {
 }
 
 impl ReplayGaze {
-    pub fn new(mut records: Vec<TraceRecord>, combined: Option<CombinedGaze>) -> Self {
+    pub(crate) fn new(mut records: Vec<TraceRecord>, combined: Option<CombinedGaze>) -> Self {
         let t0 = records.first().map_or(0.0, |r| r.t_s);
         for r in &mut records {
             r.t_s -= t0;

@@ -30,8 +30,8 @@ pub struct Fixation {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Blink {
-    pub t_s: f64,
-    pub duration_s: f64,
+    pub(crate) t_s: f64,
+    pub(crate) duration_s: f64,
 }
 
 /// Where the operator's head is at `t_s`, relative to the reference
@@ -89,7 +89,7 @@ pub fn target_direction(azimuth_deg: f64, elevation_deg: f64) -> DVec3 {
 
 impl Fixation {
     /// Where the target is, seen from a camera at `camera_position_m`.
-    pub fn direction_from(&self, camera_position_m: DVec3) -> DVec3 {
+    pub(crate) fn direction_from(&self, camera_position_m: DVec3) -> DVec3 {
         let direction = target_direction(self.azimuth_deg, self.elevation_deg);
         match self.distance_m {
             None => direction,
@@ -128,7 +128,7 @@ impl Scenario {
     /// first, then held while the head turns 25° left at 100°/s (from 3 s),
     /// back, then 15° up; the eyes must turn against the neck to hold it
     /// (version +15°, then tilt −15°).
-    pub fn builtin_head_turn() -> Self {
+    pub(crate) fn builtin_head_turn() -> Self {
         let key = |t_s, yaw_deg, pitch_deg| HeadKeyframe {
             t_s,
             yaw_deg,
@@ -159,7 +159,7 @@ impl Scenario {
 
     /// The head at `t_s`: linear between keyframes, held before the first
     /// and after the last; at the reference without any.
-    pub fn head_at(&self, t_s: f64) -> HeadAngles {
+    pub(crate) fn head_at(&self, t_s: f64) -> HeadAngles {
         let next = self.head.partition_point(|k| k.t_s <= t_s);
         match (
             next.checked_sub(1).map(|i| &self.head[i]),
@@ -180,7 +180,7 @@ impl Scenario {
     }
 
     /// A built-in scenario by name: `saccades` or `head-turn`.
-    pub fn builtin(name: &str) -> Option<Self> {
+    pub(crate) fn builtin(name: &str) -> Option<Self> {
         match name {
             "saccades" => Some(Self::builtin_saccades()),
             "head-turn" => Some(Self::builtin_head_turn()),
@@ -306,7 +306,7 @@ impl Scenario {
     }
 
     /// The fixation in force at `t_s`, with its index.
-    pub fn fixation_at(&self, t_s: f64) -> Option<(usize, &Fixation)> {
+    pub(crate) fn fixation_at(&self, t_s: f64) -> Option<(usize, &Fixation)> {
         self.fixations
             .iter()
             .enumerate()
@@ -314,7 +314,7 @@ impl Scenario {
             .find(|(_, f)| f.t_s <= t_s)
     }
 
-    pub fn blinking_at(&self, t_s: f64) -> bool {
+    pub(crate) fn blinking_at(&self, t_s: f64) -> bool {
         self.blinks
             .iter()
             .any(|b| t_s >= b.t_s && t_s < b.t_s + b.duration_s)
@@ -330,7 +330,7 @@ pub struct SimulatedOperator {
 }
 
 impl SimulatedOperator {
-    pub fn new(scenario: Scenario, rig: StereoRig, ipd_m: f64) -> Self {
+    pub(crate) fn new(scenario: Scenario, rig: StereoRig, ipd_m: f64) -> Self {
         Self {
             scenario,
             rig,
@@ -343,13 +343,13 @@ impl SimulatedOperator {
     }
 
     /// The operator's eye position in the headset frame.
-    pub fn eye_origin(&self, eye: Eye) -> DVec3 {
+    pub(crate) fn eye_origin(&self, eye: Eye) -> DVec3 {
         DVec3::new(eye.side_sign() * self.ipd_m / 2.0, 0.0, 0.0)
     }
 
     /// The ray from the operator's eye to where `fixation` shows on that
     /// eye's quad; `None` when the camera cannot see it.
-    pub fn ray_to(&self, eye: Eye, fixation: &Fixation, shown: &ShownFrame) -> Option<Ray> {
+    pub(crate) fn ray_to(&self, eye: Eye, fixation: &Fixation, shown: &ShownFrame) -> Option<Ray> {
         let base_from_neck = shown.neck_content.rotation();
         let direction = fixation.direction_from(base_from_neck * self.rig.eye_position(eye));
         let content = shown.content.to_eye_angles();

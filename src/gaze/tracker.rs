@@ -28,7 +28,7 @@ struct Newest {
 }
 
 #[derive(Debug, Clone)]
-pub struct TrackerGaze {
+pub(crate) struct TrackerGaze {
     combined: CombinedGaze,
     closed_openness: f64,
     newest: Option<Newest>,
@@ -40,7 +40,7 @@ pub struct TrackerGaze {
 }
 
 impl TrackerGaze {
-    pub fn new(config: &GazeConfig, ipd_m: f64) -> Self {
+    pub(crate) fn new(config: &GazeConfig, ipd_m: f64) -> Self {
         Self {
             combined: config.combined(ipd_m),
             closed_openness: config.closed_openness,
@@ -52,19 +52,24 @@ impl TrackerGaze {
 
     /// This frame's head relative to the reference (`None`: not located:
     /// the neck stays still).
-    pub fn set_head(&mut self, head: Option<glam::DQuat>) {
+    pub(crate) fn set_head(&mut self, head: Option<glam::DQuat>) {
         self.head = head;
     }
 
     /// The head as last set.
-    pub fn head(&self) -> Option<glam::DQuat> {
+    pub(crate) fn head(&self) -> Option<glam::DQuat> {
         self.head
     }
 
     /// This frame's reading (`None`: no tracker, or the session not
     /// focused), read at control time `now_s` for display at
     /// `display_time_s` (runtime clock, like the reading's sample time).
-    pub fn set_reading(&mut self, reading: Option<GazeReading>, now_s: f64, display_time_s: f64) {
+    pub(crate) fn set_reading(
+        &mut self,
+        reading: Option<GazeReading>,
+        now_s: f64,
+        display_time_s: f64,
+    ) {
         self.newest = reading.map(|reading| Newest {
             reading,
             rays: self

@@ -148,6 +148,13 @@ fn resolve(call: &[Value]) -> Result<(&'static Command, usize), Vec<Value>> {
 
 /// Answers one call.
 pub fn answer(lab: &mut Lab, call: &[Value]) -> Vec<Value> {
+    lab.pull_report();
+    let reply = answer_here(lab, call);
+    lab.publish();
+    reply
+}
+
+fn answer_here(lab: &mut Lab, call: &[Value]) -> Vec<Value> {
     match resolve(call) {
         Ok((c, n)) => {
             let args = Args {
@@ -208,7 +215,7 @@ pub fn is_ok(reply: &[Value]) -> bool {
 }
 
 /// The calls that give a controller the view geometry in force in `lab`.
-pub fn rig_calls(lab: &Lab) -> Vec<Vec<Value>> {
+pub(crate) fn rig_calls(lab: &Lab) -> Vec<Vec<Value>> {
     let v = &lab.view;
     let call = |name: &str, xs: &[f64]| {
         std::iter::once(Value::str(name))
@@ -529,6 +536,7 @@ pub fn names() -> impl Iterator<Item = &'static str> {
 mod tests {
     use super::*;
     use crate::config::Config;
+    use crate::lab::Requests;
 
     fn call(lab: &mut Lab, text: &str) -> Vec<Value> {
         // As `yarp rpc` parses a line: numbers, `true`/`false`, words.
@@ -649,19 +657,24 @@ mod tests {
     #[test]
     fn labels_switch_and_requests_reach_the_viewer() {
         let mut lab = Lab::new(&Config::default(), None);
+        // What the viewer's threads see: published after each command.
+        let live = lab.live();
         lab.labels_enabled = vec![true, true];
         assert!(is_ok(&call(&mut lab, "setLabelEnabled 1 false")));
-        assert_eq!(lab.labels_enabled, [true, false]);
+        assert_eq!(live.view().labels_enabled, [true, false]);
         assert!(is_ok(&call(&mut lab, "pause")));
+        assert!(live.view().paused);
         assert_eq!(call(&mut lab, "getGazeState")[0], Value::str("paused"));
         assert!(is_ok(&call(&mut lab, "resume")));
-        assert!(!lab.paused);
+        assert!(!live.view().paused);
         assert!(is_ok(&call(&mut lab, "recentre")));
-        assert!(lab.recentre);
+        let taken = live.take_requests();
+        assert!(taken.recentre && !taken.home, "{taken:?}");
+        assert_eq!(live.take_requests(), Requests::default(), "taken once");
         assert!(reason(&call(&mut lab, "home")).contains("no real head"));
         lab.can_home = true;
         assert!(is_ok(&call(&mut lab, "home")));
-        assert!(lab.home);
+        assert!(live.take_requests().home);
     }
 
     #[test]

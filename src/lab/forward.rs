@@ -41,16 +41,16 @@ const LOOK_EVERY: Duration = Duration::from_secs(2);
 /// The controller's RPC port, connected when first needed and again after
 /// a failure; each new connection first gives it the view geometry in
 /// force here (a controller started or restarted since).
-pub struct ToController {
+pub(crate) struct ToController {
     ns: NameServer,
-    pub port: String,
+    pub(crate) port: String,
     from: String,
     lab: SharedLab,
     conn: Mutex<Option<Connection>>,
 }
 
 impl ToController {
-    pub fn new(ns: NameServer, port: String, from: String, lab: SharedLab) -> Self {
+    pub(crate) fn new(ns: NameServer, port: String, from: String, lab: SharedLab) -> Self {
         Self {
             ns,
             port,
@@ -112,7 +112,7 @@ impl ToController {
     /// The controller's reply to `call`, or why there is none. A connection
     /// that broke since its last use is replaced once; a call that timed
     /// out is not repeated (it may have been carried out).
-    pub fn call(&self, call: &[Value]) -> Result<Vec<Value>, String> {
+    pub(crate) fn call(&self, call: &[Value]) -> Result<Vec<Value>, String> {
         let mut conn = self.conn.lock().unwrap_or_else(|p| p.into_inner());
         let reused = conn.is_some();
         let c = match conn.as_mut() {
@@ -203,7 +203,7 @@ pub fn answer(lab: &SharedLab, to: Option<&ToController>, call: &[Value]) -> Vec
 /// [`LOOK_EVERY`] of a restart (a cheap call every period finds a broken
 /// connection, and the new one carries the geometry). The thread ends with
 /// the viewer's port.
-pub fn keep_rig(to: &Arc<ToController>) {
+pub(crate) fn keep_rig(to: &Arc<ToController>) {
     let weak: Weak<ToController> = Arc::downgrade(to);
     let probe = [Value::str("getEyesZPosition")];
     let spawned = std::thread::Builder::new()

@@ -3,14 +3,18 @@
 //! passed on to the viewer (pause, re-centre, home), and what the viewer
 //! reports back for the replies.
 //!
-//! [`Lab`] is plain state behind a mutex ([`SharedLab`]): the RPC port's
-//! threads change it, the viewer's display and control threads read it
-//! each frame or tick and act when [`Lab::generation`] moved. The view's
-//! values outlive the run in a small state file (`--view-state F`,
-//! [`view_state`]).
+//! [`Lab`] is plain state behind a mutex ([`SharedLab`]) that only the RPC
+//! port's threads take: a command checks its values there (a whole-config
+//! round trip) at its leisure. What the viewer's display and control
+//! threads need of it is published, after each command, into a [`LiveLab`]
+//! of small values behind a lock of its own, held only to copy them: the
+//! tuning (computed on the RPC thread), pause, the one-shot requests, the
+//! overlays switched on; the viewer's report goes the other way. The
+//! view's values outlive the run in a small state file (`--view-state F`,
+//! [`view_state`]), written by the background state writer.
 
 pub mod commands;
-pub mod forward;
+pub(crate) mod forward;
 pub mod port;
 pub mod view_state;
 
@@ -20,14 +24,14 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use glam::DVec2;
 
 use crate::config::{Config, ImageOffsetConfig};
-use gazexr_core::{Controller, DeadZoneParams, DeadZoneState, Stereo, StereoRig, TickOutput};
+use gazexr_core::{Controller, DeadZoneParams, DeadZoneState, Stereo, StereoRig};
 
 /// The view's tunable values: what the state file keeps.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ViewTuning {
-    pub quad_depth_m: f64,
-    pub inter_camera_distance_m: f64,
-    pub image_offsets: Stereo<ImageOffsetConfig>,
+    pub(crate) quad_depth_m: f64,
+    pub(crate) inter_camera_distance_m: f64,
+    pub(crate) image_offsets: Stereo<ImageOffsetConfig>,
 }
 
 impl ViewTuning {
@@ -55,10 +59,10 @@ impl ViewTuning {
 /// The controller's values a lab tunes while the operator works.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ControlTuning {
-    pub gain: f64,
-    pub deadzone_m: f64,
-    pub release_offset_m: f64,
-    pub release_s: f64,
+    pub(crate) gain: f64,
+    pub(crate) deadzone_m: f64,
+    pub(crate) release_offset_m: f64,
+    pub(crate) release_s: f64,
 }
 
 impl ControlTuning {
@@ -86,15 +90,15 @@ impl ControlTuning {
 
 /// What the viewer last told the lab about itself.
 #[derive(Debug, Clone, Default, PartialEq)]
-pub struct ViewerReport {
+pub(crate) struct ViewerReport {
     /// Each eye shows a camera image.
-    pub eye_active: Stereo<bool>,
+    pub(crate) eye_active: Stereo<bool>,
     /// The operator's inter-pupillary distance as the viewer draws it.
-    pub ipd_m: f64,
+    pub(crate) ipd_m: f64,
     /// Each eye's dead-zone state at the last tick, and its gaze hit as a
     /// camera pixel (none without a gaze on the quad).
-    pub deadzone: Stereo<Option<DeadZoneState>>,
-    pub hit_px: Stereo<Option<DVec2>>,
+    pub(crate) deadzone: Stereo<Option<DeadZoneState>>,
+    pub(crate) hit_px: Stereo<Option<DVec2>>,
 }
 
 /// The live state the RPC port and the viewer share.
@@ -104,25 +108,76 @@ pub struct Lab {
     /// what every new value is checked against, and what `resetView` goes
     /// back to.
     started: Config,
-    pub view: ViewTuning,
-    pub control: ControlTuning,
-    pub paused: bool,
+    pub(crate) view: ViewTuning,
+    pub(crate) control: ControlTuning,
+    pub(crate) paused: bool,
     /// One-shot requests; the viewer clears them as it acts.
-    pub recentre: bool,
-    pub home: bool,
+    pub(crate) recentre: bool,
+    pub(crate) home: bool,
     /// Each configured label and image overlay, shown or not.
-    pub labels_enabled: Vec<bool>,
-    pub guis_enabled: Vec<bool>,
-    pub report: ViewerReport,
+    pub(crate) labels_enabled: Vec<bool>,
+    pub(crate) guis_enabled: Vec<bool>,
+    pub(crate) report: ViewerReport,
     /// Moves on every change of `view` or `control`.
-    pub generation: u64,
+    pub(crate) generation: u64,
     /// Where changed view values are kept, with `--view-state`.
-    pub state_file: Option<PathBuf>,
+    pub(crate) state_file: Option<PathBuf>,
     /// Whether the viewer can home the robot's eyes (a real head).
-    pub can_home: bool,
+    pub(crate) can_home: bool,
     /// The controller runs in `gazexr robot`: the control values here
     /// would change nothing that moves the eyes, so they are refused.
-    pub controller_remote: bool,
+    pub(crate) controller_remote: bool,
+    live: Arc<LiveLab>,
+}
+
+/// What the loops read of the lab: copied out whole, the lock held only
+/// for the copy.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(crate) struct LiveView {
+    /// The tuning in force, once the lab changed something.
+    pub(crate) tuning: Option<Tuning>,
+    pub(crate) paused: bool,
+    pub(crate) labels_enabled: Vec<bool>,
+    pub(crate) guis_enabled: Vec<bool>,
+}
+
+/// The one-shot requests, taken (cleared) by the one who acts on them.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct Requests {
+    pub(crate) recentre: bool,
+    pub(crate) home: bool,
+}
+
+#[derive(Debug, Default)]
+struct LiveState {
+    view: LiveView,
+    requests: Requests,
+    report: ViewerReport,
+}
+
+/// The lab as the viewer's threads see it ([`Lab::live`]).
+#[derive(Debug, Default)]
+pub struct LiveLab(Mutex<LiveState>);
+
+impl LiveLab {
+    fn lock(&self) -> MutexGuard<'_, LiveState> {
+        self.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The values in force now.
+    pub(crate) fn view(&self) -> LiveView {
+        self.lock().view.clone()
+    }
+
+    /// The requests made since the last call, cleared.
+    pub(crate) fn take_requests(&self) -> Requests {
+        std::mem::take(&mut self.lock().requests)
+    }
+
+    /// The viewer's report changed as `f` does.
+    pub(crate) fn report(&self, f: impl FnOnce(&mut ViewerReport)) {
+        f(&mut self.lock().report);
+    }
 }
 
 pub type SharedLab = Arc<Mutex<Lab>>;
@@ -130,16 +185,16 @@ pub type SharedLab = Arc<Mutex<Lab>>;
 /// What a viewer takes in when the lab changed something ([`Lab::generation`]):
 /// the rig its quads and HUD are posed from, and the controller's values.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Tuning {
-    pub generation: u64,
-    pub rig: StereoRig,
-    pub gain: f64,
-    pub deadzone: DeadZoneParams,
+pub(crate) struct Tuning {
+    pub(crate) generation: u64,
+    pub(crate) rig: StereoRig,
+    pub(crate) gain: f64,
+    pub(crate) deadzone: DeadZoneParams,
 }
 
 impl Tuning {
     /// The controller retuned; its dead-zone state and held rays stay.
-    pub fn apply_to(&self, controller: &mut Controller) {
+    pub(crate) fn apply_to(&self, controller: &mut Controller) {
         controller.set_rig(self.rig);
         controller.set_gain_and_deadzone(self.gain, self.deadzone);
     }
@@ -169,15 +224,56 @@ impl Lab {
             state_file,
             can_home: false,
             controller_remote: false,
+            live: Arc::new(LiveLab(Mutex::new(LiveState {
+                view: LiveView {
+                    tuning: None,
+                    paused: false,
+                    labels_enabled: config.overlays.labels.iter().map(|l| l.enabled).collect(),
+                    guis_enabled: config.overlays.images.iter().map(|g| g.enabled).collect(),
+                },
+                ..LiveState::default()
+            }))),
         }
     }
 
-    pub fn shared(self) -> SharedLab {
+    /// What the viewer's threads read and report ([`LiveLab`]).
+    pub(crate) fn live(&self) -> Arc<LiveLab> {
+        self.live.clone()
+    }
+
+    /// Takes in the viewer's newest report, for a command's reply.
+    pub(crate) fn pull_report(&mut self) {
+        self.report = self.live.lock().report.clone();
+    }
+
+    /// Publishes what the loops need after a command: the tuning (computed
+    /// here, on the RPC thread), pause, the overlays switched on, and the
+    /// one-shot requests, which move over (cleared here).
+    pub(crate) fn publish(&mut self) {
+        let seen = self.live.lock().view.tuning.map_or(0, |t| t.generation);
+        let tuning = self.tuning_since(seen);
+        let view = LiveView {
+            tuning: tuning.or(self.live.lock().view.tuning),
+            paused: self.paused,
+            labels_enabled: self.labels_enabled.clone(),
+            guis_enabled: self.guis_enabled.clone(),
+        };
+        let requests = Requests {
+            recentre: std::mem::take(&mut self.recentre),
+            home: std::mem::take(&mut self.home),
+        };
+        let mut live = self.live.lock();
+        live.view = view;
+        live.requests.recentre |= requests.recentre;
+        live.requests.home |= requests.home;
+    }
+
+    pub(crate) fn shared(self) -> SharedLab {
         Arc::new(Mutex::new(self))
     }
 
     /// The tuning in force, when it moved past `seen` (a viewer's last).
-    pub fn tuning_since(&self, seen: u64) -> Option<Tuning> {
+    pub(crate) fn tuning_since(&self, seen: u64) -> Option<Tuning> {
         if self.generation == seen {
             return None;
         }
@@ -189,16 +285,6 @@ impl Lab {
             gain: params.gain,
             deadzone: params.deadzone,
         })
-    }
-
-    /// What the viewer shows after a frame, for the replies: which eyes
-    /// have a camera image, and the last tick's dead zones and hits.
-    pub fn report_frame(&mut self, eye_active: Stereo<bool>, out: Option<&TickOutput>) {
-        self.report.eye_active = eye_active;
-        if let Some(out) = out {
-            self.report.deadzone = out.deadzone.map(|_, d| Some(*d));
-            self.report.hit_px = out.hit_px;
-        }
     }
 
     /// The started config with the tuned values in force.
@@ -218,7 +304,7 @@ impl Lab {
 
     /// Changes the view as `change` does, if the config stays valid (else
     /// the field's error, and nothing changed); keeps it in the state file.
-    pub fn set_view(&mut self, change: impl FnOnce(&mut ViewTuning)) -> Result<(), String> {
+    pub(crate) fn set_view(&mut self, change: impl FnOnce(&mut ViewTuning)) -> Result<(), String> {
         let mut view = self.view;
         change(&mut view);
         self.config()
@@ -227,17 +313,16 @@ impl Lab {
         self.view = view;
         self.generation += 1;
         if let Some(path) = &self.state_file {
-            if let Err(e) = view_state::save(path, &self.view) {
-                // The change holds for this run; the file is the user's to fix.
-                log::warn!("{}", gazexr_sync::error_chain(&e));
-            }
+            // The change holds for this run; a file that cannot be written
+            // is said in the log, once, by the writer.
+            gazexr_sync::state_writer().whole_file(path.clone(), view_state::text(&self.view));
         }
         Ok(())
     }
 
     /// `f` on this lab as if the controller ran here: a viewer mirrors the
     /// control values its remote controller took, for the HUD's circles.
-    pub fn mirror<R>(&mut self, f: impl FnOnce(&mut Lab) -> R) -> R {
+    pub(crate) fn mirror<R>(&mut self, f: impl FnOnce(&mut Lab) -> R) -> R {
         struct Restore<'a>(&'a mut Lab, bool);
         impl Drop for Restore<'_> {
             fn drop(&mut self) {
@@ -251,7 +336,10 @@ impl Lab {
 
     /// Changes the control values as `change` does, if they stay within
     /// the config's bounds (else the field's error, nothing changed).
-    pub fn set_control(&mut self, change: impl FnOnce(&mut ControlTuning)) -> Result<(), String> {
+    pub(crate) fn set_control(
+        &mut self,
+        change: impl FnOnce(&mut ControlTuning),
+    ) -> Result<(), String> {
         if self.controller_remote {
             return Err(
                 "the controller runs in gazexr robot (--controller remote): its gain and dead \
@@ -271,7 +359,7 @@ impl Lab {
 
     /// The view back to what was in force at start (the config with the
     /// view state file over it).
-    pub fn reset_view(&mut self) -> Result<(), String> {
+    pub(crate) fn reset_view(&mut self) -> Result<(), String> {
         let started = ViewTuning::of(&self.started);
         self.set_view(|v| *v = started)
     }

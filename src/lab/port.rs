@@ -23,7 +23,7 @@ pub struct LabPort {
 }
 
 /// The port's name for a viewer (`role` = "viewer") under `config`'s prefix.
-pub fn port_name(config: &Config, role: &str) -> String {
+pub(crate) fn port_name(config: &Config, role: &str) -> String {
     format!("{}/{role}/rpc:i", config.robot.local_prefix)
 }
 

@@ -93,6 +93,11 @@ fn check_fields(overlay: &Value, path: &Path) -> Result<(), ViewStateError> {
 }
 
 /// Writes `view` to `path` whole: a temporary file beside it, renamed over it.
+/// The file's text for `view`.
+pub fn text(view: &ViewTuning) -> String {
+    serde_json::to_string_pretty(&view.to_overlay()).unwrap_or_default() + "\n"
+}
+
 pub fn save(path: &Path, view: &ViewTuning) -> Result<(), ViewStateError> {
     let write_error = |source| ViewStateError::Write {
         path: path.to_owned(),
@@ -101,7 +106,7 @@ pub fn save(path: &Path, view: &ViewTuning) -> Result<(), ViewStateError> {
     if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(write_error)?;
     }
-    let text = serde_json::to_string_pretty(&view.to_overlay()).unwrap_or_default() + "\n";
+    let text = text(view);
     let mut tmp = path.as_os_str().to_owned();
     // Per process: a viewer and `gazexr robot` may keep one file.
     tmp.push(format!(".{}.tmp", std::process::id()));

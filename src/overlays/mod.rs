@@ -51,7 +51,7 @@ impl OverlayFeed {
         }
     }
 
-    pub fn shared(self) -> SharedFeed {
+    pub(crate) fn shared(self) -> SharedFeed {
         Arc::new(Mutex::new(self))
     }
 
@@ -70,7 +70,7 @@ impl OverlayFeed {
 }
 
 /// A label's text drawn as its config says, the size of its texture.
-pub fn draw_label(label: &LabelConfig, text: &str) -> RgbaImage {
+pub(crate) fn draw_label(label: &LabelConfig, text: &str) -> RgbaImage {
     label_image(
         text,
         label.texture_px(),
@@ -83,10 +83,10 @@ pub fn draw_label(label: &LabelConfig, text: &str) -> RgbaImage {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Shown {
     /// Into [`Overlays::image`] and friends: labels first, then images.
-    pub index: usize,
+    pub(crate) index: usize,
     /// The message its image shows: a drawer uploads it when this moved
     /// past the one it uploaded last.
-    pub seq: u64,
+    pub(crate) seq: u64,
 }
 
 /// Where one overlay goes and what it shows now.
@@ -111,7 +111,7 @@ pub struct Overlays {
 }
 
 impl Overlays {
-    pub fn new(config: &Config, feed: SharedFeed) -> Self {
+    pub(crate) fn new(config: &Config, feed: SharedFeed) -> Self {
         let o = &config.overlays;
         let place =
             |name: String, is_label, config_index, timeout_s: Option<f64>, at, size, px| Placed {
@@ -155,7 +155,7 @@ impl Overlays {
     }
 
     /// Labels and image overlays together.
-    pub fn len(&self) -> usize {
+    pub(crate) fn len(&self) -> usize {
         self.placed.len()
     }
 
@@ -164,30 +164,30 @@ impl Overlays {
     }
 
     /// Overlay `index`'s texture size (the same for every message).
-    pub fn texture_px(&self, index: usize) -> (u32, u32) {
+    pub(crate) fn texture_px(&self, index: usize) -> (u32, u32) {
         self.placed[index].texture_px
     }
 
     /// Its pose in the headset frame (head-locked) and size.
-    pub fn placement(&self, index: usize) -> (DAffine3, DVec2) {
+    pub(crate) fn placement(&self, index: usize) -> (DAffine3, DVec2) {
         let p = &self.placed[index];
         (p.headset_from_layer, p.size_m)
     }
 
     /// Its image, `texture_px` large, from the newest message shown.
-    pub fn image(&self, index: usize) -> &RgbaImage {
+    pub(crate) fn image(&self, index: usize) -> &RgbaImage {
         &self.placed[index].image
     }
 
     /// A name for logs and layer records: `label-0`, `image-1`.
-    pub fn name(&self, index: usize) -> &str {
+    pub(crate) fn name(&self, index: usize) -> &str {
         &self.placed[index].name
     }
 
     /// The overlays that show at `now`: switched on (`labels_enabled`,
     /// `images_enabled`: the lab's, by config index), with a message no
     /// older than the timeout. Only images are handed over, never drawn here.
-    pub fn update(
+    pub(crate) fn update(
         &mut self,
         now: Instant,
         labels_enabled: &[bool],

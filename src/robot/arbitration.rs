@@ -22,7 +22,7 @@ pub struct Ports {
     /// `robot.gaze_port`: served by `gazexr robot`.
     pub gaze_port: String,
     /// The encoder port a viewer that commands the eyes itself opens.
-    pub viewer_port: String,
+    pub(crate) viewer_port: String,
 }
 
 impl Ports {
@@ -36,7 +36,7 @@ impl Ports {
 
 /// The encoder port that a viewer driving the robot itself (controller
 /// here) opens: while it is alive, a `gazexr robot` must not start.
-pub fn commanding_viewer_port(config: &Config) -> String {
+pub(crate) fn commanding_viewer_port(config: &Config) -> String {
     format!(
         "{}{}/head/state:i",
         config.robot.local_prefix,
@@ -48,9 +48,9 @@ pub fn commanding_viewer_port(config: &Config) -> String {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct Peers {
     /// A `gazexr robot` serves the gaze port.
-    pub controller: bool,
+    pub(crate) controller: bool,
     /// A viewer commands the eyes itself.
-    pub commanding_viewer: bool,
+    pub(crate) commanding_viewer: bool,
 }
 
 impl Peers {
@@ -116,7 +116,7 @@ pub enum Refusal {
 
 /// Whether `gazexr robot` may start: not beside another one, nor beside a
 /// viewer that commands the eyes itself.
-pub fn controller_may_start(peers: Peers, ports: &Ports) -> Result<(), Refusal> {
+pub(crate) fn controller_may_start(peers: Peers, ports: &Ports) -> Result<(), Refusal> {
     if peers.controller {
         return Err(Refusal::ControllerRunning {
             gaze_port: ports.gaze_port.clone(),
@@ -133,7 +133,7 @@ pub fn controller_may_start(peers: Peers, ports: &Ports) -> Result<(), Refusal> 
 /// Whether a running `gazexr robot` must stop: a viewer that commands the
 /// eyes appeared (both started at once and the viewer won). It gives way and
 /// leaves the control modes to the viewer.
-pub fn controller_must_give_way(peers: Peers, ports: &Ports) -> Option<Refusal> {
+pub(crate) fn controller_must_give_way(peers: Peers, ports: &Ports) -> Option<Refusal> {
     peers.commanding_viewer.then(|| Refusal::GaveWay {
         viewer_port: ports.viewer_port.clone(),
     })
@@ -142,7 +142,7 @@ pub fn controller_must_give_way(peers: Peers, ports: &Ports) -> Option<Refusal> 
 /// Watches, on a thread of its own (a slow name server must not hold up
 /// the control ticks), for a viewer that starts commanding the eyes while
 /// `gazexr robot` runs. Dropping it ends the thread after its next look.
-pub struct ViewerWatch {
+pub(crate) struct ViewerWatch {
     appeared: Arc<AtomicBool>,
     watching: Arc<AtomicBool>,
     ports: Ports,
@@ -150,7 +150,7 @@ pub struct ViewerWatch {
 
 impl ViewerWatch {
     /// Looks every `every` for the commanding viewer's port.
-    pub fn spawn(ns: NameServer, ports: Ports, every: Duration) -> Self {
+    pub(crate) fn spawn(ns: NameServer, ports: Ports, every: Duration) -> Self {
         let appeared = Arc::new(AtomicBool::new(false));
         let watching = Arc::new(AtomicBool::new(true));
         let (seen, on, port) = (
@@ -180,7 +180,7 @@ impl ViewerWatch {
     }
 
     /// Why the controller must stop now, if it must.
-    pub fn give_way(&self) -> Option<Refusal> {
+    pub(crate) fn give_way(&self) -> Option<Refusal> {
         let peers = Peers {
             controller: true,
             commanding_viewer: self.appeared.load(Ordering::SeqCst),

@@ -22,7 +22,7 @@ pub struct EncoderReading {
     pub t_s: f64,
     pub angles: JointAngles,
     /// The neck's joints at the same time, from a robot that drives a neck.
-    pub neck: Option<NeckAngles>,
+    pub(crate) neck: Option<NeckAngles>,
 }
 
 /// One camera image as it arrived from the robot.
@@ -37,21 +37,21 @@ pub struct CameraFrame {
     /// simulator); a real robot's come from the encoder history instead.
     pub angles_at_capture: Option<JointAngles>,
     /// The neck's joints at capture, where the robot knows them exactly.
-    pub neck_at_capture: Option<NeckAngles>,
+    pub(crate) neck_at_capture: Option<NeckAngles>,
     /// The pixels; `None` from a simulator that leaves rendering to the
     /// display (which draws the simulated world from `angles_at_capture`).
     pub image: Option<Arc<image::RgbaImage>>,
 }
 
 /// The robot link as status lines and traces report it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct LinkReport {
     /// Whether the link to the joints is up.
-    pub up: bool,
+    pub(crate) up: bool,
     /// Whether the newest command reached the joints.
-    pub command_reached: bool,
+    pub(crate) command_reached: bool,
     /// How many times the link came up.
-    pub connections: u32,
+    pub(crate) connections: u32,
 }
 
 #[derive(Debug, thiserror::Error)]

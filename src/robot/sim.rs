@@ -177,7 +177,7 @@ impl SimHead {
 
     /// Moves the eyes instantly (the operator's "re-centre"), the neck
     /// straight, at rest.
-    pub fn reset_to(&mut self, angles: JointAngles) {
+    pub(crate) fn reset_to(&mut self, angles: JointAngles) {
         let posture = Posture {
             eyes: self.hard_limits.clamp(angles),
             neck: NeckAngles::default(),

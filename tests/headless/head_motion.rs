@@ -3,7 +3,7 @@
 //! the picture still in the room, hostile head poses move nothing, and a
 //! trace with head and neck fields replays to the same commands.
 
-use gazexr::config::{Config, LayerSpace};
+use gazexr::config::{Config, Space};
 use gazexr::control::ControlLoop;
 use gazexr::frontends::bench::head_turn_scenario;
 use gazexr::frontends::replay::replay;
@@ -45,7 +45,7 @@ fn turn_left_25() -> Scenario {
 fn the_neck_follows_a_25_deg_head_turn_while_the_eyes_hold_the_target() {
     let config = Config::default();
     assert!(config.neck_enabled(), "the simulated head has a neck");
-    assert_eq!(config.display_space(), LayerSpace::Local);
+    assert_eq!(config.display_space(), Space::Local);
     let outcome = run(&config, &turn_left_25());
     let records = &outcome.records;
     // Settling: the first tick after which the true neck yaw stays within 1° of 25°.
@@ -112,7 +112,7 @@ fn world_locked_quads_keep_the_room_still_while_head_locked_ones_swim() {
     let mut config = Config::default();
     config.sim.video_delay_s = 0.1;
     let mut rms = Vec::new();
-    for space in [LayerSpace::Local, LayerSpace::View] {
+    for space in [Space::Local, Space::View] {
         config.display.space = Some(space);
         let outcome = run(&config, &head_turn_scenario());
         eprintln!(
@@ -314,7 +314,7 @@ fn a_trace_from_before_head_motion_replays_as_head_still_no_neck() {
 fn head_locked_quads_swim_by_head_speed_times_neck_lag_and_video_delay() {
     let mut config = Config::default();
     config.sim.video_delay_s = 0.1;
-    config.display.space = Some(LayerSpace::View);
+    config.display.space = Some(Space::View);
     let omega_deg_s = 40.0;
     let key = |t_s, yaw_deg| HeadKeyframe {
         t_s,

@@ -17,7 +17,7 @@ fn sweep(pose_from: PoseFrom, encoder_delay_s: f64) -> Vec<(f64, f64, f64)> {
     config.sim.video_delay_s = 0.1;
     config.sim.encoder_delay_s = encoder_delay_s;
     let vmax = config.control.max_velocity_deg_s;
-    let rig = config.rig();
+    let placement = gazexr_core::QuadPlacement::new(config.rig(), gazexr::config::Space::View);
     let mut head = SimHead::new(&config.sim, JointAngles::new(5.0, -25.0, 4.0));
     let mut poser = FramePoser::new(pose_from);
     let markers = world_lock_markers();
@@ -38,7 +38,7 @@ fn sweep(pose_from: PoseFrom, encoder_delay_s: f64) -> Vec<(f64, f64, f64)> {
         for eye in Eye::BOTH {
             let s = shown[eye].expect("frames are flowing");
             let age_s = t_s - s.capture_t_s;
-            for e in world_lock_errors_deg(&rig, eye, &s, &markers, glam::DQuat::IDENTITY) {
+            for e in world_lock_errors_deg(&placement, eye, &s, &markers, glam::DQuat::IDENTITY) {
                 out.push((t_s, age_s, e));
             }
         }

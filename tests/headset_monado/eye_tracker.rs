@@ -244,14 +244,34 @@ fn a_combined_tracker_s_far_fixation_ends_on_the_target_without_crossed_eyes() {
     assert_eq!(tracker.source, "ext");
     // The sample's own time (the layer says 0.2 s before the display
     // time) dates it against the runtime's clock now: the display time runs
-    // ahead of now, so the age is under 0.2 s, and over 0 (50 ms frames).
+    // ahead of now, so at its frame the age is under 0.2 s, and over 0 (50
+    // ms frames). The ticks run on the session's own thread, in between
+    // frames: a sample ages by up to one frame interval before the next
+    // frame hands over a newer one. Ticks after the last frame (the
+    // session ending) are not what this measures.
+    let last_frame_s = run
+        .frames
+        .iter()
+        .filter_map(|f| f["t_s"].as_f64())
+        .fold(0.0, f64::max);
+    let longest_frame_s = run
+        .frames
+        .iter()
+        .filter_map(|f| f["frame_interval_s"].as_f64())
+        .fold(0.0, f64::max);
     let oldest = run
         .trace
         .iter()
+        .filter(|r| r.t_s <= last_frame_s)
         .filter_map(|r| r.tracker.as_ref()?.age_s.left)
         .fold(0.0, f64::max);
-    eprintln!("ext: oldest sample age {oldest:.3} s");
-    assert!((0.02..0.2).contains(&oldest), "oldest sample {oldest} s");
+    eprintln!(
+        "ext: oldest sample age {oldest:.3} s (longest frame interval {longest_frame_s:.3} s)"
+    );
+    assert!(
+        (0.02..0.2 + longest_frame_s).contains(&oldest),
+        "oldest sample {oldest} s"
+    );
     // The trace carries per-eye rays, from each eye, not the combined one twice.
     let gaze = end.gaze_sample();
     let (l, r) = (gaze.left.unwrap(), gaze.right.unwrap());

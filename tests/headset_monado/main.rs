@@ -20,6 +20,7 @@ use serde_json::Value;
 use tempfile::TempDir;
 
 mod eye_tracker;
+mod slow_sink;
 
 const FRAMES: u64 = 260;
 
@@ -345,7 +346,12 @@ fn run_headset(
         .args(["--", exe, "headset"])
         .args(["--gaze", &format!("scenario:{}", scenario.display())])
         .args(["--exit-after-frames", &frames_wanted.to_string()])
-        .args(["--trace", &trace, "--frame-log", &frames])
+        .args(["--frame-log", &frames])
+        // A test that brings its own trace (a slow pipe) reads it itself.
+        .args(match extra_args.contains(&"--trace") {
+            true => vec![],
+            false => vec!["--trace", trace.as_str()],
+        })
         .args(&config_args)
         .args(extra_args)
         .stdin(Stdio::null())

@@ -131,7 +131,7 @@ fn far_marker_stays_put_when_posed_from_capture_angles() {
 /// head turn the neck has not followed drags the marker with the head.
 #[test]
 fn far_marker_stays_in_the_room_while_neck_and_head_turn() {
-    use gazexr::config::LayerSpace;
+    use gazexr::config::Space;
     use gazexr::frontends::snapshot::Posed;
     use gazexr_core::{HeadAngles, NeckAngles};
     let Some(gpu) = gpu_or_skip("far_marker_stays_in_the_room_while_neck_and_head_turn") else {
@@ -157,7 +157,7 @@ fn far_marker_stays_in_the_room_while_neck_and_head_turn() {
         (neck(8.0, -10.0), head(0.0, 0.0)),
         (neck(6.0, 5.0), head(-8.0, 5.0)),
     ];
-    for space in [LayerSpace::Local, LayerSpace::View] {
+    for space in [Space::Local, Space::View] {
         config.display.space = Some(space);
         let mut v = viewer(&gpu, &config);
         let views = *v.views();
@@ -180,7 +180,7 @@ fn far_marker_stays_in_the_room_while_neck_and_head_turn() {
                 // Head-locked quads are right only where the neck follows the head.
                 let followed = (neck.yaw_deg - head.yaw_deg).abs() < 1e-9
                     && (neck.pitch_deg - head.pitch_deg).abs() < 1e-9;
-                if space == LayerSpace::Local || followed {
+                if space == Space::Local || followed {
                     assert!(
                         off_px <= 1.0,
                         "{space:?} {neck:?} {head:?} {eye:?}: {off_px} px"

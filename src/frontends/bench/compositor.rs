@@ -22,9 +22,9 @@ use gazexr_render::gpu::{Gpu, GpuError};
 
 #[derive(Debug, Clone)]
 pub struct BenchParams {
-    pub config: Config,
+    pub(crate) config: Config,
     /// Timed repetitions of each measurement (after two untimed ones).
-    pub frames: u32,
+    pub(crate) frames: u32,
 }
 
 impl BenchParams {
@@ -39,21 +39,21 @@ impl BenchParams {
 /// Median seconds of each measured step.
 #[derive(Debug, Clone)]
 pub struct BenchReport {
-    pub adapter: String,
-    pub eye_size_px: (u32, u32),
-    pub camera_sizes_px: Stereo<(u32, u32)>,
-    pub frames: u32,
+    pub(crate) adapter: String,
+    pub(crate) eye_size_px: (u32, u32),
+    pub(crate) camera_sizes_px: Stereo<(u32, u32)>,
+    pub(crate) frames: u32,
     /// Both camera textures uploaded, then both views composited.
-    pub frame_s: f64,
+    pub(crate) frame_s: f64,
     /// Both views composited (each shows its own camera quad).
-    pub composite_s: f64,
+    pub(crate) composite_s: f64,
     /// A bare full-screen textured blit into both views.
-    pub blit_s: f64,
+    pub(crate) blit_s: f64,
     /// Both camera images through `update_texture`, to GPU completion.
-    pub upload_s: f64,
+    pub(crate) upload_s: f64,
     /// `memcpy` of the same bytes into a preallocated buffer.
-    pub memcpy_s: f64,
-    pub upload_bytes: usize,
+    pub(crate) memcpy_s: f64,
+    pub(crate) upload_bytes: usize,
 }
 
 #[derive(Debug, thiserror::Error)]

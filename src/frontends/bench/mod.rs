@@ -15,7 +15,7 @@ use std::time::Instant;
 use glam::DVec3;
 use serde::Serialize;
 
-use crate::config::{Config, LayerSpace, PoseFrom};
+use crate::config::{Config, PoseFrom, Space};
 use crate::frontends::bench::compositor::{bench_compositor, BenchParams, BenchReport};
 use crate::frontends::sim::{self, WorldLockStats};
 use crate::gaze::scenario::{Fixation, HeadKeyframe, Scenario};
@@ -24,7 +24,7 @@ use gazexr_core::{Controller, GazeSample, JointAngles, Ray, Stereo};
 use gazexr_render::gpu::Gpu;
 
 /// The video delay of the world-lock comparison.
-pub const BENCH_VIDEO_DELAY_S: f64 = 0.1;
+pub(crate) const BENCH_VIDEO_DELAY_S: f64 = 0.1;
 
 /// One run's world-lock error figures, as the table and the JSON give them.
 #[derive(Debug, Clone, Serialize)]
@@ -32,7 +32,7 @@ pub struct ErrorFigures {
     pub rms_deg: f64,
     pub max_deg: f64,
     pub share_above_0_1_deg: f64,
-    pub display_frames: usize,
+    pub(crate) display_frames: usize,
 }
 
 impl From<&WorldLockStats> for ErrorFigures {
@@ -56,27 +56,27 @@ pub struct WorldLockRow {
 /// The head world-lock error (DESIGN §8) under one layer space.
 #[derive(Debug, Clone, Serialize)]
 pub struct HeadWorldLockRow {
-    pub space: LayerSpace,
+    pub(crate) space: Space,
     #[serde(flatten)]
     pub figures: ErrorFigures,
 }
 
 #[derive(Debug, Clone, Serialize)]
 pub struct CompositorRow {
-    pub adapter: String,
-    pub eye_size_px: (u32, u32),
-    pub frame_ms: f64,
-    pub composite_ms: f64,
-    pub blit_ms: f64,
-    pub composite_over_blit: f64,
-    pub upload_ms: f64,
-    pub memcpy_ms: f64,
-    pub upload_over_memcpy: f64,
+    pub(crate) adapter: String,
+    pub(crate) eye_size_px: (u32, u32),
+    pub(crate) frame_ms: f64,
+    pub(crate) composite_ms: f64,
+    pub(crate) blit_ms: f64,
+    pub(crate) composite_over_blit: f64,
+    pub(crate) upload_ms: f64,
+    pub(crate) memcpy_ms: f64,
+    pub(crate) upload_over_memcpy: f64,
 }
 
 #[derive(Debug, Clone, Serialize)]
 pub struct BenchTable {
-    pub video_delay_s: f64,
+    pub(crate) video_delay_s: f64,
     pub world_lock: Vec<WorldLockRow>,
     /// `latest` RMS over `capture` RMS.
     pub world_lock_rms_ratio: f64,
@@ -85,14 +85,14 @@ pub struct BenchTable {
     pub head_world_lock: Vec<HeadWorldLockRow>,
     /// `view` RMS over `local` RMS.
     pub head_world_lock_rms_ratio: f64,
-    pub controller_tick_ns: f64,
-    pub controller_tick_share_of_period: f64,
+    pub(crate) controller_tick_ns: f64,
+    pub(crate) controller_tick_share_of_period: f64,
     /// `None` where no GPU adapter could be opened (the reason is kept).
     pub compositor: Option<CompositorRow>,
     pub compositor_skipped: Option<String>,
-    pub added_latency_frames_mean: f64,
+    pub(crate) added_latency_frames_mean: f64,
     pub added_latency_frames_max: f64,
-    pub display_hz: f64,
+    pub(crate) display_hz: f64,
 }
 
 /// Runs every measurement; `compositor_frames` timed frames for the GPU part
@@ -155,7 +155,7 @@ pub fn run(config: &Config, compositor_frames: u32) -> Result<BenchTable, RobotE
 fn head_world_lock_rows(config: &Config) -> Result<Vec<HeadWorldLockRow>, RobotError> {
     let mut turning = config.clone();
     turning.display.pose_from = PoseFrom::Capture;
-    [LayerSpace::Local, LayerSpace::View]
+    [Space::Local, Space::View]
         .into_iter()
         .map(|space| {
             turning.display.space = Some(space);

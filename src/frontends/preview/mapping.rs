@@ -10,7 +10,7 @@ use gazexr_render::compositor::{View, ViewportPx};
 
 /// How the window shows the two eye views.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum LayoutMode {
+pub(crate) enum LayoutMode {
     /// Left view in the left half, right view in the right half.
     SideBySide,
     /// One eye's view over the whole window.
@@ -19,7 +19,7 @@ pub enum LayoutMode {
 
 impl LayoutMode {
     /// The `D` key: side by side → left → right → side by side.
-    pub fn next(self) -> Self {
+    pub(crate) fn next(self) -> Self {
         match self {
             Self::SideBySide => Self::Single(Eye::Left),
             Self::Single(Eye::Left) => Self::Single(Eye::Right),
@@ -49,7 +49,7 @@ fn fit(region: ViewportPx, view_w: u32, view_h: u32) -> ViewportPx {
 /// Where each shown eye view is drawn in a `window_w × window_h` window,
 /// letterboxed to the views' aspect `view_w : view_h`. Empty for a
 /// window of zero size (minimised).
-pub fn eye_viewports(
+pub(crate) fn eye_viewports(
     window_w: u32,
     window_h: u32,
     mode: LayoutMode,
@@ -90,7 +90,7 @@ pub fn eye_viewports(
 
 /// The eye view under a window pixel and the matching pixel of that view
 /// (continuous, in the view's own `width_px × height_px`).
-pub fn cursor_to_view_pixel(
+pub(crate) fn cursor_to_view_pixel(
     cursor_px: DVec2,
     viewports: &[(Eye, ViewportPx)],
     views: &Stereo<View>,
@@ -112,7 +112,7 @@ pub fn cursor_to_view_pixel(
 /// Both operator eyes fixating the point at depth `fixation_m` (in front,
 /// the plane `z = −fixation_m` of the headset frame) on the line of sight
 /// through pixel `view_px` of `eye`'s view.
-pub fn gaze_rays(
+pub(crate) fn gaze_rays(
     views: &Stereo<View>,
     eye: Eye,
     view_px: DVec2,
@@ -128,7 +128,7 @@ pub fn gaze_rays(
 }
 
 /// Each eye's ray from its view origin towards `point` (headset frame).
-pub fn fixation_rays(views: &Stereo<View>, point: DVec3) -> Option<Stereo<Ray>> {
+pub(crate) fn fixation_rays(views: &Stereo<View>, point: DVec3) -> Option<Stereo<Ray>> {
     let rays = Stereo::from_fn(|e| {
         let origin = views[e].origin();
         Ray::new(origin, (point - origin).normalize_or_zero())
@@ -138,7 +138,7 @@ pub fn fixation_rays(views: &Stereo<View>, point: DVec3) -> Option<Stereo<Ray>> 
 
 /// A cursor at window pixel `cursor_px` as the operator's gaze: `None`
 /// when it is over no eye view.
-pub fn gaze_from_cursor(
+pub(crate) fn gaze_from_cursor(
     cursor_px: DVec2,
     viewports: &[(Eye, ViewportPx)],
     views: &Stereo<View>,

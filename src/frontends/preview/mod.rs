@@ -8,14 +8,14 @@
 //! math it needs is in [`mapping`] (cursor → gaze rays) and the core.
 
 pub mod control;
-pub mod mapping;
+pub(crate) mod mapping;
 pub mod target;
 
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use glam::{DAffine3, DQuat, DVec2};
+use glam::{DAffine3, DVec2};
 use winit::application::ApplicationHandler;
 use winit::dpi::{LogicalSize, PhysicalPosition};
 use winit::event::{ElementState, MouseButton, MouseScrollDelta, WindowEvent};
@@ -26,31 +26,32 @@ use winit::window::{Window, WindowId};
 use gazexr_sync::error_chain;
 
 use crate::config::Config;
+use crate::control::session::{Request, SessionStatus};
 use crate::frontends::overlay_layers::{shown_now, OverlayLayers};
 use crate::frontends::viewer::{EyeFrame, EyeImageError, EyeImages, HudLines, RateMeter};
-use crate::lab::{Lab, SharedLab};
+use crate::lab::{Lab, LiveLab};
 use crate::overlays::{OverlayFeed, Overlays, SharedFeed, Shown};
-use gazexr_core::{Eye, HeadAngles, NeckAngles, Stereo, StereoRig};
+use gazexr_core::{Eye, HeadAngles, QuadPlacement, Stereo, StereoRig};
 use gazexr_render::compositor::{
-    camera_quads_on, headset_views, Compositor, CompositorError, Frame, QuadLayer, Space,
+    camera_layers, headset_views, Compositor, CompositorError, Frame, QuadLayer, Space,
     TargetError, View,
 };
 use gazexr_render::gpu::{Gpu, GpuError};
 use gazexr_render::sim_cameras::{build_panorama, SimCameras};
 
 pub use control::RobotEnd;
-use control::{lock, Shared};
+use control::{new_trace_path, Operator as HandedOver, PreviewSession};
 use gazexr_render::hud::{HudInput, HudLayers};
 use mapping::{eye_viewports, gaze_from_cursor, LayoutMode};
 use target::{ScreenshotTarget, WindowTarget};
 
 /// The window's title (tests find the window by it).
-pub const WINDOW_TITLE: &str = "gazexr preview";
+pub(crate) const WINDOW_TITLE: &str = "gazexr preview";
 /// Panorama width of the simulated world in the preview.
 const PANORAMA_WIDTH_PX: u32 = 2048;
 
 /// The key legend, shown on screen (two lines).
-pub const KEYS_LINES: [&str; 3] = [
+pub(crate) const KEYS_LINES: [&str; 3] = [
     "Space pause  R re-centre  T trace  P screenshot",
     "D layout  H HUD  wheel fixation  left button blink  Esc quit",
     "arrows or right-drag turn the head",
@@ -143,32 +144,33 @@ pub fn run(config: &Config, options: PreviewOptions, end: RobotEnd) -> Result<()
     let mut lab = Lab::new(config, options.view_state.clone());
     lab.can_home = end.robot.can_home();
     lab.controller_remote = end.gaze_sender.is_some();
+    let live = lab.live();
     let lab = lab.shared();
     let lab_port = crate::lab::port::open(config, &lab, "viewer");
     let feed = OverlayFeed::new(&config.overlays).shared();
     let overlay_ports = crate::overlays::ports::open(config, &feed);
     let mut app = App {
-        lab,
+        lab: live,
+        _lab_rpc: lab,
         _lab_port: lab_port,
         feed,
         _overlay_ports: overlay_ports,
         config: config.clone(),
         options,
         robot_end: Some(end),
-        shared: Arc::new(Mutex::new(Shared::default())),
         start: Instant::now(),
         state: None,
-        control: None,
+        session: None,
+        ended_error: None,
         error: None,
         display: event_loop.owned_display_handle(),
     };
     let result = event_loop.run_app(&mut app);
-    app.shutdown();
+    let error = app.shutdown();
     if let Some(e) = app.error.take() {
         return Err(e);
     }
     result.map_err(PreviewError::EventLoop)?;
-    let error = lock(&app.shared).status.error.clone();
     match error {
         Some(e) => Err(PreviewError::Control(e)),
         None => Ok(()),
@@ -176,20 +178,23 @@ pub fn run(config: &Config, options: PreviewOptions, end: RobotEnd) -> Result<()
 }
 
 struct App {
-    /// What the RPC port tunes, and the port (closed with the app).
-    lab: SharedLab,
+    /// What the RPC port tunes, as the display reads it; the RPC's own
+    /// state; and the port (closed with the app).
+    lab: Arc<LiveLab>,
+    _lab_rpc: crate::lab::SharedLab,
     _lab_port: Option<crate::lab::port::LabPort>,
     /// The labels' and image overlays' newest messages, and their ports.
     feed: SharedFeed,
     _overlay_ports: Option<crate::overlays::ports::OverlayPorts>,
     config: Config,
     options: PreviewOptions,
-    /// Moves into the control thread when it starts.
+    /// Moves into the control session when it starts.
     robot_end: Option<RobotEnd>,
-    shared: Arc<Mutex<Shared>>,
     start: Instant,
     state: Option<Running>,
-    control: Option<std::thread::JoinHandle<()>>,
+    session: Option<PreviewSession>,
+    /// The session's last error, once it ended.
+    ended_error: Option<String>,
     error: Option<PreviewError>,
     display: winit::event_loop::OwnedDisplayHandle,
 }
@@ -271,9 +276,11 @@ struct Running {
     /// Frames per second, smoothed over about the last ten frames.
     display_rate: RateMeter,
     shots: Screenshots,
-    lab: SharedLab,
+    lab: Arc<LiveLab>,
     /// The lab's generation the rig and HUD were last tuned to.
     lab_seen: u64,
+    /// The session's status as this frame took it.
+    status: SessionStatus,
 }
 
 /// How much each new frame period moves the display rate's mean.
@@ -287,11 +294,20 @@ impl Drop for App {
 }
 
 impl App {
-    fn shutdown(&mut self) {
-        lock(&self.shared).input.quit = true;
-        if let Some(handle) = self.control.take() {
-            let _ = handle.join();
+    /// Ends the session (the robot stopped, the trace closed); its last
+    /// error, in words, if it had one.
+    fn shutdown(&mut self) -> Option<String> {
+        if let Some(session) = self.session.take() {
+            let end = session.session.stop();
+            if let Err(e) = &end.stopped {
+                log::warn!("stopping the robot: {e}");
+            }
+            self.ended_error = match end.trace {
+                Some(Err(e)) => Some(error_chain(&e)),
+                _ => end.status.error,
+            };
         }
+        self.ended_error.clone()
     }
 
     fn fail(&mut self, event_loop: &ActiveEventLoop, error: PreviewError) {
@@ -339,33 +355,41 @@ impl App {
     }
 
     fn start_control(&mut self) -> Result<(), PreviewError> {
-        let (config, shared, start, trace) = (
-            self.config.clone(),
-            self.shared.clone(),
+        let end = self.robot_end.take().ok_or(PreviewError::StartedTwice)?;
+        let session = PreviewSession::start(
+            &self.config,
             self.start,
             self.options.trace.clone(),
-        );
-        let end = self.robot_end.take().ok_or(PreviewError::StartedTwice)?;
-        let handle = std::thread::Builder::new()
-            .name("control".into())
-            .spawn(move || control::run(config, shared, start, trace, end))
-            .map_err(PreviewError::StartControl)?;
-        self.control = Some(handle);
+            end,
+            self.lab.clone(),
+        )
+        .map_err(PreviewError::StartControl)?;
+        self.session = Some(session);
+        self.update_gaze();
         Ok(())
     }
 
-    /// Hands the cursor's gaze (or none) to the control thread.
+    /// Asks the session for `request`.
+    fn request(&self, request: Request) {
+        if let Some(s) = &self.session {
+            s.session.request(request);
+        }
+    }
+
+    /// Hands the cursor's gaze (or none) and the head to the session.
     fn update_gaze(&mut self) {
-        let Some(run) = &self.state else { return };
+        let (Some(run), Some(session)) = (&self.state, &self.session) else {
+            return;
+        };
         let op = &run.operator;
         let gaze = match (op.cursor, op.buttons_down) {
             (Some(c), 0) => gaze_from_cursor(c, &run.target_eyes(), &run.views, op.fixation_m),
             _ => None,
         };
-        let mut s = lock(&self.shared);
-        s.input.gaze = gaze;
-        s.input.paused = op.paused;
-        s.input.head = op.head;
+        session.hand_over(HandedOver {
+            gaze,
+            head: op.head,
+        });
     }
 }
 
@@ -409,7 +433,7 @@ impl Running {
         gpu: Gpu,
         surface: wgpu::Surface<'static>,
         config: &Config,
-        lab: SharedLab,
+        lab: Arc<LiveLab>,
         feed: SharedFeed,
     ) -> Result<Self, PreviewError> {
         let size = window.inner_size();
@@ -439,7 +463,7 @@ impl Running {
             images: EyeImages::new(cameras).with_mono(config.cameras.mono),
             views,
             rig,
-            space: config.display_space().into(),
+            space: config.display_space(),
             hud,
             overlays,
             overlay_layers,
@@ -461,33 +485,21 @@ impl Running {
             shots: Screenshots::default(),
             lab,
             lab_seen: 0,
+            status: SessionStatus::default(),
         })
     }
 
-    /// Takes in what the lab changed over RPC (the rig and HUD here, the
-    /// controller's share and the requests for the control thread) and
-    /// reports this frame's state back to it.
-    fn sync_lab(&mut self, shared: &Mutex<Shared>, status: &control::Status) {
-        let mut lab = crate::lab::lock(&self.lab);
-        lab.report_frame(status.shown.map(|_, s| s.is_some()), status.out.as_ref());
-        let tuning = lab.tuning_since(self.lab_seen);
-        if let Some(t) = tuning {
+    /// Takes in what the lab changed over RPC for the display (the rig and
+    /// HUD, the overlays switched on); the controller's share and the
+    /// requests are the session's.
+    fn sync_lab(&mut self) {
+        let view = self.lab.view();
+        if let Some(t) = view.tuning.filter(|t| t.generation != self.lab_seen) {
             self.rig = t.rig;
             self.hud.retune(t.rig, &t.deadzone);
             self.lab_seen = t.generation;
         }
-        let recentre = std::mem::take(&mut lab.recentre);
-        let home = std::mem::take(&mut lab.home);
-        let paused = lab.paused;
-        self.overlays_shown = shown_now(&mut self.overlays, &lab);
-        drop(lab);
-        let mut s = lock(shared);
-        s.input.lab_paused = paused;
-        if tuning.is_some() {
-            s.input.tuned = tuning;
-        }
-        s.input.recentre |= recentre;
-        s.input.home |= home;
+        self.overlays_shown = shown_now(&mut self.overlays, &view);
     }
 
     fn target_eyes(&self) -> Vec<(Eye, gazexr_render::compositor::ViewportPx)> {
@@ -504,11 +516,11 @@ impl Running {
     /// Takes a screenshot still waiting for its frame (P pressed, no frame
     /// drawn since) before a key changes what is shown: one frame is drawn
     /// now, so the shot shows the keys pressed before P and none after it.
-    fn flush_screenshot(&mut self, shared: &Mutex<Shared>, start: Instant) {
+    fn flush_screenshot(&mut self, session: Option<&PreviewSession>, start: Instant) {
         let Some(path) = self.shots.pending.take() else {
             return;
         };
-        let result = match self.frame(shared, start) {
+        let result = match self.frame(session, start) {
             Ok(true) => self.screenshot(&path),
             Ok(false) => Err(PreviewError::NothingShown(path)),
             Err(e) => Err(e),
@@ -519,31 +531,33 @@ impl Running {
     }
 
     /// Renders one frame into the window; `false` when nothing was drawn.
-    fn frame(&mut self, shared: &Mutex<Shared>, start: Instant) -> Result<bool, PreviewError> {
-        let status = lock(shared).status.clone();
-        self.sync_lab(shared, &status);
-        let (Some(left), Some(right)) = (status.shown.left, status.shown.right) else {
+    fn frame(
+        &mut self,
+        session: Option<&PreviewSession>,
+        start: Instant,
+    ) -> Result<bool, PreviewError> {
+        let Some(session) = session else {
             return Ok(false);
         };
-        self.update_images(&status)?;
+        self.status = session.session.status();
+        self.sync_lab();
+        let (Some(left), Some(right)) = (self.status.shown.left, self.status.shown.right) else {
+            return Ok(false);
+        };
+        self.update_images()?;
         let now_s = start.elapsed().as_secs_f64();
         let pose = Stereo::new(left.pose.to_eye_angles(), right.pose.to_eye_angles());
-        // Posed against the head as the display has it now (DESIGN §8).
+        let neck = Stereo::new(left.neck_pose, right.neck_pose);
+        // Posed against the head as the display has it now (DESIGN §8), by
+        // the one rule the headset and the headless figures use.
         let local_from_head = self.operator.head.rotation();
-        let head_from_neck = Stereo::new(left.neck_pose, right.neck_pose)
-            .map(|_, neck| self.head_from_neck(local_from_head, *neck));
-        let quads = camera_quads_on(
-            &self.rig,
-            &pose,
-            &head_from_neck,
-            local_from_head,
-            &self.images.textures(),
-            self.space,
-        );
+        let placed =
+            QuadPlacement::new(self.rig, self.space).place_both(&pose, &neck, local_from_head);
+        let quads = camera_layers(&self.rig, &placed, &self.images.textures(), self.space);
         self.layers.clear();
         self.layers.extend([quads.left, quads.right]);
         if self.operator.show_hud {
-            self.hud_layers(&status, now_s, left.capture_t_s)?;
+            self.hud_layers(now_s, left.capture_t_s)?;
         }
         self.overlay_layers.push_layers(
             &self.compositor,
@@ -563,18 +577,10 @@ impl Running {
         Ok(true)
     }
 
-    /// The neck's frame seen from the head at `local_from_head`, for quads
-    /// in this preview's space.
-    fn head_from_neck(&self, local_from_head: DQuat, neck: NeckAngles) -> DQuat {
-        match self.space {
-            Space::View => DQuat::IDENTITY,
-            Space::Local => local_from_head.inverse() * neck.rotation(),
-        }
-    }
-
     /// New camera textures only when a newer frame is shown: the robot's
     /// pixels where it sends them, else the simulated cameras' view.
-    fn update_images(&mut self, status: &control::Status) -> Result<(), PreviewError> {
+    fn update_images(&mut self) -> Result<(), PreviewError> {
+        let status = &self.status;
         let frames = Stereo::from_fn(|eye| {
             status.shown[eye].map(|s| EyeFrame {
                 capture_t_s: s.capture_t_s,
@@ -589,23 +595,21 @@ impl Running {
 
     /// The HUD (`gazexr_render::hud`): circles and hit over each quad, the text
     /// panel below them.
-    fn hud_layers(
-        &mut self,
-        status: &control::Status,
-        now_s: f64,
-        capture_t_s: f64,
-    ) -> Result<(), PreviewError> {
+    fn hud_layers(&mut self, now_s: f64, capture_t_s: f64) -> Result<(), PreviewError> {
+        let status = &self.status;
         let local_from_head = self.operator.head.rotation();
         let input = HudInput {
             measured: status.measured,
             out: status.out.as_ref(),
             release_remaining_s: status.release_remaining_s,
-            head_from_neck: self.head_from_neck(local_from_head, status.neck.unwrap_or_default()),
+            head_from_neck: self
+                .space
+                .head_from_neck(local_from_head, status.neck.unwrap_or_default()),
             local_from_head,
         };
         let (head, neck) = (self.operator.head, status.neck);
         let (display_hz, fixation_m) = (self.display_rate.hz(), self.operator.fixation_m);
-        let flags = self.flags(status);
+        let flags = self.flags();
         self.hud.push_layers(
             &self.compositor,
             self.space,
@@ -626,12 +630,13 @@ impl Running {
         Ok(())
     }
 
-    /// The HUD's warning line: paused, recording, the control thread's error.
-    fn flags(&self, status: &control::Status) -> String {
+    /// The HUD's warning line: paused, recording, the session's error.
+    fn flags(&self) -> String {
+        let status = &self.status;
         let mut flags = String::new();
         if self.operator.paused {
             flags.push_str("PAUSED  ");
-        } else if crate::lab::lock(&self.lab).paused {
+        } else if status.paused {
             flags.push_str("PAUSED (RPC)  ");
         }
         if let Some(path) = &status.recording {
@@ -730,7 +735,8 @@ impl App {
             Key::Named(NamedKey::Escape) => event_loop.exit(),
             Key::Named(NamedKey::Space) => {
                 run.operator.paused = !run.operator.paused;
-                self.update_gaze();
+                let paused = run.operator.paused;
+                self.request(Request::Hold(paused));
             }
             Key::Named(
                 arrow @ (NamedKey::ArrowLeft
@@ -753,15 +759,15 @@ impl App {
                     run.operator.head = HeadAngles::default();
                     run.operator.dragging = None;
                     self.update_gaze();
-                    lock(&self.shared).input.recentre = true;
+                    self.request(Request::Recentre);
                 }
-                "t" => lock(&self.shared).input.toggle_trace = true,
+                "t" => self.request(Request::ToggleTrace(new_trace_path())),
                 "h" => {
-                    run.flush_screenshot(&self.shared, self.start);
+                    run.flush_screenshot(self.session.as_ref(), self.start);
                     run.operator.show_hud = !run.operator.show_hud;
                 }
                 "d" => {
-                    run.flush_screenshot(&self.shared, self.start);
+                    run.flush_screenshot(self.session.as_ref(), self.start);
                     run.operator.mode = run.operator.mode.next();
                     run.relayout();
                     self.update_gaze();
@@ -770,7 +776,7 @@ impl App {
                     // Taken after the next frame, so that it shows the
                     // keys pressed before it (H, D); an earlier P still
                     // waiting for its frame is taken first.
-                    run.flush_screenshot(&self.shared, self.start);
+                    run.flush_screenshot(self.session.as_ref(), self.start);
                     run.shots.taken += 1;
                     run.shots.pending = Some(PathBuf::from(format!(
                         "gazexr-preview-{}.png",
@@ -792,7 +798,7 @@ impl App {
         if size.width == 0 || size.height == 0 {
             return; // minimised: skip frames
         }
-        match run.frame(&self.shared, self.start) {
+        match run.frame(self.session.as_ref(), self.start) {
             Ok(drawn) => {
                 if drawn {
                     if let Some(path) = run.shots.pending.take() {

@@ -14,7 +14,7 @@ use gazexr_render::compositor::{
 use gazexr_render::gpu::Gpu;
 
 /// A winit window's wgpu surface, configured for Fifo (the display's rate).
-pub struct WindowTarget {
+pub(crate) struct WindowTarget {
     gpu: Gpu,
     surface: wgpu::Surface<'static>,
     config: wgpu::SurfaceConfiguration,
@@ -26,7 +26,7 @@ pub struct WindowTarget {
 impl WindowTarget {
     /// Configures `surface` at `width × height` physical pixels, with an
     /// sRGB format when the surface offers one.
-    pub fn new(
+    pub(crate) fn new(
         gpu: &Gpu,
         surface: wgpu::Surface<'static>,
         width: u32,
@@ -64,7 +64,7 @@ impl WindowTarget {
 
     /// The new inner size of the window (physical pixels); a zero size
     /// (minimised) keeps the old configuration.
-    pub fn resize(&mut self, width: u32, height: u32) {
+    pub(crate) fn resize(&mut self, width: u32, height: u32) {
         if width == 0 || height == 0 {
             return;
         }
@@ -73,12 +73,12 @@ impl WindowTarget {
         self.surface.configure(&self.gpu.device, &self.config);
     }
 
-    pub fn size(&self) -> (u32, u32) {
+    pub(crate) fn size(&self) -> (u32, u32) {
         (self.config.width, self.config.height)
     }
 
     /// Where the next frames draw each eye.
-    pub fn set_eyes(&mut self, eyes: Vec<(Eye, ViewportPx)>) {
+    pub(crate) fn set_eyes(&mut self, eyes: Vec<(Eye, ViewportPx)>) {
         self.eyes = eyes;
     }
 
@@ -142,7 +142,7 @@ impl RenderTarget for WindowTarget {
 
 /// An off-screen texture the size of the window with the same eye layout,
 /// read back into an image (the screenshot of a frame).
-pub struct ScreenshotTarget {
+pub(crate) struct ScreenshotTarget {
     gpu: Gpu,
     texture: wgpu::Texture,
     eyes: Vec<(Eye, ViewportPx)>,
@@ -150,7 +150,7 @@ pub struct ScreenshotTarget {
 }
 
 impl ScreenshotTarget {
-    pub fn new(gpu: &Gpu, width: u32, height: u32, eyes: Vec<(Eye, ViewportPx)>) -> Self {
+    pub(crate) fn new(gpu: &Gpu, width: u32, height: u32, eyes: Vec<(Eye, ViewportPx)>) -> Self {
         let texture = gpu.device.create_texture(&wgpu::TextureDescriptor {
             label: Some("screenshot"),
             size: wgpu::Extent3d {
@@ -174,7 +174,7 @@ impl ScreenshotTarget {
     }
 
     /// The whole texture as an image (waits for the GPU).
-    pub fn read(&mut self) -> Result<RgbaImage, TargetError> {
+    pub(crate) fn read(&mut self) -> Result<RgbaImage, TargetError> {
         let size = self.texture.size();
         Ok(self.readback.read(
             &self.gpu,
