@@ -52,7 +52,11 @@ fn main() {
     };
     // The view state and counters handed to the background writer are on
     // disk before the process ends, however it ends.
-    gazexr_sync::state_writer().flush();
+    if !gazexr_sync::state_writer().flush_within(gazexr_sync::FINISH_WITHIN) {
+        eprintln!(
+            "gazexr: warning: a state file was not written in time (the disk does not answer)"
+        );
+    }
     if let Err(error) = result {
         eprintln!("gazexr: error: {error:#}");
         std::process::exit(cli::exit_code(&error));

@@ -54,7 +54,9 @@ pub struct SessionSetup {
     pub shown: Shown,
     /// The clock's zero: tick times are seconds since it.
     pub start: Instant,
-    pub trace: Option<TraceSink>,
+    /// The trace, or why it could not be created (said on the status, and
+    /// at the end).
+    pub trace: Option<Result<TraceSink, TraceWriteError>>,
     /// With the controller elsewhere (`gazexr robot`): where each tick's
     /// gaze goes. The local controller then only feeds the HUD.
     pub gaze_sender: Option<GazeSender>,
@@ -96,6 +98,8 @@ pub struct SessionStatus {
     /// Ticks per second, smoothed.
     pub control_hz: f64,
     pub ticks: u64,
+    /// Ticks held still (paused, or the front end stopped feeding the gaze).
+    pub held_ticks: u64,
     /// Ticks skipped because the loop fell behind.
     pub skipped_ticks: u64,
     /// Ticks whose command reached the robot.
@@ -235,6 +239,7 @@ struct SessionCore {
     last_out: Option<TickOutput>,
     tick_rate: RateMeter,
     ticks: u64,
+    held_ticks: u64,
     commanded_ticks: u64,
     error: Option<String>,
 }
@@ -248,7 +253,10 @@ impl SessionCore {
     ) -> std::io::Result<Self> {
         let mut lp = ControlLoop::with_shown(config, setup.robot, setup.shown);
         lp.robot.use_clock(setup.start);
-        let (trace, trace_error) = match setup.trace.map(|t| t.in_background(TRACE_QUEUE_LINES)) {
+        let trace = setup
+            .trace
+            .map(|t| t.and_then(|t| t.in_background(TRACE_QUEUE_LINES)));
+        let (trace, trace_error) = match trace {
             Some(Ok(t)) => (Some(t), None),
             Some(Err(e)) => (None, Some(e)),
             None => (None, None),
@@ -271,6 +279,7 @@ impl SessionCore {
             last_out: None,
             tick_rate: RateMeter::new(CONTROL_RATE_WEIGHT),
             ticks: 0,
+            held_ticks: 0,
             commanded_ticks: 0,
         })
     }
@@ -293,7 +302,9 @@ impl SessionCore {
             if self.trace.as_ref().is_some_and(TraceSink::failed) {
                 // The loop goes on without it; the error stays for the end.
                 if let Some(Err(e)) = self.trace.take().map(TraceSink::finish) {
-                    self.error = Some(error_chain(&e));
+                    if failed.is_none() {
+                        self.error = Some(error_chain(&e));
+                    }
                     self.trace_error = Some(e);
                 }
             }
@@ -360,6 +371,7 @@ impl SessionCore {
     /// Eyes and neck told to stay still, the encoders still read, and a
     /// remote controller told there is no gaze and no head.
     fn hold(&mut self, t_s: f64) -> Result<(), RobotError> {
+        self.held_ticks += 1;
         if let Some(sender) = &self.gaze_sender {
             sender.send_with_head(&Stereo::new(None, None), HeadItem::Unknown, unix_now_s());
         }
@@ -461,6 +473,7 @@ impl SessionCore {
             }),
             control_hz: self.tick_rate.hz(),
             ticks: self.ticks,
+            held_ticks: self.held_ticks,
             skipped_ticks: self.ticker.skipped,
             commanded_ticks: self.commanded_ticks,
             paused: self.held || self.lab_paused,

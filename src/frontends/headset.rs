@@ -475,7 +475,7 @@ impl HeadsetLoop {
             gaze: Box::new(p.gaze),
             shown: ShownFrom::CameraFrames,
             start: self.timing.clock,
-            trace: p.trace,
+            trace: p.trace.map(Ok),
             gaze_sender: p.gaze_sender,
             lab: self.lab.clone(),
             link_in_trace: false,
@@ -495,16 +495,20 @@ impl HeadsetLoop {
     /// trace and frame log: the first error of the robot's stop, the trace
     /// or the frame log.
     pub(crate) fn finish(&mut self) -> Result<(), XrError> {
-        let (stopped, trace) = match (self.session.take(), self.pending.take()) {
+        let (stopped, trace, failed) = match (self.session.take(), self.pending.take()) {
             (Some(session), _) => {
                 let end = session.stop();
-                (end.stopped, end.trace)
+                (end.stopped, end.trace, end.failed)
             }
             // No frame ever came: the robot was never moved, but is stopped.
-            (None, Some(mut p)) => (p.robot.stop(0.0), p.trace.map(TraceSink::finish)),
-            (None, None) => (Ok(()), None),
+            (None, Some(mut p)) => (p.robot.stop(0.0), p.trace.map(TraceSink::finish), None),
+            (None, None) => (Ok(()), None, None),
         };
         let frame_log = self.outputs.frame_log.take().map(TraceSink::finish);
+        // A robot failure the frames did not see (the last frame was made).
+        if let Some(e) = failed {
+            return Err(XrError::app("robot", e));
+        }
         stopped.map_err(|e| XrError::app("cannot stop the robot", e))?;
         let written: Result<(), TraceWriteError> =
             trace.transpose().and(frame_log.transpose()).map(|_| ());
@@ -705,8 +709,9 @@ impl HeadsetLoop {
             let why = self.status.error.clone().unwrap_or_default();
             return Err(XrError::app_msg(format!("robot: {why}")));
         }
-        let ticks = self.status.ticks.saturating_sub(self.ticks_seen);
-        self.ticks_seen = self.status.ticks;
+        let all = self.status.ticks + self.status.held_ticks;
+        let ticks = all.saturating_sub(self.ticks_seen);
+        self.ticks_seen = all;
         Ok(u32::try_from(ticks).unwrap_or(u32::MAX))
     }
 }

@@ -109,7 +109,7 @@ pub fn run(
             gaze: source,
             shown: Shown::NewestEncoders,
             start,
-            trace,
+            trace: trace.map(Ok),
             gaze_sender: None,
             lab: Some(live),
             link_in_trace: true,
@@ -239,7 +239,8 @@ fn watch_session(
             return Ended::Stopped;
         }
         if let Some(every) = opts.status_every_s.filter(|_| t_s >= next_status_s) {
-            if status.ticks > 0 {
+            // Paused, the eyes hold: no command to show.
+            if status.ticks > 0 && !status.paused {
                 next_status_s = t_s + every;
                 eprintln!("{}", status_line(&status));
             }
@@ -281,13 +282,13 @@ fn finish(end: SessionEnd, ended: Ended) -> Result<RobotEndSummary, RobotEndErro
         connections: status.link_report.connections,
         gaze: end.gaze,
     };
-    let mut result: Result<(), RobotEndError> = match ended {
-        Ended::Stopped => Ok(()),
-        Ended::GaveWay(refusal) => Err(refusal.into()),
-        Ended::Failed => Err(end
-            .failed
-            .unwrap_or_else(|| RobotError::Other("the control loop failed".into()))
-            .into()),
+    // A failure of the loop is said, however the run ended (it may have
+    // failed in the last moments before the time was up).
+    let mut result: Result<(), RobotEndError> = match (ended, end.failed) {
+        (_, Some(e)) => Err(e.into()),
+        (Ended::Stopped, None) => Ok(()),
+        (Ended::GaveWay(refusal), None) => Err(refusal.into()),
+        (Ended::Failed, None) => Err(RobotError::Other("the control loop failed".into()).into()),
     };
     if let Some(Err(e)) = end.trace {
         result = result.and(Err(e.into()));

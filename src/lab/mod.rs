@@ -231,7 +231,11 @@ impl Lab {
                     labels_enabled: config.overlays.labels.iter().map(|l| l.enabled).collect(),
                     guis_enabled: config.overlays.images.iter().map(|g| g.enabled).collect(),
                 },
-                ..LiveState::default()
+                requests: Requests::default(),
+                report: ViewerReport {
+                    ipd_m: config.headset.ipd_m,
+                    ..ViewerReport::default()
+                },
             }))),
         }
     }

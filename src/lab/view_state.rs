@@ -34,12 +34,6 @@ pub enum ViewStateError {
     /// The field's error is in the message, so it is not also a `source()`.
     #[error("the view state {}: {error}", path.display())]
     Field { path: PathBuf, error: ConfigError },
-    #[error("cannot write the view state {}", path.display())]
-    Write {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
 }
 
 const KEPT: [&str; 3] = ["quad_depth_m", "inter_camera_distance_m", "image_offsets"];
@@ -92,27 +86,10 @@ fn check_fields(overlay: &Value, path: &Path) -> Result<(), ViewStateError> {
     Ok(())
 }
 
-/// Writes `view` to `path` whole: a temporary file beside it, renamed over it.
-/// The file's text for `view`.
+/// The file's text for `view`; the lab hands it to the state writer, which
+/// writes it whole (`gazexr_sync::write_whole`).
 pub fn text(view: &ViewTuning) -> String {
     serde_json::to_string_pretty(&view.to_overlay()).unwrap_or_default() + "\n"
-}
-
-pub fn save(path: &Path, view: &ViewTuning) -> Result<(), ViewStateError> {
-    let write_error = |source| ViewStateError::Write {
-        path: path.to_owned(),
-        source,
-    };
-    if let Some(dir) = path.parent().filter(|p| !p.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(write_error)?;
-    }
-    let text = text(view);
-    let mut tmp = path.as_os_str().to_owned();
-    // Per process: a viewer and `gazexr robot` may keep one file.
-    tmp.push(format!(".{}.tmp", std::process::id()));
-    let tmp = PathBuf::from(tmp);
-    std::fs::write(&tmp, text).map_err(write_error)?;
-    std::fs::rename(&tmp, path).map_err(write_error)
 }
 
 #[cfg(test)]
@@ -133,7 +110,7 @@ mod tests {
         view.quad_depth_m = -1.25;
         view.inter_camera_distance_m = 0.07;
         view.image_offsets.right.roll_deg = -3.5;
-        save(&path, &view).unwrap();
+        gazexr_sync::write_whole(&path, &text(&view)).unwrap();
         let loaded = apply(&config, &path).unwrap();
         assert_eq!(ViewTuning::of(&loaded), view);
         // Everything else as it was.

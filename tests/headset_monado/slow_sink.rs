@@ -127,7 +127,12 @@ fn a_trace_on_a_slow_pipe_costs_the_headset_no_frames_and_no_tick_bursts() {
         figures(&plain_dt, &plain_ticks),
         figures(&slow_dt, &slow_ticks)
     );
-    assert_eq!(slow.frames.len() as u64, WANTED, "every frame made");
+    assert!(
+        slow.frames.len() as u64 >= WANTED && slow.frames.len() == plain.frames.len(),
+        "every frame made: {} (baseline {})",
+        slow.frames.len(),
+        plain.frames.len()
+    );
     // The pipe took a few kB of the megabytes the ticks wrote: it was slow.
     assert!(drained_bytes < 200_000, "{drained_bytes} bytes drained");
     assert!(

@@ -11,7 +11,9 @@
 
 mod writer;
 
-pub use writer::{state_writer, BackgroundWriter, WriterReport, DEFAULT_LINE_CAPACITY};
+pub use writer::{
+    state_writer, BackgroundWriter, WriterReport, DEFAULT_LINE_CAPACITY, FINISH_WITHIN,
+};
 
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -308,14 +310,16 @@ pub fn state_file(kind: &str, parts: &[&str], extension: &str) -> Option<std::pa
     Some(state.join("gazexr").join(format!("{name}.{extension}")))
 }
 
-/// Writes `text` to `path` whole or not at all: aside, then renamed over
-/// the old file (a kill mid-write leaves the old one).
+/// Writes `text` to `path` whole or not at all: aside (a file of this
+/// process's own), then renamed over the old file (a kill mid-write leaves
+/// the old one).
 pub fn write_whole(path: &std::path::Path, text: &str) -> std::io::Result<()> {
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir)?;
     }
     let mut aside = path.as_os_str().to_owned();
-    aside.push(".new");
+    // Per process: a viewer and `gazexr robot` may keep one file.
+    aside.push(format!(".{}.new", std::process::id()));
     std::fs::write(&aside, text)?;
     std::fs::rename(&aside, path)
 }

@@ -138,15 +138,31 @@ impl BackgroundWriter {
 
     /// Waits until everything handed over before this call is written.
     pub fn flush(&self) {
+        self.flush_within(Duration::MAX);
+    }
+
+    /// [`Self::flush`], waiting at most `within` (a disk that hangs must not
+    /// hold the process's end); whether everything was written.
+    pub fn flush_within(&self, within: Duration) -> bool {
+        let deadline = Instant::now().checked_add(within);
         let mut s = self.shared.lock();
         let target = s.queued;
         while s.done < target && !s.abandoned {
+            let wait = match deadline {
+                None => Duration::from_secs(3600),
+                Some(d) => match d.checked_duration_since(Instant::now()) {
+                    Some(left) if !left.is_zero() => left,
+                    _ => return false,
+                },
+            };
             s = self
                 .shared
                 .changed
-                .wait(s)
-                .unwrap_or_else(|p| p.into_inner());
+                .wait_timeout(s, wait)
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
         }
+        s.done >= target
     }
 
     /// Whether the stream failed (its later lines are dropped).
@@ -271,6 +287,8 @@ fn run(shared: &Shared, mut stream: Option<Box<dyn Write + Send>>) {
         }
         s.in_flight = 0;
         match result {
+            // Without a stream (it failed before) the lines went nowhere.
+            Ok(()) if stream.is_none() => s.dropped += count,
             Ok(()) => s.written += count,
             Err(e) => {
                 s.dropped += count;

@@ -83,7 +83,8 @@ pub(crate) struct PreviewSession {
 
 impl PreviewSession {
     /// Starts the session on `end`'s robot at `start`, recording `trace`
-    /// from the start. A trace that cannot be created is said on the HUD.
+    /// from the start. A trace that cannot be created is said on the HUD,
+    /// and ends the preview with an error when it closes.
     pub(crate) fn start(
         config: &Config,
         start: Instant,
@@ -96,11 +97,7 @@ impl PreviewSession {
             slot: operator.clone(),
             now: Operator::default(),
         };
-        let (trace, trace_error) = match trace.map(|p| TraceSink::create(&p)) {
-            Some(Ok(t)) => (Some(t), None),
-            Some(Err(e)) => (None, Some(e)),
-            None => (None, None),
-        };
+        let trace = trace.map(|p| TraceSink::create(&p));
         let session = ControlSession::start(
             config,
             SessionSetup {
@@ -114,9 +111,6 @@ impl PreviewSession {
                 link_in_trace: false,
             },
         )?;
-        if let Some(e) = trace_error {
-            eprintln!("preview: {}", gazexr_sync::error_chain(&e));
-        }
         Ok(Self { session, operator })
     }
 

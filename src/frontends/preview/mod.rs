@@ -863,7 +863,10 @@ impl ApplicationHandler for App {
     }
 
     fn about_to_wait(&mut self, event_loop: &ActiveEventLoop) {
-        if self.options.stop.is_requested() {
+        // A robot failure ends the control session; the preview ends with
+        // its message (the robot was stopped).
+        let control_ended = self.state.as_ref().is_some_and(|r| r.status.ended);
+        if self.options.stop.is_requested() || control_ended {
             event_loop.exit();
             return;
         }
