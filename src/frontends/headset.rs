@@ -252,6 +252,9 @@ struct Outputs {
     pending: Option<FrameRecord>,
     /// Where `captured` writes the quads' images.
     save_quads: Option<std::path::PathBuf>,
+    /// The images being written, each by a thread of its own (PNG coding
+    /// and the disk are no frame's business); joined at the end.
+    saving: Vec<std::thread::JoinHandle<()>>,
 }
 
 /// How a [`HeadsetLoop`] is set up, beside its config and robot.
@@ -421,6 +424,7 @@ impl HeadsetLoop {
                 }),
                 pending: None,
                 save_quads: options.save_quads,
+                saving: Vec::new(),
             },
             hud_enabled: options.hud,
             projection: options.projection,
@@ -505,6 +509,9 @@ impl HeadsetLoop {
             (None, None) => (Ok(()), None, None),
         };
         let frame_log = self.outputs.frame_log.take().map(TraceSink::finish);
+        for saving in self.outputs.saving.drain(..) {
+            let _ = saving.join();
+        }
         // A robot failure the frames did not see (the last frame was made).
         if let Some(e) = failed {
             return Err(XrError::app("robot", e));
@@ -966,13 +973,20 @@ impl HeadsetApp for HeadsetLoop {
         };
         let what = if self.projection { "view" } else { "quad" };
         let path = dir.join(format!("{what}-{}.png", eye.name()));
-        match image.save(&path) {
-            Ok(()) => self.log(&format!(
-                "saved what the {} quad shows: {}",
+        let save = move || match image.save(&path) {
+            Ok(()) => eprintln!(
+                "gazexr headset: saved what the {} quad shows: {}",
                 eye.name(),
                 path.display()
-            )),
-            Err(e) => self.log(&format!("cannot write {}: {e}", path.display())),
+            ),
+            Err(e) => eprintln!("gazexr headset: cannot write {}: {e}", path.display()),
+        };
+        match std::thread::Builder::new()
+            .name("save-quad".into())
+            .spawn(save)
+        {
+            Ok(handle) => self.outputs.saving.push(handle),
+            Err(e) => self.log(&format!("cannot start a thread to save the quad: {e}")),
         }
     }
 
