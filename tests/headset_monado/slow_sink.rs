@@ -67,6 +67,7 @@ fn a_trace_on_a_slow_pipe_costs_the_headset_no_frames_and_no_tick_bursts() {
     };
     let dir = dir.path();
     const WANTED: u64 = 300;
+    const STALL_AT_FRAME: usize = 10;
     let config_arg = config.display().to_string();
     let on_yarp = ["--config", config_arg.as_str(), "--robot", "yarp"];
 
@@ -78,7 +79,9 @@ fn a_trace_on_a_slow_pipe_costs_the_headset_no_frames_and_no_tick_bursts() {
     assert!(plain.status.success(), "baseline: {}", plain.stderr);
 
     // The same run with the trace on a pipe drained at 2 kB/s; its frame
-    // log starts empty (the stall waits for its 100th frame).
+    // log starts empty (the stall waits for its own frame). The pipe takes
+    // only the trace's first second or so (its 64 kB buffer, then 2 kB/s),
+    // so the stall starts early, to fall within the ticks it takes.
     std::fs::remove_file(dir.join("frames.jsonl")).expect("the baseline's frame log");
     let pipe = dir.join("slow-trace.pipe");
     let made = Command::new("mkfifo").arg(&pipe).status().expect("mkfifo");
@@ -105,7 +108,7 @@ fn a_trace_on_a_slow_pipe_costs_the_headset_no_frames_and_no_tick_bursts() {
         &scenario,
         WANTED,
         &args,
-        Some((100, Interrupt::Probe(stall_the_head))),
+        Some((STALL_AT_FRAME, Interrupt::Probe(stall_the_head))),
     );
     let slow_s = t0.elapsed().as_secs_f64();
     let drained = drained.join().unwrap_or_default();
@@ -183,6 +186,16 @@ fn a_trace_on_a_slow_pipe_costs_the_headset_no_frames_and_no_tick_bursts() {
     // Ticks evenly spread: three in a row span at least half of two
     // periods (a burst would put 25 at one instant).
     let period_s = 0.01;
+    // The ticks the pipe took reach into the stall.
+    let stall_s = slow.frames[STALL_AT_FRAME]["t_s"].as_f64().expect("t_s");
+    let last_read_s = slow_ticks.last().copied().unwrap_or(0.0);
+    eprintln!(
+        "slow pipe: the stall began near {stall_s:.2} s; ticks read up to {last_read_s:.2} s"
+    );
+    assert!(
+        last_read_s > stall_s + 0.2,
+        "the ticks read end at {last_read_s} s, the stall began at {stall_s} s"
+    );
     for (what, ticks) in [("plain", &plain_ticks), ("slow", &slow_ticks)] {
         assert!(ticks.len() > 100, "{what}: {} ticks read", ticks.len());
         let span = shortest_three_ticks_s(ticks);
