@@ -571,14 +571,6 @@ impl TraceSink {
         }
     }
 
-    /// Lines dropped so far because the background writer was full.
-    pub fn dropped(&self) -> u64 {
-        match &self.out {
-            SinkOut::Background(w) => w.dropped(),
-            _ => 0,
-        }
-    }
-
     /// Flushes; the lines written, or the first error. Lines a slow sink
     /// made the background writer drop are said in the log.
     pub fn finish(mut self) -> Result<u64, TraceWriteError> {

@@ -65,6 +65,9 @@ pub struct SessionSetup {
     /// Each trace line says whether the tick's command reached the robot
     /// (`extra.robot`; `gazexr robot`).
     pub link_in_trace: bool,
+    /// Fields every trace line's `extra` starts from (the gaze source's own
+    /// go over them).
+    pub trace_extra: Map<String, Value>,
 }
 
 /// What a front end asks of the session.
@@ -113,7 +116,8 @@ pub struct SessionStatus {
     pub link_report: LinkReport,
     /// With the controller elsewhere: whether the gaze link is up.
     pub gaze_link_up: Option<bool>,
-    /// The gaze source's own state, for status lines (its trace fields).
+    /// The last tick's trace `extra` (the gaze link's freshness), for
+    /// status lines.
     pub gaze_state: Option<Map<String, Value>>,
     /// The trace could not be written (it stopped; `error` says why).
     pub trace_failed: bool,
@@ -154,7 +158,7 @@ impl ControlSession {
         let (requests, inbox) = std::sync::mpsc::channel();
         let quit = StopFlag::new();
         let give_way = Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let mut core = SessionCore::new(config, setup, inbox, status.clone())?;
+        let mut core = SessionCore::new(config, setup, inbox, status.clone());
         let (q, g) = (quit.clone(), give_way.clone());
         let thread = std::thread::Builder::new()
             .name("control".into())
@@ -171,11 +175,6 @@ impl ControlSession {
     /// What the session did last.
     pub fn status(&self) -> SessionStatus {
         lock(&self.status).clone()
-    }
-
-    /// `f` on the status as it stands, the lock held only for `f`.
-    pub fn with_status<T>(&self, f: impl FnOnce(&SessionStatus) -> T) -> T {
-        f(&lock(&self.status))
     }
 
     pub fn request(&self, request: Request) {
@@ -242,6 +241,9 @@ struct SessionCore {
     held_ticks: u64,
     commanded_ticks: u64,
     error: Option<String>,
+    trace_extra: Map<String, Value>,
+    /// The last tick's `extra`, also the status's gaze state.
+    last_extra: Option<Map<String, Value>>,
 }
 
 impl SessionCore {
@@ -250,7 +252,7 @@ impl SessionCore {
         setup: SessionSetup,
         inbox: Receiver<Request>,
         status: Arc<Mutex<SessionStatus>>,
-    ) -> std::io::Result<Self> {
+    ) -> Self {
         let mut lp = ControlLoop::with_shown(config, setup.robot, setup.shown);
         lp.robot.use_clock(setup.start);
         let trace = setup
@@ -261,7 +263,7 @@ impl SessionCore {
             Some(Err(e)) => (None, Some(e)),
             None => (None, None),
         };
-        Ok(Self {
+        Self {
             lp,
             gaze: setup.gaze,
             ticker: Ticker::new(setup.start, config.control.period_s),
@@ -281,7 +283,9 @@ impl SessionCore {
             ticks: 0,
             held_ticks: 0,
             commanded_ticks: 0,
-        })
+            trace_extra: setup.trace_extra,
+            last_extra: None,
+        }
     }
 
     fn run(&mut self, quit: &StopFlag, give_way: &std::sync::atomic::AtomicBool) -> SessionEnd {
@@ -393,22 +397,21 @@ impl SessionCore {
                 unix_now_s(),
             );
         }
-        let mut extra = Map::new();
+        let mut extra = self.trace_extra.clone();
         if self.link_in_trace {
-            extra.insert(
-                "robot".into(),
-                serde_json::json!({
-                    "link": if link.up { "up" } else { "down" },
-                    "sent": link.command_reached,
-                }),
-            );
+            let robot = serde_json::json!({
+                "link": if link.up { "up" } else { "down" },
+                "sent": link.command_reached,
+            });
+            merge(&mut extra, Map::from_iter([("robot".to_owned(), robot)]));
         }
         if let Some(more) = self.gaze.trace_extra() {
             merge(&mut extra, more);
         }
         if !extra.is_empty() {
-            record.extra = Some(Value::Object(extra));
+            record.extra = Some(Value::Object(extra.clone()));
         }
+        self.last_extra = Some(extra);
         if let Some(trace) = &mut self.trace {
             trace.write(&record);
         }
@@ -482,7 +485,7 @@ impl SessionCore {
             link,
             link_report: lp.robot.link_report(),
             gaze_link_up,
-            gaze_state: self.gaze.trace_extra(),
+            gaze_state: self.last_extra.clone(),
             trace_failed: self.trace_error.is_some(),
             ended,
         };

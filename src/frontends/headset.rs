@@ -159,6 +159,18 @@ struct HeadsetGaze {
 const FRAMES_STALE_S: f64 = 0.25;
 
 impl HeadsetGaze {
+    /// The runtime's tracker, `fallback` where it has none, fed from `slot`.
+    fn new(config: &Config, fallback: GazeChoice, slot: Arc<Latest<FrameHandover>>) -> Self {
+        Self {
+            slot,
+            openxr: TrackerGaze::new(&config.gaze, config.headset.ipd_m),
+            fallback: fallback.into_source(config),
+            use_openxr: false,
+            stats: None,
+            handed_s: None,
+        }
+    }
+
     /// Takes the newest hand-over.
     fn refresh(&mut self) {
         if let Some(h) = self.slot.drain().pop() {
@@ -257,6 +269,25 @@ struct Outputs {
     saving: Vec<std::thread::JoinHandle<()>>,
 }
 
+impl Outputs {
+    /// The frame log written by a thread of its own.
+    fn new(frame_log: Option<TraceSink>, save_quads: Option<std::path::PathBuf>) -> Self {
+        let frame_log = frame_log.map(|f| {
+            f.in_background(crate::control::session::TRACE_QUEUE_LINES)
+                .unwrap_or_else(|e| {
+                    log::warn!("{}", gazexr_sync::error_chain(&e));
+                    TraceSink::to_writer("no frame log", std::io::sink())
+                })
+        });
+        Self {
+            frame_log,
+            pending: None,
+            save_quads,
+            saving: Vec::new(),
+        }
+    }
+}
+
 /// How a [`HeadsetLoop`] is set up, beside its config and robot.
 pub(crate) struct HeadsetLoopOptions {
     /// The gaze without an eye tracker (`Own`: none, the eyes stay still).
@@ -293,8 +324,8 @@ pub(crate) struct HeadsetLoop {
     ticks_seen: u64,
     /// Held still while the runtime is away.
     runtime_held: bool,
-    fallback_name: &'static str,
-    has_fallback: bool,
+    /// The fallback gaze source's name; `None`: there is none.
+    fallback_name: Option<&'static str>,
     note_logged: bool,
     timing: FrameTiming,
     outputs: Outputs,
@@ -377,20 +408,11 @@ impl HeadsetLoop {
     pub(crate) fn new(config: &Config, robot: Box<dyn Robot>, options: HeadsetLoopOptions) -> Self {
         // Without an eye tracker and without a --gaze fallback, the eyes stay still.
         let fallback_name = match options.fallback {
-            GazeChoice::Own => "none",
-            ref scripted => scripted.name(),
+            GazeChoice::Own => None,
+            ref scripted => Some(scripted.name()),
         };
         let handover = Latest::shared(1);
-        let fallback = options.fallback.into_source(config);
-        let has_fallback = fallback.is_some();
-        let gaze = HeadsetGaze {
-            slot: handover.clone(),
-            openxr: TrackerGaze::new(&config.gaze, config.headset.ipd_m),
-            fallback,
-            use_openxr: false,
-            stats: None,
-            handed_s: None,
-        };
+        let gaze = HeadsetGaze::new(config, options.fallback, handover.clone());
         Self {
             config: config.clone(),
             rig: config.rig(),
@@ -407,25 +429,13 @@ impl HeadsetLoop {
             ticks_seen: 0,
             runtime_held: false,
             fallback_name,
-            has_fallback,
             note_logged: false,
             timing: FrameTiming {
                 clock: Instant::now(),
                 last_display_time_s: None,
                 late_frames: 0,
             },
-            outputs: Outputs {
-                frame_log: options.frame_log.map(|f| {
-                    f.in_background(crate::control::session::TRACE_QUEUE_LINES)
-                        .unwrap_or_else(|e| {
-                            log::warn!("{}", gazexr_sync::error_chain(&e));
-                            TraceSink::to_writer("no frame log", std::io::sink())
-                        })
-                }),
-                pending: None,
-                save_quads: options.save_quads,
-                saving: Vec::new(),
-            },
+            outputs: Outputs::new(options.frame_log, options.save_quads),
             hud_enabled: options.hud,
             projection: options.projection,
             panorama: None,
@@ -483,6 +493,7 @@ impl HeadsetLoop {
             gaze_sender: p.gaze_sender,
             lab: self.lab.clone(),
             link_in_trace: false,
+            trace_extra: serde_json::Map::new(),
         };
         let session = ControlSession::start(&self.config, setup)
             .map_err(|e| XrError::app("cannot start the control thread", e))?;
@@ -577,14 +588,13 @@ impl HeadsetLoop {
         if self.note_logged {
             return;
         }
-        let name = self.fallback_name;
-        let note = match (use_openxr, self.has_fallback) {
-            (true, true) => {
+        let note = match (use_openxr, self.fallback_name) {
+            (true, Some(name)) => {
                 format!("gaze from the OpenXR eye tracker (the {name} fallback is not needed)")
             }
-            (true, false) => "gaze from the OpenXR eye tracker".to_owned(),
-            (false, true) => format!("gaze from the fallback source: {name}"),
-            (false, false) => {
+            (true, None) => "gaze from the OpenXR eye tracker".to_owned(),
+            (false, Some(name)) => format!("gaze from the fallback source: {name}"),
+            (false, None) => {
                 "no gaze source (no eye tracker, no --gaze fallback): the eyes stay still"
                     .to_owned()
             }
@@ -773,10 +783,9 @@ impl HeadsetApp for HeadsetLoop {
             t_s,
             display_time_s: info.predicted_display_time_s,
             state: info.state.name(),
-            gaze_source: if use_openxr {
-                "openxr"
-            } else {
-                self.fallback_name
+            gaze_source: match use_openxr {
+                true => "openxr",
+                false => self.fallback_name.unwrap_or("none"),
             },
             layers: records,
             frame_interval_s: interval_s,

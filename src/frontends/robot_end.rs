@@ -27,7 +27,6 @@ use crate::robot::threaded::ThreadedRobot;
 use crate::robot::yarp::{name_server, YarpRobot, YarpRobotParams, YarpRole};
 use crate::robot::{Robot, RobotError};
 use crate::trace::{TraceSink, TraceWriteError};
-use gazexr_core::Stereo;
 use gazexr_yarp::name::NameServer;
 
 /// How often `gazexr robot` looks for a viewer that commands the eyes itself.
@@ -113,6 +112,12 @@ pub fn run(
             gaze_sender: None,
             lab: Some(live),
             link_in_trace: true,
+            // A scripted operator says so where the gaze port says its
+            // freshness (its own fields go over these).
+            trace_extra: serde_json::Map::from_iter([(
+                "robot".to_owned(),
+                json!({"gaze": "scripted", "gaze_age_s": null}),
+            )]),
         },
     )
     .map_err(|e| {
@@ -139,7 +144,7 @@ fn open_source(
     start: Instant,
 ) -> Result<Box<dyn GazeSource + Send>, RobotEndError> {
     if let Some(scripted) = gaze.into_source(config) {
-        return Ok(Box::new(Scripted(scripted)));
+        return Ok(scripted);
     }
     let key = GazeKey::load_optional(config.robot.gaze_key_file.as_deref())?;
     let authenticated = key.is_some();
@@ -166,35 +171,6 @@ fn open_source(
         }
     );
     Ok(Box::new(port))
-}
-
-/// A scripted operator, said so in the trace as the gaze port's freshness is.
-struct Scripted(Box<dyn GazeSource + Send>);
-
-impl GazeSource for Scripted {
-    fn sample(
-        &mut self,
-        t_s: f64,
-        shown: &Stereo<Option<crate::gaze::ShownFrame>>,
-    ) -> gazexr_core::GazeSample {
-        self.0.sample(t_s, shown)
-    }
-    fn head_relative(&mut self, t_s: f64) -> Option<glam::DQuat> {
-        self.0.head_relative(t_s)
-    }
-    fn knows_head(&self) -> bool {
-        self.0.knows_head()
-    }
-    fn sample_age_s(&self) -> Stereo<f64> {
-        self.0.sample_age_s()
-    }
-    fn tracker_record(&self) -> Option<crate::trace::TrackerRecord> {
-        self.0.tracker_record()
-    }
-    fn trace_extra(&self) -> Option<serde_json::Map<String, serde_json::Value>> {
-        let robot = json!({"gaze": "scripted", "gaze_age_s": null});
-        Some(serde_json::Map::from_iter([("robot".to_owned(), robot)]))
-    }
 }
 
 /// Why the control loop ended.

@@ -28,13 +28,6 @@ pub enum Space {
 }
 
 impl Space {
-    pub fn name(self) -> &'static str {
-        match self {
-            Space::View => "view",
-            Space::Local => "local",
-        }
-    }
-
     /// The rule itself: `hRb·bRn` for a quad posed on `neck` seen from the
     /// head at `local_from_head` — the identity for head-locked quads,
     /// `head⁻¹·neck` for world-locked ones.

@@ -109,6 +109,7 @@ impl PreviewSession {
                 gaze_sender: end.gaze_sender,
                 lab: Some(lab),
                 link_in_trace: false,
+                trace_extra: serde_json::Map::new(),
             },
         )?;
         Ok(Self { session, operator })

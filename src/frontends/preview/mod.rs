@@ -753,38 +753,46 @@ impl App {
                 run.operator.head = Operator::turned(run.operator.head, yaw, pitch);
                 self.update_gaze();
             }
-            Key::Character(c) => match c.to_ascii_lowercase().as_str() {
-                "r" => {
-                    // The reference is where the head is: straight ahead again.
-                    run.operator.head = HeadAngles::default();
-                    run.operator.dragging = None;
-                    self.update_gaze();
-                    self.request(Request::Recentre);
-                }
-                "t" => self.request(Request::ToggleTrace(new_trace_path())),
-                "h" => {
-                    run.flush_screenshot(self.session.as_ref(), self.start);
-                    run.operator.show_hud = !run.operator.show_hud;
-                }
-                "d" => {
-                    run.flush_screenshot(self.session.as_ref(), self.start);
-                    run.operator.mode = run.operator.mode.next();
-                    run.relayout();
-                    self.update_gaze();
-                }
-                "p" => {
-                    // Taken after the next frame, so that it shows the
-                    // keys pressed before it (H, D); an earlier P still
-                    // waiting for its frame is taken first.
-                    run.flush_screenshot(self.session.as_ref(), self.start);
-                    run.shots.taken += 1;
-                    run.shots.pending = Some(PathBuf::from(format!(
-                        "gazexr-preview-{}.png",
-                        run.shots.taken
-                    )));
-                }
-                _ => {}
-            },
+            Key::Character(c) => self.letter_pressed(&c.to_ascii_lowercase()),
+            _ => {}
+        }
+    }
+
+    /// A letter key: re-centre, trace, HUD, layout, screenshot.
+    fn letter_pressed(&mut self, letter: &str) {
+        let Some(run) = self.state.as_mut() else {
+            return;
+        };
+        match letter {
+            "r" => {
+                // The reference is where the head is: straight ahead again.
+                run.operator.head = HeadAngles::default();
+                run.operator.dragging = None;
+                self.update_gaze();
+                self.request(Request::Recentre);
+            }
+            "t" => self.request(Request::ToggleTrace(new_trace_path())),
+            "h" => {
+                run.flush_screenshot(self.session.as_ref(), self.start);
+                run.operator.show_hud = !run.operator.show_hud;
+            }
+            "d" => {
+                run.flush_screenshot(self.session.as_ref(), self.start);
+                run.operator.mode = run.operator.mode.next();
+                run.relayout();
+                self.update_gaze();
+            }
+            "p" => {
+                // Taken after the next frame, so that it shows the keys
+                // pressed before it (H, D); an earlier P still waiting for
+                // its frame is taken first.
+                run.flush_screenshot(self.session.as_ref(), self.start);
+                run.shots.taken += 1;
+                run.shots.pending = Some(PathBuf::from(format!(
+                    "gazexr-preview-{}.png",
+                    run.shots.taken
+                )));
+            }
             _ => {}
         }
     }
