@@ -54,6 +54,9 @@ pub struct TraceRecord {
     /// The operator's head relative to the reference (DESIGN §8), an *in*
     /// field; `None`: at the reference (a trace from before head motion).
     pub head: Option<HeadAngles>,
+    /// The head at the gaze sample's own time, which the rays were put
+    /// into the world with (*in*; absent: the tick's `head`).
+    pub head_at_sample: Option<HeadAngles>,
     /// A non-finite reading is written as `null` (JSON has no NaN) and read
     /// back as NaN, so a trace with one replays (to a zero command).
     pub measured: JointAngles,
@@ -82,6 +85,8 @@ struct TraceLine {
     gaze: Stereo<Option<RayRecord>>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     head: Option<HeadRecord>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    head_at_sample: Option<HeadRecord>,
     measured: MeasuredRecord,
     #[serde(default)]
     hit_m: Stereo<Option<[f64; 2]>>,
@@ -109,6 +114,24 @@ struct HeadRecord {
     pitch_deg: f64,
     #[serde(default)]
     roll_deg: f64,
+}
+
+impl HeadRecord {
+    fn angles(self) -> HeadAngles {
+        HeadAngles {
+            yaw_deg: self.yaw_deg,
+            pitch_deg: self.pitch_deg,
+            roll_deg: self.roll_deg,
+        }
+    }
+
+    fn of(h: HeadAngles) -> Self {
+        Self {
+            yaw_deg: h.yaw_deg,
+            pitch_deg: h.pitch_deg,
+            roll_deg: h.roll_deg,
+        }
+    }
 }
 
 /// `measured`: each eye angle must be there, `null` for a non-finite one;
@@ -186,11 +209,8 @@ impl From<TraceLine> for TraceRecord {
         Self {
             t_s: l.t_s,
             gaze: l.gaze,
-            head: l.head.map(|h| HeadAngles {
-                yaw_deg: h.yaw_deg,
-                pitch_deg: h.pitch_deg,
-                roll_deg: h.roll_deg,
-            }),
+            head: l.head.map(HeadRecord::angles),
+            head_at_sample: l.head_at_sample.map(HeadRecord::angles),
             measured: JointAngles {
                 tilt_deg: angle(m.tilt_deg),
                 version_deg: angle(m.version_deg),
@@ -220,11 +240,8 @@ impl From<TraceRecord> for TraceLine {
         Self {
             t_s: r.t_s,
             gaze: r.gaze,
-            head: r.head.map(|h| HeadRecord {
-                yaw_deg: h.yaw_deg,
-                pitch_deg: h.pitch_deg,
-                roll_deg: h.roll_deg,
-            }),
+            head: r.head.map(HeadRecord::of),
+            head_at_sample: r.head_at_sample.map(HeadRecord::of),
             measured: MeasuredRecord {
                 tilt_deg: finite_or_none(m.tilt_deg),
                 version_deg: finite_or_none(m.version_deg),
@@ -292,6 +309,7 @@ impl TraceRecord {
             t_s,
             gaze: gaze.map(|_, ray| ray.as_ref().map(RayRecord::from_ray)),
             head: None,
+            head_at_sample: None,
             measured,
             measured_neck: None,
             hit_m: Stereo::default(),

@@ -291,6 +291,9 @@ pub struct SimConfig {
     pub video_delay_s: f64,
     /// Extra arrival delay, uniform in `[0, jitter]`, deterministic per frame.
     pub(crate) video_jitter_s: f64,
+    /// How old the simulated operator's gaze samples are when they reach
+    /// the loop (an eye tracker's latency), so any run can have an aged tracker.
+    pub(crate) gaze_delay_s: f64,
     /// The robot's own mechanical limits, beyond the controller's.
     pub(crate) hard_limits: LimitsConfig,
 }
@@ -556,6 +559,7 @@ impl SimConfig {
         at_least_and_at_most("sim.camera_rate_hz", s.camera_rate_hz, 0.1, 1000.0)?;
         within("sim.video_delay_s", s.video_delay_s, 0.0, 10.0)?;
         within("sim.video_jitter_s", s.video_jitter_s, 0.0, 10.0)?;
+        within("sim.gaze_delay_s", s.gaze_delay_s, 0.0, 1.0)?;
         check_limits("sim.hard_limits", &s.hard_limits)?;
         Ok(())
     }

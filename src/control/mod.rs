@@ -4,6 +4,8 @@
 //! the tick. Only its ends (robot, gaze source) change between uses.
 
 pub mod realtime;
+#[cfg(test)]
+mod sample_time_tests;
 pub mod session;
 
 use crate::config::{Config, PoseFrom, Space};
@@ -231,6 +233,9 @@ pub struct ControlLoop<R: Robot> {
     /// Readings refused as implausible so far (docs/design.md §9.7).
     pub(crate) implausible_readings: u64,
     pub neck: NeckControl,
+    /// The heads admitted, by tick time: the head at a gaze sample's own
+    /// time where the source cannot say (DESIGN §8).
+    heads: EncoderHistory<DQuat>,
 }
 
 /// The neck following the operator's head (DESIGN §8): its parameters and
@@ -305,17 +310,20 @@ impl NeckControl {
     /// taken this tick (`head`, from [`Self::admit_head`]) and the neck's
     /// reading now (`neck_now`, `None`: none trusted this tick): the neck's
     /// command, and the frame the eyes' controller works in.
+    /// `head_at_sample` is the head each eye's gaze sample was taken with.
     pub(crate) fn tick(
         &mut self,
-        head: Option<DQuat>,
+        (head, head_at_sample): (Option<DQuat>, Stereo<DQuat>),
         neck_now: Option<NeckAngles>,
         eyes: &JointAngles,
         poser: &FramePoser,
     ) -> NeckTick {
         let command = self.command(head, neck_now);
         let neck = self.measured.unwrap_or_default();
+        let space = poser.space();
         let frame = NeckFrame {
             world_from_head: poser.world_from_head(),
+            world_from_head_at_sample: head_at_sample.map(|_, &h| space.world_from_head(h)),
             head_from_neck: poser.head_from_neck(neck),
             counter_rate: counter_rotation(neck, command, &eyes.to_eye_angles(), self.period_s),
         };
@@ -358,7 +366,26 @@ impl<R: Robot> ControlLoop<R> {
             plausibility: Plausibility::default(),
             previous_reading: None,
             implausible_readings: 0,
+            heads: EncoderHistory::new(POSE_HISTORY_S),
         }
+    }
+
+    /// The head each eye's sample was taken with: the source's own word
+    /// where it is a rotation, else the admitted head at the sample's time
+    /// from the history, else the head now.
+    fn head_at_sample(
+        &self,
+        gaze_source: &dyn GazeSource,
+        sampled_s: Stereo<f64>,
+    ) -> Stereo<DQuat> {
+        let now = self.poser.head_relative();
+        let told = gaze_source
+            .head_at_sample()
+            .and_then(gazexr_core::neck::as_rotation);
+        sampled_s.map(|_, &t| {
+            told.or_else(|| self.heads.peek(t).map(|(q, _)| q))
+                .unwrap_or(now)
+        })
     }
 
     /// Takes in what the robot delivered by `t_s` (frames, encoders).
@@ -423,6 +450,7 @@ impl<R: Robot> ControlLoop<R> {
         let head = self.neck.admit_head(t_s, head_raw);
         if let Some(head) = head {
             self.poser.set_head(head);
+            self.heads.push(t_s, head);
         }
         let shown = if self.frames_from_encoders {
             self.poser.shown_or_newest()
@@ -431,6 +459,7 @@ impl<R: Robot> ControlLoop<R> {
         };
         let gaze = gaze_source.sample(t_s, &shown);
         let sampled_s = gaze_source.sample_age_s().map(|_, age| t_s - age);
+        let head_at_sample = self.head_at_sample(gaze_source, sampled_s);
         let measured = self.last_measured.unwrap_or_default();
         let neck_now = self.neck.measured.filter(|_| self.reading_now);
         self.neck.present = self.robot.neck_present();
@@ -438,7 +467,9 @@ impl<R: Robot> ControlLoop<R> {
             command: neck_command,
             frame,
             ..
-        } = self.neck.tick(head, neck_now, &measured, &self.poser);
+        } = self
+            .neck
+            .tick((head, head_at_sample), neck_now, &measured, &self.poser);
         let mut out = self
             .controller
             .tick_on(t_s, &gaze, sampled_s, &measured, &frame);
@@ -457,6 +488,8 @@ impl<R: Robot> ControlLoop<R> {
         record.head = head_raw
             .and_then(gazexr_core::neck::as_rotation)
             .map(HeadAngles::from_rotation);
+        record.head_at_sample = (record.head.is_some() || gaze_source.head_at_sample().is_some())
+            .then(|| HeadAngles::from_rotation(head_at_sample.left));
         record.measured_neck = self.neck.measured.filter(|_| self.robot.has_neck());
         record.neck_command = self.robot.has_neck().then_some(neck_command);
         record.tracker = gaze_source.tracker_record();
@@ -671,8 +704,10 @@ mod tests {
         );
         // With the yaw joint there, the same head turns the eyes fast.
         lp.neck.present = [true; 3];
+        let head = TurnedHead.head_relative(0.0);
+        let at_sample = head.unwrap_or_default();
         let full = lp.neck.tick(
-            TurnedHead.head_relative(0.0),
+            (head, Stereo::new(at_sample, at_sample)),
             Some(NeckAngles::default()),
             &JointAngles::default(),
             &lp.poser,

@@ -35,13 +35,21 @@ pub fn replay(config: &Config, records: &[TraceRecord]) -> Vec<TraceRecord> {
                 poser.set_head(head);
             }
             neck.measured = record.measured_neck.filter(|n| n.is_finite());
+            // The rays were put into the world with the head at their
+            // sample; a trace from before that was recorded took the tick's.
+            let at_sample = record
+                .head_at_sample
+                .and_then(|h| gazexr_core::neck::as_rotation(h.rotation()))
+                .unwrap_or(poser.head_relative());
+            let heads = (head, gazexr_core::Stereo::new(at_sample, at_sample));
             let NeckTick { command, frame, .. } =
-                neck.tick(head, neck.measured, &record.measured, &poser);
+                neck.tick(heads, neck.measured, &record.measured, &poser);
             let out = controller.tick_on(record.t_s, &gaze, sampled_s, &record.measured, &frame);
             let mut completed = TraceRecord::input(record.t_s, &gaze, record.measured);
             completed.gaze = record.gaze;
             completed.tracker = record.tracker.clone();
             completed.head = record.head;
+            completed.head_at_sample = record.head_at_sample;
             completed.measured_neck = record.measured_neck;
             completed.neck_command = record.measured_neck.map(|_| command);
             completed.complete(&out);

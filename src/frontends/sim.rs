@@ -186,7 +186,8 @@ pub fn run(
     let rig = config.rig();
     let head = SimHead::new(&config.sim, JointAngles::default());
     let mut control = ControlLoop::new(config, head);
-    let mut operator = SimulatedOperator::new(scenario.clone(), rig, config.headset.ipd_m);
+    let mut operator = SimulatedOperator::new(scenario.clone(), rig, config.headset.ipd_m)
+        .with_delay(config.sim.gaze_delay_s);
     let period_s = config.control.period_s;
     let placement = QuadPlacement::new(rig, config.display_space());
     let mut viewer = SimDisplay::new(placement, 1.0 / config.headset.refresh_hz);

@@ -94,11 +94,10 @@ impl GazeChoice {
     pub(crate) fn into_source(self, config: &Config) -> Option<Box<dyn GazeSource + Send>> {
         match self {
             GazeChoice::Own => None,
-            GazeChoice::Scenario(scenario) => Some(Box::new(SimulatedOperator::new(
-                scenario,
-                config.rig(),
-                config.headset.ipd_m,
-            ))),
+            GazeChoice::Scenario(scenario) => Some(Box::new(
+                SimulatedOperator::new(scenario, config.rig(), config.headset.ipd_m)
+                    .with_delay(config.sim.gaze_delay_s),
+            )),
             GazeChoice::Replay(records) => Some(Box::new(ReplayGaze::new(
                 records,
                 config.gaze.legacy_split(config),

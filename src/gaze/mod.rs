@@ -39,6 +39,7 @@ pub trait GazeSource {
     /// (`wRb⁻¹·wRh`, DESIGN §8); `None` where the source has no valid pose
     /// now (the neck is then told to stay still). Asked before [`Self::sample`].
     /// A source that knows no head says the head is at the reference.
+    /// (The head at the gaze sample's own time is [`Self::head_at_sample`].)
     fn head_relative(&mut self, _t_s: f64) -> Option<DQuat> {
         Some(DQuat::IDENTITY)
     }
@@ -55,6 +56,16 @@ pub trait GazeSource {
     /// from then. 0 by default: sampled now.
     fn sample_age_s(&self) -> Stereo<f64> {
         Stereo::new(0.0, 0.0)
+    }
+
+    /// The head (relative to the reference) at the newest sample's own
+    /// time, where the source knows it better than the loop's own history
+    /// of heads does (the headset locates it at the tracker's sample time;
+    /// a gaze message and a trace carry it); `None`: the loop looks the head
+    /// up at `t_s − sample_age_s` in the heads it was given. Asked after
+    /// [`Self::sample`].
+    fn head_at_sample(&self) -> Option<DQuat> {
+        None
     }
 
     /// What the tracker said beyond the rays (its name, openness, sample
@@ -143,6 +154,11 @@ impl GazeSource for ReplayGaze {
 
     fn tracker_record(&self) -> Option<TrackerRecord> {
         self.current_record()?.tracker.clone()
+    }
+
+    /// The head the recorded rays were taken with, where the trace says.
+    fn head_at_sample(&self) -> Option<DQuat> {
+        Some(self.current_record()?.head_at_sample?.rotation())
     }
 
     fn knows_head(&self) -> bool {

@@ -7,6 +7,7 @@
 //! The head follows the scenario's `head` keyframes (DESIGN §8), linear in
 //! between; without any it stays at the reference.
 
+use std::collections::VecDeque;
 use std::path::Path;
 
 use glam::{DMat3, DVec3};
@@ -322,11 +323,18 @@ impl Scenario {
 }
 
 /// The simulated operator: looks at the current target's image on each quad.
+/// With a delay (`sim.gaze_delay_s`) its tracker hands on what the eyes did
+/// that long ago, dated so, as a real tracker's latency would.
 #[derive(Debug, Clone)]
 pub struct SimulatedOperator {
     scenario: Scenario,
     rig: StereoRig,
     ipd_m: f64,
+    delay_s: f64,
+    /// The eyes' own samples by time, back to the one `delay_s` old.
+    seen: VecDeque<(f64, GazeSample)>,
+    /// How old the sample last handed on was.
+    age_s: f64,
 }
 
 impl SimulatedOperator {
@@ -335,7 +343,31 @@ impl SimulatedOperator {
             scenario,
             rig,
             ipd_m,
+            delay_s: 0.0,
+            seen: VecDeque::new(),
+            age_s: 0.0,
         }
+    }
+
+    /// Samples handed on `delay_s` after the eyes made them.
+    pub(crate) fn with_delay(mut self, delay_s: f64) -> Self {
+        self.delay_s = delay_s.max(0.0);
+        self
+    }
+
+    /// What the eyes do at `t_s`, before any tracker delay.
+    fn fresh(&self, t_s: f64, shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
+        if self.scenario.blinking_at(t_s) {
+            return Stereo::new(None, None);
+        }
+        let Some((_, fixation)) = self.scenario.fixation_at(t_s) else {
+            return Stereo::new(None, None);
+        };
+        Stereo::from_fn(|eye| {
+            shown[eye]
+                .as_ref()
+                .and_then(|frame| self.ray_to(eye, fixation, frame))
+        })
     }
 
     pub fn scenario(&self) -> &Scenario {
@@ -377,16 +409,30 @@ impl GazeSource for SimulatedOperator {
     }
 
     fn sample(&mut self, t_s: f64, shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
-        if self.scenario.blinking_at(t_s) {
-            return Stereo::new(None, None);
+        let fresh = self.fresh(t_s, shown);
+        if self.delay_s <= 0.0 {
+            return fresh;
         }
-        let Some((_, fixation)) = self.scenario.fixation_at(t_s) else {
-            return Stereo::new(None, None);
-        };
-        Stereo::from_fn(|eye| {
-            shown[eye]
-                .as_ref()
-                .and_then(|frame| self.ray_to(eye, fixation, frame))
-        })
+        self.seen.push_back((t_s, fresh));
+        // A hair of slack, so a delay of whole ticks finds its tick.
+        let due_s = t_s - self.delay_s + 1e-9;
+        while self.seen.get(1).is_some_and(|(t, _)| *t <= due_s) {
+            self.seen.pop_front();
+        }
+        match self.seen.front() {
+            Some(&(at_s, sample)) if at_s <= due_s => {
+                self.age_s = t_s - at_s;
+                sample
+            }
+            // Not yet `delay_s` into the run: the tracker has nothing yet.
+            _ => {
+                self.age_s = 0.0;
+                Stereo::new(None, None)
+            }
+        }
+    }
+
+    fn sample_age_s(&self) -> Stereo<f64> {
+        Stereo::new(self.age_s, self.age_s)
     }
 }

@@ -44,6 +44,11 @@ pub struct NeckFrame {
     /// world-locked quads, the identity for head-locked ones): a ray held
     /// over a blink stays put there, not in the turning head.
     pub world_from_head: DQuat,
+    /// The same at each eye's gaze sample's own time: a tracker's sample is
+    /// older than the tick, and is put into the world with the head it was
+    /// taken in (a brisk head turn would otherwise move the line of sight
+    /// by head speed × sample age).
+    pub world_from_head_at_sample: Stereo<DQuat>,
 }
 
 impl NeckFrame {
@@ -52,7 +57,20 @@ impl NeckFrame {
         head_from_neck: DQuat::IDENTITY,
         counter_rate: JointVelocities::ZERO,
         world_from_head: DQuat::IDENTITY,
+        world_from_head_at_sample: Stereo {
+            left: DQuat::IDENTITY,
+            right: DQuat::IDENTITY,
+        },
     };
+
+    /// `self` with each eye's sample taken with the head `world_from_head`
+    /// (a fresh sample, or a source that knows no older head).
+    pub fn sampled_now(self) -> Self {
+        Self {
+            world_from_head_at_sample: Stereo::new(self.world_from_head, self.world_from_head),
+            ..self
+        }
+    }
 }
 
 /// `ray`'s direction turned by `q`; its origin, the operator's eye in the
@@ -177,7 +195,8 @@ impl Controller {
         let mut hit_m = Stereo::new(None, None);
         let mut image_rate_rad_s = Stereo::new(DVec2::ZERO, DVec2::ZERO);
         let rays = Stereo::from_fn(|eye| {
-            self.ray_now(eye, t_s, gaze[eye], sampled_s[eye], neck.world_from_head)
+            let heads = (neck.world_from_head_at_sample[eye], neck.world_from_head);
+            self.ray_now(eye, t_s, gaze[eye], sampled_s[eye], heads)
         });
         for eye in Eye::BOTH {
             // A mono robot: both eyes follow the one camera's hit, of that
@@ -228,15 +247,16 @@ impl Controller {
 
     /// Eye `eye`'s ray this tick: this tick's valid sample (kept, with its
     /// time), else the last one while it is within the hold-over (§3.3).
-    /// Kept in the frame the quads are fixed in, so a held ray does not
-    /// turn with the head.
+    /// Kept in the frame the quads are fixed in, put there with the head at
+    /// the sample (`heads.0`), and seen from the head now (`heads.1`): a held
+    /// ray does not turn with the head, nor does an old one.
     fn ray_now(
         &mut self,
         eye: Eye,
         t_s: f64,
         sample: Option<Ray>,
         sampled_s: f64,
-        world_from_head: DQuat,
+        (world_from_head_at_sample, world_from_head): (DQuat, DQuat),
     ) -> Option<Ray> {
         let state = &mut self.eyes[eye];
         if let Some(ray) = sample.filter(Ray::is_valid) {
@@ -245,7 +265,7 @@ impl Controller {
             } else {
                 t_s
             };
-            state.last_valid = Some((sampled, turned(world_from_head, &ray)));
+            state.last_valid = Some((sampled, turned(world_from_head_at_sample, &ray)));
         }
         state
             .last_valid

@@ -37,6 +37,18 @@ impl JointReading for NeckAngles {
     }
 }
 
+/// The operator's head (a rotation relative to the reference), for the
+/// head at a gaze sample's own time (DESIGN §8): interpolated along the
+/// shorter arc.
+impl JointReading for glam::DQuat {
+    fn is_finite(&self) -> bool {
+        glam::DQuat::is_finite(*self)
+    }
+    fn lerp(&self, other: &Self, s: f64) -> Self {
+        self.slerp(*other, s)
+    }
+}
+
 /// How a lookup was answered.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Lookup {

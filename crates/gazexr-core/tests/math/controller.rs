@@ -187,6 +187,7 @@ fn the_counter_rotation_passes_through_the_hold_beyond_the_gaze_speed_bound() {
         head_from_neck: glam::DQuat::IDENTITY,
         counter_rate: JointVelocities::new(-30.0, 80.0, 0.0),
         world_from_head: glam::DQuat::IDENTITY,
+        ..NeckFrame::NONE
     };
     let out = controller.tick_on(
         0.0,
@@ -221,6 +222,7 @@ fn the_gaze_meets_quads_posed_on_the_neck() {
         head_from_neck: neck.rotation(),
         counter_rate: JointVelocities::ZERO,
         world_from_head: glam::DQuat::IDENTITY,
+        ..NeckFrame::NONE
     };
     let axis = neck.rotation() * DVec3::NEG_Z;
     let gaze = Stereo::from_fn(|eye: Eye| Some(Ray::new(rig.eye_position(eye), axis)));
@@ -256,6 +258,7 @@ fn the_gaze_keeps_its_own_bound_against_the_counter_rotation() {
         head_from_neck: glam::DQuat::IDENTITY,
         counter_rate: JointVelocities::new(0.0, -100.0, 0.0),
         world_from_head: glam::DQuat::IDENTITY,
+        ..NeckFrame::NONE
     };
     let out = controller.tick_on(
         0.0,
@@ -306,7 +309,9 @@ fn a_held_ray_stays_in_the_room_while_the_head_turns() {
         head_from_neck: head.inverse(),
         counter_rate: JointVelocities::ZERO,
         world_from_head: head,
-    };
+        ..NeckFrame::NONE
+    }
+    .sampled_now();
     let blink = Stereo::new(None, None);
     let out = controller.tick_on(
         0.1,
@@ -318,6 +323,50 @@ fn a_held_ray_stays_in_the_room_while_the_head_turns() {
     // The held ray still points at the room's straight ahead: the centre.
     let [x, y] = out.hit_m.left.expect("held over").to_array();
     assert!(x.abs() < 1e-9 && y.abs() < 1e-9, "({x}, {y})");
+}
+
+/// DESIGN §8 at the sample's own time: a sample taken 20 ms ago, with the
+/// head then 2.4° to the right of where it is now (120°/s), meets the quads
+/// where that line of sight meets them now: the ray turned by `h_now⁻¹·h_then`.
+/// Put in with the tick's head instead, it would miss by the 2.4°.
+#[test]
+fn an_old_sample_meets_the_quads_with_the_head_it_was_taken_in() {
+    use gazexr_core::{Eye, NeckFrame};
+    let rig = icub3_rig();
+    let deg = |d: f64| d.to_radians();
+    let (head_then, head_now) = (
+        glam::DQuat::from_rotation_y(deg(-2.4)),
+        glam::DQuat::IDENTITY,
+    );
+    let seen = Stereo::from_fn(|eye: Eye| Some(ray_to(&rig, eye, 0.05, 0.02)));
+    let frame = NeckFrame {
+        world_from_head: head_now,
+        world_from_head_at_sample: Stereo::new(head_then, head_then),
+        ..NeckFrame::NONE
+    };
+    let mut controller = Controller::new(icub3_control_params(), rig);
+    let out = controller.tick_on(
+        1.0,
+        &seen,
+        Stereo::new(0.98, 0.98),
+        &JointAngles::default(),
+        &frame,
+    );
+    // Independently: each eye's ray turned into the head now, intersected.
+    let turn = head_now.inverse() * head_then;
+    for eye in Eye::BOTH {
+        let ray = seen[eye].unwrap();
+        let expected = rig
+            .hit(eye, &JointAngles::default().to_eye_angles(), &Ray::new(ray.origin, turn * ray.direction))
+            .expect("on the quad");
+        let got = out.hit_m[eye].expect("a hit");
+        assert!((got - expected).length() < 1e-12, "{eye:?}: {got} vs {expected}");
+        let fresh = rig
+            .hit(eye, &JointAngles::default().to_eye_angles(), &ray)
+            .unwrap();
+        // The head's 2.4° at 0.8 m: about 33 mm apart on the quad.
+        assert!((fresh - expected).length() > 0.03, "{eye:?}: {fresh} vs {expected}");
+    }
 }
 
 /// With each eye's image turned and rolled (the operator's fusion
