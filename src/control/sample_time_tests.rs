@@ -31,7 +31,12 @@ fn scenario() -> Scenario {
             distance_m: None,
         }],
         blinks: Vec::new(),
-        head: vec![key(0.0, 0.0), key(TURN_S.0, 0.0), key(TURN_S.1, 36.0), key(4.0, 36.0)],
+        head: vec![
+            key(0.0, 0.0),
+            key(TURN_S.0, 0.0),
+            key(TURN_S.1, 36.0),
+            key(4.0, 36.0),
+        ],
     }
 }
 
@@ -113,11 +118,16 @@ fn an_aged_sample_meets_the_world_with_the_head_it_was_taken_in() {
     let fixed = run(&aged, &mut operator(&aged));
     let turning: Vec<_> = fixed.iter().filter(|(r, _)| during_turn(r)).collect();
     assert!(turning.len() >= 20, "{} ticks in the turn", turning.len());
-    let now_deg = worst(turning.iter().filter_map(|(r, _)| {
-        world_error_deg(r, r.head.expect("a head").rotation())
-    }));
+    let now_deg = worst(
+        turning
+            .iter()
+            .filter_map(|(r, _)| world_error_deg(r, r.head.expect("a head").rotation())),
+    );
     let at_sample_deg = worst(turning.iter().filter_map(|(r, _)| {
-        world_error_deg(r, r.head_at_sample.expect("the head at the sample").rotation())
+        world_error_deg(
+            r,
+            r.head_at_sample.expect("the head at the sample").rotation(),
+        )
     }));
     // Independently of the loop, the same with the tick's head: 120°/s × 20 ms.
     eprintln!(
@@ -138,13 +148,16 @@ fn an_aged_sample_meets_the_world_with_the_head_it_was_taken_in() {
     };
     let chased = run(&aged, &mut tick_head);
     let versus = |run: &[(TraceRecord, JointAngles)]| {
-        worst(run.iter().zip(&fresh).filter(|((r, _), _)| r.t_s > 1.0).map(
-            |((_, a), (_, b))| {
-                (a.version_deg - b.version_deg)
-                    .abs()
-                    .max((a.tilt_deg - b.tilt_deg).abs())
-            },
-        ))
+        worst(
+            run.iter()
+                .zip(&fresh)
+                .filter(|((r, _), _)| r.t_s > 1.0)
+                .map(|((_, a), (_, b))| {
+                    (a.version_deg - b.version_deg)
+                        .abs()
+                        .max((a.tilt_deg - b.tilt_deg).abs())
+                }),
+        )
     };
     let (fixed_deg, chased_deg) = (versus(&fixed), versus(&chased));
     eprintln!(

@@ -90,6 +90,12 @@ pub(crate) struct FrameRecord {
     /// The operator's head relative to the reference (DESIGN §8), where the
     /// runtime located it.
     pub(crate) head: Option<HeadRecord>,
+    /// The tracker's sample time (runtime clock), where it gave one, and
+    /// the head the runtime located then: what the gaze is put in with.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) gaze_sample_time_s: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) head_at_sample: Option<HeadRecord>,
     /// The labels and image overlays shown (`label-0`, `image-0`), with
     /// quad layers each submitted as a quad of its own.
     #[serde(skip_serializing_if = "Vec::is_empty")]
@@ -104,6 +110,17 @@ pub(crate) struct HeadRecord {
     pub(crate) yaw_deg: f64,
     pub(crate) pitch_deg: f64,
     pub(crate) roll_deg: f64,
+}
+
+impl HeadRecord {
+    fn of(head_relative: DQuat) -> Self {
+        let h = gazexr_core::HeadAngles::from_rotation(head_relative);
+        Self {
+            yaw_deg: h.yaw_deg,
+            pitch_deg: h.pitch_deg,
+            roll_deg: h.roll_deg,
+        }
+    }
 }
 
 /// The quad pose of docs/design.md §2 as OpenXR takes it.
@@ -137,6 +154,8 @@ struct FrameHandover {
     gaze_available: bool,
     /// The head relative to the reference, where the runtime located it.
     head: Option<DQuat>,
+    /// The same at the tracker's sample time.
+    head_at_sample: Option<DQuat>,
     /// The frame's statistics, for each tick's trace record.
     stats: serde_json::Value,
 }
@@ -177,6 +196,7 @@ impl HeadsetGaze {
             self.openxr
                 .set_reading(h.reading, h.now_s, h.display_time_s);
             self.openxr.set_head(h.head);
+            self.openxr.set_head_at_sample(h.head_at_sample);
             self.use_openxr = h.gaze_available;
             self.stats = Some(h.stats);
             self.handed_s = Some(h.now_s);
@@ -229,6 +249,10 @@ impl GazeSource for HeadsetGaze {
 
     fn sample_age_s(&self) -> Stereo<f64> {
         self.active_ref().sample_age_s()
+    }
+
+    fn head_at_sample(&self) -> Option<DQuat> {
+        self.active_ref().head_at_sample()
     }
 
     fn tracker_record(&self) -> Option<crate::trace::TrackerRecord> {
@@ -395,6 +419,13 @@ impl HeadPose {
         self.local_from_view.map_or(DAffine3::IDENTITY, |p| {
             DAffine3::from_rotation_translation(p.rotation, p.translation_m)
         })
+    }
+
+    /// The head relative to the reference at the tracker's sample time,
+    /// where the runtime located it then.
+    fn at_sample(&self, info: &FrameInfo) -> Option<DQuat> {
+        let pose = info.gaze?.local_from_view_at_sample?;
+        gazexr_core::neck::head_relative(self.reference?, pose.rotation)
     }
 
     /// The head relative to the reference, `wRb⁻¹·wRh`.
@@ -719,6 +750,7 @@ impl HeadsetLoop {
             display_time_s: info.predicted_display_time_s,
             gaze_available: info.gaze_available,
             head: self.head.relative_now(),
+            head_at_sample: self.head.at_sample(info),
             stats,
         });
         self.status = session.status();
@@ -792,14 +824,9 @@ impl HeadsetApp for HeadsetLoop {
             late_frames: self.timing.late_frames,
             camera_age_s: shown.map(|_, s| s.as_ref().map(|s| t_s - s.capture_t_s)),
             ticks,
-            head: self.head.relative_now().map(|q| {
-                let h = gazexr_core::HeadAngles::from_rotation(q);
-                HeadRecord {
-                    yaw_deg: h.yaw_deg,
-                    pitch_deg: h.pitch_deg,
-                    roll_deg: h.roll_deg,
-                }
-            }),
+            head: self.head.relative_now().map(HeadRecord::of),
+            gaze_sample_time_s: info.gaze.and_then(|r| r.sample_time_s),
+            head_at_sample: self.head.at_sample(info).map(HeadRecord::of),
             overlays: self
                 .overlays_shown
                 .iter()

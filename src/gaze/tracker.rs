@@ -37,6 +37,8 @@ pub(crate) struct TrackerGaze {
     /// The operator's head relative to the reference, from the runtime this
     /// frame (DESIGN §8); `None` where it was not located.
     head: Option<glam::DQuat>,
+    /// The same at the newest sample's own time, where the runtime located it.
+    head_at_sample: Option<glam::DQuat>,
 }
 
 impl TrackerGaze {
@@ -47,7 +49,13 @@ impl TrackerGaze {
             newest: None,
             last_t_s: 0.0,
             head: Some(glam::DQuat::IDENTITY),
+            head_at_sample: None,
         }
+    }
+
+    /// The head relative to the reference when the newest sample was taken.
+    pub(crate) fn set_head_at_sample(&mut self, head: Option<glam::DQuat>) {
+        self.head_at_sample = head;
     }
 
     /// This frame's head relative to the reference (`None`: not located:
@@ -143,6 +151,10 @@ impl GazeSource for TrackerGaze {
     fn sample(&mut self, t_s: f64, _shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
         self.last_t_s = t_s;
         self.newest.map_or(Stereo::new(None, None), |n| n.rays)
+    }
+
+    fn head_at_sample(&self) -> Option<glam::DQuat> {
+        self.newest.and(self.head_at_sample)
     }
 
     fn sample_age_s(&self) -> Stereo<f64> {

@@ -434,3 +434,101 @@ fn the_neck_follows_the_runtime_s_head_and_the_quads_stay_in_the_room() {
         "the head in every frame"
     );
 }
+
+/// The head a frame log's `head`-like field says, as a rotation.
+fn head_of(v: &serde_json::Value) -> Option<glam::DQuat> {
+    let angle = |k: &str| v.get(k).and_then(serde_json::Value::as_f64);
+    Some(
+        gazexr_core::HeadAngles {
+            yaw_deg: angle("yaw_deg")?,
+            pitch_deg: angle("pitch_deg")?,
+            roll_deg: angle("roll_deg")?,
+        }
+        .rotation(),
+    )
+}
+
+/// #25 on the real OpenXR path: the layer dates each gaze sample 0.2 s
+/// before the frame's display time while Monado's simulated HMD wobbles.
+/// The head gazexr puts the sample in with is the runtime's at the
+/// sample's time, checked against the frame log's own heads (located at
+/// each display time) interpolated to it; the head at display time,
+/// which gazexr used before, is off by the wobble's speed × 0.2 s.
+#[test]
+fn an_old_gaze_sample_is_placed_with_the_head_the_runtime_had_then() {
+    let Some(dir) = prepare("eye-sample-head") else {
+        return;
+    };
+    const LAG_S: f64 = 0.2;
+    let script = format!("ipd 0.064\nlag {LAG_S}\n0 0 0 inf 1 1\n");
+    let run = run_with_tracker(
+        dir.path(),
+        "ext",
+        &script,
+        r#"{"display": {"space": "local"}}"#,
+    );
+    let heads: Vec<(f64, glam::DQuat)> = run
+        .frames
+        .iter()
+        .filter_map(|f| Some((f["display_time_s"].as_f64()?, head_of(&f["head"])?)))
+        .collect();
+    // The runtime's head at `t`, between the two located display times around it.
+    let truth = |t: f64| {
+        let i = heads.partition_point(|(s, _)| *s <= t);
+        let ((t0, q0), (t1, q1)) = (*heads.get(i.checked_sub(1)?)?, *heads.get(i)?);
+        Some(q0.slerp(q1, (t - t0) / (t1 - t0)))
+    };
+    let (mut compared, mut at_sample_deg, mut at_display_deg) = (0, 0.0f64, 0.0f64);
+    let mut sample_heads = Vec::new();
+    for f in &run.frames {
+        let (Some(sampled), Some(display)) = (
+            f["gaze_sample_time_s"].as_f64(),
+            f["display_time_s"].as_f64(),
+        ) else {
+            continue;
+        };
+        assert!(
+            (display - sampled - LAG_S).abs() < 1e-6,
+            "{display} {sampled}"
+        );
+        let at_sample = head_of(&f["head_at_sample"]).expect("the head at the sample");
+        sample_heads.push(at_sample);
+        let (Some(true_head), Some(now)) = (truth(sampled), head_of(&f["head"])) else {
+            continue;
+        };
+        compared += 1;
+        at_sample_deg = at_sample_deg.max(at_sample.angle_between(true_head).to_degrees());
+        at_display_deg = at_display_deg.max(now.angle_between(true_head).to_degrees());
+    }
+    eprintln!(
+        "{compared} frames: the head at the sample within {at_sample_deg:.5} deg of the runtime's \
+         then; the display time's head {at_display_deg:.4} deg off"
+    );
+    assert!(compared > 200, "{compared} frames compared");
+    assert!(at_sample_deg < 0.1, "{at_sample_deg} deg");
+    assert!(
+        at_display_deg > 0.2,
+        "the head hardly moved in 0.2 s: {at_display_deg} deg"
+    );
+    // Every tick with a gaze sample put it in with one of those heads.
+    let ticks: Vec<glam::DQuat> = run
+        .trace
+        .iter()
+        .filter(|r| r.gaze.left.is_some())
+        .filter_map(|r| r.head_at_sample.map(|h| h.rotation()))
+        .collect();
+    assert!(ticks.len() > 500, "{} ticks with gaze", ticks.len());
+    let unmatched = ticks
+        .iter()
+        .filter(|q| {
+            !sample_heads
+                .iter()
+                .any(|s| s.angle_between(**q).to_degrees() < 1e-3)
+        })
+        .count();
+    assert!(
+        unmatched == 0,
+        "{unmatched} of {} ticks used another head",
+        ticks.len()
+    );
+}

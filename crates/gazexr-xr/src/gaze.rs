@@ -85,6 +85,9 @@ pub struct GazeReading {
     pub runtime_now_s: Option<f64>,
     /// Whether the rays are in the headset's own frame (VIEW); else LOCAL.
     pub head_locked: bool,
+    /// The headset (VIEW) in LOCAL at the sample's own time, where the
+    /// runtime located it: the head the rays were taken in (DESIGN §8).
+    pub local_from_view_at_sample: Option<Pose>,
 }
 
 /// The gaze ray of a gaze pose: origin at the pose, direction along its −z axis.
@@ -319,6 +322,7 @@ impl EyeTracker {
             sample_time_s,
             runtime_now_s: None,
             head_locked: true,
+            local_from_view_at_sample: None,
         };
         Ok((reading, failed))
     }

@@ -569,6 +569,11 @@ impl Connection {
         }
         reading.runtime_now_s = super::gaze::runtime_now_s(&self.instance);
         reading.head_locked = true;
+        // The head when the tracker sampled (runtimes keep a short history
+        // of poses), not at the display time the frame is drawn for.
+        reading.local_from_view_at_sample = reading
+            .sample_time_s
+            .and_then(|t| self.locate_head(xr::Time::from_nanos((t * 1e9).round() as i64)));
         reading.eye_origins_m = views
             .as_ref()
             .map(|v| Stereo::new(v[0], v[1]).map(|_, v| v.headset_from_view.translation_m));

@@ -357,15 +357,25 @@ fn an_old_sample_meets_the_quads_with_the_head_it_was_taken_in() {
     for eye in Eye::BOTH {
         let ray = seen[eye].unwrap();
         let expected = rig
-            .hit(eye, &JointAngles::default().to_eye_angles(), &Ray::new(ray.origin, turn * ray.direction))
+            .hit(
+                eye,
+                &JointAngles::default().to_eye_angles(),
+                &Ray::new(ray.origin, turn * ray.direction),
+            )
             .expect("on the quad");
         let got = out.hit_m[eye].expect("a hit");
-        assert!((got - expected).length() < 1e-12, "{eye:?}: {got} vs {expected}");
+        assert!(
+            (got - expected).length() < 1e-12,
+            "{eye:?}: {got} vs {expected}"
+        );
         let fresh = rig
             .hit(eye, &JointAngles::default().to_eye_angles(), &ray)
             .unwrap();
         // The head's 2.4° at 0.8 m: about 33 mm apart on the quad.
-        assert!((fresh - expected).length() > 0.03, "{eye:?}: {fresh} vs {expected}");
+        assert!(
+            (fresh - expected).length() > 0.03,
+            "{eye:?}: {fresh} vs {expected}"
+        );
     }
 }
 
