@@ -80,8 +80,8 @@ pub fn run(args: RobotArgs) -> anyhow::Result<()> {
     );
     if let Some(g) = summary.gaze {
         eprintln!(
-            "gazexr robot: gaze port: {} messages ({} malformed, {} out of order, {} from a second viewer, {} unauthenticated, {} replayed), {} ticks fresh, {} stale",
-            g.messages, g.malformed, g.out_of_order, g.other_senders, g.unauthenticated, g.replayed, g.fresh_ticks, g.stale_ticks
+            "gazexr robot: gaze port: {} messages ({} malformed, {} out of order, {} from a second viewer, {} unauthenticated, {} replayed, {} of another link version), {} ticks fresh, {} stale",
+            g.messages, g.malformed, g.out_of_order, g.other_senders, g.unauthenticated, g.replayed, g.wrong_version, g.fresh_ticks, g.stale_ticks
         );
     }
     Ok(())

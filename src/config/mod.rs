@@ -293,7 +293,7 @@ pub struct SimConfig {
     pub(crate) video_jitter_s: f64,
     /// How old the simulated operator's gaze samples are when they reach
     /// the loop (an eye tracker's latency), so any run can have an aged tracker.
-    pub(crate) gaze_delay_s: f64,
+    pub gaze_delay_s: f64,
     /// The robot's own mechanical limits, beyond the controller's.
     pub(crate) hard_limits: LimitsConfig,
 }

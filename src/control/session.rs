@@ -391,9 +391,12 @@ impl SessionCore {
         let link = self.lp.robot.link_report();
         self.commanded_ticks += u64::from(link.command_reached);
         if let Some(sender) = &self.gaze_sender {
+            // The head the rays were taken with (DESIGN §8); unknown
+            // while the head is not located now.
+            let head = record.head.and(record.head_at_sample.or(record.head));
             sender.send_with_head(
                 &record.gaze_sample(),
-                HeadItem::from_pose(record.head.map(|h| h.rotation())),
+                HeadItem::from_pose(head.map(|h| h.rotation())),
                 unix_now_s(),
             );
         }

@@ -38,6 +38,72 @@ use gazexr_yarp::{Limits, YarpError};
 /// The first word of every gaze message.
 pub(crate) const MESSAGE_TAG: &str = "gaze";
 
+/// The version of the link's protocol this gazexr speaks. Every message
+/// says which it speaks, as its second item `(version N)`, and a viewer
+/// says it on connecting (`gaze-link N`, answered with the robot's); both
+/// ends must speak the same. Version 1 was the protocol before versions:
+/// its messages carry none (`"gaze" SEQ TIME ...`).
+pub const LINK_VERSION: i64 = 2;
+
+/// The first word of a message's version item.
+pub(crate) const VERSION_TAG: &str = "version";
+
+/// The first word of a viewer's hello, and of the robot's answer to it.
+pub(crate) const HELLO_TAG: &str = "gaze-link";
+
+/// What a payload on the gaze port is, by the version it speaks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Spoken {
+    /// A viewer's hello, `gaze-link N`.
+    Hello(i64),
+    /// A gaze message of version N (1: one without a version item).
+    Message(i64),
+    /// Neither: malformed as far as versions go (the decoder says how).
+    Unknown,
+}
+
+impl Spoken {
+    /// Reads only as far as the version: a message of another version may
+    /// be shaped otherwise after it.
+    pub(crate) fn of(items: &[Value]) -> Spoken {
+        let first = items.first().and_then(Value::as_str);
+        match (first, items.get(1)) {
+            (Some(HELLO_TAG), Some(v)) => v.as_i64().map_or(Spoken::Unknown, Spoken::Hello),
+            (Some(MESSAGE_TAG), Some(Value::List(item))) => match item.as_slice() {
+                [tag, v] if tag.as_str() == Some(VERSION_TAG) => {
+                    v.as_i64().map_or(Spoken::Unknown, Spoken::Message)
+                }
+                _ => Spoken::Unknown,
+            },
+            (Some(MESSAGE_TAG), Some(v)) if v.as_i64().is_some() => Spoken::Message(1),
+            _ => Spoken::Unknown,
+        }
+    }
+
+    fn version(self) -> Option<i64> {
+        match self {
+            Spoken::Hello(v) | Spoken::Message(v) => Some(v),
+            Spoken::Unknown => None,
+        }
+    }
+}
+
+/// The one line either end says of a peer that speaks `theirs`: both
+/// versions, and which end to update (the older; both, if a newer one
+/// came and went).
+pub(crate) fn version_mismatch(peer: &str, theirs: i64, here: &str) -> String {
+    let update = if theirs < LINK_VERSION {
+        format!("update {peer}")
+    } else {
+        format!("update {here}")
+    };
+    format!(
+        "{peer} speaks gaze link version {theirs}, {here} speaks version {LINK_VERSION}: \
+         {update} so that both ends run the same gazexr (README, \"Over a long link\"); \
+         nothing it sends moves the robot"
+    )
+}
+
 /// The first word of a message's authentication item.
 pub(crate) const AUTH_TAG: &str = "hmac";
 
@@ -132,6 +198,7 @@ impl GazeMessage {
         };
         let mut items = vec![
             Value::str(MESSAGE_TAG),
+            Value::List(vec![Value::str(VERSION_TAG), Value::Int64(LINK_VERSION)]),
             Value::Int64(self.seq),
             Value::Float64(self.stamp_s),
             eye(Eye::Left),
@@ -193,12 +260,12 @@ impl GazeMessage {
                 payload.len() - used
             )));
         }
-        // A tag is the last item, after the body's five or six.
+        // A tag is the last item, after the body's six or seven.
         let is_auth = |v: &Value| {
             v.as_list().and_then(|l| l.first()).and_then(Value::as_str) == Some(AUTH_TAG)
         };
         let tagged = match items.len() {
-            6 | 7 if items.last().is_some_and(is_auth) => items
+            7 | 8 if items.last().is_some_and(is_auth) => items
                 .pop()
                 .map(|auth| Tagged::read(auth, &items))
                 .transpose()?,
@@ -210,13 +277,26 @@ impl GazeMessage {
 
     fn from_items(items: &[Value]) -> Result<GazeMessage, YarpError> {
         let bad = |what: String| YarpError::Malformed(format!("gaze message: {what}"));
+        match Spoken::of(items) {
+            Spoken::Message(LINK_VERSION) => {}
+            Spoken::Message(v) => {
+                return Err(bad(format!(
+                    "speaks gaze link version {v}, this gazexr {LINK_VERSION}"
+                )))
+            }
+            _ => {
+                return Err(bad(format!(
+                    "does not start with \"{MESSAGE_TAG}\" ({VERSION_TAG} {LINK_VERSION})"
+                )))
+            }
+        }
         let (body, head) = match items {
-            [body @ .., head] if items.len() == 6 => (body, Some(head)),
+            [body @ .., head] if items.len() == 7 => (body, Some(head)),
             body => (body, None),
         };
-        let [tag, seq, stamp, left, right] = body else {
+        let [tag, _version, seq, stamp, left, right] = body else {
             return Err(bad(format!(
-                "{} items, expected 5, 6 with the head, one more with a tag",
+                "{} items, expected 6, 7 with the head, one more with a tag",
                 items.len()
             )));
         };
@@ -341,6 +421,9 @@ pub struct SenderState {
     pub(crate) replaced: u64,
     /// Why the link is down (`None` while it is up or never tried).
     pub(crate) down_reason: Option<String>,
+    /// The link version the robot's end answered, where it is not this
+    /// gazexr's (1: it gave none): nothing is sent to it.
+    pub version_mismatch: Option<i64>,
 }
 
 impl GazeSender {
@@ -360,6 +443,7 @@ impl GazeSender {
             backoff: BACKOFF_MIN,
             next_try: Instant::now(),
             state: state.clone(),
+            versions_said: std::collections::HashSet::new(),
         };
         let thread_slot = slot.clone();
         let spawned = std::thread::Builder::new()
@@ -420,6 +504,21 @@ struct SenderLink {
     backoff: Duration,
     next_try: Instant,
     state: std::sync::Arc<std::sync::Mutex<SenderState>>,
+    /// The robot versions a mismatch was said of.
+    versions_said: std::collections::HashSet<i64>,
+}
+
+/// How long a viewer waits for the robot's answer to its hello.
+const HELLO_TIMEOUT: Duration = Duration::from_secs(2);
+
+/// Why a hello did not open the link.
+enum HelloRefused {
+    /// The robot's end speaks another version (1: it answered none).
+    Version(i64),
+    /// No answer in time: a gazexr robot from before versions, or a slow link.
+    Silent,
+    /// The link failed under it.
+    Link(YarpError),
 }
 
 impl SenderLink {
@@ -445,7 +544,14 @@ impl SenderLink {
             if Instant::now() < self.next_try {
                 return;
             }
-            match self.connect() {
+            let hello = self
+                .connect()
+                .map_err(HelloRefused::Link)
+                .and_then(|mut c| {
+                    Self::hello(&mut c)?;
+                    Ok(c)
+                });
+            match hello {
                 Ok(c) => {
                     log::info!("gaze link to {} up", self.target);
                     self.conn = Some(c);
@@ -453,9 +559,21 @@ impl SenderLink {
                     self.update(|s| {
                         s.connected = true;
                         s.down_reason = None;
+                        s.version_mismatch = None;
                     });
                 }
-                Err(e) => return self.mark_down(format!("connecting: {}", error_chain(&e))),
+                Err(HelloRefused::Version(theirs)) => return self.refuse(theirs),
+                Err(HelloRefused::Silent) => {
+                    return self.mark_down(format!(
+                        "no answer to this viewer's hello (gaze link version {LINK_VERSION}) \
+                         within {} s: a gazexr robot from before link versions answers none \
+                         (update it), or the link is that slow",
+                        HELLO_TIMEOUT.as_secs()
+                    ))
+                }
+                Err(HelloRefused::Link(e)) => {
+                    return self.mark_down(format!("connecting: {}", error_chain(&e)))
+                }
             }
         }
         self.seq += 1;
@@ -476,6 +594,49 @@ impl SenderLink {
             Ok(()) => self.update(|s| s.sent += 1),
             Err(e) => self.mark_down(format!("sending: {}", error_chain(&e))),
         }
+    }
+
+    /// Says this end's version and reads the robot's: the link opens only
+    /// where they are the same. An answer that is no hello counts as
+    /// version 1 (before versions, a gazexr robot took the hello for a
+    /// malformed message and answered nothing, which is [`HelloRefused::Silent`]).
+    fn hello(c: &mut Connection) -> Result<(), HelloRefused> {
+        c.set_read_timeout(Some(HELLO_TIMEOUT))
+            .map_err(HelloRefused::Link)?;
+        let reply = c.rpc(&[Value::str(HELLO_TAG), Value::Int64(LINK_VERSION)]);
+        c.set_read_timeout(Some(CONNECT_TIMEOUT))
+            .map_err(HelloRefused::Link)?;
+        match reply.map(|r| Spoken::of(&r)) {
+            Ok(Spoken::Hello(LINK_VERSION)) => Ok(()),
+            Ok(Spoken::Hello(theirs)) => Err(HelloRefused::Version(theirs)),
+            Ok(_) | Err(YarpError::Malformed(_)) => Err(HelloRefused::Version(1)),
+            Err(YarpError::Io { source, .. })
+                if source.kind() == std::io::ErrorKind::WouldBlock
+                    || source.kind() == std::io::ErrorKind::TimedOut =>
+            {
+                Err(HelloRefused::Silent)
+            }
+            Err(e) => Err(HelloRefused::Link(e)),
+        }
+    }
+
+    /// The robot's end speaks `theirs`: nothing goes to it; said once per
+    /// version, tried again now and then (it may be updated meanwhile).
+    fn refuse(&mut self, theirs: i64) {
+        let reason = version_mismatch(
+            &format!("the gazexr robot at {}", self.target),
+            theirs,
+            "this viewer",
+        );
+        if self.versions_said.insert(theirs) {
+            log::error!("gaze link: {reason}");
+        }
+        self.update(|s| {
+            s.connected = false;
+            s.down_reason = Some(reason);
+            s.version_mismatch = Some(theirs);
+        });
+        self.next_try = Instant::now() + BACKOFF_MAX;
     }
 
     fn mark_down(&mut self, reason: String) {
@@ -508,6 +669,9 @@ pub struct GazeLinkStats {
     /// With a key: messages whose counter was not above every one taken
     /// before, a replay (ignored).
     pub replayed: u64,
+    /// Hellos and messages of another link version (ignored; said once
+    /// per viewer and version).
+    pub wrong_version: u64,
     /// Ticks whose newest message was too old: no gaze.
     pub stale_ticks: u64,
     pub fresh_ticks: u64,
@@ -573,6 +737,8 @@ struct Inbox {
     auth: Option<(GazeKey, ReplayGuard)>,
     /// Whether a tag without a key here was reported.
     tag_without_key_said: bool,
+    /// The viewers and versions a mismatch was said of.
+    versions_said: std::collections::HashSet<(String, i64)>,
 }
 
 impl PortGaze {
@@ -590,7 +756,11 @@ impl PortGaze {
             max_message_bytes: 64 << 10,
             ..Limits::default()
         };
-        let port = InputPort::open(ns, name, host, limits)?;
+        // A viewer's hello gets this end's version back.
+        let answer: gazexr_yarp::port::RpcHandler = std::sync::Arc::new(|_: &[Value]| {
+            vec![Value::str(HELLO_TAG), Value::Int64(LINK_VERSION)]
+        });
+        let port = InputPort::open_answering(ns, name, host, limits, answer)?;
         Ok(Self {
             inbox: Inbox::new(port.name(), epoch, stale_after_s, limits),
             port,
@@ -626,6 +796,34 @@ impl Inbox {
             limits,
             auth: None,
             tag_without_key_said: false,
+            versions_said: std::collections::HashSet::new(),
+        }
+    }
+
+    /// Whether `r` speaks this gazexr's version as a gaze message; a
+    /// hello (answered by the port) or another version is no gaze, and a
+    /// mismatch is said once per viewer and version. Anything else goes on
+    /// to the decoder, which says what is wrong with it.
+    fn speaks_our_version(&mut self, r: &Received, stats: &mut GazeLinkStats) -> bool {
+        let spoken = match bottle::decode(&r.payload, &self.limits) {
+            Ok((items, _)) => Spoken::of(&items),
+            Err(_) => Spoken::Unknown,
+        };
+        match spoken.version() {
+            Some(LINK_VERSION) => !matches!(spoken, Spoken::Hello(_)),
+            Some(theirs) => {
+                stats.wrong_version += 1;
+                if self.versions_said.insert((r.from.clone(), theirs)) {
+                    let peer = format!("the viewer {}", r.from);
+                    log::error!(
+                        "{}: {}",
+                        self.name,
+                        version_mismatch(&peer, theirs, "this gazexr robot")
+                    );
+                }
+                false
+            }
+            None => true,
         }
     }
 
@@ -636,6 +834,9 @@ impl Inbox {
     /// counter, the sender, the clock map, the newest gaze.
     fn take(&mut self, r: &Received, stats: &mut GazeLinkStats) {
         stats.messages += 1;
+        if !self.speaks_our_version(r, stats) {
+            return;
+        }
         let Some((m, counter)) = self.decode(r, stats) else {
             return;
         };
@@ -873,7 +1074,7 @@ mod tests {
         };
         let (_, payload) = m.encode();
         let (items, _) = bottle::decode(&payload, &l).unwrap();
-        assert_eq!(items.len(), 6);
+        assert_eq!(items.len(), 7);
         assert_eq!(GazeMessage::decode(&payload, &l).unwrap(), m);
         let key = GazeKey::from_bytes(b"0123456789abcdef0123").unwrap();
         let (_, tagged) = m.encode_tagged(&key, 42, "/viewer/gaze:o");
@@ -889,7 +1090,7 @@ mod tests {
         assert!(!key.verify(42, "/viewer/gaze:o", &turned.encode().1, &tag.tag));
         // A head of three numbers, or NaN, is refused, naming it.
         let mut bad = items.clone();
-        bad[5] = Value::List(vec![
+        bad[6] = Value::List(vec![
             Value::str("head"),
             Value::Float64(1.0),
             Value::Float64(0.0),
@@ -907,7 +1108,7 @@ mod tests {
         let back = GazeMessage::decode(&unknown.encode().1, &l).unwrap();
         assert_eq!(back.head, HeadItem::Unknown);
         assert_eq!(back.head.relative(), None);
-        bad[5] = Value::List(vec![
+        bad[6] = Value::List(vec![
             Value::str("head"),
             Value::Float64(f64::NAN),
             Value::Float64(0.0),
@@ -939,7 +1140,7 @@ mod tests {
         let (items, _) = bottle::decode(&payload, &Limits::default()).unwrap();
         assert_eq!(
             bottle::to_text(&items),
-            r#""gaze" 7 1765000000.25 ("left" -0.032 0.0 0.0 0.1 0.05 -1.0) ("right")"#
+            r#""gaze" ("version" 2) 7 1765000000.25 ("left" -0.032 0.0 0.0 0.1 0.05 -1.0) ("right")"#
         );
     }
 
@@ -987,6 +1188,7 @@ mod tests {
         let gaze = |tag: &str, t: f64, left: Value, right: Value| {
             vec![
                 Value::str(tag),
+                Value::List(vec![Value::str("version"), Value::Int32(2)]),
                 Value::Int32(1),
                 Value::Float64(t),
                 left,
@@ -995,10 +1197,36 @@ mod tests {
         };
         let ray = [0.0, 0.0, 0.0, 0.1, 0.0, -1.0];
         for (items, want) in [
-            (vec![Value::str("hello")], "1 items"),
+            (vec![Value::str("hello")], "does not start with"),
             (
                 gaze("look", 1.0, eye("left", &[]), eye("right", &[])),
-                "not \"gaze\"",
+                "does not start with",
+            ),
+            (
+                gaze("gaze", 1.0, eye("left", &[]), eye("right", &[]))[..5].to_vec(),
+                "5 items, expected 6",
+            ),
+            (
+                // Version 1: no version item.
+                vec![
+                    Value::str("gaze"),
+                    Value::Int32(1),
+                    Value::Float64(1.0),
+                    eye("left", &[]),
+                    eye("right", &[]),
+                ],
+                "speaks gaze link version 1, this gazexr 2",
+            ),
+            (
+                [
+                    vec![
+                        Value::str("gaze"),
+                        Value::List(vec![Value::str("version"), Value::Int32(3)]),
+                    ],
+                    vec![Value::str("whatever comes next")],
+                ]
+                .concat(),
+                "speaks gaze link version 3, this gazexr 2",
             ),
             (
                 gaze("gaze", f64::NAN, eye("left", &[]), eye("right", &[])),
@@ -1089,6 +1317,58 @@ mod tests {
             "sender {:?} heard at {:?}, {:?}, newest {:?}, guard {guard:?}",
             inbox.sender, inbox.sender_heard_s, inbox.clock, inbox.newest
         )
+    }
+
+    /// #25: a hello, and messages of other link versions (1: none, 3:
+    /// one shaped otherwise after its version), change nothing but the
+    /// count; each mismatch is said once per viewer and version; a hello
+    /// of this version is no malformed message, and the same viewer's
+    /// message of this version is then taken.
+    #[test]
+    fn other_link_versions_change_nothing_and_are_said_once() {
+        let epoch = Instant::now();
+        let mut inbox = Inbox::new("/gazexr/gaze:i", epoch, STALE_S, Limits::default());
+        let mut stats = GazeLinkStats::default();
+        let encode = |items: Vec<Value>| bottle::encode(&items);
+        let version = |v: i32| Value::List(vec![Value::str("version"), Value::Int32(v)]);
+        let (_, ours) = message().encode();
+        let mut v1 = bottle::decode(&ours, &Limits::default()).unwrap().0;
+        v1.remove(1);
+        let v3 = encode(vec![Value::str("gaze"), version(3), Value::str("?")]);
+        let hello = |v: i32| encode(vec![Value::str(HELLO_TAG), Value::Int32(v)]);
+        let before = state(&inbox);
+        for (k, payload) in [encode(v1.clone()), v3.clone(), hello(3), encode(v1), v3]
+            .iter()
+            .enumerate()
+        {
+            inbox.take(
+                &received(VIEWER, 1, payload, epoch, 0.01 * k as f64),
+                &mut stats,
+            );
+        }
+        assert_eq!(state(&inbox), before);
+        assert_eq!(stats.wrong_version, 5);
+        assert_eq!(stats.malformed, 0);
+        assert_eq!(
+            inbox.versions_said,
+            [(VIEWER.to_owned(), 1), (VIEWER.to_owned(), 3)].into()
+        );
+        inbox.take(&received(VIEWER, 1, &hello(2), epoch, 0.1), &mut stats);
+        assert_eq!((stats.wrong_version, stats.malformed), (5, 0));
+        assert_eq!(state(&inbox), before, "a hello carries no gaze");
+        inbox.take(&received(VIEWER, 1, &ours, epoch, 0.2), &mut stats);
+        assert_eq!(newest_stamp(&inbox), Some(message().stamp_s));
+        // The line says both versions and which end to update.
+        let said = version_mismatch("the viewer /v", 1, "this gazexr robot");
+        assert!(
+            said.contains("version 1, this gazexr robot speaks version 2: update the viewer /v"),
+            "{said}"
+        );
+        let said = version_mismatch("the gazexr robot at /g", 3, "this viewer");
+        assert!(
+            said.contains("version 3, this viewer speaks version 2: update this viewer"),
+            "{said}"
+        );
     }
 
     fn newest_stamp(inbox: &Inbox) -> Option<f64> {
@@ -1211,7 +1491,7 @@ mod tests {
             ..message()
         };
         let auth = |counter| {
-            let tag = bottle::decode(&authentic, &l).unwrap().0[5].clone();
+            let tag = bottle::decode(&authentic, &l).unwrap().0[6].clone();
             let Value::List(mut items) = tag else {
                 unreachable!()
             };
@@ -1229,9 +1509,9 @@ mod tests {
             (
                 "a changed stamp",
                 VIEWER,
-                with_item(2, Value::Float64(s0 - 20.0)),
+                with_item(3, Value::Float64(s0 - 20.0)),
             ),
-            ("a changed counter", VIEWER, with_item(5, auth(9_000))),
+            ("a changed counter", VIEWER, with_item(6, auth(9_000))),
         ];
         for at_s in [0.01, 1.0] {
             for (what, from, payload) in &cases {

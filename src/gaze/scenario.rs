@@ -338,7 +338,7 @@ pub struct SimulatedOperator {
 }
 
 impl SimulatedOperator {
-    pub(crate) fn new(scenario: Scenario, rig: StereoRig, ipd_m: f64) -> Self {
+    pub fn new(scenario: Scenario, rig: StereoRig, ipd_m: f64) -> Self {
         Self {
             scenario,
             rig,
@@ -350,7 +350,7 @@ impl SimulatedOperator {
     }
 
     /// Samples handed on `delay_s` after the eyes made them.
-    pub(crate) fn with_delay(mut self, delay_s: f64) -> Self {
+    pub fn with_delay(mut self, delay_s: f64) -> Self {
         self.delay_s = delay_s.max(0.0);
         self
     }

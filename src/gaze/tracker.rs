@@ -189,6 +189,7 @@ mod tests {
             sample_time_s: Some(10.0),
             runtime_now_s: None,
             head_locked: true,
+            local_from_view_at_sample: None,
         }
     }
 

@@ -10,5 +10,6 @@
 mod fuzz_corpus;
 mod yarp_fuzz;
 mod yarp_hostile;
+mod yarp_link;
 mod yarp_peer;
 mod yarp_robot;

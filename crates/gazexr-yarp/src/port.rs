@@ -78,10 +78,37 @@ struct Slot {
 /// Answers a remote procedure call: the command Bottle in, the reply out.
 pub type RpcHandler = Arc<dyn Fn(&[Value]) -> Vec<Value> + Send + Sync>;
 
+/// What a port answers: every call (an RPC port), or only the data
+/// messages that want a reply (an answering data port); neither by default.
+#[derive(Default)]
+struct Handlers {
+    rpc: Option<RpcHandler>,
+    answer: Option<RpcHandler>,
+}
+
+impl Handlers {
+    fn rpc(handler: RpcHandler) -> Self {
+        Self {
+            rpc: Some(handler),
+            answer: None,
+        }
+    }
+
+    fn answering(answer: RpcHandler) -> Self {
+        Self {
+            rpc: None,
+            answer: Some(answer),
+        }
+    }
+}
+
 struct Shared {
     stop: AtomicBool,
     /// For a port that answers calls ([`InputPort::open_rpc`]).
     rpc: Option<RpcHandler>,
+    /// For a data port that also answers the messages that want a reply
+    /// ([`InputPort::open_answering`]).
+    answer: Option<RpcHandler>,
     /// No first-message deadline, no read timeout: its peers may be silent
     /// for long (an RPC caller, a label writer); idle ones still make way.
     patient: bool,
@@ -115,11 +142,12 @@ impl Shared {
         self.slots.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    fn new(rpc: Option<RpcHandler>, patient: bool, max_queued_bytes: usize) -> Shared {
+    fn new(handlers: Handlers, patient: bool, max_queued_bytes: usize) -> Shared {
         Shared {
             stop: AtomicBool::new(false),
-            patient: patient || rpc.is_some(),
-            rpc,
+            patient: patient || handlers.rpc.is_some(),
+            rpc: handlers.rpc,
+            answer: handlers.answer,
             dropped: AtomicUsize::new(0),
             drop_reasons: Mutex::new(Vec::new()),
             drops: gazexr_sync::Throttle::new(),
@@ -201,7 +229,7 @@ pub struct InputPort {
 impl InputPort {
     /// Open `name`, listening on `host` (e.g. `127.0.0.1`), and register it.
     pub fn open(ns: &NameServer, name: &str, host: IpAddr, limits: Limits) -> Result<InputPort> {
-        Self::open_with(ns, name, host, limits, None, false)
+        Self::open_with(ns, name, host, limits, Handlers::default(), false)
     }
 
     /// A port whose writers may connect long before their first message
@@ -214,7 +242,7 @@ impl InputPort {
         host: IpAddr,
         limits: Limits,
     ) -> Result<InputPort> {
-        Self::open_with(ns, name, host, limits, None, true)
+        Self::open_with(ns, name, host, limits, Handlers::default(), true)
     }
 
     /// A port that answers each call (`yarp rpc NAME`, a thrift client)
@@ -228,7 +256,21 @@ impl InputPort {
         limits: Limits,
         handler: RpcHandler,
     ) -> Result<InputPort> {
-        Self::open_with(ns, name, host, limits, Some(handler), true)
+        Self::open_with(ns, name, host, limits, Handlers::rpc(handler), true)
+    }
+
+    /// A data port (its messages are read from the queue, with the
+    /// first-message deadline of [`Self::open`]) that also answers each
+    /// message wanting a reply with `answer`'s reply, such as a protocol's
+    /// hello; such a message is queued too.
+    pub fn open_answering(
+        ns: &NameServer,
+        name: &str,
+        host: IpAddr,
+        limits: Limits,
+        answer: RpcHandler,
+    ) -> Result<InputPort> {
+        Self::open_with(ns, name, host, limits, Handlers::answering(answer), false)
     }
 
     fn open_with(
@@ -236,7 +278,7 @@ impl InputPort {
         name: &str,
         host: IpAddr,
         limits: Limits,
-        rpc: Option<RpcHandler>,
+        handlers: Handlers,
         patient: bool,
     ) -> Result<InputPort> {
         let listener =
@@ -258,7 +300,7 @@ impl InputPort {
             host
         };
         ns.register(name, &advertised.to_string(), addr.port(), "tcp")?;
-        let shared = Arc::new(Shared::new(rpc, patient, limits.max_queued_bytes));
+        let shared = Arc::new(Shared::new(handlers, patient, limits.max_queued_bytes));
         let thread_shared = shared.clone();
         let port_name = name.to_string();
         let accept_thread = std::thread::Builder::new()
@@ -575,7 +617,7 @@ fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits)
         if shared.stop.load(Ordering::SeqCst) {
             return Ok(());
         }
-        let m = match c.recv() {
+        let m = match c.recv_for_reply() {
             Ok(m) => m,
             Err(YarpError::Io { source, .. })
                 if source.kind() == std::io::ErrorKind::UnexpectedEof =>
@@ -584,6 +626,12 @@ fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits)
             }
             Err(e) => return Err(e),
         };
+        match (&m.command, &shared.answer) {
+            (Command::Data { reply_wanted: true }, Some(answer)) => {
+                c.reply(&answer_to(answer, &m.payload, &limits))?;
+            }
+            _ => c.ack()?,
+        }
         match m.command {
             Command::Data { .. } => take_data(&mut c, &origin, shared, m)?,
             Command::Other(ref t) if t == "q" => return Ok(()),
@@ -625,13 +673,7 @@ fn serve_calls(
         shared.heard(id);
         match m.command {
             Command::Data { reply_wanted } => {
-                let reply = match bottle::decode(&m.payload, limits) {
-                    Ok((command, _)) => handler(&command),
-                    Err(e) => vec![
-                        Value::vocab("fail"),
-                        Value::str(&format!("not a Bottle: {e}")),
-                    ],
-                };
+                let reply = answer_to(handler, &m.payload, limits);
                 // A call sent without wanting a reply (`yarp write`) is
                 // carried out all the same; only its answer goes unsent.
                 if reply_wanted {
@@ -646,6 +688,18 @@ fn serve_calls(
             }
             _ => c.ack()?,
         }
+    }
+}
+
+/// `answer`'s reply to `payload`; `[fail]` and the reason for one that
+/// is not a Bottle.
+fn answer_to(answer: &RpcHandler, payload: &[u8], limits: &Limits) -> Vec<Value> {
+    match bottle::decode(payload, limits) {
+        Ok((command, _)) => answer(&command),
+        Err(e) => vec![
+            Value::vocab("fail"),
+            Value::str(&format!("not a Bottle: {e}")),
+        ],
     }
 }
 
