@@ -9,6 +9,7 @@
 pub mod combined;
 pub mod controller;
 pub mod deadzone;
+pub mod face;
 pub mod geometry;
 pub mod history;
 pub mod joints;
@@ -21,6 +22,7 @@ pub mod stereo;
 pub use combined::CombinedGaze;
 pub use controller::{ControlParams, Controller, GazeSample, NeckFrame, TickOutput};
 pub use deadzone::{DeadZone, DeadZoneParams, DeadZoneState};
+pub use face::{FaceSample, FaceSignals, Signal};
 pub use geometry::{CameraIntrinsics, ImageOffset, Ray, StereoRig};
 pub use history::{EncoderHistory, JointReading, Lookup};
 pub use joints::{EyeAngles, JointAngles, JointLimits, JointVelocities};

@@ -10,6 +10,7 @@ mod support;
 mod combined;
 mod controller;
 mod deadzone;
+mod face;
 mod geometry;
 mod history;
 mod kinematics;
