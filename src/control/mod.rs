@@ -323,7 +323,7 @@ impl NeckControl {
         let space = poser.space();
         let frame = NeckFrame {
             world_from_head: poser.world_from_head(),
-            world_from_head_at_sample: head_at_sample.map(|_, &h| space.world_from_head(h)),
+            world_from_head_at_sample: Some(head_at_sample.map(|_, &h| space.world_from_head(h))),
             head_from_neck: poser.head_from_neck(neck),
             counter_rate: counter_rotation(neck, command, &eyes.to_eye_angles(), self.period_s),
         };
@@ -372,9 +372,12 @@ impl<R: Robot> ControlLoop<R> {
 
     /// The head each eye's sample was taken with: the source's own word
     /// where it is a rotation, else the admitted head at the sample's time
-    /// from the history, else the head now.
+    /// from the history, else the head now. A sample older than the
+    /// hold-over moves nothing, and its head is taken as now's (a tracker
+    /// that stopped must not pin a remote neck to an old head).
     fn head_at_sample(
         &self,
+        t_s: f64,
         gaze_source: &dyn GazeSource,
         sampled_s: Stereo<f64>,
     ) -> Stereo<DQuat> {
@@ -382,7 +385,12 @@ impl<R: Robot> ControlLoop<R> {
         let told = gaze_source
             .head_at_sample()
             .and_then(gazexr_core::neck::as_rotation);
+        let timeout_s = self.controller.params().gaze_timeout_s;
         sampled_s.map(|_, &t| {
+            let age_s = t_s - t;
+            if age_s.is_nan() || age_s > timeout_s {
+                return now;
+            }
             told.or_else(|| self.heads.peek(t).map(|(q, _)| q))
                 .unwrap_or(now)
         })
@@ -459,7 +467,7 @@ impl<R: Robot> ControlLoop<R> {
         };
         let gaze = gaze_source.sample(t_s, &shown);
         let sampled_s = gaze_source.sample_age_s().map(|_, age| t_s - age);
-        let head_at_sample = self.head_at_sample(gaze_source, sampled_s);
+        let head_at_sample = self.head_at_sample(t_s, gaze_source, sampled_s);
         let measured = self.last_measured.unwrap_or_default();
         let neck_now = self.neck.measured.filter(|_| self.reading_now);
         self.neck.present = self.robot.neck_present();

@@ -255,6 +255,10 @@ impl GazeSource for HeadsetGaze {
         self.active_ref().head_at_sample()
     }
 
+    fn face(&self, t_s: f64) -> Option<gazexr_core::FaceSample> {
+        self.active_ref().face(t_s)
+    }
+
     fn tracker_record(&self) -> Option<crate::trace::TrackerRecord> {
         self.active_ref().tracker_record()
     }

@@ -48,6 +48,9 @@ pub const LINK_VERSION: i64 = 2;
 /// The first word of a message's version item.
 pub(crate) const VERSION_TAG: &str = "version";
 
+/// The most (viewer, version) pairs a mismatch is said of, each once.
+const VERSIONS_SAID_MAX: usize = 16;
+
 /// The first word of a viewer's hello, and of the robot's answer to it.
 pub(crate) const HELLO_TAG: &str = "gaze-link";
 
@@ -89,8 +92,7 @@ impl Spoken {
 }
 
 /// The one line either end says of a peer that speaks `theirs`: both
-/// versions, and which end to update (the older; both, if a newer one
-/// came and went).
+/// versions, and which end to update (the older one).
 pub(crate) fn version_mismatch(peer: &str, theirs: i64, here: &str) -> String {
     let update = if theirs < LINK_VERSION {
         format!("update {peer}")
@@ -99,8 +101,8 @@ pub(crate) fn version_mismatch(peer: &str, theirs: i64, here: &str) -> String {
     };
     format!(
         "{peer} speaks gaze link version {theirs}, {here} speaks version {LINK_VERSION}: \
-         {update} so that both ends run the same gazexr (README, \"Over a long link\"); \
-         nothing it sends moves the robot"
+         {update} so that both ends run the same gazexr (README, \"The real robot over \
+         YARP\"); no gaze passes between them"
     )
 }
 
@@ -515,8 +517,10 @@ const HELLO_TIMEOUT: Duration = Duration::from_secs(2);
 enum HelloRefused {
     /// The robot's end speaks another version (1: it answered none).
     Version(i64),
-    /// No answer in time: a gazexr robot from before versions, or a slow link.
+    /// No answer in time: a link that slow, or a port that is no gazexr robot's.
     Silent,
+    /// An answer that is no hello (its text): another program's port.
+    Strange(String),
     /// The link failed under it.
     Link(YarpError),
 }
@@ -566,9 +570,17 @@ impl SenderLink {
                 Err(HelloRefused::Silent) => {
                     return self.mark_down(format!(
                         "no answer to this viewer's hello (gaze link version {LINK_VERSION}) \
-                         within {} s: a gazexr robot from before link versions answers none \
-                         (update it), or the link is that slow",
-                        HELLO_TIMEOUT.as_secs()
+                         within {} s: the link is that slow, or {} is not a gazexr robot's \
+                         gaze port",
+                        HELLO_TIMEOUT.as_secs(),
+                        self.target
+                    ))
+                }
+                Err(HelloRefused::Strange(text)) => {
+                    return self.mark_down(format!(
+                        "{} answered this viewer's hello with {text}: not a gazexr robot's \
+                         gaze port?",
+                        self.target
                     ))
                 }
                 Err(HelloRefused::Link(e)) => {
@@ -597,19 +609,18 @@ impl SenderLink {
     }
 
     /// Says this end's version and reads the robot's: the link opens only
-    /// where they are the same. An answer that is no hello counts as
-    /// version 1 (before versions, a gazexr robot took the hello for a
-    /// malformed message and answered nothing, which is [`HelloRefused::Silent`]).
+    /// where they are the same. A gazexr robot from before versions takes
+    /// the hello as plain data and only acknowledges it: version 1.
     fn hello(c: &mut Connection) -> Result<(), HelloRefused> {
-        c.set_read_timeout(Some(HELLO_TIMEOUT))
-            .map_err(HelloRefused::Link)?;
-        let reply = c.rpc(&[Value::str(HELLO_TAG), Value::Int64(LINK_VERSION)]);
-        c.set_read_timeout(Some(CONNECT_TIMEOUT))
-            .map_err(HelloRefused::Link)?;
-        match reply.map(|r| Spoken::of(&r)) {
-            Ok(Spoken::Hello(LINK_VERSION)) => Ok(()),
-            Ok(Spoken::Hello(theirs)) => Err(HelloRefused::Version(theirs)),
-            Ok(_) | Err(YarpError::Malformed(_)) => Err(HelloRefused::Version(1)),
+        let hello = [Value::str(HELLO_TAG), Value::Int64(LINK_VERSION)];
+        match c.call_or_ack(&hello, HELLO_TIMEOUT) {
+            // Acknowledged as plain data: a gazexr robot from before versions.
+            Ok(None) => Err(HelloRefused::Version(1)),
+            Ok(Some(reply)) => match Spoken::of(&reply) {
+                Spoken::Hello(LINK_VERSION) => Ok(()),
+                Spoken::Hello(theirs) => Err(HelloRefused::Version(theirs)),
+                _ => Err(HelloRefused::Strange(bottle::to_text(&reply))),
+            },
             Err(YarpError::Io { source, .. })
                 if source.kind() == std::io::ErrorKind::WouldBlock
                     || source.kind() == std::io::ErrorKind::TimedOut =>
@@ -813,7 +824,14 @@ impl Inbox {
             Some(LINK_VERSION) => !matches!(spoken, Spoken::Hello(_)),
             Some(theirs) => {
                 stats.wrong_version += 1;
-                if self.versions_said.insert((r.from.clone(), theirs)) {
+                // Said once per viewer and version, for the first few; past
+                // them (a peer making up names or versions) at powers of two.
+                let said = if self.versions_said.len() < VERSIONS_SAID_MAX {
+                    self.versions_said.insert((r.from.clone(), theirs))
+                } else {
+                    stats.wrong_version.is_power_of_two()
+                };
+                if said {
                     let peer = format!("the viewer {}", r.from);
                     log::error!(
                         "{}: {}",

@@ -68,6 +68,24 @@ pub trait GazeSource {
         None
     }
 
+    /// The operator's face at `t_s` (DESIGN §9), where the source knows
+    /// it: by default the tracker's openness ([`Self::tracker_record`]),
+    /// dated by its sample age.
+    fn face(&self, t_s: f64) -> Option<gazexr_core::FaceSample> {
+        let record = self.tracker_record()?;
+        if record.openness.left.is_none() && record.openness.right.is_none() {
+            return None;
+        }
+        let age_s = record.age_s.left.or(record.age_s.right).unwrap_or(0.0);
+        let mut signals = gazexr_core::FaceSignals::default();
+        signals.eyes[0] = record.openness;
+        Some(gazexr_core::FaceSample {
+            sampled_s: t_s - age_s,
+            valid: true,
+            signals,
+        })
+    }
+
     /// What the tracker said beyond the rays (its name, openness, sample
     /// ages), for the trace; `None` for sources with nothing to add.
     fn tracker_record(&self) -> Option<TrackerRecord> {

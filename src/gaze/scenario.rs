@@ -435,4 +435,26 @@ impl GazeSource for SimulatedOperator {
     fn sample_age_s(&self) -> Stereo<f64> {
         Stereo::new(self.age_s, self.age_s)
     }
+
+    /// With a delay, the samples' age, so a replay holds them as the run did.
+    fn tracker_record(&self) -> Option<crate::trace::TrackerRecord> {
+        (self.delay_s > 0.0).then(|| crate::trace::TrackerRecord {
+            source: "scenario".to_owned(),
+            openness: Stereo::new(None, None),
+            age_s: Stereo::new(Some(self.age_s), Some(self.age_s)),
+        })
+    }
+
+    /// The eyes open but through the scenario's blinks, as sampled.
+    fn face(&self, t_s: f64) -> Option<gazexr_core::FaceSample> {
+        let sampled_s = t_s - self.age_s;
+        let open = if self.scenario.blinking_at(sampled_s) { 0.0 } else { 1.0 };
+        let mut signals = gazexr_core::FaceSignals::default();
+        signals.eyes[0] = Stereo::new(Some(open), Some(open));
+        Some(gazexr_core::FaceSample {
+            sampled_s,
+            valid: true,
+            signals,
+        })
+    }
 }

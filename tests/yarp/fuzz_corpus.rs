@@ -404,6 +404,31 @@ mod seeds {
             ("both", gaze(Some(0.1), Some(-0.1))),
             ("left", gaze(Some(0.1), None)),
             ("none", gaze(None, None)),
+            (
+                "with-head",
+                GazeMessage {
+                    seq: 4,
+                    stamp_s: 1.5e9,
+                    gaze: Stereo::new(Some(ray(0.1)), None),
+                    head: gazexr::gaze::link::HeadItem::Pose(glam::DQuat::from_rotation_y(0.3)),
+                }
+                .encode()
+                .1,
+            ),
+            (
+                "hello",
+                bottle::encode(&[Value::str("gaze-link"), Value::Int64(2)]),
+            ),
+            (
+                "version-1",
+                bottle::encode(&[
+                    Value::str("gaze"),
+                    Value::Int64(5),
+                    Value::Float64(1.5e9),
+                    Value::List(vec![Value::str("left")]),
+                    Value::List(vec![Value::str("right")]),
+                ]),
+            ),
         ]
     }
 
@@ -433,6 +458,16 @@ mod seeds {
             age_s: Stereo::new(Some(0.004), None),
         });
         full.implausible_readings = Some(2);
+        full.head = Some(gazexr_core::HeadAngles {
+            yaw_deg: 12.0,
+            pitch_deg: -3.0,
+            roll_deg: 0.5,
+        });
+        full.head_at_sample = Some(gazexr_core::HeadAngles {
+            yaw_deg: 10.0,
+            pitch_deg: -3.0,
+            roll_deg: 0.5,
+        });
         full.extra = Some(serde_json::json!({"display_frame": 3, "world_lock_deg": [0.001, null]}));
         let mut lost = TraceRecord::input(
             0.02,

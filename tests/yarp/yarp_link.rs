@@ -173,6 +173,45 @@ fn both_ends_say_a_link_version_mismatch_once_and_nothing_moves() {
     assert!((2..=4).contains(&hellos), "{heard}");
     assert_eq!(count(&heard, "\"gaze\""), 0, "{heard}");
     assert_eq!(count(&heard, "gaze ("), 0, "{heard}");
+
+    // A gazexr robot from before versions: a plain data port, which only
+    // acknowledges the hello (as that robot's gaze port did).
+    let old_port = "/gazexr/test/old-robot/gaze:i";
+    let old = gazexr_yarp::port::InputPort::open(
+        &ns,
+        old_port,
+        std::net::IpAddr::from([127, 0, 0, 1]),
+        gazexr_yarp::Limits::default(),
+    )
+    .expect("a plain gaze port");
+    let sender = GazeSender::new(ns.clone(), old_port, "/gazexr/test/viewer2/gaze:o", None);
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(3) {
+        sender.send(&up_left_gaze(), unix_now_s());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let state = sender.state();
+    drop(sender);
+    let got = old.drain();
+    assert_eq!(state.version_mismatch, Some(1), "{state:?}");
+    assert_eq!(state.sent, 0, "{state:?}");
+    let said = format!(
+        "the gazexr robot at {old_port} speaks gaze link version 1, this viewer speaks \
+         version 2: update the gazexr robot at {old_port}"
+    );
+    let logged: Vec<String> = errors.0.lock().unwrap().clone();
+    assert_eq!(
+        logged.iter().filter(|l| l.contains(&said)).count(),
+        1,
+        "{logged:#?}"
+    );
+    // It got the hellos only (one per try), never a gaze message.
+    assert!((1..=3).contains(&got.len()), "{} messages", got.len());
+    for r in &got {
+        let (items, _) = gazexr_yarp::bottle::decode(&r.payload, &gazexr_yarp::Limits::default())
+            .expect("a Bottle");
+        assert_eq!(items[0].as_str(), Some("gaze-link"), "{items:?}");
+    }
 }
 
 /// The head a viewer sends is the one its gaze sample was taken in: with

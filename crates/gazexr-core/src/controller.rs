@@ -47,8 +47,8 @@ pub struct NeckFrame {
     /// The same at each eye's gaze sample's own time: a tracker's sample is
     /// older than the tick, and is put into the world with the head it was
     /// taken in (a brisk head turn would otherwise move the line of sight
-    /// by head speed × sample age).
-    pub world_from_head_at_sample: Stereo<DQuat>,
+    /// by head speed × sample age). `None`: sampled with the head now.
+    pub world_from_head_at_sample: Option<Stereo<DQuat>>,
 }
 
 impl NeckFrame {
@@ -57,19 +57,13 @@ impl NeckFrame {
         head_from_neck: DQuat::IDENTITY,
         counter_rate: JointVelocities::ZERO,
         world_from_head: DQuat::IDENTITY,
-        world_from_head_at_sample: Stereo {
-            left: DQuat::IDENTITY,
-            right: DQuat::IDENTITY,
-        },
+        world_from_head_at_sample: None,
     };
 
-    /// `self` with each eye's sample taken with the head `world_from_head`
-    /// (a fresh sample, or a source that knows no older head).
-    pub fn sampled_now(self) -> Self {
-        Self {
-            world_from_head_at_sample: Stereo::new(self.world_from_head, self.world_from_head),
-            ..self
-        }
+    /// The head eye `eye`'s sample was put in with.
+    pub fn head_at_sample(&self, eye: Eye) -> DQuat {
+        self.world_from_head_at_sample
+            .map_or(self.world_from_head, |h| h[eye])
     }
 }
 
@@ -195,7 +189,7 @@ impl Controller {
         let mut hit_m = Stereo::new(None, None);
         let mut image_rate_rad_s = Stereo::new(DVec2::ZERO, DVec2::ZERO);
         let rays = Stereo::from_fn(|eye| {
-            let heads = (neck.world_from_head_at_sample[eye], neck.world_from_head);
+            let heads = (neck.head_at_sample(eye), neck.world_from_head);
             self.ray_now(eye, t_s, gaze[eye], sampled_s[eye], heads)
         });
         for eye in Eye::BOTH {

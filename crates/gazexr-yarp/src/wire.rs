@@ -438,6 +438,11 @@ impl Connection {
         self.read_exact(&mut h)?;
         let n = parse_yarp_number(&h)
             .ok_or_else(|| YarpError::malformed(format!("bad acknowledgement {h:?}")))?;
+        self.skip_ack_payload(n)
+    }
+
+    /// Discards the `n` bytes an acknowledgement carries.
+    fn skip_ack_payload(&mut self, n: i32) -> Result<()> {
         if n < 0 || n as usize > self.limits.max_message_bytes {
             return Err(YarpError::malformed(format!(
                 "acknowledgement announces {n} bytes"
@@ -459,6 +464,43 @@ impl Connection {
         let cmd = data_command(envelope, false);
         self.send_blocks(&[&cmd, payload])?;
         self.expect_ack()
+    }
+
+    /// A call to a peer that may take it as plain data: `None` where the
+    /// peer only acknowledged it (a data port that answers no calls), else
+    /// its reply; all within `timeout`, whatever the connection's own.
+    pub fn call_or_ack(
+        &mut self,
+        command: &[Value],
+        timeout: Duration,
+    ) -> Result<Option<Vec<Value>>> {
+        self.fail_if_broken()?;
+        self.deadline = Some(Instant::now() + timeout);
+        let reply = self.call_or_ack_within(command);
+        let reply = self.keep(reply);
+        self.end_exchange()?;
+        reply
+    }
+
+    fn call_or_ack_within(&mut self, command: &[Value]) -> Result<Option<Vec<Value>>> {
+        let body = bottle::encode(command);
+        self.send_blocks(&[&data_command(None, true), &body])?;
+        let mut first = [0u8; 8];
+        self.read_exact(&mut first)?;
+        // No Bottle starts as an acknowledgement does (`YA....RP`: no type code).
+        if let (true, Some(n)) = (self.acks, parse_yarp_number(&first)) {
+            self.skip_ack_payload(n)?;
+            return Ok(None);
+        }
+        let limits = self.limits;
+        let reply = {
+            let mut reader = self.reader();
+            let chained = (&first[..]).chain(&mut reader);
+            let mut src = Source::from_reader(chained, limits.max_message_bytes);
+            bottle::decode_from(&mut src, &limits)?
+        };
+        self.expect_ack()?;
+        Ok(Some(reply))
     }
 
     /// A remote procedure call: send a Bottle, read the reply Bottle.

@@ -310,8 +310,7 @@ fn a_held_ray_stays_in_the_room_while_the_head_turns() {
         counter_rate: JointVelocities::ZERO,
         world_from_head: head,
         ..NeckFrame::NONE
-    }
-    .sampled_now();
+    };
     let blink = Stereo::new(None, None);
     let out = controller.tick_on(
         0.1,
@@ -341,7 +340,7 @@ fn an_old_sample_meets_the_quads_with_the_head_it_was_taken_in() {
     let seen = Stereo::from_fn(|eye: Eye| Some(ray_to(&rig, eye, 0.05, 0.02)));
     let frame = NeckFrame {
         world_from_head: head_now,
-        world_from_head_at_sample: Stereo::new(head_then, head_then),
+        world_from_head_at_sample: Some(Stereo::new(head_then, head_then)),
         ..NeckFrame::NONE
     };
     let mut controller = Controller::new(icub3_control_params(), rig);
