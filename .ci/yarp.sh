@@ -7,7 +7,8 @@
 #                         /var/cache/gazexr/yarp) and reused on later runs.
 #   .ci/yarp.sh env       print the environment (export lines) that runs YARP.
 #   .ci/yarp.sh start     start a loopback YARP network: yarpserver, a fake
-#                         iCub head (/icub/head) and two fake cameras
+#                         iCub head (/icub/head), a fake face board with one
+#                         eyelid axis (/icub/face) and two fake cameras
 #                         (/icub/cam/left, /icub/cam/right); writes
 #                         $GAZEXR_YARP_RUN/env (default /tmp/gazexr-yarp/env),
 #                         to be sourced by whoever runs the tests.
@@ -170,10 +171,13 @@ cmd_start() {
         sleep 0.2
     done
     start_head
+    start_face
     start_camera cam-left /icub/cam/left 320 240
     start_camera cam-right /icub/cam/right 160 120
     wait_port /icub/head/rpc:i
     wait_port /icub/head/state:o
+    wait_port /icub/face/rpc:i
+    wait_port /icub/face/state:o
     wait_port /icub/cam/left
     wait_port /icub/cam/right
     {
@@ -201,6 +205,24 @@ Joints 6
 AxisName "neck_pitch" "neck_roll" "neck_yaw" "eyes_tilt" "eyes_vers" "eyes_verg"
 INI
     spawn head yarpdev --from "$RUN_DIR/head.ini"
+}
+
+# The fake iCub face board: one axis, the eyelids (open 0, closed 90 by
+# gazexr's defaults: fakeMotionControl reports no limits), as /icub/face.
+start_face() {
+    load_env
+    export YARP_CONFIG_HOME=$RUN_DIR/config YARP_IP=127.0.0.1
+    cat >"$RUN_DIR/face.ini" <<'INI'
+device controlBoard_nws_yarp
+subdevice fakeMotionControl
+name /icub/face
+period 0.01
+
+[GENERAL]
+Joints 1
+AxisName "eyelids"
+INI
+    spawn face yarpdev --from "$RUN_DIR/face.ini"
 }
 
 # A fake camera: fakeFrameGrabber's `grid` pattern (red grows with x,
@@ -231,7 +253,7 @@ stop_tag() {
 
 cmd_stop() {
     local quiet=${1:-} tag
-    for tag in head cam-left cam-right yarpserver; do
+    for tag in head face cam-left cam-right yarpserver; do
         stop_tag "$tag"
     done
     [ -n "$quiet" ] || log "stopped"

@@ -8,6 +8,7 @@
 
 pub mod config;
 pub mod control;
+pub mod face;
 pub mod frontends;
 pub mod gaze;
 pub mod lab;

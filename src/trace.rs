@@ -72,6 +72,8 @@ pub struct TraceRecord {
     pub tracker: Option<TrackerRecord>,
     /// Encoder readings refused as implausible so far in the run (written once there is one).
     pub implausible_readings: Option<u64>,
+    /// The face this tick (DESIGN §9), where this end drives it.
+    pub face: Option<crate::face::FaceRecord>,
     /// Extra per-tick facts from the program that wrote the trace
     /// (display and world-lock figures, frame statistics); not read back.
     pub extra: Option<serde_json::Value>,
@@ -100,6 +102,8 @@ struct TraceLine {
     tracker: Option<TrackerRecord>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     implausible_readings: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    face: Option<crate::face::FaceRecord>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     extra: Option<serde_json::Value>,
 }
@@ -228,6 +232,7 @@ impl From<TraceLine> for TraceRecord {
             neck_command,
             tracker: l.tracker,
             implausible_readings: l.implausible_readings,
+            face: l.face,
             extra: l.extra,
         }
     }
@@ -263,6 +268,7 @@ impl From<TraceRecord> for TraceLine {
             }),
             tracker: r.tracker,
             implausible_readings: r.implausible_readings,
+            face: r.face,
             extra: r.extra,
         }
     }
@@ -310,6 +316,7 @@ impl TraceRecord {
             gaze: gaze.map(|_, ray| ray.as_ref().map(RayRecord::from_ray)),
             head: None,
             head_at_sample: None,
+            face: None,
             measured,
             measured_neck: None,
             hit_m: Stereo::default(),

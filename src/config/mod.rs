@@ -6,6 +6,7 @@
 //! field (`cameras.left.fx_px: must be > 0, got -3`). Nothing here touches
 //! the robot or the GPU; it only turns text into checked parameters.
 
+mod face;
 mod overlays;
 
 use std::path::{Path, PathBuf};
@@ -18,6 +19,7 @@ use gazexr_core::{
     StereoRig,
 };
 
+pub use face::{EyelidMode, EyelidsKind, FaceConfig};
 pub use overlays::{ImageOverlayConfig, LabelConfig, OverlaysConfig};
 
 /// The defaults, from the published iCub3 set-up (see docs/design.md §4).
@@ -50,6 +52,7 @@ pub struct Config {
     pub robot: RobotConfig,
     pub(crate) neck: NeckConfig,
     pub(crate) overlays: OverlaysConfig,
+    pub face: FaceConfig,
 }
 
 /// The robot's neck following the operator's head (DESIGN §8).
@@ -407,6 +410,7 @@ impl Config {
         }
         self.neck.validate()?;
         self.overlays.validate()?;
+        self.face.validate()?;
         Ok(())
     }
 

@@ -68,6 +68,9 @@ pub struct SessionSetup {
     /// Fields every trace line's `extra` starts from (the gaze source's own
     /// go over them).
     pub trace_extra: Map<String, Value>,
+    /// The robot's eyelid, following the operator's (DESIGN §9), where
+    /// this end drives the face.
+    pub face: Option<crate::face::FaceDriver>,
 }
 
 /// What a front end asks of the session.
@@ -244,6 +247,7 @@ struct SessionCore {
     trace_extra: Map<String, Value>,
     /// The last tick's `extra`, also the status's gaze state.
     last_extra: Option<Map<String, Value>>,
+    face: Option<crate::face::FaceDriver>,
 }
 
 impl SessionCore {
@@ -285,6 +289,7 @@ impl SessionCore {
             commanded_ticks: 0,
             trace_extra: setup.trace_extra,
             last_extra: None,
+            face: setup.face,
         }
     }
 
@@ -379,6 +384,10 @@ impl SessionCore {
         if let Some(sender) = &self.gaze_sender {
             sender.send_with_head(&Stereo::new(None, None), HeadItem::Unknown, unix_now_s());
         }
+        // Held, the operator's face is not followed: after the timeout the eyelid opens.
+        if let Some(face) = &mut self.face {
+            face.tick(t_s, None);
+        }
         self.lp.receive(t_s)?;
         self.lp.robot.hold_still(t_s)
     }
@@ -399,6 +408,9 @@ impl SessionCore {
                 HeadItem::from_pose(head.map(|h| h.rotation())),
                 unix_now_s(),
             );
+        }
+        if let Some(face) = &mut self.face {
+            record.face = Some(face.tick(t_s, self.gaze.face(t_s)));
         }
         let mut extra = self.trace_extra.clone();
         if self.link_in_trace {
@@ -497,6 +509,10 @@ impl SessionCore {
 
     fn finish(&mut self, give_way: bool, failed: Option<RobotError>) -> SessionEnd {
         let now_s = self.ticker.now_s();
+        // The eyelid opens, on the face's own thread, before the robot stops.
+        if let Some(face) = self.face.take() {
+            face.finish();
+        }
         let stopped = if give_way {
             self.lp.robot.give_way(now_s)
         } else {

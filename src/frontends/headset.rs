@@ -529,6 +529,7 @@ impl HeadsetLoop {
             lab: self.lab.clone(),
             link_in_trace: false,
             trace_extra: serde_json::Map::new(),
+            face: None,
         };
         let session = ControlSession::start(&self.config, setup)
             .map_err(|e| XrError::app("cannot start the control thread", e))?;

@@ -100,6 +100,7 @@ pub fn run(
     let live = lab.live();
     let lab = lab.shared();
     let _lab_port = crate::lab::port::open(config, &lab, "robot");
+    let face = crate::face::FaceDriver::open(config, &ns, &params.local_prefix);
     let watch = ViewerWatch::spawn(ns, ports, Duration::from_secs_f64(BUSY_CHECK_EVERY_S));
     let session = ControlSession::start(
         config,
@@ -118,6 +119,7 @@ pub fn run(
                 "robot".to_owned(),
                 json!({"gaze": "scripted", "gaze_age_s": null}),
             )]),
+            face,
         },
     )
     .map_err(|e| {

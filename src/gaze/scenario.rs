@@ -448,7 +448,11 @@ impl GazeSource for SimulatedOperator {
     /// The eyes open but through the scenario's blinks, as sampled.
     fn face(&self, t_s: f64) -> Option<gazexr_core::FaceSample> {
         let sampled_s = t_s - self.age_s;
-        let open = if self.scenario.blinking_at(sampled_s) { 0.0 } else { 1.0 };
+        let open = if self.scenario.blinking_at(sampled_s) {
+            0.0
+        } else {
+            1.0
+        };
         let mut signals = gazexr_core::FaceSignals::default();
         signals.eyes[0] = Stereo::new(Some(open), Some(open));
         Some(gazexr_core::FaceSample {

@@ -8,6 +8,7 @@
 //! (`gazexr_test_support::yarp::NETWORK`): they share one head.
 
 mod fuzz_corpus;
+mod yarp_face;
 mod yarp_fuzz;
 mod yarp_hostile;
 mod yarp_link;

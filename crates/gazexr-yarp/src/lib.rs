@@ -15,6 +15,7 @@ pub mod bottle;
 pub mod camera;
 pub mod controlboard;
 pub mod envelope;
+pub mod face;
 pub mod image;
 pub mod mjpeg;
 pub mod modes_record;

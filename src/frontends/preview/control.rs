@@ -110,6 +110,7 @@ impl PreviewSession {
                 lab: Some(lab),
                 link_in_trace: false,
                 trace_extra: serde_json::Map::new(),
+                face: None,
             },
         )?;
         Ok(Self { session, operator })

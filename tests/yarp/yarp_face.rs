@@ -1,0 +1,327 @@
+//! DESIGN §9 over real YARP 3.5: `gazexr robot` drives the fake face
+//! board's eyelid axis (`/icub/face`, `fakeMotionControl`, as `.ci/yarp.sh
+//! start` serves it) from a scripted operator's blinks, read back with
+//! YARP's own `yarp rpc`; a servo face's strings read by YARP's own `yarp
+//! read`; a missing board is one log line and the eyes go on.
+
+use std::io::{BufRead, BufReader, Write};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use gazexr_test_support::temp_dir;
+use gazexr_test_support::yarp::*;
+
+use super::yarp_robot::{gazexr_robot, trace, wait_exit};
+
+/// A fixation up and to the left (the eyes released toward it after about
+/// a second); the eyes closed from 1.5 s to 2.5 s (the eyelid at its
+/// default 100°/s needs 0.8 s to close), and a blink at 3.2 s (0.15 s).
+fn blinking_scenario(dir: &Path, duration_s: f64) -> std::path::PathBuf {
+    let path = dir.join("scenario.json");
+    std::fs::write(
+        &path,
+        format!(
+            r#"{{"duration_s": {duration_s},
+                "fixations": [{{"t_s": 0.0, "azimuth_deg": 10.0, "elevation_deg": 6.0}}],
+                "blinks": [{{"t_s": 1.5, "duration_s": 1.0}}, {{"t_s": 3.2, "duration_s": 0.15}}]}}"#
+        ),
+    )
+    .unwrap();
+    path
+}
+
+fn face_config(dir: &Path, face: &str) -> std::path::PathBuf {
+    let path = dir.join("config.json");
+    std::fs::write(
+        &path,
+        format!(r#"{{"robot": {{"home_deg": null}}, "face": {face}}}"#),
+    )
+    .unwrap();
+    path
+}
+
+/// The eyelid axis's encoder, asked of `/icub/face/rpc:i` by one `yarp rpc`
+/// every 20 ms while the test runs: (seconds since `t0`, degrees).
+struct EyelidWatch {
+    samples: Arc<Mutex<Vec<(f64, f64)>>>,
+    child: std::process::Child,
+    asker: Option<std::thread::JoinHandle<()>>,
+    reader: Option<std::thread::JoinHandle<()>>,
+    stop: Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl EyelidWatch {
+    fn start(t0: Instant) -> Self {
+        let mut child = Command::new("yarp")
+            .args(["rpc", "/icub/face/rpc:i"])
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("yarp rpc");
+        let mut stdin = child.stdin.take().unwrap();
+        let stdout = child.stdout.take().unwrap();
+        let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let samples = Arc::new(Mutex::new(Vec::new()));
+        let asking = stop.clone();
+        let asker = std::thread::spawn(move || {
+            while !asking.load(std::sync::atomic::Ordering::SeqCst) {
+                if writeln!(stdin, "get enc 0").is_err() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        });
+        let into = samples.clone();
+        let reader = std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                // Response: [is] enc 40.5 [tsta] ...
+                let value = line
+                    .strip_prefix("Response: [is] enc ")
+                    .and_then(|r| r.split_whitespace().next())
+                    .and_then(|v| v.parse::<f64>().ok());
+                if let Some(v) = value {
+                    into.lock().unwrap().push((t0.elapsed().as_secs_f64(), v));
+                }
+            }
+        });
+        Self {
+            samples,
+            child,
+            asker: Some(asker),
+            reader: Some(reader),
+            stop,
+        }
+    }
+
+    fn finish(mut self) -> Vec<(f64, f64)> {
+        self.stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        if let Some(a) = self.asker.take() {
+            let _ = a.join();
+        }
+        std::thread::sleep(Duration::from_millis(200));
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        if let Some(r) = self.reader.take() {
+            let _ = r.join();
+        }
+        self.samples.lock().unwrap().clone()
+    }
+}
+
+fn face_encoder() -> f64 {
+    let reply = yarp_rpc("/icub/face/rpc:i", "get enc 0");
+    reply
+        .strip_prefix("[is] enc ")
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("get enc 0: {reply}"))
+}
+
+/// The eyelid axis's control mode (`[pos]`, `[vel]`, ...).
+fn face_mode() -> String {
+    let reply = yarp_rpc("/icub/face/rpc:i", "get icmd cmod 0");
+    reply.split_whitespace().nth(2).unwrap_or(&reply).to_owned()
+}
+
+/// The first time after `from_s` at which `f` holds, in `samples`.
+fn first_after(samples: &[(f64, f64)], from_s: f64, f: impl Fn(f64) -> bool) -> Option<f64> {
+    samples
+        .iter()
+        .find(|(t, v)| *t >= from_s && f(*v))
+        .map(|(t, _)| *t)
+}
+
+#[test]
+fn the_eyelid_follows_the_operator_s_blinks_within_its_margin_and_opens_at_exit() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(_ns) =
+        network("the_eyelid_follows_the_operator_s_blinks_within_its_margin_and_opens_at_exit")
+    else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp-face-board");
+    let dir = dir.path();
+    let (trace_path, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
+    let scenario = blinking_scenario(dir, 4.0);
+    let config = face_config(dir, r#"{"eyelids": "board"}"#);
+    let mode_before = face_mode();
+    let t0 = Instant::now();
+    let watch = EyelidWatch::start(t0);
+    let mut robot = gazexr_robot(
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--gaze",
+            &format!("scenario:{}", scenario.display()),
+            "--exit-after-s",
+            "4",
+            "--trace",
+            trace_path.to_str().unwrap(),
+        ],
+        &log,
+    );
+    wait_exit(&mut robot, Duration::from_secs(30), &log);
+    std::thread::sleep(Duration::from_millis(300));
+    let samples = watch.finish();
+    let stderr = std::fs::read_to_string(&log).unwrap();
+    let records = trace(&trace_path);
+    // The trace: the operator's closedness and the eyelid's reference.
+    let face = |r: &gazexr::trace::TraceRecord| r.face.unwrap_or_else(|| panic!("{}", r.to_line()));
+    let closed_tick = records
+        .iter()
+        .find(|r| face(r).operator_closed == Some(1.0))
+        .expect("a tick with the eye closed")
+        .t_s;
+    let commanded = records
+        .iter()
+        .find(|r| face(r).eyelid_closed > 0.05)
+        .expect("a tick asking the eyelid to close")
+        .t_s;
+    let moved = records
+        .iter()
+        .find(|r| face(r).eyelid_encoder_deg.is_some_and(|e| e > 5.0))
+        .expect("the eyelid's encoder moving")
+        .t_s;
+    let worst_reference = records
+        .iter()
+        .filter_map(|r| face(r).eyelid_reference_deg)
+        .fold(0.0f64, f64::max);
+    // Read back with yarp rpc: closes during the long blink, never past
+    // 0.9 × 90 = 81, opens again, and is open after the exit.
+    let peak = samples.iter().map(|(_, v)| *v).fold(f64::MIN, f64::max);
+    let closed_at = first_after(&samples, 0.0, |v| v > 40.0).expect("the eyelid closing");
+    let reopened_at = first_after(&samples, closed_at, |v| v < 5.0).expect("the eyelid reopening");
+    let after = face_encoder();
+    eprintln!(
+        "{} encoder samples by yarp rpc, peak {peak:.2} deg; trace: operator closed at {closed_tick:.3} s \
+         (scenario 1.5 s), eyelid asked to close at {commanded:.3} s, its encoder past 5 deg at \
+         {moved:.3} s; worst reference {worst_reference:.2} deg; after the exit {after:.2} deg, mode {}",
+        samples.len(),
+        face_mode()
+    );
+    assert!(samples.len() > 50, "{} samples", samples.len());
+    assert!(peak > 75.0, "the eyelid hardly closed: {peak}");
+    assert!(peak <= 81.0 + 0.5, "past the margin: {peak}");
+    assert!(worst_reference <= 81.0 + 1e-9, "{worst_reference}");
+    assert!(reopened_at > closed_at, "{reopened_at} {closed_at}");
+    assert!(after.abs() < 1.0, "not open after the exit: {after}");
+    assert_eq!(face_mode(), mode_before, "the face board's mode put back");
+    assert!((1.49..1.53).contains(&closed_tick), "{closed_tick}");
+    assert!(
+        commanded - closed_tick < 0.021,
+        "{commanded} vs {closed_tick}"
+    );
+    assert!(moved - closed_tick < 0.2, "{moved} vs {closed_tick}");
+    assert!(
+        stderr.contains("drives the eyelid in velocity mode"),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn a_servo_face_gets_its_strings_and_a_missing_board_is_one_line() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(_ns) = network("a_servo_face_gets_its_strings_and_a_missing_board_is_one_line") else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp-face-raw");
+    let dir = dir.path();
+    let log = dir.join("stderr.txt");
+    let scenario = blinking_scenario(dir, 4.0);
+    // YARP's own reader as the servo face.
+    let mut reader = Command::new("yarp")
+        .args(["read", "/icub/face/raw/in"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("yarp read");
+    std::thread::sleep(Duration::from_millis(1500));
+    let config = face_config(dir, r#"{"eyelids": "raw"}"#);
+    let mut robot = gazexr_robot(
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--gaze",
+            &format!("scenario:{}", scenario.display()),
+            "--exit-after-s",
+            "4",
+        ],
+        &log,
+    );
+    wait_exit(&mut robot, Duration::from_secs(30), &log);
+    std::thread::sleep(Duration::from_millis(300));
+    let _ = reader.kill();
+    let out = reader.wait_with_output().expect("yarp read");
+    let read = String::from_utf8_lossy(&out.stdout).into_owned();
+    // Its own log lines ([INFO] ...) aside.
+    let lines: Vec<&str> = read
+        .lines()
+        .map(str::trim)
+        .filter(|l| l.starts_with('S'))
+        .collect();
+    eprintln!("yarp read got {} strings: {lines:?}", lines.len());
+    // Open (S60) first, closing to S35 through the rate limit, open again,
+    // and S60 last (the exit); each string once per change.
+    assert_eq!(lines.first(), Some(&"S60"), "{lines:?}");
+    assert!(lines.contains(&"S35"), "{lines:?}");
+    assert_eq!(lines.last(), Some(&"S60"), "{lines:?}");
+    for w in lines.windows(2) {
+        assert_ne!(w[0], w[1], "a string sent twice in a row: {lines:?}");
+    }
+    let value = |l: &str| l.trim_start_matches('S').parse::<i32>().expect("S<value>");
+    assert!(
+        lines.iter().all(|l| (35..=60).contains(&value(l))),
+        "{lines:?}"
+    );
+
+    // A board that is not there: one error line, the eyes still driven
+    // (to a target away from where the first run left them).
+    let back = dir.join("scenario-back.json");
+    std::fs::write(
+        &back,
+        r#"{"duration_s": 5.0, "fixations": [{"t_s": 0.0, "azimuth_deg": -10.0, "elevation_deg": -6.0}]}"#,
+    )
+    .unwrap();
+    let log2 = dir.join("stderr-missing.txt");
+    let trace2 = dir.join("trace-missing.jsonl");
+    let config = face_config(dir, r#"{"eyelids": "board", "board": "/nobody/face"}"#);
+    let mut robot = gazexr_robot(
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--gaze",
+            &format!("scenario:{}", back.display()),
+            "--exit-after-s",
+            "5",
+            "--trace",
+            trace2.to_str().unwrap(),
+        ],
+        &log2,
+    );
+    wait_exit(&mut robot, Duration::from_secs(30), &log2);
+    let stderr = std::fs::read_to_string(&log2).unwrap();
+    let said = stderr
+        .lines()
+        .filter(|l| l.contains("face board /nobody/face") && l.contains("the eyelid is not driven"))
+        .count();
+    assert_eq!(said, 1, "{stderr}");
+    let records = trace(&trace2);
+    let fastest = records
+        .iter()
+        .filter_map(|r| {
+            r.command
+                .map(|c| c.version_deg_s.abs().max(c.tilt_deg_s.abs()))
+        })
+        .fold(0.0f64, f64::max);
+    assert!(
+        fastest > 1.0,
+        "the eyes were not driven: {fastest} deg/s at most over {} ticks\n{stderr}",
+        records.len()
+    );
+}
