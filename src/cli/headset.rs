@@ -108,7 +108,10 @@ pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
         opts,
         trace,
         frame_log,
-        ends.gaze_sender,
+        gazexr::frontends::headset::RobotLinks {
+            gaze_sender: ends.gaze_sender,
+            face: ends.face,
+        },
         &stop,
     )?;
     eprintln!(

@@ -82,6 +82,8 @@ pub use gazexr::robot::arbitration::ControllerChoice as ControllerArg;
 pub struct RobotEnds {
     pub robot: Box<dyn gazexr::robot::Robot>,
     pub gaze_sender: Option<gazexr::gaze::link::GazeSender>,
+    /// With the controller here on the real robot: its face (DESIGN §9).
+    pub face: Option<gazexr::face::FaceDriver>,
 }
 
 /// Opens the robot for a viewer (`--robot`, default `robot.kind`); the real
@@ -105,6 +107,12 @@ pub fn open_robot(
                 gazexr_core::JointAngles::default(),
             )),
             gaze_sender: None,
+            face: {
+                if config.face.eyelids != gazexr::config::EyelidsKind::None {
+                    log::warn!("face.eyelids needs --robot yarp: the simulated head has no eyelid");
+                }
+                None
+            },
         }),
         (RobotArg::Sim, ControllerArg::Remote) => {
             bail!("--controller remote needs --robot yarp (the simulated head has no remote controller)")
@@ -153,6 +161,11 @@ fn open_yarp_robot(config: &Config, controller: ControllerArg) -> anyhow::Result
     } else {
         None
     };
+    // The face goes with the controller: here, or in `gazexr robot`.
+    let face = match role {
+        YarpRole::Viewer => None,
+        _ => gazexr::face::FaceDriver::open(config, &ns, &params.local_prefix),
+    };
     let robot = YarpRobot::connect(&params).context("joining the robot's YARP network")?;
     log::info!(
         "robot: YARP head {} via name server {}:{}, controller {}",
@@ -172,5 +185,6 @@ fn open_yarp_robot(config: &Config, controller: ControllerArg) -> anyhow::Result
             robot, period,
         )?),
         gaze_sender,
+        face,
     })
 }

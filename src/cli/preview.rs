@@ -72,6 +72,7 @@ pub fn run(args: PreviewArgs) -> anyhow::Result<()> {
     let end = gazexr::frontends::preview::RobotEnd {
         robot: ends.robot,
         gaze_sender: ends.gaze_sender,
+        face: ends.face,
     };
     gazexr::frontends::preview::run(&config, options, end)?;
     if let Some(path) = &args.trace {

@@ -403,9 +403,19 @@ impl SessionCore {
             // The head the rays were taken with (DESIGN §8); unknown
             // while the head is not located now.
             let head = record.head.and(record.head_at_sample.or(record.head));
-            sender.send_with_head(
+            // The face goes with the gaze; `gazexr robot` drives it (DESIGN §9).
+            let face =
+                self.gaze
+                    .face(t_s)
+                    .filter(|f| f.valid)
+                    .map(|f| crate::gaze::link::FaceItem {
+                        age_s: (t_s - f.sampled_s).max(0.0),
+                        signals: f.signals,
+                    });
+            sender.send_tick(
                 &record.gaze_sample(),
                 HeadItem::from_pose(head.map(|h| h.rotation())),
+                face,
                 unix_now_s(),
             );
         }

@@ -275,6 +275,7 @@ struct PendingSession {
     gaze: HeadsetGaze,
     trace: Option<TraceSink>,
     gaze_sender: Option<GazeSender>,
+    face: Option<crate::face::FaceDriver>,
 }
 
 /// The display's frame timing.
@@ -324,6 +325,8 @@ pub(crate) struct HeadsetLoopOptions {
     pub(crate) frame_log: Option<TraceSink>,
     /// With the controller elsewhere: where each tick's gaze goes.
     pub(crate) gaze_sender: Option<GazeSender>,
+    /// With the controller here: the robot's face, driven by this session.
+    pub(crate) face: Option<crate::face::FaceDriver>,
     /// Draw the HUD (projection layer only: there gazexr composites).
     pub(crate) hud: bool,
     /// One projection layer instead of two quads.
@@ -457,6 +460,7 @@ impl HeadsetLoop {
                 gaze,
                 trace: options.trace,
                 gaze_sender: options.gaze_sender,
+                face: options.face,
             }),
             session: None,
             handover,
@@ -529,7 +533,7 @@ impl HeadsetLoop {
             lab: self.lab.clone(),
             link_in_trace: false,
             trace_extra: serde_json::Map::new(),
-            face: None,
+            face: p.face,
         };
         let session = ControlSession::start(&self.config, setup)
             .map_err(|e| XrError::app("cannot start the control thread", e))?;
@@ -1063,21 +1067,29 @@ pub struct HeadsetOptions {
     pub view_state: Option<std::path::PathBuf>,
 }
 
+/// What goes with the controller besides the robot: where the gaze goes
+/// when it runs elsewhere, and the face when it runs here.
+pub struct RobotLinks {
+    pub gaze_sender: Option<GazeSender>,
+    pub face: Option<crate::face::FaceDriver>,
+}
+
 /// Runs the headset loop on `robot` until the session exits, the frame count
 /// is reached or `stop` is requested; the robot is stopped at the end. With
-/// a `gaze_sender` the controller runs elsewhere and gets each tick's gaze.
+/// a `gaze_sender` the controller runs elsewhere and gets each tick's gaze;
+/// with a `face`, this session drives the robot's face.
 pub fn run_headset<R: Robot + 'static>(
     config: &Config,
     robot: R,
     opts: HeadsetOptions,
     trace: Option<TraceSink>,
     frame_log: Option<TraceSink>,
-    gaze_sender: Option<GazeSender>,
+    links: RobotLinks,
     stop: &xr::StopFlag,
 ) -> Result<xr::RunSummary, XrError> {
     let mut lab = crate::lab::Lab::new(config, opts.view_state.clone());
     lab.can_home = robot.can_home();
-    lab.controller_remote = gaze_sender.is_some();
+    lab.controller_remote = links.gaze_sender.is_some();
     let live = lab.live();
     let lab = lab.shared();
     let _lab_port = crate::lab::port::open(config, &lab, "viewer");
@@ -1089,7 +1101,8 @@ pub fn run_headset<R: Robot + 'static>(
         fallback: opts.fallback,
         trace,
         frame_log,
-        gaze_sender,
+        gaze_sender: links.gaze_sender,
+        face: links.face,
         hud: opts.hud,
         projection: opts.layers == xr::LayerKind::Projection,
         save_quads: opts.save_quads.as_ref().map(|(_, dir)| dir.clone()),

@@ -149,6 +149,66 @@ pub struct GazeMessage {
     /// The operator's head relative to the reference at the same time
     /// (DESIGN §8).
     pub head: HeadItem,
+    /// The operator's face (DESIGN §9), where the viewer has one.
+    pub face: Option<FaceItem>,
+}
+
+/// A gaze message's face: its signals and how old their sample was
+/// when the message was stamped. `(face AGE_S NAME VALUE ...)`, the
+/// names of [`gazexr_core::face::NAMED`], absent signals left out.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FaceItem {
+    pub age_s: f64,
+    pub signals: gazexr_core::FaceSignals,
+}
+
+/// The first word of a message's face item.
+pub(crate) const FACE_TAG: &str = "face";
+
+impl FaceItem {
+    fn to_value(self) -> Value {
+        let mut items = vec![Value::str(FACE_TAG), Value::Float64(self.age_s)];
+        for (name, v) in self.signals.named() {
+            items.push(Value::str(name));
+            items.push(Value::Float64(v));
+        }
+        Value::List(items)
+    }
+
+    /// `(face AGE_S NAME VALUE ...)`: a finite age ≥ 0, known names, each
+    /// once, finite values (clamped to [0, 1]).
+    fn read(item: &Value) -> Result<FaceItem, String> {
+        let list = item.as_list().ok_or("the face item is not a list")?;
+        let [_, age, pairs @ ..] = list else {
+            return Err("the face item has no age".into());
+        };
+        let age_s = age
+            .as_f64()
+            .filter(|a| a.is_finite() && *a >= 0.0)
+            .ok_or_else(|| format!("face age {age:?} is not a finite number ≥ 0"))?;
+        if pairs.len() % 2 != 0 {
+            return Err("the face item's names and values do not pair up".into());
+        }
+        let mut signals = gazexr_core::FaceSignals::default();
+        let mut seen = Vec::new();
+        for pair in pairs.chunks(2) {
+            let name = pair[0]
+                .as_str()
+                .ok_or_else(|| format!("face signal name {:?} is not a string", pair[0]))?;
+            let value = pair[1]
+                .as_f64()
+                .filter(|v| v.is_finite())
+                .ok_or_else(|| format!("face signal {name} {:?} is not finite", pair[1]))?;
+            if seen.contains(&name) {
+                return Err(format!("face signal {name} twice"));
+            }
+            if !signals.set_named(name, value) {
+                return Err(format!("no face signal is called {name:?}"));
+            }
+            seen.push(name);
+        }
+        Ok(FaceItem { age_s, signals })
+    }
 }
 
 /// What a gaze message says of the head.
@@ -208,11 +268,16 @@ impl GazeMessage {
         ];
         let mut head = vec![Value::str(HEAD_TAG)];
         match self.head {
-            HeadItem::AtReference => return items,
-            HeadItem::Unknown => {}
-            HeadItem::Pose(q) => head.extend(q.to_array().into_iter().map(Value::Float64)),
+            HeadItem::AtReference => {}
+            HeadItem::Unknown => items.push(Value::List(head)),
+            HeadItem::Pose(q) => {
+                head.extend(q.to_array().into_iter().map(Value::Float64));
+                items.push(Value::List(head));
+            }
         }
-        items.push(Value::List(head));
+        if let Some(face) = self.face {
+            items.push(face.to_value());
+        }
         items
     }
 
@@ -262,12 +327,12 @@ impl GazeMessage {
                 payload.len() - used
             )));
         }
-        // A tag is the last item, after the body's six or seven.
+        // A tag is the last item, after the body's six to eight.
         let is_auth = |v: &Value| {
             v.as_list().and_then(|l| l.first()).and_then(Value::as_str) == Some(AUTH_TAG)
         };
         let tagged = match items.len() {
-            7 | 8 if items.last().is_some_and(is_auth) => items
+            7..=9 if items.last().is_some_and(is_auth) => items
                 .pop()
                 .map(|auth| Tagged::read(auth, &items))
                 .transpose()?,
@@ -292,20 +357,33 @@ impl GazeMessage {
                 )))
             }
         }
-        let (body, head) = match items {
-            [body @ .., head] if items.len() == 7 => (body, Some(head)),
-            body => (body, None),
-        };
+        let (body, more) = items.split_at(items.len().min(6));
         let [tag, _version, seq, stamp, left, right] = body else {
             return Err(bad(format!(
-                "{} items, expected 6, 7 with the head, one more with a tag",
+                "{} items, expected 6, then the head and the face items, then a tag",
                 items.len()
             )));
+        };
+        // After the six: `(head ...)`, then `(face ...)`, each at most once.
+        let (head, face) = match more {
+            [] => (None, None),
+            [h] if tag_of(h) == Some(HEAD_TAG) => (Some(h), None),
+            [f] if tag_of(f) == Some(FACE_TAG) => (None, Some(f)),
+            [h, f] if tag_of(h) == Some(HEAD_TAG) && tag_of(f) == Some(FACE_TAG) => {
+                (Some(h), Some(f))
+            }
+            _ => {
+                return Err(bad(format!(
+                    "{} items, expected 6, then the head and the face items, then a tag",
+                    items.len()
+                )))
+            }
         };
         let head = match head {
             None => HeadItem::AtReference,
             Some(h) => read_head(h).map_err(bad)?,
         };
+        let face = face.map(FaceItem::read).transpose().map_err(bad)?;
         if tag.as_str() != Some(MESSAGE_TAG) {
             return Err(bad(format!("starts with {tag:?}, not \"{MESSAGE_TAG}\"")));
         }
@@ -324,8 +402,14 @@ impl GazeMessage {
                 read_eye(Eye::Right, right).map_err(bad)?,
             ),
             head,
+            face,
         })
     }
+}
+
+/// The first word of a list item.
+fn tag_of(v: &Value) -> Option<&str> {
+    v.as_list()?.first()?.as_str()
 }
 
 /// `(EYE)`, or `(EYE OX OY OZ DX DY DZ)` with six finite numbers and a
@@ -399,6 +483,9 @@ const CONNECT_TIMEOUT: Duration = Duration::from_millis(500);
 const BACKOFF_MIN: Duration = Duration::from_millis(200);
 const BACKOFF_MAX: Duration = Duration::from_secs(2);
 
+/// One tick handed to the sender: gaze, head, face, stamp.
+type SentTick = (GazeSample, HeadItem, Option<FaceItem>, f64);
+
 /// The viewer's end: sends gaze messages to the controller's gaze port,
 /// connecting by name and reconnecting with back-off when the link drops.
 ///
@@ -409,7 +496,7 @@ const BACKOFF_MAX: Duration = Duration::from_secs(2);
 ///
 /// [`send`]: GazeSender::send
 pub struct GazeSender {
-    slot: std::sync::Arc<Latest<(GazeSample, HeadItem, f64)>>,
+    slot: std::sync::Arc<Latest<SentTick>>,
     state: std::sync::Arc<std::sync::Mutex<SenderState>>,
 }
 
@@ -451,8 +538,8 @@ impl GazeSender {
         let spawned = std::thread::Builder::new()
             .name(format!("gaze-out {target}"))
             .spawn(move || {
-                while let Some((gaze, head, stamp_s)) = thread_slot.take_wait() {
-                    link.send(&gaze, head, stamp_s);
+                while let Some((gaze, head, face, stamp_s)) = thread_slot.take_wait() {
+                    link.send(&gaze, head, face, stamp_s);
                 }
             });
         if let Err(e) = spawned {
@@ -478,7 +565,18 @@ impl GazeSender {
 
     /// Hands over the gaze and what is known of the head at `stamp_s`.
     pub fn send_with_head(&self, gaze: &GazeSample, head: HeadItem, stamp_s: f64) {
-        if self.slot.put((*gaze, head, stamp_s)) {
+        self.send_tick(gaze, head, None, stamp_s);
+    }
+
+    /// Hands over a tick: the gaze, the head and the face at `stamp_s`.
+    pub fn send_tick(
+        &self,
+        gaze: &GazeSample,
+        head: HeadItem,
+        face: Option<FaceItem>,
+        stamp_s: f64,
+    ) {
+        if self.slot.put((*gaze, head, face, stamp_s)) {
             if let Ok(mut s) = self.state.lock() {
                 s.replaced += 1;
             }
@@ -543,7 +641,7 @@ impl SenderLink {
         Ok(c)
     }
 
-    fn send(&mut self, gaze: &GazeSample, head: HeadItem, stamp_s: f64) {
+    fn send(&mut self, gaze: &GazeSample, head: HeadItem, face: Option<FaceItem>, stamp_s: f64) {
         if self.conn.is_none() {
             if Instant::now() < self.next_try {
                 return;
@@ -594,6 +692,7 @@ impl SenderLink {
             stamp_s,
             gaze: *gaze,
             head,
+            face,
         };
         let (envelope, payload) = match &self.key {
             Some(key) => message.encode_tagged(key, self.counter.next(unix_now_s()), &self.from),
@@ -713,6 +812,7 @@ struct Newest {
     local_t_s: f64,
     gaze: GazeSample,
     head: HeadItem,
+    face: Option<FaceItem>,
 }
 
 /// The controller's end: the gaze port as a [`GazeSource`].
@@ -894,6 +994,7 @@ impl Inbox {
             local_t_s,
             gaze: m.gaze,
             head: m.head,
+            face: m.face,
         });
     }
 
@@ -1033,6 +1134,18 @@ impl GazeSource for PortGaze {
             .flatten()
     }
 
+    /// The fresh message's face, dated by its age on this end's clock; a
+    /// stale message's is no face (lost: the eyelid opens after its timeout).
+    fn face(&self, t_s: f64) -> Option<gazexr_core::FaceSample> {
+        let newest = self.inbox.newest.as_ref()?;
+        let face = newest.face?;
+        (t_s - newest.local_t_s <= self.inbox.stale_after_s).then_some(gazexr_core::FaceSample {
+            sampled_s: newest.local_t_s - face.age_s,
+            valid: true,
+            signals: face.signals,
+        })
+    }
+
     fn sample(&mut self, t_s: f64, _shown: &Stereo<Option<ShownFrame>>) -> GazeSample {
         self.take_messages();
         let none = Stereo::new(None, None);
@@ -1073,6 +1186,7 @@ mod tests {
                 None,
             ),
             head: HeadItem::AtReference,
+            face: None,
         }
     }
 
@@ -1137,6 +1251,92 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("not finite"), "{err}");
+    }
+
+    /// DESIGN §9 across the link: the face item after the head, covered
+    /// by the tag; a bad one is refused, naming what is wrong.
+    #[test]
+    fn the_face_travels_after_the_head_and_is_checked() {
+        let l = Limits::default();
+        let mut signals = gazexr_core::FaceSignals::default();
+        assert!(signals.set_named("openness_left", 0.25));
+        assert!(signals.set_named("openness_right", 0.5));
+        assert!(signals.set_named("smile", 2.0)); // clamped
+        let m = GazeMessage {
+            head: HeadItem::Pose(DQuat::from_rotation_y(0.2)),
+            face: Some(FaceItem {
+                age_s: 0.015,
+                signals,
+            }),
+            ..message()
+        };
+        let (_, payload) = m.encode();
+        let (items, _) = bottle::decode(&payload, &l).unwrap();
+        assert_eq!(
+            bottle::to_text(&items[7..]),
+            r#"("face" 0.015 "openness_left" 0.25 "openness_right" 0.5 "smile" 1.0)"#
+        );
+        let back = GazeMessage::decode(&payload, &l).unwrap();
+        assert_eq!(back, m);
+        assert_eq!(
+            back.face
+                .unwrap()
+                .signals
+                .get(gazexr_core::Signal::Smile, None),
+            Some(1.0)
+        );
+        // Without a head, the face alone after the six.
+        let no_head = GazeMessage {
+            head: HeadItem::AtReference,
+            ..m
+        };
+        assert_eq!(
+            GazeMessage::decode(&no_head.encode().1, &l).unwrap(),
+            no_head
+        );
+        // Tagged: another face under the same tag fails.
+        let key = GazeKey::from_bytes(b"0123456789abcdef0123").unwrap();
+        let (_, tagged) = m.encode_tagged(&key, 9, "/viewer/gaze:o");
+        let (_, tag) = GazeMessage::decode_tagged(&tagged, &l).unwrap();
+        let tag = tag.expect("a tag");
+        assert!(key.verify(9, "/viewer/gaze:o", &tag.body, &tag.tag));
+        let other = GazeMessage { face: None, ..m };
+        assert!(!key.verify(9, "/viewer/gaze:o", &other.encode().1, &tag.tag));
+        let face = |items: Vec<Value>| {
+            let mut all = bottle::decode(&no_head.encode().1, &l).unwrap().0;
+            all[6] = Value::List([vec![Value::str("face")], items].concat());
+            GazeMessage::decode(&bottle::encode(&all), &l)
+                .unwrap_err()
+                .to_string()
+        };
+        let f = Value::Float64;
+        for (items, want) in [
+            (vec![], "no age"),
+            (vec![f(-1.0)], "not a finite number"),
+            (vec![f(0.0), Value::str("smile")], "do not pair up"),
+            (
+                vec![f(0.0), Value::str("grin"), f(0.5)],
+                "no face signal is called \"grin\"",
+            ),
+            (vec![f(0.0), Value::str("smile"), f(f64::NAN)], "not finite"),
+            (
+                vec![
+                    f(0.0),
+                    Value::str("smile"),
+                    f(0.1),
+                    Value::str("smile"),
+                    f(0.2),
+                ],
+                "smile twice",
+            ),
+        ] {
+            let err = face(items);
+            assert!(err.contains(want), "{err:?} should say {want:?}");
+        }
+        // The face before the head is out of order.
+        let mut swapped = items.clone();
+        swapped.swap(6, 7);
+        assert!(GazeMessage::decode(&bottle::encode(&swapped), &l).is_err());
     }
 
     #[test]

@@ -394,6 +394,7 @@ mod seeds {
             stamp_s: 1.5e9,
             gaze: Stereo::new(left.map(ray), right.map(ray)),
             head: gazexr::gaze::link::HeadItem::AtReference,
+            face: None,
         }
         .encode()
         .1
@@ -411,6 +412,7 @@ mod seeds {
                     stamp_s: 1.5e9,
                     gaze: Stereo::new(Some(ray(0.1)), None),
                     head: gazexr::gaze::link::HeadItem::Pose(glam::DQuat::from_rotation_y(0.3)),
+                    face: None,
                 }
                 .encode()
                 .1,

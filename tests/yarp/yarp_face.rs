@@ -325,3 +325,92 @@ fn a_servo_face_gets_its_strings_and_a_missing_board_is_one_line() {
         records.len()
     );
 }
+
+/// Across the long link: a viewer's messages carry the face (the eyes
+/// closed); `gazexr robot` closes the eyelid, and opens it once the
+/// messages stop (lost face data: stale after 0.1 s, open after the 0.5 s
+/// timeout).
+#[test]
+fn the_face_over_the_gaze_link_closes_the_eyelid_and_lost_data_opens_it() {
+    use gazexr::gaze::link::{unix_now_s, FaceItem, GazeSender, HeadItem};
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(ns) = network("the_face_over_the_gaze_link_closes_the_eyelid_and_lost_data_opens_it")
+    else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp-face-link");
+    let dir = dir.path();
+    let (trace_path, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
+    let config = face_config(dir, r#"{"eyelids": "board"}"#);
+    let t0 = Instant::now();
+    let watch = EyelidWatch::start(t0);
+    let mut robot = gazexr_robot(
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--exit-after-s",
+            "60",
+            "--trace",
+            trace_path.to_str().unwrap(),
+        ],
+        &log,
+    );
+    let sender = GazeSender::new(
+        ns.clone(),
+        "/gazexr/gaze:i",
+        "/gazexr/test/face-viewer/gaze:o",
+        None,
+    );
+    let mut signals = gazexr_core::FaceSignals::default();
+    signals.set_named("openness_left", 0.0);
+    signals.set_named("openness_right", 0.1);
+    let face = FaceItem {
+        age_s: 0.01,
+        signals,
+    };
+    let gaze = gazexr_core::Stereo::new(None, None);
+    // Until the link is up, then 2 s of closed eyes.
+    let mut up_at = None;
+    while up_at.is_none_or(|u: Instant| u.elapsed() < Duration::from_secs(2)) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(15),
+            "{:?}",
+            sender.state()
+        );
+        sender.send_tick(&gaze, HeadItem::AtReference, Some(face), unix_now_s());
+        if up_at.is_none() && sender.state().sent > 0 {
+            up_at = Some(Instant::now());
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let stopped_s = t0.elapsed().as_secs_f64();
+    drop(sender);
+    std::thread::sleep(Duration::from_millis(2000));
+    interrupt(&robot);
+    wait_exit(&mut robot, Duration::from_secs(30), &log);
+    let samples = watch.finish();
+    let closed_s = first_after(&samples, 0.0, |v| v > 60.0).expect("the eyelid closing");
+    let opened_s = first_after(&samples, stopped_s, |v| v < 5.0).expect("the eyelid opening");
+    eprintln!(
+        "the eyelid past 60 deg at {closed_s:.2} s; the messages stopped at {stopped_s:.2} s, \
+         the eyelid below 5 deg {:.2} s later",
+        opened_s - stopped_s
+    );
+    assert!(closed_s < stopped_s, "{closed_s} {stopped_s}");
+    // Stale after 0.1 s, the timeout 0.5 s from the last sample, then 81 deg
+    // back at up to 100 deg/s (0.8 s) and the law's last exponential part.
+    assert!(opened_s - stopped_s < 2.5, "{opened_s} {stopped_s}");
+    assert!(
+        opened_s - stopped_s > 0.5,
+        "opened before the timeout: {opened_s} {stopped_s}"
+    );
+    let records = trace(&trace_path);
+    // The robot took the less open eye: closedness 1.
+    assert!(
+        records
+            .iter()
+            .any(|r| r.face.is_some_and(|f| f.operator_closed == Some(1.0))),
+        "no tick saw the closed eyes"
+    );
+}

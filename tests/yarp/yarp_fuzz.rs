@@ -135,6 +135,7 @@ fn seeds() -> Vec<Vec<u8>> {
             None,
         ),
         head: gazexr::gaze::link::HeadItem::AtReference,
+        face: None,
     }
     .encode()
     .1;
@@ -205,6 +206,7 @@ proptest! {
             stamp_s,
             gaze: if left { Stereo::new(Some(ray), None) } else { Stereo::new(None, Some(ray)) },
             head: gazexr::gaze::link::HeadItem::AtReference,
+            face: None,
         };
         let (_, payload) = m.encode();
         prop_assert_eq!(GazeMessage::decode(&payload, &limits()).unwrap(), m);

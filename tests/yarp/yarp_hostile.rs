@@ -539,6 +539,7 @@ fn with_a_key_set_untagged_and_replayed_gaze_moves_nothing() {
         stamp_s: unix_now_s(),
         gaze: up_left_gaze(),
         head: gazexr::gaze::link::HeadItem::AtReference,
+        face: None,
     };
     let recorded = message.encode_tagged(&key, (unix_now_s() * 1e6) as i64, viewer);
     let replay = |times: usize| {

@@ -73,6 +73,8 @@ pub(crate) fn new_trace_path() -> PathBuf {
 pub struct RobotEnd {
     pub robot: Box<dyn Robot>,
     pub gaze_sender: Option<GazeSender>,
+    /// With the controller here: the robot's face, driven by this session.
+    pub face: Option<crate::face::FaceDriver>,
 }
 
 /// The preview's session and the slot its display thread hands over into.
@@ -110,7 +112,7 @@ impl PreviewSession {
                 lab: Some(lab),
                 link_in_trace: false,
                 trace_extra: serde_json::Map::new(),
-                face: None,
+                face: end.face,
             },
         )?;
         Ok(Self { session, operator })

@@ -117,6 +117,33 @@ impl FaceSignals {
         }
     }
 
+    /// Every signal present, by its name in messages and traces
+    /// ([`NAMED`]: `openness_left`, ..., `o_shape`).
+    pub fn named(&self) -> Vec<(&'static str, f64)> {
+        NAMED
+            .iter()
+            .filter_map(|&(name, signal, eye)| Some((name, self.get(signal, eye)?)))
+            .collect()
+    }
+
+    /// Sets the signal of that name (clamped to [0, 1]); whether the name
+    /// is one and the value a number.
+    pub fn set_named(&mut self, name: &str, value: f64) -> bool {
+        let Some(&(_, signal, eye)) = NAMED.iter().find(|(n, _, _)| *n == name) else {
+            return false;
+        };
+        if value.is_nan() {
+            return false;
+        }
+        match self.slot(signal, eye) {
+            Some(slot) => {
+                *slot = Some(value.clamp(0.0, 1.0));
+                true
+            }
+            None => false,
+        }
+    }
+
     /// `self` with every signal `other` has and `self` lacks.
     pub fn or(mut self, other: &FaceSignals) -> FaceSignals {
         for (mine, theirs) in self.eyes.iter_mut().zip(&other.eyes) {
@@ -130,6 +157,22 @@ impl FaceSignals {
         self
     }
 }
+
+/// Each signal's name in messages and traces, per eye where it is per eye.
+pub const NAMED: [(&str, Signal, Option<Eye>); 12] = [
+    ("openness_left", Signal::Openness, Some(Eye::Left)),
+    ("openness_right", Signal::Openness, Some(Eye::Right)),
+    ("wide_left", Signal::Wide, Some(Eye::Left)),
+    ("wide_right", Signal::Wide, Some(Eye::Right)),
+    ("squeeze_left", Signal::Squeeze, Some(Eye::Left)),
+    ("squeeze_right", Signal::Squeeze, Some(Eye::Right)),
+    ("brow_raise", Signal::BrowRaise, None),
+    ("brow_lower", Signal::BrowLower, None),
+    ("jaw_open", Signal::JawOpen, None),
+    ("smile", Signal::Smile, None),
+    ("sad", Signal::Sad, None),
+    ("o_shape", Signal::OShape, None),
+];
 
 /// Which array of weights a row reads.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
