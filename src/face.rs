@@ -9,6 +9,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use gazexr_core::face::expressions::{Emotion, Expressions, Part};
 use gazexr_core::face::eyelid::{closedness, raw_command, Eyelid, EyelidRange};
 use gazexr_core::FaceSample;
 use gazexr_sync::{error_chain, Latest};
@@ -16,10 +17,10 @@ use gazexr_yarp::face::{EyelidBoard, EyelidBoardConfig, RawEyelids};
 use gazexr_yarp::name::NameServer;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Config, EyelidMode, EyelidsKind, FaceConfig};
+use crate::config::{Config, ExpressionsKind, EyelidMode, EyelidsKind, FaceConfig};
 
 /// What a tick's trace line says of the face.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct FaceRecord {
     /// The operator's closedness this tick, where the face data was valid.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -32,13 +33,31 @@ pub struct FaceRecord {
     pub eyelid_reference_deg: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub eyelid_encoder_deg: Option<f64>,
+    /// What the brows and mouth show (`leb`, `reb`, `mou`), where this end
+    /// drives the expressions.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub expression: Option<[String; 3]>,
 }
 
-/// The eyelid as the session drives it: the law here, the I/O on a thread.
+/// The face as the session drives it: the laws here, the I/O on threads
+/// of their own (the eyelid's, the expressions').
 pub struct FaceDriver {
+    eyelid: Option<EyelidDriver>,
+    expressions: Option<ExpressionDriver>,
+}
+
+/// The eyelid's law and its thread.
+struct EyelidDriver {
     eyelid: Eyelid,
     out: Arc<Latest<f64>>,
     shared: Arc<Mutex<Shared>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+/// The expressions' choice and their thread.
+struct ExpressionDriver {
+    expressions: Expressions,
+    out: Arc<Latest<[Emotion; 3]>>,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -58,14 +77,50 @@ const RESEND_AFTER: Duration = Duration::from_millis(40);
 const RETRY_AFTER: Duration = Duration::from_secs(2);
 
 impl FaceDriver {
-    /// The eyelid of `config.face` on the YARP network at `ns`, named under
-    /// `local` (e.g. `/gazexr/robot`); `None` where `face.eyelids` is `none`.
+    /// The face of `config.face` on the YARP network at `ns`, named under
+    /// `local` (e.g. `/gazexr/robot`); `None` where it drives neither the
+    /// eyelid nor the expressions.
     pub fn open(config: &Config, ns: &NameServer, local: &str) -> Option<FaceDriver> {
-        let face = config.face.clone();
+        let face = &config.face;
+        let eyelid = EyelidDriver::open(face, ns, local);
+        let expressions = ExpressionDriver::open(face, ns, local);
+        (eyelid.is_some() || expressions.is_some()).then_some(FaceDriver {
+            eyelid,
+            expressions,
+        })
+    }
+
+    /// One tick at `t_s` with the operator's face `sample`: what the trace
+    /// records of it.
+    pub fn tick(&mut self, t_s: f64, sample: Option<FaceSample>) -> FaceRecord {
+        let valid = sample.filter(|s| s.valid);
+        let mut record = match &mut self.eyelid {
+            Some(e) => e.tick(t_s, valid),
+            None => FaceRecord::default(),
+        };
+        if let Some(x) = &mut self.expressions {
+            record.expression = Some(x.tick(valid));
+        }
+        record
+    }
+
+    /// Opens the eyelid, leaves the expressions as they are, and ends the threads.
+    pub fn finish(mut self) {
+        if let Some(e) = self.eyelid.take() {
+            e.finish();
+        }
+        if let Some(x) = self.expressions.take() {
+            x.finish();
+        }
+    }
+}
+
+impl EyelidDriver {
+    fn open(face: &FaceConfig, ns: &NameServer, local: &str) -> Option<EyelidDriver> {
         let end: Box<dyn EyelidEnd> = match face.eyelids {
             EyelidsKind::None => return None,
-            EyelidsKind::Board => Box::new(BoardEnd::new(&face, ns.clone(), local)),
-            EyelidsKind::Raw => Box::new(RawEnd::new(&face, ns.clone(), local)),
+            EyelidsKind::Board => Box::new(BoardEnd::new(face, ns.clone(), local)),
+            EyelidsKind::Raw => Box::new(RawEnd::new(face, ns.clone(), local)),
         };
         let out = Latest::shared(1);
         let shared = Arc::new(Mutex::new(Shared::default()));
@@ -75,7 +130,7 @@ impl FaceDriver {
             .spawn(move || run(end, &thread_out, &thread_shared))
             .map_err(|e| log::error!("face: cannot start its thread ({e}); the eyelid stays"))
             .ok();
-        Some(FaceDriver {
+        Some(EyelidDriver {
             eyelid: Eyelid::new(face.eyelid_params()),
             out,
             shared,
@@ -83,10 +138,8 @@ impl FaceDriver {
         })
     }
 
-    /// One tick at `t_s` with the operator's face `sample`: what the trace
-    /// records of it.
-    pub fn tick(&mut self, t_s: f64, sample: Option<FaceSample>) -> FaceRecord {
-        let operator = sample.filter(|s| s.valid).and_then(|s| {
+    fn tick(&mut self, t_s: f64, sample: Option<FaceSample>) -> FaceRecord {
+        let operator = sample.and_then(|s| {
             let openness = s.signals.eyes[0];
             closedness([openness.left, openness.right]).map(|c| (s.sampled_s, c))
         });
@@ -98,11 +151,11 @@ impl FaceDriver {
             eyelid_closed: closed,
             eyelid_reference_deg: shared.range.map(|r| r.reference(closed)),
             eyelid_encoder_deg: shared.encoder_deg,
+            expression: None,
         }
     }
 
-    /// Opens the eyelid and ends the thread.
-    pub fn finish(mut self) {
+    fn finish(mut self) {
         self.out.close();
         if let Some(t) = self.thread.take() {
             let _ = t.join();
@@ -110,7 +163,57 @@ impl FaceDriver {
     }
 }
 
-impl Drop for FaceDriver {
+impl Drop for EyelidDriver {
+    fn drop(&mut self) {
+        self.out.close();
+    }
+}
+
+impl ExpressionDriver {
+    fn open(face: &FaceConfig, ns: &NameServer, local: &str) -> Option<ExpressionDriver> {
+        let end: Box<dyn EmotionEnd> = match face.expressions {
+            ExpressionsKind::None => return None,
+            ExpressionsKind::Icub => Box::new(IcubEmotions::new(face, ns.clone(), local)),
+            ExpressionsKind::Ergocub => Box::new(ErgocubEmotions::new(face, ns.clone(), local)),
+        };
+        // Checked with the config: its rules are valid here.
+        let params = face.expression_params().unwrap_or_default();
+        let expressions = Expressions::new(params);
+        let out = Latest::shared(1);
+        out.put(expressions.all().map(|(_, e)| e));
+        let thread_out = out.clone();
+        let thread = std::thread::Builder::new()
+            .name("face-expressions".into())
+            .spawn(move || run_emotions(end, &thread_out))
+            .map_err(|e| log::error!("face: cannot start the expressions' thread ({e})"))
+            .ok();
+        Some(ExpressionDriver {
+            expressions,
+            out,
+            thread,
+        })
+    }
+
+    /// Takes the tick's signals (none: the expressions hold); what each
+    /// part shows now.
+    fn tick(&mut self, sample: Option<FaceSample>) -> [String; 3] {
+        if let Some(s) = sample {
+            if !self.expressions.update(&s.signals).is_empty() {
+                self.out.put(self.expressions.all().map(|(_, e)| e));
+            }
+        }
+        self.expressions.all().map(|(_, e)| e.code().to_owned())
+    }
+
+    fn finish(mut self) {
+        self.out.close();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for ExpressionDriver {
     fn drop(&mut self) {
         self.out.close();
     }
@@ -314,5 +417,232 @@ impl EyelidEnd for RawEnd {
 
     fn name(&self) -> String {
         format!("servo face port {}", self.face.raw_port)
+    }
+}
+
+/// How long one call to the emotion interface may take.
+const EMOTION_CALL: Duration = Duration::from_secs(1);
+
+/// Where the expressions go: the iCub emotion interface or ergoCub's.
+trait EmotionEnd: Send {
+    /// Connects where not connected; whether a connection was made now
+    /// (every part is then sent again).
+    fn connect(&mut self) -> Result<bool, String>;
+    /// Whether the peer closed the connection (noticed without a call).
+    fn peer_gone(&mut self) -> bool;
+    fn disconnect(&mut self);
+    /// Shows `shown` (one per part, `leb reb mou`); `sent` is what the
+    /// peer shows now (`None`: not known). Sends only what differs.
+    fn show(&mut self, shown: [Emotion; 3], sent: &mut [Option<Emotion>; 3]) -> Result<(), String>;
+    fn name(&self) -> String;
+}
+
+/// Sends each change of the wanted expressions, and every part again
+/// after a (re)connection, until the box closes; a peer that fails or
+/// hangs is dropped (said once per reason) and tried again every 2 s.
+fn run_emotions(mut end: Box<dyn EmotionEnd>, wanted: &Latest<[Emotion; 3]>) {
+    let mut shown = [Emotion::Neutral; 3];
+    let mut sent: [Option<Emotion>; 3] = [None; 3];
+    let mut failing: Option<String> = None;
+    let mut retry_at = Instant::now();
+    while !wanted.is_closed() {
+        if let Some(w) = wanted.drain_wait(Duration::from_millis(100)).pop() {
+            shown = w;
+        }
+        if end.peer_gone() {
+            end.disconnect();
+            sent = [None; 3];
+        }
+        if Instant::now() < retry_at {
+            continue;
+        }
+        let result = end.connect().and_then(|new| {
+            if new {
+                sent = [None; 3];
+            }
+            end.show(shown, &mut sent)
+        });
+        match result {
+            Ok(()) => {
+                if failing.take().is_some() {
+                    log::info!("face: {} shows the expressions again", end.name());
+                }
+            }
+            Err(why) => {
+                if failing.as_deref() != Some(why.as_str()) {
+                    log::error!(
+                        "face: {}: {why}; the expressions are not shown (the eyes go on); \
+                         trying again every {} s",
+                        end.name(),
+                        RETRY_AFTER.as_secs()
+                    );
+                }
+                end.disconnect();
+                sent = [None; 3];
+                failing = Some(why);
+                retry_at = Instant::now() + RETRY_AFTER;
+            }
+        }
+    }
+}
+
+/// An RPC connection to `port` and a handle to notice its peer leave.
+struct RpcPeer {
+    ns: NameServer,
+    port: String,
+    from: String,
+    conn: Option<(gazexr_yarp::wire::Connection, std::net::TcpStream)>,
+}
+
+impl RpcPeer {
+    fn new(ns: NameServer, port: &str, from: String) -> Self {
+        Self {
+            ns,
+            port: port.to_owned(),
+            from,
+            conn: None,
+        }
+    }
+
+    fn connect(&mut self) -> Result<bool, String> {
+        if self.conn.is_some() {
+            return Ok(false);
+        }
+        let c = gazexr_yarp::port::open_connection(&self.ns, &self.port, &self.from, EMOTION_CALL)
+            .map_err(|e| error_chain(&e))?;
+        let watch = c.try_clone_stream().map_err(|e| error_chain(&e))?;
+        self.conn = Some((c, watch));
+        Ok(true)
+    }
+
+    /// A closed peer reads as the end of the stream, without a call.
+    fn peer_gone(&mut self) -> bool {
+        let Some((_, watch)) = &self.conn else {
+            return false;
+        };
+        let mut byte = [0u8; 1];
+        let _ = watch.set_nonblocking(true);
+        let gone = matches!(watch.peek(&mut byte), Ok(0));
+        let _ = watch.set_nonblocking(false);
+        gone
+    }
+
+    /// One call; its reply must start with `[ok]` (or `ok`, or `true`).
+    fn call(&mut self, command: &[gazexr_yarp::bottle::Value]) -> Result<(), String> {
+        let Some((c, _)) = self.conn.as_mut() else {
+            return Err("not connected".into());
+        };
+        let reply = c
+            .call_or_ack(command, EMOTION_CALL)
+            .map_err(|e| error_chain(&e))?
+            .ok_or_else(|| "it took the call as plain data and answered nothing".to_owned())?;
+        let ok = match reply.first() {
+            Some(gazexr_yarp::bottle::Value::Vocab(v)) => *v == gazexr_yarp::bottle::vocab("ok"),
+            Some(v) => matches!(v.as_str(), Some("ok" | "true")) || v.as_i64() == Some(1),
+            None => false,
+        };
+        if ok {
+            Ok(())
+        } else {
+            Err(format!(
+                "answered {} to {}",
+                gazexr_yarp::bottle::to_text(&reply),
+                gazexr_yarp::bottle::to_text(command)
+            ))
+        }
+    }
+}
+
+/// The iCub emotion interface: `[set] [leb|reb|mou] [code]`, per part.
+struct IcubEmotions {
+    peer: RpcPeer,
+}
+
+impl IcubEmotions {
+    fn new(face: &FaceConfig, ns: NameServer, local: &str) -> Self {
+        Self {
+            peer: RpcPeer::new(ns, &face.emotions_port, format!("{local}/face/emotions:o")),
+        }
+    }
+}
+
+impl EmotionEnd for IcubEmotions {
+    fn connect(&mut self) -> Result<bool, String> {
+        self.peer.connect()
+    }
+    fn peer_gone(&mut self) -> bool {
+        self.peer.peer_gone()
+    }
+    fn disconnect(&mut self) {
+        self.peer.conn = None;
+    }
+    fn show(&mut self, shown: [Emotion; 3], sent: &mut [Option<Emotion>; 3]) -> Result<(), String> {
+        use gazexr_yarp::bottle::Value;
+        for (k, part) in Part::ALL.into_iter().enumerate() {
+            if sent[k] == Some(shown[k]) {
+                continue;
+            }
+            self.peer.call(&[
+                Value::vocab("set"),
+                Value::vocab(part.code()),
+                Value::vocab(shown[k].code()),
+            ])?;
+            sent[k] = Some(shown[k]);
+        }
+        Ok(())
+    }
+    fn name(&self) -> String {
+        format!("emotion interface {}", self.peer.port)
+    }
+}
+
+/// ergoCub's emotions: one for the whole face, the mouth's unless it is
+/// neutral, then the brows'; `setEmotion <name>` by `face.ergocub_names`.
+struct ErgocubEmotions {
+    peer: RpcPeer,
+    names: std::collections::BTreeMap<String, String>,
+}
+
+impl ErgocubEmotions {
+    fn new(face: &FaceConfig, ns: NameServer, local: &str) -> Self {
+        Self {
+            peer: RpcPeer::new(ns, &face.ergocub_port, format!("{local}/face/ergocub:o")),
+            names: face.ergocub_names.clone(),
+        }
+    }
+}
+
+impl EmotionEnd for ErgocubEmotions {
+    fn connect(&mut self) -> Result<bool, String> {
+        self.peer.connect()
+    }
+    fn peer_gone(&mut self) -> bool {
+        self.peer.peer_gone()
+    }
+    fn disconnect(&mut self) {
+        self.peer.conn = None;
+    }
+    fn show(&mut self, shown: [Emotion; 3], sent: &mut [Option<Emotion>; 3]) -> Result<(), String> {
+        use gazexr_yarp::bottle::Value;
+        let whole = match shown[2] {
+            Emotion::Neutral => shown[0],
+            mouth => mouth,
+        };
+        // One emotion for the face: kept in the mouth's slot.
+        if sent[2] == Some(whole) {
+            return Ok(());
+        }
+        let name = self
+            .names
+            .get(whole.code())
+            .cloned()
+            .unwrap_or_else(|| "neutral".to_owned());
+        self.peer
+            .call(&[Value::str("setEmotion"), Value::str(&name)])?;
+        *sent = [Some(whole); 3];
+        Ok(())
+    }
+    fn name(&self) -> String {
+        format!("ergoCub emotions {}", self.peer.port)
     }
 }

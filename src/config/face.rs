@@ -3,7 +3,9 @@
 use serde::{Deserialize, Serialize};
 
 use super::{field_error, positive_at_most, within, ConfigError};
+use gazexr_core::face::expressions::{Emotion, ExpressionParams, Part, Rule};
 use gazexr_core::face::eyelid::{EyelidParams, EyelidRange};
+use gazexr_core::face::Signal;
 
 /// What drives the robot's eyelid.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -15,6 +17,18 @@ pub enum EyelidsKind {
     Board,
     /// A servo face's string port (`S<value>`).
     Raw,
+}
+
+/// Where the brows and mouth go.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ExpressionsKind {
+    /// Nowhere.
+    None,
+    /// The iCub emotion interface: `set <leb|reb|mou> <code>`.
+    Icub,
+    /// ergoCub's emotions: `setEmotion <name>` for the whole face.
+    Ergocub,
 }
 
 /// How the face board's eyelid axis is driven.
@@ -55,6 +69,31 @@ pub struct FaceConfig {
     pub max_rate_per_s: f64,
     /// Without valid face data for this long the eyelid opens.
     pub timeout_s: f64,
+    pub expressions: ExpressionsKind,
+    /// The iCub emotion interface's RPC port.
+    pub emotions_port: String,
+    /// ergoCub's emotions RPC port.
+    pub ergocub_port: String,
+    /// Which signal shows which expression on which part, in priority
+    /// order per part; `null`: the anchor's (brows `sur` above wide 0.2;
+    /// mouth `sur` above jaw open or O-shape, then `hap` above smile, then
+    /// `sad`, each 0.2).
+    pub expression_rules: Option<Vec<RuleConfig>>,
+    /// A rule showing holds until its signal falls this far below its threshold.
+    pub expression_hysteresis: f64,
+    /// ergoCub's name for each iCub expression code (`neu`, `hap`, ...).
+    pub ergocub_names: std::collections::BTreeMap<String, String>,
+}
+
+/// One expression rule: `part` (`leb`, `reb`, `mou`) shows `emotion`
+/// (`neu hap sad sur ang evi shy cun`) while `signal` is above `threshold`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RuleConfig {
+    pub part: String,
+    pub signal: String,
+    pub threshold: f64,
+    pub emotion: String,
 }
 
 impl FaceConfig {
@@ -94,6 +133,32 @@ impl FaceConfig {
                 ));
             }
         }
+        within(
+            "face.expression_hysteresis",
+            self.expression_hysteresis,
+            0.0,
+            0.5,
+        )?;
+        for (field, port) in [
+            ("face.emotions_port", &self.emotions_port),
+            ("face.ergocub_port", &self.ergocub_port),
+        ] {
+            if !port.starts_with('/') || port.contains(char::is_whitespace) {
+                return Err(field_error(
+                    field,
+                    &format!("must be a YARP port name (starts with /, no spaces), got {port:?}"),
+                ));
+            }
+        }
+        self.expression_params()?;
+        for code in self.ergocub_names.keys() {
+            if Emotion::from_code(code).is_none() {
+                return Err(field_error(
+                    &format!("face.ergocub_names.{code}"),
+                    "is not an expression code (neu hap sad sur ang evi shy cun)",
+                ));
+            }
+        }
         if self.eyelid_axis.trim().is_empty() {
             return Err(field_error(
                 "face.eyelid_axis",
@@ -101,6 +166,46 @@ impl FaceConfig {
             ));
         }
         Ok(())
+    }
+
+    /// The expressions' rules, checked: each part, signal and emotion one
+    /// of theirs, each threshold in [0, 1].
+    pub fn expression_params(&self) -> Result<ExpressionParams, ConfigError> {
+        let mut params = ExpressionParams {
+            hysteresis: self.expression_hysteresis,
+            ..ExpressionParams::default()
+        };
+        let Some(rules) = &self.expression_rules else {
+            return Ok(params);
+        };
+        params.rules.clear();
+        for (i, r) in rules.iter().enumerate() {
+            let field = |name: &str| format!("face.expression_rules[{i}].{name}");
+            let part = Part::ALL
+                .into_iter()
+                .find(|p| p.code() == r.part)
+                .ok_or_else(|| field_error(&field("part"), "must be leb, reb or mou"))?;
+            let signal = Signal::from_name(&r.signal).ok_or_else(|| {
+                field_error(
+                    &field("signal"),
+                    "must be openness, wide, squeeze, brow_raise, brow_lower, jaw_open, smile, sad or o_shape",
+                )
+            })?;
+            let emotion = Emotion::from_code(&r.emotion).ok_or_else(|| {
+                field_error(
+                    &field("emotion"),
+                    "must be neu, hap, sad, sur, ang, evi, shy or cun",
+                )
+            })?;
+            within(&field("threshold"), r.threshold, 0.0, 1.0)?;
+            params.rules.push(Rule {
+                part,
+                signal,
+                threshold: r.threshold,
+                emotion,
+            });
+        }
+        Ok(params)
     }
 
     /// The eyelid's law.

@@ -19,7 +19,7 @@ use gazexr_core::{
     StereoRig,
 };
 
-pub use face::{EyelidMode, EyelidsKind, FaceConfig};
+pub use face::{ExpressionsKind, EyelidMode, EyelidsKind, FaceConfig, RuleConfig};
 pub use overlays::{ImageOverlayConfig, LabelConfig, OverlaysConfig};
 
 /// The defaults, from the published iCub3 set-up (see docs/design.md §4).

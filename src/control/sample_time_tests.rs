@@ -31,6 +31,7 @@ fn scenario() -> Scenario {
             distance_m: None,
         }],
         blinks: Vec::new(),
+        face: Vec::new(),
         head: vec![
             key(0.0, 0.0),
             key(TURN_S.0, 0.0),

@@ -59,6 +59,45 @@ impl HeadKeyframe {
     }
 }
 
+/// The operator's expression from `t_s` until the next keyframe (DESIGN
+/// §9): each signal in [0, 1], absent ones 0; per-eye ones for both eyes.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FaceKeyframe {
+    pub t_s: f64,
+    #[serde(default)]
+    pub wide: f64,
+    #[serde(default)]
+    pub squeeze: f64,
+    #[serde(default)]
+    pub brow_raise: f64,
+    #[serde(default)]
+    pub brow_lower: f64,
+    #[serde(default)]
+    pub jaw_open: f64,
+    #[serde(default)]
+    pub smile: f64,
+    #[serde(default)]
+    pub sad: f64,
+    #[serde(default)]
+    pub o_shape: f64,
+}
+
+impl FaceKeyframe {
+    fn values(&self) -> [(&'static str, f64); 8] {
+        [
+            ("wide", self.wide),
+            ("squeeze", self.squeeze),
+            ("brow_raise", self.brow_raise),
+            ("brow_lower", self.brow_lower),
+            ("jaw_open", self.jaw_open),
+            ("smile", self.smile),
+            ("sad", self.sad),
+            ("o_shape", self.o_shape),
+        ]
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Scenario {
@@ -68,6 +107,9 @@ pub struct Scenario {
     pub blinks: Vec<Blink>,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub head: Vec<HeadKeyframe>,
+    /// The operator's expressions, each held until the next.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub face: Vec<FaceKeyframe>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -122,6 +164,7 @@ impl Scenario {
                 duration_s: 0.15,
             }],
             head: Vec::new(),
+            face: Vec::new(),
         }
     }
 
@@ -155,6 +198,7 @@ impl Scenario {
                 key(5.65, 0.0, 15.0),
                 key(8.0, 0.0, 15.0),
             ],
+            face: Vec::new(),
         }
     }
 
@@ -261,6 +305,27 @@ impl Scenario {
             }
         }
         self.validate_head()?;
+        let mut previous_s = f64::NEG_INFINITY;
+        for (i, k) in self.face.iter().enumerate() {
+            if !k.t_s.is_finite() || k.t_s < previous_s {
+                return err(
+                    format!("face[{i}].t_s"),
+                    format!(
+                        "must be finite and not before the previous keyframe, got {}",
+                        k.t_s
+                    ),
+                );
+            }
+            previous_s = k.t_s;
+            for (name, v) in k.values() {
+                if !(0.0..=1.0).contains(&v) {
+                    return err(
+                        format!("face[{i}].{name}"),
+                        format!("must be in [0, 1], got {v}"),
+                    );
+                }
+            }
+        }
         for (i, b) in self.blinks.iter().enumerate() {
             if !(b.t_s.is_finite() && b.duration_s >= 0.0 && b.duration_s.is_finite()) {
                 return err(
@@ -313,6 +378,11 @@ impl Scenario {
             .enumerate()
             .rev()
             .find(|(_, f)| f.t_s <= t_s)
+    }
+
+    /// The face keyframe in force at `t_s`.
+    pub(crate) fn face_at(&self, t_s: f64) -> Option<&FaceKeyframe> {
+        self.face.iter().rev().find(|k| k.t_s <= t_s)
     }
 
     pub(crate) fn blinking_at(&self, t_s: f64) -> bool {
@@ -455,6 +525,19 @@ impl GazeSource for SimulatedOperator {
         };
         let mut signals = gazexr_core::FaceSignals::default();
         signals.eyes[0] = Stereo::new(Some(open), Some(open));
+        if let Some(k) = self.scenario.face_at(sampled_s) {
+            for (name, v) in k.values() {
+                match name {
+                    "wide" | "squeeze" => {
+                        signals.set_named(&format!("{name}_left"), v);
+                        signals.set_named(&format!("{name}_right"), v);
+                    }
+                    _ => {
+                        signals.set_named(name, v);
+                    }
+                }
+            }
+        }
         Some(gazexr_core::FaceSample {
             sampled_s,
             valid: true,

@@ -16,6 +16,7 @@ fn one_fixation(azimuth_deg: f64, elevation_deg: f64, duration_s: f64) -> Scenar
             distance_m: None,
         }],
         blinks: vec![],
+        face: Vec::new(),
         head: vec![],
     }
 }

@@ -37,6 +37,7 @@ fn turn_left_25() -> Scenario {
             distance_m: None,
         }],
         blinks: vec![],
+        face: Vec::new(),
         head: vec![key(0.0, 0.0), key(3.0, 0.0), key(3.25, 25.0)],
     }
 }
@@ -152,6 +153,7 @@ fn the_neck_never_leaves_its_limits_whatever_the_head_does() {
             distance_m: None,
         }],
         blinks: vec![],
+        face: Vec::new(),
         head: vec![
             key(0.0, 0.0, 0.0, 0.0),
             key(1.0, 90.0, 60.0, 40.0),
@@ -331,6 +333,7 @@ fn head_locked_quads_swim_by_head_speed_times_neck_lag_and_video_delay() {
             distance_m: None,
         }],
         blinks: vec![],
+        face: Vec::new(),
         head: vec![key(0.0, 0.0), key(1.0, 0.0), key(2.0, omega_deg_s)],
     };
     let outcome = run(&config, &scenario);

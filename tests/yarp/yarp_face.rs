@@ -170,7 +170,9 @@ fn the_eyelid_follows_the_operator_s_blinks_within_its_margin_and_opens_at_exit(
     let stderr = std::fs::read_to_string(&log).unwrap();
     let records = trace(&trace_path);
     // The trace: the operator's closedness and the eyelid's reference.
-    let face = |r: &gazexr::trace::TraceRecord| r.face.unwrap_or_else(|| panic!("{}", r.to_line()));
+    let face = |r: &gazexr::trace::TraceRecord| {
+        r.face.clone().unwrap_or_else(|| panic!("{}", r.to_line()))
+    };
     let closed_tick = records
         .iter()
         .find(|r| face(r).operator_closed == Some(1.0))
@@ -408,9 +410,147 @@ fn the_face_over_the_gaze_link_closes_the_eyelid_and_lost_data_opens_it() {
     let records = trace(&trace_path);
     // The robot took the less open eye: closedness 1.
     assert!(
-        records
-            .iter()
-            .any(|r| r.face.is_some_and(|f| f.operator_closed == Some(1.0))),
+        records.iter().any(|r| r
+            .face
+            .as_ref()
+            .is_some_and(|f| f.operator_closed == Some(1.0))),
         "no tick saw the closed eyes"
+    );
+}
+
+/// `yarp rpcserver PORT` standing in for an emotion interface: it answers
+/// each call with the next of `replies` lines; its stdout, what it heard.
+fn rpc_recorder(port: &str, replies: usize) -> std::process::Child {
+    // Line-buffered: killed, it loses nothing it printed.
+    let mut child = Command::new("stdbuf")
+        .args(["-oL", "yarp", "rpcserver", port])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("yarp rpcserver");
+    let answers = "[ok]\n".repeat(replies);
+    child
+        .stdin
+        .as_mut()
+        .unwrap()
+        .write_all(answers.as_bytes())
+        .unwrap();
+    child
+}
+
+/// The `set` commands an rpcserver heard, as `part code` (vocabs unbracketed).
+fn sets_heard(child: std::process::Child) -> Vec<String> {
+    let mut child = child;
+    let _ = child.kill();
+    let out = child.wait_with_output().expect("rpcserver output");
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.strip_prefix("Message: "))
+        .map(|m| m.replace(['[', ']'], ""))
+        .filter_map(|m| m.strip_prefix("set ").map(str::to_owned))
+        .collect()
+}
+
+/// DESIGN §9's expressions to the iCub emotion interface: exactly the
+/// expected `set` commands, every part again after a reconnection, and a
+/// hung interface holds up no tick.
+#[test]
+fn the_expressions_reach_the_emotion_interface_again_after_a_reconnection() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(_ns) =
+        network("the_expressions_reach_the_emotion_interface_again_after_a_reconnection")
+    else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp-face-emotions");
+    let dir = dir.path();
+    let log = dir.join("stderr.txt");
+    let scenario = dir.join("scenario.json");
+    std::fs::write(
+        &scenario,
+        r#"{"duration_s": 7.0,
+            "fixations": [{"t_s": 0.0, "azimuth_deg": 0.0, "elevation_deg": 0.0}],
+            "face": [{"t_s": 1.0, "smile": 0.6},
+                     {"t_s": 2.0, "smile": 0.6, "jaw_open": 0.5},
+                     {"t_s": 5.0, "wide": 0.5},
+                     {"t_s": 6.0}]}"#,
+    )
+    .unwrap();
+    let port = "/icub/face/emotions/in";
+    let first = rpc_recorder(port, 50);
+    std::thread::sleep(Duration::from_millis(1500));
+    let config = face_config(dir, r#"{"expressions": "icub"}"#);
+    let t0 = Instant::now();
+    let mut robot = gazexr_robot(
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--gaze",
+            &format!("scenario:{}", scenario.display()),
+            "--exit-after-s",
+            "7",
+        ],
+        &log,
+    );
+    // The interface restarts at 2.5 s.
+    while t0.elapsed() < Duration::from_millis(2500) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let heard_first = sets_heard(first);
+    let second = rpc_recorder(port, 50);
+    wait_exit(&mut robot, Duration::from_secs(30), &log);
+    let heard_second = sets_heard(second);
+    eprintln!("the first interface heard {heard_first:?}; the second {heard_second:?}");
+    assert_eq!(
+        heard_first,
+        ["leb neu", "reb neu", "mou neu", "mou hap", "mou sur"],
+        "{}",
+        std::fs::read_to_string(&log).unwrap()
+    );
+    assert_eq!(
+        heard_second,
+        [
+            "leb neu", "reb neu", "mou sur", // all again after the reconnection
+            "leb sur", "reb sur", "mou neu", // wide eyes at 5 s
+            "leb neu", "reb neu", // neutral at 6 s
+        ]
+    );
+
+    // A hung interface (it never answers): the ticks go on, evenly.
+    let hung = rpc_recorder(port, 0);
+    std::thread::sleep(Duration::from_millis(1500));
+    let (log2, trace2) = (dir.join("stderr-hung.txt"), dir.join("trace-hung.jsonl"));
+    let mut robot = gazexr_robot(
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--gaze",
+            &format!("scenario:{}", scenario.display()),
+            "--exit-after-s",
+            "3",
+            "--trace",
+            trace2.to_str().unwrap(),
+        ],
+        &log2,
+    );
+    wait_exit(&mut robot, Duration::from_secs(30), &log2);
+    let _ = sets_heard(hung);
+    let records = trace(&trace2);
+    let worst_gap = records
+        .windows(2)
+        .map(|w| w[1].t_s - w[0].t_s)
+        .fold(0.0f64, f64::max);
+    let stderr = std::fs::read_to_string(&log2).unwrap();
+    eprintln!(
+        "hung interface: {} ticks in 3 s, the longest gap {worst_gap:.4} s",
+        records.len()
+    );
+    assert!(records.len() > 250, "{} ticks", records.len());
+    assert!(worst_gap < 0.05, "a tick waited {worst_gap} s");
+    assert!(
+        stderr.contains("emotion interface /icub/face/emotions/in") && stderr.contains("not shown"),
+        "{stderr}"
     );
 }

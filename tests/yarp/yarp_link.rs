@@ -257,6 +257,7 @@ fn a_viewer_sends_the_head_its_gaze_was_sampled_in() {
         }],
         blinks: Vec::new(),
         // Still for 1 s (the link comes up), then 30°/s to the end.
+        face: Vec::new(),
         head: vec![key(0.0, 0.0), key(1.0, 0.0), key(4.0, 90.0)],
     };
     let operator = SimulatedOperator::new(scenario, config.rig(), config.headset.ipd_m)

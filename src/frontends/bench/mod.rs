@@ -186,6 +186,7 @@ pub fn head_turn_scenario() -> Scenario {
             distance_m: None,
         }],
         blinks: Vec::new(),
+        face: Vec::new(),
         head: vec![
             key(0.0, 0.0),
             key(1.0, 0.0),
