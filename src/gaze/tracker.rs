@@ -157,6 +157,31 @@ impl GazeSource for TrackerGaze {
         self.newest.and(self.head_at_sample)
     }
 
+    /// The face tracker's weights through the table (DESIGN §9), the
+    /// eye tracker's openness where they lack it, dated as the gaze.
+    fn face(&self, _t_s: f64) -> Option<gazexr_core::FaceSample> {
+        let newest = self.newest.as_ref()?;
+        let mut openness = gazexr_core::FaceSignals::default();
+        openness.eyes[0] = newest.reading.openness;
+        let signals = match newest.reading.face {
+            Some(gazexr_xr::FaceWeights::Fb(w)) => {
+                gazexr_core::face::signals_from(gazexr_core::face::Weights::Fb, &w)
+            }
+            None => gazexr_core::FaceSignals::default(),
+        }
+        .or(&openness);
+        let any = signals
+            .eyes
+            .iter()
+            .any(|s| s.left.is_some() || s.right.is_some())
+            || signals.face.iter().any(Option::is_some);
+        any.then_some(gazexr_core::FaceSample {
+            sampled_s: newest.sampled_s,
+            valid: true,
+            signals,
+        })
+    }
+
     fn sample_age_s(&self) -> Stereo<f64> {
         let age = self.newest_age_s().unwrap_or(0.0);
         Stereo::new(age, age)
@@ -190,6 +215,7 @@ mod tests {
             runtime_now_s: None,
             head_locked: true,
             local_from_view_at_sample: None,
+            face: None,
         }
     }
 

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use gazexr::trace::TraceRecord;
-use gazexr_test_support::{require, temp_dir};
+use gazexr::trace::{read_trace, TraceRecord};
+use gazexr_test_support::{require, temp_dir, yarp};
 
 use super::{monado, root_ready, script, trace_records, MONADO};
 
@@ -92,6 +92,17 @@ const HEAD_LOCKED: &str = r#"{"neck": {"enabled": false}}"#;
 
 /// `gazexr headset` in the root with the layer playing `mode` and `script`.
 fn run_with_tracker(dir: &Path, mode: &str, script_text: &str, config_json: &str) -> EyeRun {
+    run_with_tracker_and(dir, mode, script_text, config_json, &[])
+}
+
+/// [`run_with_tracker`] with more arguments for `gazexr headset`.
+fn run_with_tracker_and(
+    dir: &Path,
+    mode: &str,
+    script_text: &str,
+    config_json: &str,
+    extra: &[&str],
+) -> EyeRun {
     let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
     install_layer(dir);
     let script_file = dir.join("eyes.txt");
@@ -123,6 +134,7 @@ fn run_with_tracker(dir: &Path, mode: &str, script_text: &str, config_json: &str
         .arg(&trace)
         .arg("--frame-log")
         .arg(&frames)
+        .args(extra)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -531,4 +543,144 @@ fn an_old_gaze_sample_is_placed_with_the_head_the_runtime_had_then() {
         "{unmatched} of {} ticks used another head",
         ticks.len()
     );
+}
+
+/// #22 through `gazexr headset`'s real OpenXR path: the layer plays
+/// `XR_FB_face_tracking2` weights (a smile from 1 s, the jaw dropped too
+/// from 2 s, the upper lids raised from 3 s, the eyes closed from 4 s to
+/// 4.6 s, neutral from 5.5 s) while the headset drives the fake head with
+/// the controller here: YARP's `yarp rpcserver`, standing in for the iCub
+/// emotion interface, hears the right `set` commands in order, and the
+/// fake face board's eyelid closes over the blink.
+#[test]
+fn the_operator_s_face_reaches_the_robot_through_the_headset() {
+    let Some(dir) = prepare("eye-face") else {
+        return;
+    };
+    let Some(()) = require("eye-face", yarp::ready()) else {
+        return;
+    };
+    yarp::reset_head_modes();
+    let emotions = yarp::rpc_recorder("/icub/face/emotions/in", 60);
+    std::thread::sleep(Duration::from_millis(1500));
+    let run = run_with_tracker_and(
+        dir.path(),
+        "fb",
+        FACE_SCRIPT,
+        &face_robot_config(r#"{"eyelids": "board", "expressions": "icub"}"#),
+        &["--robot", "yarp", "--controller", "here"],
+    );
+    let heard = yarp::sets_heard(emotions);
+    check_face_run(&heard, &run.trace, &run.stderr);
+}
+
+/// The same through the long-link split: the headset with the controller
+/// remote sends the face in its gaze messages; `gazexr robot` drives the
+/// eyelid and the expressions.
+#[test]
+fn the_operator_s_face_reaches_the_robot_through_gazexr_robot() {
+    let Some(dir) = prepare("eye-face-remote") else {
+        return;
+    };
+    let Some(()) = require("eye-face-remote", yarp::ready()) else {
+        return;
+    };
+    yarp::reset_head_modes();
+    let emotions = yarp::rpc_recorder("/icub/face/emotions/in", 60);
+    let robot_config = dir.path().join("robot-face.json");
+    std::fs::write(
+        &robot_config,
+        face_robot_config(r#"{"eyelids": "board", "expressions": "icub"}"#),
+    )
+    .expect("config");
+    let (robot_trace, robot_log) = (dir.path().join("robot.jsonl"), dir.path().join("robot.txt"));
+    let mut robot = Command::new(env!("CARGO_BIN_EXE_gazexr"))
+        .args(["robot", "--quiet", "--exit-after-s", "200", "--config"])
+        .arg(&robot_config)
+        .arg("--trace")
+        .arg(&robot_trace)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&robot_log).expect("robot log"))
+        .spawn()
+        .expect("gazexr robot");
+    std::thread::sleep(Duration::from_millis(1500));
+    let run = run_with_tracker_and(
+        dir.path(),
+        "fb",
+        FACE_SCRIPT,
+        &face_robot_config(r#"{"eyelids": "none"}"#),
+        &["--robot", "yarp", "--controller", "remote"],
+    );
+    yarp::interrupt(&robot);
+    let status = robot.wait().expect("gazexr robot");
+    let robot_stderr = std::fs::read_to_string(&robot_log).unwrap_or_default();
+    assert!(status.success(), "gazexr robot: {status}\n{robot_stderr}");
+    let heard = yarp::sets_heard(emotions);
+    let records = read_trace(std::io::BufReader::new(
+        std::fs::File::open(&robot_trace).expect("robot trace"),
+    ))
+    .expect("robot trace");
+    assert!(
+        run.trace.iter().all(|r| r.face.is_none()),
+        "the viewer drove a face"
+    );
+    check_face_run(&heard, &records, &robot_stderr);
+}
+
+/// The layer's operator for the face tests (`XrFaceExpression2FB`:
+/// LIP_CORNER_PULLER_L/R 32/33, JAW_DROP 24, UPPER_LID_RAISER_L/R 59/60).
+const FACE_SCRIPT: &str = "ipd 0.064\n0 0 0 inf 1 1\n4.0 0 0 inf 0 0\n4.6 0 0 inf 1 1\n\
+                  face 1.0 32 0.6 33 0.6\nface 2.0 32 0.6 33 0.6 24 0.5\n\
+                  face 3.0 59 0.5 60 0.5\nface 5.5\n";
+
+/// The fake head on YARP, its cameras, and `face`.
+fn face_robot_config(face: &str) -> String {
+    let (host, port) = yarp::name_server_address();
+    format!(
+        r#"{{"robot": {{"kind": "yarp", "home_deg": null, "name_server": {{"host": "{host}", "port": {port}}}}},
+            "neck": {{"enabled": false}},
+            "cameras": {{"left": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}},
+                        "right": {{"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}}}},
+            "face": {face}}}"#
+    )
+}
+
+/// What [`FACE_SCRIPT`] must do to the robot: the interface's commands in
+/// order, the eyelid closing within its margin over the blink.
+fn check_face_run(heard: &[String], trace: &[TraceRecord], log: &str) {
+    let face = |r: &TraceRecord| r.face.clone();
+    let closed = trace
+        .iter()
+        .filter_map(|r| Some((r.t_s, face(r)?)))
+        .filter(|(_, f)| f.operator_closed == Some(1.0))
+        .map(|(t, _)| t)
+        .collect::<Vec<_>>();
+    let peak = trace
+        .iter()
+        .filter_map(|r| face(r)?.eyelid_encoder_deg)
+        .fold(0.0f64, f64::max);
+    let smiled = trace
+        .iter()
+        .find(|r| face(r).is_some_and(|f| f.expression.as_ref().is_some_and(|e| e[2] == "hap")))
+        .map(|r| r.t_s);
+    eprintln!(
+        "the interface heard {heard:?}; eyes closed {} ticks from {:?} s; the eyelid peaked at \
+         {peak:.1} deg; the mouth happy from {smiled:?} s",
+        closed.len(),
+        closed.first()
+    );
+    assert_eq!(
+        heard,
+        [
+            "leb neu", "reb neu", "mou neu", // at connection
+            "mou hap", // smile
+            "mou sur", // jaw dropped
+            "leb sur", "reb sur", "mou neu", // upper lids raised, the smile gone
+            "leb neu", "reb neu", // neutral
+        ],
+        "{log}"
+    );
+    assert!(closed.len() > 30, "{} closed ticks", closed.len());
+    assert!(peak > 30.0 && peak <= 81.5, "{peak}");
 }

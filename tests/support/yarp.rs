@@ -171,3 +171,37 @@ pub fn interrupt(child: &std::process::Child) {
         .is_ok_and(|s| s.success());
     assert!(sent, "kill -INT {}", child.id());
 }
+
+/// `yarp rpcserver PORT` standing in for an emotion interface: it answers
+/// each call with the next of `replies` lines; its stdout, what it heard.
+pub fn rpc_recorder(port: &str, replies: usize) -> std::process::Child {
+    // Line-buffered: killed, it loses nothing it printed.
+    let mut child = Command::new("stdbuf")
+        .args(["-oL", "yarp", "rpcserver", port])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("yarp rpcserver");
+    let answers = "[ok]\n".repeat(replies);
+    child
+        .stdin
+        .as_mut()
+        .unwrap()
+        .write_all(answers.as_bytes())
+        .unwrap();
+    child
+}
+
+/// The `set` commands an rpcserver heard, as `part code` (vocabs unbracketed).
+pub fn sets_heard(child: std::process::Child) -> Vec<String> {
+    let mut child = child;
+    let _ = child.kill();
+    let out = child.wait_with_output().expect("rpcserver output");
+    String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.strip_prefix("Message: "))
+        .map(|m| m.replace(['[', ']'], ""))
+        .filter_map(|m| m.strip_prefix("set ").map(str::to_owned))
+        .collect()
+}

@@ -418,40 +418,6 @@ fn the_face_over_the_gaze_link_closes_the_eyelid_and_lost_data_opens_it() {
     );
 }
 
-/// `yarp rpcserver PORT` standing in for an emotion interface: it answers
-/// each call with the next of `replies` lines; its stdout, what it heard.
-fn rpc_recorder(port: &str, replies: usize) -> std::process::Child {
-    // Line-buffered: killed, it loses nothing it printed.
-    let mut child = Command::new("stdbuf")
-        .args(["-oL", "yarp", "rpcserver", port])
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("yarp rpcserver");
-    let answers = "[ok]\n".repeat(replies);
-    child
-        .stdin
-        .as_mut()
-        .unwrap()
-        .write_all(answers.as_bytes())
-        .unwrap();
-    child
-}
-
-/// The `set` commands an rpcserver heard, as `part code` (vocabs unbracketed).
-fn sets_heard(child: std::process::Child) -> Vec<String> {
-    let mut child = child;
-    let _ = child.kill();
-    let out = child.wait_with_output().expect("rpcserver output");
-    String::from_utf8_lossy(&out.stdout)
-        .lines()
-        .filter_map(|l| l.strip_prefix("Message: "))
-        .map(|m| m.replace(['[', ']'], ""))
-        .filter_map(|m| m.strip_prefix("set ").map(str::to_owned))
-        .collect()
-}
-
 /// DESIGN §9's expressions to the iCub emotion interface: exactly the
 /// expected `set` commands, every part again after a reconnection, and a
 /// hung interface holds up no tick.

@@ -88,6 +88,15 @@ pub struct GazeReading {
     /// The headset (VIEW) in LOCAL at the sample's own time, where the
     /// runtime located it: the head the rays were taken in (DESIGN §8).
     pub local_from_view_at_sample: Option<Pose>,
+    /// The face tracker's weights this frame, where it gave valid ones (DESIGN §9).
+    pub face: Option<FaceWeights>,
+}
+
+/// One frame's face weights, as the tracker's extension gives them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum FaceWeights {
+    /// `XR_FB_face_tracking2`'s `XrFaceExpression2FB` weights.
+    Fb([f32; FACE_EXPRESSIONS]),
 }
 
 /// The gaze ray of a gaze pose: origin at the pose, direction along its −z axis.
@@ -294,15 +303,15 @@ impl EyeTracker {
             EyeTracker::Ext(g) => (
                 g.locate(session, space, time)
                     .map(|(r, t)| (GazeRays::Combined(r), t)),
-                Ok(none),
+                Ok((none, None)),
             ),
             EyeTracker::Fb(g) => (
                 g.gazes(space, time).map(|(r, t)| (GazeRays::PerEye(r), t)),
-                g.openness(time),
+                g.face(time),
             ),
             EyeTracker::Htc(g) => (
                 g.gazes(space, time).map(|(r, t)| (GazeRays::PerEye(r), t)),
-                g.openness(),
+                g.openness().map(|o| (o, None)),
             ),
         };
         let no_rays = match self {
@@ -310,9 +319,9 @@ impl EyeTracker {
             _ => GazeRays::PerEye(Stereo::new(None, None)),
         };
         let mut failed = None;
-        let ((rays, sample_time_s), openness) = (
+        let ((rays, sample_time_s), (openness, face)) = (
             gaze.or_else(|e| keep_lost(e, &mut failed).map(|()| (no_rays, None)))?,
-            openness.or_else(|e| keep_lost(e, &mut failed).map(|()| none))?,
+            openness.or_else(|e| keep_lost(e, &mut failed).map(|()| (none, None)))?,
         );
         let reading = GazeReading {
             tracker: self.kind(),
@@ -323,6 +332,7 @@ impl EyeTracker {
             runtime_now_s: None,
             head_locked: true,
             local_from_view_at_sample: None,
+            face,
         };
         Ok((reading, failed))
     }
@@ -401,7 +411,7 @@ impl ExtGaze {
 }
 
 /// `XR_FACE_EXPRESSION2_COUNT_FB`: the weights `XR_FB_face_tracking2` fills.
-const FACE_EXPRESSIONS: usize = 70;
+pub const FACE_EXPRESSIONS: usize = 70;
 
 /// `XR_FB_eye_tracking_social`, with `XR_FB_face_tracking2` for openness.
 pub(crate) struct FbGaze {
@@ -485,10 +495,13 @@ impl FbGaze {
         Ok((rays, time_s(gazes.time)))
     }
 
-    /// Openness as `1 − eyes-closed weight`, where face tracking says.
-    fn openness(&self, time: xr::Time) -> Result<Stereo<Option<f64>>, XrError> {
+    /// Openness as `1 − eyes-closed weight`, and all the weights, where
+    /// face tracking gives valid ones.
+    #[allow(clippy::type_complexity)]
+    fn face(&self, time: xr::Time) -> Result<(Stereo<Option<f64>>, Option<FaceWeights>), XrError> {
+        let none = (Stereo::new(None, None), None);
         let Some((tracker, fns)) = &self.face else {
-            return Ok(Stereo::new(None, None));
+            return Ok(none);
         };
         // Arrays on the stack: this runs every frame.
         let mut weights = [0f32; FACE_EXPRESSIONS];
@@ -509,12 +522,15 @@ impl FbGaze {
         // SAFETY: a valid face tracker; the arrays hold the counts given.
         check(unsafe { (fns.get_face_expression_weights2)(*tracker, &info, &mut out) })?;
         if out.is_valid != sys::TRUE {
-            return Ok(Stereo::new(None, None));
+            return Ok(none);
         }
         let openness = |e: sys::FaceExpression2FB| 1.0 - f64::from(weights[e.into_raw() as usize]);
-        Ok(Stereo::new(
-            Some(openness(sys::FaceExpression2FB::EYES_CLOSED_L)),
-            Some(openness(sys::FaceExpression2FB::EYES_CLOSED_R)),
+        Ok((
+            Stereo::new(
+                Some(openness(sys::FaceExpression2FB::EYES_CLOSED_L)),
+                Some(openness(sys::FaceExpression2FB::EYES_CLOSED_R)),
+            ),
+            Some(FaceWeights::Fb(weights)),
         ))
     }
 }

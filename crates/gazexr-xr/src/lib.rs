@@ -19,7 +19,7 @@ mod swapchain;
 
 use glam::{DQuat, DVec3};
 
-pub use gaze::{GazeRays, GazeReading, TrackerKind};
+pub use gaze::{FaceWeights, GazeRays, GazeReading, TrackerKind};
 pub use session::{run, LayerKind, LayerSpace, RunOptions, RunSummary, StopFlag};
 
 /// A boxed cause, kept as the `source()` of an [`XrError`].

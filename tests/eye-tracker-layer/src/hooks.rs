@@ -411,6 +411,11 @@ unsafe extern "system" fn get_face_weights2(
     // SAFETY: the app's weight array holds `weight_count` entries.
     let weights = unsafe { std::slice::from_raw_parts_mut(out.weights, out.weight_count as usize) };
     weights.fill(0.0);
+    for (index, w) in with_state(|s| s.face_at(info.time)) {
+        if let Some(slot) = weights.get_mut(index) {
+            *slot = w;
+        }
+    }
     weights[sys::FaceExpression2FB::EYES_CLOSED_L.into_raw() as usize] = 1.0 - key.open[0];
     weights[sys::FaceExpression2FB::EYES_CLOSED_R.into_raw() as usize] = 1.0 - key.open[1];
     out.is_valid = sys::TRUE;

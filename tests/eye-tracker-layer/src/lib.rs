@@ -10,7 +10,9 @@
 //!   `XR_FB_face_tracking2` (eyes-closed weights), which the layer provides itself;
 //! - `..._htc`: also `XR_HTC_eye_tracker` (per-eye gaze and openness).
 //!
-//! The script (`GAZEXR_EYE_SCRIPT`, a text file) holds `ipd M`, `lag S` and
+//! `face T IDX VALUE ...` lines set `XR_FB_face_tracking2` weights from `T`
+//! on (by `XrFaceExpression2FB` index; the eyes-closed ones come from the
+//! openness). The script (`GAZEXR_EYE_SCRIPT`, a text file) holds `ipd M`, `lag S` and
 //! keyframe lines `T AZ_DEG EL_DEG DIST_M OPEN_L OPEN_R`: from `T` seconds
 //! after the first gaze query, the operator fixates the point at azimuth
 //! `AZ` (+ = left), elevation `EL` (+ = up) and distance `DIST` (`inf`:

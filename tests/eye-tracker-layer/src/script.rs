@@ -21,6 +21,9 @@ pub struct Script {
     /// How much older than the queried time each sample is.
     pub lag_s: f64,
     pub keys: Vec<Keyframe>,
+    /// `face T IDX VALUE ...`: from `T`, these `XR_FB_face_tracking2`
+    /// weights (by `XrFaceExpression2FB` index), the others 0.
+    pub face_keys: Vec<(f64, Vec<(usize, f32)>)>,
 }
 
 /// A gaze pose in VIEW: position and orientation (−z along the gaze).
@@ -56,6 +59,7 @@ impl Script {
             ipd_m: 0.064,
             lag_s: 0.0,
             keys: Vec::new(),
+            face_keys: Vec::new(),
         };
         for (n, line) in text.lines().enumerate() {
             let words: Vec<&str> = line
@@ -70,6 +74,14 @@ impl Script {
                 [] => {}
                 ["ipd", v] => script.ipd_m = num(v)? as f32,
                 ["lag", v] => script.lag_s = num(v)?,
+                ["face", t, pairs @ ..] if pairs.len() % 2 == 0 => {
+                    let mut weights = Vec::new();
+                    for pair in pairs.chunks(2) {
+                        let index = pair[0].parse::<usize>().map_err(|_| bad())?;
+                        weights.push((index, num(pair[1])? as f32));
+                    }
+                    script.face_keys.push((num(t)?, weights));
+                }
                 [t, az, el, dist, l, r] => script.keys.push(Keyframe {
                     t_s: num(t)?,
                     direction: direction(num(az)? as f32, num(el)? as f32),
@@ -83,6 +95,15 @@ impl Script {
             }
         }
         Ok(script)
+    }
+
+    /// The face weights in force `t_s` after the start (none before the first).
+    pub fn face_at(&self, t_s: f64) -> &[(usize, f32)] {
+        self.face_keys
+            .iter()
+            .rev()
+            .find(|(t, _)| *t <= t_s)
+            .map_or(&[], |(_, w)| w.as_slice())
     }
 
     /// The keyframe in force `t_s` after the start (the first one before it starts).

@@ -152,6 +152,17 @@ impl State {
         Some((key, sampled))
     }
 
+    /// The scripted face weights in force at `time`.
+    pub fn face_at(&mut self, time: sys::Time) -> Vec<(usize, f32)> {
+        let Some(script) = self.script.as_ref() else {
+            return Vec::new();
+        };
+        let t0 = *self.t0.get_or_insert(time);
+        script
+            .face_at((time.as_nanos() - t0.as_nanos()) as f64 * 1e-9)
+            .to_vec()
+    }
+
     pub fn new_handle(&mut self) -> u64 {
         self.next_handle += 1;
         self.next_handle
