@@ -248,6 +248,9 @@ struct SessionCore {
     /// The last tick's `extra`, also the status's gaze state.
     last_extra: Option<Map<String, Value>>,
     face: Option<crate::face::FaceDriver>,
+    /// The lab paused the face (the eyes go on).
+    face_paused: bool,
+    last_face: Option<crate::face::FaceRecord>,
 }
 
 impl SessionCore {
@@ -290,6 +293,8 @@ impl SessionCore {
             trace_extra: setup.trace_extra,
             last_extra: None,
             face: setup.face,
+            face_paused: false,
+            last_face: None,
         }
     }
 
@@ -348,6 +353,7 @@ impl SessionCore {
             home |= requests.home;
             let view = lab.view();
             lab_paused = view.paused;
+            self.face_paused = view.face_paused;
             if let Some(t) = view.tuning.filter(|t| t.generation != self.lab_seen) {
                 t.apply_to(&mut self.lp.controller);
                 self.lab_seen = t.generation;
@@ -386,7 +392,7 @@ impl SessionCore {
         }
         // Held, the operator's face is not followed: after the timeout the eyelid opens.
         if let Some(face) = &mut self.face {
-            face.tick(t_s, None);
+            self.last_face = Some(face.tick(t_s, None));
         }
         self.lp.receive(t_s)?;
         self.lp.robot.hold_still(t_s)
@@ -420,7 +426,9 @@ impl SessionCore {
             );
         }
         if let Some(face) = &mut self.face {
-            record.face = Some(face.tick(t_s, self.gaze.face(t_s)));
+            let sample = self.gaze.face(t_s).filter(|_| !self.face_paused);
+            record.face = Some(face.tick(t_s, sample));
+            self.last_face = record.face.clone();
         }
         let mut extra = self.trace_extra.clone();
         if self.link_in_trace {
@@ -467,8 +475,10 @@ impl SessionCore {
         let has_frame = Stereo::from_fn(|eye| lp.poser.frame(eye).is_some());
         if let Some(lab) = &self.lab {
             let out = self.last_out.as_ref();
+            let face = self.last_face.clone();
             lab.report(|r| {
                 r.eye_active = has_frame;
+                r.face = face;
                 if let Some(out) = out {
                     r.deadzone = out.deadzone.map(|_, d| Some(*d));
                     r.hit_px = out.hit_px;

@@ -205,6 +205,8 @@ pub fn share(call: &[Value]) -> Share {
         name if name.starts_with("get_") || name == "home" || name == "recentre" => {
             Share::Controller
         }
+        // The face goes with the controller (DESIGN §9).
+        "getFaceState" | "pauseFace" | "resumeFace" => Share::Controller,
         _ => Share::Viewer,
     }
 }
@@ -355,6 +357,26 @@ fn gaze_state(lab: &Lab) -> Vec<Value> {
     ]
 }
 
+fn face_state(lab: &Lab) -> Vec<Value> {
+    let Some(f) = &lab.report.face else {
+        return vec![Value::str("none")];
+    };
+    let mut reply = vec![
+        Value::str(if lab.face_paused { "paused" } else { "running" }),
+        Value::List(vec![Value::str("eyelid"), Value::Float64(f.eyelid_closed)]),
+        Value::List(vec![
+            Value::str("operator"),
+            f.operator_closed.map_or(Value::str("none"), Value::Float64),
+        ]),
+    ];
+    if let Some(e) = &f.expression {
+        let mut items = vec![Value::str("expression")];
+        items.extend(e.iter().map(|c| Value::str(c)));
+        reply.push(Value::List(items));
+    }
+    reply
+}
+
 /// A command without arguments whose reply is `$reply`, made from `$lab`.
 macro_rules! getter {
     ($name:literal, $help:literal, |$lab:tt| $reply:expr) => {
@@ -497,6 +519,27 @@ const COMMANDS: &[Command] = &[
         },
     },
     getter!("getGazeState", "gazexr: running or paused, then per eye (name, hold/move/none, hit u v in pixels).", |lab| gaze_state(lab)),
+    getter!("getFaceState", "gazexr: none (this end drives no face), or running/paused, (eyelid CLOSED) (operator CLOSED, or none without valid data), (expression LEB REB MOU) where driven.", |lab| face_state(lab)),
+    Command {
+        name: "pauseFace",
+        args: "",
+        help: "gazexr: stop following the operator's face (the eyelid opens after face.timeout_s, the expressions hold); the eyes go on.",
+        run: |lab, a| {
+            no_args!(a);
+            lab.face_paused = true;
+            Ok(ok())
+        },
+    },
+    Command {
+        name: "resumeFace",
+        args: "",
+        help: "gazexr: follow the operator's face again.",
+        run: |lab, a| {
+            no_args!(a);
+            lab.face_paused = false;
+            Ok(ok())
+        },
+    },
     getter!("get_gain", "gazexr: the controller's gain k, 1/s.", |lab| double(lab.control.gain)),
     Command {
         name: "set_gain",
@@ -675,6 +718,26 @@ mod tests {
         lab.can_home = true;
         assert!(is_ok(&call(&mut lab, "home")));
         assert!(live.take_requests().home);
+        // The face: none driven here, then its state; its pause alone.
+        assert_eq!(call(&mut lab, "getFaceState"), vec![Value::str("none")]);
+        assert!(is_ok(&call(&mut lab, "pauseFace")));
+        assert!(live.view().face_paused && !live.view().paused);
+        // As the session reports it.
+        live.report(|r| {
+            r.face = Some(crate::face::FaceRecord {
+                operator_closed: None,
+                eyelid_closed: 0.25,
+                expression: Some(["neu".into(), "neu".into(), "hap".into()]),
+                ..Default::default()
+            })
+        });
+        let state = call(&mut lab, "getFaceState");
+        assert_eq!(
+            gazexr_yarp::bottle::to_text(&state),
+            r#""paused" ("eyelid" 0.25) ("operator" "none") ("expression" "neu" "neu" "hap")"#
+        );
+        assert!(is_ok(&call(&mut lab, "resumeFace")));
+        assert!(!live.view().face_paused);
     }
 
     #[test]
@@ -698,6 +761,8 @@ mod tests {
         assert_eq!(of("get_deadzone_m"), Share::Controller);
         assert_eq!(of("home"), Share::Controller);
         assert_eq!(of("recentre"), Share::Controller);
+        assert_eq!(of("getFaceState"), Share::Controller);
+        assert_eq!(of("pauseFace"), Share::Controller);
         for viewer in [
             "getLeftImageAnglesOffsets",
             "pause",

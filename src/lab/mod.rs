@@ -99,6 +99,8 @@ pub(crate) struct ViewerReport {
     /// camera pixel (none without a gaze on the quad).
     pub(crate) deadzone: Stereo<Option<DeadZoneState>>,
     pub(crate) hit_px: Stereo<Option<DVec2>>,
+    /// The face at the last tick, where this end drives it (DESIGN §9).
+    pub(crate) face: Option<crate::face::FaceRecord>,
 }
 
 /// The live state the RPC port and the viewer share.
@@ -111,6 +113,8 @@ pub struct Lab {
     pub(crate) view: ViewTuning,
     pub(crate) control: ControlTuning,
     pub(crate) paused: bool,
+    /// The face no longer follows the operator's (the eyes still do).
+    pub(crate) face_paused: bool,
     /// One-shot requests; the viewer clears them as it acts.
     pub(crate) recentre: bool,
     pub(crate) home: bool,
@@ -137,6 +141,7 @@ pub(crate) struct LiveView {
     /// The tuning in force, once the lab changed something.
     pub(crate) tuning: Option<Tuning>,
     pub(crate) paused: bool,
+    pub(crate) face_paused: bool,
     pub(crate) labels_enabled: Vec<bool>,
     pub(crate) guis_enabled: Vec<bool>,
 }
@@ -212,6 +217,7 @@ impl Lab {
             view: ViewTuning::of(config),
             control: ControlTuning::of(config),
             paused: false,
+            face_paused: false,
             recentre: false,
             home: false,
             labels_enabled: config.overlays.labels.iter().map(|l| l.enabled).collect(),
@@ -228,6 +234,7 @@ impl Lab {
                 view: LiveView {
                     tuning: None,
                     paused: false,
+                    face_paused: false,
                     labels_enabled: config.overlays.labels.iter().map(|l| l.enabled).collect(),
                     guis_enabled: config.overlays.images.iter().map(|g| g.enabled).collect(),
                 },
@@ -259,6 +266,7 @@ impl Lab {
         let view = LiveView {
             tuning: tuning.or(self.live.lock().view.tuning),
             paused: self.paused,
+            face_paused: self.face_paused,
             labels_enabled: self.labels_enabled.clone(),
             guis_enabled: self.guis_enabled.clone(),
         };

@@ -372,20 +372,33 @@ fn the_face_over_the_gaze_link_closes_the_eyelid_and_lost_data_opens_it() {
         signals,
     };
     let gaze = gazexr_core::Stereo::new(None, None);
+    let send_for = |d: Duration| {
+        let until = Instant::now() + d;
+        while Instant::now() < until {
+            sender.send_tick(&gaze, HeadItem::AtReference, Some(face), unix_now_s());
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    };
     // Until the link is up, then 2 s of closed eyes.
-    let mut up_at = None;
-    while up_at.is_none_or(|u: Instant| u.elapsed() < Duration::from_secs(2)) {
+    while sender.state().sent == 0 {
         assert!(
             t0.elapsed() < Duration::from_secs(15),
             "{:?}",
             sender.state()
         );
-        sender.send_tick(&gaze, HeadItem::AtReference, Some(face), unix_now_s());
-        if up_at.is_none() && sender.state().sent > 0 {
-            up_at = Some(Instant::now());
-        }
-        std::thread::sleep(Duration::from_millis(10));
+        send_for(Duration::from_millis(10));
     }
+    send_for(Duration::from_secs(2));
+    let state_closed = yarp_rpc("/gazexr/robot/rpc:i", "getFaceState");
+    // The lab's switch: the face paused (the eyelid opens, the gaze goes
+    // on), then followed again.
+    assert!(yarp_rpc("/gazexr/robot/rpc:i", "pauseFace").contains("ok"));
+    let paused_s = t0.elapsed().as_secs_f64();
+    send_for(Duration::from_secs(2));
+    let state_paused = yarp_rpc("/gazexr/robot/rpc:i", "getFaceState");
+    assert!(yarp_rpc("/gazexr/robot/rpc:i", "resumeFace").contains("ok"));
+    let resumed_s = t0.elapsed().as_secs_f64();
+    send_for(Duration::from_secs(2));
     let stopped_s = t0.elapsed().as_secs_f64();
     drop(sender);
     std::thread::sleep(Duration::from_millis(2000));
@@ -393,7 +406,23 @@ fn the_face_over_the_gaze_link_closes_the_eyelid_and_lost_data_opens_it() {
     wait_exit(&mut robot, Duration::from_secs(30), &log);
     let samples = watch.finish();
     let closed_s = first_after(&samples, 0.0, |v| v > 60.0).expect("the eyelid closing");
+    let paused_open_s =
+        first_after(&samples, paused_s, |v| v < 5.0).expect("the eyelid opening while paused");
+    let reclosed_s =
+        first_after(&samples, resumed_s, |v| v > 60.0).expect("the eyelid closing again");
     let opened_s = first_after(&samples, stopped_s, |v| v < 5.0).expect("the eyelid opening");
+    eprintln!(
+        "getFaceState closed: {state_closed}; paused: {state_paused}; paused at {paused_s:.2} s, \
+         open {:.2} s later; resumed at {resumed_s:.2} s, closed {:.2} s later",
+        paused_open_s - paused_s,
+        reclosed_s - resumed_s
+    );
+    assert!(state_closed.starts_with("running"), "{state_closed}");
+    assert!(state_closed.contains("operator 1"), "{state_closed}");
+    assert!(state_paused.starts_with("paused"), "{state_paused}");
+    assert!(state_paused.contains("operator none"), "{state_paused}");
+    assert!(paused_open_s < resumed_s, "{paused_open_s} {resumed_s}");
+    assert!(reclosed_s < stopped_s, "{reclosed_s} {stopped_s}");
     eprintln!(
         "the eyelid past 60 deg at {closed_s:.2} s; the messages stopped at {stopped_s:.2} s, \
          the eyelid below 5 deg {:.2} s later",
