@@ -28,6 +28,10 @@ use gazexr_sync::Latest;
 pub(crate) struct Operator {
     pub(crate) gaze: Option<Stereo<Ray>>,
     pub(crate) head: HeadAngles,
+    /// The face (DESIGN §9): the eyes closed while a blink button is held,
+    /// and the expression the number keys chose.
+    pub(crate) blinking: bool,
+    pub(crate) expression: Option<gazexr_core::Signal>,
 }
 
 /// The mouse as a gaze source, and the arrow keys as the head: the newest
@@ -57,6 +61,26 @@ impl GazeSource for MouseGaze {
     fn head_relative(&mut self, _t_s: f64) -> Option<glam::DQuat> {
         self.refresh();
         Some(self.now.head.rotation())
+    }
+
+    /// The keys' face: open eyes but while blinking, the chosen expression
+    /// fully on (its signal for both eyes where it is per eye).
+    fn face(&self, t_s: f64) -> Option<gazexr_core::FaceSample> {
+        let mut signals = gazexr_core::FaceSignals::default();
+        let open = if self.now.blinking { 0.0 } else { 1.0 };
+        signals.eyes[0] = Stereo::new(Some(open), Some(open));
+        if let Some(s) = self.now.expression {
+            for (name, signal, _) in gazexr_core::face::NAMED {
+                if signal == s {
+                    signals.set_named(name, 1.0);
+                }
+            }
+        }
+        Some(gazexr_core::FaceSample {
+            sampled_s: t_s,
+            valid: true,
+            signals,
+        })
     }
 }
 

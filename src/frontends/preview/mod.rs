@@ -51,10 +51,11 @@ pub(crate) const WINDOW_TITLE: &str = "gazexr preview";
 const PANORAMA_WIDTH_PX: u32 = 2048;
 
 /// The key legend, shown on screen (two lines).
-pub(crate) const KEYS_LINES: [&str; 3] = [
+pub(crate) const KEYS_LINES: [&str; 4] = [
     "Space pause  R re-centre  T trace  P screenshot",
     "D layout  H HUD  wheel fixation  left button blink  Esc quit",
     "arrows or right-drag turn the head",
+    "1 smile  2 open mouth  3 wide eyes  4 sad  0 neutral",
 ];
 
 #[derive(Debug, Clone, Default)]
@@ -212,6 +213,8 @@ struct Operator {
     fixation_m: f64,
     show_hud: bool,
     paused: bool,
+    /// The face's expression from the number keys (DESIGN §9).
+    expression: Option<gazexr_core::Signal>,
 }
 
 /// How far one arrow key press turns the simulated head.
@@ -389,6 +392,8 @@ impl App {
         session.hand_over(HandedOver {
             gaze,
             head: op.head,
+            blinking: op.buttons_down > 0,
+            expression: op.expression,
         });
     }
 }
@@ -479,6 +484,7 @@ impl Running {
                 fixation_m: config.display.quad_depth_m.abs(),
                 show_hud: true,
                 paused: false,
+                expression: None,
             },
             frames: 0,
             display_rate: RateMeter::new(DISPLAY_RATE_WEIGHT),
@@ -780,6 +786,23 @@ impl App {
                 run.flush_screenshot(self.session.as_ref(), self.start);
                 run.operator.mode = run.operator.mode.next();
                 run.relayout();
+                self.update_gaze();
+            }
+            // The face's expressions (DESIGN §9): again, or 0, neutral.
+            "1" | "2" | "3" | "4" | "0" => {
+                use gazexr_core::Signal;
+                let chosen = match letter {
+                    "1" => Some(Signal::Smile),
+                    "2" => Some(Signal::JawOpen),
+                    "3" => Some(Signal::Wide),
+                    "4" => Some(Signal::Sad),
+                    _ => None,
+                };
+                run.operator.expression = if run.operator.expression == chosen {
+                    None
+                } else {
+                    chosen
+                };
                 self.update_gaze();
             }
             "p" => {
