@@ -10,10 +10,12 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use gazexr_core::face::expressions::{Emotion, Expressions, Part};
-use gazexr_core::face::eyelid::{closedness, raw_command, Eyelid, EyelidRange};
+use gazexr_core::face::eyelid::{closedness, raw_value, Eyelid, EyelidRange};
 use gazexr_core::FaceSample;
 use gazexr_sync::{error_chain, Latest};
-use gazexr_yarp::face::{EyelidBoard, EyelidBoardConfig, RawEyelids};
+use gazexr_yarp::face::{
+    ergocub_emotion, icub_emotion, raw_eyelid, EyelidBoard, EyelidBoardConfig, RawEyelids, RpcPeer,
+};
 use gazexr_yarp::name::NameServer;
 use serde::{Deserialize, Serialize};
 
@@ -59,6 +61,10 @@ struct ExpressionDriver {
     expressions: Expressions,
     out: Arc<Latest<[Emotion; 3]>>,
     thread: Option<JoinHandle<()>>,
+    /// Without valid face data for this long, every part goes back to its default.
+    timeout_s: f64,
+    /// When the last valid face data was sampled.
+    valid_s: Option<f64>,
 }
 
 /// What the face thread reports back.
@@ -68,8 +74,6 @@ struct Shared {
     encoder_deg: Option<f64>,
 }
 
-/// How long the end waits for the eyelid to open.
-const OPEN_WAIT: Duration = Duration::from_secs(1);
 /// The face thread's longest wait for a closedness: with none, the last
 /// one is sent again (a board's velocity watchdog stops a silent axis).
 const RESEND_AFTER: Duration = Duration::from_millis(40);
@@ -99,19 +103,27 @@ impl FaceDriver {
             None => FaceRecord::default(),
         };
         if let Some(x) = &mut self.expressions {
-            record.expression = Some(x.tick(valid));
+            record.expression = Some(x.tick(t_s, valid));
         }
         record
     }
 
-    /// Opens the eyelid, leaves the expressions as they are, and ends the threads.
-    pub fn finish(mut self) {
-        if let Some(e) = self.eyelid.take() {
-            e.finish();
+    /// Tells the threads to end: the eyelid's opens the eyelid. Returns at
+    /// once, so the robot can be stopped meanwhile; [`Self::finish`] (or
+    /// dropping) waits for them.
+    pub fn close(&self) {
+        if let Some(e) = &self.eyelid {
+            e.out.close();
         }
-        if let Some(x) = self.expressions.take() {
-            x.finish();
+        if let Some(x) = &self.expressions {
+            x.out.close();
         }
+    }
+
+    /// Opens the eyelid, leaves the expressions as they are, and waits for
+    /// the threads to end (as dropping does).
+    pub fn finish(self) {
+        drop(self);
     }
 }
 
@@ -154,18 +166,16 @@ impl EyelidDriver {
             expression: None,
         }
     }
+}
 
-    fn finish(mut self) {
+/// Also when the driver is dropped unfinished (a front end that failed):
+/// the eyelid is opened and its mode put back before the thread ends.
+impl Drop for EyelidDriver {
+    fn drop(&mut self) {
         self.out.close();
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
-    }
-}
-
-impl Drop for EyelidDriver {
-    fn drop(&mut self) {
-        self.out.close();
     }
 }
 
@@ -191,31 +201,42 @@ impl ExpressionDriver {
             expressions,
             out,
             thread,
+            timeout_s: face.timeout_s,
+            valid_s: None,
         })
     }
 
-    /// Takes the tick's signals (none: the expressions hold); what each
-    /// part shows now.
-    fn tick(&mut self, sample: Option<FaceSample>) -> [String; 3] {
-        if let Some(s) = sample {
-            if !self.expressions.update(&s.signals).is_empty() {
-                self.out.put(self.expressions.all().map(|(_, e)| e));
+    /// Takes the tick's signals at `t_s` (none: the expressions hold, and
+    /// go back to the default after the timeout, as the eyelid opens);
+    /// what each part shows now.
+    fn tick(&mut self, t_s: f64, sample: Option<FaceSample>) -> [String; 3] {
+        let changed = match sample {
+            Some(s) => {
+                self.valid_s = Some(s.sampled_s.min(t_s));
+                !self.expressions.update(&s.signals).is_empty()
             }
+            None if self.valid_s.is_some_and(|v| t_s - v > self.timeout_s) => {
+                self.valid_s = None;
+                !self
+                    .expressions
+                    .update(&gazexr_core::FaceSignals::default())
+                    .is_empty()
+            }
+            None => false,
+        };
+        if changed {
+            self.out.put(self.expressions.all().map(|(_, e)| e));
         }
         self.expressions.all().map(|(_, e)| e.code().to_owned())
-    }
-
-    fn finish(mut self) {
-        self.out.close();
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
-        }
     }
 }
 
 impl Drop for ExpressionDriver {
     fn drop(&mut self) {
         self.out.close();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
     }
 }
 
@@ -234,6 +255,7 @@ trait EyelidEnd: Send {
 fn run(mut end: Box<dyn EyelidEnd>, out: &Latest<f64>, shared: &Mutex<Shared>) {
     let mut closed = 0.0;
     let mut failing: Option<String> = None;
+    let mut failures = 0u64;
     let mut retry_at = Instant::now();
     while !out.is_closed() {
         if let Some(c) = out.drain_wait(RESEND_AFTER).pop() {
@@ -249,10 +271,13 @@ fn run(mut end: Box<dyn EyelidEnd>, out: &Latest<f64>, shared: &Mutex<Shared>) {
                 }
             }
             Err(why) => {
-                if failing.as_deref() != Some(why.as_str()) {
+                // Said once per reason; reasons that keep changing (an angle
+                // in the text) at the 1st, 2nd, 4th, ... failure.
+                failures += 1;
+                if failing.as_deref() != Some(why.as_str()) && failures.is_power_of_two() {
                     log::error!(
                         "face: {}: {why}; the eyelid is not driven (the eyes go on); \
-                         trying again every {} s",
+                         trying again every {} s ({failures} failure(s) so far)",
                         end.name(),
                         RETRY_AFTER.as_secs()
                     );
@@ -271,7 +296,18 @@ struct BoardEnd {
     ns: NameServer,
     cfg: EyelidBoardConfig,
     board: Option<(EyelidBoard, EyelidRange)>,
+    /// The axis's mode before gazexr first drove it: what goes back at the end.
+    found_mode: Option<u32>,
+    /// A stale encoder was said (once per stretch).
+    stale_said: bool,
+    /// The drive's "driving" line was said (once).
+    driving_said: bool,
 }
+
+/// An eyelid reading older than this is no reading: velocity mode stops
+/// rather than steer by where the lid was (the board's state stream may
+/// stall while its command port still works).
+const ENCODER_STALE: Duration = Duration::from_millis(100);
 
 impl BoardEnd {
     fn new(face: &FaceConfig, ns: NameServer, local: &str) -> Self {
@@ -289,6 +325,9 @@ impl BoardEnd {
             ns,
             cfg,
             board: None,
+            found_mode: None,
+            stale_said: false,
+            driving_said: false,
         }
     }
 
@@ -297,12 +336,19 @@ impl BoardEnd {
             return Ok(());
         }
         let mut board = EyelidBoard::connect(&self.ns, &self.cfg).map_err(|e| error_chain(&e))?;
+        // Kept from the first connection: a later one finds gazexr's own mode.
+        self.found_mode.get_or_insert(board.found_mode());
         let limits = board.limits().map_err(|e| error_chain(&e))?;
-        let range = self.face.eyelid_range(limits);
+        let range = self.face.eyelid_range(limits)?;
+        let axis = board.axis();
+        self.board = Some((board, range));
+        if std::mem::replace(&mut self.driving_said, true) {
+            return Ok(());
+        }
         log::info!(
             "face: {} axis {} drives the eyelid in {} mode, open {} to closed {:.1} ({} × {})",
             self.cfg.remote,
-            board.axis(),
+            axis,
             if self.cfg.velocity {
                 "velocity"
             } else {
@@ -313,8 +359,15 @@ impl BoardEnd {
             range.margin,
             range.max
         );
-        self.board = Some((board, range));
         Ok(())
+    }
+
+    /// How long the opening at the end may take: the way at the reference
+    /// speed, and half a second (at most 5 s).
+    fn open_wait(&self, range: &EyelidRange) -> Duration {
+        let way_deg = (range.closed_limit() - range.open).abs();
+        let s = way_deg / self.face.eyelid_ref_speed_deg_s.max(1.0) + 0.5;
+        Duration::from_secs_f64(s.min(5.0))
     }
 }
 
@@ -325,13 +378,25 @@ impl EyelidEnd for BoardEnd {
             return Ok(());
         };
         let reference = range.reference(closed);
-        let encoder = board.encoder().map(|(deg, _)| deg);
+        let reading = board.encoder();
         if let Ok(mut s) = shared.lock() {
             s.range = Some(*range);
-            s.encoder_deg = encoder;
+            s.encoder_deg = reading.map(|(deg, _)| deg);
         }
+        let fresh = reading.filter(|(_, at)| at.elapsed() <= ENCODER_STALE);
+        if reading.is_some() && fresh.is_none() && !std::mem::replace(&mut self.stale_said, true) {
+            log::warn!(
+                "face: {}'s eyelid readings are over {} ms old; the eyelid is held still",
+                self.cfg.remote,
+                ENCODER_STALE.as_millis()
+            );
+        }
+        if fresh.is_some() {
+            self.stale_said = false;
+        }
+        let encoder = fresh.map(|(deg, _)| deg);
         let sent = if self.cfg.velocity {
-            // No reading yet: nothing to close the loop on.
+            // No fresh reading: nothing to close the loop on.
             let v = encoder.map_or(0.0, |e| {
                 range.velocity(
                     reference,
@@ -350,9 +415,22 @@ impl EyelidEnd for BoardEnd {
         })
     }
 
+    /// Opens the eyelid and puts its first-found mode back, connecting
+    /// once more where the last drive failed.
     fn finish(&mut self) {
-        if let Some((board, range)) = self.board.as_mut() {
-            match board.open_and_release(range.open, OPEN_WAIT) {
+        if self.board.is_none() && self.found_mode.is_some() {
+            if let Err(why) = self.connect() {
+                log::warn!(
+                    "face: cannot reach {} to open the eyelid at the end: {why}",
+                    self.cfg.remote
+                );
+            }
+        }
+        let wait = self.board.as_ref().map(|(_, r)| self.open_wait(r));
+        if let (Some((board, range)), Some(wait), Some(mode)) =
+            (self.board.as_mut(), wait, self.found_mode)
+        {
+            match board.open_and_release(range.open, wait, mode) {
                 Ok(()) => log::info!("face: the eyelid opened, its mode put back"),
                 Err(e) => log::warn!("face: opening the eyelid at the end: {}", error_chain(&e)),
             }
@@ -393,7 +471,7 @@ impl RawEnd {
             .map_err(|e| error_chain(&e))?;
             self.port = Some(port);
         }
-        let command = raw_command(closed, self.face.raw_open, self.face.raw_close);
+        let command = raw_eyelid(raw_value(closed, self.face.raw_open, self.face.raw_close));
         let Some(port) = self.port.as_mut() else {
             return Ok(());
         };
@@ -444,6 +522,7 @@ fn run_emotions(mut end: Box<dyn EmotionEnd>, wanted: &Latest<[Emotion; 3]>) {
     let mut shown = [Emotion::Neutral; 3];
     let mut sent: [Option<Emotion>; 3] = [None; 3];
     let mut failing: Option<String> = None;
+    let mut failures = 0u64;
     let mut retry_at = Instant::now();
     while !wanted.is_closed() {
         if let Some(w) = wanted.drain_wait(Duration::from_millis(100)).pop() {
@@ -469,10 +548,11 @@ fn run_emotions(mut end: Box<dyn EmotionEnd>, wanted: &Latest<[Emotion; 3]>) {
                 }
             }
             Err(why) => {
-                if failing.as_deref() != Some(why.as_str()) {
+                failures += 1;
+                if failing.as_deref() != Some(why.as_str()) && failures.is_power_of_two() {
                     log::error!(
                         "face: {}: {why}; the expressions are not shown (the eyes go on); \
-                         trying again every {} s",
+                         trying again every {} s ({failures} failure(s) so far)",
                         end.name(),
                         RETRY_AFTER.as_secs()
                     );
@@ -486,73 +566,6 @@ fn run_emotions(mut end: Box<dyn EmotionEnd>, wanted: &Latest<[Emotion; 3]>) {
     }
 }
 
-/// An RPC connection to `port` and a handle to notice its peer leave.
-struct RpcPeer {
-    ns: NameServer,
-    port: String,
-    from: String,
-    conn: Option<(gazexr_yarp::wire::Connection, std::net::TcpStream)>,
-}
-
-impl RpcPeer {
-    fn new(ns: NameServer, port: &str, from: String) -> Self {
-        Self {
-            ns,
-            port: port.to_owned(),
-            from,
-            conn: None,
-        }
-    }
-
-    fn connect(&mut self) -> Result<bool, String> {
-        if self.conn.is_some() {
-            return Ok(false);
-        }
-        let c = gazexr_yarp::port::open_connection(&self.ns, &self.port, &self.from, EMOTION_CALL)
-            .map_err(|e| error_chain(&e))?;
-        let watch = c.try_clone_stream().map_err(|e| error_chain(&e))?;
-        self.conn = Some((c, watch));
-        Ok(true)
-    }
-
-    /// A closed peer reads as the end of the stream, without a call.
-    fn peer_gone(&mut self) -> bool {
-        let Some((_, watch)) = &self.conn else {
-            return false;
-        };
-        let mut byte = [0u8; 1];
-        let _ = watch.set_nonblocking(true);
-        let gone = matches!(watch.peek(&mut byte), Ok(0));
-        let _ = watch.set_nonblocking(false);
-        gone
-    }
-
-    /// One call; its reply must start with `[ok]` (or `ok`, or `true`).
-    fn call(&mut self, command: &[gazexr_yarp::bottle::Value]) -> Result<(), String> {
-        let Some((c, _)) = self.conn.as_mut() else {
-            return Err("not connected".into());
-        };
-        let reply = c
-            .call_or_ack(command, EMOTION_CALL)
-            .map_err(|e| error_chain(&e))?
-            .ok_or_else(|| "it took the call as plain data and answered nothing".to_owned())?;
-        let ok = match reply.first() {
-            Some(gazexr_yarp::bottle::Value::Vocab(v)) => *v == gazexr_yarp::bottle::vocab("ok"),
-            Some(v) => matches!(v.as_str(), Some("ok" | "true")) || v.as_i64() == Some(1),
-            None => false,
-        };
-        if ok {
-            Ok(())
-        } else {
-            Err(format!(
-                "answered {} to {}",
-                gazexr_yarp::bottle::to_text(&reply),
-                gazexr_yarp::bottle::to_text(command)
-            ))
-        }
-    }
-}
-
 /// The iCub emotion interface: `[set] [leb|reb|mou] [code]`, per part.
 struct IcubEmotions {
     peer: RpcPeer,
@@ -561,38 +574,40 @@ struct IcubEmotions {
 impl IcubEmotions {
     fn new(face: &FaceConfig, ns: NameServer, local: &str) -> Self {
         Self {
-            peer: RpcPeer::new(ns, &face.emotions_port, format!("{local}/face/emotions:o")),
+            peer: RpcPeer::new(
+                ns,
+                &face.emotions_port,
+                &format!("{local}/face/emotions:o"),
+                EMOTION_CALL,
+            ),
         }
     }
 }
 
 impl EmotionEnd for IcubEmotions {
     fn connect(&mut self) -> Result<bool, String> {
-        self.peer.connect()
+        self.peer.connect().map_err(|e| error_chain(&e))
     }
     fn peer_gone(&mut self) -> bool {
         self.peer.peer_gone()
     }
     fn disconnect(&mut self) {
-        self.peer.conn = None;
+        self.peer.disconnect();
     }
     fn show(&mut self, shown: [Emotion; 3], sent: &mut [Option<Emotion>; 3]) -> Result<(), String> {
-        use gazexr_yarp::bottle::Value;
         for (k, part) in Part::ALL.into_iter().enumerate() {
             if sent[k] == Some(shown[k]) {
                 continue;
             }
-            self.peer.call(&[
-                Value::vocab("set"),
-                Value::vocab(part.code()),
-                Value::vocab(shown[k].code()),
-            ])?;
+            self.peer
+                .call_checked(&icub_emotion(part.code(), shown[k].code()))
+                .map_err(|e| error_chain(&e))?;
             sent[k] = Some(shown[k]);
         }
         Ok(())
     }
     fn name(&self) -> String {
-        format!("emotion interface {}", self.peer.port)
+        format!("emotion interface {}", self.peer.port())
     }
 }
 
@@ -606,7 +621,12 @@ struct ErgocubEmotions {
 impl ErgocubEmotions {
     fn new(face: &FaceConfig, ns: NameServer, local: &str) -> Self {
         Self {
-            peer: RpcPeer::new(ns, &face.ergocub_port, format!("{local}/face/ergocub:o")),
+            peer: RpcPeer::new(
+                ns,
+                &face.ergocub_port,
+                &format!("{local}/face/ergocub:o"),
+                EMOTION_CALL,
+            ),
             names: face.ergocub_names.clone(),
         }
     }
@@ -614,16 +634,15 @@ impl ErgocubEmotions {
 
 impl EmotionEnd for ErgocubEmotions {
     fn connect(&mut self) -> Result<bool, String> {
-        self.peer.connect()
+        self.peer.connect().map_err(|e| error_chain(&e))
     }
     fn peer_gone(&mut self) -> bool {
         self.peer.peer_gone()
     }
     fn disconnect(&mut self) {
-        self.peer.conn = None;
+        self.peer.disconnect();
     }
     fn show(&mut self, shown: [Emotion; 3], sent: &mut [Option<Emotion>; 3]) -> Result<(), String> {
-        use gazexr_yarp::bottle::Value;
         let whole = match shown[2] {
             Emotion::Neutral => shown[0],
             mouth => mouth,
@@ -638,11 +657,12 @@ impl EmotionEnd for ErgocubEmotions {
             .cloned()
             .unwrap_or_else(|| "neutral".to_owned());
         self.peer
-            .call(&[Value::str("setEmotion"), Value::str(&name)])?;
+            .call_checked(&ergocub_emotion(&name))
+            .map_err(|e| error_chain(&e))?;
         *sent = [Some(whole); 3];
         Ok(())
     }
     fn name(&self) -> String {
-        format!("ergoCub emotions {}", self.peer.port)
+        format!("ergoCub emotions {}", self.peer.port())
     }
 }

@@ -161,12 +161,12 @@ fn open_yarp_robot(config: &Config, controller: ControllerArg) -> anyhow::Result
     } else {
         None
     };
+    let robot = YarpRobot::connect(&params).context("joining the robot's YARP network")?;
     // The face goes with the controller: here, or in `gazexr robot`.
     let face = match role {
         YarpRole::Viewer => None,
         _ => gazexr::face::FaceDriver::open(config, &ns, &params.local_prefix),
     };
-    let robot = YarpRobot::connect(&params).context("joining the robot's YARP network")?;
     log::info!(
         "robot: YARP head {} via name server {}:{}, controller {}",
         config.robot.head,

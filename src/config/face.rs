@@ -101,25 +101,36 @@ impl FaceConfig {
         within("face.dead_band", self.dead_band, 0.0, 0.5)?;
         positive_at_most("face.max_rate_per_s", self.max_rate_per_s, 1000.0)?;
         positive_at_most("face.timeout_s", self.timeout_s, 60.0)?;
-        within("face.eyelid_margin", self.eyelid_margin, 0.0, 1.0)?;
-        within("face.eyelid_gain", self.eyelid_gain, 0.0, 1000.0)?;
+        // At the motor's limit it faults (icub-main #669): some margin always.
+        positive_at_most("face.eyelid_margin", self.eyelid_margin, 0.95)?;
+        positive_at_most("face.eyelid_gain", self.eyelid_gain, 100.0)?;
+        // With ~30 ms from reading to command, 200°/s overshoots 6° at most.
         positive_at_most(
             "face.eyelid_max_velocity_deg_s",
             self.eyelid_max_velocity_deg_s,
-            1000.0,
+            200.0,
         )?;
+        for (field, v) in [
+            ("face.raw_open", self.raw_open),
+            ("face.raw_close", self.raw_close),
+        ] {
+            within(field, f64::from(v), -10_000.0, 10_000.0)?;
+        }
         positive_at_most(
             "face.eyelid_ref_speed_deg_s",
             self.eyelid_ref_speed_deg_s,
             1000.0,
         )?;
         let [open, closed] = self.eyelid_range_deg;
-        within("face.eyelid_range_deg[0]", open, -360.0, 360.0)?;
-        within("face.eyelid_range_deg[1]", closed, -360.0, 360.0)?;
-        if open == closed {
+        within("face.eyelid_range_deg[0]", open, 0.0, 360.0)?;
+        within("face.eyelid_range_deg[1]", closed, 0.0, 360.0)?;
+        if self.eyelid_range(None).is_err() {
             return Err(field_error(
                 "face.eyelid_range_deg",
-                "open and closed must differ",
+                &format!(
+                    "must be [open, closed] with 0 <= open < {}·closed (the margin below the closed end)",
+                    self.eyelid_margin
+                ),
             ));
         }
         for (field, port) in [
@@ -176,6 +187,16 @@ impl FaceConfig {
             ..ExpressionParams::default()
         };
         let Some(rules) = &self.expression_rules else {
+            if params
+                .rules
+                .iter()
+                .any(|r| r.threshold <= params.hysteresis)
+            {
+                return Err(field_error(
+                    "face.expression_hysteresis",
+                    "must be below every rule's threshold (0.2 by default), else a rule never lets go",
+                ));
+            }
             return Ok(params);
         };
         params.rules.clear();
@@ -198,6 +219,12 @@ impl FaceConfig {
                 )
             })?;
             within(&field("threshold"), r.threshold, 0.0, 1.0)?;
+            if r.threshold <= self.expression_hysteresis {
+                return Err(field_error(
+                    &field("threshold"),
+                    "must be above face.expression_hysteresis (else the rule never lets go)",
+                ));
+            }
             params.rules.push(Rule {
                 part,
                 signal,
@@ -218,13 +245,25 @@ impl FaceConfig {
     }
 
     /// The board's range from `limits` where it reports them, else the
-    /// config's; the margin on the closed end.
-    pub fn eyelid_range(&self, limits: Option<(f64, f64)>) -> EyelidRange {
+    /// config's; the margin on the closed end. The contract's reference
+    /// `open + c·(margin·max − open)` keeps the margin only for
+    /// `0 ≤ open < margin·max`: a board whose limits break that is refused,
+    /// naming them.
+    pub fn eyelid_range(&self, limits: Option<(f64, f64)>) -> Result<EyelidRange, String> {
         let (open, max) = limits.unwrap_or((self.eyelid_range_deg[0], self.eyelid_range_deg[1]));
-        EyelidRange {
+        let range = EyelidRange {
             open,
             max,
             margin: self.eyelid_margin,
+        };
+        if open >= 0.0 && range.closed_limit() > open {
+            Ok(range)
+        } else {
+            Err(format!(
+                "its eyelid limits [{open}, {max}] leave no margin below the closed end \
+                 (gazexr needs 0 <= open < {}·max): set face.eyelid_range_deg to what the board takes",
+                self.eyelid_margin
+            ))
         }
     }
 }

@@ -529,15 +529,20 @@ impl SessionCore {
 
     fn finish(&mut self, give_way: bool, failed: Option<RobotError>) -> SessionEnd {
         let now_s = self.ticker.now_s();
-        // The eyelid opens, on the face's own thread, before the robot stops.
-        if let Some(face) = self.face.take() {
-            face.finish();
+        // The face's threads open the eyelid meanwhile; the robot's stop
+        // does not wait for them, and they are waited for after it.
+        let face = self.face.take();
+        if let Some(face) = &face {
+            face.close();
         }
         let stopped = if give_way {
             self.lp.robot.give_way(now_s)
         } else {
             self.lp.robot.stop(now_s)
         };
+        if let Some(face) = face {
+            face.finish();
+        }
         let trace = match (self.trace.take(), self.trace_error.take()) {
             (Some(t), _) => Some(t.finish()),
             (None, Some(e)) => Some(Err(e)),

@@ -148,7 +148,10 @@ fn the_eyelid_follows_the_operator_s_blinks_within_its_margin_and_opens_at_exit(
     let (trace_path, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
     let scenario = blinking_scenario(dir, 4.0);
     let config = face_config(dir, r#"{"eyelids": "board"}"#);
+    // In velocity mode before: the mode put back at the end must be it.
+    assert!(yarp_rpc("/icub/face/rpc:i", "set icmd cmod 0 vel").contains("ok"));
     let mode_before = face_mode();
+    assert_eq!(mode_before, "[vel]");
     let t0 = Instant::now();
     let watch = EyelidWatch::start(t0);
     let mut robot = gazexr_robot(
@@ -212,6 +215,7 @@ fn the_eyelid_follows_the_operator_s_blinks_within_its_margin_and_opens_at_exit(
     assert!(reopened_at > closed_at, "{reopened_at} {closed_at}");
     assert!(after.abs() < 1.0, "not open after the exit: {after}");
     assert_eq!(face_mode(), mode_before, "the face board's mode put back");
+    assert!(yarp_rpc("/icub/face/rpc:i", "set icmd cmod 0 pos").contains("ok"));
     assert!((1.49..1.53).contains(&closed_tick), "{closed_tick}");
     assert!(
         commanded - closed_tick < 0.021,

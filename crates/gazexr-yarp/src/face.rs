@@ -108,6 +108,11 @@ impl EyelidBoard {
         self.axis
     }
 
+    /// The axis's control mode when this connection found it.
+    pub fn found_mode(&self) -> u32 {
+        self.found_mode
+    }
+
     /// The eyelid axis's limits, where the board reports them.
     pub fn limits(&mut self) -> Result<Option<(f64, f64)>> {
         self.client.joint_limits(self.axis)
@@ -145,28 +150,36 @@ impl EyelidBoard {
     }
 
     /// Opens the eyelid (a position move to `open_deg`), waits up to
-    /// `wait` for it to get there, and puts back the mode found.
-    pub fn open_and_release(&mut self, open_deg: f64, wait: Duration) -> Result<()> {
+    /// `wait` for a fresh reading there, and puts back `mode` (the one
+    /// found before gazexr drove it), whatever the move did.
+    pub fn open_and_release(&mut self, open_deg: f64, wait: Duration, mode: u32) -> Result<()> {
         if self.velocity {
             let _ = self.client.velocity_move(&[self.axis], &[0.0]);
         }
-        self.client.set_control_mode(self.axis, VOCAB_CM_POSITION)?;
-        self.client.set_ref_speed(self.axis, self.ref_speed_deg_s)?;
-        self.client.position_move(self.axis, open_deg)?;
-        let until = Instant::now() + wait;
-        while Instant::now() < until {
-            if self
-                .encoder()
-                .is_some_and(|(deg, _)| (deg - open_deg).abs() < 1.0)
-            {
-                break;
+        let moved = self
+            .client
+            .set_control_mode(self.axis, VOCAB_CM_POSITION)
+            .and_then(|()| self.client.set_ref_speed(self.axis, self.ref_speed_deg_s))
+            .and_then(|()| self.client.position_move(self.axis, open_deg));
+        if moved.is_ok() {
+            let asked = Instant::now();
+            let until = asked + wait;
+            while Instant::now() < until {
+                if self
+                    .encoder()
+                    .is_some_and(|(deg, at)| at > asked && (deg - open_deg).abs() < 1.0)
+                {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(20));
             }
-            std::thread::sleep(Duration::from_millis(20));
         }
-        if self.found_mode != VOCAB_CM_POSITION {
-            self.client.set_control_mode(self.axis, self.found_mode)?;
-        }
-        Ok(())
+        let restored = if mode != VOCAB_CM_POSITION {
+            self.client.set_control_mode(self.axis, mode)
+        } else {
+            Ok(())
+        };
+        moved.and(restored)
     }
 }
 
@@ -194,5 +207,139 @@ impl RawEyelids {
         self.conn.send_data(None, &payload)?;
         self.last = Some(command.to_owned());
         Ok(())
+    }
+}
+
+/// A servo face's eyelid command for `value`: the one string `S<value>`.
+pub fn raw_eyelid(value: i32) -> String {
+    format!("S{value}")
+}
+
+/// The iCub emotion interface's call: `[set] [part] [code]` (vocabs, as
+/// its RPC port reads them), e.g. `mou`, `hap`.
+pub fn icub_emotion(part: &str, code: &str) -> Vec<Value> {
+    vec![Value::vocab("set"), Value::vocab(part), Value::vocab(code)]
+}
+
+/// ergoCub's emotions call (its thrift service): `setEmotion <name>`.
+pub fn ergocub_emotion(name: &str) -> Vec<Value> {
+    vec![Value::str("setEmotion"), Value::str(name)]
+}
+
+/// Whether a reply says yes: `[ok]`, `ok`, `true` or 1 first.
+pub fn reply_ok(reply: &[Value]) -> bool {
+    match reply.first() {
+        Some(Value::Vocab(v)) => *v == super::bottle::vocab("ok"),
+        Some(v) => matches!(v.as_str(), Some("ok" | "true")) || v.as_i64() == Some(1),
+        None => false,
+    }
+}
+
+/// An RPC port called now and then that may go away: connected on
+/// demand, its leaving noticed without a call (a closed peer reads as
+/// the end of the stream), each call with its own deadline.
+pub struct RpcPeer {
+    ns: NameServer,
+    port: String,
+    from: String,
+    timeout: Duration,
+    conn: Option<(Connection, std::net::TcpStream)>,
+}
+
+impl RpcPeer {
+    pub fn new(ns: NameServer, port: &str, from: &str, timeout: Duration) -> Self {
+        Self {
+            ns,
+            port: port.to_owned(),
+            from: from.to_owned(),
+            timeout,
+            conn: None,
+        }
+    }
+
+    pub fn port(&self) -> &str {
+        &self.port
+    }
+
+    /// Connects where not connected; whether a connection was made now.
+    pub fn connect(&mut self) -> Result<bool> {
+        if self.conn.is_some() {
+            return Ok(false);
+        }
+        let c = super::port::open_connection(&self.ns, &self.port, &self.from, self.timeout)?;
+        let watch = c.try_clone_stream()?;
+        self.conn = Some((c, watch));
+        Ok(true)
+    }
+
+    pub fn disconnect(&mut self) {
+        self.conn = None;
+    }
+
+    /// Whether the peer closed the connection (a non-blocking peek reads
+    /// its end; nothing is consumed).
+    pub fn peer_gone(&mut self) -> bool {
+        let Some((_, watch)) = &self.conn else {
+            return false;
+        };
+        let mut byte = [0u8; 1];
+        let _ = watch.set_nonblocking(true);
+        let gone = matches!(watch.peek(&mut byte), Ok(0));
+        let _ = watch.set_nonblocking(false);
+        gone
+    }
+
+    /// One call whose reply must say yes ([`reply_ok`]); another reply is
+    /// an error quoting it (at most 80 characters).
+    pub fn call_checked(&mut self, command: &[Value]) -> Result<()> {
+        let Some((c, _)) = self.conn.as_mut() else {
+            return Err(YarpError::Remote(format!("{}: not connected", self.port)));
+        };
+        let reply = c.call_or_ack(command, self.timeout)?.ok_or_else(|| {
+            YarpError::Remote(format!(
+                "{} took the call as plain data and answered nothing",
+                self.port
+            ))
+        })?;
+        if reply_ok(&reply) {
+            return Ok(());
+        }
+        let mut text = bottle::to_text(&reply);
+        if text.len() > 80 {
+            let cut = (0..=80)
+                .rev()
+                .find(|&i| text.is_char_boundary(i))
+                .unwrap_or(0);
+            text.truncate(cut);
+            text.push('…');
+        }
+        Err(YarpError::Remote(format!(
+            "{} answered {text} to {}",
+            self.port,
+            bottle::to_text(command)
+        )))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_face_commands_are_the_devices_own() {
+        assert_eq!(raw_eyelid(48), "S48");
+        assert_eq!(
+            bottle::to_text(&icub_emotion("mou", "hap")),
+            "[set] [mou] [hap]"
+        );
+        assert_eq!(
+            bottle::to_text(&ergocub_emotion("happy")),
+            r#""setEmotion" "happy""#
+        );
+        assert!(reply_ok(&[Value::vocab("ok")]));
+        assert!(reply_ok(&[Value::str("true")]));
+        assert!(reply_ok(&[Value::Int32(1)]));
+        assert!(!reply_ok(&[Value::vocab("fail")]));
+        assert!(!reply_ok(&[]));
     }
 }

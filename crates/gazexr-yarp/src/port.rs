@@ -815,7 +815,7 @@ mod tests {
     /// expected sender's newest stays queued.
     #[test]
     fn a_full_queue_drops_the_floods_messages_not_the_heads() {
-        let shared = Shared::new(None, false, usize::MAX);
+        let shared = Shared::new(Handlers::default(), false, usize::MAX);
         shared.push(message(1, 100)); // the head
         for _ in 0..1000 {
             shared.push(message(2, 100)); // the flood
@@ -839,7 +839,7 @@ mod tests {
 
     #[test]
     fn the_byte_budget_takes_from_the_heaviest_sender() {
-        let shared = Shared::new(None, false, 1000);
+        let shared = Shared::new(Handlers::default(), false, 1000);
         shared.push(message(1, 100));
         shared.push(message(2, 800));
         // 100 + 800 + 300 > 1000: the 800-byte sender's message goes.

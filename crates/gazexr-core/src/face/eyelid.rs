@@ -136,6 +136,13 @@ impl Eyelid {
         }
         let fresh = sample.filter(|(s, c)| s.is_finite() && !c.is_nan());
         if let Some((sampled_s, _)) = fresh {
+            // A sample dated after now is taken as now's: a glitched stamp
+            // must not hold off the timeout.
+            let sampled_s = if t_s.is_finite() {
+                sampled_s.min(t_s)
+            } else {
+                sampled_s
+            };
             self.valid_s = Some(self.valid_s.map_or(sampled_s, |v| v.max(sampled_s)));
         }
         let lost = self
@@ -189,10 +196,6 @@ pub fn raw_value(closed: f64, open: i32, close: i32) -> i32 {
     } else {
         closed.clamp(0.0, 1.0)
     };
-    ((1.0 - c) * f64::from(open - close) + f64::from(close)).round() as i32
-}
-
-/// The one-string Bottle a servo face takes: `S<value>`.
-pub fn raw_command(closed: f64, open: i32, close: i32) -> String {
-    format!("S{}", raw_value(closed, open, close))
+    // In f64: `open − close` of two i32s may not fit one.
+    ((1.0 - c) * (f64::from(open) - f64::from(close)) + f64::from(close)).round() as i32
 }

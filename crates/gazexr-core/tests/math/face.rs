@@ -3,9 +3,7 @@
 //! the servo face's values, and the expressions with their hysteresis.
 
 use gazexr_core::face::expressions::{Emotion, ExpressionParams, Expressions, Part};
-use gazexr_core::face::eyelid::{
-    closedness, raw_command, raw_value, Eyelid, EyelidParams, EyelidRange,
-};
+use gazexr_core::face::eyelid::{closedness, raw_value, Eyelid, EyelidParams, EyelidRange};
 use gazexr_core::face::{signals_from, FaceSignals, Signal, Weights, TABLE};
 use gazexr_core::Eye::{Left, Right};
 use proptest::prelude::*;
@@ -183,7 +181,9 @@ fn the_servo_face_takes_the_anchor_s_values() {
     assert_eq!(raw_value(0.5, 60, 35), 48); // 47.5 rounds away from zero
     assert_eq!(raw_value(0.3, 60, 35), 53); // 52.5
     assert_eq!(raw_value(f64::NAN, 60, 35), 60);
-    assert_eq!(raw_command(0.2, 60, 35), "S55");
+    assert_eq!(raw_value(0.2, 60, 35), 55);
+    // Values far apart do not overflow.
+    assert_eq!(raw_value(0.0, i32::MAX, i32::MIN), i32::MAX);
 }
 
 fn face(pairs: &[(Signal, f64)]) -> FaceSignals {
