@@ -522,11 +522,20 @@ fn an_old_gaze_sample_is_placed_with_the_head_the_runtime_had_then() {
         at_display_deg > 0.2,
         "the head hardly moved in 0.2 s: {at_display_deg} deg"
     );
-    // Every tick with a gaze sample put it in with one of those heads.
+    // Every tick with a gaze sample put it in with one of those heads; a
+    // sample older than the hold-over (0.25 s: a frame came late) moves
+    // nothing and is put in with the head now.
+    let young = |r: &&TraceRecord| {
+        r.tracker
+            .as_ref()
+            .and_then(|t| t.age_s.left)
+            .is_some_and(|a| a <= 0.25)
+    };
     let ticks: Vec<glam::DQuat> = run
         .trace
         .iter()
         .filter(|r| r.gaze.left.is_some())
+        .filter(young)
         .filter_map(|r| r.head_at_sample.map(|h| h.rotation()))
         .collect();
     assert!(ticks.len() > 500, "{} ticks with gaze", ticks.len());
@@ -561,13 +570,14 @@ fn the_operator_s_face_reaches_the_robot_through_the_headset() {
         return;
     };
     yarp::reset_head_modes();
-    let emotions = yarp::rpc_recorder("/icub/face/emotions/in", 60);
+    let port = "/gazexr-test/face-headset/emotions:i";
+    let emotions = yarp::rpc_recorder(port, 60);
     std::thread::sleep(Duration::from_millis(1500));
     let run = run_with_tracker_and(
         dir.path(),
         "fb",
         FACE_SCRIPT,
-        &face_robot_config(r#"{"eyelids": "board", "expressions": "icub"}"#),
+        &face_robot_config(&face_driven(port)),
         &["--robot", "yarp", "--controller", "here"],
     );
     let heard = yarp::sets_heard(emotions);
@@ -586,13 +596,10 @@ fn the_operator_s_face_reaches_the_robot_through_gazexr_robot() {
         return;
     };
     yarp::reset_head_modes();
-    let emotions = yarp::rpc_recorder("/icub/face/emotions/in", 60);
+    let port = "/gazexr-test/face-remote/emotions:i";
+    let emotions = yarp::rpc_recorder(port, 60);
     let robot_config = dir.path().join("robot-face.json");
-    std::fs::write(
-        &robot_config,
-        face_robot_config(r#"{"eyelids": "board", "expressions": "icub"}"#),
-    )
-    .expect("config");
+    std::fs::write(&robot_config, face_robot_config(&face_driven(port))).expect("config");
     let (robot_trace, robot_log) = (dir.path().join("robot.jsonl"), dir.path().join("robot.txt"));
     let mut robot = Command::new(env!("CARGO_BIN_EXE_gazexr"))
         .args(["robot", "--quiet", "--exit-after-s", "200", "--config"])
@@ -633,6 +640,17 @@ fn the_operator_s_face_reaches_the_robot_through_gazexr_robot() {
 const FACE_SCRIPT: &str = "ipd 0.064\n0 0 0 inf 1 1\n4.0 0 0 inf 0 0\n4.6 0 0 inf 1 1\n\
                   face 1.0 32 0.6 33 0.6\nface 2.0 32 0.6 33 0.6 24 0.5\n\
                   face 3.0 59 0.5 60 0.5\nface 5.5\n";
+
+/// The face driven: the fake board's eyelid, the expressions to a recorder
+/// at `emotions_port` (a port of the test's own: a recorder killed by an
+/// earlier test leaves no stale name behind). A 2 s timeout: a frame loop
+/// slowed by the machine's load must not reset the expressions mid-script.
+fn face_driven(emotions_port: &str) -> String {
+    format!(
+        r#"{{"eyelids": "board", "expressions": "icub", "emotions_port": "{emotions_port}",
+            "timeout_s": 2.0}}"#
+    )
+}
 
 /// The fake head on YARP, its cameras, and `face`.
 fn face_robot_config(face: &str) -> String {
