@@ -227,10 +227,12 @@ INI
 
 # A fake camera: fakeFrameGrabber's `grid` pattern (red grows with x,
 # green with y, one blue row), stamped, served as $1 at $2 x $3 pixels.
+# `--freq 20` for the grabber itself: it reads `--period` (the publisher's,
+# in seconds) in milliseconds, and at 5e-05 s it spun a core each.
 start_camera() {
     local tag=$1 name=$2 w=$3 h=$4
     spawn "$tag" yarpdev --device frameGrabber_nws_yarp --subdevice fakeFrameGrabber \
-        --name "$name" --width "$w" --height "$h" --period 0.05 --mode grid \
+        --name "$name" --width "$w" --height "$h" --period 0.05 --freq 20 --mode grid \
         --fakeFrameGrabber_rpc_port "$name/fake_rpc"
 }
 

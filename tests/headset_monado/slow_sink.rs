@@ -197,7 +197,8 @@ fn a_trace_on_a_slow_pipe_costs_the_headset_no_frames_and_no_tick_bursts() {
         "the ticks read end at {last_read_s} s, the stall began at {stall_s} s"
     );
     for (what, ticks) in [("plain", &plain_ticks), ("slow", &slow_ticks)] {
-        assert!(ticks.len() > 100, "{what}: {} ticks read", ticks.len());
+        // The pipe's 2 kB/s holds about a hundred lines (fewer as lines grow).
+        assert!(ticks.len() > 60, "{what}: {} ticks read", ticks.len());
         let span = shortest_three_ticks_s(ticks);
         assert!(
             span >= 0.9 * period_s,
