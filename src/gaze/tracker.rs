@@ -25,6 +25,9 @@ struct Newest {
     reading: GazeReading,
     rays: GazeSample,
     sampled_s: f64,
+    /// Its face signals (DESIGN §9), made once per frame; `None` where the
+    /// tracker gave none.
+    face: Option<gazexr_core::FaceSignals>,
 }
 
 #[derive(Debug, Clone)]
@@ -84,6 +87,7 @@ impl TrackerGaze {
                 .rays(&reading)
                 .map(|eye, ray| ray.filter(|_| !self.is_closed(reading.openness[eye]))),
             sampled_s: now_s - sample_age_s(&reading, display_time_s),
+            face: face_signals(&reading),
         });
     }
 
@@ -120,6 +124,22 @@ impl TrackerGaze {
         // A NaN openness is not "open".
         openness.is_some_and(|o| o.is_nan() || o < self.closed_openness)
     }
+}
+
+/// The reading's face: the face tracker's weights through the table
+/// (DESIGN §9), the eye tracker's openness where they lack it; `None`
+/// where neither says anything.
+fn face_signals(reading: &GazeReading) -> Option<gazexr_core::FaceSignals> {
+    let mut openness = gazexr_core::FaceSignals::default();
+    openness.eyes[0] = reading.openness;
+    let signals = match reading.face {
+        Some(gazexr_xr::FaceWeights::Fb(w)) => {
+            gazexr_core::face::signals_from(gazexr_core::face::Weights::Fb, &w)
+        }
+        None => gazexr_core::FaceSignals::default(),
+    }
+    .or(&openness);
+    (signals != gazexr_core::FaceSignals::default()).then_some(signals)
 }
 
 /// How old the sample is now (seconds, ≥ 0): against the runtime's clock
@@ -161,24 +181,10 @@ impl GazeSource for TrackerGaze {
     /// eye tracker's openness where they lack it, dated as the gaze.
     fn face(&self, _t_s: f64) -> Option<gazexr_core::FaceSample> {
         let newest = self.newest.as_ref()?;
-        let mut openness = gazexr_core::FaceSignals::default();
-        openness.eyes[0] = newest.reading.openness;
-        let signals = match newest.reading.face {
-            Some(gazexr_xr::FaceWeights::Fb(w)) => {
-                gazexr_core::face::signals_from(gazexr_core::face::Weights::Fb, &w)
-            }
-            None => gazexr_core::FaceSignals::default(),
-        }
-        .or(&openness);
-        let any = signals
-            .eyes
-            .iter()
-            .any(|s| s.left.is_some() || s.right.is_some())
-            || signals.face.iter().any(Option::is_some);
-        any.then_some(gazexr_core::FaceSample {
+        Some(gazexr_core::FaceSample {
             sampled_s: newest.sampled_s,
             valid: true,
-            signals,
+            signals: newest.face?,
         })
     }
 
