@@ -254,40 +254,75 @@ trait EyelidEnd: Send {
 /// eyelid. A face that fails is said once, and tried again now and then.
 fn run(mut end: Box<dyn EyelidEnd>, out: &Latest<f64>, shared: &Mutex<Shared>) {
     let mut closed = 0.0;
-    let mut failing: Option<String> = None;
-    let mut failures = 0u64;
-    let mut retry_at = Instant::now();
+    let mut retry = Retry::new("the eyelid is not driven", "driven again");
     while !out.is_closed() {
         if let Some(c) = out.drain_wait(RESEND_AFTER).pop() {
             closed = c;
         }
-        if Instant::now() < retry_at {
+        if retry.waiting() {
             continue;
         }
-        match end.drive(closed, shared) {
+        let result = end.drive(closed, shared);
+        retry.after(&end.name(), result);
+    }
+    end.finish();
+}
+
+/// A face end's failures: each reason said once (reasons that keep
+/// changing, an angle in the text, at the 1st, 2nd, 4th, ... failure),
+/// its recovery said, and the next try held off for [`RETRY_AFTER`].
+struct Retry {
+    /// What a failure means for the face, and what a recovery says.
+    failed: &'static str,
+    recovered: &'static str,
+    failing: Option<String>,
+    failures: u64,
+    retry_at: Instant,
+}
+
+impl Retry {
+    fn new(failed: &'static str, recovered: &'static str) -> Self {
+        Self {
+            failed,
+            recovered,
+            failing: None,
+            failures: 0,
+            retry_at: Instant::now(),
+        }
+    }
+
+    /// Whether the next try is still held off.
+    fn waiting(&self) -> bool {
+        Instant::now() < self.retry_at
+    }
+
+    /// Takes a try's result for the end called `name`; whether it failed.
+    fn after(&mut self, name: &str, result: Result<(), String>) -> bool {
+        match result {
             Ok(()) => {
-                if failing.take().is_some() {
-                    log::info!("face: {} driven again", end.name());
+                if self.failing.take().is_some() {
+                    log::info!("face: {name} {}", self.recovered);
                 }
+                false
             }
             Err(why) => {
-                // Said once per reason; reasons that keep changing (an angle
-                // in the text) at the 1st, 2nd, 4th, ... failure.
-                failures += 1;
-                if failing.as_deref() != Some(why.as_str()) && failures.is_power_of_two() {
+                self.failures += 1;
+                if self.failing.as_deref() != Some(why.as_str()) && self.failures.is_power_of_two()
+                {
                     log::error!(
-                        "face: {}: {why}; the eyelid is not driven (the eyes go on); \
-                         trying again every {} s ({failures} failure(s) so far)",
-                        end.name(),
-                        RETRY_AFTER.as_secs()
+                        "face: {name}: {why}; {} (the eyes go on); trying again every {} s \
+                         ({} failure(s) so far)",
+                        self.failed,
+                        RETRY_AFTER.as_secs(),
+                        self.failures
                     );
                 }
-                failing = Some(why);
-                retry_at = Instant::now() + RETRY_AFTER;
+                self.failing = Some(why);
+                self.retry_at = Instant::now() + RETRY_AFTER;
+                true
             }
         }
     }
-    end.finish();
 }
 
 /// A face board's eyelid axis, connected on first use.
@@ -521,9 +556,10 @@ trait EmotionEnd: Send {
 fn run_emotions(mut end: Box<dyn EmotionEnd>, wanted: &Latest<[Emotion; 3]>) {
     let mut shown = [Emotion::Neutral; 3];
     let mut sent: [Option<Emotion>; 3] = [None; 3];
-    let mut failing: Option<String> = None;
-    let mut failures = 0u64;
-    let mut retry_at = Instant::now();
+    let mut retry = Retry::new(
+        "the expressions are not shown",
+        "shows the expressions again",
+    );
     while !wanted.is_closed() {
         if let Some(w) = wanted.drain_wait(Duration::from_millis(100)).pop() {
             shown = w;
@@ -532,7 +568,7 @@ fn run_emotions(mut end: Box<dyn EmotionEnd>, wanted: &Latest<[Emotion; 3]>) {
             end.disconnect();
             sent = [None; 3];
         }
-        if Instant::now() < retry_at {
+        if retry.waiting() {
             continue;
         }
         let result = end.connect().and_then(|new| {
@@ -541,27 +577,9 @@ fn run_emotions(mut end: Box<dyn EmotionEnd>, wanted: &Latest<[Emotion; 3]>) {
             }
             end.show(shown, &mut sent)
         });
-        match result {
-            Ok(()) => {
-                if failing.take().is_some() {
-                    log::info!("face: {} shows the expressions again", end.name());
-                }
-            }
-            Err(why) => {
-                failures += 1;
-                if failing.as_deref() != Some(why.as_str()) && failures.is_power_of_two() {
-                    log::error!(
-                        "face: {}: {why}; the expressions are not shown (the eyes go on); \
-                         trying again every {} s ({failures} failure(s) so far)",
-                        end.name(),
-                        RETRY_AFTER.as_secs()
-                    );
-                }
-                end.disconnect();
-                sent = [None; 3];
-                failing = Some(why);
-                retry_at = Instant::now() + RETRY_AFTER;
-            }
+        if retry.after(&end.name(), result) {
+            end.disconnect();
+            sent = [None; 3];
         }
     }
 }
