@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{field_error, positive_at_most, within, ConfigError};
+use super::{field_error, positive_at_most, within, yarp_port, ConfigError};
 use gazexr_core::face::expressions::{Emotion, ExpressionParams, Part, Rule};
 use gazexr_core::face::eyelid::{EyelidParams, EyelidRange};
 use gazexr_core::face::Signal;
@@ -101,6 +101,20 @@ impl FaceConfig {
         within("face.dead_band", self.dead_band, 0.0, 0.5)?;
         positive_at_most("face.max_rate_per_s", self.max_rate_per_s, 1000.0)?;
         positive_at_most("face.timeout_s", self.timeout_s, 60.0)?;
+        for (field, port) in [
+            ("face.board", &self.board),
+            ("face.raw_port", &self.raw_port),
+            ("face.emotions_port", &self.emotions_port),
+            ("face.ergocub_port", &self.ergocub_port),
+        ] {
+            yarp_port(field, port)?;
+        }
+        self.validate_eyelid()?;
+        self.validate_expressions()
+    }
+
+    /// The eyelid's law, range and drive, and the servo face's values.
+    fn validate_eyelid(&self) -> Result<(), ConfigError> {
         // At the motor's limit it faults (icub-main #669): some margin always.
         positive_at_most("face.eyelid_margin", self.eyelid_margin, 0.95)?;
         positive_at_most("face.eyelid_gain", self.eyelid_gain, 100.0)?;
@@ -110,17 +124,17 @@ impl FaceConfig {
             self.eyelid_max_velocity_deg_s,
             200.0,
         )?;
+        positive_at_most(
+            "face.eyelid_ref_speed_deg_s",
+            self.eyelid_ref_speed_deg_s,
+            1000.0,
+        )?;
         for (field, v) in [
             ("face.raw_open", self.raw_open),
             ("face.raw_close", self.raw_close),
         ] {
             within(field, f64::from(v), -10_000.0, 10_000.0)?;
         }
-        positive_at_most(
-            "face.eyelid_ref_speed_deg_s",
-            self.eyelid_ref_speed_deg_s,
-            1000.0,
-        )?;
         let [open, closed] = self.eyelid_range_deg;
         within("face.eyelid_range_deg[0]", open, 0.0, 360.0)?;
         within("face.eyelid_range_deg[1]", closed, 0.0, 360.0)?;
@@ -133,34 +147,23 @@ impl FaceConfig {
                 ),
             ));
         }
-        for (field, port) in [
-            ("face.board", &self.board),
-            ("face.raw_port", &self.raw_port),
-        ] {
-            if !port.starts_with('/') || port.contains(char::is_whitespace) {
-                return Err(field_error(
-                    field,
-                    &format!("must be a YARP port name (starts with /, no spaces), got {port:?}"),
-                ));
-            }
+        if self.eyelid_axis.trim().is_empty() {
+            return Err(field_error(
+                "face.eyelid_axis",
+                "must name an axis or give its index",
+            ));
         }
+        Ok(())
+    }
+
+    /// The rules, the hysteresis and ergoCub's names.
+    fn validate_expressions(&self) -> Result<(), ConfigError> {
         within(
             "face.expression_hysteresis",
             self.expression_hysteresis,
             0.0,
             0.5,
         )?;
-        for (field, port) in [
-            ("face.emotions_port", &self.emotions_port),
-            ("face.ergocub_port", &self.ergocub_port),
-        ] {
-            if !port.starts_with('/') || port.contains(char::is_whitespace) {
-                return Err(field_error(
-                    field,
-                    &format!("must be a YARP port name (starts with /, no spaces), got {port:?}"),
-                ));
-            }
-        }
         self.expression_params()?;
         for code in self.ergocub_names.keys() {
             if Emotion::from_code(code).is_none() {
@@ -169,12 +172,6 @@ impl FaceConfig {
                     "is not an expression code (neu hap sad sur ang evi shy cun)",
                 ));
             }
-        }
-        if self.eyelid_axis.trim().is_empty() {
-            return Err(field_error(
-                "face.eyelid_axis",
-                "must name an axis or give its index",
-            ));
         }
         Ok(())
     }

@@ -653,6 +653,19 @@ fn merge(base: &mut Value, over: Value) {
     }
 }
 
+/// `name` a YARP port name (a `/`, more after it, no spaces), else an
+/// error naming `field`.
+fn yarp_port(field: &str, name: &str) -> Result<(), ConfigError> {
+    if name.starts_with('/') && name.len() > 1 && !name.contains(char::is_whitespace) {
+        Ok(())
+    } else {
+        Err(field_error(
+            field,
+            &format!("must be a YARP port name like /icub/head, got {name:?}"),
+        ))
+    }
+}
+
 fn field_error(field: &str, message: &str) -> ConfigError {
     ConfigError::Field {
         field: field.to_owned(),
@@ -843,16 +856,7 @@ pub(crate) struct CameraPortsConfig {
 
 impl RobotConfig {
     pub(crate) fn validate(&self) -> Result<(), ConfigError> {
-        let port = |field: &str, name: &str| -> Result<(), ConfigError> {
-            if name.starts_with('/') && name.len() > 1 && !name.contains(char::is_whitespace) {
-                Ok(())
-            } else {
-                Err(field_error(
-                    field,
-                    &format!("must be a YARP port name like /icub/head, got {name:?}"),
-                ))
-            }
-        };
+        let port = yarp_port;
         port("robot.head", &self.head)?;
         port("robot.cameras.left", &self.cameras.left)?;
         port("robot.cameras.right", &self.cameras.right)?;

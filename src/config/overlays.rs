@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{field_error, positive, within, ConfigError};
+use super::{field_error, positive, within, yarp_port, ConfigError};
 
 /// Every label and image overlay, in the order the RPC's indices count them
 /// (`setLabelEnabled 0 false` hides the first label).
@@ -114,12 +114,7 @@ fn check_placement(at: &str, position_m: [f64; 3], size_m: [f64; 2]) -> Result<(
 
 fn check_port(at: &str, port: &str, seen: &mut Vec<String>) -> Result<(), ConfigError> {
     let field = format!("{at}.port");
-    if !port.starts_with('/') || port.len() < 2 || port.chars().any(char::is_whitespace) {
-        return Err(field_error(
-            &field,
-            &format!("must be a YARP port name like /gazexr/label:i, got {port:?}"),
-        ));
-    }
+    yarp_port(&field, port)?;
     if seen.iter().any(|p| p == port) {
         return Err(field_error(&field, &format!("{port} is named twice")));
     }

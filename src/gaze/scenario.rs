@@ -305,6 +305,24 @@ impl Scenario {
             }
         }
         self.validate_head()?;
+        self.validate_face()?;
+        for (i, b) in self.blinks.iter().enumerate() {
+            if !(b.t_s.is_finite() && b.duration_s >= 0.0 && b.duration_s.is_finite()) {
+                return err(
+                    format!("blinks[{i}]"),
+                    format!(
+                        "needs a finite t_s and duration_s >= 0, got t_s {} duration_s {}",
+                        b.t_s, b.duration_s
+                    ),
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// The face keyframes: in time order, each signal in [0, 1].
+    fn validate_face(&self) -> Result<(), ScenarioError> {
+        let err = |field: String, message: String| Err(ScenarioError::Field { field, message });
         let mut previous_s = f64::NEG_INFINITY;
         for (i, k) in self.face.iter().enumerate() {
             if !k.t_s.is_finite() || k.t_s < previous_s {
@@ -324,17 +342,6 @@ impl Scenario {
                         format!("must be in [0, 1], got {v}"),
                     );
                 }
-            }
-        }
-        for (i, b) in self.blinks.iter().enumerate() {
-            if !(b.t_s.is_finite() && b.duration_s >= 0.0 && b.duration_s.is_finite()) {
-                return err(
-                    format!("blinks[{i}]"),
-                    format!(
-                        "needs a finite t_s and duration_s >= 0, got t_s {} duration_s {}",
-                        b.t_s, b.duration_s
-                    ),
-                );
             }
         }
         Ok(())
