@@ -74,6 +74,8 @@ pub struct FaceSignals {
 }
 
 impl FaceSignals {
+    /// Where `signal` (of `eye` for a per-eye one) is kept; `None` for a
+    /// per-eye signal without an eye, or a face signal with one.
     fn slot(&mut self, signal: Signal, eye: Option<Eye>) -> Option<&mut Option<f64>> {
         let at = Signal::ALL.iter().position(|s| *s == signal)?;
         match (signal.per_eye(), eye) {
@@ -86,12 +88,9 @@ impl FaceSignals {
     /// Signal `signal` (of `eye` for a per-eye one): `None` where the
     /// tracker lacks it.
     pub fn get(&self, signal: Signal, eye: Option<Eye>) -> Option<f64> {
-        let at = Signal::ALL.iter().position(|s| *s == signal)?;
-        match (signal.per_eye(), eye) {
-            (true, Some(eye)) => self.eyes[at][eye],
-            (false, None) => self.face[at - 3],
-            _ => None,
-        }
+        // A copy of a few numbers, so that one rule finds the slot.
+        let mut copy = *self;
+        copy.slot(signal, eye).and_then(|v| *v)
     }
 
     /// The signal over both eyes where it is per eye (`combine` of the two
