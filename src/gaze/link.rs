@@ -364,26 +364,7 @@ impl GazeMessage {
                 items.len()
             )));
         };
-        // After the six: `(head ...)`, then `(face ...)`, each at most once.
-        let (head, face) = match more {
-            [] => (None, None),
-            [h] if tag_of(h) == Some(HEAD_TAG) => (Some(h), None),
-            [f] if tag_of(f) == Some(FACE_TAG) => (None, Some(f)),
-            [h, f] if tag_of(h) == Some(HEAD_TAG) && tag_of(f) == Some(FACE_TAG) => {
-                (Some(h), Some(f))
-            }
-            _ => {
-                return Err(bad(format!(
-                    "{} items, expected 6, then the head and the face items, then a tag",
-                    items.len()
-                )))
-            }
-        };
-        let head = match head {
-            None => HeadItem::AtReference,
-            Some(h) => read_head(h).map_err(bad)?,
-        };
-        let face = face.map(FaceItem::read).transpose().map_err(bad)?;
+        let (head, face) = read_extras(more, items.len()).map_err(bad)?;
         if tag.as_str() != Some(MESSAGE_TAG) {
             return Err(bad(format!("starts with {tag:?}, not \"{MESSAGE_TAG}\"")));
         }
@@ -405,6 +386,27 @@ impl GazeMessage {
             face,
         })
     }
+}
+
+/// The items after the six (of `count` in all): `(head ...)`, then
+/// `(face ...)`, each at most once.
+fn read_extras(more: &[Value], count: usize) -> Result<(HeadItem, Option<FaceItem>), String> {
+    let (head, face) = match more {
+        [] => (None, None),
+        [h] if tag_of(h) == Some(HEAD_TAG) => (Some(h), None),
+        [f] if tag_of(f) == Some(FACE_TAG) => (None, Some(f)),
+        [h, f] if tag_of(h) == Some(HEAD_TAG) && tag_of(f) == Some(FACE_TAG) => (Some(h), Some(f)),
+        _ => {
+            return Err(format!(
+                "{count} items, expected 6, then the head and the face items, then a tag"
+            ))
+        }
+    };
+    let head = match head {
+        None => HeadItem::AtReference,
+        Some(h) => read_head(h)?,
+    };
+    Ok((head, face.map(FaceItem::read).transpose()?))
 }
 
 /// The first word of a list item.
@@ -642,49 +644,8 @@ impl SenderLink {
     }
 
     fn send(&mut self, gaze: &GazeSample, head: HeadItem, face: Option<FaceItem>, stamp_s: f64) {
-        if self.conn.is_none() {
-            if Instant::now() < self.next_try {
-                return;
-            }
-            let hello = self
-                .connect()
-                .map_err(HelloRefused::Link)
-                .and_then(|mut c| {
-                    Self::hello(&mut c)?;
-                    Ok(c)
-                });
-            match hello {
-                Ok(c) => {
-                    log::info!("gaze link to {} up", self.target);
-                    self.conn = Some(c);
-                    self.backoff = BACKOFF_MIN;
-                    self.update(|s| {
-                        s.connected = true;
-                        s.down_reason = None;
-                        s.version_mismatch = None;
-                    });
-                }
-                Err(HelloRefused::Version(theirs)) => return self.refuse(theirs),
-                Err(HelloRefused::Silent) => {
-                    return self.mark_down(format!(
-                        "no answer to this viewer's hello (gaze link version {LINK_VERSION}) \
-                         within {} s: the link is that slow, or {} is not a gazexr robot's \
-                         gaze port",
-                        HELLO_TIMEOUT.as_secs(),
-                        self.target
-                    ))
-                }
-                Err(HelloRefused::Strange(text)) => {
-                    return self.mark_down(format!(
-                        "{} answered this viewer's hello with {text}: not a gazexr robot's \
-                         gaze port?",
-                        self.target
-                    ))
-                }
-                Err(HelloRefused::Link(e)) => {
-                    return self.mark_down(format!("connecting: {}", error_chain(&e)))
-                }
-            }
+        if self.conn.is_none() && !self.open() {
+            return;
         }
         self.seq += 1;
         let message = GazeMessage {
@@ -705,6 +666,50 @@ impl SenderLink {
             Ok(()) => self.update(|s| s.sent += 1),
             Err(e) => self.mark_down(format!("sending: {}", error_chain(&e))),
         }
+    }
+
+    /// Connects and says hello where it is time to try; whether the link is up.
+    fn open(&mut self) -> bool {
+        if Instant::now() < self.next_try {
+            return false;
+        }
+        let hello = self
+            .connect()
+            .map_err(HelloRefused::Link)
+            .and_then(|mut c| {
+                Self::hello(&mut c)?;
+                Ok(c)
+            });
+        let why = match hello {
+            Ok(c) => {
+                log::info!("gaze link to {} up", self.target);
+                self.conn = Some(c);
+                self.backoff = BACKOFF_MIN;
+                self.update(|s| {
+                    s.connected = true;
+                    s.down_reason = None;
+                    s.version_mismatch = None;
+                });
+                return true;
+            }
+            Err(HelloRefused::Version(theirs)) => {
+                self.refuse(theirs);
+                return false;
+            }
+            Err(HelloRefused::Silent) => format!(
+                "no answer to this viewer's hello (gaze link version {LINK_VERSION}) within {} s: \
+                 the link is that slow, or {} is not a gazexr robot's gaze port",
+                HELLO_TIMEOUT.as_secs(),
+                self.target
+            ),
+            Err(HelloRefused::Strange(text)) => format!(
+                "{} answered this viewer's hello with {text}: not a gazexr robot's gaze port?",
+                self.target
+            ),
+            Err(HelloRefused::Link(e)) => format!("connecting: {}", error_chain(&e)),
+        };
+        self.mark_down(why);
+        false
     }
 
     /// Says this end's version and reads the robot's: the link opens only
