@@ -319,14 +319,11 @@ impl GazeMessage {
         payload: &[u8],
         limits: &Limits,
     ) -> Result<(GazeMessage, Option<Tagged>), YarpError> {
-        let bad = |what: String| YarpError::Malformed(format!("gaze message: {what}"));
-        let (mut items, used) = bottle::decode(payload, limits)?;
-        if used != payload.len() {
-            return Err(bad(format!(
-                "{} bytes after the Bottle",
-                payload.len() - used
-            )));
-        }
+        Self::from_bottle(bottle_of(payload, limits)?)
+    }
+
+    /// [`Self::decode_tagged`] from the payload's Bottle, decoded once.
+    fn from_bottle(mut items: Vec<Value>) -> Result<(GazeMessage, Option<Tagged>), YarpError> {
         // A tag is the last item, after the body's six to eight.
         let is_auth = |v: &Value| {
             v.as_list().and_then(|l| l.first()).and_then(Value::as_str) == Some(AUTH_TAG)
@@ -386,6 +383,18 @@ impl GazeMessage {
             face,
         })
     }
+}
+
+/// A payload's one Bottle, nothing after it.
+fn bottle_of(payload: &[u8], limits: &Limits) -> Result<Vec<Value>, YarpError> {
+    let (items, used) = bottle::decode(payload, limits)?;
+    if used != payload.len() {
+        return Err(YarpError::Malformed(format!(
+            "gaze message: {} bytes after the Bottle",
+            payload.len() - used
+        )));
+    }
+    Ok(items)
 }
 
 /// The items after the six (of `count` in all): `(head ...)`, then
@@ -916,15 +925,16 @@ impl Inbox {
         }
     }
 
-    /// Whether `r` speaks this gazexr's version as a gaze message; a
+    /// Whether `r`, which speaks `spoken`, is a gaze message of this version; a
     /// hello (answered by the port) or another version is no gaze, and a
     /// mismatch is said once per viewer and version. Anything else goes on
     /// to the decoder, which says what is wrong with it.
-    fn speaks_our_version(&mut self, r: &Received, stats: &mut GazeLinkStats) -> bool {
-        let spoken = match bottle::decode(&r.payload, &self.limits) {
-            Ok((items, _)) => Spoken::of(&items),
-            Err(_) => Spoken::Unknown,
-        };
+    fn speaks_our_version(
+        &mut self,
+        r: &Received,
+        spoken: Spoken,
+        stats: &mut GazeLinkStats,
+    ) -> bool {
         match spoken.version() {
             Some(LINK_VERSION) => !matches!(spoken, Spoken::Hello(_)),
             Some(theirs) => {
@@ -957,10 +967,13 @@ impl Inbox {
     /// counter, the sender, the clock map, the newest gaze.
     fn take(&mut self, r: &Received, stats: &mut GazeLinkStats) {
         stats.messages += 1;
-        if !self.speaks_our_version(r, stats) {
+        // Decoded once: for the version, then for the message.
+        let items = bottle_of(&r.payload, &self.limits);
+        let spoken = items.as_ref().map_or(Spoken::Unknown, |i| Spoken::of(i));
+        if !self.speaks_our_version(r, spoken, stats) {
             return;
         }
-        let Some((m, counter)) = self.decode(r, stats) else {
+        let Some((m, counter)) = self.decode(r, items, stats) else {
             return;
         };
         // The counter before the sender: both refuse without a change, so
@@ -1015,9 +1028,10 @@ impl Inbox {
     fn decode(
         &mut self,
         r: &Received,
+        items: Result<Vec<Value>, YarpError>,
         stats: &mut GazeLinkStats,
     ) -> Option<(GazeMessage, Option<i64>)> {
-        let (message, tagged) = match GazeMessage::decode_tagged(&r.payload, &self.limits) {
+        let (message, tagged) = match items.and_then(GazeMessage::from_bottle) {
             Ok(m) => m,
             Err(e) => {
                 stats.malformed += 1;
