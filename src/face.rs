@@ -1,9 +1,14 @@
-//! The robot's face following the operator's (DESIGN §9), so far its
-//! eyelid: each control tick the operator's openness goes through the
-//! eyelid's law ([`gazexr_core::face::eyelid`]) in the session, and the
-//! closedness it asks is handed to a thread of its own that drives the
-//! face board or the servo face's port, so a slow or missing face never
-//! holds up a tick. At the end the eyelid is opened.
+//! The robot's face following the operator's (DESIGN §9): each control
+//! tick the operator's openness goes through the eyelid's law
+//! ([`gazexr_core::face::eyelid`]) and the face signals through the choice
+//! of expressions, in the session; what they ask is handed to threads of
+//! their own that drive the face board or the servo face's port and the
+//! emotion interface, so a slow or missing face never holds up a tick. At
+//! the end the eyelid is opened.
+//!
+//! The simulated head, `replay` and `sim` run the same laws without those
+//! threads ([`FaceDriver::laws_only`]): the simulated eyelid is driven by
+//! the session itself, in the robot's own time.
 
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -39,6 +44,55 @@ pub struct FaceRecord {
     /// drives the expressions.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub expression: Option<[String; 3]>,
+}
+
+/// The operator's face as a trace line records it (an *in* field, which
+/// `replay` drives the face's laws with again).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OperatorFace {
+    /// How long before the tick the face was sampled.
+    pub age_s: f64,
+    /// Whether the tracker said the face data is valid.
+    pub valid: bool,
+    /// Each signal the tracker gave, by name (`openness_left`, ...,
+    /// `o_shape`: [`gazexr_core::face::NAMED`]).
+    pub signals: std::collections::BTreeMap<String, f64>,
+}
+
+impl OperatorFace {
+    /// `sample` as seen at the tick `t_s`.
+    pub fn of(t_s: f64, sample: &FaceSample) -> Self {
+        Self {
+            age_s: (t_s - sample.sampled_s).max(0.0),
+            valid: sample.valid,
+            signals: sample
+                .signals
+                .named()
+                .into_iter()
+                .map(|(name, value)| (name.to_owned(), value))
+                .collect(),
+        }
+    }
+
+    /// The sample again, at the tick `t_s`; a name that is no signal (a
+    /// newer gazexr's) is left out, as is a value that is no number.
+    pub fn sample(&self, t_s: f64) -> FaceSample {
+        let mut signals = gazexr_core::FaceSignals::default();
+        for (name, value) in &self.signals {
+            signals.set_named(name, *value);
+        }
+        let age_s = if self.age_s.is_finite() {
+            self.age_s.max(0.0)
+        } else {
+            0.0
+        };
+        FaceSample {
+            sampled_s: t_s - age_s,
+            valid: self.valid,
+            signals,
+        }
+    }
 }
 
 /// The face as the session drives it: the laws here, the I/O on threads
@@ -94,6 +148,18 @@ impl FaceDriver {
         })
     }
 
+    /// The eyelid's law and the choice of expressions of `config.face`,
+    /// driving nothing: for the simulated head (whose eyelid the session
+    /// drives with [`FaceRecord::eyelid_closed`]), `replay` and `sim`.
+    /// Deterministic: the same ticks give the same records.
+    pub fn laws_only(config: &Config) -> FaceDriver {
+        let face = &config.face;
+        FaceDriver {
+            eyelid: Some(EyelidDriver::with_end(face, None)),
+            expressions: Some(ExpressionDriver::with_end(face, None)),
+        }
+    }
+
     /// One tick at `t_s` with the operator's face `sample`: what the trace
     /// records of it.
     pub fn tick(&mut self, t_s: f64, sample: Option<FaceSample>) -> FaceRecord {
@@ -134,20 +200,27 @@ impl EyelidDriver {
             EyelidsKind::Board => Box::new(BoardEnd::new(face, ns.clone(), local)),
             EyelidsKind::Raw => Box::new(RawEnd::new(face, ns.clone(), local)),
         };
+        Some(Self::with_end(face, Some(end)))
+    }
+
+    /// The law, and with an `end` the thread that drives it.
+    fn with_end(face: &FaceConfig, end: Option<Box<dyn EyelidEnd>>) -> EyelidDriver {
         let out = Latest::shared(1);
         let shared = Arc::new(Mutex::new(Shared::default()));
         let (thread_out, thread_shared) = (out.clone(), shared.clone());
-        let thread = std::thread::Builder::new()
-            .name("face".into())
-            .spawn(move || run(end, &thread_out, &thread_shared))
-            .map_err(|e| log::error!("face: cannot start its thread ({e}); the eyelid stays"))
-            .ok();
-        Some(EyelidDriver {
+        let thread = end.and_then(|end| {
+            std::thread::Builder::new()
+                .name("face".into())
+                .spawn(move || run(end, &thread_out, &thread_shared))
+                .map_err(|e| log::error!("face: cannot start its thread ({e}); the eyelid stays"))
+                .ok()
+        });
+        EyelidDriver {
             eyelid: Eyelid::new(face.eyelid_params()),
             out,
             shared,
             thread,
-        })
+        }
     }
 
     fn tick(&mut self, t_s: f64, sample: Option<FaceSample>) -> FaceRecord {
@@ -186,24 +259,31 @@ impl ExpressionDriver {
             ExpressionsKind::Icub => Box::new(IcubEmotions::new(face, ns.clone(), local)),
             ExpressionsKind::Ergocub => Box::new(ErgocubEmotions::new(face, ns.clone(), local)),
         };
+        Some(Self::with_end(face, Some(end)))
+    }
+
+    /// The choice, and with an `end` the thread that shows it.
+    fn with_end(face: &FaceConfig, end: Option<Box<dyn EmotionEnd>>) -> ExpressionDriver {
         // Checked with the config: its rules are valid here.
         let params = face.expression_params().unwrap_or_default();
         let expressions = Expressions::new(params);
         let out = Latest::shared(1);
         out.put(expressions.all().map(|(_, e)| e));
         let thread_out = out.clone();
-        let thread = std::thread::Builder::new()
-            .name("face-expressions".into())
-            .spawn(move || run_emotions(end, &thread_out))
-            .map_err(|e| log::error!("face: cannot start the expressions' thread ({e})"))
-            .ok();
-        Some(ExpressionDriver {
+        let thread = end.and_then(|end| {
+            std::thread::Builder::new()
+                .name("face-expressions".into())
+                .spawn(move || run_emotions(end, &thread_out))
+                .map_err(|e| log::error!("face: cannot start the expressions' thread ({e})"))
+                .ok()
+        });
+        ExpressionDriver {
             expressions,
             out,
             thread,
             timeout_s: face.timeout_s,
             valid_s: None,
-        })
+        }
     }
 
     /// Takes the tick's signals at `t_s` (none: the expressions hold, and

@@ -72,6 +72,8 @@ pub struct TraceRecord {
     pub tracker: Option<TrackerRecord>,
     /// Encoder readings refused as implausible so far in the run (written once there is one).
     pub implausible_readings: Option<u64>,
+    /// The operator's face the source gave this tick (DESIGN §9; *in*).
+    pub operator_face: Option<crate::face::OperatorFace>,
     /// The face this tick (DESIGN §9), where this end drives it.
     pub face: Option<crate::face::FaceRecord>,
     /// Extra per-tick facts from the program that wrote the trace
@@ -102,6 +104,8 @@ struct TraceLine {
     tracker: Option<TrackerRecord>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     implausible_readings: Option<u64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    operator_face: Option<crate::face::OperatorFace>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     face: Option<crate::face::FaceRecord>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -232,6 +236,7 @@ impl From<TraceLine> for TraceRecord {
             neck_command,
             tracker: l.tracker,
             implausible_readings: l.implausible_readings,
+            operator_face: l.operator_face,
             face: l.face,
             extra: l.extra,
         }
@@ -268,6 +273,7 @@ impl From<TraceRecord> for TraceLine {
             }),
             tracker: r.tracker,
             implausible_readings: r.implausible_readings,
+            operator_face: r.operator_face,
             face: r.face,
             extra: r.extra,
         }
@@ -316,6 +322,7 @@ impl TraceRecord {
             gaze: gaze.map(|_, ray| ray.as_ref().map(RayRecord::from_ray)),
             head: None,
             head_at_sample: None,
+            operator_face: None,
             face: None,
             measured,
             measured_neck: None,

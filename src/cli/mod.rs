@@ -107,12 +107,9 @@ pub fn open_robot(
                 gazexr_core::JointAngles::default(),
             )),
             gaze_sender: None,
-            face: {
-                if config.face.eyelids != gazexr::config::EyelidsKind::None {
-                    log::warn!("face.eyelids needs --robot yarp: the simulated head has no eyelid");
-                }
-                None
-            },
+            // The simulated head's eyelid follows the operator's (DESIGN §9);
+            // `face.eyelids` and `face.expressions` are the real robot's.
+            face: Some(gazexr::face::FaceDriver::laws_only(config)),
         }),
         (RobotArg::Sim, ControllerArg::Remote) => {
             bail!("--controller remote needs --robot yarp (the simulated head has no remote controller)")

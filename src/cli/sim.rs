@@ -130,9 +130,10 @@ fn run_with_frames(
         let neck =
             gazexr_core::Stereo::new(left.neck_content.rotation(), right.neck_content.rotation());
         let neck_pose = gazexr_core::Stereo::new(left.neck_pose, right.neck_pose);
+        let eyelid = gazexr_core::Stereo::new(left.eyelid_closed, right.eyelid_closed);
         let path = dir.join(format!("frame-{written:05}.png"));
         let result = viewer
-            .capture_on(&neck, &content)
+            .capture_on(&neck, &content, &eyelid)
             .and_then(|_| viewer.composite_on(&pose, &neck_pose, event.head_relative, &[]))
             .and_then(|_| viewer.read_side_by_side())
             .map_err(anyhow::Error::from)

@@ -32,6 +32,10 @@ pub struct SnapshotArgs {
     /// (+ = left, up, left ear down).
     #[arg(long, default_value = "0,0,0", value_parser = parse_head, allow_hyphen_values = true)]
     pub head: HeadAngles,
+    /// How closed the robot's eyelid is over both cameras, 0 (open) to 1
+    /// (shut): it covers the top and bottom CLOSED/2 of each camera image.
+    #[arg(long, default_value_t = 0.0, value_parser = parse_closedness)]
+    pub eyelid: f64,
     /// Output directory (created if missing).
     #[arg(long, default_value = "snapshot")]
     pub out: PathBuf,
@@ -43,6 +47,7 @@ pub fn run_snapshot(args: SnapshotArgs) -> anyhow::Result<()> {
         joints: args.joints,
         neck: args.neck,
         head: args.head,
+        eyelid_closed: args.eyelid,
     };
     let files = gazexr::frontends::snapshot::write_snapshot(&config, &posed, &args.out)
         .with_context(|| format!("snapshot into {}", args.out.display()))?;
@@ -51,6 +56,17 @@ pub fn run_snapshot(args: SnapshotArgs) -> anyhow::Result<()> {
         println!("{}", path.display());
     }
     Ok(())
+}
+
+fn parse_closedness(text: &str) -> Result<f64, String> {
+    let closed: f64 = text.trim().parse().map_err(|_| {
+        format!("`{text}` is not a number: give a closedness from 0 (open) to 1 (shut)")
+    })?;
+    if (0.0..=1.0).contains(&closed) {
+        Ok(closed)
+    } else {
+        Err(format!("{closed} is outside 0 (open) to 1 (shut)"))
+    }
 }
 
 fn parse_joints(text: &str) -> Result<JointAngles, String> {

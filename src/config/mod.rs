@@ -297,6 +297,10 @@ pub struct SimConfig {
     /// How old the simulated operator's gaze samples are when they reach
     /// the loop (an eye tracker's latency), so any run can have an aged tracker.
     pub gaze_delay_s: f64,
+    /// The eyelid's first-order response to its position, and its top
+    /// speed (closedness per second: 8 shuts it in 0.125 s).
+    pub(crate) eyelid_time_constant_s: f64,
+    pub(crate) eyelid_max_rate_per_s: f64,
     /// The robot's own mechanical limits, beyond the controller's.
     pub(crate) hard_limits: LimitsConfig,
 }
@@ -564,6 +568,13 @@ impl SimConfig {
         within("sim.video_delay_s", s.video_delay_s, 0.0, 10.0)?;
         within("sim.video_jitter_s", s.video_jitter_s, 0.0, 10.0)?;
         within("sim.gaze_delay_s", s.gaze_delay_s, 0.0, 1.0)?;
+        within(
+            "sim.eyelid_time_constant_s",
+            s.eyelid_time_constant_s,
+            0.0,
+            10.0,
+        )?;
+        positive_at_most("sim.eyelid_max_rate_per_s", s.eyelid_max_rate_per_s, 1000.0)?;
         check_limits("sim.hard_limits", &s.hard_limits)?;
         Ok(())
     }

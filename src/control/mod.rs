@@ -147,6 +147,7 @@ impl FramePoser {
             let capture_t_s = frame.capture_t_s;
             let (arrival_t_s, angles_at_capture) = (frame.arrival_t_s, frame.angles_at_capture);
             let neck_at_capture = frame.neck_at_capture;
+            let eyelid_closed = frame.eyelid_at_capture.unwrap_or(0.0);
             let Some((pose, _)) = pose_angles(&mut self.history, self.pose_from, capture_t_s)
             else {
                 continue;
@@ -161,6 +162,7 @@ impl FramePoser {
                 pose,
                 neck_pose,
                 head_from_neck: self.head_from_neck(neck_pose),
+                eyelid_closed,
             });
         }
         shown
@@ -185,6 +187,7 @@ impl FramePoser {
                     pose: angles,
                     neck_pose: neck,
                     head_from_neck,
+                    eyelid_closed: 0.0,
                 });
             }
         }
@@ -397,6 +400,14 @@ impl<R: Robot> ControlLoop<R> {
     }
 
     /// Takes in what the robot delivered by `t_s` (frames, encoders).
+    /// The tick's `face` to a robot whose eyelid the session drives (the
+    /// simulated head); a real robot's face has threads of its own.
+    pub(crate) fn drive_eyelid(&mut self, t_s: f64, face: &crate::face::FaceRecord) {
+        if self.robot.has_eyelid() {
+            self.robot.send_eyelid(t_s, face.eyelid_closed);
+        }
+    }
+
     pub(crate) fn receive(&mut self, t_s: f64) -> Result<(), RobotError> {
         for frame in self.robot.poll_frames(t_s)? {
             self.poser.push_frame(frame);

@@ -124,6 +124,10 @@ pub struct SessionStatus {
     pub gaze_state: Option<Map<String, Value>>,
     /// The trace could not be written (it stopped; `error` says why).
     pub trace_failed: bool,
+    /// The face the last tick drove (DESIGN §9), where this end drives one;
+    /// and whether the lab paused it.
+    pub face: Option<crate::face::FaceRecord>,
+    pub face_paused: bool,
     /// The loop ended by itself (the robot failed; `error` says why).
     pub ended: bool,
 }
@@ -392,7 +396,9 @@ impl SessionCore {
         }
         // Held, the operator's face is not followed: after the timeout the eyelid opens.
         if let Some(face) = &mut self.face {
-            self.last_face = Some(face.tick(t_s, None));
+            let record = face.tick(t_s, None);
+            self.lp.drive_eyelid(t_s, &record);
+            self.last_face = Some(record);
         }
         self.lp.receive(t_s)?;
         self.lp.robot.hold_still(t_s)
@@ -425,10 +431,16 @@ impl SessionCore {
                 unix_now_s(),
             );
         }
+        let operator_face = self.gaze.face(t_s);
+        record.operator_face = operator_face
+            .as_ref()
+            .map(|f| crate::face::OperatorFace::of(t_s, f));
         if let Some(face) = &mut self.face {
-            let sample = self.gaze.face(t_s).filter(|_| !self.face_paused);
-            record.face = Some(face.tick(t_s, sample));
-            self.last_face = record.face.clone();
+            let sample = operator_face.filter(|_| !self.face_paused);
+            let face = face.tick(t_s, sample);
+            self.lp.drive_eyelid(t_s, &face);
+            self.last_face = Some(face.clone());
+            record.face = Some(face);
         }
         let mut extra = self.trace_extra.clone();
         if self.link_in_trace {
@@ -522,6 +534,8 @@ impl SessionCore {
             gaze_link_up,
             gaze_state: self.last_extra.clone(),
             trace_failed: self.trace_error.is_some(),
+            face: self.last_face.clone(),
+            face_paused: self.face_paused,
             ended,
         };
         *lock(&self.status) = status;

@@ -588,12 +588,9 @@ impl HeadsetLoop {
         };
         let status = &self.status;
         let frames = Stereo::from_fn(|eye| {
-            shown[eye].as_ref().map(|s| EyeFrame {
-                capture_t_s: s.capture_t_s,
-                content: s.content,
-                neck_content: s.neck_content,
-                pixels: status.images[eye].as_deref(),
-            })
+            shown[eye]
+                .as_ref()
+                .map(|s| EyeFrame::of(s, status.images[eye].as_deref()))
         });
         let eyes = video
             .images
@@ -735,6 +732,7 @@ impl HeadsetLoop {
             |states| {
                 HudLines::new(states, &input)
                     .frame_age(shown.map(|c| now_s - c), None)
+                    .face(status.face.as_ref(), status.face_paused)
                     .link(&status.link)
                     .remote_controller(status.gaze_link_up)
                     .into_lines()

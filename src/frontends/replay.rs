@@ -1,5 +1,6 @@
-//! `gazexr replay`: recorded gaze, head and encoders, run open-loop through
-//! the controller and the neck's law, written back completed (docs/design.md §7).
+//! `gazexr replay`: recorded gaze, head, face and encoders, run open-loop
+//! through the controller, the neck's law and the face's laws, written back
+//! completed (docs/design.md §7).
 
 use crate::config::Config;
 use crate::control::{FramePoser, NeckControl, NeckTick};
@@ -9,7 +10,10 @@ use gazexr_core::Controller;
 /// Re-runs every record's inputs through a fresh controller (and, for a
 /// trace with neck readings, the neck's law) and fills in its outputs; the
 /// inputs are kept as they were. A trace without `head` or neck fields
-/// replays as before: head at the reference, no neck.
+/// replays as before: head at the reference, no neck. A trace with the
+/// operator's face (`operator_face`) gets the face's laws' record again
+/// (`face`: the eyelid asked and the expressions; what a board's encoder
+/// said is not replayed).
 pub fn replay(config: &Config, records: &[TraceRecord]) -> Vec<TraceRecord> {
     let mut controller = Controller::new(config.control_params(), config.rig());
     let has_neck = records.iter().any(|r| r.measured_neck.is_some());
@@ -17,6 +21,10 @@ pub fn replay(config: &Config, records: &[TraceRecord]) -> Vec<TraceRecord> {
     let mut neck = NeckControl::new(config, has_neck);
     let mut poser = FramePoser::in_space(config.display.pose_from, config.display_space());
     let combined = config.gaze.legacy_split(config);
+    let mut face = records
+        .iter()
+        .any(|r| r.operator_face.is_some())
+        .then(|| crate::face::FaceDriver::laws_only(config));
     records
         .iter()
         .map(|record| {
@@ -52,6 +60,11 @@ pub fn replay(config: &Config, records: &[TraceRecord]) -> Vec<TraceRecord> {
             completed.head_at_sample = record.head_at_sample;
             completed.measured_neck = record.measured_neck;
             completed.neck_command = record.measured_neck.map(|_| command);
+            completed.operator_face = record.operator_face.clone();
+            completed.face = face.as_mut().map(|f| {
+                let sample = record.operator_face.as_ref().map(|o| o.sample(record.t_s));
+                f.tick(record.t_s, sample)
+            });
             completed.complete(&out);
             completed
         })

@@ -177,7 +177,8 @@ pub struct SimOutcome {
     pub(crate) space: Space,
 }
 
-/// Runs `scenario` on the simulated head; `observer` sees every display frame.
+/// Runs `scenario` on the simulated head, its face with it; `observer`
+/// sees every display frame.
 pub fn run(
     config: &Config,
     scenario: &Scenario,
@@ -186,6 +187,7 @@ pub fn run(
     let rig = config.rig();
     let head = SimHead::new(&config.sim, JointAngles::default());
     let mut control = ControlLoop::new(config, head);
+    let mut face = crate::face::FaceDriver::laws_only(config);
     let mut operator = SimulatedOperator::new(scenario.clone(), rig, config.headset.ipd_m)
         .with_delay(config.sim.gaze_delay_s);
     let period_s = config.control.period_s;
@@ -202,7 +204,15 @@ pub fn run(
             break;
         }
         if control_t_s <= display_t_s {
-            let (record, _) = control.tick(control_t_s, &mut operator)?;
+            let (mut record, _) = control.tick(control_t_s, &mut operator)?;
+            // The face as a session drives the simulated head's (DESIGN §9).
+            let sample = operator.face(control_t_s);
+            record.operator_face = sample
+                .as_ref()
+                .map(|f| crate::face::OperatorFace::of(control_t_s, f));
+            let shown = face.tick(control_t_s, sample);
+            control.drive_eyelid(control_t_s, &shown);
+            record.face = Some(shown);
             records.push(record);
             true_angles.push(control.robot.true_angles());
             true_neck.push(control.robot.true_neck());

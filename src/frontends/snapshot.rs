@@ -133,14 +133,16 @@ impl SimViewer {
         Ok(())
     }
 
-    /// [`Self::capture`] with the eyes on a neck at `base_from_neck[e]`.
+    /// [`Self::capture`] with the eyes on a neck at `base_from_neck[e]`,
+    /// past the eyelid closed by `eyelid_closed[e]` (0 open, 1 shut).
     pub fn capture_on(
         &mut self,
         base_from_neck: &Stereo<glam::DQuat>,
         capture: &Stereo<EyeAngles>,
+        eyelid_closed: &Stereo<f64>,
     ) -> Result<(), SnapshotError> {
         self.cameras
-            .render_on(&self.compositor, base_from_neck, capture)?;
+            .render_on(&self.compositor, base_from_neck, capture, eyelid_closed)?;
         Ok(())
     }
 
@@ -194,7 +196,8 @@ impl SimViewer {
         let angles = posed.joints.to_eye_angles();
         let both = Stereo::new(angles, angles);
         let base_from_neck = posed.neck.rotation();
-        self.capture_on(&Stereo::new(base_from_neck, base_from_neck), &both)?;
+        let eyelid = Stereo::new(posed.eyelid_closed, posed.eyelid_closed);
+        self.capture_on(&Stereo::new(base_from_neck, base_from_neck), &both, &eyelid)?;
         self.composite_on(
             &both,
             &Stereo::new(posed.neck, posed.neck),
@@ -230,13 +233,15 @@ impl SimViewer {
     }
 }
 
-/// A still robot and operator: eye joints, neck joints, and the
-/// operator's head relative to the reference.
+/// A still robot and operator: eye joints, neck joints, the eyelid, and
+/// the operator's head relative to the reference.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Posed {
     pub joints: JointAngles,
     pub neck: NeckAngles,
     pub head: HeadAngles,
+    /// How closed the robot's eyelid is over its cameras (0 open, 1 shut).
+    pub eyelid_closed: f64,
 }
 
 impl Posed {

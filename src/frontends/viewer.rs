@@ -21,8 +21,23 @@ pub(crate) struct EyeFrame<'a> {
     pub(crate) content: JointAngles,
     /// The neck at that capture (the simulated camera looks out from it).
     pub(crate) neck_content: NeckAngles,
+    /// How closed the eyelid was over the simulated camera at capture.
+    pub(crate) eyelid_closed: f64,
     /// The robot's pixels, where it sends them.
     pub(crate) pixels: Option<&'a RgbaImage>,
+}
+
+impl<'a> EyeFrame<'a> {
+    /// The frame `shown`, with the robot's `pixels` where it sent them.
+    pub(crate) fn of(shown: &crate::gaze::ShownFrame, pixels: Option<&'a RgbaImage>) -> Self {
+        Self {
+            capture_t_s: shown.capture_t_s,
+            content: shown.content,
+            neck_content: shown.neck_content,
+            eyelid_closed: shown.eyelid_closed,
+            pixels,
+        }
+    }
 }
 
 /// What one eye shows this frame.
@@ -98,8 +113,9 @@ impl EyeImages {
             let content =
                 frames.map(|_, f| f.map(|f| f.content).unwrap_or_default().to_eye_angles());
             let neck = frames.map(|_, f| f.map(|f| f.neck_content).unwrap_or_default().rotation());
+            let eyelid = frames.map(|_, f| f.map_or(0.0, |f| f.eyelid_closed));
             self.cameras
-                .render_on(compositor, &neck, &content)
+                .render_on(compositor, &neck, &content, &eyelid)
                 .map_err(EyeImageError::SimulatedCameras)?;
         }
         let textures = self.cameras.textures();
@@ -190,6 +206,22 @@ impl HudLines {
         self
     }
 
+    /// The robot's face as the last tick drove it (DESIGN §9): how closed
+    /// the eyelid is asked to be, and the brows and mouth shown; nothing
+    /// where this end drives no face.
+    pub(crate) fn face(mut self, face: Option<&crate::face::FaceRecord>, paused: bool) -> Self {
+        let Some(face) = face else { return self };
+        let mut line = format!("face  eyelid {:3.0}% closed", 100.0 * face.eyelid_closed);
+        if let Some([left_brow, right_brow, mouth]) = &face.expression {
+            line.push_str(&format!("  brows {left_brow}/{right_brow}  mouth {mouth}"));
+        }
+        if paused {
+            line.push_str("  (paused)");
+        }
+        self.0.push((line, WHITE));
+        self
+    }
+
     /// The robot link in a few words.
     pub(crate) fn link(mut self, link: &str) -> Self {
         self.0
@@ -274,6 +306,31 @@ impl RateMeter {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_face_line_says_the_eyelid_and_the_expressions_or_nothing() {
+        let lines = |face: Option<&crate::face::FaceRecord>, paused: bool| {
+            HudLines(Vec::new()).face(face, paused).into_lines()
+        };
+        assert!(lines(None, false).is_empty());
+        let face = crate::face::FaceRecord {
+            eyelid_closed: 0.354,
+            expression: Some(["sur".into(), "sur".into(), "hap".into()]),
+            ..Default::default()
+        };
+        assert_eq!(
+            lines(Some(&face), true)[0].0,
+            "face  eyelid  35% closed  brows sur/sur  mouth hap  (paused)"
+        );
+        let eyelid_only = crate::face::FaceRecord {
+            eyelid_closed: 1.0,
+            ..Default::default()
+        };
+        assert_eq!(
+            lines(Some(&eyelid_only), false)[0].0,
+            "face  eyelid 100% closed"
+        );
+    }
 
     #[test]
     fn rate_meter_is_zero_before_two_events() {

@@ -28,6 +28,9 @@ pub struct ShownFrame {
     /// `hRb·bRn` of the pose's neck for world-locked quads (`local`); the
     /// identity for head-locked ones (`view`).
     pub(crate) head_from_neck: DQuat,
+    /// How closed the eyelid was over the camera at capture, where the
+    /// display draws it (the simulated cameras); 0 for a robot's pixels.
+    pub eyelid_closed: f64,
 }
 
 pub trait GazeSource {

@@ -38,6 +38,9 @@ pub struct CameraFrame {
     pub angles_at_capture: Option<JointAngles>,
     /// The neck's joints at capture, where the robot knows them exactly.
     pub(crate) neck_at_capture: Option<NeckAngles>,
+    /// How closed the eyelid was over the camera at capture (0 open, 1
+    /// shut), where the robot draws none into its pixels (the simulator).
+    pub eyelid_at_capture: Option<f64>,
     /// The pixels; `None` from a simulator that leaves rendering to the
     /// display (which draws the simulated world from `angles_at_capture`).
     pub image: Option<Arc<image::RgbaImage>>,
@@ -151,6 +154,14 @@ pub trait Robot: Send {
     /// arrivals with `Instant`s maps them exactly, whatever `now_s` a call
     /// is given (a tick's scheduled time lags the true now).
     fn use_clock(&mut self, _epoch: Instant) {}
+    /// Whether the robot's eyelid is driven through [`Robot::send_eyelid`]
+    /// (the simulated head); a real robot's face has a driver of its own
+    /// ([`crate::face::FaceDriver`]).
+    fn has_eyelid(&self) -> bool {
+        false
+    }
+    /// The eyelid to `closed` (0 open, 1 shut), where [`Robot::has_eyelid`].
+    fn send_eyelid(&mut self, _now_s: f64, _closed: f64) {}
 }
 
 impl<R: Robot + ?Sized> Robot for Box<R> {
@@ -205,6 +216,12 @@ impl<R: Robot + ?Sized> Robot for Box<R> {
     }
     fn give_way(&mut self, now_s: f64) -> Result<(), RobotError> {
         (**self).give_way(now_s)
+    }
+    fn has_eyelid(&self) -> bool {
+        (**self).has_eyelid()
+    }
+    fn send_eyelid(&mut self, now_s: f64, closed: f64) {
+        (**self).send_eyelid(now_s, closed)
     }
     fn use_clock(&mut self, epoch: Instant) {
         (**self).use_clock(epoch)

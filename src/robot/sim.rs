@@ -1,5 +1,5 @@
 //! The simulated robot head: three velocity-controlled eye joints on a
-//! three-joint neck (DESIGN §8), each with hard limits, a first-order velocity response, the firmware's velocity
+//! three-joint neck (DESIGN §8) and an eyelid over both cameras (§9), each with hard limits, a first-order velocity response, the firmware's velocity
 //! watchdog, delayed commands and encoders, and two cameras that capture
 //! at a fixed rate and deliver late (a long network link, in simulated
 //! time). Deterministic: the same calls give the same answers.
@@ -31,6 +31,8 @@ const JOINTS: usize = 6;
 struct Posture {
     eyes: JointAngles,
     neck: NeckAngles,
+    /// How closed the eyelid is: 0 open, 1 shut.
+    eyelid_closed: f64,
 }
 
 impl Posture {
@@ -42,6 +44,7 @@ impl Posture {
                 roll_deg: q[4],
                 yaw_deg: q[5],
             },
+            eyelid_closed: 0.0,
         }
     }
 
@@ -53,29 +56,33 @@ impl Posture {
 
 impl JointReading for Posture {
     fn is_finite(&self) -> bool {
-        self.eyes.is_finite() && self.neck.is_finite()
+        self.eyes.is_finite() && self.neck.is_finite() && self.eyelid_closed.is_finite()
     }
     fn lerp(&self, other: &Self, s: f64) -> Self {
         Self {
             eyes: self.eyes.lerp(&other.eyes, s),
             neck: self.neck.lerp(&other.neck, s),
+            eyelid_closed: self.eyelid_closed + (other.eyelid_closed - self.eyelid_closed) * s,
         }
     }
 }
 
-/// A command on its way: to the eyes' joints or to the neck's.
+/// A command on its way: to the eyes' joints, to the neck's, or the
+/// eyelid's position.
 #[derive(Debug, Clone, Copy)]
 enum Command {
     Eyes(JointVelocities),
     Neck(NeckVelocities),
+    Eyelid(f64),
 }
 
 impl Command {
-    /// The first joint it drives, and its three velocities.
-    fn joints(&self) -> (usize, [f64; 3]) {
+    /// The first joint it drives, and its three velocities; `None` for the eyelid.
+    fn joints(&self) -> Option<(usize, [f64; 3])> {
         match self {
-            Command::Eyes(v) => (0, v.as_array()),
-            Command::Neck(v) => (3, v.as_array()),
+            Command::Eyes(v) => Some((0, v.as_array())),
+            Command::Neck(v) => Some((3, v.as_array())),
+            Command::Eyelid(_) => None,
         }
     }
 }
@@ -102,6 +109,10 @@ pub struct SimHead {
     next_capture: u64,
     /// Captured frames on their way: (arrival, capture, posture at capture).
     frames_in_flight: Vec<(f64, f64, Posture)>,
+    /// The eyelid (0 open, 1 shut) and the closedness it was last sent:
+    /// a position servo with a first-order response and a top speed.
+    eyelid_closed: f64,
+    eyelid_target: f64,
 }
 
 impl SimHead {
@@ -121,6 +132,7 @@ impl SimHead {
         let initial = Posture {
             eyes: hard_limits.clamp(initial),
             neck: NeckAngles::default(),
+            eyelid_closed: 0.0,
         };
         let mut truth = EncoderHistory::new(HISTORY_S);
         truth.push(-HISTORY_S, initial);
@@ -138,7 +150,22 @@ impl SimHead {
             truth,
             next_capture: 0,
             frames_in_flight: Vec::new(),
+            eyelid_closed: 0.0,
+            eyelid_target: 0.0,
         }
+    }
+
+    /// Every joint now, the eyelid with them.
+    fn posture_now(&self) -> Posture {
+        Posture {
+            eyelid_closed: self.eyelid_closed,
+            ..Posture::from_array(self.angles)
+        }
+    }
+
+    /// How closed the eyelid truly is now.
+    pub fn true_eyelid_closed(&self) -> f64 {
+        self.eyelid_closed
     }
 
     pub fn time_s(&self) -> f64 {
@@ -168,7 +195,7 @@ impl SimHead {
     fn posture_at(&self, t_s: f64) -> Posture {
         self.truth
             .peek(t_s)
-            .map_or(Posture::from_array(self.angles), |(posture, _)| posture)
+            .map_or(self.posture_now(), |(posture, _)| posture)
     }
 
     pub fn params(&self) -> &SimConfig {
@@ -181,6 +208,7 @@ impl SimHead {
         let posture = Posture {
             eyes: self.hard_limits.clamp(angles),
             neck: NeckAngles::default(),
+            eyelid_closed: self.eyelid_closed,
         };
         self.angles = posture.as_array();
         self.velocity_deg_s = [0.0; JOINTS];
@@ -196,8 +224,9 @@ impl SimHead {
             self.deliver_commands();
             self.apply_watchdog();
             self.integrate(h);
+            self.move_eyelid(h);
             self.t_s += h;
-            self.truth.push(self.t_s, Posture::from_array(self.angles));
+            self.truth.push(self.t_s, self.posture_now());
             self.capture_frames();
         }
     }
@@ -208,7 +237,15 @@ impl SimHead {
                 break;
             }
             self.in_flight.pop_front();
-            let (first, v) = command.joints();
+            let Some((first, v)) = command.joints() else {
+                if let Command::Eyelid(closed) = command {
+                    // The servo refuses what it cannot trust, and stops at its ends.
+                    if closed.is_finite() {
+                        self.eyelid_target = closed.clamp(0.0, 1.0);
+                    }
+                }
+                continue;
+            };
             // The firmware refuses what it cannot trust.
             for (k, x) in v.into_iter().enumerate() {
                 self.target_deg_s[first + k] = if x.is_finite() { x } else { 0.0 };
@@ -250,6 +287,23 @@ impl SimHead {
                 self.velocity_deg_s[i] = v1;
             }
         }
+    }
+
+    /// The eyelid's exact first-order step toward its target over `h`, at
+    /// most its top speed.
+    fn move_eyelid(&mut self, h: f64) {
+        let (tau, top) = (
+            self.params.eyelid_time_constant_s,
+            self.params.eyelid_max_rate_per_s,
+        );
+        let error = self.eyelid_target - self.eyelid_closed;
+        let step = if tau > 0.0 {
+            error * (1.0 - (-h / tau).exp())
+        } else {
+            error
+        };
+        let step = step.clamp(-top * h, top * h);
+        self.eyelid_closed = (self.eyelid_closed + step).clamp(0.0, 1.0);
     }
 
     fn capture_frames(&mut self) {
@@ -332,6 +386,7 @@ impl Robot for SimHead {
                     arrival_t_s,
                     angles_at_capture: Some(posture.eyes),
                     neck_at_capture: Some(posture.neck),
+                    eyelid_at_capture: Some(posture.eyelid_closed),
                     image: None,
                 })
             })
@@ -339,6 +394,8 @@ impl Robot for SimHead {
     }
 
     fn stop(&mut self, now_s: f64) -> Result<(), RobotError> {
+        // As the face drivers do at exit: the eyelid opened.
+        self.send_eyelid(now_s, 0.0);
         self.send_neck_velocities(now_s, NeckVelocities::ZERO)?;
         self.send_velocities(now_s, JointVelocities::ZERO)
     }
@@ -346,5 +403,15 @@ impl Robot for SimHead {
     fn recentre(&mut self) -> bool {
         self.reset_to(JointAngles::default());
         true
+    }
+
+    fn has_eyelid(&self) -> bool {
+        true
+    }
+
+    fn send_eyelid(&mut self, now_s: f64, closed: f64) {
+        self.advance_to(now_s);
+        self.in_flight
+            .push_back((now_s + self.params.command_delay_s, Command::Eyelid(closed)));
     }
 }

@@ -455,6 +455,7 @@ mod tests {
                 arrival_t_s: now_s,
                 angles_at_capture: None,
                 neck_at_capture: None,
+                eyelid_at_capture: None,
                 image: None,
             }])
         }

@@ -356,6 +356,7 @@ impl YarpRobot {
             arrival_t_s,
             angles_at_capture: None,
             neck_at_capture: None,
+            eyelid_at_capture: None,
             image: Some(image),
         }
     }

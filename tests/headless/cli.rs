@@ -305,3 +305,73 @@ fn a_non_finite_reading_replays_to_a_zero_command() {
         text(&out.stderr)
     );
 }
+
+/// A scenario's blink and expressions drive the simulated head's face
+/// (DESIGN §9): the eyelid is asked shut over the blink and open after,
+/// the mouth shows `hap` for the smile and `sur` for the open mouth; the
+/// trace keeps the operator's face, and `replay` gives the same face again.
+#[test]
+fn a_scenario_s_face_reaches_the_simulated_head_and_replays() {
+    let dir = temp_dir("cli-face");
+    let dir = dir.path();
+    let scenario = dir.join("face.json");
+    std::fs::write(
+        &scenario,
+        r#"{"duration_s": 3.0,
+            "fixations": [{"t_s": 0.0, "azimuth_deg": 5.0, "elevation_deg": 0.0}],
+            "blinks": [{"t_s": 0.8, "duration_s": 0.3}],
+            "face": [{"t_s": 1.5, "smile": 0.7}, {"t_s": 2.2, "smile": 0.7, "jaw_open": 0.6}]}"#,
+    )
+    .unwrap();
+    let (trace, replayed) = (dir.join("face.jsonl"), dir.join("replayed.jsonl"));
+    let out = gazexr(&[
+        "sim",
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--trace",
+        trace.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let records: Vec<TraceRecord> = std::fs::read_to_string(&trace)
+        .unwrap()
+        .lines()
+        .enumerate()
+        .map(|(n, l)| TraceRecord::parse_line(l, n + 1).unwrap())
+        .collect();
+    let face_at = |t: f64| {
+        let r = records.iter().find(|r| r.t_s >= t - 1e-9).unwrap();
+        (r.face.clone().expect("the simulated face is traced"), r)
+    };
+    // Shut by 0.2 s into the blink (the law's 10/s), open 0.3 s after it.
+    let (shut, r) = face_at(1.0);
+    assert!(shut.eyelid_closed > 0.99, "{shut:?}");
+    assert_eq!(
+        r.operator_face.as_ref().unwrap().signals["openness_left"],
+        0.0
+    );
+    assert!(face_at(0.7).0.eyelid_closed < 1e-9);
+    assert!(face_at(1.4).0.eyelid_closed < 1e-9);
+    let mouth = |t: f64| face_at(t).0.expression.expect("expressions chosen")[2].clone();
+    assert_eq!(
+        (mouth(1.4), mouth(1.6), mouth(2.3)),
+        ("neu".into(), "hap".into(), "sur".into())
+    );
+    let out = gazexr(&[
+        "replay",
+        trace.to_str().unwrap(),
+        "--out",
+        replayed.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let again: Vec<TraceRecord> = std::fs::read_to_string(&replayed)
+        .unwrap()
+        .lines()
+        .enumerate()
+        .map(|(n, l)| TraceRecord::parse_line(l, n + 1).unwrap())
+        .collect();
+    assert_eq!(records.len(), again.len());
+    for (x, y) in records.iter().zip(&again) {
+        assert_eq!(x.face, y.face, "at {} s", x.t_s);
+        assert_eq!(x.operator_face, y.operator_face);
+    }
+}

@@ -94,3 +94,66 @@ fn deterministic_and_delayed_frames() {
         assert!((x.arrival_t_s - x.capture_t_s - 0.1).abs() < 1e-12);
     }
 }
+
+/// The eyelid (DESIGN §9): a position servo, first-order (τ 30 ms) at most
+/// 8 closednesses a second, within [0, 1]; what it cannot trust is refused;
+/// the camera frames carry it as captured; a stop opens it.
+#[test]
+fn the_eyelid_closes_at_its_top_speed_then_settles_and_opens_at_stop() {
+    let config = Config::default();
+    let mut h = head(&config);
+    assert!(h.has_eyelid());
+    h.send_eyelid(0.0, 1.0);
+    // Rate-limited while (1 − c)/τ > 8, i.e. up to c = 0.76 at 0.095 s.
+    h.advance_to(0.05);
+    let c = h.true_eyelid_closed();
+    assert!((c - 0.4).abs() < 0.01, "closed {c} at 50 ms, 0.4 at 8/s");
+    h.advance_to(0.095);
+    let c = h.true_eyelid_closed();
+    assert!((c - 0.76).abs() < 0.02, "closed {c} at 95 ms");
+    // Then first order: 1 − 0.24·e^{−(t − 0.095)/τ}.
+    h.advance_to(0.155);
+    let (c, want) = (h.true_eyelid_closed(), 1.0 - 0.24 * (-2.0f64).exp());
+    assert!(
+        (c - want).abs() < 0.01,
+        "closed {c} at 155 ms, {want} by the law"
+    );
+    for bad in [f64::NAN, f64::INFINITY, 7.0, -3.0] {
+        h.send_eyelid(h.time_s(), bad);
+        h.advance_to(h.time_s() + 0.3);
+        let c = h.true_eyelid_closed();
+        assert!((0.0..=1.0).contains(&c), "{bad} took the eyelid to {c}");
+    }
+    // 7 was clamped to shut; −3 to open.
+    assert!(h.true_eyelid_closed() < 1e-3);
+    let open_at = h.time_s();
+    h.send_eyelid(open_at, 1.0);
+    let shut_from = open_at + 0.3;
+    h.advance_to(shut_from + 0.2);
+    let frames = h.poll_frames(shut_from + 0.2).unwrap();
+    let late: Vec<f64> = frames
+        .iter()
+        .filter(|f| f.capture_t_s > shut_from)
+        .filter_map(|f| f.eyelid_at_capture)
+        .collect();
+    assert!(
+        !late.is_empty() && late.iter().all(|c| *c > 0.99),
+        "{late:?}"
+    );
+    let open_before: Vec<f64> = frames
+        .iter()
+        .filter(|f| f.capture_t_s > open_at - 0.1 && f.capture_t_s <= open_at)
+        .filter_map(|f| f.eyelid_at_capture)
+        .collect();
+    assert!(
+        !open_before.is_empty() && open_before.iter().all(|c| *c < 1e-2),
+        "frames before the close: {open_before:?}"
+    );
+    h.stop(h.time_s()).unwrap();
+    h.advance_to(h.time_s() + 0.5);
+    assert!(
+        h.true_eyelid_closed() < 1e-6,
+        "the stop left it at {}",
+        h.true_eyelid_closed()
+    );
+}

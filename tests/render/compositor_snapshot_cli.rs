@@ -155,3 +155,91 @@ fn a_mono_robot_shows_its_one_camera_to_both_eyes() {
         assert!((w - 256.0 * 0.8 / 200.0).abs() < 1e-9, "{layer}");
     }
 }
+
+/// `--eyelid 0.5`: the simulated eyelid hides the top and bottom quarter
+/// of each camera image (DESIGN §9), in its own grey, and the world shows
+/// between; the eye view shows it too, over the camera's quad.
+#[test]
+fn snapshot_eyelid_covers_the_camera_image_from_both_edges() {
+    if gpu_or_skip("snapshot_eyelid_covers_the_camera_image_from_both_edges").is_none() {
+        return;
+    }
+    use gazexr_render::sim_cameras::EYELID_SRGB8;
+    let dir = gazexr_test_support::temp_dir("snapshot-eyelid");
+    let dir = dir.path();
+    let config_path = dir.join("config.json");
+    std::fs::write(
+        &config_path,
+        r#"{"headset": {"width_px": 320, "height_px": 360},
+            "cameras": {"left": {"width_px": 256, "height_px": 192, "fx_px": 181.6, "fy_px": 182.175},
+                        "right": {"width_px": 256, "height_px": 192, "fx_px": 181.6, "fy_px": 182.175}}}"#,
+    )
+    .unwrap();
+    let shot = |eyelid: &str, name: &str| {
+        let out = dir.join(name);
+        let result = std::process::Command::new(env!("CARGO_BIN_EXE_gazexr"))
+            .args(["snapshot", "--eyelid", eyelid, "--config"])
+            .arg(&config_path)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        (out, result)
+    };
+    let (out, result) = shot("0.5", "half");
+    assert!(
+        result.status.success(),
+        "{}",
+        String::from_utf8_lossy(&result.stderr)
+    );
+    let (open_dir, _) = shot("0", "open");
+    for eye in ["left", "right"] {
+        let cam = image::open(out.join(format!("camera-{eye}.png")))
+            .unwrap()
+            .to_rgba8();
+        let open = image::open(open_dir.join(format!("camera-{eye}.png")))
+            .unwrap()
+            .to_rgba8();
+        let lid_row = |y: u32| (0..cam.width()).all(|x| close(rgb(&cam, x, y), EYELID_SRGB8, 2));
+        // 192 rows: 0–47 and 144–191 are the lid, 48–143 the world as when open.
+        for y in [0, 20, 47, 144, 170, 191] {
+            assert!(lid_row(y), "{eye}: row {y} is not the eyelid");
+        }
+        for y in [48, 96, 143] {
+            assert!(!lid_row(y), "{eye}: row {y} is the eyelid");
+            for x in 0..cam.width() {
+                assert_eq!(
+                    rgb(&cam, x, y),
+                    rgb(&open, x, y),
+                    "{eye}: ({x}, {y}) changed"
+                );
+            }
+        }
+        // The eye view: its centre shows the world, its quad's top the lid.
+        let view = image::open(out.join(format!("{eye}.png")))
+            .unwrap()
+            .to_rgba8();
+        let lid_pixels = view
+            .pixels()
+            .filter(|p| close([p[0], p[1], p[2]], EYELID_SRGB8, 3))
+            .count();
+        let open_view = image::open(open_dir.join(format!("{eye}.png")))
+            .unwrap()
+            .to_rgba8();
+        let lid_when_open = open_view
+            .pixels()
+            .filter(|p| close([p[0], p[1], p[2]], EYELID_SRGB8, 3))
+            .count();
+        assert!(
+            lid_pixels > 20 * lid_when_open.max(1) && lid_pixels > 5000,
+            "{eye}: {lid_pixels} lid-grey pixels in the view, {lid_when_open} open"
+        );
+    }
+    let bad = shot("1.5", "bad").1;
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&bad.stderr).contains("1.5 is outside 0 (open) to 1 (shut)"),
+        "{}",
+        String::from_utf8_lossy(&bad.stderr)
+    );
+}

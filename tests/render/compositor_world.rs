@@ -166,6 +166,7 @@ fn far_marker_stays_in_the_room_while_neck_and_head_turn() {
                 joints: JointAngles::default(),
                 neck,
                 head,
+                eyelid_closed: 0.0,
             })
             .unwrap();
             for eye in Eye::BOTH {

@@ -295,6 +295,24 @@ fn simcam_pipeline(device: &wgpu::Device) -> (wgpu::BindGroupLayout, wgpu::Rende
 struct CameraUniform {
     robot_from_camera: [[f32; 4]; 4],
     intrinsics_px: [f32; 4],
+    /// The eyelid's closedness and the image height in pixels.
+    eyelid: [f32; 4],
+    /// [`EYELID_SRGB8`], linear.
+    eyelid_rgb: [f32; 4],
+}
+
+/// The simulated eyelid's colour over a camera image (iCub's grey lids),
+/// as the camera's sRGB texels hold it.
+pub const EYELID_SRGB8: [u8; 3] = [110, 104, 98];
+
+/// An sRGB-encoded 8-bit channel, linear (the texture's own decoding).
+fn srgb8_to_linear(c: u8) -> f32 {
+    let c = f32::from(c) / 255.0;
+    if c <= 0.04045 {
+        c / 12.92
+    } else {
+        ((c + 0.055) / 1.055).powf(2.4)
+    }
 }
 
 /// The two simulated cameras, rendering into their compositor textures.
@@ -389,16 +407,19 @@ impl SimCameras {
             compositor,
             &Stereo::new(DQuat::IDENTITY, DQuat::IDENTITY),
             capture,
+            &Stereo::new(0.0, 0.0),
         )
     }
 
     /// [`Self::render`] for eyes on a neck: eye e's camera looks out of
-    /// `base_from_neck[e] · R_e` (DESIGN §8), the neck at its capture.
+    /// `base_from_neck[e] · R_e` (DESIGN §8), the neck at its capture, past
+    /// the eyelid closed by `eyelid_closed[e]` (0 open, 1 shut; DESIGN §9).
     pub fn render_on(
         &self,
         compositor: &Compositor,
         base_from_neck: &Stereo<DQuat>,
         capture: &Stereo<EyeAngles>,
+        eyelid_closed: &Stereo<f64>,
     ) -> Result<(), CompositorError> {
         let mut encoder = self
             .gpu
@@ -413,6 +434,7 @@ impl SimCameras {
                 eye,
                 base_from_neck[eye],
                 &capture[eye],
+                eyelid_closed[eye],
             )?;
         }
         self.gpu.queue.submit([encoder.finish()]);
@@ -427,10 +449,11 @@ impl SimCameras {
         eye: Eye,
         angles: &EyeAngles,
     ) -> Result<(), CompositorError> {
-        self.encode_on(compositor, encoder, eye, DQuat::IDENTITY, angles)
+        self.encode_on(compositor, encoder, eye, DQuat::IDENTITY, angles, 0.0)
     }
 
-    /// [`Self::encode`] for a camera on a neck at `base_from_neck`.
+    /// [`Self::encode`] for a camera on a neck at `base_from_neck`, past
+    /// the eyelid closed by `eyelid_closed`.
     pub fn encode_on(
         &self,
         compositor: &Compositor,
@@ -438,6 +461,7 @@ impl SimCameras {
         eye: Eye,
         base_from_neck: DQuat,
         angles: &EyeAngles,
+        eyelid_closed: f64,
     ) -> Result<(), CompositorError> {
         let r = (DMat3::from_quat(base_from_neck)
             * eye_rotation(angles.tilt_rad, angles.axial(eye)))
@@ -450,6 +474,18 @@ impl SimCameras {
                 k.fy_px as f32,
                 k.cx_px as f32,
                 k.cy_px as f32,
+            ],
+            eyelid: [
+                eyelid_closed.clamp(0.0, 1.0) as f32,
+                k.height_px as f32,
+                0.0,
+                0.0,
+            ],
+            eyelid_rgb: [
+                srgb8_to_linear(EYELID_SRGB8[0]),
+                srgb8_to_linear(EYELID_SRGB8[1]),
+                srgb8_to_linear(EYELID_SRGB8[2]),
+                1.0,
             ],
         };
         self.gpu

@@ -588,12 +588,9 @@ impl Running {
     fn update_images(&mut self) -> Result<(), PreviewError> {
         let status = &self.status;
         let frames = Stereo::from_fn(|eye| {
-            status.shown[eye].map(|s| EyeFrame {
-                capture_t_s: s.capture_t_s,
-                content: s.content,
-                neck_content: s.neck_content,
-                pixels: status.images[eye].as_deref(),
-            })
+            status.shown[eye]
+                .as_ref()
+                .map(|s| EyeFrame::of(s, status.images[eye].as_deref()))
         });
         self.images.update(&self.compositor, &frames, true)?;
         Ok(())
@@ -626,6 +623,7 @@ impl Running {
                     .rates(status.control_hz, display_hz)
                     .frame_age(Some(now_s - capture_t_s), Some(fixation_m))
                     .head(head, neck)
+                    .face(status.face.as_ref(), status.face_paused)
                     .link(&status.link)
                     .flags(flags)
                     .keys(&KEYS_LINES)
