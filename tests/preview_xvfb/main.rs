@@ -57,7 +57,7 @@ fn xvfb_log_path(display: &str) -> PathBuf {
 }
 
 /// How many tests of this file may run an Xvfb at once (one slot each).
-const SLOTS: u32 = 9;
+const SLOTS: u32 = 10;
 
 /// Starts Xvfb, or `None` with a printed skip (a failure in CI).
 fn xvfb_or_skip(test: &str, slot: u32) -> Option<Xvfb> {
@@ -617,6 +617,89 @@ fn the_keys_wheel_and_button_do_what_the_legend_says() {
     assert!(
         own[0].t_s > last.t_s,
         "T: the new trace starts after the old one ends"
+    );
+}
+
+/// DESIGN §9 in the preview: keys 1–4 show a smile, an open mouth, wide
+/// eyes and a sad mouth on the simulated face, 0 neutral again, and the
+/// held button closes the simulated eyelid over the cameras (seen in a
+/// screenshot taken during the blink) and opens it after.
+#[test]
+fn the_face_keys_and_the_blink_drive_the_simulated_face() {
+    let Some(x) = xvfb_or_skip("face_keys", 9) else {
+        return;
+    };
+    let dir = temp_dir("preview-face");
+    let dir = dir.path();
+    let config = write_config(dir, "");
+    let (trace, log) = (dir.join("trace.jsonl"), dir.join("stderr.txt"));
+    let (child, window) = start_traced_preview(&x.display, &config, &trace, 60, &[], &log);
+    let (px, py) = left_view_pixel(5.0, 0.0);
+    sleep(Duration::from_millis(500));
+    move_pointer(&x.display, &window, px, py);
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !std::fs::read_to_string(&trace).is_ok_and(|t| t.lines().count() > 100) {
+        assert!(Instant::now() < deadline, "the trace does not grow");
+        sleep(Duration::from_millis(100));
+    }
+    for key in ["1", "2", "3", "4", "0"] {
+        press(&x.display, &window, key);
+        sleep(Duration::from_millis(500));
+    }
+    xdotool(&x.display, &["mousedown", "1"]).expect("mousedown");
+    sleep(Duration::from_millis(800));
+    press(&x.display, &window, "p");
+    sleep(Duration::from_millis(300));
+    xdotool(&x.display, &["mouseup", "1"]).expect("mouseup");
+    sleep(Duration::from_millis(800));
+    press(&x.display, &window, "Escape");
+    wait_exit(child, &log);
+
+    let records = load_trace(&trace);
+    let faces: Vec<_> = records
+        .iter()
+        .map(|r| r.face.clone().expect("the simulated face is traced"))
+        .collect();
+    let mut shown: Vec<[String; 3]> = Vec::new();
+    for e in faces.iter().filter_map(|f| f.expression.clone()) {
+        if shown.last() != Some(&e) {
+            shown.push(e);
+        }
+    }
+    let want: Vec<[String; 3]> = [
+        ["neu", "neu", "neu"],
+        ["neu", "neu", "hap"],
+        ["neu", "neu", "sur"],
+        ["sur", "sur", "neu"],
+        ["neu", "neu", "sad"],
+        ["neu", "neu", "neu"],
+    ]
+    .iter()
+    .map(|p| p.map(str::to_owned))
+    .collect();
+    assert_eq!(shown, want, "keys 1, 2, 3, 4, 0");
+    let shut = faces.iter().position(|f| f.eyelid_closed > 0.99);
+    let shut = shut.expect("the held button never shut the eyelid");
+    let reopened = faces[shut..].iter().position(|f| f.eyelid_closed < 1e-9);
+    assert!(
+        reopened.is_some(),
+        "the eyelid stayed closed after the blink"
+    );
+    assert!(faces[..shut].iter().any(|f| f.eyelid_closed == 0.0));
+    let shot = image::open(dir.join("gazexr-preview-1.png"))
+        .unwrap()
+        .to_rgba8();
+    let lid = gazexr_render::sim_cameras::EYELID_SRGB8;
+    let lid_pixels = shot.pixels().filter(|p| near(p, lid, 4)).count();
+    eprintln!(
+        "face keys: {} expressions in order; eyelid shut at tick {shut}; {lid_pixels} of {} \
+         screenshot pixels lid grey",
+        shown.len(),
+        shot.width() * shot.height()
+    );
+    assert!(
+        lid_pixels > 20_000,
+        "the blink's screenshot: {lid_pixels} lid-grey pixels"
     );
 }
 
