@@ -195,13 +195,20 @@ pub fn rpc_recorder(port: &str, replies: usize) -> std::process::Child {
 
 /// The `set` commands an rpcserver heard, as `part code` (vocabs unbracketed).
 pub fn sets_heard(child: std::process::Child) -> Vec<String> {
+    calls_heard(child)
+        .into_iter()
+        .filter_map(|m| m.strip_prefix("set ").map(str::to_owned))
+        .collect()
+}
+
+/// Every call an rpcserver heard, as text (vocabs unbracketed, strings unquoted).
+pub fn calls_heard(child: std::process::Child) -> Vec<String> {
     let mut child = child;
     let _ = child.kill();
     let out = child.wait_with_output().expect("rpcserver output");
     String::from_utf8_lossy(&out.stdout)
         .lines()
         .filter_map(|l| l.strip_prefix("Message: "))
-        .map(|m| m.replace(['[', ']'], ""))
-        .filter_map(|m| m.strip_prefix("set ").map(str::to_owned))
+        .map(|m| m.replace(['[', ']', '"'], ""))
         .collect()
 }

@@ -553,3 +553,61 @@ fn the_expressions_reach_the_emotion_interface_again_after_a_reconnection() {
         "{stderr}"
     );
 }
+
+/// ergoCub's emotions (`face.expressions` "ergocub"): one `setEmotion`
+/// for the whole face to YARP's own `yarp rpcserver` on the default
+/// `/ergoCubEmotions/rpc`, named by the default `face.ergocub_names`, and
+/// only when the whole face's emotion changes (wide eyes after the open
+/// mouth are `alert` both: nothing is sent).
+#[test]
+fn ergocub_s_emotions_get_one_set_emotion_per_change() {
+    let _g = NETWORK.lock().unwrap_or_else(|e| e.into_inner());
+    let Some(_ns) = network("ergocub_s_emotions_get_one_set_emotion_per_change") else {
+        return;
+    };
+    reset_head_modes();
+    let dir = temp_dir("yarp-face-ergocub");
+    let dir = dir.path();
+    let log = dir.join("stderr.txt");
+    let scenario = dir.join("scenario.json");
+    std::fs::write(
+        &scenario,
+        r#"{"duration_s": 5.5,
+            "fixations": [{"t_s": 0.0, "azimuth_deg": 0.0, "elevation_deg": 0.0}],
+            "face": [{"t_s": 1.0, "smile": 0.6},
+                     {"t_s": 2.0, "smile": 0.6, "jaw_open": 0.5},
+                     {"t_s": 3.0, "wide": 0.5},
+                     {"t_s": 4.0, "sad": 0.5},
+                     {"t_s": 4.8}]}"#,
+    )
+    .unwrap();
+    let server = rpc_recorder("/ergoCubEmotions/rpc", 50);
+    std::thread::sleep(Duration::from_millis(1500));
+    let config = face_config(dir, r#"{"expressions": "ergocub"}"#);
+    let mut robot = gazexr_robot(
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--gaze",
+            &format!("scenario:{}", scenario.display()),
+            "--exit-after-s",
+            "5.5",
+        ],
+        &log,
+    );
+    wait_exit(&mut robot, Duration::from_secs(30), &log);
+    let heard = calls_heard(server);
+    eprintln!("ergoCub's emotions heard {heard:?}");
+    assert_eq!(
+        heard,
+        [
+            "setEmotion neutral",
+            "setEmotion happy",
+            "setEmotion alert",
+            "setEmotion shy",
+            "setEmotion neutral"
+        ],
+        "{}",
+        std::fs::read_to_string(&log).unwrap()
+    );
+}
