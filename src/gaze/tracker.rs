@@ -127,19 +127,27 @@ impl TrackerGaze {
 }
 
 /// The reading's face: the face tracker's weights through the table
-/// (DESIGN §9), the eye tracker's openness where they lack it; `None`
-/// where neither says anything.
+/// (DESIGN §9) and the eye tracker's openness; `None` where neither says
+/// anything. FB's eyes-closed weights are its openness (the reading's only
+/// fills an eye they lack). HTC's geometric openness comes first and its
+/// blink weights only fill an eye it lacks: the eye tracker measures the
+/// lids, the facial tracker's blink is a blend shape made for avatars.
 fn face_signals(reading: &GazeReading) -> Option<gazexr_core::FaceSignals> {
-    let mut openness = gazexr_core::FaceSignals::default();
+    use gazexr_core::face::{signals_from, Weights};
+    use gazexr_core::FaceSignals;
+    let mut openness = FaceSignals::default();
     openness.eyes[0] = reading.openness;
-    let signals = match reading.face {
-        Some(gazexr_xr::FaceWeights::Fb(w)) => {
-            gazexr_core::face::signals_from(gazexr_core::face::Weights::Fb, &w)
+    let signals = match &reading.face {
+        Some(gazexr_xr::FaceWeights::Fb(w)) => signals_from(Weights::Fb, w).or(&openness),
+        Some(gazexr_xr::FaceWeights::Htc { eye, lip }) => {
+            let eye = eye.map_or_else(FaceSignals::default, |w| signals_from(Weights::HtcEye, &w));
+            let lip = lip.map_or_else(FaceSignals::default, |w| signals_from(Weights::HtcLip, &w));
+            // The two arrays feed different signals: merging them loses nothing.
+            openness.or(&eye).or(&lip)
         }
-        None => gazexr_core::FaceSignals::default(),
-    }
-    .or(&openness);
-    (signals != gazexr_core::FaceSignals::default()).then_some(signals)
+        None => openness,
+    };
+    (signals != FaceSignals::default()).then_some(signals)
 }
 
 /// How old the sample is now (seconds, ≥ 0): against the runtime's clock
@@ -300,6 +308,74 @@ mod tests {
         gaze.set_reading(Some(r), 5.0, 10.0);
         gaze.sample(5.0, &NOTHING_SHOWN);
         assert!((gaze.sample_age_s().left - 0.02).abs() < 1e-9);
+    }
+
+    /// HTC's eye and lip weights through the table into one face, by hand:
+    /// wide and squeeze per eye from the eye array, the mouth from the lip
+    /// array (the strongest of several weights), the openness the eye
+    /// tracker's where it has one, the blink weight's where it has not.
+    #[test]
+    fn htc_eye_and_lip_weights_make_one_face() {
+        let mut eye = [0f32; gazexr_xr::gaze::HTC_EYE_EXPRESSIONS];
+        eye[0] = 0.25; // LEFT_BLINK: openness 0.75, but the tracker's 0.9 wins
+        eye[2] = 0.5; // RIGHT_BLINK: openness 0.5 (the tracker has none)
+        eye[1] = 0.375; // LEFT_WIDE
+        eye[3] = 0.625; // RIGHT_WIDE
+        eye[5] = 0.125; // RIGHT_SQUEEZE
+        let mut lip = [0f32; gazexr_xr::gaze::HTC_LIP_EXPRESSIONS];
+        lip[3] = 0.5; // JAW_OPEN
+        lip[13] = 0.25; // MOUTH_RAISER_LEFT
+        lip[12] = 0.75; // MOUTH_RAISER_RIGHT: the smile is the stronger
+        lip[4] = 0.125; // MOUTH_APE_SHAPE: sad
+        lip[11] = 2.0; // MOUTH_POUT, clamped to 1
+        let mut r = reading(
+            GazeRays::PerEye(Stereo::new(None, None)),
+            Stereo::new(Some(0.9), None),
+        );
+        r.tracker = TrackerKind::Htc;
+        r.face = gazexr_xr::FaceWeights::htc(Some(eye), Some(lip));
+        let mut gaze = source();
+        gaze.set_reading(Some(r), 5.0, 10.0);
+        let face = gaze.face(5.0).expect("a face").signals;
+        let mut want = gazexr_core::FaceSignals::default();
+        for (name, value) in [
+            ("openness_left", 0.9),
+            ("openness_right", 0.5),
+            ("wide_left", 0.375),
+            ("wide_right", 0.625),
+            ("squeeze_left", 0.0),
+            ("squeeze_right", 0.125),
+            ("jaw_open", 0.5),
+            ("smile", 0.75),
+            ("sad", 0.125),
+            ("o_shape", 1.0),
+        ] {
+            assert!(want.set_named(name, value), "{name}");
+        }
+        assert_eq!(face, want);
+        // HTC's facial tracker has no brows: absent, not 0.
+        assert_eq!(face.get(gazexr_core::face::Signal::BrowRaise, None), None);
+    }
+
+    /// A lip tracker alone gives the mouth; the eyes' signals are then the
+    /// eye tracker's openness only.
+    #[test]
+    fn an_htc_lip_tracker_alone_gives_the_mouth_and_the_tracker_s_openness() {
+        let mut lip = [0f32; gazexr_xr::gaze::HTC_LIP_EXPRESSIONS];
+        lip[3] = 0.5;
+        let mut r = reading(
+            GazeRays::PerEye(Stereo::new(None, None)),
+            Stereo::new(Some(1.0), Some(0.0)),
+        );
+        r.face = gazexr_xr::FaceWeights::htc(None, Some(lip));
+        let face = face_signals(&r).expect("a face");
+        assert_eq!(
+            face.get(gazexr_core::face::Signal::JawOpen, None),
+            Some(0.5)
+        );
+        assert_eq!(face.eyes[0], Stereo::new(Some(1.0), Some(0.0)));
+        assert_eq!(face.eyes[1], Stereo::new(None, None));
+        assert_eq!(face.get(gazexr_core::face::Signal::Smile, None), Some(0.0));
     }
 
     #[test]

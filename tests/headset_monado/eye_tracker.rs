@@ -2,7 +2,8 @@
 //! repository's test API layer (`tests/eye-tracker-layer`, built here) plays
 //! an eye tracker over Monado through `XR_EXT_eye_gaze_interaction` (one
 //! combined ray), `XR_FB_eye_tracking_social` with `XR_FB_face_tracking2`,
-//! or `XR_HTC_eye_tracker`, and the simulated head follows the gaze.
+//! or `XR_HTC_eye_tracker` with `XR_HTC_facial_tracking`, and the simulated
+//! head follows the gaze.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -57,7 +58,10 @@ fn install_layer(dir: &Path) {
             "fb",
             extensions(&["XR_FB_eye_tracking_social", "XR_FB_face_tracking2"]),
         ),
-        ("htc", extensions(&["XR_HTC_eye_tracker"])),
+        (
+            "htc",
+            extensions(&["XR_HTC_eye_tracker", "XR_HTC_facial_tracking"]),
+        ),
     ] {
         let manifest = format!(
             r#"{{"file_format_version": "1.0.0", "api_layer": {{
@@ -635,6 +639,93 @@ fn the_operator_s_face_reaches_the_robot_through_gazexr_robot() {
     check_face_run(&heard, &records, &robot_stderr);
 }
 
+/// #22 with HTC's trackers through `gazexr headset`'s real OpenXR path: the
+/// layer plays `XR_HTC_eye_tracker` (the gaze, and the openness that makes
+/// the blink) and `XR_HTC_facial_tracking`'s eye and lip weights, the face
+/// of [`FACE_SCRIPT`] (a smile from 1 s, the jaw open too from 2 s, the
+/// eyes wide with the mouth at rest from 3 s, closed from 4 s to 4.6 s,
+/// neutral from 5.5 s). The interface hears the same commands in the same
+/// order as from FB's weights, each change about when the script made it.
+#[test]
+fn the_operator_s_htc_face_reaches_the_robot_through_the_headset() {
+    let Some(dir) = prepare("eye-face-htc") else {
+        return;
+    };
+    let Some(()) = require("eye-face-htc", yarp::ready()) else {
+        return;
+    };
+    yarp::reset_head_modes();
+    let port = "/gazexr-test/htc-face/emotions:i";
+    let emotions = yarp::rpc_recorder(port, 60);
+    std::thread::sleep(Duration::from_millis(1500));
+    let run = run_with_tracker_and(
+        dir.path(),
+        "htc",
+        HTC_FACE_SCRIPT,
+        &face_robot_config_at(&face_driven(port), "/gazexr-test/htc-face"),
+        &["--robot", "yarp", "--controller", "here"],
+    );
+    let heard = yarp::sets_heard(emotions);
+    assert!(
+        run.stderr
+            .contains("XR_HTC_facial_tracking in use: eye and lip expressions"),
+        "{}",
+        run.stderr
+    );
+    check_face_run(&heard, &run.trace, &run.stderr);
+    check_face_timing(&run.trace);
+}
+
+/// [`FACE_SCRIPT`]'s face in HTC's weights (`XrLipExpressionHTC`:
+/// MOUTH_RAISER_LEFT/RIGHT 13/12, JAW_OPEN 3; `XrEyeExpressionHTC`:
+/// LEFT_WIDE/RIGHT_WIDE 1/3); the blink is the eye tracker's openness (the
+/// layer's blink weights follow it).
+const HTC_FACE_SCRIPT: &str = "ipd 0.064\n0 0 0 inf 1 1\n4.0 0 0 inf 0 0\n4.6 0 0 inf 1 1\n\
+                  htc-lip 1.0 13 0.6 12 0.6\nhtc-lip 2.0 13 0.6 12 0.6 3 0.5\n\
+                  htc-eye 3.0 1 0.5 3 0.5\nhtc-lip 3.0\nhtc-eye 5.5\n";
+
+/// The first tick (control clock) from which the trace's expression
+/// (`[leb, reb, mou]`) has `code` at `part`, after `after_s`.
+fn first_showing(trace: &[TraceRecord], part: usize, code: &str, after_s: f64) -> Option<f64> {
+    trace
+        .iter()
+        .filter(|r| r.t_s > after_s)
+        .find(|r| {
+            r.face
+                .as_ref()
+                .and_then(|f| f.expression.as_ref())
+                .is_some_and(|e| e[part] == code)
+        })
+        .map(|r| r.t_s)
+}
+
+/// Each change of [`FACE_SCRIPT`]'s face shows about when the script made
+/// it, timed from the blink's first closed tick (script 4.0 s: the two
+/// clocks start apart) within a few frames.
+fn check_face_timing(trace: &[TraceRecord]) {
+    let blink_s = trace
+        .iter()
+        .find(|r| r.face.as_ref().and_then(|f| f.operator_closed) == Some(1.0))
+        .map(|r| r.t_s)
+        .expect("a closed tick");
+    let (leb, mou) = (0, 2);
+    let smile = first_showing(trace, mou, "hap", 0.0).expect("a smile");
+    let open = first_showing(trace, mou, "sur", smile).expect("an open mouth");
+    let wide = first_showing(trace, leb, "sur", open).expect("wide eyes");
+    let rest = first_showing(trace, leb, "neu", wide).expect("the brows at rest");
+    let from_blink = [smile, open, wide, rest].map(|t| t - blink_s);
+    eprintln!(
+        "from the blink (control clock {blink_s:.2} s): smile {:+.2} s, jaw {:+.2} s, \
+         wide {:+.2} s, neutral {:+.2} s",
+        from_blink[0], from_blink[1], from_blink[2], from_blink[3]
+    );
+    // Script times less the blink's 4.0 s; Monado's 20 Hz frames, late ones
+    // on a loaded machine, set the margin.
+    for (got, want) in from_blink.into_iter().zip([-3.0, -2.0, -1.0, 1.5]) {
+        assert!((got - want).abs() < 0.35, "{from_blink:?}");
+    }
+}
+
 /// The layer's operator for the face tests (`XrFaceExpression2FB`:
 /// LIP_CORNER_PULLER_L/R 32/33, JAW_DROP 24, UPPER_LID_RAISER_L/R 59/60).
 const FACE_SCRIPT: &str = "ipd 0.064\n0 0 0 inf 1 1\n4.0 0 0 inf 0 0\n4.6 0 0 inf 1 1\n\
@@ -654,9 +745,15 @@ fn face_driven(emotions_port: &str) -> String {
 
 /// The fake head on YARP, its cameras, and `face`.
 fn face_robot_config(face: &str) -> String {
+    face_robot_config_at(face, "/gazexr")
+}
+
+/// [`face_robot_config`] with gazexr's own ports under `local_prefix`.
+fn face_robot_config_at(face: &str, local_prefix: &str) -> String {
     let (host, port) = yarp::name_server_address();
     format!(
-        r#"{{"robot": {{"kind": "yarp", "home_deg": null, "name_server": {{"host": "{host}", "port": {port}}}}},
+        r#"{{"robot": {{"kind": "yarp", "home_deg": null, "local_prefix": "{local_prefix}",
+                       "name_server": {{"host": "{host}", "port": {port}}}}},
             "neck": {{"enabled": false}},
             "cameras": {{"left": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}},
                         "right": {{"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}}}},

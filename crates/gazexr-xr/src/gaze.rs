@@ -2,7 +2,8 @@
 //! three extensions the runtime offers (docs/design.md §3.1):
 //!
 //! - `XR_HTC_eye_tracker`: a gaze pose per eye with its validity, and each
-//!   eye's openness (geometric data);
+//!   eye's openness (geometric data); the face's other weights from
+//!   `XR_HTC_facial_tracking` (eye and lip expressions) where the runtime has it;
 //! - `XR_FB_eye_tracking_social`: a gaze pose per eye with its validity and
 //!   confidence; openness from `XR_FB_face_tracking2`'s eyes-closed weights
 //!   where the runtime has it;
@@ -97,6 +98,23 @@ pub struct GazeReading {
 pub enum FaceWeights {
     /// `XR_FB_face_tracking2`'s `XrFaceExpression2FB` weights.
     Fb([f32; FACE_EXPRESSIONS]),
+    /// `XR_HTC_facial_tracking`'s weights: the eye tracker's by
+    /// `XrEyeExpressionHTC`, the lip tracker's by `XrLipExpressionHTC`, each
+    /// where that tracker is there and active now (at least one is).
+    Htc {
+        eye: Option<[f32; HTC_EYE_EXPRESSIONS]>,
+        lip: Option<[f32; HTC_LIP_EXPRESSIONS]>,
+    },
+}
+
+impl FaceWeights {
+    /// The HTC weights of the parts read; `None` where neither part gave any.
+    pub fn htc(
+        eye: Option<[f32; HTC_EYE_EXPRESSIONS]>,
+        lip: Option<[f32; HTC_LIP_EXPRESSIONS]>,
+    ) -> Option<FaceWeights> {
+        (eye.is_some() || lip.is_some()).then_some(FaceWeights::Htc { eye, lip })
+    }
 }
 
 /// The gaze ray of a gaze pose: origin at the pose, direction along its −z axis.
@@ -151,14 +169,22 @@ pub(crate) fn runtime_now_s(instance: &xr::Instance) -> Option<f64> {
 }
 
 /// Which trackers the system has behind the enabled extensions (the
-/// system properties each extension chains), and whether FB face tracking
-/// can see the eyes.
+/// system properties each extension chains), whether FB face tracking
+/// can see the eyes, and which of HTC's facial trackers it has.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub(crate) struct SystemTrackers {
     pub htc: bool,
     pub fb: bool,
     pub fb_face: bool,
+    pub htc_face: HtcFacial,
     pub ext: bool,
+}
+
+/// `XrSystemFacialTrackingPropertiesHTC`: which facial trackers the system has.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub(crate) struct HtcFacial {
+    pub eye: bool,
+    pub lip: bool,
 }
 
 impl SystemTrackers {
@@ -177,6 +203,7 @@ pub(crate) struct EnabledTrackers {
     pub htc: bool,
     pub fb: bool,
     pub fb_face: bool,
+    pub htc_face: bool,
     pub ext: bool,
 }
 
@@ -208,6 +235,12 @@ pub(crate) fn system_trackers(
         next: ptr::null_mut(),
         supports_eye_tracking: sys::FALSE,
     };
+    let mut htc_face = sys::SystemFacialTrackingPropertiesHTC {
+        ty: sys::SystemFacialTrackingPropertiesHTC::TYPE,
+        next: ptr::null_mut(),
+        support_eye_facial_tracking: sys::FALSE,
+        support_lip_facial_tracking: sys::FALSE,
+    };
     let mut chain: *mut c_void = ptr::null_mut();
     if enabled.ext {
         ext.next = chain;
@@ -225,6 +258,10 @@ pub(crate) fn system_trackers(
         htc_props.next = chain;
         chain = &mut htc_props as *mut _ as *mut c_void;
     }
+    if enabled.htc_face {
+        htc_face.next = chain;
+        chain = &mut htc_face as *mut _ as *mut c_void;
+    }
     // SAFETY: a zeroed XrSystemProperties is a valid output struct once `ty` and `next` are
     // set; every struct in the chain lives through the call.
     let mut props: sys::SystemProperties = unsafe { std::mem::zeroed() };
@@ -236,6 +273,10 @@ pub(crate) fn system_trackers(
         htc: enabled.htc && htc_props.supports_eye_tracking == sys::TRUE,
         fb: enabled.fb && fb.supports_eye_tracking == sys::TRUE,
         fb_face: enabled.fb_face && face.supports_visual_face_tracking == sys::TRUE,
+        htc_face: HtcFacial {
+            eye: enabled.htc_face && htc_face.support_eye_facial_tracking == sys::TRUE,
+            lip: enabled.htc_face && htc_face.support_lip_facial_tracking == sys::TRUE,
+        },
         ext: enabled.ext && ext.supports_eye_gaze_interaction == sys::TRUE,
     })
 }
@@ -266,7 +307,8 @@ impl EyeTracker {
                 TrackerKind::Fb => {
                     FbGaze::new(instance, session, system.fb_face, log).map(EyeTracker::Fb)
                 }
-                TrackerKind::Htc => HtcGaze::new(entry, instance, session).map(EyeTracker::Htc),
+                TrackerKind::Htc => HtcGaze::new(entry, instance, session, system.htc_face, log)
+                    .map(EyeTracker::Htc),
             };
             match made {
                 Ok(tracker) => return Some(tracker),
@@ -299,30 +341,32 @@ impl EyeTracker {
         time: xr::Time,
     ) -> Result<(GazeReading, Option<XrError>), XrError> {
         let none = Stereo::new(None, None);
-        let (gaze, openness) = match self {
-            EyeTracker::Ext(g) => (
-                g.locate(session, space, time)
-                    .map(|(r, t)| (GazeRays::Combined(r), t)),
-                Ok((none, None)),
-            ),
-            EyeTracker::Fb(g) => (
-                g.gazes(space, time).map(|(r, t)| (GazeRays::PerEye(r), t)),
-                g.face(time),
-            ),
-            EyeTracker::Htc(g) => (
-                g.gazes(space, time).map(|(r, t)| (GazeRays::PerEye(r), t)),
-                g.openness().map(|o| (o, None)),
-            ),
-        };
         let no_rays = match self {
             EyeTracker::Ext(_) => GazeRays::Combined(None),
             _ => GazeRays::PerEye(Stereo::new(None, None)),
         };
+        let gaze = match self {
+            EyeTracker::Ext(g) => g
+                .locate(session, space, time)
+                .map(|(r, t)| (GazeRays::Combined(r), t)),
+            EyeTracker::Fb(g) => g.gazes(space, time).map(|(r, t)| (GazeRays::PerEye(r), t)),
+            EyeTracker::Htc(g) => g.gazes(space, time).map(|(r, t)| (GazeRays::PerEye(r), t)),
+        };
         let mut failed = None;
-        let ((rays, sample_time_s), (openness, face)) = (
-            gaze.or_else(|e| keep_lost(e, &mut failed).map(|()| (no_rays, None)))?,
-            openness.or_else(|e| keep_lost(e, &mut failed).map(|()| (none, None)))?,
-        );
+        let (rays, sample_time_s) =
+            gaze.or_else(|e| keep_lost(e, &mut failed).map(|()| (no_rays, None)))?;
+        let (openness, face) = match self {
+            EyeTracker::Ext(_) => (none, None),
+            EyeTracker::Fb(g) => g
+                .face(time)
+                .or_else(|e| keep_lost(e, &mut failed).map(|()| (none, None)))?,
+            // Openness and the facial weights are apart: either failing leaves the other.
+            EyeTracker::Htc(g) => (
+                g.openness()
+                    .or_else(|e| keep_lost(e, &mut failed).map(|()| none))?,
+                g.face(time, &mut failed)?,
+            ),
+        };
         let reading = GazeReading {
             tracker: self.kind(),
             rays,
@@ -412,6 +456,12 @@ impl ExtGaze {
 
 /// `XR_FACE_EXPRESSION2_COUNT_FB`: the weights `XR_FB_face_tracking2` fills.
 pub const FACE_EXPRESSIONS: usize = 70;
+
+/// `XR_FACIAL_EXPRESSION_EYE_COUNT_HTC`: the weights an HTC eye facial tracker fills.
+pub const HTC_EYE_EXPRESSIONS: usize = sys::FACIAL_EXPRESSION_EYE_COUNT_HTC;
+
+/// `XR_FACIAL_EXPRESSION_LIP_COUNT_HTC`: the weights an HTC lip facial tracker fills.
+pub const HTC_LIP_EXPRESSIONS: usize = sys::FACIAL_EXPRESSION_LIP_COUNT_HTC;
 
 /// `XR_FB_eye_tracking_social`, with `XR_FB_face_tracking2` for openness.
 pub(crate) struct FbGaze {
@@ -547,12 +597,14 @@ impl Drop for FbGaze {
     }
 }
 
-/// `XR_HTC_eye_tracker`, loaded by name (it is not in the Khronos registry).
+/// `XR_HTC_eye_tracker`, loaded by name (it is not in the Khronos registry),
+/// with `XR_HTC_facial_tracking` for the rest of the face where the system has it.
 pub(crate) struct HtcGaze {
     tracker: htc::EyeTracker,
     destroy: htc::DestroyEyeTracker,
     get_gaze: htc::GetEyeGazeData,
     get_geometric: htc::GetEyeGeometricData,
+    face: Option<HtcFace>,
 }
 
 impl HtcGaze {
@@ -560,6 +612,8 @@ impl HtcGaze {
         entry: &xr::Entry,
         instance: &xr::Instance,
         session: &xr::Session<G>,
+        facial: HtcFacial,
+        log: &mut dyn FnMut(String),
     ) -> Result<Self, XrError> {
         let load = |name: &std::ffi::CStr| -> Result<unsafe extern "system" fn(), XrError> {
             let mut f: Option<sys::pfn::VoidFunction> = None;
@@ -593,11 +647,14 @@ impl HtcGaze {
         let mut tracker: htc::EyeTracker = 0;
         // SAFETY: a valid session; `info` and `tracker` live through the call.
         check(unsafe { create(session.as_raw(), &info, &mut tracker) })?;
+        // After the eye tracker, so that a failure above leaves no facial tracker behind.
+        let face = HtcFace::new(instance, session, facial, log);
         Ok(Self {
             tracker,
             destroy,
             get_gaze,
             get_geometric,
+            face,
         })
     }
 
@@ -642,6 +699,131 @@ impl HtcGaze {
             (g.is_valid == sys::TRUE).then_some(f64::from(g.eye_openness))
         };
         Ok(Stereo::new(eye(htc::EYE_LEFT), eye(htc::EYE_RIGHT)))
+    }
+
+    /// The facial trackers' weights at `time`, where there are any. The
+    /// eye tracker's openness stays the reading's openness: it is measured
+    /// geometry, where the blink weights are a blend shape for avatars, and
+    /// the gaze's blink rule reads it; the facial weights feed the face's
+    /// other signals. A part whose call fails is absent, the first such
+    /// error kept in `failed`.
+    fn face(
+        &self,
+        time: xr::Time,
+        failed: &mut Option<XrError>,
+    ) -> Result<Option<FaceWeights>, XrError> {
+        let Some(face) = &self.face else {
+            return Ok(None);
+        };
+        let eye = match face.eye {
+            Some(t) => face
+                .expressions::<HTC_EYE_EXPRESSIONS>(t, time)
+                .or_else(|e| keep_lost(e, failed).map(|()| None))?,
+            None => None,
+        };
+        let lip = match face.lip {
+            Some(t) => face
+                .expressions::<HTC_LIP_EXPRESSIONS>(t, time)
+                .or_else(|e| keep_lost(e, failed).map(|()| None))?,
+            None => None,
+        };
+        Ok(FaceWeights::htc(eye, lip))
+    }
+}
+
+/// `XR_HTC_facial_tracking`: an eye and a lip facial tracker, each where the
+/// system has it and the runtime made it.
+struct HtcFace {
+    fns: xr::raw::FacialTrackingHTC,
+    eye: Option<sys::FacialTrackerHTC>,
+    lip: Option<sys::FacialTrackerHTC>,
+}
+
+impl HtcFace {
+    /// `None` without the extension's functions or with neither tracker made;
+    /// a tracker the runtime refuses is one line in `log` (the gaze goes on).
+    fn new<G>(
+        instance: &xr::Instance,
+        session: &xr::Session<G>,
+        facial: HtcFacial,
+        log: &mut dyn FnMut(String),
+    ) -> Option<Self> {
+        if !(facial.eye || facial.lip) {
+            return None;
+        }
+        let fns = instance.exts().htc_facial_tracking?;
+        let mut make = |wanted: bool, kind: sys::FacialTrackingTypeHTC, part: &str| {
+            if !wanted {
+                return None;
+            }
+            let info = sys::FacialTrackerCreateInfoHTC {
+                ty: sys::FacialTrackerCreateInfoHTC::TYPE,
+                next: ptr::null(),
+                facial_tracking_type: kind,
+            };
+            let mut tracker = sys::FacialTrackerHTC::NULL;
+            // SAFETY: a valid session; `info` and `tracker` live through the call.
+            let made = check(unsafe {
+                (fns.create_facial_tracker)(session.as_raw(), &info, &mut tracker)
+            });
+            match made {
+                Ok(()) => Some(tracker),
+                Err(e) => {
+                    log(format!(
+                        "XR_HTC_facial_tracking: no {part} tracker ({}); the gaze goes on without it",
+                        gazexr_sync::error_chain(&e)
+                    ));
+                    None
+                }
+            }
+        };
+        let eye = make(facial.eye, sys::FacialTrackingTypeHTC::EYE_DEFAULT, "eye");
+        let lip = make(facial.lip, sys::FacialTrackingTypeHTC::LIP_DEFAULT, "lip");
+        let parts: Vec<&str> = [(eye, "eye"), (lip, "lip")]
+            .iter()
+            .filter_map(|(t, part)| t.map(|_| *part))
+            .collect();
+        if !parts.is_empty() {
+            log(format!(
+                "XR_HTC_facial_tracking in use: {} expressions",
+                parts.join(" and ")
+            ));
+        }
+        (eye.is_some() || lip.is_some()).then_some(Self { fns, eye, lip })
+    }
+
+    /// One tracker's `N` weights at `time`; `None` while it is not active.
+    fn expressions<const N: usize>(
+        &self,
+        tracker: sys::FacialTrackerHTC,
+        time: xr::Time,
+    ) -> Result<Option<[f32; N]>, XrError> {
+        // On the stack: this runs every frame.
+        let mut weights = [0f32; N];
+        let mut out = sys::FacialExpressionsHTC {
+            ty: sys::FacialExpressionsHTC::TYPE,
+            next: ptr::null(),
+            is_active: sys::FALSE,
+            // The time asked for ("on a given time": the call has no other
+            // place for it); the runtime may write the sample's own back.
+            sample_time: time,
+            expression_count: N as u32,
+            expression_weightings: weights.as_mut_ptr(),
+        };
+        // SAFETY: a valid facial tracker; `weights` holds the `N` entries `out` says.
+        check(unsafe { (self.fns.get_facial_expressions)(tracker, &mut out) })?;
+        Ok((out.is_active == sys::TRUE).then_some(weights))
+    }
+}
+
+impl Drop for HtcFace {
+    fn drop(&mut self) {
+        for tracker in [self.eye, self.lip].into_iter().flatten() {
+            // SAFETY: a tracker made by this value, destroyed once.
+            unsafe {
+                (self.fns.destroy_facial_tracker)(tracker);
+            }
+        }
     }
 }
 
@@ -688,11 +870,39 @@ mod tests {
     }
 
     #[test]
+    fn the_htc_weight_arrays_are_the_extension_s_counts() {
+        // The last enum value of each set is the count less one.
+        assert_eq!(
+            HTC_EYE_EXPRESSIONS,
+            sys::EyeExpressionHTC::RIGHT_UP.into_raw() as usize + 1
+        );
+        assert_eq!(
+            HTC_LIP_EXPRESSIONS,
+            sys::LipExpressionHTC::TONGUE_DOWNLEFT_MORPH.into_raw() as usize + 1
+        );
+    }
+
+    #[test]
+    fn htc_weights_need_one_part_at_least() {
+        assert_eq!(FaceWeights::htc(None, None), None);
+        let mut lip = [0f32; HTC_LIP_EXPRESSIONS];
+        lip[3] = 0.5;
+        assert_eq!(
+            FaceWeights::htc(None, Some(lip)),
+            Some(FaceWeights::Htc {
+                eye: None,
+                lip: Some(lip)
+            })
+        );
+    }
+
+    #[test]
     fn per_eye_trackers_come_first() {
         let system = SystemTrackers {
             htc: false,
             fb: true,
             fb_face: false,
+            htc_face: HtcFacial::default(),
             ext: true,
         };
         let first = TrackerKind::PREFERENCE.iter().find(|k| system.has(**k));

@@ -682,6 +682,10 @@ fn create_instance(
         htc: asked(TrackerKind::Htc) && available.other.contains(&htc_name),
         fb: asked(TrackerKind::Fb) && available.fb_eye_tracking_social,
         fb_face: asked(TrackerKind::Fb) && available.fb_face_tracking2,
+        // The facial weights go with HTC's eye tracker only (its openness is the face's).
+        htc_face: asked(TrackerKind::Htc)
+            && available.other.contains(&htc_name)
+            && available.htc_facial_tracking,
         ext: asked(TrackerKind::Ext) && available.ext_eye_gaze_interaction,
     };
     wanted.ext_eye_gaze_interaction = trackers.ext;
@@ -689,6 +693,7 @@ fn create_instance(
     wanted.khr_convert_timespec_time = available.khr_convert_timespec_time;
     wanted.fb_eye_tracking_social = trackers.fb;
     wanted.fb_face_tracking2 = trackers.fb_face;
+    wanted.htc_facial_tracking = trackers.htc_face;
     if trackers.htc {
         wanted.other.push(htc_name);
     }

@@ -8,7 +8,7 @@ use openxr_sys as sys;
 use openxr_sys::pfn;
 use openxr_sys::Handle as _;
 
-use crate::state::{compose, with_state, Mode, Next};
+use crate::state::{compose, with_state, HtcFaceNow, Mode, Next};
 
 /// This layer's own function for `name` in `mode`, if it has one.
 pub fn find(name: &[u8], mode: Mode) -> Option<pfn::VoidFunction> {
@@ -54,6 +54,15 @@ pub fn find(name: &[u8], mode: Mode) -> Option<pfn::VoidFunction> {
         (b"xrGetEyeGazeDataHTC", Mode::Htc) => own!(get_eye_gaze_htc, htc::GetEyeGazeData),
         (b"xrGetEyeGeometricDataHTC", Mode::Htc) => {
             own!(get_eye_geometric_htc, htc::GetEyeGeometricData)
+        }
+        (b"xrCreateFacialTrackerHTC", Mode::Htc) => {
+            own!(create_facial_tracker_htc, pfn::CreateFacialTrackerHTC)
+        }
+        (b"xrDestroyFacialTrackerHTC", Mode::Htc) => {
+            own!(destroy_facial_tracker_htc, pfn::DestroyFacialTrackerHTC)
+        }
+        (b"xrGetFacialExpressionsHTC", Mode::Htc) => {
+            own!(get_facial_expressions_htc, pfn::GetFacialExpressionsHTC)
         }
         _ => None,
     }
@@ -108,6 +117,11 @@ unsafe extern "system" fn get_system_properties(
                 && t == htc::structure_type(htc::TYPE_SYSTEM_EYE_TRACKING_PROPERTIES) =>
             {
                 (*(s as *mut htc::SystemEyeTrackingProperties)).supports_eye_tracking = sys::TRUE;
+            }
+            sys::StructureType::SYSTEM_FACIAL_TRACKING_PROPERTIES_HTC if mode == Mode::Htc => {
+                let props = &mut *(s as *mut sys::SystemFacialTrackingPropertiesHTC);
+                props.support_eye_facial_tracking = sys::TRUE;
+                props.support_lip_facial_tracking = sys::TRUE;
             }
             _ => {}
         });
@@ -485,4 +499,141 @@ unsafe extern "system" fn get_eye_geometric_htc(
         };
     }
     sys::Result::SUCCESS
+}
+
+/// The weights a facial tracker of `kind` fills (`XR_FACIAL_EXPRESSION_*_COUNT_HTC`).
+fn facial_count(kind: sys::FacialTrackingTypeHTC) -> Option<usize> {
+    match kind {
+        sys::FacialTrackingTypeHTC::EYE_DEFAULT => Some(sys::FACIAL_EXPRESSION_EYE_COUNT_HTC),
+        sys::FacialTrackingTypeHTC::LIP_DEFAULT => Some(sys::FACIAL_EXPRESSION_LIP_COUNT_HTC),
+        _ => None,
+    }
+}
+
+unsafe extern "system" fn create_facial_tracker_htc(
+    _session: sys::Session,
+    info: *const sys::FacialTrackerCreateInfoHTC,
+    tracker: *mut sys::FacialTrackerHTC,
+) -> sys::Result {
+    // SAFETY: the app's create info, or null.
+    let Some(info) = (unsafe { info.as_ref() }) else {
+        return sys::Result::ERROR_VALIDATION_FAILURE;
+    };
+    let kind = info.facial_tracking_type;
+    if tracker.is_null() || facial_count(kind).is_none() {
+        return sys::Result::ERROR_VALIDATION_FAILURE;
+    }
+    let handle = with_state(|s| {
+        let handle = s.new_handle();
+        s.facial.push((handle, kind));
+        handle
+    });
+    // SAFETY: the app's output slot, checked non-null.
+    unsafe { *tracker = sys::FacialTrackerHTC::from_raw(handle) };
+    sys::Result::SUCCESS
+}
+
+unsafe extern "system" fn destroy_facial_tracker_htc(
+    tracker: sys::FacialTrackerHTC,
+) -> sys::Result {
+    let known = with_state(|s| {
+        let at = s
+            .facial
+            .iter()
+            .position(|(h, _)| *h == tracker.into_raw())?;
+        Some(s.facial.remove(at))
+    });
+    match known {
+        Some(_) => sys::Result::SUCCESS,
+        None => sys::Result::ERROR_HANDLE_INVALID,
+    }
+}
+
+/// The scripted weights of the tracker's kind at the time asked (the
+/// struct's `sample_time`; a caller that leaves it 0 gets the last gaze
+/// query's), the eye blinks `1 − openness` unless the script gives them.
+unsafe extern "system" fn get_facial_expressions_htc(
+    tracker: sys::FacialTrackerHTC,
+    out: *mut sys::FacialExpressionsHTC,
+) -> sys::Result {
+    // SAFETY: the app's output struct, or null.
+    let Some(out) = (unsafe { out.as_mut() }) else {
+        return sys::Result::ERROR_VALIDATION_FAILURE;
+    };
+    let kind = with_state(|s| {
+        s.facial
+            .iter()
+            .find(|(h, _)| *h == tracker.into_raw())
+            .map(|(_, k)| *k)
+    });
+    let Some((kind, count)) = kind.and_then(|k| Some((k, facial_count(k)?))) else {
+        return sys::Result::ERROR_HANDLE_INVALID;
+    };
+    if (out.expression_count as usize) < count || out.expression_weightings.is_null() {
+        return sys::Result::ERROR_VALIDATION_FAILURE;
+    }
+    let asked = out.sample_time;
+    let time = if asked.as_nanos() != 0 {
+        Some(asked)
+    } else {
+        with_state(|s| s.last_time)
+    };
+    let Some(now) = time.and_then(|t| with_state(|s| s.htc_face_at(t, kind))) else {
+        out.is_active = sys::FALSE;
+        return sys::Result::SUCCESS;
+    };
+    // SAFETY: the app's weight array holds `expression_count` entries.
+    let weights = unsafe {
+        std::slice::from_raw_parts_mut(out.expression_weightings, out.expression_count as usize)
+    };
+    fill_htc_weights(weights, kind, &now);
+    out.is_active = sys::TRUE;
+    out.sample_time = now.sampled;
+    sys::Result::SUCCESS
+}
+
+/// A facial tracker's weights: the scripted ones, the others 0, an eye
+/// tracker's blinks `1 − openness` unless scripted.
+fn fill_htc_weights(weights: &mut [f32], kind: sys::FacialTrackingTypeHTC, now: &HtcFaceNow) {
+    weights.fill(0.0);
+    if kind == sys::FacialTrackingTypeHTC::EYE_DEFAULT {
+        for (blink, open) in [
+            (sys::EyeExpressionHTC::LEFT_BLINK, now.open[0]),
+            (sys::EyeExpressionHTC::RIGHT_BLINK, now.open[1]),
+        ] {
+            if let Some(slot) = weights.get_mut(blink.into_raw() as usize) {
+                *slot = 1.0 - open;
+            }
+        }
+    }
+    for &(index, w) in &now.weights {
+        if let Some(slot) = weights.get_mut(index) {
+            *slot = w;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn htc_eye_blinks_follow_the_openness_unless_scripted() {
+        let now = HtcFaceNow {
+            weights: vec![(1, 0.5), (2, 0.25), (99, 1.0)],
+            open: [0.75, 0.0],
+            sampled: sys::Time::from_nanos(1),
+        };
+        let mut eye = [9.0f32; sys::FACIAL_EXPRESSION_EYE_COUNT_HTC];
+        fill_htc_weights(&mut eye, sys::FacialTrackingTypeHTC::EYE_DEFAULT, &now);
+        // LEFT_BLINK from the openness, LEFT_WIDE and RIGHT_BLINK as scripted,
+        // an index past the array ignored, the rest 0.
+        assert_eq!(&eye[..4], &[0.25, 0.5, 0.25, 0.0]);
+        assert!(eye[4..].iter().all(|w| *w == 0.0));
+        // A lip tracker has no blinks.
+        let mut lip = [9.0f32; sys::FACIAL_EXPRESSION_LIP_COUNT_HTC];
+        fill_htc_weights(&mut lip, sys::FacialTrackingTypeHTC::LIP_DEFAULT, &now);
+        assert_eq!(&lip[..3], &[0.0, 0.5, 0.25]);
+        assert!(lip[3..].iter().all(|w| *w == 0.0));
+    }
 }

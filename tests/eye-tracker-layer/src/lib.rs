@@ -8,11 +8,19 @@
 //!   and its space locates at the scripted combined gaze, with the sample time;
 //! - `..._fb`: also `XR_FB_eye_tracking_social` (per-eye gaze) and
 //!   `XR_FB_face_tracking2` (eyes-closed weights), which the layer provides itself;
-//! - `..._htc`: also `XR_HTC_eye_tracker` (per-eye gaze and openness).
+//! - `..._htc`: also `XR_HTC_eye_tracker` (per-eye gaze and openness) and
+//!   `XR_HTC_facial_tracking` (an eye and a lip facial tracker, both
+//!   reported supported).
 //!
 //! `face T IDX VALUE ...` lines set `XR_FB_face_tracking2` weights from `T`
 //! on (by `XrFaceExpression2FB` index; the eyes-closed ones come from the
-//! openness). The script (`GAZEXR_EYE_SCRIPT`, a text file) holds `ipd M`, `lag S` and
+//! openness). `htc-eye T IDX VALUE ...` and `htc-lip T IDX VALUE ...` set
+//! `XR_HTC_facial_tracking`'s eye weights (by `XrEyeExpressionHTC` index)
+//! and lip weights (by `XrLipExpressionHTC` index) from `T` on, each part
+//! apart, the others 0 (a line with no pairs: all 0); the eye blinks
+//! (`LEFT_BLINK` 0, `RIGHT_BLINK` 2) are `1 − openness` unless the line
+//! gives them. The weights are the script's at the struct's `sampleTime`
+//! (the time asked), else at the last gaze query. The script (`GAZEXR_EYE_SCRIPT`, a text file) holds `ipd M`, `lag S` and
 //! keyframe lines `T AZ_DEG EL_DEG DIST_M OPEN_L OPEN_R`: from `T` seconds
 //! after the first gaze query, the operator fixates the point at azimuth
 //! `AZ` (+ = left), elevation `EL` (+ = up) and distance `DIST` (`inf`:
@@ -68,7 +76,7 @@ fn own_extensions(mode: Mode) -> &'static [&'static str] {
     match mode {
         Mode::Ext => &[],
         Mode::Fb => &["XR_FB_eye_tracking_social", "XR_FB_face_tracking2"],
-        Mode::Htc => &[htc::EXTENSION_NAME],
+        Mode::Htc => &[htc::EXTENSION_NAME, "XR_HTC_facial_tracking"],
     }
 }
 

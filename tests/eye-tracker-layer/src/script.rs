@@ -23,7 +23,25 @@ pub struct Script {
     pub keys: Vec<Keyframe>,
     /// `face T IDX VALUE ...`: from `T`, these `XR_FB_face_tracking2`
     /// weights (by `XrFaceExpression2FB` index), the others 0.
-    pub face_keys: Vec<(f64, Vec<(usize, f32)>)>,
+    pub face_keys: WeightKeys,
+    /// `htc-eye T IDX VALUE ...`: from `T`, these `XR_HTC_facial_tracking`
+    /// eye weights (by `XrEyeExpressionHTC` index), the others 0 (the
+    /// blinks `1 − openness` unless given).
+    pub htc_eye_keys: WeightKeys,
+    /// `htc-lip T IDX VALUE ...`: the same for the lip weights (by
+    /// `XrLipExpressionHTC` index).
+    pub htc_lip_keys: WeightKeys,
+}
+
+/// Weight keyframes: from each time on, these weights by index (the others 0).
+pub type WeightKeys = Vec<(f64, Vec<(usize, f32)>)>;
+
+/// The weights in force `t_s` after the start (none before the first key).
+pub fn weights_at(keys: &WeightKeys, t_s: f64) -> &[(usize, f32)] {
+    keys.iter()
+        .rev()
+        .find(|(t, _)| *t <= t_s)
+        .map_or(&[], |(_, w)| w.as_slice())
 }
 
 /// A gaze pose in VIEW: position and orientation (−z along the gaze).
@@ -60,6 +78,8 @@ impl Script {
             lag_s: 0.0,
             keys: Vec::new(),
             face_keys: Vec::new(),
+            htc_eye_keys: Vec::new(),
+            htc_lip_keys: Vec::new(),
         };
         for (n, line) in text.lines().enumerate() {
             let words: Vec<&str> = line
@@ -70,17 +90,27 @@ impl Script {
                 .collect();
             let bad = || format!("script line {}: {line:?}", n + 1);
             let num = |w: &str| w.parse::<f64>().map_err(|_| bad());
+            // `T IDX VALUE ...` of a weight line.
+            let weights = |t: &str, pairs: &[&str]| -> Result<(f64, Vec<(usize, f32)>), String> {
+                let mut weights = Vec::new();
+                for pair in pairs.chunks(2) {
+                    let index = pair[0].parse::<usize>().map_err(|_| bad())?;
+                    weights.push((index, num(pair[1])? as f32));
+                }
+                Ok((num(t)?, weights))
+            };
             match words.as_slice() {
                 [] => {}
                 ["ipd", v] => script.ipd_m = num(v)? as f32,
                 ["lag", v] => script.lag_s = num(v)?,
                 ["face", t, pairs @ ..] if pairs.len() % 2 == 0 => {
-                    let mut weights = Vec::new();
-                    for pair in pairs.chunks(2) {
-                        let index = pair[0].parse::<usize>().map_err(|_| bad())?;
-                        weights.push((index, num(pair[1])? as f32));
-                    }
-                    script.face_keys.push((num(t)?, weights));
+                    script.face_keys.push(weights(t, pairs)?);
+                }
+                ["htc-eye", t, pairs @ ..] if pairs.len() % 2 == 0 => {
+                    script.htc_eye_keys.push(weights(t, pairs)?);
+                }
+                ["htc-lip", t, pairs @ ..] if pairs.len() % 2 == 0 => {
+                    script.htc_lip_keys.push(weights(t, pairs)?);
                 }
                 [t, az, el, dist, l, r] => script.keys.push(Keyframe {
                     t_s: num(t)?,
@@ -99,11 +129,7 @@ impl Script {
 
     /// The face weights in force `t_s` after the start (none before the first).
     pub fn face_at(&self, t_s: f64) -> &[(usize, f32)] {
-        self.face_keys
-            .iter()
-            .rev()
-            .find(|(t, _)| *t <= t_s)
-            .map_or(&[], |(_, w)| w.as_slice())
+        weights_at(&self.face_keys, t_s)
     }
 
     /// The keyframe in force `t_s` after the start (the first one before it starts).
@@ -175,5 +201,28 @@ mod tests {
         assert!((script.eye(&closed, 0).orientation * Vec3::NEG_Z).y < -0.6);
         assert!(script.combined(&closed).is_some());
         assert!(Script::parse("1 2 3\n").is_err());
+    }
+
+    #[test]
+    fn htc_weight_lines_hold_from_their_time_each_part_apart() {
+        let script = Script::parse(
+            "htc-lip 1.0 13 0.6 12 0.6\nhtc-eye 2.0 1 0.5\nhtc-lip 3.0\n# a comment\n",
+        )
+        .unwrap();
+        assert_eq!(weights_at(&script.htc_lip_keys, 0.5), &[]);
+        assert_eq!(
+            weights_at(&script.htc_lip_keys, 1.5),
+            &[(13, 0.6), (12, 0.6)]
+        );
+        // The eye line does not end the lip one; the empty lip line does.
+        assert_eq!(
+            weights_at(&script.htc_lip_keys, 2.5),
+            &[(13, 0.6), (12, 0.6)]
+        );
+        assert_eq!(weights_at(&script.htc_eye_keys, 2.5), &[(1, 0.5)]);
+        assert_eq!(weights_at(&script.htc_lip_keys, 3.5), &[]);
+        assert!(script.face_keys.is_empty());
+        assert!(Script::parse("htc-eye 1.0 3\n").is_err());
+        assert!(Script::parse("htc-lip 1.0 x 0.5\n").is_err());
     }
 }

@@ -7,7 +7,7 @@ use glam::{Quat, Vec3};
 use openxr_sys as sys;
 use openxr_sys::pfn;
 
-use crate::script::{GazePose, Keyframe, Script};
+use crate::script::{weights_at, GazePose, Keyframe, Script};
 
 /// What the layer plays (from the name it was loaded under).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -55,12 +55,24 @@ pub struct State {
     pub gaze_spaces: Vec<sys::Space>,
     /// Per-eye trackers (FB, face, HTC): handle → a VIEW space of their session.
     pub trackers: Vec<(u64, sys::Space)>,
+    /// `XR_HTC_facial_tracking`'s trackers: handle → what each observes.
+    pub facial: Vec<(u64, sys::FacialTrackingTypeHTC)>,
     pub next_handle: u64,
     pub script: Option<Script>,
     /// The first queried time: the script's zero.
     pub t0: Option<sys::Time>,
     /// The keyframe of the last query (HTC's openness call has no time).
     pub last_key: Option<Keyframe>,
+    /// The time of the last query.
+    pub last_time: Option<sys::Time>,
+}
+
+/// A facial tracker's script now: its weights by index, the eyes'
+/// openness and the sample's own time.
+pub struct HtcFaceNow {
+    pub weights: Vec<(usize, f32)>,
+    pub open: [f32; 2],
+    pub sampled: sys::Time,
 }
 
 static STATE: Mutex<Option<State>> = Mutex::new(None);
@@ -141,26 +153,54 @@ impl State {
         Ok(())
     }
 
+    /// Seconds from the first queried time (which it becomes, the first time) to `time`.
+    fn script_s(&mut self, time: sys::Time) -> f64 {
+        let t0 = *self.t0.get_or_insert(time);
+        (time.as_nanos() - t0.as_nanos()) as f64 * 1e-9
+    }
+
     /// The keyframe in force at `time`, and the sample's own time.
     pub fn key_at(&mut self, time: sys::Time) -> Option<(Keyframe, sys::Time)> {
+        self.script.as_ref()?;
+        let t_s = self.script_s(time);
         let script = self.script.as_ref()?;
-        let t0 = *self.t0.get_or_insert(time);
-        let t_s = (time.as_nanos() - t0.as_nanos()) as f64 * 1e-9;
         let sampled = sys::Time::from_nanos(time.as_nanos() - (script.lag_s * 1e9) as i64);
         let key = script.at(t_s);
         self.last_key = Some(key);
+        self.last_time = Some(time);
         Some((key, sampled))
     }
 
     /// The scripted face weights in force at `time`.
     pub fn face_at(&mut self, time: sys::Time) -> Vec<(usize, f32)> {
-        let Some(script) = self.script.as_ref() else {
+        if self.script.is_none() {
             return Vec::new();
+        }
+        let t_s = self.script_s(time);
+        self.script
+            .as_ref()
+            .map_or_else(Vec::new, |s| s.face_at(t_s).to_vec())
+    }
+
+    /// The scripted HTC weights of `kind` in force at `time`; `None` without a script.
+    pub fn htc_face_at(
+        &mut self,
+        time: sys::Time,
+        kind: sys::FacialTrackingTypeHTC,
+    ) -> Option<HtcFaceNow> {
+        let (key, sampled) = self.key_at(time)?;
+        let t_s = self.script_s(time);
+        let script = self.script.as_ref()?;
+        let keys = if kind == sys::FacialTrackingTypeHTC::EYE_DEFAULT {
+            &script.htc_eye_keys
+        } else {
+            &script.htc_lip_keys
         };
-        let t0 = *self.t0.get_or_insert(time);
-        script
-            .face_at((time.as_nanos() - t0.as_nanos()) as f64 * 1e-9)
-            .to_vec()
+        Some(HtcFaceNow {
+            weights: weights_at(keys, t_s).to_vec(),
+            open: key.open,
+            sampled,
+        })
     }
 
     pub fn new_handle(&mut self) -> u64 {
