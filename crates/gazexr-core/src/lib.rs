@@ -6,6 +6,7 @@
 //! never the reverse. Angles are radians inside; the robot's degrees are
 //! converted at the edge, in [`joints`].
 
+pub mod avatar;
 pub mod combined;
 pub mod controller;
 pub mod deadzone;

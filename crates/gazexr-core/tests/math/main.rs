@@ -7,6 +7,7 @@
 
 mod support;
 
+mod avatar;
 mod combined;
 mod controller;
 mod deadzone;
