@@ -16,6 +16,7 @@
 # Environment:
 #   GAZEXR_TRIXIE_ROOT  the root (default /var/cache/gazexr/trixie-root)
 #   GAZEXR_MONADO_LOG   the service's log (default /tmp/gazexr-monado/monado-service.log)
+#   GAZEXR_MONADO_CONTROLLERS  simple, wmr or ml2: the simulated driver's two controllers (default none)
 #   DEBIAN_MIRROR       the trixie mirror (default: the Debian mirror the host's apt uses)
 #
 # The service runs with the null compositor (20 Hz, 320x240 views, renders nothing) and the
@@ -140,9 +141,15 @@ cmd_start() {
     mkdir -p "$STATE_DIR" "$(dirname "$LOG")"
     rm -f "$ROOT$SOCKET"
     # setsid: its own process group, so stop can end the service and nothing else.
+    # GAZEXR_MONADO_CONTROLLERS (simple, wmr or ml2): the simulated driver's
+    # two controllers, of that kind; unset, the HMD alone.
+    local controllers=()
+    if [ -n "${GAZEXR_MONADO_CONTROLLERS:-}" ]; then
+        controllers=(SIMULATED_LEFT="$GAZEXR_MONADO_CONTROLLERS" SIMULATED_RIGHT="$GAZEXR_MONADO_CONTROLLERS")
+    fi
     setsid chroot "$ROOT" /usr/bin/env -i PATH=/usr/sbin:/usr/bin:/sbin:/bin HOME=/root \
         XDG_RUNTIME_DIR="$RUNTIME_DIR" XRT_COMPOSITOR_NULL=1 SIMULATED_ENABLE=1 XRT_NO_STDIN=1 \
-        IPC_EXIT_ON_DISCONNECT=1 monado-service </dev/null >"$LOG" 2>&1 &
+        IPC_EXIT_ON_DISCONNECT=1 "${controllers[@]}" monado-service </dev/null >"$LOG" 2>&1 &
     echo $! >"$PIDFILE"
     local i
     for i in $(seq 1 200); do

@@ -6,6 +6,7 @@
 //! config, the robots, the gaze sources, the one control loop, the trace and
 //! the front-ends the `gazexr` binary runs. See `docs/design.md`.
 
+pub mod avatar;
 pub mod config;
 pub mod control;
 pub mod face;

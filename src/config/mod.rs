@@ -6,6 +6,7 @@
 //! field (`cameras.left.fx_px: must be > 0, got -3`). Nothing here touches
 //! the robot or the GPU; it only turns text into checked parameters.
 
+mod avatar;
 mod face;
 mod overlays;
 
@@ -19,6 +20,7 @@ use gazexr_core::{
     StereoRig,
 };
 
+pub use avatar::AvatarConfig;
 pub use face::{ExpressionsKind, EyelidMode, EyelidsKind, FaceConfig, RuleConfig};
 pub use overlays::{ImageOverlayConfig, LabelConfig, OverlaysConfig};
 
@@ -53,6 +55,7 @@ pub struct Config {
     pub(crate) neck: NeckConfig,
     pub(crate) overlays: OverlaysConfig,
     pub face: FaceConfig,
+    pub avatar: AvatarConfig,
 }
 
 /// The robot's neck following the operator's head (DESIGN §8).
@@ -415,6 +418,7 @@ impl Config {
         self.neck.validate()?;
         self.overlays.validate()?;
         self.face.validate()?;
+        self.avatar.validate()?;
         Ok(())
     }
 

@@ -100,6 +100,12 @@ pub(crate) struct FrameRecord {
     /// quad layers each submitted as a quad of its own.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub(crate) overlays: Vec<String>,
+    /// The headset (VIEW) in LOCAL and the hands' controllers (DESIGN §10),
+    /// where the avatar is read: `[x, y, z]` m, `[x, y, z, w]`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) local_from_view: Option<([f64; 3], [f64; 4])>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) avatar: Option<crate::avatar::AvatarRecord>,
     /// The layers xrEndFrame took for this frame.
     pub(crate) layers_submitted: usize,
 }
@@ -839,6 +845,10 @@ impl HeadsetApp for HeadsetLoop {
                 .iter()
                 .map(|s| self.overlays.name(s.index).to_owned())
                 .collect(),
+            local_from_view: info.avatar.as_ref().and(info.local_from_view).map(|p| {
+                (p.translation_m.to_array(), p.rotation.to_array())
+            }),
+            avatar: info.avatar.as_ref().map(crate::avatar::AvatarRecord::of),
             layers_submitted: 0,
         });
         let images = self.images(&shown)?;
@@ -1112,6 +1122,7 @@ pub fn run_headset<R: Robot + 'static>(
         capture_from_frame: opts.save_quads.as_ref().map(|(frame, _)| *frame),
         layer_space: config.display_space(),
         eye_trackers: eye_trackers(config.gaze.tracker),
+        avatar: config.avatar.enabled,
         ..Default::default()
     };
     let result = xr::run(&mut app, &run_opts, stop);

@@ -297,13 +297,14 @@ impl EyeTracker {
         entry: &xr::Entry,
         instance: &xr::Instance,
         session: &xr::Session<G>,
+        set: &xr::ActionSet,
         system: SystemTrackers,
         preference: &[TrackerKind],
         log: &mut dyn FnMut(String),
     ) -> Option<Self> {
         for kind in preference.iter().copied().filter(|k| system.has(*k)) {
             let made = match kind {
-                TrackerKind::Ext => ExtGaze::new(instance, session).map(EyeTracker::Ext),
+                TrackerKind::Ext => ExtGaze::new(instance, set).map(EyeTracker::Ext),
                 TrackerKind::Fb => {
                     FbGaze::new(instance, session, system.fb_face, log).map(EyeTracker::Fb)
                 }
@@ -382,20 +383,20 @@ impl EyeTracker {
     }
 }
 
-/// `XR_EXT_eye_gaze_interaction`: the gaze action and its space.
+/// `XR_EXT_eye_gaze_interaction`: the gaze action (in the session's one
+/// action set) and its space.
 pub(crate) struct ExtGaze {
-    // Drop order: the space before the action, the action before its set.
-    space: xr::Space,
+    // Drop order: the space before the action.
+    space: Option<xr::Space>,
     action: xr::Action<xr::Posef>,
-    action_set: xr::ActionSet,
 }
 
 impl ExtGaze {
-    /// Create the action, suggest its binding and attach it to `session`
-    /// (actions can be attached once per session, so this is the only set).
-    fn new<G>(instance: &xr::Instance, session: &xr::Session<G>) -> Result<Self, XrError> {
-        let action_set = instance.create_action_set("gazexr", "gazexr", 0)?;
-        let action = action_set.create_action::<xr::Posef>("eye_gaze", "Eye gaze", &[])?;
+    /// Create the action in `set` and suggest its binding; the session
+    /// attaches the set (once per session, with the avatar's actions) and
+    /// then calls [`Self::attached`].
+    fn new(instance: &xr::Instance, set: &xr::ActionSet) -> Result<Self, XrError> {
+        let action = set.create_action::<xr::Posef>("eye_gaze", "Eye gaze", &[])?;
         instance.suggest_interaction_profile_bindings(
             instance.string_to_path(PROFILE)?,
             &[xr::Binding::new(
@@ -403,25 +404,35 @@ impl ExtGaze {
                 instance.string_to_path(GAZE_POSE)?,
             )],
         )?;
-        session.attach_action_sets(&[&action_set])?;
-        let space = action.create_space(session, xr::Path::NULL, xr::Posef::IDENTITY)?;
         Ok(Self {
-            space,
+            space: None,
             action,
-            action_set,
         })
     }
 
+    /// The gaze's space, once the set is attached to `session`.
+    pub(crate) fn attached<G>(&mut self, session: &xr::Session<G>) -> Result<(), XrError> {
+        self.space = Some(self.action.create_space(
+            session,
+            xr::Path::NULL,
+            xr::Posef::IDENTITY,
+        )?);
+        Ok(())
+    }
+
     /// The combined gaze in `space` at `time` and the sample's own time
-    /// (`XrEyeGazeSampleTimeEXT`); no ray when the action is not active (no
-    /// device) or the pose is not valid and tracked now.
+    /// (`XrEyeGazeSampleTimeEXT`), after the session's `xrSyncActions` of
+    /// the frame; no ray when the action is not active (no device) or the
+    /// pose is not valid and tracked now.
     fn locate<G>(
         &self,
         session: &xr::Session<G>,
         space: &xr::Space,
         time: xr::Time,
     ) -> Result<(Option<GazeRay>, Option<f64>), XrError> {
-        session.sync_actions(&[xr::ActiveActionSet::new(&self.action_set)])?;
+        let Some(gaze_space) = &self.space else {
+            return Ok((None, None));
+        };
         if !self.action.is_active(session, xr::Path::NULL)? {
             return Ok((None, None));
         }
@@ -437,7 +448,7 @@ impl ExtGaze {
         // SAFETY: valid space handles of this session; the output chain lives through the call.
         check(unsafe {
             (session.instance().fp().locate_space)(
-                self.space.as_raw(),
+                gaze_space.as_raw(),
                 space.as_raw(),
                 time,
                 &mut location,

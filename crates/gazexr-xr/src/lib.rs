@@ -8,9 +8,11 @@
 //! (`XR_KHR_vulkan_enable2`) and wgpu is built on them (see [`gpu`]).
 //!
 //! This module knows views, layers, swapchains and gaze rays in the headset
-//! frame; it must not know about robots, controllers or configs: what to show
+//! frame (and the hands' controllers, DESIGN §10); it must not know about
+//! robots, the control loop or configs: what to show
 //! comes from a [`HeadsetApp`] each frame.
 
+pub mod avatar;
 pub mod gaze;
 pub mod gpu;
 mod projection;
@@ -329,6 +331,9 @@ pub struct FrameInfo {
     /// take effect at this time (runtime seconds): from then the head's
     /// reference is to be taken anew.
     pub recentre_at_s: Option<f64>,
+    /// The hands' controllers at the predicted display time, in LOCAL
+    /// (DESIGN §10), where `RunOptions::avatar` asked and the session is focused.
+    pub avatar: Option<avatar::AvatarReading>,
 }
 
 /// The application side of the headset: it chooses the two quads each frame.

@@ -8,6 +8,7 @@ use std::time::Duration;
 
 use openxr as xr;
 
+use super::avatar::AvatarInputs;
 use super::gaze::{system_trackers, EnabledTrackers, EyeTracker, GazeReading, TrackerKind};
 use super::gpu::XrGpu;
 use super::projection::ProjectionTarget;
@@ -39,6 +40,8 @@ pub struct RunOptions {
     /// Read each quad's image back from its swapchain once, at the first fill
     /// from this frame on, and hand it to `HeadsetApp::captured`.
     pub capture_from_frame: Option<u64>,
+    /// Read the hands' controllers each frame (DESIGN §10: `FrameInfo::avatar`).
+    pub avatar: bool,
 }
 
 /// What is submitted each frame.
@@ -63,6 +66,7 @@ impl Default for RunOptions {
             eye_trackers: TrackerKind::PREFERENCE.to_vec(),
             layer_space: LayerSpace::View,
             layers: LayerKind::Quads,
+            avatar: false,
             capture_from_frame: None,
         }
     }
@@ -177,6 +181,11 @@ struct Connection {
     capture_from_frame: Option<u64>,
     captured: [bool; 2],
     gaze: Option<EyeTracker>,
+    /// The hands' actions (DESIGN §10), where asked for.
+    avatar: Option<AvatarInputs>,
+    /// The session's one action set (the gaze's and the avatar's actions),
+    /// where it has any: synced once a frame.
+    action_set: Option<xr::ActionSet>,
     view_space: xr::Space,
     layer_space: xr::Space,
     /// LOCAL, where the operator's head is located (DESIGN §8), when the
@@ -224,7 +233,36 @@ impl Connection {
         let (session, frame_waiter, frame_stream) =
             unsafe { instance.create_session::<xr::Vulkan>(system, &gpu.session_info) }?;
         let (view_space, layer_space, local_space) = reference_spaces(&session, opts.layer_space)?;
-        let gaze = open_eye_tracker(entry, &instance, &session, trackers, opts, app);
+        let set = instance.create_action_set("gazexr", "gazexr", 0)?;
+        let mut gaze = open_eye_tracker(entry, &instance, &session, &set, trackers, opts, app);
+        let mut avatar = if opts.avatar {
+            let mut log = |line: String| app.log(&line);
+            match AvatarInputs::new(&instance, &set, &mut log) {
+                Ok(a) => Some(a),
+                Err(e) => {
+                    app.log(&format!(
+                        "the controllers cannot be read ({}); the head and the eyes go on",
+                        gazexr_sync::error_chain(&e)
+                    ));
+                    None
+                }
+            }
+        } else {
+            None
+        };
+        let ext_gaze = matches!(gaze, Some(EyeTracker::Ext(_)));
+        let action_set = if ext_gaze || avatar.is_some() {
+            session.attach_action_sets(&[&set])?;
+            if let Some(EyeTracker::Ext(g)) = &mut gaze {
+                g.attached(&session)?;
+            }
+            if let Some(a) = &mut avatar {
+                a.attached(&session)?;
+            }
+            Some(set)
+        } else {
+            None
+        };
         let swapchains = quad_swapchains(&session, &gpu, app)?;
         let (projection_chains, overlay_chains) = match opts.layers {
             LayerKind::Projection => (
@@ -241,6 +279,8 @@ impl Connection {
             capture_from_frame: opts.capture_from_frame,
             captured: [false; 2],
             gaze,
+            avatar,
+            action_set,
             view_space,
             layer_space,
             local_space,
@@ -335,6 +375,11 @@ impl Connection {
                     app.log("the runtime re-centres LOCAL space");
                     self.recentre_at_s = Some(e.change_time().as_nanos() as f64 * 1e-9);
                 }
+                xr::Event::InteractionProfileChanged(_) => {
+                    if let Some(a) = &mut self.avatar {
+                        a.profile_changed();
+                    }
+                }
                 xr::Event::EventsLost(e) => app.log(&format!(
                     "the runtime dropped {} events",
                     e.lost_event_count()
@@ -359,6 +404,20 @@ impl Connection {
             return Ok(());
         }
         let (views, raw_views) = self.locate_views(time)?;
+        // One sync a frame for every action (the gaze's and the hands').
+        if let (Some(set), SessionState::Focused) = (&self.action_set, state) {
+            self.session
+                .sync_actions(&[xr::ActiveActionSet::new(set)])?;
+        }
+        let avatar = match &mut self.avatar {
+            Some(a) if state == SessionState::Focused => Some(a.read(
+                &self.instance,
+                &self.session,
+                self.local_space.as_ref().unwrap_or(&self.layer_space),
+                time,
+            )?),
+            _ => None,
+        };
         let gaze = match &self.gaze {
             // In the headset's own frame (VIEW) in every layer space: the
             // head's pose comes beside it (DESIGN §8).
@@ -378,6 +437,7 @@ impl Connection {
             session_index: summary.sessions,
             local_from_view,
             recentre_at_s: self.recentre_at_s.take(),
+            avatar,
         };
         let quads = app.frame(&info)?;
         if self.layers == LayerKind::Projection {
@@ -633,6 +693,7 @@ fn open_eye_tracker(
     entry: &xr::Entry,
     instance: &xr::Instance,
     session: &xr::Session<xr::Vulkan>,
+    set: &xr::ActionSet,
     trackers: super::gaze::SystemTrackers,
     opts: &RunOptions,
     app: &mut dyn HeadsetApp,
@@ -642,6 +703,7 @@ fn open_eye_tracker(
         entry,
         instance,
         session,
+        set,
         trackers,
         &opts.eye_trackers,
         &mut log,

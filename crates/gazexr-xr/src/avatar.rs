@@ -1,0 +1,333 @@
+//! The rest of the avatar (DESIGN §10): each hand's grip pose and its
+//! controller's buttons, axes and sticks, through OpenXR actions bound to
+//! every profile the joypad knows ([`Profile`]), read in LOCAL each frame.
+//!
+//! The actions live in the session's one action set (OpenXR attaches the
+//! sets once per session, so the eye gaze's action shares it): this module
+//! creates its actions and suggests their bindings before the attach, and
+//! reads them after the session's one `xrSyncActions` of the frame.
+
+use gazexr_core::avatar::joypad::{DeviceInputs, Profile};
+use gazexr_core::avatar::poses::TrackedPose;
+use gazexr_core::avatar::Hand;
+use glam::DVec3;
+use openxr as xr;
+
+use super::{Pose, XrError};
+
+const HAND_PATHS: [&str; 2] = ["/user/hand/left", "/user/hand/right"];
+const GRIP: &str = "/input/grip/pose";
+
+/// What one hand's controller gave this frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HandReading {
+    /// The profile the runtime bound the hand to, where it is one the
+    /// joypad knows.
+    pub profile: Option<Profile>,
+    /// The grip pose in LOCAL, where it is valid now.
+    pub grip: Option<TrackedPose>,
+    /// The profile's inputs in its order (zeros for those not active).
+    pub inputs: Option<DeviceInputs>,
+}
+
+/// What the avatar's inputs gave this frame: the left hand, the right.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct AvatarReading {
+    pub hands: [Option<HandReading>; 2],
+}
+
+/// One input's action, of the kind its path reads.
+enum InputAction {
+    Button(xr::Action<bool>),
+    Axis(xr::Action<f32>),
+    Stick(xr::Action<xr::Vector2f>),
+}
+
+/// A profile's actions for both hands: per hand the buttons, axes and
+/// sticks in [`Profile::inputs`] order.
+struct ProfileActions {
+    profile: Profile,
+    hands: [Vec<InputAction>; 2],
+}
+
+/// The hands' actions and spaces of one session.
+pub(crate) struct AvatarInputs {
+    // Drop order: the spaces before the actions.
+    grip_spaces: Option<[xr::Space; 2]>,
+    grip: xr::Action<xr::Posef>,
+    profiles: Vec<ProfileActions>,
+    hand_paths: [xr::Path; 2],
+    /// The profile each hand is bound to, asked again on a profile change.
+    bound: [Option<Profile>; 2],
+}
+
+impl AvatarInputs {
+    /// Creates the actions in `set` and suggests their bindings for every
+    /// profile; a profile the runtime refuses is one line to `log` (its
+    /// controllers read nothing). Call [`Self::attached`] after the set is
+    /// attached.
+    pub(crate) fn new(
+        instance: &xr::Instance,
+        set: &xr::ActionSet,
+        log: &mut dyn FnMut(String),
+    ) -> Result<Self, XrError> {
+        let hand_paths = [
+            instance.string_to_path(HAND_PATHS[0])?,
+            instance.string_to_path(HAND_PATHS[1])?,
+        ];
+        let grip = set.create_action::<xr::Posef>("avatar_grip", "Hand grip", &hand_paths)?;
+        let mut profiles = Vec::new();
+        for profile in [
+            Profile::KhrSimple,
+            Profile::OculusTouch,
+            Profile::HtcVive,
+            Profile::ValveIndex,
+        ] {
+            match Self::profile_actions(instance, set, profile, &grip) {
+                Ok(actions) => profiles.push(actions),
+                Err(e) => log(format!(
+                    "controllers of {} not read: {}",
+                    profile.path(),
+                    gazexr_sync::error_chain(&e)
+                )),
+            }
+        }
+        Ok(Self {
+            grip_spaces: None,
+            grip,
+            profiles,
+            hand_paths,
+            bound: [None; 2],
+        })
+    }
+
+    /// One profile's actions (named `<tag>_<hand>_<input>`) and its
+    /// suggested bindings, the grip pose among them.
+    fn profile_actions(
+        instance: &xr::Instance,
+        set: &xr::ActionSet,
+        profile: Profile,
+        grip: &xr::Action<xr::Posef>,
+    ) -> Result<ProfileActions, XrError> {
+        let mut bindings: Vec<(String, InputRef)> = Vec::new();
+        let mut hands: [Vec<InputAction>; 2] = [Vec::new(), Vec::new()];
+        for (h, hand) in Hand::BOTH.into_iter().enumerate() {
+            let inputs = profile.inputs(Some(hand));
+            let lists: [(&[&str], Kind); 3] = [
+                (inputs.buttons, Kind::Button),
+                (inputs.axes, Kind::Axis),
+                (inputs.sticks, Kind::Stick),
+            ];
+            for (paths, kind) in lists {
+                for path in paths {
+                    let name = action_name(profile, hand, path);
+                    let action = match kind {
+                        Kind::Button => {
+                            InputAction::Button(set.create_action(&name, &name, &[])?)
+                        }
+                        Kind::Axis => InputAction::Axis(set.create_action(&name, &name, &[])?),
+                        Kind::Stick => InputAction::Stick(set.create_action(&name, &name, &[])?),
+                    };
+                    bindings.push((
+                        format!("{}{path}", HAND_PATHS[h]),
+                        InputRef(h, hands[h].len()),
+                    ));
+                    hands[h].push(action);
+                }
+            }
+        }
+        let mut suggested = Vec::new();
+        for (path, InputRef(h, i)) in &bindings {
+            let path = instance.string_to_path(path)?;
+            suggested.push(match &hands[*h][*i] {
+                InputAction::Button(a) => xr::Binding::new(a, path),
+                InputAction::Axis(a) => xr::Binding::new(a, path),
+                InputAction::Stick(a) => xr::Binding::new(a, path),
+            });
+        }
+        let grips = [
+            instance.string_to_path(&format!("{}{GRIP}", HAND_PATHS[0]))?,
+            instance.string_to_path(&format!("{}{GRIP}", HAND_PATHS[1]))?,
+        ];
+        suggested.push(xr::Binding::new(grip, grips[0]));
+        suggested.push(xr::Binding::new(grip, grips[1]));
+        instance.suggest_interaction_profile_bindings(
+            instance.string_to_path(profile.path())?,
+            &suggested,
+        )?;
+        Ok(ProfileActions { profile, hands })
+    }
+
+    /// The grip spaces, once the action set is attached to `session`.
+    pub(crate) fn attached<G>(&mut self, session: &xr::Session<G>) -> Result<(), XrError> {
+        let space = |h: usize| {
+            self.grip
+                .create_space(session, self.hand_paths[h], xr::Posef::IDENTITY)
+        };
+        self.grip_spaces = Some([space(0)?, space(1)?]);
+        Ok(())
+    }
+
+    /// The runtime bound a hand to another profile (an
+    /// `XrEventDataInteractionProfileChanged`): asked again on the next read.
+    pub(crate) fn profile_changed(&mut self) {
+        self.bound = [None; 2];
+    }
+
+    /// Both hands in `local` at `time`, after this frame's `xrSyncActions`.
+    pub(crate) fn read<G>(
+        &mut self,
+        instance: &xr::Instance,
+        session: &xr::Session<G>,
+        local: &xr::Space,
+        time: xr::Time,
+    ) -> Result<AvatarReading, XrError> {
+        let mut reading = AvatarReading::default();
+        for h in 0..2 {
+            if self.bound[h].is_none() {
+                let path = session.current_interaction_profile(self.hand_paths[h])?;
+                self.bound[h] = if path == xr::Path::NULL {
+                    None
+                } else {
+                    Profile::from_path(&instance.path_to_string(path)?)
+                };
+            }
+            let grip = match &self.grip_spaces {
+                Some(spaces) => locate(&spaces[h], local, time)?,
+                None => None,
+            };
+            let profile = self.bound[h];
+            let inputs = match profile.and_then(|p| self.profiles.iter().find(|a| a.profile == p)) {
+                Some(actions) => Some(read_inputs(session, &actions.hands[h])?),
+                None => None,
+            };
+            if profile.is_some() || grip.is_some() {
+                reading.hands[h] = Some(HandReading {
+                    profile,
+                    grip,
+                    inputs,
+                });
+            }
+        }
+        Ok(reading)
+    }
+}
+
+#[derive(Clone, Copy)]
+enum Kind {
+    Button,
+    Axis,
+    Stick,
+}
+
+/// A hand's index and an input's index in its list.
+struct InputRef(usize, usize);
+
+/// An action name OpenXR takes: lower case, digits, `_`, at most 63 bytes.
+fn action_name(profile: Profile, hand: Hand, path: &str) -> String {
+    let input = path.trim_start_matches("/input/").replace('/', "_");
+    let mut name = format!("{}_{}_{input}", profile.tag(), hand.name());
+    name.truncate(63);
+    name
+}
+
+/// The inputs' values in order: an inactive input reads 0.
+fn read_inputs<G>(
+    session: &xr::Session<G>,
+    actions: &[InputAction],
+) -> Result<DeviceInputs, XrError> {
+    let mut out = DeviceInputs::default();
+    for action in actions {
+        match action {
+            InputAction::Button(a) => {
+                let s = a.state(session, xr::Path::NULL)?;
+                out.buttons.push(s.is_active && s.current_state);
+            }
+            InputAction::Axis(a) => {
+                let s = a.state(session, xr::Path::NULL)?;
+                out.axes.push(if s.is_active {
+                    f64::from(s.current_state)
+                } else {
+                    0.0
+                });
+            }
+            InputAction::Stick(a) => {
+                let s = a.state(session, xr::Path::NULL)?;
+                let v = s.current_state;
+                out.sticks.push(if s.is_active {
+                    [f64::from(v.x), f64::from(v.y)]
+                } else {
+                    [0.0, 0.0]
+                });
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// `space` in `local` at `time` with its velocities, where its position
+/// and orientation are valid.
+fn locate(
+    space: &xr::Space,
+    local: &xr::Space,
+    time: xr::Time,
+) -> Result<Option<TrackedPose>, XrError> {
+    let (location, velocity) = space.relate(local, time)?;
+    let valid = xr::SpaceLocationFlags::POSITION_VALID | xr::SpaceLocationFlags::ORIENTATION_VALID;
+    if !location.location_flags.contains(valid) {
+        return Ok(None);
+    }
+    let pose = Pose::from_xr(&location.pose);
+    let v = |x: xr::Vector3f| DVec3::new(f64::from(x.x), f64::from(x.y), f64::from(x.z));
+    Ok(Some(TrackedPose {
+        position_m: pose.translation_m,
+        rotation: pose.rotation,
+        linear_m_s: velocity
+            .velocity_flags
+            .contains(xr::SpaceVelocityFlags::LINEAR_VALID)
+            .then(|| v(velocity.linear_velocity)),
+        angular_rad_s: velocity
+            .velocity_flags
+            .contains(xr::SpaceVelocityFlags::ANGULAR_VALID)
+            .then(|| v(velocity.angular_velocity)),
+    }))
+}
+
+/// A pose as the avatar's frames carry it.
+pub fn tracked(pose: &Pose) -> TrackedPose {
+    TrackedPose::at(pose.translation_m, pose.rotation)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn action_names_are_ones_openxr_takes_and_unique() {
+        let mut names = std::collections::HashSet::new();
+        for profile in Profile::ALL {
+            for hand in Hand::BOTH {
+                let inputs = profile.inputs(Some(hand));
+                for path in inputs
+                    .buttons
+                    .iter()
+                    .chain(inputs.axes)
+                    .chain(inputs.sticks)
+                {
+                    let name = action_name(profile, hand, path);
+                    assert!(name.len() < 64, "{name}");
+                    assert!(
+                        name.chars()
+                            .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_'),
+                        "{name}"
+                    );
+                    assert!(names.insert(name.clone()), "{name} twice");
+                }
+            }
+        }
+        assert_eq!(
+            action_name(Profile::OculusTouch, Hand::Left, "/input/x/click"),
+            "oculus_touch_controller_left_x_click"
+        );
+    }
+}
