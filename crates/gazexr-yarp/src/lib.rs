@@ -1,6 +1,7 @@
 //! A YARP peer in plain Rust: the parts of the YARP network protocol that
 //! gazexr needs to talk to an iCub (name server, `tcp` and `mjpeg`
-//! carriers, Bottles, images, envelopes, the controlboard's messages).
+//! carriers, Bottles, images, envelopes, the controlboard's messages, the
+//! frame transform server's thrift calls).
 //!
 //! Written from YARP's protocol documentation and observed behaviour of
 //! YARP 3.5; no C++ is linked. Every length read off the wire is checked
@@ -16,6 +17,7 @@ pub mod camera;
 pub mod controlboard;
 pub mod envelope;
 pub mod face;
+pub mod frames;
 pub mod image;
 pub mod mjpeg;
 pub mod modes_record;

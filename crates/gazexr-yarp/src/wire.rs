@@ -474,17 +474,27 @@ impl Connection {
         command: &[Value],
         timeout: Duration,
     ) -> Result<Option<Vec<Value>>> {
+        self.call_encoded_or_ack(&bottle::encode(command), timeout)
+    }
+
+    /// [`Connection::call_or_ack`] with a command already encoded: for
+    /// messages whose bytes must be exactly a YARP writer's (a thrift
+    /// call's lists are never specialised, where a Bottle's would be).
+    pub(crate) fn call_encoded_or_ack(
+        &mut self,
+        body: &[u8],
+        timeout: Duration,
+    ) -> Result<Option<Vec<Value>>> {
         self.fail_if_broken()?;
         self.deadline = Some(Instant::now() + timeout);
-        let reply = self.call_or_ack_within(command);
+        let reply = self.call_or_ack_within(body);
         let reply = self.keep(reply);
         self.end_exchange()?;
         reply
     }
 
-    fn call_or_ack_within(&mut self, command: &[Value]) -> Result<Option<Vec<Value>>> {
-        let body = bottle::encode(command);
-        self.send_blocks(&[&data_command(None, true), &body])?;
+    fn call_or_ack_within(&mut self, body: &[u8]) -> Result<Option<Vec<Value>>> {
+        self.send_blocks(&[&data_command(None, true), body])?;
         let mut first = [0u8; 8];
         self.read_exact(&mut first)?;
         // No Bottle starts as an acknowledgement does (`YA....RP`: no type code).
