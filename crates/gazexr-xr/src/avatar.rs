@@ -266,13 +266,29 @@ fn read_inputs<G>(
 }
 
 /// `space` in `local` at `time` with its velocities, where its position
-/// and orientation are valid.
+/// and orientation are valid. (The `openxr` crate's `Space::relate` hands
+/// the runtime an `XrSpaceVelocity` whose flags are not set, which the
+/// core validation layer rightly refuses: both structs are zeroed here.)
 fn locate(
     space: &xr::Space,
     local: &xr::Space,
     time: xr::Time,
 ) -> Result<Option<TrackedPose>, XrError> {
-    let (location, velocity) = space.relate(local, time)?;
+    use xr::sys;
+    // SAFETY: zeroed output structs are valid once `ty` and `next` are set.
+    let mut velocity: sys::SpaceVelocity = unsafe { std::mem::zeroed() };
+    velocity.ty = sys::SpaceVelocity::TYPE;
+    // SAFETY: as above.
+    let mut location: sys::SpaceLocation = unsafe { std::mem::zeroed() };
+    location.ty = sys::SpaceLocation::TYPE;
+    location.next = &mut velocity as *mut _ as *mut std::ffi::c_void;
+    // SAFETY: valid space handles of one session; the chain lives through the call.
+    let result = unsafe {
+        (space.instance().fp().locate_space)(space.as_raw(), local.as_raw(), time, &mut location)
+    };
+    if result.into_raw() < 0 {
+        return Err(XrError::Xr(result));
+    }
     let valid = xr::SpaceLocationFlags::POSITION_VALID | xr::SpaceLocationFlags::ORIENTATION_VALID;
     if !location.location_flags.contains(valid) {
         return Ok(None);
