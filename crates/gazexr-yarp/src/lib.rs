@@ -19,9 +19,11 @@ pub mod envelope;
 pub mod face;
 pub mod frames;
 pub mod image;
+pub mod joypad;
 pub mod mjpeg;
 pub mod modes_record;
 pub mod name;
+pub mod output;
 pub mod port;
 pub mod wire;
 

@@ -84,20 +84,28 @@ pub type RpcHandler = Arc<dyn Fn(&[Value]) -> Vec<Value> + Send + Sync>;
 struct Handlers {
     rpc: Option<RpcHandler>,
     answer: Option<RpcHandler>,
+    admin: Option<RpcHandler>,
 }
 
 impl Handlers {
     fn rpc(handler: RpcHandler) -> Self {
         Self {
             rpc: Some(handler),
-            answer: None,
+            ..Self::default()
         }
     }
 
     fn answering(answer: RpcHandler) -> Self {
         Self {
-            rpc: None,
             answer: Some(answer),
+            ..Self::default()
+        }
+    }
+
+    fn admin(admin: RpcHandler) -> Self {
+        Self {
+            admin: Some(admin),
+            ..Self::default()
         }
     }
 }
@@ -109,6 +117,9 @@ struct Shared {
     /// For a data port that also answers the messages that want a reply
     /// ([`InputPort::open_answering`]).
     answer: Option<RpcHandler>,
+    /// For a port that answers administrative Bottles (`[add] /target`)
+    /// itself: an output port ([`InputPort::open_admin`]).
+    admin: Option<RpcHandler>,
     /// No first-message deadline, no read timeout: its peers may be silent
     /// for long (an RPC caller, a label writer); idle ones still make way.
     patient: bool,
@@ -148,6 +159,7 @@ impl Shared {
             patient: patient || handlers.rpc.is_some(),
             rpc: handlers.rpc,
             answer: handlers.answer,
+            admin: handlers.admin,
             dropped: AtomicUsize::new(0),
             drop_reasons: Mutex::new(Vec::new()),
             drops: gazexr_sync::Throttle::new(),
@@ -271,6 +283,19 @@ impl InputPort {
         answer: RpcHandler,
     ) -> Result<InputPort> {
         Self::open_with(ns, name, host, limits, Handlers::answering(answer), false)
+    }
+
+    /// A port that takes no data but answers the administrative Bottles
+    /// sent to it (`yarp connect`'s `[add] /target`, `[list] [out]`) with
+    /// `admin`'s reply: the listening side of an output port.
+    pub(crate) fn open_admin(
+        ns: &NameServer,
+        name: &str,
+        host: IpAddr,
+        limits: Limits,
+        admin: RpcHandler,
+    ) -> Result<InputPort> {
+        Self::open_with(ns, name, host, limits, Handlers::admin(admin), false)
     }
 
     fn open_with(
@@ -597,6 +622,15 @@ fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits)
     stream
         .set_write_timeout(Some(FIRST_MESSAGE_DEADLINE))
         .map_err(|e| YarpError::io("incoming", e))?;
+    // `Network::connect` asks an output port over the `text_ack` carrier
+    // (`CONNACK admin`), `yarp admin rpc` over `tcp`: both are answered.
+    if let Some(admin) = &shared.admin {
+        if let Some(ack) = super::output::text_header(&stream, FIRST_MESSAGE_DEADLINE)? {
+            return super::output::serve_text_admin(stream, ack, admin, &|| {
+                shared.heard(id);
+            });
+        }
+    }
     let mut c = match Connection::accept(stream, limits) {
         Ok(c) => c,
         // Closed before its hello was whole: YARP's tools probe a port so
@@ -626,9 +660,14 @@ fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits)
             }
             Err(e) => return Err(e),
         };
-        match (&m.command, &shared.answer) {
-            (Command::Data { reply_wanted: true }, Some(answer)) => {
+        match (&m.command, &shared.answer, &shared.admin) {
+            (Command::Data { reply_wanted: true }, Some(answer), _) => {
                 c.reply(&answer_to(answer, &m.payload, &limits))?;
+            }
+            // An administrative caller waits for its reply.
+            (Command::Admin, _, Some(admin)) => {
+                shared.heard(origin.id);
+                c.reply(&answer_to(admin, &m.payload, &limits))?;
             }
             _ => c.ack()?,
         }

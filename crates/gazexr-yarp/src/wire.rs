@@ -429,6 +429,13 @@ impl Connection {
         self.write_all(&frame_message(blocks))
     }
 
+    /// Send one message already framed ([`frame_message`]), and take its
+    /// acknowledgement where the receiver gives them.
+    pub(crate) fn send_framed(&mut self, framed: &[u8]) -> Result<()> {
+        self.write_all(framed)?;
+        self.expect_ack()
+    }
+
     /// Read the receiver's acknowledgement of the last message.
     pub(crate) fn expect_ack(&mut self) -> Result<()> {
         if !self.acks {
