@@ -624,12 +624,15 @@ fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits)
         .map_err(|e| YarpError::io("incoming", e))?;
     // `Network::connect` asks an output port over the `text_ack` carrier
     // (`CONNACK admin`), `yarp admin rpc` over `tcp`: both are answered.
-    if let Some(admin) = &shared.admin {
-        if let Some(ack) = super::output::text_header(&stream, FIRST_MESSAGE_DEADLINE)? {
-            return super::output::serve_text_admin(stream, ack, admin, &|| {
-                shared.heard(id);
-            });
-        }
+    // `Network::exists` (and `yarp exists`) probes any port over
+    // `text_ack`: a port without administrative calls welcomes it too, and
+    // refuses what it asks.
+    if let Some(ack) = super::output::text_header(&stream, FIRST_MESSAGE_DEADLINE)? {
+        let refuse: RpcHandler = Arc::new(|_: &[Value]| vec![Value::vocab("fail")]);
+        let admin = shared.admin.as_ref().unwrap_or(&refuse);
+        return super::output::serve_text_admin(stream, ack, admin, &|| {
+            shared.heard(id);
+        });
     }
     let mut c = match Connection::accept(stream, limits) {
         Ok(c) => c,
