@@ -3,7 +3,9 @@
 #
 # Usage (as root):
 #   .ci/monado.sh setup            build or reuse the cached trixie root, mount what it needs
-#   .ci/monado.sh start            start monado-service in the root (background), wait until ready
+#   .ci/monado.sh start [--controllers KIND]
+#                                  start monado-service in the root (background), wait until ready;
+#                                  KIND (simple, wmr, ml2): the simulated driver's two controllers
 #   .ci/monado.sh stop             stop it
 #   .ci/monado.sh status           print "running PID" or "stopped"; exit 0 when running
 #   .ci/monado.sh exec [--bind DIR]... [--env K=V]... -- PROG [ARGS...]
@@ -16,7 +18,7 @@
 # Environment:
 #   GAZEXR_TRIXIE_ROOT  the root (default /var/cache/gazexr/trixie-root)
 #   GAZEXR_MONADO_LOG   the service's log (default /tmp/gazexr-monado/monado-service.log)
-#   GAZEXR_MONADO_CONTROLLERS  simple, wmr or ml2: the simulated driver's two controllers (default none)
+#   GAZEXR_MONADO_CONTROLLERS  as --controllers (default none: the HMD alone)
 #   DEBIAN_MIRROR       the trixie mirror (default: the Debian mirror the host's apt uses)
 #
 # The service runs with the null compositor (20 Hz, 320x240 views, renders nothing) and the
@@ -132,6 +134,11 @@ service_pid() {
 }
 
 cmd_start() {
+    local kind="${GAZEXR_MONADO_CONTROLLERS:-}"
+    if [ "${1:-}" = "--controllers" ]; then
+        kind="${2:-}"
+        case "$kind" in simple|wmr|ml2) ;; *) die "start --controllers: simple, wmr or ml2, not '$kind'" ;; esac
+    fi
     need_root
     mount_root
     if pid=$(service_pid); then
@@ -141,11 +148,10 @@ cmd_start() {
     mkdir -p "$STATE_DIR" "$(dirname "$LOG")"
     rm -f "$ROOT$SOCKET"
     # setsid: its own process group, so stop can end the service and nothing else.
-    # GAZEXR_MONADO_CONTROLLERS (simple, wmr or ml2): the simulated driver's
-    # two controllers, of that kind; unset, the HMD alone.
+    # The simulated driver's two controllers, of that kind; none: the HMD alone.
     local controllers=()
-    if [ -n "${GAZEXR_MONADO_CONTROLLERS:-}" ]; then
-        controllers=(SIMULATED_LEFT="$GAZEXR_MONADO_CONTROLLERS" SIMULATED_RIGHT="$GAZEXR_MONADO_CONTROLLERS")
+    if [ -n "$kind" ]; then
+        controllers=(SIMULATED_LEFT="$kind" SIMULATED_RIGHT="$kind")
     fi
     setsid chroot "$ROOT" /usr/bin/env -i PATH=/usr/sbin:/usr/bin:/sbin:/bin HOME=/root \
         XDG_RUNTIME_DIR="$RUNTIME_DIR" XRT_COMPOSITOR_NULL=1 SIMULATED_ENABLE=1 XRT_NO_STDIN=1 \
@@ -235,7 +241,7 @@ cmd_exec() {
 
 case "${1:-}" in
 setup) cmd_setup ;;
-start) cmd_start ;;
+start) shift; cmd_start "$@" ;;
 stop) cmd_stop ;;
 status) cmd_status ;;
 exec) shift; cmd_exec "$@" ;;

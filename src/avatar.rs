@@ -8,13 +8,23 @@
 //! out); the publisher thread that sends it lives beside it, so that a slow
 //! or missing server never holds up a display frame.
 
+use std::collections::BTreeSet;
+use std::net::IpAddr;
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
 use gazexr_core::avatar::joypad::{DeviceInputs, Joypad, Profile};
 use gazexr_core::avatar::poses::{root_aligned_to, Held, JumpFilter, PoseHold, TrackedPose};
 use gazexr_core::avatar::{self, Hand};
+use gazexr_sync::{error_chain, Latest};
 use gazexr_xr::avatar::AvatarReading;
+use gazexr_yarp::frames::{FrameTransform, TransformSetter};
+use gazexr_yarp::joypad::{JoypadLayout, JoypadServer, JoypadServerConfig, JoypadState};
+use gazexr_yarp::name::NameServer;
 use serde::Serialize;
 
-use crate::config::AvatarConfig;
+use crate::config::{AvatarConfig, Config};
 
 /// What the headset read in one frame, handed to the publisher.
 #[derive(Debug, Clone, Default)]
@@ -173,6 +183,314 @@ impl AvatarFrames {
             transforms,
             joypad: Joypad::assemble(&devices, self.config.stick_as_axis),
             profiles,
+        }
+    }
+}
+
+/// The avatar published from a thread of its own: each frame handed in
+/// ([`Self::put`]) becomes one `setTransformsRPC` and the joypad's state,
+/// so a slow or missing server never holds up a display frame.
+pub struct AvatarPublisher {
+    frames: Arc<Latest<AvatarFrame>>,
+    state: Arc<Mutex<Shared>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+/// What the publisher thread and the RPC share.
+struct Shared {
+    avatar: AvatarFrames,
+    period_s: f64,
+    /// The profiles the last frame had bound, per hand.
+    profiles: [&'static str; 2],
+    /// `restartJoypadControlServer` asked.
+    restart_joypad: bool,
+}
+
+/// How often a frame is published at most when the display runs faster.
+const FRAME_WAIT: Duration = Duration::from_millis(100);
+/// A transform server's answer must come within this.
+const SERVER_TIMEOUT: Duration = Duration::from_millis(200);
+
+impl AvatarPublisher {
+    /// The publisher on `ns` for frames `period_s` apart, its joypad
+    /// listening on `host`; `local` names its connections.
+    pub fn open(config: &Config, ns: NameServer, host: IpAddr, local: &str, period_s: f64) -> Self {
+        let frames = Latest::shared(1);
+        let state = Arc::new(Mutex::new(Shared {
+            avatar: AvatarFrames::new(&config.avatar, period_s),
+            period_s,
+            profiles: ["none"; 2],
+            restart_joypad: false,
+        }));
+        let ends = Ends {
+            setter: TransformSetter::new(
+                &ns,
+                &config.avatar.transform_server,
+                &format!("{local}/avatar/transforms"),
+                SERVER_TIMEOUT,
+            ),
+            joypad_config: JoypadServerConfig {
+                prefix: config.avatar.joypad.clone(),
+                listen_host: host,
+                ..Default::default()
+            },
+            ns,
+            joypad: None,
+            published: BTreeSet::new(),
+            transforms_failing: Failing::default(),
+            joypad_failing: Failing::default(),
+        };
+        let (thread_frames, thread_state) = (frames.clone(), state.clone());
+        let thread = std::thread::Builder::new()
+            .name("avatar".into())
+            .spawn(move || ends.run(&thread_frames, &thread_state))
+            .map_err(|e| log::error!("avatar: cannot start its thread ({e}); nothing is published"))
+            .ok();
+        log::info!(
+            "avatar: the head and hands to {} (frames under {}), the joypad as {}",
+            config.avatar.transform_server,
+            config.avatar.label(avatar::ROOT_RAW),
+            config.avatar.joypad
+        );
+        Self {
+            frames,
+            state,
+            thread,
+        }
+    }
+
+    /// This frame's readings; the thread publishes the newest.
+    pub fn put(&self, frame: AvatarFrame) {
+        self.frames.put(frame);
+    }
+
+    /// `alignRootFrameToHeadset`: whether there was a head to align to.
+    pub fn align_root_to_head(&self) -> bool {
+        lock(&self.state).avatar.align_root_to_head()
+    }
+
+    /// `resetTransforms`: the root back at the raw root, filters anew.
+    pub fn reset(&self) {
+        let mut s = lock(&self.state);
+        let period_s = s.period_s;
+        s.avatar.reset(period_s);
+    }
+
+    /// `restartJoypadControlServer`: its ports closed and opened again.
+    pub fn restart_joypad(&self) {
+        lock(&self.state).restart_joypad = true;
+    }
+
+    /// The profile a hand is bound to (the device's tags, `none`).
+    pub fn profile(&self, hand: Hand) -> &'static str {
+        lock(&self.state).profiles[hand as usize]
+    }
+}
+
+impl std::fmt::Debug for AvatarPublisher {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("AvatarPublisher")
+            .field("profiles", &lock(&self.state).profiles)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The publisher for a viewer on `config`'s YARP network, where the avatar
+/// is enabled and a name server answers (else `None`, said once).
+pub fn open_for_viewer(config: &Config, period_s: f64) -> Option<Arc<AvatarPublisher>> {
+    if !config.avatar.enabled {
+        return None;
+    }
+    match crate::lab::port::viewer_network(config) {
+        Ok((ns, host)) => Some(Arc::new(AvatarPublisher::open(
+            config,
+            ns,
+            host,
+            &config.robot.local_prefix,
+            period_s,
+        ))),
+        Err(why) => {
+            log::warn!("avatar: not published ({why})");
+            None
+        }
+    }
+}
+
+/// A headset frame's head and hands to `publisher` (a focused session's:
+/// the controllers are read only then), and the Unix time they are
+/// stamped with; a re-centring of LOCAL puts the root back at the raw
+/// root, as the device does.
+pub fn hand_over(publisher: &AvatarPublisher, info: &gazexr_xr::FrameInfo) -> Option<f64> {
+    if info.recentre_at_s.is_some() {
+        publisher.reset();
+    }
+    let reading = info.avatar.as_ref()?;
+    let stamp_unix_s = gazexr_yarp::frames::unix_now_s();
+    publisher.put(AvatarFrame {
+        stamp_unix_s,
+        head: info
+            .local_from_view
+            .map(|p| TrackedPose::at(p.translation_m, p.rotation)),
+        reading: reading.clone(),
+    });
+    Some(stamp_unix_s)
+}
+
+impl Drop for AvatarPublisher {
+    fn drop(&mut self) {
+        self.frames.close();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn lock(state: &Mutex<Shared>) -> std::sync::MutexGuard<'_, Shared> {
+    state.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The publisher thread's peers.
+struct Ends {
+    ns: NameServer,
+    setter: TransformSetter,
+    joypad_config: JoypadServerConfig,
+    joypad: Option<JoypadServer>,
+    /// The (parent, child) pairs the server holds from us: a pose gone is
+    /// deleted (YARP 3.5.0's server never forgets one).
+    published: BTreeSet<(String, String)>,
+    transforms_failing: Failing,
+    joypad_failing: Failing,
+}
+
+impl Ends {
+    fn run(mut self, frames: &Latest<AvatarFrame>, state: &Mutex<Shared>) {
+        let start = Instant::now();
+        while !frames.is_closed() {
+            let Some(frame) = frames.drain_wait(FRAME_WAIT).pop() else {
+                continue;
+            };
+            let (out, restart) = {
+                let mut s = lock(state);
+                let out = s.avatar.step(start.elapsed().as_secs_f64(), &frame);
+                s.profiles = out.profiles;
+                (out, std::mem::take(&mut s.restart_joypad))
+            };
+            self.publish_transforms(&out);
+            self.publish_joypad(&out.joypad, restart);
+        }
+    }
+
+    fn publish_transforms(&mut self, out: &Outgoing) {
+        let now: BTreeSet<(String, String)> = out
+            .transforms
+            .iter()
+            .map(|t| (t.parent.clone(), t.child.clone()))
+            .collect();
+        let list: Vec<FrameTransform> = out
+            .transforms
+            .iter()
+            .map(|t| frame_transform(t, out.stamp_unix_s))
+            .collect();
+        let mut result = self.setter.set(&list).map_err(|e| error_chain(&e));
+        if result.is_ok() {
+            for (parent, child) in self.published.difference(&now) {
+                if let Err(e) = self.setter.delete(parent, child) {
+                    result = Err(error_chain(&e));
+                }
+            }
+            self.published = now;
+        }
+        self.transforms_failing.after(
+            &format!("the frame transforms to {}", self.setter.port()),
+            result,
+        );
+    }
+
+    fn publish_joypad(&mut self, joypad: &Joypad, restart: bool) {
+        let layout = JoypadLayout {
+            buttons: joypad.buttons.len(),
+            axes: joypad.axes.len(),
+            stick_dofs: vec![2; joypad.sticks.len()],
+        };
+        let reshaped = self.joypad.as_ref().is_some_and(|j| *j.layout() != layout);
+        if restart || reshaped {
+            // Dropped first: its ports' names are free for the new one.
+            self.joypad = None;
+        }
+        if self.joypad.is_none() && (layout.buttons + layout.axes + layout.stick_dofs.len()) > 0 {
+            let opened = JoypadServer::open(&self.ns, &self.joypad_config, layout.clone());
+            match opened {
+                Ok(server) => {
+                    log::info!(
+                        "avatar: joypad {} with {} buttons, {} axes, {} sticks",
+                        self.joypad_config.prefix,
+                        layout.buttons,
+                        layout.axes,
+                        layout.stick_dofs.len()
+                    );
+                    self.joypad = Some(server);
+                }
+                Err(e) => {
+                    self.joypad_failing.after(
+                        &format!("the joypad {}", self.joypad_config.prefix),
+                        Err(error_chain(&e)),
+                    );
+                    return;
+                }
+            }
+        }
+        if let Some(server) = &self.joypad {
+            let state = JoypadState {
+                buttons: joypad.buttons.clone(),
+                axes: joypad.axes.clone(),
+                sticks: joypad.sticks.iter().map(|s| s.to_vec()).collect(),
+            };
+            let result = server.set_state(state).map_err(|e| error_chain(&e));
+            self.joypad_failing
+                .after(&format!("the joypad {}", self.joypad_config.prefix), result);
+        }
+    }
+}
+
+/// A transform as YARP's server stores it.
+fn frame_transform(t: &Published, stamp_unix_s: f64) -> FrameTransform {
+    let q = t.pose.rotation.normalize();
+    FrameTransform {
+        parent: t.parent.clone(),
+        child: t.child.clone(),
+        is_static: false,
+        stamp_unix_s,
+        translation_m: t.pose.position_m.to_array(),
+        rotation_wxyz: [q.w, q.x, q.y, q.z],
+    }
+}
+
+/// A peer's failures said once per reason (at the 1st, 2nd, 4th, ...
+/// failure), and its recovery said.
+#[derive(Debug, Default)]
+struct Failing {
+    reason: Option<String>,
+    failures: u64,
+}
+
+impl Failing {
+    fn after(&mut self, what: &str, result: Result<(), String>) {
+        match result {
+            Ok(()) => {
+                if self.reason.take().is_some() {
+                    log::info!("avatar: {what} published again");
+                }
+            }
+            Err(why) => {
+                self.failures += 1;
+                if self.reason.as_deref() != Some(why.as_str()) && self.failures.is_power_of_two() {
+                    log::error!(
+                        "avatar: {what}: {why}; not published (the eyes go on; {} failure(s) so far)",
+                        self.failures
+                    );
+                }
+                self.reason = Some(why);
+            }
         }
     }
 }

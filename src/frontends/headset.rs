@@ -106,6 +106,9 @@ pub(crate) struct FrameRecord {
     pub(crate) local_from_view: Option<([f64; 3], [f64; 4])>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub(crate) avatar: Option<crate::avatar::AvatarRecord>,
+    /// The Unix time the avatar's transforms of this frame are stamped with.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub(crate) avatar_stamp_unix_s: Option<f64>,
     /// The layers xrEndFrame took for this frame.
     pub(crate) layers_submitted: usize,
 }
@@ -343,6 +346,8 @@ pub(crate) struct HeadsetLoopOptions {
     pub(crate) lab: Option<Arc<LiveLab>>,
     /// The labels' and image overlays' newest messages ([`crate::overlays`]).
     pub(crate) overlays: Option<SharedFeed>,
+    /// Where the head, hands and joypad go each frame (DESIGN §10).
+    pub(crate) avatar: Option<Arc<crate::avatar::AvatarPublisher>>,
 }
 
 /// The headset's display of the control session, as the `xr` frame loop
@@ -385,6 +390,7 @@ pub(crate) struct HeadsetLoop {
     lab: Option<Arc<LiveLab>>,
     /// The lab's generation the rig and HUD were last tuned to.
     lab_seen: u64,
+    avatar: Option<Arc<crate::avatar::AvatarPublisher>>,
 }
 
 /// The operator's head from the runtime (DESIGN §8): the VIEW pose in LOCAL
@@ -497,6 +503,7 @@ impl HeadsetLoop {
             overlay_layers: None,
             placed: None,
             head: HeadPose::default(),
+            avatar: options.avatar,
             lab: options.lab,
             lab_seen: 0,
         }
@@ -815,6 +822,10 @@ impl HeadsetApp for HeadsetLoop {
         let use_openxr = info.gaze_available;
         self.log_gaze_note(use_openxr);
         self.head.update(info);
+        let avatar_stamp_unix_s = self
+            .avatar
+            .as_ref()
+            .and_then(|a| crate::avatar::hand_over(a, info));
         self.sync_lab(info);
         let (interval_s, stats) = self.frame_interval(info);
         let ticks = self.exchange(info, stats)?;
@@ -845,10 +856,13 @@ impl HeadsetApp for HeadsetLoop {
                 .iter()
                 .map(|s| self.overlays.name(s.index).to_owned())
                 .collect(),
-            local_from_view: info.avatar.as_ref().and(info.local_from_view).map(|p| {
-                (p.translation_m.to_array(), p.rotation.to_array())
-            }),
+            local_from_view: info
+                .avatar
+                .as_ref()
+                .and(info.local_from_view)
+                .map(|p| (p.translation_m.to_array(), p.rotation.to_array())),
             avatar: info.avatar.as_ref().map(crate::avatar::AvatarRecord::of),
+            avatar_stamp_unix_s,
             layers_submitted: 0,
         });
         let images = self.images(&shown)?;
@@ -1098,6 +1112,9 @@ pub fn run_headset<R: Robot + 'static>(
     let mut lab = crate::lab::Lab::new(config, opts.view_state.clone());
     lab.can_home = robot.can_home();
     lab.controller_remote = links.gaze_sender.is_some();
+    // The rest of the avatar (DESIGN §10), published every VR frame.
+    let avatar = crate::avatar::open_for_viewer(config, 1.0 / config.headset.refresh_hz);
+    lab.avatar = avatar.clone();
     let live = lab.live();
     let lab = lab.shared();
     let _lab_port = crate::lab::port::open(config, &lab, "viewer");
@@ -1114,6 +1131,7 @@ pub fn run_headset<R: Robot + 'static>(
         hud: opts.hud,
         projection: opts.layers == xr::LayerKind::Projection,
         save_quads: opts.save_quads.as_ref().map(|(_, dir)| dir.clone()),
+        avatar,
     };
     let mut app = HeadsetLoop::new(config, Box::new(robot), loop_options);
     let run_opts = xr::RunOptions {

@@ -92,6 +92,18 @@ fn text(v: &Value) -> String {
     gazexr_yarp::bottle::to_text(std::slice::from_ref(v))
 }
 
+/// `f` of the avatar's publisher, as a thrift bool; false without one.
+fn avatar_call(lab: &Lab, f: impl FnOnce(&crate::avatar::AvatarPublisher) -> bool) -> Vec<Value> {
+    flag(lab.avatar.as_deref().is_some_and(f))
+}
+
+/// The profile `hand` is bound to, `none` without a publisher.
+fn hand_profile(lab: &Lab, hand: gazexr_core::avatar::Hand) -> Vec<Value> {
+    vec![Value::str(
+        lab.avatar.as_deref().map_or("none", |a| a.profile(hand)),
+    )]
+}
+
 fn ok() -> Vec<Value> {
     vec![Value::vocab("ok")]
 }
@@ -460,7 +472,11 @@ const COMMANDS: &[Command] = &[
         help: "Show or hide label labelIndex; false for an index not configured.",
         run: |lab, a| set_enabled(a, &mut lab.labels_enabled, "label"),
     },
-    getter!("resetTransforms", "True: gazexr publishes no transforms, so there is nothing to reset (resetView resets the images).", |_| ok()),
+    getter!("resetTransforms", "openxr_origin back at openxr_origin_raw, and every pose's filter started over; false where the avatar is not published.", |lab| avatar_call(lab, |a| { a.reset(); true })),
+    getter!("alignRootFrameToHeadset", "openxr_origin to the head's heading and position (the raw root stays); false without a head or where the avatar is not published.", |lab| avatar_call(lab, |a| a.align_root_to_head())),
+    getter!("getLeftHandInteractionProfile", "The profile the left hand is bound to (oculus_touch_controller, htc_vive_controller, khr_simple_controller, valve_index_controller, none).", |lab| hand_profile(lab, gazexr_core::avatar::Hand::Left)),
+    getter!("getRightHandInteractionProfile", "The profile the right hand is bound to.", |lab| hand_profile(lab, gazexr_core::avatar::Hand::Right)),
+    getter!("restartJoypadControlServer", "The joypad's ports closed and opened again; false where it is not published.", |lab| avatar_call(lab, |a| { a.restart_joypad(); true })),
     Command {
         name: "resetView",
         args: "",

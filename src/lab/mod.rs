@@ -131,6 +131,8 @@ pub struct Lab {
     /// The controller runs in `gazexr robot`: the control values here
     /// would change nothing that moves the eyes, so they are refused.
     pub(crate) controller_remote: bool,
+    /// The avatar's frames and joypad (DESIGN §10), where the viewer publishes them.
+    pub(crate) avatar: Option<Arc<crate::avatar::AvatarPublisher>>,
     live: Arc<LiveLab>,
 }
 
@@ -230,6 +232,7 @@ impl Lab {
             state_file,
             can_home: false,
             controller_remote: false,
+            avatar: None,
             live: Arc::new(LiveLab(Mutex::new(LiveState {
                 view: LiveView {
                     tuning: None,
