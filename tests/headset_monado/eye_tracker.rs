@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 use gazexr::trace::{read_trace, TraceRecord};
 use gazexr_test_support::{require, temp_dir, yarp};
 
-use super::{monado, root_ready, script, trace_records, MONADO};
+use super::{monado, monado_with, root_ready, script, trace_records, MONADO};
 
 /// Frames of Monado's 20 Hz null compositor: 16 s.
 const FRAMES: u64 = 320;
@@ -42,7 +42,7 @@ fn build_layer() -> PathBuf {
 
 /// Copies the layer into `dir` (bind-mounted into the root) with one
 /// manifest per name it plays under.
-fn install_layer(dir: &Path) {
+pub(super) fn install_layer(dir: &Path) {
     let library = dir.join("libgazexr_eye_tracker_layer.so");
     std::fs::copy(build_layer(), &library).expect("copy the layer");
     let extensions = |names: &[&str]| {
@@ -82,11 +82,11 @@ fn exe() -> String {
     std::env::var("GAZEXR_EYE_TEST_EXE").unwrap_or_else(|_| env!("CARGO_BIN_EXE_gazexr").into())
 }
 
-struct EyeRun {
-    trace: Vec<TraceRecord>,
+pub(super) struct EyeRun {
+    pub(super) trace: Vec<TraceRecord>,
     /// The frame log, one value per submitted frame.
-    frames: Vec<serde_json::Value>,
-    stderr: String,
+    pub(super) frames: Vec<serde_json::Value>,
+    pub(super) stderr: String,
 }
 
 /// Monado's simulated HMD wobbles (about ±7° of yaw over 16 s) and the
@@ -107,6 +107,48 @@ fn run_with_tracker_and(
     config_json: &str,
     extra: &[&str],
 ) -> EyeRun {
+    run_with_layer(dir, mode, script_text, config_json, extra, &[], FRAMES)
+}
+
+/// [`run_with_tracker_and`] with `monado_env` for the service's start
+/// (`GAZEXR_MONADO_CONTROLLERS`) and `frames` frames.
+pub(super) fn run_with_layer(
+    dir: &Path,
+    mode: &str,
+    script_text: &str,
+    config_json: &str,
+    extra: &[&str],
+    monado_env: &[(&str, &str)],
+    frames: u64,
+) -> EyeRun {
+    run_with_layer_probing(
+        dir,
+        mode,
+        script_text,
+        config_json,
+        extra,
+        monado_env,
+        frames,
+        None,
+    )
+}
+
+/// A check that runs once the frame log has that many frames, while
+/// `gazexr headset` goes on.
+pub(super) type Probe = (usize, Box<dyn FnOnce()>);
+
+/// [`run_with_layer`] with a `probe` during the run.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn run_with_layer_probing(
+    dir: &Path,
+    mode: &str,
+    script_text: &str,
+    config_json: &str,
+    extra: &[&str],
+    monado_env: &[(&str, &str)],
+    frames: u64,
+    probe: Option<Probe>,
+) -> EyeRun {
     let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
     install_layer(dir);
     let script_file = dir.join("eyes.txt");
@@ -114,8 +156,8 @@ fn run_with_tracker_and(
     let config = dir.join("config.json");
     std::fs::write(&config, config_json).expect("config");
     let trace = dir.join("trace.jsonl");
-    let frames = dir.join("frames.jsonl");
-    let start = monado(&["start"]);
+    let frame_log = dir.join("frames.jsonl");
+    let start = monado_with(&["start"], monado_env);
     assert!(start.status.success(), "monado.sh start");
     let d = dir.display().to_string();
     let mut child = Command::new("bash")
@@ -131,13 +173,13 @@ fn run_with_tracker_and(
             &format!("GAZEXR_EYE_SCRIPT={}", script_file.display()),
         ])
         .args(["--", &exe(), "headset"])
-        .args(["--exit-after-frames", &FRAMES.to_string()])
+        .args(["--exit-after-frames", &frames.to_string()])
         .arg("--config")
         .arg(&config)
         .arg("--trace")
         .arg(&trace)
         .arg("--frame-log")
-        .arg(&frames)
+        .arg(&frame_log)
         .args(extra)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
@@ -151,9 +193,16 @@ fn run_with_tracker_and(
         s
     });
     let deadline = Instant::now() + Duration::from_secs(180);
+    let mut probe = probe;
     let status = loop {
         if let Some(status) = child.try_wait().expect("wait") {
             break status;
+        }
+        let logged = || std::fs::read_to_string(&frame_log).map_or(0, |t| t.lines().count());
+        if probe.as_ref().is_some_and(|(n, _)| logged() >= *n) {
+            if let Some((_, check)) = probe.take() {
+                check();
+            }
         }
         if Instant::now() > deadline {
             child.kill().ok();
@@ -167,7 +216,7 @@ fn run_with_tracker_and(
         status.success(),
         "gazexr headset ({mode}) failed: {status}\n{stderr}"
     );
-    let frames = std::fs::read_to_string(&frames)
+    let frames = std::fs::read_to_string(&frame_log)
         .unwrap_or_default()
         .lines()
         .filter_map(|l| serde_json::from_str(l).ok())
@@ -179,7 +228,7 @@ fn run_with_tracker_and(
     }
 }
 
-fn prepare(name: &str) -> Option<tempfile::TempDir> {
+pub(super) fn prepare(name: &str) -> Option<tempfile::TempDir> {
     require(name, root_ready())?;
     Some(temp_dir(name))
 }

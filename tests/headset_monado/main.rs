@@ -19,6 +19,8 @@ use gazexr_test_support::{require, temp_dir, yarp};
 use serde_json::Value;
 use tempfile::TempDir;
 
+mod avatar;
+mod avatar_yarp;
 mod eye_tracker;
 mod slow_sink;
 
@@ -29,9 +31,15 @@ fn script() -> PathBuf {
 }
 
 fn monado(args: &[&str]) -> std::process::Output {
+    monado_with(args, &[])
+}
+
+/// [`monado`] with more environment (`GAZEXR_MONADO_CONTROLLERS` for a start).
+fn monado_with(args: &[&str], env: &[(&str, &str)]) -> std::process::Output {
     Command::new("bash")
         .arg(script())
         .args(args)
+        .envs(env.iter().copied())
         .output()
         .unwrap_or_else(|e| panic!("cannot run .ci/monado.sh {args:?}: {e}"))
 }
@@ -63,14 +71,13 @@ extern "C" {
 const SIGINT: i32 = 2;
 
 /// What happens to a run once it has logged some frames.
-#[derive(Debug, Clone, Copy)]
 enum Interrupt {
     /// monado-service is killed and started again.
     RestartRuntime,
     /// gazexr gets Ctrl-C (SIGINT).
     CtrlC,
     /// A check that runs while gazexr goes on.
-    Probe(fn()),
+    Probe(Box<dyn FnOnce()>),
 }
 
 /// The first process below `pid` whose name is `name` (from /proc).
@@ -960,7 +967,7 @@ fn headset_alone_on_yarp_moves_the_eyes_itself_and_leaves_them_as_found() {
         &["--config", &config_arg, "--robot", "yarp"],
         Some((
             60,
-            Interrupt::Probe(no_second_controller_beside_a_commanding_viewer),
+            Interrupt::Probe(Box::new(no_second_controller_beside_a_commanding_viewer)),
         )),
     );
     assert!(
@@ -1396,7 +1403,7 @@ fn rpc_offsets_turn_the_quad_layers_the_runtime_gets() {
         &scenario,
         FRAMES,
         &["--config", &config_arg],
-        Some((60, Interrupt::Probe(tune_the_left_image))),
+        Some((60, Interrupt::Probe(Box::new(tune_the_left_image)))),
     );
     assert!(run.status.success(), "gazexr headset: {}", run.stderr);
     let over: Vec<M3> = run.frames.iter().filter_map(left_layer_over_eq2).collect();
@@ -1469,7 +1476,7 @@ fn a_label_from_a_port_is_a_quad_layer_of_its_own_until_its_timeout() {
         &scenario,
         FRAMES,
         &["--config", &config_arg],
-        Some((60, Interrupt::Probe(write_the_label))),
+        Some((60, Interrupt::Probe(Box::new(write_the_label)))),
     );
     assert!(run.status.success(), "gazexr headset: {}", run.stderr);
     let shows = |f: &Value| {
@@ -1652,7 +1659,7 @@ fn a_label_in_the_projection_layer_is_drawn_in_both_views() {
             "--save-quads",
             &save,
         ],
-        Some((60, Interrupt::Probe(write_the_label))),
+        Some((60, Interrupt::Probe(Box::new(write_the_label)))),
     );
     assert!(run.status.success(), "gazexr headset: {}", run.stderr);
     no_validation_errors(&run);

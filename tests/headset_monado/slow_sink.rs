@@ -108,7 +108,7 @@ fn a_trace_on_a_slow_pipe_costs_the_headset_no_frames_and_no_tick_bursts() {
         &scenario,
         WANTED,
         &args,
-        Some((STALL_AT_FRAME, Interrupt::Probe(stall_the_head))),
+        Some((STALL_AT_FRAME, Interrupt::Probe(Box::new(stall_the_head)))),
     );
     let slow_s = t0.elapsed().as_secs_f64();
     let drained = drained.join().unwrap_or_default();

@@ -8,7 +8,8 @@ use openxr_sys as sys;
 use openxr_sys::pfn;
 use openxr_sys::Handle as _;
 
-use crate::state::{compose, with_state, HtcFaceNow, Mode, Next};
+use crate::script::ActionValue;
+use crate::state::{compose, grip_in_base, with_state, GripSpace, HtcFaceNow, Mode, Next};
 
 /// This layer's own function for `name` in `mode`, if it has one.
 pub fn find(name: &[u8], mode: Mode) -> Option<pfn::VoidFunction> {
@@ -31,6 +32,25 @@ pub fn find(name: &[u8], mode: Mode) -> Option<pfn::VoidFunction> {
         (b"xrGetActionStatePose", _) => own!(get_action_state_pose, pfn::GetActionStatePose),
         (b"xrLocateSpace", _) => own!(locate_space, pfn::LocateSpace),
         (b"xrDestroySpace", _) => own!(destroy_space, pfn::DestroySpace),
+        (b"xrCreateAction", _) => own!(create_action, pfn::CreateAction),
+        (b"xrDestroyAction", _) => own!(destroy_action, pfn::DestroyAction),
+        (b"xrSyncActions", _) => own!(sync_actions, pfn::SyncActions),
+        (b"xrGetActionStateBoolean", _) => {
+            own!(get_action_state_boolean, pfn::GetActionStateBoolean)
+        }
+        (b"xrGetActionStateFloat", _) => own!(get_action_state_float, pfn::GetActionStateFloat),
+        (b"xrGetActionStateVector2f", _) => {
+            own!(get_action_state_vector2f, pfn::GetActionStateVector2f)
+        }
+        (b"xrGetCurrentInteractionProfile", _) => {
+            own!(
+                get_current_interaction_profile,
+                pfn::GetCurrentInteractionProfile
+            )
+        }
+        (b"xrPollEvent", _) => own!(poll_event, pfn::PollEvent),
+        (b"xrWaitFrame", _) => own!(wait_frame, pfn::WaitFrame),
+        (b"xrDestroySession", _) => own!(destroy_session, pfn::DestroySession),
         (b"xrCreateEyeTrackerFB", Mode::Fb) => own!(create_eye_tracker_fb, pfn::CreateEyeTrackerFB),
         (b"xrDestroyEyeTrackerFB", Mode::Fb) => {
             own!(destroy_eye_tracker_fb, pfn::DestroyEyeTrackerFB)
@@ -187,7 +207,14 @@ unsafe extern "system" fn create_action_space(
     let is_gaze = with_state(|s| action.is_some_and(|a| s.gaze_actions.contains(&a)));
     if !is_gaze {
         // SAFETY: the app's arguments, passed on unchanged.
-        return unsafe { (next.create_action_space)(session, info, space) };
+        let r = unsafe { (next.create_action_space)(session, info, space) };
+        if r.into_raw() >= 0 {
+            // SAFETY: the app's create info (non-null: the runtime took it);
+            // the runtime wrote the new space.
+            let (subaction, made) = unsafe { ((*info).subaction_path, *space) };
+            note_grip_space(&next, session, action, subaction, made);
+        }
+        return r;
     }
     let r = view_space(&next, session, space);
     if r.into_raw() >= 0 {
@@ -196,6 +223,297 @@ unsafe extern "system" fn create_action_space(
         with_state(|s| s.gaze_spaces.push(made));
     }
     r
+}
+
+/// Remembers `made` where it is a hand's space of the `avatar_grip` action,
+/// with a LOCAL space of the session's to play its grip in.
+fn note_grip_space(
+    next: &Next,
+    session: sys::Session,
+    action: Option<sys::Action>,
+    subaction: sys::Path,
+    made: sys::Space,
+) {
+    let hand = with_state(|s| {
+        // A handle the runtime hands out again is a new space.
+        s.grip_spaces.retain(|g| g.space != made);
+        let named = action.and_then(|a| s.action_name(a)) == Some("avatar_grip");
+        let scripted = s
+            .script
+            .as_ref()
+            .is_some_and(|sc| sc.grip_keys.iter().any(|k| !k.is_empty()));
+        named
+            .then(|| s.hand_of(subaction))
+            .flatten()
+            .filter(|_| scripted)
+    });
+    let Some(hand) = hand else {
+        return;
+    };
+    let has_local = with_state(|s| s.locals.iter().any(|(sess, _)| *sess == session));
+    if !has_local {
+        let info = sys::ReferenceSpaceCreateInfo {
+            ty: sys::ReferenceSpaceCreateInfo::TYPE,
+            next: ptr::null(),
+            reference_space_type: sys::ReferenceSpaceType::LOCAL,
+            pose_in_reference_space: sys::Posef::IDENTITY,
+        };
+        let mut local = sys::Space::NULL;
+        // SAFETY: a valid session; `info` and `local` live through the call.
+        let r = unsafe { (next.create_reference_space)(session, &info, &mut local) };
+        if r.into_raw() < 0 {
+            eprintln!("gazexr eye-tracker layer: no LOCAL space to play the grips in: {r:?}");
+            return;
+        }
+        with_state(|s| s.locals.push((session, local)));
+    }
+    with_state(|s| {
+        s.grip_spaces.push(GripSpace {
+            space: made,
+            hand,
+            session,
+        })
+    });
+}
+
+unsafe extern "system" fn create_action(
+    set: sys::ActionSet,
+    info: *const sys::ActionCreateInfo,
+    action: *mut sys::Action,
+) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    // SAFETY: the app's arguments, passed on unchanged.
+    let r = unsafe { (next.create_action)(set, info, action) };
+    if r.into_raw() < 0 || info.is_null() || action.is_null() {
+        return r;
+    }
+    // SAFETY: the app's create info (its name NUL-terminated, the runtime
+    // checked) and the action the runtime wrote.
+    let (name, made) = unsafe {
+        (
+            std::ffi::CStr::from_ptr((*info).action_name.as_ptr())
+                .to_string_lossy()
+                .into_owned(),
+            *action,
+        )
+    };
+    with_state(|s| {
+        // A handle of a destroyed action's (its set's, destroyed whole) is new.
+        s.action_names.retain(|(a, _)| *a != made);
+        s.synced.retain(|(a, _)| *a != made);
+        s.action_names.push((made, name));
+    });
+    r
+}
+
+unsafe extern "system" fn destroy_action(action: sys::Action) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    // A handle the runtime hands out again is not taken for this one.
+    with_state(|s| {
+        s.action_names.retain(|(a, _)| *a != action);
+        s.synced.retain(|(a, _)| *a != action);
+    });
+    // SAFETY: the app's action, passed on.
+    unsafe { (next.destroy_action)(action) }
+}
+
+unsafe extern "system" fn sync_actions(
+    session: sys::Session,
+    info: *const sys::ActionsSyncInfo,
+) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    // SAFETY: the app's arguments, passed on unchanged.
+    let r = unsafe { (next.sync_actions)(session, info) };
+    if r.into_raw() >= 0 {
+        // Every scripted action plays, whichever sets the app synced: the
+        // app under test has one.
+        with_state(|s| {
+            s.last_session = Some(session);
+            s.sync();
+        });
+    }
+    r
+}
+
+/// The scripted state of the action `info` asks for, as of the last sync.
+///
+/// # Safety
+/// `info` is null or the app's valid get info.
+unsafe fn scripted_state(info: *const sys::ActionStateGetInfo) -> Option<crate::state::Synced> {
+    // SAFETY: the caller's promise.
+    let action = unsafe { info.as_ref() }?.action;
+    with_state(|s| s.action_state(action))
+}
+
+unsafe extern "system" fn get_action_state_boolean(
+    session: sys::Session,
+    info: *const sys::ActionStateGetInfo,
+    state: *mut sys::ActionStateBoolean,
+) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    // SAFETY: the app's get info, or null.
+    let scripted = unsafe { scripted_state(info) };
+    // SAFETY: the app's output struct, or null.
+    if let (Some(synced), Some(out)) = (scripted, unsafe { state.as_mut() }) {
+        if let ActionValue::Button(v) = synced.value {
+            out.current_state = v.into();
+            out.changed_since_last_sync = synced.changed.into();
+            out.last_change_time = synced.last_change;
+            out.is_active = sys::TRUE;
+            return sys::Result::SUCCESS;
+        }
+    }
+    // SAFETY: the app's arguments, passed on unchanged.
+    unsafe { (next.get_action_state_boolean)(session, info, state) }
+}
+
+unsafe extern "system" fn get_action_state_float(
+    session: sys::Session,
+    info: *const sys::ActionStateGetInfo,
+    state: *mut sys::ActionStateFloat,
+) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    // SAFETY: the app's get info, or null.
+    let scripted = unsafe { scripted_state(info) };
+    // SAFETY: the app's output struct, or null.
+    if let (Some(synced), Some(out)) = (scripted, unsafe { state.as_mut() }) {
+        if let ActionValue::Axis(v) = synced.value {
+            out.current_state = v;
+            out.changed_since_last_sync = synced.changed.into();
+            out.last_change_time = synced.last_change;
+            out.is_active = sys::TRUE;
+            return sys::Result::SUCCESS;
+        }
+    }
+    // SAFETY: the app's arguments, passed on unchanged.
+    unsafe { (next.get_action_state_float)(session, info, state) }
+}
+
+unsafe extern "system" fn get_action_state_vector2f(
+    session: sys::Session,
+    info: *const sys::ActionStateGetInfo,
+    state: *mut sys::ActionStateVector2f,
+) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    // SAFETY: the app's get info, or null.
+    let scripted = unsafe { scripted_state(info) };
+    // SAFETY: the app's output struct, or null.
+    if let (Some(synced), Some(out)) = (scripted, unsafe { state.as_mut() }) {
+        if let ActionValue::Stick([x, y]) = synced.value {
+            out.current_state = sys::Vector2f { x, y };
+            out.changed_since_last_sync = synced.changed.into();
+            out.last_change_time = synced.last_change;
+            out.is_active = sys::TRUE;
+            return sys::Result::SUCCESS;
+        }
+    }
+    // SAFETY: the app's arguments, passed on unchanged.
+    unsafe { (next.get_action_state_vector2f)(session, info, state) }
+}
+
+unsafe extern "system" fn get_current_interaction_profile(
+    session: sys::Session,
+    user_path: sys::Path,
+    profile: *mut sys::InteractionProfileState,
+) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    let scripted = with_state(|s| {
+        let hand = s.hand_of(user_path)?;
+        Some((s.profile_now(hand)?, s.instance?))
+    });
+    if let (Some((path, instance)), false) = (scripted, profile.is_null()) {
+        let Ok(name) = std::ffi::CString::new(path) else {
+            return sys::Result::ERROR_PATH_FORMAT_INVALID;
+        };
+        let mut xr_path = sys::Path::NULL;
+        // SAFETY: the app's instance; the name is NUL-terminated; `xr_path` lives through the call.
+        let r = unsafe { (next.string_to_path)(instance, name.as_ptr(), &mut xr_path) };
+        if r.into_raw() < 0 {
+            return r;
+        }
+        // SAFETY: the app's output struct, checked non-null.
+        unsafe { (*profile).interaction_profile = xr_path };
+        return sys::Result::SUCCESS;
+    }
+    // SAFETY: the app's arguments, passed on unchanged.
+    unsafe { (next.get_current_interaction_profile)(session, user_path, profile) }
+}
+
+unsafe extern "system" fn poll_event(
+    instance: sys::Instance,
+    buffer: *mut sys::EventDataBuffer,
+) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    if !buffer.is_null() {
+        let due = with_state(|s| {
+            let session = s.last_session?;
+            s.profile_event_due().then_some(session)
+        });
+        if let Some(session) = due {
+            let event = sys::EventDataInteractionProfileChanged {
+                ty: sys::EventDataInteractionProfileChanged::TYPE,
+                next: ptr::null(),
+                session,
+            };
+            // SAFETY: the app's event buffer, larger than any event (OpenXR's
+            // own contract), suitably aligned for an event struct.
+            unsafe { ptr::write(buffer.cast(), event) };
+            return sys::Result::SUCCESS;
+        }
+    }
+    // SAFETY: the app's arguments, passed on unchanged.
+    unsafe { (next.poll_event)(instance, buffer) }
+}
+
+unsafe extern "system" fn wait_frame(
+    session: sys::Session,
+    info: *const sys::FrameWaitInfo,
+    state: *mut sys::FrameState,
+) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    // SAFETY: the app's arguments, passed on unchanged (the lock is not
+    // held while the runtime blocks).
+    let r = unsafe { (next.wait_frame)(session, info, state) };
+    // SAFETY: the app's output struct, just filled by the runtime, or null.
+    if let (true, Some(frame)) = (r.into_raw() >= 0, unsafe { state.as_ref() }) {
+        let time = frame.predicted_display_time;
+        with_state(|s| s.frame_time = Some(time));
+    }
+    r
+}
+
+unsafe extern "system" fn destroy_session(session: sys::Session) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    // The runtime destroys the session's spaces (the layer's LOCAL among them).
+    with_state(|s| {
+        s.locals.retain(|(sess, _)| *sess != session);
+        s.grip_spaces.retain(|g| g.session != session);
+        if s.last_session == Some(session) {
+            s.last_session = None;
+        }
+    });
+    // SAFETY: the app's session, passed on.
+    unsafe { (next.destroy_session)(session) }
 }
 
 unsafe extern "system" fn get_action_state_pose(
@@ -234,8 +552,17 @@ unsafe extern "system" fn locate_space(
     };
     // SAFETY: the app's arguments: for a gaze space, the layer's own VIEW space.
     let r = unsafe { (next.locate_space)(space, base, time, location) };
+    if r.into_raw() < 0 || location.is_null() {
+        return r;
+    }
+    let grip = with_state(|s| s.grip_spaces.iter().find(|g| g.space == space).copied());
+    if let Some(grip) = grip {
+        // SAFETY: the app's output struct and its chain, just filled by the runtime.
+        unsafe { play_grip(&next, &grip, base, time, &mut *location) };
+        return r;
+    }
     let is_gaze = with_state(|s| s.gaze_spaces.contains(&space));
-    if !is_gaze || r.into_raw() < 0 || location.is_null() {
+    if !is_gaze {
         return r;
     }
     let keyed = with_state(|s| s.key_at(time).map(|(k, t)| (s.script.clone(), k, t)));
@@ -259,6 +586,67 @@ unsafe extern "system" fn locate_space(
         }
     }
     r
+}
+
+/// A grip space's location in `base` at `time` as the script has it (from
+/// its first `grip` line for the hand on): the LOCAL pose put in `base`
+/// (located in the layer's LOCAL space), tracked with zero velocities, or
+/// nothing while `lost`.
+///
+/// # Safety
+/// `location.next` is null or a well-formed output chain.
+unsafe fn play_grip(
+    next: &Next,
+    grip: &GripSpace,
+    base: sys::Space,
+    time: sys::Time,
+    location: &mut sys::SpaceLocation,
+) {
+    let Some(scripted) = with_state(|s| s.grip_at(grip.hand, time)) else {
+        return;
+    };
+    let local = with_state(|s| {
+        s.locals
+            .iter()
+            .find(|(sess, _)| *sess == grip.session)
+            .map(|(_, l)| *l)
+    });
+    let pose = scripted.zip(local).and_then(|(pose, local)| {
+        // SAFETY: all-zero is a valid XrSpaceLocation once `ty` is set.
+        let mut at: sys::SpaceLocation = unsafe { std::mem::zeroed() };
+        at.ty = sys::SpaceLocation::TYPE;
+        // SAFETY: the app's base space and the layer's LOCAL, of one session.
+        let r = unsafe { (next.locate_space)(base, local, time, &mut at) };
+        let valid =
+            sys::SpaceLocationFlags::POSITION_VALID | sys::SpaceLocationFlags::ORIENTATION_VALID;
+        (r.into_raw() >= 0 && at.location_flags.contains(valid))
+            .then(|| grip_in_base(&at.pose, &pose))
+    });
+    let tracked = pose.is_some();
+    if let Some(pose) = pose {
+        location.pose = pose;
+        location.location_flags = sys::SpaceLocationFlags::POSITION_VALID
+            | sys::SpaceLocationFlags::ORIENTATION_VALID
+            | sys::SpaceLocationFlags::POSITION_TRACKED
+            | sys::SpaceLocationFlags::ORIENTATION_TRACKED;
+    } else {
+        location.location_flags = sys::SpaceLocationFlags::EMPTY;
+    }
+    // SAFETY: the caller's promise.
+    unsafe {
+        each_in_chain(location.next, |s| {
+            if (*s).ty == sys::StructureType::SPACE_VELOCITY {
+                let v = &mut *(s as *mut sys::SpaceVelocity);
+                v.linear_velocity = sys::Vector3f::default();
+                v.angular_velocity = sys::Vector3f::default();
+                v.velocity_flags = if tracked {
+                    sys::SpaceVelocityFlags::LINEAR_VALID | sys::SpaceVelocityFlags::ANGULAR_VALID
+                } else {
+                    sys::SpaceVelocityFlags::EMPTY
+                };
+            }
+        });
+    }
 }
 
 /// A new per-eye tracker handle with a VIEW space of `session` to locate from.
@@ -310,7 +698,10 @@ unsafe extern "system" fn destroy_space(space: sys::Space) -> sys::Result {
         return sys::Result::ERROR_INSTANCE_LOST;
     };
     // A gaze space is forgotten, so a handle the runtime hands out again is not taken for one.
-    with_state(|s| s.gaze_spaces.retain(|g| *g != space));
+    with_state(|s| {
+        s.gaze_spaces.retain(|g| *g != space);
+        s.grip_spaces.retain(|g| g.space != space);
+    });
     // SAFETY: the app's space (for a gaze space, the layer's VIEW space), passed on.
     unsafe { (next.destroy_space)(space) }
 }

@@ -27,6 +27,37 @@
 //! far) from between the eyes, each eye open by `OPEN`. A closed eye
 //! (openness < 0.5) looks 40° down, still reported valid by the per-eye
 //! extensions (as trackers do mid-blink); the combined pose is then not tracked.
+//!
+//! In every mode the script also plays the hands' controllers (Monado's
+//! simulated ones are static, their buttons never pressed):
+//! - `button T ACTION 0|1`, `axis T ACTION VALUE`, `stick T ACTION X Y`:
+//!   from `T` on, `xrGetActionStateBoolean`/`Float`/`Vector2f` of the action
+//!   the app named `ACTION` (at `xrCreateAction`) answer that value, active,
+//!   whatever the runtime bound (so they answer for a scripted profile the
+//!   runtime has no device of), `changedSinceLastSync` against the last
+//!   `xrSyncActions` (the first time, against 0), `lastChangeTime` the
+//!   line's time. The states are the script's at the last `xrWaitFrame`'s
+//!   predicted display time, taken at `xrSyncActions` (whichever sets are
+//!   synced). Before an action's first line, and for an action no line
+//!   names, the runtime answers (as it does a call of another type than
+//!   the line's).
+//! - `grip T HAND X Y Z [QX QY QZ QW]` (`HAND` `left` or `right`): from `T`
+//!   on, a space of the action named `avatar_grip` with that hand's
+//!   subaction path locates (`xrLocateSpace` with it as `space`, in any
+//!   base) at that pose in LOCAL (identity orientation without the
+//!   quaternion), tracked, with zero velocities (an `XrSpaceVelocity` in
+//!   the chain); `grip T HAND lost`: from `T` on, not located (flags 0).
+//!   The layer locates the base in a LOCAL space of its own per session;
+//!   a base it cannot locate leaves the grip not located.
+//! - `profile T HAND PATH`: from `T` on, `xrGetCurrentInteractionProfile`
+//!   for the hand answers `PATH` (e.g.
+//!   `/interaction_profiles/oculus/touch_controller`); `xrPollEvent` gives
+//!   one `XrEventDataInteractionProfileChanged` once a line is in force.
+//!
+//! The script's clock starts at the first time anything scripted is asked
+//! at (a gaze or grip location's time, a sync's frame time); the layer
+//! prints that runtime time to stderr (`script time 0 is runtime time N ns`)
+//! so a test can line a frame log up with the script.
 
 mod script;
 mod state;

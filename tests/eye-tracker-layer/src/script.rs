@@ -1,5 +1,6 @@
-//! The scripted operator: what the eyes look at, and how open they are, at
-//! a time after the first gaze query. Poses are in the headset's VIEW frame
+//! The scripted operator: what the eyes look at, and how open they are, and
+//! what the hands' controllers do, at a time after the script's start
+//! (the layer's docs). The eyes' poses are in the headset's VIEW frame
 //! (x right, y up, −z forward).
 
 use glam::{Quat, Vec3};
@@ -31,6 +32,50 @@ pub struct Script {
     /// `htc-lip T IDX VALUE ...`: the same for the lip weights (by
     /// `XrLipExpressionHTC` index).
     pub htc_lip_keys: WeightKeys,
+    /// `button`, `axis` and `stick` lines, by time.
+    pub action_keys: Vec<ActionKey>,
+    /// `grip T HAND ...` lines per hand (0 left, 1 right), by time:
+    /// `None` is `lost`.
+    pub grip_keys: [Vec<(f64, Option<GripPose>)>; 2],
+    /// `profile T HAND PATH` lines per hand, by time.
+    pub profile_keys: [Vec<(f64, String)>; 2],
+}
+
+/// A scripted action state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ActionValue {
+    Button(bool),
+    Axis(f32),
+    Stick([f32; 2]),
+}
+
+/// From `t_s` on, the action named `action` reads `value`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActionKey {
+    pub t_s: f64,
+    pub action: String,
+    pub value: ActionValue,
+}
+
+/// A grip pose in LOCAL.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GripPose {
+    pub position: Vec3,
+    pub orientation: Quat,
+}
+
+/// `left` 0, `right` 1.
+fn hand_index(word: &str) -> Option<usize> {
+    match word {
+        "left" => Some(0),
+        "right" => Some(1),
+        _ => None,
+    }
+}
+
+/// The entry of `keys` (sorted by time) in force at `t_s`; `None` before the first.
+fn in_force<T>(keys: &[(f64, T)], t_s: f64) -> Option<&(f64, T)> {
+    keys.iter().rev().find(|(t, _)| *t <= t_s)
 }
 
 /// Weight keyframes: from each time on, these weights by index (the others 0).
@@ -80,6 +125,9 @@ impl Script {
             face_keys: Vec::new(),
             htc_eye_keys: Vec::new(),
             htc_lip_keys: Vec::new(),
+            action_keys: Vec::new(),
+            grip_keys: [Vec::new(), Vec::new()],
+            profile_keys: [Vec::new(), Vec::new()],
         };
         for (n, line) in text.lines().enumerate() {
             let words: Vec<&str> = line
@@ -112,6 +160,59 @@ impl Script {
                 ["htc-lip", t, pairs @ ..] if pairs.len() % 2 == 0 => {
                     script.htc_lip_keys.push(weights(t, pairs)?);
                 }
+                ["button", t, action, v] => {
+                    let value = match *v {
+                        "0" => false,
+                        "1" => true,
+                        _ => return Err(bad()),
+                    };
+                    script.action_keys.push(ActionKey {
+                        t_s: num(t)?,
+                        action: action.to_string(),
+                        value: ActionValue::Button(value),
+                    });
+                }
+                ["axis", t, action, v] => script.action_keys.push(ActionKey {
+                    t_s: num(t)?,
+                    action: action.to_string(),
+                    value: ActionValue::Axis(num(v)? as f32),
+                }),
+                ["stick", t, action, x, y] => script.action_keys.push(ActionKey {
+                    t_s: num(t)?,
+                    action: action.to_string(),
+                    value: ActionValue::Stick([num(x)? as f32, num(y)? as f32]),
+                }),
+                ["grip", t, hand, "lost"] => {
+                    let h = hand_index(hand).ok_or_else(bad)?;
+                    script.grip_keys[h].push((num(t)?, None));
+                }
+                ["grip", t, hand, pose @ ..] if pose.len() == 3 || pose.len() == 7 => {
+                    let h = hand_index(hand).ok_or_else(bad)?;
+                    let v = pose
+                        .iter()
+                        .map(|w| num(w).map(|x| x as f32))
+                        .collect::<Result<Vec<f32>, String>>()?;
+                    let orientation = if v.len() == 7 {
+                        let q = Quat::from_xyzw(v[3], v[4], v[5], v[6]);
+                        if q.length() < 1e-6 {
+                            return Err(bad());
+                        }
+                        q.normalize()
+                    } else {
+                        Quat::IDENTITY
+                    };
+                    script.grip_keys[h].push((
+                        num(t)?,
+                        Some(GripPose {
+                            position: Vec3::new(v[0], v[1], v[2]),
+                            orientation,
+                        }),
+                    ));
+                }
+                ["profile", t, hand, path] if path.starts_with("/interaction_profiles/") => {
+                    let h = hand_index(hand).ok_or_else(bad)?;
+                    script.profile_keys[h].push((num(t)?, path.to_string()));
+                }
                 [t, az, el, dist, l, r] => script.keys.push(Keyframe {
                     t_s: num(t)?,
                     direction: direction(num(az)? as f32, num(el)? as f32),
@@ -124,7 +225,33 @@ impl Script {
                 _ => return Err(bad()),
             }
         }
+        // The controllers' lines may come in any order (stable: a later
+        // line at the same time wins).
+        script.action_keys.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+        for h in 0..2 {
+            script.grip_keys[h].sort_by(|a, b| a.0.total_cmp(&b.0));
+            script.profile_keys[h].sort_by(|a, b| a.0.total_cmp(&b.0));
+        }
         Ok(script)
+    }
+
+    /// The key of action `name` in force at `t_s`; `None` before its first.
+    pub fn action_at(&self, name: &str, t_s: f64) -> Option<&ActionKey> {
+        self.action_keys
+            .iter()
+            .rev()
+            .find(|k| k.action == name && k.t_s <= t_s)
+    }
+
+    /// Hand `h`'s grip at `t_s`: `None` before its first line (the
+    /// runtime's), `Some(None)` while lost.
+    pub fn grip_at(&self, h: usize, t_s: f64) -> Option<Option<GripPose>> {
+        in_force(self.grip_keys.get(h)?, t_s).map(|(_, g)| *g)
+    }
+
+    /// Hand `h`'s scripted interaction profile at `t_s`; `None` before its first line.
+    pub fn profile_at(&self, h: usize, t_s: f64) -> Option<&str> {
+        in_force(self.profile_keys.get(h)?, t_s).map(|(_, p)| p.as_str())
     }
 
     /// The face weights in force `t_s` after the start (none before the first).
@@ -224,5 +351,86 @@ mod tests {
         assert!(script.face_keys.is_empty());
         assert!(Script::parse("htc-eye 1.0 3\n").is_err());
         assert!(Script::parse("htc-lip 1.0 x 0.5\n").is_err());
+    }
+
+    #[test]
+    fn controller_lines_hold_from_their_time_per_action_and_hand() {
+        let script = Script::parse(
+            "button 1.5 khr_simple_controller_right_select_click 0\n\
+             button 1.0 khr_simple_controller_right_select_click 1\n\
+             axis 0.5 oculus_touch_controller_right_trigger_value 0.75\n\
+             stick 2 htc_vive_controller_left_trackpad -0.5 0.25\n\
+             grip 2 left 0.1 1.2 -0.4\n\
+             grip 3 left 0.6 1.2 -0.4 0 0 2 2\n\
+             grip 3.5 left lost\n\
+             profile 1 right /interaction_profiles/oculus/touch_controller\n\
+             0 0 0 inf 1 1\n",
+        )
+        .unwrap();
+        let select = "khr_simple_controller_right_select_click";
+        assert!(script
+            .action_at("khr_simple_controller_left_select_click", 9.0)
+            .is_none());
+        // Lines out of order are played by time.
+        assert!(script.action_at(select, 0.9).is_none());
+        assert_eq!(
+            script.action_at(select, 1.2).map(|k| k.value),
+            Some(ActionValue::Button(true))
+        );
+        assert_eq!(
+            script.action_at(select, 1.5).map(|k| (k.t_s, k.value)),
+            Some((1.5, ActionValue::Button(false)))
+        );
+        assert_eq!(
+            script
+                .action_at("oculus_touch_controller_right_trigger_value", 9.0)
+                .map(|k| k.value),
+            Some(ActionValue::Axis(0.75))
+        );
+        assert_eq!(
+            script
+                .action_at("htc_vive_controller_left_trackpad", 2.0)
+                .map(|k| k.value),
+            Some(ActionValue::Stick([-0.5, 0.25]))
+        );
+        // The grip: the runtime's before the first line, then the pose
+        // (identity without a quaternion, normalised with one), then lost.
+        assert_eq!(script.grip_at(0, 1.9), None);
+        assert_eq!(script.grip_at(1, 9.0), None);
+        let first = script.grip_at(0, 2.5).flatten().unwrap();
+        assert_eq!(first.position, Vec3::new(0.1, 1.2, -0.4));
+        assert_eq!(first.orientation, Quat::IDENTITY);
+        let turned = script.grip_at(0, 3.2).flatten().unwrap();
+        let half = std::f32::consts::FRAC_1_SQRT_2;
+        assert!((turned.orientation.z - half).abs() < 1e-6, "{turned:?}");
+        assert!((turned.orientation.w - half).abs() < 1e-6, "{turned:?}");
+        assert_eq!(script.grip_at(0, 3.5), Some(None));
+        assert_eq!(script.profile_at(1, 0.5), None);
+        assert_eq!(
+            script.profile_at(1, 1.0),
+            Some("/interaction_profiles/oculus/touch_controller")
+        );
+        assert_eq!(script.profile_at(0, 9.0), None);
+        // The eye keyframes are still read beside them.
+        assert_eq!(script.keys.len(), 1);
+    }
+
+    #[test]
+    fn bad_controller_lines_are_errors() {
+        for line in [
+            "button 1 a_b 0.5",
+            "button 1 a_b",
+            "axis 1 a_b x",
+            "stick 1 a_b 0.5",
+            "grip 1 middle 0 0 0",
+            "grip 1 left 0 0",
+            "grip 1 left 0 0 0 1 0 0",
+            "grip 1 left 0 0 0 0 0 0 0",
+            "grip x left lost",
+            "profile 1 left oculus/touch_controller",
+            "profile 1 both /interaction_profiles/khr/simple_controller",
+        ] {
+            assert!(Script::parse(line).is_err(), "{line}");
+        }
     }
 }

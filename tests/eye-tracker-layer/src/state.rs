@@ -1,5 +1,6 @@
 //! The layer's one state: the next layer's functions, what the app bound to
-//! the gaze, the spaces and trackers the layer made, and the script.
+//! the gaze, the app's actions and grip spaces, the spaces and trackers the
+//! layer made, and the script.
 
 use std::sync::Mutex;
 
@@ -7,7 +8,7 @@ use glam::{Quat, Vec3};
 use openxr_sys as sys;
 use openxr_sys::pfn;
 
-use crate::script::{weights_at, GazePose, Keyframe, Script};
+use crate::script::{weights_at, ActionValue, GazePose, GripPose, Keyframe, Script};
 
 /// What the layer plays (from the name it was loaded under).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -41,6 +42,33 @@ pub struct Next {
     pub locate_space: pfn::LocateSpace,
     pub string_to_path: pfn::StringToPath,
     pub destroy_space: pfn::DestroySpace,
+    pub create_action: pfn::CreateAction,
+    pub destroy_action: pfn::DestroyAction,
+    pub sync_actions: pfn::SyncActions,
+    pub get_action_state_boolean: pfn::GetActionStateBoolean,
+    pub get_action_state_float: pfn::GetActionStateFloat,
+    pub get_action_state_vector2f: pfn::GetActionStateVector2f,
+    pub get_current_interaction_profile: pfn::GetCurrentInteractionProfile,
+    pub poll_event: pfn::PollEvent,
+    pub wait_frame: pfn::WaitFrame,
+    pub destroy_session: pfn::DestroySession,
+}
+
+/// A scripted action's state as of the last `xrSyncActions`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Synced {
+    pub value: ActionValue,
+    pub changed: bool,
+    pub last_change: sys::Time,
+}
+
+/// A space of the app's `avatar_grip` action.
+#[derive(Debug, Clone, Copy)]
+pub struct GripSpace {
+    pub space: sys::Space,
+    /// 0 left, 1 right (its subaction path).
+    pub hand: usize,
+    pub session: sys::Session,
 }
 
 #[derive(Default)]
@@ -65,6 +93,25 @@ pub struct State {
     pub last_key: Option<Keyframe>,
     /// The time of the last query.
     pub last_time: Option<sys::Time>,
+    pub instance: Option<sys::Instance>,
+    /// `/user/hand/left`, `/user/hand/right`.
+    pub hand_paths: [sys::Path; 2],
+    /// Every action the app made, by handle, with its name (the script
+    /// names actions).
+    pub action_names: Vec<(sys::Action, String)>,
+    /// The scripted actions' states at the last `xrSyncActions`.
+    pub synced: Vec<(sys::Action, Synced)>,
+    pub grip_spaces: Vec<GripSpace>,
+    /// A LOCAL space the layer made per session, to put the grip's
+    /// scripted LOCAL pose in the app's base space.
+    pub locals: Vec<(sys::Session, sys::Space)>,
+    /// The last `xrWaitFrame`'s predicted display time: what the action
+    /// states (whose calls have no time) are played at.
+    pub frame_time: Option<sys::Time>,
+    /// The session the app last synced its actions in (the profile events').
+    pub last_session: Option<sys::Session>,
+    /// How many of each hand's profile lines `xrPollEvent` announced.
+    pub profiles_announced: [usize; 2],
 }
 
 /// A facial tracker's script now: its weights by index, the eyes'
@@ -117,6 +164,20 @@ impl State {
             locate_space: load(gipa, instance, b"xrLocateSpace\0")?,
             string_to_path: load(gipa, instance, b"xrStringToPath\0")?,
             destroy_space: load(gipa, instance, b"xrDestroySpace\0")?,
+            create_action: load(gipa, instance, b"xrCreateAction\0")?,
+            destroy_action: load(gipa, instance, b"xrDestroyAction\0")?,
+            sync_actions: load(gipa, instance, b"xrSyncActions\0")?,
+            get_action_state_boolean: load(gipa, instance, b"xrGetActionStateBoolean\0")?,
+            get_action_state_float: load(gipa, instance, b"xrGetActionStateFloat\0")?,
+            get_action_state_vector2f: load(gipa, instance, b"xrGetActionStateVector2f\0")?,
+            get_current_interaction_profile: load(
+                gipa,
+                instance,
+                b"xrGetCurrentInteractionProfile\0",
+            )?,
+            poll_event: load(gipa, instance, b"xrPollEvent\0")?,
+            wait_frame: load(gipa, instance, b"xrWaitFrame\0")?,
+            destroy_session: load(gipa, instance, b"xrDestroySession\0")?,
         };
         let mut path = sys::Path::NULL;
         // SAFETY: a valid instance; the path string is NUL-terminated.
@@ -129,6 +190,17 @@ impl State {
         };
         if r.into_raw() < 0 {
             return Err(r);
+        }
+        let mut hand_paths = [sys::Path::NULL; 2];
+        for (slot, name) in hand_paths
+            .iter_mut()
+            .zip([c"/user/hand/left", c"/user/hand/right"])
+        {
+            // SAFETY: a valid instance; the path string is NUL-terminated.
+            let r = unsafe { (next.string_to_path)(instance, name.as_ptr(), slot) };
+            if r.into_raw() < 0 {
+                return Err(r);
+            }
         }
         let script = match std::env::var("GAZEXR_EYE_SCRIPT") {
             Ok(file) => {
@@ -149,14 +221,163 @@ impl State {
             s.gaze_pose_path = Some(path);
             s.script = script;
             s.next_handle = 0x6a7e_0000;
+            s.instance = Some(instance);
+            s.hand_paths = hand_paths;
+            // A new instance (the app's reconnect): the old one's handles are
+            // gone, and the runtime may hand their values out again.
+            s.action_names.clear();
+            s.synced.clear();
+            s.grip_spaces.clear();
+            s.locals.clear();
+            s.last_session = None;
         });
         Ok(())
     }
 
     /// Seconds from the first queried time (which it becomes, the first time) to `time`.
     fn script_s(&mut self, time: sys::Time) -> f64 {
-        let t0 = *self.t0.get_or_insert(time);
+        let t0 = *self.t0.get_or_insert_with(|| {
+            // Tests line the app's frame log up with the script by this.
+            eprintln!(
+                "gazexr eye-tracker layer: script time 0 is runtime time {} ns",
+                time.as_nanos()
+            );
+            time
+        });
         (time.as_nanos() - t0.as_nanos()) as f64 * 1e-9
+    }
+
+    /// Script seconds `t_s` as a runtime time.
+    fn runtime_time(&self, t_s: f64) -> sys::Time {
+        let t0 = self.t0.map_or(0, |t| t.as_nanos());
+        sys::Time::from_nanos(t0 + (t_s * 1e9).round() as i64)
+    }
+
+    /// The script's time at the current frame; `None` without a script or a frame.
+    pub fn frame_s(&mut self) -> Option<f64> {
+        self.script.as_ref()?;
+        let time = self.frame_time?;
+        Some(self.script_s(time))
+    }
+
+    /// After the app's `xrSyncActions`: each scripted action's state at
+    /// the current frame, changed where it differs from the last sync's
+    /// (the first time, from the kind's rest value).
+    pub fn sync(&mut self) {
+        // Without controller lines the clock is left to the gaze's first query.
+        if self
+            .script
+            .as_ref()
+            .is_none_or(|s| s.action_keys.is_empty())
+        {
+            return;
+        }
+        let Some(t_s) = self.frame_s() else {
+            return;
+        };
+        let Some(script) = self.script.as_ref() else {
+            return;
+        };
+        let mut synced = Vec::new();
+        for (action, name) in &self.action_names {
+            let Some(key) = script.action_at(name, t_s) else {
+                continue;
+            };
+            let before = self
+                .synced
+                .iter()
+                .find(|(a, _)| a == action)
+                .map(|(_, s)| *s);
+            let rest = match key.value {
+                ActionValue::Button(_) => ActionValue::Button(false),
+                ActionValue::Axis(_) => ActionValue::Axis(0.0),
+                ActionValue::Stick(_) => ActionValue::Stick([0.0; 2]),
+            };
+            let changed = before.map_or(rest, |b| b.value) != key.value;
+            let last_change = match before {
+                Some(b) if !changed => b.last_change,
+                _ => self.runtime_time(key.t_s),
+            };
+            synced.push((
+                *action,
+                Synced {
+                    value: key.value,
+                    changed,
+                    last_change,
+                },
+            ));
+        }
+        self.synced = synced;
+    }
+
+    /// A scripted action's state as of the last sync; `None`: the runtime's.
+    pub fn action_state(&self, action: sys::Action) -> Option<Synced> {
+        self.synced
+            .iter()
+            .find(|(a, _)| *a == action)
+            .map(|(_, s)| *s)
+    }
+
+    /// The name the app gave `action`.
+    pub fn action_name(&self, action: sys::Action) -> Option<&str> {
+        self.action_names
+            .iter()
+            .find(|(a, _)| *a == action)
+            .map(|(_, n)| n.as_str())
+    }
+
+    /// Hand `hand`'s scripted grip at `time`: `None` where the script has
+    /// none yet (the runtime's), `Some(None)` while lost.
+    pub fn grip_at(&mut self, hand: usize, time: sys::Time) -> Option<Option<GripPose>> {
+        self.script.as_ref()?.grip_keys.get(hand)?.first()?;
+        let t_s = self.script_s(time);
+        self.script.as_ref()?.grip_at(hand, t_s)
+    }
+
+    /// The hand (0, 1) of a top-level user path.
+    pub fn hand_of(&self, path: sys::Path) -> Option<usize> {
+        (path != sys::Path::NULL)
+            .then(|| self.hand_paths.iter().position(|p| *p == path))
+            .flatten()
+    }
+
+    /// Hand `hand`'s scripted profile at the current frame.
+    pub fn profile_now(&mut self, hand: usize) -> Option<String> {
+        self.script.as_ref()?.profile_keys.get(hand)?.first()?;
+        let t_s = self.frame_s()?;
+        self.script
+            .as_ref()?
+            .profile_at(hand, t_s)
+            .map(str::to_string)
+    }
+
+    /// Whether a profile line came into force since the last call (one
+    /// `XrEventDataInteractionProfileChanged` per call that says so).
+    pub fn profile_event_due(&mut self) -> bool {
+        if self
+            .script
+            .as_ref()
+            .is_none_or(|s| s.profile_keys.iter().all(Vec::is_empty))
+        {
+            return false;
+        }
+        let Some(t_s) = self.frame_s() else {
+            return false;
+        };
+        let Some(script) = self.script.as_ref() else {
+            return false;
+        };
+        for h in 0..2 {
+            let due = script.profile_keys[h]
+                .iter()
+                .filter(|(t, _)| *t <= t_s)
+                .count();
+            if due > self.profiles_announced[h] {
+                self.profiles_announced[h] = due;
+                return true;
+            }
+        }
+        false
     }
 
     /// The keyframe in force at `time`, and the sample's own time.
@@ -228,5 +449,60 @@ pub fn compose(base_from_view: &sys::Posef, gaze: &GazePose) -> sys::Posef {
             y: position.y,
             z: position.z,
         },
+    }
+}
+
+/// `pose` as an OpenXR pose.
+pub fn xr_pose(position: Vec3, orientation: Quat) -> sys::Posef {
+    sys::Posef {
+        orientation: sys::Quaternionf {
+            x: orientation.x,
+            y: orientation.y,
+            z: orientation.z,
+            w: orientation.w,
+        },
+        position: sys::Vector3f {
+            x: position.x,
+            y: position.y,
+            z: position.z,
+        },
+    }
+}
+
+/// `base_from_local⁻¹ ∘ local_from_grip`: the LOCAL grip pose in the base
+/// that `local_from_base` locates.
+pub fn grip_in_base(local_from_base: &sys::Posef, grip: &GripPose) -> sys::Posef {
+    let o = local_from_base.orientation;
+    let p = local_from_base.position;
+    let rotation = Quat::from_xyzw(o.x, o.y, o.z, o.w).normalize();
+    let inverse = rotation.inverse();
+    let position = inverse * (grip.position - Vec3::new(p.x, p.y, p.z));
+    xr_pose(position, (inverse * grip.orientation).normalize())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_grip_put_in_a_base_is_the_scripted_local_pose_again() {
+        let grip = GripPose {
+            position: Vec3::new(0.1, 1.2, -0.4),
+            orientation: Quat::from_rotation_x(0.3),
+        };
+        let local_from_base = xr_pose(Vec3::new(0.5, -1.0, 2.0), Quat::from_rotation_y(1.1));
+        let in_base = grip_in_base(&local_from_base, &grip);
+        let o = in_base.orientation;
+        let back = compose(
+            &local_from_base,
+            &GazePose {
+                position: Vec3::new(in_base.position.x, in_base.position.y, in_base.position.z),
+                orientation: Quat::from_xyzw(o.x, o.y, o.z, o.w),
+            },
+        );
+        let p = back.position;
+        assert!((Vec3::new(p.x, p.y, p.z) - grip.position).length() < 1e-6);
+        let q = back.orientation;
+        assert!(Quat::from_xyzw(q.x, q.y, q.z, q.w).angle_between(grip.orientation) < 1e-5);
     }
 }

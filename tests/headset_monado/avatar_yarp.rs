@@ -1,0 +1,313 @@
+//! DESIGN §10 end to end, as a lab's modules see it: `gazexr headset` on
+//! Monado with the simulated driver's two `simple` controllers publishes
+//! the head and hands to YARP 3.5.0's stock `frameTransformServer` and the
+//! joypad under `/gazexr-test/avatar/joypad`; a C++ program built here
+//! against the same YARP (`avatar_reader.cpp`) reads them back through
+//! YARP's own clients (the server's Get RPC through
+//! `frameTransformGet_nwc_yarp`, and `JoypadControlClient`).
+
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use glam::{DMat3, DQuat, DVec3};
+use serde_json::Value;
+
+use super::*;
+
+/// A child process killed (and waited for) when the test ends, however.
+struct Reaped(Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        yarp::interrupt(&self.0);
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(3) {
+            if self.0.try_wait().ok().flatten().is_some() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// The reader, built against `.ci/yarp.sh`'s YARP, or why not.
+fn build_reader(dir: &Path) -> Result<PathBuf, String> {
+    let root = std::env::var("YARP_ROOT").map_err(|_| "no YARP_ROOT (source the env)")?;
+    let out = dir.join("avatar_reader");
+    let source =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/headset_monado/avatar_reader.cpp");
+    let built = Command::new("c++")
+        .args(["-std=c++17", "-O1", &format!("-I{root}/include")])
+        .arg(&source)
+        .args([&format!("-L{root}/lib"), &format!("-Wl,-rpath,{root}/lib")])
+        .args([
+            "-lYARP_dev",
+            "-lYARP_sig",
+            "-lYARP_math",
+            "-lYARP_os",
+            "-lYARP_init",
+            "-o",
+        ])
+        .arg(&out)
+        .output()
+        .map_err(|e| format!("no C++ compiler ({e}): apt-get install g++"))?;
+    if !built.status.success() {
+        return Err(format!(
+            "avatar_reader.cpp did not build: {}",
+            String::from_utf8_lossy(&built.stderr)
+        ));
+    }
+    Ok(out)
+}
+
+/// One transform as the reader printed it.
+#[derive(Debug, Clone)]
+struct Seen {
+    parent: String,
+    child: String,
+    stamp_unix_s: f64,
+    position_m: DVec3,
+    rotation: DQuat,
+}
+
+fn parse_tf(line: &str) -> Option<Seen> {
+    let w: Vec<&str> = line.strip_prefix("tf ")?.split_whitespace().collect();
+    let n = |i: usize| w.get(i).and_then(|s| s.parse::<f64>().ok());
+    Some(Seen {
+        parent: w.first()?.to_string(),
+        child: w.get(1)?.to_string(),
+        stamp_unix_s: n(2)?,
+        position_m: DVec3::new(n(3)?, n(4)?, n(5)?),
+        rotation: DQuat::from_xyzw(n(7)?, n(8)?, n(9)?, n(6)?),
+    })
+}
+
+/// A frame log's `[[x, y, z], [x, y, z, w]]` pose.
+fn pose_of(v: &Value) -> Option<(DVec3, DQuat)> {
+    let p = v.get(0)?.as_array()?;
+    let q = v.get(1)?.as_array()?;
+    let f = |a: &Vec<Value>, i: usize| a.get(i).and_then(Value::as_f64);
+    Some((
+        DVec3::new(f(p, 0)?, f(p, 1)?, f(p, 2)?),
+        DQuat::from_xyzw(f(q, 0)?, f(q, 1)?, f(q, 2)?, f(q, 3)?),
+    ))
+}
+
+/// The layer's operator: the ext eye tracker straight ahead; the left grip
+/// scripted from the start, a 0.5 m glitch from 3.0 s to 3.2 s, lost from
+/// 4.0 s; the right hand's select pressed from 3.0 s to 3.5 s.
+const SCRIPT: &str = "ipd 0.064\n0 0 0 inf 1 1\n\
+                      grip 0.0 left 0.1 1.2 -0.4\n\
+                      grip 3.0 left 0.6 1.2 -0.4\n\
+                      grip 3.2 left 0.1 1.2 -0.4\n\
+                      grip 4.0 left lost\n\
+                      button 3.0 khr_simple_controller_right_select_click 1\n\
+                      button 3.5 khr_simple_controller_right_select_click 0\n";
+
+#[test]
+fn a_lab_s_clients_read_the_head_hands_and_joypad_the_runtime_gave() {
+    let Some(dir) = eye_tracker::prepare("avatar-yarp") else {
+        return;
+    };
+    let Some(()) = require("avatar-yarp", yarp::ready()) else {
+        return;
+    };
+    let Some(reader) = require("avatar-yarp", build_reader(dir.path())) else {
+        return;
+    };
+    let ns = gazexr_yarp::name::NameServer::from_yarp_config().expect("yarp.conf");
+    let server = Reaped(
+        Command::new("yarpdev")
+            .args(["--device", "frameTransformServer"])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("yarpdev"),
+    );
+    yarp::wait_for_port(&ns, "/frameTransformGet/serverRPC", Duration::from_secs(20));
+    yarp::wait_for_port(&ns, "/frameTransformSet/serverRPC", Duration::from_secs(20));
+    let (host, port) = yarp::name_server_address();
+    let config = format!(
+        r#"{{"neck": {{"enabled": false}},
+            "robot": {{"name_server": {{"host": "{host}", "port": {port}}},
+                       "local_prefix": "/gazexr-test/avatar"}},
+            "avatar": {{"transform_server": "/frameTransformSet/serverRPC",
+                        "joypad": "/gazexr-test/avatar/joypad",
+                        "lost_timeout_s": 0.5}}}}"#
+    );
+    // At frame 40 (about 2 s) the lab aligns the root, asks a profile,
+    // and reads for 4 s.
+    let heard: Arc<Mutex<(Vec<String>, Vec<String>)>> = Arc::default();
+    let probe_heard = heard.clone();
+    let probe = move || {
+        let rpc = "/gazexr-test/avatar/viewer/rpc:i";
+        let align = yarp::yarp_rpc(rpc, "alignRootFrameToHeadset");
+        let profile = yarp::yarp_rpc(rpc, "getLeftHandInteractionProfile");
+        let out = Command::new(&reader)
+            .args([
+                "/gazexr-test/avatar/reader",
+                "/gazexr-test/avatar/joypad",
+                "4.0",
+            ])
+            .stdin(Stdio::null())
+            .stderr(Stdio::null())
+            .output()
+            .expect("avatar_reader");
+        let lines = BufReader::new(&out.stdout[..])
+            .lines()
+            .map_while(Result::ok)
+            .collect();
+        *probe_heard.lock().unwrap() = (vec![align, profile], lines);
+    };
+    let run = eye_tracker::run_with_layer_probing(
+        dir.path(),
+        "ext",
+        SCRIPT,
+        &config,
+        &[],
+        &[("GAZEXR_MONADO_CONTROLLERS", "simple")],
+        140,
+        Some((40, Box::new(probe))),
+    );
+    drop(server);
+    check(&run.frames, &heard.lock().unwrap());
+}
+
+/// What the lab's clients read, against what the frame log says the
+/// runtime gave.
+fn check(frames: &[Value], (rpc, lines): &(Vec<String>, Vec<String>)) {
+    assert_eq!(rpc[0], "[ok]", "alignRootFrameToHeadset");
+    assert_eq!(
+        rpc[1], "khr_simple_controller",
+        "getLeftHandInteractionProfile"
+    );
+    let seen: Vec<Seen> = lines.iter().filter_map(|l| parse_tf(l)).collect();
+    let joy: Vec<&String> = lines.iter().filter(|l| l.starts_with("joy ")).collect();
+    eprintln!(
+        "the reader saw {} transforms and {} joypad readings",
+        seen.len(),
+        joy.len()
+    );
+    // Each frame's head and hands by the stamp their transforms carry.
+    let by_stamp: BTreeMap<u64, &Value> = frames
+        .iter()
+        .filter_map(|f| {
+            Some((
+                (f.get("avatar_stamp_unix_s")?.as_f64()? * 1e6).round() as u64,
+                f,
+            ))
+        })
+        .collect();
+    let frame_of = |s: &Seen| {
+        by_stamp
+            .get(&((s.stamp_unix_s * 1e6).round() as u64))
+            .copied()
+    };
+    let raw = |frame: &Value, child: &str| match child {
+        "openxr_head" => frame.get("local_from_view").and_then(pose_of),
+        "openxr_left_hand" => frame["avatar"]["hands"][0].get("grip").and_then(pose_of),
+        "openxr_right_hand" => frame["avatar"]["hands"][1].get("grip").and_then(pose_of),
+        _ => None,
+    };
+    let mut equal = BTreeMap::<String, usize>::new();
+    let mut held_over_glitch = 0;
+    for s in &seen {
+        let Some(frame) = frame_of(s) else { continue };
+        if s.child == "openxr_left_hand" {
+            // Never the glitch, whatever the runtime said.
+            assert!(
+                (s.position_m.x - 0.1).abs() < 1e-6,
+                "the left hand's glitch passed: {s:?}"
+            );
+            if raw(frame, &s.child).is_some_and(|(p, _)| (p.x - 0.6).abs() < 1e-6) {
+                held_over_glitch += 1;
+                continue;
+            }
+        }
+        let Some((p, q)) = raw(frame, &s.child) else {
+            continue;
+        };
+        assert_eq!(s.parent, "openxr_origin_raw", "{s:?}");
+        // To float precision (the rotation goes out normalised).
+        let dq = (s.rotation - q.normalize()).length();
+        assert!(
+            s.position_m.distance(p) < 1e-9 && dq < 1e-9,
+            "{} in the server {s:?} vs the runtime's {p} {q}",
+            s.child
+        );
+        *equal.entry(s.child.clone()).or_default() += 1;
+    }
+    eprintln!(
+        "equal to the runtime's: {equal:?}; the left held over the glitch {held_over_glitch}"
+    );
+    for child in ["openxr_head", "openxr_left_hand", "openxr_right_hand"] {
+        assert!(
+            equal.get(child).is_some_and(|n| *n > 0),
+            "no {child} matched: {equal:?}"
+        );
+    }
+    assert!(held_over_glitch > 0, "no reading fell in the glitch");
+    // Lost from 4 s, gone from the server 0.5 s later: the last readings
+    // have no left hand, the right still there.
+    let last_stamp = seen.iter().map(|s| s.stamp_unix_s).fold(f64::MIN, f64::max);
+    let last: Vec<&Seen> = seen
+        .iter()
+        .filter(|s| s.stamp_unix_s == last_stamp)
+        .collect();
+    assert!(
+        last.iter().any(|s| s.child == "openxr_right_hand")
+            && !last.iter().any(|s| s.child == "openxr_left_hand"),
+        "the lost left hand is still published at the end: {last:?}"
+    );
+    check_root(frames, &seen);
+    // The joypad: left then right, KHR simple's select and menu each; the
+    // right select (button 2) pressed for a while, released at the end.
+    assert!(
+        joy.iter().any(|l| l.as_str() == "joy 0 0 1 0 | |"),
+        "{joy:?}"
+    );
+    assert_eq!(
+        joy.last().map(|l| l.as_str()),
+        Some("joy 0 0 0 0 | |"),
+        "{joy:?}"
+    );
+}
+
+/// The root, aligned to the head: level, at a head's position, turned by
+/// that head's heading (the device's rule).
+fn check_root(frames: &[Value], seen: &[Seen]) {
+    let root = seen
+        .iter()
+        .rev()
+        .find(|s| s.child == "openxr_origin")
+        .expect("openxr_origin published");
+    assert_eq!(root.parent, "openxr_origin_raw");
+    let up = root.rotation * DVec3::Y;
+    assert!(
+        up.distance(DVec3::Y) < 1e-9,
+        "the aligned root is not level: {up}"
+    );
+    let (distance_m, turn) = frames
+        .iter()
+        .filter_map(|f| f.get("local_from_view").and_then(pose_of))
+        .map(|(p, q)| {
+            let r = DMat3::from_quat(q.normalize());
+            let yaw = r.z_axis.x.atan2(r.x_axis.x);
+            (
+                p.distance(root.position_m),
+                (root.rotation - DQuat::from_rotation_y(yaw)).length(),
+            )
+        })
+        .fold((f64::MAX, f64::MAX), |a, b| if b.0 < a.0 { b } else { a });
+    eprintln!("openxr_origin: {distance_m:.3e} m from the nearest head, heading off by {turn:.3e}");
+    assert!(
+        distance_m < 1e-9 && turn < 1e-9,
+        "openxr_origin {root:?} is no head pose's heading and position"
+    );
+}
