@@ -42,7 +42,9 @@ pub struct JumpChecks {
     pub max_distance_m: f64,
     /// Turned more than this from where the last would have turned is one.
     pub max_angle_rad: f64,
-    /// The frame period the prediction spans.
+    /// The span the prediction covers for a device's first pose; after it,
+    /// the time since its last pose (frames a slow publisher skipped are
+    /// not jumps).
     pub period_s: f64,
     /// After jumps for this long the pose converges to the measured one...
     pub expiration_s: f64,
@@ -66,13 +68,15 @@ impl Default for JumpChecks {
 }
 
 /// The jump filter of one tracked device: a pose that jumps from the last
-/// one passed (moved on by its velocity over a period) is held at that last
-/// one; jumps that last past `expiration_s` converge to the measurement,
+/// one passed (moved on by its velocity for the time since it was measured)
+/// is held at that last one; jumps that last past `expiration_s` converge to the measurement,
 /// and past `max_convergence_s` more the filter starts over from it.
 #[derive(Debug, Clone)]
 pub struct JumpFilter {
     checks: JumpChecks,
     last: Option<TrackedPose>,
+    /// When `last` was measured.
+    last_s: Option<f64>,
     last_unjumped_s: f64,
 }
 
@@ -81,20 +85,26 @@ impl JumpFilter {
         Self {
             checks,
             last: None,
+            last_s: None,
             last_unjumped_s: f64::NEG_INFINITY,
         }
     }
 
     /// The pose to pass on for `input` measured at `t_s`.
     pub fn filter(&mut self, t_s: f64, input: TrackedPose) -> TrackedPose {
+        let since_s = self.last_s.map(|l| t_s - l);
+        self.last_s = Some(t_s);
         let Some(last) = self.last else {
             self.last = Some(input);
             self.last_unjumped_s = t_s;
             return input;
         };
+        // The time the last pose moves on for: since it was measured (at
+        // most a second; a clock going back is none).
+        let span_s = since_s.map_or(self.checks.period_s, |s| s.clamp(0.0, 1.0));
         let (moved, turned) = (
-            self.position_jumped(&last, &input),
-            self.rotation_jumped(&last, &input),
+            self.position_jumped(&last, &input, span_s),
+            self.rotation_jumped(&last, &input, span_s),
         );
         let mut share = 0.0;
         if !moved && !turned {
@@ -129,9 +139,10 @@ impl JumpFilter {
     /// Forgets the last pose (the device was lost): the next one passes.
     pub fn reset(&mut self) {
         self.last = None;
+        self.last_s = None;
     }
 
-    fn position_jumped(&self, last: &TrackedPose, input: &TrackedPose) -> bool {
+    fn position_jumped(&self, last: &TrackedPose, input: &TrackedPose, span_s: f64) -> bool {
         // Without a velocity the last pose stands still for the prediction
         // (the device assumes a jump; a still prediction is kinder to a
         // runtime that never gives velocities).
@@ -139,17 +150,17 @@ impl JumpFilter {
             .linear_m_s
             .filter(|v| v.is_finite())
             .unwrap_or(DVec3::ZERO);
-        let expected = last.position_m + self.checks.period_s * v;
+        let expected = last.position_m + span_s * v;
         expected.distance(input.position_m) > self.checks.max_distance_m
     }
 
-    fn rotation_jumped(&self, last: &TrackedPose, input: &TrackedPose) -> bool {
+    fn rotation_jumped(&self, last: &TrackedPose, input: &TrackedPose, span_s: f64) -> bool {
         let w = last
             .angular_rad_s
             .filter(|w| w.is_finite())
             .unwrap_or(DVec3::ZERO);
         let turn = if w.length() > 1e-15 {
-            DQuat::from_axis_angle(w.normalize(), w.length() * self.checks.period_s)
+            DQuat::from_axis_angle(w.normalize(), w.length() * span_s)
         } else {
             DQuat::IDENTITY
         };
