@@ -139,7 +139,7 @@ fn check(result: sys::Result) -> Result<(), XrError> {
 
 /// A lost session or instance stays an error; any other failure is kept in
 /// `failed` (the first) and the reading goes on without that part.
-fn keep_lost(e: XrError, failed: &mut Option<XrError>) -> Result<(), XrError> {
+pub(crate) fn keep_lost(e: XrError, failed: &mut Option<XrError>) -> Result<(), XrError> {
     let lost = matches!(
         &e,
         XrError::Xr(r) if *r == sys::Result::ERROR_SESSION_LOST || *r == sys::Result::ERROR_INSTANCE_LOST

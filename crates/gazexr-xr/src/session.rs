@@ -196,6 +196,8 @@ struct Connection {
     recentre_at_s: Option<f64>,
     /// Frames on which the eye tracker's calls failed.
     gaze_failures: u64,
+    /// Frames on which syncing or reading the actions failed.
+    action_failures: u64,
     frame_stream: xr::FrameStream<xr::Vulkan>,
     frame_waiter: xr::FrameWaiter,
     session: xr::Session<xr::Vulkan>,
@@ -252,14 +254,34 @@ impl Connection {
         };
         let ext_gaze = matches!(gaze, Some(EyeTracker::Ext(_)));
         let action_set = if ext_gaze || avatar.is_some() {
-            session.attach_action_sets(&[&set])?;
-            if let Some(EyeTracker::Ext(g)) = &mut gaze {
-                g.attached(&session)?;
+            // A refused attach or space costs the actions, never the session:
+            // the quads (and the per-eye trackers) go on without them.
+            let attached = session
+                .attach_action_sets(&[&set])
+                .map_err(XrError::from)
+                .and_then(|()| {
+                    if let Some(EyeTracker::Ext(g)) = &mut gaze {
+                        g.attached(&session)?;
+                    }
+                    if let Some(a) = &mut avatar {
+                        a.attached(&session)?;
+                    }
+                    Ok(())
+                });
+            match attached {
+                Ok(()) => Some(set),
+                Err(e) => {
+                    app.log(&format!(
+                        "the actions cannot be attached ({}); no eye gaze action, no controllers",
+                        gazexr_sync::error_chain(&e)
+                    ));
+                    if ext_gaze {
+                        gaze = None;
+                    }
+                    avatar = None;
+                    None
+                }
             }
-            if let Some(a) = &mut avatar {
-                a.attached(&session)?;
-            }
-            Some(set)
         } else {
             None
         };
@@ -286,6 +308,7 @@ impl Connection {
             local_space,
             recentre_at_s: None,
             gaze_failures: 0,
+            action_failures: 0,
             frame_stream,
             frame_waiter,
             session,
@@ -404,20 +427,38 @@ impl Connection {
             return Ok(());
         }
         let (views, raw_views) = self.locate_views(time)?;
-        // One sync a frame for every action (the gaze's and the hands').
+        // One sync a frame for every action (the gaze's and the hands'). A
+        // failing sync or read is no reading this frame (said now and then),
+        // not the end of the session; only a lost session or instance is.
+        let mut failed = None;
         if let (Some(set), SessionState::Focused) = (&self.action_set, state) {
-            self.session
-                .sync_actions(&[xr::ActiveActionSet::new(set)])?;
+            if let Err(e) = self.session.sync_actions(&[xr::ActiveActionSet::new(set)]) {
+                super::gaze::keep_lost(e.into(), &mut failed)?;
+            }
         }
         let avatar = match &mut self.avatar {
-            Some(a) if state == SessionState::Focused => Some(a.read(
-                &self.instance,
-                &self.session,
-                self.local_space.as_ref().unwrap_or(&self.layer_space),
-                time,
-            )?),
+            Some(a) if state == SessionState::Focused && failed.is_none() => {
+                let local = self.local_space.as_ref().unwrap_or(&self.layer_space);
+                match a.read(&self.instance, &self.session, local, time) {
+                    Ok(reading) => Some(reading),
+                    Err(e) => {
+                        super::gaze::keep_lost(e, &mut failed)?;
+                        None
+                    }
+                }
+            }
             _ => None,
         };
+        if let Some(e) = failed {
+            self.action_failures += 1;
+            if self.action_failures.is_power_of_two() {
+                app.log(&format!(
+                    "the actions failed {} time(s), the last: {}; no controllers those frames",
+                    self.action_failures,
+                    gazexr_sync::error_chain(&e)
+                ));
+            }
+        }
         let gaze = match &self.gaze {
             // In the headset's own frame (VIEW) in every layer space: the
             // head's pose comes beside it (DESIGN §8).
