@@ -10,7 +10,8 @@
 //! - `[ijpc] [get] [sdof] [cnt] STICK`: `[ok] DOF`.
 //! - `[ijpc] [get] [butn|axis] [val] I`: `[ok] VALUE` (a float64).
 //! - `[ijpc] [get] [stck] [val] [cart|polr] STICK`: `[ok] V...`; polar
-//!   is `(r, atan2(x, y))` of a 2-DoF stick, as SDL's joypad gives it.
+//!   is `(r, atan2(y, x))` of a 2-DoF stick, as the OpenXR headset device
+//!   gives it (the joypad this server stands in for).
 //! - `[ijpc] [get] [sdof] [val] STICK`: `[ok] DOF` (the stock server reads
 //!   STICK one word later than its client sends it; both places are taken).
 //!
@@ -363,7 +364,7 @@ fn answer(layout: &JoypadLayout, state: &JoypadState, cmd: &[Value]) -> Option<V
                 let values = match vocab_at(4)? {
                     VOCAB_CARTESIAN => stick.clone(),
                     VOCAB_POLAR => match stick.as_slice() {
-                        &[x, y] => vec![x.hypot(y), x.atan2(y)],
+                        &[x, y] => vec![x.hypot(y), y.atan2(x)],
                         _ => return None,
                     },
                     _ => return None,
@@ -465,7 +466,8 @@ mod tests {
         let polar = stick("polr", 1);
         let (r, a) = (polar[1].as_f64().unwrap(), polar[2].as_f64().unwrap());
         assert!((r - 1.0).abs() < 1e-12);
-        assert!((a - 0.6f64.atan2(-0.8)).abs() < 1e-12);
+        // The angle from +x toward +y, as the OpenXR headset device answers.
+        assert!((a - (-0.8f64).atan2(0.6)).abs() < 1e-12);
         assert_eq!(stick("cart", 2), [v("fail")]);
     }
 

@@ -625,10 +625,19 @@ fn serve_connection(stream: TcpStream, id: u64, shared: &Shared, limits: Limits)
     // `Network::connect` asks an output port over the `text_ack` carrier
     // (`CONNACK admin`), `yarp admin rpc` over `tcp`: both are answered.
     // `Network::exists` (and `yarp exists`) probes any port over
-    // `text_ack`: a port without administrative calls welcomes it too, and
-    // refuses what it asks.
+    // `text_ack`: a port without administrative calls welcomes it too,
+    // answers its `[ver]` and refuses the rest.
     if let Some(ack) = super::output::text_header(&stream, FIRST_MESSAGE_DEADLINE)? {
-        let refuse: RpcHandler = Arc::new(|_: &[Value]| vec![Value::vocab("fail")]);
+        // `Network::exists` checks the version (`[ver]`); the rest is refused.
+        let refuse: RpcHandler = Arc::new(|call: &[Value]| match call.first() {
+            Some(v) if *v == Value::vocab("ver") => vec![
+                Value::vocab("ver"),
+                Value::Int32(1),
+                Value::Int32(2),
+                Value::Int32(3),
+            ],
+            _ => vec![Value::vocab("fail")],
+        });
         let admin = shared.admin.as_ref().unwrap_or(&refuse);
         return super::output::serve_text_admin(stream, ack, admin, &|| {
             shared.heard(id);
