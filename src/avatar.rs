@@ -29,7 +29,8 @@ use crate::config::{AvatarConfig, Config};
 /// What the headset read in one frame, handed to the publisher.
 #[derive(Debug, Clone, Default)]
 pub struct AvatarFrame {
-    /// The frame's display time, Unix seconds (what the transforms are stamped with).
+    /// When the headset handed the frame over, Unix seconds (what its
+    /// transforms are stamped with, as the device stamps its own).
     pub stamp_unix_s: f64,
     /// The headset (VIEW) in LOCAL, where the runtime located it.
     pub head: Option<TrackedPose>,
@@ -239,6 +240,8 @@ impl AvatarPublisher {
             published: BTreeSet::new(),
             transforms_failing: Failing::default(),
             joypad_failing: Failing::default(),
+            pending: None,
+            reopen_at: None,
         };
         let (thread_frames, thread_state) = (frames.clone(), state.clone());
         let thread = std::thread::Builder::new()
@@ -360,23 +363,64 @@ struct Ends {
     published: BTreeSet<(String, String)>,
     transforms_failing: Failing,
     joypad_failing: Failing,
+    /// A joypad layout seen, and for how many frames in a row.
+    pending: Option<(JoypadLayout, u32)>,
+    /// No new joypad server before this, after one was refused.
+    reopen_at: Option<Instant>,
 }
+
+/// Frames a new joypad layout must hold before the server is made again.
+const RESHAPE_AFTER_FRAMES: u32 = 10;
+/// How long after a refused joypad server the next one is tried.
+const REOPEN_AFTER: Duration = Duration::from_secs(2);
 
 impl Ends {
     fn run(mut self, frames: &Latest<AvatarFrame>, state: &Mutex<Shared>) {
         let start = Instant::now();
         while !frames.is_closed() {
-            let Some(frame) = frames.drain_wait(FRAME_WAIT).pop() else {
-                continue;
+            // No frame for a while (the session not focused, the runtime
+            // away): nothing is tracked now. The holds go on timing out and
+            // the joypad rests, so no stick stays pushed at a module.
+            let (frame, idle) = match frames.drain_wait(FRAME_WAIT).pop() {
+                Some(f) => (f, false),
+                None if frames.is_closed() => break,
+                None => (
+                    AvatarFrame {
+                        stamp_unix_s: gazexr_yarp::frames::unix_now_s(),
+                        ..AvatarFrame::default()
+                    },
+                    true,
+                ),
             };
             let (out, restart) = {
                 let mut s = lock(state);
                 let out = s.avatar.step(start.elapsed().as_secs_f64(), &frame);
-                s.profiles = out.profiles;
+                if !idle {
+                    s.profiles = out.profiles;
+                }
                 (out, std::mem::take(&mut s.restart_joypad))
             };
+            // The joypad first: a slow transform server must not delay it.
+            self.publish_joypad(if idle { None } else { Some(&out.joypad) }, restart);
             self.publish_transforms(&out);
-            self.publish_joypad(&out.joypad, restart);
+        }
+        self.clear();
+    }
+
+    /// At the end: the joypad at rest, every transform we hold deleted (a
+    /// 3.5.0 server would serve them for good).
+    fn clear(&mut self) {
+        if let Some(server) = &self.joypad {
+            let _ = server.set_state(server.layout().rest());
+        }
+        for (parent, child) in std::mem::take(&mut self.published) {
+            if let Err(e) = self.setter.delete(&parent, &child) {
+                log::warn!(
+                    "avatar: {parent} -> {child} left on {}: {}",
+                    self.setter.port(),
+                    error_chain(&e)
+                );
+            }
         }
     }
 
@@ -391,14 +435,24 @@ impl Ends {
             .iter()
             .map(|t| frame_transform(t, out.stamp_unix_s))
             .collect();
-        let mut result = self.setter.set(&list).map_err(|e| error_chain(&e));
+        let mut result = if list.is_empty() {
+            Ok(())
+        } else {
+            self.setter.set(&list).map_err(|e| error_chain(&e))
+        };
         if result.is_ok() {
-            for (parent, child) in self.published.difference(&now) {
-                if let Err(e) = self.setter.delete(parent, child) {
-                    result = Err(error_chain(&e));
+            // A pair gone from the list is deleted; one whose delete failed
+            // is kept to be tried again.
+            let gone: Vec<_> = self.published.difference(&now).cloned().collect();
+            for (parent, child) in gone {
+                match self.setter.delete(&parent, &child) {
+                    Ok(()) => {
+                        self.published.remove(&(parent, child));
+                    }
+                    Err(e) => result = Err(error_chain(&e)),
                 }
             }
-            self.published = now;
+            self.published.extend(now);
         }
         self.transforms_failing.after(
             &format!("the frame transforms to {}", self.setter.port()),
@@ -406,48 +460,91 @@ impl Ends {
         );
     }
 
-    fn publish_joypad(&mut self, joypad: &Joypad, restart: bool) {
-        let layout = JoypadLayout {
-            buttons: joypad.buttons.len(),
-            axes: joypad.axes.len(),
-            stick_dofs: vec![2; joypad.sticks.len()],
+    /// The joypad's state, `None`: nothing read now (it rests). A new
+    /// layout is taken only after it held for [`RESHAPE_AFTER_FRAMES`]
+    /// frames (a profile read as none for a frame is no new joypad), and
+    /// none (no hand bound) keeps the server, at rest.
+    fn publish_joypad(&mut self, joypad: Option<&Joypad>, restart: bool) {
+        let layout = joypad.map(|j| JoypadLayout {
+            buttons: j.buttons.len(),
+            axes: j.axes.len(),
+            stick_dofs: vec![2; j.sticks.len()],
+        });
+        let current = self.joypad.as_ref().map(|j| j.layout().clone());
+        let wanted = match (&layout, &current) {
+            (Some(l), _) if l.buttons + l.axes + l.stick_dofs.len() == 0 => None,
+            (Some(l), Some(c)) if l == c => None,
+            (Some(l), _) => Some(l.clone()),
+            (None, _) => None,
         };
-        let reshaped = self.joypad.as_ref().is_some_and(|j| *j.layout() != layout);
-        if restart || reshaped {
+        self.pending = match (wanted, self.pending.take()) {
+            (Some(l), Some((p, n))) if l == p => Some((l, n + 1)),
+            (Some(l), _) => Some((l, 1)),
+            (None, _) => None,
+        };
+        let reshape = self
+            .pending
+            .as_ref()
+            .is_some_and(|(_, n)| *n >= RESHAPE_AFTER_FRAMES || current.is_none());
+        if restart || reshape {
+            let next = match self.pending.take() {
+                Some((l, _)) => Some(l),
+                None => current.clone(),
+            };
             // Dropped first: its ports' names are free for the new one.
             self.joypad = None;
-        }
-        if self.joypad.is_none() && (layout.buttons + layout.axes + layout.stick_dofs.len()) > 0 {
-            let opened = JoypadServer::open(&self.ns, &self.joypad_config, layout.clone());
-            match opened {
-                Ok(server) => {
-                    log::info!(
-                        "avatar: joypad {} with {} buttons, {} axes, {} sticks",
-                        self.joypad_config.prefix,
-                        layout.buttons,
-                        layout.axes,
-                        layout.stick_dofs.len()
-                    );
-                    self.joypad = Some(server);
-                }
-                Err(e) => {
-                    self.joypad_failing.after(
-                        &format!("the joypad {}", self.joypad_config.prefix),
-                        Err(error_chain(&e)),
-                    );
-                    return;
-                }
+            if let Some(l) = next {
+                self.open_joypad(l);
             }
         }
-        if let Some(server) = &self.joypad {
-            let state = JoypadState {
-                buttons: joypad.buttons.clone(),
-                axes: joypad.axes.clone(),
-                sticks: joypad.sticks.iter().map(|s| s.to_vec()).collect(),
-            };
-            let result = server.set_state(state).map_err(|e| error_chain(&e));
-            self.joypad_failing
-                .after(&format!("the joypad {}", self.joypad_config.prefix), result);
+        let Some(server) = &self.joypad else { return };
+        let state = match joypad {
+            Some(j)
+                if server.layout().buttons == j.buttons.len()
+                    && server.layout().axes == j.axes.len()
+                    && server.layout().stick_dofs.len() == j.sticks.len() =>
+            {
+                JoypadState {
+                    buttons: j.buttons.clone(),
+                    axes: j.axes.clone(),
+                    sticks: j.sticks.iter().map(|s| s.to_vec()).collect(),
+                }
+            }
+            // Not read now, or of another shape until it is taken: at rest.
+            _ => server.layout().rest(),
+        };
+        let result = server.set_state(state).map_err(|e| error_chain(&e));
+        self.joypad_failing
+            .after(&format!("the joypad {}", self.joypad_config.prefix), result);
+    }
+
+    /// A joypad server of `layout`; a refusal is said once per reason and
+    /// tried again after [`REOPEN_AFTER`].
+    fn open_joypad(&mut self, layout: JoypadLayout) {
+        if self.reopen_at.is_some_and(|t| Instant::now() < t) {
+            self.pending = Some((layout, RESHAPE_AFTER_FRAMES));
+            return;
+        }
+        match JoypadServer::open(&self.ns, &self.joypad_config, layout.clone()) {
+            Ok(server) => {
+                log::info!(
+                    "avatar: joypad {} with {} buttons, {} axes, {} sticks",
+                    self.joypad_config.prefix,
+                    layout.buttons,
+                    layout.axes,
+                    layout.stick_dofs.len()
+                );
+                self.reopen_at = None;
+                self.joypad = Some(server);
+            }
+            Err(e) => {
+                self.joypad_failing.after(
+                    &format!("the joypad {}", self.joypad_config.prefix),
+                    Err(error_chain(&e)),
+                );
+                self.reopen_at = Some(Instant::now() + REOPEN_AFTER);
+                self.pending = Some((layout, RESHAPE_AFTER_FRAMES));
+            }
         }
     }
 }
@@ -480,8 +577,15 @@ impl Failing {
                 if self.reason.take().is_some() {
                     log::info!("avatar: {what} published again");
                 }
+                self.failures = 0;
             }
             Err(why) => {
+                // The reason without its countdown ("next try in N ms").
+                let why = why
+                    .split("; next try in")
+                    .next()
+                    .unwrap_or_default()
+                    .to_owned();
                 self.failures += 1;
                 if self.reason.as_deref() != Some(why.as_str()) && self.failures.is_power_of_two() {
                     log::error!(

@@ -11,7 +11,8 @@ use gazexr_core::Controller;
 /// trace with neck readings, the neck's law) and fills in its outputs; the
 /// inputs are kept as they were. A trace without `head` or neck fields
 /// replays as before: head at the reference, no neck. A trace with the
-/// operator's face (`operator_face`) gets the face's laws' record again
+/// operator's face (`operator_face`) from an end that drove a face gets
+/// the face's laws' record again
 /// (`face`: the eyelid asked and the expressions; what a board's encoder
 /// said is not replayed).
 pub fn replay(config: &Config, records: &[TraceRecord]) -> Vec<TraceRecord> {
@@ -21,9 +22,11 @@ pub fn replay(config: &Config, records: &[TraceRecord]) -> Vec<TraceRecord> {
     let mut neck = NeckControl::new(config, has_neck);
     let mut poser = FramePoser::in_space(config.display.pose_from, config.display_space());
     let combined = config.gaze.legacy_split(config);
+    // Only where the end that wrote the trace drove a face (a remote
+    // controller's viewer records the operator's face and drives none).
     let mut face = records
         .iter()
-        .any(|r| r.operator_face.is_some())
+        .any(|r| r.operator_face.is_some() && r.face.is_some())
         .then(|| crate::face::FaceDriver::laws_only(config));
     records
         .iter()
