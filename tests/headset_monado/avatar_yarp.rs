@@ -99,15 +99,16 @@ fn pose_of(v: &Value) -> Option<(DVec3, DQuat)> {
 }
 
 /// The layer's operator: the ext eye tracker straight ahead; the left grip
-/// scripted from the start, a 0.5 m glitch from 3.0 s to 3.2 s, lost from
-/// 4.0 s; the right hand's select pressed from 3.0 s to 3.5 s.
+/// scripted from the start, a 0.5 m glitch from 4.5 s to 4.7 s, lost from
+/// 5.5 s; the right hand's select pressed from 4.5 s to 5.0 s (the reader
+/// starts reading at about 2 s, the events well after).
 const SCRIPT: &str = "ipd 0.064\n0 0 0 inf 1 1\n\
                       grip 0.0 left 0.1 1.2 -0.4\n\
-                      grip 3.0 left 0.6 1.2 -0.4\n\
-                      grip 3.2 left 0.1 1.2 -0.4\n\
-                      grip 4.0 left lost\n\
-                      button 3.0 khr_simple_controller_right_select_click 1\n\
-                      button 3.5 khr_simple_controller_right_select_click 0\n";
+                      grip 4.5 left 0.6 1.2 -0.4\n\
+                      grip 4.7 left 0.1 1.2 -0.4\n\
+                      grip 5.5 left lost\n\
+                      button 4.5 khr_simple_controller_right_select_click 1\n\
+                      button 5.0 khr_simple_controller_right_select_click 0\n";
 
 #[test]
 fn a_lab_s_clients_read_the_head_hands_and_joypad_the_runtime_gave() {
@@ -141,19 +142,25 @@ fn a_lab_s_clients_read_the_head_hands_and_joypad_the_runtime_gave() {
                         "joypad": "/gazexr-test/avatar/joypad",
                         "lost_timeout_s": 0.5}}}}"#
     );
-    // At frame 40 (about 2 s) the lab aligns the root, asks a profile,
-    // and reads for 4 s.
+    // At frame 30 (about 1.5 s) the lab aligns the root, asks a profile,
+    // checks the joypad exists as YARP's own tool asks, and reads for 6 s.
     let heard: Arc<Mutex<(Vec<String>, Vec<String>)>> = Arc::default();
     let probe_heard = heard.clone();
     let probe = move || {
         let rpc = "/gazexr-test/avatar/viewer/rpc:i";
         let align = yarp::yarp_rpc(rpc, "alignRootFrameToHeadset");
         let profile = yarp::yarp_rpc(rpc, "getLeftHandInteractionProfile");
+        let exists = Command::new("yarp")
+            .args(["exists", "/gazexr-test/avatar/joypad/rpc:i"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success());
         let out = Command::new(&reader)
             .args([
                 "/gazexr-test/avatar/reader",
                 "/gazexr-test/avatar/joypad",
-                "4.0",
+                "6.0",
             ])
             .stdin(Stdio::null())
             .stderr(Stdio::null())
@@ -163,7 +170,7 @@ fn a_lab_s_clients_read_the_head_hands_and_joypad_the_runtime_gave() {
             .lines()
             .map_while(Result::ok)
             .collect();
-        *probe_heard.lock().unwrap() = (vec![align, profile], lines);
+        *probe_heard.lock().unwrap() = (vec![align, profile, exists.to_string()], lines);
     };
     let run = eye_tracker::run_with_layer_probing(
         dir.path(),
@@ -172,10 +179,16 @@ fn a_lab_s_clients_read_the_head_hands_and_joypad_the_runtime_gave() {
         &config,
         &[],
         &[("GAZEXR_MONADO_CONTROLLERS", "simple")],
-        140,
-        Some((40, Box::new(probe))),
+        190,
+        Some((30, Box::new(probe))),
     );
+    // At exit gazexr deleted what it published (3.5.0 would keep it).
+    let left = yarp::yarp_rpc("/frameTransformGet/serverRPC", "getTransformsRPC");
     drop(server);
+    assert!(
+        !left.contains("openxr"),
+        "left on the server after exit: {left}"
+    );
     check(&run.frames, &heard.lock().unwrap());
 }
 
@@ -187,6 +200,7 @@ fn check(frames: &[Value], (rpc, lines): &(Vec<String>, Vec<String>)) {
         rpc[1], "khr_simple_controller",
         "getLeftHandInteractionProfile"
     );
+    assert_eq!(rpc[2], "true", "yarp exists the joypad's rpc:i");
     let seen: Vec<Seen> = lines.iter().filter_map(|l| parse_tf(l)).collect();
     let joy: Vec<&String> = lines.iter().filter(|l| l.starts_with("joy ")).collect();
     eprintln!(
@@ -253,7 +267,7 @@ fn check(frames: &[Value], (rpc, lines): &(Vec<String>, Vec<String>)) {
         );
     }
     assert!(held_over_glitch > 0, "no reading fell in the glitch");
-    // Lost from 4 s, gone from the server 0.5 s later: the last readings
+    // Lost from 5.5 s, gone from the server 0.5 s later: the last readings
     // have no left hand, the right still there.
     let last_stamp = seen.iter().map(|s| s.stamp_unix_s).fold(f64::MIN, f64::max);
     let last: Vec<&Seen> = seen

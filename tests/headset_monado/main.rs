@@ -799,9 +799,12 @@ fn headset_on_monado() {
         space_types.iter().all(|t| t == "1" || t == "2") && space_types.iter().any(|t| t == "1"),
         "reference spaces: {space_types:?}"
     );
+    // No eye gaze action without a tracker (the hands' actions are the avatar's, DESIGN §10).
     assert!(
-        !calls.iter().any(|(n, _)| n == "xrCreateActionSpace"),
-        "an action space was created"
+        !calls
+            .iter()
+            .any(|(n, lines)| n == "xrCreateAction" && lines.iter().any(|l| l.contains("eye_gaze"))),
+        "an eye gaze action was created"
     );
     for d in dumped.iter().filter(|d| d.layer_count > 0) {
         assert_eq!(
