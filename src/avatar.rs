@@ -36,6 +36,9 @@ pub struct AvatarFrame {
     pub head: Option<TrackedPose>,
     /// The hands' controllers.
     pub reading: AvatarReading,
+    /// The eye gaze in the headset's frame (VIEW): at its origin, its −z
+    /// along the gaze, where the eye tracker gave one.
+    pub gaze_in_head: Option<TrackedPose>,
 }
 
 /// One transform to publish: `child`'s pose in `parent`.
@@ -74,6 +77,14 @@ impl Device {
         }
     }
 
+    /// Held but never filtered: the gaze (a saccade is no glitch).
+    fn unfiltered(config: &AvatarConfig) -> Self {
+        Self {
+            filter: None,
+            hold: PoseHold::new(config.lost_timeout_s),
+        }
+    }
+
     fn step(&mut self, t_s: f64, pose: Option<TrackedPose>) -> Option<TrackedPose> {
         let filtered = match (&mut self.filter, pose.filter(TrackedPose::is_sane)) {
             (Some(f), Some(p)) => Some(f.filter(t_s, p)),
@@ -97,6 +108,7 @@ pub struct AvatarFrames {
     config: AvatarConfig,
     head: Device,
     hands: [Device; 2],
+    gaze: Device,
     /// `openxr_origin` in `openxr_origin_raw`.
     root: TrackedPose,
     last_head: Option<TrackedPose>,
@@ -109,6 +121,7 @@ impl AvatarFrames {
             config: config.clone(),
             head: Device::new(config, period_s),
             hands: [Device::new(config, period_s), Device::new(config, period_s)],
+            gaze: Device::unfiltered(config),
             root: identity(),
             last_head: None,
         }
@@ -135,6 +148,7 @@ impl AvatarFrames {
             Device::new(&self.config, period_s),
             Device::new(&self.config, period_s),
         ];
+        self.gaze = Device::unfiltered(&self.config);
     }
 
     /// What to publish for `frame`, at `t_s` on the caller's clock (the
@@ -153,6 +167,15 @@ impl AvatarFrames {
             transforms.push(Published {
                 parent: raw.clone(),
                 child: label(avatar::HEAD),
+                pose,
+            });
+        }
+        // Under the head, only while the head is published.
+        let gaze = self.gaze.step(t_s, frame.gaze_in_head);
+        if let (Some(pose), Some(_)) = (gaze, head) {
+            transforms.push(Published {
+                parent: label(avatar::HEAD),
+                child: label(avatar::GAZE),
                 pose,
             });
         }
@@ -335,8 +358,33 @@ pub fn hand_over(publisher: &AvatarPublisher, info: &gazexr_xr::FrameInfo) -> Op
             .local_from_view
             .map(|p| TrackedPose::at(p.translation_m, p.rotation)),
         reading: reading.clone(),
+        gaze_in_head: info.gaze.as_ref().and_then(gaze_pose),
     });
     Some(stamp_unix_s)
+}
+
+/// `gaze_eyes_pose`: the tracker's gaze in VIEW as a pose whose −z is the
+/// gaze, at its origin; two eyes' rays are averaged (origin and
+/// direction), one eye's stands alone. `None` without a ray, or for rays
+/// not in VIEW.
+pub fn gaze_pose(reading: &gazexr_xr::GazeReading) -> Option<TrackedPose> {
+    use gazexr_xr::GazeRays;
+    if !reading.head_locked {
+        return None;
+    }
+    let (origin, direction) = match reading.rays {
+        GazeRays::Combined(ray) => ray.map(|r| (r.origin_m, r.direction))?,
+        GazeRays::PerEye(rays) => match (rays.left, rays.right) {
+            (Some(l), Some(r)) => ((l.origin_m + r.origin_m) / 2.0, l.direction + r.direction),
+            (Some(one), None) | (None, Some(one)) => (one.origin_m, one.direction),
+            (None, None) => return None,
+        },
+    };
+    let direction = direction.try_normalize()?;
+    Some(TrackedPose::at(
+        origin,
+        glam::DQuat::from_rotation_arc(glam::DVec3::NEG_Z, direction),
+    ))
 }
 
 impl Drop for AvatarPublisher {
@@ -677,6 +725,7 @@ mod tests {
                 stamp_unix_s: 1.0e9,
                 head: Some(at(0.0)),
                 reading,
+                gaze_in_head: None,
             },
         );
         let names: Vec<_> = out
@@ -699,6 +748,56 @@ mod tests {
     }
 
     #[test]
+    fn the_gaze_goes_under_the_head_as_a_pose_whose_minus_z_is_the_gaze() {
+        use gazexr_core::Stereo;
+        use gazexr_xr::{GazeRay, GazeRays};
+        let ray = |x: f64, d: DVec3| GazeRay {
+            origin_m: DVec3::new(x, 0.0, 0.0),
+            direction: d.normalize(),
+        };
+        let reading = gazexr_xr::GazeReading {
+            tracker: gazexr_xr::TrackerKind::Htc,
+            rays: GazeRays::PerEye(Stereo::new(
+                Some(ray(-0.032, DVec3::new(0.1, 0.0, -1.0))),
+                Some(ray(0.032, DVec3::new(0.1, 0.0, -1.0))),
+            )),
+            eye_origins_m: None,
+            openness: Stereo::new(None, None),
+            sample_time_s: None,
+            runtime_now_s: None,
+            head_locked: true,
+            local_from_view_at_sample: None,
+            face: None,
+        };
+        let pose = gaze_pose(&reading).unwrap();
+        assert!(pose.position_m.length() < 1e-12, "between the eyes");
+        let forward = pose.rotation * DVec3::NEG_Z;
+        assert!(forward.distance(DVec3::new(0.1, 0.0, -1.0).normalize()) < 1e-12);
+        let mut frames = AvatarFrames::new(&config(), 0.011);
+        let out = frames.step(
+            0.0,
+            &AvatarFrame {
+                stamp_unix_s: 0.0,
+                head: Some(at(0.0)),
+                reading: AvatarReading::default(),
+                gaze_in_head: Some(pose),
+            },
+        );
+        let gaze = out
+            .transforms
+            .iter()
+            .find(|t| t.child == "gaze_eyes_pose")
+            .unwrap();
+        assert_eq!((gaze.parent.as_str(), gaze.pose), ("openxr_head", pose));
+        // Not in VIEW: no pose.
+        assert!(gaze_pose(&gazexr_xr::GazeReading {
+            head_locked: false,
+            ..reading
+        })
+        .is_none());
+    }
+
+    #[test]
     fn labels_rename_and_the_root_aligns_to_the_head_s_heading() {
         let mut c = config();
         c.labels.insert("openxr_head".into(), "head_vr".into());
@@ -708,6 +807,7 @@ mod tests {
             stamp_unix_s: 0.0,
             head: Some(at(0.2)),
             reading: AvatarReading::default(),
+            gaze_in_head: None,
         };
         frames.step(0.0, &frame);
         assert!(frames.align_root_to_head());

@@ -280,6 +280,21 @@ fn check(frames: &[Value], (rpc, lines): &(Vec<String>, Vec<String>)) {
         "the lost left hand is still published at the end: {last:?}"
     );
     check_root(frames, &seen);
+    // The layer's gaze, straight ahead at infinity: gaze_eyes_pose under
+    // the head, its −z forward.
+    let gaze: Vec<&Seen> = seen
+        .iter()
+        .filter(|s| s.child == "gaze_eyes_pose")
+        .collect();
+    assert!(!gaze.is_empty(), "no gaze_eyes_pose");
+    for g in &gaze {
+        assert_eq!(g.parent, "openxr_head", "{g:?}");
+        let forward = g.rotation * DVec3::NEG_Z;
+        assert!(
+            forward.distance(DVec3::NEG_Z) < 1e-3,
+            "the gaze looks along {forward}: {g:?}"
+        );
+    }
     // The joypad: left then right, KHR simple's select and menu each; the
     // right select (button 2) pressed for a while, released at the end.
     assert!(
