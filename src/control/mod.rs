@@ -399,7 +399,6 @@ impl<R: Robot> ControlLoop<R> {
         })
     }
 
-    /// Takes in what the robot delivered by `t_s` (frames, encoders).
     /// The tick's `face` to a robot whose eyelid the session drives (the
     /// simulated head); a real robot's face has threads of its own.
     pub(crate) fn drive_eyelid(&mut self, t_s: f64, face: &crate::face::FaceRecord) {
@@ -408,6 +407,28 @@ impl<R: Robot> ControlLoop<R> {
         }
     }
 
+    /// The tick's face (DESIGN §9): the operator's `sample` into `record`
+    /// as it came (*in*), and with a `face` what its laws made of it
+    /// (nothing followed while `paused`), sent to a simulated eyelid.
+    pub(crate) fn tick_face(
+        &mut self,
+        t_s: f64,
+        face: Option<&mut crate::face::FaceDriver>,
+        sample: Option<gazexr_core::FaceSample>,
+        paused: bool,
+        record: &mut TraceRecord,
+    ) {
+        record.operator_face = sample
+            .as_ref()
+            .map(|f| crate::face::OperatorFace::of(t_s, f));
+        if let Some(face) = face {
+            let driven = face.tick(t_s, sample.filter(|_| !paused));
+            self.drive_eyelid(t_s, &driven);
+            record.face = Some(driven);
+        }
+    }
+
+    /// Takes in what the robot delivered by `t_s` (frames, encoders).
     pub(crate) fn receive(&mut self, t_s: f64) -> Result<(), RobotError> {
         for frame in self.robot.poll_frames(t_s)? {
             self.poser.push_frame(frame);

@@ -431,16 +431,16 @@ impl SessionCore {
                 unix_now_s(),
             );
         }
-        let operator_face = self.gaze.face(t_s);
-        record.operator_face = operator_face
-            .as_ref()
-            .map(|f| crate::face::OperatorFace::of(t_s, f));
-        if let Some(face) = &mut self.face {
-            let sample = operator_face.filter(|_| !self.face_paused);
-            let face = face.tick(t_s, sample);
-            self.lp.drive_eyelid(t_s, &face);
-            self.last_face = Some(face.clone());
-            record.face = Some(face);
+        let sample = self.gaze.face(t_s);
+        self.lp.tick_face(
+            t_s,
+            self.face.as_mut(),
+            sample,
+            self.face_paused,
+            &mut record,
+        );
+        if record.face.is_some() {
+            self.last_face = record.face.clone();
         }
         let mut extra = self.trace_extra.clone();
         if self.link_in_trace {

@@ -207,12 +207,7 @@ pub fn run(
             let (mut record, _) = control.tick(control_t_s, &mut operator)?;
             // The face as a session drives the simulated head's (DESIGN §9).
             let sample = operator.face(control_t_s);
-            record.operator_face = sample
-                .as_ref()
-                .map(|f| crate::face::OperatorFace::of(control_t_s, f));
-            let shown = face.tick(control_t_s, sample);
-            control.drive_eyelid(control_t_s, &shown);
-            record.face = Some(shown);
+            control.tick_face(control_t_s, Some(&mut face), sample, false, &mut record);
             records.push(record);
             true_angles.push(control.robot.true_angles());
             true_neck.push(control.robot.true_neck());
