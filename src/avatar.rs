@@ -25,6 +25,7 @@ use gazexr_yarp::name::NameServer;
 use serde::Serialize;
 
 use crate::config::{AvatarConfig, Config};
+use crate::failing::{Failing, Said};
 
 /// What the headset read in one frame, handed to the publisher.
 #[derive(Debug, Clone, Default)]
@@ -502,7 +503,8 @@ impl Ends {
             }
             self.published.extend(now);
         }
-        self.transforms_failing.after(
+        say(
+            &mut self.transforms_failing,
             &format!("the frame transforms to {}", self.setter.port()),
             result,
         );
@@ -562,8 +564,11 @@ impl Ends {
             _ => server.layout().rest(),
         };
         let result = server.set_state(state).map_err(|e| error_chain(&e));
-        self.joypad_failing
-            .after(&format!("the joypad {}", self.joypad_config.prefix), result);
+        say(
+            &mut self.joypad_failing,
+            &format!("the joypad {}", self.joypad_config.prefix),
+            result,
+        );
     }
 
     /// A joypad server of `layout`; a refusal is said once per reason and
@@ -586,7 +591,8 @@ impl Ends {
                 self.joypad = Some(server);
             }
             Err(e) => {
-                self.joypad_failing.after(
+                say(
+                    &mut self.joypad_failing,
                     &format!("the joypad {}", self.joypad_config.prefix),
                     Err(error_chain(&e)),
                 );
@@ -610,40 +616,21 @@ fn frame_transform(t: &Published, stamp_unix_s: f64) -> FrameTransform {
     }
 }
 
-/// A peer's failures said once per reason (at the 1st, 2nd, 4th, ...
-/// failure), and its recovery said.
-#[derive(Debug, Default)]
-struct Failing {
-    reason: Option<String>,
-    failures: u64,
-}
-
-impl Failing {
-    fn after(&mut self, what: &str, result: Result<(), String>) {
-        match result {
-            Ok(()) => {
-                if self.reason.take().is_some() {
-                    log::info!("avatar: {what} published again");
-                }
-                self.failures = 0;
-            }
-            Err(why) => {
-                // The reason without its countdown ("next try in N ms").
-                let why = why
-                    .split("; next try in")
-                    .next()
-                    .unwrap_or_default()
-                    .to_owned();
-                self.failures += 1;
-                if self.reason.as_deref() != Some(why.as_str()) && self.failures.is_power_of_two() {
-                    log::error!(
-                        "avatar: {what}: {why}; not published (the eyes go on; {} failure(s) so far)",
-                        self.failures
-                    );
-                }
-                self.reason = Some(why);
-            }
-        }
+/// Says `result` of publishing `what` as [`Failing`] does; a reason's retry
+/// countdown ("next try in N ms") is no new reason.
+fn say(failing: &mut Failing, what: &str, result: Result<(), String>) {
+    let result = result.map_err(|why| {
+        why.split("; next try in")
+            .next()
+            .unwrap_or_default()
+            .to_owned()
+    });
+    match failing.after(result) {
+        Said::Recovered => log::info!("avatar: {what} published again"),
+        Said::Failed { why, failures } => log::error!(
+            "avatar: {what}: {why}; not published (the eyes go on; {failures} failure(s) so far)"
+        ),
+        Said::Nothing => {}
     }
 }
 

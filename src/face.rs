@@ -25,6 +25,7 @@ use gazexr_yarp::name::NameServer;
 use serde::{Deserialize, Serialize};
 
 use crate::config::{Config, ExpressionsKind, EyelidMode, EyelidsKind, FaceConfig};
+use crate::failing::{Failing, Said};
 
 /// What a tick's trace line says of the face.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -348,15 +349,13 @@ fn run(mut end: Box<dyn EyelidEnd>, out: &Latest<f64>, shared: &Mutex<Shared>) {
     end.finish();
 }
 
-/// A face end's failures: each reason said once (reasons that keep
-/// changing, an angle in the text, at the 1st, 2nd, 4th, ... failure),
-/// its recovery said, and the next try held off for [`RETRY_AFTER`].
+/// A face end's failures, said as [`Failing`] says them, and the next
+/// try held off for [`RETRY_AFTER`].
 struct Retry {
     /// What a failure means for the face, and what a recovery says.
     failed: &'static str,
     recovered: &'static str,
-    failing: Option<String>,
-    failures: u64,
+    failing: Failing,
     retry_at: Instant,
 }
 
@@ -365,8 +364,7 @@ impl Retry {
         Self {
             failed,
             recovered,
-            failing: None,
-            failures: 0,
+            failing: Failing::default(),
             retry_at: Instant::now(),
         }
     }
@@ -378,30 +376,21 @@ impl Retry {
 
     /// Takes a try's result for the end called `name`; whether it failed.
     fn after(&mut self, name: &str, result: Result<(), String>) -> bool {
-        match result {
-            Ok(()) => {
-                if self.failing.take().is_some() {
-                    log::info!("face: {name} {}", self.recovered);
-                }
-                false
-            }
-            Err(why) => {
-                self.failures += 1;
-                if self.failing.as_deref() != Some(why.as_str()) && self.failures.is_power_of_two()
-                {
-                    log::error!(
-                        "face: {name}: {why}; {} (the eyes go on); trying again every {} s \
-                         ({} failure(s) so far)",
-                        self.failed,
-                        RETRY_AFTER.as_secs(),
-                        self.failures
-                    );
-                }
-                self.failing = Some(why);
-                self.retry_at = Instant::now() + RETRY_AFTER;
-                true
-            }
+        let failed = result.is_err();
+        match self.failing.after(result) {
+            Said::Recovered => log::info!("face: {name} {}", self.recovered),
+            Said::Failed { why, failures } => log::error!(
+                "face: {name}: {why}; {} (the eyes go on); trying again every {} s \
+                 ({failures} failure(s) so far)",
+                self.failed,
+                RETRY_AFTER.as_secs(),
+            ),
+            Said::Nothing => {}
         }
+        if failed {
+            self.retry_at = Instant::now() + RETRY_AFTER;
+        }
+        failed
     }
 }
 

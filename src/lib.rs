@@ -10,6 +10,7 @@ pub mod avatar;
 pub mod config;
 pub mod control;
 pub mod face;
+mod failing;
 pub mod frontends;
 pub mod gaze;
 pub mod lab;
