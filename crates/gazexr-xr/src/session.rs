@@ -8,7 +8,7 @@ use std::time::Duration;
 
 use openxr as xr;
 
-use super::avatar::AvatarInputs;
+use super::avatar::{AvatarInputs, AvatarReading};
 use super::gaze::{system_trackers, EnabledTrackers, EyeTracker, GazeReading, TrackerKind};
 use super::gpu::XrGpu;
 use super::projection::ProjectionTarget;
@@ -235,56 +235,8 @@ impl Connection {
         let (session, frame_waiter, frame_stream) =
             unsafe { instance.create_session::<xr::Vulkan>(system, &gpu.session_info) }?;
         let (view_space, layer_space, local_space) = reference_spaces(&session, opts.layer_space)?;
-        let set = instance.create_action_set("gazexr", "gazexr", 0)?;
-        let mut gaze = open_eye_tracker(entry, &instance, &session, &set, trackers, opts, app);
-        let mut avatar = if opts.avatar {
-            let mut log = |line: String| app.log(&line);
-            match AvatarInputs::new(&instance, &set, &mut log) {
-                Ok(a) => Some(a),
-                Err(e) => {
-                    app.log(&format!(
-                        "the controllers cannot be read ({}); the head and the eyes go on",
-                        gazexr_sync::error_chain(&e)
-                    ));
-                    None
-                }
-            }
-        } else {
-            None
-        };
-        let ext_gaze = matches!(gaze, Some(EyeTracker::Ext(_)));
-        let action_set = if ext_gaze || avatar.is_some() {
-            // A refused attach or space costs the actions, never the session:
-            // the quads (and the per-eye trackers) go on without them.
-            let attached = session
-                .attach_action_sets(&[&set])
-                .map_err(XrError::from)
-                .and_then(|()| {
-                    if let Some(EyeTracker::Ext(g)) = &mut gaze {
-                        g.attached(&session)?;
-                    }
-                    if let Some(a) = &mut avatar {
-                        a.attached(&session)?;
-                    }
-                    Ok(())
-                });
-            match attached {
-                Ok(()) => Some(set),
-                Err(e) => {
-                    app.log(&format!(
-                        "the actions cannot be attached ({}); no eye gaze action, no controllers",
-                        gazexr_sync::error_chain(&e)
-                    ));
-                    if ext_gaze {
-                        gaze = None;
-                    }
-                    avatar = None;
-                    None
-                }
-            }
-        } else {
-            None
-        };
+        let (gaze, avatar, action_set) =
+            open_actions(entry, &instance, &session, trackers, opts, app)?;
         let swapchains = quad_swapchains(&session, &gpu, app)?;
         let (projection_chains, overlay_chains) = match opts.layers {
             LayerKind::Projection => (
@@ -427,38 +379,7 @@ impl Connection {
             return Ok(());
         }
         let (views, raw_views) = self.locate_views(time)?;
-        // One sync a frame for every action (the gaze's and the hands'). A
-        // failing sync or read is no reading this frame (said now and then),
-        // not the end of the session; only a lost session or instance is.
-        let mut failed = None;
-        if let (Some(set), SessionState::Focused) = (&self.action_set, state) {
-            if let Err(e) = self.session.sync_actions(&[xr::ActiveActionSet::new(set)]) {
-                super::gaze::keep_lost(e.into(), &mut failed)?;
-            }
-        }
-        let avatar = match &mut self.avatar {
-            Some(a) if state == SessionState::Focused && failed.is_none() => {
-                let local = self.local_space.as_ref().unwrap_or(&self.layer_space);
-                match a.read(&self.instance, &self.session, local, time) {
-                    Ok(reading) => Some(reading),
-                    Err(e) => {
-                        super::gaze::keep_lost(e, &mut failed)?;
-                        None
-                    }
-                }
-            }
-            _ => None,
-        };
-        if let Some(e) = failed {
-            self.action_failures += 1;
-            if self.action_failures.is_power_of_two() {
-                app.log(&format!(
-                    "the actions failed {} time(s), the last: {}; no controllers those frames",
-                    self.action_failures,
-                    gazexr_sync::error_chain(&e)
-                ));
-            }
-        }
+        let avatar = self.read_actions(app, state, time)?;
         let gaze = match &self.gaze {
             // In the headset's own frame (VIEW) in every layer space: the
             // head's pose comes beside it (DESIGN §8).
@@ -491,6 +412,48 @@ impl Connection {
             app.captured(eye, img);
         }
         Ok(())
+    }
+
+    /// One sync a frame for every action (the gaze's and the hands'), then
+    /// the hands where the session is focused. A failing sync or read is no
+    /// reading this frame (said now and then), not the end of the session;
+    /// only a lost session or instance is.
+    fn read_actions(
+        &mut self,
+        app: &mut dyn HeadsetApp,
+        state: SessionState,
+        time: xr::Time,
+    ) -> Result<Option<AvatarReading>, XrError> {
+        let mut failed = None;
+        if let (Some(set), SessionState::Focused) = (&self.action_set, state) {
+            if let Err(e) = self.session.sync_actions(&[xr::ActiveActionSet::new(set)]) {
+                super::gaze::keep_lost(e.into(), &mut failed)?;
+            }
+        }
+        let avatar = match &mut self.avatar {
+            Some(a) if state == SessionState::Focused && failed.is_none() => {
+                let local = self.local_space.as_ref().unwrap_or(&self.layer_space);
+                match a.read(&self.instance, &self.session, local, time) {
+                    Ok(reading) => Some(reading),
+                    Err(e) => {
+                        super::gaze::keep_lost(e, &mut failed)?;
+                        None
+                    }
+                }
+            }
+            _ => None,
+        };
+        if let Some(e) = failed {
+            self.action_failures += 1;
+            if self.action_failures.is_power_of_two() {
+                app.log(&format!(
+                    "the actions failed {} time(s), the last: {}; no controllers those frames",
+                    self.action_failures,
+                    gazexr_sync::error_chain(&e)
+                ));
+            }
+        }
+        Ok(avatar)
     }
 
     /// Both quads' swapchains filled from the app's images (read back where
@@ -726,6 +689,76 @@ impl Connection {
         };
         Ok((Some([info(0), info(1)]), Some([views[0], views[1]])))
     }
+}
+
+/// A session's eye tracker, hands' actions and the set that holds them.
+type Actions = (
+    Option<EyeTracker>,
+    Option<AvatarInputs>,
+    Option<xr::ActionSet>,
+);
+
+/// The eye tracker and the hands' actions of `session` in its one action
+/// set, attached once (DESIGN §10); the set where it holds any action. A
+/// refused attach costs the actions, never the session.
+fn open_actions(
+    entry: &xr::Entry,
+    instance: &xr::Instance,
+    session: &xr::Session<xr::Vulkan>,
+    trackers: super::gaze::SystemTrackers,
+    opts: &RunOptions,
+    app: &mut dyn HeadsetApp,
+) -> Result<Actions, XrError> {
+    let set = instance.create_action_set("gazexr", "gazexr", 0)?;
+    let mut gaze = open_eye_tracker(entry, instance, session, &set, trackers, opts, app);
+    let mut avatar = if opts.avatar {
+        let mut log = |line: String| app.log(&line);
+        match AvatarInputs::new(instance, &set, &mut log) {
+            Ok(a) => Some(a),
+            Err(e) => {
+                app.log(&format!(
+                    "the controllers cannot be read ({}); the head and the eyes go on",
+                    gazexr_sync::error_chain(&e)
+                ));
+                None
+            }
+        }
+    } else {
+        None
+    };
+    let ext_gaze = matches!(gaze, Some(EyeTracker::Ext(_)));
+    let action_set = if ext_gaze || avatar.is_some() {
+        // The quads (and the per-eye trackers) go on without them.
+        let attached = session
+            .attach_action_sets(&[&set])
+            .map_err(XrError::from)
+            .and_then(|()| {
+                if let Some(EyeTracker::Ext(g)) = &mut gaze {
+                    g.attached(session)?;
+                }
+                if let Some(a) = &mut avatar {
+                    a.attached(session)?;
+                }
+                Ok(())
+            });
+        match attached {
+            Ok(()) => Some(set),
+            Err(e) => {
+                app.log(&format!(
+                    "the actions cannot be attached ({}); no eye gaze action, no controllers",
+                    gazexr_sync::error_chain(&e)
+                ));
+                if ext_gaze {
+                    gaze = None;
+                }
+                avatar = None;
+                None
+            }
+        }
+    } else {
+        None
+    };
+    Ok((gaze, avatar, action_set))
 }
 
 /// The session's eye tracker, the first of `opts.eye_trackers` that the
