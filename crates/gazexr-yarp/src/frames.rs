@@ -204,31 +204,31 @@ pub fn encode_set_transforms(transforms: &[FrameTransform]) -> Vec<u8> {
     out
 }
 
+/// A call of `method` whose arguments are all strings: `(method A ...)`.
+fn encode_string_call(method: &str, args: &[&str]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(32 + args.iter().map(|a| a.len() + 8).sum::<usize>());
+    put_list_header(&mut out, 1 + args.len());
+    put_string(&mut out, method);
+    for a in args {
+        put_string(&mut out, a);
+    }
+    out
+}
+
 /// The `getTransformsRPC` call: `(getTransformsRPC)`.
 pub fn encode_get_transforms() -> Vec<u8> {
-    let mut out = Vec::with_capacity(32);
-    put_list_header(&mut out, 1);
-    put_string(&mut out, "getTransformsRPC");
-    out
+    encode_string_call("getTransformsRPC", &[])
 }
 
 /// The `deleteTransformRPC` call: `(deleteTransformRPC parent child)`
 /// (`*` for either matches every frame).
 pub fn encode_delete_transform(parent: &str, child: &str) -> Vec<u8> {
-    let mut out = Vec::with_capacity(48 + parent.len() + child.len());
-    put_list_header(&mut out, 3);
-    put_string(&mut out, "deleteTransformRPC");
-    put_string(&mut out, parent);
-    put_string(&mut out, child);
-    out
+    encode_string_call("deleteTransformRPC", &[parent, child])
 }
 
 /// The `clearAllRPC` call: `(clearAllRPC)`.
 pub fn encode_clear_all() -> Vec<u8> {
-    let mut out = Vec::with_capacity(24);
-    put_list_header(&mut out, 1);
-    put_string(&mut out, "clearAllRPC");
-    out
+    encode_string_call("clearAllRPC", &[])
 }
 
 // ---------------------------------------------------------------- decoding
