@@ -14,6 +14,7 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use gazexr_core::avatar::custom::CustomPose;
 use gazexr_core::avatar::joypad::{DeviceInputs, Joypad, Profile};
 use gazexr_core::avatar::poses::{root_aligned_to, Held, JumpFilter, PoseHold, TrackedPose};
 use gazexr_core::avatar::{self, Hand};
@@ -48,6 +49,19 @@ pub struct Published {
     pub parent: String,
     pub child: String,
     pub pose: TrackedPose,
+    /// A static custom pose's: the server keeps it without expiry.
+    pub is_static: bool,
+}
+
+impl Published {
+    fn tracked(parent: &str, child: String, pose: TrackedPose) -> Self {
+        Self {
+            parent: parent.to_owned(),
+            child,
+            pose,
+            is_static: false,
+        }
+    }
 }
 
 /// What one frame publishes: the transforms and the joypad.
@@ -104,12 +118,26 @@ impl Device {
     }
 }
 
+/// A custom pose as configured and as the RPC last set it.
+#[derive(Debug, Clone)]
+struct Custom {
+    name: String,
+    parent: String,
+    pose: CustomPose,
+    is_static: bool,
+}
+
 /// The avatar's frames and joypad from each frame's readings.
 pub struct AvatarFrames {
     config: AvatarConfig,
     head: Device,
     hands: [Device; 2],
+    /// By role ([`avatar::TRACKER_ROLES`]).
+    trackers: Vec<Device>,
+    /// Per hand, by joint ([`avatar::HAND_JOINTS`]).
+    joints: [Vec<Device>; 2],
     gaze: Device,
+    custom: Vec<Custom>,
     /// `openxr_origin` in `openxr_origin_raw`.
     root: TrackedPose,
     last_head: Option<TrackedPose>,
@@ -118,14 +146,54 @@ pub struct AvatarFrames {
 impl AvatarFrames {
     /// For frames `period_s` apart (the jump filter's prediction).
     pub fn new(config: &AvatarConfig, period_s: f64) -> Self {
+        let devices = |n: usize| vec![Device::new(config, period_s); n];
         Self {
             config: config.clone(),
             head: Device::new(config, period_s),
             hands: [Device::new(config, period_s), Device::new(config, period_s)],
+            trackers: devices(avatar::TRACKER_ROLES.len()),
+            joints: [
+                devices(avatar::HAND_JOINTS.len()),
+                devices(avatar::HAND_JOINTS.len()),
+            ],
             gaze: Device::unfiltered(config),
+            custom: config
+                .custom_poses
+                .iter()
+                .filter_map(|c| {
+                    Some(Custom {
+                        name: c.name.clone(),
+                        parent: c.parent.clone(),
+                        pose: c.pose()?,
+                        is_static: c.static_pose,
+                    })
+                })
+                .collect(),
             root: identity(),
             last_head: None,
         }
+    }
+
+    /// `setCustomPoseRelativePosition`: whether a custom pose has that name.
+    pub fn set_custom_position(&mut self, name: &str, position_m: [f64; 3]) -> bool {
+        self.custom_mut(name, position_m)
+            .map(|c| c.pose.set_position(position_m))
+            .is_some()
+    }
+
+    /// `setCustomPoseRelativeOrientation` (radians, in the pose's order).
+    pub fn set_custom_angles(&mut self, name: &str, angles_rad: [f64; 3]) -> bool {
+        self.custom_mut(name, angles_rad)
+            .map(|c| c.pose.set_angles(angles_rad))
+            .is_some()
+    }
+
+    /// The custom pose `name`, where `values` are all finite.
+    fn custom_mut(&mut self, name: &str, values: [f64; 3]) -> Option<&mut Custom> {
+        if !values.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        self.custom.iter_mut().find(|c| c.name == name)
     }
 
     /// `alignRootFrameToHeadset`: the root to the head's heading and
@@ -143,42 +211,32 @@ impl AvatarFrames {
     /// `resetTransforms` and a runtime's re-centring of LOCAL: the root
     /// back at the raw root, every device's filter and hold started over.
     pub fn reset(&mut self, period_s: f64) {
-        self.root = identity();
-        self.head = Device::new(&self.config, period_s);
-        self.hands = [
-            Device::new(&self.config, period_s),
-            Device::new(&self.config, period_s),
-        ];
-        self.gaze = Device::unfiltered(&self.config);
+        let custom = std::mem::take(&mut self.custom);
+        *self = Self::new(&self.config, period_s);
+        // What the RPC set stays.
+        self.custom = custom;
     }
 
     /// What to publish for `frame`, at `t_s` on the caller's clock (the
     /// filters' and holds' time).
     pub fn step(&mut self, t_s: f64, frame: &AvatarFrame) -> Outgoing {
-        let label = |name: &str| self.config.label(name).to_owned();
+        let config = &self.config;
+        let label = |name: &str| config.label(name).to_owned();
         let raw = label(avatar::ROOT_RAW);
-        let mut transforms = vec![Published {
-            parent: raw.clone(),
-            child: label(avatar::ROOT),
-            pose: self.root,
-        }];
+        let mut transforms = vec![Published::tracked(&raw, label(avatar::ROOT), self.root)];
         let head = self.head.step(t_s, frame.head);
         self.last_head = head.or(self.last_head);
         if let Some(pose) = head {
-            transforms.push(Published {
-                parent: raw.clone(),
-                child: label(avatar::HEAD),
-                pose,
-            });
+            transforms.push(Published::tracked(&raw, label(avatar::HEAD), pose));
         }
         // Under the head, only while the head is published.
         let gaze = self.gaze.step(t_s, frame.gaze_in_head);
         if let (Some(pose), Some(_)) = (gaze, head) {
-            transforms.push(Published {
-                parent: label(avatar::HEAD),
-                child: label(avatar::GAZE),
+            transforms.push(Published::tracked(
+                &label(avatar::HEAD),
+                label(avatar::GAZE),
                 pose,
-            });
+            ));
         }
         let mut devices = Vec::new();
         let mut profiles = ["none"; 2];
@@ -186,23 +244,46 @@ impl AvatarFrames {
             let reading = frame.reading.hands[h].as_ref();
             let grip = self.hands[h].step(t_s, reading.and_then(|r| r.grip));
             if let Some(pose) = grip {
-                transforms.push(Published {
-                    parent: raw.clone(),
-                    child: label(hand.frame()),
-                    pose,
-                });
+                transforms.push(Published::tracked(&raw, label(hand.frame()), pose));
             }
             let profile = reading.and_then(|r| r.profile);
             profiles[h] = profile.map_or("none", Profile::tag);
             // A bound hand counts in the joypad with its profile's inputs,
             // zeros where they were not read.
             if let Some(p) = profile {
-                let inputs = reading
-                    .and_then(|r| r.inputs.clone())
-                    .unwrap_or_else(|| DeviceInputs::zero(&p.inputs(Some(hand))));
-                devices.push(inputs);
+                devices.push(
+                    reading
+                        .and_then(|r| r.inputs.clone())
+                        .unwrap_or_else(|| DeviceInputs::zero(&p.inputs(Some(hand)))),
+                );
+            }
+            let joints = frame.reading.hand_joints[h].as_deref().unwrap_or_default();
+            for (j, device) in self.joints[h].iter_mut().enumerate() {
+                let joint = joints.get(j).copied().flatten();
+                if let Some(pose) = device.step(t_s, joint) {
+                    let name = avatar::hand_joint_frame(hand, avatar::HAND_JOINTS[j]);
+                    transforms.push(Published::tracked(&raw, label(&name), pose));
+                }
             }
         }
+        // The trackers after the hands, in role order; a connected one is
+        // in the joypad whether or not its pose is valid now.
+        for (role, device) in self.trackers.iter_mut().enumerate() {
+            let reading = frame.reading.trackers.iter().find(|t| t.role == role);
+            if let Some(pose) = device.step(t_s, reading.and_then(|r| r.pose)) {
+                let name = avatar::tracker_frame(avatar::TRACKER_ROLES[role]);
+                transforms.push(Published::tracked(&raw, label(&name), pose));
+            }
+            if let Some(r) = reading {
+                devices.push(
+                    r.inputs
+                        .clone()
+                        .unwrap_or_else(|| DeviceInputs::zero(&Profile::ViveTracker.inputs(None))),
+                );
+            }
+        }
+        let custom = self.custom_poses(&transforms);
+        transforms.extend(custom);
         Outgoing {
             stamp_unix_s: frame.stamp_unix_s,
             transforms,
@@ -210,6 +291,46 @@ impl AvatarFrames {
             profiles,
         }
     }
+
+    /// The custom poses whose parent is published now (or is the root), in
+    /// the root: the parent's raw pose put in `openxr_origin`, as the
+    /// device computes them.
+    fn custom_poses(&self, tracked: &[Published]) -> Vec<Published> {
+        let root = self.config.label(avatar::ROOT);
+        let root_from_raw = invert(&self.root);
+        self.custom
+            .iter()
+            .filter_map(|c| {
+                let parent = if c.parent == root || c.parent == avatar::ROOT {
+                    identity()
+                } else {
+                    let named = |t: &&Published| {
+                        t.child == c.parent || t.child == self.config.label(&c.parent)
+                    };
+                    let raw = self.config.label(avatar::ROOT_RAW);
+                    let in_raw = tracked.iter().filter(|t| t.parent == raw).find(named)?;
+                    compose(&root_from_raw, &in_raw.pose)
+                };
+                let (position_m, rotation) = c.pose.from_parent(parent.position_m, parent.rotation);
+                Some(Published {
+                    parent: root.to_owned(),
+                    child: c.name.clone(),
+                    pose: TrackedPose::at(position_m, rotation),
+                    is_static: c.is_static,
+                })
+            })
+            .collect()
+    }
+}
+
+/// `a · b` of two rigid poses.
+fn compose(a: &TrackedPose, b: &TrackedPose) -> TrackedPose {
+    TrackedPose::at(a.position_m + a.rotation * b.position_m, a.rotation * b.rotation)
+}
+
+fn invert(a: &TrackedPose) -> TrackedPose {
+    let rotation = a.rotation.inverse();
+    TrackedPose::at(-(rotation * a.position_m), rotation)
 }
 
 /// The avatar published from a thread of its own: each frame handed in
@@ -609,7 +730,7 @@ fn frame_transform(t: &Published, stamp_unix_s: f64) -> FrameTransform {
     FrameTransform {
         parent: t.parent.clone(),
         child: t.child.clone(),
-        is_static: false,
+        is_static: t.is_static,
         stamp_unix_s,
         translation_m: t.pose.position_m.to_array(),
         rotation_wxyz: [q.w, q.x, q.y, q.z],
@@ -732,6 +853,147 @@ mod tests {
         // Left (4 buttons, zeros: not read), then right: B is button 5.
         assert_eq!(out.joypad.buttons, [0., 0., 0., 0., 0., 1., 0.]);
         assert_eq!(out.profiles, ["oculus_touch_controller"; 2]);
+    }
+
+    fn with_head(reading: AvatarReading) -> AvatarFrame {
+        AvatarFrame {
+            stamp_unix_s: 0.0,
+            head: Some(at(0.0)),
+            reading,
+            gaze_in_head: None,
+        }
+    }
+
+    fn find<'a>(out: &'a Outgoing, child: &str) -> Option<&'a Published> {
+        out.transforms.iter().find(|t| t.child == child)
+    }
+
+    #[test]
+    fn trackers_follow_the_hands_in_role_order_and_a_glitch_is_held_back() {
+        use gazexr_xr::avatar::TrackerReading;
+        let mut frames = AvatarFrames::new(&config(), 0.011);
+        let waist = avatar::TRACKER_ROLES.iter().position(|r| *r == "waist").unwrap();
+        let left_foot = avatar::TRACKER_ROLES.iter().position(|r| *r == "left_foot").unwrap();
+        let reading = |t: f64, glitch: f64| {
+            let mut r = AvatarReading::default();
+            let mut pressed = DeviceInputs::zero(&Profile::ViveTracker.inputs(None));
+            pressed.buttons[0] = true; // the waist's menu
+            // Listed out of role order: the joypad puts the foot first.
+            r.trackers = vec![
+                TrackerReading {
+                    role: waist,
+                    pose: Some(at(0.5 + glitch + 0.001 * t)),
+                    inputs: Some(pressed),
+                },
+                TrackerReading {
+                    role: left_foot,
+                    pose: None,
+                    inputs: None,
+                },
+            ];
+            r.hands[1] = Some(HandReading {
+                profile: Some(Profile::KhrSimple),
+                grip: None,
+                inputs: None,
+            });
+            r
+        };
+        let out = frames.step(0.0, &with_head(reading(0.0, 0.0)));
+        let published = find(&out, "vive_tracker_waist_pose").unwrap();
+        assert_eq!(published.parent, "openxr_origin_raw");
+        assert_eq!(published.pose, at(0.5));
+        assert!(find(&out, "vive_tracker_left_foot_pose").is_none(), "no pose yet");
+        // Right hand (simple: 2 buttons), left foot (4), waist (4): the
+        // waist's menu is button 6.
+        assert_eq!(out.joypad.buttons, [0., 0., 0., 0., 0., 0., 1., 0., 0., 0.]);
+        assert_eq!(out.joypad.axes.len(), 2);
+        assert_eq!(out.joypad.sticks.len(), 2);
+        for i in 1..10 {
+            frames.step(0.011 * f64::from(i), &with_head(reading(f64::from(i), 0.0)));
+        }
+        // A 0.5 m jump for one frame: what goes out stays within the
+        // filter's 0.1 m of where the tracker was.
+        let out = frames.step(0.11, &with_head(reading(10.0, 0.5)));
+        let x = find(&out, "vive_tracker_waist_pose").unwrap().pose.position_m.x;
+        assert!((x - 0.51).abs() < 0.1, "the glitch passed: x {x}");
+    }
+
+    #[test]
+    fn hand_joints_go_under_the_raw_root_named_by_hand_and_joint() {
+        let mut frames = AvatarFrames::new(&config(), 0.011);
+        let mut reading = AvatarReading::default();
+        let mut joints = vec![None; avatar::HAND_JOINTS.len()];
+        joints[1] = Some(at(0.25)); // the wrist
+        joints[25] = Some(at(0.35)); // the little finger's tip
+        reading.hand_joints[0] = Some(joints);
+        let out = frames.step(0.0, &with_head(reading));
+        let wrist = find(&out, "openxr_left_hand_joint_wrist").unwrap();
+        assert_eq!((wrist.parent.as_str(), wrist.pose), ("openxr_origin_raw", at(0.25)));
+        assert_eq!(
+            find(&out, "openxr_left_hand_joint_little_tip").unwrap().pose,
+            at(0.35)
+        );
+        assert!(find(&out, "openxr_left_hand_joint_palm").is_none());
+        assert!(!out.transforms.iter().any(|t| t.child.contains("right_hand_joint")));
+    }
+
+    #[test]
+    fn a_custom_pose_is_its_parent_s_in_the_root_and_the_rpc_moves_it() {
+        use crate::config::avatar::{Component, CustomPoseConfig, Star};
+        let mut c = config();
+        c.labels.insert("openxr_head".into(), "head_vr".into());
+        c.custom_poses.push(CustomPoseConfig {
+            name: "head_height".into(),
+            parent: "head_vr".into(),
+            euler_angles: "yxz".into(),
+            relative_position: [
+                Component::Star(Star::Star),
+                Component::Value(0.1),
+                Component::Star(Star::Star),
+            ],
+            relative_rotation: [
+                Component::Value(0.0),
+                Component::Star(Star::Star),
+                Component::Star(Star::Star),
+            ],
+            static_pose: true,
+        });
+        let mut frames = AvatarFrames::new(&c, 0.011);
+        let (yaw, pitch) = (0.4, 0.2);
+        let head = TrackedPose::at(
+            DVec3::new(0.3, 1.6, -0.2),
+            DQuat::from_rotation_y(yaw) * DQuat::from_rotation_x(pitch),
+        );
+        let frame = |head: TrackedPose| AvatarFrame {
+            head: Some(head),
+            ..with_head(AvatarReading::default())
+        };
+        // The root unaligned: the head's height, 0.1 m up its pitched y
+        // axis; its heading alone (yxz: R = Ry·Rx·Rz).
+        let out = frames.step(0.0, &frame(head));
+        let custom = find(&out, "head_height").unwrap();
+        assert_eq!(custom.parent, "openxr_origin");
+        assert!(custom.is_static);
+        let y = 1.6 + 0.1 * pitch.cos();
+        assert!((custom.pose.position_m - DVec3::new(0.0, y, 0.0)).length() < 1e-9);
+        assert!(custom.pose.rotation.angle_between(DQuat::from_rotation_y(yaw)) < 1e-9);
+        // Aligned to a level head: it is the root's origin, heading 0 there.
+        let level = TrackedPose::at(head.position_m, DQuat::from_rotation_y(yaw));
+        frames.step(0.011, &frame(level));
+        assert!(frames.align_root_to_head());
+        let out = frames.step(0.022, &frame(level));
+        let custom = find(&out, "head_height").unwrap();
+        assert!((custom.pose.position_m - DVec3::new(0.0, 0.1, 0.0)).length() < 1e-9);
+        assert!(custom.pose.rotation.angle_between(DQuat::IDENTITY) < 1e-9);
+        assert!(frames.set_custom_angles("head_height", [0.3, 9.0, 9.0]));
+        assert!(frames.set_custom_position("head_height", [5.0, 0.0, 5.0]));
+        assert!(!frames.set_custom_position("nothing", [0.0; 3]));
+        assert!(!frames.set_custom_angles("head_height", [f64::NAN, 0.0, 0.0]));
+        let out = frames.step(0.033, &frame(level));
+        let custom = find(&out, "head_height").unwrap();
+        assert!(custom.pose.position_m.length() < 1e-9, "x, z stay dropped; y offset 0");
+        let turned = DQuat::from_rotation_y(0.3);
+        assert!(custom.pose.rotation.angle_between(turned) < 1e-7, "{:?}", custom.pose);
     }
 
     #[test]

@@ -5,6 +5,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 use super::{field_error, positive_at_most, within, yarp_port, ConfigError};
+use gazexr_core::avatar::custom::{CustomPose, EulerOrder};
 use gazexr_core::avatar::poses::JumpChecks;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -31,6 +32,63 @@ pub struct AvatarConfig {
     pub jump_max_convergence_s: f64,
     /// A pose not tracked for this long is no longer published.
     pub lost_timeout_s: f64,
+    /// The device's `CUSTOM_POSES`: frames made from another one.
+    #[serde(default)]
+    pub custom_poses: Vec<CustomPoseConfig>,
+}
+
+/// One custom pose (`gazexr_core::avatar::custom`): published in
+/// `openxr_origin` as `name`, from `parent`'s pose each frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CustomPoseConfig {
+    pub name: String,
+    /// A published frame (its name or its label), or the root.
+    pub parent: String,
+    /// The order of the angles, e.g. `xyz`, `zyx`, `zyz`.
+    pub euler_angles: String,
+    /// Metres in the parent's frame, or `"*"` (the component is 0).
+    pub relative_position: [Component; 3],
+    /// Radians added to the parent's angles, or `"*"` (the angle is 0).
+    pub relative_rotation: [Component; 3],
+    /// Published as a static transform (a server keeps it without expiry).
+    #[serde(default)]
+    pub static_pose: bool,
+}
+
+/// A number or `"*"`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Component {
+    Value(f64),
+    Star(Star),
+}
+
+/// The string `"*"`, and nothing else.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Star {
+    #[serde(rename = "*")]
+    Star,
+}
+
+impl Component {
+    fn offset(self) -> Option<f64> {
+        match self {
+            Component::Value(v) => Some(v),
+            Component::Star(_) => None,
+        }
+    }
+}
+
+impl CustomPoseConfig {
+    /// Its settings for the math (checked by [`AvatarConfig::validate`]).
+    pub fn pose(&self) -> Option<CustomPose> {
+        Some(CustomPose {
+            order: EulerOrder::parse(&self.euler_angles).ok()?,
+            position_m: self.relative_position.map(Component::offset),
+            angles_rad: self.relative_rotation.map(Component::offset),
+        })
+    }
 }
 
 impl AvatarConfig {
@@ -63,6 +121,32 @@ impl AvatarConfig {
                         &format!("avatar.labels.{from}"),
                         &format!("{what} must be a name without spaces, not `{name}`"),
                     ));
+                }
+            }
+        }
+        let mut names = std::collections::BTreeSet::new();
+        for (i, c) in self.custom_poses.iter().enumerate() {
+            let at = |field: &str| format!("avatar.custom_poses[{i}].{field}");
+            for (field, name) in [("name", &c.name), ("parent", &c.parent)] {
+                if name.is_empty() || name.chars().any(|c| c.is_whitespace()) {
+                    return Err(field_error(
+                        &at(field),
+                        &format!("must be a frame name without spaces, not `{name}`"),
+                    ));
+                }
+            }
+            if !names.insert(c.name.as_str()) {
+                return Err(field_error(&at("name"), &format!("`{}` twice", c.name)));
+            }
+            if let Err(e) = EulerOrder::parse(&c.euler_angles) {
+                return Err(field_error(&at("euler_angles"), &e.to_string()));
+            }
+            for (field, list) in [
+                ("relative_position", &c.relative_position),
+                ("relative_rotation", &c.relative_rotation),
+            ] {
+                if list.iter().any(|v| v.offset().is_some_and(|v| !v.is_finite())) {
+                    return Err(field_error(&at(field), "numbers must be finite"));
                 }
             }
         }

@@ -6,7 +6,7 @@
 //! field (`cameras.left.fx_px: must be > 0, got -3`). Nothing here touches
 //! the robot or the GPU; it only turns text into checked parameters.
 
-mod avatar;
+pub mod avatar;
 mod face;
 mod overlays;
 

@@ -30,10 +30,27 @@ pub struct HandReading {
     pub inputs: Option<DeviceInputs>,
 }
 
-/// What the avatar's inputs gave this frame: the left hand, the right.
+/// What one connected Vive tracker gave this frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrackerReading {
+    /// Its role, an index into [`gazexr_core::avatar::TRACKER_ROLES`].
+    pub role: usize,
+    /// Its pose in LOCAL, where it is valid now.
+    pub pose: Option<TrackedPose>,
+    /// The tracker profile's inputs ([`Profile::ViveTracker`]).
+    pub inputs: Option<DeviceInputs>,
+}
+
+/// What the avatar's inputs gave this frame: the left hand, the right,
+/// the connected trackers (by role order) and each hand's tracked joints.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct AvatarReading {
     pub hands: [Option<HandReading>; 2],
+    pub trackers: Vec<TrackerReading>,
+    /// `XR_EXT_hand_tracking`'s joints in LOCAL, in
+    /// [`gazexr_core::avatar::HAND_JOINTS`] order (`None`: not valid now),
+    /// where the runtime tracks that hand.
+    pub hand_joints: [Option<Vec<Option<TrackedPose>>>; 2],
 }
 
 /// One input's action, of the kind its path reads.

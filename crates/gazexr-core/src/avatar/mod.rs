@@ -4,6 +4,7 @@
 //! ([`poses`]: the jump filter, the last pose held while tracking is
 //! lost, the root frame aligned to the head). Pure: no clock, no I/O.
 
+pub mod custom;
 pub mod joypad;
 pub mod poses;
 

@@ -1,6 +1,7 @@
 //! DESIGN §10: the joypad's order, the jump filter, the held pose and the
 //! root aligned to the head, against hand-computed cases.
 
+use gazexr_core::avatar::custom::{CustomPose, EulerOrder};
 use gazexr_core::avatar::joypad::{DeviceInputs, Joypad, Profile};
 use gazexr_core::avatar::poses::{
     root_aligned_to, Held, JumpChecks, JumpFilter, PoseHold, TrackedPose,
@@ -176,6 +177,69 @@ fn the_root_takes_the_head_s_y_angle_and_position_and_stays_level() {
         DQuat::from_xyzw(0.0, 0.0, 0.0, 0.0)
     ))
     .is_none());
+}
+
+#[test]
+fn a_custom_pose_keeps_the_numbered_components_of_the_parent_moved_by_its_offset() {
+    // The parent: R = Rx(a)·Ry(b)·Rz(c), built axis by axis.
+    let (a, b, c) = (0.4_f64, -0.3_f64, 1.1_f64);
+    let parent_rotation =
+        DQuat::from_rotation_x(a) * DQuat::from_rotation_y(b) * DQuat::from_rotation_z(c);
+    let parent_position = DVec3::new(0.2, 1.5, -0.4);
+    let pose = CustomPose {
+        order: EulerOrder::parse("xyz").unwrap(),
+        position_m: [Some(0.1), None, Some(-0.2)],
+        angles_rad: [Some(0.05), None, Some(0.0)],
+    };
+    let (position, rotation) = pose.from_parent(parent_position, parent_rotation);
+    // Independently: the offset through the parent's matrix, y dropped.
+    let m = glam::DMat3::from_quat(parent_rotation);
+    let moved = parent_position + m.col(0) * 0.1 + m.col(2) * -0.2;
+    assert!((position - DVec3::new(moved.x, 0.0, moved.z)).length() < 1e-12);
+    // x's angle moved by 0.05, y's dropped, z's kept.
+    let expected = DQuat::from_rotation_x(a + 0.05) * DQuat::from_rotation_z(c);
+    assert!(rotation.angle_between(expected) < 1e-9, "{rotation} vs {expected}");
+
+    // The heading alone: angles [θ, *, *] in yxz, height alone: [*, 0, *].
+    let heading_only = CustomPose {
+        order: EulerOrder::parse("YXZ").unwrap(),
+        position_m: [None, Some(0.0), None],
+        angles_rad: [Some(0.0), None, None],
+    };
+    let yaw = 0.7;
+    let head = DQuat::from_rotation_y(yaw) * DQuat::from_rotation_x(0.3) * DQuat::from_rotation_z(-0.2);
+    let (p, r) = heading_only.from_parent(parent_position, head);
+    assert!((p - DVec3::new(0.0, 1.5, 0.0)).length() < 1e-12);
+    assert!(r.angle_between(DQuat::from_rotation_y(yaw)) < 1e-9);
+
+    // A proper Euler order works the same way: zyz, all kept, offsets 0: the parent.
+    let all = CustomPose {
+        order: EulerOrder::parse("zyz").unwrap(),
+        position_m: [Some(0.0); 3],
+        angles_rad: [Some(0.0); 3],
+    };
+    let (p, r) = all.from_parent(parent_position, parent_rotation);
+    assert!((p - parent_position).length() < 1e-12);
+    assert!(r.angle_between(parent_rotation) < 1e-9);
+}
+
+#[test]
+fn a_custom_pose_s_offsets_change_over_rpc_and_a_star_stays_one() {
+    let mut pose = CustomPose {
+        order: EulerOrder::parse("xyz").unwrap(),
+        position_m: [Some(0.0), None, Some(0.0)],
+        angles_rad: [None, Some(0.0), None],
+    };
+    pose.set_position([1.0, 2.0, 3.0]);
+    pose.set_angles([0.1, 0.2, 0.3]);
+    assert_eq!(pose.position_m, [Some(1.0), None, Some(3.0)]);
+    assert_eq!(pose.angles_rad, [None, Some(0.2), None]);
+    let (p, r) = pose.from_parent(DVec3::ZERO, DQuat::IDENTITY);
+    assert_eq!(p, DVec3::new(1.0, 0.0, 3.0));
+    assert!(r.angle_between(DQuat::from_rotation_y(0.2)) < 1e-12);
+    for bad in ["xy", "xxy", "xyw", "abc", "xyzx"] {
+        assert!(EulerOrder::parse(bad).is_err(), "{bad}");
+    }
 }
 
 proptest! {
