@@ -424,6 +424,16 @@ impl AvatarPublisher {
         s.avatar.reset(period_s);
     }
 
+    /// `setCustomPoseRelativePosition`: whether `name` is a custom pose.
+    pub fn set_custom_position(&self, name: &str, position_m: [f64; 3]) -> bool {
+        lock(&self.state).avatar.set_custom_position(name, position_m)
+    }
+
+    /// `setCustomPoseRelativeOrientation` (radians).
+    pub fn set_custom_angles(&self, name: &str, angles_rad: [f64; 3]) -> bool {
+        lock(&self.state).avatar.set_custom_angles(name, angles_rad)
+    }
+
     /// `restartJoypadControlServer`: its ports closed and opened again.
     pub fn restart_joypad(&self) {
         lock(&self.state).restart_joypad = true;

@@ -49,6 +49,13 @@ impl Args<'_> {
             .ok_or_else(|| format!("{}: {what} must be a number, got {}", self.name, text(v)))
     }
 
+    fn string(&self, i: usize, what: &str) -> Result<&str, String> {
+        match &self.values[i] {
+            Value::String(s) => Ok(s.as_str()),
+            v => Err(format!("{}: {what} must be a string, got {}", self.name, text(v))),
+        }
+    }
+
     fn i32(&self, i: usize, what: &str) -> Result<i64, String> {
         let v = &self.values[i];
         match v {
@@ -95,6 +102,26 @@ fn text(v: &Value) -> String {
 /// `f` of the avatar's publisher, as a thrift bool; false without one.
 fn avatar_call(lab: &Lab, f: impl FnOnce(&crate::avatar::AvatarPublisher) -> bool) -> Vec<Value> {
     flag(lab.avatar.as_deref().is_some_and(f))
+}
+
+/// `setCustomPoseRelativePosition`/`Orientation`: a custom pose's name and
+/// three numbers; false for a name not configured.
+fn set_custom_pose(
+    lab: &Lab,
+    args: &Args<'_>,
+    units: &str,
+    set: fn(&crate::avatar::AvatarPublisher, &str, [f64; 3]) -> bool,
+) -> Result<Vec<Value>, String> {
+    args.count(4)?;
+    let name = args.string(0, "customFrameName")?;
+    let mut values = [0.0; 3];
+    for (i, v) in values.iter_mut().enumerate() {
+        *v = args.f64(i + 1, units)?;
+        if !v.is_finite() {
+            return Err(format!("{}: {units} must be finite", args.name));
+        }
+    }
+    Ok(avatar_call(lab, |a| set(a, name, values)))
 }
 
 /// The profile `hand` is bound to, `none` without a publisher.
@@ -476,6 +503,18 @@ const COMMANDS: &[Command] = &[
     getter!("alignRootFrameToHeadset", "openxr_origin to the head's heading and position (the raw root stays); false without a head or where the avatar is not published.", |lab| avatar_call(lab, |a| a.align_root_to_head())),
     getter!("getLeftHandInteractionProfile", "The profile the left hand is bound to (oculus_touch_controller, htc_vive_controller, khr_simple_controller, valve_index_controller, none).", |lab| hand_profile(lab, gazexr_core::avatar::Hand::Left)),
     getter!("getRightHandInteractionProfile", "The profile the right hand is bound to.", |lab| hand_profile(lab, gazexr_core::avatar::Hand::Right)),
+    Command {
+        name: "setCustomPoseRelativePosition",
+        args: "customFrameName x y z",
+        help: "A custom pose's offset in its parent's frame, m (a `*` component stays dropped); false for a name not configured.",
+        run: |lab, a| set_custom_pose(lab, a, "x, y, z (m)", |p, n, v| p.set_custom_position(n, v)),
+    },
+    Command {
+        name: "setCustomPoseRelativeOrientation",
+        args: "customFrameName angle1 angle2 angle3",
+        help: "A custom pose's angle offsets, rad, in its configured Euler order (a `*` angle stays dropped); false for a name not configured.",
+        run: |lab, a| set_custom_pose(lab, a, "angles (rad)", |p, n, v| p.set_custom_angles(n, v)),
+    },
     getter!("restartJoypadControlServer", "The joypad's ports closed and opened again; false where it is not published.", |lab| avatar_call(lab, |a| { a.restart_joypad(); true })),
     Command {
         name: "resetView",
