@@ -325,7 +325,10 @@ impl AvatarFrames {
 
 /// `a · b` of two rigid poses.
 fn compose(a: &TrackedPose, b: &TrackedPose) -> TrackedPose {
-    TrackedPose::at(a.position_m + a.rotation * b.position_m, a.rotation * b.rotation)
+    TrackedPose::at(
+        a.position_m + a.rotation * b.position_m,
+        a.rotation * b.rotation,
+    )
 }
 
 fn invert(a: &TrackedPose) -> TrackedPose {
@@ -426,7 +429,9 @@ impl AvatarPublisher {
 
     /// `setCustomPoseRelativePosition`: whether `name` is a custom pose.
     pub fn set_custom_position(&self, name: &str, position_m: [f64; 3]) -> bool {
-        lock(&self.state).avatar.set_custom_position(name, position_m)
+        lock(&self.state)
+            .avatar
+            .set_custom_position(name, position_m)
     }
 
     /// `setCustomPoseRelativeOrientation` (radians).
@@ -773,6 +778,17 @@ fn identity() -> TrackedPose {
 #[derive(Debug, Clone, Serialize)]
 pub struct AvatarRecord {
     pub hands: [Option<HandRecord>; 2],
+    /// The connected trackers, by role.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub trackers: Vec<TrackerRecord>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TrackerRecord {
+    pub role: &'static str,
+    /// As [`HandRecord::grip`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub pose: Option<([f64; 3], [f64; 4])>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -803,6 +819,18 @@ impl AvatarRecord {
                     }
                 })
             }),
+            trackers: reading
+                .trackers
+                .iter()
+                .filter_map(|t| {
+                    Some(TrackerRecord {
+                        role: avatar::TRACKER_ROLES.get(t.role)?,
+                        pose: t
+                            .pose
+                            .map(|p| (p.position_m.to_array(), p.rotation.to_array())),
+                    })
+                })
+                .collect(),
         }
     }
 }
@@ -882,13 +910,19 @@ mod tests {
     fn trackers_follow_the_hands_in_role_order_and_a_glitch_is_held_back() {
         use gazexr_xr::avatar::TrackerReading;
         let mut frames = AvatarFrames::new(&config(), 0.011);
-        let waist = avatar::TRACKER_ROLES.iter().position(|r| *r == "waist").unwrap();
-        let left_foot = avatar::TRACKER_ROLES.iter().position(|r| *r == "left_foot").unwrap();
+        let waist = avatar::TRACKER_ROLES
+            .iter()
+            .position(|r| *r == "waist")
+            .unwrap();
+        let left_foot = avatar::TRACKER_ROLES
+            .iter()
+            .position(|r| *r == "left_foot")
+            .unwrap();
         let reading = |t: f64, glitch: f64| {
             let mut r = AvatarReading::default();
             let mut pressed = DeviceInputs::zero(&Profile::ViveTracker.inputs(None));
             pressed.buttons[0] = true; // the waist's menu
-            // Listed out of role order: the joypad puts the foot first.
+                                       // Listed out of role order: the joypad puts the foot first.
             r.trackers = vec![
                 TrackerReading {
                     role: waist,
@@ -912,7 +946,10 @@ mod tests {
         let published = find(&out, "vive_tracker_waist_pose").unwrap();
         assert_eq!(published.parent, "openxr_origin_raw");
         assert_eq!(published.pose, at(0.5));
-        assert!(find(&out, "vive_tracker_left_foot_pose").is_none(), "no pose yet");
+        assert!(
+            find(&out, "vive_tracker_left_foot_pose").is_none(),
+            "no pose yet"
+        );
         // Right hand (simple: 2 buttons), left foot (4), waist (4): the
         // waist's menu is button 6.
         assert_eq!(out.joypad.buttons, [0., 0., 0., 0., 0., 0., 1., 0., 0., 0.]);
@@ -924,7 +961,11 @@ mod tests {
         // A 0.5 m jump for one frame: what goes out stays within the
         // filter's 0.1 m of where the tracker was.
         let out = frames.step(0.11, &with_head(reading(10.0, 0.5)));
-        let x = find(&out, "vive_tracker_waist_pose").unwrap().pose.position_m.x;
+        let x = find(&out, "vive_tracker_waist_pose")
+            .unwrap()
+            .pose
+            .position_m
+            .x;
         assert!((x - 0.51).abs() < 0.1, "the glitch passed: x {x}");
     }
 
@@ -938,13 +979,21 @@ mod tests {
         reading.hand_joints[0] = Some(joints);
         let out = frames.step(0.0, &with_head(reading));
         let wrist = find(&out, "openxr_left_hand_joint_wrist").unwrap();
-        assert_eq!((wrist.parent.as_str(), wrist.pose), ("openxr_origin_raw", at(0.25)));
         assert_eq!(
-            find(&out, "openxr_left_hand_joint_little_tip").unwrap().pose,
+            (wrist.parent.as_str(), wrist.pose),
+            ("openxr_origin_raw", at(0.25))
+        );
+        assert_eq!(
+            find(&out, "openxr_left_hand_joint_little_tip")
+                .unwrap()
+                .pose,
             at(0.35)
         );
         assert!(find(&out, "openxr_left_hand_joint_palm").is_none());
-        assert!(!out.transforms.iter().any(|t| t.child.contains("right_hand_joint")));
+        assert!(!out
+            .transforms
+            .iter()
+            .any(|t| t.child.contains("right_hand_joint")));
     }
 
     #[test]
@@ -986,7 +1035,13 @@ mod tests {
         assert!(custom.is_static);
         let y = 1.6 + 0.1 * pitch.cos();
         assert!((custom.pose.position_m - DVec3::new(0.0, y, 0.0)).length() < 1e-9);
-        assert!(custom.pose.rotation.angle_between(DQuat::from_rotation_y(yaw)) < 1e-9);
+        assert!(
+            custom
+                .pose
+                .rotation
+                .angle_between(DQuat::from_rotation_y(yaw))
+                < 1e-9
+        );
         // Aligned to a level head: it is the root's origin, heading 0 there.
         let level = TrackedPose::at(head.position_m, DQuat::from_rotation_y(yaw));
         frames.step(0.011, &frame(level));
@@ -1001,9 +1056,16 @@ mod tests {
         assert!(!frames.set_custom_angles("head_height", [f64::NAN, 0.0, 0.0]));
         let out = frames.step(0.033, &frame(level));
         let custom = find(&out, "head_height").unwrap();
-        assert!(custom.pose.position_m.length() < 1e-9, "x, z stay dropped; y offset 0");
+        assert!(
+            custom.pose.position_m.length() < 1e-9,
+            "x, z stay dropped; y offset 0"
+        );
         let turned = DQuat::from_rotation_y(0.3);
-        assert!(custom.pose.rotation.angle_between(turned) < 1e-7, "{:?}", custom.pose);
+        assert!(
+            custom.pose.rotation.angle_between(turned) < 1e-7,
+            "{:?}",
+            custom.pose
+        );
     }
 
     #[test]

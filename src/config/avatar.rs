@@ -145,7 +145,10 @@ impl AvatarConfig {
                 ("relative_position", &c.relative_position),
                 ("relative_rotation", &c.relative_rotation),
             ] {
-                if list.iter().any(|v| v.offset().is_some_and(|v| !v.is_finite())) {
+                if list
+                    .iter()
+                    .any(|v| v.offset().is_some_and(|v| !v.is_finite()))
+                {
                     return Err(field_error(&at(field), "numbers must be finite"));
                 }
             }

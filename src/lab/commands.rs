@@ -52,7 +52,11 @@ impl Args<'_> {
     fn string(&self, i: usize, what: &str) -> Result<&str, String> {
         match &self.values[i] {
             Value::String(s) => Ok(s.as_str()),
-            v => Err(format!("{}: {what} must be a string, got {}", self.name, text(v))),
+            v => Err(format!(
+                "{}: {what} must be a string, got {}",
+                self.name,
+                text(v)
+            )),
         }
     }
 

@@ -110,17 +110,23 @@ const SCRIPT: &str = "ipd 0.064\n0 0 0 inf 1 1\n\
                       button 4.5 khr_simple_controller_right_select_click 1\n\
                       button 5.0 khr_simple_controller_right_select_click 0\n";
 
-#[test]
-fn a_lab_s_clients_read_the_head_hands_and_joypad_the_runtime_gave() {
-    let Some(dir) = eye_tracker::prepare("avatar-yarp") else {
-        return;
-    };
-    let Some(()) = require("avatar-yarp", yarp::ready()) else {
-        return;
-    };
-    let Some(reader) = require("avatar-yarp", build_reader(dir.path())) else {
-        return;
-    };
+/// What a lab run gave: the frame log, the RPC replies (then whether
+/// `yarp exists` found the joypad), the reader's lines.
+struct LabRun {
+    frames: Vec<Value>,
+    rpc: Vec<String>,
+    lines: Vec<String>,
+}
+
+/// `gazexr headset` on Monado (two `simple` controllers) with the layer
+/// playing `script`, `avatar` more of the `avatar` config block; at frame
+/// 30 (about 1.5 s) the lab makes `calls` on the viewer's RPC port, checks
+/// the joypad exists as YARP's own tool asks, and reads for 6 s. `None`
+/// where a peer is missing (said).
+fn lab_run(name: &str, script: &str, avatar: &str, calls: &[&'static str]) -> Option<LabRun> {
+    let dir = eye_tracker::prepare(name)?;
+    require(name, yarp::ready())?;
+    let reader = require(name, build_reader(dir.path()))?;
     let ns = gazexr_yarp::name::NameServer::from_yarp_config().expect("yarp.conf");
     let server = Reaped(
         Command::new("yarpdev")
@@ -140,22 +146,21 @@ fn a_lab_s_clients_read_the_head_hands_and_joypad_the_runtime_gave() {
                        "local_prefix": "/gazexr-test/avatar"}},
             "avatar": {{"transform_server": "/frameTransformSet/serverRPC",
                         "joypad": "/gazexr-test/avatar/joypad",
-                        "lost_timeout_s": 0.5}}}}"#
+                        "lost_timeout_s": 0.5{avatar}}}}}"#
     );
-    // At frame 30 (about 1.5 s) the lab aligns the root, asks a profile,
-    // checks the joypad exists as YARP's own tool asks, and reads for 6 s.
     let heard: Arc<Mutex<(Vec<String>, Vec<String>)>> = Arc::default();
     let probe_heard = heard.clone();
+    let calls = calls.to_vec();
     let probe = move || {
         let rpc = "/gazexr-test/avatar/viewer/rpc:i";
-        let align = yarp::yarp_rpc(rpc, "alignRootFrameToHeadset");
-        let profile = yarp::yarp_rpc(rpc, "getLeftHandInteractionProfile");
+        let mut replies: Vec<String> = calls.iter().map(|c| yarp::yarp_rpc(rpc, c)).collect();
         let exists = Command::new("yarp")
             .args(["exists", "/gazexr-test/avatar/joypad/rpc:i"])
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .status()
             .is_ok_and(|s| s.success());
+        replies.push(exists.to_string());
         let out = Command::new(&reader)
             .args([
                 "/gazexr-test/avatar/reader",
@@ -170,12 +175,12 @@ fn a_lab_s_clients_read_the_head_hands_and_joypad_the_runtime_gave() {
             .lines()
             .map_while(Result::ok)
             .collect();
-        *probe_heard.lock().unwrap() = (vec![align, profile, exists.to_string()], lines);
+        *probe_heard.lock().unwrap() = (replies, lines);
     };
     let run = eye_tracker::run_with_layer_probing(
         dir.path(),
         "ext",
-        SCRIPT,
+        script,
         &config,
         &[],
         &[("GAZEXR_MONADO_CONTROLLERS", "simple")],
@@ -186,10 +191,24 @@ fn a_lab_s_clients_read_the_head_hands_and_joypad_the_runtime_gave() {
     let left = yarp::yarp_rpc("/frameTransformGet/serverRPC", "getTransformsRPC");
     drop(server);
     assert!(
-        !left.contains("openxr"),
+        !left.contains("openxr") && !left.contains("vive_tracker"),
         "left on the server after exit: {left}"
     );
-    check(&run.frames, &heard.lock().unwrap());
+    let (rpc, lines) = std::mem::take(&mut *heard.lock().unwrap());
+    Some(LabRun {
+        frames: run.frames,
+        rpc,
+        lines,
+    })
+}
+
+#[test]
+fn a_lab_s_clients_read_the_head_hands_and_joypad_the_runtime_gave() {
+    let calls = ["alignRootFrameToHeadset", "getLeftHandInteractionProfile"];
+    let Some(run) = lab_run("avatar-yarp", SCRIPT, "", &calls) else {
+        return;
+    };
+    check(&run.frames, &(run.rpc, run.lines));
 }
 
 /// What the lab's clients read, against what the frame log says the
@@ -338,5 +357,139 @@ fn check_root(frames: &[Value], seen: &[Seen]) {
     assert!(
         distance_m < 1e-9 && turn < 1e-9,
         "openxr_origin {root:?} is no head pose's heading and position"
+    );
+}
+
+/// Trackers, hand joints and a custom pose: the waist tracker from the
+/// start, a 0.5 m glitch from 4.5 s to 4.7 s, its menu pressed from 4.0 s
+/// to 5.0 s; the left foot connecting at 0.5 s (an event mid-run); the
+/// right hand's joints tracked from the start, the wrist turned 45° about y.
+const BODY: &str = "ipd 0.064\n0 0 0 inf 1 1\n\
+                    tracker 0.0 waist 0.0 1.0 -0.2\n\
+                    tracker 4.5 waist 0.5 1.0 -0.2\n\
+                    tracker 4.7 waist 0.0 1.0 -0.2\n\
+                    tracker 0.5 left_foot -0.1 0.1 0.0\n\
+                    button 4.0 htc_vive_tracker_waist_menu_click 1\n\
+                    button 5.0 htc_vive_tracker_waist_menu_click 0\n\
+                    hand 0.0 right 0.2 1.1 -0.3 0 0.38268343 0 0.92387953\n";
+
+/// The waist on the floor: its x and z (plus the RPC's 0.1 m along its x
+/// axis), its heading; y and the other angles dropped.
+const FLOOR_POSE: &str = r#", "custom_poses": [{"name": "waist_on_floor",
+    "parent": "vive_tracker_waist_pose", "euler_angles": "yxz",
+    "relative_position": [0.0, "*", 0.0], "relative_rotation": [0.0, "*", "*"]}]"#;
+
+#[test]
+fn a_lab_s_clients_read_the_trackers_the_hand_joints_and_a_custom_pose() {
+    let calls = [
+        "setCustomPoseRelativePosition waist_on_floor 0.1 0 0",
+        "setCustomPoseRelativePosition nothing 0 0 0",
+    ];
+    let Some(run) = lab_run("avatar-yarp-body", BODY, FLOOR_POSE, &calls) else {
+        return;
+    };
+    assert_eq!(run.rpc[..2], ["[ok]", "[fail]"], "{:?}", run.rpc);
+    let seen: Vec<Seen> = run.lines.iter().filter_map(|l| parse_tf(l)).collect();
+    let named = |child: &str| seen.iter().filter(|s| s.child == child).collect::<Vec<_>>();
+    // The waist: where the script put it, never the glitch.
+    let waist = named("vive_tracker_waist_pose");
+    assert!(!waist.is_empty(), "no waist tracker");
+    for s in &waist {
+        assert_eq!(s.parent, "openxr_origin_raw");
+        assert!(
+            s.position_m.distance(DVec3::new(0.0, 1.0, -0.2)) < 1e-6,
+            "the waist's glitch passed: {s:?}"
+        );
+    }
+    let foot = named("vive_tracker_left_foot_pose");
+    assert!(
+        foot.iter()
+            .all(|s| s.position_m.distance(DVec3::new(-0.1, 0.1, 0.0)) < 1e-6)
+            && !foot.is_empty(),
+        "the left foot: {foot:?}"
+    );
+    // The frame log: the foot connected by the event, a frame or two
+    // after 0.5 s; the raw waist reading had the glitch.
+    let with_foot = |f: &&Value| {
+        f["avatar"]["trackers"]
+            .as_array()
+            .is_some_and(|t| t.iter().any(|t| t["role"] == "left_foot"))
+    };
+    let first_foot = run.frames.iter().position(|f| with_foot(&f));
+    let first_waist = run
+        .frames
+        .iter()
+        .position(|f| f["avatar"]["trackers"].is_array());
+    let (Some(first_foot), Some(first_waist)) = (first_foot, first_waist) else {
+        panic!("the trackers never reached the frame log");
+    };
+    let connected_after_s = run.frames[first_foot]["display_time_s"].as_f64().unwrap()
+        - run.frames[first_waist]["display_time_s"].as_f64().unwrap();
+    eprintln!("the left foot connected {connected_after_s:.3} s after the waist (scripted 0.5 s)");
+    assert!(
+        (0.3..1.0).contains(&connected_after_s),
+        "the foot connected {connected_after_s} s after the waist"
+    );
+    let glitched = run.frames.iter().any(|f| {
+        f["avatar"]["trackers"].as_array().is_some_and(|t| {
+            t.iter().any(|t| {
+                t["role"] == "waist"
+                    && t["pose"][0][0]
+                        .as_f64()
+                        .is_some_and(|x| (x - 0.5).abs() < 1e-6)
+            })
+        })
+    });
+    assert!(glitched, "the runtime never gave the waist's glitch");
+    // The right hand's 26 joints, as the layer plays them: joint j a cm
+    // per index along the wrist's −z, turned as the wrist.
+    let wrist_q = DQuat::from_rotation_y(std::f64::consts::FRAC_PI_4);
+    let wrist_p = DVec3::new(0.2, 1.1, -0.3);
+    let mut joints_seen = BTreeMap::<&str, usize>::new();
+    for (j, joint) in gazexr_core::avatar::HAND_JOINTS.iter().enumerate() {
+        let want = wrist_p + wrist_q * DVec3::new(0.0, 0.0, -0.01 * j as f64);
+        let frame = format!("openxr_right_hand_joint_{joint}");
+        for s in named(&frame) {
+            assert_eq!(s.parent, "openxr_origin_raw");
+            assert!(
+                s.position_m.distance(want) < 1e-5 && s.rotation.angle_between(wrist_q) < 1e-4,
+                "{frame}: {s:?}, want {want}"
+            );
+            *joints_seen.entry(joint).or_default() += 1;
+        }
+    }
+    assert_eq!(joints_seen.len(), 26, "joints seen: {joints_seen:?}");
+    assert!(
+        named("openxr_left_hand_joint_wrist").is_empty(),
+        "an untracked hand's joints"
+    );
+    // The custom pose, with the RPC's offset: in the root, on the floor.
+    let floor = named("waist_on_floor");
+    assert!(!floor.is_empty(), "no custom pose");
+    for s in &floor {
+        assert_eq!(s.parent, "openxr_origin");
+        assert!(
+            s.position_m.distance(DVec3::new(0.1, 0.0, -0.2)) < 1e-6
+                && s.rotation.angle_between(DQuat::IDENTITY) < 1e-4,
+            "waist_on_floor: {s:?}"
+        );
+    }
+    // The joypad: left and right `simple` (select, menu each), the left
+    // foot then the waist (menu, trigger, squeeze, trackpad click; trigger;
+    // trackpad): the waist's menu is button 8 while pressed.
+    let joy: Vec<&String> = run.lines.iter().filter(|l| l.starts_with("joy ")).collect();
+    let pressed = "joy 0 0 0 0 0 0 0 0 1 0 0 0 | 0 0 | 0 0 0 0";
+    let rest = "joy 0 0 0 0 0 0 0 0 0 0 0 0 | 0 0 | 0 0 0 0";
+    assert!(joy.iter().any(|l| l.as_str() == pressed), "{joy:?}");
+    assert_eq!(joy.last().map(|l| l.as_str()), Some(rest), "{joy:?}");
+    eprintln!(
+        "trackers: waist {} readings, foot {}; joints {:?}; waist_on_floor {}; joypad {} readings, \
+         {} with the waist's menu",
+        waist.len(),
+        foot.len(),
+        joints_seen.values().min(),
+        floor.len(),
+        joy.len(),
+        joy.iter().filter(|l| l.as_str() == pressed).count()
     );
 }

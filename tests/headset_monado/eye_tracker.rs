@@ -52,15 +52,21 @@ pub(super) fn install_layer(dir: &Path) {
             .collect::<Vec<_>>()
             .join(", ")
     };
+    // Every mode also plays the Vive trackers.
+    const TRACKERS: &str = "XR_HTCX_vive_tracker_interaction";
     for (mode, own) in [
-        ("ext", extensions(&[])),
+        ("ext", extensions(&[TRACKERS])),
         (
             "fb",
-            extensions(&["XR_FB_eye_tracking_social", "XR_FB_face_tracking2"]),
+            extensions(&[
+                "XR_FB_eye_tracking_social",
+                "XR_FB_face_tracking2",
+                TRACKERS,
+            ]),
         ),
         (
             "htc",
-            extensions(&["XR_HTC_eye_tracker", "XR_HTC_facial_tracking"]),
+            extensions(&["XR_HTC_eye_tracker", "XR_HTC_facial_tracking", TRACKERS]),
         ),
     ] {
         let manifest = format!(

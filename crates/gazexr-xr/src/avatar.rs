@@ -6,10 +6,15 @@
 //! sets once per session, so the eye gaze's action shares it): this module
 //! creates its actions and suggests their bindings before the attach, and
 //! reads them after the session's one `xrSyncActions` of the frame.
+//!
+//! Where the runtime offers them, the Vive trackers
+//! (`XR_HTCX_vive_tracker_interaction`: per role a pose action and the
+//! tracker profile's inputs, read for the roles connected now) and the
+//! hands' joints (`XR_EXT_hand_tracking`) come with them.
 
 use gazexr_core::avatar::joypad::{DeviceInputs, Profile};
 use gazexr_core::avatar::poses::TrackedPose;
-use gazexr_core::avatar::Hand;
+use gazexr_core::avatar::{Hand, HAND_JOINTS, TRACKER_ROLES};
 use glam::DVec3;
 use openxr as xr;
 
@@ -67,15 +72,38 @@ struct ProfileActions {
     hands: [Vec<InputAction>; 2],
 }
 
+/// One tracker role's pose action and inputs.
+struct RoleActions {
+    pose: xr::Action<xr::Posef>,
+    inputs: Vec<InputAction>,
+    space: Option<xr::Space>,
+}
+
+/// The Vive trackers' actions, by role, and which roles are connected.
+struct Trackers {
+    roles: Vec<RoleActions>,
+    /// The role paths, by role.
+    role_paths: Vec<xr::Path>,
+    /// The connected roles, asked again when a tracker connects.
+    connected: Option<Vec<usize>>,
+}
+
 /// The hands' actions and spaces of one session.
 pub(crate) struct AvatarInputs {
-    // Drop order: the spaces before the actions.
+    // Drop order: the spaces and trackers before the actions.
     grip_spaces: Option<[xr::Space; 2]>,
+    hand_trackers: Option<[xr::HandTracker; 2]>,
+    trackers: Option<Trackers>,
     grip: xr::Action<xr::Posef>,
     profiles: Vec<ProfileActions>,
     hand_paths: [xr::Path; 2],
     /// The profile each hand is bound to, asked again on a profile change.
     bound: [Option<Profile>; 2],
+}
+
+/// The top-level path of the tracker with a role.
+fn role_path(role: &str) -> String {
+    format!("/user/vive_tracker_htcx/role/{role}")
 }
 
 impl AvatarInputs {
@@ -88,6 +116,20 @@ impl AvatarInputs {
         set: &xr::ActionSet,
         log: &mut dyn FnMut(String),
     ) -> Result<Self, XrError> {
+        let trackers = if instance.exts().htcx_vive_tracker_interaction.is_some() {
+            match Self::tracker_actions(instance, set) {
+                Ok(t) => Some(t),
+                Err(e) => {
+                    log(format!(
+                        "Vive trackers not read: {}",
+                        gazexr_sync::error_chain(&e)
+                    ));
+                    None
+                }
+            }
+        } else {
+            None
+        };
         let hand_paths = [
             instance.string_to_path(HAND_PATHS[0])?,
             instance.string_to_path(HAND_PATHS[1])?,
@@ -111,11 +153,111 @@ impl AvatarInputs {
         }
         Ok(Self {
             grip_spaces: None,
+            hand_trackers: None,
+            trackers,
             grip,
             profiles,
             hand_paths,
             bound: [None; 2],
         })
+    }
+
+    /// Per role a pose action (`avatar_tracker_<role>`) and the tracker
+    /// profile's inputs (`htc_vive_tracker_<role>_<input>`), suggested for
+    /// the tracker profile.
+    fn tracker_actions(instance: &xr::Instance, set: &xr::ActionSet) -> Result<Trackers, XrError> {
+        let inputs = Profile::ViveTracker.inputs(None);
+        let mut roles = Vec::new();
+        let mut role_paths = Vec::new();
+        let mut suggested_paths = Vec::new();
+        for role in TRACKER_ROLES {
+            let top = role_path(role);
+            role_paths.push(instance.string_to_path(&top)?);
+            let pose_name = format!("avatar_tracker_{role}");
+            let pose = set.create_action::<xr::Posef>(&pose_name, &pose_name, &[])?;
+            let mut actions = Vec::new();
+            for (paths, kind) in [
+                (inputs.buttons, Kind::Button),
+                (inputs.axes, Kind::Axis),
+                (inputs.sticks, Kind::Stick),
+            ] {
+                for path in paths {
+                    let name = action_name(Profile::ViveTracker, role, path);
+                    actions.push(create_input(set, &name, kind)?);
+                    suggested_paths.push((roles.len(), actions.len() - 1, format!("{top}{path}")));
+                }
+            }
+            roles.push(RoleActions {
+                pose,
+                inputs: actions,
+                space: None,
+            });
+        }
+        let mut bindings = Vec::new();
+        for (r, i, path) in &suggested_paths {
+            bindings.push(binding(
+                &roles[*r].inputs[*i],
+                instance.string_to_path(path)?,
+            ));
+        }
+        for (r, role) in TRACKER_ROLES.iter().enumerate() {
+            let grip = instance.string_to_path(&format!("{}{GRIP}", role_path(role)))?;
+            bindings.push(xr::Binding::new(&roles[r].pose, grip));
+        }
+        instance.suggest_interaction_profile_bindings(
+            instance.string_to_path(Profile::ViveTracker.path())?,
+            &bindings,
+        )?;
+        Ok(Trackers {
+            roles,
+            role_paths,
+            connected: None,
+        })
+    }
+
+    /// Each hand's joint tracker, where the system tracks hands; a refusal
+    /// is one line to `log`.
+    pub(crate) fn open_hand_trackers<G>(
+        &mut self,
+        instance: &xr::Instance,
+        system: xr::SystemId,
+        session: &xr::Session<G>,
+        log: &mut dyn FnMut(String),
+    ) {
+        if instance.exts().ext_hand_tracking.is_none() {
+            return;
+        }
+        let made = instance
+            .supports_hand_tracking(system)
+            .map_err(XrError::from)
+            .and_then(|supported| {
+                if !supported {
+                    return Ok(None);
+                }
+                Ok(Some([
+                    session.create_hand_tracker(xr::Hand::LEFT)?,
+                    session.create_hand_tracker(xr::Hand::RIGHT)?,
+                ]))
+            });
+        match made {
+            Ok(Some(trackers)) => {
+                log("XR_EXT_hand_tracking: the hands' joints are read".into());
+                self.hand_trackers = Some(trackers);
+            }
+            Ok(None) => log("XR_EXT_hand_tracking: the system tracks no hands".into()),
+            Err(e) => log(format!(
+                "the hands' joints cannot be read: {}",
+                gazexr_sync::error_chain(&e)
+            )),
+        }
+    }
+
+    /// A tracker connected (`XrEventDataViveTrackerConnectedHTCX`): the
+    /// connected roles are asked again on the next read.
+    pub(crate) fn trackers_changed(&mut self) {
+        if let Some(t) = &mut self.trackers {
+            t.connected = None;
+        }
     }
 
     /// One profile's actions (named `<tag>_<hand>_<input>`) and its
@@ -137,14 +279,7 @@ impl AvatarInputs {
             ];
             for (paths, kind) in lists {
                 for path in paths {
-                    let name = action_name(profile, hand, path);
-                    let action = match kind {
-                        Kind::Button => {
-                            InputAction::Button(set.create_action(&name, &name, &[])?)
-                        }
-                        Kind::Axis => InputAction::Axis(set.create_action(&name, &name, &[])?),
-                        Kind::Stick => InputAction::Stick(set.create_action(&name, &name, &[])?),
-                    };
+                    let action = create_input(set, &action_name(profile, hand.name(), path), kind)?;
                     bindings.push((
                         format!("{}{path}", HAND_PATHS[h]),
                         InputRef(h, hands[h].len()),
@@ -155,12 +290,7 @@ impl AvatarInputs {
         }
         let mut suggested = Vec::new();
         for (path, InputRef(h, i)) in &bindings {
-            let path = instance.string_to_path(path)?;
-            suggested.push(match &hands[*h][*i] {
-                InputAction::Button(a) => xr::Binding::new(a, path),
-                InputAction::Axis(a) => xr::Binding::new(a, path),
-                InputAction::Stick(a) => xr::Binding::new(a, path),
-            });
+            suggested.push(binding(&hands[*h][*i], instance.string_to_path(path)?));
         }
         let grips = [
             instance.string_to_path(&format!("{}{GRIP}", HAND_PATHS[0]))?,
@@ -182,6 +312,15 @@ impl AvatarInputs {
                 .create_space(session, self.hand_paths[h], xr::Posef::IDENTITY)
         };
         self.grip_spaces = Some([space(0)?, space(1)?]);
+        if let Some(t) = &mut self.trackers {
+            for role in &mut t.roles {
+                role.space = Some(role.pose.create_space(
+                    session,
+                    xr::Path::NULL,
+                    xr::Posef::IDENTITY,
+                )?);
+            }
+        }
         Ok(())
     }
 
@@ -225,8 +364,133 @@ impl AvatarInputs {
                     inputs,
                 });
             }
+            if let Some(trackers) = &self.hand_trackers {
+                reading.hand_joints[h] = locate_joints(local, &trackers[h], time)?;
+            }
+        }
+        if let Some(t) = &mut self.trackers {
+            reading.trackers = read_trackers(instance, session, t, local, time)?;
         }
         Ok(reading)
+    }
+}
+
+/// The connected trackers' poses and inputs, by role.
+fn read_trackers<G>(
+    instance: &xr::Instance,
+    session: &xr::Session<G>,
+    trackers: &mut Trackers,
+    local: &xr::Space,
+    time: xr::Time,
+) -> Result<Vec<TrackerReading>, XrError> {
+    if trackers.connected.is_none() {
+        trackers.connected = Some(connected_roles(instance, &trackers.role_paths)?);
+    }
+    let mut out = Vec::new();
+    for &role in trackers.connected.as_deref().unwrap_or_default() {
+        let actions = &trackers.roles[role];
+        let pose = match &actions.space {
+            Some(space) => locate(space, local, time)?,
+            None => None,
+        };
+        out.push(TrackerReading {
+            role,
+            pose,
+            inputs: Some(read_inputs(session, &actions.inputs)?),
+        });
+    }
+    Ok(out)
+}
+
+/// The roles of the trackers connected now (`xrEnumerateViveTrackerPathsHTCX`),
+/// in role order; a tracker without a role is none of the avatar's.
+fn connected_roles(
+    instance: &xr::Instance,
+    role_paths: &[xr::Path],
+) -> Result<Vec<usize>, XrError> {
+    let Some(ext) = instance.exts().htcx_vive_tracker_interaction else {
+        return Ok(Vec::new());
+    };
+    let empty = xr::sys::ViveTrackerPathsHTCX {
+        ty: xr::sys::ViveTrackerPathsHTCX::TYPE,
+        next: std::ptr::null_mut(),
+        persistent_path: xr::Path::NULL,
+        role_path: xr::Path::NULL,
+    };
+    let mut count = 0u32;
+    // SAFETY: a capacity of 0 asks the count alone; `count` is ours.
+    let r = unsafe {
+        (ext.enumerate_vive_tracker_paths)(instance.as_raw(), 0, &mut count, std::ptr::null_mut())
+    };
+    if r.into_raw() < 0 {
+        return Err(XrError::Xr(r));
+    }
+    // More trackers than roles, twice over, is no runtime's answer.
+    let capacity = count.min(64);
+    let mut paths = vec![empty; capacity as usize];
+    // SAFETY: `paths` holds `capacity` initialised structs.
+    let r = unsafe {
+        (ext.enumerate_vive_tracker_paths)(
+            instance.as_raw(),
+            capacity,
+            &mut count,
+            paths.as_mut_ptr(),
+        )
+    };
+    if r.into_raw() < 0 {
+        return Err(XrError::Xr(r));
+    }
+    paths.truncate(count.min(capacity) as usize);
+    let mut roles: Vec<usize> = paths
+        .iter()
+        .filter_map(|p| {
+            role_paths
+                .iter()
+                .position(|r| *r == p.role_path && p.role_path != xr::Path::NULL)
+        })
+        .collect();
+    roles.sort_unstable();
+    roles.dedup();
+    Ok(roles)
+}
+
+/// A hand's 26 joints in `local`, where the runtime tracks it now.
+fn locate_joints(
+    local: &xr::Space,
+    tracker: &xr::HandTracker,
+    time: xr::Time,
+) -> Result<Option<Vec<Option<TrackedPose>>>, XrError> {
+    let Some(joints) = local.locate_hand_joints(tracker, time)? else {
+        return Ok(None);
+    };
+    let valid = xr::SpaceLocationFlags::POSITION_VALID | xr::SpaceLocationFlags::ORIENTATION_VALID;
+    Ok(Some(
+        joints
+            .iter()
+            .take(HAND_JOINTS.len())
+            .map(|j| {
+                j.location_flags
+                    .contains(valid)
+                    .then(|| tracked(&Pose::from_xr(&j.pose)))
+            })
+            .collect(),
+    ))
+}
+
+/// An input action of `kind` named `name`, for any device (no subaction paths).
+fn create_input(set: &xr::ActionSet, name: &str, kind: Kind) -> Result<InputAction, XrError> {
+    Ok(match kind {
+        Kind::Button => InputAction::Button(set.create_action(name, name, &[])?),
+        Kind::Axis => InputAction::Axis(set.create_action(name, name, &[])?),
+        Kind::Stick => InputAction::Stick(set.create_action(name, name, &[])?),
+    })
+}
+
+fn binding(action: &InputAction, path: xr::Path) -> xr::Binding<'_> {
+    match action {
+        InputAction::Button(a) => xr::Binding::new(a, path),
+        InputAction::Axis(a) => xr::Binding::new(a, path),
+        InputAction::Stick(a) => xr::Binding::new(a, path),
     }
 }
 
@@ -240,10 +504,11 @@ enum Kind {
 /// A hand's index and an input's index in its list.
 struct InputRef(usize, usize);
 
-/// An action name OpenXR takes: lower case, digits, `_`, at most 63 bytes.
-fn action_name(profile: Profile, hand: Hand, path: &str) -> String {
+/// An action name OpenXR takes: lower case, digits, `_`, at most 63 bytes;
+/// `device` a hand's name or a tracker's role.
+fn action_name(profile: Profile, device: &str, path: &str) -> String {
     let input = path.trim_start_matches("/input/").replace('/', "_");
-    let mut name = format!("{}_{}_{input}", profile.tag(), hand.name());
+    let mut name = format!("{}_{device}_{input}", profile.tag());
     name.truncate(63);
     name
 }
@@ -347,7 +612,7 @@ mod tests {
                     .chain(inputs.axes)
                     .chain(inputs.sticks)
                 {
-                    let name = action_name(profile, hand, path);
+                    let name = action_name(profile, hand.name(), path);
                     assert!(name.len() < 64, "{name}");
                     assert!(
                         name.chars()
@@ -358,9 +623,28 @@ mod tests {
                 }
             }
         }
+        // The trackers' inputs, per role, and their pose actions.
+        let inputs = Profile::ViveTracker.inputs(None);
+        for role in TRACKER_ROLES {
+            for path in inputs
+                .buttons
+                .iter()
+                .chain(inputs.axes)
+                .chain(inputs.sticks)
+            {
+                let name = action_name(Profile::ViveTracker, role, path);
+                assert!(name.len() < 64, "{name}");
+                assert!(names.insert(name.clone()), "{name} twice");
+            }
+            assert!(names.insert(format!("avatar_tracker_{role}")));
+        }
         assert_eq!(
-            action_name(Profile::OculusTouch, Hand::Left, "/input/x/click"),
+            action_name(Profile::OculusTouch, "left", "/input/x/click"),
             "oculus_touch_controller_left_x_click"
+        );
+        assert_eq!(
+            action_name(Profile::ViveTracker, "waist", "/input/menu/click"),
+            "htc_vive_tracker_waist_menu_click"
         );
     }
 }

@@ -236,7 +236,7 @@ impl Connection {
             unsafe { instance.create_session::<xr::Vulkan>(system, &gpu.session_info) }?;
         let (view_space, layer_space, local_space) = reference_spaces(&session, opts.layer_space)?;
         let (gaze, avatar, action_set) =
-            open_actions(entry, &instance, &session, trackers, opts, app)?;
+            open_actions(entry, &instance, system, &session, trackers, opts, app)?;
         let swapchains = quad_swapchains(&session, &gpu, app)?;
         let (projection_chains, overlay_chains) = match opts.layers {
             LayerKind::Projection => (
@@ -353,6 +353,12 @@ impl Connection {
                 xr::Event::InteractionProfileChanged(_) => {
                     if let Some(a) = &mut self.avatar {
                         a.profile_changed();
+                    }
+                }
+                xr::Event::ViveTrackerConnectedHTCX(_) => {
+                    app.log("a Vive tracker connected");
+                    if let Some(a) = &mut self.avatar {
+                        a.trackers_changed();
                     }
                 }
                 xr::Event::EventsLost(e) => app.log(&format!(
@@ -704,6 +710,7 @@ type Actions = (
 fn open_actions(
     entry: &xr::Entry,
     instance: &xr::Instance,
+    system: xr::SystemId,
     session: &xr::Session<xr::Vulkan>,
     trackers: super::gaze::SystemTrackers,
     opts: &RunOptions,
@@ -714,7 +721,10 @@ fn open_actions(
     let mut avatar = if opts.avatar {
         let mut log = |line: String| app.log(&line);
         match AvatarInputs::new(instance, &set, &mut log) {
-            Ok(a) => Some(a),
+            Ok(mut a) => {
+                a.open_hand_trackers(instance, system, session, &mut log);
+                Some(a)
+            }
             Err(e) => {
                 app.log(&format!(
                     "the controllers cannot be read ({}); the head and the eyes go on",
@@ -830,6 +840,9 @@ fn create_instance(
     wanted.fb_eye_tracking_social = trackers.fb;
     wanted.fb_face_tracking2 = trackers.fb_face;
     wanted.htc_facial_tracking = trackers.htc_face;
+    // The rest of the avatar, where the runtime has it (DESIGN §10).
+    wanted.htcx_vive_tracker_interaction = opts.avatar && available.htcx_vive_tracker_interaction;
+    wanted.ext_hand_tracking = opts.avatar && available.ext_hand_tracking;
     if trackers.htc {
         wanted.other.push(htc_name);
     }

@@ -49,6 +49,18 @@ pub fn find(name: &[u8], mode: Mode) -> Option<pfn::VoidFunction> {
             )
         }
         (b"xrPollEvent", _) => own!(poll_event, pfn::PollEvent),
+        (b"xrEnumerateViveTrackerPathsHTCX", _) => {
+            own!(enumerate_tracker_paths, pfn::EnumerateViveTrackerPathsHTCX)
+        }
+        (b"xrCreateHandTrackerEXT", _) if with_state(|s| s.plays_hands()) => {
+            own!(create_hand_tracker, pfn::CreateHandTrackerEXT)
+        }
+        (b"xrDestroyHandTrackerEXT", _) if with_state(|s| s.plays_hands()) => {
+            own!(destroy_hand_tracker, pfn::DestroyHandTrackerEXT)
+        }
+        (b"xrLocateHandJointsEXT", _) if with_state(|s| s.plays_hands()) => {
+            own!(locate_hand_joints, pfn::LocateHandJointsEXT)
+        }
         (b"xrWaitFrame", _) => own!(wait_frame, pfn::WaitFrame),
         (b"xrDestroySession", _) => own!(destroy_session, pfn::DestroySession),
         (b"xrCreateEyeTrackerFB", Mode::Fb) => own!(create_eye_tracker_fb, pfn::CreateEyeTrackerFB),
@@ -118,7 +130,7 @@ unsafe extern "system" fn get_system_properties(
     if r.into_raw() < 0 || props.is_null() {
         return r;
     }
-    let mode = with_state(|s| s.mode);
+    let (mode, plays_hands) = with_state(|s| (s.mode, s.plays_hands()));
     // SAFETY: the app's output chain, well formed (it just went through the runtime).
     unsafe {
         each_in_chain((*props).next, |s| match (*s).ty {
@@ -137,6 +149,10 @@ unsafe extern "system" fn get_system_properties(
                 && t == htc::structure_type(htc::TYPE_SYSTEM_EYE_TRACKING_PROPERTIES) =>
             {
                 (*(s as *mut htc::SystemEyeTrackingProperties)).supports_eye_tracking = sys::TRUE;
+            }
+            sys::StructureType::SYSTEM_HAND_TRACKING_PROPERTIES_EXT if plays_hands => {
+                let props = &mut *(s as *mut sys::SystemHandTrackingPropertiesEXT);
+                props.supports_hand_tracking = sys::TRUE;
             }
             sys::StructureType::SYSTEM_FACIAL_TRACKING_PROPERTIES_HTC if mode == Mode::Htc => {
                 let props = &mut *(s as *mut sys::SystemFacialTrackingPropertiesHTC);
@@ -170,13 +186,19 @@ unsafe extern "system" fn suggest_bindings(
                     )
                 }
             };
-        with_state(|s| {
+        let tracker_profile = with_state(|st| {
             for b in bindings {
-                if Some(b.binding) == s.gaze_pose_path && !s.gaze_actions.contains(&b.action) {
-                    s.gaze_actions.push(b.action);
+                if Some(b.binding) == st.gaze_pose_path && !st.gaze_actions.contains(&b.action) {
+                    st.gaze_actions.push(b.action);
                 }
             }
+            st.tracker_profile_path
         });
+        // The layer plays the trackers' extension: the runtime, which
+        // lacks it, would refuse their paths.
+        if s.interaction_profile == tracker_profile && tracker_profile != sys::Path::NULL {
+            return sys::Result::SUCCESS;
+        }
     }
     // SAFETY: the app's arguments, passed on: the runtime keeps the bindings too.
     unsafe { (next.suggest_bindings)(instance, suggested) }
@@ -234,46 +256,57 @@ fn note_grip_space(
     subaction: sys::Path,
     made: sys::Space,
 ) {
-    let hand = with_state(|s| {
+    let device = with_state(|s| {
         // A handle the runtime hands out again is a new space.
         s.grip_spaces.retain(|g| g.space != made);
-        let named = action.and_then(|a| s.action_name(a)) == Some("avatar_grip");
+        let name = action.and_then(|a| s.action_name(a))?;
+        let device = match name.strip_prefix("avatar_tracker_") {
+            Some(role) => crate::script::tracker_device(role),
+            None if name == "avatar_grip" => s.hand_of(subaction),
+            None => None,
+        }?;
         let scripted = s
             .script
             .as_ref()
-            .is_some_and(|sc| sc.grip_keys.iter().any(|k| !k.is_empty()));
-        named
-            .then(|| s.hand_of(subaction))
-            .flatten()
-            .filter(|_| scripted)
+            .is_some_and(|sc| sc.grip_keys.get(device).is_some_and(|k| !k.is_empty()));
+        scripted.then_some(device)
     });
-    let Some(hand) = hand else {
+    let Some(device) = device else {
         return;
     };
-    let has_local = with_state(|s| s.locals.iter().any(|(sess, _)| *sess == session));
-    if !has_local {
-        let info = sys::ReferenceSpaceCreateInfo {
-            ty: sys::ReferenceSpaceCreateInfo::TYPE,
-            next: ptr::null(),
-            reference_space_type: sys::ReferenceSpaceType::LOCAL,
-            pose_in_reference_space: sys::Posef::IDENTITY,
-        };
-        let mut local = sys::Space::NULL;
-        // SAFETY: a valid session; `info` and `local` live through the call.
-        let r = unsafe { (next.create_reference_space)(session, &info, &mut local) };
-        if r.into_raw() < 0 {
-            eprintln!("gazexr eye-tracker layer: no LOCAL space to play the grips in: {r:?}");
-            return;
-        }
-        with_state(|s| s.locals.push((session, local)));
+    if !ensure_local(next, session) {
+        return;
     }
     with_state(|s| {
         s.grip_spaces.push(GripSpace {
             space: made,
-            hand,
+            device,
             session,
         })
     });
+}
+
+/// Whether the layer has a LOCAL space of `session` (made now if not) to
+/// play poses in.
+fn ensure_local(next: &Next, session: sys::Session) -> bool {
+    if with_state(|s| s.locals.iter().any(|(sess, _)| *sess == session)) {
+        return true;
+    }
+    let info = sys::ReferenceSpaceCreateInfo {
+        ty: sys::ReferenceSpaceCreateInfo::TYPE,
+        next: ptr::null(),
+        reference_space_type: sys::ReferenceSpaceType::LOCAL,
+        pose_in_reference_space: sys::Posef::IDENTITY,
+    };
+    let mut local = sys::Space::NULL;
+    // SAFETY: a valid session; `info` and `local` live through the call.
+    let r = unsafe { (next.create_reference_space)(session, &info, &mut local) };
+    if r.into_raw() < 0 {
+        eprintln!("gazexr eye-tracker layer: no LOCAL space to play poses in: {r:?}");
+        return false;
+    }
+    with_state(|s| s.locals.push((session, local)));
+    true
 }
 
 unsafe extern "system" fn create_action(
@@ -476,6 +509,16 @@ unsafe extern "system" fn poll_event(
             unsafe { ptr::write(buffer.cast(), event) };
             return sys::Result::SUCCESS;
         }
+        if let Some(paths) = with_state(|s| s.tracker_event_due()) {
+            let event = sys::EventDataViveTrackerConnectedHTCX {
+                ty: sys::EventDataViveTrackerConnectedHTCX::TYPE,
+                next: ptr::null(),
+                paths,
+            };
+            // SAFETY: as above; `paths` lives in the layer's state while the instance does.
+            unsafe { ptr::write(buffer.cast(), event) };
+            return sys::Result::SUCCESS;
+        }
     }
     // SAFETY: the app's arguments, passed on unchanged.
     unsafe { (next.poll_event)(instance, buffer) }
@@ -602,25 +645,12 @@ unsafe fn play_grip(
     time: sys::Time,
     location: &mut sys::SpaceLocation,
 ) {
-    let Some(scripted) = with_state(|s| s.grip_at(grip.hand, time)) else {
+    let Some(scripted) = with_state(|s| s.grip_at(grip.device, time)) else {
         return;
     };
-    let local = with_state(|s| {
-        s.locals
-            .iter()
-            .find(|(sess, _)| *sess == grip.session)
-            .map(|(_, l)| *l)
-    });
-    let pose = scripted.zip(local).and_then(|(pose, local)| {
-        // SAFETY: all-zero is a valid XrSpaceLocation once `ty` is set.
-        let mut at: sys::SpaceLocation = unsafe { std::mem::zeroed() };
-        at.ty = sys::SpaceLocation::TYPE;
-        // SAFETY: the app's base space and the layer's LOCAL, of one session.
-        let r = unsafe { (next.locate_space)(base, local, time, &mut at) };
-        let valid =
-            sys::SpaceLocationFlags::POSITION_VALID | sys::SpaceLocationFlags::ORIENTATION_VALID;
-        (r.into_raw() >= 0 && at.location_flags.contains(valid))
-            .then(|| grip_in_base(&at.pose, &pose))
+    let pose = scripted.and_then(|pose| {
+        let local_from_base = local_from_base(next, grip.session, base, time)?;
+        Some(grip_in_base(&local_from_base, &pose))
     });
     let tracked = pose.is_some();
     if let Some(pose) = pose {
@@ -647,6 +677,29 @@ unsafe fn play_grip(
             }
         });
     }
+}
+
+/// `base` in the layer's LOCAL space of `session` at `time`, where both locate.
+fn local_from_base(
+    next: &Next,
+    session: sys::Session,
+    base: sys::Space,
+    time: sys::Time,
+) -> Option<sys::Posef> {
+    let local = with_state(|s| {
+        s.locals
+            .iter()
+            .find(|(sess, _)| *sess == session)
+            .map(|(_, l)| *l)
+    })?;
+    // SAFETY: all-zero is a valid XrSpaceLocation once `ty` is set.
+    let mut at: sys::SpaceLocation = unsafe { std::mem::zeroed() };
+    at.ty = sys::SpaceLocation::TYPE;
+    // SAFETY: the app's base space and the layer's LOCAL, of one session.
+    let r = unsafe { (next.locate_space)(base, local, time, &mut at) };
+    let valid =
+        sys::SpaceLocationFlags::POSITION_VALID | sys::SpaceLocationFlags::ORIENTATION_VALID;
+    (r.into_raw() >= 0 && at.location_flags.contains(valid)).then_some(at.pose)
 }
 
 /// A new per-eye tracker handle with a VIEW space of `session` to locate from.
@@ -1002,6 +1055,148 @@ fn fill_htc_weights(weights: &mut [f32], kind: sys::FacialTrackingTypeHTC, now: 
             *slot = w;
         }
     }
+}
+
+unsafe extern "system" fn enumerate_tracker_paths(
+    _instance: sys::Instance,
+    capacity: u32,
+    count: *mut u32,
+    paths: *mut sys::ViveTrackerPathsHTCX,
+) -> sys::Result {
+    if count.is_null() {
+        return sys::Result::ERROR_VALIDATION_FAILURE;
+    }
+    let connected: Vec<sys::ViveTrackerPathsHTCX> = with_state(|s| {
+        s.trackers_connected()
+            .into_iter()
+            .filter_map(|d| s.tracker_paths.get(d - 2).map(|p| p.0))
+            .collect()
+    });
+    // SAFETY: the app's count slot, checked non-null.
+    unsafe { *count = connected.len() as u32 };
+    if capacity == 0 {
+        return sys::Result::SUCCESS;
+    }
+    if (capacity as usize) < connected.len() || paths.is_null() {
+        return sys::Result::ERROR_SIZE_INSUFFICIENT;
+    }
+    for (i, p) in connected.into_iter().enumerate() {
+        // SAFETY: the app's array of `capacity` structs; `i` < capacity.
+        unsafe {
+            (*paths.add(i)).persistent_path = p.persistent_path;
+            (*paths.add(i)).role_path = p.role_path;
+        }
+    }
+    sys::Result::SUCCESS
+}
+
+unsafe extern "system" fn create_hand_tracker(
+    session: sys::Session,
+    info: *const sys::HandTrackerCreateInfoEXT,
+    tracker: *mut sys::HandTrackerEXT,
+) -> sys::Result {
+    // SAFETY: the app's create info, or null.
+    let Some(info) = (unsafe { info.as_ref() }) else {
+        return sys::Result::ERROR_VALIDATION_FAILURE;
+    };
+    let hand = match info.hand {
+        sys::HandEXT::LEFT => 0,
+        sys::HandEXT::RIGHT => 1,
+        _ => return sys::Result::ERROR_VALIDATION_FAILURE,
+    };
+    if tracker.is_null() {
+        return sys::Result::ERROR_VALIDATION_FAILURE;
+    }
+    // A LOCAL space of the session's, to put the scripted joints in the app's base.
+    if let Ok(next) = next() {
+        ensure_local(&next, session);
+    }
+    let handle = with_state(|s| {
+        let handle = s.new_handle();
+        s.hand_trackers.push((handle, hand, session));
+        handle
+    });
+    // SAFETY: the app's output slot, checked non-null.
+    unsafe { *tracker = sys::HandTrackerEXT::from_raw(handle) };
+    sys::Result::SUCCESS
+}
+
+unsafe extern "system" fn destroy_hand_tracker(tracker: sys::HandTrackerEXT) -> sys::Result {
+    let raw = tracker.into_raw();
+    let known = with_state(|s| {
+        let before = s.hand_trackers.len();
+        s.hand_trackers.retain(|(h, _, _)| *h != raw);
+        s.hand_trackers.len() < before
+    });
+    if known {
+        sys::Result::SUCCESS
+    } else {
+        sys::Result::ERROR_HANDLE_INVALID
+    }
+}
+
+/// The scripted wrist's joints ([`crate::script::joint_pose`]) in the
+/// base, tracked; inactive before the hand's first line and while lost.
+unsafe extern "system" fn locate_hand_joints(
+    tracker: sys::HandTrackerEXT,
+    info: *const sys::HandJointsLocateInfoEXT,
+    locations: *mut sys::HandJointLocationsEXT,
+) -> sys::Result {
+    let Ok(next) = next() else {
+        return sys::Result::ERROR_INSTANCE_LOST;
+    };
+    // SAFETY: the app's structs, or null.
+    let (Some(info), Some(out)) = (unsafe { info.as_ref() }, unsafe { locations.as_mut() }) else {
+        return sys::Result::ERROR_VALIDATION_FAILURE;
+    };
+    let raw = tracker.into_raw();
+    let found = with_state(|s| {
+        s.hand_trackers
+            .iter()
+            .find(|(h, _, _)| *h == raw)
+            .map(|(_, hand, session)| (*hand, *session))
+    });
+    let Some((hand, session)) = found else {
+        return sys::Result::ERROR_HANDLE_INVALID;
+    };
+    let count = out.joint_count as usize;
+    if count != gazexr_core::avatar::HAND_JOINTS.len() || out.joint_locations.is_null() {
+        return sys::Result::ERROR_VALIDATION_FAILURE;
+    }
+    // SAFETY: the app's array of `joint_count` locations.
+    let joints = unsafe { std::slice::from_raw_parts_mut(out.joint_locations, count) };
+    let wrist = with_state(|s| s.wrist_at(hand, info.time)).flatten();
+    let local_from_base = local_from_base(&next, session, info.base_space, info.time);
+    out.is_active = sys::FALSE;
+    for j in joints.iter_mut() {
+        j.location_flags = sys::SpaceLocationFlags::EMPTY;
+    }
+    if let (Some(wrist), Some(local_from_base)) = (wrist, local_from_base) {
+        out.is_active = sys::TRUE;
+        for (i, j) in joints.iter_mut().enumerate() {
+            j.pose = grip_in_base(&local_from_base, &crate::script::joint_pose(&wrist, i));
+            j.radius = 0.005;
+            j.location_flags = sys::SpaceLocationFlags::POSITION_VALID
+                | sys::SpaceLocationFlags::ORIENTATION_VALID
+                | sys::SpaceLocationFlags::POSITION_TRACKED
+                | sys::SpaceLocationFlags::ORIENTATION_TRACKED;
+        }
+    }
+    // SAFETY: the app's output chain: velocities, where asked, are none.
+    unsafe {
+        each_in_chain(out.next, |s| {
+            if (*s).ty == sys::StructureType::HAND_JOINT_VELOCITIES_EXT {
+                let v = &mut *(s as *mut sys::HandJointVelocitiesEXT);
+                if !v.joint_velocities.is_null() {
+                    let n = v.joint_count as usize;
+                    for jv in std::slice::from_raw_parts_mut(v.joint_velocities, n) {
+                        jv.velocity_flags = sys::SpaceVelocityFlags::EMPTY;
+                    }
+                }
+            }
+        });
+    }
+    sys::Result::SUCCESS
 }
 
 #[cfg(test)]

@@ -53,6 +53,20 @@
 //!   for the hand answers `PATH` (e.g.
 //!   `/interaction_profiles/oculus/touch_controller`); `xrPollEvent` gives
 //!   one `XrEventDataInteractionProfileChanged` once a line is in force.
+//! - `tracker T ROLE X Y Z [QX QY QZ QW]` and `tracker T ROLE lost`: the
+//!   layer provides `XR_HTCX_vive_tracker_interaction` itself (in every
+//!   mode; Monado 25 lacks it): a tracker with `ROLE` (`waist`,
+//!   `left_foot`, ...) connects at its first line's time (in
+//!   `xrEnumerateViveTrackerPathsHTCX` from then, and one
+//!   `XrEventDataViveTrackerConnectedHTCX` from `xrPollEvent`), and a space
+//!   of the action named `avatar_tracker_<ROLE>` locates as a `grip` line's.
+//!   The tracker profile's suggested bindings are kept from the runtime
+//!   (which would refuse their paths); its inputs play by action name.
+//! - `hand T HAND X Y Z [QX QY QZ QW]` and `hand T HAND lost`: with any such
+//!   line the layer plays `XR_EXT_hand_tracking` (the system supports it,
+//!   its own hand trackers): from `T`, joint `j` (`XrHandJointEXT` order)
+//!   of that hand locates `j` cm along the wrist pose's −z, turned as it,
+//!   tracked; before the hand's first line and while lost, not active.
 //!
 //! The script's clock starts at the first time anything scripted is asked
 //! at (a gaze or grip location's time, a sync's frame time); the layer
@@ -105,11 +119,18 @@ pub unsafe extern "system" fn xrNegotiateLoaderApiLayerInterface(
 /// The extensions this layer provides itself in `mode` (not passed down).
 fn own_extensions(mode: Mode) -> &'static [&'static str] {
     match mode {
-        Mode::Ext => &[],
-        Mode::Fb => &["XR_FB_eye_tracking_social", "XR_FB_face_tracking2"],
-        Mode::Htc => &[htc::EXTENSION_NAME, "XR_HTC_facial_tracking"],
+        Mode::Ext => &[TRACKERS],
+        Mode::Fb => &[
+            "XR_FB_eye_tracking_social",
+            "XR_FB_face_tracking2",
+            TRACKERS,
+        ],
+        Mode::Htc => &[htc::EXTENSION_NAME, "XR_HTC_facial_tracking", TRACKERS],
     }
 }
+
+/// The Vive trackers' extension, played in every mode.
+const TRACKERS: &str = "XR_HTCX_vive_tracker_interaction";
 
 unsafe extern "system" fn create_api_layer_instance(
     info: *const sys::InstanceCreateInfo,

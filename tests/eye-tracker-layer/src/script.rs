@@ -34,9 +34,12 @@ pub struct Script {
     pub htc_lip_keys: WeightKeys,
     /// `button`, `axis` and `stick` lines, by time.
     pub action_keys: Vec<ActionKey>,
-    /// `grip T HAND ...` lines per hand (0 left, 1 right), by time:
-    /// `None` is `lost`.
-    pub grip_keys: [Vec<(f64, Option<GripPose>)>; 2],
+    /// `grip T HAND ...` lines per hand (0 left, 1 right) and `tracker T
+    /// ROLE ...` lines per tracker (2 + its role's index), by time: `None`
+    /// is `lost`.
+    pub grip_keys: Vec<Vec<(f64, Option<GripPose>)>>,
+    /// `hand T HAND ...` lines per hand: its tracked joints' wrist, by time.
+    pub hand_keys: [Vec<(f64, Option<GripPose>)>; 2],
     /// `profile T HAND PATH` lines per hand, by time.
     pub profile_keys: [Vec<(f64, String)>; 2],
 }
@@ -62,6 +65,51 @@ pub struct ActionKey {
 pub struct GripPose {
     pub position: Vec3,
     pub orientation: Quat,
+}
+
+/// The devices with a pose: the two hands, then the trackers by role.
+pub const DEVICES: usize = 2 + gazexr_core::avatar::TRACKER_ROLES.len();
+
+/// The device index of a tracker role's name.
+pub fn tracker_device(role: &str) -> Option<usize> {
+    gazexr_core::avatar::TRACKER_ROLES
+        .iter()
+        .position(|r| *r == role)
+        .map(|i| 2 + i)
+}
+
+/// A pose's words: `X Y Z [QX QY QZ QW]`.
+fn pose_of(words: &[&str], bad: &dyn Fn() -> String) -> Result<GripPose, String> {
+    if words.len() != 3 && words.len() != 7 {
+        return Err(bad());
+    }
+    let v = words
+        .iter()
+        .map(|w| w.parse::<f32>().map_err(|_| bad()))
+        .collect::<Result<Vec<f32>, String>>()?;
+    let orientation = if v.len() == 7 {
+        let q = Quat::from_xyzw(v[3], v[4], v[5], v[6]);
+        if q.length() < 1e-6 || !q.is_finite() {
+            return Err(bad());
+        }
+        q.normalize()
+    } else {
+        Quat::IDENTITY
+    };
+    Ok(GripPose {
+        position: Vec3::new(v[0], v[1], v[2]),
+        orientation,
+    })
+}
+
+/// Where the layer plays hand joint `joint` (`XrHandJointEXT` order) of a
+/// scripted wrist pose: `joint` cm along the wrist's −z, turned as the
+/// wrist (a pattern a test can compute again, not a hand's shape).
+pub fn joint_pose(wrist: &GripPose, joint: usize) -> GripPose {
+    GripPose {
+        position: wrist.position + wrist.orientation * Vec3::new(0.0, 0.0, -0.01 * joint as f32),
+        orientation: wrist.orientation,
+    }
 }
 
 /// `left` 0, `right` 1.
@@ -126,7 +174,8 @@ impl Script {
             htc_eye_keys: Vec::new(),
             htc_lip_keys: Vec::new(),
             action_keys: Vec::new(),
-            grip_keys: [Vec::new(), Vec::new()],
+            grip_keys: vec![Vec::new(); DEVICES],
+            hand_keys: [Vec::new(), Vec::new()],
             profile_keys: [Vec::new(), Vec::new()],
         };
         for (n, line) in text.lines().enumerate() {
@@ -186,28 +235,25 @@ impl Script {
                     let h = hand_index(hand).ok_or_else(bad)?;
                     script.grip_keys[h].push((num(t)?, None));
                 }
-                ["grip", t, hand, pose @ ..] if pose.len() == 3 || pose.len() == 7 => {
+                ["grip", t, hand, pose @ ..] => {
                     let h = hand_index(hand).ok_or_else(bad)?;
-                    let v = pose
-                        .iter()
-                        .map(|w| num(w).map(|x| x as f32))
-                        .collect::<Result<Vec<f32>, String>>()?;
-                    let orientation = if v.len() == 7 {
-                        let q = Quat::from_xyzw(v[3], v[4], v[5], v[6]);
-                        if q.length() < 1e-6 {
-                            return Err(bad());
-                        }
-                        q.normalize()
-                    } else {
-                        Quat::IDENTITY
-                    };
-                    script.grip_keys[h].push((
-                        num(t)?,
-                        Some(GripPose {
-                            position: Vec3::new(v[0], v[1], v[2]),
-                            orientation,
-                        }),
-                    ));
+                    script.grip_keys[h].push((num(t)?, Some(pose_of(pose, &bad)?)));
+                }
+                ["tracker", t, role, "lost"] => {
+                    let d = tracker_device(role).ok_or_else(bad)?;
+                    script.grip_keys[d].push((num(t)?, None));
+                }
+                ["tracker", t, role, pose @ ..] => {
+                    let d = tracker_device(role).ok_or_else(bad)?;
+                    script.grip_keys[d].push((num(t)?, Some(pose_of(pose, &bad)?)));
+                }
+                ["hand", t, hand, "lost"] => {
+                    let h = hand_index(hand).ok_or_else(bad)?;
+                    script.hand_keys[h].push((num(t)?, None));
+                }
+                ["hand", t, hand, pose @ ..] => {
+                    let h = hand_index(hand).ok_or_else(bad)?;
+                    script.hand_keys[h].push((num(t)?, Some(pose_of(pose, &bad)?)));
                 }
                 ["profile", t, hand, path] if path.starts_with("/interaction_profiles/") => {
                     let h = hand_index(hand).ok_or_else(bad)?;
@@ -228,8 +274,11 @@ impl Script {
         // The controllers' lines may come in any order (stable: a later
         // line at the same time wins).
         script.action_keys.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+        for keys in &mut script.grip_keys {
+            keys.sort_by(|a, b| a.0.total_cmp(&b.0));
+        }
         for h in 0..2 {
-            script.grip_keys[h].sort_by(|a, b| a.0.total_cmp(&b.0));
+            script.hand_keys[h].sort_by(|a, b| a.0.total_cmp(&b.0));
             script.profile_keys[h].sort_by(|a, b| a.0.total_cmp(&b.0));
         }
         Ok(script)
@@ -247,6 +296,16 @@ impl Script {
     /// runtime's), `Some(None)` while lost.
     pub fn grip_at(&self, h: usize, t_s: f64) -> Option<Option<GripPose>> {
         in_force(self.grip_keys.get(h)?, t_s).map(|(_, g)| *g)
+    }
+
+    /// Hand `h`'s scripted wrist at `t_s`, as [`Self::grip_at`].
+    pub fn hand_at(&self, h: usize, t_s: f64) -> Option<Option<GripPose>> {
+        in_force(self.hand_keys.get(h)?, t_s).map(|(_, g)| *g)
+    }
+
+    /// When tracker `device` connects: its first line's time.
+    pub fn connects_at(&self, device: usize) -> Option<f64> {
+        self.grip_keys.get(device)?.first().map(|(t, _)| *t)
     }
 
     /// Hand `h`'s scripted interaction profile at `t_s`; `None` before its first line.

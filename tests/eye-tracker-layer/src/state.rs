@@ -62,12 +62,13 @@ pub struct Synced {
     pub last_change: sys::Time,
 }
 
-/// A space of the app's `avatar_grip` action.
+/// A space of the app's `avatar_grip` action (a hand's) or of an
+/// `avatar_tracker_<role>` action (a tracker's).
 #[derive(Debug, Clone, Copy)]
 pub struct GripSpace {
     pub space: sys::Space,
-    /// 0 left, 1 right (its subaction path).
-    pub hand: usize,
+    /// 0 left, 1 right (its subaction path), 2 + a tracker's role index.
+    pub device: usize,
     pub session: sys::Session,
 }
 
@@ -112,7 +113,25 @@ pub struct State {
     pub last_session: Option<sys::Session>,
     /// How many of each hand's profile lines `xrPollEvent` announced.
     pub profiles_announced: [usize; 2],
+    /// `/interaction_profiles/htc/vive_tracker_htcx`.
+    pub tracker_profile_path: sys::Path,
+    /// Per tracker device (2 + role): its role path and its persistent
+    /// path (the one an event points at: made once per instance and never
+    /// grown, so its elements stay where they are while the instance lives).
+    pub tracker_paths: Vec<TrackerPaths>,
+    /// The tracker devices `xrPollEvent` announced as connected.
+    pub trackers_announced: Vec<usize>,
+    /// `XR_EXT_hand_tracking` trackers the layer plays: handle, hand, session.
+    pub hand_trackers: Vec<(u64, usize, sys::Session)>,
 }
+
+/// A tracker's paths as `xrEnumerateViveTrackerPathsHTCX` and its event
+/// give them.
+pub struct TrackerPaths(pub sys::ViveTrackerPathsHTCX);
+
+// SAFETY: the struct's `next` is always null (set so here, never written),
+// so it holds no pointer another thread could race on.
+unsafe impl Send for TrackerPaths {}
 
 /// A facial tracker's script now: its weights by index, the eyes'
 /// openness and the sample's own time.
@@ -202,6 +221,26 @@ impl State {
                 return Err(r);
             }
         }
+        let path_of = |text: &str| -> Result<sys::Path, sys::Result> {
+            let c = std::ffi::CString::new(text).map_err(|_| sys::Result::ERROR_PATH_INVALID)?;
+            let mut path = sys::Path::NULL;
+            // SAFETY: a valid instance; the path string is NUL-terminated.
+            let r = unsafe { (next.string_to_path)(instance, c.as_ptr(), &mut path) };
+            if r.into_raw() < 0 {
+                return Err(r);
+            }
+            Ok(path)
+        };
+        let tracker_profile_path = path_of("/interaction_profiles/htc/vive_tracker_htcx")?;
+        let mut tracker_paths = Vec::new();
+        for role in gazexr_core::avatar::TRACKER_ROLES {
+            tracker_paths.push(TrackerPaths(sys::ViveTrackerPathsHTCX {
+                ty: sys::ViveTrackerPathsHTCX::TYPE,
+                next: std::ptr::null_mut(),
+                persistent_path: path_of(&format!("/devices/gazexr/tracker_{role}"))?,
+                role_path: path_of(&format!("/user/vive_tracker_htcx/role/{role}"))?,
+            }));
+        }
         let script = match std::env::var("GAZEXR_EYE_SCRIPT") {
             Ok(file) => {
                 let text = std::fs::read_to_string(&file).map_err(|e| {
@@ -223,6 +262,10 @@ impl State {
             s.next_handle = 0x6a7e_0000;
             s.instance = Some(instance);
             s.hand_paths = hand_paths;
+            s.tracker_profile_path = tracker_profile_path;
+            s.tracker_paths = tracker_paths;
+            s.trackers_announced.clear();
+            s.hand_trackers.clear();
             // A new instance (the app's reconnect): the old one's handles are
             // gone, and the runtime may hand their values out again.
             s.action_names.clear();
@@ -326,12 +369,52 @@ impl State {
             .map(|(_, n)| n.as_str())
     }
 
-    /// Hand `hand`'s scripted grip at `time`: `None` where the script has
-    /// none yet (the runtime's), `Some(None)` while lost.
-    pub fn grip_at(&mut self, hand: usize, time: sys::Time) -> Option<Option<GripPose>> {
-        self.script.as_ref()?.grip_keys.get(hand)?.first()?;
+    /// Device `device`'s scripted grip at `time`: `None` where the script
+    /// has none yet (the runtime's), `Some(None)` while lost.
+    pub fn grip_at(&mut self, device: usize, time: sys::Time) -> Option<Option<GripPose>> {
+        self.script.as_ref()?.grip_keys.get(device)?.first()?;
         let t_s = self.script_s(time);
-        self.script.as_ref()?.grip_at(hand, t_s)
+        self.script.as_ref()?.grip_at(device, t_s)
+    }
+
+    /// Hand `hand`'s scripted wrist at `time`, as [`Self::grip_at`].
+    pub fn wrist_at(&mut self, hand: usize, time: sys::Time) -> Option<Option<GripPose>> {
+        self.script.as_ref()?.hand_keys.get(hand)?.first()?;
+        let t_s = self.script_s(time);
+        self.script.as_ref()?.hand_at(hand, t_s)
+    }
+
+    /// Whether the script plays hand joints.
+    pub fn plays_hands(&self) -> bool {
+        self.script
+            .as_ref()
+            .is_some_and(|s| s.hand_keys.iter().any(|k| !k.is_empty()))
+    }
+
+    /// The tracker devices connected at the current frame (their first
+    /// line's time passed), in role order.
+    pub fn trackers_connected(&mut self) -> Vec<usize> {
+        let Some(t_s) = self.frame_s() else {
+            return Vec::new();
+        };
+        let Some(script) = self.script.as_ref() else {
+            return Vec::new();
+        };
+        (2..crate::script::DEVICES)
+            .filter(|d| script.connects_at(*d).is_some_and(|t| t <= t_s))
+            .collect()
+    }
+
+    /// A tracker connected since the last call, not announced yet: its
+    /// paths, for one `XrEventDataViveTrackerConnectedHTCX`.
+    pub fn tracker_event_due(&mut self) -> Option<*mut sys::ViveTrackerPathsHTCX> {
+        let device = self
+            .trackers_connected()
+            .into_iter()
+            .find(|d| !self.trackers_announced.contains(d))?;
+        self.trackers_announced.push(device);
+        let paths = self.tracker_paths.get_mut(device - 2)?;
+        Some(&mut paths.0 as *mut sys::ViveTrackerPathsHTCX)
     }
 
     /// The hand (0, 1) of a top-level user path.

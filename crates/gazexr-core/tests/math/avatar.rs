@@ -198,7 +198,10 @@ fn a_custom_pose_keeps_the_numbered_components_of_the_parent_moved_by_its_offset
     assert!((position - DVec3::new(moved.x, 0.0, moved.z)).length() < 1e-12);
     // x's angle moved by 0.05, y's dropped, z's kept.
     let expected = DQuat::from_rotation_x(a + 0.05) * DQuat::from_rotation_z(c);
-    assert!(rotation.angle_between(expected) < 1e-9, "{rotation} vs {expected}");
+    assert!(
+        rotation.angle_between(expected) < 1e-9,
+        "{rotation} vs {expected}"
+    );
 
     // The heading alone: angles [θ, *, *] in yxz, height alone: [*, 0, *].
     let heading_only = CustomPose {
@@ -207,7 +210,8 @@ fn a_custom_pose_keeps_the_numbered_components_of_the_parent_moved_by_its_offset
         angles_rad: [Some(0.0), None, None],
     };
     let yaw = 0.7;
-    let head = DQuat::from_rotation_y(yaw) * DQuat::from_rotation_x(0.3) * DQuat::from_rotation_z(-0.2);
+    let head =
+        DQuat::from_rotation_y(yaw) * DQuat::from_rotation_x(0.3) * DQuat::from_rotation_z(-0.2);
     let (p, r) = heading_only.from_parent(parent_position, head);
     assert!((p - DVec3::new(0.0, 1.5, 0.0)).length() < 1e-12);
     assert!(r.angle_between(DQuat::from_rotation_y(yaw)) < 1e-9);
