@@ -2,3 +2,5 @@
 //! camera next to the robot and sends it to the viewer as datagrams that a
 //! lost packet does not stall; the viewer decodes it and shows it through
 //! the same compositor path as the YARP images.
+
+pub mod seal;
