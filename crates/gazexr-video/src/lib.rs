@@ -4,3 +4,4 @@
 //! the same compositor path as the YARP images.
 
 pub mod seal;
+pub mod wire;

@@ -1,0 +1,546 @@
+//! One coded camera frame on the wire: its metadata ([`FrameMeta`]), its
+//! split into datagram bodies no larger than the path allows
+//! ([`Fragments`]), the viewer's control messages ([`Control`]), and the
+//! [`Reassembler`] that puts frames back together where newest wins.
+//! Pure: no socket, no clock (time comes in as `now_s`); [`crate::seal`]
+//! wraps each body into a datagram.
+//!
+//! # A fragment's body
+//!
+//! ```text
+//! 0       kind: 1 fragment (2 hello, 3 keyframe request)
+//! 1       camera: 0 left, 1 right
+//! 2..6    frame_seq (u32, little-endian, as every number here)
+//! 6..8    fragment index
+//! 8..10   fragment count
+//! 10..14  the frame's payload bytes in all
+//! 14..18  this fragment's offset in the payload
+//! 18..    fragment 0 only: the frame's metadata (META_BYTES)
+//! ..      the payload's bytes from the offset
+//! ```
+//!
+//! The metadata travels in fragment 0 only: a frame is used only once all
+//! its fragments are in, so a copy in every fragment would buy nothing and
+//! cost 86 of each datagram's 1200 bytes (7 %). The offset in every
+//! fragment lets fragment 0 carry fewer payload bytes than the others and
+//! the reassembler copy each fragment where it belongs on arrival.
+
+mod reassembler;
+
+pub use reassembler::{AssemblyCounts, Pushed, Reassembler, ReassemblerConfig};
+
+use gazexr_core::joints::JointAngles;
+use gazexr_core::neck::NeckAngles;
+use gazexr_core::stereo::Eye;
+
+use crate::seal::SEAL_OVERHEAD_BYTES;
+
+/// A UDP payload that passes through tunnels and VPNs without IP
+/// fragmentation (QUIC's floor is the same figure).
+pub const DEFAULT_MAX_DATAGRAM_BYTES: usize = 1200;
+/// The smallest datagram budget taken (IPv4's 576-byte floor less headers).
+pub const MIN_DATAGRAM_BYTES: usize = 512;
+/// The largest UDP payload over IPv4.
+pub const MAX_DATAGRAM_BYTES: usize = 65_507;
+/// A coded frame larger than this is refused (a 1024×768 keyframe at high
+/// quality is a few hundred kB).
+pub const DEFAULT_MAX_FRAME_BYTES: usize = 4 << 20;
+/// Bytes of a fragment's header, before the metadata or the payload.
+pub const FRAGMENT_HEADER_BYTES: usize = 18;
+/// Bytes of [`FrameMeta`] on the wire (in fragment 0).
+pub const META_BYTES: usize = 86;
+/// The widest image side the metadata takes, in pixels.
+pub const MAX_IMAGE_SIDE_PX: u32 = 1 << 15;
+
+const KIND_FRAGMENT: u8 = 1;
+const KIND_HELLO: u8 = 2;
+const KIND_KEYFRAME_REQUEST: u8 = 3;
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WireError {
+    #[error("a coded frame of {bytes} bytes is over the link's limit of {max_bytes}")]
+    FrameTooLarge { bytes: usize, max_bytes: usize },
+    #[error(
+        "a datagram budget of {0} bytes is outside \
+         {MIN_DATAGRAM_BYTES}..={MAX_DATAGRAM_BYTES}"
+    )]
+    DatagramBudget(usize),
+    #[error("a malformed message: {0}")]
+    Malformed(&'static str),
+}
+
+/// How frames are cut up.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WireConfig {
+    /// The largest UDP payload sent, sealing included.
+    pub max_datagram_bytes: usize,
+    /// The largest coded frame sent.
+    pub max_frame_bytes: usize,
+}
+
+impl Default for WireConfig {
+    fn default() -> Self {
+        Self {
+            max_datagram_bytes: DEFAULT_MAX_DATAGRAM_BYTES,
+            max_frame_bytes: DEFAULT_MAX_FRAME_BYTES,
+        }
+    }
+}
+
+impl WireConfig {
+    /// Payload bytes in fragment 0 (after the metadata) and in the others.
+    fn chunk_bytes(&self) -> Result<(usize, usize), WireError> {
+        if !(MIN_DATAGRAM_BYTES..=MAX_DATAGRAM_BYTES).contains(&self.max_datagram_bytes) {
+            return Err(WireError::DatagramBudget(self.max_datagram_bytes));
+        }
+        let body = self.max_datagram_bytes - SEAL_OVERHEAD_BYTES - FRAGMENT_HEADER_BYTES;
+        Ok((body - META_BYTES, body))
+    }
+}
+
+/// What a coded camera frame says about itself (DESIGN §11): which camera,
+/// when it was captured and where the eyes and the neck were then, and the
+/// fovea it was coded with, so that the viewer poses its quad from the
+/// frame's own stamp and undoes the coding's warp from these fields alone.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameMeta {
+    pub camera: Eye,
+    /// Counts up by one per frame of this camera in a sender session.
+    pub frame_seq: u32,
+    /// When the camera captured it, on the sender's clock (Unix seconds).
+    pub capture_stamp_unix_s: f64,
+    /// The eye joints at the capture stamp.
+    pub eyes: JointAngles,
+    /// The neck joints at the capture stamp, where the robot has a neck.
+    pub neck: Option<NeckAngles>,
+    /// Decodes alone (an intra frame); the others need every frame before.
+    pub keyframe: bool,
+    pub source_width_px: u32,
+    pub source_height_px: u32,
+    pub coded_width_px: u32,
+    pub coded_height_px: u32,
+    /// The fovea's centre, in source-image pixels.
+    pub fovea_centre_px: [f32; 2],
+    /// The fovea's radius, in source-image pixels.
+    pub fovea_radius_px: f32,
+}
+
+/// One coded camera frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    pub meta: FrameMeta,
+    /// The codec's bytes.
+    pub payload: Vec<u8>,
+}
+
+/// The bodies of one frame's datagrams, in order.
+#[derive(Debug, Clone)]
+pub struct Fragments<'a> {
+    frame: &'a Frame,
+    count: u16,
+    next: u16,
+    first_chunk_bytes: usize,
+    chunk_bytes: usize,
+}
+
+impl<'a> Fragments<'a> {
+    /// `frame` cut up by `config`; refused if it is over the frame limit or
+    /// would take more fragments than an index counts.
+    pub fn new(frame: &'a Frame, config: &WireConfig) -> Result<Self, WireError> {
+        let (first_chunk_bytes, chunk_bytes) = config.chunk_bytes()?;
+        let bytes = frame.payload.len();
+        let too_large = WireError::FrameTooLarge {
+            bytes,
+            max_bytes: config.max_frame_bytes,
+        };
+        if bytes > config.max_frame_bytes || u32::try_from(bytes).is_err() {
+            return Err(too_large);
+        }
+        let count = 1 + bytes
+            .saturating_sub(first_chunk_bytes)
+            .div_ceil(chunk_bytes);
+        let count = u16::try_from(count).map_err(|_| too_large)?;
+        Ok(Self {
+            frame,
+            count,
+            next: 0,
+            first_chunk_bytes,
+            chunk_bytes,
+        })
+    }
+
+    /// How many fragments the frame takes.
+    pub fn fragment_count(&self) -> u16 {
+        self.count
+    }
+
+    /// The next fragment's body into `body` (cleared first); false after
+    /// the last.
+    pub fn next_into(&mut self, body: &mut Vec<u8>) -> bool {
+        if self.next >= self.count {
+            return false;
+        }
+        let index = self.next;
+        self.next += 1;
+        let payload = &self.frame.payload;
+        let (offset, len) = if index == 0 {
+            (0, self.first_chunk_bytes)
+        } else {
+            let i = usize::from(index) - 1;
+            (
+                self.first_chunk_bytes + i * self.chunk_bytes,
+                self.chunk_bytes,
+            )
+        };
+        let end = (offset + len).min(payload.len());
+        let offset = offset.min(end);
+        let meta = &self.frame.meta;
+        body.clear();
+        body.push(KIND_FRAGMENT);
+        body.push(camera_byte(meta.camera));
+        body.extend_from_slice(&meta.frame_seq.to_le_bytes());
+        body.extend_from_slice(&index.to_le_bytes());
+        body.extend_from_slice(&self.count.to_le_bytes());
+        // Both fit u32: checked in `new`.
+        body.extend_from_slice(&(payload.len() as u32).to_le_bytes());
+        body.extend_from_slice(&(offset as u32).to_le_bytes());
+        if index == 0 {
+            encode_meta(meta, body);
+        }
+        body.extend_from_slice(&payload[offset..end]);
+        true
+    }
+}
+
+impl Iterator for Fragments<'_> {
+    type Item = Vec<u8>;
+
+    fn next(&mut self) -> Option<Vec<u8>> {
+        let mut body = Vec::new();
+        self.next_into(&mut body).then_some(body)
+    }
+}
+
+/// One fragment, parsed (its lengths checked against each other, not yet
+/// against a reassembler's limits).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FragmentView<'a> {
+    pub camera: Eye,
+    pub frame_seq: u32,
+    pub index: u16,
+    pub count: u16,
+    pub payload_bytes: u32,
+    pub offset: u32,
+    /// In fragment 0, always.
+    pub meta: Option<FrameMeta>,
+    pub data: &'a [u8],
+}
+
+/// What the viewer's end counted, for the sender's status line.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ReceiverReport {
+    pub shown_frames: u64,
+    pub lost_frames: u64,
+    pub late_fragments: u64,
+    pub forged: u64,
+    pub replayed: u64,
+    /// Datagrams lost over the last second, as a fraction.
+    pub loss_fraction: f32,
+    /// Bits per second received over the last second.
+    pub bitrate_bits_s: f32,
+    /// Each camera's newest frame's age (left, right), seconds.
+    pub frame_age_s: [Option<f32>; 2],
+}
+
+/// A message from the viewer to `gazexr robot`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Control {
+    /// The viewer is here (sent every second): the robot sends its frames
+    /// to this datagram's source address. Carries the viewer's counts.
+    Hello(ReceiverReport),
+    /// A frame of `camera` was lost: code the next one as a keyframe. The
+    /// newest frame the viewer could show, if any, lets the robot see that
+    /// a keyframe it sent since is already on its way.
+    KeyframeRequest {
+        camera: Eye,
+        last_good_frame_seq: Option<u32>,
+    },
+}
+
+impl Control {
+    /// The message's body into `body` (cleared first).
+    pub fn encode_into(&self, body: &mut Vec<u8>) {
+        body.clear();
+        match self {
+            Control::Hello(report) => {
+                body.push(KIND_HELLO);
+                for count in [
+                    report.shown_frames,
+                    report.lost_frames,
+                    report.late_fragments,
+                    report.forged,
+                    report.replayed,
+                ] {
+                    body.extend_from_slice(&count.to_le_bytes());
+                }
+                body.extend_from_slice(&report.loss_fraction.to_le_bytes());
+                body.extend_from_slice(&report.bitrate_bits_s.to_le_bytes());
+                for age in report.frame_age_s {
+                    body.extend_from_slice(&age.unwrap_or(f32::NAN).to_le_bytes());
+                }
+            }
+            Control::KeyframeRequest {
+                camera,
+                last_good_frame_seq,
+            } => {
+                body.push(KIND_KEYFRAME_REQUEST);
+                body.push(camera_byte(*camera));
+                body.push(u8::from(last_good_frame_seq.is_some()));
+                body.extend_from_slice(&last_good_frame_seq.unwrap_or(0).to_le_bytes());
+            }
+        }
+    }
+}
+
+/// A datagram's body, parsed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Message<'a> {
+    Fragment(FragmentView<'a>),
+    Control(Control),
+}
+
+/// The message in an opened datagram's body.
+pub fn parse(body: &[u8]) -> Result<Message<'_>, WireError> {
+    let mut r = Reader(body);
+    match r.u8()? {
+        KIND_FRAGMENT => parse_fragment(&mut r).map(Message::Fragment),
+        KIND_HELLO => parse_hello(&mut r).map(|h| Message::Control(Control::Hello(h))),
+        KIND_KEYFRAME_REQUEST => {
+            let camera = camera_from(r.u8()?)?;
+            let has_last = r.flag()?;
+            let last = r.u32()?;
+            r.end()?;
+            Ok(Message::Control(Control::KeyframeRequest {
+                camera,
+                last_good_frame_seq: has_last.then_some(last),
+            }))
+        }
+        _ => Err(WireError::Malformed("unknown message kind")),
+    }
+}
+
+fn parse_fragment<'a>(r: &mut Reader<'a>) -> Result<FragmentView<'a>, WireError> {
+    let camera = camera_from(r.u8()?)?;
+    let frame_seq = r.u32()?;
+    let index = r.u16()?;
+    let count = r.u16()?;
+    let payload_bytes = r.u32()?;
+    let offset = r.u32()?;
+    if index >= count {
+        return Err(WireError::Malformed("fragment index past the count"));
+    }
+    let meta = if index == 0 {
+        if offset != 0 {
+            return Err(WireError::Malformed("fragment 0 not at offset 0"));
+        }
+        Some(decode_meta(r, camera, frame_seq)?)
+    } else {
+        None
+    };
+    let data = r.rest();
+    if u64::from(offset) + data.len() as u64 > u64::from(payload_bytes) {
+        return Err(WireError::Malformed("fragment past the payload's end"));
+    }
+    Ok(FragmentView {
+        camera,
+        frame_seq,
+        index,
+        count,
+        payload_bytes,
+        offset,
+        meta,
+        data,
+    })
+}
+
+fn parse_hello(r: &mut Reader<'_>) -> Result<ReceiverReport, WireError> {
+    let mut report = ReceiverReport {
+        shown_frames: r.u64()?,
+        lost_frames: r.u64()?,
+        late_fragments: r.u64()?,
+        forged: r.u64()?,
+        replayed: r.u64()?,
+        loss_fraction: r.finite_f32()?,
+        bitrate_bits_s: r.finite_f32()?,
+        frame_age_s: [None; 2],
+    };
+    for age in &mut report.frame_age_s {
+        let value = r.f32()?;
+        *age = match value {
+            v if v.is_nan() => None,
+            v if v.is_finite() => Some(v),
+            _ => return Err(WireError::Malformed("an infinite frame age")),
+        };
+    }
+    r.end()?;
+    Ok(report)
+}
+
+fn camera_byte(camera: Eye) -> u8 {
+    match camera {
+        Eye::Left => 0,
+        Eye::Right => 1,
+    }
+}
+
+fn camera_from(byte: u8) -> Result<Eye, WireError> {
+    match byte {
+        0 => Ok(Eye::Left),
+        1 => Ok(Eye::Right),
+        _ => Err(WireError::Malformed("no such camera")),
+    }
+}
+
+fn encode_meta(meta: &FrameMeta, out: &mut Vec<u8>) {
+    let neck = meta.neck.unwrap_or_default();
+    out.extend_from_slice(&meta.capture_stamp_unix_s.to_le_bytes());
+    for angle in [
+        meta.eyes.tilt_deg,
+        meta.eyes.version_deg,
+        meta.eyes.vergence_deg,
+    ] {
+        out.extend_from_slice(&angle.to_le_bytes());
+    }
+    out.push(u8::from(meta.neck.is_some()));
+    for angle in [neck.pitch_deg, neck.roll_deg, neck.yaw_deg] {
+        out.extend_from_slice(&angle.to_le_bytes());
+    }
+    out.push(u8::from(meta.keyframe));
+    for side in [
+        meta.source_width_px,
+        meta.source_height_px,
+        meta.coded_width_px,
+        meta.coded_height_px,
+    ] {
+        out.extend_from_slice(&side.to_le_bytes());
+    }
+    for value in [
+        meta.fovea_centre_px[0],
+        meta.fovea_centre_px[1],
+        meta.fovea_radius_px,
+    ] {
+        out.extend_from_slice(&value.to_le_bytes());
+    }
+}
+
+fn decode_meta(r: &mut Reader<'_>, camera: Eye, frame_seq: u32) -> Result<FrameMeta, WireError> {
+    let capture_stamp_unix_s = r.finite_f64()?;
+    let eyes = JointAngles {
+        tilt_deg: r.finite_f64()?,
+        version_deg: r.finite_f64()?,
+        vergence_deg: r.finite_f64()?,
+    };
+    let has_neck = r.flag()?;
+    let neck = NeckAngles {
+        pitch_deg: r.finite_f64()?,
+        roll_deg: r.finite_f64()?,
+        yaw_deg: r.finite_f64()?,
+    };
+    let keyframe = r.flag()?;
+    let mut sides = [0u32; 4];
+    for side in &mut sides {
+        *side = r.u32()?;
+        if *side > MAX_IMAGE_SIDE_PX {
+            return Err(WireError::Malformed("an image side over the limit"));
+        }
+    }
+    let fovea_centre_px = [r.finite_f32()?, r.finite_f32()?];
+    let fovea_radius_px = r.finite_f32()?;
+    if fovea_radius_px < 0.0 {
+        return Err(WireError::Malformed("a negative fovea radius"));
+    }
+    let [source_width_px, source_height_px, coded_width_px, coded_height_px] = sides;
+    Ok(FrameMeta {
+        camera,
+        frame_seq,
+        capture_stamp_unix_s,
+        eyes,
+        neck: has_neck.then_some(neck),
+        keyframe,
+        source_width_px,
+        source_height_px,
+        coded_width_px,
+        coded_height_px,
+        fovea_centre_px,
+        fovea_radius_px,
+    })
+}
+
+/// Reads little-endian numbers off a body; running out is malformed.
+struct Reader<'a>(&'a [u8]);
+
+impl<'a> Reader<'a> {
+    fn take<const N: usize>(&mut self) -> Result<[u8; N], WireError> {
+        let (head, rest) = self
+            .0
+            .split_first_chunk::<N>()
+            .ok_or(WireError::Malformed("a message cut short"))?;
+        self.0 = rest;
+        Ok(*head)
+    }
+
+    fn u8(&mut self) -> Result<u8, WireError> {
+        Ok(self.take::<1>()?[0])
+    }
+
+    fn flag(&mut self) -> Result<bool, WireError> {
+        match self.u8()? {
+            0 => Ok(false),
+            1 => Ok(true),
+            _ => Err(WireError::Malformed("a flag neither 0 nor 1")),
+        }
+    }
+
+    fn u16(&mut self) -> Result<u16, WireError> {
+        self.take().map(u16::from_le_bytes)
+    }
+
+    fn u32(&mut self) -> Result<u32, WireError> {
+        self.take().map(u32::from_le_bytes)
+    }
+
+    fn u64(&mut self) -> Result<u64, WireError> {
+        self.take().map(u64::from_le_bytes)
+    }
+
+    fn f32(&mut self) -> Result<f32, WireError> {
+        self.take().map(f32::from_le_bytes)
+    }
+
+    fn finite_f32(&mut self) -> Result<f32, WireError> {
+        Some(self.f32()?)
+            .filter(|v| v.is_finite())
+            .ok_or(WireError::Malformed("a number that is not finite"))
+    }
+
+    fn finite_f64(&mut self) -> Result<f64, WireError> {
+        Some(f64::from_le_bytes(self.take()?))
+            .filter(|v| v.is_finite())
+            .ok_or(WireError::Malformed("a number that is not finite"))
+    }
+
+    fn rest(&mut self) -> &'a [u8] {
+        std::mem::take(&mut self.0)
+    }
+
+    fn end(&self) -> Result<(), WireError> {
+        if self.0.is_empty() {
+            Ok(())
+        } else {
+            Err(WireError::Malformed("bytes after the message's end"))
+        }
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests;

@@ -1,0 +1,546 @@
+use super::*;
+use proptest::prelude::*;
+
+/// A frame's metadata with every field set to something recognisable.
+pub(crate) fn meta(camera: Eye, frame_seq: u32, keyframe: bool) -> FrameMeta {
+    FrameMeta {
+        camera,
+        frame_seq,
+        capture_stamp_unix_s: 1_765_000_000.125 + f64::from(frame_seq) / 30.0,
+        eyes: JointAngles {
+            tilt_deg: -3.5,
+            version_deg: 12.25,
+            vergence_deg: 4.0,
+        },
+        neck: Some(NeckAngles {
+            pitch_deg: 1.5,
+            roll_deg: -0.5,
+            yaw_deg: 20.0,
+        }),
+        keyframe,
+        source_width_px: 1024,
+        source_height_px: 768,
+        coded_width_px: 640,
+        coded_height_px: 480,
+        fovea_centre_px: [512.5, 300.25],
+        fovea_radius_px: 96.0,
+    }
+}
+
+/// A payload whose every byte says which frame and where (so a byte put in
+/// the wrong place or the wrong frame shows).
+pub(crate) fn payload(camera: Eye, frame_seq: u32, len: usize) -> Vec<u8> {
+    let salt = frame_seq.wrapping_mul(2_654_435_761) ^ u32::from(camera == Eye::Right) << 7;
+    (0..len)
+        .map(|i| (i as u32).wrapping_mul(31).wrapping_add(salt >> 3) as u8)
+        .collect()
+}
+
+pub(crate) fn frame(camera: Eye, frame_seq: u32, keyframe: bool, len: usize) -> Frame {
+    Frame {
+        meta: meta(camera, frame_seq, keyframe),
+        payload: payload(camera, frame_seq, len),
+    }
+}
+
+fn bodies(frame: &Frame) -> Vec<Vec<u8>> {
+    Fragments::new(frame, &WireConfig::default())
+        .expect("fits")
+        .collect()
+}
+
+fn fragment(body: &[u8]) -> FragmentView<'_> {
+    match parse(body) {
+        Ok(Message::Fragment(f)) => f,
+        other => panic!("not a fragment: {other:?}"),
+    }
+}
+
+/// Pushes every body at `now_s`; the outcomes in order.
+fn push_all(r: &mut Reassembler, bodies: &[Vec<u8>], now_s: f64) -> Vec<Pushed> {
+    bodies
+        .iter()
+        .map(|b| r.push(1, &fragment(b), now_s))
+        .collect()
+}
+
+fn frames_out(outcomes: Vec<Pushed>) -> Vec<Frame> {
+    outcomes
+        .into_iter()
+        .filter_map(|p| match p {
+            Pushed::Frame(f) => Some(f),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Shuffles with a seed (Fisher-Yates over a xorshift).
+fn shuffle<T>(items: &mut [T], mut seed: u64) {
+    for i in (1..items.len()).rev() {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        items.swap(i, (seed % (i as u64 + 1)) as usize);
+    }
+}
+
+proptest! {
+    #[test]
+    fn any_frame_comes_back_whole_from_its_fragments_in_any_order(
+        len in prop_oneof![0usize..3000, 0usize..200_000],
+        seq in 0u32..1000,
+        right in any::<bool>(),
+        seed in 1u64..u64::MAX,
+        max_datagram_bytes in prop_oneof![Just(1200usize), 512usize..9000],
+    ) {
+        let camera = if right { Eye::Right } else { Eye::Left };
+        let sent = frame(camera, seq, true, len);
+        let config = WireConfig { max_datagram_bytes, ..WireConfig::default() };
+        let mut bodies: Vec<_> = Fragments::new(&sent, &config).expect("fits").collect();
+        for b in &bodies {
+            prop_assert!(b.len() + crate::seal::SEAL_OVERHEAD_BYTES <= max_datagram_bytes);
+        }
+        shuffle(&mut bodies, seed);
+        let mut r = Reassembler::new(ReassemblerConfig::default());
+        let outcomes = push_all(&mut r, &bodies, 0.0);
+        // Only the last fragment in completes the frame.
+        let (last, rest) = outcomes.split_last().expect("one fragment at least");
+        prop_assert!(rest.iter().all(|p| *p == Pushed::Incomplete));
+        prop_assert_eq!(last, &Pushed::Frame(sent));
+        prop_assert_eq!(r.frames_in_assembly(), 0);
+    }
+
+    #[test]
+    fn random_bytes_never_panic_and_never_make_a_frame(
+        bytes in proptest::collection::vec(any::<u8>(), 0..2000),
+    ) {
+        let mut r = Reassembler::new(ReassemblerConfig::default());
+        if let Ok(Message::Fragment(f)) = parse(&bytes) {
+            prop_assert!(!matches!(r.push(1, &f, 0.0), Pushed::Frame(_)) || f.count == 1);
+        }
+    }
+}
+
+#[test]
+fn the_fragment_count_is_the_fewest_that_hold_the_payload() {
+    let config = WireConfig::default();
+    let (first, other) = config.chunk_bytes().expect("valid");
+    assert_eq!(first + META_BYTES, other);
+    assert_eq!(
+        other + FRAGMENT_HEADER_BYTES + crate::seal::SEAL_OVERHEAD_BYTES,
+        1200
+    );
+    for (len, count) in [
+        (0, 1),
+        (first, 1),
+        (first + 1, 2),
+        (first + other, 2),
+        (first + other + 1, 3),
+        (100_000, 1 + (100_000 - first).div_ceil(other)),
+    ] {
+        let f = frame(Eye::Left, 0, true, len);
+        let fragments = Fragments::new(&f, &config).expect("fits");
+        assert_eq!(fragments.fragment_count() as usize, count, "{len} bytes");
+        let carried: usize = fragments.map(|b| fragment(&b).data.len()).sum();
+        assert_eq!(carried, len);
+    }
+}
+
+#[test]
+fn every_datagram_is_at_most_the_budget_and_all_but_the_last_fill_it() {
+    let f = frame(Eye::Right, 3, false, 50_000);
+    let bodies = bodies(&f);
+    let budget = DEFAULT_MAX_DATAGRAM_BYTES - crate::seal::SEAL_OVERHEAD_BYTES;
+    let (last, full) = bodies.split_last().expect("several");
+    assert!(full.iter().all(|b| b.len() == budget));
+    assert!(last.len() <= budget);
+}
+
+#[test]
+fn a_frame_over_the_limit_or_a_budget_out_of_range_is_refused() {
+    let config = WireConfig {
+        max_frame_bytes: 10_000,
+        ..WireConfig::default()
+    };
+    let f = frame(Eye::Left, 0, true, 10_001);
+    assert!(matches!(
+        Fragments::new(&f, &config),
+        Err(WireError::FrameTooLarge {
+            bytes: 10_001,
+            max_bytes: 10_000
+        })
+    ));
+    assert!(Fragments::new(&frame(Eye::Left, 0, true, 10_000), &config).is_ok());
+    for budget in [0, MIN_DATAGRAM_BYTES - 1, MAX_DATAGRAM_BYTES + 1] {
+        let config = WireConfig {
+            max_datagram_bytes: budget,
+            ..WireConfig::default()
+        };
+        assert_eq!(
+            Fragments::new(&f, &config).err(),
+            Some(WireError::DatagramBudget(budget))
+        );
+    }
+    // More fragments than an index counts: refused even under the byte limit.
+    let config = WireConfig {
+        max_datagram_bytes: MIN_DATAGRAM_BYTES,
+        max_frame_bytes: usize::MAX,
+    };
+    let huge = frame(Eye::Left, 0, true, 70_000 * MIN_DATAGRAM_BYTES);
+    assert!(matches!(
+        Fragments::new(&huge, &config),
+        Err(WireError::FrameTooLarge { .. })
+    ));
+}
+
+#[test]
+fn the_metadata_comes_back_exactly_with_or_without_a_neck() {
+    for neck in [true, false] {
+        let mut sent = frame(Eye::Right, 77, neck, 10);
+        if !neck {
+            sent.meta.neck = None;
+        }
+        let bodies = bodies(&sent);
+        assert_eq!(bodies.len(), 1);
+        let f = fragment(&bodies[0]);
+        assert_eq!(f.meta, Some(sent.meta));
+        assert_eq!(f.data, &sent.payload[..]);
+    }
+}
+
+#[test]
+fn the_metadata_is_in_the_first_fragment_only() {
+    let sent = frame(Eye::Left, 5, true, 5000);
+    for (i, body) in bodies(&sent).iter().enumerate() {
+        assert_eq!(fragment(body).meta.is_some(), i == 0);
+    }
+}
+
+#[test]
+fn two_cameras_interleaved_and_shuffled_both_complete() {
+    let left = frame(Eye::Left, 10, true, 9000);
+    let right = frame(Eye::Right, 10, true, 7000);
+    let mut all: Vec<_> = bodies(&left).into_iter().chain(bodies(&right)).collect();
+    shuffle(&mut all, 42);
+    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let mut out = frames_out(push_all(&mut r, &all, 0.0));
+    out.sort_by_key(|f| f.meta.camera == Eye::Right);
+    assert_eq!(out, vec![left, right]);
+}
+
+#[test]
+fn duplicated_fragments_are_dropped_and_counted() {
+    let sent = frame(Eye::Left, 1, true, 6000);
+    let once = bodies(&sent);
+    let twice: Vec<_> = once.iter().flat_map(|b| [b.clone(), b.clone()]).collect();
+    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let outcomes = push_all(&mut r, &twice, 0.0);
+    let duplicates = outcomes.iter().filter(|p| **p == Pushed::Duplicate).count();
+    // Each fragment's copy before the frame completed is a duplicate; the
+    // last fragment's copy comes after, and is late.
+    assert_eq!(duplicates, once.len() - 1);
+    assert_eq!(outcomes.last(), Some(&Pushed::Late));
+    assert_eq!(frames_out(outcomes), vec![sent]);
+    let counts = r.counts(Eye::Left);
+    assert_eq!((counts.duplicate, counts.late, counts.completed), (5, 1, 1));
+}
+
+#[test]
+fn frames_missing_from_the_numbers_are_counted_lost() {
+    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let missing = [3, 4, 7];
+    for seq in (0..10).filter(|s| !missing.contains(s)) {
+        push_all(&mut r, &bodies(&frame(Eye::Left, seq, seq == 0, 3000)), 0.0);
+    }
+    let counts = r.counts(Eye::Left);
+    assert_eq!(counts.lost, 3);
+    assert_eq!(counts.completed, 7);
+    // 0..=2 shown; 5, 6, 8, 9 refer to lost frames: held back.
+    assert_eq!(counts.yielded, 3);
+    assert_eq!(counts.held_for_keyframe, 4);
+    assert!(r.needs_keyframe(Eye::Left));
+    assert_eq!(r.last_good_frame_seq(Eye::Left), Some(2));
+    // The other camera knows nothing of it.
+    assert_eq!(r.counts(Eye::Right), AssemblyCounts::default());
+}
+
+#[test]
+fn after_a_loss_frames_wait_for_a_keyframe() {
+    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let shown = |r: &mut Reassembler, seq, key| {
+        let out = frames_out(push_all(
+            r,
+            &bodies(&frame(Eye::Right, seq, key, 2000)),
+            0.0,
+        ));
+        out.len() == 1
+    };
+    // The first frame shown must be a keyframe too.
+    assert!(r.needs_keyframe(Eye::Right));
+    assert!(!shown(&mut r, 0, false));
+    assert!(shown(&mut r, 1, true));
+    assert!(!r.needs_keyframe(Eye::Right));
+    assert!(shown(&mut r, 2, false));
+    // 3 lost.
+    assert!(!shown(&mut r, 4, false));
+    assert!(r.needs_keyframe(Eye::Right));
+    assert!(!shown(&mut r, 5, false));
+    assert!(shown(&mut r, 6, true));
+    assert!(shown(&mut r, 7, false));
+    assert_eq!(r.last_good_frame_seq(Eye::Right), Some(7));
+}
+
+#[test]
+fn without_holding_back_frames_after_a_loss_are_shown() {
+    let mut r = Reassembler::new(ReassemblerConfig {
+        hold_until_keyframe: false,
+        ..ReassemblerConfig::default()
+    });
+    for seq in [0, 1, 5] {
+        let out = frames_out(push_all(
+            &mut r,
+            &bodies(&frame(Eye::Left, seq, false, 100)),
+            0.0,
+        ));
+        assert_eq!(out.len(), 1, "frame {seq}");
+    }
+    assert_eq!(r.counts(Eye::Left).lost, 3);
+}
+
+#[test]
+fn the_newest_frame_wins_and_an_older_ones_fragments_are_late() {
+    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let older = bodies(&frame(Eye::Left, 4, true, 5000));
+    let newer = frame(Eye::Left, 5, true, 5000);
+    // Half of 4, then all of 5, then the rest of 4.
+    let (first_half, second_half) = older.split_at(older.len() / 2);
+    push_all(&mut r, first_half, 0.0);
+    assert_eq!(r.frames_in_assembly(), 1);
+    assert_eq!(
+        frames_out(push_all(&mut r, &bodies(&newer), 0.0)),
+        vec![newer]
+    );
+    assert_eq!(r.frames_in_assembly(), 0);
+    let late = push_all(&mut r, second_half, 0.0);
+    assert!(late.iter().all(|p| *p == Pushed::Late));
+    let counts = r.counts(Eye::Left);
+    assert_eq!(counts.late, second_half.len() as u64);
+    assert_eq!((counts.abandoned, counts.lost, counts.completed), (1, 1, 1));
+    // 5 was a keyframe: nothing to wait for.
+    assert!(!r.needs_keyframe(Eye::Left));
+    // A whole frame older than the newest is late too.
+    let stale = push_all(&mut r, &bodies(&frame(Eye::Left, 3, true, 100)), 0.0);
+    assert_eq!(stale, vec![Pushed::Late]);
+}
+
+#[test]
+fn a_frame_with_no_new_fragment_for_the_timeout_is_given_up() {
+    let config = ReassemblerConfig::default();
+    let mut r = Reassembler::new(config);
+    let b = bodies(&frame(Eye::Left, 0, true, 5000));
+    push_all(&mut r, &b[..2], 1.0);
+    // Still arriving slowly: kept while fragments keep coming.
+    push_all(&mut r, &b[2..3], 1.0 + 0.9 * config.assembly_timeout_s);
+    r.expire(1.0 + 1.5 * config.assembly_timeout_s);
+    assert_eq!(r.frames_in_assembly(), 1);
+    r.expire(1.0 + 2.0 * config.assembly_timeout_s);
+    assert_eq!(r.frames_in_assembly(), 0);
+    let counts = r.counts(Eye::Left);
+    assert_eq!((counts.abandoned, counts.lost), (1, 1));
+    assert!(r.needs_keyframe(Eye::Left));
+    // Its last fragments, when they come, are late.
+    assert!(push_all(&mut r, &b[3..], 9.0)
+        .iter()
+        .all(|p| *p == Pushed::Late));
+}
+
+#[test]
+fn a_new_frame_with_no_room_gives_up_the_oldest() {
+    let config = ReassemblerConfig::default();
+    let mut r = Reassembler::new(config);
+    let n = config.max_frames_in_assembly as u32;
+    for seq in 0..=n {
+        // The first fragment only: each stays incomplete.
+        let b = bodies(&frame(Eye::Left, seq, true, 3000));
+        push_all(&mut r, &b[..1], 0.0);
+    }
+    assert_eq!(r.frames_in_assembly(), config.max_frames_in_assembly);
+    let counts = r.counts(Eye::Left);
+    assert_eq!((counts.abandoned, counts.lost), (1, 1));
+    // A fragment older than every frame in assembly has no room: late.
+    let b = bodies(&frame(Eye::Left, 0, true, 3000));
+    assert_eq!(push_all(&mut r, &b[1..2], 0.0), vec![Pushed::Late]);
+}
+
+#[test]
+fn memory_stays_bounded_under_a_flood_of_garbage_and_half_frames() {
+    let config = ReassemblerConfig {
+        max_frame_bytes: 1 << 20,
+        ..ReassemblerConfig::default()
+    };
+    let mut r = Reassembler::new(config);
+    let mut x: u64 = 12345;
+    let mut garbage = vec![0u8; 1162];
+    for _ in 0..5000 {
+        for byte in &mut garbage {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            *byte = x as u8;
+        }
+        // Make some of it look like a fragment, of random sizes and counts.
+        garbage[0] = 1;
+        garbage[1] = (x >> 9) as u8 & 1;
+        if let Ok(Message::Fragment(f)) = parse(&garbage) {
+            r.push(1, &f, 0.0);
+        }
+    }
+    // Payload, index bits and spans for the most fragments a frame has.
+    let per_frame = config.max_frame_bytes + 8192 + 64 + 8 * 65_536 * 2;
+    let bound = 2 * config.max_frames_in_assembly * per_frame;
+    assert!(r.bytes_in_assembly() <= bound);
+    // Half frames of the largest size, ever newer, on both cameras.
+    for seq in 0..2000 {
+        for camera in Eye::BOTH {
+            let f = FragmentView {
+                camera,
+                frame_seq: seq,
+                index: 1,
+                count: 1000,
+                payload_bytes: config.max_frame_bytes as u32,
+                offset: 1000,
+                meta: None,
+                data: &[7; 1000],
+            };
+            r.push(1, &f, f64::from(seq) * 0.001);
+            assert!(r.frames_in_assembly() <= 2 * config.max_frames_in_assembly);
+            assert!(r.bytes_in_assembly() <= bound);
+        }
+    }
+    // Over the limit: malformed, nothing kept.
+    let mut over = Reassembler::new(config);
+    let f = FragmentView {
+        camera: Eye::Left,
+        frame_seq: 0,
+        index: 1,
+        count: 2,
+        payload_bytes: config.max_frame_bytes as u32 + 1,
+        offset: 0,
+        meta: None,
+        data: &[],
+    };
+    assert!(matches!(over.push(1, &f, 0.0), Pushed::Malformed(_)));
+    assert_eq!(over.bytes_in_assembly(), 0);
+    assert_eq!(over.malformed(), 1);
+}
+
+#[test]
+fn fragments_that_disagree_with_their_frame_are_malformed() {
+    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let b = bodies(&frame(Eye::Left, 0, true, 5000));
+    push_all(&mut r, &b[..1], 0.0);
+    let mut other = fragment(&b[1]);
+    other.count += 1;
+    assert!(matches!(r.push(1, &other, 0.0), Pushed::Malformed(_)));
+    // Overlapping offsets that leave a hole: complete by count, not a frame.
+    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let mut fragments: Vec<_> = b.iter().map(|b| fragment(b)).collect();
+    fragments[2].offset = fragments[1].offset;
+    fragments[2].data = &fragments[2].data[..fragments[1].data.len().min(fragments[2].data.len())];
+    let outcomes: Vec<_> = fragments.iter().map(|f| r.push(1, f, 0.0)).collect();
+    assert!(matches!(outcomes.last(), Some(Pushed::Malformed(_))));
+    assert_eq!(r.counts(Eye::Left).completed, 0);
+    assert_eq!(r.frames_in_assembly(), 0);
+}
+
+#[test]
+fn a_new_sender_session_starts_the_numbers_again() {
+    let mut r = Reassembler::new(ReassemblerConfig::default());
+    for b in bodies(&frame(Eye::Left, 1000, true, 100)) {
+        r.push(1, &fragment(&b), 0.0);
+    }
+    // Half a frame of the old session in assembly when the new one starts.
+    let half = bodies(&frame(Eye::Left, 1001, false, 5000));
+    r.push(1, &fragment(&half[0]), 0.0);
+    let restarted = frame(Eye::Left, 0, true, 100);
+    let out = bodies(&restarted)
+        .iter()
+        .map(|b| r.push(2, &fragment(b), 0.0))
+        .collect::<Vec<_>>();
+    assert_eq!(frames_out(out), vec![restarted]);
+    assert_eq!(r.frames_in_assembly(), 0);
+    // A P-frame of the new session before its keyframe would be held.
+    let mut r2 = Reassembler::new(ReassemblerConfig::default());
+    for b in bodies(&frame(Eye::Left, 5, true, 100)) {
+        r2.push(1, &fragment(&b), 0.0);
+    }
+    let p = bodies(&frame(Eye::Left, 0, false, 100));
+    assert_eq!(
+        r2.push(2, &fragment(&p[0]), 0.0),
+        Pushed::HeldForKeyframe { frame_seq: 0 }
+    );
+}
+
+#[test]
+fn control_messages_round_trip() {
+    let report = ReceiverReport {
+        shown_frames: 1234,
+        lost_frames: 5,
+        late_fragments: 6,
+        forged: 7,
+        replayed: 8,
+        loss_fraction: 0.05,
+        bitrate_bits_s: 3.5e6,
+        frame_age_s: [Some(0.042), None],
+    };
+    for control in [
+        Control::Hello(report),
+        Control::Hello(ReceiverReport::default()),
+        Control::KeyframeRequest {
+            camera: Eye::Right,
+            last_good_frame_seq: Some(99),
+        },
+        Control::KeyframeRequest {
+            camera: Eye::Left,
+            last_good_frame_seq: None,
+        },
+    ] {
+        let mut body = Vec::new();
+        control.encode_into(&mut body);
+        assert_eq!(parse(&body), Ok(Message::Control(control)));
+        // Every cut is malformed, and so is a byte more.
+        for cut in 0..body.len() {
+            assert!(parse(&body[..cut]).is_err(), "{control:?} cut at {cut}");
+        }
+        body.push(0);
+        assert!(parse(&body).is_err());
+    }
+}
+
+#[test]
+fn malformed_fragments_are_refused() {
+    let good = bodies(&frame(Eye::Left, 1, true, 3000));
+    let with = |body: &[u8], at: usize, value: &[u8]| {
+        let mut b = body.to_vec();
+        b[at..at + value.len()].copy_from_slice(value);
+        b
+    };
+    let cases = [
+        with(&good[0], 1, &[2]),                          // no such camera
+        with(&good[1], 6, &3u16.to_le_bytes()),           // index = count
+        with(&good[1], 10, &10u32.to_le_bytes()),         // past the payload's end
+        with(&good[0], 14, &5u32.to_le_bytes()),          // fragment 0 not at 0
+        with(&good[0], 18, &f64::NAN.to_le_bytes()),      // stamp not finite
+        with(&good[0], 18 + 32, &[2]),                    // neck flag
+        with(&good[0], 18 + 58, &u32::MAX.to_le_bytes()), // image side
+        with(&good[0], 0, &[9]),                          // unknown kind
+    ];
+    for (i, body) in cases.iter().enumerate() {
+        assert!(
+            matches!(parse(body), Err(WireError::Malformed(_))),
+            "case {i}"
+        );
+    }
+    // Fragment 0 cut inside its metadata.
+    assert!(parse(&good[0][..FRAGMENT_HEADER_BYTES + 10]).is_err());
+}
