@@ -3,5 +3,8 @@
 //! lost packet does not stall; the viewer decodes it and shows it through
 //! the same compositor path as the YARP images.
 
+pub mod clock;
+pub mod proxy;
 pub mod seal;
+pub mod transport;
 pub mod wire;

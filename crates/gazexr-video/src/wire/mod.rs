@@ -88,6 +88,11 @@ impl Default for WireConfig {
 }
 
 impl WireConfig {
+    /// Whether the datagram budget leaves room for a fragment.
+    pub fn validate(&self) -> Result<(), WireError> {
+        self.chunk_bytes().map(|_| ())
+    }
+
     /// Payload bytes in fragment 0 (after the metadata) and in the others.
     fn chunk_bytes(&self) -> Result<(usize, usize), WireError> {
         if !(MIN_DATAGRAM_BYTES..=MAX_DATAGRAM_BYTES).contains(&self.max_datagram_bytes) {
@@ -258,12 +263,15 @@ pub enum Control {
     /// The viewer is here (sent every second): the robot sends its frames
     /// to this datagram's source address. Carries the viewer's counts.
     Hello(ReceiverReport),
-    /// A frame of `camera` was lost: code the next one as a keyframe. The
-    /// newest frame the viewer could show, if any, lets the robot see that
-    /// a keyframe it sent since is already on its way.
+    /// A frame of `camera` was lost: code the next one as a keyframe.
     KeyframeRequest {
         camera: Eye,
+        /// The newest frame the viewer could show, if any.
         last_good_frame_seq: Option<u32>,
+        /// The newest frame the viewer heard of (completed or given up):
+        /// a keyframe sent after it may still be on its way; one sent
+        /// before it was lost too.
+        newest_frame_seq: Option<u32>,
     },
 }
 
@@ -292,11 +300,14 @@ impl Control {
             Control::KeyframeRequest {
                 camera,
                 last_good_frame_seq,
+                newest_frame_seq,
             } => {
                 body.push(KIND_KEYFRAME_REQUEST);
                 body.push(camera_byte(*camera));
-                body.push(u8::from(last_good_frame_seq.is_some()));
-                body.extend_from_slice(&last_good_frame_seq.unwrap_or(0).to_le_bytes());
+                for seq in [last_good_frame_seq, newest_frame_seq] {
+                    body.push(u8::from(seq.is_some()));
+                    body.extend_from_slice(&seq.unwrap_or(0).to_le_bytes());
+                }
             }
         }
     }
@@ -317,12 +328,13 @@ pub fn parse(body: &[u8]) -> Result<Message<'_>, WireError> {
         KIND_HELLO => parse_hello(&mut r).map(|h| Message::Control(Control::Hello(h))),
         KIND_KEYFRAME_REQUEST => {
             let camera = camera_from(r.u8()?)?;
-            let has_last = r.flag()?;
-            let last = r.u32()?;
+            let last_good_frame_seq = r.optional_u32()?;
+            let newest_frame_seq = r.optional_u32()?;
             r.end()?;
             Ok(Message::Control(Control::KeyframeRequest {
                 camera,
-                last_good_frame_seq: has_last.then_some(last),
+                last_good_frame_seq,
+                newest_frame_seq,
             }))
         }
         _ => Err(WireError::Malformed("unknown message kind")),
@@ -507,6 +519,13 @@ impl<'a> Reader<'a> {
 
     fn u32(&mut self) -> Result<u32, WireError> {
         self.take().map(u32::from_le_bytes)
+    }
+
+    /// A flag, then a u32 that counts only when the flag is set.
+    fn optional_u32(&mut self) -> Result<Option<u32>, WireError> {
+        let present = self.flag()?;
+        let value = self.u32()?;
+        Ok(present.then_some(value))
     }
 
     fn u64(&mut self) -> Result<u64, WireError> {

@@ -360,6 +360,12 @@ impl Reassembler {
         self.cameras[index(camera)].last_good
     }
 
+    /// The newest frame of `camera` completed or given up in this sender
+    /// session: fragments of it or older ones are late.
+    pub fn newest_frame_seq(&self, camera: Eye) -> Option<u32> {
+        self.cameras[index(camera)].bar
+    }
+
     pub fn counts(&self, camera: Eye) -> AssemblyCounts {
         self.cameras[index(camera)].counts
     }

@@ -499,10 +499,12 @@ fn control_messages_round_trip() {
         Control::KeyframeRequest {
             camera: Eye::Right,
             last_good_frame_seq: Some(99),
+            newest_frame_seq: Some(101),
         },
         Control::KeyframeRequest {
             camera: Eye::Left,
             last_good_frame_seq: None,
+            newest_frame_seq: Some(0),
         },
     ] {
         let mut body = Vec::new();

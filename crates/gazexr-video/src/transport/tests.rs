@@ -1,0 +1,359 @@
+use std::net::UdpSocket;
+use std::time::{Duration, Instant};
+
+use gazexr_core::stereo::Eye;
+
+use super::*;
+use crate::seal::{Direction, Opener, Sealer, VideoKey};
+use crate::wire::tests::frame;
+use crate::wire::{parse, Control, Fragments, Message, WireConfig};
+
+fn key() -> VideoKey {
+    VideoKey::from_gaze_key_bytes(b"a gaze key of thirty-two bytes!!").expect("long enough")
+}
+
+fn loopback() -> SocketAddr {
+    "127.0.0.1:0".parse().expect("an address")
+}
+
+/// Polls both ends until `done` or two seconds (a loaded machine is slow,
+/// but loopback is not that slow).
+fn pump(
+    sender: &mut VideoSender,
+    receiver: &mut VideoReceiver,
+    mut done: impl FnMut(&mut VideoSender, &mut VideoReceiver) -> bool,
+) -> bool {
+    let deadline = Instant::now() + Duration::from_secs(2);
+    while Instant::now() < deadline {
+        sender.poll(Duration::ZERO).expect("sender polls");
+        receiver
+            .poll(Duration::from_millis(2))
+            .expect("receiver polls");
+        if done(sender, receiver) {
+            return true;
+        }
+    }
+    false
+}
+
+/// A sender and a receiver that said hello to it.
+fn pair(key: Option<VideoKey>, receiver_config: ReceiverConfig) -> (VideoSender, VideoReceiver) {
+    let mut sender =
+        VideoSender::bind(loopback(), key.clone(), SenderConfig::default()).expect("binds");
+    let robot = sender.local_addr().expect("bound");
+    let mut receiver = VideoReceiver::connect(robot, key, receiver_config).expect("connects");
+    assert!(pump(&mut sender, &mut receiver, |s, _| s
+        .viewer()
+        .is_some()));
+    assert_eq!(sender.viewer(), Some(receiver.local_addr().expect("bound")));
+    (sender, receiver)
+}
+
+#[test]
+fn frames_reach_the_viewer_that_said_hello_both_cameras() {
+    let (mut sender, mut receiver) = pair(Some(key()), ReceiverConfig::default());
+    // A new viewer: each camera's next frame should be a keyframe.
+    assert!(sender.take_keyframe_request(Eye::Left));
+    assert!(sender.take_keyframe_request(Eye::Right));
+    let left = frame(Eye::Left, 0, true, 30_000);
+    let right = frame(Eye::Right, 0, true, 20_000);
+    let outcome = sender.send_frame(&left).expect("sends");
+    assert_eq!(
+        outcome,
+        SendOutcome::Sent {
+            datagrams: Fragments::new(&left, &WireConfig::default())
+                .expect("fits")
+                .fragment_count() as usize
+        }
+    );
+    sender.send_frame(&right).expect("sends");
+    let mut got = [None, None];
+    assert!(pump(&mut sender, &mut receiver, |_, r| {
+        for (i, eye) in Eye::BOTH.into_iter().enumerate() {
+            if let Some(f) = r.take_frame(eye) {
+                got[i] = Some(f);
+            }
+        }
+        got.iter().all(Option::is_some)
+    }));
+    let [Some(l), Some(r)] = got else {
+        unreachable!("both came")
+    };
+    assert_eq!((l.frame, r.frame), (left, right));
+    // The fastest delivery maps the stamps: the first frame's age is zero.
+    assert!((l.captured_local_unix_s - l.arrived_unix_s).abs() < 1e-6);
+    let stats = receiver.stats();
+    assert_eq!(stats.cameras[0].taken, 1);
+    assert_eq!(stats.seal.forged + stats.seal.replayed, 0);
+    assert!(stats.datagrams >= 45);
+}
+
+#[test]
+fn before_any_hello_nothing_is_sent() {
+    let mut sender =
+        VideoSender::bind(loopback(), Some(key()), SenderConfig::default()).expect("binds");
+    let f = frame(Eye::Left, 0, true, 100);
+    assert_eq!(
+        sender.send_frame(&f).expect("no error"),
+        SendOutcome::NoViewer
+    );
+    assert_eq!(sender.stats().frames_without_viewer, 1);
+    assert_eq!(sender.stats().datagrams_sent, 0);
+}
+
+#[test]
+fn a_lost_frame_brings_a_keyframe_request_to_the_sender() {
+    let (mut sender, mut receiver) = pair(Some(key()), ReceiverConfig::default());
+    for eye in Eye::BOTH {
+        sender.take_keyframe_request(eye);
+    }
+    sender
+        .send_frame(&frame(Eye::Left, 0, true, 3000))
+        .expect("sends");
+    assert!(pump(&mut sender, &mut receiver, |_, r| r
+        .take_frame(Eye::Left)
+        .is_some()));
+    assert!(!receiver.needs_keyframe(Eye::Left));
+    // Frame 1 is lost on the way; 2 comes.
+    sender
+        .send_frame(&frame(Eye::Left, 2, false, 3000))
+        .expect("sends");
+    assert!(pump(&mut sender, &mut receiver, |s, _| s
+        .take_keyframe_request(Eye::Left)));
+    assert!(receiver.needs_keyframe(Eye::Left));
+    assert_eq!(receiver.take_frame(Eye::Left), None);
+    let stats = receiver.stats().cameras[0];
+    assert_eq!(stats.assembly.lost, 1);
+    assert_eq!(stats.assembly.held_for_keyframe, 1);
+    assert!(stats.keyframe_requests_sent >= 1);
+    // The keyframe answers it: shown, and no more requests.
+    sender
+        .send_frame(&frame(Eye::Left, 3, true, 3000))
+        .expect("sends");
+    assert!(pump(&mut sender, &mut receiver, |_, r| r
+        .take_frame(Eye::Left)
+        .is_some()));
+    assert!(!receiver.needs_keyframe(Eye::Left));
+}
+
+#[test]
+fn a_frame_not_taken_in_time_is_replaced_by_the_newer_one() {
+    let (mut sender, mut receiver) = pair(Some(key()), ReceiverConfig::default());
+    for seq in 0..3 {
+        sender
+            .send_frame(&frame(Eye::Right, seq, true, 2000))
+            .expect("sends");
+    }
+    assert!(pump(&mut sender, &mut receiver, |_, r| r.stats().cameras
+        [1]
+    .assembly
+    .completed
+        == 3));
+    let taken = receiver.take_frame(Eye::Right).expect("the newest");
+    assert_eq!(taken.frame.meta.frame_seq, 2);
+    assert_eq!(receiver.take_frame(Eye::Right), None);
+    assert_eq!(receiver.stats().cameras[1].skipped, 2);
+}
+
+/// A fake robot: a bare socket that the receiver dials, and the sealer of
+/// the robot's direction.
+struct FakeRobot {
+    socket: UdpSocket,
+    sealer: Sealer,
+}
+
+impl FakeRobot {
+    fn new() -> Self {
+        let socket = UdpSocket::bind(loopback()).expect("binds");
+        socket
+            .set_read_timeout(Some(Duration::from_secs(2)))
+            .expect("timeout");
+        Self {
+            socket,
+            sealer: Sealer::with_session_id(Some(&key()), Direction::RobotToViewer, 42),
+        }
+    }
+
+    /// The datagrams of a one-fragment keyframe.
+    fn datagrams(&mut self, seq: u32) -> Vec<u8> {
+        let f = frame(Eye::Left, seq, true, 500);
+        let body = Fragments::new(&f, &WireConfig::default())
+            .expect("fits")
+            .next()
+            .expect("one fragment");
+        let mut datagram = Vec::new();
+        self.sealer.seal_into(&body, &mut datagram);
+        datagram
+    }
+}
+
+#[test]
+fn forged_replayed_and_foreign_datagrams_are_dropped_and_counted() {
+    let mut robot = FakeRobot::new();
+    let robot_addr = robot.socket.local_addr().expect("bound");
+    let mut receiver =
+        VideoReceiver::connect(robot_addr, Some(key()), ReceiverConfig::default()).expect("dials");
+    // Its hello is sealed for the robot's direction.
+    let mut buffer = [0u8; 2048];
+    let (len, viewer) = robot.socket.recv_from(&mut buffer).expect("a hello");
+    let mut opener = Opener::new(Some(key()), Direction::ViewerToRobot);
+    let mut scratch = Vec::new();
+    let opened = opener
+        .open(&buffer[..len], &mut scratch)
+        .expect("authentic");
+    assert!(matches!(
+        parse(opened.body),
+        Ok(Message::Control(Control::Hello(_)))
+    ));
+
+    let real = robot.datagrams(0);
+    let mut forged = real.clone();
+    forged[40] ^= 1;
+    let stranger = UdpSocket::bind(loopback()).expect("binds");
+    robot.socket.send_to(&forged, viewer).expect("sends");
+    stranger.send_to(&real, viewer).expect("sends");
+    robot.socket.send_to(&real, viewer).expect("sends");
+    robot.socket.send_to(&real, viewer).expect("sends");
+    let deadline = Instant::now() + Duration::from_secs(2);
+    let mut shown = 0;
+    while Instant::now() < deadline {
+        receiver.poll(Duration::from_millis(5)).expect("polls");
+        shown += usize::from(receiver.take_frame(Eye::Left).is_some());
+        let s = receiver.stats();
+        if s.seal.replayed + s.seal.forged + s.foreign >= 3 && shown == 1 {
+            break;
+        }
+    }
+    let stats = receiver.stats();
+    assert_eq!(shown, 1);
+    assert_eq!(stats.seal.forged, 1);
+    assert_eq!(stats.seal.replayed, 1);
+    assert_eq!(stats.foreign, 1);
+    assert_eq!(stats.datagrams, 1);
+}
+
+#[test]
+fn a_restarted_sender_hears_the_viewer_again_and_is_shown() {
+    let config = ReceiverConfig {
+        hello_interval: Duration::from_millis(200),
+        ..ReceiverConfig::default()
+    };
+    let (mut first, mut receiver) = pair(Some(key()), config);
+    let robot = first.local_addr().expect("bound");
+    first
+        .send_frame(&frame(Eye::Left, 500, true, 2000))
+        .expect("sends");
+    assert!(pump(&mut first, &mut receiver, |_, r| r
+        .take_frame(Eye::Left)
+        .is_some()));
+    drop(first);
+    // The same port, a new session; its frame numbers start again.
+    let mut second = VideoSender::bind(robot, Some(key()), SenderConfig::default()).expect("binds");
+    assert!(pump(&mut second, &mut receiver, |s, _| s
+        .viewer()
+        .is_some()));
+    assert!(second.take_keyframe_request(Eye::Left));
+    second
+        .send_frame(&frame(Eye::Left, 0, true, 2000))
+        .expect("sends");
+    let mut got = None;
+    assert!(pump(&mut second, &mut receiver, |_, r| {
+        got = r.take_frame(Eye::Left);
+        got.is_some()
+    }));
+    assert_eq!(got.map(|f| f.frame.meta.frame_seq), Some(0));
+    assert_eq!(receiver.stats().seal.sessions, 2);
+}
+
+#[test]
+fn without_a_key_the_link_runs_on_loopback_only() {
+    let anywhere: SocketAddr = "0.0.0.0:0".parse().expect("an address");
+    assert!(matches!(
+        VideoSender::bind(anywhere, None, SenderConfig::default()),
+        Err(TransportError::KeyRequired { .. })
+    ));
+    let remote: SocketAddr = "192.0.2.1:9".parse().expect("an address");
+    assert!(matches!(
+        VideoReceiver::connect(remote, None, ReceiverConfig::default()),
+        Err(TransportError::KeyRequired { .. })
+    ));
+    assert!(VideoSender::bind(anywhere, Some(key()), SenderConfig::default()).is_ok());
+    // On loopback, open both ways.
+    let (mut sender, mut receiver) = pair(None, ReceiverConfig::default());
+    sender
+        .send_frame(&frame(Eye::Left, 0, true, 5000))
+        .expect("sends");
+    assert!(pump(&mut sender, &mut receiver, |_, r| r
+        .take_frame(Eye::Left)
+        .is_some()));
+}
+
+#[test]
+fn a_keyed_end_and_an_open_end_do_not_talk() {
+    let mut sender =
+        VideoSender::bind(loopback(), Some(key()), SenderConfig::default()).expect("binds");
+    let robot = sender.local_addr().expect("bound");
+    let mut receiver =
+        VideoReceiver::connect(robot, None, ReceiverConfig::default()).expect("dials");
+    let heard = pump(&mut sender, &mut receiver, |s, _| {
+        s.stats().seal.mismatched > 0
+    });
+    assert!(heard);
+    assert_eq!(sender.viewer(), None);
+}
+
+#[test]
+fn a_datagram_budget_out_of_range_is_refused_at_bind() {
+    let config = SenderConfig {
+        wire: WireConfig {
+            max_datagram_bytes: 100,
+            ..WireConfig::default()
+        },
+        ..SenderConfig::default()
+    };
+    assert!(matches!(
+        VideoSender::bind(loopback(), Some(key()), config),
+        Err(TransportError::Wire(_))
+    ));
+}
+
+#[test]
+fn a_burst_of_requests_costs_one_keyframe_but_a_lost_one_is_sent_again() {
+    let mut sender =
+        VideoSender::bind(loopback(), Some(key()), SenderConfig::default()).expect("binds");
+    let robot = sender.local_addr().expect("bound");
+    let viewer = UdpSocket::bind(loopback()).expect("binds");
+    let mut sealer = Sealer::with_session_id(Some(&key()), Direction::ViewerToRobot, 9);
+    let mut say = |control: Control, sender: &mut VideoSender| {
+        let mut body = Vec::new();
+        control.encode_into(&mut body);
+        let mut datagram = Vec::new();
+        sealer.seal_into(&body, &mut datagram);
+        viewer.send_to(&datagram, robot).expect("sends");
+        let before = sender.stats().seal.opened;
+        let deadline = Instant::now() + Duration::from_secs(2);
+        while sender.stats().seal.opened == before && Instant::now() < deadline {
+            sender.poll(Duration::from_millis(5)).expect("polls");
+        }
+    };
+    say(Control::Hello(Default::default()), &mut sender);
+    assert_eq!(sender.viewer(), viewer.local_addr().ok());
+    assert!(sender.take_keyframe_request(Eye::Left));
+    assert!(sender.take_keyframe_request(Eye::Right));
+    sender
+        .send_frame(&frame(Eye::Left, 10, true, 100))
+        .expect("sends");
+    let request = |newest| Control::KeyframeRequest {
+        camera: Eye::Left,
+        last_good_frame_seq: None,
+        newest_frame_seq: newest,
+    };
+    // The viewer has not heard of keyframe 10 yet: it is on its way.
+    say(request(Some(9)), &mut sender);
+    assert!(!sender.take_keyframe_request(Eye::Left));
+    // It heard of 10 (given up) and still asks: 10 was lost.
+    say(request(Some(10)), &mut sender);
+    assert!(sender.take_keyframe_request(Eye::Left));
+    assert!(!sender.take_keyframe_request(Eye::Right));
+    assert_eq!(sender.stats().keyframe_requests, 2);
+}
