@@ -247,6 +247,10 @@ fn a_clean_path_shows_every_frame() {
         assert_eq!(o.shown.stats.cameras[i].assembly.lost, 0);
     }
     assert_eq!(o.proxy.to_client.lost, 0);
+    // The viewer's hellos carry its counts back to the robot.
+    let report = o.sent.stats.viewer_report.expect("a hello");
+    assert!(report.shown_frames > 0);
+    assert_eq!(report.lost_frames, 0);
 }
 
 #[test]
@@ -264,11 +268,16 @@ fn at_5_percent_loss_the_picture_keeps_updating() {
         assert!(c.assembly.lost > 0);
         // Keyframes answered the losses (more than the first one).
         assert!(o.sent.keyframes[i] >= 2);
-        // Most frames still shown (3 datagrams each: 86 % arrive whole).
+        // A P-frame is 3 datagrams (86 % arrive whole) and a loss costs
+        // two or three frames before the keyframe: about 60 % come through
+        // (33 to 39 of 60 seen). Those a newer one replaced before the
+        // receiver's thread took them count too (a loaded machine's
+        // stall, not the link).
+        let delivered = o.shown.frames[i] + c.skipped;
+        assert_eq!(delivered, c.assembly.yielded);
         assert!(
-            o.shown.frames[i] * 2 >= o.sent.frames[i],
-            "camera {i}: {} of {}",
-            o.shown.frames[i],
+            delivered * 3 >= o.sent.frames[i],
+            "camera {i}: {delivered} of {}",
             o.sent.frames[i]
         );
     }

@@ -10,8 +10,8 @@ use super::{unix_now_s, RateMeter, Socket, TransportError};
 use crate::clock::{ClockMap, DEFAULT_CLOCK_SAMPLES};
 use crate::seal::{Direction, OpenCounts, Opener, Sealer, VideoKey};
 use crate::wire::{
-    parse, AssemblyCounts, Control, Frame, Message, Pushed, Reassembler, ReassemblerConfig,
-    ReceiverReport,
+    camera_index, parse, AssemblyCounts, Control, Frame, Message, Pushed, Reassembler,
+    ReassemblerConfig, ReceiverReport,
 };
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -63,7 +63,9 @@ pub struct CameraStats {
     /// Frames replaced by a newer one before anybody took them.
     pub skipped: u64,
     pub keyframe_requests_sent: u64,
-    /// Now less the newest complete frame's mapped capture stamp, seconds.
+    /// Now less the newest complete frame's capture, on this machine's
+    /// clock by the fastest delivery seen (a frame that came as fast as the
+    /// fastest is 0 s old on arrival), seconds; it grows while none comes.
     pub frame_age_s: Option<f64>,
     /// Whether the camera waits for a keyframe now.
     pub needs_keyframe: bool,
@@ -192,13 +194,6 @@ pub struct VideoReceiver {
     link: Link,
     body: Vec<u8>,
     datagram: Vec<u8>,
-}
-
-fn camera_index(camera: Eye) -> usize {
-    match camera {
-        Eye::Left => 0,
-        Eye::Right => 1,
-    }
 }
 
 impl VideoReceiver {

@@ -8,7 +8,9 @@ use gazexr_core::stereo::Eye;
 
 use super::{RateMeter, Socket, TransportError};
 use crate::seal::{Direction, OpenCounts, Opener, Sealer, VideoKey};
-use crate::wire::{parse, Control, Fragments, Frame, Message, ReceiverReport, WireConfig};
+use crate::wire::{
+    camera_index, parse, Control, Fragments, Frame, Message, ReceiverReport, WireConfig,
+};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct SenderConfig {
@@ -98,13 +100,6 @@ pub struct VideoSender {
     link: Link,
     body: Vec<u8>,
     datagram: Vec<u8>,
-}
-
-fn camera_index(camera: Eye) -> usize {
-    match camera {
-        Eye::Left => 0,
-        Eye::Right => 1,
-    }
 }
 
 impl VideoSender {

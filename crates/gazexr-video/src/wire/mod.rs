@@ -398,11 +398,17 @@ fn parse_hello(r: &mut Reader<'_>) -> Result<ReceiverReport, WireError> {
     Ok(report)
 }
 
-fn camera_byte(camera: Eye) -> u8 {
+/// A camera's place in per-camera arrays (left, right), and its byte on
+/// the wire.
+pub(crate) fn camera_index(camera: Eye) -> usize {
     match camera {
         Eye::Left => 0,
         Eye::Right => 1,
     }
+}
+
+fn camera_byte(camera: Eye) -> u8 {
+    camera_index(camera) as u8
 }
 
 fn camera_from(byte: u8) -> Result<Eye, WireError> {

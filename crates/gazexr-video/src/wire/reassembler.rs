@@ -16,7 +16,7 @@
 
 use gazexr_core::stereo::Eye;
 
-use super::{FragmentView, Frame, FrameMeta, DEFAULT_MAX_FRAME_BYTES};
+use super::{camera_index, FragmentView, Frame, FrameMeta, DEFAULT_MAX_FRAME_BYTES};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ReassemblerConfig {
@@ -238,13 +238,6 @@ pub struct Reassembler {
     cameras: [CameraAssembly; 2],
 }
 
-fn index(camera: Eye) -> usize {
-    match camera {
-        Eye::Left => 0,
-        Eye::Right => 1,
-    }
-}
-
 impl Reassembler {
     pub fn new(config: ReassemblerConfig) -> Self {
         Self {
@@ -265,7 +258,7 @@ impl Reassembler {
             self.start_session(session_id);
         }
         let config = self.config;
-        let cam = &mut self.cameras[index(f.camera)];
+        let cam = &mut self.cameras[camera_index(f.camera)];
         if f.payload_bytes as usize > config.max_frame_bytes {
             cam.counts.malformed += 1;
             return Pushed::Malformed("a frame over the size limit");
@@ -305,7 +298,7 @@ impl Reassembler {
 
     /// A slot whose fragments are all in: shown or held back.
     fn finish(&mut self, camera: Eye, slot: Slot, meta: FrameMeta) -> Pushed {
-        let cam = &mut self.cameras[index(camera)];
+        let cam = &mut self.cameras[camera_index(camera)];
         cam.complete(slot.frame_seq);
         if meta.keyframe {
             cam.needs_keyframe = false;
@@ -352,22 +345,22 @@ impl Reassembler {
     /// Whether `camera`'s next shown frame must be a keyframe (none yet,
     /// or one lost since): the receiver asks the sender for one.
     pub fn needs_keyframe(&self, camera: Eye) -> bool {
-        self.cameras[index(camera)].needs_keyframe
+        self.cameras[camera_index(camera)].needs_keyframe
     }
 
     /// The newest frame of `camera` handed out in this sender session.
     pub fn last_good_frame_seq(&self, camera: Eye) -> Option<u32> {
-        self.cameras[index(camera)].last_good
+        self.cameras[camera_index(camera)].last_good
     }
 
     /// The newest frame of `camera` completed or given up in this sender
     /// session: fragments of it or older ones are late.
     pub fn newest_frame_seq(&self, camera: Eye) -> Option<u32> {
-        self.cameras[index(camera)].bar
+        self.cameras[camera_index(camera)].bar
     }
 
     pub fn counts(&self, camera: Eye) -> AssemblyCounts {
-        self.cameras[index(camera)].counts
+        self.cameras[camera_index(camera)].counts
     }
 
     /// Fragments over the limits or disagreeing with their frame's others
