@@ -1,5 +1,6 @@
 //! The pure core of gazexr: eye kinematics, quad geometry, the dead zone,
-//! saturation and the controller (docs/design.md §1-3).
+//! saturation, the controller (docs/design.md §1-3) and the video's
+//! fovea (DESIGN §11).
 //!
 //! Nothing here does I/O, touches a GPU or reads a clock: time comes in as
 //! `t_s` arguments. Everything else in the crate depends on this module,
@@ -11,6 +12,7 @@ pub mod combined;
 pub mod controller;
 pub mod deadzone;
 pub mod face;
+pub mod fovea;
 pub mod geometry;
 pub mod history;
 pub mod joints;
@@ -24,6 +26,7 @@ pub use combined::CombinedGaze;
 pub use controller::{ControlParams, Controller, GazeSample, NeckFrame, TickOutput};
 pub use deadzone::{DeadZone, DeadZoneParams, DeadZoneState};
 pub use face::{FaceSample, FaceSignals, Signal};
+pub use fovea::{Fovea, FoveaWarp, WarpShaderParams};
 pub use geometry::{CameraIntrinsics, ImageOffset, Ray, StereoRig};
 pub use history::{EncoderHistory, JointReading, Lookup};
 pub use joints::{EyeAngles, JointAngles, JointLimits, JointVelocities};

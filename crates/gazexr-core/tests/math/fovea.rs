@@ -1,0 +1,315 @@
+//! The fovea (DESIGN §11): its placement from a gaze hit against an
+//! independent pinhole projection, and the warp's monotony, inverse,
+//! density, seams and coded size.
+
+use crate::support::{assert_close, icub3_rig};
+use gazexr_core::fovea::{coded_size_px, radius_px, AxisWarp, DEFAULT_FOVEA_RADIUS_DEG};
+use gazexr_core::{CameraIntrinsics, Eye, Fovea, FoveaWarp, JointAngles, Ray, WarpShaderParams};
+use glam::{DMat3, DVec2, DVec3};
+use proptest::prelude::*;
+
+const SOURCE: [u32; 2] = [1024, 768];
+const CODED: [u32; 2] = [512, 384];
+
+/// The pixel a pinhole camera turned by `R^x(tilt)·R^y(axial)` sees a
+/// headset-frame direction at, written out by hand: `u = cx + fx·x/(−z)`,
+/// `v = cy − fy·y/(−z)` in the camera's frame.
+fn pinhole_by_hand(camera: &CameraIntrinsics, tilt: f64, axial: f64, d: DVec3) -> DVec2 {
+    let (st, ct) = tilt.sin_cos();
+    let (sa, ca) = axial.sin_cos();
+    let rx = DMat3::from_cols(
+        DVec3::new(1.0, 0.0, 0.0),
+        DVec3::new(0.0, ct, st),
+        DVec3::new(0.0, -st, ct),
+    );
+    let ry = DMat3::from_cols(
+        DVec3::new(ca, 0.0, -sa),
+        DVec3::new(0.0, 1.0, 0.0),
+        DVec3::new(sa, 0.0, ca),
+    );
+    let in_camera = (rx * ry).transpose() * d;
+    DVec2::new(
+        camera.cx_px + camera.fx_px * in_camera.x / -in_camera.z,
+        camera.cy_px - camera.fy_px * in_camera.y / -in_camera.z,
+    )
+}
+
+/// A gaze from the operator's eye (the fictitious camera's centre, eq. 2)
+/// meets the quad where that camera sees the gaze's direction: the fovea's
+/// centre is the pinhole projection of the gaze direction.
+#[test]
+fn fovea_sits_where_the_camera_sees_the_gaze() {
+    let rig = icub3_rig();
+    let joints = JointAngles::new(8.0, -12.0, 4.0);
+    let angles = joints.to_eye_angles();
+    for eye in Eye::BOTH {
+        let origin = DVec3::new(eye.side_sign() * 0.034, 0.0, 0.0);
+        for d in [
+            DVec3::new(0.05, 0.02, -1.0),
+            DVec3::new(-0.12, -0.05, -1.0),
+            DVec3::new(0.2, 0.1, -0.9),
+        ] {
+            let hit = rig.hit(eye, &angles, &Ray::new(origin, d));
+            let fovea = Fovea::for_eye(&rig, eye, hit, DEFAULT_FOVEA_RADIUS_DEG);
+            let camera = rig.cameras[eye];
+            let expected = pinhole_by_hand(&camera, angles.tilt_rad, angles.axial(eye), d);
+            assert!(
+                (fovea.centre_px - expected).length() < 1e-9,
+                "{eye:?} {d}: {} vs {expected}",
+                fovea.centre_px
+            );
+            // r = fx·tan(5°) = 726.4·0.0874887 (left), 746.5·0.0874887 (right).
+            let r = camera.fx_px * 0.087_488_663_525_924;
+            assert_close(fovea.radius_px, r, 1e-9, "radius");
+        }
+    }
+}
+
+#[test]
+fn radius_follows_the_focal_relation() {
+    let camera = CameraIntrinsics::centred(1024, 768, 726.4, 728.7);
+    assert_close(radius_px(&camera, 5.0), 63.551_765, 1e-5, "5°");
+    assert_close(radius_px(&camera, 0.0), 0.0, 0.0, "0°");
+    assert_eq!(radius_px(&camera, -3.0), 0.0);
+    assert_eq!(radius_px(&camera, f64::NAN), 0.0);
+}
+
+#[test]
+fn without_a_fresh_gaze_the_fovea_is_the_principal_point() {
+    let mut camera = CameraIntrinsics::centred(1024, 768, 726.4, 728.7);
+    camera.cx_px = 530.0;
+    camera.cy_px = 370.0;
+    for gaze in [None, Some(DVec2::new(f64::NAN, 10.0))] {
+        let fovea = Fovea::at_pixel(&camera, gaze, 60.0);
+        assert_eq!(fovea.centre_px, DVec2::new(530.0, 370.0));
+    }
+}
+
+/// Near a border the fovea keeps its size and moves inward; its
+/// full-density square still holds a gaze that is on the image.
+#[test]
+fn at_the_borders_the_fovea_moves_inward_whole() {
+    let camera = CameraIntrinsics::centred(1024, 768, 726.4, 728.7);
+    let r = 63.5;
+    for (gaze, centre) in [
+        (DVec2::new(5.0, 5.0), DVec2::new(63.5, 63.5)),
+        (DVec2::new(1020.0, 400.0), DVec2::new(1024.0 - 63.5, 400.0)),
+        (DVec2::new(2000.0, -50.0), DVec2::new(1024.0 - 63.5, 63.5)),
+        (DVec2::new(300.0, 720.0), DVec2::new(300.0, 768.0 - 63.5)),
+    ] {
+        let fovea = Fovea::at_pixel(&camera, Some(gaze), r);
+        assert_eq!(fovea.centre_px, centre, "gaze {gaze}");
+        assert_eq!(fovea.radius_px, r);
+        let on_image = gaze.cmpge(DVec2::ZERO).all() && gaze.cmple(DVec2::new(1024.0, 768.0)).all();
+        if on_image {
+            assert!(
+                (gaze - fovea.centre_px).abs().max_element() <= r,
+                "gaze {gaze}"
+            );
+        }
+    }
+    // A radius wider than the image is cut to half its smaller side.
+    let wide = Fovea::at_pixel(&camera, Some(DVec2::new(10.0, 10.0)), 5000.0);
+    assert_eq!(wide.radius_px, 384.0);
+    assert_eq!(wide.centre_px, DVec2::new(384.0, 384.0));
+}
+
+#[test]
+fn coded_sizes_are_multiples_of_16_within_the_source() {
+    assert_eq!(coded_size_px(SOURCE, 0.5), CODED);
+    assert_eq!(coded_size_px(SOURCE, 1.0), SOURCE);
+    assert_eq!(coded_size_px(SOURCE, 3.0), SOURCE);
+    assert_eq!(coded_size_px(SOURCE, f64::NAN), SOURCE);
+    // 1000·0.37 = 370 → 23·16 = 368; 700·0.37 = 259 → 16·16 = 256.
+    assert_eq!(coded_size_px([1000, 700], 0.37), [368, 256]);
+    assert_eq!(coded_size_px(SOURCE, 0.001), [16, 16]);
+    // Just under 1: rounded to 1000 → at most the source's multiple, 992.
+    assert_eq!(coded_size_px([1000, 8], 0.9995), [992, 8]);
+}
+
+fn default_warp(centre: [f32; 2]) -> FoveaWarp {
+    FoveaWarp::new(SOURCE, CODED, centre, 63.55)
+}
+
+#[test]
+fn the_warp_fills_the_coded_image_exactly() {
+    for centre in [
+        [512.0, 384.0],
+        [100.0, 600.0],
+        [63.55, 63.55],
+        [960.45, 704.45],
+    ] {
+        let warp = default_warp(centre);
+        assert_eq!(warp.coded_size_px(), CODED);
+        assert_eq!(warp.source_size_px(), SOURCE);
+        for (axis, s, c) in [(warp.x, 1024.0, 512.0), (warp.y, 768.0, 384.0)] {
+            assert_close(axis.coded_from_source(0.0), 0.0, 1e-12, "start");
+            assert_close(axis.coded_from_source(s), c, 1e-9, "end");
+            assert_close(axis.source_from_coded(c), s, 1e-9, "inverse end");
+        }
+    }
+}
+
+/// Inside the fovea one source pixel is one coded pixel, shifted by a
+/// whole number of pixels: the encoder copies the fovea, never blurs it.
+#[test]
+fn the_fovea_keeps_full_density_on_whole_pixels() {
+    for centre in [[512.0, 384.0], [301.3, 222.7], [63.55, 700.0]] {
+        let warp = default_warp(centre);
+        for (axis, c) in [(warp.x, centre[0] as f64), (warp.y, centre[1] as f64)] {
+            assert_close(axis.density_at_source(c), 1.0, 1e-12, "density");
+            let [a, b] = axis.fovea_source_px;
+            assert_close(b - a, 2.0 * 63.55f32 as f64, 1e-9, "fovea width");
+            let first = a.ceil() as i32;
+            let shift = axis.coded_from_source(first as f64 + 0.5) - (first as f64 + 0.5);
+            assert_close(shift, shift.round(), 1e-9, "whole-pixel shift");
+            for i in first..b.floor() as i32 {
+                let s = i as f64 + 0.5;
+                assert_close(axis.coded_from_source(s) - s, shift, 1e-9, "copy");
+            }
+            // The periphery is squeezed, to about (512 − 127)/(1024 − 127).
+            let [before, _, after] = axis.densities();
+            assert!(a == 0.0 || before < 0.5, "{before}");
+            assert!(b == axis.source_px || after < 0.5, "{after}");
+        }
+    }
+}
+
+#[test]
+fn the_seams_are_continuous() {
+    let warp = default_warp([301.3, 222.7]);
+    for axis in [warp.x, warp.y] {
+        for knot in axis.fovea_source_px {
+            let eps = 1e-9;
+            let below = axis.coded_from_source(knot - eps);
+            let above = axis.coded_from_source(knot + eps);
+            assert!(
+                (above - below).abs() < 4.0 * eps,
+                "jump {} at {knot}",
+                above - below
+            );
+        }
+        let [ca, cb] = axis.fovea_coded_px;
+        for knot in [ca, cb] {
+            let eps = 1e-9;
+            let jump = axis.source_from_coded(knot + eps) - axis.source_from_coded(knot - eps);
+            assert!(jump.abs() < 8.0 * eps, "inverse jump {jump} at {knot}");
+        }
+    }
+}
+
+/// Moving the fovea inside the image leaves the periphery's pixels where
+/// they were in the coded image (to within the fovea's whole-pixel
+/// alignment), so the codec's motion search still finds them.
+#[test]
+fn a_moving_fovea_leaves_the_periphery_in_place() {
+    let here = default_warp([400.0, 300.0]).x;
+    let there = default_warp([440.0, 330.0]).x;
+    for s in [10.0, 100.0, 300.0, 600.0, 900.0, 1010.0] {
+        let moved = (here.coded_from_source(s) - there.coded_from_source(s)).abs();
+        assert!(moved < 1.0, "source {s} moved {moved} coded px");
+    }
+}
+
+#[test]
+fn a_fovea_too_wide_for_the_coded_image_leaves_the_periphery_its_share() {
+    let axis = AxisWarp::new(1024.0, 128.0, 512.0, 300.0);
+    let [before, fovea, after] = axis.densities();
+    // 0.75·128/600 = 0.16 ≥ 128/1024 = 0.125.
+    assert_close(fovea, 0.16, 1e-12, "fovea density");
+    assert!(before <= 0.125 && after <= 0.125 && before > 0.0);
+    assert_close(axis.coded_from_source(1024.0), 128.0, 1e-9, "end");
+    // No fovea at all: a uniform squeeze.
+    let uniform = AxisWarp::new(1024.0, 512.0, 300.0, 0.0);
+    for s in [0.0, 100.0, 300.0, 777.0, 1024.0] {
+        assert_close(uniform.coded_from_source(s), s / 2.0, 1e-12, "uniform");
+    }
+}
+
+#[test]
+fn bad_metadata_still_gives_a_valid_warp() {
+    for (centre, radius) in [
+        ([f32::NAN, 10.0], 60.0),
+        ([500.0, 300.0], f32::NAN),
+        ([500.0, 300.0], -5.0),
+        ([f32::INFINITY, -1e30], 1e30),
+    ] {
+        let warp = FoveaWarp::new(SOURCE, CODED, centre, radius);
+        for axis in [warp.x, warp.y] {
+            assert_strictly_increasing(&axis);
+        }
+    }
+    let warp = FoveaWarp::new([0, 0], [0, 0], [0.0, 0.0], 1.0);
+    assert!(warp.coded_from_source(DVec2::new(0.5, 0.5)).is_finite());
+}
+
+fn assert_strictly_increasing(axis: &AxisWarp) {
+    let n = 2000;
+    let mut last = f64::NEG_INFINITY;
+    for i in 0..=n {
+        let s = axis.source_px * i as f64 / n as f64;
+        let c = axis.coded_from_source(s);
+        assert!(c.is_finite() && c > last, "{axis:?}: not increasing at {s}");
+        last = c;
+    }
+}
+
+#[test]
+fn shader_params_evaluate_the_same_map() {
+    let warp = default_warp([301.3, 222.7]);
+    let params = warp.shader_params();
+    for i in 0..=200 {
+        let u = i as f32 / 200.0;
+        let v = params.coded_uv_from_source_uv([u, u]);
+        let expected = warp.coded_from_source(DVec2::new(u as f64 * 1024.0, u as f64 * 768.0));
+        assert_close(v[0] as f64, expected.x / 512.0, 2e-6, "u");
+        assert_close(v[1] as f64, expected.y / 384.0, 2e-6, "v");
+    }
+}
+
+/// The identity's shader parameters give back the very same float, so a
+/// quad without a warp samples exactly as before.
+#[test]
+fn the_identity_is_exact_in_f32() {
+    assert_eq!(
+        FoveaWarp::identity(SOURCE).shader_params(),
+        WarpShaderParams::IDENTITY
+    );
+    for i in 0..=4096 {
+        let u = i as f32 / 4096.0;
+        assert_eq!(
+            WarpShaderParams::IDENTITY.coded_uv_from_source_uv([u, 1.0 - u]),
+            [u, 1.0 - u]
+        );
+    }
+    assert_eq!(
+        WarpShaderParams::IDENTITY.to_array()[..4],
+        [0.0, 1.0, 0.0, 1.0]
+    );
+}
+
+proptest! {
+    #[test]
+    fn warps_are_monotone_and_invert(
+        source in 64u32..4000,
+        fraction in 0.1f64..1.0,
+        centre in -0.2f64..1.2,
+        radius in 0.0f64..0.6,
+    ) {
+        let coded = coded_size_px([source, source], fraction)[0];
+        let s = source as f64;
+        let axis = AxisWarp::new(s, coded as f64, centre * s, radius * s);
+        assert_strictly_increasing(&axis);
+        let [before, fovea, after] = axis.densities();
+        prop_assert!(fovea <= 1.0 + 1e-12);
+        prop_assert!(before > 0.0 && after > 0.0);
+        for k in 0..=50 {
+            let x = s * k as f64 / 50.0;
+            let back = axis.source_from_coded(axis.coded_from_source(x));
+            prop_assert!((back - x).abs() < 1e-9 * s, "{x} → {back}");
+            let c = coded as f64 * k as f64 / 50.0;
+            let again = axis.coded_from_source(axis.source_from_coded(c));
+            prop_assert!((again - c).abs() < 1e-9 * s, "{c} → {again}");
+        }
+    }
+}
