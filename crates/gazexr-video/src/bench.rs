@@ -1,0 +1,633 @@
+//! `gazexr bench video`'s figures (issue #24): on real photographs panned
+//! and zoomed as the eyes move, with sensor noise, two cameras side by
+//! side in one run, the bits per second of raw images, MJPEG as YARP's
+//! carrier codes it, and H.264 uniform, downscaled and foveated; PSNR and
+//! SSIM inside the fovea and in the periphery, as the operator sees them
+//! (the foveated picture unwarped with the shader's own arithmetic); and
+//! encode and decode times per frame.
+//!
+//! Fair comparison: the three H.264 rows share one target bitrate, so
+//! they differ only in where the bits go (rate control holds the target;
+//! the measured bitrate is reported, not assumed). MJPEG has no bitrate
+//! control: it is YARP's fixed quality, and the goals compare bits and
+//! foveal quality against it.
+//!
+//! The photographs come from a Debian package (see [`DEFAULT_PHOTO_DIR`]);
+//! nothing large lives in the repository.
+
+pub mod quality;
+pub mod scene;
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use gazexr_core::fovea::{coded_size_px, radius_px, DEFAULT_FOVEA_RADIUS_DEG};
+use gazexr_core::{CameraIntrinsics, Fovea, FoveaWarp};
+use image::RgbImage;
+
+use crate::codec::{CodecError, Decoder, Encoder, EncoderEffort, EncoderSettings};
+use crate::foveation::unwarp_rgb;
+use crate::mjpeg::{decode_jpeg, encode_jpeg, Chroma, MjpegError, YARP_MJPEG_QUALITY};
+use quality::{disc_mask, region_sums, RegionSums};
+use scene::{Scene, SceneConfig, SensorNoise};
+
+/// Where the default photographs are: Debian's `lomiri-wallpapers-16.04`
+/// (bookworm and later) installs them here, 2-5k px photographs under
+/// CC-BY-4.0 and CC-BY-SA-4.0 (its `/usr/share/doc/.../copyright`).
+pub const DEFAULT_PHOTO_DIR: &str = "/usr/share/backgrounds";
+/// The Debian package of the default photographs.
+pub const DEFAULT_PHOTO_PACKAGE: &str = "lomiri-wallpapers-16.04";
+/// The default photographs: a forest stream (fine detail everywhere), a
+/// room indoors, foliage against the sky, mountains with a path.
+pub const DEFAULT_PHOTOS: [&str; 4] = [
+    "life_by_Aitzol_Berasategi.jpg",
+    "Wine_by_Jakkub_Mede.jpg",
+    "Dragonfly_by_Bolly.jpg",
+    "picosdeeuropa_by_Aitzol_Berasategi.jpg",
+];
+
+#[derive(Debug, thiserror::Error)]
+pub enum BenchError {
+    #[error(
+        "no photograph at {path}: install the Debian package {package} \
+         (apt-get install {package}) or name photographs (files or folders)"
+    )]
+    PhotosMissing {
+        path: PathBuf,
+        package: &'static str,
+    },
+    #[error("no photographs (.jpg, .jpeg, .png) in {0}")]
+    NoPhotosIn(PathBuf),
+    #[error("reading the photograph {path}: {source}")]
+    Photo {
+        path: PathBuf,
+        #[source]
+        source: image::ImageError,
+    },
+    #[error("the bench needs at least one frame and sizes from 16 px; got {0}")]
+    Config(String),
+    #[error(transparent)]
+    Codec(#[from] CodecError),
+    #[error(transparent)]
+    Mjpeg(#[from] MjpegError),
+}
+
+/// What the bench runs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct VideoBenchConfig {
+    /// Photographs: files, or folders whose .jpg/.jpeg/.png files are used.
+    pub photos: Vec<PathBuf>,
+    /// Each camera's image size.
+    pub size_px: [u32; 2],
+    /// The cameras' focal length (the fovea's radius in pixels).
+    pub fx_px: f64,
+    pub frame_rate_hz: f64,
+    pub duration_s: f64,
+    pub seconds_per_photo: f64,
+    pub stereo_offset_px: f64,
+    pub noise: SensorNoise,
+    pub seed: u64,
+    /// H.264's target, per camera.
+    pub h264_bitrate_bps: u32,
+    pub intra_period_frames: u32,
+    pub effort: EncoderEffort,
+    /// The coded size per axis for the downscaled and foveated rows.
+    pub coded_fraction: f64,
+    pub fovea_radius_deg: f64,
+    /// Quality is measured on every this many frames (SSIM is costly).
+    pub quality_every_frames: u32,
+    /// Also the `image` crate's MJPEG (4:4:4), for comparison.
+    pub with_full_chroma_mjpeg: bool,
+}
+
+impl Default for VideoBenchConfig {
+    fn default() -> Self {
+        Self {
+            photos: DEFAULT_PHOTOS
+                .iter()
+                .map(|p| Path::new(DEFAULT_PHOTO_DIR).join(p))
+                .collect(),
+            size_px: [1024, 768],
+            // The iCub3's left camera (assets/icub3.json).
+            fx_px: 726.4,
+            frame_rate_hz: 30.0,
+            duration_s: 6.0,
+            seconds_per_photo: 1.5,
+            stereo_offset_px: 12.0,
+            noise: SensorNoise::default(),
+            seed: 24,
+            h264_bitrate_bps: 1_800_000,
+            intra_period_frames: 0,
+            effort: EncoderEffort::Low,
+            coded_fraction: 0.5,
+            fovea_radius_deg: DEFAULT_FOVEA_RADIUS_DEG,
+            quality_every_frames: 3,
+            with_full_chroma_mjpeg: true,
+        }
+    }
+}
+
+/// A quality figure pair for one region.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Quality {
+    /// PSNR over RGB of the pooled squared error of all measured frames.
+    pub psnr_db: f64,
+    /// Mean SSIM (luma) over the region's pixels of all measured frames.
+    pub ssim: f64,
+}
+
+/// Per-frame times of one camera's frames, in milliseconds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Timing {
+    pub mean_ms: f64,
+    pub p95_ms: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RowKind {
+    Raw,
+    MjpegYarp,
+    MjpegFullChroma,
+    H264Uniform,
+    H264Downscaled,
+    H264Foveated,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct VideoBenchRow {
+    pub kind: RowKind,
+    pub name: String,
+    /// Both cameras together.
+    pub bitrate_bps: f64,
+    pub keyframes: u32,
+    /// `None` for raw images (lossless).
+    pub fovea: Option<Quality>,
+    pub periphery: Option<Quality>,
+    pub encode: Option<Timing>,
+    pub decode: Option<Timing>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct VideoBenchReport {
+    pub photos: Vec<PathBuf>,
+    pub size_px: [u32; 2],
+    pub coded_size_px: [u32; 2],
+    pub frame_rate_hz: f64,
+    pub frames_per_camera: u32,
+    pub fovea_radius_px: f64,
+    pub h264_bitrate_bps: u32,
+    pub rows: Vec<VideoBenchRow>,
+}
+
+/// One coding path under test, both cameras.
+struct Lane {
+    kind: RowKind,
+    name: String,
+    h264: Option<[(Encoder, Decoder); 2]>,
+    /// The warp's coded size; `None` codes the camera image as it is.
+    coded_size_px: Option<[u32; 2]>,
+    /// Zero radius: a plain downscale of the same size.
+    foveated: bool,
+    bytes: u64,
+    keyframes: u32,
+    encode_ms: Vec<f64>,
+    decode_ms: Vec<f64>,
+    regions: [RegionSums; 2],
+}
+
+impl Lane {
+    fn mjpeg(kind: RowKind, name: &str) -> Self {
+        Self::new(kind, name, None, None, false)
+    }
+
+    fn h264(
+        kind: RowKind,
+        name: &str,
+        settings: EncoderSettings,
+        coded_size_px: Option<[u32; 2]>,
+        foveated: bool,
+    ) -> Result<Self, CodecError> {
+        let pair = || -> Result<(Encoder, Decoder), CodecError> {
+            Ok((Encoder::new(settings)?, Decoder::new()?))
+        };
+        Ok(Self::new(
+            kind,
+            name,
+            Some([pair()?, pair()?]),
+            coded_size_px,
+            foveated,
+        ))
+    }
+
+    fn new(
+        kind: RowKind,
+        name: &str,
+        h264: Option<[(Encoder, Decoder); 2]>,
+        coded_size_px: Option<[u32; 2]>,
+        foveated: bool,
+    ) -> Self {
+        Self {
+            kind,
+            name: name.to_string(),
+            h264,
+            coded_size_px,
+            foveated,
+            bytes: 0,
+            keyframes: 0,
+            encode_ms: Vec::new(),
+            decode_ms: Vec::new(),
+            regions: [RegionSums::default(); 2],
+        }
+    }
+
+    /// Codes camera `camera`'s `image` with its fovea and, when `masks`
+    /// are given, measures what the operator would see.
+    fn code(
+        &mut self,
+        camera: usize,
+        image: &RgbImage,
+        fovea: &Fovea,
+        masks: Option<[&[bool]; 2]>,
+    ) -> Result<(), BenchError> {
+        let size = [image.width(), image.height()];
+        let started = Instant::now();
+        let (shown, bytes) = match &mut self.h264 {
+            None => {
+                let chroma = match self.kind {
+                    RowKind::MjpegFullChroma => Chroma::Full444,
+                    _ => Chroma::Subsampled420,
+                };
+                let bytes = encode_jpeg(image, YARP_MJPEG_QUALITY, chroma)?;
+                let coded = Instant::now();
+                let shown = decode_jpeg(&bytes)?;
+                self.encode_ms.push(ms(coded - started));
+                self.decode_ms.push(ms(coded.elapsed()));
+                self.keyframes += 1;
+                (Some(shown), bytes.len())
+            }
+            Some(pairs) => {
+                let (encoder, decoder) = &mut pairs[camera];
+                let warp = self.coded_size_px.map(|coded| {
+                    let (centre, radius) = fovea.to_f32();
+                    let radius = if self.foveated { radius } else { 0.0 };
+                    FoveaWarp::new(size, coded, centre, radius)
+                });
+                let frame = encoder.encode(image, warp.as_ref())?;
+                let coded = Instant::now();
+                let Some(frame) = frame else {
+                    self.encode_ms.push(ms(coded - started));
+                    return Ok(());
+                };
+                let decoded = decoder.decode(&frame.annex_b)?;
+                self.encode_ms.push(ms(coded - started));
+                self.decode_ms.push(ms(coded.elapsed()));
+                self.keyframes += u32::from(frame.keyframe);
+                let shown = match (decoded, masks.is_some(), warp) {
+                    (Some(d), true, Some(w)) => Some(unwarp_rgb(&d, &w.shader_params(), size)),
+                    (d, _, _) => d,
+                };
+                (shown, frame.annex_b.len())
+            }
+        };
+        self.bytes += bytes as u64;
+        if let (Some(masks), Some(shown)) = (masks, shown) {
+            let sums = region_sums(image, &shown, &masks);
+            for (total, s) in self.regions.iter_mut().zip(sums) {
+                total.squared_error += s.squared_error;
+                total.samples += s.samples;
+                total.ssim += s.ssim;
+                total.pixels += s.pixels;
+            }
+        }
+        Ok(())
+    }
+
+    fn row(&self, duration_s: f64) -> VideoBenchRow {
+        let quality = |r: &RegionSums| Quality {
+            psnr_db: r.psnr_db(),
+            ssim: r.mean_ssim(),
+        };
+        VideoBenchRow {
+            kind: self.kind,
+            name: self.name.clone(),
+            bitrate_bps: self.bytes as f64 * 8.0 / duration_s,
+            keyframes: self.keyframes,
+            fovea: Some(quality(&self.regions[0])),
+            periphery: Some(quality(&self.regions[1])),
+            encode: timing(&self.encode_ms),
+            decode: timing(&self.decode_ms),
+        }
+    }
+}
+
+fn ms(d: std::time::Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+/// Mean and 95th percentile (nearest rank).
+fn timing(samples_ms: &[f64]) -> Option<Timing> {
+    if samples_ms.is_empty() {
+        return None;
+    }
+    let mut sorted = samples_ms.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let rank = ((0.95 * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
+    Some(Timing {
+        mean_ms: sorted.iter().sum::<f64>() / sorted.len() as f64,
+        p95_ms: sorted[rank - 1],
+    })
+}
+
+/// The photograph files `photos` names (files, and the image files of
+/// folders, sorted), each checked to exist.
+pub fn resolve_photos(photos: &[PathBuf]) -> Result<Vec<PathBuf>, BenchError> {
+    let missing = |path: &Path| BenchError::PhotosMissing {
+        path: path.to_path_buf(),
+        package: DEFAULT_PHOTO_PACKAGE,
+    };
+    if photos.is_empty() {
+        return Err(missing(Path::new(DEFAULT_PHOTO_DIR)));
+    }
+    let mut files = Vec::new();
+    for path in photos {
+        if path.is_dir() {
+            let mut found: Vec<PathBuf> = std::fs::read_dir(path)
+                .map_err(|_| missing(path))?
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| {
+                    p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                        matches!(e.to_ascii_lowercase().as_str(), "jpg" | "jpeg" | "png")
+                    })
+                })
+                .collect();
+            if found.is_empty() {
+                return Err(BenchError::NoPhotosIn(path.clone()));
+            }
+            found.sort();
+            files.extend(found);
+        } else if path.is_file() {
+            files.push(path.clone());
+        } else {
+            return Err(missing(path));
+        }
+    }
+    Ok(files)
+}
+
+/// Runs the bench; progress goes to the log (`info`).
+pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, BenchError> {
+    let [w, h] = config.size_px;
+    let frames = (config.duration_s * config.frame_rate_hz).round();
+    if frames.is_nan() || frames < 1.0 || w < 16 || h < 16 || w % 2 != 0 || h % 2 != 0 {
+        return Err(BenchError::Config(format!(
+            "{w}×{h} px for {} s at {} Hz",
+            config.duration_s, config.frame_rate_hz
+        )));
+    }
+    let frames = frames as u32;
+    let paths = resolve_photos(&config.photos)?;
+    log::info!("video bench: reading {} photographs", paths.len());
+    let photos = paths
+        .iter()
+        .map(|path| {
+            image::open(path)
+                .map(|i| i.to_rgb8())
+                .map_err(|source| BenchError::Photo {
+                    path: path.clone(),
+                    source,
+                })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut scene = Scene::new(
+        &photos,
+        SceneConfig {
+            size_px: config.size_px,
+            frame_rate_hz: config.frame_rate_hz,
+            seconds_per_photo: config.seconds_per_photo,
+            stereo_offset_px: config.stereo_offset_px,
+            eye_gain_per_s: 2.0,
+            eye_max_speed_px_s: config.fx_px * 20f64.to_radians(),
+            noise: config.noise,
+            seed: config.seed,
+        },
+    );
+    let camera = CameraIntrinsics::centred(w, h, config.fx_px, config.fx_px);
+    let fovea_radius_px = radius_px(&camera, config.fovea_radius_deg);
+    let coded = coded_size_px(config.size_px, config.coded_fraction);
+    let mut lanes = lanes(config, coded)?;
+    log::info!(
+        "video bench: {frames} frames per camera, {w}×{h} px at {} Hz, H.264 at {:.2} Mbit/s \
+         per camera, coded {}×{} px, fovea {:.1} px ({}°)",
+        config.frame_rate_hz,
+        config.h264_bitrate_bps as f64 / 1e6,
+        coded[0],
+        coded[1],
+        fovea_radius_px,
+        config.fovea_radius_deg
+    );
+    let every = config.quality_every_frames.max(1);
+    let progress_every = config.frame_rate_hz.round().max(1.0) as u32;
+    for k in 0..frames {
+        let frame = scene.next_frame();
+        for (camera_index, image) in frame.images.iter().enumerate() {
+            let fovea =
+                Fovea::at_pixel(&camera, Some(frame.gaze_px[camera_index]), fovea_radius_px);
+            let masks = (k % every == 0).then(|| {
+                let inside = disc_mask(config.size_px, fovea.centre_px.to_array(), fovea.radius_px);
+                let outside: Vec<bool> = inside.iter().map(|m| !m).collect();
+                (inside, outside)
+            });
+            let masks = masks.as_ref().map(|(i, o)| [i.as_slice(), o.as_slice()]);
+            for lane in &mut lanes {
+                lane.code(camera_index, image, &fovea, masks)?;
+            }
+        }
+        if (k + 1) % progress_every == 0 || k + 1 == frames {
+            log::info!(
+                "video bench: {:.1} of {:.1} s coded",
+                (k + 1) as f64 / config.frame_rate_hz,
+                frames as f64 / config.frame_rate_hz
+            );
+        }
+    }
+    let duration_s = frames as f64 / config.frame_rate_hz;
+    let raw = VideoBenchRow {
+        kind: RowKind::Raw,
+        name: "raw RGB".to_string(),
+        bitrate_bps: 2.0 * (w as f64 * h as f64 * 24.0) * config.frame_rate_hz,
+        keyframes: 2 * frames,
+        fovea: None,
+        periphery: None,
+        encode: None,
+        decode: None,
+    };
+    let mut rows = vec![raw];
+    rows.extend(lanes.iter().map(|l| l.row(duration_s)));
+    Ok(VideoBenchReport {
+        photos: paths,
+        size_px: config.size_px,
+        coded_size_px: coded,
+        frame_rate_hz: config.frame_rate_hz,
+        frames_per_camera: frames,
+        fovea_radius_px,
+        h264_bitrate_bps: config.h264_bitrate_bps,
+        rows,
+    })
+}
+
+fn lanes(config: &VideoBenchConfig, coded: [u32; 2]) -> Result<Vec<Lane>, BenchError> {
+    let settings = EncoderSettings {
+        target_bitrate_bps: config.h264_bitrate_bps,
+        frame_rate_hz: config.frame_rate_hz as f32,
+        intra_period_frames: config.intra_period_frames,
+        effort: config.effort,
+        threads: 1,
+        allow_frame_skip: false,
+    };
+    let [w, h] = config.size_px;
+    let mut lanes = vec![Lane::mjpeg(
+        RowKind::MjpegYarp,
+        &format!("MJPEG q{YARP_MJPEG_QUALITY} 4:2:0 (YARP)"),
+    )];
+    if config.with_full_chroma_mjpeg {
+        lanes.push(Lane::mjpeg(
+            RowKind::MjpegFullChroma,
+            &format!("MJPEG q{YARP_MJPEG_QUALITY} 4:4:4"),
+        ));
+    }
+    lanes.push(Lane::h264(
+        RowKind::H264Uniform,
+        &format!("H.264 uniform {w}×{h}"),
+        settings,
+        None,
+        false,
+    )?);
+    lanes.push(Lane::h264(
+        RowKind::H264Downscaled,
+        &format!("H.264 downscaled {}×{}", coded[0], coded[1]),
+        settings,
+        Some(coded),
+        false,
+    )?);
+    lanes.push(Lane::h264(
+        RowKind::H264Foveated,
+        &format!("H.264 foveated {}×{}", coded[0], coded[1]),
+        settings,
+        Some(coded),
+        true,
+    )?);
+    Ok(lanes)
+}
+
+impl VideoBenchReport {
+    pub fn row(&self, kind: RowKind) -> Option<&VideoBenchRow> {
+        self.rows.iter().find(|r| r.kind == kind)
+    }
+}
+
+impl fmt::Display for VideoBenchReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "Video: two cameras {}×{} px at {} Hz, {} frames each, {} photographs; \
+             fovea radius {:.1} px; H.264 target {:.2} Mbit/s per camera",
+            self.size_px[0],
+            self.size_px[1],
+            self.frame_rate_hz,
+            self.frames_per_camera,
+            self.photos.len(),
+            self.fovea_radius_px,
+            self.h264_bitrate_bps as f64 / 1e6
+        )?;
+        writeln!(
+            f,
+            "{:<30} {:>9} {:>6} {:>4} | {:>15} | {:>15} | {:>13} | {:>13}",
+            "",
+            "Mbit/s",
+            "×MJPEG",
+            "keys",
+            "fovea dB / SSIM",
+            "periph dB/SSIM",
+            "encode ms",
+            "decode ms"
+        )?;
+        writeln!(
+            f,
+            "{:<30} {:>9} {:>6} {:>4} | {:>15} | {:>15} | {:>13} | {:>13}",
+            "", "(2 cams)", "", "", "", "", "mean / p95", "mean / p95"
+        )?;
+        let mjpeg = self.row(RowKind::MjpegYarp).map(|r| r.bitrate_bps);
+        for row in &self.rows {
+            let ratio = mjpeg.map_or(String::from("-"), |m| format!("{:.3}", row.bitrate_bps / m));
+            let q = |q: Option<Quality>| {
+                q.map_or(String::from("lossless"), |q| {
+                    format!("{:5.2} / {:.3}", q.psnr_db, q.ssim)
+                })
+            };
+            let t = |t: Option<Timing>| {
+                t.map_or(String::from("-"), |t| {
+                    format!("{:5.2} / {:5.2}", t.mean_ms, t.p95_ms)
+                })
+            };
+            writeln!(
+                f,
+                "{:<30} {:>9.2} {:>6} {:>4} | {:>15} | {:>15} | {:>13} | {:>13}",
+                row.name,
+                row.bitrate_bps / 1e6,
+                ratio,
+                row.keyframes,
+                q(row.fovea),
+                q(row.periphery),
+                t(row.encode),
+                t(row.decode)
+            )?;
+        }
+        self.fmt_goals(f)
+    }
+}
+
+impl VideoBenchReport {
+    fn fmt_goals(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let (Some(mjpeg), Some(foveated)) = (
+            self.row(RowKind::MjpegYarp),
+            self.row(RowKind::H264Foveated),
+        ) else {
+            return Ok(());
+        };
+        let verdict = |ok: bool| if ok { "met" } else { "NOT met" };
+        let ratio = foveated.bitrate_bps / mjpeg.bitrate_bps;
+        writeln!(f, "Goals (issue #24):")?;
+        writeln!(
+            f,
+            "  foveated H.264 / MJPEG bits: {ratio:.3} (goal ≤ 0.25): {}",
+            verdict(ratio <= 0.25)
+        )?;
+        if let (Some(a), Some(b)) = (foveated.fovea, mjpeg.fovea) {
+            let d = a.psnr_db - b.psnr_db;
+            writeln!(
+                f,
+                "  foveal PSNR, foveated − MJPEG: {d:+.2} dB (goal ≥ −0.5 dB): {}",
+                verdict(d >= -0.5)
+            )?;
+        }
+        let mbps = foveated.bitrate_bps / 1e6;
+        writeln!(
+            f,
+            "  two cameras foveated: {mbps:.2} Mbit/s (goal ≤ 4): {}",
+            verdict(mbps <= 4.0)
+        )?;
+        if let (Some(e), Some(d)) = (foveated.encode, foveated.decode) {
+            let sum = e.p95_ms + d.p95_ms;
+            writeln!(
+                f,
+                "  encode p95 + decode p95, one camera: {sum:.1} ms (goal well under 33 ms): {}; \
+                 encoding both cameras at {} Hz takes {:.2} cores",
+                verdict(sum < 33.0),
+                self.frame_rate_hz,
+                2.0 * e.mean_ms * self.frame_rate_hz / 1e3
+            )?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,262 @@
+//! The foveation warp on images (DESIGN §11), the CPU's part of it: the
+//! robot side resamples each camera image into the smaller coded image
+//! ([`warp_rgb`]), and [`unwarp_rgb`] undoes it as the viewer's shader does,
+//! with the same f32 arithmetic ([`WarpShaderParams::coded_uv_from_source_uv`])
+//! and the same bilinear, clamp-to-edge sampling, so the bench's figures
+//! are what the operator sees and the GPU has a reference to be tested
+//! against. The math of the warp lives in `gazexr_core::fovea`; nothing
+//! here touches a codec, a socket or a clock.
+
+use gazexr_core::fovea::AxisWarp;
+use gazexr_core::{FoveaWarp, WarpShaderParams};
+use image::RgbImage;
+
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum FoveationError {
+    #[error("the camera image is {got:?} px but the warp is for {want:?} px")]
+    SizeMismatch { got: [u32; 2], want: [u32; 2] },
+}
+
+/// One output pixel's source taps along an axis: the first source index
+/// and the range of its normalised weights in [`AxisTaps::weights`].
+#[derive(Debug, Clone, Copy)]
+struct Tap {
+    first: usize,
+    weights: (usize, usize),
+}
+
+/// The filter of one axis: for each coded pixel, a tent over the source
+/// pixels around where it lands, as wide as one coded pixel is in the
+/// source (never under one source pixel), so the squeezed periphery is
+/// averaged rather than aliased. In the fovea (density 1, whole-pixel
+/// shift) the tent lands on a pixel centre and copies it.
+#[derive(Debug, Clone)]
+struct AxisTaps {
+    taps: Vec<Tap>,
+    weights: Vec<f32>,
+}
+
+impl AxisTaps {
+    fn new(axis: &AxisWarp, coded_len: usize, source_len: usize) -> Self {
+        let mut taps = Vec::with_capacity(coded_len);
+        let mut weights = Vec::with_capacity(coded_len * 4);
+        let last = source_len.saturating_sub(1) as f64;
+        for j in 0..coded_len {
+            let s = axis.source_from_coded(j as f64 + 0.5);
+            let half = (1.0 / axis.density_at_source(s)).max(1.0);
+            // Source pixel i (centre i + 0.5) within the tent's support.
+            let lo = (s - half - 0.5).ceil().clamp(0.0, last) as usize;
+            let hi = (s + half - 0.5).floor().clamp(0.0, last) as usize;
+            let mut tent: Vec<f64> = (lo..=hi)
+                .map(|i| (1.0 - ((i as f64 + 0.5) - s).abs() / half).max(0.0))
+                .collect();
+            // Zero weights at the ends cost time and add nothing.
+            let skip = tent.iter().take_while(|w| **w <= 1e-9).count();
+            let lo = lo + skip.min(tent.len().saturating_sub(1));
+            tent.drain(..skip.min(tent.len().saturating_sub(1)));
+            while tent.len() > 1 && tent.last().is_some_and(|w| *w <= 1e-9) {
+                tent.pop();
+            }
+            let total: f64 = tent.iter().sum();
+            if total <= 0.0 {
+                // Beyond the image's ends: its edge pixel.
+                tent = vec![1.0];
+            }
+            let total = total.max(f64::MIN_POSITIVE);
+            let start = weights.len();
+            weights.extend(tent.iter().map(|w| {
+                if tent.len() == 1 {
+                    1.0
+                } else {
+                    (w / total) as f32
+                }
+            }));
+            taps.push(Tap {
+                first: lo,
+                weights: (start, weights.len()),
+            });
+        }
+        Self { taps, weights }
+    }
+
+    fn of(&self, j: usize) -> (usize, &[f32]) {
+        let tap = self.taps[j];
+        (tap.first, &self.weights[tap.weights.0..tap.weights.1])
+    }
+}
+
+/// The coded image of `source` under `warp`: `warp.coded_size_px()`, each
+/// coded pixel the tent-filtered source around `source_from_coded` of its
+/// centre (separable: rows first, then columns).
+pub fn warp_rgb(source: &RgbImage, warp: &FoveaWarp) -> Result<RgbImage, FoveationError> {
+    let want = warp.source_size_px();
+    let got = [source.width(), source.height()];
+    if got != want {
+        return Err(FoveationError::SizeMismatch { got, want });
+    }
+    let [sw, sh] = [got[0] as usize, got[1] as usize];
+    let [cw, ch] = warp.coded_size_px().map(|c| c as usize);
+    let across = AxisTaps::new(&warp.x, cw, sw);
+    let down = AxisTaps::new(&warp.y, ch, sh);
+    let src = source.as_raw();
+
+    // Rows first: every source row squeezed to the coded width.
+    let mut rows = vec![0f32; sh * cw * 3];
+    for (y, out) in rows.chunks_exact_mut(cw * 3).enumerate() {
+        let line = &src[y * sw * 3..(y + 1) * sw * 3];
+        for (x, px) in out.chunks_exact_mut(3).enumerate() {
+            let (first, weights) = across.of(x);
+            let taps = &line[first * 3..(first + weights.len()) * 3];
+            let mut acc = [0f32; 3];
+            for (w, p) in weights.iter().zip(taps.chunks_exact(3)) {
+                acc[0] += w * p[0] as f32;
+                acc[1] += w * p[1] as f32;
+                acc[2] += w * p[2] as f32;
+            }
+            px.copy_from_slice(&acc);
+        }
+    }
+
+    // Then columns: the coded rows from those.
+    let mut coded = vec![0u8; cw * ch * 3];
+    let mut acc = vec![0f32; cw * 3];
+    for (y, out) in coded.chunks_exact_mut(cw * 3).enumerate() {
+        let (first, weights) = down.of(y);
+        acc.fill(0.0);
+        for (k, w) in weights.iter().enumerate() {
+            let row = &rows[(first + k) * cw * 3..(first + k + 1) * cw * 3];
+            for (a, r) in acc.iter_mut().zip(row) {
+                *a += w * r;
+            }
+        }
+        for (o, a) in out.iter_mut().zip(&acc) {
+            *o = to_u8(*a);
+        }
+    }
+    // The sizes come from the warp and the buffer is exactly that long.
+    Ok(RgbImage::from_raw(cw as u32, ch as u32, coded).unwrap_or_default())
+}
+
+/// The nearest 8-bit level (a unorm texel's rounding), without a libm
+/// call per sample: `as` saturates, and `+ 0.5` rounds the non-negative.
+pub(crate) fn to_u8(v: f32) -> u8 {
+    (v.max(0.0) + 0.5) as u8
+}
+
+/// One axis of the shader's bilinear sampling: for each output (source)
+/// pixel, the two coded texels and the second's weight.
+fn bilinear_axis(
+    knots: &[f32; 4],
+    slopes: &[f32; 4],
+    out_len: usize,
+    coded_len: usize,
+) -> Vec<(usize, usize, f32)> {
+    let params = WarpShaderParams {
+        x_knots: *knots,
+        x_slopes: *slopes,
+        ..WarpShaderParams::IDENTITY
+    };
+    let last = coded_len.saturating_sub(1);
+    (0..out_len)
+        .map(|i| {
+            let u = (i as f32 + 0.5) / out_len as f32;
+            let v = params.coded_uv_from_source_uv([u, 0.5])[0];
+            // Texel centres at (j + 0.5)/C, clamp-to-edge, as a GPU samples.
+            let t = v * coded_len as f32 - 0.5;
+            let j = t.floor();
+            let frac = t - j;
+            let j0 = (j as i64).clamp(0, last as i64) as usize;
+            let j1 = (j as i64 + 1).clamp(0, last as i64) as usize;
+            (j0, j1, frac)
+        })
+        .collect()
+}
+
+/// The viewer's unwarp of a decoded `coded` image back to `source_size_px`,
+/// computed exactly as the compositor's shader does: each source pixel's
+/// texture coordinate through [`WarpShaderParams::coded_uv_from_source_uv`],
+/// then a bilinear, clamp-to-edge sample of the coded image.
+pub fn unwarp_rgb(
+    coded: &RgbImage,
+    params: &WarpShaderParams,
+    source_size_px: [u32; 2],
+) -> RgbImage {
+    let [w, h] = source_size_px.map(|s| s as usize);
+    let [cw, ch] = [coded.width() as usize, coded.height() as usize];
+    if cw == 0 || ch == 0 {
+        return RgbImage::new(source_size_px[0], source_size_px[1]);
+    }
+    let across = bilinear_axis(&params.x_knots, &params.x_slopes, w, cw);
+    let down = bilinear_axis(&params.y_knots, &params.y_slopes, h, ch);
+    let src = coded.as_raw();
+    // Each coded row interpolated across first (the same products a GPU's
+    // bilinear filter forms), then two such rows blended per output row.
+    let mut across_rows = vec![0f32; ch * w * 3];
+    for (r, line) in across_rows.chunks_exact_mut(w * 3).enumerate() {
+        let row = &src[r * cw * 3..(r + 1) * cw * 3];
+        for (px, &(c0, c1, fx)) in line.chunks_exact_mut(3).zip(&across) {
+            for k in 0..3 {
+                px[k] = row[c0 * 3 + k] as f32 * (1.0 - fx) + row[c1 * 3 + k] as f32 * fx;
+            }
+        }
+    }
+    let mut out = vec![0u8; w * h * 3];
+    for (line, &(r0, r1, fy)) in out.chunks_exact_mut(w * 3).zip(&down) {
+        let top = &across_rows[r0 * w * 3..(r0 + 1) * w * 3];
+        let bottom = &across_rows[r1 * w * 3..(r1 + 1) * w * 3];
+        for ((o, t), b) in line.iter_mut().zip(top).zip(bottom) {
+            *o = to_u8(t * (1.0 - fy) + b * fy);
+        }
+    }
+    RgbImage::from_raw(w as u32, h as u32, out).unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gradient(w: u32, h: u32) -> RgbImage {
+        RgbImage::from_fn(w, h, |x, y| {
+            image::Rgb([
+                (x % 256) as u8,
+                (y % 256) as u8,
+                ((x * 7 + y * 3) % 256) as u8,
+            ])
+        })
+    }
+
+    #[test]
+    fn the_identity_copies_both_ways() {
+        let img = gradient(64, 48);
+        let warp = FoveaWarp::identity([64, 48]);
+        assert_eq!(warp_rgb(&img, &warp).unwrap(), img);
+        assert_eq!(unwarp_rgb(&img, &WarpShaderParams::IDENTITY, [64, 48]), img);
+    }
+
+    /// Warped and unwarped, the fovea's pixels come back exactly.
+    #[test]
+    fn the_fovea_survives_warp_and_unwarp_exactly() {
+        let img = gradient(256, 192);
+        let warp = FoveaWarp::new([256, 192], [128, 96], [101.3, 77.7], 20.0);
+        let coded = warp_rgb(&img, &warp).unwrap();
+        assert_eq!(coded.dimensions(), (128, 96));
+        let back = unwarp_rgb(&coded, &warp.shader_params(), [256, 192]);
+        for y in 60..95 {
+            for x in 83..119 {
+                assert_eq!(back.get_pixel(x, y), img.get_pixel(x, y), "at {x},{y}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_mismatched_camera_image_is_an_error() {
+        let warp = FoveaWarp::identity([64, 48]);
+        assert_eq!(
+            warp_rgb(&gradient(32, 48), &warp),
+            Err(FoveationError::SizeMismatch {
+                got: [32, 48],
+                want: [64, 48]
+            })
+        );
+    }
+}
