@@ -16,8 +16,18 @@
 //!   cap) for the tests and the bench.
 //!
 //! The link knows nothing of the codec: to it a frame is bytes and metadata.
+//! The pictures:
+//! - [`codec`]: H.264 (OpenH264) encoder and decoder, low-latency settings.
+//! - [`foveation`]: the gaze warp on images (robot side; the viewer's
+//!   reference unwarp).
+//! - [`mjpeg`]: the baseline, JPEG per frame as YARP's `mjpeg` carrier.
+//! - [`bench`]: `gazexr bench video`'s figures.
 
+pub mod bench;
 pub mod clock;
+pub mod codec;
+pub mod foveation;
+pub mod mjpeg;
 pub mod proxy;
 pub mod seal;
 pub mod transport;
