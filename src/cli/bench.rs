@@ -32,11 +32,59 @@ pub struct BenchArgs {
 enum BenchWhat {
     /// Only the compositor: full composite vs a bare full-screen blit, camera upload vs memcpy.
     Compositor,
+    /// The long link's video (DESIGN §11) on real photographs panned and zoomed as the
+    /// eyes move, with sensor noise, two cameras of the config's size: bits per second
+    /// for raw, MJPEG as YARP's carrier codes it, H.264 uniform and H.264 foveated; PSNR
+    /// and SSIM in the fovea and the periphery; encode and decode time per frame.
+    Video(VideoArgs),
+}
+
+#[derive(Debug, Args)]
+struct VideoArgs {
+    /// Photographs: files, or folders of .jpg/.png (default: Debian's
+    /// lomiri-wallpapers-16.04, `apt-get install lomiri-wallpapers-16.04`).
+    #[arg(long, value_name = "PATH", num_args = 1..)]
+    photos: Vec<PathBuf>,
+    /// H.264's target per camera, bits per second.
+    #[arg(long, value_name = "BPS")]
+    bitrate_bps: Option<u32>,
+    /// The foveated image's coded size per axis, a fraction of the camera's.
+    #[arg(long, value_name = "F")]
+    fraction: Option<f64>,
+    /// The fovea's radius, degrees of visual angle.
+    #[arg(long, value_name = "DEG")]
+    radius_deg: Option<f64>,
+    /// Seconds of video per camera.
+    #[arg(long, value_name = "S")]
+    duration_s: Option<f64>,
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
     let config = super::load_config(args.config.as_deref())?;
     match args.what {
+        Some(BenchWhat::Video(v)) => {
+            let mut bench = gazexr_video::bench::VideoBenchConfig::default();
+            let camera = &config.cameras.left;
+            bench.size_px = [camera.width_px, camera.height_px];
+            bench.fx_px = camera.fx_px;
+            if !v.photos.is_empty() {
+                bench.photos = v.photos;
+            }
+            if let Some(b) = v.bitrate_bps {
+                bench.h264_bitrate_bps = b;
+            }
+            if let Some(f) = v.fraction {
+                bench.coded_fraction = f;
+            }
+            if let Some(r) = v.radius_deg {
+                bench.fovea_radius_deg = r;
+            }
+            if let Some(d) = v.duration_s {
+                bench.duration_s = d;
+            }
+            let report = gazexr_video::bench::run_video_bench(&bench)?;
+            println!("{report}");
+        }
         Some(BenchWhat::Compositor) => {
             let gpu = Gpu::new()?;
             let report = bench_compositor(&gpu, &BenchParams::from_config(&config, args.frames))?;
