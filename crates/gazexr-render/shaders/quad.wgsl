@@ -1,12 +1,21 @@
 // A textured quad layer: four corners in the layer's own x-y plane,
 // projected by clip_from_layer, sampled bilinearly. The texture is sRGB, so
-// sampling yields linear colour; the sRGB target encodes it back.
+// sampling yields linear colour; the sRGB target encodes it back. A
+// foveated video frame's texture is undone here: the quad's texture
+// coordinate (the camera image's) maps through the frame's warp onto the
+// smaller coded texture (gazexr_core::fovea::WarpShaderParams; the
+// identity leaves every coordinate exactly as it is).
 
 struct Quad {
     clip_from_layer: mat4x4<f32>,
     half_size_m: vec2<f32>,
     opacity: f32,
     _pad: f32,
+    // Per axis: knots (a_u, b_u, a_v, b_v), slopes (before, fovea, after, 0).
+    warp_x_knots: vec4<f32>,
+    warp_x_slopes: vec4<f32>,
+    warp_y_knots: vec4<f32>,
+    warp_y_slopes: vec4<f32>,
 };
 
 @group(0) @binding(0) var<uniform> quad: Quad;
@@ -30,8 +39,23 @@ fn vs_main(@builtin(vertex_index) index: u32) -> VertexOut {
     return out;
 }
 
+// One axis of the warp, the same expressions as
+// WarpShaderParams::coded_uv_from_source_uv: continuous and piecewise
+// linear, v = u·before before a_u, a_v + (u − a_u)·fovea up to b_u, then
+// b_v + (u − b_u)·after.
+fn warp_axis(u: f32, knots: vec4<f32>, slopes: vec4<f32>) -> f32 {
+    let before = u * slopes.x;
+    let fovea = knots.z + (u - knots.x) * slopes.y;
+    let after = knots.w + (u - knots.y) * slopes.z;
+    return select(select(after, fovea, u < knots.y), before, u < knots.x);
+}
+
 @fragment
 fn fs_main(in: VertexOut) -> @location(0) vec4<f32> {
-    let c = textureSample(layer_texture, layer_sampler, in.uv);
+    let uv = vec2<f32>(
+        warp_axis(in.uv.x, quad.warp_x_knots, quad.warp_x_slopes),
+        warp_axis(in.uv.y, quad.warp_y_knots, quad.warp_y_slopes),
+    );
+    let c = textureSample(layer_texture, layer_sampler, uv);
     return vec4<f32>(c.rgb, c.a * quad.opacity);
 }

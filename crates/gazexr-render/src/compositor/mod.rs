@@ -16,7 +16,7 @@ use std::collections::HashMap;
 use glam::{DAffine3, DMat4};
 
 use crate::gpu::Gpu;
-use gazexr_core::Stereo;
+use gazexr_core::{Stereo, WarpShaderParams};
 pub use layers::{
     camera_layers, camera_quads, headset_views, EyeVisibility, Fov, HeadsetOptics, QuadLayer,
     Space, TextureId, View,
@@ -74,6 +74,9 @@ struct LayerTexture {
     bind_group: wgpu::BindGroup,
     width: u32,
     height: u32,
+    /// The foveation warp its pixels were coded with (the identity
+    /// unless a video frame says otherwise).
+    warp: WarpShaderParams,
 }
 
 /// Per-draw uniform, matching `Quad` in `shaders/quad.wgsl`.
@@ -84,6 +87,8 @@ struct QuadUniform {
     half_size_m: [f32; 2],
     opacity: f32,
     _pad: f32,
+    /// `WarpShaderParams::to_array`, as four vec4.
+    warp: [[f32; 4]; 4],
 }
 
 /// One buffer of uniform slots addressed by dynamic offsets; grows (rarely)
@@ -211,8 +216,24 @@ impl Compositor {
             bind_group,
             width,
             height,
+            warp: WarpShaderParams::IDENTITY,
         });
         Ok(TextureId(self.textures.len() - 1))
+    }
+
+    /// The foveation warp of the texture's current pixels (a foveated
+    /// video frame's, DESIGN §11): every quad showing it undoes it. New
+    /// textures have the identity, which samples exactly as without one.
+    pub fn set_texture_warp(
+        &mut self,
+        id: TextureId,
+        warp: WarpShaderParams,
+    ) -> Result<(), CompositorError> {
+        self.textures
+            .get_mut(id.0)
+            .ok_or(CompositorError::UnknownTexture(id))?
+            .warp = warp;
+        Ok(())
     }
 
     fn slot(&self, id: TextureId) -> Result<&LayerTexture, CompositorError> {
@@ -322,11 +343,13 @@ impl Compositor {
                 {
                     let pose = layer.pose_in_headset(&frame.headset_from_local);
                     let m = clip_from_headset * DMat4::from(pose);
+                    let warp = self.textures[layer.texture.0].warp;
                     uniforms.push(QuadUniform {
                         clip_from_layer: m.as_mat4().to_cols_array_2d(),
                         half_size_m: (layer.size_m / 2.0).as_vec2().to_array(),
                         opacity: 1.0,
                         _pad: 0.0,
+                        warp: [warp.x_knots, warp.x_slopes, warp.y_knots, warp.y_slopes],
                     });
                 }
             }
