@@ -26,8 +26,10 @@ use gazexr_core::fovea::{coded_size_px, radius_px, DEFAULT_FOVEA_RADIUS_DEG};
 use gazexr_core::{CameraIntrinsics, Fovea, FoveaWarp};
 use image::RgbImage;
 
-use crate::codec::{CodecError, Decoder, Encoder, EncoderEffort, EncoderSettings};
-use crate::foveation::unwarp_rgb;
+use crate::codec::{
+    CodecError, Decoder, Encoder, EncoderEffort, EncoderSettings, DEFAULT_BITRATE_BPS,
+};
+use crate::foveation::{unwarp_rgb, DEFAULT_CODED_FRACTION};
 use crate::mjpeg::{decode_jpeg, encode_jpeg, Chroma, MjpegError, YARP_MJPEG_QUALITY};
 use quality::{disc_mask, region_sums, RegionSums};
 use scene::{Scene, SceneConfig, SensorNoise};
@@ -117,10 +119,10 @@ impl Default for VideoBenchConfig {
             stereo_offset_px: 12.0,
             noise: SensorNoise::default(),
             seed: 24,
-            h264_bitrate_bps: 1_800_000,
+            h264_bitrate_bps: DEFAULT_BITRATE_BPS,
             intra_period_frames: 0,
             effort: EncoderEffort::Low,
-            coded_fraction: 0.5,
+            coded_fraction: DEFAULT_CODED_FRACTION,
             fovea_radius_deg: DEFAULT_FOVEA_RADIUS_DEG,
             quality_every_frames: 3,
             with_full_chroma_mjpeg: true,

@@ -51,10 +51,16 @@ impl CodecError {
     }
 }
 
+/// The default target per camera: two foveated cameras in 3.6 Mbit/s,
+/// under the 4 Mbit/s with room for the transport's headers and
+/// the keyframes that losses ask for (video bench, 1024×768 at 30 Hz).
+pub const DEFAULT_BITRATE_BPS: u32 = 1_800_000;
+
 /// How much work the encoder spends per frame (OpenH264's complexity).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum EncoderEffort {
-    /// The fastest: what two cameras at 30 fps on two cores can afford.
+    /// The fastest: what two cameras at 30 fps on two cores can afford
+    /// (medium bought 0.06 dB in the fovea at the same bits in the bench).
     #[default]
     Low,
     Medium,
@@ -82,7 +88,7 @@ pub struct EncoderSettings {
 impl Default for EncoderSettings {
     fn default() -> Self {
         Self {
-            target_bitrate_bps: 1_500_000,
+            target_bitrate_bps: DEFAULT_BITRATE_BPS,
             frame_rate_hz: 30.0,
             intra_period_frames: 0,
             effort: EncoderEffort::Low,

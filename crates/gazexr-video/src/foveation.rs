@@ -11,6 +11,13 @@ use gazexr_core::fovea::AxisWarp;
 use gazexr_core::{FoveaWarp, WarpShaderParams};
 use image::RgbImage;
 
+/// The coded image's share of the camera's, per axis: 1024×768 codes as
+/// 416×304. Tuned with the video bench (`examples/video_bench`, 4 photos,
+/// 6 s): at 1.8 Mbit/s per camera it holds foveal PSNR at MJPEG's
+/// (+0.17 dB) where 0.5 (512×384) falls 0.56 dB short; the periphery
+/// pays (27 dB against 28.5).
+pub const DEFAULT_CODED_FRACTION: f64 = 0.4;
+
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]
 pub enum FoveationError {
     #[error("the camera image is {got:?} px but the warp is for {want:?} px")]
@@ -173,9 +180,12 @@ fn bilinear_axis(
 }
 
 /// The viewer's unwarp of a decoded `coded` image back to `source_size_px`,
-/// computed exactly as the compositor's shader does: each source pixel's
-/// texture coordinate through [`WarpShaderParams::coded_uv_from_source_uv`],
-/// then a bilinear, clamp-to-edge sample of the coded image.
+/// computed as the compositor's shader does: each source pixel's texture
+/// coordinate through [`WarpShaderParams::coded_uv_from_source_uv`], then a
+/// bilinear, clamp-to-edge sample of the coded image. One difference: the
+/// compositor's sRGB textures blend in linear light, this blends the
+/// encoded bytes (the same where a sample lands on a texel, as in the
+/// fovea; within a level or two elsewhere on smooth content).
 pub fn unwarp_rgb(
     coded: &RgbImage,
     params: &WarpShaderParams,

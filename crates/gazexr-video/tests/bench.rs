@@ -41,6 +41,7 @@ fn tiny(dir: &tempfile::TempDir) -> VideoBenchConfig {
         stereo_offset_px: 3.0,
         h264_bitrate_bps: 300_000,
         quality_every_frames: 2,
+        coded_fraction: 0.5,
         ..VideoBenchConfig::default()
     }
 }
