@@ -71,6 +71,13 @@ fn frames_round_trip_and_only_the_first_is_a_keyframe() {
         let psnr = psnr_db(&picture(k as u32 * 2), &shown);
         assert!(psnr > 30.0, "frame {k}: {psnr:.1} dB");
     }
+    // The SPS (NAL type 7) says baseline profile (66): no B-frames.
+    let sps = frames[0]
+        .annex_b
+        .windows(5)
+        .find(|w| w[..3] == [0, 0, 1] && w[3] & 0x1f == 7)
+        .expect("an SPS before the keyframe");
+    assert_eq!(sps[4], 66, "profile_idc");
     // Delta frames are much smaller than the keyframe.
     assert!(frames[5].annex_b.len() * 3 < frames[0].annex_b.len());
 }
