@@ -92,7 +92,8 @@ impl Device {
         }
     }
 
-    /// Held but never filtered: the gaze (a saccade is no glitch).
+    /// Held but never filtered: the gaze (a saccade is no glitch), the
+    /// hands' joints (as the device: a hand found again is no glitch).
     fn unfiltered(config: &AvatarConfig) -> Self {
         Self {
             filter: None,
@@ -147,14 +148,16 @@ impl AvatarFrames {
     /// For frames `period_s` apart (the jump filter's prediction).
     pub fn new(config: &AvatarConfig, period_s: f64) -> Self {
         let devices = |n: usize| vec![Device::new(config, period_s); n];
+        // The hands' joints are held but never filtered, as the device's.
+        let joints = |n: usize| vec![Device::unfiltered(config); n];
         Self {
             config: config.clone(),
             head: Device::new(config, period_s),
             hands: [Device::new(config, period_s), Device::new(config, period_s)],
             trackers: devices(avatar::TRACKER_ROLES.len()),
             joints: [
-                devices(avatar::HAND_JOINTS.len()),
-                devices(avatar::HAND_JOINTS.len()),
+                joints(avatar::HAND_JOINTS.len()),
+                joints(avatar::HAND_JOINTS.len()),
             ],
             gaze: Device::unfiltered(config),
             custom: config
@@ -292,34 +295,68 @@ impl AvatarFrames {
         }
     }
 
-    /// The custom poses whose parent is published now (or is the root), in
-    /// the root: the parent's raw pose put in `openxr_origin`, as the
-    /// device computes them.
+    /// The custom poses, in their order: a dynamic one in the root, from its
+    /// parent's pose there (a published frame, by name or label, or a custom
+    /// pose before it, or the root itself), where that parent is published
+    /// now; a static one its offsets alone, under its parent, always.
     fn custom_poses(&self, tracked: &[Published]) -> Vec<Published> {
         let root = self.config.label(avatar::ROOT);
         let root_from_raw = invert(&self.root);
-        self.custom
-            .iter()
-            .filter_map(|c| {
-                let parent = if c.parent == root || c.parent == avatar::ROOT {
-                    identity()
-                } else {
-                    let named = |t: &&Published| {
-                        t.child == c.parent || t.child == self.config.label(&c.parent)
-                    };
-                    let raw = self.config.label(avatar::ROOT_RAW);
-                    let in_raw = tracked.iter().filter(|t| t.parent == raw).find(named)?;
-                    compose(&root_from_raw, &in_raw.pose)
-                };
-                let (position_m, rotation) = c.pose.from_parent(parent.position_m, parent.rotation);
-                Some(Published {
-                    parent: root.to_owned(),
+        let mut out: Vec<Published> = Vec::new();
+        // Each custom pose computed so far, in the root (where its parent was).
+        let mut in_root: Vec<(&str, TrackedPose)> = Vec::new();
+        for c in &self.custom {
+            let parent = if c.parent == root || c.parent == avatar::ROOT {
+                Some(identity())
+            } else if let Some((_, p)) = in_root.iter().find(|(n, _)| *n == c.parent) {
+                Some(*p)
+            } else {
+                self.in_raw(tracked, &c.parent, 0)
+                    .map(|p| compose(&root_from_raw, &p))
+            };
+            if c.is_static {
+                let (position_m, rotation) = c.pose.offsets();
+                let pose = TrackedPose::at(position_m, rotation);
+                if let Some(parent) = parent {
+                    in_root.push((&c.name, compose(&parent, &pose)));
+                }
+                out.push(Published {
+                    parent: c.parent.clone(),
                     child: c.name.clone(),
-                    pose: TrackedPose::at(position_m, rotation),
-                    is_static: c.is_static,
-                })
-            })
-            .collect()
+                    pose,
+                    is_static: true,
+                });
+                continue;
+            }
+            let Some(parent) = parent else { continue };
+            let (position_m, rotation) = c.pose.from_parent(parent.position_m, parent.rotation);
+            let pose = TrackedPose::at(position_m, rotation);
+            in_root.push((&c.name, pose));
+            out.push(Published {
+                parent: root.to_owned(),
+                child: c.name.clone(),
+                pose,
+                is_static: false,
+            });
+        }
+        out
+    }
+
+    /// Frame `name`'s pose in the raw root this frame, through its
+    /// published parents (the gaze is under the head).
+    fn in_raw(&self, tracked: &[Published], name: &str, depth: usize) -> Option<TrackedPose> {
+        let raw = self.config.label(avatar::ROOT_RAW);
+        let t = tracked
+            .iter()
+            .find(|t| t.child == name || t.child == self.config.label(name))?;
+        if t.parent == raw {
+            return Some(t.pose);
+        }
+        // Two levels at most are published (the gaze under the head).
+        (depth < 2)
+            .then(|| self.in_raw(tracked, &t.parent, depth + 1))
+            .flatten()
+            .map(|parent| compose(&parent, &t.pose))
     }
 }
 
@@ -999,24 +1036,41 @@ mod tests {
     #[test]
     fn a_custom_pose_is_its_parent_s_in_the_root_and_the_rpc_moves_it() {
         use crate::config::avatar::{Component, CustomPoseConfig, Star};
+        let (n, star) = (Component::Value, Component::Star(Star::Star));
+        let custom = |name: &str, parent: &str, position, rotation, static_pose| CustomPoseConfig {
+            name: name.into(),
+            parent: parent.into(),
+            euler_angles: "yxz".into(),
+            relative_position: position,
+            relative_rotation: rotation,
+            static_pose,
+        };
         let mut c = config();
         c.labels.insert("openxr_head".into(), "head_vr".into());
-        c.custom_poses.push(CustomPoseConfig {
-            name: "head_height".into(),
-            parent: "head_vr".into(),
-            euler_angles: "yxz".into(),
-            relative_position: [
-                Component::Star(Star::Star),
-                Component::Value(0.1),
-                Component::Star(Star::Star),
-            ],
-            relative_rotation: [
-                Component::Value(0.0),
-                Component::Star(Star::Star),
-                Component::Star(Star::Star),
-            ],
-            static_pose: true,
-        });
+        c.custom_poses = vec![
+            custom(
+                "head_height",
+                "head_vr",
+                [star, n(0.1), star],
+                [n(0.0), star, star],
+                false,
+            ),
+            custom(
+                "mount",
+                "openxr_right_hand",
+                [n(0.0), n(0.0), n(-0.1)],
+                [n(0.5), n(0.0), n(0.0)],
+                true,
+            ),
+            custom(
+                "gaze_ahead",
+                "gaze_eyes_pose",
+                [n(0.0), n(0.0), n(-1.0)],
+                [n(0.0); 3],
+                false,
+            ),
+        ];
+        c.validate().expect("a valid config");
         let mut frames = AvatarFrames::new(&c, 0.011);
         let (yaw, pitch) = (0.4, 0.2);
         let head = TrackedPose::at(
@@ -1025,47 +1079,77 @@ mod tests {
         );
         let frame = |head: TrackedPose| AvatarFrame {
             head: Some(head),
+            gaze_in_head: Some(TrackedPose::at(DVec3::ZERO, DQuat::IDENTITY)),
             ..with_head(AvatarReading::default())
         };
-        // The root unaligned: the head's height, 0.1 m up its pitched y
-        // axis; its heading alone (yxz: R = Ry·Rx·Rz).
+        // The root unaligned: the head's height, 0.1 m up its pitched y axis.
         let out = frames.step(0.0, &frame(head));
-        let custom = find(&out, "head_height").unwrap();
-        assert_eq!(custom.parent, "openxr_origin");
-        assert!(custom.is_static);
+        let pose = find(&out, "head_height").unwrap();
+        assert_eq!(
+            (pose.parent.as_str(), pose.is_static),
+            ("openxr_origin", false)
+        );
         let y = 1.6 + 0.1 * pitch.cos();
-        assert!((custom.pose.position_m - DVec3::new(0.0, y, 0.0)).length() < 1e-9);
+        assert!((pose.pose.position_m - DVec3::new(0.0, y, 0.0)).length() < 1e-9);
+        // A static pose: its offsets alone under its parent, with no hand tracked.
+        let mount = find(&out, "mount").unwrap();
+        assert_eq!(
+            (mount.parent.as_str(), mount.is_static),
+            ("openxr_right_hand", true)
+        );
+        assert_eq!(mount.pose.position_m, DVec3::new(0.0, 0.0, -0.1));
         assert!(
-            custom
+            mount
                 .pose
                 .rotation
-                .angle_between(DQuat::from_rotation_y(yaw))
-                < 1e-9
+                .angle_between(DQuat::from_rotation_y(0.5))
+                < 1e-7
         );
-        // Aligned to a level head: it is the root's origin, heading 0 there.
+        // Under the gaze, which is under the head: 1 m along the gaze.
+        let ahead = find(&out, "gaze_ahead").unwrap();
+        let want = head.position_m + head.rotation * DVec3::new(0.0, 0.0, -1.0);
+        assert!((ahead.pose.position_m - want).length() < 1e-9, "{ahead:?}");
+        assert!(ahead.pose.rotation.angle_between(head.rotation) < 1e-7);
+        // Aligned to a level head: its origin in the root, heading 0 there.
         let level = TrackedPose::at(head.position_m, DQuat::from_rotation_y(yaw));
         frames.step(0.011, &frame(level));
         assert!(frames.align_root_to_head());
         let out = frames.step(0.022, &frame(level));
-        let custom = find(&out, "head_height").unwrap();
-        assert!((custom.pose.position_m - DVec3::new(0.0, 0.1, 0.0)).length() < 1e-9);
-        assert!(custom.pose.rotation.angle_between(DQuat::IDENTITY) < 1e-9);
+        let pose = find(&out, "head_height").unwrap();
+        assert!((pose.pose.position_m - DVec3::new(0.0, 0.1, 0.0)).length() < 1e-9);
+        assert!(pose.pose.rotation.angle_between(DQuat::IDENTITY) < 1e-7);
         assert!(frames.set_custom_angles("head_height", [0.3, 9.0, 9.0]));
         assert!(frames.set_custom_position("head_height", [5.0, 0.0, 5.0]));
         assert!(!frames.set_custom_position("nothing", [0.0; 3]));
         assert!(!frames.set_custom_angles("head_height", [f64::NAN, 0.0, 0.0]));
         let out = frames.step(0.033, &frame(level));
-        let custom = find(&out, "head_height").unwrap();
+        let pose = find(&out, "head_height").unwrap();
         assert!(
-            custom.pose.position_m.length() < 1e-9,
+            pose.pose.position_m.length() < 1e-9,
             "x, z stay dropped; y offset 0"
         );
         let turned = DQuat::from_rotation_y(0.3);
         assert!(
-            custom.pose.rotation.angle_between(turned) < 1e-7,
+            pose.pose.rotation.angle_between(turned) < 1e-7,
             "{:?}",
-            custom.pose
+            pose.pose
         );
+        // A parent gazexr never publishes, and a `*` in a static pose, are errors.
+        let mut bad = config();
+        bad.custom_poses = vec![custom("x", "openxr_hed", [n(0.0); 3], [n(0.0); 3], false)];
+        assert!(bad
+            .validate()
+            .unwrap_err()
+            .to_string()
+            .contains("openxr_hed"));
+        bad.custom_poses = vec![custom(
+            "x",
+            "openxr_head",
+            [star, n(0.0), n(0.0)],
+            [n(0.0); 3],
+            true,
+        )];
+        assert!(bad.validate().unwrap_err().to_string().contains("static"));
     }
 
     #[test]

@@ -38,7 +38,8 @@ pub struct AvatarConfig {
 }
 
 /// One custom pose (`gazexr_core::avatar::custom`): published in
-/// `openxr_origin` as `name`, from `parent`'s pose each frame.
+/// `openxr_origin` as `name`, from `parent`'s pose each frame (a static one
+/// under `parent`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CustomPoseConfig {
@@ -47,11 +48,13 @@ pub struct CustomPoseConfig {
     pub parent: String,
     /// The order of the angles, e.g. `xyz`, `zyx`, `zyz`.
     pub euler_angles: String,
-    /// Metres in the parent's frame, or `"*"` (the component is 0).
+    /// Metres in the parent's frame, or `"*"` (the component is 0 in the root).
     pub relative_position: [Component; 3],
-    /// Radians added to the parent's angles, or `"*"` (the angle is 0).
+    /// Radians in the pose's order, the rotation from the parent's; a `"*"`
+    /// angle is the parent's inverse's (it cancels the parent's).
     pub relative_rotation: [Component; 3],
-    /// Published as a static transform (a server keeps it without expiry).
+    /// Its offsets alone, published under its parent as a static transform
+    /// (a server keeps it without expiry); no `"*"`.
     #[serde(default)]
     pub static_pose: bool,
 }
@@ -124,6 +127,7 @@ impl AvatarConfig {
                 }
             }
         }
+        let known: Vec<String> = gazexr_core::avatar::frame_names();
         let mut names = std::collections::BTreeSet::new();
         for (i, c) in self.custom_poses.iter().enumerate() {
             let at = |field: &str| format!("avatar.custom_poses[{i}].{field}");
@@ -135,8 +139,28 @@ impl AvatarConfig {
                     ));
                 }
             }
-            if !names.insert(c.name.as_str()) {
-                return Err(field_error(&at("name"), &format!("`{}` twice", c.name)));
+            // A parent is a published frame (by its name or its label) or
+            // a custom pose listed before this one.
+            let parent_known = known
+                .iter()
+                .any(|k| *k == c.parent || self.label(k) == c.parent)
+                || names.contains(c.parent.as_str());
+            if !parent_known {
+                return Err(field_error(
+                    &at("parent"),
+                    &format!(
+                        "`{}` is no frame gazexr publishes (openxr_origin, openxr_head, \
+                         openxr_left_hand, vive_tracker_<role>_pose, ..., their labels) \
+                         nor a custom pose listed before this one",
+                        c.parent
+                    ),
+                ));
+            }
+            if known.contains(&c.name) || !names.insert(c.name.as_str()) {
+                return Err(field_error(
+                    &at("name"),
+                    &format!("`{}` is taken (a frame gazexr publishes, or twice)", c.name),
+                ));
             }
             if let Err(e) = EulerOrder::parse(&c.euler_angles) {
                 return Err(field_error(&at("euler_angles"), &e.to_string()));
@@ -150,6 +174,12 @@ impl AvatarConfig {
                     .any(|v| v.offset().is_some_and(|v| !v.is_finite()))
                 {
                     return Err(field_error(&at(field), "numbers must be finite"));
+                }
+                if c.static_pose && list.iter().any(|v| v.offset().is_none()) {
+                    return Err(field_error(
+                        &at(field),
+                        "a static pose is its offsets alone: numbers, no `*`",
+                    ));
                 }
             }
         }

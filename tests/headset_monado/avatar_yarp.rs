@@ -361,20 +361,22 @@ fn check_root(frames: &[Value], seen: &[Seen]) {
 }
 
 /// Trackers, hand joints and a custom pose: the waist tracker from the
-/// start, a 0.5 m glitch from 4.5 s to 4.7 s, its menu pressed from 4.0 s
-/// to 5.0 s; the left foot connecting at 0.5 s (an event mid-run); the
+/// start, turned 30° about y then 10° about x, a 0.5 m glitch from 4.5 s to
+/// 4.7 s, its menu pressed from 4.0 s to 5.0 s; the left foot connecting at 0.5 s (an event mid-run); the
 /// right hand's joints tracked from the start, the wrist turned 45° about y.
 const BODY: &str = "ipd 0.064\n0 0 0 inf 1 1\n\
-                    tracker 0.0 waist 0.0 1.0 -0.2\n\
-                    tracker 4.5 waist 0.5 1.0 -0.2\n\
-                    tracker 4.7 waist 0.0 1.0 -0.2\n\
+                    tracker 0.0 waist 0.0 1.0 -0.2 0.084185983 0.257834160 -0.022557566 0.962250187\n\
+                    tracker 4.5 waist 0.5 1.0 -0.2 0.084185983 0.257834160 -0.022557566 0.962250187\n\
+                    tracker 4.7 waist 0.0 1.0 -0.2 0.084185983 0.257834160 -0.022557566 0.962250187\n\
                     tracker 0.5 left_foot -0.1 0.1 0.0\n\
+                    tracker 5.5 left_foot lost\n\
                     button 4.0 htc_vive_tracker_waist_menu_click 1\n\
                     button 5.0 htc_vive_tracker_waist_menu_click 0\n\
                     hand 0.0 right 0.2 1.1 -0.3 0 0.38268343 0 0.92387953\n";
 
-/// The waist on the floor: its x and z (plus the RPC's 0.1 m along its x
-/// axis), its heading; y and the other angles dropped.
+/// The waist on the floor: its x and z after the RPC's 0.1 m along its own
+/// x axis, y dropped; turned from the waist by 0 about y, its inverse's x
+/// and z angles (`*`) cancelling its tilt (the device's rule).
 const FLOOR_POSE: &str = r#", "custom_poses": [{"name": "waist_on_floor",
     "parent": "vive_tracker_waist_pose", "euler_angles": "yxz",
     "relative_position": [0.0, "*", 0.0], "relative_rotation": [0.0, "*", "*"]}]"#;
@@ -401,6 +403,20 @@ fn a_lab_s_clients_read_the_trackers_the_hand_joints_and_a_custom_pose() {
             "the waist's glitch passed: {s:?}"
         );
     }
+    // Lost from 5.5 s, gone from the server 0.5 s later: the last readings
+    // have the waist and no foot.
+    let last_stamp = seen.iter().map(|s| s.stamp_unix_s).fold(f64::MIN, f64::max);
+    let last: Vec<&Seen> = seen
+        .iter()
+        .filter(|s| s.stamp_unix_s == last_stamp)
+        .collect();
+    assert!(
+        last.iter().any(|s| s.child == "vive_tracker_waist_pose")
+            && !last
+                .iter()
+                .any(|s| s.child == "vive_tracker_left_foot_pose"),
+        "the lost foot is still published at the end: {last:?}"
+    );
     let foot = named("vive_tracker_left_foot_pose");
     assert!(
         foot.iter()
@@ -464,14 +480,19 @@ fn a_lab_s_clients_read_the_trackers_the_hand_joints_and_a_custom_pose() {
         "an untracked hand's joints"
     );
     // The custom pose, with the RPC's offset: in the root, on the floor.
+    let waist_q =
+        DQuat::from_rotation_y(30f64.to_radians()) * DQuat::from_rotation_x(10f64.to_radians());
+    let moved = DVec3::new(0.0, 1.0, -0.2) + waist_q * DVec3::new(0.1, 0.0, 0.0);
+    let (_, a1, a2) = waist_q.inverse().to_euler(glam::EulerRot::YXZ);
+    let want_q = waist_q * DQuat::from_rotation_x(a1) * DQuat::from_rotation_z(a2);
     let floor = named("waist_on_floor");
     assert!(!floor.is_empty(), "no custom pose");
     for s in &floor {
         assert_eq!(s.parent, "openxr_origin");
         assert!(
-            s.position_m.distance(DVec3::new(0.1, 0.0, -0.2)) < 1e-6
-                && s.rotation.angle_between(DQuat::IDENTITY) < 1e-4,
-            "waist_on_floor: {s:?}"
+            s.position_m.distance(DVec3::new(moved.x, 0.0, moved.z)) < 1e-6
+                && s.rotation.angle_between(want_q) < 1e-4,
+            "waist_on_floor: {s:?}, want {moved} {want_q}"
         );
     }
     // The joypad: left and right `simple` (select, menu each), the left

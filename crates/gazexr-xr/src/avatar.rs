@@ -90,7 +90,8 @@ struct Trackers {
 
 /// The hands' actions and spaces of one session.
 pub(crate) struct AvatarInputs {
-    // Drop order: the spaces and trackers before the actions.
+    // Drop order: the hands' spaces and joint trackers before their actions
+    // (OpenXR would allow either).
     grip_spaces: Option<[xr::Space; 2]>,
     hand_trackers: Option<[xr::HandTracker; 2]>,
     trackers: Option<Trackers>,
@@ -328,6 +329,8 @@ impl AvatarInputs {
     /// `XrEventDataInteractionProfileChanged`): asked again on the next read.
     pub(crate) fn profile_changed(&mut self) {
         self.bound = [None; 2];
+        // A tracker's role may have changed too.
+        self.trackers_changed();
     }
 
     /// Both hands in `local` at `time`, after this frame's `xrSyncActions`.
@@ -368,8 +371,10 @@ impl AvatarInputs {
                 reading.hand_joints[h] = locate_joints(local, &trackers[h], time)?;
             }
         }
+        // A tracker that fails to read costs the trackers this frame, not
+        // the hands (a lost session still ends it, on the hands' next read).
         if let Some(t) = &mut self.trackers {
-            reading.trackers = read_trackers(instance, session, t, local, time)?;
+            reading.trackers = read_trackers(instance, session, t, local, time).unwrap_or_default();
         }
         Ok(reading)
     }
@@ -384,7 +389,9 @@ fn read_trackers<G>(
     time: xr::Time,
 ) -> Result<Vec<TrackerReading>, XrError> {
     if trackers.connected.is_none() {
-        trackers.connected = Some(connected_roles(instance, &trackers.role_paths)?);
+        // A runtime that cannot say is taken to have none, until the next event.
+        trackers.connected =
+            Some(connected_roles(instance, &trackers.role_paths).unwrap_or_default());
     }
     let mut out = Vec::new();
     for &role in trackers.connected.as_deref().unwrap_or_default() {
@@ -417,30 +424,44 @@ fn connected_roles(
         persistent_path: xr::Path::NULL,
         role_path: xr::Path::NULL,
     };
-    let mut count = 0u32;
-    // SAFETY: a capacity of 0 asks the count alone; `count` is ours.
-    let r = unsafe {
-        (ext.enumerate_vive_tracker_paths)(instance.as_raw(), 0, &mut count, std::ptr::null_mut())
-    };
-    if r.into_raw() < 0 {
-        return Err(XrError::Xr(r));
+    let mut paths = Vec::new();
+    // A tracker that connects between the two calls makes the second one
+    // too small: asked again, a few times.
+    for _ in 0..4 {
+        let mut count = 0u32;
+        // SAFETY: a capacity of 0 asks the count alone; `count` is ours.
+        let r = unsafe {
+            (ext.enumerate_vive_tracker_paths)(
+                instance.as_raw(),
+                0,
+                &mut count,
+                std::ptr::null_mut(),
+            )
+        };
+        if r.into_raw() < 0 {
+            return Err(XrError::Xr(r));
+        }
+        // More trackers than roles, several times over, is no runtime's answer.
+        let capacity = count.min(64);
+        paths = vec![empty; capacity as usize];
+        // SAFETY: `paths` holds `capacity` initialised structs.
+        let r = unsafe {
+            (ext.enumerate_vive_tracker_paths)(
+                instance.as_raw(),
+                capacity,
+                &mut count,
+                paths.as_mut_ptr(),
+            )
+        };
+        if r == xr::sys::Result::ERROR_SIZE_INSUFFICIENT {
+            continue;
+        }
+        if r.into_raw() < 0 {
+            return Err(XrError::Xr(r));
+        }
+        paths.truncate(count.min(capacity) as usize);
+        break;
     }
-    // More trackers than roles, twice over, is no runtime's answer.
-    let capacity = count.min(64);
-    let mut paths = vec![empty; capacity as usize];
-    // SAFETY: `paths` holds `capacity` initialised structs.
-    let r = unsafe {
-        (ext.enumerate_vive_tracker_paths)(
-            instance.as_raw(),
-            capacity,
-            &mut count,
-            paths.as_mut_ptr(),
-        )
-    };
-    if r.into_raw() < 0 {
-        return Err(XrError::Xr(r));
-    }
-    paths.truncate(count.min(capacity) as usize);
     let mut roles: Vec<usize> = paths
         .iter()
         .filter_map(|p| {

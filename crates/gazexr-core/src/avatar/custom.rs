@@ -1,16 +1,15 @@
-//! Custom poses (the OpenXR headset device's `CUSTOM_POSES`): a frame made
-//! from another one, its parent, by an offset in the parent's frame and a
-//! choice of which of the result's components to keep.
+//! Custom poses (the OpenXR headset device's `CUSTOM_POSES`, as its
+//! v0.0.10 computes them): a frame made from another one, its parent.
 //!
 //! Each of the three position components and three Euler angles is either
-//! a number or `*`. A numbered position component is that component of
-//! `parent · offset` (the offset taken in the parent's frame); a numbered
-//! angle is the parent's angle about that axis (in the pose's Euler order)
-//! plus the number. A `*` component is dropped: 0. So position `[*, 0, *]`
-//! with the head as parent is the head's height alone (x and z 0), and
-//! angles `[0, *, *]` in `yxz` keep its heading (the angle about y) alone.
-//! Both poses are in the root frame (`openxr_origin`), where the device
-//! publishes them.
+//! a number or `*`. In the root frame (`openxr_origin`), a numbered
+//! position component is that component of `parent · offset` (the offset
+//! taken in the parent's frame), a `*` one is 0. The rotation is the
+//! parent's turned by `R(axis₀, a₀)·R(axis₁, a₁)·R(axis₂, a₂)` (in the
+//! pose's order), where a numbered angle is its number and a `*` angle is
+//! that angle of the parent's inverse: so all `*` is the root's
+//! orientation, and all numbers an offset in the parent's frame.
+//! A static pose is its offsets alone, published under its parent.
 
 use glam::{DQuat, DVec3, EulerRot};
 
@@ -22,12 +21,9 @@ pub struct EulerOrder {
     rot: EulerRot,
 }
 
-/// An order that is not three of x, y and z with no axis twice in a row.
+/// An order that is not x, y and z once each (the device's six).
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error(
-    "`{0}` is no Euler order: three of x, y, z, none twice in a row \
-     (xyz, zyx, yxz, ..., or zyz, xyx, ...)"
-)]
+#[error("`{0}` is no Euler order: x, y and z once each (xyz, xzy, yxz, yzx, zxy, zyx)")]
 pub struct BadEulerOrder(pub String);
 
 impl EulerOrder {
@@ -53,12 +49,6 @@ impl EulerOrder {
             "yzx" => EulerRot::YZX,
             "zxy" => EulerRot::ZXY,
             "zyx" => EulerRot::ZYX,
-            "xyx" => EulerRot::XYX,
-            "xzx" => EulerRot::XZX,
-            "yxy" => EulerRot::YXY,
-            "yzy" => EulerRot::YZY,
-            "zxz" => EulerRot::ZXZ,
-            "zyz" => EulerRot::ZYZ,
             _ => return Err(bad()),
         };
         Ok(Self { axes, rot })
@@ -111,19 +101,30 @@ impl CustomPose {
         }
     }
 
-    /// The pose from its parent's (both in the root frame).
+    /// The pose from its parent's, both in the root frame.
     pub fn from_parent(&self, parent_position_m: DVec3, parent_rotation: DQuat) -> (DVec3, DQuat) {
         let offset = DVec3::from_array(self.position_m.map(|c| c.unwrap_or(0.0)));
         let moved = parent_position_m + parent_rotation * offset;
         let keep = |i: usize, v: f64| if self.position_m[i].is_some() { v } else { 0.0 };
         let position = DVec3::new(keep(0, moved.x), keep(1, moved.y), keep(2, moved.z));
-        let parent_angles = self.order.angles(parent_rotation);
+        let cancelled = self.order.angles(parent_rotation.inverse());
         let mut angles = [0.0; 3];
         for (i, angle) in angles.iter_mut().enumerate() {
-            if let Some(offset) = self.angles_rad[i] {
-                *angle = parent_angles[i] + offset;
-            }
+            *angle = self.angles_rad[i].unwrap_or(cancelled[i]);
         }
-        (position, self.order.rotation(angles))
+        (position, parent_rotation * self.order.rotation(angles))
+    }
+
+    /// A static pose: its offsets alone, in its parent's frame (a `*` is 0).
+    pub fn offsets(&self) -> (DVec3, DQuat) {
+        self.from_parent(DVec3::ZERO, DQuat::IDENTITY)
+    }
+
+    /// Whether any component is a `*` (which a static pose cannot have).
+    pub fn has_star(&self) -> bool {
+        self.position_m
+            .iter()
+            .chain(&self.angles_rad)
+            .any(Option::is_none)
     }
 }

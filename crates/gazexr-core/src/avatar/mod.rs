@@ -105,3 +105,16 @@ impl Hand {
 pub fn hand_joint_frame(hand: Hand, joint: &str) -> String {
     format!("openxr_{}_hand_joint_{joint}", hand.name())
 }
+
+/// Every frame a pose is published as, before labels: the root, the head,
+/// the hands, the gaze, each tracker role's and each hand joint's.
+pub fn frame_names() -> Vec<String> {
+    let mut names: Vec<String> = [ROOT, HEAD, LEFT_HAND, RIGHT_HAND, GAZE]
+        .map(str::to_owned)
+        .to_vec();
+    names.extend(TRACKER_ROLES.iter().map(|r| tracker_frame(r)));
+    for hand in Hand::BOTH {
+        names.extend(HAND_JOINTS.iter().map(|j| hand_joint_frame(hand, j)));
+    }
+    names
+}

@@ -186,45 +186,63 @@ fn a_custom_pose_keeps_the_numbered_components_of_the_parent_moved_by_its_offset
     let parent_rotation =
         DQuat::from_rotation_x(a) * DQuat::from_rotation_y(b) * DQuat::from_rotation_z(c);
     let parent_position = DVec3::new(0.2, 1.5, -0.4);
-    let pose = CustomPose {
-        order: EulerOrder::parse("xyz").unwrap(),
+    let xyz = EulerOrder::parse("xyz").unwrap();
+    // Every angle numbered: an offset in the parent's frame, R·Rx·Ry·Rz.
+    let numbered = CustomPose {
+        order: xyz,
         position_m: [Some(0.1), None, Some(-0.2)],
-        angles_rad: [Some(0.05), None, Some(0.0)],
+        angles_rad: [Some(0.05), Some(-0.1), Some(0.2)],
     };
-    let (position, rotation) = pose.from_parent(parent_position, parent_rotation);
+    let (position, rotation) = numbered.from_parent(parent_position, parent_rotation);
     // Independently: the offset through the parent's matrix, y dropped.
     let m = glam::DMat3::from_quat(parent_rotation);
     let moved = parent_position + m.col(0) * 0.1 + m.col(2) * -0.2;
     assert!((position - DVec3::new(moved.x, 0.0, moved.z)).length() < 1e-12);
-    // x's angle moved by 0.05, y's dropped, z's kept.
-    let expected = DQuat::from_rotation_x(a + 0.05) * DQuat::from_rotation_z(c);
+    let expected = parent_rotation
+        * DQuat::from_rotation_x(0.05)
+        * DQuat::from_rotation_y(-0.1)
+        * DQuat::from_rotation_z(0.2);
     assert!(
-        rotation.angle_between(expected) < 1e-9,
+        rotation.angle_between(expected) < 1e-7,
         "{rotation} vs {expected}"
     );
 
-    // The heading alone: angles [θ, *, *] in yxz, height alone: [*, 0, *].
-    let heading_only = CustomPose {
-        order: EulerOrder::parse("YXZ").unwrap(),
-        position_m: [None, Some(0.0), None],
-        angles_rad: [Some(0.0), None, None],
+    // Every angle `*`: the parent's rotation cancelled, the root's orientation.
+    let stars = CustomPose {
+        order: EulerOrder::parse("ZYX").unwrap(),
+        position_m: [None; 3],
+        angles_rad: [None; 3],
     };
-    let yaw = 0.7;
-    let head =
-        DQuat::from_rotation_y(yaw) * DQuat::from_rotation_x(0.3) * DQuat::from_rotation_z(-0.2);
-    let (p, r) = heading_only.from_parent(parent_position, head);
-    assert!((p - DVec3::new(0.0, 1.5, 0.0)).length() < 1e-12);
-    assert!(r.angle_between(DQuat::from_rotation_y(yaw)) < 1e-9);
+    let (p, r) = stars.from_parent(parent_position, parent_rotation);
+    assert_eq!(p, DVec3::ZERO);
+    assert!(r.angle_between(DQuat::IDENTITY) < 1e-7, "{r}");
 
-    // A proper Euler order works the same way: zyz, all kept, offsets 0: the parent.
-    let all = CustomPose {
-        order: EulerOrder::parse("zyz").unwrap(),
+    // A `*` angle is that angle of the parent's inverse: for a parent turned
+    // about y alone, xyz's angles of its inverse are (0, −b, 0).
+    let mixed = CustomPose {
+        order: xyz,
         position_m: [Some(0.0); 3],
-        angles_rad: [Some(0.0); 3],
+        angles_rad: [Some(0.1), None, None],
     };
-    let (p, r) = all.from_parent(parent_position, parent_rotation);
-    assert!((p - parent_position).length() < 1e-12);
-    assert!(r.angle_between(parent_rotation) < 1e-9);
+    let turned = DQuat::from_rotation_y(0.6);
+    let (_, r) = mixed.from_parent(DVec3::ZERO, turned);
+    let expected = turned * DQuat::from_rotation_x(0.1) * DQuat::from_rotation_y(-0.6);
+    assert!(r.angle_between(expected) < 1e-7, "{r} vs {expected}");
+
+    // A static pose is its offsets alone.
+    let (p, r) = numbered.offsets();
+    assert_eq!(p, DVec3::new(0.1, 0.0, -0.2));
+    let expected =
+        DQuat::from_rotation_x(0.05) * DQuat::from_rotation_y(-0.1) * DQuat::from_rotation_z(0.2);
+    assert!(r.angle_between(expected) < 1e-7);
+    assert!(
+        numbered.has_star()
+            && !CustomPose {
+                position_m: [Some(0.0); 3],
+                ..numbered.clone()
+            }
+            .has_star()
+    );
 }
 
 #[test]
@@ -240,8 +258,8 @@ fn a_custom_pose_s_offsets_change_over_rpc_and_a_star_stays_one() {
     assert_eq!(pose.angles_rad, [None, Some(0.2), None]);
     let (p, r) = pose.from_parent(DVec3::ZERO, DQuat::IDENTITY);
     assert_eq!(p, DVec3::new(1.0, 0.0, 3.0));
-    assert!(r.angle_between(DQuat::from_rotation_y(0.2)) < 1e-12);
-    for bad in ["xy", "xxy", "xyw", "abc", "xyzx"] {
+    assert!(r.angle_between(DQuat::from_rotation_y(0.2)) < 1e-7);
+    for bad in ["xy", "xxy", "xyw", "abc", "xyzx", "zyz", "xyx"] {
         assert!(EulerOrder::parse(bad).is_err(), "{bad}");
     }
 }
