@@ -137,7 +137,16 @@ fn lab_run(name: &str, script: &str, avatar: &str, calls: &[&'static str]) -> Op
             .spawn()
             .expect("yarpdev"),
     );
-    yarp::wait_for_port(&ns, "/frameTransformGet/serverRPC", Duration::from_secs(20));
+    // Answering, not only registered: a server an earlier test stopped
+    // may still be on the name server while this one starts.
+    let t0 = Instant::now();
+    while yarp::try_yarp_rpc("/frameTransformGet/serverRPC", "getTransformsRPC").is_err() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the frame transform server never answered"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
     yarp::wait_for_port(&ns, "/frameTransformSet/serverRPC", Duration::from_secs(20));
     let (host, port) = yarp::name_server_address();
     let config = format!(

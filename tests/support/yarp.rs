@@ -35,6 +35,12 @@ pub fn network(test: &str) -> Option<NameServer> {
 
 /// Run `yarp rpc PORT` with one command; return its reply text.
 pub fn yarp_rpc(port: &str, command: &str) -> String {
+    try_yarp_rpc(port, command)
+        .unwrap_or_else(|text| panic!("no response from yarp rpc {port} {command:?}: {text:?}"))
+}
+
+/// [`yarp_rpc`], or what the tool printed when no reply came.
+pub fn try_yarp_rpc(port: &str, command: &str) -> Result<String, String> {
     let mut child = Command::new("yarp")
         .args(["rpc", port])
         .stdin(Stdio::piped())
@@ -52,8 +58,8 @@ pub fn yarp_rpc(port: &str, command: &str) -> String {
     let text = String::from_utf8_lossy(&out.stdout).into_owned();
     text.lines()
         .find_map(|l| l.strip_prefix("Response: "))
-        .unwrap_or_else(|| panic!("no response from yarp rpc {port} {command:?}: {text:?}"))
-        .to_string()
+        .map(str::to_string)
+        .ok_or(text)
 }
 
 /// Send one line to `port` from an output port named `from`, as `yarp
