@@ -7,6 +7,7 @@
 //! the robot or the GPU; it only turns text into checked parameters.
 
 pub mod avatar;
+pub mod link;
 mod face;
 mod overlays;
 
@@ -21,6 +22,7 @@ use gazexr_core::{
 };
 
 pub use avatar::AvatarConfig;
+pub use link::{LinkConfig, VideoPath};
 pub use face::{ExpressionsKind, EyelidMode, EyelidsKind, FaceConfig, RuleConfig};
 pub use overlays::{ImageOverlayConfig, LabelConfig, OverlaysConfig};
 
@@ -56,6 +58,7 @@ pub struct Config {
     pub(crate) overlays: OverlaysConfig,
     pub face: FaceConfig,
     pub avatar: AvatarConfig,
+    pub link: LinkConfig,
 }
 
 /// The robot's neck following the operator's head (DESIGN §8).
@@ -419,6 +422,7 @@ impl Config {
         self.overlays.validate()?;
         self.face.validate()?;
         self.avatar.validate()?;
+        self.link.validate()?;
         Ok(())
     }
 

@@ -148,12 +148,22 @@ impl FramePoser {
             let (arrival_t_s, angles_at_capture) = (frame.arrival_t_s, frame.angles_at_capture);
             let neck_at_capture = frame.neck_at_capture;
             let eyelid_closed = frame.eyelid_at_capture.unwrap_or(0.0);
-            let Some((pose, _)) = pose_angles(&mut self.history, self.pose_from, capture_t_s)
-            else {
-                continue;
+            // The long link's frames bring their own angles: posed by them,
+            // as captured (no encoders cross the link).
+            let (pose, neck_pose) = match (frame.posed_by_frame, angles_at_capture) {
+                (true, Some(angles)) => (angles, neck_at_capture.unwrap_or_default()),
+                _ => {
+                    let Some((pose, _)) =
+                        pose_angles(&mut self.history, self.pose_from, capture_t_s)
+                    else {
+                        continue;
+                    };
+                    let neck_pose =
+                        pose_angles(&mut self.neck_history, self.pose_from, capture_t_s)
+                            .map_or_else(NeckAngles::default, |(n, _)| n);
+                    (pose, neck_pose)
+                }
             };
-            let neck_pose = pose_angles(&mut self.neck_history, self.pose_from, capture_t_s)
-                .map_or_else(NeckAngles::default, |(n, _)| n);
             shown[eye] = Some(ShownFrame {
                 capture_t_s,
                 arrival_t_s,

@@ -90,6 +90,12 @@ impl GazeKey {
         path.map(Self::load).transpose()
     }
 
+    /// The key's bytes, for the other links that share it (the video's
+    /// keys are derived from them).
+    pub(crate) fn bytes(&self) -> &[u8] {
+        &self.key
+    }
+
     /// The key, or its length where it is too short.
     pub fn from_bytes(key: &[u8]) -> Result<Self, usize> {
         if key.len() < MIN_KEY_BYTES {

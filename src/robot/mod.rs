@@ -44,6 +44,12 @@ pub struct CameraFrame {
     /// The pixels; `None` from a simulator that leaves rendering to the
     /// display (which draws the simulated world from `angles_at_capture`).
     pub image: Option<Arc<image::RgbaImage>>,
+    /// The gaze warp the pixels were coded with (the long link's video):
+    /// the display undoes it; `None`: the camera's own pixels.
+    pub warp: Option<gazexr_core::fovea::WarpShaderParams>,
+    /// Posed from `angles_at_capture` and `neck_at_capture`, which came
+    /// with the frame (the long link's video: no encoders cross the link).
+    pub posed_by_frame: bool,
 }
 
 /// The robot link as status lines and traces report it.

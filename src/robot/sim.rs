@@ -388,6 +388,8 @@ impl Robot for SimHead {
                     neck_at_capture: Some(posture.neck),
                     eyelid_at_capture: Some(posture.eyelid_closed),
                     image: None,
+                    warp: None,
+                    posed_by_frame: false,
                 })
             })
             .collect())

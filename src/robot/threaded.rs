@@ -457,6 +457,8 @@ mod tests {
                 neck_at_capture: None,
                 eyelid_at_capture: None,
                 image: None,
+                warp: None,
+                posed_by_frame: false,
             }])
         }
         fn stop(&mut self, _: f64) -> Result<(), RobotError> {

@@ -358,6 +358,8 @@ impl YarpRobot {
             neck_at_capture: None,
             eyelid_at_capture: None,
             image: Some(image),
+            warp: None,
+            posed_by_frame: false,
         }
     }
 }

@@ -1,0 +1,63 @@
+//! The long link's camera video (DESIGN §11): `link.*`.
+
+use serde::{Deserialize, Serialize};
+
+use super::{field_error, positive_at_most, within, ConfigError};
+
+/// How the cameras reach a viewer whose controller is `gazexr robot`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum VideoPath {
+    /// The viewer reads the camera ports itself (raw or `mjpeg`, over TCP).
+    Yarp,
+    /// `gazexr robot` codes each camera (H.264, foveated by the gaze) and
+    /// sends it over sealed UDP datagrams (`gazexr-video`).
+    H264,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LinkConfig {
+    pub video: VideoPath,
+    /// The UDP port `gazexr robot` sends the video from, on `robot.listen_host`.
+    pub video_port: u16,
+    /// Where the viewer dials the video (`host:port`, e.g. a tunnel's or a
+    /// proxy's end); `null`: the host `gazexr robot`'s gaze port is
+    /// registered at, and `video_port`.
+    #[serde(default)]
+    pub video_address: Option<String>,
+    /// H.264's target per camera, bits per second.
+    pub bitrate_bps: u32,
+    /// The coded image's size per axis, a fraction of the camera's (the
+    /// periphery is squeezed into it; the fovea keeps every pixel).
+    pub coded_fraction: f64,
+    /// The fovea's radius, degrees of visual angle.
+    pub fovea_radius_deg: f64,
+    /// A keyframe every this many frames besides those a loss asks for (0: none).
+    pub intra_period_frames: u32,
+}
+
+impl LinkConfig {
+    pub(crate) fn validate(&self) -> Result<(), ConfigError> {
+        if self.video_port == 0 {
+            return Err(field_error("link.video_port", "must be a port, 1 to 65535"));
+        }
+        if let Some(a) = &self.video_address {
+            if a.rsplit_once(':').is_none_or(|(h, p)| h.is_empty() || p.parse::<u16>().is_err()) {
+                return Err(field_error(
+                    "link.video_address",
+                    &format!("must be host:port, not `{a}`"),
+                ));
+            }
+        }
+        if !(100_000..=100_000_000).contains(&self.bitrate_bps) {
+            return Err(field_error(
+                "link.bitrate_bps",
+                &format!("must be in [100000, 100000000], got {}", self.bitrate_bps),
+            ));
+        }
+        within("link.coded_fraction", self.coded_fraction, 0.1, 1.0)?;
+        positive_at_most("link.fovea_radius_deg", self.fovea_radius_deg, 45.0)?;
+        Ok(())
+    }
+}
