@@ -71,7 +71,10 @@ impl VideoStatus {
             line += &format!(", age {:.0} ms", age * 1e3);
         }
         if self.forged + self.replayed > 0 {
-            line += &format!(", refused {} forged {} replayed", self.forged, self.replayed);
+            line += &format!(
+                ", refused {} forged {} replayed",
+                self.forged, self.replayed
+            );
         }
         if !self.peer {
             line += ", no peer";
@@ -163,8 +166,20 @@ impl VideoOut {
         });
     }
 
+    /// A handle on the link's figures that outlives the move of `self`
+    /// into the control session.
+    pub fn watch(&self) -> VideoWatch {
+        VideoWatch(self.status.clone())
+    }
+}
+
+/// The video link's figures, read from another thread.
+#[derive(Debug, Clone)]
+pub struct VideoWatch(Arc<Mutex<VideoStatus>>);
+
+impl VideoWatch {
     pub fn status(&self) -> VideoStatus {
-        lock(&self.status).clone()
+        lock(&self.0).clone()
     }
 }
 
@@ -219,7 +234,9 @@ impl Coder {
             s.forged = stats.seal.forged;
             s.replayed = stats.seal.replayed;
             s.peer = stats.viewer.is_some();
-            s.loss_fraction = stats.viewer_report.map_or(0.0, |r| f64::from(r.loss_fraction));
+            s.loss_fraction = stats
+                .viewer_report
+                .map_or(0.0, |r| f64::from(r.loss_fraction));
         }
     }
 
@@ -254,7 +271,10 @@ impl Coder {
             let p = offer.image.get_pixel(x, y).0;
             image::Rgb([p[0], p[1], p[2]])
         });
-        let Some(coded) = encoder.encode(&rgb, Some(&warp)).map_err(|e| error_chain(&e))? else {
+        let Some(coded) = encoder
+            .encode(&rgb, Some(&warp))
+            .map_err(|e| error_chain(&e))?
+        else {
             return Ok(());
         };
         let (centre, radius) = fovea.to_f32();
@@ -294,22 +314,17 @@ pub struct VideoIn {
 }
 
 impl VideoIn {
-    /// Dials `robot` (the video port of `gazexr robot`, or a tunnel's);
-    /// `start` is the session's zero. With `unwarp_on_cpu` the frames come
-    /// unwarped at the camera's size (a viewer that shows pixels without
-    /// the compositor: the headset), else coded, with their warp.
-    pub fn open(
-        config: &Config,
-        robot: SocketAddr,
-        start: Instant,
-        unwarp_on_cpu: bool,
-    ) -> anyhow::Result<Self> {
+    /// Dials `robot` (the video port of `gazexr robot`, or a tunnel's).
+    /// With `unwarp_on_cpu` the frames come unwarped at the camera's size
+    /// (a viewer that shows pixels without the compositor: the headset),
+    /// else coded, with their warp. Their times are Unix seconds (the
+    /// robot puts them on the caller's clock).
+    pub fn open(config: &Config, robot: SocketAddr, unwarp_on_cpu: bool) -> anyhow::Result<Self> {
         let key = video_key(config)?;
         let receiver = VideoReceiver::connect(robot, key, ReceiverConfig::default())?;
         let frames = Arc::new(Mutex::new(Stereo::new(None, None)));
         let status = Arc::new(Mutex::new(VideoStatus::default()));
         let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-        let unix_at_zero_s = unix_now_s() - start.elapsed().as_secs_f64();
         let (f, s, st) = (frames.clone(), status.clone(), stop.clone());
         let thread = std::thread::Builder::new()
             .name("video in".into())
@@ -317,7 +332,6 @@ impl VideoIn {
                 Receiving {
                     receiver,
                     decoders: Stereo::new(None, None),
-                    unix_at_zero_s,
                     unwarp_on_cpu,
                     last_seq: [None; 2],
                 }
@@ -345,7 +359,8 @@ impl VideoIn {
             .ok_or_else(|| anyhow::anyhow!("the video address {text} resolves to nothing"))
     }
 
-    /// The frames decoded since the last call, the newest per eye.
+    /// The frames decoded since the last call, the newest per eye (times in
+    /// Unix seconds).
     pub(crate) fn take(&self) -> Vec<CameraFrame> {
         let mut frames = lock(&self.frames);
         Eye::BOTH.iter().filter_map(|&e| frames[e].take()).collect()
@@ -369,7 +384,6 @@ impl Drop for VideoIn {
 struct Receiving {
     receiver: VideoReceiver,
     decoders: Stereo<Option<Decoder>>,
-    unix_at_zero_s: f64,
     unwarp_on_cpu: bool,
     last_seq: [Option<u32>; 2],
 }
@@ -446,11 +460,11 @@ impl Receiving {
         } else {
             (coded, Some(warp.shader_params()))
         };
-        let now_unix_s = unix_now_s();
         Ok(Some(CameraFrame {
             eye,
-            capture_t_s: received.captured_local_unix_s.min(now_unix_s) - self.unix_at_zero_s,
-            arrival_t_s: received.arrived_unix_s - self.unix_at_zero_s,
+            // Unix seconds here; the robot puts them on its caller's clock.
+            capture_t_s: received.captured_local_unix_s.min(received.arrived_unix_s),
+            arrival_t_s: received.arrived_unix_s,
             angles_at_capture: Some(meta.eyes),
             neck_at_capture: meta.neck,
             eyelid_at_capture: None,

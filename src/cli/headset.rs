@@ -79,7 +79,7 @@ pub fn run(args: HeadsetArgs) -> anyhow::Result<()> {
     let fallback = GazeChoice::parse(&args.gaze, "openxr")?;
     let trace = super::open_output(&args.trace)?;
     let frame_log = super::open_output(&args.frame_log)?;
-    let ends = super::open_robot(&config, args.robot, args.controller)?;
+    let ends = super::open_robot(&config, args.robot, args.controller, true)?;
     let stop = gazexr_xr::StopFlag::new();
     stop.install_signal_handler()?;
     let save_quads = match &args.save_quads {

@@ -90,10 +90,13 @@ pub struct RobotEnds {
 /// one runs on a thread of its own ([`ThreadedRobot`]).
 ///
 /// [`ThreadedRobot`]: gazexr::robot::threaded::ThreadedRobot
+/// `unwarp_on_cpu`: the long link's video undone on the CPU (the headset,
+/// whose quads take pixels), else in the compositor.
 pub fn open_robot(
     config: &Config,
     robot: Option<RobotArg>,
     controller: ControllerArg,
+    unwarp_on_cpu: bool,
 ) -> anyhow::Result<RobotEnds> {
     use gazexr::config::RobotKind;
     let kind = robot.unwrap_or(match config.robot.kind {
@@ -114,13 +117,17 @@ pub fn open_robot(
         (RobotArg::Sim, ControllerArg::Remote) => {
             bail!("--controller remote needs --robot yarp (the simulated head has no remote controller)")
         }
-        (RobotArg::Yarp, controller) => open_yarp_robot(config, controller),
+        (RobotArg::Yarp, controller) => open_yarp_robot(config, controller, unwarp_on_cpu),
     }
 }
 
 /// The real robot for a viewer: its controller here or in `gazexr robot`
 /// ([`viewer_placement`]), its link on a thread of its own.
-fn open_yarp_robot(config: &Config, controller: ControllerArg) -> anyhow::Result<RobotEnds> {
+fn open_yarp_robot(
+    config: &Config,
+    controller: ControllerArg,
+    unwarp_on_cpu: bool,
+) -> anyhow::Result<RobotEnds> {
     use gazexr::robot::arbitration::{viewer_placement, Peers, Placement, Ports};
     use gazexr::robot::yarp::{name_server, YarpRobot, YarpRobotParams, YarpRole};
     let configured = config
@@ -144,7 +151,10 @@ fn open_yarp_robot(config: &Config, controller: ControllerArg) -> anyhow::Result
             YarpRole::Viewer
         }
     };
-    let params = YarpRobotParams::for_role(config, role)?;
+    let mut params = YarpRobotParams::for_role(config, role)?;
+    if unwarp_on_cpu {
+        params.unwarp_video_on_cpu();
+    }
     let gaze_sender = if role == YarpRole::Viewer {
         let key_file = config.robot.gaze_key_file.as_deref();
         let key = gazexr::gaze::auth::GazeKey::load_optional(key_file)?;

@@ -68,7 +68,7 @@ pub fn run(args: PreviewArgs) -> anyhow::Result<()> {
         view_state: args.view_state.clone(),
     };
     options.stop.install_signal_handler()?;
-    let ends = super::open_robot(&config, args.robot, args.controller)?;
+    let ends = super::open_robot(&config, args.robot, args.controller, false)?;
     let end = gazexr::frontends::preview::RobotEnd {
         robot: ends.robot,
         gaze_sender: ends.gaze_sender,

@@ -43,7 +43,9 @@ impl LinkConfig {
             return Err(field_error("link.video_port", "must be a port, 1 to 65535"));
         }
         if let Some(a) = &self.video_address {
-            if a.rsplit_once(':').is_none_or(|(h, p)| h.is_empty() || p.parse::<u16>().is_err()) {
+            if a.rsplit_once(':')
+                .is_none_or(|(h, p)| h.is_empty() || p.parse::<u16>().is_err())
+            {
                 return Err(field_error(
                     "link.video_address",
                     &format!("must be host:port, not `{a}`"),

@@ -7,8 +7,8 @@
 //! the robot or the GPU; it only turns text into checked parameters.
 
 pub mod avatar;
-pub mod link;
 mod face;
+pub mod link;
 mod overlays;
 
 use std::path::{Path, PathBuf};
@@ -22,8 +22,8 @@ use gazexr_core::{
 };
 
 pub use avatar::AvatarConfig;
-pub use link::{LinkConfig, VideoPath};
 pub use face::{ExpressionsKind, EyelidMode, EyelidsKind, FaceConfig, RuleConfig};
+pub use link::{LinkConfig, VideoPath};
 pub use overlays::{ImageOverlayConfig, LabelConfig, OverlaysConfig};
 
 /// The defaults, from the published iCub3 set-up (see docs/design.md §4).

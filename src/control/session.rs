@@ -71,6 +71,9 @@ pub struct SessionSetup {
     /// The robot's eyelid, following the operator's (DESIGN §9), where
     /// this end drives the face.
     pub face: Option<crate::face::FaceDriver>,
+    /// `gazexr robot`'s video link (DESIGN §11): each tick's new camera
+    /// frames, with their angles and the gaze hit on their quads.
+    pub video_out: Option<crate::video::VideoOut>,
 }
 
 /// What a front end asks of the session.
@@ -92,6 +95,8 @@ pub struct SessionStatus {
     pub shown: Stereo<Option<ShownFrame>>,
     /// The pixels of the shown frames, where the robot sends pixels.
     pub images: Stereo<Option<Arc<image::RgbaImage>>>,
+    /// The gaze warp those pixels were coded with (the long link's video).
+    pub warps: Stereo<Option<gazexr_core::fovea::WarpShaderParams>>,
     /// The newest encoder reading taken in (zero before the first).
     pub measured: JointAngles,
     /// The newest neck reading, from a robot with a neck.
@@ -255,6 +260,7 @@ struct SessionCore {
     /// The lab paused the face (the eyes go on).
     face_paused: bool,
     last_face: Option<crate::face::FaceRecord>,
+    video_out: Option<crate::video::VideoOut>,
 }
 
 impl SessionCore {
@@ -299,6 +305,7 @@ impl SessionCore {
             face: setup.face,
             face_paused: false,
             last_face: None,
+            video_out: setup.video_out,
         }
     }
 
@@ -408,6 +415,22 @@ impl SessionCore {
     fn tick(&mut self, t_s: f64) -> Result<(), RobotError> {
         let (mut record, out) = self.lp.tick(t_s, self.gaze.as_mut())?;
         self.last_out = Some(out);
+        if let Some(video) = &mut self.video_out {
+            // Each new capture goes with the angles it is posed at and where
+            // the gaze hits its quad now (the fovea of its coding).
+            let shown = self.lp.poser.shown();
+            let has_neck = self.lp.robot.has_neck();
+            for eye in gazexr_core::Eye::BOTH {
+                if let (Some(frame), Some(s)) = (self.lp.poser.frame(eye), shown[eye]) {
+                    video.offer(
+                        frame,
+                        s.content,
+                        has_neck.then_some(s.neck_content),
+                        out.hit_px[eye],
+                    );
+                }
+            }
+        }
         self.ticks += 1;
         let link = self.lp.robot.link_report();
         self.commanded_ticks += u64::from(link.command_reached);
@@ -510,6 +533,7 @@ impl SessionCore {
             t_s,
             shown,
             images: Stereo::from_fn(|eye| lp.poser.frame(eye).and_then(|f| f.image.clone())),
+            warps: Stereo::from_fn(|eye| lp.poser.frame(eye).and_then(|f| f.warp)),
             measured: lp
                 .poser
                 .history()

@@ -546,6 +546,7 @@ impl HeadsetLoop {
             lab: self.lab.clone(),
             link_in_trace: false,
             trace_extra: serde_json::Map::new(),
+            video_out: None,
             face: p.face,
         };
         let session = ControlSession::start(&self.config, setup)
@@ -603,11 +604,11 @@ impl HeadsetLoop {
         let frames = Stereo::from_fn(|eye| {
             shown[eye]
                 .as_ref()
-                .map(|s| EyeFrame::of(s, status.images[eye].as_deref()))
+                .map(|s| EyeFrame::of(s, status.images[eye].as_deref(), status.warps[eye]))
         });
         let eyes = video
             .images
-            .update(&video.compositor, &frames, self.projection)
+            .update(&mut video.compositor, &frames, self.projection)
             .map_err(|e| match e {
                 EyeImageError::SimulatedCameras(e) => XrError::app("simulated cameras", e),
                 EyeImageError::Upload(e) => XrError::app("camera image", e),

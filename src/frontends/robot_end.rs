@@ -1,7 +1,8 @@
 //! `gazexr robot`: the controller next to the robot, for long links. The
 //! one control loop (docs/design.md §6) at `control.period_s` of wall-clock time,
-//! with the robot's YARP head at one end (encoders read every tick, no
-//! cameras: the viewer shows those) and, at the other, the operator's gaze
+//! with the robot's YARP head at one end (encoders read every tick; the
+//! cameras only with `link.video` `h264`, coded for the viewer, DESIGN §11)
+//! and, at the other, the operator's gaze
 //! from the gaze port ([`crate::gaze::link`]) or a scripted source.
 //!
 //! Safety is the head link's ([`gazexr_yarp::controlboard::EyeLink`]): on a
@@ -69,6 +70,8 @@ pub enum RobotEndError {
     Busy(#[from] Refusal),
     #[error(transparent)]
     Key(#[from] crate::gaze::auth::KeyError),
+    #[error("the video link: {0}")]
+    Video(String),
 }
 
 /// Runs until `stop` or `exit_after_s`; the eyes are stopped at the end,
@@ -101,6 +104,15 @@ pub fn run(
     let lab = lab.shared();
     let _lab_port = crate::lab::port::open(config, &lab, "robot");
     let face = crate::face::FaceDriver::open(config, &ns, &params.local_prefix);
+    // The long link's video (DESIGN §11): the cameras coded here.
+    let video_out = match config.link.video {
+        crate::config::VideoPath::H264 => Some(
+            crate::video::VideoOut::open(config, params.listen_host, start)
+                .map_err(|e| RobotEndError::Video(format!("{e:#}")))?,
+        ),
+        crate::config::VideoPath::Yarp => None,
+    };
+    let video = video_out.as_ref().map(crate::video::VideoOut::watch);
     let watch = ViewerWatch::spawn(ns, ports, Duration::from_secs_f64(BUSY_CHECK_EVERY_S));
     let session = ControlSession::start(
         config,
@@ -120,6 +132,7 @@ pub fn run(
                 json!({"gaze": "scripted", "gaze_age_s": null}),
             )]),
             face,
+            video_out,
         },
     )
     .map_err(|e| {
@@ -127,7 +140,7 @@ pub fn run(
             "cannot start the control thread: {e}"
         )))
     })?;
-    let ended = watch_session(&session, stop, opts, &watch, start);
+    let ended = watch_session(&session, stop, opts, &watch, start, video.as_ref());
     drop(watch);
     let end = match ended {
         Ended::GaveWay(_) => session.give_way(),
@@ -196,6 +209,7 @@ fn watch_session(
     opts: &RobotEndOptions,
     watch: &ViewerWatch,
     start: Instant,
+    video: Option<&crate::video::VideoWatch>,
 ) -> Ended {
     let mut next_status_s = 0.0;
     loop {
@@ -220,7 +234,10 @@ fn watch_session(
             // Paused, the eyes hold: no command to show.
             if status.ticks > 0 && !status.paused {
                 next_status_s = t_s + every;
-                eprintln!("{}", status_line(&status));
+                match video {
+                    Some(v) => eprintln!("{}  {}", status_line(&status), v.status().line()),
+                    None => eprintln!("{}", status_line(&status)),
+                }
             }
         }
     }

@@ -5,6 +5,7 @@
 //! It knows the compositor and the simulated cameras, not windows, OpenXR,
 //! robots or the control loop: each viewer hands in what its frame shows.
 
+use gazexr_core::fovea::WarpShaderParams;
 use gazexr_core::{Eye, HeadAngles, JointAngles, NeckAngles, Stereo};
 use gazexr_render::compositor::{Compositor, CompositorError, TextureId};
 use gazexr_render::hud::pixels::EyeHudState;
@@ -25,17 +26,26 @@ pub(crate) struct EyeFrame<'a> {
     pub(crate) eyelid_closed: f64,
     /// The robot's pixels, where it sends them.
     pub(crate) pixels: Option<&'a RgbaImage>,
+    /// The gaze warp they were coded with (the long link's video): the
+    /// compositor undoes it.
+    pub(crate) warp: Option<WarpShaderParams>,
 }
 
 impl<'a> EyeFrame<'a> {
-    /// The frame `shown`, with the robot's `pixels` where it sent them.
-    pub(crate) fn of(shown: &crate::gaze::ShownFrame, pixels: Option<&'a RgbaImage>) -> Self {
+    /// The frame `shown`, with the robot's `pixels` (coded with `warp`)
+    /// where it sent them.
+    pub(crate) fn of(
+        shown: &crate::gaze::ShownFrame,
+        pixels: Option<&'a RgbaImage>,
+        warp: Option<WarpShaderParams>,
+    ) -> Self {
         Self {
             capture_t_s: shown.capture_t_s,
             content: shown.content,
             neck_content: shown.neck_content,
             eyelid_closed: shown.eyelid_closed,
             pixels,
+            warp,
         }
     }
 }
@@ -73,6 +83,9 @@ pub(crate) struct EyeImages {
     held: Stereo<Option<f64>>,
     /// A mono robot's one camera: both eyes show its simulated view.
     mono: Option<Eye>,
+    /// Per eye, a texture of the coded size for warped frames (the long
+    /// link's video), made again when the size changes.
+    coded: Stereo<Option<(TextureId, (u32, u32))>>,
 }
 
 impl EyeImages {
@@ -81,7 +94,32 @@ impl EyeImages {
             cameras,
             held: Stereo::new(None, None),
             mono: None,
+            coded: Stereo::new(None, None),
         }
+    }
+
+    /// Eye `eye`'s coded texture, of `img`'s size, holding `img` and its
+    /// warp: what the compositor samples through the warp.
+    fn upload_coded(
+        &mut self,
+        compositor: &mut Compositor,
+        eye: Eye,
+        img: &RgbaImage,
+        warp: WarpShaderParams,
+    ) -> Result<TextureId, CompositorError> {
+        let size = img.dimensions();
+        let id = match self.coded[eye] {
+            Some((id, s)) if s == size => id,
+            _ => {
+                let id =
+                    compositor.create_texture(size.0, size.1, &format!("{} coded", eye.name()))?;
+                self.coded[eye] = Some((id, size));
+                id
+            }
+        };
+        compositor.update_texture(id, img.as_raw())?;
+        compositor.set_texture_warp(id, warp)?;
+        Ok(id)
     }
 
     pub(crate) fn with_mono(mut self, mono: Option<Eye>) -> Self {
@@ -99,7 +137,7 @@ impl EyeImages {
     /// without, they are handed back as [`EyeImage::Pixels`].
     pub(crate) fn update<'a>(
         &mut self,
-        compositor: &Compositor,
+        compositor: &mut Compositor,
         frames: &Stereo<Option<EyeFrame<'a>>>,
         upload: bool,
     ) -> Result<Stereo<EyeImage<'a>>, EyeImageError> {
@@ -119,6 +157,26 @@ impl EyeImages {
                 .map_err(EyeImageError::SimulatedCameras)?;
         }
         let textures = self.cameras.textures();
+        // Warped frames (the long link's video) go into their coded
+        // textures, sampled through the warp; only where uploading.
+        let mut coded = Stereo::new(None, None);
+        for eye in Eye::BOTH {
+            if let Some(EyeFrame {
+                pixels: Some(img),
+                warp: Some(warp),
+                ..
+            }) = frames[eye]
+            {
+                if upload && fresh[eye] {
+                    coded[eye] = Some(
+                        self.upload_coded(compositor, eye, img, warp)
+                            .map_err(EyeImageError::Upload)?,
+                    );
+                } else if upload {
+                    coded[eye] = self.coded[eye].map(|(id, _)| id);
+                }
+            }
+        }
         for eye in Eye::BOTH {
             let Some(frame) = frames[eye] else { continue };
             // The simulated render drew over every eye's texture: pixels
@@ -126,9 +184,13 @@ impl EyeImages {
             // A mono robot's pixels go into its one camera's texture only
             // (the other is that camera's size, and not drawn).
             let own = self.mono.is_none_or(|m| m == eye);
-            if let (true, true, true, Some(img)) =
-                (upload, own, fresh[eye] || simulate, frame.pixels)
-            {
+            if let (true, true, true, Some(img), None) = (
+                upload,
+                own,
+                fresh[eye] || simulate,
+                frame.pixels,
+                frame.warp,
+            ) {
                 compositor
                     .update_texture(textures[eye], img.as_raw())
                     .map_err(EyeImageError::Upload)?;
@@ -140,6 +202,9 @@ impl EyeImages {
         Ok(Stereo::from_fn(|eye| match frames[eye] {
             None => EyeImage::Nothing,
             Some(_) if !fresh[eye] => EyeImage::Unchanged,
+            Some(_) if coded[eye].is_some() => {
+                EyeImage::Texture(coded[eye].unwrap_or(textures[eye]))
+            }
             Some(EyeFrame {
                 pixels: Some(img), ..
             }) if !upload => EyeImage::Pixels(img),

@@ -28,6 +28,16 @@ use super::{
     RobotError,
 };
 
+impl YarpRobotParams {
+    /// The long link's video undone on the CPU: for a viewer whose quads
+    /// take pixels straight (the headset), not the compositor's textures.
+    pub fn unwarp_video_on_cpu(&mut self) {
+        if let Some(v) = &mut self.video {
+            v.unwarp_on_cpu = true;
+        }
+    }
+}
+
 /// Which camera ports to read.
 #[derive(Debug, Clone, PartialEq)]
 pub enum CameraPorts {
@@ -60,6 +70,18 @@ pub struct YarpRobotParams {
     /// Per neck joint (pitch, roll, yaw), the sign that turns the robot's
     /// angle into gazexr's (DESIGN §8).
     pub(crate) neck_signs: [f64; 3],
+    /// A viewer's cameras from `gazexr robot`'s video link (`link.video`
+    /// `h264`) instead of the camera ports.
+    pub(crate) video: Option<VideoParams>,
+}
+
+/// Where a viewer takes the long link's video from.
+#[derive(Debug, Clone)]
+pub(crate) struct VideoParams {
+    pub(crate) config: Box<crate::config::Config>,
+    /// Undo the gaze warp on the CPU (a viewer that shows pixels without
+    /// the compositor: the headset) rather than in the compositor.
+    pub(crate) unwarp_on_cpu: bool,
 }
 
 /// What this process is on the robot's YARP network.
@@ -137,6 +159,7 @@ impl YarpRobotParams {
             stale_after: Duration::from_secs_f64(r.stale_after_s),
             camera_sizes_px: None,
             neck_signs: r.neck_joints.axes().map(|(_, sign)| sign),
+            video: None,
         })
     }
 
@@ -147,7 +170,10 @@ impl YarpRobotParams {
         p.local_prefix = format!("{}{}", p.local_prefix, role.prefix_suffix());
         p.head.local = format!("{}/head", p.local_prefix);
         p.head.observe_only = role == YarpRole::Viewer;
-        if role == YarpRole::Controller {
+        let video = config.link.video == crate::config::VideoPath::H264;
+        // `gazexr robot` reads the cameras only to code them for the link;
+        // a viewer then takes them from it.
+        if (role == YarpRole::Controller && !video) || (role == YarpRole::Viewer && video) {
             p.cameras = CameraPorts::None;
         } else if let (Some(eye), CameraPorts::Separate { left, right }) =
             (config.cameras.mono, &p.cameras)
@@ -155,6 +181,12 @@ impl YarpRobotParams {
             // The other camera is not opened: it may not work at all.
             let port = if eye == Eye::Left { left } else { right };
             p.cameras = CameraPorts::Mono(eye, port.clone());
+        }
+        if role == YarpRole::Viewer && video {
+            p.video = Some(VideoParams {
+                config: Box::new(config.clone()),
+                unwarp_on_cpu: false,
+            });
         }
         let size = |c: &crate::config::CameraConfig| (c.width_px, c.height_px);
         p.camera_sizes_px = Some([size(&config.cameras.left), size(&config.cameras.right)]);
@@ -239,6 +271,8 @@ pub struct YarpRobot {
     /// Eyes whose wrong image size was already logged.
     size_warned: [bool; 2],
     neck_signs: [f64; 3],
+    /// The long link's video, where the cameras come that way.
+    video: Option<crate::video::VideoIn>,
 }
 
 impl YarpRobot {
@@ -255,6 +289,10 @@ impl YarpRobot {
             );
         }
         let cameras = open_cameras(&ns, p)?;
+        let video = match &p.video {
+            Some(v) => Some(open_video(&ns, v)?),
+            None => None,
+        };
         let mut eyes = EyeLink::new(ns, p.head.clone());
         eyes.stale_after = p.stale_after;
         eyes.ensure_up();
@@ -268,7 +306,24 @@ impl YarpRobot {
             epoch: None,
             size_warned: [false; 2],
             neck_signs: p.neck_signs,
+            video,
         })
+    }
+
+    /// The video link's frames, their Unix stamps put on the caller's clock.
+    fn video_frames(&self, now_s: f64, out: &mut Vec<CameraFrame>) {
+        let Some(video) = &self.video else { return };
+        let unix_now_s = crate::gaze::link::unix_now_s();
+        // Unix time at the caller's zero.
+        let zero_unix_s = match self.epoch {
+            Some(epoch) => unix_now_s - epoch.elapsed().as_secs_f64(),
+            None => unix_now_s - now_s,
+        };
+        for mut f in video.take() {
+            f.capture_t_s -= zero_unix_s;
+            f.arrival_t_s -= zero_unix_s;
+            out.push(f);
+        }
     }
 
     pub fn link_state(&self) -> LinkState {
@@ -362,6 +417,20 @@ impl YarpRobot {
             posed_by_frame: false,
         }
     }
+}
+
+/// The video link to `gazexr robot`: at `link.video_address`, else on the
+/// host its gaze port is registered at.
+fn open_video(ns: &NameServer, v: &VideoParams) -> Result<crate::video::VideoIn, RobotError> {
+    let link = &v.config.link;
+    let host = match &link.video_address {
+        Some(_) => String::new(),
+        None => ns.query(&v.config.robot.gaze_port).map_err(yarp_err)?.host,
+    };
+    let addr = crate::video::VideoIn::address(link, &host)
+        .map_err(|e| RobotError::Other(format!("the video link's address: {e:#}")))?;
+    crate::video::VideoIn::open(&v.config, addr, v.unwarp_on_cpu)
+        .map_err(|e| RobotError::Other(format!("the video link from {addr}: {e:#}")))
 }
 
 /// The camera clients `p` asks for, each bounded by its camera model.
@@ -499,6 +568,7 @@ impl Robot for YarpRobot {
             }
         }
         self.cameras = cams;
+        self.video_frames(now_s, &mut out);
         Ok(out)
     }
 
@@ -540,9 +610,13 @@ impl Robot for YarpRobot {
         } else {
             ""
         };
-        match self.eyes.state() {
+        let head = match self.eyes.state() {
             LinkState::Up => format!("YARP head up{role}"),
             LinkState::Down { reason, .. } => format!("YARP head down{role}: {reason}"),
+        };
+        match &self.video {
+            Some(v) => format!("{head}; {}", v.status().line()),
+            None => head,
         }
     }
 

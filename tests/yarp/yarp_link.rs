@@ -282,6 +282,7 @@ fn a_viewer_sends_the_head_its_gaze_was_sampled_in() {
             lab: None,
             link_in_trace: false,
             trace_extra: serde_json::Map::new(),
+            video_out: None,
             face: None,
         },
     )

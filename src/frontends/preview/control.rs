@@ -136,6 +136,7 @@ impl PreviewSession {
                 lab: Some(lab),
                 link_in_trace: false,
                 trace_extra: serde_json::Map::new(),
+                video_out: None,
                 face: end.face,
             },
         )?;

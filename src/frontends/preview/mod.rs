@@ -590,9 +590,9 @@ impl Running {
         let frames = Stereo::from_fn(|eye| {
             status.shown[eye]
                 .as_ref()
-                .map(|s| EyeFrame::of(s, status.images[eye].as_deref()))
+                .map(|s| EyeFrame::of(s, status.images[eye].as_deref(), status.warps[eye]))
         });
-        self.images.update(&self.compositor, &frames, true)?;
+        self.images.update(&mut self.compositor, &frames, true)?;
         Ok(())
     }
 
