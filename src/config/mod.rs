@@ -8,6 +8,7 @@
 
 pub mod avatar;
 mod face;
+pub mod link;
 mod overlays;
 
 use std::path::{Path, PathBuf};
@@ -22,6 +23,7 @@ use gazexr_core::{
 
 pub use avatar::AvatarConfig;
 pub use face::{ExpressionsKind, EyelidMode, EyelidsKind, FaceConfig, RuleConfig};
+pub use link::{LinkConfig, VideoPath};
 pub use overlays::{ImageOverlayConfig, LabelConfig, OverlaysConfig};
 
 /// The defaults, from the published iCub3 set-up (see docs/design.md §4).
@@ -56,6 +58,7 @@ pub struct Config {
     pub(crate) overlays: OverlaysConfig,
     pub face: FaceConfig,
     pub avatar: AvatarConfig,
+    pub link: LinkConfig,
 }
 
 /// The robot's neck following the operator's head (DESIGN §8).
@@ -419,6 +422,7 @@ impl Config {
         self.overlays.validate()?;
         self.face.validate()?;
         self.avatar.validate()?;
+        self.link.validate()?;
         Ok(())
     }
 
