@@ -49,6 +49,8 @@ pub struct VideoStatus {
     /// coding one took (robot), seconds.
     pub frame_age_s: Option<f64>,
     pub frames: u64,
+    /// The frames the viewer says it showed (the robot's end).
+    pub shown_by_viewer: Option<u64>,
     pub keyframe_requests: u64,
     /// Datagrams refused: a bad tag, a replay.
     pub forged: u64,
@@ -69,6 +71,9 @@ impl VideoStatus {
         );
         if let Some(age) = self.frame_age_s {
             line += &format!(", age {:.0} ms", age * 1e3);
+        }
+        if let Some(shown) = self.shown_by_viewer {
+            line += &format!(", viewer showed {shown}");
         }
         if self.forged + self.replayed > 0 {
             line += &format!(
@@ -237,6 +242,7 @@ impl Coder {
             s.loss_fraction = stats
                 .viewer_report
                 .map_or(0.0, |r| f64::from(r.loss_fraction));
+            s.shown_by_viewer = stats.viewer_report.map(|r| r.shown_frames);
         }
     }
 

@@ -86,6 +86,8 @@ pub(crate) struct EyeImages {
     /// Per eye, a texture of the coded size for warped frames (the long
     /// link's video), made again when the size changes.
     coded: Stereo<Option<(TextureId, (u32, u32))>>,
+    /// Whether each eye shows its coded texture now.
+    showing_coded: Stereo<bool>,
 }
 
 impl EyeImages {
@@ -95,6 +97,7 @@ impl EyeImages {
             held: Stereo::new(None, None),
             mono: None,
             coded: Stereo::new(None, None),
+            showing_coded: Stereo::new(false, false),
         }
     }
 
@@ -127,9 +130,14 @@ impl EyeImages {
         self
     }
 
-    /// The textures each eye's image is in (the simulated cameras' targets).
+    /// The textures each eye's image is in: the simulated cameras' targets,
+    /// or the coded texture of an eye showing the long link's video.
     pub(crate) fn textures(&self) -> Stereo<TextureId> {
-        self.cameras.textures()
+        let targets = self.cameras.textures();
+        Stereo::from_fn(|eye| match (self.showing_coded[eye], self.coded[eye]) {
+            (true, Some((id, _))) => id,
+            _ => targets[eye],
+        })
     }
 
     /// Brings each eye up to `frames`. With `upload`, the robot's pixels go
@@ -161,6 +169,9 @@ impl EyeImages {
         // textures, sampled through the warp; only where uploading.
         let mut coded = Stereo::new(None, None);
         for eye in Eye::BOTH {
+            if let Some(f) = frames[eye] {
+                self.showing_coded[eye] = upload && f.warp.is_some() && f.pixels.is_some();
+            }
             if let Some(EyeFrame {
                 pixels: Some(img),
                 warp: Some(warp),

@@ -57,7 +57,7 @@ fn xvfb_log_path(display: &str) -> PathBuf {
 }
 
 /// How many tests of this file may run an Xvfb at once (one slot each).
-const SLOTS: u32 = 10;
+const SLOTS: u32 = 11;
 
 /// Starts Xvfb, or `None` with a printed skip (a failure in CI).
 fn xvfb_or_skip(test: &str, slot: u32) -> Option<Xvfb> {
@@ -1695,4 +1695,137 @@ fn r_and_rpc_home_move_the_real_eyes_home() {
     eprintln!("after exit: {:?}", &q[3..6]);
     assert!(off_home(&q) < 0.5, "not home after exit: {q:?}");
     assert_eye_modes("pos", "the modes found went back");
+}
+
+/// DESIGN §11 end to end: `gazexr robot` codes the fake cameras (H.264,
+/// foveated by the preview's gaze) and sends them sealed over UDP through
+/// an impairment proxy that loses 5 % of the datagrams each way; the
+/// preview shows them (its quads posed by the angles that came with each
+/// frame) and keeps showing new ones; forged datagrams are dropped and
+/// counted.
+#[test]
+fn the_cameras_cross_the_lossy_video_link_sealed_and_foveated() {
+    use gazexr_test_support::yarp::{interrupt, name_server_address, network, wait_for_port};
+    use gazexr_video::proxy::{Impairment, ImpairmentProxy, ProxyConfig};
+    let Some(ns) = network("the_cameras_cross_the_lossy_video_link_sealed_and_foveated") else {
+        return;
+    };
+    let _head = gazexr_test_support::yarp::NETWORK
+        .lock()
+        .unwrap_or_else(|e| e.into_inner());
+    let Some(x) = xvfb_or_skip("video_link", 10) else {
+        return;
+    };
+    gazexr_test_support::yarp::reset_head_modes();
+    let dir = temp_dir("video-link");
+    let dir = dir.path();
+    let key = dir.join("key");
+    std::fs::write(&key, "c2VjcmV0IGtleSBvZiB0aGUgdmlkZW8gbGluayB0ZXN0cw==\n").unwrap();
+    std::fs::set_permissions(&key, std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
+    const VIDEO_PORT: u16 = 10131;
+    let lossy = Impairment {
+        delay: Duration::from_millis(2),
+        jitter: Duration::from_millis(1),
+        loss: 0.05,
+        ..Impairment::default()
+    };
+    let proxy = ImpairmentProxy::start(
+        "127.0.0.1:0".parse().unwrap(),
+        format!("127.0.0.1:{VIDEO_PORT}").parse().unwrap(),
+        ProxyConfig::symmetric(lossy, 7),
+    )
+    .expect("the impairment proxy");
+    let (host, port) = name_server_address();
+    let config = dir.join("config.json");
+    std::fs::write(
+        &config,
+        format!(
+            r#"{{"robot": {{"kind": "yarp", "home_deg": null, "name_server": {{"host": "{host}", "port": {port}}},
+                           "gaze_key_file": "{}"}},
+                "headset": {{"width_px": 320, "height_px": 360}},
+                "cameras": {{"left": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}},
+                            "right": {{"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}}}},
+                "link": {{"video": "h264", "video_port": {VIDEO_PORT},
+                          "video_address": "{}", "bitrate_bps": 400000}}}}"#,
+            key.display(),
+            proxy.listen_addr()
+        ),
+    )
+    .unwrap();
+    let robot_log = dir.join("robot.txt");
+    let robot = Command::new(BIN)
+        .args(["robot", "--exit-after-s", "40", "--config"])
+        .arg(&config)
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(&robot_log).unwrap())
+        .spawn()
+        .unwrap();
+    wait_for_port(&ns, "/gazexr/gaze:i", Duration::from_secs(20));
+    // A stranger's datagrams at the robot's video port, while it runs.
+    let stranger = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let forge = std::thread::spawn(move || {
+        // Well framed (the link's header: magic, version, sealed, a session
+        // and a counter), a body and a tag made up: only the tag betrays them.
+        for i in 0..40u64 {
+            let mut forged = b"GZXV\x01\x01".to_vec();
+            forged.extend_from_slice(&0x5eed_u64.to_le_bytes());
+            forged.extend_from_slice(&i.to_le_bytes());
+            forged.extend((0..116).map(|k| (k as u8).wrapping_mul(31) ^ i as u8));
+            let _ = stranger.send_to(&forged, ("127.0.0.1", VIDEO_PORT));
+            sleep(Duration::from_millis(100));
+        }
+    });
+    let (_trace, shot, log) = run_looking_up_left(&x.display, dir, &config);
+    forge.join().unwrap();
+    interrupt(&robot);
+    let status = robot.wait_with_output().unwrap().status;
+    let robot_text = std::fs::read_to_string(&robot_log).unwrap_or_default();
+    assert!(status.success(), "gazexr robot: {robot_text}");
+    let counts = proxy.stop();
+    let preview_log = std::fs::read_to_string(&log).unwrap();
+    assert!(preview_log.contains("controller remote"), "{preview_log}");
+    assert!(preview_log.contains("video: H.264 from"), "{preview_log}");
+    // The robot's status lines: what the viewer says it showed, each second.
+    let shown: Vec<u64> = robot_text
+        .lines()
+        .filter_map(|l| l.split("viewer showed ").nth(1))
+        .filter_map(|rest| {
+            rest.split(|c: char| !c.is_ascii_digit())
+                .next()?
+                .parse()
+                .ok()
+        })
+        .collect();
+    let forged = robot_text
+        .lines()
+        .filter_map(|l| l.split("refused ").nth(1))
+        .filter_map(|rest| rest.split(' ').next()?.parse::<u64>().ok())
+        .max()
+        .unwrap_or(0);
+    eprintln!(
+        "video link at 5 % loss: the viewer showed {shown:?} frames by each status line; \
+         {forged} forged datagrams refused; proxy {counts:?}"
+    );
+    // New frames every second through the loss (two cameras at the fake
+    // grabbers' rate), the count never stuck.
+    let growing = shown.windows(2).filter(|w| w[1] > w[0]).count();
+    assert!(
+        shown.len() >= 4 && growing + 1 >= shown.len() - 1,
+        "the viewer's shown frames {shown:?}\n{robot_text}"
+    );
+    assert!(
+        forged >= 30,
+        "forged datagrams refused: {forged}\n{robot_text}"
+    );
+    // The window showed the robot's pictures through the link.
+    let img = image::open(&shot).expect("no screenshot").to_rgba8();
+    let share = grid_like_share(&img, 0, 320);
+    eprintln!(
+        "left view over the video link: {:.0} % grid-coloured",
+        100.0 * share
+    );
+    assert!(
+        share > 0.15,
+        "the left view shows no camera image ({share})\n{preview_log}"
+    );
 }
