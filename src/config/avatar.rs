@@ -127,6 +127,11 @@ impl AvatarConfig {
                 }
             }
         }
+        self.validate_custom_poses()
+    }
+
+    /// Each custom pose's names, parent, order and numbers.
+    fn validate_custom_poses(&self) -> Result<(), ConfigError> {
         let known: Vec<String> = gazexr_core::avatar::frame_names();
         let mut names = std::collections::BTreeSet::new();
         for (i, c) in self.custom_poses.iter().enumerate() {

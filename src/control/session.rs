@@ -415,22 +415,7 @@ impl SessionCore {
     fn tick(&mut self, t_s: f64) -> Result<(), RobotError> {
         let (mut record, out) = self.lp.tick(t_s, self.gaze.as_mut())?;
         self.last_out = Some(out);
-        if let Some(video) = &mut self.video_out {
-            // Each new capture goes with the angles it is posed at and where
-            // the gaze hits its quad now (the fovea of its coding).
-            let shown = self.lp.poser.shown();
-            let has_neck = self.lp.robot.has_neck();
-            for eye in gazexr_core::Eye::BOTH {
-                if let (Some(frame), Some(s)) = (self.lp.poser.frame(eye), shown[eye]) {
-                    video.offer(
-                        frame,
-                        s.content,
-                        has_neck.then_some(s.neck_content),
-                        out.hit_px[eye],
-                    );
-                }
-            }
-        }
+        self.offer_video(&out);
         self.ticks += 1;
         let link = self.lp.robot.link_report();
         self.commanded_ticks += u64::from(link.command_reached);
@@ -484,6 +469,22 @@ impl SessionCore {
             trace.write(&record);
         }
         Ok(())
+    }
+
+    /// Each new capture to the video link, with the angles it is posed at
+    /// and where the gaze hits its quad now (the fovea of its coding).
+    fn offer_video(&mut self, out: &TickOutput) {
+        let Some(video) = &mut self.video_out else {
+            return;
+        };
+        let shown = self.lp.poser.shown();
+        let has_neck = self.lp.robot.has_neck();
+        for eye in gazexr_core::Eye::BOTH {
+            if let (Some(frame), Some(s)) = (self.lp.poser.frame(eye), shown[eye]) {
+                let neck = has_neck.then_some(s.neck_content);
+                video.offer(frame, s.content, neck, out.hit_px[eye]);
+            }
+        }
     }
 
     fn toggle_trace(&mut self, path: &std::path::Path) {

@@ -101,6 +101,40 @@ impl EyeImages {
         }
     }
 
+    /// Warped frames (the long link's video) into their coded textures,
+    /// sampled through the warp; only where uploading. Each eye's coded
+    /// texture, where it shows one now.
+    fn update_coded(
+        &mut self,
+        compositor: &mut Compositor,
+        frames: &Stereo<Option<EyeFrame<'_>>>,
+        fresh: &Stereo<bool>,
+        upload: bool,
+    ) -> Result<Stereo<Option<TextureId>>, EyeImageError> {
+        let mut coded = Stereo::new(None, None);
+        for eye in Eye::BOTH {
+            if let Some(f) = frames[eye] {
+                self.showing_coded[eye] = upload && f.warp.is_some() && f.pixels.is_some();
+            }
+            if let Some(EyeFrame {
+                pixels: Some(img),
+                warp: Some(warp),
+                ..
+            }) = frames[eye]
+            {
+                if upload && fresh[eye] {
+                    coded[eye] = Some(
+                        self.upload_coded(compositor, eye, img, warp)
+                            .map_err(EyeImageError::Upload)?,
+                    );
+                } else if upload {
+                    coded[eye] = self.coded[eye].map(|(id, _)| id);
+                }
+            }
+        }
+        Ok(coded)
+    }
+
     /// Eye `eye`'s coded texture, of `img`'s size, holding `img` and its
     /// warp: what the compositor samples through the warp.
     fn upload_coded(
@@ -165,29 +199,7 @@ impl EyeImages {
                 .map_err(EyeImageError::SimulatedCameras)?;
         }
         let textures = self.cameras.textures();
-        // Warped frames (the long link's video) go into their coded
-        // textures, sampled through the warp; only where uploading.
-        let mut coded = Stereo::new(None, None);
-        for eye in Eye::BOTH {
-            if let Some(f) = frames[eye] {
-                self.showing_coded[eye] = upload && f.warp.is_some() && f.pixels.is_some();
-            }
-            if let Some(EyeFrame {
-                pixels: Some(img),
-                warp: Some(warp),
-                ..
-            }) = frames[eye]
-            {
-                if upload && fresh[eye] {
-                    coded[eye] = Some(
-                        self.upload_coded(compositor, eye, img, warp)
-                            .map_err(EyeImageError::Upload)?,
-                    );
-                } else if upload {
-                    coded[eye] = self.coded[eye].map(|(id, _)| id);
-                }
-            }
-        }
+        let coded = self.update_coded(compositor, frames, &fresh, upload)?;
         for eye in Eye::BOTH {
             let Some(frame) = frames[eye] else { continue };
             // The simulated render drew over every eye's texture: pixels
