@@ -124,6 +124,10 @@ struct LabRun {
 /// the joypad exists as YARP's own tool asks, and reads for 6 s. `None`
 /// where a peer is missing (said).
 fn lab_run(name: &str, script: &str, avatar: &str, calls: &[&'static str]) -> Option<LabRun> {
+    // One lab at a time: the stock server's port names are fixed, and the
+    // tests of this binary run in parallel.
+    static LAB: Mutex<()> = Mutex::new(());
+    let _lab = LAB.lock().unwrap_or_else(|e| e.into_inner());
     let dir = eye_tracker::prepare(name)?;
     require(name, yarp::ready())?;
     let reader = require(name, build_reader(dir.path()))?;
