@@ -57,6 +57,11 @@ struct VideoArgs {
     /// Seconds of video per camera.
     #[arg(long, value_name = "S")]
     duration_s: Option<f64>,
+    /// Seconds of the foveated stream sent live over the impaired link per
+    /// loss rate (0 %, 1 %, 5 %), in real time (its images are held in
+    /// memory, about 0.14 GB a second at 1024×768); 0: no link rows.
+    #[arg(long, value_name = "S")]
+    link_seconds: Option<f64>,
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
@@ -81,6 +86,9 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             }
             if let Some(d) = v.duration_s {
                 bench.duration_s = d;
+            }
+            if let Some(s) = v.link_seconds {
+                bench.link_seconds = s;
             }
             let report = gazexr_video::bench::run_video_bench(&bench)?;
             println!("{report}");

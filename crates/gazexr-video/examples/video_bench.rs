@@ -1,8 +1,12 @@
 //! The video bench without the app: `cargo run --release -p gazexr-video
 //! --example video_bench [-- key=value ...]`, keys `bitrate_bps`,
-//! `fraction`, `radius_deg`, `duration_s`, `effort` (low, medium, high),
-//! `photos` (comma-separated files or folders). `gazexr bench video` is the
-//! same run from the app.
+//! `fraction`, `radius_deg`, `duration_s`, `intra_period`, `effort` (low,
+//! medium, high), `photos` (comma-separated files or folders), and for the
+//! link's rows `link_seconds`, `link_loss` (comma-separated fractions),
+//! `link_intra_period`, `link_request_ms` (the keyframe request interval),
+//! `link_spacing_ms` (the keyframe spacing between cameras),
+//! `link_assembly_timeout_ms`, `link_rate_bps` and `link_queue_bytes`.
+//! `gazexr bench video` is the same run from the app.
 
 use gazexr_video::bench::{run_video_bench, VideoBenchConfig};
 use gazexr_video::codec::EncoderEffort;
@@ -19,6 +23,25 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             "fraction" => config.coded_fraction = value.parse()?,
             "radius_deg" => config.fovea_radius_deg = value.parse()?,
             "duration_s" => config.duration_s = value.parse()?,
+            "link_seconds" => config.link_seconds = value.parse()?,
+            "link_loss" => {
+                config.link.loss_fractions =
+                    value.split(',').map(str::parse).collect::<Result<_, _>>()?
+            }
+            "link_intra_period" => config.link.intra_period_frames = Some(value.parse()?),
+            "link_request_ms" => {
+                config.link.receiver.keyframe_request_interval =
+                    std::time::Duration::from_millis(value.parse()?)
+            }
+            "link_spacing_ms" => {
+                config.link.sender.keyframe_spacing =
+                    std::time::Duration::from_millis(value.parse()?)
+            }
+            "link_assembly_timeout_ms" => {
+                config.link.receiver.reassembly.assembly_timeout_s = value.parse::<f64>()? / 1e3
+            }
+            "link_rate_bps" => config.link.path.rate_bits_s = Some(value.parse()?),
+            "link_queue_bytes" => config.link.path.queue_bytes = value.parse()?,
             "intra_period" => config.intra_period_frames = value.parse()?,
             "effort" => {
                 config.effort = match value {

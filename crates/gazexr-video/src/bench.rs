@@ -4,7 +4,9 @@
 //! carrier codes it, and H.264 uniform, downscaled and foveated; PSNR and
 //! SSIM inside the fovea and in the periphery, as the operator sees them
 //! (the foveated picture unwarped with the shader's own arithmetic); and
-//! encode and decode times per frame.
+//! encode and decode times per frame. Then the link's rows ([`link`]): the
+//! foveated stream's first seconds coded again live and sent over an
+//! impaired path at 0, 1 and 5 % loss (frames shown, freezes, latency).
 //!
 //! Fair comparison: the three H.264 rows share one target bitrate, so
 //! they differ only in where the bits go (rate control holds the target;
@@ -15,6 +17,7 @@
 //! The photographs come from a Debian package (see [`DEFAULT_PHOTO_DIR`]);
 //! nothing large lives in the repository.
 
+pub mod link;
 pub mod quality;
 pub mod scene;
 
@@ -31,6 +34,9 @@ use crate::codec::{
 };
 use crate::foveation::{unwarp_rgb, DEFAULT_CODED_FRACTION};
 use crate::mjpeg::{decode_jpeg, encode_jpeg, Chroma, MjpegError, YARP_MJPEG_QUALITY};
+use crate::seal::SealError;
+use crate::transport::TransportError;
+use link::{run_link_bench, LinkBenchConfig, LinkFrame, LinkRow, LinkSettings};
 use quality::{disc_mask, region_sums, RegionSums};
 use scene::{Scene, SceneConfig, SensorNoise};
 
@@ -73,6 +79,16 @@ pub enum BenchError {
     Codec(#[from] CodecError),
     #[error(transparent)]
     Mjpeg(#[from] MjpegError),
+    #[error("the video link: {0}")]
+    Transport(#[from] TransportError),
+    #[error(transparent)]
+    Seal(#[from] SealError),
+    #[error("the impairment proxy: {0}")]
+    Proxy(#[source] std::io::Error),
+    #[error("the link bench: {0}")]
+    Link(String),
+    #[error("a thread of the link bench panicked")]
+    ThreadPanicked,
 }
 
 /// What the bench runs.
@@ -101,6 +117,10 @@ pub struct VideoBenchConfig {
     pub quality_every_frames: u32,
     /// Also the `image` crate's MJPEG (4:4:4), for comparison.
     pub with_full_chroma_mjpeg: bool,
+    /// Seconds of the foveated stream sent live over the link per loss
+    /// rate (real time, the sequence's first frames); 0: no link rows.
+    pub link_seconds: f64,
+    pub link: LinkSettings,
 }
 
 impl Default for VideoBenchConfig {
@@ -126,6 +146,8 @@ impl Default for VideoBenchConfig {
             fovea_radius_deg: DEFAULT_FOVEA_RADIUS_DEG,
             quality_every_frames: 3,
             with_full_chroma_mjpeg: true,
+            link_seconds: 8.0,
+            link: LinkSettings::default(),
         }
     }
 }
@@ -180,6 +202,10 @@ pub struct VideoBenchReport {
     pub fovea_radius_px: f64,
     pub h264_bitrate_bps: u32,
     pub rows: Vec<VideoBenchRow>,
+    /// The link's settings and its rows, one per loss rate (none without
+    /// link seconds).
+    pub link: LinkSettings,
+    pub link_rows: Vec<LinkRow>,
 }
 
 /// One coding path under test, both cameras.
@@ -430,11 +456,25 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
     );
     let every = config.quality_every_frames.max(1);
     let progress_every = config.frame_rate_hz.round().max(1.0) as u32;
+    // The link sends the sequence's first frames again, live: kept as they
+    // are coded here (1024×768, 2.4 MB an image).
+    let link_frames_wanted = if config.link_seconds > 0.0 && !config.link.loss_fractions.is_empty()
+    {
+        (config.link_seconds * config.frame_rate_hz)
+            .round()
+            .max(1.0) as usize
+    } else {
+        0
+    };
+    let mut link_frames = Vec::with_capacity(link_frames_wanted);
+    let foveas = |gaze_px: &[glam::DVec2; 2]| {
+        gaze_px.map(|gaze| Fovea::at_pixel(&camera, Some(gaze), fovea_radius_px))
+    };
     for k in 0..frames {
         let frame = scene.next_frame();
+        let fovea = foveas(&frame.gaze_px);
         for (camera_index, image) in frame.images.iter().enumerate() {
-            let fovea =
-                Fovea::at_pixel(&camera, Some(frame.gaze_px[camera_index]), fovea_radius_px);
+            let fovea = &fovea[camera_index];
             let masks = (k % every == 0).then(|| {
                 let inside = disc_mask(config.size_px, fovea.centre_px.to_array(), fovea.radius_px);
                 let outside: Vec<bool> = inside.iter().map(|m| !m).collect();
@@ -442,8 +482,14 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
             });
             let masks = masks.as_ref().map(|(i, o)| [i.as_slice(), o.as_slice()]);
             for lane in &mut lanes {
-                lane.code(camera_index, image, &fovea, masks)?;
+                lane.code(camera_index, image, fovea, masks)?;
             }
+        }
+        if link_frames.len() < link_frames_wanted {
+            link_frames.push(LinkFrame {
+                images: frame.images,
+                fovea,
+            });
         }
         if (k + 1) % progress_every == 0 || k + 1 == frames {
             log::info!(
@@ -453,6 +499,27 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
             );
         }
     }
+    while link_frames.len() < link_frames_wanted {
+        let frame = scene.next_frame();
+        let fovea = foveas(&frame.gaze_px);
+        link_frames.push(LinkFrame {
+            images: frame.images,
+            fovea,
+        });
+    }
+    let link_rows = if link_frames.is_empty() {
+        Vec::new()
+    } else {
+        let link = LinkBenchConfig {
+            settings: config.link.clone(),
+            encoder: h264_settings(config),
+            coded_size_px: coded,
+            frame_rate_hz: config.frame_rate_hz,
+            seed: config.seed,
+        };
+        run_link_bench(&link_frames, &link)?
+    };
+    drop(link_frames);
     let duration_s = frames as f64 / config.frame_rate_hz;
     let raw = VideoBenchRow {
         kind: RowKind::Raw,
@@ -475,18 +542,25 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
         fovea_radius_px,
         h264_bitrate_bps: config.h264_bitrate_bps,
         rows,
+        link: config.link.clone(),
+        link_rows,
     })
 }
 
-fn lanes(config: &VideoBenchConfig, coded: [u32; 2]) -> Result<Vec<Lane>, BenchError> {
-    let settings = EncoderSettings {
+/// Every H.264 row's encoder settings (and the link's).
+fn h264_settings(config: &VideoBenchConfig) -> EncoderSettings {
+    EncoderSettings {
         target_bitrate_bps: config.h264_bitrate_bps,
         frame_rate_hz: config.frame_rate_hz as f32,
         intra_period_frames: config.intra_period_frames,
         effort: config.effort,
         threads: 1,
         allow_frame_skip: false,
-    };
+    }
+}
+
+fn lanes(config: &VideoBenchConfig, coded: [u32; 2]) -> Result<Vec<Lane>, BenchError> {
+    let settings = h264_settings(config);
     let [w, h] = config.size_px;
     let mut lanes = vec![Lane::mjpeg(
         RowKind::MjpegYarp,
@@ -585,7 +659,9 @@ impl fmt::Display for VideoBenchReport {
                 t(row.decode)
             )?;
         }
-        self.fmt_goals(f)
+        self.fmt_link(f)?;
+        self.fmt_goals(f)?;
+        self.fmt_link_goals(f)
     }
 }
 
@@ -633,3 +709,178 @@ impl VideoBenchReport {
         Ok(())
     }
 }
+
+impl VideoBenchReport {
+    /// The transport rows: one line per loss rate.
+    fn fmt_link(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let Some(first) = self.link_rows.first() else {
+            return Ok(());
+        };
+        let path = &self.link.path;
+        writeln!(
+            f,
+            "Link: the foveated H.264 of both cameras coded live, VideoSender → impairment proxy \
+             → VideoReceiver on loopback, sealed, decoded; {:.1} s per row in real time; \
+             each way {:.0} ms delay + 0-{:.0} ms jitter, {} cap, {:.0} kB queue",
+            first.seconds,
+            path.delay.as_secs_f64() * 1e3,
+            path.jitter.as_secs_f64() * 1e3,
+            path.rate_bits_s
+                .map_or(String::from("no"), |r| format!("{:.1} Mbit/s", r / 1e6)),
+            path.queue_bytes as f64 / 1e3
+        )?;
+        writeln!(
+            f,
+            "{:>5} | {:>11} | {:>6} | {:>21} | {:>6} | {:>4} | {:>14} | {:>11} | {:>19} | {:>6}",
+            "loss",
+            "frames",
+            "freeze",
+            "capture → shown ms",
+            "Mbit/s",
+            "keys",
+            "key requests",
+            "datagrams",
+            "path queue kB",
+            "assem."
+        )?;
+        writeln!(
+            f,
+            "{:>5} | {:>11} | {:>6} | {:>21} | {:>6} | {:>4} | {:>14} | {:>11} | {:>19} | {:>6}",
+            "",
+            "sent/shown",
+            "max ms",
+            "p50 / p95 / max",
+            "wire",
+            "sent",
+            "view/robot/enc",
+            "lost/sent",
+            "peak/limit, drops",
+            "peak"
+        )?;
+        for row in &self.link_rows {
+            let latency = row.latency.map_or(String::from("-"), |l| {
+                format!("{:.1} / {:.1} / {:.1}", l.p50_ms, l.p95_ms, l.max_ms)
+            });
+            writeln!(
+                f,
+                "{:>4.0}% | {:>11} | {:>6.0} | {:>21} | {:>6.2} | {:>4} | {:>14} | {:>11} | {:>19} | {:>6}",
+                row.loss_fraction * 100.0,
+                format!("{}/{}", row.total(|c| c.sent), row.total(|c| c.shown)),
+                row.longest_freeze_ms(),
+                latency,
+                row.wire_bitrate_bps / 1e6,
+                row.total(|c| c.keyframes_sent),
+                format!(
+                    "{}/{}/{}",
+                    row.total(|c| c.keyframe_requests_sent),
+                    row.keyframe_requests_heard,
+                    row.total(|c| c.keyframes_requested_of_encoder)
+                ),
+                format!("{}/{}", row.datagrams_lost, row.datagrams_sent),
+                format!(
+                    "{:.1}/{:.0}, {}",
+                    row.peak_queue_bytes as f64 / 1e3,
+                    row.queue_limit_bytes as f64 / 1e3,
+                    row.queue_drops
+                ),
+                format!("{}/{}", row.peak_frames_in_assembly, row.assembly_limit)
+            )?;
+        }
+        let late: u64 = self
+            .link_rows
+            .iter()
+            .map(|r| r.total(|c| c.late_at_robot))
+            .sum();
+        let skipped: u64 = self.link_rows.iter().map(|r| r.skipped_at_viewer).sum();
+        let errors: u64 = self.link_rows.iter().map(|r| r.decode_errors).sum();
+        let encode = self
+            .link_rows
+            .iter()
+            .filter_map(|r| r.encode)
+            .map(|t| format!("{:.1}/{:.1}", t.mean_ms, t.p95_ms))
+            .collect::<Vec<_>>()
+            .join(", ");
+        writeln!(
+            f,
+            "  live warp + encode ms mean/p95 per row: {encode}; ticks the robot's encoder \
+             missed: {late}; frames replaced before the viewer took them: {skipped}; \
+             decode errors: {errors}"
+        )
+    }
+
+    /// The issue's transport goals, from the link rows.
+    fn fmt_link_goals(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.link_rows.is_empty() {
+            return Ok(());
+        }
+        let verdict = |ok: bool| if ok { "met" } else { "NOT met" };
+        let at = |loss: f64| {
+            self.link_rows
+                .iter()
+                .find(|r| (r.loss_fraction - loss).abs() < 1e-9)
+        };
+        if let Some(row) = at(0.01) {
+            let freeze = row.longest_freeze_ms();
+            writeln!(
+                f,
+                "  at 1 % loss the longest freeze: {freeze:.0} ms (goal ≤ 100 ms): {}",
+                verdict(freeze <= LINK_FREEZE_GOAL_MS)
+            )?;
+        }
+        if let Some(row) = at(0.05) {
+            let freeze = row.longest_freeze_ms();
+            let updating = row
+                .cameras
+                .iter()
+                .all(|c| c.shown_after_first_loss > 0 || c.lost == 0);
+            writeln!(
+                f,
+                "  at 5 % loss {} of {} frames shown, the longest freeze {freeze:.0} ms \
+                 (goal: the picture keeps updating, no freeze ≥ 1 s): {}",
+                row.total(|c| c.shown),
+                row.total(|c| c.captured),
+                verdict(updating && freeze < LINK_UPDATING_FREEZE_MS)
+            )?;
+        }
+        let p95: Vec<(f64, f64)> = self
+            .link_rows
+            .iter()
+            .filter_map(|r| r.latency.map(|l| (r.loss_fraction, l.p95_ms)))
+            .collect();
+        if !p95.is_empty() {
+            let worst = p95.iter().map(|&(_, p)| p).fold(0.0, f64::max);
+            let each = p95
+                .iter()
+                .map(|(loss, p)| format!("{p:.1} ms at {:.0} %", loss * 100.0))
+                .collect::<Vec<_>>()
+                .join(", ");
+            writeln!(
+                f,
+                "  latency p95, capture → shown (encode + send + the path + decode): {each} \
+                 (goal ≤ 33 ms): {}",
+                verdict(worst <= LINK_LATENCY_GOAL_MS)
+            )?;
+        }
+        let bounded = self.link_rows.iter().all(|r| {
+            r.peak_queue_bytes <= r.queue_limit_bytes
+                && r.peak_frames_in_assembly <= r.assembly_limit
+        });
+        let max_ms = self
+            .link_rows
+            .iter()
+            .filter_map(|r| r.latency.map(|l| l.max_ms))
+            .fold(0.0, f64::max);
+        writeln!(
+            f,
+            "  no growing queue: path queue and frames in assembly within their bounds in \
+             every row, the oldest frame shown {max_ms:.0} ms after capture: {}",
+            verdict(bounded)
+        )
+    }
+}
+
+/// The issue's goals for the link (ms).
+const LINK_FREEZE_GOAL_MS: f64 = 100.0;
+const LINK_LATENCY_GOAL_MS: f64 = 33.0;
+/// "Keeps updating" read as: never a second without a new picture.
+const LINK_UPDATING_FREEZE_MS: f64 = 1000.0;

@@ -211,11 +211,12 @@ enum Way {
     ToClient,
 }
 
-/// A packet as read: which way, from where, its bytes.
+/// A packet as read: which way, from where, its bytes, and when.
 struct Arrival {
     way: Way,
     from: SocketAddr,
     bytes: Vec<u8>,
+    at: Instant,
 }
 
 fn spawn_reader(
@@ -235,7 +236,16 @@ fn spawn_reader(
                 match socket.recv_from(&mut buffer) {
                     Ok((len, from)) => {
                         let bytes = buffer[..len].to_vec();
-                        if tx.send(Arrival { way, from, bytes }).is_err() {
+                        let at = Instant::now();
+                        if tx
+                            .send(Arrival {
+                                way,
+                                from,
+                                bytes,
+                                at,
+                            })
+                            .is_err()
+                        {
                             return;
                         }
                     }
@@ -341,6 +351,9 @@ impl Lane {
     fn release(&mut self, now: Instant, out: &mut Vec<(Instant, Vec<u8>)>) -> Option<Instant> {
         let rate_bytes_s = self.impairment.rate_bits_s? / 8.0;
         let burst = self.impairment.burst_bytes as f64;
+        // A packet's arrival time can be older than the last release: the
+        // bucket's clock never runs back.
+        let now = now.max(self.refilled);
         let elapsed_s = now.duration_since(self.refilled).as_secs_f64();
         self.tokens_bytes = (self.tokens_bytes + elapsed_s * rate_bytes_s).min(burst);
         self.refilled = now;
@@ -461,9 +474,20 @@ impl Scheduler {
             }
             Way::ToClient => {}
         }
-        let now = Instant::now();
-        if let Some((at, bytes)) = self.lane(arrival.way).admit(arrival.bytes, now) {
-            self.push_due(at, arrival.way, bytes);
+        // As of when the packet came off the socket, not when this thread
+        // got to it: a scheduler the machine held up must not turn packets
+        // that came spread out into one burst at the bottleneck (tail drops
+        // a router would not make). What would have left by then leaves,
+        // the packet too if the bucket lets it.
+        let (way, at) = (arrival.way, arrival.at);
+        let mut released = Vec::new();
+        self.lane(way).release(at, &mut released);
+        if let Some(due) = self.lane(way).admit(arrival.bytes, at) {
+            released.push(due);
+        }
+        self.lane(way).release(at, &mut released);
+        for (due, bytes) in released {
+            self.push_due(due, way, bytes);
         }
     }
 
@@ -577,6 +601,46 @@ mod tests {
             let at_s = at.duration_since(t0).as_secs_f64();
             assert!((at_s - expected_s).abs() < 1e-4, "packet {k} at {at_s} s");
         }
+    }
+
+    #[test]
+    fn packets_that_came_spread_out_are_not_a_burst_when_the_scheduler_is_late() {
+        // 100 kB/s, a bucket and a queue of one 1000-byte packet: packets
+        // 10 ms apart just fit; at once, the third would be dropped.
+        let cap = Impairment {
+            rate_bits_s: Some(800_000.0),
+            burst_bytes: 1000,
+            queue_bytes: 1000,
+            ..Impairment::default()
+        };
+        let socket = || UdpSocket::bind("127.0.0.1:0").expect("binds");
+        let (_tx, rx) = mpsc::channel();
+        let upstream = socket();
+        let mut scheduler = Scheduler::new(
+            socket(),
+            socket(),
+            upstream.local_addr().expect("bound"),
+            ProxyConfig::symmetric(cap, 3),
+            rx,
+        );
+        let t0 = Instant::now();
+        // The scheduler gets to them only now, 30 ms after the first came.
+        std::thread::sleep(Duration::from_millis(30));
+        for k in 0..3 {
+            scheduler.arrive(Arrival {
+                way: Way::ToUpstream,
+                from: upstream.local_addr().expect("bound"),
+                bytes: vec![0; 1000],
+                at: t0 + Duration::from_millis(10 * k),
+            });
+        }
+        assert_eq!(scheduler.to_upstream.counts.dropped_queue_full, 0);
+        // Each left the bottleneck when it would have (no delay here): as
+        // it came, the bucket refilled by then.
+        let mut left: Vec<Instant> = scheduler.on_the_way.iter().map(|d| d.at).collect();
+        left.sort();
+        let ms = |k| t0 + Duration::from_millis(k);
+        assert_eq!(left, [ms(0), ms(10), ms(20)]);
     }
 
     #[test]

@@ -42,6 +42,8 @@ fn tiny(dir: &tempfile::TempDir) -> VideoBenchConfig {
         h264_bitrate_bps: 300_000,
         quality_every_frames: 2,
         coded_fraction: 0.5,
+        // The link's rows have their own test (tests/link_bench.rs).
+        link_seconds: 0.0,
         ..VideoBenchConfig::default()
     }
 }

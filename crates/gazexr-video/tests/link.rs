@@ -169,7 +169,14 @@ struct Outcome {
 /// `to_upstream`) and receiver, each on a thread, for the run.
 fn run(config: ProxyConfig) -> Outcome {
     let loopback: SocketAddr = "127.0.0.1:0".parse().expect("an address");
-    let sender = VideoSender::bind(loopback, Some(key()), SenderConfig::default()).expect("binds");
+    // Both cameras' keyframes at once: this sender marks a frame a
+    // keyframe only when asked, so a spaced request would hold back the
+    // right camera's first frame (a real encoder's first frame is one).
+    let unspaced = SenderConfig {
+        keyframe_spacing: Duration::ZERO,
+        ..SenderConfig::default()
+    };
+    let sender = VideoSender::bind(loopback, Some(key()), unspaced).expect("binds");
     let robot = sender.local_addr().expect("bound");
     let proxy = ImpairmentProxy::start(loopback, robot, config).expect("proxy starts");
     let receiver =

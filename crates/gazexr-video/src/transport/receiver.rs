@@ -162,6 +162,10 @@ struct CameraEnd {
     /// The camera's lost frames when it last asked: more since is a new
     /// loss (the keyframe itself, say), which asks again at once.
     lost_when_asked: u64,
+    /// The viewer's decoder cannot go on until a keyframe (a frame it never
+    /// got, or bad input): the reassembler does not know, so it is asked
+    /// for here until a keyframe is delivered.
+    decoder_wants_keyframe: bool,
 }
 
 /// Everything but the socket (so that a datagram's handler can borrow it
@@ -273,9 +277,23 @@ impl VideoReceiver {
         frame
     }
 
-    /// Whether `camera` waits for a keyframe (none yet, or one lost since).
+    /// Whether `camera` waits for a keyframe (none yet, or one lost since,
+    /// or the decoder asked for one).
     pub fn needs_keyframe(&self, camera: Eye) -> bool {
         self.link.reassembler.needs_keyframe(camera)
+            || self.link.cameras[camera_index(camera)].decoder_wants_keyframe
+    }
+
+    /// The decoder needs a keyframe of `camera` that the link did not see
+    /// it lose: a frame replaced before it was taken (newest wins, so the
+    /// decoder never got it), or input it failed on. Asked for at the next
+    /// poll, and again each interval until a keyframe comes.
+    pub fn request_keyframe(&mut self, camera: Eye) {
+        let end = &mut self.link.cameras[camera_index(camera)];
+        if !end.decoder_wants_keyframe {
+            end.decoder_wants_keyframe = true;
+            end.last_request = None;
+        }
     }
 
     /// Frames in assembly now, both cameras (bounded by the config).
@@ -294,7 +312,7 @@ impl VideoReceiver {
                 skipped: end.skipped,
                 keyframe_requests_sent: end.requests_sent,
                 frame_age_s: end.newest_captured_local_unix_s.map(|c| now_unix_s - c),
-                needs_keyframe: link.reassembler.needs_keyframe(eye),
+                needs_keyframe: link.reassembler.needs_keyframe(eye) || end.decoder_wants_keyframe,
             }
         };
         ReceiverStats {
@@ -333,7 +351,8 @@ impl VideoReceiver {
         }
         for camera in Eye::BOTH {
             let reassembler = &self.link.reassembler;
-            let needs = reassembler.needs_keyframe(camera);
+            let end = &self.link.cameras[camera_index(camera)];
+            let needs = reassembler.needs_keyframe(camera) || end.decoder_wants_keyframe;
             let lost = reassembler.counts(camera).lost;
             let request = Control::KeyframeRequest {
                 camera,
@@ -412,6 +431,11 @@ impl Link {
         let end = &mut self.cameras[camera_index(frame.meta.camera)];
         if end.newest.is_some() {
             end.skipped += 1;
+        }
+        if frame.meta.keyframe {
+            // Delivered after the decoder asked (an older one it would have
+            // been given instead of the frame it could not use).
+            end.decoder_wants_keyframe = false;
         }
         end.newest_captured_local_unix_s = Some(captured_local_unix_s);
         end.newest = Some(ReceivedFrame {

@@ -24,6 +24,13 @@ pub struct SenderConfig {
     /// keyframe; a keyframe the viewer heard of and still asks after was
     /// lost, and another is sent.
     pub min_keyframe_interval: Duration,
+    /// A camera's asked-for keyframe waits while the other camera's was
+    /// taken ([`VideoSender::take_keyframe_request`]) within this: two
+    /// keyframes at once overfill a capped path's queue (two 30 kB
+    /// keyframes against a router's 50 ms at 8 Mbit/s) and are lost again.
+    /// Shorter than a frame, so the wait is one frame. Keyframes the
+    /// encoder makes itself (a scene cut) are not spaced. Zero: no wait.
+    pub keyframe_spacing: Duration,
 }
 
 impl Default for SenderConfig {
@@ -32,6 +39,7 @@ impl Default for SenderConfig {
             wire: WireConfig::default(),
             viewer_timeout: Duration::from_secs(3),
             min_keyframe_interval: Duration::from_millis(150),
+            keyframe_spacing: Duration::from_millis(25),
         }
     }
 }
@@ -56,6 +64,8 @@ pub struct SenderStats {
     /// UDP payload sent over the last second, bits per second.
     pub bitrate_bits_s: f64,
     pub datagrams_sent: u64,
+    /// UDP payload sent in all (sealed datagrams), bytes.
+    pub bytes_sent: u64,
     pub frames_sent: u64,
     pub frames_without_viewer: u64,
     pub frames_cut_short: u64,
@@ -77,6 +87,8 @@ pub struct SenderStats {
 struct CameraEnd {
     keyframe_wanted: bool,
     last_keyframe: Option<(u32, Instant)>,
+    /// When a keyframe was last taken for the encoder.
+    keyframe_at: Option<Instant>,
 }
 
 /// Everything but the socket (see the receiver's `Link`).
@@ -153,9 +165,20 @@ impl VideoSender {
     }
 
     /// Whether `camera`'s next frame should be a keyframe (the viewer lost
-    /// one, or is new); clears the wish.
+    /// one, or is new); clears the wish. While the other camera's keyframe
+    /// is within [`SenderConfig::keyframe_spacing`], the wish waits (false).
     pub fn take_keyframe_request(&mut self, camera: Eye) -> bool {
-        std::mem::take(&mut self.link.cameras[camera_index(camera)].keyframe_wanted)
+        let now = Instant::now();
+        let spacing = self.link.config.keyframe_spacing;
+        let i = camera_index(camera);
+        let other = self.link.cameras[1 - i].keyframe_at;
+        let end = &mut self.link.cameras[i];
+        if !end.keyframe_wanted || other.is_some_and(|at| now.duration_since(at) < spacing) {
+            return false;
+        }
+        end.keyframe_wanted = false;
+        end.keyframe_at = Some(now);
+        true
     }
 
     /// Sends `frame` to the viewer, all its datagrams at once. An error is
@@ -178,6 +201,7 @@ impl VideoSender {
                     datagrams += 1;
                     self.rate.add(self.datagram.len());
                     self.link.stats.datagrams_sent += 1;
+                    self.link.stats.bytes_sent += self.datagram.len() as u64;
                 }
                 Ok(false) => {
                     self.link.stats.frames_cut_short += 1;

@@ -36,10 +36,17 @@ fn pump(
     false
 }
 
+/// Keyframes of both cameras at once (the spacing has a test of its own).
+fn unspaced() -> SenderConfig {
+    SenderConfig {
+        keyframe_spacing: Duration::ZERO,
+        ..SenderConfig::default()
+    }
+}
+
 /// A sender and a receiver that said hello to it.
 fn pair(key: Option<VideoKey>, receiver_config: ReceiverConfig) -> (VideoSender, VideoReceiver) {
-    let mut sender =
-        VideoSender::bind(loopback(), key.clone(), SenderConfig::default()).expect("binds");
+    let mut sender = VideoSender::bind(loopback(), key.clone(), unspaced()).expect("binds");
     let robot = sender.local_addr().expect("bound");
     let mut receiver = VideoReceiver::connect(robot, key, receiver_config).expect("connects");
     assert!(pump(&mut sender, &mut receiver, |s, _| s
@@ -319,8 +326,7 @@ fn a_datagram_budget_out_of_range_is_refused_at_bind() {
 
 #[test]
 fn a_burst_of_requests_costs_one_keyframe_but_a_lost_one_is_sent_again() {
-    let mut sender =
-        VideoSender::bind(loopback(), Some(key()), SenderConfig::default()).expect("binds");
+    let mut sender = VideoSender::bind(loopback(), Some(key()), unspaced()).expect("binds");
     let robot = sender.local_addr().expect("bound");
     let viewer = UdpSocket::bind(loopback()).expect("binds");
     let mut sealer = Sealer::with_session_id(Some(&key()), Direction::ViewerToRobot, 9);
@@ -356,4 +362,88 @@ fn a_burst_of_requests_costs_one_keyframe_but_a_lost_one_is_sent_again() {
     assert!(sender.take_keyframe_request(Eye::Left));
     assert!(!sender.take_keyframe_request(Eye::Right));
     assert_eq!(sender.stats().keyframe_requests, 2);
+}
+
+#[test]
+fn the_other_cameras_keyframe_waits_for_the_spacing() {
+    let spacing = Duration::from_millis(200);
+    let mut sender = VideoSender::bind(
+        loopback(),
+        Some(key()),
+        SenderConfig {
+            keyframe_spacing: spacing,
+            ..SenderConfig::default()
+        },
+    )
+    .expect("binds");
+    let robot = sender.local_addr().expect("bound");
+    let mut receiver =
+        VideoReceiver::connect(robot, Some(key()), ReceiverConfig::default()).expect("dials");
+    assert!(pump(&mut sender, &mut receiver, |s, _| s
+        .viewer()
+        .is_some()));
+    // A new viewer wants both; the left's is taken, the right's waits.
+    let taken_at = Instant::now();
+    assert!(sender.take_keyframe_request(Eye::Left));
+    assert!(!sender.take_keyframe_request(Eye::Right));
+    // Still wanted: taken once the spacing is over (not before).
+    while !sender.take_keyframe_request(Eye::Right) {
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(taken_at.elapsed() >= spacing);
+    assert!(!sender.take_keyframe_request(Eye::Right));
+}
+
+#[test]
+fn the_decoders_own_need_asks_for_a_keyframe_until_one_comes() {
+    let (mut sender, mut receiver) = pair(Some(key()), ReceiverConfig::default());
+    for eye in Eye::BOTH {
+        sender.take_keyframe_request(eye);
+    }
+    sender
+        .send_frame(&frame(Eye::Left, 0, true, 3000))
+        .expect("sends");
+    assert!(pump(&mut sender, &mut receiver, |_, r| r
+        .take_frame(Eye::Left)
+        .is_some()));
+    // The link lost nothing, so nothing is asked for...
+    assert!(!receiver.needs_keyframe(Eye::Left));
+    assert!(!pump_briefly(&mut sender, &mut receiver));
+    // ...until the decoder says it cannot go on (a frame it never got).
+    receiver.request_keyframe(Eye::Left);
+    assert!(receiver.needs_keyframe(Eye::Left));
+    assert!(receiver.stats().cameras[0].needs_keyframe);
+    assert!(pump(&mut sender, &mut receiver, |s, _| s
+        .take_keyframe_request(Eye::Left)));
+    assert!(!sender.take_keyframe_request(Eye::Right));
+    // A delta does not answer it; the keyframe does.
+    sender
+        .send_frame(&frame(Eye::Left, 1, false, 3000))
+        .expect("sends");
+    assert!(pump(&mut sender, &mut receiver, |_, r| r
+        .take_frame(Eye::Left)
+        .is_some()));
+    assert!(receiver.needs_keyframe(Eye::Left));
+    sender
+        .send_frame(&frame(Eye::Left, 2, true, 3000))
+        .expect("sends");
+    assert!(pump(&mut sender, &mut receiver, |_, r| r
+        .take_frame(Eye::Left)
+        .is_some()));
+    assert!(!receiver.needs_keyframe(Eye::Left));
+}
+
+/// Polls both ends for 100 ms; whether the sender was asked for a keyframe
+/// of the left camera meanwhile.
+fn pump_briefly(sender: &mut VideoSender, receiver: &mut VideoReceiver) -> bool {
+    let until = Instant::now() + Duration::from_millis(100);
+    let mut asked = false;
+    while Instant::now() < until {
+        sender.poll(Duration::ZERO).expect("sender polls");
+        receiver
+            .poll(Duration::from_millis(2))
+            .expect("receiver polls");
+        asked |= sender.take_keyframe_request(Eye::Left);
+    }
+    asked
 }

@@ -1,0 +1,593 @@
+//! The bench's transport rows (issue #24): both cameras' foveated H.264
+//! sent live, in real time at the camera's rate, from a [`VideoSender`]
+//! through an [`ImpairmentProxy`] (a long link: delay, jitter, loss, a
+//! bandwidth cap with a router's queue) to a [`VideoReceiver`] on
+//! loopback, sealed under a random key, and decoded as a viewer would.
+//!
+//! The robot's side codes each camera on a thread of its own (two cores,
+//! two cameras), so a keyframe request changes what is sent: it reaches
+//! the camera's [`Encoder`] before its next frame. The viewer's side tells
+//! its decoder of every frame it never got (a gap in the frame numbers:
+//! lost on the path, or replaced before it was taken) and asks for a
+//! keyframe while the decoder waits for one.
+//!
+//! Measured per loss rate: frames sent and shown, the longest freeze of a
+//! camera, capture → shown latency (the capture stamp is the camera's
+//! tick; shown is when the decoder gave the picture), the bits on the wire,
+//! the keyframe requests, and the peaks of the queues that must stay
+//! bounded (the path's queue, the frames in assembly).
+
+use std::net::{Ipv4Addr, SocketAddr};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Mutex, MutexGuard};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use gazexr_core::joints::JointAngles;
+use gazexr_core::stereo::Eye;
+use gazexr_core::{Fovea, FoveaWarp};
+use image::RgbImage;
+
+use super::{ms, BenchError};
+use crate::codec::{Decoder, Encoder, EncoderSettings};
+use crate::proxy::{Impairment, ImpairmentProxy, ProxyConfig};
+use crate::seal::{SealError, VideoKey};
+use crate::transport::{ReceiverConfig, SendOutcome, SenderConfig, VideoReceiver, VideoSender};
+use crate::wire::{camera_index, Frame, FrameMeta};
+
+/// One moment of both cameras as the robot's side gets it.
+#[derive(Debug, Clone)]
+pub struct LinkFrame {
+    /// Left, right.
+    pub images: [RgbImage; 2],
+    /// Each camera's fovea (the gaze hit on its quad).
+    pub fovea: [Fovea; 2],
+}
+
+/// The long link the bench sends over, and the link's own settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkSettings {
+    /// One row per loss fraction, the same loss each way.
+    pub loss_fractions: Vec<f64>,
+    /// Each direction's path; its `loss` is replaced by the row's.
+    pub path: Impairment,
+    pub sender: SenderConfig,
+    pub receiver: ReceiverConfig,
+    /// The link's encoders' intra period (frames; 0: keyframes only when
+    /// asked); `None`: the codec rows' setting.
+    pub intra_period_frames: Option<u32>,
+}
+
+/// One-way 2 ms: 400 km of fibre at 2/3 of the speed of light.
+pub const DEFAULT_LINK_DELAY: Duration = Duration::from_millis(2);
+pub const DEFAULT_LINK_JITTER: Duration = Duration::from_millis(1);
+/// Twice the two cameras' target: room for keyframes, not for MJPEG.
+pub const DEFAULT_LINK_RATE_BITS_S: f64 = 8.0e6;
+/// A router's queue of about 50 ms at the cap.
+pub const DEFAULT_LINK_QUEUE_BYTES: usize = 50_000;
+
+impl Default for LinkSettings {
+    fn default() -> Self {
+        Self {
+            loss_fractions: vec![0.0, 0.01, 0.05],
+            path: Impairment {
+                delay: DEFAULT_LINK_DELAY,
+                jitter: DEFAULT_LINK_JITTER,
+                reorder: false,
+                loss: 0.0,
+                rate_bits_s: Some(DEFAULT_LINK_RATE_BITS_S),
+                burst_bytes: 3000,
+                queue_bytes: DEFAULT_LINK_QUEUE_BYTES,
+            },
+            sender: SenderConfig::default(),
+            receiver: ReceiverConfig::default(),
+            intra_period_frames: None,
+        }
+    }
+}
+
+/// Everything one transport run needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkBenchConfig {
+    pub settings: LinkSettings,
+    /// The encoders' settings (the foveated row's).
+    pub encoder: EncoderSettings,
+    /// The foveated image's size.
+    pub coded_size_px: [u32; 2],
+    /// The camera's rate: frames are captured on this tick, in real time.
+    pub frame_rate_hz: f64,
+    /// Seeds the proxy's loss and jitter.
+    pub seed: u64,
+}
+
+/// Capture → shown, over the shown frames of both cameras.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Latency {
+    pub p50_ms: f64,
+    pub p95_ms: f64,
+    pub max_ms: f64,
+}
+
+/// One camera's part of a [`LinkRow`].
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LinkCamera {
+    /// Frames the camera ticked.
+    pub captured: u64,
+    /// Ticks dropped at the robot: its encoder was still a frame behind.
+    pub late_at_robot: u64,
+    /// Frames whose every datagram left.
+    pub sent: u64,
+    /// Frames the sender cut short (its socket full) or had no viewer for.
+    pub not_sent: u64,
+    pub keyframes_sent: u64,
+    /// Keyframe requests that reached the encoder (`request_keyframe`).
+    pub keyframes_requested_of_encoder: u64,
+    /// Decoded and shown.
+    pub shown: u64,
+    /// Shown after the first frame the viewer lost: none if keyframe
+    /// requests did not bring the picture back.
+    pub shown_after_first_loss: u64,
+    /// Frames the viewer never got (seen by the gaps in the numbers).
+    pub lost: u64,
+    /// Keyframe requests the viewer sent.
+    pub keyframe_requests_sent: u64,
+    /// The longest time between two shown frames, the run's end closing
+    /// the last one (ms); the whole run when nothing was shown.
+    pub longest_freeze_ms: f64,
+}
+
+/// The figures of one loss rate.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LinkRow {
+    pub loss_fraction: f64,
+    /// Seconds of video sent.
+    pub seconds: f64,
+    pub cameras: [LinkCamera; 2],
+    /// `None` when nothing was shown.
+    pub latency: Option<Latency>,
+    /// Warp and encode per frame at the robot, ms (mean, p95).
+    pub encode: Option<super::Timing>,
+    /// Sealed UDP payload the sender sent, bits per second.
+    pub wire_bitrate_bps: f64,
+    /// Keyframe requests the robot heard (both cameras).
+    pub keyframe_requests_heard: u64,
+    /// Datagrams toward the viewer that the path lost at random.
+    pub datagrams_lost: u64,
+    pub datagrams_sent: u64,
+    /// Datagrams the bottleneck dropped: its queue was full.
+    pub queue_drops: u64,
+    /// The bottleneck queue's peak and its bound, bytes.
+    pub peak_queue_bytes: usize,
+    pub queue_limit_bytes: usize,
+    /// Frames in assembly at the viewer, peak and bound (both cameras).
+    pub peak_frames_in_assembly: usize,
+    pub assembly_limit: usize,
+    /// Frames a newer one replaced before the viewer took them.
+    pub skipped_at_viewer: u64,
+    /// Frames the decoder failed on.
+    pub decode_errors: u64,
+}
+
+impl LinkRow {
+    /// Both cameras' sum of a figure.
+    pub fn total(&self, f: impl Fn(&LinkCamera) -> u64) -> u64 {
+        self.cameras.iter().map(f).sum()
+    }
+
+    /// The longer of the two cameras' longest freezes.
+    pub fn longest_freeze_ms(&self) -> f64 {
+        self.cameras
+            .iter()
+            .map(|c| c.longest_freeze_ms)
+            .fold(0.0, f64::max)
+    }
+}
+
+/// A random 32-byte key, as a gaze key file holds.
+fn random_key() -> Result<VideoKey, BenchError> {
+    let mut bytes = [0u8; 32];
+    getrandom::fill(&mut bytes).map_err(|e| BenchError::Seal(SealError::Random(e)))?;
+    Ok(VideoKey::from_gaze_key_bytes(&bytes)?)
+}
+
+/// Sends `frames` once per loss rate of the settings; one row each.
+pub fn run_link_bench(
+    frames: &[LinkFrame],
+    config: &LinkBenchConfig,
+) -> Result<Vec<LinkRow>, BenchError> {
+    if frames.is_empty() || !config.frame_rate_hz.is_finite() || config.frame_rate_hz <= 0.0 {
+        return Err(BenchError::Config(format!(
+            "{} link frames at {} Hz",
+            frames.len(),
+            config.frame_rate_hz
+        )));
+    }
+    let key = random_key()?;
+    let mut rows = Vec::new();
+    for (k, &loss) in config.settings.loss_fractions.iter().enumerate() {
+        log::info!(
+            "video bench: the link at {:.0} % loss, {:.1} s of both cameras in real time",
+            loss * 100.0,
+            frames.len() as f64 / config.frame_rate_hz
+        );
+        let row = run_one(frames, config, loss, &key, config.seed + k as u64)?;
+        log::info!(
+            "video bench: the link at {:.0} % loss: {} of {} frames shown, longest freeze \
+             {:.0} ms, latency p95 {:.1} ms",
+            loss * 100.0,
+            row.total(|c| c.shown),
+            row.total(|c| c.captured),
+            row.longest_freeze_ms(),
+            row.latency.map_or(f64::NAN, |l| l.p95_ms)
+        );
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+/// The run's clock: a monotonic epoch and the Unix time it was, so that a
+/// capture stamp (Unix seconds, as the wire carries it) and a shown time
+/// compare on one monotonic clock.
+#[derive(Debug, Clone, Copy)]
+struct RunClock {
+    epoch: Instant,
+    epoch_unix_s: f64,
+}
+
+impl RunClock {
+    fn now() -> Self {
+        Self {
+            epoch: Instant::now(),
+            epoch_unix_s: SystemTime::now()
+                .duration_since(UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64()),
+        }
+    }
+
+    fn unix_at(&self, t: Instant) -> f64 {
+        self.epoch_unix_s + t.saturating_duration_since(self.epoch).as_secs_f64()
+    }
+
+    /// Seconds since the epoch of a Unix stamp, and of now.
+    fn since_epoch_s(&self, unix_s: f64) -> f64 {
+        unix_s - self.epoch_unix_s
+    }
+
+    fn elapsed_s(&self) -> f64 {
+        self.epoch.elapsed().as_secs_f64()
+    }
+}
+
+fn lock(sender: &Mutex<VideoSender>) -> MutexGuard<'_, VideoSender> {
+    sender.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// What one camera's thread did.
+#[derive(Debug, Default)]
+struct CameraRun {
+    camera: LinkCamera,
+    encode_ms: Vec<f64>,
+}
+
+/// The robot's side of one camera: ticks at the camera's rate from `start`,
+/// codes each frame (a keyframe when the viewer asked) and sends it.
+fn run_camera(
+    eye: Eye,
+    frames: &[LinkFrame],
+    sender: &Mutex<VideoSender>,
+    config: &LinkBenchConfig,
+    clock: RunClock,
+    start: Instant,
+    loss: f64,
+) -> Result<CameraRun, BenchError> {
+    let i = camera_index(eye);
+    let settings = EncoderSettings {
+        intra_period_frames: config
+            .settings
+            .intra_period_frames
+            .unwrap_or(config.encoder.intra_period_frames),
+        ..config.encoder
+    };
+    let mut encoder = Encoder::new(settings)?;
+    let period = Duration::from_secs_f64(1.0 / config.frame_rate_hz);
+    let mut run = CameraRun::default();
+    let mut frame_seq = 0u32;
+    let progress_every = config.frame_rate_hz.round().max(1.0) as usize;
+    for (k, frame) in frames.iter().enumerate() {
+        let due = start + period * k as u32;
+        let now = Instant::now();
+        if now < due {
+            std::thread::sleep(due - now);
+        } else if now > due + period {
+            // The next tick is already here: a camera does not wait for
+            // its encoder, so this frame is gone.
+            run.camera.captured += 1;
+            run.camera.late_at_robot += 1;
+            continue;
+        }
+        run.camera.captured += 1;
+        if eye == Eye::Left && (k + 1) % progress_every == 0 {
+            log::info!(
+                "video bench: the link at {:.0} % loss, {:.0} of {:.0} s",
+                loss * 100.0,
+                (k + 1) as f64 / config.frame_rate_hz,
+                frames.len() as f64 / config.frame_rate_hz
+            );
+        }
+        {
+            let mut sender = lock(sender);
+            sender.poll(Duration::ZERO)?;
+            if sender.take_keyframe_request(eye) {
+                log::trace!(
+                    "video bench: {} frame {frame_seq} asked as a keyframe",
+                    eye.name()
+                );
+                encoder.request_keyframe();
+                run.camera.keyframes_requested_of_encoder += 1;
+            }
+        }
+        let started = Instant::now();
+        let image = &frame.images[i];
+        let (centre_px, radius_px) = frame.fovea[i].to_f32();
+        let source = [image.width(), image.height()];
+        let warp = FoveaWarp::new(source, config.coded_size_px, centre_px, radius_px);
+        let Some(coded) = encoder.encode(image, Some(&warp))? else {
+            continue;
+        };
+        run.encode_ms.push(ms(started.elapsed()));
+        log::trace!(
+            "video bench: {} frame {frame_seq}: {} bytes{}",
+            eye.name(),
+            coded.annex_b.len(),
+            if coded.keyframe { ", keyframe" } else { "" }
+        );
+        let frame = Frame {
+            meta: FrameMeta {
+                camera: eye,
+                frame_seq,
+                capture_stamp_unix_s: clock.unix_at(due),
+                eyes: JointAngles::default(),
+                neck: None,
+                keyframe: coded.keyframe,
+                source_width_px: source[0],
+                source_height_px: source[1],
+                coded_width_px: coded.coded_width_px,
+                coded_height_px: coded.coded_height_px,
+                fovea_centre_px: centre_px,
+                fovea_radius_px: radius_px,
+            },
+            payload: coded.annex_b,
+        };
+        frame_seq = frame_seq.wrapping_add(1);
+        match lock(sender).send_frame(&frame) {
+            Ok(SendOutcome::Sent { .. }) => {
+                run.camera.sent += 1;
+                run.camera.keyframes_sent += u64::from(frame.meta.keyframe);
+            }
+            Ok(SendOutcome::NoViewer | SendOutcome::CutShort { .. }) => run.camera.not_sent += 1,
+            // The socket's error for this frame; the next one tries again.
+            Err(e) => {
+                log::debug!("video bench: a frame not sent: {e}");
+                run.camera.not_sent += 1;
+            }
+        }
+    }
+    Ok(run)
+}
+
+/// A shown frame: captured and shown, seconds on the run's clock.
+#[derive(Debug, Clone, Copy)]
+struct Shown {
+    captured_s: f64,
+    shown_s: f64,
+}
+
+#[derive(Debug, Default)]
+struct ViewerRun {
+    shown: [Vec<Shown>; 2],
+    shown_after_first_loss: [u64; 2],
+    peak_frames_in_assembly: usize,
+    decode_errors: u64,
+    stats: crate::transport::ReceiverStats,
+}
+
+/// The viewer's side: takes each camera's newest frame, decodes it, and
+/// keeps the decoder and the link's keyframe requests in step.
+fn run_viewer(
+    mut receiver: VideoReceiver,
+    stop: &AtomicBool,
+    clock: RunClock,
+) -> Result<ViewerRun, BenchError> {
+    let mut decoders = [Decoder::new()?, Decoder::new()?];
+    let mut last_taken: [Option<u32>; 2] = [None; 2];
+    let mut first_loss: [Option<u32>; 2] = [None; 2];
+    let mut last_shown: [Option<(u32, f64)>; 2] = [None; 2];
+    let mut run = ViewerRun::default();
+    while !stop.load(Ordering::Relaxed) {
+        receiver.poll(Duration::from_millis(1))?;
+        run.peak_frames_in_assembly = run
+            .peak_frames_in_assembly
+            .max(receiver.frames_in_assembly());
+        for eye in Eye::BOTH {
+            let i = camera_index(eye);
+            let Some(got) = receiver.take_frame(eye) else {
+                continue;
+            };
+            let meta = got.frame.meta;
+            let gap = last_taken[i].is_some_and(|last| meta.frame_seq != last.wrapping_add(1));
+            if gap {
+                // A frame the decoder never got: what follows it is
+                // predicted from a picture it does not have.
+                decoders[i].frame_lost();
+                first_loss[i].get_or_insert(meta.frame_seq);
+            }
+            last_taken[i] = Some(meta.frame_seq);
+            match decoders[i].decode_rgba(&got.frame.payload) {
+                Ok(Some(_picture)) => {
+                    let shown = Shown {
+                        captured_s: clock.since_epoch_s(meta.capture_stamp_unix_s),
+                        shown_s: clock.elapsed_s(),
+                    };
+                    if let Some((seq, before)) = last_shown[i] {
+                        let gap_ms = (shown.shown_s - before) * 1e3;
+                        if gap_ms > 100.0 {
+                            log::debug!(
+                                "video bench: the {} camera froze {gap_ms:.0} ms, frames \
+                                 {seq} → {} (keyframe: {}), {:.0} ms after capture",
+                                eye.name(),
+                                meta.frame_seq,
+                                meta.keyframe,
+                                (shown.shown_s - shown.captured_s) * 1e3
+                            );
+                        }
+                    }
+                    last_shown[i] = Some((meta.frame_seq, shown.shown_s));
+                    run.shown[i].push(shown);
+                    if first_loss[i].is_some() {
+                        run.shown_after_first_loss[i] += 1;
+                    }
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    run.decode_errors += 1;
+                    log::debug!("video bench: the {} decoder: {e}", eye.name());
+                }
+            }
+            if decoders[i].awaiting_keyframe() {
+                receiver.request_keyframe(eye);
+            }
+        }
+    }
+    run.stats = receiver.stats();
+    Ok(run)
+}
+
+/// Nearest-rank percentile of sorted samples.
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    let rank = ((p * sorted.len() as f64).ceil() as usize).clamp(1, sorted.len());
+    sorted[rank - 1]
+}
+
+/// The longest gap between shown frames, the run's end (`end_s`) closing
+/// the last; from `start_s` when nothing was shown (ms).
+fn longest_freeze_ms(shown: &[Shown], start_s: f64, end_s: f64) -> f64 {
+    let Some(last) = shown.last() else {
+        return (end_s - start_s) * 1e3;
+    };
+    let between = shown
+        .windows(2)
+        .map(|w| w[1].shown_s - w[0].shown_s)
+        .fold(0.0, f64::max);
+    between.max(end_s - last.shown_s) * 1e3
+}
+
+/// One loss rate: proxy, sender and receiver up, both cameras sent in
+/// real time, everything taken down.
+fn run_one(
+    frames: &[LinkFrame],
+    config: &LinkBenchConfig,
+    loss: f64,
+    key: &VideoKey,
+    seed: u64,
+) -> Result<LinkRow, BenchError> {
+    let loopback = SocketAddr::from((Ipv4Addr::LOCALHOST, 0));
+    let settings = &config.settings;
+    let sender = VideoSender::bind(loopback, Some(key.clone()), settings.sender)?;
+    let path = Impairment {
+        loss,
+        ..settings.path
+    };
+    let proxy = ImpairmentProxy::start(
+        loopback,
+        sender.local_addr()?,
+        ProxyConfig::symmetric(path, seed),
+    )
+    .map_err(BenchError::Proxy)?;
+    let receiver =
+        VideoReceiver::connect(proxy.listen_addr(), Some(key.clone()), settings.receiver)?;
+    let sender = Mutex::new(sender);
+    let stop = AtomicBool::new(false);
+    let clock = RunClock::now();
+    let period_s = 1.0 / config.frame_rate_hz;
+    let (sent, viewer) = std::thread::scope(|s| {
+        let viewer = s.spawn(|| run_viewer(receiver, &stop, clock));
+        let sent = (|| {
+            // The viewer's hello (said again while the robot is silent)
+            // must have come before frames go anywhere.
+            let heard_by = Instant::now() + Duration::from_secs(5);
+            while lock(&sender).viewer().is_none() {
+                if Instant::now() > heard_by {
+                    return Err(BenchError::Link(
+                        "the viewer's hello never reached the sender".into(),
+                    ));
+                }
+                lock(&sender).poll(Duration::from_millis(5))?;
+            }
+            let start = Instant::now() + Duration::from_millis(20);
+            let cameras = Eye::BOTH.map(|eye| {
+                let sender = &sender;
+                s.spawn(move || run_camera(eye, frames, sender, config, clock, start, loss))
+            });
+            let [left, right] = cameras.map(|c| c.join().map_err(|_| BenchError::ThreadPanicked));
+            Ok(([left??, right??], start))
+        })();
+        if sent.is_ok() {
+            // What is still on its way (a full queue, the delay) arrives.
+            std::thread::sleep(Duration::from_millis(300));
+        }
+        // Always: the viewer's thread runs until told, and the scope
+        // waits for it.
+        stop.store(true, Ordering::Relaxed);
+        let viewer = viewer.join().map_err(|_| BenchError::ThreadPanicked);
+        (sent, viewer)
+    });
+    let (mut cameras, start) = sent?;
+    let viewer = viewer??;
+    let proxy_counts = proxy.stop();
+    let sender_stats = lock(&sender).stats();
+
+    let start_s = start.duration_since(clock.epoch).as_secs_f64();
+    let seconds = frames.len() as f64 * period_s;
+    let mut latencies_ms: Vec<f64> = viewer
+        .shown
+        .iter()
+        .flatten()
+        .map(|s| (s.shown_s - s.captured_s) * 1e3)
+        .collect();
+    latencies_ms.sort_by(f64::total_cmp);
+    let latency = (!latencies_ms.is_empty()).then(|| Latency {
+        p50_ms: percentile(&latencies_ms, 0.5),
+        p95_ms: percentile(&latencies_ms, 0.95),
+        max_ms: latencies_ms[latencies_ms.len() - 1],
+    });
+    // The run ends when the last tick's frame would have been shown.
+    let last_tick_s = start_s + (frames.len() - 1) as f64 * period_s;
+    let end_s = last_tick_s + latency.map_or(0.0, |l| l.p50_ms / 1e3);
+    for (i, run) in cameras.iter_mut().enumerate() {
+        let c = &mut run.camera;
+        let stats = &viewer.stats.cameras[i];
+        c.shown = viewer.shown[i].len() as u64;
+        c.shown_after_first_loss = viewer.shown_after_first_loss[i];
+        c.lost = stats.assembly.lost;
+        c.keyframe_requests_sent = stats.keyframe_requests_sent;
+        c.longest_freeze_ms = longest_freeze_ms(&viewer.shown[i], start_s, end_s);
+    }
+    let encode_ms: Vec<f64> = cameras.iter().flat_map(|c| c.encode_ms.clone()).collect();
+    Ok(LinkRow {
+        loss_fraction: loss,
+        seconds,
+        cameras: cameras.map(|c| c.camera),
+        latency,
+        encode: super::timing(&encode_ms),
+        wire_bitrate_bps: sender_stats.bytes_sent as f64 * 8.0 / seconds,
+        keyframe_requests_heard: sender_stats.keyframe_requests,
+        datagrams_lost: proxy_counts.to_client.lost,
+        datagrams_sent: sender_stats.datagrams_sent,
+        queue_drops: proxy_counts.to_client.dropped_queue_full,
+        peak_queue_bytes: proxy_counts.to_client.max_queued_bytes,
+        queue_limit_bytes: path.queue_bytes,
+        peak_frames_in_assembly: viewer.peak_frames_in_assembly,
+        assembly_limit: 2 * settings.receiver.reassembly.max_frames_in_assembly,
+        skipped_at_viewer: viewer.stats.cameras.iter().map(|c| c.skipped).sum(),
+        decode_errors: viewer.decode_errors,
+    })
+}
