@@ -24,7 +24,7 @@ use glam::{DQuat, DVec3};
 
 use crate::gaze::auth::{Counter, GazeKey, ReplayGuard};
 use crate::gaze::{GazeSource, ShownFrame};
-use crate::robot::yarp::ClockMap;
+use gazexr_core::clock::ClockMap;
 use gazexr_core::{CombinedGaze, Eye, GazeSample, Ray, Stereo};
 use gazexr_sync::error_chain;
 use gazexr_sync::Latest;

@@ -10,12 +10,12 @@
 //! commands are dropped (the link zeroes what it still can) while it
 //! reconnects with back-off; the state is in [`YarpRobot::link_state`].
 
-use std::collections::VecDeque;
 use std::net::IpAddr;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::config::{Config, ImageTransport, RobotConfig};
+use gazexr_core::clock::ClockMap;
 use gazexr_core::{Eye, JointAngles, JointLimits, JointVelocities};
 use gazexr_sync::error_chain;
 use gazexr_yarp::camera::{CameraClient, Frame, Pixels, Transport};
@@ -226,35 +226,6 @@ fn yarp_err(e: YarpError) -> RobotError {
             RobotError::LinkLost(error_chain(&e))
         }
         _ => RobotError::Other(error_chain(&e)),
-    }
-}
-
-/// Maps robot-clock stamps onto the caller's clock.
-#[derive(Debug, Default, Clone)]
-pub(crate) struct ClockMap {
-    /// Recent `arrival − stamp` values; their minimum is the offset.
-    samples: VecDeque<f64>,
-}
-
-const CLOCK_SAMPLES: usize = 500;
-
-impl ClockMap {
-    /// Record a stamp and its arrival; returns the stamp on our clock.
-    pub(crate) fn observe(&mut self, stamp_s: f64, arrival_s: f64) -> f64 {
-        if self.samples.len() == CLOCK_SAMPLES {
-            self.samples.pop_front();
-        }
-        self.samples.push_back(arrival_s - stamp_s);
-        self.to_local(stamp_s).unwrap_or(arrival_s)
-    }
-
-    /// A robot stamp on our clock, once anything was observed.
-    pub(crate) fn to_local(&self, stamp_s: f64) -> Option<f64> {
-        self.samples
-            .iter()
-            .copied()
-            .reduce(f64::min)
-            .map(|offset| stamp_s + offset)
     }
 }
 
@@ -807,16 +778,5 @@ mod tests {
         assert_eq!(cut.version_deg, [25.0, 25.0]);
         assert_eq!(cut.vergence_deg, [0.0, 0.0]);
         assert_eq!(intersect_limits(config, [None; EYE_JOINTS]), config);
-    }
-
-    #[test]
-    fn clock_map_uses_the_fastest_delivery() {
-        let mut c = ClockMap::default();
-        // Robot clock 1000 s ahead; deliveries take 30, 10, 50 ms.
-        c.observe(1000.0, 0.03);
-        c.observe(1000.1, 0.11);
-        c.observe(1000.2, 0.25);
-        let local = c.to_local(1000.3).unwrap();
-        assert!((local - 0.31).abs() < 1e-9, "{local}");
     }
 }

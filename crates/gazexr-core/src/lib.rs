@@ -8,6 +8,7 @@
 //! converted at the edge, in [`joints`].
 
 pub mod avatar;
+pub mod clock;
 pub mod combined;
 pub mod controller;
 pub mod deadzone;

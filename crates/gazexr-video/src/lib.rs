@@ -11,7 +11,6 @@
 //!   the newest frame wins and a loss waits for a keyframe;
 //! - [`transport`]: [`transport::VideoSender`] and
 //!   [`transport::VideoReceiver`] over UDP, one thread each;
-//! - [`clock`]: the sender's stamps on the receiver's clock;
 //! - [`proxy`]: a UDP impairment proxy (delay, jitter, loss, a bandwidth
 //!   cap) for the tests and the bench.
 //!
@@ -24,7 +23,6 @@
 //! - [`bench`]: `gazexr bench video`'s figures.
 
 pub mod bench;
-pub mod clock;
 pub mod codec;
 pub mod foveation;
 pub mod mjpeg;

@@ -7,12 +7,12 @@ use std::time::{Duration, Instant};
 use gazexr_core::stereo::Eye;
 
 use super::{unix_now_s, RateMeter, Socket, TransportError};
-use crate::clock::{ClockMap, DEFAULT_CLOCK_SAMPLES};
 use crate::seal::{Direction, OpenCounts, Opener, Sealer, VideoKey};
 use crate::wire::{
     camera_index, parse, AssemblyCounts, Control, Frame, Message, Pushed, Reassembler,
     ReassemblerConfig, ReceiverReport,
 };
+use gazexr_core::clock::{ClockMap, DEFAULT_CLOCK_SAMPLES};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ReceiverConfig {

@@ -1,13 +1,15 @@
-//! The sender's clock on the receiver's, by the fastest delivery seen (the
-//! gaze link's rule, DESIGN §5 and §11): over the recent frames, the least
-//! `arrival − capture stamp` is taken as the offset between the clocks,
-//! so the two need not agree, and a frame's age on arrival is how much
-//! longer it took than the fastest one. Pure: times come in as arguments.
+//! A sender's clock on the receiver's, by the fastest delivery seen (DESIGN
+//! §5 and §11; the encoders' and cameras' stamps, the gaze link's, the video
+//! link's): over the recent messages, the least `arrival − stamp` is taken
+//! as the offset between the clocks, so the two need not agree, and a
+//! message's age on arrival is how much longer it took than the fastest
+//! one. Pure: times come in as arguments.
 
 use std::collections::VecDeque;
 
-/// Recent deliveries remembered: at 30 fps from two cameras, about 8 s, so
-/// the map follows a clock that drifts or steps within that.
+/// Recent deliveries remembered: at 30 fps from two cameras about 8 s, at
+/// 100 Hz encoders 5 s, so the map follows a clock that drifts or steps
+/// within that.
 pub const DEFAULT_CLOCK_SAMPLES: usize = 500;
 
 /// The least `arrival − stamp` over the last `window` observations, kept
