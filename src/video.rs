@@ -20,6 +20,7 @@ use gazexr_video::seal::VideoKey;
 use gazexr_video::transport::{ReceiverConfig, SenderConfig, VideoReceiver, VideoSender};
 use gazexr_video::wire::{Frame, FrameMeta};
 use glam::DVec2;
+use image::buffer::ConvertBuffer;
 use image::{RgbImage, RgbaImage};
 
 use crate::config::{Config, LinkConfig};
@@ -273,10 +274,7 @@ impl Coder {
                 .map_err(|e| error_chain(&e))?,
             ),
         };
-        let rgb = RgbImage::from_fn(w, h, |x, y| {
-            let p = offer.image.get_pixel(x, y).0;
-            image::Rgb([p[0], p[1], p[2]])
-        });
+        let rgb: RgbImage = offer.image.convert();
         let Some(coded) = encoder
             .encode(&rgb, Some(&warp))
             .map_err(|e| error_chain(&e))?
@@ -353,12 +351,15 @@ impl VideoIn {
     }
 
     /// The robot's video address from `link`: `video_address`, else the
-    /// host `gaze_host` (where `gazexr robot`'s gaze port is registered)
-    /// and `video_port`.
-    pub fn address(link: &LinkConfig, gaze_host: &str) -> anyhow::Result<SocketAddr> {
+    /// host `gaze_host` gives (where `gazexr robot`'s gaze port is
+    /// registered, asked only then) and `video_port`.
+    pub fn address(
+        link: &LinkConfig,
+        gaze_host: impl FnOnce() -> anyhow::Result<String>,
+    ) -> anyhow::Result<SocketAddr> {
         let text = match &link.video_address {
             Some(a) => a.clone(),
-            None => format!("{gaze_host}:{}", link.video_port),
+            None => format!("{}:{}", gaze_host()?, link.video_port),
         };
         text.to_socket_addrs()?
             .next()
@@ -483,14 +484,7 @@ impl Receiving {
 
 /// The coded image back at the camera's size, on the CPU.
 fn unwarp_rgba(coded: &RgbaImage, warp: &FoveaWarp) -> RgbaImage {
-    let [w, h] = warp.source_size_px();
-    let rgb = RgbImage::from_fn(coded.width(), coded.height(), |x, y| {
-        let p = coded.get_pixel(x, y).0;
-        image::Rgb([p[0], p[1], p[2]])
-    });
-    let full = gazexr_video::foveation::unwarp_rgb(&rgb, &warp.shader_params(), [w, h]);
-    RgbaImage::from_fn(w, h, |x, y| {
-        let p = full.get_pixel(x, y).0;
-        image::Rgba([p[0], p[1], p[2], 255])
-    })
+    let rgb: RgbImage = coded.convert();
+    gazexr_video::foveation::unwarp_rgb(&rgb, &warp.shader_params(), warp.source_size_px())
+        .convert()
 }

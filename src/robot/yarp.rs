@@ -393,12 +393,8 @@ impl YarpRobot {
 /// The video link to `gazexr robot`: at `link.video_address`, else on the
 /// host its gaze port is registered at.
 fn open_video(ns: &NameServer, v: &VideoParams) -> Result<crate::video::VideoIn, RobotError> {
-    let link = &v.config.link;
-    let host = match &link.video_address {
-        Some(_) => String::new(),
-        None => ns.query(&v.config.robot.gaze_port).map_err(yarp_err)?.host,
-    };
-    let addr = crate::video::VideoIn::address(link, &host)
+    let gaze_host = || Ok(ns.query(&v.config.robot.gaze_port)?.host);
+    let addr = crate::video::VideoIn::address(&v.config.link, gaze_host)
         .map_err(|e| RobotError::Other(format!("the video link's address: {e:#}")))?;
     crate::video::VideoIn::open(&v.config, addr, v.unwarp_on_cpu)
         .map_err(|e| RobotError::Other(format!("the video link from {addr}: {e:#}")))
