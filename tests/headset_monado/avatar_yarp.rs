@@ -75,6 +75,14 @@ struct Seen {
     rotation: DQuat,
 }
 
+/// The transforms of the newest frame the reader saw (one stamp each frame).
+fn newest_frame(seen: &[Seen]) -> Vec<&Seen> {
+    let last_stamp = seen.iter().map(|s| s.stamp_unix_s).fold(f64::MIN, f64::max);
+    seen.iter()
+        .filter(|s| s.stamp_unix_s == last_stamp)
+        .collect()
+}
+
 fn parse_tf(line: &str) -> Option<Seen> {
     let w: Vec<&str> = line.strip_prefix("tf ")?.split_whitespace().collect();
     let n = |i: usize| w.get(i).and_then(|s| s.parse::<f64>().ok());
@@ -301,11 +309,7 @@ fn check(frames: &[Value], (rpc, lines): &(Vec<String>, Vec<String>)) {
     assert!(held_over_glitch > 0, "no reading fell in the glitch");
     // Lost from 5.5 s, gone from the server 0.5 s later: the last readings
     // have no left hand, the right still there.
-    let last_stamp = seen.iter().map(|s| s.stamp_unix_s).fold(f64::MIN, f64::max);
-    let last: Vec<&Seen> = seen
-        .iter()
-        .filter(|s| s.stamp_unix_s == last_stamp)
-        .collect();
+    let last = newest_frame(&seen);
     assert!(
         last.iter().any(|s| s.child == "openxr_right_hand")
             && !last.iter().any(|s| s.child == "openxr_left_hand"),
@@ -418,11 +422,7 @@ fn a_lab_s_clients_read_the_trackers_the_hand_joints_and_a_custom_pose() {
     }
     // Lost from 5.5 s, gone from the server 0.5 s later: the last readings
     // have the waist and no foot.
-    let last_stamp = seen.iter().map(|s| s.stamp_unix_s).fold(f64::MIN, f64::max);
-    let last: Vec<&Seen> = seen
-        .iter()
-        .filter(|s| s.stamp_unix_s == last_stamp)
-        .collect();
+    let last = newest_frame(&seen);
     assert!(
         last.iter().any(|s| s.child == "vive_tracker_waist_pose")
             && !last
