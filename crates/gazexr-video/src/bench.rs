@@ -416,17 +416,7 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
     let frames = frames as u32;
     let paths = resolve_photos(&config.photos)?;
     log::info!("video bench: reading {} photographs", paths.len());
-    let photos = paths
-        .iter()
-        .map(|path| {
-            image::open(path)
-                .map(|i| i.to_rgb8())
-                .map_err(|source| BenchError::Photo {
-                    path: path.clone(),
-                    source,
-                })
-        })
-        .collect::<Result<Vec<_>, _>>()?;
+    let photos = read_photos(&paths)?;
     let mut scene = Scene::new(
         &photos,
         SceneConfig {
@@ -507,31 +497,10 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
             fovea,
         });
     }
-    let link_rows = if link_frames.is_empty() {
-        Vec::new()
-    } else {
-        let link = LinkBenchConfig {
-            settings: config.link.clone(),
-            encoder: h264_settings(config),
-            coded_size_px: coded,
-            frame_rate_hz: config.frame_rate_hz,
-            seed: config.seed,
-        };
-        run_link_bench(&link_frames, &link)?
-    };
+    let link_rows = link_rows(config, coded, &link_frames)?;
     drop(link_frames);
     let duration_s = frames as f64 / config.frame_rate_hz;
-    let raw = VideoBenchRow {
-        kind: RowKind::Raw,
-        name: "raw RGB".to_string(),
-        bitrate_bps: 2.0 * (w as f64 * h as f64 * 24.0) * config.frame_rate_hz,
-        keyframes: 2 * frames,
-        fovea: None,
-        periphery: None,
-        encode: None,
-        decode: None,
-    };
-    let mut rows = vec![raw];
+    let mut rows = vec![raw_row(config, frames)];
     rows.extend(lanes.iter().map(|l| l.row(duration_s)));
     Ok(VideoBenchReport {
         photos: paths,
@@ -545,6 +514,55 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
         link: config.link.clone(),
         link_rows,
     })
+}
+
+/// The photographs, in RGB.
+fn read_photos(paths: &[PathBuf]) -> Result<Vec<RgbImage>, BenchError> {
+    paths
+        .iter()
+        .map(|path| {
+            image::open(path)
+                .map(|i| i.to_rgb8())
+                .map_err(|source| BenchError::Photo {
+                    path: path.clone(),
+                    source,
+                })
+        })
+        .collect()
+}
+
+/// The link's rows over `frames` (none without frames).
+fn link_rows(
+    config: &VideoBenchConfig,
+    coded_size_px: [u32; 2],
+    frames: &[LinkFrame],
+) -> Result<Vec<LinkRow>, BenchError> {
+    if frames.is_empty() {
+        return Ok(Vec::new());
+    }
+    let link = LinkBenchConfig {
+        settings: config.link.clone(),
+        encoder: h264_settings(config),
+        coded_size_px,
+        frame_rate_hz: config.frame_rate_hz,
+        seed: config.seed,
+    };
+    run_link_bench(frames, &link)
+}
+
+/// Two uncoded RGB cameras: every frame its own keyframe.
+fn raw_row(config: &VideoBenchConfig, frames: u32) -> VideoBenchRow {
+    let [w, h] = config.size_px;
+    VideoBenchRow {
+        kind: RowKind::Raw,
+        name: "raw RGB".to_string(),
+        bitrate_bps: 2.0 * (w as f64 * h as f64 * 24.0) * config.frame_rate_hz,
+        keyframes: 2 * frames,
+        fovea: None,
+        periphery: None,
+        encode: None,
+        decode: None,
+    }
 }
 
 /// Every H.264 row's encoder settings (and the link's).
