@@ -3,9 +3,12 @@
 //! `fraction`, `radius_deg`, `duration_s`, `intra_period`, `effort` (low,
 //! medium, high), `photos` (comma-separated files or folders), and for the
 //! link's rows `link_seconds`, `link_loss` (comma-separated fractions),
+//! `link_keyframe_only_loss` (the same, rows with the viewer's repair off),
 //! `link_intra_period`, `link_request_ms` (the keyframe request interval),
 //! `link_spacing_ms` (the keyframe spacing between cameras),
-//! `link_assembly_timeout_ms`, `link_rate_bps` and `link_queue_bytes`.
+//! `link_assembly_timeout_ms`, `link_rate_bps`, `link_queue_bytes` and
+//! `link_pace_bps` (the sender's pace; 0: none; default 2.5× both
+//! cameras' target, as `gazexr robot`).
 //! `gazexr bench video` is the same run from the app.
 
 use gazexr_video::bench::{run_video_bench, VideoBenchConfig};
@@ -28,6 +31,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 config.link.loss_fractions =
                     value.split(',').map(str::parse).collect::<Result<_, _>>()?
             }
+            "link_keyframe_only_loss" => {
+                config.link.keyframe_only_loss_fractions = value
+                    .split(',')
+                    .filter(|v| !v.is_empty())
+                    .map(str::parse)
+                    .collect::<Result<_, _>>()?
+            }
             "link_intra_period" => config.link.intra_period_frames = Some(value.parse()?),
             "link_request_ms" => {
                 config.link.receiver.keyframe_request_interval =
@@ -41,6 +51,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 config.link.receiver.reassembly.assembly_timeout_s = value.parse::<f64>()? / 1e3
             }
             "link_rate_bps" => config.link.path.rate_bits_s = Some(value.parse()?),
+            "link_pace_bps" => config.link.pace_bits_s = Some(value.parse()?),
             "link_queue_bytes" => config.link.path.queue_bytes = value.parse()?,
             "intra_period" => config.intra_period_frames = value.parse()?,
             "effort" => {

@@ -36,7 +36,7 @@ use crate::foveation::{unwarp_rgb, DEFAULT_CODED_FRACTION};
 use crate::mjpeg::{decode_jpeg, encode_jpeg, Chroma, MjpegError, YARP_MJPEG_QUALITY};
 use crate::seal::SealError;
 use crate::transport::TransportError;
-use link::{run_link_bench, LinkBenchConfig, LinkFrame, LinkRow, LinkSettings};
+use link::{run_link_bench, LinkBenchConfig, LinkFrame, LinkRow, LinkSettings, FRAMES_AT_A_CUT};
 use quality::{disc_mask, region_sums, RegionSums};
 use scene::{Scene, SceneConfig, SensorNoise};
 
@@ -479,6 +479,7 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
             link_frames.push(LinkFrame {
                 images: frame.images,
                 fovea,
+                cut: frame.cut,
             });
         }
         if (k + 1) % progress_every == 0 || k + 1 == frames {
@@ -495,6 +496,7 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
         link_frames.push(LinkFrame {
             images: frame.images,
             fovea,
+            cut: frame.cut,
         });
     }
     let link_rows = link_rows(config, coded, &link_frames)?;
@@ -574,6 +576,7 @@ fn h264_settings(config: &VideoBenchConfig) -> EncoderSettings {
         effort: config.effort,
         threads: 1,
         allow_frame_skip: false,
+        scene_change_keyframes: false,
     }
 }
 
@@ -739,77 +742,84 @@ impl VideoBenchReport {
             f,
             "Link: the foveated H.264 of both cameras coded live, VideoSender → impairment proxy \
              → VideoReceiver on loopback, sealed, decoded; {:.1} s per row in real time; \
-             each way {:.0} ms delay + 0-{:.0} ms jitter, {} cap, {:.0} kB queue",
+             each way {:.0} ms delay + 0-{:.0} ms jitter, {} cap, {:.0} kB queue; the sender \
+             {}",
             first.seconds,
             path.delay.as_secs_f64() * 1e3,
             path.jitter.as_secs_f64() * 1e3,
             path.rate_bits_s
                 .map_or(String::from("no"), |r| format!("{:.1} Mbit/s", r / 1e6)),
-            path.queue_bytes as f64 / 1e3
+            path.queue_bytes as f64 / 1e3,
+            first
+                .pace_bits_s
+                .map_or(String::from("unpaced"), |r| format!(
+                    "paced at {:.1} Mbit/s",
+                    r / 1e6
+                ))
         )?;
-        writeln!(
+        write_cells(
             f,
-            "{:>5} | {:>11} | {:>6} | {:>21} | {:>6} | {:>4} | {:>14} | {:>11} | {:>19} | {:>6}",
-            "loss",
-            "frames",
-            "freeze",
-            "capture → shown ms",
-            "Mbit/s",
-            "keys",
-            "key requests",
-            "datagrams",
-            "path queue kB",
-            "assem."
+            &[
+                "loss",
+                "repair",
+                "frames",
+                "freeze ms",
+                "capture → shown ms",
+                "p95 ms",
+                "Mbit/s",
+                "keys",
+                "key requests",
+                "datagrams",
+                "path queue kB",
+                "assem.",
+            ],
         )?;
-        writeln!(
+        write_cells(
             f,
-            "{:>5} | {:>11} | {:>6} | {:>21} | {:>6} | {:>4} | {:>14} | {:>11} | {:>19} | {:>6}",
-            "",
-            "sent/shown",
-            "max ms",
-            "p50 / p95 / max",
-            "wire",
-            "sent",
-            "view/robot/enc",
-            "lost/sent",
-            "peak/limit, drops",
-            "peak"
+            &[
+                "",
+                "frames",
+                "sent/shown",
+                "max/uncut",
+                "p50 / p95 / max",
+                "uncut",
+                "wire",
+                "sent",
+                "view/robot/enc",
+                "lost/sent",
+                "peak/limit, drops",
+                "peak",
+            ],
         )?;
         for row in &self.link_rows {
-            let latency = row.latency.map_or(String::from("-"), |l| {
-                format!("{:.1} / {:.1} / {:.1}", l.p50_ms, l.p95_ms, l.max_ms)
-            });
-            writeln!(
-                f,
-                "{:>4.0}% | {:>11} | {:>6.0} | {:>21} | {:>6.2} | {:>4} | {:>14} | {:>11} | {:>19} | {:>6}",
-                row.loss_fraction * 100.0,
-                format!("{}/{}", row.total(|c| c.sent), row.total(|c| c.shown)),
-                row.longest_freeze_ms(),
-                latency,
-                row.wire_bitrate_bps / 1e6,
-                row.total(|c| c.keyframes_sent),
-                format!(
-                    "{}/{}/{}",
-                    row.total(|c| c.keyframe_requests_sent),
-                    row.keyframe_requests_heard,
-                    row.total(|c| c.keyframes_requested_of_encoder)
-                ),
-                format!("{}/{}", row.datagrams_lost, row.datagrams_sent),
-                format!(
-                    "{:.1}/{:.0}, {}",
-                    row.peak_queue_bytes as f64 / 1e3,
-                    row.queue_limit_bytes as f64 / 1e3,
-                    row.queue_drops
-                ),
-                format!("{}/{}", row.peak_frames_in_assembly, row.assembly_limit)
-            )?;
+            write_cells(f, &link_cells(row))?;
         }
+        self.fmt_link_summary(f)
+    }
+
+    /// The link rows' counts that need no column.
+    fn fmt_link_summary(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let late: u64 = self
             .link_rows
             .iter()
             .map(|r| r.total(|c| c.late_at_robot))
             .sum();
         let skipped: u64 = self.link_rows.iter().map(|r| r.skipped_at_viewer).sum();
+        let repairs = self
+            .link_rows
+            .iter()
+            .filter(|r| r.repair)
+            .map(|r| {
+                format!(
+                    "{:.0} %: {}/{}",
+                    r.loss_fraction * 100.0,
+                    r.repair_requests,
+                    r.fragments_resent
+                )
+            })
+            .collect::<Vec<_>>()
+            .join(", ");
+        let not_shown: u64 = self.link_rows.iter().map(|r| r.decoded_not_shown).sum();
         let errors: u64 = self.link_rows.iter().map(|r| r.decode_errors).sum();
         let encode = self
             .link_rows
@@ -820,9 +830,10 @@ impl VideoBenchReport {
             .join(", ");
         writeln!(
             f,
-            "  live warp + encode ms mean/p95 per row: {encode}; ticks the robot's encoder \
-             missed: {late}; frames replaced before the viewer took them: {skipped}; \
-             decode errors: {errors}"
+            "  repair requests / fragments sent again: {repairs}; live warp + encode ms \
+             mean/p95 per row: {encode}; ticks the robot's encoder missed: {late}; frames \
+             dropped untaken at the viewer: {skipped}; decoded with a newer one, not shown: \
+             {not_shown}; decode errors: {errors}"
         )
     }
 
@@ -832,17 +843,23 @@ impl VideoBenchReport {
             return Ok(());
         }
         let verdict = |ok: bool| if ok { "met" } else { "NOT met" };
+        // The goals are the default's: repair on.
         let at = |loss: f64| {
             self.link_rows
                 .iter()
-                .find(|r| (r.loss_fraction - loss).abs() < 1e-9)
+                .find(|r| r.repair && (r.loss_fraction - loss).abs() < 1e-9)
         };
         if let Some(row) = at(0.01) {
             let freeze = row.longest_freeze_ms();
+            let uncut = row.longest_freeze_away_from_cuts_ms();
             writeln!(
                 f,
-                "  at 1 % loss the longest freeze: {freeze:.0} ms (goal ≤ 100 ms): {}",
-                verdict(freeze <= LINK_FREEZE_GOAL_MS)
+                "  at 1 % loss the longest freeze: {freeze:.0} ms (goal ≤ 100 ms): {}; away from \
+                 the sequence's {} photo cuts (the {FRAMES_AT_A_CUT} frames from each): \
+                 {uncut:.0} ms: {}",
+                verdict(freeze <= LINK_FREEZE_GOAL_MS),
+                row.cuts,
+                verdict(uncut <= LINK_FREEZE_GOAL_MS)
             )?;
         }
         if let Some(row) = at(0.05) {
@@ -863,7 +880,17 @@ impl VideoBenchReport {
         let p95: Vec<(f64, f64)> = self
             .link_rows
             .iter()
+            .filter(|r| r.repair)
             .filter_map(|r| r.latency.map(|l| (r.loss_fraction, l.p95_ms)))
+            .collect();
+        let uncut: Vec<String> = self
+            .link_rows
+            .iter()
+            .filter(|r| r.repair)
+            .filter_map(|r| {
+                r.latency_away_from_cuts
+                    .map(|l| format!("{:.1} ms at {:.0} %", l.p95_ms, r.loss_fraction * 100.0))
+            })
             .collect();
         if !p95.is_empty() {
             let worst = p95.iter().map(|&(_, p)| p).fold(0.0, f64::max);
@@ -875,8 +902,9 @@ impl VideoBenchReport {
             writeln!(
                 f,
                 "  latency p95, capture → shown (encode + send + the path + decode): {each} \
-                 (goal ≤ 33 ms): {}",
-                verdict(worst <= LINK_LATENCY_GOAL_MS)
+                 (goal ≤ 33 ms): {}; away from cuts: {}",
+                verdict(worst <= LINK_LATENCY_GOAL_MS),
+                uncut.join(", ")
             )?;
         }
         let bounded = self.link_rows.iter().all(|r| {
@@ -895,6 +923,59 @@ impl VideoBenchReport {
             verdict(bounded)
         )
     }
+}
+
+/// The link table's column widths.
+const LINK_WIDTHS: [usize; 12] = [5, 6, 11, 9, 21, 8, 6, 4, 14, 11, 19, 6];
+
+/// One line of the link table, each cell right-aligned in its column.
+fn write_cells(f: &mut fmt::Formatter<'_>, cells: &[impl AsRef<str>]) -> fmt::Result {
+    let line: Vec<String> = cells
+        .iter()
+        .zip(LINK_WIDTHS)
+        .map(|(cell, width)| format!("{:>width$}", cell.as_ref()))
+        .collect();
+    writeln!(f, "{}", line.join(" | "))
+}
+
+/// A link row's cells.
+fn link_cells(row: &LinkRow) -> [String; 12] {
+    let latency = row.latency.map_or(String::from("-"), |l| {
+        format!("{:.1} / {:.1} / {:.1}", l.p50_ms, l.p95_ms, l.max_ms)
+    });
+    [
+        format!("{:.0}%", row.loss_fraction * 100.0),
+        if row.repair {
+            row.frames_repaired.to_string()
+        } else {
+            String::from("off")
+        },
+        format!("{}/{}", row.total(|c| c.sent), row.total(|c| c.shown)),
+        format!(
+            "{:.0}/{:.0}",
+            row.longest_freeze_ms(),
+            row.longest_freeze_away_from_cuts_ms()
+        ),
+        latency,
+        row.latency_away_from_cuts
+            .map_or(String::from("-"), |l| format!("{:.1}", l.p95_ms)),
+        format!("{:.2}", row.wire_bitrate_bps / 1e6),
+        row.total(|c| c.keyframes_sent).to_string(),
+        format!(
+            "{}/{}/{}",
+            row.total(|c| c.keyframe_requests_sent),
+            row.keyframe_requests_heard,
+            row.total(|c| c.keyframes_requested_of_encoder)
+        ),
+        format!("{}/{}", row.datagrams_lost, row.datagrams_sent),
+        format!(
+            "{:.1}/{:.0}, {}",
+            row.peak_queue_bytes as f64 / 1e3,
+            row.queue_limit_bytes as f64 / 1e3,
+            row.queue_drops
+        ),
+        format!("{}/{}", row.peak_frames_in_assembly, row.assembly_limit),
+    ]
 }
 
 /// The issue's goals for the link (ms).

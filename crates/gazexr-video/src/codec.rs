@@ -83,6 +83,11 @@ pub struct EncoderSettings {
     /// Let the rate control drop frames to hold the bitrate; off, every
     /// frame comes out and a hard frame costs quality instead.
     pub allow_frame_skip: bool,
+    /// Let the encoder start an intra frame by itself at a scene cut (a
+    /// saccade is one to it). Off: keyframes come only when asked or by
+    /// the period, since on a capped link an unasked keyframe of each
+    /// camera at once (the eyes move together) overfills the path's queue.
+    pub scene_change_keyframes: bool,
 }
 
 impl Default for EncoderSettings {
@@ -94,6 +99,7 @@ impl Default for EncoderSettings {
             effort: EncoderEffort::Low,
             threads: 1,
             allow_frame_skip: false,
+            scene_change_keyframes: false,
         }
     }
 }
@@ -135,6 +141,7 @@ impl Encoder {
                 settings.intra_period_frames,
             ))
             .skip_frames(settings.allow_frame_skip)
+            .scene_change_detect(settings.scene_change_keyframes)
             .complexity(effort)
             .num_threads(settings.threads)
             .debug(false);

@@ -45,6 +45,11 @@ pub struct Impairment {
     /// Bytes the bottleneck's queue holds; a packet that would overfill it
     /// is dropped.
     pub queue_bytes: usize,
+    /// The chance that a packet that got through is delivered again
+    /// [`Impairment::replay_after`] later: someone on the path replaying
+    /// what they saw (or a path that duplicates).
+    pub replay: f64,
+    pub replay_after: Duration,
 }
 
 impl Default for Impairment {
@@ -58,6 +63,8 @@ impl Default for Impairment {
             rate_bits_s: None,
             burst_bytes: 3000,
             queue_bytes: 256 * 1024,
+            replay: 0.0,
+            replay_after: Duration::from_millis(50),
         }
     }
 }
@@ -95,6 +102,8 @@ pub struct DirectionCounts {
     pub dropped_queue_full: u64,
     /// The most bytes the bottleneck's queue held.
     pub max_queued_bytes: usize,
+    /// Delivered a second time ([`Impairment::replay`]).
+    pub replayed: u64,
 }
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -492,6 +501,19 @@ impl Scheduler {
     }
 
     fn push_due(&mut self, at: Instant, way: Way, bytes: Vec<u8>) {
+        let lane = self.lane(way);
+        let replay = lane.impairment.replay;
+        if replay > 0.0 && lane.rng.random::<f64>() < replay {
+            lane.counts.replayed += 1;
+            let again = at + lane.impairment.replay_after;
+            self.next_seq += 1;
+            self.on_the_way.push(Due {
+                at: again,
+                seq: self.next_seq,
+                way,
+                bytes: bytes.clone(),
+            });
+        }
         self.next_seq += 1;
         self.on_the_way.push(Due {
             at,
@@ -659,6 +681,40 @@ mod tests {
             assert!(at >= last);
             last = at;
         }
+    }
+
+    #[test]
+    fn a_replayed_packet_comes_again_after_the_replay_delay() {
+        let upstream = UdpSocket::bind("127.0.0.1:0").expect("binds");
+        upstream
+            .set_read_timeout(Some(Duration::from_secs(2)))
+            .expect("timeout");
+        let replay_after = Duration::from_millis(30);
+        let proxy = ImpairmentProxy::start(
+            "127.0.0.1:0".parse().expect("an address"),
+            upstream.local_addr().expect("bound"),
+            ProxyConfig::symmetric(
+                Impairment {
+                    replay: 1.0,
+                    replay_after,
+                    ..Impairment::default()
+                },
+                3,
+            ),
+        )
+        .expect("starts");
+        let client = UdpSocket::bind("127.0.0.1:0").expect("binds");
+        let sent_at = Instant::now();
+        client.send_to(b"once", proxy.listen_addr()).expect("sends");
+        let mut buffer = [0u8; 16];
+        for _ in 0..2 {
+            let (len, _) = upstream.recv_from(&mut buffer).expect("through");
+            assert_eq!(&buffer[..len], b"once");
+        }
+        assert!(sent_at.elapsed() >= replay_after);
+        let counts = proxy.stop();
+        assert_eq!(counts.to_upstream.replayed, 1);
+        assert_eq!(counts.to_upstream.received, 1);
     }
 
     #[test]

@@ -139,7 +139,7 @@ fn run_receiver(mut receiver: VideoReceiver, stop: &AtomicBool) -> Shown {
             };
             let meta = got.frame.meta;
             assert_eq!(meta.camera, camera);
-            // Newest wins: never an older frame after a newer one.
+            // In order: never an older frame after a newer one.
             assert!(newest[i].is_none_or(|n| meta.frame_seq > n));
             newest[i] = Some(meta.frame_seq);
             assert_eq!(
@@ -214,7 +214,8 @@ fn print(name: &str, o: &Outcome) {
     let s = &o.shown.stats;
     eprintln!(
         "{name}: sent {:?} (keyframes {:?}), shown {:?}, lost {:?}, requests heard {}, \
-         datagrams {}, loss {:.3}, max delay {:.3} s, proxy {:?}",
+         datagrams {}, loss {:.3}, max delay {:.3} s, repair requests heard {} (gone {}), \
+         fragments sent again {}, proxy {:?}",
         o.sent.frames,
         o.sent.keyframes,
         o.shown.frames,
@@ -223,6 +224,9 @@ fn print(name: &str, o: &Outcome) {
         s.datagrams,
         s.loss_fraction,
         o.shown.max_delay_s,
+        o.sent.stats.repair_requests,
+        o.sent.stats.repairs_gone,
+        o.sent.stats.fragments_resent,
         o.proxy.to_client
     );
 }
@@ -266,24 +270,18 @@ fn at_5_percent_loss_the_picture_keeps_updating() {
     print("5 %", &o);
     assert_nothing_queues(&o);
     assert!(o.proxy.to_client.lost > 0);
-    assert!(
-        o.sent.stats.keyframe_requests > 0,
-        "requests reached the sender"
-    );
+    assert!(o.sent.stats.fragments_resent > 0, "repairs were sent");
     for i in 0..2 {
         let c = &o.shown.stats.cameras[i];
-        assert!(c.assembly.lost > 0);
-        // Keyframes answered the losses (more than the first one).
-        assert!(o.sent.keyframes[i] >= 2);
-        // A P-frame is 3 datagrams (86 % arrive whole) and a loss costs
-        // two or three frames before the keyframe: about 60 % come through
-        // (33 to 39 of 60 seen). Those a newer one replaced before the
-        // receiver's thread took them count too (a loaded machine's
-        // stall, not the link).
+        assert!(c.assembly.repaired > 0, "camera {i}: nothing repaired");
+        // A P-frame is 3 datagrams (86 % arrive whole); a repair brings the
+        // missing one back within the frame (59 and 60 of 60 seen). Those
+        // dropped untaken count too (a loaded machine's stall, not the
+        // link).
         let delivered = o.shown.frames[i] + c.skipped;
         assert_eq!(delivered, c.assembly.yielded);
         assert!(
-            delivered * 3 >= o.sent.frames[i],
+            delivered * 10 >= o.sent.frames[i] * 9,
             "camera {i}: {delivered} of {}",
             o.sent.frames[i]
         );

@@ -1,8 +1,9 @@
 //! The video bench's transport part on a tiny synthetic sequence (2 s of
-//! both cameras, coded live) at 5 % loss through the impairment proxy:
-//! the picture keeps updating after losses, which needs the viewer's
-//! keyframe requests to reach the robot's encoders (nothing else makes a
-//! keyframe here: no intra period, no scene cut). Counts, not speed.
+//! both cameras, coded live) at 5 % loss through the impairment proxy,
+//! with repair and without: the picture keeps updating after losses, by
+//! repairs, or by the viewer's keyframe requests reaching the robot's
+//! encoders (nothing else makes a keyframe here: no intra period, no scene
+//! cut). Counts, not speed.
 
 use gazexr_core::Fovea;
 use gazexr_video::bench::link::{run_link_bench, LinkBenchConfig, LinkFrame, LinkSettings};
@@ -44,15 +45,17 @@ fn frames() -> Vec<LinkFrame> {
         .map(|k| LinkFrame {
             images: [image(k, 0), image(k, 4)],
             fovea: [fovea; 2],
+            cut: false,
         })
         .collect()
 }
 
 #[test]
-fn at_5_percent_loss_the_picture_keeps_updating_by_keyframes_on_request() {
+fn at_5_percent_loss_the_picture_keeps_updating_by_repairs_or_keyframes() {
     let config = LinkBenchConfig {
         settings: LinkSettings {
             loss_fractions: vec![0.05],
+            keyframe_only_loss_fractions: vec![0.05],
             ..LinkSettings::default()
         },
         encoder: EncoderSettings {
@@ -66,11 +69,28 @@ fn at_5_percent_loss_the_picture_keeps_updating_by_keyframes_on_request() {
         seed: 5,
     };
     let rows = run_link_bench(&frames(), &config).expect("the link runs");
-    assert_eq!(rows.len(), 1);
-    let row = &rows[0];
-    eprintln!("{row:?}");
-    assert_eq!(row.loss_fraction, 0.05);
-    assert!(row.datagrams_lost > 0, "the path lost datagrams");
+    assert_eq!(rows.len(), 2);
+    for row in &rows {
+        eprintln!("{row:?}");
+        assert_eq!(row.loss_fraction, 0.05);
+        assert!(row.datagrams_lost > 0, "the path lost datagrams");
+        // Nothing queues beyond its bound.
+        assert!(row.peak_frames_in_assembly <= row.assembly_limit);
+        assert!(row.peak_queue_bytes <= row.queue_limit_bytes);
+        let latency = row.latency.expect("frames were shown");
+        assert!(latency.p50_ms > 0.0 && latency.p50_ms <= latency.max_ms);
+        assert!(row.wire_bitrate_bps > 0.0);
+    }
+    let (repaired, row) = (&rows[0], &rows[1]);
+    assert!(repaired.repair && !row.repair);
+    assert!(repaired.fragments_resent > 0, "{repaired:?}");
+    assert!(repaired.frames_repaired > 0, "{repaired:?}");
+    for (i, c) in repaired.cameras.iter().enumerate() {
+        // A repair comes back within the frame: nearly every frame is
+        // shown, without a keyframe after the first.
+        assert!(c.shown * 10 >= c.captured * 8, "camera {i}: {c:?}");
+        assert!(c.keyframes_sent <= 2, "camera {i}: {c:?}");
+    }
     assert!(
         row.keyframe_requests_heard > 0,
         "requests reached the robot"
@@ -87,10 +107,4 @@ fn at_5_percent_loss_the_picture_keeps_updating_by_keyframes_on_request() {
         // (each loss costs a few frames until the keyframe is in).
         assert!(c.shown * 4 >= c.captured, "camera {i}: {c:?}");
     }
-    // Nothing queues beyond its bound.
-    assert!(row.peak_frames_in_assembly <= row.assembly_limit);
-    assert!(row.peak_queue_bytes <= row.queue_limit_bytes);
-    let latency = row.latency.expect("frames were shown");
-    assert!(latency.p50_ms > 0.0 && latency.p50_ms <= latency.max_ms);
-    assert!(row.wire_bitrate_bps > 0.0);
 }

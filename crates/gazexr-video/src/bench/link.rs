@@ -31,8 +31,10 @@ use super::{ms, BenchError};
 use crate::codec::{Decoder, Encoder, EncoderSettings};
 use crate::proxy::{Impairment, ImpairmentProxy, ProxyConfig};
 use crate::seal::{SealError, VideoKey};
-use crate::transport::{ReceiverConfig, SendOutcome, SenderConfig, VideoReceiver, VideoSender};
-use crate::wire::{camera_index, Frame, FrameMeta};
+use crate::transport::{
+    default_pace_bits_s, ReceiverConfig, SendOutcome, SenderConfig, VideoReceiver, VideoSender,
+};
+use crate::wire::{camera_index, Frame, FrameMeta, ReassemblerConfig};
 
 /// One moment of both cameras as the robot's side gets it.
 #[derive(Debug, Clone)]
@@ -41,13 +43,23 @@ pub struct LinkFrame {
     pub images: [RgbImage; 2],
     /// Each camera's fovea (the gaze hit on its quad).
     pub fovea: [Fovea; 2],
+    /// A cut: both cameras' whole image changes here (the bench's photo
+    /// changes; no robot camera cuts), so its frames are as large as
+    /// keyframes. The figures are also given away from cuts.
+    pub cut: bool,
 }
+
+/// Frames from a cut on that count as at the cut.
+pub const FRAMES_AT_A_CUT: usize = 5;
 
 /// The long link the bench sends over, and the link's own settings.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LinkSettings {
     /// One row per loss fraction, the same loss each way.
     pub loss_fractions: Vec<f64>,
+    /// Rows again with the viewer's repair off (a loss waits for a
+    /// keyframe), to compare.
+    pub keyframe_only_loss_fractions: Vec<f64>,
     /// Each direction's path; its `loss` is replaced by the row's.
     pub path: Impairment,
     pub sender: SenderConfig,
@@ -55,6 +67,23 @@ pub struct LinkSettings {
     /// The link's encoders' intra period (frames; 0: keyframes only when
     /// asked); `None`: the codec rows' setting.
     pub intra_period_frames: Option<u32>,
+    /// The sender's pace, bits per second; `None`: as `gazexr robot`'s
+    /// default ([`default_pace_bits_s`] of the encoders' target); 0 or less:
+    /// unpaced.
+    pub pace_bits_s: Option<f64>,
+}
+
+impl LinkSettings {
+    /// The sender's config with the pace resolved for `encoder`.
+    pub fn sender_config(&self, encoder: &EncoderSettings) -> SenderConfig {
+        let pace = self
+            .pace_bits_s
+            .unwrap_or_else(|| default_pace_bits_s(f64::from(encoder.target_bitrate_bps)));
+        SenderConfig {
+            pace_bits_s: (pace > 0.0).then_some(pace),
+            ..self.sender
+        }
+    }
 }
 
 /// One-way 2 ms: 400 km of fibre at 2/3 of the speed of light.
@@ -69,6 +98,7 @@ impl Default for LinkSettings {
     fn default() -> Self {
         Self {
             loss_fractions: vec![0.0, 0.01, 0.05],
+            keyframe_only_loss_fractions: vec![0.01, 0.05],
             path: Impairment {
                 delay: DEFAULT_LINK_DELAY,
                 jitter: DEFAULT_LINK_JITTER,
@@ -77,10 +107,12 @@ impl Default for LinkSettings {
                 rate_bits_s: Some(DEFAULT_LINK_RATE_BITS_S),
                 burst_bytes: 3000,
                 queue_bytes: DEFAULT_LINK_QUEUE_BYTES,
+                ..Impairment::default()
             },
             sender: SenderConfig::default(),
             receiver: ReceiverConfig::default(),
             intra_period_frames: None,
+            pace_bits_s: None,
         }
     }
 }
@@ -133,17 +165,36 @@ pub struct LinkCamera {
     /// The longest time between two shown frames, the run's end closing
     /// the last one (ms); the whole run when nothing was shown.
     pub longest_freeze_ms: f64,
+    /// The same over the freezes that end away from a cut: the shown
+    /// frame that ends it, and every frame it skipped, more than
+    /// [`FRAMES_AT_A_CUT`] frames after the last cut.
+    pub longest_freeze_away_from_cuts_ms: f64,
 }
 
 /// The figures of one loss rate.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LinkRow {
     pub loss_fraction: f64,
+    /// Whether the viewer asked for missing fragments (else a loss waited
+    /// for a keyframe).
+    pub repair: bool,
+    /// Repair requests the viewer sent, fragments the sender sent again,
+    /// frames completed by a repair (both cameras).
+    pub repair_requests: u64,
+    pub fragments_resent: u64,
+    pub frames_repaired: u64,
     /// Seconds of video sent.
     pub seconds: f64,
     pub cameras: [LinkCamera; 2],
     /// `None` when nothing was shown.
     pub latency: Option<Latency>,
+    /// Over the frames shown away from cuts (more than
+    /// [`FRAMES_AT_A_CUT`] frames after one); `None` without such frames.
+    pub latency_away_from_cuts: Option<Latency>,
+    /// Cuts in the row's frames.
+    pub cuts: usize,
+    /// The sender's pace, bits per second; `None`: unpaced.
+    pub pace_bits_s: Option<f64>,
     /// Warp and encode per frame at the robot, ms (mean, p95).
     pub encode: Option<super::Timing>,
     /// Sealed UDP payload the sender sent, bits per second.
@@ -161,8 +212,10 @@ pub struct LinkRow {
     /// Frames in assembly at the viewer, peak and bound (both cameras).
     pub peak_frames_in_assembly: usize,
     pub assembly_limit: usize,
-    /// Frames a newer one replaced before the viewer took them.
+    /// Frames dropped at the viewer untaken (too many waited).
     pub skipped_at_viewer: u64,
+    /// Frames decoded but not shown: a newer one came with them.
+    pub decoded_not_shown: u64,
     /// Frames the decoder failed on.
     pub decode_errors: u64,
 }
@@ -178,6 +231,14 @@ impl LinkRow {
         self.cameras
             .iter()
             .map(|c| c.longest_freeze_ms)
+            .fold(0.0, f64::max)
+    }
+
+    /// The same away from cuts.
+    pub fn longest_freeze_away_from_cuts_ms(&self) -> f64 {
+        self.cameras
+            .iter()
+            .map(|c| c.longest_freeze_away_from_cuts_ms)
             .fold(0.0, f64::max)
     }
 }
@@ -203,15 +264,23 @@ pub fn run_link_bench(
     }
     let key = random_key()?;
     let mut rows = Vec::new();
-    for (k, &loss) in config.settings.loss_fractions.iter().enumerate() {
+    let settings = &config.settings;
+    let runs = (settings.loss_fractions.iter().map(|&l| (l, true))).chain(
+        settings
+            .keyframe_only_loss_fractions
+            .iter()
+            .map(|&l| (l, false)),
+    );
+    for (k, (loss, repair)) in runs.enumerate() {
+        let way = if repair { "" } else { ", repair off" };
         log::info!(
-            "video bench: the link at {:.0} % loss, {:.1} s of both cameras in real time",
+            "video bench: the link at {:.0} % loss{way}, {:.1} s of both cameras in real time",
             loss * 100.0,
             frames.len() as f64 / config.frame_rate_hz
         );
-        let row = run_one(frames, config, loss, &key, config.seed + k as u64)?;
+        let row = run_one(frames, config, (loss, repair), &key, config.seed + k as u64)?;
         log::info!(
-            "video bench: the link at {:.0} % loss: {} of {} frames shown, longest freeze \
+            "video bench: the link at {:.0} % loss{way}: {} of {} frames shown, longest freeze \
              {:.0} ms, latency p95 {:.1} ms",
             loss * 100.0,
             row.total(|c| c.shown),
@@ -387,11 +456,13 @@ struct ViewerRun {
     shown_after_first_loss: [u64; 2],
     peak_frames_in_assembly: usize,
     decode_errors: u64,
+    decoded_not_shown: u64,
     stats: crate::transport::ReceiverStats,
 }
 
-/// The viewer's side: takes each camera's newest frame, decodes it, and
-/// keeps the decoder and the link's keyframe requests in step.
+/// The viewer's side: takes every frame that came of each camera, decodes
+/// them in order, shows the last, and keeps the decoder and the link's
+/// keyframe requests in step.
 fn run_viewer(
     mut receiver: VideoReceiver,
     stop: &AtomicBool,
@@ -409,56 +480,141 @@ fn run_viewer(
             .max(receiver.frames_in_assembly());
         for eye in Eye::BOTH {
             let i = camera_index(eye);
-            let Some(got) = receiver.take_frame(eye) else {
+            let mut newest: Option<FrameMeta> = None;
+            while let Some(got) = receiver.take_frame(eye) {
+                let meta = got.frame.meta;
+                let gap = last_taken[i].is_some_and(|last| meta.frame_seq != last.wrapping_add(1));
+                if gap {
+                    // A frame the decoder never got: what follows it is
+                    // predicted from a picture it does not have.
+                    decoders[i].frame_lost();
+                    first_loss[i].get_or_insert(meta.frame_seq);
+                }
+                last_taken[i] = Some(meta.frame_seq);
+                match decoders[i].decode_rgba(&got.frame.payload) {
+                    Ok(Some(_picture)) => {
+                        run.decoded_not_shown += u64::from(newest.is_some());
+                        newest = Some(meta);
+                    }
+                    Ok(None) => {}
+                    Err(e) => {
+                        run.decode_errors += 1;
+                        log::debug!("video bench: the {} decoder: {e}", eye.name());
+                    }
+                }
+                if decoders[i].awaiting_keyframe() {
+                    receiver.request_keyframe(eye);
+                }
+            }
+            let Some(meta) = newest else {
                 continue;
             };
-            let meta = got.frame.meta;
-            let gap = last_taken[i].is_some_and(|last| meta.frame_seq != last.wrapping_add(1));
-            if gap {
-                // A frame the decoder never got: what follows it is
-                // predicted from a picture it does not have.
-                decoders[i].frame_lost();
-                first_loss[i].get_or_insert(meta.frame_seq);
-            }
-            last_taken[i] = Some(meta.frame_seq);
-            match decoders[i].decode_rgba(&got.frame.payload) {
-                Ok(Some(_picture)) => {
-                    let shown = Shown {
-                        captured_s: clock.since_epoch_s(meta.capture_stamp_unix_s),
-                        shown_s: clock.elapsed_s(),
-                    };
-                    if let Some((seq, before)) = last_shown[i] {
-                        let gap_ms = (shown.shown_s - before) * 1e3;
-                        if gap_ms > 100.0 {
-                            log::debug!(
-                                "video bench: the {} camera froze {gap_ms:.0} ms, frames \
-                                 {seq} → {} (keyframe: {}), {:.0} ms after capture",
-                                eye.name(),
-                                meta.frame_seq,
-                                meta.keyframe,
-                                (shown.shown_s - shown.captured_s) * 1e3
-                            );
-                        }
-                    }
-                    last_shown[i] = Some((meta.frame_seq, shown.shown_s));
-                    run.shown[i].push(shown);
-                    if first_loss[i].is_some() {
-                        run.shown_after_first_loss[i] += 1;
-                    }
-                }
-                Ok(None) => {}
-                Err(e) => {
-                    run.decode_errors += 1;
-                    log::debug!("video bench: the {} decoder: {e}", eye.name());
+            let shown = Shown {
+                captured_s: clock.since_epoch_s(meta.capture_stamp_unix_s),
+                shown_s: clock.elapsed_s(),
+            };
+            if let Some((seq, before)) = last_shown[i] {
+                let gap_ms = (shown.shown_s - before) * 1e3;
+                if gap_ms > 100.0 {
+                    log::debug!(
+                        "video bench: the {} camera froze {gap_ms:.0} ms, frames \
+                         {seq} → {} (keyframe: {}), {:.0} ms after capture",
+                        eye.name(),
+                        meta.frame_seq,
+                        meta.keyframe,
+                        (shown.shown_s - shown.captured_s) * 1e3
+                    );
                 }
             }
-            if decoders[i].awaiting_keyframe() {
-                receiver.request_keyframe(eye);
+            last_shown[i] = Some((meta.frame_seq, shown.shown_s));
+            run.shown[i].push(shown);
+            if first_loss[i].is_some() {
+                run.shown_after_first_loss[i] += 1;
             }
         }
     }
     run.stats = receiver.stats();
     Ok(run)
+}
+
+/// Until the viewer's hello (said again while the robot is silent) has
+/// come: frames go nowhere before.
+fn await_viewer(sender: &Mutex<VideoSender>) -> Result<(), BenchError> {
+    let heard_by = Instant::now() + Duration::from_secs(5);
+    while lock(sender).viewer().is_none() {
+        if Instant::now() > heard_by {
+            return Err(BenchError::Link(
+                "the viewer's hello never reached the sender".into(),
+            ));
+        }
+        lock(sender).poll(Duration::from_millis(5))?;
+    }
+    Ok(())
+}
+
+/// Polls the sender every millisecond until `done`, as `gazexr robot`'s
+/// link thread does: repair requests are answered within a millisecond,
+/// not at the cameras' next tick.
+fn poll_until(sender: &Mutex<VideoSender>, done: &AtomicBool) {
+    while !done.load(Ordering::Relaxed) {
+        if let Err(e) = lock(sender).poll(Duration::ZERO) {
+            log::debug!("video bench: the sender's poll: {e}");
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+/// What the shown frames came to, over both cameras.
+struct ShownFigures {
+    latency: Option<Latency>,
+    latency_away_from_cuts: Option<Latency>,
+    cuts: usize,
+}
+
+/// Latencies, and each camera's counts and freezes (into `cameras`), from
+/// what the viewer showed of `frames`, ticked from `start_s` every
+/// `period_s`.
+fn shown_figures(
+    frames: &[LinkFrame],
+    viewer: &ViewerRun,
+    cameras: &mut [CameraRun; 2],
+    start_s: f64,
+    period_s: f64,
+) -> ShownFigures {
+    // Each shown frame's tick, and whether it is at a cut.
+    let tick = |s: &Shown| ((s.captured_s - start_s) / period_s).round().max(0.0) as usize;
+    let cut_ticks: Vec<usize> = (0..frames.len()).filter(|&k| frames[k].cut).collect();
+    let at_cut = |k: usize| cut_ticks.iter().any(|&c| c <= k && k < c + FRAMES_AT_A_CUT);
+    let all: Vec<&Shown> = viewer.shown.iter().flatten().collect();
+    let latency = latency_of(all.iter().copied());
+    let latency_away_from_cuts = latency_of(all.iter().copied().filter(|s| !at_cut(tick(s))));
+    // The run ends when the last tick's frame would have been shown.
+    let last_tick_s = start_s + (frames.len() - 1) as f64 * period_s;
+    let end_s = last_tick_s + latency.map_or(0.0, |l| l.p50_ms / 1e3);
+    for (i, run) in cameras.iter_mut().enumerate() {
+        let c = &mut run.camera;
+        let stats = &viewer.stats.cameras[i];
+        c.shown = viewer.shown[i].len() as u64;
+        c.shown_after_first_loss = viewer.shown_after_first_loss[i];
+        c.lost = stats.assembly.lost;
+        c.keyframe_requests_sent = stats.keyframe_requests_sent;
+        c.longest_freeze_ms = longest_freeze_ms(&viewer.shown[i], start_s, end_s, |_, _| true);
+        // A freeze is at a cut when a frame it skipped, or the one that
+        // ends it, is at one: ticks ka+1..=kb meet c..c+FRAMES_AT_A_CUT.
+        let spans_cut = |a: &Shown, b: &Shown| {
+            let (ka, kb) = (tick(a), tick(b));
+            cut_ticks
+                .iter()
+                .any(|&c| c <= kb && ka + 1 < c + FRAMES_AT_A_CUT)
+        };
+        c.longest_freeze_away_from_cuts_ms =
+            longest_freeze_ms(&viewer.shown[i], start_s, end_s, |a, b| !spans_cut(a, b));
+    }
+    ShownFigures {
+        latency,
+        latency_away_from_cuts,
+        cuts: cut_ticks.len(),
+    }
 }
 
 /// Nearest-rank percentile of sorted samples.
@@ -467,17 +623,36 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[rank - 1]
 }
 
-/// The longest gap between shown frames, the run's end (`end_s`) closing
-/// the last; from `start_s` when nothing was shown (ms).
-fn longest_freeze_ms(shown: &[Shown], start_s: f64, end_s: f64) -> f64 {
+/// The longest gap between shown frames that `counts` (the frames either
+/// side of it), the run's end (`end_s`) closing the last; from `start_s`
+/// when nothing was shown (ms).
+fn longest_freeze_ms(
+    shown: &[Shown],
+    start_s: f64,
+    end_s: f64,
+    counts: impl Fn(&Shown, &Shown) -> bool,
+) -> f64 {
     let Some(last) = shown.last() else {
         return (end_s - start_s) * 1e3;
     };
     let between = shown
         .windows(2)
+        .filter(|w| counts(&w[0], &w[1]))
         .map(|w| w[1].shown_s - w[0].shown_s)
         .fold(0.0, f64::max);
     between.max(end_s - last.shown_s) * 1e3
+}
+
+/// Capture → shown over `shown`; `None` when empty.
+fn latency_of<'a>(shown: impl Iterator<Item = &'a Shown>) -> Option<Latency> {
+    let mut ms: Vec<f64> = shown.map(|s| (s.shown_s - s.captured_s) * 1e3).collect();
+    ms.sort_by(f64::total_cmp);
+    let max_ms = *ms.last()?;
+    Some(Latency {
+        p50_ms: percentile(&ms, 0.5),
+        p95_ms: percentile(&ms, 0.95),
+        max_ms,
+    })
 }
 
 /// One loss rate: proxy, sender and receiver up, both cameras sent in
@@ -485,13 +660,22 @@ fn longest_freeze_ms(shown: &[Shown], start_s: f64, end_s: f64) -> f64 {
 fn run_one(
     frames: &[LinkFrame],
     config: &LinkBenchConfig,
-    loss: f64,
+    (loss, repair): (f64, bool),
     key: &VideoKey,
     seed: u64,
 ) -> Result<LinkRow, BenchError> {
     let loopback = SocketAddr::from((Ipv4Addr::LOCALHOST, 0));
     let settings = &config.settings;
-    let sender = VideoSender::bind(loopback, Some(key.clone()), settings.sender)?;
+    let receiver_config = if repair {
+        settings.receiver
+    } else {
+        ReceiverConfig {
+            reassembly: ReassemblerConfig::keyframe_only(),
+            ..settings.receiver
+        }
+    };
+    let sender_config = settings.sender_config(&config.encoder);
+    let sender = VideoSender::bind(loopback, Some(key.clone()), sender_config)?;
     let path = Impairment {
         loss,
         ..settings.path
@@ -502,38 +686,30 @@ fn run_one(
         ProxyConfig::symmetric(path, seed),
     )
     .map_err(BenchError::Proxy)?;
-    let receiver =
-        VideoReceiver::connect(proxy.listen_addr(), Some(key.clone()), settings.receiver)?;
+    let receiver = VideoReceiver::connect(proxy.listen_addr(), Some(key.clone()), receiver_config)?;
     let sender = Mutex::new(sender);
     let stop = AtomicBool::new(false);
+    let cameras_done = AtomicBool::new(false);
     let clock = RunClock::now();
     let period_s = 1.0 / config.frame_rate_hz;
     let (sent, viewer) = std::thread::scope(|s| {
         let viewer = s.spawn(|| run_viewer(receiver, &stop, clock));
-        let sent = (|| {
-            // The viewer's hello (said again while the robot is silent)
-            // must have come before frames go anywhere.
-            let heard_by = Instant::now() + Duration::from_secs(5);
-            while lock(&sender).viewer().is_none() {
-                if Instant::now() > heard_by {
-                    return Err(BenchError::Link(
-                        "the viewer's hello never reached the sender".into(),
-                    ));
-                }
-                lock(&sender).poll(Duration::from_millis(5))?;
-            }
+        let sent = (|| -> Result<_, BenchError> {
+            await_viewer(&sender)?;
             let start = Instant::now() + Duration::from_millis(20);
+            let poller = s.spawn(|| poll_until(&sender, &cameras_done));
             let cameras = Eye::BOTH.map(|eye| {
                 let sender = &sender;
                 s.spawn(move || run_camera(eye, frames, sender, config, clock, start, loss))
             });
             let [left, right] = cameras.map(|c| c.join().map_err(|_| BenchError::ThreadPanicked));
+            // What is still on its way (a full queue, the delay, a repair)
+            // arrives.
+            std::thread::sleep(Duration::from_millis(300));
+            cameras_done.store(true, Ordering::Relaxed);
+            poller.join().map_err(|_| BenchError::ThreadPanicked)?;
             Ok(([left??, right??], start))
         })();
-        if sent.is_ok() {
-            // What is still on its way (a full queue, the delay) arrives.
-            std::thread::sleep(Duration::from_millis(300));
-        }
         // Always: the viewer's thread runs until told, and the scope
         // waits for it.
         stop.store(true, Ordering::Relaxed);
@@ -547,36 +723,23 @@ fn run_one(
 
     let start_s = start.duration_since(clock.epoch).as_secs_f64();
     let seconds = frames.len() as f64 * period_s;
-    let mut latencies_ms: Vec<f64> = viewer
-        .shown
-        .iter()
-        .flatten()
-        .map(|s| (s.shown_s - s.captured_s) * 1e3)
-        .collect();
-    latencies_ms.sort_by(f64::total_cmp);
-    let latency = (!latencies_ms.is_empty()).then(|| Latency {
-        p50_ms: percentile(&latencies_ms, 0.5),
-        p95_ms: percentile(&latencies_ms, 0.95),
-        max_ms: latencies_ms[latencies_ms.len() - 1],
-    });
-    // The run ends when the last tick's frame would have been shown.
-    let last_tick_s = start_s + (frames.len() - 1) as f64 * period_s;
-    let end_s = last_tick_s + latency.map_or(0.0, |l| l.p50_ms / 1e3);
-    for (i, run) in cameras.iter_mut().enumerate() {
-        let c = &mut run.camera;
-        let stats = &viewer.stats.cameras[i];
-        c.shown = viewer.shown[i].len() as u64;
-        c.shown_after_first_loss = viewer.shown_after_first_loss[i];
-        c.lost = stats.assembly.lost;
-        c.keyframe_requests_sent = stats.keyframe_requests_sent;
-        c.longest_freeze_ms = longest_freeze_ms(&viewer.shown[i], start_s, end_s);
-    }
+    let shown = shown_figures(frames, &viewer, &mut cameras, start_s, period_s);
     let encode_ms: Vec<f64> = cameras.iter().flat_map(|c| c.encode_ms.clone()).collect();
+    let assembly = |f: fn(&crate::wire::AssemblyCounts) -> u64| {
+        viewer.stats.cameras.iter().map(|c| f(&c.assembly)).sum()
+    };
     Ok(LinkRow {
         loss_fraction: loss,
+        repair,
+        repair_requests: assembly(|a| a.repair_requests),
+        fragments_resent: sender_stats.fragments_resent,
+        frames_repaired: assembly(|a| a.repaired),
         seconds,
         cameras: cameras.map(|c| c.camera),
-        latency,
+        latency: shown.latency,
+        latency_away_from_cuts: shown.latency_away_from_cuts,
+        cuts: shown.cuts,
+        pace_bits_s: sender_config.pace_bits_s,
         encode: super::timing(&encode_ms),
         wire_bitrate_bps: sender_stats.bytes_sent as f64 * 8.0 / seconds,
         keyframe_requests_heard: sender_stats.keyframe_requests,
@@ -586,8 +749,9 @@ fn run_one(
         peak_queue_bytes: proxy_counts.to_client.max_queued_bytes,
         queue_limit_bytes: path.queue_bytes,
         peak_frames_in_assembly: viewer.peak_frames_in_assembly,
-        assembly_limit: 2 * settings.receiver.reassembly.max_frames_in_assembly,
+        assembly_limit: 2 * receiver_config.reassembly.max_frames_in_assembly,
         skipped_at_viewer: viewer.stats.cameras.iter().map(|c| c.skipped).sum(),
+        decoded_not_shown: viewer.decoded_not_shown,
         decode_errors: viewer.decode_errors,
     })
 }

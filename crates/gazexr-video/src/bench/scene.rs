@@ -50,6 +50,9 @@ pub struct SceneConfig {
 pub struct StereoFrame {
     pub images: [RgbImage; 2],
     pub gaze_px: [DVec2; 2],
+    /// The first frame of a new photograph (not the sequence's first): a
+    /// cut, where both cameras' whole image changes at once.
+    pub cut: bool,
 }
 
 /// SplitMix64: a small seeded generator, enough for noise and motion.
@@ -186,6 +189,7 @@ impl Scene {
         let dt = 1.0 / self.config.frame_rate_hz;
         let t_s = self.frame as f64 * dt;
         let photo = ((t_s / self.config.seconds_per_photo) as usize) % self.worlds.len();
+        let cut = photo != self.photo && self.frame > 0;
         if photo != self.photo {
             self.start_photo(photo);
             self.next_change_s = t_s + 0.5;
@@ -210,7 +214,11 @@ impl Scene {
         let images = views.map(|v| self.render(v, zoom));
         let gaze_px = views.map(|v| centre + (self.target_px - v) / zoom);
         self.frame += 1;
-        StereoFrame { images, gaze_px }
+        StereoFrame {
+            images,
+            gaze_px,
+            cut,
+        }
     }
 
     /// One camera's image: the world around `view_px` at `zoom`, sampled

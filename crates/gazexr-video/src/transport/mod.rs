@@ -6,9 +6,11 @@
 //! reachable. Every datagram is sealed ([`crate::seal`]); frames are cut
 //! and put back together by [`crate::wire`].
 //!
-//! Nothing queues: a frame that cannot be sent at once (the socket's buffer
-//! full) is cut short, not kept; the receiver keeps one frame per camera,
-//! and a newer one replaces a frame not taken yet (counted as skipped).
+//! Nothing queues without bound: a frame that cannot be sent (the socket's
+//! buffer or the pace's wait full) is cut short, not kept; a lost datagram
+//! is asked for again and sent again from the sender's last frames, within
+//! a budget; the receiver keeps a few complete frames per camera in order
+//! until taken.
 //! Both ends are plain structs for one thread each: the sender's thread
 //! calls [`VideoSender::send_frame`] and, between frames,
 //! [`VideoSender::poll`]; the receiver's thread calls
@@ -27,15 +29,17 @@
 //!
 //! An attacker on the path who holds back the viewer's hello and sends it
 //! on from an address of their own first gets the frames sent there until
-//! the viewer's next hello (a second); they stay sealed. Frames are not
-//! paced: a keyframe leaves as one burst, which a bandwidth-capped path's
-//! queue must absorb.
+//! the viewer's next hello (a second); they stay sealed.
 
 mod receiver;
 mod sender;
 
-pub use receiver::{CameraStats, ReceivedFrame, ReceiverConfig, ReceiverStats, VideoReceiver};
-pub use sender::{SendOutcome, SenderConfig, SenderStats, VideoSender};
+pub use receiver::{
+    CameraStats, ReceivedFrame, ReceiverConfig, ReceiverStats, VideoReceiver, MAX_FRAMES_WAITING,
+};
+pub use sender::{
+    default_pace_bits_s, SendOutcome, SenderConfig, SenderStats, VideoSender, PACE_OVER_TARGET,
+};
 
 use std::io;
 use std::net::{SocketAddr, UdpSocket};

@@ -1,6 +1,9 @@
-//! The viewer's end: dials the robot, says hello, asks for keyframes, and
-//! keeps the newest complete frame of each camera.
+//! The viewer's end: dials the robot, says hello, asks for missing
+//! fragments and keyframes, and keeps each camera's complete frames in
+//! order until they are taken (a few at most: the decoder needs each, the
+//! viewer shows the newest).
 
+use std::collections::VecDeque;
 use std::net::{IpAddr, Ipv4Addr, Ipv6Addr, SocketAddr};
 use std::time::{Duration, Instant};
 
@@ -10,8 +13,16 @@ use super::{unix_now_s, RateMeter, Socket, TransportError};
 use crate::seal::{Direction, OpenCounts, Opener, Sealer, VideoKey};
 use crate::wire::{
     camera_index, parse, AssemblyCounts, Control, Frame, Message, Pushed, Reassembler,
-    ReassemblerConfig, ReceiverReport,
+    ReassemblerConfig, ReceiverReport, RepairRequest,
 };
+
+/// Complete frames kept per camera until taken; one more drops the oldest
+/// (counted as skipped: the decoder then asks for a keyframe).
+pub const MAX_FRAMES_WAITING: usize = 8;
+
+/// The loss fraction's window: short, so that an overfull path pauses
+/// repair within a few frames ([`ReceiverConfig::repair_max_loss`]).
+const LOSS_WINDOW: Duration = Duration::from_millis(250);
 use gazexr_core::clock::{ClockMap, DEFAULT_CLOCK_SAMPLES};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -29,6 +40,12 @@ pub struct ReceiverConfig {
     pub local_addr: Option<SocketAddr>,
     /// Deliveries the clock map takes its fastest from.
     pub clock_samples: usize,
+    /// Over this fraction of datagrams lost in the last quarter second, or
+    /// a frame delayed this much more than the fastest delivery (seconds:
+    /// a queue on the path), repair is paused
+    /// ([`Reassembler::pause_repair`]): an overfull path.
+    pub repair_max_loss: f64,
+    pub repair_max_delay_s: f64,
 }
 
 impl Default for ReceiverConfig {
@@ -39,6 +56,8 @@ impl Default for ReceiverConfig {
             keyframe_request_interval: Duration::from_millis(250),
             local_addr: None,
             clock_samples: DEFAULT_CLOCK_SAMPLES,
+            repair_max_loss: 0.2,
+            repair_max_delay_s: 0.15,
         }
     }
 }
@@ -60,7 +79,7 @@ pub struct CameraStats {
     pub assembly: AssemblyCounts,
     /// Frames handed out by [`VideoReceiver::take_frame`].
     pub taken: u64,
-    /// Frames replaced by a newer one before anybody took them.
+    /// Frames dropped untaken: more than [`MAX_FRAMES_WAITING`] waited.
     pub skipped: u64,
     pub keyframe_requests_sent: u64,
     /// Now less the newest complete frame's capture, on this machine's
@@ -78,7 +97,8 @@ pub struct ReceiverStats {
     pub bitrate_bits_s: f64,
     /// Datagrams opened.
     pub datagrams: u64,
-    /// Datagrams lost over the last second (from the sender's counter).
+    /// Datagrams lost over the last quarter second (from the sender's
+    /// counter).
     pub loss_fraction: f64,
     /// What the seal took and dropped (forged, replayed, mismatched, ...).
     pub seal: OpenCounts,
@@ -86,8 +106,12 @@ pub struct ReceiverStats {
     pub malformed_bodies: u64,
     /// Datagrams from another address than the robot's.
     pub foreign: u64,
-    /// Hellos and keyframe requests that could not be sent.
+    /// Hellos, repair and keyframe requests that could not be sent.
     pub send_failures: u64,
+    /// Repair paused: over [`ReceiverConfig::repair_max_loss`] lost, or a
+    /// frame over [`ReceiverConfig::repair_max_delay_s`] late, in the
+    /// last second.
+    pub repair_paused: bool,
     /// Left, right.
     pub cameras: [CameraStats; 2],
     /// This machine's clock less the robot's, by the fastest delivery.
@@ -111,7 +135,7 @@ impl ReceiverStats {
     }
 }
 
-/// Datagrams lost over the last second, from the gaps in the counter of the
+/// Datagrams lost over the last [`LOSS_WINDOW`], from the gaps in the counter of the
 /// sender's session.
 #[derive(Debug, Clone, Copy, Default)]
 struct LossMeter {
@@ -150,10 +174,10 @@ impl LossMeter {
     }
 }
 
-/// Per camera: the frame not taken yet, and the requests sent.
+/// Per camera: the frames not taken yet, and the requests sent.
 #[derive(Debug, Default)]
 struct CameraEnd {
-    newest: Option<ReceivedFrame>,
+    waiting: VecDeque<ReceivedFrame>,
     newest_captured_local_unix_s: Option<f64>,
     taken: u64,
     skipped: u64,
@@ -181,6 +205,10 @@ struct Link {
     cameras: [CameraEnd; 2],
     rate: RateMeter,
     loss: LossMeter,
+    loss_rolled: Instant,
+    repair_paused: bool,
+    /// The newest frame's delay over the fastest delivery, seconds.
+    excess_delay_s: f64,
     datagrams: u64,
     malformed_bodies: u64,
     foreign: u64,
@@ -188,6 +216,7 @@ struct Link {
     last_heard: Option<Instant>,
     last_hello: Option<Instant>,
     scratch: Vec<u8>,
+    repairs: Vec<RepairRequest>,
 }
 
 /// The viewer's end of the video link.
@@ -227,6 +256,9 @@ impl VideoReceiver {
                 cameras: Default::default(),
                 rate: RateMeter::new(now),
                 loss: LossMeter::default(),
+                loss_rolled: now,
+                repair_paused: false,
+                excess_delay_s: 0.0,
                 datagrams: 0,
                 malformed_bodies: 0,
                 foreign: 0,
@@ -234,6 +266,7 @@ impl VideoReceiver {
                 last_heard: None,
                 last_hello: None,
                 scratch: Vec::new(),
+                repairs: Vec::new(),
             },
             body: Vec::new(),
             datagram: Vec::new(),
@@ -251,8 +284,9 @@ impl VideoReceiver {
     }
 
     /// Takes what came (waiting up to `wait` for the first datagram), gives
-    /// up stale frames in assembly, and sends the hello and keyframe
-    /// requests that are due.
+    /// up stale frames in assembly, and sends the hello, repair and
+    /// keyframe requests that are due. Repairs are timed by the polls: a
+    /// caller polls every few milliseconds (`wait` of 1 or 2 ms).
     pub fn poll(&mut self, wait: Duration) -> Result<(), TransportError> {
         let link = &mut self.link;
         self.socket
@@ -260,17 +294,22 @@ impl VideoReceiver {
         let now = Instant::now();
         let now_s = now.duration_since(self.link.epoch).as_secs_f64();
         self.link.reassembler.expire(now_s);
-        if self.link.rate.roll(now) {
+        self.link.release();
+        self.link.rate.roll(now);
+        if now.duration_since(self.link.loss_rolled) >= LOSS_WINDOW {
+            self.link.loss_rolled = now;
             self.link.loss.roll();
         }
         self.send_due(now);
         Ok(())
     }
 
-    /// The newest complete frame of `camera` not taken yet.
+    /// The oldest complete frame of `camera` not taken yet: a caller takes
+    /// them all, decodes each (a frame refers to the one before) and shows
+    /// the last.
     pub fn take_frame(&mut self, camera: Eye) -> Option<ReceivedFrame> {
         let end = &mut self.link.cameras[camera_index(camera)];
-        let frame = end.newest.take();
+        let frame = end.waiting.pop_front();
         if frame.is_some() {
             end.taken += 1;
         }
@@ -323,6 +362,7 @@ impl VideoReceiver {
             malformed_bodies: link.malformed_bodies,
             foreign: link.foreign,
             send_failures: link.send_failures,
+            repair_paused: link.repair_paused,
             cameras: Eye::BOTH.map(camera),
             clock_offset_s: link.clock.offset_s(),
         }
@@ -349,6 +389,22 @@ impl VideoReceiver {
             let report = self.stats().report();
             self.send(Control::Hello(report));
         }
+        let now_s = now.duration_since(self.link.epoch).as_secs_f64();
+        // An overfull path, not a stray loss: sending again would add to
+        // what it cannot carry. Seen by the loss, or sooner by a queue
+        // that grows before it overflows. Resumed only under half of each
+        // bar, so that a path overfull on average does not flip back at
+        // each lucky quarter second.
+        let scale = if self.link.repair_paused { 0.5 } else { 1.0 };
+        self.link.repair_paused = self.link.loss.fraction > scale * self.config.repair_max_loss
+            || self.link.excess_delay_s > scale * self.config.repair_max_delay_s;
+        self.link.reassembler.pause_repair(self.link.repair_paused);
+        let mut repairs = std::mem::take(&mut self.link.repairs);
+        self.link.reassembler.repairs_due(now_s, &mut repairs);
+        for request in repairs.drain(..) {
+            self.send(Control::Repair(request));
+        }
+        self.link.repairs = repairs;
         for camera in Eye::BOTH {
             let reassembler = &self.link.reassembler;
             let end = &self.link.cameras[camera_index(camera)];
@@ -420,16 +476,26 @@ impl Link {
         if let Pushed::Frame(frame) = self.reassembler.push(opened.session_id, &fragment, now_s) {
             self.deliver(frame);
         }
+        self.release();
     }
 
-    /// A complete frame replaces the one of its camera not taken yet.
+    /// The frames a repair let out with the one a push returned.
+    fn release(&mut self) {
+        while let Some(frame) = self.reassembler.take_released() {
+            self.deliver(frame);
+        }
+    }
+
+    /// A complete frame joins its camera's frames not taken yet.
     fn deliver(&mut self, frame: Frame) {
         let arrived_unix_s = unix_now_s();
         let captured_local_unix_s = self
             .clock
             .observe(frame.meta.capture_stamp_unix_s, arrived_unix_s);
+        self.excess_delay_s = arrived_unix_s - captured_local_unix_s;
         let end = &mut self.cameras[camera_index(frame.meta.camera)];
-        if end.newest.is_some() {
+        if end.waiting.len() >= MAX_FRAMES_WAITING {
+            end.waiting.pop_front();
             end.skipped += 1;
         }
         if frame.meta.keyframe {
@@ -438,7 +504,7 @@ impl Link {
             end.decoder_wants_keyframe = false;
         }
         end.newest_captured_local_unix_s = Some(captured_local_unix_s);
-        end.newest = Some(ReceivedFrame {
+        end.waiting.push_back(ReceivedFrame {
             frame,
             captured_local_unix_s,
             arrived_unix_s,

@@ -1,18 +1,20 @@
 //! The robot's end: sends each coded frame to the viewer that said hello
 //! last, and hears its keyframe requests and counts.
 
+use std::collections::VecDeque;
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
 use gazexr_core::stereo::Eye;
 
 use super::{RateMeter, Socket, TransportError};
-use crate::seal::{Direction, OpenCounts, Opener, Sealer, VideoKey};
+use crate::seal::{Direction, OpenCounts, Opener, Sealer, VideoKey, SEAL_OVERHEAD_BYTES};
 use crate::wire::{
-    camera_index, parse, Control, Fragments, Frame, Message, ReceiverReport, WireConfig,
+    camera_index, parse, Control, Fragments, Frame, Message, ReceiverReport, RepairRequest,
+    WireConfig,
 };
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SenderConfig {
     pub wire: WireConfig,
     /// No word from the viewer for this long and frames stop (the viewer
@@ -31,6 +33,25 @@ pub struct SenderConfig {
     /// Shorter than a frame, so the wait is one frame. Keyframes the
     /// encoder makes itself (a scene cut) are not spaced. Zero: no wait.
     pub keyframe_spacing: Duration,
+    /// Sent frames kept for repair requests, per camera, at most this
+    /// many and this old: a request for one gone asks for a keyframe.
+    pub repair_history_frames: usize,
+    pub repair_history_age: Duration,
+    /// Each fragment is sent again at most this many times (the viewer
+    /// asks again each round trip until its deadline).
+    pub max_resends_per_fragment: u32,
+    /// Bytes sent again are at most this fraction of the frames' bytes
+    /// (with a few datagrams' start): a stray loss costs a percent or two,
+    /// an overfull path's losses would otherwise double its load.
+    pub repair_budget: f64,
+    /// Datagrams leave no faster than this (bits per second of UDP
+    /// payload), so that a frame larger than the path's queue (both
+    /// cameras at a cut, a keyframe) waits here rather than being dropped
+    /// there; repairs go first. The uplink's rate, a little under; `None`:
+    /// every datagram at once.
+    pub pace_bits_s: Option<f64>,
+    /// The most a datagram waits for the pace: past it a frame is cut short.
+    pub pace_max_wait: Duration,
 }
 
 impl Default for SenderConfig {
@@ -40,6 +61,12 @@ impl Default for SenderConfig {
             viewer_timeout: Duration::from_secs(3),
             min_keyframe_interval: Duration::from_millis(150),
             keyframe_spacing: Duration::from_millis(25),
+            repair_history_frames: 8,
+            repair_history_age: Duration::from_millis(250),
+            max_resends_per_fragment: 4,
+            repair_budget: 0.15,
+            pace_bits_s: None,
+            pace_max_wait: Duration::from_millis(150),
         }
     }
 }
@@ -72,6 +99,15 @@ pub struct SenderStats {
     pub send_errors: u64,
     /// Keyframe requests heard (each camera, every one).
     pub keyframe_requests: u64,
+    /// Repair requests heard; of them, for a frame no longer kept (a
+    /// keyframe was asked for instead).
+    pub repair_requests: u64,
+    pub repairs_gone: u64,
+    /// Fragments sent again for repair requests.
+    pub fragments_resent: u64,
+    /// Repairs cut short: the budget ([`SenderConfig::repair_budget`]) was
+    /// spent.
+    pub repairs_over_budget: u64,
     /// What the seal took and dropped of the viewer's datagrams.
     pub seal: OpenCounts,
     /// Opened datagrams that held no control message.
@@ -82,13 +118,24 @@ pub struct SenderStats {
     pub viewer_report: Option<ReceiverReport>,
 }
 
-/// Per camera: the keyframe asked for, and the newest one sent.
-#[derive(Debug, Clone, Copy, Default)]
+/// Per camera: the keyframe asked for, the newest one sent, and the frames
+/// kept for repair.
+#[derive(Debug, Default)]
 struct CameraEnd {
     keyframe_wanted: bool,
     last_keyframe: Option<(u32, Instant)>,
     /// When a keyframe was last taken for the encoder.
     keyframe_at: Option<Instant>,
+    history: VecDeque<Kept>,
+}
+
+/// A sent frame kept for repair.
+#[derive(Debug)]
+struct Kept {
+    frame: Frame,
+    sent_at: Instant,
+    /// Times each fragment was sent again.
+    resends: Vec<u32>,
 }
 
 /// Everything but the socket (see the receiver's `Link`).
@@ -101,6 +148,85 @@ struct Link {
     cameras: [CameraEnd; 2],
     stats: SenderStats,
     scratch: Vec<u8>,
+    /// Repair requests heard in this poll, answered after it.
+    repairs: Vec<RepairRequest>,
+}
+
+/// Sealed datagrams waiting for the pace: a token bucket of bytes.
+#[derive(Debug)]
+struct Pacer {
+    bytes_s: f64,
+    burst_bytes: f64,
+    tokens: f64,
+    refilled: Instant,
+    queue: VecDeque<Vec<u8>>,
+    queued_bytes: usize,
+    max_queued_bytes: usize,
+}
+
+impl Pacer {
+    /// Up to `max_wait` of datagrams at `bits_s`; four full datagrams may
+    /// leave at once.
+    fn new(bits_s: f64, max_wait: Duration, datagram_bytes: usize, now: Instant) -> Self {
+        let bytes_s = (bits_s / 8.0).max(1.0);
+        let burst_bytes = 4.0 * datagram_bytes as f64;
+        Self {
+            bytes_s,
+            burst_bytes,
+            tokens: burst_bytes,
+            refilled: now,
+            queue: VecDeque::new(),
+            queued_bytes: 0,
+            max_queued_bytes: (bytes_s * max_wait.as_secs_f64()) as usize,
+        }
+    }
+
+    fn refill(&mut self, now: Instant) {
+        let elapsed_s = now.duration_since(self.refilled).as_secs_f64();
+        self.tokens = (self.tokens + elapsed_s * self.bytes_s).min(self.burst_bytes);
+        self.refilled = now;
+    }
+
+    /// Whether `len` bytes may leave now (nothing waiting before them).
+    fn take(&mut self, len: usize) -> bool {
+        if self.tokens < len as f64 {
+            return false;
+        }
+        self.tokens -= len as f64;
+        true
+    }
+
+    /// Queues a datagram (first when `urgent`); false when the wait is full.
+    fn queue(&mut self, datagram: &[u8], urgent: bool) -> bool {
+        if self.queued_bytes + datagram.len() > self.max_queued_bytes {
+            return false;
+        }
+        self.queued_bytes += datagram.len();
+        if urgent {
+            self.queue.push_front(datagram.to_vec());
+        } else {
+            self.queue.push_back(datagram.to_vec());
+        }
+        true
+    }
+
+    /// The next datagram due now, if any.
+    fn next_due(&mut self) -> Option<Vec<u8>> {
+        let len = self.queue.front()?.len();
+        if !self.take(len) {
+            return None;
+        }
+        self.queued_bytes -= len;
+        self.queue.pop_front()
+    }
+}
+
+/// What became of one datagram handed to the socket or the pacer.
+enum Transmit {
+    /// Left, or queued for the pace.
+    Accepted,
+    /// The socket's buffer or the pace's wait is full.
+    Full,
 }
 
 /// The robot's end of the video link.
@@ -110,8 +236,25 @@ pub struct VideoSender {
     sealer: Sealer,
     rate: RateMeter,
     link: Link,
+    pacer: Option<Pacer>,
+    /// Bytes that repairs may still send ([`SenderConfig::repair_budget`]).
+    repair_budget_bytes: f64,
     body: Vec<u8>,
     datagram: Vec<u8>,
+}
+
+/// The repair budget's cap: about one photo cut's datagrams (both cameras'
+/// frames as large as keyframes), so that a burst lost at once is repaired.
+const MAX_REPAIR_BUDGET_BYTES: f64 = 32_000.0;
+
+/// The pace over the cameras' target bitrate when none is configured: room
+/// for a keyframe or a cut to leave in a few frames' time, while a path
+/// slower than the pace fills its queue only by the difference.
+pub const PACE_OVER_TARGET: f64 = 2.5;
+
+/// The pace for two cameras at `per_camera_bits_s` each (bits per second).
+pub fn default_pace_bits_s(per_camera_bits_s: f64) -> f64 {
+    PACE_OVER_TARGET * 2.0 * per_camera_bits_s
 }
 
 impl VideoSender {
@@ -127,10 +270,17 @@ impl VideoSender {
         }
         config.wire.validate()?;
         let socket = Socket::bind(local)?;
+        let now = Instant::now();
+        let pacer = config
+            .pace_bits_s
+            .filter(|r| r.is_finite() && *r > 0.0)
+            .map(|r| Pacer::new(r, config.pace_max_wait, config.wire.max_datagram_bytes, now));
         Ok(Self {
             socket,
             sealer: Sealer::new(key.as_ref(), Direction::RobotToViewer)?,
-            rate: RateMeter::new(Instant::now()),
+            rate: RateMeter::new(now),
+            pacer,
+            repair_budget_bytes: MAX_REPAIR_BUDGET_BYTES,
             link: Link {
                 config,
                 open_mode: key.is_none(),
@@ -139,6 +289,7 @@ impl VideoSender {
                 cameras: Default::default(),
                 stats: SenderStats::default(),
                 scratch: Vec::new(),
+                repairs: Vec::new(),
             },
             body: Vec::new(),
             datagram: Vec::new(),
@@ -155,12 +306,128 @@ impl VideoSender {
     }
 
     /// Takes the viewer's datagrams (waiting up to `wait` for the first):
-    /// hellos, keyframe requests.
+    /// hellos, keyframe requests, and repair requests, which it answers.
     pub fn poll(&mut self, wait: Duration) -> Result<(), TransportError> {
         let link = &mut self.link;
         self.socket
             .receive(wait, |bytes, from| link.handle(bytes, from))?;
-        self.rate.roll(Instant::now());
+        let now = Instant::now();
+        let repairs = std::mem::take(&mut self.link.repairs);
+        for request in &repairs {
+            self.repair(request, now)?;
+        }
+        self.link.repairs = repairs;
+        self.link.repairs.clear();
+        self.drain_paced(now)?;
+        self.rate.roll(now);
+        Ok(())
+    }
+
+    /// Sends what the pace allows of the datagrams waiting for it (all of
+    /// them dropped when no viewer is left).
+    fn drain_paced(&mut self, now: Instant) -> Result<(), TransportError> {
+        let Some(pacer) = &mut self.pacer else {
+            return Ok(());
+        };
+        pacer.refill(now);
+        let Some(to) = self.link.viewer_now(now) else {
+            pacer.queue.clear();
+            pacer.queued_bytes = 0;
+            return Ok(());
+        };
+        while let Some(datagram) = pacer.next_due() {
+            match self.socket.send(&datagram, to) {
+                Ok(true) => {
+                    self.rate.add(datagram.len());
+                    self.link.stats.datagrams_sent += 1;
+                    self.link.stats.bytes_sent += datagram.len() as u64;
+                }
+                // The socket's buffer is full: this one is lost (a repair
+                // asks for it), the rest wait.
+                Ok(false) => break,
+                Err(source) => {
+                    self.link.stats.send_errors += 1;
+                    return Err(TransportError::Send { to, source });
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// `self.datagram` to `to` now, or into the pace's wait (first when
+    /// `urgent`: a repair).
+    fn transmit(&mut self, to: SocketAddr, urgent: bool) -> Result<Transmit, TransportError> {
+        if let Some(pacer) = &mut self.pacer {
+            pacer.refill(Instant::now());
+            let now_ok = (urgent || pacer.queue.is_empty()) && pacer.take(self.datagram.len());
+            if !now_ok {
+                return Ok(if pacer.queue(&self.datagram, urgent) {
+                    Transmit::Accepted
+                } else {
+                    Transmit::Full
+                });
+            }
+        }
+        match self.socket.send(&self.datagram, to) {
+            Ok(true) => {
+                self.rate.add(self.datagram.len());
+                self.link.stats.datagrams_sent += 1;
+                self.link.stats.bytes_sent += self.datagram.len() as u64;
+                Ok(Transmit::Accepted)
+            }
+            Ok(false) => Ok(Transmit::Full),
+            Err(source) => {
+                self.link.stats.send_errors += 1;
+                Err(TransportError::Send { to, source })
+            }
+        }
+    }
+
+    /// Sends again the fragments `request` names, if the frame is kept; a
+    /// keyframe is asked for otherwise.
+    fn repair(&mut self, request: &RepairRequest, now: Instant) -> Result<(), TransportError> {
+        let Some(to) = self.link.viewer_now(now) else {
+            return Ok(());
+        };
+        let config = self.link.config;
+        let end = &mut self.link.cameras[camera_index(request.camera)];
+        let Some(kept) = end
+            .history
+            .iter_mut()
+            .find(|k| k.frame.meta.frame_seq == request.frame_seq)
+            .filter(|k| now.duration_since(k.sent_at) <= config.repair_history_age)
+        else {
+            self.link.stats.repairs_gone += 1;
+            self.link
+                .keyframe_requested(request.camera, Some(request.frame_seq), now);
+            return Ok(());
+        };
+        let fragments = Fragments::new(&kept.frame, &config.wire)?;
+        let mut bodies = Vec::new();
+        for index in request.indices(fragments.fragment_count()) {
+            let resends = &mut kept.resends[usize::from(index)];
+            let mut body = Vec::new();
+            if *resends < config.max_resends_per_fragment && fragments.body_into(index, &mut body) {
+                *resends += 1;
+                bodies.push(body);
+            }
+        }
+        for body in &bodies {
+            // Each datagram sent again is paid from the budget the frames
+            // earn: on an overfull path repairs would crowd out the frames.
+            let cost = (body.len() + SEAL_OVERHEAD_BYTES) as f64;
+            if self.repair_budget_bytes < cost {
+                self.link.stats.repairs_over_budget += 1;
+                break;
+            }
+            self.repair_budget_bytes -= cost;
+            self.sealer.seal_into(body, &mut self.datagram);
+            match self.transmit(to, true)? {
+                Transmit::Accepted => self.link.stats.fragments_resent += 1,
+                // Full: the viewer asks again.
+                Transmit::Full => break,
+            }
+        }
         Ok(())
     }
 
@@ -181,7 +448,8 @@ impl VideoSender {
         true
     }
 
-    /// Sends `frame` to the viewer, all its datagrams at once. An error is
+    /// Sends `frame` to the viewer, all its datagrams at once (or as the
+    /// pace lets them, [`SenderConfig::pace_bits_s`]). An error is
     /// the socket's for this frame (the network down, say): the next frame
     /// tries again.
     pub fn send_frame(&mut self, frame: &Frame) -> Result<SendOutcome, TransportError> {
@@ -193,31 +461,42 @@ impl VideoSender {
             self.link.stats.frames_without_viewer += 1;
             return Ok(SendOutcome::NoViewer);
         };
+        self.drain_paced(now)?;
         let mut datagrams = 0;
+        let budget = self.link.config.repair_budget.max(0.0);
         while fragments.next_into(&mut self.body) {
             self.sealer.seal_into(&self.body, &mut self.datagram);
-            match self.socket.send(&self.datagram, to) {
-                Ok(true) => {
+            match self.transmit(to, false)? {
+                Transmit::Accepted => {
                     datagrams += 1;
-                    self.rate.add(self.datagram.len());
-                    self.link.stats.datagrams_sent += 1;
-                    self.link.stats.bytes_sent += self.datagram.len() as u64;
+                    self.repair_budget_bytes = (self.repair_budget_bytes
+                        + budget * self.datagram.len() as f64)
+                        .min(MAX_REPAIR_BUDGET_BYTES);
                 }
-                Ok(false) => {
+                Transmit::Full => {
                     self.link.stats.frames_cut_short += 1;
                     return Ok(SendOutcome::CutShort { datagrams });
-                }
-                Err(source) => {
-                    self.link.stats.send_errors += 1;
-                    return Err(TransportError::Send { to, source });
                 }
             }
         }
         self.link.stats.frames_sent += 1;
+        let config = self.link.config;
+        let end = &mut self.link.cameras[camera_index(frame.meta.camera)];
         if frame.meta.keyframe {
-            let end = &mut self.link.cameras[camera_index(frame.meta.camera)];
             end.keyframe_wanted = false;
             end.last_keyframe = Some((frame.meta.frame_seq, now));
+            // Nothing before a keyframe is worth repairing.
+            end.history.clear();
+        }
+        if config.repair_history_frames > 0 {
+            while end.history.len() >= config.repair_history_frames {
+                end.history.pop_front();
+            }
+            end.history.push_back(Kept {
+                frame: frame.clone(),
+                sent_at: now,
+                resends: vec![0; datagrams],
+            });
         }
         Ok(SendOutcome::Sent { datagrams })
     }
@@ -275,6 +554,10 @@ impl Link {
                 newest_frame_seq,
                 ..
             } => self.keyframe_requested(camera, newest_frame_seq, now),
+            Control::Repair(request) => {
+                self.stats.repair_requests += 1;
+                self.repairs.push(request);
+            }
         }
     }
 

@@ -6,7 +6,7 @@ use gazexr_core::stereo::Eye;
 use super::*;
 use crate::seal::{Direction, Opener, Sealer, VideoKey};
 use crate::wire::tests::frame;
-use crate::wire::{parse, Control, Fragments, Message, WireConfig};
+use crate::wire::{parse, Control, Fragments, Message, ReassemblerConfig, WireConfig};
 
 fn key() -> VideoKey {
     VideoKey::from_gaze_key_bytes(b"a gaze key of thirty-two bytes!!").expect("long enough")
@@ -108,9 +108,17 @@ fn before_any_hello_nothing_is_sent() {
     assert_eq!(sender.stats().datagrams_sent, 0);
 }
 
+/// The viewer's end without repair: a loss waits for a keyframe.
+fn keyframe_only() -> ReceiverConfig {
+    ReceiverConfig {
+        reassembly: ReassemblerConfig::keyframe_only(),
+        ..ReceiverConfig::default()
+    }
+}
+
 #[test]
-fn a_lost_frame_brings_a_keyframe_request_to_the_sender() {
-    let (mut sender, mut receiver) = pair(Some(key()), ReceiverConfig::default());
+fn without_repair_a_lost_frame_brings_a_keyframe_request_to_the_sender() {
+    let (mut sender, mut receiver) = pair(Some(key()), keyframe_only());
     for eye in Eye::BOTH {
         sender.take_keyframe_request(eye);
     }
@@ -144,9 +152,10 @@ fn a_lost_frame_brings_a_keyframe_request_to_the_sender() {
 }
 
 #[test]
-fn a_frame_not_taken_in_time_is_replaced_by_the_newer_one() {
+fn frames_not_taken_wait_in_order_and_past_the_bound_the_oldest_go() {
     let (mut sender, mut receiver) = pair(Some(key()), ReceiverConfig::default());
-    for seq in 0..3 {
+    let sent = MAX_FRAMES_WAITING as u32 + 2;
+    for seq in 0..sent {
         sender
             .send_frame(&frame(Eye::Right, seq, true, 2000))
             .expect("sends");
@@ -155,11 +164,100 @@ fn a_frame_not_taken_in_time_is_replaced_by_the_newer_one() {
         [1]
     .assembly
     .completed
-        == 3));
-    let taken = receiver.take_frame(Eye::Right).expect("the newest");
-    assert_eq!(taken.frame.meta.frame_seq, 2);
-    assert_eq!(receiver.take_frame(Eye::Right), None);
+        == u64::from(sent)));
+    let taken: Vec<u32> = std::iter::from_fn(|| receiver.take_frame(Eye::Right))
+        .map(|f| f.frame.meta.frame_seq)
+        .collect();
+    assert_eq!(taken, (2..sent).collect::<Vec<_>>());
     assert_eq!(receiver.stats().cameras[1].skipped, 2);
+}
+
+#[test]
+fn a_repair_for_a_frame_the_sender_never_sent_brings_a_keyframe() {
+    let (mut sender, mut receiver) = pair(Some(key()), ReceiverConfig::default());
+    for eye in Eye::BOTH {
+        sender.take_keyframe_request(eye);
+    }
+    sender
+        .send_frame(&frame(Eye::Left, 0, true, 3000))
+        .expect("sends");
+    // Frame 1 never left (cut short at the robot, say); 2 did.
+    sender
+        .send_frame(&frame(Eye::Left, 2, false, 3000))
+        .expect("sends");
+    assert!(pump(&mut sender, &mut receiver, |s, _| s
+        .take_keyframe_request(Eye::Left)));
+    let stats = sender.stats();
+    assert!(stats.repair_requests >= 1);
+    assert!(stats.repairs_gone >= 1);
+    assert_eq!(stats.fragments_resent, 0);
+    assert!(!sender.take_keyframe_request(Eye::Right));
+}
+
+#[test]
+fn through_a_lossy_path_repairs_bring_every_frame_in_order() {
+    use crate::proxy::{Impairment, ImpairmentProxy, ProxyConfig};
+    let mut sender = VideoSender::bind(loopback(), Some(key()), unspaced()).expect("binds");
+    let path = Impairment {
+        delay: Duration::from_millis(2),
+        loss: 0.05,
+        ..Impairment::default()
+    };
+    let proxy = ImpairmentProxy::start(
+        loopback(),
+        sender.local_addr().expect("bound"),
+        ProxyConfig::symmetric(path, 7),
+    )
+    .expect("proxy");
+    let mut receiver =
+        VideoReceiver::connect(proxy.listen_addr(), Some(key()), ReceiverConfig::default())
+            .expect("connects");
+    assert!(pump(&mut sender, &mut receiver, |s, _| s
+        .viewer()
+        .is_some()));
+    for eye in Eye::BOTH {
+        sender.take_keyframe_request(eye);
+    }
+    let frames = 40u32;
+    let mut taken = Vec::new();
+    for seq in 0..frames {
+        // Five fragments each: at 5 % loss, one frame in four loses one.
+        sender
+            .send_frame(&frame(Eye::Left, seq, seq == 0, 5500))
+            .expect("sends");
+        let next = Instant::now() + Duration::from_millis(15);
+        while Instant::now() < next {
+            sender.poll(Duration::ZERO).expect("sender polls");
+            receiver
+                .poll(Duration::from_millis(1))
+                .expect("receiver polls");
+            taken.extend(std::iter::from_fn(|| receiver.take_frame(Eye::Left)));
+        }
+    }
+    assert!(pump(&mut sender, &mut receiver, |_, r| {
+        taken.extend(std::iter::from_fn(|| r.take_frame(Eye::Left)));
+        taken.len() == frames as usize
+    }));
+    let seqs: Vec<u32> = taken.iter().map(|f| f.frame.meta.frame_seq).collect();
+    assert_eq!(seqs, (0..frames).collect::<Vec<_>>());
+    for f in &taken {
+        assert_eq!(
+            f.frame,
+            frame(
+                Eye::Left,
+                f.frame.meta.frame_seq,
+                f.frame.meta.frame_seq == 0,
+                5500
+            )
+        );
+    }
+    let counts = proxy.stop();
+    let stats = receiver.stats().cameras[0];
+    assert!(counts.to_client.lost > 0, "{counts:?}");
+    assert!(stats.assembly.repaired > 0);
+    assert_eq!(stats.assembly.lost, 0);
+    assert!(sender.stats().fragments_resent >= stats.assembly.repaired);
+    assert!(!sender.take_keyframe_request(Eye::Left));
 }
 
 /// A fake robot: a bare socket that the receiver dials, and the sealer of

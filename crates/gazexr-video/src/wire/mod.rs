@@ -8,7 +8,7 @@
 //! # A fragment's body
 //!
 //! ```text
-//! 0       kind: 1 fragment (2 hello, 3 keyframe request)
+//! 0       kind: 1 fragment (2 hello, 3 keyframe request, 4 repair request)
 //! 1       camera: 0 left, 1 right
 //! 2..6    frame_seq (u32, little-endian, as every number here)
 //! 6..8    fragment index
@@ -27,7 +27,7 @@
 
 mod reassembler;
 
-pub use reassembler::{AssemblyCounts, Pushed, Reassembler, ReassemblerConfig};
+pub use reassembler::{AssemblyCounts, Pushed, Reassembler, ReassemblerConfig, RepairConfig};
 
 use gazexr_core::joints::JointAngles;
 use gazexr_core::neck::NeckAngles;
@@ -55,6 +55,7 @@ pub const MAX_IMAGE_SIDE_PX: u32 = 1 << 15;
 const KIND_FRAGMENT: u8 = 1;
 const KIND_HELLO: u8 = 2;
 const KIND_KEYFRAME_REQUEST: u8 = 3;
+const KIND_REPAIR_REQUEST: u8 = 4;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum WireError {
@@ -182,11 +183,20 @@ impl<'a> Fragments<'a> {
     /// The next fragment's body into `body` (cleared first); false after
     /// the last.
     pub fn next_into(&mut self, body: &mut Vec<u8>) -> bool {
-        if self.next >= self.count {
+        let index = self.next;
+        if !self.body_into(index, body) {
             return false;
         }
-        let index = self.next;
         self.next += 1;
+        true
+    }
+
+    /// Fragment `index`'s body into `body` (cleared first), the same bytes
+    /// each time (a repair sends them again); false past the last.
+    pub fn body_into(&self, index: u16, body: &mut Vec<u8>) -> bool {
+        if index >= self.count {
+            return false;
+        }
         let payload = &self.frame.payload;
         let (offset, len) = if index == 0 {
             (0, self.first_chunk_bytes)
@@ -249,7 +259,7 @@ pub struct ReceiverReport {
     pub late_fragments: u64,
     pub forged: u64,
     pub replayed: u64,
-    /// Datagrams lost over the last second, as a fraction.
+    /// Datagrams lost over the last quarter second, as a fraction.
     pub loss_fraction: f32,
     /// Bits per second received over the last second.
     pub bitrate_bits_s: f32,
@@ -273,6 +283,30 @@ pub enum Control {
         /// before it was lost too.
         newest_frame_seq: Option<u32>,
     },
+    /// Fragments of a frame did not come: send them again.
+    Repair(RepairRequest),
+}
+
+/// The fragments of one frame that the viewer misses: bit `k` of `missing`
+/// is fragment `first_index + k`. A frame none of whose fragments came
+/// (seen by the gap in the numbers; its count unknown) is asked for whole:
+/// from 0, every bit set, and the sender takes the bits its count has.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RepairRequest {
+    pub camera: Eye,
+    pub frame_seq: u32,
+    pub first_index: u16,
+    pub missing: u64,
+}
+
+impl RepairRequest {
+    /// The fragment indices asked for, below `count`.
+    pub fn indices(&self, count: u16) -> impl Iterator<Item = u16> + '_ {
+        (0..64u16)
+            .filter(|k| self.missing & (1 << k) != 0)
+            .filter_map(|k| self.first_index.checked_add(k))
+            .filter(move |&i| i < count)
+    }
 }
 
 impl Control {
@@ -309,6 +343,13 @@ impl Control {
                     body.extend_from_slice(&seq.unwrap_or(0).to_le_bytes());
                 }
             }
+            Control::Repair(r) => {
+                body.push(KIND_REPAIR_REQUEST);
+                body.push(camera_byte(r.camera));
+                body.extend_from_slice(&r.frame_seq.to_le_bytes());
+                body.extend_from_slice(&r.first_index.to_le_bytes());
+                body.extend_from_slice(&r.missing.to_le_bytes());
+            }
         }
     }
 }
@@ -336,6 +377,16 @@ pub fn parse(body: &[u8]) -> Result<Message<'_>, WireError> {
                 last_good_frame_seq,
                 newest_frame_seq,
             }))
+        }
+        KIND_REPAIR_REQUEST => {
+            let request = RepairRequest {
+                camera: camera_from(r.u8()?)?,
+                frame_seq: r.u32()?,
+                first_index: r.u16()?,
+                missing: r.u64()?,
+            };
+            r.end()?;
+            Ok(Message::Control(Control::Repair(request)))
         }
         _ => Err(WireError::Malformed("unknown message kind")),
     }

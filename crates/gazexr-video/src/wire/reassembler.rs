@@ -6,6 +6,21 @@
 //! bounded: at most [`ReassemblerConfig::max_frames_in_assembly`] frames
 //! per camera, each at most [`ReassemblerConfig::max_frame_bytes`].
 //!
+//! # Repair
+//!
+//! With [`ReassemblerConfig::repair`] set, frames come out in order and a
+//! missing fragment is asked for again before anything is given up: a
+//! frame that completes after an incomplete older one waits
+//! ([`Pushed::Waiting`]), [`Reassembler::repairs_due`] lists what to ask
+//! the sender for (a fragment not there a moment after its frame's newest
+//! one, a frame missing from the numbers), and when the repair completes
+//! the older frame, it and the frames that waited come out together
+//! ([`Reassembler::take_released`]). A frame not complete by the repair
+//! deadline is given up as below; a keyframe that completes overtakes every
+//! older frame. On a long link the round trip is a few milliseconds, so a
+//! repair comes back within a frame, where a keyframe costs several
+//! frames' bits and time.
+//!
 //! A frame that never completed (lost: a gap in the frame numbers, or given
 //! up) makes the camera [need a keyframe](Reassembler::needs_keyframe): a
 //! frame coded against the lost one would decode to garbage, so the frames
@@ -16,7 +31,9 @@
 
 use gazexr_core::stereo::Eye;
 
-use super::{camera_index, FragmentView, Frame, FrameMeta, DEFAULT_MAX_FRAME_BYTES};
+use std::collections::VecDeque;
+
+use super::{camera_index, FragmentView, Frame, FrameMeta, RepairRequest, DEFAULT_MAX_FRAME_BYTES};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ReassemblerConfig {
@@ -33,15 +50,64 @@ pub struct ReassemblerConfig {
     /// whose frames refer to the one before; false for one that recovers by
     /// itself, by intra refresh or with every frame intra).
     pub hold_until_keyframe: bool,
+    /// Ask for missing fragments again and hand frames out in order;
+    /// `None`: newest wins at once and a loss waits for a keyframe.
+    pub repair: Option<RepairConfig>,
 }
 
 impl Default for ReassemblerConfig {
+    /// Repair on, room for 8 frames per camera (a quarter second at 30 Hz).
     fn default() -> Self {
         Self {
-            max_frames_in_assembly: 3,
+            max_frames_in_assembly: 8,
             assembly_timeout_s: 0.2,
             max_frame_bytes: DEFAULT_MAX_FRAME_BYTES,
             hold_until_keyframe: true,
+            repair: Some(RepairConfig::default()),
+        }
+    }
+}
+
+impl ReassemblerConfig {
+    /// Without repair: a loss waits for a keyframe, and an incomplete frame
+    /// is given up when a newer one completes.
+    pub fn keyframe_only() -> Self {
+        Self {
+            max_frames_in_assembly: 3,
+            repair: None,
+            ..Self::default()
+        }
+    }
+}
+
+/// When missing fragments are asked for again, and for how long.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RepairConfig {
+    /// A frame still incomplete this long after its newest fragment is
+    /// missing some (seconds): longer than the spread of one frame's
+    /// datagrams (a burst, jitter, the two cameras' frames interleaved in a
+    /// capped path's queue), shorter than a frame.
+    pub ask_after_s: f64,
+    /// Sooner where the order of arrival tells (a path keeps its packets'
+    /// order): a fragment missing below one that came, or any a frame
+    /// misses once a newer frame of its camera began, is asked for this
+    /// long after the newest fragment (seconds; jitter's slack).
+    pub hole_grace_s: f64,
+    /// Asked again at most this often (seconds): a round trip and a queue.
+    pub ask_again_s: f64,
+    /// A frame not complete this long after its first sign (seconds) is
+    /// given up and a keyframe asked for: the freeze a loss may cost before
+    /// the slower way is taken.
+    pub deadline_s: f64,
+}
+
+impl Default for RepairConfig {
+    fn default() -> Self {
+        Self {
+            ask_after_s: 0.005,
+            hole_grace_s: 0.001,
+            ask_again_s: 0.015,
+            deadline_s: 0.08,
         }
     }
 }
@@ -55,7 +121,9 @@ pub struct AssemblyCounts {
     pub completed: u64,
     /// Completed frames handed out (the others were held back).
     pub yielded: u64,
-    /// Completed frames held back: after a loss, before a keyframe.
+    /// Completed frames never handed out: after a loss, before a keyframe
+    /// (or, with repair, waiting for an older frame that a keyframe
+    /// overtook).
     pub held_for_keyframe: u64,
     /// Fragments of a frame no newer than the newest completed or given up.
     pub late: u64,
@@ -67,6 +135,10 @@ pub struct AssemblyCounts {
     pub abandoned: u64,
     /// Fragments over the limits or disagreeing with their frame's others.
     pub malformed: u64,
+    /// Repair requests listed ([`Reassembler::repairs_due`]).
+    pub repair_requests: u64,
+    /// Frames completed after a repair request for them.
+    pub repaired: u64,
 }
 
 /// What a fragment did.
@@ -78,6 +150,8 @@ pub enum Pushed {
     Frame(Frame),
     /// It completed a frame that is held back: the camera needs a keyframe.
     HeldForKeyframe { frame_seq: u32 },
+    /// It completed a frame that waits for an older one's repair.
+    Waiting { frame_seq: u32 },
     /// Of a frame no newer than the newest completed or given up: dropped.
     Late,
     /// Came before: dropped.
@@ -99,6 +173,18 @@ struct Slot {
     spans: Vec<(u32, u32)>,
     meta: Option<FrameMeta>,
     last_fragment_s: f64,
+    /// When the frame was first seen (a fragment, or a gap in the numbers).
+    first_seen_s: f64,
+    /// Repair mode: no fragment yet, only its number's gap (count 0).
+    missing_whole: bool,
+    /// Repair mode: every fragment in, waiting for an older frame.
+    complete: bool,
+    last_asked_s: Option<f64>,
+    /// The highest fragment index that came.
+    highest_index: Option<u16>,
+    /// A newer frame of the camera began: nothing more of this one is
+    /// coming unasked.
+    overtaken: bool,
 }
 
 impl Slot {
@@ -112,6 +198,94 @@ impl Slot {
             spans: Vec::new(),
             meta: None,
             last_fragment_s: now_s,
+            first_seen_s: now_s,
+            missing_whole: false,
+            complete: false,
+            last_asked_s: None,
+            highest_index: None,
+            overtaken: false,
+        }
+    }
+
+    /// A frame known only by the gap in the numbers.
+    fn missing(frame_seq: u32, now_s: f64) -> Self {
+        Self {
+            frame_seq,
+            count: 0,
+            payload: Vec::new(),
+            received: Vec::new(),
+            received_fragments: 0,
+            spans: Vec::new(),
+            meta: None,
+            last_fragment_s: now_s,
+            first_seen_s: now_s,
+            missing_whole: true,
+            complete: false,
+            last_asked_s: None,
+            highest_index: None,
+            // Known by a newer frame's fragment.
+            overtaken: true,
+        }
+    }
+
+    /// What to ask the sender for now, if anything is due by `repair` on a
+    /// path whose datagrams come `spacing_s` apart within a frame.
+    fn ask(
+        &mut self,
+        camera: Eye,
+        (repair, spacing_s): (&RepairConfig, f64),
+        now_s: f64,
+        out: &mut Vec<RepairRequest>,
+    ) {
+        let quiet_s = now_s - self.last_fragment_s;
+        // A slow path spreads a frame's datagrams: quiet is a few spacings.
+        let ask_after_s = repair.ask_after_s.max(3.0 * spacing_s);
+        let ask_again_s = repair.ask_again_s.max(4.0 * spacing_s);
+        let again = self.last_asked_s.is_none_or(|t| now_s - t >= ask_again_s);
+        if self.complete || !again || quiet_s < repair.hole_grace_s {
+            return;
+        }
+        // Up to which index the missing fragments are due: all of them once
+        // the frame is quiet or overtaken, else the holes below the highest.
+        let due_below = if quiet_s >= ask_after_s || self.overtaken {
+            usize::from(self.count)
+        } else {
+            match self.highest_index {
+                Some(h) => usize::from(h),
+                None => return,
+            }
+        };
+        let request = |first_index, missing| RepairRequest {
+            camera,
+            frame_seq: self.frame_seq,
+            first_index,
+            missing,
+        };
+        if self.missing_whole {
+            self.last_asked_s = Some(now_s);
+            out.push(request(0, u64::MAX));
+            return;
+        }
+        let before = out.len();
+        for (word, &bits) in self.received.iter().enumerate() {
+            let first = word * 64;
+            if first >= due_below {
+                break;
+            }
+            let in_range = due_below - first;
+            let mask = if in_range >= 64 {
+                u64::MAX
+            } else {
+                (1 << in_range) - 1
+            };
+            let missing = !bits & mask;
+            if missing != 0 {
+                // `first` < count ≤ u16::MAX.
+                out.push(request(first as u16, missing));
+            }
+        }
+        if out.len() > before {
+            self.last_asked_s = Some(now_s);
         }
     }
 
@@ -127,6 +301,7 @@ impl Slot {
         let offset = f.offset as usize;
         self.payload[offset..offset + f.data.len()].copy_from_slice(f.data);
         self.received_fragments += 1;
+        self.highest_index = self.highest_index.max(Some(f.index));
         // A fragment's length fits u32: it lies within a u32-sized payload.
         self.spans.push((f.offset, f.data.len() as u32));
         if f.meta.is_some() {
@@ -153,12 +328,15 @@ impl Slot {
 /// One camera's frames in assembly and what it knows of its stream.
 #[derive(Debug)]
 struct CameraAssembly {
-    /// The newest frame completed or given up: anything not newer is late.
+    /// The newest frame completed (repair: handed out or held) or given
+    /// up: anything not newer is late.
     bar: Option<u32>,
     slots: Vec<Slot>,
     needs_keyframe: bool,
     last_good: Option<u32>,
     counts: AssemblyCounts,
+    /// The time between a frame's datagrams, averaged (seconds).
+    spacing_s: f64,
 }
 
 impl Default for CameraAssembly {
@@ -170,6 +348,7 @@ impl Default for CameraAssembly {
             needs_keyframe: true,
             last_good: None,
             counts: AssemblyCounts::default(),
+            spacing_s: 0.0,
         }
     }
 }
@@ -181,20 +360,32 @@ impl CameraAssembly {
 
     /// Gives up every frame up to `frame_seq`, which itself never completed.
     fn abandon_through(&mut self, frame_seq: u32) {
-        let before = self.slots.len();
-        self.slots.retain(|s| s.frame_seq > frame_seq);
-        let abandoned = (before - self.slots.len()) as u64;
+        let (mut abandoned, mut unnumbered, mut waiting) = (0u64, 0u64, 0u64);
+        self.slots.retain(|s| {
+            if s.frame_seq > frame_seq {
+                return true;
+            }
+            match (s.complete, s.missing_whole) {
+                (true, _) => waiting += 1,
+                (false, true) => unnumbered += 1,
+                (false, false) => abandoned += 1,
+            }
+            false
+        });
         self.counts.abandoned += abandoned;
+        // Complete but waiting for one of these: never handed out.
+        self.counts.held_for_keyframe += waiting;
         self.counts.lost += match self.bar {
-            Some(bar) if frame_seq > bar => u64::from(frame_seq - bar),
+            Some(bar) if frame_seq > bar => u64::from(frame_seq - bar).saturating_sub(waiting),
             Some(_) => 0,
-            None => abandoned,
+            None => abandoned + unnumbered,
         };
         self.bar = Some(self.bar.map_or(frame_seq, |bar| bar.max(frame_seq)));
         self.needs_keyframe = true;
     }
 
-    /// `frame_seq` completed: the frames before it that did not are lost.
+    /// Without repair: `frame_seq` completed, and the frames before it that
+    /// did not are lost.
     fn complete(&mut self, frame_seq: u32) {
         let before = self.slots.len();
         self.slots.retain(|s| s.frame_seq > frame_seq);
@@ -212,21 +403,101 @@ impl CameraAssembly {
         self.counts.completed += 1;
     }
 
+    /// The newest frame number known: completed, given up or in assembly.
+    fn newest_known(&self) -> Option<u32> {
+        let in_assembly = self.slots.iter().map(|s| s.frame_seq).max();
+        in_assembly.max(self.bar)
+    }
+
+    /// The slot of the oldest frame in assembly.
+    fn oldest(&self) -> Option<usize> {
+        (0..self.slots.len()).min_by_key(|&i| self.slots[i].frame_seq)
+    }
+
+    /// Repair: a slot for each frame number between the newest known and
+    /// `frame_seq` (none of their fragments came), so that they are asked
+    /// for; more than there is room for are given up at once.
+    fn note_gap(&mut self, frame_seq: u32, max_slots: usize, now_s: f64) {
+        let Some(newest) = self.newest_known().filter(|&n| n < frame_seq) else {
+            return;
+        };
+        let gap = frame_seq - newest - 1;
+        if gap as usize >= max_slots {
+            self.abandon_through(frame_seq - 1);
+            return;
+        }
+        for missing in newest + 1..frame_seq {
+            self.slots.push(Slot::missing(missing, now_s));
+        }
+    }
+
     /// The slot of the fragment's frame, opened if need be; `None` when the
     /// frame is older than every frame in assembly and there is no room.
-    fn slot_for(&mut self, f: &FragmentView<'_>, max_slots: usize, now_s: f64) -> Option<usize> {
+    fn slot_for(
+        &mut self,
+        f: &FragmentView<'_>,
+        config: &ReassemblerConfig,
+        now_s: f64,
+    ) -> Option<usize> {
         if let Some(i) = self.slots.iter().position(|s| s.frame_seq == f.frame_seq) {
             return Some(i);
         }
-        if self.slots.len() >= max_slots.max(1) {
+        let max_slots = config.max_frames_in_assembly.max(1);
+        if config.repair.is_some() {
+            self.note_gap(f.frame_seq, max_slots, now_s);
+        }
+        while self.slots.len() >= max_slots {
             let oldest = self.slots.iter().map(|s| s.frame_seq).min()?;
             if f.frame_seq < oldest {
                 return None;
             }
             self.abandon_through(oldest);
         }
+        for older in self.slots.iter_mut().filter(|s| s.frame_seq < f.frame_seq) {
+            older.overtaken = true;
+        }
         self.slots.push(Slot::new(f, now_s));
         Some(self.slots.len() - 1)
+    }
+
+    /// Repair: hands out, in order, the complete frames that no incomplete
+    /// older one holds up (held back instead while a keyframe is needed),
+    /// and gives a number gap a slot of its own.
+    fn flush(&mut self, config: &ReassemblerConfig, now_s: f64, out: &mut VecDeque<Frame>) {
+        while let Some(i) = self.oldest() {
+            let seq = self.slots[i].frame_seq;
+            if let Some(next) = self.bar.map(|bar| bar + 1).filter(|&next| seq > next) {
+                // Numbers between what came out and what is in assembly
+                // (the newest completed before older ones were heard of).
+                if (seq - next) as usize >= config.max_frames_in_assembly {
+                    self.abandon_through(seq - 1);
+                    continue;
+                }
+                for missing in next..seq {
+                    self.slots.push(Slot::missing(missing, now_s));
+                }
+                return;
+            }
+            if !self.slots[i].complete {
+                return;
+            }
+            let slot = self.slots.swap_remove(i);
+            self.bar = Some(seq);
+            let Some(meta) = slot.meta else {
+                continue; // checked when it completed
+            };
+            if !meta.keyframe && self.needs_keyframe && config.hold_until_keyframe {
+                self.counts.held_for_keyframe += 1;
+                continue;
+            }
+            self.needs_keyframe = false;
+            self.last_good = Some(seq);
+            self.counts.yielded += 1;
+            out.push_back(Frame {
+                meta,
+                payload: slot.payload,
+            });
+        }
     }
 }
 
@@ -236,6 +507,11 @@ pub struct Reassembler {
     config: ReassemblerConfig,
     session_id: Option<u64>,
     cameras: [CameraAssembly; 2],
+    /// Repair: frames handed out beyond the one a push returned.
+    released: VecDeque<Frame>,
+    /// Repair paused: nothing asked for, and a frame that completes gives
+    /// up the older ones at once (as without repair).
+    paused: bool,
 }
 
 impl Reassembler {
@@ -244,7 +520,16 @@ impl Reassembler {
             config,
             session_id: None,
             cameras: Default::default(),
+            released: VecDeque::new(),
+            paused: false,
         }
+    }
+
+    /// Pauses repair (or resumes it): on an overfull path, where asking
+    /// again adds to what it cannot carry and waiting for repairs that do
+    /// not come costs a deadline per loss.
+    pub fn pause_repair(&mut self, paused: bool) {
+        self.paused = paused;
     }
 
     pub fn config(&self) -> &ReassemblerConfig {
@@ -252,7 +537,10 @@ impl Reassembler {
     }
 
     /// Takes a fragment of sender session `session_id` that arrived at
-    /// `now_s` (any monotonic seconds); a new session starts afresh.
+    /// `now_s` (any monotonic seconds); a new session starts afresh. With
+    /// repair, one fragment can hand out several frames: the first comes
+    /// back here, the others from [`Reassembler::take_released`], which the
+    /// caller drains after each push.
     pub fn push(&mut self, session_id: u64, f: &FragmentView<'_>, now_s: f64) -> Pushed {
         if self.session_id != Some(session_id) {
             self.start_session(session_id);
@@ -267,21 +555,41 @@ impl Reassembler {
             cam.counts.late += 1;
             return Pushed::Late;
         }
-        let Some(i) = cam.slot_for(f, config.max_frames_in_assembly, now_s) else {
+        let Some(i) = cam.slot_for(f, &config, now_s) else {
             cam.counts.late += 1;
             return Pushed::Late;
         };
-        let slot = &cam.slots[i];
+        let slot = &mut cam.slots[i];
+        if slot.missing_whole {
+            // The first fragment of a frame asked for whole.
+            let (asked, first_seen_s) = (slot.last_asked_s, slot.first_seen_s);
+            *slot = Slot::new(f, now_s);
+            slot.last_asked_s = asked;
+            slot.first_seen_s = first_seen_s;
+            slot.overtaken = true;
+        }
         if slot.count != f.count || slot.payload.len() != f.payload_bytes as usize {
             cam.counts.malformed += 1;
             return Pushed::Malformed("fragments of one frame disagree on its size");
         }
-        if slot.has(f.index) {
+        if slot.has(f.index) || slot.complete {
             cam.counts.duplicate += 1;
             return Pushed::Duplicate;
         }
         cam.counts.fragments += 1;
-        let slot = &mut cam.slots[i];
+        if slot.received_fragments > 0 {
+            // The spacing of a frame's datagrams, quick to rise (a slow
+            // path must not see losses in datagrams still on their way)
+            // and slow to fall (a loss between two counts double: leaning
+            // slow only waits longer).
+            let gap_s = (now_s - slot.last_fragment_s).clamp(0.0, 0.1);
+            let weight = match cam.spacing_s {
+                0.0 => 1.0,
+                s if gap_s > s => 0.5,
+                _ => 0.125,
+            };
+            cam.spacing_s += (gap_s - cam.spacing_s) * weight;
+        }
         if !slot.fill(f, now_s) {
             return Pushed::Incomplete;
         }
@@ -292,11 +600,41 @@ impl Reassembler {
             cam.abandon_through(f.frame_seq);
             return Pushed::Malformed("a frame's fragments do not cover its payload");
         };
-        let slot = cam.slots.swap_remove(i);
-        self.finish(f.camera, slot, meta)
+        if config.repair.is_none() {
+            let slot = cam.slots.swap_remove(i);
+            return self.finish(f.camera, slot, meta);
+        }
+        self.complete_in_order(f.camera, i, meta, now_s)
     }
 
-    /// A slot whose fragments are all in: shown or held back.
+    /// Repair: slot `i` has every fragment; out in order.
+    fn complete_in_order(&mut self, camera: Eye, i: usize, meta: FrameMeta, now_s: f64) -> Pushed {
+        let config = self.config;
+        let cam = &mut self.cameras[camera_index(camera)];
+        let slot = &mut cam.slots[i];
+        slot.complete = true;
+        cam.counts.completed += 1;
+        cam.counts.repaired += u64::from(slot.last_asked_s.is_some());
+        let frame_seq = slot.frame_seq;
+        if (meta.keyframe || self.paused) && cam.slots.iter().any(|s| s.frame_seq < frame_seq) {
+            // A keyframe decodes alone: nothing older is worth waiting
+            // for. Paused, nothing older is coming.
+            cam.abandon_through(frame_seq - 1);
+        }
+        let before = self.released.len();
+        cam.flush(&config, now_s, &mut self.released);
+        if cam.slots.iter().any(|s| s.frame_seq == frame_seq) {
+            Pushed::Waiting { frame_seq }
+        } else if self.released.len() > before {
+            self.released
+                .pop_front()
+                .map_or(Pushed::HeldForKeyframe { frame_seq }, Pushed::Frame)
+        } else {
+            Pushed::HeldForKeyframe { frame_seq }
+        }
+    }
+
+    /// Without repair: a slot whose fragments are all in, shown or held.
     fn finish(&mut self, camera: Eye, slot: Slot, meta: FrameMeta) -> Pushed {
         let cam = &mut self.cameras[camera_index(camera)];
         cam.complete(slot.frame_seq);
@@ -317,19 +655,58 @@ impl Reassembler {
         })
     }
 
-    /// Gives up the frames that had no fragment for the timeout by `now_s`.
+    /// Repair: the next frame handed out beyond those pushes returned.
+    pub fn take_released(&mut self) -> Option<Frame> {
+        self.released.pop_front()
+    }
+
+    /// Gives up the frames that had no fragment for the timeout by `now_s`
+    /// (with repair: the oldest frame in assembly not complete by the
+    /// deadline, which holds up the others).
     pub fn expire(&mut self, now_s: f64) {
-        let timeout_s = self.config.assembly_timeout_s;
+        let config = self.config;
         for cam in &mut self.cameras {
+            if let Some(repair) = config.repair {
+                // Frames that waited for one given up to make room.
+                cam.flush(&config, now_s, &mut self.released);
+                while let Some(i) = cam.oldest() {
+                    let slot = &cam.slots[i];
+                    if slot.complete || now_s - slot.first_seen_s <= repair.deadline_s {
+                        break;
+                    }
+                    let frame_seq = slot.frame_seq;
+                    cam.abandon_through(frame_seq);
+                    cam.flush(&config, now_s, &mut self.released);
+                }
+                continue;
+            }
             let newest_stale = cam
                 .slots
                 .iter()
-                .filter(|s| now_s - s.last_fragment_s > timeout_s)
+                .filter(|s| now_s - s.last_fragment_s > config.assembly_timeout_s)
                 .map(|s| s.frame_seq)
                 .max();
             if let Some(frame_seq) = newest_stale {
                 cam.abandon_through(frame_seq);
             }
+        }
+    }
+
+    /// Repair: what to ask the sender for again by `now_s`, appended to
+    /// `out` (a frame's missing fragments a moment after its newest one,
+    /// then again each [`RepairConfig::ask_again_s`] until its deadline).
+    pub fn repairs_due(&mut self, now_s: f64, out: &mut Vec<RepairRequest>) {
+        let Some(repair) = self.config.repair.filter(|_| !self.paused) else {
+            return;
+        };
+        for camera in Eye::BOTH {
+            let cam = &mut self.cameras[camera_index(camera)];
+            let before = out.len();
+            let spacing_s = cam.spacing_s;
+            for slot in &mut cam.slots {
+                slot.ask(camera, (&repair, spacing_s), now_s, out);
+            }
+            cam.counts.repair_requests += (out.len() - before) as u64;
         }
     }
 
@@ -339,6 +716,7 @@ impl Reassembler {
             *cam = CameraAssembly::default();
             cam.counts = counts;
         }
+        self.released.clear();
         self.session_id = Some(session_id);
     }
 
@@ -369,7 +747,8 @@ impl Reassembler {
         self.cameras.iter().map(|c| c.counts.malformed).sum()
     }
 
-    /// Frames in assembly now, both cameras.
+    /// Frames in assembly now (frames asked for whole included), both
+    /// cameras.
     pub fn frames_in_assembly(&self) -> usize {
         self.cameras.iter().map(|c| c.slots.len()).sum()
     }

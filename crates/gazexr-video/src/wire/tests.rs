@@ -101,7 +101,7 @@ proptest! {
             prop_assert!(b.len() + crate::seal::SEAL_OVERHEAD_BYTES <= max_datagram_bytes);
         }
         shuffle(&mut bodies, seed);
-        let mut r = Reassembler::new(ReassemblerConfig::default());
+        let mut r = Reassembler::new(ReassemblerConfig::keyframe_only());
         let outcomes = push_all(&mut r, &bodies, 0.0);
         // Only the last fragment in completes the frame.
         let (last, rest) = outcomes.split_last().expect("one fragment at least");
@@ -114,7 +114,7 @@ proptest! {
     fn random_bytes_never_panic_and_never_make_a_frame(
         bytes in proptest::collection::vec(any::<u8>(), 0..2000),
     ) {
-        let mut r = Reassembler::new(ReassemblerConfig::default());
+        let mut r = Reassembler::new(ReassemblerConfig::keyframe_only());
         if let Ok(Message::Fragment(f)) = parse(&bytes) {
             prop_assert!(!matches!(r.push(1, &f, 0.0), Pushed::Frame(_)) || f.count == 1);
         }
@@ -222,7 +222,7 @@ fn two_cameras_interleaved_and_shuffled_both_complete() {
     let right = frame(Eye::Right, 10, true, 7000);
     let mut all: Vec<_> = bodies(&left).into_iter().chain(bodies(&right)).collect();
     shuffle(&mut all, 42);
-    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let mut r = Reassembler::new(ReassemblerConfig::keyframe_only());
     let mut out = frames_out(push_all(&mut r, &all, 0.0));
     out.sort_by_key(|f| f.meta.camera == Eye::Right);
     assert_eq!(out, vec![left, right]);
@@ -233,7 +233,7 @@ fn duplicated_fragments_are_dropped_and_counted() {
     let sent = frame(Eye::Left, 1, true, 6000);
     let once = bodies(&sent);
     let twice: Vec<_> = once.iter().flat_map(|b| [b.clone(), b.clone()]).collect();
-    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let mut r = Reassembler::new(ReassemblerConfig::keyframe_only());
     let outcomes = push_all(&mut r, &twice, 0.0);
     let duplicates = outcomes.iter().filter(|p| **p == Pushed::Duplicate).count();
     // Each fragment's copy before the frame completed is a duplicate; the
@@ -247,7 +247,7 @@ fn duplicated_fragments_are_dropped_and_counted() {
 
 #[test]
 fn frames_missing_from_the_numbers_are_counted_lost() {
-    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let mut r = Reassembler::new(ReassemblerConfig::keyframe_only());
     let missing = [3, 4, 7];
     for seq in (0..10).filter(|s| !missing.contains(s)) {
         push_all(&mut r, &bodies(&frame(Eye::Left, seq, seq == 0, 3000)), 0.0);
@@ -266,7 +266,7 @@ fn frames_missing_from_the_numbers_are_counted_lost() {
 
 #[test]
 fn after_a_loss_frames_wait_for_a_keyframe() {
-    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let mut r = Reassembler::new(ReassemblerConfig::keyframe_only());
     let shown = |r: &mut Reassembler, seq, key| {
         let out = frames_out(push_all(
             r,
@@ -294,7 +294,7 @@ fn after_a_loss_frames_wait_for_a_keyframe() {
 fn without_holding_back_frames_after_a_loss_are_shown() {
     let mut r = Reassembler::new(ReassemblerConfig {
         hold_until_keyframe: false,
-        ..ReassemblerConfig::default()
+        ..ReassemblerConfig::keyframe_only()
     });
     for seq in [0, 1, 5] {
         let out = frames_out(push_all(
@@ -309,7 +309,7 @@ fn without_holding_back_frames_after_a_loss_are_shown() {
 
 #[test]
 fn the_newest_frame_wins_and_an_older_ones_fragments_are_late() {
-    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let mut r = Reassembler::new(ReassemblerConfig::keyframe_only());
     let older = bodies(&frame(Eye::Left, 4, true, 5000));
     let newer = frame(Eye::Left, 5, true, 5000);
     // Half of 4, then all of 5, then the rest of 4.
@@ -335,7 +335,7 @@ fn the_newest_frame_wins_and_an_older_ones_fragments_are_late() {
 
 #[test]
 fn a_frame_with_no_new_fragment_for_the_timeout_is_given_up() {
-    let config = ReassemblerConfig::default();
+    let config = ReassemblerConfig::keyframe_only();
     let mut r = Reassembler::new(config);
     let b = bodies(&frame(Eye::Left, 0, true, 5000));
     push_all(&mut r, &b[..2], 1.0);
@@ -356,7 +356,7 @@ fn a_frame_with_no_new_fragment_for_the_timeout_is_given_up() {
 
 #[test]
 fn a_new_frame_with_no_room_gives_up_the_oldest() {
-    let config = ReassemblerConfig::default();
+    let config = ReassemblerConfig::keyframe_only();
     let mut r = Reassembler::new(config);
     let n = config.max_frames_in_assembly as u32;
     for seq in 0..=n {
@@ -374,10 +374,18 @@ fn a_new_frame_with_no_room_gives_up_the_oldest() {
 
 #[test]
 fn memory_stays_bounded_under_a_flood_of_garbage_and_half_frames() {
-    let config = ReassemblerConfig {
-        max_frame_bytes: 1 << 20,
-        ..ReassemblerConfig::default()
-    };
+    for base in [
+        ReassemblerConfig::keyframe_only(),
+        ReassemblerConfig::default(),
+    ] {
+        memory_stays_bounded(ReassemblerConfig {
+            max_frame_bytes: 1 << 20,
+            ..base
+        });
+    }
+}
+
+fn memory_stays_bounded(config: ReassemblerConfig) {
     let mut r = Reassembler::new(config);
     let mut x: u64 = 12345;
     let mut garbage = vec![0u8; 1162];
@@ -413,6 +421,10 @@ fn memory_stays_bounded_under_a_flood_of_garbage_and_half_frames() {
                 data: &[7; 1000],
             };
             r.push(1, &f, f64::from(seq) * 0.001);
+            r.expire(f64::from(seq) * 0.001);
+            let mut asked = Vec::new();
+            r.repairs_due(f64::from(seq) * 0.001, &mut asked);
+            assert!(asked.len() <= 2 * config.max_frames_in_assembly * 16);
             assert!(r.frames_in_assembly() <= 2 * config.max_frames_in_assembly);
             assert!(r.bytes_in_assembly() <= bound);
         }
@@ -436,14 +448,14 @@ fn memory_stays_bounded_under_a_flood_of_garbage_and_half_frames() {
 
 #[test]
 fn fragments_that_disagree_with_their_frame_are_malformed() {
-    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let mut r = Reassembler::new(ReassemblerConfig::keyframe_only());
     let b = bodies(&frame(Eye::Left, 0, true, 5000));
     push_all(&mut r, &b[..1], 0.0);
     let mut other = fragment(&b[1]);
     other.count += 1;
     assert!(matches!(r.push(1, &other, 0.0), Pushed::Malformed(_)));
     // Overlapping offsets that leave a hole: complete by count, not a frame.
-    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let mut r = Reassembler::new(ReassemblerConfig::keyframe_only());
     let mut fragments: Vec<_> = b.iter().map(|b| fragment(b)).collect();
     fragments[2].offset = fragments[1].offset;
     fragments[2].data = &fragments[2].data[..fragments[1].data.len().min(fragments[2].data.len())];
@@ -455,7 +467,7 @@ fn fragments_that_disagree_with_their_frame_are_malformed() {
 
 #[test]
 fn a_new_sender_session_starts_the_numbers_again() {
-    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let mut r = Reassembler::new(ReassemblerConfig::keyframe_only());
     for b in bodies(&frame(Eye::Left, 1000, true, 100)) {
         r.push(1, &fragment(&b), 0.0);
     }
@@ -470,7 +482,7 @@ fn a_new_sender_session_starts_the_numbers_again() {
     assert_eq!(frames_out(out), vec![restarted]);
     assert_eq!(r.frames_in_assembly(), 0);
     // A P-frame of the new session before its keyframe would be held.
-    let mut r2 = Reassembler::new(ReassemblerConfig::default());
+    let mut r2 = Reassembler::new(ReassemblerConfig::keyframe_only());
     for b in bodies(&frame(Eye::Left, 5, true, 100)) {
         r2.push(1, &fragment(&b), 0.0);
     }
@@ -506,6 +518,12 @@ fn control_messages_round_trip() {
             last_good_frame_seq: None,
             newest_frame_seq: Some(0),
         },
+        Control::Repair(RepairRequest {
+            camera: Eye::Right,
+            frame_seq: 77,
+            first_index: 64,
+            missing: 0b1010_0001,
+        }),
     ] {
         let mut body = Vec::new();
         control.encode_into(&mut body);
@@ -545,4 +563,227 @@ fn malformed_fragments_are_refused() {
     }
     // Fragment 0 cut inside its metadata.
     assert!(parse(&good[0][..FRAGMENT_HEADER_BYTES + 10]).is_err());
+}
+
+/// Repair mode's defaults, and pushes at one time.
+fn repairing() -> (Reassembler, RepairConfig) {
+    let config = ReassemblerConfig::default();
+    let repair = config.repair.expect("repair is the default");
+    (Reassembler::new(config), repair)
+}
+
+fn asked(r: &mut Reassembler, now_s: f64) -> Vec<RepairRequest> {
+    let mut out = Vec::new();
+    r.repairs_due(now_s, &mut out);
+    out
+}
+
+#[test]
+fn a_hole_is_asked_for_after_a_moment_and_again_each_interval() {
+    let (mut r, repair) = repairing();
+    let b = bodies(&frame(Eye::Left, 0, true, 5000));
+    assert!(b.len() >= 4);
+    push_all(&mut r, &b[..1], 1.0);
+    push_all(&mut r, &b[2..], 1.0);
+    // Not yet: jitter's slack.
+    assert!(asked(&mut r, 1.0 + 0.5 * repair.hole_grace_s).is_empty());
+    // (A hair over each interval: seconds in floating point.)
+    let t = 1.0 + 1.001 * repair.hole_grace_s;
+    let requests = asked(&mut r, t);
+    assert_eq!(
+        requests,
+        vec![RepairRequest {
+            camera: Eye::Left,
+            frame_seq: 0,
+            first_index: 0,
+            missing: 0b10,
+        }]
+    );
+    assert_eq!(
+        requests[0].indices(b.len() as u16).collect::<Vec<_>>(),
+        vec![1]
+    );
+    // Once per interval, not per poll.
+    assert!(asked(&mut r, t + 0.5 * repair.ask_again_s).is_empty());
+    let again = t + 1.001 * repair.ask_again_s;
+    assert_eq!(asked(&mut r, again).len(), 1);
+    // The repair completes it.
+    let out = frames_out(push_all(&mut r, &b[1..2], again));
+    assert_eq!(out.len(), 1);
+    let counts = r.counts(Eye::Left);
+    assert_eq!(
+        (counts.repair_requests, counts.repaired, counts.lost),
+        (2, 1, 0)
+    );
+    assert!(asked(&mut r, t + 1.0).is_empty());
+}
+
+#[test]
+fn a_missing_tail_is_asked_for_once_quiet_or_at_once_when_a_newer_frame_begins() {
+    let (mut r, repair) = repairing();
+    let zero = bodies(&frame(Eye::Left, 0, true, 5000));
+    let n = zero.len();
+    // All but the last two: nothing says they will not come yet.
+    push_all(&mut r, &zero[..n - 2], 0.0);
+    assert!(asked(&mut r, 0.5 * repair.ask_after_s).is_empty());
+    let quiet = asked(&mut r, 1.001 * repair.ask_after_s);
+    let wanted: Vec<u16> = quiet.iter().flat_map(|q| q.indices(n as u16)).collect();
+    assert_eq!(wanted, vec![n as u16 - 2, n as u16 - 1]);
+    assert_eq!(frames_out(push_all(&mut r, &zero[n - 2..], 0.5)).len(), 1);
+    // Frame 1 loses its tail too; frame 2's first fragment tells at once.
+    let one = bodies(&frame(Eye::Left, 1, false, 5000));
+    push_all(&mut r, &one[..n - 1], 1.0);
+    assert!(asked(&mut r, 1.0 + 1.001 * repair.hole_grace_s).is_empty());
+    let two = bodies(&frame(Eye::Left, 2, false, 5000));
+    push_all(&mut r, &two[..1], 1.0);
+    let overtaken = asked(&mut r, 1.0 + 1.001 * repair.hole_grace_s);
+    assert_eq!(
+        overtaken,
+        vec![RepairRequest {
+            camera: Eye::Left,
+            frame_seq: 1,
+            first_index: 0,
+            missing: 1 << (n - 1),
+        }]
+    );
+}
+
+#[test]
+fn a_frame_complete_before_an_older_one_waits_and_both_come_out_in_order() {
+    let (mut r, _) = repairing();
+    push_all(&mut r, &bodies(&frame(Eye::Right, 0, true, 100)), 0.0);
+    let one = bodies(&frame(Eye::Right, 1, false, 3000));
+    push_all(&mut r, &one[1..], 0.0);
+    let two = frame(Eye::Right, 2, false, 3000);
+    let pushed = push_all(&mut r, &bodies(&two), 0.0);
+    assert_eq!(pushed.last(), Some(&Pushed::Waiting { frame_seq: 2 }));
+    assert!(r.take_released().is_none());
+    let pushed = push_all(&mut r, &one[..1], 0.01);
+    assert_eq!(frames_out(pushed), vec![frame(Eye::Right, 1, false, 3000)]);
+    assert_eq!(r.take_released(), Some(two));
+    assert!(r.take_released().is_none());
+    assert!(!r.needs_keyframe(Eye::Right));
+    assert_eq!(r.counts(Eye::Right).lost, 0);
+}
+
+#[test]
+fn a_frame_missing_from_the_numbers_is_asked_for_whole() {
+    let (mut r, repair) = repairing();
+    push_all(&mut r, &bodies(&frame(Eye::Left, 0, true, 100)), 0.0);
+    let two = frame(Eye::Left, 2, false, 100);
+    push_all(&mut r, &bodies(&two), 0.0);
+    let requests = asked(&mut r, 1.001 * repair.hole_grace_s);
+    assert_eq!(
+        requests,
+        vec![RepairRequest {
+            camera: Eye::Left,
+            frame_seq: 1,
+            first_index: 0,
+            missing: u64::MAX,
+        }]
+    );
+    // The sender takes the bits its frame has.
+    assert_eq!(requests[0].indices(3).collect::<Vec<_>>(), vec![0, 1, 2]);
+    let one = frame(Eye::Left, 1, false, 2500);
+    assert_eq!(frames_out(push_all(&mut r, &bodies(&one), 0.02)), vec![one]);
+    assert_eq!(r.take_released(), Some(two));
+}
+
+#[test]
+fn a_frame_not_repaired_by_the_deadline_is_lost_and_a_keyframe_ends_the_wait() {
+    let (mut r, repair) = repairing();
+    push_all(&mut r, &bodies(&frame(Eye::Left, 0, true, 100)), 0.0);
+    let one = bodies(&frame(Eye::Left, 1, false, 3000));
+    push_all(&mut r, &one[1..], 0.0);
+    push_all(&mut r, &bodies(&frame(Eye::Left, 2, false, 100)), 0.0);
+    r.expire(0.5 * repair.deadline_s);
+    assert!(!r.needs_keyframe(Eye::Left));
+    r.expire(1.01 * repair.deadline_s);
+    assert!(r.needs_keyframe(Eye::Left));
+    let counts = r.counts(Eye::Left);
+    // 1 lost; 2 came but leans on it.
+    assert_eq!(
+        (counts.lost, counts.abandoned, counts.held_for_keyframe),
+        (1, 1, 1)
+    );
+    assert!(r.take_released().is_none());
+    // Its repair, late now, is dropped.
+    assert_eq!(push_all(&mut r, &one[..1], 0.2), vec![Pushed::Late]);
+    let key = frame(Eye::Left, 3, true, 100);
+    assert_eq!(frames_out(push_all(&mut r, &bodies(&key), 0.2)), vec![key]);
+    assert!(!r.needs_keyframe(Eye::Left));
+}
+
+#[test]
+fn a_keyframe_overtakes_the_frames_that_wait_for_a_repair() {
+    let (mut r, _) = repairing();
+    push_all(&mut r, &bodies(&frame(Eye::Left, 0, true, 100)), 0.0);
+    let one = bodies(&frame(Eye::Left, 1, false, 3000));
+    push_all(&mut r, &one[1..], 0.0);
+    push_all(&mut r, &bodies(&frame(Eye::Left, 2, false, 100)), 0.0);
+    let key = frame(Eye::Left, 3, true, 2000);
+    assert_eq!(frames_out(push_all(&mut r, &bodies(&key), 0.01)), vec![key]);
+    assert!(r.take_released().is_none());
+    assert!(!r.needs_keyframe(Eye::Left));
+    assert_eq!(r.frames_in_assembly(), 0);
+    let counts = r.counts(Eye::Left);
+    assert_eq!((counts.lost, counts.held_for_keyframe), (1, 1));
+    assert!(asked(&mut r, 1.0).is_empty());
+}
+
+#[test]
+fn a_repair_request_names_only_fragments_below_the_count() {
+    let request = RepairRequest {
+        camera: Eye::Left,
+        frame_seq: 9,
+        first_index: 64,
+        missing: 1 | 1 << 5 | 1 << 63,
+    };
+    assert_eq!(request.indices(200).collect::<Vec<_>>(), vec![64, 69, 127]);
+    assert_eq!(request.indices(70).collect::<Vec<_>>(), vec![64, 69]);
+    let near_the_top = RepairRequest {
+        first_index: u16::MAX - 1,
+        missing: u64::MAX,
+        ..request
+    };
+    assert_eq!(
+        near_the_top.indices(u16::MAX).collect::<Vec<_>>(),
+        vec![u16::MAX - 1]
+    );
+}
+
+#[test]
+fn a_frame_with_more_than_64_fragments_is_asked_for_in_words_of_64() {
+    let (mut r, repair) = repairing();
+    let b = bodies(&frame(Eye::Left, 0, true, 100_000));
+    assert!(b.len() > 64 && b.len() <= 128);
+    // All but fragments 3 and 70.
+    for (i, body) in b.iter().enumerate() {
+        if i != 3 && i != 70 {
+            r.push(1, &fragment(body), 0.0);
+        }
+    }
+    let requests = asked(&mut r, 1.001 * repair.ask_after_s);
+    let count = b.len() as u16;
+    let wanted: Vec<u16> = requests.iter().flat_map(|q| q.indices(count)).collect();
+    assert_eq!(wanted, vec![3, 70]);
+}
+
+#[test]
+fn on_a_slow_path_a_tail_still_on_its_way_is_not_asked_for() {
+    let (mut r, repair) = repairing();
+    // A path that delivers a datagram every 10 ms (1 Mbit/s).
+    let spacing_s = 0.010;
+    let b = bodies(&frame(Eye::Left, 0, true, 9000));
+    let n = b.len();
+    assert!(n >= 6);
+    for (i, body) in b[..n - 2].iter().enumerate() {
+        r.push(1, &fragment(body), i as f64 * spacing_s);
+    }
+    let last_s = (n - 3) as f64 * spacing_s;
+    // Quiet for the fixed wait, not for a few of this path's spacings.
+    assert!(asked(&mut r, last_s + 1.5 * repair.ask_after_s).is_empty());
+    let quiet = asked(&mut r, last_s + 3.5 * spacing_s);
+    let wanted: Vec<u16> = quiet.iter().flat_map(|q| q.indices(n as u16)).collect();
+    assert_eq!(wanted, vec![n as u16 - 2, n as u16 - 1]);
 }
