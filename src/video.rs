@@ -107,6 +107,9 @@ pub struct VideoOut {
     offered: Stereo<Option<f64>>,
     status: Arc<Mutex<VideoStatus>>,
     thread: Option<JoinHandle<()>>,
+    /// Answers the viewer's repair requests and sends the paced datagrams
+    /// every millisecond, between and during the coding.
+    poller: Option<JoinHandle<()>>,
     /// Unix time at the session's zero.
     unix_at_zero_s: f64,
 }
@@ -118,7 +121,11 @@ impl VideoOut {
         let link = config.link.clone();
         let key = video_key(config)?;
         let addr = SocketAddr::new(listen_host, link.video_port);
-        let sender = VideoSender::bind(addr, key, SenderConfig::default())?;
+        let sender_config = SenderConfig {
+            pace_bits_s: link.pace_bits_s(),
+            ..SenderConfig::default()
+        };
+        let sender = Arc::new(Mutex::new(VideoSender::bind(addr, key, sender_config)?));
         let cameras = Stereo::new(
             config.cameras.left.intrinsics(),
             config.cameras.right.intrinsics(),
@@ -126,7 +133,7 @@ impl VideoOut {
         let offers = Stereo::from_fn(|_| Latest::shared(1));
         let status = Arc::new(Mutex::new(VideoStatus::default()));
         let coder = Coder {
-            sender,
+            sender: sender.clone(),
             encoders: Stereo::new(None, None),
             link,
             cameras,
@@ -136,12 +143,24 @@ impl VideoOut {
         let thread = std::thread::Builder::new()
             .name("video out".into())
             .spawn(move || coder.run(&o, &s))?;
+        let (o, s) = (offers.left.clone(), status.clone());
+        let poller = std::thread::Builder::new()
+            .name("video link".into())
+            .spawn(move || {
+                while !o.is_closed() {
+                    if let Err(e) = lock(&sender).poll(Duration::ZERO) {
+                        lock(&s).error = Some(error_chain(&e));
+                    }
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+            })?;
         log::info!("video: H.264 to the viewer from udp {addr}");
         Ok(Self {
             offers,
             offered: Stereo::new(None, None),
             status,
             thread: Some(thread),
+            poller: Some(poller),
             unix_at_zero_s: unix_now_s() - start.elapsed().as_secs_f64(),
         })
     }
@@ -194,7 +213,10 @@ impl Drop for VideoOut {
         for o in Eye::BOTH {
             self.offers[o].close();
         }
-        if let Some(t) = self.thread.take() {
+        for t in [self.thread.take(), self.poller.take()]
+            .into_iter()
+            .flatten()
+        {
             let _ = t.join();
         }
     }
@@ -202,7 +224,7 @@ impl Drop for VideoOut {
 
 /// The robot's coding thread.
 struct Coder {
-    sender: VideoSender,
+    sender: Arc<Mutex<VideoSender>>,
     encoders: Stereo<Option<Encoder>>,
     link: LinkConfig,
     cameras: Stereo<CameraIntrinsics>,
@@ -212,11 +234,10 @@ struct Coder {
 impl Coder {
     fn run(mut self, offers: &Stereo<Arc<Latest<Offer>>>, status: &Mutex<VideoStatus>) {
         while !offers.left.is_closed() {
-            if let Err(e) = self.sender.poll(Duration::from_millis(2)) {
-                lock(status).error = Some(error_chain(&e));
-            }
+            // The link's thread polls the socket; this one waits for frames.
+            std::thread::sleep(Duration::from_millis(2));
             for eye in Eye::BOTH {
-                if self.sender.take_keyframe_request(eye) {
+                if lock(&self.sender).take_keyframe_request(eye) {
                     if let Some(enc) = &mut self.encoders[eye] {
                         enc.request_keyframe();
                     }
@@ -232,7 +253,7 @@ impl Coder {
                     Err(e) => s.error = Some(e),
                 }
             }
-            let stats = self.sender.stats();
+            let stats = lock(&self.sender).stats();
             let mut s = lock(status);
             s.bitrate_bits_s = stats.bitrate_bits_s;
             s.frames = stats.frames_sent;
@@ -301,7 +322,7 @@ impl Coder {
             },
             payload: coded.annex_b,
         };
-        self.sender
+        lock(&self.sender)
             .send_frame(&frame)
             .map(|_| ())
             .map_err(|e| error_chain(&e))
@@ -403,17 +424,23 @@ impl Receiving {
         stop: &std::sync::atomic::AtomicBool,
     ) {
         while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-            if let Err(e) = self.receiver.poll(Duration::from_millis(5)) {
+            // A few milliseconds at most: repairs are timed by the polls.
+            if let Err(e) = self.receiver.poll(Duration::from_millis(2)) {
                 lock(status).error = Some(error_chain(&e));
             }
             for eye in Eye::BOTH {
-                let Some(received) = self.receiver.take_frame(eye) else {
-                    continue;
-                };
-                match self.decode(eye, &received) {
-                    Ok(Some(frame)) => lock(frames)[eye] = Some(frame),
-                    Ok(None) => {}
-                    Err(e) => lock(status).error = Some(e),
+                // Every frame that came is decoded (each leans on the one
+                // before); the newest picture is shown.
+                let mut newest = None;
+                while let Some(received) = self.receiver.take_frame(eye) {
+                    match self.decode(eye, &received) {
+                        Ok(Some(coded)) => newest = Some((received, coded)),
+                        Ok(None) => {}
+                        Err(e) => lock(status).error = Some(e),
+                    }
+                }
+                if let Some((received, coded)) = newest {
+                    lock(frames)[eye] = Some(self.camera_frame(eye, &received, coded));
                 }
             }
             let stats = self.receiver.stats();
@@ -433,12 +460,12 @@ impl Receiving {
         }
     }
 
-    /// `received` decoded into a camera frame posed by its own angles.
+    /// `received` decoded: the coded (warped) picture, if it gave one.
     fn decode(
         &mut self,
         eye: Eye,
         received: &gazexr_video::transport::ReceivedFrame,
-    ) -> Result<Option<CameraFrame>, String> {
+    ) -> Result<Option<RgbaImage>, String> {
         let meta = &received.frame.meta;
         let decoder = match &mut self.decoders[eye] {
             Some(d) => d,
@@ -450,12 +477,23 @@ impl Receiving {
             decoder.frame_lost();
         }
         *last = Some(meta.frame_seq);
-        let Some(coded) = decoder
+        let picture = decoder
             .decode_rgba(&received.frame.payload)
-            .map_err(|e| error_chain(&e))?
-        else {
-            return Ok(None);
-        };
+            .map_err(|e| error_chain(&e));
+        if decoder.awaiting_keyframe() {
+            self.receiver.request_keyframe(eye);
+        }
+        picture
+    }
+
+    /// A decoded picture as a camera frame posed by its own angles.
+    fn camera_frame(
+        &self,
+        eye: Eye,
+        received: &gazexr_video::transport::ReceivedFrame,
+        coded: RgbaImage,
+    ) -> CameraFrame {
+        let meta = &received.frame.meta;
         let warp = FoveaWarp::new(
             [meta.source_width_px, meta.source_height_px],
             [meta.coded_width_px, meta.coded_height_px],
@@ -467,7 +505,7 @@ impl Receiving {
         } else {
             (coded, Some(warp.shader_params()))
         };
-        Ok(Some(CameraFrame {
+        CameraFrame {
             eye,
             // Unix seconds here; the robot puts them on its caller's clock.
             capture_t_s: received.captured_local_unix_s.min(received.arrived_unix_s),
@@ -478,7 +516,7 @@ impl Receiving {
             image: Some(Arc::new(image)),
             warp,
             posed_by_frame: true,
-        }))
+        }
     }
 }
 
@@ -487,4 +525,236 @@ fn unwarp_rgba(coded: &RgbaImage, warp: &FoveaWarp) -> RgbaImage {
     let rgb: RgbImage = coded.convert();
     gazexr_video::foveation::unwarp_rgb(&rgb, &warp.shader_params(), warp.source_size_px())
         .convert()
+}
+
+#[cfg(test)]
+mod tests {
+    //! The viewer's picture of a frame that crossed the video link, against
+    //! the camera's own: `VideoOut` (as `gazexr robot` runs it) codes and
+    //! sends a textured, noisy camera image over UDP on loopback, `VideoIn`
+    //! (as the preview's robot runs it) receives and decodes it, and the
+    //! compositor samples the coded texture through the frame's warp, as the
+    //! preview's `EyeImages` sets it up; the camera's image goes through the
+    //! same compositor unwarped. Compared by PSNR inside the fovea and out.
+
+    use super::*;
+    use gazexr_render::compositor::{
+        Compositor, EyeVisibility, Fov, Frame as RenderFrame, Layout, OffscreenTarget, QuadLayer,
+        Space, TextureId, View,
+    };
+    use gazexr_render::gpu::Gpu;
+    use glam::{DAffine3, DVec3};
+
+    const SIZE: [u32; 2] = [320, 240];
+    /// Where the operator looks on the left camera's image (pixels).
+    const GAZE_PX: [f64; 2] = [200.0, 110.0];
+    /// The foveal PSNR the viewer's picture keeps at the link's defaults
+    /// (39.8 dB seen, MJPEG's 39.7).
+    const FOVEA_PSNR_FLOOR_DB: f64 = 36.0;
+
+    /// A camera image: colour structure at several scales and sensor noise.
+    fn camera_image() -> RgbaImage {
+        let mut noise: u32 = 7;
+        RgbaImage::from_fn(SIZE[0], SIZE[1], |x, y| {
+            noise = noise.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            let n = (noise >> 24) as f64 / 255.0 * 6.0 - 3.0;
+            let (u, v) = (f64::from(x), f64::from(y));
+            let level = |base: f64| (base + n).clamp(0.0, 255.0) as u8;
+            // Edges and texture in the brightness, colour that varies
+            // smoothly (a scene's, not a test chart's one-channel edges,
+            // which 4:2:0 chroma blurs in any codec).
+            let checker = if (x / 20 + y / 15) % 2 == 0 {
+                -40.0
+            } else {
+                40.0
+            };
+            let luma = 120.0 + checker + 45.0 * (u / 7.0).sin() * (v / 11.0).cos();
+            let tint = [
+                30.0 * (u / 90.0).sin(),
+                20.0 * (v / 70.0).cos(),
+                -25.0 * ((u + v) / 120.0).sin(),
+            ];
+            image::Rgba([
+                level(luma + tint[0]),
+                level(luma + tint[1]),
+                level(luma + tint[2]),
+                255,
+            ])
+        })
+    }
+
+    /// A view that a quad fills pixel for pixel (one view pixel per camera
+    /// pixel), the quad showing `texture`.
+    fn scene(texture: TextureId) -> (Stereo<View>, QuadLayer) {
+        let (w, h) = (f64::from(SIZE[0]), f64::from(SIZE[1]));
+        let half_h = h / w;
+        let view = |eye| View {
+            eye,
+            headset_from_view: DAffine3::IDENTITY,
+            fov: Fov {
+                left_rad: -1f64.atan(),
+                right_rad: 1f64.atan(),
+                up_rad: half_h.atan(),
+                down_rad: -half_h.atan(),
+            },
+            width_px: SIZE[0],
+            height_px: SIZE[1],
+        };
+        let layer = QuadLayer {
+            name: "camera".into(),
+            space: Space::View,
+            headset_from_layer: DAffine3::from_translation(DVec3::new(0.0, 0.0, -1.0)),
+            size_m: DVec2::new(2.0, 2.0 * half_h),
+            eye_visibility: EyeVisibility::Left,
+            texture,
+        };
+        (Stereo::new(view(Eye::Left), view(Eye::Right)), layer)
+    }
+
+    fn render(gpu: &Gpu, compositor: &mut Compositor, texture: TextureId) -> RgbaImage {
+        let (views, layer) = scene(texture);
+        let mut target = OffscreenTarget::new(gpu, SIZE[0], SIZE[1], Layout::PerEye);
+        let frame = RenderFrame {
+            views: &views,
+            layers: std::slice::from_ref(&layer),
+            headset_from_local: DAffine3::IDENTITY,
+        };
+        compositor.render(&mut target, &frame).expect("renders");
+        target.read_eye(Eye::Left).expect("reads back")
+    }
+
+    /// PSNR over the pixels `inside` picks (RGB, 8-bit).
+    fn psnr_db(a: &RgbaImage, b: &RgbaImage, inside: impl Fn(u32, u32) -> bool) -> f64 {
+        let (mut sum, mut n) = (0.0, 0u64);
+        for (x, y, p) in a.enumerate_pixels() {
+            if !inside(x, y) {
+                continue;
+            }
+            let q = b.get_pixel(x, y);
+            for k in 0..3 {
+                let d = f64::from(p.0[k]) - f64::from(q.0[k]);
+                sum += d * d;
+                n += 1;
+            }
+        }
+        10.0 * (255.0f64.powi(2) / (sum / n as f64).max(1e-9)).log10()
+    }
+
+    #[test]
+    fn the_viewers_picture_keeps_the_cameras_in_the_fovea() {
+        let gpu = match Gpu::new() {
+            Ok(gpu) => gpu,
+            Err(e) if std::env::var_os("CI").is_none() => {
+                eprintln!("skipped: no GPU adapter ({e})");
+                return;
+            }
+            Err(e) => panic!("no GPU adapter under CI: {e}"),
+        };
+        let port = 20_000 + (std::process::id() % 20_000) as u16;
+        let config = Config::from_json_str(&format!(
+            r#"{{"cameras": {{"left": {{"width_px": {w}, "height_px": {h}, "fx_px": 227.0, "fy_px": 227.0}},
+                             "right": {{"width_px": {w}, "height_px": {h}, "fx_px": 227.0, "fy_px": 227.0}}}},
+                "link": {{"video": "h264", "video_port": {port}}}}}"#,
+            w = SIZE[0],
+            h = SIZE[1],
+        ))
+        .expect("a config");
+        let start = Instant::now();
+        let mut out = VideoOut::open(&config, IpAddr::from([127, 0, 0, 1]), start).expect("binds");
+        let viewer =
+            VideoIn::open(&config, SocketAddr::from(([127, 0, 0, 1], port)), false).expect("dials");
+        let camera = Arc::new(camera_image());
+        let mut got = None;
+        // A second of frames: the rate control settles after the keyframe.
+        for k in 0..30 {
+            let t_s = start.elapsed().as_secs_f64();
+            let frame = CameraFrame {
+                eye: Eye::Left,
+                capture_t_s: t_s,
+                arrival_t_s: t_s,
+                angles_at_capture: None,
+                neck_at_capture: None,
+                eyelid_at_capture: None,
+                image: Some(camera.clone()),
+                warp: None,
+                posed_by_frame: false,
+            };
+            out.offer(
+                &frame,
+                JointAngles::default(),
+                None,
+                Some(DVec2::from(GAZE_PX)),
+            );
+            std::thread::sleep(Duration::from_millis(33));
+            if let Some(f) = viewer.take().into_iter().find(|f| f.eye == Eye::Left) {
+                got = Some((k, f));
+            }
+        }
+        let (k, got) = got.expect("frames crossed the link");
+        assert!(k >= 20, "the newest frame came at {k} of 30");
+        assert!(got.posed_by_frame);
+        let warp = got.warp.expect("a coded frame carries its warp");
+        let coded = got.image.expect("pixels");
+        assert!(coded.width() < SIZE[0], "the frame was coded smaller");
+
+        let mut compositor = Compositor::new(&gpu);
+        let id = compositor
+            .create_texture(coded.width(), coded.height(), "left coded")
+            .expect("a texture");
+        compositor
+            .update_texture(id, coded.as_raw())
+            .expect("uploads");
+        compositor.set_texture_warp(id, warp).expect("warps");
+        let shown = render(&gpu, &mut compositor, id);
+        let plain = compositor
+            .create_texture(SIZE[0], SIZE[1], "left camera")
+            .expect("a texture");
+        compositor
+            .update_texture(plain, camera.as_raw())
+            .expect("uploads");
+        let reference = render(&gpu, &mut compositor, plain);
+
+        let camera_intrinsics = config.cameras.left.intrinsics();
+        let radius = radius_px(&camera_intrinsics, config.link.fovea_radius_deg);
+        let in_fovea = |x: u32, y: u32| {
+            let d = DVec2::new(f64::from(x) + 0.5, f64::from(y) + 0.5) - DVec2::from(GAZE_PX);
+            d.length() < radius - 1.0
+        };
+        let fovea_db = psnr_db(&shown, &reference, in_fovea);
+        let periphery_db = psnr_db(&shown, &reference, |x, y| !in_fovea(x, y));
+        // What YARP's `mjpeg` carrier would have shown (libjpeg's quality
+        // 75, 4:2:0), through the same compositor.
+        let rgb: RgbImage = camera.as_ref().convert();
+        let jpeg = gazexr_video::mjpeg::encode_jpeg(
+            &rgb,
+            gazexr_video::mjpeg::YARP_MJPEG_QUALITY,
+            gazexr_video::mjpeg::Chroma::Subsampled420,
+        )
+        .expect("codes");
+        let mjpeg: RgbaImage = gazexr_video::mjpeg::decode_jpeg(&jpeg)
+            .expect("decodes")
+            .convert();
+        compositor
+            .update_texture(plain, mjpeg.as_raw())
+            .expect("uploads");
+        let mjpeg_shown = render(&gpu, &mut compositor, plain);
+        let mjpeg_db = psnr_db(&mjpeg_shown, &reference, in_fovea);
+        eprintln!(
+            "the viewer's picture vs the camera's: fovea (radius {radius:.1} px) \
+             {fovea_db:.2} dB, periphery {periphery_db:.2} dB; MJPEG's fovea {mjpeg_db:.2} dB"
+        );
+        assert!(
+            fovea_db >= mjpeg_db - 0.5,
+            "fovea {fovea_db:.2} dB, MJPEG's {mjpeg_db:.2} dB"
+        );
+        assert!(
+            fovea_db >= FOVEA_PSNR_FLOOR_DB,
+            "fovea {fovea_db:.2} dB under {FOVEA_PSNR_FLOOR_DB} dB"
+        );
+        // The periphery was squeezed: it pays, the fovea does not.
+        assert!(
+            periphery_db + 3.0 < fovea_db,
+            "periphery {periphery_db:.2} dB vs fovea {fovea_db:.2} dB"
+        );
+    }
 }

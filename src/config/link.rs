@@ -35,9 +35,27 @@ pub struct LinkConfig {
     pub fovea_radius_deg: f64,
     /// A keyframe every this many frames besides those a loss asks for (0: none).
     pub intra_period_frames: u32,
+    /// The robot's datagrams leave no faster than this (bits per second),
+    /// so that a frame larger than the path's queue (a keyframe, both
+    /// cameras at once after a fast move) waits at the robot instead of
+    /// being dropped on the way: best a little under the uplink's rate.
+    /// `null`: 2.5 times both cameras' `bitrate_bps`; 0: no pace.
+    #[serde(default)]
+    pub send_rate_bps: Option<u64>,
 }
 
 impl LinkConfig {
+    /// The robot's pace, bits per second; `None`: unpaced.
+    pub fn pace_bits_s(&self) -> Option<f64> {
+        match self.send_rate_bps {
+            None => Some(gazexr_video::transport::default_pace_bits_s(f64::from(
+                self.bitrate_bps,
+            ))),
+            Some(0) => None,
+            Some(rate) => Some(rate as f64),
+        }
+    }
+
     pub(crate) fn validate(&self) -> Result<(), ConfigError> {
         if self.video_port == 0 {
             return Err(field_error("link.video_port", "must be a port, 1 to 65535"));
@@ -57,6 +75,14 @@ impl LinkConfig {
                 "link.bitrate_bps",
                 &format!("must be in [100000, 100000000], got {}", self.bitrate_bps),
             ));
+        }
+        if let Some(rate) = self.send_rate_bps.filter(|&r| r != 0) {
+            if !(500_000..=10_000_000_000).contains(&rate) {
+                return Err(field_error(
+                    "link.send_rate_bps",
+                    &format!("must be null, 0 (no pace) or in [500000, 10000000000], got {rate}"),
+                ));
+            }
         }
         within("link.coded_fraction", self.coded_fraction, 0.1, 1.0)?;
         positive_at_most("link.fovea_radius_deg", self.fovea_radius_deg, 45.0)?;

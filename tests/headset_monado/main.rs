@@ -1047,34 +1047,34 @@ fn no_second_controller_beside_a_commanding_viewer() {
     );
 }
 
-#[test]
-fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_robot() {
-    use yarp::{assert_eye_modes, grid_rg, yarp_encoders};
-    let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
-    let Some((dir, config, scenario)) = prepare_yarp("headset-yarp") else {
-        return;
-    };
-    let dir = dir.path();
-    let robot_trace = dir.join("robot.jsonl");
+/// `gazexr robot` (with `robot_args`) beside the fake head and `gazexr
+/// headset --robot yarp --controller remote` in the Monado root, both on
+/// `config`, the headset saving its quads at frame 150; both must exit
+/// cleanly (the robot on Ctrl-C). The headset's run, the quads' folder and
+/// the robot's stderr.
+fn headset_through_gazexr_robot(
+    dir: &Path,
+    config: &Path,
+    scenario: &Path,
+    robot_args: &[&str],
+) -> (Run, PathBuf, String) {
     let robot_log = dir.join("robot.txt");
     let mut robot = Command::new(env!("CARGO_BIN_EXE_gazexr"))
-        .args(["robot", "--quiet", "--exit-after-s", "200", "--config"])
-        .arg(&config)
-        .arg("--trace")
-        .arg(&robot_trace)
+        .args(["robot", "--exit-after-s", "200", "--config"])
+        .arg(config)
+        .args(robot_args)
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(std::fs::File::create(&robot_log).expect("robot log"))
         .spawn()
         .expect("gazexr robot");
-
     let quads_dir = dir.join("quads");
     std::fs::create_dir_all(&quads_dir).expect("quads dir");
     let save_quads = format!("150:{}", quads_dir.display());
     let config_arg = config.display().to_string();
     let run = run_headset(
         dir,
-        &scenario,
+        scenario,
         FRAMES,
         &[
             "--config",
@@ -1101,6 +1101,25 @@ fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_rob
     assert!(
         robot_status.success(),
         "gazexr robot: {robot_status}\n{robot_stderr}"
+    );
+    (run, quads_dir, robot_stderr)
+}
+
+#[test]
+fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_robot() {
+    use yarp::{assert_eye_modes, grid_rg, yarp_encoders};
+    let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
+    let Some((dir, config, scenario)) = prepare_yarp("headset-yarp") else {
+        return;
+    };
+    let dir = dir.path();
+    let robot_trace = dir.join("robot.jsonl");
+    let robot_trace_arg = robot_trace.display().to_string();
+    let (run, quads_dir, robot_stderr) = headset_through_gazexr_robot(
+        dir,
+        &config,
+        &scenario,
+        &["--quiet", "--trace", &robot_trace_arg],
     );
     assert_eye_modes("pos", "the controller put its mode back");
     let encoders = yarp_encoders();
@@ -1209,6 +1228,97 @@ fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_rob
         records.len(),
         encoders[3],
         encoders[4]
+    );
+}
+
+/// DESIGN §11 in the headset: `gazexr robot` codes the fake cameras as
+/// foveated H.264 and sends them sealed over UDP; `gazexr headset` decodes
+/// them, unwarps them on the CPU (its quads take pixels) and shows them.
+/// The quads read back from the swapchains are the cameras' sizes and the
+/// grabber's pattern within a stated PSNR.
+#[test]
+fn headset_over_the_video_link_shows_the_robots_images_unwarped() {
+    use yarp::grid_rg;
+    let _turn = MONADO.lock().unwrap_or_else(|e| e.into_inner());
+    let Some((dir, _, scenario)) = prepare_yarp("headset-video") else {
+        return;
+    };
+    let dir = dir.path();
+    let key = dir.join("key");
+    std::fs::write(&key, "aGVhZHNldCB2aWRlbyBsaW5rIHRlc3Qga2V5IGJ5dGVzIQ==\n").expect("key");
+    std::fs::set_permissions(&key, std::os::unix::fs::PermissionsExt::from_mode(0o600))
+        .expect("key mode");
+    let (host, port) = yarp::name_server_address();
+    let config = dir.join("video.json");
+    std::fs::write(
+        &config,
+        format!(
+            r#"{{"robot": {{"kind": "yarp", "home_deg": null, "name_server": {{"host": "{host}", "port": {port}}},
+                           "gaze_key_file": "{}"}},
+                "neck": {{"enabled": false}},
+                "cameras": {{"left": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}},
+                            "right": {{"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}}}},
+                "link": {{"video": "h264", "video_port": 10132, "bitrate_bps": 400000}}}}"#,
+            key.display()
+        ),
+    )
+    .expect("config");
+    let (run, quads_dir, robot_stderr) = headset_through_gazexr_robot(dir, &config, &scenario, &[]);
+    assert!(run.stderr.contains("video: H.264 from"), "{}", run.stderr);
+    // The quads: the cameras' sizes (unwarped), the grabber's gradient
+    // (red across, green down) away from its moving blue row.
+    for (eye, (w, h)) in [("left", (320u32, 240u32)), ("right", (160, 120))] {
+        let path = quads_dir.join(format!("quad-{eye}.png"));
+        let img = image::open(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .to_rgba8();
+        assert_eq!(img.dimensions(), (w, h), "{eye}");
+        let blue_rows: Vec<u32> = (0..h)
+            .filter(|&y| (0..w).filter(|&x| img.get_pixel(x, y)[2] > 96).count() > (w / 4) as usize)
+            .collect();
+        let (mut sum, mut n) = (0.0, 0u64);
+        for y in (0..h).filter(|y| blue_rows.iter().all(|b| b.abs_diff(*y) > 4)) {
+            for x in 0..w {
+                let p = img.get_pixel(x, y);
+                let (r, g) = grid_rg(x, y, w, h);
+                for (got, want) in [(p[0], r), (p[1], g)] {
+                    let d = f64::from(got) - f64::from(want);
+                    sum += d * d;
+                    n += 1;
+                }
+            }
+        }
+        assert!(n > u64::from(w * h), "{eye}: only {n} values compared");
+        let psnr_db = 10.0 * (255.0f64.powi(2) / (sum / n as f64).max(1e-9)).log10();
+        eprintln!("headset over the video link: the {eye} quad {psnr_db:.1} dB against the grabber's pattern");
+        // 42.1 and 41.4 dB seen (at 400 kbit/s per camera).
+        assert!(psnr_db > 36.0, "{eye} quad: {psnr_db:.1} dB");
+    }
+    let with_frames = run
+        .frames
+        .iter()
+        .filter(|f| f["camera_age_s"]["left"].is_number() && f["camera_age_s"]["right"].is_number())
+        .count();
+    assert!(
+        with_frames > 200,
+        "only {with_frames} frames showed both cameras\n{}",
+        run.stderr
+    );
+    let shown: u64 = robot_stderr
+        .lines()
+        .filter_map(|l| l.split("viewer showed ").nth(1))
+        .filter_map(|rest| {
+            rest.split(|c: char| !c.is_ascii_digit())
+                .next()?
+                .parse()
+                .ok()
+        })
+        .max()
+        .unwrap_or(0);
+    assert!(shown > 100, "the viewer showed {shown}\n{robot_stderr}");
+    eprintln!(
+        "headset over the video link: {with_frames} frames showed both cameras; the viewer \
+         reported {shown} frames shown"
     );
 }
 

@@ -1701,8 +1701,8 @@ fn r_and_rpc_home_move_the_real_eyes_home() {
 /// foveated by the preview's gaze) and sends them sealed over UDP through
 /// an impairment proxy that loses 5 % of the datagrams each way; the
 /// preview shows them (its quads posed by the angles that came with each
-/// frame) and keeps showing new ones; forged datagrams are dropped and
-/// counted.
+/// frame) and keeps showing new ones; forged and replayed datagrams are
+/// dropped and counted.
 #[test]
 fn the_cameras_cross_the_lossy_video_link_sealed_and_foveated() {
     use gazexr_test_support::yarp::{interrupt, name_server_address, network, wait_for_port};
@@ -1723,10 +1723,13 @@ fn the_cameras_cross_the_lossy_video_link_sealed_and_foveated() {
     std::fs::write(&key, "c2VjcmV0IGtleSBvZiB0aGUgdmlkZW8gbGluayB0ZXN0cw==\n").unwrap();
     std::fs::set_permissions(&key, std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
     const VIDEO_PORT: u16 = 10131;
+    // One datagram in five that gets through comes again 50 ms later: a
+    // replay by someone on the path, which the seal must refuse.
     let lossy = Impairment {
         delay: Duration::from_millis(2),
         jitter: Duration::from_millis(1),
         loss: 0.05,
+        replay: 0.2,
         ..Impairment::default()
     };
     let proxy = ImpairmentProxy::start(
@@ -1786,25 +1789,17 @@ fn the_cameras_cross_the_lossy_video_link_sealed_and_foveated() {
     assert!(preview_log.contains("controller remote"), "{preview_log}");
     assert!(preview_log.contains("video: H.264 from"), "{preview_log}");
     // The robot's status lines: what the viewer says it showed, each second.
-    let shown: Vec<u64> = robot_text
-        .lines()
-        .filter_map(|l| l.split("viewer showed ").nth(1))
-        .filter_map(|rest| {
-            rest.split(|c: char| !c.is_ascii_digit())
-                .next()?
-                .parse()
-                .ok()
-        })
-        .collect();
-    let forged = robot_text
-        .lines()
-        .filter_map(|l| l.split("refused ").nth(1))
-        .filter_map(|rest| rest.split(' ').next()?.parse::<u64>().ok())
-        .max()
-        .unwrap_or(0);
+    let shown = gazexr_test_support::counts_after(&robot_text, "viewer showed ");
+    let newest = |after: &str| {
+        gazexr_test_support::counts_after(&robot_text, after)
+            .into_iter()
+            .max()
+            .unwrap_or(0)
+    };
+    let (forged, replayed) = (newest("refused "), newest(" forged "));
     eprintln!(
         "video link at 5 % loss: the viewer showed {shown:?} frames by each status line; \
-         {forged} forged datagrams refused; proxy {counts:?}"
+         {forged} forged and {replayed} replayed datagrams refused; proxy {counts:?}"
     );
     // New frames every second through the loss (two cameras at the fake
     // grabbers' rate), the count never stuck.
@@ -1816,6 +1811,13 @@ fn the_cameras_cross_the_lossy_video_link_sealed_and_foveated() {
     assert!(
         forged >= 30,
         "forged datagrams refused: {forged}\n{robot_text}"
+    );
+    // The viewer's replayed hellos and requests, refused by the robot's
+    // seal (those after its last status line are not counted there).
+    assert!(counts.to_upstream.replayed >= 3, "{counts:?}");
+    assert!(
+        replayed >= 1 && replayed <= counts.to_upstream.replayed,
+        "replayed datagrams refused: {replayed}\n{robot_text}"
     );
     // The window showed the robot's pictures through the link.
     let img = image::open(&shot).expect("no screenshot").to_rgba8();

@@ -48,3 +48,17 @@ pub fn temp_dir(name: &str) -> TempDir {
 pub fn arg(path: &Path) -> &str {
     path.to_str().expect("a UTF-8 path")
 }
+
+/// The number right after each `after` in `text`, line by line: a figure of
+/// a status line, as each line said it.
+pub fn counts_after(text: &str, after: &str) -> Vec<u64> {
+    text.lines()
+        .filter_map(|l| l.split(after).nth(1))
+        .filter_map(|rest| {
+            rest.split(|c: char| !c.is_ascii_digit())
+                .next()?
+                .parse()
+                .ok()
+        })
+        .collect()
+}
