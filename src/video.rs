@@ -139,30 +139,37 @@ impl VideoOut {
             cameras,
             frame_seq: [0; 2],
         };
-        let (o, s) = (offers.clone(), status.clone());
-        let thread = std::thread::Builder::new()
-            .name("video out".into())
-            .spawn(move || coder.run(&o, &s))?;
-        let (o, s) = (offers.left.clone(), status.clone());
-        let poller = std::thread::Builder::new()
-            .name("video link".into())
-            .spawn(move || {
-                while !o.is_closed() {
-                    if let Err(e) = lock(&sender).poll(Duration::ZERO) {
-                        lock(&s).error = Some(error_chain(&e));
-                    }
-                    std::thread::sleep(Duration::from_millis(1));
-                }
-            })?;
-        log::info!("video: H.264 to the viewer from udp {addr}");
-        Ok(Self {
+        // Threads are added to `out` as they start: should one fail to,
+        // dropping `out` closes the offers and joins the other.
+        let mut out = Self {
             offers,
             offered: Stereo::new(None, None),
             status,
-            thread: Some(thread),
-            poller: Some(poller),
+            thread: None,
+            poller: None,
             unix_at_zero_s: unix_now_s() - start.elapsed().as_secs_f64(),
-        })
+        };
+        let (o, s) = (out.offers.clone(), out.status.clone());
+        out.thread = Some(
+            std::thread::Builder::new()
+                .name("video out".into())
+                .spawn(move || coder.run(&o, &s))?,
+        );
+        let (o, s) = (out.offers.left.clone(), out.status.clone());
+        out.poller = Some(
+            std::thread::Builder::new()
+                .name("video link".into())
+                .spawn(move || {
+                    while !o.is_closed() {
+                        if let Err(e) = lock(&sender).poll(Duration::ZERO) {
+                            lock(&s).error = Some(error_chain(&e));
+                        }
+                        std::thread::sleep(Duration::from_millis(1));
+                    }
+                })?,
+        );
+        log::info!("video: H.264 to the viewer from udp {addr}");
+        Ok(out)
     }
 
     /// A tick's frames: each eye's new capture (posed at `angles`) with the

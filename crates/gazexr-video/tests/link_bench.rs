@@ -83,6 +83,10 @@ fn at_5_percent_loss_the_picture_keeps_updating_by_repairs_or_keyframes() {
     }
     let (repaired, row) = (&rows[0], &rows[1]);
     assert!(repaired.repair && !row.repair);
+    // Paced at 2.5 times the cameras' target, well under the 8 Mbit/s cap:
+    // the path's queue never overflows.
+    assert!(repaired.pace_bits_s.is_some());
+    assert_eq!(repaired.queue_drops, 0, "{repaired:?}");
     assert!(repaired.fragments_resent > 0, "{repaired:?}");
     assert!(repaired.frames_repaired > 0, "{repaired:?}");
     for (i, c) in repaired.cameras.iter().enumerate() {

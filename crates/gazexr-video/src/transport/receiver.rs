@@ -108,9 +108,10 @@ pub struct ReceiverStats {
     pub foreign: u64,
     /// Hellos, repair and keyframe requests that could not be sent.
     pub send_failures: u64,
-    /// Repair paused: over [`ReceiverConfig::repair_max_loss`] lost, or a
-    /// frame over [`ReceiverConfig::repair_max_delay_s`] late, in the
-    /// last second.
+    /// Repair paused: over [`ReceiverConfig::repair_max_loss`] lost in the
+    /// last quarter second, or the newest frame over
+    /// [`ReceiverConfig::repair_max_delay_s`] late (until under half of
+    /// both).
     pub repair_paused: bool,
     /// Left, right.
     pub cameras: [CameraStats; 2],
@@ -310,6 +311,11 @@ impl VideoReceiver {
     pub fn take_frame(&mut self, camera: Eye) -> Option<ReceivedFrame> {
         let end = &mut self.link.cameras[camera_index(camera)];
         let frame = end.waiting.pop_front();
+        if frame.as_ref().is_some_and(|f| f.frame.meta.keyframe) {
+            // Taken, not merely delivered: a delta before it in the queue
+            // may have made the decoder ask, and this answers that.
+            end.decoder_wants_keyframe = false;
+        }
         if frame.is_some() {
             end.taken += 1;
         }
@@ -497,11 +503,6 @@ impl Link {
         if end.waiting.len() >= MAX_FRAMES_WAITING {
             end.waiting.pop_front();
             end.skipped += 1;
-        }
-        if frame.meta.keyframe {
-            // Delivered after the decoder asked (an older one it would have
-            // been given instead of the frame it could not use).
-            end.decoder_wants_keyframe = false;
         }
         end.newest_captured_local_unix_s = Some(captured_local_unix_s);
         end.waiting.push_back(ReceivedFrame {

@@ -38,11 +38,13 @@ pub struct SenderConfig {
     pub repair_history_frames: usize,
     pub repair_history_age: Duration,
     /// Each fragment is sent again at most this many times (the viewer
-    /// asks again each round trip until its deadline).
+    /// asks again each interval until its deadline); a resend the budget
+    /// or a full socket stopped does not count.
     pub max_resends_per_fragment: u32,
     /// Bytes sent again are at most this fraction of the frames' bytes
-    /// (with a few datagrams' start): a stray loss costs a percent or two,
-    /// an overfull path's losses would otherwise double its load.
+    /// (the budget starts full, at most `MAX_REPAIR_BUDGET_BYTES` banked):
+    /// a stray loss costs a percent or two, an overfull path's losses
+    /// would otherwise double its load.
     pub repair_budget: f64,
     /// Datagrams leave no faster than this (bits per second of UDP
     /// payload), so that a frame larger than the path's queue (both
@@ -152,42 +154,58 @@ struct Link {
     repairs: Vec<RepairRequest>,
 }
 
-/// Sealed datagrams waiting for the pace: a token bucket of bytes.
+/// Datagram bodies waiting for the pace, repairs first: a token bucket of
+/// bytes. They are sealed as they leave, so that the seal's counter runs
+/// in the order the datagrams go (the viewer's loss count and replay
+/// window read it so).
 #[derive(Debug)]
 struct Pacer {
     bytes_s: f64,
     burst_bytes: f64,
     tokens: f64,
     refilled: Instant,
-    queue: VecDeque<Vec<u8>>,
+    repairs: VecDeque<Vec<u8>>,
+    frames: VecDeque<Vec<u8>>,
     queued_bytes: usize,
     max_queued_bytes: usize,
 }
 
 impl Pacer {
-    /// Up to `max_wait` of datagrams at `bits_s`; four full datagrams may
-    /// leave at once.
+    /// Up to `max_wait` of datagrams at `bits_s`; four datagrams or 5 ms of
+    /// the pace, the more, may leave at once (the sender is polled about
+    /// every millisecond: a smaller bucket would cap the rate).
     fn new(bits_s: f64, max_wait: Duration, datagram_bytes: usize, now: Instant) -> Self {
         let bytes_s = (bits_s / 8.0).max(1.0);
-        let burst_bytes = 4.0 * datagram_bytes as f64;
+        let burst_bytes = (4.0 * datagram_bytes as f64).max(bytes_s * 0.005);
         Self {
             bytes_s,
             burst_bytes,
             tokens: burst_bytes,
             refilled: now,
-            queue: VecDeque::new(),
+            repairs: VecDeque::new(),
+            frames: VecDeque::new(),
             queued_bytes: 0,
             max_queued_bytes: (bytes_s * max_wait.as_secs_f64()) as usize,
         }
     }
 
     fn refill(&mut self, now: Instant) {
-        let elapsed_s = now.duration_since(self.refilled).as_secs_f64();
+        let elapsed_s = now.saturating_duration_since(self.refilled).as_secs_f64();
         self.tokens = (self.tokens + elapsed_s * self.bytes_s).min(self.burst_bytes);
-        self.refilled = now;
+        self.refilled = self.refilled.max(now);
     }
 
-    /// Whether `len` bytes may leave now (nothing waiting before them).
+    /// Whether a body may leave now (nothing of its kind waiting before
+    /// it, and tokens for its sealed datagram).
+    fn may_leave(&mut self, body_len: usize, repair: bool) -> bool {
+        let ahead = if repair {
+            !self.repairs.is_empty()
+        } else {
+            !self.repairs.is_empty() || !self.frames.is_empty()
+        };
+        !ahead && self.take(body_len + SEAL_OVERHEAD_BYTES)
+    }
+
     fn take(&mut self, len: usize) -> bool {
         if self.tokens < len as f64 {
             return false;
@@ -196,28 +214,41 @@ impl Pacer {
         true
     }
 
-    /// Queues a datagram (first when `urgent`); false when the wait is full.
-    fn queue(&mut self, datagram: &[u8], urgent: bool) -> bool {
-        if self.queued_bytes + datagram.len() > self.max_queued_bytes {
+    /// Queues a body; false when the wait is full.
+    fn queue(&mut self, body: &[u8], repair: bool) -> bool {
+        let len = body.len() + SEAL_OVERHEAD_BYTES;
+        if self.queued_bytes + len > self.max_queued_bytes {
             return false;
         }
-        self.queued_bytes += datagram.len();
-        if urgent {
-            self.queue.push_front(datagram.to_vec());
+        self.queued_bytes += len;
+        if repair {
+            self.repairs.push_back(body.to_vec());
         } else {
-            self.queue.push_back(datagram.to_vec());
+            self.frames.push_back(body.to_vec());
         }
         true
     }
 
-    /// The next datagram due now, if any.
+    /// The next body due now, if any: repairs first.
     fn next_due(&mut self) -> Option<Vec<u8>> {
-        let len = self.queue.front()?.len();
-        if !self.take(len) {
+        let queue = if self.repairs.is_empty() {
+            &mut self.frames
+        } else {
+            &mut self.repairs
+        };
+        let len = queue.front()?.len() + SEAL_OVERHEAD_BYTES;
+        if self.tokens < len as f64 {
             return None;
         }
+        self.tokens -= len as f64;
         self.queued_bytes -= len;
-        self.queue.pop_front()
+        queue.pop_front()
+    }
+
+    fn clear(&mut self) {
+        self.repairs.clear();
+        self.frames.clear();
+        self.queued_bytes = 0;
     }
 }
 
@@ -331,43 +362,42 @@ impl VideoSender {
         };
         pacer.refill(now);
         let Some(to) = self.link.viewer_now(now) else {
-            pacer.queue.clear();
-            pacer.queued_bytes = 0;
+            pacer.clear();
             return Ok(());
         };
-        while let Some(datagram) = pacer.next_due() {
-            match self.socket.send(&datagram, to) {
-                Ok(true) => {
-                    self.rate.add(datagram.len());
-                    self.link.stats.datagrams_sent += 1;
-                    self.link.stats.bytes_sent += datagram.len() as u64;
-                }
-                // The socket's buffer is full: this one is lost (a repair
-                // asks for it), the rest wait.
-                Ok(false) => break,
-                Err(source) => {
-                    self.link.stats.send_errors += 1;
-                    return Err(TransportError::Send { to, source });
-                }
+        while let Some(body) = self.pacer.as_mut().and_then(Pacer::next_due) {
+            // The socket's buffer full: this one is lost (a repair asks
+            // for it), the rest wait.
+            if let Transmit::Full = self.seal_and_send(&body, to)? {
+                break;
             }
         }
         Ok(())
     }
 
-    /// `self.datagram` to `to` now, or into the pace's wait (first when
-    /// `urgent`: a repair).
-    fn transmit(&mut self, to: SocketAddr, urgent: bool) -> Result<Transmit, TransportError> {
+    /// `body` to `to`: sealed and sent now, or into the pace's wait (a
+    /// repair ahead of the frames).
+    fn send_body(
+        &mut self,
+        body: &[u8],
+        to: SocketAddr,
+        repair: bool,
+    ) -> Result<Transmit, TransportError> {
         if let Some(pacer) = &mut self.pacer {
             pacer.refill(Instant::now());
-            let now_ok = (urgent || pacer.queue.is_empty()) && pacer.take(self.datagram.len());
-            if !now_ok {
-                return Ok(if pacer.queue(&self.datagram, urgent) {
+            if !pacer.may_leave(body.len(), repair) {
+                return Ok(if pacer.queue(body, repair) {
                     Transmit::Accepted
                 } else {
                     Transmit::Full
                 });
             }
         }
+        self.seal_and_send(body, to)
+    }
+
+    fn seal_and_send(&mut self, body: &[u8], to: SocketAddr) -> Result<Transmit, TransportError> {
+        self.sealer.seal_into(body, &mut self.datagram);
         match self.socket.send(&self.datagram, to) {
             Ok(true) => {
                 self.rate.add(self.datagram.len());
@@ -393,7 +423,7 @@ impl VideoSender {
         let end = &mut self.link.cameras[camera_index(request.camera)];
         let Some(kept) = end
             .history
-            .iter_mut()
+            .iter()
             .find(|k| k.frame.meta.frame_seq == request.frame_seq)
             .filter(|k| now.duration_since(k.sent_at) <= config.repair_history_age)
         else {
@@ -405,14 +435,15 @@ impl VideoSender {
         let fragments = Fragments::new(&kept.frame, &config.wire)?;
         let mut bodies = Vec::new();
         for index in request.indices(fragments.fragment_count()) {
-            let resends = &mut kept.resends[usize::from(index)];
             let mut body = Vec::new();
-            if *resends < config.max_resends_per_fragment && fragments.body_into(index, &mut body) {
-                *resends += 1;
-                bodies.push(body);
+            if kept.resends[usize::from(index)] < config.max_resends_per_fragment
+                && fragments.body_into(index, &mut body)
+            {
+                bodies.push((index, body));
             }
         }
-        for body in &bodies {
+        let mut sent = Vec::new();
+        for (index, body) in &bodies {
             // Each datagram sent again is paid from the budget the frames
             // earn: on an overfull path repairs would crowd out the frames.
             let cost = (body.len() + SEAL_OVERHEAD_BYTES) as f64;
@@ -420,12 +451,24 @@ impl VideoSender {
                 self.link.stats.repairs_over_budget += 1;
                 break;
             }
-            self.repair_budget_bytes -= cost;
-            self.sealer.seal_into(body, &mut self.datagram);
-            match self.transmit(to, true)? {
-                Transmit::Accepted => self.link.stats.fragments_resent += 1,
+            match self.send_body(body, to, true)? {
+                Transmit::Accepted => {
+                    self.repair_budget_bytes -= cost;
+                    self.link.stats.fragments_resent += 1;
+                    sent.push(*index);
+                }
                 // Full: the viewer asks again.
                 Transmit::Full => break,
+            }
+        }
+        let end = &mut self.link.cameras[camera_index(request.camera)];
+        if let Some(kept) = end
+            .history
+            .iter_mut()
+            .find(|k| k.frame.meta.frame_seq == request.frame_seq)
+        {
+            for index in sent {
+                kept.resends[usize::from(index)] += 1;
             }
         }
         Ok(())
@@ -464,21 +507,27 @@ impl VideoSender {
         self.drain_paced(now)?;
         let mut datagrams = 0;
         let budget = self.link.config.repair_budget.max(0.0);
-        while fragments.next_into(&mut self.body) {
-            self.sealer.seal_into(&self.body, &mut self.datagram);
-            match self.transmit(to, false)? {
-                Transmit::Accepted => {
+        let mut body = std::mem::take(&mut self.body);
+        while fragments.next_into(&mut body) {
+            match self.send_body(&body, to, false) {
+                Ok(Transmit::Accepted) => {
                     datagrams += 1;
-                    self.repair_budget_bytes = (self.repair_budget_bytes
-                        + budget * self.datagram.len() as f64)
-                        .min(MAX_REPAIR_BUDGET_BYTES);
+                    let earned = budget * (body.len() + SEAL_OVERHEAD_BYTES) as f64;
+                    self.repair_budget_bytes =
+                        (self.repair_budget_bytes + earned).min(MAX_REPAIR_BUDGET_BYTES);
                 }
-                Transmit::Full => {
+                Ok(Transmit::Full) => {
+                    self.body = body;
                     self.link.stats.frames_cut_short += 1;
                     return Ok(SendOutcome::CutShort { datagrams });
                 }
+                Err(e) => {
+                    self.body = body;
+                    return Err(e);
+                }
             }
         }
+        self.body = body;
         self.link.stats.frames_sent += 1;
         let config = self.link.config;
         let end = &mut self.link.cameras[camera_index(frame.meta.camera)];

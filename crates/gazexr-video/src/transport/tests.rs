@@ -6,7 +6,9 @@ use gazexr_core::stereo::Eye;
 use super::*;
 use crate::seal::{Direction, Opener, Sealer, VideoKey};
 use crate::wire::tests::frame;
-use crate::wire::{parse, Control, Fragments, Message, ReassemblerConfig, WireConfig};
+use crate::wire::{
+    parse, Control, Fragments, Message, ReassemblerConfig, RepairRequest, WireConfig,
+};
 
 fn key() -> VideoKey {
     VideoKey::from_gaze_key_bytes(b"a gaze key of thirty-two bytes!!").expect("long enough")
@@ -544,4 +546,143 @@ fn pump_briefly(sender: &mut VideoSender, receiver: &mut VideoReceiver) -> bool 
         asked |= sender.take_keyframe_request(Eye::Left);
     }
     asked
+}
+
+/// A viewer played by a bare socket: it says hello and asks for repairs.
+struct FakeViewer {
+    socket: UdpSocket,
+    sealer: Sealer,
+    robot: SocketAddr,
+}
+
+impl FakeViewer {
+    fn new(robot: SocketAddr) -> Self {
+        Self {
+            socket: UdpSocket::bind(loopback()).expect("binds"),
+            sealer: Sealer::new(Some(&key()), Direction::ViewerToRobot).expect("a sealer"),
+            robot,
+        }
+    }
+
+    fn say(&mut self, control: Control) {
+        let mut body = Vec::new();
+        control.encode_into(&mut body);
+        let mut datagram = Vec::new();
+        self.sealer.seal_into(&body, &mut datagram);
+        self.socket.send_to(&datagram, self.robot).expect("sends");
+    }
+}
+
+#[test]
+fn repairs_stop_at_the_budget_and_at_the_resend_limit() {
+    let mut sender = VideoSender::bind(loopback(), Some(key()), unspaced()).expect("binds");
+    let mut viewer = FakeViewer::new(sender.local_addr().expect("bound"));
+    viewer.say(Control::Hello(Default::default()));
+    let heard = Instant::now() + Duration::from_secs(2);
+    while sender.viewer().is_none() && Instant::now() < heard {
+        sender.poll(Duration::from_millis(5)).expect("polls");
+    }
+    assert!(sender.viewer().is_some());
+    // One small frame (its bytes earn a little budget) and one of 100 kB.
+    sender
+        .send_frame(&frame(Eye::Left, 0, true, 1000))
+        .expect("sends");
+    sender
+        .send_frame(&frame(Eye::Left, 1, false, 100_000))
+        .expect("sends");
+    let ask = |viewer: &mut FakeViewer, frame_seq, first_index, missing| {
+        viewer.say(Control::Repair(RepairRequest {
+            camera: Eye::Left,
+            frame_seq,
+            first_index,
+            missing,
+        }))
+    };
+    // The whole of frame 1, twice: more than the budget holds.
+    for first in [0, 64] {
+        ask(&mut viewer, 1, first, u64::MAX);
+        ask(&mut viewer, 1, first, u64::MAX);
+    }
+    let pump = |sender: &mut VideoSender| {
+        let until = Instant::now() + Duration::from_millis(100);
+        while Instant::now() < until {
+            sender.poll(Duration::from_millis(2)).expect("polls");
+        }
+    };
+    pump(&mut sender);
+    let stats = sender.stats();
+    let datagram = WireConfig::default().max_datagram_bytes as u64;
+    // The budget starts at 32 kB and the frames earned 15 % of ~103 kB.
+    assert!(
+        stats.fragments_resent * (datagram - 100) <= 32_000 + 16_000,
+        "{stats:?}"
+    );
+    assert!(stats.fragments_resent >= 20, "{stats:?}");
+    assert!(stats.repairs_over_budget >= 1, "{stats:?}");
+    // Frame 0's one fragment: four times at most, however often asked.
+    let before = stats.fragments_resent;
+    for _ in 0..6 {
+        ask(&mut viewer, 0, 0, 1);
+    }
+    pump(&mut sender);
+    let again = sender.stats().fragments_resent - before;
+    assert!(again <= 4, "sent again {again} times");
+}
+
+#[test]
+fn a_paced_sender_keeps_its_pace_and_its_counters_in_order() {
+    let pace_bits_s = 2.0e6;
+    let config = SenderConfig {
+        pace_bits_s: Some(pace_bits_s),
+        ..unspaced()
+    };
+    let mut sender = VideoSender::bind(loopback(), Some(key()), config).expect("binds");
+    let robot = sender.local_addr().expect("bound");
+    let mut receiver =
+        VideoReceiver::connect(robot, Some(key()), ReceiverConfig::default()).expect("connects");
+    assert!(pump(&mut sender, &mut receiver, |s, _| s
+        .viewer()
+        .is_some()));
+    for eye in Eye::BOTH {
+        sender.take_keyframe_request(eye);
+    }
+    // 30 kB at once: 0.12 s at 2 Mbit/s (the wait holds 0.15 s).
+    let started = Instant::now();
+    for seq in 0..3 {
+        sender
+            .send_frame(&frame(Eye::Right, seq, seq == 0, 10_000))
+            .expect("sends");
+    }
+    let mut taken = Vec::new();
+    assert!(pump(&mut sender, &mut receiver, |_, r| {
+        taken.extend(std::iter::from_fn(|| r.take_frame(Eye::Right)));
+        taken.len() == 3
+    }));
+    let elapsed_s = started.elapsed().as_secs_f64();
+    let bytes = sender.stats().bytes_sent as f64;
+    // No faster than the pace, less the bucket's start (5 ms, or four
+    // datagrams).
+    assert!(
+        elapsed_s >= (bytes - 4.0 * 1200.0) * 8.0 / pace_bits_s * 0.95,
+        "{bytes} bytes in {elapsed_s:.3} s"
+    );
+    let stats = receiver.stats();
+    // Sealed as they left: no counter out of order, nothing seen lost.
+    assert_eq!(stats.seal.replayed, 0);
+    assert_eq!(stats.cameras[1].assembly.lost, 0);
+    assert_eq!(
+        taken
+            .iter()
+            .map(|f| f.frame.meta.frame_seq)
+            .collect::<Vec<_>>(),
+        (0..3).collect::<Vec<_>>()
+    );
+    assert_eq!(sender.stats().frames_cut_short, 0);
+    // More than the wait holds at once: the rest is cut short, not queued.
+    for seq in 3..10 {
+        sender
+            .send_frame(&frame(Eye::Right, seq, false, 10_000))
+            .expect("sends");
+    }
+    assert!(sender.stats().frames_cut_short >= 1);
 }

@@ -1,10 +1,12 @@
-//! Frames back from fragments in any order, per camera, where the newest
-//! frame wins: a fragment of a frame no newer than the newest one completed
-//! or given up is late and dropped; an incomplete frame is given up when a
-//! newer one completes, when a newer one needs its room, or after
+//! Frames back from fragments in any order, per camera: a fragment of a
+//! frame no newer than the newest one completed or given up is late and
+//! dropped. Without repair ([`ReassemblerConfig::keyframe_only`]) the newest
+//! frame wins: an incomplete frame is given up when a newer one completes,
+//! when a newer one needs its room, or after
 //! [`ReassemblerConfig::assembly_timeout_s`] without a fragment. Memory is
 //! bounded: at most [`ReassemblerConfig::max_frames_in_assembly`] frames
-//! per camera, each at most [`ReassemblerConfig::max_frame_bytes`].
+//! per camera (with repair, frames known only by their number count too),
+//! each at most [`ReassemblerConfig::max_frame_bytes`].
 //!
 //! # Repair
 //!
@@ -15,9 +17,10 @@
 //! the sender for (a fragment not there a moment after its frame's newest
 //! one, a frame missing from the numbers), and when the repair completes
 //! the older frame, it and the frames that waited come out together
-//! ([`Reassembler::take_released`]). A frame not complete by the repair
-//! deadline is given up as below; a keyframe that completes overtakes every
-//! older frame. On a long link the round trip is a few milliseconds, so a
+//! ([`Reassembler::take_released`]). A frame still incomplete the repair
+//! deadline after its newest fragment is given up as below; a keyframe
+//! that completes overtakes every older frame; paused
+//! ([`Reassembler::pause_repair`]), it works as without repair. On a long link the round trip is a few milliseconds, so a
 //! repair comes back within a frame, where a keyframe costs several
 //! frames' bits and time.
 //!
@@ -40,9 +43,10 @@ pub struct ReassemblerConfig {
     /// Frames in assembly at once, per camera; a fragment of a new frame
     /// when all are taken gives up the oldest.
     pub max_frames_in_assembly: usize,
-    /// A frame with no new fragment for this long is given up (seconds):
-    /// counted from the frame's last fragment, so a large keyframe
-    /// trickling through a slow link is not cut off.
+    /// Without repair, a frame with no new fragment for this long is given
+    /// up (seconds): counted from the frame's last fragment, so a large
+    /// keyframe trickling through a slow link is not cut off. (With
+    /// repair, [`RepairConfig::deadline_s`] does this.)
     pub assembly_timeout_s: f64,
     /// The largest payload taken; a fragment saying more is malformed.
     pub max_frame_bytes: usize,
@@ -95,9 +99,10 @@ pub struct RepairConfig {
     pub hole_grace_s: f64,
     /// Asked again at most this often (seconds): a round trip and a queue.
     pub ask_again_s: f64,
-    /// A frame not complete this long after its first sign (seconds) is
-    /// given up and a keyframe asked for: the freeze a loss may cost before
-    /// the slower way is taken.
+    /// A frame still incomplete this long after its newest fragment (its
+    /// first sign, for one missing from the numbers; seconds) is given up
+    /// and a keyframe asked for: the freeze a loss may cost before the
+    /// slower way is taken.
     pub deadline_s: f64,
 }
 
@@ -185,6 +190,8 @@ struct Slot {
     /// A newer frame of the camera began: nothing more of this one is
     /// coming unasked.
     overtaken: bool,
+    /// Asked for since its newest fragment came.
+    asked_since_fragment: bool,
 }
 
 impl Slot {
@@ -204,6 +211,7 @@ impl Slot {
             last_asked_s: None,
             highest_index: None,
             overtaken: false,
+            asked_since_fragment: false,
         }
     }
 
@@ -225,6 +233,7 @@ impl Slot {
             highest_index: None,
             // Known by a newer frame's fragment.
             overtaken: true,
+            asked_since_fragment: false,
         }
     }
 
@@ -286,6 +295,7 @@ impl Slot {
         }
         if out.len() > before {
             self.last_asked_s = Some(now_s);
+            self.asked_since_fragment = true;
         }
     }
 
@@ -469,7 +479,8 @@ impl CameraAssembly {
             if let Some(next) = self.bar.map(|bar| bar + 1).filter(|&next| seq > next) {
                 // Numbers between what came out and what is in assembly
                 // (the newest completed before older ones were heard of).
-                if (seq - next) as usize >= config.max_frames_in_assembly {
+                let gap = (seq - next) as usize;
+                if gap + self.slots.len() > config.max_frames_in_assembly.max(1) {
                     self.abandon_through(seq - 1);
                     continue;
                 }
@@ -577,7 +588,9 @@ impl Reassembler {
             return Pushed::Duplicate;
         }
         cam.counts.fragments += 1;
-        if slot.received_fragments > 0 {
+        // (Not the first after a request: that gap may be a round trip.)
+        let after_request = std::mem::take(&mut slot.asked_since_fragment);
+        if slot.received_fragments > 0 && !after_request {
             // The spacing of a frame's datagrams, quick to rise (a slow
             // path must not see losses in datagrams still on their way)
             // and slow to fall (a loss between two counts double: leaning
@@ -671,7 +684,9 @@ impl Reassembler {
                 cam.flush(&config, now_s, &mut self.released);
                 while let Some(i) = cam.oldest() {
                     let slot = &cam.slots[i];
-                    if slot.complete || now_s - slot.first_seen_s <= repair.deadline_s {
+                    // From its newest fragment: a large frame trickling
+                    // through a slow path is not cut off.
+                    if slot.complete || now_s - slot.last_fragment_s <= repair.deadline_s {
                         break;
                     }
                     let frame_seq = slot.frame_seq;

@@ -774,16 +774,45 @@ fn on_a_slow_path_a_tail_still_on_its_way_is_not_asked_for() {
     let (mut r, repair) = repairing();
     // A path that delivers a datagram every 10 ms (1 Mbit/s).
     let spacing_s = 0.010;
-    let b = bodies(&frame(Eye::Left, 0, true, 9000));
+    let b = bodies(&frame(Eye::Left, 0, true, 16_000));
     let n = b.len();
-    assert!(n >= 6);
+    assert!(n >= 12);
     for (i, body) in b[..n - 2].iter().enumerate() {
         r.push(1, &fragment(body), i as f64 * spacing_s);
     }
     let last_s = (n - 3) as f64 * spacing_s;
+    // It took longer than the deadline to come this far: not given up.
+    assert!(last_s > repair.deadline_s);
+    r.expire(last_s + 0.5 * repair.deadline_s);
+    assert_eq!(r.frames_in_assembly(), 1);
     // Quiet for the fixed wait, not for a few of this path's spacings.
     assert!(asked(&mut r, last_s + 1.5 * repair.ask_after_s).is_empty());
     let quiet = asked(&mut r, last_s + 3.5 * spacing_s);
     let wanted: Vec<u16> = quiet.iter().flat_map(|q| q.indices(n as u16)).collect();
     assert_eq!(wanted, vec![n as u16 - 2, n as u16 - 1]);
+}
+
+#[test]
+fn paused_repair_asks_nothing_and_a_newer_frame_gives_up_the_older_at_once() {
+    let (mut r, repair) = repairing();
+    push_all(&mut r, &bodies(&frame(Eye::Left, 0, true, 100)), 0.0);
+    r.pause_repair(true);
+    let one = bodies(&frame(Eye::Left, 1, false, 3000));
+    push_all(&mut r, &one[1..], 0.0);
+    assert!(asked(&mut r, 10.0 * repair.ask_after_s).is_empty());
+    // 2 completes: 1 is given up, 2 held for a keyframe (as without repair).
+    let pushed = push_all(&mut r, &bodies(&frame(Eye::Left, 2, false, 100)), 0.0);
+    assert_eq!(
+        pushed.last(),
+        Some(&Pushed::HeldForKeyframe { frame_seq: 2 })
+    );
+    assert!(r.needs_keyframe(Eye::Left));
+    assert_eq!(r.counts(Eye::Left).lost, 1);
+    assert_eq!(r.frames_in_assembly(), 0);
+    // Resumed, a hole is asked for again.
+    r.pause_repair(false);
+    let four = bodies(&frame(Eye::Left, 4, true, 3000));
+    push_all(&mut r, &four[..1], 1.0);
+    push_all(&mut r, &four[2..], 1.0);
+    assert!(!asked(&mut r, 1.0 + 1.001 * repair.ask_after_s).is_empty());
 }
