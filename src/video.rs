@@ -657,7 +657,11 @@ mod tests {
             }
             Err(e) => panic!("no GPU adapter under CI: {e}"),
         };
-        let port = 20_000 + (std::process::id() % 20_000) as u16;
+        // A port free now (the link takes no port 0).
+        let port = std::net::UdpSocket::bind("127.0.0.1:0")
+            .and_then(|s| s.local_addr())
+            .expect("a free port")
+            .port();
         let config = Config::from_json_str(&format!(
             r#"{{"cameras": {{"left": {{"width_px": {w}, "height_px": {h}, "fx_px": 227.0, "fy_px": 227.0}},
                              "right": {{"width_px": {w}, "height_px": {h}, "fx_px": 227.0, "fy_px": 227.0}}}},

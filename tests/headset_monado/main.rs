@@ -923,15 +923,21 @@ fn headset_on_monado() {
 /// A config for the fake YARP robot (its cameras are 320x240 and 160x120,
 /// with the same field of view) and a scenario looking up and to the left.
 fn yarp_files(dir: &Path) -> (PathBuf, PathBuf) {
+    yarp_files_with(dir, "", "")
+}
+
+/// [`yarp_files`] with `robot_extra` in the config's `robot` section and
+/// `extra` after its sections (each `, "name": value`).
+fn yarp_files_with(dir: &Path, robot_extra: &str, extra: &str) -> (PathBuf, PathBuf) {
     let (host, port) = yarp::name_server_address();
     let config = dir.join("robot.json");
     std::fs::write(
         &config,
         format!(
-            r#"{{"robot": {{"kind": "yarp", "home_deg": null, "name_server": {{"host": "{host}", "port": {port}}}}},
+            r#"{{"robot": {{"kind": "yarp", "home_deg": null, "name_server": {{"host": "{host}", "port": {port}}}{robot_extra}}},
                 "neck": {{"enabled": false}},
                 "cameras": {{"left": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}},
-                            "right": {{"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}}}}}}"#
+                            "right": {{"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}}}}{extra}}}"#
         ),
     )
     .expect("config");
@@ -1105,6 +1111,16 @@ fn headset_through_gazexr_robot(
     (run, quads_dir, robot_stderr)
 }
 
+/// The quad image `--save-quads` wrote for `eye`, which must be `size`.
+fn read_quad(quads_dir: &Path, eye: &str, size: (u32, u32)) -> image::RgbaImage {
+    let path = quads_dir.join(format!("quad-{eye}.png"));
+    let img = image::open(&path)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+        .to_rgba8();
+    assert_eq!(img.dimensions(), size, "{eye}");
+    img
+}
+
 #[test]
 fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_robot() {
     use yarp::{assert_eye_modes, grid_rg, yarp_encoders};
@@ -1127,11 +1143,7 @@ fn headset_on_yarp_shows_the_robots_images_and_moves_its_eyes_through_gazexr_rob
     // The viewer showed the robot's images: read back from the swapchains, at
     // the cameras' own sizes, with the grabber's pattern.
     for (eye, (w, h)) in [("left", (320, 240)), ("right", (160, 120))] {
-        let path = quads_dir.join(format!("quad-{eye}.png"));
-        let img = image::open(&path)
-            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-            .to_rgba8();
-        assert_eq!(img.dimensions(), (w, h), "{eye}");
+        let img = read_quad(&quads_dir, eye, (w, h));
         let mut checked = 0;
         for y in (0..h).step_by(7) {
             let row_blue = (0..w).filter(|&x| img.get_pixel(x, y)[2] > 128).count();
@@ -1244,35 +1256,18 @@ fn headset_over_the_video_link_shows_the_robots_images_unwarped() {
         return;
     };
     let dir = dir.path();
-    let key = dir.join("key");
-    std::fs::write(&key, "aGVhZHNldCB2aWRlbyBsaW5rIHRlc3Qga2V5IGJ5dGVzIQ==\n").expect("key");
-    std::fs::set_permissions(&key, std::os::unix::fs::PermissionsExt::from_mode(0o600))
-        .expect("key mode");
-    let (host, port) = yarp::name_server_address();
-    let config = dir.join("video.json");
-    std::fs::write(
-        &config,
-        format!(
-            r#"{{"robot": {{"kind": "yarp", "home_deg": null, "name_server": {{"host": "{host}", "port": {port}}},
-                           "gaze_key_file": "{}"}},
-                "neck": {{"enabled": false}},
-                "cameras": {{"left": {{"width_px": 320, "height_px": 240, "fx_px": 227.0, "fy_px": 227.0}},
-                            "right": {{"width_px": 160, "height_px": 120, "fx_px": 113.5, "fy_px": 113.5}}}},
-                "link": {{"video": "h264", "video_port": 10132, "bitrate_bps": 400000}}}}"#,
-            key.display()
-        ),
-    )
-    .expect("config");
+    let key = gazexr_test_support::write_key_file(dir);
+    let (config, _) = yarp_files_with(
+        dir,
+        &format!(r#", "gaze_key_file": "{}""#, key.display()),
+        r#", "link": {"video": "h264", "video_port": 10132, "bitrate_bps": 400000}"#,
+    );
     let (run, quads_dir, robot_stderr) = headset_through_gazexr_robot(dir, &config, &scenario, &[]);
     assert!(run.stderr.contains("video: H.264 from"), "{}", run.stderr);
     // The quads: the cameras' sizes (unwarped), the grabber's gradient
     // (red across, green down) away from its moving blue row.
-    for (eye, (w, h)) in [("left", (320u32, 240u32)), ("right", (160, 120))] {
-        let path = quads_dir.join(format!("quad-{eye}.png"));
-        let img = image::open(&path)
-            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-            .to_rgba8();
-        assert_eq!(img.dimensions(), (w, h), "{eye}");
+    for (eye, (w, h)) in [("left", (320, 240)), ("right", (160, 120))] {
+        let img = read_quad(&quads_dir, eye, (w, h));
         let blue_rows: Vec<u32> = (0..h)
             .filter(|&y| (0..w).filter(|&x| img.get_pixel(x, y)[2] > 96).count() > (w / 4) as usize)
             .collect();

@@ -1719,9 +1719,7 @@ fn the_cameras_cross_the_lossy_video_link_sealed_and_foveated() {
     gazexr_test_support::yarp::reset_head_modes();
     let dir = temp_dir("video-link");
     let dir = dir.path();
-    let key = dir.join("key");
-    std::fs::write(&key, "c2VjcmV0IGtleSBvZiB0aGUgdmlkZW8gbGluayB0ZXN0cw==\n").unwrap();
-    std::fs::set_permissions(&key, std::os::unix::fs::PermissionsExt::from_mode(0o600)).unwrap();
+    let key = gazexr_test_support::write_key_file(dir);
     const VIDEO_PORT: u16 = 10131;
     // One datagram in five that gets through comes again 50 ms later: a
     // replay by someone on the path, which the seal must refuse.

@@ -62,3 +62,13 @@ pub fn counts_after(text: &str, after: &str) -> Vec<u64> {
         })
         .collect()
 }
+
+/// A gaze key file in `dir` (32 bytes, base64, readable by its owner only,
+/// as gazexr requires), for tests that seal the video link.
+pub fn write_key_file(dir: &Path) -> std::path::PathBuf {
+    use std::os::unix::fs::PermissionsExt;
+    let key = dir.join("gaze.key");
+    std::fs::write(&key, "dGhlIHRlc3RzJyBnYXplIGtleSwgdGhpcnR5LXR3byE=\n").expect("key file");
+    std::fs::set_permissions(&key, std::fs::Permissions::from_mode(0o600)).expect("key mode");
+    key
+}

@@ -46,6 +46,26 @@ fn unspaced() -> SenderConfig {
     }
 }
 
+/// Clears a new viewer's wish for a keyframe of each camera (the tests say
+/// which frames are keyframes).
+fn take_keyframe_wishes(sender: &mut VideoSender) {
+    for eye in Eye::BOTH {
+        sender.take_keyframe_request(eye);
+    }
+}
+
+/// Sends the test frame of `camera` number `seq`.
+fn send(sender: &mut VideoSender, camera: Eye, seq: u32, keyframe: bool, len: usize) {
+    sender
+        .send_frame(&frame(camera, seq, keyframe, len))
+        .expect("sends");
+}
+
+/// Polls until the receiver hands out a frame of `camera`.
+fn delivers(sender: &mut VideoSender, receiver: &mut VideoReceiver, camera: Eye) -> bool {
+    pump(sender, receiver, |_, r| r.take_frame(camera).is_some())
+}
+
 /// A sender and a receiver that said hello to it.
 fn pair(key: Option<VideoKey>, receiver_config: ReceiverConfig) -> (VideoSender, VideoReceiver) {
     let mut sender = VideoSender::bind(loopback(), key.clone(), unspaced()).expect("binds");
@@ -121,20 +141,12 @@ fn keyframe_only() -> ReceiverConfig {
 #[test]
 fn without_repair_a_lost_frame_brings_a_keyframe_request_to_the_sender() {
     let (mut sender, mut receiver) = pair(Some(key()), keyframe_only());
-    for eye in Eye::BOTH {
-        sender.take_keyframe_request(eye);
-    }
-    sender
-        .send_frame(&frame(Eye::Left, 0, true, 3000))
-        .expect("sends");
-    assert!(pump(&mut sender, &mut receiver, |_, r| r
-        .take_frame(Eye::Left)
-        .is_some()));
+    take_keyframe_wishes(&mut sender);
+    send(&mut sender, Eye::Left, 0, true, 3000);
+    assert!(delivers(&mut sender, &mut receiver, Eye::Left));
     assert!(!receiver.needs_keyframe(Eye::Left));
     // Frame 1 is lost on the way; 2 comes.
-    sender
-        .send_frame(&frame(Eye::Left, 2, false, 3000))
-        .expect("sends");
+    send(&mut sender, Eye::Left, 2, false, 3000);
     assert!(pump(&mut sender, &mut receiver, |s, _| s
         .take_keyframe_request(Eye::Left)));
     assert!(receiver.needs_keyframe(Eye::Left));
@@ -144,12 +156,8 @@ fn without_repair_a_lost_frame_brings_a_keyframe_request_to_the_sender() {
     assert_eq!(stats.assembly.held_for_keyframe, 1);
     assert!(stats.keyframe_requests_sent >= 1);
     // The keyframe answers it: shown, and no more requests.
-    sender
-        .send_frame(&frame(Eye::Left, 3, true, 3000))
-        .expect("sends");
-    assert!(pump(&mut sender, &mut receiver, |_, r| r
-        .take_frame(Eye::Left)
-        .is_some()));
+    send(&mut sender, Eye::Left, 3, true, 3000);
+    assert!(delivers(&mut sender, &mut receiver, Eye::Left));
     assert!(!receiver.needs_keyframe(Eye::Left));
 }
 
@@ -158,9 +166,7 @@ fn frames_not_taken_wait_in_order_and_past_the_bound_the_oldest_go() {
     let (mut sender, mut receiver) = pair(Some(key()), ReceiverConfig::default());
     let sent = MAX_FRAMES_WAITING as u32 + 2;
     for seq in 0..sent {
-        sender
-            .send_frame(&frame(Eye::Right, seq, true, 2000))
-            .expect("sends");
+        send(&mut sender, Eye::Right, seq, true, 2000);
     }
     assert!(pump(&mut sender, &mut receiver, |_, r| r.stats().cameras
         [1]
@@ -177,16 +183,10 @@ fn frames_not_taken_wait_in_order_and_past_the_bound_the_oldest_go() {
 #[test]
 fn a_repair_for_a_frame_the_sender_never_sent_brings_a_keyframe() {
     let (mut sender, mut receiver) = pair(Some(key()), ReceiverConfig::default());
-    for eye in Eye::BOTH {
-        sender.take_keyframe_request(eye);
-    }
-    sender
-        .send_frame(&frame(Eye::Left, 0, true, 3000))
-        .expect("sends");
+    take_keyframe_wishes(&mut sender);
+    send(&mut sender, Eye::Left, 0, true, 3000);
     // Frame 1 never left (cut short at the robot, say); 2 did.
-    sender
-        .send_frame(&frame(Eye::Left, 2, false, 3000))
-        .expect("sends");
+    send(&mut sender, Eye::Left, 2, false, 3000);
     assert!(pump(&mut sender, &mut receiver, |s, _| s
         .take_keyframe_request(Eye::Left)));
     let stats = sender.stats();
@@ -217,16 +217,12 @@ fn through_a_lossy_path_repairs_bring_every_frame_in_order() {
     assert!(pump(&mut sender, &mut receiver, |s, _| s
         .viewer()
         .is_some()));
-    for eye in Eye::BOTH {
-        sender.take_keyframe_request(eye);
-    }
+    take_keyframe_wishes(&mut sender);
     let frames = 40u32;
     let mut taken = Vec::new();
     for seq in 0..frames {
         // Five fragments each: at 5 % loss, one frame in four loses one.
-        sender
-            .send_frame(&frame(Eye::Left, seq, seq == 0, 5500))
-            .expect("sends");
+        send(&mut sender, Eye::Left, seq, seq == 0, 5500);
         let next = Instant::now() + Duration::from_millis(15);
         while Instant::now() < next {
             sender.poll(Duration::ZERO).expect("sender polls");
@@ -262,41 +258,53 @@ fn through_a_lossy_path_repairs_bring_every_frame_in_order() {
     assert!(!sender.take_keyframe_request(Eye::Left));
 }
 
-/// A fake robot: a bare socket that the receiver dials, and the sealer of
-/// the robot's direction.
-struct FakeRobot {
+/// One end of the link played by a bare socket and the sealer of its
+/// direction: the robot a receiver dials, or a viewer a sender hears.
+struct FakeEnd {
     socket: UdpSocket,
     sealer: Sealer,
 }
 
-impl FakeRobot {
-    fn new() -> Self {
+impl FakeEnd {
+    fn new(direction: Direction) -> Self {
         let socket = UdpSocket::bind(loopback()).expect("binds");
         socket
             .set_read_timeout(Some(Duration::from_secs(2)))
             .expect("timeout");
         Self {
             socket,
-            sealer: Sealer::with_session_id(Some(&key()), Direction::RobotToViewer, 42),
+            sealer: Sealer::with_session_id(Some(&key()), direction, 42),
         }
     }
 
-    /// The datagrams of a one-fragment keyframe.
+    fn seal(&mut self, body: &[u8]) -> Vec<u8> {
+        let mut datagram = Vec::new();
+        self.sealer.seal_into(body, &mut datagram);
+        datagram
+    }
+
+    /// The robot's datagrams of a one-fragment keyframe.
     fn datagrams(&mut self, seq: u32) -> Vec<u8> {
         let f = frame(Eye::Left, seq, true, 500);
         let body = Fragments::new(&f, &WireConfig::default())
             .expect("fits")
             .next()
             .expect("one fragment");
-        let mut datagram = Vec::new();
-        self.sealer.seal_into(&body, &mut datagram);
-        datagram
+        self.seal(&body)
+    }
+
+    /// The viewer's control message, to `robot`.
+    fn say(&mut self, control: Control, robot: SocketAddr) {
+        let mut body = Vec::new();
+        control.encode_into(&mut body);
+        let datagram = self.seal(&body);
+        self.socket.send_to(&datagram, robot).expect("sends");
     }
 }
 
 #[test]
 fn forged_replayed_and_foreign_datagrams_are_dropped_and_counted() {
-    let mut robot = FakeRobot::new();
+    let mut robot = FakeEnd::new(Direction::RobotToViewer);
     let robot_addr = robot.socket.local_addr().expect("bound");
     let mut receiver =
         VideoReceiver::connect(robot_addr, Some(key()), ReceiverConfig::default()).expect("dials");
@@ -387,12 +395,8 @@ fn without_a_key_the_link_runs_on_loopback_only() {
     assert!(VideoSender::bind(anywhere, Some(key()), SenderConfig::default()).is_ok());
     // On loopback, open both ways.
     let (mut sender, mut receiver) = pair(None, ReceiverConfig::default());
-    sender
-        .send_frame(&frame(Eye::Left, 0, true, 5000))
-        .expect("sends");
-    assert!(pump(&mut sender, &mut receiver, |_, r| r
-        .take_frame(Eye::Left)
-        .is_some()));
+    send(&mut sender, Eye::Left, 0, true, 5000);
+    assert!(delivers(&mut sender, &mut receiver, Eye::Left));
 }
 
 #[test]
@@ -446,9 +450,7 @@ fn a_burst_of_requests_costs_one_keyframe_but_a_lost_one_is_sent_again() {
     assert_eq!(sender.viewer(), viewer.local_addr().ok());
     assert!(sender.take_keyframe_request(Eye::Left));
     assert!(sender.take_keyframe_request(Eye::Right));
-    sender
-        .send_frame(&frame(Eye::Left, 10, true, 100))
-        .expect("sends");
+    send(&mut sender, Eye::Left, 10, true, 100);
     let request = |newest| Control::KeyframeRequest {
         camera: Eye::Left,
         last_good_frame_seq: None,
@@ -497,15 +499,9 @@ fn the_other_cameras_keyframe_waits_for_the_spacing() {
 #[test]
 fn the_decoders_own_need_asks_for_a_keyframe_until_one_comes() {
     let (mut sender, mut receiver) = pair(Some(key()), ReceiverConfig::default());
-    for eye in Eye::BOTH {
-        sender.take_keyframe_request(eye);
-    }
-    sender
-        .send_frame(&frame(Eye::Left, 0, true, 3000))
-        .expect("sends");
-    assert!(pump(&mut sender, &mut receiver, |_, r| r
-        .take_frame(Eye::Left)
-        .is_some()));
+    take_keyframe_wishes(&mut sender);
+    send(&mut sender, Eye::Left, 0, true, 3000);
+    assert!(delivers(&mut sender, &mut receiver, Eye::Left));
     // The link lost nothing, so nothing is asked for...
     assert!(!receiver.needs_keyframe(Eye::Left));
     assert!(!pump_briefly(&mut sender, &mut receiver));
@@ -517,19 +513,11 @@ fn the_decoders_own_need_asks_for_a_keyframe_until_one_comes() {
         .take_keyframe_request(Eye::Left)));
     assert!(!sender.take_keyframe_request(Eye::Right));
     // A delta does not answer it; the keyframe does.
-    sender
-        .send_frame(&frame(Eye::Left, 1, false, 3000))
-        .expect("sends");
-    assert!(pump(&mut sender, &mut receiver, |_, r| r
-        .take_frame(Eye::Left)
-        .is_some()));
+    send(&mut sender, Eye::Left, 1, false, 3000);
+    assert!(delivers(&mut sender, &mut receiver, Eye::Left));
     assert!(receiver.needs_keyframe(Eye::Left));
-    sender
-        .send_frame(&frame(Eye::Left, 2, true, 3000))
-        .expect("sends");
-    assert!(pump(&mut sender, &mut receiver, |_, r| r
-        .take_frame(Eye::Left)
-        .is_some()));
+    send(&mut sender, Eye::Left, 2, true, 3000);
+    assert!(delivers(&mut sender, &mut receiver, Eye::Left));
     assert!(!receiver.needs_keyframe(Eye::Left));
 }
 
@@ -548,55 +536,30 @@ fn pump_briefly(sender: &mut VideoSender, receiver: &mut VideoReceiver) -> bool 
     asked
 }
 
-/// A viewer played by a bare socket: it says hello and asks for repairs.
-struct FakeViewer {
-    socket: UdpSocket,
-    sealer: Sealer,
-    robot: SocketAddr,
-}
-
-impl FakeViewer {
-    fn new(robot: SocketAddr) -> Self {
-        Self {
-            socket: UdpSocket::bind(loopback()).expect("binds"),
-            sealer: Sealer::new(Some(&key()), Direction::ViewerToRobot).expect("a sealer"),
-            robot,
-        }
-    }
-
-    fn say(&mut self, control: Control) {
-        let mut body = Vec::new();
-        control.encode_into(&mut body);
-        let mut datagram = Vec::new();
-        self.sealer.seal_into(&body, &mut datagram);
-        self.socket.send_to(&datagram, self.robot).expect("sends");
-    }
-}
-
 #[test]
 fn repairs_stop_at_the_budget_and_at_the_resend_limit() {
     let mut sender = VideoSender::bind(loopback(), Some(key()), unspaced()).expect("binds");
-    let mut viewer = FakeViewer::new(sender.local_addr().expect("bound"));
-    viewer.say(Control::Hello(Default::default()));
+    let robot = sender.local_addr().expect("bound");
+    let mut viewer = FakeEnd::new(Direction::ViewerToRobot);
+    viewer.say(Control::Hello(Default::default()), robot);
     let heard = Instant::now() + Duration::from_secs(2);
     while sender.viewer().is_none() && Instant::now() < heard {
         sender.poll(Duration::from_millis(5)).expect("polls");
     }
     assert!(sender.viewer().is_some());
     // One small frame (its bytes earn a little budget) and one of 100 kB.
-    sender
-        .send_frame(&frame(Eye::Left, 0, true, 1000))
-        .expect("sends");
-    sender
-        .send_frame(&frame(Eye::Left, 1, false, 100_000))
-        .expect("sends");
-    let ask = |viewer: &mut FakeViewer, frame_seq, first_index, missing| {
-        viewer.say(Control::Repair(RepairRequest {
-            camera: Eye::Left,
-            frame_seq,
-            first_index,
-            missing,
-        }))
+    send(&mut sender, Eye::Left, 0, true, 1000);
+    send(&mut sender, Eye::Left, 1, false, 100_000);
+    let ask = |viewer: &mut FakeEnd, frame_seq, first_index, missing| {
+        viewer.say(
+            Control::Repair(RepairRequest {
+                camera: Eye::Left,
+                frame_seq,
+                first_index,
+                missing,
+            }),
+            robot,
+        )
     };
     // The whole of frame 1, twice: more than the budget holds.
     for first in [0, 64] {
@@ -643,15 +606,11 @@ fn a_paced_sender_keeps_its_pace_and_its_counters_in_order() {
     assert!(pump(&mut sender, &mut receiver, |s, _| s
         .viewer()
         .is_some()));
-    for eye in Eye::BOTH {
-        sender.take_keyframe_request(eye);
-    }
+    take_keyframe_wishes(&mut sender);
     // 30 kB at once: 0.12 s at 2 Mbit/s (the wait holds 0.15 s).
     let started = Instant::now();
     for seq in 0..3 {
-        sender
-            .send_frame(&frame(Eye::Right, seq, seq == 0, 10_000))
-            .expect("sends");
+        send(&mut sender, Eye::Right, seq, seq == 0, 10_000);
     }
     let mut taken = Vec::new();
     assert!(pump(&mut sender, &mut receiver, |_, r| {
@@ -680,9 +639,7 @@ fn a_paced_sender_keeps_its_pace_and_its_counters_in_order() {
     assert_eq!(sender.stats().frames_cut_short, 0);
     // More than the wait holds at once: the rest is cut short, not queued.
     for seq in 3..10 {
-        sender
-            .send_frame(&frame(Eye::Right, seq, false, 10_000))
-            .expect("sends");
+        send(&mut sender, Eye::Right, seq, false, 10_000);
     }
     assert!(sender.stats().frames_cut_short >= 1);
 }

@@ -689,13 +689,21 @@ fn a_frame_missing_from_the_numbers_is_asked_for_whole() {
     assert_eq!(r.take_released(), Some(two));
 }
 
+/// Left frame 0 (a keyframe) out, 1 missing its first fragment, 2 complete
+/// behind it, all at time 0; frame 1's bodies.
+fn hole_at_one(r: &mut Reassembler) -> Vec<Vec<u8>> {
+    push_all(r, &bodies(&frame(Eye::Left, 0, true, 100)), 0.0);
+    let one = bodies(&frame(Eye::Left, 1, false, 3000));
+    push_all(r, &one[1..], 0.0);
+    let pushed = push_all(r, &bodies(&frame(Eye::Left, 2, false, 100)), 0.0);
+    assert_eq!(pushed.last(), Some(&Pushed::Waiting { frame_seq: 2 }));
+    one
+}
+
 #[test]
 fn a_frame_not_repaired_by_the_deadline_is_lost_and_a_keyframe_ends_the_wait() {
     let (mut r, repair) = repairing();
-    push_all(&mut r, &bodies(&frame(Eye::Left, 0, true, 100)), 0.0);
-    let one = bodies(&frame(Eye::Left, 1, false, 3000));
-    push_all(&mut r, &one[1..], 0.0);
-    push_all(&mut r, &bodies(&frame(Eye::Left, 2, false, 100)), 0.0);
+    let one = hole_at_one(&mut r);
     r.expire(0.5 * repair.deadline_s);
     assert!(!r.needs_keyframe(Eye::Left));
     r.expire(1.01 * repair.deadline_s);
@@ -717,10 +725,7 @@ fn a_frame_not_repaired_by_the_deadline_is_lost_and_a_keyframe_ends_the_wait() {
 #[test]
 fn a_keyframe_overtakes_the_frames_that_wait_for_a_repair() {
     let (mut r, _) = repairing();
-    push_all(&mut r, &bodies(&frame(Eye::Left, 0, true, 100)), 0.0);
-    let one = bodies(&frame(Eye::Left, 1, false, 3000));
-    push_all(&mut r, &one[1..], 0.0);
-    push_all(&mut r, &bodies(&frame(Eye::Left, 2, false, 100)), 0.0);
+    hole_at_one(&mut r);
     let key = frame(Eye::Left, 3, true, 2000);
     assert_eq!(frames_out(push_all(&mut r, &bodies(&key), 0.01)), vec![key]);
     assert!(r.take_released().is_none());
