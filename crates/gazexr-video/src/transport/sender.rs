@@ -420,18 +420,17 @@ impl VideoSender {
             return Ok(());
         };
         let config = self.link.config;
-        let end = &mut self.link.cameras[camera_index(request.camera)];
-        let Some(kept) = end
-            .history
-            .iter()
-            .find(|k| k.frame.meta.frame_seq == request.frame_seq)
-            .filter(|k| now.duration_since(k.sent_at) <= config.repair_history_age)
-        else {
+        let camera = camera_index(request.camera);
+        let Some(at) = self.link.cameras[camera].history.iter().position(|k| {
+            k.frame.meta.frame_seq == request.frame_seq
+                && now.duration_since(k.sent_at) <= config.repair_history_age
+        }) else {
             self.link.stats.repairs_gone += 1;
             self.link
                 .keyframe_requested(request.camera, Some(request.frame_seq), now);
             return Ok(());
         };
+        let kept = &self.link.cameras[camera].history[at];
         let fragments = Fragments::new(&kept.frame, &config.wire)?;
         let mut bodies = Vec::new();
         for index in request.indices(fragments.fragment_count()) {
@@ -442,7 +441,6 @@ impl VideoSender {
                 bodies.push((index, body));
             }
         }
-        let mut sent = Vec::new();
         for (index, body) in &bodies {
             // Each datagram sent again is paid from the budget the frames
             // earn: on an overfull path repairs would crowd out the frames.
@@ -455,20 +453,11 @@ impl VideoSender {
                 Transmit::Accepted => {
                     self.repair_budget_bytes -= cost;
                     self.link.stats.fragments_resent += 1;
-                    sent.push(*index);
+                    // Nothing else touches the history meanwhile.
+                    self.link.cameras[camera].history[at].resends[usize::from(*index)] += 1;
                 }
                 // Full: the viewer asks again.
                 Transmit::Full => break,
-            }
-        }
-        let end = &mut self.link.cameras[camera_index(request.camera)];
-        if let Some(kept) = end
-            .history
-            .iter_mut()
-            .find(|k| k.frame.meta.frame_seq == request.frame_seq)
-        {
-            for index in sent {
-                kept.resends[usize::from(index)] += 1;
             }
         }
         Ok(())

@@ -178,10 +178,6 @@ struct Slot {
     spans: Vec<(u32, u32)>,
     meta: Option<FrameMeta>,
     last_fragment_s: f64,
-    /// When the frame was first seen (a fragment, or a gap in the numbers).
-    first_seen_s: f64,
-    /// Repair mode: no fragment yet, only its number's gap (count 0).
-    missing_whole: bool,
     /// Repair mode: every fragment in, waiting for an older frame.
     complete: bool,
     last_asked_s: Option<f64>,
@@ -205,8 +201,6 @@ impl Slot {
             spans: Vec::new(),
             meta: None,
             last_fragment_s: now_s,
-            first_seen_s: now_s,
-            missing_whole: false,
             complete: false,
             last_asked_s: None,
             highest_index: None,
@@ -226,8 +220,6 @@ impl Slot {
             spans: Vec::new(),
             meta: None,
             last_fragment_s: now_s,
-            first_seen_s: now_s,
-            missing_whole: true,
             complete: false,
             last_asked_s: None,
             highest_index: None,
@@ -270,7 +262,7 @@ impl Slot {
             first_index,
             missing,
         };
-        if self.missing_whole {
+        if self.is_missing_whole() {
             self.last_asked_s = Some(now_s);
             out.push(request(0, u64::MAX));
             return;
@@ -297,6 +289,12 @@ impl Slot {
             self.last_asked_s = Some(now_s);
             self.asked_since_fragment = true;
         }
+    }
+
+    /// Known only by the gap in the numbers: no fragment came yet (a
+    /// fragment's count is at least 1).
+    fn is_missing_whole(&self) -> bool {
+        self.count == 0
     }
 
     fn has(&self, index: u16) -> bool {
@@ -375,7 +373,7 @@ impl CameraAssembly {
             if s.frame_seq > frame_seq {
                 return true;
             }
-            match (s.complete, s.missing_whole) {
+            match (s.complete, s.is_missing_whole()) {
                 (true, _) => waiting += 1,
                 (false, true) => unnumbered += 1,
                 (false, false) => abandoned += 1,
@@ -571,12 +569,11 @@ impl Reassembler {
             return Pushed::Late;
         };
         let slot = &mut cam.slots[i];
-        if slot.missing_whole {
+        if slot.is_missing_whole() {
             // The first fragment of a frame asked for whole.
-            let (asked, first_seen_s) = (slot.last_asked_s, slot.first_seen_s);
+            let asked = slot.last_asked_s;
             *slot = Slot::new(f, now_s);
             slot.last_asked_s = asked;
-            slot.first_seen_s = first_seen_s;
             slot.overtaken = true;
         }
         if slot.count != f.count || slot.payload.len() != f.payload_bytes as usize {
