@@ -36,7 +36,9 @@ use crate::foveation::{unwarp_rgb, DEFAULT_CODED_FRACTION};
 use crate::mjpeg::{decode_jpeg, encode_jpeg, Chroma, MjpegError, YARP_MJPEG_QUALITY};
 use crate::seal::SealError;
 use crate::transport::TransportError;
-use link::{run_link_bench, LinkBenchConfig, LinkFrame, LinkRow, LinkSettings, FRAMES_AT_A_CUT};
+use link::{
+    run_link_bench, Latency, LinkBenchConfig, LinkFrame, LinkRow, LinkSettings, FRAMES_AT_A_CUT,
+};
 use quality::{disc_mask, region_sums, RegionSums};
 use scene::{Scene, SceneConfig, SensorNoise};
 
@@ -417,19 +419,7 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
     let paths = resolve_photos(&config.photos)?;
     log::info!("video bench: reading {} photographs", paths.len());
     let photos = read_photos(&paths)?;
-    let mut scene = Scene::new(
-        &photos,
-        SceneConfig {
-            size_px: config.size_px,
-            frame_rate_hz: config.frame_rate_hz,
-            seconds_per_photo: config.seconds_per_photo,
-            stereo_offset_px: config.stereo_offset_px,
-            eye_gain_per_s: 2.0,
-            eye_max_speed_px_s: config.fx_px * 20f64.to_radians(),
-            noise: config.noise,
-            seed: config.seed,
-        },
-    );
+    let mut scene = Scene::new(&photos, scene_config(config));
     let camera = CameraIntrinsics::centred(w, h, config.fx_px, config.fx_px);
     let fovea_radius_px = radius_px(&camera, config.fovea_radius_deg);
     let coded = coded_size_px(config.size_px, config.coded_fraction);
@@ -448,14 +438,7 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
     let progress_every = config.frame_rate_hz.round().max(1.0) as u32;
     // The link sends the sequence's first frames again, live: kept as they
     // are coded here (1024×768, 2.4 MB an image).
-    let link_frames_wanted = if config.link_seconds > 0.0 && !config.link.loss_fractions.is_empty()
-    {
-        (config.link_seconds * config.frame_rate_hz)
-            .round()
-            .max(1.0) as usize
-    } else {
-        0
-    };
+    let link_frames_wanted = link_frames_wanted(config);
     let mut link_frames = Vec::with_capacity(link_frames_wanted);
     let foveas = |gaze_px: &[glam::DVec2; 2]| {
         gaze_px.map(|gaze| Fovea::at_pixel(&camera, Some(gaze), fovea_radius_px))
@@ -516,6 +499,34 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
         link: config.link.clone(),
         link_rows,
     })
+}
+
+/// The camera sequence's settings: the eyes as gazexr's controller moves
+/// them (gain 2/s, 20°/s at most).
+fn scene_config(config: &VideoBenchConfig) -> SceneConfig {
+    SceneConfig {
+        size_px: config.size_px,
+        frame_rate_hz: config.frame_rate_hz,
+        seconds_per_photo: config.seconds_per_photo,
+        stereo_offset_px: config.stereo_offset_px,
+        eye_gain_per_s: 2.0,
+        eye_max_speed_px_s: config.fx_px * 20f64.to_radians(),
+        noise: config.noise,
+        seed: config.seed,
+    }
+}
+
+/// Frames the link's rows send: none without a link row.
+fn link_frames_wanted(config: &VideoBenchConfig) -> usize {
+    let link = &config.link;
+    let rows = link.loss_fractions.len() + link.keyframe_only_loss_fractions.len();
+    if config.link_seconds > 0.0 && rows > 0 {
+        (config.link_seconds * config.frame_rate_hz)
+            .round()
+            .max(1.0) as usize
+    } else {
+        0
+    }
 }
 
 /// The photographs, in RGB.
@@ -694,7 +705,6 @@ impl VideoBenchReport {
         ) else {
             return Ok(());
         };
-        let verdict = |ok: bool| if ok { "met" } else { "NOT met" };
         let ratio = foveated.bitrate_bps / mjpeg.bitrate_bps;
         writeln!(f, "Goals (issue #24):")?;
         writeln!(
@@ -842,7 +852,6 @@ impl VideoBenchReport {
         if self.link_rows.is_empty() {
             return Ok(());
         }
-        let verdict = |ok: bool| if ok { "met" } else { "NOT met" };
         // The goals are the default's: repair on.
         let at = |loss: f64| {
             self.link_rows
@@ -877,40 +886,10 @@ impl VideoBenchReport {
                 verdict(updating && freeze < LINK_UPDATING_FREEZE_MS)
             )?;
         }
-        let p95: Vec<(f64, f64)> = self
-            .link_rows
-            .iter()
-            .filter(|r| r.repair)
-            .filter_map(|r| r.latency.map(|l| (r.loss_fraction, l.p95_ms)))
-            .collect();
-        let uncut: Vec<String> = self
-            .link_rows
-            .iter()
-            .filter(|r| r.repair)
-            .filter_map(|r| {
-                r.latency_away_from_cuts
-                    .map(|l| format!("{:.1} ms at {:.0} %", l.p95_ms, r.loss_fraction * 100.0))
-            })
-            .collect();
-        if !p95.is_empty() {
-            let worst = p95.iter().map(|&(_, p)| p).fold(0.0, f64::max);
-            let each = p95
-                .iter()
-                .map(|(loss, p)| format!("{p:.1} ms at {:.0} %", loss * 100.0))
-                .collect::<Vec<_>>()
-                .join(", ");
-            writeln!(
-                f,
-                "  latency p95, capture → shown (encode + send + the path + decode): {each} \
-                 (goal ≤ 33 ms): {}; away from cuts: {}",
-                verdict(worst <= LINK_LATENCY_GOAL_MS),
-                uncut.join(", ")
-            )?;
-        }
-        let bounded = self.link_rows.iter().all(|r| {
-            r.peak_queue_bytes <= r.queue_limit_bytes
-                && r.peak_frames_in_assembly <= r.assembly_limit
-        });
+        self.fmt_latency_goal(f)?;
+        // The path's queue and the frames in assembly are bounded by
+        // construction; a queue that grew over the run would show as old
+        // frames.
         let max_ms = self
             .link_rows
             .iter()
@@ -918,9 +897,43 @@ impl VideoBenchReport {
             .fold(0.0, f64::max);
         writeln!(
             f,
-            "  no growing queue: path queue and frames in assembly within their bounds in \
-             every row, the oldest frame shown {max_ms:.0} ms after capture: {}",
-            verdict(bounded)
+            "  no growing queue: the oldest frame shown {max_ms:.0} ms after capture \
+             (goal: under {LINK_OLDEST_FRAME_GOAL_MS:.0} ms over the run): {}",
+            verdict(max_ms < LINK_OLDEST_FRAME_GOAL_MS)
+        )
+    }
+
+    /// The latency goal, from the rows with repair.
+    fn fmt_latency_goal(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let rows: Vec<(&LinkRow, Latency)> = self
+            .link_rows
+            .iter()
+            .filter(|r| r.repair)
+            .filter_map(|r| Some((r, r.latency?)))
+            .collect();
+        if rows.is_empty() {
+            return Ok(());
+        }
+        let worst = rows.iter().map(|(_, l)| l.p95_ms).fold(0.0, f64::max);
+        let each = rows
+            .iter()
+            .map(|(r, l)| {
+                let uncut = r.latency_away_from_cuts.map_or(String::new(), |u| {
+                    format!(" ({:.1} away from cuts)", u.p95_ms)
+                });
+                format!(
+                    "{:.1} ms{uncut} at {:.0} %",
+                    l.p95_ms,
+                    r.loss_fraction * 100.0
+                )
+            })
+            .collect::<Vec<_>>()
+            .join(", ");
+        writeln!(
+            f,
+            "  latency p95, capture → shown (encode + send + the path + decode): {each} \
+             (goal ≤ 33 ms): {}",
+            verdict(worst <= LINK_LATENCY_GOAL_MS)
         )
     }
 }
@@ -978,8 +991,18 @@ fn link_cells(row: &LinkRow) -> [String; 12] {
     ]
 }
 
+fn verdict(ok: bool) -> &'static str {
+    if ok {
+        "met"
+    } else {
+        "NOT met"
+    }
+}
+
 /// The issue's goals for the link (ms).
 const LINK_FREEZE_GOAL_MS: f64 = 100.0;
 const LINK_LATENCY_GOAL_MS: f64 = 33.0;
+/// No frame older than this: a queue that grew for seconds would pass it.
+const LINK_OLDEST_FRAME_GOAL_MS: f64 = 200.0;
 /// "Keeps updating" read as: never a second without a new picture.
 const LINK_UPDATING_FREEZE_MS: f64 = 1000.0;

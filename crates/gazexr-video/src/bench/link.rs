@@ -348,7 +348,6 @@ fn run_camera(
     start: Instant,
     loss: f64,
 ) -> Result<CameraRun, BenchError> {
-    let i = camera_index(eye);
     let settings = EncoderSettings {
         intra_period_frames: config
             .settings
@@ -382,55 +381,28 @@ fn run_camera(
                 frames.len() as f64 / config.frame_rate_hz
             );
         }
-        {
-            let mut sender = lock(sender);
-            sender.poll(Duration::ZERO)?;
-            if sender.take_keyframe_request(eye) {
-                log::trace!(
-                    "video bench: {} frame {frame_seq} asked as a keyframe",
-                    eye.name()
-                );
-                encoder.request_keyframe();
-                run.camera.keyframes_requested_of_encoder += 1;
-            }
+        // The link's thread polls the sender; the request is for this tick.
+        if lock(sender).take_keyframe_request(eye) {
+            log::trace!(
+                "video bench: {} frame {frame_seq} asked as a keyframe",
+                eye.name()
+            );
+            encoder.request_keyframe();
+            run.camera.keyframes_requested_of_encoder += 1;
         }
         let started = Instant::now();
-        let image = &frame.images[i];
-        let (centre_px, radius_px) = frame.fovea[i].to_f32();
-        let source = [image.width(), image.height()];
-        let warp = FoveaWarp::new(source, config.coded_size_px, centre_px, radius_px);
-        let Some(coded) = encoder.encode(image, Some(&warp))? else {
+        let capture_unix_s = clock.unix_at(due);
+        let Some(coded) = code_tick(&mut encoder, frame, eye, config, capture_unix_s, frame_seq)?
+        else {
             continue;
         };
         run.encode_ms.push(ms(started.elapsed()));
-        log::trace!(
-            "video bench: {} frame {frame_seq}: {} bytes{}",
-            eye.name(),
-            coded.annex_b.len(),
-            if coded.keyframe { ", keyframe" } else { "" }
-        );
-        let frame = Frame {
-            meta: FrameMeta {
-                camera: eye,
-                frame_seq,
-                capture_stamp_unix_s: clock.unix_at(due),
-                eyes: JointAngles::default(),
-                neck: None,
-                keyframe: coded.keyframe,
-                source_width_px: source[0],
-                source_height_px: source[1],
-                coded_width_px: coded.coded_width_px,
-                coded_height_px: coded.coded_height_px,
-                fovea_centre_px: centre_px,
-                fovea_radius_px: radius_px,
-            },
-            payload: coded.annex_b,
-        };
         frame_seq = frame_seq.wrapping_add(1);
-        match lock(sender).send_frame(&frame) {
+        let outcome = lock(sender).send_frame(&coded);
+        match outcome {
             Ok(SendOutcome::Sent { .. }) => {
                 run.camera.sent += 1;
-                run.camera.keyframes_sent += u64::from(frame.meta.keyframe);
+                run.camera.keyframes_sent += u64::from(coded.meta.keyframe);
             }
             Ok(SendOutcome::NoViewer | SendOutcome::CutShort { .. }) => run.camera.not_sent += 1,
             // The socket's error for this frame; the next one tries again.
@@ -441,6 +413,50 @@ fn run_camera(
         }
     }
     Ok(run)
+}
+
+/// `eye`'s image of `frame`, warped at its fovea and coded as frame number
+/// `frame_seq` captured at `capture_unix_s`; `None` while the encoder
+/// holds it.
+fn code_tick(
+    encoder: &mut Encoder,
+    frame: &LinkFrame,
+    eye: Eye,
+    config: &LinkBenchConfig,
+    capture_unix_s: f64,
+    frame_seq: u32,
+) -> Result<Option<Frame>, BenchError> {
+    let i = camera_index(eye);
+    let image = &frame.images[i];
+    let (centre_px, radius_px) = frame.fovea[i].to_f32();
+    let source = [image.width(), image.height()];
+    let warp = FoveaWarp::new(source, config.coded_size_px, centre_px, radius_px);
+    let Some(coded) = encoder.encode(image, Some(&warp))? else {
+        return Ok(None);
+    };
+    log::trace!(
+        "video bench: {} frame {frame_seq}: {} bytes{}",
+        eye.name(),
+        coded.annex_b.len(),
+        if coded.keyframe { ", keyframe" } else { "" }
+    );
+    Ok(Some(Frame {
+        meta: FrameMeta {
+            camera: eye,
+            frame_seq,
+            capture_stamp_unix_s: capture_unix_s,
+            eyes: JointAngles::default(),
+            neck: None,
+            keyframe: coded.keyframe,
+            source_width_px: source[0],
+            source_height_px: source[1],
+            coded_width_px: coded.coded_width_px,
+            coded_height_px: coded.coded_height_px,
+            fovea_centre_px: centre_px,
+            fovea_radius_px: radius_px,
+        },
+        payload: coded.annex_b,
+    }))
 }
 
 /// A shown frame: captured and shown, seconds on the run's clock.
@@ -535,6 +551,46 @@ fn run_viewer(
     }
     run.stats = receiver.stats();
     Ok(run)
+}
+
+/// Both cameras sent live through `sender`, a thread polling it, and the
+/// viewer's thread on `receiver`, until the last frame had time to arrive:
+/// each camera's run and the start, and the viewer's run.
+fn run_live(
+    frames: &[LinkFrame],
+    config: &LinkBenchConfig,
+    loss: f64,
+    sender: &Mutex<VideoSender>,
+    receiver: VideoReceiver,
+    clock: RunClock,
+) -> Result<([CameraRun; 2], Instant, ViewerRun), BenchError> {
+    let stop = AtomicBool::new(false);
+    let cameras_done = AtomicBool::new(false);
+    let (sent, viewer) = std::thread::scope(|s| {
+        let viewer = s.spawn(|| run_viewer(receiver, &stop, clock));
+        let sent = (|| -> Result<_, BenchError> {
+            await_viewer(sender)?;
+            let start = Instant::now() + Duration::from_millis(20);
+            let poller = s.spawn(|| poll_until(sender, &cameras_done));
+            let cameras = Eye::BOTH.map(|eye| {
+                s.spawn(move || run_camera(eye, frames, sender, config, clock, start, loss))
+            });
+            let [left, right] = cameras.map(|c| c.join().map_err(|_| BenchError::ThreadPanicked));
+            // What is still on its way (a full queue, the delay, a repair)
+            // arrives.
+            std::thread::sleep(Duration::from_millis(300));
+            cameras_done.store(true, Ordering::Relaxed);
+            poller.join().map_err(|_| BenchError::ThreadPanicked)?;
+            Ok(([left??, right??], start))
+        })();
+        // Always: the viewer's thread runs until told, and the scope
+        // waits for it.
+        stop.store(true, Ordering::Relaxed);
+        let viewer = viewer.join().map_err(|_| BenchError::ThreadPanicked);
+        (sent, viewer)
+    });
+    let (cameras, start) = sent?;
+    Ok((cameras, start, viewer??))
 }
 
 /// Until the viewer's hello (said again while the robot is silent) has
@@ -688,36 +744,9 @@ fn run_one(
     .map_err(BenchError::Proxy)?;
     let receiver = VideoReceiver::connect(proxy.listen_addr(), Some(key.clone()), receiver_config)?;
     let sender = Mutex::new(sender);
-    let stop = AtomicBool::new(false);
-    let cameras_done = AtomicBool::new(false);
     let clock = RunClock::now();
     let period_s = 1.0 / config.frame_rate_hz;
-    let (sent, viewer) = std::thread::scope(|s| {
-        let viewer = s.spawn(|| run_viewer(receiver, &stop, clock));
-        let sent = (|| -> Result<_, BenchError> {
-            await_viewer(&sender)?;
-            let start = Instant::now() + Duration::from_millis(20);
-            let poller = s.spawn(|| poll_until(&sender, &cameras_done));
-            let cameras = Eye::BOTH.map(|eye| {
-                let sender = &sender;
-                s.spawn(move || run_camera(eye, frames, sender, config, clock, start, loss))
-            });
-            let [left, right] = cameras.map(|c| c.join().map_err(|_| BenchError::ThreadPanicked));
-            // What is still on its way (a full queue, the delay, a repair)
-            // arrives.
-            std::thread::sleep(Duration::from_millis(300));
-            cameras_done.store(true, Ordering::Relaxed);
-            poller.join().map_err(|_| BenchError::ThreadPanicked)?;
-            Ok(([left??, right??], start))
-        })();
-        // Always: the viewer's thread runs until told, and the scope
-        // waits for it.
-        stop.store(true, Ordering::Relaxed);
-        let viewer = viewer.join().map_err(|_| BenchError::ThreadPanicked);
-        (sent, viewer)
-    });
-    let (mut cameras, start) = sent?;
-    let viewer = viewer??;
+    let (mut cameras, start, viewer) = run_live(frames, config, loss, &sender, receiver, clock)?;
     let proxy_counts = proxy.stop();
     let sender_stats = lock(&sender).stats();
 
