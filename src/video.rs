@@ -290,7 +290,12 @@ impl Coder {
         }
         let radius = radius_px(camera, self.link.fovea_radius_deg);
         let fovea = Fovea::at_pixel(camera, offer.gaze_px, radius);
-        let warp = FoveaWarp::for_fovea([w, h], self.link.coded_fraction, &fovea);
+        let warp = FoveaWarp::for_fovea(
+            self.link.foveation,
+            [w, h],
+            self.link.coded_fraction,
+            &fovea,
+        );
         let encoder = match &mut self.encoders[eye] {
             Some(e) => e,
             slot => slot.insert(
@@ -326,6 +331,7 @@ impl Coder {
                 coded_height_px: coded.coded_height_px,
                 fovea_centre_px: centre,
                 fovea_radius_px: radius,
+                layout: self.link.foveation,
             },
             payload: coded.annex_b,
         };
@@ -501,12 +507,11 @@ impl Receiving {
         coded: RgbaImage,
     ) -> CameraFrame {
         let meta = &received.frame.meta;
-        let warp = FoveaWarp::new(
-            [meta.source_width_px, meta.source_height_px],
-            [meta.coded_width_px, meta.coded_height_px],
-            meta.fovea_centre_px,
-            meta.fovea_radius_px,
-        );
+        // The wire refuses metadata without a warp; the identity is never
+        // taken.
+        let warp = meta
+            .warp()
+            .unwrap_or_else(|| FoveaWarp::identity([meta.coded_width_px, meta.coded_height_px]));
         let (image, warp) = if self.unwarp_on_cpu {
             (unwarp_rgba(&coded, &warp), None)
         } else {

@@ -54,6 +54,12 @@ struct VideoArgs {
     /// The fovea's radius, degrees of visual angle.
     #[arg(long, value_name = "DEG")]
     radius_deg: Option<f64>,
+    /// How the fovea is coded in the foveated row the goals read and in the
+    /// link's rows: `inset` (the whole image squeezed, the fovea's square
+    /// beside it) or `separable` (one warp); the other gets a row too.
+    /// Default: the config's `link.foveation`.
+    #[arg(long, value_name = "LAYOUT", value_parser = parse_layout)]
+    foveation: Option<gazexr_core::FoveaLayout>,
     /// Seconds of video per camera.
     #[arg(long, value_name = "S")]
     duration_s: Option<f64>,
@@ -62,6 +68,14 @@ struct VideoArgs {
     /// memory, about 0.14 GB a second at 1024×768); 0: no link rows.
     #[arg(long, value_name = "S")]
     link_seconds: Option<f64>,
+}
+
+fn parse_layout(text: &str) -> Result<gazexr_core::FoveaLayout, String> {
+    match text {
+        "inset" => Ok(gazexr_core::FoveaLayout::Inset),
+        "separable" => Ok(gazexr_core::FoveaLayout::Separable),
+        _ => Err(format!("`{text}`: inset or separable")),
+    }
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {
@@ -84,6 +98,7 @@ pub fn run(args: BenchArgs) -> anyhow::Result<()> {
             if let Some(r) = v.radius_deg {
                 bench.fovea_radius_deg = r;
             }
+            bench.layout = v.foveation.unwrap_or(config.link.foveation);
             if let Some(d) = v.duration_s {
                 bench.duration_s = d;
             }

@@ -33,6 +33,12 @@ pub struct LinkConfig {
     pub coded_fraction: f64,
     /// The fovea's radius, degrees of visual angle.
     pub fovea_radius_deg: f64,
+    /// How the fovea is coded: `inset` (the whole image squeezed, the
+    /// fovea's square at full density beside it: a saccade changes only
+    /// the square) or `separable` (one warp: a saccade changes most of the
+    /// coded image). Absent: `inset`.
+    #[serde(default)]
+    pub foveation: gazexr_core::FoveaLayout,
     /// A keyframe every this many frames besides those a loss asks for (0: none).
     pub intra_period_frames: u32,
     /// The robot's datagrams leave no faster than this (bits per second),

@@ -322,22 +322,110 @@ impl AxisWarp {
 /// the same warp. One density per side and axis: while the fovea moves
 /// inside the image the periphery's pixels keep (nearly) their coded
 /// positions, and motion compensation still finds them.
+///
+/// In the [`FoveaLayout::Inset`] layout, `x` and `y` are the uniform
+/// squeeze of the whole image into the coded image's left part (the base)
+/// and [`FoveaWarp::inset`] places the fovea's full-density crop beside it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FoveaWarp {
     pub x: AxisWarp,
     pub y: AxisWarp,
+    pub inset: Option<FoveaInset>,
+}
+
+/// How a frame's fovea is coded (DESIGN §11).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FoveaLayout {
+    /// One separable, piecewise linear warp ([`FoveaWarp::new`]): the
+    /// fovea's rows and columns keep full density across the image, so a
+    /// move of the gaze changes most of the coded image.
+    Separable,
+    /// The whole image squeezed uniformly (the base) with the fovea's
+    /// square at full density beside it ([`FoveaWarp::inset_for`]): the
+    /// base does not depend on the gaze, so a saccade changes the crop
+    /// alone, and the coded image stays a translation of the last one
+    /// everywhere else.
+    #[default]
+    Inset,
+}
+
+/// The fovea's crop in the [`FoveaLayout::Inset`] layout: a square of the
+/// source copied at full density into the coded image, right of the base,
+/// shown within a disc around the fovea's centre that fades into the base
+/// over [`INSET_FEATHER_PX`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FoveaInset {
+    /// The whole coded image: the base, then the strip that holds the crop.
+    pub coded_size_px: [u32; 2],
+    /// The crop's top-left corner in the source, whole pixels.
+    pub crop_source_px: [u32; 2],
+    /// The crop's top-left corner in the coded image: `[base width, 0]`.
+    pub crop_coded_px: [u32; 2],
+    pub crop_side_px: u32,
+    /// The fovea's centre (source pixels): the crop is shown alone within
+    /// `blend_radii_px[0]` of it and not at all beyond `blend_radii_px[1]`.
+    pub centre_px: DVec2,
+    pub blend_radii_px: [f64; 2],
+}
+
+/// Source pixels over which the inset's crop fades into the base.
+pub const INSET_FEATHER_PX: f64 = 8.0;
+
+/// The side of the inset's crop for a fovea of `radius_px`: the fovea and
+/// the feather each side, even, at most the source's shorter side (even);
+/// 0 for no fovea.
+pub fn inset_crop_side_px(source_size_px: [u32; 2], radius_px: f32) -> u32 {
+    if !(radius_px.is_finite() && radius_px > 0.0) {
+        return 0;
+    }
+    let most = source_size_px[0].min(source_size_px[1]) / 2 * 2;
+    let wanted = 2.0 * (f64::from(radius_px).ceil() + INSET_FEATHER_PX);
+    (wanted.min(f64::from(most)) as u32) / 2 * 2
+}
+
+/// The coded size of the inset layout: the base at `fraction`
+/// ([`coded_size_px`]) and a strip of whole macroblocks for the crop, as
+/// tall as the base or the crop, whichever is taller.
+pub fn inset_coded_size_px(source_size_px: [u32; 2], fraction: f64, radius_px: f32) -> [u32; 2] {
+    let base = coded_size_px(source_size_px, fraction);
+    let side = inset_crop_side_px(source_size_px, radius_px);
+    if side == 0 {
+        return base;
+    }
+    let strip = side.div_ceil(CODED_SIZE_MULTIPLE_PX) * CODED_SIZE_MULTIPLE_PX;
+    [base[0] + strip, base[1].max(strip)]
 }
 
 /// The warp for the viewer's shader, in normalised texture coordinates:
 /// per axis the knots `[a_u, b_u, a_v, b_v]` and the slopes
 /// `[before, fovea, after, 0]` (four `vec4<f32>` in WGSL). The identity
 /// gives `v = u` exactly in f32.
+///
+/// The inset layout's crop adds five more `vec4` ([`WarpShaderParams::inset`]):
+/// `[base extent u, v, base's last u, v]` (the separable result is scaled
+/// into the base and kept off the crop's strip), `[source width, height,
+/// fovea centre x, y]` (pixels), `[inner radius, outer radius, 0, 0]`,
+/// `[crop scale u, v, crop offset u, v]` (crop uv = source uv · scale +
+/// offset) and the crop's first and last uv. The separable warps' radii are
+/// negative: the crop's weight is 0 and the base is the separable result
+/// exactly.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WarpShaderParams {
     pub x_knots: [f32; 4],
     pub x_slopes: [f32; 4],
     pub y_knots: [f32; 4],
     pub y_slopes: [f32; 4],
+    pub inset: [[f32; 4]; 5],
+}
+
+/// Where the shader samples the coded texture for one source texture
+/// coordinate: the base's and the crop's coordinates and the crop's weight.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CodedSample {
+    pub base_uv: [f32; 2],
+    pub crop_uv: [f32; 2],
+    pub crop_weight: f32,
 }
 
 impl FoveaWarp {
@@ -358,61 +446,211 @@ impl FoveaWarp {
         Self {
             x: axis(0),
             y: axis(1),
+            inset: None,
         }
     }
 
-    /// The warp of `fovea` for a `fraction` squeeze ([`coded_size_px`]),
-    /// through the f32s that the frame's metadata carries.
-    pub fn for_fovea(source_size_px: [u32; 2], fraction: f64, fovea: &Fovea) -> Self {
+    /// The warp of `fovea` in `layout` for a `fraction` squeeze
+    /// ([`coded_size_px`], [`inset_coded_size_px`]), through the f32s that
+    /// the frame's metadata carries.
+    pub fn for_fovea(
+        layout: FoveaLayout,
+        source_size_px: [u32; 2],
+        fraction: f64,
+        fovea: &Fovea,
+    ) -> Self {
         let (centre_px, radius_px) = fovea.to_f32();
-        Self::new(
-            source_size_px,
-            coded_size_px(source_size_px, fraction),
-            centre_px,
-            radius_px,
-        )
+        match layout {
+            FoveaLayout::Separable => Self::new(
+                source_size_px,
+                coded_size_px(source_size_px, fraction),
+                centre_px,
+                radius_px,
+            ),
+            FoveaLayout::Inset => {
+                let coded = inset_coded_size_px(source_size_px, fraction, radius_px);
+                // The size is this layout's own, so it always fits.
+                Self::inset_for(source_size_px, coded, centre_px, radius_px)
+                    .unwrap_or_else(|| Self::uniform(source_size_px, coded))
+            }
+        }
+    }
+
+    /// The inset layout's warp from what a frame's metadata carries; `None`
+    /// where the coded size has no room for the crop that the radius asks
+    /// (a peer's inconsistent metadata). No fovea (a radius of 0) is the
+    /// uniform squeeze.
+    pub fn inset_for(
+        source_size_px: [u32; 2],
+        coded_size_px: [u32; 2],
+        centre_px: [f32; 2],
+        radius_px: f32,
+    ) -> Option<Self> {
+        let side = inset_crop_side_px(source_size_px, radius_px);
+        if side == 0 {
+            return Some(Self::uniform(source_size_px, coded_size_px));
+        }
+        let strip = side.div_ceil(CODED_SIZE_MULTIPLE_PX) * CODED_SIZE_MULTIPLE_PX;
+        let [cw, ch] = coded_size_px;
+        if cw < strip + CODED_SIZE_MULTIPLE_PX || ch < side {
+            return None;
+        }
+        let base_w = cw - strip;
+        let centre = DVec2::new(f64::from(centre_px[0]), f64::from(centre_px[1]));
+        let half = f64::from(side) / 2.0;
+        let corner = |k: usize| {
+            let c = if centre[k].is_finite() {
+                centre[k]
+            } else {
+                f64::from(source_size_px[k]) / 2.0
+            };
+            (c - half)
+                .round()
+                .clamp(0.0, f64::from(source_size_px[k] - side)) as u32
+        };
+        let crop_source_px = [corner(0), corner(1)];
+        // The disc is the fovea's own; a centre that is not finite (a
+        // peer's) takes the crop's middle.
+        let centre = if centre.is_finite() {
+            centre
+        } else {
+            u32s(crop_source_px) + half
+        };
+        let mut warp = Self::uniform(source_size_px, [base_w, ch]);
+        warp.inset = Some(FoveaInset {
+            coded_size_px,
+            crop_source_px,
+            crop_coded_px: [base_w, 0],
+            crop_side_px: side,
+            centre_px: centre,
+            blend_radii_px: [half - INSET_FEATHER_PX, half],
+        });
+        Some(warp)
+    }
+
+    /// The whole image squeezed evenly, its knots fixed at the middle so
+    /// that the warp is the same value wherever the fovea is.
+    pub fn uniform(source_size_px: [u32; 2], coded_size_px: [u32; 2]) -> Self {
+        let middle = source_size_px.map(|s| s as f32 / 2.0);
+        Self::new(source_size_px, coded_size_px, middle, 0.0)
     }
 
     pub fn identity(size_px: [u32; 2]) -> Self {
         Self {
             x: AxisWarp::identity(size_px[0] as f64),
             y: AxisWarp::identity(size_px[1] as f64),
+            inset: None,
         }
     }
 
     /// The coded image's size in pixels.
     pub fn coded_size_px(&self) -> [u32; 2] {
+        match &self.inset {
+            Some(inset) => inset.coded_size_px,
+            None => [self.x.coded_px as u32, self.y.coded_px as u32],
+        }
+    }
+
+    /// The base's size: the part the separable `x` and `y` code into.
+    pub fn base_size_px(&self) -> [u32; 2] {
         [self.x.coded_px as u32, self.y.coded_px as u32]
+    }
+
+    /// The crop's weight at source pixel `source_px`: 1 within the inner
+    /// radius, 0 beyond the outer (and without an inset), linear between.
+    pub fn crop_weight(&self, source_px: DVec2) -> f64 {
+        self.inset.map_or(0.0, |inset| {
+            let [inner, outer] = inset.blend_radii_px;
+            let d = source_px.distance(inset.centre_px);
+            ((outer - d) / (outer - inner)).clamp(0.0, 1.0)
+        })
     }
 
     pub fn source_size_px(&self) -> [u32; 2] {
         [self.x.source_px as u32, self.y.source_px as u32]
     }
 
+    /// Where source pixel `source_px` is coded: in the crop where the crop
+    /// shows it alone, else in the base (or the separable warp's image).
     pub fn coded_from_source(&self, source_px: DVec2) -> DVec2 {
+        if let Some(inset) = self.inset.filter(|_| self.crop_weight(source_px) >= 1.0) {
+            return source_px - u32s(inset.crop_source_px) + u32s(inset.crop_coded_px);
+        }
         DVec2::new(
             self.x.coded_from_source(source_px.x),
             self.y.coded_from_source(source_px.y),
         )
     }
 
-    pub fn source_from_coded(&self, coded_px: DVec2) -> DVec2 {
-        DVec2::new(
-            self.x.source_from_coded(coded_px.x),
-            self.y.source_from_coded(coded_px.y),
-        )
+    /// The source pixel a coded pixel shows: the crop's square, the base,
+    /// or (the strip's unused part) `None`.
+    pub fn source_from_coded(&self, coded_px: DVec2) -> Option<DVec2> {
+        let base = self.base_size_px();
+        if coded_px.x < f64::from(base[0]) || self.inset.is_none() {
+            return Some(DVec2::new(
+                self.x.source_from_coded(coded_px.x),
+                self.y.source_from_coded(coded_px.y),
+            ));
+        }
+        let inset = self.inset?;
+        let within = coded_px - u32s(inset.crop_coded_px);
+        let side = f64::from(inset.crop_side_px);
+        (within.cmpge(DVec2::ZERO).all() && within.cmplt(DVec2::splat(side)).all())
+            .then(|| within + u32s(inset.crop_source_px))
     }
 
     pub fn shader_params(&self) -> WarpShaderParams {
         let (x_knots, x_slopes) = self.x.shader_params();
         let (y_knots, y_slopes) = self.y.shader_params();
+        let inset = match &self.inset {
+            None => WarpShaderParams::IDENTITY.inset,
+            Some(inset) => {
+                let coded = u32s(inset.coded_size_px);
+                let base = u32s(self.base_size_px());
+                let source = u32s(self.source_size_px());
+                let crop = u32s(inset.crop_coded_px);
+                let side = f64::from(inset.crop_side_px);
+                let scale = source / coded;
+                let offset = (crop - u32s(inset.crop_source_px)) / coded;
+                let first = (crop + 0.5) / coded;
+                let last = (crop + side - 0.5) / coded;
+                let f = |v: f64| v as f32;
+                [
+                    [
+                        f(base.x / coded.x),
+                        f(base.y / coded.y),
+                        f((base.x - 0.5) / coded.x),
+                        f((base.y - 0.5) / coded.y),
+                    ],
+                    [
+                        f(source.x),
+                        f(source.y),
+                        f(inset.centre_px.x),
+                        f(inset.centre_px.y),
+                    ],
+                    [
+                        f(inset.blend_radii_px[0]),
+                        f(inset.blend_radii_px[1]),
+                        0.0,
+                        0.0,
+                    ],
+                    [f(scale.x), f(scale.y), f(offset.x), f(offset.y)],
+                    [f(first.x), f(first.y), f(last.x), f(last.y)],
+                ]
+            }
+        };
         WarpShaderParams {
             x_knots,
             x_slopes,
             y_knots,
             y_slopes,
+            inset,
         }
     }
+}
+
+fn u32s(v: [u32; 2]) -> DVec2 {
+    DVec2::new(f64::from(v[0]), f64::from(v[1]))
 }
 
 impl WarpShaderParams {
@@ -421,28 +659,69 @@ impl WarpShaderParams {
         x_slopes: [1.0, 1.0, 1.0, 0.0],
         y_knots: [0.0, 1.0, 0.0, 1.0],
         y_slopes: [1.0, 1.0, 1.0, 0.0],
+        inset: [
+            [1.0, 1.0, 1.0, 1.0],
+            [1.0, 1.0, 0.0, 0.0],
+            [-2.0, -1.0, 0.0, 0.0],
+            [1.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, 1.0, 1.0],
+        ],
     };
 
     /// The shader's arithmetic on the CPU, in f32 as the GPU does it: the
-    /// coded texture coordinate for a source (quad) texture coordinate.
-    /// The shader must evaluate exactly these expressions.
+    /// base's coded texture coordinate for a source (quad) texture
+    /// coordinate (the separable warp's, scaled into the base). The shader
+    /// must evaluate exactly these expressions.
     pub fn coded_uv_from_source_uv(&self, uv: [f32; 2]) -> [f32; 2] {
+        let [extent, last] = [
+            [self.inset[0][0], self.inset[0][1]],
+            [self.inset[0][2], self.inset[0][3]],
+        ];
         [
-            axis_f32(&self.x_knots, &self.x_slopes, uv[0]),
-            axis_f32(&self.y_knots, &self.y_slopes, uv[1]),
+            (axis_f32(&self.x_knots, &self.x_slopes, uv[0]) * extent[0]).min(last[0]),
+            (axis_f32(&self.y_knots, &self.y_slopes, uv[1]) * extent[1]).min(last[1]),
         ]
     }
 
-    /// All sixteen floats, in the order of the fields (the uniform's layout).
-    pub fn to_array(&self) -> [f32; 16] {
-        let mut out = [0.0; 16];
-        for (k, part) in [self.x_knots, self.x_slopes, self.y_knots, self.y_slopes]
-            .iter()
-            .enumerate()
-        {
-            out[4 * k..4 * k + 4].copy_from_slice(part);
+    /// Both of the shader's samples for source coordinate `uv`, with the
+    /// crop's weight, in f32 as the shader computes them.
+    pub fn coded_sample(&self, uv: [f32; 2]) -> CodedSample {
+        let [size_x, size_y, cx, cy] = self.inset[1];
+        let [inner, outer, _, _] = self.inset[2];
+        let [scale_x, scale_y, offset_x, offset_y] = self.inset[3];
+        let [first_x, first_y, last_x, last_y] = self.inset[4];
+        let (dx, dy) = (uv[0] * size_x - cx, uv[1] * size_y - cy);
+        let d = (dx * dx + dy * dy).sqrt();
+        CodedSample {
+            base_uv: self.coded_uv_from_source_uv(uv),
+            crop_uv: [
+                (uv[0] * scale_x + offset_x).clamp(first_x, last_x),
+                (uv[1] * scale_y + offset_y).clamp(first_y, last_y),
+            ],
+            crop_weight: ((outer - d) / (outer - inner)).clamp(0.0, 1.0),
         }
-        out
+    }
+
+    /// Whether any source coordinate takes the crop: the inset layout's.
+    pub fn has_crop(&self) -> bool {
+        self.inset[2][1] > 0.0
+    }
+
+    /// All 36 floats as nine `vec4`, in the order of the fields (the
+    /// uniform's layout).
+    pub fn to_vec4s(&self) -> [[f32; 4]; 9] {
+        let [a, b, c, d, e] = self.inset;
+        [
+            self.x_knots,
+            self.x_slopes,
+            self.y_knots,
+            self.y_slopes,
+            a,
+            b,
+            c,
+            d,
+            e,
+        ]
     }
 }
 

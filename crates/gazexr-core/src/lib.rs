@@ -27,7 +27,7 @@ pub use combined::CombinedGaze;
 pub use controller::{ControlParams, Controller, GazeSample, NeckFrame, TickOutput};
 pub use deadzone::{DeadZone, DeadZoneParams, DeadZoneState};
 pub use face::{FaceSample, FaceSignals, Signal};
-pub use fovea::{Fovea, FoveaWarp, WarpShaderParams};
+pub use fovea::{Fovea, FoveaLayout, FoveaWarp, WarpShaderParams};
 pub use geometry::{CameraIntrinsics, ImageOffset, Ray, StereoRig};
 pub use history::{EncoderHistory, JointReading, Lookup};
 pub use joints::{EyeAngles, JointAngles, JointLimits, JointVelocities};

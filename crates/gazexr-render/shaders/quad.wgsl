@@ -16,6 +16,14 @@ struct Quad {
     warp_x_slopes: vec4<f32>,
     warp_y_knots: vec4<f32>,
     warp_y_slopes: vec4<f32>,
+    // The inset layout's crop (WarpShaderParams::inset): base extent and
+    // last uv; source size and fovea centre (px); inner and outer radius
+    // (px, negative: no crop); crop scale and offset; crop first, last uv.
+    inset_base: vec4<f32>,
+    inset_disc: vec4<f32>,
+    inset_radii: vec4<f32>,
+    inset_map: vec4<f32>,
+    inset_bounds: vec4<f32>,
 };
 
 @group(0) @binding(0) var<uniform> quad: Quad;
@@ -50,12 +58,29 @@ fn warp_axis(u: f32, knots: vec4<f32>, slopes: vec4<f32>) -> f32 {
     return select(select(after, fovea, u < knots.y), before, u < knots.x);
 }
 
+// The same expressions as WarpShaderParams::coded_sample: the base's
+// coordinate (the separable warp scaled into the base, kept off the
+// crop's strip), the crop's (clamped into it) and the crop's weight, which
+// fades from 1 at the inner radius to 0 at the outer. Both samples are
+// always taken (textureSample wants uniform control flow); with no crop
+// the weight is 0 and mix gives the base's sample exactly.
 @fragment
 fn fs_main(in: VertexOut) -> @location(0) vec4<f32> {
-    let uv = vec2<f32>(
+    let warped = vec2<f32>(
         warp_axis(in.uv.x, quad.warp_x_knots, quad.warp_x_slopes),
         warp_axis(in.uv.y, quad.warp_y_knots, quad.warp_y_slopes),
     );
-    let c = textureSample(layer_texture, layer_sampler, uv);
+    let base_uv = min(warped * quad.inset_base.xy, quad.inset_base.zw);
+    let crop_uv = clamp(
+        in.uv * quad.inset_map.xy + quad.inset_map.zw,
+        quad.inset_bounds.xy,
+        quad.inset_bounds.zw,
+    );
+    let d = in.uv * quad.inset_disc.xy - quad.inset_disc.zw;
+    let r = sqrt(d.x * d.x + d.y * d.y);
+    let w = clamp((quad.inset_radii.y - r) / (quad.inset_radii.y - quad.inset_radii.x), 0.0, 1.0);
+    let base = textureSample(layer_texture, layer_sampler, base_uv);
+    let crop = textureSample(layer_texture, layer_sampler, crop_uv);
+    let c = mix(base, crop, w);
     return vec4<f32>(c.rgb, c.a * quad.opacity);
 }

@@ -1,10 +1,11 @@
 //! The compositor undoes a foveated frame's warp on the GPU (DESIGN §11):
 //! a quad that fills a view pixel for pixel, showing a coded (warped)
 //! texture, comes out as the CPU's unwarp of it — the shader's f32 map
-//! (`WarpShaderParams::coded_uv_from_source_uv`) and a bilinear,
+//! (`WarpShaderParams::coded_sample`: the base's sample, and in the inset
+//! layout the crop's, mixed by its weight) and a bilinear,
 //! clamp-to-edge sample in linear light, as an sRGB texture is filtered —
 //! within 2 levels in the periphery and 1 in the fovea; and without the
-//! warp it does not (so the test sees the warp). Runs on Mesa's lavapipe
+//! warp it does not (so the test sees the warp); in both layouts. Runs on Mesa's lavapipe
 //! where there is no GPU; skips without any adapter, except under CI.
 
 use gazexr_core::{Eye, FoveaWarp, Stereo, WarpShaderParams};
@@ -48,13 +49,8 @@ fn linear_to_srgb(l: f32) -> u8 {
     (s * 255.0).round().clamp(0.0, 255.0) as u8
 }
 
-/// The CPU's unwarp of `coded`, pixel `(x, y)` of the source image.
-fn cpu_unwarp(coded: &RgbaImage, params: &WarpShaderParams, x: u32, y: u32) -> [u8; 3] {
-    let u = [
-        (x as f32 + 0.5) / SOURCE[0] as f32,
-        (y as f32 + 0.5) / SOURCE[1] as f32,
-    ];
-    let v = params.coded_uv_from_source_uv(u);
+/// A bilinear, clamp-to-edge sample of `coded` at `v` in linear light.
+fn sample_linear(coded: &RgbaImage, v: [f32; 2]) -> [f32; 3] {
     let (cw, ch) = coded.dimensions();
     let tx = v[0] * cw as f32 - 0.5;
     let ty = v[1] * ch as f32 - 0.5;
@@ -68,13 +64,27 @@ fn cpu_unwarp(coded: &RgbaImage, params: &WarpShaderParams, x: u32, y: u32) -> [
     std::array::from_fn(|k| {
         let top = at(x0, y0, k) * (1.0 - fx) + at(x0 + 1.0, y0, k) * fx;
         let bottom = at(x0, y0 + 1.0, k) * (1.0 - fx) + at(x0 + 1.0, y0 + 1.0, k) * fx;
-        linear_to_srgb(top * (1.0 - fy) + bottom * fy)
+        top * (1.0 - fy) + bottom * fy
     })
 }
 
+/// The CPU's unwarp of `coded`, pixel `(x, y)` of the source image: the
+/// base's sample and the inset's crop's, mixed by the crop's weight.
+fn cpu_unwarp(coded: &RgbaImage, params: &WarpShaderParams, x: u32, y: u32) -> [u8; 3] {
+    let u = [
+        (x as f32 + 0.5) / SOURCE[0] as f32,
+        (y as f32 + 0.5) / SOURCE[1] as f32,
+    ];
+    let sample = params.coded_sample(u);
+    let base = sample_linear(coded, sample.base_uv);
+    let crop = sample_linear(coded, sample.crop_uv);
+    let t = sample.crop_weight;
+    std::array::from_fn(|k| linear_to_srgb(base[k] * (1.0 - t) + crop[k] * t))
+}
+
 /// A coded frame: smooth colour ramps with some structure.
-fn coded_texture() -> RgbaImage {
-    RgbaImage::from_fn(CODED[0], CODED[1], |x, y| {
+fn coded_texture(size: [u32; 2]) -> RgbaImage {
+    RgbaImage::from_fn(size[0], size[1], |x, y| {
         let (xf, yf) = (x as f32, y as f32);
         image::Rgba([
             (40.0 + 1.5 * xf) as u8,
@@ -113,20 +123,23 @@ fn setup(gpu: &Gpu, texture: TextureId) -> (Stereo<View>, QuadLayer, OffscreenTa
     (views, layer, target)
 }
 
-#[test]
-fn the_compositor_undoes_the_warp_as_the_cpu_does() {
-    let Some(gpu) = gpu_or_skip() else {
-        return;
-    };
-    let warp = FoveaWarp::new(SOURCE, CODED, [101.3, 88.7], 24.0);
+/// The fovea's centre and radius in both tests.
+const CENTRE_PX: [f32; 2] = [101.3, 88.7];
+const RADIUS_PX: f32 = 24.0;
+
+/// The largest difference between the GPU's picture of `warp`'s coded
+/// texture and the CPU's unwarp, within the fovea and anywhere, and the
+/// pixels the identity gets far wrong (more than 8 levels).
+fn gpu_against_cpu(gpu: &Gpu, warp: &FoveaWarp) -> (u8, u8, usize) {
     let params = warp.shader_params();
-    let coded = coded_texture();
-    let mut compositor = Compositor::new(&gpu);
+    let size = warp.coded_size_px();
+    let coded = coded_texture(size);
+    let mut compositor = Compositor::new(gpu);
     let id = compositor
-        .create_texture(CODED[0], CODED[1], "coded")
+        .create_texture(size[0], size[1], "coded")
         .unwrap();
     compositor.update_texture(id, coded.as_raw()).unwrap();
-    let (views, layer, mut target) = setup(&gpu, id);
+    let (views, layer, mut target) = setup(gpu, id);
     let mut render = |compositor: &mut Compositor| {
         let frame = Frame {
             views: &views,
@@ -143,16 +156,15 @@ fn the_compositor_undoes_the_warp_as_the_cpu_does() {
         .unwrap();
     let unwarped = render(&mut compositor);
 
-    let [a, b] = warp.x.fovea_source_px;
-    let [c, d] = warp.y.fovea_source_px;
+    let centre = DVec2::new(CENTRE_PX[0] as f64, CENTRE_PX[1] as f64);
     let (mut worst_fovea, mut worst, mut far_without_warp) = (0u8, 0u8, 0usize);
     for y in 0..SOURCE[1] {
         for x in 0..SOURCE[0] {
             let want = cpu_unwarp(&coded, &params, x, y);
             let got = shown.get_pixel(x, y).0;
             let diff = (0..3).map(|k| got[k].abs_diff(want[k])).max().unwrap_or(0);
-            let (px, py) = (x as f64 + 0.5, y as f64 + 0.5);
-            if (a + 1.0..b - 1.0).contains(&px) && (c + 1.0..d - 1.0).contains(&py) {
+            let p = DVec2::new(x as f64 + 0.5, y as f64 + 0.5);
+            if p.distance(centre) < RADIUS_PX as f64 - 1.0 {
                 worst_fovea = worst_fovea.max(diff);
             }
             worst = worst.max(diff);
@@ -162,11 +174,31 @@ fn the_compositor_undoes_the_warp_as_the_cpu_does() {
             }
         }
     }
-    eprintln!("GPU vs CPU unwarp: fovea {worst_fovea}, anywhere {worst} levels at most");
-    assert!(worst_fovea <= 1, "fovea differs by {worst_fovea} levels");
-    assert!(worst <= 2, "periphery differs by {worst} levels");
-    assert!(
-        far_without_warp > (SOURCE[0] * SOURCE[1] / 4) as usize,
-        "without the warp only {far_without_warp} pixels differ"
-    );
+    (worst_fovea, worst, far_without_warp)
+}
+
+#[test]
+fn the_compositor_undoes_the_warp_as_the_cpu_does() {
+    let Some(gpu) = gpu_or_skip() else {
+        return;
+    };
+    let separable = FoveaWarp::new(SOURCE, CODED, CENTRE_PX, RADIUS_PX);
+    // The inset: the base 128×96 and a 64 px square (24 + 8 px each side).
+    let inset = FoveaWarp::inset_for(SOURCE, [192, 96], CENTRE_PX, RADIUS_PX).unwrap();
+    assert!(inset.inset.is_some());
+    for (name, warp) in [("separable", separable), ("inset", inset)] {
+        let (worst_fovea, worst, far_without_warp) = gpu_against_cpu(&gpu, &warp);
+        eprintln!(
+            "{name}: GPU vs CPU unwarp: fovea {worst_fovea}, anywhere {worst} levels at most"
+        );
+        assert!(
+            worst_fovea <= 1,
+            "{name}: fovea differs by {worst_fovea} levels"
+        );
+        assert!(worst <= 2, "{name}: periphery differs by {worst} levels");
+        assert!(
+            far_without_warp > (SOURCE[0] * SOURCE[1] / 4) as usize,
+            "{name}: without the warp only {far_without_warp} pixels differ"
+        );
+    }
 }

@@ -35,6 +35,7 @@ fn frame(frame_seq: u32) -> Frame {
             coded_height_px: 768,
             fovea_centre_px: [512.0, 384.0],
             fovea_radius_px: 80.0,
+            layout: gazexr_core::FoveaLayout::Separable,
         },
         payload: (0..FRAME_BYTES).map(|i| (i * 7) as u8).collect(),
     }

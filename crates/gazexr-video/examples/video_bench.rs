@@ -1,6 +1,6 @@
 //! The video bench without the app: `cargo run --release -p gazexr-video
 //! --example video_bench [-- key=value ...]`, keys `bitrate_bps`,
-//! `fraction`, `radius_deg`, `duration_s`, `intra_period`, `effort` (low,
+//! `fraction`, `radius_deg`, `layout` (inset, separable), `duration_s`, `intra_period`, `effort` (low,
 //! medium, high), `photos` (comma-separated files or folders), and for the
 //! link's rows `link_seconds`, `link_loss` (comma-separated fractions),
 //! `link_keyframe_only_loss` (the same, rows with the viewer's repair off),
@@ -11,6 +11,7 @@
 //! cameras' target, as `gazexr robot`).
 //! `gazexr bench video` is the same run from the app.
 
+use gazexr_core::FoveaLayout;
 use gazexr_video::bench::{run_video_bench, VideoBenchConfig};
 use gazexr_video::codec::EncoderEffort;
 
@@ -60,6 +61,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     "medium" => EncoderEffort::Medium,
                     "high" => EncoderEffort::High,
                     _ => return Err(format!("effort {value}: low, medium or high").into()),
+                }
+            }
+            "layout" => {
+                config.layout = match value {
+                    "inset" => FoveaLayout::Inset,
+                    "separable" => FoveaLayout::Separable,
+                    _ => return Err(format!("layout {value}: inset or separable").into()),
                 }
             }
             "photos" => config.photos = value.split(',').map(Into::into).collect(),

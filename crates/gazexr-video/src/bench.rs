@@ -25,7 +25,9 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use gazexr_core::fovea::{coded_size_px, radius_px, DEFAULT_FOVEA_RADIUS_DEG};
+use gazexr_core::fovea::{
+    coded_size_px, inset_coded_size_px, radius_px, FoveaLayout, DEFAULT_FOVEA_RADIUS_DEG,
+};
 use gazexr_core::{CameraIntrinsics, Fovea, FoveaWarp};
 use image::RgbImage;
 
@@ -115,6 +117,9 @@ pub struct VideoBenchConfig {
     /// The coded size per axis for the downscaled and foveated rows.
     pub coded_fraction: f64,
     pub fovea_radius_deg: f64,
+    /// How the fovea is coded in the foveated row that the goals read and
+    /// in the link's rows; the other layout gets a row of its own.
+    pub layout: FoveaLayout,
     /// Quality is measured on every this many frames (SSIM is costly).
     pub quality_every_frames: u32,
     /// Also the `image` crate's MJPEG (4:4:4), for comparison.
@@ -146,6 +151,7 @@ impl Default for VideoBenchConfig {
             effort: EncoderEffort::Low,
             coded_fraction: DEFAULT_CODED_FRACTION,
             fovea_radius_deg: DEFAULT_FOVEA_RADIUS_DEG,
+            layout: FoveaLayout::default(),
             quality_every_frames: 3,
             with_full_chroma_mjpeg: true,
             link_seconds: 8.0,
@@ -177,7 +183,10 @@ pub enum RowKind {
     MjpegFullChroma,
     H264Uniform,
     H264Downscaled,
+    /// Foveated in the bench's layout (the link's, the goals').
     H264Foveated,
+    /// Foveated in the other layout, to compare.
+    H264FoveatedOtherLayout,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -210,15 +219,22 @@ pub struct VideoBenchReport {
     pub link_rows: Vec<LinkRow>,
 }
 
+/// How a lane resamples the camera image before coding it.
+#[derive(Debug, Clone, Copy)]
+enum LaneWarp {
+    /// A plain downscale to this size.
+    Downscale([u32; 2]),
+    /// Foveated in this layout, the base at this share of each axis.
+    Foveated(FoveaLayout, f64),
+}
+
 /// One coding path under test, both cameras.
 struct Lane {
     kind: RowKind,
     name: String,
     h264: Option<[(Encoder, Decoder); 2]>,
-    /// The warp's coded size; `None` codes the camera image as it is.
-    coded_size_px: Option<[u32; 2]>,
-    /// Zero radius: a plain downscale of the same size.
-    foveated: bool,
+    /// `None` codes the camera image as it is.
+    warp: Option<LaneWarp>,
     bytes: u64,
     keyframes: u32,
     encode_ms: Vec<f64>,
@@ -228,41 +244,32 @@ struct Lane {
 
 impl Lane {
     fn mjpeg(kind: RowKind, name: &str) -> Self {
-        Self::new(kind, name, None, None, false)
+        Self::new(kind, name, None, None)
     }
 
     fn h264(
         kind: RowKind,
         name: &str,
         settings: EncoderSettings,
-        coded_size_px: Option<[u32; 2]>,
-        foveated: bool,
+        warp: Option<LaneWarp>,
     ) -> Result<Self, CodecError> {
         let pair = || -> Result<(Encoder, Decoder), CodecError> {
             Ok((Encoder::new(settings)?, Decoder::new()?))
         };
-        Ok(Self::new(
-            kind,
-            name,
-            Some([pair()?, pair()?]),
-            coded_size_px,
-            foveated,
-        ))
+        Ok(Self::new(kind, name, Some([pair()?, pair()?]), warp))
     }
 
     fn new(
         kind: RowKind,
         name: &str,
         h264: Option<[(Encoder, Decoder); 2]>,
-        coded_size_px: Option<[u32; 2]>,
-        foveated: bool,
+        warp: Option<LaneWarp>,
     ) -> Self {
         Self {
             kind,
             name: name.to_string(),
             h264,
-            coded_size_px,
-            foveated,
+            warp,
             bytes: 0,
             keyframes: 0,
             encode_ms: Vec::new(),
@@ -298,10 +305,13 @@ impl Lane {
             }
             Some(pairs) => {
                 let (encoder, decoder) = &mut pairs[camera];
-                let warp = self.coded_size_px.map(|coded| {
-                    let (centre, radius) = fovea.to_f32();
-                    let radius = if self.foveated { radius } else { 0.0 };
-                    FoveaWarp::new(size, coded, centre, radius)
+                let warp = self.warp.map(|warp| match warp {
+                    LaneWarp::Downscale(coded) => {
+                        FoveaWarp::new(size, coded, fovea.to_f32().0, 0.0)
+                    }
+                    LaneWarp::Foveated(layout, fraction) => {
+                        FoveaWarp::for_fovea(layout, size, fraction, fovea)
+                    }
                 });
                 let frame = encoder.encode(image, warp.as_ref())?;
                 let coded = Instant::now();
@@ -423,7 +433,7 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
     let camera = CameraIntrinsics::centred(w, h, config.fx_px, config.fx_px);
     let fovea_radius_px = radius_px(&camera, config.fovea_radius_deg);
     let coded = coded_size_px(config.size_px, config.coded_fraction);
-    let mut lanes = lanes(config, coded)?;
+    let mut lanes = lanes(config, coded, fovea_radius_px)?;
     log::info!(
         "video bench: {frames} frames per camera, {w}×{h} px at {} Hz, H.264 at {:.2} Mbit/s \
          per camera, coded {}×{} px, fovea {:.1} px ({}°)",
@@ -482,7 +492,7 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
             cut: frame.cut,
         });
     }
-    let link_rows = link_rows(config, coded, &link_frames)?;
+    let link_rows = link_rows(config, &link_frames)?;
     drop(link_frames);
     let duration_s = frames as f64 / config.frame_rate_hz;
     let mut rows = vec![raw_row(config, frames)];
@@ -490,7 +500,7 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
     Ok(VideoBenchReport {
         photos: paths,
         size_px: config.size_px,
-        coded_size_px: coded,
+        coded_size_px: layout_coded_size_px(config, config.layout, fovea_radius_px),
         frame_rate_hz: config.frame_rate_hz,
         frames_per_camera: frames,
         fovea_radius_px,
@@ -545,18 +555,15 @@ fn read_photos(paths: &[PathBuf]) -> Result<Vec<RgbImage>, BenchError> {
 }
 
 /// The link's rows over `frames` (none without frames).
-fn link_rows(
-    config: &VideoBenchConfig,
-    coded_size_px: [u32; 2],
-    frames: &[LinkFrame],
-) -> Result<Vec<LinkRow>, BenchError> {
+fn link_rows(config: &VideoBenchConfig, frames: &[LinkFrame]) -> Result<Vec<LinkRow>, BenchError> {
     if frames.is_empty() {
         return Ok(Vec::new());
     }
     let link = LinkBenchConfig {
         settings: config.link.clone(),
         encoder: h264_settings(config),
-        coded_size_px,
+        layout: config.layout,
+        coded_fraction: config.coded_fraction,
         frame_rate_hz: config.frame_rate_hz,
         seed: config.seed,
     };
@@ -591,7 +598,32 @@ fn h264_settings(config: &VideoBenchConfig) -> EncoderSettings {
     }
 }
 
-fn lanes(config: &VideoBenchConfig, coded: [u32; 2]) -> Result<Vec<Lane>, BenchError> {
+/// The coded image's size of `layout` in this bench.
+fn layout_coded_size_px(
+    config: &VideoBenchConfig,
+    layout: FoveaLayout,
+    radius_px: f64,
+) -> [u32; 2] {
+    match layout {
+        FoveaLayout::Separable => coded_size_px(config.size_px, config.coded_fraction),
+        FoveaLayout::Inset => {
+            inset_coded_size_px(config.size_px, config.coded_fraction, radius_px as f32)
+        }
+    }
+}
+
+pub fn layout_name(layout: FoveaLayout) -> &'static str {
+    match layout {
+        FoveaLayout::Separable => "separable",
+        FoveaLayout::Inset => "inset",
+    }
+}
+
+fn lanes(
+    config: &VideoBenchConfig,
+    coded: [u32; 2],
+    fovea_radius_px: f64,
+) -> Result<Vec<Lane>, BenchError> {
     let settings = h264_settings(config);
     let [w, h] = config.size_px;
     let mut lanes = vec![Lane::mjpeg(
@@ -609,22 +641,34 @@ fn lanes(config: &VideoBenchConfig, coded: [u32; 2]) -> Result<Vec<Lane>, BenchE
         &format!("H.264 uniform {w}×{h}"),
         settings,
         None,
-        false,
     )?);
     lanes.push(Lane::h264(
         RowKind::H264Downscaled,
         &format!("H.264 downscaled {}×{}", coded[0], coded[1]),
         settings,
-        Some(coded),
-        false,
+        Some(LaneWarp::Downscale(coded)),
     )?);
-    lanes.push(Lane::h264(
-        RowKind::H264Foveated,
-        &format!("H.264 foveated {}×{}", coded[0], coded[1]),
-        settings,
-        Some(coded),
-        true,
-    )?);
+    let other = match config.layout {
+        FoveaLayout::Inset => FoveaLayout::Separable,
+        FoveaLayout::Separable => FoveaLayout::Inset,
+    };
+    for (kind, layout) in [
+        (RowKind::H264Foveated, config.layout),
+        (RowKind::H264FoveatedOtherLayout, other),
+    ] {
+        let size = layout_coded_size_px(config, layout, fovea_radius_px);
+        lanes.push(Lane::h264(
+            kind,
+            &format!(
+                "H.264 foveated {} {}×{}",
+                layout_name(layout),
+                size[0],
+                size[1]
+            ),
+            settings,
+            Some(LaneWarp::Foveated(layout, config.coded_fraction)),
+        )?);
+    }
     Ok(lanes)
 }
 

@@ -92,17 +92,40 @@ impl AxisTaps {
     }
 }
 
+/// The grey of the inset layout's unused strip: flat, so it costs the
+/// codec (almost) nothing.
+const UNUSED_LEVEL: u8 = 128;
+
 /// The coded image of `source` under `warp`: `warp.coded_size_px()`, each
-/// coded pixel the tent-filtered source around `source_from_coded` of its
-/// centre (separable: rows first, then columns).
+/// coded pixel of the separable part (the base, in the inset layout) the
+/// tent-filtered source around `source_from_coded` of its centre
+/// (separable: rows first, then columns); the inset's crop copied beside
+/// it, the rest of its strip flat grey.
 pub fn warp_rgb(source: &RgbImage, warp: &FoveaWarp) -> Result<RgbImage, FoveationError> {
     let want = warp.source_size_px();
     let got = [source.width(), source.height()];
     if got != want {
         return Err(FoveationError::SizeMismatch { got, want });
     }
-    let [sw, sh] = [got[0] as usize, got[1] as usize];
-    let [cw, ch] = warp.coded_size_px().map(|c| c as usize);
+    let base = warp_separable(source, warp);
+    let Some(inset) = &warp.inset else {
+        return Ok(base);
+    };
+    let [cw, ch] = inset.coded_size_px;
+    let mut coded = RgbImage::from_pixel(cw, ch, image::Rgb([UNUSED_LEVEL; 3]));
+    image::imageops::replace(&mut coded, &base, 0, 0);
+    let [x0, y0] = inset.crop_source_px;
+    let side = inset.crop_side_px;
+    let crop = image::imageops::crop_imm(source, x0, y0, side, side);
+    let [cx, cy] = inset.crop_coded_px.map(i64::from);
+    image::imageops::replace(&mut coded, &*crop, cx, cy);
+    Ok(coded)
+}
+
+/// The separable warp's image (the base's, in the inset layout).
+fn warp_separable(source: &RgbImage, warp: &FoveaWarp) -> RgbImage {
+    let [sw, sh] = [source.width() as usize, source.height() as usize];
+    let [cw, ch] = warp.base_size_px().map(|c| c as usize);
     let across = AxisTaps::new(&warp.x, cw, sw);
     let down = AxisTaps::new(&warp.y, ch, sh);
     let src = source.as_raw();
@@ -141,7 +164,7 @@ pub fn warp_rgb(source: &RgbImage, warp: &FoveaWarp) -> Result<RgbImage, Foveati
         }
     }
     // The sizes come from the warp and the buffer is exactly that long.
-    Ok(RgbImage::from_raw(cw as u32, ch as u32, coded).unwrap_or_default())
+    RgbImage::from_raw(cw as u32, ch as u32, coded).unwrap_or_default()
 }
 
 /// The nearest 8-bit level (a unorm texel's rounding), without a libm
@@ -150,33 +173,49 @@ pub(crate) fn to_u8(v: f32) -> u8 {
     (v.max(0.0) + 0.5) as u8
 }
 
-/// One axis of the shader's bilinear sampling: for each output (source)
-/// pixel, the two coded texels and the second's weight.
+/// One coordinate of a bilinear, clamp-to-edge sample, as a GPU takes it:
+/// the two texels (centres at `(j + 0.5)/len`) and the second's weight.
+fn texels(v: f32, len: usize) -> (usize, usize, f32) {
+    let last = len.saturating_sub(1) as i64;
+    let t = v * len as f32 - 0.5;
+    let j = t.floor();
+    let frac = t - j;
+    let j0 = (j as i64).clamp(0, last) as usize;
+    let j1 = (j as i64 + 1).clamp(0, last) as usize;
+    (j0, j1, frac)
+}
+
+/// One axis (0: x, 1: y) of the shader's bilinear sampling of the base:
+/// for each output (source) pixel, the two coded texels and the second's
+/// weight.
 fn bilinear_axis(
-    knots: &[f32; 4],
-    slopes: &[f32; 4],
+    params: &WarpShaderParams,
+    axis: usize,
     out_len: usize,
     coded_len: usize,
 ) -> Vec<(usize, usize, f32)> {
-    let params = WarpShaderParams {
-        x_knots: *knots,
-        x_slopes: *slopes,
-        ..WarpShaderParams::IDENTITY
-    };
-    let last = coded_len.saturating_sub(1);
     (0..out_len)
         .map(|i| {
             let u = (i as f32 + 0.5) / out_len as f32;
-            let v = params.coded_uv_from_source_uv([u, 0.5])[0];
-            // Texel centres at (j + 0.5)/C, clamp-to-edge, as a GPU samples.
-            let t = v * coded_len as f32 - 0.5;
-            let j = t.floor();
-            let frac = t - j;
-            let j0 = (j as i64).clamp(0, last as i64) as usize;
-            let j1 = (j as i64 + 1).clamp(0, last as i64) as usize;
-            (j0, j1, frac)
+            // Each axis of the base's coordinate depends on its own only.
+            let v = params.coded_uv_from_source_uv([u, u])[axis];
+            texels(v, coded_len)
         })
         .collect()
+}
+
+/// A bilinear, clamp-to-edge sample of `coded` at `uv`, blended in the
+/// order `unwarp_rgb`'s separable pass blends (across, then down).
+fn bilinear(coded: &RgbImage, uv: [f32; 2]) -> [f32; 3] {
+    let (x0, x1, fx) = texels(uv[0], coded.width() as usize);
+    let (y0, y1, fy) = texels(uv[1], coded.height() as usize);
+    let at = |x: usize, y: usize| coded.get_pixel(x as u32, y as u32).0;
+    let row = |y: usize| -> [f32; 3] {
+        let (a, b) = (at(x0, y), at(x1, y));
+        std::array::from_fn(|k| a[k] as f32 * (1.0 - fx) + b[k] as f32 * fx)
+    };
+    let (top, bottom) = (row(y0), row(y1));
+    std::array::from_fn(|k| top[k] * (1.0 - fy) + bottom[k] * fy)
 }
 
 /// The viewer's unwarp of a decoded `coded` image back to `source_size_px`,
@@ -185,7 +224,8 @@ fn bilinear_axis(
 /// bilinear, clamp-to-edge sample of the coded image. One difference: the
 /// compositor's sRGB textures blend in linear light, this blends the
 /// encoded bytes (the same where a sample lands on a texel, as in the
-/// fovea; within a level or two elsewhere on smooth content).
+/// fovea; within a level or two elsewhere on smooth content). The inset
+/// layout's crop is sampled and blended in where its weight is not 0.
 pub fn unwarp_rgb(
     coded: &RgbImage,
     params: &WarpShaderParams,
@@ -196,8 +236,46 @@ pub fn unwarp_rgb(
     if cw == 0 || ch == 0 {
         return RgbImage::new(source_size_px[0], source_size_px[1]);
     }
-    let across = bilinear_axis(&params.x_knots, &params.x_slopes, w, cw);
-    let down = bilinear_axis(&params.y_knots, &params.y_slopes, h, ch);
+    let mut out = unwarp_base(coded, params, [w, h]);
+    if params.has_crop() {
+        blend_crop(coded, params, &mut out);
+    }
+    out
+}
+
+/// The crop's samples blended into `out` where their weight is not 0:
+/// within the outer radius of the fovea's centre.
+fn blend_crop(coded: &RgbImage, params: &WarpShaderParams, out: &mut RgbImage) {
+    let [w, h] = [out.width(), out.height()];
+    let [_, _, cx, cy] = params.inset[1];
+    let outer = params.inset[2][1];
+    let span = |c: f32, len: u32| {
+        let lo = (c - outer - 1.0).floor().clamp(0.0, len as f32) as u32;
+        let hi = (c + outer + 1.0).ceil().clamp(0.0, len as f32) as u32;
+        lo..hi
+    };
+    for y in span(cy, h) {
+        for x in span(cx, w) {
+            let uv = [(x as f32 + 0.5) / w as f32, (y as f32 + 0.5) / h as f32];
+            let sample = params.coded_sample(uv);
+            if sample.crop_weight <= 0.0 {
+                continue;
+            }
+            let base = bilinear(coded, sample.base_uv);
+            let crop = bilinear(coded, sample.crop_uv);
+            let t = sample.crop_weight;
+            // WGSL's mix: a·(1 − t) + b·t.
+            let px = std::array::from_fn(|k| to_u8(base[k] * (1.0 - t) + crop[k] * t));
+            out.put_pixel(x, y, image::Rgb(px));
+        }
+    }
+}
+
+/// The separable part of the unwarp: every pixel from the base.
+fn unwarp_base(coded: &RgbImage, params: &WarpShaderParams, [w, h]: [usize; 2]) -> RgbImage {
+    let [cw, ch] = [coded.width() as usize, coded.height() as usize];
+    let across = bilinear_axis(params, 0, w, cw);
+    let down = bilinear_axis(params, 1, h, ch);
     let src = coded.as_raw();
     // Each coded row interpolated across first (the same products a GPU's
     // bilinear filter forms), then two such rows blended per output row.
@@ -256,6 +334,57 @@ mod tests {
                 assert_eq!(back.get_pixel(x, y), img.get_pixel(x, y), "at {x},{y}");
             }
         }
+    }
+
+    /// The inset layout: the base is the uniform squeeze whatever the
+    /// fovea, the crop an exact copy beside it, the strip's rest flat; and
+    /// unwarped, the fovea's pixels come back exactly.
+    #[test]
+    fn the_inset_copies_the_fovea_beside_an_even_squeeze() {
+        let img = gradient(256, 192);
+        let fovea = gazexr_core::Fovea {
+            centre_px: glam::DVec2::new(101.3, 77.7),
+            radius_px: 20.0,
+        };
+        let warp = FoveaWarp::for_fovea(gazexr_core::FoveaLayout::Inset, [256, 192], 0.5, &fovea);
+        // A 56 px square (20 + 8 each side) in a 64 px strip.
+        assert_eq!(warp.coded_size_px(), [192, 96]);
+        let coded = warp_rgb(&img, &warp).unwrap();
+        let uniform = warp_rgb(&img, &FoveaWarp::uniform([256, 192], [128, 96])).unwrap();
+        for y in 0..96 {
+            for x in 0..128 {
+                assert_eq!(
+                    coded.get_pixel(x, y),
+                    uniform.get_pixel(x, y),
+                    "base {x},{y}"
+                );
+            }
+        }
+        // round(101.3 − 28) = 73, round(77.7 − 28) = 50.
+        for y in 0..56 {
+            for x in 0..56 {
+                assert_eq!(coded.get_pixel(128 + x, y), img.get_pixel(73 + x, 50 + y));
+            }
+        }
+        assert_eq!(coded.get_pixel(190, 90).0, [UNUSED_LEVEL; 3]);
+        assert_eq!(coded.get_pixel(185, 10).0, [UNUSED_LEVEL; 3]);
+        let back = unwarp_rgb(&coded, &warp.shader_params(), [256, 192]);
+        let centre = glam::Vec2::new(101.3, 77.7);
+        for y in 50..106 {
+            for x in 73..129 {
+                let p = glam::Vec2::new(x as f32 + 0.5, y as f32 + 0.5);
+                if p.distance(centre) <= 20.0 {
+                    assert_eq!(back.get_pixel(x, y), img.get_pixel(x, y), "at {x},{y}");
+                }
+            }
+        }
+        // Far from the fovea the unwarp is the base's.
+        let plain = unwarp_rgb(
+            &uniform,
+            &FoveaWarp::uniform([256, 192], [128, 96]).shader_params(),
+            [256, 192],
+        );
+        assert_eq!(back.get_pixel(230, 170), plain.get_pixel(230, 170));
     }
 
     #[test]

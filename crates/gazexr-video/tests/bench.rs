@@ -53,7 +53,10 @@ fn a_tiny_run_reports_every_row_and_the_fovea_is_sharper() {
     let dir = photo_folder();
     let report = run_video_bench(&tiny(&dir)).unwrap();
     assert_eq!(report.frames_per_camera, 12);
-    assert_eq!(report.coded_size_px, [128, 96]);
+    // The inset layout: the base at half the camera's size and a strip of
+    // 80 px for the fovea's 70 px square (26.2 px radius and 8 px feather
+    // each side).
+    assert_eq!(report.coded_size_px, [208, 96]);
     let raw = report.row(RowKind::Raw).unwrap();
     assert_eq!(raw.bitrate_bps, 2.0 * 256.0 * 192.0 * 24.0 * 30.0);
     for kind in [
@@ -62,6 +65,7 @@ fn a_tiny_run_reports_every_row_and_the_fovea_is_sharper() {
         RowKind::H264Uniform,
         RowKind::H264Downscaled,
         RowKind::H264Foveated,
+        RowKind::H264FoveatedOtherLayout,
     ] {
         let row = report.row(kind).unwrap();
         assert!(
@@ -75,17 +79,21 @@ fn a_tiny_run_reports_every_row_and_the_fovea_is_sharper() {
         );
         assert!(row.encode.is_some() && row.decode.is_some(), "{row:?}");
     }
-    let fov = report.row(RowKind::H264Foveated).unwrap();
     let down = report.row(RowKind::H264Downscaled).unwrap();
-    let (f, d) = (fov.fovea.unwrap(), down.fovea.unwrap());
-    assert!(
-        f.psnr_db > d.psnr_db + 1.0,
-        "foveated {f:?} vs downscaled {d:?}"
-    );
-    assert!(f.ssim > d.ssim, "foveated {f:?} vs downscaled {d:?}");
+    let d = down.fovea.unwrap();
+    for kind in [RowKind::H264Foveated, RowKind::H264FoveatedOtherLayout] {
+        let f = report.row(kind).unwrap().fovea.unwrap();
+        assert!(
+            f.psnr_db > d.psnr_db + 1.0,
+            "{kind:?} {f:?} vs downscaled {d:?}"
+        );
+        assert!(f.ssim > d.ssim, "{kind:?} {f:?} vs downscaled {d:?}");
+    }
     let text = report.to_string();
     assert!(
-        text.contains("H.264 foveated 128×96") && text.contains("Goals"),
+        text.contains("H.264 foveated inset 208×96")
+            && text.contains("H.264 foveated separable 128×96")
+            && text.contains("Goals"),
         "{text}"
     );
 }

@@ -66,6 +66,7 @@ fn frame(camera: Eye, frame_seq: u32, keyframe: bool) -> Frame {
             coded_height_px: 768,
             fovea_centre_px: [512.0, 384.0],
             fovea_radius_px: 80.0,
+            layout: gazexr_core::FoveaLayout::Separable,
         },
         payload: payload(camera, frame_seq, keyframe),
     }

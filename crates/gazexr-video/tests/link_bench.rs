@@ -5,7 +5,7 @@
 //! encoders (nothing else makes a keyframe here: no intra period, no scene
 //! cut). Counts, not speed.
 
-use gazexr_core::Fovea;
+use gazexr_core::{Fovea, FoveaLayout};
 use gazexr_video::bench::link::{run_link_bench, LinkBenchConfig, LinkFrame, LinkSettings};
 use gazexr_video::codec::EncoderSettings;
 use glam::DVec2;
@@ -64,7 +64,8 @@ fn at_5_percent_loss_the_picture_keeps_updating_by_repairs_or_keyframes() {
             intra_period_frames: 0,
             ..EncoderSettings::default()
         },
-        coded_size_px: [128, 96],
+        layout: FoveaLayout::Inset,
+        coded_fraction: 0.5,
         frame_rate_hz: 30.0,
         seed: 5,
     };

@@ -3,8 +3,13 @@
 //! density, seams and coded size.
 
 use crate::support::{assert_close, icub3_rig};
-use gazexr_core::fovea::{coded_size_px, radius_px, AxisWarp, DEFAULT_FOVEA_RADIUS_DEG};
-use gazexr_core::{CameraIntrinsics, Eye, Fovea, FoveaWarp, JointAngles, Ray, WarpShaderParams};
+use gazexr_core::fovea::{
+    coded_size_px, inset_coded_size_px, radius_px, AxisWarp, DEFAULT_FOVEA_RADIUS_DEG,
+    INSET_FEATHER_PX,
+};
+use gazexr_core::{
+    CameraIntrinsics, Eye, Fovea, FoveaLayout, FoveaWarp, JointAngles, Ray, WarpShaderParams,
+};
 use glam::{DMat3, DVec2, DVec3};
 use proptest::prelude::*;
 
@@ -283,12 +288,180 @@ fn the_identity_is_exact_in_f32() {
         );
     }
     assert_eq!(
-        WarpShaderParams::IDENTITY.to_array()[..4],
+        WarpShaderParams::IDENTITY.to_vec4s()[0],
         [0.0, 1.0, 0.0, 1.0]
     );
 }
 
+/// The iCub3 camera's default inset, worked by hand: a 63.55 px fovea
+/// rounds up to 64, plus 8 px of feather each side, a 144 px square; the
+/// base is 0.4 of 1024×768 in whole macroblocks (416×304) and the strip
+/// 144 px (nine macroblocks) wide.
+#[test]
+fn the_default_inset_is_a_144_px_square_beside_a_416_by_304_base() {
+    assert_eq!(inset_coded_size_px(SOURCE, 0.4, 63.55), [560, 304]);
+    let fovea = Fovea {
+        centre_px: DVec2::new(301.3, 222.7),
+        radius_px: 63.55,
+    };
+    let warp = FoveaWarp::for_fovea(FoveaLayout::Inset, SOURCE, 0.4, &fovea);
+    let inset = warp.inset.expect("an inset");
+    assert_eq!(warp.coded_size_px(), [560, 304]);
+    assert_eq!(warp.base_size_px(), [416, 304]);
+    assert_eq!(inset.crop_side_px, 144);
+    // round(301.3 − 72) = 229, round(222.7 − 72) = 151.
+    assert_eq!(inset.crop_source_px, [229, 151]);
+    assert_eq!(inset.crop_coded_px, [416, 0]);
+    assert_eq!(inset.blend_radii_px, [64.0, 72.0]);
+    // Within the fovea: a copy, shifted by whole pixels into the strip.
+    for p in [
+        DVec2::new(301.5, 222.5),
+        DVec2::new(250.5, 200.5),
+        DVec2::new(340.5, 260.5),
+    ] {
+        assert!(p.distance(fovea.centre_px) <= 63.55);
+        assert_eq!(warp.crop_weight(p), 1.0);
+        let c = warp.coded_from_source(p);
+        assert_close(c.x, p.x - 229.0 + 416.0, 1e-12, "crop x");
+        assert_close(c.y, p.y - 151.0, 1e-12, "crop y");
+        assert_eq!(warp.source_from_coded(c), Some(p));
+    }
+    // Beyond the feather: the base, a uniform squeeze that no fovea moves.
+    for p in [
+        DVec2::new(10.5, 700.5),
+        DVec2::new(900.5, 40.5),
+        DVec2::new(301.5, 300.5),
+    ] {
+        assert!(p.distance(fovea.centre_px) >= 72.0);
+        assert_eq!(warp.crop_weight(p), 0.0);
+        let c = warp.coded_from_source(p);
+        assert_close(c.x, p.x * 416.0 / 1024.0, 1e-9, "base x");
+        assert_close(c.y, p.y * 304.0 / 768.0, 1e-9, "base y");
+    }
+    // Halfway through the feather: half of each.
+    // (The disc's centre is the metadata's f32 of 301.3, 222.7.)
+    let half = inset.centre_px + DVec2::new(68.0, 0.0);
+    assert_close(warp.crop_weight(half), 0.5, 1e-6, "feather");
+    // The strip below the square shows nothing.
+    assert_eq!(warp.source_from_coded(DVec2::new(500.0, 200.0)), None);
+}
+
+/// The base's map does not depend on where the operator looks: a saccade
+/// changes the coded image in the two squares' places only.
+#[test]
+fn the_inset_base_is_the_same_wherever_the_fovea_is() {
+    let at = |x: f64, y: f64| {
+        let fovea = Fovea {
+            centre_px: DVec2::new(x, y),
+            radius_px: 63.55,
+        };
+        FoveaWarp::for_fovea(FoveaLayout::Inset, SOURCE, 0.4, &fovea)
+    };
+    let (here, there) = (at(200.0, 200.0), at(800.0, 600.0));
+    assert_eq!(here.x, there.x);
+    assert_eq!(here.y, there.y);
+    let (a, b) = (here.shader_params(), there.shader_params());
+    assert_eq!(a.inset[0], b.inset[0]);
+    assert_ne!(a.inset[1], b.inset[1]);
+}
+
+#[test]
+fn the_inset_shader_params_evaluate_the_same_map() {
+    let fovea = Fovea {
+        centre_px: DVec2::new(700.2, 410.9),
+        radius_px: 63.55,
+    };
+    let warp = FoveaWarp::for_fovea(FoveaLayout::Inset, SOURCE, 0.4, &fovea);
+    let params = warp.shader_params();
+    assert!(params.has_crop() && !WarpShaderParams::IDENTITY.has_crop());
+    let coded = DVec2::new(560.0, 304.0);
+    for j in 0..96 {
+        for i in 0..128 {
+            let p = DVec2::new(i as f64 * 8.0 + 0.5, j as f64 * 8.0 + 0.5);
+            let uv = [(p.x / 1024.0) as f32, (p.y / 768.0) as f32];
+            let sample = params.coded_sample(uv);
+            assert_close(
+                sample.crop_weight as f64,
+                warp.crop_weight(p),
+                1e-4,
+                "weight",
+            );
+            let base = DVec2::new(p.x * 416.0 / 1024.0, p.y * 304.0 / 768.0) / coded;
+            assert_close(
+                sample.base_uv[0] as f64,
+                base.x.min(415.5 / 560.0),
+                2e-6,
+                "base u",
+            );
+            assert_close(
+                sample.base_uv[1] as f64,
+                base.y.min(303.5 / 304.0),
+                2e-6,
+                "base v",
+            );
+            if warp.crop_weight(p) >= 1.0 {
+                let c = warp.coded_from_source(p) / coded;
+                assert_close(sample.crop_uv[0] as f64, c.x, 2e-6, "crop u");
+                assert_close(sample.crop_uv[1] as f64, c.y, 2e-6, "crop v");
+            }
+            // Never a sample of the other part.
+            assert!(sample.base_uv[0] * 560.0 <= 415.5 + 1e-3);
+            assert!(sample.crop_uv[0] * 560.0 >= 416.5 - 1e-3);
+            assert!(sample.crop_uv[1] * 304.0 <= 143.5 + 1e-3);
+        }
+    }
+}
+
+#[test]
+fn an_inset_without_room_for_its_crop_is_refused() {
+    // 63.55 px wants a 144 px strip: 150 px leaves no base.
+    assert!(FoveaWarp::inset_for(SOURCE, [150, 304], [500.0, 300.0], 63.55).is_none());
+    assert!(FoveaWarp::inset_for(SOURCE, [560, 100], [500.0, 300.0], 63.55).is_none());
+    // No fovea: the uniform squeeze, whatever the size.
+    let none = FoveaWarp::inset_for(SOURCE, [416, 304], [500.0, 300.0], 0.0).unwrap();
+    assert!(none.inset.is_none());
+    // A centre that is not finite takes the crop's middle.
+    let bad = FoveaWarp::inset_for(SOURCE, [560, 304], [f32::NAN, 300.0], 63.55).unwrap();
+    assert!(bad.inset.unwrap().centre_px.is_finite());
+}
+
 proptest! {
+    /// Wherever the fovea is and however large, its whole disc lies in the
+    /// crop at full weight, the crop in the image and in its strip.
+    #[test]
+    fn the_inset_crop_holds_the_whole_fovea(
+        w in 64u32..2000,
+        h in 64u32..2000,
+        fraction in 0.2f64..0.9,
+        x in 0.0f64..1.0,
+        y in 0.0f64..1.0,
+        radius in 1.0f64..200.0,
+    ) {
+        let size = [w / 2 * 2, h / 2 * 2];
+        let camera = CameraIntrinsics::centred(size[0], size[1], 500.0, 500.0);
+        let gaze = DVec2::new(x * size[0] as f64, y * size[1] as f64);
+        let fovea = Fovea::at_pixel(&camera, Some(gaze), radius);
+        let warp = FoveaWarp::for_fovea(FoveaLayout::Inset, size, fraction, &fovea);
+        let inset = warp.inset.expect("an inset");
+        let side = inset.crop_side_px;
+        let [cw, ch] = warp.coded_size_px();
+        prop_assert!(inset.crop_source_px[0] + side <= size[0]);
+        prop_assert!(inset.crop_source_px[1] + side <= size[1]);
+        prop_assert!(inset.crop_coded_px[0] + side <= cw && side <= ch);
+        prop_assert!(cw % 16 == 0 && ch % 16 == 0);
+        let r = fovea.radius_px as f32 as f64;
+        if side as f64 >= 2.0 * (r.ceil() + INSET_FEATHER_PX) {
+            for k in 0..16 {
+                let angle = k as f64 * std::f64::consts::TAU / 16.0;
+                let p = fovea.centre_px + DVec2::from_angle(angle) * r * 0.999;
+                prop_assert_eq!(warp.crop_weight(p), 1.0);
+                let c = warp.coded_from_source(p) - DVec2::new(inset.crop_coded_px[0] as f64, 0.0);
+                prop_assert!(c.x >= -0.5 && c.y >= -0.5, "{:?}", c);
+                prop_assert!(c.x <= side as f64 + 0.5 && c.y <= side as f64 + 0.5, "{:?}", c);
+            }
+        }
+    }
+
     #[test]
     fn warps_are_monotone_and_invert(
         source in 64u32..4000,

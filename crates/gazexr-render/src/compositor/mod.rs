@@ -87,8 +87,8 @@ struct QuadUniform {
     half_size_m: [f32; 2],
     opacity: f32,
     _pad: f32,
-    /// `WarpShaderParams::to_array`, as four vec4.
-    warp: [[f32; 4]; 4],
+    /// `WarpShaderParams::to_vec4s`.
+    warp: [[f32; 4]; 9],
 }
 
 /// One buffer of uniform slots addressed by dynamic offsets; grows (rarely)
@@ -349,7 +349,7 @@ impl Compositor {
                         half_size_m: (layer.size_m / 2.0).as_vec2().to_array(),
                         opacity: 1.0,
                         _pad: 0.0,
-                        warp: [warp.x_knots, warp.x_slopes, warp.y_knots, warp.y_slopes],
+                        warp: warp.to_vec4s(),
                     });
                 }
             }

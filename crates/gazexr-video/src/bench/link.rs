@@ -24,7 +24,7 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use gazexr_core::joints::JointAngles;
 use gazexr_core::stereo::Eye;
-use gazexr_core::{Fovea, FoveaWarp};
+use gazexr_core::{Fovea, FoveaLayout, FoveaWarp};
 use image::RgbImage;
 
 use super::{ms, BenchError};
@@ -123,8 +123,9 @@ pub struct LinkBenchConfig {
     pub settings: LinkSettings,
     /// The encoders' settings (the foveated row's).
     pub encoder: EncoderSettings,
-    /// The foveated image's size.
-    pub coded_size_px: [u32; 2],
+    /// How the fovea is coded, and the base's share of each axis.
+    pub layout: FoveaLayout,
+    pub coded_fraction: f64,
     /// The camera's rate: frames are captured on this tick, in real time.
     pub frame_rate_hz: f64,
     /// Seeds the proxy's loss and jitter.
@@ -430,7 +431,12 @@ fn code_tick(
     let image = &frame.images[i];
     let (centre_px, radius_px) = frame.fovea[i].to_f32();
     let source = [image.width(), image.height()];
-    let warp = FoveaWarp::new(source, config.coded_size_px, centre_px, radius_px);
+    let warp = FoveaWarp::for_fovea(
+        config.layout,
+        source,
+        config.coded_fraction,
+        &frame.fovea[i],
+    );
     let Some(coded) = encoder.encode(image, Some(&warp))? else {
         return Ok(None);
     };
@@ -454,6 +460,7 @@ fn code_tick(
             coded_height_px: coded.coded_height_px,
             fovea_centre_px: centre_px,
             fovea_radius_px: radius_px,
+            layout: config.layout,
         },
         payload: coded.annex_b,
     }))

@@ -15,13 +15,14 @@
 //! 8..10   fragment count
 //! 10..14  the frame's payload bytes in all
 //! 14..18  this fragment's offset in the payload
-//! 18..    fragment 0 only: the frame's metadata (META_BYTES)
+//! 18..    fragment 0 only: the frame's metadata (META_BYTES), its last
+//!         byte the fovea's layout (0 separable, 1 inset)
 //! ..      the payload's bytes from the offset
 //! ```
 //!
 //! The metadata travels in fragment 0 only: a frame is used only once all
 //! its fragments are in, so a copy in every fragment would buy nothing and
-//! cost 86 of each datagram's 1200 bytes (7 %). The offset in every
+//! cost 87 of each datagram's 1200 bytes (7 %). The offset in every
 //! fragment lets fragment 0 carry fewer payload bytes than the others and
 //! the reassembler copy each fragment where it belongs on arrival.
 
@@ -32,6 +33,7 @@ pub use reassembler::{AssemblyCounts, Pushed, Reassembler, ReassemblerConfig, Re
 use gazexr_core::joints::JointAngles;
 use gazexr_core::neck::NeckAngles;
 use gazexr_core::stereo::Eye;
+use gazexr_core::{FoveaLayout, FoveaWarp};
 
 use crate::seal::SEAL_OVERHEAD_BYTES;
 
@@ -48,7 +50,7 @@ pub const DEFAULT_MAX_FRAME_BYTES: usize = 4 << 20;
 /// Bytes of a fragment's header, before the metadata or the payload.
 pub const FRAGMENT_HEADER_BYTES: usize = 18;
 /// Bytes of [`FrameMeta`] on the wire (in fragment 0).
-pub const META_BYTES: usize = 86;
+pub const META_BYTES: usize = 87;
 /// The widest image side the metadata takes, in pixels.
 pub const MAX_IMAGE_SIDE_PX: u32 = 1 << 15;
 
@@ -129,6 +131,23 @@ pub struct FrameMeta {
     pub fovea_centre_px: [f32; 2],
     /// The fovea's radius, in source-image pixels.
     pub fovea_radius_px: f32,
+    /// How the fovea was coded.
+    pub layout: FoveaLayout,
+}
+
+impl FrameMeta {
+    /// The warp the frame was coded with, built from these fields alone.
+    /// Parsed metadata always has one: [`parse`] refuses an inset whose
+    /// coded size has no room for its crop.
+    pub fn warp(&self) -> Option<FoveaWarp> {
+        let source = [self.source_width_px, self.source_height_px];
+        let coded = [self.coded_width_px, self.coded_height_px];
+        let (centre, radius) = (self.fovea_centre_px, self.fovea_radius_px);
+        match self.layout {
+            FoveaLayout::Separable => Some(FoveaWarp::new(source, coded, centre, radius)),
+            FoveaLayout::Inset => FoveaWarp::inset_for(source, coded, centre, radius),
+        }
+    }
 }
 
 /// One coded camera frame.
@@ -500,6 +519,10 @@ fn encode_meta(meta: &FrameMeta, out: &mut Vec<u8>) {
     ] {
         out.extend_from_slice(&value.to_le_bytes());
     }
+    out.push(match meta.layout {
+        FoveaLayout::Separable => 0,
+        FoveaLayout::Inset => 1,
+    });
 }
 
 fn decode_meta(r: &mut Reader<'_>, camera: Eye, frame_seq: u32) -> Result<FrameMeta, WireError> {
@@ -528,8 +551,13 @@ fn decode_meta(r: &mut Reader<'_>, camera: Eye, frame_seq: u32) -> Result<FrameM
     if fovea_radius_px < 0.0 {
         return Err(WireError::Malformed("a negative fovea radius"));
     }
+    let layout = match r.u8()? {
+        0 => FoveaLayout::Separable,
+        1 => FoveaLayout::Inset,
+        _ => return Err(WireError::Malformed("no such fovea layout")),
+    };
     let [source_width_px, source_height_px, coded_width_px, coded_height_px] = sides;
-    Ok(FrameMeta {
+    let meta = FrameMeta {
         camera,
         frame_seq,
         capture_stamp_unix_s,
@@ -542,7 +570,14 @@ fn decode_meta(r: &mut Reader<'_>, camera: Eye, frame_seq: u32) -> Result<FrameM
         coded_height_px,
         fovea_centre_px,
         fovea_radius_px,
-    })
+        layout,
+    };
+    if meta.warp().is_none() {
+        return Err(WireError::Malformed(
+            "an inset fovea with no room for its crop in the coded size",
+        ));
+    }
+    Ok(meta)
 }
 
 /// Reads little-endian numbers off a body; running out is malformed.

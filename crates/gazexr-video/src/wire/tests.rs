@@ -24,6 +24,7 @@ pub(crate) fn meta(camera: Eye, frame_seq: u32, keyframe: bool) -> FrameMeta {
         coded_height_px: 480,
         fovea_centre_px: [512.5, 300.25],
         fovea_radius_px: 96.0,
+        layout: gazexr_core::FoveaLayout::Separable,
     }
 }
 
@@ -206,6 +207,41 @@ fn the_metadata_comes_back_exactly_with_or_without_a_neck() {
         assert_eq!(f.meta, Some(sent.meta));
         assert_eq!(f.data, &sent.payload[..]);
     }
+}
+
+/// The inset layout travels and rebuilds the same warp; an inset whose
+/// coded size has no room for its crop, or an unknown layout, is refused.
+#[test]
+fn the_fovea_layout_travels_and_a_crop_without_room_is_refused() {
+    let mut sent = frame(Eye::Left, 9, true, 10);
+    // 96 px radius: a 208 px square in a 208 px strip beside a 416 px base.
+    sent.meta.layout = gazexr_core::FoveaLayout::Inset;
+    sent.meta.coded_width_px = 624;
+    sent.meta.coded_height_px = 304;
+    let bodies = bodies(&sent);
+    let got = fragment(&bodies[0]).meta.unwrap();
+    assert_eq!(got, sent.meta);
+    let warp = got.warp().unwrap();
+    assert_eq!(warp.inset.unwrap().crop_side_px, 208);
+    assert_eq!(warp.base_size_px(), [416, 304]);
+
+    sent.meta.coded_width_px = 208;
+    let body = super::Fragments::new(&sent, &WireConfig::default())
+        .unwrap()
+        .next()
+        .unwrap();
+    assert_eq!(
+        parse(&body),
+        Err(WireError::Malformed(
+            "an inset fovea with no room for its crop in the coded size"
+        ))
+    );
+    let mut body = bodies[0].clone();
+    body[FRAGMENT_HEADER_BYTES + META_BYTES - 1] = 7;
+    assert_eq!(
+        parse(&body),
+        Err(WireError::Malformed("no such fovea layout"))
+    );
 }
 
 #[test]
