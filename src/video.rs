@@ -56,6 +56,9 @@ pub struct VideoStatus {
     /// Datagrams refused: a bad tag, a replay.
     pub forged: u64,
     pub replayed: u64,
+    /// The robot's end: a parity datagram after every this many (`None`:
+    /// no parity now).
+    pub parity_group: Option<u16>,
     /// Whether the other end is there (a viewer heard, frames coming).
     pub peer: bool,
     /// The newest failure, in words.
@@ -72,6 +75,9 @@ impl VideoStatus {
         );
         if let Some(age) = self.frame_age_s {
             line += &format!(", age {:.0} ms", age * 1e3);
+        }
+        if let Some(group) = self.parity_group {
+            line += &format!(", parity 1 per {group}");
         }
         if let Some(shown) = self.shown_by_viewer {
             line += &format!(", viewer showed {shown}");
@@ -123,6 +129,7 @@ impl VideoOut {
         let addr = SocketAddr::new(listen_host, link.video_port);
         let sender_config = SenderConfig {
             pace_bits_s: link.pace_bits_s(),
+            parity: link.parity(),
             ..SenderConfig::default()
         };
         let sender = Arc::new(Mutex::new(VideoSender::bind(addr, key, sender_config)?));
@@ -268,6 +275,7 @@ impl Coder {
             s.forged = stats.seal.forged;
             s.replayed = stats.seal.replayed;
             s.peer = stats.viewer.is_some();
+            s.parity_group = stats.parity_group;
             s.loss_fraction = stats
                 .viewer_report
                 .map_or(0.0, |r| f64::from(r.loss_fraction));

@@ -48,6 +48,12 @@ pub struct LinkConfig {
     /// `null`: 2.5 times both cameras' `bitrate_bps`; 0: no pace.
     #[serde(default)]
     pub send_rate_bps: Option<u64>,
+    /// A parity datagram after every this many of a frame's datagrams,
+    /// which rebuilds one of them lost without a round trip. `null`: by the
+    /// loss the viewer reports (none on a clean path, every 16 at 1 %,
+    /// every 4 at 5 %); 0: none.
+    #[serde(default)]
+    pub parity_group: Option<u16>,
 }
 
 impl LinkConfig {
@@ -59,6 +65,16 @@ impl LinkConfig {
             ))),
             Some(0) => None,
             Some(rate) => Some(rate as f64),
+        }
+    }
+
+    /// The robot's parity.
+    pub fn parity(&self) -> gazexr_video::transport::ParityPolicy {
+        use gazexr_video::transport::ParityPolicy;
+        match self.parity_group {
+            None => ParityPolicy::Auto,
+            Some(0) => ParityPolicy::Off,
+            Some(n) => ParityPolicy::Every(n),
         }
     }
 
@@ -89,6 +105,12 @@ impl LinkConfig {
                     &format!("must be null, 0 (no pace) or in [500000, 10000000000], got {rate}"),
                 ));
             }
+        }
+        if self.parity_group.is_some_and(|g| g > 64) {
+            return Err(field_error(
+                "link.parity_group",
+                "must be null (by the loss), 0 (none) or 1 to 64",
+            ));
         }
         within("link.coded_fraction", self.coded_fraction, 0.1, 1.0)?;
         positive_at_most("link.fovea_radius_deg", self.fovea_radius_deg, 45.0)?;

@@ -8,12 +8,14 @@
 //! `link_spacing_ms` (the keyframe spacing between cameras),
 //! `link_assembly_timeout_ms`, `link_rate_bps`, `link_queue_bytes` and
 //! `link_pace_bps` (the sender's pace; 0: none; default 2.5× both
-//! cameras' target, as `gazexr robot`).
+//! cameras' target, as `gazexr robot`), `link_parity` (`auto`, `off` or
+//! the fragments each parity datagram covers).
 //! `gazexr bench video` is the same run from the app.
 
 use gazexr_core::FoveaLayout;
 use gazexr_video::bench::{run_video_bench, VideoBenchConfig};
 use gazexr_video::codec::EncoderEffort;
+use gazexr_video::transport::ParityPolicy;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     env_logger::Builder::from_env(env_logger::Env::default().default_filter_or("info")).init();
@@ -53,6 +55,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
             "link_rate_bps" => config.link.path.rate_bits_s = Some(value.parse()?),
             "link_pace_bps" => config.link.pace_bits_s = Some(value.parse()?),
+            "link_parity" => {
+                config.link.sender.parity = match value {
+                    "auto" => ParityPolicy::Auto,
+                    "off" => ParityPolicy::Off,
+                    n => ParityPolicy::Every(n.parse()?),
+                }
+            }
             "link_queue_bytes" => config.link.path.queue_bytes = value.parse()?,
             "intra_period" => config.intra_period_frames = value.parse()?,
             "effort" => {

@@ -865,10 +865,12 @@ impl VideoBenchReport {
             .filter(|r| r.repair)
             .map(|r| {
                 format!(
-                    "{:.0} %: {}/{}",
+                    "{:.0} %: {}/{}/{}/{}",
                     r.loss_fraction * 100.0,
                     r.repair_requests,
-                    r.fragments_resent
+                    r.fragments_resent,
+                    r.parity_sent,
+                    r.fragments_rebuilt
                 )
             })
             .collect::<Vec<_>>()
@@ -884,7 +886,8 @@ impl VideoBenchReport {
             .join(", ");
         writeln!(
             f,
-            "  repair requests / fragments sent again: {repairs}; live warp + encode ms \
+            "  repair requests / fragments sent again / parity datagrams sent / fragments \
+             rebuilt from parity: {repairs}; live warp + encode ms \
              mean/p95 per row: {encode}; ticks the robot's encoder missed: {late}; frames \
              dropped untaken at the viewer: {skipped}; decoded with a newer one, not shown: \
              {not_shown}; decode errors: {errors}"

@@ -184,6 +184,9 @@ pub struct LinkRow {
     pub repair_requests: u64,
     pub fragments_resent: u64,
     pub frames_repaired: u64,
+    /// Parity datagrams sent, and fragments the viewer rebuilt from them.
+    pub parity_sent: u64,
+    pub fragments_rebuilt: u64,
     /// Seconds of video sent.
     pub seconds: f64,
     pub cameras: [LinkCamera; 2],
@@ -770,6 +773,8 @@ fn run_one(
         repair_requests: assembly(|a| a.repair_requests),
         fragments_resent: sender_stats.fragments_resent,
         frames_repaired: assembly(|a| a.repaired),
+        parity_sent: sender_stats.parity_sent,
+        fragments_rebuilt: assembly(|a| a.rebuilt),
         seconds,
         cameras: cameras.map(|c| c.camera),
         latency: shown.latency,

@@ -38,7 +38,8 @@ pub use receiver::{
     CameraStats, ReceivedFrame, ReceiverConfig, ReceiverStats, VideoReceiver, MAX_FRAMES_WAITING,
 };
 pub use sender::{
-    default_pace_bits_s, SendOutcome, SenderConfig, SenderStats, VideoSender, PACE_OVER_TARGET,
+    default_pace_bits_s, parity_group_for_loss, ParityPolicy, SendOutcome, SenderConfig,
+    SenderStats, VideoSender, PACE_OVER_TARGET, PARITY_MIN_LOSS,
 };
 
 use std::io;

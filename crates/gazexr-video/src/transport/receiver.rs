@@ -471,15 +471,16 @@ impl Link {
         if opened.new_session {
             self.clock.reset();
         }
-        let fragment = match parse(opened.body) {
-            Ok(Message::Fragment(f)) => f,
+        let now_s = now.duration_since(self.epoch).as_secs_f64();
+        let pushed = match parse(opened.body) {
+            Ok(Message::Fragment(f)) => self.reassembler.push(opened.session_id, &f, now_s),
+            Ok(Message::Parity(p)) => self.reassembler.push_parity(opened.session_id, &p, now_s),
             Ok(Message::Control(_)) | Err(_) => {
                 self.malformed_bodies += 1;
                 return;
             }
         };
-        let now_s = now.duration_since(self.epoch).as_secs_f64();
-        if let Pushed::Frame(frame) = self.reassembler.push(opened.session_id, &fragment, now_s) {
+        if let Pushed::Frame(frame) = pushed {
             self.deliver(frame);
         }
         self.release();

@@ -54,6 +54,37 @@ pub struct SenderConfig {
     pub pace_bits_s: Option<f64>,
     /// The most a datagram waits for the pace: past it a frame is cut short.
     pub pace_max_wait: Duration,
+    /// A parity datagram after each group of a frame's fragments, which
+    /// rebuilds one lost of the group without a round trip.
+    pub parity: ParityPolicy,
+}
+
+/// How many fragments each parity datagram covers.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ParityPolicy {
+    /// None sent: every loss waits for a repair's round trip.
+    Off,
+    /// One after every this many fragments (at least 1).
+    Every(u16),
+    /// By the loss the viewer reports ([`parity_group_for_loss`]): none on
+    /// a clean path, more the more is lost.
+    #[default]
+    Auto,
+}
+
+/// The viewer's loss (a fraction of datagrams) under which [`ParityPolicy::Auto`]
+/// sends no parity: a loss or two a minute is left to repair.
+pub const PARITY_MIN_LOSS: f64 = 0.002;
+
+/// [`ParityPolicy::Auto`]'s group for a loss fraction: about one group in
+/// a hundred loses two of its fragments and parity datagram (the rest
+/// are rebuilt, or need no parity): 16 fragments at 1 % (6 % more
+/// datagrams), 4 at 5 % (25 %); at least 3. `None` under [`PARITY_MIN_LOSS`].
+pub fn parity_group_for_loss(loss: f64) -> Option<u16> {
+    if loss.is_nan() || loss < PARITY_MIN_LOSS {
+        return None;
+    }
+    Some((0.2 / loss).round().clamp(3.0, 16.0) as u16)
 }
 
 impl Default for SenderConfig {
@@ -69,6 +100,7 @@ impl Default for SenderConfig {
             repair_budget: 0.15,
             pace_bits_s: None,
             pace_max_wait: Duration::from_millis(150),
+            parity: ParityPolicy::Auto,
         }
     }
 }
@@ -107,6 +139,13 @@ pub struct SenderStats {
     pub repairs_gone: u64,
     /// Fragments sent again for repair requests.
     pub fragments_resent: u64,
+    /// Parity datagrams sent, and the fragments each covers now (`None`:
+    /// none sent).
+    pub parity_sent: u64,
+    pub parity_group: Option<u16>,
+    /// The viewer's loss as the sender reckons it: its reports, quick to
+    /// rise and slow to fall (a fraction of datagrams).
+    pub loss_estimate: f64,
     /// Repairs cut short: the budget ([`SenderConfig::repair_budget`]) was
     /// spent.
     pub repairs_over_budget: u64,
@@ -152,7 +191,14 @@ struct Link {
     scratch: Vec<u8>,
     /// Repair requests heard in this poll, answered after it.
     repairs: Vec<RepairRequest>,
+    /// Since `.0`: fragments sent and fragments asked for again, which
+    /// raise the loss estimate before the viewer's next report.
+    asked_window: (Instant, u64, u64),
 }
+
+/// How long the fragments asked for are counted against those sent before
+/// they raise the loss estimate.
+const ASKED_WINDOW: Duration = Duration::from_millis(250);
 
 /// Datagram bodies waiting for the pace, repairs first: a token bucket of
 /// bytes. They are sealed as they leave, so that the seal's counter runs
@@ -271,6 +317,7 @@ pub struct VideoSender {
     /// Bytes that repairs may still send ([`SenderConfig::repair_budget`]).
     repair_budget_bytes: f64,
     body: Vec<u8>,
+    parity_body: Vec<u8>,
     datagram: Vec<u8>,
 }
 
@@ -321,8 +368,10 @@ impl VideoSender {
                 stats: SenderStats::default(),
                 scratch: Vec::new(),
                 repairs: Vec::new(),
+                asked_window: (now, 0, 0),
             },
             body: Vec::new(),
+            parity_body: Vec::new(),
             datagram: Vec::new(),
         })
     }
@@ -432,6 +481,8 @@ impl VideoSender {
         };
         let kept = &self.link.cameras[camera].history[at];
         let fragments = Fragments::new(&kept.frame, &config.wire)?;
+        let asked = request.indices(fragments.fragment_count()).count();
+        self.link.asked_window.2 += asked as u64;
         let mut bodies = Vec::new();
         for index in request.indices(fragments.fragment_count()) {
             let mut body = Vec::new();
@@ -496,6 +547,9 @@ impl VideoSender {
         self.drain_paced(now)?;
         let mut datagrams = 0;
         let budget = self.link.config.repair_budget.max(0.0);
+        self.link.count_asked(now);
+        let group = self.link.parity_group();
+        self.link.stats.parity_group = group;
         let mut body = std::mem::take(&mut self.body);
         while fragments.next_into(&mut body) {
             match self.send_body(&body, to, false) {
@@ -504,6 +558,9 @@ impl VideoSender {
                     let earned = budget * (body.len() + SEAL_OVERHEAD_BYTES) as f64;
                     self.repair_budget_bytes =
                         (self.repair_budget_bytes + earned).min(MAX_REPAIR_BUDGET_BYTES);
+                    if let Some(g) = group {
+                        self.send_parity(&fragments, datagrams, g, to)?;
+                    }
                 }
                 Ok(Transmit::Full) => {
                     self.body = body;
@@ -517,6 +574,7 @@ impl VideoSender {
             }
         }
         self.body = body;
+        self.link.asked_window.1 += datagrams as u64;
         self.link.stats.frames_sent += 1;
         let config = self.link.config;
         let end = &mut self.link.cameras[camera_index(frame.meta.camera)];
@@ -539,6 +597,33 @@ impl VideoSender {
         Ok(SendOutcome::Sent { datagrams })
     }
 
+    /// The parity of the group that fragment `sent - 1` ends (every `group`
+    /// fragments, and the frame's last), if it ends one. A parity the pace
+    /// or the socket has no room for is left out: repair still covers.
+    fn send_parity(
+        &mut self,
+        fragments: &Fragments<'_>,
+        sent: usize,
+        group: u16,
+        to: SocketAddr,
+    ) -> Result<(), TransportError> {
+        let count = usize::from(fragments.fragment_count());
+        let group = usize::from(group.max(1));
+        if !sent.is_multiple_of(group) && sent != count {
+            return Ok(());
+        }
+        let first = (sent - 1) / group * group;
+        let mut body = std::mem::take(&mut self.parity_body);
+        // Both fit u16: `sent` ≤ the fragment count.
+        if fragments.parity_into(first as u16, (sent - first) as u16, &mut body) {
+            if let Transmit::Accepted = self.send_body(&body, to, false)? {
+                self.link.stats.parity_sent += 1;
+            }
+        }
+        self.parity_body = body;
+        Ok(())
+    }
+
     pub fn stats(&self) -> SenderStats {
         SenderStats {
             viewer: self.viewer(),
@@ -550,6 +635,31 @@ impl VideoSender {
 }
 
 impl Link {
+    /// Each [`ASKED_WINDOW`], the share of the fragments sent that were
+    /// asked for again (two or more) raises the loss estimate (the viewer's reports,
+    /// which count the losses parity rebuilt too, lower it).
+    fn count_asked(&mut self, now: Instant) {
+        let (since, sent, asked) = self.asked_window;
+        if now.duration_since(since) < ASKED_WINDOW {
+            return;
+        }
+        // One request alone may be a late datagram, not a loss.
+        if sent > 0 && asked >= 2 {
+            let loss = (asked as f64 / sent as f64).min(1.0);
+            self.stats.loss_estimate = self.stats.loss_estimate.max(loss);
+        }
+        self.asked_window = (now, 0, 0);
+    }
+
+    /// The fragments each parity datagram covers now; `None`: no parity.
+    fn parity_group(&self) -> Option<u16> {
+        match self.config.parity {
+            ParityPolicy::Off => None,
+            ParityPolicy::Every(g) => Some(g.max(1)),
+            ParityPolicy::Auto => parity_group_for_loss(self.stats.loss_estimate),
+        }
+    }
+
     fn viewer_now(&self, now: Instant) -> Option<SocketAddr> {
         self.viewer
             .filter(|&(_, heard)| now.duration_since(heard) < self.config.viewer_timeout)
@@ -569,7 +679,7 @@ impl Link {
         let new_session = opened.new_session;
         let control = match parse(opened.body) {
             Ok(Message::Control(c)) => c,
-            Ok(Message::Fragment(_)) | Err(_) => {
+            Ok(Message::Fragment(_) | Message::Parity(_)) | Err(_) => {
                 self.stats.malformed_bodies += 1;
                 return;
             }
@@ -586,7 +696,15 @@ impl Link {
         }
         self.viewer = Some((from, now));
         match control {
-            Control::Hello(report) => self.stats.viewer_report = Some(report),
+            Control::Hello(report) => {
+                self.stats.viewer_report = Some(report);
+                // Reports are a quarter second's loss, each second: quick
+                // up, halving down, so that a loss every few reports keeps
+                // parity on.
+                let loss = f64::from(report.loss_fraction).clamp(0.0, 1.0);
+                let estimate = &mut self.stats.loss_estimate;
+                *estimate = loss.max(0.5 * (*estimate + loss));
+            }
             Control::KeyframeRequest {
                 camera,
                 newest_frame_seq,

@@ -7,7 +7,8 @@ use super::*;
 use crate::seal::{Direction, Opener, Sealer, VideoKey};
 use crate::wire::tests::frame;
 use crate::wire::{
-    parse, Control, Fragments, Message, ReassemblerConfig, RepairRequest, WireConfig,
+    parse, Control, Fragments, Message, ReassemblerConfig, ReceiverReport, RepairRequest,
+    WireConfig,
 };
 
 fn key() -> VideoKey {
@@ -642,4 +643,137 @@ fn a_paced_sender_keeps_its_pace_and_its_counters_in_order() {
         send(&mut sender, Eye::Right, seq, false, 10_000);
     }
     assert!(sender.stats().frames_cut_short >= 1);
+}
+
+#[test]
+fn through_a_lossy_path_parity_rebuilds_losses_without_a_round_trip() {
+    use crate::proxy::{Impairment, ImpairmentProxy, ProxyConfig};
+    let config = SenderConfig {
+        parity: ParityPolicy::Every(4),
+        ..unspaced()
+    };
+    let mut sender = VideoSender::bind(loopback(), Some(key()), config).expect("binds");
+    let path = Impairment {
+        delay: Duration::from_millis(2),
+        loss: 0.05,
+        ..Impairment::default()
+    };
+    let proxy = ImpairmentProxy::start(
+        loopback(),
+        sender.local_addr().expect("bound"),
+        ProxyConfig::symmetric(path, 11),
+    )
+    .expect("proxy");
+    let mut receiver =
+        VideoReceiver::connect(proxy.listen_addr(), Some(key()), ReceiverConfig::default())
+            .expect("connects");
+    assert!(pump(&mut sender, &mut receiver, |s, _| s
+        .viewer()
+        .is_some()));
+    take_keyframe_wishes(&mut sender);
+    let frames = 40u32;
+    let mut taken = Vec::new();
+    for seq in 0..frames {
+        // Five fragments, two groups: two parity datagrams a frame.
+        send(&mut sender, Eye::Left, seq, seq == 0, 5500);
+        let next = Instant::now() + Duration::from_millis(15);
+        while Instant::now() < next {
+            sender.poll(Duration::ZERO).expect("sender polls");
+            receiver
+                .poll(Duration::from_millis(1))
+                .expect("receiver polls");
+            taken.extend(std::iter::from_fn(|| receiver.take_frame(Eye::Left)));
+        }
+    }
+    assert!(pump(&mut sender, &mut receiver, |_, r| {
+        taken.extend(std::iter::from_fn(|| r.take_frame(Eye::Left)));
+        taken.len() == frames as usize
+    }));
+    for (f, seq) in taken.iter().zip(0..) {
+        assert_eq!(f.frame, frame(Eye::Left, seq, seq == 0, 5500));
+    }
+    let counts = proxy.stop();
+    let stats = receiver.stats().cameras[0].assembly;
+    let sent = sender.stats();
+    assert_eq!(sent.parity_sent, 2 * u64::from(frames), "{sent:?}");
+    assert!(counts.to_client.lost > 0, "{counts:?}");
+    assert!(stats.rebuilt > 0, "{stats:?}");
+    assert_eq!(stats.lost, 0);
+    eprintln!(
+        "5 % loss: {} datagrams lost, {} fragments rebuilt from parity, {} sent again",
+        counts.to_client.lost, stats.rebuilt, sent.fragments_resent
+    );
+}
+
+#[test]
+fn auto_parity_follows_the_loss_the_viewer_reports() {
+    assert_eq!(parity_group_for_loss(0.0), None);
+    assert_eq!(parity_group_for_loss(f64::NAN), None);
+    assert_eq!(parity_group_for_loss(0.001), None);
+    assert_eq!(parity_group_for_loss(0.01), Some(16));
+    assert_eq!(parity_group_for_loss(0.05), Some(4));
+    assert_eq!(parity_group_for_loss(0.5), Some(3));
+
+    let mut sender = VideoSender::bind(loopback(), Some(key()), unspaced()).expect("binds");
+    let robot = sender.local_addr().expect("bound");
+    let mut viewer = FakeEnd::new(Direction::ViewerToRobot);
+    let report = |viewer: &mut FakeEnd, sender: &mut VideoSender, loss: f32| {
+        let before = sender.stats().viewer_report;
+        viewer.say(
+            Control::Hello(ReceiverReport {
+                loss_fraction: loss,
+                shown_frames: before.map_or(0, |r| r.shown_frames + 1),
+                ..Default::default()
+            }),
+            robot,
+        );
+        let heard = Instant::now() + Duration::from_secs(2);
+        while sender.stats().viewer_report == before && Instant::now() < heard {
+            sender.poll(Duration::from_millis(2)).expect("polls");
+        }
+    };
+    // Parity datagrams of a 20-fragment frame as the viewer gets them (the
+    // sender is unpaced: all of them at once).
+    let mut opener = Opener::new(Some(key()), Direction::RobotToViewer);
+    viewer
+        .socket
+        .set_read_timeout(Some(Duration::from_millis(100)))
+        .expect("timeout");
+    let mut parity_of_next_frame = |viewer: &mut FakeEnd, sender: &mut VideoSender, seq| {
+        send(sender, Eye::Left, seq, seq == 0, 22_000);
+        let (mut parity, mut fragments) = (Vec::new(), 0);
+        let mut buffer = [0u8; 2048];
+        let mut scratch = Vec::new();
+        while let Ok((len, _)) = viewer.socket.recv_from(&mut buffer) {
+            let opened = opener.open(&buffer[..len], &mut scratch).expect("sealed");
+            match parse(opened.body) {
+                Ok(Message::Fragment(_)) => fragments += 1,
+                Ok(Message::Parity(p)) => parity.push((p.first_index, p.covered)),
+                other => panic!("{other:?}"),
+            }
+        }
+        assert_eq!(fragments, 20);
+        parity
+    };
+    report(&mut viewer, &mut sender, 0.0);
+    take_keyframe_wishes(&mut sender);
+    assert_eq!(parity_of_next_frame(&mut viewer, &mut sender, 0), vec![]);
+    // 5 %: a parity after every 4 fragments.
+    report(&mut viewer, &mut sender, 0.05);
+    assert_eq!(
+        parity_of_next_frame(&mut viewer, &mut sender, 1),
+        vec![(0, 4), (4, 4), (8, 4), (12, 4), (16, 4)]
+    );
+    assert_eq!(sender.stats().parity_group, Some(4));
+    // The loss gone, the estimate halves each report: 2.5 %, 1.25 %, ...
+    report(&mut viewer, &mut sender, 0.0);
+    assert_eq!(
+        parity_of_next_frame(&mut viewer, &mut sender, 2),
+        vec![(0, 8), (8, 8), (16, 4)]
+    );
+    for _ in 0..4 {
+        report(&mut viewer, &mut sender, 0.0);
+    }
+    assert_eq!(parity_of_next_frame(&mut viewer, &mut sender, 3), vec![]);
+    assert_eq!(sender.stats().parity_group, None);
 }

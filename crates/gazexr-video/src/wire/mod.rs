@@ -20,6 +20,24 @@
 //! ..      the payload's bytes from the offset
 //! ```
 //!
+//! # A parity body
+//!
+//! ```text
+//! 0       kind: 5
+//! 1       camera
+//! 2..6    frame_seq
+//! 6..8    the first fragment index it covers
+//! 8..10   how many fragments it covers (at least 1)
+//! 10..12  the frame's fragment count
+//! 12..16  the frame's payload bytes in all
+//! 16..    the XOR of the covered fragments' bodies after their 18-byte
+//!         header (fragment 0's metadata included), each padded with zeros
+//!         to a full fragment's (so its length tells the frame's layout)
+//! ```
+//!
+//! Sent after the fragments it covers, it rebuilds any one of them that
+//! did not come without a round trip ([`Reassembler`]).
+//!
 //! The metadata travels in fragment 0 only: a frame is used only once all
 //! its fragments are in, so a copy in every fragment would buy nothing and
 //! cost 87 of each datagram's 1200 bytes (7 %). The offset in every
@@ -58,6 +76,9 @@ const KIND_FRAGMENT: u8 = 1;
 const KIND_HELLO: u8 = 2;
 const KIND_KEYFRAME_REQUEST: u8 = 3;
 const KIND_REPAIR_REQUEST: u8 = 4;
+const KIND_PARITY: u8 = 5;
+/// Bytes of a parity datagram's header, before the XOR.
+pub const PARITY_HEADER_BYTES: usize = 16;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum WireError {
@@ -246,6 +267,107 @@ impl<'a> Fragments<'a> {
     }
 }
 
+impl Fragments<'_> {
+    /// The parity body of fragments `first .. first + covered` (fewer past
+    /// the last) into `body` (cleared first); false when it covers none.
+    pub fn parity_into(&self, first: u16, covered: u16, body: &mut Vec<u8>) -> bool {
+        let end = first.saturating_add(covered).min(self.count);
+        if first >= end {
+            return false;
+        }
+        let meta = &self.frame.meta;
+        body.clear();
+        body.push(KIND_PARITY);
+        body.push(camera_byte(meta.camera));
+        body.extend_from_slice(&meta.frame_seq.to_le_bytes());
+        body.extend_from_slice(&first.to_le_bytes());
+        body.extend_from_slice(&(end - first).to_le_bytes());
+        body.extend_from_slice(&self.count.to_le_bytes());
+        body.extend_from_slice(&(self.frame.payload.len() as u32).to_le_bytes());
+        // Always a full fragment's length, which tells the viewer where
+        // each fragment lies in the payload.
+        body.resize(PARITY_HEADER_BYTES + self.chunk_bytes, 0);
+        let mut fragment = Vec::new();
+        for index in first..end {
+            self.body_into(index, &mut fragment);
+            xor_into(
+                body,
+                PARITY_HEADER_BYTES,
+                &fragment[FRAGMENT_HEADER_BYTES..],
+            );
+        }
+        true
+    }
+}
+
+/// `data` XORed into `out` from `at` on, `out` grown with zeros to hold it.
+pub(crate) fn xor_into(out: &mut Vec<u8>, at: usize, data: &[u8]) {
+    if out.len() < at + data.len() {
+        out.resize(at + data.len(), 0);
+    }
+    for (o, d) in out[at..].iter_mut().zip(data) {
+        *o ^= d;
+    }
+}
+
+/// A parity body, parsed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ParityView<'a> {
+    pub camera: Eye,
+    pub frame_seq: u32,
+    pub first_index: u16,
+    pub covered: u16,
+    pub count: u16,
+    pub payload_bytes: u32,
+    /// The XOR of the covered fragments' bodies after their headers.
+    pub xor: &'a [u8],
+}
+
+/// Where fragment `index` of a frame of `payload_bytes` lies in its
+/// payload, for fragments of `chunk` bytes after their header (fragment
+/// 0's metadata takes its first [`META_BYTES`]); `None` past the payload.
+pub(crate) fn fragment_span(
+    index: u16,
+    chunk: usize,
+    payload_bytes: usize,
+) -> Option<(usize, usize)> {
+    let first_chunk = chunk.checked_sub(META_BYTES)?;
+    if index == 0 {
+        return Some((0, first_chunk.min(payload_bytes)));
+    }
+    let offset = first_chunk + (usize::from(index) - 1) * chunk;
+    (offset <= payload_bytes).then(|| (offset, chunk.min(payload_bytes - offset)))
+}
+
+impl ParityView<'_> {
+    /// Fragment `index`'s body rebuilt from `xor_of_others` (this parity
+    /// XORed with the covered fragments that came, after their headers):
+    /// its header from what the parity says, its length from where it
+    /// lies in the payload. `chunk_bytes` is the frame's fragments' data
+    /// length after fragment 0 (the parity's XOR is as long).
+    pub(crate) fn rebuild(&self, index: u16, xor_of_others: &[u8], body: &mut Vec<u8>) -> bool {
+        let Some((offset, data_len)) =
+            fragment_span(index, self.xor.len(), self.payload_bytes as usize)
+        else {
+            return false;
+        };
+        let len = data_len + if index == 0 { META_BYTES } else { 0 };
+        if index >= self.count || len > xor_of_others.len() {
+            return false;
+        }
+        body.clear();
+        body.push(KIND_FRAGMENT);
+        body.push(camera_byte(self.camera));
+        body.extend_from_slice(&self.frame_seq.to_le_bytes());
+        body.extend_from_slice(&index.to_le_bytes());
+        body.extend_from_slice(&self.count.to_le_bytes());
+        body.extend_from_slice(&self.payload_bytes.to_le_bytes());
+        body.extend_from_slice(&(offset as u32).to_le_bytes());
+        body.extend_from_slice(&xor_of_others[..len]);
+        true
+    }
+}
+
 impl Iterator for Fragments<'_> {
     type Item = Vec<u8>;
 
@@ -377,6 +499,7 @@ impl Control {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Message<'a> {
     Fragment(FragmentView<'a>),
+    Parity(ParityView<'a>),
     Control(Control),
 }
 
@@ -385,6 +508,7 @@ pub fn parse(body: &[u8]) -> Result<Message<'_>, WireError> {
     let mut r = Reader(body);
     match r.u8()? {
         KIND_FRAGMENT => parse_fragment(&mut r).map(Message::Fragment),
+        KIND_PARITY => parse_parity(&mut r).map(Message::Parity),
         KIND_HELLO => parse_hello(&mut r).map(|h| Message::Control(Control::Hello(h))),
         KIND_KEYFRAME_REQUEST => {
             let camera = camera_from(r.u8()?)?;
@@ -442,6 +566,31 @@ fn parse_fragment<'a>(r: &mut Reader<'a>) -> Result<FragmentView<'a>, WireError>
         offset,
         meta,
         data,
+    })
+}
+
+fn parse_parity<'a>(r: &mut Reader<'a>) -> Result<ParityView<'a>, WireError> {
+    let camera = camera_from(r.u8()?)?;
+    let frame_seq = r.u32()?;
+    let first_index = r.u16()?;
+    let covered = r.u16()?;
+    let count = r.u16()?;
+    let payload_bytes = r.u32()?;
+    if covered == 0 || u32::from(first_index) + u32::from(covered) > u32::from(count) {
+        return Err(WireError::Malformed("a parity past the fragment count"));
+    }
+    let xor = r.rest();
+    if xor.len() <= META_BYTES {
+        return Err(WireError::Malformed("a parity too short for fragment 0"));
+    }
+    Ok(ParityView {
+        camera,
+        frame_seq,
+        first_index,
+        covered,
+        count,
+        payload_bytes,
+        xor,
     })
 }
 

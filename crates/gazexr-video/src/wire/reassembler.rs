@@ -36,7 +36,10 @@ use gazexr_core::stereo::Eye;
 
 use std::collections::VecDeque;
 
-use super::{camera_index, FragmentView, Frame, FrameMeta, RepairRequest, DEFAULT_MAX_FRAME_BYTES};
+use super::{
+    camera_index, encode_meta, fragment_span, parse, xor_into, FragmentView, Frame, FrameMeta,
+    Message, ParityView, RepairRequest, DEFAULT_MAX_FRAME_BYTES,
+};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ReassemblerConfig {
@@ -144,6 +147,10 @@ pub struct AssemblyCounts {
     pub repair_requests: u64,
     /// Frames completed after a repair request for them.
     pub repaired: u64,
+    /// Fragments rebuilt from a parity datagram (no round trip).
+    pub rebuilt: u64,
+    /// Parity datagrams that found every fragment they cover in.
+    pub parity_unused: u64,
 }
 
 /// What a fragment did.
@@ -163,6 +170,22 @@ pub enum Pushed {
     Duplicate,
     /// Over the limits or disagreeing with its frame's other fragments.
     Malformed(&'static str),
+}
+
+/// Why a datagram found no slot ([`Pushed`]'s cases without a frame).
+#[derive(Debug, Clone, Copy)]
+enum Refused {
+    Late,
+    Malformed(&'static str),
+}
+
+impl From<Refused> for Pushed {
+    fn from(refused: Refused) -> Self {
+        match refused {
+            Refused::Late => Pushed::Late,
+            Refused::Malformed(why) => Pushed::Malformed(why),
+        }
+    }
 }
 
 /// A frame being put together.
@@ -188,10 +211,41 @@ struct Slot {
     overtaken: bool,
     /// Asked for since its newest fragment came.
     asked_since_fragment: bool,
+    /// Parity that still misses two or more of its fragments: (first
+    /// index, fragments covered, XOR).
+    parities: Vec<(u16, u16, Vec<u8>)>,
+}
+
+/// What a fragment or a parity says of its frame's shape.
+#[derive(Debug, Clone, Copy)]
+struct Shape {
+    frame_seq: u32,
+    count: u16,
+    payload_bytes: u32,
+}
+
+impl From<&FragmentView<'_>> for Shape {
+    fn from(f: &FragmentView<'_>) -> Self {
+        Self {
+            frame_seq: f.frame_seq,
+            count: f.count,
+            payload_bytes: f.payload_bytes,
+        }
+    }
+}
+
+impl From<&ParityView<'_>> for Shape {
+    fn from(p: &ParityView<'_>) -> Self {
+        Self {
+            frame_seq: p.frame_seq,
+            count: p.count,
+            payload_bytes: p.payload_bytes,
+        }
+    }
 }
 
 impl Slot {
-    fn new(f: &FragmentView<'_>, now_s: f64) -> Self {
+    fn new(f: Shape, now_s: f64) -> Self {
         Self {
             frame_seq: f.frame_seq,
             count: f.count,
@@ -206,6 +260,7 @@ impl Slot {
             highest_index: None,
             overtaken: false,
             asked_since_fragment: false,
+            parities: Vec::new(),
         }
     }
 
@@ -226,7 +281,43 @@ impl Slot {
             // Known by a newer frame's fragment.
             overtaken: true,
             asked_since_fragment: false,
+            parities: Vec::new(),
         }
+    }
+
+    /// The fragments of `first .. first + covered` not in yet.
+    fn missing_in(&self, first: u16, covered: u16) -> impl Iterator<Item = u16> + '_ {
+        (first..first.saturating_add(covered).min(self.count)).filter(|&i| !self.has(i))
+    }
+
+    /// The one fragment a parity (`first`, `covered`, `xor`) lacks, rebuilt
+    /// into `body` from the fragments in; false unless exactly one lacks.
+    fn rebuild(&self, parity: &ParityView<'_>, body: &mut Vec<u8>) -> bool {
+        let mut missing = self.missing_in(parity.first_index, parity.covered);
+        let (Some(index), None) = (missing.next(), missing.next()) else {
+            return false;
+        };
+        let chunk = parity.xor.len();
+        let mut xor = parity.xor.to_vec();
+        let mut scratch = Vec::with_capacity(chunk);
+        for i in parity.first_index..parity.first_index + parity.covered {
+            if i == index {
+                continue;
+            }
+            let Some((offset, len)) = fragment_span(i, chunk, self.payload.len()) else {
+                return false;
+            };
+            scratch.clear();
+            if i == 0 {
+                let Some(meta) = &self.meta else {
+                    return false;
+                };
+                encode_meta(meta, &mut scratch);
+            }
+            scratch.extend_from_slice(&self.payload[offset..offset + len]);
+            xor_into(&mut xor, 0, &scratch);
+        }
+        parity.rebuild(index, &xor, body)
     }
 
     /// What to ask the sender for now, if anything is due by `repair` on a
@@ -234,7 +325,7 @@ impl Slot {
     fn ask(
         &mut self,
         camera: Eye,
-        (repair, spacing_s): (&RepairConfig, f64),
+        (repair, spacing_s, parity_group): (&RepairConfig, f64, Option<u16>),
         now_s: f64,
         out: &mut Vec<RepairRequest>,
     ) {
@@ -248,12 +339,15 @@ impl Slot {
         }
         // Up to which index the missing fragments are due: all of them once
         // the frame is quiet or overtaken, else the holes below the highest.
+        // With parity after every `g` fragments, a hole waits for its
+        // group's parity: due once a fragment past it came.
         let due_below = if quiet_s >= ask_after_s || self.overtaken {
             usize::from(self.count)
         } else {
-            match self.highest_index {
-                Some(h) => usize::from(h),
-                None => return,
+            match (self.highest_index, parity_group) {
+                (Some(h), Some(g)) if g > 0 => usize::from(h / g * g),
+                (Some(h), _) => usize::from(h),
+                (None, _) => return,
             }
         };
         let request = |first_index, missing| RepairRequest {
@@ -345,6 +439,8 @@ struct CameraAssembly {
     counts: AssemblyCounts,
     /// The time between a frame's datagrams, averaged (seconds).
     spacing_s: f64,
+    /// The sender's parity group and the newest frame that had parity.
+    parity: Option<(u16, u32)>,
 }
 
 impl Default for CameraAssembly {
@@ -357,9 +453,14 @@ impl Default for CameraAssembly {
             last_good: None,
             counts: AssemblyCounts::default(),
             spacing_s: 0.0,
+            parity: None,
         }
     }
 }
+
+/// Frames after the newest with parity that still expect it: the sender
+/// may have stopped (the loss it saw went away).
+const PARITY_EXPECTED_FRAMES: u32 = 2;
 
 impl CameraAssembly {
     fn is_late(&self, frame_seq: u32) -> bool {
@@ -441,12 +542,7 @@ impl CameraAssembly {
 
     /// The slot of the fragment's frame, opened if need be; `None` when the
     /// frame is older than every frame in assembly and there is no room.
-    fn slot_for(
-        &mut self,
-        f: &FragmentView<'_>,
-        config: &ReassemblerConfig,
-        now_s: f64,
-    ) -> Option<usize> {
+    fn slot_for(&mut self, f: Shape, config: &ReassemblerConfig, now_s: f64) -> Option<usize> {
         if let Some(i) = self.slots.iter().position(|s| s.frame_seq == f.frame_seq) {
             return Some(i);
         }
@@ -466,6 +562,43 @@ impl CameraAssembly {
         }
         self.slots.push(Slot::new(f, now_s));
         Some(self.slots.len() - 1)
+    }
+
+    /// The slot of a frame of shape `f` (opened if need be, taking the
+    /// place of one known only by its number), or what the datagram came
+    /// to: late, or at odds with its frame's size.
+    fn shaped_slot(
+        &mut self,
+        f: Shape,
+        config: &ReassemblerConfig,
+        now_s: f64,
+    ) -> Result<usize, Refused> {
+        let Some(i) = self.slot_for(f, config, now_s) else {
+            self.counts.late += 1;
+            return Err(Refused::Late);
+        };
+        let slot = &mut self.slots[i];
+        if slot.is_missing_whole() {
+            // The first datagram of a frame asked for whole.
+            let asked = slot.last_asked_s;
+            *slot = Slot::new(f, now_s);
+            slot.last_asked_s = asked;
+            slot.overtaken = true;
+        }
+        if slot.count != f.count || slot.payload.len() != f.payload_bytes as usize {
+            self.counts.malformed += 1;
+            return Err(Refused::Malformed(
+                "fragments of one frame disagree on its size",
+            ));
+        }
+        Ok(i)
+    }
+
+    /// The parity group to wait for in frame `frame_seq`, if any.
+    fn parity_group(&self, frame_seq: u32) -> Option<u16> {
+        self.parity
+            .filter(|&(_, seq)| frame_seq <= seq.saturating_add(PARITY_EXPECTED_FRAMES))
+            .map(|(group, _)| group)
     }
 
     /// Repair: hands out, in order, the complete frames that no incomplete
@@ -564,22 +697,11 @@ impl Reassembler {
             cam.counts.late += 1;
             return Pushed::Late;
         }
-        let Some(i) = cam.slot_for(f, &config, now_s) else {
-            cam.counts.late += 1;
-            return Pushed::Late;
+        let i = match cam.shaped_slot(f.into(), &config, now_s) {
+            Ok(i) => i,
+            Err(refused) => return refused.into(),
         };
         let slot = &mut cam.slots[i];
-        if slot.is_missing_whole() {
-            // The first fragment of a frame asked for whole.
-            let asked = slot.last_asked_s;
-            *slot = Slot::new(f, now_s);
-            slot.last_asked_s = asked;
-            slot.overtaken = true;
-        }
-        if slot.count != f.count || slot.payload.len() != f.payload_bytes as usize {
-            cam.counts.malformed += 1;
-            return Pushed::Malformed("fragments of one frame disagree on its size");
-        }
         if slot.has(f.index) || slot.complete {
             cam.counts.duplicate += 1;
             return Pushed::Duplicate;
@@ -601,7 +723,7 @@ impl Reassembler {
             cam.spacing_s += (gap_s - cam.spacing_s) * weight;
         }
         if !slot.fill(f, now_s) {
-            return Pushed::Incomplete;
+            return self.rebuild_held(session_id, f.camera, i, f.index, now_s);
         }
         // Overlapping offsets leave bytes unwritten: not a frame.
         let covered = slot.tiles_payload();
@@ -615,6 +737,108 @@ impl Reassembler {
             return self.finish(f.camera, slot, meta);
         }
         self.complete_in_order(f.camera, i, meta, now_s)
+    }
+
+    /// Takes a parity datagram (see [`Reassembler::push`]): when one of
+    /// the fragments it covers is missing, that fragment is rebuilt and
+    /// taken as if it had come; with two or more missing it is kept for
+    /// the fragments (or repairs) still to come.
+    pub fn push_parity(&mut self, session_id: u64, p: &ParityView<'_>, now_s: f64) -> Pushed {
+        if self.session_id != Some(session_id) {
+            self.start_session(session_id);
+        }
+        let config = self.config;
+        let cam = &mut self.cameras[camera_index(p.camera)];
+        if p.payload_bytes as usize > config.max_frame_bytes {
+            cam.counts.malformed += 1;
+            return Pushed::Malformed("a frame over the size limit");
+        }
+        // A group short of the frame's end tells the group's size.
+        if p.first_index.saturating_add(p.covered) < p.count {
+            cam.parity = Some((p.covered, p.frame_seq));
+        } else if let Some((_, seq)) = &mut cam.parity {
+            *seq = (*seq).max(p.frame_seq);
+        }
+        if cam.is_late(p.frame_seq) {
+            cam.counts.late += 1;
+            return Pushed::Late;
+        }
+        let i = match cam.shaped_slot(p.into(), &config, now_s) {
+            Ok(i) => i,
+            Err(refused) => return refused.into(),
+        };
+        let slot = &mut cam.slots[i];
+        match slot.missing_in(p.first_index, p.covered).count() {
+            0 => {
+                cam.counts.parity_unused += 1;
+                Pushed::Duplicate
+            }
+            1 => {
+                let mut body = Vec::new();
+                if !slot.rebuild(p, &mut body) {
+                    cam.counts.malformed += 1;
+                    return Pushed::Malformed("a parity that rebuilds no fragment");
+                }
+                self.push_rebuilt(session_id, &body, now_s)
+            }
+            _ => {
+                // At most one kept per group: memory stays within the frame's.
+                if slot
+                    .parities
+                    .iter()
+                    .all(|(first, ..)| *first != p.first_index)
+                {
+                    slot.parities
+                        .push((p.first_index, p.covered, p.xor.to_vec()));
+                }
+                Pushed::Incomplete
+            }
+        }
+    }
+
+    /// After fragment `index` of slot `i` came: a kept parity of its group
+    /// that now lacks one fragment rebuilds it.
+    fn rebuild_held(
+        &mut self,
+        session_id: u64,
+        camera: Eye,
+        i: usize,
+        index: u16,
+        now_s: f64,
+    ) -> Pushed {
+        let slot = &mut self.cameras[camera_index(camera)].slots[i];
+        let Some(at) = slot.parities.iter().position(|(first, covered, _)| {
+            (*first..first.saturating_add(*covered)).contains(&index)
+        }) else {
+            return Pushed::Incomplete;
+        };
+        let (first_index, covered, xor) = &slot.parities[at];
+        let parity = ParityView {
+            camera,
+            frame_seq: slot.frame_seq,
+            first_index: *first_index,
+            covered: *covered,
+            count: slot.count,
+            payload_bytes: slot.payload.len() as u32,
+            xor,
+        };
+        let mut body = Vec::new();
+        if !slot.rebuild(&parity, &mut body) {
+            return Pushed::Incomplete;
+        }
+        slot.parities.swap_remove(at);
+        self.push_rebuilt(session_id, &body, now_s)
+    }
+
+    /// A rebuilt fragment's body, taken as if it had come.
+    fn push_rebuilt(&mut self, session_id: u64, body: &[u8], now_s: f64) -> Pushed {
+        match parse(body) {
+            Ok(Message::Fragment(f)) => {
+                self.cameras[camera_index(f.camera)].counts.rebuilt += 1;
+                self.push(session_id, &f, now_s)
+            }
+            _ => Pushed::Malformed("a rebuilt fragment that does not parse"),
+        }
     }
 
     /// Repair: slot `i` has every fragment; out in order.
@@ -715,8 +939,9 @@ impl Reassembler {
             let cam = &mut self.cameras[camera_index(camera)];
             let before = out.len();
             let spacing_s = cam.spacing_s;
-            for slot in &mut cam.slots {
-                slot.ask(camera, (&repair, spacing_s), now_s, out);
+            for i in 0..cam.slots.len() {
+                let group = cam.parity_group(cam.slots[i].frame_seq);
+                cam.slots[i].ask(camera, (&repair, spacing_s, group), now_s, out);
             }
             cam.counts.repair_requests += (out.len() - before) as u64;
         }

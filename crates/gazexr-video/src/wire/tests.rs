@@ -857,3 +857,121 @@ fn paused_repair_asks_nothing_and_a_newer_frame_gives_up_the_older_at_once() {
     push_all(&mut r, &four[2..], 1.0);
     assert!(!asked(&mut r, 1.0 + 1.001 * repair.ask_after_s).is_empty());
 }
+
+/// The frame's parity bodies, one after every `group` fragments.
+fn parities(frame: &Frame, group: u16) -> Vec<Vec<u8>> {
+    let fragments = Fragments::new(frame, &WireConfig::default()).expect("fits");
+    let count = fragments.fragment_count();
+    (0..count)
+        .step_by(usize::from(group))
+        .map(|first| {
+            let mut body = Vec::new();
+            assert!(fragments.parity_into(first, group, &mut body));
+            body
+        })
+        .collect()
+}
+
+fn parity(body: &[u8]) -> ParityView<'_> {
+    match parse(body) {
+        Ok(Message::Parity(p)) => p,
+        other => panic!("not a parity: {other:?}"),
+    }
+}
+
+/// Any one fragment of a group lost, fragment 0 (the metadata) and the
+/// short last one included, comes back from the group's parity without
+/// a request, and the frame is the one sent, byte for byte.
+#[test]
+fn a_groups_parity_rebuilds_any_one_lost_fragment() {
+    for (len, group) in [(10, 1), (1500, 2), (5000, 3), (12_345, 4), (30_000, 16)] {
+        let sent = frame(Eye::Right, 1, true, len);
+        let bodies = bodies(&sent);
+        let parity_bodies = parities(&sent, group);
+        for lost in 0..bodies.len() {
+            let mut r = Reassembler::new(ReassemblerConfig::default());
+            let mut out = Vec::new();
+            for (i, body) in bodies.iter().enumerate() {
+                if i != lost {
+                    out.push(r.push(1, &fragment(body), 0.0));
+                }
+                if (i + 1) % usize::from(group) == 0 || i + 1 == bodies.len() {
+                    let p = &parity_bodies[i / usize::from(group)];
+                    out.push(r.push_parity(1, &parity(p), 0.0));
+                }
+            }
+            let frames = frames_out(out);
+            assert_eq!(
+                frames,
+                vec![sent.clone()],
+                "{len} bytes, group {group}, lost {lost}"
+            );
+            let counts = r.counts(Eye::Right);
+            assert_eq!((counts.rebuilt, counts.malformed), (1, 0));
+        }
+    }
+}
+
+/// Two lost in a group: the parity waits, and when a repair brings one
+/// the other is rebuilt; nothing is asked for a hole before its group's
+/// parity could come (the group's size known from the frame before).
+#[test]
+fn a_parity_short_of_two_waits_for_a_repair_of_one() {
+    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let first = frame(Eye::Left, 1, true, 5000);
+    push_all(&mut r, &bodies(&first), 0.0);
+    for p in parities(&first, 4) {
+        assert_eq!(r.push_parity(1, &parity(&p), 0.0), Pushed::Late);
+    }
+    let sent = frame(Eye::Left, 2, false, 5000);
+    let bodies = bodies(&sent);
+    assert_eq!(bodies.len(), 5);
+    let parity_bodies = parities(&sent, 4);
+    r.push(1, &fragment(&bodies[0]), 0.010);
+    r.push(1, &fragment(&bodies[3]), 0.010);
+    // The hole at 1-2 waits: the group's parity is still to come.
+    let mut asked = Vec::new();
+    r.repairs_due(0.012, &mut asked);
+    assert!(asked.is_empty(), "{asked:?}");
+    assert_eq!(
+        r.push_parity(1, &parity(&parity_bodies[0]), 0.012),
+        Pushed::Incomplete
+    );
+    r.push(1, &fragment(&bodies[4]), 0.012);
+    r.repairs_due(0.014, &mut asked);
+    assert_eq!(asked.len(), 1, "{asked:?}");
+    assert_eq!((asked[0].first_index, asked[0].missing), (0, 0b110));
+    // The repair brings fragment 2; fragment 1 is rebuilt with it.
+    match r.push(1, &fragment(&bodies[2]), 0.016) {
+        Pushed::Frame(f) => assert_eq!(f, sent),
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(r.counts(Eye::Left).rebuilt, 1);
+}
+
+#[test]
+fn a_malformed_parity_is_refused() {
+    let sent = frame(Eye::Left, 1, true, 5000);
+    let body = &parities(&sent, 4)[0];
+    let mut covered_none = body.clone();
+    covered_none[8..10].copy_from_slice(&0u16.to_le_bytes());
+    let mut past_count = body.clone();
+    past_count[8..10].copy_from_slice(&9u16.to_le_bytes());
+    let short = body[..PARITY_HEADER_BYTES + META_BYTES].to_vec();
+    for (bad, why) in [
+        (covered_none, "a parity past the fragment count"),
+        (past_count, "a parity past the fragment count"),
+        (short, "a parity too short for fragment 0"),
+    ] {
+        assert_eq!(parse(&bad), Err(WireError::Malformed(why)));
+    }
+    // One that disagrees with its frame's fragments on the size.
+    let mut r = Reassembler::new(ReassemblerConfig::default());
+    r.push(1, &fragment(&bodies(&sent)[0]), 0.0);
+    let mut other_size = body.clone();
+    other_size[12..16].copy_from_slice(&4999u32.to_le_bytes());
+    assert_eq!(
+        r.push_parity(1, &parity(&other_size), 0.0),
+        Pushed::Malformed("fragments of one frame disagree on its size")
+    );
+}
