@@ -782,11 +782,14 @@ impl Reassembler {
                 self.push_rebuilt(session_id, &body, now_s)
             }
             _ => {
-                // At most one kept per group: memory stays within the frame's.
+                // One kept per group, and no more bytes than the frame's
+                // payload (a peer's parity claims any count).
+                let kept: usize = slot.parities.iter().map(|(.., x)| x.len()).sum();
                 if slot
                     .parities
                     .iter()
                     .all(|(first, ..)| *first != p.first_index)
+                    && kept + p.xor.len() <= slot.payload.len().max(p.xor.len())
                 {
                     slot.parities
                         .push((p.first_index, p.covered, p.xor.to_vec()));
@@ -995,7 +998,10 @@ impl Reassembler {
         self.cameras
             .iter()
             .flat_map(|c| &c.slots)
-            .map(|s| s.payload.capacity() + s.received.capacity() * 8 + s.spans.capacity() * 8)
+            .map(|s| {
+                let parities: usize = s.parities.iter().map(|(.., x)| x.capacity()).sum();
+                s.payload.capacity() + s.received.capacity() * 8 + s.spans.capacity() * 8 + parities
+            })
             .sum()
     }
 }

@@ -432,15 +432,23 @@ fn memory_stays_bounded(config: ReassemblerConfig) {
             x ^= x << 17;
             *byte = x as u8;
         }
-        // Make some of it look like a fragment, of random sizes and counts.
-        garbage[0] = 1;
+        // Make some of it look like a fragment or a parity, of random
+        // sizes and counts.
+        garbage[0] = if x & (1 << 20) == 0 { 1 } else { 5 };
         garbage[1] = (x >> 9) as u8 & 1;
-        if let Ok(Message::Fragment(f)) = parse(&garbage) {
-            r.push(1, &f, 0.0);
+        match parse(&garbage) {
+            Ok(Message::Fragment(f)) => {
+                r.push(1, &f, 0.0);
+            }
+            Ok(Message::Parity(p)) => {
+                r.push_parity(1, &p, 0.0);
+            }
+            _ => {}
         }
     }
-    // Payload, index bits and spans for the most fragments a frame has.
-    let per_frame = config.max_frame_bytes + 8192 + 64 + 8 * 65_536 * 2;
+    // Payload, index bits and spans for the most fragments a frame has,
+    // and parity up to the payload (or one datagram's).
+    let per_frame = 2 * config.max_frame_bytes + 8192 + 64 + 8 * 65_536 * 2;
     let bound = 2 * config.max_frames_in_assembly * per_frame;
     assert!(r.bytes_in_assembly() <= bound);
     // Half frames of the largest size, ever newer, on both cameras.
