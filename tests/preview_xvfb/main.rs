@@ -1721,8 +1721,9 @@ fn the_cameras_cross_the_lossy_video_link_sealed_and_foveated() {
     let dir = dir.path();
     let key = gazexr_test_support::write_key_file(dir);
     const VIDEO_PORT: u16 = 10131;
-    // One datagram in five that gets through comes again 50 ms later: a
-    // replay by someone on the path, which the seal must refuse.
+    // One datagram in five that gets through comes again 50 ms later (one
+    // in two of the viewer's few: hellos, and requests that parity spares
+    // it): a replay by someone on the path, which the seal must refuse.
     let lossy = Impairment {
         delay: Duration::from_millis(2),
         jitter: Duration::from_millis(1),
@@ -1733,7 +1734,13 @@ fn the_cameras_cross_the_lossy_video_link_sealed_and_foveated() {
     let proxy = ImpairmentProxy::start(
         "127.0.0.1:0".parse().unwrap(),
         format!("127.0.0.1:{VIDEO_PORT}").parse().unwrap(),
-        ProxyConfig::symmetric(lossy, 7),
+        ProxyConfig {
+            to_upstream: Impairment {
+                replay: 0.5,
+                ..lossy
+            },
+            ..ProxyConfig::symmetric(lossy, 7)
+        },
     )
     .expect("the impairment proxy");
     let (host, port) = name_server_address();
@@ -1799,11 +1806,12 @@ fn the_cameras_cross_the_lossy_video_link_sealed_and_foveated() {
         "video link at 5 % loss: the viewer showed {shown:?} frames by each status line; \
          {forged} forged and {replayed} replayed datagrams refused; proxy {counts:?}"
     );
-    // New frames every second through the loss (two cameras at the fake
-    // grabbers' rate), the count never stuck.
-    let growing = shown.windows(2).filter(|w| w[1] > w[0]).count();
+    // New frames through the loss (two cameras at the fake grabbers'
+    // rate): the count grows over every two seconds. (A status line
+    // repeats the count when the viewer's hello, which carries it, was
+    // lost on the way: the proxy loses 5 % that way too.)
     assert!(
-        shown.len() >= 4 && growing + 1 >= shown.len() - 1,
+        shown.len() >= 4 && shown.windows(3).all(|w| w[2] > w[0]),
         "the viewer's shown frames {shown:?}\n{robot_text}"
     );
     assert!(
