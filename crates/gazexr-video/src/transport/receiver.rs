@@ -30,7 +30,8 @@ pub struct ReceiverConfig {
     pub reassembly: ReassemblerConfig,
     /// How often the viewer says hello (and reports its counts); four
     /// times as often while nothing comes from the robot, so that a robot
-    /// that restarted hears of the viewer soon.
+    /// that restarted hears of the viewer soon, and while datagrams are
+    /// lost, so that the robot's parity follows the loss.
     pub hello_interval: Duration,
     /// How often a keyframe is asked for again while a camera needs one
     /// (a request can be lost too); a new loss asks at once.
@@ -381,7 +382,10 @@ impl VideoReceiver {
             .link
             .last_heard
             .is_none_or(|t| now.duration_since(t) > self.config.hello_interval);
-        let hello_interval = if quiet {
+        // Four times as often while the robot is silent (it may have
+        // restarted) or datagrams are being lost (the robot's parity
+        // follows the loss each hello reports).
+        let hello_interval = if quiet || self.link.loss.fraction > 0.0 {
             self.config.hello_interval / 4
         } else {
             self.config.hello_interval

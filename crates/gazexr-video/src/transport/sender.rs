@@ -76,15 +76,18 @@ pub enum ParityPolicy {
 /// sends no parity: a loss or two a minute is left to repair.
 pub const PARITY_MIN_LOSS: f64 = 0.002;
 
-/// [`ParityPolicy::Auto`]'s group for a loss fraction: about one group in
-/// a hundred loses two of its fragments and parity datagram (the rest
-/// are rebuilt, or need no parity): 16 fragments at 1 % (6 % more
-/// datagrams), 4 at 5 % (25 %); at least 3. `None` under [`PARITY_MIN_LOSS`].
+/// [`ParityPolicy::Auto`]'s group for a loss fraction: `0.2 / loss`, so
+/// that one group in fifty to a hundred loses two of its fragments and
+/// parity datagram (the rest are rebuilt, or need no parity): 16
+/// fragments at 1 % (6 % more datagrams), 4 at 5 % (25 %); at least 4,
+/// since smaller groups cost a capped path more in bytes than they save
+/// (the video bench at 5 %: p95 32-33 ms with 4, 38 with 3, 42 with 2).
+/// `None` under [`PARITY_MIN_LOSS`].
 pub fn parity_group_for_loss(loss: f64) -> Option<u16> {
     if loss.is_nan() || loss < PARITY_MIN_LOSS {
         return None;
     }
-    Some((0.2 / loss).round().clamp(3.0, 16.0) as u16)
+    Some((0.2 / loss).round().clamp(4.0, 16.0) as u16)
 }
 
 impl Default for SenderConfig {
@@ -191,14 +194,7 @@ struct Link {
     scratch: Vec<u8>,
     /// Repair requests heard in this poll, answered after it.
     repairs: Vec<RepairRequest>,
-    /// Since `.0`: fragments sent and fragments asked for again, which
-    /// raise the loss estimate before the viewer's next report.
-    asked_window: (Instant, u64, u64),
 }
-
-/// How long the fragments asked for are counted against those sent before
-/// they raise the loss estimate.
-const ASKED_WINDOW: Duration = Duration::from_millis(250);
 
 /// Datagram bodies waiting for the pace, repairs first: a token bucket of
 /// bytes. They are sealed as they leave, so that the seal's counter runs
@@ -368,7 +364,6 @@ impl VideoSender {
                 stats: SenderStats::default(),
                 scratch: Vec::new(),
                 repairs: Vec::new(),
-                asked_window: (now, 0, 0),
             },
             body: Vec::new(),
             parity_body: Vec::new(),
@@ -481,8 +476,6 @@ impl VideoSender {
         };
         let kept = &self.link.cameras[camera].history[at];
         let fragments = Fragments::new(&kept.frame, &config.wire)?;
-        let asked = request.indices(fragments.fragment_count()).count();
-        self.link.asked_window.2 += asked as u64;
         let mut bodies = Vec::new();
         for index in request.indices(fragments.fragment_count()) {
             let mut body = Vec::new();
@@ -547,7 +540,6 @@ impl VideoSender {
         self.drain_paced(now)?;
         let mut datagrams = 0;
         let budget = self.link.config.repair_budget.max(0.0);
-        self.link.count_asked(now);
         let group = self.link.parity_group();
         self.link.stats.parity_group = group;
         let mut body = std::mem::take(&mut self.body);
@@ -574,7 +566,6 @@ impl VideoSender {
             }
         }
         self.body = body;
-        self.link.asked_window.1 += datagrams as u64;
         self.link.stats.frames_sent += 1;
         let config = self.link.config;
         let end = &mut self.link.cameras[camera_index(frame.meta.camera)];
@@ -635,22 +626,6 @@ impl VideoSender {
 }
 
 impl Link {
-    /// Each [`ASKED_WINDOW`], the share of the fragments sent that were
-    /// asked for again (two or more) raises the loss estimate (the viewer's reports,
-    /// which count the losses parity rebuilt too, lower it).
-    fn count_asked(&mut self, now: Instant) {
-        let (since, sent, asked) = self.asked_window;
-        if now.duration_since(since) < ASKED_WINDOW {
-            return;
-        }
-        // One request alone may be a late datagram, not a loss.
-        if sent > 0 && asked >= 2 {
-            let loss = (asked as f64 / sent as f64).min(1.0);
-            self.stats.loss_estimate = self.stats.loss_estimate.max(loss);
-        }
-        self.asked_window = (now, 0, 0);
-    }
-
     /// The fragments each parity datagram covers now; `None`: no parity.
     fn parity_group(&self) -> Option<u16> {
         match self.config.parity {
@@ -699,8 +674,8 @@ impl Link {
             Control::Hello(report) => {
                 self.stats.viewer_report = Some(report);
                 // Reports are a quarter second's loss, each second: quick
-                // up, halving down, so that a loss every few reports keeps
-                // parity on.
+                // up (a loss starting is met at once), halving down (a
+                // loss every few reports keeps parity on).
                 let loss = f64::from(report.loss_fraction).clamp(0.0, 1.0);
                 let estimate = &mut self.stats.loss_estimate;
                 *estimate = loss.max(0.5 * (*estimate + loss));
