@@ -50,8 +50,8 @@ pub struct LinkConfig {
     pub send_rate_bps: Option<u64>,
     /// A parity datagram after every this many of a frame's datagrams,
     /// which rebuilds one of them lost without a round trip. `null`: by the
-    /// loss the viewer reports (none on a clean path, every 16 at 1 %,
-    /// every 4 at 5 %); 0: none.
+    /// loss the viewer reports (none on a clean path or an overfull one,
+    /// every 16 at 1 %, every 4 at 5 %); 0: none.
     #[serde(default)]
     pub parity_group: Option<u16>,
 }

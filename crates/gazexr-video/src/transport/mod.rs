@@ -39,7 +39,7 @@ pub use receiver::{
 };
 pub use sender::{
     default_pace_bits_s, parity_group_for_loss, ParityPolicy, SendOutcome, SenderConfig,
-    SenderStats, VideoSender, PACE_OVER_TARGET, PARITY_MIN_LOSS,
+    SenderStats, VideoSender, PACE_OVER_TARGET, PARITY_MAX_LOSS, PARITY_MIN_LOSS,
 };
 
 use std::io;

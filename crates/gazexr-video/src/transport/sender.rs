@@ -75,6 +75,10 @@ pub enum ParityPolicy {
 /// The viewer's loss (a fraction of datagrams) under which [`ParityPolicy::Auto`]
 /// sends no parity: a loss or two a minute is left to repair.
 pub const PARITY_MIN_LOSS: f64 = 0.002;
+/// The loss over which [`ParityPolicy::Auto`] sends none either: an
+/// overfull path (the viewer pauses repair there too), where more bytes
+/// are more losses.
+pub const PARITY_MAX_LOSS: f64 = 0.2;
 
 /// [`ParityPolicy::Auto`]'s group for a loss fraction: `0.2 / loss`, so
 /// that one group in fifty to a hundred loses two of its fragments and
@@ -82,9 +86,9 @@ pub const PARITY_MIN_LOSS: f64 = 0.002;
 /// fragments at 1 % (6 % more datagrams), 4 at 5 % (25 %); at least 4,
 /// since smaller groups cost a capped path more in bytes than they save
 /// (the video bench at 5 %: p95 32-33 ms with 4, 38 with 3, 42 with 2).
-/// `None` under [`PARITY_MIN_LOSS`].
+/// `None` under [`PARITY_MIN_LOSS`] and over [`PARITY_MAX_LOSS`].
 pub fn parity_group_for_loss(loss: f64) -> Option<u16> {
-    if loss.is_nan() || loss < PARITY_MIN_LOSS {
+    if !(PARITY_MIN_LOSS..=PARITY_MAX_LOSS).contains(&loss) {
         return None;
     }
     Some((0.2 / loss).round().clamp(4.0, 16.0) as u16)

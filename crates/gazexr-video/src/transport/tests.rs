@@ -712,7 +712,9 @@ fn auto_parity_follows_the_loss_the_viewer_reports() {
     assert_eq!(parity_group_for_loss(0.001), None);
     assert_eq!(parity_group_for_loss(0.01), Some(16));
     assert_eq!(parity_group_for_loss(0.05), Some(4));
-    assert_eq!(parity_group_for_loss(0.5), Some(4));
+    assert_eq!(parity_group_for_loss(0.15), Some(4));
+    // An overfull path: more bytes would be more losses.
+    assert_eq!(parity_group_for_loss(0.5), None);
 
     let mut sender = VideoSender::bind(loopback(), Some(key()), unspaced()).expect("binds");
     let robot = sender.local_addr().expect("bound");
