@@ -705,6 +705,51 @@ fn through_a_lossy_path_parity_rebuilds_losses_without_a_round_trip() {
     );
 }
 
+impl FakeEnd {
+    /// Says hello with a loss of `loss` and waits for the sender to hear it.
+    fn report_loss(&mut self, sender: &mut VideoSender, loss: f32) {
+        let before = sender.stats().viewer_report;
+        let robot = sender.local_addr().expect("bound");
+        self.say(
+            Control::Hello(ReceiverReport {
+                loss_fraction: loss,
+                shown_frames: before.map_or(0, |r| r.shown_frames + 1),
+                ..Default::default()
+            }),
+            robot,
+        );
+        let heard = Instant::now() + Duration::from_secs(2);
+        while sender.stats().viewer_report == before && Instant::now() < heard {
+            sender.poll(Duration::from_millis(2)).expect("polls");
+        }
+    }
+
+    /// The parity datagrams (first index, fragments covered) of the next
+    /// 20-fragment frame `sender` sends, as this viewer gets them (the
+    /// sender unpaced: all at once; the socket's timeout ends the frame).
+    fn parity_of_next_frame(
+        &mut self,
+        opener: &mut Opener,
+        sender: &mut VideoSender,
+        seq: u32,
+    ) -> Vec<(u16, u16)> {
+        send(sender, Eye::Left, seq, seq == 0, 22_000);
+        let (mut parity, mut fragments) = (Vec::new(), 0);
+        let mut buffer = [0u8; 2048];
+        let mut scratch = Vec::new();
+        while let Ok((len, _)) = self.socket.recv_from(&mut buffer) {
+            let opened = opener.open(&buffer[..len], &mut scratch).expect("sealed");
+            match parse(opened.body) {
+                Ok(Message::Fragment(_)) => fragments += 1,
+                Ok(Message::Parity(p)) => parity.push((p.first_index, p.covered)),
+                other => panic!("{other:?}"),
+            }
+        }
+        assert_eq!(fragments, 20);
+        parity
+    }
+}
+
 #[test]
 fn auto_parity_follows_the_loss_the_viewer_reports() {
     assert_eq!(parity_group_for_loss(0.0), None);
@@ -717,65 +762,29 @@ fn auto_parity_follows_the_loss_the_viewer_reports() {
     assert_eq!(parity_group_for_loss(0.5), None);
 
     let mut sender = VideoSender::bind(loopback(), Some(key()), unspaced()).expect("binds");
-    let robot = sender.local_addr().expect("bound");
     let mut viewer = FakeEnd::new(Direction::ViewerToRobot);
-    let report = |viewer: &mut FakeEnd, sender: &mut VideoSender, loss: f32| {
-        let before = sender.stats().viewer_report;
-        viewer.say(
-            Control::Hello(ReceiverReport {
-                loss_fraction: loss,
-                shown_frames: before.map_or(0, |r| r.shown_frames + 1),
-                ..Default::default()
-            }),
-            robot,
-        );
-        let heard = Instant::now() + Duration::from_secs(2);
-        while sender.stats().viewer_report == before && Instant::now() < heard {
-            sender.poll(Duration::from_millis(2)).expect("polls");
-        }
-    };
-    // Parity datagrams of a 20-fragment frame as the viewer gets them (the
-    // sender is unpaced: all of them at once).
-    let mut opener = Opener::new(Some(key()), Direction::RobotToViewer);
     viewer
         .socket
         .set_read_timeout(Some(Duration::from_millis(100)))
         .expect("timeout");
-    let mut parity_of_next_frame = |viewer: &mut FakeEnd, sender: &mut VideoSender, seq| {
-        send(sender, Eye::Left, seq, seq == 0, 22_000);
-        let (mut parity, mut fragments) = (Vec::new(), 0);
-        let mut buffer = [0u8; 2048];
-        let mut scratch = Vec::new();
-        while let Ok((len, _)) = viewer.socket.recv_from(&mut buffer) {
-            let opened = opener.open(&buffer[..len], &mut scratch).expect("sealed");
-            match parse(opened.body) {
-                Ok(Message::Fragment(_)) => fragments += 1,
-                Ok(Message::Parity(p)) => parity.push((p.first_index, p.covered)),
-                other => panic!("{other:?}"),
-            }
-        }
-        assert_eq!(fragments, 20);
-        parity
-    };
-    report(&mut viewer, &mut sender, 0.0);
+    let mut opener = Opener::new(Some(key()), Direction::RobotToViewer);
+    viewer.report_loss(&mut sender, 0.0);
     take_keyframe_wishes(&mut sender);
-    assert_eq!(parity_of_next_frame(&mut viewer, &mut sender, 0), vec![]);
+    let parity = viewer.parity_of_next_frame(&mut opener, &mut sender, 0);
+    assert_eq!(parity, vec![]);
     // 5 %: a parity after every 4 fragments.
-    report(&mut viewer, &mut sender, 0.05);
-    assert_eq!(
-        parity_of_next_frame(&mut viewer, &mut sender, 1),
-        vec![(0, 4), (4, 4), (8, 4), (12, 4), (16, 4)]
-    );
+    viewer.report_loss(&mut sender, 0.05);
+    let parity = viewer.parity_of_next_frame(&mut opener, &mut sender, 1);
+    assert_eq!(parity, vec![(0, 4), (4, 4), (8, 4), (12, 4), (16, 4)]);
     assert_eq!(sender.stats().parity_group, Some(4));
     // The loss gone, the estimate halves each report: 2.5 %, 1.25 %, ...
-    report(&mut viewer, &mut sender, 0.0);
-    assert_eq!(
-        parity_of_next_frame(&mut viewer, &mut sender, 2),
-        vec![(0, 8), (8, 8), (16, 4)]
-    );
+    viewer.report_loss(&mut sender, 0.0);
+    let parity = viewer.parity_of_next_frame(&mut opener, &mut sender, 2);
+    assert_eq!(parity, vec![(0, 8), (8, 8), (16, 4)]);
     for _ in 0..4 {
-        report(&mut viewer, &mut sender, 0.0);
+        viewer.report_loss(&mut sender, 0.0);
     }
-    assert_eq!(parity_of_next_frame(&mut viewer, &mut sender, 3), vec![]);
+    let parity = viewer.parity_of_next_frame(&mut opener, &mut sender, 3);
+    assert_eq!(parity, vec![]);
     assert_eq!(sender.stats().parity_group, None);
 }
