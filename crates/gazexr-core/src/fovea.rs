@@ -492,7 +492,7 @@ impl FoveaWarp {
         }
         let strip = side.div_ceil(CODED_SIZE_MULTIPLE_PX) * CODED_SIZE_MULTIPLE_PX;
         let [cw, ch] = coded_size_px;
-        if cw < strip + CODED_SIZE_MULTIPLE_PX || ch < side {
+        if cw <= strip || ch < side {
             return None;
         }
         let base_w = cw - strip;

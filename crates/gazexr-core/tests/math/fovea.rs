@@ -414,8 +414,22 @@ fn the_inset_shader_params_evaluate_the_same_map() {
 
 #[test]
 fn an_inset_without_room_for_its_crop_is_refused() {
-    // 63.55 px wants a 144 px strip: 150 px leaves no base.
-    assert!(FoveaWarp::inset_for(SOURCE, [150, 304], [500.0, 300.0], 63.55).is_none());
+    // 63.55 px wants a 144 px strip: 144 px leaves no base.
+    assert!(FoveaWarp::inset_for(SOURCE, [144, 304], [500.0, 300.0], 63.55).is_none());
+    // A camera under a macroblock still has its inset: the base its width,
+    // and as tall as the strip (a macroblock).
+    let tiny = Fovea {
+        centre_px: DVec2::new(5.0, 4.0),
+        radius_px: 3.0,
+    };
+    let warp = FoveaWarp::for_fovea(FoveaLayout::Inset, [10, 8], 0.4, &tiny);
+    assert_eq!(warp.base_size_px(), [10, 16]);
+    assert_eq!(warp.inset.map(|i| i.crop_side_px), Some(8));
+    let (centre, radius) = tiny.to_f32();
+    assert_eq!(
+        FoveaWarp::inset_for([10, 8], warp.coded_size_px(), centre, radius),
+        Some(warp)
+    );
     assert!(FoveaWarp::inset_for(SOURCE, [560, 100], [500.0, 300.0], 63.55).is_none());
     // No fovea: the uniform squeeze, whatever the size.
     let none = FoveaWarp::inset_for(SOURCE, [416, 304], [500.0, 300.0], 0.0).unwrap();

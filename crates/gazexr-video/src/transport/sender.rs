@@ -11,7 +11,7 @@ use super::{RateMeter, Socket, TransportError};
 use crate::seal::{Direction, OpenCounts, Opener, Sealer, VideoKey, SEAL_OVERHEAD_BYTES};
 use crate::wire::{
     camera_index, parse, Control, Fragments, Frame, Message, ReceiverReport, RepairRequest,
-    WireConfig,
+    WireConfig, MAX_PARITY_GROUP,
 };
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -64,7 +64,7 @@ pub struct SenderConfig {
 pub enum ParityPolicy {
     /// None sent: every loss waits for a repair's round trip.
     Off,
-    /// One after every this many fragments (at least 1).
+    /// One after every this many fragments (1 to [`MAX_PARITY_GROUP`]).
     Every(u16),
     /// By the loss the viewer reports ([`parity_group_for_loss`]): none on
     /// a clean path, more the more is lost.
@@ -258,6 +258,11 @@ impl Pacer {
         }
         self.tokens -= len as f64;
         true
+    }
+
+    /// Whether `bytes` more would fit the wait.
+    fn has_room(&self, bytes: usize) -> bool {
+        self.queued_bytes + bytes <= self.max_queued_bytes
     }
 
     /// Queues a body; false when the wait is full.
@@ -555,7 +560,7 @@ impl VideoSender {
                     self.repair_budget_bytes =
                         (self.repair_budget_bytes + earned).min(MAX_REPAIR_BUDGET_BYTES);
                     if let Some(g) = group {
-                        self.send_parity(&fragments, datagrams, g, to)?;
+                        self.send_parity(&fragments, datagrams, g, to);
                     }
                 }
                 Ok(Transmit::Full) => {
@@ -593,30 +598,28 @@ impl VideoSender {
     }
 
     /// The parity of the group that fragment `sent - 1` ends (every `group`
-    /// fragments, and the frame's last), if it ends one. A parity the pace
-    /// or the socket has no room for is left out: repair still covers.
-    fn send_parity(
-        &mut self,
-        fragments: &Fragments<'_>,
-        sent: usize,
-        group: u16,
-        to: SocketAddr,
-    ) -> Result<(), TransportError> {
+    /// fragments, and the frame's last), if it ends one. Parity never
+    /// costs a fragment: it is left out when the pace's wait could not
+    /// then take the rest of the frame, or the socket has no room (repair
+    /// still covers); a socket error is counted and the frame goes on.
+    fn send_parity(&mut self, fragments: &Fragments<'_>, sent: usize, group: u16, to: SocketAddr) {
         let count = usize::from(fragments.fragment_count());
         let group = usize::from(group.max(1));
         if !sent.is_multiple_of(group) && sent != count {
-            return Ok(());
+            return;
         }
         let first = (sent - 1) / group * group;
         let mut body = std::mem::take(&mut self.parity_body);
         // Both fit u16: `sent` ≤ the fragment count.
         if fragments.parity_into(first as u16, (sent - first) as u16, &mut body) {
-            if let Transmit::Accepted = self.send_body(&body, to, false)? {
+            let datagram = self.link.config.wire.max_datagram_bytes;
+            let rest = (count - sent) * datagram + body.len() + SEAL_OVERHEAD_BYTES;
+            let room = self.pacer.as_ref().is_none_or(|p| p.has_room(rest));
+            if room && matches!(self.send_body(&body, to, false), Ok(Transmit::Accepted)) {
                 self.link.stats.parity_sent += 1;
             }
         }
         self.parity_body = body;
-        Ok(())
     }
 
     pub fn stats(&self) -> SenderStats {
@@ -634,7 +637,7 @@ impl Link {
     fn parity_group(&self) -> Option<u16> {
         match self.config.parity {
             ParityPolicy::Off => None,
-            ParityPolicy::Every(g) => Some(g.max(1)),
+            ParityPolicy::Every(g) => Some(g.clamp(1, MAX_PARITY_GROUP)),
             ParityPolicy::Auto => parity_group_for_loss(self.stats.loss_estimate),
         }
     }

@@ -697,7 +697,10 @@ fn through_a_lossy_path_parity_rebuilds_losses_without_a_round_trip() {
     let sent = sender.stats();
     assert_eq!(sent.parity_sent, 2 * u64::from(frames), "{sent:?}");
     assert!(counts.to_client.lost > 0, "{counts:?}");
+    // Parity did most of the work: fewer requests than fragments rebuilt
+    // (without parity every loss is a request).
     assert!(stats.rebuilt > 0, "{stats:?}");
+    assert!(stats.repair_requests < stats.rebuilt, "{stats:?}");
     assert_eq!(stats.lost, 0);
     eprintln!(
         "5 % loss: {} datagrams lost, {} fragments rebuilt from parity, {} sent again",

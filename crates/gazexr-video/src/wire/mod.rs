@@ -27,7 +27,7 @@
 //! 1       camera
 //! 2..6    frame_seq
 //! 6..8    the first fragment index it covers
-//! 8..10   how many fragments it covers (at least 1)
+//! 8..10   how many fragments it covers (1 to 64)
 //! 10..12  the frame's fragment count
 //! 12..16  the frame's payload bytes in all
 //! 16..    the XOR of the covered fragments' bodies after their 18-byte
@@ -79,6 +79,8 @@ const KIND_REPAIR_REQUEST: u8 = 4;
 const KIND_PARITY: u8 = 5;
 /// Bytes of a parity datagram's header, before the XOR.
 pub const PARITY_HEADER_BYTES: usize = 16;
+/// The most fragments one parity covers (a larger group is malformed).
+pub const MAX_PARITY_GROUP: u16 = 64;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum WireError {
@@ -411,8 +413,10 @@ pub struct ReceiverReport {
 /// A message from the viewer to `gazexr robot`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Control {
-    /// The viewer is here (sent every second): the robot sends its frames
-    /// to this datagram's source address. Carries the viewer's counts.
+    /// The viewer is here (sent every second; every quarter second while
+    /// the robot is silent or datagrams are lost): the robot sends its
+    /// frames to this datagram's source address. Carries the viewer's
+    /// counts.
     Hello(ReceiverReport),
     /// A frame of `camera` was lost: code the next one as a keyframe.
     KeyframeRequest {
@@ -578,6 +582,9 @@ fn parse_parity<'a>(r: &mut Reader<'a>) -> Result<ParityView<'a>, WireError> {
     let payload_bytes = r.u32()?;
     if covered == 0 || u32::from(first_index) + u32::from(covered) > u32::from(count) {
         return Err(WireError::Malformed("a parity past the fragment count"));
+    }
+    if covered > MAX_PARITY_GROUP {
+        return Err(WireError::Malformed("a parity over too many fragments"));
     }
     let xor = r.rest();
     if xor.len() <= META_BYTES {

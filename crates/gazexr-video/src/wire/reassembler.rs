@@ -38,7 +38,7 @@ use std::collections::VecDeque;
 
 use super::{
     camera_index, encode_meta, fragment_span, parse, xor_into, FragmentView, Frame, FrameMeta,
-    Message, ParityView, RepairRequest, DEFAULT_MAX_FRAME_BYTES,
+    Message, ParityView, RepairRequest, DEFAULT_MAX_FRAME_BYTES, META_BYTES,
 };
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -214,6 +214,9 @@ struct Slot {
     /// Parity that still misses two or more of its fragments: (first
     /// index, fragments covered, XOR).
     parities: Vec<(u16, u16, Vec<u8>)>,
+    /// A full fragment's bytes after its header, once a fragment before
+    /// the last told it: a parity's XOR must be as long.
+    chunk_bytes: Option<usize>,
 }
 
 /// What a fragment or a parity says of its frame's shape.
@@ -261,6 +264,7 @@ impl Slot {
             overtaken: false,
             asked_since_fragment: false,
             parities: Vec::new(),
+            chunk_bytes: None,
         }
     }
 
@@ -282,7 +286,14 @@ impl Slot {
             overtaken: true,
             asked_since_fragment: false,
             parities: Vec::new(),
+            chunk_bytes: None,
         }
+    }
+
+    /// Whether a parity's XOR is as long as this frame's fragments (when
+    /// known): one of another length rebuilds nothing true.
+    fn parity_fits(&self, xor_bytes: usize) -> bool {
+        self.chunk_bytes.is_none_or(|c| c == xor_bytes)
     }
 
     /// The fragments of `first .. first + covered` not in yet.
@@ -344,11 +355,16 @@ impl Slot {
         let due_below = if quiet_s >= ask_after_s || self.overtaken {
             usize::from(self.count)
         } else {
-            match (self.highest_index, parity_group) {
+            let due = match (self.highest_index, parity_group) {
                 (Some(h), Some(g)) if g > 0 => usize::from(h / g * g),
                 (Some(h), _) => usize::from(h),
                 (None, _) => return,
-            }
+            };
+            // A group whose parity came short of two is due now.
+            let kept_end = self.parities.iter().map(|(first, covered, _)| {
+                usize::from(first.saturating_add(*covered)).min(usize::from(self.count))
+            });
+            kept_end.fold(due, usize::max)
         };
         let request = |first_index, missing| RepairRequest {
             camera,
@@ -409,6 +425,13 @@ impl Slot {
         if f.meta.is_some() {
             self.meta = f.meta;
         }
+        if f.index + 1 < self.count {
+            let header = if f.index == 0 { META_BYTES } else { 0 };
+            self.chunk_bytes = Some(f.data.len() + header);
+            // Kept parity of another length is of no use.
+            let chunk = self.chunk_bytes;
+            self.parities.retain(|(.., x)| Some(x.len()) == chunk);
+        }
         self.last_fragment_s = now_s;
         self.received_fragments == self.count
     }
@@ -461,6 +484,11 @@ impl Default for CameraAssembly {
 /// Frames after the newest with parity that still expect it: the sender
 /// may have stopped (the loss it saw went away).
 const PARITY_EXPECTED_FRAMES: u32 = 2;
+
+/// Parity datagrams kept per frame, waiting for a second fragment of
+/// their group (the sender's groups are at least 4 fragments: 64 cover a
+/// frame of 256, over 300 kB).
+const MAX_KEPT_PARITIES: usize = 64;
 
 impl CameraAssembly {
     fn is_late(&self, frame_seq: u32) -> bool {
@@ -684,6 +712,18 @@ impl Reassembler {
     /// back here, the others from [`Reassembler::take_released`], which the
     /// caller drains after each push.
     pub fn push(&mut self, session_id: u64, f: &FragmentView<'_>, now_s: f64) -> Pushed {
+        self.push_fragment(session_id, f, now_s, false)
+    }
+
+    /// [`Reassembler::push`]; a `rebuilt` fragment (from parity) came with
+    /// another datagram, so it says nothing of the path's spacing.
+    fn push_fragment(
+        &mut self,
+        session_id: u64,
+        f: &FragmentView<'_>,
+        now_s: f64,
+        rebuilt: bool,
+    ) -> Pushed {
         if self.session_id != Some(session_id) {
             self.start_session(session_id);
         }
@@ -709,7 +749,7 @@ impl Reassembler {
         cam.counts.fragments += 1;
         // (Not the first after a request: that gap may be a round trip.)
         let after_request = std::mem::take(&mut slot.asked_since_fragment);
-        if slot.received_fragments > 0 && !after_request {
+        if slot.received_fragments > 0 && !after_request && !rebuilt {
             // The spacing of a frame's datagrams, quick to rise (a slow
             // path must not see losses in datagrams still on their way)
             // and slow to fall (a loss between two counts double: leaning
@@ -754,13 +794,18 @@ impl Reassembler {
             return Pushed::Malformed("a frame over the size limit");
         }
         // A group short of the frame's end tells the group's size.
+        let newest = cam
+            .parity
+            .map_or(p.frame_seq, |(_, seq)| seq.max(p.frame_seq));
         if p.first_index.saturating_add(p.covered) < p.count {
-            cam.parity = Some((p.covered, p.frame_seq));
+            cam.parity = Some((p.covered, newest));
         } else if let Some((_, seq)) = &mut cam.parity {
-            *seq = (*seq).max(p.frame_seq);
+            *seq = newest;
         }
         if cam.is_late(p.frame_seq) {
-            cam.counts.late += 1;
+            // Its frame came whole (the last group's parity follows the
+            // frame's last fragment): not a late fragment.
+            cam.counts.parity_unused += 1;
             return Pushed::Late;
         }
         let i = match cam.shaped_slot(p.into(), &config, now_s) {
@@ -768,6 +813,10 @@ impl Reassembler {
             Err(refused) => return refused.into(),
         };
         let slot = &mut cam.slots[i];
+        if !slot.parity_fits(p.xor.len()) {
+            cam.counts.malformed += 1;
+            return Pushed::Malformed("a parity of another length than its frame's fragments");
+        }
         match slot.missing_in(p.first_index, p.covered).count() {
             0 => {
                 cam.counts.parity_unused += 1;
@@ -782,13 +831,15 @@ impl Reassembler {
                 self.push_rebuilt(session_id, &body, now_s)
             }
             _ => {
-                // One kept per group, and no more bytes than the frame's
-                // payload (a peer's parity claims any count).
+                // One kept per group, at most MAX_KEPT_PARITIES, and no
+                // more bytes than the frame's payload or one parity (a
+                // peer's parity claims any count).
                 let kept: usize = slot.parities.iter().map(|(.., x)| x.len()).sum();
                 if slot
                     .parities
                     .iter()
                     .all(|(first, ..)| *first != p.first_index)
+                    && slot.parities.len() < MAX_KEPT_PARITIES
                     && kept + p.xor.len() <= slot.payload.len().max(p.xor.len())
                 {
                     slot.parities
@@ -835,13 +886,17 @@ impl Reassembler {
 
     /// A rebuilt fragment's body, taken as if it had come.
     fn push_rebuilt(&mut self, session_id: u64, body: &[u8], now_s: f64) -> Pushed {
-        match parse(body) {
-            Ok(Message::Fragment(f)) => {
-                self.cameras[camera_index(f.camera)].counts.rebuilt += 1;
-                self.push(session_id, &f, now_s)
-            }
-            _ => Pushed::Malformed("a rebuilt fragment that does not parse"),
+        let Ok(Message::Fragment(f)) = parse(body) else {
+            // The parity's camera is the body's second byte.
+            let camera = usize::from(body.get(1).is_some_and(|&c| c == 1));
+            self.cameras[camera].counts.malformed += 1;
+            return Pushed::Malformed("a rebuilt fragment that does not parse");
+        };
+        let pushed = self.push_fragment(session_id, &f, now_s, true);
+        if !matches!(pushed, Pushed::Malformed(_)) {
+            self.cameras[camera_index(f.camera)].counts.rebuilt += 1;
         }
+        pushed
     }
 
     /// Repair: slot `i` has every fragment; out in order.

@@ -983,3 +983,86 @@ fn a_malformed_parity_is_refused() {
         Pushed::Malformed("fragments of one frame disagree on its size")
     );
 }
+
+/// A parity ahead of its group's last fragment (a path that reorders) is
+/// kept, and rebuilds the one lost when the others come; a parity for a
+/// frame known only by its number opens it; one of another length than
+/// the frame's fragments is refused.
+#[test]
+fn a_parity_early_or_for_an_unheard_frame_still_rebuilds() {
+    let sent = frame(Eye::Right, 1, true, 5000);
+    let bodies = bodies(&sent);
+    let parity_bodies = parities(&sent, 4);
+    let mut r = Reassembler::new(ReassemblerConfig::default());
+    assert_eq!(
+        r.push_parity(1, &parity(&parity_bodies[0]), 0.0),
+        Pushed::Incomplete
+    );
+    r.push(1, &fragment(&bodies[0]), 0.0);
+    r.push(1, &fragment(&bodies[2]), 0.0);
+    // Fragment 1 lost; 3 completes the group's others: 1 is rebuilt.
+    assert_eq!(r.push(1, &fragment(&bodies[3]), 0.0), Pushed::Incomplete);
+    assert_eq!(r.counts(Eye::Right).rebuilt, 1);
+    match r.push(1, &fragment(&bodies[4]), 0.0) {
+        Pushed::Frame(f) => assert_eq!(f, sent),
+        other => panic!("{other:?}"),
+    }
+    // The last group's parity after its frame came whole: not late.
+    assert_eq!(
+        r.push_parity(1, &parity(&parity_bodies[1]), 0.0),
+        Pushed::Late
+    );
+    let counts = r.counts(Eye::Right);
+    assert_eq!((counts.late, counts.parity_unused), (0, 1));
+
+    // Frame 3 is heard of before frame 2 (a number gap): 2's parity of a
+    // lone fragment opens its slot and rebuilds it.
+    let two = frame(Eye::Right, 2, false, 300);
+    let three = frame(Eye::Right, 3, false, 300);
+    r.push(1, &fragment(&self::bodies(&three)[0]), 0.01);
+    let out = r.push_parity(1, &parity(&parities(&two, 4)[0]), 0.01);
+    assert_eq!(out, Pushed::Frame(two));
+    assert_eq!(r.take_released(), Some(three));
+
+    // A parity whose XOR is not a fragment's length.
+    let four = frame(Eye::Right, 4, false, 5000);
+    r.push(1, &fragment(&self::bodies(&four)[1]), 0.02);
+    let mut short = parities(&four, 4)[0].clone();
+    short.truncate(short.len() - 1);
+    assert_eq!(
+        r.push_parity(1, &parity(&short), 0.02),
+        Pushed::Malformed("a parity of another length than its frame's fragments")
+    );
+}
+
+/// In a frame's last group (no later fragment to tell of a hole), a
+/// parity short of two makes the holes due at once, not once the frame
+/// is quiet.
+#[test]
+fn a_parity_short_of_two_makes_its_holes_due() {
+    let mut r = Reassembler::new(ReassemblerConfig::default());
+    let first = frame(Eye::Left, 1, true, 5000);
+    push_all(&mut r, &bodies(&first), 0.0);
+    for p in parities(&first, 4) {
+        r.push_parity(1, &parity(&p), 0.0);
+    }
+    // Seven fragments with 4 to a group: 4-6 are the last group.
+    let sent = frame(Eye::Left, 2, false, 7000);
+    let bodies = bodies(&sent);
+    assert_eq!(bodies.len(), 7);
+    let parity_bodies = parities(&sent, 4);
+    for i in [0, 1, 2, 3, 4] {
+        r.push(1, &fragment(&bodies[i]), 0.010);
+    }
+    r.push_parity(1, &parity(&parity_bodies[0]), 0.010);
+    // 5 and 6 lost: the last group's parity is kept.
+    assert_eq!(
+        r.push_parity(1, &parity(&parity_bodies[1]), 0.010),
+        Pushed::Incomplete
+    );
+    let mut asked = Vec::new();
+    // Past the hole grace (1 ms), well before quiet (5 ms).
+    r.repairs_due(0.012, &mut asked);
+    assert_eq!(asked.len(), 1, "{asked:?}");
+    assert_eq!((asked[0].first_index, asked[0].missing), (0, 0b110_0000));
+}
