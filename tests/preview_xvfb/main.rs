@@ -1806,6 +1806,9 @@ fn the_cameras_cross_the_lossy_video_link_sealed_and_foveated() {
         "video link at 5 % loss: the viewer showed {shown:?} frames by each status line; \
          {forged} forged and {replayed} replayed datagrams refused; proxy {counts:?}"
     );
+    if let Some(line) = robot_text.lines().rfind(|l| l.contains(" video ")) {
+        eprintln!("gazexr robot's last status line: {line}");
+    }
     // New frames through the loss (two cameras at the fake grabbers'
     // rate): the count grows over every two seconds. (A status line
     // repeats the count when the viewer's hello, which carries it, was
