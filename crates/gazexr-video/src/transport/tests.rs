@@ -791,3 +791,38 @@ fn auto_parity_follows_the_loss_the_viewer_reports() {
     assert_eq!(parity, vec![]);
     assert_eq!(sender.stats().parity_group, None);
 }
+
+/// Parity never costs a fragment: in a pace's wait that holds the frame
+/// but not a parity after each of its fragments, parity is left out and
+/// the frame goes whole.
+#[test]
+fn parity_gives_way_to_its_frame_in_the_paces_wait() {
+    let config = SenderConfig {
+        // 2 Mbit/s with 150 ms of wait: 37.5 kB.
+        pace_bits_s: Some(2.0e6),
+        parity: ParityPolicy::Every(1),
+        ..unspaced()
+    };
+    let mut sender = VideoSender::bind(loopback(), Some(key()), config).expect("binds");
+    let robot = sender.local_addr().expect("bound");
+    let mut receiver =
+        VideoReceiver::connect(robot, Some(key()), ReceiverConfig::default()).expect("connects");
+    assert!(pump(&mut sender, &mut receiver, |s, _| s
+        .viewer()
+        .is_some()));
+    take_keyframe_wishes(&mut sender);
+    // 30 kB: 26 fragments, and as many parity bodies would be 31 kB more.
+    send(&mut sender, Eye::Left, 0, true, 30_000);
+    let stats = sender.stats();
+    assert_eq!(stats.frames_cut_short, 0, "{stats:?}");
+    assert!(stats.parity_sent > 0 && stats.parity_sent < 26, "{stats:?}");
+    let mut taken = None;
+    assert!(pump(&mut sender, &mut receiver, |_, r| {
+        taken = taken.take().or_else(|| r.take_frame(Eye::Left));
+        taken.is_some()
+    }));
+    assert_eq!(
+        taken.map(|f| f.frame),
+        Some(frame(Eye::Left, 0, true, 30_000))
+    );
+}
