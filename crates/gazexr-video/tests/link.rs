@@ -14,8 +14,8 @@ use gazexr_core::stereo::Eye;
 use gazexr_video::proxy::{Impairment, ImpairmentProxy, ProxyConfig, ProxyCounts};
 use gazexr_video::seal::VideoKey;
 use gazexr_video::transport::{
-    ReceiverConfig, ReceiverStats, SendOutcome, SenderConfig, SenderStats, VideoReceiver,
-    VideoSender,
+    ParityPolicy, ReceiverConfig, ReceiverStats, SendOutcome, SenderConfig, SenderStats,
+    VideoReceiver, VideoSender,
 };
 use gazexr_video::wire::{Frame, FrameMeta};
 
@@ -173,8 +173,10 @@ fn run(config: ProxyConfig) -> Outcome {
     // Both cameras' keyframes at once: this sender marks a frame a
     // keyframe only when asked, so a spaced request would hold back the
     // right camera's first frame (a real encoder's first frame is one).
+    // No parity: these runs count repairs (parity has its own tests).
     let unspaced = SenderConfig {
         keyframe_spacing: Duration::ZERO,
+        parity: ParityPolicy::Off,
         ..SenderConfig::default()
     };
     let sender = VideoSender::bind(loopback, Some(key()), unspaced).expect("binds");

@@ -8,6 +8,7 @@
 use gazexr_core::{Fovea, FoveaLayout};
 use gazexr_video::bench::link::{run_link_bench, LinkBenchConfig, LinkFrame, LinkSettings};
 use gazexr_video::codec::EncoderSettings;
+use gazexr_video::transport::{ParityPolicy, SenderConfig};
 use glam::DVec2;
 use image::{Rgb, RgbImage};
 
@@ -56,6 +57,12 @@ fn at_5_percent_loss_the_picture_keeps_updating_by_repairs_or_keyframes() {
         settings: LinkSettings {
             loss_fractions: vec![0.05],
             keyframe_only_loss_fractions: vec![0.05],
+            // Repair against keyframes alone: parity (its own tests in
+            // transport/tests.rs) would rebuild most losses before either.
+            sender: SenderConfig {
+                parity: ParityPolicy::Off,
+                ..SenderConfig::default()
+            },
             ..LinkSettings::default()
         },
         encoder: EncoderSettings {

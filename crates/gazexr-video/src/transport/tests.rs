@@ -200,7 +200,12 @@ fn a_repair_for_a_frame_the_sender_never_sent_brings_a_keyframe() {
 #[test]
 fn through_a_lossy_path_repairs_bring_every_frame_in_order() {
     use crate::proxy::{Impairment, ImpairmentProxy, ProxyConfig};
-    let mut sender = VideoSender::bind(loopback(), Some(key()), unspaced()).expect("binds");
+    // Repairs alone (parity would rebuild most losses first).
+    let config = SenderConfig {
+        parity: ParityPolicy::Off,
+        ..unspaced()
+    };
+    let mut sender = VideoSender::bind(loopback(), Some(key()), config).expect("binds");
     let path = Impairment {
         delay: Duration::from_millis(2),
         loss: 0.05,
