@@ -187,7 +187,8 @@ pub struct Fragments<'a> {
     frame: &'a Frame,
     count: u16,
     next: u16,
-    first_chunk_bytes: usize,
+    /// A fragment's bytes after its header (fragment 0's metadata and
+    /// data, or another's data).
     chunk_bytes: usize,
 }
 
@@ -212,7 +213,6 @@ impl<'a> Fragments<'a> {
             frame,
             count,
             next: 0,
-            first_chunk_bytes,
             chunk_bytes,
         })
     }
@@ -240,31 +240,25 @@ impl<'a> Fragments<'a> {
             return false;
         }
         let payload = &self.frame.payload;
-        let (offset, len) = if index == 0 {
-            (0, self.first_chunk_bytes)
-        } else {
-            let i = usize::from(index) - 1;
-            (
-                self.first_chunk_bytes + i * self.chunk_bytes,
-                self.chunk_bytes,
-            )
+        // Within the payload for every index below the count (`new`).
+        let Some((offset, len)) = fragment_span(index, self.chunk_bytes, payload.len()) else {
+            return false;
         };
-        let end = (offset + len).min(payload.len());
-        let offset = offset.min(end);
         let meta = &self.frame.meta;
-        body.clear();
-        body.push(KIND_FRAGMENT);
-        body.push(camera_byte(meta.camera));
-        body.extend_from_slice(&meta.frame_seq.to_le_bytes());
-        body.extend_from_slice(&index.to_le_bytes());
-        body.extend_from_slice(&self.count.to_le_bytes());
         // Both fit u32: checked in `new`.
-        body.extend_from_slice(&(payload.len() as u32).to_le_bytes());
-        body.extend_from_slice(&(offset as u32).to_le_bytes());
+        let header = FragmentHeader {
+            camera: meta.camera,
+            frame_seq: meta.frame_seq,
+            index,
+            count: self.count,
+            payload_bytes: payload.len() as u32,
+            offset: offset as u32,
+        };
+        header.write(body);
         if index == 0 {
             encode_meta(meta, body);
         }
-        body.extend_from_slice(&payload[offset..end]);
+        body.extend_from_slice(&payload[offset..offset + len]);
         true
     }
 }
@@ -325,6 +319,30 @@ pub struct ParityView<'a> {
     pub xor: &'a [u8],
 }
 
+/// A fragment's first [`FRAGMENT_HEADER_BYTES`].
+struct FragmentHeader {
+    camera: Eye,
+    frame_seq: u32,
+    index: u16,
+    count: u16,
+    payload_bytes: u32,
+    offset: u32,
+}
+
+impl FragmentHeader {
+    /// Into `body`, cleared first.
+    fn write(&self, body: &mut Vec<u8>) {
+        body.clear();
+        body.push(KIND_FRAGMENT);
+        body.push(camera_byte(self.camera));
+        body.extend_from_slice(&self.frame_seq.to_le_bytes());
+        body.extend_from_slice(&self.index.to_le_bytes());
+        body.extend_from_slice(&self.count.to_le_bytes());
+        body.extend_from_slice(&self.payload_bytes.to_le_bytes());
+        body.extend_from_slice(&self.offset.to_le_bytes());
+    }
+}
+
 /// Where fragment `index` of a frame of `payload_bytes` lies in its
 /// payload, for fragments of `chunk` bytes after their header (fragment
 /// 0's metadata takes its first [`META_BYTES`]); `None` past the payload.
@@ -357,14 +375,16 @@ impl ParityView<'_> {
         if index >= self.count || len > xor_of_others.len() {
             return false;
         }
-        body.clear();
-        body.push(KIND_FRAGMENT);
-        body.push(camera_byte(self.camera));
-        body.extend_from_slice(&self.frame_seq.to_le_bytes());
-        body.extend_from_slice(&index.to_le_bytes());
-        body.extend_from_slice(&self.count.to_le_bytes());
-        body.extend_from_slice(&self.payload_bytes.to_le_bytes());
-        body.extend_from_slice(&(offset as u32).to_le_bytes());
+        let header = FragmentHeader {
+            camera: self.camera,
+            frame_seq: self.frame_seq,
+            index,
+            count: self.count,
+            payload_bytes: self.payload_bytes,
+            // Within a u32 payload.
+            offset: offset as u32,
+        };
+        header.write(body);
         body.extend_from_slice(&xor_of_others[..len]);
         true
     }

@@ -724,15 +724,11 @@ impl Reassembler {
         now_s: f64,
         rebuilt: bool,
     ) -> Pushed {
-        if self.session_id != Some(session_id) {
-            self.start_session(session_id);
-        }
         let config = self.config;
-        let cam = &mut self.cameras[camera_index(f.camera)];
-        if f.payload_bytes as usize > config.max_frame_bytes {
-            cam.counts.malformed += 1;
-            return Pushed::Malformed("a frame over the size limit");
-        }
+        let cam = match self.camera_of(session_id, f.camera, f.payload_bytes) {
+            Ok(cam) => cam,
+            Err(refused) => return refused.into(),
+        };
         if cam.is_late(f.frame_seq) {
             cam.counts.late += 1;
             return Pushed::Late;
@@ -779,20 +775,36 @@ impl Reassembler {
         self.complete_in_order(f.camera, i, meta, now_s)
     }
 
+    /// The assembly of `camera` for a datagram of sender session
+    /// `session_id` (a new session starts afresh) whose frame is
+    /// `payload_bytes` long; refused over the size limit.
+    fn camera_of(
+        &mut self,
+        session_id: u64,
+        camera: Eye,
+        payload_bytes: u32,
+    ) -> Result<&mut CameraAssembly, Refused> {
+        if self.session_id != Some(session_id) {
+            self.start_session(session_id);
+        }
+        let cam = &mut self.cameras[camera_index(camera)];
+        if payload_bytes as usize > self.config.max_frame_bytes {
+            cam.counts.malformed += 1;
+            return Err(Refused::Malformed("a frame over the size limit"));
+        }
+        Ok(cam)
+    }
+
     /// Takes a parity datagram (see [`Reassembler::push`]): when one of
     /// the fragments it covers is missing, that fragment is rebuilt and
     /// taken as if it had come; with two or more missing it is kept for
     /// the fragments (or repairs) still to come.
     pub fn push_parity(&mut self, session_id: u64, p: &ParityView<'_>, now_s: f64) -> Pushed {
-        if self.session_id != Some(session_id) {
-            self.start_session(session_id);
-        }
         let config = self.config;
-        let cam = &mut self.cameras[camera_index(p.camera)];
-        if p.payload_bytes as usize > config.max_frame_bytes {
-            cam.counts.malformed += 1;
-            return Pushed::Malformed("a frame over the size limit");
-        }
+        let cam = match self.camera_of(session_id, p.camera, p.payload_bytes) {
+            Ok(cam) => cam,
+            Err(refused) => return refused.into(),
+        };
         // A group short of the frame's end tells the group's size.
         let newest = cam
             .parity
