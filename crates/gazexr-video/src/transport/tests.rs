@@ -197,12 +197,20 @@ fn a_repair_for_a_frame_the_sender_never_sent_brings_a_keyframe() {
     assert!(!sender.take_keyframe_request(Eye::Right));
 }
 
-#[test]
-fn through_a_lossy_path_repairs_bring_every_frame_in_order() {
+/// What crossed a 2 ms path losing 5 % each way.
+struct LossyRun {
+    sender: VideoSender,
+    receiver: VideoReceiver,
+    proxy: crate::proxy::ProxyCounts,
+}
+
+/// 40 frames of five fragments (at 5 % loss one in four loses one), one
+/// every 15 ms, from a sender set by `parity` through a proxy seeded with
+/// `seed`: each frame arrives, in order, byte for byte.
+fn through_a_lossy_path(parity: ParityPolicy, seed: u64) -> LossyRun {
     use crate::proxy::{Impairment, ImpairmentProxy, ProxyConfig};
-    // Repairs alone (parity would rebuild most losses first).
     let config = SenderConfig {
-        parity: ParityPolicy::Off,
+        parity,
         ..unspaced()
     };
     let mut sender = VideoSender::bind(loopback(), Some(key()), config).expect("binds");
@@ -214,7 +222,7 @@ fn through_a_lossy_path_repairs_bring_every_frame_in_order() {
     let proxy = ImpairmentProxy::start(
         loopback(),
         sender.local_addr().expect("bound"),
-        ProxyConfig::symmetric(path, 7),
+        ProxyConfig::symmetric(path, seed),
     )
     .expect("proxy");
     let mut receiver =
@@ -227,7 +235,6 @@ fn through_a_lossy_path_repairs_bring_every_frame_in_order() {
     let frames = 40u32;
     let mut taken = Vec::new();
     for seq in 0..frames {
-        // Five fragments each: at 5 % loss, one frame in four loses one.
         send(&mut sender, Eye::Left, seq, seq == 0, 5500);
         let next = Instant::now() + Duration::from_millis(15);
         while Instant::now() < next {
@@ -242,26 +249,27 @@ fn through_a_lossy_path_repairs_bring_every_frame_in_order() {
         taken.extend(std::iter::from_fn(|| r.take_frame(Eye::Left)));
         taken.len() == frames as usize
     }));
-    let seqs: Vec<u32> = taken.iter().map(|f| f.frame.meta.frame_seq).collect();
-    assert_eq!(seqs, (0..frames).collect::<Vec<_>>());
-    for f in &taken {
-        assert_eq!(
-            f.frame,
-            frame(
-                Eye::Left,
-                f.frame.meta.frame_seq,
-                f.frame.meta.frame_seq == 0,
-                5500
-            )
-        );
+    for (f, seq) in taken.iter().zip(0..) {
+        assert_eq!(f.frame, frame(Eye::Left, seq, seq == 0, 5500));
     }
-    let counts = proxy.stop();
-    let stats = receiver.stats().cameras[0];
-    assert!(counts.to_client.lost > 0, "{counts:?}");
+    let proxy = proxy.stop();
+    assert!(proxy.to_client.lost > 0, "{proxy:?}");
+    LossyRun {
+        sender,
+        receiver,
+        proxy,
+    }
+}
+
+#[test]
+fn through_a_lossy_path_repairs_bring_every_frame_in_order() {
+    // Repairs alone (parity would rebuild most losses first).
+    let mut run = through_a_lossy_path(ParityPolicy::Off, 7);
+    let stats = run.receiver.stats().cameras[0];
     assert!(stats.assembly.repaired > 0);
     assert_eq!(stats.assembly.lost, 0);
-    assert!(sender.stats().fragments_resent >= stats.assembly.repaired);
-    assert!(!sender.take_keyframe_request(Eye::Left));
+    assert!(run.sender.stats().fragments_resent >= stats.assembly.repaired);
+    assert!(!run.sender.take_keyframe_request(Eye::Left));
 }
 
 /// One end of the link played by a bare socket and the sealer of its
@@ -652,56 +660,11 @@ fn a_paced_sender_keeps_its_pace_and_its_counters_in_order() {
 
 #[test]
 fn through_a_lossy_path_parity_rebuilds_losses_without_a_round_trip() {
-    use crate::proxy::{Impairment, ImpairmentProxy, ProxyConfig};
-    let config = SenderConfig {
-        parity: ParityPolicy::Every(4),
-        ..unspaced()
-    };
-    let mut sender = VideoSender::bind(loopback(), Some(key()), config).expect("binds");
-    let path = Impairment {
-        delay: Duration::from_millis(2),
-        loss: 0.05,
-        ..Impairment::default()
-    };
-    let proxy = ImpairmentProxy::start(
-        loopback(),
-        sender.local_addr().expect("bound"),
-        ProxyConfig::symmetric(path, 11),
-    )
-    .expect("proxy");
-    let mut receiver =
-        VideoReceiver::connect(proxy.listen_addr(), Some(key()), ReceiverConfig::default())
-            .expect("connects");
-    assert!(pump(&mut sender, &mut receiver, |s, _| s
-        .viewer()
-        .is_some()));
-    take_keyframe_wishes(&mut sender);
-    let frames = 40u32;
-    let mut taken = Vec::new();
-    for seq in 0..frames {
-        // Five fragments, two groups: two parity datagrams a frame.
-        send(&mut sender, Eye::Left, seq, seq == 0, 5500);
-        let next = Instant::now() + Duration::from_millis(15);
-        while Instant::now() < next {
-            sender.poll(Duration::ZERO).expect("sender polls");
-            receiver
-                .poll(Duration::from_millis(1))
-                .expect("receiver polls");
-            taken.extend(std::iter::from_fn(|| receiver.take_frame(Eye::Left)));
-        }
-    }
-    assert!(pump(&mut sender, &mut receiver, |_, r| {
-        taken.extend(std::iter::from_fn(|| r.take_frame(Eye::Left)));
-        taken.len() == frames as usize
-    }));
-    for (f, seq) in taken.iter().zip(0..) {
-        assert_eq!(f.frame, frame(Eye::Left, seq, seq == 0, 5500));
-    }
-    let counts = proxy.stop();
-    let stats = receiver.stats().cameras[0].assembly;
-    let sent = sender.stats();
-    assert_eq!(sent.parity_sent, 2 * u64::from(frames), "{sent:?}");
-    assert!(counts.to_client.lost > 0, "{counts:?}");
+    // Five fragments, two groups: two parity datagrams a frame.
+    let run = through_a_lossy_path(ParityPolicy::Every(4), 11);
+    let stats = run.receiver.stats().cameras[0].assembly;
+    let sent = run.sender.stats();
+    assert_eq!(sent.parity_sent, 2 * 40, "{sent:?}");
     // Parity did most of the work: fewer requests than fragments rebuilt
     // (without parity every loss is a request).
     assert!(stats.rebuilt > 0, "{stats:?}");
@@ -709,7 +672,7 @@ fn through_a_lossy_path_parity_rebuilds_losses_without_a_round_trip() {
     assert_eq!(stats.lost, 0);
     eprintln!(
         "5 % loss: {} datagrams lost, {} fragments rebuilt from parity, {} sent again",
-        counts.to_client.lost, stats.rebuilt, sent.fragments_resent
+        run.proxy.to_client.lost, stats.rebuilt, sent.fragments_resent
     );
 }
 
