@@ -58,7 +58,7 @@ struct VideoArgs {
     /// link's rows: `inset` (the whole image squeezed, the fovea's square
     /// beside it) or `separable` (one warp); the other gets a row too.
     /// Default: the config's `link.foveation`.
-    #[arg(long, value_name = "LAYOUT", value_parser = parse_layout)]
+    #[arg(long, value_name = "LAYOUT", value_parser = str::parse::<gazexr_core::FoveaLayout>)]
     foveation: Option<gazexr_core::FoveaLayout>,
     /// Seconds of video per camera.
     #[arg(long, value_name = "S")]
@@ -68,14 +68,6 @@ struct VideoArgs {
     /// memory, about 0.14 GB a second at 1024×768); 0: no link rows.
     #[arg(long, value_name = "S")]
     link_seconds: Option<f64>,
-}
-
-fn parse_layout(text: &str) -> Result<gazexr_core::FoveaLayout, String> {
-    match text {
-        "inset" => Ok(gazexr_core::FoveaLayout::Inset),
-        "separable" => Ok(gazexr_core::FoveaLayout::Separable),
-        _ => Err(format!("`{text}`: inset or separable")),
-    }
 }
 
 pub fn run(args: BenchArgs) -> anyhow::Result<()> {

@@ -350,6 +350,49 @@ pub enum FoveaLayout {
     Inset,
 }
 
+impl FoveaLayout {
+    /// The coded image's size for a fovea of `radius_px` at a `fraction`
+    /// squeeze ([`coded_size_px`], [`inset_coded_size_px`]).
+    pub fn coded_size_px(
+        self,
+        source_size_px: [u32; 2],
+        fraction: f64,
+        radius_px: f32,
+    ) -> [u32; 2] {
+        match self {
+            FoveaLayout::Separable => coded_size_px(source_size_px, fraction),
+            FoveaLayout::Inset => inset_coded_size_px(source_size_px, fraction, radius_px),
+        }
+    }
+
+    /// The other layout (the video bench codes both).
+    pub fn other(self) -> Self {
+        match self {
+            FoveaLayout::Separable => FoveaLayout::Inset,
+            FoveaLayout::Inset => FoveaLayout::Separable,
+        }
+    }
+
+    /// Its name in the config (`link.foveation`) and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            FoveaLayout::Separable => "separable",
+            FoveaLayout::Inset => "inset",
+        }
+    }
+}
+
+impl std::str::FromStr for FoveaLayout {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Self, String> {
+        [FoveaLayout::Inset, FoveaLayout::Separable]
+            .into_iter()
+            .find(|l| l.name() == text)
+            .ok_or_else(|| format!("`{text}`: inset or separable"))
+    }
+}
+
 /// The fovea's crop in the [`FoveaLayout::Inset`] layout: a square of the
 /// source copied at full density into the coded image, right of the base,
 /// shown within a disc around the fovea's centre that fades into the base
@@ -460,18 +503,31 @@ impl FoveaWarp {
         fovea: &Fovea,
     ) -> Self {
         let (centre_px, radius_px) = fovea.to_f32();
+        let coded = layout.coded_size_px(source_size_px, fraction, radius_px);
+        // The size is the layout's own, so the crop always has its room.
+        Self::from_metadata(layout, source_size_px, coded, centre_px, radius_px)
+            .unwrap_or_else(|| Self::uniform(source_size_px, coded))
+    }
+
+    /// The warp a frame's metadata describes: its layout, the source and
+    /// coded sizes, the fovea's centre and radius. `None` for an inset
+    /// with no room for its crop ([`FoveaWarp::inset_for`]).
+    pub fn from_metadata(
+        layout: FoveaLayout,
+        source_size_px: [u32; 2],
+        coded_size_px: [u32; 2],
+        centre_px: [f32; 2],
+        radius_px: f32,
+    ) -> Option<Self> {
         match layout {
-            FoveaLayout::Separable => Self::new(
+            FoveaLayout::Separable => Some(Self::new(
                 source_size_px,
-                coded_size_px(source_size_px, fraction),
+                coded_size_px,
                 centre_px,
                 radius_px,
-            ),
+            )),
             FoveaLayout::Inset => {
-                let coded = inset_coded_size_px(source_size_px, fraction, radius_px);
-                // The size is this layout's own, so it always fits.
-                Self::inset_for(source_size_px, coded, centre_px, radius_px)
-                    .unwrap_or_else(|| Self::uniform(source_size_px, coded))
+                Self::inset_for(source_size_px, coded_size_px, centre_px, radius_px)
             }
         }
     }

@@ -72,13 +72,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                     _ => return Err(format!("effort {value}: low, medium or high").into()),
                 }
             }
-            "layout" => {
-                config.layout = match value {
-                    "inset" => FoveaLayout::Inset,
-                    "separable" => FoveaLayout::Separable,
-                    _ => return Err(format!("layout {value}: inset or separable").into()),
-                }
-            }
+            "layout" => config.layout = value.parse::<FoveaLayout>()?,
             "photos" => config.photos = value.split(',').map(Into::into).collect(),
             _ => return Err(format!("unknown key {key}").into()),
         }

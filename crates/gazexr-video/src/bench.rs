@@ -25,9 +25,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use gazexr_core::fovea::{
-    coded_size_px, inset_coded_size_px, radius_px, FoveaLayout, DEFAULT_FOVEA_RADIUS_DEG,
-};
+use gazexr_core::fovea::{coded_size_px, radius_px, FoveaLayout, DEFAULT_FOVEA_RADIUS_DEG};
 use gazexr_core::{CameraIntrinsics, Fovea, FoveaWarp};
 use image::RgbImage;
 
@@ -500,7 +498,11 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
     Ok(VideoBenchReport {
         photos: paths,
         size_px: config.size_px,
-        coded_size_px: layout_coded_size_px(config, config.layout, fovea_radius_px),
+        coded_size_px: config.layout.coded_size_px(
+            config.size_px,
+            config.coded_fraction,
+            fovea_radius_px as f32,
+        ),
         frame_rate_hz: config.frame_rate_hz,
         frames_per_camera: frames,
         fovea_radius_px,
@@ -598,27 +600,6 @@ fn h264_settings(config: &VideoBenchConfig) -> EncoderSettings {
     }
 }
 
-/// The coded image's size of `layout` in this bench.
-fn layout_coded_size_px(
-    config: &VideoBenchConfig,
-    layout: FoveaLayout,
-    radius_px: f64,
-) -> [u32; 2] {
-    match layout {
-        FoveaLayout::Separable => coded_size_px(config.size_px, config.coded_fraction),
-        FoveaLayout::Inset => {
-            inset_coded_size_px(config.size_px, config.coded_fraction, radius_px as f32)
-        }
-    }
-}
-
-pub fn layout_name(layout: FoveaLayout) -> &'static str {
-    match layout {
-        FoveaLayout::Separable => "separable",
-        FoveaLayout::Inset => "inset",
-    }
-}
-
 fn lanes(
     config: &VideoBenchConfig,
     coded: [u32; 2],
@@ -648,23 +629,18 @@ fn lanes(
         settings,
         Some(LaneWarp::Downscale(coded)),
     )?);
-    let other = match config.layout {
-        FoveaLayout::Inset => FoveaLayout::Separable,
-        FoveaLayout::Separable => FoveaLayout::Inset,
-    };
     for (kind, layout) in [
         (RowKind::H264Foveated, config.layout),
-        (RowKind::H264FoveatedOtherLayout, other),
+        (RowKind::H264FoveatedOtherLayout, config.layout.other()),
     ] {
-        let size = layout_coded_size_px(config, layout, fovea_radius_px);
+        let size = layout.coded_size_px(
+            config.size_px,
+            config.coded_fraction,
+            fovea_radius_px as f32,
+        );
         lanes.push(Lane::h264(
             kind,
-            &format!(
-                "H.264 foveated {} {}×{}",
-                layout_name(layout),
-                size[0],
-                size[1]
-            ),
+            &format!("H.264 foveated {} {}×{}", layout.name(), size[0], size[1]),
             settings,
             Some(LaneWarp::Foveated(layout, config.coded_fraction)),
         )?);

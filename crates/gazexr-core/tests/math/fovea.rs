@@ -300,6 +300,19 @@ fn the_identity_is_exact_in_f32() {
 #[test]
 fn the_default_inset_is_a_144_px_square_beside_a_416_by_304_base() {
     assert_eq!(inset_coded_size_px(SOURCE, 0.4, 63.55), [560, 304]);
+    assert_eq!(
+        FoveaLayout::Inset.coded_size_px(SOURCE, 0.4, 63.55),
+        [560, 304]
+    );
+    assert_eq!(
+        FoveaLayout::Separable.coded_size_px(SOURCE, 0.4, 63.55),
+        [416, 304]
+    );
+    for layout in [FoveaLayout::Inset, FoveaLayout::Separable] {
+        assert_eq!(layout.name().parse::<FoveaLayout>(), Ok(layout));
+        assert_ne!(layout.other(), layout);
+    }
+    assert!("warp".parse::<FoveaLayout>().is_err());
     let fovea = Fovea {
         centre_px: DVec2::new(301.3, 222.7),
         radius_px: 63.55,

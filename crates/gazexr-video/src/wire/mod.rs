@@ -166,10 +166,7 @@ impl FrameMeta {
         let source = [self.source_width_px, self.source_height_px];
         let coded = [self.coded_width_px, self.coded_height_px];
         let (centre, radius) = (self.fovea_centre_px, self.fovea_radius_px);
-        match self.layout {
-            FoveaLayout::Separable => Some(FoveaWarp::new(source, coded, centre, radius)),
-            FoveaLayout::Inset => FoveaWarp::inset_for(source, coded, centre, radius),
-        }
+        FoveaWarp::from_metadata(self.layout, source, coded, centre, radius)
     }
 }
 
