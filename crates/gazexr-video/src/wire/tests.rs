@@ -880,6 +880,16 @@ fn parities(frame: &Frame, group: u16) -> Vec<Vec<u8>> {
         .collect()
 }
 
+/// Frame 1 of the left camera whole, then its parity with 4 fragments
+/// to a group: late, but it tells the reassembler the group's size.
+fn teach_a_group_of_4(r: &mut Reassembler) {
+    let first = frame(Eye::Left, 1, true, 5000);
+    push_all(r, &bodies(&first), 0.0);
+    for p in parities(&first, 4) {
+        assert_eq!(r.push_parity(1, &parity(&p), 0.0), Pushed::Late);
+    }
+}
+
 fn parity(body: &[u8]) -> ParityView<'_> {
     match parse(body) {
         Ok(Message::Parity(p)) => p,
@@ -926,11 +936,7 @@ fn a_groups_parity_rebuilds_any_one_lost_fragment() {
 #[test]
 fn a_parity_short_of_two_waits_for_a_repair_of_one() {
     let mut r = Reassembler::new(ReassemblerConfig::default());
-    let first = frame(Eye::Left, 1, true, 5000);
-    push_all(&mut r, &bodies(&first), 0.0);
-    for p in parities(&first, 4) {
-        assert_eq!(r.push_parity(1, &parity(&p), 0.0), Pushed::Late);
-    }
+    teach_a_group_of_4(&mut r);
     let sent = frame(Eye::Left, 2, false, 5000);
     let bodies = bodies(&sent);
     assert_eq!(bodies.len(), 5);
@@ -1041,11 +1047,7 @@ fn a_parity_early_or_for_an_unheard_frame_still_rebuilds() {
 #[test]
 fn a_parity_short_of_two_makes_its_holes_due() {
     let mut r = Reassembler::new(ReassemblerConfig::default());
-    let first = frame(Eye::Left, 1, true, 5000);
-    push_all(&mut r, &bodies(&first), 0.0);
-    for p in parities(&first, 4) {
-        r.push_parity(1, &parity(&p), 0.0);
-    }
+    teach_a_group_of_4(&mut r);
     // Seven fragments with 4 to a group: 4-6 are the last group.
     let sent = frame(Eye::Left, 2, false, 7000);
     let bodies = bodies(&sent);
