@@ -40,7 +40,7 @@ use link::{
     run_link_bench, Latency, LinkBenchConfig, LinkFrame, LinkRow, LinkSettings, FRAMES_AT_A_CUT,
 };
 use quality::{disc_mask, region_sums, RegionSums};
-use scene::{Scene, SceneConfig, SensorNoise};
+use scene::{Scene, SceneConfig, SensorNoise, StereoFrame};
 
 /// Where the default photographs are: Debian's `lomiri-wallpapers-16.04`
 /// (bookworm and later) installs them here, 2-5k px photographs under
@@ -416,14 +416,7 @@ pub fn resolve_photos(photos: &[PathBuf]) -> Result<Vec<PathBuf>, BenchError> {
 /// Runs the bench; progress goes to the log (`info`).
 pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, BenchError> {
     let [w, h] = config.size_px;
-    let frames = (config.duration_s * config.frame_rate_hz).round();
-    if frames.is_nan() || frames < 1.0 || w < 16 || h < 16 || w % 2 != 0 || h % 2 != 0 {
-        return Err(BenchError::Config(format!(
-            "{w}×{h} px for {} s at {} Hz",
-            config.duration_s, config.frame_rate_hz
-        )));
-    }
-    let frames = frames as u32;
+    let frames = frame_count(config)?;
     let paths = resolve_photos(&config.photos)?;
     log::info!("video bench: reading {} photographs", paths.len());
     let photos = read_photos(&paths)?;
@@ -454,24 +447,9 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
     for k in 0..frames {
         let frame = scene.next_frame();
         let fovea = foveas(&frame.gaze_px);
-        for (camera_index, image) in frame.images.iter().enumerate() {
-            let fovea = &fovea[camera_index];
-            let masks = (k % every == 0).then(|| {
-                let inside = disc_mask(config.size_px, fovea.centre_px.to_array(), fovea.radius_px);
-                let outside: Vec<bool> = inside.iter().map(|m| !m).collect();
-                (inside, outside)
-            });
-            let masks = masks.as_ref().map(|(i, o)| [i.as_slice(), o.as_slice()]);
-            for lane in &mut lanes {
-                lane.code(camera_index, image, fovea, masks)?;
-            }
-        }
+        code_both_cameras(&mut lanes, &frame, &fovea, k % every == 0)?;
         if link_frames.len() < link_frames_wanted {
-            link_frames.push(LinkFrame {
-                images: frame.images,
-                fovea,
-                cut: frame.cut,
-            });
+            link_frames.push(LinkFrame::of(frame, fovea));
         }
         if (k + 1) % progress_every == 0 || k + 1 == frames {
             log::info!(
@@ -484,11 +462,7 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
     while link_frames.len() < link_frames_wanted {
         let frame = scene.next_frame();
         let fovea = foveas(&frame.gaze_px);
-        link_frames.push(LinkFrame {
-            images: frame.images,
-            fovea,
-            cut: frame.cut,
-        });
+        link_frames.push(LinkFrame::of(frame, fovea));
     }
     let link_rows = link_rows(config, &link_frames)?;
     drop(link_frames);
@@ -511,6 +485,44 @@ pub fn run_video_bench(config: &VideoBenchConfig) -> Result<VideoBenchReport, Be
         link: config.link.clone(),
         link_rows,
     })
+}
+
+/// The frames per camera the codec rows code; refused for a run of none
+/// or an image H.264 cannot code.
+fn frame_count(config: &VideoBenchConfig) -> Result<u32, BenchError> {
+    let [w, h] = config.size_px;
+    let frames = (config.duration_s * config.frame_rate_hz).round();
+    if frames.is_nan() || frames < 1.0 || w < 16 || h < 16 || w % 2 != 0 || h % 2 != 0 {
+        return Err(BenchError::Config(format!(
+            "{w}×{h} px for {} s at {} Hz",
+            config.duration_s, config.frame_rate_hz
+        )));
+    }
+    Ok(frames as u32)
+}
+
+/// Both cameras' images of `frame` through every lane, the quality
+/// inside and outside each camera's fovea measured when `measure`.
+fn code_both_cameras(
+    lanes: &mut [Lane],
+    frame: &StereoFrame,
+    fovea: &[Fovea; 2],
+    measure: bool,
+) -> Result<(), BenchError> {
+    for (camera_index, image) in frame.images.iter().enumerate() {
+        let fovea = &fovea[camera_index];
+        let masks = measure.then(|| {
+            let size = [image.width(), image.height()];
+            let inside = disc_mask(size, fovea.centre_px.to_array(), fovea.radius_px);
+            let outside: Vec<bool> = inside.iter().map(|m| !m).collect();
+            (inside, outside)
+        });
+        let masks = masks.as_ref().map(|(i, o)| [i.as_slice(), o.as_slice()]);
+        for lane in lanes.iter_mut() {
+            lane.code(camera_index, image, fovea, masks)?;
+        }
+    }
+    Ok(())
 }
 
 /// The camera sequence's settings: the eyes as gazexr's controller moves

@@ -49,6 +49,17 @@ pub struct LinkFrame {
     pub cut: bool,
 }
 
+impl LinkFrame {
+    /// A moment of the bench's camera sequence, with its foveas.
+    pub fn of(frame: super::scene::StereoFrame, fovea: [Fovea; 2]) -> Self {
+        Self {
+            images: frame.images,
+            fovea,
+            cut: frame.cut,
+        }
+    }
+}
+
 /// Frames from a cut on that count as at the cut.
 pub const FRAMES_AT_A_CUT: usize = 5;
 
