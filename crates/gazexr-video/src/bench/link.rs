@@ -32,7 +32,8 @@ use crate::codec::{Decoder, Encoder, EncoderSettings};
 use crate::proxy::{Impairment, ImpairmentProxy, ProxyConfig};
 use crate::seal::{SealError, VideoKey};
 use crate::transport::{
-    default_pace_bits_s, ReceiverConfig, SendOutcome, SenderConfig, VideoReceiver, VideoSender,
+    default_pace_bits_s, ReceiverConfig, SendOutcome, SenderConfig, TransportError, VideoReceiver,
+    VideoSender,
 };
 use crate::wire::{camera_index, Frame, FrameMeta, ReassemblerConfig};
 
@@ -363,14 +364,13 @@ fn run_camera(
     start: Instant,
     loss: f64,
 ) -> Result<CameraRun, BenchError> {
-    let settings = EncoderSettings {
+    let mut encoder = Encoder::new(EncoderSettings {
         intra_period_frames: config
             .settings
             .intra_period_frames
             .unwrap_or(config.encoder.intra_period_frames),
         ..config.encoder
-    };
-    let mut encoder = Encoder::new(settings)?;
+    })?;
     let period = Duration::from_secs_f64(1.0 / config.frame_rate_hz);
     let mut run = CameraRun::default();
     let mut frame_seq = 0u32;
@@ -414,20 +414,27 @@ fn run_camera(
         run.encode_ms.push(ms(started.elapsed()));
         frame_seq = frame_seq.wrapping_add(1);
         let outcome = lock(sender).send_frame(&coded);
+        run.count_sent(outcome, coded.meta.keyframe);
+    }
+    Ok(run)
+}
+
+impl CameraRun {
+    /// What became of a coded frame handed to the sender.
+    fn count_sent(&mut self, outcome: Result<SendOutcome, TransportError>, keyframe: bool) {
         match outcome {
             Ok(SendOutcome::Sent { .. }) => {
-                run.camera.sent += 1;
-                run.camera.keyframes_sent += u64::from(coded.meta.keyframe);
+                self.camera.sent += 1;
+                self.camera.keyframes_sent += u64::from(keyframe);
             }
-            Ok(SendOutcome::NoViewer | SendOutcome::CutShort { .. }) => run.camera.not_sent += 1,
+            Ok(SendOutcome::NoViewer | SendOutcome::CutShort { .. }) => self.camera.not_sent += 1,
             // The socket's error for this frame; the next one tries again.
             Err(e) => {
                 log::debug!("video bench: a frame not sent: {e}");
-                run.camera.not_sent += 1;
+                self.camera.not_sent += 1;
             }
         }
     }
-    Ok(run)
 }
 
 /// `eye`'s image of `frame`, warped at its fovea and coded as frame number
@@ -505,73 +512,108 @@ fn run_viewer(
     stop: &AtomicBool,
     clock: RunClock,
 ) -> Result<ViewerRun, BenchError> {
-    let mut decoders = [Decoder::new()?, Decoder::new()?];
-    let mut last_taken: [Option<u32>; 2] = [None; 2];
-    let mut first_loss: [Option<u32>; 2] = [None; 2];
-    let mut last_shown: [Option<(u32, f64)>; 2] = [None; 2];
+    let mut cameras = [ViewerCamera::new()?, ViewerCamera::new()?];
     let mut run = ViewerRun::default();
     while !stop.load(Ordering::Relaxed) {
         receiver.poll(Duration::from_millis(1))?;
         run.peak_frames_in_assembly = run
             .peak_frames_in_assembly
             .max(receiver.frames_in_assembly());
-        for eye in Eye::BOTH {
-            let i = camera_index(eye);
-            let mut newest: Option<FrameMeta> = None;
-            while let Some(got) = receiver.take_frame(eye) {
-                let meta = got.frame.meta;
-                let gap = last_taken[i].is_some_and(|last| meta.frame_seq != last.wrapping_add(1));
-                if gap {
-                    // A frame the decoder never got: what follows it is
-                    // predicted from a picture it does not have.
-                    decoders[i].frame_lost();
-                    first_loss[i].get_or_insert(meta.frame_seq);
-                }
-                last_taken[i] = Some(meta.frame_seq);
-                match decoders[i].decode_rgba(&got.frame.payload) {
-                    Ok(Some(_picture)) => {
-                        run.decoded_not_shown += u64::from(newest.is_some());
-                        newest = Some(meta);
-                    }
-                    Ok(None) => {}
-                    Err(e) => {
-                        run.decode_errors += 1;
-                        log::debug!("video bench: the {} decoder: {e}", eye.name());
-                    }
-                }
-                if decoders[i].awaiting_keyframe() {
-                    receiver.request_keyframe(eye);
-                }
-            }
-            let Some(meta) = newest else {
-                continue;
-            };
-            let shown = Shown {
-                captured_s: clock.since_epoch_s(meta.capture_stamp_unix_s),
-                shown_s: clock.elapsed_s(),
-            };
-            if let Some((seq, before)) = last_shown[i] {
-                let gap_ms = (shown.shown_s - before) * 1e3;
-                if gap_ms > 100.0 {
-                    log::debug!(
-                        "video bench: the {} camera froze {gap_ms:.0} ms, frames \
-                         {seq} → {} (keyframe: {}), {:.0} ms after capture",
-                        eye.name(),
-                        meta.frame_seq,
-                        meta.keyframe,
-                        (shown.shown_s - shown.captured_s) * 1e3
-                    );
-                }
-            }
-            last_shown[i] = Some((meta.frame_seq, shown.shown_s));
-            run.shown[i].push(shown);
-            if first_loss[i].is_some() {
-                run.shown_after_first_loss[i] += 1;
+        for (eye, camera) in Eye::BOTH.into_iter().zip(&mut cameras) {
+            if let Some(meta) = camera.decode_taken(&mut receiver, eye, &mut run) {
+                camera.show(eye, &meta, clock, &mut run);
             }
         }
     }
     run.stats = receiver.stats();
     Ok(run)
+}
+
+/// One camera at the bench's viewer: its decoder and what it took and
+/// showed last.
+struct ViewerCamera {
+    decoder: Decoder,
+    last_taken: Option<u32>,
+    first_loss: Option<u32>,
+    last_shown: Option<(u32, f64)>,
+}
+
+impl ViewerCamera {
+    fn new() -> Result<Self, BenchError> {
+        Ok(Self {
+            decoder: Decoder::new()?,
+            last_taken: None,
+            first_loss: None,
+            last_shown: None,
+        })
+    }
+
+    /// Decodes, in order, every frame of `eye` the receiver has, telling
+    /// the decoder of gaps and asking for a keyframe while it waits for
+    /// one; the newest decoded frame's metadata.
+    fn decode_taken(
+        &mut self,
+        receiver: &mut VideoReceiver,
+        eye: Eye,
+        run: &mut ViewerRun,
+    ) -> Option<FrameMeta> {
+        let mut newest: Option<FrameMeta> = None;
+        while let Some(got) = receiver.take_frame(eye) {
+            let meta = got.frame.meta;
+            if self
+                .last_taken
+                .is_some_and(|last| meta.frame_seq != last.wrapping_add(1))
+            {
+                // A frame the decoder never got: what follows it is
+                // predicted from a picture it does not have.
+                self.decoder.frame_lost();
+                self.first_loss.get_or_insert(meta.frame_seq);
+            }
+            self.last_taken = Some(meta.frame_seq);
+            match self.decoder.decode_rgba(&got.frame.payload) {
+                Ok(Some(_picture)) => {
+                    run.decoded_not_shown += u64::from(newest.is_some());
+                    newest = Some(meta);
+                }
+                Ok(None) => {}
+                Err(e) => {
+                    run.decode_errors += 1;
+                    log::debug!("video bench: the {} decoder: {e}", eye.name());
+                }
+            }
+            if self.decoder.awaiting_keyframe() {
+                receiver.request_keyframe(eye);
+            }
+        }
+        newest
+    }
+
+    /// `meta`'s picture shown now (a freeze over 100 ms logged).
+    fn show(&mut self, eye: Eye, meta: &FrameMeta, clock: RunClock, run: &mut ViewerRun) {
+        let shown = Shown {
+            captured_s: clock.since_epoch_s(meta.capture_stamp_unix_s),
+            shown_s: clock.elapsed_s(),
+        };
+        if let Some((seq, before)) = self.last_shown {
+            let gap_ms = (shown.shown_s - before) * 1e3;
+            if gap_ms > 100.0 {
+                log::debug!(
+                    "video bench: the {} camera froze {gap_ms:.0} ms, frames \
+                     {seq} → {} (keyframe: {}), {:.0} ms after capture",
+                    eye.name(),
+                    meta.frame_seq,
+                    meta.keyframe,
+                    (shown.shown_s - shown.captured_s) * 1e3
+                );
+            }
+        }
+        self.last_shown = Some((meta.frame_seq, shown.shown_s));
+        let i = camera_index(eye);
+        run.shown[i].push(shown);
+        if self.first_loss.is_some() {
+            run.shown_after_first_loss[i] += 1;
+        }
+    }
 }
 
 /// Both cameras sent live through `sender`, a thread polling it, and the
