@@ -85,7 +85,8 @@ pub const PARITY_MAX_LOSS: f64 = 0.2;
 /// parity datagram (the rest are rebuilt, or need no parity): 16
 /// fragments at 1 % (6 % more datagrams), 4 at 5 % (25 %); at least 4,
 /// since smaller groups cost a capped path more in bytes than they save
-/// (the video bench at 5 %: p95 32-33 ms with 4, 38 with 3, 42 with 2).
+/// (the video bench at 5 %: p95 away from cuts 30-33 ms with 4 in four
+/// runs, 38 with 3, 42 with 2).
 /// `None` under [`PARITY_MIN_LOSS`] and over [`PARITY_MAX_LOSS`].
 pub fn parity_group_for_loss(loss: f64) -> Option<u16> {
     if !(PARITY_MIN_LOSS..=PARITY_MAX_LOSS).contains(&loss) {
